@@ -1,0 +1,231 @@
+"""The ``trusbot`` command line (DESIGN.md §8).
+
+Each command parses its arguments and calls one library function. Exit codes:
+0 ok, 2 bad input, 3 unreachable, 1 internal error; user mistakes never print a
+traceback (set ``TRUSBOT_DEBUG=1`` to see one for internal errors).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .errors import TrusbotError, UnreachableError
+from .params import STAGE_NAMES, Calibration, RobotGeometry
+
+__all__ = ["main", "EXIT_OK", "EXIT_INTERNAL", "EXIT_BAD_INPUT", "EXIT_UNREACHABLE"]
+
+EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_UNREACHABLE = 0, 1, 2, 3
+
+_COMMANDS: dict[str, Callable[[argparse.Namespace], int]] = {}
+
+
+def command(name: str):
+    def register(fn):
+        _COMMANDS[name] = fn
+        return fn
+    return register
+
+
+def _geometry(args) -> RobotGeometry:
+    return RobotGeometry.from_toml(args.config) if args.config else RobotGeometry()
+
+
+def _calibration(path: str | None) -> Calibration:
+    if path is None:
+        return Calibration()
+    from .io import read_calibration
+    return read_calibration(path)
+
+
+def _print_json(obj) -> None:
+    print(json.dumps(obj, indent=2, default=_json_default))
+
+
+def _json_default(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.bool_):
+        return bool(o)
+    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+
+
+# --------------------------------------------------------------------------- kinematics
+@command("fk")
+def _cmd_fk(args) -> int:
+    from .io import format_table, read_table
+    from .kinematics import stage_fk
+    table = read_table(args.input, ("theta1_rad", "theta2_rad"), what="joint rows")
+    for name in ("x_mm", "y_mm"):
+        if name in table.header:
+            raise TrusbotError(f"{args.input}: already has a column '{name}'; fk adds it, "
+                               "so rename or remove it first")
+    geometry = _geometry(args).stage(args.stage)
+    errors = _calibration(args.params).stage(args.stage)
+    q = np.column_stack([table.numbers["theta1_rad"], table.numbers["theta2_rad"]])
+    xy = stage_fk(q, geometry, errors)
+    cols = dict(table.text)
+    cols["x_mm"], cols["y_mm"] = xy[:, 0], xy[:, 1]
+    sys.stdout.write(format_table(cols))
+    return EXIT_OK
+
+
+@command("ik")
+def _cmd_ik(args) -> int:
+    from .io import format_table, read_table
+    from .kinematics import stage_ik
+    table = read_table(args.input, ("x_mm", "y_mm"), what="target rows")
+    for name in ("theta1_rad", "theta2_rad", "status"):
+        if name in table.header:
+            raise TrusbotError(f"{args.input}: already has a column '{name}'; ik adds it, "
+                               "so rename or remove it first")
+    geometry = _geometry(args).stage(args.stage)
+    errors = _calibration(args.params).stage(args.stage)
+    p = np.column_stack([table.numbers["x_mm"], table.numbers["y_mm"]])
+    sol = stage_ik(p, geometry, errors, branch=args.branch, strict=False, stage_name=args.stage)
+    cols = dict(table.text)
+    cols["theta1_rad"], cols["theta2_rad"] = sol.joints[:, 0], sol.joints[:, 1]
+    cols["status"] = ["ok" if ok else "unreachable" for ok in sol.reachable]
+    sys.stdout.write(format_table(cols))
+    bad = int(np.count_nonzero(~sol.reachable))
+    if bad:
+        print(f"trusbot: {bad} of {len(p)} targets are unreachable (status column)", file=sys.stderr)
+        return EXIT_UNREACHABLE
+    return EXIT_OK
+
+
+@command("plan")
+def _cmd_plan(args) -> int:
+    from .planning import plan, plan_from_image
+    geometry = _geometry(args)
+    kwargs = dict(entry=args.entry, geometry=geometry, calibration=_calibration(args.params))
+    if args.direction is not None:
+        kwargs["direction"] = args.direction
+    if sum(x is not None for x in (args.target, args.sagittal, args.transverse)) != 1:
+        raise TrusbotError("plan needs exactly one of --target X Y Z, --sagittal U V, --transverse A B")
+    if args.target is not None:
+        result = plan(args.target, **kwargs)
+    else:
+        plane, point = ("sagittal", args.sagittal) if args.sagittal else ("transverse", args.transverse)
+        result = plan_from_image(point, plane, math.radians(args.probe_rotation_deg),
+                                 args.probe_translation_mm, **kwargs)
+    doc = result.to_dict()
+    if args.json:
+        _print_json(doc)
+    else:
+        print(f"target            {_xyz(doc['target_mm'])} mm")
+        print(f"insertion point   {_xyz(doc['insertion_point_mm'])} mm (z = {geometry.insertion_plane_z_mm:g})")
+        print(f"tilt              {doc['tilt_deg']:.3f} deg   depth {doc['depth_mm']:.3f} mm")
+        for name, value in doc["joints"].items():
+            shown = f"{math.degrees(value):10.4f} deg" if name.endswith("_rad") else f"{value:10.4f} mm"
+            print(f"  {name:22s}{shown}")
+    return EXIT_OK
+
+
+def _xyz(p) -> str:
+    return "(" + ", ".join(f"{v:.3f}" for v in p) + ")"
+
+
+@command("workspace")
+def _cmd_workspace(args) -> int:
+    from .workspace import analyse_workspace
+    report = analyse_workspace(_geometry(args))
+    if args.figure:
+        from .report.figures import workspace_figure
+        workspace_figure(report, args.figure)
+    if args.json:
+        _print_json({"requirements": report.requirements})
+    else:
+        for r in report.requirements:
+            shown = ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
+                              for k, v in r.items() if k not in ("name", "met"))
+            print(f"{r['name']:18s} {'met' if r['met'] else 'NOT MET':8s} {shown}")
+        if args.figure:
+            print(f"figure: {args.figure}")
+    return EXIT_OK
+
+
+# --------------------------------------------------------------------------- parser
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="trusbot", description=__doc__.splitlines()[0])
+    p.add_argument("--config", metavar="GEOMETRY.toml", help="robot geometry (default: the design)")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("fk", help="stage forward kinematics: CSV with x_mm,y_mm added")
+    s.add_argument("--stage", choices=STAGE_NAMES, required=True)
+    s.add_argument("--in", dest="input", required=True, metavar="CSV")
+    s.add_argument("--params", metavar="CAL", help="calibration file (default: nominal model)")
+
+    s = sub.add_parser("ik", help="stage inverse kinematics: CSV with theta1_rad,theta2_rad,status")
+    s.add_argument("--stage", choices=STAGE_NAMES, required=True)
+    s.add_argument("--in", dest="input", required=True, metavar="CSV")
+    s.add_argument("--params", metavar="CAL")
+    s.add_argument("--branch", choices=("auto", "negative", "positive"), default="auto",
+                   help="solution inside the two-solution disc (default ρ < 0)")
+
+    s = sub.add_parser("plan", help="plan all 8 joints for a target")
+    s.add_argument("--target", nargs=3, type=float, metavar=("X", "Y", "Z"))
+    s.add_argument("--sagittal", nargs=2, type=float, metavar=("U", "V"),
+                   help="target in the sagittal image (mm) instead of --target")
+    s.add_argument("--transverse", nargs=2, type=float, metavar=("A", "B"),
+                   help="target in the transverse image (mm) instead of --target")
+    s.add_argument("--probe-rotation-deg", type=float, default=0.0,
+                   help="probe rotation when the image was taken")
+    s.add_argument("--probe-translation-mm", type=float, default=0.0)
+    s.add_argument("--entry", nargs=3, type=float, metavar=("X", "Y", "Z"))
+    s.add_argument("--direction", nargs=3, type=float, metavar=("UX", "UY", "UZ"))
+    s.add_argument("--params", metavar="CAL")
+    s.add_argument("--json", action="store_true")
+
+    s = sub.add_parser("workspace", help="the paper's workspace requirements, computed")
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--figure", metavar="PNG")
+
+    for extend in _EXTENSIONS:
+        extend(sub)
+    return p
+
+
+#: Functions that add further sub-commands (registered by later modules).
+_EXTENSIONS: list[Callable] = []
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the CLI; returns the exit code."""
+    parser = _parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: 0 for --help, 2 for usage errors
+        return int(exc.code or 0)
+    try:
+        return _COMMANDS[args.command](args)
+    except UnreachableError as exc:
+        print(f"trusbot: unreachable: {exc}", file=sys.stderr)
+        return EXIT_UNREACHABLE
+    except TrusbotError as exc:
+        print(f"trusbot: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("trusbot: interrupted", file=sys.stderr)
+        return EXIT_INTERNAL
+    except BrokenPipeError:
+        return EXIT_OK
+    except Exception as exc:  # an internal error: say so, with a traceback only on request
+        if os.environ.get("TRUSBOT_DEBUG"):
+            raise
+        print(f"trusbot: internal error ({type(exc).__name__}): {exc}. "
+              "Set TRUSBOT_DEBUG=1 for a traceback and report it.", file=sys.stderr)
+        return EXIT_INTERNAL
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

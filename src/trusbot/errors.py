@@ -1,0 +1,115 @@
+"""Exception classes of trusbot.
+
+Every error a user can cause derives from :class:`TrusbotError` and from
+:class:`ValueError`, and carries the numbers that explain it, so that a CLI can
+print one clear line and a program can react to the fields.
+"""
+
+from __future__ import annotations
+
+__all__ = [
+    "TrusbotError",
+    "UnreachableError",
+    "JointLimitError",
+    "SingularityError",
+    "DataFileError",
+    "ConfigError",
+    "InterlockError",
+    "EmergencyStopError",
+]
+
+
+class TrusbotError(ValueError):
+    """Base class of all errors a user of trusbot can cause."""
+
+
+class UnreachableError(TrusbotError):
+    """A target lies outside what the mechanism can reach.
+
+    Attributes
+    ----------
+    limit : str
+        Which requirement failed (``"stage reach"``, ``"tilt"``, ``"depth"`` ...).
+    value, allowed : float
+        The value asked for and the limit it broke, in the units named in the message.
+    """
+
+    def __init__(self, message: str, *, limit: str = "", value: float = float("nan"),
+                 allowed: float = float("nan")) -> None:
+        super().__init__(message)
+        self.limit = limit
+        self.value = value
+        self.allowed = allowed
+
+    @property
+    def excess(self) -> float:
+        """By how much the limit is broken (same unit as ``value``)."""
+        return abs(self.value - self.allowed)
+
+
+class JointLimitError(UnreachableError):
+    """A joint value lies outside its configured limits."""
+
+    def __init__(self, joint: str, value: float, low: float, high: float, unit: str) -> None:
+        allowed = low if value < low else high
+        shown_value, shown_low, shown_high, shown_excess, shown_unit = _display(
+            value, low, high, abs(value - allowed), unit)
+        super().__init__(
+            f"{joint} = {shown_value} is outside its limits [{shown_low}, {shown_high}] "
+            f"{shown_unit} by {shown_excess} {shown_unit}",
+            limit=joint, value=value, allowed=allowed)
+        self.joint = joint
+        self.low = low
+        self.high = high
+
+
+def _display(value: float, low: float, high: float, excess: float, unit: str):
+    """Show angles in degrees (people read them so) and lengths in mm."""
+    if unit == "rad":
+        import math
+        return (f"{math.degrees(value):.3f}°", f"{math.degrees(low):.3f}°",
+                f"{math.degrees(high):.3f}°", f"{math.degrees(excess):.3f}°", "(deg)")
+    return f"{value:.3f}", f"{low:.3f}", f"{high:.3f}", f"{excess:.3f}", unit
+
+
+class SingularityError(TrusbotError):
+    """A configuration is at or too near a singularity of the mechanism."""
+
+
+class DataFileError(TrusbotError):
+    """A measurement, calibration or configuration file cannot be used.
+
+    Attributes
+    ----------
+    path : str
+        The file.
+    line : int or None
+        File line (the header is line 1), when one line is to blame.
+    column : str or None
+        The column or key to blame.
+    """
+
+    def __init__(self, path: object, reason: str, *, line: int | None = None,
+                 column: str | None = None) -> None:
+        where = str(path)
+        if line is not None:
+            where += f", line {line}"
+        if column is not None:
+            where += f", column '{column}'"
+        super().__init__(f"{where}: {reason}")
+        self.path = str(path)
+        self.line = line
+        self.column = column
+        self.reason = reason
+
+
+class ConfigError(TrusbotError):
+    """A geometry or option value is impossible (negative length, empty limits, ...)."""
+
+
+class InterlockError(TrusbotError):
+    """A safety interlock refused a command (DESIGN.md §9)."""
+
+
+class EmergencyStopError(InterlockError):
+    """The emergency stop is latched; the robot must be reset and homed first."""

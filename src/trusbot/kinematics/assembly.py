@@ -1,0 +1,96 @@
+"""The two stacked stages and the needle line: paper eqs. (2) and (4).
+
+    P_T1 = (f*_top(θt1, θt2), z_t) + (δx_t, δy_t, δz_t)
+    P_T2 = (f*_bottom(θb1, θb2), z_b) + (δx_b, δy_b, δz_b)
+    u    = (P_T2 − P_T1) / |P_T2 − P_T1|        (points into the patient, −z)
+
+A point at distance l beyond T2 is P_T2 + u·l (eq. 2). Positioner joints are
+``(..., 4)`` = (θt1, θt2, θb1, θb2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..params import AssemblyErrors, Calibration, RobotGeometry
+from .stage import stage_fk
+
+__all__ = ["stage_end_points", "needle_axis", "needle_point", "line_plane_intersection"]
+
+_DESIGN = RobotGeometry()
+
+
+def _assembly_array(assembly: AssemblyErrors | np.ndarray | None) -> np.ndarray:
+    if assembly is None:
+        return np.zeros(6)
+    if isinstance(assembly, AssemblyErrors):
+        return assembly.as_array()
+    return np.asarray(assembly, dtype=float)
+
+
+def stage_end_points(positioner: np.ndarray, geometry: RobotGeometry = _DESIGN,
+                     calibration: Calibration | None = None, *,
+                     assembly: AssemblyErrors | np.ndarray | None = None
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """T1 and T2 in the base frame (eq. 4).
+
+    Parameters
+    ----------
+    positioner : array_like, shape (..., 4), rad
+        (θt1, θt2, θb1, θb2).
+    geometry : RobotGeometry
+    calibration : Calibration, optional
+        Stage and assembly errors (zero when omitted: eq. 2).
+    assembly : AssemblyErrors or array_like (..., 6), optional
+        Overrides ``calibration.assembly``; an array broadcasts, so a swarm
+        ``(P, 1, 6)`` of assembly offsets is one call.
+
+    Returns
+    -------
+    t1, t2 : ndarray, shape (..., 3), mm
+    """
+    q = np.asarray(positioner, dtype=float)
+    if q.shape[-1:] != (4,):
+        raise ValueError(f"positioner joints must have a last axis of 4, got shape {q.shape}")
+    cal = calibration or Calibration()
+    off = _assembly_array(cal.assembly if assembly is None else assembly)
+    top_xy = stage_fk(q[..., 0:2], geometry.top, cal.top)
+    bottom_xy = stage_fk(q[..., 2:4], geometry.bottom, cal.bottom)
+    shape = np.broadcast_shapes(top_xy.shape[:-1], off.shape[:-1])
+    t1 = np.empty(shape + (3,))
+    t2 = np.empty(shape + (3,))
+    t1[..., :2] = top_xy + off[..., 0:2]
+    t1[..., 2] = geometry.z_t_mm + off[..., 2]
+    t2[..., :2] = bottom_xy + off[..., 3:5]
+    t2[..., 2] = geometry.z_b_mm + off[..., 5]
+    return t1, t2
+
+
+def needle_axis(t1: np.ndarray, t2: np.ndarray) -> np.ndarray:
+    """Unit needle direction u = (T2 − T1)/|T2 − T1|, shape (..., 3)."""
+    d = np.asarray(t2, float) - np.asarray(t1, float)
+    return d / np.linalg.norm(d, axis=-1, keepdims=True)
+
+
+def needle_point(t1: np.ndarray, t2: np.ndarray, distance_mm: np.ndarray | float) -> np.ndarray:
+    """The point at ``distance_mm`` beyond T2 along the needle (eq. 2), shape (..., 3).
+
+    >>> import numpy as np
+    >>> needle_point(np.array([0, 0, -25.0]), np.array([0, 0, -130.0]), 70.0)
+    array([   0.,    0., -200.])
+    """
+    u = needle_axis(t1, t2)
+    return np.asarray(t2, float) + u * np.asarray(distance_mm, float)[..., None]
+
+
+def line_plane_intersection(p1: np.ndarray, p2: np.ndarray, z_mm: float) -> np.ndarray:
+    """Where the line through p1 and p2 (shape (..., 3)) crosses the plane z = z_mm.
+
+    Returns NaN where the line is parallel to the plane.
+    """
+    p1 = np.asarray(p1, float)
+    p2 = np.asarray(p2, float)
+    dz = p2[..., 2] - p1[..., 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        s = (z_mm - p1[..., 2]) / dz
+    return p1 + s[..., None] * (p2 - p1)

@@ -1,0 +1,124 @@
+"""The 2-DOF probe manipulator and the TRUS image planes (DESIGN.md §3, our model).
+
+The probe axis is parallel to z through ``axis_xy_mm``; its tip is at
+z = tip_z_mm − probe_translation_mm. With α = probe rotation,
+e_v = (−sin α, cos α, 0) spans the sagittal plane with −z, and
+e_a = (cos α, sin α, 0) with e_v spans the transverse plane.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import JointLimitError, UnreachableError
+from ..params import ProbeGeometry
+
+__all__ = [
+    "probe_tip",
+    "image_axes",
+    "sagittal_to_base",
+    "transverse_to_base",
+    "base_to_sagittal",
+    "base_to_transverse",
+    "probe_joints_for_target",
+]
+
+_DESIGN = ProbeGeometry()
+
+
+def probe_tip(rotation_rad, translation_mm, probe: ProbeGeometry = _DESIGN) -> np.ndarray:
+    """Probe tip in the base frame, shape (..., 3), mm (rotation only turns it)."""
+    rotation_rad, translation_mm = np.broadcast_arrays(np.asarray(rotation_rad, float),
+                                                       np.asarray(translation_mm, float))
+    out = np.empty(rotation_rad.shape + (3,))
+    out[..., 0] = probe.axis_xy_mm[0]
+    out[..., 1] = probe.axis_xy_mm[1]
+    out[..., 2] = probe.tip_z_mm - translation_mm
+    return out
+
+
+def image_axes(rotation_rad) -> tuple[np.ndarray, np.ndarray]:
+    """(e_a, e_v), each shape (..., 3): the in-plane axes that turn with the probe."""
+    a = np.asarray(rotation_rad, float)
+    zero = np.zeros_like(a)
+    e_a = np.stack([np.cos(a), np.sin(a), zero], axis=-1)
+    e_v = np.stack([-np.sin(a), np.cos(a), zero], axis=-1)
+    return e_a, e_v
+
+
+def sagittal_to_base(u_mm, v_mm, rotation_rad, translation_mm,
+                     probe: ProbeGeometry = _DESIGN) -> np.ndarray:
+    """Sagittal image point (u along −z, v away from the axis) to the base frame, (..., 3).
+
+    >>> sagittal_to_base(10.0, 30.0, 0.0, 0.0)
+    array([   0.,  -15., -100.])
+    """
+    u, v = np.asarray(u_mm, float), np.asarray(v_mm, float)
+    tip = probe_tip(rotation_rad, translation_mm, probe)
+    _, e_v = image_axes(rotation_rad)
+    origin = tip + np.array([0.0, 0.0, probe.sagittal_offset_mm])
+    return origin - u[..., None] * np.array([0.0, 0.0, 1.0]) + v[..., None] * e_v
+
+
+def transverse_to_base(a_mm, b_mm, rotation_rad, translation_mm,
+                       probe: ProbeGeometry = _DESIGN) -> np.ndarray:
+    """Transverse image point (a along e_a, b along e_v) to the base frame, (..., 3)."""
+    a, b = np.asarray(a_mm, float), np.asarray(b_mm, float)
+    tip = probe_tip(rotation_rad, translation_mm, probe)
+    e_a, e_v = image_axes(rotation_rad)
+    origin = tip + np.array([0.0, 0.0, probe.transverse_offset_mm])
+    return origin + a[..., None] * e_a + b[..., None] * e_v
+
+
+def base_to_sagittal(points, rotation_rad, translation_mm, probe: ProbeGeometry = _DESIGN):
+    """Base-frame points to sagittal (u, v) and the distance off the plane (e_a), mm.
+
+    Returns
+    -------
+    u, v, off_plane : ndarray, shape (...)
+    """
+    p = np.asarray(points, float)
+    tip = probe_tip(rotation_rad, translation_mm, probe)
+    e_a, e_v = image_axes(rotation_rad)
+    rel = p - tip
+    u = probe.sagittal_offset_mm - rel[..., 2]
+    return u, np.sum(rel * e_v, axis=-1), np.sum(rel * e_a, axis=-1)
+
+
+def base_to_transverse(points, rotation_rad, translation_mm, probe: ProbeGeometry = _DESIGN):
+    """Base-frame points to transverse (a, b) and the distance off the plane (z), mm."""
+    p = np.asarray(points, float)
+    tip = probe_tip(rotation_rad, translation_mm, probe)
+    e_a, e_v = image_axes(rotation_rad)
+    rel = p - tip
+    return (np.sum(rel * e_a, axis=-1), np.sum(rel * e_v, axis=-1),
+            rel[..., 2] - probe.transverse_offset_mm)
+
+
+def probe_joints_for_target(target_mm, probe: ProbeGeometry = _DESIGN) -> tuple[float, float]:
+    """Probe (rotation, translation) that put ``target_mm`` (3,) in both image planes.
+
+    The rotation turns the sagittal plane onto the target (v ≥ 0), the translation
+    moves the transverse plane to the target's z.
+
+    Raises
+    ------
+    JointLimitError
+        If either joint would leave its limits.
+    UnreachableError
+        If the target lies on the probe axis (no sagittal rotation is defined).
+    """
+    t = np.asarray(target_mm, float).reshape(3)
+    w = t[:2] - np.asarray(probe.axis_xy_mm)
+    if np.hypot(*w) < 1e-9:
+        raise UnreachableError("target lies on the probe axis: no sagittal plane rotation is defined",
+                               limit="probe rotation")
+    rotation = float(np.arctan2(-w[0], w[1]))
+    translation = float(probe.tip_z_mm + probe.transverse_offset_mm - t[2])
+    lo, hi = probe.rotation_limits_rad
+    if not lo <= rotation <= hi:
+        raise JointLimitError("probe_rotation_rad", rotation, lo, hi, "rad")
+    lo, hi = probe.translation_limits_mm
+    if not lo <= translation <= hi:
+        raise JointLimitError("probe_translation_mm", translation, lo, hi, "mm")
+    return rotation, translation

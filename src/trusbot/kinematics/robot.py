@@ -1,0 +1,132 @@
+"""Forward kinematics of all eight joints and the joint-limit rules.
+
+Joint vectors are ``(..., 8)`` in :data:`trusbot.params.JOINT_NAMES` order:
+probe rotation, probe translation, θt1, θt2, θb1, θb2, needle rotation,
+needle insertion.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Mapping
+
+import numpy as np
+
+from ..errors import JointLimitError
+from ..params import JOINT_NAMES, Calibration, RobotGeometry
+from .assembly import needle_axis, stage_end_points
+from .probe import image_axes, probe_tip
+
+__all__ = ["RobotPose", "robot_fk", "joints_from_mapping", "joints_to_mapping",
+           "check_joint_limits", "joint_limits"]
+
+_DESIGN = RobotGeometry()
+
+
+@dataclass(frozen=True)
+class RobotPose:
+    """Everything the eight joints place, in the base frame (mm; unit vectors).
+
+    Attributes
+    ----------
+    t1_mm, t2_mm : ndarray, shape (..., 3)
+        Top and bottom stage ends.
+    needle_axis : ndarray, shape (..., 3)
+        Unit direction of the needle, into the patient.
+    needle_tip_mm : ndarray, shape (..., 3)
+        T2 + axis · needle_insertion_mm.
+    needle_rotation_rad : ndarray, shape (...)
+        Bevel angle (moves no point of the axis).
+    probe_tip_mm : ndarray, shape (..., 3)
+    sagittal_normal, transverse_normal : ndarray, shape (..., 3)
+        Normals of the two image planes (e_a and z).
+    """
+
+    t1_mm: np.ndarray
+    t2_mm: np.ndarray
+    needle_axis: np.ndarray
+    needle_tip_mm: np.ndarray
+    needle_rotation_rad: np.ndarray
+    probe_tip_mm: np.ndarray
+    sagittal_normal: np.ndarray
+    transverse_normal: np.ndarray
+
+
+def robot_fk(joints: np.ndarray, geometry: RobotGeometry = _DESIGN,
+             calibration: Calibration | None = None) -> RobotPose:
+    """Forward kinematics of the whole robot.
+
+    Parameters
+    ----------
+    joints : array_like, shape (..., 8)
+        In ``JOINT_NAMES`` order (rad and mm).
+    geometry : RobotGeometry
+    calibration : Calibration, optional
+
+    Returns
+    -------
+    RobotPose
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> q = np.zeros(8); q[2:6] = np.radians([-15, 15, -15, 15]); q[7] = 50.0
+    >>> np.round(robot_fk(q).needle_tip_mm, 3)
+    array([ -34.896,    0.   , -180.   ])
+    """
+    q = np.asarray(joints, dtype=float)
+    if q.shape[-1:] != (8,):
+        raise ValueError(f"robot joints must have a last axis of 8 ({', '.join(JOINT_NAMES)}), "
+                         f"got shape {q.shape}")
+    t1, t2 = stage_end_points(q[..., 2:6], geometry, calibration)
+    u = needle_axis(t1, t2)
+    tip = t2 + u * q[..., 7:8]
+    e_a, _ = image_axes(q[..., 0])
+    z = np.broadcast_to(np.array([0.0, 0.0, 1.0]), e_a.shape)
+    return RobotPose(t1_mm=t1, t2_mm=t2, needle_axis=u, needle_tip_mm=tip,
+                     needle_rotation_rad=q[..., 6],
+                     probe_tip_mm=probe_tip(q[..., 0], q[..., 1], geometry.probe),
+                     sagittal_normal=e_a, transverse_normal=np.array(z))
+
+
+def joints_from_mapping(values: Mapping[str, float]) -> np.ndarray:
+    """An (8,) joint vector from a {name: value} mapping with all of ``JOINT_NAMES``."""
+    missing = [n for n in JOINT_NAMES if n not in values]
+    if missing:
+        raise ValueError(f"missing joints: {', '.join(missing)}")
+    return np.array([float(values[n]) for n in JOINT_NAMES])
+
+
+def joints_to_mapping(q: np.ndarray) -> dict[str, float]:
+    """{name: value} of an (8,) joint vector."""
+    q = np.asarray(q, float).reshape(8)
+    return {n: float(v) for n, v in zip(JOINT_NAMES, q)}
+
+
+def joint_limits(geometry: RobotGeometry = _DESIGN) -> dict[str, tuple[float, float]]:
+    """Limits of the serial joints and of each stage's Δ (keys ``delta_top_rad``, ``delta_bottom_rad``)."""
+    return {
+        "probe_rotation_rad": geometry.probe.rotation_limits_rad,
+        "probe_translation_mm": geometry.probe.translation_limits_mm,
+        "needle_rotation_rad": geometry.needle.rotation_limits_rad,
+        "needle_insertion_mm": geometry.needle.insertion_limits_mm,
+        "delta_top_rad": geometry.top.delta_limits_rad,
+        "delta_bottom_rad": geometry.bottom.delta_limits_rad,
+    }
+
+
+def check_joint_limits(q: np.ndarray, geometry: RobotGeometry = _DESIGN) -> None:
+    """Raise :class:`JointLimitError` naming the first joint of ``q`` (8,) outside its limits."""
+    q = np.asarray(q, float).reshape(8)
+    values = joints_to_mapping(q)
+    for name, value in values.items():
+        if not math.isfinite(value):
+            raise JointLimitError(name, value, -math.inf, math.inf,
+                                  "rad" if name.endswith("_rad") else "mm")
+    values["delta_top_rad"] = q[3] - q[2]
+    values["delta_bottom_rad"] = q[5] - q[4]
+    for name, (lo, hi) in joint_limits(geometry).items():
+        v = values[name]
+        if not lo - 1e-12 <= v <= hi + 1e-12:
+            raise JointLimitError(name, v, lo, hi, "rad" if name.endswith("_rad") else "mm")

@@ -1,0 +1,392 @@
+"""Kinematics of one scissor stage: paper eqs. (1) and (3), their Jacobians and IK.
+
+Writing Δ = θ2 − θ1 and ψ = (θ1 + θ2)/2, eq. (1) is radial (DESIGN.md §3)::
+
+    P_T = ρ(Δ) · (cos ψ, sin ψ),
+    ρ(Δ) = r cos(Δ/2) − (d1 + 2 d2) · sqrt(1 − (r/d1)² sin²(Δ/2)).
+
+The modified model, eq. (3), evaluates the same function at θ + δθ and with
+r + δr, d1 + δd1, d2 + δd2, then adds the disc-centre offset (δx, δy).
+
+All functions broadcast: joints ``(..., 2)`` give points ``(..., 2)``; errors may
+be a :class:`~trusbot.params.StageErrors` or an array ``(..., 7)`` in
+``StageErrors.NAMES`` order, so a whole particle swarm ``(P, 1, 7)`` against
+``(M, 2)`` joints is one call giving ``(P, M, 2)``.
+
+Singular sets: ρ = 0 (the disc centre, where ψ is free) and Δ → 2 asin(d1/r)
+(AB = 2 d1, 54.07° by design, where ∂ρ/∂Δ is unbounded).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from ..errors import UnreachableError
+from ..params import StageErrors, StageGeometry
+
+__all__ = [
+    "rho_from_delta",
+    "stage_fk",
+    "stage_jacobian_joints",
+    "stage_jacobian_errors",
+    "stage_ik",
+    "StageIK",
+    "stage_reach_mm",
+    "singularity_margin_rad",
+    "manipulability",
+]
+
+_NOMINAL = StageGeometry()
+_ZERO = StageErrors()
+
+
+def _errors_array(errors: StageErrors | np.ndarray | None) -> np.ndarray:
+    if errors is None:
+        return np.zeros(7)
+    if isinstance(errors, StageErrors):
+        return errors.as_array()
+    x = np.asarray(errors, dtype=float)
+    if x.shape[-1:] != (7,):
+        raise ValueError(f"stage errors must have a last axis of 7, got shape {x.shape}")
+    return x
+
+
+def _unpack(joints: np.ndarray, geometry: StageGeometry, errors) -> tuple:
+    """Modified joint angles and geometry, broadcast together (eq. 3)."""
+    q = np.asarray(joints, dtype=float)
+    if q.shape[-1:] != (2,):
+        raise ValueError(f"stage joints must have a last axis of 2 (theta1, theta2), got {q.shape}")
+    x = _errors_array(errors)
+    th1 = q[..., 0] + x[..., 0]
+    th2 = q[..., 1] + x[..., 1]
+    r = geometry.r_mm + x[..., 2]
+    d1 = geometry.d1_mm + x[..., 3]
+    d2 = geometry.d2_mm + x[..., 4]
+    return th1, th2, r, d1, d2, x[..., 5], x[..., 6]
+
+
+def _rho_terms(delta, r, d1, d2):
+    """c, s, S = sqrt(1 − (r s/d1)²) and ρ; S is NaN where the geometry is impossible."""
+    c = np.cos(0.5 * delta)
+    s = np.sin(0.5 * delta)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        S = np.sqrt(1.0 - (r * s / d1) ** 2)
+    L = d1 + 2.0 * d2
+    return c, s, S, L, r * c - L * S
+
+
+def rho_from_delta(delta: np.ndarray, geometry: StageGeometry = _NOMINAL) -> np.ndarray:
+    """Signed radial distance ρ(Δ) of the stage end from the disc centre (eq. 1).
+
+    Parameters
+    ----------
+    delta : array_like, shape (...), rad
+        Δ = θ2 − θ1.
+    geometry : StageGeometry
+
+    Returns
+    -------
+    rho : ndarray, shape (...), mm
+        NaN beyond the singular Δ, where the scissor cannot close.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> float(np.round(rho_from_delta(np.radians(30.0)), 3))
+    -34.896
+    >>> float(np.round(rho_from_delta(np.radians(50.0)), 3))
+    15.636
+    """
+    return _rho_terms(np.asarray(delta, dtype=float), geometry.r_mm, geometry.d1_mm,
+                      geometry.d2_mm)[4]
+
+
+def stage_fk(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
+             errors: StageErrors | np.ndarray | None = None) -> np.ndarray:
+    """Stage end position T in the stage frame, eq. (1), or eq. (3) with errors.
+
+    Parameters
+    ----------
+    joints : array_like, shape (..., 2), rad
+        (θ1, θ2), the joint values (home + encoder).
+    geometry : StageGeometry
+        Designed r, d1, d2.
+    errors : StageErrors or array_like (..., 7), optional
+        δθ1, δθ2, δr, δd1, δd2, δx, δy; zero when omitted (eq. 1).
+
+    Returns
+    -------
+    points : ndarray, shape (..., 2), mm
+        NaN where the modified geometry is impossible (r sin(Δ/2) > d1).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> np.round(stage_fk(np.radians([-15.0, 15.0])), 3).tolist()
+    [-34.896, 0.0]
+    """
+    th1, th2, r, d1, d2, dx, dy = _unpack(joints, geometry, errors)
+    psi = 0.5 * (th1 + th2)
+    rho = _rho_terms(th2 - th1, r, d1, d2)[4]
+    return np.stack([rho * np.cos(psi) + dx, rho * np.sin(psi) + dy], axis=-1)
+
+
+def _rho_derivatives(delta, r, d1, d2):
+    """ρ and its partial derivatives with respect to Δ, r, d1, d2."""
+    c, s, S, L, rho = _rho_terms(delta, r, d1, d2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        k2 = (r / d1) ** 2
+        rho_delta = -0.5 * r * s + L * k2 * s * c / (2.0 * S)
+        rho_r = c + L * r * s**2 / (d1**2 * S)
+        rho_d1 = -S - L * r**2 * s**2 / (d1**3 * S)
+    rho_d2 = -2.0 * S
+    return rho, rho_delta, rho_r, rho_d1, rho_d2
+
+
+def stage_jacobian_joints(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
+                          errors: StageErrors | np.ndarray | None = None) -> np.ndarray:
+    """∂T/∂(θ1, θ2) of the (modified) stage, shape (..., 2, 2), mm/rad.
+
+    Notes
+    -----
+    With e = (cos ψ, sin ψ) and e⊥ = (−sin ψ, cos ψ): ∂T/∂θ1 = −ρ' e + (ρ/2) e⊥,
+    ∂T/∂θ2 = ρ' e + (ρ/2) e⊥, so det J = −ρ ρ': singular at the disc centre and
+    where ρ' is unbounded.
+    """
+    th1, th2, r, d1, d2, _, _ = _unpack(joints, geometry, errors)
+    psi = 0.5 * (th1 + th2)
+    rho, rho_delta, *_ = _rho_derivatives(th2 - th1, r, d1, d2)
+    e = np.stack([np.cos(psi), np.sin(psi)], axis=-1)
+    e_perp = np.stack([-np.sin(psi), np.cos(psi)], axis=-1)
+    col1 = -rho_delta[..., None] * e + 0.5 * rho[..., None] * e_perp
+    col2 = rho_delta[..., None] * e + 0.5 * rho[..., None] * e_perp
+    return np.stack([col1, col2], axis=-1)
+
+
+def stage_jacobian_errors(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
+                          errors: StageErrors | np.ndarray | None = None) -> np.ndarray:
+    """∂T/∂(δθ1, δθ2, δr, δd1, δd2, δx, δy) of eq. (3), shape (..., 2, 7).
+
+    Evaluated at ``errors`` (zero by default: then its columns are the paper's
+    informative values, Appendix A). Units: mm/rad for the first two columns,
+    mm/mm for the rest.
+    """
+    th1, th2, r, d1, d2, _, _ = _unpack(joints, geometry, errors)
+    psi = 0.5 * (th1 + th2)
+    rho, rho_delta, rho_r, rho_d1, rho_d2 = _rho_derivatives(th2 - th1, r, d1, d2)
+    e = np.stack([np.cos(psi), np.sin(psi)], axis=-1)
+    e_perp = np.stack([-np.sin(psi), np.cos(psi)], axis=-1)
+    half_rho = 0.5 * rho[..., None] * e_perp
+    ones = np.broadcast_to(np.array([1.0, 0.0]), e.shape)
+    cols = [
+        -rho_delta[..., None] * e + half_rho,
+        rho_delta[..., None] * e + half_rho,
+        rho_r[..., None] * e,
+        rho_d1[..., None] * e,
+        rho_d2[..., None] * e,
+        ones,
+        ones[..., ::-1],
+    ]
+    return np.stack(cols, axis=-1)
+
+
+def singularity_margin_rad(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
+                           errors: StageErrors | np.ndarray | None = None) -> np.ndarray:
+    """Distance of the (modified) Δ from the singular Δ = 2 asin(d1/r), rad, shape (...).
+
+    Positive inside the workspace; the designed limit 50° keeps 4.07° of margin.
+    """
+    th1, th2, r, d1, _, _, _ = _unpack(joints, geometry, errors)
+    with np.errstate(invalid="ignore"):
+        delta_singular = 2.0 * np.arcsin(np.clip(d1 / r, -1.0, 1.0))
+    return delta_singular - (th2 - th1)
+
+
+def manipulability(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
+                   errors: StageErrors | np.ndarray | None = None) -> np.ndarray:
+    """|det ∂T/∂θ| = |ρ ρ'|, mm²/rad², shape (...): zero at the disc centre."""
+    th1, th2, r, d1, d2, _, _ = _unpack(joints, geometry, errors)
+    rho, rho_delta, *_ = _rho_derivatives(th2 - th1, r, d1, d2)
+    return np.abs(rho * rho_delta)
+
+
+def stage_reach_mm(geometry: StageGeometry = _NOMINAL,
+                   errors: StageErrors | None = None) -> tuple[float, float]:
+    """(outer reach, two-solution radius) of the stage, mm.
+
+    The outer reach is |ρ(Δ_min)| (34.896 mm by design): every point within it has
+    a ρ < 0 solution. Points within ρ(Δ_max) (15.636 mm) also have a ρ > 0 one.
+    """
+    x = _errors_array(errors)
+    lo, hi = geometry.delta_limits_rad
+    ddelta = x[1] - x[0]
+    geo = (geometry.r_mm + x[2], geometry.d1_mm + x[3], geometry.d2_mm + x[4])
+    rho_lo = float(_rho_terms(lo + ddelta, *geo)[4])
+    rho_hi = float(_rho_terms(hi + ddelta, *geo)[4])
+    return -rho_lo, rho_hi
+
+
+@dataclass(frozen=True)
+class StageIK:
+    """Result of :func:`stage_ik`.
+
+    Attributes
+    ----------
+    joints : ndarray, shape (..., 2), rad
+        (θ1, θ2); NaN where unreachable.
+    reachable : ndarray of bool, shape (...)
+    branch : ndarray of int, shape (...)
+        −1 for the ρ < 0 solution, +1 for ρ > 0, 0 where unreachable.
+    delta_rad : ndarray, shape (...)
+        The commanded Δ = θ2 − θ1 (NaN where unreachable).
+    """
+
+    joints: np.ndarray
+    reachable: np.ndarray
+    branch: np.ndarray
+    delta_rad: np.ndarray
+
+
+def _solve_delta(rho_target, r, d1, d2):
+    """Modified Δ* with ρ(Δ*) = rho_target on (0, Δ_singular); NaN if none.
+
+    (r c − ρ)² = L²(1 − k²(1 − c²)) with c = cos(Δ/2), k = r/d1 is a quadratic in c;
+    its root with r c − ρ = L S ≥ 0 and c ≥ cos(Δ_singular/2) is the solution.
+    Two Newton steps on ρ(Δ) then bring it to machine precision.
+    """
+    L = d1 + 2.0 * d2
+    k2 = (r / d1) ** 2
+    a = r**2 - L**2 * k2
+    b = -2.0 * r * rho_target
+    cc = rho_target**2 - L**2 + L**2 * k2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        disc = np.sqrt(b**2 - 4.0 * a * cc)
+        roots = np.stack([(-b + disc) / (2.0 * a), (-b - disc) / (2.0 * a)])
+        c_min = np.sqrt(np.clip(1.0 - 1.0 / k2, 0.0, 1.0))
+        valid = (r * roots - rho_target >= -1e-9) & (roots >= c_min - 1e-12) & (roots <= 1.0 + 1e-12)
+        roots = np.where(valid, roots, np.nan)
+        c = np.where(np.isfinite(roots[0]), roots[0], roots[1])
+        delta = 2.0 * np.arccos(np.clip(c, -1.0, 1.0))
+        for _ in range(2):
+            rho, rho_delta, *_ = _rho_derivatives(delta, r, d1, d2)
+            step = (rho - rho_target) / rho_delta
+            delta = np.where(np.isfinite(step), delta - step, delta)
+    return delta
+
+
+def _wrap(angle):
+    return (angle + np.pi) % (2.0 * np.pi) - np.pi
+
+
+def stage_ik(points: np.ndarray, geometry: StageGeometry = _NOMINAL,
+             errors: StageErrors | None = None, *,
+             branch: Literal["auto", "negative", "positive"] = "auto",
+             current: np.ndarray | None = None, strict: bool = True,
+             stage_name: str = "stage") -> StageIK:
+    """Joint values that put the (modified) stage end at ``points``: inverse of eq. (3).
+
+    Parameters
+    ----------
+    points : array_like, shape (..., 2), mm
+        Targets in the stage frame.
+    geometry : StageGeometry
+    errors : StageErrors, optional
+        The calibrated errors; the IK then inverts f* (zero: eq. 1).
+    branch : {"auto", "negative", "positive"}
+        Which of the two solutions inside ρ(Δ_max): ``"auto"`` takes the one nearer
+        to ``current`` if given, else ρ < 0 (DESIGN.md §3).
+    current : array_like, shape (..., 2) or (2,), rad, optional
+        Present joints; the result is also unwrapped by 2π to lie nearest to them.
+    strict : bool
+        Raise :class:`~trusbot.errors.UnreachableError` (a
+        :class:`~trusbot.errors.JointLimitError` for a Δ limit) for the first
+        unreachable point; otherwise mark it in ``reachable`` and return NaN.
+    stage_name : str
+        Used in error messages.
+
+    Returns
+    -------
+    StageIK
+
+    Raises
+    ------
+    UnreachableError
+        If ``strict`` and a point is beyond the reach allowed by the Δ limits.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> sol = stage_ik(np.array([10.0, 5.0]))
+    >>> np.allclose(stage_fk(sol.joints), [10.0, 5.0])
+    True
+    """
+    p = np.asarray(points, dtype=float)
+    if p.shape[-1:] != (2,):
+        raise ValueError(f"stage points must have a last axis of 2 (x, y), got shape {p.shape}")
+    if branch not in ("auto", "negative", "positive"):
+        raise ValueError(f"branch must be 'auto', 'negative' or 'positive', not {branch!r}")
+    x = _errors_array(errors)
+    dth1, dth2 = x[0], x[1]
+    r, d1, d2 = geometry.r_mm + x[2], geometry.d1_mm + x[3], geometry.d2_mm + x[4]
+    qx, qy = p[..., 0] - x[5], p[..., 1] - x[6]
+    dist = np.hypot(qx, qy)
+    lo, hi = geometry.delta_limits_rad
+    cur = None if current is None else np.broadcast_to(np.asarray(current, float), p.shape)
+    if cur is not None:
+        cur_psi_star = 0.5 * (cur[..., 0] + cur[..., 1] + dth1 + dth2)
+
+    def solve(sign: float):
+        delta_star = _solve_delta(sign * dist, r, d1, d2)
+        direction = np.arctan2(qy, qx)
+        if cur is not None:
+            # At the disc centre any ψ works: keep the present one.
+            direction = np.where(dist < 1e-12, cur_psi_star - (np.pi if sign < 0 else 0.0), direction)
+        psi_star = direction + (np.pi if sign < 0 else 0.0)
+        th1 = psi_star - 0.5 * delta_star - dth1
+        th2 = psi_star + 0.5 * delta_star - dth2
+        delta_cmd = th2 - th1
+        ok = np.isfinite(delta_cmd) & (delta_cmd >= lo - 1e-12) & (delta_cmd <= hi + 1e-12)
+        if cur is not None:
+            shift = 2.0 * np.pi * np.round((cur[..., 0] - th1) / (2.0 * np.pi))
+        else:
+            shift = _wrap(th1) - th1
+        return np.stack([th1 + shift, th2 + shift], axis=-1), ok, delta_cmd
+
+    q_neg, ok_neg, d_neg = solve(-1.0)
+    q_pos, ok_pos, d_pos = solve(+1.0)
+    if branch == "negative" or (branch == "auto" and cur is None):
+        use_pos = np.zeros(dist.shape, dtype=bool)
+    elif branch == "positive":
+        use_pos = np.ones(dist.shape, dtype=bool)
+    else:
+        dist_neg = np.max(np.abs(q_neg - cur), axis=-1)
+        dist_pos = np.max(np.abs(q_pos - cur), axis=-1)
+        use_pos = ok_pos & (~ok_neg | (dist_pos < dist_neg))
+    q = np.where(use_pos[..., None], q_pos, q_neg)
+    ok = np.where(use_pos, ok_pos, ok_neg)
+    delta_cmd = np.where(use_pos, d_pos, d_neg)
+    if strict and not np.all(ok):
+        idx = np.unravel_index(int(np.argmin(ok.reshape(-1))), ok.shape) if ok.ndim else ()
+        outer, inner = stage_reach_mm(geometry, StageErrors.from_array(x))
+        d = float(dist[idx])
+        if branch == "positive" or bool(np.asarray(use_pos)[idx]):
+            allowed, what = inner, "the ρ > 0 branch reaches"
+        else:
+            allowed, what = outer, "the stage reaches"
+        where = f" (row {int(np.ravel_multi_index(idx, ok.shape))})" if ok.ndim else ""
+        raise UnreachableError(
+            f"{stage_name} target ({float(p[idx][0]):.3f}, {float(p[idx][1]):.3f}) mm{where} is "
+            f"{d:.3f} mm from the disc centre; {what} {allowed:.3f} mm within "
+            f"Δ ∈ [{math.degrees(lo):.1f}°, {math.degrees(hi):.1f}°]: beyond by {d - allowed:.3f} mm",
+            limit=f"{stage_name} reach", value=d, allowed=allowed)
+    nan = np.full_like(q, np.nan)
+    return StageIK(
+        joints=np.where(ok[..., None], q, nan),
+        reachable=np.asarray(ok),
+        branch=np.where(ok, np.where(use_pos, 1, -1), 0),
+        delta_rad=np.where(ok, delta_cmd, np.nan),
+    )

@@ -1,0 +1,413 @@
+"""Geometry and error parameters of the robot, as small frozen dataclasses.
+
+Units are millimetres and radians everywhere inside trusbot (DESIGN.md §2); a
+field whose name ends in ``_mm`` is in millimetres, ``_rad`` in radians. The
+error-parameter names follow the paper's symbols: ``dtheta1`` is δθ1, ``dr`` is δr.
+
+>>> StageGeometry().r_mm
+66.0
+>>> StageErrors(dr=1.5).as_array().tolist()[2]
+1.5
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .errors import ConfigError, DataFileError
+
+__all__ = [
+    "StageGeometry",
+    "StageErrors",
+    "AssemblyErrors",
+    "Calibration",
+    "NeedleDriverGeometry",
+    "ProbeGeometry",
+    "RobotGeometry",
+    "JOINT_NAMES",
+    "STAGE_NAMES",
+]
+
+#: The robot's eight joints, in the order of DESIGN.md §1.
+JOINT_NAMES: tuple[str, ...] = (
+    "probe_rotation_rad", "probe_translation_mm",
+    "theta_t1_rad", "theta_t2_rad", "theta_b1_rad", "theta_b2_rad",
+    "needle_rotation_rad", "needle_insertion_mm",
+)
+STAGE_NAMES: tuple[str, ...] = ("top", "bottom")
+
+
+def _check_finite(obj: object) -> None:
+    for f in fields(obj):  # type: ignore[arg-type]
+        value = getattr(obj, f.name)
+        values = value if isinstance(value, tuple) else (value,)
+        for v in values:
+            if isinstance(v, (int, float)) and not math.isfinite(v):
+                raise ConfigError(f"{type(obj).__name__}.{f.name} = {v} is not a finite number")
+
+
+def _check_interval(obj: object, name: str) -> None:
+    low, high = getattr(obj, name)
+    if not low < high:
+        raise ConfigError(f"{type(obj).__name__}.{name} = ({low}, {high}) is empty: low must be < high")
+
+
+@dataclass(frozen=True)
+class StageGeometry:
+    """Designed geometry of one scissor stage (paper Fig. 10a, eq. 1).
+
+    Attributes
+    ----------
+    r_mm : float
+        Radius of the circle on which the hinge points A and B turn, mm.
+    d1_mm : float
+        Arm length AC = BC, mm.
+    d2_mm : float
+        Arm length CD = DT = TE = EC, mm.
+    delta_limits_rad : (float, float)
+        Joint limits of Δ = θ2 − θ1, rad (default 30°–50°).
+    """
+
+    r_mm: float = 66.0
+    d1_mm: float = 30.0
+    d2_mm: float = 45.0
+    delta_limits_rad: tuple[float, float] = (math.radians(30.0), math.radians(50.0))
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+        for name in ("r_mm", "d1_mm", "d2_mm"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(f"StageGeometry.{name} = {getattr(self, name)} must be > 0 mm")
+        _check_interval(self, "delta_limits_rad")
+        low, high = self.delta_limits_rad
+        if low <= 0 or high >= self.delta_singular_rad:
+            raise ConfigError(
+                f"StageGeometry.delta_limits_rad = ({math.degrees(low):.2f}°, {math.degrees(high):.2f}°) "
+                f"must lie inside (0°, {math.degrees(self.delta_singular_rad):.2f}°), "
+                "the mechanism's singular Δ where AB = 2·d1")
+
+    @property
+    def delta_singular_rad(self) -> float:
+        """Δ at which AB = 2 d1 and the scissor is singular, rad (54.07° by design)."""
+        ratio = self.d1_mm / self.r_mm
+        return 2.0 * math.asin(ratio) if ratio < 1.0 else math.pi
+
+
+@dataclass(frozen=True)
+class StageErrors:
+    """The seven error parameters of one stage (paper eq. 3).
+
+    Attributes
+    ----------
+    dtheta1, dtheta2 : float
+        Home-offset errors of discs 1 and 2, rad.
+    dr, dd1, dd2 : float
+        Errors of r, d1, d2, mm.
+    dx, dy : float
+        Disc-centre offset in the stage plane, mm.
+    """
+
+    dtheta1: float = 0.0
+    dtheta2: float = 0.0
+    dr: float = 0.0
+    dd1: float = 0.0
+    dd2: float = 0.0
+    dx: float = 0.0
+    dy: float = 0.0
+
+    NAMES: ClassVar[tuple[str, ...]] = ("dtheta1", "dtheta2", "dr", "dd1", "dd2", "dx", "dy")
+    UNITS: ClassVar[tuple[str, ...]] = ("rad", "rad", "mm", "mm", "mm", "mm", "mm")
+    LENGTHS: ClassVar[tuple[str, ...]] = ("dr", "dd1", "dd2")
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+
+    def as_array(self) -> np.ndarray:
+        """The parameters as a float array of shape (7,), in :attr:`NAMES` order."""
+        return np.array([getattr(self, n) for n in self.NAMES], dtype=float)
+
+    @classmethod
+    def from_array(cls, x: np.ndarray) -> "StageErrors":
+        """Build from an array of shape (7,) in :attr:`NAMES` order."""
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape != (7,):
+            raise ConfigError(f"StageErrors needs 7 values, got {x.shape[0]}")
+        return cls(**{n: float(v) for n, v in zip(cls.NAMES, x)})
+
+    def as_dict(self) -> dict[str, float]:
+        return {n: getattr(self, n) for n in self.NAMES}
+
+    def max_length_error_mm(self) -> float:
+        """Largest absolute length error |dr|, |dd1|, |dd2|, mm."""
+        return max(abs(getattr(self, n)) for n in self.LENGTHS)
+
+
+@dataclass(frozen=True)
+class AssemblyErrors:
+    """Six offsets of the stage ends in the base frame (paper eq. 4), mm."""
+
+    dx_t: float = 0.0
+    dy_t: float = 0.0
+    dz_t: float = 0.0
+    dx_b: float = 0.0
+    dy_b: float = 0.0
+    dz_b: float = 0.0
+
+    NAMES: ClassVar[tuple[str, ...]] = ("dx_t", "dy_t", "dz_t", "dx_b", "dy_b", "dz_b")
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+
+    def as_array(self) -> np.ndarray:
+        """The offsets as an array of shape (6,), in :attr:`NAMES` order."""
+        return np.array([getattr(self, n) for n in self.NAMES], dtype=float)
+
+    @classmethod
+    def from_array(cls, x: np.ndarray) -> "AssemblyErrors":
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape != (6,):
+            raise ConfigError(f"AssemblyErrors needs 6 values, got {x.shape[0]}")
+        return cls(**{n: float(v) for n, v in zip(cls.NAMES, x)})
+
+    def as_dict(self) -> dict[str, float]:
+        return {n: getattr(self, n) for n in self.NAMES}
+
+    def top_offset(self) -> np.ndarray:
+        """(dx_t, dy_t, dz_t), mm, shape (3,)."""
+        return np.array([self.dx_t, self.dy_t, self.dz_t])
+
+    def bottom_offset(self) -> np.ndarray:
+        """(dx_b, dy_b, dz_b), mm, shape (3,)."""
+        return np.array([self.dx_b, self.dy_b, self.dz_b])
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """All identified errors of the positioner: both stages and the assembly.
+
+    ``meta`` keeps the extra keys of a calibration file (method, std, created, ...).
+    """
+
+    top: StageErrors = field(default_factory=StageErrors)
+    bottom: StageErrors = field(default_factory=StageErrors)
+    assembly: AssemblyErrors = field(default_factory=AssemblyErrors)
+    meta: dict[str, Any] = field(default_factory=dict, compare=False, hash=False)
+
+    def stage(self, name: str) -> StageErrors:
+        """Errors of stage ``"top"`` or ``"bottom"``."""
+        if name not in STAGE_NAMES:
+            raise ConfigError(f"unknown stage '{name}': expected one of {', '.join(STAGE_NAMES)}")
+        return getattr(self, name)
+
+    def with_stage(self, name: str, errors: StageErrors) -> "Calibration":
+        self.stage(name)
+        return dataclasses.replace(self, **{name: errors})
+
+    @classmethod
+    def paper_table5(cls) -> "Calibration":
+        """The errors the paper identified (Tables 2–5): the twin's default truth.
+
+        Stage errors are the InfoPSO rows of Tables 2 and 3; assembly offsets are
+        Table 4 (δx, δy) and z* − z of Table 5 (δz_t = −27.150 + 25, δz_b = −134.850 + 130).
+        Table 5 prints the stage δx, δy plus Table 4's offsets to four decimals; the
+        stage δx, δy here are Table 5's minus Table 4's (0.3541, −1.7521, 0.4255,
+        0.1295), which agree with Tables 2 and 3 to their printed 0.001.
+        """
+        return cls(
+            top=StageErrors(-0.012, -0.015, 1.466, 0.966, -0.009, 0.3541, -1.7521),
+            bottom=StageErrors(0.002, -0.007, 2.193, 1.395, 0.001, 0.4255, 0.1295),
+            assembly=AssemblyErrors(0.084, 0.073, -2.150, 0.028, 0.034, -4.850),
+            meta={"source": "paper Tables 2-5"},
+        )
+
+
+@dataclass(frozen=True)
+class NeedleDriverGeometry:
+    """The 2-DOF needle driver.
+
+    Attributes
+    ----------
+    insertion_limits_mm : (float, float)
+        Stroke of ``needle_insertion_mm`` beyond T2, mm (paper needs depth > 70 mm).
+    rotation_limits_rad : (float, float)
+        Range of ``needle_rotation_rad``, rad.
+    tip_distance_mm : float
+        Distance l of the measured tip point beyond T2 in the assembly protocol, mm.
+    """
+
+    insertion_limits_mm: tuple[float, float] = (0.0, 100.0)
+    rotation_limits_rad: tuple[float, float] = (-math.pi, math.pi)
+    tip_distance_mm: float = 70.0
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+        _check_interval(self, "insertion_limits_mm")
+        _check_interval(self, "rotation_limits_rad")
+        if self.tip_distance_mm <= 0:
+            raise ConfigError(f"tip_distance_mm = {self.tip_distance_mm} must be > 0")
+
+
+@dataclass(frozen=True)
+class ProbeGeometry:
+    """Probe manipulator and TRUS image geometry (DESIGN.md §3; our model).
+
+    Attributes
+    ----------
+    axis_xy_mm : (float, float)
+        Where the probe axis (parallel to z) crosses the xy plane, mm.
+    tip_z_mm : float
+        z of the probe tip at ``probe_translation_mm = 0``, mm.
+    sagittal_offset_mm : float
+        z of the sagittal image's u = 0 reference above the probe tip, mm.
+    transverse_offset_mm : float
+        z of the transverse image plane above the probe tip, mm.
+    rotation_limits_rad, translation_limits_mm : (float, float)
+        Joint limits of the probe manipulator.
+    """
+
+    axis_xy_mm: tuple[float, float] = (0.0, -45.0)
+    tip_z_mm: float = -150.0
+    sagittal_offset_mm: float = 60.0
+    transverse_offset_mm: float = 5.0
+    rotation_limits_rad: tuple[float, float] = (-math.pi / 2, math.pi / 2)
+    translation_limits_mm: tuple[float, float] = (-50.0, 100.0)
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+        _check_interval(self, "rotation_limits_rad")
+        _check_interval(self, "translation_limits_mm")
+
+
+@dataclass(frozen=True)
+class RobotGeometry:
+    """The whole designed robot: two stages, their planes, needle driver, probe.
+
+    Attributes
+    ----------
+    top, bottom : StageGeometry
+        The two scissor stages.
+    z_t_mm, z_b_mm : float
+        Designed planes of the top and bottom stage ends, mm (−25, −130).
+    needle : NeedleDriverGeometry
+    probe : ProbeGeometry
+    max_tilt_rad : float
+        Largest needle tilt from −z that planning accepts, rad (25°).
+    insertion_plane_z_mm : float
+        The skin (insertion) plane of the workspace requirements, mm (−140).
+    """
+
+    top: StageGeometry = field(default_factory=StageGeometry)
+    bottom: StageGeometry = field(default_factory=StageGeometry)
+    z_t_mm: float = -25.0
+    z_b_mm: float = -130.0
+    needle: NeedleDriverGeometry = field(default_factory=NeedleDriverGeometry)
+    probe: ProbeGeometry = field(default_factory=ProbeGeometry)
+    max_tilt_rad: float = math.radians(25.0)
+    insertion_plane_z_mm: float = -140.0
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+        if not self.z_b_mm < self.z_t_mm:
+            raise ConfigError(f"z_b_mm = {self.z_b_mm} must lie below z_t_mm = {self.z_t_mm}")
+        if not 0 < self.max_tilt_rad < math.pi / 2:
+            raise ConfigError(f"max_tilt_rad = {self.max_tilt_rad} must lie in (0, π/2)")
+
+    def stage(self, name: str) -> StageGeometry:
+        """Geometry of stage ``"top"`` or ``"bottom"``."""
+        if name not in STAGE_NAMES:
+            raise ConfigError(f"unknown stage '{name}': expected one of {', '.join(STAGE_NAMES)}")
+        return getattr(self, name)
+
+    def stage_z_mm(self, name: str) -> float:
+        return self.z_t_mm if name == "top" else self.z_b_mm
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> "RobotGeometry":
+        """Load a geometry from a TOML file; missing keys keep their defaults.
+
+        Sections ``[top]``, ``[bottom]`` (``r_mm``, ``d1_mm``, ``d2_mm``,
+        ``delta_min_deg``, ``delta_max_deg``), ``[assembly]`` (``z_t_mm``, ``z_b_mm``),
+        ``[needle]`` (``insertion_min_mm``, ``insertion_max_mm``, ``tip_distance_mm``),
+        ``[probe]`` (``axis_x_mm``, ``axis_y_mm``, ``tip_z_mm``, ``sagittal_offset_mm``,
+        ``transverse_offset_mm``, ``rotation_min_deg``, ``rotation_max_deg``,
+        ``translation_min_mm``, ``translation_max_mm``), ``[planning]``
+        (``max_tilt_deg``, ``insertion_plane_z_mm``).
+        """
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise DataFileError(path, f"cannot read: {exc.strerror or exc}") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise DataFileError(path, f"not valid TOML: {exc}") from None
+        return cls.from_mapping(data, source=str(path))
+
+    @classmethod
+    def from_mapping(cls, data: dict[str, Any], source: str = "<geometry>") -> "RobotGeometry":
+        known = {
+            "top": {"r_mm", "d1_mm", "d2_mm", "delta_min_deg", "delta_max_deg"},
+            "bottom": {"r_mm", "d1_mm", "d2_mm", "delta_min_deg", "delta_max_deg"},
+            "assembly": {"z_t_mm", "z_b_mm"},
+            "needle": {"insertion_min_mm", "insertion_max_mm", "tip_distance_mm"},
+            "probe": {"axis_x_mm", "axis_y_mm", "tip_z_mm", "sagittal_offset_mm",
+                      "transverse_offset_mm", "rotation_min_deg", "rotation_max_deg",
+                      "translation_min_mm", "translation_max_mm"},
+            "planning": {"max_tilt_deg", "insertion_plane_z_mm"},
+        }
+        for section, body in data.items():
+            if section not in known:
+                raise DataFileError(source, f"unknown section [{section}]; known: {', '.join(known)}")
+            if not isinstance(body, dict):
+                raise DataFileError(source, f"[{section}] must be a table")
+            for key, value in body.items():
+                if key not in known[section]:
+                    raise DataFileError(source, f"unknown key '{key}' in [{section}]; "
+                                        f"known: {', '.join(sorted(known[section]))}")
+                if isinstance(value, bool) or not isinstance(value, (int, float)):
+                    raise DataFileError(source, f"[{section}] {key} = {value!r} is not a number")
+
+        def get(section: str, key: str, default: float) -> float:
+            return float(data.get(section, {}).get(key, default))
+
+        def stage(name: str) -> StageGeometry:
+            d = StageGeometry()
+            lo, hi = (math.degrees(v) for v in d.delta_limits_rad)
+            return StageGeometry(
+                r_mm=get(name, "r_mm", d.r_mm), d1_mm=get(name, "d1_mm", d.d1_mm),
+                d2_mm=get(name, "d2_mm", d.d2_mm),
+                delta_limits_rad=(math.radians(get(name, "delta_min_deg", lo)),
+                                  math.radians(get(name, "delta_max_deg", hi))))
+
+        n, p, g = NeedleDriverGeometry(), ProbeGeometry(), cls()
+        try:
+            return cls(
+                top=stage("top"), bottom=stage("bottom"),
+                z_t_mm=get("assembly", "z_t_mm", g.z_t_mm),
+                z_b_mm=get("assembly", "z_b_mm", g.z_b_mm),
+                needle=NeedleDriverGeometry(
+                    insertion_limits_mm=(get("needle", "insertion_min_mm", n.insertion_limits_mm[0]),
+                                         get("needle", "insertion_max_mm", n.insertion_limits_mm[1])),
+                    tip_distance_mm=get("needle", "tip_distance_mm", n.tip_distance_mm)),
+                probe=ProbeGeometry(
+                    axis_xy_mm=(get("probe", "axis_x_mm", p.axis_xy_mm[0]),
+                                get("probe", "axis_y_mm", p.axis_xy_mm[1])),
+                    tip_z_mm=get("probe", "tip_z_mm", p.tip_z_mm),
+                    sagittal_offset_mm=get("probe", "sagittal_offset_mm", p.sagittal_offset_mm),
+                    transverse_offset_mm=get("probe", "transverse_offset_mm", p.transverse_offset_mm),
+                    rotation_limits_rad=(
+                        math.radians(get("probe", "rotation_min_deg", math.degrees(p.rotation_limits_rad[0]))),
+                        math.radians(get("probe", "rotation_max_deg", math.degrees(p.rotation_limits_rad[1])))),
+                    translation_limits_mm=(get("probe", "translation_min_mm", p.translation_limits_mm[0]),
+                                           get("probe", "translation_max_mm", p.translation_limits_mm[1]))),
+                max_tilt_rad=math.radians(get("planning", "max_tilt_deg", math.degrees(g.max_tilt_rad))),
+                insertion_plane_z_mm=get("planning", "insertion_plane_z_mm", g.insertion_plane_z_mm),
+            )
+        except ConfigError as exc:
+            raise DataFileError(source, str(exc)) from None

@@ -1,0 +1,138 @@
+"""Workspace analysis: the paper's three requirements (§2, DESIGN.md §4), computed.
+
+On the insertion plane z = z_ins, a needle through insertion point q tilted by φ
+towards azimuth β crosses the stage planes at q + h tan φ · (cos β, sin β), with
+h = z_stage − z_ins. Each stage reaches a disc of radius R = |ρ(Δ_min)|, so the
+largest tilt towards β solves |q + s h n| = R for s = tan φ in closed form.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .kinematics.stage import stage_reach_mm
+from .params import RobotGeometry
+
+__all__ = ["max_tilt_rad", "WorkspaceReport", "analyse_workspace"]
+
+_DESIGN = RobotGeometry()
+
+
+def max_tilt_rad(q_xy: np.ndarray, azimuth_rad: np.ndarray,
+                 geometry: RobotGeometry = _DESIGN) -> np.ndarray:
+    """Largest needle tilt through insertion point ``q_xy`` towards ``azimuth_rad``.
+
+    Parameters
+    ----------
+    q_xy : array_like, shape (..., 2), mm
+        Insertion points on the plane z = ``geometry.insertion_plane_z_mm``.
+    azimuth_rad : array_like, shape (...), rad
+        Direction in which the needle's upper end leans (broadcasts with q_xy).
+    geometry : RobotGeometry
+
+    Returns
+    -------
+    tilt : ndarray, shape (...), rad
+        NaN where even a vertical needle cannot pass through q.
+
+    Examples
+    --------
+    >>> round(math.degrees(float(max_tilt_rad(np.zeros(2), 0.0))), 2)
+    16.88
+    """
+    q = np.asarray(q_xy, float)
+    beta = np.asarray(azimuth_rad, float)
+    n = np.stack([np.cos(beta), np.sin(beta)], axis=-1)
+    qn = np.sum(q * n, axis=-1)
+    qq = np.sum(q * q, axis=-1)
+    s_max = np.full(np.broadcast_shapes(qn.shape, qq.shape), np.inf)
+    for name in ("top", "bottom"):
+        reach = stage_reach_mm(geometry.stage(name))[0]
+        h = geometry.stage_z_mm(name) - geometry.insertion_plane_z_mm
+        with np.errstate(invalid="ignore"):
+            s = (-qn + np.sqrt(qn**2 - qq + reach**2)) / abs(h)
+        s = np.where(qq <= reach**2, s, np.nan)
+        s_max = np.where(np.isnan(s), np.nan, np.fmin(s_max, s))
+    return np.arctan(s_max)
+
+
+@dataclass(frozen=True)
+class WorkspaceReport:
+    """The requirements, and the maps behind the figure.
+
+    Attributes
+    ----------
+    requirements : list of dict
+        ``{name, required…, achieved…, met}`` per requirement (DESIGN.md §8).
+    grid_mm : ndarray, shape (n,)
+        Axis of the square grid on the insertion plane.
+    cone_half_angle_rad : ndarray, shape (n, n)
+        Largest φ such that every direction within φ of −z is reachable (NaN outside).
+    max_tilt_any_rad : ndarray, shape (n, n)
+        Largest tilt reachable in some direction.
+    """
+
+    requirements: list
+    grid_mm: np.ndarray
+    cone_half_angle_rad: np.ndarray
+    max_tilt_any_rad: np.ndarray
+    vertical_reach_radius_mm: float
+
+    def to_dict(self) -> dict:
+        return {"requirements": self.requirements,
+                "insertion_plane_z_mm": None if not self.requirements else
+                self.requirements[0].get("insertion_plane_z_mm")}
+
+    def requirement(self, name: str) -> dict:
+        return next(r for r in self.requirements if r["name"] == name)
+
+
+def analyse_workspace(geometry: RobotGeometry = _DESIGN, *, required_diameter_mm: float = 50.0,
+                      required_depth_mm: float = 70.0, required_apex_deg: float = 50.0,
+                      grid_points: int = 101, azimuths: int = 180) -> WorkspaceReport:
+    """Compute the paper's workspace requirements for ``geometry``.
+
+    Returns
+    -------
+    WorkspaceReport
+        ``insertion_circle`` (vertical needle), ``insertion_depth`` (vertical needle
+        at the circle's centre, needle stroke minus the distance from T2 to the
+        insertion plane), ``insertion_cone`` (apex of the reachable cone at the
+        centre, and the fraction of the required circle where the cone is met).
+    """
+    z_ins = geometry.insertion_plane_z_mm
+    radius = min(stage_reach_mm(geometry.top)[0], stage_reach_mm(geometry.bottom)[0])
+    depth = geometry.needle.insertion_limits_mm[1] - (geometry.z_b_mm - z_ins)
+    beta = np.linspace(-math.pi, math.pi, azimuths, endpoint=False)
+    centre_tilt = float(np.min(max_tilt_rad(np.zeros((azimuths, 2)), beta, geometry)))
+    half = 0.5 * required_diameter_mm
+
+    extent = max(radius, half) * 1.05
+    axis = np.linspace(-extent, extent, grid_points)
+    gx, gy = np.meshgrid(axis, axis, indexing="xy")
+    q = np.stack([gx, gy], axis=-1)[..., None, :]
+    tilts = max_tilt_rad(q, beta, geometry)
+    cone = np.min(tilts, axis=-1)
+    any_tilt = np.max(tilts, axis=-1)
+    inside = np.hypot(gx, gy) <= half
+    half_apex = math.radians(0.5 * required_apex_deg)
+    cone_ok = np.nan_to_num(cone, nan=-1.0) >= half_apex
+    tilt25 = np.nan_to_num(any_tilt, nan=-1.0) >= geometry.max_tilt_rad
+    requirements = [
+        {"name": "insertion_circle", "insertion_plane_z_mm": z_ins,
+         "required_diameter_mm": required_diameter_mm, "achieved_diameter_mm": 2.0 * radius,
+         "met": bool(2.0 * radius >= required_diameter_mm)},
+        {"name": "insertion_depth", "required_depth_mm": required_depth_mm,
+         "achieved_depth_mm": depth, "met": bool(depth > required_depth_mm)},
+        {"name": "insertion_cone", "required_apex_deg": required_apex_deg,
+         "achieved_apex_deg_at_center": 2.0 * math.degrees(centre_tilt),
+         "fraction_of_circle_meeting_cone": float(np.mean(cone_ok[inside])),
+         "fraction_of_circle_reaching_max_tilt_some_direction": float(np.mean(tilt25[inside])),
+         "max_tilt_deg": math.degrees(geometry.max_tilt_rad),
+         "met": bool(2.0 * math.degrees(centre_tilt) >= required_apex_deg and np.all(cone_ok[inside]))},
+    ]
+    return WorkspaceReport(requirements=requirements, grid_mm=axis, cone_half_angle_rad=cone,
+                           max_tilt_any_rad=any_tilt, vertical_reach_radius_mm=radius)

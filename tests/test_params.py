@@ -1,0 +1,69 @@
+import math
+
+import pytest
+
+from trusbot import (AssemblyErrors, Calibration, ConfigError, DataFileError, RobotGeometry,
+                     StageErrors, StageGeometry)
+
+
+def test_defaults_are_design_values():
+    g = RobotGeometry()
+    assert (g.top.r_mm, g.top.d1_mm, g.top.d2_mm, g.z_t_mm, g.z_b_mm) == (66.0, 30.0, 45.0, -25.0, -130.0)
+    assert [math.degrees(v) for v in g.top.delta_limits_rad] == pytest.approx([30.0, 50.0])
+    assert g.needle.tip_distance_mm == 70.0 and math.degrees(g.max_tilt_rad) == pytest.approx(25.0)
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(r_mm=-1.0), "r_mm = -1.0 must be > 0"),
+    (dict(d1_mm=float("nan")), "not a finite number"),
+    (dict(delta_limits_rad=(0.9, 0.5)), "is empty"),
+    (dict(delta_limits_rad=(0.5, 1.0)), "must lie inside"),
+])
+def test_stage_geometry_validation(kwargs, match):
+    with pytest.raises(ConfigError, match=match):
+        StageGeometry(**kwargs)
+
+
+def test_robot_geometry_validation():
+    with pytest.raises(ConfigError, match="must lie below"):
+        RobotGeometry(z_t_mm=-200.0)
+
+
+def test_error_arrays_round_trip():
+    e = StageErrors(*range(7))
+    assert StageErrors.from_array(e.as_array()) == e
+    a = AssemblyErrors(*range(6))
+    assert AssemblyErrors.from_array(a.as_array()) == a
+    with pytest.raises(ConfigError, match="needs 7 values, got 6"):
+        StageErrors.from_array(a.as_array())
+
+
+def test_paper_table5_combines_tables_2_to_4():
+    cal = Calibration.paper_table5()
+    for stage, off, table5, table23 in ((cal.top, cal.assembly.top_offset(), (0.4381, -1.6791), (0.355, -1.752)),
+                                        (cal.bottom, cal.assembly.bottom_offset(), (0.4535, 0.1635), (0.426, 0.130))):
+        assert stage.dx + off[0] == pytest.approx(table5[0], abs=1e-12)
+        assert stage.dy + off[1] == pytest.approx(table5[1], abs=1e-12)
+        assert (stage.dx, stage.dy) == pytest.approx(table23, abs=1.01e-3)
+    assert -25 + cal.assembly.dz_t == pytest.approx(-27.150)
+    assert cal.top.max_length_error_mm() == pytest.approx(1.466)
+
+
+def test_toml_loading_and_errors(tmp_path):
+    p = tmp_path / "g.toml"
+    p.write_text("[top]\ndelta_max_deg = 48\n[assembly]\nz_b_mm = -128\n[probe]\naxis_y_mm = -50\n")
+    g = RobotGeometry.from_toml(p)
+    assert math.degrees(g.top.delta_limits_rad[1]) == pytest.approx(48.0)
+    assert g.z_b_mm == -128 and g.probe.axis_xy_mm == (0.0, -50.0)
+    p.write_text("[tops]\n")
+    with pytest.raises(DataFileError, match=r"unknown section \[tops\]"):
+        RobotGeometry.from_toml(p)
+    p.write_text("[top]\nradius = 3\n")
+    with pytest.raises(DataFileError, match="unknown key 'radius'"):
+        RobotGeometry.from_toml(p)
+    p.write_text("[top]\nr_mm = 0\n")
+    with pytest.raises(DataFileError, match="must be > 0"):
+        RobotGeometry.from_toml(p)
+    p.write_text("[top\n")
+    with pytest.raises(DataFileError, match="not valid TOML"):
+        RobotGeometry.from_toml(p)

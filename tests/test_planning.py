@@ -1,0 +1,106 @@
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from trusbot import Calibration, JointLimitError, RobotGeometry, TrusbotError, UnreachableError
+from trusbot.kinematics import base_to_sagittal, robot_fk, sagittal_to_base
+from trusbot.planning import plan, plan_from_image
+
+CAL = Calibration.paper_table5()
+
+
+@settings(max_examples=150, deadline=None)
+@given(x=st.floats(-20, 20), y=st.floats(-20, 20), z=st.floats(-225, -150),
+       ex=st.floats(-8, 8), ey=st.floats(-8, 8), calibrated=st.booleans())
+def test_plan_puts_tip_on_target_and_line_through_entry(x, y, z, ex, ey, calibrated):
+    cal = CAL if calibrated else None
+    target, entry = np.array([x, y, z]), np.array([ex, ey, -140.0])
+    try:
+        p = plan(target, entry=entry, calibration=cal)
+    except UnreachableError:
+        return  # refusals are tested below; here only accepted plans are checked
+    pose = robot_fk(p.joints, calibration=cal)
+    assert np.linalg.norm(pose.needle_tip_mm - target) < 1e-9
+    # distance of the entry point from the needle line
+    d = np.linalg.norm(np.cross(entry - pose.t2_mm, pose.needle_axis))
+    assert d < 1e-9
+    np.testing.assert_allclose(p.insertion_point_mm, entry, atol=1e-9)
+
+
+def test_default_plan_is_parallel_to_z():
+    p = plan([4.0, -6.0, -200.0])
+    assert p.tilt_rad == pytest.approx(0.0, abs=1e-12)
+    np.testing.assert_allclose(p.t1_mm[:2], [4.0, -6.0])
+    assert p.joints[7] == pytest.approx(70.0)
+
+
+def test_plan_with_direction():
+    d = np.array([0.1, 0.0, -1.0])
+    p = plan([0.0, 0.0, -200.0], direction=d)
+    np.testing.assert_allclose(p.direction, d / np.linalg.norm(d))
+
+
+def test_plan_prefers_branch_nearest_current_joints():
+    first = plan([3.0, 2.0, -200.0])
+    cur = first.joints.copy()
+    again = plan([3.5, 2.0, -200.0], current=cur)
+    assert np.max(np.abs(again.joints[2:6] - cur[2:6])) < 0.1
+
+
+def test_plan_refuses_tilt_with_excess():
+    with pytest.raises(UnreachableError, match=r"tilt 26.565° exceeds the 25.0° limit by 1.565°") as info:
+        plan([0.0, 0.0, -200.0], entry=[-30.0, 0.0, -140.0])
+    assert info.value.limit == "tilt"
+
+
+def test_plan_refuses_stage_reach():
+    with pytest.raises(UnreachableError, match=r"top stage target .* beyond by"):
+        plan([20.0, 0.0, -200.0], entry=[26.0, 0.0, -140.0])
+
+
+def test_plan_refuses_target_not_beyond_bottom_stage():
+    with pytest.raises(UnreachableError, match=r"not beyond the bottom stage"):
+        plan([0.0, 0.0, -120.0])
+
+
+def test_plan_refuses_depth_beyond_stroke():
+    with pytest.raises(UnreachableError, match=r"insertion of 120.000 mm .* beyond by 20.000 mm"):
+        plan([0.0, 0.0, -250.0])
+
+
+def test_plan_refuses_probe_limit():
+    geometry = RobotGeometry()
+    with pytest.raises(JointLimitError, match="probe_translation_mm"):
+        plan([0.0, 0.0, -135.0], geometry=geometry.__class__(
+            probe=geometry.probe.__class__(translation_limits_mm=(0.0, 100.0))))
+
+
+@pytest.mark.parametrize("kwargs,match", [
+    (dict(target=[0, 0, float("nan")]), "target must be three finite numbers"),
+    (dict(target=[0, 0, -200], entry=[0, 0, -250]), "must lie above the target"),
+    (dict(target=[0, 0, -200], direction=[0, 0, 1]), "must point into the patient"),
+    (dict(target=[0, 0, -200], direction=[0, 0, -1], entry=[0, 0, -140]), "not both"),
+])
+def test_plan_refuses_bad_input(kwargs, match):
+    with pytest.raises(TrusbotError, match=match):
+        plan(kwargs.pop("target"), **kwargs)
+
+
+def test_plan_from_sagittal_image_point_reaches_that_point():
+    rot, trans = math.radians(5.0), 40.0
+    p = plan_from_image([50.0, 45.0], "sagittal", rot, trans, calibration=CAL)
+    target = sagittal_to_base(50.0, 45.0, rot, trans)
+    np.testing.assert_allclose(robot_fk(p.joints, calibration=CAL).needle_tip_mm, target, atol=1e-9)
+    # and the planned probe joints put the target on the sagittal plane
+    _, v, off = base_to_sagittal(target, p.joints[0], p.joints[1])
+    assert abs(off) < 1e-9 and v > 0
+
+
+def test_plan_from_transverse_image_point():
+    p = plan_from_image([3.0, 40.0], "transverse", 0.0, 50.0)
+    assert p.target_mm[2] == pytest.approx(-150.0 - 50.0 + 5.0)
+    with pytest.raises(TrusbotError, match="plane must be"):
+        plan_from_image([3.0, 40.0], "coronal", 0.0, 50.0)
