@@ -154,6 +154,37 @@ def _cmd_workspace(args) -> int:
     return EXIT_OK
 
 
+# --------------------------------------------------------------------------- twin
+def _robot(args, seed_offset: int = 0):
+    from .twin import OpticalTracker, VirtualRobot
+    truth = _calibration(args.truth) if args.truth else None
+    if args.noise_mm is not None and not (math.isfinite(args.noise_mm) and args.noise_mm >= 0):
+        raise TrusbotError(f"--noise-mm {args.noise_mm} must be a finite number >= 0")
+    tracker = OpticalTracker(sigma_mm=0.015 if args.noise_mm is None else args.noise_mm,
+                             rng=np.random.default_rng([args.seed, 1, seed_offset]))
+    return VirtualRobot(_geometry(args), truth=truth, scenario=args.scenario, tracker=tracker,
+                        seed=args.seed + 7919 * seed_offset)
+
+
+@command("simulate")
+def _cmd_simulate(args) -> int:
+    from .io import write_assembly_csv, write_stage_csv
+    from .twin import (assembly_protocol, run_assembly_protocol, run_stage_protocol,
+                       single_stage_protocol, verification_protocol)
+    if args.kind == "stage":
+        robot = _robot(args, seed_offset=0 if args.stage == "top" else 1)
+        data = run_stage_protocol(robot, args.stage, single_stage_protocol())
+        write_stage_csv(args.out, data)
+    else:
+        robot = _robot(args, seed_offset=2 if args.protocol == "calibration" else 3)
+        protocol = assembly_protocol() if args.protocol == "calibration" else verification_protocol()
+        data = run_assembly_protocol(robot, protocol, _calibration(args.params))
+        write_assembly_csv(args.out, data)
+    print(f"wrote {len(data)} rows to {args.out} (scenario {args.scenario}, seed {args.seed})",
+          file=sys.stderr)
+    return EXIT_OK
+
+
 # --------------------------------------------------------------------------- parser
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="trusbot", description=__doc__.splitlines()[0])
@@ -189,6 +220,18 @@ def _parser() -> argparse.ArgumentParser:
     s = sub.add_parser("workspace", help="the paper's workspace requirements, computed")
     s.add_argument("--json", action="store_true")
     s.add_argument("--figure", metavar="PNG")
+
+    s = sub.add_parser("simulate", help="measurements from the digital twin")
+    s.add_argument("kind", choices=("stage", "assembly"))
+    s.add_argument("--out", required=True, metavar="CSV")
+    s.add_argument("--stage", choices=STAGE_NAMES, default="top", help="for 'stage' (default top)")
+    s.add_argument("--protocol", choices=("calibration", "verification"), default="calibration",
+                   help="for 'assembly': the 141-pair grid or the 100 verification pairs")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--scenario", choices=("ideal", "paper"), default="paper")
+    s.add_argument("--noise-mm", type=float, default=None, help="tracker σ per axis (default 0.015)")
+    s.add_argument("--truth", metavar="CAL", help="true errors (default: the paper's Table 5)")
+    s.add_argument("--params", metavar="CAL", help="model the twin's controller commands with")
 
     for extend in _EXTENSIONS:
         extend(sub)

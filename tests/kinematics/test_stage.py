@@ -75,7 +75,7 @@ def test_impossible_geometry_gives_nan_not_an_exception():
 
 
 @settings(max_examples=200, deadline=None)
-@given(theta1=st.floats(-math.pi, math.pi),
+@given(theta1=st.floats(-math.pi, math.pi, exclude_max=True),
        delta=st.floats(math.radians(30), math.radians(50)))
 def test_ik_of_fk_returns_the_joints(theta1, delta):
     q = np.array([theta1, theta1 + delta])
@@ -119,11 +119,12 @@ def test_ik_default_branch_is_rho_negative_and_auto_picks_nearest_to_current():
     assert stage_ik(p, current=neg.joints - 0.01).branch == -1
 
 
-def test_ik_unwraps_to_the_turn_nearest_the_current_joints():
+def test_ik_keeps_theta1_in_one_turn_even_from_wound_up_joints():
     p = np.array([-10.0, 1.0])
     base = stage_ik(p)
-    sol = stage_ik(p, current=base.joints + 2 * np.pi)
-    np.testing.assert_allclose(sol.joints, base.joints + 2 * np.pi, atol=1e-12)
+    sol = stage_ik(p, current=base.joints + 4 * np.pi)
+    np.testing.assert_allclose(sol.joints, base.joints, atol=1e-12)
+    assert -np.pi <= sol.joints[0] < np.pi
 
 
 def test_ik_at_disc_centre_keeps_current_psi():

@@ -300,7 +300,8 @@ def stage_ik(points: np.ndarray, geometry: StageGeometry = _NOMINAL,
         Which of the two solutions inside ρ(Δ_max): ``"auto"`` takes the one nearer
         to ``current`` if given, else ρ < 0 (DESIGN.md §3).
     current : array_like, shape (..., 2) or (2,), rad, optional
-        Present joints; the result is also unwrapped by 2π to lie nearest to them.
+        Present joints: they choose the branch (and ψ at the disc centre). The
+        result always has θ1 in [−π, π), so joint values stay bounded.
     strict : bool
         Raise :class:`~trusbot.errors.UnreachableError` (a
         :class:`~trusbot.errors.JointLimitError` for a Δ limit) for the first
@@ -350,10 +351,8 @@ def stage_ik(points: np.ndarray, geometry: StageGeometry = _NOMINAL,
         th2 = psi_star + 0.5 * delta_star - dth2
         delta_cmd = th2 - th1
         ok = np.isfinite(delta_cmd) & (delta_cmd >= lo - 1e-12) & (delta_cmd <= hi + 1e-12)
-        if cur is not None:
-            shift = 2.0 * np.pi * np.round((cur[..., 0] - th1) / (2.0 * np.pi))
-        else:
-            shift = _wrap(th1) - th1
+        # θ1 always in [−π, π): the discs turn back rather than wind up their drives.
+        shift = _wrap(th1) - th1
         return np.stack([th1 + shift, th2 + shift], axis=-1), ok, delta_cmd
 
     q_neg, ok_neg, d_neg = solve(-1.0)
@@ -363,8 +362,8 @@ def stage_ik(points: np.ndarray, geometry: StageGeometry = _NOMINAL,
     elif branch == "positive":
         use_pos = np.ones(dist.shape, dtype=bool)
     else:
-        dist_neg = np.max(np.abs(q_neg - cur), axis=-1)
-        dist_pos = np.max(np.abs(q_pos - cur), axis=-1)
+        dist_neg = np.max(np.abs(_wrap(q_neg - cur)), axis=-1)
+        dist_pos = np.max(np.abs(_wrap(q_pos - cur)), axis=-1)
         use_pos = ok_pos & (~ok_neg | (dist_pos < dist_neg))
     q = np.where(use_pos[..., None], q_pos, q_neg)
     ok = np.where(use_pos, ok_pos, ok_neg)

@@ -1,0 +1,15 @@
+"""The digital twin: a virtual robot with true parameters, an optical tracker, protocols."""
+
+from .experiments import run_assembly_protocol, run_stage_protocol
+from .protocols import (AssemblyProtocol, StageProtocol, assembly_protocol, grid_points,
+                        neighbour_pairs, single_stage_protocol, verification_protocol)
+from .robot import DriveConfig, HardwareFault, VirtualRobot
+from .scenarios import SCENARIOS, Scenario, StageEffects, get_scenario
+from .tracker import OpticalTracker
+
+__all__ = [
+    "VirtualRobot", "DriveConfig", "HardwareFault", "OpticalTracker", "Scenario", "StageEffects",
+    "SCENARIOS", "get_scenario", "StageProtocol", "AssemblyProtocol", "single_stage_protocol",
+    "assembly_protocol", "verification_protocol", "grid_points", "neighbour_pairs",
+    "run_stage_protocol", "run_assembly_protocol",
+]

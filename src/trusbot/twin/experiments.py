@@ -1,0 +1,87 @@
+"""The paper's experiments run on a driver and measured by its tracker (§4.1–4.3)."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import numpy as np
+
+from ..io.measurements import AssemblyData, StageData
+from ..kinematics.stage import stage_ik
+from ..params import Calibration, RobotGeometry
+from .protocols import AssemblyProtocol, StageProtocol
+from .robot import VirtualRobot
+
+__all__ = ["run_stage_protocol", "run_assembly_protocol"]
+
+Progress = Callable[[int], None] | None
+
+
+def _ensure_ready(robot: VirtualRobot) -> np.ndarray:
+    if not robot.homed:
+        robot.home()
+    q = robot.read_joints()
+    if q[7] != 0.0:
+        q[7] = 0.0
+        robot.move_joints(q)
+    return robot.read_joints()
+
+
+def run_stage_protocol(robot: VirtualRobot, stage: str, protocol: StageProtocol,
+                       command_model: Calibration | None = None,
+                       progress: Progress = None) -> StageData:
+    """Move one stage through ``protocol`` and record encoder joints and tracker readings.
+
+    Targets become joints by the ρ < 0 IK of ``command_model`` (nominal by default).
+
+    Returns
+    -------
+    StageData
+        Joints as read back from the encoders; the protocol's labels as extra columns.
+    """
+    q = _ensure_ready(robot)
+    idx = [2, 3] if stage == "top" else [4, 5]
+    errors = (command_model or Calibration()).stage(stage)
+    commanded = stage_ik(protocol.points, robot.geometry.stage(stage), errors, branch="negative",
+                         stage_name=f"{stage} stage").joints
+    joints = np.empty((len(protocol), 2))
+    xy = np.empty((len(protocol), 2))
+    for i, pose in enumerate(commanded):
+        q[idx] = pose  # θ1 in (−π, π]: the discs turn back rather than wind up
+        robot.move_joints(q)
+        joints[i] = robot.read_joints()[idx]
+        xy[i] = robot.measure_stage(stage)
+        if progress:
+            progress(1)
+    extra = {k: [str(int(v)) for v in vals] for k, vals in protocol.labels.items()}
+    return StageData(joints, xy, extra)
+
+
+def run_assembly_protocol(robot: VirtualRobot, protocol: AssemblyProtocol,
+                          command_model: Calibration | None = None,
+                          geometry: RobotGeometry | None = None,
+                          progress: Progress = None) -> AssemblyData:
+    """Point the needle through each (top, bottom) pair and record T2 and the tip point.
+
+    The targets are turned into joints by the IK of ``command_model`` (nominal by
+    default), as the paper's controller did; the recorded joints are the encoders'.
+    """
+    geometry = geometry or robot.geometry
+    cal = command_model or Calibration()
+    q = _ensure_ready(robot)
+    n = len(protocol)
+    joints, ins, tip = np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 3))
+    for i in range(n):
+        top = stage_ik(protocol.top_points[i], geometry.top, cal.top, current=q[2:4],
+                       stage_name="top stage")
+        bottom = stage_ik(protocol.bottom_points[i], geometry.bottom, cal.bottom, current=q[4:6],
+                          stage_name="bottom stage")
+        q[2:4], q[4:6] = top.joints, bottom.joints
+        robot.move_joints(q)
+        q = robot.read_joints()
+        joints[i] = q[2:6]
+        ins[i], tip[i] = robot.measure_needle()
+        if progress:
+            progress(1)
+    extra = {k: [str(int(v)) for v in vals] for k, vals in protocol.labels.items()}
+    return AssemblyData(joints, ins, tip, extra)

@@ -1,0 +1,176 @@
+import math
+
+import numpy as np
+import pytest
+
+from trusbot import Calibration, EmergencyStopError, InterlockError, JointLimitError
+from trusbot.driver import RobotDriver
+from trusbot.kinematics import stage_end_points, stage_fk, needle_point
+from trusbot.twin import (DriveConfig, HardwareFault, OpticalTracker, VirtualRobot,
+                          assembly_protocol, run_assembly_protocol, run_stage_protocol,
+                          single_stage_protocol)
+
+
+def exact_robot(seed=0, **kw):
+    return VirtualRobot(scenario="ideal", tracker=OpticalTracker(sigma_mm=0.0), seed=seed, **kw)
+
+
+def test_virtual_robot_is_a_driver():
+    assert isinstance(exact_robot(), RobotDriver)
+
+
+@pytest.mark.parametrize("stage", ["top", "bottom"])
+def test_noise_free_stage_measurements_equal_model_with_true_parameters(stage):
+    robot = exact_robot()
+    data = run_stage_protocol(robot, stage, single_stage_protocol())
+    expected = stage_fk(data.joints, robot.geometry.stage(stage), robot.true_calibration.stage(stage))
+    np.testing.assert_allclose(data.xy_mm, expected, atol=1e-10)
+
+
+def test_noise_free_assembly_measurements_equal_eq4_with_true_parameters():
+    robot = exact_robot()
+    data = run_assembly_protocol(robot, assembly_protocol())
+    t1, t2 = stage_end_points(data.joints, robot.geometry, robot.true_calibration)
+    np.testing.assert_allclose(data.ins_mm, t2, atol=1e-10)
+    np.testing.assert_allclose(data.tip_mm, needle_point(t1, t2, 70.0), atol=1e-10)
+
+
+def test_homing_finds_home_within_one_encoder_count():
+    for seed in range(20):
+        robot = exact_robot(seed)
+        robot.home()
+        res = robot.drive.disc_rad_per_count
+        np.testing.assert_allclose(robot.read_joints(), robot.drive.home_joints(), atol=res)
+        true, nominal = robot.true_calibration, robot.truth
+        for name in ("top", "bottom"):
+            for k in ("dtheta1", "dtheta2"):
+                found = getattr(true.stage(name), k) - getattr(nominal.stage(name), k)
+                assert 0.0 <= found < res
+
+
+def test_encoder_quantises_commands():
+    robot = exact_robot()
+    robot.home()
+    q = robot.read_joints()
+    q[2] += 1e-7
+    robot.move_joints(q)
+    res = robot.drive.disc_rad_per_count
+    assert abs(robot.read_joints()[2] / res - round(robot.read_joints()[2] / res)) < 1e-6
+
+
+def test_move_time_follows_velocity_limits_and_motion_interpolates():
+    robot = exact_robot()
+    robot.home()
+    q0 = robot.read_joints()
+    q = q0.copy()
+    q[2] += 0.4
+    q[3] += 0.4
+    duration = robot.move_joints(q, wait=False)
+    assert duration == pytest.approx(0.4 / robot.drive.velocity_limits[2], rel=1e-3)
+    robot.advance(0.5 * duration)
+    assert robot.is_moving()
+    assert robot.read_joints()[2] == pytest.approx(q0[2] + 0.2, abs=1e-4)
+    robot.stop()
+    assert not robot.is_moving()
+    frozen = robot.read_joints()
+    robot.advance(10.0)
+    np.testing.assert_array_equal(robot.read_joints(), frozen)
+
+
+def test_move_before_homing_is_refused():
+    robot = exact_robot()
+    with pytest.raises(InterlockError, match="not homed"):
+        robot.move_joints(DriveConfig().home_joints())
+
+
+def _inserted(robot):
+    robot.home()
+    q = robot.read_joints()
+    q[7] = 20.0
+    robot.move_joints(q)
+    return q
+
+
+@pytest.mark.parametrize("joint", [0, 1, 2, 5])
+def test_no_positioner_or_probe_motion_while_needle_inserted(joint):
+    robot = exact_robot()
+    q = _inserted(robot)
+    before = robot.read_joints()
+    q2 = q.copy()
+    q2[joint] += 0.01
+    with pytest.raises(InterlockError, match=r"needle is inserted 20.000 mm: .* may not move"):
+        robot.move_joints(q2)
+    np.testing.assert_array_equal(robot.read_joints(), before)
+
+
+def test_retract_and_move_in_one_command_is_refused_but_retract_then_move_works():
+    robot = exact_robot()
+    q = _inserted(robot)
+    q2 = q.copy()
+    q2[7] = 0.0
+    q2[2] += 0.01
+    with pytest.raises(InterlockError, match="inserted"):
+        robot.move_joints(q2)
+    q[7] = 0.0
+    robot.move_joints(q)
+    robot.move_joints(q2)
+    assert robot.read_joints()[2] == pytest.approx(q2[2], abs=1e-4)
+
+
+def test_insert_and_move_in_one_command_is_refused():
+    robot = exact_robot()
+    robot.home()
+    q = robot.read_joints()
+    q[7] = 5.0
+    q[3] += 0.01
+    with pytest.raises(InterlockError, match="would be inserted 5.000 mm"):
+        robot.move_joints(q)
+
+
+def test_joint_limits_are_refused_not_clipped():
+    robot = exact_robot()
+    robot.home()
+    q = robot.read_joints()
+    before = q.copy()
+    q[3] = q[2] + math.radians(52.0)
+    with pytest.raises(JointLimitError, match=r"delta_top_rad = 52.000° .* by 2.000°"):
+        robot.move_joints(q)
+    np.testing.assert_array_equal(robot.read_joints(), before)
+
+
+def test_emergency_stop_latches_until_reset_and_home():
+    robot = exact_robot()
+    robot.home()
+    q = robot.read_joints()
+    q[2] += 0.3
+    q[3] += 0.3
+    robot.move_joints(q, wait=False)
+    robot.advance(0.1)
+    robot.emergency_stop()
+    stopped = robot.read_joints()
+    robot.advance(5.0)
+    np.testing.assert_array_equal(robot.read_joints(), stopped)
+    with pytest.raises(EmergencyStopError, match="latched"):
+        robot.move_joints(q)
+    with pytest.raises(EmergencyStopError):
+        robot.home()
+    robot.reset()
+    with pytest.raises(InterlockError, match="not homed"):
+        robot.move_joints(q)
+    robot.home()
+    robot.move_joints(q)
+
+
+def test_hardware_fault_stops_and_refuses_until_reset():
+    robot = exact_robot()
+    robot.home()
+    robot.inject_fault("motor 3 overcurrent")
+    with pytest.raises(HardwareFault, match="motor 3 overcurrent"):
+        robot.move_joints(robot.read_joints())
+    robot.reset()
+    robot.home()
+    robot.move_joints(robot.read_joints())
+
+
+def test_true_calibration_defaults_to_paper_table5():
+    assert exact_robot().truth == Calibration.paper_table5()
