@@ -1,0 +1,181 @@
+"""One entry point per calibration step: a stage (eq. 7), the assembly (eq. 8).
+
+Methods: ``infopso`` (the paper's), ``pso`` (the paper's "traditional PSO", all
+parameters at once), ``lm`` (least squares from zero) and ``map`` (least squares
+with tolerance priors and a data-estimated residual scale). All report the same
+:class:`CalibrationResult`; the LS methods add standard deviations and
+correlations, and every method reports the observability of its poses.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from ..errors import TrusbotError
+from ..io.measurements import AssemblyData, StageData
+from ..params import AssemblyErrors, Calibration, RobotGeometry, StageErrors, StageGeometry
+from .fitness import AssemblyFitness, StageFitness, average_error_mm
+from .identifiability import covariance_report, observability
+from .infopso import InfoPSOOptions, infopso
+from .informative import groups_by_magnitude, informative_values
+from .least_squares import fit_lm, fit_map
+from .priors import PHYSICAL_LENGTH_LIMIT_MM, ManufacturingTolerances
+from .pso import PSOOptions, pso
+from .result import CalibrationResult
+
+__all__ = ["METHODS", "CalibrationOptions", "calibrate_stage", "calibrate_assembly",
+           "stage_bounds", "assembly_bounds"]
+
+METHODS = ("infopso", "pso", "lm", "map")
+
+
+def stage_bounds(geometry: StageGeometry = StageGeometry()) -> tuple[np.ndarray, np.ndarray]:
+    """The PSO search box of the stage errors (rad, mm).
+
+    Wide on purpose — the paper's traditional PSO returned δr ≈ 59 mm, so its box
+    held that — and cut so that no length becomes shorter than 40 % of its design.
+    """
+    lower = np.array([-0.2, -0.2, -0.6 * geometry.r_mm, -0.6 * geometry.d1_mm,
+                      -0.6 * geometry.d2_mm, -10.0, -10.0])
+    upper = np.array([0.2, 0.2, 60.0, 60.0, 60.0, 10.0, 10.0])
+    return lower, upper
+
+
+def assembly_bounds() -> tuple[np.ndarray, np.ndarray]:
+    """The PSO search box of the six assembly offsets, mm."""
+    b = np.array([10.0, 10.0, 20.0, 10.0, 10.0, 20.0])
+    return -b, b
+
+
+@dataclass(frozen=True)
+class CalibrationOptions:
+    """Settings shared by the methods.
+
+    Attributes
+    ----------
+    tolerances : ManufacturingTolerances
+        MAP priors, and the scale of the observability analysis.
+    tracker_sigma_mm : float
+        Floor of MAP's residual scale.
+    pso : PSOOptions
+        Swarm of the traditional PSO.
+    infopso : InfoPSOOptions
+    robust : bool
+        MAP with a soft-ℓ1 loss.
+    alpha1 : float
+        Weight of the tip in eq. (8).
+    """
+
+    tolerances: ManufacturingTolerances = field(default_factory=ManufacturingTolerances)
+    tracker_sigma_mm: float = 0.015
+    pso: PSOOptions = PSOOptions(n_particles=60, max_iter=600, patience=40)
+    infopso: InfoPSOOptions = InfoPSOOptions()
+    robust: bool = False
+    alpha1: float = 0.5
+
+
+def _check_method(method: str) -> None:
+    if method not in METHODS:
+        raise TrusbotError(f"unknown method '{method}'; expected one of {', '.join(METHODS)}")
+
+
+def _finish(method, fitness, x, params, seconds, nfev, scale, names, *, fit=None, history=(),
+            message="") -> CalibrationResult:
+    f0 = float(fitness(np.zeros((1, len(names))))[0])
+    f1 = float(fitness(np.asarray(x)[None, :])[0])
+    obs = observability(fitness.jacobian(x), scale, names)
+    result = CalibrationResult(method=method, parameters=params, initial_error_mm=average_error_mm(f0),
+                               average_error_mm=average_error_mm(f1), seconds=seconds, nfev=nfev,
+                               observability=obs, history=list(history), message=message)
+    if fit is not None:
+        rep = covariance_report(fit["cov"], names)
+        result.std, result.correlation = rep["std"], rep["correlation"]
+        result.residual_sigma_mm = float(fit["sigma"])
+    warning = obs.warning()
+    if warning:
+        result.warnings.append(warning)
+    if isinstance(params, StageErrors) and not result.physical:
+        result.warnings.append(
+            f"unphysical: a length error is {params.max_length_error_mm():.1f} mm "
+            f"(> {PHYSICAL_LENGTH_LIMIT_MM:.0f} mm); the fit has slid along the valley where "
+            "δθ2 − δθ1, δr, δd1 and δd2 trade against each other, so these values only fit "
+            "this data set (as the paper's traditional PSO, Tables 2–3). Prefer map or infopso.")
+    return result
+
+
+def calibrate_stage(data: StageData, method: str = "infopso", *,
+                    geometry: StageGeometry = StageGeometry(), seed: int | None = 0,
+                    options: CalibrationOptions = CalibrationOptions(),
+                    progress: Callable[[], None] | None = None) -> CalibrationResult:
+    """Identify the seven errors of one stage (paper eq. 7).
+
+    Parameters
+    ----------
+    data : StageData
+    method : {"infopso", "pso", "lm", "map"}
+    geometry : StageGeometry
+    seed : int, optional
+        Seeds the stochastic methods; the same seed gives the same result.
+    options : CalibrationOptions
+    progress : callable, optional
+        Called after each PSO iteration or InfoPSO step (for a progress bar).
+
+    Returns
+    -------
+    CalibrationResult
+    """
+    _check_method(method)
+    fitness = StageFitness(data, geometry)
+    names = StageErrors.NAMES
+    scale = options.tolerances.stage_sd()
+    rng = np.random.default_rng(seed)
+    if method == "infopso":
+        values = informative_values(geometry).maximum
+        groups = [[names.index(n) for n in g] for g in groups_by_magnitude(values)]
+        res = infopso(fitness, groups, stage_bounds(geometry), scale, options=options.infopso,
+                      rng=rng, callback=(lambda *a: progress()) if progress else None)
+        msg = (f"{res.sweeps} sweeps over groups {[[names[i] for i in g] for g in groups]}; "
+               + ("converged" if res.converged else "stopped at the sweep cap"))
+        return _finish(method, fitness, res.x, StageErrors.from_array(res.x), res.seconds, res.nfev,
+                       scale, names, history=res.history, message=msg)
+    if method == "pso":
+        t0 = time.perf_counter()
+        res = pso(fitness, stage_bounds(geometry), options=options.pso, rng=rng,
+                  callback=(lambda *a: progress()) if progress else None)
+        return _finish(method, fitness, res.x, StageErrors.from_array(res.x), time.perf_counter() - t0,
+                       res.nfev, scale, names, history=res.history.tolist(), message=res.message)
+    fit = fit_lm(fitness) if method == "lm" else fit_map(
+        fitness, scale, tracker_sigma_mm=options.tracker_sigma_mm, robust=options.robust)
+    return _finish(method, fitness, fit["x"], StageErrors.from_array(fit["x"]), fit["seconds"],
+                   fit["nfev"], scale, names, fit=fit, message=str(fit["message"]))
+
+
+def calibrate_assembly(data: AssemblyData, stages: Calibration, method: str = "infopso", *,
+                       geometry: RobotGeometry = RobotGeometry(), seed: int | None = 0,
+                       options: CalibrationOptions = CalibrationOptions(),
+                       progress: Callable[[], None] | None = None) -> CalibrationResult:
+    """Identify the six assembly offsets with the stage errors fixed (paper eq. 8).
+
+    The six offsets share one informative value (1.0), so InfoPSO is a single PSO
+    step here, as in the paper.
+    """
+    _check_method(method)
+    fitness = AssemblyFitness(data, geometry, stages, alpha1=options.alpha1)
+    names = AssemblyErrors.NAMES
+    scale = options.tolerances.assembly_sd()
+    rng = np.random.default_rng(seed)
+    if method in ("infopso", "pso"):
+        t0 = time.perf_counter()
+        res = pso(fitness, assembly_bounds(), options=options.pso, rng=rng,
+                  callback=(lambda *a: progress()) if progress else None)
+        return _finish(method, fitness, res.x, AssemblyErrors.from_array(res.x),
+                       time.perf_counter() - t0, res.nfev, scale, names,
+                       history=res.history.tolist(), message=res.message)
+    fit = fit_lm(fitness) if method == "lm" else fit_map(
+        fitness, scale, tracker_sigma_mm=options.tracker_sigma_mm, robust=options.robust)
+    return _finish(method, fitness, fit["x"], AssemblyErrors.from_array(fit["x"]), fit["seconds"],
+                   fit["nfev"], scale, names, fit=fit, message=str(fit["message"]))

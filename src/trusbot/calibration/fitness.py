@@ -1,0 +1,130 @@
+"""The fitness functions of the paper, vectorised over a whole swarm.
+
+- :class:`StageFitness`, eq. (7): ε = (1/M) Σ |P_i − f*(θ_i; x)|², x the seven errors.
+- :class:`AssemblyFitness`, eq. (8): ε = (1/N)(α1 Σ |tip_i − tip*_i|² + α2 Σ |ins_i − T2*_i|²),
+  x the six assembly offsets, the stage errors fixed.
+
+Both take ``X`` of shape (P, D) and return (P,); "average error" is sqrt(ε).
+An impossible geometry gives NaN, which they return as +inf (the worst).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..io.measurements import AssemblyData, StageData
+from ..kinematics.assembly import needle_axis, stage_end_points
+from ..kinematics.stage import stage_fk, stage_jacobian_errors
+from ..params import Calibration, RobotGeometry, StageGeometry
+
+__all__ = ["StageFitness", "AssemblyFitness", "average_error_mm"]
+
+
+def average_error_mm(fitness_value: float) -> float:
+    """The paper's "average error": the square root of the fitness, mm."""
+    return float(np.sqrt(fitness_value))
+
+
+class StageFitness:
+    """Eq. (7) for one stage's measurements.
+
+    Parameters
+    ----------
+    data : StageData
+    geometry : StageGeometry
+    """
+
+    n_params = 7
+
+    def __init__(self, data: StageData, geometry: StageGeometry = StageGeometry()) -> None:
+        self.joints = np.asarray(data.joints, float)
+        self.measured = np.asarray(data.xy_mm, float)
+        self.geometry = geometry
+
+    def __len__(self) -> int:
+        return self.joints.shape[0]
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        """Model minus measurement, shape (..., M, 2), for errors ``x`` (..., 7)."""
+        x = np.asarray(x, float)
+        return stage_fk(self.joints, self.geometry, x[..., None, :]) - self.measured
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """∂residuals/∂x, shape (M, 2, 7)."""
+        return stage_jacobian_errors(self.joints, self.geometry, np.asarray(x, float))
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        r = self.residuals(X)
+        value = np.mean(np.sum(r * r, axis=-1), axis=-1)
+        return np.where(np.isfinite(value), value, np.inf)
+
+
+class AssemblyFitness:
+    """Eq. (8) for assembly measurements with the stage errors fixed.
+
+    Parameters
+    ----------
+    data : AssemblyData
+    geometry : RobotGeometry
+    stages : Calibration
+        Provides the two stages' errors (its assembly part is ignored).
+    alpha1 : float
+        Weight of the tip point; α2 = 1 − α1 weighs the insertion point T2.
+    """
+
+    n_params = 6
+
+    def __init__(self, data: AssemblyData, geometry: RobotGeometry = RobotGeometry(),
+                 stages: Calibration | None = None, alpha1: float = 0.5) -> None:
+        if not 0.0 <= alpha1 <= 1.0:
+            raise ValueError(f"alpha1 = {alpha1} must lie in [0, 1] (alpha2 = 1 - alpha1)")
+        self.data = data
+        self.geometry = geometry
+        self.stages = stages or Calibration()
+        self.alpha1, self.alpha2 = alpha1, 1.0 - alpha1
+        self.tip_distance_mm = geometry.needle.tip_distance_mm
+        # the stage parts do not depend on the offsets: compute them once
+        self._t1, self._t2 = stage_end_points(data.joints, geometry, self.stages, assembly=np.zeros(6))
+
+    def __len__(self) -> int:
+        return self.data.joints.shape[0]
+
+    def model(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Model (tip, T2) for offsets ``x`` (..., 6): each (..., N, 3)."""
+        x = np.asarray(x, float)[..., None, :]
+        t1 = self._t1 + x[..., 0:3]
+        t2 = self._t2 + x[..., 3:6]
+        return t2 + needle_axis(t1, t2) * self.tip_distance_mm, t2
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        """Weighted residuals sqrt(α)·(model − measured), shape (..., N, 6)."""
+        tip, t2 = self.model(x)
+        return np.concatenate([np.sqrt(self.alpha1) * (tip - self.data.tip_mm),
+                               np.sqrt(self.alpha2) * (t2 - self.data.ins_mm)], axis=-1)
+
+    def jacobian(self, x: np.ndarray) -> np.ndarray:
+        """∂residuals/∂x, shape (N, 6, 6), analytic.
+
+        With d = T2 − T1, u = d/|d| and P = (I − u uᵀ)/|d|:
+        ∂tip/∂T1 = −l P, ∂tip/∂T2 = I + l P, ∂T2/∂T2 = I.
+        """
+        x = np.asarray(x, float)
+        t1 = self._t1 + x[0:3]
+        t2 = self._t2 + x[3:6]
+        d = t2 - t1
+        n = np.linalg.norm(d, axis=-1)[:, None, None]
+        u = d / n[..., 0]
+        P = (np.eye(3) - u[:, :, None] * u[:, None, :]) / n
+        lP = self.tip_distance_mm * P
+        J = np.zeros((len(self), 6, 6))
+        J[:, 0:3, 0:3] = -lP
+        J[:, 0:3, 3:6] = np.eye(3) + lP
+        J[:, 3:6, 3:6] = np.eye(3)
+        J[:, 0:3] *= np.sqrt(self.alpha1)
+        J[:, 3:6] *= np.sqrt(self.alpha2)
+        return J
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        r = self.residuals(X)
+        value = np.sum(r * r, axis=-1).mean(axis=-1)
+        return np.where(np.isfinite(value), value, np.inf)

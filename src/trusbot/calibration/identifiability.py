@@ -1,0 +1,88 @@
+"""Identifiability of a calibration: covariance, correlations, observability.
+
+For residuals r(x) with Jacobian J (rows: measurements, columns: parameters):
+
+- σ̂² = SSR / (n − p) estimates the residual variance (n residual components,
+  p parameters); the covariance of x̂ is σ̂² (JᵀJ)⁻¹, or (J_wᵀ J_w)⁻¹ for MAP, whose
+  J_w carries the data weights and the prior rows;
+- the *scaled* Jacobian J·diag(s), s the parameters' tolerances, makes columns
+  comparable: its singular values σ_1 ≥ … ≥ σ_p, condition number σ_1/σ_p and the
+  observability index O1 = (σ_1 ⋯ σ_p)^(1/p) / √n (Borm & Menq 1991) say how well
+  the poses determine the parameters, before any fitting;
+- the right singular vectors of the smallest singular values name the parameter
+  combinations the data cannot see.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["Observability", "observability", "covariance_report"]
+
+
+@dataclass(frozen=True)
+class Observability:
+    """Observability of a parameter set for a set of poses.
+
+    Attributes
+    ----------
+    singular_values : ndarray, shape (p,)
+        Of the tolerance-scaled Jacobian, descending.
+    condition_number : float
+    o1 : float
+        Borm & Menq's O1 index (larger is better).
+    weak_combinations : list of dict
+        For each singular value below ``weak_ratio`` × the largest: the value and the
+        combination ``{name: weight}`` (a unit vector in scaled units).
+    """
+
+    names: tuple[str, ...]
+    singular_values: np.ndarray
+    condition_number: float
+    o1: float
+    weak_combinations: list
+
+    def to_dict(self) -> dict:
+        return {"singular_values": self.singular_values.tolist(),
+                "condition_number": self.condition_number, "o1": self.o1,
+                "weak_combinations": self.weak_combinations}
+
+    def warning(self) -> str | None:
+        """A sentence naming the poorly identified combinations, or None."""
+        if not self.weak_combinations:
+            return None
+        parts = []
+        for w in self.weak_combinations:
+            terms = " ".join(f"{v:+.2f}·{k}" for k, v in w["combination"].items() if abs(v) >= 0.1)
+            parts.append(f"[{terms}] (σ = {w['singular_value']:.3g})")
+        return ("poorly identified (the data barely see these combinations of tolerance-scaled "
+                f"parameters; condition number {self.condition_number:.3g}): " + "; ".join(parts))
+
+
+def observability(jacobian: np.ndarray, scale: np.ndarray, names: tuple[str, ...], *,
+                  weak_ratio: float = 1e-3) -> Observability:
+    """Observability of the parameters from a Jacobian (n, p) and tolerances (p,)."""
+    J = np.asarray(jacobian, float).reshape(-1, len(names)) * np.asarray(scale, float)
+    _, s, vt = np.linalg.svd(J, full_matrices=False)
+    with np.errstate(divide="ignore"):
+        cond = float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
+    o1 = float(np.exp(np.mean(np.log(np.maximum(s, 1e-300)))) / np.sqrt(J.shape[0]))
+    weak = []
+    for value, vec in zip(s, vt):
+        if value < weak_ratio * s[0]:
+            vec = vec * np.sign(vec[np.argmax(np.abs(vec))])
+            weak.append({"singular_value": float(value),
+                         "combination": {n: float(c) for n, c in zip(names, vec)}})
+    return Observability(names, s, cond, o1, weak)
+
+
+def covariance_report(cov: np.ndarray, names: tuple[str, ...]) -> dict:
+    """Standard deviations and the correlation matrix of a covariance (p, p)."""
+    cov = np.asarray(cov, float)
+    sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(sd, sd)
+    return {"std": {n: float(v) for n, v in zip(names, sd)},
+            "correlation": np.nan_to_num(corr).tolist()}

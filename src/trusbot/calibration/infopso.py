@@ -1,0 +1,109 @@
+"""InfoPSO (§3.2.4, Fig. 13): PSO run stepwise over groups of parameters.
+
+The groups come from the informative values (largest first). Each step runs PSO
+on one group with the other parameters held at zero (not identified yet) or at
+their identified values; a sweep runs every group once; sweeps repeat until no
+parameter changes by more than its tolerance, or a cap. Our one addition to the
+paper's description: each step's swarm includes the group's present values as one
+particle, so a sweep can keep a parameter unchanged and the fitness never rises.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Callable, Sequence
+
+import numpy as np
+
+from .pso import PSOOptions, PSOResult, pso
+
+__all__ = ["InfoPSOOptions", "InfoPSOResult", "infopso"]
+
+
+@dataclass(frozen=True)
+class InfoPSOOptions:
+    """Settings of the stepwise sweep.
+
+    Attributes
+    ----------
+    pso : PSOOptions
+        Swarm settings of every step.
+    max_sweeps : int
+    change_tolerance : float
+        A sweep "changes" a parameter if it moves by more than this fraction of the
+        parameter's scale (its tolerance).
+    """
+
+    pso: PSOOptions = PSOOptions(n_particles=20, max_iter=300, patience=30)
+    max_sweeps: int = 12
+    change_tolerance: float = 1e-4
+
+
+@dataclass
+class InfoPSOResult:
+    x: np.ndarray
+    fun: float
+    nfev: int
+    sweeps: int
+    converged: bool
+    history: list
+    steps: list[PSOResult]
+    seconds: float
+
+
+def infopso(fun: Callable[[np.ndarray], np.ndarray], groups: Sequence[Sequence[int]],
+            bounds: tuple[np.ndarray, np.ndarray], scale: np.ndarray, *,
+            options: InfoPSOOptions = InfoPSOOptions(),
+            rng: np.random.Generator | int | None = None,
+            x_start: np.ndarray | None = None,
+            callback: Callable[[int, int, float], None] | None = None) -> InfoPSOResult:
+    """Minimise ``fun`` group by group.
+
+    Parameters
+    ----------
+    fun : callable
+        Vectorised fitness over full parameter vectors, (P, D) → (P,).
+    groups : sequence of index sequences
+        The groups, in the order to identify them.
+    bounds : (lower, upper)
+        Full-dimension box, shape (D,) each.
+    scale : ndarray, shape (D,)
+        Per-parameter scale for the change test (tolerances).
+    options : InfoPSOOptions
+    rng : Generator or int, optional
+    x_start : ndarray, shape (D,), optional
+        Starting values (default zero: "not identified yet").
+    callback : callable, optional
+        ``callback(sweep, step, best_fitness)`` after each step.
+    """
+    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    lower, upper = (np.asarray(b, float) for b in bounds)
+    x = np.zeros(lower.size) if x_start is None else np.asarray(x_start, float).copy()
+    scale = np.asarray(scale, float)
+    t0 = time.perf_counter()
+    steps: list[PSOResult] = []
+    history = [float(fun(x[None, :])[0])]
+    nfev, converged, sweep = 1, False, 0
+    for sweep in range(1, options.max_sweeps + 1):
+        before = x.copy()
+        for k, group in enumerate(groups):
+            idx = np.asarray(group, int)
+
+            def sub(Xg, idx=idx):
+                X = np.broadcast_to(x, (Xg.shape[0], x.size)).copy()
+                X[:, idx] = Xg
+                return fun(X)
+            res = pso(sub, (lower[idx], upper[idx]), options=options.pso, rng=rng, x0=x[idx])
+            x[idx] = res.x
+            nfev += res.nfev
+            steps.append(res)
+            if callback is not None:
+                callback(sweep, k, res.fun)
+        history.append(steps[-1].fun)
+        if np.all(np.abs(x - before) <= options.change_tolerance * scale):
+            converged = True
+            break
+    return InfoPSOResult(x=x, fun=float(fun(x[None, :])[0]), nfev=nfev, sweeps=sweep,
+                         converged=converged, history=history, steps=steps,
+                         seconds=time.perf_counter() - t0)

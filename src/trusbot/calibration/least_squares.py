@@ -1,0 +1,124 @@
+"""Least-squares baselines and MAP with tolerance priors.
+
+``lm``: scipy's Levenberg–Marquardt from zero with the analytic Jacobian, the
+classical robot-calibration estimator. On this model it is unbiased but, over the
+Δ range a stage uses, (δθ2 − δθ1, δr, δd1, δd2) trade against each other, so any
+unmodeled error sends it far along that valley.
+
+``map``: the same residuals weighted by the residual scale σ the data show, plus
+prior rows x_k / s_k with s_k the manufacturing tolerances (a Gaussian prior).
+σ is re-estimated from the fit, SSR / (n − p_eff) with p_eff the trace of the data
+part of the hat matrix (the effective number of parameters a prior leaves), never
+below the tracker's σ; so on an ideal stage the prior barely matters and on a real
+one it keeps the lengths physical. Optional robust loss (soft-ℓ1) for outliers.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Callable
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from .identifiability import covariance_report, observability
+
+__all__ = ["fit_lm", "fit_map", "LSFit"]
+
+
+class LSFit(dict):
+    """Plain result of the LS solvers: x, fun, nfev, seconds, cov, sigma, message."""
+
+
+def _problem(fitness) -> tuple[Callable, Callable, int]:
+    p = fitness.n_params
+
+    def fun(x):
+        return fitness.residuals(x).reshape(-1)
+
+    def jac(x):
+        return fitness.jacobian(x).reshape(-1, p)
+    return fun, jac, p
+
+
+def fit_lm(fitness, *, x0: np.ndarray | None = None) -> LSFit:
+    """Unweighted least squares (Levenberg–Marquardt) on a fitness's residuals.
+
+    Returns
+    -------
+    LSFit
+        ``cov`` = σ̂² (JᵀJ)⁺ with σ̂² = SSR / (n − p).
+    """
+    fun, jac, p = _problem(fitness)
+    x0 = np.zeros(p) if x0 is None else np.asarray(x0, float)
+    t0 = time.perf_counter()
+    sol = least_squares(fun, x0, jac=jac, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    seconds = time.perf_counter() - t0
+    r, J = sol.fun, sol.jac
+    dof = max(r.size - p, 1)
+    sigma2 = float(r @ r) / dof
+    cov = sigma2 * np.linalg.pinv(J.T @ J)
+    return LSFit(x=sol.x, nfev=int(sol.nfev), seconds=seconds, cov=cov, sigma=np.sqrt(sigma2),
+                 jac=J, message=sol.message, success=bool(sol.success))
+
+
+def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
+            robust: bool = False, max_rounds: int = 10) -> LSFit:
+    """MAP estimate with Gaussian priors N(0, prior_sd²) and a data-estimated residual scale.
+
+    Parameters
+    ----------
+    fitness : StageFitness or AssemblyFitness
+    prior_sd : ndarray, shape (p,)
+        Prior standard deviations (manufacturing tolerances).
+    tracker_sigma_mm : float
+        Floor of the residual scale σ.
+    robust : bool
+        Soft-ℓ1 loss (f_scale 3σ) on the residuals, for outliers.
+    max_rounds : int
+        Re-estimations of σ.
+
+    Returns
+    -------
+    LSFit
+        ``cov`` the posterior covariance (J_wᵀ J_w)⁻¹, ``sigma`` the final σ,
+        ``dof`` = n − p_eff.
+    """
+    fun, jac, p = _problem(fitness)
+    prior_sd = np.asarray(prior_sd, float)
+    x = np.zeros(p)
+    sigma = float(tracker_sigma_mm)
+    t0 = time.perf_counter()
+    nfev = 0
+    for _ in range(max_rounds):
+        def wfun(z, s=sigma):
+            return np.concatenate([fun(z) / s, z / prior_sd])
+
+        def wjac(z, s=sigma):
+            return np.vstack([jac(z) / s, np.diag(1.0 / prior_sd)])
+        kwargs = dict(loss="soft_l1", f_scale=3.0, method="trf") if robust else dict(method="lm")
+        sol = least_squares(wfun, x, jac=wjac, xtol=1e-12, ftol=1e-12, gtol=1e-12, **kwargs)
+        nfev += int(sol.nfev)
+        x = sol.x
+        r, Jd = fun(x), jac(x)
+        # effective parameters: trace of the data part of the hat matrix
+        A = Jd.T @ Jd / sigma**2 + np.diag(1.0 / prior_sd**2)
+        p_eff = float(np.trace(np.linalg.solve(A, Jd.T @ Jd / sigma**2)))
+        dof = max(r.size - p_eff, 1.0)
+        new_sigma = max(tracker_sigma_mm, float(np.sqrt(r @ r / dof)))
+        converged = abs(new_sigma - sigma) <= 1e-3 * sigma
+        sigma = new_sigma
+        if converged:
+            break
+    seconds = time.perf_counter() - t0
+    Jd = jac(x)
+    A = Jd.T @ Jd / sigma**2 + np.diag(1.0 / prior_sd**2)
+    return LSFit(x=x, nfev=nfev, seconds=seconds, cov=np.linalg.inv(A), sigma=sigma, jac=Jd,
+                 dof=dof, p_eff=p_eff, message=sol.message, success=bool(sol.success))
+
+
+def report_from_fit(fit: LSFit, names: tuple[str, ...], scale: np.ndarray) -> dict:
+    """std, correlation and observability of an LS fit."""
+    rep = covariance_report(fit["cov"], names)
+    rep["observability"] = observability(fit["jac"], scale, names)
+    return rep

@@ -1,0 +1,180 @@
+"""Particle swarm optimisation as the paper defines it (§3.2.2, eqs. 5–6).
+
+    V ← ω V + c1 μ (pbest − P) + c2 η (gbest − P),   |V_j| ≤ v_max,j      (5)
+    P ← P + V                                                           (6)
+
+μ, η are drawn per particle and dimension from U(0, 1). Positions that leave the
+bounds are reflected back inside (and their velocity reversed). The whole swarm
+is evaluated in one call ``fun(X)`` with X of shape (particles, dimensions);
+non-finite fitness counts as the worst. The run stops when the best fitness has
+improved by less than ``ftol`` (relative) over ``patience`` iterations, or at
+``max_iter``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+__all__ = ["PSOOptions", "PSOResult", "pso"]
+
+
+@dataclass(frozen=True)
+class PSOOptions:
+    """Swarm settings.
+
+    Attributes
+    ----------
+    n_particles : int
+    max_iter : int
+    inertia : float
+        ω of eq. (5).
+    cognitive, social : float
+        c1, c2 of eq. (5).
+    vmax_fraction : float
+        v_max per dimension as a fraction of the bounds' width.
+    ftol : float
+        Relative improvement of the best fitness below which an iteration counts as stalled.
+    patience : int
+        Stalled iterations in a row that end the run.
+    """
+
+    n_particles: int = 40
+    max_iter: int = 300
+    inertia: float = 0.7298
+    cognitive: float = 1.49618
+    social: float = 1.49618
+    vmax_fraction: float = 0.2
+    ftol: float = 1e-10
+    patience: int = 25
+
+    def __post_init__(self) -> None:
+        if self.n_particles < 2 or self.max_iter < 1 or self.patience < 1:
+            raise ValueError("n_particles must be >= 2, max_iter and patience >= 1")
+        if not 0 < self.vmax_fraction <= 1:
+            raise ValueError(f"vmax_fraction = {self.vmax_fraction} must lie in (0, 1]")
+
+
+@dataclass
+class PSOResult:
+    """Outcome of :func:`pso` (in the manner of scipy's ``OptimizeResult``).
+
+    Attributes
+    ----------
+    x : ndarray, shape (D,)
+        Best position found.
+    fun : float
+        Its fitness.
+    nfev : int
+        Fitness evaluations (particles × swarm calls).
+    nit : int
+        Iterations.
+    success : bool
+        True when the run stopped on the tolerance rather than the iteration cap.
+    message : str
+    history : ndarray, shape (nit + 1,)
+        Best fitness after each iteration (index 0: the initial swarm).
+    """
+
+    x: np.ndarray
+    fun: float
+    nfev: int
+    nit: int
+    success: bool
+    message: str
+    history: np.ndarray = field(repr=False)
+
+
+def _reflect(X: np.ndarray, V: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> None:
+    """Reflect positions at the bounds, in place; reverse the velocity of those that hit."""
+    for _ in range(2):
+        low, high = X < lower, X > upper
+        X[:] = np.where(low, 2 * lower - X, np.where(high, 2 * upper - X, X))
+        V[:] = np.where(low | high, -V, V)
+    np.clip(X, lower, upper, out=X)  # a step larger than the box: land on the edge
+
+
+def pso(fun: Callable[[np.ndarray], np.ndarray], bounds: tuple[np.ndarray, np.ndarray], *,
+        options: PSOOptions = PSOOptions(), rng: np.random.Generator | int | None = None,
+        x0: np.ndarray | None = None,
+        callback: Callable[[int, float], None] | None = None) -> PSOResult:
+    """Minimise ``fun`` over a box with the paper's PSO.
+
+    Parameters
+    ----------
+    fun : callable
+        ``fun(X) -> f`` with X shape (n_particles, D) and f shape (n_particles,).
+    bounds : (lower, upper)
+        Arrays of shape (D,).
+    options : PSOOptions
+    rng : numpy.random.Generator or int, optional
+        Seeds the run; the same seed gives the same result.
+    x0 : ndarray, shape (D,), optional
+        A starting guess, placed as one particle (the others are uniform in the box).
+    callback : callable, optional
+        ``callback(iteration, best_fitness)`` after each iteration.
+
+    Returns
+    -------
+    PSOResult
+
+    Examples
+    --------
+    >>> res = pso(lambda X: np.sum((X - 0.3) ** 2, axis=1), (np.full(3, -1.0), np.full(3, 1.0)), rng=1)
+    >>> bool(np.allclose(res.x, 0.3, atol=1e-4))
+    True
+    """
+    lower = np.asarray(bounds[0], float).reshape(-1)
+    upper = np.asarray(bounds[1], float).reshape(-1)
+    if lower.shape != upper.shape or not np.all(upper > lower):
+        raise ValueError("bounds must be two arrays of the same shape with upper > lower")
+    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    n, d = options.n_particles, lower.size
+    width = upper - lower
+    vmax = options.vmax_fraction * width
+
+    def evaluate(X):
+        f = np.asarray(fun(X), float).reshape(n)
+        return np.where(np.isfinite(f), f, np.inf)
+
+    X = lower + rng.random((n, d)) * width
+    if x0 is not None:
+        X[0] = np.clip(np.asarray(x0, float).reshape(d), lower, upper)
+    V = rng.uniform(-1.0, 1.0, (n, d)) * vmax
+    f = evaluate(X)
+    pbest, pbest_f = X.copy(), f.copy()
+    g = int(np.argmin(pbest_f))
+    gbest, gbest_f = pbest[g].copy(), float(pbest_f[g])
+    history = [gbest_f]
+    stalled, nit, success = 0, 0, False
+    message = f"reached max_iter = {options.max_iter}"
+    for nit in range(1, options.max_iter + 1):
+        mu = rng.random((n, d))
+        eta = rng.random((n, d))
+        V = (options.inertia * V + options.cognitive * mu * (pbest - X)
+             + options.social * eta * (gbest - X))
+        np.clip(V, -vmax, vmax, out=V)
+        X = X + V
+        _reflect(X, V, lower, upper)
+        f = evaluate(X)
+        better = f < pbest_f
+        pbest[better], pbest_f[better] = X[better], f[better]
+        g = int(np.argmin(pbest_f))
+        previous = gbest_f
+        if pbest_f[g] < gbest_f:
+            gbest, gbest_f = pbest[g].copy(), float(pbest_f[g])
+        history.append(gbest_f)
+        if callback is not None:
+            callback(nit, gbest_f)
+        if np.isfinite(previous) and previous - gbest_f <= options.ftol * max(abs(previous), 1e-300):
+            stalled += 1
+        else:
+            stalled = 0
+        if stalled >= options.patience:
+            success = True
+            message = f"best fitness improved by less than ftol for {options.patience} iterations"
+            break
+    return PSOResult(x=gbest, fun=gbest_f, nfev=n * (nit + 1), nit=nit, success=success,
+                     message=message, history=np.array(history))

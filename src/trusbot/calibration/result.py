@@ -1,0 +1,84 @@
+"""The result of a calibration, whatever the method."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..params import AssemblyErrors, StageErrors
+from .identifiability import Observability
+from .priors import PHYSICAL_LENGTH_LIMIT_MM
+
+__all__ = ["CalibrationResult"]
+
+
+@dataclass
+class CalibrationResult:
+    """Identified parameters and how much to trust them.
+
+    Attributes
+    ----------
+    method : str
+        ``infopso``, ``pso``, ``lm`` or ``map``.
+    parameters : StageErrors or AssemblyErrors
+    initial_error_mm, average_error_mm : float
+        sqrt of the fitness (eq. 7 or 8) at zero errors and at the result.
+    seconds : float
+        Solver time (data loading and reporting excluded).
+    nfev : int
+        Fitness evaluations (one per particle per swarm call; one per residual call for LS).
+    std : dict or None
+        Per-parameter standard deviations (LS methods), same units as the parameters.
+    correlation : list of list or None
+    observability : Observability or None
+        Of the tolerance-scaled Jacobian at the result, for the poses used.
+    residual_sigma_mm : float or None
+        Residual scale per axis the data show (σ̂), mm.
+    history : list of float
+        Best fitness per iteration (PSO) or per sweep (InfoPSO).
+    warnings : list of str
+    """
+
+    method: str
+    parameters: StageErrors | AssemblyErrors
+    initial_error_mm: float
+    average_error_mm: float
+    seconds: float
+    nfev: int
+    std: dict | None = None
+    correlation: list | None = None
+    observability: Observability | None = None
+    residual_sigma_mm: float | None = None
+    history: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)
+    message: str = ""
+
+    @property
+    def physical(self) -> bool:
+        """True when no stage length error exceeds the physical limit (5 mm)."""
+        if isinstance(self.parameters, StageErrors):
+            return self.parameters.max_length_error_mm() <= PHYSICAL_LENGTH_LIMIT_MM
+        return True
+
+    def to_dict(self) -> dict:
+        out = {
+            "method": self.method,
+            "parameters": self.parameters.as_dict(),
+            "initial_error_mm": self.initial_error_mm,
+            "average_error_mm": self.average_error_mm,
+            "seconds": self.seconds,
+            "nfev": self.nfev,
+            "physical": self.physical,
+            "warnings": self.warnings,
+            "message": self.message,
+        }
+        if self.std is not None:
+            out["std"] = self.std
+            out["correlation"] = self.correlation
+        if self.residual_sigma_mm is not None:
+            out["residual_sigma_mm"] = self.residual_sigma_mm
+        if self.observability is not None:
+            out["observability"] = self.observability.to_dict()
+        out["history"] = [float(h) for h in np.asarray(self.history, float)]
+        return out

@@ -1,0 +1,79 @@
+"""Verification (§4.3, Figs. 18–19): model needle lines against measured ones.
+
+For each verification pose the measured needle line passes through the tracked
+insertion point and tip point; the model's line through T1 and T2 of eq. (4).
+Both are intersected with planes z = −140 mm (near the insertion point) and
+z = −200 mm (near the target); the error is the distance between the two
+intersections. The original model has zero errors, the modified one the
+calibration's. Reduction = (before − after) / before.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..io.measurements import AssemblyData
+from ..kinematics.assembly import line_plane_intersection, stage_end_points
+from ..params import Calibration, RobotGeometry
+
+__all__ = ["VerificationResult", "verify", "PAPER_VERIFICATION"]
+
+#: Fig. 18 of the paper: average errors (mm) of the original and modified models.
+PAPER_VERIFICATION = {"z_mm": [-140.0, -200.0], "original_error_mm": [1.497, 2.654],
+                      "modified_error_mm": [0.963, 1.846], "stated_reduction_at_-200": 0.438}
+
+
+@dataclass(frozen=True)
+class VerificationResult:
+    """Errors at each plane.
+
+    Attributes
+    ----------
+    z_mm : list of float
+    original_error_mm, modified_error_mm : list of float
+        Mean distance per plane.
+    reduction : list of float
+        (original − modified) / original per plane.
+    measured_mm, original_mm, modified_mm : ndarray, shape (planes, N, 3)
+        The intersections (for Fig. 18).
+    original_each_mm, modified_each_mm : ndarray, shape (planes, N)
+    radius_mm : ndarray, shape (planes, N)
+        Distance of the measured intersection from the z axis (for Fig. 19).
+    """
+
+    z_mm: list
+    original_error_mm: list
+    modified_error_mm: list
+    reduction: list
+    measured_mm: np.ndarray
+    original_mm: np.ndarray
+    modified_mm: np.ndarray
+    original_each_mm: np.ndarray
+    modified_each_mm: np.ndarray
+    radius_mm: np.ndarray
+
+    def to_dict(self) -> dict:
+        return {"z_mm": self.z_mm, "original_error_mm": self.original_error_mm,
+                "modified_error_mm": self.modified_error_mm, "reduction": self.reduction,
+                "n_poses": int(self.measured_mm.shape[1])}
+
+
+def verify(data: AssemblyData, calibration: Calibration, geometry: RobotGeometry = RobotGeometry(),
+           planes_mm: tuple[float, ...] = (-140.0, -200.0)) -> VerificationResult:
+    """Compare the original and the calibrated model on verification measurements."""
+    measured = np.stack([line_plane_intersection(data.ins_mm, data.tip_mm, z) for z in planes_mm])
+    out = {}
+    for name, cal in (("original", Calibration()), ("modified", calibration)):
+        t1, t2 = stage_end_points(data.joints, geometry, cal)
+        out[name] = np.stack([line_plane_intersection(t1, t2, z) for z in planes_mm])
+    err_o = np.linalg.norm(out["original"] - measured, axis=-1)
+    err_m = np.linalg.norm(out["modified"] - measured, axis=-1)
+    before, after = err_o.mean(axis=1), err_m.mean(axis=1)
+    return VerificationResult(
+        z_mm=[float(z) for z in planes_mm], original_error_mm=before.tolist(),
+        modified_error_mm=after.tolist(), reduction=((before - after) / before).tolist(),
+        measured_mm=measured, original_mm=out["original"], modified_mm=out["modified"],
+        original_each_mm=err_o, modified_each_mm=err_m,
+        radius_mm=np.hypot(measured[..., 0], measured[..., 1]))
