@@ -185,6 +185,134 @@ def _cmd_simulate(args) -> int:
     return EXIT_OK
 
 
+# --------------------------------------------------------------------------- calibration
+class _Progress:
+    """A tqdm bar on stderr for a terminal, nothing otherwise (and never with --json)."""
+
+    def __init__(self, enabled: bool, desc: str) -> None:
+        self.bar = None
+        if enabled and sys.stderr.isatty():
+            from tqdm import tqdm
+            self.bar = tqdm(desc=desc, unit="it", file=sys.stderr, leave=False)
+
+    def __call__(self) -> None:
+        if self.bar is not None:
+            self.bar.update(1)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
+@command("informative")
+def _cmd_informative(args) -> int:
+    from .calibration import informative_values
+    iv = informative_values(_geometry(args).top)
+    if args.figure:
+        from .report.figures import informative_figure
+        informative_figure(iv, args.figure)
+    doc = iv.to_dict()
+    if args.json:
+        _print_json(doc)
+    else:
+        print(f"{'parameter':10s}{'max informative':>16s}{'paper Table 1':>15s}{'× tolerance':>13s}{'collinearity':>14s}")
+        for name in iv.names:
+            print(f"{name:10s}{iv.maximum[name]:16.3f}{doc['paper_table1'][name]:15.1f}"
+                  f"{iv.tolerance_scaled[name]:13.3f}{iv.collinearity[name]:14.1f}")
+        print("groups (InfoPSO order): " + "  ".join("{" + ", ".join(g) + "}" for g in iv.groups))
+    return EXIT_OK
+
+
+def _report_calibration(args, result, calibration) -> int:
+    from .io import write_calibration
+    if args.out:
+        write_calibration(args.out, calibration)
+    doc = result.to_dict()
+    if args.json:
+        _print_json(doc)
+        return EXIT_OK
+    names = list(doc["parameters"])
+    print(f"method {result.method}: average error {result.initial_error_mm:.4f} -> "
+          f"{result.average_error_mm:.4f} mm in {result.seconds:.3f} s ({result.nfev} evaluations)")
+    for n in names:
+        sd = f"  ± {doc['std'][n]:.4g}" if "std" in doc else ""
+        print(f"  {n:8s}{doc['parameters'][n]:12.5f}{sd}")
+    obs = result.observability
+    if obs is not None:
+        print(f"observability: condition number {obs.condition_number:.3g}, O1 {obs.o1:.3g}")
+    for w in result.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    if args.out:
+        print(f"wrote {args.out}")
+    return EXIT_OK
+
+
+def _cal_options(args):
+    from .calibration import CalibrationOptions
+    return CalibrationOptions(robust=getattr(args, "robust", False))
+
+
+@command("calibrate")
+def _cmd_calibrate(args) -> int:
+    import dataclasses
+    from .calibration import calibrate_assembly, calibrate_stage
+    from .io import read_assembly_csv, read_stage_csv
+    geometry = _geometry(args)
+    progress = _Progress(not args.json and args.method in ("pso", "infopso"), f"{args.method}")
+    try:
+        if args.kind == "stage":
+            data = read_stage_csv(args.csv)
+            base = _calibration(args.params)
+            result = calibrate_stage(data, args.method, geometry=geometry.stage(args.stage),
+                                     seed=args.seed, options=_cal_options(args), progress=progress)
+            meta = dict(base.meta)
+            meta.setdefault("method", {})
+            if isinstance(meta["method"], dict):
+                meta["method"][args.stage] = args.method
+            if result.std is not None:
+                meta.setdefault("std", {})[args.stage] = result.std
+            calibration = dataclasses.replace(base.with_stage(args.stage, result.parameters), meta=meta)
+        else:
+            if not args.params:
+                raise TrusbotError("calibrate assembly needs --params CAL with the two stages' errors "
+                                   "(from 'calibrate stage')")
+            stages = _calibration(args.params)
+            data = read_assembly_csv(args.csv)
+            result = calibrate_assembly(data, stages, args.method, geometry=geometry, seed=args.seed,
+                                        options=_cal_options(args), progress=progress)
+            meta = dict(stages.meta)
+            if isinstance(meta.get("method"), dict):
+                meta["method"]["assembly"] = args.method
+            if result.std is not None:
+                meta.setdefault("std", {})["assembly"] = result.std
+            calibration = dataclasses.replace(stages, assembly=result.parameters, meta=meta)
+    finally:
+        progress.close()
+    return _report_calibration(args, result, calibration)
+
+
+@command("verify")
+def _cmd_verify(args) -> int:
+    from .calibration import verify
+    from .io import read_assembly_csv
+    data = read_assembly_csv(args.csv)
+    if not args.params:
+        raise TrusbotError("verify needs --params CAL (the calibration to verify)")
+    result = verify(data, _calibration(args.params), _geometry(args))
+    if args.figure:
+        from .report.figures import verification_figure
+        verification_figure(result, args.figure)
+    doc = result.to_dict()
+    if args.json:
+        _print_json(doc)
+    else:
+        print(f"{'z (mm)':>8s}{'original (mm)':>15s}{'modified (mm)':>15s}{'reduction':>11s}")
+        for z, a, b, c in zip(doc["z_mm"], doc["original_error_mm"], doc["modified_error_mm"],
+                              doc["reduction"]):
+            print(f"{z:8.1f}{a:15.4f}{b:15.4f}{100 * c:10.1f}%")
+    return EXIT_OK
+
+
 # --------------------------------------------------------------------------- parser
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="trusbot", description=__doc__.splitlines()[0])
@@ -233,6 +361,28 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--truth", metavar="CAL", help="true errors (default: the paper's Table 5)")
     s.add_argument("--params", metavar="CAL", help="model the twin's controller commands with")
 
+    s = sub.add_parser("informative", help="informative values (Table 1) and the InfoPSO groups")
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--figure", metavar="PNG")
+
+    s = sub.add_parser("calibrate", help="identify stage errors or assembly offsets")
+    s.add_argument("kind", choices=("stage", "assembly"))
+    s.add_argument("csv", metavar="CSV")
+    s.add_argument("--stage", choices=STAGE_NAMES, help="for 'stage'")
+    s.add_argument("--method", choices=("infopso", "pso", "lm", "map"), default="infopso")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--params", metavar="CAL",
+                   help="calibration to start from (stage: other stage kept; assembly: required)")
+    s.add_argument("--robust", action="store_true", help="map: soft-l1 loss against outliers")
+    s.add_argument("--out", metavar="CAL", help="write the calibration file")
+    s.add_argument("--json", action="store_true")
+
+    s = sub.add_parser("verify", help="original vs calibrated model at z = -140 and -200 mm")
+    s.add_argument("csv", metavar="CSV", help="assembly-format measurements at new positions")
+    s.add_argument("--params", metavar="CAL")
+    s.add_argument("--json", action="store_true")
+    s.add_argument("--figure", metavar="PNG", help="boxplots by radius (Fig. 19)")
+
     for extend in _EXTENSIONS:
         extend(sub)
     return p
@@ -249,6 +399,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         args = parser.parse_args(argv)
     except SystemExit as exc:  # argparse: 0 for --help, 2 for usage errors
         return int(exc.code or 0)
+    if args.command == "calibrate" and args.kind == "stage" and args.stage is None:
+        print("trusbot: error: calibrate stage needs --stage top|bottom", file=sys.stderr)
+        return EXIT_BAD_INPUT
     try:
         return _COMMANDS[args.command](args)
     except UnreachableError as exc:

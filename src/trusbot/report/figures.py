@@ -55,3 +55,80 @@ def workspace_figure(report: WorkspaceReport, path: str | Path) -> Path:
     fig.suptitle(f"Insertion plane z = {circle['insertion_plane_z_mm']:.0f} mm: apex at the centre "
                  f"{cone_req['achieved_apex_deg_at_center']:.2f}° (required {cone_req['required_apex_deg']:.0f}°)")
     return save(fig, path)
+
+
+def informative_figure(iv, path: str | Path) -> Path:
+    """Fig. 12: the x and y components of each informative value over (θ1, Δ).
+
+    Shown along θ1 at the Δ where the parameter's value peaks, one panel per group.
+    """
+    from ..calibration.informative import InformativeValues  # noqa: F401 (type only)
+    groups = iv.groups
+    fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 3.8), constrained_layout=True)
+    theta1 = np.degrees(iv.theta1_rad)
+    for ax, group in zip(np.atleast_1d(axes), groups):
+        for name in group:
+            k = iv.names.index(name)
+            comp = iv.components[..., k]           # (n1, n2, 2)
+            j = int(np.unravel_index(np.argmax(np.abs(comp)), comp.shape)[1])
+            for c, style in ((0, "-"), (1, "--")):
+                ax.plot(theta1, comp[:, j, c], style, lw=1.2,
+                        label=f"I({name})_{'xy'[c]}  (Δ = {np.degrees(iv.delta_rad[j]):.1f}°)")
+        ax.set_xlabel("θ1 (°)")
+        ax.set_ylabel("informative value (mm/rad or mm/mm)")
+        ax.set_title("{" + ", ".join(group) + "}", fontsize=10)
+        ax.legend(fontsize=6.5, loc="upper right")
+        ax.grid(alpha=0.3)
+    fig.suptitle("Informative values of the error parameters (θ2 = θ1 + Δ, Δ ∈ (30°, 50°))")
+    return save(fig, path)
+
+
+def verification_figure(result, path: str | Path, *, bin_mm: float = 10.0) -> Path:
+    """Fig. 19: errors of the original and modified models by radius, per plane."""
+    n_planes = len(result.z_mm)
+    fig, axes = plt.subplots(1, n_planes, figsize=(5.2 * n_planes, 4.0), constrained_layout=True)
+    for p, ax in enumerate(np.atleast_1d(axes)):
+        radius = result.radius_mm[p]
+        edges = np.arange(0.0, np.ceil(radius.max() / bin_mm) * bin_mm + bin_mm, bin_mm)
+        which = np.digitize(radius, edges) - 1
+        labels, orig, mod = [], [], []
+        for b in range(len(edges) - 1):
+            sel = which == b
+            if sel.any():
+                labels.append(f"{edges[b]:.0f}–{edges[b + 1]:.0f}\n(n={sel.sum()})")
+                orig.append(result.original_each_mm[p][sel])
+                mod.append(result.modified_each_mm[p][sel])
+        pos = np.arange(len(labels))
+        b1 = ax.boxplot(orig, positions=pos - 0.18, widths=0.3, patch_artist=True)
+        b2 = ax.boxplot(mod, positions=pos + 0.18, widths=0.3, patch_artist=True)
+        for box in b1["boxes"]:
+            box.set_facecolor("0.75")
+        for box in b2["boxes"]:
+            box.set_facecolor("tab:red")
+        ax.set_xticks(pos, labels, fontsize=8)
+        ax.set_xlabel("distance of the measured point from the hinge-circle centre (mm)")
+        ax.set_ylabel("error (mm)")
+        ax.set_title(f"z = {result.z_mm[p]:.0f} mm: original {result.original_error_mm[p]:.3f} mm, "
+                     f"modified {result.modified_error_mm[p]:.3f} mm", fontsize=9)
+        ax.legend([b1["boxes"][0], b2["boxes"][0]], ["original kinematics", "modified kinematics"],
+                  fontsize=8)
+        ax.grid(alpha=0.3, axis="y")
+    return save(fig, path)
+
+
+def targeting_figure(result, path: str | Path) -> Path:
+    """Fig. 18: measured (blue), original (black) and modified (red) needle-line intersections."""
+    n_planes = len(result.z_mm)
+    fig, axes = plt.subplots(1, n_planes, figsize=(5.0 * n_planes, 4.8), constrained_layout=True)
+    for p, ax in enumerate(np.atleast_1d(axes)):
+        for pts, colour, label in ((result.original_mm[p], "k", "original kinematics"),
+                                   (result.modified_mm[p], "tab:red", "modified kinematics"),
+                                   (result.measured_mm[p], "tab:blue", "measured")):
+            ax.scatter(pts[:, 0], pts[:, 1], s=9, c=colour, label=label, alpha=0.8)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (mm)")
+        ax.set_ylabel("y (mm)")
+        ax.set_title(f"z = {result.z_mm[p]:.0f} mm", fontsize=10)
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3)
+    return save(fig, path)

@@ -1,0 +1,81 @@
+import numpy as np
+import pytest
+
+from trusbot import StageErrors, TrusbotError
+from trusbot.calibration import calibrate_assembly, calibrate_stage, calibration_from_results
+from trusbot.kinematics import stage_fk
+
+LS = ["lm", "map"]
+
+
+def held_out_error(result, truth, joints):
+    d = stage_fk(joints, errors=result.parameters) - stage_fk(joints, errors=truth)
+    return float(np.sqrt(np.mean(np.sum(d**2, axis=-1))))
+
+
+@pytest.mark.parametrize("stage", ["top", "bottom"])
+@pytest.mark.parametrize("method", LS)
+def test_least_squares_recover_truth_within_a_few_std_on_ideal_data(ideal, held_out_joints, stage, method):
+    res = calibrate_stage(ideal.stage(stage), method)
+    truth = ideal.truth.stage(stage)
+    for name in StageErrors.NAMES:
+        z = (getattr(res.parameters, name) - getattr(truth, name)) / res.std[name]
+        assert abs(z) < 4, f"{name}: {z:.1f} std from the truth"
+    assert held_out_error(res, truth, held_out_joints) < 0.005
+    assert res.residual_sigma_mm == pytest.approx(0.015, rel=0.15)
+
+
+def test_lm_std_of_dx_is_sigma_over_root_m(ideal):
+    res = calibrate_stage(ideal.top, "lm")
+    assert res.std["dx"] == pytest.approx(0.015 / np.sqrt(288), rel=0.2)
+
+
+@pytest.mark.parametrize("stage", ["top", "bottom"])
+def test_infopso_predicts_held_out_within_0_03_mm_and_stays_physical(ideal, held_out_joints, stage):
+    res = calibrate_stage(ideal.stage(stage), "infopso", seed=3)
+    assert held_out_error(res, ideal.truth.stage(stage), held_out_joints) < 0.03
+    assert res.physical and res.parameters.max_length_error_mm() <= 5.0
+    assert res.seconds < 30  # sanity, not a benchmark
+    assert "sweeps over groups [['dtheta1', 'dtheta2'], ['dd1', 'dr'], ['dd2', 'dx', 'dy']]" in res.message
+
+
+@pytest.mark.parametrize("stage", ["top", "bottom"])
+def test_on_paper_data_pso_drifts_unphysical_while_infopso_and_map_stay_physical(paper, stage):
+    data = paper.stage(stage)
+    pso = calibrate_stage(data, "pso", seed=1)
+    info = calibrate_stage(data, "infopso", seed=1)
+    map_ = calibrate_stage(data, "map")
+    assert not pso.physical and pso.parameters.max_length_error_mm() > 10
+    assert any("unphysical" in w for w in pso.warnings)
+    assert info.physical and map_.physical
+    # all fit the data about equally well: the difference is in the parameters
+    assert info.average_error_mm == pytest.approx(pso.average_error_mm, rel=0.05)
+    assert map_.average_error_mm == pytest.approx(pso.average_error_mm, rel=0.05)
+    # and the high-informative parameters agree (the paper's Tables 2-3 observation)
+    assert abs(info.parameters.dx - pso.parameters.dx) < 0.05
+
+
+def test_stochastic_methods_are_deterministic_for_a_seed(ideal):
+    a = calibrate_stage(ideal.top, "infopso", seed=7)
+    b = calibrate_stage(ideal.top, "infopso", seed=7)
+    assert a.parameters == b.parameters
+
+
+def test_map_warns_about_the_poorly_identified_combination(ideal):
+    res = calibrate_stage(ideal.top, "map")
+    assert res.warnings and "dr" in res.warnings[0] and "poorly identified" in res.warnings[0]
+    assert res.observability.condition_number > 1e3
+
+
+def test_assembly_step_recovers_offsets(ideal):
+    stages = calibration_from_results(calibrate_stage(ideal.top, "map"), calibrate_stage(ideal.bottom, "map"))
+    truth = ideal.truth.assembly.as_array()
+    for method in ("map", "infopso"):
+        res = calibrate_assembly(ideal.assembly, stages, method, seed=0)
+        np.testing.assert_allclose(res.parameters.as_array(), truth, atol=0.15)
+        assert res.average_error_mm < 0.05 < res.initial_error_mm
+
+
+def test_unknown_method_is_refused(ideal):
+    with pytest.raises(TrusbotError, match="unknown method 'ga'"):
+        calibrate_stage(ideal.top, "ga")
