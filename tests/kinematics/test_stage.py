@@ -81,7 +81,9 @@ def test_ik_of_fk_returns_the_joints(theta1, delta):
     q = np.array([theta1, theta1 + delta])
     p = stage_fk(q, errors=TRUE_TOP)
     sol = stage_ik(p, errors=TRUE_TOP, current=q)
-    np.testing.assert_allclose(sol.joints, q, atol=1e-9)
+    # the same joint angles, up to a whole turn (θ1 is returned in [−π, π))
+    np.testing.assert_allclose(np.angle(np.exp(1j * (sol.joints - q))), 0.0, atol=1e-9)
+    assert sol.delta_rad == pytest.approx(delta, abs=1e-9)
 
 
 @settings(max_examples=200, deadline=None)

@@ -8,7 +8,8 @@ For residuals r(x) with Jacobian J (rows: measurements, columns: parameters):
 - the *scaled* Jacobian J·diag(s), s the parameters' tolerances, makes columns
   comparable: its singular values σ_1 ≥ … ≥ σ_p, condition number σ_1/σ_p and the
   observability index O1 = (σ_1 ⋯ σ_p)^(1/p) / √n (Borm & Menq 1991) say how well
-  the poses determine the parameters, before any fitting;
+  the poses determine the parameters, before any fitting (the unscaled condition
+  number, in mixed rad/mm units, is reported too: ~2·10⁵ for the 288-pose protocol);
 - the right singular vectors of the smallest singular values name the parameter
   combinations the data cannot see.
 """
@@ -43,10 +44,12 @@ class Observability:
     condition_number: float
     o1: float
     weak_combinations: list
+    condition_number_unscaled: float = float("nan")
 
     def to_dict(self) -> dict:
         return {"singular_values": self.singular_values.tolist(),
-                "condition_number": self.condition_number, "o1": self.o1,
+                "condition_number": self.condition_number,
+                "condition_number_unscaled": self.condition_number_unscaled, "o1": self.o1,
                 "weak_combinations": self.weak_combinations}
 
     def warning(self) -> str | None:
@@ -64,7 +67,9 @@ class Observability:
 def observability(jacobian: np.ndarray, scale: np.ndarray, names: tuple[str, ...], *,
                   weak_ratio: float = 1e-3) -> Observability:
     """Observability of the parameters from a Jacobian (n, p) and tolerances (p,)."""
-    J = np.asarray(jacobian, float).reshape(-1, len(names)) * np.asarray(scale, float)
+    raw = np.asarray(jacobian, float).reshape(-1, len(names))
+    raw_s = np.linalg.svd(raw, compute_uv=False)
+    J = raw * np.asarray(scale, float)
     _, s, vt = np.linalg.svd(J, full_matrices=False)
     with np.errstate(divide="ignore"):
         cond = float(s[0] / s[-1]) if s[-1] > 0 else float("inf")
@@ -75,7 +80,8 @@ def observability(jacobian: np.ndarray, scale: np.ndarray, names: tuple[str, ...
             vec = vec * np.sign(vec[np.argmax(np.abs(vec))])
             weak.append({"singular_value": float(value),
                          "combination": {n: float(c) for n, c in zip(names, vec)}})
-    return Observability(names, s, cond, o1, weak)
+    cond_raw = float(raw_s[0] / raw_s[-1]) if raw_s[-1] > 0 else float("inf")
+    return Observability(names, s, cond, o1, weak, cond_raw)
 
 
 def covariance_report(cov: np.ndarray, names: tuple[str, ...]) -> dict:

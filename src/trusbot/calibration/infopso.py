@@ -3,9 +3,10 @@
 The groups come from the informative values (largest first). Each step runs PSO
 on one group with the other parameters held at zero (not identified yet) or at
 their identified values; a sweep runs every group once; sweeps repeat until no
-parameter changes by more than its tolerance, or a cap. Our one addition to the
-paper's description: each step's swarm includes the group's present values as one
-particle, so a sweep can keep a parameter unchanged and the fitness never rises.
+parameter changes by more than its tolerance (or a sweep no longer lowers the
+fitness), or a cap. Our one addition to the paper's description: each step's
+swarm includes the group's present values as one particle, so a sweep can keep a
+parameter unchanged and the fitness never rises.
 """
 
 from __future__ import annotations
@@ -33,11 +34,16 @@ class InfoPSOOptions:
     change_tolerance : float
         A sweep "changes" a parameter if it moves by more than this fraction of the
         parameter's scale (its tolerance).
+    sweep_ftol : float
+        A sweep that lowers the fitness by less than this fraction changes nothing
+        that matters: the sweeps stop (on a real stage the parameters would
+        otherwise creep along the unidentifiable valley).
     """
 
-    pso: PSOOptions = PSOOptions(n_particles=20, max_iter=300, patience=30)
-    max_sweeps: int = 12
-    change_tolerance: float = 1e-4
+    pso: PSOOptions = PSOOptions(n_particles=16, max_iter=300, patience=20, xtol=1e-3)
+    max_sweeps: int = 10
+    change_tolerance: float = 1e-3
+    sweep_ftol: float = 1e-4
 
 
 @dataclass
@@ -101,7 +107,9 @@ def infopso(fun: Callable[[np.ndarray], np.ndarray], groups: Sequence[Sequence[i
             if callback is not None:
                 callback(sweep, k, res.fun)
         history.append(steps[-1].fun)
-        if np.all(np.abs(x - before) <= options.change_tolerance * scale):
+        unchanged = np.all(np.abs(x - before) <= options.change_tolerance * scale)
+        no_gain = history[-2] - history[-1] <= options.sweep_ftol * history[-2]
+        if unchanged or no_gain:
             converged = True
             break
     return InfoPSOResult(x=x, fun=float(fun(x[None, :])[0]), nfev=nfev, sweeps=sweep,

@@ -7,8 +7,8 @@
 bounds are reflected back inside (and their velocity reversed). The whole swarm
 is evaluated in one call ``fun(X)`` with X of shape (particles, dimensions);
 non-finite fitness counts as the worst. The run stops when the best fitness has
-improved by less than ``ftol`` (relative) over ``patience`` iterations, or at
-``max_iter``.
+improved by less than ``ftol`` (relative) over ``patience`` iterations and the
+swarm has gathered round the best position, or at ``max_iter``.
 """
 
 from __future__ import annotations
@@ -38,7 +38,10 @@ class PSOOptions:
     ftol : float
         Relative improvement of the best fitness below which an iteration counts as stalled.
     patience : int
-        Stalled iterations in a row that end the run.
+        Stalled iterations in a row that end the run ...
+    xtol : float
+        ... once the swarm has also gathered: every particle within ``xtol`` × the
+        bounds' width of the best position (a stalled but spread swarm is still searching).
     """
 
     n_particles: int = 40
@@ -49,6 +52,7 @@ class PSOOptions:
     vmax_fraction: float = 0.2
     ftol: float = 1e-10
     patience: int = 25
+    xtol: float = 1e-4
 
     def __post_init__(self) -> None:
         if self.n_particles < 2 or self.max_iter < 1 or self.patience < 1:
@@ -172,9 +176,11 @@ def pso(fun: Callable[[np.ndarray], np.ndarray], bounds: tuple[np.ndarray, np.nd
             stalled += 1
         else:
             stalled = 0
-        if stalled >= options.patience:
+        gathered = np.max(np.abs(X - gbest) / width) <= options.xtol
+        if stalled >= options.patience and gathered:
             success = True
-            message = f"best fitness improved by less than ftol for {options.patience} iterations"
+            message = (f"best fitness improved by less than ftol for {options.patience} iterations "
+                       "with the swarm gathered")
             break
     return PSOResult(x=gbest, fun=gbest_f, nfev=n * (nit + 1), nit=nit, success=success,
                      message=message, history=np.array(history))
