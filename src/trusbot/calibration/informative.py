@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..kinematics.stage import stage_jacobian_errors
+from ..paper import TABLE1
 from ..params import StageErrors, StageGeometry
 from .priors import ManufacturingTolerances
 
@@ -29,8 +30,7 @@ __all__ = ["InformativeValues", "informative_values", "groups_by_magnitude", "co
            "PAPER_TABLE1"]
 
 #: Table 1 of the paper, for comparison.
-PAPER_TABLE1 = {"dtheta1": 269.1, "dtheta2": 269.1, "dd1": 9.1, "dd2": 1.6, "dr": 4.9,
-                "dx": 1.0, "dy": 1.0}
+PAPER_TABLE1 = TABLE1
 
 
 @dataclass(frozen=True)

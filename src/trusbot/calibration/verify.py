@@ -16,13 +16,13 @@ import numpy as np
 
 from ..io.measurements import AssemblyData
 from ..kinematics.assembly import line_plane_intersection, stage_end_points
+from ..paper import FIG18
 from ..params import Calibration, RobotGeometry
 
 __all__ = ["VerificationResult", "verify", "PAPER_VERIFICATION"]
 
 #: Fig. 18 of the paper: average errors (mm) of the original and modified models.
-PAPER_VERIFICATION = {"z_mm": [-140.0, -200.0], "original_error_mm": [1.497, 2.654],
-                      "modified_error_mm": [0.963, 1.846], "stated_reduction_at_-200": 0.438}
+PAPER_VERIFICATION = FIG18
 
 
 @dataclass(frozen=True)

@@ -132,3 +132,30 @@ def targeting_figure(result, path: str | Path) -> Path:
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
     return save(fig, path)
+
+
+def methods_figure(stage_results: dict, paper_tables: dict, path: str | Path) -> Path:
+    """Length errors (δr, δd1, δd2) found by each method, per stage, against the ±5 mm band."""
+    names = ("dr", "dd1", "dd2")
+    stages = list(stage_results)
+    fig, axes = plt.subplots(1, len(stages), figsize=(5.4 * len(stages), 4.0), constrained_layout=True)
+    for ax, stage in zip(np.atleast_1d(axes), stages):
+        methods = list(stage_results[stage])
+        rows = [(m, [stage_results[stage][m]["parameters"][n] for n in names]) for m in methods]
+        rows += [(f"paper {k}", [paper_tables[stage][k]["parameters"][n] for n in names])
+                 for k in ("infopso", "pso")]
+        width = 0.8 / len(rows)
+        x = np.arange(len(names))
+        for i, (label, vals) in enumerate(rows):
+            hatch = "//" if label.startswith("paper") else None
+            ax.bar(x + (i - 0.5 * (len(rows) - 1)) * width, vals, width, label=label, hatch=hatch,
+                   edgecolor="k", linewidth=0.4)
+        ax.axhspan(-5, 5, color="tab:green", alpha=0.12, label="physical (|error| ≤ 5 mm)")
+        ax.set_yscale("symlog", linthresh=5.0)
+        ax.set_ylim(bottom=-8.0)
+        ax.set_xticks(x, ["δr", "δd1", "δd2"])
+        ax.set_ylabel("identified length error (mm, symlog)")
+        ax.set_title(f"{stage} stage", fontsize=10)
+        ax.grid(alpha=0.3, axis="y")
+        ax.legend(fontsize=7, ncol=2)
+    return save(fig, path)

@@ -1,0 +1,297 @@
+"""``trusbot demo``: the paper's whole experiment on the digital twin.
+
+Homing; the workspace requirements (§2); informative values (Table 1, Fig. 12);
+single-stage data and calibration of both stages by InfoPSO, traditional PSO, LM
+and MAP (Tables 2–3); the assembly protocol and its calibration (Table 4); the
+final parameters (Table 5); verification at z = −140 and −200 mm (Figs. 18–19);
+one planned insertion from a TRUS image target, moved on the twin with the
+interlocks in force. Every number in the outputs is computed here.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .. import __version__, paper
+from ..calibration import (CalibrationOptions, InfoPSOOptions, PSOOptions, calibrate_assembly,
+                           calibrate_stage, calibration_from_results, informative_values, verify)
+from ..errors import InterlockError
+from ..io import (calibration_to_dict, write_assembly_csv, write_calibration, write_stage_csv,
+                  write_text_atomic)
+from ..kinematics import robot_fk, sagittal_to_base
+from ..params import Calibration, RobotGeometry
+from ..planning import plan_from_image
+from ..twin import (VirtualRobot, assembly_protocol, run_assembly_protocol, run_stage_protocol,
+                    single_stage_protocol, verification_protocol)
+from ..workspace import analyse_workspace
+from . import figures
+from .html import render_report
+
+__all__ = ["run_demo", "DEMO_STEPS"]
+
+DEMO_STEPS = ("homing", "workspace", "informative values", "top stage", "bottom stage",
+              "assembly", "verification", "insertion", "report")
+METHODS = ("infopso", "pso", "lm", "map")
+
+
+def _quick_options() -> CalibrationOptions:
+    return CalibrationOptions(pso=PSOOptions(n_particles=20, max_iter=120, patience=20),
+                              infopso=InfoPSOOptions(max_sweeps=4))
+
+
+def run_demo(out_dir: str | Path = "trusbot-demo", *, seed: int = 0, scenario: str = "paper",
+             quick: bool = False, geometry: RobotGeometry = RobotGeometry(),
+             step: Callable[[str], None] | None = None) -> dict:
+    """Run the experiment and write report.html, results.json, figures, calibration.json, data/.
+
+    Parameters
+    ----------
+    out_dir : path
+        Created if missing; existing files of a previous demo are replaced.
+    seed : int
+        Seeds the twin and the stochastic solvers: the same seed gives the same numbers.
+    scenario : {"paper", "ideal"}
+    quick : bool
+        Smaller swarms and workspace grid (for tests); the protocols are unchanged.
+    step : callable, optional
+        ``step(name)`` as each of :data:`DEMO_STEPS` begins (for progress display).
+
+    Returns
+    -------
+    dict
+        The contents of results.json.
+    """
+    out = Path(out_dir)
+    (out / "data").mkdir(parents=True, exist_ok=True)
+    say = step or (lambda name: None)
+    options = _quick_options() if quick else CalibrationOptions()
+    t_start = time.perf_counter()
+    timing: dict[str, float] = {}
+    results: dict = {"meta": {"trusbot_version": __version__, "seed": seed, "scenario": scenario,
+                              "quick": quick}}
+
+    def clock(name, t0):
+        timing[name] = time.perf_counter() - t0
+
+    # 1. homing ------------------------------------------------------------------------
+    say("homing")
+    t0 = time.perf_counter()
+    robot = VirtualRobot(geometry, scenario=scenario, seed=seed)
+    robot.home()
+    res = robot.drive.disc_rad_per_count
+    found = robot.true_calibration
+    results["homing"] = {
+        "encoder_rad_per_count": res,
+        "home_joints": robot.read_joints().tolist(),
+        "home_error_counts": {
+            f"{s}.{k}": (getattr(found.stage(s), k) - getattr(robot.truth.stage(s), k)) / res
+            for s in ("top", "bottom") for k in ("dtheta1", "dtheta2")},
+        "true_home_offsets_rad": {f"{s}.{k}": getattr(robot.truth.stage(s), k)
+                                  for s in ("top", "bottom") for k in ("dtheta1", "dtheta2")},
+    }
+    clock("homing", t0)
+
+    # 2. workspace ---------------------------------------------------------------------
+    say("workspace")
+    t0 = time.perf_counter()
+    ws = analyse_workspace(geometry, grid_points=41 if quick else 101, azimuths=60 if quick else 180)
+    figures.workspace_figure(ws, out / "workspace.png")
+    results["workspace"] = {"requirements": ws.requirements}
+    clock("workspace", t0)
+
+    # 3. informative values --------------------------------------------------------------
+    say("informative values")
+    t0 = time.perf_counter()
+    iv = informative_values(geometry.top)
+    figures.informative_figure(iv, out / "informative.png")
+    results["table1"] = {"ours": iv.maximum, "paper": paper.TABLE1, "groups": [list(g) for g in iv.groups],
+                         "tolerance_scaled_mm": iv.tolerance_scaled, "collinearity_index": iv.collinearity}
+    clock("informative", t0)
+
+    # 4. single stages -----------------------------------------------------------------------
+    stage_results, stage_objs = {}, {}
+    for stage in ("top", "bottom"):
+        say(f"{stage} stage")
+        t0 = time.perf_counter()
+        data = run_stage_protocol(robot, stage, single_stage_protocol())
+        write_stage_csv(out / "data" / f"{stage}_stage.csv", data)
+        rows, objs = {}, {}
+        for k, method in enumerate(METHODS):
+            r = calibrate_stage(data, method, geometry=geometry.stage(stage), seed=seed + k,
+                                options=options)
+            objs[method] = r
+            rows[method] = _stage_row(r)
+        stage_results[stage] = rows
+        stage_objs[stage] = objs
+        clock(f"{stage} stage", t0)
+    results["tables_2_3"] = {
+        stage: {"ours": stage_results[stage], "paper": paper.STAGE_TABLES[stage],
+                "truth": robot.true_calibration.stage(stage).as_dict(), "n_poses": 288}
+        for stage in ("top", "bottom")}
+    figures.methods_figure(stage_results, paper.STAGE_TABLES, out / "calibration_methods.png")
+
+    # 5. assembly ---------------------------------------------------------------------------
+    say("assembly")
+    t0 = time.perf_counter()
+    asm_data = run_assembly_protocol(robot, assembly_protocol())
+    write_assembly_csv(out / "data" / "assembly.csv", asm_data)
+    calibrations, asm_rows = {}, {}
+    for method in ("infopso", "map"):
+        stages = calibration_from_results(stage_objs["top"][method], stage_objs["bottom"][method])
+        r = calibrate_assembly(asm_data, stages, method, geometry=geometry, seed=seed + 7, options=options)
+        calibrations[method] = calibration_from_results(stage_objs["top"][method],
+                                                        stage_objs["bottom"][method], r)
+        asm_rows[method] = {**_assembly_row(r, geometry)}
+    results["table4"] = {"ours": asm_rows, "paper": paper.TABLE4,
+                         "truth": robot.truth.assembly.as_dict(), "n_pairs": len(asm_data),
+                         "paper_initial_lower_bound_mm": math.sqrt(0.5) * abs(paper.TABLE4["identified"]["z_b_mm"]
+                                                                             - paper.TABLE4["designed"]["z_b_mm"])}
+    clock("assembly", t0)
+    results["table5"] = {"ours": {m: _table5(c, geometry) for m, c in calibrations.items()},
+                         "paper": paper.TABLE5, "truth": _table5(robot.truth, geometry)}
+    write_calibration(out / "calibration.json", _with_meta(calibrations["infopso"], seed, scenario))
+    write_calibration(out / "calibration_map.json", _with_meta(calibrations["map"], seed, scenario))
+
+    # 6. verification -------------------------------------------------------------------------
+    say("verification")
+    t0 = time.perf_counter()
+    ver_data = run_assembly_protocol(robot, verification_protocol())
+    write_assembly_csv(out / "data" / "verification.csv", ver_data)
+    ver = {m: verify(ver_data, c, geometry) for m, c in calibrations.items()}
+    figures.targeting_figure(ver["infopso"], out / "targeting.png")
+    figures.verification_figure(ver["infopso"], out / "verification_boxplots.png")
+    results["verification"] = {
+        "ours": {m: v.to_dict() for m, v in ver.items()},
+        "paper": {**paper.FIG18,
+                  "reduction_computed": [(a - b) / a for a, b in zip(paper.FIG18["original_error_mm"],
+                                                                     paper.FIG18["modified_error_mm"])],
+                  "stated_reduction_as_computed_by_paper": (paper.FIG18["original_error_mm"][1]
+                                                            - paper.FIG18["modified_error_mm"][1])
+                  / paper.FIG18["modified_error_mm"][1]},
+        "n_poses": len(ver_data)}
+    clock("verification", t0)
+
+    # 7. one planned insertion ------------------------------------------------------------------
+    say("insertion")
+    t0 = time.perf_counter()
+    results["insertion"] = _insertion(robot, calibrations["infopso"], geometry)
+    clock("insertion", t0)
+
+    # 8. report ----------------------------------------------------------------------------------
+    say("report")
+    timing["total_before_report"] = time.perf_counter() - t_start
+    results["timing_s"] = timing
+    files = {"figures": ["workspace.png", "informative.png", "calibration_methods.png", "targeting.png",
+                         "verification_boxplots.png"],
+             "data": ["data/top_stage.csv", "data/bottom_stage.csv", "data/assembly.csv",
+                      "data/verification.csv"],
+             "calibration": ["calibration.json", "calibration_map.json"]}
+    results["files"] = files
+    write_text_atomic(out / "results.json", json.dumps(results, indent=2, default=_jsonable) + "\n")
+    write_text_atomic(out / "report.html", render_report(results, out))
+    return results
+
+
+def _jsonable(o):
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.bool_):
+        return bool(o)
+    raise TypeError(type(o).__name__)
+
+
+def _stage_row(r) -> dict:
+    row = {"parameters": r.parameters.as_dict(), "initial_error_mm": r.initial_error_mm,
+           "average_error_mm": r.average_error_mm, "physical": r.physical,
+           "max_length_error_mm": r.parameters.max_length_error_mm(), "nfev": r.nfev,
+           "seconds": r.seconds, "warnings": r.warnings,
+           "condition_number_scaled": r.observability.condition_number,
+           "condition_number_unscaled": r.observability.condition_number_unscaled,
+           "o1": r.observability.o1}
+    if r.std is not None:
+        row["std"] = r.std
+        row["residual_sigma_mm"] = r.residual_sigma_mm
+    return row
+
+
+def _assembly_row(r, geometry: RobotGeometry) -> dict:
+    p = r.parameters
+    row = {"parameters": p.as_dict(), "z_t_mm": geometry.z_t_mm + p.dz_t, "z_b_mm": geometry.z_b_mm + p.dz_b,
+           "initial_error_mm": r.initial_error_mm, "average_error_mm": r.average_error_mm,
+           "seconds": r.seconds}
+    if r.std is not None:
+        row["std"] = r.std
+    return row
+
+
+def _table5(cal: Calibration, geometry: RobotGeometry) -> dict:
+    out = {}
+    for stage, off, z in (("top", cal.assembly.top_offset(), geometry.z_t_mm),
+                          ("bottom", cal.assembly.bottom_offset(), geometry.z_b_mm)):
+        e, g = cal.stage(stage), geometry.stage(stage)
+        out[stage] = {"dtheta1": e.dtheta1, "dtheta2": e.dtheta2, "r_mm": g.r_mm + e.dr,
+                      "d1_mm": g.d1_mm + e.dd1, "d2_mm": g.d2_mm + e.dd2, "dx": e.dx + off[0],
+                      "dy": e.dy + off[1], "z_mm": z + off[2]}
+    return out
+
+
+def _with_meta(cal: Calibration, seed: int, scenario: str) -> Calibration:
+    meta = dict(cal.meta)
+    meta.update({"source": f"trusbot demo (twin, scenario {scenario}, seed {seed})",
+                 "created_by": f"trusbot {__version__}"})
+    return dataclasses.replace(cal, meta=meta)
+
+
+def _insertion(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeometry) -> dict:
+    """Plan from a sagittal image point and execute on the twin: align, then insert."""
+    probe_rotation, probe_translation = 0.0, 40.0
+    image_point = (45.0, 52.0)
+    entry = [2.0, 3.0, geometry.insertion_plane_z_mm]
+    target = sagittal_to_base(*image_point, probe_rotation, probe_translation, geometry.probe)
+    out = {"image": {"plane": "sagittal", "u_mm": image_point[0], "v_mm": image_point[1],
+                     "probe_rotation_rad": probe_rotation, "probe_translation_mm": probe_translation},
+           "target_mm": target.tolist(), "entry_mm": entry, "runs": {}}
+    for label, cal in (("calibrated", calibration), ("nominal", Calibration())):
+        p = plan_from_image(image_point, "sagittal", probe_rotation, probe_translation, entry=entry,
+                            geometry=geometry, calibration=cal, current=robot.read_joints())
+        q = robot.read_joints()
+        retract = q.copy()
+        retract[7] = 0.0
+        robot.move_joints(retract)               # retract first
+        align = p.joints.copy()
+        align[7] = 0.0
+        t_align = robot.move_joints(align)       # probe and positioner with the needle out
+        insert = robot.read_joints()             # then insert, holding the aligned joints
+        insert[6:8] = p.joints[6:8]
+        t_insert = robot.move_joints(insert)
+        tip = robot.true_needle_tip()
+        out["runs"][label] = {"joints": dict(zip(("probe_rotation_rad", "probe_translation_mm",
+                                                  "theta_t1_rad", "theta_t2_rad", "theta_b1_rad",
+                                                  "theta_b2_rad", "needle_rotation_rad",
+                                                  "needle_insertion_mm"), p.joints.tolist())),
+                              "tilt_deg": math.degrees(p.tilt_rad), "depth_mm": p.depth_mm,
+                              "planned_tip_mm": robot_fk(p.joints, geometry, cal).needle_tip_mm.tolist(),
+                              "true_tip_mm": tip.tolist(),
+                              "tip_error_mm": float(np.linalg.norm(tip - target)),
+                              "move_seconds": {"align": t_align, "insert": t_insert}}
+    # the interlock in force: the positioner may not move while the needle is in
+    q = robot.read_joints()
+    q[2] += 0.01
+    try:
+        robot.move_joints(q)
+        out["interlock"] = {"refused": False}
+    except InterlockError as exc:
+        out["interlock"] = {"refused": True, "message": str(exc)}
+    q = robot.read_joints()
+    q[7] = 0.0
+    robot.move_joints(q)
+    return out
