@@ -313,6 +313,35 @@ def _cmd_verify(args) -> int:
     return EXIT_OK
 
 
+# --------------------------------------------------------------------------- slicer
+@command("serve")
+def _cmd_serve(args) -> int:
+    import logging
+    try:
+        from .igtl import BRPController, BRPServer
+    except ImportError as exc:
+        raise TrusbotError(f"trusbot serve needs the slicer extra ({exc.name} is missing): "
+                           "pip install 'trusbot[slicer]'") from None
+    from .twin import VirtualRobot
+    if args.heartbeat_s is not None and not args.heartbeat_s > 0:
+        raise TrusbotError(f"--heartbeat-s {args.heartbeat_s} must be > 0")
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s",
+                        stream=sys.stderr)
+    geometry = _geometry(args)
+    robot = VirtualRobot(geometry, scenario=args.scenario, seed=args.seed)
+    controller = BRPController(robot, geometry, _calibration(args.params), speed=args.speed)
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"trusbot: warning: listening on {args.host}, not only on this machine", file=sys.stderr)
+    try:
+        server = BRPServer(controller, args.host, args.port, heartbeat_s=args.heartbeat_s).start()
+    except OSError as exc:
+        raise TrusbotError(f"cannot listen on {args.host}:{args.port}: {exc.strerror or exc}") from None
+    print(f"trusbot serve: BRP robot (twin, scenario {args.scenario}) on {args.host}:{server.port}; "
+          "Ctrl-C to stop", file=sys.stderr)
+    server.serve_forever()
+    return EXIT_OK
+
+
 # --------------------------------------------------------------------------- demo
 @command("demo")
 def _cmd_demo(args) -> int:
@@ -428,6 +457,16 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--params", metavar="CAL")
     s.add_argument("--json", action="store_true")
     s.add_argument("--figure", metavar="PNG", help="boxplots by radius (Fig. 19)")
+
+    s = sub.add_parser("serve", help="OpenIGTLink robot server (BRP workphases) over the twin, for 3D Slicer")
+    s.add_argument("--host", default="127.0.0.1")
+    s.add_argument("--port", type=int, default=18944)
+    s.add_argument("--params", metavar="CAL", help="calibration the robot plans with")
+    s.add_argument("--scenario", choices=("ideal", "paper"), default="ideal")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--speed", type=float, default=10.0, help="simulated seconds per second (default 10)")
+    s.add_argument("--heartbeat-s", type=float, default=None,
+                   help="stop motion if the client is silent this long during a move")
 
     s = sub.add_parser("demo", help="the paper's whole experiment on the twin, with a report")
     s.add_argument("--out", default="trusbot-demo", metavar="DIR")

@@ -197,9 +197,11 @@ def _stages(r, out_dir) -> str:
             f"{_f(mp['condition_number_unscaled'], 0)} (unscaled), {_f(mp['condition_number_scaled'], 0)} "
             f"with columns scaled by the tolerances; observability index O1 = {_f(mp['o1'], 3)}. "
             f"MAP's residual scale σ̂ = {_f(mp['residual_sigma_mm'], 3)} mm per axis.</p>")
-        warns = {w for row in t["ours"].values() for w in row["warnings"]}
-        for w in sorted(warns):
-            parts.append(f"<div class='warn'>{html.escape(w)}</div>")
+        for method, row in t["ours"].items():
+            for w in row["warnings"]:
+                # the observability warning is the same for every method: show it once, with MAP's
+                if method == "map" or w.startswith("unphysical"):
+                    parts.append(f"<div class='warn'><b>{_METHOD[method]}</b>: {html.escape(w)}</div>")
     parts.append(
         "<div class='note'>What to see: all four methods fit the data about equally well, but only InfoPSO and "
         "MAP return physical lengths. Over Δ ∈ [32°, 45°] the data see only ρ(Δ), and δθ2 − δθ1, δr, δd1, δd2 "

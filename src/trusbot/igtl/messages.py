@@ -1,0 +1,198 @@
+"""OpenIGTLink messages for the BRP bridge: pyigtl's, plus STATUS and a checked framing.
+
+pyigtl packs and parses TRANSFORM, STRING and POINT well and we use it for those.
+It lacks STATUS, and its receive path neither checks the CRC nor bounds the body
+size, so this module adds :class:`StatusMessage` (registered with pyigtl, so a
+pyigtl client decodes it too) and :func:`read_message`, which validates each
+message before it is parsed: header fields, a body-size limit, the CRC-64
+(ECMA-182, as OpenIGTLink), and the content's length for the fixed-size types.
+"""
+
+from __future__ import annotations
+
+import socket
+import struct
+import time
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+import pyigtl
+from pyigtl.messages import CRC64, MessageBase, message_type_to_class_constructor
+
+__all__ = ["Status", "StatusMessage", "MessageError", "FramingError", "read_message",
+           "pack", "HEADER_SIZE", "MAX_BODY_BYTES", "string_message", "transform_message",
+           "status_message"]
+
+HEADER_SIZE = 58
+#: Largest body accepted (a BRP bridge exchanges messages of < 1 kB).
+MAX_BODY_BYTES = 1 << 20
+_HEADER = struct.Struct("> H 12s 20s I I Q Q")
+
+
+class Status(IntEnum):
+    """OpenIGTLink status codes (igtlStatusMessage.h)."""
+
+    INVALID = 0
+    OK = 1
+    UNKNOWN_ERROR = 2
+    PANICK_MODE = 3
+    NOT_FOUND = 4
+    ACCESS_DENIED = 5
+    BUSY = 6
+    TIME_OUT = 7
+    OVERFLOW = 8
+    CHECKSUM_ERROR = 9
+    CONFIG_ERROR = 10
+    RESOURCE_ERROR = 11
+    UNKNOWN_INSTRUCTION = 12
+    NOT_READY = 13
+    MANUAL_MODE = 14
+    DISABLED = 15
+    NOT_PRESENT = 16
+    UNKNOWN_VERSION = 17
+    HARDWARE_FAILURE = 18
+    SHUT_DOWN = 19
+
+
+def _ascii(text: str) -> bytes:
+    text = text.replace("°", " deg").replace("Δ", "delta").replace("ρ", "rho").replace("−", "-")
+    return text.encode("ascii", errors="replace")
+
+
+class StatusMessage(MessageBase):
+    """OpenIGTLink STATUS: code (uint16), subcode (int64), error name (char[20]), text."""
+
+    def __init__(self, code: int = Status.OK, subcode: int = 0, error_name: str = "",
+                 status_string: str = "", timestamp=None, device_name=None) -> None:
+        MessageBase.__init__(self, timestamp=timestamp, device_name=device_name)
+        self._message_type = "STATUS"
+        self.code = int(code)
+        self.subcode = int(subcode)
+        self.error_name = error_name
+        self.status_string = status_string
+        self._valid_message = True
+
+    def content_asstring(self):
+        return f"Code: {self.code} ({self.error_name}) {self.status_string}"
+
+    def _pack_content(self):
+        return (struct.pack("> H q 20s", self.code, self.subcode, _ascii(self.error_name)[:20])
+                + _ascii(self.status_string) + b"\0")
+
+    def _unpack_content(self, content):
+        self.code, self.subcode, name = struct.unpack("> H q 20s", content[:30])
+        self.error_name = name.split(b"\0", 1)[0].decode("ascii", errors="replace")
+        self.status_string = content[30:].split(b"\0", 1)[0].decode("ascii", errors="replace")
+
+
+message_type_to_class_constructor.setdefault("STATUS", StatusMessage)
+
+
+class MessageError(ValueError):
+    """A message that was read whole but cannot be used (bad CRC, bad content): drop it."""
+
+
+class FramingError(ConnectionError):
+    """The byte stream cannot be trusted any more (truncated, oversized): close the link."""
+
+
+@dataclass(frozen=True)
+class Header:
+    version: int
+    type: str
+    device: str
+    body_size: int
+    crc: int
+
+
+def _recv_exact(sock: socket.socket, n: int, *, deadline: float | None) -> bytes:
+    buf = bytearray()
+    while len(buf) < n:
+        if deadline is not None and time.monotonic() > deadline:
+            raise FramingError(f"truncated message: {len(buf)} of {n} bytes arrived in time")
+        try:
+            chunk = sock.recv(n - len(buf))
+        except socket.timeout:
+            if not buf and deadline is None:
+                raise
+            continue
+        if not chunk:
+            if buf:
+                raise FramingError(f"truncated message: the link closed after {len(buf)} of {n} bytes")
+            raise ConnectionResetError("the client closed the link")
+        buf += chunk
+    return bytes(buf)
+
+
+def _text(raw: bytes, what: str) -> str:
+    raw = raw.split(b"\0", 1)[0].rstrip(b" ")
+    try:
+        text = raw.decode("ascii")
+    except UnicodeDecodeError:
+        raise MessageError(f"{what} is not ASCII") from None
+    if not text.isprintable():
+        raise MessageError(f"{what} {text!r} has control characters")
+    return text
+
+
+_FIXED_CONTENT = {"TRANSFORM": 48}
+
+
+def read_message(sock: socket.socket, *, body_timeout_s: float = 2.0,
+                 max_body: int = MAX_BODY_BYTES) -> MessageBase:
+    """Read, check and parse one message from ``sock``.
+
+    Raises
+    ------
+    socket.timeout
+        Nothing arrived (not an error).
+    ConnectionResetError
+        The client closed the link between messages.
+    FramingError
+        Truncated or oversized: the stream is out of step and the link must close.
+    MessageError
+        A whole message that is invalid (wrong CRC, unknown type, bad content):
+        skip it and read on.
+    """
+    raw = _recv_exact(sock, HEADER_SIZE, deadline=None)
+    version, mtype, device, _, _, size, crc = _HEADER.unpack(raw)
+    if size > max_body:
+        raise FramingError(f"oversized message: a body of {size} bytes exceeds the {max_body}-byte limit")
+    body = _recv_exact(sock, size, deadline=time.monotonic() + body_timeout_s)
+    header = Header(version, _text(mtype, "message type"), _text(device, "device name"), size, crc)
+    if version not in (1, 2):
+        raise MessageError(f"{header.type} '{header.device}': unknown header version {version}")
+    if CRC64(body) != crc:
+        raise MessageError(f"{header.type} '{header.device}': CRC-64 mismatch, message dropped")
+    message = MessageBase.create_message(header.type)
+    if message is None:
+        raise MessageError(f"unsupported message type {header.type!r} ('{header.device}')")
+    expected = _FIXED_CONTENT.get(header.type)
+    if expected is not None and version == 1 and size != expected:
+        raise MessageError(f"{header.type} '{header.device}': body of {size} bytes, expected {expected}")
+    try:
+        message.unpack({"header_version": version, "message_type": header.type,
+                        "device_name": header.device, "timestamp": time.time(), "body_size": size}, body)
+    except Exception as exc:  # pyigtl raises anything on bad content
+        raise MessageError(f"{header.type} '{header.device}': malformed content ({exc})") from None
+    if header.type == "TRANSFORM" and not np.all(np.isfinite(message.matrix)):
+        raise MessageError(f"TRANSFORM '{header.device}': non-finite values")
+    return message
+
+
+def pack(message: MessageBase) -> bytes:
+    """The bytes of a message (header version 1, understood by every OpenIGTLink peer)."""
+    return message.pack()
+
+
+def string_message(device: str, text: str) -> pyigtl.StringMessage:
+    return pyigtl.StringMessage(text, device_name=device)
+
+
+def transform_message(device: str, matrix: np.ndarray) -> pyigtl.TransformMessage:
+    return pyigtl.TransformMessage(np.asarray(matrix, dtype=float), device_name=device)
+
+
+def status_message(device: str, code: int, error_name: str = "", text: str = "") -> StatusMessage:
+    return StatusMessage(code, 0, error_name, text, device_name=device)

@@ -1,0 +1,222 @@
+"""A TCP server that speaks OpenIGTLink to a navigation client over :class:`BRPController`.
+
+One reader and one writer thread per client, one motion thread. Replies go into a
+bounded per-client queue, so a slow or stalled client never blocks the robot;
+one that stops reading is dropped. A new client replaces the old one (3D Slicer
+reconnects after a drop). Malformed, truncated, oversized or wrong-CRC input is
+logged and dropped; the server keeps running. If the link is lost during a
+move, or no message arrives within ``heartbeat_s`` while the robot moves, the
+motion stops.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import socket
+import threading
+import time
+
+from .brp import BRPController
+from .messages import FramingError, MessageError, pack, read_message
+
+__all__ = ["BRPServer"]
+
+log = logging.getLogger("trusbot.igtl")
+
+
+class _Client:
+    def __init__(self, server: "BRPServer", sock: socket.socket, address) -> None:
+        self.server = server
+        self.sock = sock
+        self.address = address
+        self.outbox: queue.Queue = queue.Queue(maxsize=1000)
+        self.closed = threading.Event()
+        self.last_heard = time.monotonic()
+        # one timeout for both directions: reads wake up to check for a stop; a send
+        # that cannot proceed for this long means the client has stopped reading
+        sock.settimeout(0.5)
+        self.reader = threading.Thread(target=self._read_loop, daemon=True, name=f"igtl-read-{address}")
+        self.writer = threading.Thread(target=self._write_loop, daemon=True, name=f"igtl-write-{address}")
+
+    def start(self) -> None:
+        self.reader.start()
+        self.writer.start()
+
+    def send(self, messages) -> None:
+        for m in messages:
+            try:
+                self.outbox.put_nowait(pack(m))
+            except queue.Full:
+                log.warning("client %s is not reading: dropped", self.address)
+                self.close()
+                return
+
+    def close(self) -> None:
+        if self.closed.is_set():
+            return
+        self.closed.set()
+        try:
+            self.sock.shutdown(socket.SHUT_RDWR)
+        except OSError:
+            pass
+        self.sock.close()
+        self.server._client_gone(self)
+
+    def _read_loop(self) -> None:
+        while not self.closed.is_set():
+            try:
+                message = read_message(self.sock)
+            except socket.timeout:
+                continue
+            except MessageError as exc:
+                log.warning("dropped a message from %s: %s", self.address, exc)
+                continue
+            except FramingError as exc:
+                log.warning("closing link to %s: %s", self.address, exc)
+                break
+            except (ConnectionError, OSError):
+                break
+            self.last_heard = time.monotonic()
+            try:
+                self.send(self.server.controller.handle(message))
+            except Exception:  # a bug must not take the server down
+                log.exception("error while handling %s '%s'", message.message_type, message.device_name)
+        self.close()
+
+    def _write_loop(self) -> None:
+        while not self.closed.is_set():
+            try:
+                data = self.outbox.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            try:
+                self.sock.sendall(data)
+            except OSError:
+                break
+        self.close()
+
+
+class BRPServer:
+    """Serve :class:`BRPController` on ``host:port`` (loopback by default).
+
+    Parameters
+    ----------
+    controller : BRPController
+    host : str
+    port : int
+        0 picks a free port (see :attr:`port` after :meth:`start`).
+    tick_s : float
+        Period of the motion thread, s.
+    heartbeat_s : float or None
+        Stop motion if the client is silent this long during a move (None: off;
+        a closed link always stops motion).
+    """
+
+    def __init__(self, controller: BRPController, host: str = "127.0.0.1", port: int = 18944, *,
+                 tick_s: float = 0.02, heartbeat_s: float | None = None) -> None:
+        self.controller = controller
+        self.host, self.port = host, port
+        self.tick_s = tick_s
+        self.heartbeat_s = heartbeat_s
+        self._stop = threading.Event()
+        self._client: _Client | None = None
+        self._client_lock = threading.Lock()
+        self._listener: socket.socket | None = None
+        self._threads: list[threading.Thread] = []
+
+    def start(self) -> "BRPServer":
+        listener = socket.create_server((self.host, self.port), reuse_port=False)
+        listener.settimeout(0.2)
+        self._listener = listener
+        self.port = listener.getsockname()[1]
+        for target, name in ((self._accept_loop, "igtl-accept"), (self._motion_loop, "igtl-motion")):
+            t = threading.Thread(target=target, daemon=True, name=name)
+            t.start()
+            self._threads.append(t)
+        log.info("listening on %s:%d", self.host, self.port)
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        with self._client_lock:
+            client = self._client
+        if client is not None:
+            client.close()
+        for t in self._threads:
+            t.join(timeout=2.0)
+        if self._listener is not None:
+            self._listener.close()
+
+    def __enter__(self) -> "BRPServer":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.stop()
+
+    def serve_forever(self) -> None:
+        """Block until interrupted (Ctrl-C), then stop cleanly."""
+        try:
+            while not self._stop.is_set():
+                time.sleep(0.2)
+        except KeyboardInterrupt:
+            pass
+        finally:
+            self.stop()
+
+    @property
+    def connected(self) -> bool:
+        with self._client_lock:
+            return self._client is not None and not self._client.closed.is_set()
+
+    def _client_gone(self, client: _Client) -> None:
+        with self._client_lock:
+            if self._client is client:
+                self._client = None
+                lost = True
+            else:
+                lost = False
+        if lost:
+            log.info("client %s disconnected", client.address)
+            self.controller.link_lost()
+
+    def _accept_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                sock, address = self._listener.accept()
+            except socket.timeout:
+                continue
+            except OSError:
+                break
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            client = _Client(self, sock, address)
+            with self._client_lock:
+                old, self._client = self._client, client
+            if old is not None:
+                log.info("new client %s replaces %s", address, old.address)
+                old.closed.set()
+                try:
+                    old.sock.close()
+                except OSError:
+                    pass
+            log.info("client %s connected", address)
+            client.start()
+
+    def _motion_loop(self) -> None:
+        last = time.monotonic()
+        while not self._stop.is_set():
+            time.sleep(self.tick_s)
+            now = time.monotonic()
+            dt, last = now - last, now
+            with self._client_lock:
+                client = self._client
+            if (self.heartbeat_s is not None and client is not None
+                    and now - client.last_heard > self.heartbeat_s):
+                self.controller.link_lost()
+            try:
+                out = self.controller.tick(dt)
+            except Exception:
+                log.exception("motion tick failed")
+                continue
+            if out and client is not None and not client.closed.is_set():
+                client.send(out)
