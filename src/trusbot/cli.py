@@ -338,6 +338,8 @@ def _cmd_serve(args) -> int:
         raise TrusbotError(f"cannot listen on {args.host}:{args.port}: {exc.strerror or exc}") from None
     print(f"trusbot serve: BRP robot (twin, scenario {args.scenario}) on {args.host}:{server.port}; "
           "Ctrl-C to stop", file=sys.stderr)
+    import signal
+    signal.signal(signal.SIGTERM, lambda *_: server.request_stop())
     server.serve_forever()
     return EXIT_OK
 

@@ -346,3 +346,31 @@ def test_status_message_round_trip_through_pyigtl():
 def test_serve_cli_refuses_bad_options(capsys):
     assert main(["serve", "--speed", "0"]) == 2
     assert "speed" in capsys.readouterr().err
+
+
+def test_trusbot_serve_command_serves_and_stops_cleanly():
+    import signal
+    import subprocess
+    import sys
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    proc = subprocess.Popen([sys.executable, "-m", "trusbot", "serve", "--port", str(port), "--speed", "100"],
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.time() + 20
+        nav = None
+        while time.time() < deadline:
+            try:
+                socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+                break
+            except OSError:
+                time.sleep(0.1)
+        nav = Nav(port)
+        assert nav.cmd("START_UP", timeout=10).code == Status.OK
+        nav.close()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10) == 0
+    assert "BRP robot" in proc.stderr.read()

@@ -154,6 +154,10 @@ class BRPServer:
     def __exit__(self, *exc) -> None:
         self.stop()
 
+    def request_stop(self) -> None:
+        """Ask :meth:`serve_forever` to return (safe from a signal handler)."""
+        self._stop.set()
+
     def serve_forever(self) -> None:
         """Block until interrupted (Ctrl-C), then stop cleanly."""
         try:
