@@ -18,7 +18,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .errors import TrusbotError, UnreachableError
-from .params import STAGE_NAMES, Calibration, RobotGeometry
+from .params import STAGE_NAMES, Calibration, RobotGeometry, StageErrors
 
 __all__ = ["main", "EXIT_OK", "EXIT_INTERNAL", "EXIT_BAD_INPUT", "EXIT_UNREACHABLE"]
 
@@ -173,7 +173,8 @@ def _cmd_simulate(args) -> int:
                        single_stage_protocol, verification_protocol)
     if args.kind == "stage":
         robot = _robot(args, seed_offset=0 if args.stage == "top" else 1)
-        data = run_stage_protocol(robot, args.stage, single_stage_protocol())
+        protocol = _read_poses(args.poses) if args.poses else single_stage_protocol()
+        data = run_stage_protocol(robot, args.stage, protocol)
         write_stage_csv(args.out, data)
     else:
         robot = _robot(args, seed_offset=2 if args.protocol == "calibration" else 3)
@@ -182,6 +183,71 @@ def _cmd_simulate(args) -> int:
         write_assembly_csv(args.out, data)
     print(f"wrote {len(data)} rows to {args.out} (scenario {args.scenario}, seed {args.seed})",
           file=sys.stderr)
+    return EXIT_OK
+
+
+def _read_poses(path):
+    """A stage protocol from CSV: commanded joints (theta1_rad, theta2_rad) or targets (x_mm, y_mm)."""
+    from .io import read_table
+    from .twin import StageProtocol
+    from .errors import DataFileError
+    try:
+        t = read_table(path, ("theta1_rad", "theta2_rad"), what="poses")
+        joints = np.column_stack([t.numbers["theta1_rad"], t.numbers["theta2_rad"]])
+        from .kinematics import stage_fk
+        return StageProtocol(stage_fk(joints), {"pose": np.arange(len(joints))}, joints=joints)
+    except DataFileError as exc:
+        if exc.column not in ("theta1_rad", "theta2_rad") or "missing column" not in exc.reason:
+            raise
+    t = read_table(path, ("x_mm", "y_mm"), what="poses")
+    points = np.column_stack([t.numbers["x_mm"], t.numbers["y_mm"]])
+    return StageProtocol(points, {"pose": np.arange(len(points))})
+
+
+@command("design-poses")
+def _cmd_design_poses(args) -> int:
+    from .calibration import ManufacturingTolerances, observability
+    from .calibration.design import design_criterion, design_poses
+    from .io import format_table, write_table
+    from .kinematics import stage_ik, stage_jacobian_errors
+    from .twin import single_stage_protocol
+    geometry = _geometry(args).stage(args.stage)
+    if not (math.isfinite(args.sigma_mm) and args.sigma_mm > 0):
+        raise TrusbotError(f"--sigma-mm {args.sigma_mm} must be > 0")
+    if args.evaluate:
+        protocol = _read_poses(args.evaluate)
+        joints = protocol.joints if protocol.joints is not None else stage_ik(
+            protocol.points, geometry, branch="negative", stage_name=args.stage).joints
+        label = f"poses of {args.evaluate}"
+    else:
+        if args.n is None or args.n < 1:
+            raise TrusbotError("design-poses needs --n N >= 1 (or --evaluate CSV)")
+        design = design_poses(args.n, geometry, criterion=args.criterion, sigma_mm=args.sigma_mm)
+        joints = design.joints
+        label = f"{args.n} {args.criterion}-optimal poses"
+        cols = {"theta1_rad": joints[:, 0], "theta2_rad": joints[:, 1],
+                "x_mm": design.points[:, 0], "y_mm": design.points[:, 1]}
+        if args.out:
+            write_table(args.out, cols)
+    kw = dict(criterion=args.criterion, sigma_mm=args.sigma_mm)
+    value = design_criterion(joints, geometry, **kw)
+    ref_joints = stage_ik(single_stage_protocol().points, geometry, branch="negative").joints
+    ref = design_criterion(ref_joints, geometry, **kw)
+    tol = ManufacturingTolerances().stage_sd()
+    obs = observability(stage_jacobian_errors(joints, geometry), tol, StageErrors.NAMES)
+    doc = {"poses": int(len(joints)), "criterion": args.criterion, "value": value,
+           "protocol_288_value": ref, "observability": obs.to_dict()}
+    if args.json:
+        _print_json(doc)
+    elif not args.evaluate and not args.out:
+        sys.stdout.write(format_table(cols))
+    if not args.json:
+        print(f"{label}: {args.criterion}-criterion {value:.4g} (288-pose radial protocol: {ref:.4g}); "
+              f"condition number {obs.condition_number:.3g}, O1 {obs.o1:.3g}", file=sys.stderr)
+        if obs.warning():
+            print(f"warning: {obs.warning()}", file=sys.stderr)
+        if args.out:
+            print(f"wrote {args.out}", file=sys.stderr)
     return EXIT_OK
 
 
@@ -437,6 +503,19 @@ def _parser() -> argparse.ArgumentParser:
     s.add_argument("--noise-mm", type=float, default=None, help="tracker σ per axis (default 0.015)")
     s.add_argument("--truth", metavar="CAL", help="true errors (default: the paper's Table 5)")
     s.add_argument("--params", metavar="CAL", help="model the twin's controller commands with")
+    s.add_argument("--poses", metavar="CSV", help="for 'stage': run these poses (design-poses output, "
+                   "or x_mm,y_mm targets) instead of the 288-pose protocol")
+
+    s = sub.add_parser("design-poses", help="choose N calibration poses that determine the model best")
+    s.add_argument("--stage", choices=STAGE_NAMES, required=True)
+    s.add_argument("--n", type=int)
+    s.add_argument("--criterion", choices=("I", "D", "A"), default="I",
+                   help="I: best prediction over the workspace (default); D: log det; A: trace")
+    s.add_argument("--sigma-mm", type=float, default=0.015,
+                   help="expected residual per axis (tracker σ; larger for a stage with unmodeled errors)")
+    s.add_argument("--out", metavar="CSV")
+    s.add_argument("--evaluate", metavar="CSV", help="report on an existing pose file instead")
+    s.add_argument("--json", action="store_true")
 
     s = sub.add_parser("informative", help="informative values (Table 1) and the InfoPSO groups")
     s.add_argument("--json", action="store_true")

@@ -32,7 +32,8 @@ def run_stage_protocol(robot: VirtualRobot, stage: str, protocol: StageProtocol,
                        progress: Progress = None) -> StageData:
     """Move one stage through ``protocol`` and record encoder joints and tracker readings.
 
-    Targets become joints by the ρ < 0 IK of ``command_model`` (nominal by default).
+    Targets become joints by the ρ < 0 IK of ``command_model`` (nominal by default),
+    unless the protocol gives the joints.
 
     Returns
     -------
@@ -42,8 +43,11 @@ def run_stage_protocol(robot: VirtualRobot, stage: str, protocol: StageProtocol,
     q = _ensure_ready(robot)
     idx = [2, 3] if stage == "top" else [4, 5]
     errors = (command_model or Calibration()).stage(stage)
-    commanded = stage_ik(protocol.points, robot.geometry.stage(stage), errors, branch="negative",
-                         stage_name=f"{stage} stage").joints
+    if protocol.joints is not None:
+        commanded = np.asarray(protocol.joints, float)
+    else:
+        commanded = stage_ik(protocol.points, robot.geometry.stage(stage), errors, branch="negative",
+                             stage_name=f"{stage} stage").joints
     joints = np.empty((len(protocol), 2))
     xy = np.empty((len(protocol), 2))
     for i, pose in enumerate(commanded):

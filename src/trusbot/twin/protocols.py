@@ -36,10 +36,14 @@ class StageProtocol:
         Targets in the stage frame; the controller turns them into joints by IK.
     labels : dict of str to ndarray (M,)
         Per-pose labels kept as extra CSV columns (trace, point, repetition).
+    joints : ndarray, shape (M, 2), rad, optional
+        Commanded joints, when the protocol fixes them (e.g. a designed one that
+        uses both IK branches); they take precedence over ``points``.
     """
 
     points: np.ndarray
     labels: dict
+    joints: np.ndarray | None = None
 
     def __len__(self) -> int:
         return self.points.shape[0]

@@ -1,0 +1,192 @@
+"""Optimal design of calibration poses: fewer, better-chosen measurements.
+
+Each candidate pose z contributes the rows A_z = J(z)·diag(s) / σ of the
+tolerance-scaled identification Jacobian (J the error Jacobian of eq. 3 at zero
+errors, s the tolerances, σ the expected residual scale). With the tolerance
+prior, the information of a design is M = I + Σ A_zᵀ A_z (scaled units), and:
+
+- D-optimal maximises log det M (parameters jointly best determined);
+- A-optimal minimises tr M⁻¹ (the parameters' scaled variances);
+- I-optimal minimises the mean prediction variance over the workspace,
+  tr(W M⁻¹) with W = mean over reference poses of A_rᵀ A_r — the criterion for
+  predicting the stage end, which is what a calibration is for.
+
+Designs are built greedily (each step adds the candidate with the largest gain,
+by a rank-2 Woodbury update, vectorised over all candidates), then improved by
+exchange passes (Fedorov): swap a chosen pose for a candidate while that
+lowers the criterion. A pose may be chosen more than once (a repetition).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from ..kinematics.stage import stage_fk, stage_jacobian_errors
+from ..params import StageGeometry
+from .priors import ManufacturingTolerances
+
+__all__ = ["PoseDesign", "candidate_joints", "design_poses", "design_criterion"]
+
+Criterion = Literal["I", "D", "A"]
+
+
+def candidate_joints(geometry: StageGeometry = StageGeometry(), *, theta_step_deg: float = 10.0,
+                     delta_step_deg: float = 1.0, margin_deg: float = 0.5) -> np.ndarray:
+    """Joint poses on a grid over θ1 ∈ [−180°, 180°) and Δ within the limits, shape (n, 2), rad.
+
+    Both IK branches are covered (Δ spans the whole joint range), so a design can
+    use the ρ > 0 side, where δθ and the lengths act differently.
+    """
+    lo, hi = (math.degrees(v) for v in geometry.delta_limits_rad)
+    theta1 = np.radians(np.arange(-180.0, 180.0, theta_step_deg))
+    delta = np.radians(np.arange(lo + margin_deg, hi - margin_deg + 1e-9, delta_step_deg))
+    t, d = np.meshgrid(theta1, delta, indexing="ij")
+    return np.column_stack([t.ravel(), (t + d).ravel()])
+
+
+def _scaled_rows(joints: np.ndarray, geometry: StageGeometry, scale: np.ndarray,
+                 sigma: float) -> np.ndarray:
+    return stage_jacobian_errors(np.asarray(joints, float), geometry) * scale / sigma
+
+
+def _criterion(Minv: np.ndarray, W: np.ndarray, criterion: Criterion) -> float:
+    if criterion == "D":
+        return float(np.linalg.slogdet(Minv)[1])  # log det M⁻¹ = −log det M
+    return float(np.trace(W @ Minv))
+
+
+def design_criterion(joints: np.ndarray, geometry: StageGeometry = StageGeometry(), *,
+                     criterion: Criterion = "I", sigma_mm: float = 0.015,
+                     tolerances: ManufacturingTolerances = ManufacturingTolerances(),
+                     reference: np.ndarray | None = None) -> float:
+    """The criterion (lower is better) of a set of joint poses (M, 2).
+
+    ``reference`` (joint poses) is the workspace the predictions are for
+    (I-optimality); default a grid over the whole joint range.
+    """
+    scale = tolerances.stage_sd()
+    A = _scaled_rows(joints, geometry, scale, sigma_mm)
+    M = np.eye(7) + np.einsum("nij,nik->jk", A, A)
+    W = _reference_weight(geometry, scale, sigma_mm, reference, criterion)
+    return _criterion(np.linalg.inv(M), W, criterion)
+
+
+def _reference_weight(geometry, scale, sigma, reference, criterion) -> np.ndarray:
+    if criterion == "A":
+        return np.eye(7)
+    if criterion == "D":
+        return np.zeros((7, 7))
+    ref = candidate_joints(geometry, theta_step_deg=15.0, delta_step_deg=2.0) if reference is None \
+        else reference
+    R = _scaled_rows(ref, geometry, scale, sigma)
+    return np.einsum("nij,nik->jk", R, R) / R.shape[0]
+
+
+@dataclass(frozen=True)
+class PoseDesign:
+    """A designed protocol.
+
+    Attributes
+    ----------
+    joints : ndarray, shape (N, 2), rad
+        Commanded joints, in run order.
+    points : ndarray, shape (N, 2), mm
+        Where the nominal model puts them (stage frame).
+    criterion : str
+    value : float
+        The criterion of the design (lower is better).
+    history : list of float
+        Criterion after each greedy step, then after each exchange pass.
+    """
+
+    joints: np.ndarray
+    points: np.ndarray
+    criterion: str
+    value: float
+    history: list
+
+
+def design_poses(n: int, geometry: StageGeometry = StageGeometry(), *, criterion: Criterion = "I",
+                 sigma_mm: float = 0.015,
+                 tolerances: ManufacturingTolerances = ManufacturingTolerances(),
+                 candidates: np.ndarray | None = None, reference: np.ndarray | None = None,
+                 exchange_passes: int = 3) -> PoseDesign:
+    """Choose ``n`` calibration poses from the reachable set.
+
+    Parameters
+    ----------
+    n : int
+        Number of poses (measurements).
+    geometry : StageGeometry
+    criterion : {"I", "D", "A"}
+        I-optimal (prediction, default), D- or A-optimal.
+    sigma_mm : float
+        Expected residual scale per axis: the tracker's σ for a good stage, larger
+        for one with unmodeled errors (the prior then weighs more).
+    tolerances : ManufacturingTolerances
+        The prior, and the parameters' scale.
+    candidates : ndarray (m, 2), optional
+        Joint poses to choose from (default :func:`candidate_joints`).
+    reference : ndarray (r, 2), optional
+        Joint poses the predictions are for (I-optimality).
+    exchange_passes : int
+        Fedorov exchange passes after the greedy build.
+
+    Returns
+    -------
+    PoseDesign
+        Poses ordered by θ1 then Δ, so the run sweeps round the disc.
+    """
+    if n < 1:
+        raise ValueError(f"n = {n} must be >= 1")
+    if criterion not in ("I", "D", "A"):
+        raise ValueError(f"criterion must be 'I', 'D' or 'A', not {criterion!r}")
+    scale = tolerances.stage_sd()
+    joints = candidate_joints(geometry) if candidates is None else np.asarray(candidates, float)
+    A = _scaled_rows(joints, geometry, scale, sigma_mm)       # (m, 2, 7)
+    W = _reference_weight(geometry, scale, sigma_mm, reference, criterion)
+    AtA = np.einsum("mij,mik->mjk", A, A)
+
+    def gains(Minv):
+        B = A @ Minv                                               # (m, 2, 7)
+        S = np.eye(2) + B @ np.swapaxes(A, 1, 2)                   # (m, 2, 2)
+        if criterion == "D":
+            return np.linalg.slogdet(S)[1]
+        # reduction of tr(W M⁻¹) by the Woodbury update: tr(S⁻¹ B W Bᵀ)
+        return np.einsum("mab,mbj,jk,mak->m", np.linalg.inv(S), B, W, B)
+
+    M = np.eye(7)
+    chosen: list[int] = []
+    history = []
+    for _ in range(n):
+        Minv = np.linalg.inv(M)
+        k = int(np.argmax(gains(Minv)))
+        chosen.append(k)
+        M = M + AtA[k]
+        history.append(_criterion(np.linalg.inv(M), W, criterion))
+    for _ in range(exchange_passes):
+        improved = False
+        for slot in range(n):
+            k_old = chosen[slot]
+            M_minus = M - AtA[k_old]
+            g = gains(np.linalg.inv(M_minus))
+            k_new = int(np.argmax(g))
+            if k_new == k_old:
+                continue
+            trial = _criterion(np.linalg.inv(M_minus + AtA[k_new]), W, criterion)
+            if trial < _criterion(np.linalg.inv(M), W, criterion) - 1e-12:
+                chosen[slot] = k_new
+                M = M_minus + AtA[k_new]
+                improved = True
+        history.append(_criterion(np.linalg.inv(M), W, criterion))
+        if not improved:
+            break
+    sel = np.array(chosen)
+    q = joints[sel]
+    sel = sel[np.lexsort((q[:, 1] - q[:, 0], q[:, 0]))]
+    return PoseDesign(joints=joints[sel], points=stage_fk(joints[sel], geometry), criterion=criterion,
+                      value=_criterion(np.linalg.inv(M), W, criterion), history=history)
