@@ -195,7 +195,15 @@ def _read_poses(path):
         t = read_table(path, ("theta1_rad", "theta2_rad"), what="poses")
         joints = np.column_stack([t.numbers["theta1_rad"], t.numbers["theta2_rad"]])
         from .kinematics import stage_fk
-        return StageProtocol(stage_fk(joints), {"pose": np.arange(len(joints))}, joints=joints)
+        approach = 0.0
+        if "approach_rad" in t.header:
+            values = read_table(path, ("approach_rad",), what="poses").numbers["approach_rad"]
+            if np.ptp(values) > 0 or values[0] < 0:
+                raise DataFileError(path, "approach_rad must be one value >= 0 for all poses",
+                                    column="approach_rad")
+            approach = float(values[0])
+        return StageProtocol(stage_fk(joints), {"pose": np.arange(len(joints))}, joints=joints,
+                             approach_rad=approach)
     except DataFileError as exc:
         if exc.column not in ("theta1_rad", "theta2_rad") or "missing column" not in exc.reason:
             raise
@@ -214,6 +222,10 @@ def _cmd_design_poses(args) -> int:
     geometry = _geometry(args).stage(args.stage)
     if not (math.isfinite(args.sigma_mm) and args.sigma_mm > 0):
         raise TrusbotError(f"--sigma-mm {args.sigma_mm} must be > 0")
+    if not (math.isfinite(args.joint_sigma_rad) and args.joint_sigma_rad >= 0):
+        raise TrusbotError(f"--joint-sigma-rad {args.joint_sigma_rad} must be >= 0")
+    if not (math.isfinite(args.approach_deg) and 0 <= args.approach_deg <= 10):
+        raise TrusbotError(f"--approach-deg {args.approach_deg} must lie in [0, 10]")
     if args.evaluate:
         protocol = _read_poses(args.evaluate)
         joints = protocol.joints if protocol.joints is not None else stage_ik(
@@ -222,14 +234,16 @@ def _cmd_design_poses(args) -> int:
     else:
         if args.n is None or args.n < 1:
             raise TrusbotError("design-poses needs --n N >= 1 (or --evaluate CSV)")
-        design = design_poses(args.n, geometry, criterion=args.criterion, sigma_mm=args.sigma_mm)
+        design = design_poses(args.n, geometry, criterion=args.criterion, sigma_mm=args.sigma_mm,
+                              joint_sigma_rad=args.joint_sigma_rad)
         joints = design.joints
         label = f"{args.n} {args.criterion}-optimal poses"
         cols = {"theta1_rad": joints[:, 0], "theta2_rad": joints[:, 1],
-                "x_mm": design.points[:, 0], "y_mm": design.points[:, 1]}
+                "x_mm": design.points[:, 0], "y_mm": design.points[:, 1],
+                "approach_rad": [math.radians(args.approach_deg)] * len(joints)}
         if args.out:
             write_table(args.out, cols)
-    kw = dict(criterion=args.criterion, sigma_mm=args.sigma_mm)
+    kw = dict(criterion=args.criterion, sigma_mm=args.sigma_mm, joint_sigma_rad=args.joint_sigma_rad)
     value = design_criterion(joints, geometry, **kw)
     ref_joints = stage_ik(single_stage_protocol().points, geometry, branch="negative").joints
     ref = design_criterion(ref_joints, geometry, **kw)
@@ -305,7 +319,10 @@ def _report_calibration(args, result, calibration) -> int:
         print(f"  {n:8s}{doc['parameters'][n]:12.5f}{sd}")
     obs = result.observability
     if obs is not None:
-        print(f"observability: condition number {obs.condition_number:.3g}, O1 {obs.o1:.3g}")
+        sv = ", ".join(f"{v:.3g}" for v in obs.singular_values)
+        print(f"observability of these poses (tolerance-scaled Jacobian): singular values [{sv}], "
+              f"condition number {obs.condition_number:.3g} (unscaled {obs.condition_number_unscaled:.3g}), "
+              f"O1 {obs.o1:.3g}")
     for w in result.warnings:
         print(f"warning: {w}", file=sys.stderr)
     if args.out:
@@ -513,6 +530,10 @@ def _parser() -> argparse.ArgumentParser:
                    help="I: best prediction over the workspace (default); D: log det; A: trace")
     s.add_argument("--sigma-mm", type=float, default=0.015,
                    help="expected residual per axis (tracker σ; larger for a stage with unmodeled errors)")
+    s.add_argument("--joint-sigma-rad", type=float, default=0.0,
+                   help="joint-angle noise (encoder, backlash) to design against (default 0)")
+    s.add_argument("--approach-deg", type=float, default=2.0,
+                   help="run each pose approached from this much lower on both discs (default 2°)")
     s.add_argument("--out", metavar="CSV")
     s.add_argument("--evaluate", metavar="CSV", help="report on an existing pose file instead")
     s.add_argument("--json", action="store_true")

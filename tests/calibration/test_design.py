@@ -73,3 +73,15 @@ def test_design_poses_cli_writes_a_protocol_the_twin_runs(tmp_path, capsys):
 def test_design_poses_cli_bad_input(argv, message, capsys):
     assert main(argv) == 2
     assert message in capsys.readouterr().err
+
+
+def test_design_poses_csv_carries_the_approach_and_simulate_uses_it(tmp_path):
+    from trusbot.io import read_table
+    poses = tmp_path / "p.csv"
+    assert main(["design-poses", "--stage", "top", "--n", "8", "--approach-deg", "3", "--out", str(poses)]) == 0
+    t = read_table(poses, ("theta1_rad", "theta2_rad", "approach_rad"))
+    assert np.allclose(t.numbers["approach_rad"], np.radians(3.0))
+    bad = tmp_path / "bad.csv"
+    bad.write_text(poses.read_text().replace(repr(float(np.radians(3.0))), "-0.1", 1))
+    assert main(["simulate", "stage", "--poses", str(bad), "--out", str(tmp_path / "s.csv")]) == 2
+    assert not (tmp_path / "s.csv").exists()

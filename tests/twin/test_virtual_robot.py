@@ -174,3 +174,21 @@ def test_hardware_fault_stops_and_refuses_until_reset():
 
 def test_true_calibration_defaults_to_paper_table5():
     assert exact_robot().truth == Calibration.paper_table5()
+
+
+def test_unidirectional_approach_makes_backlash_the_same_at_every_pose():
+    from trusbot.twin import StageProtocol, get_scenario
+    from trusbot.twin.scenarios import Scenario, StageEffects
+    scenario = Scenario("backlash", top=StageEffects(backlash_rad=0.01))
+    joints = np.radians([[0.0, 40.0], [30.0, 72.0], [10.0, 45.0], [-20.0, 15.0]])
+    for approach, expect_same in ((0.0, False), (0.03, True)):
+        robot = VirtualRobot(scenario=scenario, tracker=OpticalTracker(sigma_mm=0.0), seed=2)
+        data = run_stage_protocol(robot, "top", StageProtocol(stage_fk(joints), {}, joints=joints,
+                                                              approach_rad=approach))
+        truth = robot.true_calibration.top
+        # with every disc turning forwards, the lag is −b/2 on both: an offset of the home angles
+        lagged = truth.__class__(**{**truth.as_dict(), "dtheta1": truth.dtheta1 - 0.005,
+                                    "dtheta2": truth.dtheta2 - 0.005})
+        same = np.allclose(data.xy_mm, stage_fk(data.joints, errors=lagged), atol=1e-9)
+        assert same == expect_same
+    assert get_scenario("ideal").top.backlash_rad == 0.0

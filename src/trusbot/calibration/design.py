@@ -25,7 +25,7 @@ from typing import Literal
 
 import numpy as np
 
-from ..kinematics.stage import stage_fk, stage_jacobian_errors
+from ..kinematics.stage import stage_fk, stage_jacobian_errors, stage_jacobian_joints
 from ..params import StageGeometry
 from .priors import ManufacturingTolerances
 
@@ -49,8 +49,20 @@ def candidate_joints(geometry: StageGeometry = StageGeometry(), *, theta_step_de
 
 
 def _scaled_rows(joints: np.ndarray, geometry: StageGeometry, scale: np.ndarray,
-                 sigma: float) -> np.ndarray:
-    return stage_jacobian_errors(np.asarray(joints, float), geometry) * scale / sigma
+                 sigma: float, joint_sigma: float = 0.0) -> np.ndarray:
+    """Whitened, tolerance-scaled rows L⁻¹ J diag(s) of each pose, shape (n, 2, 7).
+
+    The noise of a pose is σ² I + σ_θ² J_θ J_θᵀ: the tracker's, plus joint-angle
+    noise (encoder, backlash) carried through the mechanism, which grows near the
+    singular Δ where a small angle error moves the end far.
+    """
+    q = np.asarray(joints, float)
+    A = stage_jacobian_errors(q, geometry) * scale
+    if joint_sigma <= 0:
+        return A / sigma
+    Jq = stage_jacobian_joints(q, geometry)
+    cov = sigma**2 * np.eye(2) + joint_sigma**2 * Jq @ np.swapaxes(Jq, -1, -2)
+    return np.linalg.solve(np.linalg.cholesky(cov), A)
 
 
 def _criterion(Minv: np.ndarray, W: np.ndarray, criterion: Criterion) -> float:
@@ -60,7 +72,7 @@ def _criterion(Minv: np.ndarray, W: np.ndarray, criterion: Criterion) -> float:
 
 
 def design_criterion(joints: np.ndarray, geometry: StageGeometry = StageGeometry(), *,
-                     criterion: Criterion = "I", sigma_mm: float = 0.015,
+                     criterion: Criterion = "I", sigma_mm: float = 0.015, joint_sigma_rad: float = 0.0,
                      tolerances: ManufacturingTolerances = ManufacturingTolerances(),
                      reference: np.ndarray | None = None) -> float:
     """The criterion (lower is better) of a set of joint poses (M, 2).
@@ -69,20 +81,21 @@ def design_criterion(joints: np.ndarray, geometry: StageGeometry = StageGeometry
     (I-optimality); default a grid over the whole joint range.
     """
     scale = tolerances.stage_sd()
-    A = _scaled_rows(joints, geometry, scale, sigma_mm)
+    A = _scaled_rows(joints, geometry, scale, sigma_mm, joint_sigma_rad)
     M = np.eye(7) + np.einsum("nij,nik->jk", A, A)
-    W = _reference_weight(geometry, scale, sigma_mm, reference, criterion)
+    W = _reference_weight(geometry, scale, reference, criterion)
     return _criterion(np.linalg.inv(M), W, criterion)
 
 
-def _reference_weight(geometry, scale, sigma, reference, criterion) -> np.ndarray:
+def _reference_weight(geometry, scale, reference, criterion) -> np.ndarray:
+    """W of the I-criterion: mean of (J diag(s))ᵀ(J diag(s)) over the workspace (prediction in mm²)."""
     if criterion == "A":
         return np.eye(7)
     if criterion == "D":
         return np.zeros((7, 7))
     ref = candidate_joints(geometry, theta_step_deg=15.0, delta_step_deg=2.0) if reference is None \
         else reference
-    R = _scaled_rows(ref, geometry, scale, sigma)
+    R = _scaled_rows(ref, geometry, scale, 1.0)
     return np.einsum("nij,nik->jk", R, R) / R.shape[0]
 
 
@@ -111,7 +124,7 @@ class PoseDesign:
 
 
 def design_poses(n: int, geometry: StageGeometry = StageGeometry(), *, criterion: Criterion = "I",
-                 sigma_mm: float = 0.015,
+                 sigma_mm: float = 0.015, joint_sigma_rad: float = 0.0,
                  tolerances: ManufacturingTolerances = ManufacturingTolerances(),
                  candidates: np.ndarray | None = None, reference: np.ndarray | None = None,
                  exchange_passes: int = 3) -> PoseDesign:
@@ -127,6 +140,9 @@ def design_poses(n: int, geometry: StageGeometry = StageGeometry(), *, criterion
     sigma_mm : float
         Expected residual scale per axis: the tracker's σ for a good stage, larger
         for one with unmodeled errors (the prior then weighs more).
+    joint_sigma_rad : float
+        Joint-angle noise per disc (encoder, backlash); it keeps a design away from
+        poses near the singular Δ, where it is amplified.
     tolerances : ManufacturingTolerances
         The prior, and the parameters' scale.
     candidates : ndarray (m, 2), optional
@@ -147,8 +163,8 @@ def design_poses(n: int, geometry: StageGeometry = StageGeometry(), *, criterion
         raise ValueError(f"criterion must be 'I', 'D' or 'A', not {criterion!r}")
     scale = tolerances.stage_sd()
     joints = candidate_joints(geometry) if candidates is None else np.asarray(candidates, float)
-    A = _scaled_rows(joints, geometry, scale, sigma_mm)       # (m, 2, 7)
-    W = _reference_weight(geometry, scale, sigma_mm, reference, criterion)
+    A = _scaled_rows(joints, geometry, scale, sigma_mm, joint_sigma_rad)   # (m, 2, 7)
+    W = _reference_weight(geometry, scale, reference, criterion)
     AtA = np.einsum("mij,mik->mjk", A, A)
 
     def gains(Minv):

@@ -13,6 +13,7 @@ swarm has gathered round the best position, or at ``max_iter``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Callable
 
@@ -141,7 +142,9 @@ def pso(fun: Callable[[np.ndarray], np.ndarray], bounds: tuple[np.ndarray, np.nd
 
     def evaluate(X):
         f = np.asarray(fun(X), float).reshape(n)
-        return np.where(np.isfinite(f), f, np.inf)
+        if not math.isfinite(f.sum()):  # one reduction instead of isfinite + all
+            f = np.where(np.isfinite(f), f, np.inf)
+        return f
 
     X = lower + rng.random((n, d)) * width
     if x0 is not None:
@@ -154,17 +157,36 @@ def pso(fun: Callable[[np.ndarray], np.ndarray], bounds: tuple[np.ndarray, np.nd
     history = [gbest_f]
     stalled, nit, success = 0, 0, False
     message = f"reached max_iter = {options.max_iter}"
+    w, c1, c2 = options.inertia, options.cognitive, options.social
+    # μ and η for a block of iterations at once: the per-iteration cost is then a few
+    # array operations on (particles, dimensions), which is what the swarm costs.
+    block = 32
+    draws = np.empty(0)
+    tmp = np.empty((n, d))
+    neg_vmax = -vmax
     for nit in range(1, options.max_iter + 1):
-        mu = rng.random((n, d))
-        eta = rng.random((n, d))
-        V = (options.inertia * V + options.cognitive * mu * (pbest - X)
-             + options.social * eta * (gbest - X))
-        np.clip(V, -vmax, vmax, out=V)
-        X = X + V
-        _reflect(X, V, lower, upper)
+        k = (nit - 1) % block
+        if k == 0:
+            draws = rng.random((block, 2, n, d))
+            draws[:, 0] *= c1
+            draws[:, 1] *= c2
+        V *= w
+        np.subtract(pbest, X, out=tmp)
+        tmp *= draws[k, 0]
+        V += tmp
+        np.subtract(gbest, X, out=tmp)
+        tmp *= draws[k, 1]
+        V += tmp
+        np.minimum(V, vmax, out=V)  # the clamp of eq. (5); two ufuncs cost less than np.clip
+        np.maximum(V, neg_vmax, out=V)
+        X += V
+        if (X < lower).any() or (X > upper).any():
+            _reflect(X, V, lower, upper)
         f = evaluate(X)
         better = f < pbest_f
-        pbest[better], pbest_f[better] = X[better], f[better]
+        if better.any():
+            pbest[better] = X[better]
+            pbest_f[better] = f[better]
         g = int(np.argmin(pbest_f))
         previous = gbest_f
         if pbest_f[g] < gbest_f:
@@ -172,12 +194,11 @@ def pso(fun: Callable[[np.ndarray], np.ndarray], bounds: tuple[np.ndarray, np.nd
         history.append(gbest_f)
         if callback is not None:
             callback(nit, gbest_f)
-        if np.isfinite(previous) and previous - gbest_f <= options.ftol * max(abs(previous), 1e-300):
+        if math.isfinite(previous) and previous - gbest_f <= options.ftol * max(abs(previous), 1e-300):
             stalled += 1
         else:
             stalled = 0
-        gathered = np.max(np.abs(X - gbest) / width) <= options.xtol
-        if stalled >= options.patience and gathered:
+        if stalled >= options.patience and np.max(np.abs(X - gbest) / width) <= options.xtol:
             success = True
             message = (f"best fitness improved by less than ftol for {options.patience} iterations "
                        "with the swarm gathered")

@@ -51,6 +51,9 @@ def run_stage_protocol(robot: VirtualRobot, stage: str, protocol: StageProtocol,
     joints = np.empty((len(protocol), 2))
     xy = np.empty((len(protocol), 2))
     for i, pose in enumerate(commanded):
+        if protocol.approach_rad > 0:
+            q[idx] = pose - protocol.approach_rad
+            robot.move_joints(q)
         q[idx] = pose  # θ1 in (−π, π]: the discs turn back rather than wind up
         robot.move_joints(q)
         joints[i] = robot.read_joints()[idx]

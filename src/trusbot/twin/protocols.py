@@ -39,11 +39,16 @@ class StageProtocol:
     joints : ndarray, shape (M, 2), rad, optional
         Commanded joints, when the protocol fixes them (e.g. a designed one that
         uses both IK branches); they take precedence over ``points``.
+    approach_rad : float
+        If > 0, each pose is approached from both discs this much lower (same Δ), so
+        that every pose is reached turning forwards and backlash is the same at all
+        of them (unidirectional approach); 0 moves straight there.
     """
 
     points: np.ndarray
     labels: dict
     joints: np.ndarray | None = None
+    approach_rad: float = 0.0
 
     def __len__(self) -> int:
         return self.points.shape[0]
