@@ -46,17 +46,8 @@ def _calibration(path: str | None) -> Calibration:
 
 
 def _print_json(obj) -> None:
-    print(json.dumps(obj, indent=2, default=_json_default))
-
-
-def _json_default(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.bool_):
-        return bool(o)
-    raise TypeError(f"not JSON serialisable: {type(o).__name__}")
+    from .io.json_values import json_default
+    print(json.dumps(obj, indent=2, default=json_default))
 
 
 # --------------------------------------------------------------------------- kinematics

@@ -23,8 +23,8 @@ from .. import __version__, paper
 from ..calibration import (CalibrationOptions, InfoPSOOptions, PSOOptions, calibrate_assembly,
                            calibrate_stage, calibration_from_results, informative_values, verify)
 from ..errors import InterlockError
-from ..io import (calibration_to_dict, write_assembly_csv, write_calibration, write_stage_csv,
-                  write_text_atomic)
+from ..io import write_assembly_csv, write_calibration, write_stage_csv, write_text_atomic
+from ..io.json_values import json_default
 from ..kinematics import robot_fk, sagittal_to_base
 from ..params import Calibration, RobotGeometry
 from ..planning import plan_from_image
@@ -194,19 +194,9 @@ def run_demo(out_dir: str | Path = "trusbot-demo", *, seed: int = 0, scenario: s
                       "data/verification.csv"],
              "calibration": ["calibration.json", "calibration_map.json"]}
     results["files"] = files
-    write_text_atomic(out / "results.json", json.dumps(results, indent=2, default=_jsonable) + "\n")
+    write_text_atomic(out / "results.json", json.dumps(results, indent=2, default=json_default) + "\n")
     write_text_atomic(out / "report.html", render_report(results, out))
     return results
-
-
-def _jsonable(o):
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, (np.floating, np.integer)):
-        return o.item()
-    if isinstance(o, np.bool_):
-        return bool(o)
-    raise TypeError(type(o).__name__)
 
 
 def _stage_row(r) -> dict:
