@@ -35,7 +35,7 @@ def main() -> None:
     held = np.stack([th1, th1 + rng.uniform(np.radians(32.5), np.radians(44.0), 400)], axis=-1)
     protocol = single_stage_protocol()
     out = {}
-    map_errors, _truths, jac_at_truth = [], [], None
+    map_errors, jac_at_truth = [], None
     for scenario in ("ideal", "paper"):
         rows = {m: {"sec": [], "held": [], "maxlen": []} for m in METHODS}
         for seed in range(args.seeds):

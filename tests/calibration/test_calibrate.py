@@ -79,3 +79,20 @@ def test_assembly_step_recovers_offsets(ideal):
 def test_unknown_method_is_refused(ideal):
     with pytest.raises(TrusbotError, match="unknown method 'ga'"):
         calibrate_stage(ideal.top, "ga")
+
+
+def test_robust_map_resists_tracker_outliers():
+    from trusbot.calibration import CalibrationOptions
+    from trusbot.twin import OpticalTracker, VirtualRobot, run_stage_protocol, single_stage_protocol
+    tracker = OpticalTracker(sigma_mm=0.015, outlier_probability=0.05, outlier_sigma_mm=3.0,
+                             rng=np.random.default_rng(4))
+    robot = VirtualRobot(scenario="ideal", tracker=tracker, seed=4)
+    data = run_stage_protocol(robot, "top", single_stage_protocol())
+    truth = robot.true_calibration.top
+    rng = np.random.default_rng(5)
+    th1 = rng.uniform(-np.pi, np.pi, 300)
+    held = np.stack([th1, th1 + rng.uniform(0.57, 0.77, 300)], axis=-1)
+    plain = calibrate_stage(data, "map")
+    robust = calibrate_stage(data, "map", options=CalibrationOptions(robust=True))
+    assert held_out_error(robust, truth, held) < 0.5 * held_out_error(plain, truth, held)
+    assert robust.residual_sigma_mm < plain.residual_sigma_mm

@@ -10,7 +10,8 @@ prior rows x_k / s_k with s_k the manufacturing tolerances (a Gaussian prior).
 σ is re-estimated from the fit, SSR / (n − p_eff) with p_eff the trace of the data
 part of the hat matrix (the effective number of parameters a prior leaves), never
 below the tracker's σ; so on an ideal stage the prior barely matters and on a real
-one it keeps the lengths physical. Optional robust loss (soft-ℓ1) for outliers.
+one it keeps the lengths physical. Optional robust loss (soft-ℓ1, with σ from the
+median absolute residual) for outliers.
 """
 
 from __future__ import annotations
@@ -74,7 +75,8 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
     tracker_sigma_mm : float
         Floor of the residual scale σ.
     robust : bool
-        Soft-ℓ1 loss (f_scale 3σ) on the residuals, for outliers.
+        Soft-ℓ1 loss (f_scale 3σ) on the residuals, and σ from the median absolute
+        residual, for outliers.
     max_rounds : int
         Re-estimations of σ.
 
@@ -105,7 +107,11 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
         A = Jd.T @ Jd / sigma**2 + np.diag(1.0 / prior_sd**2)
         p_eff = float(np.trace(np.linalg.solve(A, Jd.T @ Jd / sigma**2)))
         dof = max(r.size - p_eff, 1.0)
-        new_sigma = max(tracker_sigma_mm, float(np.sqrt(r @ r / dof)))
+        if robust:  # a scale the outliers do not inflate: the normalised MAD
+            spread = 1.4826 * float(np.median(np.abs(r))) * np.sqrt(r.size / dof)
+        else:
+            spread = float(np.sqrt(r @ r / dof))
+        new_sigma = max(tracker_sigma_mm, spread)
         converged = abs(new_sigma - sigma) <= 1e-3 * sigma
         sigma = new_sigma
         if converged:
