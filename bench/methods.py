@@ -37,7 +37,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 from scipy.optimize import differential_evolution  # noqa: E402
 
-from trusbot import AssemblyErrors, Calibration, StageErrors  # noqa: E402
+from trusbot import AssemblyErrors, Calibration, StageErrors, TrusbotError  # noqa: E402
 from trusbot.calibration import (AssemblyFitness, CalibrationResult, ManufacturingTolerances,  # noqa: E402
                                  StageFitness, assembly_bounds, average_error_mm, calibrate_assembly,
                                  calibrate_stage, calibration_from_results, stage_bounds, verify)
@@ -98,9 +98,14 @@ def part_methods(n_robots: int):
                     J = stage_jacobian_errors(data.joints, errors=true.stage(stage)).reshape(-1, 7)
                     crb.append(np.sqrt(np.diag(0.015**2 * np.linalg.inv(J.T @ J))))
             for m in METHODS:
-                cal, sec, (rt, rb) = two_step(m, top, bottom, asm, seed=i)
-                v = verify(ver, cal)
                 r = rows[m]
+                try:
+                    cal, sec, (rt, rb) = two_step(m, top, bottom, asm, seed=i)
+                    v = verify(ver, cal)
+                except TrusbotError as exc:  # the stage model is undefined at the assembly poses
+                    r["failed"] = r.get("failed", 0) + 1
+                    print(f"{scenario} robot {i}: {m} failed: {exc}", file=sys.stderr)
+                    continue
                 r["e140"].append(v.modified_error_mm[0])
                 r["e200"].append(v.modified_error_mm[1])
                 r["perr"].append(np.concatenate([cal.top.as_array() - true.top.as_array(),
@@ -199,13 +204,13 @@ def main() -> None:
     for scenario, rows in results.items():
         body += (f"\n### {scenario} scenario\n\n| method | tip error z=−140 mean (mm) | z=−200 mean | z=−200 worst | "
                  "stage parameter RMS error (lengths, mm) | assembly RMS error (mm) | unphysical runs | "
-                 "solver s (median, both steps) |\n|---|---|---|---|---|---|---|---|\n")
+                 "solver s (median, both steps) | runs that failed |\n|---|---|---|---|---|---|---|---|---|\n")
         for m, r in rows.items():
             perr = np.array(r["perr"])
             lengths = np.sqrt(np.mean(perr[:, [2, 3, 4, 9, 10, 11]] ** 2))
             body += (f"| {m} | {np.mean(r['e140']):.4f} | {np.mean(r['e200']):.4f} | {np.max(r['e200']):.4f} | "
                      f"{lengths:.3g} | {np.sqrt(np.mean(np.square(r['aerr']))):.3g} | "
-                     f"{100 * np.mean(r['unphys']):.0f} % | {np.median(r['sec']):.3f} |\n")
+                     f"{100 * np.mean(r['unphys']):.0f} % | {np.median(r['sec']):.3f} | {r.get('failed', 0)} |\n")
     body += ("\n### Spread of each stage parameter against its Cramér–Rao bound (ideal data)\n\n"
              "std over robots of (estimate − truth) ÷ the mean CRB σ·sqrt(diag((JᵀJ)⁻¹)), σ = 0.015 mm. "
              f"Sampling uncertainty of a ratio with {args.robots} robots ≈ ±{1 / np.sqrt(2 * args.robots):.0%}. "

@@ -96,3 +96,13 @@ def test_robust_map_resists_tracker_outliers():
     robust = calibrate_stage(data, "map", options=CalibrationOptions(robust=True))
     assert held_out_error(robust, truth, held) < 0.5 * held_out_error(plain, truth, held)
     assert robust.residual_sigma_mm < plain.residual_sigma_mm
+
+
+def test_assembly_step_refuses_a_stage_model_undefined_at_its_poses(ideal):
+    from trusbot import Calibration
+    bad = Calibration(top=StageErrors(dr=40.0, dd1=-10.0))
+    with pytest.raises(TrusbotError, match=r"not defined at \d+ of 141 assembly poses"):
+        calibrate_assembly(ideal.assembly, bad, "map")
+    from trusbot.calibration import verify
+    with pytest.raises(TrusbotError, match="verification poses"):
+        verify(ideal.verification, bad)

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import TrusbotError
 from ..io.measurements import AssemblyData, StageData
 from ..kinematics.assembly import needle_axis, stage_end_points
 from ..kinematics.stage import stage_fk, stage_jacobian_errors
@@ -85,6 +86,12 @@ class AssemblyFitness:
         self.tip_distance_mm = geometry.needle.tip_distance_mm
         # the stage parts do not depend on the offsets: compute them once
         self._t1, self._t2 = stage_end_points(data.joints, geometry, self.stages, assembly=np.zeros(6))
+        undefined = ~np.all(np.isfinite(self._t1) & np.isfinite(self._t2), axis=-1)
+        if undefined.any():
+            raise TrusbotError(
+                f"the stage calibration is not defined at {int(undefined.sum())} of {len(undefined)} "
+                "assembly poses (its lengths make r·sin(Δ/2) > d1 there, an impossible geometry): "
+                "recalibrate the stages, e.g. with map or infopso")
 
     def __len__(self) -> int:
         return self.data.joints.shape[0]

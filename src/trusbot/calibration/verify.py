@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import TrusbotError
 from ..io.measurements import AssemblyData
 from ..kinematics.assembly import line_plane_intersection, stage_end_points
 from ..paper import FIG18
@@ -70,6 +71,10 @@ def verify(data: AssemblyData, calibration: Calibration, geometry: RobotGeometry
         out[name] = np.stack([line_plane_intersection(t1, t2, z) for z in planes_mm])
     err_o = np.linalg.norm(out["original"] - measured, axis=-1)
     err_m = np.linalg.norm(out["modified"] - measured, axis=-1)
+    undefined = ~np.isfinite(err_m[0])
+    if undefined.any():
+        raise TrusbotError(f"the calibration is not defined at {int(undefined.sum())} of {undefined.size} "
+                           "verification poses (an impossible geometry, r·sin(Δ/2) > d1, there)")
     before, after = err_o.mean(axis=1), err_m.mean(axis=1)
     return VerificationResult(
         z_mm=[float(z) for z in planes_mm], original_error_mm=before.tolist(),
