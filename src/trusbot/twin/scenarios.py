@@ -16,6 +16,20 @@ three effects the paper names or implies, each with a magnitude per stage:
 The numbers in :data:`SCENARIOS` were chosen so that on the 288-pose protocol the
 twin's zero-parameter average error and full least-squares residual come within
 25 % of Tables 2–3 (see the test ``test_paper_scenario_reproduces_tables_2_3``).
+Over 12 seeds (mean ± sd, truth = Table 5):
+
+=========  ===========================  ==================================
+stage      zero-parameter error (mm)    residual after a 7-parameter LM fit
+=========  ===========================  ==================================
+top        2.770 ± 0.064 (paper 2.778)  1.461 ± 0.038 (paper 1.499)
+bottom     1.665 ± 0.035 (paper 1.543)  0.960 ± 0.025 (paper 0.975)
+=========  ===========================  ==================================
+
+The bottom stage's zero-parameter error is 8 % above the paper's: its true errors
+alone (Table 3) already give 1.42 mm on this protocol, leaving little room for the
+unmodeled part that its 0.975 mm residual needs. The LM fits that produce these
+residuals all slide into the unphysical valley (δr of tens to hundreds of mm),
+as the paper's traditional PSO did.
 """
 
 from __future__ import annotations
