@@ -308,6 +308,10 @@ def _insertion(r) -> str:
             "needle retracted, probe and positioner aligned, then the needle inserted.</p>"
             + _table(["plan with", "tilt", "depth from skin (mm)", "needle insertion (mm)",
                       "true tip error (mm)"], rows)
+            + ("<p>In the <i>paper</i> scenario every move lands with a random pose error (σ = 1.0 mm per axis on "
+               "the top stage, 0.65 mm on the bottom) that no calibration can remove; the calibrated model removes "
+               "the systematic part, which the nominal model leaves in. Run with <code>--scenario ideal</code> to "
+               "see the calibration alone.</p>" if r["meta"]["scenario"] == "paper" else "")
             + f"<p>Interlock check, moving the positioner with the needle inserted: {lock_text}.</p>")
 
 
