@@ -104,3 +104,21 @@ def test_plan_from_transverse_image_point():
     assert p.target_mm[2] == pytest.approx(-150.0 - 50.0 + 5.0)
     with pytest.raises(TrusbotError, match="plane must be"):
         plan_from_image([3.0, 40.0], "coronal", 0.0, 50.0)
+
+
+def test_plan_refuses_a_pose_too_near_the_calibrated_singularity():
+    from trusbot import SingularityError, StageErrors
+    from trusbot.kinematics import stage_ik
+    short = StageErrors(dr=2.0, dd1=-1.5)  # singular Δ = 2 asin(28.5/68) = 49.56°, inside the 50° limit
+    cal = Calibration(top=short, bottom=short)
+    from trusbot.kinematics import stage_fk
+    near = np.radians([0.0, 49.0])                     # 0.56° from the singular Δ
+    point = stage_fk(near, errors=cal.top)
+    current = np.zeros(8)
+    current[2:4] = near
+    current[4:6] = near
+    target = [point[0], point[1], -200.0]
+    with pytest.raises(SingularityError, match=r"top stage pose Δ = 49.00° is 0.56° from this calibration's "
+                                               r"singular Δ; at least 1.0° is required: short by 0.44°") as info:
+        plan(target, calibration=cal, current=current)
+    assert info.value.limit == "singularity"

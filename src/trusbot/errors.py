@@ -72,7 +72,7 @@ def _display(value: float, low: float, high: float, excess: float, unit: str):
     return f"{value:.3f}", f"{low:.3f}", f"{high:.3f}", f"{excess:.3f}", unit
 
 
-class SingularityError(TrusbotError):
+class SingularityError(UnreachableError):
     """A configuration is at or too near a singularity of the mechanism."""
 
 

@@ -301,6 +301,8 @@ class RobotGeometry:
         Largest needle tilt from −z that planning accepts, rad (25°).
     insertion_plane_z_mm : float
         The skin (insertion) plane of the workspace requirements, mm (−140).
+    min_singularity_margin_rad : float
+        Planning refuses a stage pose closer than this to the (calibrated) singular Δ, rad (1°).
     """
 
     top: StageGeometry = field(default_factory=StageGeometry)
@@ -311,6 +313,7 @@ class RobotGeometry:
     probe: ProbeGeometry = field(default_factory=ProbeGeometry)
     max_tilt_rad: float = math.radians(25.0)
     insertion_plane_z_mm: float = -140.0
+    min_singularity_margin_rad: float = math.radians(1.0)
 
     def __post_init__(self) -> None:
         _check_finite(self)
@@ -338,7 +341,7 @@ class RobotGeometry:
         ``[probe]`` (``axis_x_mm``, ``axis_y_mm``, ``tip_z_mm``, ``sagittal_offset_mm``,
         ``transverse_offset_mm``, ``rotation_min_deg``, ``rotation_max_deg``,
         ``translation_min_mm``, ``translation_max_mm``), ``[planning]``
-        (``max_tilt_deg``, ``insertion_plane_z_mm``).
+        (``max_tilt_deg``, ``insertion_plane_z_mm``, ``min_singularity_margin_deg``).
         """
         path = Path(path)
         try:
@@ -359,7 +362,7 @@ class RobotGeometry:
             "probe": {"axis_x_mm", "axis_y_mm", "tip_z_mm", "sagittal_offset_mm",
                       "transverse_offset_mm", "rotation_min_deg", "rotation_max_deg",
                       "translation_min_mm", "translation_max_mm"},
-            "planning": {"max_tilt_deg", "insertion_plane_z_mm"},
+            "planning": {"max_tilt_deg", "insertion_plane_z_mm", "min_singularity_margin_deg"},
         }
         for section, body in data.items():
             if section not in known:
@@ -408,6 +411,8 @@ class RobotGeometry:
                                            get("probe", "translation_max_mm", p.translation_limits_mm[1]))),
                 max_tilt_rad=math.radians(get("planning", "max_tilt_deg", math.degrees(g.max_tilt_rad))),
                 insertion_plane_z_mm=get("planning", "insertion_plane_z_mm", g.insertion_plane_z_mm),
+                min_singularity_margin_rad=math.radians(get(
+                    "planning", "min_singularity_margin_deg", math.degrees(g.min_singularity_margin_rad))),
             )
         except ConfigError as exc:
             raise DataFileError(source, str(exc)) from None

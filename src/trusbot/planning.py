@@ -16,11 +16,11 @@ from typing import Literal
 
 import numpy as np
 
-from .errors import TrusbotError, UnreachableError
+from .errors import SingularityError, TrusbotError, UnreachableError
 from .kinematics.assembly import line_plane_intersection
 from .kinematics.probe import probe_joints_for_target, sagittal_to_base, transverse_to_base
 from .kinematics.robot import check_joint_limits, joints_to_mapping
-from .kinematics.stage import stage_ik
+from .kinematics.stage import singularity_margin_rad, stage_ik
 from .params import Calibration, RobotGeometry
 
 __all__ = ["Plan", "plan", "plan_from_image"]
@@ -91,7 +91,9 @@ def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = _DESIG
         Needle direction into the patient; default −z. Not with ``entry``.
     geometry : RobotGeometry
     calibration : Calibration, optional
-        Identified errors; planning then inverts the modified model.
+        Identified errors; planning then inverts the modified model, and keeps each
+        stage at least ``geometry.min_singularity_margin_rad`` from the singular Δ those
+        errors imply.
     current : array_like, shape (8,), optional
         Present joints: each stage takes the IK branch nearest to them.
     needle_rotation_rad : float
@@ -106,7 +108,8 @@ def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = _DESIG
     UnreachableError
         Tilt above ``geometry.max_tilt_rad``, a stage out of reach, the target not
         beyond the bottom stage, the depth beyond the needle stroke, or a probe
-        joint out of its limits (:class:`~trusbot.errors.JointLimitError`).
+        joint out of its limits (:class:`~trusbot.errors.JointLimitError`), or a stage
+        too near its singular Δ (:class:`~trusbot.errors.SingularityError`).
     TrusbotError
         Non-finite input or an entry point not above the target.
 
@@ -157,6 +160,15 @@ def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = _DESIG
     bottom = stage_ik(t2[:2] - [off.dx_b, off.dy_b], geometry.bottom, cal.bottom,
                       current=None if cur is None else cur[4:6], stage_name="bottom stage")
 
+    for name, sol, errors in (("top", top, cal.top), ("bottom", bottom, cal.bottom)):
+        margin = float(singularity_margin_rad(sol.joints, geometry.stage(name), errors))
+        if margin < geometry.min_singularity_margin_rad:
+            raise SingularityError(
+                f"{name} stage pose Δ = {math.degrees(float(sol.delta_rad)):.2f}° is {math.degrees(margin):.2f}° "
+                f"from this calibration's singular Δ; at least {math.degrees(geometry.min_singularity_margin_rad):.1f}° "
+                f"is required: short by {math.degrees(geometry.min_singularity_margin_rad - margin):.2f}°",
+                limit="singularity", value=math.degrees(margin),
+                allowed=math.degrees(geometry.min_singularity_margin_rad))
     insertion = float(np.linalg.norm(t - t2))
     lo, hi = geometry.needle.insertion_limits_mm
     if not lo <= insertion <= hi:

@@ -192,3 +192,16 @@ def test_unidirectional_approach_makes_backlash_the_same_at_every_pose():
         same = np.allclose(data.xy_mm, stage_fk(data.joints, errors=lagged), atol=1e-9)
         assert same == expect_same
     assert get_scenario("ideal").top.backlash_rad == 0.0
+
+
+def test_twin_refuses_a_move_beyond_its_true_singularity():
+    from trusbot import StageErrors
+    truth = Calibration(top=StageErrors(dr=2.0, dd1=-1.5))  # singular Δ = 49.56° < the 50° limit
+    robot = VirtualRobot(truth=truth, scenario="ideal", seed=0)
+    robot.home()
+    q = robot.read_joints()
+    before = q.copy()
+    q[3] = q[2] + np.radians(49.9)
+    with pytest.raises(HardwareFault, match=r"top stage would jam: Δ = 49.90° is beyond .* 49.56°"):
+        robot.move_joints(q)
+    np.testing.assert_array_equal(robot.read_joints(), before)

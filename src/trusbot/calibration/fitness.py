@@ -86,11 +86,13 @@ class AssemblyFitness:
         self.tip_distance_mm = geometry.needle.tip_distance_mm
         # the stage parts do not depend on the offsets: compute them once
         self._t1, self._t2 = stage_end_points(data.joints, geometry, self.stages, assembly=np.zeros(6))
-        undefined = ~np.all(np.isfinite(self._t1) & np.isfinite(self._t2), axis=-1)
+        with np.errstate(all="ignore"):
+            undefined = ~np.all(np.isfinite(self.residuals(np.zeros(6))), axis=-1)
         if undefined.any():
             raise TrusbotError(
                 f"the stage calibration is not defined at {int(undefined.sum())} of {len(undefined)} "
-                "assembly poses (its lengths make r·sin(Δ/2) > d1 there, an impossible geometry): "
+                "assembly poses (its lengths make r·sin(Δ/2) > d1 there, an impossible geometry, or "
+                "overflow): "
                 "recalibrate the stages, e.g. with map or infopso")
 
     def __len__(self) -> int:

@@ -70,8 +70,8 @@ def run_assembly_protocol(robot: VirtualRobot, protocol: AssemblyProtocol,
                           progress: Progress = None) -> AssemblyData:
     """Point the needle through each (top, bottom) pair and record T2 and the tip point.
 
-    The targets are turned into joints by the IK of ``command_model`` (nominal by
-    default), as the paper's controller did; the recorded joints are the encoders'.
+    The targets are turned into joints by the ρ < 0 IK of ``command_model`` (nominal
+    by default), as the paper's controller did; the recorded joints are the encoders'.
     """
     geometry = geometry or robot.geometry
     cal = command_model or Calibration()
@@ -79,10 +79,11 @@ def run_assembly_protocol(robot: VirtualRobot, protocol: AssemblyProtocol,
     n = len(protocol)
     joints, ins, tip = np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 3))
     for i in range(n):
-        top = stage_ik(protocol.top_points[i], geometry.top, cal.top, current=q[2:4],
-                       stage_name="top stage")
-        bottom = stage_ik(protocol.bottom_points[i], geometry.bottom, cal.bottom, current=q[4:6],
-                          stage_name="bottom stage")
+        # the ρ < 0 branch, as in the stage protocol: it keeps Δ away from the singular end
+        top = stage_ik(protocol.top_points[i], geometry.top, cal.top, branch="negative",
+                       current=q[2:4], stage_name="top stage")
+        bottom = stage_ik(protocol.bottom_points[i], geometry.bottom, cal.bottom, branch="negative",
+                          current=q[4:6], stage_name="bottom stage")
         q[2:4], q[4:6] = top.joints, bottom.joints
         robot.move_joints(q)
         q = robot.read_joints()

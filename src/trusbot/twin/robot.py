@@ -161,6 +161,7 @@ class VirtualRobot:
             self._q = current
             self._move = None
         goal = self._quantize(target)
+        self._check_true_mechanism(goal)
         duration = float(np.max(np.abs(goal - self._q) / np.asarray(self.drive.velocity_limits)))
         self._move = _Move(self._q.copy(), goal, self.time_s, duration)
         if wait:
@@ -239,6 +240,18 @@ class VirtualRobot:
                 sigma = self.scenario.stage(name).repeatability_mm
                 self._repeat[name] = self.rng.normal(0.0, sigma, 2) if sigma > 0 else np.zeros(2)
         self._q = m.target.copy()
+
+    def _check_true_mechanism(self, q: np.ndarray) -> None:
+        """A real stage cannot pass its (true) singular Δ: the scissor would jam. Refuse."""
+        cal = self.true_calibration
+        for name, idx in (("top", [2, 3]), ("bottom", [4, 5])):
+            errors, geometry = cal.stage(name), self.geometry.stage(name)
+            if not np.all(np.isfinite(stage_fk(q[idx], geometry, errors))):
+                delta = q[idx[1]] - q[idx[0]] + errors.dtheta2 - errors.dtheta1
+                singular = 2 * math.asin(min(1.0, (geometry.d1_mm + errors.dd1) / (geometry.r_mm + errors.dr)))
+                raise HardwareFault(
+                    f"{name} stage would jam: Δ = {math.degrees(delta):.2f}° is beyond this mechanism's "
+                    f"singular Δ = {math.degrees(singular):.2f}° (its true lengths); move refused")
 
     def _quantize(self, q: np.ndarray) -> np.ndarray:
         res = self.drive.resolution()
