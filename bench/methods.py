@@ -193,8 +193,16 @@ def figure(results, path):
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--robots", type=int, default=50)
+    ap.add_argument("--part", choices=("all", "methods", "design"), default="all")
     args = ap.parse_args()
     t0 = time.perf_counter()
+    if args.part != "design":
+        methods_section(args)
+    if args.part != "methods":
+        design_section(args, t0)
+
+
+def methods_section(args) -> None:
     results, crb = part_methods(args.robots)
     figure(results, Path(__file__).with_name("methods.png"))
     names = [f"{s}.{n}" for s in ("top", "bottom") for n in StageErrors.NAMES]
@@ -221,8 +229,10 @@ def main() -> None:
         ratio = np.std(perr, axis=0) / np.concatenate([crb, crb])
         both = 0.5 * (ratio[:7] + ratio[7:])
         body += f"| {m} | " + " | ".join(f"{v:.2f}" for v in both) + " |\n"
-    record("Methods study", f"python bench/methods.py --robots {args.robots}", body)
+    record("Methods study", f"python bench/methods.py --robots {args.robots} --part methods", body)
 
+
+def design_section(args, t0) -> None:
     ideal, paper = part_design(args.robots)
     body = ("Held-out error: RMS over the stage's joint workspace of (MAP-calibrated model − true "
             f"deterministic position), top stage, {args.robots} robots per cell.\n\n"
@@ -247,9 +257,9 @@ def main() -> None:
         if first is None and v <= 1.1 * ref:
             first = n
     body += (f"\nFewest designed poses within 10 % of the 288-pose protocol: "
-             f"{first if first is not None else 'none up to 100'} (goal ≤ 60). Whole study: "
+             f"{first if first is not None else 'none up to 100'} (goal ≤ 60). This part: "
              f"{time.perf_counter() - t0:.0f} s.\n")
-    record("Pose design", f"python bench/methods.py --robots {args.robots}", body)
+    record("Pose design", f"python bench/methods.py --robots {args.robots} --part design", body)
 
 
 if __name__ == "__main__":

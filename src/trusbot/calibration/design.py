@@ -35,15 +35,19 @@ Criterion = Literal["I", "D", "A"]
 
 
 def candidate_joints(geometry: StageGeometry = StageGeometry(), *, theta_step_deg: float = 10.0,
-                     delta_step_deg: float = 1.0, margin_deg: float = 0.5) -> np.ndarray:
+                     delta_step_deg: float = 1.0, margin_low_deg: float = 0.5,
+                     margin_high_deg: float = 3.0) -> np.ndarray:
     """Joint poses on a grid over θ1 ∈ [−180°, 180°) and Δ within the limits, shape (n, 2), rad.
 
-    Both IK branches are covered (Δ spans the whole joint range), so a design can
-    use the ρ > 0 side, where δθ and the lengths act differently.
+    Both IK branches are covered, so a design can use the ρ > 0 side, where δθ and
+    the lengths act differently. The upper end keeps ``margin_high_deg`` from the Δ
+    limit: a stage within its tolerances can have its singular Δ below 50° (δd1 =
+    −1.5 mm with δr = +2 mm puts it at 49.6°) and its home offsets shift the true Δ
+    by up to 2·0.02 rad, so a pose at the limit may not exist on the real stage.
     """
     lo, hi = (math.degrees(v) for v in geometry.delta_limits_rad)
     theta1 = np.radians(np.arange(-180.0, 180.0, theta_step_deg))
-    delta = np.radians(np.arange(lo + margin_deg, hi - margin_deg + 1e-9, delta_step_deg))
+    delta = np.radians(np.arange(lo + margin_low_deg, hi - margin_high_deg + 1e-9, delta_step_deg))
     t, d = np.meshgrid(theta1, delta, indexing="ij")
     return np.column_stack([t.ravel(), (t + d).ravel()])
 
