@@ -1,6 +1,7 @@
 """Methods study and pose design: which calibration gives the most accurate robot, from how many poses.
 
-Run: ``python bench/methods.py [--robots N]`` (default 50; about 15 min on 2 cores).
+Run: ``python bench/methods.py [--robots N] [--design-robots M] [--part all|methods|design]``
+(defaults 50 and 300; about 15 min on 2 cores, almost all of it part 1).
 
 Part 1 — methods. N twin robots whose true errors are drawn uniformly within the
 manufacturing tolerances (stages and assembly), in the ``ideal`` and ``paper`` scenarios,
@@ -194,6 +195,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--robots", type=int, default=50)
     ap.add_argument("--part", choices=("all", "methods", "design"), default="all")
+    ap.add_argument("--design-robots", type=int, default=300,
+                    help="robots per cell of the pose-design part (cheap: MAP fits only)")
     args = ap.parse_args()
     t0 = time.perf_counter()
     if args.part != "design":
@@ -233,9 +236,10 @@ def methods_section(args) -> None:
 
 
 def design_section(args, t0) -> None:
-    ideal, paper = part_design(args.robots)
+    ideal, paper = part_design(args.design_robots)
     body = ("Held-out error: RMS over the stage's joint workspace of (MAP-calibrated model − true "
-            f"deterministic position), top stage, {args.robots} robots per cell.\n\n"
+            f"deterministic position), top stage, {args.design_robots} robots per cell; the workspace is "
+            "θ1 ∈ [−180°, 180°), Δ ∈ [30.5°, 47°], both IK branches.\n\n"
             "**Ideal data — designed (I-optimal) against random poses of the same count**\n\n"
             "| N | designed (mm) | random (mm) | mean reduction | median per-robot ratio | goal ≥ 10 % |\n"
             "|---|---|---|---|---|---|\n")
@@ -259,7 +263,7 @@ def design_section(args, t0) -> None:
     body += (f"\nFewest designed poses within 10 % of the 288-pose protocol: "
              f"{first if first is not None else 'none up to 100'} (goal ≤ 60). This part: "
              f"{time.perf_counter() - t0:.0f} s.\n")
-    record("Pose design", f"python bench/methods.py --robots {args.robots} --part design", body)
+    record("Pose design", f"python bench/methods.py --part design --design-robots {args.design_robots}", body)
 
 
 if __name__ == "__main__":

@@ -34,8 +34,8 @@ __all__ = ["PoseDesign", "candidate_joints", "design_poses", "design_criterion"]
 Criterion = Literal["I", "D", "A"]
 
 
-def candidate_joints(geometry: StageGeometry = StageGeometry(), *, theta_step_deg: float = 10.0,
-                     delta_step_deg: float = 1.0, margin_low_deg: float = 0.5,
+def candidate_joints(geometry: StageGeometry = StageGeometry(), *, theta_step_deg: float = 5.0,
+                     delta_step_deg: float = 0.5, margin_low_deg: float = 0.5,
                      margin_high_deg: float = 3.0) -> np.ndarray:
     """Joint poses on a grid over θ1 ∈ [−180°, 180°) and Δ within the limits, shape (n, 2), rad.
 
