@@ -19,9 +19,13 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(BIN)/python -m pytest
 
+# Writes bench/RESULTS.md. The methods study (bench/methods.py, ~15 min) is run by hand.
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[bench]'
 	$(BIN)/python bench/kinematics.py
+	$(BIN)/python bench/calibration.py
+	$(BIN)/python bench/demo.py
+	$(BIN)/python bench/pso_peers.py --seeds 20
 
 clean:
 	rm -rf $(VENV) trusbot-demo

@@ -18,7 +18,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .errors import TrusbotError, UnreachableError
-from .params import STAGE_NAMES, Calibration, RobotGeometry, StageErrors
+from .params import STAGE_NAMES, Calibration, RobotGeometry
 
 __all__ = ["main", "EXIT_OK", "EXIT_INTERNAL", "EXIT_BAD_INPUT", "EXIT_UNREACHABLE"]
 
@@ -160,11 +160,11 @@ def _robot(args, seed_offset: int = 0):
 @command("simulate")
 def _cmd_simulate(args) -> int:
     from .io import write_assembly_csv, write_stage_csv
-    from .twin import (assembly_protocol, run_assembly_protocol, run_stage_protocol,
-                       single_stage_protocol, verification_protocol)
+    from .twin import (assembly_protocol, read_stage_protocol, run_assembly_protocol,
+                       run_stage_protocol, single_stage_protocol, verification_protocol)
     if args.kind == "stage":
         robot = _robot(args, seed_offset=0 if args.stage == "top" else 1)
-        protocol = _read_poses(args.poses) if args.poses else single_stage_protocol()
+        protocol = read_stage_protocol(args.poses) if args.poses else single_stage_protocol()
         data = run_stage_protocol(robot, args.stage, protocol)
         write_stage_csv(args.out, data)
     else:
@@ -177,48 +177,21 @@ def _cmd_simulate(args) -> int:
     return EXIT_OK
 
 
-def _read_poses(path):
-    """A stage protocol from CSV: commanded joints (theta1_rad, theta2_rad) or targets (x_mm, y_mm)."""
-    from .io import read_table
-    from .twin import StageProtocol
-    from .errors import DataFileError
-    try:
-        t = read_table(path, ("theta1_rad", "theta2_rad"), what="poses")
-        joints = np.column_stack([t.numbers["theta1_rad"], t.numbers["theta2_rad"]])
-        from .kinematics import stage_fk
-        approach = 0.0
-        if "approach_rad" in t.header:
-            values = read_table(path, ("approach_rad",), what="poses").numbers["approach_rad"]
-            if np.ptp(values) > 0 or values[0] < 0:
-                raise DataFileError(path, "approach_rad must be one value >= 0 for all poses",
-                                    column="approach_rad")
-            approach = float(values[0])
-        return StageProtocol(stage_fk(joints), {"pose": np.arange(len(joints))}, joints=joints,
-                             approach_rad=approach)
-    except DataFileError as exc:
-        if exc.column not in ("theta1_rad", "theta2_rad") or "missing column" not in exc.reason:
-            raise
-    t = read_table(path, ("x_mm", "y_mm"), what="poses")
-    points = np.column_stack([t.numbers["x_mm"], t.numbers["y_mm"]])
-    return StageProtocol(points, {"pose": np.arange(len(points))})
-
-
 @command("design-poses")
 def _cmd_design_poses(args) -> int:
-    from .calibration import ManufacturingTolerances, observability
-    from .calibration.design import design_criterion, design_poses
+    from .calibration.design import design_poses, evaluate_poses
     from .io import format_table, write_table
-    from .kinematics import stage_ik, stage_jacobian_errors
-    from .twin import single_stage_protocol
+    from .kinematics import stage_ik
+    from .twin import read_stage_protocol, stage_protocol_columns
     geometry = _geometry(args).stage(args.stage)
-    if not (math.isfinite(args.sigma_mm) and args.sigma_mm > 0):
-        raise TrusbotError(f"--sigma-mm {args.sigma_mm} must be > 0")
-    if not (math.isfinite(args.joint_sigma_rad) and args.joint_sigma_rad >= 0):
-        raise TrusbotError(f"--joint-sigma-rad {args.joint_sigma_rad} must be >= 0")
+    for flag, value, low in (("--sigma-mm", args.sigma_mm, 1e-300), ("--joint-sigma-rad", args.joint_sigma_rad, 0.0)):
+        if not (math.isfinite(value) and value >= low):
+            raise TrusbotError(f"{flag} {value} must be {'> 0' if low else '>= 0'}")
     if not (math.isfinite(args.approach_deg) and 0 <= args.approach_deg <= 10):
         raise TrusbotError(f"--approach-deg {args.approach_deg} must lie in [0, 10]")
+    cols = None
     if args.evaluate:
-        protocol = _read_poses(args.evaluate)
+        protocol = read_stage_protocol(args.evaluate)
         joints = protocol.joints if protocol.joints is not None else stage_ik(
             protocol.points, geometry, branch="negative", stage_name=args.stage).joints
         label = f"poses of {args.evaluate}"
@@ -229,30 +202,24 @@ def _cmd_design_poses(args) -> int:
                               joint_sigma_rad=args.joint_sigma_rad)
         joints = design.joints
         label = f"{args.n} {args.criterion}-optimal poses"
-        cols = {"theta1_rad": joints[:, 0], "theta2_rad": joints[:, 1],
-                "x_mm": design.points[:, 0], "y_mm": design.points[:, 1],
-                "approach_rad": [math.radians(args.approach_deg)] * len(joints)}
+        cols = stage_protocol_columns(joints, design.points, math.radians(args.approach_deg))
         if args.out:
             write_table(args.out, cols)
-    kw = dict(criterion=args.criterion, sigma_mm=args.sigma_mm, joint_sigma_rad=args.joint_sigma_rad)
-    value = design_criterion(joints, geometry, **kw)
-    ref_joints = stage_ik(single_stage_protocol().points, geometry, branch="negative").joints
-    ref = design_criterion(ref_joints, geometry, **kw)
-    tol = ManufacturingTolerances().stage_sd()
-    obs = observability(stage_jacobian_errors(joints, geometry), tol, StageErrors.NAMES)
-    doc = {"poses": int(len(joints)), "criterion": args.criterion, "value": value,
-           "protocol_288_value": ref, "observability": obs.to_dict()}
+    doc = evaluate_poses(joints, geometry, criterion=args.criterion, sigma_mm=args.sigma_mm,
+                         joint_sigma_rad=args.joint_sigma_rad)
+    obs = doc["observability"]
     if args.json:
-        _print_json(doc)
-    elif not args.evaluate and not args.out:
+        _print_json({**doc, "observability": obs.to_dict()})
+        return EXIT_OK
+    if cols is not None and not args.out:
         sys.stdout.write(format_table(cols))
-    if not args.json:
-        print(f"{label}: {args.criterion}-criterion {value:.4g} (288-pose radial protocol: {ref:.4g}); "
-              f"condition number {obs.condition_number:.3g}, O1 {obs.o1:.3g}", file=sys.stderr)
-        if obs.warning():
-            print(f"warning: {obs.warning()}", file=sys.stderr)
-        if args.out:
-            print(f"wrote {args.out}", file=sys.stderr)
+    print(f"{label}: {args.criterion}-criterion {doc['value']:.4g} (288-pose radial protocol: "
+          f"{doc['protocol_288_value']:.4g}); condition number {obs.condition_number:.3g}, O1 {obs.o1:.3g}",
+          file=sys.stderr)
+    if obs.warning():
+        print(f"warning: {obs.warning()}", file=sys.stderr)
+    if args.out:
+        print(f"wrote {args.out}", file=sys.stderr)
     return EXIT_OK
 
 
@@ -328,8 +295,7 @@ def _cal_options(args):
 
 @command("calibrate")
 def _cmd_calibrate(args) -> int:
-    import dataclasses
-    from .calibration import calibrate_assembly, calibrate_stage
+    from .calibration import calibrate_assembly, calibrate_stage, with_result
     from .io import read_assembly_csv, read_stage_csv
     geometry = _geometry(args)
     progress = _Progress(not args.json and args.method in ("pso", "infopso"), f"{args.method}")
@@ -339,13 +305,7 @@ def _cmd_calibrate(args) -> int:
             base = _calibration(args.params)
             result = calibrate_stage(data, args.method, geometry=geometry.stage(args.stage),
                                      seed=args.seed, options=_cal_options(args), progress=progress)
-            meta = dict(base.meta)
-            meta.setdefault("method", {})
-            if isinstance(meta["method"], dict):
-                meta["method"][args.stage] = args.method
-            if result.std is not None:
-                meta.setdefault("std", {})[args.stage] = result.std
-            calibration = dataclasses.replace(base.with_stage(args.stage, result.parameters), meta=meta)
+            calibration = with_result(base, args.stage, result)
         else:
             if not args.params:
                 raise TrusbotError("calibrate assembly needs --params CAL with the two stages' errors "
@@ -354,12 +314,7 @@ def _cmd_calibrate(args) -> int:
             data = read_assembly_csv(args.csv)
             result = calibrate_assembly(data, stages, args.method, geometry=geometry, seed=args.seed,
                                         options=_cal_options(args), progress=progress)
-            meta = dict(stages.meta)
-            if isinstance(meta.get("method"), dict):
-                meta["method"]["assembly"] = args.method
-            if result.std is not None:
-                meta.setdefault("std", {})["assembly"] = result.std
-            calibration = dataclasses.replace(stages, assembly=result.parameters, meta=meta)
+            calibration = with_result(stages, "assembly", result)
     finally:
         progress.close()
     return _report_calibration(args, result, calibration)

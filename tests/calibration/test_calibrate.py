@@ -106,3 +106,17 @@ def test_assembly_step_refuses_a_stage_model_undefined_at_its_poses(ideal):
     from trusbot.calibration import verify
     with pytest.raises(TrusbotError, match="verification poses"):
         verify(ideal.verification, bad)
+
+
+def test_with_result_replaces_one_part_and_keeps_the_rest(ideal):
+    from trusbot import Calibration
+    from trusbot.calibration import with_result
+    base = Calibration.paper_table5()
+    base = Calibration(base.top, base.bottom, base.assembly, meta={"method": {"top": "lm"}, "note": "x"})
+    res = calibrate_stage(ideal.bottom, "map")
+    cal = with_result(base, "bottom", res)
+    assert cal.bottom == res.parameters and cal.top == base.top and cal.assembly == base.assembly
+    assert cal.meta["method"] == {"top": "lm", "bottom": "map"} and cal.meta["note"] == "x"
+    assert set(cal.meta["std"]) == {"bottom"}
+    info = calibrate_stage(ideal.bottom, "infopso", seed=0)
+    assert "std" not in with_result(cal, "bottom", info).meta

@@ -10,7 +10,7 @@ from .informative import (PAPER_TABLE1, InformativeValues, collinearity_index, g
 from .priors import PHYSICAL_LENGTH_LIMIT_MM, ManufacturingTolerances
 from .pso import PSOOptions, PSOResult, pso
 from .result import CalibrationResult
-from .two_step import TwoStepResult, calibrate_two_step, calibration_from_results
+from .two_step import TwoStepResult, calibrate_two_step, calibration_from_results, with_result
 from .verify import PAPER_VERIFICATION, VerificationResult, verify
 
 __all__ = [
@@ -20,5 +20,6 @@ __all__ = [
     "InformativeValues", "informative_values", "groups_by_magnitude", "collinearity_index",
     "PAPER_TABLE1", "ManufacturingTolerances", "PHYSICAL_LENGTH_LIMIT_MM", "PSOOptions", "PSOResult",
     "pso", "CalibrationResult", "TwoStepResult", "calibrate_two_step", "calibration_from_results",
+    "with_result",
     "verify", "VerificationResult", "PAPER_VERIFICATION",
 ]

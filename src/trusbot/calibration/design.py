@@ -29,7 +29,7 @@ from ..kinematics.stage import stage_fk, stage_jacobian_errors, stage_jacobian_j
 from ..params import StageGeometry
 from .priors import ManufacturingTolerances
 
-__all__ = ["PoseDesign", "candidate_joints", "design_poses", "design_criterion"]
+__all__ = ["PoseDesign", "candidate_joints", "design_poses", "design_criterion", "evaluate_poses"]
 
 Criterion = Literal["I", "D", "A"]
 
@@ -210,3 +210,25 @@ def design_poses(n: int, geometry: StageGeometry = StageGeometry(), *, criterion
     sel = sel[np.lexsort((q[:, 1] - q[:, 0], q[:, 0]))]
     return PoseDesign(joints=joints[sel], points=stage_fk(joints[sel], geometry), criterion=criterion,
                       value=_criterion(np.linalg.inv(M), W, criterion), history=history)
+
+
+def evaluate_poses(joints: np.ndarray, geometry: StageGeometry = StageGeometry(), *,
+                   criterion: Criterion = "I", sigma_mm: float = 0.015, joint_sigma_rad: float = 0.0,
+                   tolerances: ManufacturingTolerances = ManufacturingTolerances()) -> dict:
+    """How good a set of poses is, before any measurement: criterion and observability.
+
+    Returns ``{"poses", "criterion", "value", "protocol_288_value", "observability"}``;
+    ``protocol_288_value`` is the same criterion for the paper's 288-pose protocol.
+    """
+    from ..params import StageErrors
+    from ..twin.protocols import single_stage_protocol
+    from ..kinematics.stage import stage_ik
+    from .identifiability import observability
+    kw = dict(criterion=criterion, sigma_mm=sigma_mm, joint_sigma_rad=joint_sigma_rad,
+              tolerances=tolerances)
+    radial = stage_ik(single_stage_protocol().points, geometry, branch="negative").joints
+    obs = observability(stage_jacobian_errors(joints, geometry), tolerances.stage_sd(), StageErrors.NAMES)
+    return {"poses": int(len(joints)), "criterion": criterion,
+            "value": design_criterion(joints, geometry, **kw),
+            "protocol_288_value": design_criterion(radial, geometry, **kw),
+            "observability": obs}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 from ..io.measurements import AssemblyData, StageData
@@ -9,7 +10,7 @@ from ..params import Calibration, RobotGeometry
 from .calibrate import CalibrationOptions, calibrate_assembly, calibrate_stage
 from .result import CalibrationResult
 
-__all__ = ["TwoStepResult", "calibrate_two_step", "calibration_from_results"]
+__all__ = ["TwoStepResult", "calibrate_two_step", "calibration_from_results", "with_result"]
 
 
 @dataclass
@@ -20,22 +21,34 @@ class TwoStepResult:
     assembly: CalibrationResult
 
 
+def with_result(base: Calibration, part: str, result: CalibrationResult) -> Calibration:
+    """``base`` with one part (``"top"``, ``"bottom"`` or ``"assembly"``) replaced by a result.
+
+    The result's method and standard deviations are kept in ``meta["method"][part]``
+    and ``meta["std"][part]``; the other parts and their meta are left as they were.
+    """
+    meta = dict(base.meta)
+    methods = meta.get("method")
+    meta["method"] = {**methods, part: result.method} if isinstance(methods, dict) else {part: result.method}
+    std = dict(meta.get("std") or {})
+    if result.std is not None:
+        std[part] = result.std
+    else:
+        std.pop(part, None)
+    if std:
+        meta["std"] = std
+    else:
+        meta.pop("std", None)
+    if part == "assembly":
+        return dataclasses.replace(base, assembly=result.parameters, meta=meta)
+    return dataclasses.replace(base.with_stage(part, result.parameters), meta=meta)
+
+
 def calibration_from_results(top: CalibrationResult, bottom: CalibrationResult,
                              assembly: CalibrationResult | None = None) -> Calibration:
     """A :class:`Calibration` with the results' parameters and their method/std as meta."""
-    meta = {"method": {"top": top.method, "bottom": bottom.method}}
-    std = {k: r.std for k, r in (("top", top), ("bottom", bottom)) if r.std is not None}
-    if assembly is not None:
-        meta["method"]["assembly"] = assembly.method
-        if assembly.std is not None:
-            std["assembly"] = assembly.std
-    if std:
-        meta["std"] = std
-    cal = Calibration(top=top.parameters, bottom=bottom.parameters, meta=meta)
-    if assembly is not None:
-        cal = Calibration(top=top.parameters, bottom=bottom.parameters,
-                          assembly=assembly.parameters, meta=meta)
-    return cal
+    cal = with_result(with_result(Calibration(), "top", top), "bottom", bottom)
+    return cal if assembly is None else with_result(cal, "assembly", assembly)
 
 
 def calibrate_two_step(top: StageData, bottom: StageData, assembly: AssemblyData,

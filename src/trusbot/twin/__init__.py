@@ -2,7 +2,8 @@
 
 from .experiments import run_assembly_protocol, run_stage_protocol
 from .protocols import (AssemblyProtocol, StageProtocol, assembly_protocol, grid_points,
-                        neighbour_pairs, single_stage_protocol, verification_protocol)
+                        neighbour_pairs, read_stage_protocol, single_stage_protocol,
+                        stage_protocol_columns, verification_protocol)
 from .robot import DriveConfig, HardwareFault, VirtualRobot
 from .scenarios import SCENARIOS, Scenario, StageEffects, get_scenario
 from .tracker import OpticalTracker
@@ -11,5 +12,6 @@ __all__ = [
     "VirtualRobot", "DriveConfig", "HardwareFault", "OpticalTracker", "Scenario", "StageEffects",
     "SCENARIOS", "get_scenario", "StageProtocol", "AssemblyProtocol", "single_stage_protocol",
     "assembly_protocol", "verification_protocol", "grid_points", "neighbour_pairs",
+    "read_stage_protocol", "stage_protocol_columns",
     "run_stage_protocol", "run_assembly_protocol",
 ]

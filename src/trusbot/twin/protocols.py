@@ -23,7 +23,8 @@ import numpy as np
 from ..errors import ConfigError
 
 __all__ = ["StageProtocol", "AssemblyProtocol", "single_stage_protocol", "assembly_protocol",
-           "verification_protocol", "grid_points", "neighbour_pairs"]
+           "verification_protocol", "grid_points", "neighbour_pairs", "read_stage_protocol",
+           "stage_protocol_columns"]
 
 
 @dataclass(frozen=True)
@@ -137,3 +138,46 @@ def verification_protocol(pitch_mm: float = 10.0, size: int = 4) -> AssemblyProt
     pts = grid_points(pitch_mm, size, drop_corners=False)
     i, j = neighbour_pairs(pts, pitch_mm)
     return AssemblyProtocol(pts[i], pts[j], {"top_point": i, "bottom_point": j})
+
+
+def read_stage_protocol(path) -> StageProtocol:
+    """A stage protocol from CSV: commanded joints or target points, one pose a row.
+
+    With ``theta1_rad,theta2_rad`` the joints are commanded as they are (an optional
+    ``approach_rad`` column, one value for all rows, asks for a unidirectional
+    approach); otherwise ``x_mm,y_mm`` are targets for the controller's IK. Files
+    written by ``trusbot design-poses`` and stage measurement files both qualify.
+
+    Raises
+    ------
+    DataFileError
+        As :func:`trusbot.io.read_table`, or an ``approach_rad`` that is negative or
+        not the same on every row.
+    """
+    from ..errors import DataFileError
+    from ..io.measurements import read_table
+    from ..kinematics.stage import stage_fk
+    try:
+        t = read_table(path, ("theta1_rad", "theta2_rad"), what="poses")
+    except DataFileError as exc:
+        if exc.column not in ("theta1_rad", "theta2_rad") or "missing column" not in exc.reason:
+            raise
+        t = read_table(path, ("x_mm", "y_mm"), what="poses")
+        points = np.column_stack([t.numbers["x_mm"], t.numbers["y_mm"]])
+        return StageProtocol(points, {"pose": np.arange(len(points))})
+    joints = np.column_stack([t.numbers["theta1_rad"], t.numbers["theta2_rad"]])
+    approach = 0.0
+    if "approach_rad" in t.header:
+        values = read_table(path, ("approach_rad",), what="poses").numbers["approach_rad"]
+        if np.ptp(values) > 0 or values[0] < 0:
+            raise DataFileError(path, "approach_rad must be one value >= 0 for all poses",
+                                column="approach_rad")
+        approach = float(values[0])
+    return StageProtocol(stage_fk(joints), {"pose": np.arange(len(joints))}, joints=joints,
+                         approach_rad=approach)
+
+
+def stage_protocol_columns(joints: np.ndarray, points: np.ndarray, approach_rad: float = 0.0) -> dict:
+    """The CSV columns of a joint-space protocol (what :func:`read_stage_protocol` reads)."""
+    return {"theta1_rad": joints[:, 0], "theta2_rad": joints[:, 1], "x_mm": points[:, 0],
+            "y_mm": points[:, 1], "approach_rad": [float(approach_rad)] * len(joints)}
