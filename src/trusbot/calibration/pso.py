@@ -187,7 +187,7 @@ def pso(fun: Callable[[np.ndarray], np.ndarray], bounds: tuple[np.ndarray, np.nd
         if better.any():
             pbest[better] = X[better]
             pbest_f[better] = f[better]
-        g = int(np.argmin(pbest_f))
+        g = int(pbest_f.argmin())
         previous = gbest_f
         if pbest_f[g] < gbest_f:
             gbest, gbest_f = pbest[g].copy(), float(pbest_f[g])
