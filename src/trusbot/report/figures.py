@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import matplotlib
 
@@ -12,6 +13,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from ..workspace import WorkspaceReport  # noqa: E402
+
+if TYPE_CHECKING:  # pragma: no cover
+    from ..calibration.informative import InformativeValues
 
 __all__ = ["workspace_figure", "save"]
 
@@ -57,12 +61,11 @@ def workspace_figure(report: WorkspaceReport, path: str | Path) -> Path:
     return save(fig, path)
 
 
-def informative_figure(iv, path: str | Path) -> Path:
+def informative_figure(iv: "InformativeValues", path: str | Path) -> Path:
     """Fig. 12: the x and y components of each informative value over (θ1, Δ).
 
     Shown along θ1 at the Δ where the parameter's value peaks, one panel per group.
     """
-    from ..calibration.informative import InformativeValues  # noqa: F401 (type only)
     groups = iv.groups
     fig, axes = plt.subplots(1, len(groups), figsize=(4.2 * len(groups), 3.8), constrained_layout=True)
     theta1 = np.degrees(iv.theta1_rad)
