@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Callable
 
 import numpy as np
@@ -83,18 +84,20 @@ def _check_method(method: str) -> None:
         raise TrusbotError(f"unknown method '{method}'; expected one of {', '.join(METHODS)}")
 
 
-def _finish(method, fitness, x, params, seconds, nfev, scale, names, *, fit=None, history=(),
+def _finish(method, fitness, kind, x, seconds, nfev, scale, *, fit=None, history=(),
             message="") -> CalibrationResult:
-    f0 = float(fitness(np.zeros((1, len(names))))[0])
-    f1 = float(fitness(np.asarray(x)[None, :])[0])
+    """The result object of any method: errors at zero and at ``x``, observability, warnings."""
+    names = kind.NAMES
+    params = kind.from_array(x)
+    f0, f1 = fitness(np.stack([np.zeros(len(names)), np.asarray(x, float)]))
     obs = observability(fitness.jacobian(x), scale, names)
     result = CalibrationResult(method=method, parameters=params, initial_error_mm=average_error_mm(f0),
                                average_error_mm=average_error_mm(f1), seconds=seconds, nfev=nfev,
                                observability=obs, history=list(history), message=message)
     if fit is not None:
-        rep = covariance_report(fit["cov"], names)
+        rep = covariance_report(fit.cov, names)
         result.std, result.correlation = rep["std"], rep["correlation"]
-        result.residual_sigma_mm = float(fit["sigma"])
+        result.residual_sigma_mm = float(fit.sigma)
     warning = obs.warning()
     if warning:
         result.warnings.append(warning)
@@ -105,6 +108,30 @@ def _finish(method, fitness, x, params, seconds, nfev, scale, names, *, fit=None
             "δθ2 − δθ1, δr, δd1 and δd2 trade against each other, so these values only fit "
             "this data set (as the paper's traditional PSO, Tables 2–3). Prefer map or infopso.")
     return result
+
+
+def _swarm_or_least_squares(method, fitness, kind, bounds, scale, options, rng, progress):
+    """The methods every calibration step shares: one PSO over all parameters, LM, MAP.
+
+    (For the assembly, ``infopso`` is that single PSO: its six offsets share one informative value.)
+    """
+    if method in ("pso", "infopso"):
+        t0 = time.perf_counter()
+        res = pso(fitness, bounds, options=options.pso, rng=rng,
+                  callback=(lambda *a: progress()) if progress else None)
+        return _finish(method, fitness, kind, res.x, time.perf_counter() - t0, res.nfev, scale,
+                       history=res.history.tolist(), message=res.message)
+    fit = fit_lm(fitness) if method == "lm" else fit_map(
+        fitness, scale, tracker_sigma_mm=options.tracker_sigma_mm, robust=options.robust)
+    return _finish(method, fitness, kind, fit.x, fit.seconds, fit.nfev, scale, fit=fit,
+                   message=str(fit.message))
+
+
+@lru_cache(maxsize=8)
+def _infopso_groups(geometry: StageGeometry) -> tuple[tuple[int, ...], ...]:
+    """Parameter indices grouped by the informative values' orders of magnitude."""
+    values = informative_values(geometry).maximum
+    return tuple(tuple(StageErrors.NAMES.index(n) for n in g) for g in groups_by_magnitude(values))
 
 
 def calibrate_stage(data: StageData, method: str = "infopso", *,
@@ -130,28 +157,19 @@ def calibrate_stage(data: StageData, method: str = "infopso", *,
     """
     _check_method(method)
     fitness = StageFitness(data, geometry)
-    names = StageErrors.NAMES
     scale = options.tolerances.stage_sd()
     rng = np.random.default_rng(seed)
-    if method == "infopso":
-        values = informative_values(geometry).maximum
-        groups = [[names.index(n) for n in g] for g in groups_by_magnitude(values)]
-        res = infopso(fitness, groups, stage_bounds(geometry), scale, options=options.infopso,
-                      rng=rng, callback=(lambda *a: progress()) if progress else None)
-        msg = (f"{res.sweeps} sweeps over groups {[[names[i] for i in g] for g in groups]}; "
-               + ("converged" if res.converged else "stopped at the sweep cap"))
-        return _finish(method, fitness, res.x, StageErrors.from_array(res.x), res.seconds, res.nfev,
-                       scale, names, history=res.history, message=msg)
-    if method == "pso":
-        t0 = time.perf_counter()
-        res = pso(fitness, stage_bounds(geometry), options=options.pso, rng=rng,
-                  callback=(lambda *a: progress()) if progress else None)
-        return _finish(method, fitness, res.x, StageErrors.from_array(res.x), time.perf_counter() - t0,
-                       res.nfev, scale, names, history=res.history.tolist(), message=res.message)
-    fit = fit_lm(fitness) if method == "lm" else fit_map(
-        fitness, scale, tracker_sigma_mm=options.tracker_sigma_mm, robust=options.robust)
-    return _finish(method, fitness, fit["x"], StageErrors.from_array(fit["x"]), fit["seconds"],
-                   fit["nfev"], scale, names, fit=fit, message=str(fit["message"]))
+    if method != "infopso":
+        return _swarm_or_least_squares(method, fitness, StageErrors, stage_bounds(geometry), scale,
+                                       options, rng, progress)
+    groups = _infopso_groups(geometry)
+    res = infopso(fitness, groups, stage_bounds(geometry), scale, options=options.infopso,
+                  rng=rng, callback=(lambda *a: progress()) if progress else None)
+    names = StageErrors.NAMES
+    msg = (f"{res.sweeps} sweeps over groups {[[names[i] for i in g] for g in groups]}; "
+           + ("converged" if res.converged else "stopped at the sweep cap"))
+    return _finish(method, fitness, StageErrors, res.x, res.seconds, res.nfev, scale,
+                   history=res.history, message=msg)
 
 
 def calibrate_assembly(data: AssemblyData, stages: Calibration, method: str = "infopso", *,
@@ -165,17 +183,6 @@ def calibrate_assembly(data: AssemblyData, stages: Calibration, method: str = "i
     """
     _check_method(method)
     fitness = AssemblyFitness(data, geometry, stages, alpha1=options.alpha1)
-    names = AssemblyErrors.NAMES
-    scale = options.tolerances.assembly_sd()
-    rng = np.random.default_rng(seed)
-    if method in ("infopso", "pso"):
-        t0 = time.perf_counter()
-        res = pso(fitness, assembly_bounds(), options=options.pso, rng=rng,
-                  callback=(lambda *a: progress()) if progress else None)
-        return _finish(method, fitness, res.x, AssemblyErrors.from_array(res.x),
-                       time.perf_counter() - t0, res.nfev, scale, names,
-                       history=res.history.tolist(), message=res.message)
-    fit = fit_lm(fitness) if method == "lm" else fit_map(
-        fitness, scale, tracker_sigma_mm=options.tracker_sigma_mm, robust=options.robust)
-    return _finish(method, fitness, fit["x"], AssemblyErrors.from_array(fit["x"]), fit["seconds"],
-                   fit["nfev"], scale, names, fit=fit, message=str(fit["message"]))
+    return _swarm_or_least_squares(method, fitness, AssemblyErrors,
+                                   assembly_bounds(), options.tolerances.assembly_sd(), options,
+                                   np.random.default_rng(seed), progress)

@@ -26,7 +26,21 @@ def average_error_mm(fitness_value: float) -> float:
     return float(np.sqrt(fitness_value))
 
 
-class StageFitness:
+class _Fitness:
+    """Mean over poses of the squared residual norm; +inf where the model is undefined.
+
+    Subclasses give ``residuals(x)`` of shape (..., N, k) and ``jacobian(x)``.
+    """
+
+    n_params: int
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        r = self.residuals(X)
+        value = np.mean(np.sum(r * r, axis=-1), axis=-1)
+        return np.where(np.isfinite(value), value, np.inf)
+
+
+class StageFitness(_Fitness):
     """Eq. (7) for one stage's measurements.
 
     Parameters
@@ -54,13 +68,8 @@ class StageFitness:
         """∂residuals/∂x, shape (M, 2, 7)."""
         return stage_jacobian_errors(self.joints, self.geometry, np.asarray(x, float))
 
-    def __call__(self, X: np.ndarray) -> np.ndarray:
-        r = self.residuals(X)
-        value = np.mean(np.sum(r * r, axis=-1), axis=-1)
-        return np.where(np.isfinite(value), value, np.inf)
 
-
-class AssemblyFitness:
+class AssemblyFitness(_Fitness):
     """Eq. (8) for assembly measurements with the stage errors fixed.
 
     Parameters
@@ -132,8 +141,3 @@ class AssemblyFitness:
         J[:, 0:3] *= np.sqrt(self.alpha1)
         J[:, 3:6] *= np.sqrt(self.alpha2)
         return J
-
-    def __call__(self, X: np.ndarray) -> np.ndarray:
-        r = self.residuals(X)
-        value = np.sum(r * r, axis=-1).mean(axis=-1)
-        return np.where(np.isfinite(value), value, np.inf)

@@ -112,6 +112,7 @@ def infopso(fun: Callable[[np.ndarray], np.ndarray], groups: Sequence[Sequence[i
         if unchanged or no_gain:
             converged = True
             break
-    return InfoPSOResult(x=x, fun=float(fun(x[None, :])[0]), nfev=nfev, sweeps=sweep,
+    # the last step's best is the fitness at x: each step only changes its own group
+    return InfoPSOResult(x=x, fun=steps[-1].fun, nfev=nfev, sweeps=sweep,
                          converged=converged, history=history, steps=steps,
                          seconds=time.perf_counter() - t0)

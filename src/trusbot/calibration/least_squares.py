@@ -17,18 +17,47 @@ median absolute residual) for outliers.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 from scipy.optimize import least_squares
 
-from .identifiability import covariance_report, observability
 
 __all__ = ["fit_lm", "fit_map", "LSFit"]
 
 
-class LSFit(dict):
-    """Plain result of the LS solvers: x, fun, nfev, seconds, cov, sigma, message."""
+@dataclass(frozen=True)
+class LSFit:
+    """Result of :func:`fit_lm` and :func:`fit_map`.
+
+    Attributes
+    ----------
+    x : ndarray, shape (p,)
+    nfev : int
+    seconds : float
+        Solver time.
+    cov : ndarray, shape (p, p)
+        Covariance of ``x`` (posterior covariance for MAP).
+    sigma : float
+        Residual scale per component, mm.
+    jac : ndarray, shape (n, p)
+        Unweighted Jacobian of the residuals at ``x``.
+    dof : float
+        n − p (LM) or n − p_eff (MAP).
+    message : str
+    success : bool
+    """
+
+    x: np.ndarray
+    nfev: int
+    seconds: float
+    cov: np.ndarray
+    sigma: float
+    jac: np.ndarray
+    dof: float
+    message: str
+    success: bool
 
 
 def _problem(fitness) -> tuple[Callable, Callable, int]:
@@ -59,8 +88,8 @@ def fit_lm(fitness, *, x0: np.ndarray | None = None) -> LSFit:
     dof = max(r.size - p, 1)
     sigma2 = float(r @ r) / dof
     cov = sigma2 * np.linalg.pinv(J.T @ J)
-    return LSFit(x=sol.x, nfev=int(sol.nfev), seconds=seconds, cov=cov, sigma=np.sqrt(sigma2),
-                 jac=J, message=sol.message, success=bool(sol.success))
+    return LSFit(x=sol.x, nfev=int(sol.nfev), seconds=seconds, cov=cov, sigma=float(np.sqrt(sigma2)),
+                 jac=J, dof=float(dof), message=sol.message, success=bool(sol.success))
 
 
 def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
@@ -88,6 +117,7 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
     """
     fun, jac, p = _problem(fitness)
     prior_sd = np.asarray(prior_sd, float)
+    prior_precision = np.diag(1.0 / prior_sd**2)
     x = np.zeros(p)
     sigma = float(tracker_sigma_mm)
     t0 = time.perf_counter()
@@ -103,9 +133,10 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
         nfev += int(sol.nfev)
         x = sol.x
         r, Jd = fun(x), jac(x)
+        JtJ = Jd.T @ Jd
         # effective parameters: trace of the data part of the hat matrix
-        A = Jd.T @ Jd / sigma**2 + np.diag(1.0 / prior_sd**2)
-        p_eff = float(np.trace(np.linalg.solve(A, Jd.T @ Jd / sigma**2)))
+        A = JtJ / sigma**2 + prior_precision
+        p_eff = float(np.trace(np.linalg.solve(A, JtJ / sigma**2)))
         dof = max(r.size - p_eff, 1.0)
         if robust:  # a scale the outliers do not inflate: the normalised MAD
             spread = 1.4826 * float(np.median(np.abs(r))) * np.sqrt(r.size / dof)
@@ -117,14 +148,7 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
         if converged:
             break
     seconds = time.perf_counter() - t0
-    Jd = jac(x)
-    A = Jd.T @ Jd / sigma**2 + np.diag(1.0 / prior_sd**2)
-    return LSFit(x=x, nfev=nfev, seconds=seconds, cov=np.linalg.inv(A), sigma=sigma, jac=Jd,
-                 dof=dof, p_eff=p_eff, message=sol.message, success=bool(sol.success))
-
-
-def report_from_fit(fit: LSFit, names: tuple[str, ...], scale: np.ndarray) -> dict:
-    """std, correlation and observability of an LS fit."""
-    rep = covariance_report(fit["cov"], names)
-    rep["observability"] = observability(fit["jac"], scale, names)
-    return rep
+    # posterior covariance at the final σ (Jd is that of the last round's x)
+    cov = np.linalg.inv(JtJ / sigma**2 + prior_precision)
+    return LSFit(x=x, nfev=nfev, seconds=seconds, cov=cov, sigma=sigma, jac=Jd, dof=dof,
+                 message=sol.message, success=bool(sol.success))
