@@ -181,7 +181,6 @@ def _cmd_simulate(args) -> int:
 def _cmd_design_poses(args) -> int:
     from .calibration.design import design_poses, evaluate_poses
     from .io import format_table, write_table
-    from .kinematics import stage_ik
     from .twin import read_stage_protocol, stage_protocol_columns
     geometry = _geometry(args).stage(args.stage)
     for flag, value, low in (("--sigma-mm", args.sigma_mm, 1e-300), ("--joint-sigma-rad", args.joint_sigma_rad, 0.0)):
@@ -191,9 +190,7 @@ def _cmd_design_poses(args) -> int:
         raise TrusbotError(f"--approach-deg {args.approach_deg} must lie in [0, 10]")
     cols = None
     if args.evaluate:
-        protocol = read_stage_protocol(args.evaluate)
-        joints = protocol.joints if protocol.joints is not None else stage_ik(
-            protocol.points, geometry, branch="negative", stage_name=args.stage).joints
+        joints = read_stage_protocol(args.evaluate).commanded_joints(geometry, stage_name=args.stage)
         label = f"poses of {args.evaluate}"
     else:
         if args.n is None or args.n < 1:

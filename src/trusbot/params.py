@@ -33,6 +33,7 @@ __all__ = [
     "RobotGeometry",
     "JOINT_NAMES",
     "STAGE_NAMES",
+    "STAGE_JOINTS",
 ]
 
 #: The robot's eight joints, in the order of DESIGN.md §1.
@@ -42,6 +43,8 @@ JOINT_NAMES: tuple[str, ...] = (
     "needle_rotation_rad", "needle_insertion_mm",
 )
 STAGE_NAMES: tuple[str, ...] = ("top", "bottom")
+#: Indices of each stage's (θ1, θ2) in the eight-joint vector.
+STAGE_JOINTS: dict[str, list[int]] = {"top": [2, 3], "bottom": [4, 5]}
 
 
 def _check_finite(obj: object) -> None:

@@ -8,7 +8,7 @@ import numpy as np
 
 from ..io.measurements import AssemblyData, StageData
 from ..kinematics.stage import stage_ik
-from ..params import Calibration, RobotGeometry
+from ..params import STAGE_JOINTS, Calibration, RobotGeometry
 from .protocols import AssemblyProtocol, StageProtocol
 from .robot import VirtualRobot
 
@@ -41,20 +41,17 @@ def run_stage_protocol(robot: VirtualRobot, stage: str, protocol: StageProtocol,
         Joints as read back from the encoders; the protocol's labels as extra columns.
     """
     q = _ensure_ready(robot)
-    idx = [2, 3] if stage == "top" else [4, 5]
-    errors = (command_model or Calibration()).stage(stage)
-    if protocol.joints is not None:
-        commanded = np.asarray(protocol.joints, float)
-    else:
-        commanded = stage_ik(protocol.points, robot.geometry.stage(stage), errors, branch="negative",
-                             stage_name=f"{stage} stage").joints
+    idx = STAGE_JOINTS[stage]
+    commanded = protocol.commanded_joints(robot.geometry.stage(stage),
+                                          (command_model or Calibration()).stage(stage),
+                                          stage_name=f"{stage} stage")
     joints = np.empty((len(protocol), 2))
     xy = np.empty((len(protocol), 2))
     for i, pose in enumerate(commanded):
         if protocol.approach_rad > 0:
             q[idx] = pose - protocol.approach_rad
             robot.move_joints(q)
-        q[idx] = pose  # θ1 in (−π, π]: the discs turn back rather than wind up
+        q[idx] = pose  # θ1 in [−π, π): the discs turn back rather than wind up
         robot.move_joints(q)
         joints[i] = robot.read_joints()[idx]
         xy[i] = robot.measure_stage(stage)

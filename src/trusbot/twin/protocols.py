@@ -21,6 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import ConfigError
+from ..kinematics.stage import stage_ik
+from ..params import StageErrors, StageGeometry
 
 __all__ = ["StageProtocol", "AssemblyProtocol", "single_stage_protocol", "assembly_protocol",
            "verification_protocol", "grid_points", "neighbour_pairs", "read_stage_protocol",
@@ -53,6 +55,14 @@ class StageProtocol:
 
     def __len__(self) -> int:
         return self.points.shape[0]
+
+    def commanded_joints(self, geometry: StageGeometry = StageGeometry(),
+                         errors: StageErrors | None = None, *, stage_name: str = "stage") -> np.ndarray:
+        """The joints a controller commands, (M, 2) rad: :attr:`joints`, or the ρ < 0 IK of
+        the targets with ``errors`` (nominal model by default)."""
+        if self.joints is not None:
+            return np.asarray(self.joints, float)
+        return stage_ik(self.points, geometry, errors, branch="negative", stage_name=stage_name).joints
 
 
 @dataclass(frozen=True)

@@ -16,15 +16,15 @@ import numpy as np
 
 from ..errors import ConfigError, EmergencyStopError, InterlockError
 from ..kinematics.assembly import needle_axis
-from ..kinematics.stage import stage_fk
-from ..params import JOINT_NAMES, Calibration, RobotGeometry
+from ..kinematics.stage import singularity_margin_rad, stage_fk
+from ..params import STAGE_JOINTS, Calibration, RobotGeometry
 from ..safety import check_move
 from .scenarios import Scenario, get_scenario
 from .tracker import OpticalTracker
 
 __all__ = ["DriveConfig", "VirtualRobot", "HardwareFault"]
 
-_DISCS = (2, 3, 4, 5)  # indices of θt1, θt2, θb1, θb2 in the joint vector
+_DISCS = (*STAGE_JOINTS["top"], *STAGE_JOINTS["bottom"])  # θt1, θt2, θb1, θb2 in the joint vector
 
 
 class HardwareFault(InterlockError):
@@ -124,7 +124,7 @@ class VirtualRobot:
         self._fault: str | None = None
         self._q = drive.home_joints() + self.rng.uniform(-0.3, 0.3, 8) * np.array([1, 0, 1, 1, 1, 1, 0, 0])
         self._move: _Move | None = None
-        self._homing_phase = np.zeros(4)
+        self._true = self.truth  # refined by homing's sub-count phase (see home())
         self._approach = np.ones(4)
         self._repeat = {"top": np.zeros(2), "bottom": np.zeros(2)}
 
@@ -139,8 +139,12 @@ class VirtualRobot:
         if self._estop:
             raise EmergencyStopError("emergency stop is latched: reset() before homing")
         self._check_fault()
-        res = self.drive.disc_rad_per_count
-        self._homing_phase = self.rng.uniform(0.0, res, 4)
+        phase = self.rng.uniform(0.0, self.drive.disc_rad_per_count, 4)
+        t, b = self.truth.top, self.truth.bottom
+        self._true = dataclasses.replace(
+            self.truth,
+            top=dataclasses.replace(t, dtheta1=t.dtheta1 + phase[0], dtheta2=t.dtheta2 + phase[1]),
+            bottom=dataclasses.replace(b, dtheta1=b.dtheta1 + phase[2], dtheta2=b.dtheta2 + phase[3]))
         self._approach = np.ones(4)  # discs arrive at their switches turning forwards
         self._q = self._quantize(self.drive.home_joints())
         self._move = None
@@ -235,20 +239,20 @@ class VirtualRobot:
         for k, i in enumerate(_DISCS):
             if moved[i]:
                 self._approach[k] = np.sign(m.target[i] - m.start[i])
-        for name, idx in (("top", (2, 3)), ("bottom", (4, 5))):
-            if moved[list(idx)].any():
+        for name, idx in STAGE_JOINTS.items():
+            if moved[idx].any():
                 sigma = self.scenario.stage(name).repeatability_mm
                 self._repeat[name] = self.rng.normal(0.0, sigma, 2) if sigma > 0 else np.zeros(2)
         self._q = m.target.copy()
 
     def _check_true_mechanism(self, q: np.ndarray) -> None:
         """A real stage cannot pass its (true) singular Δ: the scissor would jam. Refuse."""
-        cal = self.true_calibration
-        for name, idx in (("top", [2, 3]), ("bottom", [4, 5])):
-            errors, geometry = cal.stage(name), self.geometry.stage(name)
-            if not np.all(np.isfinite(stage_fk(q[idx], geometry, errors))):
+        for name, idx in STAGE_JOINTS.items():
+            errors, geometry = self._true.stage(name), self.geometry.stage(name)
+            margin = float(singularity_margin_rad(q[idx], geometry, errors))
+            if margin < 0:
                 delta = q[idx[1]] - q[idx[0]] + errors.dtheta2 - errors.dtheta1
-                singular = 2 * math.asin(min(1.0, (geometry.d1_mm + errors.dd1) / (geometry.r_mm + errors.dr)))
+                singular = delta + margin
                 raise HardwareFault(
                     f"{name} stage would jam: Δ = {math.degrees(delta):.2f}° is beyond this mechanism's "
                     f"singular Δ = {math.degrees(singular):.2f}° (its true lengths); move refused")
@@ -261,21 +265,14 @@ class VirtualRobot:
     @property
     def true_calibration(self) -> Calibration:
         """The truth as this homing left it: δθ plus the homing's sub-count phase."""
-        t, b = self.truth.top, self.truth.bottom
-        ph = self._homing_phase
-        return dataclasses.replace(
-            self.truth,
-            top=dataclasses.replace(t, dtheta1=t.dtheta1 + ph[0], dtheta2=t.dtheta2 + ph[1]),
-            bottom=dataclasses.replace(b, dtheta1=b.dtheta1 + ph[2], dtheta2=b.dtheta2 + ph[3]))
+        return self._true
 
     def true_stage_point(self, stage: str) -> np.ndarray:
         """Where the stage end really is, in its stage frame, mm (2,)."""
-        cal = self.true_calibration
-        errors = cal.stage(stage)
+        errors = self._true.stage(stage)
         effects = self.scenario.stage(stage)
-        q = self.read_joints()
-        k = (0, 1) if stage == "top" else (2, 3)
-        qs = q[[2 + k[0], 2 + k[1]]] + effects.lag_rad(self._approach[list(k)])
+        idx = STAGE_JOINTS[stage]
+        qs = self.read_joints()[idx] + effects.lag_rad(self._approach[[_DISCS.index(i) for i in idx]])
         p = stage_fk(qs, self.geometry.stage(stage), errors)
         phys = qs + [errors.dtheta1, errors.dtheta2]
         return p + effects.sag_offset(phys, self.geometry.stage(stage), errors) + self._repeat[stage]
@@ -299,11 +296,8 @@ class VirtualRobot:
 
     def measure_needle(self, distance_mm: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Tracker readings of T2 and of the needle point ``distance_mm`` beyond it (base frame)."""
-        l = self.geometry.needle.tip_distance_mm if distance_mm is None else distance_mm
+        distance = self.geometry.needle.tip_distance_mm if distance_mm is None else distance_mm
         t1, t2 = self.true_end_points()
-        tip = t2 + needle_axis(t1, t2) * l
+        tip = t2 + needle_axis(t1, t2) * distance
         m = self.tracker.measure_in_base(np.stack([t2, tip]))
         return m[0], m[1]
-
-    def joint_names(self) -> tuple[str, ...]:
-        return JOINT_NAMES
