@@ -46,6 +46,7 @@ from ..errors import EmergencyStopError, InterlockError, TrusbotError, Unreachab
 from ..kinematics.robot import robot_fk
 from ..params import Calibration, RobotGeometry
 from ..planning import Plan, plan
+from ..safety import insert_holding, insertion_steps
 from ..twin.robot import HardwareFault, VirtualRobot
 from .messages import Status, status_message, string_message, transform_message
 
@@ -278,12 +279,7 @@ class BRPController:
             return status_message(name, Status.NOT_READY, name, "no reachable target")
         if self.robot.fault is not None:
             return status_message(name, Status.HARDWARE_FAILURE, name, f"hardware fault: {self.robot.fault}")
-        q = self.robot.read_joints()
-        retract = q.copy()
-        retract[7] = 0.0
-        align = self.plan.joints.copy()
-        align[7] = 0.0
-        self._steps = [("retract", retract), ("align", align), ("insert", self.plan.joints.copy())]
+        self._steps = insertion_steps(self.robot.read_joints(), self.plan.joints)
         self._motion = "move"
         return None  # the OK status follows when the target is reached
 
@@ -318,10 +314,8 @@ class BRPController:
                 return out
             if self._steps:
                 label, q = self._steps.pop(0)
-                if label == "insert":  # hold the aligned joints, change only the needle
-                    now = self.robot.read_joints()
-                    now[6:8] = q[6:8]
-                    q = now
+                if label == "insert":
+                    q = insert_holding(self.robot.read_joints(), q)
                 try:
                     self.robot.move_joints(q, wait=False)
                 except (InterlockError, EmergencyStopError, TrusbotError) as exc:

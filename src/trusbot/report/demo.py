@@ -25,9 +25,10 @@ from ..calibration import (CalibrationOptions, InfoPSOOptions, PSOOptions, calib
 from ..errors import InterlockError
 from ..io import write_assembly_csv, write_calibration, write_stage_csv, write_text_atomic
 from ..io.json_values import json_default
-from ..kinematics import robot_fk, sagittal_to_base
+from ..kinematics import joints_to_mapping, robot_fk, sagittal_to_base
 from ..params import Calibration, RobotGeometry
 from ..planning import plan_from_image
+from ..safety import insert_holding, insertion_steps
 from ..twin import (VirtualRobot, assembly_protocol, run_assembly_protocol, run_stage_protocol,
                     single_stage_protocol, verification_protocol)
 from ..workspace import analyse_workspace
@@ -253,26 +254,18 @@ def _insertion(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeo
     for label, cal in (("calibrated", calibration), ("nominal", Calibration())):
         p = plan_from_image(image_point, "sagittal", probe_rotation, probe_translation, entry=entry,
                             geometry=geometry, calibration=cal, current=robot.read_joints())
-        q = robot.read_joints()
-        retract = q.copy()
-        retract[7] = 0.0
-        robot.move_joints(retract)               # retract first
-        align = p.joints.copy()
-        align[7] = 0.0
-        t_align = robot.move_joints(align)       # probe and positioner with the needle out
-        insert = robot.read_joints()             # then insert, holding the aligned joints
-        insert[6:8] = p.joints[6:8]
-        t_insert = robot.move_joints(insert)
+        seconds = {}
+        for step, q in insertion_steps(robot.read_joints(), p.joints):
+            if step == "insert":
+                q = insert_holding(robot.read_joints(), q)
+            seconds[step] = robot.move_joints(q)
         tip = robot.true_needle_tip()
-        out["runs"][label] = {"joints": dict(zip(("probe_rotation_rad", "probe_translation_mm",
-                                                  "theta_t1_rad", "theta_t2_rad", "theta_b1_rad",
-                                                  "theta_b2_rad", "needle_rotation_rad",
-                                                  "needle_insertion_mm"), p.joints.tolist())),
+        out["runs"][label] = {"joints": joints_to_mapping(p.joints),
                               "tilt_deg": math.degrees(p.tilt_rad), "depth_mm": p.depth_mm,
                               "planned_tip_mm": robot_fk(p.joints, geometry, cal).needle_tip_mm.tolist(),
                               "true_tip_mm": tip.tolist(),
                               "tip_error_mm": float(np.linalg.norm(tip - target)),
-                              "move_seconds": {"align": t_align, "insert": t_insert}}
+                              "move_seconds": {"align": seconds["align"], "insert": seconds["insert"]}}
     # the interlock in force: the positioner may not move while the needle is in
     q = robot.read_joints()
     q[2] += 0.01
