@@ -134,7 +134,7 @@ def _cmd_workspace(args) -> int:
         from .report.figures import workspace_figure
         workspace_figure(report, args.figure)
     if args.json:
-        _print_json({"requirements": report.requirements})
+        _print_json(report.to_dict())
     else:
         for r in report.requirements:
             shown = ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"

@@ -82,9 +82,8 @@ class WorkspaceReport:
     vertical_reach_radius_mm: float
 
     def to_dict(self) -> dict:
-        return {"requirements": self.requirements,
-                "insertion_plane_z_mm": None if not self.requirements else
-                self.requirements[0].get("insertion_plane_z_mm")}
+        """JSON-ready form (DESIGN.md §8 ``workspace --json``)."""
+        return {"requirements": self.requirements}
 
     def requirement(self, name: str) -> dict:
         return next(r for r in self.requirements if r["name"] == name)

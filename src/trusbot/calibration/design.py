@@ -25,8 +25,10 @@ from typing import Literal
 
 import numpy as np
 
-from ..kinematics.stage import stage_fk, stage_jacobian_errors, stage_jacobian_joints
-from ..params import StageGeometry
+from ..kinematics.stage import stage_fk, stage_ik, stage_jacobian_errors, stage_jacobian_joints
+from ..params import StageErrors, StageGeometry
+from ..twin.protocols import single_stage_protocol
+from .identifiability import observability
 from .priors import ManufacturingTolerances
 
 __all__ = ["PoseDesign", "candidate_joints", "design_poses", "design_criterion", "evaluate_poses"]
@@ -188,28 +190,29 @@ def design_poses(n: int, geometry: StageGeometry = StageGeometry(), *, criterion
         chosen.append(k)
         M = M + AtA[k]
         history.append(_criterion(np.linalg.inv(M), W, criterion))
+    value = history[-1]
     for _ in range(exchange_passes):
         improved = False
         for slot in range(n):
             k_old = chosen[slot]
             M_minus = M - AtA[k_old]
-            g = gains(np.linalg.inv(M_minus))
-            k_new = int(np.argmax(g))
+            k_new = int(np.argmax(gains(np.linalg.inv(M_minus))))
             if k_new == k_old:
                 continue
             trial = _criterion(np.linalg.inv(M_minus + AtA[k_new]), W, criterion)
-            if trial < _criterion(np.linalg.inv(M), W, criterion) - 1e-12:
+            if trial < value - 1e-12:
                 chosen[slot] = k_new
                 M = M_minus + AtA[k_new]
+                value = trial
                 improved = True
-        history.append(_criterion(np.linalg.inv(M), W, criterion))
+        history.append(value)
         if not improved:
             break
     sel = np.array(chosen)
     q = joints[sel]
     sel = sel[np.lexsort((q[:, 1] - q[:, 0], q[:, 0]))]
     return PoseDesign(joints=joints[sel], points=stage_fk(joints[sel], geometry), criterion=criterion,
-                      value=_criterion(np.linalg.inv(M), W, criterion), history=history)
+                      value=value, history=history)
 
 
 def evaluate_poses(joints: np.ndarray, geometry: StageGeometry = StageGeometry(), *,
@@ -220,10 +223,6 @@ def evaluate_poses(joints: np.ndarray, geometry: StageGeometry = StageGeometry()
     Returns ``{"poses", "criterion", "value", "protocol_288_value", "observability"}``;
     ``protocol_288_value`` is the same criterion for the paper's 288-pose protocol.
     """
-    from ..params import StageErrors
-    from ..twin.protocols import single_stage_protocol
-    from ..kinematics.stage import stage_ik
-    from .identifiability import observability
     kw = dict(criterion=criterion, sigma_mm=sigma_mm, joint_sigma_rad=joint_sigma_rad,
               tolerances=tolerances)
     radial = stage_ik(single_stage_protocol().points, geometry, branch="negative").joints

@@ -104,7 +104,7 @@ def run_demo(out_dir: str | Path = "trusbot-demo", *, seed: int = 0, scenario: s
     t0 = time.perf_counter()
     ws = analyse_workspace(geometry, grid_points=41 if quick else 101, azimuths=60 if quick else 180)
     figures.workspace_figure(ws, out / "workspace.png")
-    results["workspace"] = {"requirements": ws.requirements}
+    results["workspace"] = ws.to_dict()
     clock("workspace", t0)
 
     # 3. informative values --------------------------------------------------------------
