@@ -16,6 +16,10 @@ __all__ = [
     "ConfigError",
     "InterlockError",
     "EmergencyStopError",
+    "HardwareFault",
+    "DriverError",
+    "DriverTimeoutError",
+    "DriverConnectionError",
 ]
 
 
@@ -113,3 +117,19 @@ class InterlockError(TrusbotError):
 
 class EmergencyStopError(InterlockError):
     """The emergency stop is latched; the robot must be reset and homed first."""
+
+
+class HardwareFault(InterlockError):
+    """A drive, switch or link fault: the robot stopped and refuses moves until reset."""
+
+
+class DriverError(TrusbotError):
+    """A robot driver could not carry out a command (the robot did not confirm it)."""
+
+
+class DriverTimeoutError(DriverError):
+    """The robot did not confirm a command, or finish a move, within the time allowed."""
+
+
+class DriverConnectionError(DriverError):
+    """The link to the robot controller is lost or cannot be opened."""

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError, EmergencyStopError, InterlockError
+from ..errors import ConfigError, EmergencyStopError, HardwareFault, InterlockError
 from ..kinematics.assembly import needle_axis
 from ..kinematics.stage import singularity_margin_rad, stage_fk
 from ..params import STAGE_JOINTS, Calibration, RobotGeometry
@@ -25,10 +25,6 @@ from .tracker import OpticalTracker
 __all__ = ["DriveConfig", "VirtualRobot", "HardwareFault"]
 
 _DISCS = (*STAGE_JOINTS["top"], *STAGE_JOINTS["bottom"])  # θt1, θt2, θb1, θb2 in the joint vector
-
-
-class HardwareFault(InterlockError):
-    """A (simulated) drive fault: the robot stopped and refuses moves until reset."""
 
 
 @dataclass(frozen=True)
@@ -198,6 +194,10 @@ class VirtualRobot:
         self._fault = None
         self._homed = False
 
+    def close(self) -> None:
+        """Nothing to release: the twin lives in this process."""
+        self.stop()
+
     # ------------------------------------------------------------------ simulation
     @property
     def homed(self) -> bool:
@@ -225,8 +225,8 @@ class VirtualRobot:
         self.time_s += max(0.0, float(dt_s))
         self._finish_if_done()
 
-    def wait(self) -> None:
-        """Advance simulated time to the end of the present move."""
+    def wait(self, timeout_s: float | None = None) -> None:
+        """Advance simulated time to the end of the present move (simulated time cannot time out)."""
         if self._move is not None:
             self.advance(self._move.t0 + self._move.duration - self.time_s)
 
