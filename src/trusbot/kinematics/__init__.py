@@ -1,16 +1,19 @@
 """Kinematics of the robot: one stage (eqs. 1, 3), the assembly (eqs. 2, 4), probe, all 8 joints."""
 
-from .assembly import line_plane_intersection, needle_axis, needle_point, stage_end_points
+from .assembly import (line_plane_intersection, needle_axis, needle_point, positioner_linkage,
+                       stage_end_points)
 from .probe import (base_to_sagittal, base_to_transverse, probe_joints_for_target, probe_tip,
                     sagittal_to_base, transverse_to_base)
 from .robot import (RobotPose, check_joint_limits, joint_limits, joints_from_mapping,
                     joints_to_mapping, robot_fk)
-from .stage import (StageIK, manipulability, rho_from_delta, singularity_margin_rad, stage_fk,
-                    stage_ik, stage_jacobian_errors, stage_jacobian_joints, stage_reach_mm)
+from .stage import (LINKAGE_LINKS, LINKAGE_POINTS, StageIK, manipulability, rho_from_delta,
+                    singularity_margin_rad, stage_fk, stage_ik, stage_jacobian_errors,
+                    stage_jacobian_joints, stage_linkage_points, stage_reach_mm)
 
 __all__ = [
     "rho_from_delta", "stage_fk", "stage_ik", "StageIK", "stage_jacobian_joints",
     "stage_jacobian_errors", "stage_reach_mm", "singularity_margin_rad", "manipulability",
+    "stage_linkage_points", "LINKAGE_POINTS", "LINKAGE_LINKS", "positioner_linkage",
     "stage_end_points", "needle_axis", "needle_point", "line_plane_intersection",
     "probe_tip", "sagittal_to_base", "transverse_to_base", "base_to_sagittal",
     "base_to_transverse", "probe_joints_for_target",

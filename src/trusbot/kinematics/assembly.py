@@ -13,9 +13,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..params import AssemblyErrors, Calibration, RobotGeometry
-from .stage import stage_fk
+from .stage import stage_fk, stage_linkage_points
 
-__all__ = ["stage_end_points", "needle_axis", "needle_point", "line_plane_intersection"]
+__all__ = ["stage_end_points", "positioner_linkage", "needle_axis", "needle_point",
+           "line_plane_intersection"]
 
 _DESIGN = RobotGeometry()
 
@@ -64,6 +65,43 @@ def stage_end_points(positioner: np.ndarray, geometry: RobotGeometry = _DESIGN,
     t2[..., :2] = bottom_xy + off[..., 3:5]
     t2[..., 2] = geometry.z_b_mm + off[..., 5]
     return t1, t2
+
+
+def positioner_linkage(positioner: np.ndarray, geometry: RobotGeometry = _DESIGN,
+                       calibration: Calibration | None = None) -> dict[str, dict[str, np.ndarray]]:
+    """The linkage points of both stages in the base frame (eq. 4 applied to Fig. 10a).
+
+    Each stage's points from :func:`~trusbot.kinematics.stage.stage_linkage_points`
+    (its modified model) are placed in the stage plane z_t or z_b and shifted by that
+    stage's assembly offset (δx, δy, δz), so that ``T`` of the top stage is T1 and
+    ``T`` of the bottom stage is T2 of :func:`stage_end_points`.
+
+    Parameters
+    ----------
+    positioner : array_like, shape (..., 4), rad
+        (θt1, θt2, θb1, θb2).
+    geometry : RobotGeometry
+    calibration : Calibration, optional
+        Stage and assembly errors (zero when omitted).
+
+    Returns
+    -------
+    dict
+        ``{"top": {name: (..., 3)}, "bottom": {name: (..., 3)}}``, mm, names as in
+        :data:`~trusbot.kinematics.stage.LINKAGE_POINTS`.
+    """
+    q = np.asarray(positioner, dtype=float)
+    if q.shape[-1:] != (4,):
+        raise ValueError(f"positioner joints must have a last axis of 4, got shape {q.shape}")
+    cal = calibration or Calibration()
+    out: dict[str, dict[str, np.ndarray]] = {}
+    for name, joints, offset in (("top", q[..., 0:2], cal.assembly.top_offset()),
+                                 ("bottom", q[..., 2:4], cal.assembly.bottom_offset())):
+        z = geometry.stage_z_mm(name) + offset[2]
+        pts = stage_linkage_points(joints, geometry.stage(name), cal.stage(name))
+        out[name] = {k: np.concatenate([v + offset[:2], np.full(v.shape[:-1] + (1,), z)], axis=-1)
+                     for k, v in pts.items()}
+    return out
 
 
 def needle_axis(t1: np.ndarray, t2: np.ndarray) -> np.ndarray:

@@ -38,6 +38,9 @@ __all__ = [
     "stage_reach_mm",
     "singularity_margin_rad",
     "manipulability",
+    "stage_linkage_points",
+    "LINKAGE_POINTS",
+    "LINKAGE_LINKS",
 ]
 
 _NOMINAL = StageGeometry()
@@ -212,6 +215,82 @@ def manipulability(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
     th1, th2, r, d1, d2, _, _ = _unpack(joints, geometry, errors)
     rho, rho_delta, *_ = _rho_derivatives(th2 - th1, r, d1, d2)
     return np.abs(rho * rho_delta)
+
+
+#: The named points of one stage's linkage (paper Fig. 5 / Fig. 10a); O is the hinge-circle centre.
+LINKAGE_POINTS: tuple[str, ...] = ("O", "A", "B", "C", "D", "E", "T")
+#: The four scissor arms as point pairs: AD and BE (hinged at C), DT and ET (hinged at T).
+LINKAGE_LINKS: tuple[tuple[str, str], ...] = (("A", "D"), ("B", "E"), ("D", "T"), ("E", "T"))
+
+
+def stage_linkage_points(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
+                         errors: StageErrors | np.ndarray | None = None) -> dict[str, np.ndarray]:
+    """Every joint of the scissor linkage in the stage frame (paper Fig. 10a, eqs. 1 and 3).
+
+    Parameters
+    ----------
+    joints : array_like, shape (..., 2), rad
+        (θ1, θ2), the joint values (home + encoder).
+    geometry : StageGeometry
+        Designed r, d1, d2.
+    errors : StageErrors or array_like (..., 7), optional
+        δθ1, δθ2, δr, δd1, δd2, δx, δy; the linkage is then the modified one of eq. (3):
+        angles θ + δθ, lengths r + δr, d1 + δd1, d2 + δd2, every point shifted by (δx, δy).
+
+    Returns
+    -------
+    points : dict of str to ndarray, shape (..., 2), mm
+        ``O`` the hinge-circle centre; ``A``, ``B`` the hinge points on the circle of
+        radius r at the (modified) angles θ1, θ2; ``C`` where arms AD and BE cross
+        (AC = BC = d1); ``D``, ``E`` the arm ends (CD = CE = d2); ``T`` the stage end
+        (DT = ET = d2). NaN where the geometry is impossible (r sin(Δ/2) > d1).
+
+    Notes
+    -----
+    With Δ = θ2 − θ1, ψ = (θ1 + θ2)/2, e = (cos ψ, sin ψ), e⊥ = (−sin ψ, cos ψ),
+    h = r sin(Δ/2) (half of AB) and S = sqrt(1 − (h/d1)²), the midpoint of AB is
+    M = r cos(Δ/2) e and::
+
+        A = M − h e⊥,              B = M + h e⊥,
+        C = M − d1 S e,
+        D = C + (d2/d1)(C − A),    E = C + (d2/d1)(C − B),
+        T = M − (d1 + 2 d2) S e = ρ(Δ) e       (eq. 1).
+
+    A, C, D lie on one straight arm, as do B, C, E; CDTE is a rhombus of side d2.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> pts = stage_linkage_points(np.radians([-15.0, 15.0]))
+    >>> np.allclose(pts["T"], stage_fk(np.radians([-15.0, 15.0])))
+    True
+    >>> round(float(np.linalg.norm(pts["A"] - pts["C"])), 9)
+    30.0
+    """
+    th1, th2, r, d1, d2, dx, dy = _unpack(joints, geometry, errors)
+    psi = 0.5 * (th1 + th2)
+    half = 0.5 * (th2 - th1)
+    e = np.stack([np.cos(psi), np.sin(psi)], axis=-1)
+    e_perp = np.stack([-np.sin(psi), np.cos(psi)], axis=-1)
+    h = r * np.sin(half)
+    with np.errstate(invalid="ignore"):
+        S = np.sqrt(1.0 - (h / d1) ** 2)
+    r, d1, d2, h, S = (np.asarray(v, float)[..., None] for v in (r, d1, d2, h, S))
+    m = r * np.cos(half)[..., None] * e
+    a = m - h * e_perp
+    b = m + h * e_perp
+    c = m - d1 * S * e
+    offset = np.stack(np.broadcast_arrays(dx, dy), axis=-1)
+    pts = {
+        "O": np.zeros_like(m),
+        "A": a,
+        "B": b,
+        "C": c,
+        "D": c + (d2 / d1) * (c - a),
+        "E": c + (d2 / d1) * (c - b),
+        "T": m - (d1 + 2.0 * d2) * S * e,
+    }
+    return {k: v + offset for k, v in pts.items()}
 
 
 def stage_reach_mm(geometry: StageGeometry = _NOMINAL,
