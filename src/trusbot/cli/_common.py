@@ -1,0 +1,139 @@
+"""What every command module shares: options, exit codes, loading inputs, printing.
+
+A command module (``cli/NAME.py``) defines ``register(commands)`` and adds its sub-commands
+with :func:`add_command` (or a group of them with :func:`add_group`); each handler takes the
+parsed arguments and returns an exit code.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from typing import TYPE_CHECKING, Callable
+
+from ..errors import TrusbotError
+
+if TYPE_CHECKING:
+    from ..params import Calibration, RobotGeometry
+
+__all__ = ["EXIT_OK", "EXIT_INTERNAL", "EXIT_BAD_INPUT", "EXIT_UNREACHABLE", "EXIT_INTERRUPTED",
+           "Handler", "Commands", "add_command", "add_group", "geometry", "calibration",
+           "print_json", "Progress", "configure_logging"]
+
+EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_UNREACHABLE = 0, 1, 2, 3
+#: 128 + SIGINT, as shells report a command ended by Ctrl-C.
+EXIT_INTERRUPTED = 130
+
+Handler = Callable[[argparse.Namespace], int]
+Commands = "argparse._SubParsersAction[argparse.ArgumentParser]"  # what register() receives
+
+_CONFIG_HELP = "robot geometry TOML (default: the design geometry, DESIGN.md §3)"
+
+
+def _common_options() -> argparse.ArgumentParser:
+    # SUPPRESS: a --config given before the command is kept unless repeated after it.
+    p = argparse.ArgumentParser(add_help=False)
+    p.add_argument("--config", metavar="GEOMETRY.toml", default=argparse.SUPPRESS, help=_CONFIG_HELP)
+    return p
+
+
+_COMMON = _common_options()
+
+
+def add_top_level_config(parser: argparse.ArgumentParser) -> None:
+    """``--config`` before the command (after it, :func:`add_command` accepts it too)."""
+    parser.add_argument("--config", metavar="GEOMETRY.toml", default=None, help=_CONFIG_HELP)
+
+
+def add_command(commands: argparse._SubParsersAction, name: str, handler: Handler, *, help: str,
+                description: str | None = None, logs: bool = False,
+                log_level: int = logging.WARNING) -> argparse.ArgumentParser:
+    """Add the sub-command ``name`` run by ``handler``.
+
+    ``logs`` adds ``-v/--verbose`` and ``--log-file``; the command then logs to stderr at
+    ``log_level`` and below it by each ``-v`` (:func:`main` sets this up and removes it after).
+    """
+    p = commands.add_parser(name, help=help, description=description or help, parents=[_COMMON])
+    p.set_defaults(handler=handler)
+    if logs:
+        p.set_defaults(log_level=log_level)
+        p.add_argument("-v", "--verbose", action="count", default=0,
+                       help="more log messages on stderr (-v info, -vv debug)")
+        p.add_argument("--log-file", metavar="FILE",
+                       help="also append the log (at debug level) to FILE")
+    return p
+
+
+def add_group(commands: argparse._SubParsersAction, name: str, *,
+              help: str) -> argparse._SubParsersAction:
+    """Add ``name KIND ...`` whose kinds are added to the returned object with :func:`add_command`."""
+    p = commands.add_parser(name, help=help, description=help, parents=[_COMMON])
+    return p.add_subparsers(dest=f"{name.replace('-', '_')}_kind", required=True, metavar="KIND")
+
+
+def configure_logging(args: argparse.Namespace) -> list[logging.Handler]:
+    """Log to stderr at the command's level lowered by each ``-v``, and to ``--log-file``.
+
+    Returns the handlers added to the root logger (for the caller to remove).
+    """
+    level = max(logging.DEBUG, args.log_level - 10 * args.verbose)
+    fmt = logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s")
+    root = logging.getLogger()
+    stderr = logging.StreamHandler(sys.stderr)
+    stderr.setLevel(level)
+    stderr.setFormatter(fmt)
+    handlers: list[logging.Handler] = [stderr]
+    log_file = getattr(args, "log_file", None)
+    if log_file:
+        try:
+            file = logging.FileHandler(log_file, mode="a", encoding="utf-8")
+        except OSError as exc:
+            raise TrusbotError(f"--log-file {log_file}: cannot open it ({exc.strerror or exc})") from None
+        file.setLevel(logging.DEBUG)
+        file.setFormatter(fmt)
+        handlers.append(file)
+    for h in handlers:
+        root.addHandler(h)
+    root.setLevel(min(h.level for h in handlers))
+    return handlers
+
+
+def geometry(args: argparse.Namespace) -> RobotGeometry:
+    """The geometry of ``--config``, or the design geometry."""
+    from ..params import RobotGeometry
+    return RobotGeometry.from_toml(args.config) if args.config else RobotGeometry()
+
+
+def calibration(path: str | None) -> Calibration:
+    """The calibration file at ``path``, or the nominal model (no errors)."""
+    from ..params import Calibration
+    if path is None:
+        return Calibration()
+    from ..io import read_calibration
+    return read_calibration(path)
+
+
+def print_json(obj: object) -> None:
+    """Print ``obj`` as indented JSON (numpy values converted)."""
+    from ..io.json_values import json_default
+    print(json.dumps(obj, indent=2, default=json_default))
+
+
+class Progress:
+    """A tqdm bar on stderr for a terminal, nothing otherwise (and never with --json)."""
+
+    def __init__(self, enabled: bool, desc: str) -> None:
+        self.bar = None
+        if enabled and sys.stderr.isatty():
+            from tqdm import tqdm
+            self.bar = tqdm(desc=desc, unit="it", file=sys.stderr, leave=False)
+
+    def __call__(self) -> None:
+        if self.bar is not None:
+            self.bar.update(1)
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()

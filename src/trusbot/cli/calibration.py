@@ -1,0 +1,162 @@
+"""``informative``, ``calibrate stage|assembly``, ``verify``: the paper's calibration."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from ..errors import TrusbotError
+from ..params import STAGE_NAMES
+from ._common import (EXIT_OK, Progress, add_command, add_group, calibration, geometry,
+                      print_json)
+
+_METHODS = ("infopso", "pso", "lm", "map")
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    s = add_command(commands, "informative", _cmd_informative,
+                    help="informative values (Table 1) and the InfoPSO groups")
+    s.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    s.add_argument("--figure", metavar="PNG", help="also draw the informative values here")
+
+    kinds = add_group(commands, "calibrate", help="identify stage errors or assembly offsets")
+    s = add_command(kinds, "stage", _cmd_calibrate_stage, logs=True,
+                    help="one stage's eight errors from its measurements (simulate stage, collect)")
+    s.add_argument("csv", metavar="CSV", help="stage measurements")
+    s.add_argument("--stage", choices=STAGE_NAMES, help="which stage was measured (required)")
+    s.add_argument("--params", metavar="CAL",
+                   help="calibration to start from; the other stage's errors are kept")
+    _method_options(s)
+    s = add_command(kinds, "assembly", _cmd_calibrate_assembly, logs=True,
+                    help="the six assembly offsets, given both stages' errors")
+    s.add_argument("csv", metavar="CSV", help="assembly measurements")
+    s.add_argument("--params", metavar="CAL",
+                   help="calibration with both stages' errors, from 'calibrate stage' (required)")
+    _method_options(s)
+
+    s = add_command(commands, "verify", _cmd_verify,
+                    help="original vs calibrated model at z = -140 and -200 mm")
+    s.add_argument("csv", metavar="CSV", help="assembly-format measurements at new positions")
+    s.add_argument("--params", metavar="CAL", help="the calibration to verify (required)")
+    s.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    s.add_argument("--figure", metavar="PNG", help="boxplots by radius (Fig. 19)")
+
+
+def _method_options(s: argparse.ArgumentParser) -> None:
+    s.add_argument("--method", choices=_METHODS, default="infopso",
+                   help="InfoPSO (default), PSO, Levenberg-Marquardt or MAP (with a prior)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the swarm (default 0)")
+    s.add_argument("--robust", action="store_true", help="map: soft-l1 loss against outliers")
+    s.add_argument("--out", metavar="CAL", help="write the calibration file")
+    s.add_argument("--json", action="store_true", help="print JSON instead of a summary")
+
+
+def _cmd_informative(args: argparse.Namespace) -> int:
+    from ..calibration import informative_values
+    iv = informative_values(geometry(args).top)
+    if args.figure:
+        from ..report.figures import informative_figure
+        informative_figure(iv, args.figure)
+    doc = iv.to_dict()
+    if args.json:
+        print_json(doc)
+    else:
+        print(f"{'parameter':10s}{'max informative':>16s}{'paper Table 1':>15s}"
+              f"{'× tolerance':>13s}{'collinearity':>14s}")
+        for name in iv.names:
+            print(f"{name:10s}{iv.maximum[name]:16.3f}{doc['paper_table1'][name]:15.1f}"
+                  f"{iv.tolerance_scaled[name]:13.3f}{iv.collinearity[name]:14.1f}")
+        print("groups (InfoPSO order): " + "  ".join("{" + ", ".join(g) + "}" for g in iv.groups))
+    return EXIT_OK
+
+
+def _options(args: argparse.Namespace):
+    from ..calibration import CalibrationOptions
+    return CalibrationOptions(robust=args.robust)
+
+
+def _progress(args: argparse.Namespace) -> Progress:
+    return Progress(not args.json and args.method in ("pso", "infopso"), args.method)
+
+
+def _cmd_calibrate_stage(args: argparse.Namespace) -> int:
+    from ..calibration import calibrate_stage, with_result
+    from ..io import read_stage_csv
+    if args.stage is None:
+        raise TrusbotError("calibrate stage needs --stage top|bottom")
+    robot = geometry(args)
+    progress = _progress(args)
+    try:
+        data = read_stage_csv(args.csv)
+        base = calibration(args.params)
+        result = calibrate_stage(data, args.method, geometry=robot.stage(args.stage),
+                                 seed=args.seed, options=_options(args), progress=progress)
+    finally:
+        progress.close()
+    return _report(args, result, with_result(base, args.stage, result))
+
+
+def _cmd_calibrate_assembly(args: argparse.Namespace) -> int:
+    from ..calibration import calibrate_assembly, with_result
+    from ..io import read_assembly_csv
+    if not args.params:
+        raise TrusbotError("calibrate assembly needs --params CAL with the two stages' errors "
+                           "(from 'calibrate stage')")
+    robot = geometry(args)
+    progress = _progress(args)
+    try:
+        stages = calibration(args.params)
+        data = read_assembly_csv(args.csv)
+        result = calibrate_assembly(data, stages, args.method, geometry=robot, seed=args.seed,
+                                    options=_options(args), progress=progress)
+    finally:
+        progress.close()
+    return _report(args, result, with_result(stages, "assembly", result))
+
+
+def _report(args: argparse.Namespace, result, cal) -> int:
+    from ..io import write_calibration
+    if args.out:
+        write_calibration(args.out, cal)
+    doc = result.to_dict()
+    if args.json:
+        print_json(doc)
+        return EXIT_OK
+    print(f"method {result.method}: average error {result.initial_error_mm:.4f} -> "
+          f"{result.average_error_mm:.4f} mm in {result.seconds:.3f} s "
+          f"({result.nfev} evaluations)")
+    for n in doc["parameters"]:
+        sd = f"  ± {doc['std'][n]:.4g}" if "std" in doc else ""
+        print(f"  {n:8s}{doc['parameters'][n]:12.5f}{sd}")
+    obs = result.observability
+    if obs is not None:
+        sv = ", ".join(f"{v:.3g}" for v in obs.singular_values)
+        print(f"observability of these poses (tolerance-scaled Jacobian): singular values [{sv}], "
+              f"condition number {obs.condition_number:.3g} "
+              f"(unscaled {obs.condition_number_unscaled:.3g}), O1 {obs.o1:.3g}")
+    for w in result.warnings:
+        print(f"warning: {w}", file=sys.stderr)
+    if args.out:
+        print(f"wrote {args.out}")
+    return EXIT_OK
+
+
+def _cmd_verify(args: argparse.Namespace) -> int:
+    from ..calibration import verify
+    from ..io import read_assembly_csv
+    data = read_assembly_csv(args.csv)
+    if not args.params:
+        raise TrusbotError("verify needs --params CAL (the calibration to verify)")
+    result = verify(data, calibration(args.params), geometry(args))
+    if args.figure:
+        from ..report.figures import verification_figure
+        verification_figure(result, args.figure)
+    doc = result.to_dict()
+    if args.json:
+        print_json(doc)
+    else:
+        print(f"{'z (mm)':>8s}{'original (mm)':>15s}{'modified (mm)':>15s}{'reduction':>11s}")
+        for z, a, b, c in zip(doc["z_mm"], doc["original_error_mm"], doc["modified_error_mm"],
+                              doc["reduction"]):
+            print(f"{z:8.1f}{a:15.4f}{b:15.4f}{100 * c:10.1f}%")
+    return EXIT_OK

@@ -1,0 +1,152 @@
+"""``fk``, ``ik``, ``plan``, ``workspace``: the robot's geometry, no measurements."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from ..errors import TrusbotError
+from ..params import STAGE_NAMES
+from ._common import EXIT_OK, EXIT_UNREACHABLE, add_command, calibration, geometry, print_json
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    s = add_command(commands, "fk", _cmd_fk,
+                    help="stage forward kinematics: CSV with x_mm,y_mm added")
+    s.add_argument("--stage", choices=STAGE_NAMES, required=True, help="which five-bar stage")
+    s.add_argument("--in", dest="input", required=True, metavar="CSV",
+                   help="rows with theta1_rad,theta2_rad (rad); other columns are kept")
+    s.add_argument("--params", metavar="CAL", help="calibration file (default: nominal model)")
+
+    s = add_command(commands, "ik", _cmd_ik,
+                    help="stage inverse kinematics: CSV with theta1_rad,theta2_rad,status")
+    s.add_argument("--stage", choices=STAGE_NAMES, required=True, help="which five-bar stage")
+    s.add_argument("--in", dest="input", required=True, metavar="CSV",
+                   help="rows with x_mm,y_mm (mm, stage frame); other columns are kept")
+    s.add_argument("--params", metavar="CAL", help="calibration file (default: nominal model)")
+    s.add_argument("--branch", choices=("auto", "negative", "positive"), default="auto",
+                   help="solution inside the two-solution disc (default auto: ρ < 0)")
+
+    s = add_command(commands, "plan", _cmd_plan, help="plan all 8 joints for a target")
+    s.add_argument("--target", nargs=3, type=float, metavar=("X", "Y", "Z"),
+                   help="target in the base frame (mm)")
+    s.add_argument("--sagittal", nargs=2, type=float, metavar=("U", "V"),
+                   help="target in the sagittal image (mm) instead of --target")
+    s.add_argument("--transverse", nargs=2, type=float, metavar=("A", "B"),
+                   help="target in the transverse image (mm) instead of --target")
+    s.add_argument("--probe-rotation-deg", type=float, default=0.0,
+                   help="probe rotation when the image was taken (deg, default 0)")
+    s.add_argument("--probe-translation-mm", type=float, default=0.0,
+                   help="probe translation when the image was taken (mm, default 0)")
+    s.add_argument("--entry", nargs=3, type=float, metavar=("X", "Y", "Z"),
+                   help="a point the needle must pass through, base frame (mm; not with --direction)")
+    s.add_argument("--direction", nargs=3, type=float, metavar=("UX", "UY", "UZ"),
+                   help="needle direction into the patient, base frame (unit vector; default -z)")
+    s.add_argument("--params", metavar="CAL", help="calibration file (default: nominal model)")
+    s.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
+    s = add_command(commands, "workspace", _cmd_workspace,
+                    help="the paper's workspace requirements, computed")
+    s.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    s.add_argument("--figure", metavar="PNG", help="also draw the workspace into this image")
+
+
+def _cmd_fk(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from ..io import format_table, read_table
+    from ..kinematics import stage_fk
+    table = read_table(args.input, ("theta1_rad", "theta2_rad"), what="joint rows")
+    for name in ("x_mm", "y_mm"):
+        if name in table.header:
+            raise TrusbotError(f"{args.input}: already has a column '{name}'; fk adds it, "
+                               "so rename or remove it first")
+    stage_geometry = geometry(args).stage(args.stage)
+    errors = calibration(args.params).stage(args.stage)
+    q = np.column_stack([table.numbers["theta1_rad"], table.numbers["theta2_rad"]])
+    xy = stage_fk(q, stage_geometry, errors)
+    cols = dict(table.text)
+    cols["x_mm"], cols["y_mm"] = xy[:, 0], xy[:, 1]
+    sys.stdout.write(format_table(cols))
+    return EXIT_OK
+
+
+def _cmd_ik(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from ..io import format_table, read_table
+    from ..kinematics import stage_ik
+    table = read_table(args.input, ("x_mm", "y_mm"), what="target rows")
+    for name in ("theta1_rad", "theta2_rad", "status"):
+        if name in table.header:
+            raise TrusbotError(f"{args.input}: already has a column '{name}'; ik adds it, "
+                               "so rename or remove it first")
+    stage_geometry = geometry(args).stage(args.stage)
+    errors = calibration(args.params).stage(args.stage)
+    p = np.column_stack([table.numbers["x_mm"], table.numbers["y_mm"]])
+    sol = stage_ik(p, stage_geometry, errors, branch=args.branch, strict=False,
+                   stage_name=args.stage)
+    cols = dict(table.text)
+    cols["theta1_rad"], cols["theta2_rad"] = sol.joints[:, 0], sol.joints[:, 1]
+    cols["status"] = ["ok" if ok else "unreachable" for ok in sol.reachable]
+    sys.stdout.write(format_table(cols))
+    bad = int(np.count_nonzero(~sol.reachable))
+    if bad:
+        print(f"trusbot: {bad} of {len(p)} targets are unreachable (status column)",
+              file=sys.stderr)
+        return EXIT_UNREACHABLE
+    return EXIT_OK
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    from ..planning import plan, plan_from_image
+    robot = geometry(args)
+    kwargs = dict(entry=args.entry, geometry=robot, calibration=calibration(args.params))
+    if args.direction is not None:
+        kwargs["direction"] = args.direction
+    if sum(x is not None for x in (args.target, args.sagittal, args.transverse)) != 1:
+        raise TrusbotError("plan needs exactly one of --target X Y Z, --sagittal U V, "
+                           "--transverse A B")
+    if args.target is not None:
+        result = plan(args.target, **kwargs)
+    else:
+        plane, point = (("sagittal", args.sagittal) if args.sagittal
+                        else ("transverse", args.transverse))
+        result = plan_from_image(point, plane, math.radians(args.probe_rotation_deg),
+                                 args.probe_translation_mm, **kwargs)
+    doc = result.to_dict()
+    if args.json:
+        print_json(doc)
+    else:
+        print(f"target            {_xyz(doc['target_mm'])} mm")
+        print(f"insertion point   {_xyz(doc['insertion_point_mm'])} mm "
+              f"(z = {robot.insertion_plane_z_mm:g})")
+        print(f"tilt              {doc['tilt_deg']:.3f} deg   depth {doc['depth_mm']:.3f} mm")
+        for name, value in doc["joints"].items():
+            shown = (f"{math.degrees(value):10.4f} deg" if name.endswith("_rad")
+                     else f"{value:10.4f} mm")
+            print(f"  {name:22s}{shown}")
+    return EXIT_OK
+
+
+def _xyz(p) -> str:
+    return "(" + ", ".join(f"{v:.3f}" for v in p) + ")"
+
+
+def _cmd_workspace(args: argparse.Namespace) -> int:
+    from ..workspace import analyse_workspace
+    report = analyse_workspace(geometry(args))
+    if args.figure:
+        from ..report.figures import workspace_figure
+        workspace_figure(report, args.figure)
+    if args.json:
+        print_json(report.to_dict())
+    else:
+        for r in report.requirements:
+            shown = ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
+                              for k, v in r.items() if k not in ("name", "met"))
+            print(f"{r['name']:18s} {'met' if r['met'] else 'NOT MET':8s} {shown}")
+        if args.figure:
+            print(f"figure: {args.figure}")
+    return EXIT_OK

@@ -1,0 +1,55 @@
+"""``serve``: the BRP workphase OpenIGTLink server for 3D Slicer."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+
+from ..errors import TrusbotError
+from ._common import EXIT_OK, add_command, calibration, geometry
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    s = add_command(commands, "serve", _cmd_serve, logs=True, log_level=logging.INFO,
+                    help="OpenIGTLink robot server (BRP workphases) over the twin, for 3D Slicer")
+    s.add_argument("--host", default="127.0.0.1",
+                   help="address to listen on (default 127.0.0.1: this machine only)")
+    s.add_argument("--port", type=int, default=18944, help="TCP port (default 18944; 0: any free)")
+    s.add_argument("--params", metavar="CAL", help="calibration the robot plans with")
+    s.add_argument("--scenario", choices=("ideal", "paper"), default="ideal",
+                   help="unmodeled effects of the twin (default ideal, unlike simulate: "
+                        "a server plans with the model it is given)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the twin (default 0)")
+    s.add_argument("--speed", type=float, default=10.0,
+                   help="simulated seconds per second (> 0, default 10)")
+    s.add_argument("--heartbeat-s", type=float, default=None,
+                   help="stop motion if the client is silent this long during a move (s)")
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    try:
+        from ..igtl import BRPController, BRPServer
+    except ImportError as exc:
+        raise TrusbotError(f"trusbot serve needs the slicer extra ({exc.name} is missing): "
+                           "pip install 'trusbot[slicer]'") from None
+    from ..twin import VirtualRobot
+    if args.heartbeat_s is not None and not args.heartbeat_s > 0:
+        raise TrusbotError(f"--heartbeat-s {args.heartbeat_s} must be > 0")
+    robot_geometry = geometry(args)
+    robot = VirtualRobot(robot_geometry, scenario=args.scenario, seed=args.seed)
+    controller = BRPController(robot, robot_geometry, calibration(args.params), speed=args.speed)
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"trusbot: warning: listening on {args.host}, not only on this machine",
+              file=sys.stderr)
+    try:
+        server = BRPServer(controller, args.host, args.port, heartbeat_s=args.heartbeat_s).start()
+    except OSError as exc:
+        raise TrusbotError(f"cannot listen on {args.host}:{args.port}: "
+                           f"{exc.strerror or exc}") from None
+    print(f"trusbot serve: BRP robot (twin, scenario {args.scenario}) on {args.host}:{server.port}; "
+          "Ctrl-C to stop", file=sys.stderr)
+    import signal
+    signal.signal(signal.SIGTERM, lambda *_: server.request_stop())
+    server.serve_forever()
+    return EXIT_OK

@@ -1,0 +1,144 @@
+"""``simulate stage|assembly`` and ``design-poses``: measurements from the twin, and poses."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from ..errors import TrusbotError
+from ..params import STAGE_NAMES
+from ._common import EXIT_OK, add_command, add_group, calibration, geometry, print_json
+
+_SCENARIOS = ("ideal", "paper")
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    kinds = add_group(commands, "simulate", help="measurements from the digital twin")
+    s = add_command(kinds, "stage", _cmd_simulate_stage, logs=True,
+                    help="one stage's tip positions (the 288-pose radial protocol by default)")
+    s.add_argument("--stage", choices=STAGE_NAMES, default="top", help="which stage (default top)")
+    s.add_argument("--poses", metavar="CSV", help="run these poses (design-poses output, "
+                   "or x_mm,y_mm targets) instead of the 288-pose protocol")
+    _twin_options(s)
+    s = add_command(kinds, "assembly", _cmd_simulate_assembly, logs=True,
+                    help="needle-tip positions of the assembled robot (stage pairs)")
+    s.add_argument("--protocol", choices=("calibration", "verification"), default="calibration",
+                   help="the 141-pair calibration grid (default) or the 100 verification pairs")
+    s.add_argument("--params", metavar="CAL",
+                   help="calibration the twin's controller commands with (default: nominal model)")
+    _twin_options(s)
+
+    s = add_command(commands, "design-poses", _cmd_design_poses, logs=True,
+                    help="choose N calibration poses that determine the model best")
+    s.add_argument("--stage", choices=STAGE_NAMES, required=True, help="which stage")
+    s.add_argument("--n", type=int, help="number of poses to choose (>= 1)")
+    s.add_argument("--criterion", choices=("I", "D", "A"), default="I",
+                   help="I: best prediction over the workspace (default); D: log det; A: trace")
+    s.add_argument("--sigma-mm", type=float, default=0.015,
+                   help="expected residual per axis (mm; tracker σ, larger for a stage with "
+                        "unmodeled errors; default 0.015)")
+    s.add_argument("--joint-sigma-rad", type=float, default=0.0,
+                   help="joint-angle noise (encoder, backlash) to design against (rad, default 0)")
+    s.add_argument("--approach-deg", type=float, default=2.0,
+                   help="run each pose approached from this much lower on both discs "
+                        "(deg, in [0, 10], default 2)")
+    s.add_argument("--out", metavar="CSV", help="write the poses here (default: stdout)")
+    s.add_argument("--evaluate", metavar="CSV", help="report on an existing pose file instead")
+    s.add_argument("--json", action="store_true", help="print JSON instead of a summary")
+
+
+def _twin_options(s: argparse.ArgumentParser) -> None:
+    s.add_argument("--out", required=True, metavar="CSV", help="measurement file to write")
+    s.add_argument("--seed", type=int, default=0,
+                   help="seed of the twin's random errors and tracker noise (default 0)")
+    s.add_argument("--scenario", choices=_SCENARIOS, default="paper",
+                   help="unmodeled effects of the twin (default paper: as in the paper's data)")
+    s.add_argument("--noise-mm", type=float, default=None,
+                   help="tracker σ per axis (mm, default 0.015)")
+    s.add_argument("--truth", metavar="CAL",
+                   help="the twin's true errors (default: the paper's Table 5)")
+
+
+def _robot(args: argparse.Namespace, seed_offset: int = 0):
+    import numpy as np
+
+    from ..twin import OpticalTracker, VirtualRobot
+    truth = calibration(args.truth) if args.truth else None
+    if args.noise_mm is not None and not (math.isfinite(args.noise_mm) and args.noise_mm >= 0):
+        raise TrusbotError(f"--noise-mm {args.noise_mm} must be a finite number >= 0")
+    tracker = OpticalTracker(sigma_mm=0.015 if args.noise_mm is None else args.noise_mm,
+                             rng=np.random.default_rng([args.seed, 1, seed_offset]))
+    return VirtualRobot(geometry(args), truth=truth, scenario=args.scenario, tracker=tracker,
+                        seed=args.seed + 7919 * seed_offset)
+
+
+def _cmd_simulate_stage(args: argparse.Namespace) -> int:
+    from ..io import write_stage_csv
+    from ..twin import read_stage_protocol, run_stage_protocol, single_stage_protocol
+    robot = _robot(args, seed_offset=0 if args.stage == "top" else 1)
+    protocol = read_stage_protocol(args.poses) if args.poses else single_stage_protocol()
+    data = run_stage_protocol(robot, args.stage, protocol)
+    write_stage_csv(args.out, data)
+    _wrote(args, len(data))
+    return EXIT_OK
+
+
+def _cmd_simulate_assembly(args: argparse.Namespace) -> int:
+    from ..io import write_assembly_csv
+    from ..twin import assembly_protocol, run_assembly_protocol, verification_protocol
+    robot = _robot(args, seed_offset=2 if args.protocol == "calibration" else 3)
+    protocol = assembly_protocol() if args.protocol == "calibration" else verification_protocol()
+    data = run_assembly_protocol(robot, protocol, calibration(args.params))
+    write_assembly_csv(args.out, data)
+    _wrote(args, len(data))
+    return EXIT_OK
+
+
+def _wrote(args: argparse.Namespace, rows: int) -> None:
+    print(f"wrote {rows} rows to {args.out} (scenario {args.scenario}, seed {args.seed})",
+          file=sys.stderr)
+
+
+def _cmd_design_poses(args: argparse.Namespace) -> int:
+    from ..calibration.design import design_poses, evaluate_poses
+    from ..io import format_table, write_table
+    from ..twin import read_stage_protocol, stage_protocol_columns
+    stage_geometry = geometry(args).stage(args.stage)
+    for flag, value, low in (("--sigma-mm", args.sigma_mm, 1e-300),
+                             ("--joint-sigma-rad", args.joint_sigma_rad, 0.0)):
+        if not (math.isfinite(value) and value >= low):
+            raise TrusbotError(f"{flag} {value} must be {'> 0' if low else '>= 0'}")
+    if not (math.isfinite(args.approach_deg) and 0 <= args.approach_deg <= 10):
+        raise TrusbotError(f"--approach-deg {args.approach_deg} must lie in [0, 10]")
+    cols = None
+    if args.evaluate:
+        joints = read_stage_protocol(args.evaluate).commanded_joints(stage_geometry,
+                                                                     stage_name=args.stage)
+        label = f"poses of {args.evaluate}"
+    else:
+        if args.n is None or args.n < 1:
+            raise TrusbotError("design-poses needs --n N >= 1 (or --evaluate CSV)")
+        design = design_poses(args.n, stage_geometry, criterion=args.criterion,
+                              sigma_mm=args.sigma_mm, joint_sigma_rad=args.joint_sigma_rad)
+        joints = design.joints
+        label = f"{args.n} {args.criterion}-optimal poses"
+        cols = stage_protocol_columns(joints, design.points, math.radians(args.approach_deg))
+        if args.out:
+            write_table(args.out, cols)
+    doc = evaluate_poses(joints, stage_geometry, criterion=args.criterion, sigma_mm=args.sigma_mm,
+                         joint_sigma_rad=args.joint_sigma_rad)
+    obs = doc["observability"]
+    if args.json:
+        print_json({**doc, "observability": obs.to_dict()})
+        return EXIT_OK
+    if cols is not None and not args.out:
+        sys.stdout.write(format_table(cols))
+    print(f"{label}: {args.criterion}-criterion {doc['value']:.4g} (288-pose radial protocol: "
+          f"{doc['protocol_288_value']:.4g}); condition number {obs.condition_number:.3g}, "
+          f"O1 {obs.o1:.3g}", file=sys.stderr)
+    if obs.warning():
+        print(f"warning: {obs.warning()}", file=sys.stderr)
+    if args.out:
+        print(f"wrote {args.out}", file=sys.stderr)
+    return EXIT_OK
