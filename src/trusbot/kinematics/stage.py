@@ -27,6 +27,7 @@ import numpy as np
 
 from ..errors import UnreachableError
 from ..params import StageErrors, StageGeometry
+from .chunks import map_chunks
 
 __all__ = [
     "rho_from_delta",
@@ -132,10 +133,82 @@ def stage_fk(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
     >>> np.round(stage_fk(np.radians([-15.0, 15.0])), 3).tolist()
     [-34.896, 0.0]
     """
+    x = _errors_array(errors)
+    if x.ndim != 1:  # a swarm of error vectors broadcast against the joints
+        return _fk_reference(joints, geometry, x)
+    q = np.asarray(joints, dtype=float)
+    if q.shape[-1:] != (2,):
+        raise ValueError(f"stage joints must have a last axis of 2 (theta1, theta2), got {q.shape}")
+    flat = np.ascontiguousarray(q).reshape(-1, 2)
+    out = np.empty_like(flat)
+    kernel = _fk_tan_half_kernel(x, geometry)
+    map_chunks(kernel, flat.shape[0], (flat,), (out,))
+    return out.reshape(q.shape)
+
+
+def _fk_reference(joints, geometry: StageGeometry = _NOMINAL, errors=None) -> np.ndarray:
+    """Eq. (3) written as DESIGN.md §3 states it: ρ(Δ)·(cos ψ, sin ψ) + (δx, δy).
+
+    Four sin/cos and one square root a point. Used for broadcast swarms of error
+    vectors and as the reference the fast kernel is tested against.
+    """
     th1, th2, r, d1, d2, dx, dy = _unpack(joints, geometry, errors)
     psi = 0.5 * (th1 + th2)
     rho = _rho_terms(th2 - th1, r, d1, d2)[4]
     return np.stack([rho * np.cos(psi) + dx, rho * np.sin(psi) + dy], axis=-1)
+
+
+def _fk_tan_half_kernel(x: np.ndarray, geometry: StageGeometry):
+    """Eq. (3) for one error vector through the tangent half-angle identity.
+
+    With a = tan(ψ/2) and b = tan(Δ/4): cos ψ = (1 − a²)/(1 + a²), sin ψ = 2a/(1 + a²),
+    cos(Δ/2) = (1 − b²)/(1 + b²), sin(Δ/2) = 2b/(1 + b²). Two ``tan`` a point instead of
+    four sin/cos: numpy's vectorised tan costs about a sixth of its sin or cos (measured
+    in ``bench/kinematics.py``). All denominators are ≥ 1, so the identities are as
+    well conditioned as the functions they replace. Returns a kernel for
+    :func:`~trusbot.kinematics.chunks.map_chunks`: ``kernel(q (n, 2), out (n, 2))``.
+    """
+    r = geometry.r_mm + float(x[2])
+    d1 = geometry.d1_mm + float(x[3])
+    L = d1 + 2.0 * (geometry.d2_mm + float(x[4]))
+    two_k = 2.0 * r / d1
+    psi_offset = float(x[0] + x[1])
+    delta_offset = float(x[1] - x[0])
+    dx, dy = float(x[5]), float(x[6])
+
+    def kernel(q: np.ndarray, out: np.ndarray) -> None:
+        a = np.add(q[:, 0], q[:, 1])
+        a += psi_offset
+        a *= 0.25
+        np.tan(a, out=a)                      # tan(ψ/2)
+        b = np.subtract(q[:, 1], q[:, 0])
+        b += delta_offset
+        b *= 0.25
+        np.tan(b, out=b)                      # tan(Δ/4)
+        b2 = b * b
+        w = b2 + 1.0
+        np.divide(1.0, w, out=w)              # 1/(1 + b²)
+        b *= w
+        b *= two_k                            # (r/d1) sin(Δ/2)
+        b *= b
+        np.subtract(1.0, b, out=b)
+        with np.errstate(invalid="ignore"):
+            np.sqrt(b, out=b)                 # S, NaN where r sin(Δ/2) > d1
+        b *= L
+        np.subtract(1.0, b2, out=b2)
+        b2 *= w
+        b2 *= r                               # r cos(Δ/2)
+        b2 -= b                               # ρ
+        a2 = a * a
+        w = a2 + 1.0
+        np.divide(b2, w, out=w)               # ρ/(1 + a²)
+        np.subtract(1.0, a2, out=a2)
+        np.multiply(w, a2, out=out[:, 0])
+        out[:, 0] += dx
+        a *= 2.0
+        np.multiply(w, a, out=out[:, 1])
+        out[:, 1] += dy
+    return kernel
 
 
 def _rho_derivatives(delta, r, d1, d2):
@@ -357,6 +430,95 @@ def _solve_delta(rho_target, r, d1, d2):
     return delta
 
 
+def _ik_branch_kernel(x: np.ndarray, geometry: StageGeometry, sign: float):
+    """Inverse of eq. (3) on one branch (ρ = sign·|p − (δx, δy)|), for chunks of points.
+
+    The same quadratic in c = cos(Δ*/2) as :func:`_solve_delta`, polished by one Newton
+    step on ρ(c) = r c − L·sqrt(1 − k²(1 − c²)) itself (no trigonometry: ρ is
+    algebraic in c; the quadratic alone round-trips to 4e-13 mm, one step to 3e-13),
+    then Δ*/2 = arccos c and ψ* = atan2 (+ π on the ρ < 0 branch).
+    Returns ``kernel(p (n, 2), joints_out (n, 2), delta_out (n,))``; unreachable
+    points (no root, or the commanded Δ outside the limits) get NaN in both outputs.
+    """
+    dth1, dth2 = float(x[0]), float(x[1])
+    r = geometry.r_mm + float(x[2])
+    d1 = geometry.d1_mm + float(x[3])
+    L = d1 + 2.0 * (geometry.d2_mm + float(x[4]))
+    dx, dy = float(x[5]), float(x[6])
+    k2 = (r / d1) ** 2
+    a = r * r - L * L * k2
+    cc0 = L * L * k2 - L * L
+    c_min = math.sqrt(min(max(1.0 - 1.0 / k2, 0.0), 1.0))
+    lo, hi = geometry.delta_limits_rad
+    lo, hi = lo - 1e-12, hi + 1e-12
+    psi_offset = math.pi if sign < 0 else 0.0
+    two_pi = 2.0 * math.pi
+
+    def kernel(p: np.ndarray, q_out: np.ndarray, delta_out: np.ndarray) -> None:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            qx = p[:, 0] - dx
+            qy = p[:, 1] - dy
+            rho = qx * qx
+            rho += qy * qy
+            cc = rho + cc0                       # ρ² − L² + L²k²
+            np.sqrt(rho, out=rho)
+            if sign < 0:
+                np.negative(rho, out=rho)        # target ρ
+            b = rho * (-2.0 * r)
+            disc = b * b
+            disc -= (4.0 * a) * cc
+            np.sqrt(disc, out=disc)
+            c = np.subtract(disc, b, out=cc)     # first root (−b + √D)/(2a)
+            c /= 2.0 * a
+            valid = (r * c - rho >= -1e-9) & (c >= c_min - 1e-12) & (c <= 1.0 + 1e-12)
+            other = np.add(b, disc, out=b)       # second root (−b − √D)/(2a)
+            other /= -2.0 * a
+            c = np.where(valid, c, other)
+            for _ in range(1):                   # Newton on ρ(c) − ρ_target
+                S = c * c
+                S -= 1.0
+                S *= k2
+                S += 1.0
+                np.sqrt(S, out=S)
+                f = r * c - L * S - rho
+                fp = (-L * k2) * c
+                fp /= S
+                fp += r
+                f /= fp
+                c = np.where(np.isfinite(f), c - f, c)
+            np.clip(c, -1.0, 1.0, out=c)
+            h = np.arccos(c, out=c)              # Δ*/2
+            psi = np.arctan2(qy, qx, out=qx)
+            psi += psi_offset
+            th1 = psi - h
+            th1 -= dth1
+            th2 = np.add(psi, h, out=psi)
+            th2 -= dth2
+            delta = np.subtract(th2, th1, out=delta_out)
+            ok = (delta >= lo) & (delta <= hi)
+            # θ1 in [−π, π): the discs turn back rather than wind up their drives
+            shift = np.add(th1, math.pi, out=qy)
+            shift /= two_pi
+            np.floor(shift, out=shift)
+            shift *= -two_pi
+            np.add(th1, shift, out=q_out[:, 0])
+            np.add(th2, shift, out=q_out[:, 1])
+            bad = ~ok
+            if bad.any():
+                q_out[bad] = np.nan
+                delta_out[bad] = np.nan
+    return kernel
+
+
+def _ik_one_branch(p: np.ndarray, x: np.ndarray, geometry: StageGeometry, sign: float):
+    """Joints and commanded Δ of one branch for points (..., 2), chunked (NaN: unreachable)."""
+    flat = np.ascontiguousarray(p).reshape(-1, 2)
+    q = np.empty_like(flat)
+    delta = np.empty(flat.shape[0])
+    map_chunks(_ik_branch_kernel(x, geometry, sign), flat.shape[0], (flat,), (q, delta))
+    return q.reshape(p.shape), delta.reshape(p.shape[:-1])
+
+
 def _wrap(angle):
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
@@ -410,6 +572,16 @@ def stage_ik(points: np.ndarray, geometry: StageGeometry = _NOMINAL,
     if branch not in ("auto", "negative", "positive"):
         raise ValueError(f"branch must be 'auto', 'negative' or 'positive', not {branch!r}")
     x = _errors_array(errors)
+    if current is None:
+        # one branch only, chunked and threaded (the common case: batches without current)
+        sign = 1.0 if branch == "positive" else -1.0
+        q, delta_cmd = _ik_one_branch(p, x, geometry, sign)
+        ok = np.isfinite(delta_cmd)
+        if strict and not np.all(ok):
+            _raise_unreachable(p, ok, np.full(ok.shape, sign > 0), x, geometry, branch,
+                               stage_name)
+        return StageIK(joints=q, reachable=np.asarray(ok), branch=np.where(ok, int(sign), 0),
+                       delta_rad=delta_cmd)
     dth1, dth2 = x[0], x[1]
     r, d1, d2 = geometry.r_mm + x[2], geometry.d1_mm + x[3], geometry.d2_mm + x[4]
     qx, qy = p[..., 0] - x[5], p[..., 1] - x[6]
@@ -448,19 +620,7 @@ def stage_ik(points: np.ndarray, geometry: StageGeometry = _NOMINAL,
     ok = np.where(use_pos, ok_pos, ok_neg)
     delta_cmd = np.where(use_pos, d_pos, d_neg)
     if strict and not np.all(ok):
-        idx = np.unravel_index(int(np.argmin(ok.reshape(-1))), ok.shape) if ok.ndim else ()
-        outer, inner = stage_reach_mm(geometry, StageErrors.from_array(x))
-        d = float(dist[idx])
-        if branch == "positive" or bool(np.asarray(use_pos)[idx]):
-            allowed, what = inner, "the ρ > 0 branch reaches"
-        else:
-            allowed, what = outer, "the stage reaches"
-        where = f" (row {int(np.ravel_multi_index(idx, ok.shape))})" if ok.ndim else ""
-        raise UnreachableError(
-            f"{stage_name} target ({float(p[idx][0]):.3f}, {float(p[idx][1]):.3f}) mm{where} is "
-            f"{d:.3f} mm from the disc centre; {what} {allowed:.3f} mm within "
-            f"Δ ∈ [{math.degrees(lo):.1f}°, {math.degrees(hi):.1f}°]: beyond by {d - allowed:.3f} mm",
-            limit=f"{stage_name} reach", value=d, allowed=allowed)
+        _raise_unreachable(p, ok, use_pos, x, geometry, branch, stage_name)
     nan = np.full_like(q, np.nan)
     return StageIK(
         joints=np.where(ok[..., None], q, nan),
@@ -468,3 +628,23 @@ def stage_ik(points: np.ndarray, geometry: StageGeometry = _NOMINAL,
         branch=np.where(ok, np.where(use_pos, 1, -1), 0),
         delta_rad=np.where(ok, delta_cmd, np.nan),
     )
+
+
+def _raise_unreachable(p, ok, use_pos, x, geometry: StageGeometry, branch: str,
+                       stage_name: str) -> None:
+    """The :class:`UnreachableError` for the first point with ``ok`` false."""
+    idx = np.unravel_index(int(np.argmin(ok.reshape(-1))), ok.shape) if ok.ndim else ()
+    outer, inner = stage_reach_mm(geometry, StageErrors.from_array(x))
+    lo, hi = geometry.delta_limits_rad
+    px, py = float(p[idx][0]), float(p[idx][1])
+    d = math.hypot(px - float(x[5]), py - float(x[6]))
+    if branch == "positive" or bool(np.asarray(use_pos)[idx]):
+        allowed, what = inner, "the ρ > 0 branch reaches"
+    else:
+        allowed, what = outer, "the stage reaches"
+    where = f" (row {int(np.ravel_multi_index(idx, ok.shape))})" if ok.ndim else ""
+    raise UnreachableError(
+        f"{stage_name} target ({px:.3f}, {py:.3f}) mm{where} is "
+        f"{d:.3f} mm from the disc centre; {what} {allowed:.3f} mm within "
+        f"Δ ∈ [{math.degrees(lo):.1f}°, {math.degrees(hi):.1f}°]: beyond by {d - allowed:.3f} mm",
+        limit=f"{stage_name} reach", value=d, allowed=allowed)

@@ -1,0 +1,81 @@
+"""Evaluate an element-wise kernel over cache-sized chunks, on a small thread pool.
+
+The stage kinematics are a few dozen arithmetic passes over the points. Done over a
+whole array of 10⁶ points each pass streams 8 MB through memory; done over chunks of
+:data:`CHUNK_POINTS` points the temporaries stay in the L2 cache and are reused, and
+the chunks run on ``min(2, cpu count)`` threads (numpy releases the GIL inside its
+loops). Measured in ``bench/kinematics.py``: the chunking alone is worth about 2×, the
+second thread another 1.5–1.8× on 2 cores. It also bounds the memory: the temporaries
+of all the chunks in flight, not of the whole input.
+
+Arrays below :data:`THREAD_MIN_POINTS` points run in the calling thread, in one piece.
+Set ``TRUSBOT_THREADS=1`` to never use a thread.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+from typing import Callable
+
+import numpy as np
+
+__all__ = ["CHUNK_POINTS", "THREAD_MIN_POINTS", "map_chunks", "n_threads"]
+
+CHUNK_POINTS = 16384
+THREAD_MIN_POINTS = 65536
+
+_pools: dict[int, ThreadPoolExecutor] = {}
+_pool_lock = threading.Lock()
+
+
+def n_threads() -> int:
+    """Worker threads used for large inputs: ``TRUSBOT_THREADS`` or min(2, cpu count)."""
+    env = os.environ.get("TRUSBOT_THREADS", "")
+    if env.strip().isdigit() and int(env) >= 1:
+        return int(env)
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def _executor(workers: int) -> ThreadPoolExecutor:
+    with _pool_lock:
+        if workers not in _pools:
+            _pools[workers] = ThreadPoolExecutor(max_workers=workers,
+                                                 thread_name_prefix="trusbot-chunk")
+        return _pools[workers]
+
+
+def map_chunks(kernel: Callable[..., None], n: int, inputs: tuple[np.ndarray, ...],
+               outputs: tuple[np.ndarray, ...], *, chunk: int | None = None,
+               threads: int | None = None) -> None:
+    """Call ``kernel(*input_chunks, *output_chunks)`` over row ranges covering ``n`` rows.
+
+    Parameters
+    ----------
+    kernel : callable
+        Writes its results into the output chunks it is given (views, in place).
+    n : int
+        Number of rows (the first axis of every input and output).
+    inputs, outputs : tuple of ndarray
+        Arrays with ``n`` rows; each chunk is a contiguous row range of each.
+    chunk : int, optional
+        Rows per chunk; default :data:`CHUNK_POINTS`.
+    threads : int, optional
+        Worker threads; default :func:`n_threads`. Inputs below
+        :data:`THREAD_MIN_POINTS` rows always run inline.
+    """
+    workers = n_threads() if threads is None else max(1, int(threads))
+    chunk = CHUNK_POINTS if chunk is None else max(1, int(chunk))
+    starts = range(0, n, chunk)
+
+    def run(start: int) -> None:
+        stop = min(start + chunk, n)
+        kernel(*(a[start:stop] for a in inputs), *(a[start:stop] for a in outputs))
+
+    if workers == 1 or n < THREAD_MIN_POINTS:
+        for s in starts:
+            run(s)
+        return
+    # list() re-raises the first exception of any chunk in this thread
+    list(_executor(workers).map(run, starts))
