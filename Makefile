@@ -1,23 +1,31 @@
 # make demo: set up .venv if needed, run the paper's experiment on the digital twin.
-# make test: set up .venv if needed, run the test suite.
+# make test: set up .venv if needed, lint (ruff, mypy), run the test suite (this is what CI runs).
+# make lint: ruff and mypy only; `make fix` applies ruff's safe fixes.
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test bench clean
+.PHONY: demo test lint fix bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,slicer]'
+	$(BIN)/python -m pip install --quiet -e '.[test,slicer,dev]'
 	touch $(STAMP)
 
 demo: $(STAMP)
 	$(BIN)/trusbot demo --out trusbot-demo
 
-test: $(STAMP)
+test: lint
 	$(BIN)/python -m pytest
+
+lint: $(STAMP)
+	$(BIN)/ruff check src tests
+	$(BIN)/mypy
+
+fix: $(STAMP)
+	$(BIN)/ruff check --fix src tests
 
 # Writes bench/RESULTS.md. The methods study (bench/methods.py, ~15 min) is run by hand.
 bench: $(STAMP)

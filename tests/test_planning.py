@@ -108,7 +108,6 @@ def test_plan_from_transverse_image_point():
 
 def test_plan_refuses_a_pose_too_near_the_calibrated_singularity():
     from trusbot import SingularityError, StageErrors
-    from trusbot.kinematics import stage_ik
     short = StageErrors(dr=2.0, dd1=-1.5)  # singular Δ = 2 asin(28.5/68) = 49.56°, inside the 50° limit
     cal = Calibration(top=short, bottom=short)
     from trusbot.kinematics import stage_fk

@@ -37,7 +37,7 @@ class RobotDriver(Protocol):
     """What trusbot needs of a robot."""
 
     @property
-    def geometry(self) -> "RobotGeometry":
+    def geometry(self) -> RobotGeometry:
         """The designed geometry whose joint limits the driver enforces."""
 
     @property

@@ -5,6 +5,8 @@ Source: ../shared/paper/infopso-prostate-robot.md, Tables 1–5 and §4.3 (Fig. 
 
 from __future__ import annotations
 
+from typing import Any
+
 __all__ = ["TABLE1", "TABLE2", "TABLE3", "TABLE4", "TABLE5", "FIG18", "STAGE_TABLES"]
 
 #: Table 1: maximum informative values.
@@ -49,5 +51,5 @@ TABLE5 = {
 
 #: §4.3 / Fig. 18: average errors of the original and modified kinematics, and the stated
 #: reduction (43.8 % = (2.654 − 1.846)/1.846; as (before − after)/before it is 30.4 %).
-FIG18 = {"z_mm": [-140.0, -200.0], "original_error_mm": [1.497, 2.654],
+FIG18: dict[str, Any] = {"z_mm": [-140.0, -200.0], "original_error_mm": [1.497, 2.654],
          "modified_error_mm": [0.963, 1.846], "stated_reduction": 0.438}

@@ -137,7 +137,7 @@ class StageErrors:
         return np.array([getattr(self, n) for n in self.NAMES], dtype=float)
 
     @classmethod
-    def from_array(cls, x: np.ndarray) -> "StageErrors":
+    def from_array(cls, x: np.ndarray) -> StageErrors:
         """Build from an array of shape (7,) in :attr:`NAMES` order."""
         x = np.asarray(x, dtype=float).reshape(-1)
         if x.shape != (7,):
@@ -173,7 +173,7 @@ class AssemblyErrors:
         return np.array([getattr(self, n) for n in self.NAMES], dtype=float)
 
     @classmethod
-    def from_array(cls, x: np.ndarray) -> "AssemblyErrors":
+    def from_array(cls, x: np.ndarray) -> AssemblyErrors:
         x = np.asarray(x, dtype=float).reshape(-1)
         if x.shape != (6,):
             raise ConfigError(f"AssemblyErrors needs 6 values, got {x.shape[0]}")
@@ -209,12 +209,15 @@ class Calibration:
             raise ConfigError(f"unknown stage '{name}': expected one of {', '.join(STAGE_NAMES)}")
         return getattr(self, name)
 
-    def with_stage(self, name: str, errors: StageErrors) -> "Calibration":
+    def with_stage(self, name: str, errors: StageErrors) -> Calibration:
+        """A copy with the errors of stage ``name`` replaced."""
         self.stage(name)
-        return dataclasses.replace(self, **{name: errors})
+        if name == "top":
+            return dataclasses.replace(self, top=errors)
+        return dataclasses.replace(self, bottom=errors)
 
     @classmethod
-    def paper_table5(cls) -> "Calibration":
+    def paper_table5(cls) -> Calibration:
         """The errors the paper identified (Tables 2–5): the twin's default truth.
 
         Stage errors are the InfoPSO rows of Tables 2 and 3; assembly offsets are
@@ -335,7 +338,7 @@ class RobotGeometry:
         return self.z_t_mm if name == "top" else self.z_b_mm
 
     @classmethod
-    def from_toml(cls, path: str | Path) -> "RobotGeometry":
+    def from_toml(cls, path: str | Path) -> RobotGeometry:
         """Load a geometry from a TOML file; missing keys keep their defaults.
 
         Sections ``[top]``, ``[bottom]`` (``r_mm``, ``d1_mm``, ``d2_mm``,
@@ -356,7 +359,7 @@ class RobotGeometry:
         return cls.from_mapping(data, source=str(path))
 
     @classmethod
-    def from_mapping(cls, data: dict[str, Any], source: str = "<geometry>") -> "RobotGeometry":
+    def from_mapping(cls, data: dict[str, Any], source: str = "<geometry>") -> RobotGeometry:
         known = {
             "top": {"r_mm", "d1_mm", "d2_mm", "delta_min_deg", "delta_max_deg"},
             "bottom": {"r_mm", "d1_mm", "d2_mm", "delta_min_deg", "delta_max_deg"},

@@ -165,7 +165,8 @@ def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = _DESIG
         if margin < geometry.min_singularity_margin_rad:
             raise SingularityError(
                 f"{name} stage pose Δ = {math.degrees(float(sol.delta_rad)):.2f}° is {math.degrees(margin):.2f}° "
-                f"from this calibration's singular Δ; at least {math.degrees(geometry.min_singularity_margin_rad):.1f}° "
+                "from this calibration's singular Δ; at least "
+                f"{math.degrees(geometry.min_singularity_margin_rad):.1f}° "
                 f"is required: short by {math.degrees(geometry.min_singularity_margin_rad - margin):.2f}°",
                 limit="singularity", value=math.degrees(margin),
                 allowed=math.degrees(geometry.min_singularity_margin_rad))

@@ -63,7 +63,7 @@ def test_design_poses_cli_writes_a_protocol_the_twin_runs(tmp_path, capsys):
     assert main(["design-poses", "--stage", "bottom", "--evaluate", str(out), "--json"]) == 0
     import json
     doc = json.loads(capsys.readouterr().out)
-    assert doc["poses"] == 20 and 0 < doc["value"] and 0 < doc["protocol_288_value"]
+    assert doc["poses"] == 20 and doc["value"] > 0 and doc["protocol_288_value"] > 0
 
 
 @pytest.mark.parametrize("argv,message", [

@@ -223,11 +223,12 @@ def evaluate_poses(joints: np.ndarray, geometry: StageGeometry = StageGeometry()
     Returns ``{"poses", "criterion", "value", "protocol_288_value", "observability"}``;
     ``protocol_288_value`` is the same criterion for the paper's 288-pose protocol.
     """
-    kw = dict(criterion=criterion, sigma_mm=sigma_mm, joint_sigma_rad=joint_sigma_rad,
-              tolerances=tolerances)
+    def value(poses: np.ndarray) -> float:
+        return design_criterion(poses, geometry, criterion=criterion, sigma_mm=sigma_mm,
+                                joint_sigma_rad=joint_sigma_rad, tolerances=tolerances)
     radial = stage_ik(single_stage_protocol().points, geometry, branch="negative").joints
     obs = observability(stage_jacobian_errors(joints, geometry), tolerances.stage_sd(), StageErrors.NAMES)
     return {"poses": int(len(joints)), "criterion": criterion,
-            "value": design_criterion(joints, geometry, **kw),
-            "protocol_288_value": design_criterion(radial, geometry, **kw),
+            "value": value(joints),
+            "protocol_288_value": value(radial),
             "observability": obs}

@@ -34,6 +34,10 @@ class _Fitness:
 
     n_params: int
 
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        """Residuals of parameters ``x`` (..., n_params): shape (..., N, k), mm."""
+        raise NotImplementedError(f"{type(self).__name__} defines no residuals")
+
     def __call__(self, X: np.ndarray) -> np.ndarray:
         r = self.residuals(X)
         value = np.mean(np.sum(r * r, axis=-1), axis=-1)

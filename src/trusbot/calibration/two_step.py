@@ -6,7 +6,7 @@ import dataclasses
 from dataclasses import dataclass
 
 from ..io.measurements import AssemblyData, StageData
-from ..params import Calibration, RobotGeometry
+from ..params import AssemblyErrors, Calibration, RobotGeometry, StageErrors
 from .calibrate import CalibrationOptions, calibrate_assembly, calibrate_stage
 from .result import CalibrationResult
 
@@ -26,7 +26,20 @@ def with_result(base: Calibration, part: str, result: CalibrationResult) -> Cali
 
     The result's method and standard deviations are kept in ``meta["method"][part]``
     and ``meta["std"][part]``; the other parts and their meta are left as they were.
+
+    Raises
+    ------
+    TypeError
+        If ``result`` does not hold the kind of errors ``part`` names (a stage result given
+        for ``"assembly"`` or the reverse), which would otherwise be stored in the wrong place.
     """
+    params = result.parameters
+    if part == "assembly" and not isinstance(params, AssemblyErrors):
+        raise TypeError("with_result(part='assembly') needs a calibrate_assembly result, "
+                        f"got {type(params).__name__}")
+    if part != "assembly" and not isinstance(params, StageErrors):
+        raise TypeError(f"with_result(part={part!r}) needs a calibrate_stage result, "
+                        f"got {type(params).__name__}")
     meta = dict(base.meta)
     methods = meta.get("method")
     meta["method"] = {**methods, part: result.method} if isinstance(methods, dict) else {part: result.method}
@@ -39,9 +52,9 @@ def with_result(base: Calibration, part: str, result: CalibrationResult) -> Cali
         meta["std"] = std
     else:
         meta.pop("std", None)
-    if part == "assembly":
-        return dataclasses.replace(base, assembly=result.parameters, meta=meta)
-    return dataclasses.replace(base.with_stage(part, result.parameters), meta=meta)
+    if isinstance(params, AssemblyErrors):
+        return dataclasses.replace(base, assembly=params, meta=meta)
+    return dataclasses.replace(base.with_stage(part, params), meta=meta)
 
 
 def calibration_from_results(top: CalibrationResult, bottom: CalibrationResult,

@@ -59,7 +59,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
                          for m, row in t2[stage]["ours"].items())
         print(f"{stage + ' stage lengths':34s}{flags}")
     for i, paper in enumerate(("1.497 -> 0.963", "2.654 -> 1.846")):
-        print(f"{'verification z = %.0f mm' % v['z_mm'][i]:34s}{v['original_error_mm'][i]:8.3f} -> "
+        label = f"verification z = {v['z_mm'][i]:.0f} mm"
+        print(f"{label:34s}{v['original_error_mm'][i]:8.3f} -> "
               f"{v['modified_error_mm'][i]:5.3f}{paper:>18s}")
     ins = r["insertion"]["runs"]["calibrated"]
     print(f"{'planned insertion tip error':34s}{ins['tip_error_mm']:14.3f} mm")

@@ -5,8 +5,10 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from typing import Literal
 
 from ..errors import TrusbotError
+from ..io.measurements import Column
 from ..params import STAGE_NAMES
 from ._common import EXIT_OK, EXIT_UNREACHABLE, add_command, calibration, geometry, print_json
 
@@ -66,7 +68,7 @@ def _cmd_fk(args: argparse.Namespace) -> int:
     errors = calibration(args.params).stage(args.stage)
     q = np.column_stack([table.numbers["theta1_rad"], table.numbers["theta2_rad"]])
     xy = stage_fk(q, stage_geometry, errors)
-    cols = dict(table.text)
+    cols: dict[str, Column] = dict(table.text)
     cols["x_mm"], cols["y_mm"] = xy[:, 0], xy[:, 1]
     sys.stdout.write(format_table(cols))
     return EXIT_OK
@@ -87,7 +89,7 @@ def _cmd_ik(args: argparse.Namespace) -> int:
     p = np.column_stack([table.numbers["x_mm"], table.numbers["y_mm"]])
     sol = stage_ik(p, stage_geometry, errors, branch=args.branch, strict=False,
                    stage_name=args.stage)
-    cols = dict(table.text)
+    cols: dict[str, Column] = dict(table.text)
     cols["theta1_rad"], cols["theta2_rad"] = sol.joints[:, 0], sol.joints[:, 1]
     cols["status"] = ["ok" if ok else "unreachable" for ok in sol.reachable]
     sys.stdout.write(format_table(cols))
@@ -111,8 +113,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     if args.target is not None:
         result = plan(args.target, **kwargs)
     else:
-        plane, point = (("sagittal", args.sagittal) if args.sagittal
-                        else ("transverse", args.transverse))
+        plane: Literal["sagittal", "transverse"] = "sagittal" if args.sagittal else "transverse"
+        point = args.sagittal if args.sagittal else args.transverse
         result = plan_from_image(point, plane, math.radians(args.probe_rotation_deg),
                                  args.probe_translation_mm, **kwargs)
     doc = result.to_dict()

@@ -113,7 +113,7 @@ def _recv_exact(sock: socket.socket, n: int, *, deadline: float | None) -> bytes
             raise FramingError(f"truncated message: {len(buf)} of {n} bytes arrived in time")
         try:
             chunk = sock.recv(n - len(buf))
-        except socket.timeout:
+        except TimeoutError:
             if not buf and deadline is None:
                 raise
             continue

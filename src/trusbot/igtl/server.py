@@ -26,7 +26,7 @@ log = logging.getLogger("trusbot.igtl")
 
 
 class _Client:
-    def __init__(self, server: "BRPServer", sock: socket.socket, address) -> None:
+    def __init__(self, server: BRPServer, sock: socket.socket, address) -> None:
         self.server = server
         self.sock = sock
         self.address = address
@@ -67,7 +67,7 @@ class _Client:
         while not self.closed.is_set():
             try:
                 message = read_message(self.sock)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except MessageError as exc:
                 log.warning("dropped a message from %s: %s", self.address, exc)
@@ -125,7 +125,7 @@ class BRPServer:
         self._listener: socket.socket | None = None
         self._threads: list[threading.Thread] = []
 
-    def start(self) -> "BRPServer":
+    def start(self) -> BRPServer:
         listener = socket.create_server((self.host, self.port), reuse_port=False)
         listener.settimeout(0.2)
         self._listener = listener
@@ -148,7 +148,7 @@ class BRPServer:
         if self._listener is not None:
             self._listener.close()
 
-    def __enter__(self) -> "BRPServer":
+    def __enter__(self) -> BRPServer:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -185,10 +185,13 @@ class BRPServer:
             self.controller.link_lost()
 
     def _accept_loop(self) -> None:
+        listener = self._listener
+        if listener is None:  # stopped before the thread ran
+            return
         while not self._stop.is_set():
             try:
-                sock, address = self._listener.accept()
-            except socket.timeout:
+                sock, address = listener.accept()
+            except TimeoutError:
                 continue
             except OSError:
                 break

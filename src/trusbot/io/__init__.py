@@ -3,7 +3,7 @@
 from .atomic import write_bytes_atomic, write_text_atomic
 from .calibration_file import (SCHEMA, calibration_from_dict, calibration_to_dict,
                                read_calibration, write_calibration)
-from .measurements import (ASSEMBLY_COLUMNS, STAGE_COLUMNS, AssemblyData, StageData, Table,
+from .measurements import (ASSEMBLY_COLUMNS, STAGE_COLUMNS, AssemblyData, Column, StageData, Table,
                            format_table, parse_table, read_assembly_csv, read_stage_csv, read_table,
                            write_assembly_csv, write_stage_csv, write_table)
 
@@ -11,5 +11,5 @@ __all__ = [
     "write_text_atomic", "write_bytes_atomic", "SCHEMA", "read_calibration", "write_calibration",
     "calibration_from_dict", "calibration_to_dict", "STAGE_COLUMNS", "ASSEMBLY_COLUMNS", "Table",
     "read_table", "parse_table", "format_table", "write_table", "StageData", "AssemblyData",
-    "read_stage_csv", "read_assembly_csv", "write_stage_csv", "write_assembly_csv",
+    "read_stage_csv", "read_assembly_csv", "write_stage_csv", "write_assembly_csv", "Column",
 ]

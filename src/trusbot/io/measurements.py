@@ -13,7 +13,7 @@ import io
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -23,8 +23,11 @@ from .atomic import write_text_atomic
 __all__ = [
     "STAGE_COLUMNS", "ASSEMBLY_COLUMNS", "Table", "read_table", "parse_table", "format_table",
     "write_table", "StageData", "AssemblyData", "read_stage_csv", "read_assembly_csv",
-    "write_stage_csv", "write_assembly_csv",
+    "write_stage_csv", "write_assembly_csv", "Column",
 ]
+
+#: One column of a table to write: an array or a list of values (numbers or text).
+Column = np.ndarray | Sequence[Any]
 
 STAGE_COLUMNS = ("theta1_rad", "theta2_rad", "x_mm", "y_mm")
 ASSEMBLY_COLUMNS = ("theta_t1_rad", "theta_t2_rad", "theta_b1_rad", "theta_b2_rad",
@@ -77,8 +80,8 @@ def parse_table(raw: str, required: Sequence[str], *, source: str, min_rows: int
     if not numbered:
         raise DataFileError(source, "the file is empty: expected a header row with "
                             f"{', '.join(required)}", line=1)
-    header_line, header = numbered[0]
-    header = tuple(h.strip() for h in header)
+    header_line, header_cells = numbered[0]
+    header = tuple(h.strip() for h in header_cells)
     for name in required:
         if name not in header:
             raise DataFileError(source, f"missing column '{name}'; the header has "
@@ -114,7 +117,7 @@ def parse_table(raw: str, required: Sequence[str], *, source: str, min_rows: int
     return Table(path=source, header=header, numbers=numbers, text=text)
 
 
-def format_table(columns: dict[str, Sequence]) -> str:
+def format_table(columns: Mapping[str, Column]) -> str:
     """CSV text of ``{column: values}``; floats in their shortest exact form."""
     names = list(columns)
     n = len(columns[names[0]]) if names else 0
@@ -134,7 +137,7 @@ def _cell(value) -> str:
     return str(value)
 
 
-def write_table(path: str | Path, columns: dict[str, Sequence]) -> None:
+def write_table(path: str | Path, columns: Mapping[str, Column]) -> None:
     """Write ``{column: values}`` as CSV atomically."""
     write_text_atomic(path, format_table(columns))
 
@@ -157,14 +160,14 @@ class StageData:
     def __len__(self) -> int:
         return self.joints.shape[0]
 
-    def columns(self) -> dict[str, Sequence]:
-        cols: dict[str, Sequence] = {
+    def columns(self) -> dict[str, Column]:
+        cols: dict[str, Column] = {
             "theta1_rad": self.joints[:, 0], "theta2_rad": self.joints[:, 1],
             "x_mm": self.xy_mm[:, 0], "y_mm": self.xy_mm[:, 1]}
         cols.update(self.extra)
         return cols
 
-    def subset(self, rows: np.ndarray) -> "StageData":
+    def subset(self, rows: np.ndarray) -> StageData:
         rows = np.asarray(rows)
         return StageData(self.joints[rows], self.xy_mm[rows],
                          {k: [v[i] for i in np.arange(len(self))[rows]] for k, v in self.extra.items()})
@@ -189,8 +192,8 @@ class AssemblyData:
     def __len__(self) -> int:
         return self.joints.shape[0]
 
-    def columns(self) -> dict[str, Sequence]:
-        cols: dict[str, Sequence] = {name: self.joints[:, i] for i, name in enumerate(ASSEMBLY_COLUMNS[:4])}
+    def columns(self) -> dict[str, Column]:
+        cols: dict[str, Column] = {name: self.joints[:, i] for i, name in enumerate(ASSEMBLY_COLUMNS[:4])}
         for i, axis in enumerate("xyz"):
             cols[f"ins_{axis}_mm"] = self.ins_mm[:, i]
         for i, axis in enumerate("xyz"):

@@ -168,14 +168,12 @@ def run_demo(out_dir: str | Path = "trusbot-demo", *, seed: int = 0, scenario: s
     ver = {m: verify(ver_data, c, geometry) for m, c in calibrations.items()}
     figures.targeting_figure(ver["infopso"], out / "targeting.png")
     figures.verification_figure(ver["infopso"], out / "verification_boxplots.png")
+    original, modified = paper.FIG18["original_error_mm"], paper.FIG18["modified_error_mm"]
     results["verification"] = {
         "ours": {m: v.to_dict() for m, v in ver.items()},
         "paper": {**paper.FIG18,
-                  "reduction_computed": [(a - b) / a for a, b in zip(paper.FIG18["original_error_mm"],
-                                                                     paper.FIG18["modified_error_mm"])],
-                  "stated_reduction_as_computed_by_paper": (paper.FIG18["original_error_mm"][1]
-                                                            - paper.FIG18["modified_error_mm"][1])
-                  / paper.FIG18["modified_error_mm"][1]},
+                  "reduction_computed": [(a - b) / a for a, b in zip(original, modified)],
+                  "stated_reduction_as_computed_by_paper": (original[1] - modified[1]) / modified[1]},
         "n_poses": len(ver_data)}
     clock("verification", t0)
 

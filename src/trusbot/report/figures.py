@@ -9,10 +9,10 @@ from typing import TYPE_CHECKING
 import matplotlib
 
 matplotlib.use("Agg")
-import matplotlib.pyplot as plt  # noqa: E402
-import numpy as np  # noqa: E402
+import matplotlib.pyplot as plt
+import numpy as np
 
-from ..workspace import WorkspaceReport  # noqa: E402
+from ..workspace import WorkspaceReport
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..calibration.informative import InformativeValues
@@ -61,7 +61,7 @@ def workspace_figure(report: WorkspaceReport, path: str | Path) -> Path:
     return save(fig, path)
 
 
-def informative_figure(iv: "InformativeValues", path: str | Path) -> Path:
+def informative_figure(iv: InformativeValues, path: str | Path) -> Path:
     """Fig. 12: the x and y components of each informative value over (θ1, Δ).
 
     Shown along θ1 at the Δ where the parameter's value peaks, one panel per group.

@@ -13,7 +13,8 @@ _CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;max-width:1100px;margin:2em auto;
 padding:0 1em;color:#222;line-height:1.45}
 h1{font-size:1.7em;margin-bottom:.2em}h2{margin-top:2em;border-bottom:1px solid #ccc;padding-bottom:.2em}
-table{border-collapse:collapse;margin:.8em 0;font-size:.88em}th,td{border:1px solid #ccc;padding:.25em .55em;text-align:right}
+table{border-collapse:collapse;margin:.8em 0;font-size:.88em}
+th,td{border:1px solid #ccc;padding:.25em .55em;text-align:right}
 th{background:#f3f3f3}td.l,th.l{text-align:left}tr.paper td{background:#fbf7e9}tr.truth td{background:#eef6ee}
 .bad{color:#b00020;font-weight:600}.good{color:#176b2c;font-weight:600}
 .note{background:#f5f8fc;border-left:4px solid #4a7ab5;padding:.5em .9em;margin:1em 0}
@@ -221,10 +222,9 @@ def _assembly(r) -> str:
     t = r["table4"]
     header = ["source", "z_t (mm)", "z_b (mm)", "δx_t", "δy_t", "δx_b", "δy_b", "average error (mm)"]
     p = t["paper"]
-    rows = [["paper: designed"] + [_f(p["designed"][k]) for k in ("z_t_mm", "z_b_mm", "dx_t", "dy_t", "dx_b", "dy_b")]
-            + [_f(p["designed"]["average_error_mm"])],
-            ["paper: identified"] + [_f(p["identified"][k]) for k in ("z_t_mm", "z_b_mm", "dx_t", "dy_t", "dx_b", "dy_b")]
-            + [_f(p["identified"]["average_error_mm"])]]
+    keys = ("z_t_mm", "z_b_mm", "dx_t", "dy_t", "dx_b", "dy_b", "average_error_mm")
+    rows = [["paper: designed"] + [_f(p["designed"][k]) for k in keys],
+            ["paper: identified"] + [_f(p["identified"][k]) for k in keys]]
     classes = ["paper", "paper"]
     for method, row in t["ours"].items():
         pr = row["parameters"]
@@ -278,7 +278,8 @@ def _verification(r, out_dir) -> str:
     return ("<h2>7. Verification (Figs. 18 and 19)</h2>"
             f"<p>{v['n_poses']} needle poses at positions not used for calibration (a grid shifted by half a "
             "pitch); measured and model needle lines intersected with z = −140 and −200 mm.</p>"
-            + _table(["", "original model (mm)", "modified model (mm)", "reduction (before − after)/before"], rows, classes)
+            + _table(["", "original model (mm)", "modified model (mm)", "reduction (before − after)/before"],
+                     rows, classes)
             + "<div class='note'>The paper states a 43.8 % reduction at the needle tip. That is "
             f"(2.654 − 1.846)/1.846 = {100 * p['stated_reduction_as_computed_by_paper']:.1f} %, the change divided "
             f"by the <i>after</i> value; as (before − after)/before it is {100 * p['reduction_computed'][1]:.1f} %, "
