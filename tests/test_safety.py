@@ -23,3 +23,31 @@ def test_insert_holding_changes_only_the_needle():
     q = insert_holding(now, np.full(8, 9.0))
     np.testing.assert_array_equal(q[:6], now[:6])
     np.testing.assert_array_equal(q[6:], [9.0, 9.0])
+
+
+def _at_delta_limit(excess_counts, res=1.8e-5):
+    q = np.zeros(8)
+    q[2], q[4] = 1.0, 1.0
+    q[3] = 1.0 + np.radians(50.0) + excess_counts * res
+    q[5] = 1.0 + np.radians(40.0)
+    return q
+
+
+def test_a_held_joint_may_read_one_count_beyond_its_limit():
+    import pytest
+    from trusbot.errors import JointLimitError
+    res = np.full(8, 1.8e-5)
+    q = _at_delta_limit(0.9)
+    check_move(q, q, RobotGeometry(), res)                  # holding still
+    inserted = q.copy()
+    inserted[7] = 30.0
+    check_move(q, inserted, RobotGeometry(), res)           # needle-only insert, discs held
+    with pytest.raises(JointLimitError, match=r"delta_top_rad = 50.001° .* by 0.001°"):
+        check_move(q, q, RobotGeometry())                   # no tolerance without a resolution
+    far = _at_delta_limit(2.5)
+    with pytest.raises(JointLimitError, match="delta_top_rad"):
+        check_move(far, far, RobotGeometry(), res)          # held, but beyond the two counts of a Δ
+    start = q.copy()
+    start[3] -= 0.01
+    with pytest.raises(JointLimitError, match="delta_top_rad"):
+        check_move(start, q, RobotGeometry(), res)          # commanded: no tolerance

@@ -6,15 +6,21 @@ and checks :func:`trusbot.safety.check_move` before every command it sends;
 positions are the eight joints of :data:`trusbot.params.JOINT_NAMES` (rad, mm).
 
 Time is the driver's own affair: the twin's simulated clock, or the PLC's real one.
-A caller that must know when a move has ended polls :meth:`RobotDriver.is_moving`
-or calls :meth:`RobotDriver.wait`.
+A caller that must know when a move (or homing) has ended polls
+:meth:`RobotDriver.is_moving` or calls :meth:`RobotDriver.wait`; a caller that
+must stay responsive (the BRP controller) starts moves and homing with
+``wait=False`` and polls. Implementations are thread-safe: :meth:`RobotDriver.stop`
+and :meth:`RobotDriver.emergency_stop` may come from another thread at any time.
 
 Rules every implementation keeps (DESIGN.md §9)
 -----------------------------------------------
 - A move is refused, and nothing moves, when :func:`~trusbot.safety.check_move`
   refuses it, when the robot is not homed (except a needle-only retraction, which
   is always allowed once an emergency stop is reset), when a fault is present, or
-  when the emergency stop is latched.
+  when the emergency stop is latched. Joints a move holds are checked with one
+  encoder count of tolerance (``check_move``'s ``resolution``): a drive stops at a
+  count, which may lie a fraction of a count beyond a limit.
+- A command inside the limits ends inside them (or within one count of them).
 - Homing retracts the needle first, as its own interlocked step, before any probe
   or positioner joint moves.
 - After a fault or an emergency stop the robot never resumes motion by itself.
@@ -52,12 +58,19 @@ class RobotDriver(Protocol):
     def fault(self) -> str | None:
         """The present drive or link fault, in words; ``None`` when there is none."""
 
-    def home(self) -> None:
+    def home(self, *, wait: bool = True) -> None:
         """Home all eight joints on their switches (needle first, retracting it).
 
+        The needle insertion homes first, alone (a retraction); only then do the
+        probe, positioner and needle-rotation joints move. With ``wait`` the call
+        returns when homing has ended; without, it returns once homing has started:
+        :meth:`is_moving` is True until it ends, :attr:`homed` becomes True when it
+        succeeds, and :attr:`fault` names a failure. :meth:`stop` and
+        :meth:`emergency_stop` abort homing (the robot is then not homed).
+
         Raises :class:`~trusbot.errors.EmergencyStopError` when latched and
-        :class:`~trusbot.errors.HardwareFault` when a switch never trips or a
-        drive faults; the robot is then not homed.
+        :class:`~trusbot.errors.HardwareFault` when a fault is present or (waiting)
+        a switch never trips or a drive faults; the robot is then not homed.
         """
 
     def move_joints(self, target: np.ndarray, *, wait: bool = True) -> float:

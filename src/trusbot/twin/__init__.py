@@ -1,5 +1,6 @@
-"""The digital twin: a virtual robot with true parameters, an optical tracker, protocols."""
+"""The digital twin: a virtual robot with true parameters and its own clock, an optical tracker, protocols."""
 
+from .clock import Clock, SimulatedClock, WallClock
 from .experiments import run_assembly_protocol, run_stage_protocol
 from .protocols import (AssemblyProtocol, StageProtocol, assembly_protocol, grid_points,
                         neighbour_pairs, read_stage_protocol, single_stage_protocol,
@@ -9,7 +10,7 @@ from .scenarios import SCENARIOS, Scenario, StageEffects, get_scenario
 from .tracker import OpticalTracker
 
 __all__ = [
-    "VirtualRobot", "DriveConfig", "HardwareFault", "OpticalTracker", "Scenario", "StageEffects",
+    "VirtualRobot", "DriveConfig", "Clock", "SimulatedClock", "WallClock", "HardwareFault", "OpticalTracker", "Scenario", "StageEffects",
     "SCENARIOS", "get_scenario", "StageProtocol", "AssemblyProtocol", "single_stage_protocol",
     "assembly_protocol", "verification_protocol", "grid_points", "neighbour_pairs",
     "read_stage_protocol", "stage_protocol_columns",

@@ -4,32 +4,54 @@ It is commanded in joint values (what a controller sends), moves by its true
 model (the truth's errors plus the scenario's unmodeled effects), and is measured
 by an :class:`~trusbot.twin.tracker.OpticalTracker`. It implements
 :class:`trusbot.driver.RobotDriver`, so a hardware driver can take its place.
+
+Time is the twin's own (:mod:`trusbot.twin.clock`): a manual clock that tests and
+experiments advance, or the wall clock × a speed for ``serve``.
+
+Rules it keeps, beyond :func:`trusbot.safety.check_move`:
+
+- Homing (:meth:`VirtualRobot.home`) drives every joint to its limit switch and then
+  to switch + offset: first the needle insertion alone (a retraction), then, with
+  the needle out, the other seven joints together.
+- Before homing (at power-up, and after :meth:`~VirtualRobot.reset`) only a
+  needle-only retraction may move; the pose at power-up is physically possible
+  (inside the joint limits and short of the true singular Δ).
+- A command inside the limits ends inside them: the drive stops at the nearest
+  encoder count inside the limits.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import threading
 from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError, EmergencyStopError, HardwareFault, InterlockError
+from ..errors import (ConfigError, DriverTimeoutError, EmergencyStopError, HardwareFault,
+                      InterlockError, TrusbotError)
 from ..kinematics.assembly import needle_axis
+from ..kinematics.robot import joint_limits
 from ..kinematics.stage import singularity_margin_rad, stage_fk
-from ..params import STAGE_JOINTS, Calibration, RobotGeometry
+from ..params import JOINT_NAMES, STAGE_JOINTS, Calibration, RobotGeometry
 from ..safety import check_move
+from .clock import Clock, SimulatedClock
 from .scenarios import Scenario, get_scenario
 from .tracker import OpticalTracker
 
 __all__ = ["DriveConfig", "VirtualRobot", "HardwareFault"]
 
 _DISCS = (*STAGE_JOINTS["top"], *STAGE_JOINTS["bottom"])  # θt1, θt2, θb1, θb2 in the joint vector
+_NEEDLE = 7
+#: Homing order: the needle insertion alone (retraction), then everything else.
+_HOMING_GROUPS = ([_NEEDLE], [0, 1, 2, 3, 4, 5, 6])
+_deg = math.radians
 
 
 @dataclass(frozen=True)
 class DriveConfig:
-    """Encoders, velocity limits and homing of the eight joints.
+    """Encoders, velocity limits and homing switches of the eight joints.
 
     Attributes
     ----------
@@ -41,10 +63,12 @@ class DriveConfig:
         Resolution of the probe and needle translations, mm.
     velocity_limits : tuple of 8 float
         Per joint, rad/s or mm/s.
-    switch_rad : tuple of 4 float
-        Nominal angles of the four disc switches (CAD), rad.
-    home_offset_rad : tuple of 4 float
-        Configured offset from the switch to the home pose, rad.
+    switch : tuple of 8 float
+        Nominal position of each joint's homing (limit) switch, in
+        :data:`~trusbot.params.JOINT_NAMES` order, rad or mm: the discs' by CAD; the
+        needle insertion's at its retracted end stop (0 mm).
+    home_offset : tuple of 8 float
+        Configured offset from each switch to the home pose, rad or mm.
     """
 
     counts_per_motor_rev: int = 4096
@@ -52,15 +76,25 @@ class DriveConfig:
     belt_ratio: float = 3.0
     linear_mm_per_count: float = 0.001
     velocity_limits: tuple[float, ...] = (0.5, 10.0, 0.8, 0.8, 0.8, 0.8, 3.0, 5.0)
-    switch_rad: tuple[float, ...] = (math.radians(60.0), math.radians(100.0),
-                                     math.radians(60.0), math.radians(100.0))
-    home_offset_rad: tuple[float, ...] = (math.radians(10.0),) * 4
+    switch: tuple[float, ...] = (_deg(-10.0), -5.0, _deg(60.0), _deg(100.0), _deg(60.0), _deg(100.0),
+                                 _deg(-10.0), 0.0)
+    home_offset: tuple[float, ...] = (_deg(10.0), 5.0, _deg(10.0), _deg(10.0), _deg(10.0), _deg(10.0),
+                                      _deg(10.0), 0.0)
 
     def __post_init__(self) -> None:
         if len(self.velocity_limits) != 8 or min(self.velocity_limits) <= 0:
             raise ConfigError("velocity_limits needs 8 positive values (rad/s or mm/s)")
         if self.counts_per_motor_rev <= 0 or self.gear_ratio <= 0 or self.belt_ratio <= 0:
             raise ConfigError("encoder counts and ratios must be > 0")
+        if self.linear_mm_per_count <= 0:
+            raise ConfigError(f"linear_mm_per_count = {self.linear_mm_per_count} must be > 0 mm")
+        for name in ("switch", "home_offset"):
+            values = getattr(self, name)
+            if len(values) != 8 or not all(math.isfinite(v) for v in values):
+                raise ConfigError(f"DriveConfig.{name} needs 8 finite values (rad or mm, JOINT_NAMES order)")
+        if self.switch[_NEEDLE] + self.home_offset[_NEEDLE] != 0.0:
+            raise ConfigError("the needle insertion must home to 0 mm (retracted): "
+                              f"switch + offset = {self.switch[_NEEDLE] + self.home_offset[_NEEDLE]} mm")
 
     @property
     def disc_rad_per_count(self) -> float:
@@ -73,10 +107,12 @@ class DriveConfig:
         return np.array([rot, lin, rot, rot, rot, rot, rot, lin])
 
     def home_joints(self) -> np.ndarray:
-        """The joint values at home, shape (8,): discs at switch + offset, the rest at 0."""
-        q = np.zeros(8)
-        q[list(_DISCS)] = np.add(self.switch_rad, self.home_offset_rad)
-        return q
+        """The joint values at home, shape (8,): each switch plus its offset."""
+        return np.add(self.switch, self.home_offset)
+
+    def switch_joints(self) -> np.ndarray:
+        """The joint values where the switches trip, shape (8,)."""
+        return np.asarray(self.switch, float)
 
 
 @dataclass
@@ -85,6 +121,7 @@ class _Move:
     target: np.ndarray
     t0: float
     duration: float
+    on_end: str | None = None  # "homed", or a fault message (a switch that never tripped)
 
 
 class VirtualRobot:
@@ -101,149 +138,299 @@ class VirtualRobot:
     tracker : OpticalTracker, optional
     drive : DriveConfig
     seed : int
-        Seeds homing phase, repeatability and (if no tracker is given) tracker noise.
+        Seeds the power-up pose, homing phase, repeatability and (if no tracker is
+        given) tracker noise.
+    clock : Clock, optional
+        The twin's time (default: a :class:`~trusbot.twin.clock.SimulatedClock`,
+        advanced by :meth:`advance` and by waiting; ``serve`` passes a
+        :class:`~trusbot.twin.clock.WallClock`).
     """
 
     def __init__(self, geometry: RobotGeometry = RobotGeometry(), truth: Calibration | None = None,
                  scenario: Scenario | str = "ideal", tracker: OpticalTracker | None = None,
-                 drive: DriveConfig = DriveConfig(), seed: int = 0) -> None:
-        self.geometry = geometry
+                 drive: DriveConfig = DriveConfig(), seed: int = 0, clock: Clock | None = None) -> None:
+        self._geometry = geometry
         self.truth = Calibration.paper_table5() if truth is None else truth
         self.scenario = get_scenario(scenario) if isinstance(scenario, str) else scenario
         self.drive = drive
+        self.clock: Clock = SimulatedClock() if clock is None else clock
         self.rng = np.random.default_rng(seed)
         self.tracker = tracker if tracker is not None else OpticalTracker(
             rng=np.random.default_rng([seed, 1]))
-        self.time_s = 0.0
+        self._lock = threading.RLock()
         self._homed = False
         self._estop = False
         self._fault: str | None = None
-        self._q = drive.home_joints() + self.rng.uniform(-0.3, 0.3, 8) * np.array([1, 0, 1, 1, 1, 1, 0, 0])
-        self._move: _Move | None = None
+        self._dead_switches: set[int] = set()
+        self._moves: list[_Move] = []
         self._true = self.truth  # refined by homing's sub-count phase (see home())
         self._approach = np.ones(4)
         self._repeat = {"top": np.zeros(2), "bottom": np.zeros(2)}
+        self._q = self._power_up_pose(np.random.default_rng([seed, 2]))
+
+    def _power_up_pose(self, retry_rng: np.random.Generator) -> np.ndarray:
+        """Where the joints are at power-up: near home, in a pose the mechanism can be in.
+
+        Each disc lies within ±0.3 rad of its home, the other joints at home; a
+        draw outside the limits or beyond the true singular Δ is drawn again.
+        """
+        home = self.drive.home_joints()
+        mask = np.isin(np.arange(8), _DISCS).astype(float)
+        draw = self.rng.uniform(-0.3, 0.3, 8)  # the first draw comes from the robot's own stream
+        for _ in range(1000):
+            q = self._quantize(home + draw * mask)
+            if self._possible(q):
+                return q
+            draw = retry_rng.uniform(-0.3, 0.3, 8)
+        return self._quantize(home)
+
+    def _possible(self, q: np.ndarray) -> bool:
+        try:
+            check_move(q, q, self.geometry)
+            self._check_true_mechanism(q)
+        except TrusbotError:
+            return False
+        return True
 
     # ------------------------------------------------------------------ driver interface
-    def home(self) -> None:
-        """Turn each disc until its switch trips, then go to switch + offset.
+    @property
+    def geometry(self) -> RobotGeometry:
+        return self._geometry
 
-        The true switch lies δθ from its CAD angle (the home-offset error the
-        calibration identifies); the trip is seen at the next encoder count, so
-        the home is found to within one count.
+    @property
+    def time_s(self) -> float:
+        """The twin's simulated time, s."""
+        return self.clock.now()
+
+    def home(self, *, wait: bool = True) -> None:
+        """Home all eight joints on their switches: the needle first, alone, then the rest.
+
+        Each group drives to its switches, then to switch + offset. The true disc
+        switch lies δθ from its CAD angle (the home-offset error the calibration
+        identifies); the trip is seen at the next encoder count, so the home is
+        found to within one count. The needle retraction is a needle-only move
+        (DESIGN.md §9), so no probe or positioner joint moves while it is in.
+
+        Parameters
+        ----------
+        wait : bool
+            Return when homing has ended (else at once; :meth:`is_moving` is True
+            and :attr:`homed` False until it ends).
+
+        Raises
+        ------
+        EmergencyStopError
+            The emergency stop is latched.
+        HardwareFault
+            A fault is present, or (on waiting) a switch never tripped.
         """
-        if self._estop:
-            raise EmergencyStopError("emergency stop is latched: reset() before homing")
-        self._check_fault()
-        phase = self.rng.uniform(0.0, self.drive.disc_rad_per_count, 4)
-        t, b = self.truth.top, self.truth.bottom
-        self._true = dataclasses.replace(
-            self.truth,
-            top=dataclasses.replace(t, dtheta1=t.dtheta1 + phase[0], dtheta2=t.dtheta2 + phase[1]),
-            bottom=dataclasses.replace(b, dtheta1=b.dtheta1 + phase[2], dtheta2=b.dtheta2 + phase[3]))
-        self._approach = np.ones(4)  # discs arrive at their switches turning forwards
-        self._q = self._quantize(self.drive.home_joints())
-        self._move = None
-        self._homed = True
-        self.time_s += 2.0 * math.pi / self.drive.velocity_limits[2]  # at most one turn each
+        with self._lock:
+            if self._estop:
+                raise EmergencyStopError("emergency stop is latched: reset() before homing")
+            self._check_fault()
+            self._halt()
+            self._homed = False
+            phase = self.rng.uniform(0.0, self.drive.disc_rad_per_count, 4)
+            t, b = self.truth.top, self.truth.bottom
+            self._true = dataclasses.replace(
+                self.truth,
+                top=dataclasses.replace(t, dtheta1=t.dtheta1 + phase[0], dtheta2=t.dtheta2 + phase[1]),
+                bottom=dataclasses.replace(b, dtheta1=b.dtheta1 + phase[2], dtheta2=b.dtheta2 + phase[3]))
+            q, t0 = self._q.copy(), self.time_s
+            switch, home = self.drive.switch_joints(), self._quantize(self.drive.home_joints())
+            for group in _HOMING_GROUPS:
+                for goal, label in ((switch, "switch"), (home, "home")):
+                    nxt = q.copy()
+                    nxt[group] = self._quantize(goal)[group]
+                    dead = sorted(self._dead_switches & set(group)) if label == "switch" else []
+                    if dead:  # the search runs to the far limit of travel, then gives up
+                        nxt = q.copy()
+                        names = ", ".join(JOINT_NAMES[i] for i in dead)
+                        duration = 2.0 * math.pi / min(self.drive.velocity_limits[i] for i in dead)
+                        self._moves.append(_Move(q, nxt, t0, duration,
+                                                 f"homing: the {names} switch never tripped"))
+                        break
+                    duration = self._duration(q, nxt)
+                    on_end = "homed" if (group is _HOMING_GROUPS[-1] and label == "home") else None
+                    self._moves.append(_Move(q, nxt, t0, duration, on_end))
+                    q, t0 = nxt, t0 + duration
+                else:
+                    continue
+                break
+        if wait:
+            self.wait()
 
     def move_joints(self, target: np.ndarray, *, wait: bool = True) -> float:
-        if self._estop:
-            raise EmergencyStopError("emergency stop is latched: reset() and home() before moving")
-        self._check_fault()
-        if not self._homed:
-            raise InterlockError("the robot is not homed: call home() first")
-        target = np.asarray(target, float).reshape(8)
-        current = self.read_joints()
-        check_move(current, target, self.geometry)
-        self._finish_if_done()
-        if self._move is not None:  # a new command takes over from where the robot is now
-            self._q = current
-            self._move = None
-        goal = self._quantize(target)
-        self._check_true_mechanism(goal)
-        duration = float(np.max(np.abs(goal - self._q) / np.asarray(self.drive.velocity_limits)))
-        self._move = _Move(self._q.copy(), goal, self.time_s, duration)
+        with self._lock:
+            if self._estop:
+                raise EmergencyStopError("emergency stop is latched: reset() and home() before moving")
+            self._check_fault()
+            target = np.asarray(target, float).reshape(8)
+            current = self.read_joints()
+            if not self._homed:
+                self._check_unhomed_retraction(current, target)
+            check_move(current, target, self.geometry, self.drive.resolution())
+            self._halt()  # a new command takes over from where the robot is now
+            goal = self._quantize_inside(target)
+            self._check_true_mechanism(goal)
+            duration = self._duration(self._q, goal)
+            self._moves.append(_Move(self._q.copy(), goal, self.time_s, duration))
         if wait:
-            self.advance(duration)
+            self.wait()
         return duration
 
+    def _check_unhomed_retraction(self, current: np.ndarray, target: np.ndarray) -> None:
+        """Before homing only a needle-only retraction may move (a needle left in at a stop)."""
+        others = [JOINT_NAMES[i] for i in range(8) if i != _NEEDLE and abs(target[i] - current[i]) > 1e-12]
+        if others or target[_NEEDLE] > current[_NEEDLE] + 1e-12:
+            what = f"{', '.join(others)} would move" if others else "the needle would advance"
+            raise InterlockError(f"the robot is not homed: call home() first ({what}; only a "
+                                 "needle-only retraction is allowed before homing)")
+
     def read_joints(self) -> np.ndarray:
-        self._finish_if_done()
-        if self._move is None:
-            return self._q.copy()
-        m = self._move
-        s = 1.0 if m.duration <= 0 else min(1.0, (self.time_s - m.t0) / m.duration)
-        return self._quantize(m.start + s * (m.target - m.start))
+        with self._lock:
+            self._finish_if_done()
+            if not self._moves:
+                return self._q.copy()
+            m = self._moves[0]
+            s = 1.0 if m.duration <= 0 else min(1.0, max(0.0, (self.time_s - m.t0) / m.duration))
+            return self._quantize(m.start + s * (m.target - m.start))
 
     def is_moving(self) -> bool:
+        with self._lock:
+            self._finish_if_done()
+            return bool(self._moves)
+
+    def wait(self, timeout_s: float | None = None) -> None:
+        """Block until the present move (or homing) has ended.
+
+        On the manual clock this advances simulated time to the end. On the wall
+        clock it sleeps; ``timeout_s`` (wall seconds) defaults to the remaining
+        duration plus 2 s.
+
+        Raises
+        ------
+        DriverTimeoutError
+            The move did not end within ``timeout_s``.
+        HardwareFault
+            The move ended in a fault (a homing switch that never tripped, an
+            injected fault).
+        """
+        import time as _time
+        with self._lock:
+            end = self._end_time()
+        if end is not None and self.clock.manual:
+            self.clock.advance(end - self.time_s)
+        elif end is not None:
+            speed = getattr(self.clock, "speed", 1.0)
+            limit = (max(0.0, end - self.time_s) / speed + 2.0) if timeout_s is None else timeout_s
+            deadline = _time.monotonic() + limit
+            while self.is_moving():
+                left = deadline - _time.monotonic()
+                if left <= 0:
+                    raise DriverTimeoutError(f"the move did not end within {limit:.3f} s")
+                with self._lock:
+                    end = self._end_time()
+                _time.sleep(min(left, 0.05, max(0.0, (end or 0.0) - self.time_s) / speed + 1e-3))
+        with self._lock:
+            self._finish_if_done()
+            self._check_fault()
+
+    def _end_time(self) -> float | None:
         self._finish_if_done()
-        return self._move is not None
+        if not self._moves:
+            return None
+        m = self._moves[-1]
+        return m.t0 + m.duration
 
     def stop(self) -> None:
+        """Stop where the robot is now; an unfinished homing leaves it not homed."""
+        with self._lock:
+            self._halt()
+
+    def _halt(self) -> None:
         q = self.read_joints()
-        self._move = None
+        self._moves = []
         self._q = q
 
     def emergency_stop(self) -> None:
-        self.stop()
-        self._estop = True
+        with self._lock:
+            self._halt()
+            self._estop = True
 
     def reset(self) -> None:
-        self._estop = False
-        self._fault = None
-        self._homed = False
+        with self._lock:
+            self._halt()
+            self._estop = False
+            self._fault = None
+            self._homed = False
 
     def close(self) -> None:
         """Nothing to release: the twin lives in this process."""
         self.stop()
 
-    # ------------------------------------------------------------------ simulation
     @property
     def homed(self) -> bool:
-        return self._homed
+        with self._lock:
+            self._finish_if_done()
+            return self._homed
 
     @property
     def estop_latched(self) -> bool:
         return self._estop
 
-    def inject_fault(self, message: str = "drive fault") -> None:
-        """Simulate a hardware failure: motion stops, moves are refused until :meth:`reset`."""
-        self.stop()
-        self._fault = message
-
     @property
     def fault(self) -> str | None:
-        return self._fault
+        with self._lock:
+            self._finish_if_done()
+            return self._fault
+
+    # ------------------------------------------------------------------ simulation
+    def inject_fault(self, message: str = "drive fault") -> None:
+        """Simulate a hardware failure: motion stops, moves are refused until :meth:`reset`."""
+        with self._lock:
+            self._halt()
+            self._fault = message
+
+    def break_switch(self, joint: int | str) -> None:
+        """Simulate a homing switch that never trips: homing then ends in a fault."""
+        i = JOINT_NAMES.index(joint) if isinstance(joint, str) else int(joint)
+        if not 0 <= i < 8:
+            raise ConfigError(f"joint {joint!r} is not one of the eight joints")
+        self._dead_switches.add(i)
 
     def _check_fault(self) -> None:
         if self._fault is not None:
             raise HardwareFault(f"hardware fault: {self._fault}; reset() and home() first")
 
     def advance(self, dt_s: float) -> None:
-        """Let simulated time pass (a move in progress continues)."""
-        self.time_s += max(0.0, float(dt_s))
-        self._finish_if_done()
+        """Let simulated time pass on the manual clock (a move in progress continues)."""
+        with self._lock:
+            self.clock.advance(dt_s)
+            self._finish_if_done()
 
-    def wait(self, timeout_s: float | None = None) -> None:
-        """Advance simulated time to the end of the present move (simulated time cannot time out)."""
-        if self._move is not None:
-            self.advance(self._move.t0 + self._move.duration - self.time_s)
+    def _duration(self, start: np.ndarray, goal: np.ndarray) -> float:
+        return float(np.max(np.abs(goal - start) / np.asarray(self.drive.velocity_limits)))
 
     def _finish_if_done(self) -> None:
-        m = self._move
-        if m is None or self.time_s < m.t0 + m.duration - 1e-12:
-            return
-        self._move = None
-        moved = np.abs(m.target - m.start) > 0
-        for k, i in enumerate(_DISCS):
-            if moved[i]:
-                self._approach[k] = np.sign(m.target[i] - m.start[i])
-        for name, idx in STAGE_JOINTS.items():
-            if moved[idx].any():
-                sigma = self.scenario.stage(name).repeatability_mm
-                self._repeat[name] = self.rng.normal(0.0, sigma, 2) if sigma > 0 else np.zeros(2)
-        self._q = m.target.copy()
+        now = self.time_s
+        while self._moves and now >= self._moves[0].t0 + self._moves[0].duration - 1e-12:
+            m = self._moves.pop(0)
+            moved = np.abs(m.target - m.start) > 0
+            for k, i in enumerate(_DISCS):
+                if moved[i]:
+                    self._approach[k] = np.sign(m.target[i] - m.start[i])
+            for name, idx in STAGE_JOINTS.items():
+                if moved[idx].any():
+                    sigma = self.scenario.stage(name).repeatability_mm
+                    self._repeat[name] = self.rng.normal(0.0, sigma, 2) if sigma > 0 else np.zeros(2)
+            self._q = m.target.copy()
+            if m.on_end == "homed":
+                self._homed = True
+                self._approach = np.ones(4)  # discs arrive at their switches turning forwards
+            elif m.on_end is not None:
+                self._fault = m.on_end
+                self._moves = []
 
     def _check_true_mechanism(self, q: np.ndarray) -> None:
         """A real stage cannot pass its (true) singular Δ: the scissor would jam. Refuse."""
@@ -260,6 +447,28 @@ class VirtualRobot:
     def _quantize(self, q: np.ndarray) -> np.ndarray:
         res = self.drive.resolution()
         return np.round(np.asarray(q, float) / res) * res
+
+    def _quantize_inside(self, q: np.ndarray) -> np.ndarray:
+        """The encoder counts the drive stops at for a command ``q`` inside the limits.
+
+        The nearest count, unless that lies beyond a limit the command kept: then one
+        count inwards (for a Δ, the second disc's), so a valid command ends valid.
+        """
+        q = np.asarray(q, float)
+        res = self.drive.resolution()
+        counts = np.round(q / res)
+        limits = joint_limits(self.geometry)
+        for i, name in ((0, "probe_rotation_rad"), (1, "probe_translation_mm"),
+                        (6, "needle_rotation_rad"), (7, "needle_insertion_mm")):
+            lo, hi = limits[name]
+            if lo - 1e-12 <= q[i] <= hi + 1e-12:
+                counts[i] += int(counts[i] * res[i] < lo) - int(counts[i] * res[i] > hi)
+        for name, (i1, i2) in STAGE_JOINTS.items():
+            lo, hi = limits[f"delta_{name}_rad"]
+            if lo - 1e-12 <= q[i2] - q[i1] <= hi + 1e-12:
+                delta = counts[i2] * res[i2] - counts[i1] * res[i1]
+                counts[i2] += int(delta < lo) - int(delta > hi)
+        return counts * res
 
     # ------------------------------------------------------------------ the truth
     @property
