@@ -10,7 +10,8 @@ from .scenarios import SCENARIOS, Scenario, StageEffects, get_scenario
 from .tracker import OpticalTracker
 
 __all__ = [
-    "VirtualRobot", "DriveConfig", "Clock", "SimulatedClock", "WallClock", "HardwareFault", "OpticalTracker", "Scenario", "StageEffects",
+    "VirtualRobot", "DriveConfig", "Clock", "SimulatedClock", "WallClock",
+    "HardwareFault", "OpticalTracker", "Scenario", "StageEffects",
     "SCENARIOS", "get_scenario", "StageProtocol", "AssemblyProtocol", "single_stage_protocol",
     "assembly_protocol", "verification_protocol", "grid_points", "neighbour_pairs",
     "read_stage_protocol", "stage_protocol_columns",
