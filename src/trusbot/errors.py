@@ -54,15 +54,18 @@ class UnreachableError(TrusbotError):
 class JointLimitError(UnreachableError):
     """A joint value lies outside its configured limits."""
 
-    def __init__(self, joint: str, value: float, low: float, high: float, unit: str) -> None:
+    def __init__(self, joint: str, value: float, low: float, high: float, unit: str, *,
+                 row: int | None = None) -> None:
         allowed = low if value < low else high
         shown_value, shown_low, shown_high, shown_excess, shown_unit = _display(
             value, low, high, abs(value - allowed), unit)
+        where = "" if row is None else f" (row {row})"
         super().__init__(
-            f"{joint} = {shown_value} is outside its limits [{shown_low}, {shown_high}] "
+            f"{joint} = {shown_value}{where} is outside its limits [{shown_low}, {shown_high}] "
             f"{shown_unit} by {shown_excess} {shown_unit}",
             limit=joint, value=value, allowed=allowed)
         self.joint = joint
+        self.row = row
         self.low = low
         self.high = high
 

@@ -9,11 +9,14 @@ from .robot import (RobotPose, check_joint_limits, joint_limits, joints_from_map
 from .stage import (LINKAGE_LINKS, LINKAGE_POINTS, StageIK, manipulability, rho_from_delta,
                     singularity_margin_rad, stage_fk, stage_ik, stage_jacobian_errors,
                     stage_jacobian_joints, stage_linkage_points, stage_reach_mm)
+from .stage_limits import (STAGE_STATUS, StageFK, StageReach, stage_fk_checked, stage_joint_status,
+                           stage_reach)
 
 __all__ = [
     "rho_from_delta", "stage_fk", "stage_ik", "StageIK", "stage_jacobian_joints",
     "stage_jacobian_errors", "stage_reach_mm", "singularity_margin_rad", "manipulability",
     "stage_linkage_points", "LINKAGE_POINTS", "LINKAGE_LINKS", "positioner_linkage",
+    "stage_reach", "StageReach", "stage_fk_checked", "stage_joint_status", "StageFK", "STAGE_STATUS",
     "stage_end_points", "needle_axis", "needle_point", "line_plane_intersection",
     "probe_tip", "sagittal_to_base", "transverse_to_base", "base_to_sagittal",
     "base_to_transverse", "probe_joints_for_target",

@@ -127,6 +127,14 @@ def stage_fk(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
     points : ndarray, shape (..., 2), mm
         NaN where the modified geometry is impossible (r sin(Δ/2) > d1).
 
+    Notes
+    -----
+    The joints are not checked: a Δ outside the limits gives the mechanism's point
+    there (or NaN). To refuse or mark such rows use
+    :func:`trusbot.kinematics.stage_limits.stage_fk_checked` (a ``status`` per row,
+    or :class:`~trusbot.errors.JointLimitError` / :class:`~trusbot.errors.SingularityError`
+    with ``strict=True``).
+
     Examples
     --------
     >>> import numpy as np
@@ -370,16 +378,14 @@ def stage_reach_mm(geometry: StageGeometry = _NOMINAL,
                    errors: StageErrors | None = None) -> tuple[float, float]:
     """(outer reach, two-solution radius) of the stage, mm.
 
-    The outer reach is |ρ(Δ_min)| (34.896 mm by design): every point within it has
-    a ρ < 0 solution. Points within ρ(Δ_max) (15.636 mm) also have a ρ > 0 one.
+    By design the outer reach is |ρ(Δ_min)| = 34.896 mm and points within
+    ρ(Δ_max) = 15.636 mm also have a ρ > 0 solution. For other limits the reachable
+    set can be an annulus: use :func:`trusbot.kinematics.stage_limits.stage_reach`,
+    which also gives the inner radius.
     """
-    x = _errors_array(errors)
-    lo, hi = geometry.delta_limits_rad
-    ddelta = x[1] - x[0]
-    geo = (geometry.r_mm + x[2], geometry.d1_mm + x[3], geometry.d2_mm + x[4])
-    rho_lo = float(_rho_terms(lo + ddelta, *geo)[4])
-    rho_hi = float(_rho_terms(hi + ddelta, *geo)[4])
-    return -rho_lo, rho_hi
+    from .stage_limits import stage_reach
+    reach = stage_reach(geometry, errors if errors is None else StageErrors.from_array(_errors_array(errors)))
+    return reach.outer_mm, reach.two_solution_mm
 
 
 @dataclass(frozen=True)
@@ -634,17 +640,31 @@ def _raise_unreachable(p, ok, use_pos, x, geometry: StageGeometry, branch: str,
                        stage_name: str) -> None:
     """The :class:`UnreachableError` for the first point with ``ok`` false."""
     idx = np.unravel_index(int(np.argmin(ok.reshape(-1))), ok.shape) if ok.ndim else ()
-    outer, inner = stage_reach_mm(geometry, StageErrors.from_array(x))
+    from .stage_limits import stage_reach
+    reach = stage_reach(geometry, StageErrors.from_array(x))
     lo, hi = geometry.delta_limits_rad
     px, py = float(p[idx][0]), float(p[idx][1])
     d = math.hypot(px - float(x[5]), py - float(x[6]))
-    if branch == "positive" or bool(np.asarray(use_pos)[idx]):
-        allowed, what = inner, "the ρ > 0 branch reaches"
-    else:
-        allowed, what = outer, "the stage reaches"
+    positive = branch == "positive" or bool(np.asarray(use_pos)[idx])
+    interval = reach.branch_interval_mm(1.0 if positive else -1.0) if branch != "auto" else None
     where = f" (row {int(np.ravel_multi_index(idx, ok.shape))})" if ok.ndim else ""
+    limits = f"Δ ∈ [{math.degrees(lo):.1f}°, {math.degrees(hi):.1f}°]"
+    if branch != "auto" and interval is None:
+        raise UnreachableError(
+            f"{stage_name} target ({px:.3f}, {py:.3f}) mm{where}: the ρ {'>' if positive else '<'} 0 "
+            f"branch does not exist within {limits} (the stage reaches {reach.describe()} on the other)",
+            limit=f"{stage_name} reach", value=d)
+    if interval is not None and not interval[0] <= d <= interval[1]:
+        allowed = interval[1] if d > interval[1] else interval[0]
+        span = f"{interval[1]:.3f}" if interval[0] == 0.0 else f"{interval[0]:.3f}–{interval[1]:.3f}"
+        what = f"the ρ {'>' if positive else '<'} 0 branch reaches {span} mm"
+    else:
+        # the reachable set is an annulus for some Δ limits (DESIGN §3 / stage_limits)
+        allowed = reach.outer_mm if d > reach.outer_mm else reach.inner_mm
+        what = "the stage reaches " + (f"{reach.outer_mm:.3f} mm" if reach.inner_mm == 0.0
+                                       else reach.describe())
+    side = "beyond" if d > allowed else "inside"
     raise UnreachableError(
-        f"{stage_name} target ({px:.3f}, {py:.3f}) mm{where} is "
-        f"{d:.3f} mm from the disc centre; {what} {allowed:.3f} mm within "
-        f"Δ ∈ [{math.degrees(lo):.1f}°, {math.degrees(hi):.1f}°]: beyond by {d - allowed:.3f} mm",
+        f"{stage_name} target ({px:.3f}, {py:.3f}) mm{where} is {d:.3f} mm from the disc centre; "
+        f"{what} within {limits}: {side} by {abs(d - allowed):.3f} mm",
         limit=f"{stage_name} reach", value=d, allowed=allowed)
