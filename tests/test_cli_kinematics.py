@@ -100,7 +100,8 @@ def test_config_toml_changes_geometry(tmp_path, capsys):
     doc = json.loads(capsys.readouterr().out)
     from trusbot import StageGeometry
     from trusbot.kinematics import stage_reach_mm
-    expected = 2 * stage_reach_mm(StageGeometry(r_mm=70.0))[0]
+    # with r = 70 the top stage's ρ > 0 branch reaches 43.5 mm, so the bottom stage limits
+    expected = 2 * min(stage_reach_mm(StageGeometry(r_mm=70.0))[0], stage_reach_mm()[0])
     assert doc["requirements"][0]["achieved_diameter_mm"] == pytest.approx(expected)
     assert expected < 69.0
     cfg.write_text("[top]\nr_mm = 'big'\n")
