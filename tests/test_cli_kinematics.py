@@ -100,10 +100,14 @@ def test_config_toml_changes_geometry(tmp_path, capsys):
     doc = json.loads(capsys.readouterr().out)
     from trusbot import StageGeometry
     from trusbot.kinematics import stage_reach_mm
-    # with r = 70 the top stage's ρ > 0 branch reaches 43.5 mm, so the bottom stage limits
+    # with r = 70 the top stage's ρ > 0 branch reaches 43.5 mm (not |ρ(Δ_min)| = 28.0 mm),
+    # so the bottom stage (34.896 mm) limits the circle
     expected = 2 * min(stage_reach_mm(StageGeometry(r_mm=70.0))[0], stage_reach_mm()[0])
     assert doc["requirements"][0]["achieved_diameter_mm"] == pytest.approx(expected)
-    assert expected < 69.0
+    cfg.write_text("[top]\nr_mm = 70.0\n[bottom]\nr_mm = 70.0\n")
+    assert main(["--config", str(cfg), "workspace", "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["requirements"][0]["achieved_diameter_mm"] == pytest.approx(87.020, abs=1e-3)
     cfg.write_text("[top]\nr_mm = 'big'\n")
     assert main(["--config", str(cfg), "workspace"]) == 2
     assert "r_mm = 'big' is not a number" in capsys.readouterr().err
