@@ -127,8 +127,8 @@ def stage_reach(geometry: StageGeometry = _NOMINAL, errors: StageErrors | None =
     # ρ needs only the lengths; the limits given here just satisfy StageGeometry's own check.
     modified = StageGeometry(r_mm=r, d1_mm=d1, d2_mm=d2,
                              delta_limits_rad=(0.25 * singular, 0.5 * singular))
-    rho_lo = float(rho_from_delta(lo_star, modified))
-    rho_hi = float(rho_from_delta(hi_star, modified))
+    rho_lo = float(rho_from_delta(np.asarray(lo_star), modified))
+    rho_hi = float(rho_from_delta(np.asarray(hi_star), modified))
     return StageReach(rho_min_mm=rho_lo, rho_max_mm=rho_hi)
 
 
