@@ -13,6 +13,7 @@ __all__ = [
     "JointLimitError",
     "SingularityError",
     "DataFileError",
+    "OutputFileError",
     "ConfigError",
     "InterlockError",
     "EmergencyStopError",
@@ -108,6 +109,11 @@ class DataFileError(TrusbotError):
         self.line = line
         self.column = column
         self.reason = reason
+
+
+class OutputFileError(DataFileError):
+    """An output cannot be written where asked: missing or unwritable folder, a folder or
+    device in its place, a wrong figure extension, or it is one of the command's inputs."""
 
 
 class ConfigError(TrusbotError):

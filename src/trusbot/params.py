@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, ClassVar
@@ -349,14 +348,9 @@ class RobotGeometry:
         ``translation_min_mm``, ``translation_max_mm``), ``[planning]``
         (``max_tilt_deg``, ``insertion_plane_z_mm``, ``min_singularity_margin_deg``).
         """
+        from .io.reading import load_toml
         path = Path(path)
-        try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise DataFileError(path, f"cannot read: {exc.strerror or exc}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise DataFileError(path, f"not valid TOML: {exc}") from None
-        return cls.from_mapping(data, source=str(path))
+        return cls.from_mapping(load_toml(path, what="geometry file"), source=str(path))
 
     @classmethod
     def from_mapping(cls, data: dict[str, Any], source: str = "<geometry>") -> RobotGeometry:

@@ -65,7 +65,7 @@ def test_missing_file_and_binary_file(tmp_path):
     with pytest.raises(DataFileError, match="cannot read"):
         read_stage_csv(tmp_path / "none.csv")
     (tmp_path / "b.csv").write_bytes(b"\xff\xfe\x00\x81")
-    with pytest.raises(DataFileError, match="not a text"):
+    with pytest.raises(DataFileError, match="line 1: byte 0xff at column 1 is not UTF-8"):
         read_stage_csv(tmp_path / "b.csv")
 
 

@@ -16,6 +16,7 @@ from typing import Any
 from ..errors import DataFileError
 from ..params import STAGE_NAMES, AssemblyErrors, Calibration, StageErrors
 from .atomic import write_text_atomic
+from .reading import load_json
 
 __all__ = ["SCHEMA", "read_calibration", "write_calibration", "calibration_from_dict",
            "calibration_to_dict"]
@@ -65,19 +66,12 @@ def read_calibration(path: str | Path) -> Calibration:
     Raises
     ------
     DataFileError
-        Unreadable file, invalid JSON (with its line), unknown schema, unknown
+        Unreadable, too large or non-regular file, not UTF-8, invalid or too deeply
+        nested JSON (with its line), repeated keys, unknown schema, unknown
         names or non-numbers.
     """
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise DataFileError(path, f"cannot read: {exc.strerror or exc}") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise DataFileError(path, f"not valid JSON: {exc.msg}", line=exc.lineno) from None
-    return calibration_from_dict(data, str(path))
+    return calibration_from_dict(load_json(path, what="calibration file"), str(path))
 
 
 def calibration_to_dict(calibration: Calibration) -> dict[str, Any]:

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..errors import DataFileError
 from .atomic import write_text_atomic
+from .reading import MAX_CSV_BYTES, MAX_CSV_ROWS, read_text
 
 __all__ = [
     "STAGE_COLUMNS", "ASSEMBLY_COLUMNS", "Table", "read_table", "parse_table", "format_table",
@@ -57,24 +58,21 @@ def read_table(path: str | Path, required: Sequence[str], *, min_rows: int = 1,
     Raises
     ------
     DataFileError
-        Missing file, empty file, missing column (line 1), a row with another
+        Missing, unreadable or non-regular file, larger than
+        :data:`~trusbot.io.reading.MAX_CSV_BYTES` or with more than
+        :data:`~trusbot.io.reading.MAX_CSV_ROWS` rows, not UTF-8, not CSV; empty file, missing column (line 1), a row with another
         number of fields, a non-number, NaN or inf (its line and column), a
         ``_rad`` value beyond ±2π (looks like degrees), too few rows.
     """
     path = Path(path)
-    try:
-        raw = path.read_text(encoding="utf-8-sig")
-    except OSError as exc:
-        raise DataFileError(path, f"cannot read: {exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise DataFileError(path, "not a text (UTF-8) CSV file") from None
+    raw = read_text(path, max_bytes=MAX_CSV_BYTES, what="CSV file")
     return parse_table(raw, required, source=str(path), min_rows=min_rows, what=what)
 
 
 def parse_table(raw: str, required: Sequence[str], *, source: str, min_rows: int = 1,
                 what: str = "measurements") -> Table:
     """:func:`read_table` on text already read."""
-    rows = list(csv.reader(io.StringIO(raw)))
+    rows = _csv_rows(raw, source)
     # Blank lines keep their numbers; they are skipped, not errors.
     numbered = [(i + 1, r) for i, r in enumerate(rows) if any(c.strip() for c in r)]
     if not numbered:
@@ -115,6 +113,27 @@ def parse_table(raw: str, required: Sequence[str], *, source: str, min_rows: int
     if len(body) < min_rows:
         raise DataFileError(source, f"{len(body)} rows of {what}; at least {min_rows} are needed")
     return Table(path=source, header=header, numbers=numbers, text=text)
+
+
+def _csv_rows(raw: str, source: str) -> list[list[str]]:
+    """The rows of CSV text, at most :data:`~trusbot.io.reading.MAX_CSV_ROWS` of data."""
+    reader = csv.reader(io.StringIO(raw))
+    rows: list[list[str]] = []
+    filled = 0  # header and data rows (blank lines are kept for their numbers, not counted)
+    try:
+        for row in reader:
+            rows.append(row)
+            filled += any(c.strip() for c in row)
+            if filled > MAX_CSV_ROWS + 1:
+                raise DataFileError(source, f"more than {MAX_CSV_ROWS} rows, the most trusbot "
+                                    "reads from a CSV file", line=reader.line_num)
+    except csv.Error as exc:
+        reason = str(exc)
+        if "field larger than field limit" in reason:
+            reason = (f"a field is longer than {csv.field_size_limit()} characters, the most a "
+                      "CSV field may hold")
+        raise DataFileError(source, f"not a valid CSV file: {reason}", line=reader.line_num) from None
+    return rows
 
 
 def format_table(columns: Mapping[str, Column]) -> str:

@@ -13,17 +13,22 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
+import shutil
+import tempfile
 import time
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Mapping
 
 import numpy as np
 
 from .. import __version__, paper
 from ..calibration import (CalibrationOptions, InfoPSOOptions, PSOOptions, calibrate_assembly,
                            calibrate_stage, calibration_from_results, informative_values, verify)
-from ..errors import InterlockError
+from ..errors import InterlockError, OutputFileError
 from ..io import write_assembly_csv, write_calibration, write_stage_csv, write_text_atomic
+from ..io.atomic import move_into_place, resolve_output
+from ..io.outputs import same_file
 from ..io.json_values import json_default
 from ..kinematics import joints_to_mapping, robot_fk, sagittal_to_base
 from ..params import Calibration, RobotGeometry
@@ -35,7 +40,7 @@ from ..workspace import analyse_workspace
 from . import figures
 from .html import render_report
 
-__all__ = ["run_demo", "DEMO_STEPS"]
+__all__ = ["run_demo", "check_demo_folder", "DEMO_STEPS", "DEMO_FILES"]
 
 DEMO_STEPS = ("homing", "workspace", "informative values", "top stage", "bottom stage",
               "assembly", "verification", "insertion", "report")
@@ -47,15 +52,74 @@ def _quick_options() -> CalibrationOptions:
                               infopso=InfoPSOOptions(max_sweeps=4))
 
 
-def run_demo(out_dir: str | Path = "trusbot-demo", *, seed: int = 0, scenario: str = "paper",
-             quick: bool = False, geometry: RobotGeometry = RobotGeometry(),
-             step: Callable[[str], None] | None = None) -> dict:
-    """Run the experiment and write report.html, results.json, figures, calibration.json, data/.
+#: The files a demo writes, relative to its folder.
+DEMO_FILES = ("report.html", "results.json", "calibration.json", "calibration_map.json",
+              "workspace.png", "informative.png", "calibration_methods.png", "targeting.png",
+              "verification_boxplots.png", "data/top_stage.csv", "data/bottom_stage.csv",
+              "data/assembly.csv", "data/verification.csv")
+
+
+def check_demo_folder(out_dir: str | Path, *, force: bool = False,
+                      inputs: Mapping[str, str | Path | None] = {}) -> Path:
+    """Check before any work that a demo may write its report into ``out_dir``.
 
     Parameters
     ----------
     out_dir : path
-        Created if missing; existing files of a previous demo are replaced.
+        The report folder (created, with its parents, if missing).
+    force : bool
+        Replace the files of an earlier report; without it a folder holding any of
+        :data:`DEMO_FILES` is refused.
+    inputs : mapping of label to path or None
+        The command's input files (``{"--config": ...}``), which the report must not replace.
+
+    Raises
+    ------
+    OutputFileError
+        ``out_dir`` is a file, or not writable, or holds a report (without ``force``),
+        or one of its files is a folder or device, or an input.
+    """
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise OutputFileError(out, "--out names a file; demo writes a folder (report.html, figures, "
+                              "data/): give a folder name")
+    existing = [name for name in DEMO_FILES if os.path.lexists(out / name)]
+    if existing and not force:
+        shown = ", ".join(existing[:3]) + (", ..." if len(existing) > 3 else "")
+        raise OutputFileError(out, f"holds a report already ({shown}); give --force to replace "
+                              "it, or choose another folder")
+    for name in existing:
+        resolve_output(out / name)
+        for label, path in inputs.items():
+            if path is not None and same_file(out / name, path):
+                raise OutputFileError(out / name, f"the demo would replace its input {label}; "
+                                      "choose another folder")
+    ancestor = out
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise OutputFileError(out, f"{ancestor} is a file, not a folder")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise OutputFileError(out, f"folder {ancestor} is not writable")
+    return out
+
+
+def run_demo(out_dir: str | Path = "trusbot-demo", *, seed: int = 0, scenario: str = "paper",
+             quick: bool = False, geometry: RobotGeometry = RobotGeometry(),
+             step: Callable[[str], None] | None = None, force: bool = False) -> dict:
+    """Run the experiment and write report.html, results.json, figures, calibration.json, data/.
+
+    The files are made in a hidden folder inside ``out_dir`` and moved into place
+    (each atomically) only when all of them are done: an interrupted or failed demo
+    leaves an earlier report as it was and creates nothing.
+
+    Parameters
+    ----------
+    out_dir : path
+        Created if missing. A folder holding an earlier report is refused unless
+        ``force`` (see :func:`check_demo_folder`).
+    force : bool
+        Replace an earlier report's files.
     seed : int
         Seeds the twin and the stochastic solvers: the same seed gives the same numbers.
     scenario : {"paper", "ideal"}
@@ -69,8 +133,31 @@ def run_demo(out_dir: str | Path = "trusbot-demo", *, seed: int = 0, scenario: s
     dict
         The contents of results.json.
     """
-    out = Path(out_dir)
-    (out / "data").mkdir(parents=True, exist_ok=True)
+    final = check_demo_folder(out_dir, force=force)
+    created = not final.exists()
+    try:
+        final.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputFileError(final, f"cannot make the folder: {exc.strerror or exc}") from None
+    stage = Path(tempfile.mkdtemp(prefix=".trusbot-demo-", dir=final))
+    done = False
+    try:
+        results = _run(stage, seed=seed, scenario=scenario, quick=quick, geometry=geometry, step=step)
+        (final / "data").mkdir(exist_ok=True)
+        for name in DEMO_FILES:
+            move_into_place(stage / name, final / name)
+        done = True
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+        if created and not done:
+            shutil.rmtree(final, ignore_errors=True)
+    return results
+
+
+def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeometry,
+         step: Callable[[str], None] | None) -> dict:
+    """The experiment, writing :data:`DEMO_FILES` into ``out``."""
+    (out / "data").mkdir()
     say = step or (lambda name: None)
     options = _quick_options() if quick else CalibrationOptions()
     t_start = time.perf_counter()
@@ -187,11 +274,9 @@ def run_demo(out_dir: str | Path = "trusbot-demo", *, seed: int = 0, scenario: s
     say("report")
     timing["total_before_report"] = time.perf_counter() - t_start
     results["timing_s"] = timing
-    files = {"figures": ["workspace.png", "informative.png", "calibration_methods.png", "targeting.png",
-                         "verification_boxplots.png"],
-             "data": ["data/top_stage.csv", "data/bottom_stage.csv", "data/assembly.csv",
-                      "data/verification.csv"],
-             "calibration": ["calibration.json", "calibration_map.json"]}
+    files = {"figures": [f for f in DEMO_FILES if f.endswith(".png")],
+             "data": [f for f in DEMO_FILES if f.startswith("data/")],
+             "calibration": [f for f in DEMO_FILES if f.startswith("calibration")]}
     results["files"] = files
     write_text_atomic(out / "results.json", json.dumps(results, indent=2, default=json_default) + "\n")
     write_text_atomic(out / "report.html", render_report(results, out))

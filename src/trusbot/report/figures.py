@@ -12,19 +12,54 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
+from ..io.atomic import atomic_writer
+from ..io.outputs import check_output
 from ..workspace import WorkspaceReport
 
 if TYPE_CHECKING:  # pragma: no cover
     from ..calibration.informative import InformativeValues
 
-__all__ = ["workspace_figure", "save"]
+__all__ = ["FIGURE_SUFFIXES", "check_figure_path", "save", "workspace_figure", "informative_figure",
+           "verification_figure", "targeting_figure", "methods_figure"]
+
+#: File name endings a figure may have: the formats matplotlib writes by itself (``.png``,
+#: ``.pdf``, ``.svg``, ...), without ``.pgf`` (needs LaTeX) and the raw pixel dumps.
+FIGURE_SUFFIXES = frozenset(
+    "." + ext for ext in matplotlib.backend_bases.FigureCanvasBase.get_supported_filetypes()
+    if ext not in ("pgf", "raw", "rgba"))
+
+
+def check_figure_path(path: str | Path, *, label: str = "--figure") -> Path:
+    """Check before any work that a figure can be written to ``path``; returns the file replaced.
+
+    Raises
+    ------
+    OutputFileError
+        The name does not end in one of :data:`FIGURE_SUFFIXES`, or its folder is
+        missing or not writable (see :func:`trusbot.io.outputs.check_output`).
+    """
+    return check_output(path, label=label, suffixes=FIGURE_SUFFIXES)
 
 
 def save(fig, path: str | Path) -> Path:
-    """Save and close a figure; returns the path."""
+    """Save and close a figure atomically; returns the path.
+
+    The figure is drawn into a temporary file in the same folder that then replaces
+    ``path`` (:func:`trusbot.io.atomic.atomic_writer`): an existing figure is never
+    left truncated, even if the process is killed while drawing.
+
+    Raises
+    ------
+    OutputFileError
+        As :func:`check_figure_path`, or the file cannot be written.
+    """
     path = Path(path)
-    fig.savefig(path, dpi=110, bbox_inches="tight")
-    plt.close(fig)
+    try:
+        check_figure_path(path, label="figure")
+        with atomic_writer(path) as handle:
+            fig.savefig(handle, format=path.suffix[1:].lower(), dpi=110, bbox_inches="tight")
+    finally:
+        plt.close(fig)
     return path
 
 
