@@ -6,7 +6,8 @@ import pytest
 
 from trusbot.cli import main
 from trusbot.io import read_calibration
-from trusbot.report.demo import run_demo
+from trusbot.errors import OutputFileError
+from trusbot.report.demo import check_demo_folder, run_demo
 
 
 @pytest.fixture(scope="module")
@@ -87,3 +88,41 @@ def test_demo_cli_prints_summary_and_report_path(tmp_path, capsys):
     out = capsys.readouterr().out
     assert "report:" in out and str(Path(tmp_path / "d" / "report.html")) in out
     assert "verification z = -200 mm" in out
+
+
+def test_demo_refuses_an_existing_report_without_force(demo, tmp_path, capsys):
+    out, _ = demo
+    before = (out / "report.html").read_bytes()
+    with pytest.raises(OutputFileError, match=r"holds a report already \(report.html, "
+                       r"results.json, calibration.json, ...\); give --force"):
+        run_demo(out, seed=3, quick=True)
+    assert main(["demo", "--out", str(out), "--quick"]) == 2
+    assert "give --force to replace it" in capsys.readouterr().err
+    assert (out / "report.html").read_bytes() == before
+    check_demo_folder(out, force=True)
+
+
+def test_demo_out_naming_a_file_is_refused(tmp_path, capsys):
+    f = tmp_path / "top.csv"
+    f.write_text("theta1_rad\n")
+    assert main(["demo", "--out", str(f), "--quick"]) == 2
+    assert "--out names a file; demo writes a folder" in capsys.readouterr().err
+    assert f.read_text() == "theta1_rad\n" and sorted(tmp_path.iterdir()) == [f]
+
+
+def test_interrupted_demo_creates_nothing_and_keeps_an_old_report(tmp_path):
+    def interrupt(name):
+        if name == "workspace":
+            raise KeyboardInterrupt
+    new = tmp_path / "new"
+    with pytest.raises(KeyboardInterrupt):
+        run_demo(new, quick=True, step=interrupt)
+    assert not new.exists()
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "report.html").write_text("the old report")
+    (old / "notes.txt").write_text("mine")
+    with pytest.raises(KeyboardInterrupt):
+        run_demo(old, quick=True, step=interrupt, force=True)
+    assert sorted(p.name for p in old.iterdir()) == ["notes.txt", "report.html"]
+    assert (old / "report.html").read_text() == "the old report"

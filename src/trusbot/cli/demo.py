@@ -18,12 +18,15 @@ def register(commands: argparse._SubParsersAction) -> None:
     s.add_argument("--scenario", choices=("paper", "ideal"), default="paper",
                    help="unmodeled effects of the twin (default paper)")
     s.add_argument("--quick", action="store_true", help="smaller swarms (for tests)")
+    s.add_argument("--force", action="store_true",
+                   help="replace the files of an earlier report in --out (refused without it)")
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     import time
 
-    from ..report.demo import DEMO_STEPS, run_demo
+    from ..report.demo import DEMO_STEPS, check_demo_folder, run_demo
+    check_demo_folder(args.out, force=args.force, inputs={"--config": args.config})
     t0 = time.perf_counter()
     bar = None
     if sys.stderr.isatty():
@@ -41,7 +44,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
         state["n"] += 1
     try:
         r = run_demo(args.out, seed=args.seed, scenario=args.scenario, quick=args.quick,
-                     geometry=geometry(args), step=step)
+                     geometry=geometry(args), step=step, force=args.force)
     finally:
         if bar is not None:
             bar.close()
