@@ -62,16 +62,15 @@ def test_symlinked_output_is_written_through(tmp_path):
     write_calibration(link, Calibration())
     assert link.is_symlink() and os.readlink(link) == str(target)
     assert '"schema"' in target.read_text()
-    assert not [p for p in tmp_path.rglob(".*.tmp")]
+    assert not list(tmp_path.rglob(".*.tmp"))
 
 
 def test_interrupted_write_leaves_old_file_and_no_temporary(tmp_path):
     path = tmp_path / "out.csv"
     path.write_text("old contents\n")
-    with pytest.raises(KeyboardInterrupt):
-        with atomic_writer(path) as handle:
-            handle.write(b"half of the new")
-            raise KeyboardInterrupt
+    with pytest.raises(KeyboardInterrupt), atomic_writer(path) as handle:
+        handle.write(b"half of the new")
+        raise KeyboardInterrupt
     assert path.read_text() == "old contents\n"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out.csv"]
 

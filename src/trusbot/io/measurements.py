@@ -60,9 +60,9 @@ def read_table(path: str | Path, required: Sequence[str], *, min_rows: int = 1,
     DataFileError
         Missing, unreadable or non-regular file, larger than
         :data:`~trusbot.io.reading.MAX_CSV_BYTES` or with more than
-        :data:`~trusbot.io.reading.MAX_CSV_ROWS` rows, not UTF-8, not CSV; empty file, missing column (line 1), a row with another
-        number of fields, a non-number, NaN or inf (its line and column), a
-        ``_rad`` value beyond ±2π (looks like degrees), too few rows.
+        :data:`~trusbot.io.reading.MAX_CSV_ROWS` rows, not UTF-8, not CSV; empty
+        file, missing column (line 1), a row with another number of fields, a
+        non-number, NaN or inf (its line and column), a ``_rad`` value beyond ±2π (looks like degrees), too few rows.
     """
     path = Path(path)
     raw = read_text(path, max_bytes=MAX_CSV_BYTES, what="CSV file")

@@ -95,7 +95,7 @@ def check_outputs(outputs: Mapping[str, PathLike | None],
     >>> check_outputs({"--out": f}, {"CSV": f})  # doctest: +ELLIPSIS
     Traceback (most recent call last):
     ...
-    trusbot.errors.OutputFileError: ...: --out is the input CSV; a command never overwrites its own input: write to another file
+    trusbot.errors.OutputFileError: ...: --out is the input CSV; a command never overwrites ...
     """
     given_out = [(label, path) for label, path in outputs.items() if path is not None]
     given_in = [(label, path) for label, path in inputs.items() if path is not None]
