@@ -10,12 +10,13 @@ from __future__ import annotations
 import math
 import tempfile
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 from matplotlib import animation
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
-from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+from mpl_toolkits.mplot3d.art3d import Poly3DCollection  # type: ignore[import-untyped]
 from PIL import Image
 
 from ..errors import TrusbotError
@@ -43,18 +44,20 @@ class _BlitPillowWriter(animation.PillowWriter):
     """PillowWriter that takes the frame already rendered on the Agg canvas (blitted)."""
 
     def grab_frame(self, **savefig_kwargs):
-        rgba = np.asarray(self.fig.canvas.buffer_rgba())
-        self._frames.append(Image.fromarray(rgba[..., :3].copy(), "RGB"))
+        rgba = np.asarray(cast(FigureCanvasAgg, self.fig.canvas).buffer_rgba())
+        # PillowWriter.finish saves the frames it keeps in _frames
+        self._frames.append(Image.fromarray(rgba[..., :3].copy(), "RGB"))  # type: ignore[attr-defined]
 
 
 class _BlitFFMpegWriter(animation.FFMpegWriter):
     """FFMpegWriter fed with the frame already rendered on the Agg canvas (blitted)."""
 
     def grab_frame(self, **savefig_kwargs):
-        self._proc.stdin.write(bytes(self.fig.canvas.buffer_rgba()))
+        frame = bytes(cast(FigureCanvasAgg, self.fig.canvas).buffer_rgba())
+        self._proc.stdin.write(frame)  # type: ignore[attr-defined]
 
 
-def _writer(suffix: str, fps: float):
+def _writer(suffix: str, fps: int):
     if suffix == ".gif":
         return _BlitPillowWriter(fps=fps)
     if not animation.writers.is_available("ffmpeg"):
@@ -71,7 +74,7 @@ def _depth_order(artist) -> float:
 
 def write_animation(motion: Motion, path: str | Path, geometry: RobotGeometry = _DESIGN,
                     calibration: Calibration | None = None, *, target_mm=None, path_mm=None,
-                    insertion_point_mm=None, workspace: bool = False, fps: float = 8.0,
+                    insertion_point_mm=None, workspace: bool = False, fps: int = 8,
                     max_frames: int = 60, dpi: int = 80, size_in=(10.0, 5.6), hold_frames: int = 4,
                     options: SceneOptions = SceneOptions()) -> int:
     """Write the robot moving through ``motion`` to ``path`` (``.gif`` or ``.mp4``).
@@ -89,7 +92,7 @@ def write_animation(motion: Motion, path: str | Path, geometry: RobotGeometry = 
         Drawn as in :func:`~trusbot.viz.draw.robot_figure`.
     workspace : bool
         Also draw the insertion circles and cones.
-    fps : float
+    fps : int
         Playback frames per second.
     max_frames : int
         The samples are thinned evenly to at most this many frames (first and last kept).

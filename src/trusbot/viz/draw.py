@@ -12,14 +12,15 @@ axis z lies horizontal, the probe below the positioner.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
-from mpl_toolkits.mplot3d import Axes3D  # noqa: F401  (registers the 3d projection)
-from mpl_toolkits.mplot3d.art3d import Line3D, Poly3DCollection
+from mpl_toolkits.mplot3d import Axes3D  # type: ignore[import-untyped]  # noqa: F401  (3d projection)
+from mpl_toolkits.mplot3d.art3d import Line3D, Poly3DCollection  # type: ignore[import-untyped]
 
 from ..kinematics.stage import LINKAGE_LINKS
 from ..params import STAGE_NAMES, Calibration, RobotGeometry
@@ -89,11 +90,10 @@ class RobotArtists:
     geometry: RobotGeometry
     calibration: Calibration
     options: SceneOptions
+    scene: RobotScene
     lines: dict = field(default_factory=dict)
     polys: dict = field(default_factory=dict)
     texts: dict = field(default_factory=dict)
-    joints: list = field(default_factory=list)
-    scene: RobotScene | None = None
 
     def update(self, joints: np.ndarray) -> RobotScene:
         """Move every artist to the pose ``joints`` (8,)."""
@@ -140,9 +140,9 @@ def _label_position(scene: RobotScene, stage: str, name: str) -> np.ndarray:
     return p + push
 
 
-def new_axes(fig: Figure, rect=(0.0, 0.0, 0.68, 1.0)):
+def new_axes(fig: Figure, rect=(0.0, 0.0, 0.68, 1.0)) -> Any:
     """A 3D axes on ``fig`` viewed with y up (the robot as it stands)."""
-    ax = fig.add_axes(rect, projection="3d")
+    ax: Any = fig.add_axes(rect, projection="3d")
     ax.view_init(elev=22.0, azim=-58.0, vertical_axis="y")
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("y (mm, up)")
@@ -176,9 +176,8 @@ def draw_robot(ax, joints: np.ndarray, geometry: RobotGeometry = _DESIGN,
     RobotArtists
     """
     cal = calibration or Calibration()
-    art = RobotArtists(f"pose{index}", geometry, cal, options)
     scene = robot_scene(joints, geometry, cal, options)
-    art.scene = scene
+    art = RobotArtists(f"pose{index}", geometry, cal, options, scene)
     p, ls, a, lw = art.prefix, style.linestyle, style.alpha, style.linewidth
 
     def line(gid, xyz, **kw) -> Line3D:
