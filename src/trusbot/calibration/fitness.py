@@ -17,6 +17,7 @@ from ..io.measurements import AssemblyData, StageData
 from ..kinematics.assembly import needle_axis, stage_end_points
 from ..kinematics.stage import stage_fk, stage_jacobian_errors
 from ..params import Calibration, RobotGeometry, StageGeometry
+from .stage_fitness_kernel import pose_trig, stage_fitness
 
 __all__ = ["StageFitness", "AssemblyFitness", "average_error_mm"]
 
@@ -59,9 +60,22 @@ class StageFitness(_Fitness):
         self.joints = np.asarray(data.joints, float)
         self.measured = np.asarray(data.xy_mm, float)
         self.geometry = geometry
+        self.poses = pose_trig(self.joints, self.measured, geometry)
 
     def __len__(self) -> int:
         return self.joints.shape[0]
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        """ε of eq. (7) for particles X (P, 7), shape (P,); +inf where undefined.
+
+        Computed by angle addition (trigonometry once per pose and once per particle,
+        :mod:`~trusbot.calibration.stage_fitness_kernel`); other shapes of X go
+        through :meth:`residuals`.
+        """
+        X = np.asarray(X, float)
+        if X.ndim == 2 and X.shape[1] == 7:
+            return stage_fitness(X, self.poses)
+        return super().__call__(X)
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
         """Model minus measurement, shape (..., M, 2), for errors ``x`` (..., 7)."""

@@ -21,7 +21,6 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
-from scipy.optimize import least_squares
 
 
 __all__ = ["fit_lm", "fit_map", "LSFit"]
@@ -79,6 +78,8 @@ def fit_lm(fitness, *, x0: np.ndarray | None = None) -> LSFit:
     LSFit
         ``cov`` = σ̂² (JᵀJ)⁺ with σ̂² = SSR / (n − p).
     """
+    from scipy.optimize import least_squares  # scipy costs ~0.3 s to import: only when fitting
+
     fun, jac, p = _problem(fitness)
     x0 = np.zeros(p) if x0 is None else np.asarray(x0, float)
     t0 = time.perf_counter()
@@ -115,6 +116,8 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
         ``cov`` the posterior covariance (J_wᵀ J_w)⁻¹, ``sigma`` the final σ,
         ``dof`` = n − p_eff.
     """
+    from scipy.optimize import least_squares
+
     fun, jac, p = _problem(fitness)
     prior_sd = np.asarray(prior_sd, float)
     prior_precision = np.diag(1.0 / prior_sd**2)

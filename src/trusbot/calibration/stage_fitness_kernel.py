@@ -1,0 +1,161 @@
+"""The stage fitness, eq. (7), for a whole swarm at once by angle addition.
+
+ε(x) = (1/M) Σ_i |f*(θ_i; x) − P_i|². With ψ_i = (θ1 + θ2)/2, h_i = Δ_i/2 of pose i
+and δψ = (δθ1 + δθ2)/2, δh = (δθ2 − δθ1)/2 of particle x:
+
+    cos(h_i + δh) = cos h_i cos δh − sin h_i sin δh,   sin(h_i + δh) = sin h_i cos δh + cos h_i sin δh,
+
+and the same for ψ. So the trigonometry is done once per pose (when the fitness is
+built) and once per particle (per call); each (particle, pose) pair costs a few
+multiplications and one square root, ρ = r cos h* − L·sqrt(1 − (r/d1)² sin² h*).
+
+Two implementations of that one formula:
+
+- :func:`stage_fitness_numpy`: numpy, the four angle additions as one matrix product
+  (particles·4, 4) @ (4, poses), then eight passes over (particles, poses);
+- a compiled loop with numba, when numba is installed (the ``fast`` extra,
+  ``pip install trusbot[fast]``): about 3× the numpy one on the 288-pose protocol
+  (``bench/kinematics.py`` measures both). Its machine code is cached on disk
+  (``cache=True``), and numba is imported only when a fitness is first evaluated,
+  never at the import of trusbot. ``TRUSBOT_NUMBA=0`` turns it off.
+
+Both agree with each other and with eq. (3) evaluated by :func:`~trusbot.kinematics.stage_fk`
+to 1e-12 relative (``tests/calibration/test_stage_fitness_kernel.py``). NaN (an
+impossible geometry) is returned as +inf.
+"""
+
+from __future__ import annotations
+
+import os
+from functools import lru_cache
+from typing import Callable
+
+import numpy as np
+
+from ..params import StageGeometry
+
+__all__ = ["PoseTrig", "pose_trig", "stage_fitness_numpy", "stage_fitness", "compiled_kernel"]
+
+
+class PoseTrig:
+    """Per-pose quantities of eq. (7), computed once for a data set.
+
+    Attributes
+    ----------
+    W : ndarray, shape (4, M)
+        cos h, sin h, cos ψ, sin ψ of each pose (h = Δ/2).
+    px, py : ndarray, shape (M,)
+        Measured positions, mm.
+    geometry : StageGeometry
+    """
+
+    __slots__ = ("W", "px", "py", "geometry")
+
+    def __init__(self, joints: np.ndarray, measured: np.ndarray, geometry: StageGeometry) -> None:
+        q = np.asarray(joints, float)
+        psi = 0.5 * (q[:, 0] + q[:, 1])
+        h = 0.5 * (q[:, 1] - q[:, 0])
+        self.W = np.ascontiguousarray(np.stack([np.cos(h), np.sin(h), np.cos(psi), np.sin(psi)]))
+        self.px = np.ascontiguousarray(measured[:, 0], dtype=float)
+        self.py = np.ascontiguousarray(measured[:, 1], dtype=float)
+        self.geometry = geometry
+
+
+def pose_trig(joints: np.ndarray, measured: np.ndarray, geometry: StageGeometry) -> PoseTrig:
+    """:class:`PoseTrig` of joints (M, 2) rad and measured points (M, 2) mm."""
+    return PoseTrig(joints, measured, geometry)
+
+
+def stage_fitness_numpy(X: np.ndarray, poses: PoseTrig) -> np.ndarray:
+    """Eq. (7) for particles X (P, 7), shape (P,); numpy only."""
+    X = np.asarray(X, float)
+    n, M = X.shape[0], poses.W.shape[1]
+    g = poses.geometry
+    dpsi = 0.5 * (X[:, 0] + X[:, 1])
+    dh = 0.5 * (X[:, 1] - X[:, 0])
+    r = g.r_mm + X[:, 2]
+    d1 = g.d1_mm + X[:, 3]
+    L = d1 + 2.0 * (g.d2_mm + X[:, 4])
+    k = r / d1
+    cdh, sdh, cdp, sdp = np.cos(dh), np.sin(dh), np.cos(dpsi), np.sin(dpsi)
+    coef = np.zeros((n, 4, 4))
+    coef[:, 0, 0], coef[:, 0, 1] = r * cdh, -r * sdh      # r cos h*
+    coef[:, 1, 0], coef[:, 1, 1] = k * sdh, k * cdh       # (r/d1) sin h*
+    coef[:, 2, 2], coef[:, 2, 3] = cdp, -sdp              # cos ψ*
+    coef[:, 3, 2], coef[:, 3, 3] = sdp, cdp               # sin ψ*
+    R = (coef.reshape(4 * n, 4) @ poses.W).reshape(n, 4, M)
+    A, B, C, D = R[:, 0], R[:, 1], R[:, 2], R[:, 3]
+    B *= B
+    np.subtract(1.0, B, out=B)
+    with np.errstate(invalid="ignore"):
+        np.sqrt(B, out=B)
+        B *= L[:, None]
+        A -= B                                            # ρ
+        C *= A
+        C += np.subtract.outer(X[:, 5], poses.px)         # x residual
+        D *= A
+        D += np.subtract.outer(X[:, 6], poses.py)         # y residual
+        C *= C
+        D *= D
+        C += D
+        value = C.sum(axis=1) / M
+    return np.where(np.isfinite(value), value, np.inf)
+
+
+def _kernel_source(X, W, px, py, r0, d10, d20, out):  # pragma: no cover - compiled by numba
+    """The loop numba compiles: the same operations as :func:`stage_fitness_numpy`."""
+    n = X.shape[0]
+    M = W.shape[1]
+    for p in range(n):
+        dpsi = 0.5 * (X[p, 0] + X[p, 1])
+        dh = 0.5 * (X[p, 1] - X[p, 0])
+        r = r0 + X[p, 2]
+        d1 = d10 + X[p, 3]
+        L = d1 + 2.0 * (d20 + X[p, 4])
+        k = r / d1
+        cdh, sdh = np.cos(dh), np.sin(dh)
+        cdp, sdp = np.cos(dpsi), np.sin(dpsi)
+        rc, rs, kc, ks = r * cdh, r * sdh, k * cdh, k * sdh
+        dx, dy = X[p, 5], X[p, 6]
+        acc = 0.0
+        for i in range(M):
+            ch, sh, cp, sp = W[0, i], W[1, i], W[2, i], W[3, i]
+            s = ks * ch + kc * sh
+            rho = rc * ch - rs * sh - L * np.sqrt(1.0 - s * s)
+            ex = rho * (cp * cdp - sp * sdp) + (dx - px[i])
+            ey = rho * (sp * cdp + cp * sdp) + (dy - py[i])
+            acc += ex * ex + ey * ey
+        out[p] = acc / M
+    return out
+
+
+@lru_cache(maxsize=1)
+def compiled_kernel() -> Callable | None:
+    """The numba-compiled kernel, or None (numba missing, or ``TRUSBOT_NUMBA=0``).
+
+    The first call imports numba and loads (or, the very first time, compiles and
+    caches) the machine code; later calls return it at once.
+    """
+    if os.environ.get("TRUSBOT_NUMBA", "1").strip() == "0":
+        return None
+    try:
+        import numba
+    except ImportError:
+        return None
+    sig = "float64[:](float64[:, :], float64[:, :], float64[:], float64[:], float64, float64, float64, float64[:])"
+    try:
+        return numba.njit(sig, cache=True, nogil=True, error_model="numpy")(_kernel_source)
+    except Exception:  # a broken numba install must not break calibration
+        return None
+
+
+def stage_fitness(X: np.ndarray, poses: PoseTrig) -> np.ndarray:
+    """Eq. (7) for particles X (P, 7): the compiled kernel if available, else numpy."""
+    kernel = compiled_kernel()
+    if kernel is None:
+        return stage_fitness_numpy(X, poses)
+    X = np.ascontiguousarray(X, dtype=float)
+    g = poses.geometry
+    value = kernel(X, poses.W, poses.px, poses.py, float(g.r_mm), float(g.d1_mm),
+                   float(g.d2_mm), np.empty(X.shape[0]))
+    return np.where(np.isfinite(value), value, np.inf)
