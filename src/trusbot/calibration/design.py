@@ -27,7 +27,7 @@ import numpy as np
 
 from ..kinematics.stage import stage_fk, stage_ik, stage_jacobian_errors, stage_jacobian_joints
 from ..params import StageErrors, StageGeometry
-from ..twin.protocols import single_stage_protocol
+from ..protocols import single_stage_protocol
 from .identifiability import observability
 from .priors import ManufacturingTolerances
 

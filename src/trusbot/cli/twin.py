@@ -75,7 +75,8 @@ def _robot(args: argparse.Namespace, seed_offset: int = 0):
 
 def _cmd_simulate_stage(args: argparse.Namespace) -> int:
     from ..io import write_stage_csv
-    from ..twin import read_stage_protocol, run_stage_protocol, single_stage_protocol
+    from ..protocols import read_stage_protocol, single_stage_protocol
+    from ..twin import run_stage_protocol
     robot = _robot(args, seed_offset=0 if args.stage == "top" else 1)
     protocol = read_stage_protocol(args.poses) if args.poses else single_stage_protocol()
     data = run_stage_protocol(robot, args.stage, protocol)
@@ -86,7 +87,8 @@ def _cmd_simulate_stage(args: argparse.Namespace) -> int:
 
 def _cmd_simulate_assembly(args: argparse.Namespace) -> int:
     from ..io import write_assembly_csv
-    from ..twin import assembly_protocol, run_assembly_protocol, verification_protocol
+    from ..protocols import assembly_protocol, verification_protocol
+    from ..twin import run_assembly_protocol
     robot = _robot(args, seed_offset=2 if args.protocol == "calibration" else 3)
     protocol = assembly_protocol() if args.protocol == "calibration" else verification_protocol()
     data = run_assembly_protocol(robot, protocol, calibration(args.params))
@@ -103,7 +105,7 @@ def _wrote(args: argparse.Namespace, rows: int) -> None:
 def _cmd_design_poses(args: argparse.Namespace) -> int:
     from ..calibration.design import design_poses, evaluate_poses
     from ..io import format_table, write_table
-    from ..twin import read_stage_protocol, stage_protocol_columns
+    from ..protocols import read_stage_protocol, stage_protocol_columns
     stage_geometry = geometry(args).stage(args.stage)
     for flag, value, low in (("--sigma-mm", args.sigma_mm, 1e-300),
                              ("--joint-sigma-rad", args.joint_sigma_rad, 0.0)):

@@ -34,8 +34,8 @@ from ..kinematics import joints_to_mapping, robot_fk, sagittal_to_base
 from ..params import Calibration, RobotGeometry
 from ..planning import plan_from_image
 from ..safety import insert_holding, insertion_steps
-from ..twin import (VirtualRobot, assembly_protocol, run_assembly_protocol, run_stage_protocol,
-                    single_stage_protocol, verification_protocol)
+from ..protocols import assembly_protocol, single_stage_protocol, verification_protocol
+from ..twin import VirtualRobot, run_assembly_protocol, run_stage_protocol
 from ..workspace import analyse_workspace
 from . import figures
 from .html import render_report

@@ -1,10 +1,15 @@
-"""The digital twin: a virtual robot with true parameters and its own clock, an optical tracker, protocols."""
+"""The digital twin: a virtual robot with true parameters and its own clock, an optical tracker,
+running protocols.
 
+The protocols themselves live in :mod:`trusbot.protocols` (the real robot runs them too); their
+names are re-exported here for existing code.
+"""
+
+from ..protocols import (AssemblyProtocol, StageProtocol, assembly_protocol, grid_points,
+                         neighbour_pairs, read_stage_protocol, single_stage_protocol,
+                         stage_protocol_columns, verification_protocol)
 from .clock import Clock, SimulatedClock, WallClock
 from .experiments import run_assembly_protocol, run_stage_protocol
-from .protocols import (AssemblyProtocol, StageProtocol, assembly_protocol, grid_points,
-                        neighbour_pairs, read_stage_protocol, single_stage_protocol,
-                        stage_protocol_columns, verification_protocol)
 from .robot import DriveConfig, HardwareFault, VirtualRobot
 from .scenarios import SCENARIOS, Scenario, StageEffects, get_scenario
 from .tracker import OpticalTracker

@@ -9,7 +9,7 @@ import numpy as np
 from ..io.measurements import AssemblyData, StageData
 from ..kinematics.stage import stage_ik
 from ..params import STAGE_JOINTS, Calibration, RobotGeometry
-from .protocols import AssemblyProtocol, StageProtocol
+from ..protocols import AssemblyProtocol, StageProtocol
 from .robot import VirtualRobot
 
 __all__ = ["run_stage_protocol", "run_assembly_protocol"]

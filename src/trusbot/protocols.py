@@ -10,7 +10,11 @@
   (4 × 4, 100 pairs): positions not used for calibration.
 
 A user's own protocol is a :class:`StageProtocol` or :class:`AssemblyProtocol`
-built from arrays (e.g. read from CSV).
+built from arrays, or read from CSV (:func:`read_stage_protocol`; the file format is
+:mod:`trusbot.io.protocol_file`).
+
+Protocols belong to the experiment, not to a robot: the twin, the real robot and the pose
+design (:mod:`trusbot.calibration.design`) all use them, so this module sits below them.
 """
 
 from __future__ import annotations
@@ -20,9 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError
-from ..kinematics.stage import stage_ik
-from ..params import StageErrors, StageGeometry
+from .errors import ConfigError
+from .io.protocol_file import read_stage_poses, stage_pose_columns
+from .kinematics.stage import stage_fk, stage_ik
+from .params import StageErrors, StageGeometry
 
 __all__ = ["StageProtocol", "AssemblyProtocol", "single_stage_protocol", "assembly_protocol",
            "verification_protocol", "grid_points", "neighbour_pairs", "read_stage_protocol",
@@ -161,33 +166,16 @@ def read_stage_protocol(path) -> StageProtocol:
     Raises
     ------
     DataFileError
-        As :func:`trusbot.io.read_table`, or an ``approach_rad`` that is negative or
-        not the same on every row.
+        As :func:`trusbot.io.read_stage_poses`.
     """
-    from ..errors import DataFileError
-    from ..io.measurements import read_table
-    from ..kinematics.stage import stage_fk
-    try:
-        t = read_table(path, ("theta1_rad", "theta2_rad"), what="poses")
-    except DataFileError as exc:
-        if exc.column not in ("theta1_rad", "theta2_rad") or "missing column" not in exc.reason:
-            raise
-        t = read_table(path, ("x_mm", "y_mm"), what="poses")
-        points = np.column_stack([t.numbers["x_mm"], t.numbers["y_mm"]])
-        return StageProtocol(points, {"pose": np.arange(len(points))})
-    joints = np.column_stack([t.numbers["theta1_rad"], t.numbers["theta2_rad"]])
-    approach = 0.0
-    if "approach_rad" in t.header:
-        values = read_table(path, ("approach_rad",), what="poses").numbers["approach_rad"]
-        if np.ptp(values) > 0 or values[0] < 0:
-            raise DataFileError(path, "approach_rad must be one value >= 0 for all poses",
-                                column="approach_rad")
-        approach = float(values[0])
-    return StageProtocol(stage_fk(joints), {"pose": np.arange(len(joints))}, joints=joints,
-                         approach_rad=approach)
+    poses = read_stage_poses(path)
+    labels = {"pose": np.arange(len(poses))}
+    if poses.joints is None:
+        return StageProtocol(np.asarray(poses.points, float), labels)
+    return StageProtocol(stage_fk(poses.joints), labels, joints=poses.joints,
+                         approach_rad=poses.approach_rad)
 
 
 def stage_protocol_columns(joints: np.ndarray, points: np.ndarray, approach_rad: float = 0.0) -> dict:
     """The CSV columns of a joint-space protocol (what :func:`read_stage_protocol` reads)."""
-    return {"theta1_rad": joints[:, 0], "theta2_rad": joints[:, 1], "x_mm": points[:, 0],
-            "y_mm": points[:, 1], "approach_rad": [float(approach_rad)] * len(joints)}
+    return stage_pose_columns(joints, points, approach_rad)
