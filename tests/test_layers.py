@@ -11,10 +11,11 @@ import pytest
 
 import trusbot
 
-#: From the bottom; a unit may import units of its own layer or of lower ones.
+#: From the bottom; a unit (a top-level module or subpackage, or a module of one named here on
+#: its own) may import units of its own layer or of lower ones.
 LAYERS = (
     ("errors", "paper"),
-    ("params", "driver", "__init__"),
+    ("params", "driver", "__init__", "io.reading"),
     ("kinematics", "io"),
     ("planning", "workspace", "safety", "protocols", "viz"),
     ("insertion", "calibration", "uncertainty", "igtl", "drivers", "trackers"),
@@ -65,6 +66,8 @@ def _imports(path: Path, source: str | None = None):
 
 def _unit(name: str) -> str:
     parts = name.split(".")
+    if len(parts) > 2 and ".".join(parts[1:3]) in RANK:
+        return ".".join(parts[1:3])
     return parts[1] if len(parts) > 1 else "__init__"
 
 
