@@ -47,6 +47,9 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help="needle direction into the patient, base frame (unit vector; default -z)")
     s.add_argument("--params", metavar="CAL", help="calibration file (default: nominal model)")
     s.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    s.add_argument("--figure", metavar="PNG",
+                   help="also draw the planned pose in 3D (target, path, insertion cone) into this "
+                   "image (.png, .svg, .pdf)")
 
     s = add_command(commands, "workspace", _cmd_workspace,
                     help="the paper's workspace requirements, computed")
@@ -110,6 +113,11 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     if sum(x is not None for x in (args.target, args.sagittal, args.transverse)) != 1:
         raise TrusbotError("plan needs exactly one of --target X Y Z, --sagittal U V, "
                            "--transverse A B")
+    if args.figure is not None:
+        from ..io.outputs import check_outputs
+        from ..viz.output import IMAGE_SUFFIXES
+        check_outputs({"--figure": args.figure}, {"--params": args.params, "--config": args.config},
+                      suffixes={"--figure": set(IMAGE_SUFFIXES)})
     if args.target is not None:
         result = plan(args.target, **kwargs)
     else:
@@ -118,6 +126,10 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         result = plan_from_image(point, plane, math.radians(args.probe_rotation_deg),
                                  args.probe_translation_mm, **kwargs)
     doc = result.to_dict()
+    if args.figure is not None:
+        from ..viz import PlannedInsertion, insertion_figure, save_figure
+        save_figure(insertion_figure(PlannedInsertion.from_plan(result), robot,
+                                     kwargs["calibration"] if args.params else None), args.figure)
     if args.json:
         print_json(doc)
     else:

@@ -23,8 +23,8 @@ def save_figure(fig: Figure, path: str | Path, *, dpi: int = 110) -> Path:
     ------
     TrusbotError
         If the suffix is not one of :data:`IMAGE_SUFFIXES`.
-    DataFileError
-        If the folder does not exist or cannot be written.
+    OutputFileError
+        If the folder does not exist or cannot be written (from :mod:`trusbot.io.atomic`).
     """
     path = Path(path)
     suffix = path.suffix.lower()
