@@ -44,13 +44,13 @@ class PlannedInsertion:
     depth_mm: float = math.nan
 
     @classmethod
-    def from_plan(cls, plan) -> "PlannedInsertion":
+    def from_plan(cls, plan) -> PlannedInsertion:
         """From a :class:`~trusbot.planning.Plan`."""
         return cls(np.asarray(plan.joints, float), plan.target_mm, plan.t1_mm,
                    plan.insertion_point_mm, math.degrees(plan.tilt_rad), plan.depth_mm)
 
     @classmethod
-    def from_dict(cls, doc, source: str = "<plan>") -> "PlannedInsertion":
+    def from_dict(cls, doc, source: str = "<plan>") -> PlannedInsertion:
         """From what ``plan --json`` writes (:meth:`~trusbot.planning.Plan.to_dict`).
 
         Raises
