@@ -48,7 +48,8 @@ def test_report_references_only_files_that_exist(demo):
         if ref.startswith("data:"):
             continue
         assert (out / ref).is_file(), ref
-    assert text.count("data:image/png;base64,") == 5
+    assert text.count("data:image/png;base64,") == 6
+    assert text.count("data:image/gif;base64,") == 1
 
 
 def test_report_shows_paper_disagreements(demo):
@@ -126,3 +127,14 @@ def test_interrupted_demo_creates_nothing_and_keeps_an_old_report(tmp_path):
         run_demo(old, quick=True, step=interrupt, force=True)
     assert sorted(p.name for p in old.iterdir()) == ["notes.txt", "report.html"]
     assert (old / "report.html").read_text() == "the old report"
+
+
+def test_report_shows_the_insertion_in_3d_and_animated(demo):
+    out, results = demo
+    page = (out / "report.html").read_text()
+    assert "data:image/gif;base64," in page and "insertion_3d.png" in page
+    from PIL import Image
+    with Image.open(out / "insertion.gif") as im:
+        # the hold frames at the end merge into the last one
+        assert im.n_frames == results["insertion"]["animation_frames"] - 4
+    assert results["timing_s"]["insertion figures"] > 0

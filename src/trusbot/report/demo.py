@@ -37,6 +37,8 @@ from ..safety import insert_holding, insertion_steps
 from ..protocols import assembly_protocol, single_stage_protocol, verification_protocol
 from ..twin import VirtualRobot, run_assembly_protocol, run_stage_protocol
 from ..workspace import analyse_workspace
+from ..viz import (PlannedInsertion, insertion_animation, insertion_figure, record_insertion,
+                   save_figure)
 from . import figures
 from .html import render_report
 
@@ -55,7 +57,8 @@ def _quick_options() -> CalibrationOptions:
 #: The files a demo writes, relative to its folder.
 DEMO_FILES = ("report.html", "results.json", "calibration.json", "calibration_map.json",
               "workspace.png", "informative.png", "calibration_methods.png", "targeting.png",
-              "verification_boxplots.png", "data/top_stage.csv", "data/bottom_stage.csv",
+              "verification_boxplots.png", "insertion_3d.png", "insertion.gif",
+              "data/top_stage.csv", "data/bottom_stage.csv",
               "data/assembly.csv", "data/verification.csv")
 
 
@@ -267,14 +270,19 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
     # 7. one planned insertion ------------------------------------------------------------------
     say("insertion")
     t0 = time.perf_counter()
-    results["insertion"] = _insertion(robot, calibrations["infopso"], geometry)
+    planned: dict = {}
+    results["insertion"] = _insertion(robot, calibrations["infopso"], geometry, planned)
     clock("insertion", t0)
+    t0 = time.perf_counter()
+    results["insertion"]["animation_frames"] = _insertion_pictures(
+        out, planned["calibrated"], calibrations["infopso"], geometry, seed)
+    clock("insertion figures", t0)
 
     # 8. report ----------------------------------------------------------------------------------
     say("report")
     timing["total_before_report"] = time.perf_counter() - t_start
     results["timing_s"] = timing
-    files = {"figures": [f for f in DEMO_FILES if f.endswith(".png")],
+    files = {"figures": [f for f in DEMO_FILES if f.endswith((".png", ".gif"))],
              "data": [f for f in DEMO_FILES if f.startswith("data/")],
              "calibration": [f for f in DEMO_FILES if f.startswith("calibration")]}
     results["files"] = files
@@ -325,8 +333,36 @@ def _with_meta(cal: Calibration, seed: int, scenario: str) -> Calibration:
     return dataclasses.replace(cal, meta=meta)
 
 
-def _insertion(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeometry) -> dict:
-    """Plan from a sagittal image point and execute on the twin: align, then insert."""
+def _insertion_pictures(out: Path, planned: tuple, calibration: Calibration,
+                        geometry: RobotGeometry, seed: int) -> int:
+    """The calibrated plan in 3D (from where the robot started) and its insertion animated.
+
+    The animation's frames are a fresh ideal twin (truth = the calibration drawn) homed,
+    brought to the same start pose, then sampled while it runs the insertion sequence;
+    the demo's own twin is left untouched, so no number of the report changes.
+    Returns the number of animation frames.
+    """
+    start, plan = planned
+    picture = PlannedInsertion.from_plan(plan)
+    save_figure(insertion_figure(picture, geometry, calibration, start_joints=start,
+                                 start_label="before the insertion"), out / "insertion_3d.png")
+    twin = VirtualRobot(geometry, truth=calibration, scenario="ideal", seed=seed)
+    twin.home()
+    retracted = np.array(start, float)
+    retracted[7] = 0.0
+    twin.move_joints(retracted)
+    twin.move_joints(start)
+    motion = record_insertion(twin, plan.joints, max_frames=32)
+    return insertion_animation(motion, picture, out / "insertion.gif", geometry, calibration,
+                               max_frames=32)
+
+
+def _insertion(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeometry,
+               planned: dict | None = None) -> dict:
+    """Plan from a sagittal image point and execute on the twin: align, then insert.
+
+    ``planned``, if given, receives ``{label: (start joints, Plan)}`` for each run.
+    """
     probe_rotation, probe_translation = 0.0, 40.0
     image_point = (45.0, 52.0)
     entry = [2.0, 3.0, geometry.insertion_plane_z_mm]
@@ -337,6 +373,8 @@ def _insertion(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeo
     for label, cal in (("calibrated", calibration), ("nominal", Calibration())):
         p = plan_from_image(image_point, "sagittal", probe_rotation, probe_translation, entry=entry,
                             geometry=geometry, calibration=cal, current=robot.read_joints())
+        if planned is not None:
+            planned[label] = (robot.read_joints(), p)
         seconds = {}
         for step, q in insertion_steps(robot.read_joints(), p.joints):
             if step == "insert":

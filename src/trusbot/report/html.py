@@ -54,7 +54,8 @@ def _table(header, rows, classes=None) -> str:
 
 def _figure(out_dir: Path, name: str, caption: str) -> str:
     data = base64.b64encode((out_dir / name).read_bytes()).decode("ascii")
-    return (f"<figure><img alt='{html.escape(name)}' src='data:image/png;base64,{data}'>"
+    mime = "image/gif" if name.endswith(".gif") else "image/png"
+    return (f"<figure><img alt='{html.escape(name)}' src='data:{mime};base64,{data}'>"
             f"<figcaption><b>{html.escape(name)}</b> — {caption}</figcaption></figure>")
 
 
@@ -83,7 +84,7 @@ def render_report(r: dict, out_dir: Path) -> str:
     parts.append(_assembly(r))
     parts.append(_table5(r))
     parts.append(_verification(r, out_dir))
-    parts.append(_insertion(r))
+    parts.append(_insertion(r, out_dir))
     parts.append(_files(r))
     parts.append("</body></html>")
     return "\n".join(parts)
@@ -291,7 +292,7 @@ def _verification(r, out_dir) -> str:
                       "(Fig. 19): the modified model's boxes are lower and tighter."))
 
 
-def _insertion(r) -> str:
+def _insertion(r, out_dir) -> str:
     ins = r["insertion"]
     rows = []
     for label, run in ins["runs"].items():
@@ -313,7 +314,18 @@ def _insertion(r) -> str:
                "the top stage, 0.65 mm on the bottom) that no calibration can remove; the calibrated model removes "
                "the systematic part, which the nominal model leaves in. Run with <code>--scenario ideal</code> to "
                "see the calibration alone.</p>" if r["meta"]["scenario"] == "paper" else "")
-            + f"<p>Interlock check, moving the positioner with the needle inserted: {lock_text}.</p>")
+            + f"<p>Interlock check, moving the positioner with the needle inserted: {lock_text}.</p>"
+            + _figure(out_dir, "insertion_3d.png", "the calibrated plan drawn from the calibrated model: both "
+                      "scissor stages (joints A, B on the discs, C, D, E, end T), the needle driver held by "
+                      "the stage ends T1 and T2, the needle to the target (star) along the planned path "
+                      "through the insertion point (×), the TRUS probe with its sagittal (green) and "
+                      "transverse (purple) image planes; dashed: the robot before the insertion. At the "
+                      "insertion plane: the required 50-mm circle, the vertical-needle reach and the "
+                      "cone of needle directions reachable through the insertion point.")
+            + _figure(out_dir, "insertion.gif", f"the insertion sequence as the twin moves "
+                      f"({ins['animation_frames']} frames of its simulated motion): the needle "
+                      "retracted, the probe and positioner aligned with the needle out, then the needle "
+                      "inserted with everything else held."))
 
 
 def _files(r) -> str:

@@ -43,10 +43,18 @@ def frame_indices(n_samples: int, max_frames: int) -> np.ndarray:
 class _BlitPillowWriter(animation.PillowWriter):
     """PillowWriter that takes the frame already rendered on the Agg canvas (blitted)."""
 
+    _palette: Image.Image | None = None
+
     def grab_frame(self, **savefig_kwargs):
         rgba = np.asarray(cast(FigureCanvasAgg, self.fig.canvas).buffer_rgba())
+        frame = Image.fromarray(rgba[..., :3].copy(), "RGB")
+        # One palette for the whole film, from its first frame (the colours do not change
+        # as the robot moves), applied without dithering: fast, and no flicker between frames.
+        if self._palette is None:
+            self._palette = frame.quantize(256, method=Image.Quantize.FASTOCTREE)
+        frame = frame.quantize(palette=self._palette, dither=Image.Dither.NONE)
         # PillowWriter.finish saves the frames it keeps in _frames
-        self._frames.append(Image.fromarray(rgba[..., :3].copy(), "RGB"))  # type: ignore[attr-defined]
+        self._frames.append(frame)  # type: ignore[attr-defined]
 
 
 class _BlitFFMpegWriter(animation.FFMpegWriter):
