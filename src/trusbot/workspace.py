@@ -107,6 +107,11 @@ def analyse_workspace(geometry: RobotGeometry = _DESIGN, *, required_diameter_mm
     depth = geometry.needle.insertion_limits_mm[1] - (geometry.z_b_mm - z_ins)
     beta = np.linspace(-math.pi, math.pi, azimuths, endpoint=False)
     centre_tilt = float(np.min(max_tilt_rad(np.zeros((azimuths, 2)), beta, geometry)))
+    # the reading behind the centre's tilt: the stage whose reach R at height h from the
+    # insertion plane allows the least tilt atan(R/h)
+    centre_limits = {name: (stage_reach_mm(geometry.stage(name))[0],
+                            abs(geometry.stage_z_mm(name) - z_ins)) for name in ("top", "bottom")}
+    limiting = min(centre_limits, key=lambda n: centre_limits[n][0] / centre_limits[n][1])
     half = 0.5 * required_diameter_mm
 
     extent = max(radius, half) * 1.05
@@ -125,9 +130,13 @@ def analyse_workspace(geometry: RobotGeometry = _DESIGN, *, required_diameter_mm
          "required_diameter_mm": required_diameter_mm, "achieved_diameter_mm": 2.0 * radius,
          "met": bool(2.0 * radius >= required_diameter_mm)},
         {"name": "insertion_depth", "required_depth_mm": required_depth_mm,
-         "achieved_depth_mm": depth, "met": bool(depth > required_depth_mm)},
+         "achieved_depth_mm": depth, "needle_stroke_mm": geometry.needle.insertion_limits_mm[1],
+         "bottom_stage_to_plane_mm": geometry.z_b_mm - z_ins,
+         "met": bool(depth > required_depth_mm)},
         {"name": "insertion_cone", "required_apex_deg": required_apex_deg,
          "achieved_apex_deg_at_center": 2.0 * math.degrees(centre_tilt),
+         "center_limited_by_stage": limiting, "center_stage_reach_mm": centre_limits[limiting][0],
+         "center_stage_height_mm": centre_limits[limiting][1],
          "fraction_of_circle_meeting_cone": float(np.mean(cone_ok[inside])),
          "fraction_of_circle_reaching_max_tilt_some_direction": float(np.mean(tilt25[inside])),
          "max_tilt_deg": math.degrees(geometry.max_tilt_rad),

@@ -30,3 +30,22 @@ def test_truth_verifies_to_tracker_noise_on_ideal_data(ideal):
 def test_zero_calibration_has_no_reduction(ideal):
     res = verify(ideal.verification, Calibration())
     assert res.reduction == [0.0, 0.0]
+
+
+def test_fig19_groups_at_the_insertion_plane_follow_the_bottom_stage_positions(paper):
+    result = verify(paper.verification, paper.truth)
+    groups = result.groups(0)
+    # the verification grid (4 × 4, 10-mm pitch, centred) has bottom points at three radii
+    assert [g.label for g in groups] == ["7.1", "15.8", "21.2"]
+    assert sum(g.original_mm.size for g in groups) == len(paper.verification)
+    far = result.groups(1)
+    assert all("–" in g.label for g in far)
+    assert sum(g.modified_mm.size for g in far) == len(paper.verification)
+
+
+def test_error_group_flags_compare_medians_and_spreads():
+    from trusbot.calibration.verify import ErrorGroup
+    g = ErrorGroup("x", np.array([1.0, 2.0, 3.0, 4.0]), np.array([0.5, 0.6, 3.0, 3.5]))
+    assert g.lower and not g.tighter
+    d = g.to_dict()
+    assert d["n"] == 4 and d["original_median_mm"] == 2.5 and d["modified_median_mm"] == pytest.approx(1.8)

@@ -39,6 +39,10 @@ def test_results_json_holds_every_table(demo):
     assert r["insertion"]["interlock"]["refused"] is True
 
 
+def results_figures(out):
+    return json.loads((out / "results.json").read_text())["files"]["figures"]
+
+
 def test_report_references_only_files_that_exist(demo):
     out, _ = demo
     text = (out / "report.html").read_text()
@@ -48,7 +52,7 @@ def test_report_references_only_files_that_exist(demo):
         if ref.startswith("data:"):
             continue
         assert (out / ref).is_file(), ref
-    assert text.count("data:image/png;base64,") == 5
+    assert text.count("data:image/png;base64,") == len(results_figures(out))
 
 
 def test_report_shows_paper_disagreements(demo):
@@ -70,6 +74,9 @@ def _numbers(r):
     for stage in ("top", "bottom"):
         for row in r["tables_2_3"][stage]["ours"].values():
             row.pop("seconds")
+        for row in r["tables_2_3"][stage]["variants"].values():
+            if isinstance(row, dict):
+                row.pop("seconds")
     for row in r["table4"]["ours"].values():
         row.pop("seconds")
     for run in r["insertion"]["runs"].values():
@@ -126,3 +133,77 @@ def test_interrupted_demo_creates_nothing_and_keeps_an_old_report(tmp_path):
         run_demo(old, quick=True, step=interrupt, force=True)
     assert sorted(p.name for p in old.iterdir()) == ["notes.txt", "report.html"]
     assert (old / "report.html").read_text() == "the old report"
+
+
+@pytest.fixture(scope="module")
+def other_demo(tmp_path_factory):
+    """The demo on another geometry (smaller Δ range, lower top stage) and the ideal scenario."""
+    from trusbot.params import RobotGeometry
+    geometry = RobotGeometry.from_mapping({"top": {"delta_min_deg": 32.0}, "assembly": {"z_t_mm": -30.0}})
+    out = tmp_path_factory.mktemp("other")
+    return out, run_demo(out, seed=4, quick=True, scenario="ideal", geometry=geometry), geometry
+
+
+def _text(out):
+    return re.sub(r"<[^>]+>", " ", (out / "report.html").read_text())
+
+
+def test_report_workspace_numbers_follow_the_geometry(demo, other_demo):
+    import math
+    from trusbot.kinematics.stage import stage_reach_mm
+    out, results, geometry = other_demo
+    text = _text(out)
+    cone = next(q for q in results["workspace"]["requirements"] if q["name"] == "insertion_cone")
+    reach = stage_reach_mm(geometry.top)[0]
+    height = geometry.z_t_mm - geometry.insertion_plane_z_mm
+    assert cone["achieved_apex_deg_at_center"] == pytest.approx(2 * math.degrees(math.atan(reach / height)))
+    assert f"atan({reach:.3f}/{height:.0f})" in text
+    assert f"apex {cone['achieved_apex_deg_at_center']:.2f}°" in text
+    assert "33.76" not in text and "34.896" not in text
+    assert "33.76" in _text(demo[0])
+
+
+def test_report_truth_row_uses_the_geometry_stage_heights(other_demo):
+    out, results, geometry = other_demo
+    truth_z_t = geometry.z_t_mm + results["table4"]["truth"]["dz_t"]
+    assert re.search(r"twin's truth\s+" + re.escape(f"{truth_z_t:.3f}"), _text(out))
+
+
+def test_report_pso_note_is_judged_per_scenario(demo, other_demo):
+    """Paper scenario: LM's optimum is unphysical. Ideal scenario: it is physical, and the note says so."""
+    paper_text, ideal_text = _text(demo[0]), _text(other_demo[0])
+    paper_lm = demo[1]["tables_2_3"]["top"]["ours"]["lm"]
+    ideal_lm = other_demo[1]["tables_2_3"]["top"]["ours"]["lm"]
+    assert not paper_lm["physical"] and ideal_lm["physical"]
+    assert "push an unconstrained fit that finishes into unphysical lengths" in paper_text
+    assert "The least-squares optimum of these data (LM, converged) is physical" in ideal_text
+    assert "push an unconstrained fit" not in ideal_text.split("bottom stage.")[0]
+
+
+def test_report_compares_infopso_rules_and_equal_budget(demo):
+    for stage in ("top", "bottom"):
+        var = demo[1]["tables_2_3"][stage]["variants"]
+        info = demo[1]["tables_2_3"][stage]["ours"]["infopso"]
+        assert var["pso_equal_budget"]["nfev"] <= var["infopso_nfev"]
+        assert var["infopso_nfev"] == info["nfev"]
+        assert "paper's own stopping rule" in _text(demo[0])
+
+
+def test_report_flags_weakly_identified_offsets(demo):
+    weak = demo[1]["table4"]["ours"]["map"]["weakly_identified"]
+    std = demo[1]["table4"]["ours"]["map"]["std"]
+    assert {w["name"] for w in weak} == {n for n, s in std.items() if s > 0.5}
+    for w in weak:
+        assert f"{w['name']} is weakly identified" in _text(demo[0])
+
+
+def test_boxplot_caption_is_computed_from_the_groups(demo):
+    text = _text(demo[0])
+    for z, groups in zip(demo[1]["verification"]["ours"]["infopso"]["z_mm"], demo[1]["verification"]["groups"]):
+        n_lower = sum(g["lower"] for g in groups)
+        assert f"At z = {z:.0f} mm the modified model's median is lower in {n_lower} of {len(groups)}" in text
+    assert "lower and tighter." not in text
+
+
+def test_summary_has_the_assembly_row(demo):
+    assert "two-stage (assembly) average error" in _text(demo[0])

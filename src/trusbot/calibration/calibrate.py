@@ -85,7 +85,7 @@ def _check_method(method: str) -> None:
 
 
 def _finish(method, fitness, kind, x, seconds, nfev, scale, *, fit=None, history=(),
-            message="") -> CalibrationResult:
+            message="", success=True) -> CalibrationResult:
     """The result object of any method: errors at zero and at ``x``, observability, warnings."""
     names = kind.NAMES
     params = kind.from_array(x)
@@ -93,7 +93,8 @@ def _finish(method, fitness, kind, x, seconds, nfev, scale, *, fit=None, history
     obs = observability(fitness.jacobian(x), scale, names)
     result = CalibrationResult(method=method, parameters=params, initial_error_mm=average_error_mm(f0),
                                average_error_mm=average_error_mm(f1), seconds=seconds, nfev=nfev,
-                               observability=obs, history=list(history), message=message)
+                               observability=obs, history=list(history), message=message,
+                               success=bool(success))
     if fit is not None:
         rep = covariance_report(fit.cov, names)
         result.std, result.correlation = rep["std"], rep["correlation"]
@@ -120,11 +121,11 @@ def _swarm_or_least_squares(method, fitness, kind, bounds, scale, options, rng, 
         res = pso(fitness, bounds, options=options.pso, rng=rng,
                   callback=(lambda *a: progress()) if progress else None)
         return _finish(method, fitness, kind, res.x, time.perf_counter() - t0, res.nfev, scale,
-                       history=res.history.tolist(), message=res.message)
+                       history=res.history.tolist(), message=res.message, success=res.success)
     fit = fit_lm(fitness) if method == "lm" else fit_map(
         fitness, scale, tracker_sigma_mm=options.tracker_sigma_mm, robust=options.robust)
     return _finish(method, fitness, kind, fit.x, fit.seconds, fit.nfev, scale, fit=fit,
-                   message=str(fit.message))
+                   message=str(fit.message), success=fit.success)
 
 
 @lru_cache(maxsize=8)
@@ -169,7 +170,7 @@ def calibrate_stage(data: StageData, method: str = "infopso", *,
     msg = (f"{res.sweeps} sweeps over groups {[[names[i] for i in g] for g in groups]}; "
            + ("converged" if res.converged else "stopped at the sweep cap"))
     return _finish(method, fitness, StageErrors, res.x, res.seconds, res.nfev, scale,
-                   history=res.history, message=msg)
+                   history=res.history, message=msg, success=res.converged)
 
 
 def calibrate_assembly(data: AssemblyData, stages: Calibration, method: str = "infopso", *,

@@ -3,10 +3,13 @@
 The groups come from the informative values (largest first). Each step runs PSO
 on one group with the other parameters held at zero (not identified yet) or at
 their identified values; a sweep runs every group once; sweeps repeat until no
-parameter changes by more than its tolerance (or a sweep no longer lowers the
-fitness), or a cap. Our one addition to the paper's description: each step's
-swarm includes the group's present values as one particle, so a sweep can keep a
-parameter unchanged and the fitness never rises.
+parameter changes by more than its tolerance, or a cap (the paper's rule).
+
+Two additions of ours, on by default (``rule="trusbot"``) and off with
+``rule="paper"``: each step's swarm includes the group's present values as one
+particle, so a sweep can keep a parameter unchanged and the fitness never rises;
+and the sweeps also stop when a sweep no longer lowers the fitness. The report
+shows both rules side by side, so neither is credited with what the other does.
 """
 
 from __future__ import annotations
@@ -17,9 +20,13 @@ from typing import Callable, Sequence
 
 import numpy as np
 
+from ..errors import ConfigError
 from .pso import PSOOptions, PSOResult, pso
 
-__all__ = ["InfoPSOOptions", "InfoPSOResult", "infopso"]
+__all__ = ["INFOPSO_RULES", "InfoPSOOptions", "InfoPSOResult", "infopso"]
+
+#: Stopping rules of the sweep: the paper's, and ours (see the module docstring).
+INFOPSO_RULES = ("trusbot", "paper")
 
 
 @dataclass(frozen=True)
@@ -35,15 +42,24 @@ class InfoPSOOptions:
         A sweep "changes" a parameter if it moves by more than this fraction of the
         parameter's scale (its tolerance).
     sweep_ftol : float
-        A sweep that lowers the fitness by less than this fraction changes nothing
-        that matters: the sweeps stop (on a real stage the parameters would
-        otherwise creep along the unidentifiable valley).
+        With ``rule="trusbot"``: a sweep that lowers the fitness by less than this
+        fraction changes nothing that matters, and the sweeps stop (on a real stage
+        the parameters would otherwise creep along the unidentifiable valley).
+    rule : {"trusbot", "paper"}
+        ``"paper"``: stop only when no parameter changes (or at ``max_sweeps``), and
+        start every step's swarm at random. ``"trusbot"`` adds the no-gain stop and
+        seeds each step's swarm with the group's present values.
     """
 
     pso: PSOOptions = PSOOptions(n_particles=16, max_iter=300, patience=20, xtol=1e-3)
     max_sweeps: int = 10
     change_tolerance: float = 1e-3
     sweep_ftol: float = 1e-4
+    rule: str = "trusbot"
+
+    def __post_init__(self) -> None:
+        if self.rule not in INFOPSO_RULES:
+            raise ConfigError(f"InfoPSO rule {self.rule!r} is not one of {', '.join(INFOPSO_RULES)}")
 
 
 @dataclass
@@ -100,7 +116,8 @@ def infopso(fun: Callable[[np.ndarray], np.ndarray], groups: Sequence[Sequence[i
                 X = np.broadcast_to(x, (Xg.shape[0], x.size)).copy()
                 X[:, idx] = Xg
                 return fun(X)
-            res = pso(sub, (lower[idx], upper[idx]), options=options.pso, rng=rng, x0=x[idx])
+            seed_particle = x[idx] if options.rule == "trusbot" else None
+            res = pso(sub, (lower[idx], upper[idx]), options=options.pso, rng=rng, x0=seed_particle)
             x[idx] = res.x
             nfev += res.nfev
             steps.append(res)
@@ -108,7 +125,8 @@ def infopso(fun: Callable[[np.ndarray], np.ndarray], groups: Sequence[Sequence[i
                 callback(sweep, k, res.fun)
         history.append(steps[-1].fun)
         unchanged = np.all(np.abs(x - before) <= options.change_tolerance * scale)
-        no_gain = history[-2] - history[-1] <= options.sweep_ftol * history[-2]
+        no_gain = (options.rule == "trusbot"
+                   and history[-2] - history[-1] <= options.sweep_ftol * history[-2])
         if unchanged or no_gain:
             converged = True
             break

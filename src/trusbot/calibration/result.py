@@ -38,6 +38,9 @@ class CalibrationResult:
     history : list of float
         Best fitness per iteration (PSO) or per sweep (InfoPSO).
     warnings : list of str
+    success : bool
+        Whether the solver stopped on its convergence test (False: at its iteration
+        or sweep cap, so the result is where it stopped rather than an optimum).
     """
 
     method: str
@@ -53,6 +56,7 @@ class CalibrationResult:
     history: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
     message: str = ""
+    success: bool = True
 
     @property
     def physical(self) -> bool:
@@ -72,6 +76,7 @@ class CalibrationResult:
             "physical": self.physical,
             "warnings": self.warnings,
             "message": self.message,
+            "success": self.success,
         }
         if self.std is not None:
             out["std"] = self.std

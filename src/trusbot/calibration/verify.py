@@ -17,13 +17,46 @@ import numpy as np
 from ..errors import TrusbotError
 from ..io.measurements import AssemblyData
 from ..kinematics.assembly import line_plane_intersection, stage_end_points
+from ..kinematics.stage import stage_fk
 from ..paper import FIG18
 from ..params import Calibration, RobotGeometry
 
-__all__ = ["VerificationResult", "verify", "PAPER_VERIFICATION"]
+__all__ = ["VerificationResult", "ErrorGroup", "verify", "PAPER_VERIFICATION"]
 
 #: Fig. 18 of the paper: average errors (mm) of the original and modified models.
 PAPER_VERIFICATION = FIG18
+
+
+@dataclass(frozen=True)
+class ErrorGroup:
+    """The errors of one Fig. 19 box pair: the original and the modified model, mm."""
+
+    label: str
+    original_mm: np.ndarray
+    modified_mm: np.ndarray
+
+    @staticmethod
+    def _iqr(x: np.ndarray) -> float:
+        q1, q3 = np.percentile(x, [25, 75])
+        return float(q3 - q1)
+
+    @property
+    def lower(self) -> bool:
+        """The modified model's median error is below the original's."""
+        return bool(np.median(self.modified_mm) < np.median(self.original_mm))
+
+    @property
+    def tighter(self) -> bool:
+        """The modified model's interquartile range is below the original's."""
+        return self._iqr(self.modified_mm) < self._iqr(self.original_mm)
+
+    def to_dict(self) -> dict:
+        return {"label": self.label, "n": int(self.original_mm.size),
+                "original_median_mm": float(np.median(self.original_mm)),
+                "modified_median_mm": float(np.median(self.modified_mm)),
+                "original_iqr_mm": self._iqr(self.original_mm),
+                "modified_iqr_mm": self._iqr(self.modified_mm),
+                "lower": self.lower, "tighter": self.tighter}
 
 
 @dataclass(frozen=True)
@@ -42,6 +75,9 @@ class VerificationResult:
     original_each_mm, modified_each_mm : ndarray, shape (planes, N)
     radius_mm : ndarray, shape (planes, N)
         Distance of the measured intersection from the z axis (for Fig. 19).
+    bottom_radius_mm : ndarray, shape (N,)
+        Distance of each pose's commanded bottom-stage point from the hinge-circle
+        centre (nominal model): the paper groups the z = −140 mm errors by it.
     """
 
     z_mm: list
@@ -54,6 +90,27 @@ class VerificationResult:
     original_each_mm: np.ndarray
     modified_each_mm: np.ndarray
     radius_mm: np.ndarray
+    bottom_radius_mm: np.ndarray
+
+    def groups(self, plane: int, *, bin_mm: float = 10.0) -> list["ErrorGroup"]:
+        """The Fig. 19 groups of one plane, with their error statistics.
+
+        As in the paper, the first plane (near the insertion point, where the needle
+        passes close to the bottom stage) groups the poses by the commanded bottom-stage
+        position's distance from the centre; the others by ``bin_mm`` bins of the
+        measured point's distance.
+        """
+        if plane == 0:
+            key = np.round(self.bottom_radius_mm, 1)
+            values = np.unique(key)
+            selections = [(f"{v:.1f}", key == v) for v in values]
+        else:
+            radius = self.radius_mm[plane]
+            edges = np.arange(0.0, np.ceil(radius.max() / bin_mm) * bin_mm + bin_mm, bin_mm)
+            which = np.digitize(radius, edges) - 1
+            selections = [(f"{edges[b]:.0f}–{edges[b + 1]:.0f}", which == b) for b in range(len(edges) - 1)]
+        return [ErrorGroup(label, self.original_each_mm[plane][sel], self.modified_each_mm[plane][sel])
+                for label, sel in selections if sel.any()]
 
     def to_dict(self) -> dict:
         return {"z_mm": self.z_mm, "original_error_mm": self.original_error_mm,
@@ -81,4 +138,5 @@ def verify(data: AssemblyData, calibration: Calibration, geometry: RobotGeometry
         modified_error_mm=after.tolist(), reduction=((before - after) / before).tolist(),
         measured_mm=measured, original_mm=out["original"], modified_mm=out["modified"],
         original_each_mm=err_o, modified_each_mm=err_m,
-        radius_mm=np.hypot(measured[..., 0], measured[..., 1]))
+        radius_mm=np.hypot(measured[..., 0], measured[..., 1]),
+        bottom_radius_mm=np.linalg.norm(stage_fk(data.joints[:, 2:4], geometry.bottom), axis=-1))

@@ -30,12 +30,13 @@ from ..io import write_assembly_csv, write_calibration, write_stage_csv, write_t
 from ..io.atomic import move_into_place, resolve_output
 from ..io.outputs import same_file
 from ..io.json_values import json_default
-from ..kinematics import joints_to_mapping, robot_fk, sagittal_to_base
-from ..params import Calibration, RobotGeometry
+from ..kinematics import joints_to_mapping, robot_fk, sagittal_to_base, stage_fk
+from ..kinematics.stage import stage_reach_mm
+from ..params import Calibration, RobotGeometry, StageGeometry
 from ..planning import plan_from_image
 from ..safety import insert_holding, insertion_steps
-from ..twin import (VirtualRobot, assembly_protocol, run_assembly_protocol, run_stage_protocol,
-                    single_stage_protocol, verification_protocol)
+from ..twin import (VirtualRobot, assembly_protocol, grid_points, run_assembly_protocol,
+                    run_stage_protocol, single_stage_protocol, verification_protocol)
 from ..workspace import analyse_workspace
 from . import figures
 from .html import render_report
@@ -54,8 +55,8 @@ def _quick_options() -> CalibrationOptions:
 
 #: The files a demo writes, relative to its folder.
 DEMO_FILES = ("report.html", "results.json", "calibration.json", "calibration_map.json",
-              "workspace.png", "informative.png", "calibration_methods.png", "targeting.png",
-              "verification_boxplots.png", "data/top_stage.csv", "data/bottom_stage.csv",
+              "workspace.png", "informative.png", "stage_targeting.png", "calibration_methods.png",
+              "pairs.png", "targeting.png", "verification_boxplots.png", "data/top_stage.csv", "data/bottom_stage.csv",
               "data/assembly.csv", "data/verification.csv")
 
 
@@ -172,6 +173,8 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
     say("homing")
     t0 = time.perf_counter()
     robot = VirtualRobot(geometry, scenario=scenario, seed=seed)
+    results["meta"]["tracker_sigma_mm"] = robot.tracker.sigma_mm
+    results["meta"]["repeatability_mm"] = {s: robot.scenario.stage(s).repeatability_mm for s in ("top", "bottom")}
     robot.home()
     res = robot.drive.disc_rad_per_count
     found = robot.true_calibration
@@ -197,18 +200,24 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
     # 3. informative values --------------------------------------------------------------
     say("informative values")
     t0 = time.perf_counter()
-    iv = informative_values(geometry.top)
+    limits_deg = tuple(math.degrees(v) for v in geometry.top.delta_limits_rad)
+    iv = informative_values(geometry.top, delta_range_deg=limits_deg)
     figures.informative_figure(iv, out / "informative.png")
+    k_theta = iv.names.index("dtheta1")
+    peak = np.unravel_index(np.argmax(np.abs(iv.components[..., k_theta])), iv.components.shape[:-1])
     results["table1"] = {"ours": iv.maximum, "paper": paper.TABLE1, "groups": [list(g) for g in iv.groups],
-                         "tolerance_scaled_mm": iv.tolerance_scaled, "collinearity_index": iv.collinearity}
+                         "tolerance_scaled_mm": iv.tolerance_scaled, "collinearity_index": iv.collinearity,
+                         "delta_range_deg": list(limits_deg),
+                         "dtheta_peak_delta_deg": math.degrees(iv.delta_rad[peak[1]]),
+                         "delta_singular_deg": math.degrees(geometry.top.delta_singular_rad)}
     clock("informative", t0)
 
     # 4. single stages -----------------------------------------------------------------------
-    stage_results, stage_objs = {}, {}
+    stage_results, stage_objs, stage_variants, stage_data, stage_delta_deg = {}, {}, {}, {}, {}
     for stage in ("top", "bottom"):
         say(f"{stage} stage")
         t0 = time.perf_counter()
-        data = run_stage_protocol(robot, stage, single_stage_protocol())
+        data = run_stage_protocol(robot, stage, _stage_protocol(geometry.stage(stage)))
         write_stage_csv(out / "data" / f"{stage}_stage.csv", data)
         rows, objs = {}, {}
         for k, method in enumerate(METHODS):
@@ -218,10 +227,15 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
             rows[method] = _stage_row(r)
         stage_results[stage] = rows
         stage_objs[stage] = objs
+        stage_variants[stage] = _stage_variants(data, geometry.stage(stage), objs["infopso"], seed, options)
+        stage_data[stage] = data
+        delta = np.degrees(data.joints[:, 1] - data.joints[:, 0])
+        stage_delta_deg[stage] = [float(delta.min()), float(delta.max())]
         clock(f"{stage} stage", t0)
     results["tables_2_3"] = {
         stage: {"ours": stage_results[stage], "paper": paper.STAGE_TABLES[stage],
-                "truth": robot.true_calibration.stage(stage).as_dict(), "n_poses": 288}
+                "variants": stage_variants[stage], "protocol_delta_deg": stage_delta_deg[stage],
+                "truth": robot.true_calibration.stage(stage).as_dict(), "n_poses": len(stage_data[stage])}
         for stage in ("top", "bottom")}
     figures.methods_figure(stage_results, paper.STAGE_TABLES, out / "calibration_methods.png")
 
@@ -237,13 +251,27 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
         calibrations[method] = calibration_from_results(stage_objs["top"][method],
                                                         stage_objs["bottom"][method], r)
         asm_rows[method] = {**_assembly_row(r, geometry)}
+    truth_asm = robot.truth.assembly.as_dict()
+    prior_sd = options.tolerances.assembly_dict()
+    asm_rows["map"]["weakly_identified"] = _weakly_identified(asm_rows["map"], truth_asm, prior_sd)
+    paper_dz_b = paper.TABLE4["identified"]["z_b_mm"] - paper.TABLE4["designed"]["z_b_mm"]
     results["table4"] = {"ours": asm_rows, "paper": paper.TABLE4,
-                         "truth": robot.truth.assembly.as_dict(), "n_pairs": len(asm_data),
-                         "paper_initial_lower_bound_mm": math.sqrt(0.5) * abs(paper.TABLE4["identified"]["z_b_mm"]
-                                                                             - paper.TABLE4["designed"]["z_b_mm"])}
+                         "truth": truth_asm, "n_pairs": len(asm_data),
+                         "designed_z_mm": {"z_t_mm": geometry.z_t_mm, "z_b_mm": geometry.z_b_mm},
+                         "alpha1": options.alpha1,
+                         "paper_dz_b_mm": paper_dz_b,
+                         "paper_initial_lower_bound_mm": math.sqrt(1.0 - options.alpha1) * abs(paper_dz_b)}
+    protocol = assembly_protocol()
+    grid = grid_points()
+    figures.pairs_figure(grid, grid, protocol.labels["top_point"], protocol.labels["bottom_point"],
+                         geometry.z_t_mm, geometry.z_b_mm, out / "pairs.png")
     clock("assembly", t0)
     results["table5"] = {"ours": {m: _table5(c, geometry) for m, c in calibrations.items()},
                          "paper": paper.TABLE5, "truth": _table5(robot.truth, geometry)}
+    figures.stage_targeting_figure(
+        {stage: (stage_fk(stage_data[stage].joints, geometry.stage(stage)), stage_data[stage].xy_mm,
+                 stage_fk(stage_data[stage].joints, geometry.stage(stage), calibrations["infopso"].stage(stage)))
+         for stage in ("top", "bottom")}, out / "stage_targeting.png")
     write_calibration(out / "calibration.json", _with_meta(calibrations["infopso"], seed, scenario))
     write_calibration(out / "calibration_map.json", _with_meta(calibrations["map"], seed, scenario))
 
@@ -261,6 +289,7 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
         "paper": {**paper.FIG18,
                   "reduction_computed": [(a - b) / a for a, b in zip(original, modified)],
                   "stated_reduction_as_computed_by_paper": (original[1] - modified[1]) / modified[1]},
+        "groups": [[g.to_dict() for g in ver["infopso"].groups(p)] for p in range(len(ver["infopso"].z_mm))],
         "n_poses": len(ver_data)}
     clock("verification", t0)
 
@@ -287,7 +316,7 @@ def _stage_row(r) -> dict:
     row = {"parameters": r.parameters.as_dict(), "initial_error_mm": r.initial_error_mm,
            "average_error_mm": r.average_error_mm, "physical": r.physical,
            "max_length_error_mm": r.parameters.max_length_error_mm(), "nfev": r.nfev,
-           "seconds": r.seconds, "warnings": r.warnings,
+           "seconds": r.seconds, "warnings": r.warnings, "success": r.success, "message": r.message,
            "condition_number_scaled": r.observability.condition_number,
            "condition_number_unscaled": r.observability.condition_number_unscaled,
            "o1": r.observability.o1}
@@ -295,6 +324,45 @@ def _stage_row(r) -> dict:
         row["std"] = r.std
         row["residual_sigma_mm"] = r.residual_sigma_mm
     return row
+
+
+def _stage_protocol(geometry: StageGeometry):
+    """The paper's radial protocol, its outer radius kept at the same share of the stage's reach
+    as the design's 32 of 34.9 mm (so a user geometry with less reach still runs it)."""
+    design_outer = single_stage_protocol().points
+    outer = float(np.max(np.linalg.norm(design_outer, axis=-1)))
+    scale = min(1.0, stage_reach_mm(geometry)[0] / stage_reach_mm(StageGeometry())[0])
+    return single_stage_protocol(radii_mm=(5.0, outer * scale))
+
+
+def _stage_variants(data, geometry: StageGeometry, infopso_result, seed: int,
+                    options: CalibrationOptions) -> dict:
+    """What the stage tables rest on: InfoPSO under the paper's own stopping rule, and the
+    traditional PSO given exactly InfoPSO's budget of fitness evaluations."""
+    paper_rule = dataclasses.replace(options, infopso=dataclasses.replace(options.infopso, rule="paper"))
+    budget = infopso_result.nfev
+    n = options.pso.n_particles
+    equal = dataclasses.replace(options, pso=dataclasses.replace(
+        options.pso, max_iter=max(1, budget // n - 1)))
+    return {
+        "infopso_paper_rule": _stage_row(calibrate_stage(data, "infopso", geometry=geometry, seed=seed,
+                                                         options=paper_rule)),
+        "pso_equal_budget": _stage_row(calibrate_stage(data, "pso", geometry=geometry, seed=seed + 1,
+                                                       options=equal)),
+        "pso_max_iter": options.pso.max_iter, "pso_particles": n, "infopso_nfev": budget,
+    }
+
+
+#: A parameter whose posterior sd exceeds this is flagged as weakly identified: its 95 %
+#: interval is then wider than ±1 mm, half the paper's 2-mm targeting requirement.
+WEAK_SD_MM = 0.5
+
+
+def _weakly_identified(row: dict, truth: dict, prior_sd: dict) -> list[dict]:
+    """Offsets the data determine to worse than :data:`WEAK_SD_MM` (posterior sd), with the truth."""
+    return [{"name": name, "found": row["parameters"][name], "truth": truth[name], "std": sd,
+             "prior_sd": prior_sd[name], "limit_sd_mm": WEAK_SD_MM}
+            for name, sd in row.get("std", {}).items() if sd > WEAK_SD_MM]
 
 
 def _assembly_row(r, geometry: RobotGeometry) -> dict:

@@ -122,35 +122,86 @@ def informative_figure(iv: InformativeValues, path: str | Path) -> Path:
 
 
 def verification_figure(result, path: str | Path, *, bin_mm: float = 10.0) -> Path:
-    """Fig. 19: errors of the original and modified models by radius, per plane."""
+    """Fig. 19: errors of the original and modified models per group (see ``result.groups``)."""
     n_planes = len(result.z_mm)
     fig, axes = plt.subplots(1, n_planes, figsize=(5.2 * n_planes, 4.0), constrained_layout=True)
     for p, ax in enumerate(np.atleast_1d(axes)):
-        radius = result.radius_mm[p]
-        edges = np.arange(0.0, np.ceil(radius.max() / bin_mm) * bin_mm + bin_mm, bin_mm)
-        which = np.digitize(radius, edges) - 1
-        labels, orig, mod = [], [], []
-        for b in range(len(edges) - 1):
-            sel = which == b
-            if sel.any():
-                labels.append(f"{edges[b]:.0f}–{edges[b + 1]:.0f}\n(n={sel.sum()})")
-                orig.append(result.original_each_mm[p][sel])
-                mod.append(result.modified_each_mm[p][sel])
-        pos = np.arange(len(labels))
-        b1 = ax.boxplot(orig, positions=pos - 0.18, widths=0.3, patch_artist=True)
-        b2 = ax.boxplot(mod, positions=pos + 0.18, widths=0.3, patch_artist=True)
+        groups = result.groups(p, bin_mm=bin_mm)
+        labels = [f"{g.label}\n(n={g.original_mm.size})" for g in groups]
+        pos = np.arange(len(groups))
+        b1 = ax.boxplot([g.original_mm for g in groups], positions=pos - 0.18, widths=0.3, patch_artist=True)
+        b2 = ax.boxplot([g.modified_mm for g in groups], positions=pos + 0.18, widths=0.3, patch_artist=True)
         for box in b1["boxes"]:
             box.set_facecolor("0.75")
         for box in b2["boxes"]:
             box.set_facecolor("tab:red")
         ax.set_xticks(pos, labels, fontsize=8)
-        ax.set_xlabel("distance of the measured point from the hinge-circle centre (mm)")
+        ax.set_xlabel("distance of the commanded bottom-stage point from the centre (mm)" if p == 0
+                      else "distance of the measured point from the hinge-circle centre (mm)")
         ax.set_ylabel("error (mm)")
         ax.set_title(f"z = {result.z_mm[p]:.0f} mm: original {result.original_error_mm[p]:.3f} mm, "
                      f"modified {result.modified_error_mm[p]:.3f} mm", fontsize=9)
         ax.legend([b1["boxes"][0], b2["boxes"][0]], ["original kinematics", "modified kinematics"],
                   fontsize=8)
         ax.grid(alpha=0.3, axis="y")
+    return save(fig, path)
+
+
+def stage_targeting_figure(stages: dict, path: str | Path) -> Path:
+    """Fig. 16: each stage's measured end positions against its commanded targets.
+
+    ``stages`` maps a stage name to ``(commanded_mm (M, 2), measured_mm (M, 2),
+    modelled_mm (M, 2))``, the last from the calibrated model at the commanded joints.
+    """
+    fig, axes = plt.subplots(1, len(stages), figsize=(5.0 * len(stages), 4.8), constrained_layout=True)
+    for ax, (name, (commanded, measured, modelled)) in zip(np.atleast_1d(axes), stages.items()):
+        err = np.linalg.norm(measured - commanded, axis=-1)
+        ax.scatter(commanded[:, 0], commanded[:, 1], s=30, facecolors="none", edgecolors="k",
+                   label="commanded (nominal model)")
+        ax.scatter(measured[:, 0], measured[:, 1], s=8, c="tab:blue", label="measured")
+        ax.scatter(modelled[:, 0], modelled[:, 1], s=4, c="tab:red", label="calibrated model")
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (mm, stage frame)")
+        ax.set_ylabel("y (mm)")
+        ax.set_title(f"{name} stage: {len(commanded)} poses, mean |measured − commanded| "
+                     f"{err.mean():.3f} mm", fontsize=9)
+        ax.legend(fontsize=7, loc="upper right")
+        ax.grid(alpha=0.3)
+    return save(fig, path)
+
+
+def pairs_figure(top_mm: np.ndarray, bottom_mm: np.ndarray, top_of_pair: np.ndarray,
+                 bottom_of_pair: np.ndarray, z_top_mm: float, z_bottom_mm: float, path: str | Path) -> Path:
+    """Fig. 17: the two stages' grid points and the needle orientations the pairs give.
+
+    ``top_mm``, ``bottom_mm`` are the grid points (stage frames, mm); pair k joins
+    ``top_mm[top_of_pair[k]]`` at ``z_top_mm`` and ``bottom_mm[bottom_of_pair[k]]`` at ``z_bottom_mm``.
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(10.0, 4.6), constrained_layout=True)
+    ax = axes[0]
+    for i, j in zip(top_of_pair, bottom_of_pair):
+        ax.plot([top_mm[i, 0], bottom_mm[j, 0]], [z_top_mm, z_bottom_mm], "-", c="0.55", lw=0.5)
+    ax.scatter(top_mm[:, 0], np.full(len(top_mm), z_top_mm), s=30, c="tab:blue", zorder=3, label="top-stage points")
+    ax.scatter(bottom_mm[:, 0], np.full(len(bottom_mm), z_bottom_mm), s=30, c="tab:orange", zorder=3,
+               label="bottom-stage points")
+    tilt = np.degrees(np.arctan(np.linalg.norm(top_mm[top_of_pair] - bottom_mm[bottom_of_pair], axis=-1)
+                                / abs(z_top_mm - z_bottom_mm)))
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("z (mm, base frame)")
+    ax.set_title(f"needle lines seen from the side: tilts 0–{tilt.max():.1f}°", fontsize=9)
+    ax.legend(fontsize=7, loc="center right")
+    ax.grid(alpha=0.3)
+    ax = axes[1]
+    counts = np.bincount(top_of_pair, minlength=len(top_mm))
+    for i, j in zip(top_of_pair, bottom_of_pair):
+        ax.plot([top_mm[i, 0], bottom_mm[j, 0]], [top_mm[i, 1], bottom_mm[j, 1]], "-", c="0.6", lw=0.6)
+    sc = ax.scatter(top_mm[:, 0], top_mm[:, 1], s=40, c=counts, cmap="viridis", zorder=3)
+    fig.colorbar(sc, ax=ax, shrink=0.8, label="pairs from this top point")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x (mm)")
+    ax.set_ylabel("y (mm)")
+    ax.set_title(f"{len(top_of_pair)} pairs of {len(top_mm)} + {len(bottom_mm)} points, seen from above", fontsize=9)
+    ax.grid(alpha=0.3)
     return save(fig, path)
 
 

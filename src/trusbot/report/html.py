@@ -7,6 +7,9 @@ import html
 import math
 from pathlib import Path
 
+from ..calibration.priors import PHYSICAL_LENGTH_LIMIT_MM
+from ..params import NeedleDriverGeometry
+
 __all__ = ["render_report"]
 
 _CSS = """
@@ -72,7 +75,7 @@ def render_report(r: dict, out_dir: Path) -> str:
              f"<p>Scenario <b>{html.escape(m['scenario'])}</b>, seed {m['seed']}, trusbot {m['trusbot_version']}"
              + (" (quick setting)" if m.get("quick") else "") + ". "
              "A virtual robot with known true errors (the paper's Table 5) and an optical tracker "
-             "(σ = 0.015 mm per axis) replaces the hardware. Every number below was computed by this "
+             f"(σ = {_f(m['tracker_sigma_mm'], 3)} mm per axis) replaces the hardware. Every number below was computed by this "
              "run; the paper's published values stand beside ours in shaded rows. "
              "Units: mm and rad.</p>"]
     parts.append(_summary(r))
@@ -80,7 +83,7 @@ def render_report(r: dict, out_dir: Path) -> str:
     parts.append(_workspace(r, out_dir))
     parts.append(_table1(r, out_dir))
     parts.append(_stages(r, out_dir))
-    parts.append(_assembly(r))
+    parts.append(_assembly(r, out_dir))
     parts.append(_table5(r))
     parts.append(_verification(r, out_dir))
     parts.append(_insertion(r))
@@ -98,9 +101,14 @@ def _summary(r) -> str:
          f"{_f(t2['top']['ours']['infopso']['average_error_mm'])}", "2.778 → 1.499"],
         ["bottom stage average error (InfoPSO)", f"{_f(t2['bottom']['ours']['infopso']['initial_error_mm'])} → "
          f"{_f(t2['bottom']['ours']['infopso']['average_error_mm'])}", "1.543 → 0.975"],
-        ["verification at z = −140 mm (original → modified)",
+        ["two-stage (assembly) average error, eq. (8) (InfoPSO)",
+         f"{_f(r['table4']['ours']['infopso']['initial_error_mm'])} → "
+         f"{_f(r['table4']['ours']['infopso']['average_error_mm'])}",
+         f"{_f(r['table4']['paper']['designed']['average_error_mm'])} → "
+         f"{_f(r['table4']['paper']['identified']['average_error_mm'])}"],
+        [f"verification at z = {v['z_mm'][0]:.0f} mm (original → modified)",
          f"{_f(v['original_error_mm'][0])} → {_f(v['modified_error_mm'][0])}", "1.497 → 0.963"],
-        ["verification at z = −200 mm (original → modified)",
+        [f"verification at z = {v['z_mm'][1]:.0f} mm (original → modified)",
          f"{_f(v['original_error_mm'][1])} → {_f(v['modified_error_mm'][1])}", "2.654 → 1.846"],
         ["planned insertion: tip error, calibrated / nominal model",
          f"{_f(ins['calibrated']['tip_error_mm'])} / {_f(ins['nominal']['tip_error_mm'])}", "—"],
@@ -120,26 +128,43 @@ def _homing(r) -> str:
 
 def _workspace(r, out_dir) -> str:
     rows = []
-    for q in r["workspace"]["requirements"]:
-        if q["name"] == "insertion_circle":
-            rows.append(["insertion points cover a circle (diameter)", f"{_f(q['required_diameter_mm'], 1)} mm",
-                         f"{_f(q['achieved_diameter_mm'], 2)} mm (vertical needle)", _met(q["met"])])
-        elif q["name"] == "insertion_depth":
-            rows.append(["depth beyond the insertion point", f"> {_f(q['required_depth_mm'], 0)} mm",
-                         f"{_f(q['achieved_depth_mm'], 1)} mm", _met(q["met"])])
-        else:
-            rows.append(["insertion cone (apex angle) at the centre", f"{_f(q['required_apex_deg'], 0)}°",
-                         f"{_f(q['achieved_apex_deg_at_center'], 2)}°", _met(q["met"])])
-            frac = q["fraction_of_circle_reaching_max_tilt_some_direction"]
+    req = {q["name"]: q for q in r["workspace"]["requirements"]}
+    c, d, k = req["insertion_circle"], req["insertion_depth"], req["insertion_cone"]
+    rows.append(["insertion points cover a circle (diameter)", f"{_f(c['required_diameter_mm'], 1)} mm",
+                 f"{_f(c['achieved_diameter_mm'], 2)} mm (vertical needle)", _met(c["met"])])
+    rows.append(["depth beyond the insertion point", f"> {_f(d['required_depth_mm'], 0)} mm",
+                 f"{_f(d['achieved_depth_mm'], 1)} mm", _met(d["met"])])
+    rows.append(["insertion cone (apex angle) at the centre", f"{_f(k['required_apex_deg'], 0)}°",
+                 f"{_f(k['achieved_apex_deg_at_center'], 2)}°", _met(k["met"])])
+    z = c["insertion_plane_z_mm"]
+    half = 0.5 * k["achieved_apex_deg_at_center"]
+    frac_cone = k["fraction_of_circle_meeting_cone"]
+    where_cone = ("nowhere on the required circle" if frac_cone == 0 else
+                  "on the whole required circle" if frac_cone == 1 else
+                  f"on {100 * frac_cone:.0f} % of the required circle only")
+    cone_text = (f"The designed geometry {'meets' if k['met'] else '<b>does not</b> meet'} the "
+                 f"{_f(k['required_apex_deg'], 0)}° cone: the full cone is reachable {where_cone} "
+                 f"(the share of the {_f(c['required_diameter_mm'], 0)}-mm circle where every direction within "
+                 f"{_f(0.5 * k['required_apex_deg'], 1)}° of the axis is reachable, on the grid of the figure). "
+                 f"At the centre, a needle through (0, 0, {_f(z, 0)}) can tilt only "
+                 f"atan({_f(k['center_stage_reach_mm'], 3)}/{_f(k['center_stage_height_mm'], 0)}) = {_f(half, 2)}° "
+                 f"before the {html.escape(k['center_limited_by_stage'])} stage (reach {_f(k['center_stage_reach_mm'], 3)} mm "
+                 f"at {_f(k['center_stage_height_mm'], 0)} mm from the insertion plane) runs out of reach: apex "
+                 f"{_f(k['achieved_apex_deg_at_center'], 2)}°. The paper states the requirement but reports no tilt; "
+                 f"we compute it. A {_f(k['max_tilt_deg'], 0)}° tilt (the planner's limit) is reachable in some "
+                 f"direction on {100 * k['fraction_of_circle_reaching_max_tilt_some_direction']:.0f} % of the circle.")
+    default_stroke = NeedleDriverGeometry().insertion_limits_mm[1]
+    stroke_source = ("trusbot's default (DESIGN.md §3): the paper gives no stroke, so this verdict rests on "
+                     "an assumption" if d["needle_stroke_mm"] == default_stroke else "from the geometry file")
+    depth_text = (f"The depth verdict rests on a needle stroke of {_f(d['needle_stroke_mm'], 0)} mm, "
+                  f"{stroke_source}; the stroke less the {_f(d['bottom_stage_to_plane_mm'], 0)} mm from the "
+                  f"bottom stage to the insertion plane is the depth.")
     return ("<h2>2. Workspace requirements (paper §2)</h2>" + _table(["requirement", "required", "achieved", ""], rows)
-            + "<div class='warn'>The designed geometry does <b>not</b> meet the 50° cone at the centre of the "
-            "insertion circle: a needle through (0, 0, −140) can tilt only atan(34.896/115) = 16.88° before the "
-            "top stage runs out of reach (apex 33.76°). The paper states the requirement but reports no "
-            f"tilt; we compute it. A 25° tilt is reachable in some direction on {100 * frac:.0f} % of the "
-            "50-mm circle (its outer part), in no direction at its centre.</div>"
+            + f"<div class='{'note' if k['met'] else 'warn'}'>{cone_text}</div>"
+            + f"<div class='note'>{depth_text}</div>"
             + _figure(out_dir, "workspace.png", "left: the cone half-angle reachable in every direction; right: the "
-                      "largest tilt reachable in some direction, over the insertion plane z = −140 mm. The dashed "
-                      "red circle is the required 50-mm region, the black one the vertical-needle reach."))
+                      f"largest tilt reachable in some direction, over the insertion plane z = {_f(z, 0)} mm. The "
+                      "dashed red circle is the required region, the black one the vertical-needle reach."))
 
 
 def _table1(r, out_dir) -> str:
@@ -147,15 +172,23 @@ def _table1(r, out_dir) -> str:
     rows = [[n, _f(t["ours"][n], 3), _f(t["paper"][n], 1), _f(t["tolerance_scaled_mm"][n], 2),
              _f(t["collinearity_index"][n], 1)] for n in _NAMES]
     groups = " → ".join("{" + ", ".join(g) + "}" for g in t["groups"])
+    lo, hi = t["delta_range_deg"]
+    # the paper prints one decimal: agreement is to within half of it
+    others = [n for n in _NAMES if n not in ("dtheta1", "dtheta2")]
+    differ = [n for n in others if abs(t["ours"][n] - t["paper"][n]) > 0.05 + 1e-9]
+    agreement = ("The other values agree to the paper's printed digit." if not differ else
+                 "The other values agree to the paper's printed digit except "
+                 + ", ".join(f"{n} ({_f(t['ours'][n], 2)} vs {_f(t['paper'][n], 1)})" for n in differ) + ".")
     return ("<h2>3. Informative values (Table 1, Fig. 12)</h2>"
             + _table(["parameter", "max informative value (ours)", "paper Table 1",
                       "× tolerance (mm)", "collinearity index γ"], rows)
             + f"<p>Groups by order of magnitude, derived from our values (not typed in): <b>{groups}</b> — "
             "the paper's three InfoPSO steps.</p>"
-            "<div class='note'>Ours 269.8 vs the paper's 269.1 for δθ: both maxima are taken on a grid; "
-            "on the open intervals sampled every 0.5° the maximum sits at Δ = 49.5°, where ∂ρ/∂Δ grows steeply "
-            "towards the singular Δ = 54.07°, so the value depends on the sampling; the paper's sampling is not "
-            "given. The other values agree to the paper's printed digit. "
+            f"<div class='note'>Ours {_f(t['ours']['dtheta1'], 1)} vs the paper's {_f(t['paper']['dtheta1'], 1)} "
+            f"for δθ: both maxima are taken on a grid; on the open interval Δ ∈ ({_f(lo, 0)}°, {_f(hi, 0)}°) "
+            f"sampled every 0.5° the maximum sits at Δ = {_f(t['dtheta_peak_delta_deg'], 1)}°, where ∂ρ/∂Δ grows "
+            f"steeply towards the singular Δ = {_f(t['delta_singular_deg'], 2)}°, so the value depends on the "
+            f"sampling; the paper's sampling is not given. {agreement} "
             "<b>Informative value is not identifiability</b>: scaled by a typical manufacturing error the "
             "ranking changes (δd1 moves the end more than δθ), and the collinearity index shows that δr, "
             "δθ and δd1 are nearly combinations of each other (γ ≫ 10) while δx, δy are independent (γ = 1).</div>"
@@ -164,10 +197,14 @@ def _table1(r, out_dir) -> str:
 
 
 def _stages(r, out_dir) -> str:
-    parts = ["<h2>4. Single-stage calibration (Tables 2 and 3)</h2>",
-             "<p>Each stage ran the 288-pose protocol (12 radial traces × 8 points × 3 repetitions, "
-             "approached alternately outwards and inwards) and was calibrated by four methods from the same data. "
-             "Average error = sqrt of eq. (7).</p>"]
+    n_poses = r["tables_2_3"]["top"]["n_poses"]
+    parts = ["<h2>4. Single-stage calibration (Tables 2 and 3, Fig. 16)</h2>",
+             f"<p>Each stage ran the {n_poses}-pose protocol (radial traces, repeated, approached alternately "
+             "outwards and inwards) and was calibrated by four methods from the same data. "
+             "Average error = sqrt of eq. (7).</p>",
+             _figure(out_dir, "stage_targeting.png", "Fig. 16 counterpart: each stage's commanded targets "
+                     "(nominal model), the tracked end positions and the calibrated (InfoPSO) model at the "
+                     "commanded joints, in the stage frame.")]
     for stage, num in (("top", 2), ("bottom", 3)):
         t = r["tables_2_3"][stage]
         header = ["source"] + [_LABEL[n] for n in _NAMES] + ["average error (mm)", "physical"]
@@ -181,7 +218,7 @@ def _stages(r, out_dir) -> str:
         for method in ("infopso", "pso"):
             rows.append([f"paper: {_METHOD[method]}"] + [_f(p[method]["parameters"][n]) for n in _NAMES]
                         + [_f(p[method]["average_error_mm"]),
-                           _f(max(abs(p[method]["parameters"][n]) for n in ("dr", "dd1", "dd2")) <= 5)])
+                           _f(max(abs(p[method]["parameters"][n]) for n in ("dr", "dd1", "dd2")) <= PHYSICAL_LENGTH_LIMIT_MM)])
             classes.append("paper")
         for method, row in t["ours"].items():
             cells = [_f(row["parameters"][n]) + (f" ± {_f(row['std'][n], 3)}" if "std" in row else "")
@@ -203,22 +240,69 @@ def _stages(r, out_dir) -> str:
                 # the observability warning is the same for every method: show it once, with MAP's
                 if method == "map" or w.startswith("unphysical"):
                     parts.append(f"<div class='warn'><b>{_METHOD[method]}</b>: {html.escape(w)}</div>")
-    parts.append(
-        "<div class='note'>What to see: all four methods fit the data about equally well, but only InfoPSO and "
-        "MAP return physical lengths. Over Δ ∈ [32°, 45°] the data see only ρ(Δ), and δθ2 − δθ1, δr, δd1, δd2 "
-        "trade against each other along a valley (condition number ~2·10⁵); unmodeled effects (load sag, "
-        "backlash, pose repeatability in the <i>paper</i> scenario) push an unconstrained fit far along it. "
-        "The paper's traditional PSO found δr ≈ 59 mm this way; ours and LM do the same. InfoPSO stays "
-        "physical because each step fixes the other groups and the sweeps stop once the fitness no longer "
-        "drops; MAP stays physical because its priors hold the lengths within their tolerances, and it also "
-        "says how sure it is (± one standard deviation).</div>")
+    parts.append(_stages_note(r))
     parts.append(_figure(out_dir, "calibration_methods.png",
                          "identified length errors per method and stage (symlog scale; hatched: the paper's). "
-                         "The green band is |error| ≤ 5 mm."))
+                         f"The green band is |error| ≤ {_f(PHYSICAL_LENGTH_LIMIT_MM, 0)} mm."))
     return "".join(parts)
 
 
-def _assembly(r) -> str:
+def _stages_note(r) -> str:
+    """What the stage tables show, judged from this run's numbers (it differs per scenario)."""
+    t = r["tables_2_3"]
+    out = []
+    for stage in ("top", "bottom"):
+        ours, var = t[stage]["ours"], t[stage]["variants"]
+        lo, hi = t[stage]["protocol_delta_deg"]
+        physical = [_METHOD[m] for m, row in ours.items() if row["physical"]]
+        unphysical = [_METHOD[m] for m, row in ours.items() if not row["physical"]]
+        lm, pso, info = ours["lm"], ours["pso"], ours["infopso"]
+        text = [f"<b>{stage} stage.</b> Over this protocol's Δ ∈ [{_f(lo, 1)}°, {_f(hi, 1)}°] the data see only "
+                "ρ(Δ), so δθ2 − δθ1, δr, δd1 and δd2 trade against each other along a valley (condition number "
+                f"{_f(ours['map']['condition_number_unscaled'], 0)}). Physical lengths (|error| ≤ "
+                f"{_f(PHYSICAL_LENGTH_LIMIT_MM, 0)} mm): "
+                + (", ".join(physical) or "none") + "; unphysical: " + (", ".join(unphysical) or "none") + ". "
+                f"(The paper's traditional PSO returned δr = {_f(t[stage]['paper']['pso']['parameters']['dr'], 1)} mm.)"]
+        if lm["success"] and not lm["physical"]:
+            text.append(f"The least-squares optimum of these data (LM, converged) lies "
+                        f"{_f(lm['max_length_error_mm'], 1)} mm along the valley: the unmodeled effects of the "
+                        "scenario push an unconstrained fit that finishes into unphysical lengths.")
+        elif lm["success"]:
+            text.append(f"The least-squares optimum of these data (LM, converged) is physical "
+                        f"(largest length error {_f(lm['max_length_error_mm'], 2)} mm, average error "
+                        f"{_f(lm['average_error_mm'], 4)} mm).")
+        pso_state = ("converged" if pso["success"] else
+                     f"did <b>not</b> converge: it stopped at its cap of {var['pso_max_iter']} iterations × "
+                     f"{var['pso_particles']} particles")
+        text.append(f"Our traditional PSO {pso_state}, at a largest length error of "
+                    f"{_f(pso['max_length_error_mm'], 1)} mm and average error {_f(pso['average_error_mm'], 4)} mm"
+                    + ("; where it differs from LM it had not finished, so 'it slides along the valley' is "
+                       "partly 'it did not finish'." if not pso["success"] else "."))
+        eq = var["pso_equal_budget"]
+        text.append(f"At InfoPSO's budget of {var['infopso_nfev']} fitness evaluations, PSO reaches "
+                    f"{_f(eq['average_error_mm'], 4)} mm with a largest length error of "
+                    f"{_f(eq['max_length_error_mm'], 1)} mm ({'physical' if eq['physical'] else 'unphysical'}); "
+                    f"InfoPSO {_f(info['average_error_mm'], 4)} mm and {_f(info['max_length_error_mm'], 2)} mm.")
+        pr = var["infopso_paper_rule"]
+        text.append(f"InfoPSO under the paper's own stopping rule (sweep until no parameter changes; no seeding): "
+                    f"{html.escape(pr['message'])}, {pr['nfev']} evaluations, {_f(pr['average_error_mm'], 4)} mm, "
+                    f"largest length error {_f(pr['max_length_error_mm'], 2)} mm "
+                    f"({'physical' if pr['physical'] else 'unphysical'}).")
+        if pr["physical"] and info["physical"]:
+            text.append("Both rules stay physical, so our additions (the no-gain stop and seeding each step "
+                        f"with the present values) are not what keeps InfoPSO physical; they save "
+                        f"{100 * (1 - info['nfev'] / pr['nfev']):.0f} % of the evaluations.")
+        elif info["physical"]:
+            text.append("Only our rule stays physical here: the paper's rule lets the sweeps creep along "
+                        "the valley.")
+        if ours["map"]["physical"]:
+            text.append("MAP stays physical because its priors hold the lengths within their tolerances, and "
+                        "it says how sure it is (± one standard deviation).")
+        out.append("<p>" + " ".join(text) + "</p>")
+    return "<div class='note'>" + "".join(out) + "</div>"
+
+
+def _assembly(r, out_dir) -> str:
     t = r["table4"]
     header = ["source", "z_t (mm)", "z_b (mm)", "δx_t", "δy_t", "δx_b", "δy_b", "average error (mm)"]
     p = t["paper"]
@@ -232,17 +316,35 @@ def _assembly(r) -> str:
                      _f(pr["dy_t"]), _f(pr["dx_b"]), _f(pr["dy_b"]),
                      f"{_f(row['initial_error_mm'])} → {_f(row['average_error_mm'])}"])
         classes.append("")
-    tr = t["truth"]
-    rows.append(["twin's truth", _f(-25 + tr["dz_t"]), _f(-130 + tr["dz_b"]), _f(tr["dx_t"]), _f(tr["dy_t"]),
-                 _f(tr["dx_b"]), _f(tr["dy_b"]), ""])
+    tr, z0 = t["truth"], t["designed_z_mm"]
+    rows.append(["twin's truth", _f(z0["z_t_mm"] + tr["dz_t"]), _f(z0["z_b_mm"] + tr["dz_b"]), _f(tr["dx_t"]),
+                 _f(tr["dy_t"]), _f(tr["dx_b"]), _f(tr["dy_b"]), ""])
     classes.append("truth")
-    return ("<h2>5. Two-stage calibration (Table 4)</h2>"
-            f"<p>{t['n_pairs']} neighbour pairs of two 21-point grids; six offsets in one step, the stage errors "
-            "fixed; fitness eq. (8) with α1 = α2 = 0.5.</p>" + _table(header, rows, classes)
-            + "<div class='note'>Our initial error is larger than the paper's 3.198 mm. With α2 = 0.5, an "
-            f"insertion-point error of at least |δz_b| = 4.85 mm alone gives sqrt(0.5)·4.85 = "
-            f"{_f(t['paper_initial_lower_bound_mm'])} mm, so the paper's own Table 4 implies an initial error "
-            "above its 3.198 mm; we cannot reproduce that figure and report ours.</div>")
+    alpha2 = 1.0 - t["alpha1"]
+    ours0 = t["ours"]["infopso"]["initial_error_mm"]
+    paper0 = p["designed"]["average_error_mm"]
+    bound = t["paper_initial_lower_bound_mm"]
+    compare = "larger" if ours0 > paper0 else "smaller"
+    note = (f"Our initial error ({_f(ours0)} mm) is {compare} than the paper's {_f(paper0)} mm. With α2 = "
+            f"{_f(alpha2, 2)}, an insertion-point error of at least |δz_b| = {_f(abs(t['paper_dz_b_mm']), 2)} mm "
+            f"(the paper's own Table 4) alone gives sqrt({_f(alpha2, 2)})·{_f(abs(t['paper_dz_b_mm']), 2)} = "
+            f"{_f(bound)} mm"
+            + (f", so the paper's Table 4 implies an initial error above its {_f(paper0)} mm; we cannot reproduce "
+               "that figure and report ours." if bound > paper0 else
+               f", below the paper's {_f(paper0)} mm, so its figure is consistent with this bound."))
+    weak = t["ours"]["map"].get("weakly_identified", [])
+    weak_text = "".join(
+        f"<div class='warn'><b>{html.escape(w['name'])} is weakly identified</b> by these pairs: MAP finds "
+        f"{_f(w['found'], 2)} ± {_f(w['std'], 2)} mm (truth {_f(w['truth'], 2)} mm; prior ± {_f(w['prior_sd'], 1)} mm). "
+        f"Its posterior sd exceeds {_f(w['limit_sd_mm'], 1)} mm, so its 95 % interval is wider than "
+        f"±{_f(1.96 * w['limit_sd_mm'], 1)} mm: treat this offset as uncertain.</div>" for w in weak)
+    return ("<h2>5. Two-stage calibration (Table 4, Fig. 17)</h2>"
+            f"<p>{t['n_pairs']} neighbour pairs of the two stages' grids; six offsets in one step, the stage errors "
+            f"fixed; fitness eq. (8) with α1 = {_f(t['alpha1'], 2)}, α2 = {_f(alpha2, 2)}.</p>"
+            + _figure(out_dir, "pairs.png", "Fig. 17 counterpart: the grid points of both stages (stage frames) "
+                      "and the pairs that orient the needle driver.")
+            + _table(header, rows, classes) + weak_text
+            + f"<div class='note'>{note}</div>")
 
 
 def _table5(r) -> str:
@@ -277,7 +379,8 @@ def _verification(r, out_dir) -> str:
             classes.append("")
     return ("<h2>7. Verification (Figs. 18 and 19)</h2>"
             f"<p>{v['n_poses']} needle poses at positions not used for calibration (a grid shifted by half a "
-            "pitch); measured and model needle lines intersected with z = −140 and −200 mm.</p>"
+            "pitch); measured and model needle lines intersected with "
+            + " and ".join(f"z = {z:.0f} mm" for z in v["ours"]["infopso"]["z_mm"]) + ".</p>"
             + _table(["", "original model (mm)", "modified model (mm)", "reduction (before − after)/before"],
                      rows, classes)
             + "<div class='note'>The paper states a 43.8 % reduction at the needle tip. That is "
@@ -287,8 +390,25 @@ def _verification(r, out_dir) -> str:
             + _figure(out_dir, "targeting.png", "intersections of the measured (blue), original (black) and "
                       "modified (red) needle lines with the two planes (Fig. 18). Red lies on blue where the "
                       "calibration works.")
-            + _figure(out_dir, "verification_boxplots.png", "errors by distance from the hinge-circle centre "
-                      "(Fig. 19): the modified model's boxes are lower and tighter."))
+            + _figure(out_dir, "verification_boxplots.png", _boxplot_caption(v)))
+
+
+def _boxplot_caption(v) -> str:
+    """Fig. 19's caption, from the groups' statistics."""
+    z_mm = v["ours"]["infopso"]["z_mm"]
+    parts = [f"Fig. 19: at z = {z_mm[0]:.0f} mm the poses are grouped by the commanded bottom-stage point's distance "
+             "from the centre (as the paper does), elsewhere by 10-mm bins of the measured point's distance."]
+    for z, groups in zip(z_mm, v["groups"]):
+        lower = [g["label"] for g in groups if g["lower"]]
+        tighter = [g["label"] for g in groups if g["tighter"]]
+        exceptions = [f"{g['label']} mm ({'higher median' if not g['lower'] else ''}"
+                      f"{', ' if not g['lower'] and not g['tighter'] else ''}"
+                      f"{'wider IQR' if not g['tighter'] else ''})"
+                      for g in groups if not (g["lower"] and g["tighter"])]
+        parts.append(f"At z = {z:.0f} mm the modified model's median is lower in {len(lower)} of {len(groups)} "
+                     f"groups and its interquartile range tighter in {len(tighter)} of {len(groups)}"
+                     + (f"; not in {', '.join(exceptions)}." if exceptions else "."))
+    return " ".join(parts)
 
 
 def _insertion(r) -> str:
@@ -298,6 +418,7 @@ def _insertion(r) -> str:
         rows.append([f"{label} model", _f(run["tilt_deg"], 2) + "°", _f(run["depth_mm"], 2),
                      _f(run["joints"]["needle_insertion_mm"], 2), _f(run["tip_error_mm"], 3)])
     img = ins["image"]
+    rep = r["meta"]["repeatability_mm"]
     lock = ins["interlock"]
     lock_text = (f"refused, as it must: <code>{html.escape(lock['message'])}</code>" if lock["refused"]
                  else "<span class='bad'>NOT refused</span>")
@@ -309,10 +430,11 @@ def _insertion(r) -> str:
             "needle retracted, probe and positioner aligned, then the needle inserted.</p>"
             + _table(["plan with", "tilt", "depth from skin (mm)", "needle insertion (mm)",
                       "true tip error (mm)"], rows)
-            + ("<p>In the <i>paper</i> scenario every move lands with a random pose error (σ = 1.0 mm per axis on "
-               "the top stage, 0.65 mm on the bottom) that no calibration can remove; the calibrated model removes "
-               "the systematic part, which the nominal model leaves in. Run with <code>--scenario ideal</code> to "
-               "see the calibration alone.</p>" if r["meta"]["scenario"] == "paper" else "")
+            + (f"<p>In the <i>{html.escape(r['meta']['scenario'])}</i> scenario every move lands with a random pose "
+               f"error (σ = {_f(rep['top'], 2)} mm per axis on the top stage, {_f(rep['bottom'], 2)} mm on the "
+               "bottom) that no calibration can remove; the calibrated model removes the systematic part, which "
+               "the nominal model leaves in. Run with <code>--scenario ideal</code> to see the calibration "
+               "alone.</p>" if max(rep.values()) > 0 else "")
             + f"<p>Interlock check, moving the positioner with the needle inserted: {lock_text}.</p>")
 
 
