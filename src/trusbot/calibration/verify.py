@@ -92,7 +92,7 @@ class VerificationResult:
     radius_mm: np.ndarray
     bottom_radius_mm: np.ndarray
 
-    def groups(self, plane: int, *, bin_mm: float = 10.0) -> list["ErrorGroup"]:
+    def groups(self, plane: int, *, bin_mm: float = 10.0) -> list[ErrorGroup]:
         """The Fig. 19 groups of one plane, with their error statistics.
 
         As in the paper, the first plane (near the insertion point, where the needle

@@ -200,7 +200,8 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
     # 3. informative values --------------------------------------------------------------
     say("informative values")
     t0 = time.perf_counter()
-    limits_deg = tuple(math.degrees(v) for v in geometry.top.delta_limits_rad)
+    low, high = geometry.top.delta_limits_rad
+    limits_deg = (math.degrees(low), math.degrees(high))
     iv = informative_values(geometry.top, delta_range_deg=limits_deg)
     figures.informative_figure(iv, out / "informative.png")
     k_theta = iv.names.index("dtheta1")

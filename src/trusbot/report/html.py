@@ -75,7 +75,8 @@ def render_report(r: dict, out_dir: Path) -> str:
              f"<p>Scenario <b>{html.escape(m['scenario'])}</b>, seed {m['seed']}, trusbot {m['trusbot_version']}"
              + (" (quick setting)" if m.get("quick") else "") + ". "
              "A virtual robot with known true errors (the paper's Table 5) and an optical tracker "
-             f"(σ = {_f(m['tracker_sigma_mm'], 3)} mm per axis) replaces the hardware. Every number below was computed by this "
+             f"(σ = {_f(m['tracker_sigma_mm'], 3)} mm per axis) replaces the hardware. "
+             "Every number below was computed by this "
              "run; the paper's published values stand beside ours in shaded rows. "
              "Units: mm and rad.</p>"]
     parts.append(_summary(r))
@@ -148,7 +149,8 @@ def _workspace(r, out_dir) -> str:
                  f"{_f(0.5 * k['required_apex_deg'], 1)}° of the axis is reachable, on the grid of the figure). "
                  f"At the centre, a needle through (0, 0, {_f(z, 0)}) can tilt only "
                  f"atan({_f(k['center_stage_reach_mm'], 3)}/{_f(k['center_stage_height_mm'], 0)}) = {_f(half, 2)}° "
-                 f"before the {html.escape(k['center_limited_by_stage'])} stage (reach {_f(k['center_stage_reach_mm'], 3)} mm "
+                 f"before the {html.escape(k['center_limited_by_stage'])} stage "
+                 f"(reach {_f(k['center_stage_reach_mm'], 3)} mm "
                  f"at {_f(k['center_stage_height_mm'], 0)} mm from the insertion plane) runs out of reach: apex "
                  f"{_f(k['achieved_apex_deg_at_center'], 2)}°. The paper states the requirement but reports no tilt; "
                  f"we compute it. A {_f(k['max_tilt_deg'], 0)}° tilt (the planner's limit) is reachable in some "
@@ -218,7 +220,8 @@ def _stages(r, out_dir) -> str:
         for method in ("infopso", "pso"):
             rows.append([f"paper: {_METHOD[method]}"] + [_f(p[method]["parameters"][n]) for n in _NAMES]
                         + [_f(p[method]["average_error_mm"]),
-                           _f(max(abs(p[method]["parameters"][n]) for n in ("dr", "dd1", "dd2")) <= PHYSICAL_LENGTH_LIMIT_MM)])
+                           _f(max(abs(p[method]["parameters"][n]) for n in ("dr", "dd1", "dd2"))
+                              <= PHYSICAL_LENGTH_LIMIT_MM)])
             classes.append("paper")
         for method, row in t["ours"].items():
             cells = [_f(row["parameters"][n]) + (f" ± {_f(row['std'][n], 3)}" if "std" in row else "")
@@ -262,7 +265,8 @@ def _stages_note(r) -> str:
                 f"{_f(ours['map']['condition_number_unscaled'], 0)}). Physical lengths (|error| ≤ "
                 f"{_f(PHYSICAL_LENGTH_LIMIT_MM, 0)} mm): "
                 + (", ".join(physical) or "none") + "; unphysical: " + (", ".join(unphysical) or "none") + ". "
-                f"(The paper's traditional PSO returned δr = {_f(t[stage]['paper']['pso']['parameters']['dr'], 1)} mm.)"]
+                "(The paper's traditional PSO returned "
+                f"δr = {_f(t[stage]['paper']['pso']['parameters']['dr'], 1)} mm.)"]
         if lm["success"] and not lm["physical"]:
             text.append(f"The least-squares optimum of these data (LM, converged) lies "
                         f"{_f(lm['max_length_error_mm'], 1)} mm along the valley: the unmodeled effects of the "
@@ -335,7 +339,8 @@ def _assembly(r, out_dir) -> str:
     weak = t["ours"]["map"].get("weakly_identified", [])
     weak_text = "".join(
         f"<div class='warn'><b>{html.escape(w['name'])} is weakly identified</b> by these pairs: MAP finds "
-        f"{_f(w['found'], 2)} ± {_f(w['std'], 2)} mm (truth {_f(w['truth'], 2)} mm; prior ± {_f(w['prior_sd'], 1)} mm). "
+        f"{_f(w['found'], 2)} ± {_f(w['std'], 2)} mm (truth {_f(w['truth'], 2)} mm; "
+        f"prior ± {_f(w['prior_sd'], 1)} mm). "
         f"Its posterior sd exceeds {_f(w['limit_sd_mm'], 1)} mm, so its 95 % interval is wider than "
         f"±{_f(1.96 * w['limit_sd_mm'], 1)} mm: treat this offset as uncertain.</div>" for w in weak)
     return ("<h2>5. Two-stage calibration (Table 4, Fig. 17)</h2>"
