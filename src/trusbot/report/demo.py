@@ -35,8 +35,8 @@ from ..kinematics.stage import stage_reach_mm
 from ..params import Calibration, RobotGeometry, StageGeometry
 from ..planning import plan_from_image
 from ..safety import insert_holding, insertion_steps
-from ..twin import (VirtualRobot, assembly_protocol, grid_points, run_assembly_protocol,
-                    run_stage_protocol, single_stage_protocol, verification_protocol)
+from ..protocols import assembly_protocol, grid_points, single_stage_protocol, verification_protocol
+from ..twin import VirtualRobot, run_assembly_protocol, run_stage_protocol
 from ..workspace import analyse_workspace
 from . import figures
 from .html import render_report
