@@ -15,7 +15,7 @@ import trusbot
 #: its own) may import units of its own layer or of lower ones.
 LAYERS = (
     ("errors", "paper"),
-    ("params", "driver", "__init__", "io.reading"),
+    ("params", "driver", "__init__", "io.reading", "tolerances"),
     ("kinematics", "io"),
     ("planning", "workspace", "safety", "protocols", "viz"),
     ("insertion", "calibration", "uncertainty", "igtl", "drivers", "trackers"),

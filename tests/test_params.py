@@ -67,3 +67,45 @@ def test_toml_loading_and_errors(tmp_path):
     p.write_text("[top\n")
     with pytest.raises(DataFileError, match="not valid TOML"):
         RobotGeometry.from_toml(p)
+
+
+# ------------------------------------- impossible mechanisms are refused (issue 10 items 6, 13)
+def test_geometry_where_rho_does_not_increase_is_refused():
+    import math
+
+    import pytest
+
+    from trusbot.errors import ConfigError
+    from trusbot.params import StageGeometry
+    with pytest.raises(ConfigError, match=r"ρ\(Δ\) does not increase with Δ at Δ = 30.00°"):
+        StageGeometry(r_mm=5.0)
+    with pytest.raises(ConfigError, match=r"must lie inside \(0°, 17.25°\)"):
+        StageGeometry(r_mm=200.0)
+    with pytest.raises(ConfigError, match=r"d1_mm = 0.0 must be > 0"):
+        StageGeometry(d1_mm=0.0)
+    StageGeometry(delta_limits_rad=(math.radians(30), math.radians(40)))  # an annulus, but valid
+
+
+def test_monotone_check_agrees_with_a_sampled_rho():
+    import math
+
+    import numpy as np
+
+    from trusbot.errors import ConfigError
+    from trusbot.params import StageGeometry
+    rng = np.random.default_rng(0)
+    for _ in range(400):
+        r, d1, d2 = rng.uniform(1, 100, 3)
+        lo = rng.uniform(1, 60)
+        hi = lo + rng.uniform(1, 40)
+        delta = np.radians(np.linspace(lo, hi, 2000))
+        s = np.sin(delta / 2)
+        with np.errstate(invalid="ignore"):
+            rho = r * np.cos(delta / 2) - (d1 + 2 * d2) * np.sqrt(1 - (r * s / d1) ** 2)
+        possible = bool(np.all(np.isfinite(rho)) and np.all(np.diff(rho) > 0))
+        try:
+            StageGeometry(r, d1, d2, (math.radians(lo), math.radians(hi)))
+            accepted = True
+        except ConfigError:
+            accepted = False
+        assert accepted == possible, (r, d1, d2, lo, hi)

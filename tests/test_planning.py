@@ -121,3 +121,45 @@ def test_plan_refuses_a_pose_too_near_the_calibrated_singularity():
                                                r"singular Δ; at least 1.0° is required: short by 0.44°") as info:
         plan(target, calibration=cal, current=current)
     assert info.value.limit == "singularity"
+
+
+# ------------------------------------------------ checked by forward kinematics (issue 10 item 6)
+def test_plan_is_refused_when_fk_of_the_same_model_misses_the_target():
+    from trusbot.errors import PlanCheckError
+    from trusbot.params import AssemblyErrors, Calibration
+    # the top stage plane moved below the bottom one: the needle line flips; plan() used to
+    # return joints whose tip is 140 mm from the target, with no error
+    cal = Calibration(assembly=AssemblyErrors(dz_t=-200.0))
+    with pytest.raises(PlanCheckError, match=r"tip misses the target by 140.*tolerance 0.001 mm"):
+        plan([3.0, 4.0, -200.0], calibration=cal)
+
+
+def test_check_plan_catches_a_changed_joint():
+    import dataclasses
+
+    from trusbot.errors import PlanCheckError
+    from trusbot.planning import check_plan
+    p = plan([5.0, 3.0, -200.0], entry=[4.0, 2.0, -100.0])
+    check_plan(p, entry=[4.0, 2.0, -100.0])
+    q = p.joints.copy()
+    q[7] += 0.01
+    with pytest.raises(PlanCheckError, match=r"tip misses the target by 0.01"):
+        check_plan(dataclasses.replace(p, joints=q))
+    q = p.joints.copy()
+    q[0] += 0.01
+    with pytest.raises(PlanCheckError, match=r"sagittal image plane"):
+        check_plan(dataclasses.replace(p, joints=q))
+    with pytest.raises(PlanCheckError, match=r"misses the entry point"):
+        check_plan(p, entry=[4.0, 3.0, -100.0])
+
+
+def test_plan_from_image_explains_the_probe_move():
+    from trusbot.planning import plan_from_image
+    p = plan_from_image([45.0, 52.0], "sagittal", 0.0, 40.0)
+    assert p.joints[1] == pytest.approx(30.0)
+    assert len(p.notes) == 1
+    assert "taken at 40.000 mm" in p.notes[0] and "30.000 mm" in p.notes[0]
+    assert "transverse image plane" in p.notes[0]
+    assert p.to_dict()["notes"] == list(p.notes)
+    # u = 55 mm is already in the transverse plane (60 − 5 mm above the tip): nothing to explain
+    assert plan_from_image([55.0, 52.0], "sagittal", 0.0, 40.0).notes == ()

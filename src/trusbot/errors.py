@@ -12,6 +12,7 @@ __all__ = [
     "UnreachableError",
     "JointLimitError",
     "SingularityError",
+    "PlanCheckError",
     "DataFileError",
     "OutputFileError",
     "ConfigError",
@@ -82,6 +83,14 @@ def _display(value: float, low: float, high: float, excess: float, unit: str):
 
 class SingularityError(UnreachableError):
     """A configuration is at or too near a singularity of the mechanism."""
+
+
+class PlanCheckError(UnreachableError):
+    """A planned pose fails its forward-kinematics check: the same model does not put the
+    needle where the plan says (DESIGN.md §9), so the plan is refused.
+
+    ``value`` is the miss and ``allowed`` the tolerance, mm.
+    """
 
 
 class DataFileError(TrusbotError):

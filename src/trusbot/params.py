@@ -94,6 +94,17 @@ class StageGeometry:
                 f"StageGeometry.delta_limits_rad = ({math.degrees(low):.2f}°, {math.degrees(high):.2f}°) "
                 f"must lie inside (0°, {math.degrees(self.delta_singular_rad):.2f}°), "
                 "the mechanism's singular Δ where AB = 2·d1")
+        # IK finds Δ as the root of a monotone ρ(Δ): ρ' > 0 ⇔ L r cos(Δ/2) > d1² S(Δ). The ratio
+        # cos(Δ/2)/S(Δ) is monotone in Δ, so checking both limits checks the whole range.
+        length = self.d1_mm + 2.0 * self.d2_mm
+        for delta in (low, high):
+            s_half = math.sin(0.5 * delta)
+            S = math.sqrt(max(0.0, 1.0 - (self.r_mm * s_half / self.d1_mm) ** 2))
+            if not length * self.r_mm * math.cos(0.5 * delta) > self.d1_mm ** 2 * S:
+                raise ConfigError(
+                    f"StageGeometry r = {self.r_mm} mm, d1 = {self.d1_mm} mm, d2 = {self.d2_mm} mm: ρ(Δ) "
+                    f"does not increase with Δ at Δ = {math.degrees(delta):.2f}° (needs (d1 + 2 d2)·r·cos(Δ/2)"
+                    " > d1²·sqrt(1 − (r/d1)² sin²(Δ/2))): not a scissor this software can drive")
 
     @property
     def delta_singular_rad(self) -> float:

@@ -10,22 +10,28 @@ how much it is broken (DESIGN.md §9).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
 
-from .errors import SingularityError, TrusbotError, UnreachableError
+from .errors import PlanCheckError, SingularityError, TrusbotError, UnreachableError
 from .kinematics.assembly import line_plane_intersection
-from .kinematics.probe import probe_joints_for_target, sagittal_to_base, transverse_to_base
-from .kinematics.robot import check_joint_limits, joints_to_mapping
+from .kinematics.probe import (base_to_sagittal, base_to_transverse, probe_joints_for_target,
+                               sagittal_to_base, transverse_to_base)
+from .kinematics.robot import check_joint_limits, joints_to_mapping, robot_fk
 from .kinematics.stage import singularity_margin_rad, stage_ik
 from .params import Calibration, RobotGeometry
 
-__all__ = ["Plan", "plan", "plan_from_image"]
+__all__ = ["Plan", "plan", "plan_from_image", "check_plan", "PLAN_CHECK_TOLERANCE_MM"]
 
 _DESIGN = RobotGeometry()
+
+#: Largest distance, mm, by which the forward kinematics of a plan's joints (same model)
+#: may miss the target, the entry point, or the image planes (the IK is exact to ~1e-9 mm).
+PLAN_CHECK_TOLERANCE_MM = 1e-3
 
 
 @dataclass(frozen=True)
@@ -44,6 +50,9 @@ class Plan:
         Angle between the needle and −z.
     depth_mm : float
         Distance from the insertion point to the target.
+    notes : tuple of str
+        Every change made to the request, explained (e.g. the probe moved from the
+        joints an image was taken at).
     """
 
     joints: np.ndarray
@@ -54,6 +63,7 @@ class Plan:
     direction: np.ndarray
     tilt_rad: float
     depth_mm: float
+    notes: tuple[str, ...] = ()
 
     def to_dict(self) -> dict:
         """JSON-ready form (DESIGN.md §8 ``plan --json``)."""
@@ -66,6 +76,7 @@ class Plan:
             "direction": self.direction.tolist(),
             "tilt_deg": math.degrees(self.tilt_rad),
             "depth_mm": self.depth_mm,
+            "notes": list(self.notes),
         }
 
 
@@ -184,8 +195,49 @@ def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = _DESIG
     check_joint_limits(q, geometry)
     ins_point = line_plane_intersection(t1, t2, geometry.insertion_plane_z_mm)
     depth = float(np.linalg.norm(t - ins_point)) * (1.0 if t[2] < ins_point[2] else -1.0)
-    return Plan(joints=q, target_mm=t, t1_mm=t1, t2_mm=t2, insertion_point_mm=ins_point,
-                direction=d, tilt_rad=tilt, depth_mm=depth)
+    result = Plan(joints=q, target_mm=t, t1_mm=t1, t2_mm=t2, insertion_point_mm=ins_point,
+                  direction=d, tilt_rad=tilt, depth_mm=depth)
+    check_plan(result, geometry, cal, entry=None if entry is None else _point(entry, "entry"))
+    return result
+
+
+def check_plan(result: Plan, geometry: RobotGeometry = _DESIGN, calibration: Calibration | None = None,
+               *, entry=None, tolerance_mm: float = PLAN_CHECK_TOLERANCE_MM) -> None:
+    """Check a plan by forward kinematics of the same model (DESIGN.md §9).
+
+    The joints' needle tip must be on the target, their needle line through T1, T2
+    (and the entry point, when given), and the target in both TRUS image planes, each
+    within ``tolerance_mm``. Every planner calls this before it returns.
+
+    Raises
+    ------
+    PlanCheckError
+        Naming what is missed and by how much.
+    """
+    pose = robot_fk(result.joints, geometry, calibration)
+    u = pose.needle_axis
+
+    def off_line(point) -> float:
+        rel = np.asarray(point, float) - pose.t2_mm
+        return float(np.linalg.norm(rel - np.dot(rel, u) * u))
+
+    q = result.joints
+    _, _, off_sagittal = base_to_sagittal(result.target_mm, q[0], q[1], geometry.probe)
+    _, _, off_transverse = base_to_transverse(result.target_mm, q[0], q[1], geometry.probe)
+    checks = [("the needle tip misses the target", float(np.linalg.norm(pose.needle_tip_mm - result.target_mm))),
+              ("T1 is off the planned needle line", off_line(result.t1_mm)),
+              ("T2 is off the planned needle line", float(np.linalg.norm(pose.t2_mm - result.t2_mm))),
+              ("the target is off the sagittal image plane", abs(float(off_sagittal))),
+              ("the target is off the transverse image plane", abs(float(off_transverse)))]
+    if entry is not None:
+        checks.append(("the needle line misses the entry point", off_line(entry)))
+    for what, miss in checks:
+        if not miss <= tolerance_mm:  # NaN fails too
+            raise PlanCheckError(
+                f"plan refused by its forward-kinematics check: {what} by {miss:.6g} mm "
+                f"(tolerance {tolerance_mm:g} mm) with the same model; the calibration or "
+                "geometry is inconsistent", limit="forward-kinematics check", value=miss,
+                allowed=tolerance_mm)
 
 
 def plan_from_image(point_mm, plane: Literal["sagittal", "transverse"], probe_rotation_rad: float,
@@ -212,4 +264,15 @@ def plan_from_image(point_mm, plane: Literal["sagittal", "transverse"], probe_ro
         target = transverse_to_base(pt[0], pt[1], probe_rotation_rad, probe_translation_mm, geometry.probe)
     else:
         raise TrusbotError(f"plane must be 'sagittal' or 'transverse', not {plane!r}")
-    return plan(target, **kwargs)
+    result = plan(target, **kwargs)
+    notes = []
+    rotation, translation = float(result.joints[0]), float(result.joints[1])
+    if abs(translation - probe_translation_mm) > 1e-9:
+        notes.append(f"probe_translation_mm: the image was taken at {probe_translation_mm:.3f} mm; the plan "
+                     f"moves the probe to {translation:.3f} mm so that the target lies in the transverse "
+                     "image plane")
+    if abs(rotation - probe_rotation_rad) > 1e-9:
+        notes.append(f"probe_rotation_rad: the image was taken at {math.degrees(probe_rotation_rad):.3f}°; "
+                     f"the plan turns the probe to {math.degrees(rotation):.3f}° so that the target lies "
+                     "in the sagittal image plane")
+    return dataclasses.replace(result, notes=result.notes + tuple(notes))

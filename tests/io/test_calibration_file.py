@@ -65,3 +65,67 @@ def test_failed_write_leaves_old_file_intact(tmp_path, monkeypatch):
         write_calibration(path, Calibration.paper_table5())
     assert path.read_text() == before
     assert [p.name for p in tmp_path.iterdir()] == ["c.json"]
+
+
+# --------------------------------------------------------------- plausibility (issue 10 item 6)
+@pytest.mark.parametrize("doc,match", [
+    ({"assembly": {"dz_t": -200}}, r"column 'assembly.dz_t'.*-200 mm is beyond the plausible ±50 mm .* by 150 mm"),
+    ({"stages": {"top": {"dd1": 1e6}}}, r"stages.top.dd1 = 1e\+06 mm is beyond the plausible ±15 mm"),
+    ({"stages": {"bottom": {"dx": 1e300}}}, r"stages.bottom.dx = 1e\+300 mm is beyond the plausible ±20 mm"),
+    ({"stages": {"top": {"dd1": -30}}}, r"stages.top.dd1 = -30 mm is beyond the plausible ±15 mm"),
+    ({"stages": {"top": {"dr": -66}}}, r"stages.top.dr = -66 mm is beyond the plausible ±20 mm"),
+    ({"stages": {"top": {"dtheta1": 1.0}}}, r"dtheta1 = 1 rad \(57.3°\) is beyond the plausible ±0.2 rad"),
+    ({"stages": {"top": {"dd1": -14, "dr": 20}}}, r"singular at Δ\* = 21.444°.*could not move"),
+])
+def test_implausible_values_are_refused_naming_the_bound(tmp_path, doc, match):
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps({"schema": "trusbot/calibration-1", **doc}))
+    with pytest.raises(DataFileError, match=match):
+        read_calibration(path)
+
+
+def test_the_bounds_are_ten_tolerances():
+    from trusbot.tolerances import CalibrationBounds, ManufacturingTolerances
+    tol = ManufacturingTolerances()
+    b = CalibrationBounds.from_tolerances(tol)
+    assert b.stage["dr"] == 10 * tol.dr_mm and b.assembly["dz_b"] == 10 * tol.assembly_z_mm
+    # the paper's identified errors are well inside
+    from trusbot.tolerances import check_calibration
+    check_calibration(Calibration.paper_table5())
+
+
+def test_an_implausible_calibration_is_not_written(tmp_path):
+    from trusbot import AssemblyErrors
+    path = tmp_path / "c.json"
+    with pytest.raises(DataFileError, match=r"not written.*assembly.dz_t"):
+        write_calibration(path, Calibration(assembly=AssemblyErrors(dz_t=-200.0)))
+    assert not path.exists()
+
+
+# --------------------------------------------------------------- provenance (issue 10 item 8)
+def test_source_names_file_parts_and_defaults(tmp_path):
+    from trusbot.io import load_calibration
+    path = tmp_path / "top.json"
+    path.write_text(json.dumps({"schema": "trusbot/calibration-1",
+                                "stages": {"top": StageErrors(dr=1.5).as_dict(), "bottom": {"dr": 0.5}}}))
+    loaded = load_calibration(path)
+    src = loaded.source
+    assert loaded.calibration.top.dr == 1.5
+    assert src.present == ("stages.top", "stages.bottom") and src.defaulted == ("assembly",)
+    assert src.partial == {"stages.bottom": ("dtheta1", "dtheta2", "dd1", "dd2", "dx", "dy")}
+    assert src.missing(["stages.top"]) == []
+    assert src.missing(["stages.top", "stages.bottom", "assembly"]) == ["stages.bottom", "assembly"]
+    w = src.warning(["stages.top", "stages.bottom", "assembly"], "verify")
+    assert str(path) in w and "assembly" in w and "stages.bottom without dtheta1" in w
+    doc = src.to_dict(needed=["assembly"])
+    assert doc["path"] == str(path) and doc["missing_needed"] == ["assembly"]
+    assert doc["defaulted_to_zero"] == ["assembly"]
+    assert "zero: assembly" in src.describe()
+
+
+def test_nominal_source_says_so():
+    from trusbot.io import load_calibration
+    loaded = load_calibration(None)
+    assert loaded.calibration == Calibration() and loaded.source.is_nominal
+    assert loaded.source.missing(["assembly"]) == [] and loaded.source.warning(["assembly"], "plan") is None
+    assert loaded.source.to_dict()["nominal"] is True

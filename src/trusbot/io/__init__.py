@@ -1,8 +1,9 @@
 """Files: measurement CSVs and the calibration JSON, validated on read, atomic on write."""
 
 from .atomic import write_bytes_atomic, write_text_atomic
-from .calibration_file import (SCHEMA, calibration_from_dict, calibration_to_dict,
-                               read_calibration, write_calibration)
+from .calibration_file import (SCHEMA, CalibrationSource, LoadedCalibration, calibration_from_dict,
+                               calibration_to_dict, load_calibration, read_calibration,
+                               write_calibration)
 from .measurements import (ASSEMBLY_COLUMNS, STAGE_COLUMNS, AssemblyData, Column, StageData, Table,
                            format_table, parse_table, read_assembly_csv, read_stage_csv, read_table,
                            write_assembly_csv, write_stage_csv, write_table)
@@ -10,6 +11,7 @@ from .protocol_file import StagePoses, read_stage_poses, stage_pose_columns
 
 __all__ = [
     "write_text_atomic", "write_bytes_atomic", "SCHEMA", "read_calibration", "write_calibration",
+    "CalibrationSource", "LoadedCalibration", "load_calibration",
     "calibration_from_dict", "calibration_to_dict", "STAGE_COLUMNS", "ASSEMBLY_COLUMNS", "Table",
     "read_table", "parse_table", "format_table", "write_table", "StageData", "AssemblyData",
     "read_stage_csv", "read_assembly_csv", "write_stage_csv", "write_assembly_csv", "Column",

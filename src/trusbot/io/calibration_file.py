@@ -4,22 +4,30 @@
 "assembly": {"dx_t", ..., "dz_b"}, ...}``. Missing parts mean zero; unknown
 parameter names, non-numbers and other schemas are refused; extra top-level keys
 (method, std, created, data hash) are kept in ``Calibration.meta``.
+
+Every value is checked for physical plausibility on read and on write
+(:func:`trusbot.tolerances.check_calibration`: 10 × the manufacturing tolerance,
+and a mechanism that can move). :func:`load_calibration` also returns a
+:class:`CalibrationSource` — which file, which parts it holds and which defaulted
+to zero — so that every output that depends on a calibration can name it.
 """
 
 from __future__ import annotations
 
 import json
 import math
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar, Iterable
 
 from ..errors import DataFileError
-from ..params import STAGE_NAMES, AssemblyErrors, Calibration, StageErrors
+from ..params import STAGE_NAMES, AssemblyErrors, Calibration, RobotGeometry, StageErrors
+from ..tolerances import check_calibration
 from .atomic import write_text_atomic
 from .reading import load_json
 
 __all__ = ["SCHEMA", "read_calibration", "write_calibration", "calibration_from_dict",
-           "calibration_to_dict"]
+           "calibration_to_dict", "CalibrationSource", "LoadedCalibration", "load_calibration"]
 
 SCHEMA = "trusbot/calibration-1"
 
@@ -39,8 +47,18 @@ def _numbers(path, section: str, body: Any, names: tuple[str, ...]) -> dict[str,
     return out
 
 
-def calibration_from_dict(data: Any, source: str = "<calibration>") -> Calibration:
-    """Validate a decoded calibration document and build a :class:`Calibration`."""
+def calibration_from_dict(data: Any, source: str = "<calibration>",
+                          geometry: RobotGeometry | None = None) -> Calibration:
+    """Validate a decoded calibration document and build a :class:`Calibration`.
+
+    ``geometry`` (the design by default) is what the errors modify; the values are
+    checked for plausibility against it.
+    """
+    return _parse(data, source, geometry)[0]
+
+
+def _parse(data: Any, source: str, geometry: RobotGeometry | None
+           ) -> tuple[Calibration, CalibrationSource]:
     if not isinstance(data, dict):
         raise DataFileError(source, "a calibration file must hold a JSON object")
     schema = data.get("schema")
@@ -57,21 +75,150 @@ def calibration_from_dict(data: Any, source: str = "<calibration>") -> Calibrati
              for name in STAGE_NAMES}
     assembly = AssemblyErrors(**_numbers(source, "assembly", data.get("assembly", {}), AssemblyErrors.NAMES))
     meta = {k: v for k, v in data.items() if k not in ("schema", "stages", "assembly")}
-    return Calibration(top=parts["top"], bottom=parts["bottom"], assembly=assembly, meta=meta)
+    calibration = Calibration(top=parts["top"], bottom=parts["bottom"], assembly=assembly, meta=meta)
+    check_calibration(calibration, geometry or RobotGeometry(), source=source)
+    bodies = {f"stages.{n}": (stages.get(n), StageErrors.NAMES) for n in STAGE_NAMES}
+    bodies["assembly"] = (data.get("assembly"), AssemblyErrors.NAMES)
+    present = tuple(part for part, (body, _) in bodies.items() if body)
+    partial = {part: tuple(n for n in names if n not in body)
+               for part, (body, names) in bodies.items() if body and any(n not in body for n in names)}
+    return calibration, CalibrationSource(path=source, present=present, partial=partial)
 
 
-def read_calibration(path: str | Path) -> Calibration:
+@dataclass(frozen=True)
+class CalibrationSource:
+    """Where a calibration came from, and what it did not hold (DESIGN.md §9).
+
+    Attributes
+    ----------
+    path : str or None
+        The file; None for the nominal model (no calibration file: all errors zero).
+    present : tuple of str
+        Parts the file holds, of :attr:`PARTS` (``"stages.top"``, ``"stages.bottom"``,
+        ``"assembly"``).
+    partial : dict of str to tuple of str
+        For a present part, the parameters it lacks (they are zero).
+
+    Examples
+    --------
+    >>> s = CalibrationSource(path="top.json", present=("stages.top",))
+    >>> s.defaulted
+    ('stages.bottom', 'assembly')
+    >>> s.missing(["stages.top", "assembly"])
+    ['assembly']
+    >>> CalibrationSource.nominal().describe()
+    'nominal model (no calibration file: all errors zero)'
+    """
+
+    path: str | None
+    present: tuple[str, ...] = ()
+    partial: dict = field(default_factory=dict)
+
+    PARTS: ClassVar[tuple[str, ...]] = ("stages.top", "stages.bottom", "assembly")
+
+    @classmethod
+    def nominal(cls) -> CalibrationSource:
+        """The source of the nominal model (no file)."""
+        return cls(path=None)
+
+    @property
+    def is_nominal(self) -> bool:
+        return self.path is None
+
+    @property
+    def defaulted(self) -> tuple[str, ...]:
+        """Parts not in the file, which count as zero."""
+        return tuple(p for p in self.PARTS if p not in self.present)
+
+    def missing(self, needed: Iterable[str]) -> list[str]:
+        """Of the parts a computation ``needed``, those the file lacks or holds only in part.
+
+        Empty for the nominal model, which is zero by choice, not by omission.
+        """
+        if self.is_nominal:
+            return []
+        needed = list(needed)
+        unknown = [p for p in needed if p not in self.PARTS]
+        if unknown:
+            raise ValueError(f"unknown calibration parts {unknown}; known: {', '.join(self.PARTS)}")
+        return [p for p in needed if p not in self.present or p in self.partial]
+
+    def warning(self, needed: Iterable[str], what: str) -> str | None:
+        """The warning for ``what`` (e.g. "verify") when parts it needs are missing, else None."""
+        missing = self.missing(needed)
+        if not missing:
+            return None
+        shown = []
+        for part in missing:
+            if part in self.partial:
+                shown.append(f"{part} without {', '.join(self.partial[part])}")
+            else:
+                shown.append(part)
+        return (f"{self.path} has no {'; '.join(shown)}: {what} counts "
+                f"{'it' if len(missing) == 1 else 'them'} as zero (the nominal model there)")
+
+    def describe(self) -> str:
+        """One line naming the calibration, its parts and what defaulted to zero."""
+        if self.is_nominal:
+            return "nominal model (no calibration file: all errors zero)"
+        parts = ", ".join(self.present) or "no parts"
+        out = f"{self.path} ({parts}"
+        if self.defaulted:
+            out += f"; zero: {', '.join(self.defaulted)}"
+        if self.partial:
+            out += "; " + "; ".join(f"{p} lacks {', '.join(n)} (zero)" for p, n in self.partial.items())
+        return out + ")"
+
+    def to_dict(self, needed: Iterable[str] | None = None) -> dict[str, Any]:
+        """JSON form; with ``needed``, also ``missing_needed`` (the parts counted as zero)."""
+        doc: dict[str, Any] = {"path": self.path, "nominal": self.is_nominal,
+                               "present": list(self.present),
+                               "defaulted_to_zero": [] if self.is_nominal else list(self.defaulted),
+                               "partial": {k: list(v) for k, v in self.partial.items()}}
+        if needed is not None:
+            doc["missing_needed"] = self.missing(needed)
+        return doc
+
+
+@dataclass(frozen=True)
+class LoadedCalibration:
+    """A calibration and its :class:`CalibrationSource`."""
+
+    calibration: Calibration
+    source: CalibrationSource
+
+
+def load_calibration(path: str | Path | None, geometry: RobotGeometry | None = None) -> LoadedCalibration:
+    """The calibration file at ``path`` with its provenance, or the nominal model for None.
+
+    Raises
+    ------
+    DataFileError
+        As :func:`read_calibration`.
+    """
+    if path is None:
+        return LoadedCalibration(Calibration(), CalibrationSource.nominal())
+    calibration, source = _parse(load_json(Path(path), what="calibration file"), str(path), geometry)
+    return LoadedCalibration(calibration, source)
+
+
+def read_calibration(path: str | Path, geometry: RobotGeometry | None = None) -> Calibration:
     """Read and validate a calibration file.
+
+    Parameters
+    ----------
+    path : str or Path
+    geometry : RobotGeometry, optional
+        The designed robot the errors modify (default: the design), for the plausibility check.
 
     Raises
     ------
     DataFileError
         Unreadable, too large or non-regular file, not UTF-8, invalid or too deeply
         nested JSON (with its line), repeated keys, unknown schema, unknown
-        names or non-numbers.
+        names, non-numbers, or a value beyond its plausibility bound (the bound named).
     """
-    path = Path(path)
-    return calibration_from_dict(load_json(path, what="calibration file"), str(path))
+    return load_calibration(path, geometry).calibration
 
 
 def calibration_to_dict(calibration: Calibration) -> dict[str, Any]:
@@ -87,6 +234,15 @@ def calibration_to_dict(calibration: Calibration) -> dict[str, Any]:
     return doc
 
 
-def write_calibration(path: str | Path, calibration: Calibration) -> None:
-    """Write a calibration file atomically."""
+def write_calibration(path: str | Path, calibration: Calibration,
+                      geometry: RobotGeometry | None = None) -> None:
+    """Write a calibration file atomically.
+
+    Raises
+    ------
+    DataFileError
+        If a value is beyond its plausibility bound: such a file would be refused on read.
+    """
+    check_calibration(calibration, geometry or RobotGeometry(),
+                      source=f"{path} (not written)")
     write_text_atomic(path, json.dumps(calibration_to_dict(calibration), indent=2) + "\n")

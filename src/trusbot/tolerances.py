@@ -1,0 +1,161 @@
+"""How large the errors of this robot can be: tolerances, and the plausibility bounds they imply.
+
+:class:`ManufacturingTolerances` holds one standard deviation per error parameter:
+what a machined, belt-driven stage of this size holds (lengths to ±1–2 mm, home
+switches to ±0.02 rad (1.1°), disc centres to ±2 mm, the stage planes' heights to
+±5 mm; the paper found −2.15 and −4.85 mm). They are MAP's priors
+(:mod:`trusbot.calibration.priors`) and the scale of identifiability.
+
+:func:`check_calibration` refuses a calibration no robot built to these tolerances
+can have: an error beyond :data:`PLAUSIBILITY_FACTOR` (10) standard deviations
+(e.g. |δr| > 20 mm, |δz_t| > 50 mm, |δθ| > 0.2 rad), or a modified mechanism that
+cannot move (its singular Δ below the lower Δ limit) or whose stages swap planes.
+Ten σ is generous on purpose: it refuses nonsense (``dz_t = -200``, ``dd1 = 1e6``),
+never a real if poor calibration.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConfigError, DataFileError
+from .params import STAGE_NAMES, AssemblyErrors, Calibration, RobotGeometry, StageErrors
+
+__all__ = ["ManufacturingTolerances", "PHYSICAL_LENGTH_LIMIT_MM", "PLAUSIBILITY_FACTOR",
+           "CalibrationBounds", "check_calibration"]
+
+#: A stage length error beyond this is not a manufacturing error but a model artefact.
+PHYSICAL_LENGTH_LIMIT_MM = 5.0
+
+#: A calibration value beyond this many tolerance standard deviations is refused on read.
+PLAUSIBILITY_FACTOR = 10.0
+
+
+@dataclass(frozen=True)
+class ManufacturingTolerances:
+    """1-σ tolerances of the error parameters (rad or mm, as the parameter)."""
+
+    dtheta_rad: float = 0.02
+    dr_mm: float = 2.0
+    dd1_mm: float = 1.5
+    dd2_mm: float = 1.0
+    dxy_mm: float = 2.0
+    assembly_xy_mm: float = 1.0
+    assembly_z_mm: float = 5.0
+
+    def __post_init__(self) -> None:
+        for name, value in self.__dict__.items():
+            if not (np.isfinite(value) and value > 0):
+                raise ConfigError(f"tolerance {name} = {value} must be a positive number")
+
+    def stage_sd(self) -> np.ndarray:
+        """Prior standard deviations in ``StageErrors.NAMES`` order, shape (7,)."""
+        return np.array([self.dtheta_rad, self.dtheta_rad, self.dr_mm, self.dd1_mm, self.dd2_mm,
+                         self.dxy_mm, self.dxy_mm])
+
+    def assembly_sd(self) -> np.ndarray:
+        """Prior standard deviations in ``AssemblyErrors.NAMES`` order, shape (6,)."""
+        xy, z = self.assembly_xy_mm, self.assembly_z_mm
+        return np.array([xy, xy, z, xy, xy, z])
+
+    def stage_dict(self) -> dict[str, float]:
+        return dict(zip(StageErrors.NAMES, self.stage_sd().tolist()))
+
+    def assembly_dict(self) -> dict[str, float]:
+        return dict(zip(AssemblyErrors.NAMES, self.assembly_sd().tolist()))
+
+
+@dataclass(frozen=True)
+class CalibrationBounds:
+    """Largest plausible |value| per error parameter (rad or mm, as the parameter).
+
+    Examples
+    --------
+    >>> b = CalibrationBounds.from_tolerances()
+    >>> b.stage["dr"], b.stage["dtheta1"], b.assembly["dz_t"]
+    (20.0, 0.2, 50.0)
+    """
+
+    stage: dict
+    assembly: dict
+    factor: float = PLAUSIBILITY_FACTOR
+
+    @classmethod
+    def from_tolerances(cls, tolerances: ManufacturingTolerances = ManufacturingTolerances(),
+                        factor: float = PLAUSIBILITY_FACTOR) -> CalibrationBounds:
+        """``factor`` × each 1-σ tolerance."""
+        return cls(stage={n: factor * v for n, v in tolerances.stage_dict().items()},
+                   assembly={n: factor * v for n, v in tolerances.assembly_dict().items()},
+                   factor=factor)
+
+
+_UNITS = dict(zip(StageErrors.NAMES, StageErrors.UNITS))
+
+
+def _show(value: float, unit: str) -> str:
+    if unit == "rad":
+        return f"{value:.6g} rad ({math.degrees(value):.3g}°)"
+    return f"{value:.6g} mm"
+
+
+def check_calibration(calibration: Calibration, geometry: RobotGeometry = RobotGeometry(), *,
+                      bounds: CalibrationBounds | None = None, source: str = "<calibration>") -> None:
+    """Refuse a calibration that no robot of ``geometry`` built to tolerance can have.
+
+    Parameters
+    ----------
+    calibration : Calibration
+    geometry : RobotGeometry
+        The designed robot the errors modify.
+    bounds : CalibrationBounds, optional
+        Default: :data:`PLAUSIBILITY_FACTOR` × the default tolerances.
+    source : str
+        File name for the message.
+
+    Raises
+    ------
+    DataFileError
+        Naming the parameter (as ``stages.top.dr``), its value, the bound and by how
+        much it is exceeded; or the impossible mechanism (modified length ≤ 0, a stage
+        that is singular over its whole Δ range, the top stage not above the bottom one).
+    """
+    b = bounds or CalibrationBounds.from_tolerances()
+    for name in STAGE_NAMES:
+        errors = calibration.stage(name)
+        for key, value in errors.as_dict().items():
+            limit = b.stage[key]
+            if abs(value) > limit:
+                unit = _UNITS[key]
+                raise DataFileError(
+                    source, f"stages.{name}.{key} = {_show(value, unit)} is beyond the plausible "
+                    f"±{_show(limit, unit)} ({b.factor:g} × the manufacturing tolerance) by "
+                    f"{_show(abs(value) - limit, unit)}", column=f"stages.{name}.{key}")
+        g = geometry.stage(name)
+        lengths = {"r": g.r_mm + errors.dr, "d1": g.d1_mm + errors.dd1, "d2": g.d2_mm + errors.dd2}
+        for key, length in lengths.items():
+            if not length > 0:
+                raise DataFileError(source, f"stages.{name}: the calibrated {key} = {length:.6g} mm "
+                                    "is not a length (must be > 0)", column=f"stages.{name}.d{key}")
+        ratio = lengths["d1"] / lengths["r"]
+        singular = 2.0 * math.asin(ratio) if ratio < 1 else math.pi
+        low = g.delta_limits_rad[0] + errors.dtheta2 - errors.dtheta1
+        if not singular > low:
+            raise DataFileError(
+                source, f"stages.{name}: with these errors the scissor is singular at Δ* = "
+                f"{math.degrees(singular):.3f}°, at or below the lowest commanded Δ* = "
+                f"{math.degrees(low):.3f}°: the mechanism could not move", column=f"stages.{name}")
+    for key, value in calibration.assembly.as_dict().items():
+        limit = b.assembly[key]
+        if abs(value) > limit:
+            raise DataFileError(
+                source, f"assembly.{key} = {value:.6g} mm is beyond the plausible ±{limit:.6g} mm "
+                f"({b.factor:g} × the assembly tolerance) by {abs(value) - limit:.6g} mm",
+                column=f"assembly.{key}")
+    z_t = geometry.z_t_mm + calibration.assembly.dz_t
+    z_b = geometry.z_b_mm + calibration.assembly.dz_b
+    if not z_b < z_t:
+        raise DataFileError(source, f"the calibrated top stage plane z = {z_t:.3f} mm is not above the "
+                            f"bottom one z = {z_b:.3f} mm", column="assembly")
