@@ -1,5 +1,7 @@
 import pytest
 
+import trusbot
+
 from trusbot.cli import main
 from trusbot.io import read_assembly_csv, read_stage_csv
 
@@ -37,3 +39,29 @@ def test_simulate_bad_options_exit_2_and_write_nothing(tmp_path, capsys, argv, m
 def test_simulate_into_missing_folder_exit_2(tmp_path, capsys):
     assert main(["simulate", "stage", "--out", str(tmp_path / "no" / "s.csv")]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("argv,experiment", [
+    (["stage", "--stage", "bottom"], "stage bottom"),
+    (["assembly", "--protocol", "verification"], "assembly verification"),
+])
+def test_simulate_files_are_reproduced_by_the_library(tmp_path, argv, experiment):
+    from trusbot.io import write_assembly_csv, write_stage_csv
+    from trusbot.protocols import single_stage_protocol, verification_protocol
+    from trusbot.twin import run_assembly_protocol, run_stage_protocol, simulation_twin
+    cli_file, lib_file = tmp_path / "cli.csv", tmp_path / "lib.csv"
+    assert main(["simulate", *argv, "--seed", "4", "--out", str(cli_file)]) == 0
+    robot = simulation_twin(experiment, seed=4)
+    if experiment.startswith("stage"):
+        write_stage_csv(lib_file, run_stage_protocol(robot, "bottom", single_stage_protocol()))
+    else:
+        write_assembly_csv(lib_file, run_assembly_protocol(robot, verification_protocol()))
+    assert cli_file.read_bytes() == lib_file.read_bytes()
+
+
+def test_each_experiment_has_its_own_streams():
+    from trusbot.twin import SIMULATIONS, seeds_for
+    seeds = [seeds_for(3, e) for e in SIMULATIONS]
+    assert len({s.robot for s in seeds}) == len({s.tracker for s in seeds}) == len(SIMULATIONS)
+    with pytest.raises(trusbot.ConfigError, match="unknown experiment 'stage middle'"):
+        seeds_for(3, "stage middle")

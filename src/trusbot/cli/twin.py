@@ -60,24 +60,21 @@ def _twin_options(s: argparse.ArgumentParser) -> None:
                    help="the twin's true errors (default: the paper's Table 5)")
 
 
-def _robot(args: argparse.Namespace, seed_offset: int = 0):
-    import numpy as np
-
-    from ..twin import OpticalTracker, VirtualRobot
+def _robot(args: argparse.Namespace, experiment: str):
+    from ..twin import simulation_twin
     truth = calibration(args.truth) if args.truth else None
     if args.noise_mm is not None and not (math.isfinite(args.noise_mm) and args.noise_mm >= 0):
         raise TrusbotError(f"--noise-mm {args.noise_mm} must be a finite number >= 0")
-    tracker = OpticalTracker(sigma_mm=0.015 if args.noise_mm is None else args.noise_mm,
-                             rng=np.random.default_rng([args.seed, 1, seed_offset]))
-    return VirtualRobot(geometry(args), truth=truth, scenario=args.scenario, tracker=tracker,
-                        seed=args.seed + 7919 * seed_offset)
+    return simulation_twin(experiment, seed=args.seed, geometry=geometry(args), truth=truth,
+                           scenario=args.scenario,
+                           sigma_mm=0.015 if args.noise_mm is None else args.noise_mm)
 
 
 def _cmd_simulate_stage(args: argparse.Namespace) -> int:
     from ..io import write_stage_csv
     from ..protocols import read_stage_protocol, single_stage_protocol
     from ..twin import run_stage_protocol
-    robot = _robot(args, seed_offset=0 if args.stage == "top" else 1)
+    robot = _robot(args, f"stage {args.stage}")
     protocol = read_stage_protocol(args.poses) if args.poses else single_stage_protocol()
     data = run_stage_protocol(robot, args.stage, protocol)
     write_stage_csv(args.out, data)
@@ -89,7 +86,7 @@ def _cmd_simulate_assembly(args: argparse.Namespace) -> int:
     from ..io import write_assembly_csv
     from ..protocols import assembly_protocol, verification_protocol
     from ..twin import run_assembly_protocol
-    robot = _robot(args, seed_offset=2 if args.protocol == "calibration" else 3)
+    robot = _robot(args, f"assembly {args.protocol}")
     protocol = assembly_protocol() if args.protocol == "calibration" else verification_protocol()
     data = run_assembly_protocol(robot, protocol, calibration(args.params))
     write_assembly_csv(args.out, data)

@@ -9,7 +9,8 @@ from ..protocols import (AssemblyProtocol, StageProtocol, assembly_protocol, gri
                          neighbour_pairs, read_stage_protocol, single_stage_protocol,
                          stage_protocol_columns, verification_protocol)
 from .clock import Clock, SimulatedClock, WallClock
-from .experiments import run_assembly_protocol, run_stage_protocol
+from .experiments import (SIMULATIONS, TwinSeeds, run_assembly_protocol, run_stage_protocol, seeds_for,
+                          simulation_twin)
 from .robot import DriveConfig, HardwareFault, VirtualRobot
 from .scenarios import SCENARIOS, Scenario, StageEffects, get_scenario
 from .tracker import OpticalTracker
@@ -20,5 +21,6 @@ __all__ = [
     "SCENARIOS", "get_scenario", "StageProtocol", "AssemblyProtocol", "single_stage_protocol",
     "assembly_protocol", "verification_protocol", "grid_points", "neighbour_pairs",
     "read_stage_protocol", "stage_protocol_columns",
-    "run_stage_protocol", "run_assembly_protocol",
+    "run_stage_protocol", "run_assembly_protocol", "SIMULATIONS", "TwinSeeds", "seeds_for",
+    "simulation_twin",
 ]

@@ -1,18 +1,85 @@
-"""The paper's experiments run on a driver and measured by its tracker (§4.1–4.3)."""
+"""The paper's experiments run on a driver and measured by its tracker (§4.1–4.3).
+
+:func:`simulation_twin` builds the twin ``trusbot simulate`` measures with, from the seed and
+the experiment, so that its files can be reproduced from the library.
+"""
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
 
+from ..errors import ConfigError
 from ..io.measurements import AssemblyData, StageData
 from ..kinematics.stage import stage_ik
 from ..params import STAGE_JOINTS, Calibration, RobotGeometry
 from ..protocols import AssemblyProtocol, StageProtocol
 from .robot import VirtualRobot
+from .scenarios import Scenario
+from .tracker import OpticalTracker
 
-__all__ = ["run_stage_protocol", "run_assembly_protocol"]
+__all__ = ["run_stage_protocol", "run_assembly_protocol", "SIMULATIONS", "TwinSeeds", "seeds_for",
+           "simulation_twin"]
+
+#: The experiments ``trusbot simulate`` runs; each has its own random streams, so that (for one
+#: seed) the top and bottom stage files, and the calibration and verification files, are
+#: independent draws.
+SIMULATIONS = ("stage top", "stage bottom", "assembly calibration", "assembly verification")
+
+
+@dataclass(frozen=True)
+class TwinSeeds:
+    """Seeds of one simulated experiment.
+
+    Attributes
+    ----------
+    robot : int
+        Seed of the :class:`VirtualRobot` (its random drive effects).
+    tracker : tuple of int
+        Seed sequence of the :class:`OpticalTracker`'s noise generator.
+    """
+
+    robot: int
+    tracker: tuple[int, ...]
+
+
+def seeds_for(seed: int, experiment: str) -> TwinSeeds:
+    """The seeds ``trusbot simulate --seed SEED`` uses for ``experiment`` (one of :data:`SIMULATIONS`).
+
+    Examples
+    --------
+    >>> seeds_for(4, "stage bottom")
+    TwinSeeds(robot=7923, tracker=(4, 1, 1))
+    """
+    if experiment not in SIMULATIONS:
+        raise ConfigError(f"unknown experiment '{experiment}': expected one of {', '.join(SIMULATIONS)}")
+    k = SIMULATIONS.index(experiment)
+    return TwinSeeds(robot=seed + 7919 * k, tracker=(seed, 1, k))
+
+
+def simulation_twin(experiment: str, *, seed: int = 0, geometry: RobotGeometry = RobotGeometry(),
+                    truth: Calibration | None = None, scenario: Scenario | str = "paper",
+                    sigma_mm: float = 0.015) -> VirtualRobot:
+    """The twin ``trusbot simulate`` runs ``experiment`` on (seeds from :func:`seeds_for`).
+
+    Parameters
+    ----------
+    experiment : str
+        One of :data:`SIMULATIONS`.
+    seed : int
+    geometry : RobotGeometry
+    truth : Calibration, optional
+        The twin's true errors (default: the paper's Table 5).
+    scenario : Scenario or str
+        Unmodeled effects (default ``"paper"``).
+    sigma_mm : float
+        Tracker noise per axis, mm.
+    """
+    seeds = seeds_for(seed, experiment)
+    tracker = OpticalTracker(sigma_mm=sigma_mm, rng=np.random.default_rng(list(seeds.tracker)))
+    return VirtualRobot(geometry, truth=truth, scenario=scenario, tracker=tracker, seed=seeds.robot)
 
 Progress = Callable[[int], None] | None
 
