@@ -48,24 +48,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     finally:
         if bar is not None:
             bar.close()
-    t2 = r["tables_2_3"]
-    v = r["verification"]["ours"]["infopso"]
+    from ..report.summary import demo_summary
     print(f"\ntrusbot demo: scenario {args.scenario}, seed {args.seed}, "
           f"{time.perf_counter() - t0:.1f} s")
-    print(f"{'':34s}{'ours':>18s}{'paper':>18s}")
-    for stage, paper in (("top", "2.778 -> 1.499"), ("bottom", "1.543 -> 0.975")):
-        o = t2[stage]["ours"]["infopso"]
-        print(f"{stage + ' stage error (InfoPSO)':34s}{o['initial_error_mm']:8.3f} -> "
-              f"{o['average_error_mm']:5.3f}{paper:>18s}")
-    for stage in ("top", "bottom"):
-        flags = " ".join(f"{m}:{'ok' if row['physical'] else 'UNPHYSICAL'}"
-                         for m, row in t2[stage]["ours"].items())
-        print(f"{stage + ' stage lengths':34s}{flags}")
-    for i, paper in enumerate(("1.497 -> 0.963", "2.654 -> 1.846")):
-        label = f"verification z = {v['z_mm'][i]:.0f} mm"
-        print(f"{label:34s}{v['original_error_mm'][i]:8.3f} -> "
-              f"{v['modified_error_mm'][i]:5.3f}{paper:>18s}")
-    ins = r["insertion"]["runs"]["calibrated"]
-    print(f"{'planned insertion tip error':34s}{ins['tip_error_mm']:14.3f} mm")
+    print(demo_summary(r))
     print(f"\nreport: {Path(args.out) / 'report.html'}")
     return EXIT_OK
