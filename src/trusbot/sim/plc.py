@@ -1,0 +1,395 @@
+"""The robot's PLC program, run on the twin: ``docs/plc-interface.md`` over ADS.
+
+:class:`SimulatedPlc` serves a :class:`~trusbot.twin.robot.VirtualRobot` as the
+TwinCAT PLC does the real robot: the variables of
+:mod:`trusbot.drivers.plc_interface` in an :class:`~trusbot.sim.ads_server.AdsDevice`,
+and a PLC task that runs every ``cycle_s`` of wall-clock time. The task takes
+commands on a change of ``nCmdId``, runs timed motion in real time (the twin's
+clock advanced by the wall clock times ``time_scale``), homes each axis on its
+switch (needle first), enforces the interlocks, keeps both watchdogs, and
+publishes encoder positions, flags and faults.
+
+Faults are injected with :meth:`SimulatedPlc.inject`: a drive fault during the
+next move, the link dropping, the PLC's watchdog going stale, a homing switch
+that never trips.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..drivers.plc_interface import (AXES, FAULT_WATCHDOG_BIT, INTERFACE_VERSION, VARIABLES, Command,
+                                     PlcError, name)
+from ..errors import EmergencyStopError, HardwareFault, InterlockError, JointLimitError
+from ..params import JOINT_NAMES
+from ..twin.robot import VirtualRobot
+from .ads_server import AdsDevice, SymbolTable
+
+__all__ = ["SimulatedPlc", "FAULTS", "DEFAULT_NET_ID"]
+
+#: Faults :meth:`SimulatedPlc.inject` knows.
+FAULTS = ("drive_fault", "link_drop", "plc_watchdog_stale", "homing_switch")
+#: The AMS net id the simulator answers as (any id reaches it; this one is printed).
+DEFAULT_NET_ID = "127.0.0.1.1.1"
+#: TwinCAT 3's first PLC runtime.
+PLC_AMS_PORT = 851
+
+# Homing order: needle insertion, needle rotation, probe translation, probe rotation, discs.
+_HOMING_ORDER = (7, 6, 1, 0, 2, 3, 4, 5)
+
+
+@dataclass
+class _Running:
+    """The command in progress (move or homing)."""
+
+    word: Command
+    started: float  # wall clock
+    expected_s: float
+    axes: list[int] | None = None  # homing: the axes still to home
+    axis_started: float = 0.0
+    axis_s: float = 0.0
+    axis_from: np.ndarray | None = None
+
+
+class SimulatedPlc:
+    """The PLC of the robot, simulated on a :class:`VirtualRobot`, served over ADS.
+
+    Parameters
+    ----------
+    robot : VirtualRobot
+        The twin (its true errors, encoders, interlocks).
+    host, port : str, int
+        Where the ADS device listens (loopback; port 0 picks a free one).
+    net_id : str
+        AMS net id printed in :attr:`url`.
+    time_scale : float
+        Simulated seconds per wall-clock second (1: real time; tests run faster).
+    cycle_s : float
+        PLC task cycle, s of wall-clock time.
+    watchdog_timeout_s : float
+        How long trusbot's counter may stay unchanged (once it has counted) before
+        the PLC stops the axes and latches a watchdog fault.
+    homing_velocity_fraction : float
+        Homing speed as a fraction of each axis's velocity limit.
+    """
+
+    def __init__(self, robot: VirtualRobot, *, host: str = "127.0.0.1", port: int = 0,
+                 net_id: str = DEFAULT_NET_ID, time_scale: float = 1.0, cycle_s: float = 0.005,
+                 watchdog_timeout_s: float = 1.0, homing_velocity_fraction: float = 0.5) -> None:
+        if host not in ("127.0.0.1", "localhost", "::1"):
+            raise InterlockError(f"the simulator serves loopback only, not {host}")
+        if not time_scale > 0:
+            raise InterlockError(f"time_scale = {time_scale} must be > 0")
+        self.robot = robot
+        self.time_scale = float(time_scale)
+        self.cycle_s = float(cycle_s)
+        self.watchdog_timeout_s = float(watchdog_timeout_s)
+        self.homing_fraction = float(homing_velocity_fraction)
+        self.net_id = net_id
+        self.table = SymbolTable()
+        for v in VARIABLES:
+            self.table.add(v.symbol, v.plc_type, writable=v.writer == "trusbot")
+        self.table.set(name("fWatchdogTimeoutS"), self.watchdog_timeout_s)
+        self.table.set(name("nInterfaceVersion"), INTERFACE_VERSION)
+        self.device = AdsDevice(self.table, host="127.0.0.1", port=port)
+        self.host = "127.0.0.1"
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._task, daemon=True, name="plc-task")
+        self._ack = 0
+        self._running: _Running | None = None
+        self._homed = np.zeros(AXES, bool)
+        self._fault_word = 0
+        self._wd_last: int | None = None
+        self._wd_changed = 0.0
+        self._wd_plc = 0
+        self._pending: dict[str, dict] = {}
+        self._injected_lock = threading.Lock()
+        self.cycles = 0
+
+    # ------------------------------------------------------------------ life cycle
+    @property
+    def url(self) -> str:
+        """``ads://AMS_NET_ID:AMS_PORT@HOST:TCP_PORT``, what :class:`~trusbot.drivers.ads.AdsRobot` opens."""
+        return f"ads://{self.net_id}:{PLC_AMS_PORT}@{self.host}:{self.device.tcp_port}"
+
+    def start(self) -> "SimulatedPlc":
+        with self.table.lock:
+            self._publish()
+        self.device.start()
+        self._thread.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=2.0)
+        self.device.close()
+
+    def __enter__(self) -> "SimulatedPlc":
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ------------------------------------------------------------------ fault injection
+    def inject(self, fault: str, *, axis: int = 3, refuse_s: float = 0.5) -> None:
+        """Inject a fault (one of :data:`FAULTS`).
+
+        Parameters
+        ----------
+        fault : str
+            ``drive_fault``: the drive of ``axis`` (1..8) faults half-way through the
+            next move (at once if one is under way). ``link_drop``: every ADS link is
+            closed and new ones are refused for ``refuse_s`` seconds.
+            ``plc_watchdog_stale``: the PLC's watchdog counter stops (a hung task).
+            ``homing_switch``: the switch of ``axis`` never trips at the next homing.
+        """
+        if fault not in FAULTS:
+            raise InterlockError(f"unknown fault {fault!r}: one of {', '.join(FAULTS)}")
+        if not 1 <= axis <= AXES:
+            raise InterlockError(f"axis {axis} is not in 1..{AXES}")
+        if fault == "link_drop":
+            self.device.drop_links(refuse_s)
+            return
+        with self._injected_lock:
+            self._pending[fault] = {"axis": axis}
+
+    def clear_faults(self) -> None:
+        """Take back injected faults that have not happened yet (the PLC runs normally again)."""
+        with self._injected_lock:
+            self._pending.clear()
+
+    def home_at_once(self) -> None:
+        """Home the twin now, without the timed homing (a test or demo that starts homed)."""
+        with self.table.lock:
+            self.robot.reset()
+            self.robot.home()
+            self._homed[:] = True
+            self._fault_word = 0
+            self._publish()
+
+    # ------------------------------------------------------------------ the PLC task
+    def _task(self) -> None:
+        last = time.monotonic()
+        next_t = last
+        while not self._stop.is_set():
+            now = time.monotonic()
+            with self.table.lock:
+                self._cycle(now, now - last)
+            last = now
+            self.cycles += 1
+            next_t += self.cycle_s
+            delay = next_t - time.monotonic()
+            if delay < -0.5:  # fell far behind (machine busy): do not try to catch up
+                next_t = time.monotonic()
+            self._stop.wait(max(0.0, delay))
+
+    def _cycle(self, now: float, dt: float) -> None:
+        t = self.table
+        with self._injected_lock:
+            pending = dict(self._pending)
+        if "plc_watchdog_stale" not in pending:
+            self._wd_plc = (self._wd_plc + 1) & 0xFFFFFFFF
+        # trusbot's watchdog: armed by its first change, checked while armed
+        wd = t.get(name("nWatchdogTrusbot"))
+        if wd != self._wd_last:
+            self._wd_last, self._wd_changed = wd, now
+        elif (self._wd_last not in (None, 0) and now - self._wd_changed > self.watchdog_timeout_s
+              and not self._fault_word & FAULTS_WD):
+            self._halt(FAULTS_WD, PlcError.WATCHDOG,
+                       f"trusbot's watchdog counter unchanged for {now - self._wd_changed:.2f} s "
+                       f"(limit {self.watchdog_timeout_s:.2f} s): axes stopped")
+        # emergency stop: a level from trusbot, latched here
+        if t.get(name("bEStop")) and not self.robot.estop_latched:
+            self.robot.emergency_stop()
+            if self._running is not None:
+                self._finish(PlcError.ESTOP_LATCHED, "emergency stop: axes stopped")
+        # a new command
+        cmd_id = t.get(name("nCmdId"))
+        if cmd_id != self._ack:
+            self._ack = cmd_id
+            t.set(name("nAckId"), cmd_id)
+            self._start(now)
+        # motion: the twin's clock follows the wall clock (a homing moves no twin joint)
+        homing = self._running is not None and self._running.word == Command.HOME
+        if not homing:
+            self.robot.advance(dt * self.time_scale)
+        if self._running is not None:
+            self._advance(now, pending)
+        self._publish()
+
+    def _start(self, now: float) -> None:
+        t = self.table
+        word = t.get(name("nCmdWord"))
+        t.set(name("bDone"), False)
+        t.set(name("bError"), False)
+        t.set(name("nErrorId"), PlcError.NONE)
+        t.set(name("sErrorText"), "")
+        t.set(name("fExpectedDurationS"), 0.0)
+        if word == Command.STOP:
+            self.robot.stop()
+            if self._running is not None:
+                self._running = None
+            self._done(0.0)
+            return
+        if word == Command.RESET:
+            if t.get(name("bEStop")):
+                return self._refuse(PlcError.RESET_REFUSED, "bEStop is still TRUE: release it first")
+            self._running = None
+            self.robot.reset()
+            self._homed[:] = False
+            self._fault_word = 0
+            self._wd_last, self._wd_changed = t.get(name("nWatchdogTrusbot")), now
+            self._done(0.0)
+            return
+        if word not in (Command.MOVE, Command.HOME):
+            return self._refuse(PlcError.UNKNOWN_COMMAND, f"nCmdWord = {word} is not a command")
+        if self.robot.estop_latched:
+            return self._refuse(PlcError.ESTOP_LATCHED, "the emergency stop is latched: RESET, then HOME")
+        if self._fault_word:
+            return self._refuse(PlcError.DRIVE_FAULT if self._fault_word & 0xFF else PlcError.WATCHDOG,
+                                f"a fault is latched (nDriveFault = 16#{self._fault_word:X}): RESET, then HOME")
+        if word == Command.HOME:
+            mask = t.get(name("nAxisMask")) & 0xFF
+            axes = [k for k in _HOMING_ORDER if mask >> k & 1]
+            if not axes:
+                return self._refuse(PlcError.UNKNOWN_COMMAND, "HOME with an empty nAxisMask")
+            self.robot.stop()
+            self._running = _Running(Command.HOME, now, 0.0, axes=axes)
+            self._running.expected_s = sum(self._homing_s(k) for k in axes)
+            self._next_axis(now)
+            t.set(name("fExpectedDurationS"), self._running.expected_s)
+            t.set(name("bBusy"), True)
+            return
+        target = np.asarray(t.get(name("aTargetPos")), float)
+        if not self._homed.all():
+            return self._refuse(PlcError.NOT_HOMED, "the robot is not homed: HOME first")
+        try:
+            duration = self.robot.move_joints(target, wait=False)
+        except JointLimitError as exc:
+            return self._refuse(PlcError.JOINT_LIMIT, str(exc))
+        except EmergencyStopError as exc:
+            return self._refuse(PlcError.ESTOP_LATCHED, str(exc))
+        except HardwareFault as exc:
+            return self._refuse(PlcError.MECHANISM, str(exc))
+        except InterlockError as exc:
+            return self._refuse(PlcError.INTERLOCK, str(exc))
+        self._running = _Running(Command.MOVE, now, duration / self.time_scale)
+        t.set(name("fExpectedDurationS"), duration / self.time_scale)
+        t.set(name("bBusy"), True)
+
+    def _homing_s(self, k: int) -> float:
+        """Wall-clock time to home axis k: from where it is to its home at homing speed."""
+        v = self.robot.drive.velocity_limits[k] * self.homing_fraction
+        home = self.robot.drive.home_joints()[k]
+        return (abs(self.robot.read_joints()[k] - home) / v + 0.02) / self.time_scale
+
+    def _search_s(self, k: int) -> float:
+        """Wall-clock time of a full switch search: one turn of a disc, the travel of a slide."""
+        v = self.robot.drive.velocity_limits[k] * self.homing_fraction
+        travel = 2.0 * math.pi if JOINT_NAMES[k].endswith("_rad") else 200.0
+        return travel / v / self.time_scale
+
+    def _next_axis(self, now: float) -> None:
+        r = self._running
+        k = r.axes[0]
+        with self._injected_lock:
+            broken = self._pending.get("homing_switch", {}).get("axis") == k + 1
+        r.axis_started = now
+        r.axis_s = self._search_s(k) if broken else self._homing_s(k)
+        r.axis_from = np.asarray(self.table.get(name("aActualPos")), float)
+
+    def _advance(self, now: float, pending: dict) -> None:
+        r = self._running
+        if r.word == Command.MOVE:
+            fault = pending.get("drive_fault")
+            if fault and now - r.started >= 0.5 * r.expected_s:
+                axis = fault["axis"]
+                with self._injected_lock:
+                    self._pending.pop("drive_fault", None)
+                self._halt(1 << (axis - 1), PlcError.DRIVE_FAULT,
+                           f"drive of axis {axis} ({JOINT_NAMES[axis - 1]}) faulted during the move "
+                           "(simulated Elmo fault): axes stopped")
+                return
+            if not self.robot.is_moving():
+                self._done(r.expected_s)
+            return
+        # homing, one axis after another
+        k = r.axes[0]
+        if now - r.axis_started < r.axis_s:
+            return
+        with self._injected_lock:
+            broken = self._pending.get("homing_switch", {}).get("axis") == k + 1
+            if broken:
+                self._pending.pop("homing_switch", None)
+        if broken:
+            span = "360°" if JOINT_NAMES[k].endswith("_rad") else "200 mm"
+            self._running = None
+            self._homed[k] = False
+            self._finish(PlcError.HOMING_SWITCH,
+                         f"axis {k + 1} ({JOINT_NAMES[k]}): homing switch did not trip within {span}")
+            return
+        self._homed[k] = True
+        r.axes.pop(0)
+        if r.axes:
+            self._next_axis(now)
+            return
+        if self._homed.all():
+            self.robot.home()
+        self._done(r.expected_s)
+
+    def _halt(self, bits: int, error: PlcError, text: str) -> None:
+        """A fault: stop the axes, latch the fault word, end the running command in error."""
+        self._fault_word |= bits
+        self.robot.inject_fault(text)
+        if self._running is not None:
+            self._finish(error, text)
+        else:
+            t = self.table
+            t.set(name("nErrorId"), error)
+            t.set(name("sErrorText"), text)
+
+    def _finish(self, error: PlcError, text: str) -> None:
+        self._running = None
+        t = self.table
+        t.set(name("bBusy"), False)
+        t.set(name("bDone"), False)
+        t.set(name("bError"), True)
+        t.set(name("nErrorId"), error)
+        t.set(name("sErrorText"), text)
+
+    def _refuse(self, error: PlcError, text: str) -> None:
+        self._finish(error, text)
+
+    def _done(self, expected_s: float) -> None:
+        self._running = None
+        t = self.table
+        t.set(name("bBusy"), False)
+        t.set(name("bDone"), True)
+        t.set(name("fExpectedDurationS"), expected_s)
+
+    def _publish(self) -> None:
+        t = self.table
+        q = self.robot.read_joints()
+        r = self._running
+        if r is not None and r.word == Command.HOME and r.axis_from is not None:
+            # the axis being homed travels towards its switch; the others stay
+            k = r.axes[0]
+            home = self.robot.drive.home_joints()[k]
+            s = min(1.0, (time.monotonic() - r.axis_started) / max(r.axis_s, 1e-9))
+            q = r.axis_from.copy()
+            q[k] = r.axis_from[k] + s * (home - r.axis_from[k])
+        t.set(name("aActualPos"), [float(v) for v in q])
+        t.set(name("bMoving"), bool(r is not None or self.robot.is_moving()))
+        t.set(name("aHomed"), [bool(h) for h in self._homed])
+        t.set(name("bEStopLatched"), bool(self.robot.estop_latched))
+        t.set(name("nDriveFault"), self._fault_word)
+        t.set(name("nWatchdogPlc"), self._wd_plc)
+
+
+FAULTS_WD = FAULT_WATCHDOG_BIT

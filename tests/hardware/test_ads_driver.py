@@ -1,0 +1,277 @@
+"""The ADS driver against the PLC simulator, through pyads on loopback.
+
+Each test waits on conditions with a bound; the simulator runs 20× faster than
+real time so that moves and homing take tens of milliseconds.
+"""
+
+import time
+
+import numpy as np
+import pytest
+
+pyads = pytest.importorskip("pyads")
+
+from trusbot.drivers.ads import AdsRobot, parse_ads_url  # noqa: E402
+from trusbot.drivers.plc_interface import FAULT_WATCHDOG_BIT, Command, name  # noqa: E402
+from trusbot.errors import (ConfigError, DriverConnectionError, DriverError,  # noqa: E402
+                            DriverTimeoutError, EmergencyStopError, HardwareFault, InterlockError,
+                            JointLimitError)
+from trusbot.sim.ads_server import AdsDevice, SymbolTable  # noqa: E402
+from trusbot.sim.plc import SimulatedPlc  # noqa: E402
+from trusbot.twin.robot import VirtualRobot  # noqa: E402
+
+
+def until(condition, timeout_s=3.0, what="condition"):
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what} not met within {timeout_s} s")
+        time.sleep(0.01)
+
+
+@pytest.fixture
+def plc():
+    with SimulatedPlc(VirtualRobot(seed=3), time_scale=20.0) as p:
+        yield p
+
+
+@pytest.fixture
+def robot(plc):
+    r = AdsRobot(plc.url)
+    yield r
+    r.close()
+
+
+@pytest.fixture
+def homed(robot):
+    robot.home()
+    return robot
+
+
+def _disc_move(q, d=0.3):
+    q = q.copy()
+    q[2:4] += d
+    return q
+
+
+# ---------------------------------------------------------------- addresses
+@pytest.mark.parametrize("url, match", [
+    ("twin", "not an ADS URL"),
+    ("ads://1.2.3.4.1:851@host", "six numbers"),
+    ("ads://1.2.3.4.1.300:851@host", "six numbers"),
+    ("ads://1.2.3.4.1.1:x@host", "AMS port 'x'"),
+    ("ads://1.2.3.4.1.1:851@", "host missing"),
+    ("ads://1.2.3.4.1.1:851@host:99999", "TCP port '99999'"),
+    ("ads://1.2.3.4.1.1@host", "malformed"),
+])
+def test_bad_urls_are_refused_naming_the_part(url, match):
+    with pytest.raises(ConfigError, match=match):
+        parse_ads_url(url)
+
+
+def test_url_round_trip():
+    a = parse_ads_url("ads://5.80.201.232.1.1:851@192.168.1.10")
+    assert (a.tcp_port, a.route_ip, a.url) == (48898, "192.168.1.10", "ads://5.80.201.232.1.1:851@192.168.1.10")
+
+
+# ---------------------------------------------------------------- normal operation
+def test_home_then_move_is_confirmed_by_the_encoders(plc, robot):
+    assert not robot.homed
+    robot.home()
+    assert robot.homed and robot.fault is None
+    np.testing.assert_allclose(robot.read_joints(), plc.robot.read_joints())
+    target = _disc_move(robot.read_joints())
+    duration = robot.move_joints(target)
+    assert duration > 0 and not robot.is_moving()
+    resolution = plc.robot.drive.resolution()
+    assert np.all(np.abs(robot.read_joints() - target) <= resolution)
+
+
+def test_move_without_wait_reports_motion_until_done(homed):
+    target = _disc_move(homed.read_joints(), 1.0)  # 1.25 s of twin time, 60 ms here
+    homed.move_joints(target, wait=False)
+    assert homed.is_moving()
+    homed.wait()
+    assert not homed.is_moving()
+
+
+def test_stop_leaves_the_robot_between_start_and_target(plc):
+    slow = SimulatedPlc(VirtualRobot(seed=4), time_scale=1.0)
+    with slow, AdsRobot(slow.url) as r:
+        slow.home_at_once()  # saves the real-time homing
+        start = r.read_joints()
+        target = _disc_move(start, 0.5)
+        r.move_joints(target, wait=False)
+        until(lambda: r.read_joints()[2] > start[2] + 0.05, what="motion started")
+        r.stop()
+        q = r.read_joints()
+        assert not r.is_moving()
+        assert start[2] < q[2] < target[2]
+        time.sleep(0.05)
+        np.testing.assert_array_equal(r.read_joints(), q)
+
+
+# ---------------------------------------------------------------- refusals
+def test_limit_refused_locally_and_nothing_sent(plc, homed):
+    before = plc.table.get(name("nCmdId"))
+    q = homed.read_joints()
+    q[7] = 1e4
+    with pytest.raises(JointLimitError, match="needle_insertion_mm"):
+        homed.move_joints(q)
+    assert plc.table.get(name("nCmdId")) == before
+
+
+def test_not_homed_refused(robot):
+    with pytest.raises(InterlockError, match="not homed"):
+        robot.move_joints(_disc_move(robot.read_joints()))
+
+
+def test_positioner_refused_while_the_needle_is_inserted(homed):
+    q = homed.read_joints()
+    q[7] = 5.0
+    homed.move_joints(q)
+    with pytest.raises(InterlockError, match="needle is inserted"):
+        homed.move_joints(_disc_move(q))
+
+
+def test_plc_refusal_carries_its_error_id(robot):
+    """The PLC refuses on its own too (here: a move sent past the driver's checks, unhomed)."""
+    with pytest.raises(InterlockError, match=r"error 1 NOT_HOMED\): the robot is not homed"):
+        robot._command(Command.MOVE, target=_disc_move(robot.read_joints()))
+
+
+# ---------------------------------------------------------------- stops
+def test_emergency_stop_latches_until_reset_and_homing(plc, homed):
+    target = _disc_move(homed.read_joints(), 1.0)
+    homed.move_joints(target, wait=False)
+    homed.emergency_stop()
+    assert homed.estop_latched and not homed.is_moving()
+    with pytest.raises(EmergencyStopError, match="latched"):
+        homed.move_joints(target)
+    with pytest.raises(EmergencyStopError):
+        homed.home()
+    homed.reset()
+    assert not homed.estop_latched and not homed.homed
+    homed.home()
+    homed.move_joints(target)
+
+
+# ---------------------------------------------------------------- injected faults
+def test_drive_fault_during_a_move(plc, homed):
+    plc.inject("drive_fault", axis=3)
+    target = _disc_move(homed.read_joints(), 1.0)
+    with pytest.raises(HardwareFault, match=r"error 3 DRIVE_FAULT.*axis 3 \(theta_t1_rad\)"):
+        homed.move_joints(target)
+    assert "16#4" in homed.fault and not homed.is_moving()
+    assert np.abs(homed.read_joints()[2] - target[2]) > 0.1  # it did not get there
+    with pytest.raises(HardwareFault, match="reset"):
+        homed.move_joints(target)
+    homed.reset()
+    homed.home()
+    homed.move_joints(target)
+    assert homed.fault is None
+
+
+def test_homing_switch_that_never_trips(plc, robot):
+    plc.inject("homing_switch", axis=5)
+    with pytest.raises(HardwareFault, match=r"axis 5 \(theta_b1_rad\): homing switch did not trip"):
+        robot.home()
+    assert not robot.homed
+    robot.home()  # the switch works again
+    assert robot.homed
+
+
+def test_stale_plc_watchdog_is_a_fault(plc, homed):
+    plc.inject("plc_watchdog_stale")
+    until(lambda: homed.fault is not None, what="driver reports the stale PLC watchdog")
+    assert "watchdog" in homed.fault
+    with pytest.raises(HardwareFault, match="watchdog"):
+        homed.move_joints(homed.read_joints())
+    plc.clear_faults()
+    homed.reset()
+    homed.home()
+    homed.move_joints(_disc_move(homed.read_joints()))
+
+
+def test_plc_stops_the_axes_when_trusbots_watchdog_goes_stale():
+    """A client that stops counting: the PLC halts a move and latches the watchdog bit."""
+    plc = SimulatedPlc(VirtualRobot(seed=6), watchdog_timeout_s=0.3).start()
+    a = parse_ads_url(plc.url)
+    conn = pyads.Connection(a.net_id, a.ams_port, a.route_ip)
+    conn.open()
+    try:
+        plc.home_at_once()
+        conn.write_by_name(name("nWatchdogTrusbot"), 7, pyads.PLCTYPE_UDINT)
+        q = plc.robot.read_joints()
+        conn.write_by_name(name("aTargetPos"), list(_disc_move(q, 3.0)), pyads.PLCTYPE_LREAL * 8)
+        conn.write_by_name(name("nCmdWord"), 1, pyads.PLCTYPE_UDINT)
+        conn.write_by_name(name("nCmdId"), 1, pyads.PLCTYPE_UDINT)
+        until(lambda: conn.read_by_name(name("nDriveFault"), pyads.PLCTYPE_UDINT) & FAULT_WATCHDOG_BIT,
+              what="watchdog fault latched")
+        assert not conn.read_by_name(name("bMoving"), pyads.PLCTYPE_BOOL)
+        assert conn.read_by_name(name("nErrorId"), pyads.PLCTYPE_UDINT) == 7
+        assert plc.robot.read_joints()[2] < q[2] + 3.0 - 0.1
+    finally:
+        conn.close()
+        plc.close()
+
+
+def test_link_drop_is_a_fault_until_reconnect_and_reset(plc, homed):
+    plc.inject("link_drop", refuse_s=0.3)
+    with pytest.raises(DriverConnectionError, match=r"ADS error \d+"):
+        for _ in range(100):
+            homed.read_joints()
+            time.sleep(0.01)
+    assert "link to the PLC lost" in homed.fault
+    until(lambda: _try(homed.reconnect), timeout_s=5.0, what="reconnect")
+    with pytest.raises(HardwareFault, match="link to the PLC lost"):
+        homed.move_joints(homed.read_joints())  # nothing moves by itself after a fault
+    homed.reset()
+    homed.home()
+    homed.move_joints(_disc_move(homed.read_joints()))
+    assert homed.fault is None
+
+
+def _try(fn):
+    try:
+        fn()
+        return True
+    except DriverError:
+        return False
+
+
+# ---------------------------------------------------------------- errors of the link
+def test_unknown_symbol_maps_to_a_driver_error_with_the_ads_code(robot):
+    with pytest.raises(DriverError, match="ADS error 1808"):
+        robot._io("reading a missing variable", robot._conn.read_by_name, "GVL_Trusbot.nMissing",
+                  pyads.PLCTYPE_UDINT)
+
+
+def test_writing_a_plc_owned_variable_is_refused_by_the_device(robot):
+    with pytest.raises(DriverError, match="ADS error 1796"):
+        robot._io("writing aActualPos", robot._conn.write_by_name, name("aActualPos"),
+                  [0.0] * 8, pyads.PLCTYPE_LREAL * 8)
+
+
+def test_a_plc_without_the_interface_is_refused_on_connect():
+    with AdsDevice(SymbolTable()) as device:
+        with pytest.raises(DriverError, match="ADS error 1808"):
+            AdsRobot(f"ads://127.0.0.1.1.1:851@127.0.0.1:{device.tcp_port}")
+
+
+def test_no_plc_at_the_address():
+    with AdsDevice(SymbolTable()) as device:
+        port = device.tcp_port
+    with pytest.raises(DriverConnectionError, match=r"cannot open .*ADS error \d+"):
+        AdsRobot(f"ads://127.0.0.1.1.2:851@127.0.0.1:{port}", request_timeout_s=0.3)
+
+
+def test_a_plc_task_that_does_not_acknowledge_times_out():
+    plc = SimulatedPlc(VirtualRobot(seed=5))
+    plc.device.start()  # the ADS device answers, the PLC task never runs
+    try:
+        with AdsRobot(plc.url, ack_timeout_s=0.2) as r:
+            with pytest.raises(DriverTimeoutError, match=r"did not acknowledge command \d+ \(STOP\)"):
+                r.stop()
+    finally:
+        plc.device.close()
