@@ -254,9 +254,8 @@ def test_writing_a_plc_owned_variable_is_refused_by_the_device(robot):
 
 
 def test_a_plc_without_the_interface_is_refused_on_connect():
-    with AdsDevice(SymbolTable()) as device:
-        with pytest.raises(DriverError, match="ADS error 1808"):
-            AdsRobot(f"ads://127.0.0.1.1.1:851@127.0.0.1:{device.tcp_port}")
+    with AdsDevice(SymbolTable()) as device, pytest.raises(DriverError, match="ADS error 1808"):
+        AdsRobot(f"ads://127.0.0.1.1.1:851@127.0.0.1:{device.tcp_port}")
 
 
 def test_no_plc_at_the_address():
@@ -270,8 +269,8 @@ def test_a_plc_task_that_does_not_acknowledge_times_out():
     plc = SimulatedPlc(VirtualRobot(seed=5))
     plc.device.start()  # the ADS device answers, the PLC task never runs
     try:
-        with AdsRobot(plc.url, ack_timeout_s=0.2) as r:
-            with pytest.raises(DriverTimeoutError, match=r"did not acknowledge command \d+ \(STOP\)"):
-                r.stop()
+        with AdsRobot(plc.url, ack_timeout_s=0.2) as r, \
+                pytest.raises(DriverTimeoutError, match=r"did not acknowledge command \d+ \(STOP\)"):
+            r.stop()
     finally:
         plc.device.close()

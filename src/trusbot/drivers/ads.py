@@ -26,6 +26,7 @@ import re
 import threading
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -202,7 +203,7 @@ class AdsRobot:
         self.watchdog_period_s = watchdog_period_s
         self.watchdog_timeout_s = watchdog_timeout_s
         self._lock = threading.RLock()
-        self._conn = None
+        self._conn: Any = None
         self._handles: dict[str, int] = {}
         self._cmd_id = 0
         self._move_id: int | None = None
@@ -458,7 +459,7 @@ class AdsRobot:
         if self._watchdog.is_alive() and threading.current_thread() is not self._watchdog:
             self._watchdog.join(timeout=2.0)
 
-    def __enter__(self) -> "AdsRobot":
+    def __enter__(self) -> AdsRobot:
         return self
 
     def __exit__(self, *exc) -> None:

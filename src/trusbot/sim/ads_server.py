@@ -304,7 +304,7 @@ class AdsDevice(AdsTestServer):
                  device_name: str = "trusbot-sim") -> None:
         super().__init__(handler=_Handler(table, device_name), ip_address=host, port=port,
                          logging=False)
-        self.request_history = deque(maxlen=1)  # type: ignore[assignment]  # unbounded upstream
+        self.request_history: deque = deque(maxlen=1)  # upstream's list grows without bound
         self.requests = 0
         self.tcp_port = self.server.getsockname()[1]
         self._refuse_until = 0.0
@@ -319,7 +319,7 @@ class AdsDevice(AdsTestServer):
             except OSError:
                 pass
             client.stop()
-        self.clients = []
+        self.clients: list = []
 
     def run(self) -> None:
         self._run = True

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 import threading
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -50,7 +50,7 @@ class _Running:
     word: Command
     started: float  # wall clock
     expected_s: float
-    axes: list[int] | None = None  # homing: the axes still to home
+    axes: list[int] = field(default_factory=list)  # homing: the axes still to home
     axis_started: float = 0.0
     axis_s: float = 0.0
     axis_from: np.ndarray | None = None
@@ -117,7 +117,7 @@ class SimulatedPlc:
         """``ads://AMS_NET_ID:AMS_PORT@HOST:TCP_PORT``, what :class:`~trusbot.drivers.ads.AdsRobot` opens."""
         return f"ads://{self.net_id}:{PLC_AMS_PORT}@{self.host}:{self.device.tcp_port}"
 
-    def start(self) -> "SimulatedPlc":
+    def start(self) -> SimulatedPlc:
         with self.table.lock:
             self._publish()
         self.device.start()
@@ -130,7 +130,7 @@ class SimulatedPlc:
             self._thread.join(timeout=2.0)
         self.device.close()
 
-    def __enter__(self) -> "SimulatedPlc":
+    def __enter__(self) -> SimulatedPlc:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -297,6 +297,8 @@ class SimulatedPlc:
 
     def _next_axis(self, now: float) -> None:
         r = self._running
+        if r is None:
+            return
         k = r.axes[0]
         with self._injected_lock:
             broken = self._pending.get("homing_switch", {}).get("axis") == k + 1
@@ -306,6 +308,8 @@ class SimulatedPlc:
 
     def _advance(self, now: float, pending: dict) -> None:
         r = self._running
+        if r is None:
+            return
         if r.word == Command.MOVE:
             fault = pending.get("drive_fault")
             if fault and now - r.started >= 0.5 * r.expected_s:
