@@ -22,6 +22,7 @@ __all__ = [
     "DriverError",
     "DriverTimeoutError",
     "DriverConnectionError",
+    "TrackerError",
 ]
 
 
@@ -151,3 +152,7 @@ class DriverTimeoutError(DriverError):
 
 class DriverConnectionError(DriverError):
     """The link to the robot controller is lost or cannot be opened."""
+
+
+class TrackerError(TrusbotError):
+    """The tracker gave no fresh, valid reading of a tool (out of view, stream lost, flagged invalid)."""

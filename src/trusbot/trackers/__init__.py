@@ -1,0 +1,55 @@
+"""Tracker sources for data collection: the twin's tracker in process, and an OpenIGTLink
+stream (as PLUS Server sends it).
+
+A tracker gives readings of *tools* by role:
+
+- ``top``, ``bottom``: the marker on a stage's end, in that stage's frame (mm; z ≈ 0);
+- ``ins``: the marker at the needle guide's lower end T2, in the robot base frame (mm);
+- ``tip``: the marker on the needle, ``tip_distance_mm`` beyond T2, base frame (mm).
+
+:meth:`Tracker.sample` returns only fresh, valid readings: a tool out of view (no new
+reading in time, or one flagged invalid) raises :class:`~trusbot.errors.TrackerError`
+and is never returned as a measurement.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = ["Tracker", "TOOLS", "open_tracker"]
+
+#: The tool roles a collection asks for.
+TOOLS = ("top", "bottom", "ins", "tip")
+
+
+@runtime_checkable
+class Tracker(Protocol):
+    """What ``collect`` needs of a tracker."""
+
+    def sample(self, tool: str, n: int, *, timeout_s: float = 1.0) -> np.ndarray:
+        """``n`` readings of ``tool`` taken after this call began, shape (n, 3), mm.
+
+        Raises :class:`~trusbot.errors.TrackerError` when fewer than ``n`` fresh, valid
+        readings arrive within ``timeout_s``.
+        """
+
+    def close(self) -> None:
+        """Release the stream."""
+
+
+def open_tracker(url: str, *, robot=None, **options) -> Tracker:
+    """``twin`` (needs the in-process twin ``robot``) or ``igtl://HOST:PORT``."""
+    from ..errors import ConfigError
+    if url == "twin":
+        from ..twin.robot import VirtualRobot
+        if not isinstance(robot, VirtualRobot):
+            raise ConfigError("--tracker twin measures the in-process twin only: use --robot twin, "
+                              "or an igtl:// tracker stream (trusbot sim serves one) with an ads:// robot")
+        from .twin import TwinTracker
+        return TwinTracker(robot)
+    if url.startswith("igtl://"):
+        from .igtl import IgtlTracker
+        return IgtlTracker(url, **options)
+    raise ConfigError(f"tracker {url!r}: expected 'twin' or igtl://HOST:PORT")

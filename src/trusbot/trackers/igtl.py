@@ -1,0 +1,199 @@
+"""An OpenIGTLink tracker client: TRANSFORM (or POSITION) messages, as PLUS Server sends them.
+
+:class:`IgtlTracker` connects to ``igtl://HOST:PORT``, reads every message on a
+background thread with :func:`trusbot.igtl.messages.read_message` (header, body
+size and CRC-64 checked), and keeps the readings of the devices it was told
+about: one device name per tool role (``top`` → ``TopStageToTracker`` ...). A
+reading is the translation of the device's transform, in the tracker's frame,
+mapped into the robot's frame by ``base_from_tracker`` (a 4×4 rigid registration
+in mm, :func:`read_registration`).
+
+A reading is *stale* — never returned — when no new message of the device arrives
+in time (the tool is out of view and the server stopped sending it), or when the
+message is flagged invalid (header v2 metadata ``...Status`` other than ``OK``,
+as PLUS sends for a missing tool).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import socket
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ConfigError, DataFileError, TrackerError
+from ..igtl.messages import FramingError, MessageError, read_message
+
+__all__ = ["IgtlTracker", "DEFAULT_DEVICES", "parse_igtl_url", "read_registration"]
+
+#: Device names of the tool roles, PLUS-style (``<Tool>ToTracker``); ``trusbot sim`` sends these.
+DEFAULT_DEVICES = {"top": "TopStageToTracker", "bottom": "BottomStageToTracker",
+                   "ins": "NeedleBaseToTracker", "tip": "NeedleTipToTracker"}
+
+
+def parse_igtl_url(url: str) -> tuple[str, int]:
+    """``igtl://HOST:PORT`` as (host, port).
+
+    >>> parse_igtl_url("igtl://127.0.0.1:18944")
+    ('127.0.0.1', 18944)
+    """
+    m = re.fullmatch(r"igtl://([^:/]+):(\d+)", url.strip()) if isinstance(url, str) else None
+    if m is None or not 1 <= int(m.group(2)) <= 65535:
+        raise ConfigError(f"tracker address {url!r} is not igtl://HOST:PORT (PLUS Server: port 18944)")
+    return m.group(1), int(m.group(2))
+
+
+def read_registration(path: str | Path) -> np.ndarray:
+    """A 4×4 rigid ``base_from_tracker`` (mm): four rows of four numbers, or a JSON 4×4 list.
+
+    Raises
+    ------
+    DataFileError
+        Unreadable, not 4×4, non-finite, not rigid (rotation not orthonormal within 1e-6,
+        or a last row other than 0 0 0 1).
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise DataFileError(path, f"cannot read the registration: {exc}") from None
+    try:
+        if text.lstrip().startswith(("[", "{")):
+            data = json.loads(text)
+            if isinstance(data, dict):
+                data = data.get("base_from_tracker")
+            T = np.asarray(data, float)
+        else:
+            T = np.asarray([[float(x) for x in re.split(r"[,\s]+", line.strip())]
+                            for line in text.splitlines() if line.strip() and not line.lstrip().startswith("#")])
+    except (ValueError, TypeError):
+        raise DataFileError(path, "the registration must be a 4x4 matrix of numbers (mm)") from None
+    if T.shape != (4, 4):
+        raise DataFileError(path, f"the registration must be 4x4, this one is {'x'.join(map(str, T.shape))}")
+    if not np.all(np.isfinite(T)):
+        raise DataFileError(path, "the registration has non-finite values")
+    if not np.allclose(T[3], [0, 0, 0, 1]):
+        raise DataFileError(path, f"the registration's last row is {T[3].tolist()}, not [0, 0, 0, 1]")
+    err = float(np.max(np.abs(T[:3, :3] @ T[:3, :3].T - np.eye(3))))
+    if err > 1e-6 or np.linalg.det(T[:3, :3]) < 0:
+        raise DataFileError(path, f"the registration is not rigid (R Rᵀ deviates from I by {err:.2e}, "
+                            "or det R < 0)")
+    return T
+
+
+class IgtlTracker:
+    """Tool readings from an OpenIGTLink stream.
+
+    Parameters
+    ----------
+    url : str
+        ``igtl://HOST:PORT``.
+    devices : dict of str to str, optional
+        Device name per tool role (default :data:`DEFAULT_DEVICES`).
+    base_from_tracker : ndarray, shape (4, 4), optional
+        Registration of the tracker frame into the robot's frame, mm (default identity).
+    connect_timeout_s : float
+    """
+
+    def __init__(self, url: str, *, devices: dict[str, str] | None = None,
+                 base_from_tracker: np.ndarray | None = None, connect_timeout_s: float = 3.0) -> None:
+        self.url = url
+        host, port = parse_igtl_url(url)
+        self.devices = dict(DEFAULT_DEVICES if devices is None else devices)
+        self._roles = {d: r for r, d in self.devices.items()}
+        self.base_from_tracker = np.eye(4) if base_from_tracker is None else np.asarray(base_from_tracker, float)
+        try:
+            self._sock = socket.create_connection((host, port), timeout=connect_timeout_s)
+        except OSError as exc:
+            raise TrackerError(f"cannot connect to the tracker stream {url}: {exc.strerror or exc}") from None
+        self._sock.settimeout(0.2)
+        self._cond = threading.Condition()
+        self._readings: dict[str, list[tuple[float, np.ndarray]]] = {r: [] for r in self.devices}
+        self._invalid: dict[str, float] = {}
+        self._lost: str | None = None
+        self._closed = threading.Event()
+        self.dropped = 0
+        self._reader = threading.Thread(target=self._read_loop, daemon=True, name=f"igtl-tracker-{url}")
+        self._reader.start()
+
+    def _read_loop(self) -> None:
+        while not self._closed.is_set():
+            try:
+                message = read_message(self._sock)
+            except socket.timeout:
+                continue
+            except MessageError:
+                self.dropped += 1
+                continue
+            except (FramingError, ConnectionError, OSError) as exc:
+                with self._cond:
+                    self._lost = f"tracker stream {self.url} lost: {exc}"
+                    self._cond.notify_all()
+                return
+            role = self._roles.get(message.device_name)
+            if role is None:
+                continue
+            point = self._point(message)
+            now = time.monotonic()
+            with self._cond:
+                if point is None:
+                    self._invalid[role] = now
+                else:
+                    buf = self._readings[role]
+                    buf.append((now, point))
+                    del buf[:-1000]
+                self._cond.notify_all()
+
+    def _point(self, message) -> np.ndarray | None:
+        """The tool's position in the robot frame, or None if the message says it is invalid."""
+        meta = getattr(message, "metadata", {}) or {}
+        if any(k.endswith("Status") and str(v).upper() != "OK" for k, v in meta.items()):
+            return None
+        if message.message_type == "TRANSFORM":
+            p = np.asarray(message.matrix, float)[:3, 3]
+        elif message.message_type == "POSITION":
+            p = np.asarray(message.positions, float).reshape(-1)[:3]
+        else:
+            return None
+        T = self.base_from_tracker
+        return T[:3, :3] @ p + T[:3, 3]
+
+    def sample(self, tool: str, n: int, *, timeout_s: float = 1.0) -> np.ndarray:
+        if tool not in self.devices:
+            raise ConfigError(f"no device name for tool {tool!r}: the tracker knows "
+                              f"{', '.join(f'{r}={d}' for r, d in self.devices.items())}")
+        start = time.monotonic()
+        deadline = start + timeout_s
+        with self._cond:
+            while True:
+                if self._lost is not None:
+                    raise TrackerError(self._lost)
+                fresh = [p for t, p in self._readings[tool] if t >= start]
+                if len(fresh) >= n:
+                    return np.stack(fresh[:n])
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    why = ("flagged invalid by the tracker" if self._invalid.get(tool, 0.0) >= start
+                           else "no new message")
+                    raise TrackerError(
+                        f"tool {tool!r} (device {self.devices[tool]}) is out of view: {len(fresh)} of {n} "
+                        f"readings in {timeout_s:.2f} s ({why}); stale readings are not recorded")
+                self._cond.wait(left)
+
+    def close(self) -> None:
+        self._closed.set()
+        try:
+            self._sock.close()
+        except OSError:
+            pass
+        self._reader.join(timeout=1.0)
+
+    def __enter__(self) -> "IgtlTracker":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
