@@ -174,9 +174,12 @@ def test_drive_fault_during_a_move(plc, homed):
 
 def test_homing_switch_that_never_trips(plc, robot):
     plc.inject("homing_switch", axis=5)
-    with pytest.raises(HardwareFault, match=r"axis 5 \(theta_b1_rad\): homing switch did not trip"):
+    with pytest.raises(HardwareFault, match=r"error 6 HOMING_SWITCH.*theta_b1_rad switch never tripped"):
         robot.home()
-    assert not robot.homed
+    assert not robot.homed and "switch never tripped" in robot.fault
+    with pytest.raises(HardwareFault, match="reset"):
+        robot.home()
+    robot.reset()
     robot.home()  # the switch works again
     assert robot.homed
 

@@ -182,14 +182,16 @@ class AdsRobot:
         How long the PLC may take to acknowledge a command (a few PLC cycles).
     move_margin_s : float
         Added to a move's expected duration before :meth:`wait` times out.
+    homing_timeout_s : float
+        How long homing may take (the PLC cannot know before: a switch search).
     watchdog_period_s, watchdog_timeout_s : float
         How often trusbot counts its watchdog up; how long the PLC's may stand still.
     """
 
     def __init__(self, address: str | AdsAddress, geometry: RobotGeometry = RobotGeometry(), *,
                  request_timeout_s: float = 1.0, ack_timeout_s: float = 1.0,
-                 move_margin_s: float = 2.0, watchdog_period_s: float = 0.1,
-                 watchdog_timeout_s: float = 1.0) -> None:
+                 move_margin_s: float = 2.0, homing_timeout_s: float = 120.0,
+                 watchdog_period_s: float = 0.1, watchdog_timeout_s: float = 1.0) -> None:
         try:
             import pyads
         except ImportError:  # pragma: no cover - the extra is installed by make test
@@ -200,6 +202,7 @@ class AdsRobot:
         self.request_timeout_s = request_timeout_s
         self.ack_timeout_s = ack_timeout_s
         self.move_margin_s = move_margin_s
+        self.homing_timeout_s = homing_timeout_s
         self.watchdog_period_s = watchdog_period_s
         self.watchdog_timeout_s = watchdog_timeout_s
         self._lock = threading.RLock()
@@ -355,10 +358,14 @@ class AdsRobot:
                                 f"({s.error_text or 'see the PLC'}): reset() and home() first")
         return s
 
-    def home(self) -> None:
-        s = self._check_ready("homing")
+    def home(self, *, wait: bool = True) -> None:
+        """Home all axes (the PLC retracts the needle first); see :class:`~trusbot.driver.RobotDriver`."""
+        self._check_ready("homing")
         s = self._command(Command.HOME, mask=(1 << AXES) - 1)
-        self._move_id, self._move_deadline = self._cmd_id, time.monotonic() + s.expected_s + self.move_margin_s
+        self._move_id = self._cmd_id
+        self._move_deadline = time.monotonic() + max(s.expected_s + self.move_margin_s, self.homing_timeout_s)
+        if not wait:
+            return
         self.wait()
         if not self.homed:
             raise HardwareFault("homing ended but the PLC does not report every axis homed")

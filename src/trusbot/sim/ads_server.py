@@ -306,6 +306,7 @@ class AdsDevice(AdsTestServer):
                          logging=False)
         self.request_history: deque = deque(maxlen=1)  # upstream's list grows without bound
         self.requests = 0
+        self.server.listen(5)  # at once: a client may connect before the thread runs
         self.tcp_port = self.server.getsockname()[1]
         self._refuse_until = 0.0
         self.name = f"ads-device-{self.tcp_port}"
@@ -323,7 +324,6 @@ class AdsDevice(AdsTestServer):
 
     def run(self) -> None:
         self._run = True
-        self.server.listen(5)
         while self._run:
             try:
                 ready, _, _ = select.select([self.server], [], [], 0.1)

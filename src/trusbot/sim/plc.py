@@ -7,7 +7,9 @@ and a PLC task that runs every ``cycle_s`` of wall-clock time. The task takes
 commands on a change of ``nCmdId``, runs timed motion in real time (the twin's
 clock advanced by the wall clock times ``time_scale``), homes each axis on its
 switch (needle first), enforces the interlocks, keeps both watchdogs, and
-publishes encoder positions, flags and faults.
+publishes encoder positions, flags and faults. Homing is the twin's own (its
+switches, needle first); a twin on a :class:`~trusbot.twin.clock.WallClock` moves
+in real time by itself, one on the manual clock is advanced by the task.
 
 Faults are injected with :meth:`SimulatedPlc.inject`: a drive fault during the
 next move, the link dropping, the PLC's watchdog going stale, a homing switch
@@ -16,10 +18,9 @@ that never trips.
 
 from __future__ import annotations
 
-import math
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -39,8 +40,6 @@ DEFAULT_NET_ID = "127.0.0.1.1.1"
 #: TwinCAT 3's first PLC runtime.
 PLC_AMS_PORT = 851
 
-# Homing order: needle insertion, needle rotation, probe translation, probe rotation, discs.
-_HOMING_ORDER = (7, 6, 1, 0, 2, 3, 4, 5)
 
 
 @dataclass
@@ -50,10 +49,6 @@ class _Running:
     word: Command
     started: float  # wall clock
     expected_s: float
-    axes: list[int] = field(default_factory=list)  # homing: the axes still to home
-    axis_started: float = 0.0
-    axis_s: float = 0.0
-    axis_from: np.ndarray | None = None
 
 
 class SimulatedPlc:
@@ -68,14 +63,13 @@ class SimulatedPlc:
     net_id : str
         AMS net id printed in :attr:`url`.
     time_scale : float
-        Simulated seconds per wall-clock second (1: real time; tests run faster).
+        Simulated seconds per wall-clock second (1: real time; tests run faster), for a
+        twin on the manual clock; a twin on a WallClock keeps its own speed.
     cycle_s : float
         PLC task cycle, s of wall-clock time.
     watchdog_timeout_s : float
         How long trusbot's counter may stay unchanged (once it has counted) before
         the PLC stops the axes and latches a watchdog fault.
-    homing_velocity_fraction : float
-        Homing speed as a fraction of each axis's velocity limit.
     """
 
     def __init__(self, robot: VirtualRobot, *, host: str = "127.0.0.1", port: int = 0,
@@ -89,7 +83,6 @@ class SimulatedPlc:
         self.time_scale = float(time_scale)
         self.cycle_s = float(cycle_s)
         self.watchdog_timeout_s = float(watchdog_timeout_s)
-        self.homing_fraction = float(homing_velocity_fraction)
         self.net_id = net_id
         self.table = SymbolTable()
         for v in VARIABLES:
@@ -102,7 +95,6 @@ class SimulatedPlc:
         self._thread = threading.Thread(target=self._task, daemon=True, name="plc-task")
         self._ack = 0
         self._running: _Running | None = None
-        self._homed = np.zeros(AXES, bool)
         self._fault_word = 0
         self._wd_last: int | None = None
         self._wd_changed = 0.0
@@ -156,6 +148,9 @@ class SimulatedPlc:
         if fault == "link_drop":
             self.device.drop_links(refuse_s)
             return
+        if fault == "homing_switch":
+            self.robot.break_switch(axis - 1)
+            return
         with self._injected_lock:
             self._pending[fault] = {"axis": axis}
 
@@ -163,14 +158,21 @@ class SimulatedPlc:
         """Take back injected faults that have not happened yet (the PLC runs normally again)."""
         with self._injected_lock:
             self._pending.clear()
+        self.robot.repair_switches()
 
     def home_at_once(self) -> None:
-        """Home the twin now, without the timed homing (a test or demo that starts homed)."""
+        """Home the twin now, skipping the timed homing (a test or demo that starts homed)."""
         with self.table.lock:
             self.robot.reset()
-            self.robot.home()
-            self._homed[:] = True
             self._fault_word = 0
+            manual = self.robot.clock.manual
+            if manual:
+                self.robot.home()
+            else:  # on the wall clock: homing takes its time; wait for it here
+                self.robot.home(wait=False)
+        if not manual:
+            self.robot.wait()
+        with self.table.lock:
             self._publish()
 
     # ------------------------------------------------------------------ the PLC task
@@ -200,8 +202,8 @@ class SimulatedPlc:
         if wd != self._wd_last:
             self._wd_last, self._wd_changed = wd, now
         elif (self._wd_last not in (None, 0) and now - self._wd_changed > self.watchdog_timeout_s
-              and not self._fault_word & FAULTS_WD):
-            self._halt(FAULTS_WD, PlcError.WATCHDOG,
+              and not self._fault_word & FAULT_WATCHDOG_BIT):
+            self._halt(FAULT_WATCHDOG_BIT, PlcError.WATCHDOG,
                        f"trusbot's watchdog counter unchanged for {now - self._wd_changed:.2f} s "
                        f"(limit {self.watchdog_timeout_s:.2f} s): axes stopped")
         # emergency stop: a level from trusbot, latched here
@@ -215,13 +217,17 @@ class SimulatedPlc:
             self._ack = cmd_id
             t.set(name("nAckId"), cmd_id)
             self._start(now)
-        # motion: the twin's clock follows the wall clock (a homing moves no twin joint)
-        homing = self._running is not None and self._running.word == Command.HOME
-        if not homing:
+        # motion: a twin on the manual clock follows the wall clock through this task
+        if self.robot.clock.manual:
             self.robot.advance(dt * self.time_scale)
         if self._running is not None:
             self._advance(now, pending)
         self._publish()
+
+    def _wall_s(self, twin_s: float) -> float:
+        """Wall-clock seconds of ``twin_s`` simulated seconds."""
+        speed = self.time_scale if self.robot.clock.manual else getattr(self.robot.clock, "speed", 1.0)
+        return twin_s / speed
 
     def _start(self, now: float) -> None:
         t = self.table
@@ -233,119 +239,76 @@ class SimulatedPlc:
         t.set(name("fExpectedDurationS"), 0.0)
         if word == Command.STOP:
             self.robot.stop()
-            if self._running is not None:
-                self._running = None
+            self._running = None
             self._done(0.0)
             return
         if word == Command.RESET:
             if t.get(name("bEStop")):
-                return self._refuse(PlcError.RESET_REFUSED, "bEStop is still TRUE: release it first")
+                return self._finish(PlcError.RESET_REFUSED, "bEStop is still TRUE: release it first")
             self._running = None
             self.robot.reset()
-            self._homed[:] = False
             self._fault_word = 0
             self._wd_last, self._wd_changed = t.get(name("nWatchdogTrusbot")), now
             self._done(0.0)
             return
         if word not in (Command.MOVE, Command.HOME):
-            return self._refuse(PlcError.UNKNOWN_COMMAND, f"nCmdWord = {word} is not a command")
+            return self._finish(PlcError.UNKNOWN_COMMAND, f"nCmdWord = {word} is not a command")
         if self.robot.estop_latched:
-            return self._refuse(PlcError.ESTOP_LATCHED, "the emergency stop is latched: RESET, then HOME")
-        if self._fault_word:
-            return self._refuse(PlcError.DRIVE_FAULT if self._fault_word & 0xFF else PlcError.WATCHDOG,
-                                f"a fault is latched (nDriveFault = 16#{self._fault_word:X}): RESET, then HOME")
+            return self._finish(PlcError.ESTOP_LATCHED, "the emergency stop is latched: RESET, then HOME")
+        if self._fault_word or self.robot.fault is not None:
+            error = PlcError.WATCHDOG if self._fault_word & FAULT_WATCHDOG_BIT else PlcError.DRIVE_FAULT
+            return self._finish(error, f"a fault is latched (nDriveFault = 16#{self._fault_word:X}"
+                                f"{': ' + self.robot.fault if self.robot.fault else ''}): RESET, then HOME")
         if word == Command.HOME:
             mask = t.get(name("nAxisMask")) & 0xFF
-            axes = [k for k in _HOMING_ORDER if mask >> k & 1]
-            if not axes:
-                return self._refuse(PlcError.UNKNOWN_COMMAND, "HOME with an empty nAxisMask")
-            self.robot.stop()
-            self._running = _Running(Command.HOME, now, 0.0, axes=axes)
-            self._running.expected_s = sum(self._homing_s(k) for k in axes)
-            self._next_axis(now)
-            t.set(name("fExpectedDurationS"), self._running.expected_s)
+            if mask != 0xFF:
+                return self._finish(PlcError.UNKNOWN_COMMAND, f"nAxisMask = 16#{mask:X}: this PLC homes "
+                                    "all eight axes together (16#FF), the needle first")
+            self.robot.home(wait=False)
+            self._running = _Running(Command.HOME, now, 0.0)
             t.set(name("bBusy"), True)
             return
         target = np.asarray(t.get(name("aTargetPos")), float)
-        if not self._homed.all():
-            return self._refuse(PlcError.NOT_HOMED, "the robot is not homed: HOME first")
+        homed = self.robot.homed
         try:
             duration = self.robot.move_joints(target, wait=False)
         except JointLimitError as exc:
-            return self._refuse(PlcError.JOINT_LIMIT, str(exc))
+            return self._finish(PlcError.JOINT_LIMIT, str(exc))
         except EmergencyStopError as exc:
-            return self._refuse(PlcError.ESTOP_LATCHED, str(exc))
+            return self._finish(PlcError.ESTOP_LATCHED, str(exc))
         except HardwareFault as exc:
-            return self._refuse(PlcError.MECHANISM, str(exc))
+            return self._finish(PlcError.MECHANISM, str(exc))
         except InterlockError as exc:
-            return self._refuse(PlcError.INTERLOCK, str(exc))
-        self._running = _Running(Command.MOVE, now, duration / self.time_scale)
-        t.set(name("fExpectedDurationS"), duration / self.time_scale)
+            return self._finish(PlcError.INTERLOCK if homed else PlcError.NOT_HOMED, str(exc))
+        self._running = _Running(Command.MOVE, now, self._wall_s(duration))
+        t.set(name("fExpectedDurationS"), self._running.expected_s)
         t.set(name("bBusy"), True)
-
-    def _homing_s(self, k: int) -> float:
-        """Wall-clock time to home axis k: from where it is to its home at homing speed."""
-        v = self.robot.drive.velocity_limits[k] * self.homing_fraction
-        home = self.robot.drive.home_joints()[k]
-        return (abs(self.robot.read_joints()[k] - home) / v + 0.02) / self.time_scale
-
-    def _search_s(self, k: int) -> float:
-        """Wall-clock time of a full switch search: one turn of a disc, the travel of a slide."""
-        v = self.robot.drive.velocity_limits[k] * self.homing_fraction
-        travel = 2.0 * math.pi if JOINT_NAMES[k].endswith("_rad") else 200.0
-        return travel / v / self.time_scale
-
-    def _next_axis(self, now: float) -> None:
-        r = self._running
-        if r is None:
-            return
-        k = r.axes[0]
-        with self._injected_lock:
-            broken = self._pending.get("homing_switch", {}).get("axis") == k + 1
-        r.axis_started = now
-        r.axis_s = self._search_s(k) if broken else self._homing_s(k)
-        r.axis_from = np.asarray(self.table.get(name("aActualPos")), float)
 
     def _advance(self, now: float, pending: dict) -> None:
         r = self._running
         if r is None:
             return
-        if r.word == Command.MOVE:
-            fault = pending.get("drive_fault")
-            if fault and now - r.started >= 0.5 * r.expected_s:
-                axis = fault["axis"]
-                with self._injected_lock:
-                    self._pending.pop("drive_fault", None)
-                self._halt(1 << (axis - 1), PlcError.DRIVE_FAULT,
-                           f"drive of axis {axis} ({JOINT_NAMES[axis - 1]}) faulted during the move "
-                           "(simulated Elmo fault): axes stopped")
+        fault = pending.get("drive_fault")
+        if r.word == Command.MOVE and fault and now - r.started >= 0.5 * r.expected_s:
+            axis = fault["axis"]
+            with self._injected_lock:
+                self._pending.pop("drive_fault", None)
+            self._halt(1 << (axis - 1), PlcError.DRIVE_FAULT,
+                       f"drive of axis {axis} ({JOINT_NAMES[axis - 1]}) faulted during the move "
+                       "(simulated Elmo fault): axes stopped")
+            return
+        if self.robot.is_moving():
+            return
+        if r.word == Command.HOME:
+            failure = self.robot.fault
+            if failure is not None or not self.robot.homed:
+                self.robot.repair_switches()  # an injected broken switch breaks one homing
+                named = [k for k, j in enumerate(JOINT_NAMES) if j in (failure or "")]
+                self._fault_word |= sum(1 << k for k in named) or 0xFF
+                self._finish(PlcError.HOMING_SWITCH if "switch" in (failure or "") else PlcError.DRIVE_FAULT,
+                             failure or "homing ended without every axis homed")
                 return
-            if not self.robot.is_moving():
-                self._done(r.expected_s)
-            return
-        # homing, one axis after another
-        k = r.axes[0]
-        if now - r.axis_started < r.axis_s:
-            return
-        with self._injected_lock:
-            broken = self._pending.get("homing_switch", {}).get("axis") == k + 1
-            if broken:
-                self._pending.pop("homing_switch", None)
-        if broken:
-            span = "360°" if JOINT_NAMES[k].endswith("_rad") else "200 mm"
-            self._running = None
-            self._homed[k] = False
-            self._finish(PlcError.HOMING_SWITCH,
-                         f"axis {k + 1} ({JOINT_NAMES[k]}): homing switch did not trip within {span}")
-            return
-        self._homed[k] = True
-        r.axes.pop(0)
-        if r.axes:
-            self._next_axis(now)
-            return
-        if self._homed.all():
-            self.robot.home()
-        self._done(r.expected_s)
+        self._done(now - r.started)
 
     def _halt(self, bits: int, error: PlcError, text: str) -> None:
         """A fault: stop the axes, latch the fault word, end the running command in error."""
@@ -359,6 +322,7 @@ class SimulatedPlc:
             t.set(name("sErrorText"), text)
 
     def _finish(self, error: PlcError, text: str) -> None:
+        """End the command ``nAckId`` in error (refused, or a fault while it ran)."""
         self._running = None
         t = self.table
         t.set(name("bBusy"), False)
@@ -367,33 +331,18 @@ class SimulatedPlc:
         t.set(name("nErrorId"), error)
         t.set(name("sErrorText"), text)
 
-    def _refuse(self, error: PlcError, text: str) -> None:
-        self._finish(error, text)
-
-    def _done(self, expected_s: float) -> None:
+    def _done(self, took_s: float) -> None:
         self._running = None
         t = self.table
         t.set(name("bBusy"), False)
         t.set(name("bDone"), True)
-        t.set(name("fExpectedDurationS"), expected_s)
+        t.set(name("fExpectedDurationS"), took_s)
 
     def _publish(self) -> None:
         t = self.table
-        q = self.robot.read_joints()
-        r = self._running
-        if r is not None and r.word == Command.HOME and r.axis_from is not None:
-            # the axis being homed travels towards its switch; the others stay
-            k = r.axes[0]
-            home = self.robot.drive.home_joints()[k]
-            s = min(1.0, (time.monotonic() - r.axis_started) / max(r.axis_s, 1e-9))
-            q = r.axis_from.copy()
-            q[k] = r.axis_from[k] + s * (home - r.axis_from[k])
-        t.set(name("aActualPos"), [float(v) for v in q])
-        t.set(name("bMoving"), bool(r is not None or self.robot.is_moving()))
-        t.set(name("aHomed"), [bool(h) for h in self._homed])
+        t.set(name("aActualPos"), [float(v) for v in self.robot.read_joints()])
+        t.set(name("bMoving"), bool(self._running is not None or self.robot.is_moving()))
+        t.set(name("aHomed"), [bool(self.robot.homed)] * AXES)
         t.set(name("bEStopLatched"), bool(self.robot.estop_latched))
         t.set(name("nDriveFault"), self._fault_word)
         t.set(name("nWatchdogPlc"), self._wd_plc)
-
-
-FAULTS_WD = FAULT_WATCHDOG_BIT

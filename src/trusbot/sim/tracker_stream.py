@@ -68,7 +68,7 @@ class TrackerStream:
     def url(self) -> str:
         return f"igtl://127.0.0.1:{self.port}"
 
-    def start(self) -> "TrackerStream":
+    def start(self) -> TrackerStream:
         for t in self._threads:
             t.start()
         return self
@@ -84,7 +84,7 @@ class TrackerStream:
         for c in self._clients:
             c.close()
 
-    def __enter__(self) -> "TrackerStream":
+    def __enter__(self) -> TrackerStream:
         return self.start()
 
     def __exit__(self, *exc) -> None:
@@ -119,7 +119,8 @@ class TrackerStream:
         with self.lock:
             points = true_tool_points(self.robot)
             roles = [r for r in self.devices if not (r in self.hidden and not self.hidden[r])]
-            measured = self.robot.tracker.measure(np.stack([points[r] for r in roles])) if roles else []
+            measured = (self.robot.tracker.measure(np.stack([points[r] for r in roles])) if roles
+                        else np.empty((0, 3)))
         out = b""
         for role, p in zip(roles, measured):
             T = np.eye(4)

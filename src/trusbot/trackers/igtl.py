@@ -124,7 +124,7 @@ class IgtlTracker:
         while not self._closed.is_set():
             try:
                 message = read_message(self._sock)
-            except socket.timeout:
+            except TimeoutError:
                 continue
             except MessageError:
                 self.dropped += 1
@@ -192,7 +192,7 @@ class IgtlTracker:
             pass
         self._reader.join(timeout=1.0)
 
-    def __enter__(self) -> "IgtlTracker":
+    def __enter__(self) -> IgtlTracker:
         return self
 
     def __exit__(self, *exc) -> None:

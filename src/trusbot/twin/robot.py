@@ -399,6 +399,10 @@ class VirtualRobot:
             raise ConfigError(f"joint {joint!r} is not one of the eight joints")
         self._dead_switches.add(i)
 
+    def repair_switches(self) -> None:
+        """Undo :meth:`break_switch`: every homing switch trips again."""
+        self._dead_switches.clear()
+
     def _check_fault(self) -> None:
         if self._fault is not None:
             raise HardwareFault(f"hardware fault: {self._fault}; reset() and home() first")

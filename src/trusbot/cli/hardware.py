@@ -1,0 +1,207 @@
+"""``sim`` and ``collect``: the twin behind ADS and OpenIGTLink, and data collection on a robot."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+
+from ..errors import TrusbotError
+from ..params import STAGE_NAMES
+from ._common import EXIT_INTERRUPTED, EXIT_OK, add_command, add_group, calibration, geometry
+
+
+def register(commands: argparse._SubParsersAction) -> None:
+    s = add_command(commands, "sim", _cmd_sim, logs=True,
+                    help="the twin behind the real protocols: its robot as a TwinCAT PLC over ADS, its "
+                         "tracker as an OpenIGTLink stream (loopback); prints ads://... and igtl://... first")
+    s.add_argument("--scenario", choices=("ideal", "paper"), default="paper",
+                   help="unmodeled effects of the twin (default paper)")
+    s.add_argument("--seed", type=int, default=0, help="seed of the twin (default 0)")
+    s.add_argument("--truth", metavar="CAL", help="the twin's true errors (default: the paper's Table 5)")
+    s.add_argument("--noise-mm", type=float, default=None, help="tracker σ per axis (mm, default 0.015)")
+    s.add_argument("--ads-port", type=int, default=48898,
+                   help="AMS/TCP port on 127.0.0.1 (default 48898, TwinCAT's; 0: any free)")
+    s.add_argument("--igtl-port", type=int, default=18945,
+                   help="OpenIGTLink tracker stream port on 127.0.0.1 (default 18945; 0: any free)")
+    s.add_argument("--speed", type=float, default=1.0,
+                   help="simulated seconds per wall second (default 1: real time)")
+    s.add_argument("--rate-hz", type=float, default=50.0,
+                   help="tracker messages per tool and second (default 50)")
+    s.add_argument("--watchdog-s", type=float, default=1.0,
+                   help="the PLC stops the axes when trusbot's watchdog stands still this long (s, default 1)")
+    s.add_argument("--inject", action="append", default=[], metavar="FAULT[@S][:ARG]",
+                   help="inject a fault S seconds after start: drive_fault[:AXIS] (during the next move), "
+                        "link_drop[:REFUSE_S], plc_watchdog_stale, homing_switch[:AXIS], "
+                        "out_of_view[:TOOL], invalid_reading[:TOOL], in_view[:TOOL]; repeatable")
+
+    kinds = add_group(commands, "collect", help="run a protocol on a robot and record tracker measurements "
+                      "(the CSV calibrate reads); interrupt-safe, --resume continues")
+    s = add_command(kinds, "stage", _cmd_collect_stage, logs=True, help="one stage's tip positions")
+    s.add_argument("--stage", choices=STAGE_NAMES, required=True, help="which stage")
+    s.add_argument("--protocol", default="radial", metavar="radial|FILE",
+                   help="the paper's 288-pose radial protocol (default), or a pose file "
+                        "(design-poses output, or x_mm,y_mm targets)")
+    _collect_options(s)
+    s = add_command(kinds, "assembly", _cmd_collect_assembly, logs=True,
+                    help="needle positions of the assembled robot (stage pairs)")
+    s.add_argument("--protocol", default="pairs", choices=("pairs", "verification"),
+                   help="the 141 calibration pairs (default) or the 100 verification pairs")
+    _collect_options(s)
+
+
+def _collect_options(s: argparse.ArgumentParser) -> None:
+    s.add_argument("--robot", default="twin", metavar="twin|ads://AMS_NET_ID:PORT@HOST[:TCP_PORT]",
+                   help="the robot (default twin: in process)")
+    s.add_argument("--tracker", default="twin", metavar="twin|igtl://HOST:PORT",
+                   help="the tracker (default twin, with --robot twin only)")
+    s.add_argument("--out", required=True, metavar="CSV", help="measurement file to write (or --resume)")
+    s.add_argument("--resume", action="store_true", help="continue an interrupted collection in --out")
+    s.add_argument("--reset", action="store_true",
+                   help="reset a robot that reports a fault or a latched emergency stop, then home it")
+    s.add_argument("--settle-s", type=float, default=0.5, help="wait after each move (s, default 0.5)")
+    s.add_argument("--samples", type=int, default=10, help="tracker readings averaged per pose (default 10)")
+    s.add_argument("--max-scatter-mm", type=float, default=0.1,
+                   help="sample a pose again when a reading lies farther from the mean (mm, default 0.1)")
+    s.add_argument("--retries", type=int, default=3, help="samplings of a pose before stopping (default 3)")
+    s.add_argument("--params", metavar="CAL", help="calibration the targets are commanded with (default nominal)")
+    s.add_argument("--device", action="append", default=[], metavar="TOOL=NAME",
+                   help="OpenIGTLink device name of a tool (top, bottom, ins, tip), e.g. "
+                        "top=StylusToTracker; repeatable (defaults: TopStageToTracker, ...)")
+    s.add_argument("--registration", metavar="FILE",
+                   help="base_from_tracker: 4x4 rigid transform (mm) of the tracker frame into the "
+                        "robot's (four rows of four numbers, or JSON); default identity")
+    s.add_argument("--seed", type=int, default=0, help="seed of the in-process twin (--robot twin)")
+    s.add_argument("--scenario", choices=("ideal", "paper"), default="paper",
+                   help="unmodeled effects of the in-process twin (default paper)")
+
+
+def _cmd_sim(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from ..sim import SimServer, parse_injection
+    from ..twin import OpticalTracker, VirtualRobot
+    from ..twin.clock import WallClock
+    for flag, port in (("--ads-port", args.ads_port), ("--igtl-port", args.igtl_port)):
+        if not 0 <= port <= 65535:
+            raise TrusbotError(f"{flag} {port} must be a port 0..65535")
+    if args.noise_mm is not None and not (math.isfinite(args.noise_mm) and args.noise_mm >= 0):
+        raise TrusbotError(f"--noise-mm {args.noise_mm} must be a finite number >= 0")
+    injections = [parse_injection(text) for text in args.inject]
+    truth = calibration(args.truth) if args.truth else None
+    tracker = OpticalTracker(sigma_mm=0.015 if args.noise_mm is None else args.noise_mm)
+    import numpy as np
+    tracker.rng = np.random.default_rng([args.seed, 1])
+    robot = VirtualRobot(geometry(args), truth=truth, scenario=args.scenario, tracker=tracker,
+                         seed=args.seed, clock=WallClock(args.speed))
+    try:
+        server = SimServer(robot, ads_port=args.ads_port, igtl_port=args.igtl_port, rate_hz=args.rate_hz,
+                           watchdog_timeout_s=args.watchdog_s)
+    except OSError as exc:
+        raise TrusbotError(f"cannot listen on 127.0.0.1 ({exc.strerror or exc}): another sim running? "
+                           "--ads-port 0 --igtl-port 0 choose free ports") from None
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    with server:
+        for inj in injections:
+            server.schedule(inj)
+        print(server.ads_url)
+        print(server.igtl_url, flush=True)
+        print(f"trusbot sim: twin (scenario {args.scenario}, seed {args.seed}, speed {args.speed:g}) as a "
+              "TwinCAT PLC (docs/plc-interface.md) and its tracker as OpenIGTLink TRANSFORMs "
+              f"({', '.join(server.stream.devices.values())}); Ctrl-C to stop", file=sys.stderr)
+        try:
+            while not stop.wait(0.5):
+                pass
+        except KeyboardInterrupt:
+            pass
+    return EXIT_OK
+
+
+def _open(args: argparse.Namespace):
+    """The robot and the tracker of a collect command."""
+    from ..drivers import open_robot
+    from ..trackers import open_tracker
+    from ..trackers.igtl import DEFAULT_DEVICES, read_registration
+    devices = dict(DEFAULT_DEVICES)
+    for item in args.device:
+        tool, sep, name = item.partition("=")
+        if not sep or tool not in devices or not name:
+            raise TrusbotError(f"--device {item!r}: expected TOOL=NAME with TOOL one of {', '.join(devices)}")
+        devices[tool] = name
+    if args.robot == "twin":
+        robot = open_robot("twin", geometry=geometry(args), scenario=args.scenario, seed=args.seed)
+    else:
+        robot = open_robot(args.robot, geometry=geometry(args))
+    options: dict[str, object] = {}
+    if args.tracker.startswith("igtl://"):
+        options["devices"] = devices
+        if args.registration:
+            options["base_from_tracker"] = read_registration(args.registration)
+    elif args.registration or args.device:
+        raise TrusbotError("--registration and --device are for an igtl:// tracker")
+    try:
+        tracker = open_tracker(args.tracker, robot=robot, **options)
+    except BaseException:
+        robot.close()
+        raise
+    return robot, tracker
+
+
+def _run(args: argparse.Namespace, run) -> int:
+    from ..collect import CollectOptions
+    options = CollectOptions(settle_s=args.settle_s, samples=args.samples,
+                             max_scatter_mm=args.max_scatter_mm, retries=args.retries)
+    robot, tracker = _open(args)
+    bar = None
+    if sys.stderr.isatty():
+        from tqdm import tqdm
+        bar = tqdm(desc=f"collect {args.out}", unit="pose", file=sys.stderr)
+
+    def progress(done: int, total: int) -> None:
+        if bar is not None:
+            bar.total = total
+            bar.n = done
+            bar.refresh()
+
+    try:
+        result = run(robot, tracker, options, progress)
+    except KeyboardInterrupt:
+        try:
+            robot.stop()
+        except TrusbotError:
+            pass
+        print(f"trusbot collect: interrupted; {args.out} holds every pose taken so far: "
+              "run again with --resume to continue", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except TrusbotError as exc:
+        raise TrusbotError(f"collection stopped: {exc} ({args.out} holds every pose taken so far: "
+                           "--resume continues)") from None
+    finally:
+        if bar is not None:
+            bar.close()
+        tracker.close()
+        robot.close()
+    per_pose = f", {result.seconds_per_pose:.3f} s per pose" if result.taken else ""
+    print(f"trusbot collect: {args.out}: {result.done_before + result.taken} of {result.total} poses "
+          f"({result.taken} now, {result.rejected} samplings rejected{per_pose})", file=sys.stderr)
+    return EXIT_OK
+
+
+def _cmd_collect_stage(args: argparse.Namespace) -> int:
+    from ..collect import collect_stage, stage_protocol_named
+    protocol, tag = stage_protocol_named(args.protocol)
+    cal = calibration(args.params)
+    return _run(args, lambda robot, tracker, options, progress: collect_stage(
+        robot, tracker, args.stage, protocol, args.out, protocol_tag=tag, command_model=cal,
+        resume=args.resume, reset=args.reset, options=options, progress=progress))
+
+
+def _cmd_collect_assembly(args: argparse.Namespace) -> int:
+    from ..collect import assembly_protocol_named, collect_assembly
+    protocol, tag = assembly_protocol_named(args.protocol)
+    cal = calibration(args.params)
+    return _run(args, lambda robot, tracker, options, progress: collect_assembly(
+        robot, tracker, protocol, args.out, protocol_tag=tag, command_model=cal,
+        resume=args.resume, reset=args.reset, options=options, progress=progress))

@@ -1,0 +1,363 @@
+"""Calibration data collection on a robot: drive a protocol, record tracker measurements.
+
+:func:`collect_stage` and :func:`collect_assembly` run a protocol on any
+:class:`~trusbot.driver.RobotDriver` measured by any :class:`~trusbot.trackers.Tracker`,
+and write the CSV that ``calibrate`` (and ``verify``) read. Per pose: move (with the
+protocol's unidirectional approach), settle, take N tracker samples, average them;
+a pose whose reading is missing (tool out of view) or whose samples scatter beyond
+a threshold is sampled again, up to a number of retries.
+
+The file is valid at every moment: the header is written first, then each row is
+written whole, flushed and fsynced as it is taken. Every row names its ``pose``
+(index in the protocol), the ``stage`` and the ``protocol``, so that an interrupted
+collection (Ctrl-C, a fault, a killed process) is continued with ``resume=True``
+from the next pose, none lost or repeated, and data of another stage or protocol
+is refused.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .driver import RobotDriver
+from .errors import ConfigError, DataFileError, TrackerError
+from .io.measurements import ASSEMBLY_COLUMNS, STAGE_COLUMNS, format_table, read_table
+from .kinematics.stage import stage_ik
+from .params import STAGE_JOINTS, STAGE_NAMES, Calibration
+from .trackers import Tracker
+from .twin.protocols import (AssemblyProtocol, StageProtocol, assembly_protocol, read_stage_protocol,
+                             single_stage_protocol, verification_protocol)
+
+__all__ = ["CollectOptions", "CollectResult", "collect_stage", "collect_assembly", "stage_protocol_named",
+           "assembly_protocol_named", "CollectError"]
+
+#: Columns every collected file has after the measurement columns.
+TAG_COLUMNS = ("pose", "stage", "protocol", "samples", "scatter_mm")
+
+Progress = Callable[[int, int], None]
+
+
+class CollectError(TrackerError):
+    """A pose could not be measured after its retries; the file holds every pose before it."""
+
+
+@dataclass(frozen=True)
+class CollectOptions:
+    """How each pose is measured.
+
+    Attributes
+    ----------
+    settle_s : float
+        Wait after a move before sampling, s (the robot's own time: the twin's clock).
+    samples : int
+        Tracker readings averaged per pose.
+    max_scatter_mm : float
+        A pose is sampled again when a reading lies farther than this from the mean, mm.
+    retries : int
+        How often a pose is sampled again before the collection stops.
+    sample_timeout_s : float
+        How long the tracker may take to deliver the samples (wall clock), s.
+    """
+
+    settle_s: float = 0.5
+    samples: int = 10
+    max_scatter_mm: float = 0.1
+    retries: int = 3
+    sample_timeout_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        if not (self.settle_s >= 0 and np.isfinite(self.settle_s)):
+            raise ConfigError(f"settle time {self.settle_s} s must be >= 0")
+        if self.samples < 1:
+            raise ConfigError(f"samples = {self.samples} must be >= 1")
+        if not self.max_scatter_mm > 0:
+            raise ConfigError(f"max scatter {self.max_scatter_mm} mm must be > 0")
+        if self.retries < 0:
+            raise ConfigError(f"retries = {self.retries} must be >= 0")
+        if not self.sample_timeout_s > 0:
+            raise ConfigError(f"sample timeout {self.sample_timeout_s} s must be > 0")
+
+
+@dataclass(frozen=True)
+class CollectResult:
+    """What a collection did.
+
+    Attributes
+    ----------
+    path : str
+    total : int
+        Poses in the protocol.
+    done_before : int
+        Poses the file held when the run started (resume).
+    taken : int
+        Poses measured by this run.
+    rejected : int
+        Samplings rejected (missing reading or scatter) and taken again.
+    seconds : float
+        Wall-clock time of this run.
+    """
+
+    path: str
+    total: int
+    done_before: int
+    taken: int
+    rejected: int
+    seconds: float
+
+    @property
+    def complete(self) -> bool:
+        return self.done_before + self.taken == self.total
+
+    @property
+    def seconds_per_pose(self) -> float:
+        return self.seconds / self.taken if self.taken else float("nan")
+
+
+# ---------------------------------------------------------------------------- protocols by name
+def _file_tag(path: str) -> str:
+    p = Path(path)
+    try:
+        digest = hashlib.sha256(p.read_bytes()).hexdigest()[:12]
+    except OSError as exc:
+        raise DataFileError(p, f"cannot read the protocol: {exc.strerror or exc}") from None
+    return f"{p.name}#{digest}"
+
+
+def stage_protocol_named(name: str) -> tuple[StageProtocol, str]:
+    """``radial`` (the paper's 288 poses) or a pose file; returns (protocol, its tag for the file)."""
+    if name == "radial":
+        return single_stage_protocol(), "radial"
+    if name in ("pairs", "verification"):
+        raise ConfigError(f"protocol {name!r} is an assembly protocol: use it with 'collect assembly'")
+    return read_stage_protocol(name), _file_tag(name)
+
+
+def assembly_protocol_named(name: str) -> tuple[AssemblyProtocol, str]:
+    """``pairs`` (the paper's 141) or ``verification`` (100); returns (protocol, its tag)."""
+    if name == "pairs":
+        return assembly_protocol(), "pairs"
+    if name == "verification":
+        return verification_protocol(), "verification"
+    raise ConfigError(f"assembly protocol {name!r}: expected 'pairs' or 'verification' "
+                      "(a pose file is a stage protocol: 'collect stage')")
+
+
+# ---------------------------------------------------------------------------- the file
+class _RowFile:
+    """A CSV whose rows are appended whole and made durable one by one."""
+
+    def __init__(self, path: Path, header: tuple[str, ...], *, stage: str, protocol: str,
+                 resume: bool) -> None:
+        self.path = path
+        self.header = header
+        self.done = 0
+        if path.exists():
+            if not resume:
+                raise ConfigError(f"{path} exists: --resume continues it, or choose another --out")
+            self.done = self._check_existing(stage, protocol)
+        else:
+            if resume and path.parent and not path.parent.exists():
+                raise ConfigError(f"cannot resume {path}: its folder does not exist")
+            self._create()
+        self._fd = os.open(path, os.O_WRONLY | os.O_APPEND)
+
+    def _create(self) -> None:
+        tmp = self.path.with_name(f".{self.path.name}.tmp")
+        text = format_table({h: [] for h in self.header})
+        with open(tmp, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, self.path)
+        self._fsync_dir()
+
+    def _fsync_dir(self) -> None:
+        try:
+            fd = os.open(self.path.parent if str(self.path.parent) else ".", os.O_RDONLY)
+        except OSError:
+            return
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+    def _check_existing(self, stage: str, protocol: str) -> int:
+        raw = self.path.read_bytes()
+        if raw and not raw.endswith(b"\n"):  # a row torn by a crash: drop it, it is taken again
+            cut = raw.rfind(b"\n") + 1
+            with open(self.path, "r+b") as f:
+                f.truncate(cut)
+                f.flush()
+                os.fsync(f.fileno())
+        required = [h for h in self.header if h not in ("stage", "protocol")]
+        table = read_table(self.path, required, min_rows=0, what="collected poses")
+        if table.header[:len(self.header)] != self.header:
+            raise DataFileError(self.path, f"cannot resume: the header is {','.join(table.header)}, "
+                                f"a {stage} collection writes {','.join(self.header)}", line=1)
+        for column, expected in (("stage", stage), ("protocol", protocol)):
+            other = sorted(set(table.text[column]) - {expected})
+            if other:
+                raise DataFileError(self.path, f"cannot resume: it holds {column} {other[0]!r}, this run "
+                                    f"collects {column} {expected!r}", column=column)
+        poses = table.numbers["pose"]
+        if not np.array_equal(poses, np.arange(len(poses))):
+            raise DataFileError(self.path, "cannot resume: its poses are not 0, 1, 2, ... in order",
+                                column="pose")
+        return len(poses)
+
+    def append(self, row: dict) -> None:
+        line = format_table({h: [row[h]] for h in self.header}).split("\n", 1)[1]
+        os.write(self._fd, line.encode("utf-8"))  # one write of the whole row
+        os.fsync(self._fd)
+        self.done += 1
+
+    def close(self) -> None:
+        os.close(self._fd)
+
+
+# ---------------------------------------------------------------------------- measuring
+def _settle(robot: RobotDriver, seconds: float) -> None:
+    """Let the robot stand ``seconds`` of its own time (the twin's clock, or the wall clock)."""
+    clock = getattr(robot, "clock", None)
+    if clock is not None and getattr(clock, "manual", False):
+        clock.sleep(seconds)
+    elif seconds > 0:
+        time.sleep(seconds)
+
+
+def _ready(robot: RobotDriver, *, reset: bool) -> np.ndarray:
+    """A homed robot with the needle retracted; faults are cleared only when asked."""
+    if robot.fault is not None or robot.estop_latched:
+        if not reset:
+            raise ConfigError(f"the robot reports {robot.fault or 'a latched emergency stop'}: "
+                              "clear the cause, then run again with --reset (resets and homes)")
+        robot.reset()
+    if not robot.homed:
+        robot.home()
+    q = robot.read_joints()
+    if q[7] != 0.0:
+        q[7] = 0.0
+        robot.move_joints(q)
+    return robot.read_joints()
+
+
+def _measure(robot: RobotDriver, tracker: Tracker, tools: tuple[str, ...], options: CollectOptions,
+             where: str) -> tuple[dict[str, np.ndarray], float, int]:
+    """Averaged readings per tool at the present pose, their largest scatter, rejections."""
+    rejected, reason = 0, ""
+    for _ in range(options.retries + 1):
+        _settle(robot, options.settle_s)
+        try:
+            samples = {t: tracker.sample(t, options.samples, timeout_s=options.sample_timeout_s)
+                       for t in tools}
+        except TrackerError as exc:
+            rejected, reason = rejected + 1, str(exc)
+            continue
+        means = {t: s.mean(axis=0) for t, s in samples.items()}
+        scatter = max(float(np.max(np.linalg.norm(s - means[t], axis=1))) for t, s in samples.items())
+        if scatter <= options.max_scatter_mm:
+            return means, scatter, rejected
+        rejected += 1
+        reason = (f"samples scatter {scatter:.4f} mm from their mean, more than the "
+                  f"{options.max_scatter_mm:g} mm allowed")
+    raise CollectError(f"{where}: no usable tracker reading after {options.retries + 1} tries "
+                       f"(last: {reason}); the file holds every pose before it, --resume continues")
+
+
+def collect_stage(robot: RobotDriver, tracker: Tracker, stage: str, protocol: StageProtocol, out,
+                  *, protocol_tag: str, command_model: Calibration | None = None, resume: bool = False,
+                  reset: bool = False, options: CollectOptions = CollectOptions(),
+                  progress: Progress | None = None) -> CollectResult:
+    """Run a single-stage protocol and record ``theta1_rad,theta2_rad,x_mm,y_mm`` per pose.
+
+    Targets become joints as in the twin's experiment (the ρ < 0 IK of ``command_model``,
+    nominal by default) unless the protocol gives joints; the recorded joints are the
+    encoders' after the move, the point the average of the tracker's ``stage`` tool
+    readings in the stage frame (its z dropped).
+    """
+    if stage not in STAGE_NAMES:
+        raise ConfigError(f"stage {stage!r}: one of {', '.join(STAGE_NAMES)}")
+    idx = STAGE_JOINTS[stage]
+    commanded = protocol.commanded_joints(robot.geometry.stage(stage),
+                                          (command_model or Calibration()).stage(stage),
+                                          stage_name=f"{stage} stage")
+    labels = {k: [str(int(v)) for v in vals] for k, vals in protocol.labels.items() if k != "pose"}
+    header = (*STAGE_COLUMNS, *TAG_COLUMNS, *labels)
+    start = time.monotonic()
+    f = _RowFile(Path(out), header, stage=stage, protocol=protocol_tag, resume=resume)
+    before, rejected, n = f.done, 0, len(protocol)
+    try:
+        if before < n:
+            q = _ready(robot, reset=reset)
+        for i in range(before, n):
+            if protocol.approach_rad > 0:
+                q[idx] = commanded[i] - protocol.approach_rad
+                robot.move_joints(q)
+            q[idx] = commanded[i]
+            robot.move_joints(q)
+            means, scatter, r = _measure(robot, tracker, (stage,), options, f"{stage} pose {i}")
+            rejected += r
+            joints = robot.read_joints()[idx]
+            row = {"theta1_rad": float(joints[0]), "theta2_rad": float(joints[1]),
+                   "x_mm": float(means[stage][0]), "y_mm": float(means[stage][1]), "pose": i,
+                   "stage": stage, "protocol": protocol_tag, "samples": options.samples,
+                   "scatter_mm": round(scatter, 6)}
+            row.update({k: v[i] for k, v in labels.items()})
+            f.append(row)
+            if progress:
+                progress(i + 1, n)
+    finally:
+        f.close()
+    return CollectResult(str(out), n, before, f.done - before, rejected, time.monotonic() - start)
+
+
+def collect_assembly(robot: RobotDriver, tracker: Tracker, protocol: AssemblyProtocol, out, *,
+                     protocol_tag: str, command_model: Calibration | None = None, resume: bool = False,
+                     reset: bool = False, options: CollectOptions = CollectOptions(),
+                     progress: Progress | None = None) -> CollectResult:
+    """Point the needle through each (top, bottom) pair; record T2 (``ins``) and the tip point.
+
+    As :func:`trusbot.twin.run_assembly_protocol`: targets to joints by the ρ < 0 IK of
+    ``command_model``; the recorded joints are the encoders', the points the averaged
+    ``ins`` and ``tip`` tool readings in the base frame.
+    """
+    cal = command_model or Calibration()
+    g = robot.geometry
+    header = (*ASSEMBLY_COLUMNS, *TAG_COLUMNS, *protocol.labels)
+    labels = {k: [str(int(v)) for v in vals] for k, vals in protocol.labels.items()}
+    start = time.monotonic()
+    f = _RowFile(Path(out), header, stage="assembly", protocol=protocol_tag, resume=resume)
+    before, rejected, n = f.done, 0, len(protocol)
+    try:
+        if before < n:
+            q = _ready(robot, reset=reset)
+        for i in range(before, n):
+            top = stage_ik(protocol.top_points[i], g.top, cal.top, branch="negative", current=q[2:4],
+                           stage_name="top stage")
+            bottom = stage_ik(protocol.bottom_points[i], g.bottom, cal.bottom, branch="negative",
+                              current=q[4:6], stage_name="bottom stage")
+            q[2:4], q[4:6] = top.joints, bottom.joints
+            robot.move_joints(q)
+            means, scatter, r = _measure(robot, tracker, ("ins", "tip"), options, f"assembly pose {i}")
+            rejected += r
+            q = robot.read_joints()
+            row: dict[str, object] = {name: float(q[2 + k]) for k, name in enumerate(ASSEMBLY_COLUMNS[:4])}
+            for k, axis in enumerate("xyz"):
+                row[f"ins_{axis}_mm"] = float(means["ins"][k])
+                row[f"tip_{axis}_mm"] = float(means["tip"][k])
+            row.update({"pose": i, "stage": "assembly", "protocol": protocol_tag,
+                        "samples": options.samples, "scatter_mm": round(scatter, 6)})
+            row.update({k: v[i] for k, v in labels.items()})
+            f.append(row)
+            if progress:
+                progress(i + 1, n)
+    finally:
+        f.close()
+    return CollectResult(str(out), n, before, f.done - before, rejected, time.monotonic() - start)

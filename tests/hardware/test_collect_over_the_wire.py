@@ -1,0 +1,115 @@
+"""``trusbot sim`` + ``trusbot collect`` over ADS and OpenIGTLink, killed and resumed, then calibrated.
+
+All processes on loopback with free ports; every wait is on a condition with a bound.
+"""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("pyads")
+
+from trusbot.calibration.calibrate import calibrate_stage
+from trusbot.collect import CollectOptions, collect_stage, stage_protocol_named
+from trusbot.io.measurements import read_stage_csv
+from trusbot.trackers.twin import TwinTracker
+from trusbot.twin.robot import VirtualRobot
+
+CLI = [sys.executable, "-m", "trusbot"]
+SEED = 7
+
+
+def until(condition, timeout_s, what):
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what} not met within {timeout_s} s")
+        time.sleep(0.02)
+
+
+def _rows(path):
+    try:
+        with open(path) as f:
+            return max(0, sum(1 for _ in f) - 1)
+    except FileNotFoundError:
+        return 0
+
+
+@pytest.fixture(scope="module")
+def sim():
+    p = subprocess.Popen([*CLI, "sim", "--ads-port", "0", "--igtl-port", "0", "--speed", "20", "--seed",
+                          str(SEED), "--scenario", "ideal", "--rate-hz", "100"],
+                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        ads, igtl = p.stdout.readline().strip(), p.stdout.readline().strip()
+        assert ads.startswith("ads://") and igtl.startswith("igtl://"), (ads, igtl)
+        yield ads, igtl
+    finally:
+        p.send_signal(signal.SIGTERM)
+        try:
+            p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+
+
+@pytest.fixture(scope="module")
+def poses():
+    """24 I-optimal poses: ``trusbot design-poses --stage top --n 24 --out top-24-design.csv``."""
+    return Path(__file__).parent / "data" / "top-24-design.csv"
+
+
+def _collect(sim, poses, out, *extra):
+    ads, igtl = sim
+    return [*CLI, "collect", "stage", "--stage", "top", "--robot", ads, "--tracker", igtl, "--protocol",
+            str(poses), "--out", str(out), "--settle-s", "0", "--samples", "3", *extra]
+
+
+def test_killed_collection_resumes_and_calibrates_as_in_process(sim, poses, tmp_path):
+    out = tmp_path / "top.csv"
+    p = subprocess.Popen(_collect(sim, poses, out), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        until(lambda: _rows(out) >= 6 or p.poll() is not None, 60, "six poses collected")
+    finally:
+        p.kill()  # SIGKILL: no clean-up of any kind
+        p.wait(timeout=10)
+    assert p.returncode == -signal.SIGKILL, p.stderr.read()
+    taken = len(read_stage_csv(out, min_rows=1))
+    assert 6 <= taken < 24
+    r = subprocess.run(_collect(sim, poses, out, "--resume"), capture_output=True, text=True, timeout=90)
+    assert r.returncode == 0, r.stderr
+    assert f"({24 - taken} now" in r.stderr
+    wire = read_stage_csv(out)
+    assert wire.extra["pose"] == [str(i) for i in range(24)]  # none lost, none repeated
+
+    # the same protocol on the in-process twin of the same seed
+    twin = VirtualRobot(seed=SEED, scenario="ideal")
+    protocol, tag = stage_protocol_named(str(poses))
+    collect_stage(twin, TwinTracker(twin), "top", protocol, tmp_path / "ref.csv", protocol_tag=tag,
+                  options=CollectOptions(settle_s=0, samples=3))
+    ref = read_stage_csv(tmp_path / "ref.csv")
+    a = calibrate_stage(wire, "lm")
+    b = calibrate_stage(ref, "lm")
+    assert a.average_error_mm < 0.03 and b.average_error_mm < 0.03
+    assert abs(a.average_error_mm - b.average_error_mm) < 0.01
+    truth = twin.true_calibration.top
+    for result in (a, b):  # both find the twin's true errors, within their standard deviations
+        for k, v in result.parameters.as_dict().items():
+            assert abs(v - getattr(truth, k)) < 4 * result.std[k] + 1e-4, (result, k)
+    assert a.initial_error_mm > 10 * a.average_error_mm  # there were errors to find
+
+
+def test_sim_refuses_a_bad_fault_spec():
+    r = subprocess.run([*CLI, "sim", "--ads-port", "0", "--igtl-port", "0", "--inject", "meltdown"],
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "--inject 'meltdown'" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_collect_with_an_unknown_robot_url_is_bad_input(tmp_path):
+    r = subprocess.run([*CLI, "collect", "stage", "--stage", "top", "--robot", "ads://x", "--out",
+                        str(tmp_path / "o.csv")], capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "malformed" in r.stderr and not os.path.exists(tmp_path / "o.csv")
