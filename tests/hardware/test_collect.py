@@ -7,7 +7,7 @@ from trusbot.collect import (CollectError, CollectOptions, assembly_protocol_nam
                              collect_stage, stage_protocol_named)
 from trusbot.errors import ConfigError, DataFileError, TrackerError
 from trusbot.io.measurements import read_assembly_csv, read_stage_csv, read_table
-from trusbot.trackers.twin import TwinTracker
+from trusbot.sim.twin_tracker import TwinTracker
 from trusbot.twin.protocols import AssemblyProtocol, single_stage_protocol
 from trusbot.twin.robot import VirtualRobot
 

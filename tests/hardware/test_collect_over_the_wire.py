@@ -17,7 +17,7 @@ pytest.importorskip("pyads")
 from trusbot.calibration.calibrate import calibrate_stage
 from trusbot.collect import CollectOptions, collect_stage, stage_protocol_named
 from trusbot.io.measurements import read_stage_csv
-from trusbot.trackers.twin import TwinTracker
+from trusbot.sim.twin_tracker import TwinTracker
 from trusbot.twin.robot import VirtualRobot
 
 CLI = [sys.executable, "-m", "trusbot"]

@@ -10,9 +10,9 @@ pytest.importorskip("pyigtl")
 
 from trusbot.errors import ConfigError, DataFileError, TrackerError
 from trusbot.sim.tracker_stream import TrackerStream
-from trusbot.trackers import open_tracker
+from trusbot.cli._robots import open_tracker
 from trusbot.trackers.igtl import IgtlTracker, parse_igtl_url, read_registration
-from trusbot.trackers.twin import TwinTracker, true_tool_points
+from trusbot.sim.twin_tracker import TwinTracker, true_tool_points
 from trusbot.twin.robot import VirtualRobot
 from trusbot.twin.tracker import OpticalTracker
 

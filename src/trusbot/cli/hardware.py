@@ -121,8 +121,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
 def _open(args: argparse.Namespace):
     """The robot and the tracker of a collect command."""
-    from ..drivers import open_robot
-    from ..trackers import open_tracker
+    from ._robots import open_robot, open_tracker
     from ..trackers.igtl import DEFAULT_DEVICES, read_registration
     devices = dict(DEFAULT_DEVICES)
     for item in args.device:

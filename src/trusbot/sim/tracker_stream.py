@@ -22,7 +22,7 @@ import pyigtl
 from ..errors import ConfigError
 from ..igtl.messages import pack
 from ..trackers.igtl import DEFAULT_DEVICES
-from ..trackers.twin import true_tool_points
+from .twin_tracker import true_tool_points
 from ..twin.robot import VirtualRobot
 
 __all__ = ["TrackerStream"]

@@ -1,5 +1,6 @@
-"""Tracker sources for data collection: the twin's tracker in process, and an OpenIGTLink
-stream (as PLUS Server sends it).
+"""Tracker sources for data collection: an OpenIGTLink stream (as PLUS Server sends it,
+:mod:`trusbot.trackers.igtl`); the twin's tracker in process is
+:class:`trusbot.sim.twin_tracker.TwinTracker`.
 
 A tracker gives readings of *tools* by role:
 
@@ -18,7 +19,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-__all__ = ["Tracker", "TOOLS", "open_tracker"]
+__all__ = ["Tracker", "TOOLS"]
 
 #: The tool roles a collection asks for.
 TOOLS = ("top", "bottom", "ins", "tip")
@@ -37,19 +38,3 @@ class Tracker(Protocol):
 
     def close(self) -> None:
         """Release the stream."""
-
-
-def open_tracker(url: str, *, robot=None, **options) -> Tracker:
-    """``twin`` (needs the in-process twin ``robot``) or ``igtl://HOST:PORT``."""
-    from ..errors import ConfigError
-    if url == "twin":
-        from ..twin.robot import VirtualRobot
-        if not isinstance(robot, VirtualRobot):
-            raise ConfigError("--tracker twin measures the in-process twin only: use --robot twin, "
-                              "or an igtl:// tracker stream (trusbot sim serves one) with an ads:// robot")
-        from .twin import TwinTracker
-        return TwinTracker(robot)
-    if url.startswith("igtl://"):
-        from .igtl import IgtlTracker
-        return IgtlTracker(url, **options)
-    raise ConfigError(f"tracker {url!r}: expected 'twin' or igtl://HOST:PORT")

@@ -1,4 +1,5 @@
-"""The twin's tracker, in process: readings of the twin's true marker positions."""
+"""The twin's tracker in process, as a :class:`~trusbot.trackers.Tracker`: readings of the
+twin's true marker positions (``--tracker twin``)."""
 
 from __future__ import annotations
 
