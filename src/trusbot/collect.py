@@ -32,7 +32,7 @@ from .io.measurements import ASSEMBLY_COLUMNS, STAGE_COLUMNS, format_table, read
 from .kinematics.stage import stage_ik
 from .params import STAGE_JOINTS, STAGE_NAMES, Calibration
 from .trackers import Tracker
-from .twin.protocols import (AssemblyProtocol, StageProtocol, assembly_protocol, read_stage_protocol,
+from .protocols import (AssemblyProtocol, StageProtocol, assembly_protocol, read_stage_protocol,
                              single_stage_protocol, verification_protocol)
 
 __all__ = ["CollectOptions", "CollectResult", "collect_stage", "collect_assembly", "stage_protocol_named",

@@ -8,7 +8,7 @@ from trusbot.collect import (CollectError, CollectOptions, assembly_protocol_nam
 from trusbot.errors import ConfigError, DataFileError, TrackerError
 from trusbot.io.measurements import read_assembly_csv, read_stage_csv, read_table
 from trusbot.sim.twin_tracker import TwinTracker
-from trusbot.twin.protocols import AssemblyProtocol, single_stage_protocol
+from trusbot.protocols import AssemblyProtocol, single_stage_protocol
 from trusbot.twin.robot import VirtualRobot
 
 FAST = CollectOptions(settle_s=0.0, samples=3, max_scatter_mm=0.2, retries=2)

@@ -15,6 +15,8 @@ import pytest
 pytest.importorskip("pyads")
 
 from trusbot.calibration.calibrate import calibrate_stage
+from trusbot.drivers.ads import AdsRobot
+from trusbot.drivers.plc_interface import FAULT_WATCHDOG_BIT
 from trusbot.collect import CollectOptions, collect_stage, stage_protocol_named
 from trusbot.io.measurements import read_stage_csv
 from trusbot.sim.twin_tracker import TwinTracker
@@ -80,7 +82,14 @@ def test_killed_collection_resumes_and_calibrates_as_in_process(sim, poses, tmp_
     assert p.returncode == -signal.SIGKILL, p.stderr.read()
     taken = len(read_stage_csv(out, min_rows=1))
     assert 6 <= taken < 24
+    # the killed client's watchdog stands still: the PLC stops and latches a fault
+    with AdsRobot(sim[0], watchdog_period_s=60) as observer:  # observes, does not count
+        until(lambda: observer.status().drive_fault & FAULT_WATCHDOG_BIT, 5, "the PLC's watchdog fault")
     r = subprocess.run(_collect(sim, poses, out, "--resume"), capture_output=True, text=True, timeout=90)
+    assert r.returncode == 2 and "16#100" in r.stderr and "--reset" in r.stderr, r.stderr
+    assert len(read_stage_csv(out, min_rows=1)) == taken  # refused before anything moved
+    r = subprocess.run(_collect(sim, poses, out, "--resume", "--reset"), capture_output=True, text=True,
+                       timeout=90)
     assert r.returncode == 0, r.stderr
     assert f"({24 - taken} now" in r.stderr
     wire = read_stage_csv(out)
