@@ -13,7 +13,7 @@ pyigtl = pytest.importorskip("pyigtl")
 from trusbot.cli import main  # noqa: E402
 from trusbot.igtl import TRANSITIONS, BRPController, BRPServer, Phase, Status  # noqa: E402
 from trusbot.igtl.messages import CRC64, pack, status_message  # noqa: E402
-from trusbot.twin import VirtualRobot  # noqa: E402
+from trusbot.twin import VirtualRobot, WallClock  # noqa: E402
 
 IMAGE_FROM_BASE = np.array([[0.0, -1.0, 0.0, 12.0], [1.0, 0.0, 0.0, -30.0],
                             [0.0, 0.0, 1.0, 250.0], [0.0, 0.0, 0.0, 1.0]])
@@ -68,8 +68,8 @@ class Nav:
 
 @pytest.fixture
 def rig():
-    robot = VirtualRobot(scenario="ideal", seed=5)
-    controller = BRPController(robot, speed=400.0)
+    robot = VirtualRobot(scenario="ideal", seed=5, clock=WallClock(speed=400.0))
+    controller = BRPController(robot)
     server = BRPServer(controller, port=0, tick_s=0.005).start()
     nav = Nav(server.port)
     yield nav, controller, robot, server
@@ -160,7 +160,7 @@ def test_scenario_target_out_of_range(rig):
 def _start_slow_move(nav, controller):
     calibrated(nav)
     assert send_target(nav, [15.0, -12.0, -210.0]).code == Status.OK
-    controller.speed = 2.0
+    controller.robot.clock.speed = 2.0
     nav.n += 1
     nav.send(pyigtl.StringMessage("MOVE_TO_TARGET", device_name=f"CMD_{nav.n}"))
     nav.wait(f"ACK_{nav.n}")
@@ -291,12 +291,14 @@ def test_oversized_and_truncated_messages_close_only_that_link(rig):
     assert _still_serving(server.port)
 
 
-def test_client_that_drops_and_reconnects_is_served_again(rig):
+def test_client_that_drops_and_reconnects_is_served_again_from_start_up(rig):
     nav, _, _, server = rig
     assert nav.cmd("START_UP").code == Status.OK
     nav.close()
     again = Nav(server.port)
     try:
+        assert again.cmd("PLANNING").code == Status.ACCESS_DENIED  # a new session starts fresh
+        assert again.cmd("START_UP").code == Status.OK
         assert again.cmd("PLANNING").code == Status.OK
     finally:
         again.close()
@@ -305,17 +307,19 @@ def test_client_that_drops_and_reconnects_is_served_again(rig):
 def test_link_loss_during_a_move_stops_motion(rig):
     nav, controller, robot, server = rig
     _start_slow_move(nav, controller)
+    planned = controller.plan.joints
     nav.close()
     deadline = time.time() + 3
     while robot.is_moving() and time.time() < deadline:
         time.sleep(0.02)
     assert not robot.is_moving()
-    assert not np.allclose(robot.read_joints(), controller.plan.joints)
+    assert not np.allclose(robot.read_joints(), planned)
+    assert controller.phase is Phase.UNDEFINED and controller.plan is None and controller.image_from_base is None
 
 
 def test_heartbeat_rule_stops_a_move_when_the_client_goes_silent():
-    robot = VirtualRobot(scenario="ideal", seed=1)
-    controller = BRPController(robot, speed=400.0)
+    robot = VirtualRobot(scenario="ideal", seed=1, clock=WallClock(speed=400.0))
+    controller = BRPController(robot)
     with BRPServer(controller, port=0, tick_s=0.005, heartbeat_s=0.4) as server:
         nav = Nav(server.port)
         try:

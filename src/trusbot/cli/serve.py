@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import math
 import sys
 
 from ..errors import TrusbotError
@@ -25,6 +26,9 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help="simulated seconds per second (> 0, default 10)")
     s.add_argument("--heartbeat-s", type=float, default=None,
                    help="stop motion if the client is silent this long during a move (s)")
+    s.add_argument("--allow-takeover", action="store_true",
+                   help="let a new connection replace the connected navigator (its session ends and "
+                        "motion stops, as on a lost link); default: refuse the newcomer")
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
@@ -33,17 +37,21 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     except ImportError as exc:
         raise TrusbotError(f"trusbot serve needs the slicer extra ({exc.name} is missing): "
                            "pip install 'trusbot[slicer]'") from None
-    from ..twin import VirtualRobot
+    from ..twin import VirtualRobot, WallClock
+    if not (math.isfinite(args.speed) and args.speed > 0):
+        raise TrusbotError(f"--speed {args.speed} must be a positive number (simulated s per s)")
     if args.heartbeat_s is not None and not args.heartbeat_s > 0:
         raise TrusbotError(f"--heartbeat-s {args.heartbeat_s} must be > 0")
     robot_geometry = geometry(args)
-    robot = VirtualRobot(robot_geometry, scenario=args.scenario, seed=args.seed)
-    controller = BRPController(robot, robot_geometry, calibration(args.params), speed=args.speed)
+    robot = VirtualRobot(robot_geometry, scenario=args.scenario, seed=args.seed,
+                         clock=WallClock(speed=args.speed))
+    controller = BRPController(robot, robot_geometry, calibration(args.params))
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"trusbot: warning: listening on {args.host}, not only on this machine",
               file=sys.stderr)
     try:
-        server = BRPServer(controller, args.host, args.port, heartbeat_s=args.heartbeat_s).start()
+        server = BRPServer(controller, args.host, args.port, heartbeat_s=args.heartbeat_s,
+                           allow_takeover=args.allow_takeover).start()
     except OSError as exc:
         raise TrusbotError(f"cannot listen on {args.host}:{args.port}: "
                            f"{exc.strerror or exc}") from None

@@ -21,12 +21,20 @@ import pyigtl
 from pyigtl.messages import CRC64, MessageBase, message_type_to_class_constructor
 
 __all__ = ["Status", "StatusMessage", "MessageError", "FramingError", "read_message",
-           "pack", "HEADER_SIZE", "MAX_BODY_BYTES", "string_message", "transform_message",
+           "pack", "HEADER_SIZE", "MAX_BODY_BYTES", "MESSAGE_GRACE_S", "MIN_BYTES_PER_S",
+           "string_message", "transform_message",
            "status_message"]
 
 HEADER_SIZE = 58
 #: Largest body accepted (a BRP bridge exchanges messages of < 1 kB).
 MAX_BODY_BYTES = 1 << 20
+#: Once its first byte has arrived, a message must arrive whole within
+#: ``MESSAGE_GRACE_S + body_size / MIN_BYTES_PER_S`` seconds (a navigator on loopback
+#: or a LAN sends a BRP message in well under a millisecond). A slower sender (say
+#: 1 byte/s) is broken or hostile, and would hold the robot's only navigation link:
+#: the link is closed.
+MESSAGE_GRACE_S = 2.0
+MIN_BYTES_PER_S = 10_000.0
 _HEADER = struct.Struct("> H 12s 20s I I Q Q")
 
 
@@ -106,11 +114,13 @@ class Header:
     crc: int
 
 
-def _recv_exact(sock: socket.socket, n: int, *, deadline: float | None) -> bytes:
+def _recv_exact(sock: socket.socket, n: int, *, deadline: float | None, what: str = "bytes") -> bytes:
     buf = bytearray()
     while len(buf) < n:
         if deadline is not None and time.monotonic() > deadline:
-            raise FramingError(f"truncated message: {len(buf)} of {n} bytes arrived in time")
+            raise FramingError(f"too slow or truncated: {len(buf)} of {n} {what} arrived in time "
+                               f"(a message must arrive whole within {MESSAGE_GRACE_S:g} s + its size at "
+                               f"{MIN_BYTES_PER_S:g} bytes/s of its first byte)")
         try:
             chunk = sock.recv(n - len(buf))
         except TimeoutError:
@@ -139,9 +149,13 @@ def _text(raw: bytes, what: str) -> str:
 _FIXED_CONTENT = {"TRANSFORM": 48}
 
 
-def read_message(sock: socket.socket, *, body_timeout_s: float = 2.0,
-                 max_body: int = MAX_BODY_BYTES) -> MessageBase:
+def read_message(sock: socket.socket, *, body_timeout_s: float = MESSAGE_GRACE_S,
+                 min_bytes_per_s: float = MIN_BYTES_PER_S, max_body: int = MAX_BODY_BYTES) -> MessageBase:
     """Read, check and parse one message from ``sock``.
+
+    Waiting for a message has no limit; once its first byte has arrived, the
+    header must follow within ``body_timeout_s`` and the body within a further
+    ``body_size / min_bytes_per_s`` seconds (see :data:`MIN_BYTES_PER_S`).
 
     Raises
     ------
@@ -150,16 +164,18 @@ def read_message(sock: socket.socket, *, body_timeout_s: float = 2.0,
     ConnectionResetError
         The client closed the link between messages.
     FramingError
-        Truncated or oversized: the stream is out of step and the link must close.
+        Truncated, too slow or oversized: the stream is out of step and the link must close.
     MessageError
         A whole message that is invalid (wrong CRC, unknown type, bad content):
         skip it and read on.
     """
-    raw = _recv_exact(sock, HEADER_SIZE, deadline=None)
+    first = _recv_exact(sock, 1, deadline=None)
+    deadline = time.monotonic() + body_timeout_s
+    raw = first + _recv_exact(sock, HEADER_SIZE - 1, deadline=deadline, what="header bytes")
     version, mtype, device, _, _, size, crc = _HEADER.unpack(raw)
     if size > max_body:
         raise FramingError(f"oversized message: a body of {size} bytes exceeds the {max_body}-byte limit")
-    body = _recv_exact(sock, size, deadline=time.monotonic() + body_timeout_s)
+    body = _recv_exact(sock, size, deadline=deadline + size / min_bytes_per_s, what="body bytes")
     header = Header(version, _text(mtype, "message type"), _text(device, "device name"), size, crc)
     if version not in (1, 2):
         raise MessageError(f"{header.type} '{header.device}': unknown header version {version}")
@@ -187,7 +203,9 @@ def pack(message: MessageBase) -> bytes:
 
 
 def string_message(device: str, text: str) -> pyigtl.StringMessage:
-    return pyigtl.StringMessage(text, device_name=device)
+    """A STRING; characters beyond ASCII are sent escaped (``\\xe9``), as pyigtl packs ASCII only."""
+    safe = text.encode("ascii", errors="backslashreplace").decode("ascii")
+    return pyigtl.StringMessage(safe, device_name=device)
 
 
 def transform_message(device: str, matrix: np.ndarray) -> pyigtl.TransformMessage:

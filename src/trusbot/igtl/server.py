@@ -2,23 +2,32 @@
 
 One reader and one writer thread per client, one motion thread. Replies go into a
 bounded per-client queue, so a slow or stalled client never blocks the robot;
-one that stops reading is dropped. A new client replaces the old one (3D Slicer
-reconnects after a drop). Malformed, truncated, oversized or wrong-CRC input is
-logged and dropped; the server keeps running. If the link is lost during a
-move, or no message arrives within ``heartbeat_s`` while the robot moves, the
-motion stops.
+one that stops reading is dropped. Malformed, truncated, oversized or wrong-CRC
+input is logged and dropped; a message that arrives too slowly (see
+:data:`~trusbot.igtl.messages.MIN_BYTES_PER_S`) closes its link; the server keeps running.
+
+One navigator at a time: while a client is connected, a second connection is
+refused (closed, with a log line), so nobody takes over a robot another
+navigator is driving. With ``allow_takeover`` the newcomer replaces the old
+client instead, and that ends the old session exactly like a lost link.
+When a session ends (disconnect, takeover) the controller stops all motion and
+forgets the session (:meth:`~trusbot.igtl.brp.BRPController.end_session`). If no
+message arrives within ``heartbeat_s`` while the robot moves, the motion stops.
 """
 
 from __future__ import annotations
 
 import logging
+import math
 import queue
+import select
 import socket
 import threading
 import time
 
 from .brp import BRPController
-from .messages import FramingError, MessageError, pack, read_message
+from .messages import (MESSAGE_GRACE_S, MIN_BYTES_PER_S, FramingError, MessageError, pack,
+                       read_message, status_message)
 
 __all__ = ["BRPServer"]
 
@@ -46,7 +55,13 @@ class _Client:
     def send(self, messages) -> None:
         for m in messages:
             try:
-                self.outbox.put_nowait(pack(m))
+                data = pack(m)
+            except Exception as exc:  # one unpackable reply must not end the link
+                log.error("could not send %s '%s' to %s: %s", m.message_type, m.device_name,
+                          self.address, exc)
+                continue
+            try:
+                self.outbox.put_nowait(data)
             except queue.Full:
                 log.warning("client %s is not reading: dropped", self.address)
                 self.close()
@@ -66,7 +81,8 @@ class _Client:
     def _read_loop(self) -> None:
         while not self.closed.is_set():
             try:
-                message = read_message(self.sock)
+                message = read_message(self.sock, body_timeout_s=self.server.message_grace_s,
+                                       min_bytes_per_s=self.server.min_bytes_per_s)
             except TimeoutError:
                 continue
             except MessageError as exc:
@@ -111,14 +127,26 @@ class BRPServer:
     heartbeat_s : float or None
         Stop motion if the client is silent this long during a move (None: off;
         a closed link always stops motion).
+    allow_takeover : bool
+        Let a new connection replace a connected client (default: refuse it).
+    message_grace_s, min_bytes_per_s : float
+        A message must arrive whole within ``message_grace_s + body_size /
+        min_bytes_per_s`` seconds of its first byte, or its link is closed.
     """
 
     def __init__(self, controller: BRPController, host: str = "127.0.0.1", port: int = 18944, *,
-                 tick_s: float = 0.02, heartbeat_s: float | None = None) -> None:
+                 tick_s: float = 0.02, heartbeat_s: float | None = None, allow_takeover: bool = False,
+                 message_grace_s: float = MESSAGE_GRACE_S,
+                 min_bytes_per_s: float = MIN_BYTES_PER_S) -> None:
         self.controller = controller
         self.host, self.port = host, port
         self.tick_s = tick_s
         self.heartbeat_s = heartbeat_s
+        self.allow_takeover = allow_takeover
+        self.message_grace_s = message_grace_s
+        self.min_bytes_per_s = min_bytes_per_s
+        self._refused = 0
+        self._refusal_logged = -math.inf
         self._stop = threading.Event()
         self._client: _Client | None = None
         self._client_lock = threading.Lock()
@@ -182,7 +210,7 @@ class BRPServer:
                 lost = False
         if lost:
             log.info("client %s disconnected", client.address)
-            self.controller.link_lost()
+            self.controller.end_session(f"client {client.address} disconnected")
 
     def _accept_loop(self) -> None:
         listener = self._listener
@@ -196,16 +224,32 @@ class BRPServer:
             except OSError:
                 break
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            with self._client_lock:
+                old = self._client
+            if old is not None and not _alive(old):
+                old.close()  # its peer is gone; the reader has not noticed yet
+                old = None
+            if old is not None and not self.allow_takeover:
+                self._refused += 1
+                now = time.monotonic()
+                if now - self._refusal_logged >= 1.0:  # a client that retries at once must not flood the log
+                    log.warning("refused a connection from %s: navigator %s is connected (one navigator "
+                                "at a time; serve --allow-takeover lets a new one replace it)%s", address,
+                                old.address, f"; {self._refused} refusals" if self._refused > 1 else "")
+                    self._refusal_logged, self._refused = now, 0
+                _refuse(sock, f"refused: navigator {old.address} is connected")
+                continue
             client = _Client(self, sock, address)
             with self._client_lock:
                 old, self._client = self._client, client
             if old is not None:
-                log.info("new client %s replaces %s", address, old.address)
+                log.warning("new client %s takes over from %s (--allow-takeover)", address, old.address)
                 old.closed.set()
                 try:
                     old.sock.close()
                 except OSError:
                     pass
+                self.controller.end_session(f"client {old.address} replaced by {address}")
             log.info("client %s connected", address)
             client.start()
 
@@ -227,3 +271,27 @@ class BRPServer:
                 continue
             if out and client is not None and not client.closed.is_set():
                 client.send(out)
+
+
+def _alive(client: _Client) -> bool:
+    """Whether a client's link is still open (a closed peer reads as end-of-file)."""
+    if client.closed.is_set():
+        return False
+    try:
+        readable, _, _ = select.select([client.sock], [], [], 0)
+        if not readable:
+            return True
+        return bool(client.sock.recv(1, socket.MSG_PEEK))
+    except (OSError, ValueError):
+        return False
+
+
+def _refuse(sock: socket.socket, reason: str) -> None:
+    """Tell a refused newcomer why (best effort), then close its link."""
+    try:
+        sock.settimeout(0.5)
+        sock.sendall(pack(status_message("CONNECTION", 5, "ACCESS_DENIED", reason)))
+        sock.shutdown(socket.SHUT_RDWR)
+    except OSError:
+        pass
+    sock.close()

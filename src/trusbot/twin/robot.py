@@ -413,6 +413,17 @@ class VirtualRobot:
             self.clock.advance(dt_s)
             self._finish_if_done()
 
+    def next_change_s(self) -> float | None:
+        """Simulated time at which the present motion segment ends (None when still).
+
+        Homing runs in segments (the needle, then the rest, each to its switches and
+        then home); a simulation that steps its clock to these times sees every
+        segment's end pose.
+        """
+        with self._lock:
+            self._finish_if_done()
+            return None if not self._moves else self._moves[0].t0 + self._moves[0].duration
+
     def _duration(self, start: np.ndarray, goal: np.ndarray) -> float:
         return float(np.max(np.abs(goal - start) / np.asarray(self.drive.velocity_limits)))
 
