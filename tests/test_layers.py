@@ -27,9 +27,7 @@ RANK = {unit: i for i, layer in enumerate(LAYERS) for unit in layer}
 
 #: Upward imports still being removed, with who removes them. An entry no longer needed
 #: fails the test, so that it is deleted.
-PENDING = {
-    ("trusbot.igtl.brp", "twin"): "motion: BRP on the driver interface (issue 10)",
-}
+PENDING: dict[tuple[str, str], str] = {}
 
 ROOT = Path(trusbot.__file__).parent
 
