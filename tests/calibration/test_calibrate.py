@@ -120,3 +120,17 @@ def test_with_result_replaces_one_part_and_keeps_the_rest(ideal):
     assert set(cal.meta["std"]) == {"bottom"}
     info = calibrate_stage(ideal.bottom, "infopso", seed=0)
     assert "std" not in with_result(cal, "bottom", info).meta
+
+
+@pytest.mark.filterwarnings("ignore::RuntimeWarning")
+def test_non_finite_fitness_gives_no_result(ideal):
+    """Issue 10 item 12: a 1e308 measurement used to print 'inf -> inf mm' with exit 0."""
+    import dataclasses
+
+    from trusbot.calibration import calibrate_stage
+    from trusbot.errors import TrusbotError
+    xy = ideal.top.xy_mm.copy()
+    xy[5, 1] = 1e308
+    bad = dataclasses.replace(ideal.top, xy_mm=xy)
+    with pytest.raises(TrusbotError, match=r"lm: the fitness is not finite"):
+        calibrate_stage(bad, "lm")

@@ -90,6 +90,11 @@ def _finish(method, fitness, kind, x, seconds, nfev, scale, *, fit=None, history
     names = kind.NAMES
     params = kind.from_array(x)
     f0, f1 = fitness(np.stack([np.zeros(len(names)), np.asarray(x, float)]))
+    if not (np.isfinite(f0) and np.isfinite(f1) and np.all(np.isfinite(x))):
+        # the readers refuse non-physical measurements; this is the last line of defence
+        raise TrusbotError(f"{method}: the fitness is not finite (initial {float(f0):g}, final "
+                           f"{float(f1):g} mm²): the measurements or the model are not physical; "
+                           "no result")
     obs = observability(fitness.jacobian(x), scale, names)
     result = CalibrationResult(method=method, parameters=params, initial_error_mm=average_error_mm(f0),
                                average_error_mm=average_error_mm(f1), seconds=seconds, nfev=nfev,

@@ -5,7 +5,8 @@ from .calibration_file import (SCHEMA, CalibrationSource, LoadedCalibration, cal
                                calibration_to_dict, load_calibration, read_calibration,
                                write_calibration)
 from .measurements import (ASSEMBLY_COLUMNS, STAGE_COLUMNS, AssemblyData, Column, StageData, Table,
-                           format_table, parse_table, read_assembly_csv, read_stage_csv, read_table,
+                           TAG_PREFIX, check_stage_tag, format_table, measurement_tags, parse_table,
+                           read_assembly_csv, read_stage_csv, read_table,
                            write_assembly_csv, write_stage_csv, write_table)
 from .protocol_file import StagePoses, read_stage_poses, stage_pose_columns
 
@@ -15,5 +16,6 @@ __all__ = [
     "calibration_from_dict", "calibration_to_dict", "STAGE_COLUMNS", "ASSEMBLY_COLUMNS", "Table",
     "read_table", "parse_table", "format_table", "write_table", "StageData", "AssemblyData",
     "read_stage_csv", "read_assembly_csv", "write_stage_csv", "write_assembly_csv", "Column",
+    "TAG_PREFIX", "measurement_tags", "check_stage_tag",
     "StagePoses", "read_stage_poses", "stage_pose_columns",
 ]

@@ -2,8 +2,20 @@
 
 Stage file: ``theta1_rad,theta2_rad,x_mm,y_mm``. Assembly file:
 ``theta_t1_rad,theta_t2_rad,theta_b1_rad,theta_b2_rad,ins_x_mm,ins_y_mm,ins_z_mm,
-tip_x_mm,tip_y_mm,tip_z_mm``. One measurement a row, header on line 1. Extra
-columns are allowed and kept (as text) so that a rewritten file loses nothing.
+tip_x_mm,tip_y_mm,tip_z_mm``. One measurement a row, header on the first line
+that is not a comment. Extra columns are allowed and kept (as text) so that a
+rewritten file loses nothing.
+
+Files trusbot writes start with a tag line naming what they hold,
+``# trusbot: kind=stage stage=top protocol=radial`` (``kind=assembly`` for the
+assembly files): reading a stage file for another stage is refused. Lines before
+the header that start with ``#`` are comments; a file without the tag (a
+tracker's own export with the columns above) is read as before. Line numbers in
+messages are the file's own lines.
+
+Values are checked for what the robot can do (:mod:`trusbot.io.measurement_checks`):
+Δ = θ2 − θ1 within the Δ limits (which also tells radians from degrees), positions
+within the reach plus a margin.
 """
 
 from __future__ import annotations
@@ -18,14 +30,21 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ..errors import DataFileError
+from ..params import RobotGeometry, StageGeometry
 from .atomic import write_text_atomic
+from .measurement_checks import (MAX_ANGLE_RAD, check_angles, check_assembly_points,
+                                 check_delta, check_stage_points)
 from .reading import MAX_CSV_BYTES, MAX_CSV_ROWS, read_text
 
 __all__ = [
     "STAGE_COLUMNS", "ASSEMBLY_COLUMNS", "Table", "read_table", "parse_table", "format_table",
     "write_table", "StageData", "AssemblyData", "read_stage_csv", "read_assembly_csv",
-    "write_stage_csv", "write_assembly_csv", "Column",
+    "write_stage_csv", "write_assembly_csv", "Column", "TAG_PREFIX", "measurement_tags",
+    "check_stage_tag",
 ]
+
+#: The comment that starts a tag line: ``# trusbot: kind=stage stage=top protocol=radial``.
+TAG_PREFIX = "# trusbot:"
 
 #: One column of a table to write: an array or a list of values (numbers or text).
 Column = np.ndarray | Sequence[Any]
@@ -43,6 +62,8 @@ class Table:
     header: tuple[str, ...]
     numbers: dict[str, np.ndarray]
     text: dict[str, list[str]]
+    lines: tuple[int, ...] = ()
+    tags: dict[str, str] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return len(next(iter(self.text.values()))) if self.text else 0
@@ -52,7 +73,7 @@ class Table:
 
 
 def read_table(path: str | Path, required: Sequence[str], *, min_rows: int = 1,
-               what: str = "measurements") -> Table:
+               what: str = "measurements", max_angle_rad: float | None = MAX_ANGLE_RAD) -> Table:
     """Read a CSV table whose ``required`` columns must be finite numbers.
 
     Raises
@@ -62,19 +83,31 @@ def read_table(path: str | Path, required: Sequence[str], *, min_rows: int = 1,
         :data:`~trusbot.io.reading.MAX_CSV_BYTES` or with more than
         :data:`~trusbot.io.reading.MAX_CSV_ROWS` rows, not UTF-8, not CSV; empty
         file, missing column (line 1), a row with another number of fields, a
-        non-number, NaN or inf (its line and column), a ``_rad`` value beyond ±2π (looks like degrees), too few rows.
+        non-number, NaN or inf (its line and column), a ``_rad`` value more than two
+        turns (4π) from zero, a malformed tag line, too few rows.
     """
     path = Path(path)
     raw = read_text(path, max_bytes=MAX_CSV_BYTES, what="CSV file")
-    return parse_table(raw, required, source=str(path), min_rows=min_rows, what=what)
+    return parse_table(raw, required, source=str(path), min_rows=min_rows, what=what,
+                       max_angle_rad=max_angle_rad)
 
 
 def parse_table(raw: str, required: Sequence[str], *, source: str, min_rows: int = 1,
-                what: str = "measurements") -> Table:
-    """:func:`read_table` on text already read."""
+                what: str = "measurements", max_angle_rad: float | None = MAX_ANGLE_RAD) -> Table:
+    """:func:`read_table` on text already read.
+
+    ``max_angle_rad`` bounds every ``_rad`` column (None: the caller checks angles itself,
+    as the measurement readers do, which judge Δ first).
+    """
     rows = _csv_rows(raw, source)
     # Blank lines keep their numbers; they are skipped, not errors.
     numbered = [(i + 1, r) for i, r in enumerate(rows) if any(c.strip() for c in r)]
+    tags: dict[str, str] = {}
+    while numbered and numbered[0][1][0].lstrip().startswith("#"):
+        line, cells = numbered.pop(0)
+        comment = ",".join(cells).strip()
+        if comment.startswith(TAG_PREFIX):
+            tags.update(_parse_tags(comment, source, line))
     if not numbered:
         raise DataFileError(source, "the file is empty: expected a header row with "
                             f"{', '.join(required)}", line=1)
@@ -105,14 +138,72 @@ def parse_table(raw: str, required: Sequence[str], *, source: str, min_rows: int
                 raise DataFileError(source, f"'{cell}' is not a number", line=line, column=name) from None
             if not math.isfinite(value):
                 raise DataFileError(source, f"{cell} is not a finite number", line=line, column=name)
-            if name.endswith("_rad") and abs(value) > 2.0 * math.pi:
+            if max_angle_rad is not None and name.endswith("_rad") and abs(value) > max_angle_rad:
                 raise DataFileError(
-                    source, f"{value:g} looks like degrees (beyond ±2π); columns ending in _rad "
-                    "take radians", line=line, column=name)
+                    source, f"{value:g} rad is more than two turns (4π) from zero: not a joint angle "
+                    "of this robot (degrees? columns ending in _rad take radians)", line=line,
+                    column=name)
             numbers[name][k] = value
     if len(body) < min_rows:
         raise DataFileError(source, f"{len(body)} rows of {what}; at least {min_rows} are needed")
-    return Table(path=source, header=header, numbers=numbers, text=text)
+    return Table(path=source, header=header, numbers=numbers, text=text,
+                 lines=tuple(line for line, _ in body), tags=tags)
+
+
+def _parse_tags(comment: str, source: str, line: int) -> dict[str, str]:
+    tags = {}
+    for token in comment[len(TAG_PREFIX):].split():
+        key, sep, value = token.partition("=")
+        if not sep or not key or not value:
+            raise DataFileError(source, f"tag line: '{token}' is not key=value (e.g. "
+                                f"'{TAG_PREFIX} kind=stage stage=top protocol=radial')", line=line)
+        tags[key] = value
+    return tags
+
+
+def measurement_tags(kind: str, *, stage: str | None = None, protocol: str | None = None,
+                     **more: str) -> dict[str, str]:
+    """The tags a measurement file written by trusbot carries (``simulate``, ``collect``).
+
+    Parameters
+    ----------
+    kind : {"stage", "assembly"}
+    stage : str, optional
+        ``"top"`` or ``"bottom"``, for a stage file (required there).
+    protocol : str, optional
+        ``radial``, ``pairs``, ``verification`` or the name of a pose file.
+    **more : str
+        Further ``key=value`` pairs (whitespace in values becomes ``_``).
+
+    Examples
+    --------
+    >>> measurement_tags("stage", stage="top", protocol="radial")
+    {'kind': 'stage', 'stage': 'top', 'protocol': 'radial'}
+    """
+    if kind not in ("stage", "assembly"):
+        raise ValueError(f"kind must be 'stage' or 'assembly', not {kind!r}")
+    if kind == "stage" and stage not in ("top", "bottom"):
+        raise ValueError(f"a stage file needs stage='top' or 'bottom', not {stage!r}")
+    tags = {"kind": kind}
+    if stage is not None:
+        tags["stage"] = stage
+    if protocol is not None:
+        tags["protocol"] = protocol
+    tags.update(more)
+    return {k: "_".join(str(v).split()) or "_" for k, v in tags.items()}
+
+
+def check_stage_tag(tags: Mapping[str, str], stage: str, source: str) -> None:
+    """Refuse a file whose tag names another stage (or an assembly file); no tag: accepted."""
+    if tags.get("kind", "stage") != "stage":
+        raise DataFileError(source, f"this file holds {tags['kind']} measurements (its "
+                            f"'{TAG_PREFIX} kind={tags['kind']}' line), not stage measurements",
+                            column="kind")
+    tagged = tags.get("stage")
+    if tagged is not None and tagged != stage:
+        raise DataFileError(source, f"this file holds measurements of the {tagged} stage (its "
+                            f"'{TAG_PREFIX} ... stage={tagged}' line), not of the {stage} stage",
+                            column="stage")
 
 
 def _csv_rows(raw: str, source: str) -> list[list[str]]:
@@ -136,11 +227,17 @@ def _csv_rows(raw: str, source: str) -> list[list[str]]:
     return rows
 
 
-def format_table(columns: Mapping[str, Column]) -> str:
-    """CSV text of ``{column: values}``; floats in their shortest exact form."""
+def format_table(columns: Mapping[str, Column], tags: Mapping[str, str] | None = None) -> str:
+    """CSV text of ``{column: values}``; floats in their shortest exact form.
+
+    With ``tags``, the first line is ``# trusbot: key=value ...`` (see :func:`measurement_tags`).
+    """
     names = list(columns)
     n = len(columns[names[0]]) if names else 0
     out = io.StringIO()
+    if tags:
+        out.write(TAG_PREFIX + " " + " ".join(f"{k}={'_'.join(str(v).split()) or '_'}"
+                                              for k, v in tags.items()) + "\n")
     writer = csv.writer(out, lineterminator="\n")
     writer.writerow(names)
     for i in range(n):
@@ -156,9 +253,10 @@ def _cell(value) -> str:
     return str(value)
 
 
-def write_table(path: str | Path, columns: Mapping[str, Column]) -> None:
-    """Write ``{column: values}`` as CSV atomically."""
-    write_text_atomic(path, format_table(columns))
+def write_table(path: str | Path, columns: Mapping[str, Column],
+                tags: Mapping[str, str] | None = None) -> None:
+    """Write ``{column: values}`` (after a tag line, with ``tags``) as CSV atomically."""
+    write_text_atomic(path, format_table(columns, tags))
 
 
 @dataclass(frozen=True)
@@ -170,11 +268,14 @@ class StageData:
     joints : ndarray, shape (M, 2), rad
     xy_mm : ndarray, shape (M, 2), mm
     extra : dict of column name to list of str
+    tags : dict of str to str
+        The file's tag line (``kind``, ``stage``, ``protocol``); empty for an untagged file.
     """
 
     joints: np.ndarray
     xy_mm: np.ndarray
     extra: dict[str, list[str]] = field(default_factory=dict)
+    tags: dict[str, str] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return self.joints.shape[0]
@@ -189,7 +290,8 @@ class StageData:
     def subset(self, rows: np.ndarray) -> StageData:
         rows = np.asarray(rows)
         return StageData(self.joints[rows], self.xy_mm[rows],
-                         {k: [v[i] for i in np.arange(len(self))[rows]] for k, v in self.extra.items()})
+                         {k: [v[i] for i in np.arange(len(self))[rows]] for k, v in self.extra.items()},
+                         dict(self.tags))
 
 
 @dataclass(frozen=True)
@@ -201,12 +303,15 @@ class AssemblyData:
     joints : ndarray, shape (N, 4), rad
     ins_mm, tip_mm : ndarray, shape (N, 3), mm
     extra : dict of column name to list of str
+    tags : dict of str to str
+        The file's tag line; empty for an untagged file.
     """
 
     joints: np.ndarray
     ins_mm: np.ndarray
     tip_mm: np.ndarray
     extra: dict[str, list[str]] = field(default_factory=dict)
+    tags: dict[str, str] = field(default_factory=dict)
 
     def __len__(self) -> int:
         return self.joints.shape[0]
@@ -221,27 +326,78 @@ class AssemblyData:
         return cols
 
 
-def read_stage_csv(path: str | Path, *, min_rows: int = 7) -> StageData:
-    """Read a single-stage measurement file (at least ``min_rows`` rows: 7 parameters)."""
-    t = read_table(path, STAGE_COLUMNS, min_rows=min_rows, what="stage measurements")
+def read_stage_csv(path: str | Path, *, min_rows: int = 7, geometry: StageGeometry | None = None,
+                   stage: str | None = None) -> StageData:
+    """Read a single-stage measurement file (at least ``min_rows`` rows: 7 parameters).
+
+    Parameters
+    ----------
+    path : str or Path
+    min_rows : int
+    geometry : StageGeometry, optional
+        The stage measured (design by default): its Δ limits judge the angles, its reach
+        the positions.
+    stage : {"top", "bottom"}, optional
+        The stage the caller means; a file tagged with another stage is refused.
+
+    Raises
+    ------
+    DataFileError
+        As :func:`read_table`; a tag naming another stage; a row whose Δ = θ2 − θ1 is in
+        degrees or outside the Δ limits; a position beyond the reach plus the margin.
+    """
+    t = read_table(path, STAGE_COLUMNS, min_rows=min_rows, what="stage measurements",
+                   max_angle_rad=None)
+    if stage is not None:
+        check_stage_tag(t.tags, stage, t.path)
+    g = geometry or StageGeometry()
     n = t.numbers
-    return StageData(np.column_stack([n["theta1_rad"], n["theta2_rad"]]),
-                     np.column_stack([n["x_mm"], n["y_mm"]]), t.extra_columns())
+    check_delta(n["theta1_rad"], n["theta2_rad"], g.delta_limits_rad, source=t.path, lines=t.lines,
+                stage=f"{stage} stage" if stage else "stage")
+    check_angles(t.numbers, STAGE_COLUMNS[:2], source=t.path, lines=t.lines)
+    xy = np.column_stack([n["x_mm"], n["y_mm"]])
+    check_stage_points(xy, g, source=t.path, lines=t.lines)
+    return StageData(np.column_stack([n["theta1_rad"], n["theta2_rad"]]), xy, t.extra_columns(),
+                     dict(t.tags))
 
 
-def read_assembly_csv(path: str | Path, *, min_rows: int = 6) -> AssemblyData:
-    """Read an assembly (or verification) measurement file (at least ``min_rows`` rows)."""
-    t = read_table(path, ASSEMBLY_COLUMNS, min_rows=min_rows, what="assembly measurements")
+def read_assembly_csv(path: str | Path, *, min_rows: int = 6,
+                      geometry: RobotGeometry | None = None) -> AssemblyData:
+    """Read an assembly (or verification) measurement file (at least ``min_rows`` rows).
+
+    Raises
+    ------
+    DataFileError
+        As :func:`read_table`; a tag naming a stage file; a row whose Δ of either stage is in
+        degrees or outside its limits; T2 or the needle point where the positioner cannot put
+        them (:func:`~trusbot.io.measurement_checks.check_assembly_points`).
+    """
+    t = read_table(path, ASSEMBLY_COLUMNS, min_rows=min_rows, what="assembly measurements",
+                   max_angle_rad=None)
+    if t.tags.get("kind", "assembly") != "assembly":
+        raise DataFileError(t.path, f"this file holds {t.tags['kind']} measurements (its "
+                            f"'{TAG_PREFIX} kind={t.tags['kind']}' line), not assembly measurements",
+                            column="kind")
+    g = geometry or RobotGeometry()
     n = t.numbers
-    return AssemblyData(np.column_stack([n[c] for c in ASSEMBLY_COLUMNS[:4]]),
-                        np.column_stack([n[c] for c in ASSEMBLY_COLUMNS[4:7]]),
-                        np.column_stack([n[c] for c in ASSEMBLY_COLUMNS[7:10]]),
-                        t.extra_columns())
+    check_delta(n["theta_t1_rad"], n["theta_t2_rad"], g.top.delta_limits_rad, source=t.path,
+                lines=t.lines, columns=("theta_t1_rad", "theta_t2_rad"), stage="top stage")
+    check_delta(n["theta_b1_rad"], n["theta_b2_rad"], g.bottom.delta_limits_rad, source=t.path,
+                lines=t.lines, columns=("theta_b1_rad", "theta_b2_rad"), stage="bottom stage")
+    check_angles(t.numbers, ASSEMBLY_COLUMNS[:4], source=t.path, lines=t.lines)
+    ins = np.column_stack([n[c] for c in ASSEMBLY_COLUMNS[4:7]])
+    tip = np.column_stack([n[c] for c in ASSEMBLY_COLUMNS[7:10]])
+    check_assembly_points(ins, tip, g, source=t.path, lines=t.lines)
+    return AssemblyData(np.column_stack([n[c] for c in ASSEMBLY_COLUMNS[:4]]), ins, tip,
+                        t.extra_columns(), dict(t.tags))
 
 
-def write_stage_csv(path: str | Path, data: StageData) -> None:
-    write_table(path, data.columns())
+def write_stage_csv(path: str | Path, data: StageData, *, tags: Mapping[str, str] | None = None) -> None:
+    """Write stage measurements; ``tags`` (see :func:`measurement_tags`), else ``data.tags``."""
+    write_table(path, data.columns(), tags if tags is not None else (data.tags or None))
 
 
-def write_assembly_csv(path: str | Path, data: AssemblyData) -> None:
-    write_table(path, data.columns())
+def write_assembly_csv(path: str | Path, data: AssemblyData, *,
+                       tags: Mapping[str, str] | None = None) -> None:
+    """Write assembly measurements; ``tags`` (see :func:`measurement_tags`), else ``data.tags``."""
+    write_table(path, data.columns(), tags if tags is not None else (data.tags or None))
