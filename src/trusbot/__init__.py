@@ -12,12 +12,20 @@ Units are mm and rad throughout (DESIGN.md §2). The main entry points:
 - :mod:`trusbot.io` — files.
 """
 
+import pkgutil as _pkgutil
+
+from ._lazy import lazy_names
 from .errors import (ConfigError, DataFileError, EmergencyStopError, InterlockError,
                      JointLimitError, SingularityError, TrusbotError, UnreachableError)
 from .params import (JOINT_NAMES, AssemblyErrors, Calibration, NeedleDriverGeometry,
                      ProbeGeometry, RobotGeometry, StageErrors, StageGeometry)
 
 __version__ = "0.1.0"
+
+# Every module and subpackage is an attribute (``trusbot.kinematics.stage_fk``), imported on
+# first use so that ``import trusbot`` loads neither scipy nor matplotlib.
+__getattr__, __dir__ = lazy_names(
+    __name__, submodules=(m.name for m in _pkgutil.iter_modules(__path__) if not m.name.startswith("_")))
 
 __all__ = [
     "TrusbotError", "UnreachableError", "JointLimitError", "SingularityError", "DataFileError",

@@ -1,17 +1,29 @@
-"""Calibration: informative values, PSO and InfoPSO (the paper's), LM and MAP, verification."""
+"""Calibration: informative values, PSO and InfoPSO (the paper's), LM and MAP, verification.
 
-from .calibrate import (METHODS, CalibrationOptions, assembly_bounds, calibrate_assembly,
-                        calibrate_stage, stage_bounds)
-from .fitness import AssemblyFitness, StageFitness, average_error_mm
-from .identifiability import Observability, covariance_report, observability
-from .infopso import InfoPSOOptions, InfoPSOResult, infopso
-from .informative import (PAPER_TABLE1, InformativeValues, collinearity_index, groups_by_magnitude,
-                          informative_values)
-from .priors import PHYSICAL_LENGTH_LIMIT_MM, ManufacturingTolerances
-from .pso import PSOOptions, PSOResult, pso
-from .result import CalibrationResult
-from .two_step import TwoStepResult, calibrate_two_step, calibration_from_results, with_result
-from .verify import PAPER_VERIFICATION, VerificationResult, verify
+Names are imported on first use (``trusbot.calibration.calibrate_stage`` loads the solvers,
+``trusbot.calibration.METHODS`` does not).
+"""
+
+from typing import TYPE_CHECKING
+
+from .._lazy import lazy_names
+
+if TYPE_CHECKING:
+    from .calibrate import (CalibrationOptions, assembly_bounds, calibrate_assembly, calibrate_stage,
+                            stage_bounds)
+    from .design import PoseDesign, candidate_joints, design_criterion, design_poses, evaluate_poses
+    from .fitness import AssemblyFitness, StageFitness, average_error_mm
+    from .identifiability import Observability, covariance_report, observability
+    from .infopso import InfoPSOOptions, InfoPSOResult, infopso
+    from .informative import (PAPER_TABLE1, InformativeValues, collinearity_index, groups_by_magnitude,
+                              informative_values)
+    from .least_squares import LSFit, fit_lm, fit_map
+    from .methods import METHODS
+    from .priors import PHYSICAL_LENGTH_LIMIT_MM, ManufacturingTolerances
+    from .pso import PSOOptions, PSOResult, pso
+    from .result import CalibrationResult
+    from .two_step import TwoStepResult, calibrate_two_step, calibration_from_results, with_result
+    from .verify import PAPER_VERIFICATION, VerificationResult, verify
 
 __all__ = [
     "METHODS", "CalibrationOptions", "calibrate_stage", "calibrate_assembly", "stage_bounds",
@@ -22,4 +34,26 @@ __all__ = [
     "pso", "CalibrationResult", "TwoStepResult", "calibrate_two_step", "calibration_from_results",
     "with_result",
     "verify", "VerificationResult", "PAPER_VERIFICATION",
+    "PoseDesign", "candidate_joints", "design_criterion", "design_poses", "evaluate_poses",
+    "LSFit", "fit_lm", "fit_map",
 ]
+
+__getattr__, __dir__ = lazy_names(__name__, {
+    "METHODS": ".methods",
+    **dict.fromkeys(("CalibrationOptions", "calibrate_stage", "calibrate_assembly", "stage_bounds",
+                     "assembly_bounds"), ".calibrate"),
+    **dict.fromkeys(("PoseDesign", "candidate_joints", "design_criterion", "design_poses",
+                     "evaluate_poses"), ".design"),
+    **dict.fromkeys(("LSFit", "fit_lm", "fit_map"), ".least_squares"),
+    **dict.fromkeys(("StageFitness", "AssemblyFitness", "average_error_mm"), ".fitness"),
+    **dict.fromkeys(("Observability", "observability", "covariance_report"), ".identifiability"),
+    **dict.fromkeys(("InfoPSOOptions", "InfoPSOResult", "infopso"), ".infopso"),
+    **dict.fromkeys(("InformativeValues", "informative_values", "groups_by_magnitude",
+                     "collinearity_index", "PAPER_TABLE1"), ".informative"),
+    **dict.fromkeys(("ManufacturingTolerances", "PHYSICAL_LENGTH_LIMIT_MM"), ".priors"),
+    **dict.fromkeys(("PSOOptions", "PSOResult", "pso"), ".pso"),
+    "CalibrationResult": ".result",
+    **dict.fromkeys(("TwoStepResult", "calibrate_two_step", "calibration_from_results", "with_result"),
+                    ".two_step"),
+    **dict.fromkeys(("VerificationResult", "PAPER_VERIFICATION", "verify"), ".verify"),
+})

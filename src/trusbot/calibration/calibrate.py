@@ -24,14 +24,13 @@ from .identifiability import covariance_report, observability
 from .infopso import InfoPSOOptions, infopso
 from .informative import groups_by_magnitude, informative_values
 from .least_squares import fit_lm, fit_map
+from .methods import METHODS
 from .priors import PHYSICAL_LENGTH_LIMIT_MM, ManufacturingTolerances
 from .pso import PSOOptions, pso
 from .result import CalibrationResult
 
 __all__ = ["METHODS", "CalibrationOptions", "calibrate_stage", "calibrate_assembly",
            "stage_bounds", "assembly_bounds"]
-
-METHODS = ("infopso", "pso", "lm", "map")
 
 
 def stage_bounds(geometry: StageGeometry = StageGeometry()) -> tuple[np.ndarray, np.ndarray]:

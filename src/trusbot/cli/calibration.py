@@ -6,11 +6,10 @@ import argparse
 import sys
 
 from ..errors import TrusbotError
+from ..calibration import METHODS
 from ..params import STAGE_NAMES
 from ._common import (EXIT_OK, Progress, add_command, add_group, calibration, geometry,
                       print_json)
-
-_METHODS = ("infopso", "pso", "lm", "map")
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -43,7 +42,7 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 
 def _method_options(s: argparse.ArgumentParser) -> None:
-    s.add_argument("--method", choices=_METHODS, default="infopso",
+    s.add_argument("--method", choices=METHODS, default="infopso",
                    help="InfoPSO (default), PSO, Levenberg-Marquardt or MAP (with a prior)")
     s.add_argument("--seed", type=int, default=0, help="seed of the swarm (default 0)")
     s.add_argument("--robust", action="store_true", help="map: soft-l1 loss against outliers")

@@ -6,6 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from ..twin import SCENARIOS
 from ._common import EXIT_OK, add_command, geometry
 
 
@@ -15,7 +16,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     s.add_argument("--out", default="trusbot-demo", metavar="DIR",
                    help="folder for report.html, figures and results.json (default trusbot-demo)")
     s.add_argument("--seed", type=int, default=0, help="seed of the whole experiment (default 0)")
-    s.add_argument("--scenario", choices=("paper", "ideal"), default="paper",
+    s.add_argument("--scenario", choices=tuple(SCENARIOS), default="paper",
                    help="unmodeled effects of the twin (default paper)")
     s.add_argument("--quick", action="store_true", help="smaller swarms (for tests)")
     s.add_argument("--force", action="store_true",

@@ -8,6 +8,7 @@ import math
 import sys
 
 from ..errors import TrusbotError
+from ..twin import SCENARIOS
 from ._common import EXIT_OK, add_command, calibration, geometry
 
 
@@ -18,7 +19,7 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help="address to listen on (default 127.0.0.1: this machine only)")
     s.add_argument("--port", type=int, default=18944, help="TCP port (default 18944; 0: any free)")
     s.add_argument("--params", metavar="CAL", help="calibration the robot plans with")
-    s.add_argument("--scenario", choices=("ideal", "paper"), default="ideal",
+    s.add_argument("--scenario", choices=tuple(SCENARIOS), default="ideal",
                    help="unmodeled effects of the twin (default ideal, unlike simulate: "
                         "a server plans with the model it is given)")
     s.add_argument("--seed", type=int, default=0, help="seed of the twin (default 0)")

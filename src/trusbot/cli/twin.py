@@ -8,9 +8,8 @@ import sys
 
 from ..errors import TrusbotError
 from ..params import STAGE_NAMES
+from ..twin import SCENARIOS
 from ._common import EXIT_OK, add_command, add_group, calibration, geometry, print_json
-
-_SCENARIOS = ("ideal", "paper")
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -52,7 +51,7 @@ def _twin_options(s: argparse.ArgumentParser) -> None:
     s.add_argument("--out", required=True, metavar="CSV", help="measurement file to write")
     s.add_argument("--seed", type=int, default=0,
                    help="seed of the twin's random errors and tracker noise (default 0)")
-    s.add_argument("--scenario", choices=_SCENARIOS, default="paper",
+    s.add_argument("--scenario", choices=tuple(SCENARIOS), default="paper",
                    help="unmodeled effects of the twin (default paper: as in the paper's data)")
     s.add_argument("--noise-mm", type=float, default=None,
                    help="tracker σ per axis (mm, default 0.015)")

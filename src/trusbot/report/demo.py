@@ -23,7 +23,7 @@ from typing import Callable, Mapping
 import numpy as np
 
 from .. import __version__, paper
-from ..calibration import (CalibrationOptions, InfoPSOOptions, PSOOptions, calibrate_assembly,
+from ..calibration import (METHODS, CalibrationOptions, InfoPSOOptions, PSOOptions, calibrate_assembly,
                            calibrate_stage, calibration_from_results, informative_values, verify)
 from ..errors import InterlockError, OutputFileError
 from ..io import write_assembly_csv, write_calibration, write_stage_csv, write_text_atomic
@@ -45,7 +45,6 @@ __all__ = ["run_demo", "check_demo_folder", "DEMO_STEPS", "DEMO_FILES"]
 
 DEMO_STEPS = ("homing", "workspace", "informative values", "top stage", "bottom stage",
               "assembly", "verification", "insertion", "report")
-METHODS = ("infopso", "pso", "lm", "map")
 
 
 def _quick_options() -> CalibrationOptions:

@@ -2,18 +2,24 @@
 running protocols.
 
 The protocols themselves live in :mod:`trusbot.protocols` (the real robot runs them too); their
-names are re-exported here for existing code.
+names are re-exported here for existing code. Names are imported on first use
+(``trusbot.twin.SCENARIOS`` loads only the scenarios).
 """
 
-from ..protocols import (AssemblyProtocol, StageProtocol, assembly_protocol, grid_points,
-                         neighbour_pairs, read_stage_protocol, single_stage_protocol,
-                         stage_protocol_columns, verification_protocol)
-from .clock import Clock, SimulatedClock, WallClock
-from .experiments import (SIMULATIONS, TwinSeeds, run_assembly_protocol, run_stage_protocol, seeds_for,
-                          simulation_twin)
-from .robot import DriveConfig, HardwareFault, VirtualRobot
-from .scenarios import SCENARIOS, Scenario, StageEffects, get_scenario
-from .tracker import OpticalTracker
+from typing import TYPE_CHECKING
+
+from .._lazy import lazy_names
+
+if TYPE_CHECKING:
+    from ..protocols import (AssemblyProtocol, StageProtocol, assembly_protocol, grid_points,
+                             neighbour_pairs, read_stage_protocol, single_stage_protocol,
+                             stage_protocol_columns, verification_protocol)
+    from .clock import Clock, SimulatedClock, WallClock
+    from .experiments import (SIMULATIONS, TwinSeeds, run_assembly_protocol, run_stage_protocol, seeds_for,
+                              simulation_twin)
+    from .robot import DriveConfig, HardwareFault, VirtualRobot
+    from .scenarios import SCENARIOS, Scenario, StageEffects, get_scenario
+    from .tracker import OpticalTracker
 
 __all__ = [
     "VirtualRobot", "DriveConfig", "Clock", "SimulatedClock", "WallClock",
@@ -24,3 +30,15 @@ __all__ = [
     "run_stage_protocol", "run_assembly_protocol", "SIMULATIONS", "TwinSeeds", "seeds_for",
     "simulation_twin",
 ]
+
+__getattr__, __dir__ = lazy_names(__name__, {
+    **dict.fromkeys(("AssemblyProtocol", "StageProtocol", "assembly_protocol", "grid_points", "neighbour_pairs",
+                     "read_stage_protocol", "single_stage_protocol", "stage_protocol_columns",
+                     "verification_protocol"), "..protocols"),
+    **dict.fromkeys(("Clock", "SimulatedClock", "WallClock"), ".clock"),
+    **dict.fromkeys(("SIMULATIONS", "TwinSeeds", "run_assembly_protocol", "run_stage_protocol", "seeds_for",
+                     "simulation_twin"), ".experiments"),
+    **dict.fromkeys(("DriveConfig", "HardwareFault", "VirtualRobot"), ".robot"),
+    **dict.fromkeys(("SCENARIOS", "Scenario", "StageEffects", "get_scenario"), ".scenarios"),
+    "OpticalTracker": ".tracker",
+})
