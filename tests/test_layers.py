@@ -14,8 +14,8 @@ import trusbot
 #: From the bottom; a unit (a top-level module or subpackage, or a module of one named here on
 #: its own) may import units of its own layer or of lower ones.
 LAYERS = (
-    ("errors", "paper"),
-    ("params", "driver", "__init__", "io.reading"),
+    ("errors", "paper", "_lazy"),
+    ("params", "driver", "__init__", "io.reading", "tolerances"),
     ("kinematics", "io"),
     ("planning", "workspace", "safety", "protocols", "viz"),
     ("insertion", "calibration", "uncertainty", "igtl", "drivers", "trackers"),
@@ -27,9 +27,7 @@ RANK = {unit: i for i, layer in enumerate(LAYERS) for unit in layer}
 
 #: Upward imports still being removed, with who removes them. An entry no longer needed
 #: fails the test, so that it is deleted.
-PENDING = {
-    ("trusbot.igtl.brp", "twin"): "motion: BRP on the driver interface (issue 10)",
-}
+PENDING: dict[tuple[str, str], str] = {}
 
 ROOT = Path(trusbot.__file__).parent
 

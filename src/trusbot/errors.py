@@ -12,6 +12,7 @@ __all__ = [
     "UnreachableError",
     "JointLimitError",
     "SingularityError",
+    "PlanCheckError",
     "DataFileError",
     "OutputFileError",
     "ConfigError",
@@ -21,6 +22,7 @@ __all__ = [
     "DriverError",
     "DriverTimeoutError",
     "DriverConnectionError",
+    "TrackerError",
 ]
 
 
@@ -84,6 +86,14 @@ class SingularityError(UnreachableError):
     """A configuration is at or too near a singularity of the mechanism."""
 
 
+class PlanCheckError(UnreachableError):
+    """A planned pose fails its forward-kinematics check: the same model does not put the
+    needle where the plan says (DESIGN.md §9), so the plan is refused.
+
+    ``value`` is the miss and ``allowed`` the tolerance, mm.
+    """
+
+
 class DataFileError(TrusbotError):
     """A measurement, calibration or configuration file cannot be used.
 
@@ -142,3 +152,7 @@ class DriverTimeoutError(DriverError):
 
 class DriverConnectionError(DriverError):
     """The link to the robot controller is lost or cannot be opened."""
+
+
+class TrackerError(TrusbotError):
+    """The tracker gave no fresh, valid reading of a tool (out of view, stream lost, flagged invalid)."""

@@ -24,14 +24,13 @@ from .identifiability import covariance_report, observability
 from .infopso import InfoPSOOptions, infopso
 from .informative import groups_by_magnitude, informative_values
 from .least_squares import fit_lm, fit_map
+from .methods import METHODS
 from .priors import PHYSICAL_LENGTH_LIMIT_MM, ManufacturingTolerances
 from .pso import PSOOptions, pso
 from .result import CalibrationResult
 
 __all__ = ["METHODS", "CalibrationOptions", "calibrate_stage", "calibrate_assembly",
            "stage_bounds", "assembly_bounds"]
-
-METHODS = ("infopso", "pso", "lm", "map")
 
 
 def stage_bounds(geometry: StageGeometry = StageGeometry()) -> tuple[np.ndarray, np.ndarray]:
@@ -85,15 +84,21 @@ def _check_method(method: str) -> None:
 
 
 def _finish(method, fitness, kind, x, seconds, nfev, scale, *, fit=None, history=(),
-            message="") -> CalibrationResult:
+            message="", success=True) -> CalibrationResult:
     """The result object of any method: errors at zero and at ``x``, observability, warnings."""
     names = kind.NAMES
     params = kind.from_array(x)
     f0, f1 = fitness(np.stack([np.zeros(len(names)), np.asarray(x, float)]))
+    if not (np.isfinite(f0) and np.isfinite(f1) and np.all(np.isfinite(x))):
+        # the readers refuse non-physical measurements; this is the last line of defence
+        raise TrusbotError(f"{method}: the fitness is not finite (initial {float(f0):g}, final "
+                           f"{float(f1):g} mm²): the measurements or the model are not physical; "
+                           "no result")
     obs = observability(fitness.jacobian(x), scale, names)
     result = CalibrationResult(method=method, parameters=params, initial_error_mm=average_error_mm(f0),
                                average_error_mm=average_error_mm(f1), seconds=seconds, nfev=nfev,
-                               observability=obs, history=list(history), message=message)
+                               observability=obs, history=list(history), message=message,
+                               success=bool(success))
     if fit is not None:
         rep = covariance_report(fit.cov, names)
         result.std, result.correlation = rep["std"], rep["correlation"]
@@ -120,11 +125,11 @@ def _swarm_or_least_squares(method, fitness, kind, bounds, scale, options, rng, 
         res = pso(fitness, bounds, options=options.pso, rng=rng,
                   callback=(lambda *a: progress()) if progress else None)
         return _finish(method, fitness, kind, res.x, time.perf_counter() - t0, res.nfev, scale,
-                       history=res.history.tolist(), message=res.message)
+                       history=res.history.tolist(), message=res.message, success=res.success)
     fit = fit_lm(fitness) if method == "lm" else fit_map(
         fitness, scale, tracker_sigma_mm=options.tracker_sigma_mm, robust=options.robust)
     return _finish(method, fitness, kind, fit.x, fit.seconds, fit.nfev, scale, fit=fit,
-                   message=str(fit.message))
+                   message=str(fit.message), success=fit.success)
 
 
 @lru_cache(maxsize=8)
@@ -169,7 +174,7 @@ def calibrate_stage(data: StageData, method: str = "infopso", *,
     msg = (f"{res.sweeps} sweeps over groups {[[names[i] for i in g] for g in groups]}; "
            + ("converged" if res.converged else "stopped at the sweep cap"))
     return _finish(method, fitness, StageErrors, res.x, res.seconds, res.nfev, scale,
-                   history=res.history, message=msg)
+                   history=res.history, message=msg, success=res.converged)
 
 
 def calibrate_assembly(data: AssemblyData, stages: Calibration, method: str = "infopso", *,

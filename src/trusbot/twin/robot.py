@@ -399,6 +399,10 @@ class VirtualRobot:
             raise ConfigError(f"joint {joint!r} is not one of the eight joints")
         self._dead_switches.add(i)
 
+    def repair_switches(self) -> None:
+        """Undo :meth:`break_switch`: every homing switch trips again."""
+        self._dead_switches.clear()
+
     def _check_fault(self) -> None:
         if self._fault is not None:
             raise HardwareFault(f"hardware fault: {self._fault}; reset() and home() first")
@@ -408,6 +412,17 @@ class VirtualRobot:
         with self._lock:
             self.clock.advance(dt_s)
             self._finish_if_done()
+
+    def next_change_s(self) -> float | None:
+        """Simulated time at which the present motion segment ends (None when still).
+
+        Homing runs in segments (the needle, then the rest, each to its switches and
+        then home); a simulation that steps its clock to these times sees every
+        segment's end pose.
+        """
+        with self._lock:
+            self._finish_if_done()
+            return None if not self._moves else self._moves[0].t0 + self._moves[0].duration
 
     def _duration(self, start: np.ndarray, goal: np.ndarray) -> float:
         return float(np.max(np.abs(goal - start) / np.asarray(self.drive.velocity_limits)))
