@@ -76,7 +76,10 @@ class RobotDriver(Protocol):
     def move_joints(self, target: np.ndarray, *, wait: bool = True) -> float:
         """Start a synchronised move to ``target`` (8,); return its expected duration, s.
 
-        With ``wait`` the call returns when the move has ended. Raises
+        With ``wait`` the call returns when the move has reached ``target``; a move
+        stopped on the way (from another thread) raises
+        :class:`~trusbot.errors.EmergencyStopError` or :class:`~trusbot.errors.DriverError`,
+        never returns as if it had arrived. Raises
         :class:`~trusbot.errors.JointLimitError`, :class:`~trusbot.errors.InterlockError`
         (and its subclasses) and moves nothing when a rule refuses.
         """

@@ -206,3 +206,21 @@ def test_the_body_deadline_grows_with_the_body_size():
         s.close()
     finally:
         server.stop()
+
+
+def test_a_failing_motion_tick_stops_the_robot(caplog):
+    """A bug in the controller's tick leaves nobody watching the motion: the server stops it."""
+    server = server_for(speed=1.0)
+    robot = server.controller.robot
+    try:
+        robot.home(wait=False)                     # wall clock at speed 1: several seconds of homing
+        assert robot.is_moving()
+
+        def broken(dt):
+            raise RuntimeError("bug")
+        with caplog.at_level(logging.ERROR, logger="trusbot.igtl"):
+            server.controller.tick = broken
+            assert wait_until(lambda: not robot.is_moving(), timeout=2.0)
+        assert "stopping the robot" in caplog.text
+    finally:
+        server.stop()

@@ -190,3 +190,35 @@ def test_wall_clock_speed_change_keeps_time_continuous():
     assert clock.now() >= before
     with pytest.raises(ConfigError, match="positive"):
         clock.speed = math.nan
+
+
+@pytest.mark.parametrize("interrupt, error", [("emergency_stop", "EmergencyStopError"), ("stop", "DriverError")])
+def test_a_waited_move_stopped_from_another_thread_raises_instead_of_returning(interrupt, error):
+    import threading
+
+    from trusbot import errors
+    from trusbot.twin import WallClock
+    robot = robot_at(9, clock=WallClock(speed=5.0))
+    robot.home()
+    q = robot.read_joints()
+    q[1] += 20.0                                   # 0.4 s of wall time at 10 mm/s × 5
+    timer = threading.Timer(0.1, getattr(robot, interrupt))
+    timer.start()
+    with pytest.raises(getattr(errors, error), match="before its target"):
+        robot.move_joints(q)
+    timer.join()
+    assert not robot.is_moving() and robot.read_joints()[1] < q[1]
+
+
+def test_waited_homing_stopped_from_another_thread_raises():
+    import threading
+
+    from trusbot.errors import DriverError
+    from trusbot.twin import WallClock
+    robot = robot_at(10, clock=WallClock(speed=1.0))
+    timer = threading.Timer(0.1, robot.stop)
+    timer.start()
+    with pytest.raises(DriverError, match="homing was stopped"):
+        robot.home()
+    timer.join()
+    assert not robot.homed

@@ -255,6 +255,7 @@ class BRPServer:
 
     def _motion_loop(self) -> None:
         last = time.monotonic()
+        failing = False
         while not self._stop.is_set():
             time.sleep(self.tick_s)
             now = time.monotonic()
@@ -266,11 +267,24 @@ class BRPServer:
                 self.controller.link_lost()
             try:
                 out = self.controller.tick(dt)
-            except Exception:
-                log.exception("motion tick failed")
+            except Exception:  # a bug: nobody watches the motion any more, so stop it
+                if not failing:  # once, not every tick
+                    log.exception("motion tick failed: stopping the robot")
+                failing = True
+                self._stop_robot()
                 continue
+            failing = False
             if out and client is not None and not client.closed.is_set():
                 client.send(out)
+
+
+    def _stop_robot(self) -> None:
+        try:
+            with self.controller.lock:
+                self.controller.robot.stop()
+                self.controller._cancel_motion()
+        except Exception:
+            log.exception("could not stop the robot")
 
 
 def _alive(client: _Client) -> bool:

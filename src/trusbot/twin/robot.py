@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import (ConfigError, DriverTimeoutError, EmergencyStopError, HardwareFault,
+from ..errors import (ConfigError, DriverError, DriverTimeoutError, EmergencyStopError, HardwareFault,
                       InterlockError, TrusbotError)
 from ..kinematics.assembly import needle_axis
 from ..kinematics.robot import joint_limits
@@ -259,6 +259,11 @@ class VirtualRobot:
                 break
         if wait:
             self.wait()
+            with self._lock:
+                if self._estop:
+                    raise EmergencyStopError("emergency stop during homing: the robot is not homed")
+                if not self._homed:
+                    raise DriverError("homing was stopped before it ended: the robot is not homed")
 
     def move_joints(self, target: np.ndarray, *, wait: bool = True) -> float:
         with self._lock:
@@ -277,7 +282,18 @@ class VirtualRobot:
             self._moves.append(_Move(self._q.copy(), goal, self.time_s, duration))
         if wait:
             self.wait()
+            self._check_arrived(goal)
         return duration
+
+    def _check_arrived(self, goal: np.ndarray) -> None:
+        """A waited move that was stopped (from another thread) did not happen: say so."""
+        with self._lock:
+            if self._estop:
+                raise EmergencyStopError("emergency stop during the move: the robot stopped before its target")
+            q = self.read_joints()
+            if not np.array_equal(q, goal):
+                off = [JOINT_NAMES[i] for i in np.flatnonzero(q != goal)]
+                raise DriverError(f"the move was stopped before its target ({', '.join(off)} short of it)")
 
     def _check_unhomed_retraction(self, current: np.ndarray, target: np.ndarray) -> None:
         """Before homing only a needle-only retraction may move (a needle left in at a stop)."""
