@@ -36,3 +36,53 @@ def test_larger_stage_meets_the_cone_at_centre():
 
 def test_point_outside_vertical_reach_has_no_tilt():
     assert np.isnan(max_tilt_rad(np.array([40.0, 0.0]), 0.0))
+
+
+# ------------------------------------------ any valid geometry (issue 10 item 13)
+def _annulus_geometry():
+    from trusbot.params import RobotGeometry
+    return RobotGeometry.from_mapping({"top": {"delta_max_deg": 40.0}, "bottom": {"delta_max_deg": 40.0}})
+
+
+def test_an_annulus_does_not_meet_the_insertion_circle():
+    from trusbot.workspace import analyse_workspace
+    rep = analyse_workspace(_annulus_geometry(), grid_points=21, azimuths=36)
+    circle = rep.requirement("insertion_circle")
+    assert not circle["met"] and circle["achieved_diameter_mm"] == 0.0
+    assert circle["reach_inner_radius_mm"] == pytest.approx(17.019, abs=1e-3)
+    assert circle["reach_outer_radius_mm"] == pytest.approx(34.896, abs=1e-3)
+    cone = rep.requirement("insertion_cone")
+    assert cone["achieved_apex_deg_at_center"] is None and not cone["met"]
+
+
+def test_workspace_and_plan_agree_for_a_vertical_needle():
+    import numpy as np
+
+    from trusbot.errors import UnreachableError
+    from trusbot.planning import plan
+    from trusbot.workspace import max_tilt_rad
+    g = _annulus_geometry()
+    for radius in (0.0, 10.0, 17.5, 25.0, 34.0, 36.0):
+        for angle in (0.3, 2.0, 4.0):
+            q = radius * np.array([np.cos(angle), np.sin(angle)])
+            ws = bool(np.isfinite(max_tilt_rad(q, 0.0, g)))
+            try:
+                plan([q[0], q[1], -200.0], geometry=g)
+                planned = True
+            except UnreachableError as exc:
+                planned = False
+                assert ("inside by" in str(exc)) == (radius < 17.0)
+            assert ws == planned, (radius, angle)
+
+
+def test_tilt_stops_at_the_hole():
+    import numpy as np
+
+    from trusbot.workspace import max_tilt_rad
+    g = _annulus_geometry()
+    # at radius 25 leaning inwards (towards the axis) the crossing reaches R_in = 17.019 at
+    # the top stage (h = 115 mm) first: tan φ = (25 − 17.019) / 115
+    q = np.array([25.0, 0.0])
+    assert float(max_tilt_rad(q, np.pi, g)) == pytest.approx(np.arctan((25 - 17.019) / 115), abs=1e-4)
+    # leaning outwards: R_out = 34.896 at the top stage
+    assert float(max_tilt_rad(q, 0.0, g)) == pytest.approx(np.arctan((34.896 - 25) / 115), abs=1e-4)

@@ -2,8 +2,11 @@
 
 On the insertion plane z = z_ins, a needle through insertion point q tilted by φ
 towards azimuth β crosses the stage planes at q + h tan φ · (cos β, sin β), with
-h = z_stage − z_ins. Each stage reaches a disc of radius R = |ρ(Δ_min)|, so the
-largest tilt towards β solves |q + s h n| = R for s = tan φ in closed form.
+h = z_stage − z_ins. Each stage reaches the annulus R_in ≤ |p| ≤ R_out of
+:func:`~trusbot.kinematics.stage_limits.stage_reach` (a disc, R_in = 0, by design:
+R_out = |ρ(Δ_min)| = 34.896 mm; an annulus e.g. for Δ_max = 40°). The largest tilt
+towards β is the first s = tan φ > 0 at which |q + s h n| leaves the annulus, in
+closed form: it reaches R_out, or it enters the hole R_in.
 """
 
 from __future__ import annotations
@@ -13,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kinematics.stage import stage_reach_mm
+from .kinematics.stage_limits import stage_reach
 from .params import RobotGeometry
 
 __all__ = ["max_tilt_rad", "WorkspaceReport", "analyse_workspace"]
@@ -36,7 +39,8 @@ def max_tilt_rad(q_xy: np.ndarray, azimuth_rad: np.ndarray,
     Returns
     -------
     tilt : ndarray, shape (...), rad
-        NaN where even a vertical needle cannot pass through q.
+        NaN where even a vertical needle cannot pass through q (outside a stage's
+        annulus); tilts connected to the vertical needle only.
 
     Examples
     --------
@@ -50,11 +54,17 @@ def max_tilt_rad(q_xy: np.ndarray, azimuth_rad: np.ndarray,
     qq = np.sum(q * q, axis=-1)
     s_max = np.full(np.broadcast_shapes(qn.shape, qq.shape), np.inf)
     for name in ("top", "bottom"):
-        reach = stage_reach_mm(geometry.stage(name))[0]
-        h = geometry.stage_z_mm(name) - geometry.insertion_plane_z_mm
+        reach = stage_reach(geometry.stage(name))
+        r_out, r_in = reach.outer_mm, reach.inner_mm
+        h = abs(geometry.stage_z_mm(name) - geometry.insertion_plane_z_mm)
         with np.errstate(invalid="ignore"):
-            s = (-qn + np.sqrt(qn**2 - qq + reach**2)) / abs(h)
-        s = np.where(qq <= reach**2, s, np.nan)
+            s = (-qn + np.sqrt(qn**2 - qq + r_out**2)) / h
+            if r_in > 0.0:
+                # entering the hole: the smaller root of |q + s h n|² = R_in², when it is > 0
+                disc = qn**2 - qq + r_in**2
+                s_in = np.where((disc >= 0) & (qn < 0), (-qn - np.sqrt(np.maximum(disc, 0.0))) / h, np.inf)
+                s = np.fmin(s, s_in)
+        s = np.where((qq <= r_out**2) & (qq >= r_in**2), s, np.nan)
         s_max = np.where(np.isnan(s), np.nan, np.fmin(s_max, s))
     return np.arctan(s_max)
 
@@ -103,18 +113,23 @@ def analyse_workspace(geometry: RobotGeometry = _DESIGN, *, required_diameter_mm
         centre, and the fraction of the required circle where the cone is met).
     """
     z_ins = geometry.insertion_plane_z_mm
-    radius = min(stage_reach_mm(geometry.top)[0], stage_reach_mm(geometry.bottom)[0])
+    reaches = {name: stage_reach(geometry.stage(name)) for name in ("top", "bottom")}
+    # a vertical needle through q needs q in both stages' annuli
+    outer = min(r.outer_mm for r in reaches.values())
+    inner = max(r.inner_mm for r in reaches.values())
+    # the centred circle of insertion points a vertical needle covers (none with a hole)
+    radius = outer if inner == 0.0 and outer > 0.0 else 0.0
     depth = geometry.needle.insertion_limits_mm[1] - (geometry.z_b_mm - z_ins)
     beta = np.linspace(-math.pi, math.pi, azimuths, endpoint=False)
     centre_tilt = float(np.min(max_tilt_rad(np.zeros((azimuths, 2)), beta, geometry)))
     # the reading behind the centre's tilt: the stage whose reach R at height h from the
     # insertion plane allows the least tilt atan(R/h)
-    centre_limits = {name: (stage_reach_mm(geometry.stage(name))[0],
+    centre_limits = {name: (reaches[name].outer_mm,
                             abs(geometry.stage_z_mm(name) - z_ins)) for name in ("top", "bottom")}
     limiting = min(centre_limits, key=lambda n: centre_limits[n][0] / centre_limits[n][1])
     half = 0.5 * required_diameter_mm
 
-    extent = max(radius, half) * 1.05
+    extent = max(outer, half) * 1.05
     axis = np.linspace(-extent, extent, grid_points)
     gx, gy = np.meshgrid(axis, axis, indexing="xy")
     q = np.stack([gx, gy], axis=-1)[..., None, :]
@@ -128,13 +143,18 @@ def analyse_workspace(geometry: RobotGeometry = _DESIGN, *, required_diameter_mm
     requirements = [
         {"name": "insertion_circle", "insertion_plane_z_mm": z_ins,
          "required_diameter_mm": required_diameter_mm, "achieved_diameter_mm": 2.0 * radius,
+         "reach_inner_radius_mm": inner, "reach_outer_radius_mm": outer,
+         "reach": ("a disc" if inner == 0.0 else
+                   f"an annulus {inner:.3f}–{outer:.3f} mm: no vertical needle within {inner:.3f} mm "
+                   "of the axis"),
          "met": bool(2.0 * radius >= required_diameter_mm)},
         {"name": "insertion_depth", "required_depth_mm": required_depth_mm,
          "achieved_depth_mm": depth, "needle_stroke_mm": geometry.needle.insertion_limits_mm[1],
          "bottom_stage_to_plane_mm": geometry.z_b_mm - z_ins,
          "met": bool(depth > required_depth_mm)},
         {"name": "insertion_cone", "required_apex_deg": required_apex_deg,
-         "achieved_apex_deg_at_center": 2.0 * math.degrees(centre_tilt),
+         "achieved_apex_deg_at_center": (2.0 * math.degrees(centre_tilt)
+                                         if math.isfinite(centre_tilt) else None),
          "center_limited_by_stage": limiting, "center_stage_reach_mm": centre_limits[limiting][0],
          "center_stage_height_mm": centre_limits[limiting][1],
          "fraction_of_circle_meeting_cone": float(np.mean(cone_ok[inside])),
