@@ -277,3 +277,12 @@ def test_a_plc_task_that_does_not_acknowledge_times_out():
             r.stop()
     finally:
         plc.device.close()
+
+
+def test_a_move_not_reported_done_in_time_is_a_timeout_and_is_stopped(plc, homed):
+    target = _disc_move(homed.read_joints(), 2.0)  # 2.5 s of twin time: 125 ms here
+    homed.move_joints(target, wait=False)
+    with pytest.raises(DriverTimeoutError, match=r"did not report command \d+ done within 0.01 s; a stop was sent"):
+        homed.wait(timeout_s=0.01)
+    assert not homed.is_moving()
+    assert np.abs(homed.read_joints()[2] - target[2]) > 0.1  # not assumed reached: it is not there

@@ -234,7 +234,7 @@ class AdsRobot:
                 version = conn.read_by_name(name("nInterfaceVersion"), pyads.PLCTYPE_UDINT)
                 handles = {v: conn.get_handle(name(v)) for v in
                            ("aTargetPos", "nAxisMask", "nCmdWord", "nCmdId", "bEStop", "nWatchdogTrusbot",
-                            "nWatchdogPlc")}
+                            "nWatchdogPlc", "aActualPos")}
                 cmd_id = conn.read_by_name(name("nAckId"), pyads.PLCTYPE_UDINT)
             except Exception as exc:  # pyads raises ADSError, RuntimeError, OSError
                 try:
@@ -388,8 +388,8 @@ class AdsRobot:
         return s.expected_s
 
     def read_joints(self) -> np.ndarray:
-        values = self._io("reading aActualPos", self._conn.read_by_name, name("aActualPos"),
-                          self._pyads.PLCTYPE_LREAL * AXES)
+        values = self._io("reading aActualPos", lambda: self._conn.read_by_name(
+            "", self._pyads.PLCTYPE_LREAL * AXES, handle=self._handles["aActualPos"]))
         return np.asarray(values, float).reshape(AXES)
 
     def is_moving(self) -> bool:

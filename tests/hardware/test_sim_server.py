@@ -1,0 +1,70 @@
+"""The simulator as one object: PLC + tracker stream of one twin, faults by API and schedule."""
+
+import time
+
+import pytest
+
+pytest.importorskip("pyads")
+
+from trusbot.collect import CollectError, CollectOptions, collect_stage, stage_protocol_named  # noqa: E402
+from trusbot.drivers.ads import AdsRobot  # noqa: E402
+from trusbot.errors import ConfigError, HardwareFault  # noqa: E402
+from trusbot.io.measurements import read_stage_csv  # noqa: E402
+from trusbot.sim import SimServer, parse_injection  # noqa: E402
+from trusbot.trackers.igtl import IgtlTracker  # noqa: E402
+from trusbot.twin import VirtualRobot, WallClock  # noqa: E402
+
+OPTIONS = CollectOptions(settle_s=0.0, samples=2, retries=1, sample_timeout_s=0.3)
+
+
+@pytest.fixture
+def sim():
+    with SimServer(VirtualRobot(seed=9, scenario="ideal", clock=WallClock(speed=50.0)), rate_hz=100) as s:
+        yield s
+
+
+def test_marker_out_of_view_stops_collection_with_a_valid_file(sim, tmp_path):
+    protocol, tag = stage_protocol_named("radial")
+    out = tmp_path / "top.csv"
+    robot, tracker = AdsRobot(sim.ads_url), IgtlTracker(sim.igtl_url)
+    try:
+        def hide_after_three(done, total):
+            if done == 3:
+                sim.inject("out_of_view", "top")
+        with pytest.raises(CollectError, match=r"top pose 3: .*'top'.*out of view"):
+            collect_stage(robot, tracker, "top", protocol, out, protocol_tag=tag, options=OPTIONS,
+                          progress=hide_after_three)
+        assert len(read_stage_csv(out, min_rows=3)) == 3
+        sim.inject("in_view")
+
+        def stop_after_six(done, total):
+            if done == 6:
+                raise KeyboardInterrupt
+        with pytest.raises(KeyboardInterrupt):
+            collect_stage(robot, tracker, "top", protocol, out, protocol_tag=tag, resume=True, options=OPTIONS,
+                          progress=stop_after_six)
+        assert read_stage_csv(out, min_rows=6).extra["pose"] == [str(i) for i in range(6)]
+    finally:
+        tracker.close()
+        robot.close()
+
+
+def test_scheduled_drive_fault(sim):
+    with AdsRobot(sim.ads_url) as robot:
+        robot.home()
+        sim.schedule(parse_injection("drive_fault@0.05:4"))
+        deadline = time.monotonic() + 3
+        while "drive_fault" not in sim.plc._pending:  # armed 0.05 s from now
+            assert time.monotonic() < deadline
+            time.sleep(0.01)
+        q = robot.read_joints()
+        q[2:4] += 2.0  # 2.5 s of twin time: 50 ms here
+        with pytest.raises(HardwareFault, match=r"axis 4 \(theta_t2_rad\)"):
+            robot.move_joints(q)
+
+
+@pytest.mark.parametrize("text, match", [("meltdown", "FAULT one of"), ("drive_fault:9", "axis 1..8"),
+                                         ("out_of_view:nose", "a tool"), ("link_drop:x", "seconds")])
+def test_bad_injections(sim, text, match):
+    with pytest.raises(ConfigError, match=match):
+        sim.schedule(parse_injection(text))
