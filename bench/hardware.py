@@ -17,11 +17,11 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _record import record  # noqa: E402
+from _record import record
 
-from trusbot.collect import CollectOptions, collect_stage, stage_protocol_named  # noqa: E402
-from trusbot.drivers.ads import AdsRobot  # noqa: E402
-from trusbot.trackers.igtl import IgtlTracker  # noqa: E402
+from trusbot.collect import CollectOptions, collect_stage, stage_protocol_named
+from trusbot.drivers.ads import AdsRobot
+from trusbot.trackers.igtl import IgtlTracker
 
 POSES = Path(__file__).parents[1] / "tests" / "hardware" / "data" / "top-24-design.csv"
 

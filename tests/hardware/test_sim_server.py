@@ -6,13 +6,13 @@ import pytest
 
 pytest.importorskip("pyads")
 
-from trusbot.collect import CollectError, CollectOptions, collect_stage, stage_protocol_named  # noqa: E402
-from trusbot.drivers.ads import AdsRobot  # noqa: E402
-from trusbot.errors import ConfigError, HardwareFault  # noqa: E402
-from trusbot.io.measurements import read_stage_csv  # noqa: E402
-from trusbot.sim import SimServer, parse_injection  # noqa: E402
-from trusbot.trackers.igtl import IgtlTracker  # noqa: E402
-from trusbot.twin import VirtualRobot, WallClock  # noqa: E402
+from trusbot.collect import CollectError, CollectOptions, collect_stage, stage_protocol_named
+from trusbot.drivers.ads import AdsRobot
+from trusbot.errors import ConfigError, HardwareFault
+from trusbot.io.measurements import read_stage_csv
+from trusbot.sim import SimServer, parse_injection
+from trusbot.trackers.igtl import IgtlTracker
+from trusbot.twin import VirtualRobot, WallClock
 
 OPTIONS = CollectOptions(settle_s=0.0, samples=2, retries=1, sample_timeout_s=0.3)
 
