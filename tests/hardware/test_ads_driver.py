@@ -29,15 +29,16 @@ def until(condition, timeout_s=3.0, what="condition"):
         time.sleep(0.01)
 
 
+# Watchdogs of 3 s where they are not under test: a busy machine may delay a thread by a second.
 @pytest.fixture
 def plc():
-    with SimulatedPlc(VirtualRobot(seed=3), time_scale=20.0) as p:
+    with SimulatedPlc(VirtualRobot(seed=3), time_scale=20.0, watchdog_timeout_s=3.0) as p:
         yield p
 
 
 @pytest.fixture
 def robot(plc):
-    r = AdsRobot(plc.url)
+    r = AdsRobot(plc.url, watchdog_timeout_s=3.0)
     yield r
     r.close()
 
@@ -185,6 +186,7 @@ def test_homing_switch_that_never_trips(plc, robot):
 
 
 def test_stale_plc_watchdog_is_a_fault(plc, homed):
+    homed.watchdog_timeout_s = 0.5
     plc.inject("plc_watchdog_stale")
     until(lambda: homed.fault is not None, what="driver reports the stale PLC watchdog")
     assert "watchdog" in homed.fault

@@ -45,7 +45,7 @@ def _rows(path):
 @pytest.fixture(scope="module")
 def sim():
     p = subprocess.Popen([*CLI, "sim", "--ads-port", "0", "--igtl-port", "0", "--speed", "20", "--seed",
-                          str(SEED), "--scenario", "ideal", "--rate-hz", "100"],
+                          str(SEED), "--scenario", "ideal", "--rate-hz", "100", "--watchdog-s", "2"],
                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         ads, igtl = p.stdout.readline().strip(), p.stdout.readline().strip()
@@ -84,7 +84,7 @@ def test_killed_collection_resumes_and_calibrates_as_in_process(sim, poses, tmp_
     assert 6 <= taken < 24
     # the killed client's watchdog stands still: the PLC stops and latches a fault
     with AdsRobot(sim[0], watchdog_period_s=60) as observer:  # observes, does not count
-        until(lambda: observer.status().drive_fault & FAULT_WATCHDOG_BIT, 5, "the PLC's watchdog fault")
+        until(lambda: observer.status().drive_fault & FAULT_WATCHDOG_BIT, 8, "the PLC's watchdog fault")
     r = subprocess.run(_collect(sim, poses, out, "--resume"), capture_output=True, text=True, timeout=90)
     assert r.returncode == 2 and "16#100" in r.stderr and "--reset" in r.stderr, r.stderr
     assert len(read_stage_csv(out, min_rows=1)) == taken  # refused before anything moved

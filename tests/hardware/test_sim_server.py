@@ -2,6 +2,8 @@
 
 import time
 
+import numpy as np
+
 import pytest
 
 pytest.importorskip("pyads")
@@ -68,3 +70,18 @@ def test_scheduled_drive_fault(sim):
 def test_bad_injections(sim, text, match):
     with pytest.raises(ConfigError, match=match):
         sim.schedule(parse_injection(text))
+
+
+def test_assembly_collection_over_ads_and_openigtlink(sim, tmp_path):
+    from trusbot.collect import assembly_protocol_named, collect_assembly
+    from trusbot.io.measurements import read_assembly_csv
+    from trusbot.protocols import AssemblyProtocol
+    full, tag = assembly_protocol_named("verification")
+    protocol = AssemblyProtocol(full.top_points[:6], full.bottom_points[:6],
+                                {k: v[:6] for k, v in full.labels.items()})
+    with AdsRobot(sim.ads_url) as robot, IgtlTracker(sim.igtl_url) as tracker:
+        res = collect_assembly(robot, tracker, protocol, tmp_path / "v.csv", protocol_tag=tag, options=OPTIONS)
+    data = read_assembly_csv(tmp_path / "v.csv")
+    assert res.complete and data.extra["protocol"] == ["verification"] * 6
+    distance = sim.robot.geometry.needle.tip_distance_mm
+    assert abs(float(np.linalg.norm(data.tip_mm - data.ins_mm, axis=1).mean()) - distance) < 0.05
