@@ -1,0 +1,126 @@
+"""``trusbot serve --robot ads://...``: 3D Slicer's BRP workphases driving the PLC simulator.
+
+The simulator runs in this process (its twin on a wall clock, 50× real time); ``trusbot
+serve`` runs in its own, as in the lab; a pyigtl client plays the navigation software.
+"""
+
+import queue
+import re
+import signal
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import pytest
+
+pyigtl = pytest.importorskip("pyigtl")
+pytest.importorskip("pyads")
+
+from trusbot.igtl import Status  # noqa: E402
+from trusbot.sim import SimServer  # noqa: E402
+from trusbot.twin import VirtualRobot, WallClock  # noqa: E402
+
+IMAGE_FROM_BASE = np.array([[0.0, -1.0, 0.0, 12.0], [1.0, 0.0, 0.0, -30.0],
+                            [0.0, 0.0, 1.0, 250.0], [0.0, 0.0, 0.0, 1.0]])
+
+
+class Nav:
+    """The navigation side: BRP over pyigtl."""
+
+    def __init__(self, port):
+        self.client = pyigtl.OpenIGTLinkClient("127.0.0.1", port)
+        self.n = 0
+
+    def wait(self, name, timeout=10.0):
+        m = self.client.wait_for_message(name, timeout)
+        assert m is not None, f"no {name} within {timeout} s"
+        return m
+
+    def cmd(self, phase, timeout=10.0):
+        self.n += 1
+        self.client.get_latest_messages()
+        assert self.client.send_message(pyigtl.StringMessage(phase, device_name=f"CMD_{self.n}"), wait=True)
+        assert self.wait(f"ACK_{self.n}").string == phase
+        return self.wait(phase, timeout)
+
+    def transform(self, name, matrix):
+        self.n += 1
+        self.client.get_latest_messages()
+        assert self.client.send_message(pyigtl.TransformMessage(matrix, device_name=f"{name}_{self.n}"),
+                                        wait=True)
+        return self.wait(f"ACK_{self.n}")
+
+
+@pytest.fixture
+def rig():
+    sim = SimServer(VirtualRobot(scenario="ideal", seed=5, clock=WallClock(speed=50.0))).start()
+    serve = subprocess.Popen([sys.executable, "-m", "trusbot", "serve", "--robot", sim.ads_url, "--port", "0"],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    lines: queue.Queue = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(line) for line in serve.stderr], daemon=True).start()
+    port = None
+    try:
+        while port is None:
+            line = lines.get(timeout=20)
+            m = re.search(r"on 127\.0\.0\.1:(\d+)", line)
+            port = int(m.group(1)) if m else None
+        nav = Nav(port)
+        yield nav, sim
+        nav.client.stop()
+    finally:
+        serve.send_signal(signal.SIGTERM)
+        try:
+            serve.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            serve.kill()
+        sim.close()
+
+
+def _targeting(nav):
+    assert nav.cmd("START_UP", timeout=20).code == Status.OK  # homes the PLC's robot over ADS
+    assert nav.cmd("PLANNING").code == Status.OK
+    assert nav.cmd("CALIBRATION").code == Status.OK
+    nav.transform("CLB", IMAGE_FROM_BASE)
+    assert nav.wait("CALIBRATION").code == Status.OK
+    assert nav.cmd("TARGETING").code == Status.OK
+
+
+def _target(nav, base_point):
+    T = np.eye(4)
+    T[:3, 3] = (IMAGE_FROM_BASE @ np.append(base_point, 1.0))[:3]
+    nav.transform("TGT", T)
+    return nav.wait("TARGET"), T
+
+
+def test_normal_operation_drives_the_plc(rig):
+    nav, sim = rig
+    _targeting(nav)
+    status, T = _target(nav, [6.0, 4.0, -195.0])
+    assert status.code == Status.OK
+    assert nav.cmd("MOVE_TO_TARGET", timeout=30).code == Status.OK
+    assert sim.robot.read_joints()[7] > 10.0  # the twin behind the PLC has the needle in
+    nav.client.send_message(pyigtl.StringMessage("", device_name="CURRENT_POSITION"), wait=True)
+    np.testing.assert_allclose(nav.wait("CURRENT_POSITION").matrix[:3, 3], T[:3, 3], atol=1e-2)
+    nav.client.send_message(pyigtl.StringMessage("", device_name="RETRACT_NEEDLE"), wait=True)
+    assert nav.wait("RETRACT_NEEDLE", timeout=20).code == Status.OK
+    assert sim.robot.read_joints()[7] == 0.0
+
+
+def test_a_drive_fault_during_the_move_reaches_slicer(rig):
+    nav, sim = rig
+    _targeting(nav)
+    assert _target(nav, [15.0, -12.0, -210.0])[0].code == Status.OK
+    sim.inject("drive_fault", "5")
+    status = nav.cmd("MOVE_TO_TARGET", timeout=30)
+    assert status.code == Status.HARDWARE_FAILURE and "axis 5" in status.status_string
+
+
+def test_emergency_latches_the_plc(rig):
+    nav, sim = rig
+    _targeting(nav)
+    assert _target(nav, [15.0, -12.0, -210.0])[0].code == Status.OK
+    assert nav.cmd("EMERGENCY").code == Status.OK
+    assert sim.robot.estop_latched and not sim.robot.is_moving()
+    assert nav.cmd("MOVE_TO_TARGET").code == Status.ACCESS_DENIED
+    assert nav.cmd("START_UP", timeout=20).code == Status.OK and not sim.robot.estop_latched
