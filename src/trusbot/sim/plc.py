@@ -289,7 +289,8 @@ class SimulatedPlc:
         if r is None:
             return
         fault = pending.get("drive_fault")
-        if r.word == Command.MOVE and fault and now - r.started >= 0.5 * r.expected_s:
+        # a drive faults while its axes turn: half-way through a move that takes time
+        if r.word == Command.MOVE and fault and r.expected_s > 0 and now - r.started >= 0.5 * r.expected_s:
             axis = fault["axis"]
             with self._injected_lock:
                 self._pending.pop("drive_fault", None)
