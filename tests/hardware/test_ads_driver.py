@@ -288,3 +288,18 @@ def test_a_move_not_reported_done_in_time_is_a_timeout_and_is_stopped(plc, homed
         homed.wait(timeout_s=0.01)
     assert not homed.is_moving()
     assert np.abs(homed.read_joints()[2] - target[2]) > 0.1  # not assumed reached: it is not there
+
+
+def test_a_clean_close_leaves_no_watchdog_fault_a_dead_client_does(plc):
+    plc.watchdog_timeout_s = 0.3
+    first = AdsRobot(plc.url)
+    first.home()
+    first.close()  # writes 0: left cleanly
+    time.sleep(0.5)  # longer than the PLC's watchdog timeout
+    with AdsRobot(plc.url) as second:
+        assert second.fault is None and second.homed  # the next session goes on
+        second.move_joints(_disc_move(second.read_joints()))
+        until(lambda: plc.table.get(name("nWatchdogTrusbot")) > 1, what="the second session counting")
+        second._closing.set()  # the watchdog thread ends: as if the process died
+        until(lambda: second.fault is not None, what="the PLC's watchdog fault")
+        assert "watchdog" in second.fault

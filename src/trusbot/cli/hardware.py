@@ -164,6 +164,12 @@ def _run(args: argparse.Namespace, run) -> int:
             bar.n = done
             bar.refresh()
 
+    import signal
+
+    def _terminate(*_):  # SIGTERM as Ctrl-C: stop the robot, keep the file
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, _terminate)
     try:
         result = run(robot, tracker, options, progress)
     except KeyboardInterrupt:

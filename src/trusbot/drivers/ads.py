@@ -453,13 +453,15 @@ class AdsRobot:
             self._wd_plc_last, self._wd_plc_changed = None, time.monotonic()
 
     def close(self) -> None:
-        """Stop the robot if it moves, end the watchdog, release the link."""
+        """Stop the robot if it moves, set the watchdog to 0 (left cleanly), release the link."""
         self._closing.set()
         with self._lock:
-            if self._conn is not None and self._link_fault is None:
+            if self._conn is not None:
                 try:
-                    if self.status().moving:
+                    if self._link_fault is None and self.status().moving:
                         self.stop()
+                    # 0: trusbot has left cleanly; the PLC holds the axes, no watchdog fault
+                    self._write("nWatchdogTrusbot", 0, self._pyads.PLCTYPE_UDINT)
                 except DriverError:
                     pass
             self._drop_connection()

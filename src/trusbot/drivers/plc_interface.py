@@ -100,7 +100,8 @@ VARIABLES: tuple[Variable, ...] = (
     Variable("bEStop", "BOOL", "trusbot", "",
              "emergency stop request: TRUE stops all axes at once and latches bEStopLatched"),
     Variable("nWatchdogTrusbot", "UDINT", "trusbot", "count",
-             "incremented by trusbot every 0.1 s; stale for fWatchdogTimeoutS: the PLC stops"),
+             "incremented by trusbot every 0.1 s (never 0); stale for fWatchdogTimeoutS: the PLC "
+             "stops; 0: trusbot left cleanly, the PLC holds the axes without a fault"),
     # ---------------------------------------------------------------- written by the PLC
     Variable("aActualPos", f"{_ARR} LREAL", "plc", "rad|mm",
              "encoder positions of the axes, every PLC cycle"),

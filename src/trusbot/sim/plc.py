@@ -200,6 +200,9 @@ class SimulatedPlc:
         # trusbot's watchdog: armed by its first change, checked while armed
         wd = t.get(name("nWatchdogTrusbot"))
         if wd != self._wd_last:
+            if wd == 0 and self._wd_last:  # trusbot closed the link cleanly: hold the axes
+                self.robot.stop()
+                self._running = None
             self._wd_last, self._wd_changed = wd, now
         elif (self._wd_last not in (None, 0) and now - self._wd_changed > self.watchdog_timeout_s
               and not self._fault_word & FAULT_WATCHDOG_BIT):
