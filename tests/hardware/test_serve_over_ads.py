@@ -113,7 +113,7 @@ def test_a_drive_fault_during_the_move_reaches_slicer(rig):
     assert _target(nav, [15.0, -12.0, -210.0])[0].code == Status.OK
     sim.inject("drive_fault", "5")
     status = nav.cmd("MOVE_TO_TARGET", timeout=30)
-    assert status.code == Status.HARDWARE_FAILURE and "axis 5" in status.status_string
+    assert status.code == Status.HARDWARE_FAILURE and "axis 5" in status.status_string, status.status_string
 
 
 def test_emergency_latches_the_plc(rig):
@@ -124,3 +124,10 @@ def test_emergency_latches_the_plc(rig):
     assert sim.robot.estop_latched and not sim.robot.is_moving()
     assert nav.cmd("MOVE_TO_TARGET").code == Status.ACCESS_DENIED
     assert nav.cmd("START_UP", timeout=20).code == Status.OK and not sim.robot.estop_latched
+
+
+@pytest.mark.parametrize("url, match", [("ads://nope", "malformed"), ("plc://1", "expected 'twin' or ads://")])
+def test_serve_refuses_a_bad_robot_address(url, match):
+    r = subprocess.run([sys.executable, "-m", "trusbot", "serve", "--robot", url, "--port", "0"],
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and match in r.stderr and "Traceback" not in r.stderr

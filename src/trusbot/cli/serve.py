@@ -14,11 +14,14 @@ from ._common import EXIT_OK, add_command, calibration, geometry
 
 def register(commands: argparse._SubParsersAction) -> None:
     s = add_command(commands, "serve", _cmd_serve, logs=True, log_level=logging.INFO,
-                    help="OpenIGTLink robot server (BRP workphases) over the twin, for 3D Slicer")
+                    help="OpenIGTLink robot server (BRP workphases) over the twin or the robot, for 3D Slicer")
     s.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1: this machine only)")
     s.add_argument("--port", type=int, default=18944, help="TCP port (default 18944; 0: any free)")
     s.add_argument("--params", metavar="CAL", help="calibration the robot plans with")
+    s.add_argument("--robot", default="twin", metavar="twin|ads://AMS_NET_ID:PORT@HOST[:TCP_PORT]",
+                   help="the robot: the twin in process (default), or the TwinCAT PLC over ADS "
+                        "(trusbot sim serves one; --scenario, --seed, --speed are the twin's)")
     s.add_argument("--scenario", choices=tuple(SCENARIOS), default="ideal",
                    help="unmodeled effects of the twin (default ideal, unlike simulate: "
                         "a server plans with the model it is given)")
@@ -44,8 +47,12 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     if args.heartbeat_s is not None and not args.heartbeat_s > 0:
         raise TrusbotError(f"--heartbeat-s {args.heartbeat_s} must be > 0")
     robot_geometry = geometry(args)
-    robot = VirtualRobot(robot_geometry, scenario=args.scenario, seed=args.seed,
-                         clock=WallClock(speed=args.speed))
+    if args.robot != "twin":
+        from ._robots import open_robot
+        robot = open_robot(args.robot, geometry=robot_geometry)
+    else:
+        robot = VirtualRobot(robot_geometry, scenario=args.scenario, seed=args.seed,
+                             clock=WallClock(speed=args.speed))
     controller = BRPController(robot, robot_geometry, calibration(args.params))
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"trusbot: warning: listening on {args.host}, not only on this machine",
@@ -54,11 +61,16 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         server = BRPServer(controller, args.host, args.port, heartbeat_s=args.heartbeat_s,
                            allow_takeover=args.allow_takeover).start()
     except OSError as exc:
+        robot.close()
         raise TrusbotError(f"cannot listen on {args.host}:{args.port}: "
                            f"{exc.strerror or exc}") from None
-    print(f"trusbot serve: BRP robot (twin, scenario {args.scenario}) on {args.host}:{server.port}; "
+    what = f"twin, scenario {args.scenario}" if args.robot == "twin" else args.robot
+    print(f"trusbot serve: BRP robot ({what}) on {args.host}:{server.port}; "
           "Ctrl-C to stop", file=sys.stderr)
     import signal
     signal.signal(signal.SIGTERM, lambda *_: server.request_stop())
-    server.serve_forever()
+    try:
+        server.serve_forever()
+    finally:
+        robot.close()  # a PLC link stops the robot and ends its watchdog
     return EXIT_OK
