@@ -26,6 +26,7 @@ from .. import __version__, paper
 from ..calibration import (METHODS, CalibrationOptions, InfoPSOOptions, PSOOptions, calibrate_assembly,
                            calibrate_stage, calibration_from_results, informative_values, verify)
 from ..errors import InterlockError, OutputFileError
+from ..insertion import execute_insertion
 from ..io import write_assembly_csv, write_calibration, write_stage_csv, write_text_atomic
 from ..io.atomic import move_into_place, resolve_output
 from ..io.outputs import same_file
@@ -34,7 +35,6 @@ from ..kinematics import joints_to_mapping, robot_fk, sagittal_to_base, stage_fk
 from ..kinematics.stage import stage_reach_mm
 from ..params import Calibration, RobotGeometry, StageGeometry
 from ..planning import plan_from_image
-from ..safety import insert_holding, insertion_steps
 from ..protocols import assembly_protocol, grid_points, single_stage_protocol, verification_protocol
 from ..twin import VirtualRobot, run_assembly_protocol, run_stage_protocol
 from ..workspace import analyse_workspace
@@ -405,11 +405,7 @@ def _insertion(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeo
     for label, cal in (("calibrated", calibration), ("nominal", Calibration())):
         p = plan_from_image(image_point, "sagittal", probe_rotation, probe_translation, entry=entry,
                             geometry=geometry, calibration=cal, current=robot.read_joints())
-        seconds = {}
-        for step, q in insertion_steps(robot.read_joints(), p.joints):
-            if step == "insert":
-                q = insert_holding(robot.read_joints(), q)
-            seconds[step] = robot.move_joints(q)
+        seconds = execute_insertion(robot, p.joints)
         tip = robot.true_needle_tip()
         out["runs"][label] = {"joints": joints_to_mapping(p.joints),
                               "tilt_deg": math.degrees(p.tilt_rad), "depth_mm": p.depth_mm,
