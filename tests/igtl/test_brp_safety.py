@@ -222,3 +222,26 @@ def test_brp_imports_nothing_from_the_twin_and_never_advances_time():
     modules += [a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names]
     assert not [m for m in modules if "twin" in m], modules
     assert "advance" not in {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
+
+
+@pytest.mark.parametrize("interrupt", ["STOP", "EMERGENCY", "RETRACT_NEEDLE", "heartbeat"])
+def test_an_interrupted_sequence_gets_its_awaited_status(interrupt):
+    """A navigator waiting for START_UP (homing) or MOVE_TO_TARGET is told when it will not come."""
+    for awaited in ("START_UP", "MOVE_TO_TARGET"):
+        rig = Rig(seed=11)
+        if awaited == "MOVE_TO_TARGET":
+            ready_to_target(rig)
+            rig.target([10.0, -8.0, -200.0])
+        rig.cmd(awaited)
+        rig.run(0.3)
+        assert rig.controller._motion is not None
+        if interrupt == "RETRACT_NEEDLE":
+            out = rig.string("RETRACT_NEEDLE")
+        elif interrupt == "heartbeat":
+            rig.controller.link_lost()
+            out = rig.controller.tick(0.01)
+        else:
+            out = rig.cmd(interrupt)
+        told = status(out, awaited)
+        assert told is not None and told.code == Status.NOT_READY and "interrupted" in told.status_string
+        assert out.index(told) == 0  # before the replies to the interrupting command

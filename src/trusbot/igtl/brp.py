@@ -49,8 +49,10 @@ Rules
   leaving the phase EMERGENCY so that START_UP must follow. With a drive fault
   present RETRACT_NEEDLE is refused (18): send EMERGENCY, then RETRACT_NEEDLE.
 - **Moves are watched.** A started MOVE_TO_TARGET ends with STATUS 1 unless STOP,
-  EMERGENCY, MANUAL, RETRACT_NEEDLE, a new phase, a fault or the end of the session
-  interrupts it.
+  EMERGENCY, MANUAL, RETRACT_NEEDLE, a new phase, a fault, the heartbeat or the end
+  of the session interrupts it. A navigator waiting for START_UP, MOVE_TO_TARGET or
+  RETRACT_NEEDLE is then told: that STATUS comes with 13 ("interrupted by ..."),
+  before the replies to the interrupting command (18 for a fault).
 - **Time.** The controller never makes time pass; it starts moves and homing
   without waiting and polls the driver in :meth:`BRPController.tick`.
 - **Log.** Phases, targets, moves and session changes are logged at INFO and every
@@ -163,6 +165,7 @@ class BRPController:
         self._motion: str | None = None  # "home", "move" or "retract" while one runs
         self._since_position = 0.0
         self._fault_reported = False
+        self._notices: list = []  # statuses of interrupted sequences, sent before the next replies
 
     # ------------------------------------------------------------------ helpers
     def _frame(self) -> np.ndarray:
@@ -196,10 +199,19 @@ class BRPController:
         self._motion = None
 
     def _halt(self, why: str) -> None:
-        """Stop the robot and forget any running sequence."""
-        if self._motion is not None:
-            log.info("%s interrupted: %s", self._motion, why)
+        """Stop the robot and forget any running sequence (its status says it was interrupted)."""
         self.robot.stop()
+        self._interrupted(why)
+
+    def _interrupted(self, why: str) -> None:
+        """End the running sequence: its awaited status (START_UP, MOVE_TO_TARGET, RETRACT_NEEDLE) is 13."""
+        if self._motion is not None:
+            label = self._label()
+            log.info("%s interrupted: %s", label, why)
+            text = f"interrupted by {why}"
+            if self._motion == "home":
+                text += ": the robot is not homed (START_UP homes it)"
+            self._notices.append(status_message(label, Status.NOT_READY, self.phase.value, text))
         self._cancel_motion()
 
     # ------------------------------------------------------------------ messages in
@@ -207,7 +219,9 @@ class BRPController:
         """Replies to one message from the navigation."""
         with self.lock:
             try:
-                return self._handle(message)
+                out = self._handle(message)
+                notices, self._notices = self._notices, []
+                return notices + out  # an interrupted sequence's status first, then the replies
             except DriverError as exc:  # the driver did not confirm: say so, never raise
                 log.error("driver error while handling %s '%s': %s", message.message_type,
                           message.device_name, exc)
@@ -248,9 +262,7 @@ class BRPController:
                                    f"unknown workphase {requested!r}")]
         if new is Phase.EMERGENCY:  # first, before anything else
             self.robot.emergency_stop()
-            if self._motion is not None:
-                log.info("%s interrupted: EMERGENCY", self._motion)
-            self._cancel_motion()
+            self._interrupted("EMERGENCY")
         if new not in TRANSITIONS[self.phase] or new is Phase.UNDEFINED:
             code = Status.MANUAL_MODE if self.phase is Phase.MANUAL else Status.ACCESS_DENIED
             log.warning("refused phase %s -> %s: not an allowed transition", self.phase.value, new.value)
@@ -398,7 +410,9 @@ class BRPController:
         """Poll the driver (``dt_s`` wall seconds since the last tick); return messages to broadcast."""
         with self.lock:
             try:
-                return self._tick(dt_s)
+                out = self._tick(dt_s)
+                notices, self._notices = self._notices, []  # e.g. a move the heartbeat stopped
+                return notices + out
             except DriverError as exc:
                 log.error("driver error while polling: %s", exc)
                 label = self._label()
@@ -474,8 +488,7 @@ class BRPController:
         with self.lock:
             if self._motion is not None or self.robot.is_moving():
                 log.warning("navigation silent during a %s: motion stopped", self._motion or "move")
-                self.robot.stop()
-                self._cancel_motion()
+                self._halt("the navigation's silence (heartbeat)")
 
     def end_session(self, reason: str = "the client disconnected") -> None:
         """The navigation session is over: stop all motion and forget it (a new one starts fresh).
@@ -491,6 +504,7 @@ class BRPController:
             except DriverError as exc:
                 log.error("could not stop the robot at the end of the session: %s", exc)
             self._cancel_motion()
+            self._notices = []
             self.phase = Phase.UNDEFINED
             self.image_from_base = None
             self.plan = None
