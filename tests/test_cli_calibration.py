@@ -37,16 +37,16 @@ def test_calibrate_stage_json_fields(files, capsys, method):
 
 
 def test_full_cli_journey_writes_a_usable_calibration(files, tmp_path, capsys):
-    cal = tmp_path / "cal.json"
+    top, stages, cal = (tmp_path / n for n in ("cal-top.json", "cal-stages.json", "cal.json"))
     assert main(["calibrate", "stage", str(files / "top.csv"), "--stage", "top", "--method", "map",
-                 "--out", str(cal)]) == 0
+                 "--out", str(top)]) == 0
     assert main(["calibrate", "stage", str(files / "bottom.csv"), "--stage", "bottom", "--method", "map",
-                 "--params", str(cal), "--out", str(cal)]) == 0
-    both = read_calibration(cal)
+                 "--params", str(top), "--out", str(stages)]) == 0
+    both = read_calibration(stages)
     assert both.top.dx != 0 and both.bottom.dx != 0 and set(both.meta["std"]) == {"top", "bottom"}
     assert "wrote" in capsys.readouterr().out
-    assert main(["calibrate", "assembly", str(files / "asm.csv"), "--params", str(cal), "--method", "map",
-                 "--out", str(cal), "--json"]) == 0
+    assert main(["calibrate", "assembly", str(files / "asm.csv"), "--params", str(stages),
+                 "--method", "map", "--out", str(cal), "--json"]) == 0
     doc = json.loads(capsys.readouterr().out)
     assert doc["parameters"]["dz_b"] == pytest.approx(-4.85, abs=0.3)
     assert read_calibration(cal).assembly.dz_b == pytest.approx(doc["parameters"]["dz_b"])

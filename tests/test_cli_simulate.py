@@ -25,7 +25,7 @@ def test_simulate_assembly_calibration_and_verification(tmp_path):
 
 
 @pytest.mark.parametrize("argv,message", [
-    (["--noise-mm", "nan"], "--noise-mm nan must be a finite number"),
+    (["--noise-mm", "nan"], "argument --noise-mm: nan is outside [0, 10] mm"),
     (["--truth", "/nonexistent.json"], "cannot read"),
     (["--scenario", "real"], "invalid choice"),
 ])

@@ -85,3 +85,19 @@ def test_design_poses_csv_carries_the_approach_and_simulate_uses_it(tmp_path):
     bad.write_text(poses.read_text().replace(repr(float(np.radians(3.0))), "-0.1", 1))
     assert main(["simulate", "stage", "--poses", str(bad), "--out", str(tmp_path / "s.csv")]) == 2
     assert not (tmp_path / "s.csv").exists()
+
+
+def test_design_library_refuses_impossible_poses_and_unbounded_work():
+    import numpy as np
+
+    from trusbot.calibration.design import MAX_DESIGN_POSES, design_poses, evaluate_poses
+    from trusbot.errors import ConfigError
+    bad = np.array([[0.0, 0.7], [0.0, -0.5]])  # the second pose has Δ < 0
+    with pytest.raises(ConfigError, match=r"pose 2 \(of 2\): Δ = θ2 − θ1 = -28.648° is outside"):
+        evaluate_poses(bad)
+    with pytest.raises(ConfigError, match="outside"):
+        evaluate_poses(np.array([[0.0, np.nan]]))
+    with pytest.raises(ConfigError, match=rf"outside \[1, {MAX_DESIGN_POSES}\]"):
+        design_poses(MAX_DESIGN_POSES + 1)
+    with pytest.raises(ConfigError, match=r"joint_sigma_rad = 1e\+308 rad"):
+        design_poses(8, joint_sigma_rad=1e308)

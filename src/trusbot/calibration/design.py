@@ -25,15 +25,69 @@ from typing import Literal
 
 import numpy as np
 
+from ..errors import ConfigError
 from ..kinematics.stage import stage_fk, stage_ik, stage_jacobian_errors, stage_jacobian_joints
 from ..params import StageErrors, StageGeometry
 from ..protocols import single_stage_protocol
 from .identifiability import observability
 from .priors import ManufacturingTolerances
 
-__all__ = ["PoseDesign", "candidate_joints", "design_poses", "design_criterion", "evaluate_poses"]
+__all__ = ["PoseDesign", "candidate_joints", "design_poses", "design_criterion", "evaluate_poses",
+           "check_poses", "check_noise", "MAX_DESIGN_POSES", "SIGMA_MM_RANGE", "JOINT_SIGMA_RAD_RANGE"]
 
 Criterion = Literal["I", "D", "A"]
+
+#: Most poses :func:`design_poses` chooses: the greedy build and the exchange passes cost
+#: about 25 ms a pose on two cores (1000 poses in about 25 s); a stage has 7 parameters.
+MAX_DESIGN_POSES = 1000
+#: Range of the expected residual σ per axis, mm (0.1 µm to 10 mm).
+SIGMA_MM_RANGE = (1e-4, 10.0)
+#: Range of the joint-angle noise σ, rad (up to 0.1 rad = 5.7°).
+JOINT_SIGMA_RAD_RANGE = (0.0, 0.1)
+
+
+def check_noise(sigma_mm: float, joint_sigma_rad: float, *,
+                names: tuple[str, str] = ("sigma_mm", "joint_sigma_rad")) -> None:
+    """Refuse noise levels outside :data:`SIGMA_MM_RANGE`, :data:`JOINT_SIGMA_RAD_RANGE`.
+
+    Beyond them the information matrix is numerically singular or overflows. ``names``
+    are how the two values are called in the message (the CLI passes its flags).
+
+    Raises
+    ------
+    ConfigError
+    """
+    for name, value, (low, high), unit in ((names[0], sigma_mm, SIGMA_MM_RANGE, "mm"),
+                                           (names[1], joint_sigma_rad, JOINT_SIGMA_RAD_RANGE, "rad")):
+        if not (math.isfinite(value) and low <= value <= high):
+            raise ConfigError(f"{name} = {value:g} {unit} is outside [{low:g}, {high:g}] {unit}")
+
+
+def check_poses(joints: np.ndarray, geometry: StageGeometry = StageGeometry()) -> np.ndarray:
+    """Joint poses (M, 2) rad that the stage can take: finite, Δ = θ2 − θ1 within its limits.
+
+    Returns the poses as a float array.
+
+    Raises
+    ------
+    ConfigError
+        No poses, a wrong shape, or the first pose (numbered from 1) outside the Δ
+        limits, with the limit and by how much.
+    """
+    q = np.asarray(joints, float)
+    if q.ndim != 2 or q.shape[1] != 2 or q.shape[0] < 1:
+        raise ConfigError(f"poses must be an (M, 2) array of (θ1, θ2) with M >= 1, not shape {q.shape}")
+    delta = q[:, 1] - q[:, 0]
+    low, high = geometry.delta_limits_rad
+    bad = np.flatnonzero(~(np.isfinite(delta) & (delta >= low) & (delta <= high)))
+    if bad.size:
+        k = int(bad[0])
+        by = f" by {math.degrees(low - delta[k] if delta[k] < low else delta[k] - high):.3f}°" \
+            if np.isfinite(delta[k]) else ""
+        raise ConfigError(f"pose {k + 1} (of {len(q)}): Δ = θ2 − θ1 = {math.degrees(delta[k]):.3f}° is "
+                          f"outside the stage's limits [{math.degrees(low):.3f}°, "
+                          f"{math.degrees(high):.3f}°]{by} ({bad.size} such poses)")
+    return q
 
 
 def candidate_joints(geometry: StageGeometry = StageGeometry(), *, theta_step_deg: float = 5.0,
@@ -139,7 +193,7 @@ def design_poses(n: int, geometry: StageGeometry = StageGeometry(), *, criterion
     Parameters
     ----------
     n : int
-        Number of poses (measurements).
+        Number of poses (measurements), 1 to :data:`MAX_DESIGN_POSES`.
     geometry : StageGeometry
     criterion : {"I", "D", "A"}
         I-optimal (prediction, default), D- or A-optimal.
@@ -163,10 +217,11 @@ def design_poses(n: int, geometry: StageGeometry = StageGeometry(), *, criterion
     PoseDesign
         Poses ordered by θ1 then Δ, so the run sweeps round the disc.
     """
-    if n < 1:
-        raise ValueError(f"n = {n} must be >= 1")
+    if not 1 <= n <= MAX_DESIGN_POSES:
+        raise ConfigError(f"n = {n} poses is outside [1, {MAX_DESIGN_POSES}] (MAX_DESIGN_POSES)")
     if criterion not in ("I", "D", "A"):
-        raise ValueError(f"criterion must be 'I', 'D' or 'A', not {criterion!r}")
+        raise ConfigError(f"criterion must be 'I', 'D' or 'A', not {criterion!r}")
+    check_noise(sigma_mm, joint_sigma_rad)
     scale = tolerances.stage_sd()
     joints = candidate_joints(geometry) if candidates is None else np.asarray(candidates, float)
     A = _scaled_rows(joints, geometry, scale, sigma_mm, joint_sigma_rad)   # (m, 2, 7)
@@ -222,7 +277,14 @@ def evaluate_poses(joints: np.ndarray, geometry: StageGeometry = StageGeometry()
 
     Returns ``{"poses", "criterion", "value", "protocol_288_value", "observability"}``;
     ``protocol_288_value`` is the same criterion for the paper's 288-pose protocol.
+
+    Raises
+    ------
+    ConfigError
+        Poses the stage cannot take (:func:`check_poses`), noise out of range (:func:`check_noise`).
     """
+    joints = check_poses(joints, geometry)
+    check_noise(sigma_mm, joint_sigma_rad)
     def value(poses: np.ndarray) -> float:
         return design_criterion(poses, geometry, criterion=criterion, sigma_mm=sigma_mm,
                                 joint_sigma_rad=joint_sigma_rad, tolerances=tolerances)

@@ -10,8 +10,9 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
-from typing import TYPE_CHECKING, Callable
+from typing import TYPE_CHECKING, Callable, Collection, Mapping
 
 from ..errors import TrusbotError
 
@@ -20,7 +21,8 @@ if TYPE_CHECKING:
 
 __all__ = ["EXIT_OK", "EXIT_INTERNAL", "EXIT_BAD_INPUT", "EXIT_UNREACHABLE", "EXIT_INTERRUPTED",
            "Handler", "Commands", "add_command", "add_group", "geometry", "calibration",
-           "print_json", "Progress", "configure_logging"]
+           "print_json", "Progress", "configure_logging", "SEED_MAX", "seed", "port", "number",
+           "check_files"]
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_UNREACHABLE = 0, 1, 2, 3
 #: 128 + SIGINT, as shells report a command ended by Ctrl-C.
@@ -87,8 +89,10 @@ def configure_logging(args: argparse.Namespace) -> list[logging.Handler]:
     handlers: list[logging.Handler] = [stderr]
     log_file = getattr(args, "log_file", None)
     if log_file:
-        try:
-            file = logging.FileHandler(log_file, mode="a", encoding="utf-8")
+        from ..io.outputs import check_output
+        check_output(log_file, label="--log-file")
+        try:  # delay: the file is made at the first message, not by a command that fails first
+            file = logging.FileHandler(log_file, mode="a", encoding="utf-8", delay=True)
         except OSError as exc:
             raise TrusbotError(f"--log-file {log_file}: cannot open it ({exc.strerror or exc})") from None
         file.setLevel(logging.DEBUG)
@@ -100,10 +104,72 @@ def configure_logging(args: argparse.Namespace) -> list[logging.Handler]:
     return handlers
 
 
+#: Largest ``--seed`` (seeds are integers in [0, SEED_MAX]).
+SEED_MAX = 2**32 - 1
+
+
+def seed(text: str) -> int:
+    """argparse type of ``--seed``: an integer in [0, :data:`SEED_MAX`]."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 0 <= value <= SEED_MAX:
+        raise argparse.ArgumentTypeError(f"{text} is outside [0, {SEED_MAX}]")
+    return value
+
+
+def port(text: str) -> int:
+    """argparse type of a TCP port: an integer in [0, 65535] (0: any free port)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"{text} is outside [0, 65535]")
+    return value
+
+
+def number(low: float, high: float, *, low_open: bool = False, unit: str = "") -> Callable[[str], float]:
+    """argparse type of a finite float in [low, high] (or (low, high] with ``low_open``)."""
+    shown = f"{'(' if low_open else '['}{low:g}, {high:g}]{' ' + unit if unit else ''}"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        if not (math.isfinite(value) and (low < value if low_open else low <= value) and value <= high):
+            raise argparse.ArgumentTypeError(f"{text} is outside {shown}")
+        return value
+    parse.__name__ = "number"
+    return parse
+
+
+def check_files(args: argparse.Namespace, *, outputs: Mapping[str, str | None] = {},
+                inputs: Mapping[str, str | None] = {}, figures: Collection[str] = ()) -> None:
+    """Check a command's output paths before any work (:func:`trusbot.io.outputs.check_outputs`).
+
+    ``--config`` is added to ``inputs`` and ``--log-file`` to ``outputs``; the labels in
+    ``figures`` must end in a figure format (:data:`trusbot.report.figures.FIGURE_SUFFIXES`).
+    """
+    from ..io.outputs import check_outputs
+    outputs = {**outputs, "--log-file": getattr(args, "log_file", None)}
+    inputs = {**inputs, "--config": getattr(args, "config", None)}
+    for label, path in (*outputs.items(), *inputs.items()):
+        if path == "":
+            raise TrusbotError(f"{label}: an empty path names no file")
+    suffixes: dict[str, Collection[str]] = {}
+    if any(outputs.get(label) for label in figures):
+        from ..report.figures import FIGURE_SUFFIXES
+        suffixes = dict.fromkeys(figures, FIGURE_SUFFIXES)
+    check_outputs(outputs, inputs, suffixes=suffixes)
+
+
 def geometry(args: argparse.Namespace) -> RobotGeometry:
     """The geometry of ``--config``, or the design geometry."""
     from ..params import RobotGeometry
-    return RobotGeometry.from_toml(args.config) if args.config else RobotGeometry()
+    return RobotGeometry.from_toml(args.config) if args.config is not None else RobotGeometry()
 
 
 def calibration(path: str | None) -> Calibration:

@@ -8,8 +8,8 @@ import sys
 from ..errors import TrusbotError
 from ..calibration import METHODS
 from ..params import STAGE_NAMES
-from ._common import (EXIT_OK, Progress, add_command, add_group, calibration, geometry,
-                      print_json)
+from ._common import (EXIT_OK, Progress, add_command, add_group, calibration, check_files,
+                      geometry, print_json, seed)
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -44,7 +44,7 @@ def register(commands: argparse._SubParsersAction) -> None:
 def _method_options(s: argparse.ArgumentParser) -> None:
     s.add_argument("--method", choices=METHODS, default="infopso",
                    help="InfoPSO (default), PSO, Levenberg-Marquardt or MAP (with a prior)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the swarm (default 0)")
+    s.add_argument("--seed", type=seed, default=0, help="seed of the swarm (default 0)")
     s.add_argument("--robust", action="store_true", help="map: soft-l1 loss against outliers")
     s.add_argument("--out", metavar="CAL", help="write the calibration file")
     s.add_argument("--json", action="store_true", help="print JSON instead of a summary")
@@ -52,6 +52,7 @@ def _method_options(s: argparse.ArgumentParser) -> None:
 
 def _cmd_informative(args: argparse.Namespace) -> int:
     from ..calibration import informative_values
+    check_files(args, outputs={"--figure": args.figure}, figures=("--figure",))
     iv = informative_values(geometry(args).top)
     if args.figure:
         from ..report.figures import informative_figure
@@ -83,6 +84,7 @@ def _cmd_calibrate_stage(args: argparse.Namespace) -> int:
     from ..io import read_stage_csv
     if args.stage is None:
         raise TrusbotError("calibrate stage needs --stage top|bottom")
+    check_files(args, outputs={"--out": args.out}, inputs={"CSV": args.csv, "--params": args.params})
     robot = geometry(args)
     progress = _progress(args)
     try:
@@ -101,6 +103,7 @@ def _cmd_calibrate_assembly(args: argparse.Namespace) -> int:
     if not args.params:
         raise TrusbotError("calibrate assembly needs --params CAL with the two stages' errors "
                            "(from 'calibrate stage')")
+    check_files(args, outputs={"--out": args.out}, inputs={"CSV": args.csv, "--params": args.params})
     robot = geometry(args)
     progress = _progress(args)
     try:
@@ -143,9 +146,11 @@ def _report(args: argparse.Namespace, result, cal) -> int:
 def _cmd_verify(args: argparse.Namespace) -> int:
     from ..calibration import verify
     from ..io import read_assembly_csv
-    data = read_assembly_csv(args.csv)
     if not args.params:
         raise TrusbotError("verify needs --params CAL (the calibration to verify)")
+    check_files(args, outputs={"--figure": args.figure},
+                inputs={"CSV": args.csv, "--params": args.params}, figures=("--figure",))
+    data = read_assembly_csv(args.csv)
     result = verify(data, calibration(args.params), geometry(args))
     if args.figure:
         from ..report.figures import verification_figure

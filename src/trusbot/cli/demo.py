@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from ..twin import SCENARIOS
-from ._common import EXIT_OK, add_command, geometry
+from ._common import EXIT_OK, add_command, geometry, seed
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -15,7 +15,7 @@ def register(commands: argparse._SubParsersAction) -> None:
                     help="the paper's whole experiment on the twin, with a report")
     s.add_argument("--out", default="trusbot-demo", metavar="DIR",
                    help="folder for report.html, figures and results.json (default trusbot-demo)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the whole experiment (default 0)")
+    s.add_argument("--seed", type=seed, default=0, help="seed of the whole experiment (default 0)")
     s.add_argument("--scenario", choices=tuple(SCENARIOS), default="paper",
                    help="unmodeled effects of the twin (default paper)")
     s.add_argument("--quick", action="store_true", help="smaller swarms (for tests)")
@@ -27,7 +27,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     import time
 
     from ..report.demo import DEMO_STEPS, check_demo_folder, run_demo
-    check_demo_folder(args.out, force=args.force, inputs={"--config": args.config})
+    check_demo_folder(args.out, force=args.force,
+                      inputs={"--config": args.config, "--log-file": args.log_file})
     t0 = time.perf_counter()
     bar = None
     if sys.stderr.isatty():

@@ -10,7 +10,8 @@ from typing import Literal
 from ..errors import TrusbotError
 from ..io.measurements import Column
 from ..params import STAGE_NAMES
-from ._common import EXIT_OK, EXIT_UNREACHABLE, add_command, calibration, geometry, print_json
+from ._common import (EXIT_OK, EXIT_UNREACHABLE, add_command, calibration, check_files, geometry,
+                      print_json)
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -62,6 +63,7 @@ def _cmd_fk(args: argparse.Namespace) -> int:
 
     from ..io import format_table, read_table
     from ..kinematics import stage_fk
+    check_files(args, inputs={"--in": args.input, "--params": args.params})
     table = read_table(args.input, ("theta1_rad", "theta2_rad"), what="joint rows")
     for name in ("x_mm", "y_mm"):
         if name in table.header:
@@ -82,6 +84,7 @@ def _cmd_ik(args: argparse.Namespace) -> int:
 
     from ..io import format_table, read_table
     from ..kinematics import stage_ik
+    check_files(args, inputs={"--in": args.input, "--params": args.params})
     table = read_table(args.input, ("x_mm", "y_mm"), what="target rows")
     for name in ("theta1_rad", "theta2_rad", "status"):
         if name in table.header:
@@ -106,6 +109,7 @@ def _cmd_ik(args: argparse.Namespace) -> int:
 
 def _cmd_plan(args: argparse.Namespace) -> int:
     from ..planning import plan, plan_from_image
+    check_files(args, inputs={"--params": args.params})
     robot = geometry(args)
     kwargs = dict(entry=args.entry, geometry=robot, calibration=calibration(args.params))
     if args.direction is not None:
@@ -150,6 +154,7 @@ def _xyz(p) -> str:
 
 def _cmd_workspace(args: argparse.Namespace) -> int:
     from ..workspace import analyse_workspace
+    check_files(args, outputs={"--figure": args.figure}, figures=("--figure",))
     report = analyse_workspace(geometry(args))
     if args.figure:
         from ..report.figures import workspace_figure

@@ -9,7 +9,7 @@ import sys
 
 from ..errors import TrusbotError
 from ..twin import SCENARIOS
-from ._common import EXIT_OK, add_command, calibration, geometry
+from ._common import EXIT_OK, add_command, calibration, check_files, geometry, number, port, seed
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -17,7 +17,7 @@ def register(commands: argparse._SubParsersAction) -> None:
                     help="OpenIGTLink robot server (BRP workphases) over the twin or the robot, for 3D Slicer")
     s.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1: this machine only)")
-    s.add_argument("--port", type=int, default=18944, help="TCP port (default 18944; 0: any free)")
+    s.add_argument("--port", type=port, default=18944, help="TCP port (default 18944; 0: any free)")
     s.add_argument("--params", metavar="CAL", help="calibration the robot plans with")
     s.add_argument("--robot", default="twin", metavar="twin|ads://AMS_NET_ID:PORT@HOST[:TCP_PORT]",
                    help="the robot: the twin in process (default), or the TwinCAT PLC over ADS "
@@ -25,10 +25,10 @@ def register(commands: argparse._SubParsersAction) -> None:
     s.add_argument("--scenario", choices=tuple(SCENARIOS), default="ideal",
                    help="unmodeled effects of the twin (default ideal, unlike simulate: "
                         "a server plans with the model it is given)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the twin (default 0)")
-    s.add_argument("--speed", type=float, default=10.0,
-                   help="simulated seconds per second (> 0, default 10)")
-    s.add_argument("--heartbeat-s", type=float, default=None,
+    s.add_argument("--seed", type=seed, default=0, help="seed of the twin (default 0)")
+    s.add_argument("--speed", type=number(0, 1e6, low_open=True), default=10.0,
+                   help="simulated seconds per second (in (0, 1e6], default 10)")
+    s.add_argument("--heartbeat-s", type=number(0, 86400, low_open=True), default=None,
                    help="stop motion if the client is silent this long during a move (s)")
     s.add_argument("--allow-takeover", action="store_true",
                    help="let a new connection replace the connected navigator (its session ends and "
@@ -42,10 +42,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         raise TrusbotError(f"trusbot serve needs the slicer extra ({exc.name} is missing): "
                            "pip install 'trusbot[slicer]'") from None
     from ..twin import VirtualRobot, WallClock
-    if not (math.isfinite(args.speed) and args.speed > 0):
-        raise TrusbotError(f"--speed {args.speed} must be a positive number (simulated s per s)")
-    if args.heartbeat_s is not None and not args.heartbeat_s > 0:
-        raise TrusbotError(f"--heartbeat-s {args.heartbeat_s} must be > 0")
+    check_files(args, inputs={"--params": args.params})
     robot_geometry = geometry(args)
     if args.robot != "twin":
         from ._robots import open_robot

@@ -9,7 +9,8 @@ import sys
 from ..errors import TrusbotError
 from ..params import STAGE_NAMES
 from ..twin import SCENARIOS
-from ._common import EXIT_OK, add_command, add_group, calibration, geometry, print_json
+from ._common import (EXIT_OK, add_command, add_group, calibration, check_files, geometry, number,
+                      print_json, seed)
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -31,15 +32,17 @@ def register(commands: argparse._SubParsersAction) -> None:
     s = add_command(commands, "design-poses", _cmd_design_poses, logs=True,
                     help="choose N calibration poses that determine the model best")
     s.add_argument("--stage", choices=STAGE_NAMES, required=True, help="which stage")
-    s.add_argument("--n", type=int, help="number of poses to choose (>= 1)")
+    s.add_argument("--n", type=int, help="number of poses to choose (1 to 1000, about 25 ms a "
+                   "pose; trusbot.calibration.design.MAX_DESIGN_POSES)")
     s.add_argument("--criterion", choices=("I", "D", "A"), default="I",
                    help="I: best prediction over the workspace (default); D: log det; A: trace")
     s.add_argument("--sigma-mm", type=float, default=0.015,
                    help="expected residual per axis (mm; tracker σ, larger for a stage with "
-                        "unmodeled errors; default 0.015)")
+                        "unmodeled errors; in [1e-4, 10], default 0.015)")
     s.add_argument("--joint-sigma-rad", type=float, default=0.0,
-                   help="joint-angle noise (encoder, backlash) to design against (rad, default 0)")
-    s.add_argument("--approach-deg", type=float, default=2.0,
+                   help="joint-angle noise (encoder, backlash) to design against (rad, in "
+                        "[0, 0.1], default 0)")
+    s.add_argument("--approach-deg", type=number(0, 10, unit="deg"), default=2.0,
                    help="run each pose approached from this much lower on both discs "
                         "(deg, in [0, 10], default 2)")
     s.add_argument("--out", metavar="CSV", help="write the poses here (default: stdout)")
@@ -49,12 +52,12 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 def _twin_options(s: argparse.ArgumentParser) -> None:
     s.add_argument("--out", required=True, metavar="CSV", help="measurement file to write")
-    s.add_argument("--seed", type=int, default=0,
+    s.add_argument("--seed", type=seed, default=0,
                    help="seed of the twin's random errors and tracker noise (default 0)")
     s.add_argument("--scenario", choices=tuple(SCENARIOS), default="paper",
                    help="unmodeled effects of the twin (default paper: as in the paper's data)")
-    s.add_argument("--noise-mm", type=float, default=None,
-                   help="tracker σ per axis (mm, default 0.015)")
+    s.add_argument("--noise-mm", type=number(0, 10, unit="mm"), default=None,
+                   help="tracker σ per axis (mm, in [0, 10], default 0.015)")
     s.add_argument("--truth", metavar="CAL",
                    help="the twin's true errors (default: the paper's Table 5)")
 
@@ -62,8 +65,6 @@ def _twin_options(s: argparse.ArgumentParser) -> None:
 def _robot(args: argparse.Namespace, experiment: str):
     from ..twin import simulation_twin
     truth = calibration(args.truth) if args.truth else None
-    if args.noise_mm is not None and not (math.isfinite(args.noise_mm) and args.noise_mm >= 0):
-        raise TrusbotError(f"--noise-mm {args.noise_mm} must be a finite number >= 0")
     return simulation_twin(experiment, seed=args.seed, geometry=geometry(args), truth=truth,
                            scenario=args.scenario,
                            sigma_mm=0.015 if args.noise_mm is None else args.noise_mm)
@@ -73,6 +74,7 @@ def _cmd_simulate_stage(args: argparse.Namespace) -> int:
     from ..io import write_stage_csv
     from ..protocols import read_stage_protocol, single_stage_protocol
     from ..twin import run_stage_protocol
+    check_files(args, outputs={"--out": args.out}, inputs={"--poses": args.poses, "--truth": args.truth})
     robot = _robot(args, f"stage {args.stage}")
     protocol = read_stage_protocol(args.poses) if args.poses else single_stage_protocol()
     data = run_stage_protocol(robot, args.stage, protocol)
@@ -85,6 +87,7 @@ def _cmd_simulate_assembly(args: argparse.Namespace) -> int:
     from ..io import write_assembly_csv
     from ..protocols import assembly_protocol, verification_protocol
     from ..twin import run_assembly_protocol
+    check_files(args, outputs={"--out": args.out}, inputs={"--params": args.params, "--truth": args.truth})
     robot = _robot(args, f"assembly {args.protocol}")
     protocol = assembly_protocol() if args.protocol == "calibration" else verification_protocol()
     data = run_assembly_protocol(robot, protocol, calibration(args.params))
@@ -99,33 +102,39 @@ def _wrote(args: argparse.Namespace, rows: int) -> None:
 
 
 def _cmd_design_poses(args: argparse.Namespace) -> int:
-    from ..calibration.design import design_poses, evaluate_poses
+    from ..calibration.design import (MAX_DESIGN_POSES, check_noise, check_poses, design_poses,
+                                      evaluate_poses)
+    from ..errors import ConfigError, DataFileError
     from ..io import format_table, write_table
     from ..protocols import read_stage_protocol, stage_protocol_columns
+    if args.evaluate and args.out:
+        raise TrusbotError("--out writes designed poses; with --evaluate nothing is written "
+                           "(give one of --n, --evaluate)")
+    if not args.evaluate and not (args.n is not None and 1 <= args.n <= MAX_DESIGN_POSES):
+        raise TrusbotError(f"design-poses needs --n N in [1, {MAX_DESIGN_POSES}] (or --evaluate CSV)"
+                           + (f", not {args.n}" if args.n is not None else ""))
+    check_noise(args.sigma_mm, args.joint_sigma_rad, names=("--sigma-mm", "--joint-sigma-rad"))
+    check_files(args, outputs={"--out": args.out}, inputs={"--evaluate": args.evaluate})
     stage_geometry = geometry(args).stage(args.stage)
-    for flag, value, low in (("--sigma-mm", args.sigma_mm, 1e-300),
-                             ("--joint-sigma-rad", args.joint_sigma_rad, 0.0)):
-        if not (math.isfinite(value) and value >= low):
-            raise TrusbotError(f"{flag} {value} must be {'> 0' if low else '>= 0'}")
-    if not (math.isfinite(args.approach_deg) and 0 <= args.approach_deg <= 10):
-        raise TrusbotError(f"--approach-deg {args.approach_deg} must lie in [0, 10]")
     cols = None
     if args.evaluate:
         joints = read_stage_protocol(args.evaluate).commanded_joints(stage_geometry,
                                                                      stage_name=args.stage)
+        try:
+            check_poses(joints, stage_geometry)
+        except ConfigError as exc:
+            raise DataFileError(args.evaluate, f"{exc} (pose k is data row k after the header)") from None
         label = f"poses of {args.evaluate}"
     else:
-        if args.n is None or args.n < 1:
-            raise TrusbotError("design-poses needs --n N >= 1 (or --evaluate CSV)")
         design = design_poses(args.n, stage_geometry, criterion=args.criterion,
                               sigma_mm=args.sigma_mm, joint_sigma_rad=args.joint_sigma_rad)
         joints = design.joints
         label = f"{args.n} {args.criterion}-optimal poses"
         cols = stage_protocol_columns(joints, design.points, math.radians(args.approach_deg))
-        if args.out:
-            write_table(args.out, cols)
     doc = evaluate_poses(joints, stage_geometry, criterion=args.criterion, sigma_mm=args.sigma_mm,
                          joint_sigma_rad=args.joint_sigma_rad)
+    if args.out and cols is not None:
+        write_table(args.out, cols)
     obs = doc["observability"]
     if args.json:
         print_json({**doc, "observability": obs.to_dict()})

@@ -10,7 +10,9 @@ computing time and leaves no file changed or created.
 
 from __future__ import annotations
 
+import contextlib
 import os
+import tempfile
 from pathlib import Path
 from typing import Collection, Mapping
 
@@ -63,9 +65,21 @@ def check_output(path: PathLike, *, label: str = "--out",
             raise OutputFileError(shown, f"{label}: '{shown.suffix}' is not a supported format; "
                                   f"use one of {allowed}")
     target = resolve_output(shown)
-    if not os.access(target.parent, os.W_OK | os.X_OK):
-        raise OutputFileError(shown, f"{label}: folder {target.parent} is not writable")
+    _probe_folder(shown, target.parent, label)
     return target
+
+
+def _probe_folder(shown: Path, folder: Path, label: str) -> None:
+    """Make and remove a temporary file in ``folder``: the only test of writability that holds
+    for root, read-only mounts and pseudo file systems alike."""
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".trusbot-probe.", suffix=".tmp", dir=folder)
+    except OSError as exc:
+        raise OutputFileError(shown, f"{label}: cannot write in folder {folder}: "
+                              f"{exc.strerror or exc}") from None
+    os.close(fd)
+    with contextlib.suppress(OSError):
+        os.unlink(probe)
 
 
 def check_outputs(outputs: Mapping[str, PathLike | None],
