@@ -134,7 +134,7 @@ def test_csv_outputs_get_umask_permissions(files, tmp_path):
     try:
         assert main(["simulate", "stage", "--out", str(tmp_path / "s.csv")]) == 0
         assert main(["calibrate", "stage", str(files / "top.csv"), "--stage", "top", "--method",
-                     "lm", "--out", str(tmp_path / "c.json")]) == 0
+                     "map", "--out", str(tmp_path / "c.json")]) == 0
     finally:
         os.umask(old)
     assert (tmp_path / "s.csv").stat().st_mode & 0o777 == 0o644

@@ -149,7 +149,7 @@ def _good_files(folder: Path) -> dict[str, str]:
     import numpy as np
 
     from trusbot.twin import run_assembly_protocol, run_stage_protocol, VirtualRobot
-    from trusbot.twin.protocols import StageProtocol, assembly_protocol
+    from trusbot.protocols import StageProtocol, assembly_protocol
     robot = VirtualRobot(seed=5)
     robot.home()
     th1 = np.linspace(-2.5, 2.5, 14)
