@@ -64,7 +64,10 @@ def check_output(path: PathLike, *, label: str = "--out",
         if suffix not in suffixes:
             raise OutputFileError(shown, f"{label}: '{shown.suffix}' is not a supported format; "
                                   f"use one of {allowed}")
-    target = resolve_output(shown)
+    try:
+        target = resolve_output(shown)
+    except OutputFileError as exc:
+        raise OutputFileError(shown, f"{label}: {exc.reason}") from None
     _probe_folder(shown, target.parent, label)
     return target
 
