@@ -7,8 +7,9 @@ protocol's unidirectional approach), settle, take N tracker samples, average the
 a pose whose reading is missing (tool out of view) or whose samples scatter beyond
 a threshold is sampled again, up to a number of retries.
 
-The file is valid at every moment: the header is written first, then each row is
-written whole, flushed and fsynced as it is taken. Every row names its ``pose``
+The file is valid at every moment: the tag line (``# trusbot: kind=stage stage=top
+protocol=radial``, see :func:`~trusbot.io.measurements.measurement_tags`) and the header are
+written first, then each row is written whole, flushed and fsynced as it is taken. Every row names its ``pose``
 (index in the protocol), the ``stage`` and the ``protocol``, so that an interrupted
 collection (Ctrl-C, a fault, a killed process) is continued with ``resume=True``
 from the next pose, none lost or repeated, and data of another stage or protocol
@@ -28,7 +29,7 @@ import numpy as np
 
 from .driver import RobotDriver
 from .errors import ConfigError, DataFileError, TrackerError
-from .io.measurements import ASSEMBLY_COLUMNS, STAGE_COLUMNS, format_table, read_table
+from .io.measurements import ASSEMBLY_COLUMNS, STAGE_COLUMNS, format_table, measurement_tags, read_table
 from .kinematics.stage import stage_ik
 from .params import STAGE_JOINTS, STAGE_NAMES, Calibration
 from .trackers import Tracker
@@ -157,6 +158,8 @@ class _RowFile:
                  resume: bool) -> None:
         self.path = path
         self.header = header
+        kind = "assembly" if stage == "assembly" else "stage"
+        self.tags = measurement_tags(kind, stage=None if kind == "assembly" else stage, protocol=protocol)
         self.done = 0
         if path.exists():
             if not resume:
@@ -170,7 +173,7 @@ class _RowFile:
 
     def _create(self) -> None:
         tmp = self.path.with_name(f".{self.path.name}.tmp")
-        text = format_table({h: [] for h in self.header})
+        text = format_table({h: [] for h in self.header}, self.tags)
         with open(tmp, "w", encoding="utf-8") as f:
             f.write(text)
             f.flush()
@@ -198,6 +201,11 @@ class _RowFile:
                 os.fsync(f.fileno())
         required = [h for h in self.header if h not in ("stage", "protocol")]
         table = read_table(self.path, required, min_rows=0, what="collected poses")
+        if table.tags and table.tags != self.tags:
+            line = " ".join(f"{k}={v}" for k, v in table.tags.items())
+            want = " ".join(f"{k}={v}" for k, v in self.tags.items())
+            raise DataFileError(self.path, f"cannot resume: its tag line says {line}, this run collects {want}",
+                                line=1)
         if table.header[:len(self.header)] != self.header:
             raise DataFileError(self.path, f"cannot resume: the header is {','.join(table.header)}, "
                                 f"a {stage} collection writes {','.join(self.header)}", line=1)

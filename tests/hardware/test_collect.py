@@ -121,10 +121,12 @@ def test_resume_refuses_another_stage_or_protocol(tmp_path):
     robot = VirtualRobot(seed=1)
     with pytest.raises(KeyboardInterrupt):
         _run(robot, Flaky(TwinTracker(robot), interrupt_at=3), out)
-    with pytest.raises(DataFileError, match="holds protocol 'radial-12', this run collects protocol 'other'"):
+    with pytest.raises(DataFileError, match="tag line says kind=stage stage=top protocol=radial-12, "
+                                            "this run collects kind=stage stage=top protocol=other"):
         collect_stage(robot, TwinTracker(robot), "top", PROTOCOL, out, protocol_tag="other",
                       resume=True, options=FAST)
-    with pytest.raises(DataFileError, match="holds stage 'top', this run collects stage 'bottom'"):
+    with pytest.raises(DataFileError, match="its tag line says kind=stage stage=top .*, "
+                                            "this run collects kind=stage stage=bottom"):
         collect_stage(robot, TwinTracker(robot), "bottom", PROTOCOL, out, protocol_tag="radial-12",
                       resume=True, options=FAST)
 
@@ -165,3 +167,13 @@ def test_protocol_names(name, match):
 def test_bad_options(kw, match):
     with pytest.raises(ConfigError, match=match):
         CollectOptions(**kw)
+
+
+def test_the_file_is_tagged_and_calibrate_refuses_it_for_the_other_stage(tmp_path):
+    robot = VirtualRobot(seed=1)
+    _run(robot, TwinTracker(robot), tmp_path / "top.csv")
+    assert (tmp_path / "top.csv").read_text().splitlines()[0] == \
+        "# trusbot: kind=stage stage=top protocol=radial-12"
+    assert read_stage_csv(tmp_path / "top.csv", stage="top").tags["protocol"] == "radial-12"
+    with pytest.raises(DataFileError, match="measurements of the top stage"):
+        read_stage_csv(tmp_path / "top.csv", stage="bottom")

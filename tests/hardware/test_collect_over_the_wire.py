@@ -37,7 +37,7 @@ def until(condition, timeout_s, what):
 def _rows(path):
     try:
         with open(path) as f:
-            return max(0, sum(1 for _ in f) - 1)
+            return max(0, sum(1 for line in f if not line.startswith("#")) - 1)  # tag line, header
     except FileNotFoundError:
         return 0
 
