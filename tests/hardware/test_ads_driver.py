@@ -303,3 +303,16 @@ def test_a_clean_close_leaves_no_watchdog_fault_a_dead_client_does(plc):
         second._closing.set()  # the watchdog thread ends: as if the process died
         until(lambda: second.fault is not None, what="the PLC's watchdog fault")
         assert "watchdog" in second.fault
+
+
+@pytest.mark.parametrize("kw, match", [({"host": "0.0.0.0"}, "loopback only"), ({"time_scale": 0}, "time_scale")])
+def test_simulator_options_are_checked(kw, match):
+    with pytest.raises(ConfigError, match=match):
+        SimulatedPlc(VirtualRobot(seed=1), **kw)
+
+
+def test_unknown_injected_fault(plc):
+    with pytest.raises(ConfigError, match="unknown fault 'melt'"):
+        plc.inject("melt")
+    with pytest.raises(ConfigError, match="axis 9 is not in 1..8"):
+        plc.inject("drive_fault", axis=9)

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..drivers.plc_interface import (AXES, FAULT_WATCHDOG_BIT, INTERFACE_VERSION, VARIABLES, Command,
                                      PlcError, name)
-from ..errors import EmergencyStopError, HardwareFault, InterlockError, JointLimitError
+from ..errors import ConfigError, EmergencyStopError, HardwareFault, InterlockError, JointLimitError
 from ..params import JOINT_NAMES
 from ..twin.robot import VirtualRobot
 from .ads_server import AdsDevice, SymbolTable
@@ -76,9 +76,9 @@ class SimulatedPlc:
                  net_id: str = DEFAULT_NET_ID, time_scale: float = 1.0, cycle_s: float = 0.005,
                  watchdog_timeout_s: float = 1.0, homing_velocity_fraction: float = 0.5) -> None:
         if host not in ("127.0.0.1", "localhost", "::1"):
-            raise InterlockError(f"the simulator serves loopback only, not {host}")
+            raise ConfigError(f"the simulator serves loopback only, not {host}")
         if not time_scale > 0:
-            raise InterlockError(f"time_scale = {time_scale} must be > 0")
+            raise ConfigError(f"time_scale = {time_scale} must be > 0")
         self.robot = robot
         self.time_scale = float(time_scale)
         self.cycle_s = float(cycle_s)
@@ -142,9 +142,9 @@ class SimulatedPlc:
             ``homing_switch``: the switch of ``axis`` never trips at the next homing.
         """
         if fault not in FAULTS:
-            raise InterlockError(f"unknown fault {fault!r}: one of {', '.join(FAULTS)}")
+            raise ConfigError(f"unknown fault {fault!r}: one of {', '.join(FAULTS)}")
         if not 1 <= axis <= AXES:
-            raise InterlockError(f"axis {axis} is not in 1..{AXES}")
+            raise ConfigError(f"axis {axis} is not in 1..{AXES}")
         if fault == "link_drop":
             self.device.drop_links(refuse_s)
             return
