@@ -80,6 +80,12 @@ class Plan:
         }
 
 
+def _norm(v: np.ndarray) -> float:
+    """Length of a 3-vector (scalar arithmetic: np.linalg.norm costs more than the plan's IK)."""
+    x, y, z = float(v[0]), float(v[1]), float(v[2])
+    return math.sqrt(x * x + y * y + z * z)
+
+
 def _point(value, name: str) -> np.ndarray:
     p = np.asarray(value, dtype=float).reshape(-1)
     if p.shape != (3,) or not np.all(np.isfinite(p)):
@@ -137,7 +143,7 @@ def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = _DESIG
     if entry is not None:
         e = _point(entry, "entry")
         d = t - e
-        if d[2] >= 0 or np.linalg.norm(d) < 1e-9:
+        if d[2] >= 0 or _norm(d) < 1e-9:
             raise TrusbotError(f"entry {e.tolist()} must lie above the target {t.tolist()} (larger z), "
                                "since the needle advances towards −z")
     elif direction is not None:
@@ -146,7 +152,7 @@ def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = _DESIG
             raise TrusbotError(f"direction {d.tolist()} must point into the patient (negative z)")
     else:
         d = np.array([0.0, 0.0, -1.0])
-    d = d / np.linalg.norm(d)
+    d = d / _norm(d)
     tilt = math.acos(min(1.0, -d[2]))
     if tilt > geometry.max_tilt_rad + 1e-12:
         raise UnreachableError(
@@ -181,7 +187,7 @@ def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = _DESIG
                 f"is required: short by {math.degrees(geometry.min_singularity_margin_rad - margin):.2f}°",
                 limit="singularity", value=math.degrees(margin),
                 allowed=math.degrees(geometry.min_singularity_margin_rad))
-    insertion = float(np.linalg.norm(t - t2))
+    insertion = _norm(t - t2)
     lo, hi = geometry.needle.insertion_limits_mm
     if not lo <= insertion <= hi:
         allowed = hi if insertion > hi else lo
@@ -194,7 +200,7 @@ def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = _DESIG
                         [needle_rotation_rad, insertion]])
     check_joint_limits(q, geometry)
     ins_point = line_plane_intersection(t1, t2, geometry.insertion_plane_z_mm)
-    depth = float(np.linalg.norm(t - ins_point)) * (1.0 if t[2] < ins_point[2] else -1.0)
+    depth = _norm(t - ins_point) * (1.0 if t[2] < ins_point[2] else -1.0)
     result = Plan(joints=q, target_mm=t, t1_mm=t1, t2_mm=t2, insertion_point_mm=ins_point,
                   direction=d, tilt_rad=tilt, depth_mm=depth)
     check_plan(result, geometry, cal, entry=None if entry is None else _point(entry, "entry"))

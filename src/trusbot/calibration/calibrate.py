@@ -126,7 +126,7 @@ def _swarm_or_least_squares(method, fitness, kind, bounds, scale, options, rng, 
                   callback=(lambda *a: progress()) if progress else None)
         return _finish(method, fitness, kind, res.x, time.perf_counter() - t0, res.nfev, scale,
                        history=res.history.tolist(), message=res.message, success=res.success)
-    fit = fit_lm(fitness) if method == "lm" else fit_map(
+    fit = fit_lm(fitness, x_scale=scale) if method == "lm" else fit_map(
         fitness, scale, tracker_sigma_mm=options.tracker_sigma_mm, robust=options.robust)
     return _finish(method, fitness, kind, fit.x, fit.seconds, fit.nfev, scale, fit=fit,
                    message=str(fit.message), success=fit.success)

@@ -15,9 +15,9 @@ import numpy as np
 from ..errors import TrusbotError
 from ..io.measurements import AssemblyData, StageData
 from ..kinematics.assembly import needle_axis, stage_end_points
-from ..kinematics.stage import stage_fk, stage_jacobian_errors
+from ..kinematics.stage import stage_fk
 from ..params import Calibration, RobotGeometry, StageGeometry
-from .stage_fitness_kernel import pose_trig, stage_fitness
+from .stage_fitness_kernel import pose_trig, stage_fitness, stage_residual_jacobian, stage_residuals
 
 __all__ = ["StageFitness", "AssemblyFitness", "average_error_mm"]
 
@@ -80,11 +80,13 @@ class StageFitness(_Fitness):
     def residuals(self, x: np.ndarray) -> np.ndarray:
         """Model minus measurement, shape (..., M, 2), for errors ``x`` (..., 7)."""
         x = np.asarray(x, float)
+        if x.shape == (7,):  # one vector (least squares): angle addition on the poses' trig
+            return stage_residuals(x, self.poses)
         return stage_fk(self.joints, self.geometry, x[..., None, :]) - self.measured
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
-        """∂residuals/∂x, shape (M, 2, 7)."""
-        return stage_jacobian_errors(self.joints, self.geometry, np.asarray(x, float))
+        """∂residuals/∂x, shape (M, 2, 7) (the columns of ``stage_jacobian_errors``)."""
+        return stage_residual_jacobian(np.asarray(x, float).reshape(7), self.poses)
 
 
 class AssemblyFitness(_Fitness):

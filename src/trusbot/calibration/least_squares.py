@@ -5,6 +5,16 @@ classical robot-calibration estimator. On this model it is unbiased but, over th
 Δ range a stage uses, (δθ2 − δθ1, δr, δd1, δd2) trade against each other, so any
 unmodeled error sends it far along that valley.
 
+Stopping rule of ``lm`` (:data:`LM_FTOL`, :data:`LM_XTOL`): the parameters are scaled by
+their manufacturing tolerances (``x_scale``), and the run stops when one iteration lowers
+the sum of squares by less than 10⁻⁶ of itself, or moves x by less than 10⁻⁶ of its
+(scaled) size. On 288 poses (576 residuals, SSR ≈ 576 σ²) 10⁻⁶ of the SSR is 6·10⁻⁴ of
+one χ² unit: far below Δχ² = 1, the change that moves a parameter by one standard
+deviation, so an iteration that gains less than that is not fitting the data any more,
+it is sliding along the valley. Tolerances of 10⁻¹² let LM take 3× as many iterations
+there (lengths drifting to 10⁴ mm) for the same held-out error: ``bench/calibration.py``
+runs both rules on the same data.
+
 ``map``: the same residuals weighted by the residual scale σ the data show, plus
 prior rows x_k / s_k with s_k the manufacturing tolerances (a Gaussian prior).
 σ is re-estimated from the fit, SSR / (n − p_eff) with p_eff the trace of the data
@@ -23,7 +33,10 @@ from typing import Callable
 import numpy as np
 
 
-__all__ = ["fit_lm", "fit_map", "LSFit"]
+__all__ = ["fit_lm", "fit_map", "LSFit", "LM_FTOL", "LM_XTOL"]
+
+LM_FTOL = 1e-6
+LM_XTOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -70,8 +83,20 @@ def _problem(fitness) -> tuple[Callable, Callable, int]:
     return fun, jac, p
 
 
-def fit_lm(fitness, *, x0: np.ndarray | None = None) -> LSFit:
+def fit_lm(fitness, *, x0: np.ndarray | None = None, x_scale: np.ndarray | None = None,
+           ftol: float = LM_FTOL, xtol: float = LM_XTOL) -> LSFit:
     """Unweighted least squares (Levenberg–Marquardt) on a fitness's residuals.
+
+    Parameters
+    ----------
+    fitness : StageFitness or AssemblyFitness
+    x0 : ndarray, shape (p,), optional
+        Start (default zero).
+    x_scale : ndarray, shape (p,), optional
+        Parameter scales, e.g. the manufacturing tolerances (rad, mm); default 1.
+    ftol, xtol : float
+        The stopping rule of the module docstring: relative decrease of the sum of
+        squares and relative step (in ``x_scale`` units) below which LM stops.
 
     Returns
     -------
@@ -83,7 +108,8 @@ def fit_lm(fitness, *, x0: np.ndarray | None = None) -> LSFit:
     fun, jac, p = _problem(fitness)
     x0 = np.zeros(p) if x0 is None else np.asarray(x0, float)
     t0 = time.perf_counter()
-    sol = least_squares(fun, x0, jac=jac, method="lm", xtol=1e-12, ftol=1e-12, gtol=1e-12)
+    scale = 1.0 if x_scale is None else np.asarray(x_scale, float)
+    sol = least_squares(fun, x0, jac=jac, method="lm", x_scale=scale, xtol=xtol, ftol=ftol, gtol=1e-8)
     seconds = time.perf_counter() - t0
     r, J = sol.fun, sol.jac
     dof = max(r.size - p, 1)

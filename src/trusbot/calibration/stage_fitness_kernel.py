@@ -26,6 +26,7 @@ impossible geometry) is returned as +inf.
 
 from __future__ import annotations
 
+import math
 import os
 from functools import lru_cache
 from typing import Callable
@@ -34,7 +35,8 @@ import numpy as np
 
 from ..params import StageGeometry
 
-__all__ = ["PoseTrig", "pose_trig", "stage_fitness_numpy", "stage_fitness", "compiled_kernel"]
+__all__ = ["PoseTrig", "pose_trig", "stage_fitness_numpy", "stage_fitness", "compiled_kernel",
+           "stage_residuals", "stage_residual_jacobian"]
 
 
 class PoseTrig:
@@ -159,3 +161,74 @@ def stage_fitness(X: np.ndarray, poses: PoseTrig) -> np.ndarray:
     value = kernel(X, poses.W, poses.px, poses.py, float(g.r_mm), float(g.d1_mm),
                    float(g.d2_mm), np.empty(X.shape[0]))
     return np.where(np.isfinite(value), value, np.inf)
+
+
+def _pose_terms(x: np.ndarray, poses: PoseTrig):
+    """cos/sin of ψ* and h* at every pose for one error vector x (7,), by angle addition."""
+    g = poses.geometry
+    dpsi = 0.5 * (x[0] + x[1])
+    dh = 0.5 * (x[1] - x[0])
+    cdh, sdh, cdp, sdp = math.cos(dh), math.sin(dh), math.cos(dpsi), math.sin(dpsi)
+    ch, sh, cp, sp = poses.W
+    c = ch * cdh - sh * sdh
+    s = sh * cdh + ch * sdh
+    cpsi = cp * cdp - sp * sdp
+    spsi = sp * cdp + cp * sdp
+    r = g.r_mm + x[2]
+    d1 = g.d1_mm + x[3]
+    L = d1 + 2.0 * (g.d2_mm + x[4])
+    return c, s, cpsi, spsi, r, d1, L
+
+
+def stage_residuals(x: np.ndarray, poses: PoseTrig) -> np.ndarray:
+    """Model minus measurement of eq. (7) for one error vector x (7,): shape (M, 2), mm."""
+    x = np.asarray(x, float)
+    c, s, cpsi, spsi, r, d1, L = _pose_terms(x, poses)
+    ks = s * (r / d1)
+    ks *= ks
+    with np.errstate(invalid="ignore"):
+        S = np.sqrt(1.0 - ks)
+    rho = r * c - L * S
+    out = np.empty((c.shape[0], 2))
+    np.multiply(rho, cpsi, out=out[:, 0])
+    out[:, 0] += x[5] - poses.px
+    np.multiply(rho, spsi, out=out[:, 1])
+    out[:, 1] += x[6] - poses.py
+    return out
+
+
+def stage_residual_jacobian(x: np.ndarray, poses: PoseTrig) -> np.ndarray:
+    """∂(residuals)/∂x of eq. (7) at one error vector x (7,): shape (M, 2, 7).
+
+    The columns of :func:`~trusbot.kinematics.stage.stage_jacobian_errors` (same
+    formulas: ∂T/∂δθ1,2 = ∓ρ_Δ e + ½ρ e⊥, ∂T/∂(δr, δd1, δd2) = (ρ_r, ρ_d1, ρ_d2) e,
+    ∂T/∂(δx, δy) = unit vectors), with the trigonometry by angle addition.
+    """
+    x = np.asarray(x, float)
+    c, s, cpsi, spsi, r, d1, L = _pose_terms(x, poses)
+    k2 = (r / d1) ** 2
+    s2 = s * s
+    with np.errstate(invalid="ignore", divide="ignore"):
+        S = np.sqrt(1.0 - k2 * s2)
+        rho = r * c - L * S
+        LsS = L * s / S
+        rho_delta = 0.5 * (k2 * c * LsS - r * s)
+        rho_r = c + (r / d1**2) * s * LsS
+        rho_d1 = -S - (r**2 / d1**3) * s * LsS
+    rho_d2 = -2.0 * S
+    half = 0.5 * rho
+    M = c.shape[0]
+    J = np.zeros((M, 2, 7))
+    J[:, 0, 0] = -rho_delta * cpsi - half * spsi
+    J[:, 1, 0] = -rho_delta * spsi + half * cpsi
+    J[:, 0, 1] = rho_delta * cpsi - half * spsi
+    J[:, 1, 1] = rho_delta * spsi + half * cpsi
+    J[:, 0, 2] = rho_r * cpsi
+    J[:, 1, 2] = rho_r * spsi
+    J[:, 0, 3] = rho_d1 * cpsi
+    J[:, 1, 3] = rho_d1 * spsi
+    J[:, 0, 4] = rho_d2 * cpsi
+    J[:, 1, 4] = rho_d2 * spsi
+    J[:, 0, 5] = 1.0
+    J[:, 1, 6] = 1.0
+    return J

@@ -10,6 +10,8 @@ A point at distance l beyond T2 is P_T2 + u·l (eq. 2). Positioner joints are
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..params import AssemblyErrors, Calibration, RobotGeometry
@@ -128,6 +130,10 @@ def line_plane_intersection(p1: np.ndarray, p2: np.ndarray, z_mm: float) -> np.n
     """
     p1 = np.asarray(p1, float)
     p2 = np.asarray(p2, float)
+    if p1.shape == p2.shape == (3,):  # one line: scalar arithmetic (planning a single target)
+        dz1 = float(p2[2]) - float(p1[2])
+        s1 = (z_mm - float(p1[2])) / dz1 if dz1 != 0.0 else math.nan
+        return p1 + s1 * (p2 - p1)
     dz = p2[..., 2] - p1[..., 2]
     with np.errstate(invalid="ignore", divide="ignore"):
         s = (z_mm - p1[..., 2]) / dz

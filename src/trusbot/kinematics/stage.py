@@ -284,6 +284,13 @@ def singularity_margin_rad(joints: np.ndarray, geometry: StageGeometry = _NOMINA
 
     Positive inside the workspace; the designed limit 50° keeps 4.07° of margin.
     """
+    if isinstance(joints, np.ndarray) and joints.shape == (2,) and not isinstance(errors, np.ndarray):
+        # one pose (the planner's case): scalar arithmetic, a tenth of the array path's time
+        x = _errors_array(errors)
+        r, d1 = geometry.r_mm + float(x[2]), geometry.d1_mm + float(x[3])
+        delta_singular = 2.0 * math.asin(min(1.0, max(-1.0, d1 / r))) if r != 0 else math.nan
+        th1, th2 = float(joints[0]) + float(x[0]), float(joints[1]) + float(x[1])
+        return np.asarray(delta_singular - (th2 - th1))
     th1, th2, r, d1, _, _, _ = _unpack(joints, geometry, errors)
     with np.errstate(invalid="ignore"):
         delta_singular = 2.0 * np.arcsin(np.clip(d1 / r, -1.0, 1.0))
@@ -525,6 +532,92 @@ def _ik_one_branch(p: np.ndarray, x: np.ndarray, geometry: StageGeometry, sign: 
     return q.reshape(p.shape), delta.reshape(p.shape[:-1])
 
 
+def _wrap_scalar(angle: float) -> float:
+    return angle - 2.0 * math.pi * math.floor((angle + math.pi) / (2.0 * math.pi))
+
+
+def _ik_point_branch(qx: float, qy: float, sign: float, consts: tuple,
+                     cur_psi_star: float | None) -> tuple[float, float, float, bool]:
+    """One branch of the IK of one point with ``math`` (no numpy): θ1, θ2, commanded Δ, ok.
+
+    The same steps as :func:`_ik_branch_kernel`; at the disc centre ψ comes from the
+    present joints when they are given.
+    """
+    dth1, dth2, r, L, k2, a, cc0, c_min, lo, hi = consts
+    dist = math.hypot(qx, qy)
+    rho = sign * dist
+    b = -2.0 * r * rho
+    disc = b * b - 4.0 * a * (dist * dist + cc0)
+    if not disc >= 0.0:
+        return math.nan, math.nan, math.nan, False
+    disc = math.sqrt(disc)
+    c = math.nan
+    for root in ((disc - b) / (2.0 * a), -(b + disc) / (2.0 * a)):
+        if r * root - rho >= -1e-9 and c_min - 1e-12 <= root <= 1.0 + 1e-12:
+            c = root
+            break
+    if math.isnan(c):
+        return math.nan, math.nan, math.nan, False
+    S2 = 1.0 + k2 * (c * c - 1.0)
+    if S2 > 0.0:  # one Newton step on ρ(c) − ρ_target
+        S = math.sqrt(S2)
+        c -= (r * c - L * S - rho) / (r - L * k2 * c / S)
+    h = math.acos(min(1.0, max(-1.0, c)))
+    if cur_psi_star is not None and dist < 1e-12:
+        direction = cur_psi_star - (math.pi if sign < 0 else 0.0)
+    else:
+        direction = math.atan2(qy, qx)
+    psi = direction + (math.pi if sign < 0 else 0.0)
+    th1 = psi - h - dth1
+    th2 = psi + h - dth2
+    delta = th2 - th1
+    if not lo - 1e-12 <= delta <= hi + 1e-12:
+        return math.nan, math.nan, math.nan, False
+    shift = _wrap_scalar(th1) - th1
+    return th1 + shift, th2 + shift, delta, True
+
+
+def _stage_ik_point(p: np.ndarray, x: np.ndarray, geometry: StageGeometry, branch: str,
+                    current, strict: bool, stage_name: str) -> StageIK:
+    """:func:`stage_ik` of one point (shape (2,)) in scalar arithmetic: ~10 µs, not ~100."""
+    dth1, dth2 = float(x[0]), float(x[1])
+    r = geometry.r_mm + float(x[2])
+    d1 = geometry.d1_mm + float(x[3])
+    L = d1 + 2.0 * (geometry.d2_mm + float(x[4]))
+    k2 = (r / d1) ** 2
+    lo, hi = geometry.delta_limits_rad
+    consts = (dth1, dth2, r, L, k2, r * r - L * L * k2, L * L * k2 - L * L,
+              math.sqrt(min(max(1.0 - 1.0 / k2, 0.0), 1.0)), lo, hi)
+    qx, qy = float(p[0]) - float(x[5]), float(p[1]) - float(x[6])
+    cur = None
+    cur_psi_star = None
+    if current is not None:
+        cur = np.asarray(current, float).reshape(-1)
+        if cur.shape != (2,):
+            raise ValueError(f"current joints for one point must have shape (2,), got {np.shape(current)}")
+        c1, c2 = float(cur[0]), float(cur[1])
+        cur_psi_star = 0.5 * (c1 + c2 + dth1 + dth2)
+    if branch == "positive":
+        sol = _ik_point_branch(qx, qy, 1.0, consts, cur_psi_star)
+        use_pos = True
+    elif branch == "negative" or cur is None:
+        sol = _ik_point_branch(qx, qy, -1.0, consts, cur_psi_star)
+        use_pos = False
+    else:
+        neg = _ik_point_branch(qx, qy, -1.0, consts, cur_psi_star)
+        pos = _ik_point_branch(qx, qy, 1.0, consts, cur_psi_star)
+        use_pos = pos[3] and (not neg[3] or (
+            max(abs(_wrap_scalar(pos[0] - c1)), abs(_wrap_scalar(pos[1] - c2)))
+            < max(abs(_wrap_scalar(neg[0] - c1)), abs(_wrap_scalar(neg[1] - c2)))))
+        sol = pos if use_pos else neg
+    th1, th2, delta, ok = sol
+    if strict and not ok:
+        _raise_unreachable(p, np.asarray(False), np.asarray(use_pos), x, geometry, branch, stage_name)
+    return StageIK(joints=np.array([th1, th2]), reachable=np.asarray(ok),
+                   branch=np.asarray((1 if use_pos else -1) if ok else 0),
+                   delta_rad=np.asarray(delta))
+
+
 def _wrap(angle):
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
@@ -578,6 +671,8 @@ def stage_ik(points: np.ndarray, geometry: StageGeometry = _NOMINAL,
     if branch not in ("auto", "negative", "positive"):
         raise ValueError(f"branch must be 'auto', 'negative' or 'positive', not {branch!r}")
     x = _errors_array(errors)
+    if p.shape == (2,):
+        return _stage_ik_point(p, x, geometry, branch, current, strict, stage_name)
     if current is None:
         # one branch only, chunked and threaded (the common case: batches without current)
         sign = 1.0 if branch == "positive" else -1.0
