@@ -17,7 +17,7 @@ LAYERS = (
     ("errors", "paper", "_lazy"),
     ("params", "driver", "__init__", "io.reading", "tolerances"),
     ("kinematics", "io"),
-    ("planning", "workspace", "safety", "protocols", "viz"),
+    ("planning", "planning_batch", "workspace", "safety", "protocols", "viz"),
     ("insertion", "calibration", "uncertainty", "igtl", "drivers", "trackers"),
     ("twin",),
     ("sim", "report"),
