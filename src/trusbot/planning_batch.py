@@ -5,7 +5,9 @@ The geometry of every target (needle line, T1 and T2, the two stage IKs, the pro
 joints, every limit) is evaluated as arrays. A target that any check refuses is then
 planned again by :func:`~trusbot.planning.plan` alone, so its refusal carries exactly the
 message of the single-target planner (the limit and by how much it is broken, DESIGN.md
-§9); the feasible rows equal what :func:`~trusbot.planning.plan` returns for them.
+§9); the feasible rows equal what :func:`~trusbot.planning.plan` returns for them. Like every
+planner, the batch checks its joints by forward kinematics of the same model (the checks of
+:func:`~trusbot.planning.check_plan`, as arrays) before it returns them.
 """
 
 from __future__ import annotations
@@ -16,9 +18,11 @@ import numpy as np
 
 from .errors import TrusbotError
 from .kinematics.assembly import line_plane_intersection
+from .kinematics.probe import base_to_sagittal, base_to_transverse
+from .kinematics.robot import robot_fk
 from .kinematics.stage import singularity_margin_rad, stage_ik
 from .params import Calibration, RobotGeometry
-from .planning import plan
+from .planning import PLAN_CHECK_TOLERANCE_MM, plan
 
 __all__ = ["PlanBatch", "plan_many"]
 
@@ -152,6 +156,8 @@ def plan_many(targets, *, entries=None, directions=None, geometry: RobotGeometry
         ok &= np.all(np.isfinite(q), axis=1)
         ins_point = line_plane_intersection(t1, t2, geometry.insertion_plane_z_mm)
         depth = np.sqrt(np.sum((t - ins_point) ** 2, axis=1)) * np.where(t[:, 2] < ins_point[:, 2], 1.0, -1.0)
+        ok &= _fk_check(q, t, t1, t2, None if entries is None else _rows(entries, n, "entries"),
+                        geometry, cal)
     refusals: list[str | None] = [None] * n
     for i in np.flatnonzero(~ok):
         # the single-target planner names the limit and by how much; a row within rounding
@@ -170,3 +176,25 @@ def plan_many(targets, *, entries=None, directions=None, geometry: RobotGeometry
             ins_point[i], tilt[i], depth[i] = single.insertion_point_mm, single.tilt_rad, single.depth_mm
     return PlanBatch(joints=q, feasible=ok, refusals=tuple(refusals), target_mm=t, t1_mm=t1, t2_mm=t2,
                      insertion_point_mm=ins_point, direction=d, tilt_rad=tilt, depth_mm=depth)
+
+
+def _fk_check(q, t, t1, t2, entries, geometry: RobotGeometry, cal: Calibration) -> np.ndarray:
+    """Rows whose joints pass :func:`~trusbot.planning.check_plan`'s forward-kinematics checks."""
+    pose = robot_fk(q, geometry, cal)
+    u = pose.needle_axis
+
+    def off_line(points):
+        rel = points - pose.t2_mm
+        rel = rel - np.sum(rel * u, axis=-1, keepdims=True) * u
+        return np.sqrt(np.sum(rel * rel, axis=-1))
+
+    _, _, off_sagittal = base_to_sagittal(t, q[:, 0], q[:, 1], geometry.probe)
+    _, _, off_transverse = base_to_transverse(t, q[:, 0], q[:, 1], geometry.probe)
+    misses = [np.sqrt(np.sum((pose.needle_tip_mm - t) ** 2, axis=-1)), off_line(t1),
+              np.sqrt(np.sum((pose.t2_mm - t2) ** 2, axis=-1)), np.abs(off_sagittal), np.abs(off_transverse)]
+    if entries is not None:
+        misses.append(off_line(entries))
+    ok = np.ones(q.shape[0], dtype=bool)
+    for miss in misses:
+        ok &= miss <= PLAN_CHECK_TOLERANCE_MM  # NaN fails too
+    return ok
