@@ -12,6 +12,8 @@ $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e '.[test,slicer,hardware,dev,fast]'
+	# compile the optional numba fitness kernel once into its on-disk cache (no-op without numba)
+	$(BIN)/python -c "from trusbot.calibration.stage_fitness_kernel import compiled_kernel; compiled_kernel()"
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -27,13 +29,15 @@ lint: $(STAMP)
 fix: $(STAMP)
 	$(BIN)/ruff check --fix src tests
 
-# Writes bench/RESULTS.md. The methods study (bench/methods.py, ~15 min) is run by hand.
+# Writes bench/RESULTS.md (~15 min on 2 cores). The pose-design part of bench/methods.py
+# (--part design, ~5 min) is run by hand.
 bench: $(STAMP)
-	$(BIN)/python -m pip install --quiet -e '.[bench]'
+	$(BIN)/python -m pip install --quiet -e '.[bench,fast]'
 	$(BIN)/python bench/kinematics.py
 	$(BIN)/python bench/calibration.py
 	$(BIN)/python bench/demo.py
 	$(BIN)/python bench/pso_peers.py --seeds 20
+	$(BIN)/python bench/methods.py --robots 50 --part methods
 
 clean:
 	rm -rf $(VENV) trusbot-demo

@@ -21,9 +21,13 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _record import record  # noqa: E402
 
 from trusbot import StageErrors  # noqa: E402
-from trusbot.calibration import METHODS, calibrate_stage  # noqa: E402
+from trusbot.calibration import METHODS, StageFitness, calibrate_stage
+from trusbot.calibration.least_squares import fit_lm  # noqa: E402
 from trusbot.kinematics import stage_fk, stage_jacobian_errors  # noqa: E402
 from trusbot.twin import VirtualRobot, run_stage_protocol, single_stage_protocol  # noqa: E402
+
+
+OLD_LM = "lm, tolerances 1e-12 (before)"
 
 
 def main() -> None:
@@ -37,17 +41,22 @@ def main() -> None:
     out = {}
     map_errors, jac_at_truth = [], None
     for scenario in ("ideal", "paper"):
-        rows = {m: {"sec": [], "held": [], "maxlen": []} for m in METHODS}
+        rows = {m: {"sec": [], "held": [], "maxlen": []} for m in (*METHODS, OLD_LM)}
         for seed in range(args.seeds):
             robot = VirtualRobot(scenario=scenario, seed=1000 + seed)
             data = run_stage_protocol(robot, "top", protocol)
             truth = robot.true_calibration.top
-            for m in METHODS:
-                res = calibrate_stage(data, m, seed=seed)
-                d = stage_fk(held, errors=res.parameters) - stage_fk(held, errors=truth)
-                rows[m]["sec"].append(res.seconds)
+            for m in (*METHODS, OLD_LM):
+                if m == OLD_LM:  # the stopping rule before issue 14, on the same data
+                    fit = fit_lm(StageFitness(data), ftol=1e-12, xtol=1e-12, gtol=1e-12)
+                    params, seconds = StageErrors.from_array(fit.x), fit.seconds
+                else:
+                    res = calibrate_stage(data, m, seed=seed)
+                    params, seconds = res.parameters, res.seconds
+                d = stage_fk(held, errors=params) - stage_fk(held, errors=truth)
+                rows[m]["sec"].append(seconds)
                 rows[m]["held"].append(np.sqrt(np.mean(np.sum(d**2, -1))))
-                rows[m]["maxlen"].append(res.parameters.max_length_error_mm())
+                rows[m]["maxlen"].append(params.max_length_error_mm())
                 if scenario == "ideal" and m == "map":
                     map_errors.append(res.parameters.as_array() - truth.as_array())
                     if jac_at_truth is None:
@@ -76,6 +85,16 @@ def main() -> None:
              f"LM and MAP ≤ 50 ms (worst {lsmax * 1e3:.1f} ms: {'met' if lsmax <= 0.05 else 'NOT met'}); "
              f"MAP within 1.2× CRB (largest ratio {np.max(rms / crb):.2f}: "
              f"{'met' if np.max(rms / crb) <= 1.2 else 'NOT met'}).\n")
+    body += ("\nLM stopping rule (least_squares.py: x_scale = tolerances, ftol = xtol = 1e-6) against the "
+             "tolerances of 1e-12 used before, same data:\n\n")
+    for scenario in out:
+        new_lm, old_lm = out[scenario]["lm"], out[scenario][OLD_LM]
+        diff = np.array(new_lm["held"]) - np.array(old_lm["held"])
+        body += (f"- {scenario}: held-out RMS mean {np.mean(new_lm['held']):.5f} vs {np.mean(old_lm['held']):.5f} mm, "
+                 f"worst {np.max(new_lm['held']):.5f} vs {np.max(old_lm['held']):.5f} mm, per seed new − old "
+                 f"from {diff.min():+.5f} to {diff.max():+.5f} mm; solver worst {np.max(new_lm['sec']) * 1e3:.1f} vs "
+                 f"{np.max(old_lm['sec']) * 1e3:.1f} ms; median length error {np.median(new_lm['maxlen']):.3g} vs "
+                 f"{np.median(old_lm['maxlen']):.3g} mm\n")
     record("Calibration methods", f"python bench/calibration.py --seeds {args.seeds}", body)
 
 

@@ -23,6 +23,7 @@ number of random poses at N = 20, 40, 60 (goal ≥ 10 % lower). Paper data: desi
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -80,44 +81,65 @@ def two_step(method, top, bottom, asm, seed):
     return calibration_from_results(rt, rb, ra), rt.seconds + rb.seconds + ra.seconds, (rt, rb)
 
 
-def part_methods(n_robots: int):
+def one_robot(scenario: str, i: int, truth: Calibration):
+    """Every method on robot i of a scenario: its rows and (ideal data) the stages' Cramér–Rao bounds."""
+    robot = VirtualRobot(truth=truth, scenario=scenario, seed=5000 + i)
+    top = run_stage_protocol(robot, "top", single_stage_protocol())
+    bottom = run_stage_protocol(robot, "bottom", single_stage_protocol())
+    asm = run_assembly_protocol(robot, assembly_protocol())
+    ver = run_assembly_protocol(robot, verification_protocol())
+    true = robot.true_calibration
+    crb = []
+    if scenario == "ideal":
+        for stage, data in (("top", top), ("bottom", bottom)):
+            J = stage_jacobian_errors(data.joints, errors=true.stage(stage)).reshape(-1, 7)
+            crb.append(np.sqrt(np.diag(0.015**2 * np.linalg.inv(J.T @ J))))
+    rows = {}
+    for m in METHODS:
+        try:
+            cal, sec, (rt, rb) = two_step(m, top, bottom, asm, seed=i)
+            v = verify(ver, cal)
+        except TrusbotError as exc:  # the stage model is undefined at the assembly poses
+            print(f"{scenario} robot {i}: {m} failed: {exc}", file=sys.stderr)
+            rows[m] = None
+            continue
+        rows[m] = {"e140": v.modified_error_mm[0], "e200": v.modified_error_mm[1],
+                   "perr": np.concatenate([cal.top.as_array() - true.top.as_array(),
+                                           cal.bottom.as_array() - true.bottom.as_array()]),
+                   "aerr": cal.assembly.as_array() - true.assembly.as_array(),
+                   "unphys": not (rt.physical and rb.physical), "sec": sec}
+    return rows, crb
+
+
+def _one_robot_job(job):
+    return one_robot(*job)
+
+
+def part_methods(n_robots: int, jobs: int = 1):
+    """The methods on n_robots per scenario; robots run in ``jobs`` processes (same results)."""
+    work = []
+    for scenario in ("ideal", "paper"):
+        rng = np.random.default_rng(2024 if scenario == "ideal" else 2025)
+        work += [(scenario, i, random_truth(rng)) for i in range(n_robots)]
+    if jobs > 1:
+        from concurrent.futures import ProcessPoolExecutor
+        with ProcessPoolExecutor(jobs) as pool:
+            done = list(pool.map(_one_robot_job, work, chunksize=2))
+    else:
+        done = [one_robot(*job) for job in work]
     out = {}
     crb = []
-    for scenario in ("ideal", "paper"):
-        rows = {m: {"e140": [], "e200": [], "perr": [], "aerr": [], "unphys": [], "sec": []} for m in METHODS}
-        rng = np.random.default_rng(2024 if scenario == "ideal" else 2025)
-        for i in range(n_robots):
-            truth = random_truth(rng)
-            robot = VirtualRobot(truth=truth, scenario=scenario, seed=5000 + i)
-            top = run_stage_protocol(robot, "top", single_stage_protocol())
-            bottom = run_stage_protocol(robot, "bottom", single_stage_protocol())
-            asm = run_assembly_protocol(robot, assembly_protocol())
-            ver = run_assembly_protocol(robot, verification_protocol())
-            true = robot.true_calibration
-            if scenario == "ideal":
-                for stage, data in (("top", top), ("bottom", bottom)):
-                    J = stage_jacobian_errors(data.joints, errors=true.stage(stage)).reshape(-1, 7)
-                    crb.append(np.sqrt(np.diag(0.015**2 * np.linalg.inv(J.T @ J))))
-            for m in METHODS:
-                r = rows[m]
-                try:
-                    cal, sec, (rt, rb) = two_step(m, top, bottom, asm, seed=i)
-                    v = verify(ver, cal)
-                except TrusbotError as exc:  # the stage model is undefined at the assembly poses
-                    r["failed"] = r.get("failed", 0) + 1
-                    print(f"{scenario} robot {i}: {m} failed: {exc}", file=sys.stderr)
-                    continue
-                r["e140"].append(v.modified_error_mm[0])
-                r["e200"].append(v.modified_error_mm[1])
-                r["perr"].append(np.concatenate([cal.top.as_array() - true.top.as_array(),
-                                                 cal.bottom.as_array() - true.bottom.as_array()]))
-                r["aerr"].append(cal.assembly.as_array() - true.assembly.as_array())
-                r["unphys"].append(not (rt.physical and rb.physical))
-                r["sec"].append(sec)
-            print(f"{scenario} robot {i + 1}/{n_robots}", file=sys.stderr, flush=True)
-        out[scenario] = rows
+    for (scenario, i, _), (robot_rows, robot_crb) in zip(work, done):
+        rows = out.setdefault(scenario, {m: {"e140": [], "e200": [], "perr": [], "aerr": [], "unphys": [],
+                                             "sec": []} for m in METHODS})
+        crb += robot_crb
+        for m, row in robot_rows.items():
+            if row is None:
+                rows[m]["failed"] = rows[m].get("failed", 0) + 1
+                continue
+            for key, value in row.items():
+                rows[m][key].append(value)
     return out, np.mean(crb, axis=0)
-
 
 def heldout_reference():
     return candidate_joints(theta_step_deg=7.0, delta_step_deg=1.7)
@@ -195,6 +217,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--robots", type=int, default=50)
     ap.add_argument("--part", choices=("all", "methods", "design"), default="all")
+    ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1),
+                    help="processes for the methods part (the robots are independent; results are the same)")
     ap.add_argument("--design-robots", type=int, default=300,
                     help="robots per cell of the pose-design part (cheap: MAP fits only)")
     args = ap.parse_args()
@@ -206,7 +230,9 @@ def main() -> None:
 
 
 def methods_section(args) -> None:
-    results, crb = part_methods(args.robots)
+    t0 = time.perf_counter()
+    results, crb = part_methods(args.robots, args.jobs)
+    seconds = time.perf_counter() - t0
     figure(results, Path(__file__).with_name("methods.png"))
     names = [f"{s}.{n}" for s in ("top", "bottom") for n in StageErrors.NAMES]
     body = (f"{args.robots} robots per scenario, true errors uniform within the tolerances "
@@ -232,7 +258,10 @@ def methods_section(args) -> None:
         ratio = np.std(perr, axis=0) / np.concatenate([crb, crb])
         both = 0.5 * (ratio[:7] + ratio[7:])
         body += f"| {m} | " + " | ".join(f"{v:.2f}" for v in both) + " |\n"
-    record("Methods study", f"python bench/methods.py --robots {args.robots} --part methods", body)
+    body += (f"\nThis part: {seconds:.0f} s on {args.jobs} processes (target ≤ 300 s: "
+             f"{'met' if seconds <= 300 else 'NOT met'}).\n")
+    record("Methods study", f"python bench/methods.py --robots {args.robots} --part methods --jobs {args.jobs}",
+           body)
 
 
 def design_section(args, t0) -> None:

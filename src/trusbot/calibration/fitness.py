@@ -17,7 +17,8 @@ from ..io.measurements import AssemblyData, StageData
 from ..kinematics.assembly import needle_axis, stage_end_points
 from ..kinematics.stage import stage_fk
 from ..params import Calibration, RobotGeometry, StageGeometry
-from .stage_fitness_kernel import pose_trig, stage_fitness, stage_residual_jacobian, stage_residuals
+from .stage_fitness_kernel import (compiled_kernel, pose_trig, stage_fitness, stage_residual_jacobian,
+                                   stage_residuals)
 
 __all__ = ["StageFitness", "AssemblyFitness", "average_error_mm"]
 
@@ -61,6 +62,7 @@ class StageFitness(_Fitness):
         self.measured = np.asarray(data.xy_mm, float)
         self.geometry = geometry
         self.poses = pose_trig(self.joints, self.measured, geometry)
+        compiled_kernel()  # load numba's cached code now, not inside a solver's timing
 
     def __len__(self) -> int:
         return self.joints.shape[0]
@@ -126,6 +128,27 @@ class AssemblyFitness(_Fitness):
 
     def __len__(self) -> int:
         return self.data.joints.shape[0]
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        """ε of eq. (8) for particles X (P, 6), shape (P,); +inf where undefined.
+
+        (1/N) Σ_i (α1 |tip_i − tip*_i|² + α2 |T2_i − ins*_i|²) summed per component
+        over (P, N) arrays, without building the weighted residual vector; other shapes
+        of X go through :meth:`residuals`.
+        """
+        X = np.asarray(X, float)
+        if X.ndim != 2 or X.shape[1] != 6:
+            return super().__call__(X)
+        t2 = self._t2 + X[:, None, 3:6]
+        d = t2 - (self._t1 + X[:, None, 0:3])
+        with np.errstate(invalid="ignore", divide="ignore"):
+            scale = self.tip_distance_mm / np.sqrt(np.einsum("pnk,pnk->pn", d, d))
+            tip = t2 + d * scale[..., None]
+            tip -= self.data.tip_mm
+            t2 -= self.data.ins_mm
+            value = (self.alpha1 * np.einsum("pnk,pnk->p", tip, tip)
+                     + self.alpha2 * np.einsum("pnk,pnk->p", t2, t2)) / d.shape[1]
+        return np.where(np.isfinite(value), value, np.inf)
 
     def model(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Model (tip, T2) for offsets ``x`` (..., 6): each (..., N, 3)."""

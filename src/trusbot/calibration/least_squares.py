@@ -84,7 +84,7 @@ def _problem(fitness) -> tuple[Callable, Callable, int]:
 
 
 def fit_lm(fitness, *, x0: np.ndarray | None = None, x_scale: np.ndarray | None = None,
-           ftol: float = LM_FTOL, xtol: float = LM_XTOL) -> LSFit:
+           ftol: float = LM_FTOL, xtol: float = LM_XTOL, gtol: float = 1e-8) -> LSFit:
     """Unweighted least squares (Levenberg–Marquardt) on a fitness's residuals.
 
     Parameters
@@ -97,6 +97,8 @@ def fit_lm(fitness, *, x0: np.ndarray | None = None, x_scale: np.ndarray | None 
     ftol, xtol : float
         The stopping rule of the module docstring: relative decrease of the sum of
         squares and relative step (in ``x_scale`` units) below which LM stops.
+    gtol : float
+        Gradient (cosine) tolerance of scipy's LM.
 
     Returns
     -------
@@ -109,7 +111,7 @@ def fit_lm(fitness, *, x0: np.ndarray | None = None, x_scale: np.ndarray | None 
     x0 = np.zeros(p) if x0 is None else np.asarray(x0, float)
     t0 = time.perf_counter()
     scale = 1.0 if x_scale is None else np.asarray(x_scale, float)
-    sol = least_squares(fun, x0, jac=jac, method="lm", x_scale=scale, xtol=xtol, ftol=ftol, gtol=1e-8)
+    sol = least_squares(fun, x0, jac=jac, method="lm", x_scale=scale, xtol=xtol, ftol=ftol, gtol=gtol)
     seconds = time.perf_counter() - t0
     r, J = sol.fun, sol.jac
     dof = max(r.size - p, 1)

@@ -51,7 +51,7 @@ class PoseTrig:
     geometry : StageGeometry
     """
 
-    __slots__ = ("W", "px", "py", "geometry")
+    __slots__ = ("W", "px", "py", "geometry", "last_terms")
 
     def __init__(self, joints: np.ndarray, measured: np.ndarray, geometry: StageGeometry) -> None:
         q = np.asarray(joints, float)
@@ -61,6 +61,7 @@ class PoseTrig:
         self.px = np.ascontiguousarray(measured[:, 0], dtype=float)
         self.py = np.ascontiguousarray(measured[:, 1], dtype=float)
         self.geometry = geometry
+        self.last_terms: tuple = (b"", ())  # (x bytes, terms): least squares asks fun and jac at one x
 
 
 def pose_trig(joints: np.ndarray, measured: np.ndarray, geometry: StageGeometry) -> PoseTrig:
@@ -165,6 +166,10 @@ def stage_fitness(X: np.ndarray, poses: PoseTrig) -> np.ndarray:
 
 def _pose_terms(x: np.ndarray, poses: PoseTrig):
     """cos/sin of ψ* and h* at every pose for one error vector x (7,), by angle addition."""
+    key = x.tobytes()
+    last_key, last = poses.last_terms
+    if key == last_key:
+        return last
     g = poses.geometry
     dpsi = 0.5 * (x[0] + x[1])
     dh = 0.5 * (x[1] - x[0])
@@ -177,7 +182,9 @@ def _pose_terms(x: np.ndarray, poses: PoseTrig):
     r = g.r_mm + x[2]
     d1 = g.d1_mm + x[3]
     L = d1 + 2.0 * (g.d2_mm + x[4])
-    return c, s, cpsi, spsi, r, d1, L
+    terms = (c, s, cpsi, spsi, r, d1, L)
+    poses.last_terms = (key, terms)
+    return terms
 
 
 def stage_residuals(x: np.ndarray, poses: PoseTrig) -> np.ndarray:
@@ -215,20 +222,15 @@ def stage_residual_jacobian(x: np.ndarray, poses: PoseTrig) -> np.ndarray:
         rho_delta = 0.5 * (k2 * c * LsS - r * s)
         rho_r = c + (r / d1**2) * s * LsS
         rho_d1 = -S - (r**2 / d1**3) * s * LsS
-    rho_d2 = -2.0 * S
-    half = 0.5 * rho
+    # column k of J is a_k e + b_k e⊥ with e = (cos ψ*, sin ψ*), e⊥ = (−sin ψ*, cos ψ*)
+    a = np.column_stack([-rho_delta, rho_delta, rho_r, rho_d1, -2.0 * S])   # (M, 5)
+    half = (0.5 * rho)[:, None]                                            # b of δθ1, δθ2
     M = c.shape[0]
     J = np.zeros((M, 2, 7))
-    J[:, 0, 0] = -rho_delta * cpsi - half * spsi
-    J[:, 1, 0] = -rho_delta * spsi + half * cpsi
-    J[:, 0, 1] = rho_delta * cpsi - half * spsi
-    J[:, 1, 1] = rho_delta * spsi + half * cpsi
-    J[:, 0, 2] = rho_r * cpsi
-    J[:, 1, 2] = rho_r * spsi
-    J[:, 0, 3] = rho_d1 * cpsi
-    J[:, 1, 3] = rho_d1 * spsi
-    J[:, 0, 4] = rho_d2 * cpsi
-    J[:, 1, 4] = rho_d2 * spsi
+    np.multiply(a, cpsi[:, None], out=J[:, 0, :5])
+    np.multiply(a, spsi[:, None], out=J[:, 1, :5])
+    J[:, 0, :2] -= half * spsi[:, None]
+    J[:, 1, :2] += half * cpsi[:, None]
     J[:, 0, 5] = 1.0
     J[:, 1, 6] = 1.0
     return J

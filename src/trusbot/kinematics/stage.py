@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Literal
 
 import numpy as np
@@ -48,11 +49,17 @@ _NOMINAL = StageGeometry()
 _ZERO = StageErrors()
 
 
+@lru_cache(maxsize=64)
+def _errors_of(errors: StageErrors | None) -> np.ndarray:
+    """The 7-vector of a (frozen, hashable) StageErrors, read-only, built once per value."""
+    x = np.zeros(7) if errors is None else errors.as_array()
+    x.flags.writeable = False
+    return x
+
+
 def _errors_array(errors: StageErrors | np.ndarray | None) -> np.ndarray:
-    if errors is None:
-        return np.zeros(7)
-    if isinstance(errors, StageErrors):
-        return errors.as_array()
+    if errors is None or isinstance(errors, StageErrors):
+        return _errors_of(errors)
     x = np.asarray(errors, dtype=float)
     if x.shape[-1:] != (7,):
         raise ValueError(f"stage errors must have a last axis of 7, got shape {x.shape}")
