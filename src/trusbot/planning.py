@@ -225,14 +225,14 @@ def check_plan(result: Plan, geometry: RobotGeometry = _DESIGN, calibration: Cal
 
     def off_line(point) -> float:
         rel = np.asarray(point, float) - pose.t2_mm
-        return float(np.linalg.norm(rel - np.dot(rel, u) * u))
+        return _norm(rel - np.dot(rel, u) * u)
 
     q = result.joints
     _, _, off_sagittal = base_to_sagittal(result.target_mm, q[0], q[1], geometry.probe)
     _, _, off_transverse = base_to_transverse(result.target_mm, q[0], q[1], geometry.probe)
-    checks = [("the needle tip misses the target", float(np.linalg.norm(pose.needle_tip_mm - result.target_mm))),
+    checks = [("the needle tip misses the target", _norm(pose.needle_tip_mm - result.target_mm)),
               ("T1 is off the planned needle line", off_line(result.t1_mm)),
-              ("T2 is off the planned needle line", float(np.linalg.norm(pose.t2_mm - result.t2_mm))),
+              ("T2 is off the planned needle line", _norm(pose.t2_mm - result.t2_mm)),
               ("the target is off the sagittal image plane", abs(float(off_sagittal))),
               ("the target is off the transverse image plane", abs(float(off_transverse)))]
     if entry is not None:

@@ -56,7 +56,8 @@ def test_fk_batch_equals_loop_of_single_calls(shape):
     out = stage_fk(q, errors=TRUE_TOP)
     assert out.shape == shape + (2,)
     for idx in np.ndindex(shape):
-        np.testing.assert_array_equal(out[idx], stage_fk(q[idx], errors=TRUE_TOP))
+        # one pose takes the scalar path (math.sin/cos), a batch the tan half-angle kernel
+        np.testing.assert_allclose(out[idx], stage_fk(q[idx], errors=TRUE_TOP), rtol=0, atol=1e-12)
 
 
 def test_fk_swarm_broadcast_gives_particles_by_points():

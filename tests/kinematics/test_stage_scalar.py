@@ -63,3 +63,24 @@ def test_one_pose_singularity_margin_equals_the_array_form():
     for errors in (None, TRUE_TOP, ODD):
         assert float(singularity_margin_rad(q, errors=errors)) == pytest.approx(
             float(singularity_margin_rad(q[None], errors=errors)[0]), abs=1e-15)
+
+
+@pytest.mark.parametrize("errors", [None, TRUE_TOP, ODD, StageErrors(dr=30.0)])
+def test_one_pose_fk_equals_the_reference_formula(errors):
+    from trusbot.kinematics.stage import _fk_reference
+    rng = np.random.default_rng(5)
+    for q in np.stack([rng.uniform(-4, 4, 50), rng.uniform(-4, 4, 50)], axis=-1):
+        one = stage_fk(q, errors=errors)
+        ref = _fk_reference(q[None], errors=errors)[0]
+        assert one.shape == (2,)
+        assert np.array_equal(np.isnan(one), np.isnan(ref))
+        assert np.max(np.abs(one - ref), initial=0.0, where=~np.isnan(ref)) < 1e-12
+
+
+def test_one_pose_probe_frames_equal_the_array_form():
+    from trusbot.kinematics.probe import image_axes, probe_tip
+    for a, t in ((0.3, 12.0), (-1.2, 0.0), (3.0, 55.5)):
+        e_a, e_v = image_axes(a)
+        arr_a, arr_v = image_axes(np.array([a]))
+        assert np.allclose(e_a, arr_a[0], atol=1e-15) and np.allclose(e_v, arr_v[0], atol=1e-15)
+        assert np.array_equal(probe_tip(a, t), probe_tip(np.array([a]), np.array([t]))[0])

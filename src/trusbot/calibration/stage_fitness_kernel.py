@@ -39,6 +39,9 @@ __all__ = ["PoseTrig", "pose_trig", "stage_fitness_numpy", "stage_fitness", "com
            "stage_residuals", "stage_residual_jacobian"]
 
 
+_POSE_CHUNK = 65536
+
+
 class PoseTrig:
     """Per-pose quantities of eq. (7), computed once for a data set.
 
@@ -55,11 +58,19 @@ class PoseTrig:
 
     def __init__(self, joints: np.ndarray, measured: np.ndarray, geometry: StageGeometry) -> None:
         q = np.asarray(joints, float)
-        psi = 0.5 * (q[:, 0] + q[:, 1])
-        h = 0.5 * (q[:, 1] - q[:, 0])
-        self.W = np.ascontiguousarray(np.stack([np.cos(h), np.sin(h), np.cos(psi), np.sin(psi)]))
-        self.px = np.ascontiguousarray(measured[:, 0], dtype=float)
-        self.py = np.ascontiguousarray(measured[:, 1], dtype=float)
+        m = np.asarray(measured, float)
+        W = np.empty((4, q.shape[0]))
+        for start in range(0, q.shape[0], _POSE_CHUNK):  # temporaries of one chunk only
+            rows = slice(start, start + _POSE_CHUNK)
+            psi = 0.5 * (q[rows, 0] + q[rows, 1])
+            h = 0.5 * (q[rows, 1] - q[rows, 0])
+            np.cos(h, out=W[0, rows])
+            np.sin(h, out=W[1, rows])
+            np.cos(psi, out=W[2, rows])
+            np.sin(psi, out=W[3, rows])
+        self.W = W
+        self.px = m[:, 0]  # views: both kernels take strided arrays
+        self.py = m[:, 1]
         self.geometry = geometry
         self.last_terms: tuple = (b"", ())  # (x bytes, terms): least squares asks fun and jac at one x
 
@@ -161,7 +172,9 @@ def stage_fitness(X: np.ndarray, poses: PoseTrig) -> np.ndarray:
     g = poses.geometry
     value = kernel(X, poses.W, poses.px, poses.py, float(g.r_mm), float(g.d1_mm),
                    float(g.d2_mm), np.empty(X.shape[0]))
-    return np.where(np.isfinite(value), value, np.inf)
+    if not np.isfinite(value.sum()):  # one reduction in the common all-finite case
+        value[~np.isfinite(value)] = np.inf
+    return value
 
 
 def _pose_terms(x: np.ndarray, poses: PoseTrig):

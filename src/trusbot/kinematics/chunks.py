@@ -30,12 +30,15 @@ _pools: dict[int, ThreadPoolExecutor] = {}
 _pool_lock = threading.Lock()
 
 
+_CPUS = os.cpu_count() or 1
+
+
 def n_threads() -> int:
     """Worker threads used for large inputs: ``TRUSBOT_THREADS`` or min(2, cpu count)."""
     env = os.environ.get("TRUSBOT_THREADS", "")
     if env.strip().isdigit() and int(env) >= 1:
         return int(env)
-    return max(1, min(2, os.cpu_count() or 1))
+    return max(1, min(2, _CPUS))
 
 
 def _executor(workers: int) -> ThreadPoolExecutor:
@@ -65,8 +68,11 @@ def map_chunks(kernel: Callable[..., None], n: int, inputs: tuple[np.ndarray, ..
         Worker threads; default :func:`n_threads`. Inputs below
         :data:`THREAD_MIN_POINTS` rows always run inline.
     """
-    workers = n_threads() if threads is None else max(1, int(threads))
     chunk = CHUNK_POINTS if chunk is None else max(1, int(chunk))
+    if n <= chunk:  # one piece: no thread, no slicing
+        kernel(*inputs, *outputs)
+        return
+    workers = n_threads() if threads is None else max(1, int(threads))
     starts = range(0, n, chunk)
 
     def run(start: int) -> None:

@@ -8,6 +8,8 @@ e_a = (cos α, sin α, 0) with e_v spans the transverse plane.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from ..errors import JointLimitError, UnreachableError
@@ -28,6 +30,8 @@ _DESIGN = ProbeGeometry()
 
 def probe_tip(rotation_rad, translation_mm, probe: ProbeGeometry = _DESIGN) -> np.ndarray:
     """Probe tip in the base frame, shape (..., 3), mm (rotation only turns it)."""
+    if np.ndim(rotation_rad) == 0 and np.ndim(translation_mm) == 0:  # one pose
+        return np.array([probe.axis_xy_mm[0], probe.axis_xy_mm[1], probe.tip_z_mm - float(translation_mm)])
     rotation_rad, translation_mm = np.broadcast_arrays(np.asarray(rotation_rad, float),
                                                        np.asarray(translation_mm, float))
     out = np.empty(rotation_rad.shape + (3,))
@@ -40,6 +44,9 @@ def probe_tip(rotation_rad, translation_mm, probe: ProbeGeometry = _DESIGN) -> n
 def image_axes(rotation_rad) -> tuple[np.ndarray, np.ndarray]:
     """(e_a, e_v), each shape (..., 3): the in-plane axes that turn with the probe."""
     a = np.asarray(rotation_rad, float)
+    if a.ndim == 0:  # one pose (planning, its check): scalar trigonometry
+        c, s = math.cos(float(a)), math.sin(float(a))
+        return np.array([c, s, 0.0]), np.array([-s, c, 0.0])
     zero = np.zeros_like(a)
     e_a = np.stack([np.cos(a), np.sin(a), zero], axis=-1)
     e_v = np.stack([-np.sin(a), np.cos(a), zero], axis=-1)

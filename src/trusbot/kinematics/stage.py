@@ -154,11 +154,26 @@ def stage_fk(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
     q = np.asarray(joints, dtype=float)
     if q.shape[-1:] != (2,):
         raise ValueError(f"stage joints must have a last axis of 2 (theta1, theta2), got {q.shape}")
+    if q.shape == (2,):
+        return _fk_point(float(q[0]), float(q[1]), x, geometry)
     flat = np.ascontiguousarray(q).reshape(-1, 2)
     out = np.empty_like(flat)
     kernel = _fk_tan_half_kernel(x, geometry)
     map_chunks(kernel, flat.shape[0], (flat,), (out,))
     return out.reshape(q.shape)
+
+
+def _fk_point(theta1: float, theta2: float, x: np.ndarray, geometry: StageGeometry) -> np.ndarray:
+    """Eq. (3) for one pose in scalar arithmetic (the planner's and the twin's case), shape (2,)."""
+    r = geometry.r_mm + float(x[2])
+    d1 = geometry.d1_mm + float(x[3])
+    L = d1 + 2.0 * (geometry.d2_mm + float(x[4]))
+    th1, th2 = theta1 + float(x[0]), theta2 + float(x[1])
+    psi, h = 0.5 * (th1 + th2), 0.5 * (th2 - th1)
+    ks = r * math.sin(h) / d1
+    S2 = 1.0 - ks * ks
+    rho = r * math.cos(h) - L * math.sqrt(S2) if S2 >= 0.0 else math.nan
+    return np.array([rho * math.cos(psi) + float(x[5]), rho * math.sin(psi) + float(x[6])])
 
 
 def _fk_reference(joints, geometry: StageGeometry = _NOMINAL, errors=None) -> np.ndarray:
