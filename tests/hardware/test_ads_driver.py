@@ -29,15 +29,16 @@ def until(condition, timeout_s=3.0, what="condition"):
         time.sleep(0.01)
 
 
+# Watchdogs of 3 s where they are not under test: a busy machine may delay a thread by a second.
 @pytest.fixture
 def plc():
-    with SimulatedPlc(VirtualRobot(seed=3), time_scale=20.0) as p:
+    with SimulatedPlc(VirtualRobot(seed=3), time_scale=20.0, watchdog_timeout_s=3.0) as p:
         yield p
 
 
 @pytest.fixture
 def robot(plc):
-    r = AdsRobot(plc.url)
+    r = AdsRobot(plc.url, watchdog_timeout_s=3.0)
     yield r
     r.close()
 
@@ -185,6 +186,7 @@ def test_homing_switch_that_never_trips(plc, robot):
 
 
 def test_stale_plc_watchdog_is_a_fault(plc, homed):
+    homed.watchdog_timeout_s = 0.5
     plc.inject("plc_watchdog_stale")
     until(lambda: homed.fault is not None, what="driver reports the stale PLC watchdog")
     assert "watchdog" in homed.fault
@@ -277,3 +279,40 @@ def test_a_plc_task_that_does_not_acknowledge_times_out():
             r.stop()
     finally:
         plc.device.close()
+
+
+def test_a_move_not_reported_done_in_time_is_a_timeout_and_is_stopped(plc, homed):
+    target = _disc_move(homed.read_joints(), 2.0)  # 2.5 s of twin time: 125 ms here
+    homed.move_joints(target, wait=False)
+    with pytest.raises(DriverTimeoutError, match=r"did not report command \d+ done within 0.01 s; a stop was sent"):
+        homed.wait(timeout_s=0.01)
+    assert not homed.is_moving()
+    assert np.abs(homed.read_joints()[2] - target[2]) > 0.1  # not assumed reached: it is not there
+
+
+def test_a_clean_close_leaves_no_watchdog_fault_a_dead_client_does(plc):
+    plc.watchdog_timeout_s = 0.3
+    first = AdsRobot(plc.url)
+    first.home()
+    first.close()  # writes 0: left cleanly
+    time.sleep(0.5)  # longer than the PLC's watchdog timeout
+    with AdsRobot(plc.url) as second:
+        assert second.fault is None and second.homed  # the next session goes on
+        second.move_joints(_disc_move(second.read_joints()))
+        until(lambda: plc.table.get(name("nWatchdogTrusbot")) > 1, what="the second session counting")
+        second._closing.set()  # the watchdog thread ends: as if the process died
+        until(lambda: second.fault is not None, what="the PLC's watchdog fault")
+        assert "watchdog" in second.fault
+
+
+@pytest.mark.parametrize("kw, match", [({"host": "0.0.0.0"}, "loopback only"), ({"time_scale": 0}, "time_scale")])
+def test_simulator_options_are_checked(kw, match):
+    with pytest.raises(ConfigError, match=match):
+        SimulatedPlc(VirtualRobot(seed=1), **kw)
+
+
+def test_unknown_injected_fault(plc):
+    with pytest.raises(ConfigError, match="unknown fault 'melt'"):
+        plc.inject("melt")
+    with pytest.raises(ConfigError, match="axis 9 is not in 1..8"):
+        plc.inject("drive_fault", axis=9)

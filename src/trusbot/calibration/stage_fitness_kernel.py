@@ -26,6 +26,7 @@ impossible geometry) is returned as +inf.
 
 from __future__ import annotations
 
+import math
 import os
 from functools import lru_cache
 from typing import Callable
@@ -34,7 +35,11 @@ import numpy as np
 
 from ..params import StageGeometry
 
-__all__ = ["PoseTrig", "pose_trig", "stage_fitness_numpy", "stage_fitness", "compiled_kernel"]
+__all__ = ["PoseTrig", "pose_trig", "stage_fitness_numpy", "stage_fitness", "compiled_kernel",
+           "stage_residuals", "stage_residual_jacobian"]
+
+
+_POSE_CHUNK = 65536
 
 
 class PoseTrig:
@@ -49,16 +54,25 @@ class PoseTrig:
     geometry : StageGeometry
     """
 
-    __slots__ = ("W", "px", "py", "geometry")
+    __slots__ = ("W", "px", "py", "geometry", "last_terms")
 
     def __init__(self, joints: np.ndarray, measured: np.ndarray, geometry: StageGeometry) -> None:
         q = np.asarray(joints, float)
-        psi = 0.5 * (q[:, 0] + q[:, 1])
-        h = 0.5 * (q[:, 1] - q[:, 0])
-        self.W = np.ascontiguousarray(np.stack([np.cos(h), np.sin(h), np.cos(psi), np.sin(psi)]))
-        self.px = np.ascontiguousarray(measured[:, 0], dtype=float)
-        self.py = np.ascontiguousarray(measured[:, 1], dtype=float)
+        m = np.asarray(measured, float)
+        W = np.empty((4, q.shape[0]))
+        for start in range(0, q.shape[0], _POSE_CHUNK):  # temporaries of one chunk only
+            rows = slice(start, start + _POSE_CHUNK)
+            psi = 0.5 * (q[rows, 0] + q[rows, 1])
+            h = 0.5 * (q[rows, 1] - q[rows, 0])
+            np.cos(h, out=W[0, rows])
+            np.sin(h, out=W[1, rows])
+            np.cos(psi, out=W[2, rows])
+            np.sin(psi, out=W[3, rows])
+        self.W = W
+        self.px = m[:, 0]  # views: both kernels take strided arrays
+        self.py = m[:, 1]
         self.geometry = geometry
+        self.last_terms: tuple = (b"", ())  # (x bytes, terms): least squares asks fun and jac at one x
 
 
 def pose_trig(joints: np.ndarray, measured: np.ndarray, geometry: StageGeometry) -> PoseTrig:
@@ -158,4 +172,78 @@ def stage_fitness(X: np.ndarray, poses: PoseTrig) -> np.ndarray:
     g = poses.geometry
     value = kernel(X, poses.W, poses.px, poses.py, float(g.r_mm), float(g.d1_mm),
                    float(g.d2_mm), np.empty(X.shape[0]))
-    return np.where(np.isfinite(value), value, np.inf)
+    if not np.isfinite(value.sum()):  # one reduction in the common all-finite case
+        value[~np.isfinite(value)] = np.inf
+    return value
+
+
+def _pose_terms(x: np.ndarray, poses: PoseTrig):
+    """cos/sin of ψ* and h* at every pose for one error vector x (7,), by angle addition."""
+    key = x.tobytes()
+    last_key, last = poses.last_terms
+    if key == last_key:
+        return last
+    g = poses.geometry
+    dpsi = 0.5 * (x[0] + x[1])
+    dh = 0.5 * (x[1] - x[0])
+    cdh, sdh, cdp, sdp = math.cos(dh), math.sin(dh), math.cos(dpsi), math.sin(dpsi)
+    ch, sh, cp, sp = poses.W
+    c = ch * cdh - sh * sdh
+    s = sh * cdh + ch * sdh
+    cpsi = cp * cdp - sp * sdp
+    spsi = sp * cdp + cp * sdp
+    r = g.r_mm + x[2]
+    d1 = g.d1_mm + x[3]
+    L = d1 + 2.0 * (g.d2_mm + x[4])
+    terms = (c, s, cpsi, spsi, r, d1, L)
+    poses.last_terms = (key, terms)
+    return terms
+
+
+def stage_residuals(x: np.ndarray, poses: PoseTrig) -> np.ndarray:
+    """Model minus measurement of eq. (7) for one error vector x (7,): shape (M, 2), mm."""
+    x = np.asarray(x, float)
+    c, s, cpsi, spsi, r, d1, L = _pose_terms(x, poses)
+    ks = s * (r / d1)
+    ks *= ks
+    with np.errstate(invalid="ignore"):
+        S = np.sqrt(1.0 - ks)
+    rho = r * c - L * S
+    out = np.empty((c.shape[0], 2))
+    np.multiply(rho, cpsi, out=out[:, 0])
+    out[:, 0] += x[5] - poses.px
+    np.multiply(rho, spsi, out=out[:, 1])
+    out[:, 1] += x[6] - poses.py
+    return out
+
+
+def stage_residual_jacobian(x: np.ndarray, poses: PoseTrig) -> np.ndarray:
+    """∂(residuals)/∂x of eq. (7) at one error vector x (7,): shape (M, 2, 7).
+
+    The columns of :func:`~trusbot.kinematics.stage.stage_jacobian_errors` (same
+    formulas: ∂T/∂δθ1,2 = ∓ρ_Δ e + ½ρ e⊥, ∂T/∂(δr, δd1, δd2) = (ρ_r, ρ_d1, ρ_d2) e,
+    ∂T/∂(δx, δy) = unit vectors), with the trigonometry by angle addition.
+    """
+    x = np.asarray(x, float)
+    c, s, cpsi, spsi, r, d1, L = _pose_terms(x, poses)
+    k2 = (r / d1) ** 2
+    s2 = s * s
+    with np.errstate(invalid="ignore", divide="ignore"):
+        S = np.sqrt(1.0 - k2 * s2)
+        rho = r * c - L * S
+        LsS = L * s / S
+        rho_delta = 0.5 * (k2 * c * LsS - r * s)
+        rho_r = c + (r / d1**2) * s * LsS
+        rho_d1 = -S - (r**2 / d1**3) * s * LsS
+    # column k of J is a_k e + b_k e⊥ with e = (cos ψ*, sin ψ*), e⊥ = (−sin ψ*, cos ψ*)
+    a = np.column_stack([-rho_delta, rho_delta, rho_r, rho_d1, -2.0 * S])   # (M, 5)
+    half = (0.5 * rho)[:, None]                                            # b of δθ1, δθ2
+    M = c.shape[0]
+    J = np.zeros((M, 2, 7))
+    np.multiply(a, cpsi[:, None], out=J[:, 0, :5])
+    np.multiply(a, spsi[:, None], out=J[:, 1, :5])
+    J[:, 0, :2] -= half * spsi[:, None]
+    J[:, 1, :2] += half * cpsi[:, None]
+    J[:, 0, 5] = 1.0
+    J[:, 1, 6] = 1.0
+    return J

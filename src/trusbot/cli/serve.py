@@ -4,28 +4,30 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import sys
 
 from ..errors import TrusbotError
 from ..twin import SCENARIOS
-from ._common import EXIT_OK, add_command, calibration, geometry
+from ._common import EXIT_OK, add_command, calibration, check_files, geometry, number, port, seed
 
 
 def register(commands: argparse._SubParsersAction) -> None:
     s = add_command(commands, "serve", _cmd_serve, logs=True, log_level=logging.INFO,
-                    help="OpenIGTLink robot server (BRP workphases) over the twin, for 3D Slicer")
+                    help="OpenIGTLink robot server (BRP workphases) over the twin or the robot, for 3D Slicer")
     s.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1: this machine only)")
-    s.add_argument("--port", type=int, default=18944, help="TCP port (default 18944; 0: any free)")
+    s.add_argument("--port", type=port, default=18944, help="TCP port (default 18944; 0: any free)")
     s.add_argument("--params", metavar="CAL", help="calibration the robot plans with")
+    s.add_argument("--robot", default="twin", metavar="twin|ads://AMS_NET_ID:PORT@HOST[:TCP_PORT]",
+                   help="the robot: the twin in process (default), or the TwinCAT PLC over ADS "
+                        "(trusbot sim serves one; --scenario, --seed, --speed are the twin's)")
     s.add_argument("--scenario", choices=tuple(SCENARIOS), default="ideal",
                    help="unmodeled effects of the twin (default ideal, unlike simulate: "
                         "a server plans with the model it is given)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the twin (default 0)")
-    s.add_argument("--speed", type=float, default=10.0,
-                   help="simulated seconds per second (> 0, default 10)")
-    s.add_argument("--heartbeat-s", type=float, default=None,
+    s.add_argument("--seed", type=seed, default=0, help="seed of the twin (default 0)")
+    s.add_argument("--speed", type=number(0, 1e6, low_open=True), default=10.0,
+                   help="simulated seconds per second (in (0, 1e6], default 10)")
+    s.add_argument("--heartbeat-s", type=number(0, 86400, low_open=True), default=None,
                    help="stop motion if the client is silent this long during a move (s)")
     s.add_argument("--allow-takeover", action="store_true",
                    help="let a new connection replace the connected navigator (its session ends and "
@@ -39,13 +41,14 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         raise TrusbotError(f"trusbot serve needs the slicer extra ({exc.name} is missing): "
                            "pip install 'trusbot[slicer]'") from None
     from ..twin import VirtualRobot, WallClock
-    if not (math.isfinite(args.speed) and args.speed > 0):
-        raise TrusbotError(f"--speed {args.speed} must be a positive number (simulated s per s)")
-    if args.heartbeat_s is not None and not args.heartbeat_s > 0:
-        raise TrusbotError(f"--heartbeat-s {args.heartbeat_s} must be > 0")
+    check_files(args, inputs={"--params": args.params})
     robot_geometry = geometry(args)
-    robot = VirtualRobot(robot_geometry, scenario=args.scenario, seed=args.seed,
-                         clock=WallClock(speed=args.speed))
+    if args.robot != "twin":
+        from ._robots import open_robot
+        robot = open_robot(args.robot, geometry=robot_geometry)
+    else:
+        robot = VirtualRobot(robot_geometry, scenario=args.scenario, seed=args.seed,
+                             clock=WallClock(speed=args.speed))
     controller = BRPController(robot, robot_geometry, calibration(args.params))
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"trusbot: warning: listening on {args.host}, not only on this machine",
@@ -54,11 +57,16 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         server = BRPServer(controller, args.host, args.port, heartbeat_s=args.heartbeat_s,
                            allow_takeover=args.allow_takeover).start()
     except OSError as exc:
+        robot.close()
         raise TrusbotError(f"cannot listen on {args.host}:{args.port}: "
                            f"{exc.strerror or exc}") from None
-    print(f"trusbot serve: BRP robot (twin, scenario {args.scenario}) on {args.host}:{server.port}; "
+    what = f"twin, scenario {args.scenario}" if args.robot == "twin" else args.robot
+    print(f"trusbot serve: BRP robot ({what}) on {args.host}:{server.port}; "
           "Ctrl-C to stop", file=sys.stderr)
     import signal
     signal.signal(signal.SIGTERM, lambda *_: server.request_stop())
-    server.serve_forever()
+    try:
+        server.serve_forever()
+    finally:
+        robot.close()  # a PLC link stops the robot and ends its watchdog
     return EXIT_OK

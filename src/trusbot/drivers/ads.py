@@ -234,7 +234,7 @@ class AdsRobot:
                 version = conn.read_by_name(name("nInterfaceVersion"), pyads.PLCTYPE_UDINT)
                 handles = {v: conn.get_handle(name(v)) for v in
                            ("aTargetPos", "nAxisMask", "nCmdWord", "nCmdId", "bEStop", "nWatchdogTrusbot",
-                            "nWatchdogPlc")}
+                            "nWatchdogPlc", "aActualPos")}
                 cmd_id = conn.read_by_name(name("nAckId"), pyads.PLCTYPE_UDINT)
             except Exception as exc:  # pyads raises ADSError, RuntimeError, OSError
                 try:
@@ -388,8 +388,8 @@ class AdsRobot:
         return s.expected_s
 
     def read_joints(self) -> np.ndarray:
-        values = self._io("reading aActualPos", self._conn.read_by_name, name("aActualPos"),
-                          self._pyads.PLCTYPE_LREAL * AXES)
+        values = self._io("reading aActualPos", lambda: self._conn.read_by_name(
+            "", self._pyads.PLCTYPE_LREAL * AXES, handle=self._handles["aActualPos"]))
         return np.asarray(values, float).reshape(AXES)
 
     def is_moving(self) -> bool:
@@ -453,13 +453,15 @@ class AdsRobot:
             self._wd_plc_last, self._wd_plc_changed = None, time.monotonic()
 
     def close(self) -> None:
-        """Stop the robot if it moves, end the watchdog, release the link."""
+        """Stop the robot if it moves, set the watchdog to 0 (left cleanly), release the link."""
         self._closing.set()
         with self._lock:
-            if self._conn is not None and self._link_fault is None:
+            if self._conn is not None:
                 try:
-                    if self.status().moving:
+                    if self._link_fault is None and self.status().moving:
                         self.stop()
+                    # 0: trusbot has left cleanly; the PLC holds the axes, no watchdog fault
+                    self._write("nWatchdogTrusbot", 0, self._pyads.PLCTYPE_UDINT)
                 except DriverError:
                     pass
             self._drop_connection()
