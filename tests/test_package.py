@@ -54,3 +54,9 @@ def test_a_function_named_like_its_module_stays_the_function(first):
             "print(callable(pso), callable(infopso), callable(verify), callable(c.pso), callable(c.verify))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert out.split() == ["True"] * 5
+
+
+def test_the_version_is_written_once():
+    import importlib.metadata
+    assert importlib.metadata.version("trusbot") == trusbot.__version__
+    assert importlib.metadata.metadata("trusbot")["License-Expression"] == "MIT"
