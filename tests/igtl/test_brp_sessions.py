@@ -224,3 +224,34 @@ def test_a_failing_motion_tick_stops_the_robot(caplog):
         assert "stopping the robot" in caplog.text
     finally:
         server.stop()
+
+
+def test_serve_wires_allow_takeover_and_the_real_time_twin(monkeypatch):
+    import trusbot.igtl
+    from trusbot.cli import main
+    seen = {}
+
+    class FakeServer:
+        port = 1
+
+        def __init__(self, controller, host, port, **kwargs):
+            seen.update(kwargs, controller=controller)
+
+        def start(self):
+            return self
+
+        def request_stop(self):
+            pass
+
+        def serve_forever(self):
+            pass
+
+    monkeypatch.setattr(trusbot.igtl, "BRPServer", FakeServer)
+    import signal
+    monkeypatch.setattr(signal, "signal", lambda *a: None)  # leave the test process's handlers alone
+    assert main(["serve", "--allow-takeover", "--speed", "7"]) == 0
+    assert seen["allow_takeover"] is True
+    clock = seen["controller"].robot.clock
+    assert not clock.manual and clock.speed == 7.0
+    assert main(["serve", "--speed", "7"]) == 0 and seen["allow_takeover"] is False
+    assert main(["serve", "--speed", "nan"]) == 2
