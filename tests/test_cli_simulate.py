@@ -56,7 +56,12 @@ def test_simulate_files_are_reproduced_by_the_library(tmp_path, argv, experiment
         write_stage_csv(lib_file, run_stage_protocol(robot, "bottom", single_stage_protocol()))
     else:
         write_assembly_csv(lib_file, run_assembly_protocol(robot, verification_protocol()))
-    assert cli_file.read_bytes() == lib_file.read_bytes()
+    # the CLI's file starts with its tag line (issue 10 item 9); the rest is the library's
+    cli_lines = cli_file.read_text().splitlines()
+    tag = ("# trusbot: kind=stage stage=bottom protocol=radial" if experiment.startswith("stage")
+           else "# trusbot: kind=assembly protocol=verification")
+    assert cli_lines[0] == tag + " source=twin scenario=paper seed=4 truth=paper_table5"
+    assert cli_lines[1:] == lib_file.read_text().splitlines()
 
 
 def test_each_experiment_has_its_own_streams():

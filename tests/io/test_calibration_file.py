@@ -116,7 +116,7 @@ def test_source_names_file_parts_and_defaults(tmp_path):
     assert src.missing(["stages.top"]) == []
     assert src.missing(["stages.top", "stages.bottom", "assembly"]) == ["stages.bottom", "assembly"]
     w = src.warning(["stages.top", "stages.bottom", "assembly"], "verify")
-    assert str(path) in w and "assembly" in w and "stages.bottom without dtheta1" in w
+    assert str(path) in w and "assembly" in w and "has no assembly; stages.bottom lacks dtheta1" in w
     doc = src.to_dict(needed=["assembly"])
     assert doc["path"] == str(path) and doc["missing_needed"] == ["assembly"]
     assert doc["defaulted_to_zero"] == ["assembly"]

@@ -12,17 +12,18 @@ import json
 import logging
 import math
 import sys
-from typing import TYPE_CHECKING, Callable, Collection, Mapping
+from typing import TYPE_CHECKING, Callable, Collection, Mapping, Sequence
 
 from ..errors import TrusbotError
 
 if TYPE_CHECKING:
+    from ..io import LoadedCalibration
     from ..params import Calibration, RobotGeometry
 
 __all__ = ["EXIT_OK", "EXIT_INTERNAL", "EXIT_BAD_INPUT", "EXIT_UNREACHABLE", "EXIT_INTERRUPTED",
            "Handler", "Commands", "add_command", "add_group", "geometry", "calibration",
            "print_json", "Progress", "configure_logging", "SEED_MAX", "seed", "port", "number",
-           "check_files"]
+           "check_files", "load_params", "calibration_used"]
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_UNREACHABLE = 0, 1, 2, 3
 #: 128 + SIGINT, as shells report a command ended by Ctrl-C.
@@ -179,6 +180,27 @@ def calibration(path: str | None) -> Calibration:
         return Calibration()
     from ..io import read_calibration
     return read_calibration(path)
+
+
+def load_params(path: str | None, robot: RobotGeometry | None = None) -> LoadedCalibration:
+    """The calibration of ``--params`` with its :class:`~trusbot.io.CalibrationSource`."""
+    from ..io import load_calibration
+    return load_calibration(path, robot)
+
+
+def calibration_used(loaded: LoadedCalibration, needed: Sequence[str], what: str) -> dict:
+    """Warn on stderr about needed parts the file lacks; the ``calibration`` field of --json.
+
+    Parameters
+    ----------
+    loaded : LoadedCalibration
+    needed : parts the computation uses (``stages.top``, ``stages.bottom``, ``assembly``)
+    what : the command, for the warning
+    """
+    warning = loaded.source.warning(needed, what)
+    if warning:
+        print(f"trusbot: warning: {warning}", file=sys.stderr)
+    return loaded.source.to_dict(needed=needed)
 
 
 def print_json(obj: object) -> None:

@@ -8,8 +8,8 @@ import sys
 from ..errors import TrusbotError
 from ..calibration import METHODS
 from ..params import STAGE_NAMES
-from ._common import (EXIT_OK, Progress, add_command, add_group, calibration, check_files,
-                      geometry, print_json, seed)
+from ._common import (EXIT_OK, Progress, add_command, add_group, calibration_used, check_files,
+                      geometry, load_params, print_json, seed)
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -88,13 +88,14 @@ def _cmd_calibrate_stage(args: argparse.Namespace) -> int:
     robot = geometry(args)
     progress = _progress(args)
     try:
-        data = read_stage_csv(args.csv)
-        base = calibration(args.params)
+        data = read_stage_csv(args.csv, geometry=robot.stage(args.stage), stage=args.stage)
+        base = load_params(args.params, robot).calibration
         result = calibrate_stage(data, args.method, geometry=robot.stage(args.stage),
                                  seed=args.seed, options=_options(args), progress=progress)
     finally:
         progress.close()
-    return _report(args, result, with_result(base, args.stage, result))
+    return _report(args, result, with_result(base, args.stage, result),
+                   {"csv": args.csv, "stage": args.stage, "file_tags": data.tags})
 
 
 def _cmd_calibrate_assembly(args: argparse.Namespace) -> int:
@@ -107,34 +108,41 @@ def _cmd_calibrate_assembly(args: argparse.Namespace) -> int:
     robot = geometry(args)
     progress = _progress(args)
     try:
-        stages = calibration(args.params)
-        data = read_assembly_csv(args.csv)
+        loaded = load_params(args.params, robot)
+        used = calibration_used(loaded, ["stages.top", "stages.bottom"], "calibrate assembly")
+        stages = loaded.calibration
+        data = read_assembly_csv(args.csv, geometry=robot)
         result = calibrate_assembly(data, stages, args.method, geometry=robot, seed=args.seed,
                                     options=_options(args), progress=progress)
     finally:
         progress.close()
-    return _report(args, result, with_result(stages, "assembly", result))
+    return _report(args, result, with_result(stages, "assembly", result),
+                   {"csv": args.csv, "stages_from": used, "file_tags": data.tags})
 
 
-def _report(args: argparse.Namespace, result, cal) -> int:
+def _report(args: argparse.Namespace, result, cal, inputs: dict) -> int:
     from ..io import write_calibration
+    from ..params import StageErrors
     if args.out:
-        write_calibration(args.out, cal)
+        write_calibration(args.out, cal, geometry(args))
     doc = result.to_dict()
+    doc["inputs"] = inputs
     if args.json:
         print_json(doc)
         return EXIT_OK
-    print(f"method {result.method}: average error {result.initial_error_mm:.4f} -> "
+    print(f"method {result.method}: average error {result.initial_error_mm:.4f} mm -> "
           f"{result.average_error_mm:.4f} mm in {result.seconds:.3f} s "
           f"({result.nfev} evaluations)")
+    units = dict(zip(StageErrors.NAMES, StageErrors.UNITS))
     for n in doc["parameters"]:
-        sd = f"  ± {doc['std'][n]:.4g}" if "std" in doc else ""
-        print(f"  {n:8s}{doc['parameters'][n]:12.5f}{sd}")
+        unit = units.get(n, "mm")  # the assembly offsets are all mm
+        sd = f" ± {doc['std'][n]:.4g} {unit}" if "std" in doc else ""
+        print(f"  {n:8s}{doc['parameters'][n]:12.5f} {unit}{sd}")
     obs = result.observability
     if obs is not None:
         sv = ", ".join(f"{v:.3g}" for v in obs.singular_values)
-        print(f"observability of these poses (tolerance-scaled Jacobian): singular values [{sv}], "
-              f"condition number {obs.condition_number:.3g} "
+        print(f"observability of these poses (tolerance-scaled Jacobian, dimensionless): singular "
+              f"values [{sv}], condition number {obs.condition_number:.3g} "
               f"(unscaled {obs.condition_number_unscaled:.3g}), O1 {obs.o1:.3g}")
     for w in result.warnings:
         print(f"warning: {w}", file=sys.stderr)
@@ -150,15 +158,20 @@ def _cmd_verify(args: argparse.Namespace) -> int:
         raise TrusbotError("verify needs --params CAL (the calibration to verify)")
     check_files(args, outputs={"--figure": args.figure},
                 inputs={"CSV": args.csv, "--params": args.params}, figures=("--figure",))
-    data = read_assembly_csv(args.csv)
-    result = verify(data, calibration(args.params), geometry(args))
+    robot = geometry(args)
+    data = read_assembly_csv(args.csv, geometry=robot)
+    loaded = load_params(args.params, robot)
+    used = calibration_used(loaded, ["stages.top", "stages.bottom", "assembly"], "verify")
+    result = verify(data, loaded.calibration, robot)
     if args.figure:
         from ..report.figures import verification_figure
         verification_figure(result, args.figure)
     doc = result.to_dict()
+    doc["calibration"] = used
     if args.json:
         print_json(doc)
     else:
+        print(f"calibration: {loaded.source.describe()}")
         print(f"{'z (mm)':>8s}{'original (mm)':>15s}{'modified (mm)':>15s}{'reduction':>11s}")
         for z, a, b, c in zip(doc["z_mm"], doc["original_error_mm"], doc["modified_error_mm"],
                               doc["reduction"]):

@@ -10,13 +10,14 @@ from typing import Literal
 from ..errors import TrusbotError
 from ..io.measurements import Column
 from ..params import STAGE_NAMES
-from ._common import (EXIT_OK, EXIT_UNREACHABLE, add_command, calibration, check_files, geometry,
-                      print_json)
+from ._common import (EXIT_OK, EXIT_UNREACHABLE, add_command, calibration_used, check_files,
+                      geometry, load_params, print_json)
 
 
 def register(commands: argparse._SubParsersAction) -> None:
     s = add_command(commands, "fk", _cmd_fk,
-                    help="stage forward kinematics: CSV with x_mm,y_mm added")
+                    help="stage forward kinematics: CSV with x_mm,y_mm,status added; exit 3 if a "
+                    "row is outside the joint limits")
     s.add_argument("--stage", choices=STAGE_NAMES, required=True, help="which five-bar stage")
     s.add_argument("--in", dest="input", required=True, metavar="CSV",
                    help="rows with theta1_rad,theta2_rad (rad); other columns are kept")
@@ -61,21 +62,43 @@ def register(commands: argparse._SubParsersAction) -> None:
 def _cmd_fk(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from ..errors import DataFileError
     from ..io import format_table, read_table
-    from ..kinematics import stage_fk
+    from ..io.measurement_checks import check_angles, delta_in_degrees
+    from ..kinematics import stage_fk_checked
     check_files(args, inputs={"--in": args.input, "--params": args.params})
-    table = read_table(args.input, ("theta1_rad", "theta2_rad"), what="joint rows")
-    for name in ("x_mm", "y_mm"):
+    table = read_table(args.input, ("theta1_rad", "theta2_rad"), what="joint rows",
+                       max_angle_rad=None)
+    for name in ("x_mm", "y_mm", "status"):
         if name in table.header:
             raise TrusbotError(f"{args.input}: already has a column '{name}'; fk adds it, "
                                "so rename or remove it first")
-    stage_geometry = geometry(args).stage(args.stage)
-    errors = calibration(args.params).stage(args.stage)
+    robot = geometry(args)
+    stage_geometry = robot.stage(args.stage)
+    loaded = load_params(args.params, robot)
+    part = f"stages.{args.stage}"
+    calibration_used(loaded, [part], "fk")
     q = np.column_stack([table.numbers["theta1_rad"], table.numbers["theta2_rad"]])
-    xy = stage_fk(q, stage_geometry, errors)
+    degrees = delta_in_degrees(q[:, 1] - q[:, 0], stage_geometry.delta_limits_rad)
+    if np.any(degrees):
+        k = int(np.argmax(degrees))
+        raise DataFileError(args.input, f"Δ = theta2_rad − theta1_rad = {q[k, 1] - q[k, 0]:g} looks like "
+                            "degrees (inside the Δ limits read as degrees, not in radians); columns "
+                            "ending in _rad take radians", line=table.lines[k], column="theta2_rad")
+    check_angles(table.numbers, ("theta1_rad", "theta2_rad"), source=args.input, lines=table.lines)
+    result = stage_fk_checked(q, stage_geometry, loaded.calibration.stage(args.stage), strict=False)
     cols: dict[str, Column] = dict(table.text)
-    cols["x_mm"], cols["y_mm"] = xy[:, 0], xy[:, 1]
+    cols["x_mm"], cols["y_mm"] = result.points[:, 0], result.points[:, 1]
+    cols["status"] = list(result.status)
     sys.stdout.write(format_table(cols))
+    print(f"trusbot: fk {args.stage} stage, calibration: {loaded.source.describe()}", file=sys.stderr)
+    bad = int(np.count_nonzero(~result.ok))
+    if bad:
+        lo, hi = (math.degrees(v) for v in stage_geometry.delta_limits_rad)
+        print(f"trusbot: {bad} of {len(q)} rows are outside the joint limits (Δ = θ2 − θ1 in "
+              f"[{lo:g}°, {hi:g}°], short of the singular Δ): no point for them (status column)",
+              file=sys.stderr)
+        return EXIT_UNREACHABLE
     return EXIT_OK
 
 
@@ -90,8 +113,11 @@ def _cmd_ik(args: argparse.Namespace) -> int:
         if name in table.header:
             raise TrusbotError(f"{args.input}: already has a column '{name}'; ik adds it, "
                                "so rename or remove it first")
-    stage_geometry = geometry(args).stage(args.stage)
-    errors = calibration(args.params).stage(args.stage)
+    robot = geometry(args)
+    stage_geometry = robot.stage(args.stage)
+    loaded = load_params(args.params, robot)
+    calibration_used(loaded, [f"stages.{args.stage}"], "ik")
+    errors = loaded.calibration.stage(args.stage)
     p = np.column_stack([table.numbers["x_mm"], table.numbers["y_mm"]])
     sol = stage_ik(p, stage_geometry, errors, branch=args.branch, strict=False,
                    stage_name=args.stage)
@@ -99,6 +125,7 @@ def _cmd_ik(args: argparse.Namespace) -> int:
     cols["theta1_rad"], cols["theta2_rad"] = sol.joints[:, 0], sol.joints[:, 1]
     cols["status"] = ["ok" if ok else "unreachable" for ok in sol.reachable]
     sys.stdout.write(format_table(cols))
+    print(f"trusbot: ik {args.stage} stage, calibration: {loaded.source.describe()}", file=sys.stderr)
     bad = int(np.count_nonzero(~sol.reachable))
     if bad:
         print(f"trusbot: {bad} of {len(p)} targets are unreachable (status column)",
@@ -111,7 +138,9 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     from ..planning import plan, plan_from_image
     check_files(args, inputs={"--params": args.params})
     robot = geometry(args)
-    kwargs = dict(entry=args.entry, geometry=robot, calibration=calibration(args.params))
+    loaded = load_params(args.params, robot)
+    used = calibration_used(loaded, ["stages.top", "stages.bottom", "assembly"], "plan")
+    kwargs = dict(entry=args.entry, geometry=robot, calibration=loaded.calibration)
     if args.direction is not None:
         kwargs["direction"] = args.direction
     if sum(x is not None for x in (args.target, args.sagittal, args.transverse)) != 1:
@@ -130,6 +159,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         result = plan_from_image(point, plane, math.radians(args.probe_rotation_deg),
                                  args.probe_translation_mm, **kwargs)
     doc = result.to_dict()
+    doc["calibration"] = used
     if args.figure is not None:
         from ..viz import PlannedInsertion, insertion_figure, save_figure
         save_figure(insertion_figure(PlannedInsertion.from_plan(result), robot,
@@ -141,10 +171,16 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         print(f"insertion point   {_xyz(doc['insertion_point_mm'])} mm "
               f"(z = {robot.insertion_plane_z_mm:g})")
         print(f"tilt              {doc['tilt_deg']:.3f} deg   depth {doc['depth_mm']:.3f} mm")
+        print(f"calibration       {loaded.source.describe()}")
+        for note in result.notes:
+            print(f"note              {note}")
         for name, value in doc["joints"].items():
-            shown = (f"{math.degrees(value):10.4f} deg" if name.endswith("_rad")
-                     else f"{value:10.4f} mm")
-            print(f"  {name:22s}{shown}")
+            # the name without its unit suffix: the unit printed is the value's
+            if name.endswith("_rad"):
+                shown = f"{name.removesuffix('_rad'):20s}{math.degrees(value):10.4f} deg"
+            else:
+                shown = f"{name.removesuffix('_mm'):20s}{value:10.4f} mm"
+            print(f"  {shown}")
     return EXIT_OK
 
 

@@ -5,12 +5,14 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from pathlib import Path
 
 from ..errors import TrusbotError
+from ..io.measurements import measurement_tags
 from ..params import STAGE_NAMES
 from ..twin import SCENARIOS
-from ._common import (EXIT_OK, add_command, add_group, calibration, check_files, geometry, number,
-                      print_json, seed)
+from ._common import (EXIT_OK, add_command, add_group, calibration, calibration_used, check_files,
+                      geometry, load_params, number, print_json, seed)
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -78,7 +80,9 @@ def _cmd_simulate_stage(args: argparse.Namespace) -> int:
     robot = _robot(args, f"stage {args.stage}")
     protocol = read_stage_protocol(args.poses) if args.poses else single_stage_protocol()
     data = run_stage_protocol(robot, args.stage, protocol)
-    write_stage_csv(args.out, data)
+    poses = f"poses:{Path(args.poses).name}" if args.poses else "radial"
+    write_stage_csv(args.out, data, tags=measurement_tags(
+        "stage", stage=args.stage, protocol=poses, **_twin_tags(args)))
     _wrote(args, len(data))
     return EXIT_OK
 
@@ -90,10 +94,21 @@ def _cmd_simulate_assembly(args: argparse.Namespace) -> int:
     check_files(args, outputs={"--out": args.out}, inputs={"--params": args.params, "--truth": args.truth})
     robot = _robot(args, f"assembly {args.protocol}")
     protocol = assembly_protocol() if args.protocol == "calibration" else verification_protocol()
-    data = run_assembly_protocol(robot, protocol, calibration(args.params))
-    write_assembly_csv(args.out, data)
+    loaded = load_params(args.params, geometry(args))
+    calibration_used(loaded, ["stages.top", "stages.bottom"], "simulate assembly")
+    data = run_assembly_protocol(robot, protocol, loaded.calibration)
+    write_assembly_csv(args.out, data, tags=measurement_tags(
+        "assembly", protocol="pairs" if args.protocol == "calibration" else "verification",
+        **_twin_tags(args)))
+    print(f"trusbot: the twin's controller commanded with {loaded.source.describe()}", file=sys.stderr)
     _wrote(args, len(data))
     return EXIT_OK
+
+
+def _twin_tags(args: argparse.Namespace) -> dict[str, str]:
+    """What made the data: the twin, its scenario, seed and truth (for the file's tag line)."""
+    return {"source": "twin", "scenario": args.scenario, "seed": str(args.seed),
+            "truth": Path(args.truth).name if args.truth else "paper_table5"}
 
 
 def _wrote(args: argparse.Namespace, rows: int) -> None:

@@ -148,14 +148,11 @@ class CalibrationSource:
         missing = self.missing(needed)
         if not missing:
             return None
-        shown = []
-        for part in missing:
-            if part in self.partial:
-                shown.append(f"{part} without {', '.join(self.partial[part])}")
-            else:
-                shown.append(part)
-        return (f"{self.path} has no {'; '.join(shown)}: {what} counts "
-                f"{'it' if len(missing) == 1 else 'them'} as zero (the nominal model there)")
+        absent = [p for p in missing if p not in self.partial]
+        items = [f"has no {', '.join(absent)}"] if absent else []
+        items += [f"{p} lacks {', '.join(self.partial[p])}" for p in missing if p in self.partial]
+        return (f"{self.path} {'; '.join(items)}: {what} counts the missing values as zero "
+                "(the nominal model there)")
 
     def describe(self) -> str:
         """One line naming the calibration, its parts and what defaulted to zero."""
