@@ -29,6 +29,9 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help="simulated seconds per second (in (0, 1e6], default 10)")
     s.add_argument("--heartbeat-s", type=number(0, 86400, low_open=True), default=None,
                    help="stop motion if the client is silent this long during a move (s)")
+    s.add_argument("--record", metavar="DIR",
+                   help="write the session's joints to DIR/joint_log.json when the server stops "
+                        "(play it back with: trusbot view --log DIR/joint_log.json --out FILE.gif)")
     s.add_argument("--allow-takeover", action="store_true",
                    help="let a new connection replace the connected navigator (its session ends and "
                         "motion stops, as on a lost link); default: refuse the newcomer")
@@ -42,6 +45,17 @@ def _cmd_serve(args: argparse.Namespace) -> int:
                            "pip install 'trusbot[slicer]'") from None
     from ..twin import VirtualRobot, WallClock
     check_files(args, inputs={"--params": args.params})
+    record = None
+    if args.record:
+        from pathlib import Path
+
+        from ..io.outputs import check_output
+        folder = Path(args.record)
+        if not folder.is_dir():
+            if folder.exists() or not folder.parent.is_dir():
+                raise TrusbotError(f"--record {folder}: not a folder, and cannot be made here")
+            folder.mkdir()
+        record = check_output(folder / "joint_log.json", label="--record")
     robot_geometry = geometry(args)
     if args.robot != "twin":
         from ._robots import open_robot
@@ -49,6 +63,9 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     else:
         robot = VirtualRobot(robot_geometry, scenario=args.scenario, seed=args.seed,
                              clock=WallClock(speed=args.speed))
+    if record is not None:
+        from ..viz.motion import JointRecorder
+        robot = JointRecorder(robot)
     controller = BRPController(robot, robot_geometry, calibration(args.params))
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"trusbot: warning: listening on {args.host}, not only on this machine",
@@ -69,4 +86,20 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         server.serve_forever()
     finally:
         robot.close()  # a PLC link stops the robot and ends its watchdog
+        if record is not None:
+            _write_joint_log(robot, record)
     return EXIT_OK
+
+
+def _write_joint_log(recorder, path) -> None:
+    import json
+
+    from ..io import write_text_atomic
+    motion = recorder.motion()
+    if len(motion) == 0:
+        print(f"trusbot serve: nothing recorded (the robot was never homed); {path} not written",
+              file=sys.stderr)
+        return
+    write_text_atomic(path, json.dumps(motion.to_dict()) + "\n")
+    print(f"trusbot serve: {len(motion)} joint samples over {motion.time_s[-1]:.1f} s written to {path}",
+          file=sys.stderr)

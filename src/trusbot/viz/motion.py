@@ -9,9 +9,12 @@ in the safe order of :func:`~trusbot.safety.insertion_steps`.
 
 from __future__ import annotations
 
+import logging
 import math
+import threading
+import time
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
@@ -19,7 +22,10 @@ from ..errors import TrusbotError
 from ..params import JOINT_NAMES
 from ..safety import insert_holding, insertion_steps
 
-__all__ = ["SimulatedRobot", "Motion", "record_insertion", "motion_from_log", "MOTION_SCHEMA"]
+__all__ = ["SimulatedRobot", "Motion", "record_insertion", "motion_from_log", "MOTION_SCHEMA",
+           "JointRecorder"]
+
+log = logging.getLogger(__name__)
 
 #: Schema tag of a joint log (``serve --record`` writes it, ``view`` plays it back).
 MOTION_SCHEMA = "trusbot/joint-log-1"
@@ -138,3 +144,114 @@ def motion_from_log(doc: dict, source: str = "<joint log>") -> Motion:
     if not isinstance(step, list) or len(step) != len(q):
         raise TrusbotError(f"{source}: 'step' must name one step per row")
     return Motion(t - t[0], q, tuple(str(s) for s in step))
+
+
+def _step_label(current: np.ndarray, target: np.ndarray) -> str:
+    """Name a move as the insertion sequence does: needle-only moves insert or retract."""
+    moved = np.abs(np.asarray(target, float) - np.asarray(current, float)) > 1e-12
+    if not moved.any():
+        return "hold"
+    if not moved[:6].any():
+        return "insert" if target[7] > current[7] else "retract"
+    return "align"
+
+
+class JointRecorder:
+    """A robot driver that records its joints as it is used (``serve --record``).
+
+    Every call passes through to the wrapped driver. Whenever the driver is polled
+    (:meth:`is_moving`, :meth:`read_joints`) or commanded (:meth:`move_joints`,
+    :meth:`home`, :meth:`stop`), the joints are sampled if at least
+    ``min_interval_s`` has passed since the last sample, a move was just
+    commanded, or a move was just seen to end; each sample is labelled by the move in progress (``align``,
+    ``insert``, ``retract``, ``home``). :meth:`motion` gives the log for
+    :func:`motion_from_log` and ``trusbot view --log``.
+
+    Parameters
+    ----------
+    driver : RobotDriver
+    min_interval_s : float
+        Shortest time between two samples (by ``clock``), s.
+    max_samples : int
+        Recording stops (with one warning) after this many samples, so that a long
+        session cannot grow the log without bound.
+    clock : callable
+        Seconds, monotonic (default :func:`time.monotonic`; the twin's simulated
+        ``time_s`` for a twin in simulated time).
+    """
+
+    def __init__(self, driver: Any, *, min_interval_s: float = 0.1, max_samples: int = 20000,
+                 clock: Callable[[], float] = time.monotonic) -> None:
+        self._driver = driver
+        self._min_interval = float(min_interval_s)
+        self._max = int(max_samples)
+        self._clock = clock
+        self._lock = threading.Lock()
+        self._times: list[float] = []
+        self._joints: list[np.ndarray] = []
+        self._steps: list[str] = []
+        self._step = "start"
+        self._moving = False
+        self._warned = False
+
+    def __getattr__(self, name: str) -> Any:  # geometry, homed, fault, advance, ...
+        return getattr(self._driver, name)
+
+    @property
+    def driver(self) -> Any:
+        """The wrapped driver."""
+        return self._driver
+
+    def _sample(self, force: bool = False) -> None:
+        if not self._driver.homed:
+            return
+        now = self._clock()
+        with self._lock:
+            if self._times and not force and now - self._times[-1] < self._min_interval:
+                return
+            if len(self._times) >= self._max:
+                if not self._warned:
+                    self._warned = True
+                    log.warning("joint log full (%d samples): recording stopped", self._max)
+                return
+            self._times.append(float(now))
+            self._joints.append(np.asarray(self._driver.read_joints(), float).reshape(8).copy())
+            self._steps.append(self._step)
+
+    def read_joints(self) -> np.ndarray:
+        self._sample()
+        return self._driver.read_joints()
+
+    def is_moving(self) -> bool:
+        moving = self._driver.is_moving()
+        self._sample(force=self._moving and not moving)  # always the pose where a move ended
+        self._moving = moving
+        return moving
+
+    def move_joints(self, target: np.ndarray, *, wait: bool = True) -> float:
+        self._sample(force=True)
+        label = _step_label(self._driver.read_joints(), np.asarray(target, float).reshape(8))
+        duration = self._driver.move_joints(target, wait=wait)
+        self._step = label
+        self._moving = not wait
+        if wait:
+            self._sample(force=True)
+        return duration
+
+    def home(self, *args: Any, **kwargs: Any) -> Any:
+        self._step = "home"
+        result = self._driver.home(*args, **kwargs)
+        self._sample(force=True)
+        return result
+
+    def stop(self) -> None:
+        self._driver.stop()
+        self._sample(force=True)
+
+    def motion(self) -> Motion:
+        """The samples so far (time from the first sample)."""
+        with self._lock:
+            if not self._times:
+                return Motion(np.zeros(0), np.zeros((0, 8)), ())
+            t = np.array(self._times)
+            return Motion(t - t[0], np.array(self._joints), tuple(self._steps))
