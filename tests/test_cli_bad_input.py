@@ -97,6 +97,20 @@ def test_output_that_is_an_input_is_refused(files, tmp_path, capsys, argv, inp, 
     (["fk", "--stage", "top", "--in", "{new}"], "is a folder, not a regular file"),
     (["--config", "", "workspace"], "--config: an empty path names no file"),
     (["simulate", "stage", "--poses", "", "--out", "{new}/s.csv"], "--poses: an empty path"),
+    (["view", "--joints", "0.1", "0.8", "0.1", "0.8", "0.1", "0.8", "0", "0", "--params", "",
+      "--out", "{new}/v.png"], "--params: an empty path"),
+    (["collect", "stage", "--stage", "top", "--out", "{new}/c.csv", "--seed", "-1"],
+     "argument --seed: -1 is outside [0, 4294967295]"),
+    (["collect", "stage", "--stage", "top", "--out", "{new}/c.csv", "--samples", "100000000"],
+     "argument --samples: 100000000 is outside [1, 1000]"),
+    (["collect", "stage", "--stage", "top", "--out", "{new}/c.csv", "--settle-s", "1e308"],
+     "argument --settle-s: 1e308 is outside [0, 60] s"),
+    (["collect", "stage", "--stage", "top", "--protocol", "{neg.csv}", "--out", "{new}/c.csv"],
+     "pose 1 of 8 of the protocol cannot be commanded (delta_below_limit"),
+    (["collect", "stage", "--stage", "top", "--protocol", "{P.csv}", "--out", "{P.csv}"],
+     "--out is the input --protocol"),
+    (["sim", "--ads-port", "70000"], "argument --ads-port: 70000 is outside [0, 65535]"),
+    (["sim", "--seed", "-1"], "argument --seed: -1 is outside"),
 ])
 def test_user_mistakes_exit_2_with_a_message(files, tmp_path, capsys, argv, message):
     (files / "neg.csv").write_text("theta1_rad,theta2_rad\n" + "".join(
@@ -146,3 +160,16 @@ def test_demo_force_flag_is_offered(files, tmp_path, capsys):
     code, err = _run(["demo", "--out", tmp_path, "--quick"], capsys, files)
     assert code == 2 and "give --force to replace it" in err
     assert (tmp_path / "report.html").read_text() == "old"
+
+
+@pytest.mark.parametrize("text,match", [
+    ("[" * 100_000 + "]" * 100_000, "nested deeper than 64 levels"),
+    ("# caf\xe9\n1 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n", "line 1: byte 0xe9 at column 6 is not UTF-8"),
+])
+def test_registration_file_mistakes_are_data_file_errors(tmp_path, text, match):
+    from trusbot.errors import DataFileError
+    from trusbot.trackers.igtl import read_registration
+    path = tmp_path / "reg.txt"
+    path.write_bytes(text.encode("latin-1"))
+    with pytest.raises(DataFileError, match=match):
+        read_registration(path)

@@ -130,6 +130,15 @@ TEMPLATES = [
     "serve --port {port} --params {cal} --speed {float} --heartbeat-s {float} --seed {seed} "
     "--config {toml}",
     "demo --out {dir} --seed {seed} --config {toml} --quick",
+    "collect stage --stage top --protocol {joints} --out {out} --params {cal} --seed {seed} "
+    "--settle-s {float} --config {toml}",
+    "collect stage --stage bottom --protocol {points} --out {out} --samples {int} --retries {int} "
+    "--max-scatter-mm {float}",
+    "collect assembly --out {out} --params {cal} --seed {seed} --log-file {out}",
+    "sim --truth {cal} --seed {seed} --ads-port {port} --igtl-port {port} --noise-mm {float} "
+    "--speed {float} --rate-hz {float} --watchdog-s {float} --config {toml}",
+    "view --joints 0.1 0.8 0.1 0.8 0.1 0.8 0 {float} --out {fig} --params {cal} --config {toml}",
+    "view --plan-json {cal} --out {fig}",
 ]
 # An output that is one of the command's inputs, through its own name or a link.
 CLASHES = [
@@ -142,6 +151,9 @@ CLASHES = [
     "verify assembly.csv --params cal.json --figure {same}",
     "workspace --config geometry.toml --figure {same}",
     "calibrate stage stage.csv --stage top --method lm --log-file {same}",
+    "collect stage --stage top --protocol joints.csv --params cal.json --out {same}",
+    "collect stage --stage top --protocol joints.csv --out {same} --resume",
+    "view --joints 0.1 0.8 0.1 0.8 0.1 0.8 0 0 --params cal.json --out {same}",
 ]
 
 
@@ -240,7 +252,13 @@ def test_cli_fuzz_no_traceback_no_exit_1_no_changed_file(tmp_path, monkeypatch):
     (tmp_path / "oldreport").mkdir()
     (tmp_path / "oldreport" / "report.html").write_text("an earlier report")
     import trusbot.igtl.server as server
+    import trusbot.sim as sim
+    from trusbot.errors import TrusbotError
     monkeypatch.setattr(server.BRPServer, "serve_forever", lambda self: self.request_stop())
+
+    def no_sim(*_, **__):  # a sim that would start serves until stopped: refuse instead
+        raise TrusbotError("the sim would have started")
+    monkeypatch.setattr(sim, "SimServer", no_sim)
     cases = _cases(good)
     assert len(cases) > 400
     inputs = {p: (tmp_path / p).read_bytes() for p in good.values() if (tmp_path / p).is_file()}

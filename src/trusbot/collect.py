@@ -123,11 +123,9 @@ class CollectResult:
 
 # ---------------------------------------------------------------------------- protocols by name
 def _file_tag(path: str) -> str:
+    from .io.reading import MAX_CSV_BYTES, read_bytes
     p = Path(path)
-    try:
-        digest = hashlib.sha256(p.read_bytes()).hexdigest()[:12]
-    except OSError as exc:
-        raise DataFileError(p, f"cannot read the protocol: {exc.strerror or exc}") from None
+    digest = hashlib.sha256(read_bytes(p, max_bytes=MAX_CSV_BYTES, what="protocol file")).hexdigest()[:12]
     return f"{p.name}#{digest}"
 
 
@@ -192,7 +190,8 @@ class _RowFile:
             os.close(fd)
 
     def _check_existing(self, stage: str, protocol: str) -> int:
-        raw = self.path.read_bytes()
+        from .io.reading import MAX_CSV_BYTES, read_bytes
+        raw = read_bytes(self.path, max_bytes=MAX_CSV_BYTES, what="collection file")
         if raw and not raw.endswith(b"\n"):  # a row torn by a crash: drop it, it is taken again
             cut = raw.rfind(b"\n") + 1
             with open(self.path, "r+b") as f:
@@ -296,6 +295,7 @@ def collect_stage(robot: RobotDriver, tracker: Tracker, stage: str, protocol: St
     commanded = protocol.commanded_joints(robot.geometry.stage(stage),
                                           (command_model or Calibration()).stage(stage),
                                           stage_name=f"{stage} stage")
+    _check_commandable(commanded, robot.geometry.stage(stage), (command_model or Calibration()).stage(stage))
     labels = {k: [str(int(v)) for v in vals] for k, vals in protocol.labels.items() if k != "pose"}
     header = (*STAGE_COLUMNS, *TAG_COLUMNS, *labels)
     start = time.monotonic()
@@ -324,6 +324,21 @@ def collect_stage(robot: RobotDriver, tracker: Tracker, stage: str, protocol: St
     finally:
         f.close()
     return CollectResult(str(out), n, before, f.done - before, rejected, time.monotonic() - start)
+
+
+def _check_commandable(commanded: np.ndarray, geometry, errors) -> None:
+    """Refuse a protocol with a pose the stage cannot take before the robot moves or a file is
+    made: a planned sequence is never stopped halfway by its own poses."""
+    from .kinematics.stage_limits import stage_joint_status
+    status = stage_joint_status(commanded, geometry, errors)
+    bad = np.flatnonzero(status != "ok")
+    if bad.size:
+        k = int(bad[0])
+        lo, hi = np.degrees(geometry.delta_limits_rad)
+        delta = np.degrees(commanded[k, 1] - commanded[k, 0])
+        raise ConfigError(f"pose {k + 1} of {len(commanded)} of the protocol cannot be commanded "
+                          f"({status[k]}: Δ = θ2 − θ1 = {delta:.3f}°, limits [{lo:.3f}°, {hi:.3f}°]); "
+                          f"{bad.size} such poses: nothing was moved or written")
 
 
 def collect_assembly(robot: RobotDriver, tracker: Tracker, protocol: AssemblyProtocol, out, *,

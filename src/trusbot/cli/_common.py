@@ -157,9 +157,6 @@ def check_files(args: argparse.Namespace, *, outputs: Mapping[str, str | None] =
     from ..io.outputs import check_outputs
     outputs = {**outputs, "--log-file": getattr(args, "log_file", None)}
     inputs = {**inputs, "--config": getattr(args, "config", None)}
-    for label, path in (*outputs.items(), *inputs.items()):
-        if path == "":
-            raise TrusbotError(f"{label}: an empty path names no file")
     suffixes: dict[str, Collection[str]] = {}
     if any(outputs.get(label) for label in figures):
         from ..report.figures import FIGURE_SUFFIXES

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 
 from ..errors import TrusbotError
 from ..params import STAGE_NAMES
-from ._common import EXIT_INTERRUPTED, EXIT_OK, add_command, add_group, calibration, geometry
+from ._common import (EXIT_INTERRUPTED, EXIT_OK, add_command, add_group, calibration, check_files,
+                      geometry, number, port, seed)
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -17,18 +17,19 @@ def register(commands: argparse._SubParsersAction) -> None:
                          "tracker as an OpenIGTLink stream (loopback); prints ads://... and igtl://... first")
     s.add_argument("--scenario", choices=("ideal", "paper"), default="paper",
                    help="unmodeled effects of the twin (default paper)")
-    s.add_argument("--seed", type=int, default=0, help="seed of the twin (default 0)")
+    s.add_argument("--seed", type=seed, default=0, help="seed of the twin (default 0)")
     s.add_argument("--truth", metavar="CAL", help="the twin's true errors (default: the paper's Table 5)")
-    s.add_argument("--noise-mm", type=float, default=None, help="tracker σ per axis (mm, default 0.015)")
-    s.add_argument("--ads-port", type=int, default=48898,
+    s.add_argument("--noise-mm", type=number(0, 10, unit="mm"), default=None,
+                   help="tracker σ per axis (mm, in [0, 10], default 0.015)")
+    s.add_argument("--ads-port", type=port, default=48898,
                    help="AMS/TCP port on 127.0.0.1 (default 48898, TwinCAT's; 0: any free)")
-    s.add_argument("--igtl-port", type=int, default=18945,
+    s.add_argument("--igtl-port", type=port, default=18945,
                    help="OpenIGTLink tracker stream port on 127.0.0.1 (default 18945; 0: any free)")
-    s.add_argument("--speed", type=float, default=1.0,
-                   help="simulated seconds per wall second (default 1: real time)")
-    s.add_argument("--rate-hz", type=float, default=50.0,
-                   help="tracker messages per tool and second (default 50)")
-    s.add_argument("--watchdog-s", type=float, default=1.0,
+    s.add_argument("--speed", type=number(0, 1e6, low_open=True), default=1.0,
+                   help="simulated seconds per wall second (in (0, 1e6], default 1: real time)")
+    s.add_argument("--rate-hz", type=number(0, 1000, low_open=True), default=50.0,
+                   help="tracker messages per tool and second (in (0, 1000], default 50)")
+    s.add_argument("--watchdog-s", type=number(0, 60, low_open=True), default=1.0,
                    help="the PLC stops the axes when trusbot's watchdog stands still this long (s, default 1)")
     s.add_argument("--inject", action="append", default=[], metavar="FAULT[@S][:ARG]",
                    help="inject a fault S seconds after start: drive_fault[:AXIS] (during the next move), "
@@ -59,11 +60,14 @@ def _collect_options(s: argparse.ArgumentParser) -> None:
     s.add_argument("--resume", action="store_true", help="continue an interrupted collection in --out")
     s.add_argument("--reset", action="store_true",
                    help="reset a robot that reports a fault or a latched emergency stop, then home it")
-    s.add_argument("--settle-s", type=float, default=0.5, help="wait after each move (s, default 0.5)")
-    s.add_argument("--samples", type=int, default=10, help="tracker readings averaged per pose (default 10)")
-    s.add_argument("--max-scatter-mm", type=float, default=0.1,
+    s.add_argument("--settle-s", type=number(0, 60, unit="s"), default=0.5,
+                   help="wait after each move (s, in [0, 60], default 0.5)")
+    s.add_argument("--samples", type=_count(1, 1000), default=10,
+                   help="tracker readings averaged per pose (1 to 1000, default 10)")
+    s.add_argument("--max-scatter-mm", type=number(0, 10, low_open=True, unit="mm"), default=0.1,
                    help="sample a pose again when a reading lies farther from the mean (mm, default 0.1)")
-    s.add_argument("--retries", type=int, default=3, help="samplings of a pose before stopping (default 3)")
+    s.add_argument("--retries", type=_count(0, 100), default=3,
+                   help="samplings of a pose before stopping (0 to 100, default 3)")
     s.add_argument("--params", metavar="CAL", help="calibration the targets are commanded with (default nominal)")
     s.add_argument("--device", action="append", default=[], metavar="TOOL=NAME",
                    help="OpenIGTLink device name of a tool (top, bottom, ins, tip), e.g. "
@@ -71,9 +75,32 @@ def _collect_options(s: argparse.ArgumentParser) -> None:
     s.add_argument("--registration", metavar="FILE",
                    help="base_from_tracker: 4x4 rigid transform (mm) of the tracker frame into the "
                         "robot's (four rows of four numbers, or JSON); default identity")
-    s.add_argument("--seed", type=int, default=0, help="seed of the in-process twin (--robot twin)")
+    s.add_argument("--seed", type=seed, default=0, help="seed of the in-process twin (--robot twin)")
     s.add_argument("--scenario", choices=("ideal", "paper"), default="paper",
                    help="unmodeled effects of the in-process twin (default paper)")
+
+
+def _count(low: int, high: int):
+    """argparse type of an integer in [low, high]."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{text} is outside [{low}, {high}]")
+        return value
+    parse.__name__ = "count"
+    return parse
+
+
+def _collect_files(args: argparse.Namespace) -> None:
+    """--out is checked before the robot moves, and is never one of the inputs (with --resume it
+    is the file continued: that is its purpose, not an input)."""
+    protocol = args.protocol if args.protocol not in ("radial", "pairs", "verification") else None
+    check_files(args, outputs={"--out": args.out},
+                inputs={"--protocol": protocol, "--params": args.params,
+                        "--registration": args.registration})
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:
@@ -83,11 +110,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     from ..sim import SimServer, parse_injection
     from ..twin import OpticalTracker, VirtualRobot
     from ..twin.clock import WallClock
-    for flag, port in (("--ads-port", args.ads_port), ("--igtl-port", args.igtl_port)):
-        if not 0 <= port <= 65535:
-            raise TrusbotError(f"{flag} {port} must be a port 0..65535")
-    if args.noise_mm is not None and not (math.isfinite(args.noise_mm) and args.noise_mm >= 0):
-        raise TrusbotError(f"--noise-mm {args.noise_mm} must be a finite number >= 0")
+    check_files(args, inputs={"--truth": args.truth})
     injections = [parse_injection(text) for text in args.inject]
     truth = calibration(args.truth) if args.truth else None
     tracker = OpticalTracker(sigma_mm=0.015 if args.noise_mm is None else args.noise_mm)
@@ -196,6 +219,7 @@ def _run(args: argparse.Namespace, run) -> int:
 
 def _cmd_collect_stage(args: argparse.Namespace) -> int:
     from ..collect import collect_stage, stage_protocol_named
+    _collect_files(args)
     protocol, tag = stage_protocol_named(args.protocol)
     cal = calibration(args.params)
     return _run(args, lambda robot, tracker, options, progress: collect_stage(
@@ -205,6 +229,7 @@ def _cmd_collect_stage(args: argparse.Namespace) -> int:
 
 def _cmd_collect_assembly(args: argparse.Namespace) -> int:
     from ..collect import assembly_protocol_named, collect_assembly
+    _collect_files(args)
     protocol, tag = assembly_protocol_named(args.protocol)
     cal = calibration(args.params)
     return _run(args, lambda robot, tracker, options, progress: collect_assembly(

@@ -16,7 +16,7 @@ import tempfile
 from pathlib import Path
 from typing import Collection, Mapping
 
-from ..errors import OutputFileError
+from ..errors import DataFileError, OutputFileError
 from .atomic import resolve_output
 
 __all__ = ["same_file", "check_output", "check_outputs"]
@@ -103,6 +103,8 @@ def check_outputs(outputs: Mapping[str, PathLike | None],
     ------
     OutputFileError
         The first problem found, naming the output and, for a clash, the input.
+    DataFileError
+        An empty path (an unset shell variable, typically).
 
     Examples
     --------
@@ -116,6 +118,9 @@ def check_outputs(outputs: Mapping[str, PathLike | None],
     """
     given_out = [(label, path) for label, path in outputs.items() if path is not None]
     given_in = [(label, path) for label, path in inputs.items() if path is not None]
+    for label, path in (*given_out, *given_in):
+        if str(path) == "":  # Path("") is ".": refuse, rather than read the folder or use a default
+            raise DataFileError("''", f"{label}: an empty path names no file")
     for label, path in given_out:
         for in_label, in_path in given_in:
             if same_file(path, in_path):

@@ -16,7 +16,6 @@ as PLUS sends for a missing tool).
 
 from __future__ import annotations
 
-import json
 import re
 import socket
 import threading
@@ -56,20 +55,20 @@ def read_registration(path: str | Path) -> np.ndarray:
         Unreadable, not 4×4, non-finite, not rigid (rotation not orthonormal within 1e-6,
         or a last row other than 0 0 0 1).
     """
+    from ..io.reading import MAX_JSON_BYTES, parse_json, read_text
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DataFileError(path, f"cannot read the registration: {exc}") from None
+    text = read_text(path, max_bytes=MAX_JSON_BYTES, what="registration file")
     try:
         if text.lstrip().startswith(("[", "{")):
-            data = json.loads(text)
+            data = parse_json(text, path)
             if isinstance(data, dict):
                 data = data.get("base_from_tracker")
             T = np.asarray(data, float)
         else:
             T = np.asarray([[float(x) for x in re.split(r"[,\s]+", line.strip())]
                             for line in text.splitlines() if line.strip() and not line.lstrip().startswith("#")])
+    except DataFileError:
+        raise
     except (ValueError, TypeError):
         raise DataFileError(path, "the registration must be a 4x4 matrix of numbers (mm)") from None
     if T.shape != (4, 4):
