@@ -64,8 +64,10 @@ def _de(fitness, bounds, seed, cls, method_name):
     res = differential_evolution(lambda X: fitness(X.T), list(zip(*bounds)), popsize=10, maxiter=150,
                                  tol=1e-10, polish=False, vectorized=True, updating="deferred", seed=seed)
     f0 = float(fitness(np.zeros((1, len(bounds[0]))))[0])
-    return CalibrationResult(method_name, cls.from_array(res.x), average_error_mm(f0),
-                             average_error_mm(res.fun), time.perf_counter() - t0, int(res.nfev))
+    return CalibrationResult(x=res.x, fun=float(res.fun), nfev=int(res.nfev), nit=int(res.nit),
+                             success=bool(res.success), message=str(res.message), method=method_name,
+                             parameters=cls.from_array(res.x), initial_error_mm=average_error_mm(f0),
+                             average_error_mm=average_error_mm(res.fun), seconds=time.perf_counter() - t0)
 
 
 def two_step(method, top, bottom, asm, seed):

@@ -20,14 +20,14 @@ _PSO = PSOOptions(n_particles=8, max_iter=40, patience=5, xtol=1e-2)
 def test_paper_rule_keeps_sweeping_while_a_flat_parameter_wanders():
     res = infopso(_flat_in_x1, [[0], [1]], _BOUNDS, np.ones(2), rng=1,
                   options=InfoPSOOptions(pso=_PSO, max_sweeps=4, rule="paper"))
-    assert res.sweeps == 4 and not res.converged
+    assert res.nit == 4 and not res.success
     assert res.x[0] == pytest.approx(0.3, abs=0.05)
 
 
 def test_trusbot_rule_stops_when_a_sweep_gains_nothing():
     res = infopso(_flat_in_x1, [[0], [1]], _BOUNDS, np.ones(2), rng=1,
                   options=InfoPSOOptions(pso=_PSO, max_sweeps=4, rule="trusbot"))
-    assert res.converged and res.sweeps < 4
+    assert res.success and res.nit < 4
     assert res.x[0] == pytest.approx(0.3, abs=0.05)
 
 

@@ -5,8 +5,9 @@ from trusbot.calibration import CalibrationResult, with_result
 
 
 def _result(parameters) -> CalibrationResult:
-    return CalibrationResult(method="lm", parameters=parameters, initial_error_mm=1.0,
-                             average_error_mm=0.5, seconds=0.0, nfev=1, std={"x": 0.1})
+    return CalibrationResult(x=parameters.as_array(), fun=0.25, nfev=1, nit=1, success=True, message="",
+                             method="lm", parameters=parameters, initial_error_mm=1.0,
+                             average_error_mm=0.5, seconds=0.0, std={"x": 0.1})
 
 
 def test_with_result_puts_each_part_in_its_place():

@@ -83,36 +83,38 @@ def _check_method(method: str) -> None:
         raise TrusbotError(f"unknown method '{method}'; expected one of {', '.join(METHODS)}")
 
 
-def _finish(method, fitness, kind, x, seconds, nfev, scale, *, fit=None, history=(),
+def _finish(method, fitness, kind, x, seconds, nfev, nit, scale, *, fit=None, history=(),
             message="", success=True) -> CalibrationResult:
     """The result object of any method: errors at zero and at ``x``, observability, warnings."""
     names = kind.NAMES
+    x = np.asarray(x, float)
     params = kind.from_array(x)
-    f0, f1 = fitness(np.stack([np.zeros(len(names)), np.asarray(x, float)]))
+    f0, f1 = fitness(np.stack([np.zeros(len(names)), x]))
     if not (np.isfinite(f0) and np.isfinite(f1) and np.all(np.isfinite(x))):
         # the readers refuse non-physical measurements; this is the last line of defence
         raise TrusbotError(f"{method}: the fitness is not finite (initial {float(f0):g}, final "
                            f"{float(f1):g} mm²): the measurements or the model are not physical; "
                            "no result")
     obs = observability(fitness.jacobian(x), scale, names)
-    result = CalibrationResult(method=method, parameters=params, initial_error_mm=average_error_mm(f0),
-                               average_error_mm=average_error_mm(f1), seconds=seconds, nfev=nfev,
-                               observability=obs, history=list(history), message=message,
-                               success=bool(success))
-    if fit is not None:
-        rep = covariance_report(fit.cov, names)
-        result.std, result.correlation = rep["std"], rep["correlation"]
-        result.residual_sigma_mm = float(fit.sigma)
+    warnings = []
     warning = obs.warning()
     if warning:
-        result.warnings.append(warning)
-    if isinstance(params, StageErrors) and not result.physical:
-        result.warnings.append(
+        warnings.append(warning)
+    if isinstance(params, StageErrors) and params.max_length_error_mm() > PHYSICAL_LENGTH_LIMIT_MM:
+        warnings.append(
             f"unphysical: a length error is {params.max_length_error_mm():.1f} mm "
             f"(> {PHYSICAL_LENGTH_LIMIT_MM:.0f} mm); the fit has slid along the valley where "
             "δθ2 − δθ1, δr, δd1 and δd2 trade against each other, so these values only fit "
             "this data set (as the paper's traditional PSO, Tables 2–3). Prefer map or infopso.")
-    return result
+    spread = {}
+    if fit is not None:
+        rep = covariance_report(fit.cov, names)
+        spread = dict(std=rep["std"], correlation=rep["correlation"], residual_sigma_mm=float(fit.sigma))
+    return CalibrationResult(x=x, fun=float(f1), nfev=int(nfev), nit=int(nit), success=bool(success),
+                             message=message, method=method, parameters=params,
+                             initial_error_mm=average_error_mm(f0), average_error_mm=average_error_mm(f1),
+                             seconds=seconds, observability=obs, history=list(history),
+                             warnings=warnings, **spread)
 
 
 def _swarm_or_least_squares(method, fitness, kind, bounds, scale, options, rng, progress):
@@ -124,12 +126,12 @@ def _swarm_or_least_squares(method, fitness, kind, bounds, scale, options, rng, 
         t0 = time.perf_counter()
         res = pso(fitness, bounds, options=options.pso, rng=rng,
                   callback=(lambda *a: progress()) if progress else None)
-        return _finish(method, fitness, kind, res.x, time.perf_counter() - t0, res.nfev, scale,
+        return _finish(method, fitness, kind, res.x, time.perf_counter() - t0, res.nfev, res.nit, scale,
                        history=res.history.tolist(), message=res.message, success=res.success)
     fit = fit_lm(fitness, x_scale=scale) if method == "lm" else fit_map(
         fitness, scale, tracker_sigma_mm=options.tracker_sigma_mm, robust=options.robust)
-    return _finish(method, fitness, kind, fit.x, fit.seconds, fit.nfev, scale, fit=fit,
-                   message=str(fit.message), success=fit.success)
+    return _finish(method, fitness, kind, fit.x, fit.seconds, fit.nfev, fit.nit, scale, fit=fit,
+                   message=fit.message, success=fit.success)
 
 
 @lru_cache(maxsize=8)
@@ -171,10 +173,10 @@ def calibrate_stage(data: StageData, method: str = "infopso", *,
     res = infopso(fitness, groups, stage_bounds(geometry), scale, options=options.infopso,
                   rng=rng, callback=(lambda *a: progress()) if progress else None)
     names = StageErrors.NAMES
-    msg = (f"{res.sweeps} sweeps over groups {[[names[i] for i in g] for g in groups]}; "
-           + ("converged" if res.converged else "stopped at the sweep cap"))
-    return _finish(method, fitness, StageErrors, res.x, res.seconds, res.nfev, scale,
-                   history=res.history, message=msg, success=res.converged)
+    msg = (f"{res.nit} sweeps over groups {[[names[i] for i in g] for g in groups]}; "
+           + ("converged" if res.success else "stopped at the sweep cap"))
+    return _finish(method, fitness, StageErrors, res.x, res.seconds, res.nfev, res.nit, scale,
+                   history=res.history, message=msg, success=res.success)
 
 
 def calibrate_assembly(data: AssemblyData, stages: Calibration, method: str = "infopso", *,

@@ -22,6 +22,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from .pso import PSOOptions, PSOResult, pso
+from .solver_result import SolverResult
 
 __all__ = ["INFOPSO_RULES", "InfoPSOOptions", "InfoPSOResult", "infopso"]
 
@@ -62,13 +63,23 @@ class InfoPSOOptions:
             raise ConfigError(f"InfoPSO rule {self.rule!r} is not one of {', '.join(INFOPSO_RULES)}")
 
 
-@dataclass
-class InfoPSOResult:
-    x: np.ndarray
-    fun: float
-    nfev: int
-    sweeps: int
-    converged: bool
+@dataclass(frozen=True)
+class InfoPSOResult(SolverResult):
+    """Outcome of :func:`infopso`: the :class:`SolverResult` fields and the steps.
+
+    ``nit`` counts sweeps over the groups; ``success`` is a stop on the change (or no-gain)
+    rule rather than at ``max_sweeps``.
+
+    Attributes
+    ----------
+    history : list of float
+        Fitness before the first sweep and after each sweep.
+    steps : list of PSOResult
+        One PSO per group per sweep, in order.
+    seconds : float
+        Solver time, s.
+    """
+
     history: list
     steps: list[PSOResult]
     seconds: float
@@ -131,6 +142,8 @@ def infopso(fun: Callable[[np.ndarray], np.ndarray], groups: Sequence[Sequence[i
             converged = True
             break
     # the last step's best is the fitness at x: each step only changes its own group
-    return InfoPSOResult(x=x, fun=steps[-1].fun, nfev=nfev, sweeps=sweep,
-                         converged=converged, history=history, steps=steps,
+    message = (f"{sweep} sweeps: " + ("the last changed nothing that matters" if converged
+                                      else "stopped at max_sweeps"))
+    return InfoPSOResult(x=x, fun=steps[-1].fun, nfev=nfev, nit=sweep, success=converged,
+                         message=message, history=history, steps=steps,
                          seconds=time.perf_counter() - t0)

@@ -32,6 +32,7 @@ from typing import Callable
 
 import numpy as np
 
+from .solver_result import SolverResult
 
 __all__ = ["fit_lm", "fit_map", "LSFit", "LM_FTOL", "LM_XTOL"]
 
@@ -40,13 +41,14 @@ LM_XTOL = 1e-6
 
 
 @dataclass(frozen=True)
-class LSFit:
-    """Result of :func:`fit_lm` and :func:`fit_map`.
+class LSFit(SolverResult):
+    """Result of :func:`fit_lm` and :func:`fit_map`: the :class:`SolverResult` fields and more.
+
+    ``fun`` is the fitness (eq. 7 or 8, mm²) at ``x``; ``nit`` counts Jacobian evaluations
+    (one per Levenberg–Marquardt iteration, summed over MAP's rounds).
 
     Attributes
     ----------
-    x : ndarray, shape (p,)
-    nfev : int
     seconds : float
         Solver time.
     cov : ndarray, shape (p, p)
@@ -57,19 +59,13 @@ class LSFit:
         Unweighted Jacobian of the residuals at ``x``.
     dof : float
         n − p (LM) or n − p_eff (MAP).
-    message : str
-    success : bool
     """
 
-    x: np.ndarray
-    nfev: int
     seconds: float
     cov: np.ndarray
     sigma: float
     jac: np.ndarray
     dof: float
-    message: str
-    success: bool
 
 
 def _problem(fitness) -> tuple[Callable, Callable, int]:
@@ -117,8 +113,9 @@ def fit_lm(fitness, *, x0: np.ndarray | None = None, x_scale: np.ndarray | None 
     dof = max(r.size - p, 1)
     sigma2 = float(r @ r) / dof
     cov = sigma2 * np.linalg.pinv(J.T @ J)
-    return LSFit(x=sol.x, nfev=int(sol.nfev), seconds=seconds, cov=cov, sigma=float(np.sqrt(sigma2)),
-                 jac=J, dof=float(dof), message=sol.message, success=bool(sol.success))
+    return LSFit(x=sol.x, fun=_fitness_at(fitness, sol.x), nfev=int(sol.nfev), nit=int(sol.njev or 0),
+                 success=bool(sol.success), message=str(sol.message), seconds=seconds, cov=cov,
+                 sigma=float(np.sqrt(sigma2)), jac=J, dof=float(dof))
 
 
 def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
@@ -152,7 +149,7 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
     x = np.zeros(p)
     sigma = float(tracker_sigma_mm)
     t0 = time.perf_counter()
-    nfev = 0
+    nfev = njev = 0
     for _ in range(max_rounds):
         def wfun(z, s=sigma):
             return np.concatenate([fun(z) / s, z / prior_sd])
@@ -162,6 +159,7 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
         kwargs = dict(loss="soft_l1", f_scale=3.0, method="trf") if robust else dict(method="lm")
         sol = least_squares(wfun, x, jac=wjac, xtol=1e-12, ftol=1e-12, gtol=1e-12, **kwargs)
         nfev += int(sol.nfev)
+        njev += int(sol.njev or 0)
         x = sol.x
         r, Jd = fun(x), jac(x)
         JtJ = Jd.T @ Jd
@@ -181,5 +179,9 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
     seconds = time.perf_counter() - t0
     # posterior covariance at the final σ (Jd is that of the last round's x)
     cov = np.linalg.inv(JtJ / sigma**2 + prior_precision)
-    return LSFit(x=x, nfev=nfev, seconds=seconds, cov=cov, sigma=sigma, jac=Jd, dof=dof,
-                 message=sol.message, success=bool(sol.success))
+    return LSFit(x=x, fun=_fitness_at(fitness, x), nfev=nfev, nit=njev, success=bool(sol.success),
+                 message=str(sol.message), seconds=seconds, cov=cov, sigma=sigma, jac=Jd, dof=dof)
+
+
+def _fitness_at(fitness, x: np.ndarray) -> float:
+    return float(fitness(np.asarray(x, float)[None, :])[0])

@@ -19,6 +19,8 @@ from typing import Callable
 
 import numpy as np
 
+from .solver_result import SolverResult
+
 __all__ = ["PSOOptions", "PSOResult", "pso"]
 
 
@@ -62,33 +64,19 @@ class PSOOptions:
             raise ValueError(f"vmax_fraction = {self.vmax_fraction} must lie in (0, 1]")
 
 
-@dataclass
-class PSOResult:
-    """Outcome of :func:`pso` (in the manner of scipy's ``OptimizeResult``).
+@dataclass(frozen=True)
+class PSOResult(SolverResult):
+    """Outcome of :func:`pso`: the :class:`SolverResult` fields and the history.
+
+    ``x`` is the best position found, ``nfev`` counts particles × swarm calls, ``nit`` the
+    iterations, ``success`` a stop on the tolerance rather than the iteration cap.
 
     Attributes
     ----------
-    x : ndarray, shape (D,)
-        Best position found.
-    fun : float
-        Its fitness.
-    nfev : int
-        Fitness evaluations (particles × swarm calls).
-    nit : int
-        Iterations.
-    success : bool
-        True when the run stopped on the tolerance rather than the iteration cap.
-    message : str
     history : ndarray, shape (nit + 1,)
         Best fitness after each iteration (index 0: the initial swarm).
     """
 
-    x: np.ndarray
-    fun: float
-    nfev: int
-    nit: int
-    success: bool
-    message: str
     history: np.ndarray = field(repr=False)
 
 

@@ -9,13 +9,18 @@ import numpy as np
 from ..params import AssemblyErrors, StageErrors
 from .identifiability import Observability
 from .priors import PHYSICAL_LENGTH_LIMIT_MM
+from .solver_result import SolverResult
 
 __all__ = ["CalibrationResult"]
 
 
-@dataclass
-class CalibrationResult:
+@dataclass(frozen=True)
+class CalibrationResult(SolverResult):
     """Identified parameters and how much to trust them.
+
+    The :class:`SolverResult` fields are those of the method's solver: ``x`` the parameters as
+    a vector (in :attr:`StageErrors.NAMES` or :attr:`AssemblyErrors.NAMES` order), ``fun`` the
+    fitness there (mm²), ``nit`` the solver's iterations.
 
     Attributes
     ----------
@@ -48,15 +53,12 @@ class CalibrationResult:
     initial_error_mm: float
     average_error_mm: float
     seconds: float
-    nfev: int
     std: dict | None = None
     correlation: list | None = None
     observability: Observability | None = None
     residual_sigma_mm: float | None = None
     history: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
-    message: str = ""
-    success: bool = True
 
     @property
     def physical(self) -> bool:
@@ -73,10 +75,11 @@ class CalibrationResult:
             "average_error_mm": self.average_error_mm,
             "seconds": self.seconds,
             "nfev": self.nfev,
+            "nit": self.nit,
+            "success": self.success,
             "physical": self.physical,
             "warnings": self.warnings,
             "message": self.message,
-            "success": self.success,
         }
         if self.std is not None:
             out["std"] = self.std
