@@ -33,7 +33,7 @@ from trusbot.calibration import StageFitness, calibrate_stage
 from trusbot.calibration import stage_fitness_kernel as sfk
 from trusbot.kinematics import chunks, stage_fk, stage_ik
 from trusbot.kinematics.stage import _fk_reference, _fk_tan_half_kernel
-from trusbot.planning import plan
+from trusbot.planning import check_plan, plan
 from trusbot.planning_batch import plan_many
 from trusbot.twin import VirtualRobot, run_stage_protocol, single_stage_protocol
 
@@ -189,21 +189,25 @@ def main() -> None:
     fit_best = min(b for _, b, _ in fit_rows[1:])
 
     # ---------------------------------------------------------------- InfoPSO
-    def infopso_seconds():
-        return [calibrate_stage(data, "infopso", seed=s).seconds for s in range(max(rep, 5))]
+    ipso_x = {}
+
+    def infopso_seconds(name):
+        runs = [calibrate_stage(data, "infopso", seed=s) for s in range(max(rep, 5))]
+        ipso_x[name] = np.array([r.parameters.as_array() for r in runs])
+        return [r.seconds for r in runs]
     calibrate_stage(data, "infopso", seed=0)
     ipso = {"fitness by `stage_fk` (trusbot before)": None}
     original_call = StageFitness.__call__
     StageFitness.__call__ = lambda self, X: type(self).__mro__[1].__call__(self, X)
-    ipso["fitness by `stage_fk` (trusbot before)"] = infopso_seconds()
+    ipso["fitness by `stage_fk` (trusbot before)"] = infopso_seconds("fitness by `stage_fk` (trusbot before)")
     StageFitness.__call__ = original_call
     os.environ["TRUSBOT_NUMBA"] = "0"
     sfk.compiled_kernel.cache_clear()
-    ipso["angle addition, numpy"] = infopso_seconds()
+    ipso["angle addition, numpy"] = infopso_seconds("angle addition, numpy")
     del os.environ["TRUSBOT_NUMBA"]
     sfk.compiled_kernel.cache_clear()
     if sfk.compiled_kernel() is not None:
-        ipso["**angle addition, numba**"] = infopso_seconds()
+        ipso["**angle addition, numba**"] = infopso_seconds("**angle addition, numba**")
     ipso_med = min(float(np.median(v)) for v in ipso.values())
 
     # ---------------------------------------------------------------- plan
@@ -218,6 +222,13 @@ def main() -> None:
         for t, e in zip(targets, entries):
             plan(t, entry=e, calibration=cal)
     plan_best, _ = timed(plan_loop, 3)
+    p0 = plan(targets[0], entry=entries[0], calibration=cal)
+
+    def check_loop():
+        for _ in range(k):
+            check_plan(p0, calibration=cal, entry=entries[0])
+    check_best, _ = timed(check_loop, 3)
+    check_us = check_best / k * 1e6
     batch_best, _ = timed(lambda: plan_many(targets, entries=entries, calibration=cal), rep)
     plan_us, batch_us = plan_best / k * 1e6, batch_best / k * 1e6
 
@@ -252,7 +263,6 @@ def main() -> None:
         lambda: StageFitness(big_data)(x[None]))
     del os.environ["TRUSBOT_NUMBA"]
     sfk.compiled_kernel.cache_clear()
-    del big, big_pts, big_data
 
     # ---------------------------------------------------------------- write
     def rate_table(rows, count, unit):
@@ -272,12 +282,19 @@ def main() -> None:
         body += f"| {name} | {28 / b:.3g} | {b * 1e6:.0f} | {b / swarm_base:.3f} |\n"
     lines.append(body)
     body = ("### InfoPSO, 288-pose protocol (paper scenario, top stage), solver seconds over seeds\n\n"
-            "| fitness | median s | max s | ÷ eq. (1) on 10⁶ points |\n|---|---|---|---|\n")
+            "Last column: the largest difference of the identified parameters (rad, mm) from those "
+            "of the fitness before, same seeds: the fast fitness changes no result.\n\n"
+            "| fitness | median s | max s | ÷ eq. (1) on 10⁶ points | max |Δx| to before |\n"
+            "|---|---|---|---|---|\n")
+    before_x = ipso_x["fitness by `stage_fk` (trusbot before)"]
     for name, v in ipso.items():
-        body += f"| {name} | {np.median(v):.3f} | {np.max(v):.3f} | {np.median(v) / base_best:.2f} |\n"
+        dx = float(np.max(np.abs(ipso_x[name] - before_x)))
+        body += (f"| {name} | {np.median(v):.3f} | {np.max(v):.3f} | {np.median(v) / base_best:.2f} | "
+                 f"{dx:.1e} |\n")
     lines.append(body)
     lines.append("### Planning\n\n| what | µs a target |\n|---|---|\n"
                  f"| `plan()` one target with entry point (scalar path), loop over {k} | {plan_us:.1f} |\n"
+                 f"| of which `check_plan()`, its forward-kinematics check (DESIGN §9) | {check_us:.1f} |\n"
                  f"| `plan_many()` batch of {k} targets with entry points | {batch_us:.1f} |\n")
     body = "### Start-up (subprocess wall time)\n\n| command | best s | median s |\n|---|---|---|\n"
     for name, (b, med) in startup.items():
@@ -304,7 +321,8 @@ def main() -> None:
          fit_best / swarm_base <= 0.15),
         ("InfoPSO, 288 poses, median", "≤ 0.1 s", f"{ipso_med:.3f} s", ipso_med <= 0.1),
         ("InfoPSO ÷ eq. (1) on 10⁶ points", "≤ 1.0×", f"{ipso_med / base_best:.2f}×", ipso_med / base_best <= 1.0),
-        ("plan(), one target", "≤ 50 µs", f"{plan_us:.1f} µs", plan_us <= 50),
+        ("plan(), one target", "≤ 50 µs",
+         f"{plan_us:.1f} µs ({plan_us - check_us:.1f} µs without its check_plan)", plan_us <= 50),
         ("`informative` / `calibrate` start-up (`--help`)", "≤ 0.2 s",
          f"{help_s:.3f} s (numpy's import alone: {numpy_s:.3f} s)", help_s <= 0.2),
         ("memory, FK/IK/fitness on 10⁷ points", "a few × input", f"≤ {max(mem.values()) / in_mb:.1f}×",

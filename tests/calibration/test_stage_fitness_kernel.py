@@ -96,3 +96,13 @@ def test_one_particle():
     x = _swarm(1)
     assert f(x).shape == (1,)
     assert f(x)[0] == pytest.approx(_reference(f, x)[0], rel=1e-12)
+
+
+def test_numpy_form_in_blocks_equals_one_block(monkeypatch):
+    f = StageFitness(_data(n=2000, seed=7))
+    X = _swarm(30, seed=8)
+    whole = sfk.stage_fitness_numpy(X, f.poses)
+    monkeypatch.setattr(sfk, "_NUMPY_BLOCK", 30 * 97)  # ragged blocks of 97 poses
+    blocks = sfk.stage_fitness_numpy(X, f.poses)
+    assert _rel_diff(blocks, whole) < 1e-12
+    assert _rel_diff(blocks, _reference(f, X)) < 1e-12

@@ -80,11 +80,33 @@ def pose_trig(joints: np.ndarray, measured: np.ndarray, geometry: StageGeometry)
     return PoseTrig(joints, measured, geometry)
 
 
+_NUMPY_BLOCK = 1 << 18  # particle × pose pairs per block of the numpy form (memory bound)
+
+
 def stage_fitness_numpy(X: np.ndarray, poses: PoseTrig) -> np.ndarray:
-    """Eq. (7) for particles X (P, 7), shape (P,); numpy only."""
+    """Eq. (7) for particles X (P, 7), shape (P,); numpy only.
+
+    Swarms of up to :data:`_NUMPY_BLOCK` particle × pose pairs (28 × 288 is 8064) are one
+    block; larger ones are summed over blocks of poses, so the temporaries stay bounded.
+    """
     X = np.asarray(X, float)
     n, M = X.shape[0], poses.W.shape[1]
-    g = poses.geometry
+    if n * M <= _NUMPY_BLOCK:
+        return _numpy_block(X, poses.W, poses.px, poses.py, poses.geometry, M)
+    step = max(1, _NUMPY_BLOCK // max(n, 1))
+    total = np.zeros(n)
+    for start in range(0, M, step):
+        rows = slice(start, start + step)
+        part = _numpy_block(X, poses.W[:, rows], poses.px[rows], poses.py[rows], poses.geometry, 1)
+        total += part
+    total /= M
+    return np.where(np.isfinite(total), total, np.inf)
+
+
+def _numpy_block(X: np.ndarray, W: np.ndarray, px: np.ndarray, py: np.ndarray, g: StageGeometry,
+                 divide_by: int) -> np.ndarray:
+    """Σ over the poses of W of the squared residual norms, ÷ ``divide_by``, +inf where undefined."""
+    n, M = X.shape[0], W.shape[1]
     dpsi = 0.5 * (X[:, 0] + X[:, 1])
     dh = 0.5 * (X[:, 1] - X[:, 0])
     r = g.r_mm + X[:, 2]
@@ -97,7 +119,7 @@ def stage_fitness_numpy(X: np.ndarray, poses: PoseTrig) -> np.ndarray:
     coef[:, 1, 0], coef[:, 1, 1] = k * sdh, k * cdh       # (r/d1) sin h*
     coef[:, 2, 2], coef[:, 2, 3] = cdp, -sdp              # cos ψ*
     coef[:, 3, 2], coef[:, 3, 3] = sdp, cdp               # sin ψ*
-    R = (coef.reshape(4 * n, 4) @ poses.W).reshape(n, 4, M)
+    R = (coef.reshape(4 * n, 4) @ W).reshape(n, 4, M)
     A, B, C, D = R[:, 0], R[:, 1], R[:, 2], R[:, 3]
     B *= B
     np.subtract(1.0, B, out=B)
@@ -106,13 +128,13 @@ def stage_fitness_numpy(X: np.ndarray, poses: PoseTrig) -> np.ndarray:
         B *= L[:, None]
         A -= B                                            # ρ
         C *= A
-        C += np.subtract.outer(X[:, 5], poses.px)         # x residual
+        C += np.subtract.outer(X[:, 5], px)               # x residual
         D *= A
-        D += np.subtract.outer(X[:, 6], poses.py)         # y residual
+        D += np.subtract.outer(X[:, 6], py)               # y residual
         C *= C
         D *= D
         C += D
-        value = C.sum(axis=1) / M
+        value = C.sum(axis=1) / divide_by
     return np.where(np.isfinite(value), value, np.inf)
 
 

@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import os
 import threading
-from concurrent.futures import ThreadPoolExecutor
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from concurrent.futures import ThreadPoolExecutor
 
 __all__ = ["CHUNK_POINTS", "THREAD_MIN_POINTS", "map_chunks", "n_threads"]
 
@@ -42,6 +44,8 @@ def n_threads() -> int:
 
 
 def _executor(workers: int) -> ThreadPoolExecutor:
+    from concurrent.futures import ThreadPoolExecutor  # only when a large input needs threads
+
     with _pool_lock:
         if workers not in _pools:
             _pools[workers] = ThreadPoolExecutor(max_workers=workers,
