@@ -284,7 +284,7 @@ def main() -> None:
     body = ("### InfoPSO, 288-pose protocol (paper scenario, top stage), solver seconds over seeds\n\n"
             "Last column: the largest difference of the identified parameters (rad, mm) from those "
             "of the fitness before, same seeds: the fast fitness changes no result.\n\n"
-            "| fitness | median s | max s | ÷ eq. (1) on 10⁶ points | max |Δx| to before |\n"
+            "| fitness | median s | max s | ÷ eq. (1) on 10⁶ points | largest Δx to before |\n"
             "|---|---|---|---|---|\n")
     before_x = ipso_x["fitness by `stage_fk` (trusbot before)"]
     for name, v in ipso.items():
@@ -308,6 +308,11 @@ def main() -> None:
 
     def verdict(ok):
         return "met" if ok else "**NOT met**"
+
+    def by(value, goal, larger_is_better):
+        """How far a missed target is off, in per cent of the goal."""
+        miss = (goal - value) / goal if larger_is_better else (value - goal) / goal
+        return f" (off by {100 * miss:.0f} %)" if miss > 0 else ""
     fit_rate = 28 / fit_best
     help_s = max(startup["`trusbot informative --help`"][0], startup["`trusbot calibrate stage --help`"][0])
     numpy_s = startup["`python -c 'import numpy'` (the floor of any numpy program)"][0]
@@ -328,8 +333,18 @@ def main() -> None:
         ("memory, FK/IK/fitness on 10⁷ points", "a few × input", f"≤ {max(mem.values()) / in_mb:.1f}×",
          max(mem.values()) / in_mb <= 4),
     ]
+    numbers = {  # (value, goal, larger is better) of each target row, for the size of a miss
+        0: (n / fk_best, 5e7, True), 1: (base_best / fk_best, 5, True), 2: (n / ik_best, 1.5e7, True),
+        3: (base_best / ik_best, 1.5, True), 4: (fit_rate, 5e5, True), 5: (fit_best / swarm_base, 0.15, False),
+        6: (ipso_med, 0.1, False), 7: (ipso_med / base_best, 1.0, False), 8: (plan_us, 50, False),
+        9: (help_s, 0.2, False), 10: (max(mem.values()) / in_mb, 4, False)}
     head = "| target | goal | measured | |\n|---|---|---|---|\n" + "".join(
-        f"| {a} | {b} | {c} | {verdict(d)} |\n" for a, b, c, d in targets_rows)
+        f"| {a} | {b} | {c} | {verdict(d)}{'' if d else by(*numbers[i])} |\n"
+        for i, (a, b, c, d) in enumerate(targets_rows))
+    head += ("\nA target missed in absolute terms while its ratio to eq. (1) (measured in the same "
+             "seconds) is met is the machine's load: the absolute figures of this shared 2-core machine "
+             "vary by 2–3× from run to run, the ratios much less. `plan()` and the start-up have no such "
+             "yardstick; the start-up is compared with numpy's own import, measured alongside.\n")
     note = ("Means chosen (see the rows above): numpy with the tangent half-angle identity for FK "
             "(numpy's vectorised tan costs a fraction of its sin/cos), the requested IK branch only with "
             "an algebraic Newton step, both over cache-sized chunks on the machine's two cores "

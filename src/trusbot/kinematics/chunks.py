@@ -4,9 +4,11 @@ The stage kinematics are a few dozen arithmetic passes over the points. Done ove
 whole array of 10⁶ points each pass streams 8 MB through memory; done over chunks of
 :data:`CHUNK_POINTS` points the temporaries stay in the L2 cache and are reused, and
 the chunks run on ``min(2, cpu count)`` threads (numpy releases the GIL inside its
-loops). Measured in ``bench/kinematics.py``: the chunking alone is worth about 2×, the
-second thread another 1.5–1.8× on 2 cores. It also bounds the memory: the temporaries
-of all the chunks in flight, not of the whole input.
+loops). Measured in ``bench/kinematics.py`` (see bench/RESULTS.md): the chunking alone is
+worth 2–3× on FK and IK (the temporaries stay in cache); the second thread pays only when the
+second core is free — on this shared machine it ranged from 0.8× to 1.5× of one thread between
+runs, so ``TRUSBOT_THREADS=1`` is the setting for a busy machine. Chunking also bounds the
+memory: the temporaries of the chunks in flight, not of the whole input.
 
 Arrays below :data:`THREAD_MIN_POINTS` points run in the calling thread, in one piece.
 Set ``TRUSBOT_THREADS=1`` to never use a thread.
