@@ -169,3 +169,18 @@ def test_impossible_geometry_is_refused(tmp_path, capsys):
     cfg.write_text("[top]\ndelta_max_deg = 60\n")
     assert main(["--config", str(cfg), "workspace"]) == 2
     assert "singular" in capsys.readouterr().err
+
+
+def test_workspace_figure_of_an_annulus(tmp_path, capsys):
+    cfg = tmp_path / "g.toml"
+    cfg.write_text("[top]\ndelta_max_deg = 40\n[bottom]\ndelta_max_deg = 40\n")
+    fig = tmp_path / "w.png"
+    assert main(["--config", str(cfg), "workspace", "--figure", str(fig)]) == 0
+    assert fig.stat().st_size > 0
+    assert "an annulus 17.019–34.896 mm" in capsys.readouterr().out
+
+
+def test_informative_prints_units(capsys):
+    assert main(["informative"]) == 0
+    lines = {x.split()[0]: x.split() for x in capsys.readouterr().out.splitlines()}
+    assert lines["dtheta1"][1] == "mm/rad" and lines["dr"][1] == "mm/mm"

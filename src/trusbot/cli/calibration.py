@@ -61,10 +61,13 @@ def _cmd_informative(args: argparse.Namespace) -> int:
     if args.json:
         print_json(doc)
     else:
-        print(f"{'parameter':10s}{'max informative':>16s}{'paper Table 1':>15s}"
-              f"{'× tolerance':>13s}{'collinearity':>14s}")
+        # ∂f*/∂p: mm per rad for the home offsets, mm per mm for the lengths and offsets;
+        # "× tolerance" is mm (the tolerance times the value), collinearity is dimensionless
+        print(f"{'parameter':10s}{'unit':>8s}{'max informative':>16s}{'paper Table 1':>15s}"
+              f"{'× tol. (mm)':>13s}{'collinearity':>14s}")
         for name in iv.names:
-            print(f"{name:10s}{iv.maximum[name]:16.3f}{doc['paper_table1'][name]:15.1f}"
+            unit = "mm/rad" if name.startswith("dtheta") else "mm/mm"
+            print(f"{name:10s}{unit:>8s}{iv.maximum[name]:16.3f}{doc['paper_table1'][name]:15.1f}"
                   f"{iv.tolerance_scaled[name]:13.3f}{iv.collinearity[name]:14.1f}")
         print("groups (InfoPSO order): " + "  ".join("{" + ", ".join(g) + "}" for g in iv.groups))
     return EXIT_OK

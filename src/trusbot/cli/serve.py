@@ -8,7 +8,8 @@ import sys
 
 from ..errors import TrusbotError
 from ..twin import SCENARIOS
-from ._common import EXIT_OK, add_command, calibration, check_files, geometry, number, port, seed
+from ._common import (EXIT_OK, add_command, calibration_used, check_files, geometry, load_params,
+                      number, port, seed)
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -49,7 +50,10 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     else:
         robot = VirtualRobot(robot_geometry, scenario=args.scenario, seed=args.seed,
                              clock=WallClock(speed=args.speed))
-    controller = BRPController(robot, robot_geometry, calibration(args.params))
+    loaded = load_params(args.params, robot_geometry)
+    calibration_used(loaded, ["stages.top", "stages.bottom", "assembly"], "serve (planning)")
+    print(f"trusbot serve: plans with {loaded.source.describe()}", file=sys.stderr)
+    controller = BRPController(robot, robot_geometry, loaded.calibration)
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"trusbot: warning: listening on {args.host}, not only on this machine",
               file=sys.stderr)

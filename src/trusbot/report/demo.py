@@ -27,7 +27,8 @@ from ..calibration import (METHODS, CalibrationOptions, InfoPSOOptions, PSOOptio
                            calibrate_stage, calibration_from_results, informative_values, verify)
 from ..errors import InterlockError, OutputFileError
 from ..insertion import execute_insertion
-from ..io import write_assembly_csv, write_calibration, write_stage_csv, write_text_atomic
+from ..io import (measurement_tags, write_assembly_csv, write_calibration, write_stage_csv,
+                  write_text_atomic)
 from ..io.atomic import move_into_place, resolve_output
 from ..io.outputs import same_file
 from ..io.json_values import json_default
@@ -221,7 +222,8 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
         say(f"{stage} stage")
         t0 = time.perf_counter()
         data = run_stage_protocol(robot, stage, _stage_protocol(geometry.stage(stage)))
-        write_stage_csv(out / "data" / f"{stage}_stage.csv", data)
+        write_stage_csv(out / "data" / f"{stage}_stage.csv", data, tags=measurement_tags(
+            "stage", stage=stage, protocol="radial", source="twin", scenario=scenario, seed=str(seed)))
         rows, objs = {}, {}
         for k, method in enumerate(METHODS):
             r = calibrate_stage(data, method, geometry=geometry.stage(stage), seed=seed + k,
@@ -246,7 +248,8 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
     say("assembly")
     t0 = time.perf_counter()
     asm_data = run_assembly_protocol(robot, assembly_protocol())
-    write_assembly_csv(out / "data" / "assembly.csv", asm_data)
+    write_assembly_csv(out / "data" / "assembly.csv", asm_data, tags=measurement_tags(
+        "assembly", protocol="pairs", source="twin", scenario=scenario, seed=str(seed)))
     calibrations, asm_rows = {}, {}
     for method in ("infopso", "map"):
         stages = calibration_from_results(stage_objs["top"][method], stage_objs["bottom"][method])
@@ -282,7 +285,8 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
     say("verification")
     t0 = time.perf_counter()
     ver_data = run_assembly_protocol(robot, verification_protocol())
-    write_assembly_csv(out / "data" / "verification.csv", ver_data)
+    write_assembly_csv(out / "data" / "verification.csv", ver_data, tags=measurement_tags(
+        "assembly", protocol="verification", source="twin", scenario=scenario, seed=str(seed)))
     ver = {m: verify(ver_data, c, geometry) for m, c in calibrations.items()}
     figures.targeting_figure(ver["infopso"], out / "targeting.png")
     figures.verification_figure(ver["infopso"], out / "verification_boxplots.png")

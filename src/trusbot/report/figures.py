@@ -91,8 +91,10 @@ def workspace_figure(report: WorkspaceReport, path: str | Path) -> Path:
         ax.set_ylabel("y (mm)")
         ax.set_title(title, fontsize=10)
         ax.legend(loc="lower right", fontsize=7)
+    apex = cone_req["achieved_apex_deg_at_center"]
+    shown = ("none (no vertical needle reaches the centre)" if apex is None else f"{apex:.2f}°")
     fig.suptitle(f"Insertion plane z = {circle['insertion_plane_z_mm']:.0f} mm: apex at the centre "
-                 f"{cone_req['achieved_apex_deg_at_center']:.2f}° (required {cone_req['required_apex_deg']:.0f}°)")
+                 f"{shown} (required {cone_req['required_apex_deg']:.0f}°)")
     return save(fig, path)
 
 
