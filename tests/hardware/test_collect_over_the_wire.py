@@ -122,3 +122,22 @@ def test_collect_with_an_unknown_robot_url_is_bad_input(tmp_path):
     r = subprocess.run([*CLI, "collect", "stage", "--stage", "top", "--robot", "ads://x", "--out",
                         str(tmp_path / "o.csv")], capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and "malformed" in r.stderr and not os.path.exists(tmp_path / "o.csv")
+
+
+def test_sim_injects_faults_from_its_command_line():
+    from trusbot.errors import HardwareFault, TrackerError
+    from trusbot.trackers.igtl import IgtlTracker
+    p = subprocess.Popen([*CLI, "sim", "--ads-port", "0", "--igtl-port", "0", "--speed", "50",
+                          "--inject", "homing_switch:5", "--inject", "out_of_view:top"],
+                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        ads, igtl = p.stdout.readline().strip(), p.stdout.readline().strip()
+        with AdsRobot(ads) as robot, pytest.raises(HardwareFault, match="theta_b1_rad switch never tripped"):
+            robot.home()
+        with IgtlTracker(igtl) as tracker:
+            assert tracker.sample("ins", 2).shape == (2, 3)
+            with pytest.raises(TrackerError, match="'top'.*out of view"):
+                tracker.sample("top", 1, timeout_s=0.3)
+    finally:
+        p.send_signal(signal.SIGTERM)
+        p.wait(timeout=10)

@@ -177,15 +177,17 @@ def _run(args: argparse.Namespace, run) -> int:
                              max_scatter_mm=args.max_scatter_mm, retries=args.retries)
     robot, tracker = _open(args)
     bar = None
-    if sys.stderr.isatty():
-        from tqdm import tqdm
-        bar = tqdm(desc=f"collect {args.out}", unit="pose", file=sys.stderr)
 
     def progress(done: int, total: int) -> None:
-        if bar is not None:
-            bar.total = total
-            bar.n = done
-            bar.refresh()
+        """A bar with ETA on a terminal, its rate from this run's poses only (not a resumed file's)."""
+        nonlocal bar
+        if not sys.stderr.isatty():
+            return
+        if bar is None:
+            from tqdm import tqdm
+            bar = tqdm(desc=f"collect {args.out}", unit="pose", file=sys.stderr, total=total,
+                       initial=done - 1)
+        bar.update(1)
 
     import signal
 
