@@ -45,7 +45,7 @@ def _rows(path):
 @pytest.fixture(scope="module")
 def sim():
     p = subprocess.Popen([*CLI, "sim", "--ads-port", "0", "--igtl-port", "0", "--speed", "20", "--seed",
-                          str(SEED), "--scenario", "ideal", "--rate-hz", "100", "--watchdog-s", "2"],
+                          str(SEED), "--scenario", "ideal", "--rate-hz", "100", "--watchdog-s", "3"],
                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         ads, igtl = p.stdout.readline().strip(), p.stdout.readline().strip()

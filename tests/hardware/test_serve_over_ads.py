@@ -54,7 +54,8 @@ class Nav:
 
 @pytest.fixture
 def rig():
-    sim = SimServer(VirtualRobot(scenario="ideal", seed=5, clock=WallClock(speed=50.0))).start()
+    sim = SimServer(VirtualRobot(scenario="ideal", seed=5, clock=WallClock(speed=50.0)),
+                    watchdog_timeout_s=3.0).start()
     serve = subprocess.Popen([sys.executable, "-m", "trusbot", "serve", "--robot", sim.ads_url, "--port", "0"],
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     lines: queue.Queue = queue.Queue()
