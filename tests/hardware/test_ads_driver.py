@@ -316,3 +316,20 @@ def test_unknown_injected_fault(plc):
         plc.inject("melt")
     with pytest.raises(ConfigError, match="axis 9 is not in 1..8"):
         plc.inject("drive_fault", axis=9)
+
+
+def test_after_an_emergency_stop_only_a_needle_retraction_moves_before_homing(homed):
+    q = homed.read_joints()
+    q[7] = 8.0
+    homed.move_joints(q)
+    homed.emergency_stop()
+    homed.reset()
+    assert not homed.homed
+    advance = q.copy()
+    advance[7] = 9.0
+    with pytest.raises(InterlockError, match="not homed"):
+        homed.move_joints(advance)
+    retract = homed.read_joints()
+    retract[7] = 0.0
+    homed.move_joints(retract)  # the needle comes out before homing, alone
+    assert homed.read_joints()[7] == 0.0
