@@ -141,3 +141,9 @@ def test_sim_injects_faults_from_its_command_line():
     finally:
         p.send_signal(signal.SIGTERM)
         p.wait(timeout=10)
+
+
+def test_sim_with_a_missing_truth_file_is_bad_input(tmp_path):
+    r = subprocess.run([*CLI, "sim", "--ads-port", "0", "--igtl-port", "0", "--truth", str(tmp_path / "none.json")],
+                       capture_output=True, text=True, timeout=30)
+    assert r.returncode == 2 and "none.json" in r.stderr and "Traceback" not in r.stderr
