@@ -132,3 +132,44 @@ def test_serve_refuses_a_bad_robot_address(url, match):
     r = subprocess.run([sys.executable, "-m", "trusbot", "serve", "--robot", url, "--port", "0"],
                        capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and match in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_fault_that_refuses_the_next_step_is_a_hardware_failure():
+    """A drive fault between the controller's fault check and its next step (a PLC races so)."""
+    from trusbot.errors import HardwareFault
+    from trusbot.igtl import BRPController
+
+    class FaultOnSecondMove:
+        def __init__(self, twin):
+            self.twin, self.moves = twin, 0
+
+        def __getattr__(self, name):
+            return getattr(self.twin, name)
+
+        def move_joints(self, q, *, wait=True):
+            self.moves += 1
+            if self.moves == 2:
+                raise HardwareFault("drive of axis 5 faulted")
+            return self.twin.move_joints(q, wait=wait)
+
+    twin = VirtualRobot(scenario="ideal", seed=5)
+    brp = BRPController(FaultOnSecondMove(twin))
+    out = []
+
+    def send(message):
+        out.extend(brp.handle(message))
+        for _ in range(50):
+            twin.advance(1.0)
+            out.extend(brp.tick(0.01))
+
+    for i, phase in enumerate(["START_UP", "PLANNING", "CALIBRATION"], 1):
+        send(pyigtl.StringMessage(phase, device_name=f"CMD_{i}"))
+    send(pyigtl.TransformMessage(IMAGE_FROM_BASE, device_name="CLB_4"))
+    send(pyigtl.StringMessage("TARGETING", device_name="CMD_5"))
+    T = np.eye(4)
+    T[:3, 3] = (IMAGE_FROM_BASE @ np.array([15.0, -12.0, -210.0, 1.0]))[:3]
+    send(pyigtl.TransformMessage(T, device_name="TGT_6"))
+    out.clear()
+    send(pyigtl.StringMessage("MOVE_TO_TARGET", device_name="CMD_7"))
+    final = [m for m in out if m.device_name == "MOVE_TO_TARGET"]
+    assert final and final[-1].code == Status.HARDWARE_FAILURE and "axis 5" in final[-1].status_string
