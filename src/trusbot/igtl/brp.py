@@ -467,9 +467,9 @@ class BRPController:
                 log.warning("%s step %s refused by the robot: %s", name, label, exc)
                 self._cancel_motion()
                 # a fault that struck between this tick's fault check and the step is a fault
-                fault = isinstance(exc, HardwareFault)
-                self._fault_reported = self._fault_reported or fault
-                out.append(status_message(name, Status.HARDWARE_FAILURE if fault else Status.NOT_READY,
+                faulted = isinstance(exc, HardwareFault)
+                self._fault_reported = self._fault_reported or faulted
+                out.append(status_message(name, Status.HARDWARE_FAILURE if faulted else Status.NOT_READY,
                                           self.phase.value, str(exc)))
                 return out
             log.info("%s step %s: joints %s (%.2f s)", self._label(), label, _fmt(q), duration)
