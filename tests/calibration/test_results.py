@@ -52,3 +52,15 @@ def test_calibration_results(ideal, method):
         assert np.all(result.x >= stage_bounds()[0]) and np.all(result.x <= stage_bounds()[1])
     doc = result.to_dict()
     assert doc["nit"] == result.nit and doc["success"] == result.success
+
+
+def test_evaluate_poses_and_covariance_report_are_dataclasses():
+    from trusbot.calibration import CovarianceReport, PoseEvaluation, covariance_report, evaluate_poses
+    joints = np.radians([[0.0, 40.0], [90.0, 125.0], [180.0, 215.0], [-90.0, -50.0], [45.0, 80.0],
+                         [135.0, 168.0], [-135.0, -100.0], [-45.0, -8.0]])
+    ev = evaluate_poses(joints)
+    assert isinstance(ev, PoseEvaluation) and ev.poses == 8 and ev.value > 0 and ev.protocol_288_value > 0
+    assert ev.to_dict()["observability"] == ev.observability.to_dict()
+    rep = covariance_report(np.diag([4.0, 9.0]), ("a", "b"))
+    assert isinstance(rep, CovarianceReport) and rep.std == {"a": 2.0, "b": 3.0}
+    assert rep.correlation == [[1.0, 0.0], [0.0, 1.0]]

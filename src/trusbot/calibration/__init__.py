@@ -11,9 +11,10 @@ from .._lazy import lazy_names
 if TYPE_CHECKING:
     from .calibrate import (CalibrationOptions, assembly_bounds, calibrate_assembly, calibrate_stage,
                             stage_bounds)
-    from .design import PoseDesign, candidate_joints, design_criterion, design_poses, evaluate_poses
+    from .design import PoseDesign, PoseEvaluation, candidate_joints, design_criterion, design_poses, evaluate_poses
     from .fitness import AssemblyFitness, StageFitness, average_error_mm
-    from .identifiability import Observability, covariance_report, observability
+    from .identifiability import (CovarianceReport, Observability, covariance_report,
+                                  observability)
     from .infopso import InfoPSOOptions, InfoPSOResult, infopso
     from .informative import (PAPER_TABLE1, InformativeValues, collinearity_index, groups_by_magnitude,
                               informative_values)
@@ -34,7 +35,8 @@ __all__ = [
     "pso", "CalibrationResult", "TwoStepResult", "calibrate_two_step", "calibration_from_results",
     "with_result",
     "verify", "VerificationResult", "PAPER_VERIFICATION",
-    "PoseDesign", "candidate_joints", "design_criterion", "design_poses", "evaluate_poses",
+    "PoseDesign", "PoseEvaluation", "CovarianceReport", "candidate_joints", "design_criterion",
+    "design_poses", "evaluate_poses",
     "LSFit", "fit_lm", "fit_map",
 ]
 
@@ -42,11 +44,12 @@ __getattr__, __dir__ = lazy_names(__name__, {
     "METHODS": ".methods",
     **dict.fromkeys(("CalibrationOptions", "calibrate_stage", "calibrate_assembly", "stage_bounds",
                      "assembly_bounds"), ".calibrate"),
-    **dict.fromkeys(("PoseDesign", "candidate_joints", "design_criterion", "design_poses",
+    **dict.fromkeys(("PoseDesign", "PoseEvaluation", "candidate_joints", "design_criterion", "design_poses",
                      "evaluate_poses"), ".design"),
     **dict.fromkeys(("LSFit", "fit_lm", "fit_map"), ".least_squares"),
     **dict.fromkeys(("StageFitness", "AssemblyFitness", "average_error_mm"), ".fitness"),
-    **dict.fromkeys(("Observability", "observability", "covariance_report"), ".identifiability"),
+    **dict.fromkeys(("Observability", "observability", "covariance_report", "CovarianceReport"),
+                    ".identifiability"),
     **dict.fromkeys(("InfoPSOOptions", "InfoPSOResult", "infopso"), ".infopso"),
     **dict.fromkeys(("InformativeValues", "informative_values", "groups_by_magnitude",
                      "collinearity_index", "PAPER_TABLE1"), ".informative"),

@@ -106,15 +106,14 @@ def _finish(method, fitness, kind, x, seconds, nfev, nit, scale, *, fit=None, hi
             f"(> {PHYSICAL_LENGTH_LIMIT_MM:.0f} mm); the fit has slid along the valley where "
             "δθ2 − δθ1, δr, δd1 and δd2 trade against each other, so these values only fit "
             "this data set (as the paper's traditional PSO, Tables 2–3). Prefer map or infopso.")
-    spread = {}
-    if fit is not None:
-        rep = covariance_report(fit.cov, names)
-        spread = dict(std=rep["std"], correlation=rep["correlation"], residual_sigma_mm=float(fit.sigma))
+    rep = covariance_report(fit.cov, names) if fit is not None else None
     return CalibrationResult(x=x, fun=float(f1), nfev=int(nfev), nit=int(nit), success=bool(success),
                              message=message, method=method, parameters=params,
                              initial_error_mm=average_error_mm(f0), average_error_mm=average_error_mm(f1),
                              seconds=seconds, observability=obs, history=list(history),
-                             warnings=warnings, **spread)
+                             warnings=warnings, std=rep.std if rep else None,
+                             correlation=rep.correlation if rep else None,
+                             residual_sigma_mm=float(fit.sigma) if fit is not None else None)
 
 
 def _swarm_or_least_squares(method, fitness, kind, bounds, scale, options, rng, progress):

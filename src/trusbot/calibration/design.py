@@ -29,10 +29,10 @@ from ..errors import ConfigError
 from ..kinematics.stage import stage_fk, stage_ik, stage_jacobian_errors, stage_jacobian_joints
 from ..params import StageErrors, StageGeometry
 from ..protocols import single_stage_protocol
-from .identifiability import observability
+from .identifiability import Observability, observability
 from .priors import ManufacturingTolerances
 
-__all__ = ["PoseDesign", "candidate_joints", "design_poses", "design_criterion", "evaluate_poses",
+__all__ = ["PoseEvaluation", "PoseDesign", "candidate_joints", "design_poses", "design_criterion", "evaluate_poses",
            "check_poses", "check_noise", "MAX_DESIGN_POSES", "SIGMA_MM_RANGE", "JOINT_SIGMA_RAD_RANGE"]
 
 Criterion = Literal["I", "D", "A"]
@@ -270,13 +270,44 @@ def design_poses(n: int, geometry: StageGeometry = StageGeometry(), *, criterion
                       value=value, history=history)
 
 
+@dataclass(frozen=True)
+class PoseEvaluation:
+    """How good a set of poses is, before any measurement (:func:`evaluate_poses`).
+
+    Attributes
+    ----------
+    poses : int
+        Number of poses.
+    criterion : {"I", "D", "A"}
+    value : float
+        The criterion of these poses (lower is better).
+    protocol_288_value : float
+        The same criterion for the paper's 288-pose radial protocol, for comparison.
+    observability : Observability
+        Of the tolerance-scaled Jacobian at these poses.
+    """
+
+    poses: int
+    criterion: str
+    value: float
+    protocol_288_value: float
+    observability: Observability
+
+    def to_dict(self) -> dict:
+        return {"poses": self.poses, "criterion": self.criterion, "value": self.value,
+                "protocol_288_value": self.protocol_288_value,
+                "observability": self.observability.to_dict()}
+
+
 def evaluate_poses(joints: np.ndarray, geometry: StageGeometry = StageGeometry(), *,
                    criterion: Criterion = "I", sigma_mm: float = 0.015, joint_sigma_rad: float = 0.0,
-                   tolerances: ManufacturingTolerances = ManufacturingTolerances()) -> dict:
+                   tolerances: ManufacturingTolerances = ManufacturingTolerances()) -> PoseEvaluation:
     """How good a set of poses is, before any measurement: criterion and observability.
 
-    Returns ``{"poses", "criterion", "value", "protocol_288_value", "observability"}``;
-    ``protocol_288_value`` is the same criterion for the paper's 288-pose protocol.
+    Returns
+    -------
+    PoseEvaluation
+        ``protocol_288_value`` is the same criterion for the paper's 288-pose protocol.
 
     Raises
     ------
@@ -290,7 +321,5 @@ def evaluate_poses(joints: np.ndarray, geometry: StageGeometry = StageGeometry()
                                 joint_sigma_rad=joint_sigma_rad, tolerances=tolerances)
     radial = stage_ik(single_stage_protocol().points, geometry, branch="negative").joints
     obs = observability(stage_jacobian_errors(joints, geometry), tolerances.stage_sd(), StageErrors.NAMES)
-    return {"poses": int(len(joints)), "criterion": criterion,
-            "value": value(joints),
-            "protocol_288_value": value(radial),
-            "observability": obs}
+    return PoseEvaluation(poses=int(len(joints)), criterion=criterion, value=value(joints),
+                          protocol_288_value=value(radial), observability=obs)

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Observability", "observability", "covariance_report"]
+__all__ = ["Observability", "observability", "covariance_report", "CovarianceReport"]
 
 
 @dataclass(frozen=True)
@@ -84,11 +84,37 @@ def observability(jacobian: np.ndarray, scale: np.ndarray, names: tuple[str, ...
     return Observability(names, s, cond, o1, weak, cond_raw)
 
 
-def covariance_report(cov: np.ndarray, names: tuple[str, ...]) -> dict:
-    """Standard deviations and the correlation matrix of a covariance (p, p)."""
+@dataclass(frozen=True)
+class CovarianceReport:
+    """Standard deviations and correlations of identified parameters.
+
+    Attributes
+    ----------
+    std : dict of str to float
+        Standard deviation per parameter, in its unit (rad or mm).
+    correlation : list of list of float, shape (p, p)
+        Correlation matrix, in the order of ``std`` (0 where a deviation is 0).
+    """
+
+    std: dict[str, float]
+    correlation: list[list[float]]
+
+    def to_dict(self) -> dict:
+        return {"std": dict(self.std), "correlation": [list(r) for r in self.correlation]}
+
+
+def covariance_report(cov: np.ndarray, names: tuple[str, ...]) -> CovarianceReport:
+    """Standard deviations and the correlation matrix of a covariance (p, p).
+
+    Examples
+    --------
+    >>> rep = covariance_report(np.array([[4.0, 1.0], [1.0, 1.0]]), ("a", "b"))
+    >>> rep.std, rep.correlation[0][1]
+    ({'a': 2.0, 'b': 1.0}, 0.5)
+    """
     cov = np.asarray(cov, float)
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(sd, sd)
-    return {"std": {n: float(v) for n, v in zip(names, sd)},
-            "correlation": np.nan_to_num(corr).tolist()}
+    return CovarianceReport(std={n: float(v) for n, v in zip(names, sd)},
+                            correlation=np.nan_to_num(corr).tolist())

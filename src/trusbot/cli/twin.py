@@ -150,14 +150,14 @@ def _cmd_design_poses(args: argparse.Namespace) -> int:
                          joint_sigma_rad=args.joint_sigma_rad)
     if args.out and cols is not None:
         write_table(args.out, cols)
-    obs = doc["observability"]
+    obs = doc.observability
     if args.json:
-        print_json({**doc, "observability": obs.to_dict()})
+        print_json(doc.to_dict())
         return EXIT_OK
     if cols is not None and not args.out:
         sys.stdout.write(format_table(cols))
-    print(f"{label}: {args.criterion}-criterion {doc['value']:.4g} (288-pose radial protocol: "
-          f"{doc['protocol_288_value']:.4g}); condition number {obs.condition_number:.3g}, "
+    print(f"{label}: {args.criterion}-criterion {doc.value:.4g} (288-pose radial protocol: "
+          f"{doc.protocol_288_value:.4g}); condition number {obs.condition_number:.3g}, "
           f"O1 {obs.o1:.3g}", file=sys.stderr)
     if obs.warning():
         print(f"warning: {obs.warning()}", file=sys.stderr)
