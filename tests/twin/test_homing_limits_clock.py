@@ -222,3 +222,31 @@ def test_waited_homing_stopped_from_another_thread_raises():
         robot.home()
     timer.join()
     assert not robot.homed
+
+
+def test_random_plans_at_the_delta_limit_run_their_whole_insertion_sequence():
+    """Plans whose Δ lies within a count of 50° (on the ρ > 0 branch): retract, align, insert all pass."""
+    from trusbot.kinematics.stage import stage_fk
+    from trusbot.planning import plan
+    from trusbot.safety import insert_holding, insertion_steps
+    robot = robot_at(11)
+    robot.home()
+    q = robot.read_joints()
+    q[2:6] = [0.3, 0.3 + math.radians(49.0)] * 2
+    robot.move_joints(q)
+    rng = np.random.default_rng(1)
+    hi = robot.geometry.top.delta_limits_rad[1]
+    res = robot.drive.disc_rad_per_count
+    near = 0
+    for _ in range(300):
+        theta1 = rng.uniform(-0.2, 0.8)
+        xy = stage_fk(np.array([theta1, theta1 + hi - rng.uniform(0, res)]), robot.geometry.top)
+        p = plan([xy[0], xy[1], rng.uniform(-215.0, -185.0)], current=robot.read_joints())
+        near += hi - (p.joints[3] - p.joints[2]) < res
+        for step, target in insertion_steps(robot.read_joints(), p.joints):
+            if step == "insert":
+                target = insert_holding(robot.read_joints(), target)
+            robot.move_joints(target)
+        check_joint_limits(robot.read_joints(), robot.geometry)
+        assert robot.read_joints()[7] == pytest.approx(p.joints[7], abs=robot.drive.linear_mm_per_count)
+    assert near == 300
