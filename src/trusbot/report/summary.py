@@ -22,7 +22,7 @@ def demo_summary(results: Mapping[str, Any]) -> str:
     """
     t2 = results["tables_2_3"]
     v = results["verification"]["ours"]["infopso"]
-    lines = [f"{'':34s}{'ours':>18s}{'paper':>18s}"]
+    lines = [f"{'':34s}{'ours (mm)':>18s}{'paper (mm)':>18s}"]  # errors in mm
     for stage, table in paper.STAGE_TABLES.items():
         o = t2[stage]["ours"]["infopso"]
         ours = f"{o['initial_error_mm']:.3f} -> {o['average_error_mm']:5.3f}"
