@@ -82,3 +82,9 @@ def test_status_broadcasts():
     q = np.zeros((3, 4, 2))
     q[..., 1] = 0.7
     assert stage_joint_status(q).shape == (3, 4)
+
+
+def test_huge_target_gives_a_short_message():
+    with pytest.raises(UnreachableError) as exc:
+        stage_ik(np.array([1e300, 0.0]))
+    assert "1e+300 mm from the disc centre" in str(exc.value) and len(str(exc.value)) < 300

@@ -199,7 +199,8 @@ def _cmd_workspace(args: argparse.Namespace) -> int:
         print_json(report.to_dict())
     else:
         for r in report.requirements:
-            shown = ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else f"{k} {v}"
+            shown = ", ".join(f"{k} {v:.3f}" if isinstance(v, float) else
+                              f"{k} none" if v is None else f"{k} {v}"
                               for k, v in r.items() if k not in ("name", "met"))
             print(f"{r['name']:18s} {'met' if r['met'] else 'NOT MET':8s} {shown}")
         if args.figure:

@@ -753,6 +753,11 @@ def stage_ik(points: np.ndarray, geometry: StageGeometry = _NOMINAL,
     )
 
 
+def _mm(value: float) -> str:
+    """A length for a message: 3 decimals, or 6 significant digits when it is huge."""
+    return f"{value:.3f}" if abs(value) < 1e6 else f"{value:.6g}"
+
+
 def _raise_unreachable(p, ok, use_pos, x, geometry: StageGeometry, branch: str,
                        stage_name: str) -> None:
     """The :class:`UnreachableError` for the first point with ``ok`` false."""
@@ -768,7 +773,7 @@ def _raise_unreachable(p, ok, use_pos, x, geometry: StageGeometry, branch: str,
     limits = f"Δ ∈ [{math.degrees(lo):.1f}°, {math.degrees(hi):.1f}°]"
     if branch != "auto" and interval is None:
         raise UnreachableError(
-            f"{stage_name} target ({px:.3f}, {py:.3f}) mm{where}: the ρ {'>' if positive else '<'} 0 "
+            f"{stage_name} target ({_mm(px)}, {_mm(py)}) mm{where}: the ρ {'>' if positive else '<'} 0 "
             f"branch does not exist within {limits} (the stage reaches {reach.describe()} on the other)",
             limit=f"{stage_name} reach", value=d)
     if interval is not None and not interval[0] <= d <= interval[1]:
@@ -782,6 +787,6 @@ def _raise_unreachable(p, ok, use_pos, x, geometry: StageGeometry, branch: str,
                                        else reach.describe())
     side = "beyond" if d > allowed else "inside"
     raise UnreachableError(
-        f"{stage_name} target ({px:.3f}, {py:.3f}) mm{where} is {d:.3f} mm from the disc centre; "
-        f"{what} within {limits}: {side} by {abs(d - allowed):.3f} mm",
+        f"{stage_name} target ({_mm(px)}, {_mm(py)}) mm{where} is {_mm(d)} mm from the disc centre; "
+        f"{what} within {limits}: {side} by {_mm(abs(d - allowed))} mm",
         limit=f"{stage_name} reach", value=d, allowed=allowed)
