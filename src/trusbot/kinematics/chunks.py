@@ -10,8 +10,9 @@ second core is free — on this shared machine it ranged from 0.8× to 1.5× of 
 runs, so ``TRUSBOT_THREADS=1`` is the setting for a busy machine. Chunking also bounds the
 memory: the temporaries of the chunks in flight, not of the whole input.
 
-Arrays below :data:`THREAD_MIN_POINTS` points run in the calling thread, in one piece.
-Set ``TRUSBOT_THREADS=1`` to never use a thread.
+Inputs of at most :data:`CHUNK_POINTS` rows run in one piece, inputs below
+:data:`THREAD_MIN_POINTS` rows chunk by chunk in the calling thread; set
+``TRUSBOT_THREADS=1`` to never use a thread.
 """
 
 from __future__ import annotations
