@@ -29,3 +29,10 @@ def test_commands_and_errors_are_documented_with_their_values():
     for e in PlcError:
         assert re.search(rf"^\| {int(e)} \| {e.name} \|", text, re.M), e
     assert f"16#{FAULT_WATCHDOG_BIT:X}" in text
+
+
+def test_the_declaration_block_declares_every_variable_with_its_type():
+    text = DOC.read_text(encoding="utf-8")
+    block = text[text.index("VAR_GLOBAL"):text.index("END_VAR")]
+    declared = dict(re.findall(r"^\s+(\w+)\s+: ([^;:]+?)(?: := [^;]+)?;", block, re.M))
+    assert declared == {v.short: v.plc_type for v in VARIABLES}
