@@ -184,3 +184,18 @@ def test_informative_prints_units(capsys):
     assert main(["informative"]) == 0
     lines = {x.split()[0]: x.split() for x in capsys.readouterr().out.splitlines()}
     assert lines["dtheta1"][1] == "mm/rad" and lines["dr"][1] == "mm/mm"
+
+
+def test_verify_after_calibrating_only_the_top_stage_warns(tmp_path, capsys, ideal):
+    """The issue's path: calibrate stage top --out F, then verify --params F."""
+    top, ver, cal = tmp_path / "top.csv", tmp_path / "v.csv", tmp_path / "top.json"
+    write_stage_csv(top, ideal.top)
+    write_assembly_csv(ver, ideal.verification)
+    assert main(["calibrate", "stage", str(top), "--stage", "top", "--method", "lm", "--out", str(cal)]) == 0
+    doc = json.loads(cal.read_text())
+    assert list(doc["stages"]) == ["top"] and "assembly" not in doc
+    capsys.readouterr()
+    assert main(["verify", str(ver), "--params", str(cal), "--json"]) == 0
+    out = capsys.readouterr()
+    assert "has no stages.bottom, assembly" in out.err
+    assert json.loads(out.out)["calibration"]["missing_needed"] == ["stages.bottom", "assembly"]

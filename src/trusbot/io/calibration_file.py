@@ -219,12 +219,17 @@ def read_calibration(path: str | Path, geometry: RobotGeometry | None = None) ->
 
 
 def calibration_to_dict(calibration: Calibration) -> dict[str, Any]:
-    """The JSON document of a calibration (schema first, then the numbers, then meta)."""
-    doc: dict[str, Any] = {
-        "schema": SCHEMA,
-        "stages": {name: calibration.stage(name).as_dict() for name in STAGE_NAMES},
-        "assembly": calibration.assembly.as_dict(),
-    }
+    """The JSON document of a calibration (schema first, then the numbers, then meta).
+
+    A part whose errors are all zero is left out: it means the same when missing, and the
+    file then says which parts were identified (``calibrate stage top --out F`` writes only
+    ``stages.top``), so that a command needing the others warns (:class:`CalibrationSource`).
+    """
+    stages = {name: calibration.stage(name).as_dict() for name in STAGE_NAMES
+              if any(calibration.stage(name).as_array())}
+    doc: dict[str, Any] = {"schema": SCHEMA, "stages": stages}
+    if any(calibration.assembly.as_array()):
+        doc["assembly"] = calibration.assembly.as_dict()
     for key, value in calibration.meta.items():
         if key not in doc:
             doc[key] = value
