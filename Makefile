@@ -38,6 +38,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/demo.py
 	$(BIN)/python bench/pso_peers.py --seeds 20
 	$(BIN)/python bench/methods.py --robots 50 --part methods
+	$(BIN)/python bench/uncertainty.py --robots 150
 
 clean:
 	rm -rf $(VENV) trusbot-demo

@@ -23,6 +23,7 @@ __all__ = [
     "DriverTimeoutError",
     "DriverConnectionError",
     "TrackerError",
+    "RegistrationError",
 ]
 
 
@@ -156,3 +157,7 @@ class DriverConnectionError(DriverError):
 
 class TrackerError(TrusbotError):
     """The tracker gave no fresh, valid reading of a tool (out of view, stream lost, flagged invalid)."""
+
+
+class RegistrationError(TrusbotError):
+    """Fiducials that cannot give an image-to-base registration (too few, collinear, non-finite)."""

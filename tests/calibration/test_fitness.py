@@ -50,3 +50,25 @@ def test_assembly_jacobian_matches_finite_differences(ideal):
 def test_assembly_fitness_rejects_bad_alpha(ideal):
     with pytest.raises(ValueError, match="alpha1"):
         AssemblyFitness(ideal.assembly, alpha1=1.5)
+
+
+def test_map_with_one_residual_scale_per_component_finds_anisotropic_scatter():
+    from trusbot.calibration.least_squares import fit_map
+    from trusbot.calibration.priors import ManufacturingTolerances
+    from trusbot.io.measurements import StageData
+    from trusbot.kinematics.stage import stage_fk
+    from trusbot.params import StageErrors
+    rng = np.random.default_rng(4)
+    th1 = rng.uniform(-np.pi, np.pi, 400)
+    q = np.stack([th1, th1 + rng.uniform(np.radians(32), np.radians(44), 400)], axis=-1)
+    truth = StageErrors(0.01, -0.005, 0.5, 0.3, -0.2, 0.4, -0.3)
+    xy = stage_fk(q, errors=truth) + rng.normal(0.0, [0.1, 0.5], (400, 2))
+    fitness = StageFitness(StageData(q, xy))
+    sd = ManufacturingTolerances().stage_sd()
+    fit = fit_map(fitness, sd, sigma_per_component=True)
+    assert fit.sigma_components == pytest.approx([0.1, 0.5], rel=0.1)
+    pooled = fit_map(fitness, sd)
+    assert pooled.sigma_components is None
+    assert fit.sigma == pytest.approx(np.sqrt(np.mean(fit.sigma_components**2)))
+    # weighting each axis by its own scale determines the parameters at least as well
+    assert np.trace(fit.cov) < np.trace(pooled.cov)

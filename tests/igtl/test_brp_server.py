@@ -378,3 +378,15 @@ def test_trusbot_serve_command_serves_and_stops_cleanly():
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=10) == 0
     assert "BRP robot" in proc.stderr.read()
+
+
+def test_target_reply_carries_the_predicted_tip_error(rig):
+    nav, controller, *_ = rig
+    calibrated(nav)
+    assert send_target(nav, np.array([6.0, 4.0, -195.0])).code == Status.OK
+    nav.wait("REACHABLE_TARGET")
+    radius = float(nav.wait("TIP_ERROR_95_MM").string)
+    from trusbot.uncertainty import sources_from_calibration, tip_error_budget
+    expected = tip_error_budget(controller.plan.joints, sources_from_calibration(controller.calibration),
+                                geometry=controller.geometry, calibration=controller.calibration).radius_mm
+    assert radius == pytest.approx(float(expected), abs=1e-3) and radius > 0

@@ -22,6 +22,7 @@ if TYPE_CHECKING:
     from .methods import METHODS
     from .priors import PHYSICAL_LENGTH_LIMIT_MM, ManufacturingTolerances
     from .pso import PSOOptions, PSOResult, pso
+    from .registration import Registration, RegistrationError, register, rigid_fit
     from .result import CalibrationResult
     from .two_step import TwoStepResult, calibrate_two_step, calibration_from_results, with_result
     from .verify import PAPER_VERIFICATION, VerificationResult, verify
@@ -38,6 +39,7 @@ __all__ = [
     "PoseDesign", "PoseEvaluation", "CovarianceReport", "candidate_joints", "design_criterion",
     "design_poses", "evaluate_poses",
     "LSFit", "fit_lm", "fit_map",
+    "Registration", "RegistrationError", "register", "rigid_fit",
 ]
 
 __getattr__, __dir__ = lazy_names(__name__, {
@@ -56,6 +58,7 @@ __getattr__, __dir__ = lazy_names(__name__, {
     **dict.fromkeys(("ManufacturingTolerances", "PHYSICAL_LENGTH_LIMIT_MM"), ".priors"),
     **dict.fromkeys(("PSOOptions", "PSOResult", "pso"), ".pso"),
     "CalibrationResult": ".result",
+    **dict.fromkeys(("Registration", "RegistrationError", "register", "rigid_fit"), ".registration"),
     **dict.fromkeys(("TwoStepResult", "calibrate_two_step", "calibration_from_results", "with_result"),
                     ".two_step"),
     **dict.fromkeys(("VerificationResult", "PAPER_VERIFICATION", "verify"), ".verify"),

@@ -66,6 +66,9 @@ class CalibrationOptions:
     infopso : InfoPSOOptions
     robust : bool
         MAP with a soft-ℓ1 loss.
+    sigma_per_component : bool
+        MAP with one residual scale per residual component (x, y, z): its covariance
+        then follows anisotropic scatter (:func:`~trusbot.calibration.least_squares.fit_map`).
     alpha1 : float
         Weight of the tip in eq. (8).
     """
@@ -75,6 +78,7 @@ class CalibrationOptions:
     pso: PSOOptions = PSOOptions(n_particles=60, max_iter=600, patience=40)
     infopso: InfoPSOOptions = InfoPSOOptions()
     robust: bool = False
+    sigma_per_component: bool = False
     alpha1: float = 0.5
 
 
@@ -113,7 +117,8 @@ def _finish(method, fitness, kind, x, seconds, nfev, nit, scale, *, fit=None, hi
                              seconds=seconds, observability=obs, history=list(history),
                              warnings=warnings, std=rep.std if rep else None,
                              correlation=rep.correlation if rep else None,
-                             residual_sigma_mm=float(fit.sigma) if fit is not None else None)
+                             residual_sigma_mm=float(fit.sigma) if fit is not None else None,
+                             covariance=np.asarray(fit.cov, float).tolist() if fit is not None else None)
 
 
 def _swarm_or_least_squares(method, fitness, kind, bounds, scale, options, rng, progress):
@@ -128,7 +133,8 @@ def _swarm_or_least_squares(method, fitness, kind, bounds, scale, options, rng, 
         return _finish(method, fitness, kind, res.x, time.perf_counter() - t0, res.nfev, res.nit, scale,
                        history=res.history.tolist(), message=res.message, success=res.success)
     fit = fit_lm(fitness, x_scale=scale) if method == "lm" else fit_map(
-        fitness, scale, tracker_sigma_mm=options.tracker_sigma_mm, robust=options.robust)
+        fitness, scale, tracker_sigma_mm=options.tracker_sigma_mm, robust=options.robust,
+        sigma_per_component=options.sigma_per_component)
     return _finish(method, fitness, kind, fit.x, fit.seconds, fit.nfev, fit.nit, scale, fit=fit,
                    message=fit.message, success=fit.success)
 

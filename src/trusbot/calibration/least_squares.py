@@ -54,11 +54,13 @@ class LSFit(SolverResult):
     cov : ndarray, shape (p, p)
         Covariance of ``x`` (posterior covariance for MAP).
     sigma : float
-        Residual scale per component, mm.
+        Residual scale per component, mm (the RMS of ``sigma_components`` when there are several).
     jac : ndarray, shape (n, p)
         Unweighted Jacobian of the residuals at ``x``.
     dof : float
         n − p (LM) or n − p_eff (MAP).
+    sigma_components : ndarray, shape (k,), optional
+        MAP with ``sigma_per_component``: the scale of each residual component, mm.
     """
 
     seconds: float
@@ -66,6 +68,7 @@ class LSFit(SolverResult):
     sigma: float
     jac: np.ndarray
     dof: float
+    sigma_components: np.ndarray | None = None
 
 
 def _problem(fitness) -> tuple[Callable, Callable, int]:
@@ -119,7 +122,8 @@ def fit_lm(fitness, *, x0: np.ndarray | None = None, x_scale: np.ndarray | None 
 
 
 def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
-            robust: bool = False, max_rounds: int = 10) -> LSFit:
+            robust: bool = False, max_rounds: int = 10,
+            sigma_per_component: bool = False) -> LSFit:
     """MAP estimate with Gaussian priors N(0, prior_sd²) and a data-estimated residual scale.
 
     Parameters
@@ -134,6 +138,11 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
         residual, for outliers.
     max_rounds : int
         Re-estimations of σ.
+    sigma_per_component : bool
+        One residual scale per residual component (x, y of a stage; tip and T2 x, y, z of
+        the assembly) instead of one for all: where the scatter is anisotropic (sag along
+        y, a stage's in-plane scatter that leaves z exact) the posterior covariance then
+        follows it instead of spreading the largest scatter over every direction.
 
     Returns
     -------
@@ -147,40 +156,50 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
     prior_sd = np.asarray(prior_sd, float)
     prior_precision = np.diag(1.0 / prior_sd**2)
     x = np.zeros(p)
-    sigma = float(tracker_sigma_mm)
+    k = int(np.shape(fitness.residuals(x))[-1]) if sigma_per_component else 1
+    n_rows = fun(x).size // k
+    sigma = np.full(k, float(tracker_sigma_mm))
     t0 = time.perf_counter()
     nfev = njev = 0
     for _ in range(max_rounds):
-        def wfun(z, s=sigma):
-            return np.concatenate([fun(z) / s, z / prior_sd])
+        w = np.tile(sigma, n_rows)  # the scale of each residual (components vary fastest)
 
-        def wjac(z, s=sigma):
-            return np.vstack([jac(z) / s, np.diag(1.0 / prior_sd)])
+        def wfun(z, w=w):
+            return np.concatenate([fun(z) / w, z / prior_sd])
+
+        def wjac(z, w=w):
+            return np.vstack([jac(z) / w[:, None], np.diag(1.0 / prior_sd)])
         kwargs = dict(loss="soft_l1", f_scale=3.0, method="trf") if robust else dict(method="lm")
         sol = least_squares(wfun, x, jac=wjac, xtol=1e-12, ftol=1e-12, gtol=1e-12, **kwargs)
         nfev += int(sol.nfev)
         njev += int(sol.njev or 0)
         x = sol.x
         r, Jd = fun(x), jac(x)
-        JtJ = Jd.T @ Jd
+        Jw = Jd / w[:, None]
+        JtJ = Jw.T @ Jw
         # effective parameters: trace of the data part of the hat matrix
-        A = JtJ / sigma**2 + prior_precision
-        p_eff = float(np.trace(np.linalg.solve(A, JtJ / sigma**2)))
+        A = JtJ + prior_precision
+        p_eff = float(np.trace(np.linalg.solve(A, JtJ)))
         dof = max(r.size - p_eff, 1.0)
+        rc = r.reshape(n_rows, k)
         if robust:  # a scale the outliers do not inflate: the normalised MAD
-            spread = 1.4826 * float(np.median(np.abs(r))) * np.sqrt(r.size / dof)
+            spread = 1.4826 * np.median(np.abs(rc), axis=0) * np.sqrt(r.size / dof)
         else:
-            spread = float(np.sqrt(r @ r / dof))
-        new_sigma = max(tracker_sigma_mm, spread)
-        converged = abs(new_sigma - sigma) <= 1e-3 * sigma
+            spread = np.sqrt(np.sum(rc * rc, axis=0) / (dof / k))
+        new_sigma = np.maximum(tracker_sigma_mm, spread)
+        converged = bool(np.all(np.abs(new_sigma - sigma) <= 1e-3 * sigma))
         sigma = new_sigma
         if converged:
             break
     seconds = time.perf_counter() - t0
     # posterior covariance at the final σ (Jd is that of the last round's x)
-    cov = np.linalg.inv(JtJ / sigma**2 + prior_precision)
+    w = np.tile(sigma, n_rows)
+    Jw = Jd / w[:, None]
+    cov = np.linalg.inv(Jw.T @ Jw + prior_precision)
     return LSFit(x=x, fun=_fitness_at(fitness, x), nfev=nfev, nit=njev, success=bool(sol.success),
-                 message=str(sol.message), seconds=seconds, cov=cov, sigma=sigma, jac=Jd, dof=dof)
+                 message=str(sol.message), seconds=seconds, cov=cov,
+                 sigma=float(np.sqrt(np.mean(sigma**2))), jac=Jd, dof=dof,
+                 sigma_components=sigma if sigma_per_component else None)
 
 
 def _fitness_at(fitness, x: np.ndarray) -> float:

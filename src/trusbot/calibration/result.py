@@ -36,6 +36,8 @@ class CalibrationResult(SolverResult):
     std : dict or None
         Per-parameter standard deviations (LS methods), same units as the parameters.
     correlation : list of list or None
+    covariance : list of list or None
+        Covariance of the parameters (posterior for MAP), (p, p) in their units (LS methods).
     observability : Observability or None
         Of the tolerance-scaled Jacobian at the result, for the poses used.
     residual_sigma_mm : float or None
@@ -55,6 +57,7 @@ class CalibrationResult(SolverResult):
     seconds: float
     std: dict | None = None
     correlation: list | None = None
+    covariance: list | None = None
     observability: Observability | None = None
     residual_sigma_mm: float | None = None
     history: list = field(default_factory=list)
@@ -84,6 +87,8 @@ class CalibrationResult(SolverResult):
         if self.std is not None:
             out["std"] = self.std
             out["correlation"] = self.correlation
+        if self.covariance is not None:
+            out["covariance"] = self.covariance
         if self.residual_sigma_mm is not None:
             out["residual_sigma_mm"] = self.residual_sigma_mm
         if self.observability is not None:

@@ -24,8 +24,9 @@ class TwoStepResult:
 def with_result(base: Calibration, part: str, result: CalibrationResult) -> Calibration:
     """``base`` with one part (``"top"``, ``"bottom"`` or ``"assembly"``) replaced by a result.
 
-    The result's method and standard deviations are kept in ``meta["method"][part]``
-    and ``meta["std"][part]``; the other parts and their meta are left as they were.
+    The result's method, standard deviations, covariance and residual σ are kept in
+    ``meta["method"][part]``, ``meta["std"][part]``, ``meta["covariance"][part]`` and
+    ``meta["residual_sigma_mm"][part]``; the other parts and their meta are left as they were.
 
     Raises
     ------
@@ -52,6 +53,17 @@ def with_result(base: Calibration, part: str, result: CalibrationResult) -> Cali
         meta["std"] = std
     else:
         meta.pop("std", None)
+    # the uncertainty the per-target error budget propagates (trusbot.uncertainty)
+    for key, value in (("covariance", result.covariance), ("residual_sigma_mm", result.residual_sigma_mm)):
+        entry = dict(meta.get(key) or {})
+        if value is not None:
+            entry[part] = value
+        else:
+            entry.pop(part, None)
+        if entry:
+            meta[key] = entry
+        else:
+            meta.pop(key, None)
     if isinstance(params, AssemblyErrors):
         return dataclasses.replace(base, assembly=params, meta=meta)
     return dataclasses.replace(base.with_stage(part, params), meta=meta)

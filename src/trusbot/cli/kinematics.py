@@ -47,7 +47,13 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help="a point the needle must pass through, base frame (mm; not with --direction)")
     s.add_argument("--direction", nargs=3, type=float, metavar=("UX", "UY", "UZ"),
                    help="needle direction into the patient, base frame (unit vector; default -z)")
-    s.add_argument("--params", metavar="CAL", help="calibration file (default: nominal model)")
+    s.add_argument("--image", nargs=3, type=float, metavar=("X", "Y", "Z"),
+                   help="target in the 3-D image frame (mm), mapped by --registration")
+    s.add_argument("--registration", metavar="REG.json",
+                   help="image-to-base registration (from 'trusbot register'): needed by --image; "
+                        "its TRE enters the tip error")
+    s.add_argument("--params", metavar="CAL", help="calibration file (default: nominal model); "
+                   "its covariance (calibrate --method map) gives the tip error")
     s.add_argument("--json", action="store_true", help="print JSON instead of a table")
     s.add_argument("--figure", metavar="PNG",
                    help="also draw the planned pose in 3D (target, path, insertion cone) into this "
@@ -143,15 +149,23 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     kwargs = dict(entry=args.entry, geometry=robot, calibration=loaded.calibration)
     if args.direction is not None:
         kwargs["direction"] = args.direction
-    if sum(x is not None for x in (args.target, args.sagittal, args.transverse)) != 1:
+    if sum(x is not None for x in (args.target, args.sagittal, args.transverse, args.image)) != 1:
         raise TrusbotError("plan needs exactly one of --target X Y Z, --sagittal U V, "
-                           "--transverse A B")
+                           "--transverse A B, --image X Y Z")
     if args.figure is not None:
         from ..io.outputs import check_outputs
         from ..viz.output import IMAGE_SUFFIXES
         check_outputs({"--figure": args.figure}, {"--params": args.params, "--config": args.config},
                       suffixes={"--figure": set(IMAGE_SUFFIXES)})
-    if args.target is not None:
+    registration = None
+    if args.registration is not None:
+        from ..calibration.registration_file import read_registration
+        registration = read_registration(args.registration)
+    if args.image is not None:
+        if registration is None:
+            raise TrusbotError("--image needs --registration REG.json (from 'trusbot register')")
+        result = plan(registration.to_base(args.image), **kwargs)
+    elif args.target is not None:
         result = plan(args.target, **kwargs)
     else:
         plane: Literal["sagittal", "transverse"] = "sagittal" if args.sagittal else "transverse"
@@ -164,6 +178,9 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         from ..viz import PlannedInsertion, insertion_figure, save_figure
         save_figure(insertion_figure(PlannedInsertion.from_plan(result), robot,
                                      kwargs["calibration"] if args.params else None), args.figure)
+    budget = _tip_budget(result, kwargs["calibration"], robot,
+                         registration if args.image is not None else None)
+    doc.update(budget.to_dict())
     if args.json:
         print_json(doc)
     else:
@@ -181,7 +198,22 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             else:
                 shown = f"{name.removesuffix('_mm'):20s}{value:10.4f} mm"
             print(f"  {shown}")
+        parts = ", ".join(f"{k} {v:.3f}" for k, v in doc["contributions_95_mm"].items())
+        print(f"tip error (95 %)  {doc['tip_error_95_mm']:.3f} mm (largest semi-axis of the 95 % "
+              f"ellipsoid; {parts} mm alone)")
+        for note in doc["assumptions"]:
+            print(f"  assumed: {note}")
     return EXIT_OK
+
+
+def _tip_budget(result, cal, robot, registration):
+    """The 95 % tip-error budget of a plan (trusbot.uncertainty), with the twin's encoders."""
+    from ..twin.robot import DriveConfig
+    from ..uncertainty import sources_from_calibration, tip_error_budget
+    sources = sources_from_calibration(cal, registration=registration,
+                                       joint_resolution=DriveConfig().resolution())
+    return tip_error_budget(result.joints, sources, geometry=robot, calibration=cal,
+                            target_mm=result.target_mm)
 
 
 def _xyz(p) -> str:

@@ -30,6 +30,8 @@ def register(commands: argparse._SubParsersAction) -> None:
     s.add_argument("--params", metavar="CAL",
                    help="calibration the twin's controller commands with (default: nominal model)")
     _twin_options(s)
+    from .register import add_simulate_fiducials
+    add_simulate_fiducials(kinds, _twin_options)
 
     s = add_command(commands, "design-poses", _cmd_design_poses, logs=True,
                     help="choose N calibration poses that determine the model best")

@@ -14,7 +14,10 @@ STRING ``CMD_<id>`` = phase            STRING ``ACK_<id>`` = phase; STATUS
 TRANSFORM ``CLB_<id>`` (CALIBRATION)   TRANSFORM ``ACK_<id>`` (echo); STATUS
                                        ``CALIBRATION`` 1, or 10 if not a rigid transform
 TRANSFORM ``TGT_<id>`` (TARGETING)     TRANSFORM ``ACK_<id>`` (echo); STATUS ``TARGET`` 1
-                                       and TRANSFORM ``REACHABLE_TARGET``, or 10 (out of
+                                       and TRANSFORM ``REACHABLE_TARGET`` and STRING
+                                       ``TIP_ERROR_95_MM`` (the predicted 95 % tip-error
+                                       radius, mm, as text; registration error not
+                                       included: CLB_ has no fiducials), or 10 (out of
                                        range, with the limit), 13 (no calibration),
                                        14 (MANUAL), 6 BUSY (a move is under way)
 STRING ``CURRENT_POSITION``            TRANSFORM ``CURRENT_POSITION`` (needle tip, image
@@ -365,8 +368,23 @@ class BRPController:
         reach = self.image_from_base @ _needle_frame(pose.needle_tip_mm, pose.needle_axis)
         log.info("target TGT_%s image %s mm = base %s mm: planned joints %s, insertion %.3f mm",
                  query_id, _fmt(target_image[:3]), _fmt(target), _fmt(p.joints), p.joints[7])
+        radius = self._tip_error_95(p)
+        log.info("target TGT_%s: predicted tip error (95 %%) %.3f mm", query_id, radius)
         return [echo, status_message("TARGET", Status.OK, "TARGET"),
-                transform_message("REACHABLE_TARGET", reach)]
+                transform_message("REACHABLE_TARGET", reach),
+                string_message("TIP_ERROR_95_MM", f"{radius:.3f}")]
+
+    def _tip_error_95(self, p: Plan) -> float:
+        """Predicted 95 % tip-error radius of a plan, mm (trusbot.uncertainty).
+
+        From the calibration's parameter covariance and residual σ (MAP files carry them;
+        otherwise the tolerances are assumed, as ``trusbot plan`` says); the ``CLB_``
+        transform carries no fiducials, so the registration's own error is not included.
+        """
+        from ..uncertainty import sources_from_calibration, tip_error_budget
+        sources = sources_from_calibration(self.calibration)
+        return float(tip_error_budget(p.joints, sources, geometry=self.geometry,
+                                      calibration=self.calibration).radius_mm)
 
     def _start_move(self):
         name = Phase.MOVE_TO_TARGET.value

@@ -4,6 +4,7 @@ from .atomic import write_bytes_atomic, write_text_atomic
 from .calibration_file import (SCHEMA, CalibrationSource, LoadedCalibration, calibration_from_dict,
                                calibration_to_dict, load_calibration, read_calibration,
                                write_calibration)
+from .fiducials import FIDUCIAL_COLUMNS, FiducialData, read_fiducials_csv, write_fiducials_csv
 from .measurements import (ASSEMBLY_COLUMNS, STAGE_COLUMNS, AssemblyData, Column, StageData, Table,
                            TAG_PREFIX, check_stage_tag, format_table, measurement_tags, parse_table,
                            read_assembly_csv, read_stage_csv, read_table,
@@ -18,4 +19,5 @@ __all__ = [
     "read_stage_csv", "read_assembly_csv", "write_stage_csv", "write_assembly_csv", "Column",
     "TAG_PREFIX", "measurement_tags", "check_stage_tag",
     "StagePoses", "read_stage_poses", "stage_pose_columns",
+    "FIDUCIAL_COLUMNS", "FiducialData", "read_fiducials_csv", "write_fiducials_csv",
 ]

@@ -42,12 +42,14 @@ from ..workspace import analyse_workspace
 from ..viz import (PlannedInsertion, insertion_animation, insertion_figure, record_insertion,
                    save_figure)
 from . import figures
+from .chain import run_chain
+from .chain_html import chain_figure
 from .html import render_report
 
 __all__ = ["run_demo", "check_demo_folder", "DEMO_STEPS", "DEMO_FILES"]
 
 DEMO_STEPS = ("homing", "workspace", "informative values", "top stage", "bottom stage",
-              "assembly", "verification", "insertion", "report")
+              "assembly", "verification", "insertion", "registration and tip error", "report")
 
 
 def _quick_options() -> CalibrationOptions:
@@ -59,7 +61,7 @@ def _quick_options() -> CalibrationOptions:
 DEMO_FILES = ("report.html", "results.json", "calibration.json", "calibration_map.json",
               "workspace.png", "informative.png", "stage_targeting.png", "calibration_methods.png",
               "pairs.png", "targeting.png", "verification_boxplots.png", "insertion_3d.png",
-              "insertion.gif", "data/top_stage.csv", "data/bottom_stage.csv",
+              "insertion.gif", "tip_error.png", "data/top_stage.csv", "data/bottom_stage.csv",
               "data/assembly.csv", "data/verification.csv")
 
 
@@ -310,6 +312,13 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
     results["insertion"]["animation_frames"] = _insertion_pictures(
         out, planned["calibrated"], calibrations["infopso"], geometry, seed)
     clock("insertion figures", t0)
+
+    # 8. the whole chain: registration from needle-tip fiducials, the tip-error budget ------------
+    say("registration and tip error")
+    t0 = time.perf_counter()
+    results["chain"] = run_chain(robot, calibrations["map"], geometry, seed=seed)
+    chain_figure(results["chain"], out / "tip_error.png")
+    clock("registration and tip error", t0)
 
     # 8. report ----------------------------------------------------------------------------------
     say("report")

@@ -10,6 +10,8 @@ from pathlib import Path
 from ..calibration.priors import PHYSICAL_LENGTH_LIMIT_MM
 from ..params import NeedleDriverGeometry
 
+from .chain_html import chain_section
+
 __all__ = ["render_report"]
 
 _CSS = """
@@ -89,6 +91,10 @@ def render_report(r: dict, out_dir: Path) -> str:
     parts.append(_table5(r))
     parts.append(_verification(r, out_dir))
     parts.append(_insertion(r, out_dir))
+    parts.append(chain_section(r, _figure(out_dir, "tip_error.png", "left: the predicted 95 % tip error over "
+                                          "the insertion plane; right: predicted radius against the actual "
+                                          "error on the twin, per target picked in the image")
+                               if r.get("chain") else None))
     parts.append(_files(r))
     parts.append("</body></html>")
     return "\n".join(parts)

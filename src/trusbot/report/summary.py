@@ -39,4 +39,13 @@ def demo_summary(results: Mapping[str, Any]) -> str:
         lines.append(f"{f'verification z = {z:.0f} mm':34s}{ours:>18s}{theirs:>18s}")
     ins = results["insertion"]["runs"]["calibrated"]
     lines.append(f"{'planned insertion tip error':34s}{ins['tip_error_mm']:14.3f} mm")
+    chain = results.get("chain")
+    if chain:
+        reg = chain["registration"]
+        lines.append(f"{'registration FRE / TRE at centroid':34s}{reg['fre_mm']:8.3f} / "
+                     f"{reg['predicted_tre_at_centroid_mm']:.3f} mm")
+        inside = sum(t["inside_95"] for t in chain["targets"])
+        lines.append(f"{'tip error (95 %), insertion plane':34s}"
+                     f"{chain['radius_map']['median_radius_95_mm']:8.3f} mm median; true tip inside "
+                     f"for {inside} of {len(chain['targets'])} image targets")
     return "\n".join(lines)

@@ -26,7 +26,7 @@ __all__ = ["run_stage_protocol", "run_assembly_protocol", "SIMULATIONS", "TwinSe
 #: The experiments ``trusbot simulate`` runs; each has its own random streams, so that (for one
 #: seed) the top and bottom stage files, and the calibration and verification files, are
 #: independent draws.
-SIMULATIONS = ("stage top", "stage bottom", "assembly calibration", "assembly verification")
+SIMULATIONS = ("stage top", "stage bottom", "assembly calibration", "assembly verification", "fiducials")
 
 
 @dataclass(frozen=True)

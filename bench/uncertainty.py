@@ -1,0 +1,57 @@
+"""Coverage of the predicted 95 % tip-error ellipsoid over the whole chain, on twin robots.
+
+Run: ``python bench/uncertainty.py [--robots N] [--targets K]``. For each scenario, N twin
+robots with true errors drawn from the manufacturing tolerances and their own true
+registration error go through the whole chain (stage and assembly MAP calibrations on the
+paper's protocols, needle-tip fiducials and the registration, K targets picked in the image,
+planned and driven on the twin): :func:`trusbot.twin.coverage.coverage_study`. Target: the
+true tip inside the predicted 95 % ellipsoid for 93–97 % of the targets. The binomial
+interval below treats targets as independent; targets of one robot share its calibration and
+registration, so the per-robot spread is given too.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _record import record  # noqa: E402
+
+from trusbot.twin.coverage import coverage_study  # noqa: E402
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--robots", type=int, default=200)
+    ap.add_argument("--targets", type=int, default=10)
+    args = ap.parse_args()
+    k2 = stats.chi2.ppf(0.95, 3)
+    body = ("| scenario | robots | targets | coverage of the 95 % ellipsoid | binomial 95 % interval | "
+            "per-robot coverage sd | median predicted radius mm | median |error| mm | mean FRE mm | "
+            "robots redrawn (jammed) | seconds |\n|---|---|---|---|---|---|---|---|---|---|---|\n")
+    verdicts = []
+    for scenario in ("paper", "ideal"):
+        t0 = time.perf_counter()
+        r = coverage_study(range(10_000, 10_000 + args.robots), scenario=scenario, n_targets=args.targets)
+        sec = time.perf_counter() - t0
+        inside = r.mahalanobis2 <= k2
+        n = inside.size
+        lo, hi = stats.beta.ppf([0.025, 0.975], inside.sum() + 0.5, n - inside.sum() + 0.5)
+        per_robot = [inside[r.robot == i].mean() for i in np.unique(r.robot)]
+        body += (f"| {scenario} | {len(r.fre_mm)} | {n} | {r.coverage:.1%} | [{lo:.1%}, {hi:.1%}] | "
+                 f"{np.std(per_robot):.1%} | {np.median(r.radius_95_mm):.3f} | {np.median(r.error_mm):.3f} | "
+                 f"{np.mean(r.fre_mm):.3f} | {r.redrawn} | {sec:.0f} |\n")
+        verdicts.append(f"{scenario}: {r.coverage:.1%} ({'met' if 0.93 <= r.coverage <= 0.97 else 'NOT met'})")
+    body += "\nTarget 93–97 %: " + "; ".join(verdicts) + ".\n"
+    record("Tip-error budget coverage", f"python bench/uncertainty.py --robots {args.robots} "
+           f"--targets {args.targets}", body)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,106 @@
+"""The demo's whole-chain step: registration from needle-tip fiducials and the tip-error budget.
+
+On the demo's twin, with its MAP calibration (the one that carries a covariance):
+needle-tip fiducials seen in the twin's TRUS image (which has a true registration
+error), the registration and its FRE/TRE, targets picked in the image, each planned,
+its 95 % tip error predicted and then driven on the twin and measured against where
+the target truly is; and the predicted 95 % radius over the insertion plane (a
+vertical needle to each point of a grid). Every number is computed here.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..calibration.registration import register
+from ..errors import UnreachableError
+from ..params import Calibration, RobotGeometry
+from ..planning import plan
+from ..twin.imaging import TRUSImage, collect_fiducials, fiducial_joints, move_to_plan
+from ..twin.robot import VirtualRobot
+from ..uncertainty import robot_tip_covariance, sources_from_calibration, tip_error_budget
+
+__all__ = ["run_chain"]
+
+
+def run_chain(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeometry, *,
+              seed: int = 0, n_targets: int = 20, grid_points: int = 15) -> dict:
+    """Registration, predicted against actual tip errors, and the radius map (results.json part).
+
+    Parameters
+    ----------
+    robot : VirtualRobot
+        The demo's twin, homed.
+    calibration : Calibration
+        Its MAP calibration (stages and assembly, with covariances).
+    geometry : RobotGeometry
+    seed : int
+        Seeds the image's localisation noise and the targets.
+    n_targets : int
+        Targets picked in the image and driven.
+    grid_points : int
+        Per side of the insertion-plane grid of the radius map.
+    """
+    rng = np.random.default_rng([seed, 31])
+    image = TRUSImage.with_error(geometry, seed=seed)
+    fid = collect_fiducials(robot, image, calibration)
+    robot_sources = sources_from_calibration(calibration, joint_resolution=robot.drive.resolution())
+    base_cov = robot_tip_covariance(fiducial_joints(fid), robot_sources, geometry=geometry,
+                                    calibration=calibration)
+    reg = register(fid.image_mm, fid.base_mm, lines=fid.lines, base_covariance_mm2=base_cov)
+    sources = sources_from_calibration(calibration, joint_resolution=robot.drive.resolution(),
+                                       registration=reg)
+    true_T = image.true_base_from_image
+    rows = []
+    r = 18.0 * np.sqrt(rng.uniform(0, 1, n_targets))
+    a = rng.uniform(0, 2 * np.pi, n_targets)
+    true_targets = np.column_stack([r * np.cos(a), r * np.sin(a), rng.uniform(-220.0, -170.0, n_targets)])
+    for t_true in true_targets:
+        image_point = image.true_image_from_base[:3, :3] @ t_true + image.true_image_from_base[:3, 3]
+        target = reg.to_base(image_point)
+        try:
+            p = plan(target, geometry=geometry, calibration=calibration, current=robot.read_joints())
+        except UnreachableError:
+            continue
+        budget = tip_error_budget(p.joints, sources, geometry=geometry, calibration=calibration,
+                                  target_mm=target)
+        move_to_plan(robot, p.joints)
+        error = robot.true_needle_tip() - t_true
+        rows.append({"image_mm": image_point.tolist(), "target_mm": target.tolist(),
+                     "true_target_mm": t_true.tolist(),
+                     "predicted_95_mm": float(budget.radius_mm),
+                     "actual_error_mm": float(np.linalg.norm(error)),
+                     "inside_95": bool(budget.contains(error))})
+    q = robot.read_joints()
+    q[7] = 0.0
+    robot.move_joints(q)
+    # the radius map: a vertical needle to each point of the insertion plane
+    half = 0.5 * 50.0
+    xs = np.linspace(-half, half, grid_points)
+    radius = np.full((grid_points, grid_points), np.nan)
+    for i, y in enumerate(xs):
+        for j, x in enumerate(xs):
+            t = np.array([x, y, geometry.insertion_plane_z_mm])
+            if np.hypot(x, y) > half:
+                continue
+            try:
+                p = plan(t, geometry=geometry, calibration=calibration)
+            except UnreachableError:
+                continue
+            radius[i, j] = float(tip_error_budget(p.joints, sources, geometry=geometry,
+                                                  calibration=calibration, target_mm=t).radius_mm)
+    inside = [row["inside_95"] for row in rows]
+    return {
+        "registration": {**{k: v for k, v in reg.to_dict().items()
+                            if k not in ("fiducials_base_mm", "fiducials_image_mm", "base_covariance_mm2")},
+                         "true_base_from_image": true_T.tolist(),
+                         "translation_error_found_mm": float(np.linalg.norm(
+                             reg.base_from_image[:3, 3] - true_T[:3, 3]))},
+        "targets": rows,
+        "coverage_95": float(np.mean(inside)) if inside else None,
+        "radius_map": {"z_mm": geometry.insertion_plane_z_mm, "x_mm": xs.tolist(), "y_mm": xs.tolist(),
+                       "radius_95_mm": radius.tolist(),
+                       "median_radius_95_mm": float(np.nanmedian(radius)),
+                       "max_radius_95_mm": float(np.nanmax(radius))},
+        "assumptions": list(sources.assumptions),
+    }

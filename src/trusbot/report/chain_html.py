@@ -1,0 +1,74 @@
+"""The report's whole-chain section: registration, predicted against actual tip error, radius map."""
+
+from __future__ import annotations
+
+import html
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["chain_figure", "chain_section"]
+
+
+def chain_figure(chain: dict, path: str | Path) -> Path:
+    """Left: predicted 95 % radius over the insertion plane; right: predicted against actual error."""
+    import matplotlib.pyplot as plt
+
+    from .figures import save
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 4.2))
+    m = chain["radius_map"]
+    R = np.array(m["radius_95_mm"], float)
+    im = ax0.pcolormesh(m["x_mm"], m["y_mm"], R, shading="nearest", cmap="viridis")
+    fig.colorbar(im, ax=ax0, label="predicted tip error (95 %), mm")
+    ax0.set_aspect("equal")
+    ax0.set_xlabel("x (mm)")
+    ax0.set_ylabel("y (mm)")
+    ax0.set_title(f"vertical needle to z = {m['z_mm']:g} mm")
+    pred = np.array([t["predicted_95_mm"] for t in chain["targets"]])
+    act = np.array([t["actual_error_mm"] for t in chain["targets"]])
+    inside = np.array([t["inside_95"] for t in chain["targets"]], bool)
+    ax1.scatter(pred[inside], act[inside], c="tab:green", label="inside the 95 % ellipsoid")
+    ax1.scatter(pred[~inside], act[~inside], c="tab:red", marker="x", label="outside")
+    top = float(max(pred.max(initial=1.0), act.max(initial=1.0))) * 1.1
+    ax1.plot([0, top], [0, top], "k--", lw=0.8, label="actual = predicted radius")
+    ax1.set_xlim(0, top)
+    ax1.set_ylim(0, top)
+    ax1.set_xlabel("predicted 95 % radius (mm)")
+    ax1.set_ylabel("actual |tip − true target| on the twin (mm)")
+    ax1.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    return save(fig, path)
+
+
+def chain_section(r: dict, figure: str | None) -> str:
+    """HTML of the section (``figure``: the already-embedded ``<figure>`` markup, or None)."""
+    c = r.get("chain")
+    if not c:
+        return ""
+    reg = c["registration"]
+    n = len(c["targets"])
+    inside = sum(t["inside_95"] for t in c["targets"])
+    med_pred = float(np.median([t["predicted_95_mm"] for t in c["targets"]])) if n else float("nan")
+    med_act = float(np.median([t["actual_error_mm"] for t in c["targets"]])) if n else float("nan")
+    bad = reg["outlier_lines"]
+    checks = ("every fiducial fits its leave-one-out check" if not bad
+              else f"<span class='bad'>fiducials on lines {', '.join(map(str, bad))} do not fit</span>")
+    notes = "".join(f"<li>{html.escape(a)}</li>" for a in c["assumptions"]) or "<li>none: the MAP " \
+        "calibration file carries every covariance and residual σ</li>"
+    return (
+        "<h2>9. The whole chain: registration and the tip-error budget</h2>"
+        f"<p>The needle tip was put at {reg['n_fiducials']} points and seen in the twin's TRUS image, whose true "
+        f"pose is off its design; the closed-form rigid fit gives FRE {reg['fre_mm']:.3f} mm, a predicted TRE at "
+        f"the fiducials' centroid of {reg['predicted_tre_at_centroid_mm']:.3f} mm (FLE {reg['fle_mm']:.3f} mm, "
+        f"{html.escape(reg['sigma_source'])}); its translation is {reg['translation_error_found_mm']:.3f} mm from "
+        f"the true one; {checks}.</p>"
+        f"<p>Then {n} targets were picked in the image, planned with the MAP calibration and that registration, "
+        "their 95 % tip error predicted by first-order propagation (parameter covariance, pose scatter, encoders, "
+        "registration TRE), then driven on the twin: the true tip lay inside the predicted 95 % ellipsoid for "
+        f"<b>{inside} of {n}</b> (median predicted radius {med_pred:.3f} mm, median actual error "
+        f"{med_act:.3f} mm). The coverage over many twin robots is measured in "
+        "<code>bench/uncertainty.py</code> (bench/RESULTS.md). Over the insertion plane the predicted 95 % radius "
+        f"has median {c['radius_map']['median_radius_95_mm']:.3f} mm and maximum "
+        f"{c['radius_map']['max_radius_95_mm']:.3f} mm.</p>"
+        f"<p>Assumed by the budget:</p><ul>{notes}</ul>"
+        + (figure or ""))

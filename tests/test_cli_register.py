@@ -1,0 +1,108 @@
+"""``trusbot simulate fiducials``, ``register`` and ``plan --image`` with the tip error (95 %)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from trusbot.cli import main
+from trusbot.io.fiducials import read_fiducials_csv, write_fiducials_csv
+from trusbot.calibration.registration_file import read_registration
+
+
+@pytest.fixture(scope="module")
+def chain(tmp_path_factory):
+    """A MAP-calibrated twin (ideal scenario) and fiducials collected with that calibration."""
+    d = tmp_path_factory.mktemp("chain")
+    cal = d / "cal.json"
+    for stage in ("top", "bottom"):
+        assert main(["simulate", "stage", "--stage", stage, "--scenario", "ideal",
+                     "--out", str(d / f"{stage}.csv")]) == 0
+        args = ["calibrate", "stage", str(d / f"{stage}.csv"), "--stage", stage, "--method", "map",
+                "--out", str(d / f"cal_{stage}.json")]
+        assert main(args + (["--params", str(d / "cal_top.json")] if stage == "bottom" else [])) == 0
+    assert main(["simulate", "assembly", "--scenario", "ideal", "--out", str(d / "asm.csv")]) == 0
+    assert main(["calibrate", "assembly", str(d / "asm.csv"), "--params", str(d / "cal_bottom.json"),
+                 "--method", "map", "--out", str(cal)]) == 0
+    assert main(["simulate", "fiducials", "--scenario", "ideal", "--params", str(cal),
+                 "--out", str(d / "fid.csv")]) == 0
+    return d
+
+
+def test_register_json_and_file(chain, capsys):
+    capsys.readouterr()
+    reg_file = chain / "reg.json"
+    assert main(["register", str(chain / "fid.csv"), "--out", str(reg_file), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    T = np.array(doc["base_from_image"])
+    assert T.shape == (4, 4) and np.allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3))
+    assert np.allclose(np.array(doc["image_from_base"]) @ T, np.eye(4))
+    assert 0 < doc["fre_mm"] < 1.0 and doc["outlier_lines"] == [] and doc["warning"] is None
+    reg = read_registration(reg_file)
+    assert np.allclose(reg.base_from_image, T)
+
+
+def test_register_names_the_bad_fiducial(chain, tmp_path, capsys):
+    data = read_fiducials_csv(chain / "fid.csv")
+    data.image_mm[5] += [4.0, 0.0, -3.0]
+    bad = tmp_path / "bad.csv"
+    write_fiducials_csv(bad, data)
+    capsys.readouterr()
+    assert main(["register", str(bad)]) == 0
+    out = capsys.readouterr()
+    assert "fiducial on line 7 does not fit" in out.err
+    assert "DOES NOT FIT" in out.out
+
+
+def test_register_bad_input_exits_2(chain, tmp_path, capsys):
+    f = tmp_path / "f.csv"
+    f.write_text("image_x_mm,image_y_mm,image_z_mm,base_x_mm,base_y_mm,base_z_mm\n1,2,3,4,5,6\n"
+                 "1,2,3,4,5,oops\n1,2,3,4,5,6\n")
+    assert main(["register", str(f)]) == 2
+    assert "line 3, column 'base_z_mm'" in capsys.readouterr().err
+    assert main(["register", str(chain / "fid.csv"), "--out", str(chain / "fid.csv")]) == 2
+    f.write_text("image_x_mm,image_y_mm,image_z_mm,base_x_mm,base_y_mm,base_z_mm\n"
+                 + "".join(f"{k},{2 * k},{3 * k},{k},{2 * k},{3 * k}\n" for k in range(5)))
+    assert main(["register", str(f)]) == 2
+    assert "collinear" in capsys.readouterr().err
+
+
+def test_plan_from_the_image_prints_the_tip_error(chain, capsys):
+    reg = chain / "reg.json"
+    if not reg.exists():
+        assert main(["register", str(chain / "fid.csv"), "--out", str(reg)]) == 0
+    capsys.readouterr()
+    args = ["plan", "--image", "-2", "48", "-55", "--registration", str(reg), "--params",
+            str(chain / "cal.json")]
+    assert main(args + ["--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert 0 < doc["tip_error_95_mm"] < 2.0
+    assert np.array(doc["tip_covariance_mm2"]).shape == (3, 3)
+    assert doc["contributions_95_mm"]["registration"] > 0
+    assert doc["assumptions"] == []  # the MAP file carries covariances and residual σ
+    assert main(args) == 0
+    assert "tip error (95 %)" in capsys.readouterr().out
+    assert main(["plan", "--image", "0", "45", "-50"]) == 2
+    assert "--registration" in capsys.readouterr().err
+
+
+def test_plan_without_covariance_says_what_it_assumed(capsys):
+    assert main(["plan", "--target", "5", "3", "-200"]) == 0
+    out = capsys.readouterr().out
+    assert "manufacturing tolerances" in out and "no registration error" in out
+
+
+def test_register_with_the_robot_model_of_its_calibration(chain, capsys):
+    capsys.readouterr()
+    assert main(["register", str(chain / "fid.csv"), "--params", str(chain / "cal.json"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["sigma_source"].startswith("estimated (image part")
+    assert len(doc["base_covariance_mm2"]) == 10
+
+
+def test_register_params_needs_joint_columns(chain, tmp_path, capsys):
+    data = read_fiducials_csv(chain / "fid.csv")
+    bare = tmp_path / "bare.csv"
+    write_fiducials_csv(bare, type(data)(data.image_mm, data.base_mm, data.lines))
+    assert main(["register", str(bare), "--params", str(chain / "cal.json")]) == 2
+    assert "joint columns" in capsys.readouterr().err

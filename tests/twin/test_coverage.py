@@ -1,0 +1,26 @@
+"""The predicted 95 % tip-error ellipsoid holds on twin robots (the full study: bench/uncertainty.py)."""
+
+import numpy as np
+from scipy import stats
+
+from trusbot.protocols import single_stage_protocol
+from trusbot.twin.coverage import coverage_study, draw_truth
+
+
+def test_the_95_percent_ellipsoid_covers_93_to_97_percent_of_true_tips():
+    # 36 robots, paper scenario (unmodeled sag, backlash, repeatability), one repetition of
+    # the radial protocol to keep the test short; whole chain: MAP calibrations, needle-tip
+    # fiducials and registration, targets picked in the image, driven on the twin
+    r = coverage_study(range(36), scenario="paper", n_targets=10,
+                       stage_protocol=single_stage_protocol(repetitions=1))
+    assert r.mahalanobis2.size == 360 - r.unreachable
+    assert 0.93 <= r.coverage <= 0.97, r.to_dict()
+    # a budget that ignored the pose scatter would fail: the true errors are far outside it
+    assert np.median(r.error_mm) > 0.5 and np.median(r.radius_95_mm) > np.median(r.error_mm)
+
+
+def test_drawn_truths_follow_the_tolerances():
+    rng = np.random.default_rng(0)
+    x = np.array([draw_truth(rng).top.as_array() for _ in range(400)])
+    assert np.allclose(x.std(axis=0), [0.02, 0.02, 2.0, 1.5, 1.0, 2.0, 2.0], rtol=0.15)
+    assert stats.ttest_1samp(x, 0.0).pvalue.min() > 1e-3
