@@ -14,7 +14,9 @@ from .params import JOINT_NAMES, RobotGeometry
 
 __all__ = ["check_move", "insertion_steps", "insert_holding", "INSERTED_TOLERANCE_MM"]
 
-#: Insertion below this counts as retracted, mm (one encoder count of the rack is far smaller).
+#: Insertion at or below this counts as retracted, mm: float rounding only. One encoder count
+#: of the rack (the twin's: 0.001 mm) is a thousand times more, so a needle that reads even one
+#: count is inserted and the interlock holds.
 INSERTED_TOLERANCE_MM = 1e-6
 
 

@@ -87,3 +87,13 @@ def test_joint_limits_refuse_with_name_and_excess(index, value, match):
     q[index] = value
     with pytest.raises(JointLimitError, match=match):
         check_joint_limits(q, RobotGeometry())
+
+
+def test_line_plane_intersection_of_a_parallel_line_is_nan_in_a_batch_as_alone():
+    from trusbot.kinematics.assembly import line_plane_intersection
+    p1 = np.array([[0.0, 0.0, -100.0], [1.0, 2.0, -100.0]])
+    p2 = np.array([[5.0, 0.0, -100.0], [1.0, 2.0, -110.0]])  # parallel to z = -150, then not
+    batch = line_plane_intersection(p1, p2, -150.0)
+    assert np.all(np.isnan(batch[0])) and np.all(np.isnan(line_plane_intersection(p1[0], p2[0], -150.0)))
+    np.testing.assert_allclose(batch[1], [1.0, 2.0, -150.0])
+    np.testing.assert_allclose(batch[1], line_plane_intersection(p1[1], p2[1], -150.0))

@@ -126,7 +126,8 @@ def needle_point(t1: np.ndarray, t2: np.ndarray, distance_mm: np.ndarray | float
 def line_plane_intersection(p1: np.ndarray, p2: np.ndarray, z_mm: float) -> np.ndarray:
     """Where the line through p1 and p2 (shape (..., 3)) crosses the plane z = z_mm.
 
-    Returns NaN where the line is parallel to the plane.
+    Returns NaN (all three components) where the line is parallel to the plane, so a batch
+    and a loop of single calls agree.
     """
     p1 = np.asarray(p1, float)
     p2 = np.asarray(p2, float)
@@ -136,5 +137,5 @@ def line_plane_intersection(p1: np.ndarray, p2: np.ndarray, z_mm: float) -> np.n
         return p1 + s1 * (p2 - p1)
     dz = p2[..., 2] - p1[..., 2]
     with np.errstate(invalid="ignore", divide="ignore"):
-        s = (z_mm - p1[..., 2]) / dz
+        s = np.where(dz != 0.0, (z_mm - p1[..., 2]) / dz, np.nan)
     return p1 + s[..., None] * (p2 - p1)
