@@ -64,3 +64,12 @@ def test_evaluate_poses_and_covariance_report_are_dataclasses():
     rep = covariance_report(np.diag([4.0, 9.0]), ("a", "b"))
     assert isinstance(rep, CovarianceReport) and rep.std == {"a": 2.0, "b": 3.0}
     assert rep.correlation == [[1.0, 0.0], [0.0, 1.0]]
+
+
+def test_infopso_and_pso_take_the_start_as_x0():
+    bounds = (np.zeros(3), np.ones(3))
+    opts = PSOOptions(n_particles=8, max_iter=20)
+    res = infopso(_quadratic, [[0], [1, 2]], bounds, np.ones(3), x0=np.full(3, 0.3),
+                  options=InfoPSOOptions(pso=opts, max_sweeps=1), rng=0)
+    assert res.history[0] == 0.0  # the fitness at x0, before any sweep
+    assert pso(_quadratic, bounds, options=opts, rng=0, x0=np.full(3, 0.3)).fun == 0.0

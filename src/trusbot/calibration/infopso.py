@@ -89,7 +89,7 @@ def infopso(fun: Callable[[np.ndarray], np.ndarray], groups: Sequence[Sequence[i
             bounds: tuple[np.ndarray, np.ndarray], scale: np.ndarray, *,
             options: InfoPSOOptions = InfoPSOOptions(),
             rng: np.random.Generator | int | None = None,
-            x_start: np.ndarray | None = None,
+            x0: np.ndarray | None = None,
             callback: Callable[[int, int, float], None] | None = None) -> InfoPSOResult:
     """Minimise ``fun`` group by group.
 
@@ -105,14 +105,14 @@ def infopso(fun: Callable[[np.ndarray], np.ndarray], groups: Sequence[Sequence[i
         Per-parameter scale for the change test (tolerances).
     options : InfoPSOOptions
     rng : Generator or int, optional
-    x_start : ndarray, shape (D,), optional
+    x0 : ndarray, shape (D,), optional
         Starting values (default zero: "not identified yet").
     callback : callable, optional
         ``callback(sweep, step, best_fitness)`` after each step.
     """
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     lower, upper = (np.asarray(b, float) for b in bounds)
-    x = np.zeros(lower.size) if x_start is None else np.asarray(x_start, float).copy()
+    x = np.zeros(lower.size) if x0 is None else np.asarray(x0, float).copy()
     scale = np.asarray(scale, float)
     t0 = time.perf_counter()
     steps: list[PSOResult] = []
