@@ -193,9 +193,9 @@ def test_the_body_deadline_grows_with_the_body_size():
     """A 1 MiB body may take 2 s + 1 MiB / 10 kB/s; the limits are the documented constants."""
     from trusbot.igtl import messages
     assert messages.MESSAGE_GRACE_S == 2.0 and messages.MIN_BYTES_PER_S == 10_000.0
-    server = server_for(message_grace_s=0.2, min_bytes_per_s=2000.0)
+    server = server_for(message_grace_s=0.3, min_bytes_per_s=2000.0)
     try:
-        text = b"x" * 600                                   # 0.3 s at 2 kB/s: more than the grace alone
+        text = b"x" * 1200                                  # 0.48 s at 2.5 kB/s: beyond the 0.3-s grace alone
         body = struct.pack("> H H", 3, len(text)) + text
         s = socket.create_connection(("127.0.0.1", server.port), timeout=3)
         s.sendall(_raw_header("STRING", "CURRENT_STATUS", body))
