@@ -165,17 +165,32 @@ def _fd(fun, x, h=1e-6):
     return np.stack(cols, axis=-1)
 
 
-@pytest.mark.parametrize("errors", [StageErrors(), TRUE_TOP])
-def test_joint_jacobian_matches_finite_differences(errors):
-    q = np.radians([[10.0, 45.0], [-170.0, -135.0], [33.0, 64.0]])
+# Random poses (Δ within the design limits, any θ1) and random errors of a few tolerances.
+_poses = st.lists(st.tuples(st.floats(-math.pi, math.pi), st.floats(math.radians(30.0),
+                                                                    math.radians(50.0))),
+                  min_size=1, max_size=6)
+_errors = st.one_of(st.just(StageErrors()), st.just(TRUE_TOP), st.builds(
+    StageErrors, *[st.floats(-0.05, 0.05)] * 2, *[st.floats(-3.0, 3.0)] * 5))
+
+
+def _joints(poses):
+    a = np.array(poses, dtype=float)
+    return np.column_stack([a[:, 0], a[:, 0] + a[:, 1]])
+
+
+@settings(max_examples=50, deadline=None)
+@given(poses=_poses, errors=_errors)
+def test_joint_jacobian_matches_central_differences_at_random_poses(poses, errors):
+    q = _joints(poses)
     np.testing.assert_allclose(stage_jacobian_joints(q, errors=errors),
                                _fd(lambda z: stage_fk(z, errors=errors), q), rtol=1e-6, atol=1e-6)
 
 
-@pytest.mark.parametrize("errors", [StageErrors(), TRUE_TOP])
-def test_error_jacobian_matches_finite_differences(errors):
-    q = np.radians([[10.0, 45.0], [-170.0, -135.0], [33.0, 79.0]])
-    x0 = np.broadcast_to(errors.as_array(), (3, 7)).copy()
+@settings(max_examples=50, deadline=None)
+@given(poses=_poses, errors=_errors)
+def test_error_jacobian_matches_central_differences_at_random_poses(poses, errors):
+    q = _joints(poses)
+    x0 = np.broadcast_to(errors.as_array(), (q.shape[0], 7)).copy()
     fd = _fd(lambda x: stage_fk(q, errors=x), x0)
     np.testing.assert_allclose(stage_jacobian_errors(q, errors=errors), fd, rtol=1e-6, atol=1e-6)
 
