@@ -61,12 +61,12 @@ class JointLimitError(UnreachableError):
     def __init__(self, joint: str, value: float, low: float, high: float, unit: str, *,
                  row: int | None = None) -> None:
         allowed = low if value < low else high
-        shown_value, shown_low, shown_high, shown_excess, shown_unit = _display(
+        shown_value, shown_low, shown_high, shown_excess = _display(
             value, low, high, abs(value - allowed), unit)
         where = "" if row is None else f" (row {row})"
         super().__init__(
             f"{joint} = {shown_value}{where} is outside its limits [{shown_low}, {shown_high}] "
-            f"{shown_unit} by {shown_excess} {shown_unit}",
+            f"by {shown_excess}",
             limit=joint, value=value, allowed=allowed)
         self.joint = joint
         self.row = row
@@ -74,13 +74,12 @@ class JointLimitError(UnreachableError):
         self.high = high
 
 
-def _display(value: float, low: float, high: float, excess: float, unit: str):
-    """Show angles in degrees (people read them so) and lengths in mm."""
+def _display(value: float, low: float, high: float, excess: float, unit: str) -> tuple[str, ...]:
+    """Each number with its unit: angles in degrees (people read them so), lengths in mm."""
     if unit == "rad":
         import math
-        return (f"{math.degrees(value):.3f}°", f"{math.degrees(low):.3f}°",
-                f"{math.degrees(high):.3f}°", f"{math.degrees(excess):.3f}°", "(deg)")
-    return f"{value:.3f}", f"{low:.3f}", f"{high:.3f}", f"{excess:.3f}", unit
+        return tuple(f"{math.degrees(v):.3f}°" for v in (value, low, high, excess))
+    return tuple(f"{v:.3f} {unit}" for v in (value, low, high, excess))
 
 
 class SingularityError(UnreachableError):

@@ -75,7 +75,7 @@ def test_joint_mapping_round_trip():
 
 
 @pytest.mark.parametrize("index,value,match", [
-    (7, 120.0, r"needle_insertion_mm = 120.000 is outside its limits \[0.000, 100.000\] mm by 20.000 mm"),
+    (7, 120.0, r"needle_insertion_mm = 120.000 mm is outside its limits \[0.000 mm, 100.000 mm\] by 20.000 mm"),
     (1, -60.0, r"probe_translation_mm = -60.000 .* by 10.000 mm"),
     (0, math.radians(100.0), r"probe_rotation_rad = 100.000° .* by 10.000°"),
     (3, math.radians(55.0), r"delta_top_rad = 55.000° is outside its limits \[30.000°, 50.000°\]"),
@@ -97,3 +97,11 @@ def test_line_plane_intersection_of_a_parallel_line_is_nan_in_a_batch_as_alone()
     assert np.all(np.isnan(batch[0])) and np.all(np.isnan(line_plane_intersection(p1[0], p2[0], -150.0)))
     np.testing.assert_allclose(batch[1], [1.0, 2.0, -150.0])
     np.testing.assert_allclose(batch[1], line_plane_intersection(p1[1], p2[1], -150.0))
+
+
+def test_joint_limit_message_names_each_unit_once():
+    from trusbot.errors import JointLimitError
+    message = str(JointLimitError("delta_top_rad", math.radians(50.206), math.radians(30.0),
+                                  math.radians(50.0), "rad"))
+    assert message == "delta_top_rad = 50.206° is outside its limits [30.000°, 50.000°] by 0.206°"
+    assert "(deg)" not in message
