@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from trusbot import Calibration, JointLimitError, RobotGeometry, TrusbotError, UnreachableError
-from trusbot.kinematics import base_to_sagittal, robot_fk, sagittal_to_base
+from trusbot.kinematics import base_to_sagittal, robot_fk, sagittal_off_plane, sagittal_to_base
 from trusbot.planning import plan, plan_from_image
 
 CAL = Calibration.paper_table5()
@@ -92,10 +92,11 @@ def test_plan_refuses_bad_input(kwargs, match):
 def test_plan_from_sagittal_image_point_reaches_that_point():
     rot, trans = math.radians(5.0), 40.0
     p = plan_from_image([50.0, 45.0], "sagittal", rot, trans, calibration=CAL)
-    target = sagittal_to_base(50.0, 45.0, rot, trans)
+    target = sagittal_to_base([50.0, 45.0], rot, trans)
     np.testing.assert_allclose(robot_fk(p.joints, calibration=CAL).needle_tip_mm, target, atol=1e-9)
     # and the planned probe joints put the target on the sagittal plane
-    _, v, off = base_to_sagittal(target, p.joints[0], p.joints[1])
+    _, v = base_to_sagittal(target, p.joints[0], p.joints[1])
+    off = sagittal_off_plane(target, p.joints[0], p.joints[1])
     assert abs(off) < 1e-9 and v > 0
 
 

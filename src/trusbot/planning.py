@@ -19,8 +19,8 @@ import numpy as np
 
 from .errors import PlanCheckError, SingularityError, TrusbotError, UnreachableError
 from .kinematics.assembly import line_plane_intersection
-from .kinematics.probe import (base_to_sagittal, base_to_transverse, probe_joints_for_target,
-                               sagittal_to_base, transverse_to_base)
+from .kinematics.probe import (probe_joints_for_target, sagittal_off_plane, sagittal_to_base,
+                               transverse_off_plane, transverse_to_base)
 from .kinematics.robot import check_joint_limits, joints_to_mapping, robot_fk
 from .kinematics.stage import singularity_margin_rad, stage_ik
 from .params import Calibration, RobotGeometry
@@ -228,8 +228,8 @@ def check_plan(result: Plan, geometry: RobotGeometry = _DESIGN, calibration: Cal
         return _norm(rel - np.dot(rel, u) * u)
 
     q = result.joints
-    _, _, off_sagittal = base_to_sagittal(result.target_mm, q[0], q[1], geometry.probe)
-    _, _, off_transverse = base_to_transverse(result.target_mm, q[0], q[1], geometry.probe)
+    off_sagittal = sagittal_off_plane(result.target_mm, q[0], q[1], geometry.probe)
+    off_transverse = transverse_off_plane(result.target_mm, q[0], q[1], geometry.probe)
     checks = [("the needle tip misses the target", _norm(pose.needle_tip_mm - result.target_mm)),
               ("T1 is off the planned needle line", off_line(result.t1_mm)),
               ("T2 is off the planned needle line", _norm(pose.t2_mm - result.t2_mm)),
@@ -265,9 +265,9 @@ def plan_from_image(point_mm, plane: Literal["sagittal", "transverse"], probe_ro
     if pt.shape != (2,) or not np.all(np.isfinite(pt)):
         raise TrusbotError(f"image point must be two finite numbers in mm, got {point_mm!r}")
     if plane == "sagittal":
-        target = sagittal_to_base(pt[0], pt[1], probe_rotation_rad, probe_translation_mm, geometry.probe)
+        target = sagittal_to_base(pt, probe_rotation_rad, probe_translation_mm, geometry.probe)
     elif plane == "transverse":
-        target = transverse_to_base(pt[0], pt[1], probe_rotation_rad, probe_translation_mm, geometry.probe)
+        target = transverse_to_base(pt, probe_rotation_rad, probe_translation_mm, geometry.probe)
     else:
         raise TrusbotError(f"plane must be 'sagittal' or 'transverse', not {plane!r}")
     result = plan(target, **kwargs)

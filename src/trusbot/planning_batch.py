@@ -18,7 +18,7 @@ import numpy as np
 
 from .errors import TrusbotError
 from .kinematics.assembly import line_plane_intersection
-from .kinematics.probe import base_to_sagittal, base_to_transverse
+from .kinematics.probe import sagittal_off_plane, transverse_off_plane
 from .kinematics.robot import robot_fk
 from .kinematics.stage import singularity_margin_rad, stage_ik
 from .params import Calibration, RobotGeometry
@@ -188,8 +188,8 @@ def _fk_check(q, t, t1, t2, entries, geometry: RobotGeometry, cal: Calibration) 
         rel = rel - np.sum(rel * u, axis=-1, keepdims=True) * u
         return np.sqrt(np.sum(rel * rel, axis=-1))
 
-    _, _, off_sagittal = base_to_sagittal(t, q[:, 0], q[:, 1], geometry.probe)
-    _, _, off_transverse = base_to_transverse(t, q[:, 0], q[:, 1], geometry.probe)
+    off_sagittal = sagittal_off_plane(t, q[:, 0], q[:, 1], geometry.probe)
+    off_transverse = transverse_off_plane(t, q[:, 0], q[:, 1], geometry.probe)
     misses = [np.sqrt(np.sum((pose.needle_tip_mm - t) ** 2, axis=-1)), off_line(t1),
               np.sqrt(np.sum((pose.t2_mm - t2) ** 2, axis=-1)), np.abs(off_sagittal), np.abs(off_transverse)]
     if entries is not None:

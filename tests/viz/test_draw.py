@@ -10,8 +10,8 @@ import pytest
 from mpl_toolkits.mplot3d.art3d import Line3D
 
 from trusbot.errors import TrusbotError
-from trusbot.kinematics import (LINKAGE_LINKS, base_to_sagittal, base_to_transverse,
-                                positioner_linkage, robot_fk)
+from trusbot.kinematics import (LINKAGE_LINKS, base_to_sagittal, positioner_linkage, robot_fk,
+                                sagittal_off_plane, transverse_off_plane)
 from trusbot.params import STAGE_NAMES, Calibration, RobotGeometry
 from trusbot.planning import plan
 from trusbot.viz import robot_figure, robot_scene, save_figure, workspace_scene
@@ -66,14 +66,14 @@ def test_planned_tip_is_drawn_on_the_target(poses):
 def test_image_planes_lie_in_the_probe_planes(poses):
     q = poses[1]
     scene = robot_scene(q, GEOMETRY, CAL)
-    _, _, off = base_to_sagittal(scene.sagittal, q[0], q[1], GEOMETRY.probe)
+    off = sagittal_off_plane(scene.sagittal, q[0], q[1], GEOMETRY.probe)
     np.testing.assert_allclose(off, 0.0, atol=1e-9)
-    _, _, off = base_to_transverse(scene.transverse, q[0], q[1], GEOMETRY.probe)
+    off = transverse_off_plane(scene.transverse, q[0], q[1], GEOMETRY.probe)
     np.testing.assert_allclose(off, 0.0, atol=1e-9)
     # the planned target is inside the drawn sagittal field of view
-    u, v, _ = base_to_sagittal(plan([5.0, -3.0, -200.0], entry=[2.0, 3.0, -140.0], calibration=CAL).target_mm,
+    u, v = base_to_sagittal(plan([5.0, -3.0, -200.0], entry=[2.0, 3.0, -140.0], calibration=CAL).target_mm,
                                q[0], q[1], GEOMETRY.probe)
-    us, vs, _ = base_to_sagittal(scene.sagittal, q[0], q[1], GEOMETRY.probe)
+    us, vs = base_to_sagittal(scene.sagittal, q[0], q[1], GEOMETRY.probe).T
     assert us.min() <= u <= us.max() and vs.min() <= v <= vs.max()
 
 

@@ -3,7 +3,7 @@
 from .assembly import (line_plane_intersection, needle_axis, needle_point, positioner_linkage,
                        stage_end_points)
 from .probe import (base_to_sagittal, base_to_transverse, probe_joints_for_target, probe_tip,
-                    sagittal_to_base, transverse_to_base)
+                    sagittal_off_plane, sagittal_to_base, transverse_off_plane, transverse_to_base)
 from .robot import (RobotPose, check_joint_limits, joint_limits, joints_from_mapping,
                     joints_to_mapping, robot_fk)
 from .stage import (LINKAGE_LINKS, LINKAGE_POINTS, StageIK, manipulability, rho_from_delta,
@@ -19,7 +19,7 @@ __all__ = [
     "stage_reach", "StageReach", "stage_fk_checked", "stage_joint_status", "StageFK", "STAGE_STATUS",
     "stage_end_points", "needle_axis", "needle_point", "line_plane_intersection",
     "probe_tip", "sagittal_to_base", "transverse_to_base", "base_to_sagittal",
-    "base_to_transverse", "probe_joints_for_target",
+    "base_to_transverse", "sagittal_off_plane", "transverse_off_plane", "probe_joints_for_target",
     "RobotPose", "robot_fk", "joints_from_mapping", "joints_to_mapping", "joint_limits",
     "check_joint_limits",
 ]

@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from ..errors import JointLimitError, UnreachableError
+from ..errors import JointLimitError, TrusbotError, UnreachableError
 from ..params import ProbeGeometry
 
 __all__ = [
@@ -22,6 +22,8 @@ __all__ = [
     "transverse_to_base",
     "base_to_sagittal",
     "base_to_transverse",
+    "sagittal_off_plane",
+    "transverse_off_plane",
     "probe_joints_for_target",
 ]
 
@@ -53,38 +55,75 @@ def image_axes(rotation_rad) -> tuple[np.ndarray, np.ndarray]:
     return e_a, e_v
 
 
-def sagittal_to_base(u_mm, v_mm, rotation_rad, translation_mm,
+def _image_point(image_mm) -> np.ndarray:
+    """Image points as a float array (..., 2); a plain (u, v) pair is shape (2,)."""
+    pt = np.asarray(image_mm, float)
+    if pt.ndim == 0 or pt.shape[-1] != 2:
+        raise TrusbotError(f"image points must have shape (..., 2) in mm, got shape {pt.shape}")
+    return pt
+
+
+def _base_point(points_mm) -> np.ndarray:
+    """Base-frame points as a float array (..., 3)."""
+    p = np.asarray(points_mm, float)
+    if p.ndim == 0 or p.shape[-1] != 3:
+        raise TrusbotError(f"base-frame points must have shape (..., 3) in mm, got shape {p.shape}")
+    return p
+
+
+def sagittal_to_base(image_mm, rotation_rad, translation_mm,
                      probe: ProbeGeometry = _DESIGN) -> np.ndarray:
-    """Sagittal image point (u along −z, v away from the axis) to the base frame, (..., 3).
+    """Sagittal image points (u along −z, v away from the axis) to the base frame.
 
-    >>> sagittal_to_base(10.0, 30.0, 0.0, 0.0)
-    array([   0.,  -15., -100.])
-    """
-    u, v = np.asarray(u_mm, float), np.asarray(v_mm, float)
-    tip = probe_tip(rotation_rad, translation_mm, probe)
-    _, e_v = image_axes(rotation_rad)
-    origin = tip + np.array([0.0, 0.0, probe.sagittal_offset_mm])
-    return origin - u[..., None] * np.array([0.0, 0.0, 1.0]) + v[..., None] * e_v
-
-
-def transverse_to_base(a_mm, b_mm, rotation_rad, translation_mm,
-                       probe: ProbeGeometry = _DESIGN) -> np.ndarray:
-    """Transverse image point (a along e_a, b along e_v) to the base frame, (..., 3)."""
-    a, b = np.asarray(a_mm, float), np.asarray(b_mm, float)
-    tip = probe_tip(rotation_rad, translation_mm, probe)
-    e_a, e_v = image_axes(rotation_rad)
-    origin = tip + np.array([0.0, 0.0, probe.transverse_offset_mm])
-    return origin + a[..., None] * e_a + b[..., None] * e_v
-
-
-def base_to_sagittal(points, rotation_rad, translation_mm, probe: ProbeGeometry = _DESIGN):
-    """Base-frame points to sagittal (u, v) and the distance off the plane (e_a), mm.
+    Parameters
+    ----------
+    image_mm : array_like, shape (..., 2)
+        (u, v) in the sagittal image, mm.
+    rotation_rad, translation_mm : array_like, shape (...)
+        Probe joints when the image was taken; broadcast against ``image_mm[..., 0]``.
+    probe : ProbeGeometry
 
     Returns
     -------
-    u, v, off_plane : ndarray, shape (...)
+    ndarray, shape (..., 3)
+        Base-frame points, mm. Inverse of :func:`base_to_sagittal` on the plane.
+
+    >>> sagittal_to_base([10.0, 30.0], 0.0, 0.0)
+    array([   0.,  -15., -100.])
     """
-    p = np.asarray(points, float)
+    pt = _image_point(image_mm)
+    tip = probe_tip(rotation_rad, translation_mm, probe)
+    _, e_v = image_axes(rotation_rad)
+    origin = tip + np.array([0.0, 0.0, probe.sagittal_offset_mm])
+    return origin - pt[..., 0:1] * np.array([0.0, 0.0, 1.0]) + pt[..., 1:2] * e_v
+
+
+def transverse_to_base(image_mm, rotation_rad, translation_mm,
+                       probe: ProbeGeometry = _DESIGN) -> np.ndarray:
+    """Transverse image points (a along e_a, b along e_v) to the base frame.
+
+    Parameters
+    ----------
+    image_mm : array_like, shape (..., 2)
+        (a, b) in the transverse image, mm.
+    rotation_rad, translation_mm : array_like, shape (...)
+        Probe joints when the image was taken; broadcast against ``image_mm[..., 0]``.
+    probe : ProbeGeometry
+
+    Returns
+    -------
+    ndarray, shape (..., 3)
+        Base-frame points, mm. Inverse of :func:`base_to_transverse` on the plane.
+    """
+    pt = _image_point(image_mm)
+    tip = probe_tip(rotation_rad, translation_mm, probe)
+    e_a, e_v = image_axes(rotation_rad)
+    origin = tip + np.array([0.0, 0.0, probe.transverse_offset_mm])
+    return origin + pt[..., 0:1] * e_a + pt[..., 1:2] * e_v
+
+
+def _sagittal_coordinates(points_mm, rotation_rad, translation_mm, probe: ProbeGeometry):
+    p = _base_point(points_mm)
     tip = probe_tip(rotation_rad, translation_mm, probe)
     e_a, e_v = image_axes(rotation_rad)
     rel = p - tip
@@ -92,14 +131,65 @@ def base_to_sagittal(points, rotation_rad, translation_mm, probe: ProbeGeometry 
     return u, np.sum(rel * e_v, axis=-1), np.sum(rel * e_a, axis=-1)
 
 
-def base_to_transverse(points, rotation_rad, translation_mm, probe: ProbeGeometry = _DESIGN):
-    """Base-frame points to transverse (a, b) and the distance off the plane (z), mm."""
-    p = np.asarray(points, float)
+def _transverse_coordinates(points_mm, rotation_rad, translation_mm, probe: ProbeGeometry):
+    p = _base_point(points_mm)
     tip = probe_tip(rotation_rad, translation_mm, probe)
     e_a, e_v = image_axes(rotation_rad)
     rel = p - tip
     return (np.sum(rel * e_a, axis=-1), np.sum(rel * e_v, axis=-1),
             rel[..., 2] - probe.transverse_offset_mm)
+
+
+def base_to_sagittal(points_mm, rotation_rad, translation_mm,
+                     probe: ProbeGeometry = _DESIGN) -> np.ndarray:
+    """Base-frame points projected into the sagittal image, (u, v), mm.
+
+    Parameters
+    ----------
+    points_mm : array_like, shape (..., 3)
+    rotation_rad, translation_mm : array_like, shape (...)
+        Probe joints; broadcast against ``points_mm[..., 0]``.
+    probe : ProbeGeometry
+
+    Returns
+    -------
+    ndarray, shape (..., 2)
+        (u, v); the distance off the plane is :func:`sagittal_off_plane`.
+    """
+    u, v, _ = _sagittal_coordinates(points_mm, rotation_rad, translation_mm, probe)
+    return np.stack([u, v], axis=-1)
+
+
+def sagittal_off_plane(points_mm, rotation_rad, translation_mm,
+                       probe: ProbeGeometry = _DESIGN) -> np.ndarray:
+    """Signed distance of base-frame points (..., 3) off the sagittal plane (along e_a), (...), mm."""
+    return _sagittal_coordinates(points_mm, rotation_rad, translation_mm, probe)[2]
+
+
+def base_to_transverse(points_mm, rotation_rad, translation_mm,
+                       probe: ProbeGeometry = _DESIGN) -> np.ndarray:
+    """Base-frame points projected into the transverse image, (a, b), mm.
+
+    Parameters
+    ----------
+    points_mm : array_like, shape (..., 3)
+    rotation_rad, translation_mm : array_like, shape (...)
+        Probe joints; broadcast against ``points_mm[..., 0]``.
+    probe : ProbeGeometry
+
+    Returns
+    -------
+    ndarray, shape (..., 2)
+        (a, b); the distance off the plane is :func:`transverse_off_plane`.
+    """
+    a, b, _ = _transverse_coordinates(points_mm, rotation_rad, translation_mm, probe)
+    return np.stack([a, b], axis=-1)
+
+
+def transverse_off_plane(points_mm, rotation_rad, translation_mm,
+                         probe: ProbeGeometry = _DESIGN) -> np.ndarray:
+    """Signed distance of base-frame points (..., 3) off the transverse plane (along z), (...), mm."""
+    return _transverse_coordinates(points_mm, rotation_rad, translation_mm, probe)[2]
 
 
 def probe_joints_for_target(target_mm, probe: ProbeGeometry = _DESIGN) -> tuple[float, float]:

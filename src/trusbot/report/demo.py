@@ -447,7 +447,7 @@ def _insertion(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeo
     probe_rotation, probe_translation = 0.0, 40.0
     image_point = (45.0, 52.0)
     entry = [2.0, 3.0, geometry.insertion_plane_z_mm]
-    target = sagittal_to_base(*image_point, probe_rotation, probe_translation, geometry.probe)
+    target = sagittal_to_base(image_point, probe_rotation, probe_translation, geometry.probe)
     out = {"image": {"plane": "sagittal", "u_mm": image_point[0], "v_mm": image_point[1],
                      "probe_rotation_rad": probe_rotation, "probe_translation_mm": probe_translation},
            "target_mm": target.tolist(), "entry_mm": entry, "runs": {}}

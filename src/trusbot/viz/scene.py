@@ -141,14 +141,14 @@ def robot_scene(joints: np.ndarray, geometry: RobotGeometry = _DESIGN,
     u = np.array([0.0, options.sagittal_length_mm])
     v = np.array([options.probe_radius_mm, options.image_depth_mm])
     uu, vv = np.array([u[0], u[1], u[1], u[0]]), np.array([v[0], v[0], v[1], v[1]])
-    sagittal = sagittal_to_base(uu, vv, rotation, translation, geometry.probe)
+    sagittal = sagittal_to_base(np.stack([uu, vv], axis=-1), rotation, translation, geometry.probe)
     fan = np.linspace(-options.transverse_half_angle_rad, options.transverse_half_angle_rad,
                       options.circle_points // 2)
     radius = np.concatenate([np.full(fan.size, options.image_depth_mm),
                              np.full(fan.size, options.probe_radius_mm)])
     angle = np.concatenate([fan, fan[::-1]])
-    transverse = transverse_to_base(radius * np.sin(angle), radius * np.cos(angle), rotation,
-                                    translation, geometry.probe)
+    transverse = transverse_to_base(np.stack([radius * np.sin(angle), radius * np.cos(angle)], axis=-1),
+                                    rotation, translation, geometry.probe)
     return RobotScene(
         points=linkage, links=links, hinge_circles=circles,
         needle_driver=np.stack([pose.t1_mm, pose.t2_mm]),
