@@ -16,7 +16,8 @@ import pkgutil as _pkgutil
 
 from ._lazy import lazy_names
 from .errors import (ConfigError, DataFileError, EmergencyStopError, InterlockError,
-                     JointLimitError, SingularityError, TrusbotError, UnreachableError)
+                     JointLimitError, ShapeError, SingularityError, TrusbotError,
+                     UnreachableError)
 from .params import (JOINT_NAMES, AssemblyErrors, Calibration, NeedleDriverGeometry,
                      ProbeGeometry, RobotGeometry, StageErrors, StageGeometry)
 
@@ -29,7 +30,7 @@ __getattr__, __dir__ = lazy_names(
 
 __all__ = [
     "TrusbotError", "UnreachableError", "JointLimitError", "SingularityError", "DataFileError",
-    "ConfigError", "InterlockError", "EmergencyStopError",
+    "ConfigError", "ShapeError", "InterlockError", "EmergencyStopError",
     "StageGeometry", "StageErrors", "AssemblyErrors", "Calibration", "NeedleDriverGeometry",
     "ProbeGeometry", "RobotGeometry", "JOINT_NAMES",
 ]

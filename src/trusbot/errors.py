@@ -16,6 +16,7 @@ __all__ = [
     "DataFileError",
     "OutputFileError",
     "ConfigError",
+    "ShapeError",
     "InterlockError",
     "EmergencyStopError",
     "HardwareFault",
@@ -128,6 +129,10 @@ class OutputFileError(DataFileError):
 
 class ConfigError(TrusbotError):
     """A geometry or option value is impossible (negative length, empty limits, ...)."""
+
+
+class ShapeError(ConfigError):
+    """An array argument has the wrong shape (joints without a last axis of 2, 4 or 8, ...)."""
 
 
 class InterlockError(TrusbotError):

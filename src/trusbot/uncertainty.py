@@ -42,7 +42,7 @@ from scipy import stats
 
 from .calibration.priors import ManufacturingTolerances
 from .calibration.registration import Registration
-from .errors import ConfigError
+from .errors import ConfigError, ShapeError
 from .kinematics.assembly import stage_end_points
 from .kinematics.stage import stage_jacobian_errors, stage_jacobian_joints
 from .params import AssemblyErrors, Calibration, RobotGeometry, StageErrors
@@ -100,7 +100,7 @@ def tip_jacobians(joints: np.ndarray, geometry: RobotGeometry = _DESIGN,
     cal = calibration or Calibration()
     q = np.asarray(joints, float)
     if q.shape[-1:] != (8,):
-        raise ValueError(f"joints must have a last axis of 8, got shape {q.shape}")
+        raise ShapeError(f"joints must have a last axis of 8, got shape {q.shape}")
     t1, t2 = stage_end_points(q[..., 2:6], geometry, cal)
     d = t2 - t1
     n = np.linalg.norm(d, axis=-1)[..., None, None]

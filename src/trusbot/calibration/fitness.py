@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import TrusbotError
+from ..errors import ConfigError, TrusbotError
 from ..io.measurements import AssemblyData, StageData
 from ..kinematics.assembly import needle_axis, stage_end_points
 from ..kinematics.stage import stage_fk
@@ -109,7 +109,7 @@ class AssemblyFitness(_Fitness):
     def __init__(self, data: AssemblyData, geometry: RobotGeometry = RobotGeometry(),
                  stages: Calibration | None = None, alpha1: float = 0.5) -> None:
         if not 0.0 <= alpha1 <= 1.0:
-            raise ValueError(f"alpha1 = {alpha1} must lie in [0, 1] (alpha2 = 1 - alpha1)")
+            raise ConfigError(f"alpha1 = {alpha1} must lie in [0, 1] (alpha2 = 1 - alpha1)")
         self.data = data
         self.geometry = geometry
         self.stages = stages or Calibration()

@@ -19,6 +19,7 @@ from typing import Callable
 
 import numpy as np
 
+from ..errors import ConfigError
 from .solver_result import SolverResult
 
 __all__ = ["PSOOptions", "PSOResult", "pso"]
@@ -59,9 +60,9 @@ class PSOOptions:
 
     def __post_init__(self) -> None:
         if self.n_particles < 2 or self.max_iter < 1 or self.patience < 1:
-            raise ValueError("n_particles must be >= 2, max_iter and patience >= 1")
+            raise ConfigError("n_particles must be >= 2, max_iter and patience >= 1")
         if not 0 < self.vmax_fraction <= 1:
-            raise ValueError(f"vmax_fraction = {self.vmax_fraction} must lie in (0, 1]")
+            raise ConfigError(f"vmax_fraction = {self.vmax_fraction} must lie in (0, 1]")
 
 
 @dataclass(frozen=True)
@@ -122,7 +123,7 @@ def pso(fun: Callable[[np.ndarray], np.ndarray], bounds: tuple[np.ndarray, np.nd
     lower = np.asarray(bounds[0], float).reshape(-1)
     upper = np.asarray(bounds[1], float).reshape(-1)
     if lower.shape != upper.shape or not np.all(upper > lower):
-        raise ValueError("bounds must be two arrays of the same shape with upper > lower")
+        raise ConfigError("bounds must be two arrays of the same shape with upper > lower")
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
     n, d = options.n_particles, lower.size
     width = upper - lower

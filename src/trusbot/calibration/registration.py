@@ -47,7 +47,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats
 
-from ..errors import RegistrationError
+from ..errors import ConfigError, RegistrationError
 
 __all__ = ["RegistrationError", "FiducialCheck", "Registration", "rigid_fit", "register",
            "tre_covariance", "predicted_tre_mm", "transform_points", "invert_transform"]
@@ -172,7 +172,7 @@ def tre_covariance(targets_base_mm: np.ndarray, fiducials_base_mm: np.ndarray,
     S = _skew(np.asarray(targets_base_mm, float) - c)
     if fle_covariance_mm2 is None:
         if sigma_mm is None:
-            raise ValueError("give sigma_mm or fle_covariance_mm2")
+            raise ConfigError("give sigma_mm or fle_covariance_mm2")
         cov_w = np.linalg.inv(_rotation_information(F - c))
         return sigma_mm**2 * (np.eye(3) / F.shape[0] + S @ cov_w @ np.swapaxes(S, -1, -2))
     Sig = np.broadcast_to(np.asarray(fle_covariance_mm2, float), (F.shape[0], 3, 3))

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar, Iterable
 
-from ..errors import DataFileError
+from ..errors import ConfigError, DataFileError
 from ..params import STAGE_NAMES, AssemblyErrors, Calibration, RobotGeometry, StageErrors
 from ..tolerances import check_calibration
 from .atomic import write_text_atomic
@@ -140,7 +140,7 @@ class CalibrationSource:
         needed = list(needed)
         unknown = [p for p in needed if p not in self.PARTS]
         if unknown:
-            raise ValueError(f"unknown calibration parts {unknown}; known: {', '.join(self.PARTS)}")
+            raise ConfigError(f"unknown calibration parts {unknown}; known: {', '.join(self.PARTS)}")
         return [p for p in needed if p not in self.present or p in self.partial]
 
     def warning(self, needed: Iterable[str], what: str) -> str | None:

@@ -29,7 +29,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ..errors import DataFileError
+from ..errors import ConfigError, DataFileError
 from ..params import RobotGeometry, StageGeometry
 from .atomic import write_text_atomic
 from .measurement_checks import (MAX_ANGLE_RAD, check_angles, check_assembly_points,
@@ -181,9 +181,9 @@ def measurement_tags(kind: str, *, stage: str | None = None, protocol: str | Non
     {'kind': 'stage', 'stage': 'top', 'protocol': 'radial'}
     """
     if kind not in ("stage", "assembly"):
-        raise ValueError(f"kind must be 'stage' or 'assembly', not {kind!r}")
+        raise ConfigError(f"kind must be 'stage' or 'assembly', not {kind!r}")
     if kind == "stage" and stage not in ("top", "bottom"):
-        raise ValueError(f"a stage file needs stage='top' or 'bottom', not {stage!r}")
+        raise ConfigError(f"a stage file needs stage='top' or 'bottom', not {stage!r}")
     tags = {"kind": kind}
     if stage is not None:
         tags["stage"] = stage

@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 
+from ..errors import ShapeError
 from ..params import AssemblyErrors, Calibration, RobotGeometry
 from .stage import stage_fk, stage_linkage_points
 
@@ -54,7 +55,7 @@ def stage_end_points(positioner: np.ndarray, geometry: RobotGeometry = _DESIGN,
     """
     q = np.asarray(positioner, dtype=float)
     if q.shape[-1:] != (4,):
-        raise ValueError(f"positioner joints must have a last axis of 4, got shape {q.shape}")
+        raise ShapeError(f"positioner joints must have a last axis of 4, got shape {q.shape}")
     cal = calibration or Calibration()
     off = _assembly_array(cal.assembly if assembly is None else assembly)
     top_xy = stage_fk(q[..., 0:2], geometry.top, cal.top)
@@ -94,7 +95,7 @@ def positioner_linkage(positioner: np.ndarray, geometry: RobotGeometry = _DESIGN
     """
     q = np.asarray(positioner, dtype=float)
     if q.shape[-1:] != (4,):
-        raise ValueError(f"positioner joints must have a last axis of 4, got shape {q.shape}")
+        raise ShapeError(f"positioner joints must have a last axis of 4, got shape {q.shape}")
     cal = calibration or Calibration()
     out: dict[str, dict[str, np.ndarray]] = {}
     for name, joints, offset in (("top", q[..., 0:2], cal.assembly.top_offset()),

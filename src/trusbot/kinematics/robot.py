@@ -13,7 +13,7 @@ from typing import Mapping
 
 import numpy as np
 
-from ..errors import JointLimitError
+from ..errors import ConfigError, JointLimitError, ShapeError
 from ..params import JOINT_NAMES, Calibration, RobotGeometry
 from .assembly import needle_axis, stage_end_points
 from .probe import image_axes, probe_tip
@@ -77,7 +77,7 @@ def robot_fk(joints: np.ndarray, geometry: RobotGeometry = _DESIGN,
     """
     q = np.asarray(joints, dtype=float)
     if q.shape[-1:] != (8,):
-        raise ValueError(f"robot joints must have a last axis of 8 ({', '.join(JOINT_NAMES)}), "
+        raise ShapeError(f"robot joints must have a last axis of 8 ({', '.join(JOINT_NAMES)}), "
                          f"got shape {q.shape}")
     t1, t2 = stage_end_points(q[..., 2:6], geometry, calibration)
     u = needle_axis(t1, t2)
@@ -94,7 +94,7 @@ def joints_from_mapping(values: Mapping[str, float]) -> np.ndarray:
     """An (8,) joint vector from a {name: value} mapping with all of ``JOINT_NAMES``."""
     missing = [n for n in JOINT_NAMES if n not in values]
     if missing:
-        raise ValueError(f"missing joints: {', '.join(missing)}")
+        raise ConfigError(f"missing joints: {', '.join(missing)}")
     return np.array([float(values[n]) for n in JOINT_NAMES])
 
 

@@ -26,7 +26,7 @@ from typing import Literal
 
 import numpy as np
 
-from ..errors import UnreachableError
+from ..errors import ConfigError, ShapeError, UnreachableError
 from ..params import StageErrors, StageGeometry
 from .chunks import map_chunks
 
@@ -62,7 +62,7 @@ def _errors_array(errors: StageErrors | np.ndarray | None) -> np.ndarray:
         return _errors_of(errors)
     x = np.asarray(errors, dtype=float)
     if x.shape[-1:] != (7,):
-        raise ValueError(f"stage errors must have a last axis of 7, got shape {x.shape}")
+        raise ShapeError(f"stage errors must have a last axis of 7, got shape {x.shape}")
     return x
 
 
@@ -70,7 +70,7 @@ def _unpack(joints: np.ndarray, geometry: StageGeometry, errors) -> tuple:
     """Modified joint angles and geometry, broadcast together (eq. 3)."""
     q = np.asarray(joints, dtype=float)
     if q.shape[-1:] != (2,):
-        raise ValueError(f"stage joints must have a last axis of 2 (theta1, theta2), got {q.shape}")
+        raise ShapeError(f"stage joints must have a last axis of 2 (theta1, theta2), got {q.shape}")
     x = _errors_array(errors)
     th1 = q[..., 0] + x[..., 0]
     th2 = q[..., 1] + x[..., 1]
@@ -153,7 +153,7 @@ def stage_fk(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
         return _fk_reference(joints, geometry, x)
     q = np.asarray(joints, dtype=float)
     if q.shape[-1:] != (2,):
-        raise ValueError(f"stage joints must have a last axis of 2 (theta1, theta2), got {q.shape}")
+        raise ShapeError(f"stage joints must have a last axis of 2 (theta1, theta2), got {q.shape}")
     if q.shape == (2,):
         return _fk_point(float(q[0]), float(q[1]), x, geometry)
     flat = np.ascontiguousarray(q).reshape(-1, 2)
@@ -616,7 +616,7 @@ def _stage_ik_point(p: np.ndarray, x: np.ndarray, geometry: StageGeometry, branc
     if current is not None:
         cur = np.asarray(current, float).reshape(-1)
         if cur.shape != (2,):
-            raise ValueError(f"current joints for one point must have shape (2,), got {np.shape(current)}")
+            raise ShapeError(f"current joints for one point must have shape (2,), got {np.shape(current)}")
         c1, c2 = float(cur[0]), float(cur[1])
         cur_psi_star = 0.5 * (c1 + c2 + dth1 + dth2)
     if branch == "positive":
@@ -689,9 +689,9 @@ def stage_ik(points: np.ndarray, geometry: StageGeometry = _NOMINAL,
     """
     p = np.asarray(points, dtype=float)
     if p.shape[-1:] != (2,):
-        raise ValueError(f"stage points must have a last axis of 2 (x, y), got shape {p.shape}")
+        raise ShapeError(f"stage points must have a last axis of 2 (x, y), got shape {p.shape}")
     if branch not in ("auto", "negative", "positive"):
-        raise ValueError(f"branch must be 'auto', 'negative' or 'positive', not {branch!r}")
+        raise ConfigError(f"branch must be 'auto', 'negative' or 'positive', not {branch!r}")
     x = _errors_array(errors)
     if p.shape == (2,):
         return _stage_ik_point(p, x, geometry, branch, current, strict, stage_name)

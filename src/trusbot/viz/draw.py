@@ -22,6 +22,7 @@ from matplotlib.patches import Patch
 from mpl_toolkits.mplot3d import Axes3D  # type: ignore[import-untyped]  # noqa: F401  (3d projection)
 from mpl_toolkits.mplot3d.art3d import Line3D, Poly3DCollection  # type: ignore[import-untyped]
 
+from ..errors import ConfigError, ShapeError
 from ..kinematics.stage import LINKAGE_LINKS
 from ..params import STAGE_NAMES, Calibration, RobotGeometry
 from .scene import (RobotScene, SceneOptions, WorkspaceScene, link_name, robot_scene,
@@ -64,7 +65,7 @@ class PoseStyle:
 def default_styles(n: int, labels: list[str] | None = None) -> list[PoseStyle]:
     """Styles for n poses: earlier poses dashed and faded, the last one solid."""
     if labels is not None and len(labels) != n:
-        raise ValueError(f"{len(labels)} labels for {n} poses")
+        raise ConfigError(f"{len(labels)} labels for {n} poses")
     names = labels or ([f"pose {i}" for i in range(n)] if n > 1 else ["pose"])
     dashes = ["--", ":", "-."]
     return [PoseStyle(names[i]) if i == n - 1 else
@@ -349,7 +350,7 @@ def robot_figure(joints: np.ndarray, geometry: RobotGeometry = _DESIGN,
     q = np.asarray(joints, float)
     q = q.reshape(1, 8) if q.shape == (8,) else q
     if q.ndim != 2 or q.shape[1] != 8:
-        raise ValueError(f"joints must have shape (8,) or (N, 8), got {np.shape(joints)}")
+        raise ShapeError(f"joints must have shape (8,) or (N, 8), got {np.shape(joints)}")
     styles = default_styles(len(q), pose_labels)
     fig = Figure(figsize=size_in, dpi=100)
     FigureCanvasAgg(fig)  # a raster canvas of its own: no pyplot, no GUI
