@@ -70,3 +70,24 @@ def test_each_experiment_has_its_own_streams():
     assert len({s.robot for s in seeds}) == len({s.tracker for s in seeds}) == len(SIMULATIONS)
     with pytest.raises(trusbot.ConfigError, match="unknown experiment 'stage middle'"):
         seeds_for(3, "stage middle")
+
+
+def test_sigma_mm_sets_the_tracker_noise_and_old_noise_mm_is_the_same_flag(tmp_path):
+    a, b, c = (tmp_path / n for n in ("a.csv", "b.csv", "c.csv"))
+    base = ["simulate", "stage", "--scenario", "ideal", "--seed", "3", "--out"]
+    assert main([*base, str(a), "--sigma-mm", "0.5"]) == 0
+    assert main([*base, str(b), "--noise-mm", "0.5"]) == 0
+    assert main([*base, str(c)]) == 0
+    assert a.read_bytes() == b.read_bytes() != c.read_bytes()
+    # the scatter follows the flag: residuals of the same poses are ~0.5 mm, not 0.015 mm
+    spread = (read_stage_csv(a).xy_mm - read_stage_csv(c).xy_mm).std()
+    assert 0.4 < spread < 0.6
+
+
+@pytest.mark.parametrize("argv", [["simulate", "stage"], ["simulate", "assembly"], ["sim"],
+                                  ["design-poses"]])
+def test_every_tracker_sigma_flag_is_sigma_mm_with_the_same_help(capsys, argv):
+    assert main([*argv, "--help"]) == 0
+    shown = " ".join(capsys.readouterr().out.split())
+    assert "--sigma-mm" in shown and "tracker σ per axis (mm" in shown
+    assert "--noise-mm" not in shown  # the old name is accepted but not offered

@@ -147,6 +147,19 @@ def number(low: float, high: float, *, low_open: bool = False, unit: str = "") -
     return parse
 
 
+#: Help of every flag that gives a tracker's σ per axis (``--sigma-mm``; the library's ``sigma_mm``).
+TRACKER_SIGMA_HELP = "tracker σ per axis (mm"
+
+
+def add_tracker_sigma(s: argparse.ArgumentParser) -> None:
+    """``--sigma-mm``: the twin's tracker σ per axis, mm; ``--noise-mm`` kept as a hidden alias."""
+    kind = number(0, 10, unit="mm")
+    s.add_argument("--sigma-mm", type=kind, default=None,
+                   help=f"{TRACKER_SIGMA_HELP}, in [0, 10], default 0.015)")
+    # the flag's former name: still accepted, no longer shown
+    s.add_argument("--noise-mm", dest="sigma_mm", type=kind, default=None, help=argparse.SUPPRESS)
+
+
 def check_files(args: argparse.Namespace, *, outputs: Mapping[str, str | None] = {},
                 inputs: Mapping[str, str | None] = {}, figures: Collection[str] = ()) -> None:
     """Check a command's output paths before any work (:func:`trusbot.io.outputs.check_outputs`).

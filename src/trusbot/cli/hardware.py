@@ -7,8 +7,8 @@ import sys
 
 from ..errors import TrusbotError
 from ..params import STAGE_NAMES
-from ._common import (EXIT_INTERRUPTED, EXIT_OK, add_command, add_group, calibration, check_files,
-                      geometry, number, port, seed)
+from ._common import (EXIT_INTERRUPTED, EXIT_OK, add_command, add_group, add_tracker_sigma,
+                      calibration, check_files, geometry, number, port, seed)
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -19,8 +19,7 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help="unmodeled effects of the twin (default paper)")
     s.add_argument("--seed", type=seed, default=0, help="seed of the twin (default 0)")
     s.add_argument("--truth", metavar="CAL", help="the twin's true errors (default: the paper's Table 5)")
-    s.add_argument("--noise-mm", type=number(0, 10, unit="mm"), default=None,
-                   help="tracker σ per axis (mm, in [0, 10], default 0.015)")
+    add_tracker_sigma(s)
     s.add_argument("--ads-port", type=port, default=48898,
                    help="AMS/TCP port on 127.0.0.1 (default 48898, TwinCAT's; 0: any free)")
     s.add_argument("--igtl-port", type=port, default=18945,
@@ -113,7 +112,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     check_files(args, inputs={"--truth": args.truth})
     injections = [parse_injection(text) for text in args.inject]
     truth = calibration(args.truth) if args.truth else None
-    tracker = OpticalTracker(sigma_mm=0.015 if args.noise_mm is None else args.noise_mm)
+    tracker = OpticalTracker(sigma_mm=0.015 if args.sigma_mm is None else args.sigma_mm)
     import numpy as np
     tracker.rng = np.random.default_rng([args.seed, 1])
     robot = VirtualRobot(geometry(args), truth=truth, scenario=args.scenario, tracker=tracker,

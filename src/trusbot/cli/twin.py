@@ -11,8 +11,9 @@ from ..errors import TrusbotError
 from ..io.measurements import measurement_tags
 from ..params import STAGE_NAMES
 from ..twin import SCENARIOS
-from ._common import (EXIT_OK, add_command, add_group, calibration, calibration_used, check_files,
-                      geometry, load_params, number, print_json, seed)
+from ._common import (EXIT_OK, TRACKER_SIGMA_HELP, add_command, add_group, add_tracker_sigma,
+                      calibration, calibration_used, check_files, geometry, load_params, number,
+                      print_json, seed)
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -41,7 +42,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     s.add_argument("--criterion", choices=("I", "D", "A"), default="I",
                    help="I: best prediction over the workspace (default); D: log det; A: trace")
     s.add_argument("--sigma-mm", type=float, default=0.015,
-                   help="expected residual per axis (mm; tracker σ, larger for a stage with "
+                   help=f"{TRACKER_SIGMA_HELP} to design against; larger for a stage with "
                         "unmodeled errors; in [1e-4, 10], default 0.015)")
     s.add_argument("--joint-sigma-rad", type=float, default=0.0,
                    help="joint-angle noise (encoder, backlash) to design against (rad, in "
@@ -60,8 +61,7 @@ def _twin_options(s: argparse.ArgumentParser) -> None:
                    help="seed of the twin's random errors and tracker noise (default 0)")
     s.add_argument("--scenario", choices=tuple(SCENARIOS), default="paper",
                    help="unmodeled effects of the twin (default paper: as in the paper's data)")
-    s.add_argument("--noise-mm", type=number(0, 10, unit="mm"), default=None,
-                   help="tracker σ per axis (mm, in [0, 10], default 0.015)")
+    add_tracker_sigma(s)
     s.add_argument("--truth", metavar="CAL",
                    help="the twin's true errors (default: the paper's Table 5)")
 
@@ -71,7 +71,7 @@ def _robot(args: argparse.Namespace, experiment: str):
     truth = calibration(args.truth) if args.truth else None
     return simulation_twin(experiment, seed=args.seed, geometry=geometry(args), truth=truth,
                            scenario=args.scenario,
-                           sigma_mm=0.015 if args.noise_mm is None else args.noise_mm)
+                           sigma_mm=0.015 if args.sigma_mm is None else args.sigma_mm)
 
 
 def _cmd_simulate_stage(args: argparse.Namespace) -> int:
