@@ -160,3 +160,40 @@ def test_sigkill_while_drawing_a_figure_keeps_the_old_figure(tmp_path):
     assert path.read_bytes() == old
     leftovers = [p.name for p in tmp_path.iterdir() if p != path]
     assert all(n.startswith(".workspace.png.") and n.endswith(".tmp") for n in leftovers)
+
+
+_TERMINATED_CLI = textwrap.dedent("""
+    import sys, time
+    import matplotlib
+    matplotlib.use("Agg")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib import cbook
+    from trusbot.cli import main
+
+    def slow_png(self, filename_or_obj, **kwargs):
+        with cbook.open_file_cm(filename_or_obj, "wb") as fh:
+            fh.write(b"\\x89PNG half")
+            fh.flush()
+            print("writing", flush=True)
+            time.sleep(60)
+
+    FigureCanvasAgg.print_png = slow_png
+    sys.exit(main(["informative", "--figure", sys.argv[1]]))
+""")
+
+
+def test_sigterm_during_a_figure_write_cleans_up(tmp_path):
+    path = tmp_path / "fig12.png"
+    old = b"\x89PNG the old figure"
+    path.write_bytes(old)
+    proc = subprocess.Popen([sys.executable, "-c", _TERMINATED_CLI, str(path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert proc.stdout.readline().strip() == "writing"
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err
+    assert path.read_bytes() == old
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["fig12.png"]

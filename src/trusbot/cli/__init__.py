@@ -18,7 +18,9 @@ import importlib
 import logging
 import os
 import pkgutil
+import signal
 import sys
+import threading
 from typing import Sequence
 
 from ..errors import TrusbotError, UnreachableError
@@ -65,6 +67,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
     handlers: list[logging.Handler] = []
+    previous_sigterm = _sigterm_as_interrupt()
     try:
         if hasattr(args, "log_level"):
             handlers = configure_logging(args)
@@ -87,6 +90,24 @@ def main(argv: Sequence[str] | None = None) -> int:
               "Set TRUSBOT_DEBUG=1 for a traceback and report it.", file=sys.stderr)
         return EXIT_INTERNAL
     finally:
+        if previous_sigterm is not None:
+            signal.signal(signal.SIGTERM, previous_sigterm)
         for h in handlers:
             logging.getLogger().removeHandler(h)
             h.close()
+
+
+def _interrupted(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt
+
+
+def _sigterm_as_interrupt():
+    """SIGTERM (``kill``, a service manager) stops a command like Ctrl-C: cleanup runs, so an
+    interrupted write leaves neither a truncated output nor its temporary file. Only where
+    SIGTERM has its default action (commands install their own as they need); returns the
+    handler to restore, or None."""
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    if signal.getsignal(signal.SIGTERM) is not signal.SIG_DFL:
+        return None
+    return signal.signal(signal.SIGTERM, _interrupted)
