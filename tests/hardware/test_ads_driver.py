@@ -333,3 +333,28 @@ def test_after_an_emergency_stop_only_a_needle_retraction_moves_before_homing(ho
     retract[7] = 0.0
     homed.move_joints(retract)  # the needle comes out before homing, alone
     assert homed.read_joints()[7] == 0.0
+
+
+# ---------------------------------------------------------------- encoder resolution
+def test_driver_takes_the_encoder_resolution_from_the_plc(plc, robot):
+    np.testing.assert_array_equal(robot.resolution, plc.robot.drive.resolution())
+
+
+def test_moves_are_checked_with_one_count_of_tolerance_for_held_axes(plc, homed, monkeypatch):
+    """A drive stops at the nearest count, possibly a fraction beyond a limit: a held axis may
+    read one count beyond it, so the insert step after an alignment at Δ = 50° is not refused."""
+    import trusbot.drivers.ads as ads
+    seen = []
+    real = ads.check_move
+    monkeypatch.setattr(ads, "check_move", lambda *a: (seen.append(a), real(*a))[1])
+    q = homed.read_joints()
+    q[7] = 1.0
+    homed.move_joints(q)
+    assert len(seen) == 1 and len(seen[0]) == 4
+    np.testing.assert_array_equal(seen[0][3], plc.robot.drive.resolution())
+
+
+def test_a_plc_reporting_an_impossible_resolution_is_refused_on_connect(plc):
+    plc.table.set(name("aResolution"), [-1.0] * 8)
+    with pytest.raises(DriverError, match="aResolution"):
+        AdsRobot(plc.url, watchdog_timeout_s=3.0)

@@ -236,6 +236,7 @@ class AdsRobot:
                            ("aTargetPos", "nAxisMask", "nCmdWord", "nCmdId", "bEStop", "nWatchdogTrusbot",
                             "nWatchdogPlc", "aActualPos")}
                 cmd_id = conn.read_by_name(name("nAckId"), pyads.PLCTYPE_UDINT)
+                resolution = conn.read_by_name(name("aResolution"), pyads.PLCTYPE_LREAL * AXES)
             except Exception as exc:  # pyads raises ADSError, RuntimeError, OSError
                 try:
                     conn.close()
@@ -246,8 +247,19 @@ class AdsRobot:
                 conn.close()
                 raise DriverError(f"{a.url}: the PLC implements interface version {version}, "
                                   f"this trusbot needs {INTERFACE_VERSION} (docs/plc-interface.md)")
+            resolution = np.asarray(resolution, float)
+            if resolution.shape != (AXES,) or not np.all(np.isfinite(resolution) & (resolution >= 0)):
+                conn.close()
+                raise DriverError(f"{a.url}: the PLC's aResolution {resolution.tolist()} is not "
+                                  f"{AXES} finite counts >= 0 (docs/plc-interface.md)")
+            self._resolution = resolution
             self._conn, self._handles, self._cmd_id = conn, handles, int(cmd_id)
             self._wd_plc_last, self._wd_plc_changed = None, time.monotonic()
+
+    @property
+    def resolution(self) -> np.ndarray:
+        """One encoder count per axis, rad or mm, as the PLC reports it (``aResolution``), (8,)."""
+        return self._resolution.copy()
 
     def reconnect(self) -> None:
         """Reopen the link to the PLC. Faults stay: :meth:`reset` and :meth:`home` before moving."""
@@ -379,7 +391,7 @@ class AdsRobot:
             if not retraction:
                 raise InterlockError("move refused: the robot is not homed: call home() first "
                                      "(only a needle retraction may move before)")
-        check_move(s.joints, target, self._geometry)
+        check_move(s.joints, target, self._geometry, self._resolution)
         s = self._command(Command.MOVE, target=target)
         self._move_id = self._cmd_id
         self._move_deadline = time.monotonic() + s.expected_s + self.move_margin_s

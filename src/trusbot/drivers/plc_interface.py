@@ -125,6 +125,9 @@ VARIABLES: tuple[Variable, ...] = (
              "incremented by the PLC every cycle; stale for 1 s: trusbot reports a fault"),
     Variable("fWatchdogTimeoutS", "LREAL", "plc", "s",
              "how long nWatchdogTrusbot may stay unchanged before the PLC stops the axes"),
+    Variable("aResolution", f"{_ARR} LREAL", "plc", "rad|mm",
+             "one encoder count of axis k (constant): trusbot lets a held axis read up to one "
+             "count beyond its limit, as the drive stops at the nearest count"),
     Variable("nInterfaceVersion", "UDINT", "plc", "",
              "version of this interface the PLC implements (1)"),
 )

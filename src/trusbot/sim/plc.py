@@ -88,6 +88,7 @@ class SimulatedPlc:
         for v in VARIABLES:
             self.table.add(v.symbol, v.plc_type, writable=v.writer == "trusbot")
         self.table.set(name("fWatchdogTimeoutS"), self.watchdog_timeout_s)
+        self.table.set(name("aResolution"), [float(v) for v in robot.drive.resolution()])
         self.table.set(name("nInterfaceVersion"), INTERFACE_VERSION)
         self.device = AdsDevice(self.table, host="127.0.0.1", port=port)
         self.host = "127.0.0.1"
