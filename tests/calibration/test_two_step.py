@@ -1,27 +1,27 @@
-import pytest
+"""The paper's two calibration steps: both stages, then the assembly with the stages fixed."""
 
-from trusbot import AssemblyErrors, Calibration, StageErrors
-from trusbot.calibration import CalibrationResult, with_result
+import numpy as np
 
-
-def _result(parameters) -> CalibrationResult:
-    return CalibrationResult(x=parameters.as_array(), fun=0.25, nfev=1, nit=1, success=True, message="",
-                             method="lm", parameters=parameters, initial_error_mm=1.0,
-                             average_error_mm=0.5, seconds=0.0, std={"x": 0.1})
+from trusbot.calibration import CalibrationOptions, calibrate_two_step
 
 
-def test_with_result_puts_each_part_in_its_place():
-    top, asm = StageErrors(dr=0.3), AssemblyErrors(dz_t=-0.2)
-    cal = with_result(with_result(Calibration(), "top", _result(top)), "assembly", _result(asm))
-    assert cal.top == top and cal.bottom == StageErrors() and cal.assembly == asm
-    assert cal.meta["method"] == {"top": "lm", "assembly": "lm"}
-    assert set(cal.meta["std"]) == {"top", "assembly"}
+def test_two_step_map_recovers_the_twins_errors_within_three_sigma(ideal):
+    res = calibrate_two_step(ideal.top, ideal.bottom, ideal.assembly, "map", options=CalibrationOptions())
+    truth = ideal.truth
+    for name, result in (("top", res.top), ("bottom", res.bottom)):
+        assert res.calibration.stage(name) == result.parameters
+        for p in ("dx", "dy"):
+            found, true = getattr(result.parameters, p), getattr(truth.stage(name), p)
+            assert abs(found - true) <= 3 * result.std[p] + 1e-3, (name, p)
+    found = res.calibration.assembly.as_array()
+    true = truth.assembly.as_array()
+    sd = np.array([res.assembly.std[n] for n in truth.assembly.as_dict()])
+    assert np.all(np.abs(found - true) <= 3 * sd + 0.05)
+    assert res.assembly.average_error_mm < res.assembly.initial_error_mm
 
 
-@pytest.mark.parametrize("part,parameters,match", [
-    ("assembly", StageErrors(dr=0.3), "needs a calibrate_assembly result, got StageErrors"),
-    ("bottom", AssemblyErrors(dz_t=0.1), "needs a calibrate_stage result, got AssemblyErrors"),
-])
-def test_with_result_refuses_a_result_of_the_other_kind(part, parameters, match):
-    with pytest.raises(TypeError, match=match):
-        with_result(Calibration(), part, _result(parameters))
+def test_two_step_keeps_each_parts_method_and_spread_in_the_calibration(ideal):
+    res = calibrate_two_step(ideal.top, ideal.bottom, ideal.assembly, "map")
+    meta = res.calibration.meta
+    assert meta["method"] == {"top": "map", "bottom": "map", "assembly": "map"}
+    assert set(meta["std"]) == {"top", "bottom", "assembly"}
