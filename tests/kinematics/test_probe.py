@@ -6,7 +6,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from trusbot import JointLimitError, UnreachableError
-from trusbot.errors import TrusbotError
+from trusbot.errors import ShapeError
 from trusbot.kinematics.probe import (base_to_sagittal, base_to_transverse, probe_joints_for_target,
                                       sagittal_off_plane, sagittal_to_base, transverse_off_plane,
                                       transverse_to_base)
@@ -96,9 +96,9 @@ def test_base_to_image_to_base_recovers_points_on_the_plane(x, y, z, rot, trans)
 
 @pytest.mark.parametrize("bad", [1.0, [1.0, 2.0, 3.0], np.zeros((4, 1))])
 def test_image_points_of_the_wrong_shape_are_refused(bad):
-    with pytest.raises(TrusbotError, match=r"shape \(\.\.\., 2\)"):
+    with pytest.raises(ShapeError, match=r"shape \(\.\.\., 2\)"):
         sagittal_to_base(bad, 0.0, 0.0)
-    with pytest.raises(TrusbotError, match=r"shape \(\.\.\., 3\)"):
+    with pytest.raises(ShapeError, match=r"shape \(\.\.\., 3\)"):
         base_to_transverse([1.0, 2.0], 0.0, 0.0)
 
 

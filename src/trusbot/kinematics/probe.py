@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 
-from ..errors import JointLimitError, TrusbotError, UnreachableError
+from ..errors import JointLimitError, ShapeError, UnreachableError
 from ..params import ProbeGeometry
 
 __all__ = [
@@ -59,7 +59,7 @@ def _image_point(image_mm) -> np.ndarray:
     """Image points as a float array (..., 2); a plain (u, v) pair is shape (2,)."""
     pt = np.asarray(image_mm, float)
     if pt.ndim == 0 or pt.shape[-1] != 2:
-        raise TrusbotError(f"image points must have shape (..., 2) in mm, got shape {pt.shape}")
+        raise ShapeError(f"image points must have shape (..., 2) in mm, got shape {pt.shape}")
     return pt
 
 
@@ -67,7 +67,7 @@ def _base_point(points_mm) -> np.ndarray:
     """Base-frame points as a float array (..., 3)."""
     p = np.asarray(points_mm, float)
     if p.ndim == 0 or p.shape[-1] != 3:
-        raise TrusbotError(f"base-frame points must have shape (..., 3) in mm, got shape {p.shape}")
+        raise ShapeError(f"base-frame points must have shape (..., 3) in mm, got shape {p.shape}")
     return p
 
 
