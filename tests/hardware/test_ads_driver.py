@@ -19,14 +19,7 @@ from trusbot.errors import (ConfigError, DriverConnectionError, DriverError,  # 
 from trusbot.sim.ads_server import AdsDevice, SymbolTable  # noqa: E402
 from trusbot.sim.plc import SimulatedPlc  # noqa: E402
 from trusbot.twin.robot import VirtualRobot  # noqa: E402
-
-
-def until(condition, timeout_s=3.0, what="condition"):
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} not met within {timeout_s} s")
-        time.sleep(0.01)
+from waiting import wait_until  # noqa: E402
 
 
 # Watchdogs of 3 s where they are not under test: a busy machine may delay a thread by a second.
@@ -103,12 +96,12 @@ def test_stop_leaves_the_robot_between_start_and_target(plc):
         start = r.read_joints()
         target = _disc_move(start, 0.5)
         r.move_joints(target, wait=False)
-        until(lambda: r.read_joints()[2] > start[2] + 0.05, what="motion started")
+        wait_until(lambda: r.read_joints()[2] > start[2] + 0.05, what="motion started")
         r.stop()
         q = r.read_joints()
         assert not r.is_moving()
         assert start[2] < q[2] < target[2]
-        time.sleep(0.05)
+        time.sleep(0.05)  # real time: a stopped robot must stay put while the PLC cycles
         np.testing.assert_array_equal(r.read_joints(), q)
 
 
@@ -188,7 +181,7 @@ def test_homing_switch_that_never_trips(plc, robot):
 def test_stale_plc_watchdog_is_a_fault(plc, homed):
     homed.watchdog_timeout_s = 0.5
     plc.inject("plc_watchdog_stale")
-    until(lambda: homed.fault is not None, what="driver reports the stale PLC watchdog")
+    wait_until(lambda: homed.fault is not None, what="driver reports the stale PLC watchdog")
     assert "watchdog" in homed.fault
     with pytest.raises(HardwareFault, match="watchdog"):
         homed.move_joints(homed.read_joints())
@@ -211,8 +204,8 @@ def test_plc_stops_the_axes_when_trusbots_watchdog_goes_stale():
         conn.write_by_name(name("aTargetPos"), list(_disc_move(q, 3.0)), pyads.PLCTYPE_LREAL * 8)
         conn.write_by_name(name("nCmdWord"), 1, pyads.PLCTYPE_UDINT)
         conn.write_by_name(name("nCmdId"), 1, pyads.PLCTYPE_UDINT)
-        until(lambda: conn.read_by_name(name("nDriveFault"), pyads.PLCTYPE_UDINT) & FAULT_WATCHDOG_BIT,
-              what="watchdog fault latched")
+        wait_until(lambda: conn.read_by_name(name("nDriveFault"), pyads.PLCTYPE_UDINT) & FAULT_WATCHDOG_BIT,
+                   what="watchdog fault latched")
         assert not conn.read_by_name(name("bMoving"), pyads.PLCTYPE_BOOL)
         assert conn.read_by_name(name("nErrorId"), pyads.PLCTYPE_UDINT) == 7
         assert plc.robot.read_joints()[2] < q[2] + 3.0 - 0.1
@@ -226,9 +219,9 @@ def test_link_drop_is_a_fault_until_reconnect_and_reset(plc, homed):
     with pytest.raises(DriverConnectionError, match=r"ADS error \d+"):
         for _ in range(100):
             homed.read_joints()
-            time.sleep(0.01)
+            time.sleep(0.01)  # pacing of the reads that must meet the dropped link (raises, not waits)
     assert "link to the PLC lost" in homed.fault
-    until(lambda: _try(homed.reconnect), timeout_s=5.0, what="reconnect")
+    wait_until(lambda: _try(homed.reconnect), timeout_s=5.0, what="reconnect")
     with pytest.raises(HardwareFault, match="link to the PLC lost"):
         homed.move_joints(homed.read_joints())  # nothing moves by itself after a fault
     homed.reset()
@@ -299,9 +292,9 @@ def test_a_clean_close_leaves_no_watchdog_fault_a_dead_client_does(plc):
     with AdsRobot(plc.url) as second:
         assert second.fault is None and second.homed  # the next session goes on
         second.move_joints(_disc_move(second.read_joints()))
-        until(lambda: plc.table.get(name("nWatchdogTrusbot")) > 1, what="the second session counting")
+        wait_until(lambda: plc.table.get(name("nWatchdogTrusbot")) > 1, what="the second session counting")
         second._closing.set()  # the watchdog thread ends: as if the process died
-        until(lambda: second.fault is not None, what="the PLC's watchdog fault")
+        wait_until(lambda: second.fault is not None, what="the PLC's watchdog fault")
         assert "watchdog" in second.fault
 
 

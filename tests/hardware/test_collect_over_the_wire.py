@@ -7,7 +7,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
@@ -21,17 +20,10 @@ from trusbot.collect import CollectOptions, collect_stage, stage_protocol_named
 from trusbot.io.measurements import read_stage_csv
 from trusbot.sim.twin_tracker import TwinTracker
 from trusbot.twin.robot import VirtualRobot
+from waiting import wait_until
 
 CLI = [sys.executable, "-m", "trusbot"]
 SEED = 7
-
-
-def until(condition, timeout_s, what):
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what} not met within {timeout_s} s")
-        time.sleep(0.02)
 
 
 def _rows(path):
@@ -75,7 +67,7 @@ def test_killed_collection_resumes_and_calibrates_as_in_process(sim, poses, tmp_
     out = tmp_path / "top.csv"
     p = subprocess.Popen(_collect(sim, poses, out), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        until(lambda: _rows(out) >= 6 or p.poll() is not None, 60, "six poses collected")
+        wait_until(lambda: _rows(out) >= 6 or p.poll() is not None, 60, "six poses collected")
     finally:
         p.kill()  # SIGKILL: no clean-up of any kind
         p.wait(timeout=10)
@@ -84,7 +76,7 @@ def test_killed_collection_resumes_and_calibrates_as_in_process(sim, poses, tmp_
     assert 6 <= taken < 24
     # the killed client's watchdog stands still: the PLC stops and latches a fault
     with AdsRobot(sim[0], watchdog_period_s=60) as observer:  # observes, does not count
-        until(lambda: observer.status().drive_fault & FAULT_WATCHDOG_BIT, 8, "the PLC's watchdog fault")
+        wait_until(lambda: observer.status().drive_fault & FAULT_WATCHDOG_BIT, 8, "the PLC's watchdog fault")
     r = subprocess.run(_collect(sim, poses, out, "--resume"), capture_output=True, text=True, timeout=90)
     assert r.returncode == 2 and "16#100" in r.stderr and "--reset" in r.stderr, r.stderr
     assert len(read_stage_csv(out, min_rows=1)) == taken  # refused before anything moved

@@ -1,6 +1,5 @@
 """The simulator as one object: PLC + tracker stream of one twin, faults by API and schedule."""
 
-import time
 
 import numpy as np
 
@@ -15,6 +14,7 @@ from trusbot.io.measurements import read_stage_csv
 from trusbot.sim import SimServer, parse_injection
 from trusbot.trackers.igtl import IgtlTracker
 from trusbot.twin import VirtualRobot, WallClock
+from waiting import wait_until
 
 OPTIONS = CollectOptions(settle_s=0.0, samples=2, retries=1, sample_timeout_s=0.3)
 
@@ -56,10 +56,7 @@ def test_scheduled_drive_fault(sim):
     with AdsRobot(sim.ads_url) as robot:
         robot.home()
         sim.schedule(parse_injection("drive_fault@0.05:4"))
-        deadline = time.monotonic() + 3
-        while "drive_fault" not in sim.plc._pending:  # armed 0.05 s from now
-            assert time.monotonic() < deadline
-            time.sleep(0.01)
+        wait_until(lambda: "drive_fault" in sim.plc._pending, 3.0, "the drive fault armed")  # 0.05 s from now
         q = robot.read_joints()
         q[2:4] += 2.0  # 2.5 s of twin time: 50 ms here
         with pytest.raises(HardwareFault, match=r"axis 4 \(theta_t2_rad\)"):

@@ -49,7 +49,7 @@ def test_stream_readings_through_the_registration_are_the_true_points(robot):
 def test_samples_are_fresh_not_old_messages(robot):
     with TrackerStream(robot, rate_hz=50) as stream, IgtlTracker(stream.url) as t:
         t.sample("top", 1)
-        time.sleep(0.2)  # 10 messages arrive meanwhile; none of them may be returned
+        time.sleep(0.2)  # real time: 10 messages arrive meanwhile; none of them may be returned
         start = time.monotonic()
         t.sample("top", 3)
         assert time.monotonic() - start > 2 / 50 * 0.9
@@ -60,7 +60,7 @@ def test_a_tool_out_of_view_is_never_read(robot, invalid, why):
     with TrackerStream(robot, rate_hz=100) as stream, IgtlTracker(stream.url) as t:
         t.sample("tip", 2)
         stream.hide("tip", flag_invalid=invalid)
-        time.sleep(0.05)  # let messages sent before the hide arrive
+        time.sleep(0.05)  # real time: messages sent before the hide have no observable end to wait on
         with pytest.raises(TrackerError, match=rf"'tip'.*out of view: 0 of 3 readings.*{why}"):
             t.sample("tip", 3, timeout_s=0.3)
         assert t.sample("top", 2).shape == (2, 3)  # the other tools are still seen

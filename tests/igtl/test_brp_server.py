@@ -14,6 +14,7 @@ from trusbot.cli import main  # noqa: E402
 from trusbot.igtl import TRANSITIONS, BRPController, BRPServer, Phase, Status  # noqa: E402
 from trusbot.igtl.messages import CRC64, pack, status_message  # noqa: E402
 from trusbot.twin import VirtualRobot, WallClock  # noqa: E402
+from waiting import wait_until  # noqa: E402
 
 IMAGE_FROM_BASE = np.array([[0.0, -1.0, 0.0, 12.0], [1.0, 0.0, 0.0, -30.0],
                             [0.0, 0.0, 1.0, 250.0], [0.0, 0.0, 0.0, 1.0]])
@@ -164,8 +165,7 @@ def _start_slow_move(nav, controller):
     nav.n += 1
     nav.send(pyigtl.StringMessage("MOVE_TO_TARGET", device_name=f"CMD_{nav.n}"))
     nav.wait(f"ACK_{nav.n}")
-    time.sleep(0.3)
-    assert controller.robot.is_moving()
+    wait_until(controller.robot.is_moving, 3.0, "the move starting")
 
 
 def test_scenario_stop_during_operation(rig):
@@ -173,7 +173,7 @@ def test_scenario_stop_during_operation(rig):
     _start_slow_move(nav, controller)
     assert nav.cmd("STOP").code == Status.OK
     q = robot.read_joints()
-    time.sleep(0.2)
+    time.sleep(0.2)  # real time: the robot must stay where it stopped while the clock runs
     assert not robot.is_moving()
     np.testing.assert_array_equal(robot.read_joints(), q)
     assert not np.allclose(q, controller.plan.joints)
@@ -187,7 +187,7 @@ def test_scenario_emergency_stop_during_operation(rig):
     q = robot.read_joints()
     refused = nav.cmd("MOVE_TO_TARGET")
     assert refused.code == Status.ACCESS_DENIED
-    time.sleep(0.1)
+    time.sleep(0.1)  # real time: nothing may move while the clock runs
     np.testing.assert_array_equal(robot.read_joints(), q)
     assert nav.cmd("START_UP").code == Status.OK and not robot.estop_latched
 
@@ -206,7 +206,7 @@ def test_scenario_command_in_manual_is_refused_and_robot_does_not_move(rig):
     q = robot.read_joints()
     assert nav.cmd("MOVE_TO_TARGET").code == Status.MANUAL_MODE
     assert send_target(nav, [2.0, 2.0, -190.0]).code == Status.MANUAL_MODE
-    time.sleep(0.1)
+    time.sleep(0.1)  # real time: nothing may move while the clock runs
     np.testing.assert_array_equal(robot.read_joints(), q)
     assert controller.phase is Phase.MANUAL
 
@@ -309,10 +309,7 @@ def test_link_loss_during_a_move_stops_motion(rig):
     _start_slow_move(nav, controller)
     planned = controller.plan.joints
     nav.close()
-    deadline = time.time() + 3
-    while robot.is_moving() and time.time() < deadline:
-        time.sleep(0.02)
-    assert not robot.is_moving()
+    wait_until(lambda: not robot.is_moving(), 3.0, "motion stopping after the link loss")
     assert not np.allclose(robot.read_joints(), planned)
     assert controller.phase is Phase.UNDEFINED and controller.plan is None and controller.image_from_base is None
 
@@ -324,8 +321,9 @@ def test_heartbeat_rule_stops_a_move_when_the_client_goes_silent():
         nav = Nav(server.port)
         try:
             _start_slow_move(nav, controller)
-            time.sleep(0.8)
-            assert not robot.is_moving()
+            planned = controller.plan.joints
+            wait_until(lambda: not robot.is_moving(), 3.0, "the heartbeat rule stopping the move")
+            assert not np.allclose(robot.read_joints(), planned)  # stopped, not arrived
         finally:
             nav.close()
 
@@ -352,6 +350,14 @@ def test_serve_cli_refuses_bad_options(capsys):
     assert "speed" in capsys.readouterr().err
 
 
+def _accepts(port) -> bool:
+    try:
+        socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
+    except OSError:
+        return False
+    return True
+
+
 def test_trusbot_serve_command_serves_and_stops_cleanly():
     import signal
     import subprocess
@@ -363,14 +369,7 @@ def test_trusbot_serve_command_serves_and_stops_cleanly():
     proc = subprocess.Popen([sys.executable, "-m", "trusbot", "serve", "--port", str(port), "--speed", "100"],
                             stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.time() + 20
-        nav = None
-        while time.time() < deadline:
-            try:
-                socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
-                break
-            except OSError:
-                time.sleep(0.1)
+        wait_until(lambda: _accepts(port), 20.0, "the server listening")
         nav = Nav(port)
         assert nav.cmd("START_UP", timeout=10).code == Status.OK
         nav.close()

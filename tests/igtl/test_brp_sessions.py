@@ -18,6 +18,7 @@ from test_brp_server import Nav, _raw_header, calibrated, send_target  # noqa: E
 from trusbot.igtl import BRPController, BRPServer, Phase, Status  # noqa: E402
 from trusbot.igtl.messages import HEADER_SIZE, pack  # noqa: E402
 from trusbot.twin import VirtualRobot, WallClock  # noqa: E402
+from waiting import wait_until  # noqa: E402
 
 
 def server_for(speed=400.0, seed=5, **kw):
@@ -53,15 +54,6 @@ def read_one(sock, timeout=3.0):
     m.unpack(header, data[HEADER_SIZE:HEADER_SIZE + size])
     _BUFFERS[sock.fileno()] = data[HEADER_SIZE + size:]
     return m
-
-
-def wait_until(condition, timeout=5.0):
-    deadline = time.monotonic() + timeout
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.01)
-    return True
 
 
 def test_a_second_connection_is_refused_while_a_navigator_is_connected(caplog):
@@ -100,7 +92,7 @@ def test_with_allow_takeover_the_newcomer_replaces_and_motion_stops_as_on_a_lost
         assert wait_until(lambda: controller.phase is Phase.UNDEFINED)
         q = robot.read_joints()
         assert not robot.is_moving()
-        time.sleep(0.1)
+        time.sleep(0.1)  # real time: the robot must stay where it stopped while the clock runs
         np.testing.assert_array_equal(robot.read_joints(), q)
         assert not np.allclose(q, planned)
         assert controller.image_from_base is None and controller.plan is None
@@ -169,7 +161,7 @@ def test_a_message_trickling_in_slower_than_the_minimum_rate_closes_its_link(cap
         data = pack(pyigtl.StringMessage("", device_name="CURRENT_STATUS"))
         s = socket.create_connection(("127.0.0.1", server.port), timeout=3)
         s.sendall(data[:20])                               # a fast first half, then a pause within the grace
-        time.sleep(0.1)
+        time.sleep(0.1)  # real time: the pause under test
         s.sendall(data[20:])
         assert read_one(s).device_name == "UNDEFINED"
         with caplog.at_level(logging.WARNING, logger="trusbot.igtl"):
@@ -180,7 +172,7 @@ def test_a_message_trickling_in_slower_than_the_minimum_rate_closes_its_link(cap
                 except OSError:
                     closed = True
                     break
-                time.sleep(0.05)
+                time.sleep(0.05)  # real time: the sending rate under test
             assert closed or read_one(s) is None
         assert "too slow" in caplog.text
         s.close()
@@ -201,7 +193,7 @@ def test_the_body_deadline_grows_with_the_body_size():
         s.sendall(_raw_header("STRING", "CURRENT_STATUS", body))
         for i in range(0, len(body), 100):
             s.sendall(body[i:i + 100])
-            time.sleep(0.04)                                # 2.5 kB/s
+            time.sleep(0.04)                                # real time: 2.5 kB/s is the rate under test
         assert read_one(s).device_name == "UNDEFINED"
         s.close()
     finally:
@@ -220,7 +212,7 @@ def test_a_failing_motion_tick_stops_the_robot(caplog):
             raise RuntimeError("bug")
         with caplog.at_level(logging.ERROR, logger="trusbot.igtl"):
             server.controller.tick = broken
-            assert wait_until(lambda: not robot.is_moving(), timeout=2.0)
+            assert wait_until(lambda: not robot.is_moving(), timeout_s=2.0)
         assert "stopping the robot" in caplog.text
     finally:
         server.stop()
