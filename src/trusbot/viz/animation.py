@@ -22,10 +22,9 @@ from PIL import Image
 from ..errors import TrusbotError
 from ..io.atomic import write_bytes_atomic
 from ..params import Calibration, RobotGeometry
-from .draw import (draw_robot, draw_target, draw_workspace, legend_handles, new_axes,
-                   set_equal_aspect, PoseStyle)
+from .draw import PoseStyle, draw_plan_extras, draw_robot, legend_handles, new_axes, set_equal_aspect
 from .motion import Motion
-from .scene import SceneOptions, robot_scene, workspace_scene
+from .scene import SceneOptions, robot_scene
 
 __all__ = ["write_animation", "ANIMATION_SUFFIXES", "frame_indices"]
 
@@ -139,14 +138,7 @@ def write_animation(motion: Motion, path: str | Path, geometry: RobotGeometry = 
                         style=PoseStyle("robot"), index=1, labels=True, options=options)
     pts = [robot_scene(motion.joints[i], geometry, calibration, options).all_points() for i in idx]
     pts.append(start.scene.all_points())
-    if target_mm is not None:
-        draw_target(ax, target_mm, path_mm, insertion_point_mm)
-        pts.append(np.asarray(target_mm, float).reshape(1, 3))
-    ws = None
-    if workspace:
-        ws = workspace_scene(geometry, insertion_point_mm)
-        draw_workspace(ax, ws)
-        pts += [ws.required_circle, ws.cone_rim]
+    ws = draw_plan_extras(ax, pts, geometry, target_mm, path_mm, insertion_point_mm, workspace)
     set_equal_aspect(ax, np.concatenate(pts))
     handles = legend_handles([PoseStyle("start", "--", 0.3, 1.4), PoseStyle("now")],
                              target=target_mm is not None, path=path_mm is not None, workspace=ws,

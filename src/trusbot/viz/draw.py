@@ -269,6 +269,24 @@ def draw_workspace(ax, ws: WorkspaceScene) -> dict:
     return out
 
 
+def draw_plan_extras(ax, points: list, geometry: RobotGeometry, target_mm=None, path_mm=None,
+                     insertion_point_mm=None, workspace: bool = False) -> WorkspaceScene | None:
+    """Draw the target with its path, and optionally the insertion circle and cone.
+
+    Appends what was drawn to ``points`` (for the equal-aspect box); returns the
+    workspace scene when one was drawn (the legend names it), else None.
+    """
+    if target_mm is not None:
+        draw_target(ax, target_mm, path_mm, insertion_point_mm)
+        points.append(np.asarray(target_mm, float).reshape(1, 3))
+    if not workspace:
+        return None
+    ws = workspace_scene(geometry, insertion_point_mm)
+    draw_workspace(ax, ws)
+    points += [ws.required_circle, ws.cone_rim]
+    return ws
+
+
 def set_equal_aspect(ax, points: np.ndarray, margin_mm: float = 8.0, zoom: float = 1.1) -> None:
     """Limits around ``points`` (M, 3) with one millimetre the same length on every axis."""
     pts = np.asarray(points, float).reshape(-1, 3)
@@ -358,14 +376,7 @@ def robot_figure(joints: np.ndarray, geometry: RobotGeometry = _DESIGN,
     arts = [draw_robot(ax, qi, geometry, calibration, style=styles[i], index=i,
                        labels=labels and i == len(q) - 1, options=options) for i, qi in enumerate(q)]
     pts = [a.scene.all_points() for a in arts]
-    if target_mm is not None:
-        draw_target(ax, target_mm, path_mm, insertion_point_mm)
-        pts.append(np.asarray(target_mm, float).reshape(1, 3))
-    ws = None
-    if workspace:
-        ws = workspace_scene(geometry, insertion_point_mm)
-        draw_workspace(ax, ws)
-        pts += [ws.required_circle, ws.cone_rim]
+    ws = draw_plan_extras(ax, pts, geometry, target_mm, path_mm, insertion_point_mm, workspace)
     set_equal_aspect(ax, np.concatenate(pts))
     handles = legend_handles(styles, target=target_mm is not None, path=path_mm is not None,
                              workspace=ws, geometry=geometry, calibration=calibration)
