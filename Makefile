@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/trusbot demo --out trusbot-demo
+	$(BIN)/trusbot demo --out trusbot-demo --force
 
 test: lint
 	$(BIN)/python -m pytest

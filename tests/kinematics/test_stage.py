@@ -2,7 +2,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from trusbot import Calibration, StageErrors, StageGeometry, UnreachableError
@@ -173,15 +173,21 @@ _errors = st.one_of(st.just(StageErrors()), st.just(TRUE_TOP), st.builds(
     StageErrors, *[st.floats(-0.05, 0.05)] * 2, *[st.floats(-3.0, 3.0)] * 5))
 
 
-def _joints(poses):
+def _joints(poses, errors=None):
+    """Joints of the drawn poses; with ``errors``, only poses the mechanism can take, 1° or more
+    short of its singular Δ (beyond it eq. (3) is undefined, and a finite difference across it
+    means nothing)."""
     a = np.array(poses, dtype=float)
-    return np.column_stack([a[:, 0], a[:, 0] + a[:, 1]])
+    q = np.column_stack([a[:, 0], a[:, 0] + a[:, 1]])
+    if errors is not None:
+        assume(np.all(singularity_margin_rad(q, StageGeometry(), errors) > math.radians(1.0)))
+    return q
 
 
 @settings(max_examples=50, deadline=None)
 @given(poses=_poses, errors=_errors)
 def test_joint_jacobian_matches_central_differences_at_random_poses(poses, errors):
-    q = _joints(poses)
+    q = _joints(poses, errors)
     np.testing.assert_allclose(stage_jacobian_joints(q, errors=errors),
                                _fd(lambda z: stage_fk(z, errors=errors), q), rtol=1e-6, atol=1e-6)
 
@@ -189,7 +195,7 @@ def test_joint_jacobian_matches_central_differences_at_random_poses(poses, error
 @settings(max_examples=50, deadline=None)
 @given(poses=_poses, errors=_errors)
 def test_error_jacobian_matches_central_differences_at_random_poses(poses, errors):
-    q = _joints(poses)
+    q = _joints(poses, errors)
     x0 = np.broadcast_to(errors.as_array(), (q.shape[0], 7)).copy()
     fd = _fd(lambda x: stage_fk(q, errors=x), x0)
     np.testing.assert_allclose(stage_jacobian_errors(q, errors=errors), fd, rtol=1e-6, atol=1e-6)
