@@ -1,10 +1,21 @@
-"""Shared twin data: simulated once per test session."""
+"""Shared twin data: simulated once per test session; hypothesis derandomised under CI."""
+
+import os
 
 import numpy as np
 import pytest
+from hypothesis import settings
 
 from trusbot.twin import (VirtualRobot, assembly_protocol, run_assembly_protocol,
                           run_stage_protocol, single_stage_protocol, verification_protocol)
+
+# CI (CI=true) draws the same examples every run, so that a submission's verdict does not depend
+# on the draw; a developer's run keeps exploring new examples (and hypothesis's database keeps
+# any failure found for replay).
+settings.register_profile("ci", derandomize=True, print_blob=True)
+if os.environ.get("CI"):
+    settings.load_profile("ci")
+
 
 
 class TwinData:
