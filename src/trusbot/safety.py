@@ -43,7 +43,8 @@ def check_move(current: np.ndarray, target: np.ndarray, geometry: RobotGeometry,
     Raises
     ------
     JointLimitError
-        A target joint is outside its limits (a held joint: by more than one count).
+        A target joint is outside its limits (a held joint: by more than one count; a Δ
+        whose two discs are both held: by more than two).
     InterlockError
         A probe or positioner joint would move while the needle is inserted (now or
         at the target): retract first, move, then insert.

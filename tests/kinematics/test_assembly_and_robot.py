@@ -99,6 +99,15 @@ def test_line_plane_intersection_of_a_parallel_line_is_nan_in_a_batch_as_alone()
     np.testing.assert_allclose(batch[1], line_plane_intersection(p1[1], p2[1], -150.0))
 
 
+def test_line_plane_intersection_of_a_line_in_the_plane_or_a_point_is_nan():
+    from trusbot.kinematics.assembly import line_plane_intersection
+    p1 = np.array([[0.0, 0.0, -150.0], [1.0, 2.0, -120.0]])
+    p2 = np.array([[5.0, 0.0, -150.0], [1.0, 2.0, -120.0]])  # in the plane; p1 = p2
+    assert np.all(np.isnan(line_plane_intersection(p1, p2, -150.0)))
+    for a, b in zip(p1, p2):
+        assert np.all(np.isnan(line_plane_intersection(a, b, -150.0)))
+
+
 def test_joint_limit_message_names_each_unit_once():
     from trusbot.errors import JointLimitError
     message = str(JointLimitError("delta_top_rad", math.radians(50.206), math.radians(30.0),

@@ -151,6 +151,37 @@ def test_ik_non_strict_marks_unreachable_rows_with_nan():
     assert np.all(np.isnan(sol.joints[1])) and sol.branch[1] == 0
 
 
+@pytest.mark.parametrize("current", [None, np.radians([0.0, 40.0])])
+def test_strict_ik_raises_unreachable_not_joint_limit_for_the_first_row_in_c_order(current):
+    """What the ``strict`` docstring says: first unreachable point in C order, flat row
+    index, UnreachableError (not JointLimitError), limit/value/allowed; NaN rows if not strict."""
+    from trusbot.errors import JointLimitError
+    p = np.zeros((2, 2, 2))
+    p[..., 0] = 1.0
+    p[1, 0] = [50.0, 0.0]  # flat row 2
+    p[1, 1] = [60.0, 0.0]
+    with pytest.raises(UnreachableError, match=r"top stage target \(50.000, 0.000\) mm \(row 2\)") as info:
+        stage_ik(p, current=current, stage_name="top stage")
+    assert not isinstance(info.value, JointLimitError)
+    assert info.value.limit == "top stage reach"
+    assert info.value.value == pytest.approx(50.0)
+    assert info.value.allowed == pytest.approx(34.896, abs=1e-3)
+    sol = stage_ik(p, current=current, strict=False)
+    assert sol.reachable.tolist() == [[True, True], [False, False]]
+    assert np.all(np.isnan(sol.joints[1])) and np.all(np.isnan(sol.delta_rad[1]))
+    assert sol.branch[1].tolist() == [0, 0]
+
+
+def test_strict_ik_of_one_point_raises_as_a_batch_does():
+    from trusbot.errors import JointLimitError
+    with pytest.raises(UnreachableError) as info:
+        stage_ik(np.array([50.0, 0.0]))
+    assert not isinstance(info.value, JointLimitError) and info.value.limit == "stage reach"
+    sol = stage_ik(np.array([50.0, 0.0]), strict=False)
+    assert not sol.reachable and sol.branch == 0 and np.isnan(sol.delta_rad)
+    assert np.all(np.isnan(sol.joints))
+
+
 def test_ik_rejects_points_without_two_components():
     with pytest.raises(ValueError, match="last axis of 2"):
         stage_ik(np.zeros(3))

@@ -127,8 +127,9 @@ def needle_point(t1: np.ndarray, t2: np.ndarray, distance_mm: np.ndarray | float
 def line_plane_intersection(p1: np.ndarray, p2: np.ndarray, z_mm: float) -> np.ndarray:
     """Where the line through p1 and p2 (shape (..., 3)) crosses the plane z = z_mm.
 
-    Returns NaN (all three components) where the line is parallel to the plane, so a batch
-    and a loop of single calls agree.
+    Returns NaN (all three components) where the line is parallel to the plane (p1 and p2
+    at the same z: also a line lying in the plane, or p1 = p2), in a batch as for a single
+    line, so the two agree.
     """
     p1 = np.asarray(p1, float)
     p2 = np.asarray(p2, float)

@@ -665,9 +665,17 @@ def stage_ik(points: np.ndarray, geometry: StageGeometry = _NOMINAL,
         Present joints: they choose the branch (and ψ at the disc centre). The
         result always has θ1 in [−π, π), so joint values stay bounded.
     strict : bool
-        Raise :class:`~trusbot.errors.UnreachableError` (a
-        :class:`~trusbot.errors.JointLimitError` for a Δ limit) for the first
-        unreachable point; otherwise mark it in ``reachable`` and return NaN.
+        A point is unreachable when the branch used for it has no solution with Δ
+        within ``geometry.delta_limits_rad``. If true (the default), raise
+        :class:`~trusbot.errors.UnreachableError` for the first unreachable point in
+        C order (never its subclass :class:`~trusbot.errors.JointLimitError`: a Δ
+        limit is reported as the reach it allows). The message names the point, its
+        flat row index in a batch, its distance from the disc centre and the reach
+        of the branch asked for (of the whole stage for ``"auto"``) and by how much it
+        misses; the error's ``limit`` is ``"<stage_name> reach"``, ``value`` the
+        distance, ``allowed`` the nearest reachable distance, mm. If false, nothing
+        is raised: unreachable points get ``reachable`` False, ``branch`` 0 and NaN
+        ``joints`` and ``delta_rad``.
     stage_name : str
         Used in error messages.
 
@@ -678,7 +686,7 @@ def stage_ik(points: np.ndarray, geometry: StageGeometry = _NOMINAL,
     Raises
     ------
     UnreachableError
-        If ``strict`` and a point is beyond the reach allowed by the Δ limits.
+        If ``strict`` and a point is unreachable (see ``strict``).
 
     Examples
     --------
