@@ -8,6 +8,11 @@
   141 pairs.
 - :func:`verification_protocol`: the same rule on a grid shifted by half a pitch
   (4 × 4, 100 pairs): positions not used for calibration.
+- :func:`probe_protocol`: the probe manipulator's grid of rotations × translations ×
+  repetitions (9 × 7 × 2 = 126 poses), a tracker marker on the probe (serial calibration).
+- :func:`needle_protocol`: a few positioner poses planned from targets spread over the
+  workspace × insertion depths × needle rotations (7 × 6 × 4 = 168 rows), the tracker
+  reading the needle tip.
 
 A user's own protocol is a :class:`StageProtocol` or :class:`AssemblyProtocol`
 built from arrays, or read from CSV (:func:`read_stage_protocol`; the file format is
@@ -27,11 +32,16 @@ import numpy as np
 from .errors import ConfigError
 from .io.protocol_file import read_stage_poses, stage_pose_columns
 from .kinematics.stage import stage_fk, stage_ik
-from .params import StageErrors, StageGeometry
+from .params import Calibration, ProbeGeometry, RobotGeometry, StageErrors, StageGeometry
 
 __all__ = ["StageProtocol", "AssemblyProtocol", "single_stage_protocol", "assembly_protocol",
            "verification_protocol", "grid_points", "neighbour_pairs", "read_stage_protocol",
-           "stage_protocol_columns"]
+           "stage_protocol_columns", "ProbeProtocol", "NeedleProtocol", "probe_protocol",
+           "needle_protocol", "DEFAULT_MARKER_MM"]
+
+#: Nominal position of the tracker marker on the probe, in the probe frame {P}, mm: 25 mm off
+#: the axis along e_a, 40 mm above the probe tip (its true position is known to a few mm).
+DEFAULT_MARKER_MM = (25.0, 0.0, 40.0)
 
 
 @dataclass(frozen=True)
@@ -179,3 +189,159 @@ def read_stage_protocol(path) -> StageProtocol:
 def stage_protocol_columns(joints: np.ndarray, points: np.ndarray, approach_rad: float = 0.0) -> dict:
     """The CSV columns of a joint-space protocol (what :func:`read_stage_protocol` reads)."""
     return stage_pose_columns(joints, points, approach_rad)
+
+
+@dataclass(frozen=True)
+class ProbeProtocol:
+    """Commanded probe joints, in the order they are run, and the marker they are read with.
+
+    Attributes
+    ----------
+    joints : ndarray, shape (M, 2)
+        (``probe_rotation_rad``, ``probe_translation_mm``) per pose, rad and mm.
+    labels : dict of str to ndarray (M,)
+        Per-pose labels kept as extra CSV columns (rotation, translation, repetition indices).
+    marker_mm : (float, float, float)
+        Nominal position of the tracker marker in the probe frame {P}, mm.
+    """
+
+    joints: np.ndarray
+    labels: dict
+    marker_mm: tuple[float, float, float] = DEFAULT_MARKER_MM
+
+    def __len__(self) -> int:
+        return self.joints.shape[0]
+
+
+def _inner_range(limits: tuple[float, float], fraction: float) -> tuple[float, float]:
+    centre, half = 0.5 * (limits[0] + limits[1]), 0.5 * (limits[1] - limits[0])
+    return centre - fraction * half, centre + fraction * half
+
+
+def probe_protocol(*, rotations: int = 9, translations: int = 7, repetitions: int = 2,
+                   geometry: ProbeGeometry = ProbeGeometry(), fraction: float = 0.9,
+                   marker_mm: tuple[float, float, float] = DEFAULT_MARKER_MM) -> ProbeProtocol:
+    """The probe manipulator's protocol: a grid of rotations × translations × repetitions.
+
+    Rotations and translations are evenly spaced over the central ``fraction`` of their
+    joint limits (by design ±81° and −42.5 … 92.5 mm). Each repetition runs the grid
+    translation by translation; odd repetitions run it backwards, so every pose is
+    approached from both sides. Several rotations make the marker trace circles about the
+    rotation axis (axis direction and position), several translations make those circles
+    move along the translation direction (its direction and scale).
+
+    Examples
+    --------
+    >>> p = probe_protocol()
+    >>> len(p), p.joints.shape
+    (126, (126, 2))
+    """
+    if min(rotations, translations, repetitions) < 1:
+        raise ConfigError("rotations, translations and repetitions must all be >= 1")
+    if not 0 < fraction <= 1:
+        raise ConfigError(f"fraction = {fraction} must lie in (0, 1]")
+    alpha = np.linspace(*_inner_range(geometry.rotation_limits_rad, fraction), rotations)
+    s = np.linspace(*_inner_range(geometry.translation_limits_mm, fraction), translations)
+    grid_a, grid_s = np.meshgrid(np.arange(rotations), np.arange(translations), indexing="xy")
+    ia, js = grid_a.reshape(-1), grid_s.reshape(-1)  # translation by translation, rotations within
+    rows, reps = [], []
+    for rep in range(repetitions):
+        order = np.arange(ia.size) if rep % 2 == 0 else np.arange(ia.size)[::-1]
+        rows.append(order)
+        reps.append(np.full(ia.size, rep))
+    order, rep_id = np.concatenate(rows), np.concatenate(reps)
+    joints = np.column_stack([alpha[ia[order]], s[js[order]]])
+    return ProbeProtocol(joints, {"rotation": ia[order], "translation": js[order],
+                                  "repetition": rep_id},
+                         tuple(float(v) for v in marker_mm))  # type: ignore[arg-type]
+
+
+@dataclass(frozen=True)
+class NeedleProtocol:
+    """Positioner poses (planned from targets) × insertion depths × needle rotations.
+
+    Attributes
+    ----------
+    targets_mm, entries_mm : ndarray, shape (K, 3), mm
+        Each positioner pose is the plan that puts the needle through ``entries_mm[k]``
+        towards ``targets_mm[k]`` (base frame).
+    depths_mm : ndarray, shape (D,), mm
+        Insertions beyond T2 at each pose, increasing.
+    rotations_rad : ndarray, shape (R,), rad
+        Needle rotations at each depth.
+    """
+
+    targets_mm: np.ndarray
+    entries_mm: np.ndarray
+    depths_mm: np.ndarray
+    rotations_rad: np.ndarray
+
+    def __len__(self) -> int:
+        return self.targets_mm.shape[0] * self.depths_mm.size * self.rotations_rad.size
+
+    def positioner_joints(self, geometry: RobotGeometry = RobotGeometry(),
+                          calibration: Calibration | None = None) -> np.ndarray:
+        """The planned positioner joints (θt1, θt2, θb1, θb2) of each pose, (K, 4) rad.
+
+        Planned with ``calibration`` (the nominal model by default), as a controller would.
+
+        Raises
+        ------
+        UnreachableError
+            A pose the positioner cannot take (names the limit and by how much).
+        """
+        from .planning import plan
+        out = np.empty((self.targets_mm.shape[0], 4))
+        q = None
+        for k, (target, entry) in enumerate(zip(self.targets_mm, self.entries_mm)):
+            result = plan(target, entry=entry, geometry=geometry, calibration=calibration, current=q)
+            q = result.joints
+            out[k] = q[2:6]
+        return out
+
+    def rows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pose index, depth and rotation of every row in run order, each shape (K·D·R,).
+
+        Depth by depth at each pose (the needle only advances within a pose), every
+        rotation at each depth.
+        """
+        grids = np.meshgrid(np.arange(self.targets_mm.shape[0]), np.arange(self.depths_mm.size),
+                            np.arange(self.rotations_rad.size), indexing="ij")
+        k, d, r = (g.reshape(-1) for g in grids)
+        return k, self.depths_mm[d], self.rotations_rad[r]
+
+
+def needle_protocol(*, poses: int = 7, depths: int = 6, rotations: int = 4,
+                    geometry: RobotGeometry = RobotGeometry(), entry_radius_mm: float = 12.0,
+                    tilt_rad: float = math.radians(12.0), target_depth_mm: float = 60.0
+                    ) -> NeedleProtocol:
+    """The needle driver's protocol: positioner poses × depths × rotations.
+
+    Pose 0 is the vertical needle through the centre of the insertion plane; the others
+    enter the insertion plane on a circle of ``entry_radius_mm``, evenly spaced in angle, each
+    tilted by ``tilt_rad`` tangentially (so the needle direction differs at every pose),
+    towards a target ``target_depth_mm`` below the plane. Depths run evenly over the needle
+    stroke (0 … 100 mm by design); rotations are evenly spaced over a turn, starting at −135°
+    (−135°, −45°, 45°, 135°: inside the ±180° limits, 90° apart). Depths identify the zero
+    offset, the scale and the tilt of the guide axis; rotations the tip's eccentricity.
+
+    Examples
+    --------
+    >>> p = needle_protocol()
+    >>> len(p), p.targets_mm.shape
+    (168, (7, 3))
+    """
+    if min(poses, depths, rotations) < 1:
+        raise ConfigError("poses, depths and rotations must all be >= 1")
+    z = geometry.insertion_plane_z_mm
+    entries, targets = [np.array([0.0, 0.0, z])], [np.array([0.0, 0.0, z - target_depth_mm])]
+    for k in range(poses - 1):
+        a = 2.0 * math.pi * k / (poses - 1)
+        entry = np.array([entry_radius_mm * math.cos(a), entry_radius_mm * math.sin(a), z])
+        lateral = target_depth_mm * math.tan(tilt_rad)
+        b = a + 0.5 * math.pi
+        entries.append(entry)
+        targets.append(entry + np.array([lateral * math.cos(b), lateral * math.sin(b), -target_depth_mm]))
+    lo, hi = geometry.needle.insertion_limits_mm
+    rot = -0.75 * math.pi + np.arange(rotations) * (2.0 * math.pi / rotations)
+    return NeedleProtocol(np.array(targets), np.array(entries), np.linspace(lo, hi, depths), rot)

@@ -5,10 +5,12 @@ from .calibration_file import (SCHEMA, CalibrationSource, LoadedCalibration, cal
                                calibration_to_dict, load_calibration, read_calibration,
                                write_calibration)
 from .fiducials import FIDUCIAL_COLUMNS, FiducialData, read_fiducials_csv, write_fiducials_csv
-from .measurements import (ASSEMBLY_COLUMNS, STAGE_COLUMNS, AssemblyData, Column, StageData, Table,
-                           TAG_PREFIX, check_stage_tag, format_table, measurement_tags, parse_table,
-                           read_assembly_csv, read_stage_csv, read_table,
-                           write_assembly_csv, write_stage_csv, write_table)
+from .measurements import (ASSEMBLY_COLUMNS, NEEDLE_COLUMNS, PROBE_COLUMNS, STAGE_COLUMNS, AssemblyData,
+                           Column, NeedleData, ProbeData, StageData, Table, TAG_PREFIX, check_stage_tag,
+                           format_table, measurement_tags, parse_table, read_assembly_csv,
+                           read_needle_csv, read_probe_csv, read_stage_csv, read_table,
+                           write_assembly_csv, write_needle_csv, write_probe_csv, write_stage_csv,
+                           write_table)
 from .protocol_file import StagePoses, read_stage_poses, stage_pose_columns
 
 __all__ = [
@@ -18,6 +20,8 @@ __all__ = [
     "read_table", "parse_table", "format_table", "write_table", "StageData", "AssemblyData",
     "read_stage_csv", "read_assembly_csv", "write_stage_csv", "write_assembly_csv", "Column",
     "TAG_PREFIX", "measurement_tags", "check_stage_tag",
+    "PROBE_COLUMNS", "NEEDLE_COLUMNS", "ProbeData", "NeedleData", "read_probe_csv", "read_needle_csv",
+    "write_probe_csv", "write_needle_csv",
     "StagePoses", "read_stage_poses", "stage_pose_columns",
     "FIDUCIAL_COLUMNS", "FiducialData", "read_fiducials_csv", "write_fiducials_csv",
 ]

@@ -23,11 +23,14 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import DataFileError
+from ..kinematics.assembly import needle_axis, stage_end_points
 from ..kinematics.stage_limits import stage_reach
-from ..params import RobotGeometry, StageGeometry
+from ..params import ProbeGeometry, RobotGeometry, StageGeometry
 
 __all__ = ["MEASURED_DELTA_TOLERANCE_RAD", "MEASUREMENT_MARGIN_MM", "MAX_ANGLE_RAD",
-           "delta_in_degrees", "check_delta", "check_angles", "check_stage_points", "check_assembly_points"]
+           "delta_in_degrees", "check_delta", "check_angles", "check_stage_points", "check_assembly_points",
+           "SERIAL_JOINT_TOLERANCE", "MAX_MARKER_DISTANCE_MM", "check_serial_joint", "check_probe_points",
+           "check_needle_points"]
 
 #: A measured Δ may lie this far outside its limits, rad (0.1°: encoder counts, backlash).
 MEASURED_DELTA_TOLERANCE_RAD = math.radians(0.1)
@@ -38,6 +41,12 @@ MEASUREMENT_MARGIN_MM = 50.0
 #: No joint angle of this robot is more than two turns from zero (IK keeps θ1 in [−π, π);
 #: a disc homed near 2π reads up to about 3π).
 MAX_ANGLE_RAD = 4.0 * math.pi
+#: A measured serial joint (probe rotation and translation, needle rotation and insertion) may
+#: lie this far outside its limits: encoder counts and a drive stopped at a limit (rad, mm).
+SERIAL_JOINT_TOLERANCE = {"rad": math.radians(0.1), "mm": 0.1}
+#: The tracker marker on the probe is no farther than this from the probe tip, mm (it sits on
+#: the probe's body or its holder).
+MAX_MARKER_DISTANCE_MM = 150.0
 
 
 def delta_in_degrees(delta: np.ndarray, limits_rad: tuple[float, float],
@@ -163,3 +172,83 @@ def check_assembly_points(ins_mm: np.ndarray, tip_mm: np.ndarray, geometry: Robo
                 source, f"the measured needle line is tilted {math.degrees(float(tilt[k])):.3f}° from −z; "
                 f"the stages (with the {MEASUREMENT_MARGIN_MM:g} mm margin) allow at most "
                 f"{math.degrees(max_tilt):.3f}°", line=int(lines[k]), column="tip_x_mm")
+
+
+def check_serial_joint(values: np.ndarray, limits: tuple[float, float], *, source: str,
+                       lines: Sequence[int], column: str) -> None:
+    """Refuse the first value of a serial joint outside its limits (plus one count's slack).
+
+    An angle more than a turn (2π) from zero that lies inside the limits read as degrees is
+    reported as degrees (nearer ones are simply outside the limits).
+
+    Raises
+    ------
+    DataFileError
+        Naming the line, the column, the value, the limits and the excess.
+    """
+    unit = "rad" if column.endswith("_rad") else "mm"
+    tol = SERIAL_JOINT_TOLERANCE[unit]
+    v = np.asarray(values, float)
+    lo, hi = limits
+    bad = (v < lo - tol) | (v > hi + tol)
+    if not np.any(bad):
+        return
+    k = int(np.argmax(bad))
+    x = float(v[k])
+    if unit == "rad" and abs(x) > 2.0 * math.pi and math.degrees(lo) <= x <= math.degrees(hi):
+        raise DataFileError(
+            source, f"{column} = {x:g} looks like degrees: it lies within the limits read as degrees "
+            f"({math.degrees(lo):g}–{math.degrees(hi):g}) but not in radians ({lo:.4f}–{hi:.4f}); "
+            "columns ending in _rad take radians", line=int(lines[k]), column=column)
+    allowed = lo if x < lo else hi
+    raise DataFileError(
+        source, f"{column} = {x:.6g} {unit} is outside its limits [{lo:.6g}, {hi:.6g}] {unit} by "
+        f"{abs(x - allowed):.6g} {unit}: not a pose this robot can take", line=int(lines[k]),
+        column=column)
+
+
+def check_probe_points(joints: np.ndarray, marker_mm: np.ndarray, probe: ProbeGeometry, *,
+                       source: str, lines: Sequence[int]) -> None:
+    """Refuse a marker reading farther than :data:`MAX_MARKER_DISTANCE_MM` from the probe tip.
+
+    ``joints`` (M, 2) are (rotation rad, translation mm); the tip is the nominal one
+    (on the axis at ``probe.tip_z_mm`` − translation).
+    """
+    q = np.asarray(joints, float)
+    m = np.asarray(marker_mm, float)
+    tip = np.column_stack([np.full(len(q), probe.axis_xy_mm[0]), np.full(len(q), probe.axis_xy_mm[1]),
+                           probe.tip_z_mm - q[:, 1]])
+    with np.errstate(over="ignore", invalid="ignore"):
+        dist = np.linalg.norm(m - tip, axis=1)
+    bad = ~(dist <= MAX_MARKER_DISTANCE_MM)
+    if np.any(bad):
+        k = int(np.argmax(bad))
+        axis = int(np.argmax(np.abs(m[k] - tip[k])))
+        raise DataFileError(
+            source, f"the marker is {float(dist[k]):.6g} mm from the probe tip; a marker on the probe "
+            f"is at most {MAX_MARKER_DISTANCE_MM:g} mm from it: beyond by "
+            f"{float(dist[k]) - MAX_MARKER_DISTANCE_MM:.6g} mm, not a measurement of this robot",
+            line=int(lines[k]), column=f"marker_{'xyz'[axis]}_mm")
+
+
+def check_needle_points(positioner: np.ndarray, insertion_mm: np.ndarray, tip_mm: np.ndarray,
+                        geometry: RobotGeometry, *, source: str, lines: Sequence[int]) -> None:
+    """Refuse a needle tip farther than :data:`MEASUREMENT_MARGIN_MM` from the nominal model's.
+
+    The nominal tip is T2 + u·insertion of the design positioner (eq. 2); calibration errors
+    move it by a few mm, so a reading 50 mm away is not of this robot (or of another pose).
+    """
+    t1, t2 = stage_end_points(np.asarray(positioner, float), geometry)
+    nominal = t2 + needle_axis(t1, t2) * np.asarray(insertion_mm, float)[:, None]
+    tip = np.asarray(tip_mm, float)
+    with np.errstate(over="ignore", invalid="ignore"):
+        dist = np.linalg.norm(tip - nominal, axis=1)
+    bad = ~(dist <= MEASUREMENT_MARGIN_MM)
+    if np.any(bad):
+        k = int(np.argmax(bad))
+        axis = int(np.argmax(np.abs(tip[k] - nominal[k])))
+        raise DataFileError(
+            source, f"the needle tip is {float(dist[k]):.6g} mm from where the design model puts it "
+            f"at these joints; at most {MEASUREMENT_MARGIN_MM:g} mm is plausible: beyond by "
+            f"{float(dist[k]) - MEASUREMENT_MARGIN_MM:.6g} mm, not a measurement of this robot",
+            line=int(lines[k]), column=f"tip_{'xyz'[axis]}_mm")

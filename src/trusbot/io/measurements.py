@@ -2,13 +2,18 @@
 
 Stage file: ``theta1_rad,theta2_rad,x_mm,y_mm``. Assembly file:
 ``theta_t1_rad,theta_t2_rad,theta_b1_rad,theta_b2_rad,ins_x_mm,ins_y_mm,ins_z_mm,
-tip_x_mm,tip_y_mm,tip_z_mm``. One measurement a row, header on the first line
+tip_x_mm,tip_y_mm,tip_z_mm``. Probe file (serial calibration of the probe manipulator):
+``probe_rotation_rad,probe_translation_mm,marker_x_mm,marker_y_mm,marker_z_mm`` (the tracker
+marker on the probe, base frame). Needle file (the needle driver):
+``theta_t1_rad,theta_t2_rad,theta_b1_rad,theta_b2_rad,needle_rotation_rad,needle_insertion_mm,
+tip_x_mm,tip_y_mm,tip_z_mm`` (the needle tip, base frame). One measurement a row, header on the first line
 that is not a comment. Extra columns are allowed and kept (as text) so that a
 rewritten file loses nothing.
 
 Files trusbot writes start with a tag line naming what they hold,
 ``# trusbot: kind=stage stage=top protocol=radial`` (``kind=assembly`` for the
-assembly files): reading a stage file for another stage is refused. Lines before
+assembly files, ``kind=probe``/``kind=needle`` for the serial parts): reading a stage file
+for another stage, or a file of another kind, is refused. Lines before
 the header that start with ``#`` are comments; a file without the tag (a
 tracker's own export with the columns above) is read as before. Line numbers in
 messages are the file's own lines.
@@ -33,14 +38,16 @@ from ..errors import ConfigError, DataFileError
 from ..params import RobotGeometry, StageGeometry
 from .atomic import write_text_atomic
 from .measurement_checks import (MAX_ANGLE_RAD, check_angles, check_assembly_points,
-                                 check_delta, check_stage_points)
+                                 check_delta, check_needle_points, check_probe_points,
+                                 check_serial_joint, check_stage_points)
 from .reading import MAX_CSV_BYTES, MAX_CSV_ROWS, read_text
 
 __all__ = [
     "STAGE_COLUMNS", "ASSEMBLY_COLUMNS", "Table", "read_table", "parse_table", "format_table",
     "write_table", "StageData", "AssemblyData", "read_stage_csv", "read_assembly_csv",
     "write_stage_csv", "write_assembly_csv", "Column", "TAG_PREFIX", "measurement_tags",
-    "check_stage_tag",
+    "check_stage_tag", "PROBE_COLUMNS", "NEEDLE_COLUMNS", "ProbeData", "NeedleData",
+    "read_probe_csv", "read_needle_csv", "write_probe_csv", "write_needle_csv", "MEASUREMENT_KINDS",
 ]
 
 #: The comment that starts a tag line: ``# trusbot: kind=stage stage=top protocol=radial``.
@@ -52,6 +59,12 @@ Column = np.ndarray | Sequence[Any]
 STAGE_COLUMNS = ("theta1_rad", "theta2_rad", "x_mm", "y_mm")
 ASSEMBLY_COLUMNS = ("theta_t1_rad", "theta_t2_rad", "theta_b1_rad", "theta_b2_rad",
                     "ins_x_mm", "ins_y_mm", "ins_z_mm", "tip_x_mm", "tip_y_mm", "tip_z_mm")
+PROBE_COLUMNS = ("probe_rotation_rad", "probe_translation_mm", "marker_x_mm", "marker_y_mm",
+                 "marker_z_mm")
+NEEDLE_COLUMNS = ("theta_t1_rad", "theta_t2_rad", "theta_b1_rad", "theta_b2_rad",
+                  "needle_rotation_rad", "needle_insertion_mm", "tip_x_mm", "tip_y_mm", "tip_z_mm")
+#: What a measurement file may hold (its tag's ``kind``).
+MEASUREMENT_KINDS = ("stage", "assembly", "probe", "needle")
 
 
 @dataclass(frozen=True)
@@ -167,7 +180,7 @@ def measurement_tags(kind: str, *, stage: str | None = None, protocol: str | Non
 
     Parameters
     ----------
-    kind : {"stage", "assembly"}
+    kind : {"stage", "assembly", "probe", "needle"}
     stage : str, optional
         ``"top"`` or ``"bottom"``, for a stage file (required there).
     protocol : str, optional
@@ -180,8 +193,8 @@ def measurement_tags(kind: str, *, stage: str | None = None, protocol: str | Non
     >>> measurement_tags("stage", stage="top", protocol="radial")
     {'kind': 'stage', 'stage': 'top', 'protocol': 'radial'}
     """
-    if kind not in ("stage", "assembly"):
-        raise ConfigError(f"kind must be 'stage' or 'assembly', not {kind!r}")
+    if kind not in MEASUREMENT_KINDS:
+        raise ConfigError(f"kind must be one of {', '.join(MEASUREMENT_KINDS)}, not {kind!r}")
     if kind == "stage" and stage not in ("top", "bottom"):
         raise ConfigError(f"a stage file needs stage='top' or 'bottom', not {stage!r}")
     tags = {"kind": kind}
@@ -400,4 +413,152 @@ def write_stage_csv(path: str | Path, data: StageData, *, tags: Mapping[str, str
 def write_assembly_csv(path: str | Path, data: AssemblyData, *,
                        tags: Mapping[str, str] | None = None) -> None:
     """Write assembly measurements; ``tags`` (see :func:`measurement_tags`), else ``data.tags``."""
+    write_table(path, data.columns(), tags if tags is not None else (data.tags or None))
+
+
+def _check_kind(tags: Mapping[str, str], kind: str, source: str) -> None:
+    """Refuse a file whose tag names another kind of measurements; no tag: accepted."""
+    tagged = tags.get("kind", kind)
+    if tagged != kind:
+        raise DataFileError(source, f"this file holds {tagged} measurements (its "
+                            f"'{TAG_PREFIX} kind={tagged}' line), not {kind} measurements",
+                            column="kind")
+
+
+@dataclass(frozen=True)
+class ProbeData:
+    """Probe-manipulator measurements: probe joints and the tracked marker on the probe.
+
+    Attributes
+    ----------
+    joints : ndarray, shape (M, 2)
+        (``probe_rotation_rad``, ``probe_translation_mm``), rad and mm (encoders).
+    marker_mm : ndarray, shape (M, 3), mm
+        Tracker readings of the marker fixed on the probe, base frame.
+    extra : dict of column name to list of str
+    tags : dict of str to str
+        The file's tag line; empty for an untagged file.
+    """
+
+    joints: np.ndarray
+    marker_mm: np.ndarray
+    extra: dict[str, list[str]] = field(default_factory=dict)
+    tags: dict[str, str] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return self.joints.shape[0]
+
+    def columns(self) -> dict[str, Column]:
+        cols: dict[str, Column] = {"probe_rotation_rad": self.joints[:, 0],
+                                   "probe_translation_mm": self.joints[:, 1]}
+        for i, axis in enumerate("xyz"):
+            cols[f"marker_{axis}_mm"] = self.marker_mm[:, i]
+        cols.update(self.extra)
+        return cols
+
+
+@dataclass(frozen=True)
+class NeedleData:
+    """Needle-driver measurements: positioner and needle joints, the tracked needle tip.
+
+    Attributes
+    ----------
+    positioner : ndarray, shape (N, 4), rad
+        (θt1, θt2, θb1, θb2) from the encoders.
+    needle : ndarray, shape (N, 2)
+        (``needle_rotation_rad``, ``needle_insertion_mm``), rad and mm.
+    tip_mm : ndarray, shape (N, 3), mm
+        Tracker readings of the needle tip, base frame.
+    extra : dict of column name to list of str
+    tags : dict of str to str
+    """
+
+    positioner: np.ndarray
+    needle: np.ndarray
+    tip_mm: np.ndarray
+    extra: dict[str, list[str]] = field(default_factory=dict)
+    tags: dict[str, str] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return self.positioner.shape[0]
+
+    def columns(self) -> dict[str, Column]:
+        cols: dict[str, Column] = {name: self.positioner[:, i] for i, name in enumerate(NEEDLE_COLUMNS[:4])}
+        cols["needle_rotation_rad"] = self.needle[:, 0]
+        cols["needle_insertion_mm"] = self.needle[:, 1]
+        for i, axis in enumerate("xyz"):
+            cols[f"tip_{axis}_mm"] = self.tip_mm[:, i]
+        cols.update(self.extra)
+        return cols
+
+
+def read_probe_csv(path: str | Path, *, min_rows: int = 4,
+                   geometry: RobotGeometry | None = None) -> ProbeData:
+    """Read a probe-manipulator measurement file (at least ``min_rows`` rows).
+
+    Four rows of three coordinates are the fewest that can determine the ten parameters
+    the probe calibration fits (seven errors and the marker's three coordinates).
+
+    Raises
+    ------
+    DataFileError
+        As :func:`read_table`; a tag naming another kind of file; a probe joint outside its
+        limits (or a rotation in degrees); a marker farther from the probe tip than
+        :data:`~trusbot.io.measurement_checks.MAX_MARKER_DISTANCE_MM`.
+    """
+    t = read_table(path, PROBE_COLUMNS, min_rows=min_rows, what="probe measurements",
+                   max_angle_rad=None)
+    _check_kind(t.tags, "probe", t.path)
+    g = geometry or RobotGeometry()
+    n = t.numbers
+    check_serial_joint(n["probe_rotation_rad"], g.probe.rotation_limits_rad, source=t.path,
+                       lines=t.lines, column="probe_rotation_rad")
+    check_serial_joint(n["probe_translation_mm"], g.probe.translation_limits_mm, source=t.path,
+                       lines=t.lines, column="probe_translation_mm")
+    joints = np.column_stack([n["probe_rotation_rad"], n["probe_translation_mm"]])
+    marker = np.column_stack([n[c] for c in PROBE_COLUMNS[2:5]])
+    check_probe_points(joints, marker, g.probe, source=t.path, lines=t.lines)
+    return ProbeData(joints, marker, t.extra_columns(), dict(t.tags))
+
+
+def read_needle_csv(path: str | Path, *, min_rows: int = 3,
+                    geometry: RobotGeometry | None = None) -> NeedleData:
+    """Read a needle-driver measurement file (at least ``min_rows`` rows: six errors).
+
+    Raises
+    ------
+    DataFileError
+        As :func:`read_table`; a tag naming another kind of file; a stage Δ in degrees or
+        outside its limits; a needle joint outside its limits; a tip farther than
+        :data:`~trusbot.io.measurement_checks.MEASUREMENT_MARGIN_MM` from where the design
+        model puts it.
+    """
+    t = read_table(path, NEEDLE_COLUMNS, min_rows=min_rows, what="needle measurements",
+                   max_angle_rad=None)
+    _check_kind(t.tags, "needle", t.path)
+    g = geometry or RobotGeometry()
+    n = t.numbers
+    check_delta(n["theta_t1_rad"], n["theta_t2_rad"], g.top.delta_limits_rad, source=t.path,
+                lines=t.lines, columns=("theta_t1_rad", "theta_t2_rad"), stage="top stage")
+    check_delta(n["theta_b1_rad"], n["theta_b2_rad"], g.bottom.delta_limits_rad, source=t.path,
+                lines=t.lines, columns=("theta_b1_rad", "theta_b2_rad"), stage="bottom stage")
+    check_angles(t.numbers, NEEDLE_COLUMNS[:4], source=t.path, lines=t.lines)
+    check_serial_joint(n["needle_rotation_rad"], g.needle.rotation_limits_rad, source=t.path,
+                       lines=t.lines, column="needle_rotation_rad")
+    check_serial_joint(n["needle_insertion_mm"], g.needle.insertion_limits_mm, source=t.path,
+                       lines=t.lines, column="needle_insertion_mm")
+    positioner = np.column_stack([n[c] for c in NEEDLE_COLUMNS[:4]])
+    needle = np.column_stack([n["needle_rotation_rad"], n["needle_insertion_mm"]])
+    tip = np.column_stack([n[c] for c in NEEDLE_COLUMNS[6:9]])
+    check_needle_points(positioner, needle[:, 1], tip, g, source=t.path, lines=t.lines)
+    return NeedleData(positioner, needle, tip, t.extra_columns(), dict(t.tags))
+
+
+def write_probe_csv(path: str | Path, data: ProbeData, *, tags: Mapping[str, str] | None = None) -> None:
+    """Write probe measurements; ``tags`` (see :func:`measurement_tags`), else ``data.tags``."""
+    write_table(path, data.columns(), tags if tags is not None else (data.tags or None))
+
+
+def write_needle_csv(path: str | Path, data: NeedleData, *, tags: Mapping[str, str] | None = None) -> None:
+    """Write needle measurements; ``tags`` (see :func:`measurement_tags`), else ``data.tags``."""
     write_table(path, data.columns(), tags if tags is not None else (data.tags or None))
