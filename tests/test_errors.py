@@ -50,7 +50,7 @@ def test_shape_error_is_a_config_error_and_still_a_value_error():
     (lambda: stage_ik(np.zeros(3)), ShapeError, "last axis of 2"),
     (lambda: stage_ik(np.zeros(2), branch="left"), ConfigError, "branch must be"),
     (lambda: joints_from_mapping({}), ConfigError, "missing joints"),
-    (lambda: measurement_tags("probe"), ConfigError, "kind must be"),
+    (lambda: measurement_tags("lens"), ConfigError, "kind must be"),
     (lambda: measurement_tags("stage", stage="middle"), ConfigError, "stage='top' or 'bottom'"),
     (lambda: PSOOptions(n_particles=1), ConfigError, "n_particles must be >= 2"),
     (lambda: pso(lambda X: X.sum(axis=1), (np.ones(2), np.zeros(2))), ConfigError, "upper > lower"),
