@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import numpy as np
@@ -5,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from trusbot import Calibration, JointLimitError, RobotGeometry, TrusbotError, UnreachableError
+from trusbot import Calibration, JointLimitError, NeedleErrors, RobotGeometry, TrusbotError, UnreachableError
 from trusbot.kinematics import base_to_sagittal, robot_fk, sagittal_off_plane, sagittal_to_base
 from trusbot.planning import plan, plan_from_image
 
@@ -164,3 +165,41 @@ def test_plan_from_image_explains_the_probe_move():
     assert p.to_dict()["notes"] == list(p.notes)
     # u = 55 mm is already in the transverse plane (60 − 5 mm above the tip): nothing to explain
     assert plan_from_image([55.0, 52.0], "sagittal", 0.0, 40.0).notes == ()
+
+
+# ----------------------------------------------------- calibrated serial parts (issue 13 item 1)
+def _serial_calibration():
+    from trusbot.params import ProbeErrors
+    return dataclasses.replace(
+        Calibration.paper_table5(),
+        needle=NeedleErrors(ds0=1.2, dscale=-0.004, dtilt_a=0.003, dtilt_b=-0.002, ecc_a=0.3, ecc_b=-0.2),
+        probe=ProbeErrors(0.003, -0.002, 0.4, -0.3, 0.002, 0.001, 0.003, 0.01, 0.5))
+
+
+@pytest.mark.parametrize("kwargs", [{}, {"entry": [4.0, 2.0, -140.0]}, {"direction": [0.1, -0.05, -1.0]}])
+def test_plan_compensates_a_calibrated_needle_and_probe(kwargs):
+    from trusbot.kinematics import needle_direction, sagittal_off_plane, transverse_off_plane
+    cal = _serial_calibration()
+    target = np.array([6.0, 3.0, -200.0])
+    p = plan(target, calibration=cal, needle_rotation_rad=0.8, **kwargs)
+    pose = robot_fk(p.joints, calibration=cal)
+    assert np.linalg.norm(pose.needle_tip_mm - target) < 1e-6
+    # the needle's own path has the requested direction (not the guide line's)
+    path = needle_direction(pose.needle_axis, cal.needle)
+    assert np.allclose(path, p.direction, atol=1e-9)
+    assert abs(float(sagittal_off_plane(target, p.joints[0], p.joints[1], errors=cal.probe))) < 1e-9
+    assert abs(float(transverse_off_plane(target, p.joints[0], p.joints[1], errors=cal.probe))) < 1e-9
+    # and the uncompensated plan would miss by about the needle errors
+    plain = plan(target, calibration=dataclasses.replace(cal, needle=NeedleErrors()), needle_rotation_rad=0.8,
+                 **kwargs)
+    assert np.linalg.norm(robot_fk(plain.joints, calibration=cal).needle_tip_mm - target) > 0.3
+
+
+def test_plan_many_plans_calibrated_serial_rows_like_plan():
+    from trusbot.planning_batch import plan_many
+    cal = _serial_calibration()
+    targets = np.array([[6.0, 3.0, -200.0], [-10.0, 8.0, -185.0], [0.0, 0.0, -100.0]])
+    batch = plan_many(targets, calibration=cal)
+    assert batch.feasible.tolist() == [True, True, False]
+    for i in range(2):
+        assert np.allclose(batch.joints[i], plan(targets[i], calibration=cal).joints, atol=1e-12)

@@ -18,8 +18,8 @@ from ._lazy import lazy_names
 from .errors import (ConfigError, DataFileError, EmergencyStopError, InterlockError,
                      JointLimitError, ShapeError, SingularityError, TrusbotError,
                      UnreachableError)
-from .params import (JOINT_NAMES, AssemblyErrors, Calibration, NeedleDriverGeometry,
-                     ProbeGeometry, RobotGeometry, StageErrors, StageGeometry)
+from .params import (JOINT_NAMES, AssemblyErrors, Calibration, NeedleDriverGeometry, NeedleErrors,
+                     ProbeErrors, ProbeGeometry, RobotGeometry, StageErrors, StageGeometry)
 
 __version__ = "0.1.0"
 
@@ -32,5 +32,5 @@ __all__ = [
     "TrusbotError", "UnreachableError", "JointLimitError", "SingularityError", "DataFileError",
     "ConfigError", "ShapeError", "InterlockError", "EmergencyStopError",
     "StageGeometry", "StageErrors", "AssemblyErrors", "Calibration", "NeedleDriverGeometry",
-    "ProbeGeometry", "RobotGeometry", "JOINT_NAMES",
+    "ProbeGeometry", "RobotGeometry", "ProbeErrors", "NeedleErrors", "JOINT_NAMES",
 ]

@@ -16,7 +16,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field, fields
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Self
 
 import numpy as np
 
@@ -26,6 +26,8 @@ __all__ = [
     "StageGeometry",
     "StageErrors",
     "AssemblyErrors",
+    "ProbeErrors",
+    "NeedleErrors",
     "Calibration",
     "NeedleDriverGeometry",
     "ProbeGeometry",
@@ -59,6 +61,51 @@ def _check_interval(obj: object, name: str) -> None:
     low, high = getattr(obj, name)
     if not low < high:
         raise ConfigError(f"{type(obj).__name__}.{name} = ({low}, {high}) is empty: low must be < high")
+
+
+class _ErrorVector:
+    """Shared array view of an error dataclass whose fields are listed in ``NAMES``."""
+
+    NAMES: ClassVar[tuple[str, ...]] = ()
+    UNITS: ClassVar[tuple[str, ...]] = ()
+
+    def __post_init__(self) -> None:
+        _check_finite(self)
+
+    def as_array(self) -> np.ndarray:
+        """The parameters as a float array of shape (len(NAMES),), in :attr:`NAMES` order."""
+        return np.array([getattr(self, n) for n in self.NAMES], dtype=float)
+
+    @classmethod
+    def from_array(cls, x: np.ndarray) -> Self:
+        """Build from an array of shape (len(NAMES),) in :attr:`NAMES` order."""
+        x = np.asarray(x, dtype=float).reshape(-1)
+        if x.shape != (len(cls.NAMES),):
+            raise ConfigError(f"{cls.__name__} needs {len(cls.NAMES)} values, got {x.shape[0]}")
+        return cls(**{n: float(v) for n, v in zip(cls.NAMES, x)})
+
+    def as_dict(self) -> dict[str, float]:
+        return {n: getattr(self, n) for n in self.NAMES}
+
+    @classmethod
+    def array_from(cls, errors: Any) -> np.ndarray:
+        """Errors as a float array (..., len(NAMES)): from an instance, an array, or None (zeros).
+
+        The array form lets a kinematics function take a whole swarm ``(P, 1, n)`` at once.
+        """
+        if errors is None:
+            return np.zeros(len(cls.NAMES))
+        if isinstance(errors, cls):
+            return errors.as_array()
+        e = np.asarray(errors, dtype=float)
+        if e.shape[-1:] != (len(cls.NAMES),):
+            raise ConfigError(f"{cls.__name__} arrays need a last axis of {len(cls.NAMES)} "
+                              f"({', '.join(cls.NAMES)}), got shape {e.shape}")
+        return e
+
+    def units(self) -> dict[str, str]:
+        """{name: unit} ('rad', 'mm' or '1' for a dimensionless scale error)."""
+        return dict(zip(self.NAMES, self.UNITS))
 
 
 @dataclass(frozen=True)
@@ -114,7 +161,7 @@ class StageGeometry:
 
 
 @dataclass(frozen=True)
-class StageErrors:
+class StageErrors(_ErrorVector):
     """The seven error parameters of one stage (paper eq. 3).
 
     Attributes
@@ -139,31 +186,13 @@ class StageErrors:
     UNITS: ClassVar[tuple[str, ...]] = ("rad", "rad", "mm", "mm", "mm", "mm", "mm")
     LENGTHS: ClassVar[tuple[str, ...]] = ("dr", "dd1", "dd2")
 
-    def __post_init__(self) -> None:
-        _check_finite(self)
-
-    def as_array(self) -> np.ndarray:
-        """The parameters as a float array of shape (7,), in :attr:`NAMES` order."""
-        return np.array([getattr(self, n) for n in self.NAMES], dtype=float)
-
-    @classmethod
-    def from_array(cls, x: np.ndarray) -> StageErrors:
-        """Build from an array of shape (7,) in :attr:`NAMES` order."""
-        x = np.asarray(x, dtype=float).reshape(-1)
-        if x.shape != (7,):
-            raise ConfigError(f"StageErrors needs 7 values, got {x.shape[0]}")
-        return cls(**{n: float(v) for n, v in zip(cls.NAMES, x)})
-
-    def as_dict(self) -> dict[str, float]:
-        return {n: getattr(self, n) for n in self.NAMES}
-
     def max_length_error_mm(self) -> float:
         """Largest absolute length error |dr|, |dd1|, |dd2|, mm."""
         return max(abs(getattr(self, n)) for n in self.LENGTHS)
 
 
 @dataclass(frozen=True)
-class AssemblyErrors:
+class AssemblyErrors(_ErrorVector):
     """Six offsets of the stage ends in the base frame (paper eq. 4), mm."""
 
     dx_t: float = 0.0
@@ -174,23 +203,7 @@ class AssemblyErrors:
     dz_b: float = 0.0
 
     NAMES: ClassVar[tuple[str, ...]] = ("dx_t", "dy_t", "dz_t", "dx_b", "dy_b", "dz_b")
-
-    def __post_init__(self) -> None:
-        _check_finite(self)
-
-    def as_array(self) -> np.ndarray:
-        """The offsets as an array of shape (6,), in :attr:`NAMES` order."""
-        return np.array([getattr(self, n) for n in self.NAMES], dtype=float)
-
-    @classmethod
-    def from_array(cls, x: np.ndarray) -> AssemblyErrors:
-        x = np.asarray(x, dtype=float).reshape(-1)
-        if x.shape != (6,):
-            raise ConfigError(f"AssemblyErrors needs 6 values, got {x.shape[0]}")
-        return cls(**{n: float(v) for n, v in zip(cls.NAMES, x)})
-
-    def as_dict(self) -> dict[str, float]:
-        return {n: getattr(self, n) for n in self.NAMES}
+    UNITS: ClassVar[tuple[str, ...]] = ("mm",) * 6
 
     def top_offset(self) -> np.ndarray:
         """(dx_t, dy_t, dz_t), mm, shape (3,)."""
@@ -202,8 +215,93 @@ class AssemblyErrors:
 
 
 @dataclass(frozen=True)
+class ProbeErrors(_ErrorVector):
+    """The nine error parameters of the probe manipulator (our model; the paper gives none).
+
+    The manipulator is a prismatic joint (travel ``s``) carrying a revolute one (α).
+    Its body frame {P} has its origin on the rotation axis at the probe tip and the
+    columns (e_a, e_v, w) (DESIGN.md §3):
+
+        R = R_axis · Rz(α + dalpha),   R_axis = Ry(daxis_x) · Rx(−daxis_y)
+        o = (axis_xy + (dc_x, dc_y), tip_z) + t̂ · (1 + dscale) · (s + ds)
+        t̂ = (cos ty · sin tx, sin ty, −cos ty · cos tx),  tx = dtrans_x, ty = dtrans_y
+
+    so that at zero errors R = Rz(α) and o = (axis_xy, tip_z − s), the designed model.
+    A product-of-exponentials model in minimal form: each joint's axis (direction and,
+    for the revolute one, position) plus its zero offset and the prismatic scale.
+
+    Attributes
+    ----------
+    daxis_x, daxis_y : float
+        Tilt of the rotation axis w ≈ (daxis_x, daxis_y, 1) from z, rad.
+    dc_x, dc_y : float
+        Offset of the rotation axis from ``axis_xy_mm`` at the probe tip, mm.
+    dtrans_x, dtrans_y : float
+        Tilt of the translation direction t̂ ≈ (dtrans_x, dtrans_y, −1) from −z, rad.
+    dscale : float
+        Scale error of the translation (lead-screw pitch), dimensionless.
+    dalpha : float
+        Zero offset of the rotation (home switch), rad.
+    ds : float
+        Zero offset of the translation (home switch), mm.
+    """
+
+    daxis_x: float = 0.0
+    daxis_y: float = 0.0
+    dc_x: float = 0.0
+    dc_y: float = 0.0
+    dtrans_x: float = 0.0
+    dtrans_y: float = 0.0
+    dscale: float = 0.0
+    dalpha: float = 0.0
+    ds: float = 0.0
+
+    NAMES: ClassVar[tuple[str, ...]] = ("daxis_x", "daxis_y", "dc_x", "dc_y", "dtrans_x", "dtrans_y",
+                                        "dscale", "dalpha", "ds")
+    UNITS: ClassVar[tuple[str, ...]] = ("rad", "rad", "mm", "mm", "rad", "rad", "1", "rad", "mm")
+
+
+@dataclass(frozen=True)
+class NeedleErrors(_ErrorVector):
+    """The six error parameters of the needle driver (our model; the paper gives none).
+
+    With u = (T2 − T1)/|T2 − T1| the guide line of eq. (4), its frame
+    n_a = (u × ŷ)/|u × ŷ| (≈ +x for a vertical needle) and n_b = n_a × u (≈ +y):
+
+        d   = (u + dtilt_a · n_a + dtilt_b · n_b) / |…|
+        E   = ecc_a · n_a + ecc_b · n_b,    e(φ) = cos φ · E + sin φ · (u × E)
+        tip = T2 + d · ((1 + dscale) · s + ds0) + e(φ)
+
+    with s = ``needle_insertion_mm`` and φ = ``needle_rotation_rad``; at zero errors
+    tip = T2 + u·s (DESIGN.md §3). The rotation's zero offset is not a parameter: it
+    only turns E, which (ecc_a, ecc_b) already describes.
+
+    Attributes
+    ----------
+    ds0 : float
+        Tip beyond T2 at insertion 0 (home switch, needle length), mm.
+    dscale : float
+        Scale error of the insertion drive, dimensionless.
+    dtilt_a, dtilt_b : float
+        Tilt of the needle's path from the T1→T2 line towards n_a and n_b, rad.
+    ecc_a, ecc_b : float
+        Tip off the needle's axis along n_a and n_b at rotation 0 (bevel, bend), mm.
+    """
+
+    ds0: float = 0.0
+    dscale: float = 0.0
+    dtilt_a: float = 0.0
+    dtilt_b: float = 0.0
+    ecc_a: float = 0.0
+    ecc_b: float = 0.0
+
+    NAMES: ClassVar[tuple[str, ...]] = ("ds0", "dscale", "dtilt_a", "dtilt_b", "ecc_a", "ecc_b")
+    UNITS: ClassVar[tuple[str, ...]] = ("mm", "1", "rad", "rad", "mm", "mm")
+
+
+@dataclass(frozen=True)
 class Calibration:
-    """All identified errors of the positioner: both stages and the assembly.
+    """All identified errors: both stages, the assembly, the probe manipulator and the needle driver.
 
     ``meta`` keeps the extra keys of a calibration file (method, std, created, ...).
     """
@@ -211,6 +309,8 @@ class Calibration:
     top: StageErrors = field(default_factory=StageErrors)
     bottom: StageErrors = field(default_factory=StageErrors)
     assembly: AssemblyErrors = field(default_factory=AssemblyErrors)
+    probe: ProbeErrors = field(default_factory=ProbeErrors)
+    needle: NeedleErrors = field(default_factory=NeedleErrors)
     meta: dict[str, Any] = field(default_factory=dict, compare=False, hash=False)
 
     def stage(self, name: str) -> StageErrors:

@@ -4,8 +4,12 @@ The needle line through the target meets the top and bottom stage planes at T1
 and T2; each stage's IK (of the calibrated model, when one is given) puts its end
 there; the insertion is the distance from T2 to the target; the probe turns so
 that the target lies in the sagittal plane and moves so that it lies in the
-transverse plane. Every limit is checked, and a refusal names the limit and by
-how much it is broken (DESIGN.md §9).
+transverse plane. A calibrated needle driver (its tip off the guide line T1→T2 by
+a tilt and an eccentricity, its stroke offset and scaled) is compensated by moving
+the guide line until the calibrated tip is on the target and its path has the
+requested direction; a calibrated probe by solving its frame for the two planes.
+Every limit is checked, and a refusal names the limit and by how much it is broken
+(DESIGN.md §9).
 """
 
 from __future__ import annotations
@@ -18,7 +22,8 @@ from typing import Literal
 import numpy as np
 
 from .errors import PlanCheckError, SingularityError, TrusbotError, UnreachableError
-from .kinematics.assembly import line_plane_intersection
+from .kinematics.assembly import line_plane_intersection, needle_axis
+from .kinematics.needle import insertion_for_target, needle_direction
 from .kinematics.probe import (probe_joints_for_target, sagittal_off_plane, sagittal_to_base,
                                transverse_off_plane, transverse_to_base)
 from .kinematics.robot import check_joint_limits, joints_to_mapping, robot_fk
@@ -32,6 +37,10 @@ _DESIGN = RobotGeometry()
 #: Largest distance, mm, by which the forward kinematics of a plan's joints (same model)
 #: may miss the target, the entry point, or the image planes (the IK is exact to ~1e-9 mm).
 PLAN_CHECK_TOLERANCE_MM = 1e-3
+
+#: Fixed-point steps that move the guide line for a calibrated needle driver (each one
+#: shrinks the miss by the square of the needle errors; three reach 1e-10 mm).
+_COMPENSATION_ITERATIONS = 20
 
 
 @dataclass(frozen=True)
@@ -168,10 +177,25 @@ def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = _DESIG
             f"target z = {t[2]:.3f} mm is not beyond the bottom stage (z = {z2:.3f} mm) "
             f"by {t[2] - z2:.3f} mm: the needle can only reach below it",
             limit="target beyond bottom stage", value=float(t[2]), allowed=z2)
-    t1 = t + d * (z1 - t[2]) / d[2]
-    t2 = t + d * (z2 - t[2]) / d[2]
-
     cur = None if current is None else np.asarray(current, float).reshape(8)
+    needle = cal.needle if np.any(cal.needle.as_array()) else None
+    aim, guide = t, d
+    for _ in range(_COMPENSATION_ITERATIONS):
+        t1 = aim + guide * (z1 - aim[2]) / guide[2]
+        t2 = aim + guide * (z2 - aim[2]) / guide[2]
+        if needle is None:
+            insertion = _norm(t - t2)
+            break
+        # the calibrated tip misses the target by `miss` and its path turns from `d`:
+        # move the guide line by both (each step removes all but second-order terms)
+        ins, miss = insertion_for_target(t1, t2, t, needle_rotation_rad, needle)
+        path = needle_direction(needle_axis(t1, t2), needle)
+        insertion = float(ins)
+        if _norm(miss) < 1e-10 and _norm(path - d) < 1e-12:
+            break
+        aim = aim - miss
+        guide = guide + (d - path)
+        guide = guide / _norm(guide)
     top = stage_ik(t1[:2] - [off.dx_t, off.dy_t], geometry.top, cal.top,
                    current=None if cur is None else cur[2:4], stage_name="top stage")
     bottom = stage_ik(t2[:2] - [off.dx_b, off.dy_b], geometry.bottom, cal.bottom,
@@ -187,7 +211,6 @@ def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = _DESIG
                 f"is required: short by {math.degrees(geometry.min_singularity_margin_rad - margin):.2f}°",
                 limit="singularity", value=math.degrees(margin),
                 allowed=math.degrees(geometry.min_singularity_margin_rad))
-    insertion = _norm(t - t2)
     lo, hi = geometry.needle.insertion_limits_mm
     if not lo <= insertion <= hi:
         allowed = hi if insertion > hi else lo
@@ -195,11 +218,13 @@ def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = _DESIG
             f"target needs a needle insertion of {insertion:.3f} mm beyond T2; the stroke is "
             f"[{lo:.1f}, {hi:.1f}] mm: beyond by {abs(insertion - allowed):.3f} mm",
             limit="depth", value=insertion, allowed=allowed)
-    rotation, translation = probe_joints_for_target(t, geometry.probe)
+    rotation, translation = probe_joints_for_target(t, geometry.probe, errors=cal.probe)
     q = np.concatenate([[rotation, translation], top.joints, bottom.joints,
                         [needle_rotation_rad, insertion]])
     check_joint_limits(q, geometry)
-    ins_point = line_plane_intersection(t1, t2, geometry.insertion_plane_z_mm)
+    # where the needle itself (the line through the target along d) crosses the skin
+    ins_point = line_plane_intersection(t1, t2, geometry.insertion_plane_z_mm) if needle is None else \
+        line_plane_intersection(t, t - d, geometry.insertion_plane_z_mm)
     depth = _norm(t - ins_point) * (1.0 if t[2] < ins_point[2] else -1.0)
     result = Plan(joints=q, target_mm=t, t1_mm=t1, t2_mm=t2, insertion_point_mm=ins_point,
                   direction=d, tilt_rad=tilt, depth_mm=depth)
@@ -211,32 +236,34 @@ def check_plan(result: Plan, geometry: RobotGeometry = _DESIGN, calibration: Cal
                *, entry=None, tolerance_mm: float = PLAN_CHECK_TOLERANCE_MM) -> None:
     """Check a plan by forward kinematics of the same model (DESIGN.md §9).
 
-    The joints' needle tip must be on the target, their needle line through T1, T2
-    (and the entry point, when given), and the target in both TRUS image planes, each
-    within ``tolerance_mm``. Every planner calls this before it returns.
+    The joints' needle tip must be on the target, their guide line through T1, T2,
+    the needle's own line through the entry point (when given), and the target in
+    both TRUS image planes, each within ``tolerance_mm``. Every planner calls this before it returns.
 
     Raises
     ------
     PlanCheckError
         Naming what is missed and by how much.
     """
-    pose = robot_fk(result.joints, geometry, calibration)
+    cal = calibration or Calibration()
+    pose = robot_fk(result.joints, geometry, cal)
     u = pose.needle_axis
+    path = needle_direction(u, cal.needle)  # the needle's own line: u for an uncalibrated driver
 
-    def off_line(point) -> float:
-        rel = np.asarray(point, float) - pose.t2_mm
-        return _norm(rel - np.dot(rel, u) * u)
+    def off_line(point, through, direction) -> float:
+        rel = np.asarray(point, float) - through
+        return _norm(rel - np.dot(rel, direction) * direction)
 
     q = result.joints
-    off_sagittal = sagittal_off_plane(result.target_mm, q[0], q[1], geometry.probe)
-    off_transverse = transverse_off_plane(result.target_mm, q[0], q[1], geometry.probe)
+    off_sagittal = sagittal_off_plane(result.target_mm, q[0], q[1], geometry.probe, errors=cal.probe)
+    off_transverse = transverse_off_plane(result.target_mm, q[0], q[1], geometry.probe, errors=cal.probe)
     checks = [("the needle tip misses the target", _norm(pose.needle_tip_mm - result.target_mm)),
-              ("T1 is off the planned needle line", off_line(result.t1_mm)),
+              ("T1 is off the planned needle line", off_line(result.t1_mm, pose.t2_mm, u)),
               ("T2 is off the planned needle line", _norm(pose.t2_mm - result.t2_mm)),
               ("the target is off the sagittal image plane", abs(float(off_sagittal))),
               ("the target is off the transverse image plane", abs(float(off_transverse)))]
     if entry is not None:
-        checks.append(("the needle line misses the entry point", off_line(entry)))
+        checks.append(("the needle line misses the entry point", off_line(entry, pose.needle_tip_mm, path)))
     for what, miss in checks:
         if not miss <= tolerance_mm:  # NaN fails too
             raise PlanCheckError(
@@ -244,6 +271,11 @@ def check_plan(result: Plan, geometry: RobotGeometry = _DESIGN, calibration: Cal
                 f"(tolerance {tolerance_mm:g} mm) with the same model; the calibration or "
                 "geometry is inconsistent", limit="forward-kinematics check", value=miss,
                 allowed=tolerance_mm)
+
+
+def _probe_errors(kwargs: dict):
+    calibration = kwargs.get("calibration")
+    return None if calibration is None else calibration.probe
 
 
 def plan_from_image(point_mm, plane: Literal["sagittal", "transverse"], probe_rotation_rad: float,
@@ -265,9 +297,11 @@ def plan_from_image(point_mm, plane: Literal["sagittal", "transverse"], probe_ro
     if pt.shape != (2,) or not np.all(np.isfinite(pt)):
         raise TrusbotError(f"image point must be two finite numbers in mm, got {point_mm!r}")
     if plane == "sagittal":
-        target = sagittal_to_base(pt, probe_rotation_rad, probe_translation_mm, geometry.probe)
+        target = sagittal_to_base(pt, probe_rotation_rad, probe_translation_mm, geometry.probe,
+                                  errors=_probe_errors(kwargs))
     elif plane == "transverse":
-        target = transverse_to_base(pt, probe_rotation_rad, probe_translation_mm, geometry.probe)
+        target = transverse_to_base(pt, probe_rotation_rad, probe_translation_mm, geometry.probe,
+                                    errors=_probe_errors(kwargs))
     else:
         raise TrusbotError(f"plane must be 'sagittal' or 'transverse', not {plane!r}")
     result = plan(target, **kwargs)

@@ -5,7 +5,9 @@ The geometry of every target (needle line, T1 and T2, the two stage IKs, the pro
 joints, every limit) is evaluated as arrays. A target that any check refuses is then
 planned again by :func:`~trusbot.planning.plan` alone, so its refusal carries exactly the
 message of the single-target planner (the limit and by how much it is broken, DESIGN.md
-§9); the feasible rows equal what :func:`~trusbot.planning.plan` returns for them. Like every
+§9); the feasible rows equal what :func:`~trusbot.planning.plan` returns for them. A
+calibrated probe manipulator or needle driver fails the batch's design-model check, so such
+rows are planned (compensated) by :func:`~trusbot.planning.plan` alone. Like every
 planner, the batch checks its joints by forward kinematics of the same model (the checks of
 :func:`~trusbot.planning.check_plan`, as arrays) before it returns them.
 """
@@ -188,8 +190,8 @@ def _fk_check(q, t, t1, t2, entries, geometry: RobotGeometry, cal: Calibration) 
         rel = rel - np.sum(rel * u, axis=-1, keepdims=True) * u
         return np.sqrt(np.sum(rel * rel, axis=-1))
 
-    off_sagittal = sagittal_off_plane(t, q[:, 0], q[:, 1], geometry.probe)
-    off_transverse = transverse_off_plane(t, q[:, 0], q[:, 1], geometry.probe)
+    off_sagittal = sagittal_off_plane(t, q[:, 0], q[:, 1], geometry.probe, errors=cal.probe)
+    off_transverse = transverse_off_plane(t, q[:, 0], q[:, 1], geometry.probe, errors=cal.probe)
     misses = [np.sqrt(np.sum((pose.needle_tip_mm - t) ** 2, axis=-1)), off_line(t1),
               np.sqrt(np.sum((pose.t2_mm - t2) ** 2, axis=-1)), np.abs(off_sagittal), np.abs(off_transverse)]
     if entries is not None:

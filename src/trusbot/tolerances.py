@@ -3,7 +3,10 @@
 :class:`ManufacturingTolerances` holds one standard deviation per error parameter:
 what a machined, belt-driven stage of this size holds (lengths to ±1–2 mm, home
 switches to ±0.02 rad (1.1°), disc centres to ±2 mm, the stage planes' heights to
-±5 mm; the paper found −2.15 and −4.85 mm). They are MAP's priors
+±5 mm; the paper found −2.15 and −4.85 mm). For the serial parts (our model; the paper
+gives no numbers): axes aligned to ±0.005 rad (0.3°) and placed to ±0.5 mm, lead
+screws to ±0.5 % of travel, the probe's home switches to ±0.02 rad and ±1 mm, the
+needle's length beyond T2 to ±2 mm and its tip off its axis by ±0.5 mm. They are MAP's priors
 (:mod:`trusbot.calibration.priors`) and the scale of identifiability.
 
 :func:`check_calibration` refuses a calibration no robot built to these tolerances
@@ -22,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ConfigError, DataFileError
-from .params import STAGE_NAMES, AssemblyErrors, Calibration, RobotGeometry, StageErrors
+from .params import STAGE_NAMES, AssemblyErrors, Calibration, NeedleErrors, ProbeErrors, RobotGeometry, StageErrors
 
 __all__ = ["ManufacturingTolerances", "PHYSICAL_LENGTH_LIMIT_MM", "PLAUSIBILITY_FACTOR",
            "CalibrationBounds", "check_calibration"]
@@ -45,6 +48,13 @@ class ManufacturingTolerances:
     dxy_mm: float = 2.0
     assembly_xy_mm: float = 1.0
     assembly_z_mm: float = 5.0
+    axis_tilt_rad: float = 0.005
+    axis_offset_mm: float = 0.5
+    screw_scale: float = 0.005
+    probe_zero_rad: float = 0.02
+    probe_zero_mm: float = 1.0
+    needle_zero_mm: float = 2.0
+    needle_eccentricity_mm: float = 0.5
 
     def __post_init__(self) -> None:
         for name, value in self.__dict__.items():
@@ -60,6 +70,23 @@ class ManufacturingTolerances:
         """Prior standard deviations in ``AssemblyErrors.NAMES`` order, shape (6,)."""
         xy, z = self.assembly_xy_mm, self.assembly_z_mm
         return np.array([xy, xy, z, xy, xy, z])
+
+    def probe_sd(self) -> np.ndarray:
+        """Prior standard deviations in ``ProbeErrors.NAMES`` order, shape (9,)."""
+        tilt, off = self.axis_tilt_rad, self.axis_offset_mm
+        return np.array([tilt, tilt, off, off, tilt, tilt, self.screw_scale, self.probe_zero_rad,
+                         self.probe_zero_mm])
+
+    def needle_sd(self) -> np.ndarray:
+        """Prior standard deviations in ``NeedleErrors.NAMES`` order, shape (6,)."""
+        tilt, ecc = self.axis_tilt_rad, self.needle_eccentricity_mm
+        return np.array([self.needle_zero_mm, self.screw_scale, tilt, tilt, ecc, ecc])
+
+    def probe_dict(self) -> dict[str, float]:
+        return dict(zip(ProbeErrors.NAMES, self.probe_sd().tolist()))
+
+    def needle_dict(self) -> dict[str, float]:
+        return dict(zip(NeedleErrors.NAMES, self.needle_sd().tolist()))
 
     def stage_dict(self) -> dict[str, float]:
         return dict(zip(StageErrors.NAMES, self.stage_sd().tolist()))
@@ -81,6 +108,8 @@ class CalibrationBounds:
 
     stage: dict
     assembly: dict
+    probe: dict
+    needle: dict
     factor: float = PLAUSIBILITY_FACTOR
 
     @classmethod
@@ -89,6 +118,8 @@ class CalibrationBounds:
         """``factor`` × each 1-σ tolerance."""
         return cls(stage={n: factor * v for n, v in tolerances.stage_dict().items()},
                    assembly={n: factor * v for n, v in tolerances.assembly_dict().items()},
+                   probe={n: factor * v for n, v in tolerances.probe_dict().items()},
+                   needle={n: factor * v for n, v in tolerances.needle_dict().items()},
                    factor=factor)
 
 
@@ -98,6 +129,8 @@ _UNITS = dict(zip(StageErrors.NAMES, StageErrors.UNITS))
 def _show(value: float, unit: str) -> str:
     if unit == "rad":
         return f"{value:.6g} rad ({math.degrees(value):.3g}°)"
+    if unit == "1":
+        return f"{value:.6g} ({100 * value:.3g} %)"
     return f"{value:.6g} mm"
 
 
@@ -154,6 +187,16 @@ def check_calibration(calibration: Calibration, geometry: RobotGeometry = RobotG
                 source, f"assembly.{key} = {value:.6g} mm is beyond the plausible ±{limit:.6g} mm "
                 f"({b.factor:g} × the assembly tolerance) by {abs(value) - limit:.6g} mm",
                 column=f"assembly.{key}")
+    serial: tuple[tuple[str, ProbeErrors | NeedleErrors, dict], ...] = (
+        ("probe", calibration.probe, b.probe), ("needle", calibration.needle, b.needle))
+    for part, serial_errors, limits in serial:
+        units = serial_errors.units()
+        for key, value in serial_errors.as_dict().items():
+            if abs(value) > limits[key]:
+                raise DataFileError(
+                    source, f"{part}.{key} = {_show(value, units[key])} is beyond the plausible "
+                    f"±{_show(limits[key], units[key])} ({b.factor:g} × the manufacturing tolerance) by "
+                    f"{_show(abs(value) - limits[key], units[key])}", column=f"{part}.{key}")
     z_t = geometry.z_t_mm + calibration.assembly.dz_t
     z_b = geometry.z_b_mm + calibration.assembly.dz_b
     if not z_b < z_t:

@@ -111,7 +111,7 @@ def test_source_names_file_parts_and_defaults(tmp_path):
     loaded = load_calibration(path)
     src = loaded.source
     assert loaded.calibration.top.dr == 1.5
-    assert src.present == ("stages.top", "stages.bottom") and src.defaulted == ("assembly",)
+    assert src.present == ("stages.top", "stages.bottom") and src.defaulted == ("assembly", "probe", "needle")
     assert src.partial == {"stages.bottom": ("dtheta1", "dtheta2", "dd1", "dd2", "dx", "dy")}
     assert src.missing(["stages.top"]) == []
     assert src.missing(["stages.top", "stages.bottom", "assembly"]) == ["stages.bottom", "assembly"]
@@ -119,7 +119,7 @@ def test_source_names_file_parts_and_defaults(tmp_path):
     assert str(path) in w and "assembly" in w and "has no assembly; stages.bottom lacks dtheta1" in w
     doc = src.to_dict(needed=["assembly"])
     assert doc["path"] == str(path) and doc["missing_needed"] == ["assembly"]
-    assert doc["defaulted_to_zero"] == ["assembly"]
+    assert doc["defaulted_to_zero"] == ["assembly", "probe", "needle"]
     assert "zero: assembly" in src.describe()
 
 
@@ -129,3 +129,36 @@ def test_nominal_source_says_so():
     assert loaded.calibration == Calibration() and loaded.source.is_nominal
     assert loaded.source.missing(["assembly"]) == [] and loaded.source.warning(["assembly"], "plan") is None
     assert loaded.source.to_dict()["nominal"] is True
+
+
+# ----------------------------------------------------- serial parts (issue 13 item 1)
+def test_serial_parts_round_trip_and_old_files_load_with_them_zero(tmp_path):
+    import dataclasses
+
+    from trusbot.io import load_calibration
+    from trusbot.params import NeedleErrors, ProbeErrors
+    cal = dataclasses.replace(Calibration.paper_table5(), probe=ProbeErrors(dc_x=0.3, dscale=0.002),
+                              needle=NeedleErrors(ds0=1.1, ecc_b=-0.2))
+    path = tmp_path / "all.json"
+    write_calibration(path, cal)
+    loaded = load_calibration(path)
+    assert loaded.calibration == cal
+    assert loaded.source.present == ("stages.top", "stages.bottom", "assembly", "probe", "needle")
+    old = tmp_path / "old.json"  # a file written before the serial parts existed
+    old.write_text(json.dumps({"schema": "trusbot/calibration-1", "stages": {"top": {"dr": 1.0}}}))
+    again = load_calibration(old)
+    assert again.calibration.probe == ProbeErrors() and again.calibration.needle == NeedleErrors()
+    assert "probe" in again.source.defaulted and "needle" in again.source.defaulted
+
+
+@pytest.mark.parametrize("part, body, match", [
+    ("probe", {"dscale": 0.2}, r"probe.dscale = 0.2 \(20 %\) is beyond the plausible ±0.05 \(5 %\)"),
+    ("needle", {"ds0": 50.0}, r"needle.ds0 = 50 mm is beyond the plausible ±20 mm .* by 30 mm"),
+    ("needle", {"bevel": 1.0}, r"unknown parameter 'bevel' in 'needle'"),
+    ("probe", {"dalpha": "x"}, r"'probe.dalpha' = 'x' is not a finite number"),
+])
+def test_implausible_or_malformed_serial_parts_are_refused_by_name(tmp_path, part, body, match):
+    path = tmp_path / "bad.json"
+    path.write_text(json.dumps({"schema": "trusbot/calibration-1", part: body}))
+    with pytest.raises(DataFileError, match=match):
+        read_calibration(path)

@@ -1,3 +1,4 @@
+import dataclasses
 import math
 
 import numpy as np
@@ -172,8 +173,44 @@ def test_hardware_fault_stops_and_refuses_until_reset():
     robot.move_joints(robot.read_joints())
 
 
-def test_true_calibration_defaults_to_paper_table5():
-    assert exact_robot().truth == Calibration.paper_table5()
+def test_true_calibration_defaults_to_paper_table5_plus_assumed_serial_errors():
+    from trusbot.twin import SERIAL_NEEDLE_TRUTH, SERIAL_PROBE_TRUTH
+    truth, paper = exact_robot().truth, Calibration.paper_table5()
+    assert (truth.top, truth.bottom, truth.assembly) == (paper.top, paper.bottom, paper.assembly)
+    assert truth.probe == SERIAL_PROBE_TRUTH and truth.needle == SERIAL_NEEDLE_TRUTH
+    assert np.any(SERIAL_PROBE_TRUTH.as_array()) and np.any(SERIAL_NEEDLE_TRUTH.as_array())
+
+
+def test_true_needle_tip_moves_by_the_true_needle_errors():
+    from trusbot.params import NeedleErrors
+    # only a zero offset and a scale: the tip stays on the true guide line, (1 + k)·s + ds0 beyond T2
+    truth = dataclasses.replace(Calibration.paper_table5(), needle=NeedleErrors(ds0=1.5, dscale=0.01))
+    robot = exact_robot(truth=truth)
+    robot.home()
+    q = robot.read_joints()
+    q[7] = 40.0
+    robot.move_joints(q)
+    t1, t2 = robot.true_end_points()
+    u = (t2 - t1) / np.linalg.norm(t2 - t1)
+    s = robot.read_joints()[7]
+    assert np.allclose(robot.true_needle_tip(), t2 + u * (1.01 * s + robot.true_calibration.needle.ds0),
+                       atol=1e-12)
+    assert 1.5 <= robot.true_calibration.needle.ds0 <= 1.5 + robot.drive.linear_mm_per_count
+    assert np.linalg.norm(robot.measure_needle_tip() - robot.true_needle_tip()) < 0.1
+
+
+def test_probe_marker_is_measured_where_the_true_probe_puts_it():
+    from trusbot.params import ProbeErrors
+    truth = dataclasses.replace(Calibration.paper_table5(), probe=ProbeErrors(dc_x=0.8))
+    robot = exact_robot(truth=truth)
+    robot.home()
+    q = robot.read_joints()
+    marker = np.array([25.0, 0.0, 40.0])
+    # a pure axis offset shifts every probe point by (dc_x, 0, 0) from the design's
+    a, s = q[0] + robot.true_calibration.probe.dalpha, q[1] + robot.true_calibration.probe.ds
+    design = np.array([25.0 * np.cos(a), -45.0 + 25.0 * np.sin(a), -150.0 - s + 40.0])
+    assert np.allclose(robot.true_probe_point(marker), design + [0.8, 0.0, 0.0], atol=1e-9)
+    assert np.linalg.norm(robot.measure_probe(marker) - robot.true_probe_point(marker)) < 0.1
 
 
 def test_unidirectional_approach_makes_backlash_the_same_at_every_pose():

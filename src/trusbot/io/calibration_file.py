@@ -1,7 +1,10 @@
 """The calibration file (DESIGN.md §7): JSON, schema ``trusbot/calibration-1``.
 
 ``{"schema": "trusbot/calibration-1", "stages": {"top": {...7 names}, "bottom": {...}},
-"assembly": {"dx_t", ..., "dz_b"}, ...}``. Missing parts mean zero; unknown
+"assembly": {"dx_t", ..., "dz_b"}, "probe": {...9 names}, "needle": {...6 names}, ...}``
+(the serial parts, :class:`~trusbot.params.ProbeErrors` and
+:class:`~trusbot.params.NeedleErrors`, are optional: files written before them load
+unchanged, their serial parts zero). Missing parts mean zero; unknown
 parameter names, non-numbers and other schemas are refused; extra top-level keys
 (method, std, created, data hash) are kept in ``Calibration.meta``.
 
@@ -21,7 +24,7 @@ from pathlib import Path
 from typing import Any, ClassVar, Iterable
 
 from ..errors import ConfigError, DataFileError
-from ..params import STAGE_NAMES, AssemblyErrors, Calibration, RobotGeometry, StageErrors
+from ..params import STAGE_NAMES, AssemblyErrors, Calibration, NeedleErrors, ProbeErrors, RobotGeometry, StageErrors
 from ..tolerances import check_calibration
 from .atomic import write_text_atomic
 from .reading import load_json
@@ -74,11 +77,16 @@ def _parse(data: Any, source: str, geometry: RobotGeometry | None
     parts = {name: StageErrors(**_numbers(source, f"stages.{name}", stages.get(name, {}), StageErrors.NAMES))
              for name in STAGE_NAMES}
     assembly = AssemblyErrors(**_numbers(source, "assembly", data.get("assembly", {}), AssemblyErrors.NAMES))
-    meta = {k: v for k, v in data.items() if k not in ("schema", "stages", "assembly")}
-    calibration = Calibration(top=parts["top"], bottom=parts["bottom"], assembly=assembly, meta=meta)
+    probe = ProbeErrors(**_numbers(source, "probe", data.get("probe", {}), ProbeErrors.NAMES))
+    needle = NeedleErrors(**_numbers(source, "needle", data.get("needle", {}), NeedleErrors.NAMES))
+    meta = {k: v for k, v in data.items() if k not in ("schema", "stages", "assembly", "probe", "needle")}
+    calibration = Calibration(top=parts["top"], bottom=parts["bottom"], assembly=assembly,
+                              probe=probe, needle=needle, meta=meta)
     check_calibration(calibration, geometry or RobotGeometry(), source=source)
     bodies = {f"stages.{n}": (stages.get(n), StageErrors.NAMES) for n in STAGE_NAMES}
     bodies["assembly"] = (data.get("assembly"), AssemblyErrors.NAMES)
+    bodies["probe"] = (data.get("probe"), ProbeErrors.NAMES)
+    bodies["needle"] = (data.get("needle"), NeedleErrors.NAMES)
     present = tuple(part for part, (body, _) in bodies.items() if body)
     partial = {part: tuple(n for n in names if n not in body)
                for part, (body, names) in bodies.items() if body and any(n not in body for n in names)}
@@ -95,7 +103,7 @@ class CalibrationSource:
         The file; None for the nominal model (no calibration file: all errors zero).
     present : tuple of str
         Parts the file holds, of :attr:`PARTS` (``"stages.top"``, ``"stages.bottom"``,
-        ``"assembly"``).
+        ``"assembly"``, ``"probe"``, ``"needle"``).
     partial : dict of str to tuple of str
         For a present part, the parameters it lacks (they are zero).
 
@@ -103,7 +111,7 @@ class CalibrationSource:
     --------
     >>> s = CalibrationSource(path="top.json", present=("stages.top",))
     >>> s.defaulted
-    ('stages.bottom', 'assembly')
+    ('stages.bottom', 'assembly', 'probe', 'needle')
     >>> s.missing(["stages.top", "assembly"])
     ['assembly']
     >>> CalibrationSource.nominal().describe()
@@ -114,7 +122,7 @@ class CalibrationSource:
     present: tuple[str, ...] = ()
     partial: dict = field(default_factory=dict)
 
-    PARTS: ClassVar[tuple[str, ...]] = ("stages.top", "stages.bottom", "assembly")
+    PARTS: ClassVar[tuple[str, ...]] = ("stages.top", "stages.bottom", "assembly", "probe", "needle")
 
     @classmethod
     def nominal(cls) -> CalibrationSource:
@@ -228,8 +236,10 @@ def calibration_to_dict(calibration: Calibration) -> dict[str, Any]:
     stages = {name: calibration.stage(name).as_dict() for name in STAGE_NAMES
               if any(calibration.stage(name).as_array())}
     doc: dict[str, Any] = {"schema": SCHEMA, "stages": stages}
-    if any(calibration.assembly.as_array()):
-        doc["assembly"] = calibration.assembly.as_dict()
+    for part in ("assembly", "probe", "needle"):
+        errors = getattr(calibration, part)
+        if any(errors.as_array()):
+            doc[part] = errors.as_dict()
     for key, value in calibration.meta.items():
         if key not in doc:
             doc[key] = value

@@ -4,6 +4,12 @@ The probe axis is parallel to z through ``axis_xy_mm``; its tip is at
 z = tip_z_mm − probe_translation_mm. With α = probe rotation,
 e_v = (−sin α, cos α, 0) spans the sagittal plane with −z, and
 e_a = (cos α, sin α, 0) with e_v spans the transverse plane.
+
+A calibrated probe (:class:`~trusbot.params.ProbeErrors`) moves the probe's body
+frame {P} (:func:`probe_frame`: origin on the rotation axis at the tip, columns
+e_a, e_v, w); the image planes are fixed in {P}: the sagittal point (u, v) is
+(0, v, sagittal_offset − u) and the transverse point (a, b) is (a, b,
+transverse_offset). Every map takes ``errors=`` (zero when omitted: the design).
 """
 
 from __future__ import annotations
@@ -13,9 +19,12 @@ import math
 import numpy as np
 
 from ..errors import JointLimitError, ShapeError, UnreachableError
-from ..params import ProbeGeometry
+from ..params import ProbeErrors, ProbeGeometry
 
 __all__ = [
+    "probe_frame",
+    "probe_point",
+    "probe_point_jacobian",
     "probe_tip",
     "image_axes",
     "sagittal_to_base",
@@ -29,9 +38,141 @@ __all__ = [
 
 _DESIGN = ProbeGeometry()
 
+ProbeErrorsLike = ProbeErrors | np.ndarray | None
 
-def probe_tip(rotation_rad, translation_mm, probe: ProbeGeometry = _DESIGN) -> np.ndarray:
-    """Probe tip in the base frame, shape (..., 3), mm (rotation only turns it)."""
+
+def _calibrated(errors: ProbeErrorsLike) -> bool:
+    """Whether ``errors`` moves the probe from its design (a zero calibration takes the fast path)."""
+    if errors is None:
+        return False
+    return bool(np.any(ProbeErrors.array_from(errors) != 0.0))
+
+
+def _rx(angle) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    o, z = np.ones_like(c), np.zeros_like(c)
+    return np.stack([np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)], -2)
+
+
+def _ry(angle) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    o, z = np.ones_like(c), np.zeros_like(c)
+    return np.stack([np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2)
+
+
+def _rz(angle) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    o, z = np.ones_like(c), np.zeros_like(c)
+    return np.stack([np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2)
+
+
+def _d_rotation(rotation: np.ndarray, axis: int) -> np.ndarray:
+    """d/dθ of an elementary rotation R(θ) about ``axis``: R · [e_axis]×."""
+    k = np.zeros((3, 3))
+    i, j = [(1, 2), (2, 0), (0, 1)][axis]
+    k[j, i], k[i, j] = 1.0, -1.0
+    return rotation @ k
+
+
+def _translation_direction(e: np.ndarray) -> np.ndarray:
+    """t̂ = (cos ty sin tx, sin ty, −cos ty cos tx), (..., 3)."""
+    tx, ty = e[..., 4], e[..., 5]
+    return np.stack([np.cos(ty) * np.sin(tx), np.sin(ty), -np.cos(ty) * np.cos(tx)], axis=-1)
+
+
+def probe_frame(rotation_rad, translation_mm, probe: ProbeGeometry = _DESIGN,
+                errors: ProbeErrorsLike = None) -> tuple[np.ndarray, np.ndarray]:
+    """The probe's body frame {P} in the base frame.
+
+    R = Ry(daxis_x)·Rx(−daxis_y)·Rz(α + dalpha) and
+    o = (axis_xy + (dc_x, dc_y), tip_z) + t̂·(1 + dscale)·(s + ds)
+    (:class:`~trusbot.params.ProbeErrors`).
+
+    Parameters
+    ----------
+    rotation_rad, translation_mm : array_like, shape (...)
+        Probe joints α and s.
+    probe : ProbeGeometry
+    errors : ProbeErrors or array_like (..., 9), optional
+        Zero when omitted: R = Rz(α), o = the probe tip of :func:`probe_tip`.
+
+    Returns
+    -------
+    R : ndarray, shape (..., 3, 3)
+        Columns e_a, e_v and the rotation axis w.
+    origin : ndarray, shape (..., 3), mm
+        The probe tip (on the rotation axis).
+    """
+    e = ProbeErrors.array_from(errors)
+    alpha = np.asarray(rotation_rad, float) + e[..., 7]
+    s = np.asarray(translation_mm, float)
+    R = _ry(e[..., 0]) @ _rx(-e[..., 1]) @ _rz(alpha)
+    base = np.stack(np.broadcast_arrays(probe.axis_xy_mm[0] + e[..., 2], probe.axis_xy_mm[1] + e[..., 3],
+                                        np.full(np.shape(e[..., 2]), probe.tip_z_mm)), axis=-1)
+    travel = ((1.0 + e[..., 6]) * (s + e[..., 8]))[..., None]
+    return R, base + _translation_direction(e) * travel
+
+
+def probe_point(points_probe_mm, rotation_rad, translation_mm, probe: ProbeGeometry = _DESIGN,
+                errors: ProbeErrorsLike = None) -> np.ndarray:
+    """Points fixed in the probe frame {P} (e.g. a tracker marker) in the base frame, (..., 3) mm.
+
+    Parameters
+    ----------
+    points_probe_mm : array_like, shape (..., 3)
+        Coordinates in {P} (along e_a, e_v, w from the probe tip), mm.
+    rotation_rad, translation_mm : array_like, shape (...)
+    probe : ProbeGeometry
+    errors : ProbeErrors or array_like (..., 9), optional
+
+    >>> probe_point([10.0, 0.0, 40.0], np.pi / 2, 20.0).round(9).tolist()
+    [0.0, -35.0, -130.0]
+    """
+    R, o = probe_frame(rotation_rad, translation_mm, probe, errors)
+    return o + np.einsum("...ij,...j->...i", R, _base_point(points_probe_mm))
+
+
+def probe_point_jacobian(points_probe_mm, rotation_rad, translation_mm, probe: ProbeGeometry = _DESIGN,
+                         errors: ProbeErrorsLike = None) -> np.ndarray:
+    """Analytic d point / d errors of :func:`probe_point`, (..., 3, 9), ``ProbeErrors.NAMES`` order.
+
+    (d point / d points_probe is R of :func:`probe_frame`.) Units: mm per rad, mm per mm,
+    mm per unit scale, as the parameter.
+    """
+    e = ProbeErrors.array_from(errors)
+    m = _base_point(points_probe_mm)
+    alpha = np.asarray(rotation_rad, float) + e[..., 7]
+    s = np.asarray(translation_mm, float)
+    ry, rx, rz = _ry(e[..., 0]), _rx(-e[..., 1]), _rz(alpha)
+
+    def apply(M: np.ndarray) -> np.ndarray:
+        return np.einsum("...ij,...j->...i", M, m)
+
+    tx, ty = e[..., 4], e[..., 5]
+    t_hat = _translation_direction(e)
+    scale = (1.0 + e[..., 6])[..., None]
+    travel = (s + e[..., 8])[..., None]
+    dt_dtx = np.stack([np.cos(ty) * np.cos(tx), np.zeros_like(tx), np.cos(ty) * np.sin(tx)], axis=-1)
+    dt_dty = np.stack([-np.sin(ty) * np.sin(tx), np.cos(ty), np.sin(ty) * np.cos(tx)], axis=-1)
+    unit_x = np.array([1.0, 0.0, 0.0])
+    unit_y = np.array([0.0, 1.0, 0.0])
+    columns = np.broadcast_arrays(
+        apply(_d_rotation(ry, 1) @ rx @ rz),
+        -apply(ry @ _d_rotation(rx, 0) @ rz),
+        unit_x, unit_y,
+        dt_dtx * scale * travel, dt_dty * scale * travel,
+        t_hat * travel,
+        apply(ry @ rx @ _d_rotation(rz, 2)),
+        t_hat * scale)
+    return np.stack(columns, axis=-1)
+
+
+def probe_tip(rotation_rad, translation_mm, probe: ProbeGeometry = _DESIGN,
+              errors: ProbeErrorsLike = None) -> np.ndarray:
+    """Probe tip in the base frame, shape (..., 3), mm (by design the rotation only turns it)."""
+    if _calibrated(errors):
+        R, o = probe_frame(rotation_rad, translation_mm, probe, errors)
+        return np.broadcast_to(o, R.shape[:-1]).copy()
     if np.ndim(rotation_rad) == 0 and np.ndim(translation_mm) == 0:  # one pose
         return np.array([probe.axis_xy_mm[0], probe.axis_xy_mm[1], probe.tip_z_mm - float(translation_mm)])
     rotation_rad, translation_mm = np.broadcast_arrays(np.asarray(rotation_rad, float),
@@ -72,7 +213,7 @@ def _base_point(points_mm) -> np.ndarray:
 
 
 def sagittal_to_base(image_mm, rotation_rad, translation_mm,
-                     probe: ProbeGeometry = _DESIGN) -> np.ndarray:
+                     probe: ProbeGeometry = _DESIGN, errors: ProbeErrorsLike = None) -> np.ndarray:
     """Sagittal image points (u along −z, v away from the axis) to the base frame.
 
     Parameters
@@ -92,6 +233,9 @@ def sagittal_to_base(image_mm, rotation_rad, translation_mm,
     array([   0.,  -15., -100.])
     """
     pt = _image_point(image_mm)
+    if _calibrated(errors):
+        local = np.stack(np.broadcast_arrays(0.0, pt[..., 1], probe.sagittal_offset_mm - pt[..., 0]), -1)
+        return _to_base(local, rotation_rad, translation_mm, probe, errors)
     tip = probe_tip(rotation_rad, translation_mm, probe)
     _, e_v = image_axes(rotation_rad)
     origin = tip + np.array([0.0, 0.0, probe.sagittal_offset_mm])
@@ -99,7 +243,7 @@ def sagittal_to_base(image_mm, rotation_rad, translation_mm,
 
 
 def transverse_to_base(image_mm, rotation_rad, translation_mm,
-                       probe: ProbeGeometry = _DESIGN) -> np.ndarray:
+                       probe: ProbeGeometry = _DESIGN, errors: ProbeErrorsLike = None) -> np.ndarray:
     """Transverse image points (a along e_a, b along e_v) to the base frame.
 
     Parameters
@@ -116,13 +260,30 @@ def transverse_to_base(image_mm, rotation_rad, translation_mm,
         Base-frame points, mm. Inverse of :func:`base_to_transverse` on the plane.
     """
     pt = _image_point(image_mm)
+    if _calibrated(errors):
+        local = np.stack(np.broadcast_arrays(pt[..., 0], pt[..., 1], probe.transverse_offset_mm), -1)
+        return _to_base(local, rotation_rad, translation_mm, probe, errors)
     tip = probe_tip(rotation_rad, translation_mm, probe)
     e_a, e_v = image_axes(rotation_rad)
     origin = tip + np.array([0.0, 0.0, probe.transverse_offset_mm])
     return origin + pt[..., 0:1] * e_a + pt[..., 1:2] * e_v
 
 
-def _sagittal_coordinates(points_mm, rotation_rad, translation_mm, probe: ProbeGeometry):
+def _to_base(local_mm, rotation_rad, translation_mm, probe: ProbeGeometry, errors) -> np.ndarray:
+    R, o = probe_frame(rotation_rad, translation_mm, probe, errors)
+    return o + np.einsum("...ij,...j->...i", R, local_mm)
+
+
+def _in_probe_frame(points_mm, rotation_rad, translation_mm, probe: ProbeGeometry, errors) -> np.ndarray:
+    """Base-frame points (..., 3) in {P}: Rᵀ (p − o)."""
+    R, o = probe_frame(rotation_rad, translation_mm, probe, errors)
+    return np.einsum("...ji,...j->...i", R, _base_point(points_mm) - o)
+
+
+def _sagittal_coordinates(points_mm, rotation_rad, translation_mm, probe: ProbeGeometry, errors=None):
+    if _calibrated(errors):
+        q = _in_probe_frame(points_mm, rotation_rad, translation_mm, probe, errors)
+        return probe.sagittal_offset_mm - q[..., 2], q[..., 1], q[..., 0]
     p = _base_point(points_mm)
     tip = probe_tip(rotation_rad, translation_mm, probe)
     e_a, e_v = image_axes(rotation_rad)
@@ -131,7 +292,10 @@ def _sagittal_coordinates(points_mm, rotation_rad, translation_mm, probe: ProbeG
     return u, np.sum(rel * e_v, axis=-1), np.sum(rel * e_a, axis=-1)
 
 
-def _transverse_coordinates(points_mm, rotation_rad, translation_mm, probe: ProbeGeometry):
+def _transverse_coordinates(points_mm, rotation_rad, translation_mm, probe: ProbeGeometry, errors=None):
+    if _calibrated(errors):
+        q = _in_probe_frame(points_mm, rotation_rad, translation_mm, probe, errors)
+        return q[..., 0], q[..., 1], q[..., 2] - probe.transverse_offset_mm
     p = _base_point(points_mm)
     tip = probe_tip(rotation_rad, translation_mm, probe)
     e_a, e_v = image_axes(rotation_rad)
@@ -141,7 +305,7 @@ def _transverse_coordinates(points_mm, rotation_rad, translation_mm, probe: Prob
 
 
 def base_to_sagittal(points_mm, rotation_rad, translation_mm,
-                     probe: ProbeGeometry = _DESIGN) -> np.ndarray:
+                     probe: ProbeGeometry = _DESIGN, errors: ProbeErrorsLike = None) -> np.ndarray:
     """Base-frame points projected into the sagittal image, (u, v), mm.
 
     Parameters
@@ -156,18 +320,18 @@ def base_to_sagittal(points_mm, rotation_rad, translation_mm,
     ndarray, shape (..., 2)
         (u, v); the distance off the plane is :func:`sagittal_off_plane`.
     """
-    u, v, _ = _sagittal_coordinates(points_mm, rotation_rad, translation_mm, probe)
+    u, v, _ = _sagittal_coordinates(points_mm, rotation_rad, translation_mm, probe, errors)
     return np.stack([u, v], axis=-1)
 
 
 def sagittal_off_plane(points_mm, rotation_rad, translation_mm,
-                       probe: ProbeGeometry = _DESIGN) -> np.ndarray:
+                       probe: ProbeGeometry = _DESIGN, errors: ProbeErrorsLike = None) -> np.ndarray:
     """Signed distance of base-frame points (..., 3) off the sagittal plane (along e_a), (...), mm."""
-    return _sagittal_coordinates(points_mm, rotation_rad, translation_mm, probe)[2]
+    return _sagittal_coordinates(points_mm, rotation_rad, translation_mm, probe, errors)[2]
 
 
 def base_to_transverse(points_mm, rotation_rad, translation_mm,
-                       probe: ProbeGeometry = _DESIGN) -> np.ndarray:
+                       probe: ProbeGeometry = _DESIGN, errors: ProbeErrorsLike = None) -> np.ndarray:
     """Base-frame points projected into the transverse image, (a, b), mm.
 
     Parameters
@@ -182,21 +346,24 @@ def base_to_transverse(points_mm, rotation_rad, translation_mm,
     ndarray, shape (..., 2)
         (a, b); the distance off the plane is :func:`transverse_off_plane`.
     """
-    a, b, _ = _transverse_coordinates(points_mm, rotation_rad, translation_mm, probe)
+    a, b, _ = _transverse_coordinates(points_mm, rotation_rad, translation_mm, probe, errors)
     return np.stack([a, b], axis=-1)
 
 
 def transverse_off_plane(points_mm, rotation_rad, translation_mm,
-                         probe: ProbeGeometry = _DESIGN) -> np.ndarray:
+                         probe: ProbeGeometry = _DESIGN, errors: ProbeErrorsLike = None) -> np.ndarray:
     """Signed distance of base-frame points (..., 3) off the transverse plane (along z), (...), mm."""
-    return _transverse_coordinates(points_mm, rotation_rad, translation_mm, probe)[2]
+    return _transverse_coordinates(points_mm, rotation_rad, translation_mm, probe, errors)[2]
 
 
-def probe_joints_for_target(target_mm, probe: ProbeGeometry = _DESIGN) -> tuple[float, float]:
+def probe_joints_for_target(target_mm, probe: ProbeGeometry = _DESIGN,
+                            errors: ProbeErrorsLike = None) -> tuple[float, float]:
     """Probe (rotation, translation) that put ``target_mm`` (3,) in both image planes.
 
     The rotation turns the sagittal plane onto the target (v ≥ 0), the translation
-    moves the transverse plane to the target's z.
+    moves the transverse plane to the target's z. With ``errors`` the design's closed
+    form starts a Newton iteration on (off-sagittal, off-transverse) = 0 of the
+    calibrated frame, to 1e-9 mm.
 
     Raises
     ------
@@ -212,10 +379,36 @@ def probe_joints_for_target(target_mm, probe: ProbeGeometry = _DESIGN) -> tuple[
                                limit="probe rotation")
     rotation = float(np.arctan2(-w[0], w[1]))
     translation = float(probe.tip_z_mm + probe.transverse_offset_mm - t[2])
+    if _calibrated(errors):
+        rotation, translation = _solve_calibrated(t, rotation, translation, probe, errors)
     lo, hi = probe.rotation_limits_rad
     if not lo <= rotation <= hi:
         raise JointLimitError("probe_rotation_rad", rotation, lo, hi, "rad")
     lo, hi = probe.translation_limits_mm
     if not lo <= translation <= hi:
         raise JointLimitError("probe_translation_mm", translation, lo, hi, "mm")
+    return rotation, translation
+
+
+def _solve_calibrated(target: np.ndarray, rotation: float, translation: float, probe: ProbeGeometry,
+                      errors: ProbeErrorsLike) -> tuple[float, float]:
+    """Newton on f(α, s) = (q_x, q_z − transverse_offset), q = the target in {P}."""
+    e = ProbeErrors.array_from(errors)
+    step = np.array([math.inf])
+    for _ in range(30):
+        R, o = probe_frame(rotation, translation, probe, e)
+        q = R.T @ (target - o)
+        f = np.array([q[0], q[2] - probe.transverse_offset_mm])
+        if np.max(np.abs(f)) < 1e-10:
+            break
+        # dq/dα: R = A·Rz(α + dalpha), so dq/dα = −[ẑ]× q;  dq/ds = −Rᵀ t̂ (1 + dscale)
+        dq_da = np.array([q[1], -q[0], 0.0])
+        dq_ds = -R.T @ _translation_direction(e) * (1.0 + e[6])
+        J = np.array([[dq_da[0], dq_ds[0]], [dq_da[2], dq_ds[2]]])
+        step = np.linalg.solve(J, -f)
+        rotation, translation = rotation + float(step[0]), translation + float(step[1])
+    else:
+        raise UnreachableError("no probe pose puts the target in both image planes of this probe "
+                               f"calibration (Newton did not converge; last step {np.abs(step).max():.3g})",
+                               limit="probe calibration")
     return rotation, translation

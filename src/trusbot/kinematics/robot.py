@@ -16,7 +16,8 @@ import numpy as np
 from ..errors import ConfigError, JointLimitError, ShapeError
 from ..params import JOINT_NAMES, Calibration, RobotGeometry
 from .assembly import needle_axis, stage_end_points
-from .probe import image_axes, probe_tip
+from .needle import needle_tip
+from .probe import image_axes, probe_frame, probe_tip
 
 __all__ = ["RobotPose", "robot_fk", "joints_from_mapping", "joints_to_mapping",
            "check_joint_limits", "joint_limits"]
@@ -35,12 +36,13 @@ class RobotPose:
     needle_axis : ndarray, shape (..., 3)
         Unit direction of the needle, into the patient.
     needle_tip_mm : ndarray, shape (..., 3)
-        T2 + axis · needle_insertion_mm.
+        T2 + axis · needle_insertion_mm, or the calibrated needle driver's tip
+        (:func:`~trusbot.kinematics.needle.needle_tip`).
     needle_rotation_rad : ndarray, shape (...)
         Bevel angle (moves no point of the axis).
     probe_tip_mm : ndarray, shape (..., 3)
     sagittal_normal, transverse_normal : ndarray, shape (..., 3)
-        Normals of the two image planes (e_a and z).
+        Normals of the two image planes (e_a and the probe axis w; z by design).
     """
 
     t1_mm: np.ndarray
@@ -63,6 +65,8 @@ def robot_fk(joints: np.ndarray, geometry: RobotGeometry = _DESIGN,
         In ``JOINT_NAMES`` order (rad and mm).
     geometry : RobotGeometry
     calibration : Calibration, optional
+        All its parts: stages and assembly (T1, T2), needle driver (the tip), probe
+        manipulator (probe tip and image planes).
 
     Returns
     -------
@@ -81,13 +85,22 @@ def robot_fk(joints: np.ndarray, geometry: RobotGeometry = _DESIGN,
                          f"got shape {q.shape}")
     t1, t2 = stage_end_points(q[..., 2:6], geometry, calibration)
     u = needle_axis(t1, t2)
-    tip = t2 + u * q[..., 7:8]
-    e_a, _ = image_axes(q[..., 0])
-    z = np.broadcast_to(np.array([0.0, 0.0, 1.0]), e_a.shape)
+    needle = None if calibration is None else calibration.needle
+    if needle is None or not np.any(needle.as_array()):
+        tip = t2 + u * q[..., 7:8]
+    else:
+        tip = needle_tip(t1, t2, q[..., 7], q[..., 6], needle)
+    probe = None if calibration is None else calibration.probe
+    if probe is None or not np.any(probe.as_array()):
+        e_a, _ = image_axes(q[..., 0])
+        w = np.array(np.broadcast_to(np.array([0.0, 0.0, 1.0]), e_a.shape))
+        probe_origin = probe_tip(q[..., 0], q[..., 1], geometry.probe)
+    else:
+        R, probe_origin = probe_frame(q[..., 0], q[..., 1], geometry.probe, probe)
+        e_a, w = R[..., 0], R[..., 2]
     return RobotPose(t1_mm=t1, t2_mm=t2, needle_axis=u, needle_tip_mm=tip,
-                     needle_rotation_rad=q[..., 6],
-                     probe_tip_mm=probe_tip(q[..., 0], q[..., 1], geometry.probe),
-                     sagittal_normal=e_a, transverse_normal=np.array(z))
+                     needle_rotation_rad=q[..., 6], probe_tip_mm=probe_origin,
+                     sagittal_normal=e_a, transverse_normal=w)
 
 
 def joints_from_mapping(values: Mapping[str, float]) -> np.ndarray:

@@ -20,6 +20,7 @@ if TYPE_CHECKING:
     from .robot import DriveConfig, HardwareFault, VirtualRobot
     from .scenarios import SCENARIOS, Scenario, StageEffects, get_scenario
     from .tracker import OpticalTracker
+    from .truth import SERIAL_NEEDLE_TRUTH, SERIAL_PROBE_TRUTH, twin_truth
 
 __all__ = [
     "VirtualRobot", "DriveConfig", "Clock", "SimulatedClock", "WallClock",
@@ -28,7 +29,7 @@ __all__ = [
     "assembly_protocol", "verification_protocol", "grid_points", "neighbour_pairs",
     "read_stage_protocol", "stage_protocol_columns",
     "run_stage_protocol", "run_assembly_protocol", "SIMULATIONS", "TwinSeeds", "seeds_for",
-    "simulation_twin",
+    "simulation_twin", "twin_truth", "SERIAL_PROBE_TRUTH", "SERIAL_NEEDLE_TRUTH",
 ]
 
 __getattr__, __dir__ = lazy_names(__name__, {
@@ -41,4 +42,5 @@ __getattr__, __dir__ = lazy_names(__name__, {
     **dict.fromkeys(("DriveConfig", "HardwareFault", "VirtualRobot"), ".robot"),
     **dict.fromkeys(("SCENARIOS", "Scenario", "StageEffects", "get_scenario"), ".scenarios"),
     "OpticalTracker": ".tracker",
+    **dict.fromkeys(("twin_truth", "SERIAL_PROBE_TRUTH", "SERIAL_NEEDLE_TRUTH"), ".truth"),
 })

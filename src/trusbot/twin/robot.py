@@ -32,6 +32,8 @@ import numpy as np
 from ..errors import (ConfigError, DriverError, DriverTimeoutError, EmergencyStopError, HardwareFault,
                       InterlockError, TrusbotError)
 from ..kinematics.assembly import needle_axis
+from ..kinematics.needle import needle_tip
+from ..kinematics.probe import probe_point
 from ..kinematics.robot import joint_limits
 from ..kinematics.stage import singularity_margin_rad, stage_fk
 from ..params import JOINT_NAMES, STAGE_JOINTS, Calibration, RobotGeometry
@@ -39,6 +41,7 @@ from ..safety import check_move
 from .clock import Clock, SimulatedClock
 from .scenarios import Scenario, get_scenario
 from .tracker import OpticalTracker
+from .truth import twin_truth
 
 __all__ = ["DriveConfig", "VirtualRobot", "HardwareFault"]
 
@@ -150,11 +153,12 @@ class VirtualRobot:
                  scenario: Scenario | str = "ideal", tracker: OpticalTracker | None = None,
                  drive: DriveConfig = DriveConfig(), seed: int = 0, clock: Clock | None = None) -> None:
         self._geometry = geometry
-        self.truth = Calibration.paper_table5() if truth is None else truth
+        self.truth = twin_truth() if truth is None else truth
         self.scenario = get_scenario(scenario) if isinstance(scenario, str) else scenario
         self.drive = drive
         self.clock: Clock = SimulatedClock() if clock is None else clock
         self.rng = np.random.default_rng(seed)
+        self._serial_rng = np.random.default_rng([seed, 3])  # the serial joints' homing phase
         self.tracker = tracker if tracker is not None else OpticalTracker(
             rng=np.random.default_rng([seed, 1]))
         self._lock = threading.RLock()
@@ -232,10 +236,17 @@ class VirtualRobot:
             self._homed = False
             phase = self.rng.uniform(0.0, self.drive.disc_rad_per_count, 4)
             t, b = self.truth.top, self.truth.bottom
+            # the probe's and needle's switches trip within one count too (their own stream, so
+            # the positioner's draws are those of a robot without serial errors)
+            res = self.drive.resolution()
+            serial = self._serial_rng.uniform(0.0, 1.0, 3) * res[[0, 1, _NEEDLE]]
+            p, n = self.truth.probe, self.truth.needle
             self._true = dataclasses.replace(
                 self.truth,
                 top=dataclasses.replace(t, dtheta1=t.dtheta1 + phase[0], dtheta2=t.dtheta2 + phase[1]),
-                bottom=dataclasses.replace(b, dtheta1=b.dtheta1 + phase[2], dtheta2=b.dtheta2 + phase[3]))
+                bottom=dataclasses.replace(b, dtheta1=b.dtheta1 + phase[2], dtheta2=b.dtheta2 + phase[3]),
+                probe=dataclasses.replace(p, dalpha=p.dalpha + serial[0], ds=p.ds + serial[1]),
+                needle=dataclasses.replace(n, ds0=n.ds0 + serial[2]))
             q, t0 = self._q.copy(), self.time_s
             switch, home = self.drive.switch_joints(), self._quantize(self.drive.home_joints())
             for group in _HOMING_GROUPS:
@@ -525,8 +536,15 @@ class VirtualRobot:
         return t1, t2
 
     def true_needle_tip(self) -> np.ndarray:
+        """Where the needle tip really is: the true guide line and the true needle driver, mm (3,)."""
         t1, t2 = self.true_end_points()
-        return t2 + needle_axis(t1, t2) * self.read_joints()[7]
+        q = self.read_joints()
+        return needle_tip(t1, t2, q[7], q[6], self._true.needle)
+
+    def true_probe_point(self, points_probe_mm: np.ndarray) -> np.ndarray:
+        """Where points fixed in the probe frame {P} really are (true probe errors), mm (..., 3)."""
+        q = self.read_joints()
+        return probe_point(points_probe_mm, q[0], q[1], self.geometry.probe, self._true.probe)
 
     # ------------------------------------------------------------------ measurements
     def measure_stage(self, stage: str) -> np.ndarray:
@@ -534,8 +552,20 @@ class VirtualRobot:
         p = np.append(self.true_stage_point(stage), 0.0)
         return self.tracker.measure_in_base(p)[:2]
 
+    def measure_probe(self, marker_probe_mm: np.ndarray) -> np.ndarray:
+        """Tracker reading of a marker mounted on the probe at ``marker_probe_mm`` in {P}, mm (3,)."""
+        return self.tracker.measure_in_base(self.true_probe_point(np.asarray(marker_probe_mm, float)))
+
+    def measure_needle_tip(self) -> np.ndarray:
+        """Tracker reading of the needle tip (base frame), mm (3,)."""
+        return self.tracker.measure_in_base(self.true_needle_tip())
+
     def measure_needle(self, distance_mm: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """Tracker readings of T2 and of the needle point ``distance_mm`` beyond it (base frame)."""
+        """Tracker readings of T2 and of the guide-line point ``distance_mm`` beyond it (base frame).
+
+        The assembly protocol's point (eq. 2): a marker on the guide line T1→T2, which the
+        needle driver's own errors do not move (for the tip, :meth:`measure_needle_tip`).
+        """
         distance = self.geometry.needle.tip_distance_mm if distance_mm is None else distance_mm
         t1, t2 = self.true_end_points()
         tip = t2 + needle_axis(t1, t2) * distance

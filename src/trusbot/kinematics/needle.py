@@ -1,0 +1,146 @@
+"""The needle driver's calibrated model: where the tip is for a guide line T1→T2 (our model).
+
+With u the guide line of eq. (4), its frame (:func:`needle_frame`) and the six
+errors of :class:`~trusbot.params.NeedleErrors`:
+
+    d   = (u + dtilt_a · n_a + dtilt_b · n_b) / |…|
+    E   = ecc_a · n_a + ecc_b · n_b,    e(φ) = cos φ · E + sin φ · (u × E)
+    tip = T2 + d · ((1 + dscale) · s + ds0) + e(φ)
+
+At zero errors tip = T2 + u · s (DESIGN.md §3). Every function broadcasts, so a
+swarm of error vectors ``(P, 1, 6)`` against ``N`` poses is one call.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..params import NeedleErrors
+from .assembly import needle_axis
+
+__all__ = ["needle_frame", "needle_direction", "needle_tip", "needle_tip_jacobian",
+           "insertion_for_target"]
+
+
+def needle_frame(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Two unit vectors (n_a, n_b) perpendicular to the needle axis ``u`` (..., 3).
+
+    n_a = (u × ŷ)/|u × ŷ| and n_b = n_a × u: for a vertical needle (u = −z) these are
+    +x and +y. Defined for every needle the positioner can hold (tilt ≤ 25° from −z;
+    only a needle along ±y would leave n_a undefined).
+
+    >>> n_a, n_b = needle_frame(np.array([0.0, 0.0, -1.0]))
+    >>> n_a.tolist(), (n_b + 0.0).tolist()
+    ([1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    """
+    u = np.asarray(u, float)
+    # u × ŷ = (−u_z, 0, u_x)
+    n_a = np.stack([-u[..., 2], np.zeros_like(u[..., 0]), u[..., 0]], axis=-1)
+    n_a = n_a / np.linalg.norm(n_a, axis=-1, keepdims=True)
+    return n_a, np.cross(n_a, u)
+
+
+def _errors(errors: NeedleErrors | np.ndarray | None) -> np.ndarray:
+    return NeedleErrors.array_from(errors)
+
+
+def needle_direction(u: np.ndarray, errors: NeedleErrors | np.ndarray | None = None) -> np.ndarray:
+    """Unit direction d (..., 3) of the needle's path: the guide line ``u`` tilted by dtilt_a, dtilt_b."""
+    e = _errors(errors)
+    n_a, n_b = needle_frame(u)
+    g = np.asarray(u, float) + e[..., 2:3] * n_a + e[..., 3:4] * n_b
+    return g / np.linalg.norm(g, axis=-1, keepdims=True)
+
+
+def _eccentricity(n_a, n_b, rotation_rad, e) -> np.ndarray:
+    # u × n_a = −n_b and u × n_b = n_a, so e(φ) has these two components
+    c, s = np.cos(rotation_rad)[..., None], np.sin(rotation_rad)[..., None]
+    return (e[..., 4:5] * c + e[..., 5:6] * s) * n_a + (e[..., 5:6] * c - e[..., 4:5] * s) * n_b
+
+
+def needle_tip(t1: np.ndarray, t2: np.ndarray, insertion_mm, rotation_rad,
+               errors: NeedleErrors | np.ndarray | None = None) -> np.ndarray:
+    """The needle tip in the base frame, (..., 3) mm.
+
+    Parameters
+    ----------
+    t1, t2 : array_like, shape (..., 3), mm
+        The stage ends (the guide line), e.g. from
+        :func:`~trusbot.kinematics.assembly.stage_end_points`.
+    insertion_mm, rotation_rad : array_like, shape (...)
+        ``needle_insertion_mm`` s and ``needle_rotation_rad`` φ.
+    errors : NeedleErrors or array_like (..., 6), optional
+        Zero when omitted: then tip = T2 + u·s exactly.
+
+    Returns
+    -------
+    ndarray, shape (..., 3)
+
+    Examples
+    --------
+    >>> t1, t2 = np.array([0.0, 0.0, -25.0]), np.array([0.0, 0.0, -130.0])
+    >>> needle_tip(t1, t2, 50.0, 0.0, NeedleErrors(ds0=1.0, dscale=0.01, ecc_a=0.2))
+    array([   0.2,    0. , -181.5])
+    """
+    t2 = np.asarray(t2, float)
+    u = needle_axis(t1, t2)
+    s = np.asarray(insertion_mm, float)
+    if errors is None:
+        return t2 + u * s[..., None]
+    e = _errors(errors)
+    n_a, n_b = needle_frame(u)
+    g = u + e[..., 2:3] * n_a + e[..., 3:4] * n_b
+    d = g / np.linalg.norm(g, axis=-1, keepdims=True)
+    length = (1.0 + e[..., 1:2]) * s[..., None] + e[..., 0:1]
+    return t2 + d * length + _eccentricity(n_a, n_b, np.asarray(rotation_rad, float), e)
+
+
+def needle_tip_jacobian(t1: np.ndarray, t2: np.ndarray, insertion_mm, rotation_rad,
+                        errors: NeedleErrors | np.ndarray | None = None) -> np.ndarray:
+    """Analytic d tip / d errors, (..., 3, 6), columns in ``NeedleErrors.NAMES`` order.
+
+    Units: mm per mm (ds0, ecc_a, ecc_b), mm per unit scale (dscale), mm per rad (tilts).
+    """
+    u = needle_axis(t1, t2)
+    s = np.asarray(insertion_mm, float)[..., None]
+    phi = np.asarray(rotation_rad, float)
+    e = _errors(errors)
+    n_a, n_b = needle_frame(u)
+    a, b = e[..., 2:3], e[..., 3:4]
+    g = u + a * n_a + b * n_b
+    norm = np.sqrt(1.0 + a * a + b * b)  # u, n_a, n_b are orthonormal
+    d = g / norm
+    length = (1.0 + e[..., 1:2]) * s + e[..., 0:1]
+    dd_da = n_a / norm - g * a / norm**3
+    dd_db = n_b / norm - g * b / norm**3
+    c, sn = np.cos(phi)[..., None], np.sin(phi)[..., None]
+    columns = np.broadcast_arrays(d, d * s, dd_da * length, dd_db * length,
+                                  c * n_a - sn * n_b, sn * n_a + c * n_b)
+    return np.stack(columns, axis=-1)
+
+
+def insertion_for_target(t1: np.ndarray, t2: np.ndarray, target_mm: np.ndarray, rotation_rad,
+                         errors: NeedleErrors | np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The insertion that brings the tip nearest to ``target_mm``, and where the tip then misses it.
+
+    The tip moves on the line T2 + e(φ) + d·λ; the insertion puts it at the foot of
+    the target on that line: s = ((target − T2 − e(φ))·d − ds0)/(1 + dscale).
+
+    Returns
+    -------
+    insertion_mm : ndarray, shape (...)
+    miss_mm : ndarray, shape (..., 3)
+        tip − target at that insertion (perpendicular to d): what the guide line must
+        be moved by for the tip to land on the target.
+    """
+    t2 = np.asarray(t2, float)
+    u = needle_axis(t1, t2)
+    e = _errors(errors)
+    n_a, n_b = needle_frame(u)
+    g = u + e[..., 2:3] * n_a + e[..., 3:4] * n_b
+    d = g / np.linalg.norm(g, axis=-1, keepdims=True)
+    start = t2 + _eccentricity(n_a, n_b, np.asarray(rotation_rad, float), e)
+    along = np.sum((np.asarray(target_mm, float) - start) * d, axis=-1)
+    insertion = (along - e[..., 0]) / (1.0 + e[..., 1])
+    tip = start + d * along[..., None]
+    return insertion, tip - target_mm
