@@ -43,7 +43,7 @@ def main() -> None:
     for scenario in ("ideal", "paper"):
         rows = {m: {"sec": [], "held": [], "maxlen": []} for m in (*METHODS, OLD_LM)}
         for seed in range(args.seeds):
-            robot = VirtualRobot(scenario=scenario, seed=1000 + seed)
+            robot = VirtualRobot(scenario=scenario, rng=1000 + seed)
             data = run_stage_protocol(robot, "top", protocol)
             truth = robot.true_calibration.top
             for m in (*METHODS, OLD_LM):
@@ -51,7 +51,7 @@ def main() -> None:
                     fit = fit_lm(StageFitness(data), ftol=1e-12, xtol=1e-12, gtol=1e-12)
                     params, seconds = StageErrors.from_array(fit.x), fit.seconds
                 else:
-                    res = calibrate_stage(data, m, seed=seed)
+                    res = calibrate_stage(data, m, rng=seed)
                     params, seconds = res.parameters, res.seconds
                 d = stage_fk(held, errors=params) - stage_fk(held, errors=truth)
                 rows[m]["sec"].append(seconds)

@@ -166,7 +166,7 @@ def main() -> None:
     ik_err = float(np.max(np.abs(eq1_as_printed(sol.joints, x) - pts)))
 
     # ---------------------------------------------------------------- fitness
-    robot = VirtualRobot(scenario="paper", seed=1000)
+    robot = VirtualRobot(scenario="paper", rng=1000)
     data = run_stage_protocol(robot, "top", single_stage_protocol())
     fitness = StageFitness(data)
     X = np.random.default_rng(1).normal(size=(28, 7)) * [0.01, 0.01, 1.0, 1.0, 1.0, 1.0, 1.0]
@@ -192,10 +192,10 @@ def main() -> None:
     ipso_x = {}
 
     def infopso_seconds(name):
-        runs = [calibrate_stage(data, "infopso", seed=s) for s in range(max(rep, 5))]
+        runs = [calibrate_stage(data, "infopso", rng=s) for s in range(max(rep, 5))]
         ipso_x[name] = np.array([r.parameters.as_array() for r in runs])
         return [r.seconds for r in runs]
-    calibrate_stage(data, "infopso", seed=0)
+    calibrate_stage(data, "infopso", rng=0)
     ipso = {"fitness by `stage_fk` (trusbot before)": None}
     original_call = StageFitness.__call__
     StageFitness.__call__ = lambda self, X: type(self).__mro__[1].__call__(self, X)

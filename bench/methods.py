@@ -77,15 +77,15 @@ def two_step(method, top, bottom, asm, seed):
         stages = calibration_from_results(rt, rb)
         ra = _de(AssemblyFitness(asm, stages=stages), assembly_bounds(), seed + 2, AssemblyErrors, "de")
     else:
-        rt = calibrate_stage(top, method, seed=seed)
-        rb = calibrate_stage(bottom, method, seed=seed + 1)
-        ra = calibrate_assembly(asm, calibration_from_results(rt, rb), method, seed=seed + 2)
+        rt = calibrate_stage(top, method, rng=seed)
+        rb = calibrate_stage(bottom, method, rng=seed + 1)
+        ra = calibrate_assembly(asm, calibration_from_results(rt, rb), method, rng=seed + 2)
     return calibration_from_results(rt, rb, ra), rt.seconds + rb.seconds + ra.seconds, (rt, rb)
 
 
 def one_robot(scenario: str, i: int, truth: Calibration):
     """Every method on robot i of a scenario: its rows and (ideal data) the stages' Cramér–Rao bounds."""
-    robot = VirtualRobot(truth=truth, scenario=scenario, seed=5000 + i)
+    robot = VirtualRobot(truth=truth, scenario=scenario, rng=5000 + i)
     top = run_stage_protocol(robot, "top", single_stage_protocol())
     bottom = run_stage_protocol(robot, "bottom", single_stage_protocol())
     asm = run_assembly_protocol(robot, assembly_protocol())
@@ -177,15 +177,15 @@ def part_design(n_robots: int):
         e_d, e_r = [], []
         for i in range(n_robots):
             truth = random_truth(rng)
-            e_d.append(fit_and_score(VirtualRobot(truth=truth, scenario="ideal", seed=9000 + i), "top", design, held))
+            e_d.append(fit_and_score(VirtualRobot(truth=truth, scenario="ideal", rng=9000 + i), "top", design, held))
             pick = cand[rng.choice(len(cand), n, replace=False)]
-            e_r.append(fit_and_score(VirtualRobot(truth=truth, scenario="ideal", seed=9000 + i), "top", pick, held))
+            e_r.append(fit_and_score(VirtualRobot(truth=truth, scenario="ideal", rng=9000 + i), "top", pick, held))
         ideal[n] = (np.mean(e_d), np.mean(e_r), np.median(np.array(e_d) / np.array(e_r)))
     paper = {}
     rng = np.random.default_rng(8)
     truths = [random_truth(rng) for _ in range(n_robots)]
     def score(joints, approach):
-        return np.mean([fit_and_score(VirtualRobot(truth=t, scenario="paper", seed=9500 + i), "top",
+        return np.mean([fit_and_score(VirtualRobot(truth=t, scenario="paper", rng=9500 + i), "top",
                                       joints, held, approach) for i, t in enumerate(truths)])
     paper["288"] = score(radial, 0.0)
     paper["288 unidirectional"] = score(radial, APPROACH_RAD)

@@ -39,7 +39,7 @@ def rosenbrock(X):
 
 
 def problems():
-    robot = VirtualRobot(scenario="paper", seed=2)
+    robot = VirtualRobot(scenario="paper", rng=2)
     fitness = StageFitness(run_stage_protocol(robot, "top", single_stage_protocol()))
     lo, hi = stage_bounds()
     return {

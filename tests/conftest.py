@@ -20,7 +20,7 @@ if os.environ.get("CI"):
 
 class TwinData:
     def __init__(self, scenario: str, seed: int) -> None:
-        self.robot = VirtualRobot(scenario=scenario, seed=seed)
+        self.robot = VirtualRobot(scenario=scenario, rng=seed)
         self.top = run_stage_protocol(self.robot, "top", single_stage_protocol())
         self.bottom = run_stage_protocol(self.robot, "bottom", single_stage_protocol())
         self.assembly = run_assembly_protocol(self.robot, assembly_protocol())

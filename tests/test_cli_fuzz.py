@@ -161,7 +161,7 @@ def _good_files(folder: Path) -> dict[str, str]:
 
     from trusbot.twin import run_assembly_protocol, run_stage_protocol, VirtualRobot
     from trusbot.protocols import StageProtocol, assembly_protocol
-    robot = VirtualRobot(seed=5)
+    robot = VirtualRobot(rng=5)
     robot.home()
     th1 = np.linspace(-2.5, 2.5, 14)
     joints = np.column_stack([th1, th1 + np.radians(np.linspace(32, 48, 14))])

@@ -51,7 +51,7 @@ def test_simulate_files_are_reproduced_by_the_library(tmp_path, argv, experiment
     from trusbot.twin import run_assembly_protocol, run_stage_protocol, simulation_twin
     cli_file, lib_file = tmp_path / "cli.csv", tmp_path / "lib.csv"
     assert main(["simulate", *argv, "--seed", "4", "--out", str(cli_file)]) == 0
-    robot = simulation_twin(experiment, seed=4)
+    robot = simulation_twin(experiment, rng=4)
     if experiment.startswith("stage"):
         write_stage_csv(lib_file, run_stage_protocol(robot, "bottom", single_stage_protocol()))
     else:

@@ -93,7 +93,7 @@ def test_a_refused_step_stops_the_sequence():
 
 
 def test_on_the_twin_the_tip_reaches_the_planned_target():
-    robot = VirtualRobot(GEOMETRY, scenario="ideal", seed=0)
+    robot = VirtualRobot(GEOMETRY, scenario="ideal", rng=0)
     robot.home()
     p = plan([3.0, 4.0, -200.0], entry=[0.0, 0.0, GEOMETRY.insertion_plane_z_mm], current=robot.read_joints())
     seconds = execute_insertion(robot, p.joints)

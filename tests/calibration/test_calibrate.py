@@ -32,7 +32,7 @@ def test_lm_std_of_dx_is_sigma_over_root_m(ideal):
 
 @pytest.mark.parametrize("stage", ["top", "bottom"])
 def test_infopso_predicts_held_out_within_0_03_mm_and_stays_physical(ideal, held_out_joints, stage):
-    res = calibrate_stage(ideal.stage(stage), "infopso", seed=3)
+    res = calibrate_stage(ideal.stage(stage), "infopso", rng=3)
     assert held_out_error(res, ideal.truth.stage(stage), held_out_joints) < 0.03
     assert res.physical and res.parameters.max_length_error_mm() <= 5.0
     assert "sweeps over groups [['dtheta1', 'dtheta2'], ['dd1', 'dr'], ['dd2', 'dx', 'dy']]" in res.message
@@ -41,8 +41,8 @@ def test_infopso_predicts_held_out_within_0_03_mm_and_stays_physical(ideal, held
 @pytest.mark.parametrize("stage", ["top", "bottom"])
 def test_on_paper_data_pso_drifts_unphysical_while_infopso_and_map_stay_physical(paper, stage):
     data = paper.stage(stage)
-    pso = calibrate_stage(data, "pso", seed=1)
-    info = calibrate_stage(data, "infopso", seed=1)
+    pso = calibrate_stage(data, "pso", rng=1)
+    info = calibrate_stage(data, "infopso", rng=1)
     map_ = calibrate_stage(data, "map")
     assert not pso.physical and pso.parameters.max_length_error_mm() > 10
     assert any("unphysical" in w for w in pso.warnings)
@@ -55,8 +55,8 @@ def test_on_paper_data_pso_drifts_unphysical_while_infopso_and_map_stay_physical
 
 
 def test_stochastic_methods_are_deterministic_for_a_seed(ideal):
-    a = calibrate_stage(ideal.top, "infopso", seed=7)
-    b = calibrate_stage(ideal.top, "infopso", seed=7)
+    a = calibrate_stage(ideal.top, "infopso", rng=7)
+    b = calibrate_stage(ideal.top, "infopso", rng=7)
     assert a.parameters == b.parameters
 
 
@@ -70,7 +70,7 @@ def test_assembly_step_recovers_offsets(ideal):
     stages = calibration_from_results(calibrate_stage(ideal.top, "map"), calibrate_stage(ideal.bottom, "map"))
     truth = ideal.truth.assembly.as_array()
     for method in ("map", "infopso"):
-        res = calibrate_assembly(ideal.assembly, stages, method, seed=0)
+        res = calibrate_assembly(ideal.assembly, stages, method, rng=0)
         np.testing.assert_allclose(res.parameters.as_array(), truth, atol=0.15)
         assert res.average_error_mm < 0.05 < res.initial_error_mm
 
@@ -85,7 +85,7 @@ def test_robust_map_resists_tracker_outliers():
     from trusbot.twin import OpticalTracker, VirtualRobot, run_stage_protocol, single_stage_protocol
     tracker = OpticalTracker(sigma_mm=0.015, outlier_probability=0.05, outlier_sigma_mm=3.0,
                              rng=np.random.default_rng(4))
-    robot = VirtualRobot(scenario="ideal", tracker=tracker, seed=4)
+    robot = VirtualRobot(scenario="ideal", tracker=tracker, rng=4)
     data = run_stage_protocol(robot, "top", single_stage_protocol())
     truth = robot.true_calibration.top
     rng = np.random.default_rng(5)
@@ -117,7 +117,7 @@ def test_with_result_replaces_one_part_and_keeps_the_rest(ideal):
     assert cal.bottom == res.parameters and cal.top == base.top and cal.assembly == base.assembly
     assert cal.meta["method"] == {"top": "lm", "bottom": "map"} and cal.meta["note"] == "x"
     assert set(cal.meta["std"]) == {"bottom"}
-    info = calibrate_stage(ideal.bottom, "infopso", seed=0)
+    info = calibrate_stage(ideal.bottom, "infopso", rng=0)
     assert "std" not in with_result(cal, "bottom", info).meta
 
 

@@ -45,7 +45,7 @@ def test_designed_poses_calibrate_better_than_random_on_ideal_twin():
     for seed in range(6):
         for kind in errs:
             joints = design.joints if kind == "design" else cand[rng.choice(len(cand), n)]
-            robot = VirtualRobot(scenario="ideal", seed=100 + seed)
+            robot = VirtualRobot(scenario="ideal", rng=100 + seed)
             data = run_stage_protocol(robot, "top", StageProtocol(stage_fk(joints), {}, joints=joints))
             res = calibrate_stage(data, "map")
             d = stage_fk(held, errors=res.parameters) - stage_fk(held, errors=robot.true_calibration.top)

@@ -43,7 +43,7 @@ def test_least_squares_results(ideal, fit):
 @pytest.mark.parametrize("method", ["lm", "map", "pso", "infopso"])
 def test_calibration_results(ideal, method):
     options = CalibrationOptions(pso=PSOOptions(n_particles=20, max_iter=60), infopso=InfoPSOOptions(max_sweeps=2))
-    result = calibrate_stage(ideal.top, method, options=options, seed=2)
+    result = calibrate_stage(ideal.top, method, options=options, rng=2)
     fitness = StageFitness(ideal.top)
     _check(result, fitness)
     np.testing.assert_array_equal(result.x, result.parameters.as_array())

@@ -25,7 +25,7 @@ from waiting import wait_until  # noqa: E402
 # Watchdogs of 3 s where they are not under test: a busy machine may delay a thread by a second.
 @pytest.fixture
 def plc():
-    with SimulatedPlc(VirtualRobot(seed=3), time_scale=20.0, watchdog_timeout_s=3.0) as p:
+    with SimulatedPlc(VirtualRobot(rng=3), time_scale=20.0, watchdog_timeout_s=3.0) as p:
         yield p
 
 
@@ -90,7 +90,7 @@ def test_move_without_wait_reports_motion_until_done(homed):
 
 
 def test_stop_leaves_the_robot_between_start_and_target(plc):
-    slow = SimulatedPlc(VirtualRobot(seed=4), time_scale=1.0)
+    slow = SimulatedPlc(VirtualRobot(rng=4), time_scale=1.0)
     with slow, AdsRobot(slow.url) as r:
         slow.home_at_once()  # saves the real-time homing
         start = r.read_joints()
@@ -193,7 +193,7 @@ def test_stale_plc_watchdog_is_a_fault(plc, homed):
 
 def test_plc_stops_the_axes_when_trusbots_watchdog_goes_stale():
     """A client that stops counting: the PLC halts a move and latches the watchdog bit."""
-    plc = SimulatedPlc(VirtualRobot(seed=6), watchdog_timeout_s=0.3).start()
+    plc = SimulatedPlc(VirtualRobot(rng=6), watchdog_timeout_s=0.3).start()
     a = parse_ads_url(plc.url)
     conn = pyads.Connection(a.net_id, a.ams_port, a.route_ip)
     conn.open()
@@ -264,7 +264,7 @@ def test_no_plc_at_the_address():
 
 
 def test_a_plc_task_that_does_not_acknowledge_times_out():
-    plc = SimulatedPlc(VirtualRobot(seed=5))
+    plc = SimulatedPlc(VirtualRobot(rng=5))
     plc.device.start()  # the ADS device answers, the PLC task never runs
     try:
         with AdsRobot(plc.url, ack_timeout_s=0.2) as r, \
@@ -301,7 +301,7 @@ def test_a_clean_close_leaves_no_watchdog_fault_a_dead_client_does(plc):
 @pytest.mark.parametrize("kw, match", [({"host": "0.0.0.0"}, "loopback only"), ({"time_scale": 0}, "time_scale")])
 def test_simulator_options_are_checked(kw, match):
     with pytest.raises(ConfigError, match=match):
-        SimulatedPlc(VirtualRobot(seed=1), **kw)
+        SimulatedPlc(VirtualRobot(rng=1), **kw)
 
 
 def test_unknown_injected_fault(plc):

@@ -44,7 +44,7 @@ def _run(robot, tracker, out, **kw):
 
 
 def test_collects_every_pose_with_tags(tmp_path):
-    robot = VirtualRobot(seed=1)
+    robot = VirtualRobot(rng=1)
     out = tmp_path / "top.csv"
     res = _run(robot, TwinTracker(robot), out)
     assert res.complete and res.taken == 12 and res.rejected == 0
@@ -58,7 +58,7 @@ def test_collects_every_pose_with_tags(tmp_path):
 
 
 def test_missing_and_scattered_readings_are_taken_again(tmp_path):
-    robot = VirtualRobot(seed=1)
+    robot = VirtualRobot(rng=1)
     tracker = Flaky(TwinTracker(robot), missing={2}, scattered={5, 6})
     res = _run(robot, tracker, tmp_path / "top.csv")
     assert res.complete and res.rejected == 3
@@ -67,7 +67,7 @@ def test_missing_and_scattered_readings_are_taken_again(tmp_path):
 
 
 def test_a_pose_that_never_reads_stops_with_a_valid_file(tmp_path):
-    robot = VirtualRobot(seed=1)
+    robot = VirtualRobot(rng=1)
     tracker = Flaky(TwinTracker(robot), missing={4, 5, 6})
     with pytest.raises(CollectError, match=r"top pose 3: no usable tracker reading after 3 tries"):
         _run(robot, tracker, tmp_path / "top.csv")
@@ -76,7 +76,7 @@ def test_a_pose_that_never_reads_stops_with_a_valid_file(tmp_path):
 
 def test_interrupted_then_resumed_loses_and_repeats_no_pose(tmp_path):
     out = tmp_path / "top.csv"
-    robot = VirtualRobot(seed=1)
+    robot = VirtualRobot(rng=1)
     with pytest.raises(KeyboardInterrupt):
         _run(robot, Flaky(TwinTracker(robot), interrupt_at=6), out)
     assert len(read_stage_csv(out, min_rows=5)) == 5
@@ -84,13 +84,13 @@ def test_interrupted_then_resumed_loses_and_repeats_no_pose(tmp_path):
     assert (res.done_before, res.taken) == (5, 7)
     data = read_stage_csv(out)
     assert data.extra["pose"] == [str(i) for i in range(12)]
-    reference = VirtualRobot(seed=1)
+    reference = VirtualRobot(rng=1)
     _run(reference, TwinTracker(reference), tmp_path / "ref.csv")
     np.testing.assert_allclose(data.joints, read_stage_csv(tmp_path / "ref.csv").joints, atol=1e-9)
 
 
 def test_resume_of_a_complete_file_does_nothing(tmp_path):
-    robot = VirtualRobot(seed=1)
+    robot = VirtualRobot(rng=1)
     _run(robot, TwinTracker(robot), tmp_path / "top.csv")
     res = _run(robot, TwinTracker(robot), tmp_path / "top.csv", resume=True)
     assert res.taken == 0 and res.complete
@@ -98,7 +98,7 @@ def test_resume_of_a_complete_file_does_nothing(tmp_path):
 
 def test_a_torn_last_row_is_dropped_and_taken_again(tmp_path):
     out = tmp_path / "top.csv"
-    robot = VirtualRobot(seed=1)
+    robot = VirtualRobot(rng=1)
     with pytest.raises(KeyboardInterrupt):
         _run(robot, Flaky(TwinTracker(robot), interrupt_at=4), out)
     with open(out, "a") as f:
@@ -110,7 +110,7 @@ def test_a_torn_last_row_is_dropped_and_taken_again(tmp_path):
 def test_existing_file_is_not_overwritten(tmp_path):
     out = tmp_path / "top.csv"
     out.write_text("keep me\n")
-    robot = VirtualRobot(seed=1)
+    robot = VirtualRobot(rng=1)
     with pytest.raises(ConfigError, match="exists: --resume continues it"):
         _run(robot, TwinTracker(robot), out)
     assert out.read_text() == "keep me\n"
@@ -118,7 +118,7 @@ def test_existing_file_is_not_overwritten(tmp_path):
 
 def test_resume_refuses_another_stage_or_protocol(tmp_path):
     out = tmp_path / "top.csv"
-    robot = VirtualRobot(seed=1)
+    robot = VirtualRobot(rng=1)
     with pytest.raises(KeyboardInterrupt):
         _run(robot, Flaky(TwinTracker(robot), interrupt_at=3), out)
     with pytest.raises(DataFileError, match="tag line says kind=stage stage=top protocol=radial-12, "
@@ -132,7 +132,7 @@ def test_resume_refuses_another_stage_or_protocol(tmp_path):
 
 
 def test_a_faulted_robot_is_reset_only_when_asked(tmp_path):
-    robot = VirtualRobot(seed=1)
+    robot = VirtualRobot(rng=1)
     robot.home()
     robot.inject_fault("drive 3")
     with pytest.raises(ConfigError, match="drive 3.*--reset"):
@@ -141,7 +141,7 @@ def test_a_faulted_robot_is_reset_only_when_asked(tmp_path):
 
 
 def test_assembly_collection(tmp_path):
-    robot = VirtualRobot(seed=2)
+    robot = VirtualRobot(rng=2)
     full, tag = assembly_protocol_named("pairs")
     protocol = AssemblyProtocol(full.top_points[:8], full.bottom_points[:8],
                                 {k: v[:8] for k, v in full.labels.items()})
@@ -170,7 +170,7 @@ def test_bad_options(kw, match):
 
 
 def test_the_file_is_tagged_and_calibrate_refuses_it_for_the_other_stage(tmp_path):
-    robot = VirtualRobot(seed=1)
+    robot = VirtualRobot(rng=1)
     _run(robot, TwinTracker(robot), tmp_path / "top.csv")
     assert (tmp_path / "top.csv").read_text().splitlines()[0] == \
         "# trusbot: kind=stage stage=top protocol=radial-12"

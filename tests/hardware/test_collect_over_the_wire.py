@@ -88,7 +88,7 @@ def test_killed_collection_resumes_and_calibrates_as_in_process(sim, poses, tmp_
     assert wire.extra["pose"] == [str(i) for i in range(24)]  # none lost, none repeated
 
     # the same protocol on the in-process twin of the same seed
-    twin = VirtualRobot(seed=SEED, scenario="ideal")
+    twin = VirtualRobot(rng=SEED, scenario="ideal")
     protocol, tag = stage_protocol_named(str(poses))
     collect_stage(twin, TwinTracker(twin), "top", protocol, tmp_path / "ref.csv", protocol_tag=tag,
                   options=CollectOptions(settle_s=0, samples=3))

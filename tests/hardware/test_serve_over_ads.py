@@ -54,7 +54,7 @@ class Nav:
 
 @pytest.fixture
 def rig():
-    sim = SimServer(VirtualRobot(scenario="ideal", seed=5, clock=WallClock(speed=50.0)),
+    sim = SimServer(VirtualRobot(scenario="ideal", rng=5, clock=WallClock(speed=50.0)),
                     watchdog_timeout_s=3.0).start()
     serve = subprocess.Popen([sys.executable, "-m", "trusbot", "serve", "--robot", sim.ads_url, "--port", "0"],
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -152,7 +152,7 @@ def test_a_fault_that_refuses_the_next_step_is_a_hardware_failure():
                 raise HardwareFault("drive of axis 5 faulted")
             return self.twin.move_joints(q, wait=wait)
 
-    twin = VirtualRobot(scenario="ideal", seed=5)
+    twin = VirtualRobot(scenario="ideal", rng=5)
     brp = BRPController(FaultOnSecondMove(twin))
     out = []
 

@@ -21,7 +21,7 @@ OPTIONS = CollectOptions(settle_s=0.0, samples=2, retries=1, sample_timeout_s=0.
 
 @pytest.fixture
 def sim():
-    with SimServer(VirtualRobot(seed=9, scenario="ideal", clock=WallClock(speed=50.0)), rate_hz=100,
+    with SimServer(VirtualRobot(rng=9, scenario="ideal", clock=WallClock(speed=50.0)), rate_hz=100,
                    watchdog_timeout_s=3.0) as s:
         yield s
 

@@ -28,7 +28,7 @@ def _rigid(seed=0):
 
 @pytest.fixture
 def robot():
-    r = VirtualRobot(seed=8, tracker=OpticalTracker(tracker_from_base=_rigid(1),
+    r = VirtualRobot(rng=8, tracker=OpticalTracker(tracker_from_base=_rigid(1),
                                                     rng=np.random.default_rng(2)))
     r.home()
     return r

@@ -66,7 +66,7 @@ class Rig:
     """Controller + watched twin; ``send`` a message, ``run`` simulated time."""
 
     def __init__(self, seed=0, twin=None, calibration=None):
-        self.twin = twin or VirtualRobot(scenario="ideal", seed=seed)
+        self.twin = twin or VirtualRobot(scenario="ideal", rng=seed)
         self.driver = Watched(self.twin)
         self.controller = BRPController(self.driver, calibration=calibration)
         self.last = self.twin.read_joints()

@@ -69,7 +69,7 @@ class Nav:
 
 @pytest.fixture
 def rig():
-    robot = VirtualRobot(scenario="ideal", seed=5, clock=WallClock(speed=400.0))
+    robot = VirtualRobot(scenario="ideal", rng=5, clock=WallClock(speed=400.0))
     controller = BRPController(robot)
     server = BRPServer(controller, port=0, tick_s=0.005).start()
     nav = Nav(server.port)
@@ -315,7 +315,7 @@ def test_link_loss_during_a_move_stops_motion(rig):
 
 
 def test_heartbeat_rule_stops_a_move_when_the_client_goes_silent():
-    robot = VirtualRobot(scenario="ideal", seed=1, clock=WallClock(speed=400.0))
+    robot = VirtualRobot(scenario="ideal", rng=1, clock=WallClock(speed=400.0))
     controller = BRPController(robot)
     with BRPServer(controller, port=0, tick_s=0.005, heartbeat_s=0.4) as server:
         nav = Nav(server.port)

@@ -22,7 +22,7 @@ from waiting import wait_until  # noqa: E402
 
 
 def server_for(speed=400.0, seed=5, **kw):
-    robot = VirtualRobot(scenario="ideal", seed=seed, clock=WallClock(speed=speed))
+    robot = VirtualRobot(scenario="ideal", rng=seed, clock=WallClock(speed=speed))
     controller = BRPController(robot)
     return BRPServer(controller, port=0, tick_s=0.005, **kw).start()
 

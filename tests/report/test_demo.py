@@ -13,7 +13,7 @@ from trusbot.report.demo import check_demo_folder, run_demo
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    results = run_demo(out, seed=3, quick=True)
+    results = run_demo(out, rng=3, quick=True)
     return out, results
 
 
@@ -88,7 +88,7 @@ def _numbers(r):
 
 def test_same_seed_same_numbers(demo, tmp_path):
     _, first = demo
-    again = run_demo(tmp_path, seed=3, quick=True)
+    again = run_demo(tmp_path, rng=3, quick=True)
     assert _numbers(json.loads(json.dumps(again))) == _numbers(json.loads(json.dumps(first)))
 
 
@@ -104,7 +104,7 @@ def test_demo_refuses_an_existing_report_without_force(demo, tmp_path, capsys):
     before = (out / "report.html").read_bytes()
     with pytest.raises(OutputFileError, match=r"holds a report already \(report.html, "
                        r"results.json, calibration.json, ...\); give --force"):
-        run_demo(out, seed=3, quick=True)
+        run_demo(out, rng=3, quick=True)
     assert main(["demo", "--out", str(out), "--quick"]) == 2
     assert "give --force to replace it" in capsys.readouterr().err
     assert (out / "report.html").read_bytes() == before
@@ -143,7 +143,7 @@ def other_demo(tmp_path_factory):
     from trusbot.params import RobotGeometry
     geometry = RobotGeometry.from_mapping({"top": {"delta_min_deg": 32.0}, "assembly": {"z_t_mm": -30.0}})
     out = tmp_path_factory.mktemp("other")
-    return out, run_demo(out, seed=4, quick=True, scenario="ideal", geometry=geometry), geometry
+    return out, run_demo(out, rng=4, quick=True, scenario="ideal", geometry=geometry), geometry
 
 
 def _text(out):

@@ -16,8 +16,8 @@ def _map_calibration(data):
 
 def test_chain_numbers_are_computed_and_change_with_the_inputs(paper):
     cal = _map_calibration(paper)
-    a = run_chain(paper.robot, cal, RobotGeometry(), seed=1, n_targets=8, grid_points=7)
-    b = run_chain(paper.robot, cal, RobotGeometry(), seed=2, n_targets=8, grid_points=7)
+    a = run_chain(paper.robot, cal, RobotGeometry(), rng=1, n_targets=8, grid_points=7)
+    b = run_chain(paper.robot, cal, RobotGeometry(), rng=2, n_targets=8, grid_points=7)
     for doc in (a, b):
         reg = doc["registration"]
         assert reg["outlier_lines"] == [] and 0 < reg["fre_mm"] < 5

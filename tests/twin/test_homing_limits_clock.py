@@ -16,7 +16,7 @@ from trusbot.twin import OpticalTracker, VirtualRobot
 
 
 def robot_at(seed=0, **kw):
-    return VirtualRobot(scenario="ideal", tracker=OpticalTracker(sigma_mm=0.0), seed=seed, **kw)
+    return VirtualRobot(scenario="ideal", tracker=OpticalTracker(sigma_mm=0.0), rng=seed, **kw)
 
 
 def inserted_far_from_home(robot, insertion=65.0):
@@ -128,7 +128,7 @@ def test_stop_during_homing_leaves_the_robot_not_homed():
                          ids=["table5", "singular-below-50deg"])
 def test_power_up_pose_is_physically_possible_for_every_seed(truth):
     for seed in range(200):
-        robot = VirtualRobot(truth=truth, scenario="ideal", seed=seed)
+        robot = VirtualRobot(truth=truth, scenario="ideal", rng=seed)
         q = robot.read_joints()
         check_joint_limits(q, robot.geometry)
         for name, idx in STAGE_JOINTS.items():

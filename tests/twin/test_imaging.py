@@ -18,8 +18,8 @@ def test_rotation_from_rotvec_is_a_rotation_about_its_axis():
 
 
 def test_registration_on_the_twin_finds_the_true_image_frame():
-    robot = VirtualRobot(scenario="ideal", seed=3)
-    image = TRUSImage.with_error(sigma_mm=0.3, seed=3)
+    robot = VirtualRobot(scenario="ideal", rng=3)
+    image = TRUSImage.with_error(sigma_mm=0.3, rng=3)
     fid = collect_fiducials(robot, image, robot.truth)
     assert len(fid) == len(fiducial_targets()) and robot.read_joints()[7] == 0.0
     reg = register(fid.image_mm, fid.base_mm, lines=fid.lines)

@@ -68,7 +68,7 @@ def test_unknown_scenario_is_refused():
 
 
 def _errors(stage, seed):
-    robot = VirtualRobot(scenario="paper", seed=seed)
+    robot = VirtualRobot(scenario="paper", rng=seed)
     data = run_stage_protocol(robot, stage, single_stage_protocol())
     e0 = np.sqrt(np.mean(np.sum((data.xy_mm - stage_fk(data.joints)) ** 2, -1)))
     sol = least_squares(lambda x: (stage_fk(data.joints, errors=x) - data.xy_mm).ravel(), np.zeros(7),
@@ -86,7 +86,7 @@ def test_paper_scenario_reproduces_tables_2_3(stage, paper_e0, paper_e1):
 
 
 def test_ideal_scenario_residual_is_tracker_noise():
-    robot = VirtualRobot(scenario="ideal", seed=1)
+    robot = VirtualRobot(scenario="ideal", rng=1)
     data = run_stage_protocol(robot, "top", single_stage_protocol())
     sol = least_squares(lambda x: (stage_fk(data.joints, errors=x) - data.xy_mm).ravel(), np.zeros(7),
                         method="lm")

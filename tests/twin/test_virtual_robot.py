@@ -13,7 +13,7 @@ from trusbot.twin import (DriveConfig, HardwareFault, OpticalTracker, VirtualRob
 
 
 def exact_robot(seed=0, **kw):
-    return VirtualRobot(scenario="ideal", tracker=OpticalTracker(sigma_mm=0.0), seed=seed, **kw)
+    return VirtualRobot(scenario="ideal", tracker=OpticalTracker(sigma_mm=0.0), rng=seed, **kw)
 
 
 def test_virtual_robot_is_a_driver():
@@ -219,7 +219,7 @@ def test_unidirectional_approach_makes_backlash_the_same_at_every_pose():
     scenario = Scenario("backlash", top=StageEffects(backlash_rad=0.01))
     joints = np.radians([[0.0, 40.0], [30.0, 72.0], [10.0, 45.0], [-20.0, 15.0]])
     for approach, expect_same in ((0.0, False), (0.03, True)):
-        robot = VirtualRobot(scenario=scenario, tracker=OpticalTracker(sigma_mm=0.0), seed=2)
+        robot = VirtualRobot(scenario=scenario, tracker=OpticalTracker(sigma_mm=0.0), rng=2)
         data = run_stage_protocol(robot, "top", StageProtocol(stage_fk(joints), {}, joints=joints,
                                                               approach_rad=approach))
         truth = robot.true_calibration.top
@@ -234,7 +234,7 @@ def test_unidirectional_approach_makes_backlash_the_same_at_every_pose():
 def test_twin_refuses_a_move_beyond_its_true_singularity():
     from trusbot import StageErrors
     truth = Calibration(top=StageErrors(dr=2.0, dd1=-1.5))  # singular Δ = 49.56° < the 50° limit
-    robot = VirtualRobot(truth=truth, scenario="ideal", seed=0)
+    robot = VirtualRobot(truth=truth, scenario="ideal", rng=0)
     robot.home()
     q = robot.read_joints()
     before = q.copy()

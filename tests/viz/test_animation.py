@@ -23,7 +23,7 @@ def planned():
 
 
 def _robot():
-    robot = VirtualRobot(GEOMETRY, truth=Calibration(), scenario="ideal", seed=3)
+    robot = VirtualRobot(GEOMETRY, truth=Calibration(), scenario="ideal", rng=3)
     robot.home()
     return robot
 

@@ -12,7 +12,7 @@ from trusbot.viz.motion import JointRecorder, motion_from_log, record_insertion
 
 
 def test_recorder_logs_the_insertion_as_the_twin_moves():
-    twin = VirtualRobot(truth=Calibration(), scenario="ideal", seed=2)
+    twin = VirtualRobot(truth=Calibration(), scenario="ideal", rng=2)
     rec = JointRecorder(twin, min_interval_s=0.5, clock=lambda: twin.time_s)
     assert len(rec.motion()) == 0
     rec.home()

@@ -19,6 +19,7 @@ import numpy as np
 from ..errors import TrusbotError
 from ..io.measurements import AssemblyData, StageData
 from ..params import AssemblyErrors, Calibration, RobotGeometry, StageErrors, StageGeometry
+from ..randomness import RNGLike, as_generator
 from .fitness import AssemblyFitness, StageFitness, average_error_mm
 from .identifiability import covariance_report, observability
 from .infopso import InfoPSOOptions, infopso
@@ -147,7 +148,7 @@ def _infopso_groups(geometry: StageGeometry) -> tuple[tuple[int, ...], ...]:
 
 
 def calibrate_stage(data: StageData, method: str = "infopso", *,
-                    geometry: StageGeometry = StageGeometry(), seed: int | None = 0,
+                    geometry: StageGeometry = StageGeometry(), rng: RNGLike = 0,
                     options: CalibrationOptions = CalibrationOptions(),
                     progress: Callable[[], None] | None = None) -> CalibrationResult:
     """Identify the seven errors of one stage (paper eq. 7).
@@ -157,8 +158,9 @@ def calibrate_stage(data: StageData, method: str = "infopso", *,
     data : StageData
     method : {"infopso", "pso", "lm", "map"}
     geometry : StageGeometry
-    seed : int, optional
-        Seeds the stochastic methods; the same seed gives the same result.
+    rng : int, numpy.random.Generator or None
+        The random stream of the stochastic methods (:mod:`trusbot.randomness`): the same
+        seed gives the same result; ``rng=N`` is ``rng=np.random.default_rng(N)``.
     options : CalibrationOptions
     progress : callable, optional
         Called after each PSO iteration or InfoPSO step (for a progress bar).
@@ -170,7 +172,7 @@ def calibrate_stage(data: StageData, method: str = "infopso", *,
     _check_method(method)
     fitness = StageFitness(data, geometry)
     scale = options.tolerances.stage_sd()
-    rng = np.random.default_rng(seed)
+    rng = as_generator(rng)
     if method != "infopso":
         return _swarm_or_least_squares(method, fitness, StageErrors, stage_bounds(geometry), scale,
                                        options, rng, progress)
@@ -185,7 +187,7 @@ def calibrate_stage(data: StageData, method: str = "infopso", *,
 
 
 def calibrate_assembly(data: AssemblyData, stages: Calibration, method: str = "infopso", *,
-                       geometry: RobotGeometry = RobotGeometry(), seed: int | None = 0,
+                       geometry: RobotGeometry = RobotGeometry(), rng: RNGLike = 0,
                        options: CalibrationOptions = CalibrationOptions(),
                        progress: Callable[[], None] | None = None) -> CalibrationResult:
     """Identify the six assembly offsets with the stage errors fixed (paper eq. 8).
@@ -197,4 +199,4 @@ def calibrate_assembly(data: AssemblyData, stages: Calibration, method: str = "i
     fitness = AssemblyFitness(data, geometry, stages, alpha1=options.alpha1)
     return _swarm_or_least_squares(method, fitness, AssemblyErrors,
                                    assembly_bounds(), options.tolerances.assembly_sd(), options,
-                                   np.random.default_rng(seed), progress)
+                                   as_generator(rng), progress)

@@ -21,6 +21,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from ..errors import ConfigError
+from ..randomness import RNGLike, as_generator
 from .pso import PSOOptions, PSOResult, pso
 from .solver_result import SolverResult
 
@@ -88,7 +89,7 @@ class InfoPSOResult(SolverResult):
 def infopso(fun: Callable[[np.ndarray], np.ndarray], groups: Sequence[Sequence[int]],
             bounds: tuple[np.ndarray, np.ndarray], scale: np.ndarray, *,
             options: InfoPSOOptions = InfoPSOOptions(),
-            rng: np.random.Generator | int | None = None,
+            rng: RNGLike = None,
             x0: np.ndarray | None = None,
             callback: Callable[[int, int, float], None] | None = None) -> InfoPSOResult:
     """Minimise ``fun`` group by group.
@@ -104,13 +105,14 @@ def infopso(fun: Callable[[np.ndarray], np.ndarray], groups: Sequence[Sequence[i
     scale : ndarray, shape (D,)
         Per-parameter scale for the change test (tolerances).
     options : InfoPSOOptions
-    rng : Generator or int, optional
+    rng : int, numpy.random.Generator or None, optional
+        The random stream of all steps (:mod:`trusbot.randomness`), as :func:`~trusbot.calibration.pso`'s.
     x0 : ndarray, shape (D,), optional
         Starting values (default zero: "not identified yet").
     callback : callable, optional
         ``callback(sweep, step, best_fitness)`` after each step.
     """
-    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    rng = as_generator(rng)
     lower, upper = (np.asarray(b, float) for b in bounds)
     x = np.zeros(lower.size) if x0 is None else np.asarray(x0, float).copy()
     scale = np.asarray(scale, float)

@@ -20,6 +20,7 @@ from typing import Callable
 import numpy as np
 
 from ..errors import ConfigError
+from ..randomness import RNGLike, as_generator
 from .solver_result import SolverResult
 
 __all__ = ["PSOOptions", "PSOResult", "pso"]
@@ -91,7 +92,7 @@ def _reflect(X: np.ndarray, V: np.ndarray, lower: np.ndarray, upper: np.ndarray)
 
 
 def pso(fun: Callable[[np.ndarray], np.ndarray], bounds: tuple[np.ndarray, np.ndarray], *,
-        options: PSOOptions = PSOOptions(), rng: np.random.Generator | int | None = None,
+        options: PSOOptions = PSOOptions(), rng: RNGLike = None,
         x0: np.ndarray | None = None,
         callback: Callable[[int, float], None] | None = None) -> PSOResult:
     """Minimise ``fun`` over a box with the paper's PSO.
@@ -103,8 +104,9 @@ def pso(fun: Callable[[np.ndarray], np.ndarray], bounds: tuple[np.ndarray, np.nd
     bounds : (lower, upper)
         Arrays of shape (D,).
     options : PSOOptions
-    rng : numpy.random.Generator or int, optional
-        Seeds the run; the same seed gives the same result.
+    rng : int, numpy.random.Generator or None, optional
+        The random stream (:mod:`trusbot.randomness`): a seed, or a Generator that is
+        advanced; ``rng=N`` and ``rng=np.random.default_rng(N)`` give the same result.
     x0 : ndarray, shape (D,), optional
         A starting guess, placed as one particle (the others are uniform in the box).
     callback : callable, optional
@@ -124,7 +126,7 @@ def pso(fun: Callable[[np.ndarray], np.ndarray], bounds: tuple[np.ndarray, np.nd
     upper = np.asarray(bounds[1], float).reshape(-1)
     if lower.shape != upper.shape or not np.all(upper > lower):
         raise ConfigError("bounds must be two arrays of the same shape with upper > lower")
-    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+    rng = as_generator(rng)
     n, d = options.n_particles, lower.size
     width = upper - lower
     vmax = options.vmax_fraction * width

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 from ..io.measurements import AssemblyData, StageData
 from ..params import AssemblyErrors, Calibration, RobotGeometry, StageErrors
+from ..randomness import RNGLike, seed_from
 from .calibrate import CalibrationOptions, calibrate_assembly, calibrate_stage
 from .result import CalibrationResult
 
@@ -78,11 +79,16 @@ def calibration_from_results(top: CalibrationResult, bottom: CalibrationResult,
 
 def calibrate_two_step(top: StageData, bottom: StageData, assembly: AssemblyData,
                        method: str = "infopso", *, geometry: RobotGeometry = RobotGeometry(),
-                       seed: int = 0, options: CalibrationOptions = CalibrationOptions()
+                       rng: RNGLike = 0, options: CalibrationOptions = CalibrationOptions()
                        ) -> TwoStepResult:
-    """Calibrate both stages with ``method``, then the assembly with the stages fixed."""
-    rt = calibrate_stage(top, method, geometry=geometry.top, seed=seed, options=options)
-    rb = calibrate_stage(bottom, method, geometry=geometry.bottom, seed=seed + 1, options=options)
+    """Calibrate both stages with ``method``, then the assembly with the stages fixed.
+
+    ``rng`` (:mod:`trusbot.randomness`) gives the three steps the seeds s, s + 1 and s + 2 of
+    ``s = seed_from(rng)``.
+    """
+    s = seed_from(rng)
+    rt = calibrate_stage(top, method, geometry=geometry.top, rng=s, options=options)
+    rb = calibrate_stage(bottom, method, geometry=geometry.bottom, rng=s + 1, options=options)
     stages = calibration_from_results(rt, rb)
-    ra = calibrate_assembly(assembly, stages, method, geometry=geometry, seed=seed + 2, options=options)
+    ra = calibrate_assembly(assembly, stages, method, geometry=geometry, rng=s + 2, options=options)
     return TwoStepResult(calibration_from_results(rt, rb, ra), rt, rb, ra)

@@ -94,7 +94,7 @@ def _cmd_calibrate_stage(args: argparse.Namespace) -> int:
         data = read_stage_csv(args.csv, geometry=robot.stage(args.stage), stage=args.stage)
         base = load_params(args.params, robot).calibration
         result = calibrate_stage(data, args.method, geometry=robot.stage(args.stage),
-                                 seed=args.seed, options=_options(args), progress=progress)
+                                 rng=args.seed, options=_options(args), progress=progress)
     finally:
         progress.close()
     return _report(args, result, with_result(base, args.stage, result),
@@ -115,7 +115,7 @@ def _cmd_calibrate_assembly(args: argparse.Namespace) -> int:
         used = calibration_used(loaded, ["stages.top", "stages.bottom"], "calibrate assembly")
         stages = loaded.calibration
         data = read_assembly_csv(args.csv, geometry=robot)
-        result = calibrate_assembly(data, stages, args.method, geometry=robot, seed=args.seed,
+        result = calibrate_assembly(data, stages, args.method, geometry=robot, rng=args.seed,
                                     options=_options(args), progress=progress)
     finally:
         progress.close()

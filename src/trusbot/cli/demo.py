@@ -45,7 +45,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             print(f"[{state['n'] + 1}/{len(DEMO_STEPS)}] {name}", file=sys.stderr)
         state["n"] += 1
     try:
-        r = run_demo(args.out, seed=args.seed, scenario=args.scenario, quick=args.quick,
+        r = run_demo(args.out, rng=args.seed, scenario=args.scenario, quick=args.quick,
                      geometry=geometry(args), step=step, force=args.force)
     finally:
         if bar is not None:

@@ -116,7 +116,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     import numpy as np
     tracker.rng = np.random.default_rng([args.seed, 1])
     robot = VirtualRobot(geometry(args), truth=truth, scenario=args.scenario, tracker=tracker,
-                         seed=args.seed, clock=WallClock(args.speed))
+                         rng=args.seed, clock=WallClock(args.speed))
     try:
         server = SimServer(robot, ads_port=args.ads_port, igtl_port=args.igtl_port, rate_hz=args.rate_hz,
                            watchdog_timeout_s=args.watchdog_s)
@@ -152,7 +152,7 @@ def _open(args: argparse.Namespace):
             raise TrusbotError(f"--device {item!r}: expected TOOL=NAME with TOOL one of {', '.join(devices)}")
         devices[tool] = name
     if args.robot == "twin":
-        robot = open_robot("twin", geometry=geometry(args), scenario=args.scenario, seed=args.seed)
+        robot = open_robot("twin", geometry=geometry(args), scenario=args.scenario, rng=args.seed)
     else:
         robot = open_robot(args.robot, geometry=geometry(args))
     options: dict[str, object] = {}

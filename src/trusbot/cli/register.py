@@ -101,7 +101,7 @@ def _cmd_simulate_fiducials(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.image_noise_mm) and args.image_noise_mm >= 0):
         raise TrusbotError(f"--image-noise-mm {args.image_noise_mm} must be a finite number >= 0")
     robot = _robot(args, "fiducials")
-    image = TRUSImage.with_error(geometry(args), sigma_mm=args.image_noise_mm, seed=args.seed)
+    image = TRUSImage.with_error(geometry(args), sigma_mm=args.image_noise_mm, rng=args.seed)
     data = collect_fiducials(robot, image, calibration(args.params))
     write_fiducials_csv(args.out, data)
     t = image.true_base_from_image[:3, 3]

@@ -62,7 +62,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         from ._robots import open_robot
         robot = open_robot(args.robot, geometry=robot_geometry)
     else:
-        robot = VirtualRobot(robot_geometry, scenario=args.scenario, seed=args.seed,
+        robot = VirtualRobot(robot_geometry, scenario=args.scenario, rng=args.seed,
                              clock=WallClock(speed=args.speed))
     loaded = load_params(args.params, robot_geometry)
     calibration_used(loaded, ["stages.top", "stages.bottom", "assembly"], "serve (planning)")

@@ -69,7 +69,7 @@ def _twin_options(s: argparse.ArgumentParser) -> None:
 def _robot(args: argparse.Namespace, experiment: str):
     from ..twin import simulation_twin
     truth = calibration(args.truth) if args.truth else None
-    return simulation_twin(experiment, seed=args.seed, geometry=geometry(args), truth=truth,
+    return simulation_twin(experiment, rng=args.seed, geometry=geometry(args), truth=truth,
                            scenario=args.scenario,
                            sigma_mm=0.015 if args.sigma_mm is None else args.sigma_mm)
 

@@ -112,7 +112,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
     from ..twin import VirtualRobot
     from ..viz import record_insertion
-    twin = VirtualRobot(robot, truth=cal, scenario="ideal", seed=0)
+    twin = VirtualRobot(robot, truth=cal, scenario="ideal", rng=0)
     twin.home()
     motion = record_insertion(twin, target, max_frames=args.max_frames)
     if plan is not None:

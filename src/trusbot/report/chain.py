@@ -15,6 +15,7 @@ import numpy as np
 from ..calibration.registration import register
 from ..errors import UnreachableError
 from ..params import Calibration, RobotGeometry
+from ..randomness import RNGLike, seed_from
 from ..planning import plan
 from ..twin.imaging import TRUSImage, collect_fiducials, fiducial_joints, move_to_plan
 from ..twin.robot import VirtualRobot
@@ -24,7 +25,7 @@ __all__ = ["run_chain"]
 
 
 def run_chain(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeometry, *,
-              seed: int = 0, n_targets: int = 20, grid_points: int = 15) -> dict:
+              rng: RNGLike = 0, n_targets: int = 20, grid_points: int = 15) -> dict:
     """Registration, predicted against actual tip errors, and the radius map (results.json part).
 
     Parameters
@@ -34,15 +35,17 @@ def run_chain(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeom
     calibration : Calibration
         Its MAP calibration (stages and assembly, with covariances).
     geometry : RobotGeometry
-    seed : int
-        Seeds the image's localisation noise and the targets.
+    rng : int, numpy.random.Generator or None
+        Seeds the image's localisation noise and the targets (streams of one seed,
+        :mod:`trusbot.randomness`).
     n_targets : int
         Targets picked in the image and driven.
     grid_points : int
         Per side of the insertion-plane grid of the radius map.
     """
+    seed = seed_from(rng)
     rng = np.random.default_rng([seed, 31])
-    image = TRUSImage.with_error(geometry, seed=seed)
+    image = TRUSImage.with_error(geometry, rng=seed)
     fid = collect_fiducials(robot, image, calibration)
     robot_sources = sources_from_calibration(calibration, joint_resolution=robot.drive.resolution())
     base_cov = robot_tip_covariance(fiducial_joints(fid), robot_sources, geometry=geometry,

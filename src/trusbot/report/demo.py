@@ -37,6 +37,7 @@ from ..kinematics.stage import stage_reach_mm
 from ..params import Calibration, RobotGeometry, StageGeometry
 from ..planning import plan_from_image
 from ..protocols import assembly_protocol, grid_points, single_stage_protocol, verification_protocol
+from ..randomness import RNGLike, seed_from
 from ..twin import VirtualRobot, run_assembly_protocol, run_stage_protocol
 from ..workspace import analyse_workspace
 from ..viz import (PlannedInsertion, insertion_animation, insertion_figure, record_insertion,
@@ -110,7 +111,7 @@ def check_demo_folder(out_dir: str | Path, *, force: bool = False,
     return out
 
 
-def run_demo(out_dir: str | Path = "trusbot-demo", *, seed: int = 0, scenario: str = "paper",
+def run_demo(out_dir: str | Path = "trusbot-demo", *, rng: RNGLike = 0, scenario: str = "paper",
              quick: bool = False, geometry: RobotGeometry = RobotGeometry(),
              step: Callable[[str], None] | None = None, force: bool = False) -> dict:
     """Run the experiment and write report.html, results.json, figures, calibration.json, data/.
@@ -126,8 +127,9 @@ def run_demo(out_dir: str | Path = "trusbot-demo", *, seed: int = 0, scenario: s
         ``force`` (see :func:`check_demo_folder`).
     force : bool
         Replace an earlier report's files.
-    seed : int
-        Seeds the twin and the stochastic solvers: the same seed gives the same numbers.
+    rng : int, numpy.random.Generator or None
+        Seeds the twin and the stochastic solvers: the same seed gives the same numbers
+        (a Generator gives one seed, recorded in the report; :mod:`trusbot.randomness`).
     scenario : {"paper", "ideal"}
     quick : bool
         Smaller swarms and workspace grid (for tests); the protocols are unchanged.
@@ -148,7 +150,7 @@ def run_demo(out_dir: str | Path = "trusbot-demo", *, seed: int = 0, scenario: s
     stage = Path(tempfile.mkdtemp(prefix=".trusbot-demo-", dir=final))
     done = False
     try:
-        results = _run(stage, seed=seed, scenario=scenario, quick=quick, geometry=geometry, step=step)
+        results = _run(stage, seed=seed_from(rng), scenario=scenario, quick=quick, geometry=geometry, step=step)
         (final / "data").mkdir(exist_ok=True)
         for name in DEMO_FILES:
             move_into_place(stage / name, final / name)
@@ -177,7 +179,7 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
     # 1. homing ------------------------------------------------------------------------
     say("homing")
     t0 = time.perf_counter()
-    robot = VirtualRobot(geometry, scenario=scenario, seed=seed)
+    robot = VirtualRobot(geometry, scenario=scenario, rng=seed)
     results["meta"]["tracker_sigma_mm"] = robot.tracker.sigma_mm
     results["meta"]["repeatability_mm"] = {s: robot.scenario.stage(s).repeatability_mm for s in ("top", "bottom")}
     robot.home()
@@ -228,7 +230,7 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
             "stage", stage=stage, protocol="radial", source="twin", scenario=scenario, seed=str(seed)))
         rows, objs = {}, {}
         for k, method in enumerate(METHODS):
-            r = calibrate_stage(data, method, geometry=geometry.stage(stage), seed=seed + k,
+            r = calibrate_stage(data, method, geometry=geometry.stage(stage), rng=seed + k,
                                 options=options)
             objs[method] = r
             rows[method] = _stage_row(r)
@@ -255,7 +257,7 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
     calibrations, asm_rows = {}, {}
     for method in ("infopso", "map"):
         stages = calibration_from_results(stage_objs["top"][method], stage_objs["bottom"][method])
-        r = calibrate_assembly(asm_data, stages, method, geometry=geometry, seed=seed + 7, options=options)
+        r = calibrate_assembly(asm_data, stages, method, geometry=geometry, rng=seed + 7, options=options)
         calibrations[method] = calibration_from_results(stage_objs["top"][method],
                                                         stage_objs["bottom"][method], r)
         asm_rows[method] = {**_assembly_row(r, geometry)}
@@ -316,7 +318,7 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
     # 8. the whole chain: registration from needle-tip fiducials, the tip-error budget ------------
     say("registration and tip error")
     t0 = time.perf_counter()
-    results["chain"] = run_chain(robot, calibrations["map"], geometry, seed=seed)
+    results["chain"] = run_chain(robot, calibrations["map"], geometry, rng=seed)
     chain_figure(results["chain"], out / "tip_error.png")
     clock("registration and tip error", t0)
 
@@ -366,9 +368,9 @@ def _stage_variants(data, geometry: StageGeometry, infopso_result, seed: int,
     equal = dataclasses.replace(options, pso=dataclasses.replace(
         options.pso, max_iter=max(1, budget // n - 1)))
     return {
-        "infopso_paper_rule": _stage_row(calibrate_stage(data, "infopso", geometry=geometry, seed=seed,
+        "infopso_paper_rule": _stage_row(calibrate_stage(data, "infopso", geometry=geometry, rng=seed,
                                                          options=paper_rule)),
-        "pso_equal_budget": _stage_row(calibrate_stage(data, "pso", geometry=geometry, seed=seed + 1,
+        "pso_equal_budget": _stage_row(calibrate_stage(data, "pso", geometry=geometry, rng=seed + 1,
                                                        options=equal)),
         "pso_max_iter": options.pso.max_iter, "pso_particles": n, "infopso_nfev": budget,
     }
@@ -427,7 +429,7 @@ def _insertion_pictures(out: Path, planned: tuple, calibration: Calibration,
     picture = PlannedInsertion.from_plan(plan)
     save_figure(insertion_figure(picture, geometry, calibration, start_joints=start,
                                  start_label="before the insertion"), out / "insertion_3d.png")
-    twin = VirtualRobot(geometry, truth=calibration, scenario="ideal", seed=seed)
+    twin = VirtualRobot(geometry, truth=calibration, scenario="ideal", rng=seed)
     twin.home()
     retracted = np.array(start, float)
     retracted[7] = 0.0

@@ -27,6 +27,7 @@ from ..calibration.two_step import calibration_from_results
 from ..errors import HardwareFault, UnreachableError
 from ..params import AssemblyErrors, Calibration, RobotGeometry, StageErrors
 from ..planning import plan
+from ..randomness import RNGLike, as_generator, seed_from
 from ..uncertainty import (mahalanobis2, robot_tip_covariance, sources_from_calibration,
                            tip_error_budget)
 from .experiments import run_assembly_protocol, run_stage_protocol
@@ -77,9 +78,10 @@ class CoverageResult:
                 "mean_fre_mm": float(np.mean(self.fre_mm)), "mean_tre_mm": float(np.mean(self.tre_mm))}
 
 
-def draw_truth(rng: np.random.Generator,
+def draw_truth(rng: RNGLike = None,
                tolerances: ManufacturingTolerances = ManufacturingTolerances()) -> Calibration:
-    """True errors of one robot drawn from the tolerances (Gaussian, 1 σ each)."""
+    """True errors of one robot drawn from the tolerances (Gaussian, 1 σ each; ``rng`` one stream)."""
+    rng = as_generator(rng)
     sd = tolerances.stage_sd()
     return Calibration(top=StageErrors.from_array(rng.normal(0.0, sd)),
                        bottom=StageErrors.from_array(rng.normal(0.0, sd)),
@@ -94,10 +96,12 @@ def _targets(rng: np.random.Generator, n: int) -> np.ndarray:
     return np.column_stack([r * np.cos(a), r * np.sin(a), rng.uniform(-220.0, -170.0, n)])
 
 
-def coverage_trial(seed: int, *, scenario: str = "paper", n_targets: int = 10,
+def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int = 10,
                    geometry: RobotGeometry = RobotGeometry(), image_sigma_mm: float = 0.3,
                    stage_protocol=None, max_redraws: int = 20):
     """One twin robot through the whole chain; returns per-target arrays and registration figures.
+
+    ``rng`` seeds the robot drawn, its twin and the image (streams of one seed, :mod:`trusbot.randomness`).
 
     Returns
     -------
@@ -105,12 +109,13 @@ def coverage_trial(seed: int, *, scenario: str = "paper", n_targets: int = 10,
         ``mahalanobis2``, ``radius_95_mm``, ``error_mm`` (arrays (k,)), ``fre_mm``, ``tre_mm``,
         ``redrawn``, ``unreachable``.
     """
-    rng = np.random.default_rng([seed, 4242])
+    seed = seed_from(rng)
+    draws = np.random.default_rng([seed, 4242])
     protocol = stage_protocol or single_stage_protocol()
     options = CalibrationOptions()
     redrawn = 0
     for _attempt in range(max_redraws + 1):
-        robot = VirtualRobot(geometry, truth=draw_truth(rng), scenario=scenario, seed=seed)
+        robot = VirtualRobot(geometry, truth=draw_truth(draws), scenario=scenario, rng=seed)
         try:
             robot.home()
             results = {s: calibrate_stage(run_stage_protocol(robot, s, protocol), "map",
@@ -120,9 +125,9 @@ def coverage_trial(seed: int, *, scenario: str = "paper", n_targets: int = 10,
             asm = calibrate_assembly(run_assembly_protocol(robot, assembly_protocol()), stages, "map",
                                      geometry=geometry, options=options)
             cal = calibration_from_results(results["top"], results["bottom"], asm)
-            image = TRUSImage.with_error(geometry, rotation_rad=rng.normal(0.0, 0.02, 3),
-                                         translation_mm=rng.normal(0.0, 2.0, 3),
-                                         sigma_mm=image_sigma_mm, seed=seed)
+            image = TRUSImage.with_error(geometry, rotation_rad=draws.normal(0.0, 0.02, 3),
+                                         translation_mm=draws.normal(0.0, 2.0, 3),
+                                         sigma_mm=image_sigma_mm, rng=seed)
             fid = collect_fiducials(robot, image, cal)
             break
         except (HardwareFault, UnreachableError):
@@ -135,7 +140,7 @@ def coverage_trial(seed: int, *, scenario: str = "paper", n_targets: int = 10,
     sources = sources_from_calibration(cal, registration=reg, joint_resolution=robot.drive.resolution())
     m2, radius, err = [], [], []
     unreachable = 0
-    for true_target in _targets(rng, n_targets):
+    for true_target in _targets(draws, n_targets):
         # the lesion as the image shows it (picked exactly: its error is the registration's)
         image_point = (np.linalg.inv(image.true_base_from_image) @ np.append(true_target, 1.0))[:3]
         target = reg.to_base(image_point)
@@ -157,7 +162,7 @@ def coverage_trial(seed: int, *, scenario: str = "paper", n_targets: int = 10,
 
 
 def coverage_study(seeds, **kwargs) -> CoverageResult:
-    """:func:`coverage_trial` over several seeds, pooled."""
+    """:func:`coverage_trial` over several seeds (its ``rng``, one trial each), pooled."""
     trials = [coverage_trial(int(s), **kwargs) for s in seeds]
     return CoverageResult(
         mahalanobis2=np.concatenate([t["mahalanobis2"] for t in trials]),

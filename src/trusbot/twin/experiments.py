@@ -1,7 +1,7 @@
 """The paper's experiments run on a driver and measured by its tracker (§4.1–4.3).
 
-:func:`simulation_twin` builds the twin ``trusbot simulate`` measures with, from the seed and
-the experiment, so that its files can be reproduced from the library.
+:func:`simulation_twin` builds the twin ``trusbot simulate`` measures with, from ``rng`` (the
+CLI's ``--seed``) and the experiment, so that its files can be reproduced from the library.
 """
 
 from __future__ import annotations
@@ -16,6 +16,7 @@ from ..io.measurements import AssemblyData, StageData
 from ..kinematics.stage import stage_ik
 from ..params import STAGE_JOINTS, Calibration, RobotGeometry
 from ..protocols import AssemblyProtocol, StageProtocol
+from ..randomness import RNGLike, seed_from
 from .robot import VirtualRobot
 from .scenarios import Scenario
 from .tracker import OpticalTracker
@@ -45,8 +46,10 @@ class TwinSeeds:
     tracker: tuple[int, ...]
 
 
-def seeds_for(seed: int, experiment: str) -> TwinSeeds:
+def seeds_for(rng: RNGLike, experiment: str) -> TwinSeeds:
     """The seeds ``trusbot simulate --seed SEED`` uses for ``experiment`` (one of :data:`SIMULATIONS`).
+
+    ``rng`` is the seed (or a Generator it is drawn from, :mod:`trusbot.randomness`).
 
     Examples
     --------
@@ -56,10 +59,11 @@ def seeds_for(seed: int, experiment: str) -> TwinSeeds:
     if experiment not in SIMULATIONS:
         raise ConfigError(f"unknown experiment '{experiment}': expected one of {', '.join(SIMULATIONS)}")
     k = SIMULATIONS.index(experiment)
+    seed = seed_from(rng)
     return TwinSeeds(robot=seed + 7919 * k, tracker=(seed, 1, k))
 
 
-def simulation_twin(experiment: str, *, seed: int = 0, geometry: RobotGeometry = RobotGeometry(),
+def simulation_twin(experiment: str, *, rng: RNGLike = 0, geometry: RobotGeometry = RobotGeometry(),
                     truth: Calibration | None = None, scenario: Scenario | str = "paper",
                     sigma_mm: float = 0.015) -> VirtualRobot:
     """The twin ``trusbot simulate`` runs ``experiment`` on (seeds from :func:`seeds_for`).
@@ -68,7 +72,8 @@ def simulation_twin(experiment: str, *, seed: int = 0, geometry: RobotGeometry =
     ----------
     experiment : str
         One of :data:`SIMULATIONS`.
-    seed : int
+    rng : int, numpy.random.Generator or None
+        The seed (``--seed``), or a Generator to draw it from (:mod:`trusbot.randomness`).
     geometry : RobotGeometry
     truth : Calibration, optional
         The twin's true errors (default: the paper's Table 5).
@@ -77,9 +82,9 @@ def simulation_twin(experiment: str, *, seed: int = 0, geometry: RobotGeometry =
     sigma_mm : float
         Tracker noise per axis, mm.
     """
-    seeds = seeds_for(seed, experiment)
+    seeds = seeds_for(rng, experiment)
     tracker = OpticalTracker(sigma_mm=sigma_mm, rng=np.random.default_rng(list(seeds.tracker)))
-    return VirtualRobot(geometry, truth=truth, scenario=scenario, tracker=tracker, seed=seeds.robot)
+    return VirtualRobot(geometry, truth=truth, scenario=scenario, tracker=tracker, rng=seeds.robot)
 
 Progress = Callable[[int], None] | None
 

@@ -25,6 +25,7 @@ from ..errors import ConfigError
 from ..io.fiducials import FiducialData
 from ..kinematics.robot import robot_fk
 from ..params import JOINT_NAMES, Calibration, ProbeGeometry, RobotGeometry
+from ..randomness import RNGLike, seed_from
 from ..planning import plan
 from ..safety import insert_holding, insertion_steps
 from .robot import VirtualRobot
@@ -61,6 +62,7 @@ class TRUSImage:
     sigma_mm : float
         Fiducial/target localisation error per axis in the image, mm.
     rng : numpy.random.Generator
+        Its noise stream (a Generator: it holds the state of a running tracker).
     """
 
     true_base_from_image: np.ndarray
@@ -79,13 +81,16 @@ class TRUSImage:
     def with_error(cls, geometry: RobotGeometry = RobotGeometry(), *,
                    rotation_rad: Sequence[float] | np.ndarray = (0.012, -0.008, 0.02),
                    translation_mm: Sequence[float] | np.ndarray = (1.5, -1.0, 2.0), sigma_mm: float = 0.3,
-                   seed: int = 0) -> TRUSImage:
-        """The nominal image frame moved by a rotation vector and a translation (the true error)."""
+                   rng: RNGLike = 0) -> TRUSImage:
+        """The nominal image frame moved by a rotation vector and a translation (the true error).
+
+        ``rng`` seeds the localisation noise (stream 17 of ``seed_from(rng)``, :mod:`trusbot.randomness`).
+        """
         E = np.eye(4)
         E[:3, :3] = rotation_from_rotvec(rotation_rad)
         E[:3, 3] = np.asarray(translation_mm, float)
         return cls(nominal_base_from_image(geometry.probe) @ E, sigma_mm,
-                   np.random.default_rng([seed, 17]))
+                   np.random.default_rng([seed_from(rng), 17]))
 
     @property
     def true_image_from_base(self) -> np.ndarray:

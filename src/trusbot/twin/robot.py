@@ -37,6 +37,7 @@ from ..kinematics.probe import probe_point
 from ..kinematics.robot import joint_limits
 from ..kinematics.stage import singularity_margin_rad, stage_fk
 from ..params import JOINT_NAMES, STAGE_JOINTS, Calibration, RobotGeometry
+from ..randomness import RNGLike, seed_from
 from ..safety import check_move
 from .clock import Clock, SimulatedClock
 from .scenarios import Scenario, get_scenario
@@ -140,9 +141,9 @@ class VirtualRobot:
         Unmodeled effects (``"ideal"`` or ``"paper"``).
     tracker : OpticalTracker, optional
     drive : DriveConfig
-    seed : int
+    rng : int, numpy.random.Generator or None
         Seeds the power-up pose, homing phase, repeatability and (if no tracker is
-        given) tracker noise.
+        given) tracker noise: independent streams of one seed (:mod:`trusbot.randomness`).
     clock : Clock, optional
         The twin's time (default: a :class:`~trusbot.twin.clock.SimulatedClock`,
         advanced by :meth:`advance` and by waiting; ``serve`` passes a
@@ -151,12 +152,13 @@ class VirtualRobot:
 
     def __init__(self, geometry: RobotGeometry = RobotGeometry(), truth: Calibration | None = None,
                  scenario: Scenario | str = "ideal", tracker: OpticalTracker | None = None,
-                 drive: DriveConfig = DriveConfig(), seed: int = 0, clock: Clock | None = None) -> None:
+                 drive: DriveConfig = DriveConfig(), rng: RNGLike = 0, clock: Clock | None = None) -> None:
         self._geometry = geometry
         self.truth = twin_truth() if truth is None else truth
         self.scenario = get_scenario(scenario) if isinstance(scenario, str) else scenario
         self.drive = drive
         self.clock: Clock = SimulatedClock() if clock is None else clock
+        seed = seed_from(rng)
         self.rng = np.random.default_rng(seed)
         self._serial_rng = np.random.default_rng([seed, 3])  # the serial joints' homing phase
         self.tracker = tracker if tracker is not None else OpticalTracker(

@@ -32,6 +32,7 @@ class OpticalTracker:
     tracker_from_base : ndarray, shape (4, 4)
         Homogeneous registration: tracker coordinates of a base-frame point.
     rng : numpy.random.Generator
+        Its noise stream (a Generator: it holds the state of a running tracker).
     """
 
     sigma_mm: float = 0.015
