@@ -117,3 +117,15 @@ def test_python_dash_m_entry_point():
     out = subprocess.run([sys.executable, "-m", "trusbot", "plan", "--target", "0", "0", "-200", "--json"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0 and json.loads(out.stdout)["joints"]["needle_insertion_mm"] == pytest.approx(70.0)
+
+
+def test_ik_of_a_huge_coordinate_is_unreachable_without_a_numpy_warning(tmp_path, capsys):
+    import warnings
+    path = tmp_path / "p.csv"
+    path.write_text("x_mm,y_mm\n1e308,0\n10,20\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # an overflow in the IK kernel fails here
+        assert main(["ik", "--stage", "top", "--in", str(path)]) == 3
+    out = capsys.readouterr()
+    assert [r["status"] for r in _rows(out.out)] == ["unreachable", "ok"]
+    assert "Warning" not in out.err

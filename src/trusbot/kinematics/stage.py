@@ -490,7 +490,7 @@ def _ik_branch_kernel(x: np.ndarray, geometry: StageGeometry, sign: float):
     two_pi = 2.0 * math.pi
 
     def kernel(p: np.ndarray, q_out: np.ndarray, delta_out: np.ndarray) -> None:
-        with np.errstate(invalid="ignore", divide="ignore"):
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):  # 1e308 targets: inf, refused
             qx = p[:, 0] - dx
             qy = p[:, 1] - dy
             rho = qx * qx
