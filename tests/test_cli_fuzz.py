@@ -103,7 +103,8 @@ BAD_PORTS = ["70000", "-1", "65536", "abc"]
 
 # --------------------------------------------------------------------------- commands
 # {name} placeholders are good inputs; each is replaced in turn by the bad values of its kind.
-KINDS = {"stage": "csv", "joints": "csv", "points": "csv", "assembly": "csv", "cal": "json",
+KINDS = {"stage": "csv", "joints": "csv", "points": "csv", "assembly": "csv", "fiducials": "csv",
+         "reg": "json", "cal": "json",
          "toml": "toml", "out": "out", "fig": "fig", "dir": "out", "float": "float",
          "int": "int", "seed": "seed", "port": "port"}
 TEMPLATES = [
@@ -138,6 +139,8 @@ TEMPLATES = [
     "--speed {float} --rate-hz {float} --watchdog-s {float} --config {toml}",
     "view --joints 0.1 0.8 0.1 0.8 0.1 0.8 0 {float} --out {fig} --params {cal} --config {toml}",
     "view --plan-json {cal} --out {fig}",
+    "register {fiducials} --out {out} --json",
+    "plan --image 1 2 -50 --registration {reg} --params {cal} --json",
 ]
 # An output that is one of the command's inputs, through its own name or a link.
 CLASHES = [
@@ -176,12 +179,19 @@ def _good_files(folder: Path) -> dict[str, str]:
                      {k: np.asarray(v)[::10] for k, v in full.labels.items()})
     write_table(folder / "assembly.csv", run_assembly_protocol(robot, few).columns())
     write_calibration(folder / "cal.json", Calibration.paper_table5())
+    image = np.random.default_rng(0).uniform(-20, 20, (8, 3))
+    base = image + [0.0, -45.0, -150.0]
+    write_table(folder / "fiducials.csv", {**{f"image_{a}_mm": image[:, i] for i, a in enumerate("xyz")},
+                                           **{f"base_{a}_mm": base[:, i] for i, a in enumerate("xyz")}})
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        assert main(["register", str(folder / "fiducials.csv"), "--out", str(folder / "reg.json")]) == 0
     (folder / "geometry.toml").write_text("[planning]\nmax_tilt_deg = 25.0\n")
     (folder / "sub").mkdir()
     (folder / "sub.png").mkdir()
     os.mkfifo(folder / "fifo")
     return {"stage": "stage.csv", "joints": "joints.csv", "points": "points.csv",
-            "assembly": "assembly.csv", "cal": "cal.json", "toml": "geometry.toml",
+            "assembly": "assembly.csv", "fiducials": "fiducials.csv", "reg": "reg.json",
+            "cal": "cal.json", "toml": "geometry.toml",
             "out": "out.x", "fig": "figure.png", "dir": "report", "float": "1.5", "int": "8",
             "seed": "3", "port": "0"}
 

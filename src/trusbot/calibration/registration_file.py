@@ -21,6 +21,7 @@ import numpy as np
 from .registration import Registration, register
 from ..errors import DataFileError
 from ..io.atomic import write_text_atomic
+from ..io.reading import load_json
 
 __all__ = ["REGISTRATION_SCHEMA", "read_registration", "write_registration",
            "registration_from_dict", "registration_to_dict"]
@@ -92,15 +93,8 @@ def registration_from_dict(data: Any, source: str = "<registration>") -> Registr
 def read_registration(path: str | Path) -> Registration:
     """Read and validate a registration file (DataFileError naming the problem)."""
     path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except OSError as exc:
-        raise DataFileError(path, f"cannot read: {exc.strerror or exc}") from None
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as exc:
-        raise DataFileError(path, f"not valid JSON: {exc.msg}", line=exc.lineno) from None
-    return registration_from_dict(data, str(path))
+    # bounded, regular files only, UTF-8 and JSON errors with their line (as every input)
+    return registration_from_dict(load_json(path, what="registration file"), str(path))
 
 
 def write_registration(path: str | Path, reg: Registration) -> None:

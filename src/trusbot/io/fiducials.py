@@ -19,6 +19,7 @@ import numpy as np
 from ..errors import DataFileError
 from ..params import JOINT_NAMES
 from .measurements import Column, parse_table, write_table
+from .reading import MAX_CSV_BYTES, read_text
 
 __all__ = ["FIDUCIAL_COLUMNS", "FiducialData", "read_fiducials_csv", "write_fiducials_csv"]
 
@@ -87,12 +88,7 @@ def read_fiducials_csv(path: str | Path, *, min_rows: int = 3) -> FiducialData:
         column), and fewer than 3 rows.
     """
     path = Path(path)
-    try:
-        raw = path.read_text(encoding="utf-8-sig")
-    except OSError as exc:
-        raise DataFileError(path, f"cannot read: {exc.strerror or exc}") from None
-    except UnicodeDecodeError:
-        raise DataFileError(path, "not a text (UTF-8) CSV file") from None
+    raw = read_text(path, max_bytes=MAX_CSV_BYTES, what="fiducial file")  # bounded: not /dev/zero
     t = parse_table(raw, FIDUCIAL_COLUMNS, source=str(path), min_rows=min_rows, what="fiducials")
     # the same rule as parse_table: blank lines keep their numbers and are skipped
     numbered = [i + 1 for i, r in enumerate(csv.reader(io.StringIO(raw))) if any(c.strip() for c in r)]
