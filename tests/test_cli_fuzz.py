@@ -104,6 +104,7 @@ BAD_PORTS = ["70000", "-1", "65536", "abc"]
 # --------------------------------------------------------------------------- commands
 # {name} placeholders are good inputs; each is replaced in turn by the bad values of its kind.
 KINDS = {"stage": "csv", "joints": "csv", "points": "csv", "assembly": "csv", "fiducials": "csv",
+         "probe": "csv", "needle": "csv",
          "reg": "json", "cal": "json",
          "toml": "toml", "out": "out", "fig": "fig", "dir": "out", "float": "float",
          "int": "int", "seed": "seed", "port": "port"}
@@ -141,6 +142,10 @@ TEMPLATES = [
     "view --plan-json {cal} --out {fig}",
     "register {fiducials} --out {out} --json",
     "plan --image 1 2 -50 --registration {reg} --params {cal} --json",
+    "simulate probe --out {out} --truth {cal} --seed {seed} --sigma-mm {float} --marker-mm {float} 0 40",
+    "simulate needle --out {out} --params {cal} --truth {cal} --seed {seed}",
+    "calibrate probe {probe} --params {cal} --method map --out {out} --marker-mm 25 {float} 40",
+    "calibrate needle {needle} --params {cal} --method lm --out {out} --config {toml}",
 ]
 # An output that is one of the command's inputs, through its own name or a link.
 CLASHES = [
@@ -156,6 +161,9 @@ CLASHES = [
     "collect stage --stage top --protocol joints.csv --params cal.json --out {same}",
     "collect stage --stage top --protocol joints.csv --out {same} --resume",
     "view --joints 0.1 0.8 0.1 0.8 0.1 0.8 0 0 --params cal.json --out {same}",
+    "calibrate probe probe.csv --params cal.json --out {same}",
+    "calibrate needle needle.csv --params cal.json --out {same}",
+    "simulate needle --params cal.json --out {same}",
 ]
 
 
@@ -179,6 +187,12 @@ def _good_files(folder: Path) -> dict[str, str]:
                      {k: np.asarray(v)[::10] for k, v in full.labels.items()})
     write_table(folder / "assembly.csv", run_assembly_protocol(robot, few).columns())
     write_calibration(folder / "cal.json", Calibration.paper_table5())
+    from trusbot.protocols import needle_protocol, probe_protocol
+    from trusbot.twin import run_needle_protocol, run_probe_protocol
+    write_table(folder / "probe.csv", run_probe_protocol(robot, probe_protocol(rotations=3, translations=3,
+                                                                               repetitions=1)).columns())
+    write_table(folder / "needle.csv", run_needle_protocol(robot, needle_protocol(poses=2, depths=2,
+                                                                                  rotations=2)).columns())
     image = np.random.default_rng(0).uniform(-20, 20, (8, 3))
     base = image + [0.0, -45.0, -150.0]
     write_table(folder / "fiducials.csv", {**{f"image_{a}_mm": image[:, i] for i, a in enumerate("xyz")},
@@ -191,6 +205,7 @@ def _good_files(folder: Path) -> dict[str, str]:
     os.mkfifo(folder / "fifo")
     return {"stage": "stage.csv", "joints": "joints.csv", "points": "points.csv",
             "assembly": "assembly.csv", "fiducials": "fiducials.csv", "reg": "reg.json",
+            "probe": "probe.csv", "needle": "needle.csv",
             "cal": "cal.json", "toml": "geometry.toml",
             "out": "out.x", "fig": "figure.png", "dir": "report", "float": "1.5", "int": "8",
             "seed": "3", "port": "0"}

@@ -1,4 +1,5 @@
-"""Calibration: informative values, PSO and InfoPSO (the paper's), LM and MAP, verification.
+"""Calibration: informative values, PSO and InfoPSO (the paper's), LM and MAP, verification;
+the serial parts (probe manipulator, needle driver: :mod:`.serial`).
 
 Names are imported on first use (``trusbot.calibration.calibrate_stage`` loads the solvers,
 ``trusbot.calibration.METHODS`` does not).
@@ -24,6 +25,8 @@ if TYPE_CHECKING:
     from .pso import PSOOptions, PSOResult, pso
     from .registration import Registration, RegistrationError, register, rigid_fit
     from .result import CalibrationResult
+    from .serial import (Identifiability, SerialCalibrationResult, calibrate_needle, calibrate_probe,
+                         needle_identifiability, probe_identifiability)
     from .two_step import TwoStepResult, calibrate_two_step, calibration_from_results, with_result
     from .verify import PAPER_VERIFICATION, VerificationResult, verify
 
@@ -40,6 +43,8 @@ __all__ = [
     "design_poses", "evaluate_poses",
     "LSFit", "fit_lm", "fit_map",
     "Registration", "RegistrationError", "register", "rigid_fit",
+    "Identifiability", "SerialCalibrationResult", "calibrate_probe", "calibrate_needle",
+    "probe_identifiability", "needle_identifiability",
 ]
 
 __getattr__, __dir__ = lazy_names(__name__, {
@@ -58,6 +63,8 @@ __getattr__, __dir__ = lazy_names(__name__, {
     **dict.fromkeys(("ManufacturingTolerances", "PHYSICAL_LENGTH_LIMIT_MM"), ".priors"),
     **dict.fromkeys(("PSOOptions", "PSOResult", "pso"), ".pso"),
     "CalibrationResult": ".result",
+    **dict.fromkeys(("Identifiability", "SerialCalibrationResult", "calibrate_probe", "calibrate_needle",
+                     "probe_identifiability", "needle_identifiability"), ".serial"),
     **dict.fromkeys(("Registration", "RegistrationError", "register", "rigid_fit"), ".registration"),
     **dict.fromkeys(("TwoStepResult", "calibrate_two_step", "calibration_from_results", "with_result"),
                     ".two_step"),

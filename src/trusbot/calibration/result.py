@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..params import AssemblyErrors, StageErrors
+from ..params import AssemblyErrors, NeedleErrors, ProbeErrors, StageErrors
 from .identifiability import Observability
 from .priors import PHYSICAL_LENGTH_LIMIT_MM
 from .solver_result import SolverResult
@@ -26,7 +26,7 @@ class CalibrationResult(SolverResult):
     ----------
     method : str
         ``infopso``, ``pso``, ``lm`` or ``map``.
-    parameters : StageErrors or AssemblyErrors
+    parameters : StageErrors, AssemblyErrors, ProbeErrors or NeedleErrors
     initial_error_mm, average_error_mm : float
         sqrt of the fitness (eq. 7 or 8) at zero errors and at the result.
     seconds : float
@@ -51,7 +51,7 @@ class CalibrationResult(SolverResult):
     """
 
     method: str
-    parameters: StageErrors | AssemblyErrors
+    parameters: StageErrors | AssemblyErrors | ProbeErrors | NeedleErrors
     initial_error_mm: float
     average_error_mm: float
     seconds: float

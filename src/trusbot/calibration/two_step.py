@@ -6,7 +6,7 @@ import dataclasses
 from dataclasses import dataclass
 
 from ..io.measurements import AssemblyData, StageData
-from ..params import AssemblyErrors, Calibration, RobotGeometry, StageErrors
+from ..params import AssemblyErrors, Calibration, NeedleErrors, ProbeErrors, RobotGeometry, StageErrors
 from ..randomness import RNGLike, seed_from
 from .calibrate import CalibrationOptions, calibrate_assembly, calibrate_stage
 from .result import CalibrationResult
@@ -23,7 +23,8 @@ class TwoStepResult:
 
 
 def with_result(base: Calibration, part: str, result: CalibrationResult) -> Calibration:
-    """``base`` with one part (``"top"``, ``"bottom"`` or ``"assembly"``) replaced by a result.
+    """``base`` with one part (``"top"``, ``"bottom"``, ``"assembly"``, ``"probe"`` or ``"needle"``)
+    replaced by a result.
 
     The result's method, standard deviations, covariance and residual σ are kept in
     ``meta["method"][part]``, ``meta["std"][part]``, ``meta["covariance"][part]`` and
@@ -36,11 +37,11 @@ def with_result(base: Calibration, part: str, result: CalibrationResult) -> Cali
         for ``"assembly"`` or the reverse), which would otherwise be stored in the wrong place.
     """
     params = result.parameters
-    if part == "assembly" and not isinstance(params, AssemblyErrors):
-        raise TypeError("with_result(part='assembly') needs a calibrate_assembly result, "
-                        f"got {type(params).__name__}")
-    if part != "assembly" and not isinstance(params, StageErrors):
-        raise TypeError(f"with_result(part={part!r}) needs a calibrate_stage result, "
+    kinds = {"assembly": (AssemblyErrors, "calibrate_assembly"), "probe": (ProbeErrors, "calibrate_probe"),
+             "needle": (NeedleErrors, "calibrate_needle")}
+    kind, maker = kinds.get(part, (StageErrors, "calibrate_stage"))
+    if not isinstance(params, kind):
+        raise TypeError(f"with_result(part={part!r}) needs a {maker} result, "
                         f"got {type(params).__name__}")
     meta = dict(base.meta)
     methods = meta.get("method")
@@ -67,6 +68,10 @@ def with_result(base: Calibration, part: str, result: CalibrationResult) -> Cali
             meta.pop(key, None)
     if isinstance(params, AssemblyErrors):
         return dataclasses.replace(base, assembly=params, meta=meta)
+    if isinstance(params, ProbeErrors):
+        return dataclasses.replace(base, probe=params, meta=meta)
+    if isinstance(params, NeedleErrors):
+        return dataclasses.replace(base, needle=params, meta=meta)
     return dataclasses.replace(base.with_stage(part, params), meta=meta)
 
 

@@ -1,4 +1,6 @@
-"""``informative``, ``calibrate stage|assembly``, ``verify``: the paper's calibration."""
+"""``informative``, ``calibrate stage|assembly``, ``verify``: the paper's calibration.
+
+``calibrate probe|needle`` (the serial parts) live in :mod:`._serial`."""
 
 from __future__ import annotations
 
@@ -18,7 +20,8 @@ def register(commands: argparse._SubParsersAction) -> None:
     s.add_argument("--json", action="store_true", help="print JSON instead of a table")
     s.add_argument("--figure", metavar="PNG", help="also draw the informative values here")
 
-    kinds = add_group(commands, "calibrate", help="identify stage errors or assembly offsets")
+    kinds = add_group(commands, "calibrate", help="identify stage errors, assembly offsets, or the "
+                      "probe manipulator's and needle driver's errors")
     s = add_command(kinds, "stage", _cmd_calibrate_stage, logs=True,
                     help="one stage's eight errors from its measurements (simulate stage, collect)")
     s.add_argument("csv", metavar="CSV", help="stage measurements")
@@ -32,6 +35,8 @@ def register(commands: argparse._SubParsersAction) -> None:
     s.add_argument("--params", metavar="CAL",
                    help="calibration with both stages' errors, from 'calibrate stage' (required)")
     _method_options(s)
+    from ._serial import add_calibrate_serial
+    add_calibrate_serial(kinds)
 
     s = add_command(commands, "verify", _cmd_verify,
                     help="original vs calibrated model at z = -140 and -200 mm")

@@ -1,4 +1,6 @@
-"""``simulate stage|assembly`` and ``design-poses``: measurements from the twin, and poses."""
+"""``simulate stage|assembly`` and ``design-poses``: measurements from the twin, and poses.
+
+``simulate probe|needle`` (the serial parts) live in :mod:`._serial`."""
 
 from __future__ import annotations
 
@@ -33,6 +35,8 @@ def register(commands: argparse._SubParsersAction) -> None:
     _twin_options(s)
     from .register import add_simulate_fiducials
     add_simulate_fiducials(kinds, _twin_options)
+    from ._serial import add_simulate_serial
+    add_simulate_serial(kinds, _twin_options)
 
     s = add_command(commands, "design-poses", _cmd_design_poses, logs=True,
                     help="choose N calibration poses that determine the model best")

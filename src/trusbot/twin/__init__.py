@@ -15,8 +15,9 @@ if TYPE_CHECKING:
                              neighbour_pairs, read_stage_protocol, single_stage_protocol,
                              stage_protocol_columns, verification_protocol)
     from .clock import Clock, SimulatedClock, WallClock
-    from .experiments import (SIMULATIONS, TwinSeeds, run_assembly_protocol, run_stage_protocol, seeds_for,
-                              simulation_twin)
+    from .experiments import (MARKER_MOUNTING_SD_MM, SIMULATIONS, TwinSeeds, run_assembly_protocol,
+                              run_needle_protocol, run_probe_protocol, run_stage_protocol, seeds_for,
+                              simulation_twin, true_marker_mm)
     from .robot import DriveConfig, HardwareFault, VirtualRobot
     from .scenarios import SCENARIOS, Scenario, StageEffects, get_scenario
     from .tracker import OpticalTracker
@@ -30,6 +31,7 @@ __all__ = [
     "read_stage_protocol", "stage_protocol_columns",
     "run_stage_protocol", "run_assembly_protocol", "SIMULATIONS", "TwinSeeds", "seeds_for",
     "simulation_twin", "twin_truth", "SERIAL_PROBE_TRUTH", "SERIAL_NEEDLE_TRUTH",
+    "run_probe_protocol", "run_needle_protocol", "true_marker_mm", "MARKER_MOUNTING_SD_MM",
 ]
 
 __getattr__, __dir__ = lazy_names(__name__, {
@@ -38,7 +40,8 @@ __getattr__, __dir__ = lazy_names(__name__, {
                      "verification_protocol"), "..protocols"),
     **dict.fromkeys(("Clock", "SimulatedClock", "WallClock"), ".clock"),
     **dict.fromkeys(("SIMULATIONS", "TwinSeeds", "run_assembly_protocol", "run_stage_protocol", "seeds_for",
-                     "simulation_twin"), ".experiments"),
+                     "simulation_twin", "run_probe_protocol", "run_needle_protocol", "true_marker_mm",
+                     "MARKER_MOUNTING_SD_MM"), ".experiments"),
     **dict.fromkeys(("DriveConfig", "HardwareFault", "VirtualRobot"), ".robot"),
     **dict.fromkeys(("SCENARIOS", "Scenario", "StageEffects", "get_scenario"), ".scenarios"),
     "OpticalTracker": ".tracker",

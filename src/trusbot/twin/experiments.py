@@ -12,22 +12,28 @@ from typing import Callable
 import numpy as np
 
 from ..errors import ConfigError
-from ..io.measurements import AssemblyData, StageData
+from ..io.measurements import AssemblyData, NeedleData, ProbeData, StageData
 from ..kinematics.stage import stage_ik
 from ..params import STAGE_JOINTS, Calibration, RobotGeometry
-from ..protocols import AssemblyProtocol, StageProtocol
+from ..protocols import DEFAULT_MARKER_MM, AssemblyProtocol, NeedleProtocol, ProbeProtocol, StageProtocol
 from ..randomness import RNGLike, seed_from
 from .robot import VirtualRobot
 from .scenarios import Scenario
 from .tracker import OpticalTracker
 
 __all__ = ["run_stage_protocol", "run_assembly_protocol", "SIMULATIONS", "TwinSeeds", "seeds_for",
-           "simulation_twin"]
+           "simulation_twin", "run_probe_protocol", "run_needle_protocol", "MARKER_MOUNTING_SD_MM",
+           "true_marker_mm"]
 
 #: The experiments ``trusbot simulate`` runs; each has its own random streams, so that (for one
 #: seed) the top and bottom stage files, and the calibration and verification files, are
 #: independent draws.
-SIMULATIONS = ("stage top", "stage bottom", "assembly calibration", "assembly verification", "fiducials")
+SIMULATIONS = ("stage top", "stage bottom", "assembly calibration", "assembly verification", "fiducials",
+               "probe", "needle")
+
+#: How far the twin's tracker marker sits from where it was meant to be mounted on the probe,
+#: mm (1 σ per axis, drawn per seed by :func:`true_marker_mm`).
+MARKER_MOUNTING_SD_MM = 2.0
 
 
 @dataclass(frozen=True)
@@ -162,3 +168,96 @@ def run_assembly_protocol(robot: VirtualRobot, protocol: AssemblyProtocol,
             progress(1)
     extra = {k: [str(int(v)) for v in vals] for k, vals in protocol.labels.items()}
     return AssemblyData(joints, ins, tip, extra)
+
+
+def true_marker_mm(rng: RNGLike = 0, nominal_mm=DEFAULT_MARKER_MM) -> np.ndarray:
+    """Where ``trusbot simulate probe --seed SEED`` mounts the marker in {P}, mm (3,).
+
+    The nominal position plus a mounting error of :data:`MARKER_MOUNTING_SD_MM` per axis, drawn
+    from its own stream of the seed (``rng``: the seed, or a Generator it is drawn from); the
+    twin's other draws are unchanged.
+    """
+    rng = np.random.default_rng([seed_from(rng), 2, SIMULATIONS.index("probe")])
+    return np.asarray(nominal_mm, float).reshape(3) + rng.normal(0.0, MARKER_MOUNTING_SD_MM, 3)
+
+
+def run_probe_protocol(robot: VirtualRobot, protocol: ProbeProtocol, *, marker_mm=None,
+                       progress: Progress = None) -> ProbeData:
+    """Move the probe through ``protocol`` and record its encoder joints and the marker.
+
+    The needle is retracted first (the probe may not move with it inserted); the positioner
+    holds still.
+
+    Parameters
+    ----------
+    robot : VirtualRobot
+    protocol : ProbeProtocol
+    marker_mm : (3,) array_like, optional
+        Where the marker really is in {P}, mm (default: the protocol's nominal position).
+
+    Returns
+    -------
+    ProbeData
+        Joints as read back from the encoders; marker readings in the base frame; the protocol's
+        labels as extra columns.
+    """
+    q = _ensure_ready(robot)
+    marker = np.asarray(protocol.marker_mm if marker_mm is None else marker_mm, float).reshape(3)
+    n = len(protocol)
+    joints, readings = np.empty((n, 2)), np.empty((n, 3))
+    for i, pose in enumerate(protocol.joints):
+        q[0:2] = pose
+        robot.move_joints(q)
+        q = robot.read_joints()
+        joints[i] = q[0:2]
+        readings[i] = robot.measure_probe(marker)
+        if progress:
+            progress(1)
+    extra = {k: [str(int(v)) for v in vals] for k, vals in protocol.labels.items()}
+    return ProbeData(joints, readings, extra)
+
+
+def run_needle_protocol(robot: VirtualRobot, protocol: NeedleProtocol,
+                        command_model: Calibration | None = None, progress: Progress = None
+                        ) -> NeedleData:
+    """Run the needle protocol: at each planned positioner pose, every depth × rotation.
+
+    The positioner poses are planned with ``command_model`` (nominal by default). Before each
+    positioner move the needle is retracted, as its own move (DESIGN §9); within a pose it
+    only advances. The probe holds still. The needle is retracted at the end.
+
+    Returns
+    -------
+    NeedleData
+        Encoder joints and tracker readings of the needle tip; ``pose``, ``depth`` and
+        ``rotation`` indices as extra columns.
+    """
+    q = _ensure_ready(robot)
+    poses = protocol.positioner_joints(robot.geometry, command_model)
+    k, depth, rotation = protocol.rows()
+    n = k.size
+    positioner, needle, tip = np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 3))
+    current = -1
+    for i in range(n):
+        if k[i] != current:
+            if q[7] != 0.0:
+                q[7] = 0.0
+                robot.move_joints(q)
+            q[2:6] = poses[k[i]]
+            robot.move_joints(q)
+            current = int(k[i])
+        q[6], q[7] = rotation[i], depth[i]
+        robot.move_joints(q)
+        q = robot.read_joints()
+        positioner[i], needle[i] = q[2:6], q[6:8]
+        tip[i] = robot.measure_needle_tip()
+        if progress:
+            progress(1)
+    if q[7] != 0.0:
+        q[7] = 0.0
+        robot.move_joints(q)
+    d = np.searchsorted(protocol.depths_mm, depth)
+    r = np.searchsorted(protocol.rotations_rad, rotation)
+    extra = {"pose": [str(int(v)) for v in k], "depth": [str(int(v)) for v in d],
+             "rotation": [str(int(v)) for v in r]}
+    return NeedleData(positioner, needle, tip, extra)
