@@ -14,7 +14,7 @@ import trusbot
 #: From the bottom; a unit (a top-level module or subpackage, or a module of one named here on
 #: its own) may import units of its own layer or of lower ones.
 LAYERS = (
-    ("errors", "paper", "_lazy", "randomness"),
+    ("errors", "paper", "_lazy", "randomness", "progress"),
     ("params", "driver", "__init__", "io.reading", "tolerances"),
     ("kinematics", "io"),
     ("planning", "planning_batch", "workspace", "safety", "protocols", "viz"),

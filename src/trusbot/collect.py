@@ -23,7 +23,6 @@ import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
@@ -32,6 +31,7 @@ from .errors import ConfigError, DataFileError, TrackerError
 from .io.measurements import ASSEMBLY_COLUMNS, STAGE_COLUMNS, format_table, measurement_tags, read_table
 from .kinematics.stage import stage_ik
 from .params import STAGE_JOINTS, STAGE_NAMES, Calibration
+from .progress import Progress
 from .trackers import Tracker
 from .protocols import (AssemblyProtocol, StageProtocol, assembly_protocol, read_stage_protocol,
                              single_stage_protocol, verification_protocol)
@@ -41,8 +41,6 @@ __all__ = ["CollectOptions", "CollectResult", "collect_stage", "collect_assembly
 
 #: Columns every collected file has after the measurement columns.
 TAG_COLUMNS = ("pose", "stage", "protocol", "samples", "scatter_mm")
-
-Progress = Callable[[int, int], None]
 
 
 class CollectError(TrackerError):
@@ -287,7 +285,8 @@ def collect_stage(robot: RobotDriver, tracker: Tracker, stage: str, protocol: St
     Targets become joints as in the twin's experiment (the ρ < 0 IK of ``command_model``,
     nominal by default) unless the protocol gives joints; the recorded joints are the
     encoders' after the move, the point the average of the tracker's ``stage`` tool
-    readings in the stage frame (its z dropped).
+    readings in the stage frame (its z dropped). ``progress(done, total)`` after each pose,
+    ``done`` counting a resumed file's poses (:mod:`trusbot.progress`).
     """
     if stage not in STAGE_NAMES:
         raise ConfigError(f"stage {stage!r}: one of {', '.join(STAGE_NAMES)}")

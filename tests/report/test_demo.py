@@ -7,14 +7,23 @@ import pytest
 from trusbot.cli import main
 from trusbot.io import read_calibration
 from trusbot.errors import OutputFileError
-from trusbot.report.demo import check_demo_folder, run_demo
+from trusbot.report.demo import DEMO_STEPS, check_demo_folder, run_demo
+
+
+#: The progress(done, total) calls of the module's demo run.
+PROGRESS: list = []
 
 
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    results = run_demo(out, rng=3, quick=True)
+    results = run_demo(out, rng=3, quick=True, progress=lambda done, total: PROGRESS.append((done, total)))
     return out, results
+
+
+def test_demo_progress_is_done_and_total_once_per_step(demo):
+    n = len(DEMO_STEPS)
+    assert PROGRESS == [(k, n) for k in range(n + 1)]
 
 
 def test_demo_writes_every_output(demo):
@@ -120,19 +129,19 @@ def test_demo_out_naming_a_file_is_refused(tmp_path, capsys):
 
 
 def test_interrupted_demo_creates_nothing_and_keeps_an_old_report(tmp_path):
-    def interrupt(name):
-        if name == "workspace":
+    def interrupt(done, total):
+        if DEMO_STEPS[done] == "workspace":
             raise KeyboardInterrupt
     new = tmp_path / "new"
     with pytest.raises(KeyboardInterrupt):
-        run_demo(new, quick=True, step=interrupt)
+        run_demo(new, quick=True, progress=interrupt)
     assert not new.exists()
     old = tmp_path / "old"
     old.mkdir()
     (old / "report.html").write_text("the old report")
     (old / "notes.txt").write_text("mine")
     with pytest.raises(KeyboardInterrupt):
-        run_demo(old, quick=True, step=interrupt, force=True)
+        run_demo(old, quick=True, progress=interrupt, force=True)
     assert sorted(p.name for p in old.iterdir()) == ["notes.txt", "report.html"]
     assert (old / "report.html").read_text() == "the old report"
 

@@ -12,13 +12,13 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import Callable
 
 import numpy as np
 
 from ..errors import TrusbotError
 from ..io.measurements import AssemblyData, StageData
 from ..params import AssemblyErrors, Calibration, RobotGeometry, StageErrors, StageGeometry
+from ..progress import Progress
 from ..randomness import RNGLike, as_generator
 from .fitness import AssemblyFitness, StageFitness, average_error_mm
 from .identifiability import covariance_report, observability
@@ -129,8 +129,9 @@ def _swarm_or_least_squares(method, fitness, kind, bounds, scale, options, rng, 
     """
     if method in ("pso", "infopso"):
         t0 = time.perf_counter()
+        cap = options.pso.max_iter
         res = pso(fitness, bounds, options=options.pso, rng=rng,
-                  callback=(lambda *a: progress()) if progress else None)
+                  callback=(lambda r: progress(r.nit, cap)) if progress else None)
         return _finish(method, fitness, kind, res.x, time.perf_counter() - t0, res.nfev, res.nit, scale,
                        history=res.history.tolist(), message=res.message, success=res.success)
     fit = fit_lm(fitness, x_scale=scale) if method == "lm" else fit_map(
@@ -150,7 +151,7 @@ def _infopso_groups(geometry: StageGeometry) -> tuple[tuple[int, ...], ...]:
 def calibrate_stage(data: StageData, method: str = "infopso", *,
                     geometry: StageGeometry = StageGeometry(), rng: RNGLike = 0,
                     options: CalibrationOptions = CalibrationOptions(),
-                    progress: Callable[[], None] | None = None) -> CalibrationResult:
+                    progress: Progress | None = None) -> CalibrationResult:
     """Identify the seven errors of one stage (paper eq. 7).
 
     Parameters
@@ -163,7 +164,8 @@ def calibrate_stage(data: StageData, method: str = "infopso", *,
         seed gives the same result; ``rng=N`` is ``rng=np.random.default_rng(N)``.
     options : CalibrationOptions
     progress : callable, optional
-        Called after each PSO iteration or InfoPSO step (for a progress bar).
+        ``progress(done, total)`` after each PSO iteration (of at most ``max_iter``) or
+        InfoPSO step (of at most ``max_sweeps`` × groups) (:mod:`trusbot.progress`).
 
     Returns
     -------
@@ -177,8 +179,9 @@ def calibrate_stage(data: StageData, method: str = "infopso", *,
         return _swarm_or_least_squares(method, fitness, StageErrors, stage_bounds(geometry), scale,
                                        options, rng, progress)
     groups = _infopso_groups(geometry)
+    cap = options.infopso.max_sweeps * len(groups)
     res = infopso(fitness, groups, stage_bounds(geometry), scale, options=options.infopso,
-                  rng=rng, callback=(lambda *a: progress()) if progress else None)
+                  rng=rng, callback=(lambda r: progress(len(r.steps), cap)) if progress else None)
     names = StageErrors.NAMES
     msg = (f"{res.nit} sweeps over groups {[[names[i] for i in g] for g in groups]}; "
            + ("converged" if res.success else "stopped at the sweep cap"))
@@ -189,11 +192,12 @@ def calibrate_stage(data: StageData, method: str = "infopso", *,
 def calibrate_assembly(data: AssemblyData, stages: Calibration, method: str = "infopso", *,
                        geometry: RobotGeometry = RobotGeometry(), rng: RNGLike = 0,
                        options: CalibrationOptions = CalibrationOptions(),
-                       progress: Callable[[], None] | None = None) -> CalibrationResult:
+                       progress: Progress | None = None) -> CalibrationResult:
     """Identify the six assembly offsets with the stage errors fixed (paper eq. 8).
 
     The six offsets share one informative value (1.0), so InfoPSO is a single PSO
-    step here, as in the paper.
+    step here, as in the paper. The arguments are :func:`calibrate_stage`'s (``progress``
+    counts PSO iterations).
     """
     _check_method(method)
     fitness = AssemblyFitness(data, geometry, stages, alpha1=options.alpha1)

@@ -91,7 +91,7 @@ def infopso(fun: Callable[[np.ndarray], np.ndarray], groups: Sequence[Sequence[i
             options: InfoPSOOptions = InfoPSOOptions(),
             rng: RNGLike = None,
             x0: np.ndarray | None = None,
-            callback: Callable[[int, int, float], None] | None = None) -> InfoPSOResult:
+            callback: Callable[[InfoPSOResult], None] | None = None) -> InfoPSOResult:
     """Minimise ``fun`` group by group.
 
     Parameters
@@ -110,7 +110,10 @@ def infopso(fun: Callable[[np.ndarray], np.ndarray], groups: Sequence[Sequence[i
     x0 : ndarray, shape (D,), optional
         Starting values (default zero: "not identified yet").
     callback : callable, optional
-        ``callback(sweep, step, best_fitness)`` after each step.
+        ``callback(intermediate_result)`` after each step, as scipy's: an
+        :class:`InfoPSOResult` of the run so far (``nit`` the sweep under way, ``steps`` the
+        steps done, ``history`` of the finished sweeps, ``x`` and ``fun`` as they stand,
+        ``success`` False; :mod:`trusbot.progress`).
     """
     rng = as_generator(rng)
     lower, upper = (np.asarray(b, float) for b in bounds)
@@ -135,7 +138,10 @@ def infopso(fun: Callable[[np.ndarray], np.ndarray], groups: Sequence[Sequence[i
             nfev += res.nfev
             steps.append(res)
             if callback is not None:
-                callback(sweep, k, res.fun)
+                callback(InfoPSOResult(x=x.copy(), fun=res.fun, nfev=nfev, nit=sweep, success=False,
+                                       message=f"sweep {sweep}, group {k + 1} of {len(groups)}",
+                                       history=list(history), steps=list(steps),
+                                       seconds=time.perf_counter() - t0))
         history.append(steps[-1].fun)
         unchanged = np.all(np.abs(x - before) <= options.change_tolerance * scale)
         no_gain = (options.rule == "trusbot"

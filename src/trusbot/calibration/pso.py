@@ -94,7 +94,7 @@ def _reflect(X: np.ndarray, V: np.ndarray, lower: np.ndarray, upper: np.ndarray)
 def pso(fun: Callable[[np.ndarray], np.ndarray], bounds: tuple[np.ndarray, np.ndarray], *,
         options: PSOOptions = PSOOptions(), rng: RNGLike = None,
         x0: np.ndarray | None = None,
-        callback: Callable[[int, float], None] | None = None) -> PSOResult:
+        callback: Callable[[PSOResult], None] | None = None) -> PSOResult:
     """Minimise ``fun`` over a box with the paper's PSO.
 
     Parameters
@@ -110,7 +110,9 @@ def pso(fun: Callable[[np.ndarray], np.ndarray], bounds: tuple[np.ndarray, np.nd
     x0 : ndarray, shape (D,), optional
         A starting guess, placed as one particle (the others are uniform in the box).
     callback : callable, optional
-        ``callback(iteration, best_fitness)`` after each iteration.
+        ``callback(intermediate_result)`` after each iteration, as scipy's: a
+        :class:`PSOResult` of the run so far (``nit`` iterations, ``x`` and ``fun`` the best
+        yet, ``history`` up to now, ``success`` False; :mod:`trusbot.progress`).
 
     Returns
     -------
@@ -184,7 +186,8 @@ def pso(fun: Callable[[np.ndarray], np.ndarray], bounds: tuple[np.ndarray, np.nd
             gbest, gbest_f = pbest[g].copy(), float(pbest_f[g])
         history.append(gbest_f)
         if callback is not None:
-            callback(nit, gbest_f)
+            callback(PSOResult(x=gbest.copy(), fun=gbest_f, nfev=n * (nit + 1), nit=nit, success=False,
+                               message=f"iteration {nit}", history=np.array(history)))
         if math.isfinite(previous) and previous - gbest_f <= options.ftol * max(abs(previous), 1e-300):
             stalled += 1
         else:

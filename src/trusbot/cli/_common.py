@@ -220,7 +220,10 @@ def print_json(obj: object) -> None:
 
 
 class Progress:
-    """A tqdm bar on stderr for a terminal, nothing otherwise (and never with --json)."""
+    """A tqdm bar on stderr for a terminal, nothing otherwise (and never with --json).
+
+    It is a :class:`trusbot.progress.Progress`: ``bar(done, total)``.
+    """
 
     def __init__(self, enabled: bool, desc: str) -> None:
         self.bar = None
@@ -228,9 +231,11 @@ class Progress:
             from tqdm import tqdm
             self.bar = tqdm(desc=desc, unit="it", file=sys.stderr, leave=False)
 
-    def __call__(self) -> None:
+    def __call__(self, done: int, total: int) -> None:
         if self.bar is not None:
-            self.bar.update(1)
+            if self.bar.total != total:
+                self.bar.total = total
+            self.bar.update(done - self.bar.n)
 
     def close(self) -> None:
         if self.bar is not None:

@@ -34,19 +34,17 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     if sys.stderr.isatty():
         from tqdm import tqdm
         bar = tqdm(total=len(DEMO_STEPS), desc="demo", file=sys.stderr, leave=False)
-    state = {"n": 0}
 
-    def step(name: str) -> None:
+    def progress(done: int, total: int) -> None:
         if bar is not None:
-            bar.set_description(name)
-            if state["n"]:
-                bar.update(1)
-        else:
-            print(f"[{state['n'] + 1}/{len(DEMO_STEPS)}] {name}", file=sys.stderr)
-        state["n"] += 1
+            if done < total:
+                bar.set_description(DEMO_STEPS[done], refresh=False)
+            bar.update(done - bar.n)
+        elif done < total:
+            print(f"[{done + 1}/{total}] {DEMO_STEPS[done]}", file=sys.stderr)
     try:
         r = run_demo(args.out, rng=args.seed, scenario=args.scenario, quick=args.quick,
-                     geometry=geometry(args), step=step, force=args.force)
+                     geometry=geometry(args), progress=progress, force=args.force)
     finally:
         if bar is not None:
             bar.close()

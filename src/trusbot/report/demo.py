@@ -18,7 +18,7 @@ import shutil
 import tempfile
 import time
 from pathlib import Path
-from typing import Callable, Mapping
+from typing import Mapping
 
 import numpy as np
 
@@ -36,6 +36,7 @@ from ..kinematics import joints_to_mapping, robot_fk, sagittal_to_base, stage_fk
 from ..kinematics.stage import stage_reach_mm
 from ..params import Calibration, RobotGeometry, StageGeometry
 from ..planning import plan_from_image
+from ..progress import Progress
 from ..protocols import assembly_protocol, grid_points, single_stage_protocol, verification_protocol
 from ..randomness import RNGLike, seed_from
 from ..twin import VirtualRobot, run_assembly_protocol, run_stage_protocol
@@ -113,7 +114,7 @@ def check_demo_folder(out_dir: str | Path, *, force: bool = False,
 
 def run_demo(out_dir: str | Path = "trusbot-demo", *, rng: RNGLike = 0, scenario: str = "paper",
              quick: bool = False, geometry: RobotGeometry = RobotGeometry(),
-             step: Callable[[str], None] | None = None, force: bool = False) -> dict:
+             progress: Progress | None = None, force: bool = False) -> dict:
     """Run the experiment and write report.html, results.json, figures, calibration.json, data/.
 
     The files are made in a hidden folder inside ``out_dir`` and moved into place
@@ -133,8 +134,10 @@ def run_demo(out_dir: str | Path = "trusbot-demo", *, rng: RNGLike = 0, scenario
     scenario : {"paper", "ideal"}
     quick : bool
         Smaller swarms and workspace grid (for tests); the protocols are unchanged.
-    step : callable, optional
-        ``step(name)`` as each of :data:`DEMO_STEPS` begins (for progress display).
+    progress : callable, optional
+        ``progress(done, total)`` as each of the ``total`` :data:`DEMO_STEPS` begins (the
+        one beginning is ``DEMO_STEPS[done]``), and ``(total, total)`` at the end
+        (:mod:`trusbot.progress`).
 
     Returns
     -------
@@ -150,7 +153,8 @@ def run_demo(out_dir: str | Path = "trusbot-demo", *, rng: RNGLike = 0, scenario
     stage = Path(tempfile.mkdtemp(prefix=".trusbot-demo-", dir=final))
     done = False
     try:
-        results = _run(stage, seed=seed_from(rng), scenario=scenario, quick=quick, geometry=geometry, step=step)
+        results = _run(stage, seed=seed_from(rng), scenario=scenario, quick=quick, geometry=geometry,
+                       progress=progress)
         (final / "data").mkdir(exist_ok=True)
         for name in DEMO_FILES:
             move_into_place(stage / name, final / name)
@@ -163,10 +167,13 @@ def run_demo(out_dir: str | Path = "trusbot-demo", *, rng: RNGLike = 0, scenario
 
 
 def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeometry,
-         step: Callable[[str], None] | None) -> dict:
+         progress: Progress | None) -> dict:
     """The experiment, writing :data:`DEMO_FILES` into ``out``."""
     (out / "data").mkdir()
-    say = step or (lambda name: None)
+
+    def say(name: str) -> None:
+        if progress is not None:
+            progress(DEMO_STEPS.index(name), len(DEMO_STEPS))
     options = _quick_options() if quick else CalibrationOptions()
     t_start = time.perf_counter()
     timing: dict[str, float] = {}
@@ -332,6 +339,8 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
     results["files"] = files
     write_text_atomic(out / "results.json", json.dumps(results, indent=2, default=json_default) + "\n")
     write_text_atomic(out / "report.html", render_report(results, out))
+    if progress is not None:
+        progress(len(DEMO_STEPS), len(DEMO_STEPS))
     return results
 
 

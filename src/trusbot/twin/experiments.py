@@ -7,7 +7,6 @@ CLI's ``--seed``) and the experiment, so that its files can be reproduced from t
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -15,6 +14,7 @@ from ..errors import ConfigError
 from ..io.measurements import AssemblyData, StageData
 from ..kinematics.stage import stage_ik
 from ..params import STAGE_JOINTS, Calibration, RobotGeometry
+from ..progress import Progress
 from ..protocols import AssemblyProtocol, StageProtocol
 from ..randomness import RNGLike, seed_from
 from .robot import VirtualRobot
@@ -86,7 +86,6 @@ def simulation_twin(experiment: str, *, rng: RNGLike = 0, geometry: RobotGeometr
     tracker = OpticalTracker(sigma_mm=sigma_mm, rng=np.random.default_rng(list(seeds.tracker)))
     return VirtualRobot(geometry, truth=truth, scenario=scenario, tracker=tracker, rng=seeds.robot)
 
-Progress = Callable[[int], None] | None
 
 
 def _ensure_ready(robot: VirtualRobot) -> np.ndarray:
@@ -101,11 +100,12 @@ def _ensure_ready(robot: VirtualRobot) -> np.ndarray:
 
 def run_stage_protocol(robot: VirtualRobot, stage: str, protocol: StageProtocol,
                        command_model: Calibration | None = None,
-                       progress: Progress = None) -> StageData:
+                       progress: Progress | None = None) -> StageData:
     """Move one stage through ``protocol`` and record encoder joints and tracker readings.
 
     Targets become joints by the ρ < 0 IK of ``command_model`` (nominal by default),
-    unless the protocol gives the joints.
+    unless the protocol gives the joints. ``progress(done, total)`` after each pose
+    (:mod:`trusbot.progress`).
 
     Returns
     -------
@@ -128,7 +128,7 @@ def run_stage_protocol(robot: VirtualRobot, stage: str, protocol: StageProtocol,
         joints[i] = robot.read_joints()[idx]
         xy[i] = robot.measure_stage(stage)
         if progress:
-            progress(1)
+            progress(i + 1, len(protocol))
     extra = {k: [str(int(v)) for v in vals] for k, vals in protocol.labels.items()}
     return StageData(joints, xy, extra)
 
@@ -136,11 +136,12 @@ def run_stage_protocol(robot: VirtualRobot, stage: str, protocol: StageProtocol,
 def run_assembly_protocol(robot: VirtualRobot, protocol: AssemblyProtocol,
                           command_model: Calibration | None = None,
                           geometry: RobotGeometry | None = None,
-                          progress: Progress = None) -> AssemblyData:
+                          progress: Progress | None = None) -> AssemblyData:
     """Point the needle through each (top, bottom) pair and record T2 and the tip point.
 
     The targets are turned into joints by the ρ < 0 IK of ``command_model`` (nominal
     by default), as the paper's controller did; the recorded joints are the encoders'.
+    ``progress(done, total)`` after each pose (:mod:`trusbot.progress`).
     """
     geometry = geometry or robot.geometry
     cal = command_model or Calibration()
@@ -159,6 +160,6 @@ def run_assembly_protocol(robot: VirtualRobot, protocol: AssemblyProtocol,
         joints[i] = q[2:6]
         ins[i], tip[i] = robot.measure_needle()
         if progress:
-            progress(1)
+            progress(i + 1, n)
     extra = {k: [str(int(v)) for v in vals] for k, vals in protocol.labels.items()}
     return AssemblyData(joints, ins, tip, extra)
