@@ -87,6 +87,10 @@ class _ErrorVector:
     def as_dict(self) -> dict[str, float]:
         return {n: getattr(self, n) for n in self.NAMES}
 
+    def is_zero(self) -> bool:
+        """Whether every error is zero (the design: kinematics then take their plain path)."""
+        return not any(getattr(self, n) for n in self.NAMES)
+
     @classmethod
     def array_from(cls, errors: Any) -> np.ndarray:
         """Errors as a float array (..., len(NAMES)): from an instance, an array, or None (zeros).

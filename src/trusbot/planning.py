@@ -178,7 +178,7 @@ def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = _DESIG
             f"by {t[2] - z2:.3f} mm: the needle can only reach below it",
             limit="target beyond bottom stage", value=float(t[2]), allowed=z2)
     cur = None if current is None else np.asarray(current, float).reshape(8)
-    needle = cal.needle if np.any(cal.needle.as_array()) else None
+    needle = None if cal.needle.is_zero() else cal.needle
     aim, guide = t, d
     for _ in range(_COMPENSATION_ITERATIONS):
         t1 = aim + guide * (z1 - aim[2]) / guide[2]
@@ -248,7 +248,8 @@ def check_plan(result: Plan, geometry: RobotGeometry = _DESIGN, calibration: Cal
     cal = calibration or Calibration()
     pose = robot_fk(result.joints, geometry, cal)
     u = pose.needle_axis
-    path = needle_direction(u, cal.needle)  # the needle's own line: u for an uncalibrated driver
+    # the needle's own line: the guide line u for an uncalibrated driver
+    path = u if cal.needle.is_zero() else needle_direction(u, cal.needle)
 
     def off_line(point, through, direction) -> float:
         rel = np.asarray(point, float) - through

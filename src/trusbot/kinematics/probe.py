@@ -45,6 +45,8 @@ def _calibrated(errors: ProbeErrorsLike) -> bool:
     """Whether ``errors`` moves the probe from its design (a zero calibration takes the fast path)."""
     if errors is None:
         return False
+    if isinstance(errors, ProbeErrors):
+        return not errors.is_zero()
     return bool(np.any(ProbeErrors.array_from(errors) != 0.0))
 
 

@@ -86,12 +86,12 @@ def robot_fk(joints: np.ndarray, geometry: RobotGeometry = _DESIGN,
     t1, t2 = stage_end_points(q[..., 2:6], geometry, calibration)
     u = needle_axis(t1, t2)
     needle = None if calibration is None else calibration.needle
-    if needle is None or not np.any(needle.as_array()):
+    if needle is None or needle.is_zero():
         tip = t2 + u * q[..., 7:8]
     else:
         tip = needle_tip(t1, t2, q[..., 7], q[..., 6], needle)
     probe = None if calibration is None else calibration.probe
-    if probe is None or not np.any(probe.as_array()):
+    if probe is None or probe.is_zero():
         e_a, _ = image_axes(q[..., 0])
         w = np.array(np.broadcast_to(np.array([0.0, 0.0, 1.0]), e_a.shape))
         probe_origin = probe_tip(q[..., 0], q[..., 1], geometry.probe)
