@@ -1,14 +1,12 @@
 """One name for randomness (trusbot.randomness): ``rng``, an int seed or a Generator."""
 
 import dataclasses
-import importlib
 import inspect
-import pkgutil
 
 import numpy as np
 import pytest
 
-import trusbot
+from public_api import public_callables
 from trusbot.calibration import InfoPSOOptions, PSOOptions, calibrate_stage, infopso, pso
 from trusbot.errors import ConfigError
 from trusbot.randomness import as_generator, seed_from
@@ -16,28 +14,6 @@ from trusbot.twin import VirtualRobot, seeds_for
 
 #: Names a randomness argument must not have: the package says ``rng`` (scipy ≥ 1.15).
 OTHER_NAMES = {"seed", "random_state", "random_seed", "generator"}
-
-
-def _public_callables():
-    """(qualified name, callable) for every public function and class of every public module."""
-    seen = set()
-    for info in pkgutil.walk_packages(trusbot.__path__, "trusbot."):
-        if any(part.startswith("_") for part in info.name.split(".")[1:]):
-            continue
-        try:
-            module = importlib.import_module(info.name)
-        except ImportError:  # an optional extra (pyads, numba) not installed
-            continue
-        for name in getattr(module, "__all__", ()):
-            obj = getattr(module, name, None)
-            if (inspect.isfunction(obj) or inspect.isclass(obj)) and id(obj) not in seen:
-                seen.add(id(obj))
-                yield f"{obj.__module__}.{obj.__qualname__}", obj
-                if inspect.isclass(obj):
-                    for attr, member in vars(obj).items():
-                        if inspect.isfunction(member) and not attr.startswith("_") or \
-                                isinstance(member, classmethod):
-                            yield f"{obj.__module__}.{obj.__qualname__}.{attr}", getattr(obj, attr)
 
 
 def _parameters(obj):
@@ -48,7 +24,7 @@ def _parameters(obj):
 
 
 def test_the_walk_sees_the_functions_that_take_randomness():
-    names = {n for n, obj in _public_callables() if "rng" in _parameters(obj)}
+    names = {n for n, obj in public_callables() if "rng" in _parameters(obj)}
     for expected in ("trusbot.calibration.pso.pso", "trusbot.calibration.infopso.infopso",
                      "trusbot.calibration.calibrate.calibrate_stage", "trusbot.twin.robot.VirtualRobot",
                      "trusbot.twin.experiments.simulation_twin", "trusbot.report.demo.run_demo",
@@ -58,7 +34,7 @@ def test_the_walk_sees_the_functions_that_take_randomness():
 
 def test_every_public_randomness_argument_is_called_rng_and_takes_a_seed_or_a_generator():
     wrong, not_seedable = [], []
-    for name, obj in _public_callables():
+    for name, obj in public_callables():
         params = _parameters(obj)
         wrong += [f"{name}({p})" for p in params if p in OTHER_NAMES]
         if "rng" in params and not (inspect.isclass(obj) and dataclasses.is_dataclass(obj)):

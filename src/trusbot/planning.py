@@ -32,7 +32,6 @@ from .params import Calibration, RobotGeometry
 
 __all__ = ["Plan", "plan", "plan_from_image", "check_plan", "PLAN_CHECK_TOLERANCE_MM"]
 
-_DESIGN = RobotGeometry()
 
 #: Largest distance, mm, by which the forward kinematics of a plan's joints (same model)
 #: may miss the target, the entry point, or the image planes (the IK is exact to ~1e-9 mm).
@@ -102,7 +101,7 @@ def _point(value, name: str) -> np.ndarray:
     return p
 
 
-def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = _DESIGN,
+def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = RobotGeometry(),
          calibration: Calibration | None = None, current: np.ndarray | None = None,
          needle_rotation_rad: float = 0.0) -> Plan:
     """Plan the eight joints that put the needle tip on ``target``.
@@ -232,7 +231,7 @@ def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = _DESIG
     return result
 
 
-def check_plan(result: Plan, geometry: RobotGeometry = _DESIGN, calibration: Calibration | None = None,
+def check_plan(result: Plan, geometry: RobotGeometry = RobotGeometry(), calibration: Calibration | None = None,
                *, entry=None, tolerance_mm: float = PLAN_CHECK_TOLERANCE_MM) -> None:
     """Check a plan by forward kinematics of the same model (DESIGN.md §9).
 
@@ -293,7 +292,7 @@ def plan_from_image(point_mm, plane: Literal["sagittal", "transverse"], probe_ro
     **kwargs
         Passed to :func:`plan` (entry, direction, geometry, calibration, current).
     """
-    geometry = kwargs.get("geometry", _DESIGN)
+    geometry = kwargs.get("geometry", RobotGeometry())
     pt = np.asarray(point_mm, float).reshape(-1)
     if pt.shape != (2,) or not np.all(np.isfinite(pt)):
         raise TrusbotError(f"image point must be two finite numbers in mm, got {point_mm!r}")

@@ -28,8 +28,6 @@ from .planning import PLAN_CHECK_TOLERANCE_MM, plan
 
 __all__ = ["PlanBatch", "plan_many"]
 
-_DESIGN = RobotGeometry()
-
 
 @dataclass(frozen=True)
 class PlanBatch:
@@ -70,7 +68,7 @@ def _rows(value, n: int, name: str) -> np.ndarray:
     return a
 
 
-def plan_many(targets, *, entries=None, directions=None, geometry: RobotGeometry = _DESIGN,
+def plan_many(targets, *, entries=None, directions=None, geometry: RobotGeometry = RobotGeometry(),
               calibration: Calibration | None = None, current: np.ndarray | None = None,
               needle_rotation_rad: float = 0.0) -> PlanBatch:
     """Plan the eight joints for each of N targets (the batch form of :func:`~trusbot.planning.plan`).

@@ -55,8 +55,6 @@ __all__ = ["TipJacobians", "tip_jacobians", "ErrorSources", "sources_from_calibr
 PARTS: dict[str, tuple[str, ...]] = {"top": StageErrors.NAMES, "bottom": StageErrors.NAMES,
                                      "assembly": AssemblyErrors.NAMES}
 
-_DESIGN = RobotGeometry()
-
 
 @dataclass(frozen=True)
 class TipJacobians:
@@ -85,7 +83,7 @@ class TipJacobians:
         return getattr(self, name)
 
 
-def tip_jacobians(joints: np.ndarray, geometry: RobotGeometry = _DESIGN,
+def tip_jacobians(joints: np.ndarray, geometry: RobotGeometry = RobotGeometry(),
                   calibration: Calibration | None = None) -> TipJacobians:
     """Analytic Jacobians of the needle tip at joints (..., 8), evaluated at a calibration.
 
@@ -279,7 +277,7 @@ class TipErrorBudget:
 
 
 def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
-                     geometry: RobotGeometry = _DESIGN, calibration: Calibration | None = None,
+                     geometry: RobotGeometry = RobotGeometry(), calibration: Calibration | None = None,
                      target_mm: np.ndarray | None = None,
                      confidence: float = 0.95) -> TipErrorBudget:
     """Propagate every error source to the tip at planned joints (module notes).
@@ -335,7 +333,7 @@ def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
 
 
 def robot_tip_covariance(joints: np.ndarray, sources: ErrorSources, *,
-                         geometry: RobotGeometry = _DESIGN,
+                         geometry: RobotGeometry = RobotGeometry(),
                          calibration: Calibration | None = None) -> np.ndarray:
     """The robot's own tip-error covariance at joints (..., 8), without registration, (..., 3, 3).
 

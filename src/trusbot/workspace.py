@@ -21,11 +21,9 @@ from .params import RobotGeometry
 
 __all__ = ["max_tilt_rad", "WorkspaceReport", "analyse_workspace"]
 
-_DESIGN = RobotGeometry()
-
 
 def max_tilt_rad(q_xy: np.ndarray, azimuth_rad: np.ndarray,
-                 geometry: RobotGeometry = _DESIGN) -> np.ndarray:
+                 geometry: RobotGeometry = RobotGeometry()) -> np.ndarray:
     """Largest needle tilt through insertion point ``q_xy`` towards ``azimuth_rad``.
 
     Parameters
@@ -99,7 +97,7 @@ class WorkspaceReport:
         return next(r for r in self.requirements if r["name"] == name)
 
 
-def analyse_workspace(geometry: RobotGeometry = _DESIGN, *, required_diameter_mm: float = 50.0,
+def analyse_workspace(geometry: RobotGeometry = RobotGeometry(), *, required_diameter_mm: float = 50.0,
                       required_depth_mm: float = 70.0, required_apex_deg: float = 50.0,
                       grid_points: int = 101, azimuths: int = 180) -> WorkspaceReport:
     """Compute the paper's workspace requirements for ``geometry``.

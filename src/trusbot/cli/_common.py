@@ -192,7 +192,7 @@ def calibration(path: str | None) -> Calibration:
     return read_calibration(path)
 
 
-def load_params(path: str | None, robot: RobotGeometry | None = None) -> LoadedCalibration:
+def load_params(path: str | None, robot: RobotGeometry) -> LoadedCalibration:
     """The calibration of ``--params`` with its :class:`~trusbot.io.CalibrationSource`."""
     from ..io import load_calibration
     return load_calibration(path, robot)

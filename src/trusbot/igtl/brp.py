@@ -150,7 +150,7 @@ class BRPController:
     robot : RobotDriver
         The driver (the twin, or the PLC over ADS).
     geometry : RobotGeometry, optional
-        Default: the driver's.
+        Default (``None``): the driver's, so it depends on ``robot``.
     calibration : Calibration
         The model the controller plans with.
     """

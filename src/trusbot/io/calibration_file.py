@@ -51,7 +51,7 @@ def _numbers(path, section: str, body: Any, names: tuple[str, ...]) -> dict[str,
 
 
 def calibration_from_dict(data: Any, source: str = "<calibration>",
-                          geometry: RobotGeometry | None = None) -> Calibration:
+                          geometry: RobotGeometry = RobotGeometry()) -> Calibration:
     """Validate a decoded calibration document and build a :class:`Calibration`.
 
     ``geometry`` (the design by default) is what the errors modify; the values are
@@ -60,7 +60,7 @@ def calibration_from_dict(data: Any, source: str = "<calibration>",
     return _parse(data, source, geometry)[0]
 
 
-def _parse(data: Any, source: str, geometry: RobotGeometry | None
+def _parse(data: Any, source: str, geometry: RobotGeometry
            ) -> tuple[Calibration, CalibrationSource]:
     if not isinstance(data, dict):
         raise DataFileError(source, "a calibration file must hold a JSON object")
@@ -82,7 +82,7 @@ def _parse(data: Any, source: str, geometry: RobotGeometry | None
     meta = {k: v for k, v in data.items() if k not in ("schema", "stages", "assembly", "probe", "needle")}
     calibration = Calibration(top=parts["top"], bottom=parts["bottom"], assembly=assembly,
                               probe=probe, needle=needle, meta=meta)
-    check_calibration(calibration, geometry or RobotGeometry(), source=source)
+    check_calibration(calibration, geometry, source=source)
     bodies = {f"stages.{n}": (stages.get(n), StageErrors.NAMES) for n in STAGE_NAMES}
     bodies["assembly"] = (data.get("assembly"), AssemblyErrors.NAMES)
     bodies["probe"] = (data.get("probe"), ProbeErrors.NAMES)
@@ -193,7 +193,7 @@ class LoadedCalibration:
     source: CalibrationSource
 
 
-def load_calibration(path: str | Path | None, geometry: RobotGeometry | None = None) -> LoadedCalibration:
+def load_calibration(path: str | Path | None, geometry: RobotGeometry = RobotGeometry()) -> LoadedCalibration:
     """The calibration file at ``path`` with its provenance, or the nominal model for None.
 
     Raises
@@ -207,13 +207,13 @@ def load_calibration(path: str | Path | None, geometry: RobotGeometry | None = N
     return LoadedCalibration(calibration, source)
 
 
-def read_calibration(path: str | Path, geometry: RobotGeometry | None = None) -> Calibration:
+def read_calibration(path: str | Path, geometry: RobotGeometry = RobotGeometry()) -> Calibration:
     """Read and validate a calibration file.
 
     Parameters
     ----------
     path : str or Path
-    geometry : RobotGeometry, optional
+    geometry : RobotGeometry
         The designed robot the errors modify (default: the design), for the plausibility check.
 
     Raises
@@ -247,7 +247,7 @@ def calibration_to_dict(calibration: Calibration) -> dict[str, Any]:
 
 
 def write_calibration(path: str | Path, calibration: Calibration,
-                      geometry: RobotGeometry | None = None) -> None:
+                      geometry: RobotGeometry = RobotGeometry()) -> None:
     """Write a calibration file atomically.
 
     Raises
@@ -255,6 +255,5 @@ def write_calibration(path: str | Path, calibration: Calibration,
     DataFileError
         If a value is beyond its plausibility bound: such a file would be refused on read.
     """
-    check_calibration(calibration, geometry or RobotGeometry(),
-                      source=f"{path} (not written)")
+    check_calibration(calibration, geometry, source=f"{path} (not written)")
     write_text_atomic(path, json.dumps(calibration_to_dict(calibration), indent=2) + "\n")

@@ -339,7 +339,7 @@ class AssemblyData:
         return cols
 
 
-def read_stage_csv(path: str | Path, *, min_rows: int = 7, geometry: StageGeometry | None = None,
+def read_stage_csv(path: str | Path, *, min_rows: int = 7, geometry: StageGeometry = StageGeometry(),
                    stage: str | None = None) -> StageData:
     """Read a single-stage measurement file (at least ``min_rows`` rows: 7 parameters).
 
@@ -347,7 +347,7 @@ def read_stage_csv(path: str | Path, *, min_rows: int = 7, geometry: StageGeomet
     ----------
     path : str or Path
     min_rows : int
-    geometry : StageGeometry, optional
+    geometry : StageGeometry
         The stage measured (design by default): its Δ limits judge the angles, its reach
         the positions.
     stage : {"top", "bottom"}, optional
@@ -363,7 +363,7 @@ def read_stage_csv(path: str | Path, *, min_rows: int = 7, geometry: StageGeomet
                    max_angle_rad=None)
     if stage is not None:
         check_stage_tag(t.tags, stage, t.path)
-    g = geometry or StageGeometry()
+    g = geometry
     n = t.numbers
     check_delta(n["theta1_rad"], n["theta2_rad"], g.delta_limits_rad, source=t.path, lines=t.lines,
                 stage=f"{stage} stage" if stage else "stage")
@@ -375,7 +375,7 @@ def read_stage_csv(path: str | Path, *, min_rows: int = 7, geometry: StageGeomet
 
 
 def read_assembly_csv(path: str | Path, *, min_rows: int = 6,
-                      geometry: RobotGeometry | None = None) -> AssemblyData:
+                      geometry: RobotGeometry = RobotGeometry()) -> AssemblyData:
     """Read an assembly (or verification) measurement file (at least ``min_rows`` rows).
 
     Raises
@@ -391,7 +391,7 @@ def read_assembly_csv(path: str | Path, *, min_rows: int = 6,
         raise DataFileError(t.path, f"this file holds {t.tags['kind']} measurements (its "
                             f"'{TAG_PREFIX} kind={t.tags['kind']}' line), not assembly measurements",
                             column="kind")
-    g = geometry or RobotGeometry()
+    g = geometry
     n = t.numbers
     check_delta(n["theta_t1_rad"], n["theta_t2_rad"], g.top.delta_limits_rad, source=t.path,
                 lines=t.lines, columns=("theta_t1_rad", "theta_t2_rad"), stage="top stage")

@@ -21,8 +21,6 @@ from .stage import stage_fk, stage_linkage_points
 __all__ = ["stage_end_points", "positioner_linkage", "needle_axis", "needle_point",
            "line_plane_intersection"]
 
-_DESIGN = RobotGeometry()
-
 
 def _assembly_array(assembly: AssemblyErrors | np.ndarray | None) -> np.ndarray:
     if assembly is None:
@@ -32,7 +30,7 @@ def _assembly_array(assembly: AssemblyErrors | np.ndarray | None) -> np.ndarray:
     return np.asarray(assembly, dtype=float)
 
 
-def stage_end_points(positioner: np.ndarray, geometry: RobotGeometry = _DESIGN,
+def stage_end_points(positioner: np.ndarray, geometry: RobotGeometry = RobotGeometry(),
                      calibration: Calibration | None = None, *,
                      assembly: AssemblyErrors | np.ndarray | None = None
                      ) -> tuple[np.ndarray, np.ndarray]:
@@ -70,7 +68,7 @@ def stage_end_points(positioner: np.ndarray, geometry: RobotGeometry = _DESIGN,
     return t1, t2
 
 
-def positioner_linkage(positioner: np.ndarray, geometry: RobotGeometry = _DESIGN,
+def positioner_linkage(positioner: np.ndarray, geometry: RobotGeometry = RobotGeometry(),
                        calibration: Calibration | None = None) -> dict[str, dict[str, np.ndarray]]:
     """The linkage points of both stages in the base frame (eq. 4 applied to Fig. 10a).
 

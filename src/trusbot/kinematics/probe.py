@@ -36,7 +36,6 @@ __all__ = [
     "probe_joints_for_target",
 ]
 
-_DESIGN = ProbeGeometry()
 
 ProbeErrorsLike = ProbeErrors | np.ndarray | None
 
@@ -82,7 +81,7 @@ def _translation_direction(e: np.ndarray) -> np.ndarray:
     return np.stack([np.cos(ty) * np.sin(tx), np.sin(ty), -np.cos(ty) * np.cos(tx)], axis=-1)
 
 
-def probe_frame(rotation_rad, translation_mm, probe: ProbeGeometry = _DESIGN,
+def probe_frame(rotation_rad, translation_mm, probe: ProbeGeometry = ProbeGeometry(),
                 errors: ProbeErrorsLike = None) -> tuple[np.ndarray, np.ndarray]:
     """The probe's body frame {P} in the base frame.
 
@@ -115,7 +114,7 @@ def probe_frame(rotation_rad, translation_mm, probe: ProbeGeometry = _DESIGN,
     return R, base + _translation_direction(e) * travel
 
 
-def probe_point(points_probe_mm, rotation_rad, translation_mm, probe: ProbeGeometry = _DESIGN,
+def probe_point(points_probe_mm, rotation_rad, translation_mm, probe: ProbeGeometry = ProbeGeometry(),
                 errors: ProbeErrorsLike = None) -> np.ndarray:
     """Points fixed in the probe frame {P} (e.g. a tracker marker) in the base frame, (..., 3) mm.
 
@@ -134,7 +133,7 @@ def probe_point(points_probe_mm, rotation_rad, translation_mm, probe: ProbeGeome
     return o + np.einsum("...ij,...j->...i", R, _base_point(points_probe_mm))
 
 
-def probe_point_jacobian(points_probe_mm, rotation_rad, translation_mm, probe: ProbeGeometry = _DESIGN,
+def probe_point_jacobian(points_probe_mm, rotation_rad, translation_mm, probe: ProbeGeometry = ProbeGeometry(),
                          errors: ProbeErrorsLike = None) -> np.ndarray:
     """Analytic d point / d errors of :func:`probe_point`, (..., 3, 9), ``ProbeErrors.NAMES`` order.
 
@@ -169,7 +168,7 @@ def probe_point_jacobian(points_probe_mm, rotation_rad, translation_mm, probe: P
     return np.stack(columns, axis=-1)
 
 
-def probe_tip(rotation_rad, translation_mm, probe: ProbeGeometry = _DESIGN,
+def probe_tip(rotation_rad, translation_mm, probe: ProbeGeometry = ProbeGeometry(),
               errors: ProbeErrorsLike = None) -> np.ndarray:
     """Probe tip in the base frame, shape (..., 3), mm (by design the rotation only turns it)."""
     if _calibrated(errors):
@@ -215,7 +214,7 @@ def _base_point(points_mm) -> np.ndarray:
 
 
 def sagittal_to_base(image_mm, rotation_rad, translation_mm,
-                     probe: ProbeGeometry = _DESIGN, errors: ProbeErrorsLike = None) -> np.ndarray:
+                     probe: ProbeGeometry = ProbeGeometry(), errors: ProbeErrorsLike = None) -> np.ndarray:
     """Sagittal image points (u along −z, v away from the axis) to the base frame.
 
     Parameters
@@ -245,7 +244,7 @@ def sagittal_to_base(image_mm, rotation_rad, translation_mm,
 
 
 def transverse_to_base(image_mm, rotation_rad, translation_mm,
-                       probe: ProbeGeometry = _DESIGN, errors: ProbeErrorsLike = None) -> np.ndarray:
+                       probe: ProbeGeometry = ProbeGeometry(), errors: ProbeErrorsLike = None) -> np.ndarray:
     """Transverse image points (a along e_a, b along e_v) to the base frame.
 
     Parameters
@@ -307,7 +306,7 @@ def _transverse_coordinates(points_mm, rotation_rad, translation_mm, probe: Prob
 
 
 def base_to_sagittal(points_mm, rotation_rad, translation_mm,
-                     probe: ProbeGeometry = _DESIGN, errors: ProbeErrorsLike = None) -> np.ndarray:
+                     probe: ProbeGeometry = ProbeGeometry(), errors: ProbeErrorsLike = None) -> np.ndarray:
     """Base-frame points projected into the sagittal image, (u, v), mm.
 
     Parameters
@@ -327,13 +326,13 @@ def base_to_sagittal(points_mm, rotation_rad, translation_mm,
 
 
 def sagittal_off_plane(points_mm, rotation_rad, translation_mm,
-                       probe: ProbeGeometry = _DESIGN, errors: ProbeErrorsLike = None) -> np.ndarray:
+                       probe: ProbeGeometry = ProbeGeometry(), errors: ProbeErrorsLike = None) -> np.ndarray:
     """Signed distance of base-frame points (..., 3) off the sagittal plane (along e_a), (...), mm."""
     return _sagittal_coordinates(points_mm, rotation_rad, translation_mm, probe, errors)[2]
 
 
 def base_to_transverse(points_mm, rotation_rad, translation_mm,
-                       probe: ProbeGeometry = _DESIGN, errors: ProbeErrorsLike = None) -> np.ndarray:
+                       probe: ProbeGeometry = ProbeGeometry(), errors: ProbeErrorsLike = None) -> np.ndarray:
     """Base-frame points projected into the transverse image, (a, b), mm.
 
     Parameters
@@ -353,12 +352,12 @@ def base_to_transverse(points_mm, rotation_rad, translation_mm,
 
 
 def transverse_off_plane(points_mm, rotation_rad, translation_mm,
-                         probe: ProbeGeometry = _DESIGN, errors: ProbeErrorsLike = None) -> np.ndarray:
+                         probe: ProbeGeometry = ProbeGeometry(), errors: ProbeErrorsLike = None) -> np.ndarray:
     """Signed distance of base-frame points (..., 3) off the transverse plane (along z), (...), mm."""
     return _transverse_coordinates(points_mm, rotation_rad, translation_mm, probe, errors)[2]
 
 
-def probe_joints_for_target(target_mm, probe: ProbeGeometry = _DESIGN,
+def probe_joints_for_target(target_mm, probe: ProbeGeometry = ProbeGeometry(),
                             errors: ProbeErrorsLike = None) -> tuple[float, float]:
     """Probe (rotation, translation) that put ``target_mm`` (3,) in both image planes.
 

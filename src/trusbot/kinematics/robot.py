@@ -22,8 +22,6 @@ from .probe import image_axes, probe_frame, probe_tip
 __all__ = ["RobotPose", "robot_fk", "joints_from_mapping", "joints_to_mapping",
            "check_joint_limits", "joint_limits"]
 
-_DESIGN = RobotGeometry()
-
 
 @dataclass(frozen=True)
 class RobotPose:
@@ -55,7 +53,7 @@ class RobotPose:
     transverse_normal: np.ndarray
 
 
-def robot_fk(joints: np.ndarray, geometry: RobotGeometry = _DESIGN,
+def robot_fk(joints: np.ndarray, geometry: RobotGeometry = RobotGeometry(),
              calibration: Calibration | None = None) -> RobotPose:
     """Forward kinematics of the whole robot.
 
@@ -117,7 +115,7 @@ def joints_to_mapping(q: np.ndarray) -> dict[str, float]:
     return {n: float(v) for n, v in zip(JOINT_NAMES, q)}
 
 
-def joint_limits(geometry: RobotGeometry = _DESIGN) -> dict[str, tuple[float, float]]:
+def joint_limits(geometry: RobotGeometry = RobotGeometry()) -> dict[str, tuple[float, float]]:
     """Limits of the serial joints and of each stage's Δ (keys ``delta_top_rad``, ``delta_bottom_rad``)."""
     return {
         "probe_rotation_rad": geometry.probe.rotation_limits_rad,
@@ -129,7 +127,7 @@ def joint_limits(geometry: RobotGeometry = _DESIGN) -> dict[str, tuple[float, fl
     }
 
 
-def check_joint_limits(q: np.ndarray, geometry: RobotGeometry = _DESIGN) -> None:
+def check_joint_limits(q: np.ndarray, geometry: RobotGeometry = RobotGeometry()) -> None:
     """Raise :class:`JointLimitError` naming the first joint of ``q`` (8,) outside its limits."""
     q = np.asarray(q, float).reshape(8)
     values = joints_to_mapping(q)

@@ -45,7 +45,6 @@ __all__ = [
     "LINKAGE_LINKS",
 ]
 
-_NOMINAL = StageGeometry()
 _ZERO = StageErrors()
 
 
@@ -90,7 +89,7 @@ def _rho_terms(delta, r, d1, d2):
     return c, s, S, L, r * c - L * S
 
 
-def rho_from_delta(delta: np.ndarray, geometry: StageGeometry = _NOMINAL) -> np.ndarray:
+def rho_from_delta(delta: np.ndarray, geometry: StageGeometry = StageGeometry()) -> np.ndarray:
     """Signed radial distance ρ(Δ) of the stage end from the disc centre (eq. 1).
 
     Parameters
@@ -116,7 +115,7 @@ def rho_from_delta(delta: np.ndarray, geometry: StageGeometry = _NOMINAL) -> np.
                       geometry.d2_mm)[4]
 
 
-def stage_fk(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
+def stage_fk(joints: np.ndarray, geometry: StageGeometry = StageGeometry(),
              errors: StageErrors | np.ndarray | None = None) -> np.ndarray:
     """Stage end position T in the stage frame, eq. (1), or eq. (3) with errors.
 
@@ -176,7 +175,7 @@ def _fk_point(theta1: float, theta2: float, x: np.ndarray, geometry: StageGeomet
     return np.array([rho * math.cos(psi) + float(x[5]), rho * math.sin(psi) + float(x[6])])
 
 
-def _fk_reference(joints, geometry: StageGeometry = _NOMINAL, errors=None) -> np.ndarray:
+def _fk_reference(joints, geometry: StageGeometry = StageGeometry(), errors=None) -> np.ndarray:
     """Eq. (3) written as DESIGN.md §3 states it: ρ(Δ)·(cos ψ, sin ψ) + (δx, δy).
 
     Four sin/cos and one square root a point. Used for broadcast swarms of error
@@ -253,7 +252,7 @@ def _rho_derivatives(delta, r, d1, d2):
     return rho, rho_delta, rho_r, rho_d1, rho_d2
 
 
-def stage_jacobian_joints(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
+def stage_jacobian_joints(joints: np.ndarray, geometry: StageGeometry = StageGeometry(),
                           errors: StageErrors | np.ndarray | None = None) -> np.ndarray:
     """∂T/∂(θ1, θ2) of the (modified) stage, shape (..., 2, 2), mm/rad.
 
@@ -273,7 +272,7 @@ def stage_jacobian_joints(joints: np.ndarray, geometry: StageGeometry = _NOMINAL
     return np.stack([col1, col2], axis=-1)
 
 
-def stage_jacobian_errors(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
+def stage_jacobian_errors(joints: np.ndarray, geometry: StageGeometry = StageGeometry(),
                           errors: StageErrors | np.ndarray | None = None) -> np.ndarray:
     """∂T/∂(δθ1, δθ2, δr, δd1, δd2, δx, δy) of eq. (3), shape (..., 2, 7).
 
@@ -300,7 +299,7 @@ def stage_jacobian_errors(joints: np.ndarray, geometry: StageGeometry = _NOMINAL
     return np.stack(cols, axis=-1)
 
 
-def singularity_margin_rad(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
+def singularity_margin_rad(joints: np.ndarray, geometry: StageGeometry = StageGeometry(),
                            errors: StageErrors | np.ndarray | None = None) -> np.ndarray:
     """Distance of the (modified) Δ from the singular Δ = 2 asin(d1/r), rad, shape (...).
 
@@ -319,7 +318,7 @@ def singularity_margin_rad(joints: np.ndarray, geometry: StageGeometry = _NOMINA
     return delta_singular - (th2 - th1)
 
 
-def manipulability(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
+def manipulability(joints: np.ndarray, geometry: StageGeometry = StageGeometry(),
                    errors: StageErrors | np.ndarray | None = None) -> np.ndarray:
     """|det ∂T/∂θ| = |ρ ρ'|, mm²/rad², shape (...): zero at the disc centre."""
     th1, th2, r, d1, d2, _, _ = _unpack(joints, geometry, errors)
@@ -333,7 +332,7 @@ LINKAGE_POINTS: tuple[str, ...] = ("O", "A", "B", "C", "D", "E", "T")
 LINKAGE_LINKS: tuple[tuple[str, str], ...] = (("A", "D"), ("B", "E"), ("D", "T"), ("E", "T"))
 
 
-def stage_linkage_points(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
+def stage_linkage_points(joints: np.ndarray, geometry: StageGeometry = StageGeometry(),
                          errors: StageErrors | np.ndarray | None = None) -> dict[str, np.ndarray]:
     """Every joint of the scissor linkage in the stage frame (paper Fig. 10a, eqs. 1 and 3).
 
@@ -403,7 +402,7 @@ def stage_linkage_points(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
     return {k: v + offset for k, v in pts.items()}
 
 
-def stage_reach_mm(geometry: StageGeometry = _NOMINAL,
+def stage_reach_mm(geometry: StageGeometry = StageGeometry(),
                    errors: StageErrors | None = None) -> tuple[float, float]:
     """(outer reach, two-solution radius) of the stage, mm.
 
@@ -644,7 +643,7 @@ def _wrap(angle):
     return (angle + np.pi) % (2.0 * np.pi) - np.pi
 
 
-def stage_ik(points: np.ndarray, geometry: StageGeometry = _NOMINAL,
+def stage_ik(points: np.ndarray, geometry: StageGeometry = StageGeometry(),
              errors: StageErrors | None = None, *,
              branch: Literal["auto", "negative", "positive"] = "auto",
              current: np.ndarray | None = None, strict: bool = True,

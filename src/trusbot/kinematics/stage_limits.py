@@ -31,7 +31,6 @@ from .stage import rho_from_delta, singularity_margin_rad, stage_fk
 __all__ = ["StageReach", "stage_reach", "STAGE_STATUS", "stage_joint_status", "StageFK",
            "stage_fk_checked", "DELTA_TOLERANCE_RAD"]
 
-_NOMINAL = StageGeometry()
 
 #: Tolerance of the Δ-limit test, rad (the same as the joint-limit check of the robot).
 DELTA_TOLERANCE_RAD = 1e-12
@@ -90,7 +89,7 @@ class StageReach:
         return max(distance_mm - self.outer_mm, self.inner_mm - distance_mm, 0.0)
 
 
-def stage_reach(geometry: StageGeometry = _NOMINAL, errors: StageErrors | None = None) -> StageReach:
+def stage_reach(geometry: StageGeometry = StageGeometry(), errors: StageErrors | None = None) -> StageReach:
     """The reachable annulus of one stage within its Δ limits.
 
     Parameters
@@ -132,7 +131,7 @@ def stage_reach(geometry: StageGeometry = _NOMINAL, errors: StageErrors | None =
     return StageReach(rho_min_mm=rho_lo, rho_max_mm=rho_hi)
 
 
-def stage_joint_status(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
+def stage_joint_status(joints: np.ndarray, geometry: StageGeometry = StageGeometry(),
                        errors: StageErrors | np.ndarray | None = None) -> np.ndarray:
     """Whether each (θ1, θ2) is a pose the stage can take, shape (...), str.
 
@@ -185,7 +184,7 @@ class StageFK:
         return self.status == "ok"
 
 
-def stage_fk_checked(joints: np.ndarray, geometry: StageGeometry = _NOMINAL,
+def stage_fk_checked(joints: np.ndarray, geometry: StageGeometry = StageGeometry(),
                      errors: StageErrors | np.ndarray | None = None, *, strict: bool = True,
                      stage_name: str = "stage") -> StageFK:
     """:func:`~trusbot.kinematics.stage.stage_fk` that refuses (or marks) impossible joints.

@@ -141,9 +141,10 @@ def run_assembly_protocol(robot: VirtualRobot, protocol: AssemblyProtocol,
 
     The targets are turned into joints by the ρ < 0 IK of ``command_model`` (nominal
     by default), as the paper's controller did; the recorded joints are the encoders'.
+    ``geometry`` is the robot's own by default (``None``: it depends on ``robot``).
     ``progress(done, total)`` after each pose (:mod:`trusbot.progress`).
     """
-    geometry = geometry or robot.geometry
+    geometry = robot.geometry if geometry is None else geometry
     cal = command_model or Calibration()
     q = _ensure_ready(robot)
     n = len(protocol)

@@ -29,7 +29,6 @@ from .scene import SceneOptions, robot_scene
 __all__ = ["write_animation", "ANIMATION_SUFFIXES", "frame_indices"]
 
 ANIMATION_SUFFIXES = (".gif", ".mp4")
-_DESIGN = RobotGeometry()
 
 
 def frame_indices(n_samples: int, max_frames: int) -> np.ndarray:
@@ -79,7 +78,7 @@ def _depth_order(artist) -> float:
     return 2.0 if hasattr(artist, "get_text") else 1.0
 
 
-def write_animation(motion: Motion, path: str | Path, geometry: RobotGeometry = _DESIGN,
+def write_animation(motion: Motion, path: str | Path, geometry: RobotGeometry = RobotGeometry(),
                     calibration: Calibration | None = None, *, target_mm=None, path_mm=None,
                     insertion_point_mm=None, workspace: bool = False, fps: int = 8,
                     max_frames: int = 60, dpi: int = 80, size_in=(10.0, 5.6), hold_frames: int = 4,

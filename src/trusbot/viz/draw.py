@@ -31,7 +31,6 @@ from .scene import (RobotScene, SceneOptions, WorkspaceScene, link_name, robot_s
 __all__ = ["PoseStyle", "RobotArtists", "draw_robot", "draw_target", "draw_workspace",
            "robot_figure", "set_equal_aspect", "new_axes", "COLORS"]
 
-_DESIGN = RobotGeometry()
 
 #: Colour of each part, the same in every pose (poses differ by line style).
 COLORS = {"top": "tab:blue", "bottom": "tab:orange", "needle_driver": "0.35", "needle": "k",
@@ -151,7 +150,7 @@ def new_axes(fig: Figure, rect=(0.0, 0.0, 0.68, 1.0)) -> Any:
     return ax
 
 
-def draw_robot(ax, joints: np.ndarray, geometry: RobotGeometry = _DESIGN,
+def draw_robot(ax, joints: np.ndarray, geometry: RobotGeometry = RobotGeometry(),
                calibration: Calibration | None = None, *, style: PoseStyle = PoseStyle("pose"),
                index: int = 0, labels: bool = True,
                options: SceneOptions = SceneOptions()) -> RobotArtists:
@@ -332,7 +331,7 @@ def legend_handles(styles: list[PoseStyle], *, target: bool, path: bool, workspa
     return h
 
 
-def robot_figure(joints: np.ndarray, geometry: RobotGeometry = _DESIGN,
+def robot_figure(joints: np.ndarray, geometry: RobotGeometry = RobotGeometry(),
                  calibration: Calibration | None = None, *, pose_labels: list[str] | None = None,
                  target_mm=None, path_mm=None, insertion_point_mm=None, workspace: bool = False,
                  labels: bool = True, title: str | None = None, size_in=(11.0, 7.0),

@@ -22,8 +22,6 @@ from .motion import Motion
 
 __all__ = ["PlannedInsertion", "insertion_figure", "insertion_animation"]
 
-_DESIGN = RobotGeometry()
-
 
 @dataclass(frozen=True)
 class PlannedInsertion:
@@ -96,7 +94,7 @@ def _point(value, where: str) -> np.ndarray:
     return np.array([_number(v, where) for v in value])
 
 
-def insertion_figure(plan: PlannedInsertion, geometry: RobotGeometry = _DESIGN,
+def insertion_figure(plan: PlannedInsertion, geometry: RobotGeometry = RobotGeometry(),
                      calibration: Calibration | None = None, *, start_joints=None,
                      start_label: str = "home", workspace: bool = True) -> Figure:
     """The planned pose in 3D with target, path, insertion point, circles and cone.
@@ -124,7 +122,7 @@ def insertion_figure(plan: PlannedInsertion, geometry: RobotGeometry = _DESIGN,
 
 
 def insertion_animation(motion: Motion, plan: PlannedInsertion, path: str | Path,
-                        geometry: RobotGeometry = _DESIGN, calibration: Calibration | None = None,
+                        geometry: RobotGeometry = RobotGeometry(), calibration: Calibration | None = None,
                         **kwargs) -> int:
     """Animate ``motion`` (e.g. home → plan on the twin) with the plan's target and path.
 

@@ -26,8 +26,6 @@ from ..workspace import max_tilt_rad
 __all__ = ["SceneOptions", "RobotScene", "robot_scene", "WorkspaceScene", "workspace_scene",
            "link_name"]
 
-_DESIGN = RobotGeometry()
-
 
 @dataclass(frozen=True)
 class SceneOptions:
@@ -105,7 +103,7 @@ class RobotScene:
         return np.concatenate(parts)
 
 
-def robot_scene(joints: np.ndarray, geometry: RobotGeometry = _DESIGN,
+def robot_scene(joints: np.ndarray, geometry: RobotGeometry = RobotGeometry(),
                 calibration: Calibration | None = None,
                 options: SceneOptions = SceneOptions()) -> RobotScene:
     """The geometry to draw for one joint vector.
@@ -189,7 +187,7 @@ class WorkspaceScene:
     required_apex_deg: float
 
 
-def workspace_scene(geometry: RobotGeometry = _DESIGN, insertion_point_mm=None, *,
+def workspace_scene(geometry: RobotGeometry = RobotGeometry(), insertion_point_mm=None, *,
                     required_diameter_mm: float = 50.0, required_apex_deg: float = 50.0,
                     cone_depth_mm: float = 70.0, points: int = 96) -> WorkspaceScene:
     """Insertion circle and cone at the insertion plane for the (designed) geometry.
