@@ -11,11 +11,12 @@ CLI's ``--seed N`` is passed as ``rng=N``. There are two kinds of user:
 - **Several independent streams** (the twin: pose scatter, tracker noise and power-up pose of a
   :class:`~trusbot.twin.VirtualRobot`; the demo; a coverage trial): each is seeded from one
   integer, ``default_rng([seed, k])`` with its own ``k`` (or a seed derived from it, such as
-  ``seed + 1`` for a second calibration), so that for one seed the streams never overlap and
-  each stays the same when another changes. Given a Generator, such a function first draws its
-  integer seed from it (:func:`seed_from`: one draw), then proceeds as for that seed, which it
-  records where it records one (the demo's report, a file's tag). So
-  ``VirtualRobot(rng=np.random.default_rng(5))`` is ``VirtualRobot(rng=seed_from(np.random.default_rng(5)))``,
+  ``seed + 1`` for a second calibration), so that for one seed the streams are independent
+  (distinct seed sequences) and each stays the same when another is drawn from more or less.
+  Given a Generator, such a function first draws its integer seed from it (:func:`seed_from`:
+  one draw), then proceeds as for that seed, which it records where it records one (the demo's
+  report). So ``VirtualRobot(rng=g)`` for a fresh
+  ``g = np.random.default_rng(5)`` is ``VirtualRobot(rng=seed_from(np.random.default_rng(5)))``,
   not ``VirtualRobot(rng=5)``.
 
 Defaults are deterministic (``rng=0``) where results are meant to be reproducible without
