@@ -493,7 +493,7 @@ class NeedleData:
 
 
 def read_probe_csv(path: str | Path, *, min_rows: int = 4,
-                   geometry: RobotGeometry | None = None) -> ProbeData:
+                   geometry: RobotGeometry = RobotGeometry()) -> ProbeData:
     """Read a probe-manipulator measurement file (at least ``min_rows`` rows).
 
     Four rows of three coordinates are the fewest that can determine the ten parameters
@@ -509,7 +509,7 @@ def read_probe_csv(path: str | Path, *, min_rows: int = 4,
     t = read_table(path, PROBE_COLUMNS, min_rows=min_rows, what="probe measurements",
                    max_angle_rad=None)
     _check_kind(t.tags, "probe", t.path)
-    g = geometry or RobotGeometry()
+    g = geometry
     n = t.numbers
     check_serial_joint(n["probe_rotation_rad"], g.probe.rotation_limits_rad, source=t.path,
                        lines=t.lines, column="probe_rotation_rad")
@@ -522,7 +522,7 @@ def read_probe_csv(path: str | Path, *, min_rows: int = 4,
 
 
 def read_needle_csv(path: str | Path, *, min_rows: int = 3,
-                    geometry: RobotGeometry | None = None) -> NeedleData:
+                    geometry: RobotGeometry = RobotGeometry()) -> NeedleData:
     """Read a needle-driver measurement file (at least ``min_rows`` rows: six errors).
 
     Raises
@@ -536,7 +536,7 @@ def read_needle_csv(path: str | Path, *, min_rows: int = 3,
     t = read_table(path, NEEDLE_COLUMNS, min_rows=min_rows, what="needle measurements",
                    max_angle_rad=None)
     _check_kind(t.tags, "needle", t.path)
-    g = geometry or RobotGeometry()
+    g = geometry
     n = t.numbers
     check_delta(n["theta_t1_rad"], n["theta_t2_rad"], g.top.delta_limits_rad, source=t.path,
                 lines=t.lines, columns=("theta_t1_rad", "theta_t2_rad"), stage="top stage")
