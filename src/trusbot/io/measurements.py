@@ -339,7 +339,7 @@ class AssemblyData:
         return cols
 
 
-def read_stage_csv(path: str | Path, *, min_rows: int = 7, geometry: StageGeometry | None = None,
+def read_stage_csv(path: str | Path, *, min_rows: int = 7, geometry: StageGeometry = StageGeometry(),
                    stage: str | None = None) -> StageData:
     """Read a single-stage measurement file (at least ``min_rows`` rows: 7 parameters).
 
@@ -347,7 +347,7 @@ def read_stage_csv(path: str | Path, *, min_rows: int = 7, geometry: StageGeomet
     ----------
     path : str or Path
     min_rows : int
-    geometry : StageGeometry, optional
+    geometry : StageGeometry
         The stage measured (design by default): its Δ limits judge the angles, its reach
         the positions.
     stage : {"top", "bottom"}, optional
@@ -363,7 +363,7 @@ def read_stage_csv(path: str | Path, *, min_rows: int = 7, geometry: StageGeomet
                    max_angle_rad=None)
     if stage is not None:
         check_stage_tag(t.tags, stage, t.path)
-    g = geometry or StageGeometry()
+    g = geometry
     n = t.numbers
     check_delta(n["theta1_rad"], n["theta2_rad"], g.delta_limits_rad, source=t.path, lines=t.lines,
                 stage=f"{stage} stage" if stage else "stage")
@@ -375,7 +375,7 @@ def read_stage_csv(path: str | Path, *, min_rows: int = 7, geometry: StageGeomet
 
 
 def read_assembly_csv(path: str | Path, *, min_rows: int = 6,
-                      geometry: RobotGeometry | None = None) -> AssemblyData:
+                      geometry: RobotGeometry = RobotGeometry()) -> AssemblyData:
     """Read an assembly (or verification) measurement file (at least ``min_rows`` rows).
 
     Raises
@@ -391,7 +391,7 @@ def read_assembly_csv(path: str | Path, *, min_rows: int = 6,
         raise DataFileError(t.path, f"this file holds {t.tags['kind']} measurements (its "
                             f"'{TAG_PREFIX} kind={t.tags['kind']}' line), not assembly measurements",
                             column="kind")
-    g = geometry or RobotGeometry()
+    g = geometry
     n = t.numbers
     check_delta(n["theta_t1_rad"], n["theta_t2_rad"], g.top.delta_limits_rad, source=t.path,
                 lines=t.lines, columns=("theta_t1_rad", "theta_t2_rad"), stage="top stage")
@@ -493,7 +493,7 @@ class NeedleData:
 
 
 def read_probe_csv(path: str | Path, *, min_rows: int = 4,
-                   geometry: RobotGeometry | None = None) -> ProbeData:
+                   geometry: RobotGeometry = RobotGeometry()) -> ProbeData:
     """Read a probe-manipulator measurement file (at least ``min_rows`` rows).
 
     Four rows of three coordinates are the fewest that can determine the ten parameters
@@ -509,7 +509,7 @@ def read_probe_csv(path: str | Path, *, min_rows: int = 4,
     t = read_table(path, PROBE_COLUMNS, min_rows=min_rows, what="probe measurements",
                    max_angle_rad=None)
     _check_kind(t.tags, "probe", t.path)
-    g = geometry or RobotGeometry()
+    g = geometry
     n = t.numbers
     check_serial_joint(n["probe_rotation_rad"], g.probe.rotation_limits_rad, source=t.path,
                        lines=t.lines, column="probe_rotation_rad")
@@ -522,7 +522,7 @@ def read_probe_csv(path: str | Path, *, min_rows: int = 4,
 
 
 def read_needle_csv(path: str | Path, *, min_rows: int = 3,
-                    geometry: RobotGeometry | None = None) -> NeedleData:
+                    geometry: RobotGeometry = RobotGeometry()) -> NeedleData:
     """Read a needle-driver measurement file (at least ``min_rows`` rows: six errors).
 
     Raises
@@ -536,7 +536,7 @@ def read_needle_csv(path: str | Path, *, min_rows: int = 3,
     t = read_table(path, NEEDLE_COLUMNS, min_rows=min_rows, what="needle measurements",
                    max_angle_rad=None)
     _check_kind(t.tags, "needle", t.path)
-    g = geometry or RobotGeometry()
+    g = geometry
     n = t.numbers
     check_delta(n["theta_t1_rad"], n["theta_t2_rad"], g.top.delta_limits_rad, source=t.path,
                 lines=t.lines, columns=("theta_t1_rad", "theta_t2_rad"), stage="top stage")

@@ -7,7 +7,6 @@ CLI's ``--seed``) and the experiment, so that its files can be reproduced from t
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
@@ -15,6 +14,7 @@ from ..errors import ConfigError
 from ..io.measurements import AssemblyData, NeedleData, ProbeData, StageData
 from ..kinematics.stage import stage_ik
 from ..params import STAGE_JOINTS, Calibration, RobotGeometry
+from ..progress import Progress
 from ..protocols import DEFAULT_MARKER_MM, AssemblyProtocol, NeedleProtocol, ProbeProtocol, StageProtocol
 from ..randomness import RNGLike, seed_from
 from .robot import VirtualRobot
@@ -92,7 +92,6 @@ def simulation_twin(experiment: str, *, rng: RNGLike = 0, geometry: RobotGeometr
     tracker = OpticalTracker(sigma_mm=sigma_mm, rng=np.random.default_rng(list(seeds.tracker)))
     return VirtualRobot(geometry, truth=truth, scenario=scenario, tracker=tracker, rng=seeds.robot)
 
-Progress = Callable[[int], None] | None
 
 
 def _ensure_ready(robot: VirtualRobot) -> np.ndarray:
@@ -107,11 +106,12 @@ def _ensure_ready(robot: VirtualRobot) -> np.ndarray:
 
 def run_stage_protocol(robot: VirtualRobot, stage: str, protocol: StageProtocol,
                        command_model: Calibration | None = None,
-                       progress: Progress = None) -> StageData:
+                       progress: Progress | None = None) -> StageData:
     """Move one stage through ``protocol`` and record encoder joints and tracker readings.
 
     Targets become joints by the ρ < 0 IK of ``command_model`` (nominal by default),
-    unless the protocol gives the joints.
+    unless the protocol gives the joints. ``progress(done, total)`` after each pose
+    (:mod:`trusbot.progress`).
 
     Returns
     -------
@@ -134,7 +134,7 @@ def run_stage_protocol(robot: VirtualRobot, stage: str, protocol: StageProtocol,
         joints[i] = robot.read_joints()[idx]
         xy[i] = robot.measure_stage(stage)
         if progress:
-            progress(1)
+            progress(i + 1, len(protocol))
     extra = {k: [str(int(v)) for v in vals] for k, vals in protocol.labels.items()}
     return StageData(joints, xy, extra)
 
@@ -142,13 +142,15 @@ def run_stage_protocol(robot: VirtualRobot, stage: str, protocol: StageProtocol,
 def run_assembly_protocol(robot: VirtualRobot, protocol: AssemblyProtocol,
                           command_model: Calibration | None = None,
                           geometry: RobotGeometry | None = None,
-                          progress: Progress = None) -> AssemblyData:
+                          progress: Progress | None = None) -> AssemblyData:
     """Point the needle through each (top, bottom) pair and record T2 and the tip point.
 
     The targets are turned into joints by the ρ < 0 IK of ``command_model`` (nominal
     by default), as the paper's controller did; the recorded joints are the encoders'.
+    ``geometry`` is the robot's own by default (``None``: it depends on ``robot``).
+    ``progress(done, total)`` after each pose (:mod:`trusbot.progress`).
     """
-    geometry = geometry or robot.geometry
+    geometry = robot.geometry if geometry is None else geometry
     cal = command_model or Calibration()
     q = _ensure_ready(robot)
     n = len(protocol)
@@ -165,7 +167,7 @@ def run_assembly_protocol(robot: VirtualRobot, protocol: AssemblyProtocol,
         joints[i] = q[2:6]
         ins[i], tip[i] = robot.measure_needle()
         if progress:
-            progress(1)
+            progress(i + 1, n)
     extra = {k: [str(int(v)) for v in vals] for k, vals in protocol.labels.items()}
     return AssemblyData(joints, ins, tip, extra)
 
@@ -182,7 +184,7 @@ def true_marker_mm(rng: RNGLike = 0, nominal_mm=DEFAULT_MARKER_MM) -> np.ndarray
 
 
 def run_probe_protocol(robot: VirtualRobot, protocol: ProbeProtocol, *, marker_mm=None,
-                       progress: Progress = None) -> ProbeData:
+                       progress: Progress | None = None) -> ProbeData:
     """Move the probe through ``protocol`` and record its encoder joints and the marker.
 
     The needle is retracted first (the probe may not move with it inserted); the positioner
@@ -194,6 +196,9 @@ def run_probe_protocol(robot: VirtualRobot, protocol: ProbeProtocol, *, marker_m
     protocol : ProbeProtocol
     marker_mm : (3,) array_like, optional
         Where the marker really is in {P}, mm (default: the protocol's nominal position).
+
+    progress : Progress, optional
+        ``progress(done, total)`` after each pose (:mod:`trusbot.progress`).
 
     Returns
     -------
@@ -212,19 +217,20 @@ def run_probe_protocol(robot: VirtualRobot, protocol: ProbeProtocol, *, marker_m
         joints[i] = q[0:2]
         readings[i] = robot.measure_probe(marker)
         if progress:
-            progress(1)
+            progress(i + 1, n)
     extra = {k: [str(int(v)) for v in vals] for k, vals in protocol.labels.items()}
     return ProbeData(joints, readings, extra)
 
 
 def run_needle_protocol(robot: VirtualRobot, protocol: NeedleProtocol,
-                        command_model: Calibration | None = None, progress: Progress = None
+                        command_model: Calibration | None = None, progress: Progress | None = None
                         ) -> NeedleData:
     """Run the needle protocol: at each planned positioner pose, every depth × rotation.
 
     The positioner poses are planned with ``command_model`` (nominal by default). Before each
     positioner move the needle is retracted, as its own move (DESIGN §9); within a pose it
     only advances. The probe holds still. The needle is retracted at the end.
+    ``progress(done, total)`` after each row (:mod:`trusbot.progress`).
 
     Returns
     -------
@@ -252,7 +258,7 @@ def run_needle_protocol(robot: VirtualRobot, protocol: NeedleProtocol,
         positioner[i], needle[i] = q[2:6], q[6:8]
         tip[i] = robot.measure_needle_tip()
         if progress:
-            progress(1)
+            progress(i + 1, n)
     if q[7] != 0.0:
         q[7] = 0.0
         robot.move_joints(q)
