@@ -5,6 +5,7 @@ import io
 import json
 import math
 
+import numpy as np
 import pytest
 
 from trusbot.cli import main
@@ -84,7 +85,7 @@ def test_plan_names_its_calibration(tmp_path, capsys):
     cal = _cal(tmp_path, {"stages": {"top": {"dr": 1.0}}})
     assert main(["plan", "--target", "3", "4", "-200", "--params", cal, "--json"]) == 0
     out = capsys.readouterr()
-    assert json.loads(out.out)["calibration"]["missing_needed"] == ["stages.top", "stages.bottom", "assembly"]
+    assert json.loads(out.out)["calibration"]["missing_needed"] == ["stages.top", "stages.bottom", "assembly", "needle"]
     assert "warning" in out.err
 
 
@@ -199,3 +200,34 @@ def test_verify_after_calibrating_only_the_top_stage_warns(tmp_path, capsys, ide
     out = capsys.readouterr()
     assert "has no stages.bottom, assembly" in out.err
     assert json.loads(out.out)["calibration"]["missing_needed"] == ["stages.bottom", "assembly"]
+
+
+def test_plan_warns_about_uncalibrated_serial_parts_and_its_budget_says_what_it_includes(tmp_path, capsys):
+    # a positioner-only calibration on a robot whose needle driver and probe have errors
+    from trusbot.io.calibration_file import calibration_to_dict
+    from trusbot.params import Calibration
+    positioner = {k: v for k, v in calibration_to_dict(Calibration.paper_table5()).items() if k != "schema"}
+    cal = _cal(tmp_path, positioner)
+    assert main(["plan", "--sagittal", "45", "52", "--probe-rotation-deg", "0", "--probe-translation-mm", "40",
+                 "--params", cal, "--json"]) == 0
+    out = capsys.readouterr()
+    assert "has no needle, probe" in out.err
+    doc = json.loads(out.out)
+    assert doc["calibration"]["missing_needed"] == ["needle", "probe"]
+    assert doc["sources"]["needle"] == "tolerances" and doc["sources"]["probe"] == "tolerances"
+    assert {"needle_driver", "probe_manipulator"} <= set(doc["contributions_95_mm"])
+    assert any("needle part is not calibrated" in a for a in doc["assumptions"])
+    # a base-frame target needs no probe
+    assert main(["plan", "--target", "3", "4", "-200", "--params", cal]) == 0
+    out = capsys.readouterr()
+    assert "has no needle:" in out.err and "probe" not in out.err
+    assert "includes: top (tolerances)" in out.out and "needle (tolerances)" in out.out
+    assert "probe" not in out.out.split("includes:")[1].split("\n")[0]
+    # a calibration with the needle part and its covariance: no warning about it
+    needle = {"ds0": 0.5, "dscale": 0.0, "dtilt_a": 0.0, "dtilt_b": 0.0, "ecc_a": 0.1, "ecc_b": 0.0}
+    full = _cal(tmp_path, {**positioner, "needle": needle,
+                           "covariance": {"needle": (0.01 * np.eye(6)).tolist()}}, "full.json")
+    assert main(["plan", "--target", "3", "4", "-200", "--params", full, "--json"]) == 0
+    out = capsys.readouterr()
+    assert "needle" not in out.err
+    assert json.loads(out.out)["sources"]["needle"] == "covariance"

@@ -117,3 +117,168 @@ def test_budget_adds_its_contributions():
     assert d["tip_error_95_mm"] == pytest.approx(float(b.radius_mm))
     assert np.allclose(d["tip_covariance_mm2"], b.covariance_mm2)
     assert b.contains(np.zeros(3))
+
+
+# ------------------------------------------------------------------ the serial parts
+from trusbot.calibration.registration import register, rigid_fit  # noqa: E402
+from trusbot.kinematics import sagittal_to_base  # noqa: E402
+from trusbot.kinematics.assembly import stage_end_points  # noqa: E402
+from trusbot.kinematics.needle import needle_tip  # noqa: E402
+from trusbot.params import NeedleErrors, ProbeErrors  # noqa: E402
+from trusbot.planning import plan_from_image  # noqa: E402
+from trusbot.twin import twin_truth  # noqa: E402
+from trusbot.twin.imaging import fiducial_targets  # noqa: E402
+from trusbot.uncertainty import ImageTarget  # noqa: E402
+
+SERIAL = twin_truth()  # Table 5 and the twin's assumed probe and needle errors
+
+
+def _serial_joints(cal=SERIAL):
+    return plan([6.0, -4.0, -200.0], entry=[2.0, 1.0, -140.0], calibration=cal,
+                needle_rotation_rad=0.7).joints
+
+
+def test_needle_columns_of_the_tip_jacobian_match_finite_differences():
+    q = _serial_joints()
+    J = tip_jacobians(q, calibration=SERIAL)
+    h = 1e-6
+    base = SERIAL.needle.as_array()
+    cols = []
+    for i in range(6):
+        step = np.zeros(6)
+        step[i] = h
+        plus, minus = (dataclasses.replace(SERIAL, needle=NeedleErrors.from_array(base + s)) for s in (step, -step))
+        cols.append((_tip(q, plus) - _tip(q, minus)) / (2 * h))
+    assert np.allclose(J.needle, np.stack(cols, -1), rtol=1e-6, atol=1e-7)
+    # the needle joints exactly (insertion scaled and tilted, rotation turning the eccentricity)
+    for j in (6, 7):
+        step = np.zeros(8)
+        step[j] = h
+        fd = (_tip(q + step, SERIAL) - _tip(q - step, SERIAL)) / (2 * h)
+        assert np.allclose(J.joints[:, j], fd, rtol=1e-6, atol=1e-8), j
+    assert np.linalg.norm(J.joints[:, 6]) > 0.1  # 0.29 mm of eccentricity turns with φ
+    # the stage columns through the calibrated driver (path length, tilt and eccentricity
+    # turning with the needle frame): exact too
+    cols = []
+    for i in range(7):
+        step = np.zeros(7)
+        step[i] = h
+        plus, minus = (SERIAL.with_stage("top", StageErrors.from_array(SERIAL.top.as_array() + s))
+                       for s in (step, -step))
+        cols.append((_tip(q, plus) - _tip(q, minus)) / (2 * h))
+    fd = np.stack(cols, -1)
+    assert np.allclose(J.top, fd, rtol=1e-6, atol=1e-6)
+    nominal = tip_jacobians(q, calibration=dataclasses.replace(SERIAL, needle=NeedleErrors())).top
+    assert not np.allclose(nominal, fd, rtol=1e-3, atol=1e-3)  # the needle errors matter here
+    for j in (2, 3, 4, 5):
+        step = np.zeros(8)
+        step[j] = h
+        fd = (_tip(q + step, SERIAL) - _tip(q - step, SERIAL)) / (2 * h)
+        assert np.allclose(J.joints[:, j], fd, rtol=1e-6, atol=1e-6), j
+
+
+def test_sources_read_the_serial_covariances_and_say_when_a_part_is_uncalibrated():
+    C6 = np.diag(np.arange(1.0, 7.0)) * 1e-4
+    C9 = np.diag(np.arange(1.0, 10.0)) * 1e-6
+    cal = dataclasses.replace(SERIAL, meta={"covariance": {"needle": C6.tolist(), "probe": C9.tolist()}})
+    s = sources_from_calibration(cal)
+    assert np.allclose(s.parameter_covariance["needle"], C6) and np.allclose(s.parameter_covariance["probe"], C9)
+    assert s.origin["needle"] == "covariance" and s.origin["top"] == "tolerances"
+    assert not any(a.startswith(("needle", "probe")) for a in s.assumptions)
+    with pytest.raises(ConfigError, match="6x6"):
+        sources_from_calibration(dataclasses.replace(cal, meta={"covariance": {"needle": C9.tolist()}}))
+    bare = sources_from_calibration(Calibration.paper_table5())  # a positioner-only calibration
+    assert bare.origin["needle"] == "tolerances"
+    assert np.allclose(np.diag(bare.parameter_covariance["needle"]), ManufacturingTolerances().needle_sd() ** 2)
+    assert any("needle part is not calibrated" in a for a in bare.assumptions)
+    b = tip_error_budget(_joints(), bare, calibration=CAL)
+    assert b.sources["needle"] == "tolerances" and "probe" not in b.sources
+    assert "needle_driver" in b.contributions
+    assert not any(a.startswith("probe") for a in b.assumptions)  # a base-frame target
+    assert b.to_dict()["sources"] == b.sources
+    # an uncalibrated needle driver is not silently exact: its tolerance dominates a calibrated
+    # positioner's radius
+    small = {"top": np.eye(7) * 1e-8, "bottom": np.eye(7) * 1e-8, "assembly": np.eye(6) * 1e-4}
+    b0 = tip_error_budget(_joints(), ErrorSources(small, {"top": 0.1, "bottom": 0.1}), calibration=CAL)
+    b1 = tip_error_budget(_joints(), ErrorSources({**small, "needle": bare.parameter_covariance["needle"]},
+                                                  {"top": 0.1, "bottom": 0.1}), calibration=CAL)
+    assert "needle" not in b0.sources and b1.sources["needle"] == "given"
+    assert float(b0.radius_mm) < 1.0 < 4.0 < float(b1.radius_mm)
+
+
+def test_image_plane_target_adds_the_probe_covariance_and_its_encoders():
+    probe_cov = np.diag(ManufacturingTolerances().probe_sd() ** 2)
+    res = np.full(8, 1e-3)
+    s = ErrorSources({"top": np.zeros((7, 7)), "bottom": np.zeros((7, 7)), "assembly": np.zeros((6, 6)),
+                      "probe": probe_cov}, {"top": 0.0, "bottom": 0.0}, joint_resolution=res)
+    uv, alpha, t = np.array([45.0, 52.0]), 0.1, 40.0
+    p = plan_from_image(uv, "sagittal", alpha, t, calibration=SERIAL)
+    target = ImageTarget("sagittal", uv, alpha, t)
+    b = tip_error_budget(p.joints, s, calibration=SERIAL, image_target=target)
+    # independent derivation: central differences of the image-to-base map of kinematics.probe
+    h = 1e-6
+    x0 = SERIAL.probe.as_array()
+    cols = []
+    for i in range(9):
+        step = np.zeros(9)
+        step[i] = h
+        f = [sagittal_to_base(uv, alpha, t, errors=ProbeErrors.from_array(x0 + sg * step)) for sg in (1, -1)]
+        cols.append((f[0] - f[1]) / (2 * h))
+    Jp = np.stack(cols, -1)
+    assert np.allclose(b.contributions["probe_manipulator"], Jp @ probe_cov @ Jp.T, rtol=1e-5, atol=1e-10)
+    assert b.sources["probe"] == "given"
+    assert any("sagittal image" in a for a in b.assumptions)
+    no_image = tip_error_budget(p.joints, s, calibration=SERIAL)
+    assert "probe_manipulator" not in no_image.contributions
+    # the probe's encoders: one count of rotation moves the point by |v|·res, of translation by res
+    extra = b.contributions["encoders"] - no_image.contributions["encoders"]
+    qa = [sagittal_to_base(uv, alpha + sg * h, t, errors=SERIAL.probe) for sg in (1, -1)]
+    qs = [sagittal_to_base(uv, alpha, t + sg * h, errors=SERIAL.probe) for sg in (1, -1)]
+    Jq = np.column_stack([(qa[0] - qa[1]) / (2 * h), (qs[0] - qs[1]) / (2 * h)])
+    assert np.allclose(extra, Jq @ np.diag(res[:2] ** 2 / 12) @ Jq.T, rtol=1e-5, atol=1e-14)
+
+
+def test_needle_tip_fiducials_share_the_robot_error_monte_carlo():
+    """Fiducials the robot's own needle put: the registration absorbs the rigid share of its error.
+
+    Monte Carlo over needle-driver errors drawn from a covariance: the tip's true error against
+    the lesion, the registration refitted (rigid_fit) each time, matches the joint model; the
+    independent model predicts far more than happens (the test this model must pass, and the old
+    one fails). The lesion is reached with the needle turned (φ = 1.2 rad, the fiducials at 0):
+    its eccentricity then does not cancel, and the joint model must keep that part.
+    """
+    rng = np.random.default_rng(3)
+    cal = SERIAL
+    sigma_img = 0.3
+    sd = ManufacturingTolerances().needle_sd()
+    Sigma = np.diag(sd**2)
+    fid_q = np.array([plan(t, calibration=cal).joints for t in fiducial_targets()])
+    lesion = np.array([5.0, -3.0, -195.0])
+    q = plan(lesion, calibration=cal, needle_rotation_rad=1.2).joints
+    allq = np.vstack([fid_q, q])
+    t1, t2 = stage_end_points(allq[:, 2:6], calibration=cal)
+    model = needle_tip(t1, t2, allq[:, 7], allq[:, 6], cal.needle)
+    P = 4000
+    dn = rng.normal(0.0, sd, (P, 6))
+    true = needle_tip(t1, t2, allq[:, 7], allq[:, 6], (cal.needle.as_array() + dn)[:, None, :])
+    errors = np.empty((P, 3))
+    for i in range(P):
+        image = true[i, :-1] + rng.normal(0.0, sigma_img, (len(fid_q), 3))  # image frame = base
+        T = rigid_fit(image, model[:-1])
+        planned = T[:3, :3] @ lesion + T[:3, 3]
+        errors[i] = planned - lesion + (true[i, -1] - model[-1])
+    empirical = np.cov(errors.T)
+    reg = register(model[:-1] + rng.normal(0.0, sigma_img, (len(fid_q), 3)), model[:-1],
+                   fle_mm=math.sqrt(3) * sigma_img)
+    zero = {"top": np.zeros((7, 7)), "bottom": np.zeros((7, 7)), "assembly": np.zeros((6, 6)), "needle": Sigma}
+    joint = ErrorSources(zero, {"top": 0.0, "bottom": 0.0}, registration=reg, fiducial_joints=fid_q)
+    b = tip_error_budget(q, joint, calibration=cal, target_mm=lesion)
+    assert b.sources["registration"] == "needle-tip fiducials, jointly"
+    ratio = np.trace(b.covariance_mm2) / np.trace(empirical)
+    assert 0.9 < ratio < 1.1, ratio
+    assert np.trace(b.contributions["needle_driver"]) > 0.5 * np.trace(b.contributions["registration"])
+    inside = np.mean(mahalanobis2(errors, b.covariance_mm2) <= stats.chi2.ppf(0.95, 3))
+    assert 0.93 < inside < 0.97, inside
+    independent = tip_error_budget(q, dataclasses.replace(joint, fiducial_joints=None), calibration=cal,
+                                   target_mm=lesion)
+    assert np.trace(independent.covariance_mm2) / np.trace(empirical) > 3.0

@@ -3,13 +3,23 @@
 A plan commands joints q so that the calibrated model puts the tip on the target.
 The real tip misses it by (to first order, each term independent)
 
-    δ = J_x (x − x̂) + J_q δq + A_1 δT1 + A_2 δT2 + δ_reg,
+    δ = J_x (x − x̂) + J_n (n − n̂) + J_q δq + A_1 δT1 + A_2 δT2 + δ_reg − J_p (p − p̂),
 
 with
 
-- ``x − x̂`` the calibration's parameter error: covariance Σ_x, the MAP posterior
-  of each part (top stage 7, bottom stage 7, assembly 6; block-diagonal, as the
-  two-step calibration identifies them one after another);
+- ``x − x̂`` the positioner calibration's parameter error: covariance Σ_x, the MAP
+  posterior of each part (top stage 7, bottom stage 7, assembly 6; block-diagonal, as
+  the two-step calibration identifies them one after another);
+- ``n − n̂`` the needle driver's (:class:`~trusbot.params.NeedleErrors`, 6), through
+  :func:`~trusbot.kinematics.needle.needle_tip_jacobian`; a calibration without a
+  needle part leaves its errors at the manufacturing tolerances (said in
+  ``assumptions``: an uncalibrated needle is never silently taken as exact);
+- ``p − p̂`` the probe manipulator's (:class:`~trusbot.params.ProbeErrors`, 9), for a
+  target picked in a TRUS image plane (:class:`ImageTarget`): the target is where the
+  calibrated probe puts that image point, the lesion is where the true probe does,
+  through :func:`~trusbot.kinematics.probe.probe_point_jacobian` at the image point in
+  {P}; the probe's own encoders enter ``δq`` through the same columns (∂/∂α = ∂/∂dalpha,
+  ∂/∂s = ∂/∂ds);
 - ``δq`` encoder quantisation: the drives stop at the count nearest to the
   command, uniform within ±½ count, variance res²/12 per joint;
 - ``δT1, δT2`` the pose scatter of each stage end in its plane, what the model
@@ -21,9 +31,29 @@ with
   FLE was estimated from ν = 3N − 6 residual degrees of freedom, the term is widened by
   3 F₀.₉₅(3, ν) / χ²₃(0.95) so that the 95 % region allows for that estimate.
 
+Needle-tip fiducials (``ErrorSources.fiducial_joints``). When the registration's
+fiducials are this robot's own needle tip at known joints, its base-frame side carries
+the same parameter error as the target: to first order the fit's (τ, ω) =
+M⁻¹ Σ_k J_kᵀ(−δ_k − n_k) (J_k = [I, −[r_k]ₓ], :mod:`~trusbot.calibration.registration`),
+the planned target moves by J_t (τ, ω) = −Σ_k L_k (δ_k + n_k), L_k = J_t M⁻¹ J_kᵀ, and
+the tip misses the lesion by
+
+    e = (G_t − Σ_k L_k G_k)(x − x̂) + w_t − Σ_k L_k (w_k + n_k),
+
+G the tip's parameter Jacobian (every part), w the non-parametric robot error (pose
+scatter, encoders), n the image localisation. The rigid share of the parameter error
+(a needle offset along the needle, a stage-plane shift) cancels: the registration
+absorbs it. It leaves no residual either, so the image's σ² is re-estimated from the
+fiducial residuals with only the share the fit does not absorb taken out
+(E[SSR] = tr(R C), R the rigid fit's residual operator). Without ``fiducial_joints``
+the two are taken as independent (conservative).
 The Jacobians are analytic. With d = T2 − T1, u = d/|d|, P = (I − u uᵀ)/|d| and
 l the needle insertion, tip = T2 + l u (eq. 2, 4) gives ∂tip/∂T1 = A_1 = −l P,
-∂tip/∂T2 = A_2 = I + l P, ∂tip/∂l = u; a stage's ∂T/∂(errors) and ∂T/∂θ are
+∂tip/∂T2 = A_2 = I + l P, ∂tip/∂l = u; with a calibrated needle driver l is its
+path length L = (1 + dscale)·s + ds0 and ∂tip/∂s = (1 + dscale)·d (d its tilted
+direction), ∂tip/∂φ turns its eccentricity; the tilt's and eccentricity's own
+dependence on T1, T2 is left out of A_1, A_2 (a product of two small errors: 5 mrad of
+tilt times a 1-mm δT is 5 µm). A stage's ∂T/∂(errors) and ∂T/∂θ are
 :func:`~trusbot.kinematics.stage.stage_jacobian_errors` and
 :func:`~trusbot.kinematics.stage.stage_jacobian_joints`; the assembly offsets
 enter T1 and T2 with identity. The 95 % region is the ellipsoid
@@ -35,7 +65,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Literal, Mapping
 
 import numpy as np
 from scipy import stats
@@ -44,16 +74,27 @@ from .calibration.priors import ManufacturingTolerances
 from .calibration.registration import Registration
 from .errors import ConfigError, ShapeError
 from .kinematics.assembly import stage_end_points
+from .kinematics.needle import needle_direction, needle_frame, needle_tip_jacobian
+from .kinematics.probe import probe_point_jacobian
 from .kinematics.stage import stage_jacobian_errors, stage_jacobian_joints
-from .params import AssemblyErrors, Calibration, RobotGeometry, StageErrors
+from .params import AssemblyErrors, Calibration, NeedleErrors, ProbeErrors, ProbeGeometry, RobotGeometry, StageErrors
 
 __all__ = ["TipJacobians", "tip_jacobians", "ErrorSources", "sources_from_calibration",
            "TipErrorBudget", "tip_error_budget", "robot_tip_covariance", "ellipsoid", "mahalanobis2",
-           "PARTS"]
+           "ImageTarget", "PARTS", "SERIAL_PARTS", "ALL_PARTS"]
 
-#: Calibration parts with a parameter covariance, and their parameter names.
+#: Positioner calibration parts with a parameter covariance, and their parameter names.
 PARTS: dict[str, tuple[str, ...]] = {"top": StageErrors.NAMES, "bottom": StageErrors.NAMES,
                                      "assembly": AssemblyErrors.NAMES}
+
+#: The serial parts (needle driver, probe manipulator) and their parameter names.
+SERIAL_PARTS: dict[str, tuple[str, ...]] = {"needle": NeedleErrors.NAMES, "probe": ProbeErrors.NAMES}
+
+#: Every part a calibration file's ``meta["covariance"]`` may hold.
+ALL_PARTS: dict[str, tuple[str, ...]] = {**PARTS, **SERIAL_PARTS}
+
+#: Contribution names of the budget, per part of the parameter covariance.
+_CONTRIBUTION = {"needle": "needle_driver", "probe": "probe_manipulator"}
 
 
 @dataclass(frozen=True)
@@ -66,8 +107,11 @@ class TipJacobians:
         ∂tip/∂(stage errors), mm/rad and mm/mm.
     assembly : ndarray, shape (..., 3, 6)
         ∂tip/∂(δx_t … δz_b).
+    needle : ndarray, shape (..., 3, 6)
+        ∂tip/∂(needle driver errors), ``NeedleErrors.NAMES`` order.
     joints : ndarray, shape (..., 3, 8)
-        ∂tip/∂q (probe joints and needle rotation give zero columns).
+        ∂tip/∂q (the probe joints give zero columns; the needle rotation turns a
+        calibrated eccentricity).
     t1, t2 : ndarray, shape (..., 3, 3)
         ∂tip/∂T1 = −l P and ∂tip/∂T2 = I + l P.
     """
@@ -78,9 +122,37 @@ class TipJacobians:
     joints: np.ndarray
     t1: np.ndarray
     t2: np.ndarray
+    needle: np.ndarray
 
     def part(self, name: str) -> np.ndarray:
         return getattr(self, name)
+
+
+def _needle_line_derivative(u: np.ndarray, s: np.ndarray, phi: np.ndarray, e: np.ndarray) -> np.ndarray:
+    """∂(tip − T2)/∂u, (..., 3, 3), of the calibrated needle driver (kinematics.needle).
+
+    tip − T2 = d(u)·L + e(u, φ), L = (1 + dscale)·s + ds0. With m = u × ŷ, n_a = m/|m|,
+    n_b = n_a × u: ∂n_a/∂u = (I − n_a n_aᵀ) K / |m| (K = ∂m/∂u), ∂n_b/∂u = [n_a]ₓ − [u]ₓ ∂n_a/∂u;
+    g = u + a n_a + b n_b, d = g/|g|: ∂d/∂u = (I − d dᵀ)(I + a ∂n_a/∂u + b ∂n_b/∂u)/|g|; the
+    eccentricity e = c_a n_a + c_b n_b turns with them. At zero errors this is L (I − u uᵀ).
+    """
+    from .calibration.registration import _skew
+    K = np.array([[0.0, 0.0, -1.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    m = np.stack([-u[..., 2], np.zeros_like(u[..., 0]), u[..., 0]], axis=-1)
+    mn = np.linalg.norm(m, axis=-1)[..., None, None]
+    n_a = m / mn[..., 0]
+    n_b = np.cross(n_a, u)
+    dNa = (np.eye(3) - n_a[..., :, None] * n_a[..., None, :]) @ K / mn
+    dNb = _skew(n_a) - _skew(u) @ dNa
+    a, b = e[2], e[3]
+    g = u + a * n_a + b * n_b
+    gn = np.linalg.norm(g, axis=-1)[..., None, None]
+    d = g / gn[..., 0]
+    D = (np.eye(3) - d[..., :, None] * d[..., None, :]) @ (np.eye(3) + a * dNa + b * dNb) / gn
+    length = ((1.0 + e[1]) * s + e[0])[..., None, None]
+    c, sn = np.cos(phi)[..., None, None], np.sin(phi)[..., None, None]
+    ca, cb = e[4] * c + e[5] * sn, e[5] * c - e[4] * sn
+    return length * D + ca * dNa + cb * dNb
 
 
 def tip_jacobians(joints: np.ndarray, geometry: RobotGeometry = RobotGeometry(),
@@ -104,15 +176,56 @@ def tip_jacobians(joints: np.ndarray, geometry: RobotGeometry = RobotGeometry(),
     n = np.linalg.norm(d, axis=-1)[..., None, None]
     u = d / n[..., 0]
     P = (np.eye(3) - u[..., :, None] * u[..., None, :]) / n
-    lP = q[..., 7, None, None] * P
-    A1, A2 = -lP, np.eye(3) + lP
+    e = cal.needle.as_array()
+    s, phi = q[..., 7], q[..., 6]
+    if np.any(e):
+        MP = _needle_line_derivative(u, s, phi, e) @ P
+    else:
+        MP = s[..., None, None] * P
+    A1, A2 = -MP, np.eye(3) + MP
     Jtop = A1[..., :, :2] @ stage_jacobian_errors(q[..., 2:4], geometry.top, cal.top)
     Jbot = A2[..., :, :2] @ stage_jacobian_errors(q[..., 4:6], geometry.bottom, cal.bottom)
     Jq = np.zeros(q.shape[:-1] + (3, 8))
     Jq[..., 2:4] = A1[..., :, :2] @ stage_jacobian_joints(q[..., 2:4], geometry.top, cal.top)
     Jq[..., 4:6] = A2[..., :, :2] @ stage_jacobian_joints(q[..., 4:6], geometry.bottom, cal.bottom)
-    Jq[..., 7] = u
-    return TipJacobians(Jtop, Jbot, np.concatenate([A1, A2], axis=-1), Jq, A1, A2)
+    Jn = needle_tip_jacobian(t1, t2, s, phi, cal.needle)
+    Jq[..., 7] = (1.0 + e[1]) * needle_direction(u, cal.needle)
+    if e[4] or e[5]:  # ∂e(φ)/∂φ = ecc_a ∂e/∂ecc_a turned by 90°: −sin φ E + cos φ (u × E)
+        n_a, n_b = needle_frame(u)
+        c, sn = np.cos(phi)[..., None], np.sin(phi)[..., None]
+        Jq[..., 6] = (e[4] * (-sn * n_a - c * n_b) + e[5] * (c * n_a - sn * n_b))
+    return TipJacobians(Jtop, Jbot, np.concatenate([A1, A2], axis=-1), Jq, A1, A2, Jn)
+
+
+@dataclass(frozen=True)
+class ImageTarget:
+    """A target picked in a TRUS image plane, at the probe joints the image was taken at.
+
+    Attributes
+    ----------
+    plane : {"sagittal", "transverse"}
+    point_mm : ndarray, shape (2,)
+        (u, v) in the sagittal image or (a, b) in the transverse one, mm.
+    probe_rotation_rad, probe_translation_mm : float
+    """
+
+    plane: Literal["sagittal", "transverse"]
+    point_mm: np.ndarray
+    probe_rotation_rad: float
+    probe_translation_mm: float
+
+    def in_probe_frame(self, probe: ProbeGeometry = ProbeGeometry()) -> np.ndarray:
+        """The image point in the probe's body frame {P}, (3,) mm (kinematics.probe's convention).
+
+        >>> ImageTarget("sagittal", np.array([45.0, 52.0]), 0.0, 40.0).in_probe_frame().tolist()
+        [0.0, 52.0, 15.0]
+        """
+        u, v = np.asarray(self.point_mm, float).reshape(2)
+        if self.plane == "sagittal":
+            return np.array([0.0, v, probe.sagittal_offset_mm - u])
+        if self.plane == "transverse":
+            return np.array([u, v, probe.transverse_offset_mm])
+        raise ConfigError(f"image plane must be 'sagittal' or 'transverse', not {self.plane!r}")
 
 
 @dataclass(frozen=True)
@@ -122,8 +235,9 @@ class ErrorSources:
     Attributes
     ----------
     parameter_covariance : dict
-        ``{"top": (7, 7), "bottom": (7, 7), "assembly": (6, 6)}``, rad and mm units of
-        the parameters.
+        ``{"top": (7, 7), "bottom": (7, 7), "assembly": (6, 6)}`` and, when known,
+        ``"needle": (6, 6)``, ``"probe": (9, 9)``, in the parameters' units (rad, mm, 1).
+        A part left out is not in the budget (``TipErrorBudget.sources`` says so).
     pose_sigma_mm : dict
         ``{"top": σ, "bottom": σ}``: pose scatter of each stage end per axis, mm.
     joint_resolution : ndarray, shape (8,), optional
@@ -131,6 +245,14 @@ class ErrorSources:
     registration : Registration, optional
     assumptions : tuple of str
         What was assumed where the inputs said nothing (printed with the budget).
+    origin : dict of str to str
+        Per part of ``parameter_covariance``, where it came from: ``"covariance"``
+        (the calibration's posterior), ``"std"`` (its standard deviations, uncorrelated),
+        ``"tolerances"`` (not calibrated: the manufacturing tolerances), ``"given"``.
+    fiducial_joints : ndarray, shape (N, 8), optional
+        The joints that put this robot's needle tip at the registration's fiducials
+        (needle-tip fiducials): the registration then shares the robot's parameter error,
+        and the budget propagates the two jointly (module notes).
     """
 
     parameter_covariance: dict[str, np.ndarray]
@@ -138,6 +260,8 @@ class ErrorSources:
     joint_resolution: np.ndarray | None = None
     registration: Registration | None = None
     assumptions: tuple[str, ...] = field(default_factory=tuple)
+    origin: dict[str, str] = field(default_factory=dict)
+    fiducial_joints: np.ndarray | None = None
 
 
 def _covariance(value: Any, names: tuple[str, ...], what: str) -> np.ndarray:
@@ -157,19 +281,24 @@ def sources_from_calibration(calibration: Calibration, *,
                              tolerances: ManufacturingTolerances = ManufacturingTolerances(),
                              joint_resolution: np.ndarray | None = None,
                              registration: Registration | None = None,
-                             pose_sigma_mm: Mapping[str, float] | None = None) -> ErrorSources:
+                             pose_sigma_mm: Mapping[str, float] | None = None,
+                             fiducial_joints: np.ndarray | None = None) -> ErrorSources:
     """The error sources a calibration file documents, and what is assumed where it is silent.
 
-    Per part, in order of preference: ``meta["covariance"][part]`` (the MAP posterior,
-    written by ``calibrate --method map``); ``meta["std"][part]`` (uncorrelated);
-    otherwise the manufacturing tolerances (the prior: the part was not calibrated
-    by a method that reports its uncertainty). Pose scatter: ``pose_sigma_mm``, else
-    ``meta["residual_sigma_mm"][stage]``, else none (said in ``assumptions``).
+    Per part (``top``, ``bottom``, ``assembly``, ``needle``, ``probe``), in order of
+    preference: ``meta["covariance"][part]`` (the MAP posterior, written by
+    ``calibrate --method map``; a square matrix in the part's ``NAMES`` order);
+    ``meta["std"][part]`` (``{name: sd}``, taken as uncorrelated); otherwise the
+    manufacturing tolerances (the prior: the part was not calibrated by a method that
+    reports its uncertainty, or not at all; said in ``assumptions``). Pose scatter:
+    ``pose_sigma_mm``, else ``meta["residual_sigma_mm"][stage]``, else none (said in
+    ``assumptions``). ``fiducial_joints``: see :class:`ErrorSources`.
 
     Raises
     ------
     ConfigError
-        A stored covariance of the wrong shape, not symmetric or not positive semi-definite.
+        A stored covariance of the wrong shape, not symmetric or not positive
+        semi-definite; fiducial joints of the wrong shape or not one per fiducial.
     """
     meta = calibration.meta or {}
 
@@ -178,20 +307,28 @@ def sources_from_calibration(calibration: Calibration, *,
         return value if isinstance(value, dict) else {}
     cov_meta, std_meta, sig_meta = section("covariance"), section("std"), section("residual_sigma_mm")
     priors = {"top": tolerances.stage_sd(), "bottom": tolerances.stage_sd(),
-              "assembly": tolerances.assembly_sd()}
+              "assembly": tolerances.assembly_sd(), "needle": tolerances.needle_sd(),
+              "probe": tolerances.probe_sd()}
     covs: dict[str, np.ndarray] = {}
+    origin: dict[str, str] = {}
     notes: list[str] = []
-    for part, names in PARTS.items():
+    for part, names in ALL_PARTS.items():
         if part in cov_meta:
             covs[part] = _covariance(cov_meta[part], names, f"calibration covariance.{part}")
+            origin[part] = "covariance"
         elif isinstance(std_meta.get(part), dict) and all(n in std_meta[part] for n in names):
             sd = np.array([float(std_meta[part][n]) for n in names])
             covs[part] = _covariance(np.diag(sd**2), names, f"calibration std.{part}")
+            origin[part] = "std"
             notes.append(f"{part}: no covariance stored, its std taken as uncorrelated")
         else:
             covs[part] = np.diag(priors[part] ** 2)
+            origin[part] = "tolerances"
+            calibrated = part in PARTS or bool(np.any(getattr(calibration, part).as_array()))
             notes.append(f"{part}: no covariance in the calibration, the manufacturing tolerances "
-                         "(the prior) assumed as its parameter uncertainty")
+                         "(the prior) assumed as its parameter uncertainty"
+                         + ("" if calibrated else f" (the {part} part is not calibrated: its errors "
+                            "are taken as zero)"))
     sigmas: dict[str, float] = {}
     for stage in ("top", "bottom"):
         if pose_sigma_mm is not None and stage in pose_sigma_mm:
@@ -207,8 +344,16 @@ def sources_from_calibration(calibration: Calibration, *,
         notes.append("encoder resolution not given: quantisation not included")
     if registration is None:
         notes.append("target given in the base frame: no registration error included")
+    fj = None
+    if fiducial_joints is not None:
+        fj = np.asarray(fiducial_joints, float)
+        if registration is None or fj.shape != (registration.n, 8) or not np.all(np.isfinite(fj)):
+            raise ConfigError("fiducial_joints must be finite, one row of 8 joints per fiducial of the "
+                              f"registration, got shape {fj.shape}")
+    elif registration is not None:
+        notes.append("registration error taken as independent of the robot's (no fiducial joints)")
     res = None if joint_resolution is None else np.asarray(joint_resolution, float).reshape(8)
-    return ErrorSources(covs, sigmas, res, registration, tuple(notes))
+    return ErrorSources(covs, sigmas, res, registration, tuple(notes), origin, fj)
 
 
 def ellipsoid(cov: np.ndarray, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
@@ -234,13 +379,19 @@ class TipErrorBudget:
     covariance_mm2 : ndarray, shape (..., 3, 3)
         Total covariance of tip − target, base frame.
     contributions : dict of str to ndarray (..., 3, 3)
-        ``calibration``, ``encoders``, ``pose_scatter``, ``registration``.
+        ``calibration`` (the positioner's parameters), ``needle_driver``,
+        ``probe_manipulator`` (an image-plane target), ``encoders``, ``pose_scatter``,
+        ``registration``: those the sources include.
     confidence : float
     semi_axes_mm : ndarray, shape (..., 3)
         Of the ``confidence`` ellipsoid, descending.
     axes : ndarray, shape (..., 3, 3)
         Their directions (columns).
     assumptions : tuple of str
+    sources : dict of str to str
+        What the budget includes, per source: the origin of each part's parameter
+        covariance (``covariance``, ``std``, ``tolerances``, ``given``), ``included``
+        for the others; a source it leaves out is not a key.
     """
 
     covariance_mm2: np.ndarray
@@ -249,6 +400,7 @@ class TipErrorBudget:
     semi_axes_mm: np.ndarray
     axes: np.ndarray
     assumptions: tuple[str, ...] = ()
+    sources: dict[str, str] = field(default_factory=dict)
 
     @property
     def radius_mm(self) -> np.ndarray:
@@ -272,13 +424,74 @@ class TipErrorBudget:
             "contributions_95_mm": {
                 k: float(np.sqrt(k2 * max(np.linalg.eigvalsh(C).max(), 0.0)))
                 for k, C in self.contributions.items()},
+            "sources": dict(self.sources),
             "assumptions": list(self.assumptions),
         }
 
 
+def _sandwich(J: np.ndarray, C: np.ndarray) -> np.ndarray:
+    return J @ C @ np.swapaxes(J, -1, -2)
+
+
+def _parameter_jacobians(J: TipJacobians, parts) -> dict[str, np.ndarray]:
+    return {part: (J.needle if part == "needle" else J.part(part)) for part in parts}
+
+
+def _robot_noise(J: TipJacobians, sources: ErrorSources) -> dict[str, np.ndarray]:
+    """The non-parametric robot error at joints: encoder quantisation and pose scatter."""
+    out: dict[str, np.ndarray] = {}
+    if sources.joint_resolution is not None:
+        Q = np.diag(sources.joint_resolution**2 / 12.0)
+        out["encoders"] = _sandwich(J.joints, Q)
+    s_t, s_b = sources.pose_sigma_mm.get("top", 0.0), sources.pose_sigma_mm.get("bottom", 0.0)
+    A1, A2 = J.t1[..., :, :2], J.t2[..., :, :2]
+    out["pose_scatter"] = (s_t**2 * A1 @ np.swapaxes(A1, -1, -2) + s_b**2 * A2 @ np.swapaxes(A2, -1, -2))
+    return out
+
+
+def _registration_gain(reg: Registration, target_mm: np.ndarray) -> np.ndarray:
+    """L_k = J_t M⁻¹ J_kᵀ (..., N, 3, 3): how fiducial k's base-side error moves a planned target."""
+    from .calibration.registration import _skew
+    F = reg.fiducials_base_mm
+    c = F.mean(axis=0)
+    Jk = np.concatenate([np.broadcast_to(np.eye(3), (F.shape[0], 3, 3)), -_skew(F - c)], axis=-1)
+    Minv = np.linalg.inv(np.einsum("kij,kil->jl", Jk, Jk))
+    St = _skew(np.asarray(target_mm, float) - c)
+    Jt = np.concatenate([np.broadcast_to(np.eye(3), St.shape), -St], axis=-1)
+    return np.einsum("...ij,jl,kml->...kim", Jt, Minv, Jk)
+
+
+def _image_variance(reg: Registration, W: np.ndarray, parts: dict) -> float:
+    """The image's localisation variance per axis, mm², of needle-tip fiducials.
+
+    A given FLE is the registration's. An estimated one is what the residuals leave over
+    once the robot's share is taken out: E[SSR] = tr(R C) with R = I − J M⁻¹ Jᵀ the rigid
+    fit's residual operator (3N × 3N) and C the fiducials' joint covariance (the parameter
+    errors G Σ Gᵀ, correlated between fiducials, plus each one's scatter W_k and σ² I); the
+    rigid share of a shared error leaves no residual, so it must not be subtracted (the
+    independent estimate of :func:`~trusbot.calibration.registration.register` does).
+    """
+    if reg.sigma_source == "given":
+        return float(reg.image_sigma_mm) ** 2
+    from .calibration.registration import _skew
+    F = reg.fiducials_base_mm
+    n = F.shape[0]
+    J = np.concatenate([np.broadcast_to(np.eye(3), (n, 3, 3)), -_skew(F - F.mean(axis=0))], axis=-1)
+    J = J.reshape(3 * n, 6)
+    R = np.eye(3 * n) - J @ np.linalg.solve(J.T @ J, J.T)
+    C = np.zeros((3 * n, 3 * n))
+    for G, Sigma in parts.values():
+        Gs = G.reshape(3 * n, -1)
+        C += Gs @ Sigma @ Gs.T
+    for k in range(n):
+        C[3 * k:3 * k + 3, 3 * k:3 * k + 3] += W[k]
+    r = np.asarray(reg.residuals_mm, float).reshape(-1)
+    return max(float(r @ r - np.trace(R @ C)) / (3 * n - 6), 0.0)
+
+
 def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
                      geometry: RobotGeometry = RobotGeometry(), calibration: Calibration | None = None,
-                     target_mm: np.ndarray | None = None,
+                     target_mm: np.ndarray | None = None, image_target: ImageTarget | None = None,
                      confidence: float = 0.95) -> TipErrorBudget:
     """Propagate every error source to the tip at planned joints (module notes).
 
@@ -292,6 +505,10 @@ def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
         The model the plan used (the Jacobians are evaluated at it).
     target_mm : array_like, shape (..., 3), optional
         Target in the base frame, for the registration term (default: the model's tip).
+    image_target : ImageTarget, optional
+        The target was picked in a TRUS image plane (a single plan): the probe
+        manipulator's covariance (``sources.parameter_covariance["probe"]``) and its
+        encoders enter the budget.
     confidence : float
         Of the ellipsoid (0.95).
 
@@ -301,35 +518,78 @@ def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
     """
     if not 0 < confidence < 1:
         raise ConfigError(f"confidence {confidence} must lie in (0, 1)")
-    J = tip_jacobians(joints, geometry, calibration)
+    cal = calibration or Calibration()
+    J = tip_jacobians(joints, geometry, cal)
     shape = J.joints.shape[:-1]
+    covs = sources.parameter_covariance
+    robot_parts = [p for p in (*PARTS, "needle") if p in covs]
+    G = _parameter_jacobians(J, robot_parts)
     contrib: dict[str, np.ndarray] = {}
-    cal = np.zeros(shape[:-1] + (3, 3))
-    for part in PARTS:
-        Jp = J.part(part)
-        cal = cal + Jp @ sources.parameter_covariance[part] @ np.swapaxes(Jp, -1, -2)
-    contrib["calibration"] = cal
-    if sources.joint_resolution is not None:
-        Q = np.diag(sources.joint_resolution**2 / 12.0)
-        contrib["encoders"] = J.joints @ Q @ np.swapaxes(J.joints, -1, -2)
-    s_t, s_b = sources.pose_sigma_mm.get("top", 0.0), sources.pose_sigma_mm.get("bottom", 0.0)
-    A1, A2 = J.t1[..., :, :2], J.t2[..., :, :2]
-    contrib["pose_scatter"] = (s_t**2 * A1 @ np.swapaxes(A1, -1, -2)
-                               + s_b**2 * A2 @ np.swapaxes(A2, -1, -2))
-    if sources.registration is not None:
+    included: dict[str, str] = {}
+    reg = sources.registration
+    noise = _robot_noise(J, sources)
+    widen = 1.0
+    target = np.zeros(3)
+    if reg is not None:
         if target_mm is None:
             from .kinematics.robot import robot_fk
-            target_mm = robot_fk(joints, geometry, calibration).needle_tip_mm
-        reg = sources.registration
+            target_mm = robot_fk(joints, geometry, cal).needle_tip_mm
+        target = np.asarray(target_mm, float)
         # an estimated FLE makes the error Student-like: widen to the F quantile (ν = 3N − 6)
-        widen = 1.0
         if math.isfinite(reg.dof):
             widen = (3.0 * float(stats.f.ppf(confidence, 3, reg.dof))
                      / float(stats.chi2.ppf(confidence, 3)))
-        contrib["registration"] = widen * reg.tre_covariance(target_mm)
+    joint_fiducials = reg is not None and sources.fiducial_joints is not None
+    if joint_fiducials:
+        # needle-tip fiducials: the registration shares the robot's parameter error (module notes)
+        assert reg is not None and sources.fiducial_joints is not None
+        L = _registration_gain(reg, target)
+        JF = tip_jacobians(sources.fiducial_joints, geometry, cal)
+        GF = _parameter_jacobians(JF, robot_parts)
+        G = {part: G[part] - np.einsum("...kij,kjl->...il", L, GF[part]) for part in robot_parts}
+        W = np.sum(np.stack(list(_robot_noise(JF, sources).values())), axis=0)
+        image_var = _image_variance(reg, W, {p: (GF[p], covs[p]) for p in robot_parts})
+        fiducial_noise = W + image_var * np.eye(3)
+        contrib_reg = widen * np.einsum("...kij,kjl,...kml->...im", L, fiducial_noise, L)
+    elif reg is not None:
+        contrib_reg = widen * reg.tre_covariance(target)
+    calib = np.zeros(shape[:-1] + (3, 3))
+    for part in robot_parts:
+        if part == "needle":
+            contrib["needle_driver"] = _sandwich(G[part], covs[part])
+        else:
+            calib = calib + _sandwich(G[part], covs[part])
+        included[part] = sources.origin.get(part, "given")
+    contrib["calibration"] = calib
+    if image_target is not None and "probe" in covs:
+        if shape[:-1] != ():
+            raise ConfigError("an image-plane target budgets a single plan (joints of shape (8,))")
+        m = image_target.in_probe_frame(geometry.probe)
+        Jp = probe_point_jacobian(m, image_target.probe_rotation_rad, image_target.probe_translation_mm,
+                                  geometry.probe, cal.probe)
+        contrib["probe_manipulator"] = _sandwich(Jp, covs["probe"])
+        included["probe"] = sources.origin.get("probe", "given")
+        if sources.joint_resolution is not None:
+            # the probe's encoders: ∂point/∂α = ∂/∂dalpha, ∂point/∂s = ∂/∂ds
+            res = sources.joint_resolution[:2]
+            Jq = Jp[:, 7:9]
+            noise = {**noise, "encoders": noise["encoders"] + _sandwich(Jq, np.diag(res**2 / 12.0))}
+    contrib.update(noise)
+    if sources.joint_resolution is not None:
+        included["encoders"] = "included"
+    included["pose_scatter"] = "included" if any(sources.pose_sigma_mm.values()) else "zero"
+    if reg is not None:
+        contrib["registration"] = contrib_reg
+        included["registration"] = "needle-tip fiducials, jointly" if joint_fiducials else "independent"
     total = np.sum(np.stack(list(contrib.values())), axis=0)
     semi, axes = ellipsoid(total, confidence)
-    return TipErrorBudget(total, contrib, confidence, semi, axes, sources.assumptions)
+    if image_target is None:  # the probe's covariance concerns image-plane targets only
+        notes = tuple(a for a in sources.assumptions if not a.startswith("probe:"))
+    else:  # the probe's calibration maps the image point: no registration is involved
+        notes = tuple(a for a in sources.assumptions if not a.startswith("target given in the base frame"))
+        notes += (f"target picked in the {image_target.plane} image: its error is the probe "
+                  "manipulator's (calibration and encoders); the point is taken as picked exactly",)
+    return TipErrorBudget(total, contrib, confidence, semi, axes, notes, included)
 
 
 def robot_tip_covariance(joints: np.ndarray, sources: ErrorSources, *,
@@ -340,5 +600,5 @@ def robot_tip_covariance(joints: np.ndarray, sources: ErrorSources, *,
     What the needle-tip fiducials of a registration carry on their base-frame side
     (``base_covariance_mm2`` of :func:`~trusbot.calibration.registration.register`).
     """
-    robot_only = dataclasses.replace(sources, registration=None)
+    robot_only = dataclasses.replace(sources, registration=None, fiducial_joints=None)
     return tip_error_budget(joints, robot_only, geometry=geometry, calibration=calibration).covariance_mm2

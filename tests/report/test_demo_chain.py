@@ -22,7 +22,9 @@ def test_chain_numbers_are_computed_and_change_with_the_inputs(paper):
         reg = doc["registration"]
         assert reg["outlier_lines"] == [] and 0 < reg["fre_mm"] < 5
         assert reg["translation_error_found_mm"] < 3 * reg["predicted_tre_at_centroid_mm"] + 1.0
-        assert len(doc["targets"]) == 8 and doc["assumptions"] == []
+        assert len(doc["targets"]) == 8
+        # a positioner-only calibration: the needle driver's tolerances stand in, and it says so
+        assert [a.split(":")[0] for a in doc["assumptions"]] == ["needle"]
         for t in doc["targets"]:
             assert t["predicted_95_mm"] > 0 and t["actual_error_mm"] >= 0
         r = np.array(doc["radius_map"]["radius_95_mm"], float)

@@ -24,3 +24,17 @@ def test_drawn_truths_follow_the_tolerances():
     x = np.array([draw_truth(rng).top.as_array() for _ in range(400)])
     assert np.allclose(x.std(axis=0), [0.02, 0.02, 2.0, 1.5, 1.0, 2.0, 2.0], rtol=0.15)
     assert stats.ttest_1samp(x, 0.0).pvalue.min() > 1e-3
+
+
+def test_drawn_serial_truths_follow_the_tolerances_and_keep_the_positioner():
+    from trusbot.calibration import ManufacturingTolerances
+    tol = ManufacturingTolerances()
+    cals = [draw_truth(np.random.default_rng([i, 1]), serial_rng=np.random.default_rng([i, 2])) for i in range(400)]
+    needle = np.array([c.needle.as_array() for c in cals])
+    probe = np.array([c.probe.as_array() for c in cals])
+    assert np.allclose(needle.std(axis=0), tol.needle_sd(), rtol=0.15)
+    assert np.allclose(probe.std(axis=0), tol.probe_sd(), rtol=0.15)
+    plain = draw_truth(np.random.default_rng([7, 1]))
+    assert not np.any(plain.needle.as_array()) and not np.any(plain.probe.as_array())
+    assert np.array_equal(plain.top.as_array(), cals[7].top.as_array())
+    assert np.array_equal(plain.assembly.as_array(), cals[7].assembly.as_array())

@@ -141,11 +141,17 @@ def _cmd_ik(args: argparse.Namespace) -> int:
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
+    import numpy as np
+
     from ..planning import plan, plan_from_image
     check_files(args, inputs={"--params": args.params})
     robot = geometry(args)
     loaded = load_params(args.params, robot)
-    used = calibration_used(loaded, ["stages.top", "stages.bottom", "assembly"], "plan")
+    # the needle driver always; the probe manipulator when the target is picked in its image planes
+    needed = ["stages.top", "stages.bottom", "assembly", "needle"]
+    if args.sagittal is not None or args.transverse is not None:
+        needed.append("probe")
+    used = calibration_used(loaded, needed, "plan")
     kwargs = dict(entry=args.entry, geometry=robot, calibration=loaded.calibration)
     if args.direction is not None:
         kwargs["direction"] = args.direction
@@ -158,6 +164,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         check_outputs({"--figure": args.figure}, {"--params": args.params, "--config": args.config},
                       suffixes={"--figure": set(IMAGE_SUFFIXES)})
     registration = None
+    image_target = None
     if args.registration is not None:
         from ..calibration.registration_file import read_registration
         registration = read_registration(args.registration)
@@ -170,8 +177,11 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     else:
         plane: Literal["sagittal", "transverse"] = "sagittal" if args.sagittal else "transverse"
         point = args.sagittal if args.sagittal else args.transverse
-        result = plan_from_image(point, plane, math.radians(args.probe_rotation_deg),
-                                 args.probe_translation_mm, **kwargs)
+        from ..uncertainty import ImageTarget
+        image_target = ImageTarget(plane, np.asarray(point, float), math.radians(args.probe_rotation_deg),
+                                   float(args.probe_translation_mm))
+        result = plan_from_image(point, plane, image_target.probe_rotation_rad,
+                                 image_target.probe_translation_mm, **kwargs)
     doc = result.to_dict()
     doc["calibration"] = used
     if args.figure is not None:
@@ -179,7 +189,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         save_figure(insertion_figure(PlannedInsertion.from_plan(result), robot,
                                      kwargs["calibration"] if args.params else None), args.figure)
     budget = _tip_budget(result, kwargs["calibration"], robot,
-                         registration if args.image is not None else None)
+                         registration if args.image is not None else None, image_target)
     doc.update(budget.to_dict())
     if args.json:
         print_json(doc)
@@ -201,19 +211,20 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         parts = ", ".join(f"{k} {v:.3f}" for k, v in doc["contributions_95_mm"].items())
         print(f"tip error (95 %)  {doc['tip_error_95_mm']:.3f} mm (largest semi-axis of the 95 % "
               f"ellipsoid; {parts} mm alone)")
+        print("  includes: " + ", ".join(f"{k} ({v})" for k, v in doc["sources"].items()))
         for note in doc["assumptions"]:
             print(f"  assumed: {note}")
     return EXIT_OK
 
 
-def _tip_budget(result, cal, robot, registration):
+def _tip_budget(result, cal, robot, registration, image_target=None):
     """The 95 % tip-error budget of a plan (trusbot.uncertainty), with the twin's encoders."""
     from ..twin.robot import DriveConfig
     from ..uncertainty import sources_from_calibration, tip_error_budget
     sources = sources_from_calibration(cal, registration=registration,
                                        joint_resolution=DriveConfig().resolution())
     return tip_error_budget(result.joints, sources, geometry=robot, calibration=cal,
-                            target_mm=result.target_mm)
+                            target_mm=result.target_mm, image_target=image_target)
 
 
 def _xyz(p) -> str:

@@ -52,7 +52,7 @@ def run_chain(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeom
                                     calibration=calibration)
     reg = register(fid.image_mm, fid.base_mm, lines=fid.lines, base_covariance_mm2=base_cov)
     sources = sources_from_calibration(calibration, joint_resolution=robot.drive.resolution(),
-                                       registration=reg)
+                                       registration=reg, fiducial_joints=fiducial_joints(fid))
     true_T = image.true_base_from_image
     rows = []
     r = 18.0 * np.sqrt(rng.uniform(0, 1, n_targets))
@@ -105,5 +105,6 @@ def run_chain(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeom
                        "radius_95_mm": radius.tolist(),
                        "median_radius_95_mm": float(np.nanmedian(radius)),
                        "max_radius_95_mm": float(np.nanmax(radius))},
-        "assumptions": list(sources.assumptions),
+        # the probe's covariance concerns image-plane targets, not these registered ones
+        "assumptions": [a for a in sources.assumptions if not a.startswith("probe:")],
     }
