@@ -79,7 +79,10 @@ def test_plan_from_the_image_prints_the_tip_error(chain, capsys):
     assert 0 < doc["tip_error_95_mm"] < 2.0
     assert np.array(doc["tip_covariance_mm2"]).shape == (3, 3)
     assert doc["contributions_95_mm"]["registration"] > 0
-    assert doc["assumptions"] == []  # the MAP file carries covariances and residual σ
+    # the MAP file carries the positioner's covariances and residual σ; its needle driver is
+    # not calibrated (its tolerances stand in, said), and the fiducials were its own tip
+    assert [a.split(":")[0] for a in doc["assumptions"]] == ["needle"]
+    assert doc["sources"]["registration"] == "needle-tip fiducials, jointly"
     assert main(args) == 0
     assert "tip error (95 %)" in capsys.readouterr().out
     assert main(["plan", "--image", "0", "45", "-50"]) == 2

@@ -292,7 +292,8 @@ def sources_from_calibration(calibration: Calibration, *,
     manufacturing tolerances (the prior: the part was not calibrated by a method that
     reports its uncertainty, or not at all; said in ``assumptions``). Pose scatter:
     ``pose_sigma_mm``, else ``meta["residual_sigma_mm"][stage]``, else none (said in
-    ``assumptions``). ``fiducial_joints``: see :class:`ErrorSources`.
+    ``assumptions``). ``fiducial_joints``: see :class:`ErrorSources` (default: the
+    registration's own, :attr:`Registration.fiducial_joints`).
 
     Raises
     ------
@@ -345,6 +346,8 @@ def sources_from_calibration(calibration: Calibration, *,
     if registration is None:
         notes.append("target given in the base frame: no registration error included")
     fj = None
+    if fiducial_joints is None and registration is not None:
+        fiducial_joints = registration.fiducial_joints
     if fiducial_joints is not None:
         fj = np.asarray(fiducial_joints, float)
         if registration is None or fj.shape != (registration.n, 8) or not np.all(np.isfinite(fj)):

@@ -55,6 +55,28 @@ def test_file_round_trip_keeps_the_robot_model(tmp_path):
         read_registration(tmp_path / "r.json")
 
 
+def test_registration_keeps_its_fiducial_joints_through_the_file(tmp_path):
+    rng = np.random.default_rng(2)
+    F = _fiducials(rng)
+    q = rng.uniform(-0.1, 0.1, (12, 8))
+    reg = register(F + rng.normal(0, 0.3, F.shape), F, fiducial_joints=q)
+    write_registration(tmp_path / "r.json", reg)
+    back = read_registration(tmp_path / "r.json")
+    assert np.array_equal(back.fiducial_joints, q)
+    # the budget takes them as the registration's own (the joint model of needle-tip fiducials)
+    assert np.array_equal(sources_from_calibration(Calibration(), registration=back).fiducial_joints, q)
+    assert read_registration(tmp_path / "r.json").fiducial_joints is not None
+    without = register(F + rng.normal(0, 0.3, F.shape), F)
+    assert without.fiducial_joints is None and without.to_dict()["fiducial_joints"] is None
+    with pytest.raises(RegistrationError, match=r"shape \(12, 8\)"):
+        register(F, F, fiducial_joints=q[:3])
+    doc = json.loads((tmp_path / "r.json").read_text())
+    doc["fiducial_joints"] = q[:, :7].tolist()
+    (tmp_path / "r.json").write_text(json.dumps(doc))
+    with pytest.raises(DataFileError, match="fiducial_joints"):
+        read_registration(tmp_path / "r.json")
+
+
 def test_fiducial_joints_are_read_and_checked():
     d = FiducialData(np.zeros((2, 3)), np.zeros((2, 3)), np.array([2, 3]),
                      {n: ["0.1", "0.2"] for n in JOINT_NAMES})

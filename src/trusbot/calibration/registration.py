@@ -268,6 +268,10 @@ class Registration:
         Degrees of freedom of an estimated σ (3N − 6), inf when given.
     base_covariance_mm2 : ndarray, shape (N, 3, 3) or None
         The robot-side covariance given to :func:`register`.
+    fiducial_joints : ndarray, shape (N, 8) or None
+        For needle-tip fiducials, the robot joints that put the tip at each: the error
+        budget then propagates the robot's parameter error through the registration
+        (:mod:`trusbot.uncertainty`).
     """
 
     base_from_image: np.ndarray
@@ -282,6 +286,7 @@ class Registration:
     image_sigma_mm: float = float("nan")
     dof: float = float("inf")
     base_covariance_mm2: np.ndarray | None = None
+    fiducial_joints: np.ndarray | None = None
 
     @property
     def image_from_base(self) -> np.ndarray:
@@ -343,6 +348,7 @@ class Registration:
             "dof": self.dof if math.isfinite(self.dof) else None,
             "base_covariance_mm2": (None if self.base_covariance_mm2 is None
                                     else self.base_covariance_mm2.tolist()),
+            "fiducial_joints": None if self.fiducial_joints is None else self.fiducial_joints.tolist(),
             "n_fiducials": self.n,
             "fiducials_base_mm": self.fiducials_base_mm.tolist(),
             "fiducials_image_mm": self.fiducials_image_mm.tolist(),
@@ -355,7 +361,8 @@ class Registration:
 
 def register(image_mm: np.ndarray, base_mm: np.ndarray, *, fle_mm: float | None = None,
              lines: np.ndarray | None = None, alpha: float = 0.01,
-             base_covariance_mm2: np.ndarray | None = None) -> Registration:
+             base_covariance_mm2: np.ndarray | None = None,
+             fiducial_joints: np.ndarray | None = None) -> Registration:
     """Register image to base from paired fiducials, with FRE, the TRE model and checks.
 
     Parameters
@@ -373,6 +380,8 @@ def register(image_mm: np.ndarray, base_mm: np.ndarray, *, fle_mm: float | None 
         error at the pose that put the needle there,
         :func:`trusbot.uncertainty.robot_tip_covariance`): the FLE then keeps its shape
         (a stage's scatter lies in its plane) instead of being spread evenly.
+    fiducial_joints : array_like, shape (N, 8), optional
+        The joints that put the needle tip at each fiducial (kept for the error budget).
 
     Returns
     -------
@@ -423,7 +432,13 @@ def register(image_mm: np.ndarray, base_mm: np.ndarray, *, fle_mm: float | None 
             if not failing or n - len(flagged) - 1 < 4:
                 break
             flagged.append(min(failing, key=lambda c: c.p_value).index)
-    return Registration(T, fre, sigma, source, Q, P, res, checks, fle_cov, image_sigma, dof, base_cov)
+    joints = None
+    if fiducial_joints is not None:
+        joints = np.asarray(fiducial_joints, float)
+        if joints.shape != (n, 8) or not np.all(np.isfinite(joints)):
+            raise RegistrationError(f"fiducial_joints must be finite, shape ({n}, 8), got {joints.shape}")
+    return Registration(T, fre, sigma, source, Q, P, res, checks, fle_cov, image_sigma, dof, base_cov,
+                        joints)
 
 
 def _check_fiducials(P, Q, res, flagged, fle_mm, sigma, alpha, line_of) -> tuple[FiducialCheck, ...]:

@@ -4,7 +4,7 @@ It lives here rather than in io/ because reading it rebuilds a :class:`Registrat
 
 ``{"schema": "trusbot/registration-1", "base_from_image": 4×4, "image_from_base": 4×4,
 "fre_mm", "fle_mm", "sigma_mm", "sigma_source", "fiducials_base_mm": N×3,
-"fiducials_image_mm": N×3, "checks": [...], ...}``, mm. ``image_from_base`` is what the
+"fiducials_image_mm": N×3, "fiducial_joints": N×8 or null, "checks": [...], ...}``, mm. ``image_from_base`` is what the
 BRP ``CLB_`` message carries. The fiducials are kept so that the TRE can be predicted
 at any target.
 """
@@ -71,6 +71,9 @@ def registration_from_dict(data: Any, source: str = "<registration>") -> Registr
     base_cov = None
     if data.get("base_covariance_mm2") is not None:
         base_cov = _matrix(source, data, "base_covariance_mm2", (base.shape[0], 3, 3))
+    joints = None
+    if data.get("fiducial_joints") is not None:
+        joints = _matrix(source, data, "fiducial_joints", (base.shape[0], 8))
     image_sigma = data.get("image_sigma_mm")
     fle: float | None = None
     if given and base_cov is not None:
@@ -80,7 +83,7 @@ def registration_from_dict(data: Any, source: str = "<registration>") -> Registr
     elif given:
         fle = math.sqrt(3.0) * sigma
     try:
-        reg = register(image, base, fle_mm=fle, base_covariance_mm2=base_cov)
+        reg = register(image, base, fle_mm=fle, base_covariance_mm2=base_cov, fiducial_joints=joints)
     except ValueError as exc:
         raise DataFileError(source, str(exc)) from None
     worst = float(np.max(np.abs(reg.to_base(image) - (image @ T[:3, :3].T + T[:3, 3]))))

@@ -45,8 +45,8 @@ def _cmd_register(args: argparse.Namespace) -> int:
     if args.out is not None and _same_file(args.out, args.fiducials):
         raise TrusbotError(f"--out {args.out} is the fiducial file itself: choose another name")
     base_cov = None
+    joints = data.joints(args.fiducials)  # needle-tip fiducials: kept for the tip-error budget
     if args.params is not None:
-        joints = data.joints(args.fiducials)
         if joints is None:
             raise TrusbotError(f"{args.fiducials}: --params needs the joint columns "
                                "(probe_rotation_rad ... needle_insertion_mm) of each fiducial")
@@ -56,7 +56,7 @@ def _cmd_register(args: argparse.Namespace) -> int:
         sources = sources_from_calibration(cal, joint_resolution=DriveConfig().resolution())
         base_cov = robot_tip_covariance(joints, sources, geometry=geometry(args), calibration=cal)
     reg = fit(data.image_mm, data.base_mm, fle_mm=args.fle_mm, lines=data.lines,
-              base_covariance_mm2=base_cov)
+              base_covariance_mm2=base_cov, fiducial_joints=joints)
     if args.out:
         write_registration(args.out, reg)
     doc = registration_to_dict(reg)
