@@ -179,7 +179,8 @@ def true_marker_mm(rng: RNGLike = 0, nominal_mm=DEFAULT_MARKER_MM) -> np.ndarray
     from its own stream of the seed (``rng``: the seed, or a Generator it is drawn from); the
     twin's other draws are unchanged.
     """
-    rng = np.random.default_rng([seed_from(rng), 2, SIMULATIONS.index("probe")])
+    seeds = seeds_for(rng, "probe")  # the tracker's stream is (seed, 1, k); the marker's (seed, 2, k)
+    rng = np.random.default_rng([seeds.tracker[0], 2, seeds.tracker[2]])
     return np.asarray(nominal_mm, float).reshape(3) + rng.normal(0.0, MARKER_MOUNTING_SD_MM, 3)
 
 
