@@ -68,3 +68,19 @@ def test_needle_rows_advance_the_needle_only_within_a_pose():
     for pose in range(7):
         d = depth[k == pose]
         assert np.all(np.diff(d) >= 0) and d[0] == 0.0 and d[-1] == 100.0
+
+
+def test_the_default_probe_grid_is_justified_by_its_identifiability():
+    """What the docstring claims: 3 x 2 poses already identify the ten parameters; the default grid
+    determines them better (smallest scaled singular value 0.113 -> 0.400)."""
+    from trusbot.calibration.serial import probe_identifiability
+    small = probe_identifiability(probe_protocol(rotations=3, translations=2, repetitions=1).joints)
+    full = probe_identifiability(probe_protocol().joints)
+    assert small.identifiable == full.identifiable and len(full.identifiable) == 10
+    assert small.fitted_observability.condition_number == pytest.approx(108.6, abs=0.1)
+    assert full.fitted_observability.condition_number == pytest.approx(140.7, abs=0.1)
+    assert full.fitted_observability.singular_values.min() == pytest.approx(0.400, abs=0.001)
+    assert small.fitted_observability.singular_values.min() == pytest.approx(0.113, abs=0.001)
+    # one rotation cannot locate the axis: more is unidentifiable
+    two = probe_identifiability(probe_protocol(rotations=1, translations=2, repetitions=1).joints)
+    assert len(two.not_identifiable) > 2

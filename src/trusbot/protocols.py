@@ -228,10 +228,13 @@ def probe_protocol(*, rotations: int = 9, translations: int = 7, repetitions: in
     translation by translation; odd repetitions run it backwards, so every pose is
     approached from both sides. Several rotations make the marker trace circles about the
     rotation axis (axis direction and position), several translations make those circles
-    move along the translation direction (its direction and scale). With the default grid the
-    ten identifiable parameters (seven probe errors, the marker's three coordinates) have a
-    tolerance-scaled condition number of 140.7 (no weak combination);
-    :func:`trusbot.calibration.serial.probe_identifiability` computes it for any grid.
+    move along the translation direction (its direction and scale). Three rotations × two
+    translations already identify the ten identifiable parameters (seven probe errors, the
+    marker's three coordinates; tolerance-scaled condition number 108.6); the default grid
+    (condition number 140.7, no weak combination) spreads the poses over the whole joint range and
+    raises the smallest scaled singular value from 0.113 to 0.400, so every standard deviation is
+    about 3.5× smaller. :func:`trusbot.calibration.serial.probe_identifiability` computes these
+    for any grid.
 
     Examples
     --------

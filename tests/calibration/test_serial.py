@@ -289,3 +289,28 @@ def test_with_result_stores_a_serial_part_only_where_it_belongs(probe_run, needl
         with_result(cal, "needle", probe)
     with pytest.raises(TypeError, match="needs a calibrate_stage result"):
         with_result(cal, "top", probe)
+
+
+def test_the_pose_jackknife_sees_what_the_model_sd_assumes_away():
+    """Paper scenario: the positioner's unmodeled pose errors are common to a pose's readings.
+    The model sd then understate the error; the leave-one-pose-out sd do not (truth within
+    3 × the larger of the two for every parameter of four twins). Ideal scenario: the two agree
+    within the jackknife's own scatter."""
+    worst = 0.0
+    for seed in range(4):
+        robot, data = _needle_run(20 + seed, scenario="paper")
+        r = calibrate_needle(data, robot.true_calibration, "map")
+        t = robot.true_calibration.needle.as_dict()
+        for n in NeedleErrors.NAMES:
+            sd = max(r.std[n], r.pose_jackknife_std[n])
+            worst = max(worst, abs(r.parameters.as_dict()[n] - t[n]) / sd)
+    assert worst < 3.0
+    robot, data = _needle_run(20, scenario="ideal")
+    r = calibrate_needle(data, robot.true_calibration, "map")
+    ratio = np.array([r.pose_jackknife_std[n] / r.std[n] for n in NeedleErrors.NAMES])
+    assert np.all((0.3 < ratio) & (ratio < 3.0)), ratio
+
+
+def test_too_few_poses_give_no_jackknife():
+    robot, data = _needle_run(0, protocol=needle_protocol(poses=3))
+    assert calibrate_needle(data, robot.true_calibration, "lm").pose_jackknife_std is None

@@ -30,6 +30,7 @@ analytic Jacobians of :mod:`trusbot.kinematics.probe` and :mod:`trusbot.kinemati
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -50,7 +51,8 @@ from .result import CalibrationResult
 
 __all__ = ["SERIAL_METHODS", "MARKER_NAMES", "MARKER_SD_MM", "NULL_RTOL", "UNMODELED_FACTOR", "ProbeFitness",
            "NeedleFitness", "Identifiability", "identifiability", "probe_identifiability",
-           "needle_identifiability", "SerialCalibrationResult", "calibrate_probe", "calibrate_needle"]
+           "needle_identifiability", "SerialCalibrationResult", "calibrate_probe", "calibrate_needle",
+           "pose_jackknife_std"]
 
 #: The marker's coordinates in {P}, the probe calibration's nuisance parameters (mm).
 MARKER_NAMES = ("marker_x_mm", "marker_y_mm", "marker_z_mm")
@@ -354,6 +356,9 @@ class SerialCalibrationResult(CalibrationResult):
     nuisance : dict of str to float
         The marker's fitted position in {P}, mm (probe only).
     nuisance_std : dict of str to float or None
+    pose_jackknife_std : dict of str to float or None
+        Needle: leave-one-pose-out standard deviations (:func:`pose_jackknife_std`), which see
+        errors common to the readings of a positioner pose that ``std`` assumes away.
     """
 
     part: str = "probe"
@@ -362,6 +367,7 @@ class SerialCalibrationResult(CalibrationResult):
     held: list = field(default_factory=list)
     nuisance: dict = field(default_factory=dict)
     nuisance_std: dict | None = None
+    pose_jackknife_std: dict | None = None
 
     def to_dict(self) -> dict:
         out = super().to_dict()
@@ -374,6 +380,8 @@ class SerialCalibrationResult(CalibrationResult):
             out["nuisance"] = dict(self.nuisance)
             if self.nuisance_std is not None:
                 out["nuisance_std"] = dict(self.nuisance_std)
+        if self.pose_jackknife_std is not None:
+            out["pose_jackknife_std"] = dict(self.pose_jackknife_std)
         return out
 
 
@@ -449,7 +457,8 @@ def _result(part: str, method: str, fit: LSFit, fitness_all, x_all: np.ndarray, 
             f"the residuals (σ̂ = {fit.sigma:.3g} mm per axis) are {fit.sigma / tracker_sigma_mm:.0f}× the "
             f"tracker's σ ({tracker_sigma_mm:g} mm): the model misses an effect (for the needle, pose errors "
             "of the positioner that T1 and T2 do not model, common to every reading of a pose); the standard "
-            "deviations assume independent readings and understate the uncertainty")
+            "deviations assume independent readings and understate the uncertainty"
+            + ("; see the leave-one-pose-out pose_jackknife_std" if part == "needle" else ""))
     nuisance, nuisance_std = {}, None
     if nuisance_names:
         origin = np.zeros(len(nuisance_names)) if nuisance_origin is None else nuisance_origin
@@ -537,5 +546,50 @@ def calibrate_needle(data: NeedleData, calibration: Calibration | None = None, m
     def make(free, fixed):
         return NeedleFitness(data, geometry, calibration, free, fixed)
     fit, x_all, before, after = _solve(method, make, names, sd, sd, names, options)
-    return _result("needle", method, fit, make(None, None), x_all, names, 6, NeedleErrors, before, after, sd,
-                   tracker_sigma_mm=options.tracker_sigma_mm)
+    result = _result("needle", method, fit, make(None, None), x_all, names, 6, NeedleErrors, before, after,
+                     sd, tracker_sigma_mm=options.tracker_sigma_mm)
+    jackknife = pose_jackknife_std(data, calibration, method, geometry=geometry, options=options)
+    if jackknife is None:
+        return result
+    return dataclasses.replace(result, pose_jackknife_std=jackknife)
+
+
+def _pose_groups(positioner: np.ndarray) -> np.ndarray:
+    """Index of each row's positioner pose (rows with the same four joints, to 1e-6 rad)."""
+    keys = np.round(np.asarray(positioner, float) / 1e-6).astype(np.int64)
+    _, index = np.unique(keys, axis=0, return_inverse=True)
+    return index.reshape(-1)
+
+
+def pose_jackknife_std(data: NeedleData, calibration: Calibration | None = None, method: str = "map", *,
+                       geometry: RobotGeometry = RobotGeometry(),
+                       options: CalibrationOptions = CalibrationOptions()) -> dict[str, float] | None:
+    """Leave-one-pose-out (jackknife) standard deviations of the needle errors.
+
+    The readings of one positioner pose share that pose's error of T1 and T2 (sag, backlash,
+    repeatability the positioner model does not hold), so they are not independent, and the
+    model-based ``std`` understates the uncertainty when such errors are present. Refitting
+    with each pose left out in turn gives sd_k = sqrt((K − 1)/K · Σ (x_(i) − x̄)²) over the K
+    poses, which sees them. With few poses it is itself uncertain (7 poses: ±30 %).
+
+    Returns
+    -------
+    dict of str to float, or None
+        None with fewer than four poses.
+    """
+    groups = _pose_groups(data.positioner)
+    k = int(groups.max()) + 1 if groups.size else 0
+    if k < 4:
+        return None
+    xs = []
+    for g in range(k):
+        keep = groups != g
+        sub = NeedleData(data.positioner[keep], data.needle[keep], data.tip_mm[keep])
+        def make(free, fixed, sub=sub):
+            return NeedleFitness(sub, geometry, calibration, free, fixed)
+        sd = options.tolerances.needle_sd()
+        fit, x_all, _, _ = _solve(method, make, NeedleFitness.names, sd, sd, NeedleFitness.names, options)
+        xs.append(x_all)
+    X = np.array(xs)
+    std = np.sqrt((k - 1) / k * np.sum((X - X.mean(axis=0)) ** 2, axis=0))
+    return {n: float(v) for n, v in zip(NeedleErrors.NAMES, std)}

@@ -199,6 +199,8 @@ def _report(args: argparse.Namespace, result, loaded, needed: list[str], inputs:
                      f"posterior sd / prior sd = {held[n]['posterior_over_prior_sd']:.6f})")
         else:
             extra = f" ± {result.std[n]:.4g} {unit}" if result.std and n in result.std else ""
+            if result.pose_jackknife_std is not None:
+                extra += f"  (leave-one-pose-out ± {result.pose_jackknife_std[n]:.4g})"
         print(f"  {n:10s}{value:12.6f} {unit}{extra}")
     for n, value in result.nuisance.items():
         sd = f" ± {result.nuisance_std[n]:.4g} mm" if result.nuisance_std and n in result.nuisance_std else ""
