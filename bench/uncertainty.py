@@ -1,10 +1,13 @@
 """Coverage of the predicted 95 % tip-error ellipsoid over the whole chain, on twin robots.
 
-Run: ``python bench/uncertainty.py [--robots N] [--targets K]``. For each scenario, N twin
-robots with true errors drawn from the manufacturing tolerances and their own true
-registration error go through the whole chain (stage and assembly MAP calibrations on the
-paper's protocols, needle-tip fiducials and the registration, K targets picked in the image,
-planned and driven on the twin): :func:`trusbot.twin.coverage.coverage_study`. Target: the
+Run: ``python bench/uncertainty.py [--robots N] [--targets K]``. For each scenario and each
+kind of target, N twin robots with true errors drawn from the manufacturing tolerances (the
+positioner's, the probe manipulator's and the needle driver's) and their own true
+registration error go through the whole chain (stage, assembly and needle-driver MAP
+calibrations on their protocols; then either needle-tip fiducials, the registration and K
+targets picked in the registered 3-D image, or the probe's MAP calibration and K targets
+picked in its sagittal image; planned and driven on the twin):
+:func:`trusbot.twin.coverage.coverage_study`. Target: the
 true tip inside the predicted 95 % ellipsoid for 93–97 % of the targets. The binomial
 interval below treats targets as independent; targets of one robot share its calibration and
 registration, so the per-robot spread is given too.
@@ -32,22 +35,26 @@ def main() -> None:
     ap.add_argument("--targets", type=int, default=10)
     args = ap.parse_args()
     k2 = stats.chi2.ppf(0.95, 3)
-    body = ("| scenario | robots | targets | coverage of the 95 % ellipsoid | binomial 95 % interval | "
-            "per-robot coverage sd | median predicted radius mm | median |error| mm | mean FRE mm | "
-            "robots redrawn (jammed) | seconds |\n|---|---|---|---|---|---|---|---|---|---|---|\n")
+    body = ("| scenario | targets picked in | robots | targets | coverage of the 95 % ellipsoid | "
+            "binomial 95 % interval | per-robot coverage sd | median predicted radius mm | median |error| mm | "
+            "mean FRE mm | robots redrawn (jammed) | seconds |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     verdicts = []
-    for scenario in ("paper", "ideal"):
+    for scenario, kind in (("paper", "image"), ("paper", "sagittal"), ("ideal", "image"), ("ideal", "sagittal")):
         t0 = time.perf_counter()
-        r = coverage_study(range(10_000, 10_000 + args.robots), scenario=scenario, n_targets=args.targets)
+        r = coverage_study(range(10_000, 10_000 + args.robots), scenario=scenario, n_targets=args.targets,
+                           targets=kind)
         sec = time.perf_counter() - t0
         inside = r.mahalanobis2 <= k2
         n = inside.size
         lo, hi = stats.beta.ppf([0.025, 0.975], inside.sum() + 0.5, n - inside.sum() + 0.5)
         per_robot = [inside[r.robot == i].mean() for i in np.unique(r.robot)]
-        body += (f"| {scenario} | {len(r.fre_mm)} | {n} | {r.coverage:.1%} | [{lo:.1%}, {hi:.1%}] | "
+        fre = r.to_dict()["mean_fre_mm"]
+        where = "registered 3-D image" if kind == "image" else "sagittal image (probe)"
+        body += (f"| {scenario} | {where} | {len(r.fre_mm)} | {n} | {r.coverage:.1%} | [{lo:.1%}, {hi:.1%}] | "
                  f"{np.std(per_robot):.1%} | {np.median(r.radius_95_mm):.3f} | {np.median(r.error_mm):.3f} | "
-                 f"{np.mean(r.fre_mm):.3f} | {r.redrawn} | {sec:.0f} |\n")
-        verdicts.append(f"{scenario}: {r.coverage:.1%} ({'met' if 0.93 <= r.coverage <= 0.97 else 'NOT met'})")
+                 f"{'—' if fre is None else f'{fre:.3f}'} | {r.redrawn} | {sec:.0f} |\n")
+        verdicts.append(f"{scenario}, {where}: {r.coverage:.1%} "
+                        f"({'met' if 0.93 <= r.coverage <= 0.97 else 'NOT met'})")
     body += "\nTarget 93–97 %: " + "; ".join(verdicts) + ".\n"
     record("Tip-error budget coverage", f"python bench/uncertainty.py --robots {args.robots} "
            f"--targets {args.targets}", body)

@@ -1,6 +1,7 @@
 import json
 import re
 from pathlib import Path
+import numpy as np
 
 import pytest
 
@@ -229,3 +230,68 @@ def test_report_shows_the_insertion_in_3d_and_animated(demo):
         # the hold frames at the end merge into the last one
         assert im.n_frames == results["insertion"]["animation_frames"] - 4
     assert results["timing_s"]["insertion figures"] > 0
+
+
+def test_demo_calibrates_the_serial_parts_and_reports_them(demo, other_demo):
+    out, r = demo
+    s = r["serial"]
+    probe, needle = s["probe"], s["needle"]
+    # the probe's zero offsets cannot be seen by a marker: said as such, their prior kept
+    assert [n for n, ok in probe["identifiable"].items() if not ok] == ["dalpha", "ds"]
+    assert all(needle["identifiable"].values())
+    for x in (probe, needle):
+        assert x["average_error_mm"] < 0.95 * x["initial_error_mm"]
+    # the probe (tracker noise only) is found within a few sd of the truth
+    for n, ok in probe["identifiable"].items():
+        if ok:
+            assert abs(probe["parameters"][n] - probe["truth"][n]) < 5 * probe["std"][n], n
+    # the needle in the paper scenario: what lies beyond 3 sd of the truth is flagged in the report
+    z = {n: (needle["parameters"][n] - needle["truth"][n]) / needle["std"][n] for n in needle["parameters"]}
+    flagged = [n for n, v in z.items() if abs(v) > 3]
+    warn = re.findall(r"<p class='warn'>([^<]*found more than 3 posterior sd[^<]*)</p>",
+                      (out / "report.html").read_text())
+    assert bool(flagged) == bool(warn)
+    if flagged:
+        assert warn[0].startswith(", ".join(flagged) + ":")
+    # without the positioner's pose scatter (ideal scenario) the needle is found within its sd
+    ideal = other_demo[1]["serial"]["needle"]
+    for n in ideal["parameters"]:
+        assert abs(ideal["parameters"][n] - ideal["truth"][n]) < 5 * ideal["std"][n], n
+    assert probe["std"]["dalpha"] == pytest.approx(probe["prior_sd"]["dalpha"], rel=1e-3)
+    text = _text(out)
+    assert "The serial parts" in text and "not identifiable" in text
+    assert f"{probe['parameters']['daxis_x']:.5f}" in text and f"{needle['std']['ds0']:.4f}" in text
+    # the calibration files carry the serial parts and their covariances: plan needs no warning
+    cal = read_calibration(out / "calibration_map.json")
+    assert cal.needle.as_array().any() and cal.probe.as_array().any()
+    assert {"needle", "probe"} <= set(cal.meta["covariance"])
+    # the other run (another seed, geometry and scenario) reports other numbers
+    other = other_demo[1]["serial"]
+    assert other["needle"]["parameters"] != needle["parameters"]
+    assert f"{other['needle']['parameters']['ds0']:.4f}" in _text(other_demo[0])
+
+
+def test_demo_image_target_follows_the_true_probe(demo):
+    _, r = demo
+    ins = r["insertion"]
+    # the lesion is where the TRUE probe puts the image point, not the design probe
+    design, true = np.array(ins["design_probe_target_mm"]), np.array(ins["target_mm"])
+    assert np.linalg.norm(true - design) > 0.3
+    cal = ins["runs"]["calibrated"]
+    # the calibrated plan maps the image with its calibrated probe (whose zero offsets dalpha, ds
+    # a marker cannot see stay at their prior mean, so it does not land on the lesion either)
+    assert np.linalg.norm(np.array(cal["planned_target_mm"]) - design) > 0.1
+    assert cal["tip_error_mm"] < ins["runs"]["nominal"]["tip_error_mm"]
+
+
+def test_demo_chain_budgets_plane_targets_with_the_serial_calibrations(demo):
+    out, r = demo
+    c = r["chain"]
+    assert c["assumptions"] == []  # every part calibrated, with covariance
+    assert c["sources"]["sagittal_image"]["probe"] == "covariance"
+    assert c["sources"]["registered_image"]["needle"] == "covariance"
+    assert len(c["plane_targets"]) > 0
+    assert all("probe_manipulator" in t["contributions_95_mm"] for t in c["plane_targets"])
+    assert all("probe_manipulator" not in t["contributions_95_mm"] for t in c["targets"])
+    inside = sum(t["inside_95"] for t in c["plane_targets"])
+    assert f"{inside} of {len(c['plane_targets'])}" in _text(out)

@@ -17,6 +17,7 @@ from ..errors import UnreachableError
 from ..params import Calibration, RobotGeometry
 from ..randomness import RNGLike, seed_from
 from ..planning import plan
+from ..twin.coverage import sagittal_target
 from ..twin.imaging import TRUSImage, collect_fiducials, fiducial_joints, move_to_plan
 from ..twin.robot import VirtualRobot
 from ..uncertainty import robot_tip_covariance, sources_from_calibration, tip_error_budget
@@ -25,7 +26,8 @@ __all__ = ["run_chain"]
 
 
 def run_chain(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeometry, *,
-              rng: RNGLike = 0, n_targets: int = 20, grid_points: int = 15) -> dict:
+              rng: RNGLike = 0, n_targets: int = 20, grid_points: int = 15,
+              n_plane_targets: int = 10) -> dict:
     """Registration, predicted against actual tip errors, and the radius map (results.json part).
 
     Parameters
@@ -39,7 +41,11 @@ def run_chain(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeom
         Seeds the image's localisation noise and the targets (streams of one seed,
         :mod:`trusbot.randomness`).
     n_targets : int
-        Targets picked in the image and driven.
+        Targets picked in the registered 3-D image and driven.
+    n_plane_targets : int
+        Targets picked in the probe's sagittal image (the probe turned and moved to show them,
+        the lesion where the true probe puts the image point, the plan mapping it with the
+        calibrated probe; no registration) and driven.
     grid_points : int
         Per side of the insertion-plane grid of the radius map.
     """
@@ -73,7 +79,28 @@ def run_chain(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeom
                      "true_target_mm": t_true.tolist(),
                      "predicted_95_mm": float(budget.radius_mm),
                      "actual_error_mm": float(np.linalg.norm(error)),
-                     "inside_95": bool(budget.contains(error))})
+                     "inside_95": bool(budget.contains(error)),
+                     "contributions_95_mm": budget.to_dict()["contributions_95_mm"]})
+    plane_rows = []
+    plane_sources = sources_from_calibration(calibration, joint_resolution=robot.drive.resolution())
+    r = 18.0 * np.sqrt(rng.uniform(0, 1, n_plane_targets))
+    a = rng.uniform(0, 2 * np.pi, n_plane_targets)
+    near = np.column_stack([r * np.cos(a), r * np.sin(a), rng.uniform(-220.0, -170.0, n_plane_targets)])
+    for t_near in near:
+        try:
+            lesion, p, budget = sagittal_target(robot, t_near, calibration, plane_sources, geometry)
+        except UnreachableError:
+            continue
+        move_to_plan(robot, p.joints)
+        error = robot.true_needle_tip() - lesion
+        plane_rows.append({"plane": "sagittal", "target_mm": p.target_mm.tolist(),
+                           "true_target_mm": lesion.tolist(),
+                           "probe_joints": [float(p.joints[0]), float(p.joints[1])],
+                           "predicted_95_mm": float(budget.radius_mm),
+                           "actual_error_mm": float(np.linalg.norm(error)),
+                           "inside_95": bool(budget.contains(error)),
+                           "contributions_95_mm": budget.to_dict()["contributions_95_mm"],
+                           "sources": budget.sources})
     q = robot.read_joints()
     q[7] = 0.0
     robot.move_joints(q)
@@ -93,6 +120,7 @@ def run_chain(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeom
             radius[i, j] = float(tip_error_budget(p.joints, sources, geometry=geometry,
                                                   calibration=calibration, target_mm=t).radius_mm)
     inside = [row["inside_95"] for row in rows]
+    plane_inside = [row["inside_95"] for row in plane_rows]
     return {
         "registration": {**{k: v for k, v in reg.to_dict().items()
                             if k not in ("fiducials_base_mm", "fiducials_image_mm", "base_covariance_mm2")},
@@ -101,6 +129,12 @@ def run_chain(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeom
                              reg.base_from_image[:3, 3] - true_T[:3, 3]))},
         "targets": rows,
         "coverage_95": float(np.mean(inside)) if inside else None,
+        "plane_targets": plane_rows,
+        "plane_coverage_95": float(np.mean(plane_inside)) if plane_inside else None,
+        "contributions_median_95_mm": _median_contributions(rows),
+        "plane_contributions_median_95_mm": _median_contributions(plane_rows),
+        # where each part's parameter covariance came from, per kind of target
+        "sources": {"registered_image": dict(sources.origin), "sagittal_image": dict(plane_sources.origin)},
         "radius_map": {"z_mm": geometry.insertion_plane_z_mm, "x_mm": xs.tolist(), "y_mm": xs.tolist(),
                        "radius_95_mm": radius.tolist(),
                        "median_radius_95_mm": float(np.nanmedian(radius)),
@@ -108,3 +142,10 @@ def run_chain(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeom
         # the probe's covariance concerns image-plane targets, not these registered ones
         "assumptions": [a for a in sources.assumptions if not a.startswith("probe:")],
     }
+
+
+def _median_contributions(rows: list[dict]) -> dict:
+    """Median over targets of each source's own 95 % radius, mm."""
+    names = sorted({k for row in rows for k in row["contributions_95_mm"]})
+    return {k: float(np.median([row["contributions_95_mm"].get(k, 0.0) for row in rows])) for k in names}
+

@@ -24,12 +24,19 @@ def chain_figure(chain: dict, path: str | Path) -> Path:
     ax0.set_xlabel("x (mm)")
     ax0.set_ylabel("y (mm)")
     ax0.set_title(f"vertical needle to z = {m['z_mm']:g} mm")
-    pred = np.array([t["predicted_95_mm"] for t in chain["targets"]])
-    act = np.array([t["actual_error_mm"] for t in chain["targets"]])
-    inside = np.array([t["inside_95"] for t in chain["targets"]], bool)
-    ax1.scatter(pred[inside], act[inside], c="tab:green", label="inside the 95 % ellipsoid")
-    ax1.scatter(pred[~inside], act[~inside], c="tab:red", marker="x", label="outside")
-    top = float(max(pred.max(initial=1.0), act.max(initial=1.0))) * 1.1
+    top = 1.0
+    for rows, kind, mark in ((chain["targets"], "registered 3-D image", "o"),
+                             (chain.get("plane_targets", []), "sagittal image (probe)", "s")):
+        pred = np.array([t["predicted_95_mm"] for t in rows])
+        act = np.array([t["actual_error_mm"] for t in rows])
+        inside = np.array([t["inside_95"] for t in rows], bool)
+        if not rows:
+            continue
+        ax1.scatter(pred[inside], act[inside], c="tab:green", marker=mark, label=f"{kind}: inside the 95 % ellipsoid")
+        ax1.scatter(pred[~inside], act[~inside], c="tab:red", marker="x" if mark == "o" else "+",
+                    label=f"{kind}: outside")
+        top = max(top, float(pred.max()), float(act.max()))
+    top *= 1.1
     ax1.plot([0, top], [0, top], "k--", lw=0.8, label="actual = predicted radius")
     ax1.set_xlim(0, top)
     ax1.set_ylim(0, top)
@@ -56,7 +63,7 @@ def chain_section(r: dict, figure: str | None) -> str:
     notes = "".join(f"<li>{html.escape(a)}</li>" for a in c["assumptions"]) or "<li>none: the MAP " \
         "calibration file carries every covariance and residual σ</li>"
     return (
-        "<h2>9. The whole chain: registration and the tip-error budget</h2>"
+        "<h2>10. The whole chain: registration and the tip-error budget</h2>"
         f"<p>The needle tip was put at {reg['n_fiducials']} points and seen in the twin's TRUS image, whose true "
         f"pose is off its design; the closed-form rigid fit gives FRE {reg['fre_mm']:.3f} mm, a predicted TRE at "
         f"the fiducials' centroid of {reg['predicted_tre_at_centroid_mm']:.3f} mm (FLE {reg['fle_mm']:.3f} mm, "
@@ -70,5 +77,46 @@ def chain_section(r: dict, figure: str | None) -> str:
         "<code>bench/uncertainty.py</code> (bench/RESULTS.md). Over the insertion plane the predicted 95 % radius "
         f"has median {c['radius_map']['median_radius_95_mm']:.3f} mm and maximum "
         f"{c['radius_map']['max_radius_95_mm']:.3f} mm.</p>"
-        f"<p>Assumed by the budget:</p><ul>{notes}</ul>"
+        + _plane_paragraph(c)
+        + _contributions_table(c)
+        + f"<p>Assumed by the budget:</p><ul>{notes}</ul>"
         + (figure or ""))
+
+
+_ORIGIN = {"covariance": "its MAP covariance", "std": "its standard deviations",
+           "tolerances": "<span class='bad'>not calibrated: its manufacturing tolerances</span>",
+           "given": "given"}
+
+
+def _plane_paragraph(c: dict) -> str:
+    rows = c.get("plane_targets") or []
+    if not rows:
+        return ""
+    n = len(rows)
+    inside = sum(t["inside_95"] for t in rows)
+    med_pred = float(np.median([t["predicted_95_mm"] for t in rows]))
+    med_act = float(np.median([t["actual_error_mm"] for t in rows]))
+    origin = c.get("sources", {}).get("sagittal_image", {})
+    probe = _ORIGIN.get(origin.get("probe", ""), "—")
+    needle = _ORIGIN.get(origin.get("needle", ""), "—")
+    return (f"<p>Then {n} targets were picked in the probe's sagittal image instead: the probe turned and moved "
+            "to show each, the lesion is where the twin's true probe puts the image point, the plan maps it "
+            f"with the calibrated probe (probe manipulator: {probe}; needle driver: {needle}) and no "
+            "registration is involved. The true tip lay inside the predicted 95 % ellipsoid for "
+            f"<b>{inside} of {n}</b> (median predicted radius {med_pred:.3f} mm, median actual error "
+            f"{med_act:.3f} mm).</p>")
+
+
+def _contributions_table(c: dict) -> str:
+    reg, plane = c.get("contributions_median_95_mm", {}), c.get("plane_contributions_median_95_mm", {})
+    names = sorted(set(reg) | set(plane))
+    if not names:
+        return ""
+    rows = "".join(f"<tr><td class='l'>{html.escape(k)}</td><td>{_mm(reg.get(k))}</td><td>{_mm(plane.get(k))}</td></tr>"
+                   for k in names)
+    return ("<p>Each source alone (median over the targets of its own 95 % radius, mm):</p><table><tr>"
+            "<th class='l'>source</th><th>registered 3-D image</th><th>sagittal image</th></tr>" + rows + "</table>")
+
+
+def _mm(v) -> str:
+    return "—" if v is None else f"{v:.3f}"

@@ -24,11 +24,12 @@ import numpy as np
 
 from .. import __version__, paper
 from ..calibration import (METHODS, CalibrationOptions, InfoPSOOptions, PSOOptions, calibrate_assembly,
-                           calibrate_stage, calibration_from_results, informative_values, verify)
+                           calibrate_stage, calibration_from_results, informative_values, verify, with_result)
+from ..calibration.serial import calibrate_needle, calibrate_probe
 from ..errors import InterlockError, OutputFileError
 from ..insertion import execute_insertion
-from ..io import (measurement_tags, write_assembly_csv, write_calibration, write_stage_csv,
-                  write_text_atomic)
+from ..io import (measurement_tags, write_assembly_csv, write_calibration, write_needle_csv, write_probe_csv,
+                  write_stage_csv, write_text_atomic)
 from ..io.atomic import move_into_place, resolve_output
 from ..io.outputs import same_file
 from ..io.json_values import json_default
@@ -37,9 +38,12 @@ from ..kinematics.stage import stage_reach_mm
 from ..params import Calibration, RobotGeometry, StageGeometry
 from ..planning import plan_from_image
 from ..progress import Progress
-from ..protocols import assembly_protocol, grid_points, single_stage_protocol, verification_protocol
+from ..protocols import (assembly_protocol, grid_points, needle_protocol, probe_protocol, single_stage_protocol,
+                         verification_protocol)
 from ..randomness import RNGLike, seed_from
-from ..twin import VirtualRobot, run_assembly_protocol, run_stage_protocol
+from ..twin import (VirtualRobot, run_assembly_protocol, run_needle_protocol, run_probe_protocol,
+                    run_stage_protocol, true_marker_mm)
+from ..uncertainty import ImageTarget
 from ..workspace import analyse_workspace
 from ..viz import (PlannedInsertion, insertion_animation, insertion_figure, record_insertion,
                    save_figure)
@@ -51,7 +55,8 @@ from .html import render_report
 __all__ = ["run_demo", "check_demo_folder", "DEMO_STEPS", "DEMO_FILES"]
 
 DEMO_STEPS = ("homing", "workspace", "informative values", "top stage", "bottom stage",
-              "assembly", "verification", "insertion", "registration and tip error", "report")
+              "assembly", "verification", "probe and needle", "insertion", "registration and tip error",
+              "report")
 
 
 def _quick_options() -> CalibrationOptions:
@@ -64,7 +69,7 @@ DEMO_FILES = ("report.html", "results.json", "calibration.json", "calibration_ma
               "workspace.png", "informative.png", "stage_targeting.png", "calibration_methods.png",
               "pairs.png", "targeting.png", "verification_boxplots.png", "insertion_3d.png",
               "insertion.gif", "tip_error.png", "data/top_stage.csv", "data/bottom_stage.csv",
-              "data/assembly.csv", "data/verification.csv")
+              "data/assembly.csv", "data/verification.csv", "data/probe.csv", "data/needle.csv")
 
 
 def check_demo_folder(out_dir: str | Path, *, force: bool = False,
@@ -289,8 +294,6 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
         {stage: (stage_fk(stage_data[stage].joints, geometry.stage(stage)), stage_data[stage].xy_mm,
                  stage_fk(stage_data[stage].joints, geometry.stage(stage), calibrations["infopso"].stage(stage)))
          for stage in ("top", "bottom")}, out / "stage_targeting.png")
-    write_calibration(out / "calibration.json", _with_meta(calibrations["infopso"], seed, scenario))
-    write_calibration(out / "calibration_map.json", _with_meta(calibrations["map"], seed, scenario))
 
     # 6. verification -------------------------------------------------------------------------
     say("verification")
@@ -311,7 +314,17 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
         "n_poses": len(ver_data)}
     clock("verification", t0)
 
-    # 7. one planned insertion ------------------------------------------------------------------
+    # 7. the serial parts: probe manipulator and needle driver, simulated and calibrated ---------
+    # (after the positioner's experiments, so that their numbers are those of a demo without them)
+    say("probe and needle")
+    t0 = time.perf_counter()
+    results["serial"], calibrations = _serial(robot, calibrations, geometry, out, seed=seed,
+                                              scenario=scenario, options=options)
+    write_calibration(out / "calibration.json", _with_meta(calibrations["infopso"], seed, scenario))
+    write_calibration(out / "calibration_map.json", _with_meta(calibrations["map"], seed, scenario))
+    clock("probe and needle", t0)
+
+    # 8. one planned insertion ------------------------------------------------------------------
     say("insertion")
     t0 = time.perf_counter()
     planned: dict = {}
@@ -322,14 +335,14 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
         out, planned["calibrated"], calibrations["infopso"], geometry, seed)
     clock("insertion figures", t0)
 
-    # 8. the whole chain: registration from needle-tip fiducials, the tip-error budget ------------
+    # 9. the whole chain: registration from needle-tip fiducials, the tip-error budget ------------
     say("registration and tip error")
     t0 = time.perf_counter()
     results["chain"] = run_chain(robot, calibrations["map"], geometry, rng=seed)
     chain_figure(results["chain"], out / "tip_error.png")
     clock("registration and tip error", t0)
 
-    # 8. report ----------------------------------------------------------------------------------
+    # 10. report ----------------------------------------------------------------------------------
     say("report")
     timing["total_before_report"] = time.perf_counter() - t_start
     results["timing_s"] = timing
@@ -425,6 +438,58 @@ def _with_meta(cal: Calibration, seed: int, scenario: str) -> Calibration:
     return dataclasses.replace(cal, meta=meta)
 
 
+def _serial(robot: VirtualRobot, calibrations: dict[str, Calibration], geometry: RobotGeometry, out: Path, *,
+            seed: int, scenario: str, options: CalibrationOptions) -> tuple[dict, dict[str, Calibration]]:
+    """Probe and needle protocols on the twin, their MAP calibrations, added to each calibration.
+
+    The marker sits where ``trusbot simulate probe --seed SEED`` mounts it (off its nominal place;
+    the fit finds it). The needle protocol is planned with the MAP positioner calibration, and
+    the needle calibrated against each positioner calibration (it gives T1 and T2).
+    """
+    protocol = probe_protocol(geometry=geometry.probe)
+    marker = true_marker_mm(seed, protocol.marker_mm)
+    probe_data = run_probe_protocol(robot, protocol, marker_mm=marker)
+    write_probe_csv(out / "data" / "probe.csv", probe_data, tags=measurement_tags(
+        "probe", protocol="grid", source="twin", scenario=scenario, seed=str(seed),
+        **{f"marker_{c}_mm": repr(float(v)) for c, v in zip("xyz", protocol.marker_mm)}))
+    rp = calibrate_probe(probe_data, "map", geometry=geometry, marker_mm=protocol.marker_mm, options=options)
+    needle_data = run_needle_protocol(robot, needle_protocol(geometry=geometry), calibrations["map"])
+    # one residual scale per axis: the tip's scatter is the positioner's, in the stage planes
+    # (trusbot.twin.coverage.calibrate_needle_on_twin says why)
+    needle_options = dataclasses.replace(options, sigma_per_component=True)
+    write_needle_csv(out / "data" / "needle.csv", needle_data, tags=measurement_tags(
+        "needle", protocol="poses_depths_rotations", source="twin", scenario=scenario, seed=str(seed)))
+    rn = {m: calibrate_needle(needle_data, c, "map", geometry=geometry, options=needle_options)
+          for m, c in calibrations.items()}
+    new = {m: with_result(with_result(c, "probe", rp), "needle", rn[m]) for m, c in calibrations.items()}
+    truth = robot.true_calibration  # with the homing switches' phase in the zero offsets
+    # the same needle data against the twin's true positioner: what the positioner model costs it
+    true_positioner = Calibration(top=truth.top, bottom=truth.bottom, assembly=truth.assembly)
+    rn_true = calibrate_needle(needle_data, true_positioner, "map", geometry=geometry, options=needle_options)
+    tol = options.tolerances
+    results = {"probe": {**_serial_row(rp, truth.probe.as_dict(), tol.probe_dict()),
+                         "marker_true_mm": marker.tolist(), "marker_nominal_mm": list(protocol.marker_mm),
+                         "n_poses": len(probe_data)},
+               "needle": {**_serial_row(rn["map"], truth.needle.as_dict(), tol.needle_dict()),
+                          "n_poses": len(needle_data), "positioner": "map",
+                          "infopso_positioner": rn["infopso"].parameters.as_dict(),
+                          "with_true_positioner": rn_true.parameters.as_dict()}}
+    return results, new
+
+
+def _serial_row(r, truth: dict, prior_sd: dict) -> dict:
+    """A serial calibration's rows for the report: found, true, sd, prior sd; residuals; identifiability."""
+    held = {h["parameter"]: h for h in r.held}
+    return {"method": r.method, "parameters": r.parameters.as_dict(), "truth": truth,
+            "std": r.std, "prior_sd": prior_sd, "held": r.held,
+            "identifiable": {n: n not in held for n in r.parameters.NAMES},
+            "units": dict(zip(r.parameters.NAMES, r.parameters.UNITS)),
+            "initial_error_mm": r.initial_error_mm, "average_error_mm": r.average_error_mm,
+            "residual_sigma_mm": r.residual_sigma_mm, "warnings": r.warnings,
+            "identifiability": r.identifiability.to_dict() if r.identifiability is not None else None,
+            "nuisance": r.nuisance, "nuisance_std": r.nuisance_std}
+
+
 def _insertion_pictures(out: Path, planned: tuple, calibration: Calibration,
                         geometry: RobotGeometry, seed: int) -> int:
     """The calibrated plan in 3D (from where the robot started) and its insertion animated.
@@ -458,13 +523,25 @@ def _insertion(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeo
     probe_rotation, probe_translation = 0.0, 40.0
     image_point = (45.0, 52.0)
     entry = [2.0, 3.0, geometry.insertion_plane_z_mm]
-    target = sagittal_to_base(image_point, probe_rotation, probe_translation, geometry.probe)
+    # the image is taken with the probe at these joints (needle out first): the lesion is where
+    # the TRUE probe puts the image point; each plan maps it with its own model of the probe
+    q = robot.read_joints()
+    q[7] = 0.0
+    robot.move_joints(q)
+    q[0], q[1] = probe_rotation, probe_translation
+    robot.move_joints(q)
+    read = robot.read_joints()
+    picked = ImageTarget("sagittal", np.asarray(image_point), float(read[0]), float(read[1]))
+    target = robot.true_probe_point(picked.in_probe_frame(geometry.probe))
     out = {"image": {"plane": "sagittal", "u_mm": image_point[0], "v_mm": image_point[1],
-                     "probe_rotation_rad": probe_rotation, "probe_translation_mm": probe_translation},
-           "target_mm": target.tolist(), "entry_mm": entry, "runs": {}}
+                     "probe_rotation_rad": picked.probe_rotation_rad,
+                     "probe_translation_mm": picked.probe_translation_mm},
+           "target_mm": target.tolist(), "entry_mm": entry, "runs": {},
+           "design_probe_target_mm": sagittal_to_base(image_point, picked.probe_rotation_rad,
+                                                      picked.probe_translation_mm, geometry.probe).tolist()}
     for label, cal in (("calibrated", calibration), ("nominal", Calibration())):
-        p = plan_from_image(image_point, "sagittal", probe_rotation, probe_translation, entry=entry,
-                            geometry=geometry, calibration=cal, current=robot.read_joints())
+        p = plan_from_image(image_point, "sagittal", picked.probe_rotation_rad, picked.probe_translation_mm,
+                            entry=entry, geometry=geometry, calibration=cal, current=robot.read_joints())
         if planned is not None:
             planned[label] = (robot.read_joints(), p)
         seconds = execute_insertion(robot, p.joints)
@@ -472,7 +549,7 @@ def _insertion(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeo
         out["runs"][label] = {"joints": joints_to_mapping(p.joints),
                               "tilt_deg": math.degrees(p.tilt_rad), "depth_mm": p.depth_mm,
                               "planned_tip_mm": robot_fk(p.joints, geometry, cal).needle_tip_mm.tolist(),
-                              "true_tip_mm": tip.tolist(),
+                              "true_tip_mm": tip.tolist(), "planned_target_mm": p.target_mm.tolist(),
                               "tip_error_mm": float(np.linalg.norm(tip - target)),
                               "move_seconds": {"align": seconds["align"], "insert": seconds["insert"]}}
     # the interlock in force: the positioner may not move while the needle is in

@@ -11,6 +11,7 @@ from ..calibration.priors import PHYSICAL_LENGTH_LIMIT_MM
 from ..params import NeedleDriverGeometry
 
 from .chain_html import chain_section
+from .serial_html import serial_section
 
 __all__ = ["render_report"]
 
@@ -90,6 +91,7 @@ def render_report(r: dict, out_dir: Path) -> str:
     parts.append(_assembly(r, out_dir))
     parts.append(_table5(r))
     parts.append(_verification(r, out_dir))
+    parts.append(serial_section(r))
     parts.append(_insertion(r, out_dir))
     parts.append(chain_section(r, _figure(out_dir, "tip_error.png", "left: the predicted 95 % tip error over "
                                           "the insertion plane; right: predicted radius against the actual "
@@ -121,6 +123,12 @@ def _summary(r) -> str:
         ["planned insertion: tip error, calibrated / nominal model",
          f"{_f(ins['calibrated']['tip_error_mm'])} / {_f(ins['nominal']['tip_error_mm'])}", "—"],
     ]
+    serial = r.get("serial", {})
+    for part, label in (("probe", "probe manipulator (marker)"), ("needle", "needle driver (tip)")):
+        if part in serial:
+            rows.append([f"{label} average error, nominal → MAP",
+                         f"{_f(serial[part]['initial_error_mm'])} → {_f(serial[part]['average_error_mm'])}",
+                         "— (not in the paper)"])
     return "<h2>Summary</h2>" + _table(["", "ours (mm)", "paper (mm)"], rows)
 
 
@@ -426,18 +434,24 @@ def _boxplot_caption(v) -> str:
 def _insertion(r, out_dir) -> str:
     ins = r["insertion"]
     rows = []
+    parts = "positioner, probe and needle driver" if r.get("serial") else "positioner only"
     for label, run in ins["runs"].items():
-        rows.append([f"{label} model", _f(run["tilt_deg"], 2) + "°", _f(run["depth_mm"], 2),
+        rows.append([f"{label} model" + (f" ({parts})" if label == "calibrated" else ""),
+                     _f(run["tilt_deg"], 2) + "°", _f(run["depth_mm"], 2),
                      _f(run["joints"]["needle_insertion_mm"], 2), _f(run["tip_error_mm"], 3)])
     img = ins["image"]
     rep = r["meta"]["repeatability_mm"]
     lock = ins["interlock"]
     lock_text = (f"refused, as it must: <code>{html.escape(lock['message'])}</code>" if lock["refused"]
                  else "<span class='bad'>NOT refused</span>")
-    return ("<h2>8. One planned insertion</h2>"
+    design = ins.get("design_probe_target_mm")
+    return ("<h2>9. One planned insertion</h2>"
             f"<p>Target picked in the sagittal image at (u, v) = ({img['u_mm']}, {img['v_mm']}) mm with the probe at "
-            f"{img['probe_rotation_rad']} rad, {img['probe_translation_mm']} mm: "
-            f"({', '.join(_f(c, 2) for c in ins['target_mm'])}) mm in the base frame; entry point "
+            f"{_f(img['probe_rotation_rad'], 4)} rad, {_f(img['probe_translation_mm'], 3)} mm (as its encoders read): "
+            f"the lesion there is truly at ({', '.join(_f(c, 2) for c in ins['target_mm'])}) mm in the base frame "
+            "(the twin's true probe errors)"
+            + (f"; the design probe would put it at ({', '.join(_f(c, 2) for c in design)}) mm" if design else "")
+            + ". Each plan maps the image point with its own probe model. Entry point "
             f"({', '.join(_f(c, 1) for c in ins['entry_mm'])}). Planned to all 8 joints, then moved on the twin: "
             "needle retracted, probe and positioner aligned, then the needle inserted.</p>"
             + _table(["plan with", "tilt", "depth from skin (mm)", "needle insertion (mm)",

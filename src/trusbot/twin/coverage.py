@@ -18,12 +18,13 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Callable, Literal
+from typing import Literal
 
 import numpy as np
 from scipy import stats
 
-from ..calibration import CalibrationOptions, calibrate_assembly, calibrate_stage
+from ..calibration import CalibrationOptions, calibrate_assembly, calibrate_stage, with_result
+from ..calibration.serial import calibrate_needle, calibrate_probe
 from ..tolerances import ManufacturingTolerances
 from ..calibration.registration import register
 from ..calibration.two_step import calibration_from_results
@@ -34,12 +35,15 @@ from ..planning import plan, plan_from_image
 from ..randomness import RNGLike, as_generator, seed_from
 from ..uncertainty import (ImageTarget, mahalanobis2, robot_tip_covariance, sources_from_calibration,
                            tip_error_budget)
-from .experiments import run_assembly_protocol, run_stage_protocol
+from .experiments import (MARKER_MOUNTING_SD_MM, run_assembly_protocol, run_needle_protocol,
+                          run_probe_protocol, run_stage_protocol)
 from .imaging import TRUSImage, collect_fiducials, fiducial_joints, move_to_plan
-from ..protocols import assembly_protocol, single_stage_protocol
+from ..protocols import (DEFAULT_MARKER_MM, assembly_protocol, needle_protocol, probe_protocol,
+                         single_stage_protocol)
 from .robot import VirtualRobot
 
-__all__ = ["CoverageResult", "draw_truth", "coverage_trial", "coverage_study", "SerialStep"]
+__all__ = ["CoverageResult", "draw_truth", "coverage_trial", "coverage_study", "calibrate_needle_on_twin",
+           "calibrate_probe_on_twin", "sagittal_target"]
 
 
 @dataclass
@@ -79,7 +83,13 @@ class CoverageResult:
                 "unreachable": self.unreachable,
                 "median_radius_95_mm": float(np.median(self.radius_95_mm)),
                 "median_error_mm": float(np.median(self.error_mm)),
-                "mean_fre_mm": float(np.mean(self.fre_mm)), "mean_tre_mm": float(np.mean(self.tre_mm))}
+                "mean_fre_mm": _mean(self.fre_mm), "mean_tre_mm": _mean(self.tre_mm)}
+
+
+def _mean(values: list) -> float | None:
+    """Mean of the registrations' figures; None for trials without a registration (plane targets)."""
+    x = np.asarray(values, float)
+    return float(np.mean(x)) if x.size and np.all(np.isfinite(x)) else None
 
 
 def draw_truth(rng: RNGLike = None,
@@ -111,16 +121,45 @@ def _targets(rng: np.random.Generator, n: int) -> np.ndarray:
     return np.column_stack([r * np.cos(a), r * np.sin(a), rng.uniform(-220.0, -170.0, n)])
 
 
-#: A serial calibration step of a trial: ``(robot, calibration) -> calibration`` with the part
-#: added (its errors and ``meta["covariance"][part]``), run on the homed twin.
-SerialStep = Callable[[VirtualRobot, Calibration], Calibration]
+def calibrate_needle_on_twin(robot: VirtualRobot, calibration: Calibration,
+                             options: CalibrationOptions = CalibrationOptions()) -> Calibration:
+    """The needle driver's protocol on the twin and its MAP calibration, added to ``calibration``.
+
+    :func:`~trusbot.twin.experiments.run_needle_protocol` planned with the calibrated positioner,
+    :func:`~trusbot.calibration.serial.calibrate_needle` against it; the result (errors, covariance)
+    stored by :func:`~trusbot.calibration.two_step.with_result`.
+
+    The fit takes one residual scale per axis (``sigma_per_component``): the tip's scatter is
+    the positioner's, in the stage planes (about 1 mm in x and y in the ``paper`` scenario, a
+    few hundredths along a near-vertical needle), and one scale for all would spread it over
+    the needle's length errors (ds0, dscale), over-stating their sd some twentyfold.
+    """
+    data = run_needle_protocol(robot, needle_protocol(geometry=robot.geometry), calibration)
+    result = calibrate_needle(data, calibration, "map", geometry=robot.geometry,
+                              options=dataclasses.replace(options, sigma_per_component=True))
+    return with_result(calibration, "needle", result)
+
+
+def calibrate_probe_on_twin(robot: VirtualRobot, calibration: Calibration, marker_mm: np.ndarray,
+                            options: CalibrationOptions = CalibrationOptions()) -> Calibration:
+    """The probe's protocol with a marker truly at ``marker_mm`` in {P}, and its MAP calibration.
+
+    The fit knows only the marker's nominal position (:data:`~trusbot.protocols.DEFAULT_MARKER_MM`)
+    and finds the true one as a nuisance parameter; the zero offsets the marker cannot show
+    (``dalpha``, ``ds``) keep their prior, and so their covariance.
+    """
+    protocol = probe_protocol(geometry=robot.geometry.probe)
+    data = run_probe_protocol(robot, protocol, marker_mm=marker_mm)
+    result = calibrate_probe(data, "map", geometry=robot.geometry, marker_mm=protocol.marker_mm,
+                             options=options)
+    return with_result(calibration, "probe", result)
 
 
 def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int = 10,
                    geometry: RobotGeometry = RobotGeometry(), image_sigma_mm: float = 0.3,
                    stage_protocol=None, max_redraws: int = 20, serial_errors: bool = True,
-                   needle_step: SerialStep | None = None, probe_step: SerialStep | None = None,
-                   targets: Literal["image", "sagittal"] = "image", joint_registration: bool = True):
+                   serial_calibration: bool = True, targets: Literal["image", "sagittal"] = "image",
+                   joint_registration: bool = True):
     """One twin robot through the whole chain; returns per-target arrays and registration figures.
 
     ``rng`` seeds the robot drawn, its twin and the image (streams of one seed, :mod:`trusbot.randomness`).
@@ -129,10 +168,11 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
     ----------
     serial_errors : bool
         Draw the probe's and the needle driver's true errors from the tolerances too.
-    needle_step, probe_step : callable, optional
-        Calibrate the needle driver (after the positioner) and the probe (for
-        ``targets="sagittal"``) on the twin; without one the part stays uncalibrated and the
-        budget takes its tolerances.
+    serial_calibration : bool
+        Calibrate the needle driver (after the positioner, :func:`calibrate_needle_on_twin`) and,
+        for ``targets="sagittal"``, the probe (:func:`calibrate_probe_on_twin`, a marker mounted
+        off its nominal place by ``MARKER_MOUNTING_SD_MM``); without, they stay uncalibrated and
+        the budget takes their tolerances.
     targets : {"image", "sagittal"}
         Where the targets are picked: in the registered 3-D image (fiducials, registration),
         or in the probe's sagittal plane at probe joints that show them (the probe's
@@ -166,10 +206,11 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
             asm = calibrate_assembly(run_assembly_protocol(robot, assembly_protocol()), stages, "map",
                                      geometry=geometry, options=options)
             cal = calibration_from_results(results["top"], results["bottom"], asm)
-            if needle_step is not None:
-                cal = needle_step(robot, cal)
-            if probe_step is not None and targets == "sagittal":
-                cal = probe_step(robot, cal)
+            if serial_calibration:
+                cal = calibrate_needle_on_twin(robot, cal, options)
+                if targets == "sagittal":
+                    marker = np.asarray(DEFAULT_MARKER_MM) + draws.normal(0.0, MARKER_MOUNTING_SD_MM, 3)
+                    cal = calibrate_probe_on_twin(robot, cal, marker, options)
             image = TRUSImage.with_error(geometry, rotation_rad=draws.normal(0.0, 0.02, 3),
                                          translation_mm=draws.normal(0.0, 2.0, 3),
                                          sigma_mm=image_sigma_mm, rng=seed)
@@ -203,7 +244,7 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
                 budget = tip_error_budget(p.joints, sources, geometry=geometry, calibration=cal,
                                           target_mm=target)
             else:
-                lesion, p, budget = _sagittal_target(robot, true_target, cal, sources, geometry)
+                lesion, p, budget = sagittal_target(robot, true_target, cal, sources, geometry)
         except UnreachableError:
             unreachable += 1
             continue
@@ -218,7 +259,8 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
             "redrawn": redrawn, "unreachable": unreachable}
 
 
-def _sagittal_target(robot: VirtualRobot, near_mm: np.ndarray, cal: Calibration, sources, geometry):
+def sagittal_target(robot: VirtualRobot, near_mm: np.ndarray, cal: Calibration, sources,
+                    geometry: RobotGeometry = RobotGeometry()):
     """A lesion seen in the sagittal image, planned from its image point: (lesion, plan, budget).
 
     The probe is turned and moved (design model) to show the region near ``near_mm``; the
