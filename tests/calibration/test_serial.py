@@ -173,7 +173,7 @@ def test_probe_errors_are_recovered_from_noisy_twin_data(probe_run, method):
     assert all(r.std[n] < 0.1 * sd[n] for n in PROBE_IDENTIFIABLE)
     # the residual is the tracker's noise (σ = 0.015 mm per axis: √3 σ per point)
     assert r.average_error_mm == pytest.approx(np.sqrt(3) * 0.015, rel=0.2)
-    assert r.initial_error_mm > 50 * r.average_error_mm
+    assert r.initial_error_mm > 10 * r.average_error_mm  # the probe errors cost 0.44 mm here
     # the fitted model (zero offsets held, marker fitted) puts the marker where it really is
     fitted = np.array([r.nuisance[n] for n in MARKER_NAMES])
     predicted = probe_point(fitted, data.joints[:, 0], data.joints[:, 1], errors=r.parameters)
@@ -314,3 +314,15 @@ def test_the_pose_jackknife_sees_what_the_model_sd_assumes_away():
 def test_too_few_poses_give_no_jackknife():
     robot, data = _needle_run(0, protocol=needle_protocol(poses=3))
     assert calibrate_needle(data, robot.true_calibration, "lm").pose_jackknife_std is None
+
+
+def test_the_result_does_not_depend_on_the_nominal_marker_guess(probe_run):
+    """The marker is found first (the residuals are linear in it): a guess on the axis, where the
+    axis tilt would look unidentifiable, gives the same calibration as the right nominal."""
+    _, _, _, data = probe_run
+    good = calibrate_probe(data, "lm", marker_mm=(25.0, 0.0, 40.0))
+    far = calibrate_probe(data, "lm", marker_mm=(0.0, 0.0, 0.0))
+    assert [h["parameter"] for h in far.held] == ["dalpha", "ds"]
+    np.testing.assert_allclose(far.x, good.x, atol=1e-7)
+    assert far.initial_error_mm == pytest.approx(good.initial_error_mm, rel=1e-6)
+    assert far.nuisance == pytest.approx(good.nuisance, abs=1e-6)

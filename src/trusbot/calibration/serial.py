@@ -492,12 +492,14 @@ def calibrate_probe(data: ProbeData, method: str = "map", *, geometry: RobotGeom
     geometry : RobotGeometry
         Its probe geometry is the nominal model.
     marker_mm : (3,) array_like
-        Nominal marker position in {P}, mm (where it was meant to be mounted).
+        Nominal marker position in {P}, mm (where it was meant to be mounted; only a start).
     options : CalibrationOptions
 
     Returns
     -------
     SerialCalibrationResult
+        ``initial_error_mm`` is that of the nominal probe model with the marker where the data
+        put it (what the probe errors cost, not the mounting error);
         ``parameters`` a :class:`~trusbot.params.ProbeErrors`; ``nuisance`` the marker's fitted
         position in {P}; ``held`` the unidentifiable zero offsets (``dalpha``, ``ds`` for marker
         data, found by :func:`identifiability`).
@@ -509,6 +511,11 @@ def calibrate_probe(data: ProbeData, method: str = "map", *, geometry: RobotGeom
     names = ProbeFitness.names
     scale = _probe_scale(options)
     prior = np.concatenate([options.tolerances.probe_sd(), np.full(3, np.inf)])
+    # Where the marker is, first: the residuals are linear in it (R·m + o), so least squares of
+    # the marker alone (nominal probe) finds it from any nominal guess. The identifiability
+    # analysis is made there: at a guess far off (on the axis, m = 0) the axis tilt would look
+    # unidentifiable, which it is not for the marker the data were taken with.
+    marker = marker + fit_lm(ProbeFitness(data, geometry.probe, marker, free=np.arange(9, 12))).x
 
     def make(free, fixed):
         return ProbeFitness(data, geometry.probe, marker, free, fixed)
