@@ -247,12 +247,18 @@ def _raw_header(mtype, device, body, crc=None, size=None):
 
 
 def _still_serving(port):
-    nav = Nav(port)
-    try:
-        nav.query("CURRENT_STATUS")
-        return nav.wait("UNDEFINED", timeout=3).code == Status.OK
-    finally:
-        nav.close()
+    """A new navigator is served. The server may not yet have seen the previous link close (it
+    then refuses the newcomer: one navigator at a time), so try until it is served or 5 s pass
+    (on a loaded machine the first attempt raced the server's read of the closed link)."""
+    def served():
+        nav = Nav(port)
+        try:
+            nav.query("CURRENT_STATUS")
+            m = nav.client.wait_for_message("UNDEFINED", 1.0)
+            return m is not None and m.code == Status.OK
+        finally:
+            nav.close()
+    return wait_until(served, 5.0, "a new navigator served")
 
 
 def test_malformed_messages_are_dropped_and_the_link_keeps_working(rig):
