@@ -74,9 +74,74 @@ def test_calibrate_needle_recovers_the_needle_errors(files, capsys):
     assert doc["observability"]["condition_number"] < 30
 
 
-def test_calibrate_needle_needs_the_positioner(files, capsys):
-    assert main(["calibrate", "needle", str(files / "needle.csv")]) == 2
+def _old_format(files, tmp_path):
+    """The simulated needle file without the measured guide line (a file written before it)."""
+    from trusbot.io import read_needle_csv, write_needle_csv
+    data = read_needle_csv(files / "needle.csv")
+    path = tmp_path / "old.csv"
+    write_needle_csv(path, dataclasses.replace(data, ins_mm=None, guide_mm=None))
+    assert "guide_x_mm" not in path.read_text()
+    return path
+
+
+def test_calibrate_needle_needs_the_positioner_for_an_old_format_file(files, tmp_path, capsys):
+    old = _old_format(files, tmp_path)
+    assert main(["calibrate", "needle", str(old)]) == 2
     assert "needs --params CAL with the positioner's errors" in capsys.readouterr().err
+    assert main(["calibrate", "needle", str(old), "--params", str(files / "positioner.json"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["reference"] == "positioner" and doc["inputs"]["reference"].startswith("positioner model from")
+    truth = twin_truth().needle
+    for n in NeedleErrors.NAMES:
+        assert abs(doc["parameters"][n] - getattr(truth, n)) < 4 * doc["std"][n] + 0.002, n
+    assert "pose_jackknife_std" in doc
+
+
+def test_calibrate_needle_on_the_measured_guide_needs_no_params(files, capsys):
+    header = (files / "needle.csv").read_text().splitlines()[1].split(",")
+    assert header[9:15] == ["ins_x_mm", "ins_y_mm", "ins_z_mm", "guide_x_mm", "guide_y_mm", "guide_z_mm"]
+    assert main(["calibrate", "needle", str(files / "needle.csv")]) == 0
+    out = capsys.readouterr().out
+    assert "calibration: nominal model" in out
+    assert "reference of the fit: measured guide line (7 poses" in out
+    assert main(["calibrate", "needle", str(files / "needle.csv"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["reference"] == "guide" and doc["guide_poses"] == 7 and "pose_jackknife_std" not in doc
+    assert doc["calibration"]["missing_needed"] == []
+    truth = twin_truth().needle
+    for n in NeedleErrors.NAMES:
+        assert abs(doc["parameters"][n] - getattr(truth, n)) < 4 * doc["std"][n], n
+
+
+@pytest.mark.parametrize("column,value,message", [
+    ("guide_y_mm", "nan", "nan is not a finite number"),
+    ("ins_z_mm", "abc", "'abc' is not a number"),
+    ("guide_z_mm", "+10", "guide point is 60"),  # 10 mm up: not 70 mm beyond T2
+    ("guide_z_mm", "+200", "is not below T2"),
+    ("ins_x_mm", "+80", "at most 50 mm is plausible"),
+])
+def test_bad_guide_values_exit_2_naming_line_and_column(files, tmp_path, capsys, column, value, message):
+    rows = (files / "needle.csv").read_text().splitlines()
+    header = rows[1].split(",")
+    j = header.index(column)
+    cells = rows[4].split(",")
+    cells[j] = str(float(cells[j]) + float(value)) if value[0] == "+" else value
+    rows[4] = ",".join(cells)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("\n".join(rows) + "\n")
+    assert main(["calibrate", "needle", str(bad), "--out", str(tmp_path / "cal.json")]) == 2
+    err = capsys.readouterr().err
+    assert f"line 5, column '{column}'" in err and message in err and "Traceback" not in err
+    assert not (tmp_path / "cal.json").exists()
+
+
+def test_a_needle_file_with_some_guide_columns_only_is_refused(files, tmp_path, capsys):
+    rows = [r.split(",") for r in (files / "needle.csv").read_text().splitlines()[1:]]
+    j = rows[0].index("guide_z_mm")
+    bad = tmp_path / "bad.csv"
+    bad.write_text("\n".join(",".join(r[:j] + r[j + 1:]) for r in rows) + "\n")
+    assert main(["calibrate", "needle", str(bad)]) == 2
+    assert "line 1, column 'guide_z_mm'" in capsys.readouterr().err
 
 
 def test_calibrate_out_keeps_the_other_parts_and_never_overwrites_an_input(files, tmp_path, capsys):

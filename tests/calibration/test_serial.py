@@ -4,13 +4,15 @@ Known errors (the twin's truth) are recovered from noisy twin data; the Jacobian
 are checked by finite differences; what marker data cannot determine is found by computation.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from trusbot import ConfigError
-from trusbot.calibration.serial import (MARKER_NAMES, NeedleFitness, ProbeFitness, calibrate_needle,
-                                        calibrate_probe, identifiability, needle_identifiability,
-                                        probe_identifiability)
+from trusbot.calibration.serial import (MARKER_NAMES, GuideNeedleFitness, NeedleFitness, ProbeFitness,
+                                        calibrate_needle, calibrate_probe, identifiability,
+                                        needle_identifiability, pose_jackknife_std, probe_identifiability)
 from trusbot.calibration.calibrate import CalibrationOptions
 from trusbot.io import ProbeData
 from trusbot.kinematics.probe import probe_point
@@ -233,9 +235,10 @@ def test_a_wrong_positioner_calibration_shows_in_the_needle_fit(needle_run):
     """With the nominal positioner instead of the true one the fit is much worse: T1 and T2
     come from the calibration given (a test that the fit uses it)."""
     robot, data = needle_run
-    good = calibrate_needle(data, robot.true_calibration, "lm")
-    bad = calibrate_needle(data, None, "lm")
+    good = calibrate_needle(data, robot.true_calibration, "lm", reference="positioner")
+    bad = calibrate_needle(data, None, "lm", reference="positioner")
     assert bad.average_error_mm > 10 * good.average_error_mm
+    assert good.reference == bad.reference == "positioner"
 
 
 def test_unknown_method_and_bad_marker_are_refused(probe_run):
@@ -259,13 +262,16 @@ def test_result_dict_carries_the_stage_fields_and_what_was_held(probe_run):
 
 def test_unmodeled_positioner_errors_are_reported_not_hidden():
     """In the paper scenario the positioner's sag, backlash and repeatability move T1 and T2 at
-    each pose: the needle residuals are far above the tracker's noise and the result says so."""
+    each pose: on the positioner model the needle residuals are far above the tracker's noise
+    and the result says so; on the measured guide line they cancel (no warning)."""
     robot, data = _needle_run(1, scenario="paper")
-    r = calibrate_needle(data, robot.true_calibration, "map")
+    r = calibrate_needle(data, robot.true_calibration, "map", reference="positioner")
     assert r.residual_sigma_mm > 5 * 0.015
-    assert any("the model misses an effect" in w for w in r.warnings)
+    assert any("the model misses an effect" in w and "measure the guide line" in w for w in r.warnings)
+    guide = calibrate_needle(data, robot.true_calibration, "map")
+    assert guide.reference == "guide" and not any("misses" in w for w in guide.warnings)
     robot, data = _needle_run(1, scenario="ideal")
-    ideal = calibrate_needle(data, robot.true_calibration, "map")
+    ideal = calibrate_needle(data, robot.true_calibration, "map", reference="positioner")
     assert not any("misses" in w for w in ideal.warnings)
 
 
@@ -299,21 +305,21 @@ def test_the_pose_jackknife_sees_what_the_model_sd_assumes_away():
     worst = 0.0
     for seed in range(4):
         robot, data = _needle_run(20 + seed, scenario="paper")
-        r = calibrate_needle(data, robot.true_calibration, "map")
+        r = calibrate_needle(data, robot.true_calibration, "map", reference="positioner")
         t = robot.true_calibration.needle.as_dict()
         for n in NeedleErrors.NAMES:
             sd = max(r.std[n], r.pose_jackknife_std[n])
             worst = max(worst, abs(r.parameters.as_dict()[n] - t[n]) / sd)
     assert worst < 3.0
     robot, data = _needle_run(20, scenario="ideal")
-    r = calibrate_needle(data, robot.true_calibration, "map")
+    r = calibrate_needle(data, robot.true_calibration, "map", reference="positioner")
     ratio = np.array([r.pose_jackknife_std[n] / r.std[n] for n in NeedleErrors.NAMES])
     assert np.all((0.3 < ratio) & (ratio < 3.0)), ratio
 
 
 def test_too_few_poses_give_no_jackknife():
     robot, data = _needle_run(0, protocol=needle_protocol(poses=3))
-    assert calibrate_needle(data, robot.true_calibration, "lm").pose_jackknife_std is None
+    assert calibrate_needle(data, robot.true_calibration, "lm", reference="positioner").pose_jackknife_std is None
 
 
 def test_the_result_does_not_depend_on_the_nominal_marker_guess(probe_run):
@@ -326,3 +332,68 @@ def test_the_result_does_not_depend_on_the_nominal_marker_guess(probe_run):
     np.testing.assert_allclose(far.x, good.x, atol=1e-7)
     assert far.initial_error_mm == pytest.approx(good.initial_error_mm, rel=1e-6)
     assert far.nuisance == pytest.approx(good.nuisance, abs=1e-6)
+
+
+# ----------------------------------------------------------------------------- on the measured guide
+def test_guide_fitness_jacobian_matches_finite_differences():
+    """All 6 + 6K columns (needle errors, each pose's T2 and guide point) at a non-zero point."""
+    _, data = _needle_run(3, scenario="paper", protocol=needle_protocol(poses=3, depths=2, rotations=3))
+    fit = GuideNeedleFitness(data)
+    assert fit.n_poses == 3 and fit.n_all == 24
+    rng = np.random.default_rng(0)
+    x = np.concatenate([[1.0, 0.01, 0.01, -0.02, 0.3, -0.2], rng.normal(0, 0.5, fit.n_all - 6)])
+    numeric = _finite_difference(fit.full_residuals, x, np.full(fit.n_all, 1e-5))
+    assert np.allclose(fit.full_jacobian(x), numeric, rtol=1e-6, atol=1e-7)
+
+
+def _guide_z(seed, scenario):
+    robot, data = _needle_run(seed, scenario=scenario)
+    truth = robot.true_calibration.needle
+    guide = calibrate_needle(data, None, "map")
+    old = calibrate_needle(data, robot.true_calibration, "map", reference="positioner")
+    return guide, old, _z(guide, truth, NeedleErrors.NAMES), _z(old, truth, NeedleErrors.NAMES)
+
+
+def test_the_measured_guide_recovers_the_needle_in_the_paper_scenario_with_honest_sd():
+    """Paper scenario (sag, backlash, repeatability of the positioner at every pose): on the
+    measured guide line the pose errors cancel. The residual is the tracker's, every error is
+    within 3.5 sd of the truth, and the z-scores' mean square over four twins is near 1; on the
+    positioner model the same data give z far beyond (the defect the guide removes)."""
+    zs, zs_old = [], []
+    for seed in range(100, 104):
+        guide, old, z, z_old = _guide_z(seed, "paper")
+        assert guide.reference == "guide" and guide.guide_poses == 7
+        assert guide.residual_sigma_mm < 1.5 * 0.015 < 5 * 0.015 < old.residual_sigma_mm
+        assert guide.average_error_mm < 0.04 < 1.0 < old.average_error_mm
+        assert guide.pose_jackknife_std is None and old.pose_jackknife_std is not None
+        zs.append(z)
+        zs_old.append(z_old)
+    zs, zs_old = np.concatenate(zs), np.concatenate(zs_old)
+    assert np.max(np.abs(zs)) < 3.5, zs.round(2)
+    assert 0.3 < np.mean(zs**2) < 2.0, np.mean(zs**2)
+    assert np.mean(zs_old**2) > 4.0  # the positioner model's sd understate its error
+
+
+def test_on_the_guide_the_positioner_calibration_is_not_used():
+    robot, data = _needle_run(5, scenario="paper", protocol=needle_protocol(poses=4, depths=3, rotations=2))
+    a = calibrate_needle(data, None, "lm")
+    b = calibrate_needle(data, robot.true_calibration, "lm", reference="guide")
+    np.testing.assert_array_equal(a.x, b.x)
+    assert a.covariance is not None and np.asarray(a.covariance).shape == (6, 6)
+    assert a.to_dict()["reference"] == "guide" and a.identifiability.identifiable == NeedleErrors.NAMES
+    old = dataclasses.replace(data, ins_mm=None, guide_mm=None)
+    assert calibrate_needle(old, robot.true_calibration, "lm").reference == "positioner"
+    with pytest.raises(ConfigError, match="no measured guide line"):
+        calibrate_needle(old, None, "lm", reference="guide")
+    with pytest.raises(ConfigError, match="unknown needle reference 'tracker'"):
+        calibrate_needle(data, None, "lm", reference="tracker")
+
+
+def test_on_the_guide_the_jackknife_agrees_with_the_model_sd():
+    """Why calibrate_needle reports no jackknife on the measured guide: it says what std says
+    (ratios within the jackknife's own scatter with 7 poses)."""
+    _, data = _needle_run(100, scenario="paper")
+    r = calibrate_needle(data, None, "map")
+    jk = pose_jackknife_std(data, None, "map", reference="guide")
+    ratio = np.array([jk[n] / r.std[n] for n in NeedleErrors.NAMES])
+    assert np.all((0.4 < ratio) & (ratio < 2.0)), ratio

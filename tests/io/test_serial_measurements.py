@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from trusbot import DataFileError
+from trusbot import ConfigError, DataFileError
 from trusbot.io import (NeedleData, ProbeData, StageData, measurement_tags, read_needle_csv, read_probe_csv,
                         read_stage_csv, write_needle_csv, write_probe_csv, write_stage_csv)
 from trusbot.io.measurements import format_table
@@ -147,3 +147,24 @@ def test_a_needle_point_within_the_margin_is_accepted(tmp_path):
     path = tmp_path / "ok.csv"
     path.write_text(_needle_text(lambda c: c["tip_y_mm"].__setitem__(7, c["tip_y_mm"][7] + 10.0)))
     assert len(read_needle_csv(path)) == 12
+
+
+def test_needle_round_trip_with_the_measured_guide_line(tmp_path):
+    """The optional guide columns (T2 and the guide point 70 mm beyond it) are written after the
+    tip and read back exactly; a file without them reads as before (no guide)."""
+    data = _needle_data()
+    t1, t2 = stage_end_points(data.positioner)
+    guide = t2 + needle_axis(t1, t2) * 70.0
+    with_guide = NeedleData(data.positioner, data.needle, data.tip_mm, ins_mm=t2, guide_mm=guide)
+    path = tmp_path / "g.csv"
+    write_needle_csv(path, with_guide, tags=measurement_tags("needle"))
+    header = path.read_text().splitlines()[1].split(",")
+    assert header[9:] == ["ins_x_mm", "ins_y_mm", "ins_z_mm", "guide_x_mm", "guide_y_mm", "guide_z_mm"]
+    back = read_needle_csv(path)
+    assert back.has_guide and back.extra == {}
+    np.testing.assert_array_equal(back.ins_mm, t2)
+    np.testing.assert_array_equal(back.guide_mm, guide)
+    write_needle_csv(path, data)
+    assert not read_needle_csv(path).has_guide
+    with pytest.raises(ConfigError, match="both ins_mm and guide_mm"):
+        NeedleData(data.positioner, data.needle, data.tip_mm, ins_mm=t2)

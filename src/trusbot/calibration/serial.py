@@ -10,8 +10,19 @@ singular for parallel axes). Residuals are model minus tracker reading, mm:
 - **probe**: r_i = probe_point(m, α_i, s_i; x) − M_i for a tracker marker fixed at m in the
   probe frame {P} (its nominal position known, its true one to a few mm): the marker's three
   coordinates are fitted as nuisance parameters beside the nine probe errors;
-- **needle**: r_i = needle_tip(T1_i, T2_i, s_i, φ_i; x) − tip_i, T1 and T2 from the calibrated
-  positioner (the stage and assembly errors of a calibration file).
+- **needle**, on the measured guide line (files with the guide columns, the twin's protocol):
+  at each positioner pose k the tracker read T2 and the guide-line point G ``tip_distance_mm``
+  beyond it (needle retracted). The true T2_k, G_k are fitted as nuisance parameters (flat prior)
+  with their own residuals T2_k − ins_k and G_k − guide_k beside the tip's
+  r_i = needle_tip(T1_k, T2_k, s_i, φ_i; x) − tip_i (T1_k = 2·T2_k − G_k: the guide direction
+  G_k − T2_k). The needle errors are then relative to the measured guide: the positioner's pose
+  errors (sag, backlash, repeatability, which no positioner model holds) cancel, and the
+  guide's own tracker noise, common to a pose's readings, is in the covariance
+  (:class:`GuideNeedleFitness`);
+- **needle**, on the positioner model (files without them): r_i = needle_tip(T1_i, T2_i, s_i,
+  φ_i; x) − tip_i, T1 and T2 from the calibrated positioner (the stage and assembly errors of a
+  calibration file); the positioner's unmodeled pose errors are common to a pose's readings and
+  the model sd understate them (:func:`pose_jackknife_std` sees them).
 
 Identifiability is computed, not asserted (:func:`identifiability`): the tolerance-scaled
 Jacobian's exact null directions name the parameters the data cannot determine. For the
@@ -38,7 +49,7 @@ import numpy as np
 from ..errors import ConfigError, TrusbotError
 from ..io.measurements import NeedleData, ProbeData
 from ..kinematics.assembly import stage_end_points
-from ..kinematics.needle import needle_tip, needle_tip_jacobian
+from ..kinematics.needle import needle_tip, needle_tip_axis_jacobian, needle_tip_jacobian
 from ..kinematics.probe import probe_frame, probe_point, probe_point_jacobian
 from ..params import Calibration, NeedleErrors, ProbeErrors, ProbeGeometry, RobotGeometry
 from ..protocols import DEFAULT_MARKER_MM
@@ -50,7 +61,8 @@ from .methods import SERIAL_METHODS
 from .result import CalibrationResult
 
 __all__ = ["SERIAL_METHODS", "MARKER_NAMES", "MARKER_SD_MM", "NULL_RTOL", "UNMODELED_FACTOR", "ProbeFitness",
-           "NeedleFitness", "Identifiability", "identifiability", "probe_identifiability",
+           "NeedleFitness", "GuideNeedleFitness", "NEEDLE_REFERENCES", "guide_pose_groups", "Identifiability",
+           "identifiability", "probe_identifiability",
            "needle_identifiability", "SerialCalibrationResult", "calibrate_probe", "calibrate_needle",
            "pose_jackknife_std"]
 
@@ -62,6 +74,8 @@ MARKER_SD_MM = 5.0
 #: A fit whose residual σ exceeds this many times the tracker's σ warns that the model misses
 #: an effect (its standard deviations then understate the uncertainty).
 UNMODELED_FACTOR = 5.0
+#: What the needle calibration refers the tip to (``reference`` of :func:`calibrate_needle`).
+NEEDLE_REFERENCES = ("auto", "guide", "positioner")
 #: A singular value of the tolerance-scaled Jacobian below this fraction of the largest is a
 #: null direction (the data cannot see it at all; rounding leaves ~1e-15).
 NULL_RTOL = 1e-8
@@ -78,6 +92,7 @@ class _SerialFitness:
     names: tuple[str, ...]
 
     def __init__(self, free: np.ndarray | None, fixed: np.ndarray | None, n_all: int) -> None:
+        self.n_all = int(n_all)
         self.free = np.arange(n_all) if free is None else np.asarray(free, int)
         self.fixed = np.zeros(n_all) if fixed is None else np.asarray(fixed, float).reshape(n_all)
         self.n_params = int(self.free.size)
@@ -198,6 +213,92 @@ class NeedleFitness(_SerialFitness):
         X = np.asarray(X, float).reshape(6)
         return np.broadcast_to(needle_tip_jacobian(self.t1, self.t2, self.insertion, self.rotation, X),
                                (len(self), 3, 6)).copy()
+
+
+def guide_pose_groups(data: NeedleData) -> np.ndarray:
+    """Index (N,) of each row's measured guide line (rows with the same six guide values)."""
+    if data.ins_mm is None or data.guide_mm is None:
+        raise ConfigError("these needle measurements have no measured guide line (ins_*, guide_* columns)")
+    _, index = np.unique(np.column_stack([data.ins_mm, data.guide_mm]), axis=0, return_inverse=True)
+    return index.reshape(-1)
+
+
+class GuideNeedleFitness(_SerialFitness):
+    """Residuals of the needle-driver model on the measured guide line, mm.
+
+    The full parameter vector (6 + 6K,) is the six :class:`~trusbot.params.NeedleErrors`, then
+    the K guide lines' true T2 minus its reading (K × 3, pose by pose), then the guide point's
+    (K × 3). The residual rows (N + 2K, 3) are the N tips (model − reading), then the K T2 and
+    the K guide-point rows (true − reading): all tracker readings of one noise.
+    ``__call__`` is the mean squared residual norm over the tips alone (the tip's average error).
+
+    Parameters
+    ----------
+    data : NeedleData
+        With ``ins_mm`` and ``guide_mm``; a pose is a distinct set of guide values.
+    free, fixed : as :class:`ProbeFitness` (over the 6 + 6K parameters).
+    """
+
+    names = NeedleErrors.NAMES
+
+    def __init__(self, data: NeedleData, free=None, fixed=None) -> None:
+        self.pose = guide_pose_groups(data)
+        self.n_poses = int(self.pose.max()) + 1
+        super().__init__(free, fixed, 6 + 6 * self.n_poses)
+        first = np.unique(self.pose, return_index=True)[1]
+        assert data.ins_mm is not None and data.guide_mm is not None
+        self.ins = np.asarray(data.ins_mm, float)[first]      # (K, 3) readings of T2
+        self.guide = np.asarray(data.guide_mm, float)[first]  # (K, 3) readings of the guide point
+        self.rotation = np.asarray(data.needle[:, 0], float)
+        self.insertion = np.asarray(data.needle[:, 1], float)
+        self.measured = np.asarray(data.tip_mm, float)
+
+    def __len__(self) -> int:
+        return self.rotation.size
+
+    def _lines(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """True T2 and guide point per pose (..., K, 3) of full vectors X (..., 6 + 6K)."""
+        k = self.n_poses
+        t2 = self.ins + X[..., 6:6 + 3 * k].reshape(X.shape[:-1] + (k, 3))
+        g = self.guide + X[..., 6 + 3 * k:].reshape(X.shape[:-1] + (k, 3))
+        return t2, g
+
+    def full_residuals(self, X: np.ndarray) -> np.ndarray:
+        X = np.asarray(X, float)
+        t2, g = self._lines(X)
+        t2r, gr = t2[..., self.pose, :], g[..., self.pose, :]
+        tip = needle_tip(2.0 * t2r - gr, t2r, self.insertion, self.rotation, X[..., None, 0:6]) - self.measured
+        return np.concatenate([tip, t2 - self.ins, g - self.guide], axis=-2)
+
+    def full_jacobian(self, X: np.ndarray) -> np.ndarray:
+        """(N + 2K, 3, 6 + 6K), analytic: the needle errors' columns and each pose's T2 and G.
+
+        The tip depends on G only through u = (G − T2)/|G − T2|:
+        ∂tip/∂G = ∂tip/∂u · (I − u uᵀ)/|G − T2| and ∂tip/∂T2 = I − ∂tip/∂G.
+        """
+        X = np.asarray(X, float).reshape(self.n_all)
+        k, n = self.n_poses, len(self)
+        t2, g = self._lines(X)
+        t2r, gr = t2[self.pose], g[self.pose]
+        J = np.zeros((n + 2 * k, 3, self.n_all))
+        J[:n, :, 0:6] = needle_tip_jacobian(2.0 * t2r - gr, t2r, self.insertion, self.rotation, X[0:6])
+        p = gr - t2r
+        ell = np.linalg.norm(p, axis=-1)[:, None, None]
+        u = p / ell[..., 0]
+        du_dg = (np.eye(3) - u[:, :, None] * u[:, None, :]) / ell
+        d_g = needle_tip_axis_jacobian(u, self.insertion, self.rotation, X[0:6]) @ du_dg
+        rows = np.arange(n)
+        for c in range(3):
+            J[rows, :, 6 + 3 * self.pose + c] = np.eye(3)[:, c] - d_g[:, :, c]
+            J[rows, :, 6 + 3 * (k + self.pose) + c] = d_g[:, :, c]
+            J[n + np.arange(k), c, 6 + 3 * np.arange(k) + c] = 1.0
+            J[n + k + np.arange(k), c, 6 + 3 * (k + np.arange(k)) + c] = 1.0
+        return J
+
+    def __call__(self, X: np.ndarray) -> np.ndarray:
+        r = self.residuals(X)[..., :len(self), :]
+        value = np.mean(np.sum(r * r, axis=-1), axis=-1)
+        return np.where(np.isfinite(value), value, np.inf)
 
 
 @dataclass(frozen=True)
@@ -357,8 +458,14 @@ class SerialCalibrationResult(CalibrationResult):
         The marker's fitted position in {P}, mm (probe only).
     nuisance_std : dict of str to float or None
     pose_jackknife_std : dict of str to float or None
-        Needle: leave-one-pose-out standard deviations (:func:`pose_jackknife_std`), which see
-        errors common to the readings of a positioner pose that ``std`` assumes away.
+        Needle on the positioner model: leave-one-pose-out standard deviations
+        (:func:`pose_jackknife_std`), which see errors common to the readings of a positioner
+        pose that ``std`` assumes away.
+    reference : {"guide", "positioner"} or None
+        Needle: what the tip was referred to (the measured guide line of each pose, or T1 and
+        T2 of the positioner model); None for the probe.
+    guide_poses : int or None
+        Needle on the measured guide: the number of guide lines (poses) fitted.
     """
 
     part: str = "probe"
@@ -368,6 +475,8 @@ class SerialCalibrationResult(CalibrationResult):
     nuisance: dict = field(default_factory=dict)
     nuisance_std: dict | None = None
     pose_jackknife_std: dict | None = None
+    reference: str | None = None
+    guide_poses: int | None = None
 
     def to_dict(self) -> dict:
         out = super().to_dict()
@@ -382,6 +491,10 @@ class SerialCalibrationResult(CalibrationResult):
                 out["nuisance_std"] = dict(self.nuisance_std)
         if self.pose_jackknife_std is not None:
             out["pose_jackknife_std"] = dict(self.pose_jackknife_std)
+        if self.reference is not None:
+            out["reference"] = self.reference
+        if self.guide_poses is not None:
+            out["guide_poses"] = self.guide_poses
         return out
 
 
@@ -420,7 +533,7 @@ def _solve(method: str, make_fitness, names: tuple[str, ...], scale: np.ndarray,
 def _result(part: str, method: str, fit: LSFit, fitness_all, x_all: np.ndarray, names, n_part: int,
             kind, before: Identifiability, after: Identifiability, prior_sd: np.ndarray,
             nuisance_names: tuple[str, ...] = (), nuisance_origin: np.ndarray | None = None,
-            tracker_sigma_mm: float = 0.015) -> SerialCalibrationResult:
+            tracker_sigma_mm: float = 0.015, unmodeled_hint: str | None = None) -> SerialCalibrationResult:
     fitted = before.identifiable if method == "lm" else names
     fitted_part = tuple(n for n in fitted if n in names[:n_part])
     cov = np.asarray(fit.cov, float)  # over ``fitted``
@@ -455,10 +568,9 @@ def _result(part: str, method: str, fit: LSFit, fitness_all, x_all: np.ndarray, 
     if fit.sigma > UNMODELED_FACTOR * tracker_sigma_mm:
         warnings.append(
             f"the residuals (σ̂ = {fit.sigma:.3g} mm per axis) are {fit.sigma / tracker_sigma_mm:.0f}× the "
-            f"tracker's σ ({tracker_sigma_mm:g} mm): the model misses an effect (for the needle, pose errors "
-            "of the positioner that T1 and T2 do not model, common to every reading of a pose); the standard "
-            "deviations assume independent readings and understate the uncertainty"
-            + ("; see the leave-one-pose-out pose_jackknife_std" if part == "needle" else ""))
+            f"tracker's σ ({tracker_sigma_mm:g} mm): the model misses an effect"
+            + (unmodeled_hint or "") + "; the standard deviations assume independent readings and "
+            "understate the uncertainty")
     nuisance, nuisance_std = {}, None
     if nuisance_names:
         origin = np.zeros(len(nuisance_names)) if nuisance_origin is None else nuisance_origin
@@ -527,38 +639,98 @@ def calibrate_probe(data: ProbeData, method: str = "map", *, geometry: RobotGeom
 
 def calibrate_needle(data: NeedleData, calibration: Calibration | None = None, method: str = "map", *,
                      geometry: RobotGeometry = RobotGeometry(),
-                     options: CalibrationOptions = CalibrationOptions()) -> SerialCalibrationResult:
+                     options: CalibrationOptions = CalibrationOptions(),
+                     reference: str = "auto") -> SerialCalibrationResult:
     """Identify the needle driver's six errors from tracker readings of the needle tip.
 
     Parameters
     ----------
     data : NeedleData
-        Positioner and needle joints, tip readings (base frame).
+        Positioner and needle joints, tip readings (base frame), and (the twin's protocol,
+        files with the guide columns) the measured guide line of each pose.
     calibration : Calibration, optional
-        The calibrated positioner (stage and assembly errors) that gives T1 and T2.
+        The calibrated positioner (stage and assembly errors) that gives T1 and T2 on the
+        positioner-model reference; not used on the measured guide line.
     method : {"lm", "map"}
     geometry : RobotGeometry
     options : CalibrationOptions
         ``tolerances.needle_sd()`` are MAP's prior and the identifiability scale.
+    reference : {"auto", "guide", "positioner"}
+        What the tip is referred to: ``guide`` the measured guide line of each pose
+        (:class:`GuideNeedleFitness`), ``positioner`` T1, T2 of ``calibration`` at the joints
+        (:class:`NeedleFitness`); ``auto`` (default) the guide when ``data`` has it.
 
     Returns
     -------
     SerialCalibrationResult
-        ``parameters`` a :class:`~trusbot.params.NeedleErrors`.
+        ``parameters`` a :class:`~trusbot.params.NeedleErrors`; ``reference`` says which was
+        used. On the positioner model also ``pose_jackknife_std``; on the measured guide line
+        none: the pose errors it sees cancel there, and the guide's own noise is in ``std``.
     """
     _check_method(method)
+    if reference not in NEEDLE_REFERENCES:
+        raise ConfigError(f"unknown needle reference '{reference}'; expected one of {', '.join(NEEDLE_REFERENCES)}")
+    if reference == "guide" or (reference == "auto" and data.has_guide):
+        return _calibrate_needle_on_guide(data, method, options)
     names = NeedleFitness.names
     sd = options.tolerances.needle_sd()
 
     def make(free, fixed):
         return NeedleFitness(data, geometry, calibration, free, fixed)
     fit, x_all, before, after = _solve(method, make, names, sd, sd, names, options)
+    hint = (" (for the needle on the positioner model, pose errors of the positioner that T1 and T2 do not "
+            "model, common to every reading of a pose: see the leave-one-pose-out pose_jackknife_std, or "
+            "measure the guide line at each pose)")
     result = _result("needle", method, fit, make(None, None), x_all, names, 6, NeedleErrors, before, after,
-                     sd, tracker_sigma_mm=options.tracker_sigma_mm)
-    jackknife = pose_jackknife_std(data, calibration, method, geometry=geometry, options=options)
+                     sd, tracker_sigma_mm=options.tracker_sigma_mm, unmodeled_hint=hint)
+    result = dataclasses.replace(result, reference="positioner")
+    jackknife = pose_jackknife_std(data, calibration, method, geometry=geometry, options=options,
+                                   reference="positioner")
     if jackknife is None:
         return result
     return dataclasses.replace(result, pose_jackknife_std=jackknife)
+
+
+def _calibrate_needle_on_guide(data: NeedleData, method: str, options: CalibrationOptions
+                               ) -> SerialCalibrationResult:
+    """:func:`calibrate_needle` on the measured guide line (:class:`GuideNeedleFitness`).
+
+    Identifiability is that of the six needle errors' columns of the tip rows: the guide's own
+    rows are the identity on its parameters, so a null direction of the whole Jacobian is one of
+    these columns alone. ``std`` and ``covariance`` are the needle block of the joint
+    covariance (the guide's noise, common to a pose's readings, included).
+    """
+    names = NeedleErrors.NAMES
+    sd = options.tolerances.needle_sd()
+    everything = GuideNeedleFitness(data)
+    n, p = len(everything), everything.n_all
+    nuisance_scale = np.full(p - 6, options.tracker_sigma_mm)
+
+    def tip_block(x_all: np.ndarray) -> np.ndarray:
+        return everything.full_jacobian(x_all)[:n, :, 0:6]
+    before = identifiability(tip_block(np.zeros(p)), sd, names)
+    if method == "lm":
+        free = np.concatenate([[names.index(m) for m in before.identifiable], np.arange(6, p)]).astype(int)
+        fitness = GuideNeedleFitness(data, free=free)
+        fit = fit_lm(fitness, x_scale=np.concatenate([sd, nuisance_scale])[free])
+    else:
+        fitness = everything
+        fit = fit_map(fitness, np.concatenate([sd, np.full(p - 6, np.inf)]),
+                      tracker_sigma_mm=options.tracker_sigma_mm, robust=options.robust,
+                      sigma_per_component=options.sigma_per_component)
+    x_all = fitness.full(fit.x)
+    if not np.all(np.isfinite(x_all)):
+        raise TrusbotError(f"{method}: the fit is not finite; the measurements are not of this model")
+    after = identifiability(tip_block(x_all), sd, names)
+    m = len(before.identifiable) if method == "lm" else 6
+    needle_fit = dataclasses.replace(fit, cov=np.asarray(fit.cov, float)[:m, :m])
+    # the tip's average error at the needle errors, the guide lines where the fit put them
+    on_guide = GuideNeedleFitness(data, free=np.arange(6), fixed=x_all)
+    hint = (" (on the measured guide line: the tip moves otherwise than the six needle errors say, e.g. a "
+            "bending needle, or the guide readings are not of the pose's guide line)")
+    result = _result("needle", method, needle_fit, on_guide, x_all[:6], names, 6, NeedleErrors, before, after,
+                     sd, tracker_sigma_mm=options.tracker_sigma_mm, unmodeled_hint=hint)
+    return dataclasses.replace(result, reference="guide", guide_poses=everything.n_poses)
 
 
 def _pose_groups(positioner: np.ndarray) -> np.ndarray:
@@ -570,28 +742,35 @@ def _pose_groups(positioner: np.ndarray) -> np.ndarray:
 
 def pose_jackknife_std(data: NeedleData, calibration: Calibration | None = None, method: str = "map", *,
                        geometry: RobotGeometry = RobotGeometry(),
-                       options: CalibrationOptions = CalibrationOptions()) -> dict[str, float] | None:
+                       options: CalibrationOptions = CalibrationOptions(),
+                       reference: str = "positioner") -> dict[str, float] | None:
     """Leave-one-pose-out (jackknife) standard deviations of the needle errors.
 
-    The readings of one positioner pose share that pose's error of T1 and T2 (sag, backlash,
-    repeatability the positioner model does not hold), so they are not independent, and the
-    model-based ``std`` understates the uncertainty when such errors are present. Refitting
-    with each pose left out in turn gives sd_k = sqrt((K − 1)/K · Σ (x_(i) − x̄)²) over the K
-    poses, which sees them. With few poses it is itself uncertain (7 poses: ±30 %).
+    On the positioner model (``reference="positioner"``, the default here) the readings of
+    one positioner pose share that pose's error of T1 and T2 (sag, backlash, repeatability the
+    positioner model does not hold), so they are not independent, and the model-based ``std``
+    understates the uncertainty when such errors are present. Refitting with each pose left
+    out in turn gives sd_k = sqrt((K − 1)/K · Σ (x_(i) − x̄)²) over the K poses, which sees them.
+    With few poses it is itself uncertain (7 poses: ±30 %). ``reference`` as
+    :func:`calibrate_needle` (poses are then the measured guide lines): a check of its ``std``.
 
     Returns
     -------
     dict of str to float, or None
         None with fewer than four poses.
     """
-    groups = _pose_groups(data.positioner)
+    on_guide = reference == "guide" or (reference == "auto" and data.has_guide)
+    groups = guide_pose_groups(data) if on_guide else _pose_groups(data.positioner)
     k = int(groups.max()) + 1 if groups.size else 0
     if k < 4:
         return None
     xs = []
     for g in range(k):
-        keep = groups != g
-        sub = NeedleData(data.positioner[keep], data.needle[keep], data.tip_mm[keep])
+        sub = data.subset(groups != g)
+        if on_guide:
+            xs.append(_calibrate_needle_on_guide(sub, method, options).x)
+            continue
+
         def make(free, fixed, sub=sub):
             return NeedleFitness(sub, geometry, calibration, free, fixed)
         sd = options.tolerances.needle_sd()

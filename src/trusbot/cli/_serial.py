@@ -59,8 +59,9 @@ def add_calibrate_serial(kinds: argparse._SubParsersAction) -> None:
                     help="the needle driver's six errors from needle-tip readings (simulate needle)")
     s.add_argument("csv", metavar="CSV", help="needle measurements")
     s.add_argument("--params", metavar="CAL",
-                   help="calibration with the positioner's errors (stages and assembly), which give "
-                        "T1 and T2 (required); its other parts are kept")
+                   help="calibration to add the needle part to (its other parts are kept); its positioner "
+                        "(stages and assembly) gives T1 and T2 for a file without the measured guide line "
+                        "(ins_*, guide_* columns): required there, not used for the fit otherwise")
     _method_options(s, SERIAL_METHODS)
 
 
@@ -159,17 +160,22 @@ def _cmd_calibrate_probe(args: argparse.Namespace) -> int:
 def _cmd_calibrate_needle(args: argparse.Namespace) -> int:
     from ..calibration.serial import calibrate_needle
     from ..io import read_needle_csv
-    if not args.params:
-        raise TrusbotError("calibrate needle needs --params CAL with the positioner's errors (stages "
-                           "and assembly, from 'calibrate stage' and 'calibrate assembly'): they give "
-                           "T1 and T2")
     check_files(args, outputs={"--out": args.out}, inputs={"CSV": args.csv, "--params": args.params})
     robot = geometry(args)
-    loaded = load_params(args.params, robot)
     data = read_needle_csv(args.csv, geometry=robot)
-    result = calibrate_needle(data, loaded.calibration, args.method, geometry=robot,
-                              options=_options(args))
-    return _report(args, result, loaded, _POSITIONER_PARTS, {"csv": args.csv, "file_tags": data.tags})
+    if not data.has_guide and not args.params:
+        raise TrusbotError("calibrate needle needs --params CAL with the positioner's errors (stages "
+                           "and assembly, from 'calibrate stage' and 'calibrate assembly'): they give "
+                           "T1 and T2 for a file without the measured guide line (ins_x_mm ... guide_z_mm "
+                           "columns, which 'simulate needle' writes)")
+    loaded = load_params(args.params, robot)
+    result = calibrate_needle(data, loaded.calibration, args.method, geometry=robot, options=_options(args))
+    if result.reference == "guide":
+        reference = f"measured guide line ({result.guide_poses} poses: T2 and the guide point, needle retracted)"
+    else:
+        reference = f"positioner model from {loaded.source.describe()}"
+    inputs = {"csv": args.csv, "file_tags": data.tags, "reference": reference}
+    return _report(args, result, loaded, [] if result.reference == "guide" else _POSITIONER_PARTS, inputs)
 
 
 def _report(args: argparse.Namespace, result, loaded, needed: list[str], inputs: dict) -> int:
@@ -187,6 +193,8 @@ def _report(args: argparse.Namespace, result, loaded, needed: list[str], inputs:
     kind = type(result.parameters)
     units = dict(zip(kind.NAMES, kind.UNITS))
     print(f"calibration: {loaded.source.describe()}")
+    if "reference" in inputs:
+        print(f"reference of the fit: {inputs['reference']}")
     print(f"{result.part}, method {result.method}: average error {result.initial_error_mm:.4f} mm -> "
           f"{result.average_error_mm:.4f} mm in {result.seconds:.3f} s ({result.nfev} evaluations)")
     held = {h["parameter"]: h for h in result.held}

@@ -30,7 +30,7 @@ from ..params import ProbeGeometry, RobotGeometry, StageGeometry
 __all__ = ["MEASURED_DELTA_TOLERANCE_RAD", "MEASUREMENT_MARGIN_MM", "MAX_ANGLE_RAD",
            "delta_in_degrees", "check_delta", "check_angles", "check_stage_points", "check_assembly_points",
            "SERIAL_JOINT_TOLERANCE", "MAX_MARKER_DISTANCE_MM", "check_serial_joint", "check_probe_points",
-           "check_needle_points"]
+           "check_needle_points", "GUIDE_DISTANCE_TOLERANCE_MM", "check_guide_points"]
 
 #: A measured Δ may lie this far outside its limits, rad (0.1°: encoder counts, backlash).
 MEASURED_DELTA_TOLERANCE_RAD = math.radians(0.1)
@@ -47,6 +47,10 @@ SERIAL_JOINT_TOLERANCE = {"rad": math.radians(0.1), "mm": 0.1}
 #: The tracker marker on the probe is no farther than this from the probe tip, mm (it sits on
 #: the probe's body or its holder).
 MAX_MARKER_DISTANCE_MM = 150.0
+#: A measured guide-line point lies ``tip_distance_mm`` beyond T2 (a marker at a fixed place on
+#: the guide, read with T2 by the tracker): farther off than this, mm, the two readings are not of
+#: one guide line (a swapped column, another marker, another pose).
+GUIDE_DISTANCE_TOLERANCE_MM = 1.0
 
 
 def delta_in_degrees(delta: np.ndarray, limits_rad: tuple[float, float],
@@ -252,3 +256,49 @@ def check_needle_points(positioner: np.ndarray, insertion_mm: np.ndarray, tip_mm
             f"at these joints; at most {MEASUREMENT_MARGIN_MM:g} mm is plausible: beyond by "
             f"{float(dist[k]) - MEASUREMENT_MARGIN_MM:.6g} mm, not a measurement of this robot",
             line=int(lines[k]), column=f"tip_{'xyz'[axis]}_mm")
+
+
+def check_guide_points(positioner: np.ndarray, ins_mm: np.ndarray, guide_mm: np.ndarray,
+                       geometry: RobotGeometry, *, source: str, lines: Sequence[int]) -> None:
+    """Refuse a measured guide line (T2 = ins, guide point) that is not one of this robot's.
+
+    T2 must lie within :data:`MEASUREMENT_MARGIN_MM` of the design model's T2 at the row's
+    joints; the guide point must lie below T2 (the needle advances towards −z) and
+    ``geometry.needle.tip_distance_mm`` from it within :data:`GUIDE_DISTANCE_TOLERANCE_MM`.
+
+    Raises
+    ------
+    DataFileError
+        Naming the line, the column, the value and by how much it is off.
+    """
+    _, t2 = stage_end_points(np.asarray(positioner, float), geometry)
+    ins = np.asarray(ins_mm, float)
+    guide = np.asarray(guide_mm, float)
+    with np.errstate(over="ignore", invalid="ignore"):
+        off = np.linalg.norm(ins - t2, axis=1)
+        bad = ~(off <= MEASUREMENT_MARGIN_MM)
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            axis = int(np.argmax(np.abs(ins[k] - t2[k])))
+            raise DataFileError(
+                source, f"the measured T2 (ins) is {float(off[k]):.6g} mm from where the design model puts it "
+                f"at these joints; at most {MEASUREMENT_MARGIN_MM:g} mm is plausible: beyond by "
+                f"{float(off[k]) - MEASUREMENT_MARGIN_MM:.6g} mm", line=int(lines[k]),
+                column=f"ins_{'xyz'[axis]}_mm")
+        up = ~(guide[:, 2] < ins[:, 2])
+        if np.any(up):
+            k = int(np.argmax(up))
+            raise DataFileError(
+                source, f"the guide point (guide_z_mm = {guide[k, 2]:.6g}) is not below T2 (ins_z_mm = "
+                f"{ins[k, 2]:.6g}): the guide line points towards −z", line=int(lines[k]), column="guide_z_mm")
+        expected = geometry.needle.tip_distance_mm
+        distance = np.linalg.norm(guide - ins, axis=1)
+        bad = ~(np.abs(distance - expected) <= GUIDE_DISTANCE_TOLERANCE_MM)
+        if np.any(bad):
+            k = int(np.argmax(bad))
+            axis = int(np.argmax(np.abs(guide[k] - ins[k])))
+            raise DataFileError(
+                source, f"the guide point is {float(distance[k]):.6g} mm from T2 (ins); the guide-line marker is "
+                f"{expected:g} mm beyond T2 (tip_distance_mm), within {GUIDE_DISTANCE_TOLERANCE_MM:g} mm: off by "
+                f"{abs(float(distance[k]) - expected):.6g} mm, T2 and the guide point are not of one guide line",
+                line=int(lines[k]), column=f"guide_{'xyz'[axis]}_mm")

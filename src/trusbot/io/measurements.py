@@ -6,7 +6,10 @@ tip_x_mm,tip_y_mm,tip_z_mm``. Probe file (serial calibration of the probe manipu
 ``probe_rotation_rad,probe_translation_mm,marker_x_mm,marker_y_mm,marker_z_mm`` (the tracker
 marker on the probe, base frame). Needle file (the needle driver):
 ``theta_t1_rad,theta_t2_rad,theta_b1_rad,theta_b2_rad,needle_rotation_rad,needle_insertion_mm,
-tip_x_mm,tip_y_mm,tip_z_mm`` (the needle tip, base frame). One measurement a row, header on the first line
+tip_x_mm,tip_y_mm,tip_z_mm`` (the needle tip, base frame), optionally with the measured guide line
+of each positioner pose ``ins_x_mm,ins_y_mm,ins_z_mm,guide_x_mm,guide_y_mm,guide_z_mm`` (T2 and the
+guide-line point ``tip_distance_mm`` beyond it, needle retracted, repeated on each row of the pose:
+:data:`NEEDLE_GUIDE_COLUMNS`). One measurement a row, header on the first line
 that is not a comment. Extra columns are allowed and kept (as text) so that a
 rewritten file loses nothing.
 
@@ -38,7 +41,7 @@ from ..errors import ConfigError, DataFileError
 from ..params import RobotGeometry, StageGeometry
 from .atomic import write_text_atomic
 from .measurement_checks import (MAX_ANGLE_RAD, check_angles, check_assembly_points,
-                                 check_delta, check_needle_points, check_probe_points,
+                                 check_delta, check_guide_points, check_needle_points, check_probe_points,
                                  check_serial_joint, check_stage_points)
 from .reading import MAX_CSV_BYTES, MAX_CSV_ROWS, read_text
 
@@ -48,6 +51,7 @@ __all__ = [
     "write_stage_csv", "write_assembly_csv", "Column", "TAG_PREFIX", "measurement_tags",
     "check_stage_tag", "PROBE_COLUMNS", "NEEDLE_COLUMNS", "ProbeData", "NeedleData",
     "read_probe_csv", "read_needle_csv", "write_probe_csv", "write_needle_csv", "MEASUREMENT_KINDS",
+    "NEEDLE_GUIDE_COLUMNS",
 ]
 
 #: The comment that starts a tag line: ``# trusbot: kind=stage stage=top protocol=radial``.
@@ -63,6 +67,10 @@ PROBE_COLUMNS = ("probe_rotation_rad", "probe_translation_mm", "marker_x_mm", "m
                  "marker_z_mm")
 NEEDLE_COLUMNS = ("theta_t1_rad", "theta_t2_rad", "theta_b1_rad", "theta_b2_rad",
                   "needle_rotation_rad", "needle_insertion_mm", "tip_x_mm", "tip_y_mm", "tip_z_mm")
+#: Optional needle-file columns, all or none: the measured guide line of each row's positioner pose
+#: (T2 and the guide-line point, base frame, mm), which the needle calibration then uses instead
+#: of the positioner model.
+NEEDLE_GUIDE_COLUMNS = ("ins_x_mm", "ins_y_mm", "ins_z_mm", "guide_x_mm", "guide_y_mm", "guide_z_mm")
 #: What a measurement file may hold (its tag's ``kind``).
 MEASUREMENT_KINDS = ("stage", "assembly", "probe", "needle")
 
@@ -471,6 +479,10 @@ class NeedleData:
         Tracker readings of the needle tip, base frame.
     extra : dict of column name to list of str
     tags : dict of str to str
+    ins_mm, guide_mm : ndarray, shape (N, 3), mm, or None
+        The measured guide line of each row's positioner pose (needle retracted): T2 and the
+        guide-line point ``tip_distance_mm`` beyond it, base frame; the same values on every
+        row of a pose. None (both) for a file without them.
     """
 
     positioner: np.ndarray
@@ -478,6 +490,25 @@ class NeedleData:
     tip_mm: np.ndarray
     extra: dict[str, list[str]] = field(default_factory=dict)
     tags: dict[str, str] = field(default_factory=dict)
+    ins_mm: np.ndarray | None = None
+    guide_mm: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if (self.ins_mm is None) != (self.guide_mm is None):
+            raise ConfigError("NeedleData needs both ins_mm and guide_mm (the measured guide line) or neither")
+
+    @property
+    def has_guide(self) -> bool:
+        """Whether the rows carry the measured guide line (T2 and the guide point)."""
+        return self.ins_mm is not None
+
+    def subset(self, rows: np.ndarray) -> NeedleData:
+        """The rows ``rows`` (an index array or mask) of these measurements."""
+        idx = np.arange(len(self))[np.asarray(rows)]
+        return NeedleData(self.positioner[idx], self.needle[idx], self.tip_mm[idx],
+                          {k: [v[i] for i in idx] for k, v in self.extra.items()}, dict(self.tags),
+                          None if self.ins_mm is None else self.ins_mm[idx],
+                          None if self.guide_mm is None else self.guide_mm[idx])
 
     def __len__(self) -> int:
         return self.positioner.shape[0]
@@ -488,6 +519,9 @@ class NeedleData:
         cols["needle_insertion_mm"] = self.needle[:, 1]
         for i, axis in enumerate("xyz"):
             cols[f"tip_{axis}_mm"] = self.tip_mm[:, i]
+        if self.ins_mm is not None and self.guide_mm is not None:
+            for name, values in zip(NEEDLE_GUIDE_COLUMNS, np.column_stack([self.ins_mm, self.guide_mm]).T):
+                cols[name] = values
         cols.update(self.extra)
         return cols
 
@@ -531,10 +565,19 @@ def read_needle_csv(path: str | Path, *, min_rows: int = 3,
         As :func:`read_table`; a tag naming another kind of file; a stage Δ in degrees or
         outside its limits; a needle joint outside its limits; a tip farther than
         :data:`~trusbot.io.measurement_checks.MEASUREMENT_MARGIN_MM` from where the design
-        model puts it.
+        model puts it. With any of the guide columns (:data:`NEEDLE_GUIDE_COLUMNS`): a missing
+        one, a non-number or NaN, a guide line the positioner cannot hold or whose point is not
+        ``tip_distance_mm`` beyond T2
+        (:func:`~trusbot.io.measurement_checks.check_guide_points`).
     """
-    t = read_table(path, NEEDLE_COLUMNS, min_rows=min_rows, what="needle measurements",
-                   max_angle_rad=None)
+    path = Path(path)
+    raw = read_text(path, max_bytes=MAX_CSV_BYTES, what="CSV file")
+    t = parse_table(raw, NEEDLE_COLUMNS, source=str(path), min_rows=min_rows, what="needle measurements",
+                    max_angle_rad=None)
+    with_guide = any(c in t.header for c in NEEDLE_GUIDE_COLUMNS)
+    if with_guide:  # all six, each a finite number (the same messages as the required columns)
+        t = parse_table(raw, NEEDLE_COLUMNS + NEEDLE_GUIDE_COLUMNS, source=str(path), min_rows=min_rows,
+                        what="needle measurements", max_angle_rad=None)
     _check_kind(t.tags, "needle", t.path)
     g = geometry
     n = t.numbers
@@ -551,7 +594,12 @@ def read_needle_csv(path: str | Path, *, min_rows: int = 3,
     needle = np.column_stack([n["needle_rotation_rad"], n["needle_insertion_mm"]])
     tip = np.column_stack([n[c] for c in NEEDLE_COLUMNS[6:9]])
     check_needle_points(positioner, needle[:, 1], tip, g, source=t.path, lines=t.lines)
-    return NeedleData(positioner, needle, tip, t.extra_columns(), dict(t.tags))
+    if not with_guide:
+        return NeedleData(positioner, needle, tip, t.extra_columns(), dict(t.tags))
+    ins = np.column_stack([n[c] for c in NEEDLE_GUIDE_COLUMNS[0:3]])
+    guide = np.column_stack([n[c] for c in NEEDLE_GUIDE_COLUMNS[3:6]])
+    check_guide_points(positioner, ins, guide, g, source=t.path, lines=t.lines)
+    return NeedleData(positioner, needle, tip, t.extra_columns(), dict(t.tags), ins, guide)
 
 
 def write_probe_csv(path: str | Path, data: ProbeData, *, tags: Mapping[str, str] | None = None) -> None:

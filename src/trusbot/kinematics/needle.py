@@ -19,7 +19,7 @@ from ..params import NeedleErrors
 from .assembly import needle_axis
 
 __all__ = ["needle_frame", "needle_direction", "needle_tip", "needle_tip_jacobian",
-           "insertion_for_target"]
+           "needle_tip_axis_jacobian", "insertion_for_target"]
 
 
 def needle_frame(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -117,6 +117,43 @@ def needle_tip_jacobian(t1: np.ndarray, t2: np.ndarray, insertion_mm, rotation_r
     columns = np.broadcast_arrays(d, d * s, dd_da * length, dd_db * length,
                                   c * n_a - sn * n_b, sn * n_a + c * n_b)
     return np.stack(columns, axis=-1)
+
+
+def _cross_matrix(v: np.ndarray) -> np.ndarray:
+    """[v]× (..., 3, 3): [v]× w = v × w."""
+    z = np.zeros_like(v[..., 0])
+    return np.stack([np.stack([z, -v[..., 2], v[..., 1]], -1), np.stack([v[..., 2], z, -v[..., 0]], -1),
+                     np.stack([-v[..., 1], v[..., 0], z], -1)], -2)
+
+
+def needle_tip_axis_jacobian(u: np.ndarray, insertion_mm, rotation_rad,
+                             errors: NeedleErrors | np.ndarray | None = None) -> np.ndarray:
+    """Analytic ∂tip/∂u (..., 3, 3) of tip = T2 + d(u)·L + e(u, φ) at a unit guide direction ``u``.
+
+    The derivative with respect to u as a free vector (the frame n_a = (u × ŷ)/|u × ŷ|,
+    n_b = n_a × u and d = g/|g|, g = u + dtilt_a·n_a + dtilt_b·n_b, differentiated through);
+    compose with ∂u/∂p = (I − u uᵀ)/|p| for u = p/|p|. mm per unit of u.
+    """
+    u = np.asarray(u, float)
+    e = _errors(errors)
+    s = np.asarray(insertion_mm, float)[..., None, None]
+    phi = np.asarray(rotation_rad, float)[..., None, None]
+    n_a, n_b = needle_frame(u)
+    w = np.linalg.norm(np.stack([-u[..., 2], u[..., 0]], -1), axis=-1)[..., None, None]
+    W = np.array([[0.0, 0.0, -1.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])  # ∂(u × ŷ)/∂u
+    eye = np.eye(3)
+    dn_a = (eye - n_a[..., :, None] * n_a[..., None, :]) @ W / w
+    dn_b = _cross_matrix(n_a) - _cross_matrix(u) @ dn_a
+    a, b = e[..., 2, None, None], e[..., 3, None, None]
+    g = u + e[..., 2:3] * n_a + e[..., 3:4] * n_b
+    norm = np.linalg.norm(g, axis=-1)[..., None, None]
+    d = g / norm[..., 0]
+    dd = (eye - d[..., :, None] * d[..., None, :]) @ (eye + a * dn_a + b * dn_b) / norm
+    length = (1.0 + e[..., 1, None, None]) * s + e[..., 0, None, None]
+    c, sn = np.cos(phi), np.sin(phi)
+    c1 = e[..., 4, None, None] * c + e[..., 5, None, None] * sn
+    c2 = e[..., 5, None, None] * c - e[..., 4, None, None] * sn
+    return length * dd + c1 * dn_a + c2 * dn_b
 
 
 def insertion_for_target(t1: np.ndarray, t2: np.ndarray, target_mm: np.ndarray, rotation_rad,

@@ -226,25 +226,33 @@ def run_probe_protocol(robot: VirtualRobot, protocol: ProbeProtocol, *, marker_m
 def run_needle_protocol(robot: VirtualRobot, protocol: NeedleProtocol,
                         command_model: Calibration | None = None, progress: Progress | None = None
                         ) -> NeedleData:
-    """Run the needle protocol: at each planned positioner pose, every depth × rotation.
+    """Run the needle protocol: at each planned positioner pose, the guide line, then every depth × rotation.
 
     The positioner poses are planned with ``command_model`` (nominal by default). Before each
     positioner move the needle is retracted, as its own move (DESIGN §9); within a pose it
-    only advances. The probe holds still. The needle is retracted at the end.
-    ``progress(done, total)`` after each row (:mod:`trusbot.progress`).
+    only advances. At each pose, needle retracted, the tracker reads the guide line once: T2
+    and the guide-line point ``tip_distance_mm`` beyond it (:meth:`VirtualRobot.measure_needle`,
+    which the needle driver's errors do not move, as in the assembly protocol); then the needle
+    tip at each depth × rotation. The needle calibration then refers the tip to the measured
+    guide, so the positioner's pose errors (sag, backlash, repeatability) cancel. The probe
+    holds still. The needle is retracted at the end. ``progress(done, total)`` after each row
+    (:mod:`trusbot.progress`).
 
     Returns
     -------
     NeedleData
-        Encoder joints and tracker readings of the needle tip; ``pose``, ``depth`` and
-        ``rotation`` indices as extra columns.
+        Encoder joints, tracker readings of the needle tip, the measured guide line of each
+        row's pose (``ins_mm``, ``guide_mm``); ``pose``, ``depth`` and ``rotation`` indices as
+        extra columns.
     """
     q = _ensure_ready(robot)
     poses = protocol.positioner_joints(robot.geometry, command_model)
     k, depth, rotation = protocol.rows()
     n = k.size
     positioner, needle, tip = np.empty((n, 4)), np.empty((n, 2)), np.empty((n, 3))
+    ins, guide = np.empty((n, 3)), np.empty((n, 3))
     current = -1
+    pose_ins = pose_guide = np.full(3, np.nan)
     for i in range(n):
         if k[i] != current:
             if q[7] != 0.0:
@@ -253,11 +261,13 @@ def run_needle_protocol(robot: VirtualRobot, protocol: NeedleProtocol,
             q[2:6] = poses[k[i]]
             robot.move_joints(q)
             current = int(k[i])
+            pose_ins, pose_guide = robot.measure_needle()  # needle retracted: the guide line itself
         q[6], q[7] = rotation[i], depth[i]
         robot.move_joints(q)
         q = robot.read_joints()
         positioner[i], needle[i] = q[2:6], q[6:8]
         tip[i] = robot.measure_needle_tip()
+        ins[i], guide[i] = pose_ins, pose_guide
         if progress:
             progress(i + 1, n)
     if q[7] != 0.0:
@@ -267,4 +277,4 @@ def run_needle_protocol(robot: VirtualRobot, protocol: NeedleProtocol,
     r = np.searchsorted(protocol.rotations_rad, rotation)
     extra = {"pose": [str(int(v)) for v in k], "depth": [str(int(v)) for v in d],
              "rotation": [str(int(v)) for v in r]}
-    return NeedleData(positioner, needle, tip, extra)
+    return NeedleData(positioner, needle, tip, extra, ins_mm=ins, guide_mm=guide)
