@@ -33,7 +33,13 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--robots", type=int, default=200)
     ap.add_argument("--targets", type=int, default=10)
+    ap.add_argument("--ablation", action="store_true",
+                    help="instead: the paper scenario's registered-image study with the model's parts "
+                         "switched off one by one (the budget as it was before the serial parts, then each change)")
     args = ap.parse_args()
+    if args.ablation:
+        ablation(args)
+        return
     k2 = stats.chi2.ppf(0.95, 3)
     body = ("| scenario | targets picked in | robots | targets | coverage of the 95 % ellipsoid | "
             "binomial 95 % interval | per-robot coverage sd | median predicted radius mm | median |error| mm | "
@@ -58,6 +64,37 @@ def main() -> None:
     body += "\nTarget 93–97 %: " + "; ".join(verdicts) + ".\n"
     record("Tip-error budget coverage", f"python bench/uncertainty.py --robots {args.robots} "
            f"--targets {args.targets}", body)
+
+
+#: The ablation's rows: what changes from the study as it was to the full chain.
+ABLATION = (
+    ("positioner errors only, budget without serial parts, registration independent (as before)",
+     dict(serial_errors=False, serial_in_budget=False, joint_registration=False)),
+    ("positioner errors only, registration jointly with the robot (needle-tip fiducials)",
+     dict(serial_errors=False, serial_in_budget=False)),
+    ("probe and needle errors too, serial parts not calibrated (their tolerances in the budget)",
+     dict(serial_calibration=False)),
+    ("probe and needle errors too, needle driver calibrated (MAP, per-axis residual scale): the full chain",
+     dict()),
+)
+
+
+def ablation(args) -> None:
+    k2 = stats.chi2.ppf(0.95, 3)
+    body = ("| paper scenario, targets in the registered 3-D image | coverage of the 95 % ellipsoid | "
+            "binomial 95 % interval | mean Mahalanobis² (3 if exact) | median predicted radius mm | "
+            "median |error| mm | seconds |\n|---|---|---|---|---|---|---|\n")
+    for label, kw in ABLATION:
+        t0 = time.perf_counter()
+        r = coverage_study(range(10_000, 10_000 + args.robots), scenario="paper", n_targets=args.targets, **kw)
+        inside = r.mahalanobis2 <= k2
+        n = inside.size
+        lo, hi = stats.beta.ppf([0.025, 0.975], inside.sum() + 0.5, n - inside.sum() + 0.5)
+        body += (f"| {label} | {r.coverage:.1%} | [{lo:.1%}, {hi:.1%}] | {np.mean(r.mahalanobis2):.2f} | "
+                 f"{np.median(r.radius_95_mm):.3f} | {np.median(r.error_mm):.3f} | "
+                 f"{time.perf_counter() - t0:.0f} |\n")
+    record("Tip-error budget coverage: ablation", f"python bench/uncertainty.py --ablation --robots "
+           f"{args.robots} --targets {args.targets}", body)
 
 
 if __name__ == "__main__":

@@ -282,3 +282,20 @@ def test_needle_tip_fiducials_share_the_robot_error_monte_carlo():
     independent = tip_error_budget(q, dataclasses.replace(joint, fiducial_joints=None), calibration=cal,
                                    target_mm=lesion)
     assert np.trace(independent.covariance_mm2) / np.trace(empirical) > 3.0
+
+
+def test_a_larger_leave_one_pose_out_sd_widens_the_needle_covariance():
+    sd = np.array([0.01, 2e-4, 7e-4, 7e-4, 0.04, 0.04])
+    C = np.diag(sd**2)
+    C[2, 3] = C[3, 2] = 0.5 * sd[2] * sd[3]
+    jk = dict(zip(NeedleErrors.NAMES, [0.002, 8e-4, 7e-3, 6e-3, 0.009, 0.005]))
+    cal = dataclasses.replace(SERIAL, meta={"covariance": {"needle": C.tolist()},
+                                            "pose_jackknife_std": {"needle": jk}})
+    s = sources_from_calibration(cal)
+    out = s.parameter_covariance["needle"]
+    expected_sd = np.maximum(sd, [jk[n] for n in NeedleErrors.NAMES])
+    assert np.allclose(np.sqrt(np.diag(out)), expected_sd)
+    assert out[2, 3] / np.sqrt(out[2, 2] * out[3, 3]) == pytest.approx(0.5)  # correlations kept
+    assert "leave-one-pose-out" in s.origin["needle"]
+    assert sources_from_calibration(dataclasses.replace(cal, meta={"covariance": {"needle": C.tolist()}})
+                                    ).origin["needle"] == "covariance"

@@ -290,7 +290,10 @@ def sources_from_calibration(calibration: Calibration, *,
     ``calibrate --method map``; a square matrix in the part's ``NAMES`` order);
     ``meta["std"][part]`` (``{name: sd}``, taken as uncorrelated); otherwise the
     manufacturing tolerances (the prior: the part was not calibrated by a method that
-    reports its uncertainty, or not at all; said in ``assumptions``). Pose scatter:
+    reports its uncertainty, or not at all; said in ``assumptions``). Where
+    ``meta["pose_jackknife_std"][part]`` holds a leave-one-pose-out sd larger than the model
+    sd of a parameter (the needle driver's readings of one positioner pose share its error),
+    the covariance is scaled to it, correlations kept. Pose scatter:
     ``pose_sigma_mm``, else ``meta["residual_sigma_mm"][stage]``, else none (said in
     ``assumptions``). ``fiducial_joints``: see :class:`ErrorSources` (default: the
     registration's own, :attr:`Registration.fiducial_joints`).
@@ -307,6 +310,7 @@ def sources_from_calibration(calibration: Calibration, *,
         value = meta.get(key)
         return value if isinstance(value, dict) else {}
     cov_meta, std_meta, sig_meta = section("covariance"), section("std"), section("residual_sigma_mm")
+    jk_meta = section("pose_jackknife_std")
     priors = {"top": tolerances.stage_sd(), "bottom": tolerances.stage_sd(),
               "assembly": tolerances.assembly_sd(), "needle": tolerances.needle_sd(),
               "probe": tolerances.probe_sd()}
@@ -330,6 +334,15 @@ def sources_from_calibration(calibration: Calibration, *,
                          "(the prior) assumed as its parameter uncertainty"
                          + ("" if calibrated else f" (the {part} part is not calibrated: its errors "
                             "are taken as zero)"))
+    for part, names in ALL_PARTS.items():
+        jk = jk_meta.get(part)
+        if origin[part] != "tolerances" and isinstance(jk, dict) and all(n in jk for n in names):
+            # readings that share an unmodelled error (one positioner pose for every depth and
+            # rotation) make the model sd too small; the leave-one-pose-out sd sees it
+            sd = np.sqrt(np.diag(covs[part]))
+            widen = np.maximum(1.0, np.array([float(jk[n]) for n in names]) / np.where(sd > 0, sd, np.inf))
+            covs[part] = covs[part] * np.outer(widen, widen)
+            origin[part] += ", widened to the leave-one-pose-out sd"
     sigmas: dict[str, float] = {}
     for stage in ("top", "bottom"):
         if pose_sigma_mm is not None and stage in pose_sigma_mm:
@@ -552,8 +565,10 @@ def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
         G = {part: G[part] - np.einsum("...kij,kjl->...il", L, GF[part]) for part in robot_parts}
         W = np.sum(np.stack(list(_robot_noise(JF, sources).values())), axis=0)
         image_var = _image_variance(reg, W, {p: (GF[p], covs[p]) for p in robot_parts})
-        fiducial_noise = W + image_var * np.eye(3)
-        contrib_reg = widen * np.einsum("...kij,kjl,...kml->...im", L, fiducial_noise, L)
+        # only the image's σ² was estimated from these residuals (3N − 6 dof): it alone is widened
+        # to the F quantile; the robot's share W comes from its calibrations
+        fiducial_noise = W + widen * image_var * np.eye(3)
+        contrib_reg = np.einsum("...kij,kjl,...kml->...im", L, fiducial_noise, L)
     elif reg is not None:
         contrib_reg = widen * reg.tre_covariance(target)
     calib = np.zeros(shape[:-1] + (3, 3))

@@ -289,7 +289,11 @@ def test_demo_chain_budgets_plane_targets_with_the_serial_calibrations(demo):
     c = r["chain"]
     assert c["assumptions"] == []  # every part calibrated, with covariance
     assert c["sources"]["sagittal_image"]["probe"] == "covariance"
-    assert c["sources"]["registered_image"]["needle"] == "covariance"
+    # the needle's covariance, widened where its leave-one-pose-out sd is larger (stored by with_result)
+    assert c["sources"]["registered_image"]["needle"] == "covariance, widened to the leave-one-pose-out sd"
+    cal = read_calibration(out / "calibration_map.json")
+    assert set(cal.meta["pose_jackknife_std"]["needle"]) == set(r["serial"]["needle"]["parameters"])
+    assert "widened to the leave-one-pose-out sd" in _text(out)
     assert len(c["plane_targets"]) > 0
     assert all("probe_manipulator" in t["contributions_95_mm"] for t in c["plane_targets"])
     assert all("probe_manipulator" not in t["contributions_95_mm"] for t in c["targets"])

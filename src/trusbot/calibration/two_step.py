@@ -56,7 +56,9 @@ def with_result(base: Calibration, part: str, result: CalibrationResult) -> Cali
     else:
         meta.pop("std", None)
     # the uncertainty the per-target error budget propagates (trusbot.uncertainty)
-    for key, value in (("covariance", result.covariance), ("residual_sigma_mm", result.residual_sigma_mm)):
+    # (and a needle result's leave-one-pose-out sd, which the budget takes where it is larger)
+    for key, value in (("covariance", result.covariance), ("residual_sigma_mm", result.residual_sigma_mm),
+                       ("pose_jackknife_std", getattr(result, "pose_jackknife_std", None))):
         entry = dict(meta.get(key) or {})
         if value is not None:
             entry[part] = value

@@ -32,9 +32,12 @@ def chain_figure(chain: dict, path: str | Path) -> Path:
         inside = np.array([t["inside_95"] for t in rows], bool)
         if not rows:
             continue
-        ax1.scatter(pred[inside], act[inside], c="tab:green", marker=mark, label=f"{kind}: inside the 95 % ellipsoid")
-        ax1.scatter(pred[~inside], act[~inside], c="tab:red", marker="x" if mark == "o" else "+",
-                    label=f"{kind}: outside")
+        if inside.any():
+            ax1.scatter(pred[inside], act[inside], c="tab:green", marker=mark,
+                        label=f"{kind}: inside the 95 % ellipsoid ({int(inside.sum())})")
+        if (~inside).any():
+            ax1.scatter(pred[~inside], act[~inside], c="tab:red", marker="x" if mark == "o" else "+",
+                        label=f"{kind}: outside ({int((~inside).sum())})")
         top = max(top, float(pred.max()), float(act.max()))
     top *= 1.1
     ax1.plot([0, top], [0, top], "k--", lw=0.8, label="actual = predicted radius")
@@ -97,8 +100,7 @@ def _plane_paragraph(c: dict) -> str:
     med_pred = float(np.median([t["predicted_95_mm"] for t in rows]))
     med_act = float(np.median([t["actual_error_mm"] for t in rows]))
     origin = c.get("sources", {}).get("sagittal_image", {})
-    probe = _ORIGIN.get(origin.get("probe", ""), "—")
-    needle = _ORIGIN.get(origin.get("needle", ""), "—")
+    probe, needle = _origin(origin.get("probe", "")), _origin(origin.get("needle", ""))
     return (f"<p>Then {n} targets were picked in the probe's sagittal image instead: the probe turned and moved "
             "to show each, the lesion is where the twin's true probe puts the image point, the plan maps it "
             f"with the calibrated probe (probe manipulator: {probe}; needle driver: {needle}) and no "
@@ -120,3 +122,9 @@ def _contributions_table(c: dict) -> str:
 
 def _mm(v) -> str:
     return "—" if v is None else f"{v:.3f}"
+
+
+def _origin(text: str) -> str:
+    """How a part's covariance was obtained, in words (``covariance, widened to …`` keeps its tail)."""
+    head, _, tail = text.partition(", ")
+    return _ORIGIN.get(head, html.escape(head) or "—") + (f", {html.escape(tail)}" if tail else "")

@@ -487,7 +487,8 @@ def _serial_row(r, truth: dict, prior_sd: dict) -> dict:
             "initial_error_mm": r.initial_error_mm, "average_error_mm": r.average_error_mm,
             "residual_sigma_mm": r.residual_sigma_mm, "warnings": r.warnings,
             "identifiability": r.identifiability.to_dict() if r.identifiability is not None else None,
-            "nuisance": r.nuisance, "nuisance_std": r.nuisance_std}
+            "nuisance": r.nuisance, "nuisance_std": r.nuisance_std,
+            "pose_jackknife_std": getattr(r, "pose_jackknife_std", None)}
 
 
 def _insertion_pictures(out: Path, planned: tuple, calibration: Calibration,

@@ -32,6 +32,7 @@ def _num(v: float, unit: str) -> str:
 
 def _part(name: str, x: dict, tracker_sigma_mm: float) -> str:
     held = {h["parameter"]: h for h in x["held"]}
+    jk = x.get("pose_jackknife_std") or {}
     rows, flagged = [], []
     for n, found in x["parameters"].items():
         unit, truth, sd, prior = x["units"][n], x["truth"][n], x["std"][n], x["prior_sd"][n]
@@ -46,8 +47,9 @@ def _part(name: str, x: dict, tracker_sigma_mm: float) -> str:
         if n not in held and abs(z) > Z_FLAG:
             zs = f"<span class='bad'>{zs}</span>"
             flagged.append(n)
+        jk_cell = f"<td>{_num(jk[n], unit)}</td>" if jk else ""
         rows.append(f"<tr><td class='l'>{html.escape(n)} ({html.escape(unit)})</td><td>{_num(truth, unit)}</td>"
-                    f"<td>{_num(found, unit)}</td><td>{_num(sd, unit)}</td><td>{_num(prior, unit)}</td>"
+                    f"<td>{_num(found, unit)}</td><td>{_num(sd, unit)}</td>{jk_cell}<td>{_num(prior, unit)}</td>"
                     f"<td>{zs}</td><td class='l'>{status}</td></tr>")
     ident = x["identifiability"] or {}
     fitted = ident.get("identifiable_set", {})
@@ -67,7 +69,8 @@ def _part(name: str, x: dict, tracker_sigma_mm: float) -> str:
               if unseen else "Every error is identifiable from these data. ")
            + "</p>"]
     out.append("<table><tr><th class='l'>parameter</th><th>true (twin, after homing)</th><th>found</th>"
-               "<th>posterior sd</th><th>prior sd</th><th>(found − true)/sd</th><th class='l'>"
+               "<th>posterior sd</th>" + ("<th>leave-one-pose-out sd</th>" if jk else "")
+               + "<th>prior sd</th><th>(found − true)/sd</th><th class='l'>"
                "identifiability</th></tr>" + "".join(rows) + "</table>")
     if x.get("nuisance"):
         true_m = x.get("marker_true_mm")
@@ -93,6 +96,10 @@ def _part(name: str, x: dict, tracker_sigma_mm: float) -> str:
                          "posterior treats every row as independent.")
             else:
                 text += ": the calibrated positioner's remaining error, absorbed by the needle's parameters."
+        if jk:
+            within = [n for n in flagged if abs(x["parameters"][n] - x["truth"][n]) <= Z_FLAG * max(x["std"][n], jk[n])]
+            text += (f" Against the leave-one-pose-out sd, {len(within)} of {len(flagged)} lie within {Z_FLAG:g} sd"
+                     + (f" ({', '.join(within)})" if within else "") + ".")
         out.append(f"<p class='warn'>{text}</p>")
     for w in x.get("warnings", []):
         out.append(f"<p class='note'>{html.escape(w)}</p>")

@@ -159,7 +159,7 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
                    geometry: RobotGeometry = RobotGeometry(), image_sigma_mm: float = 0.3,
                    stage_protocol=None, max_redraws: int = 20, serial_errors: bool = True,
                    serial_calibration: bool = True, targets: Literal["image", "sagittal"] = "image",
-                   joint_registration: bool = True):
+                   joint_registration: bool = True, serial_in_budget: bool = True):
     """One twin robot through the whole chain; returns per-target arrays and registration figures.
 
     ``rng`` seeds the robot drawn, its twin and the image (streams of one seed, :mod:`trusbot.randomness`).
@@ -180,6 +180,9 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
     joint_registration : bool
         Give the budget the fiducials' joints (needle-tip fiducials share the robot's
         parameter error, :mod:`trusbot.uncertainty`); False treats the two as independent.
+    serial_in_budget : bool
+        False leaves the probe's and the needle's covariances out of the budget (the
+        positioner-only budget of before; with ``serial_errors=False`` that study as it was).
 
     Returns
     -------
@@ -230,6 +233,9 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
         reg = register(fid.image_mm, fid.base_mm, base_covariance_mm2=base_cov)
     sources = sources_from_calibration(cal, registration=reg, joint_resolution=robot.drive.resolution(),
                                        fiducial_joints=fid_joints if joint_registration else None)
+    if not serial_in_budget:
+        sources = dataclasses.replace(sources, parameter_covariance={
+            k: v for k, v in sources.parameter_covariance.items() if k not in ("probe", "needle")})
     m2, radius, err = [], [], []
     unreachable = 0
     for true_target in _targets(draws, n_targets):
