@@ -289,7 +289,11 @@ def test_demo_chain_budgets_plane_targets_with_the_serial_calibrations(demo):
     c = r["chain"]
     assert c["assumptions"] == []  # every part calibrated, with covariance
     assert c["sources"]["sagittal_image"]["probe"] == "covariance"
+    # the needle is calibrated on the measured guide line, where its model covariance is honest:
+    # no leave-one-pose-out sd (calibrate_needle reports it on the positioner model only) widens it
     assert c["sources"]["registered_image"]["needle"] == "covariance"
+    cal = read_calibration(out / "calibration_map.json")
+    assert "needle" not in (cal.meta.get("pose_jackknife_std") or {})
     assert len(c["plane_targets"]) > 0
     assert all("probe_manipulator" in t["contributions_95_mm"] for t in c["plane_targets"])
     assert all("probe_manipulator" not in t["contributions_95_mm"] for t in c["targets"])
