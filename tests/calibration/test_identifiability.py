@@ -78,3 +78,14 @@ def test_covariance_report_gives_sd_and_correlation_of_a_known_matrix():
     # a parameter with zero deviation correlates with nothing (0, not NaN)
     assert rep.correlation[2] == [0.0, 0.0, 0.0]
     assert rep.to_dict()["std"]["a"] == 2.0
+
+
+def test_describe_names_singular_values_condition_numbers_and_o1():
+    import numpy as np
+
+    from trusbot.calibration.identifiability import observability
+    J = np.array([[1.0, 0.0], [0.0, 0.01], [0.0, 0.0]])
+    obs = observability(J, np.ones(2), ("a", "b"))
+    line = obs.describe("two parameters")
+    assert line.startswith("observability of two parameters")
+    assert "singular values [1, 0.01]" in line and "condition number 100" in line

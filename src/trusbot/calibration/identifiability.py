@@ -52,6 +52,13 @@ class Observability:
                 "condition_number_unscaled": self.condition_number_unscaled, "o1": self.o1,
                 "weak_combinations": self.weak_combinations}
 
+    def describe(self, what: str = "these poses") -> str:
+        """One line: the singular values, condition numbers and O1 (what ``calibrate`` prints)."""
+        sv = ", ".join(f"{v:.3g}" for v in self.singular_values)
+        return (f"observability of {what} (tolerance-scaled Jacobian, dimensionless): singular values "
+                f"[{sv}], condition number {self.condition_number:.3g} "
+                f"(unscaled {self.condition_number_unscaled:.3g}), O1 {self.o1:.3g}")
+
     def warning(self) -> str | None:
         """A sentence naming the poorly identified combinations, or None."""
         if not self.weak_combinations:

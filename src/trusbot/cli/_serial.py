@@ -205,12 +205,9 @@ def _report(args: argparse.Namespace, result, loaded, needed: list[str], inputs:
     for n, value in result.nuisance.items():
         sd = f" ± {result.nuisance_std[n]:.4g} mm" if result.nuisance_std and n in result.nuisance_std else ""
         print(f"  {n:12s}{value:10.4f} mm{sd}  (marker in the probe frame, fitted)")
-    obs = result.observability
-    if obs is not None:
-        sv = ", ".join(f"{v:.3g}" for v in obs.singular_values)
-        print(f"observability of the identifiable parameters ({', '.join(result.identifiability.identifiable)}; "
-              f"tolerance-scaled Jacobian, dimensionless): singular values [{sv}], condition number "
-              f"{obs.condition_number:.3g} (unscaled {obs.condition_number_unscaled:.3g}), O1 {obs.o1:.3g}")
+    if result.observability is not None:
+        print(result.observability.describe(
+            f"the identifiable parameters ({', '.join(result.identifiability.identifiable)})"))
     for w in result.warnings:
         print(f"warning: {w}", file=sys.stderr)
     if args.out:

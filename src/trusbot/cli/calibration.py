@@ -146,12 +146,8 @@ def _report(args: argparse.Namespace, result, cal, inputs: dict) -> int:
         unit = units.get(n, "mm")  # the assembly offsets are all mm
         sd = f" ± {doc['std'][n]:.4g} {unit}" if "std" in doc else ""
         print(f"  {n:8s}{doc['parameters'][n]:12.5f} {unit}{sd}")
-    obs = result.observability
-    if obs is not None:
-        sv = ", ".join(f"{v:.3g}" for v in obs.singular_values)
-        print(f"observability of these poses (tolerance-scaled Jacobian, dimensionless): singular "
-              f"values [{sv}], condition number {obs.condition_number:.3g} "
-              f"(unscaled {obs.condition_number_unscaled:.3g}), O1 {obs.o1:.3g}")
+    if result.observability is not None:
+        print(result.observability.describe())
     for w in result.warnings:
         print(f"warning: {w}", file=sys.stderr)
     if args.out:
