@@ -90,7 +90,8 @@ def _part(name: str, x: dict, tracker_sigma_mm: float) -> str:
                      f"data against the twin's true positioner instead, it gives {shown}")
             still = [n for n in flagged if abs(z_alt[n]) > Z_FLAG]
             if still:
-                text += (f": {', '.join(still)} stay off even then, so the positioner's model is not the cause; "
+                text += (f": {', '.join(still)} {'stays' if len(still) == 1 else 'stay'} off even then, so the "
+                         "positioner's model is not the cause; "
                          "likely the positioner's pose scatter, which every depth and rotation measured at one "
                          "pose shares (the guide line of each pose is off by its own random tilt), while the "
                          "posterior treats every row as independent.")
