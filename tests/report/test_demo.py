@@ -258,7 +258,10 @@ def test_demo_calibrates_the_serial_parts_and_reports_them(demo, other_demo):
     for n in ideal["parameters"]:
         assert abs(ideal["parameters"][n] - ideal["truth"][n]) < 5 * ideal["std"][n], n
     assert probe["std"]["dalpha"] == pytest.approx(probe["prior_sd"]["dalpha"], rel=1e-3)
+    # the needle is referred to the guide line measured at each pose, said so; no positioner-model extras
+    assert needle["reference"] == "guide" and "with_true_positioner" not in needle
     text = _text(out)
+    assert "referred to the guide line measured at each pose" in text
     assert "The serial parts" in text and "not identifiable" in text
     assert f"{probe['parameters']['daxis_x']:.5f}" in text and f"{needle['std']['ds0']:.4f}" in text
     # the calibration files carry the serial parts and their covariances: plan needs no warning

@@ -443,8 +443,12 @@ def _serial(robot: VirtualRobot, calibrations: dict[str, Calibration], geometry:
     """Probe and needle protocols on the twin, their MAP calibrations, added to each calibration.
 
     The marker sits where ``trusbot simulate probe --seed SEED`` mounts it (off its nominal place;
-    the fit finds it). The needle protocol is planned with the MAP positioner calibration, and
-    the needle calibrated against each positioner calibration (it gives T1 and T2).
+    the fit finds it). The needle protocol is planned with the MAP positioner calibration and
+    reads, at each pose, the guide line (T2 and the guide point) before the tip: the needle is
+    calibrated against that measured guide, so the positioner's pose errors cancel and every
+    positioner calibration gets the same needle result. (Against the positioner's model instead,
+    for data without the guide, the same data are also fitted to the twin's true positioner, to
+    show what the model costs.)
     """
     protocol = probe_protocol(geometry=geometry.probe)
     marker = true_marker_mm(seed, protocol.marker_mm)
@@ -454,8 +458,7 @@ def _serial(robot: VirtualRobot, calibrations: dict[str, Calibration], geometry:
         **{f"marker_{c}_mm": repr(float(v)) for c, v in zip("xyz", protocol.marker_mm)}))
     rp = calibrate_probe(probe_data, "map", geometry=geometry, marker_mm=protocol.marker_mm, options=options)
     needle_data = run_needle_protocol(robot, needle_protocol(geometry=geometry), calibrations["map"])
-    # one residual scale per axis: the tip's scatter is the positioner's, in the stage planes
-    # (trusbot.twin.coverage.calibrate_needle_on_twin says why)
+    # one residual scale per axis (trusbot.twin.coverage.calibrate_needle_on_twin says why)
     needle_options = dataclasses.replace(options, sigma_per_component=True)
     write_needle_csv(out / "data" / "needle.csv", needle_data, tags=measurement_tags(
         "needle", protocol="poses_depths_rotations", source="twin", scenario=scenario, seed=str(seed)))
@@ -463,17 +466,20 @@ def _serial(robot: VirtualRobot, calibrations: dict[str, Calibration], geometry:
           for m, c in calibrations.items()}
     new = {m: with_result(with_result(c, "probe", rp), "needle", rn[m]) for m, c in calibrations.items()}
     truth = robot.true_calibration  # with the homing switches' phase in the zero offsets
-    # the same needle data against the twin's true positioner: what the positioner model costs it
-    true_positioner = Calibration(top=truth.top, bottom=truth.bottom, assembly=truth.assembly)
-    rn_true = calibrate_needle(needle_data, true_positioner, "map", geometry=geometry, options=needle_options)
+    against_model = rn["map"].reference == "positioner"
+    if against_model:  # the same data against the twin's true positioner: what its model costs
+        true_positioner = Calibration(top=truth.top, bottom=truth.bottom, assembly=truth.assembly)
+        rn_true = calibrate_needle(needle_data, true_positioner, "map", geometry=geometry,
+                                   options=needle_options)
     tol = options.tolerances
     results = {"probe": {**_serial_row(rp, truth.probe.as_dict(), tol.probe_dict()),
                          "marker_true_mm": marker.tolist(), "marker_nominal_mm": list(protocol.marker_mm),
                          "n_poses": len(probe_data)},
                "needle": {**_serial_row(rn["map"], truth.needle.as_dict(), tol.needle_dict()),
-                          "n_poses": len(needle_data), "positioner": "map",
-                          "infopso_positioner": rn["infopso"].parameters.as_dict(),
-                          "with_true_positioner": rn_true.parameters.as_dict()}}
+                          "n_poses": len(needle_data), "reference": rn["map"].reference}}
+    if against_model:
+        results["needle"].update(positioner="map", infopso_positioner=rn["infopso"].parameters.as_dict(),
+                                 with_true_positioner=rn_true.parameters.as_dict())
     return results, new
 
 

@@ -20,6 +20,12 @@ Z_FLAG = 3.0
 
 _TITLE = {"probe": "probe manipulator (9 errors)", "needle": "needle driver (6 errors)"}
 _MEASURED = {"probe": "a tracker marker on the probe", "needle": "the needle tip with the tracker"}
+_REFERENCE = {
+    "guide": " The tip is referred to the guide line measured at each pose (T2 and the guide point, "
+             "read before the tip): the positioner's pose errors cancel, and the residual is the tracker's.",
+    "positioner": " The tip is referred to T1 and T2 of the positioner's calibrated model: the positioner's "
+                  "remaining pose errors enter the needle's residual.",
+}
 
 
 def _num(v: float, unit: str) -> str:
@@ -67,6 +73,7 @@ def _part(name: str, x: dict, tracker_sigma_mm: float) -> str:
            + (f"Not identifiable from these data: {', '.join(unseen)} (exact null directions of the "
               "Jacobian): they stay at their prior, and the budget carries their prior uncertainty. "
               if unseen else "Every error is identifiable from these data. ")
+           + _REFERENCE.get(x.get("reference") or "", "")
            + "</p>"]
     out.append("<table><tr><th class='l'>parameter</th><th>true (twin, after homing)</th><th>found</th>"
                "<th>posterior sd</th>" + ("<th>leave-one-pose-out sd</th>" if jk else "")

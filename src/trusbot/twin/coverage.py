@@ -129,10 +129,13 @@ def calibrate_needle_on_twin(robot: VirtualRobot, calibration: Calibration,
     :func:`~trusbot.calibration.serial.calibrate_needle` against it; the result (errors, covariance)
     stored by :func:`~trusbot.calibration.two_step.with_result`.
 
-    The fit takes one residual scale per axis (``sigma_per_component``): the tip's scatter is
-    the positioner's, in the stage planes (about 1 mm in x and y in the ``paper`` scenario, a
-    few hundredths along a near-vertical needle), and one scale for all would spread it over
-    the needle's length errors (ds0, dscale), over-stating their sd some twentyfold.
+    The protocol measures the guide line at each pose, so the fit refers the tip to it and the
+    residual is the tracker's. It still takes one residual scale per axis
+    (``sigma_per_component``): for data fitted against the positioner's model instead (files
+    without the guide columns) the tip's scatter is the positioner's, in the stage planes (about
+    1 mm in x and y in the ``paper`` scenario, a few hundredths along a near-vertical needle),
+    and one scale for all would spread it over the needle's length errors (ds0, dscale),
+    over-stating their sd some twentyfold.
     """
     data = run_needle_protocol(robot, needle_protocol(geometry=robot.geometry), calibration)
     result = calibrate_needle(data, calibration, "map", geometry=robot.geometry,
