@@ -211,6 +211,27 @@ def check_serial_joint(values: np.ndarray, limits: tuple[float, float], *, sourc
         column=column)
 
 
+def _refuse_off(found: np.ndarray, expected: np.ndarray, limit_mm: float, *, source: str,
+                lines: Sequence[int], column: str, describe) -> None:
+    """Refuse the first row of ``found`` (N, 3) farther than ``limit_mm`` from ``expected`` (N, 3).
+
+    ``describe(distance_mm)`` says what is off; the message adds the bound and the excess, the
+    line, and the column ``{column}_x|y|z_mm`` of the axis that is off most. NaN is refused too.
+    """
+    with np.errstate(over="ignore", invalid="ignore"):
+        dist = np.linalg.norm(found - expected, axis=1)
+        bad = ~(dist <= limit_mm)
+        if not np.any(bad):
+            return
+        k = int(np.argmax(bad))
+        off = np.abs(found[k] - expected[k])
+        axis = int(np.argmax(np.where(np.isfinite(off), off, np.inf)))
+    raise DataFileError(
+        source, f"{describe(float(dist[k]))}; at most {limit_mm:g} mm is plausible: beyond by "
+        f"{float(dist[k]) - limit_mm:.6g} mm, not a measurement of this robot",
+        line=int(lines[k]), column=f"{column}_{'xyz'[axis]}_mm")
+
+
 def check_probe_points(joints: np.ndarray, marker_mm: np.ndarray, probe: ProbeGeometry, *,
                        source: str, lines: Sequence[int]) -> None:
     """Refuse a marker reading farther than :data:`MAX_MARKER_DISTANCE_MM` from the probe tip.
@@ -219,20 +240,11 @@ def check_probe_points(joints: np.ndarray, marker_mm: np.ndarray, probe: ProbeGe
     (on the axis at ``probe.tip_z_mm`` − translation).
     """
     q = np.asarray(joints, float)
-    m = np.asarray(marker_mm, float)
     tip = np.column_stack([np.full(len(q), probe.axis_xy_mm[0]), np.full(len(q), probe.axis_xy_mm[1]),
                            probe.tip_z_mm - q[:, 1]])
-    with np.errstate(over="ignore", invalid="ignore"):
-        dist = np.linalg.norm(m - tip, axis=1)
-    bad = ~(dist <= MAX_MARKER_DISTANCE_MM)
-    if np.any(bad):
-        k = int(np.argmax(bad))
-        axis = int(np.argmax(np.abs(m[k] - tip[k])))
-        raise DataFileError(
-            source, f"the marker is {float(dist[k]):.6g} mm from the probe tip; a marker on the probe "
-            f"is at most {MAX_MARKER_DISTANCE_MM:g} mm from it: beyond by "
-            f"{float(dist[k]) - MAX_MARKER_DISTANCE_MM:.6g} mm, not a measurement of this robot",
-            line=int(lines[k]), column=f"marker_{'xyz'[axis]}_mm")
+    _refuse_off(np.asarray(marker_mm, float), tip, MAX_MARKER_DISTANCE_MM, source=source, lines=lines,
+                column="marker", describe=lambda d: f"the marker is {d:.6g} mm from the probe tip (a marker "
+                "on the probe is near it)")
 
 
 def check_needle_points(positioner: np.ndarray, insertion_mm: np.ndarray, tip_mm: np.ndarray,
@@ -244,18 +256,9 @@ def check_needle_points(positioner: np.ndarray, insertion_mm: np.ndarray, tip_mm
     """
     t1, t2 = stage_end_points(np.asarray(positioner, float), geometry)
     nominal = t2 + needle_axis(t1, t2) * np.asarray(insertion_mm, float)[:, None]
-    tip = np.asarray(tip_mm, float)
-    with np.errstate(over="ignore", invalid="ignore"):
-        dist = np.linalg.norm(tip - nominal, axis=1)
-    bad = ~(dist <= MEASUREMENT_MARGIN_MM)
-    if np.any(bad):
-        k = int(np.argmax(bad))
-        axis = int(np.argmax(np.abs(tip[k] - nominal[k])))
-        raise DataFileError(
-            source, f"the needle tip is {float(dist[k]):.6g} mm from where the design model puts it "
-            f"at these joints; at most {MEASUREMENT_MARGIN_MM:g} mm is plausible: beyond by "
-            f"{float(dist[k]) - MEASUREMENT_MARGIN_MM:.6g} mm, not a measurement of this robot",
-            line=int(lines[k]), column=f"tip_{'xyz'[axis]}_mm")
+    _refuse_off(np.asarray(tip_mm, float), nominal, MEASUREMENT_MARGIN_MM, source=source, lines=lines,
+                column="tip", describe=lambda d: f"the needle tip is {d:.6g} mm from where the design model "
+                "puts it at these joints")
 
 
 def check_guide_points(positioner: np.ndarray, ins_mm: np.ndarray, guide_mm: np.ndarray,
@@ -274,17 +277,10 @@ def check_guide_points(positioner: np.ndarray, ins_mm: np.ndarray, guide_mm: np.
     _, t2 = stage_end_points(np.asarray(positioner, float), geometry)
     ins = np.asarray(ins_mm, float)
     guide = np.asarray(guide_mm, float)
+    _refuse_off(ins, t2, MEASUREMENT_MARGIN_MM, source=source, lines=lines, column="ins",
+                describe=lambda d: f"the measured T2 (ins) is {d:.6g} mm from where the design model puts it "
+                "at these joints")
     with np.errstate(over="ignore", invalid="ignore"):
-        off = np.linalg.norm(ins - t2, axis=1)
-        bad = ~(off <= MEASUREMENT_MARGIN_MM)
-        if np.any(bad):
-            k = int(np.argmax(bad))
-            axis = int(np.argmax(np.abs(ins[k] - t2[k])))
-            raise DataFileError(
-                source, f"the measured T2 (ins) is {float(off[k]):.6g} mm from where the design model puts it "
-                f"at these joints; at most {MEASUREMENT_MARGIN_MM:g} mm is plausible: beyond by "
-                f"{float(off[k]) - MEASUREMENT_MARGIN_MM:.6g} mm", line=int(lines[k]),
-                column=f"ins_{'xyz'[axis]}_mm")
         up = ~(guide[:, 2] < ins[:, 2])
         if np.any(up):
             k = int(np.argmax(up))
