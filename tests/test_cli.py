@@ -26,6 +26,15 @@ def test_every_flag_of_every_command_has_help():
     assert missing == []
 
 
+def test_truth_help_names_the_twins_real_default_with_its_assumed_serial_errors():
+    # the default truth is Table 5 plus the probe and needle errors trusbot assumes (twin_truth)
+    helps = {" ".join(path): a.help for path, p in _leaf_parsers(cli._parser())
+             for a in p._actions if "--truth" in a.option_strings}
+    assert {"simulate stage", "simulate needle", "sim"} <= set(helps)
+    for path, text in helps.items():
+        assert "Table 5" in text and "twin_truth" in text, (path, text)
+
+
 def test_version(capsys):
     assert main(["--version"]) == 0
     assert capsys.readouterr().out.strip() == f"trusbot {trusbot.__version__}"

@@ -151,6 +151,11 @@ def number(low: float, high: float, *, low_open: bool = False, unit: str = "") -
 TRACKER_SIGMA_HELP = "tracker σ per axis (mm"
 
 
+#: Help of every ``--truth`` flag (the twin's true errors).
+TRUTH_HELP = ("the twin's true errors (default: twin_truth, the paper's Table 5 for the positioner "
+              "plus the probe and needle errors trusbot assumes)")
+
+
 def add_tracker_sigma(s: argparse.ArgumentParser) -> None:
     """``--sigma-mm``: the twin's tracker σ per axis, mm; ``--noise-mm`` kept as a hidden alias."""
     kind = number(0, 10, unit="mm")
@@ -190,6 +195,19 @@ def calibration(path: str | None) -> Calibration:
         return Calibration()
     from ..io import read_calibration
     return read_calibration(path)
+
+
+def simulation_robot(args: argparse.Namespace, experiment: str):
+    """The twin of ``simulate EXPERIMENT`` (:func:`trusbot.twin.simulation_twin`) from its flags.
+
+    ``--seed``, ``--config``, ``--truth``, ``--scenario`` and ``--sigma-mm`` (the tracker's
+    default when not given).
+    """
+    from ..twin import simulation_twin
+    truth = calibration(args.truth) if args.truth else None
+    options = {} if args.sigma_mm is None else {"sigma_mm": args.sigma_mm}
+    return simulation_twin(experiment, rng=args.seed, geometry=geometry(args), truth=truth,
+                           scenario=args.scenario, **options)
 
 
 def load_params(path: str | None, robot: RobotGeometry) -> LoadedCalibration:

@@ -13,8 +13,8 @@ import sys
 from pathlib import Path
 
 from ..errors import TrusbotError
-from ._common import (EXIT_OK, add_command, calibration_used, check_files, geometry, load_params,
-                      number, print_json)
+from ._common import (EXIT_OK, add_command, calibration_used, check_files, geometry, load_params, number, print_json,
+                      simulation_robot)
 
 __all__ = ["add_simulate_serial", "add_calibrate_serial"]
 
@@ -79,14 +79,6 @@ def _twin_tags(args: argparse.Namespace) -> dict[str, str]:
             "truth": Path(args.truth).name if args.truth else "twin_truth"}
 
 
-def _robot(args: argparse.Namespace, experiment: str):
-    from ._common import calibration
-    from ..twin import simulation_twin
-    truth = calibration(args.truth) if args.truth else None
-    return simulation_twin(experiment, rng=args.seed, geometry=geometry(args), truth=truth,
-                           scenario=args.scenario,
-                           sigma_mm=0.015 if args.sigma_mm is None else args.sigma_mm)
-
 
 def _cmd_simulate_probe(args: argparse.Namespace) -> int:
     from ..io import measurement_tags, write_probe_csv
@@ -94,7 +86,7 @@ def _cmd_simulate_probe(args: argparse.Namespace) -> int:
     from ..twin import run_probe_protocol, true_marker_mm
     check_files(args, outputs={"--out": args.out}, inputs={"--truth": args.truth})
     nominal = tuple(args.marker_mm) if args.marker_mm else DEFAULT_MARKER_MM
-    robot = _robot(args, "probe")
+    robot = simulation_robot(args, "probe")
     protocol = probe_protocol(geometry=robot.geometry.probe, marker_mm=nominal)
     data = run_probe_protocol(robot, protocol, marker_mm=true_marker_mm(args.seed, nominal))
     tags = measurement_tags("probe", protocol="grid", **_twin_tags(args),
@@ -110,7 +102,7 @@ def _cmd_simulate_needle(args: argparse.Namespace) -> int:
     from ..protocols import needle_protocol
     from ..twin import run_needle_protocol
     check_files(args, outputs={"--out": args.out}, inputs={"--params": args.params, "--truth": args.truth})
-    robot = _robot(args, "needle")
+    robot = simulation_robot(args, "needle")
     loaded = load_params(args.params, geometry(args))
     calibration_used(loaded, _POSITIONER_PARTS, "simulate needle")
     data = run_needle_protocol(robot, needle_protocol(geometry=robot.geometry), loaded.calibration)

@@ -7,8 +7,8 @@ import sys
 
 from ..errors import TrusbotError
 from ..params import STAGE_NAMES
-from ._common import (EXIT_INTERRUPTED, EXIT_OK, add_command, add_group, add_tracker_sigma,
-                      calibration, check_files, geometry, number, port, seed)
+from ._common import (EXIT_INTERRUPTED, EXIT_OK, TRUTH_HELP, add_command, add_group, add_tracker_sigma, calibration,
+                      check_files, geometry, number, port, seed)
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -18,7 +18,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     s.add_argument("--scenario", choices=("ideal", "paper"), default="paper",
                    help="unmodeled effects of the twin (default paper)")
     s.add_argument("--seed", type=seed, default=0, help="seed of the twin (default 0)")
-    s.add_argument("--truth", metavar="CAL", help="the twin's true errors (default: the paper's Table 5)")
+    s.add_argument("--truth", metavar="CAL", help=TRUTH_HELP)
     add_tracker_sigma(s)
     s.add_argument("--ads-port", type=port, default=48898,
                    help="AMS/TCP port on 127.0.0.1 (default 48898, TwinCAT's; 0: any free)")

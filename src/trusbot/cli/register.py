@@ -7,7 +7,7 @@ import math
 import sys
 
 from ..errors import TrusbotError
-from ._common import EXIT_OK, add_command, calibration, geometry, print_json
+from ._common import (EXIT_OK, add_command, calibration, geometry, print_json, simulation_robot)
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -97,10 +97,9 @@ def _same_file(a: str, b: str) -> bool:
 def _cmd_simulate_fiducials(args: argparse.Namespace) -> int:
     from ..io.fiducials import write_fiducials_csv
     from ..twin.imaging import TRUSImage, collect_fiducials
-    from .twin import _robot
     if not (math.isfinite(args.image_noise_mm) and args.image_noise_mm >= 0):
         raise TrusbotError(f"--image-noise-mm {args.image_noise_mm} must be a finite number >= 0")
-    robot = _robot(args, "fiducials")
+    robot = simulation_robot(args, "fiducials")
     image = TRUSImage.with_error(geometry(args), sigma_mm=args.image_noise_mm, rng=args.seed)
     data = collect_fiducials(robot, image, calibration(args.params))
     write_fiducials_csv(args.out, data)

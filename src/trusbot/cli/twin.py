@@ -13,9 +13,9 @@ from ..errors import TrusbotError
 from ..io.measurements import measurement_tags
 from ..params import STAGE_NAMES
 from ..twin import SCENARIOS
-from ._common import (EXIT_OK, TRACKER_SIGMA_HELP, add_command, add_group, add_tracker_sigma,
-                      calibration, calibration_used, check_files, geometry, load_params, number,
-                      print_json, seed)
+from ._common import (EXIT_OK, TRACKER_SIGMA_HELP, TRUTH_HELP, add_command, add_group, add_tracker_sigma,
+                      calibration_used, check_files, geometry, load_params, number, print_json, seed,
+                      simulation_robot)
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -67,15 +67,8 @@ def _twin_options(s: argparse.ArgumentParser) -> None:
                    help="unmodeled effects of the twin (default paper: as in the paper's data)")
     add_tracker_sigma(s)
     s.add_argument("--truth", metavar="CAL",
-                   help="the twin's true errors (default: the paper's Table 5)")
+                   help=TRUTH_HELP)
 
-
-def _robot(args: argparse.Namespace, experiment: str):
-    from ..twin import simulation_twin
-    truth = calibration(args.truth) if args.truth else None
-    return simulation_twin(experiment, rng=args.seed, geometry=geometry(args), truth=truth,
-                           scenario=args.scenario,
-                           sigma_mm=0.015 if args.sigma_mm is None else args.sigma_mm)
 
 
 def _cmd_simulate_stage(args: argparse.Namespace) -> int:
@@ -83,7 +76,7 @@ def _cmd_simulate_stage(args: argparse.Namespace) -> int:
     from ..protocols import read_stage_protocol, single_stage_protocol
     from ..twin import run_stage_protocol
     check_files(args, outputs={"--out": args.out}, inputs={"--poses": args.poses, "--truth": args.truth})
-    robot = _robot(args, f"stage {args.stage}")
+    robot = simulation_robot(args, f"stage {args.stage}")
     protocol = read_stage_protocol(args.poses) if args.poses else single_stage_protocol()
     data = run_stage_protocol(robot, args.stage, protocol)
     poses = f"poses:{Path(args.poses).name}" if args.poses else "radial"
@@ -98,7 +91,7 @@ def _cmd_simulate_assembly(args: argparse.Namespace) -> int:
     from ..protocols import assembly_protocol, verification_protocol
     from ..twin import run_assembly_protocol
     check_files(args, outputs={"--out": args.out}, inputs={"--params": args.params, "--truth": args.truth})
-    robot = _robot(args, f"assembly {args.protocol}")
+    robot = simulation_robot(args, f"assembly {args.protocol}")
     protocol = assembly_protocol() if args.protocol == "calibration" else verification_protocol()
     loaded = load_params(args.params, geometry(args))
     calibration_used(loaded, ["stages.top", "stages.bottom"], "simulate assembly")
