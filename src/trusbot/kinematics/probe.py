@@ -234,13 +234,8 @@ def sagittal_to_base(image_mm, rotation_rad, translation_mm,
     array([   0.,  -15., -100.])
     """
     pt = _image_point(image_mm)
-    if _calibrated(errors):
-        local = np.stack(np.broadcast_arrays(0.0, pt[..., 1], probe.sagittal_offset_mm - pt[..., 0]), -1)
-        return _to_base(local, rotation_rad, translation_mm, probe, errors)
-    tip = probe_tip(rotation_rad, translation_mm, probe)
-    _, e_v = image_axes(rotation_rad)
-    origin = tip + np.array([0.0, 0.0, probe.sagittal_offset_mm])
-    return origin - pt[..., 0:1] * np.array([0.0, 0.0, 1.0]) + pt[..., 1:2] * e_v
+    local = np.stack(np.broadcast_arrays(0.0, pt[..., 1], probe.sagittal_offset_mm - pt[..., 0]), -1)
+    return _to_base(local, rotation_rad, translation_mm, probe, errors)
 
 
 def transverse_to_base(image_mm, rotation_rad, translation_mm,
@@ -261,48 +256,43 @@ def transverse_to_base(image_mm, rotation_rad, translation_mm,
         Base-frame points, mm. Inverse of :func:`base_to_transverse` on the plane.
     """
     pt = _image_point(image_mm)
-    if _calibrated(errors):
-        local = np.stack(np.broadcast_arrays(pt[..., 0], pt[..., 1], probe.transverse_offset_mm), -1)
-        return _to_base(local, rotation_rad, translation_mm, probe, errors)
-    tip = probe_tip(rotation_rad, translation_mm, probe)
-    e_a, e_v = image_axes(rotation_rad)
-    origin = tip + np.array([0.0, 0.0, probe.transverse_offset_mm])
-    return origin + pt[..., 0:1] * e_a + pt[..., 1:2] * e_v
+    local = np.stack(np.broadcast_arrays(pt[..., 0], pt[..., 1], probe.transverse_offset_mm), -1)
+    return _to_base(local, rotation_rad, translation_mm, probe, errors)
 
 
 def _to_base(local_mm, rotation_rad, translation_mm, probe: ProbeGeometry, errors) -> np.ndarray:
-    R, o = probe_frame(rotation_rad, translation_mm, probe, errors)
-    return o + np.einsum("...ij,...j->...i", R, local_mm)
+    """Points (..., 3) given in {P} to the base frame: o + R·local (the design's R = Rz(α) directly)."""
+    if _calibrated(errors):
+        R, o = probe_frame(rotation_rad, translation_mm, probe, errors)
+        return o + np.einsum("...ij,...j->...i", R, local_mm)
+    e_a, e_v = image_axes(rotation_rad)
+    return (probe_tip(rotation_rad, translation_mm, probe) + local_mm[..., 0:1] * e_a
+            + local_mm[..., 1:2] * e_v + local_mm[..., 2:3] * np.array([0.0, 0.0, 1.0]))
 
 
-def _in_probe_frame(points_mm, rotation_rad, translation_mm, probe: ProbeGeometry, errors) -> np.ndarray:
-    """Base-frame points (..., 3) in {P}: Rᵀ (p − o)."""
-    R, o = probe_frame(rotation_rad, translation_mm, probe, errors)
-    return np.einsum("...ji,...j->...i", R, _base_point(points_mm) - o)
+def _in_probe_frame(points_mm, rotation_rad, translation_mm, probe: ProbeGeometry, errors):
+    """Base-frame points (..., 3) in {P}, Rᵀ (p − o), as its three coordinates (each (...)).
+
+    For the design, R = Rz(α): the projections on e_a and e_v and the height above the tip.
+    """
+    p = _base_point(points_mm)
+    if _calibrated(errors):
+        R, o = probe_frame(rotation_rad, translation_mm, probe, errors)
+        q = np.einsum("...ji,...j->...i", R, p - o)
+        return q[..., 0], q[..., 1], q[..., 2]
+    e_a, e_v = image_axes(rotation_rad)
+    rel = p - probe_tip(rotation_rad, translation_mm, probe)
+    return np.sum(rel * e_a, axis=-1), np.sum(rel * e_v, axis=-1), rel[..., 2]
 
 
 def _sagittal_coordinates(points_mm, rotation_rad, translation_mm, probe: ProbeGeometry, errors=None):
-    if _calibrated(errors):
-        q = _in_probe_frame(points_mm, rotation_rad, translation_mm, probe, errors)
-        return probe.sagittal_offset_mm - q[..., 2], q[..., 1], q[..., 0]
-    p = _base_point(points_mm)
-    tip = probe_tip(rotation_rad, translation_mm, probe)
-    e_a, e_v = image_axes(rotation_rad)
-    rel = p - tip
-    u = probe.sagittal_offset_mm - rel[..., 2]
-    return u, np.sum(rel * e_v, axis=-1), np.sum(rel * e_a, axis=-1)
+    x, y, z = _in_probe_frame(points_mm, rotation_rad, translation_mm, probe, errors)
+    return probe.sagittal_offset_mm - z, y, x
 
 
 def _transverse_coordinates(points_mm, rotation_rad, translation_mm, probe: ProbeGeometry, errors=None):
-    if _calibrated(errors):
-        q = _in_probe_frame(points_mm, rotation_rad, translation_mm, probe, errors)
-        return q[..., 0], q[..., 1], q[..., 2] - probe.transverse_offset_mm
-    p = _base_point(points_mm)
-    tip = probe_tip(rotation_rad, translation_mm, probe)
-    e_a, e_v = image_axes(rotation_rad)
-    rel = p - tip
-    return (np.sum(rel * e_a, axis=-1), np.sum(rel * e_v, axis=-1),
-            rel[..., 2] - probe.transverse_offset_mm)
+    x, y, z = _in_probe_frame(points_mm, rotation_rad, translation_mm, probe, errors)
+    return x, y, z - probe.transverse_offset_mm
 
 
 def base_to_sagittal(points_mm, rotation_rad, translation_mm,
