@@ -44,12 +44,17 @@ def _errors(errors: NeedleErrors | np.ndarray | None) -> np.ndarray:
     return NeedleErrors.array_from(errors)
 
 
+def _path(u: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(n_a, n_b, g, d) of a guide direction ``u`` and error array ``e``: g = u + tilts, d = g/|g|."""
+    u = np.asarray(u, float)
+    n_a, n_b = needle_frame(u)
+    g = u + e[..., 2:3] * n_a + e[..., 3:4] * n_b
+    return n_a, n_b, g, g / np.linalg.norm(g, axis=-1, keepdims=True)
+
+
 def needle_direction(u: np.ndarray, errors: NeedleErrors | np.ndarray | None = None) -> np.ndarray:
     """Unit direction d (..., 3) of the needle's path: the guide line ``u`` tilted by dtilt_a, dtilt_b."""
-    e = _errors(errors)
-    n_a, n_b = needle_frame(u)
-    g = np.asarray(u, float) + e[..., 2:3] * n_a + e[..., 3:4] * n_b
-    return g / np.linalg.norm(g, axis=-1, keepdims=True)
+    return _path(u, _errors(errors))[3]
 
 
 def _eccentricity(n_a, n_b, rotation_rad, e) -> np.ndarray:
@@ -88,9 +93,7 @@ def needle_tip(t1: np.ndarray, t2: np.ndarray, insertion_mm, rotation_rad,
     if errors is None:
         return t2 + u * s[..., None]
     e = _errors(errors)
-    n_a, n_b = needle_frame(u)
-    g = u + e[..., 2:3] * n_a + e[..., 3:4] * n_b
-    d = g / np.linalg.norm(g, axis=-1, keepdims=True)
+    n_a, n_b, _, d = _path(u, e)
     length = (1.0 + e[..., 1:2]) * s[..., None] + e[..., 0:1]
     return t2 + d * length + _eccentricity(n_a, n_b, np.asarray(rotation_rad, float), e)
 
@@ -105,11 +108,9 @@ def needle_tip_jacobian(t1: np.ndarray, t2: np.ndarray, insertion_mm, rotation_r
     s = np.asarray(insertion_mm, float)[..., None]
     phi = np.asarray(rotation_rad, float)
     e = _errors(errors)
-    n_a, n_b = needle_frame(u)
+    n_a, n_b, g, d = _path(u, e)
     a, b = e[..., 2:3], e[..., 3:4]
-    g = u + a * n_a + b * n_b
-    norm = np.sqrt(1.0 + a * a + b * b)  # u, n_a, n_b are orthonormal
-    d = g / norm
+    norm = np.sqrt(1.0 + a * a + b * b)  # |g|: u, n_a, n_b are orthonormal
     length = (1.0 + e[..., 1:2]) * s + e[..., 0:1]
     dd_da = n_a / norm - g * a / norm**3
     dd_db = n_b / norm - g * b / norm**3
@@ -138,16 +139,14 @@ def needle_tip_axis_jacobian(u: np.ndarray, insertion_mm, rotation_rad,
     e = _errors(errors)
     s = np.asarray(insertion_mm, float)[..., None, None]
     phi = np.asarray(rotation_rad, float)[..., None, None]
-    n_a, n_b = needle_frame(u)
+    n_a, n_b, g, d = _path(u, e)
     w = np.linalg.norm(np.stack([-u[..., 2], u[..., 0]], -1), axis=-1)[..., None, None]
     W = np.array([[0.0, 0.0, -1.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])  # ∂(u × ŷ)/∂u
     eye = np.eye(3)
     dn_a = (eye - n_a[..., :, None] * n_a[..., None, :]) @ W / w
     dn_b = _cross_matrix(n_a) - _cross_matrix(u) @ dn_a
     a, b = e[..., 2, None, None], e[..., 3, None, None]
-    g = u + e[..., 2:3] * n_a + e[..., 3:4] * n_b
     norm = np.linalg.norm(g, axis=-1)[..., None, None]
-    d = g / norm[..., 0]
     dd = (eye - d[..., :, None] * d[..., None, :]) @ (eye + a * dn_a + b * dn_b) / norm
     length = (1.0 + e[..., 1, None, None]) * s + e[..., 0, None, None]
     c, sn = np.cos(phi), np.sin(phi)
@@ -173,9 +172,7 @@ def insertion_for_target(t1: np.ndarray, t2: np.ndarray, target_mm: np.ndarray, 
     t2 = np.asarray(t2, float)
     u = needle_axis(t1, t2)
     e = _errors(errors)
-    n_a, n_b = needle_frame(u)
-    g = u + e[..., 2:3] * n_a + e[..., 3:4] * n_b
-    d = g / np.linalg.norm(g, axis=-1, keepdims=True)
+    n_a, n_b, _, d = _path(u, e)
     start = t2 + _eccentricity(n_a, n_b, np.asarray(rotation_rad, float), e)
     along = np.sum((np.asarray(target_mm, float) - start) * d, axis=-1)
     insertion = (along - e[..., 0]) / (1.0 + e[..., 1])
