@@ -38,3 +38,19 @@ def test_image_refuses_a_non_rigid_frame():
         TRUSImage(np.diag([2.0, 1, 1, 1]))
     with pytest.raises(ConfigError, match="sigma"):
         TRUSImage(np.eye(4), sigma_mm=-1.0)
+
+
+def test_turn_probe_retracts_the_needle_before_the_probe_moves():
+    from trusbot.twin import VirtualRobot
+    from trusbot.twin.imaging import turn_probe
+    robot = VirtualRobot(rng=3)
+    robot.home()
+    q = robot.read_joints()
+    q[7] = 30.0
+    robot.move_joints(q)  # the needle in: a direct probe move would be refused (DESIGN §9)
+    moves = []
+    original = robot.move_joints
+    robot.move_joints = lambda target, **kw: (moves.append(np.array(target)), original(target, **kw))[1]
+    read = turn_probe(robot, 0.2, 35.0)
+    assert moves[0][7] == 0.0 and np.allclose(moves[0][:2], q[:2])  # first only the needle, out
+    assert np.allclose(read[[0, 1, 7]], [0.2, 35.0, 0.0], atol=1e-3)

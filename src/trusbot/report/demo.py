@@ -43,6 +43,7 @@ from ..protocols import (assembly_protocol, grid_points, needle_protocol, probe_
 from ..randomness import RNGLike, seed_from
 from ..twin import (VirtualRobot, run_assembly_protocol, run_needle_protocol, run_probe_protocol,
                     run_stage_protocol, true_marker_mm)
+from ..twin.imaging import turn_probe
 from ..uncertainty import ImageTarget
 from ..workspace import analyse_workspace
 from ..viz import (PlannedInsertion, insertion_animation, insertion_figure, record_insertion,
@@ -532,12 +533,7 @@ def _insertion(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeo
     entry = [2.0, 3.0, geometry.insertion_plane_z_mm]
     # the image is taken with the probe at these joints (needle out first): the lesion is where
     # the TRUE probe puts the image point; each plan maps it with its own model of the probe
-    q = robot.read_joints()
-    q[7] = 0.0
-    robot.move_joints(q)
-    q[0], q[1] = probe_rotation, probe_translation
-    robot.move_joints(q)
-    read = robot.read_joints()
+    read = turn_probe(robot, probe_rotation, probe_translation)
     picked = ImageTarget("sagittal", np.asarray(image_point), float(read[0]), float(read[1]))
     target = robot.true_probe_point(picked.in_probe_frame(geometry.probe))
     out = {"image": {"plane": "sagittal", "u_mm": image_point[0], "v_mm": image_point[1],

@@ -37,7 +37,7 @@ from ..uncertainty import (ImageTarget, mahalanobis2, robot_tip_covariance, sour
                            tip_error_budget)
 from .experiments import (MARKER_MOUNTING_SD_MM, run_assembly_protocol, run_needle_protocol,
                           run_probe_protocol, run_stage_protocol)
-from .imaging import TRUSImage, collect_fiducials, fiducial_joints, move_to_plan
+from .imaging import TRUSImage, collect_fiducials, fiducial_joints, move_to_plan, turn_probe
 from ..protocols import (DEFAULT_MARKER_MM, assembly_protocol, needle_protocol, probe_protocol,
                          single_stage_protocol)
 from .robot import VirtualRobot
@@ -276,13 +276,7 @@ def sagittal_target(robot: VirtualRobot, near_mm: np.ndarray, cal: Calibration, 
     lesion is the image point there, where the TRUE probe puts it; the plan maps the same
     image point with the calibrated probe, at the joints the encoders read.
     """
-    rotation, translation = probe_joints_for_target(near_mm, geometry.probe)
-    q = robot.read_joints()
-    q[7] = 0.0
-    robot.move_joints(q)
-    q[0], q[1] = rotation, translation
-    robot.move_joints(q)
-    read = robot.read_joints()
+    read = turn_probe(robot, *probe_joints_for_target(near_mm, geometry.probe))
     uv = base_to_sagittal(near_mm, read[0], read[1], geometry.probe)
     picked = ImageTarget("sagittal", uv, float(read[0]), float(read[1]))
     lesion = robot.true_probe_point(picked.in_probe_frame(geometry.probe))

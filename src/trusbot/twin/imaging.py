@@ -31,7 +31,7 @@ from ..safety import insert_holding, insertion_steps
 from .robot import VirtualRobot
 
 __all__ = ["TRUSImage", "nominal_base_from_image", "rotation_from_rotvec", "fiducial_targets",
-           "collect_fiducials", "fiducial_joints", "move_to_plan"]
+           "collect_fiducials", "fiducial_joints", "move_to_plan", "turn_probe"]
 
 
 def rotation_from_rotvec(rotvec_rad: Sequence[float] | np.ndarray) -> np.ndarray:
@@ -119,6 +119,19 @@ def fiducial_targets(n_ring: int = 8, radius_mm: float = 15.0,
     z = np.where(np.arange(n_ring) % 2 == 0, z_mm[0], z_mm[1])
     ring = np.column_stack([radius_mm * np.cos(a), radius_mm * np.sin(a), z])
     return np.vstack([ring, [[0.0, 0.0, z_mm[0]], [0.0, 0.0, z_mm[1]]]])
+
+
+def turn_probe(robot: VirtualRobot, rotation_rad: float, translation_mm: float) -> np.ndarray:
+    """Show another image: the needle out, then the probe to (rotation, translation).
+
+    The first two moves of :func:`~trusbot.safety.insertion_steps` (retract, align), so the
+    probe never moves with the needle in. Returns the joints the encoders then read, (8,).
+    """
+    target = robot.read_joints()
+    target[0], target[1] = rotation_rad, translation_mm
+    for _, q in insertion_steps(robot.read_joints(), target)[:2]:
+        robot.move_joints(q)
+    return robot.read_joints()
 
 
 def move_to_plan(robot: VirtualRobot, joints: np.ndarray) -> None:
