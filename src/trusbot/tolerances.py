@@ -123,15 +123,25 @@ class CalibrationBounds:
                    factor=factor)
 
 
-_UNITS = dict(zip(StageErrors.NAMES, StageErrors.UNITS))
-
-
 def _show(value: float, unit: str) -> str:
     if unit == "rad":
         return f"{value:.6g} rad ({math.degrees(value):.3g}°)"
     if unit == "1":
         return f"{value:.6g} ({100 * value:.3g} %)"
     return f"{value:.6g} mm"
+
+
+def _check_bounds(part: str, errors: StageErrors | AssemblyErrors | ProbeErrors | NeedleErrors,
+                  limits: dict, factor: float, source: str, tolerance: str = "manufacturing tolerance") -> None:
+    """Refuse the first parameter of ``errors`` beyond its bound, named as ``part.name``."""
+    units = errors.units()
+    for key, value in errors.as_dict().items():
+        if abs(value) > limits[key]:
+            unit = units[key]
+            raise DataFileError(
+                source, f"{part}.{key} = {_show(value, unit)} is beyond the plausible "
+                f"±{_show(limits[key], unit)} ({factor:g} × the {tolerance}) by "
+                f"{_show(abs(value) - limits[key], unit)}", column=f"{part}.{key}")
 
 
 def check_calibration(calibration: Calibration, geometry: RobotGeometry = RobotGeometry(), *,
@@ -158,14 +168,7 @@ def check_calibration(calibration: Calibration, geometry: RobotGeometry = RobotG
     b = bounds or CalibrationBounds.from_tolerances()
     for name in STAGE_NAMES:
         errors = calibration.stage(name)
-        for key, value in errors.as_dict().items():
-            limit = b.stage[key]
-            if abs(value) > limit:
-                unit = _UNITS[key]
-                raise DataFileError(
-                    source, f"stages.{name}.{key} = {_show(value, unit)} is beyond the plausible "
-                    f"±{_show(limit, unit)} ({b.factor:g} × the manufacturing tolerance) by "
-                    f"{_show(abs(value) - limit, unit)}", column=f"stages.{name}.{key}")
+        _check_bounds(f"stages.{name}", errors, b.stage, b.factor, source)
         g = geometry.stage(name)
         lengths = {"r": g.r_mm + errors.dr, "d1": g.d1_mm + errors.dd1, "d2": g.d2_mm + errors.dd2}
         for key, length in lengths.items():
@@ -180,23 +183,9 @@ def check_calibration(calibration: Calibration, geometry: RobotGeometry = RobotG
                 source, f"stages.{name}: with these errors the scissor is singular at Δ* = "
                 f"{math.degrees(singular):.3f}°, at or below the lowest commanded Δ* = "
                 f"{math.degrees(low):.3f}°: the mechanism could not move", column=f"stages.{name}")
-    for key, value in calibration.assembly.as_dict().items():
-        limit = b.assembly[key]
-        if abs(value) > limit:
-            raise DataFileError(
-                source, f"assembly.{key} = {value:.6g} mm is beyond the plausible ±{limit:.6g} mm "
-                f"({b.factor:g} × the assembly tolerance) by {abs(value) - limit:.6g} mm",
-                column=f"assembly.{key}")
-    serial: tuple[tuple[str, ProbeErrors | NeedleErrors, dict], ...] = (
-        ("probe", calibration.probe, b.probe), ("needle", calibration.needle, b.needle))
-    for part, serial_errors, limits in serial:
-        units = serial_errors.units()
-        for key, value in serial_errors.as_dict().items():
-            if abs(value) > limits[key]:
-                raise DataFileError(
-                    source, f"{part}.{key} = {_show(value, units[key])} is beyond the plausible "
-                    f"±{_show(limits[key], units[key])} ({b.factor:g} × the manufacturing tolerance) by "
-                    f"{_show(abs(value) - limits[key], units[key])}", column=f"{part}.{key}")
+    _check_bounds("assembly", calibration.assembly, b.assembly, b.factor, source, "assembly tolerance")
+    _check_bounds("probe", calibration.probe, b.probe, b.factor, source)
+    _check_bounds("needle", calibration.needle, b.needle, b.factor, source)
     z_t = geometry.z_t_mm + calibration.assembly.dz_t
     z_b = geometry.z_b_mm + calibration.assembly.dz_b
     if not z_b < z_t:
