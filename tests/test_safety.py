@@ -51,3 +51,78 @@ def test_a_held_joint_may_read_one_count_beyond_its_limit():
     start[3] -= 0.01
     with pytest.raises(JointLimitError, match="delta_top_rad"):
         check_move(start, q, RobotGeometry(), res)          # commanded: no tolerance
+
+
+# ---------------------------------------------------------------- readings are checked (issue 19)
+import math  # noqa: E402
+
+import pytest  # noqa: E402
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from trusbot.errors import InterlockError, JointLimitError, ReadingFault  # noqa: E402
+from trusbot.safety import RETRACTED_BELOW_MM, check_reading, needle_inserted  # noqa: E402
+
+_HOME = np.array([0.0, 0.0, 1.2217, 1.9199, 1.2217, 1.9199, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("s, inserted", [(0.0, False), (1e-7, False), (-RETRACTED_BELOW_MM, False),
+                                          (0.001, True), (30.0, True), (-0.5, True), (-30.0, True),
+                                          (math.nan, True), (math.inf, True), (-math.inf, True)])
+def test_needle_inserted_counts_every_unknown_position_as_inserted(s, inserted):
+    q = _HOME.copy()
+    q[7] = s
+    assert needle_inserted(q) is inserted
+    assert needle_inserted(np.stack([q, _HOME])).tolist() == [inserted, False]  # batch (2,)
+
+
+@settings(max_examples=300, deadline=None)
+@given(position=st.integers(0, 15), bad=st.sampled_from([math.nan, math.inf, -math.inf]),
+       needle_in=st.booleans())
+def test_check_move_fails_closed_on_every_non_finite_number(position, bad, needle_in):
+    """A NaN or infinity anywhere in either argument refuses the move (before: max(nan, x) let a
+    positioner move pass with the needle really in)."""
+    current = _HOME.copy()
+    current[7] = 30.0 if needle_in else 0.0
+    target = current.copy()
+    target[2:4] += 0.05  # a positioner move
+    (current if position < 8 else target)[position % 8] = bad
+    for resolution in (None, np.full(8, 1e-5)):
+        with pytest.raises((InterlockError, JointLimitError)):
+            check_move(current, target, RobotGeometry(), resolution)
+
+
+def test_a_negative_needle_reading_holds_the_positioner():
+    current = _HOME.copy()
+    current[7] = -30.0  # really 30 mm in, read negative
+    target = current.copy()
+    target[2:4] += 0.05
+    target[7] = 0.0
+    with pytest.raises(InterlockError, match="behind its retracted end stop"):
+        check_move(current, target, RobotGeometry())
+
+
+@pytest.mark.parametrize("axis, value, match", [
+    (7, math.nan, r"needle_insertion_mm = nan: not a number"),
+    (2, math.inf, r"theta_t1_rad = inf"),
+    (7, -30.0, r"needle_insertion_mm = -30 mm, not a position.* \[-0.01, 105\] mm"),
+    (7, 1e9, r"needle_insertion_mm = 1e\+09 mm"),
+    (1, -70.0, r"probe_translation_mm = -70 mm.* \[-57.5, 107.5\] mm"),
+    (3, 1.2217 + math.radians(60), r"delta_top_rad = 60°.* \[29, 51\]°"),
+    ((4, 5), 7.0, r"theta_b1_rad = 401.1°"),  # both discs a turn on: Δ as it was
+])
+def test_check_reading_refuses_what_cannot_be_a_position(axis, value, match):
+    q = _HOME.copy()
+    if isinstance(axis, tuple):
+        q[list(axis)] += value - q[axis[0]]
+    else:
+        q[axis] = value
+    with pytest.raises(ReadingFault, match=match):
+        check_reading(q, RobotGeometry())
+
+
+def test_check_reading_accepts_the_limits_and_a_count_beyond():
+    g = RobotGeometry()
+    q = _HOME.copy()
+    q[1], q[7] = g.probe.translation_limits_mm[0] - 0.001, g.needle.insertion_limits_mm[1] + 0.001
+    check_reading(q, g)

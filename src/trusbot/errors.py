@@ -23,6 +23,10 @@ __all__ = [
     "DriverError",
     "DriverTimeoutError",
     "DriverConnectionError",
+    "PlcUnreachableError",
+    "DriverLinkError",
+    "MoveNotArrivedError",
+    "ReadingFault",
     "TrackerError",
     "RegistrationError",
 ]
@@ -156,7 +160,61 @@ class DriverTimeoutError(DriverError):
 
 
 class DriverConnectionError(DriverError):
-    """The link to the robot controller is lost or cannot be opened."""
+    """The link to the robot controller is lost or cannot be opened.
+
+    Catch this class for both; its two subclasses say which.
+    """
+
+
+class PlcUnreachableError(DriverConnectionError):
+    """The robot controller was never reached at its address (no route, nothing listening,
+    no reply to the first request): "cannot reach the PLC at ads://NETID:PORT@HOST:TCP"."""
+
+
+class DriverLinkError(DriverConnectionError):
+    """An open link to the robot controller was lost (socket closed, broken pipe, no reply,
+    ADS error -1 of a dropped connection). A link lost during a move or homing is a fault:
+    the driver stops the robot when the link is back, and it must be reset and homed again.
+    The driver reconnects by itself, with backoff."""
+
+
+class MoveNotArrivedError(DriverError):
+    """A move or homing ended without the encoders reading its target: stopped on the PLC's
+    side (its panel), by a STOP from another ADS client, by trusbot's own stop, or ended
+    neither done nor in error. Never a move that arrived.
+
+    Attributes
+    ----------
+    command_id : int
+        The PLC command id of the move.
+    cause : str
+        What ended it, in words.
+    """
+
+    def __init__(self, message: str, *, command_id: int = 0, cause: str = "") -> None:
+        super().__init__(message)
+        self.command_id = command_id
+        self.cause = cause
+
+
+class ReadingFault(HardwareFault):
+    """A reading from the robot controller that cannot be believed: a non-finite, out-of-range,
+    frozen or contradictory encoder value, a flag that contradicts the encoders (done without
+    arrival), an absurd expected duration. The driver has stopped the robot; it refuses moves
+    until reset and homed again.
+
+    Attributes
+    ----------
+    variable : str
+        The PLC variable (``aActualPos[8]``, ``fExpectedDurationS``, ``bDone`` ...).
+    value : float
+        The value read (NaN when it is not a number).
+    """
+
+    def __init__(self, message: str, *, variable: str = "", value: float = float("nan")) -> None:
+        super().__init__(message)
+        self.variable = variable
+        self.value = value
 
 
 class TrackerError(TrusbotError):
