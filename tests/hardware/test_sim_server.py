@@ -83,3 +83,38 @@ def test_assembly_collection_over_ads_and_openigtlink(sim, tmp_path):
     assert res.complete and data.extra["protocol"] == ["verification"] * 6
     distance = sim.robot.geometry.needle.tip_distance_mm
     assert abs(float(np.linalg.norm(data.tip_mm - data.ins_mm, axis=1).mean()) - distance) < 0.05
+
+
+# ---------------------------------------------------------------- issue 19: the lying PLC's faults, parsed strictly
+@pytest.mark.parametrize("text", ["panel_stop", "panel_stop:2", "hmi_stop:1", "done_early:3", "moving_flag_late",
+                                  "moving_flag_late:40", "encoder_nan", "encoder_inf:theta_t1_rad",
+                                  "encoder_negative:8",
+                                  "encoder_frozen:needle_insertion_mm", "ack_never", "done_never", "done_never:nan",
+                                  "done_never:huge", "done_never:negative", "link_drop@2.5:1", "drive_fault@0:3"])
+def test_every_documented_injection_parses(text):
+    from trusbot.sim.server import ALL_FAULTS
+    inj = parse_injection(text)
+    assert inj.fault in ALL_FAULTS
+
+
+@pytest.mark.parametrize("text, match", [
+    ("link_drop:nan", "not a plain number"), ("link_drop:inf", "not a plain number"),
+    ("link_drop:-1", "not a plain number"), ("link_drop:1e9", "not a plain number"),
+    ("link_drop:0", r"outside \(0, 3600\]"), ("link_drop@nan", "not a plain number"),
+    ("link_drop@1_000", "not a plain number"), ("panel_stop:0", "move number"), ("hmi_stop:1_000", "move number"),
+    ("moving_flag_late:x", "not a plain number"), ("encoder_nan:nose", "axis 'nose'"),
+    ("encoder_nan:9", "axis '9'"), ("done_never:zero", "one of nan, huge, negative"),
+    ("ack_never:3", "takes no argument"), ("plc_watchdog_stale:1", "takes no argument"),
+    ("drive_fault:03", "axis 1..8"),
+])
+def test_bad_injection_arguments_are_refused(text, match):
+    with pytest.raises(ConfigError, match=match):
+        parse_injection(text)
+
+
+def test_sim_cli_refuses_a_bad_injection_argument_exit_2():
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "trusbot", "sim", "--ads-port", "0", "--igtl-port", "0",
+                        "--inject", "link_drop:nan"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "link_drop:nan" in r.stderr and "Traceback" not in r.stderr, r.stderr

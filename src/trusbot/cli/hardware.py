@@ -31,9 +31,14 @@ def register(commands: argparse._SubParsersAction) -> None:
     s.add_argument("--watchdog-s", type=number(0, 60, low_open=True), default=1.0,
                    help="the PLC stops the axes when trusbot's watchdog stands still this long (s, default 1)")
     s.add_argument("--inject", action="append", default=[], metavar="FAULT[@S][:ARG]",
-                   help="inject a fault S seconds after start: drive_fault[:AXIS] (during the next move), "
-                        "link_drop[:REFUSE_S], plc_watchdog_stale, homing_switch[:AXIS], "
-                        "out_of_view[:TOOL], invalid_reading[:TOOL], in_view[:TOOL]; repeatable")
+                   help="inject a fault S seconds after start (default at once): drive_fault[:AXIS] "
+                        "(during the next move or homing), homing_switch[:AXIS], plc_watchdog_stale, "
+                        "link_drop[:REFUSE_S], panel_stop[:N] and hmi_stop[:N] (a stop from the machine's "
+                        "panel / a second ADS client half-way through the N-th move after homing), "
+                        "done_early[:N], moving_flag_late[:MS], encoder_nan|encoder_inf|encoder_negative|"
+                        "encoder_frozen[:AXIS] (a JOINT_NAMES name or 1..8, default the needle insertion), "
+                        "ack_never, done_never[:nan|huge|negative], out_of_view[:TOOL], "
+                        "invalid_reading[:TOOL], in_view[:TOOL]; repeatable (see trusbot.sim.server)")
 
     kinds = add_group(commands, "collect", help="run a protocol on a robot and record tracker measurements "
                       "(the CSV calibrate reads); interrupt-safe, --resume continues")

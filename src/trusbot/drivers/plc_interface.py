@@ -79,6 +79,7 @@ class PlcError(IntEnum):
     UNKNOWN_COMMAND = 8    #: nCmdWord is not a Command
     MECHANISM = 9          #: the move would jam the mechanism (beyond its singular Δ)
     RESET_REFUSED = 10     #: RESET while bEStop is still TRUE
+    STOPPED = 11           #: the machine's own panel (or its stop chain) stopped the command before it ended
 
 
 #: ``nDriveFault`` bits 0..7 are the axes 1..8; these bits are the links.

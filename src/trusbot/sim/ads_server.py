@@ -11,7 +11,13 @@ test server's handlers do not:
   the server's thread;
 - proper AMS/TCP framing (a request may arrive in pieces, or two in one read);
 - a lock shared with the PLC program, so that one request sees one PLC cycle;
-- dropping the link on purpose (fault injection).
+- dropping the link on purpose (fault injection);
+- served values (:meth:`SymbolTable.serve_as`): what ADS clients read of a variable may be
+  made to differ from what the PLC program wrote, the hook of :mod:`trusbot.sim.injection`
+  (a NaN encoder, a late flag, an acknowledgement that never comes). The PLC program's own
+  ``get`` always sees the true value, so its interlocks stay independent of the lie. Any PLC
+  program that publishes into a :class:`SymbolTable` (the Python one, the Structured Text
+  one) gets the same injections.
 """
 
 from __future__ import annotations
@@ -93,6 +99,7 @@ class SymbolTable:
         self._handles: dict[int, Symbol] = {}
         self._next_handle = 0x1000
         self._next_offset = 0
+        self._served: dict[str, object] = {}
 
     def add(self, name: str, plc_type: str, *, writable: bool) -> None:
         ads_type, size, _, _ = _layout(plc_type)
@@ -121,6 +128,31 @@ class SymbolTable:
             return
         values = list(value) if n > 1 else [value]
         sym.value[:] = struct.pack("<" + fmt[1] * n, *values)
+
+    def serve_as(self, name: str, fn) -> None:
+        """Make ADS reads of ``name`` return ``fn(true_value)`` (``None``: the true value again).
+
+        ``fn`` runs under :attr:`lock`, at every ADS read of the variable (by handle, offset
+        or sum read), and returns a value of the variable's type.
+        """
+        if name.lower() not in self._by_name:
+            raise KeyError(name)
+        if fn is None:
+            self._served.pop(name.lower(), None)
+        else:
+            self._served[name.lower()] = fn
+
+    def served_bytes(self, sym: Symbol) -> bytes:
+        """What an ADS client reads of ``sym`` now: its bytes, or its served value's."""
+        fn = self._served.get(sym.name.lower())
+        if fn is None:
+            return bytes(sym.value)
+        true = bytes(sym.value)
+        value = fn(self.get(sym.name))
+        self.set(sym.name, value)
+        served = bytes(sym.value)
+        sym.value[:] = true
+        return served
 
     # ------------------------------------------------------------ ADS symbol services
     def lookup(self, raw_name: bytes) -> Symbol | None:
@@ -194,7 +226,7 @@ class _Handler(AbstractHandler):
             return ADSERR["INVALIDGRP"], b""
         if length > sym.size:
             return ADSERR["INVALIDSIZE"], b""
-        return 0, bytes(sym.value[:length])
+        return 0, self.table.served_bytes(sym)[:length]
 
     def _read(self, group: int, offset: int, length: int) -> bytes:
         err, payload = self._value(group, offset, length)

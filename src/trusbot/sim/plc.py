@@ -12,8 +12,16 @@ switches, needle first); a twin on a :class:`~trusbot.twin.clock.WallClock` move
 in real time by itself, one on the manual clock is advanced by the task.
 
 Faults are injected with :meth:`SimulatedPlc.inject`: a drive fault during the
-next move, the link dropping, the PLC's watchdog going stale, a homing switch
-that never trips.
+next move or homing, the link dropping, the PLC's watchdog going stale, a homing
+switch that never trips. The faults that lie about what the PLC says (encoders,
+flags, acknowledgements) and the stops of the panel and of an HMI are injected
+below any PLC program, by :mod:`trusbot.sim.injection`.
+
+What this PLC reads of the twin's axes, so that another PLC program on the same
+axes keeps the same hooks: :meth:`VirtualRobot.read_joints` (the encoders),
+:attr:`VirtualRobot.fault` (a drive's fault), :meth:`VirtualRobot.take_panel_stop`
+(the machine panel's stop input: the running command ends in error
+``PlcError.STOPPED``, the axes already stopped by the panel).
 """
 
 from __future__ import annotations
@@ -30,11 +38,15 @@ from ..errors import ConfigError, EmergencyStopError, HardwareFault, InterlockEr
 from ..params import JOINT_NAMES
 from ..twin.robot import VirtualRobot
 from .ads_server import AdsDevice, SymbolTable
+from .injection import INJECTED_FAULTS, FaultInjector
 
-__all__ = ["SimulatedPlc", "FAULTS", "DEFAULT_NET_ID"]
+__all__ = ["SimulatedPlc", "FAULTS", "PLC_FAULTS", "DEFAULT_NET_ID"]
 
-#: Faults :meth:`SimulatedPlc.inject` knows.
-FAULTS = ("drive_fault", "link_drop", "plc_watchdog_stale", "homing_switch")
+#: Faults of this PLC program and of its link and axes.
+PLC_FAULTS = ("drive_fault", "link_drop", "plc_watchdog_stale", "homing_switch")
+#: Faults :meth:`SimulatedPlc.inject` knows: its own, and those below any PLC program
+#: (:data:`trusbot.sim.injection.INJECTED_FAULTS`).
+FAULTS = (*PLC_FAULTS, *INJECTED_FAULTS)
 #: The AMS net id the simulator answers as (any id reaches it; this one is printed).
 DEFAULT_NET_ID = "127.0.0.1.1.1"
 #: TwinCAT 3's first PLC runtime.
@@ -49,6 +61,7 @@ class _Running:
     word: Command
     started: float  # wall clock
     expected_s: float
+    fault_after_s: float = 0.0  # wall seconds after which an armed drive fault strikes (half-way)
 
 
 class SimulatedPlc:
@@ -92,6 +105,7 @@ class SimulatedPlc:
         self.table.set(name("nInterfaceVersion"), INTERFACE_VERSION)
         self.device = AdsDevice(self.table, host="127.0.0.1", port=port)
         self.host = "127.0.0.1"
+        self.injector = FaultInjector(self.table, robot, self.device, net_id=net_id)
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._task, daemon=True, name="plc-task")
         self._ack = 0
@@ -115,9 +129,11 @@ class SimulatedPlc:
             self._publish()
         self.device.start()
         self._thread.start()
+        self.injector.start()
         return self
 
     def close(self) -> None:
+        self.injector.close()
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout=2.0)
@@ -130,20 +146,25 @@ class SimulatedPlc:
         self.close()
 
     # ------------------------------------------------------------------ fault injection
-    def inject(self, fault: str, *, axis: int = 3, refuse_s: float = 0.5) -> None:
+    def inject(self, fault: str, *, axis: int = 3, refuse_s: float = 0.5, arg: str | None = None) -> None:
         """Inject a fault (one of :data:`FAULTS`).
 
         Parameters
         ----------
         fault : str
             ``drive_fault``: the drive of ``axis`` (1..8) faults half-way through the
-            next move (at once if one is under way). ``link_drop``: every ADS link is
+            next move or homing (of the one under way, if it is not yet half-way). ``link_drop``: every ADS link is
             closed and new ones are refused for ``refuse_s`` seconds.
             ``plc_watchdog_stale``: the PLC's watchdog counter stops (a hung task).
             ``homing_switch``: the switch of ``axis`` never trips at the next homing.
+            The faults of :data:`~trusbot.sim.injection.INJECTED_FAULTS` go to
+            :attr:`injector` with ``arg`` (their ``--inject`` argument).
         """
         if fault not in FAULTS:
             raise ConfigError(f"unknown fault {fault!r}: one of {', '.join(FAULTS)}")
+        if fault in INJECTED_FAULTS:
+            self.injector.arm(fault, arg)
+            return
         if not 1 <= axis <= AXES:
             raise ConfigError(f"axis {axis} is not in 1..{AXES}")
         if fault == "link_drop":
@@ -160,6 +181,7 @@ class SimulatedPlc:
         with self._injected_lock:
             self._pending.clear()
         self.robot.repair_switches()
+        self.injector.clear()
 
     def home_at_once(self) -> None:
         """Home the twin now, skipping the timed homing (a test or demo that starts homed)."""
@@ -215,6 +237,10 @@ class SimulatedPlc:
             self.robot.emergency_stop()
             if self._running is not None:
                 self._finish(PlcError.ESTOP_LATCHED, "emergency stop: axes stopped")
+        # the machine's panel: its stop halted the axes; the running command ends not done
+        if self.robot.take_panel_stop() and self._running is not None:
+            self._finish(PlcError.STOPPED, f"command {self._ack} stopped from the machine's panel "
+                         "before it ended: axes stopped")
         # a new command
         cmd_id = t.get(name("nCmdId"))
         if cmd_id != self._ack:
@@ -269,7 +295,9 @@ class SimulatedPlc:
                 return self._finish(PlcError.UNKNOWN_COMMAND, f"nAxisMask = 16#{mask:X}: this PLC homes "
                                     "all eight axes together (16#FF), the needle first")
             self.robot.home(wait=False)
-            self._running = _Running(Command.HOME, now, 0.0)
+            end = self.robot.motion_end_s()
+            homing_s = self._wall_s(end - self.robot.time_s) if end is not None else 0.0
+            self._running = _Running(Command.HOME, now, 0.0, 0.5 * homing_s)
             t.set(name("bBusy"), True)
             return
         target = np.asarray(t.get(name("aTargetPos")), float)
@@ -284,7 +312,7 @@ class SimulatedPlc:
             return self._finish(PlcError.MECHANISM, str(exc))
         except InterlockError as exc:
             return self._finish(PlcError.INTERLOCK if homed else PlcError.NOT_HOMED, str(exc))
-        self._running = _Running(Command.MOVE, now, self._wall_s(duration))
+        self._running = _Running(Command.MOVE, now, self._wall_s(duration), 0.5 * self._wall_s(duration))
         t.set(name("fExpectedDurationS"), self._running.expected_s)
         t.set(name("bBusy"), True)
 
@@ -293,13 +321,14 @@ class SimulatedPlc:
         if r is None:
             return
         fault = pending.get("drive_fault")
-        # a drive faults while its axes turn: half-way through a move that takes time
-        if r.word == Command.MOVE and fault and r.expected_s > 0 and now - r.started >= 0.5 * r.expected_s:
+        # a drive faults while its axes turn: half-way through a move or a homing that takes time
+        if fault and r.fault_after_s > 0 and now - r.started >= r.fault_after_s:
             axis = fault["axis"]
             with self._injected_lock:
                 self._pending.pop("drive_fault", None)
+            what = "the move" if r.word == Command.MOVE else "homing"
             self._halt(1 << (axis - 1), PlcError.DRIVE_FAULT,
-                       f"drive of axis {axis} ({JOINT_NAMES[axis - 1]}) faulted during the move "
+                       f"drive of axis {axis} ({JOINT_NAMES[axis - 1]}) faulted during {what} "
                        "(simulated Elmo fault): axes stopped")
             return
         if self.robot.is_moving():

@@ -18,6 +18,12 @@ Rules it keeps, beyond :func:`trusbot.safety.check_move`:
   (inside the joint limits and short of the true singular Δ).
 - A command inside the limits ends inside them: the drive stops at the nearest
   encoder count inside the limits.
+
+Fault hooks at the axis level, for any PLC program that drives these axes (the Python PLC
+of :mod:`trusbot.sim.plc`, the Structured Text one): :meth:`VirtualRobot.inject_fault` (a
+drive fault: motion stops), :meth:`VirtualRobot.break_switch` (a homing switch that never
+trips), :meth:`VirtualRobot.panel_stop` (the machine's own stop button: the axes stop and
+the panel's input :meth:`VirtualRobot.take_panel_stop` is set for the PLC to read).
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..errors import (ConfigError, DriverError, DriverTimeoutError, EmergencyStopError, HardwareFault,
-                      InterlockError, TrusbotError)
+                      InterlockError, MoveNotArrivedError, TrusbotError)
 from ..kinematics.assembly import needle_axis
 from ..kinematics.needle import needle_tip
 from ..kinematics.probe import probe_point
@@ -168,6 +174,8 @@ class VirtualRobot:
         self._estop = False
         self._fault: str | None = None
         self._dead_switches: set[int] = set()
+        self._panel_stop = False
+        self._goal: np.ndarray | None = None  # the last commanded move's target, until stopped
         self._moves: list[_Move] = []
         self._true = self.truth  # refined by homing's sub-count phase (see home())
         self._approach = np.ones(4)
@@ -293,6 +301,7 @@ class VirtualRobot:
             self._check_true_mechanism(goal)
             duration = self._duration(self._q, goal)
             self._moves.append(_Move(self._q.copy(), goal, self.time_s, duration))
+            self._goal = goal
         if wait:
             self.wait()
             self._check_arrived(goal)
@@ -306,7 +315,8 @@ class VirtualRobot:
             q = self.read_joints()
             if not np.array_equal(q, goal):
                 off = [JOINT_NAMES[i] for i in np.flatnonzero(q != goal)]
-                raise DriverError(f"the move was stopped before its target ({', '.join(off)} short of it)")
+                raise MoveNotArrivedError(f"the move was stopped before its target ({', '.join(off)} "
+                                          "short of it)", cause="stopped")
 
     def _check_unhomed_retraction(self, current: np.ndarray, target: np.ndarray) -> None:
         """Before homing only a needle-only retraction may move (a needle left in at a stop)."""
@@ -364,6 +374,15 @@ class VirtualRobot:
         with self._lock:
             self._finish_if_done()
             self._check_fault()
+            goal = self._goal
+        if goal is not None and not self.is_moving():
+            self._check_arrived(goal)  # a move that ended short (the panel's stop) did not arrive
+            self._goal = None
+
+    def motion_end_s(self) -> float | None:
+        """Simulated time at which all present motion (every homing segment) ends; None when still."""
+        with self._lock:
+            return self._end_time()
 
     def _end_time(self) -> float | None:
         self._finish_if_done()
@@ -376,6 +395,7 @@ class VirtualRobot:
         """Stop where the robot is now; an unfinished homing leaves it not homed."""
         with self._lock:
             self._halt()
+            self._goal = None
 
     def _halt(self) -> None:
         q = self.read_joints()
@@ -385,11 +405,14 @@ class VirtualRobot:
     def emergency_stop(self) -> None:
         with self._lock:
             self._halt()
+            self._goal = None
             self._estop = True
 
     def reset(self) -> None:
         with self._lock:
             self._halt()
+            self._goal = None
+            self._panel_stop = False
             self._estop = False
             self._fault = None
             self._homed = False
@@ -420,6 +443,20 @@ class VirtualRobot:
         with self._lock:
             self._halt()
             self._fault = message
+
+    def panel_stop(self) -> None:
+        """The machine's own stop button: the axes stop where they are (an unfinished homing
+        leaves the robot not homed), and the panel's input stays set until the PLC reads it
+        (:meth:`take_panel_stop`). Not a fault: new moves are allowed."""
+        with self._lock:
+            self._halt()
+            self._panel_stop = True
+
+    def take_panel_stop(self) -> bool:
+        """Whether the panel's stop was pressed since the last call (the PLC's input, read once)."""
+        with self._lock:
+            pressed, self._panel_stop = self._panel_stop, False
+            return pressed
 
     def break_switch(self, joint: int | str) -> None:
         """Simulate a homing switch that never trips: homing then ends in a fault."""
