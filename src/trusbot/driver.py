@@ -28,14 +28,72 @@ Rules every implementation keeps (DESIGN.md §9)
 
 from __future__ import annotations
 
+import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol, runtime_checkable
 
 import numpy as np
 
+from .errors import ConfigError
+
 if TYPE_CHECKING:  # the interface sits below params in the layers; only its type is named
     from .params import RobotGeometry
 
-__all__ = ["RobotDriver"]
+__all__ = ["RobotDriver", "MotionBounds", "AXIS_SPEEDS"]
+
+#: The axes' configured speeds, rad/s or mm/s, JOINT_NAMES order: what the robot's drives are
+#: set to (and the twin's, :class:`trusbot.twin.robot.DriveConfig`).
+AXIS_SPEEDS = (0.5, 10.0, 0.8, 0.8, 0.8, 0.8, 3.0, 5.0)
+
+
+@dataclass(frozen=True)
+class MotionBounds:
+    """How long a move or a homing may take at most: trusbot's own bound, never the PLC's word.
+
+    A move of ``Δq`` (8,) takes ``max_k |Δq_k| / speed_k`` at the axes' configured speeds;
+    the bound is that times ``factor`` plus ``margin_s``. Homing (needle alone, then the rest,
+    each to its switch and back to home) is bounded by each group's slowest axis crossing its
+    whole travel twice (a disc: a turn; a serial joint: its limits' range), summed, times
+    ``factor`` plus ``margin_s``.
+
+    Attributes
+    ----------
+    speeds : tuple of 8 float
+        rad/s or mm/s, > 0 (the slowest the drives are configured to move).
+    factor : float
+        Slack on the duration, >= 1.
+    margin_s : float
+        Added, s (start-up latency of the drives and the PLC).
+    """
+
+    speeds: tuple[float, ...] = AXIS_SPEEDS
+    factor: float = 1.5
+    margin_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        if len(self.speeds) != 8 or not all(math.isfinite(v) and v > 0 for v in self.speeds):
+            raise ConfigError(f"MotionBounds.speeds {self.speeds} needs 8 finite speeds > 0 (rad/s, mm/s)")
+        if not (math.isfinite(self.factor) and self.factor >= 1.0):
+            raise ConfigError(f"MotionBounds.factor = {self.factor} must be a finite number >= 1")
+        if not (math.isfinite(self.margin_s) and self.margin_s >= 0.0):
+            raise ConfigError(f"MotionBounds.margin_s = {self.margin_s} s must be finite and >= 0")
+
+    def move_s(self, start: np.ndarray, target: np.ndarray) -> float:
+        """The longest a move from ``start`` to ``target`` (8,) may take, s.
+
+        >>> round(MotionBounds().move_s(np.zeros(8), np.r_[np.zeros(7), 50.0]), 6)  # 10 s at 5 mm/s
+        17.0
+        """
+        travel = np.abs(np.asarray(target, float).reshape(8) - np.asarray(start, float).reshape(8))
+        return self.factor * float(np.max(travel / np.asarray(self.speeds))) + self.margin_s
+
+    def homing_s(self, geometry: RobotGeometry) -> float:
+        """The longest homing may take, s: the needle alone, then the other seven axes."""
+        spans = np.array([np.ptp(geometry.probe.rotation_limits_rad), np.ptp(geometry.probe.translation_limits_mm),
+                          *(2 * math.pi,) * 4, np.ptp(geometry.needle.rotation_limits_rad),
+                          np.ptp(geometry.needle.insertion_limits_mm)])
+        crossing = 2.0 * spans / np.asarray(self.speeds)
+        return self.factor * float(crossing[7] + crossing[:7].max()) + self.margin_s
 
 
 @runtime_checkable
@@ -76,26 +134,38 @@ class RobotDriver(Protocol):
     def move_joints(self, target: np.ndarray, *, wait: bool = True) -> float:
         """Start a synchronised move to ``target`` (8,); return its expected duration, s.
 
-        With ``wait`` the call returns when the move has reached ``target``; a move
-        stopped on the way (from another thread) raises
-        :class:`~trusbot.errors.EmergencyStopError` or :class:`~trusbot.errors.DriverError`,
-        never returns as if it had arrived. Raises
-        :class:`~trusbot.errors.JointLimitError`, :class:`~trusbot.errors.InterlockError`
-        (and its subclasses) and moves nothing when a rule refuses.
+        With ``wait`` the call returns only when the move has arrived: the controller says
+        done for this move's command and the encoders read ``target`` within their
+        resolution. Anything else raises and never returns as if it had arrived: a stop on
+        the way (the machine's panel, another client's STOP, :meth:`stop` from another
+        thread: :class:`~trusbot.errors.MoveNotArrivedError`), an emergency stop
+        (:class:`~trusbot.errors.EmergencyStopError`), a fault or a reading that cannot be
+        believed (:class:`~trusbot.errors.HardwareFault`,
+        :class:`~trusbot.errors.ReadingFault`), a lost link
+        (:class:`~trusbot.errors.DriverLinkError`), no acknowledgement or no end within
+        trusbot's own bound (:class:`~trusbot.errors.DriverTimeoutError`, after a STOP).
+        Raises :class:`~trusbot.errors.JointLimitError`, :class:`~trusbot.errors.InterlockError`
+        (and its subclasses) and moves nothing when a rule refuses, or when the previous
+        move ended without arriving and nobody called :meth:`wait` to hear why.
         """
 
     def read_joints(self) -> np.ndarray:
         """Present joint values from the encoders, shape (8,), rad and mm."""
 
     def is_moving(self) -> bool:
-        """Whether a move is under way."""
+        """Whether a move or homing is under way: its command has not ended (whatever a
+        late ``bMoving`` says) or an axis moves. When it turns False, :meth:`wait` says
+        whether the move arrived."""
 
     def wait(self, timeout_s: float | None = None) -> None:
-        """Block until the present move has ended (at once when none is under way).
+        """Block until the present (or last) move has ended; return only if it arrived.
 
-        Raises :class:`~trusbot.errors.DriverTimeoutError` after ``timeout_s``
-        (None: the move's expected duration plus a margin the driver chooses) and
-        :class:`~trusbot.errors.HardwareFault` when the move ends in a fault.
+        Returns at once when no move is under way and the last one arrived (or was
+        stopped by this driver's :meth:`stop`, which its caller knows of). Raises as
+        :meth:`move_joints` with ``wait`` does when the move ended any other way, and
+        :class:`~trusbot.errors.DriverTimeoutError` (after a STOP) when it has not ended
+        after ``timeout_s`` (None: the driver's own bound from the move's length and the
+        axes' speeds, :class:`MotionBounds`; never a duration the controller sends).
         """
 
     def stop(self) -> None:

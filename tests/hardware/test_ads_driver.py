@@ -13,9 +13,9 @@ pyads = pytest.importorskip("pyads")
 
 from trusbot.drivers.ads import AdsRobot, parse_ads_url  # noqa: E402
 from trusbot.drivers.plc_interface import FAULT_WATCHDOG_BIT, Command, name  # noqa: E402
-from trusbot.errors import (ConfigError, DriverConnectionError, DriverError,  # noqa: E402
+from trusbot.errors import (ConfigError, DriverConnectionError, DriverError, DriverLinkError,  # noqa: E402
                             DriverTimeoutError, EmergencyStopError, HardwareFault, InterlockError,
-                            JointLimitError)
+                            JointLimitError, MoveNotArrivedError, PlcUnreachableError, ReadingFault)
 from trusbot.sim.ads_server import AdsDevice, SymbolTable  # noqa: E402
 from trusbot.sim.plc import SimulatedPlc  # noqa: E402
 from trusbot.twin.robot import VirtualRobot  # noqa: E402
@@ -214,15 +214,17 @@ def test_plc_stops_the_axes_when_trusbots_watchdog_goes_stale():
         plc.close()
 
 
-def test_link_drop_is_a_fault_until_reconnect_and_reset(plc, homed):
+def test_link_drop_is_a_fault_until_the_driver_reconnects_by_itself_and_reset(plc, homed):
+    """ADS error -1 of a dropped link is a DriverLinkError (was a plain DriverError under load);
+    the driver reconnects by itself (before: reconnect() by hand), the fault stays until reset."""
     plc.inject("link_drop", refuse_s=0.3)
-    with pytest.raises(DriverConnectionError, match=r"ADS error \d+"):
+    with pytest.raises(DriverLinkError, match=r"link to the PLC at ads://[\d.]+:851@127.0.0.1:\d+ lost"):
         for _ in range(100):
             homed.read_joints()
             time.sleep(0.01)  # pacing of the reads that must meet the dropped link (raises, not waits)
-    assert "link to the PLC lost" in homed.fault
-    wait_until(lambda: _try(homed.reconnect), timeout_s=5.0, what="reconnect")
-    with pytest.raises(HardwareFault, match="link to the PLC lost"):
+    assert "link to the PLC at" in homed.fault
+    wait_until(lambda: homed.connected, timeout_s=10.0, what="the driver reconnected by itself")
+    with pytest.raises(HardwareFault, match="link to the PLC at .* lost"):
         homed.move_joints(homed.read_joints())  # nothing moves by itself after a fault
     homed.reset()
     homed.home()
@@ -259,8 +261,10 @@ def test_a_plc_without_the_interface_is_refused_on_connect():
 def test_no_plc_at_the_address():
     with AdsDevice(SymbolTable()) as device:
         port = device.tcp_port
-    with pytest.raises(DriverConnectionError, match=r"cannot open .*ADS error \d+"):
+    with pytest.raises(PlcUnreachableError, match=rf"cannot reach the PLC at ads://127.0.0.1.1.2:851@127.0.0.1:{port}"
+                       r": ADS error \d+"):  # the URL keeps its port; not "link lost": never reached
         AdsRobot(f"ads://127.0.0.1.1.2:851@127.0.0.1:{port}", request_timeout_s=0.3)
+    assert issubclass(PlcUnreachableError, DriverConnectionError)
 
 
 def test_a_plc_task_that_does_not_acknowledge_times_out():
@@ -351,3 +355,183 @@ def test_a_plc_reporting_an_impossible_resolution_is_refused_on_connect(plc):
     plc.table.set(name("aResolution"), [-1.0] * 8)
     with pytest.raises(DriverError, match="aResolution"):
         AdsRobot(plc.url, watchdog_timeout_s=3.0)
+
+
+# ---------------------------------------------------------------- issue 19: arrival measured, never assumed
+@pytest.fixture
+def slow():
+    """A PLC at twice real time: a 1-rad disc move takes 0.6 s of wall time."""
+    with SimulatedPlc(VirtualRobot(rng=3), time_scale=2.0, watchdog_timeout_s=3.0) as p:
+        p.home_at_once()
+        r = AdsRobot(p.url, watchdog_timeout_s=3.0, frozen_s=0.15)
+        yield p, r
+        r.close()
+
+
+def _stopped_short(plc, target, axis=2):
+    """The twin's true axes stand still, short of the target."""
+    q = plc.robot.read_joints()
+    wait_until(lambda: not plc.robot.is_moving(), 3.0, "the axes stopped")
+    return abs(plc.robot.read_joints()[axis] - target[axis]) > 0.05 and np.allclose(q[:2], target[:2])
+
+
+def test_a_stop_from_the_machine_panel_is_not_an_arrival(slow):
+    plc, r = slow
+    plc.inject("panel_stop")
+    target = _disc_move(r.read_joints(), 1.0)
+    with pytest.raises(MoveNotArrivedError, match=r"error 11 STOPPED.*panel"):
+        r.move_joints(target)
+    assert _stopped_short(plc, target) and r.fault is None  # a stop, not a fault: new moves allowed
+    r.move_joints(target)
+    assert np.all(np.abs(r.read_joints() - target) <= r.resolution)
+
+
+def test_a_stop_from_a_second_ads_client_is_not_an_arrival(slow):
+    """Before: nAckId changed to the HMI's STOP and wait() returned as if arrived."""
+    plc, r = slow
+    plc.inject("hmi_stop")
+    target = _disc_move(r.read_joints(), 1.0)
+    with pytest.raises(MoveNotArrivedError, match=r"stopped by command \d+ \(STOP\) that trusbot did not send"):
+        r.move_joints(target)
+    assert _stopped_short(plc, target)
+    r.move_joints(target)  # the HMI's id does not collide with the driver's next one
+
+
+def test_done_without_arrival_is_a_fault_and_stops_the_axes(slow):
+    """Before: bDone was taken as arrival while the axes still moved."""
+    plc, r = slow
+    plc.inject("done_early")
+    target = _disc_move(r.read_joints(), 1.0)
+    with pytest.raises(ReadingFault, match=r"reports command \d+ \(MOVE\) done, but the encoders read theta_t"):
+        r.move_joints(target)
+    assert _stopped_short(plc, target)  # the STOP reached the axes that were still going
+    assert "bDone contradicts the encoders" in r.fault
+    with pytest.raises(HardwareFault, match="reset"):
+        r.move_joints(target)
+
+
+def test_a_late_moving_flag_does_not_end_the_move(plc, homed):
+    plc.inject("moving_flag_late", arg="300")
+    target = _disc_move(homed.read_joints(), 1.0)
+    homed.move_joints(target, wait=False)
+    assert not homed.status().moving  # the PLC's flag says still
+    assert homed.is_moving()          # the command has not ended
+    homed.wait()
+    assert np.all(np.abs(homed.read_joints() - target) <= homed.resolution)
+
+
+@pytest.mark.parametrize("fault", ["encoder_nan", "encoder_inf", "encoder_negative"])
+def test_an_impossible_needle_reading_is_a_fault_and_holds_the_positioner(plc, homed, fault):
+    """Before: a NaN or negative needle passed check_move and positioner MOVEs were sent."""
+    q = homed.read_joints()
+    q[7] = 30.0
+    homed.move_joints(q)
+    sent = plc.table.get(name("nCmdId"))
+    plc.inject(fault)
+    wait_until(lambda: homed.fault is not None, 3.0, "the driver saw the reading")
+    assert "needle_insertion_mm" in homed.fault
+    with pytest.raises((ReadingFault, HardwareFault)):
+        homed.move_joints(_disc_move(q))
+    with pytest.raises(ReadingFault, match="needle_insertion_mm"):
+        homed.read_joints()
+    assert plc.table.get(name("nCmdWord")) != Command.MOVE or plc.table.get(name("nCmdId")) == sent
+    np.testing.assert_allclose(plc.robot.read_joints()[2:6], q[2:6])  # the positioner never moved
+
+
+def test_a_frozen_encoder_is_a_fault_and_stops_the_move(slow):
+    plc, r = slow
+    plc.inject("encoder_frozen")  # the needle's
+    target = r.read_joints()
+    target[7] = 20.0  # 4 s at 5 mm/s: 2 s here
+    with pytest.raises(ReadingFault, match=r"axis 8 \(needle_insertion_mm\) reads 0 unchanged .* frozen"):
+        r.move_joints(target)
+    assert _stopped_short(plc, target, axis=7)
+
+
+def test_a_command_never_acknowledged_is_stopped(slow):
+    """Before: 'nothing assumed done' while the move ran on; now a STOP goes out first."""
+    plc, r = slow
+    r.ack_timeout_s = 0.1
+    plc.inject("ack_never")
+    target = _disc_move(r.read_joints(), 1.0)
+    with pytest.raises(DriverTimeoutError, match=r"did not acknowledge command \d+ \(MOVE\).*a stop was sent"):
+        r.move_joints(target)
+    assert _stopped_short(plc, target)
+    assert r.stops[-1].stop_acked is not None and "acknowledge" in r.fault
+
+
+@pytest.mark.parametrize("duration", ["nan", "huge", "negative"])
+def test_an_absurd_expected_duration_is_not_believed(slow, duration):
+    """Before: a NaN or 1e12-s duration made wait() wait forever."""
+    plc, r = slow
+    plc.inject("done_never", arg=duration)
+    target = _disc_move(r.read_joints(), 1.0)
+    with pytest.raises(ReadingFault, match=r"expects command \d+ \(MOVE\) to take .* s, not a duration"):
+        r.move_joints(target)
+    assert _stopped_short(plc, target)
+
+
+def test_done_never_times_out_on_trusbots_own_bound(plc):
+    r = AdsRobot(plc.url, watchdog_timeout_s=3.0, move_margin_s=0.2)
+    try:
+        r.home()
+        plc.inject("done_never")
+        target = _disc_move(r.read_joints(), 0.2)  # 0.25 s at 0.8 rad/s: bound 0.575 s
+        t0 = time.monotonic()
+        with pytest.raises(DriverTimeoutError, match=r"within 0.57 s, trusbot's bound"):
+            r.move_joints(target)
+        assert time.monotonic() - t0 < 5.0
+        assert "trusbot's bound" in r.fault and not plc.robot.is_moving()
+    finally:
+        r.close()
+
+
+def test_a_drive_fault_during_homing(plc, robot):
+    plc.inject("drive_fault", axis=3)
+    with pytest.raises(HardwareFault, match=r"axis 3 \(theta_t1_rad\) faulted during homing"):
+        robot.home()
+    assert not robot.homed
+
+
+def test_a_stale_plc_watchdog_stops_the_move(slow):
+    """Before: the driver raised but sent no STOP; the move ran on."""
+    plc, r = slow
+    r.watchdog_timeout_s = 0.2
+    target = _disc_move(r.read_joints(), 1.5)
+    r.move_joints(target, wait=False)
+    plc.inject("plc_watchdog_stale")
+    with pytest.raises(HardwareFault, match="watchdog counter has not changed"):
+        r.wait()
+    assert _stopped_short(plc, target)
+
+
+def test_a_fresh_driver_sees_a_stale_plc_watchdog_before_any_move(plc):
+    """Before: a new process saw no fault for a second and moved (collect --resume took 9-10 poses)."""
+    plc.home_at_once()
+    plc.inject("plc_watchdog_stale")
+    with AdsRobot(plc.url, watchdog_timeout_s=0.3) as r:
+        assert "watchdog counter stood still" in r.fault
+        with pytest.raises(HardwareFault, match="watchdog"):
+            r.move_joints(_disc_move(r.read_joints()))
+
+
+def test_a_link_lost_during_a_move_is_stopped_when_it_is_back():
+    """Before: the driver never reconnected and the move ran on to its end unwatched."""
+    with SimulatedPlc(VirtualRobot(rng=3), time_scale=1.0, watchdog_timeout_s=10.0) as plc, \
+            AdsRobot(plc.url, watchdog_timeout_s=3.0) as r:
+        plc.home_at_once()
+        _link_lost_during_a_move(plc, r)
+
+
+def _link_lost_during_a_move(plc, r):
+    target = _disc_move(r.read_joints(), 3.0)  # 3.75 s
+    r.move_joints(target, wait=False)
+    wait_until(lambda: plc.robot.read_joints()[2] > target[2] - 2.9, 3.0, "moving")
+    plc.inject("link_drop", refuse_s=0.2)
+    with pytest.raises(DriverLinkError, match=r"during command \d+ \(MOVE\)"):
+        r.wait()
+    wait_until(lambda: r.connected and r.stops[-1].stop_acked is not None, 10.0, "reconnected and stopped")
+    assert _stopped_short(plc, target) and "during command" in r.fault
+    r.reset()
+    r.home()
+    r.move_joints(target)

@@ -29,7 +29,9 @@ import struct
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 from pyads import constants as c
 from pyads.testserver import AdsTestServer
@@ -99,7 +101,7 @@ class SymbolTable:
         self._handles: dict[int, Symbol] = {}
         self._next_handle = 0x1000
         self._next_offset = 0
-        self._served: dict[str, object] = {}
+        self._served: dict[str, Callable[[Any], Any]] = {}
 
     def add(self, name: str, plc_type: str, *, writable: bool) -> None:
         ads_type, size, _, _ = _layout(plc_type)

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..driver import AXIS_SPEEDS
 from ..errors import (ConfigError, DriverError, DriverTimeoutError, EmergencyStopError, HardwareFault,
                       InterlockError, MoveNotArrivedError, TrusbotError)
 from ..kinematics.assembly import needle_axis
@@ -85,7 +86,7 @@ class DriveConfig:
     gear_ratio: float = 29.0
     belt_ratio: float = 3.0
     linear_mm_per_count: float = 0.001
-    velocity_limits: tuple[float, ...] = (0.5, 10.0, 0.8, 0.8, 0.8, 0.8, 3.0, 5.0)
+    velocity_limits: tuple[float, ...] = AXIS_SPEEDS
     switch: tuple[float, ...] = (_deg(-10.0), -5.0, _deg(60.0), _deg(100.0), _deg(60.0), _deg(100.0),
                                  _deg(-10.0), 0.0)
     home_offset: tuple[float, ...] = (_deg(10.0), 5.0, _deg(10.0), _deg(10.0), _deg(10.0), _deg(10.0),
