@@ -27,10 +27,11 @@ from pathlib import Path
 import numpy as np
 
 from .driver import RobotDriver
-from .errors import ConfigError, DataFileError, TrackerError
+from .errors import ConfigError, DataFileError, TrackerError, TrusbotError
 from .io.measurements import ASSEMBLY_COLUMNS, STAGE_COLUMNS, format_table, measurement_tags, read_table
 from .kinematics.stage import stage_ik
 from .params import STAGE_JOINTS, STAGE_NAMES, Calibration
+from .safety import needle_inserted
 from .progress import Progress
 from .trackers import Tracker
 from .protocols import (AssemblyProtocol, StageProtocol, assembly_protocol, read_stage_protocol,
@@ -237,20 +238,38 @@ def _settle(robot: RobotDriver, seconds: float) -> None:
         time.sleep(seconds)
 
 
-def _ready(robot: RobotDriver, *, reset: bool) -> np.ndarray:
-    """A homed robot with the needle retracted; faults are cleared only when asked."""
+def _ready(robot: RobotDriver, *, reset: bool, resume: bool) -> np.ndarray:
+    """A homed robot with the needle retracted; faults are cleared only when asked.
+
+    A robot that reports a fault or a latched emergency stop is refused; so is one that is
+    not homed when a collection is resumed (it stopped in a fault, or someone reset it: the
+    operator re-homes it with --reset). A fresh collection homes a robot that is not homed.
+    """
     if robot.fault is not None or robot.estop_latched:
         if not reset:
             raise ConfigError(f"the robot reports {robot.fault or 'a latched emergency stop'}: "
                               "clear the cause, then run again with --reset (resets and homes)")
         robot.reset()
-    if not robot.homed:
+        robot.home()
+    elif not robot.homed:
+        if resume and not reset:
+            raise ConfigError("the robot is not homed: a resumed collection does not home it by itself "
+                              "(it may have stopped in a fault); check it, then run again with --reset "
+                              "(resets and homes)")
         robot.home()
     q = robot.read_joints()
-    if q[7] != 0.0:
+    if needle_inserted(q):
         q[7] = 0.0
         robot.move_joints(q)
     return robot.read_joints()
+
+
+def _stop_on_error(robot: RobotDriver) -> None:
+    """A collection that ends in an error leaves nothing moving (the driver has stopped a fault)."""
+    try:
+        robot.stop()
+    except TrusbotError:
+        pass
 
 
 def _measure(robot: RobotDriver, tracker: Tracker, tools: tuple[str, ...], options: CollectOptions,
@@ -302,7 +321,7 @@ def collect_stage(robot: RobotDriver, tracker: Tracker, stage: str, protocol: St
     before, rejected, n = f.done, 0, len(protocol)
     try:
         if before < n:
-            q = _ready(robot, reset=reset)
+            q = _ready(robot, reset=reset, resume=resume and before > 0)
         for i in range(before, n):
             if protocol.approach_rad > 0:
                 q[idx] = commanded[i] - protocol.approach_rad
@@ -320,6 +339,9 @@ def collect_stage(robot: RobotDriver, tracker: Tracker, stage: str, protocol: St
             f.append(row)
             if progress:
                 progress(i + 1, n)
+    except TrusbotError:
+        _stop_on_error(robot)
+        raise
     finally:
         f.close()
     return CollectResult(str(out), n, before, f.done - before, rejected, time.monotonic() - start)
@@ -359,7 +381,7 @@ def collect_assembly(robot: RobotDriver, tracker: Tracker, protocol: AssemblyPro
     before, rejected, n = f.done, 0, len(protocol)
     try:
         if before < n:
-            q = _ready(robot, reset=reset)
+            q = _ready(robot, reset=reset, resume=resume and before > 0)
         for i in range(before, n):
             top = stage_ik(protocol.top_points[i], g.top, cal.top, branch="negative", current=q[2:4],
                            stage_name="top stage")
@@ -380,6 +402,9 @@ def collect_assembly(robot: RobotDriver, tracker: Tracker, protocol: AssemblyPro
             f.append(row)
             if progress:
                 progress(i + 1, n)
+    except TrusbotError:
+        _stop_on_error(robot)
+        raise
     finally:
         f.close()
     return CollectResult(str(out), n, before, f.done - before, rejected, time.monotonic() - start)

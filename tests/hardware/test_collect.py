@@ -177,3 +177,18 @@ def test_the_file_is_tagged_and_calibrate_refuses_it_for_the_other_stage(tmp_pat
     assert read_stage_csv(tmp_path / "top.csv", stage="top").tags["protocol"] == "radial-12"
     with pytest.raises(DataFileError, match="measurements of the top stage"):
         read_stage_csv(tmp_path / "top.csv", stage="bottom")
+
+
+def test_a_resumed_collection_does_not_home_a_robot_that_is_not_homed(tmp_path):
+    """Before: --resume homed a robot that had been reset after a fault and moved on by itself."""
+    out = tmp_path / "top.csv"
+    robot = VirtualRobot(rng=1)
+    with pytest.raises(KeyboardInterrupt):
+        _run(robot, Flaky(TwinTracker(robot), interrupt_at=4), out)
+    robot.inject_fault("drive 3")
+    robot.reset()  # someone cleared the fault: not homed now
+    q = robot.read_joints()
+    with pytest.raises(ConfigError, match="not homed: a resumed collection does not home it by itself.*--reset"):
+        _run(robot, TwinTracker(robot), out, resume=True)
+    np.testing.assert_array_equal(robot.read_joints(), q)  # nothing moved
+    assert _run(robot, TwinTracker(robot), out, resume=True, reset=True).complete

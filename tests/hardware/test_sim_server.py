@@ -118,3 +118,15 @@ def test_sim_cli_refuses_a_bad_injection_argument_exit_2():
     r = subprocess.run([sys.executable, "-m", "trusbot", "sim", "--ads-port", "0", "--igtl-port", "0",
                         "--inject", "link_drop:nan"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "link_drop:nan" in r.stderr and "Traceback" not in r.stderr, r.stderr
+
+
+def test_a_fresh_collection_refuses_a_plc_whose_watchdog_is_stale(sim, tmp_path):
+    """Before: a fresh `collect --resume` saw no fault for a second and moved 9-10 poses."""
+    protocol, tag = stage_protocol_named("radial")
+    sim.plc.home_at_once()
+    sim.inject("plc_watchdog_stale")
+    q = sim.robot.read_joints()
+    with AdsRobot(sim.ads_url, watchdog_timeout_s=0.3) as robot, IgtlTracker(sim.igtl_url) as tracker, \
+            pytest.raises(ConfigError, match="watchdog counter stood still.*--reset"):
+        collect_stage(robot, tracker, "top", protocol, tmp_path / "top.csv", protocol_tag=tag, options=OPTIONS)
+    np.testing.assert_array_equal(sim.robot.read_joints(), q)

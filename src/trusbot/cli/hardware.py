@@ -58,6 +58,9 @@ def register(commands: argparse._SubParsersAction) -> None:
 def _collect_options(s: argparse.ArgumentParser) -> None:
     s.add_argument("--robot", default="twin", metavar="twin|ads://AMS_NET_ID:PORT@HOST[:TCP_PORT]",
                    help="the robot (default twin: in process)")
+    s.add_argument("--ads-timeout-s", type=number(0, 60, low_open=True, unit="s"), default=1.0,
+                   help="how long one ADS request waits for the PLC's reply (s, in (0, 60], default 1); "
+                        "a request is tried three times before the link counts as lost")
     s.add_argument("--tracker", default="twin", metavar="twin|igtl://HOST:PORT",
                    help="the tracker (default twin, with --robot twin only)")
     s.add_argument("--out", required=True, metavar="CSV", help="measurement file to write (or --resume)")
@@ -159,7 +162,7 @@ def _open(args: argparse.Namespace):
     if args.robot == "twin":
         robot = open_robot("twin", geometry=geometry(args), scenario=args.scenario, rng=args.seed)
     else:
-        robot = open_robot(args.robot, geometry=geometry(args))
+        robot = open_robot(args.robot, geometry=geometry(args), request_timeout_s=args.ads_timeout_s)
     options: dict[str, object] = {}
     if args.tracker.startswith("igtl://"):
         options["devices"] = devices
