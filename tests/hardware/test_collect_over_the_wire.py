@@ -139,3 +139,20 @@ def test_sim_with_a_missing_truth_file_is_bad_input(tmp_path):
     r = subprocess.run([*CLI, "sim", "--ads-port", "0", "--igtl-port", "0", "--truth", str(tmp_path / "none.json")],
                        capture_output=True, text=True, timeout=30)
     assert r.returncode == 2 and "none.json" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_plc_never_reached_is_named_with_its_port_and_the_ads_library_stays_quiet(tmp_path):
+    """Before: four 'Socket(): connect failed' lines of the ADS library on stderr, then 'link to the
+    PLC lost' for a PLC never reached. The library speaks only with -v."""
+    import socket
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]  # nothing listens here once closed
+    url = f"ads://127.0.0.1.1.1:851@127.0.0.1:{port}"
+    args = [*CLI, "collect", "stage", "--stage", "top", "--robot", url, "--tracker", "igtl://127.0.0.1:1",
+            "--out", str(tmp_path / "o.csv")]
+    r = subprocess.run(args, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and f"cannot reach the PLC at {url}" in r.stderr, r.stderr
+    assert "Socket()" not in r.stderr + r.stdout and "lost" not in r.stderr and "Traceback" not in r.stderr
+    verbose = subprocess.run([*args, "-v"], capture_output=True, text=True, timeout=60)
+    assert "Socket(): connect failed" in verbose.stderr, verbose.stderr
