@@ -460,6 +460,18 @@ def test_a_command_never_acknowledged_is_stopped(slow):
     assert r.stops[-1].stop_acked is not None and "acknowledge" in r.fault
 
 
+def test_motion_without_an_acknowledgement_is_stopped_at_once(slow):
+    """The axes move under a command the PLC has not acknowledged: no need to wait for the ack timeout."""
+    plc, r = slow
+    r.ack_timeout_s = 10.0
+    plc.inject("ack_never")
+    target = _disc_move(r.read_joints(), 1.0)
+    t0 = time.monotonic()
+    with pytest.raises(DriverTimeoutError, match=r"did not acknowledge command \d+ \(MOVE\).*but the axes move"):
+        r.move_joints(target)
+    assert time.monotonic() - t0 < 5.0 and _stopped_short(plc, target)
+
+
 @pytest.mark.parametrize("duration", ["nan", "huge", "negative"])
 def test_an_absurd_expected_duration_is_not_believed(slow, duration):
     """Before: a NaN or 1e12-s duration made wait() wait forever."""

@@ -197,6 +197,7 @@ class _Watch:
     bound_s: float
     sent: float
     acked: bool = False
+    still_before: bool = False  # no axis moved when it was sent: motion before its ACK is its own
     last_q: np.ndarray | None = None
     last_change: np.ndarray = field(default_factory=lambda: np.zeros(AXES))
 
@@ -767,6 +768,15 @@ class AdsRobot:
                     raise err
                 if s.ack_id == cmd_id:
                     break
+                w = self._watch
+                if w is not None and w.cmd_id == cmd_id and w.still_before:
+                    moved = np.abs(s.joints - w.start) > 2 * self._resolution
+                    if moved.any():
+                        k = int(np.flatnonzero(moved)[0])
+                        raise self._fail(DriverTimeoutError(
+                            f"PLC did not acknowledge command {cmd_id} ({word.name}) (nAckId = {s.ack_id}), "
+                            f"but the axes move ({JOINT_NAMES[k]} {abs(s.joints[k] - w.start[k]):.4g} from where "
+                            "it stood): a stop was sent, nothing is assumed done"))
                 if time.monotonic() > deadline:
                     err = DriverTimeoutError(
                         f"PLC did not acknowledge command {cmd_id} ({word.name}) within "
@@ -812,7 +822,8 @@ class AdsRobot:
     def home(self, *, wait: bool = True) -> None:
         """Home all axes (the PLC retracts the needle first); see :class:`~trusbot.driver.RobotDriver`."""
         s = self._check_ready("homing")
-        watch = _Watch(0, Command.HOME, s.joints.copy(), None, self.bounds.homing_s(self._geometry), 0.0)
+        watch = _Watch(0, Command.HOME, s.joints.copy(), None, self.bounds.homing_s(self._geometry), 0.0,
+                       still_before=not s.moving and self._watch is None)
         self._command(Command.HOME, mask=(1 << AXES) - 1, watch=watch)
         if not wait:
             return
@@ -830,7 +841,8 @@ class AdsRobot:
                 raise InterlockError("move refused: the robot is not homed: call home() first "
                                      "(only a needle retraction may move before)")
         check_move(s.joints, target, self._geometry, self._resolution)
-        watch = _Watch(0, Command.MOVE, s.joints.copy(), target.copy(), self.bounds.move_s(s.joints, target), 0.0)
+        watch = _Watch(0, Command.MOVE, s.joints.copy(), target.copy(), self.bounds.move_s(s.joints, target), 0.0,
+                       still_before=not s.moving and self._watch is None)
         s = self._command(Command.MOVE, target=target, watch=watch)
         if wait:
             self.wait()

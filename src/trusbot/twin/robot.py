@@ -377,8 +377,8 @@ class VirtualRobot:
             self._check_fault()
             goal = self._goal
         if goal is not None and not self.is_moving():
+            self._goal = None  # told once
             self._check_arrived(goal)  # a move that ended short (the panel's stop) did not arrive
-            self._goal = None
 
     def motion_end_s(self) -> float | None:
         """Simulated time at which all present motion (every homing segment) ends; None when still."""
