@@ -436,6 +436,10 @@ def test_an_impossible_needle_reading_is_a_fault_and_holds_the_positioner(plc, h
         homed.read_joints()
     assert plc.table.get(name("nCmdWord")) != Command.MOVE or plc.table.get(name("nCmdId")) == sent
     np.testing.assert_allclose(plc.robot.read_joints()[2:6], q[2:6])  # the positioner never moved
+    homed.reset()  # the injected glitch ends at RESET: the robot recovers by reset and homing
+    homed.home()
+    homed.move_joints(_disc_move(homed.read_joints()))
+    assert homed.fault is None
 
 
 def test_a_frozen_encoder_is_a_fault_and_stops_the_move(slow):

@@ -957,7 +957,7 @@ class AdsRobot:
         with self._lock:
             if self._conn is not None:
                 try:
-                    if self._fault is None and (self._watch is not None or self.status().moving):
+                    if self._watch is not None or self.status().moving:
                         self.stop()
                     # 0: trusbot has left cleanly; the PLC holds the axes, no watchdog fault
                     self._write("nWatchdogTrusbot", 0, self._pyads.PLCTYPE_UDINT)

@@ -220,6 +220,10 @@ class SimulatedPlc:
             pending = dict(self._pending)
         if "plc_watchdog_stale" not in pending:
             self._wd_plc = (self._wd_plc + 1) & 0xFFFFFFFF
+        if dt > 0.25 * self.watchdog_timeout_s:
+            # this task itself did not run (a loaded machine starved the simulator): trusbot's
+            # writes of that time wait in the device's queue; its silence is not trusbot's
+            self._wd_changed += dt
         # trusbot's watchdog: armed by its first change, checked while armed
         wd = t.get(name("nWatchdogTrusbot"))
         if wd != self._wd_last:
