@@ -375,36 +375,35 @@ def _stopped_short(plc, target, axis=2):
     return abs(plc.robot.read_joints()[axis] - target[axis]) > 0.05 and np.allclose(q[:2], target[:2])
 
 
-def test_a_stop_from_the_machine_panel_is_not_an_arrival(slow):
+def _move_under(slow, fault, exc, match, arg=None):
+    """Inject ``fault``, move a disc pair by 1 rad: the move raises ``exc`` and the axes stop short."""
     plc, r = slow
-    plc.inject("panel_stop")
+    plc.inject(fault, arg=arg)
     target = _disc_move(r.read_joints(), 1.0)
-    with pytest.raises(MoveNotArrivedError, match=r"error 11 STOPPED.*panel"):
+    with pytest.raises(exc, match=match):
         r.move_joints(target)
-    assert _stopped_short(plc, target) and r.fault is None  # a stop, not a fault: new moves allowed
+    assert _stopped_short(plc, target)
+    return r, target
+
+
+def test_a_stop_from_the_machine_panel_is_not_an_arrival(slow):
+    r, target = _move_under(slow, "panel_stop", MoveNotArrivedError, r"error 11 STOPPED.*panel")
+    assert r.fault is None  # a stop, not a fault: new moves allowed
     r.move_joints(target)
     assert np.all(np.abs(r.read_joints() - target) <= r.resolution)
 
 
 def test_a_stop_from_a_second_ads_client_is_not_an_arrival(slow):
     """Before: nAckId changed to the HMI's STOP and wait() returned as if arrived."""
-    plc, r = slow
-    plc.inject("hmi_stop")
-    target = _disc_move(r.read_joints(), 1.0)
-    with pytest.raises(MoveNotArrivedError, match=r"stopped by command \d+ \(STOP\) that trusbot did not send"):
-        r.move_joints(target)
-    assert _stopped_short(plc, target)
+    r, target = _move_under(slow, "hmi_stop", MoveNotArrivedError,
+                            r"stopped by command \d+ \(STOP\) that trusbot did not send")
     r.move_joints(target)  # the HMI's id does not collide with the driver's next one
 
 
 def test_done_without_arrival_is_a_fault_and_stops_the_axes(slow):
-    """Before: bDone was taken as arrival while the axes still moved."""
-    plc, r = slow
-    plc.inject("done_early")
-    target = _disc_move(r.read_joints(), 1.0)
-    with pytest.raises(ReadingFault, match=r"reports command \d+ \(MOVE\) done, but the encoders read theta_t"):
-        r.move_joints(target)
-    assert _stopped_short(plc, target)  # the STOP reached the axes that were still going
+    """Before: bDone was taken as arrival while the axes still moved (the STOP reached them)."""
+    r, target = _move_under(slow, "done_early", ReadingFault,
+                            r"reports command \d+ \(MOVE\) done, but the encoders read theta_t")
     assert "bDone contradicts the encoders" in r.fault
     with pytest.raises(HardwareFault, match="reset"):
         r.move_joints(target)
@@ -454,37 +453,25 @@ def test_a_frozen_encoder_is_a_fault_and_stops_the_move(slow):
 
 def test_a_command_never_acknowledged_is_stopped(slow):
     """Before: 'nothing assumed done' while the move ran on; now a STOP goes out first."""
-    plc, r = slow
-    r.ack_timeout_s = 0.1
-    plc.inject("ack_never")
-    target = _disc_move(r.read_joints(), 1.0)
-    with pytest.raises(DriverTimeoutError, match=r"did not acknowledge command \d+ \(MOVE\).*a stop was sent"):
-        r.move_joints(target)
-    assert _stopped_short(plc, target)
+    slow[1].ack_timeout_s = 0.1
+    r, _ = _move_under(slow, "ack_never", DriverTimeoutError,
+                       r"did not acknowledge command \d+ \(MOVE\).*a stop was sent")
     assert r.stops[-1].stop_acked is not None and "acknowledge" in r.fault
 
 
 def test_motion_without_an_acknowledgement_is_stopped_at_once(slow):
     """The axes move under a command the PLC has not acknowledged: no need to wait for the ack timeout."""
-    plc, r = slow
-    r.ack_timeout_s = 10.0
-    plc.inject("ack_never")
-    target = _disc_move(r.read_joints(), 1.0)
+    slow[1].ack_timeout_s = 10.0
     t0 = time.monotonic()
-    with pytest.raises(DriverTimeoutError, match=r"did not acknowledge command \d+ \(MOVE\).*but the axes move"):
-        r.move_joints(target)
-    assert time.monotonic() - t0 < 5.0 and _stopped_short(plc, target)
+    _move_under(slow, "ack_never", DriverTimeoutError, r"did not acknowledge command \d+ \(MOVE\).*but the axes move")
+    assert time.monotonic() - t0 < 5.0
 
 
 @pytest.mark.parametrize("duration", ["nan", "huge", "negative"])
 def test_an_absurd_expected_duration_is_not_believed(slow, duration):
     """Before: a NaN or 1e12-s duration made wait() wait forever."""
-    plc, r = slow
-    plc.inject("done_never", arg=duration)
-    target = _disc_move(r.read_joints(), 1.0)
-    with pytest.raises(ReadingFault, match=r"expects command \d+ \(MOVE\) to take .* s, not a duration"):
-        r.move_joints(target)
-    assert _stopped_short(plc, target)
+    _move_under(slow, "done_never", ReadingFault, r"expects command \d+ \(MOVE\) to take .* s, not a duration",
+                arg=duration)
 
 
 def test_done_never_times_out_on_trusbots_own_bound(plc):
