@@ -24,6 +24,29 @@ Rules every implementation keeps (DESIGN.md §9)
 - Homing retracts the needle first, as its own interlocked step, before any probe
   or positioner joint moves.
 - After a fault or an emergency stop the robot never resumes motion by itself.
+- A move or homing has arrived only when the controller says done for *that* command
+  and the encoders read its target within their resolution (DESIGN.md §9); it is never
+  assumed. A caller that started it with ``wait=False`` polls :meth:`RobotDriver.is_moving`
+  and, once it is False, calls :meth:`RobotDriver.wait`, which returns only if the move
+  arrived and otherwise raises the cause; the next :meth:`RobotDriver.move_joints` also
+  raises it if nobody asked. Readings are checked before they are believed
+  (:func:`trusbot.safety.check_reading`); an unknown needle position counts as inserted
+  (:func:`trusbot.safety.needle_inserted`).
+- Every detected fault stops motion first (STOP), then latches (:attr:`RobotDriver.fault`)
+  and raises; a timeout comes from :class:`MotionBounds`, never from the controller.
+
+What the methods raise, besides refusals (:class:`~trusbot.errors.JointLimitError`,
+:class:`~trusbot.errors.InterlockError`): :class:`~trusbot.errors.MoveNotArrivedError`
+(stopped on the way: the machine's panel, another client's STOP, :meth:`RobotDriver.stop`
+from another thread; not a fault), :class:`~trusbot.errors.EmergencyStopError`,
+:class:`~trusbot.errors.HardwareFault` and its :class:`~trusbot.errors.ReadingFault`
+(latched: :meth:`RobotDriver.reset` and :meth:`RobotDriver.home` before moving),
+:class:`~trusbot.errors.DriverTimeoutError` (no acknowledgement, no end within the
+bound; latched), :class:`~trusbot.errors.DriverLinkError` (a link lost; the ADS driver
+reconnects by itself, the fault stays latched) and
+:class:`~trusbot.errors.PlcUnreachableError` (never reached, when opened).
+:meth:`RobotDriver.is_moving` and :attr:`RobotDriver.fault` never raise for a fault (they
+latch it); only a lost link raises from :meth:`RobotDriver.is_moving`.
 """
 
 from __future__ import annotations
