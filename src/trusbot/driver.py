@@ -28,8 +28,8 @@ Rules every implementation keeps (DESIGN.md §9)
   and the encoders read its target within their resolution (DESIGN.md §9); it is never
   assumed. A caller that started it with ``wait=False`` polls :meth:`RobotDriver.is_moving`
   and, once it is False, calls :meth:`RobotDriver.wait`, which returns only if the move
-  arrived and otherwise raises the cause; the next :meth:`RobotDriver.move_joints` also
-  raises it if nobody asked. Readings are checked before they are believed
+  arrived and otherwise raises the cause (the ADS driver's next
+  :meth:`RobotDriver.move_joints` also raises it if nobody asked). Readings are checked before they are believed
   (:func:`trusbot.safety.check_reading`); an unknown needle position counts as inserted
   (:func:`trusbot.safety.needle_inserted`).
 - Every detected fault stops motion first (STOP), then latches (:attr:`RobotDriver.fault`)

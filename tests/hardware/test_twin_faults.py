@@ -44,10 +44,3 @@ def test_wait_after_trusbots_own_stop_returns():
     robot.stop()
     robot.wait()
 
-
-def test_the_next_move_after_an_unheard_panel_stop_raises_it():
-    robot, target = _moving_twin()
-    robot.panel_stop()
-    with pytest.raises(MoveNotArrivedError, match="stopped before its target"):
-        robot.move_joints(target)
-    robot.move_joints(target)

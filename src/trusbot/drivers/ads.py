@@ -768,6 +768,15 @@ class AdsRobot:
                     raise err
                 if s.ack_id == cmd_id:
                     break
+                outcome = self._outcome
+                if watch is not None and outcome is not None and outcome[0] == cmd_id:
+                    # the monitor thread saw this command acknowledged and ended first
+                    self._outcome = (cmd_id, outcome[1], True)
+                    if outcome[1] is not None:
+                        raise outcome[1]
+                    return s
+                if watch is None and 0 < (s.ack_id - cmd_id) % 0x100000000 < 0x80000000:
+                    break  # taken, and a later command after it (another client's, a stop of a fault)
                 w = self._watch
                 if w is not None and w.cmd_id == cmd_id and w.still_before:
                     moved = np.abs(s.joints - w.start) > 2 * self._resolution

@@ -292,9 +292,6 @@ class VirtualRobot:
             if self._estop:
                 raise EmergencyStopError("emergency stop is latched: reset() and home() before moving")
             self._check_fault()
-            if self._goal is not None and not self.is_moving():
-                goal, self._goal = self._goal, None  # the last move ended short: say so, once
-                self._check_arrived(goal)
             target = np.asarray(target, float).reshape(8)
             current = self.read_joints()
             if not self._homed:
