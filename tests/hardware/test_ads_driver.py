@@ -538,3 +538,19 @@ def _link_lost_during_a_move(plc, r):
     r.reset()
     r.home()
     r.move_joints(target)
+
+
+def test_a_reply_slower_than_the_reply_timeout_is_retried_not_a_lost_link(plc):
+    """Before: one reply later than the 1-s ADS timeout (a loaded machine) was a lost link and
+    aborted clean collections. The stall is the server's (one reply held 1.2 s)."""
+    with AdsRobot(plc.url, watchdog_timeout_s=5.0, request_timeout_s=1.0) as r:
+        held = []
+
+        def slow_once(value):
+            if not held:
+                held.append(time.monotonic())
+                time.sleep(1.2)  # the PLC's reply is late: that is what the test is about
+            return value
+        plc.table.serve_as(name("aActualPos"), slow_once)
+        r.read_joints()
+        assert held and r.fault is None and r.connected
