@@ -554,3 +554,19 @@ def test_a_reply_slower_than_the_reply_timeout_is_retried_not_a_lost_link(plc):
         plc.table.serve_as(name("aActualPos"), slow_once)
         r.read_joints()
         assert held and r.fault is None and r.connected
+
+
+def test_a_move_commanded_by_another_ads_client_is_a_fault_and_is_stopped(plc, homed):
+    """Another client (an HMI) sending a MOVE of its own: the robot is stopped and the fault latched."""
+    from trusbot.sim.injection import AdsHmi
+    target = _disc_move(homed.read_joints(), 3.0)  # 190 ms here
+    plc.table.set(name("aTargetPos"), list(target))  # as the HMI would have written it
+    port = int(plc.url.rsplit(":", 1)[1])
+    with AdsHmi("127.0.0.1", port, "127.0.0.1.1.1") as hmi:
+        cmd_id = hmi.read_udint(name("nCmdId")) + 1
+        hmi.write_udint(name("nCmdWord"), int(Command.MOVE))
+        hmi.write_udint(name("nCmdId"), cmd_id)
+    wait_until(lambda: homed.fault is not None, 3.0, "the driver saw the foreign command")
+    assert f"command {cmd_id} (MOVE) that trusbot did not send" in homed.fault
+    wait_until(lambda: not plc.robot.is_moving(), 3.0, "stopped")
+    assert abs(plc.robot.read_joints()[2] - target[2]) > 0.05
