@@ -1,6 +1,8 @@
 """The simulator as one object: PLC + tracker stream of one twin, faults by API and schedule."""
 
 
+import re
+
 import numpy as np
 
 import pytest
@@ -130,3 +132,26 @@ def test_a_fresh_collection_refuses_a_plc_whose_watchdog_is_stale(sim, tmp_path)
             pytest.raises(ConfigError, match="watchdog counter stood still.*--reset"):
         collect_stage(robot, tracker, "top", protocol, tmp_path / "top.csv", protocol_tag=tag, options=OPTIONS)
     np.testing.assert_array_equal(sim.robot.read_joints(), q)
+
+
+@pytest.mark.parametrize("text, match", [("encoder_nan:needle_insertion_mm", "needle_insertion_mm = nan"),
+                                         ("encoder_negative:8", "needle_insertion_mm = -1 mm"),
+                                         ("encoder_inf@0.01", "needle_insertion_mm = inf")])
+def test_encoder_injections_through_the_server(sim, text, match):
+    with AdsRobot(sim.ads_url, watchdog_timeout_s=3.0) as robot:
+        sim.schedule(parse_injection(text))
+        wait_until(lambda: robot.fault is not None, 3.0, "the driver saw the encoder")
+        assert re.search(match, robot.fault), robot.fault
+
+
+def test_an_hmi_stop_through_the_server_ends_the_first_move_after_homing(sim):
+    from trusbot.errors import MoveNotArrivedError
+    with AdsRobot(sim.ads_url, watchdog_timeout_s=3.0) as robot:
+        sim.schedule(parse_injection("hmi_stop:2"))
+        robot.home()
+        q = robot.read_joints()
+        q[2:4] += 0.2
+        robot.move_joints(q)  # the first move after homing arrives
+        q[2:4] += 3.0  # 3.75 s of twin time: 75 ms here
+        with pytest.raises(MoveNotArrivedError, match="STOP"):
+            robot.move_joints(q)  # the second is stopped half-way
