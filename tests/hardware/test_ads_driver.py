@@ -101,7 +101,8 @@ def test_stop_leaves_the_robot_between_start_and_target(plc):
         q = r.read_joints()
         assert not r.is_moving()
         assert start[2] < q[2] < target[2]
-        time.sleep(0.05)  # real time: a stopped robot must stay put while the PLC cycles
+        c0 = slow.cycles
+        wait_until(lambda: slow.cycles >= c0 + 10, what="ten PLC cycles")  # a stopped robot stays put
         np.testing.assert_array_equal(r.read_joints(), q)
 
 
@@ -219,9 +220,7 @@ def test_link_drop_is_a_fault_until_the_driver_reconnects_by_itself_and_reset(pl
     the driver reconnects by itself (before: reconnect() by hand), the fault stays until reset."""
     plc.inject("link_drop", refuse_s=0.3)
     with pytest.raises(DriverLinkError, match=r"link to the PLC at ads://[\d.]+:851@127.0.0.1:\d+ lost"):
-        for _ in range(100):
-            homed.read_joints()
-            time.sleep(0.01)  # pacing of the reads that must meet the dropped link (raises, not waits)
+        wait_until(lambda: homed.read_joints() is None, 10.0, "the read that meets the dropped link")
     assert "link to the PLC at" in homed.fault
     wait_until(lambda: homed.connected, timeout_s=10.0, what="the driver reconnected by itself")
     with pytest.raises(HardwareFault, match="link to the PLC at .* lost"):
@@ -292,7 +291,8 @@ def test_a_clean_close_leaves_no_watchdog_fault_a_dead_client_does(plc):
     first = AdsRobot(plc.url)
     first.home()
     first.close()  # writes 0: left cleanly
-    time.sleep(0.5)  # longer than the PLC's watchdog timeout
+    c0 = plc.cycles  # the PLC task runs longer than its watchdog timeout (cycles, not a guessed sleep)
+    wait_until(lambda: plc.cycles >= c0 + int(0.5 / plc.cycle_s), what="0.5 s of PLC cycles")
     with AdsRobot(plc.url) as second:
         assert second.fault is None and second.homed  # the next session goes on
         second.move_joints(_disc_move(second.read_joints()))

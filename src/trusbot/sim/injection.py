@@ -179,6 +179,9 @@ class FaultInjector:
             return
         word = int(t.get(name("nCmdWord")))
         self._last_ack, self._ack_word, self._acked_at = ack, word, time.monotonic()
+        # an injection whose command is over has struck: forget it (the watcher then rests)
+        self._targeted = [i for i in self._targeted if i.command_id is None]
+        self._by_move = [i for i in self._by_move if not i.fired]
         if word == Command.RESET:
             self._encoders.clear()
         if word in (Command.MOVE, Command.HOME):
