@@ -32,7 +32,7 @@ from trusbot import Calibration, StageGeometry
 from trusbot.calibration import StageFitness, calibrate_stage
 from trusbot.calibration import stage_fitness_kernel as sfk
 from trusbot.kinematics import chunks, stage_fk, stage_ik
-from trusbot.kinematics.stage import _fk_reference, _fk_tan_half_kernel
+from trusbot.kinematics.stage_fk import _fk_reference, _fk_tan_half_kernel
 from trusbot.planning import check_plan, plan
 from trusbot.planning_batch import plan_many
 from trusbot.twin import VirtualRobot, run_stage_protocol, single_stage_protocol

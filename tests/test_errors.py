@@ -12,7 +12,8 @@ from trusbot.calibration.pso import PSOOptions, pso
 from trusbot.io import measurement_tags
 from trusbot.kinematics.assembly import stage_end_points
 from trusbot.kinematics.robot import joints_from_mapping
-from trusbot.kinematics.stage import stage_fk, stage_ik
+from trusbot.kinematics.stage_fk import stage_fk
+from trusbot.kinematics.stage_ik import stage_ik
 
 SRC = Path(trusbot.__file__).parent
 

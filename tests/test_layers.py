@@ -94,12 +94,66 @@ def test_no_import_from_a_higher_layer():
     assert set(PENDING) - used == set(), "these PENDING entries are fixed: delete them"
 
 
+def _module_graph() -> dict[str, set[str]]:
+    """Each trusbot module and the trusbot modules (or packages) it imports."""
+    graph = {_module_name(p): set(_imports(p)) for p in _sources()}
+
+    def known(name: str) -> str:  # `from .stage_fk import stage_fk` names a module, not an attribute
+        while name and name not in graph:
+            name = name.rpartition(".")[0]
+        return name
+
+    return {m: {known(t) for t in ts} - {m, ""} for m, ts in graph.items()}
+
+
+def _cycles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """Strongly connected components of more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    found: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in graph[v]:
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            component = []
+            while True:
+                w = stack.pop()
+                component.append(w)
+                if w == v:
+                    break
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return found
+
+
+def test_no_import_circle_between_modules():
+    """Within a layer too: two modules importing each other (even lazily) are one idea split badly."""
+    assert _cycles(_module_graph()) == []
+
+
+def test_the_circle_finder_finds_a_circle():
+    graph = {"a": {"b"}, "b": {"c"}, "c": {"a"}, "d": {"a"}}
+    assert _cycles(graph) == [["a", "b", "c"]]
+
+
 @pytest.mark.parametrize("source,expected", [
     ("from ..twin import robot\n", ["trusbot.twin"]),
     ("from ..twin.robot import VirtualRobot\n", ["trusbot.twin.robot"]),
     ("from .. import __version__, paper\n", ["trusbot", "trusbot.paper"]),
     ("def f():\n    import trusbot.twin\n", ["trusbot.twin"]),
-    ("import numpy\nfrom . import stage\n", ["trusbot.kinematics.stage"]),
+    ("import numpy\nfrom . import stage_fk\n", ["trusbot.kinematics.stage_fk"]),
 ])
 def test_the_import_reader(source, expected):
     assert list(_imports(ROOT / "kinematics" / "probe.py", source)) == expected

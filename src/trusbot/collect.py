@@ -29,7 +29,7 @@ import numpy as np
 from .driver import RobotDriver
 from .errors import ConfigError, DataFileError, TrackerError
 from .io.measurements import ASSEMBLY_COLUMNS, STAGE_COLUMNS, format_table, measurement_tags, read_table
-from .kinematics.stage import stage_ik
+from .kinematics.stage_ik import stage_ik
 from .params import STAGE_JOINTS, STAGE_NAMES, Calibration
 from .progress import Progress
 from .trackers import Tracker

@@ -27,7 +27,8 @@ from .kinematics.needle import insertion_for_target, needle_direction
 from .kinematics.probe import (probe_joints_for_target, sagittal_off_plane, sagittal_to_base,
                                transverse_off_plane, transverse_to_base)
 from .kinematics.robot import check_joint_limits, joints_to_mapping, robot_fk
-from .kinematics.stage import singularity_margin_rad, stage_ik
+from .kinematics.stage_fk import singularity_margin_rad
+from .kinematics.stage_ik import stage_ik
 from .params import Calibration, RobotGeometry
 
 __all__ = ["Plan", "plan", "plan_from_image", "check_plan", "PLAN_CHECK_TOLERANCE_MM"]

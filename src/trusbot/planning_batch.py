@@ -22,7 +22,8 @@ from .errors import TrusbotError
 from .kinematics.assembly import line_plane_intersection
 from .kinematics.probe import sagittal_off_plane, transverse_off_plane
 from .kinematics.robot import robot_fk
-from .kinematics.stage import singularity_margin_rad, stage_ik
+from .kinematics.stage_fk import singularity_margin_rad
+from .kinematics.stage_ik import stage_ik
 from .params import Calibration, RobotGeometry
 from .planning import PLAN_CHECK_TOLERANCE_MM, plan
 

@@ -31,7 +31,8 @@ import numpy as np
 
 from .errors import ConfigError
 from .io.protocol_file import read_stage_poses, stage_pose_columns
-from .kinematics.stage import stage_fk, stage_ik
+from .kinematics.stage_fk import stage_fk
+from .kinematics.stage_ik import stage_ik
 from .params import Calibration, ProbeGeometry, RobotGeometry, StageErrors, StageGeometry
 
 __all__ = ["StageProtocol", "AssemblyProtocol", "single_stage_protocol", "assembly_protocol",

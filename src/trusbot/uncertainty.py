@@ -54,8 +54,8 @@ path length L = (1 + dscale)·s + ds0 and ∂tip/∂s = (1 + dscale)·d (d its t
 direction), ∂tip/∂φ turns its eccentricity; the tilt's and eccentricity's own
 dependence on T1, T2 is left out of A_1, A_2 (a product of two small errors: 5 mrad of
 tilt times a 1-mm δT is 5 µm). A stage's ∂T/∂(errors) and ∂T/∂θ are
-:func:`~trusbot.kinematics.stage.stage_jacobian_errors` and
-:func:`~trusbot.kinematics.stage.stage_jacobian_joints`; the assembly offsets
+:func:`~trusbot.kinematics.stage_fk.stage_jacobian_errors` and
+:func:`~trusbot.kinematics.stage_fk.stage_jacobian_joints`; the assembly offsets
 enter T1 and T2 with identity. The 95 % region is the ellipsoid
 δᵀ Σ⁻¹ δ ≤ χ²₃(0.95) = 7.815; its largest semi-axis is the "tip error (95 %)".
 """
@@ -76,7 +76,7 @@ from .errors import ConfigError, ShapeError
 from .kinematics.assembly import stage_end_points
 from .kinematics.needle import needle_direction, needle_frame, needle_tip_jacobian
 from .kinematics.probe import probe_point_jacobian
-from .kinematics.stage import stage_jacobian_errors, stage_jacobian_joints
+from .kinematics.stage_fk import stage_jacobian_errors, stage_jacobian_joints
 from .params import AssemblyErrors, Calibration, NeedleErrors, ProbeErrors, ProbeGeometry, RobotGeometry, StageErrors
 
 __all__ = ["TipJacobians", "tip_jacobians", "ErrorSources", "sources_from_calibration",

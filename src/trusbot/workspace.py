@@ -3,7 +3,7 @@
 On the insertion plane z = z_ins, a needle through insertion point q tilted by φ
 towards azimuth β crosses the stage planes at q + h tan φ · (cos β, sin β), with
 h = z_stage − z_ins. Each stage reaches the annulus R_in ≤ |p| ≤ R_out of
-:func:`~trusbot.kinematics.stage_limits.stage_reach` (a disc, R_in = 0, by design:
+:func:`~trusbot.kinematics.stage_fk.stage_reach` (a disc, R_in = 0, by design:
 R_out = |ρ(Δ_min)| = 34.896 mm; an annulus e.g. for Δ_max = 40°). The largest tilt
 towards β is the first s = tan φ > 0 at which |q + s h n| leaves the annulus, in
 closed form: it reaches R_out, or it enters the hole R_in.
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kinematics.stage_limits import stage_reach
+from .kinematics.stage_fk import stage_reach
 from .params import RobotGeometry
 
 __all__ = ["max_tilt_rad", "WorkspaceReport", "analyse_workspace"]

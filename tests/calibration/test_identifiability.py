@@ -7,7 +7,8 @@ import pytest
 
 from trusbot import StageErrors, StageGeometry
 from trusbot.calibration.identifiability import covariance_report, observability
-from trusbot.kinematics.stage import stage_ik, stage_jacobian_errors
+from trusbot.kinematics.stage_fk import stage_jacobian_errors
+from trusbot.kinematics.stage_ik import stage_ik
 from trusbot.protocols import single_stage_protocol
 from trusbot.tolerances import ManufacturingTolerances
 

@@ -21,7 +21,7 @@ pyigtl = pytest.importorskip("pyigtl")
 
 from brp_harness import Rig  # noqa: E402
 from trusbot.igtl import Phase, Status  # noqa: E402
-from trusbot.kinematics.stage import stage_fk  # noqa: E402
+from trusbot.kinematics.stage_fk import stage_fk  # noqa: E402
 from trusbot.params import RobotGeometry  # noqa: E402
 
 SEQUENCES = 240

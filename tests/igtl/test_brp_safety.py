@@ -14,7 +14,7 @@ from brp_harness import Rig, ready_to_target, status  # noqa: E402
 from trusbot.errors import DriverConnectionError  # noqa: E402
 from trusbot.igtl import BRPController, Phase, Status  # noqa: E402
 from trusbot.kinematics.robot import robot_fk  # noqa: E402
-from trusbot.kinematics.stage import stage_fk  # noqa: E402
+from trusbot.kinematics.stage_fk import stage_fk  # noqa: E402
 from trusbot.params import RobotGeometry  # noqa: E402
 from trusbot.planning import plan  # noqa: E402
 from trusbot.twin import VirtualRobot  # noqa: E402

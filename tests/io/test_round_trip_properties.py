@@ -11,7 +11,7 @@ from trusbot import AssemblyErrors, Calibration, DataFileError, StageErrors
 from trusbot.io import (AssemblyData, StageData, measurement_tags, read_assembly_csv,
                         read_calibration, read_stage_csv, write_assembly_csv, write_calibration,
                         write_stage_csv)
-from trusbot.kinematics.stage import stage_fk
+from trusbot.kinematics.stage_fk import stage_fk
 from trusbot.params import RobotGeometry
 from trusbot.tolerances import CalibrationBounds, check_calibration
 

@@ -6,9 +6,9 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from trusbot import Calibration, StageErrors, StageGeometry, UnreachableError
-from trusbot.kinematics.stage import (manipulability, rho_from_delta, singularity_margin_rad,
-                                      stage_fk, stage_ik, stage_jacobian_errors,
-                                      stage_jacobian_joints, stage_reach_mm)
+from trusbot.kinematics.stage_fk import (manipulability, rho_from_delta, singularity_margin_rad, stage_fk,
+                                         stage_jacobian_errors, stage_jacobian_joints, stage_reach_mm)
+from trusbot.kinematics.stage_ik import stage_ik
 
 TRUE_TOP = Calibration.paper_table5().top
 

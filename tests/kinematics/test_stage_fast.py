@@ -6,7 +6,8 @@ import pytest
 
 from trusbot import Calibration, StageErrors, StageGeometry
 from trusbot.kinematics import chunks
-from trusbot.kinematics.stage import _fk_reference, stage_fk, stage_ik
+from trusbot.kinematics.stage_fk import _fk_reference, stage_fk
+from trusbot.kinematics.stage_ik import stage_ik
 
 TRUE_TOP = Calibration.paper_table5().top
 ODD = StageErrors(dtheta1=0.03, dtheta2=-0.02, dr=1.5, dd1=-0.8, dd2=0.6, dx=1.2, dy=-0.7)

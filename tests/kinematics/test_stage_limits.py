@@ -7,7 +7,8 @@ import pytest
 
 from trusbot.errors import JointLimitError, SingularityError, UnreachableError
 from trusbot.kinematics import stage_fk, stage_ik, stage_reach_mm
-from trusbot.kinematics.stage_limits import stage_fk_checked, stage_joint_status, stage_reach
+from trusbot.kinematics.stage_fk import stage_reach
+from trusbot.kinematics.stage_limits import stage_fk_checked, stage_joint_status
 from trusbot.params import StageErrors, StageGeometry
 
 

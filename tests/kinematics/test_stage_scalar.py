@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from trusbot import Calibration, StageErrors, UnreachableError
-from trusbot.kinematics.stage import singularity_margin_rad, stage_fk, stage_ik
+from trusbot.kinematics.stage_fk import singularity_margin_rad, stage_fk
+from trusbot.kinematics.stage_ik import stage_ik
 
 TRUE_TOP = Calibration.paper_table5().top
 ODD = StageErrors(dtheta1=0.03, dtheta2=-0.02, dr=1.5, dd1=-0.8, dd2=0.6, dx=1.2, dy=-0.7)
@@ -67,7 +68,7 @@ def test_one_pose_singularity_margin_equals_the_array_form():
 
 @pytest.mark.parametrize("errors", [None, TRUE_TOP, ODD, StageErrors(dr=30.0)])
 def test_one_pose_fk_equals_the_reference_formula(errors):
-    from trusbot.kinematics.stage import _fk_reference
+    from trusbot.kinematics.stage_fk import _fk_reference
     rng = np.random.default_rng(5)
     for q in np.stack([rng.uniform(-4, 4, 50), rng.uniform(-4, 4, 50)], axis=-1):
         one = stage_fk(q, errors=errors)

@@ -162,7 +162,7 @@ def _text(out):
 
 def test_report_workspace_numbers_follow_the_geometry(demo, other_demo):
     import math
-    from trusbot.kinematics.stage import stage_reach_mm
+    from trusbot.kinematics.stage_fk import stage_reach_mm
     out, results, geometry = other_demo
     text = _text(out)
     cone = next(q for q in results["workspace"]["requirements"] if q["name"] == "insertion_cone")

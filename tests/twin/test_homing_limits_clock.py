@@ -9,7 +9,7 @@ import pytest
 from trusbot import Calibration, InterlockError, StageErrors
 from trusbot.errors import ConfigError, DriverTimeoutError, HardwareFault
 from trusbot.kinematics.robot import check_joint_limits
-from trusbot.kinematics.stage import singularity_margin_rad
+from trusbot.kinematics.stage_fk import singularity_margin_rad
 from trusbot.params import STAGE_JOINTS
 from trusbot.safety import INSERTED_TOLERANCE_MM
 from trusbot.twin import OpticalTracker, VirtualRobot
@@ -226,7 +226,7 @@ def test_waited_homing_stopped_from_another_thread_raises():
 
 def test_random_plans_at_the_delta_limit_run_their_whole_insertion_sequence():
     """Plans whose Δ lies within a count of 50° (on the ρ > 0 branch): retract, align, insert all pass."""
-    from trusbot.kinematics.stage import stage_fk
+    from trusbot.kinematics.stage_fk import stage_fk
     from trusbot.planning import plan
     from trusbot.safety import insert_holding, insertion_steps
     robot = robot_at(11)

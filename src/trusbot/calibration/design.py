@@ -26,7 +26,8 @@ from typing import Literal
 import numpy as np
 
 from ..errors import ConfigError
-from ..kinematics.stage import stage_fk, stage_ik, stage_jacobian_errors, stage_jacobian_joints
+from ..kinematics.stage_fk import stage_fk, stage_jacobian_errors, stage_jacobian_joints
+from ..kinematics.stage_ik import stage_ik
 from ..params import StageErrors, StageGeometry
 from ..protocols import single_stage_protocol
 from .identifiability import Observability, observability

@@ -15,7 +15,7 @@ import numpy as np
 from ..errors import ConfigError, TrusbotError
 from ..io.measurements import AssemblyData, StageData
 from ..kinematics.assembly import needle_axis, stage_end_points
-from ..kinematics.stage import stage_fk
+from ..kinematics.stage_fk import stage_fk
 from ..params import Calibration, RobotGeometry, StageGeometry
 from .stage_fitness_kernel import (compiled_kernel, pose_trig, stage_fitness, stage_residual_jacobian,
                                    stage_residuals)

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..kinematics.stage import stage_jacobian_errors
+from ..kinematics.stage_fk import stage_jacobian_errors
 from ..paper import TABLE1
 from ..params import StageErrors, StageGeometry
 from .priors import ManufacturingTolerances

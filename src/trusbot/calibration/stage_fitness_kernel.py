@@ -242,7 +242,7 @@ def stage_residuals(x: np.ndarray, poses: PoseTrig) -> np.ndarray:
 def stage_residual_jacobian(x: np.ndarray, poses: PoseTrig) -> np.ndarray:
     """∂(residuals)/∂x of eq. (7) at one error vector x (7,): shape (M, 2, 7).
 
-    The columns of :func:`~trusbot.kinematics.stage.stage_jacobian_errors` (same
+    The columns of :func:`~trusbot.kinematics.stage_fk.stage_jacobian_errors` (same
     formulas: ∂T/∂δθ1,2 = ∓ρ_Δ e + ½ρ e⊥, ∂T/∂(δr, δd1, δd2) = (ρ_r, ρ_d1, ρ_d2) e,
     ∂T/∂(δx, δy) = unit vectors), with the trigonometry by angle addition.
     """

@@ -17,7 +17,7 @@ import numpy as np
 from ..errors import TrusbotError
 from ..io.measurements import AssemblyData
 from ..kinematics.assembly import line_plane_intersection, stage_end_points
-from ..kinematics.stage import stage_fk
+from ..kinematics.stage_fk import stage_fk
 from ..paper import FIG18
 from ..params import Calibration, RobotGeometry
 

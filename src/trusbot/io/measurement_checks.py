@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import DataFileError
 from ..kinematics.assembly import needle_axis, stage_end_points
-from ..kinematics.stage_limits import stage_reach
+from ..kinematics.stage_fk import stage_reach
 from ..params import ProbeGeometry, RobotGeometry, StageGeometry
 
 __all__ = ["MEASURED_DELTA_TOLERANCE_RAD", "MEASUREMENT_MARGIN_MM", "MAX_ANGLE_RAD",

@@ -8,14 +8,14 @@ from .probe import (base_to_sagittal, base_to_transverse, probe_frame, probe_joi
                     transverse_to_base)
 from .robot import (RobotPose, check_joint_limits, joint_limits, joints_from_mapping,
                     joints_to_mapping, robot_fk)
-from .stage import (LINKAGE_LINKS, LINKAGE_POINTS, StageIK, manipulability, rho_from_delta,
-                    singularity_margin_rad, stage_fk, stage_ik, stage_jacobian_errors,
-                    stage_jacobian_joints, stage_linkage_points, stage_reach_mm)
-from .stage_limits import (STAGE_STATUS, StageFK, StageReach, stage_fk_checked, stage_joint_status,
-                           stage_reach)
+from .stage_fk import (LINKAGE_LINKS, LINKAGE_POINTS, StageReach, manipulability, rho_from_delta,
+                       singularity_margin_rad, stage_fk, stage_jacobian_errors, stage_jacobian_joints,
+                       stage_linkage_points, stage_reach, stage_reach_mm)
+from .stage_ik import IK_REASONS, StageIK, stage_ik
+from .stage_limits import STAGE_STATUS, StageFK, stage_fk_checked, stage_joint_status
 
 __all__ = [
-    "rho_from_delta", "stage_fk", "stage_ik", "StageIK", "stage_jacobian_joints",
+    "rho_from_delta", "stage_fk", "stage_ik", "StageIK", "IK_REASONS", "stage_jacobian_joints",
     "stage_jacobian_errors", "stage_reach_mm", "singularity_margin_rad", "manipulability",
     "stage_linkage_points", "LINKAGE_POINTS", "LINKAGE_LINKS", "positioner_linkage",
     "stage_reach", "StageReach", "stage_fk_checked", "stage_joint_status", "StageFK", "STAGE_STATUS",

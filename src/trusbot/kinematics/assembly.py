@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import ShapeError
 from ..params import AssemblyErrors, Calibration, RobotGeometry
-from .stage import stage_fk, stage_linkage_points
+from .stage_fk import stage_fk, stage_linkage_points
 
 __all__ = ["stage_end_points", "positioner_linkage", "needle_axis", "needle_point",
            "line_plane_intersection"]
@@ -72,7 +72,7 @@ def positioner_linkage(positioner: np.ndarray, geometry: RobotGeometry = RobotGe
                        calibration: Calibration | None = None) -> dict[str, dict[str, np.ndarray]]:
     """The linkage points of both stages in the base frame (eq. 4 applied to Fig. 10a).
 
-    Each stage's points from :func:`~trusbot.kinematics.stage.stage_linkage_points`
+    Each stage's points from :func:`~trusbot.kinematics.stage_fk.stage_linkage_points`
     (its modified model) are placed in the stage plane z_t or z_b and shifted by that
     stage's assembly offset (δx, δy, δz), so that ``T`` of the top stage is T1 and
     ``T`` of the bottom stage is T2 of :func:`stage_end_points`.
@@ -89,7 +89,7 @@ def positioner_linkage(positioner: np.ndarray, geometry: RobotGeometry = RobotGe
     -------
     dict
         ``{"top": {name: (..., 3)}, "bottom": {name: (..., 3)}}``, mm, names as in
-        :data:`~trusbot.kinematics.stage.LINKAGE_POINTS`.
+        :data:`~trusbot.kinematics.stage_fk.LINKAGE_POINTS`.
     """
     q = np.asarray(positioner, dtype=float)
     if q.shape[-1:] != (4,):

@@ -34,7 +34,7 @@ from ..io.atomic import move_into_place, resolve_output
 from ..io.outputs import same_file
 from ..io.json_values import json_default
 from ..kinematics import joints_to_mapping, robot_fk, sagittal_to_base, stage_fk
-from ..kinematics.stage import stage_reach_mm
+from ..kinematics.stage_fk import stage_reach_mm
 from ..params import Calibration, RobotGeometry, StageGeometry
 from ..planning import plan_from_image
 from ..progress import Progress

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..io.measurements import AssemblyData, NeedleData, ProbeData, StageData
-from ..kinematics.stage import stage_ik
+from ..kinematics.stage_ik import stage_ik
 from ..params import STAGE_JOINTS, Calibration, RobotGeometry
 from ..progress import Progress
 from ..protocols import DEFAULT_MARKER_MM, AssemblyProtocol, NeedleProtocol, ProbeProtocol, StageProtocol

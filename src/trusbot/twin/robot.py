@@ -35,7 +35,7 @@ from ..kinematics.assembly import needle_axis
 from ..kinematics.needle import needle_tip
 from ..kinematics.probe import probe_point
 from ..kinematics.robot import joint_limits
-from ..kinematics.stage import singularity_margin_rad, stage_fk
+from ..kinematics.stage_fk import singularity_margin_rad, stage_fk
 from ..params import JOINT_NAMES, STAGE_JOINTS, Calibration, RobotGeometry
 from ..randomness import RNGLike, seed_from
 from ..safety import check_move

@@ -23,7 +23,7 @@ from mpl_toolkits.mplot3d import Axes3D  # type: ignore[import-untyped]  # noqa:
 from mpl_toolkits.mplot3d.art3d import Line3D, Poly3DCollection  # type: ignore[import-untyped]
 
 from ..errors import ConfigError, ShapeError
-from ..kinematics.stage import LINKAGE_LINKS
+from ..kinematics.stage_fk import LINKAGE_LINKS
 from ..params import STAGE_NAMES, Calibration, RobotGeometry
 from .scene import (RobotScene, SceneOptions, WorkspaceScene, link_name, robot_scene,
                     workspace_scene)

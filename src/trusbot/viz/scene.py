@@ -19,7 +19,7 @@ import numpy as np
 from ..kinematics.assembly import line_plane_intersection, positioner_linkage
 from ..kinematics.probe import sagittal_to_base, transverse_to_base
 from ..kinematics.robot import robot_fk
-from ..kinematics.stage import LINKAGE_LINKS, stage_reach_mm
+from ..kinematics.stage_fk import LINKAGE_LINKS, stage_reach_mm
 from ..params import STAGE_NAMES, Calibration, RobotGeometry
 from ..workspace import max_tilt_rad
 
