@@ -570,3 +570,15 @@ def test_a_move_commanded_by_another_ads_client_is_a_fault_and_is_stopped(plc, h
     assert f"command {cmd_id} (MOVE) that trusbot did not send" in homed.fault
     wait_until(lambda: not plc.robot.is_moving(), 3.0, "stopped")
     assert abs(plc.robot.read_joints()[2] - target[2]) > 0.05
+
+
+def test_a_frozen_needle_encoder_during_homing_is_a_fault(slow):
+    plc, r = slow
+    q = r.read_joints()
+    q[7] = 20.0
+    r.move_joints(q)
+    plc.inject("encoder_frozen")
+    with pytest.raises(ReadingFault, match=r"no encoder has changed .* \(homing"):
+        r.home()  # the needle retracts first, alone: its encoder is the only one that should change
+    wait_until(lambda: not plc.robot.is_moving(), 3.0, "stopped")
+    assert not r.homed and plc.robot.read_joints()[7] > 1.0
