@@ -536,8 +536,9 @@ def _link_lost_during_a_move(plc, r):
     wait_until(lambda: r.connected and r.stops[-1].stop_acked is not None, 10.0, "reconnected and stopped")
     assert _stopped_short(plc, target) and "during command" in r.fault
     r.reset()
-    r.home()
-    r.move_joints(target)
+    assert not r.homed  # re-home required
+    plc.home_at_once()  # (the real-time homing is another test's)
+    r.move_joints(_disc_move(r.read_joints(), 0.05))
 
 
 def test_a_reply_slower_than_the_reply_timeout_is_retried_not_a_lost_link(plc):
