@@ -20,6 +20,7 @@ from typing import Any, ClassVar, Self
 
 import numpy as np
 
+from . import paper
 from .errors import ConfigError, DataFileError
 
 __all__ = [
@@ -334,16 +335,29 @@ class Calibration:
     def paper_table5(cls) -> Calibration:
         """The errors the paper identified (Tables 2–5): the twin's default truth.
 
-        Stage errors are the InfoPSO rows of Tables 2 and 3; assembly offsets are
-        Table 4 (δx, δy) and z* − z of Table 5 (δz_t = −27.150 + 25, δz_b = −134.850 + 130).
+        Read from :mod:`trusbot.paper`, the one home of the published numbers. Stage
+        errors are the InfoPSO rows of Tables 2 and 3; assembly offsets are Table 4
+        (δx, δy) and z* − z of Table 5 (δz_t = −27.150 + 25, δz_b = −134.850 + 130).
         Table 5 prints the stage δx, δy plus Table 4's offsets to four decimals; the
         stage δx, δy here are Table 5's minus Table 4's (0.3541, −1.7521, 0.4255,
         0.1295), which agree with Tables 2 and 3 to their printed 0.001.
         """
+        designed, identified = paper.TABLE4["designed"], paper.TABLE4["identified"]
+
+        def stage(name: str, table: dict) -> StageErrors:
+            row, final = table["infopso"]["parameters"], paper.TABLE5[name]
+            suffix = "t" if name == "top" else "b"
+            return StageErrors(row["dtheta1"], row["dtheta2"], row["dr"], row["dd1"], row["dd2"],
+                               round(final["dx"] - identified[f"dx_{suffix}"], 4),
+                               round(final["dy"] - identified[f"dy_{suffix}"], 4))
+
         return cls(
-            top=StageErrors(-0.012, -0.015, 1.466, 0.966, -0.009, 0.3541, -1.7521),
-            bottom=StageErrors(0.002, -0.007, 2.193, 1.395, 0.001, 0.4255, 0.1295),
-            assembly=AssemblyErrors(0.084, 0.073, -2.150, 0.028, 0.034, -4.850),
+            top=stage("top", paper.TABLE2),
+            bottom=stage("bottom", paper.TABLE3),
+            assembly=AssemblyErrors(identified["dx_t"], identified["dy_t"],
+                                    round(identified["z_t_mm"] - designed["z_t_mm"], 3),
+                                    identified["dx_b"], identified["dy_b"],
+                                    round(identified["z_b_mm"] - designed["z_b_mm"], 3)),
             meta={"source": "paper Tables 2-5"},
         )
 

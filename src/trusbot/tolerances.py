@@ -7,7 +7,7 @@ switches to ±0.02 rad (1.1°), disc centres to ±2 mm, the stage planes' height
 gives no numbers): axes aligned to ±0.005 rad (0.3°) and placed to ±0.5 mm, lead
 screws to ±0.5 % of travel, the probe's home switches to ±0.02 rad and ±1 mm, the
 needle's length beyond T2 to ±2 mm and its tip off its axis by ±0.5 mm. They are MAP's priors
-(:mod:`trusbot.calibration.priors`) and the scale of identifiability.
+(:func:`trusbot.calibration.fit_map`) and the scale of identifiability.
 
 :func:`check_calibration` refuses a calibration no robot built to these tolerances
 can have: an error beyond :data:`PLAUSIBILITY_FACTOR` (10) standard deviations

@@ -70,7 +70,7 @@ from typing import Any, Literal, Mapping
 import numpy as np
 from scipy import stats
 
-from .calibration.priors import ManufacturingTolerances
+from .tolerances import ManufacturingTolerances
 from .calibration.registration import Registration
 from .errors import ConfigError, ShapeError
 from .kinematics.assembly import stage_end_points

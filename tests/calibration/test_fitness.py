@@ -54,7 +54,7 @@ def test_assembly_fitness_rejects_bad_alpha(ideal):
 
 def test_map_with_one_residual_scale_per_component_finds_anisotropic_scatter():
     from trusbot.calibration.least_squares import fit_map
-    from trusbot.calibration.priors import ManufacturingTolerances
+    from trusbot.tolerances import ManufacturingTolerances
     from trusbot.io.measurements import StageData
     from trusbot.kinematics.stage_fk import stage_fk
     from trusbot.params import StageErrors

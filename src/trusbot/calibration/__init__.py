@@ -10,6 +10,7 @@ from typing import TYPE_CHECKING
 from .._lazy import lazy_names
 
 if TYPE_CHECKING:
+    from ..tolerances import PHYSICAL_LENGTH_LIMIT_MM, ManufacturingTolerances
     from .calibrate import (CalibrationOptions, assembly_bounds, calibrate_assembly, calibrate_stage,
                             stage_bounds)
     from .design import PoseDesign, PoseEvaluation, candidate_joints, design_criterion, design_poses, evaluate_poses
@@ -21,7 +22,6 @@ if TYPE_CHECKING:
                               informative_values)
     from .least_squares import LSFit, fit_lm, fit_map
     from .methods import METHODS
-    from .priors import PHYSICAL_LENGTH_LIMIT_MM, ManufacturingTolerances
     from .pso import PSOOptions, PSOResult, pso
     from .registration import Registration, RegistrationError, register, rigid_fit
     from .result import CalibrationResult
@@ -60,7 +60,7 @@ __getattr__, __dir__ = lazy_names(__name__, {
     **dict.fromkeys(("InfoPSOOptions", "InfoPSOResult", "infopso"), ".infopso"),
     **dict.fromkeys(("InformativeValues", "informative_values", "groups_by_magnitude",
                      "collinearity_index", "PAPER_TABLE1"), ".informative"),
-    **dict.fromkeys(("ManufacturingTolerances", "PHYSICAL_LENGTH_LIMIT_MM"), ".priors"),
+    **dict.fromkeys(("ManufacturingTolerances", "PHYSICAL_LENGTH_LIMIT_MM"), "..tolerances"),
     **dict.fromkeys(("PSOOptions", "PSOResult", "pso"), ".pso"),
     "CalibrationResult": ".result",
     **dict.fromkeys(("Identifiability", "SerialCalibrationResult", "calibrate_probe", "calibrate_needle",

@@ -26,7 +26,7 @@ from .infopso import InfoPSOOptions, infopso
 from .informative import groups_by_magnitude, informative_values
 from .least_squares import fit_lm, fit_map
 from .methods import METHODS
-from .priors import PHYSICAL_LENGTH_LIMIT_MM, ManufacturingTolerances
+from ..tolerances import PHYSICAL_LENGTH_LIMIT_MM, ManufacturingTolerances
 from .pso import PSOOptions, pso
 from .result import CalibrationResult
 

@@ -31,7 +31,7 @@ from ..kinematics.stage_ik import stage_ik
 from ..params import StageErrors, StageGeometry
 from ..protocols import single_stage_protocol
 from .identifiability import Observability, observability
-from .priors import ManufacturingTolerances
+from ..tolerances import ManufacturingTolerances
 
 __all__ = ["PoseEvaluation", "PoseDesign", "candidate_joints", "design_poses", "design_criterion", "evaluate_poses",
            "check_poses", "check_noise", "MAX_DESIGN_POSES", "SIGMA_MM_RANGE", "JOINT_SIGMA_RAD_RANGE"]

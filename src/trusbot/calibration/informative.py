@@ -24,7 +24,7 @@ import numpy as np
 from ..kinematics.stage_fk import stage_jacobian_errors
 from ..paper import TABLE1
 from ..params import StageErrors, StageGeometry
-from .priors import ManufacturingTolerances
+from ..tolerances import ManufacturingTolerances
 
 __all__ = ["InformativeValues", "informative_values", "groups_by_magnitude", "collinearity_index",
            "PAPER_TABLE1"]

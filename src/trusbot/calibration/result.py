@@ -8,7 +8,7 @@ import numpy as np
 
 from ..params import AssemblyErrors, NeedleErrors, ProbeErrors, StageErrors
 from .identifiability import Observability
-from .priors import PHYSICAL_LENGTH_LIMIT_MM
+from ..tolerances import PHYSICAL_LENGTH_LIMIT_MM
 from .solver_result import SolverResult
 
 __all__ = ["CalibrationResult"]

@@ -1,4 +1,4 @@
-"""Serial calibration of the probe manipulator and the needle driver (issue 13 item 1).
+"""Serial calibration of the probe manipulator and the needle driver.
 
 The paper only says that the two serial parts "can be calibrated by the DH method and least
 squares". We use the error models of :class:`~trusbot.params.ProbeErrors` (9 parameters) and

@@ -1,4 +1,4 @@
-"""``simulate probe|needle`` and ``calibrate probe|needle``: the serial parts (issue 13 item 1).
+"""``simulate probe|needle`` and ``calibrate probe|needle``: the serial parts.
 
 Added to the ``simulate`` group by :mod:`.twin` and to the ``calibrate`` group by
 :mod:`.calibration`; the outputs are those of ``calibrate stage`` (parameters with units and

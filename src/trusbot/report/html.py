@@ -7,7 +7,7 @@ import html
 import math
 from pathlib import Path
 
-from ..calibration.priors import PHYSICAL_LENGTH_LIMIT_MM
+from ..tolerances import PHYSICAL_LENGTH_LIMIT_MM
 from ..params import NeedleDriverGeometry
 
 from .chain_html import chain_section

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..kinematics.assembly import line_plane_intersection, positioner_linkage
+from ..kinematics.assembly import positioner_linkage
 from ..kinematics.probe import sagittal_to_base, transverse_to_base
 from ..kinematics.robot import robot_fk
 from ..kinematics.stage_fk import LINKAGE_LINKS, stage_reach_mm
@@ -230,14 +230,3 @@ def workspace_scene(geometry: RobotGeometry = RobotGeometry(), insertion_point_m
         apex_min_deg=2.0 * math.degrees(float(np.nanmin(tilt))) if np.isfinite(tilt).any() else math.nan,
         required_diameter_mm=required_diameter_mm, required_apex_deg=required_apex_deg)
 
-
-def planned_path(t1_mm, target_mm, insertion_plane_z_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """The planned needle line from T1 to the target and where it crosses the insertion plane.
-
-    Returns
-    -------
-    path : ndarray (2, 3)
-    insertion_point : ndarray (3,)
-    """
-    t1, target = np.asarray(t1_mm, float).reshape(3), np.asarray(target_mm, float).reshape(3)
-    return np.stack([t1, target]), line_plane_intersection(t1, target, insertion_plane_z_mm)
