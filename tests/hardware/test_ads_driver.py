@@ -583,3 +583,13 @@ def test_a_frozen_needle_encoder_during_homing_is_a_fault(slow):
         r.home()  # the needle retracts first, alone: its encoder is the only one that should change
     wait_until(lambda: not plc.robot.is_moving(), 3.0, "stopped")
     assert not r.homed and plc.robot.read_joints()[7] > 1.0
+
+
+def test_an_emergency_stop_asked_while_the_link_is_down_is_obeyed_when_it_is_back(plc, homed):
+    plc.inject("link_drop", refuse_s=0.3)
+    with pytest.raises(DriverLinkError):
+        wait_until(lambda: homed.read_joints() is None, 10.0, "the read that meets the dropped link")
+    with pytest.raises(DriverLinkError):
+        homed.emergency_stop()
+    assert homed.estop_latched  # the driver's request stands
+    wait_until(lambda: plc.table.get(name("bEStopLatched")), 10.0, "the PLC latched the emergency stop")

@@ -421,6 +421,11 @@ class AdsRobot:
     def _after_reconnect(self) -> None:
         self._reconnect_delay = 0.1
         log.warning("link to the PLC at %s is back", self.address.full_url)
+        if self._estop_requested:  # an emergency stop asked while the link was down: obeyed now
+            try:
+                self._write("bEStop", True, self._pyads.PLCTYPE_BOOL)
+            except DriverError as exc:
+                log.error("could not set bEStop after reconnecting: %s", exc)
         if self._stop_when_back:
             self._stop_when_back = False
             self._send_stop("the link came back after a loss during a move", time.monotonic())
@@ -932,7 +937,11 @@ class AdsRobot:
                     "not assumed reached", command_id=w.cmd_id, cause="stop()"), told=True)
 
     def emergency_stop(self) -> None:
-        """Set ``bEStop`` and confirm that the PLC latched it (DriverTimeoutError if not)."""
+        """Set ``bEStop`` and confirm that the PLC latched it (DriverTimeoutError if not).
+
+        With the link down it raises :class:`~trusbot.errors.DriverLinkError`, and the
+        request stands: ``bEStop`` is set as soon as the link is back.
+        """
         self._estop_requested = True
         self._write("bEStop", True, self._pyads.PLCTYPE_BOOL)
         with self._lock:
