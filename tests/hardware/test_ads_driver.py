@@ -593,3 +593,13 @@ def test_an_emergency_stop_asked_while_the_link_is_down_is_obeyed_when_it_is_bac
         homed.emergency_stop()
     assert homed.estop_latched  # the driver's request stands
     wait_until(lambda: plc.table.get(name("bEStopLatched")), 10.0, "the PLC latched the emergency stop")
+
+
+def test_a_stop_asked_while_the_link_is_down_is_sent_when_it_is_back(plc, homed):
+    plc.inject("link_drop", refuse_s=0.3)
+    with pytest.raises(DriverLinkError):
+        wait_until(lambda: homed.read_joints() is None, 10.0, "the read that meets the dropped link")
+    with pytest.raises(DriverLinkError):
+        homed.stop()
+    wait_until(lambda: plc.table.get(name("nCmdWord")) == Command.STOP
+               and plc.table.get(name("nAckId")) == plc.table.get(name("nCmdId")), 10.0, "the STOP taken")

@@ -927,10 +927,18 @@ class AdsRobot:
             raise err
 
     def stop(self) -> None:
-        """Controlled stop where the axes are; a move being waited for raises MoveNotArrivedError."""
+        """Controlled stop where the axes are; a move being waited for raises MoveNotArrivedError.
+
+        With the link down it raises :class:`~trusbot.errors.DriverLinkError`, and the STOP is
+        sent as soon as the link is back.
+        """
         with self._lock:
             w = self._watch
-            self._command(Command.STOP)
+            try:
+                self._command(Command.STOP)
+            except DriverLinkError:
+                self._stop_when_back = True  # the request stands: STOP as soon as the link is back
+                raise
             if w is not None and self._watch is w:
                 self._end_watch(MoveNotArrivedError(
                     f"command {w.cmd_id} ({w.word.name}) was stopped by trusbot's stop(); the position is "
