@@ -34,7 +34,7 @@ import numpy as np
 
 from ..drivers.plc_interface import (AXES, FAULT_WATCHDOG_BIT, INTERFACE_VERSION, VARIABLES, Command,
                                      PlcError, name)
-from ..errors import ConfigError, EmergencyStopError, HardwareFault, InterlockError, JointLimitError
+from ..errors import ConfigError, EmergencyStopError, HardwareFault, InterlockError, JointLimitError, TrusbotError
 from ..params import JOINT_NAMES
 from ..twin.robot import VirtualRobot
 from .ads_server import AdsDevice, SymbolTable
@@ -316,6 +316,8 @@ class SimulatedPlc:
             return self._finish(PlcError.MECHANISM, str(exc))
         except InterlockError as exc:
             return self._finish(PlcError.INTERLOCK if homed else PlcError.NOT_HOMED, str(exc))
+        except TrusbotError as exc:  # any other refusal of the axes: refused, and the task goes on
+            return self._finish(PlcError.DRIVE_FAULT, f"the axes refused the move: {exc}")
         self._running = _Running(Command.MOVE, now, self._wall_s(duration), 0.5 * self._wall_s(duration))
         t.set(name("fExpectedDurationS"), self._running.expected_s)
         t.set(name("bBusy"), True)
