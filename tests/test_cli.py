@@ -9,14 +9,7 @@ import trusbot
 from trusbot import cli
 from trusbot.cli import EXIT_INTERRUPTED, main
 
-
-def _leaf_parsers(parser: argparse.ArgumentParser, path=()):
-    subs = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
-    if not subs:
-        yield path, parser
-        return
-    for name, child in subs[0].choices.items():
-        yield from _leaf_parsers(child, (*path, name))
+from cli_parsers import leaf_parsers as _leaf_parsers
 
 
 def test_every_flag_of_every_command_has_help():

@@ -67,7 +67,8 @@ def test_same_seed_same_calibration(files, capsys):
 
 
 @pytest.mark.parametrize("argv,message", [
-    (["calibrate", "stage", "{top}", "--method", "lm"], "needs --stage"),
+    (["calibrate", "stage", "{asm}", "--method", "lm"], "carries no stage tag"),
+    (["calibrate", "stage", "{top}", "--stage", "bottom"], "measurements of the top stage"),
     (["calibrate", "assembly", "{asm}"], "needs --params"),
     (["calibrate", "stage", "{asm}", "--stage", "top"], "missing column 'theta1_rad'"),
     (["calibrate", "stage", "{top}", "--stage", "top", "--method", "ga"], "invalid choice"),

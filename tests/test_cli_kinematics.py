@@ -69,7 +69,7 @@ def test_plan_json_fields(capsys):
 @pytest.mark.parametrize("argv,code,message", [
     (["plan", "--target", "30", "30", "-200"], 3, "unreachable: top stage target"),
     (["plan", "--target", "0", "0", "-120"], 3, "not beyond the bottom stage"),
-    (["plan", "--target", "0", "0", "nan"], 2, "target must be three finite numbers"),
+    (["plan", "--target", "0", "0", "nan"], 2, "argument --target: nan is outside [-10000, 10000] mm"),
     (["plan", "--target", "0", "0"], 2, "expected 3 arguments"),
     (["plan", "--target", "0", "0", "-200", "--params", "/nonexistent.json"], 2, "cannot read"),
     (["plan"], 2, "exactly one of --target"),

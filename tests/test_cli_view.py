@@ -66,8 +66,8 @@ def test_plan_figure(tmp_path, capsys):
     (["--joints", *Q, "1"], 2, "needs 8 values, got 9"),
     (["--joints", *Q[:5], "0.8", *Q[6:]], 3, "delta_bottom_rad"),
     (["--joints", *Q[:7], "150"], 3, "needle_insertion_mm"),
-    (["--joints", *Q[:7], "nan"], 3, "needle_insertion_mm"),
-    (["--joints", *Q, "--max-frames", "3"], 2, "--max-frames 3"),
+    (["--joints", *Q[:7], "nan"], 2, "argument --joints: nan is outside"),
+    (["--joints", *Q, "--max-frames", "3"], 2, "argument --max-frames: 3 is outside [7, 600]"),
 ])
 def test_view_bad_joints(tmp_path, capsys, args, code, message):
     out = tmp_path / "x.png"

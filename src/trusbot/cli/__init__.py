@@ -7,6 +7,8 @@ traceback (set ``TRUSBOT_DEBUG=1`` to see one for internal errors).
 One module per command group (``cli/kinematics.py``, ``cli/twin.py``, ...); each defines
 ``register(commands)``, adding its sub-commands with :func:`._common.add_command`. A new module
 in this package is found without editing this file (modules starting with ``_`` are helpers).
+Every command's file arguments are checked here, before its handler runs: no output is one
+of its inputs (:mod:`._files`).
 Command modules import the library inside their handlers, so that ``trusbot --help`` and the
 light commands start fast.
 """
@@ -25,7 +27,8 @@ from typing import Sequence
 
 from ..errors import TrusbotError, UnreachableError
 from ._common import (EXIT_BAD_INPUT, EXIT_INTERNAL, EXIT_INTERRUPTED, EXIT_OK,
-                      EXIT_UNREACHABLE, add_top_level_config, configure_logging)
+                      EXIT_UNREACHABLE, add_top_level_config, check_command_files, configure_logging)
+from ._parser import TrusbotParser
 
 __all__ = ["main", "EXIT_OK", "EXIT_INTERNAL", "EXIT_BAD_INPUT", "EXIT_UNREACHABLE",
            "EXIT_INTERRUPTED"]
@@ -45,7 +48,7 @@ def _version() -> str:
 
 
 def _parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(
+    p = TrusbotParser(
         prog="trusbot", description="Kinematics, planning, calibration (InfoPSO) and a digital "
         "twin of an 8-DOF TRUS-guided prostate needle robot. Units: mm and rad unless a flag "
         "says otherwise. Exit codes: 0 ok, 2 bad input, 3 unreachable, 1 internal error, "
@@ -69,6 +72,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     handlers: list[logging.Handler] = []
     previous_sigterm = _sigterm_as_interrupt()
     try:
+        check_command_files(args.command_parser, args)  # before any work, logging included
         if hasattr(args, "log_level"):
             handlers = configure_logging(args)
         return int(args.handler(args))

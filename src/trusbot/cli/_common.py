@@ -12,18 +12,21 @@ import json
 import logging
 import math
 import sys
-from typing import TYPE_CHECKING, Callable, Collection, Mapping, Sequence
+from typing import TYPE_CHECKING, Callable, Mapping, Sequence
 
 from ..errors import TrusbotError
+from ._files import check_command_files, input_file, output_file
+from ._parser import TrusbotParser
 
 if TYPE_CHECKING:
     from ..io import LoadedCalibration
     from ..params import Calibration, RobotGeometry
 
-__all__ = ["EXIT_OK", "EXIT_INTERNAL", "EXIT_BAD_INPUT", "EXIT_UNREACHABLE", "EXIT_INTERRUPTED",
+__all__ = ["check_command_files", "EXIT_OK", "EXIT_INTERNAL", "EXIT_BAD_INPUT", "EXIT_UNREACHABLE", "EXIT_INTERRUPTED",
            "Handler", "Commands", "add_command", "add_group", "geometry", "calibration",
-           "print_json", "Progress", "configure_logging", "SEED_MAX", "seed", "port", "number",
-           "check_files", "load_params", "calibration_used"]
+           "print_json", "Progress", "configure_logging", "SEED_MAX", "seed", "port", "number", "count",
+           "coordinate", "COORDINATE_MAX_MM",
+           "check_files", "load_params", "calibration_used", "stage_of"]
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_UNREACHABLE = 0, 1, 2, 3
 #: 128 + SIGINT, as shells report a command ended by Ctrl-C.
@@ -37,8 +40,8 @@ _CONFIG_HELP = "robot geometry TOML (default: the design geometry, DESIGN.md §3
 
 def _common_options() -> argparse.ArgumentParser:
     # SUPPRESS: a --config given before the command is kept unless repeated after it.
-    p = argparse.ArgumentParser(add_help=False)
-    p.add_argument("--config", metavar="GEOMETRY.toml", default=argparse.SUPPRESS, help=_CONFIG_HELP)
+    p = TrusbotParser(add_help=False)
+    input_file(p, "--config", metavar="GEOMETRY.toml", default=argparse.SUPPRESS, help=_CONFIG_HELP)
     return p
 
 
@@ -47,7 +50,7 @@ _COMMON = _common_options()
 
 def add_top_level_config(parser: argparse.ArgumentParser) -> None:
     """``--config`` before the command (after it, :func:`add_command` accepts it too)."""
-    parser.add_argument("--config", metavar="GEOMETRY.toml", default=None, help=_CONFIG_HELP)
+    input_file(parser, "--config", metavar="GEOMETRY.toml", default=None, help=_CONFIG_HELP)
 
 
 def add_command(commands: argparse._SubParsersAction, name: str, handler: Handler, *, help: str,
@@ -57,15 +60,17 @@ def add_command(commands: argparse._SubParsersAction, name: str, handler: Handle
 
     ``logs`` adds ``-v/--verbose`` and ``--log-file``; the command then logs to stderr at
     ``log_level`` and below it by each ``-v`` (:func:`main` sets this up and removes it after).
+    File arguments are added with :func:`~._files.input_file`, :func:`~._files.output_file`
+    or :func:`~._files.output_folder`: :func:`main` checks them before ``handler`` runs.
     """
     p = commands.add_parser(name, help=help, description=description or help, parents=[_COMMON])
-    p.set_defaults(handler=handler)
+    p.set_defaults(handler=handler, command_parser=p)
     if logs:
         p.set_defaults(log_level=log_level)
         p.add_argument("-v", "--verbose", action="count", default=0,
                        help="more log messages on stderr (-v info, -vv debug)")
-        p.add_argument("--log-file", metavar="FILE",
-                       help="also append the log (at debug level) to FILE")
+        output_file(p, "--log-file", metavar="FILE",
+                    help="also append the log (at debug level) to FILE")
     return p
 
 
@@ -89,9 +94,7 @@ def configure_logging(args: argparse.Namespace) -> list[logging.Handler]:
     stderr.setFormatter(fmt)
     handlers: list[logging.Handler] = [stderr]
     log_file = getattr(args, "log_file", None)
-    if log_file:
-        from ..io.outputs import check_output
-        check_output(log_file, label="--log-file")
+    if log_file:  # checked, with every other file of the command, by check_command_files
         try:  # delay: the file is made at the first message, not by a command that fails first
             file = logging.FileHandler(log_file, mode="a", encoding="utf-8", delay=True)
         except OSError as exc:
@@ -109,42 +112,65 @@ def configure_logging(args: argparse.Namespace) -> list[logging.Handler]:
 SEED_MAX = 2**32 - 1
 
 
-def seed(text: str) -> int:
-    """argparse type of ``--seed``: an integer in [0, :data:`SEED_MAX`]."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if not 0 <= value <= SEED_MAX:
-        raise argparse.ArgumentTypeError(f"{text} is outside [0, {SEED_MAX}]")
-    return value
+def _digits(text: str, what: str) -> str:
+    """``text`` if it is written as a plain number: Python's ``int()`` and ``float()`` also take
+    ``1_000`` and surrounding blanks, which a typed number never means."""
+    if "_" in text or text != text.strip() or not text:
+        raise argparse.ArgumentTypeError(f"{text!r} is not {what}")
+    return text
 
 
-def port(text: str) -> int:
-    """argparse type of a TCP port: an integer in [0, 65535] (0: any free port)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    if not 0 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"{text} is outside [0, 65535]")
-    return value
+def count(low: int, high: int) -> Callable[[str], int]:
+    """argparse type of an integer in [low, high]."""
+    def parse(text: str) -> int:
+        try:
+            value = int(_digits(text, "an integer"))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(f"{text} is outside [{low}, {high}]")
+        return value
+    parse.__name__ = "count"
+    return parse
+
+
+#: argparse type of ``--seed``: an integer in [0, :data:`SEED_MAX`].
+seed = count(0, SEED_MAX)
+seed.__name__ = "seed"
+#: argparse type of a TCP port: an integer in [0, 65535] (0: any free port).
+port = count(0, 65535)
+port.__name__ = "port"
 
 
 def number(low: float, high: float, *, low_open: bool = False, unit: str = "") -> Callable[[str], float]:
-    """argparse type of a finite float in [low, high] (or (low, high] with ``low_open``)."""
+    """argparse type of a finite float in [low, high] (or (low, high] with ``low_open``).
+
+    Written as a plain number (no ``1_000``); ``-0`` is 0.
+
+    >>> number(0, 10)("-0")
+    0.0
+    """
     shown = f"{'(' if low_open else '['}{low:g}, {high:g}]{' ' + unit if unit else ''}"
 
     def parse(text: str) -> float:
         try:
-            value = float(text)
+            value = float(_digits(text, "a number"))
         except ValueError:
             raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
         if not (math.isfinite(value) and (low < value if low_open else low <= value) and value <= high):
             raise argparse.ArgumentTypeError(f"{text} is outside {shown}")
-        return value
+        return value + 0.0  # -0.0 is 0.0
     parse.__name__ = "number"
     return parse
+
+
+#: Largest |coordinate| a command takes, mm: no point of a robot mounted at a patient lies 10 m
+#: from its base (a larger one is a typo or a unit slip; nearer ones get the planner's limits).
+COORDINATE_MAX_MM = 1e4
+
+#: argparse type of a coordinate in mm (``--target``, ``--image``, ...).
+coordinate = number(-COORDINATE_MAX_MM, COORDINATE_MAX_MM, unit="mm")
+coordinate.__name__ = "coordinate"
 
 
 #: Help of every flag that gives a tracker's σ per axis (``--sigma-mm``; the library's ``sigma_mm``).
@@ -166,20 +192,41 @@ def add_tracker_sigma(s: argparse.ArgumentParser) -> None:
 
 
 def check_files(args: argparse.Namespace, *, outputs: Mapping[str, str | None] = {},
-                inputs: Mapping[str, str | None] = {}, figures: Collection[str] = ()) -> None:
-    """Check a command's output paths before any work (:func:`trusbot.io.outputs.check_outputs`).
+                inputs: Mapping[str, str | None] = {}) -> None:
+    """The command's files checked again, with files only known at run time added.
 
-    ``--config`` is added to ``inputs`` and ``--log-file`` to ``outputs``; the labels in
-    ``figures`` must end in a figure format (:data:`trusbot.report.figures.FIGURE_SUFFIXES`).
+    :func:`trusbot.cli.main` already checks every declared file argument before the
+    handler runs (:func:`~._files.check_command_files`); a handler calls this only for a
+    file that is no argument of its own, and gets the same one check over all of them.
     """
     from ..io.outputs import check_outputs
-    outputs = {**outputs, "--log-file": getattr(args, "log_file", None)}
-    inputs = {**inputs, "--config": getattr(args, "config", None)}
-    suffixes: dict[str, Collection[str]] = {}
-    if any(outputs.get(label) for label in figures):
-        from ..report.figures import FIGURE_SUFFIXES
-        suffixes = dict.fromkeys(figures, FIGURE_SUFFIXES)
-    check_outputs(outputs, inputs, suffixes=suffixes)
+    from ._files import command_files
+    declared_out, declared_in, contents, suffixes = command_files(args.command_parser, args)
+    check_outputs({**declared_out, **outputs}, {**declared_in, **inputs}, suffixes=suffixes,
+                  contents=contents)
+
+
+def stage_of(args: argparse.Namespace, path: str) -> str:
+    """``--stage``, or when it is omitted the ``stage=`` tag of the file at ``path``.
+
+    A ``--stage`` the tag contradicts is refused by the file's reader
+    (:func:`trusbot.io.measurements.check_stage_tag`).
+
+    Raises
+    ------
+    TrusbotError
+        No ``--stage`` and no tag to take it from.
+    """
+    if args.stage is not None:
+        return str(args.stage)
+    from ..io import read_table
+    from ..params import STAGE_NAMES
+    tagged = read_table(path, (), what="rows").tags.get("stage")
+    if tagged not in STAGE_NAMES:
+        raise TrusbotError(f"{path} carries no stage tag ('# trusbot: ... stage=top' line): "
+                           f"give --stage {'|'.join(STAGE_NAMES)}")
+    print(f"trusbot: --stage {tagged}, from the stage= tag of {path}", file=sys.stderr)
+    return str(tagged)
 
 
 def geometry(args: argparse.Namespace) -> RobotGeometry:

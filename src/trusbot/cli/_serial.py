@@ -13,8 +13,9 @@ import sys
 from pathlib import Path
 
 from ..errors import TrusbotError
-from ._common import (EXIT_OK, add_command, calibration_used, check_files, geometry, load_params, number, print_json,
+from ._common import (EXIT_OK, add_command, calibration_used, geometry, load_params, number, print_json,
                       simulation_robot)
+from ._files import input_file, output_file
 
 __all__ = ["add_simulate_serial", "add_calibrate_serial"]
 
@@ -39,9 +40,9 @@ def add_simulate_serial(kinds: argparse._SubParsersAction, twin_options) -> None
     s = add_command(kinds, "needle", _cmd_simulate_needle, logs=True,
                     help="tracker readings of the needle tip: 7 positioner poses x 6 depths (0-100 mm) "
                          "x 4 needle rotations = 168 rows")
-    s.add_argument("--params", metavar="CAL",
-                   help="calibration the twin's controller plans the positioner poses with "
-                        "(default: nominal model)")
+    input_file(s, "--params", metavar="CAL",
+               help="calibration the twin's controller plans the positioner poses with "
+                    "(default: nominal model)")
     twin_options(s)
 
 
@@ -50,16 +51,16 @@ def add_calibrate_serial(kinds: argparse._SubParsersAction) -> None:
     from ..calibration.methods import SERIAL_METHODS
     s = add_command(kinds, "probe", _cmd_calibrate_probe, logs=True,
                     help="the probe manipulator's nine errors from marker readings (simulate probe)")
-    s.add_argument("csv", metavar="CSV", help="probe measurements")
-    s.add_argument("--params", metavar="CAL",
-                   help="calibration to add the probe part to; its other parts are kept")
+    input_file(s, "csv", metavar="CSV", help="probe measurements")
+    input_file(s, "--params", metavar="CAL",
+               help="calibration to add the probe part to; its other parts are kept")
     _marker_option(s, default_help="default: the file's marker_*_mm tags, else 25 0 40")
     _method_options(s, SERIAL_METHODS)
     s = add_command(kinds, "needle", _cmd_calibrate_needle, logs=True,
                     help="the needle driver's six errors from needle-tip readings (simulate needle)")
-    s.add_argument("csv", metavar="CSV", help="needle measurements")
-    s.add_argument("--params", metavar="CAL",
-                   help="calibration to add the needle part to (its other parts are kept); its positioner "
+    input_file(s, "csv", metavar="CSV", help="needle measurements")
+    input_file(s, "--params", metavar="CAL",
+               help="calibration to add the needle part to (its other parts are kept); its positioner "
                         "(stages and assembly) gives T1 and T2 for a file without the measured guide line "
                         "(ins_*, guide_* columns): required there, not used for the fit otherwise")
     _method_options(s, SERIAL_METHODS)
@@ -70,7 +71,7 @@ def _method_options(s: argparse.ArgumentParser, methods) -> None:
                    help="map (default): least squares with the tolerance priors, reports ± standard "
                         "deviations; lm: least squares of the identifiable parameters only")
     s.add_argument("--robust", action="store_true", help="map: soft-l1 loss against outliers")
-    s.add_argument("--out", metavar="CAL", help="write the calibration file (--params plus this part)")
+    output_file(s, "--out", metavar="CAL", help="write the calibration file (--params plus this part)")
     s.add_argument("--json", action="store_true", help="print JSON instead of a summary")
 
 
@@ -84,7 +85,6 @@ def _cmd_simulate_probe(args: argparse.Namespace) -> int:
     from ..io import measurement_tags, write_probe_csv
     from ..protocols import DEFAULT_MARKER_MM, probe_protocol
     from ..twin import run_probe_protocol, true_marker_mm
-    check_files(args, outputs={"--out": args.out}, inputs={"--truth": args.truth})
     nominal = tuple(args.marker_mm) if args.marker_mm else DEFAULT_MARKER_MM
     robot = simulation_robot(args, "probe")
     protocol = probe_protocol(geometry=robot.geometry.probe, marker_mm=nominal)
@@ -101,7 +101,6 @@ def _cmd_simulate_needle(args: argparse.Namespace) -> int:
     from ..io import measurement_tags, write_needle_csv
     from ..protocols import needle_protocol
     from ..twin import run_needle_protocol
-    check_files(args, outputs={"--out": args.out}, inputs={"--params": args.params, "--truth": args.truth})
     robot = simulation_robot(args, "needle")
     loaded = load_params(args.params, geometry(args))
     calibration_used(loaded, _POSITIONER_PARTS, "simulate needle")
@@ -138,7 +137,6 @@ def _options(args: argparse.Namespace):
 def _cmd_calibrate_probe(args: argparse.Namespace) -> int:
     from ..calibration.serial import calibrate_probe
     from ..io import read_probe_csv
-    check_files(args, outputs={"--out": args.out}, inputs={"CSV": args.csv, "--params": args.params})
     robot = geometry(args)
     data = read_probe_csv(args.csv, geometry=robot)
     loaded = load_params(args.params, robot)
@@ -152,7 +150,6 @@ def _cmd_calibrate_probe(args: argparse.Namespace) -> int:
 def _cmd_calibrate_needle(args: argparse.Namespace) -> int:
     from ..calibration.serial import calibrate_needle
     from ..io import read_needle_csv
-    check_files(args, outputs={"--out": args.out}, inputs={"CSV": args.csv, "--params": args.params})
     robot = geometry(args)
     data = read_needle_csv(args.csv, geometry=robot)
     if not data.has_guide and not args.params:

@@ -10,40 +10,44 @@ import sys
 from ..errors import TrusbotError
 from ..calibration import METHODS
 from ..params import STAGE_NAMES
-from ._common import (EXIT_OK, Progress, add_command, add_group, calibration_used, check_files,
-                      geometry, load_params, print_json, seed)
+from ._common import (EXIT_OK, Progress, add_command, add_group, calibration_used, geometry,
+                      load_params, print_json, seed, stage_of)
+from ._files import figure_suffixes, input_file, output_file
 
 
 def register(commands: argparse._SubParsersAction) -> None:
     s = add_command(commands, "informative", _cmd_informative,
                     help="informative values (Table 1) and the InfoPSO groups")
     s.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    s.add_argument("--figure", metavar="PNG", help="also draw the informative values here")
+    output_file(s, "--figure", metavar="PNG", suffixes=figure_suffixes,
+                help="also draw the informative values here")
 
     kinds = add_group(commands, "calibrate", help="identify stage errors, assembly offsets, or the "
                       "probe manipulator's and needle driver's errors")
     s = add_command(kinds, "stage", _cmd_calibrate_stage, logs=True,
                     help="one stage's eight errors from its measurements (simulate stage, collect)")
-    s.add_argument("csv", metavar="CSV", help="stage measurements")
-    s.add_argument("--stage", choices=STAGE_NAMES, help="which stage was measured (required)")
-    s.add_argument("--params", metavar="CAL",
-                   help="calibration to start from; the other stage's errors are kept")
+    input_file(s, "csv", metavar="CSV", help="stage measurements")
+    s.add_argument("--stage", choices=STAGE_NAMES,
+                   help="which stage was measured (default: the file's stage= tag)")
+    input_file(s, "--params", metavar="CAL",
+               help="calibration to start from; the other stage's errors are kept")
     _method_options(s)
     s = add_command(kinds, "assembly", _cmd_calibrate_assembly, logs=True,
                     help="the six assembly offsets, given both stages' errors")
-    s.add_argument("csv", metavar="CSV", help="assembly measurements")
-    s.add_argument("--params", metavar="CAL",
-                   help="calibration with both stages' errors, from 'calibrate stage' (required)")
+    input_file(s, "csv", metavar="CSV", help="assembly measurements")
+    input_file(s, "--params", metavar="CAL",
+               help="calibration with both stages' errors, from 'calibrate stage' (required)")
     _method_options(s)
     from ._serial import add_calibrate_serial
     add_calibrate_serial(kinds)
 
     s = add_command(commands, "verify", _cmd_verify,
                     help="original vs calibrated model at z = -140 and -200 mm")
-    s.add_argument("csv", metavar="CSV", help="assembly-format measurements at new positions")
-    s.add_argument("--params", metavar="CAL", help="the calibration to verify (required)")
+    input_file(s, "csv", metavar="CSV", help="assembly-format measurements at new positions")
+    input_file(s, "--params", metavar="CAL", help="the calibration to verify (required)")
     s.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    s.add_argument("--figure", metavar="PNG", help="boxplots by radius (Fig. 19)")
+    output_file(s, "--figure", metavar="PNG", suffixes=figure_suffixes,
+                help="boxplots by radius (Fig. 19)")
 
 
 def _method_options(s: argparse.ArgumentParser) -> None:
@@ -51,13 +55,12 @@ def _method_options(s: argparse.ArgumentParser) -> None:
                    help="InfoPSO (default), PSO, Levenberg-Marquardt or MAP (with a prior)")
     s.add_argument("--seed", type=seed, default=0, help="seed of the swarm (default 0)")
     s.add_argument("--robust", action="store_true", help="map: soft-l1 loss against outliers")
-    s.add_argument("--out", metavar="CAL", help="write the calibration file")
+    output_file(s, "--out", metavar="CAL", help="write the calibration file")
     s.add_argument("--json", action="store_true", help="print JSON instead of a summary")
 
 
 def _cmd_informative(args: argparse.Namespace) -> int:
     from ..calibration import informative_values
-    check_files(args, outputs={"--figure": args.figure}, figures=("--figure",))
     iv = informative_values(geometry(args).top)
     if args.figure:
         from ..report.figures import informative_figure
@@ -90,9 +93,7 @@ def _progress(args: argparse.Namespace) -> Progress:
 def _cmd_calibrate_stage(args: argparse.Namespace) -> int:
     from ..calibration import calibrate_stage, with_result
     from ..io import read_stage_csv
-    if args.stage is None:
-        raise TrusbotError("calibrate stage needs --stage top|bottom")
-    check_files(args, outputs={"--out": args.out}, inputs={"CSV": args.csv, "--params": args.params})
+    args.stage = stage_of(args, args.csv)
     robot = geometry(args)
     progress = _progress(args)
     try:
@@ -112,7 +113,6 @@ def _cmd_calibrate_assembly(args: argparse.Namespace) -> int:
     if not args.params:
         raise TrusbotError("calibrate assembly needs --params CAL with the two stages' errors "
                            "(from 'calibrate stage')")
-    check_files(args, outputs={"--out": args.out}, inputs={"CSV": args.csv, "--params": args.params})
     robot = geometry(args)
     progress = _progress(args)
     try:
@@ -160,8 +160,6 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     from ..io import read_assembly_csv
     if not args.params:
         raise TrusbotError("verify needs --params CAL (the calibration to verify)")
-    check_files(args, outputs={"--figure": args.figure},
-                inputs={"CSV": args.csv, "--params": args.params}, figures=("--figure",))
     robot = geometry(args)
     data = read_assembly_csv(args.csv, geometry=robot)
     loaded = load_params(args.params, robot)

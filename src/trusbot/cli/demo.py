@@ -8,12 +8,18 @@ from pathlib import Path
 
 from ..twin import SCENARIOS
 from ._common import EXIT_OK, add_command, geometry, seed
+from ._files import output_folder
+
+
+def _demo_files() -> tuple[str, ...]:
+    from ..report.demo import DEMO_FILES
+    return DEMO_FILES
 
 
 def register(commands: argparse._SubParsersAction) -> None:
     s = add_command(commands, "demo", _cmd_demo, logs=True,
                     help="the paper's whole experiment on the twin, with a report")
-    s.add_argument("--out", default="trusbot-demo", metavar="DIR",
+    output_folder(s, "--out", default="trusbot-demo", metavar="DIR", holds=_demo_files,
                    help="folder for report.html, figures and results.json (default trusbot-demo)")
     s.add_argument("--seed", type=seed, default=0, help="seed of the whole experiment (default 0)")
     s.add_argument("--scenario", choices=tuple(SCENARIOS), default="paper",
@@ -27,8 +33,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     import time
 
     from ..report.demo import DEMO_STEPS, check_demo_folder, run_demo
-    check_demo_folder(args.out, force=args.force,
-                      inputs={"--config": args.config, "--log-file": args.log_file})
+    check_demo_folder(args.out, force=args.force)  # its files against the inputs: trusbot.cli._files
     t0 = time.perf_counter()
     bar = None
     if sys.stderr.isatty():

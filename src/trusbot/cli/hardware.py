@@ -8,7 +8,8 @@ import sys
 from ..errors import TrusbotError
 from ..params import STAGE_NAMES
 from ._common import (EXIT_INTERRUPTED, EXIT_OK, TRUTH_HELP, add_command, add_group, add_tracker_sigma, calibration,
-                      check_files, geometry, number, port, seed)
+                      check_files, count, geometry, number, port, seed)
+from ._files import input_file, output_file
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -18,7 +19,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     s.add_argument("--scenario", choices=("ideal", "paper"), default="paper",
                    help="unmodeled effects of the twin (default paper)")
     s.add_argument("--seed", type=seed, default=0, help="seed of the twin (default 0)")
-    s.add_argument("--truth", metavar="CAL", help=TRUTH_HELP)
+    input_file(s, "--truth", metavar="CAL", help=TRUTH_HELP)
     add_tracker_sigma(s)
     s.add_argument("--ads-port", type=port, default=48898,
                    help="AMS/TCP port on 127.0.0.1 (default 48898, TwinCAT's; 0: any free)")
@@ -39,7 +40,7 @@ def register(commands: argparse._SubParsersAction) -> None:
                       "(the CSV calibrate reads); interrupt-safe, --resume continues")
     s = add_command(kinds, "stage", _cmd_collect_stage, logs=True, help="one stage's tip positions")
     s.add_argument("--stage", choices=STAGE_NAMES, required=True, help="which stage")
-    s.add_argument("--protocol", default="radial", metavar="radial|FILE",
+    input_file(s, "--protocol", default="radial", metavar="radial|FILE", names=("radial", "pairs", "verification"),
                    help="the paper's 288-pose radial protocol (default), or a pose file "
                         "(design-poses output, or x_mm,y_mm targets)")
     _collect_options(s)
@@ -55,42 +56,28 @@ def _collect_options(s: argparse.ArgumentParser) -> None:
                    help="the robot (default twin: in process)")
     s.add_argument("--tracker", default="twin", metavar="twin|igtl://HOST:PORT",
                    help="the tracker (default twin, with --robot twin only)")
-    s.add_argument("--out", required=True, metavar="CSV", help="measurement file to write (or --resume)")
+    output_file(s, "--out", required=True, metavar="CSV", help="measurement file to write (or --resume)")
     s.add_argument("--resume", action="store_true", help="continue an interrupted collection in --out")
     s.add_argument("--reset", action="store_true",
                    help="reset a robot that reports a fault or a latched emergency stop, then home it")
     s.add_argument("--settle-s", type=number(0, 60, unit="s"), default=0.5,
                    help="wait after each move (s, in [0, 60], default 0.5)")
-    s.add_argument("--samples", type=_count(1, 1000), default=10,
+    s.add_argument("--samples", type=count(1, 1000), default=10,
                    help="tracker readings averaged per pose (1 to 1000, default 10)")
     s.add_argument("--max-scatter-mm", type=number(0, 10, low_open=True, unit="mm"), default=0.1,
                    help="sample a pose again when a reading lies farther from the mean (mm, default 0.1)")
-    s.add_argument("--retries", type=_count(0, 100), default=3,
+    s.add_argument("--retries", type=count(0, 100), default=3,
                    help="samplings of a pose before stopping (0 to 100, default 3)")
-    s.add_argument("--params", metavar="CAL", help="calibration the targets are commanded with (default nominal)")
+    input_file(s, "--params", metavar="CAL", help="calibration the targets are commanded with (default nominal)")
     s.add_argument("--device", action="append", default=[], metavar="TOOL=NAME",
                    help="OpenIGTLink device name of a tool (top, bottom, ins, tip), e.g. "
                         "top=StylusToTracker; repeatable (defaults: TopStageToTracker, ...)")
-    s.add_argument("--registration", metavar="FILE",
+    input_file(s, "--registration", metavar="FILE",
                    help="base_from_tracker: 4x4 rigid transform (mm) of the tracker frame into the "
                         "robot's (four rows of four numbers, or JSON); default identity")
     s.add_argument("--seed", type=seed, default=0, help="seed of the in-process twin (--robot twin)")
     s.add_argument("--scenario", choices=("ideal", "paper"), default="paper",
                    help="unmodeled effects of the in-process twin (default paper)")
-
-
-def _count(low: int, high: int):
-    """argparse type of an integer in [low, high]."""
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"{text} is outside [{low}, {high}]")
-        return value
-    parse.__name__ = "count"
-    return parse
 
 
 def _collect_files(args: argparse.Namespace) -> None:

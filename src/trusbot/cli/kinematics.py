@@ -10,59 +10,70 @@ from typing import Literal
 from ..errors import TrusbotError
 from ..io.measurements import Column
 from ..params import STAGE_NAMES
-from ._common import (EXIT_OK, EXIT_UNREACHABLE, add_command, calibration_used, check_files,
-                      geometry, load_params, print_json)
+from ._common import (EXIT_OK, EXIT_UNREACHABLE, add_command, calibration_used, coordinate,
+                      geometry, load_params, number, print_json, stage_of)
+from ._files import figure_suffixes, input_file, output_file
+from ._parser import hidden_alias
+
+
+def _image_suffixes():
+    from ..viz.output import IMAGE_SUFFIXES
+    return IMAGE_SUFFIXES
+
+
+def _rows_option(s: argparse.ArgumentParser, help: str) -> None:
+    """The rows a stage command reads: ``CSV`` by its place (``--in CSV``, the old name, hidden)."""
+    rows = input_file(s, "csv", metavar="CSV", help=help)
+    hidden_alias(s, "--in", of=rows)
+    s.add_argument("--stage", choices=STAGE_NAMES,
+                   help="which five-bar stage (default: the file's stage= tag)")
+    input_file(s, "--params", metavar="CAL", help="calibration file (default: nominal model)")
 
 
 def register(commands: argparse._SubParsersAction) -> None:
     s = add_command(commands, "fk", _cmd_fk,
                     help="stage forward kinematics: CSV with x_mm,y_mm,status added; exit 3 if a "
                     "row is outside the joint limits")
-    s.add_argument("--stage", choices=STAGE_NAMES, required=True, help="which five-bar stage")
-    s.add_argument("--in", dest="input", required=True, metavar="CSV",
-                   help="rows with theta1_rad,theta2_rad (rad); other columns are kept")
-    s.add_argument("--params", metavar="CAL", help="calibration file (default: nominal model)")
+    _rows_option(s, "rows with theta1_rad,theta2_rad (rad); other columns are kept")
 
     s = add_command(commands, "ik", _cmd_ik,
                     help="stage inverse kinematics: CSV with theta1_rad,theta2_rad,status")
-    s.add_argument("--stage", choices=STAGE_NAMES, required=True, help="which five-bar stage")
-    s.add_argument("--in", dest="input", required=True, metavar="CSV",
-                   help="rows with x_mm,y_mm (mm, stage frame); other columns are kept")
-    s.add_argument("--params", metavar="CAL", help="calibration file (default: nominal model)")
+    _rows_option(s, "rows with x_mm,y_mm (mm, stage frame); other columns are kept")
     s.add_argument("--branch", choices=("auto", "negative", "positive"), default="auto",
                    help="solution inside the two-solution disc (default auto: ρ < 0)")
 
     s = add_command(commands, "plan", _cmd_plan, help="plan all 8 joints for a target")
-    s.add_argument("--target", nargs=3, type=float, metavar=("X", "Y", "Z"),
+    s.add_argument("--target", nargs=3, type=coordinate, metavar=("X", "Y", "Z"),
                    help="target in the base frame (mm)")
-    s.add_argument("--sagittal", nargs=2, type=float, metavar=("U", "V"),
+    s.add_argument("--sagittal", nargs=2, type=coordinate, metavar=("U", "V"),
                    help="target in the sagittal image (mm) instead of --target")
-    s.add_argument("--transverse", nargs=2, type=float, metavar=("A", "B"),
+    s.add_argument("--transverse", nargs=2, type=coordinate, metavar=("A", "B"),
                    help="target in the transverse image (mm) instead of --target")
-    s.add_argument("--probe-rotation-deg", type=float, default=0.0,
+    s.add_argument("--probe-rotation-deg", type=number(-360, 360, unit="deg"), default=0.0,
                    help="probe rotation when the image was taken (deg, default 0)")
-    s.add_argument("--probe-translation-mm", type=float, default=0.0,
+    s.add_argument("--probe-translation-mm", type=coordinate, default=0.0,
                    help="probe translation when the image was taken (mm, default 0)")
-    s.add_argument("--entry", nargs=3, type=float, metavar=("X", "Y", "Z"),
+    s.add_argument("--entry", nargs=3, type=coordinate, metavar=("X", "Y", "Z"),
                    help="a point the needle must pass through, base frame (mm; not with --direction)")
-    s.add_argument("--direction", nargs=3, type=float, metavar=("UX", "UY", "UZ"),
+    s.add_argument("--direction", nargs=3, type=number(-1e3, 1e3), metavar=("UX", "UY", "UZ"),
                    help="needle direction into the patient, base frame (unit vector; default -z)")
-    s.add_argument("--image", nargs=3, type=float, metavar=("X", "Y", "Z"),
+    s.add_argument("--image", nargs=3, type=coordinate, metavar=("X", "Y", "Z"),
                    help="target in the 3-D image frame (mm), mapped by --registration")
-    s.add_argument("--registration", metavar="REG.json",
-                   help="image-to-base registration (from 'trusbot register'): needed by --image; "
-                        "its TRE enters the tip error")
-    s.add_argument("--params", metavar="CAL", help="calibration file (default: nominal model); "
-                   "its covariance (calibrate --method map) gives the tip error")
+    input_file(s, "--registration", metavar="REG.json",
+               help="image-to-base registration (from 'trusbot register'): needed by --image; "
+                    "its TRE enters the tip error")
+    input_file(s, "--params", metavar="CAL", help="calibration file (default: nominal model); "
+               "its covariance (calibrate --method map) gives the tip error")
     s.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    s.add_argument("--figure", metavar="PNG",
-                   help="also draw the planned pose in 3D (target, path, insertion cone) into this "
+    output_file(s, "--figure", metavar="PNG", suffixes=_image_suffixes,
+                help="also draw the planned pose in 3D (target, path, insertion cone) into this "
                    "image (.png, .svg, .pdf)")
 
     s = add_command(commands, "workspace", _cmd_workspace,
                     help="the paper's workspace requirements, computed")
     s.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    s.add_argument("--figure", metavar="PNG", help="also draw the workspace into this image")
+    output_file(s, "--figure", metavar="PNG", suffixes=figure_suffixes,
+                help="also draw the workspace into this image")
 
 
 def _cmd_fk(args: argparse.Namespace) -> int:
@@ -72,12 +83,12 @@ def _cmd_fk(args: argparse.Namespace) -> int:
     from ..io import format_table, read_table
     from ..io.measurement_checks import check_angles, delta_in_degrees
     from ..kinematics import stage_fk_checked
-    check_files(args, inputs={"--in": args.input, "--params": args.params})
-    table = read_table(args.input, ("theta1_rad", "theta2_rad"), what="joint rows",
+    args.stage = stage_of(args, args.csv)
+    table = read_table(args.csv, ("theta1_rad", "theta2_rad"), what="joint rows",
                        max_angle_rad=None)
     for name in ("x_mm", "y_mm", "status"):
         if name in table.header:
-            raise TrusbotError(f"{args.input}: already has a column '{name}'; fk adds it, "
+            raise TrusbotError(f"{args.csv}: already has a column '{name}'; fk adds it, "
                                "so rename or remove it first")
     robot = geometry(args)
     stage_geometry = robot.stage(args.stage)
@@ -88,10 +99,10 @@ def _cmd_fk(args: argparse.Namespace) -> int:
     degrees = delta_in_degrees(q[:, 1] - q[:, 0], stage_geometry.delta_limits_rad)
     if np.any(degrees):
         k = int(np.argmax(degrees))
-        raise DataFileError(args.input, f"Δ = theta2_rad − theta1_rad = {q[k, 1] - q[k, 0]:g} looks like "
+        raise DataFileError(args.csv, f"Δ = theta2_rad − theta1_rad = {q[k, 1] - q[k, 0]:g} looks like "
                             "degrees (inside the Δ limits read as degrees, not in radians); columns "
                             "ending in _rad take radians", line=table.lines[k], column="theta2_rad")
-    check_angles(table.numbers, ("theta1_rad", "theta2_rad"), source=args.input, lines=table.lines)
+    check_angles(table.numbers, ("theta1_rad", "theta2_rad"), source=args.csv, lines=table.lines)
     result = stage_fk_checked(q, stage_geometry, loaded.calibration.stage(args.stage), strict=False)
     cols: dict[str, Column] = dict(table.text)
     cols["x_mm"], cols["y_mm"] = result.points[:, 0], result.points[:, 1]
@@ -113,11 +124,11 @@ def _cmd_ik(args: argparse.Namespace) -> int:
 
     from ..io import format_table, read_table
     from ..kinematics import stage_ik
-    check_files(args, inputs={"--in": args.input, "--params": args.params})
-    table = read_table(args.input, ("x_mm", "y_mm"), what="target rows")
+    args.stage = stage_of(args, args.csv)
+    table = read_table(args.csv, ("x_mm", "y_mm"), what="target rows")
     for name in ("theta1_rad", "theta2_rad", "status"):
         if name in table.header:
-            raise TrusbotError(f"{args.input}: already has a column '{name}'; ik adds it, "
+            raise TrusbotError(f"{args.csv}: already has a column '{name}'; ik adds it, "
                                "so rename or remove it first")
     robot = geometry(args)
     stage_geometry = robot.stage(args.stage)
@@ -144,7 +155,6 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..planning import plan, plan_from_image
-    check_files(args, inputs={"--params": args.params})
     robot = geometry(args)
     loaded = load_params(args.params, robot)
     # the needle driver always; the probe manipulator when the target is picked in its image planes
@@ -158,11 +168,6 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     if sum(x is not None for x in (args.target, args.sagittal, args.transverse, args.image)) != 1:
         raise TrusbotError("plan needs exactly one of --target X Y Z, --sagittal U V, "
                            "--transverse A B, --image X Y Z")
-    if args.figure is not None:
-        from ..io.outputs import check_outputs
-        from ..viz.output import IMAGE_SUFFIXES
-        check_outputs({"--figure": args.figure}, {"--params": args.params, "--config": args.config},
-                      suffixes={"--figure": set(IMAGE_SUFFIXES)})
     registration = None
     image_target = None
     if args.registration is not None:
@@ -233,7 +238,6 @@ def _xyz(p) -> str:
 
 def _cmd_workspace(args: argparse.Namespace) -> int:
     from ..workspace import analyse_workspace
-    check_files(args, outputs={"--figure": args.figure}, figures=("--figure",))
     report = analyse_workspace(geometry(args))
     if args.figure:
         from ..report.figures import workspace_figure

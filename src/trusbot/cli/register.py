@@ -7,21 +7,29 @@ import math
 import sys
 
 from ..errors import TrusbotError
-from ._common import (EXIT_OK, add_command, calibration, geometry, print_json, simulation_robot)
+from ._common import (EXIT_OK, add_command, calibration, geometry, number, print_json, simulation_robot)
+from ._files import input_file, output_file
+
+
+#: Largest a-priori fiducial localisation error, mm: a fiducial picked 20 mm off in a TRUS image
+#: (a 50-mm field of view) is no fiducial.
+MAX_FLE_MM = 20.0
+#: Largest simulated image localisation error per axis, mm (the same bound, per axis).
+MAX_IMAGE_NOISE_MM = 20.0
 
 
 def register(commands: argparse._SubParsersAction) -> None:
     s = add_command(commands, "register", _cmd_register,
                     help="image-to-base rigid registration from fiducials (base_from_image, FRE, TRE)")
-    s.add_argument("fiducials", metavar="FIDUCIALS.csv",
+    input_file(s, "fiducials", metavar="FIDUCIALS.csv",
                    help="columns image_x_mm,image_y_mm,image_z_mm,base_x_mm,base_y_mm,base_z_mm")
-    s.add_argument("--fle-mm", type=float, default=None,
-                   help="a-priori RMS 3-D fiducial localisation error (mm; default: estimated "
-                        "from the fit)")
-    s.add_argument("--params", metavar="CAL",
-                   help="the calibration the robot used: with the fiducial file's joint columns, "
+    s.add_argument("--fle-mm", type=number(0, MAX_FLE_MM, low_open=True, unit="mm"), default=None,
+                   help="a-priori RMS 3-D fiducial localisation error (mm, in (0, "
+                        f"{MAX_FLE_MM:g}]; default: estimated from the fit)")
+    input_file(s, "--params", metavar="CAL",
+               help="the calibration the robot used: with the fiducial file's joint columns, "
                         "its modelled tip error at each fiducial shapes the FLE (default: isotropic)")
-    s.add_argument("--out", metavar="REG.json", help="write the registration file "
+    output_file(s, "--out", metavar="REG.json", help="write the registration file "
                    "(for plan --registration; its image_from_base is the BRP CLB_ transform)")
     s.add_argument("--json", action="store_true", help="print JSON instead of a summary")
 
@@ -30,10 +38,11 @@ def add_simulate_fiducials(kinds: argparse._SubParsersAction, twin_options) -> N
     """``simulate fiducials``, added to the ``simulate`` group by :mod:`.twin`."""
     s = add_command(kinds, "fiducials", _cmd_simulate_fiducials, logs=True,
                     help="needle tip at several poses seen in the twin's TRUS image: a fiducial file")
-    s.add_argument("--params", metavar="CAL",
-                   help="calibration the robot plans with and reports its tip by (default nominal)")
-    s.add_argument("--image-noise-mm", type=float, default=0.3,
-                   help="localisation error per axis in the image (mm, default 0.3)")
+    input_file(s, "--params", metavar="CAL",
+               help="calibration the robot plans with and reports its tip by (default nominal)")
+    s.add_argument("--image-noise-mm", type=number(0, MAX_IMAGE_NOISE_MM, unit="mm"), default=0.3,
+                   help=f"localisation error per axis in the image (mm, in [0, {MAX_IMAGE_NOISE_MM:g}], "
+                        "default 0.3)")
     twin_options(s)
 
 
@@ -42,8 +51,6 @@ def _cmd_register(args: argparse.Namespace) -> int:
     from ..io.fiducials import read_fiducials_csv
     from ..calibration.registration_file import registration_to_dict, write_registration
     data = read_fiducials_csv(args.fiducials)
-    if args.out is not None and _same_file(args.out, args.fiducials):
-        raise TrusbotError(f"--out {args.out} is the fiducial file itself: choose another name")
     base_cov = None
     joints = data.joints(args.fiducials)  # needle-tip fiducials: kept for the tip-error budget
     if args.params is not None:
@@ -86,19 +93,9 @@ def _cmd_register(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _same_file(a: str, b: str) -> bool:
-    from pathlib import Path
-    try:
-        return Path(a).resolve() == Path(b).resolve()
-    except OSError:
-        return False
-
-
 def _cmd_simulate_fiducials(args: argparse.Namespace) -> int:
     from ..io.fiducials import write_fiducials_csv
     from ..twin.imaging import TRUSImage, collect_fiducials
-    if not (math.isfinite(args.image_noise_mm) and args.image_noise_mm >= 0):
-        raise TrusbotError(f"--image-noise-mm {args.image_noise_mm} must be a finite number >= 0")
     robot = simulation_robot(args, "fiducials")
     image = TRUSImage.with_error(geometry(args), sigma_mm=args.image_noise_mm, rng=args.seed)
     data = collect_fiducials(robot, image, calibration(args.params))

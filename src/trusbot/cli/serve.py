@@ -10,6 +10,7 @@ from ..errors import TrusbotError
 from ..twin import SCENARIOS
 from ._common import (EXIT_OK, add_command, calibration_used, check_files, geometry, load_params,
                       number, port, seed)
+from ._files import input_file, output_folder
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -18,7 +19,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     s.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1: this machine only)")
     s.add_argument("--port", type=port, default=18944, help="TCP port (default 18944; 0: any free)")
-    s.add_argument("--params", metavar="CAL", help="calibration the robot plans with")
+    input_file(s, "--params", metavar="CAL", help="calibration the robot plans with")
     s.add_argument("--robot", default="twin", metavar="twin|ads://AMS_NET_ID:PORT@HOST[:TCP_PORT]",
                    help="the robot: the twin in process (default), or the TwinCAT PLC over ADS "
                         "(trusbot sim serves one; --scenario, --seed, --speed are the twin's)")
@@ -30,7 +31,7 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help="simulated seconds per second (in (0, 1e6], default 10)")
     s.add_argument("--heartbeat-s", type=number(0, 86400, low_open=True), default=None,
                    help="stop motion if the client is silent this long during a move (s)")
-    s.add_argument("--record", metavar="DIR",
+    output_folder(s, "--record", metavar="DIR", holds=lambda: ("joint_log.json",),
                    help="write the session's joints to DIR/joint_log.json when the server stops "
                         "(play it back with: trusbot view --log DIR/joint_log.json --out FILE.gif)")
     s.add_argument("--allow-takeover", action="store_true",

@@ -14,8 +14,9 @@ from ..io.measurements import measurement_tags
 from ..params import STAGE_NAMES
 from ..twin import SCENARIOS
 from ._common import (EXIT_OK, TRACKER_SIGMA_HELP, TRUTH_HELP, add_command, add_group, add_tracker_sigma,
-                      calibration_used, check_files, geometry, load_params, number, print_json, seed,
+                      calibration_used, geometry, load_params, number, print_json, seed,
                       simulation_robot)
+from ._files import input_file, output_file
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -23,15 +24,15 @@ def register(commands: argparse._SubParsersAction) -> None:
     s = add_command(kinds, "stage", _cmd_simulate_stage, logs=True,
                     help="one stage's tip positions (the 288-pose radial protocol by default)")
     s.add_argument("--stage", choices=STAGE_NAMES, default="top", help="which stage (default top)")
-    s.add_argument("--poses", metavar="CSV", help="run these poses (design-poses output, "
+    input_file(s, "--poses", metavar="CSV", help="run these poses (design-poses output, "
                    "or x_mm,y_mm targets) instead of the 288-pose protocol")
     _twin_options(s)
     s = add_command(kinds, "assembly", _cmd_simulate_assembly, logs=True,
                     help="needle-tip positions of the assembled robot (stage pairs)")
     s.add_argument("--protocol", choices=("calibration", "verification"), default="calibration",
                    help="the 141-pair calibration grid (default) or the 100 verification pairs")
-    s.add_argument("--params", metavar="CAL",
-                   help="calibration the twin's controller commands with (default: nominal model)")
+    input_file(s, "--params", metavar="CAL",
+               help="calibration the twin's controller commands with (default: nominal model)")
     _twin_options(s)
     from .register import add_simulate_fiducials
     add_simulate_fiducials(kinds, _twin_options)
@@ -54,20 +55,19 @@ def register(commands: argparse._SubParsersAction) -> None:
     s.add_argument("--approach-deg", type=number(0, 10, unit="deg"), default=2.0,
                    help="run each pose approached from this much lower on both discs "
                         "(deg, in [0, 10], default 2)")
-    s.add_argument("--out", metavar="CSV", help="write the poses here (default: stdout)")
-    s.add_argument("--evaluate", metavar="CSV", help="report on an existing pose file instead")
+    output_file(s, "--out", metavar="CSV", help="write the poses here (default: stdout)")
+    input_file(s, "--evaluate", metavar="CSV", help="report on an existing pose file instead")
     s.add_argument("--json", action="store_true", help="print JSON instead of a summary")
 
 
 def _twin_options(s: argparse.ArgumentParser) -> None:
-    s.add_argument("--out", required=True, metavar="CSV", help="measurement file to write")
+    output_file(s, "--out", required=True, metavar="CSV", help="measurement file to write")
     s.add_argument("--seed", type=seed, default=0,
                    help="seed of the twin's random errors and tracker noise (default 0)")
     s.add_argument("--scenario", choices=tuple(SCENARIOS), default="paper",
                    help="unmodeled effects of the twin (default paper: as in the paper's data)")
     add_tracker_sigma(s)
-    s.add_argument("--truth", metavar="CAL",
-                   help=TRUTH_HELP)
+    input_file(s, "--truth", metavar="CAL", help=TRUTH_HELP)
 
 
 
@@ -75,7 +75,6 @@ def _cmd_simulate_stage(args: argparse.Namespace) -> int:
     from ..io import write_stage_csv
     from ..protocols import read_stage_protocol, single_stage_protocol
     from ..twin import run_stage_protocol
-    check_files(args, outputs={"--out": args.out}, inputs={"--poses": args.poses, "--truth": args.truth})
     robot = simulation_robot(args, f"stage {args.stage}")
     protocol = read_stage_protocol(args.poses) if args.poses else single_stage_protocol()
     data = run_stage_protocol(robot, args.stage, protocol)
@@ -90,7 +89,6 @@ def _cmd_simulate_assembly(args: argparse.Namespace) -> int:
     from ..io import write_assembly_csv
     from ..protocols import assembly_protocol, verification_protocol
     from ..twin import run_assembly_protocol
-    check_files(args, outputs={"--out": args.out}, inputs={"--params": args.params, "--truth": args.truth})
     robot = simulation_robot(args, f"assembly {args.protocol}")
     protocol = assembly_protocol() if args.protocol == "calibration" else verification_protocol()
     loaded = load_params(args.params, geometry(args))
@@ -128,7 +126,6 @@ def _cmd_design_poses(args: argparse.Namespace) -> int:
         raise TrusbotError(f"design-poses needs --n N in [1, {MAX_DESIGN_POSES}] (or --evaluate CSV)"
                            + (f", not {args.n}" if args.n is not None else ""))
     check_noise(args.sigma_mm, args.joint_sigma_rad, names=("--sigma-mm", "--joint-sigma-rad"))
-    check_files(args, outputs={"--out": args.out}, inputs={"--evaluate": args.evaluate})
     stage_geometry = geometry(args).stage(args.stage)
     cols = None
     if args.evaluate:

@@ -6,7 +6,8 @@ import argparse
 import math
 
 from ..errors import TrusbotError
-from ._common import EXIT_OK, add_command, calibration, geometry
+from ._common import EXIT_OK, add_command, calibration, count, geometry, number
+from ._files import input_file, output_file
 
 _STILL = (".png", ".svg", ".pdf")
 _MOVING = (".gif", ".mp4")
@@ -23,24 +24,24 @@ def register(commands) -> None:
         "insert) from home to the joints or plan, as the digital twin moves; with --log it "
         "plays back a recorded session (serve --record).")
     src = s.add_mutually_exclusive_group(required=True)
-    src.add_argument("--joints", nargs="+", type=float, action="append", metavar="Q",
+    src.add_argument("--joints", nargs="+", type=number(-1e4, 1e4), action="append", metavar="Q",
                      help=f"the 8 joint values in the order {' '.join(JOINT_NAMES)} (rad and mm); "
                      "repeat to draw several poses (earlier ones dashed)")
-    src.add_argument("--plan-json", metavar="FILE",
+    input_file(src, "--plan-json", metavar="FILE",
                      help="what 'plan --json' writes: draws the planned pose, target and path")
-    src.add_argument("--log", metavar="FILE",
+    input_file(src, "--log", metavar="FILE",
                      help="a joint log (serve --record): the first and last pose, or all as an animation")
-    s.add_argument("--out", required=True, metavar="FILE",
+    output_file(s, "--out", required=True, metavar="FILE", suffixes=lambda: (*_STILL, *_MOVING),
                    help=f"output: {', '.join(_STILL)} (a still) or {', '.join(_MOVING)} (an animation)")
-    s.add_argument("--params", metavar="CAL",
-                   help="calibration file: draw the calibrated model (default: nominal)")
+    input_file(s, "--params", metavar="CAL",
+               help="calibration file: draw the calibrated model (default: nominal)")
     s.add_argument("--workspace", action="store_true",
                    help="also draw the insertion circles and the reachable cone at the insertion plane "
                    "(always on with --plan-json)")
     s.add_argument("--no-labels", action="store_true", help="do not name the linkage points")
-    s.add_argument("--max-frames", type=int, default=60,
+    s.add_argument("--max-frames", type=count(7, 600), default=60,
                    help="animation: at most this many frames (7-600, default 60)")
-    s.add_argument("--fps", type=int, default=8, help="animation: frames per second (1-60, default 8)")
+    s.add_argument("--fps", type=count(1, 60), default=8, help="animation: frames per second (1-60, default 8)")
 
 
 def _joint_vectors(rows: list[list[float]]):
@@ -56,19 +57,11 @@ def _joint_vectors(rows: list[list[float]]):
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    from ..io.outputs import check_outputs
     from ..io.reading import load_json
     from ..kinematics import check_joint_limits
 
     suffix = args.out.rsplit(".", 1)[-1].lower() if "." in args.out else ""
     moving = f".{suffix}" in _MOVING
-    if not 7 <= args.max_frames <= 600:
-        raise TrusbotError(f"--max-frames {args.max_frames} must lie in 7-600")
-    if not 1 <= args.fps <= 60:
-        raise TrusbotError(f"--fps {args.fps} must lie in 1-60")
-    check_outputs({"--out": args.out},
-                  {"--plan-json": args.plan_json, "--log": args.log, "--params": args.params,
-                   "--config": args.config}, suffixes={"--out": {*_STILL, *_MOVING}})
     robot = geometry(args)
     cal = calibration(args.params) if args.params else None
     labels = not args.no_labels

@@ -2,7 +2,10 @@
 
 No command overwrites one of its own inputs: an output that is the same file as an
 input (by name, through a symbolic link or a hard link: the same device and inode)
-is refused, as are two outputs naming one file. An output must be writable where
+is refused, as are two outputs naming one file; so is a file an output folder will
+hold (``serve --record rec`` writes ``rec/joint_log.json``). The CLI calls
+:func:`check_outputs` once per command, on the files its arguments declare
+(:mod:`trusbot.cli._files`). An output must be writable where
 it is asked for: its folder exists and is writable, and the name is not a folder,
 a device or a FIFO. A command checks all of this first, so that a mistake costs no
 computing time and leaves no file changed or created.
@@ -14,7 +17,7 @@ import contextlib
 import os
 import tempfile
 from pathlib import Path
-from typing import Collection, Mapping
+from typing import Collection, Mapping, Sequence
 
 from ..errors import DataFileError, OutputFileError
 from .atomic import resolve_output
@@ -87,7 +90,8 @@ def _probe_folder(shown: Path, folder: Path, label: str) -> None:
 
 def check_outputs(outputs: Mapping[str, PathLike | None],
                   inputs: Mapping[str, PathLike | None] = {}, *,
-                  suffixes: Mapping[str, Collection[str]] = {}) -> None:
+                  suffixes: Mapping[str, Collection[str]] = {},
+                  contents: Mapping[str, Sequence[PathLike]] = {}) -> None:
     """Check every output of a command, and that none is one of its inputs or another output.
 
     Parameters
@@ -98,6 +102,10 @@ def check_outputs(outputs: Mapping[str, PathLike | None],
         ``{"CSV": "top.csv", "--params": "cal.json", "--config": None}``.
     suffixes : mapping of label to collection of str
         Allowed suffixes for some outputs (see :func:`check_output`).
+    contents : mapping of label to sequence of paths
+        The files each output folder will hold (``{"--record": ["rec/joint_log.json"]}``):
+        compared with the inputs and outputs like them; their folder need not exist yet
+        (the command makes it), so they are not probed for writability.
 
     Raises
     ------
@@ -121,14 +129,15 @@ def check_outputs(outputs: Mapping[str, PathLike | None],
     for label, path in (*given_out, *given_in):
         if str(path) == "":  # Path("") is ".": refuse, rather than read the folder or use a default
             raise DataFileError("''", f"{label}: an empty path names no file")
-    for label, path in given_out:
+    held = [(f"{label} ({path})", path) for label, paths in contents.items() for path in paths]
+    for label, path in (*given_out, *held):
         for in_label, in_path in given_in:
             if same_file(path, in_path):
                 via = "" if os.path.abspath(path) == os.path.abspath(in_path) else \
                     f" ({in_path}, through a link)"
                 raise OutputFileError(path, f"{label} is the input {in_label}{via}; a command never "
                                       "overwrites its own input: write to another file")
-    for i, (label, path) in enumerate(given_out):
+    for i, (label, path) in enumerate((*given_out, *held)):
         for other_label, other in given_out[:i]:
             if same_file(path, other):
                 raise OutputFileError(path, f"{label} and {other_label} name the same file")
