@@ -14,7 +14,7 @@ def test_defaults_are_design_values():
 
 
 @pytest.mark.parametrize("kwargs,match", [
-    (dict(r_mm=-1.0), "r_mm = -1.0 must be > 0"),
+    (dict(r_mm=-1.0), r"r_mm = -1 mm is outside \[1 mm, 300 mm\]"),
     (dict(d1_mm=float("nan")), "not a finite number"),
     (dict(delta_limits_rad=(0.9, 0.5)), "is empty"),
     (dict(delta_limits_rad=(0.5, 1.0)), "must lie inside"),
@@ -62,7 +62,7 @@ def test_toml_loading_and_errors(tmp_path):
     with pytest.raises(DataFileError, match="unknown key 'radius'"):
         RobotGeometry.from_toml(p)
     p.write_text("[top]\nr_mm = 0\n")
-    with pytest.raises(DataFileError, match="must be > 0"):
+    with pytest.raises(DataFileError, match=r"r_mm = 0 mm is outside \[1 mm, 300 mm\]"):
         RobotGeometry.from_toml(p)
     p.write_text("[top\n")
     with pytest.raises(DataFileError, match="not valid TOML"):
@@ -81,7 +81,7 @@ def test_geometry_where_rho_does_not_increase_is_refused():
         StageGeometry(r_mm=5.0)
     with pytest.raises(ConfigError, match=r"must lie inside \(0°, 17.25°\)"):
         StageGeometry(r_mm=200.0)
-    with pytest.raises(ConfigError, match=r"d1_mm = 0.0 must be > 0"):
+    with pytest.raises(ConfigError, match=r"d1_mm = 0 mm is outside \[1 mm, 300 mm\]"):
         StageGeometry(d1_mm=0.0)
     StageGeometry(delta_limits_rad=(math.radians(30), math.radians(40)))  # an annulus, but valid
 
@@ -109,3 +109,70 @@ def test_monotone_check_agrees_with_a_sampled_rho():
         except ConfigError:
             accepted = False
         assert accepted == possible, (r, d1, d2, lo, hi)
+
+
+# ------------------------------------------------- geometry plausibility (issue 19 item 10)
+def _bounded_fields():
+    import dataclasses
+
+    from trusbot.params import NeedleDriverGeometry, ProbeGeometry
+    for cls in (StageGeometry, NeedleDriverGeometry, ProbeGeometry, RobotGeometry):
+        for f in dataclasses.fields(cls):
+            if "plausible" in f.metadata:
+                yield cls, f
+
+
+def test_every_geometry_value_has_a_plausible_range_holding_the_design():
+    import dataclasses
+
+    from trusbot.params import NeedleDriverGeometry, ProbeGeometry
+    bounded = {(cls.__name__, f.name) for cls, f in _bounded_fields()}
+    for cls in (StageGeometry, NeedleDriverGeometry, ProbeGeometry, RobotGeometry):
+        for f in dataclasses.fields(cls):
+            numeric = f.type in ("float", "tuple[float, float]")
+            assert not numeric or (cls.__name__, f.name) in bounded or f.name == "delta_limits_rad", \
+                f"{cls.__name__}.{f.name} has no plausible range"  # Δ: bounded by the singular Δ
+
+
+@pytest.mark.parametrize("cls,f", [pytest.param(c, f, id=f"{c.__name__}.{f.name}") for c, f in _bounded_fields()])
+def test_a_value_just_beyond_its_range_is_refused_by_name(cls, f):
+    low, high, unit, _ = f.metadata["plausible"]
+    default = getattr(cls(), f.name)
+    for bad in (high + 0.01 * (high - low), low - 0.01 * (high - low)):
+        value = (default[0], bad) if isinstance(default, tuple) and bad > high else \
+            (bad, default[1]) if isinstance(default, tuple) else bad
+        with pytest.raises(ConfigError, match=rf"{cls.__name__}\.{f.name}(\[\d\])? = .* is outside \["
+                           r".*\], what this robot could physically be"):
+            cls(**{f.name: value})
+
+
+@pytest.mark.parametrize("toml,match", [
+    ("[needle]\ninsertion_max_mm = 1e9\n", r"insertion_limits_mm\[1\] = 1e\+09 mm is outside \[0 mm, 300 mm\]"),
+    ("[needle]\ninsertion_min_mm = -50\n", r"insertion_limits_mm\[0\] = -50 mm is outside \[0 mm, 300 mm\]"),
+    ("[probe]\ntranslation_min_mm = -1e6\ntranslation_max_mm = 1e6\n",
+     r"translation_limits_mm\[0\] = -1e\+06 mm is outside \[-300 mm, 300 mm\]"),
+    ("[probe]\nrotation_min_deg = -720\nrotation_max_deg = 720\n",
+     r"rotation_limits_rad\[0\] = -12.5664 rad \(-720°\) is outside \[-3.14159 rad \(-180°\)"),
+    ("[planning]\nmax_tilt_deg = 89.9\n", r"max_tilt_rad = 1.56905 rad \(89.9°\) is outside .*\(45°\)\]"),
+    ("[top]\nr_mm = 1e5\nd1_mm = 1e5\n", r"StageGeometry.r_mm = 100000 mm is outside \[1 mm, 300 mm\]"),
+    ("[assembly]\nz_t_mm = -25\nz_b_mm = -26\n", "must lie at least 10 mm apart"),
+    ("[planning]\ninsertion_plane_z_mm = -1e7\n", "insertion_plane_z_mm = -1e\\+07 mm is outside"),
+])
+def test_implausible_geometry_files_are_refused(tmp_path, toml, match):
+    path = tmp_path / "g.toml"
+    path.write_text(toml)
+    with pytest.raises(DataFileError, match=match):
+        RobotGeometry.from_toml(path)
+
+
+def test_plan_with_an_implausible_stroke_exits_2_and_beyond_the_stroke_exits_3(tmp_path, capsys):
+    from trusbot.cli import main
+    huge = tmp_path / "huge.toml"
+    huge.write_text("[needle]\ninsertion_max_mm = 1e9\n")
+    assert main(["plan", "--target", "0", "0", "-2000", "--config", str(huge)]) == 2
+    assert "insertion_limits_mm[1] = 1e+09 mm is outside [0 mm, 300 mm]" in capsys.readouterr().err
+    longest = tmp_path / "longest.toml"
+    longest.write_text("[needle]\ninsertion_max_mm = 300\n")
+    assert main(["plan", "--target", "0", "0", "-2000", "--config", str(longest)]) == 3
+    err = capsys.readouterr().err
+    assert "needle insertion of 1870.000 mm beyond T2; the stroke is [0.0, 300.0] mm" in err

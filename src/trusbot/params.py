@@ -8,6 +8,16 @@ error-parameter names follow the paper's symbols: ``dtheta1`` is δθ1, ``dr`` i
 66.0
 >>> StageErrors(dr=1.5).as_array().tolist()[2]
 1.5
+
+Every geometry value carries, next to its design value, the range of what this robot
+could physically be (``metadata=_LINK``, ``_PLACE``, ...): the robot stands beside the
+patient within half a metre of its base frame (planes and positions within ±500 mm), its
+parts are machined links of 1–300 mm, the needle has at most 300 mm of stroke beyond T2 and
+never goes behind it, the probe travels at most ±300 mm and turns at most half a turn either
+way (its cable), and the needle tilts at most 45° from −z (a perineal entry under the pubic
+arch). A value outside its range is refused by name with the value and the range
+(:class:`~trusbot.errors.ConfigError`, exit code 2): it is a typo or a unit slip, never a
+robot. The calibration's errors have their own bound, ten tolerances (:mod:`trusbot.tolerances`).
 """
 
 from __future__ import annotations
@@ -35,6 +45,7 @@ __all__ = [
     "JOINT_NAMES",
     "STAGE_NAMES",
     "STAGE_JOINTS",
+    "MIN_STAGE_SPACING_MM",
 ]
 
 #: The robot's eight joints, in the order of DESIGN.md §1.
@@ -46,6 +57,49 @@ JOINT_NAMES: tuple[str, ...] = (
 STAGE_NAMES: tuple[str, ...] = ("top", "bottom")
 #: Indices of each stage's (θ1, θ2) in the eight-joint vector.
 STAGE_JOINTS: dict[str, list[int]] = {"top": [2, 3], "bottom": [4, 5]}
+
+
+def _plausible(low: float, high: float, unit: str, why: str) -> dict[str, Any]:
+    """Field metadata: every value of the field (each end of a range) lies in [low, high] ``unit``.
+
+    ``unit`` is ``"mm"`` or ``"rad"`` (shown in degrees too); ``why`` says what the bound is.
+    """
+    return {"plausible": (low, high, unit, why)}
+
+
+def _shown(value: float, unit: str) -> str:
+    return f"{value:g} rad ({math.degrees(value):g}°)" if unit == "rad" else f"{value:g} {unit}"
+
+
+def _check_plausible(obj: object) -> None:
+    """Refuse a field value outside its plausible range, naming field, value and range."""
+    for f in fields(obj):  # type: ignore[arg-type]
+        bound = f.metadata.get("plausible")
+        if bound is None:
+            continue
+        low, high, unit, why = bound
+        value = getattr(obj, f.name)
+        values = value if isinstance(value, tuple) else (value,)
+        for k, v in enumerate(values):
+            if not low <= v <= high:
+                which = f"[{k}]" if isinstance(value, tuple) else ""
+                raise ConfigError(f"{type(obj).__name__}.{f.name}{which} = {_shown(v, unit)} is outside "
+                                  f"[{_shown(low, unit)}, {_shown(high, unit)}], what this robot "
+                                  f"could physically be ({why})")
+
+
+#: The plausible ranges, one per kind of geometry value (module docstring).
+_LINK = _plausible(1.0, 300.0, "mm", "a machined link of 1-300 mm")
+_PLACE = _plausible(-500.0, 500.0, "mm", "within half a metre of the base frame")
+_HALF_TURN = _plausible(-math.pi, math.pi, "rad", "at most half a turn either way")
+_NEEDLE_STROKE = _plausible(0.0, 300.0, "mm", "the needle never behind T2, at most 300 mm beyond")
+_PROBE_STROKE = _plausible(-300.0, 300.0, "mm", "a probe stepper's travel, at most ±300 mm")
+_TILT = _plausible(math.radians(1.0), math.radians(45.0), "rad",
+                  "a perineal entry under the pubic arch: 1° to 45° from −z")
+_MARGIN = _plausible(math.radians(0.1), math.radians(10.0), "rad", "0.1° to 10° from the singular Δ")
+#: The two stage planes are this far apart at least, mm: closer, the guide line T1→T2 turns by
+#: degrees for a tenth of a millimetre of stage error.
+MIN_STAGE_SPACING_MM = 10.0
 
 
 def _check_finite(obj: object) -> None:
@@ -128,16 +182,14 @@ class StageGeometry:
         Joint limits of Δ = θ2 − θ1, rad (default 30°–50°).
     """
 
-    r_mm: float = 66.0
-    d1_mm: float = 30.0
-    d2_mm: float = 45.0
+    r_mm: float = field(default=66.0, metadata=_LINK)
+    d1_mm: float = field(default=30.0, metadata=_LINK)
+    d2_mm: float = field(default=45.0, metadata=_LINK)
     delta_limits_rad: tuple[float, float] = (math.radians(30.0), math.radians(50.0))
 
     def __post_init__(self) -> None:
         _check_finite(self)
-        for name in ("r_mm", "d1_mm", "d2_mm"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(f"StageGeometry.{name} = {getattr(self, name)} must be > 0 mm")
+        _check_plausible(self)  # lengths of 1 mm and more
         _check_interval(self, "delta_limits_rad")
         low, high = self.delta_limits_rad
         if low <= 0 or high >= self.delta_singular_rad:
@@ -362,12 +414,13 @@ class NeedleDriverGeometry:
         Distance l of the measured tip point beyond T2 in the assembly protocol, mm.
     """
 
-    insertion_limits_mm: tuple[float, float] = (0.0, 100.0)
-    rotation_limits_rad: tuple[float, float] = (-math.pi, math.pi)
-    tip_distance_mm: float = 70.0
+    insertion_limits_mm: tuple[float, float] = field(default=(0.0, 100.0), metadata=_NEEDLE_STROKE)
+    rotation_limits_rad: tuple[float, float] = field(default=(-math.pi, math.pi), metadata=_HALF_TURN)
+    tip_distance_mm: float = field(default=70.0, metadata=_NEEDLE_STROKE)
 
     def __post_init__(self) -> None:
         _check_finite(self)
+        _check_plausible(self)
         _check_interval(self, "insertion_limits_mm")
         _check_interval(self, "rotation_limits_rad")
         if self.tip_distance_mm <= 0:
@@ -392,15 +445,16 @@ class ProbeGeometry:
         Joint limits of the probe manipulator.
     """
 
-    axis_xy_mm: tuple[float, float] = (0.0, -45.0)
-    tip_z_mm: float = -150.0
-    sagittal_offset_mm: float = 60.0
-    transverse_offset_mm: float = 5.0
-    rotation_limits_rad: tuple[float, float] = (-math.pi / 2, math.pi / 2)
-    translation_limits_mm: tuple[float, float] = (-50.0, 100.0)
+    axis_xy_mm: tuple[float, float] = field(default=(0.0, -45.0), metadata=_PLACE)
+    tip_z_mm: float = field(default=-150.0, metadata=_PLACE)
+    sagittal_offset_mm: float = field(default=60.0, metadata=_PROBE_STROKE)
+    transverse_offset_mm: float = field(default=5.0, metadata=_PROBE_STROKE)
+    rotation_limits_rad: tuple[float, float] = field(default=(-math.pi / 2, math.pi / 2), metadata=_HALF_TURN)
+    translation_limits_mm: tuple[float, float] = field(default=(-50.0, 100.0), metadata=_PROBE_STROKE)
 
     def __post_init__(self) -> None:
         _check_finite(self)
+        _check_plausible(self)
         _check_interval(self, "rotation_limits_rad")
         _check_interval(self, "translation_limits_mm")
 
@@ -427,20 +481,22 @@ class RobotGeometry:
 
     top: StageGeometry = field(default_factory=StageGeometry)
     bottom: StageGeometry = field(default_factory=StageGeometry)
-    z_t_mm: float = -25.0
-    z_b_mm: float = -130.0
+    z_t_mm: float = field(default=-25.0, metadata=_PLACE)
+    z_b_mm: float = field(default=-130.0, metadata=_PLACE)
     needle: NeedleDriverGeometry = field(default_factory=NeedleDriverGeometry)
     probe: ProbeGeometry = field(default_factory=ProbeGeometry)
-    max_tilt_rad: float = math.radians(25.0)
-    insertion_plane_z_mm: float = -140.0
-    min_singularity_margin_rad: float = math.radians(1.0)
+    max_tilt_rad: float = field(default=math.radians(25.0), metadata=_TILT)
+    insertion_plane_z_mm: float = field(default=-140.0, metadata=_PLACE)
+    min_singularity_margin_rad: float = field(default=math.radians(1.0), metadata=_MARGIN)
 
     def __post_init__(self) -> None:
         _check_finite(self)
+        _check_plausible(self)
         if not self.z_b_mm < self.z_t_mm:
             raise ConfigError(f"z_b_mm = {self.z_b_mm} must lie below z_t_mm = {self.z_t_mm}")
-        if not 0 < self.max_tilt_rad < math.pi / 2:
-            raise ConfigError(f"max_tilt_rad = {self.max_tilt_rad} must lie in (0, π/2)")
+        if self.z_t_mm - self.z_b_mm < MIN_STAGE_SPACING_MM:
+            raise ConfigError(f"z_t_mm − z_b_mm = {self.z_t_mm - self.z_b_mm:g} mm: the stage planes "
+                              f"must lie at least {MIN_STAGE_SPACING_MM:g} mm apart")
 
     def stage(self, name: str) -> StageGeometry:
         """Geometry of stage ``"top"`` or ``"bottom"``."""
