@@ -21,7 +21,7 @@ from trusbot.cli._files import file_role
 from trusbot.io import write_calibration
 from trusbot.params import Calibration
 
-from cli_parsers import leaf_parsers
+from cli_parsers import leaf_parsers, required_argv
 
 PARSER = cli._parser()
 LEAVES = dict(leaf_parsers(PARSER))
@@ -43,29 +43,6 @@ def test_every_file_argument_of_every_command_is_declared():
     outputs = sum(file_role(a) is not None and file_role(a).kind != "input"
                   for p in LEAVES.values() for a in p._actions)
     assert len(LEAVES) >= 23 and outputs >= 23
-
-
-def _required_argv(parser: argparse.ArgumentParser, given: set[str], files: dict[str, str]) -> list[str]:
-    """Words that satisfy the parser's required arguments not in ``given`` (dests)."""
-    argv: list[str] = []
-    groups = [g for g in parser._mutually_exclusive_groups if g.required]
-    in_group = {a.dest for g in groups for a in g._group_actions}
-    for g in groups:
-        if not any(a.dest in given for a in g._group_actions):
-            pick = next((a for a in g._group_actions if file_role(a)), g._group_actions[0])
-            argv += [pick.option_strings[0], files["other"]]
-    for action in parser._actions:
-        required = action.required or getattr(action, "required_with_alias", False)
-        if not required or action.dest in given or action.dest in in_group:
-            continue
-        if file_role(action) is not None:
-            value = files["out"] if file_role(action).kind != "input" else files["other"]
-        elif action.choices:
-            value = sorted(action.choices)[0]
-        else:
-            raise AssertionError(f"no value for the required {action.dest}: teach this test one")
-        argv += ([action.option_strings[0]] if action.option_strings else []) + [value]
-    return argv
 
 
 def _word(action: argparse.Action, value: str) -> list[str]:
@@ -116,7 +93,7 @@ def test_no_output_of_any_command_is_one_of_its_inputs(tmp_path, monkeypatch, ca
     else:
         os.link("input.dat", target)
     argv = [*path, *_word(out, out_value), *_word(inp, "input.dat")]
-    argv += _required_argv(LEAVES[path], {out.dest, inp.dest},
+    argv += required_argv(LEAVES[path], {out.dest, inp.dest},
                            {"out": "elsewhere.out", "other": "other.dat"})
     code = main(argv)
     err = capsys.readouterr().err

@@ -19,6 +19,7 @@ import io
 import os
 from pathlib import Path
 
+import pytest
 
 from trusbot.cli import main
 from trusbot.io import write_calibration, write_table
@@ -321,3 +322,65 @@ def test_cli_fuzz_no_traceback_no_exit_1_no_changed_file(tmp_path, monkeypatch):
         for name in files:
             (tmp_path / name).unlink()
     assert not failures, f"{len(failures)} of {len(cases)} cases broke an invariant:\n" + "\n".join(failures)
+
+
+# ------------------------------------------------- every numeric flag of every command
+#: Numbers a typed flag must refuse with exit 2 whatever the flag: too large for any bound, not
+#: finite, Python-only spellings (``1_000``, which ``float`` and ``int`` take), nothing at all.
+BAD_NUMBERS = ["1e308", "-1e308", "1_000", "nan", "inf", "-inf", "", "1" * 400, " 1"]
+
+
+def _numeric_flags():
+    import argparse
+
+    from trusbot import cli
+    from trusbot.cli._files import file_role
+
+    from cli_parsers import leaf_parsers
+    parser = cli._parser()
+    for path, leaf in leaf_parsers(parser):
+        for action in leaf._actions:
+            if action.option_strings and action.type is not None and file_role(action) is None \
+                    and not isinstance(action, argparse._HelpAction):
+                yield parser, path, leaf, action
+
+
+def test_every_numeric_flag_refuses_bad_numbers_with_exit_2(tmp_path, monkeypatch):
+    from trusbot import cli
+
+    from cli_parsers import required_argv
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "in.csv").write_text("x\n")
+    flags = list(_numeric_flags())
+    assert len(flags) >= 40  # --seed, --speed, --target, ... of every command
+    monkeypatch.setattr(cli, "_parser", lambda: flags[0][0])
+    import trusbot.igtl.server as server
+    import trusbot.sim as sim
+    monkeypatch.setattr(server.BRPServer, "start", lambda self: pytest.fail("serve would listen"))
+    monkeypatch.setattr(sim, "SimServer", lambda *_, **__: pytest.fail("sim would listen"))
+    failures = []
+    for _, path, leaf, action in flags:
+        n = action.nargs if isinstance(action.nargs, int) else 1
+        for bad in BAD_NUMBERS:
+            values = [bad] + ["0"] * (n - 1)
+            words = [f"{action.option_strings[0]}={bad}"] if n == 1 else [action.option_strings[0], *values]
+            if action.nargs == "+":  # view --joints: the bad value among eight good ones
+                words = [action.option_strings[0], *(["0"] * 7), bad]
+            argv = [*path, *words, *required_argv(leaf, {action.dest}, {"out": "out.x", "other": "in.csv"})]
+            err = io.StringIO()
+            with contextlib.redirect_stderr(err), contextlib.redirect_stdout(io.StringIO()):
+                code = main(argv)
+            if code != 2 or "Traceback" in err.getvalue():
+                failures.append(f"{argv}: exit {code}: {err.getvalue().strip()[-200:]!r}")
+    assert not failures, "\n".join(failures)
+    assert sorted(os.listdir(tmp_path)) == ["in.csv"]  # nothing written
+
+
+def test_minus_zero_is_zero_for_every_numeric_flag():
+    import argparse
+    for _, path, _, action in _numeric_flags():
+        try:
+            value = action.type("-0")
+        except argparse.ArgumentTypeError:
+            continue  # a flag whose range excludes 0 (--speed): refused, with its range
+        assert value == 0 and str(value) in ("0", "0.0"), (path, action.option_strings, value)

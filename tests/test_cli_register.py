@@ -109,3 +109,33 @@ def test_register_params_needs_joint_columns(chain, tmp_path, capsys):
     write_fiducials_csv(bare, type(data)(data.image_mm, data.base_mm, data.lines))
     assert main(["register", str(bare), "--params", str(chain / "cal.json")]) == 2
     assert "joint columns" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("cell,message", [
+    ("1e308", "1e+308 mm is more than 1000 mm from the origin"),
+    ("-2500", "-2500 mm is more than 1000 mm from the origin"),
+    ("1_0", "'1_0' is not a number"),
+])
+def test_a_fiducial_far_away_or_oddly_written_is_refused_with_exit_2(tmp_path, capsys, cell, message):
+    # 1e308 ended in an internal error (exit 1) or an endless SVD before
+    rows = ["image_x_mm,image_y_mm,image_z_mm,base_x_mm,base_y_mm,base_z_mm"]
+    rows += [f"{i},{2 * i},{i % 3},{i},{2 * i - 45},{i % 3 - 150}" for i in range(6)]
+    rows[3] = rows[3].replace("2,4,", f"{cell},4,", 1)
+    path = tmp_path / "F.csv"
+    path.write_text("\n".join(rows) + "\n")
+    assert main(["register", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "line 4, column 'image_x_mm'" in err and "internal error" not in err
+
+
+@pytest.mark.parametrize("argv,message", [
+    (["register", "F.csv", "--fle-mm", "1e300"], "argument --fle-mm: 1e300 is outside (0, 20] mm"),
+    (["simulate", "fiducials", "--out", "f.csv", "--image-noise-mm", "1e12"],
+     "argument --image-noise-mm: 1e12 is outside [0, 20] mm"),
+])
+def test_absurd_noise_flags_are_refused(tmp_path, monkeypatch, capsys, argv, message):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "F.csv").write_text("x\n")
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "f.csv").exists()

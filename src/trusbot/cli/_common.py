@@ -114,9 +114,15 @@ SEED_MAX = 2**32 - 1
 
 def _digits(text: str, what: str) -> str:
     """``text`` if it is written as a plain number: Python's ``int()`` and ``float()`` also take
-    ``1_000`` and surrounding blanks, which a typed number never means."""
-    if "_" in text or text != text.strip() or not text:
-        raise argparse.ArgumentTypeError(f"{text!r} is not {what}")
+    ``1_000`` and surrounding blanks, which a typed number never means
+    (:func:`trusbot.io.reading.parse_number`)."""
+    from ..io.reading import parse_number
+    try:
+        if text != text.strip() or not text:
+            raise ValueError(text)
+        parse_number(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
     return text
 
 

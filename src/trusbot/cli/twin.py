@@ -14,7 +14,7 @@ from ..io.measurements import measurement_tags
 from ..params import STAGE_NAMES
 from ..twin import SCENARIOS
 from ._common import (EXIT_OK, TRACKER_SIGMA_HELP, TRUTH_HELP, add_command, add_group, add_tracker_sigma,
-                      calibration_used, geometry, load_params, number, print_json, seed,
+                      calibration_used, count, geometry, load_params, number, print_json, seed,
                       simulation_robot)
 from ._files import input_file, output_file
 
@@ -42,14 +42,14 @@ def register(commands: argparse._SubParsersAction) -> None:
     s = add_command(commands, "design-poses", _cmd_design_poses, logs=True,
                     help="choose N calibration poses that determine the model best")
     s.add_argument("--stage", choices=STAGE_NAMES, required=True, help="which stage")
-    s.add_argument("--n", type=int, help="number of poses to choose (1 to 1000, about 25 ms a "
+    s.add_argument("--n", type=_design_count, help="number of poses to choose (1 to 1000, about 25 ms a "
                    "pose; trusbot.calibration.design.MAX_DESIGN_POSES)")
     s.add_argument("--criterion", choices=("I", "D", "A"), default="I",
                    help="I: best prediction over the workspace (default); D: log det; A: trace")
-    s.add_argument("--sigma-mm", type=float, default=0.015,
+    s.add_argument("--sigma-mm", type=_finite, default=0.015,
                    help=f"{TRACKER_SIGMA_HELP} to design against; larger for a stage with "
                         "unmodeled errors; in [1e-4, 10], default 0.015)")
-    s.add_argument("--joint-sigma-rad", type=float, default=0.0,
+    s.add_argument("--joint-sigma-rad", type=_finite, default=0.0,
                    help="joint-angle noise (encoder, backlash) to design against (rad, in "
                         "[0, 0.1], default 0)")
     s.add_argument("--approach-deg", type=number(0, 10, unit="deg"), default=2.0,
@@ -58,6 +58,15 @@ def register(commands: argparse._SubParsersAction) -> None:
     output_file(s, "--out", metavar="CSV", help="write the poses here (default: stdout)")
     input_file(s, "--evaluate", metavar="CSV", help="report on an existing pose file instead")
     s.add_argument("--json", action="store_true", help="print JSON instead of a summary")
+
+
+def _design_count(text: str) -> int:
+    """``--n``: an integer (its range, with the message naming it, is design-poses' own check)."""
+    return count(-2**31, 2**31)(text)
+
+
+#: ``--sigma-mm``, ``--joint-sigma-rad``: finite numbers (design.check_noise bounds them).
+_finite = number(-math.inf, math.inf)
 
 
 def _twin_options(s: argparse.ArgumentParser) -> None:

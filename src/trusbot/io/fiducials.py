@@ -21,9 +21,12 @@ from ..params import JOINT_NAMES
 from .measurements import Column, parse_table, write_table
 from .reading import MAX_CSV_BYTES, read_text
 
-__all__ = ["FIDUCIAL_COLUMNS", "FiducialData", "read_fiducials_csv", "write_fiducials_csv"]
+__all__ = ["FIDUCIAL_COLUMNS", "MAX_FIDUCIAL_MM", "FiducialData", "read_fiducials_csv", "write_fiducials_csv"]
 
 FIDUCIAL_COLUMNS = ("image_x_mm", "image_y_mm", "image_z_mm", "base_x_mm", "base_y_mm", "base_z_mm")
+#: Largest |coordinate| of a fiducial, mm, in the image and in the base frame: the fiducials lie
+#: at the prostate, within the robot's reach (a larger number is a unit slip or a corrupt file).
+MAX_FIDUCIAL_MM = 1000.0
 
 
 @dataclass(frozen=True)
@@ -85,7 +88,7 @@ def read_fiducials_csv(path: str | Path, *, min_rows: int = 3) -> FiducialData:
     ------
     DataFileError
         As :func:`trusbot.io.read_table` (missing column, non-number, NaN, its line and
-        column), and fewer than 3 rows.
+        column), a coordinate beyond :data:`MAX_FIDUCIAL_MM`, and fewer than 3 rows.
     """
     path = Path(path)
     raw = read_text(path, max_bytes=MAX_CSV_BYTES, what="fiducial file")  # bounded: not /dev/zero
@@ -93,6 +96,13 @@ def read_fiducials_csv(path: str | Path, *, min_rows: int = 3) -> FiducialData:
     # the same rule as parse_table: blank lines keep their numbers and are skipped
     numbered = [i + 1 for i, r in enumerate(csv.reader(io.StringIO(raw))) if any(c.strip() for c in r)]
     n = t.numbers
+    for column in FIDUCIAL_COLUMNS:
+        far = np.flatnonzero(np.abs(n[column]) > MAX_FIDUCIAL_MM)
+        if far.size:
+            k = int(far[0])
+            raise DataFileError(path, f"{n[column][k]:g} mm is more than {MAX_FIDUCIAL_MM:g} mm from "
+                                "the origin: no fiducial of this robot lies there (a unit slip?)",
+                                line=t.lines[k], column=column)
     return FiducialData(np.column_stack([n[c] for c in FIDUCIAL_COLUMNS[:3]]),
                         np.column_stack([n[c] for c in FIDUCIAL_COLUMNS[3:]]),
                         np.asarray(numbered[1:], int), t.extra_columns())

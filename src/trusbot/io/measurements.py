@@ -43,7 +43,7 @@ from .atomic import write_text_atomic
 from .measurement_checks import (MAX_ANGLE_RAD, check_angles, check_assembly_points,
                                  check_delta, check_guide_points, check_needle_points, check_probe_points,
                                  check_serial_joint, check_stage_points)
-from .reading import MAX_CSV_BYTES, MAX_CSV_ROWS, read_text
+from .reading import MAX_CSV_BYTES, MAX_CSV_ROWS, parse_number, read_text
 
 __all__ = [
     "STAGE_COLUMNS", "ASSEMBLY_COLUMNS", "Table", "read_table", "parse_table", "format_table",
@@ -154,7 +154,7 @@ def parse_table(raw: str, required: Sequence[str], *, source: str, min_rows: int
         for name, j in index.items():
             cell = row[j].strip()
             try:
-                value = float(cell)
+                value = parse_number(cell)
             except ValueError:
                 raise DataFileError(source, f"'{cell}' is not a number", line=line, column=name) from None
             if not math.isfinite(value):

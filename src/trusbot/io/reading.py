@@ -30,7 +30,7 @@ from typing import Any
 
 from ..errors import DataFileError
 
-__all__ = ["MAX_CSV_BYTES", "MAX_CSV_ROWS", "MAX_JSON_BYTES", "MAX_TOML_BYTES", "MAX_NESTING",
+__all__ = ["parse_number", "MAX_CSV_BYTES", "MAX_CSV_ROWS", "MAX_JSON_BYTES", "MAX_TOML_BYTES", "MAX_NESTING",
            "MAX_INT_DIGITS", "read_bytes", "read_text", "decode_utf8", "load_json", "parse_json",
            "load_toml", "parse_toml", "file_kind"]
 
@@ -46,6 +46,23 @@ MAX_TOML_BYTES = 2**20
 MAX_NESTING = 64
 #: Most digits of an integer in JSON and TOML.
 MAX_INT_DIGITS = 100
+
+
+def parse_number(text: str) -> float:
+    """``float(text)`` for a number written as a person writes one: ``1_000`` (which Python's
+    ``float`` and ``int`` take) and blanks inside are refused.
+
+    Raises
+    ------
+    ValueError
+        Not a number (NaN and inf are numbers here: the caller bounds them).
+
+    >>> parse_number(" 2.5e3")
+    2500.0
+    """
+    if "_" in text:
+        raise ValueError(f"{text!r}: '_' in a number")
+    return float(text)
 
 
 def _size(n: int) -> str:
