@@ -4,6 +4,7 @@
   usage line and a "did you mean" (:mod:`difflib`; Python 3.11's argparse has no
   ``suggest_on_error``), never by the top-level usage.
 - Choices are case-insensitive: ``--method MAP`` is ``--method map``.
+- No abbreviated flags (``--fig``): a prefix is answered with the whole name.
 - A hidden alias (:func:`hidden_alias`) keeps an old flag name working for scripts and
   old READMEs without showing it in ``--help``; giving both names is refused.
 """
@@ -32,7 +33,13 @@ def suggestion(word: str, candidates: Sequence[str]) -> str:
 class TrusbotParser(argparse.ArgumentParser):
     """:class:`argparse.ArgumentParser` with suggestions, its own usage on its errors,
     case-insensitive choices and hidden aliases (module docstring). Sub-parsers made by
-    :meth:`add_subparsers` are of this class too."""
+    :meth:`add_subparsers` are of this class too. A flag is given whole: argparse's
+    abbreviations (``--fig`` for ``--figure``) are off, since a new flag can silently change
+    what an abbreviation in a script means; a prefix gets a suggestion instead."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def parse_known_args(self, args: Sequence[str] | None = None,  # type: ignore[override]
                          namespace: argparse.Namespace | None = None):
@@ -59,8 +66,8 @@ class TrusbotParser(argparse.ArgumentParser):
             if value is None:
                 continue
             if getattr(namespace, main.dest, None) is not None:
-                self.error(f"{_name(main)} and {action.option_strings[0]} (its old name) are one "
-                           "input: give one of them")
+                self.error(f"{_name(main)} and {action.option_strings[0]} are two names of one "
+                           "argument: give one of them")
             setattr(namespace, main.dest, value)
         for action in self._actions:
             if getattr(action, "required_with_alias", False) and getattr(namespace, action.dest) is None:
@@ -92,7 +99,8 @@ def hidden_alias(parser: argparse.ArgumentParser, flag: str, of: argparse.Action
     """Accept ``flag`` as an old, hidden name of the argument ``of`` (not shown in ``--help``).
 
     ``of`` may be a positional: it is then made optional on the command line
-    (``nargs="?"``) and still required, given by its place or by ``flag``.
+    (``nargs="?"``) and still required, given by its place or by ``flag``; a required
+    flag stays required, given by either name.
     ``kwargs`` go to :meth:`~argparse.ArgumentParser.add_argument` (``type``, ``nargs``).
     """
     alias = parser.add_argument(flag, dest=f"{of.dest}__alias_{flag.strip('-')}", default=None,
@@ -100,6 +108,9 @@ def hidden_alias(parser: argparse.ArgumentParser, flag: str, of: argparse.Action
     alias.alias_of = of  # type: ignore[attr-defined]
     if not of.option_strings and of.nargs is None:
         of.nargs = "?"
+        of.required = False
+        of.required_with_alias = True  # type: ignore[attr-defined]
+    elif of.required:
         of.required = False
         of.required_with_alias = True  # type: ignore[attr-defined]
     for name in ("trusbot_file",):  # the alias is the same kind of file as its argument

@@ -8,6 +8,7 @@ import math
 from ..errors import TrusbotError
 from ._common import EXIT_OK, add_command, calibration, count, geometry, number
 from ._files import input_file, output_file
+from ._parser import hidden_alias
 
 _STILL = (".png", ".svg", ".pdf")
 _MOVING = (".gif", ".mp4")
@@ -31,8 +32,9 @@ def register(commands) -> None:
                      help="what 'plan --json' writes: draws the planned pose, target and path")
     input_file(src, "--log", metavar="FILE",
                      help="a joint log (serve --record): the first and last pose, or all as an animation")
-    output_file(s, "--out", required=True, metavar="FILE", suffixes=lambda: (*_STILL, *_MOVING),
+    out = output_file(s, "--out", required=True, metavar="FILE", suffixes=lambda: (*_STILL, *_MOVING),
                    help=f"output: {', '.join(_STILL)} (a still) or {', '.join(_MOVING)} (an animation)")
+    hidden_alias(s, "--figure", of=out)  # the name of a drawing in plan, verify, workspace
     input_file(s, "--params", metavar="CAL",
                help="calibration file: draw the calibrated model (default: nominal)")
     s.add_argument("--workspace", action="store_true",
