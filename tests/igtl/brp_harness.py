@@ -23,6 +23,7 @@ class Watched:
         self.violations = []
 
     geometry = property(lambda self: self._twin.geometry)
+    resolution = property(lambda self: self._twin.drive.resolution())
     homed = property(lambda self: self._twin.homed)
     estop_latched = property(lambda self: self._twin.estop_latched)
     fault = property(lambda self: self._twin.fault)
@@ -65,9 +66,9 @@ class Watched:
 class Rig:
     """Controller + watched twin; ``send`` a message, ``run`` simulated time."""
 
-    def __init__(self, seed=0, twin=None, calibration=None):
+    def __init__(self, seed=0, twin=None, calibration=None, driver=Watched):
         self.twin = twin or VirtualRobot(scenario="ideal", rng=seed)
-        self.driver = Watched(self.twin)
+        self.driver = driver(self.twin)
         self.controller = BRPController(self.driver, calibration=calibration)
         self.last = self.twin.read_joints()
         self.readings = [self.last]

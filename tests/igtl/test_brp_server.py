@@ -127,10 +127,19 @@ def test_cmd_ack_and_current_status_follow_the_protocol(rig):
 
 
 def test_scenario_start_up_error(rig):
+    """START_UP resets faults (the operator's reset) and homes: a fault that stays is 18."""
     nav, _, robot, _ = rig
     robot.inject_fault("disc 3 encoder not responding")
+    reset = robot.reset
+    robot.reset = lambda: (reset(), robot.inject_fault("disc 3 encoder not responding"))
     status = nav.cmd("START_UP")
     assert status.code == Status.HARDWARE_FAILURE and "encoder" in status.status_string
+
+
+def test_start_up_resets_a_fault_that_has_gone_and_homes(rig):
+    nav, _, robot, _ = rig
+    robot.inject_fault("link to the PLC lost (it came back)")
+    assert nav.cmd("START_UP").code == Status.OK and robot.homed and robot.fault is None
 
 
 def test_scenario_calibration_error(rig):

@@ -204,6 +204,11 @@ class VirtualRobot:
         return self._geometry
 
     @property
+    def resolution(self) -> np.ndarray:
+        """One encoder count per joint, rad and mm, (8,) (:meth:`DriveConfig.resolution`)."""
+        return self.drive.resolution()
+
+    @property
     def time_s(self) -> float:
         """The twin's simulated time, s."""
         return self.clock.now()
