@@ -28,8 +28,15 @@ def register(commands: argparse._SubParsersAction) -> None:
     s.add_argument("--seed", type=seed, default=0, help="seed of the twin (default 0)")
     s.add_argument("--speed", type=number(0, 1e6, low_open=True), default=10.0,
                    help="simulated seconds per second (in (0, 1e6], default 10)")
-    s.add_argument("--heartbeat-s", type=number(0, 86400, low_open=True), default=None,
-                   help="stop motion if the client is silent this long during a move (s)")
+    s.add_argument("--heartbeat-s", type=number(0, 86400), default=10.0,
+                   help="stop motion if the navigator sends nothing this long during a move "
+                        "(s; default 10, 0: off)")
+    s.add_argument("--idle-timeout-s", type=number(0, 86400), default=30.0,
+                   help="close the link of a navigator that sends nothing this long, so that one "
+                        "silent process cannot hold the only link (s; default 30, 0: never)")
+    s.add_argument("--allow", action="append", metavar="HOST", default=None,
+                   help="serve only this navigator address (repeat for more); required with a "
+                        "--host beyond this machine")
     s.add_argument("--record", metavar="DIR",
                    help="write the session's joints to DIR/joint_log.json when the server stops "
                         "(play it back with: trusbot view --log DIR/joint_log.json --out FILE.gif)")
@@ -44,7 +51,9 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     except ImportError as exc:
         raise TrusbotError(f"trusbot serve needs the slicer extra ({exc.name} is missing): "
                            "pip install 'trusbot[slicer]'") from None
+    from ..igtl.server import check_listening
     from ..twin import VirtualRobot, WallClock
+    check_listening(args.host, args.allow)  # before anything is opened
     check_files(args, inputs={"--params": args.params})
     record = None
     if args.record:
@@ -71,11 +80,11 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         from ..viz.motion import JointRecorder
         robot = JointRecorder(robot)
     controller = BRPController(robot, robot_geometry, loaded.calibration)
-    if args.host not in ("127.0.0.1", "localhost", "::1"):
-        print(f"trusbot: warning: listening on {args.host}, not only on this machine",
-              file=sys.stderr)
+    if args.allow:
+        print(f"trusbot serve: navigators allowed: {', '.join(args.allow)}", file=sys.stderr)
     try:
-        server = BRPServer(controller, args.host, args.port, heartbeat_s=args.heartbeat_s,
+        server = BRPServer(controller, args.host, args.port, heartbeat_s=args.heartbeat_s or None,
+                           idle_timeout_s=args.idle_timeout_s or None, allow=args.allow,
                            allow_takeover=args.allow_takeover).start()
     except OSError as exc:
         robot.close()

@@ -294,6 +294,7 @@ class BRPController:
         self._fault_reported = False
         self._notices: list = []  # statuses of interrupted sequences, sent before the next replies
         self._epoch = 0  # counts urgent commands: work begun before one is not kept
+        self._read_epoch = 0  # the epoch of the message being handled
         self._epoch_lock = threading.Lock()
 
     # ------------------------------------------------------------------ helpers
@@ -429,7 +430,12 @@ class BRPController:
             return [status_message("ACK_RETRACT_NEEDLE", Status.NOT_READY, self.phase.value, why)]
         return []
 
-    def handle(self, message, early=None) -> list:
+    @property
+    def epoch(self) -> int:
+        """How many STOP, EMERGENCY and session ends so far: work read before one is discarded."""
+        return self._epoch
+
+    def handle(self, message, early=None, epoch: int | None = None) -> list:
         """Replies to one message from the navigation.
 
         Parameters
@@ -438,6 +444,9 @@ class BRPController:
         early : callable, optional
             ``early(replies)`` is given the ACK of a STOP or EMERGENCY before any driver
             call (the server sends it at once); without it the ACK leads the replies.
+        epoch : int, optional
+            :attr:`epoch` when the message was read: if a STOP or EMERGENCY has come in
+            since, the message is not carried out (:meth:`preempted` replies).
         """
         acked = False
         stopped: Exception | None = None
@@ -456,10 +465,16 @@ class BRPController:
                 stopped = exc
         try:
             if message.message_type == "TRANSFORM" and message.device_name.startswith("TGT_"):
-                out = self._target(message.device_name[4:], message.matrix)
+                out = self._target(message.device_name[4:], message.matrix, epoch)
             else:
                 with self.lock:
-                    out = self._handle(message, stopped)
+                    # a sequence begun here belongs to the epoch the message was read in, so a
+                    # STOP that came in meanwhile (its stop sent, its lock not yet taken) ends it
+                    self._read_epoch = self._epoch if epoch is None or self.urgent(message) else epoch
+                    if self._read_epoch != self._epoch:
+                        out = self.preempted(message, "STOP or EMERGENCY")
+                    else:
+                        out = self._handle(message, stopped)
         except (DriverError, _Fault) as exc:  # the driver did not confirm: say so, never raise
             with self.lock:
                 log.error("driver error while handling %s '%s': %s", message.message_type,
@@ -576,7 +591,7 @@ class BRPController:
 
     def _begin(self, motion: str) -> None:
         self._motion = motion
-        self._motion_epoch = self._epoch
+        self._motion_epoch = self._read_epoch
         self._step = None
 
     def _start_up(self):
@@ -613,12 +628,15 @@ class BRPController:
                  _fmt(self.image_from_base[:3, 3]))
         return [echo, status_message("CALIBRATION", Status.OK, "CALIBRATION")]
 
-    def _target(self, query_id: str, matrix: np.ndarray) -> list:
+    def _target(self, query_id: str, matrix: np.ndarray, read_epoch: int | None = None) -> list:
         """A target: checked under the lock, planned without it (a STOP is never kept waiting)."""
         echo = transform_message(f"ACK_{query_id}", matrix)
         with self.lock:
+            epoch = self._epoch if read_epoch is None else read_epoch
             refusal = None
-            if self.phase is Phase.MANUAL:
+            if epoch != self._epoch:
+                refusal = (Status.NOT_READY, self.phase.value, "not done: pre-empted by STOP or EMERGENCY")
+            elif self.phase is Phase.MANUAL:
                 refusal = (Status.MANUAL_MODE, "MANUAL", "robot is in MANUAL")
             elif self.phase not in (Phase.TARGETING, Phase.MOVE_TO_TARGET):
                 refusal = (Status.NOT_READY, self.phase.value, "send CMD TARGETING first")
@@ -632,7 +650,7 @@ class BRPController:
                 log.warning("refused TGT_%s in %s: %s", query_id, self.phase.value, refusal[2])
                 return [echo, status_message("TARGET", *refusal)]
             frame = self.image_from_base.copy()
-            epoch, phase = self._epoch, self.phase
+            phase = self.phase
             current = self._read() if self.robot.homed else None
         target_image = np.asarray(matrix, float)[:, 3]
         target = (np.linalg.inv(frame) @ target_image)[:3]

@@ -1,22 +1,34 @@
 """A TCP server that speaks OpenIGTLink to a navigation client over :class:`BRPController`.
 
-One reader and one writer thread per client, one motion thread. Replies go into a
-bounded per-client queue, so a slow or stalled client never blocks the robot;
-one that stops reading is dropped. Malformed, truncated, oversized or wrong-CRC
-input is logged and dropped; a message that arrives too slowly (see
-:data:`~trusbot.igtl.messages.MIN_BYTES_PER_S`) closes its link; the server keeps running.
+Per client a reader, a worker and a writer thread; one motion thread. The reader
+handles STOP and EMERGENCY itself, at once (their ACK before any driver call), ahead
+of everything queued; every other message goes to the worker, in order, so a target
+being planned never delays a stop. Work read before a STOP or EMERGENCY is not
+carried out (its replies say "pre-empted"). Replies go into a bounded per-client
+queue, so a slow or stalled client never blocks the robot; one that stops reading is
+dropped. Malformed, truncated, oversized or wrong-CRC input is logged and dropped; a
+message that arrives too slowly (see :data:`~trusbot.igtl.messages.MIN_BYTES_PER_S`)
+closes its link; the server keeps running.
 
-One navigator at a time: while a client is connected, a second connection is
-refused (closed, with a log line), so nobody takes over a robot another
-navigator is driving. With ``allow_takeover`` the newcomer replaces the old
-client instead, and that ends the old session exactly like a lost link.
-When a session ends (disconnect, takeover) the controller stops all motion and
-forgets the session (:meth:`~trusbot.igtl.brp.BRPController.end_session`). If no
-message arrives within ``heartbeat_s`` while the robot moves, the motion stops.
+The link (DESIGN.md §9):
+
+- One navigator at a time: while a client is connected, a second connection is
+  refused (closed, with a log line), so nobody takes over a robot another navigator
+  is driving. With ``allow_takeover`` the newcomer replaces the old client instead,
+  and that ends the old session exactly like a lost link.
+- A navigator silent for ``idle_timeout_s`` (default 30 s) loses its link, so one
+  silent process cannot hold the only link forever; if no message arrives within
+  ``heartbeat_s`` (default 10 s) while the robot moves, the motion stops.
+- ``allow``: the only client addresses served; listening beyond loopback is refused
+  without it.
+
+When a session ends (disconnect, takeover, idle timeout) the controller stops all
+motion and forgets the session (:meth:`~trusbot.igtl.brp.BRPController.end_session`).
 """
 
 from __future__ import annotations
 
+import ipaddress
 import logging
 import math
 import queue
@@ -25,11 +37,19 @@ import socket
 import threading
 import time
 
+from ..errors import ConfigError
 from .brp import BRPController
 from .messages import (MESSAGE_GRACE_S, MIN_BYTES_PER_S, FramingError, MessageError, pack,
                        read_message, status_message)
 
-__all__ = ["BRPServer"]
+__all__ = ["BRPServer", "HEARTBEAT_S", "IDLE_TIMEOUT_S", "check_listening", "is_loopback"]
+
+#: Default: motion stops when the navigator has sent nothing for this long during a move, s.
+HEARTBEAT_S = 10.0
+#: Default: a navigator that has sent nothing for this long loses its link, s.
+IDLE_TIMEOUT_S = 30.0
+#: Messages a client may have waiting for the worker; beyond, they are dropped (logged).
+WORK_QUEUE = 100
 
 log = logging.getLogger("trusbot.igtl")
 
@@ -40,16 +60,19 @@ class _Client:
         self.sock = sock
         self.address = address
         self.outbox: queue.Queue = queue.Queue(maxsize=1000)
+        self.work: queue.Queue = queue.Queue(maxsize=WORK_QUEUE)
         self.closed = threading.Event()
         self.last_heard = time.monotonic()
         # one timeout for both directions: reads wake up to check for a stop; a send
         # that cannot proceed for this long means the client has stopped reading
         sock.settimeout(0.5)
         self.reader = threading.Thread(target=self._read_loop, daemon=True, name=f"igtl-read-{address}")
+        self.worker = threading.Thread(target=self._work_loop, daemon=True, name=f"igtl-work-{address}")
         self.writer = threading.Thread(target=self._write_loop, daemon=True, name=f"igtl-write-{address}")
 
     def start(self) -> None:
         self.reader.start()
+        self.worker.start()
         self.writer.start()
 
     def send(self, messages) -> None:
@@ -79,11 +102,18 @@ class _Client:
         self.server._client_gone(self)
 
     def _read_loop(self) -> None:
+        controller = self.server.controller
         while not self.closed.is_set():
             try:
                 message = read_message(self.sock, body_timeout_s=self.server.message_grace_s,
                                        min_bytes_per_s=self.server.min_bytes_per_s)
             except TimeoutError:
+                idle = self.server.idle_timeout_s
+                silent = time.monotonic() - self.last_heard
+                if idle is not None and silent > idle:
+                    log.warning("navigator %s silent for %.1f s (idle timeout %.1f s): link closed",
+                                self.address, silent, idle)
+                    break
                 continue
             except MessageError as exc:
                 log.warning("dropped a message from %s: %s", self.address, exc)
@@ -94,11 +124,29 @@ class _Client:
             except (ConnectionError, OSError):
                 break
             self.last_heard = time.monotonic()
+            if controller.urgent(message):  # STOP and EMERGENCY: here and now, before queued work
+                self._run(message, early=self.send)
+                continue
             try:
-                self.send(self.server.controller.handle(message))
-            except Exception:  # a bug must not take the server down
-                log.exception("error while handling %s '%s'", message.message_type, message.device_name)
+                self.work.put_nowait((message, controller.epoch))
+            except queue.Full:
+                log.warning("dropped %s '%s' from %s: %d messages wait already", message.message_type,
+                            message.device_name, self.address, WORK_QUEUE)
         self.close()
+
+    def _run(self, message, **kwargs) -> None:
+        try:
+            self.send(self.server.controller.handle(message, **kwargs))
+        except Exception:  # a bug must not take the server down
+            log.exception("error while handling %s '%s'", message.message_type, message.device_name)
+
+    def _work_loop(self) -> None:
+        while not self.closed.is_set():
+            try:
+                message, epoch = self.work.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            self._run(message, epoch=epoch)
 
     def _write_loop(self) -> None:
         while not self.closed.is_set():
@@ -125,8 +173,13 @@ class BRPServer:
     tick_s : float
         Period of the motion thread, s.
     heartbeat_s : float or None
-        Stop motion if the client is silent this long during a move (None: off;
+        Stop motion if the client is silent this long during a move, s (None: off;
         a closed link always stops motion).
+    idle_timeout_s : float or None
+        Close the link of a client silent this long, s (None: never).
+    allow : collection of str, optional
+        Client IP addresses served (others are refused); required to listen on an
+        address that is not loopback.
     allow_takeover : bool
         Let a new connection replace a connected client (default: refuse it).
     message_grace_s, min_bytes_per_s : float
@@ -135,13 +188,16 @@ class BRPServer:
     """
 
     def __init__(self, controller: BRPController, host: str = "127.0.0.1", port: int = 18944, *,
-                 tick_s: float = 0.02, heartbeat_s: float | None = None, allow_takeover: bool = False,
-                 message_grace_s: float = MESSAGE_GRACE_S,
+                 tick_s: float = 0.02, heartbeat_s: float | None = HEARTBEAT_S,
+                 idle_timeout_s: float | None = IDLE_TIMEOUT_S, allow=None,
+                 allow_takeover: bool = False, message_grace_s: float = MESSAGE_GRACE_S,
                  min_bytes_per_s: float = MIN_BYTES_PER_S) -> None:
+        self.allow = check_listening(host, allow)
         self.controller = controller
         self.host, self.port = host, port
         self.tick_s = tick_s
         self.heartbeat_s = heartbeat_s
+        self.idle_timeout_s = idle_timeout_s
         self.allow_takeover = allow_takeover
         self.message_grace_s = message_grace_s
         self.min_bytes_per_s = min_bytes_per_s
@@ -154,6 +210,7 @@ class BRPServer:
         self._threads: list[threading.Thread] = []
 
     def start(self) -> BRPServer:
+        self.controller.warm_up()  # the first target must not wait for imports
         listener = socket.create_server((self.host, self.port), reuse_port=False)
         listener.settimeout(0.2)
         self._listener = listener
@@ -224,6 +281,11 @@ class BRPServer:
             except OSError:
                 break
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            if self.allow is not None and _canonical(address[0]) not in self.allow:
+                log.warning("refused a connection from %s: not in the allow-list (%s)", address,
+                            ", ".join(sorted(self.allow)))
+                _refuse(sock, f"refused: {address[0]} is not an allowed navigator")
+                continue
             with self._client_lock:
                 old = self._client
             if old is not None and not _alive(old):
@@ -243,7 +305,10 @@ class BRPServer:
             with self._client_lock:
                 old, self._client = self._client, client
             if old is not None:
-                log.warning("new client %s takes over from %s (--allow-takeover)", address, old.address)
+                if self.allow_takeover and _alive(old):
+                    log.warning("new client %s takes over from %s (--allow-takeover)", address, old.address)
+                else:  # the old link was closing (its reader had not yet said so): no takeover
+                    log.info("client %s closed; %s connects", old.address, address)
                 old.closed.set()
                 try:
                     old.sock.close()
@@ -285,6 +350,49 @@ class BRPServer:
                 self.controller._cancel_motion()
         except Exception:
             log.exception("could not stop the robot")
+
+
+def check_listening(host: str, allow) -> frozenset[str] | None:
+    """The allow-list's IP addresses (None: no list); refuse to listen beyond loopback without one.
+
+    Raises
+    ------
+    ConfigError
+        ``host`` is not loopback and ``allow`` is empty, or an allowed name does not resolve.
+    """
+    addresses = None if allow is None else frozenset(ip for a in allow for ip in _addresses(a))
+    if not is_loopback(host) and not addresses:
+        raise ConfigError(f"listening on {host} (beyond this machine) needs an allow-list of the "
+                          "navigators' addresses (--allow HOST): refused")
+    return addresses
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (an address or ``localhost``) is this machine only."""
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def _addresses(host: str) -> set[str]:
+    """The IP addresses of ``host`` (an address or a name), canonical; ConfigError if none."""
+    try:
+        infos = socket.getaddrinfo(host, None, proto=socket.IPPROTO_TCP)
+    except (OSError, UnicodeError) as exc:
+        raise ConfigError(f"allowed navigator {host!r}: cannot resolve it ({exc})") from None
+    return {_canonical(str(info[4][0])) for info in infos}
+
+
+def _canonical(address: str) -> str:
+    try:
+        ip = ipaddress.ip_address(address)
+    except ValueError:
+        return address
+    mapped = getattr(ip, "ipv4_mapped", None)
+    return str(mapped or ip)
 
 
 def _alive(client: _Client) -> bool:
