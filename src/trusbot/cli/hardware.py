@@ -31,9 +31,14 @@ def register(commands: argparse._SubParsersAction) -> None:
     s.add_argument("--watchdog-s", type=number(0, 60, low_open=True), default=1.0,
                    help="the PLC stops the axes when trusbot's watchdog stands still this long (s, default 1)")
     s.add_argument("--inject", action="append", default=[], metavar="FAULT[@S][:ARG]",
-                   help="inject a fault S seconds after start: drive_fault[:AXIS] (during the next move), "
-                        "link_drop[:REFUSE_S], plc_watchdog_stale, homing_switch[:AXIS], "
-                        "out_of_view[:TOOL], invalid_reading[:TOOL], in_view[:TOOL]; repeatable")
+                   help="inject a fault S seconds after start (default at once): drive_fault[:AXIS] "
+                        "(during the next move or homing), homing_switch[:AXIS], plc_watchdog_stale, "
+                        "link_drop[:REFUSE_S], panel_stop[:N] and hmi_stop[:N] (a stop from the machine's "
+                        "panel / a second ADS client half-way through the N-th move after homing), "
+                        "done_early[:N], moving_flag_late[:MS], encoder_nan|encoder_inf|encoder_negative|"
+                        "encoder_frozen[:AXIS] (a JOINT_NAMES name or 1..8, default the needle insertion), "
+                        "ack_never, done_never[:nan|huge|negative], out_of_view[:TOOL], "
+                        "invalid_reading[:TOOL], in_view[:TOOL]; repeatable (see trusbot.sim.server)")
 
     kinds = add_group(commands, "collect", help="run a protocol on a robot and record tracker measurements "
                       "(the CSV calibrate reads); interrupt-safe, --resume continues")
@@ -53,6 +58,9 @@ def register(commands: argparse._SubParsersAction) -> None:
 def _collect_options(s: argparse.ArgumentParser) -> None:
     s.add_argument("--robot", default="twin", metavar="twin|ads://AMS_NET_ID:PORT@HOST[:TCP_PORT]",
                    help="the robot (default twin: in process)")
+    s.add_argument("--ads-timeout-s", type=number(0, 60, low_open=True, unit="s"), default=1.0,
+                   help="how long one ADS request waits for the PLC's reply (s, in (0, 60], default 1); "
+                        "a request is tried three times before the link counts as lost")
     s.add_argument("--tracker", default="twin", metavar="twin|igtl://HOST:PORT",
                    help="the tracker (default twin, with --robot twin only)")
     s.add_argument("--out", required=True, metavar="CSV", help="measurement file to write (or --resume)")
@@ -154,7 +162,7 @@ def _open(args: argparse.Namespace):
     if args.robot == "twin":
         robot = open_robot("twin", geometry=geometry(args), scenario=args.scenario, rng=args.seed)
     else:
-        robot = open_robot(args.robot, geometry=geometry(args))
+        robot = open_robot(args.robot, geometry=geometry(args), request_timeout_s=args.ads_timeout_s)
     options: dict[str, object] = {}
     if args.tracker.startswith("igtl://"):
         options["devices"] = devices
