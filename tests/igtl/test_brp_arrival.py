@@ -51,11 +51,12 @@ def test_a_panel_stop_during_the_align_ends_the_move_with_18_and_the_needle_out(
     """Case 1: the PLC stopped by its own panel mid-align; BRP took bMoving = FALSE as aligned."""
     rig = _moving_to_target(seed=21)
     _run_to_step(rig, "align")
-    rig.twin.stop()  # the machine's own panel: not the controller's command
+    rig.twin.panel_stop()  # the machine's own panel: not the controller's command
     moves = len(rig.driver.moves)
     result = rig.run_until("MOVE_TO_TARGET")
     assert result.code == Status.HARDWARE_FAILURE, result.status_string
-    assert "align stopped short" in result.status_string and "needle is retracted" in result.status_string
+    assert "align did not arrive" in result.status_string and "stopped before its target" in result.status_string
+    assert "needle is retracted" in result.status_string
     assert rig.twin.read_joints()[7] == 0.0
     assert len(rig.driver.moves) == moves  # nothing more was commanded: no insert
     assert rig.violations == []
@@ -65,7 +66,7 @@ def test_a_stop_from_a_second_client_during_the_insert_is_never_status_1():
     """Case 1: a STOP written by an HMI ended with status 1, the needle 60-95 mm short."""
     rig = _moving_to_target(seed=22)
     _run_to_step(rig, "insert", fraction=0.3)
-    rig.twin.stop()  # a second ADS client's STOP
+    rig.twin.stop()  # a second client's STOP: the driver did not send it, BRP sees it stand still
     result = rig.run_until("MOVE_TO_TARGET")
     assert result.code == Status.HARDWARE_FAILURE, result.status_string
     needle = rig.twin.read_joints()[7]
@@ -90,10 +91,15 @@ class LateMovingFlag(Watched):
         self._started = self._twin.time_s
         return duration
 
+    def _late(self):
+        return self._started is not None and self._twin.time_s - self._started < self.LATE_S
+
     def is_moving(self):
-        if self._started is not None and self._twin.time_s - self._started < self.LATE_S:
-            return False
-        return super().is_moving()
+        return False if self._late() else super().is_moving()
+
+    def wait(self, timeout_s=None):
+        if not self._late():  # an old driver: it trusted the flag, so its wait returned at once
+            super().wait(timeout_s)
 
 
 def test_a_late_moving_flag_never_lets_the_insert_go_out_during_the_align():
@@ -144,19 +150,16 @@ class Frozen(Watched):
         return self.frozen.copy() if self.frozen is not None else super().read_joints()
 
 
-class Underestimates(Watched):
-    """A PLC that announces a tenth of each move's real duration."""
-
-    def move_joints(self, target, *, wait=True):
-        return 0.1 * super().move_joints(target, wait=wait)
-
-
 def test_a_move_that_does_not_arrive_in_its_time_bound_is_stopped():
-    rig = Rig(seed=25, driver=Underestimates)
+    """The bound is trusbot's own (the move's length at the axes' speeds), not the PLC's word."""
+    from trusbot.twin.robot import DriveConfig
+    rig = Rig(seed=25)
     ready_to_target(rig)
     assert status(rig.target(TARGET), "TARGET").code == Status.OK
+    slow = tuple(v / 10 for v in rig.twin.drive.velocity_limits)
+    rig.twin.drive = DriveConfig(velocity_limits=slow)  # drives ten times slower than configured
     rig.cmd("MOVE_TO_TARGET")
-    result = rig.run_until("MOVE_TO_TARGET", dt=0.1)
+    result = rig.run_until("MOVE_TO_TARGET", dt=0.1, limit_s=300)
     assert result.code == Status.HARDWARE_FAILURE, result.status_string
     assert "did not arrive within its time bound" in result.status_string
     assert not rig.twin.is_moving() and rig.twin.read_joints()[7] == 0.0
@@ -184,7 +187,7 @@ def test_a_non_finite_encoder_during_the_move_stops_it(bad):
     q[7] = bad
     rig.driver.frozen = q
     result = rig.run_until("MOVE_TO_TARGET")
-    assert result.code == Status.HARDWARE_FAILURE and "not finite" in result.status_string
+    assert result.code == Status.HARDWARE_FAILURE and "not a number" in result.status_string
     assert "needle_insertion_mm" in result.status_string and "unknown" in result.status_string
     assert not rig.twin.is_moving()
 

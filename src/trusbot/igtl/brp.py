@@ -96,13 +96,13 @@ from enum import Enum
 
 import numpy as np
 
-from ..driver import RobotDriver
-from ..errors import DriverError, HardwareFault, TrusbotError, UnreachableError
+from ..driver import MotionBounds, RobotDriver
+from ..errors import DriverError, HardwareFault, ReadingFault, TrusbotError, UnreachableError
 from ..kinematics.robot import robot_fk
 from ..params import Calibration, RobotGeometry
 from ..params import JOINT_NAMES
 from ..planning import PLAN_CHECK_TOLERANCE_MM, Plan, plan
-from ..safety import insert_holding, insertion_steps
+from ..safety import check_reading, insert_holding, insertion_steps, needle_inserted
 from .messages import Status, status_message, string_message, transform_message
 
 __all__ = ["Phase", "TRANSITIONS", "BRPController", "ARRIVAL_COUNTS", "STALL_S", "FROZEN_S", "arrival_tolerance",
@@ -122,14 +122,10 @@ STALL_S = 0.5
 #: A step whose every encoder stands still this long while the robot says it moves has frozen
 #: encoders or a stuck flag, s (a moving joint changes its count thousands of times a second).
 FROZEN_S = 1.0
-#: A step's time bound: its expected duration times this, plus :data:`STEP_MARGIN_S`.
-STEP_FACTOR = 1.5
-STEP_MARGIN_S = 2.0
 #: Longest duration a driver may announce for one step, s; beyond it (or NaN, or < 0) the
-#: number is not believed: a fault.
+#: number is not believed: a fault. (The step's time bound is trusbot's own,
+#: :class:`~trusbot.driver.MotionBounds`, never the announced duration.)
 MAX_STEP_S = 600.0
-#: Longest homing the controller waits for, s (a switch search over every axis' travel).
-HOMING_LIMIT_S = 600.0
 #: Resolution assumed for a driver that does not say its own (rad, mm): exact reading only.
 _NO_RESOLUTION = np.full(8, 1e-9)
 
@@ -278,6 +274,8 @@ class BRPController:
         self.geometry = robot.geometry if geometry is None else geometry
         self.calibration = calibration or Calibration()
         self.resolution = driver_resolution(robot)
+        bounds = getattr(robot, "bounds", None)
+        self.bounds = bounds if isinstance(bounds, MotionBounds) else MotionBounds()
         self.tolerance = arrival_tolerance(self.resolution)
         self.phase = Phase.UNDEFINED
         self.image_from_base: np.ndarray | None = None
@@ -312,12 +310,13 @@ class BRPController:
         return np.eye(4) if self.image_from_base is None else self.image_from_base
 
     def _read(self) -> np.ndarray:
-        """The encoders, checked: a non-finite reading is a fault (an unknown position)."""
+        """The encoders, checked (:func:`~trusbot.safety.check_reading`): a reading that cannot
+        be a position (NaN, inf, far beyond a limit) is a fault."""
         q = np.asarray(self.robot.read_joints(), float).reshape(8)
-        bad = [JOINT_NAMES[i] for i in np.flatnonzero(~np.isfinite(q))]
-        if bad:
-            raise _Fault(f"encoder reading not finite: {', '.join(bad)} = "
-                         f"{', '.join(str(q[JOINT_NAMES.index(b)]) for b in bad)}")
+        try:
+            check_reading(q, self.geometry)
+        except ReadingFault as exc:
+            raise _Fault(str(exc)) from None
         return q
 
     def current_pose_image(self) -> np.ndarray | None:
@@ -337,7 +336,7 @@ class BRPController:
         if T is None:
             why = "robot is not homed: no position (START_UP homes it)"
             if self.robot.homed:
-                why = "encoder reading not finite: no position"
+                why = "encoder reading not believed: no position"
             log.warning("CURRENT_POSITION refused: %s", why)
             return [status_message("CURRENT_POSITION", Status.NOT_READY, self.phase.value, why)]
         q = self._read()
@@ -373,14 +372,14 @@ class BRPController:
     def _needle_words(self) -> str:
         """Where the needle is, in words, for a status that ends a sequence (never raises)."""
         try:
-            q = self.robot.read_joints()[7]
+            q = np.asarray(self.robot.read_joints(), float).reshape(8)
         except (TrusbotError, HardwareFault):
             return "the needle position is unknown (counts as inserted)"
-        if not np.isfinite(q):
-            return "the needle position is unknown (counts as inserted)"
-        if q <= 0.0:
+        if not needle_inserted(q):
             return "the needle is retracted"
-        return f"the needle is at {q:.3f} mm (RETRACT_NEEDLE retracts it)"
+        if not np.isfinite(q[7]) or q[7] < 0:
+            return f"the needle reads {q[7]} mm: its position is unknown (counts as inserted)"
+        return f"the needle is at {q[7]:.3f} mm (RETRACT_NEEDLE retracts it)"
 
     def _stop_first(self) -> str:
         """Stop the robot; if the stop is not confirmed, latch the emergency stop. Returns how."""
@@ -608,7 +607,7 @@ class BRPController:
             return status_message(name, Status.HARDWARE_FAILURE, name, str(exc))
         self._fault_reported = False
         self._begin("home")
-        self._deadline_s = self._clock_s + HOMING_LIMIT_S
+        self._deadline_s = self._clock_s + self.bounds.homing_s(self.geometry)
         log.info("homing started (needle retracted first)")
         return None  # the status follows when homing has ended
 
@@ -818,7 +817,8 @@ class BRPController:
         out: list = []
         if self.robot.is_moving():
             if self._clock_s > self._deadline_s:
-                raise _Fault(f"homing did not end within {HOMING_LIMIT_S:.0f} s")
+                raise _Fault(f"homing did not end within {self.bounds.homing_s(self.geometry):.0f} s "
+                             "(trusbot's bound at the axes' speeds)")
             self._broadcast_position(dt_s, out)
             return out
         self._motion = None
@@ -834,8 +834,9 @@ class BRPController:
 
     def _start_step(self) -> None:
         label, q = self._steps.pop(0)
+        now = self._read()
         if label == "insert":
-            q = insert_holding(self._read(), q)
+            q = insert_holding(now, q)
         try:
             duration = float(self.robot.move_joints(q, wait=False))
         except HardwareFault as exc:
@@ -845,8 +846,7 @@ class BRPController:
         if not 0.0 <= duration <= MAX_STEP_S:  # NaN fails too
             raise _Fault(f"step {label}: the robot announced a duration of {duration} s "
                          f"(not in [0, {MAX_STEP_S:.0f}] s): not believed")
-        self._step = _Step(label, np.asarray(q, float).copy(),
-                           self._clock_s + STEP_FACTOR * duration + STEP_MARGIN_S)
+        self._step = _Step(label, np.asarray(q, float).copy(), self._clock_s + self.bounds.move_s(now, q))
         log.info("%s step %s: joints %s (%.2f s)", self._label(), label, _fmt(q), duration)
 
     def _watch_step(self, dt_s: float, out: list) -> bool:
@@ -856,7 +856,8 @@ class BRPController:
         q = self._read()
         if self._clock_s > step.deadline_s:
             off = _off(q, step.target, self.tolerance, range(8))
-            raise _Fault(f"step {step.label} did not arrive within its time bound"
+            raise _Fault(f"step {step.label} did not arrive within its time bound "
+                         f"(trusbot's, at the axes' speeds)"
                          f"{': ' + '; '.join(off) if off else ''}")
         still = step.last is not None and np.array_equal(q, step.last)
         step.still_s = step.still_s + dt_s if still else 0.0
@@ -868,8 +869,11 @@ class BRPController:
             self._broadcast_position(dt_s, out)
             return False
         off = _off(q, step.target, self.tolerance, range(8))
+        try:  # the move has ended: the driver says whether it arrived (done for its command)
+            self.robot.wait(0.0)
+        except TrusbotError as exc:
+            raise _Fault(f"step {step.label} did not arrive: {exc}") from None
         if not off:
-            self.robot.wait(0.0)  # the driver confirms the move ended (raises if it did not)
             log.info("%s step %s arrived", self._label(), step.label)
             self._step = None
             return True
