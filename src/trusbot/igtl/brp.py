@@ -353,10 +353,15 @@ class BRPController:
         self._step = None
         self._motion = None
 
-    def _halt(self, why: str) -> None:
-        """Stop the robot and forget any running sequence (its status says it was interrupted)."""
-        self.robot.stop()
+    def _halt(self, why: str) -> str | None:
+        """Stop the robot and forget any running sequence (its status says it was interrupted).
+
+        Never raises: returns None when the stop was confirmed, else what happened instead
+        (:meth:`_stop_robot`).
+        """
+        failure = self._stop_robot()
         self._interrupted(why)
+        return failure
 
     def _interrupted(self, why: str) -> None:
         """End the running sequence: its awaited status (START_UP, MOVE_TO_TARGET, RETRACT_NEEDLE) is 13."""
@@ -381,19 +386,27 @@ class BRPController:
             return f"the needle reads {q[7]} mm: its position is unknown (counts as inserted)"
         return f"the needle is at {q[7]:.3f} mm (RETRACT_NEEDLE retracts it)"
 
-    def _stop_first(self) -> str:
-        """Stop the robot; if the stop is not confirmed, latch the emergency stop. Returns how."""
+    def _stop_robot(self) -> str | None:
+        """Stop the robot; if the stop is not confirmed, the emergency stop. Never raises.
+
+        Returns None when the stop was confirmed, else what happened, in words.
+        """
         try:
             self.robot.stop()
-            return "motion stopped"
-        except (TrusbotError, HardwareFault) as exc:
+            return None
+        except TrusbotError as exc:
             log.error("stop not confirmed (%s): emergency stop", exc)
+            first = exc
         try:
             self.robot.emergency_stop()
-            return "stop not confirmed: emergency stop sent"
-        except (TrusbotError, HardwareFault) as exc:
+            return f"the stop was not confirmed ({first}): emergency stop sent"
+        except TrusbotError as exc:
             log.error("emergency stop not confirmed either: %s", exc)
-            return f"the robot did not confirm the stop ({exc})"
+            return f"the robot did not confirm the stop ({first})"
+
+    def _stop_first(self) -> str:
+        """:meth:`_stop_robot`, in words for a status."""
+        return self._stop_robot() or "motion stopped"
 
     def _fail(self, why: str) -> list:
         """A detected fault: stop motion first, then end the sequence with 18 naming the cause."""
@@ -474,7 +487,7 @@ class BRPController:
                         out = self.preempted(message, "STOP or EMERGENCY")
                     else:
                         out = self._handle(message, stopped)
-        except (DriverError, _Fault) as exc:  # the driver did not confirm: say so, never raise
+        except (TrusbotError, _Fault) as exc:  # the driver did not confirm: say so, never raise
             with self.lock:
                 log.error("driver error while handling %s '%s': %s", message.message_type,
                           message.device_name, exc)
@@ -529,11 +542,9 @@ class BRPController:
                 stopped = exc
             self._interrupted("EMERGENCY")
         if new in (Phase.STOP, Phase.MANUAL):  # obeyed in every phase, whatever the transition
-            try:
-                self._halt(new.value)
-            except (TrusbotError, HardwareFault) as exc:
-                stopped = exc
-                self._interrupted(new.value)
+            failure = self._halt(new.value)
+            if failure is not None:
+                stopped = DriverError(failure)
         if new not in TRANSITIONS[self.phase] or new is Phase.UNDEFINED:
             if new is Phase.STOP:  # the stop is obeyed; the phase stays (EMERGENCY: START_UP next)
                 log.warning("STOP in %s: motion stopped, the phase stays %s", self.phase.value,
@@ -754,7 +765,7 @@ class BRPController:
                 out = self._tick(dt_s)
             except _Fault as exc:
                 out = self._fail(str(exc))
-            except (DriverError, HardwareFault) as exc:
+            except TrusbotError as exc:
                 log.error("driver error while polling: %s", exc)
                 if self._motion is not None:
                     out = self._fail(f"driver error: {exc}")
@@ -898,7 +909,11 @@ class BRPController:
     def link_lost(self) -> None:
         """The navigation went silent during a move: stop motion (a move must be watched)."""
         with self.lock:
-            if self._motion is not None or self.robot.is_moving():
+            try:
+                moving = self._motion is not None or self.robot.is_moving()
+            except TrusbotError:
+                moving = True
+            if moving:
                 log.warning("navigation silent during a %s: motion stopped", self._motion or "move")
                 self._halt("the navigation's silence (heartbeat)")
 
@@ -914,9 +929,9 @@ class BRPController:
             try:
                 if self._motion is not None or self.robot.is_moving():
                     log.warning("session ended during a %s: motion stopped", self._motion or "move")
-            except DriverError:
+            except TrusbotError:
                 pass
-            self._stop_first()
+            self._stop_robot()
             self._cancel_motion()
             self._notices = []
             self.phase = Phase.UNDEFINED
