@@ -76,8 +76,8 @@ Rules
   so that no poll or plan delays it), then the state follows. Planning a target holds
   no lock; a target planned while a STOP came in is not kept. STOP and MANUAL stop
   motion in every phase, EMERGENCY included (there the phase stays EMERGENCY).
-- **START_UP is the operator's reset**: from any phase but EMERGENCY it clears a
-  latched emergency stop or a fault (a link that came back included) and homes.
+- **START_UP is the operator's reset**: from any phase it resets the robot (a latched
+  emergency stop, a fault, a link that came back) and homes.
 - **Time.** The controller never makes time pass; it starts moves and homing
   without waiting and polls the driver in :meth:`BRPController.tick`; its time
   bounds count the ``dt_s`` of the ticks.
@@ -411,6 +411,10 @@ class BRPController:
     def _fail(self, why: str) -> list:
         """A detected fault: stop motion first, then end the sequence with 18 naming the cause."""
         stopped = self._stop_first()
+        try:  # hear the driver's own account of the move's end (it is the same fault)
+            self.robot.wait(0.0)
+        except TrusbotError as exc:
+            log.info("the driver's account: %s", exc)
         label = self._label()
         self._cancel_motion()
         self._fault_reported = True
@@ -608,10 +612,11 @@ class BRPController:
         name = Phase.START_UP.value
         self._halt("START_UP")
         try:
-            if self.robot.estop_latched or self.robot.fault is not None:
-                log.info("START_UP: emergency stop and faults reset by the operator (%s)",
-                         self.robot.fault or "emergency stop")
-                self.robot.reset()
+            # the operator's reset: a latched stop, a fault, and what a fault may hide (a frozen
+            # encoder is seen only in motion), so that homing starts from a clean controller
+            fault = self.robot.fault
+            log.info("START_UP: reset%s, then homing", f" ({fault})" if fault else "")
+            self.robot.reset()
             self.robot.home(wait=False)
         except (TrusbotError, HardwareFault) as exc:
             log.warning("START_UP refused: %s", exc)
