@@ -10,7 +10,7 @@ import pytest
 pytest.importorskip("pyads")
 pytest.importorskip("pyigtl")
 
-from hardware.brp_fault_sessions import FAULTS, run_sessions  # noqa: E402
+from hardware.brp_fault_sessions import FAULTS, run_sessions
 
 
 def test_every_fault_once_over_ads():
