@@ -173,3 +173,31 @@ def test_a_fault_that_refuses_the_next_step_is_a_hardware_failure():
     send(pyigtl.StringMessage("MOVE_TO_TARGET", device_name="CMD_7"))
     final = [m for m in out if m.device_name == "MOVE_TO_TARGET"]
     assert final and final[-1].code == Status.HARDWARE_FAILURE and "axis 5" in final[-1].status_string
+
+
+def test_after_a_link_drop_serve_keeps_answering_and_start_up_recovers(rig):
+    """Case 3: after a 1-s link drop serve was dead: EMERGENCY 18 without an ACK, START_UP failing
+    for more than 120 s. Now: the move's status names the fault, Slicer's queries are answered
+    while the link is down, EMERGENCY is acknowledged, and START_UP recovers once it is back."""
+    import time
+    nav, sim = rig
+    _targeting(nav)
+    assert _target(nav, [15.0, -12.0, -210.0])[0].code == Status.OK
+    nav.n += 1
+    nav.client.get_latest_messages()
+    assert nav.client.send_message(pyigtl.StringMessage("MOVE_TO_TARGET", device_name=f"CMD_{nav.n}"), wait=True)
+    nav.wait(f"ACK_{nav.n}")
+    sim.inject("link_drop", "1.5")
+    status = nav.wait("MOVE_TO_TARGET", timeout=20)
+    assert status.code == Status.HARDWARE_FAILURE and "link" in status.status_string, status.status_string
+    nav.client.send_message(pyigtl.StringMessage("", device_name="CURRENT_STATUS"), wait=True)
+    assert nav.wait("MOVE_TO_TARGET").code == Status.HARDWARE_FAILURE  # answered, with the fault
+    assert nav.cmd("EMERGENCY", timeout=20).code in (Status.OK, Status.HARDWARE_FAILURE)  # its ACK came
+    deadline = time.monotonic() + 30
+    while True:  # the operator tries START_UP until the link is back
+        result = nav.cmd("START_UP", timeout=30)
+        if result.code == Status.OK or time.monotonic() > deadline:
+            break
+        time.sleep(0.5)
+    assert result.code == Status.OK, result.status_string
+    assert sim.robot.homed and sim.robot.read_joints()[7] == 0.0
