@@ -250,3 +250,70 @@ def test_a_driver_without_a_resolution_needs_the_exact_reading():
 
     c = BRPController(NoResolution())
     assert np.all(c.tolerance < 1e-8)
+
+
+# ---------------------------------------------------------------------- faults stop motion
+class FlakyRead(Watched):
+    """A driver whose status read fails once while the robot moves (a lost reply)."""
+
+    fail_next = False
+
+    def is_moving(self):
+        if self.fail_next:
+            self.fail_next = False
+            from trusbot.errors import DriverError
+            raise DriverError("reading the PLC status: ADS error 1861 (0x745): timeout")
+        return super().is_moving()
+
+
+def test_a_driver_error_while_polling_a_move_stops_the_robot_first():
+    """Case 5 (BRP's part): a detected fault left motion running (the poll's error cancelled the
+    sequence and sent no STOP)."""
+    rig = Rig(seed=29, driver=FlakyRead)
+    ready_to_target(rig)
+    assert status(rig.target(TARGET), "TARGET").code == Status.OK
+    rig.cmd("MOVE_TO_TARGET")
+    _run_to_step(rig, "align", fraction=0.3)
+    rig.driver.fail_next = True
+    out = rig.run(0.1, 0.1)
+    told = status(out, "MOVE_TO_TARGET")
+    assert told.code == Status.HARDWARE_FAILURE and "1861" in told.status_string
+    assert "motion stopped" in told.status_string and not rig.twin.is_moving()
+    q = rig.twin.read_joints()
+    rig.run(3.0)
+    np.testing.assert_array_equal(rig.twin.read_joints(), q)
+
+
+class RefusesInsert(Watched):
+    def move_joints(self, target, *, wait=True):
+        if len(self.moves) >= 4:  # homing is not a move; retract, align: the insert is refused
+            from trusbot.errors import HardwareFault
+            raise HardwareFault("drive of axis 8 faulted")
+        return super().move_joints(target, wait=wait)
+
+
+def test_a_refused_step_ends_the_sequence_with_18_and_the_needle_state():
+    rig = Rig(seed=30, driver=RefusesInsert)
+    ready_to_target(rig)
+    rig.driver.moves.clear()
+    rig.driver.moves += [None, None]
+    assert status(rig.target(TARGET), "TARGET").code == Status.OK
+    rig.cmd("MOVE_TO_TARGET")
+    result = rig.run_until("MOVE_TO_TARGET")
+    assert result.code == Status.HARDWARE_FAILURE and "insert refused" in result.status_string
+    assert "axis 8" in result.status_string and "needle is retracted" in result.status_string
+
+
+def test_status_1_needs_the_tip_at_the_plan_s_target():
+    """The last check: the tip by FK of the encoders within the plan's tolerance (a plan whose
+    target and joints disagree by 1 mm is never reported arrived)."""
+    import dataclasses
+    rig = Rig(seed=31)
+    ready_to_target(rig)
+    assert status(rig.target(TARGET), "TARGET").code == Status.OK
+    p = rig.controller.plan
+    rig.controller.plan = dataclasses.replace(p, target_mm=p.target_mm + [1.0, 0.0, 0.0])
+    rig.cmd("MOVE_TO_TARGET")
+    result = rig.run_until("MOVE_TO_TARGET")
+    assert result.code == Status.HARDWARE_FAILURE and "mm from the target (tolerance" in result.status_string
+    assert 0.0 < rig.controller.tip_tolerance_mm < 0.1
