@@ -48,6 +48,9 @@ WATCHDOG_S = 0.3
 STILL_AFTER_S = 0.05
 #: Bounds on the awaited statuses, wall s.
 START_UP_S, MOVE_S = 30.0, 30.0
+#: After a link drop, how long START_UP may be refused (the link down, then the driver's
+#: reconnection backoff), wall s.
+LINK_BACK_S = 5.0
 
 
 @dataclass
@@ -59,13 +62,15 @@ class Tally:
     violations: list = field(default_factory=list)
     seconds: float = 0.0
     samples: int = 0
+    retries: int = 0  # START_UPs refused while a dropped link was not yet back
 
     def summary(self) -> str:
         codes = Counter(code for (_, code) in self.outcomes.elements())
         ok = sum(n for (f, c), n in self.outcomes.items() if c == Status.OK)
         lines = [f"{self.sessions} sessions in {self.seconds:.1f} s ({self.seconds / max(1, self.sessions):.3f} s "
                  f"each), {self.samples} truth samples; MOVE_TO_TARGET codes {dict(sorted(codes.items()))}, "
-                 f"status 1 in {ok}; violations {len(self.violations)}"]
+                 f"status 1 in {ok}; START_UP retried {self.retries} times while a dropped link was "
+                 f"not back; violations {len(self.violations)}"]
         for fault in FAULTS:
             by = {c: n for (f, c), n in self.outcomes.items() if f == fault}
             if by:
@@ -90,6 +95,7 @@ class FaultRig:
         self._stop = threading.Event()
         self._n = 0
         self.previous = "none"
+        self.previous_link_drop = False
         self._threads = [threading.Thread(target=self._tick_loop, daemon=True),
                          threading.Thread(target=self._watch_loop, daemon=True)]
         for t in self._threads:
@@ -180,6 +186,7 @@ class FaultRig:
             self._out.clear()
         t0 = time.monotonic()
         previous, self.previous = self.previous, fault
+        self.previous_link_drop = previous == "link_drop"
         if not self._start_up(tally, f"session {tally.sessions} ({fault}; the last: {previous})"):
             return
         for phase in ("PLANNING", "CALIBRATION"):
@@ -234,14 +241,22 @@ class FaultRig:
             return list(self._out)
 
     def _start_up(self, tally: Tally, where: str) -> bool:
-        since = time.monotonic()
-        self.cmd("START_UP")
-        got = self.await_status("START_UP", since, START_UP_S)
-        if got is None or got[1].code != Status.OK:
-            why = "none" if got is None else f"{got[1].code} {got[1].status_string}"
-            tally.violations.append(f"{where}: START_UP did not recover the robot: {why}")
-            return False
-        return True
+        """START_UP must home; after a link drop the operator tries again until the link is back
+        (at most :data:`LINK_BACK_S`), after any other fault the first START_UP must do."""
+        end = time.monotonic() + (LINK_BACK_S if self.previous_link_drop else 0.0)
+        while True:
+            since = time.monotonic()
+            self.cmd("START_UP")
+            got = self.await_status("START_UP", since, START_UP_S)
+            if got is not None and got[1].code == Status.OK:
+                return True
+            if time.monotonic() > end:
+                break
+            tally.retries += 1
+            time.sleep(0.1)
+        why = "none" if got is None else f"{got[1].code} {got[1].status_string}"
+        tally.violations.append(f"{where}: START_UP did not recover the robot: {why}")
+        return False
 
     def _check_still_after(self, tally: Tally, where: str, t_still: float) -> None:
         with self._lock:
@@ -281,9 +296,12 @@ def run_sessions(n: int, seed: int, *, time_scale: float = 100.0, limit_s: float
         for i in range(n):
             rig.session(tally, faults[i % len(faults)] if every_fault else str(rig.rng.choice(faults)))
             tally.sessions += 1
+            if len(tally.violations) >= 20:
+                break
             if limit_s is not None and time.monotonic() - start > limit_s:
                 tally.violations.append(f"the run took more than {limit_s} s: stopped after {tally.sessions}")
                 break
+        rig.previous_link_drop = rig.previous == "link_drop"
         rig._start_up(tally, "after the last session")
     finally:
         tally.seconds = time.monotonic() - start
