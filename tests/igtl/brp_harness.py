@@ -151,3 +151,13 @@ def ready_to_target(rig, image_from_base=np.eye(4)):
     assert status(rig.cmd("CALIBRATION"), "CALIBRATION").code == Status.OK
     assert status(rig.transform("CLB", image_from_base), "CALIBRATION").code == Status.OK
     assert status(rig.cmd("TARGETING"), "TARGETING").code == Status.OK
+
+
+def moving(seed, target=(10.0, -8.0, -200.0), run_s=0.0, **rig_options):
+    """A rig whose MOVE_TO_TARGET to ``target`` (base frame, mm) has run ``run_s`` simulated s."""
+    rig = Rig(seed=seed, **rig_options)
+    ready_to_target(rig)
+    assert status(rig.target(target), "TARGET").code == Status.OK
+    assert status(rig.cmd("MOVE_TO_TARGET"), "MOVE_TO_TARGET") is None  # the status follows
+    rig.run(run_s)
+    return rig

@@ -11,7 +11,7 @@ import pytest
 
 pyigtl = pytest.importorskip("pyigtl")
 
-from brp_harness import Rig, Watched, ready_to_target, status  # noqa: E402
+from brp_harness import Rig, Watched, moving, ready_to_target, status  # noqa: E402
 from trusbot.igtl import BRPController, Status  # noqa: E402
 from trusbot.igtl.brp import ARRIVAL_COUNTS, STALL_S, arrival_tolerance  # noqa: E402
 from trusbot.kinematics.robot import robot_fk  # noqa: E402
@@ -40,11 +40,7 @@ def _run_to_step(rig, label, fraction=0.5, limit_s=60.0):
 
 
 def _moving_to_target(seed):
-    rig = Rig(seed=seed)
-    ready_to_target(rig)
-    assert status(rig.target(TARGET), "TARGET").code == Status.OK
-    assert status(rig.cmd("MOVE_TO_TARGET"), "MOVE_TO_TARGET") is None
-    return rig
+    return moving(seed, TARGET)
 
 
 def test_a_panel_stop_during_the_align_ends_the_move_with_18_and_the_needle_out():

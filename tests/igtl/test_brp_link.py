@@ -10,7 +10,7 @@ import pytest
 
 pyigtl = pytest.importorskip("pyigtl")
 
-from test_brp_server import Nav, _raw  # noqa: E402
+from test_brp_server import Nav, _raw, served  # noqa: E402
 from trusbot.cli import main  # noqa: E402
 from trusbot.errors import ConfigError  # noqa: E402
 from trusbot.igtl import BRPController, BRPServer, Status  # noqa: E402
@@ -23,16 +23,6 @@ def _controller():
     return BRPController(VirtualRobot(scenario="ideal", rng=2, clock=WallClock(speed=400.0)))
 
 
-def _served(port) -> bool:
-    nav = Nav(port)
-    try:
-        nav.query("CURRENT_STATUS")
-        m = nav.client.wait_for_message("UNDEFINED", 1.0)
-        return m is not None and m.code == Status.OK
-    finally:
-        nav.close()
-
-
 def test_a_silent_navigator_loses_the_link_after_the_idle_timeout(caplog):
     """Case 8: one silent local process held the only link for >= 60 s (15 of 15 newcomers refused)."""
     with caplog.at_level(logging.INFO, logger="trusbot.igtl"), \
@@ -40,7 +30,7 @@ def test_a_silent_navigator_loses_the_link_after_the_idle_timeout(caplog):
         silent = _raw(server.port)  # connects and says nothing
         wait_until(lambda: server.connected, 5.0, "the silent client connected")
         wait_until(lambda: not server.connected, 10.0, "the silent client dropped")
-        assert wait_until(lambda: _served(server.port), 5.0, "a newcomer served")
+        assert wait_until(lambda: served(server.port), 5.0, "a newcomer served")
         silent.close()
     assert "idle timeout" in caplog.text
 
@@ -75,7 +65,7 @@ def test_the_allow_list_refuses_other_addresses():
         s.close()
         assert not server.connected
     with BRPServer(_controller(), port=0, allow=["127.0.0.1"]) as server:
-        assert _served(server.port)
+        assert served(server.port)
 
 
 @pytest.mark.parametrize("host", ["0.0.0.0", "::", "192.168.1.10"])

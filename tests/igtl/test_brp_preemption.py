@@ -15,7 +15,7 @@ import pytest
 pyigtl = pytest.importorskip("pyigtl")
 
 import trusbot.igtl.brp as brp  # noqa: E402
-from brp_harness import Rig, ready_to_target, status  # noqa: E402
+from brp_harness import Rig, moving, ready_to_target, status  # noqa: E402
 from test_brp_server import Nav, calibrated, to_image  # noqa: E402
 from trusbot.igtl import BRPController, BRPServer, Phase, Status  # noqa: E402
 from trusbot.twin import VirtualRobot, WallClock  # noqa: E402
@@ -125,11 +125,7 @@ def test_the_server_warms_the_planner_before_it_listens(monkeypatch):
 
 def test_the_urgent_path_stops_the_robot_before_it_takes_the_lock():
     """A poll (or an ADS request) holding the controller's lock does not delay the stop."""
-    rig = Rig(seed=33)
-    ready_to_target(rig)
-    rig.target([10.0, -8.0, -200.0])
-    rig.cmd("MOVE_TO_TARGET")
-    rig.run(1.0)
+    rig = moving(seed=33, run_s=1.0)
     assert rig.twin.is_moving()
     acks, done = [], threading.Event()
     with rig.controller.lock:  # the lock is busy elsewhere

@@ -255,19 +255,22 @@ def _raw_header(mtype, device, body, crc=None, size=None):
                        len(body) if size is None else size, CRC64(body) if crc is None else crc)
 
 
+def served(port) -> bool:
+    """Whether a new navigator on ``port`` is answered (CURRENT_STATUS of a fresh session)."""
+    nav = Nav(port)
+    try:
+        nav.query("CURRENT_STATUS")
+        m = nav.client.wait_for_message("UNDEFINED", 1.0)
+        return m is not None and m.code == Status.OK
+    finally:
+        nav.close()
+
+
 def _still_serving(port):
     """A new navigator is served. The server may not yet have seen the previous link close (it
     then refuses the newcomer: one navigator at a time), so try until it is served or 5 s pass
     (on a loaded machine the first attempt raced the server's read of the closed link)."""
-    def served():
-        nav = Nav(port)
-        try:
-            nav.query("CURRENT_STATUS")
-            m = nav.client.wait_for_message("UNDEFINED", 1.0)
-            return m is not None and m.code == Status.OK
-        finally:
-            nav.close()
-    return wait_until(served, 5.0, "a new navigator served")
+    return wait_until(lambda: served(port), 5.0, "a new navigator served")
 
 
 def test_malformed_messages_are_dropped_and_the_link_keeps_working(rig):
