@@ -62,6 +62,8 @@ def test_work_read_before_a_stop_is_not_carried_out():
     assert out[1].code == Status.NOT_READY and "pre-empted" in out[1].status_string
     rig.run(2.0)
     assert not rig.twin.is_moving() and rig.controller.phase is Phase.STOP
+    asked = rig.controller.handle(pyigtl.StringMessage("", device_name="CURRENT_STATUS"), epoch=read)
+    assert [m.device_name for m in asked] == ["STOP"]  # a query read before the STOP is answered
 
 
 class _HeldPlan:

@@ -149,6 +149,8 @@ class Phase(str, Enum):
 P = Phase
 #: The commands that pre-empt everything (handled before queued work, in every phase).
 URGENT = (P.STOP, P.EMERGENCY)
+#: Messages that only ask (never pre-empted: they move nothing).
+_QUERIES = ("CURRENT_POSITION", "CURRENT_STATUS")
 _ALWAYS = {P.STOP, P.EMERGENCY, P.MANUAL}
 #: Allowed workphase transitions: from → to. STOP and EMERGENCY are allowed from
 #: everywhere; after an EMERGENCY only START_UP (reset and home) leads on (RETRACT_NEEDLE,
@@ -486,7 +488,9 @@ class BRPController:
                 with self.lock:
                     # a sequence begun here belongs to the epoch the message was read in, so a
                     # STOP that came in meanwhile (its stop sent, its lock not yet taken) ends it
-                    self._read_epoch = self._epoch if epoch is None or self.urgent(message) else epoch
+                    query = message.message_type == "STRING" and message.device_name in _QUERIES
+                    fresh = epoch is None or self.urgent(message) or query  # a query moves nothing
+                    self._read_epoch = self._epoch if fresh or epoch is None else epoch
                     if self._read_epoch != self._epoch:
                         out = self.preempted(message, "STOP or EMERGENCY")
                     else:
