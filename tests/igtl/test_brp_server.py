@@ -127,10 +127,19 @@ def test_cmd_ack_and_current_status_follow_the_protocol(rig):
 
 
 def test_scenario_start_up_error(rig):
+    """START_UP resets faults (the operator's reset) and homes: a fault that stays is 18."""
     nav, _, robot, _ = rig
     robot.inject_fault("disc 3 encoder not responding")
+    reset = robot.reset
+    robot.reset = lambda: (reset(), robot.inject_fault("disc 3 encoder not responding"))
     status = nav.cmd("START_UP")
     assert status.code == Status.HARDWARE_FAILURE and "encoder" in status.status_string
+
+
+def test_start_up_resets_a_fault_that_has_gone_and_homes(rig):
+    nav, _, robot, _ = rig
+    robot.inject_fault("link to the PLC lost (it came back)")
+    assert nav.cmd("START_UP").code == Status.OK and robot.homed and robot.fault is None
 
 
 def test_scenario_calibration_error(rig):
@@ -246,19 +255,22 @@ def _raw_header(mtype, device, body, crc=None, size=None):
                        len(body) if size is None else size, CRC64(body) if crc is None else crc)
 
 
+def served(port) -> bool:
+    """Whether a new navigator on ``port`` is answered (CURRENT_STATUS of a fresh session)."""
+    nav = Nav(port)
+    try:
+        nav.query("CURRENT_STATUS")
+        m = nav.client.wait_for_message("UNDEFINED", 1.0)
+        return m is not None and m.code == Status.OK
+    finally:
+        nav.close()
+
+
 def _still_serving(port):
     """A new navigator is served. The server may not yet have seen the previous link close (it
     then refuses the newcomer: one navigator at a time), so try until it is served or 5 s pass
     (on a loaded machine the first attempt raced the server's read of the closed link)."""
-    def served():
-        nav = Nav(port)
-        try:
-            nav.query("CURRENT_STATUS")
-            m = nav.client.wait_for_message("UNDEFINED", 1.0)
-            return m is not None and m.code == Status.OK
-        finally:
-            nav.close()
-    return wait_until(served, 5.0, "a new navigator served")
+    return wait_until(lambda: served(port), 5.0, "a new navigator served")
 
 
 def test_malformed_messages_are_dropped_and_the_link_keeps_working(rig):
