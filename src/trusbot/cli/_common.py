@@ -3,6 +3,12 @@
 A command module (``cli/NAME.py``) defines ``register(commands)`` and adds its sub-commands
 with :func:`add_command` (or a group of them with :func:`add_group`); each handler takes the
 parsed arguments and returns an exit code.
+
+Files are named the same way by every command: the data a command reads by its place
+(``calibrate stage CSV``, ``fk CSV``), the calibration by ``--params CAL``, the geometry by
+``--config``, what the command makes by ``--out`` (a file, or a folder for ``demo``), a drawing
+beside a printed result by ``--figure``. An old name stays accepted, hidden from ``--help``
+(:func:`._parser.hidden_alias`: ``fk --in``, ``view --figure``).
 """
 
 from __future__ import annotations
