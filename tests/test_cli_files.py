@@ -172,3 +172,7 @@ def test_an_empty_folder_name_is_refused(tmp_path, monkeypatch, capsys):
     monkeypatch.chdir(tmp_path)
     assert main(["demo", "--out", ""]) == 2
     assert "an empty path names no folder" in capsys.readouterr().err
+
+
+def test_every_command_is_added_by_add_command_so_that_main_checks_its_files():
+    assert all(parser.get_default("command_parser") is parser for parser in LEAVES.values())
