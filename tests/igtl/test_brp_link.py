@@ -36,13 +36,13 @@ def test_a_silent_navigator_loses_the_link_after_the_idle_timeout(caplog):
 
 
 def test_a_navigator_that_talks_keeps_its_link():
-    with BRPServer(_controller(), port=0, tick_s=0.005, idle_timeout_s=1.0) as server:
+    with BRPServer(_controller(), port=0, tick_s=0.005, idle_timeout_s=0.6) as server:
         nav = Nav(server.port)
         try:
-            for _ in range(6):  # 3 s of a message every 0.5 s
+            for _ in range(5):  # twice the idle timeout, a message every 0.25 s
                 nav.query("CURRENT_STATUS")
                 assert nav.wait("UNDEFINED").code == Status.OK
-                nav.client.wait_for_message("never", 0.5)
+                nav.client.wait_for_message("never", 0.25)
             assert server.connected
         finally:
             nav.close()

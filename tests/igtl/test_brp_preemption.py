@@ -86,10 +86,10 @@ def test_an_urgent_command_is_acknowledged_and_obeyed_while_a_target_is_planned(
     monkeypatch.setattr(brp, "plan", held)
     robot = VirtualRobot(scenario="ideal", rng=5, clock=WallClock(speed=400.0))
     controller = BRPController(robot)
+    held.release.set()  # the server's warm-up plans too
     with BRPServer(controller, port=0, tick_s=0.005) as server:
         nav = Nav(server.port)
         try:
-            held.release.set()
             calibrated(nav)
             held.release.clear()
             held.entered.clear()
