@@ -11,9 +11,11 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,slicer,hardware,dev,fast]'
+	$(BIN)/python -m pip install --quiet -e '.[test,slicer,hardware,plc,dev,fast]'
 	# compile the optional numba fitness kernel once into its on-disk cache (no-op without numba)
 	$(BIN)/python -c "from trusbot.calibration.stage_fitness_kernel import compiled_kernel; compiled_kernel()"
+	# parse the PLC program once into its on-disk cache (blark's Earley parser: ~16 s for plc/)
+	$(BIN)/python -c "from trusbot.st.source import load_units; load_units()"
 	touch $(STAMP)
 
 demo: $(STAMP)

@@ -17,6 +17,8 @@ __all__ = [
     "OutputFileError",
     "ConfigError",
     "ShapeError",
+    "PlcSourceError",
+    "PlcRuntimeError",
     "InterlockError",
     "EmergencyStopError",
     "HardwareFault",
@@ -133,6 +135,21 @@ class ConfigError(TrusbotError):
 
 class ShapeError(ConfigError):
     """An array argument has the wrong shape (joints without a last axis of 2, 4 or 8, ...)."""
+
+
+class PlcSourceError(ConfigError):
+    """A PLC source file (plc/*.TcPOU, .TcGVL, .TcDUT) does not parse, or uses what the ST
+    runtime does not implement; ``path``, ``line`` and ``column`` say where (1-based, of the file)."""
+
+    def __init__(self, path: object, reason: str, *, line: int | None = None, column: int | None = None) -> None:
+        where = f"{path}" + (f":{line}" if line is not None else "") + (f":{column}" if column is not None else "")
+        super().__init__(f"{where}: {reason}")
+        self.path, self.reason, self.line, self.column = path, reason, line, column
+
+
+class PlcRuntimeError(TrusbotError):
+    """The ST program failed while running (an array index out of its bounds, a division by
+    zero ...): the PLC task stops, as TwinCAT's does on an exception."""
 
 
 class InterlockError(TrusbotError):

@@ -170,6 +170,8 @@ class VirtualRobot:
         self._dead_switches: set[int] = set()
         self._moves: list[_Move] = []
         self._true = self.truth  # refined by homing's sub-count phase (see home())
+        self._phase = np.zeros(7)  # that phase: θt1, θt2, θb1, θb2, probe α, probe s, needle s0
+        self._found: set[int] = set()  # joints whose switch a drive-level homing found (switch_found)
         self._approach = np.ones(4)
         self._repeat = {"top": np.zeros(2), "bottom": np.zeros(2)}
         self._q = self._power_up_pose(np.random.default_rng([seed, 2]))
@@ -236,19 +238,7 @@ class VirtualRobot:
             self._check_fault()
             self._halt()
             self._homed = False
-            phase = self.rng.uniform(0.0, self.drive.disc_rad_per_count, 4)
-            t, b = self.truth.top, self.truth.bottom
-            # the probe's and needle's switches trip within one count too (their own stream, so
-            # the positioner's draws are those of a robot without serial errors)
-            res = self.drive.resolution()
-            serial = self._serial_rng.uniform(0.0, 1.0, 3) * res[[0, 1, _NEEDLE]]
-            p, n = self.truth.probe, self.truth.needle
-            self._true = dataclasses.replace(
-                self.truth,
-                top=dataclasses.replace(t, dtheta1=t.dtheta1 + phase[0], dtheta2=t.dtheta2 + phase[1]),
-                bottom=dataclasses.replace(b, dtheta1=b.dtheta1 + phase[2], dtheta2=b.dtheta2 + phase[3]),
-                probe=dataclasses.replace(p, dalpha=p.dalpha + serial[0], ds=p.ds + serial[1]),
-                needle=dataclasses.replace(n, ds0=n.ds0 + serial[2]))
+            self._draw_homing_phase(range(8))
             q, t0 = self._q.copy(), self.time_s
             switch, home = self.drive.switch_joints(), self._quantize(self.drive.home_joints())
             for group in _HOMING_GROUPS:
@@ -277,6 +267,30 @@ class VirtualRobot:
                     raise EmergencyStopError("emergency stop during homing: the robot is not homed")
                 if not self._homed:
                     raise DriverError("homing was stopped before it ended: the robot is not homed")
+
+    def _draw_homing_phase(self, joints) -> None:
+        """Where within one count the switches of ``joints`` trip at this homing: the truth it leaves.
+
+        The true disc switch lies δθ from its CAD angle (the error the calibration identifies)
+        and trips at a sub-count phase; so do the probe's and the needle's (their own stream, so
+        the positioner's draws are those of a robot without serial errors). All seven phases
+        are drawn; those of ``joints`` are kept.
+        """
+        phase = self.rng.uniform(0.0, self.drive.disc_rad_per_count, 4)
+        res = self.drive.resolution()
+        serial = self._serial_rng.uniform(0.0, 1.0, 3) * res[[0, 1, _NEEDLE]]
+        joints = set(joints)
+        for k, j in enumerate((*_DISCS, 0, 1, _NEEDLE)):
+            if j in joints:
+                self._phase[k] = (*phase, *serial)[k]
+        ph = self._phase
+        t, b, p, n = self.truth.top, self.truth.bottom, self.truth.probe, self.truth.needle
+        self._true = dataclasses.replace(
+            self.truth,
+            top=dataclasses.replace(t, dtheta1=t.dtheta1 + ph[0], dtheta2=t.dtheta2 + ph[1]),
+            bottom=dataclasses.replace(b, dtheta1=b.dtheta1 + ph[2], dtheta2=b.dtheta2 + ph[3]),
+            probe=dataclasses.replace(p, dalpha=p.dalpha + ph[4], ds=p.ds + ph[5]),
+            needle=dataclasses.replace(n, ds0=n.ds0 + ph[6]))
 
     def move_joints(self, target: np.ndarray, *, wait: bool = True) -> float:
         with self._lock:
@@ -393,6 +407,7 @@ class VirtualRobot:
             self._estop = False
             self._fault = None
             self._homed = False
+            self._found.clear()
 
     def close(self) -> None:
         """Nothing to release: the twin lives in this process."""
@@ -431,6 +446,66 @@ class VirtualRobot:
     def repair_switches(self) -> None:
         """Undo :meth:`break_switch`: every homing switch trips again."""
         self._dead_switches.clear()
+
+    # ------------------------------------------------------------------ the drives (a controller's view)
+    def drive_to(self, target: np.ndarray, duration_s: float) -> np.ndarray:
+        """Drive the joints from where they are to ``target`` in ``duration_s``: the axes' drives.
+
+        What a motion controller (an NC) makes the drives do: a straight line in joint space,
+        every axis arriving together, stopping at the encoder counts :meth:`_quantize_inside`
+        gives. None of the robot's rules is checked here (joint limits, the needle interlock,
+        homing: they are the controller's); only the mechanism's own: a stage cannot pass its
+        true singular Δ.
+
+        Parameters
+        ----------
+        target : array_like, shape (8,), rad|mm
+        duration_s : float
+            Simulated seconds.
+
+        Returns
+        -------
+        numpy.ndarray, shape (8,)
+            The encoder positions the drives stop at.
+
+        Raises
+        ------
+        HardwareFault
+            A non-finite target, or a stage that would jam.
+        """
+        with self._lock:
+            target = np.asarray(target, float).reshape(8)
+            if not np.all(np.isfinite(target)):
+                raise HardwareFault(f"drive target {target.tolist()} is not finite")
+            self._halt()
+            goal = self._quantize_inside(target)
+            self._check_true_mechanism(goal)
+            self._moves.append(_Move(self._q.copy(), goal, self.time_s, max(0.0, float(duration_s))))
+            return goal
+
+    def switch_trips(self, joint: int) -> bool:
+        """Whether the homing switch of ``joint`` (0..7) trips (:meth:`break_switch` breaks one)."""
+        return int(joint) not in self._dead_switches
+
+    def switch_found(self, joints) -> None:
+        """A drive-level homing found the switches of ``joints`` (0..7) at their present position.
+
+        Draws their trip phase (the truth this homing leaves, as :meth:`home`); once all eight
+        have been found since :meth:`reset` the robot is :attr:`homed`.
+        """
+        with self._lock:
+            joints = [int(j) for j in joints]
+            self._draw_homing_phase(joints)
+            self._found.update(joints)
+            if len(self._found) == 8 and not self._homed:
+                self._homed = True
+                self._approach = np.ones(4)  # discs arrive at their switches turning forwards
+
+    def forget_home(self, joint: int) -> None:
+        """The controller forgot the home of ``joint`` (0..7): the robot is not homed."""
+        with self._lock:
+            self._found.discard(int(joint))
+            self._homed = False
 
     def _check_fault(self) -> None:
         if self._fault is not None:
