@@ -28,6 +28,9 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help="simulated seconds per wall second (in (0, 1e6], default 1: real time)")
     s.add_argument("--rate-hz", type=number(0, 1000, low_open=True), default=50.0,
                    help="tracker messages per tool and second (in (0, 1000], default 50)")
+    s.add_argument("--plc", choices=("python", "st"), default="python",
+                   help="the PLC program behind ADS: python (trusbot.sim.plc, default) or st (the "
+                        "Structured Text of plc/, as it goes into TwinCAT, run on the twin's drives)")
     s.add_argument("--watchdog-s", type=number(0, 60, low_open=True), default=1.0,
                    help="the PLC stops the axes when trusbot's watchdog stands still this long (s, default 1)")
     s.add_argument("--inject", action="append", default=[], metavar="FAULT[@S][:ARG]",
@@ -124,7 +127,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
                          rng=args.seed, clock=WallClock(args.speed))
     try:
         server = SimServer(robot, ads_port=args.ads_port, igtl_port=args.igtl_port, rate_hz=args.rate_hz,
-                           watchdog_timeout_s=args.watchdog_s)
+                           plc=args.plc, watchdog_timeout_s=args.watchdog_s)
     except OSError as exc:
         raise TrusbotError(f"cannot listen on 127.0.0.1 ({exc.strerror or exc}): another sim running? "
                            "--ads-port 0 --igtl-port 0 choose free ports") from None
@@ -135,8 +138,9 @@ def _cmd_sim(args: argparse.Namespace) -> int:
             server.schedule(inj)
         print(server.ads_url)
         print(server.igtl_url, flush=True)
+        program = "the ST program of plc/" if args.plc == "st" else "the Python PLC"
         print(f"trusbot sim: twin (scenario {args.scenario}, seed {args.seed}, speed {args.speed:g}) as a "
-              "TwinCAT PLC (docs/plc-interface.md) and its tracker as OpenIGTLink TRANSFORMs "
+              f"TwinCAT PLC (docs/plc-interface.md; {program}) and its tracker as OpenIGTLink TRANSFORMs "
               f"({', '.join(server.stream.devices.values())}); Ctrl-C to stop", file=sys.stderr)
         try:
             while not stop.wait(0.5):

@@ -2,6 +2,7 @@
 an OpenIGTLink stream (``trusbot sim``). Loopback only."""
 
 from .plc import DEFAULT_NET_ID, FAULTS, SimulatedPlc
-from .server import ALL_FAULTS, Injection, SimServer, parse_injection
+from .server import ALL_FAULTS, PLCS, Injection, SimServer, make_plc, parse_injection
 
-__all__ = ["SimulatedPlc", "SimServer", "Injection", "parse_injection", "FAULTS", "ALL_FAULTS", "DEFAULT_NET_ID"]
+__all__ = ["SimulatedPlc", "SimServer", "Injection", "parse_injection", "FAULTS", "ALL_FAULTS", "DEFAULT_NET_ID",
+           "PLCS", "make_plc"]

@@ -24,7 +24,6 @@ import threading
 import numpy as np
 
 from ..errors import ConfigError, HardwareFault
-from ..params import JOINT_NAMES
 from ..st.tc2_mc2 import ERR_AXIS_DISABLED, ERR_AXIS_IN_ERROR, AxisSnapshot, NcJob
 from ..twin.robot import VirtualRobot
 
@@ -134,7 +133,10 @@ class TwinNc:
             job = a.job
             if job is None or job.state != "busy":
                 continue
-            if job.kind == "home":
+            target = robot.drive.switch[a.index] if job.kind == "home" else job.position
+            if abs(self.positions[a.index] - target) > 1.5 * a.resolution() and robot.switch_trips(a.index):
+                job.end("aborted")  # stopped short (the panel's stop chain): not there
+            elif job.kind == "home":
                 if robot.switch_trips(a.index):
                     a.referenced = True
                     found.append(a.index)
@@ -236,6 +238,3 @@ class TwinNc:
         self._segment_t0, self._segment_s = robot.time_s, max(durations)
         self.positions = robot.read_joints()
 
-    def describe(self, axis: int) -> str:
-        """``axis k (name)`` of joint index ``axis``."""
-        return f"axis {axis + 1} ({JOINT_NAMES[axis]})"

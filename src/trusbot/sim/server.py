@@ -45,7 +45,20 @@ from .injection import DONE_NEVER_DURATIONS, parse_axis
 from .plc import FAULTS, SimulatedPlc
 from .tracker_stream import TrackerStream
 
-__all__ = ["SimServer", "Injection", "parse_injection", "ALL_FAULTS"]
+__all__ = ["SimServer", "Injection", "parse_injection", "ALL_FAULTS", "PLCS", "make_plc"]
+
+#: The PLC programs the twin can run behind its ADS device.
+PLCS = ("python", "st")
+
+
+def make_plc(kind: str, robot: VirtualRobot, **options) -> SimulatedPlc:
+    """The PLC ``kind`` (one of :data:`PLCS`) on ``robot``; ``options`` as :class:`SimulatedPlc`'s."""
+    if kind == "python":
+        return SimulatedPlc(robot, **options)
+    if kind == "st":
+        from .st_plc import StPlc
+        return StPlc(robot, **options)
+    raise ConfigError(f"unknown PLC {kind!r}: one of {', '.join(PLCS)}")
 
 #: What :meth:`SimServer.inject` knows: the PLC's faults, those below it, and the tracker's.
 ALL_FAULTS = (*FAULTS, "out_of_view", "invalid_reading", "in_view")
@@ -128,14 +141,17 @@ class SimServer:
         TCP ports on 127.0.0.1 (0: free ones).
     rate_hz : float
         Tracker messages per tool and second.
+    plc : str
+        ``"python"``: the Python PLC (:class:`SimulatedPlc`); ``"st"``: the PLC program of
+        ``plc/`` itself, in Structured Text (:class:`~trusbot.sim.st_plc.StPlc`).
     plc_options : dict
-        Passed to :class:`SimulatedPlc` (``time_scale``, ``watchdog_timeout_s`` ...).
+        Passed to the PLC (``time_scale``, ``watchdog_timeout_s`` ...).
     """
 
     def __init__(self, robot: VirtualRobot, *, ads_port: int = 0, igtl_port: int = 0,
-                 rate_hz: float = 50.0, **plc_options) -> None:
+                 rate_hz: float = 50.0, plc: str = "python", **plc_options) -> None:
         self.robot = robot
-        self.plc = SimulatedPlc(robot, port=ads_port, **plc_options)
+        self.plc = make_plc(plc, robot, port=ads_port, **plc_options)
         self.stream = TrackerStream(robot, lock=self.plc.table.lock, port=igtl_port, rate_hz=rate_hz)
         self._timers: list[threading.Timer] = []
 

@@ -7,9 +7,13 @@ the twin's drives as NC axes (:class:`trusbot.sim.nc_axes.TwinNc`), and copies t
 the PLC writes back. Nothing of the interface's behaviour is Python here: handshake,
 interlocks, limits, homing order, watchdogs and e-stop latching are the ST program's.
 
-Faults: ``drive_fault`` arms the NC axis's drive (half-way through the next move),
-``homing_switch`` breaks the twin's switch, ``link_drop`` drops the ADS links, and
-``plc_watchdog_stale`` hangs the task (no cycle runs, so ``nWatchdogPlc`` stands still).
+Faults: ``drive_fault`` arms the NC axis's drive (half-way through the next motion segment,
+a move's or a homing's), ``homing_switch`` breaks the twin's switch, ``link_drop`` drops the
+ADS links, ``plc_watchdog_stale`` hangs the task (no cycle runs, so ``nWatchdogPlc`` stands
+still); the faults below any PLC program (:data:`trusbot.sim.injection.INJECTED_FAULTS`: the
+panel's stop, an HMI's STOP, lying encoders and flags) go to the same
+:class:`~trusbot.sim.injection.FaultInjector` as the Python PLC's. The panel's stop reaches
+the program as its input ``GVL_Io.bPanelStop`` (the twin's :meth:`take_panel_stop`).
 A failure inside the program (an index out of bounds ...) stops the task, as TwinCAT's
 exception does: :attr:`StPlc.failure` says where.
 """
@@ -19,18 +23,22 @@ from __future__ import annotations
 import sys
 import time
 
-from ..drivers.plc_interface import AXES, VARIABLES
-from ..errors import ConfigError, PlcRuntimeError
+from ..drivers.plc_interface import AXES, VARIABLES, Command, name
+from ..errors import ConfigError, HardwareFault, PlcRuntimeError
 from ..st.library import StArray
 from ..st.runtime import StProgram
+from ..kinematics.robot import joint_limits
+from ..params import JOINT_NAMES
+from ..safety import INSERTED_TOLERANCE_MM, RETRACTED_BELOW_MM
 from ..twin.robot import VirtualRobot
-from .nc_axes import TwinNc
-from .plc import SimulatedPlc
+from .nc_axes import ERR_HOMING_SWITCH, TwinNc
+from .injection import INJECTED_FAULTS
+from .plc import FAULTS, SimulatedPlc
 
-__all__ = ["StPlc", "ST_FAULTS"]
+__all__ = ["StPlc", "ST_FAULTS", "config_mismatches"]
 
-#: Faults :meth:`StPlc.inject` knows.
-ST_FAULTS = ("drive_fault", "link_drop", "plc_watchdog_stale", "homing_switch")
+#: Faults :meth:`StPlc.inject` knows: the same as the Python PLC's.
+ST_FAULTS = FAULTS
 
 _IN = [(v.symbol, "v_" + v.short.lower(), v.plc_type) for v in VARIABLES if v.writer == "trusbot"]
 _OUT = [(v.symbol, "v_" + v.short.lower(), v.plc_type) for v in VARIABLES if v.writer == "plc"]
@@ -43,7 +51,12 @@ class StPlc(SimulatedPlc):
         super().__init__(robot, **options)
         self._clock_ms = time.monotonic() * 1000.0
         self.program = StProgram(lambda: self._clock_ms)
+        mismatch = config_mismatches(self.program, robot)
+        if mismatch:
+            raise ConfigError("the ST PLC's GVL_Config does not hold this robot's numbers (plc/GVL_Config.TcGVL): "
+                              + "; ".join(mismatch))
         self.gvl = self.program.gvl("GVL_Trusbot")
+        self.io = self.program.gvl("GVL_Io")
         self.nc = TwinNc(robot, self.table.lock)
         for ref, axis in zip(self.program.axis_refs(), self.nc.axes):
             ref.link(axis)
@@ -54,10 +67,13 @@ class StPlc(SimulatedPlc):
             self._copy_out()
 
     # ------------------------------------------------------------------ fault injection
-    def inject(self, fault: str, *, axis: int = 3, refuse_s: float = 0.5) -> None:
+    def inject(self, fault: str, *, axis: int = 3, refuse_s: float = 0.5, arg: str | None = None) -> None:
         """Inject a fault (one of :data:`ST_FAULTS`), as :meth:`SimulatedPlc.inject` describes."""
         if fault not in ST_FAULTS:
-            raise ConfigError(f"unknown fault {fault!r} for the ST PLC: one of {', '.join(ST_FAULTS)}")
+            raise ConfigError(f"unknown fault {fault!r}: one of {', '.join(ST_FAULTS)}")
+        if fault in INJECTED_FAULTS:
+            self.injector.arm(fault, arg)
+            return
         if not 1 <= axis <= AXES:
             raise ConfigError(f"axis {axis} is not in 1..{AXES}")
         if fault == "link_drop":
@@ -73,12 +89,42 @@ class StPlc(SimulatedPlc):
         self.nc.disarm()
         self._hung = False
         self.robot.repair_switches()
+        self.injector.clear()
 
     def pending_faults(self) -> set[str]:
         return {"drive_fault"} if self.nc.drive_fault_armed else set()
 
-    def home_at_once(self) -> None:
-        raise ConfigError("the ST PLC homes through its program only: send HOME (the driver's home())")
+    def home_at_once(self, timeout_s: float = 30.0) -> None:
+        """Home through the program's own HOME command, as a service HMI would (a test or demo
+        that starts homed); a twin on the manual clock runs it 1000× faster than ``time_scale``.
+
+        Raises
+        ------
+        HardwareFault
+            The program refused HOME or homing failed (its error text).
+        """
+        t = self.table
+        with t.lock:
+            cmd_id = max(t.get(name("nCmdId")), t.get(name("nAckId"))) % 0xFFFFFFFF + 1
+            t.set(name("nAxisMask"), 0xFF)
+            t.set(name("nCmdWord"), int(Command.HOME))
+            t.set(name("nCmdId"), cmd_id)
+        scale, manual = self.time_scale, self.robot.clock.manual
+        if manual:
+            self.time_scale = scale * 1000.0
+        deadline = time.monotonic() + timeout_s
+        try:
+            while True:
+                with t.lock:
+                    if t.get(name("nAckId")) == cmd_id and not t.get(name("bBusy")):
+                        if t.get(name("bError")) or not t.get(name("bDone")):
+                            raise HardwareFault(f"the ST PLC did not home: {t.get(name('sErrorText'))}")
+                        return
+                if time.monotonic() > deadline:
+                    raise HardwareFault(f"the ST PLC did not home within {timeout_s:g} s")
+                time.sleep(0.002)
+        finally:
+            self.time_scale = scale
 
     # ------------------------------------------------------------------ the PLC task
     def _cycle(self, now: float, dt: float) -> None:
@@ -89,6 +135,7 @@ class StPlc(SimulatedPlc):
         started = time.perf_counter()
         self._clock_ms = now * 1000.0
         self._copy_in()
+        self.io.v_bpanelstop = self.robot.take_panel_stop()
         self.nc.update()
         for ref in self.program.axis_refs():
             ref.refresh()
@@ -128,3 +175,36 @@ class StPlc(SimulatedPlc):
         return int(self.program.namespace["p_main"].v_nstate)
 
 
+
+
+def config_mismatches(program: StProgram, robot: VirtualRobot) -> list[str]:
+    """Where ``GVL_Config`` of the program differs from ``robot``'s geometry and drives.
+
+    The PLC keeps its own copy of the limits, speeds and home pose (its line of defence
+    must not depend on trusbot's); this says where the two copies disagree: a limit, a speed
+    or a home position by more than 1e-12, or a joint name.
+    """
+    c = program.gvl("GVL_Config")
+    limits = joint_limits(robot.geometry)
+    pairs = {"probe_rotation_rad": "fProbeRotation", "probe_translation_mm": "fProbeTranslation",
+             "needle_rotation_rad": "fNeedleRotation", "needle_insertion_mm": "fNeedleInsertion",
+             "delta_top_rad": "fDeltaTop", "delta_bottom_rad": "fDeltaBottom"}
+    out = []
+    for joint, stem in pairs.items():
+        for bound, value in zip(("Min", "Max"), limits[joint]):
+            plc = getattr(c, f"v_{stem.lower()}{bound.lower()}")
+            if abs(plc - value) > 1e-12:
+                out.append(f"{stem}{bound} = {plc!r}, the robot's {joint} limit is {value!r}")
+    for label, attr, values in (("aVelocityMax", "v_avelocitymax", robot.drive.velocity_limits),
+                                ("aHomePosition", "v_ahomeposition", robot.drive.home_joints())):
+        for k, (plc, value) in enumerate(zip(getattr(c, attr).data, values), 1):
+            if abs(plc - float(value)) > 1e-12:
+                out.append(f"{label}[{k}] = {plc!r}, the robot's is {float(value)!r}")
+    if list(c.v_ajointname.data) != list(JOINT_NAMES):
+        out.append(f"aJointName = {c.v_ajointname.data}, not JOINT_NAMES")
+    if c.v_fretractedtolerance != INSERTED_TOLERANCE_MM or c.v_fretractedbelow != RETRACTED_BELOW_MM:
+        out.append(f"fRetractedTolerance, fRetractedBelow = {c.v_fretractedtolerance!r}, {c.v_fretractedbelow!r}; "
+                   f"trusbot's are {INSERTED_TOLERANCE_MM!r}, {RETRACTED_BELOW_MM!r}")
+    if c.v_nncerrorhomingswitch != ERR_HOMING_SWITCH:
+        out.append(f"nNcErrorHomingSwitch = 16#{c.v_nncerrorhomingswitch:X}, the NC's is 16#{ERR_HOMING_SWITCH:X}")
+    return out
