@@ -17,15 +17,15 @@ from trusbot.errors import (ConfigError, DriverConnectionError, DriverError, Dri
                             DriverTimeoutError, EmergencyStopError, HardwareFault, InterlockError,
                             JointLimitError, MoveNotArrivedError, PlcUnreachableError, ReadingFault)
 from trusbot.sim.ads_server import AdsDevice, SymbolTable  # noqa: E402
-from trusbot.sim.plc import SimulatedPlc  # noqa: E402
+from trusbot.sim import make_plc  # noqa: E402
 from trusbot.twin.robot import VirtualRobot  # noqa: E402
 from waiting import wait_until  # noqa: E402
 
 
 # Watchdogs of 3 s where they are not under test: a busy machine may delay a thread by a second.
 @pytest.fixture
-def plc():
-    with SimulatedPlc(VirtualRobot(rng=3), time_scale=20.0, watchdog_timeout_s=3.0) as p:
+def plc(plc_kind):
+    with make_plc(plc_kind, VirtualRobot(rng=3), time_scale=20.0, watchdog_timeout_s=3.0) as p:
         yield p
 
 
@@ -89,10 +89,10 @@ def test_move_without_wait_reports_motion_until_done(homed):
     assert not homed.is_moving()
 
 
-def test_stop_leaves_the_robot_between_start_and_target(plc):
-    slow = SimulatedPlc(VirtualRobot(rng=4), time_scale=1.0)
-    with slow, AdsRobot(slow.url) as r:
-        slow.home_at_once()  # saves the real-time homing
+def test_stop_leaves_the_robot_between_start_and_target(plc_kind):
+    slow = make_plc(plc_kind, VirtualRobot(rng=4), time_scale=1.0).start()
+    slow.home_at_once()  # saves the real-time homing (the ST PLC's is a HOME command: before the driver)
+    with AdsRobot(slow.url) as r:
         start = r.read_joints()
         target = _disc_move(start, 0.5)
         r.move_joints(target, wait=False)
@@ -103,6 +103,7 @@ def test_stop_leaves_the_robot_between_start_and_target(plc):
         assert start[2] < q[2] < target[2]
         time.sleep(0.05)  # real time: a stopped robot must stay put while the PLC cycles
         np.testing.assert_array_equal(r.read_joints(), q)
+    slow.close()
 
 
 # ---------------------------------------------------------------- refusals
@@ -191,9 +192,9 @@ def test_stale_plc_watchdog_is_a_fault(plc, homed):
     homed.move_joints(_disc_move(homed.read_joints()))
 
 
-def test_plc_stops_the_axes_when_trusbots_watchdog_goes_stale():
+def test_plc_stops_the_axes_when_trusbots_watchdog_goes_stale(plc_kind):
     """A client that stops counting: the PLC halts a move and latches the watchdog bit."""
-    plc = SimulatedPlc(VirtualRobot(rng=6), watchdog_timeout_s=0.3).start()
+    plc = make_plc(plc_kind, VirtualRobot(rng=6), watchdog_timeout_s=0.3).start()
     a = parse_ads_url(plc.url)
     conn = pyads.Connection(a.net_id, a.ams_port, a.route_ip)
     conn.open()
@@ -203,7 +204,8 @@ def test_plc_stops_the_axes_when_trusbots_watchdog_goes_stale():
         q = plc.robot.read_joints()
         conn.write_by_name(name("aTargetPos"), list(_disc_move(q, 3.0)), pyads.PLCTYPE_LREAL * 8)
         conn.write_by_name(name("nCmdWord"), 1, pyads.PLCTYPE_UDINT)
-        conn.write_by_name(name("nCmdId"), 1, pyads.PLCTYPE_UDINT)
+        taken = conn.read_by_name(name("nAckId"), pyads.PLCTYPE_UDINT)  # the ST PLC homed by a command
+        conn.write_by_name(name("nCmdId"), taken + 1, pyads.PLCTYPE_UDINT)
         wait_until(lambda: conn.read_by_name(name("nDriveFault"), pyads.PLCTYPE_UDINT) & FAULT_WATCHDOG_BIT,
                    what="watchdog fault latched")
         assert not conn.read_by_name(name("bMoving"), pyads.PLCTYPE_BOOL)
@@ -267,8 +269,9 @@ def test_no_plc_at_the_address():
     assert issubclass(PlcUnreachableError, DriverConnectionError)
 
 
-def test_a_plc_task_that_does_not_acknowledge_times_out():
-    plc = SimulatedPlc(VirtualRobot(rng=5))
+@pytest.mark.parametrize("plc_kind", ["python"])  # no PLC cycle runs here: nothing of the program to test
+def test_a_plc_task_that_does_not_acknowledge_times_out(plc_kind):
+    plc = make_plc(plc_kind, VirtualRobot(rng=5))
     plc.device.start()  # the ADS device answers, the PLC task never runs
     try:
         with AdsRobot(plc.url, ack_timeout_s=0.2) as r, \
@@ -303,9 +306,9 @@ def test_a_clean_close_leaves_no_watchdog_fault_a_dead_client_does(plc):
 
 
 @pytest.mark.parametrize("kw, match", [({"host": "0.0.0.0"}, "loopback only"), ({"time_scale": 0}, "time_scale")])
-def test_simulator_options_are_checked(kw, match):
+def test_simulator_options_are_checked(plc_kind, kw, match):
     with pytest.raises(ConfigError, match=match):
-        SimulatedPlc(VirtualRobot(rng=1), **kw)
+        make_plc(plc_kind, VirtualRobot(rng=1), **kw)
 
 
 def test_unknown_injected_fault(plc):
@@ -351,6 +354,7 @@ def test_moves_are_checked_with_one_count_of_tolerance_for_held_axes(plc, homed,
     np.testing.assert_array_equal(seen[0][3], plc.robot.drive.resolution())
 
 
+@pytest.mark.parametrize("plc_kind", ["python"])  # the ST PLC publishes aResolution every cycle over the poke
 def test_a_plc_reporting_an_impossible_resolution_is_refused_on_connect(plc):
     plc.table.set(name("aResolution"), [-1.0] * 8)
     with pytest.raises(DriverError, match="aResolution"):
@@ -359,9 +363,9 @@ def test_a_plc_reporting_an_impossible_resolution_is_refused_on_connect(plc):
 
 # ---------------------------------------------------------------- issue 19: arrival measured, never assumed
 @pytest.fixture
-def slow():
+def slow(plc_kind):
     """A PLC at twice real time: a 1-rad disc move takes 0.6 s of wall time."""
-    with SimulatedPlc(VirtualRobot(rng=3), time_scale=2.0, watchdog_timeout_s=3.0) as p:
+    with make_plc(plc_kind, VirtualRobot(rng=3), time_scale=2.0, watchdog_timeout_s=3.0) as p:
         p.home_at_once()
         r = AdsRobot(p.url, watchdog_timeout_s=3.0, frozen_s=0.15)
         yield p, r
@@ -515,9 +519,10 @@ def test_a_fresh_driver_sees_a_stale_plc_watchdog_before_any_move(plc):
             r.move_joints(_disc_move(r.read_joints()))
 
 
-def test_a_link_lost_during_a_move_is_stopped_when_it_is_back():
+@pytest.mark.parametrize("plc_kind", ["python"])  # the driver's reconnection: 7 s of real time, once
+def test_a_link_lost_during_a_move_is_stopped_when_it_is_back(plc_kind):
     """Before: the driver never reconnected and the move ran on to its end unwatched."""
-    with SimulatedPlc(VirtualRobot(rng=3), time_scale=1.0, watchdog_timeout_s=10.0) as plc, \
+    with make_plc(plc_kind, VirtualRobot(rng=3), time_scale=1.0, watchdog_timeout_s=10.0) as plc, \
             AdsRobot(plc.url, watchdog_timeout_s=3.0) as r:
         plc.home_at_once()
         _link_lost_during_a_move(plc, r)

@@ -58,7 +58,22 @@ class NcAxisOfTwin:
                             stopping=self.stopping)
 
     def submit(self, job: NcJob) -> None:
-        self.pending.append(job)
+        """A stop, a reset or forgetting the reference acts at once (the NC task runs beside the
+        PLC's); a motion job waits for :meth:`TwinNc.commit`, which starts one cycle's together."""
+        if job.kind == "stop":
+            self.nc.halt_axis(self)
+            self.stopping = True
+            job.end("done")
+        elif job.kind == "reset":
+            self.error_id = 0
+            job.end("done")
+        elif job.kind == "forget":
+            self.nc.halt_axis(self)
+            self.referenced = False
+            self.nc.robot.forget_home(self.index)
+            job.end("done")
+        else:
+            self.pending.append(job)
 
     def set_enable(self, enable: bool) -> None:
         if self.enabled and not enable:  # power off: the axis stops where it is
@@ -153,25 +168,12 @@ class TwinNc:
         self._segment = []
 
     def commit(self) -> None:
-        """After a PLC cycle: carry out the jobs it started (resets, stops, then one motion segment)."""
-        robot = self.robot
+        """After a PLC cycle: start the motion jobs it gave, as one segment."""
         motion: list[tuple[NcAxisOfTwin, NcJob]] = []
         for a in self.axes:
             jobs, a.pending = a.pending, []
             for job in jobs:
-                if job.kind == "reset":
-                    a.error_id = 0
-                    job.end("done")
-                elif job.kind == "forget":
-                    self.halt_axis(a)
-                    a.referenced = False
-                    robot.forget_home(a.index)
-                    job.end("done")
-                elif job.kind == "stop":
-                    self.halt_axis(a)
-                    a.stopping = True
-                    job.end("done")
-                elif not a.enabled:
+                if not a.enabled:
                     job.end("error", ERR_AXIS_DISABLED)
                 elif a.error_id:
                     job.end("error", ERR_AXIS_IN_ERROR)

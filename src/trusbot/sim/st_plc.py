@@ -9,8 +9,8 @@ interlocks, limits, homing order, watchdogs and e-stop latching are the ST progr
 
 Faults: ``drive_fault`` arms the NC axis's drive (half-way through the next motion segment,
 a move's or a homing's), ``homing_switch`` breaks the twin's switch, ``link_drop`` drops the
-ADS links, ``plc_watchdog_stale`` hangs the task (no cycle runs, so ``nWatchdogPlc`` stands
-still); the faults below any PLC program (:data:`trusbot.sim.injection.INJECTED_FAULTS`: the
+ADS links, ``plc_watchdog_stale`` makes the published ``nWatchdogPlc`` stand still (as the
+Python PLC's: the rest of the program runs on); the faults below any PLC program (:data:`trusbot.sim.injection.INJECTED_FAULTS`: the
 panel's stop, an HMI's STOP, lying encoders and flags) go to the same
 :class:`~trusbot.sim.injection.FaultInjector` as the Python PLC's. The panel's stop reaches
 the program as its input ``GVL_Io.bPanelStop`` (the twin's :meth:`take_panel_stop`).
@@ -61,6 +61,7 @@ class StPlc(SimulatedPlc):
         for ref, axis in zip(self.program.axis_refs(), self.nc.axes):
             ref.link(axis)
         self._hung = False
+        self._frozen_watchdog = 0
         self.failure: str | None = None
         self.cycle_time_s = 0.0  # the last cycle's computing time, s
         with self.table.lock:
@@ -83,7 +84,9 @@ class StPlc(SimulatedPlc):
         elif fault == "drive_fault":
             self.nc.arm_drive_fault(axis - 1)
         else:
-            self._hung = True
+            with self.table.lock:
+                self._hung = True
+                self._frozen_watchdog = int(self.gvl.v_nwatchdogplc)
 
     def clear_faults(self) -> None:
         self.nc.disarm()
@@ -130,7 +133,7 @@ class StPlc(SimulatedPlc):
     def _cycle(self, now: float, dt: float) -> None:
         if self.robot.clock.manual:
             self.robot.advance(dt * self.time_scale)
-        if self._hung or self.failure is not None:
+        if self.failure is not None:
             return
         started = time.perf_counter()
         self._clock_ms = now * 1000.0
@@ -148,6 +151,8 @@ class StPlc(SimulatedPlc):
             return
         self.nc.commit()
         self._copy_out()
+        if self._hung:
+            self.table.set(name("nWatchdogPlc"), self._frozen_watchdog)
         self.cycle_time_s = time.perf_counter() - started
 
     def _copy_in(self) -> None:
@@ -168,6 +173,10 @@ class StPlc(SimulatedPlc):
         for symbol, attr, _ in _OUT:
             value = getattr(g, attr)
             t.set(symbol, list(value.data) if isinstance(value, StArray) else value)
+
+    def _publish(self) -> None:
+        """Before the device answers: one cycle, so that the first reader sees the program's values."""
+        self._cycle(time.monotonic(), 0.0)
 
     @property
     def state(self) -> int:
