@@ -10,8 +10,9 @@ interlocks, limits, homing order, watchdogs and e-stop latching are the ST progr
 Faults: ``drive_fault`` arms the NC axis's drive (half-way through the next motion segment,
 a move's or a homing's), ``homing_switch`` breaks the twin's switch, ``link_drop`` drops the
 ADS links, ``plc_watchdog_stale`` makes the published ``nWatchdogPlc`` stand still (as the
-Python PLC's: the rest of the program runs on); the faults below any PLC program (:data:`trusbot.sim.injection.INJECTED_FAULTS`: the
-panel's stop, an HMI's STOP, lying encoders and flags) go to the same
+Python PLC's: the rest of the program runs on); the faults below any PLC program
+(:data:`trusbot.sim.injection.INJECTED_FAULTS`: the panel's stop, an HMI's STOP, lying
+encoders and flags) go to the same
 :class:`~trusbot.sim.injection.FaultInjector` as the Python PLC's. The panel's stop reaches
 the program as its input ``GVL_Io.bPanelStop`` (the twin's :meth:`take_panel_stop`).
 A failure inside the program (an index out of bounds ...) stops the task, as TwinCAT's
