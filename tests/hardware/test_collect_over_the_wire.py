@@ -34,10 +34,14 @@ def _rows(path):
         return 0
 
 
-@pytest.fixture(scope="module")
-def sim():
+@pytest.fixture(scope="module", params=["python", "st"])
+def sim(request):
+    """``trusbot sim --plc python|st``: the same twin behind the Python PLC and behind plc/'s ST."""
+    if request.param == "st":
+        pytest.importorskip("blark")
     p = subprocess.Popen([*CLI, "sim", "--ads-port", "0", "--igtl-port", "0", "--speed", "20", "--seed",
-                          str(SEED), "--scenario", "ideal", "--rate-hz", "100", "--watchdog-s", "3"],
+                          str(SEED), "--scenario", "ideal", "--rate-hz", "100", "--watchdog-s", "3",
+                          "--plc", request.param],
                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         ads, igtl = p.stdout.readline().strip(), p.stdout.readline().strip()
@@ -116,10 +120,10 @@ def test_collect_with_an_unknown_robot_url_is_bad_input(tmp_path):
     assert r.returncode == 2 and "malformed" in r.stderr and not os.path.exists(tmp_path / "o.csv")
 
 
-def test_sim_injects_faults_from_its_command_line():
+def test_sim_injects_faults_from_its_command_line(plc_kind):
     from trusbot.errors import HardwareFault, TrackerError
     from trusbot.trackers.igtl import IgtlTracker
-    p = subprocess.Popen([*CLI, "sim", "--ads-port", "0", "--igtl-port", "0", "--speed", "50",
+    p = subprocess.Popen([*CLI, "sim", "--ads-port", "0", "--igtl-port", "0", "--speed", "50", "--plc", plc_kind,
                           "--inject", "homing_switch:5", "--inject", "out_of_view:top"],
                          stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:

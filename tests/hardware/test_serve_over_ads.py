@@ -17,6 +17,7 @@ import pytest
 pyigtl = pytest.importorskip("pyigtl")
 pytest.importorskip("pyads")
 
+from trusbot.drivers.plc_interface import name  # noqa: E402
 from trusbot.igtl import Status  # noqa: E402
 from trusbot.sim import SimServer  # noqa: E402
 from trusbot.twin import VirtualRobot, WallClock  # noqa: E402
@@ -53,8 +54,8 @@ class Nav:
 
 
 @pytest.fixture
-def rig():
-    sim = SimServer(VirtualRobot(scenario="ideal", rng=5, clock=WallClock(speed=50.0)),
+def rig(plc_kind):
+    sim = SimServer(VirtualRobot(scenario="ideal", rng=5, clock=WallClock(speed=50.0)), plc=plc_kind,
                     watchdog_timeout_s=3.0).start()
     serve = subprocess.Popen([sys.executable, "-m", "trusbot", "serve", "--robot", sim.ads_url, "--port", "0"],
                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -122,9 +123,9 @@ def test_emergency_latches_the_plc(rig):
     _targeting(nav)
     assert _target(nav, [15.0, -12.0, -210.0])[0].code == Status.OK
     assert nav.cmd("EMERGENCY").code == Status.OK
-    assert sim.robot.estop_latched and not sim.robot.is_moving()
+    assert sim.plc.table.get(name("bEStopLatched")) and not sim.robot.is_moving()  # the PLC latched it
     assert nav.cmd("MOVE_TO_TARGET").code == Status.ACCESS_DENIED
-    assert nav.cmd("START_UP", timeout=20).code == Status.OK and not sim.robot.estop_latched
+    assert nav.cmd("START_UP", timeout=20).code == Status.OK and not sim.plc.table.get(name("bEStopLatched"))
 
 
 @pytest.mark.parametrize("url, match", [("ads://nope", "malformed"), ("plc://1", "expected 'twin' or ads://")])

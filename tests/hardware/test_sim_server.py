@@ -20,8 +20,8 @@ OPTIONS = CollectOptions(settle_s=0.0, samples=2, retries=1, sample_timeout_s=0.
 
 
 @pytest.fixture
-def sim():
-    with SimServer(VirtualRobot(rng=9, scenario="ideal", clock=WallClock(speed=50.0)), rate_hz=100,
+def sim(plc_kind):
+    with SimServer(VirtualRobot(rng=9, scenario="ideal", clock=WallClock(speed=50.0)), rate_hz=100, plc=plc_kind,
                    watchdog_timeout_s=3.0) as s:
         yield s
 
@@ -56,7 +56,7 @@ def test_scheduled_drive_fault(sim):
     with AdsRobot(sim.ads_url) as robot:
         robot.home()
         sim.schedule(parse_injection("drive_fault@0.05:4"))
-        wait_until(lambda: "drive_fault" in sim.plc._pending, 3.0, "the drive fault armed")  # 0.05 s from now
+        wait_until(lambda: "drive_fault" in sim.plc.pending_faults(), 3.0, "the drive fault armed")  # 0.05 s from now
         q = robot.read_joints()
         q[2:4] += 2.0  # 2.5 s of twin time: 50 ms here
         with pytest.raises(HardwareFault, match=r"axis 4 \(theta_t2_rad\)"):

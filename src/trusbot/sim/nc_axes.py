@@ -13,7 +13,8 @@ same motion), an axis whose job is not renewed keeps its target in the new segme
 ``MC_Stop`` stops every axis at once. The NC's parameters here: the reference position of each
 axis is the twin's switch (``DriveConfig.switch``), its homing search runs at the axis's
 velocity limit, and a search that finds no switch gives up after one turn of travel
-(:data:`ERR_HOMING_SWITCH`).
+(:data:`ERR_HOMING_SWITCH`); while it searches, the other axes searching with it hold (as the
+twin's own homing, :meth:`VirtualRobot.home`: a stage's two discs must not part).
 """
 
 from __future__ import annotations
@@ -222,6 +223,10 @@ class TwinNc:
                     continue
                 target[i] = job.position
                 durations.append(abs(job.position - q[i]) / min(job.velocity, velocity[i]))
+        if searching_dead:  # as the twin's own homing: a switch that never trips holds its whole group
+            for a, job in motion:
+                if job.kind == "home":
+                    target[a.index] = q[a.index]
         for a, job in motion:
             if a.job is not None and a.job is not job:
                 a.job.end("aborted")

@@ -183,6 +183,11 @@ class SimulatedPlc:
         self.robot.repair_switches()
         self.injector.clear()
 
+    def pending_faults(self) -> set[str]:
+        """The injected faults of this PLC armed and not yet happened (``drive_fault``, ...)."""
+        with self._injected_lock:
+            return set(self._pending)
+
     def home_at_once(self) -> None:
         """Home the twin now, skipping the timed homing (a test or demo that starts homed)."""
         with self.table.lock:
