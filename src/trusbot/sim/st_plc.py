@@ -23,11 +23,13 @@ from __future__ import annotations
 
 import sys
 import time
+from pathlib import Path
 
 from ..drivers.plc_interface import AXES, VARIABLES, Command, name
 from ..errors import ConfigError, HardwareFault, PlcRuntimeError
 from ..st.library import StArray
 from ..st.runtime import StProgram
+from ..st.source import PLC_DIR
 from ..kinematics.robot import joint_limits
 from ..params import JOINT_NAMES
 from ..safety import INSERTED_TOLERANCE_MM, RETRACTED_BELOW_MM
@@ -46,12 +48,21 @@ _OUT = [(v.symbol, "v_" + v.short.lower(), v.plc_type) for v in VARIABLES if v.w
 
 
 class StPlc(SimulatedPlc):
-    """The ST program of ``plc/`` as the twin's PLC (same parameters as :class:`SimulatedPlc`)."""
+    """The ST program of ``plc/`` as the twin's PLC.
 
-    def __init__(self, robot: VirtualRobot, **options) -> None:
+    Parameters
+    ----------
+    robot : VirtualRobot
+    plc_dir : path
+        The program's sources (default: the repository's ``plc/``; a test runs a changed copy).
+    options
+        As :class:`SimulatedPlc`'s (``time_scale``, ``cycle_s``, ``watchdog_timeout_s`` ...).
+    """
+
+    def __init__(self, robot: VirtualRobot, *, plc_dir: Path | str = PLC_DIR, **options) -> None:
         super().__init__(robot, **options)
         self._clock_ms = time.monotonic() * 1000.0
-        self.program = StProgram(lambda: self._clock_ms)
+        self.program = StProgram(lambda: self._clock_ms, plc_dir)
         mismatch = config_mismatches(self.program, robot)
         if mismatch:
             raise ConfigError("the ST PLC's GVL_Config does not hold this robot's numbers (plc/GVL_Config.TcGVL): "

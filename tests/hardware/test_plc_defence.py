@@ -1,0 +1,141 @@
+"""The PLC's own line of defence: a raw ADS writer that skips every check of the driver still
+cannot move the positioner with the needle in, exceed a joint or Δ limit, or move after an
+emergency stop before RESET and HOME — on the ST program of plc/ and on the Python PLC.
+
+That the refusal is the PLC program's (not the twin's): the ST program with its interlock
+predicate cut (F_NeedleInserted always FALSE) moves the positioner with the needle in, and with
+its limit test cut (F_Within always TRUE) drives a Δ beyond its limit: the twin's drives obey.
+"""
+
+import math
+import re
+import shutil
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pyads")
+
+from hardware.raw_ads import RawAds  # noqa: E402
+from trusbot.drivers.plc_interface import Command, PlcError  # noqa: E402
+from trusbot.sim import make_plc  # noqa: E402
+from trusbot.st.source import PLC_DIR  # noqa: E402
+from trusbot.twin.robot import VirtualRobot  # noqa: E402
+
+
+@pytest.fixture
+def rig(plc_kind):
+    plc = make_plc(plc_kind, VirtualRobot(rng=3), time_scale=20.0, watchdog_timeout_s=3.0).start()
+    raw = RawAds(plc.url)
+    assert raw.command(Command.HOME, mask=0xFF)["bDone"]
+    yield plc, raw
+    raw.close()
+    plc.close()
+
+
+def _refused(plc, raw, target, error):
+    before = plc.robot.read_joints()
+    s = raw.move(target)
+    assert s["bError"] and s["nErrorId"] == error, (s, raw.text())
+    np.testing.assert_array_equal(plc.robot.read_joints(), before)  # nothing moved
+    return raw.text()
+
+
+def test_positioner_and_probe_hold_while_the_needle_is_in(rig):
+    plc, raw = rig
+    q = np.asarray(raw.read("aActualPos"))
+    q[7] = 5.0
+    assert raw.move(q)["bDone"]
+    for axis in (0, 1, 2, 5):  # probe rotation, probe translation, a top disc, a bottom disc
+        bad = np.asarray(raw.read("aActualPos"))
+        bad[axis] += 0.05
+        assert "inserted" in _refused(plc, raw, bad, PlcError.INTERLOCK)
+    bad = np.asarray(raw.read("aActualPos"))
+    bad[2:4] += 0.05
+    bad[7] = 0.0  # retracting and moving the positioner in one move: refused as well
+    _refused(plc, raw, bad, PlcError.INTERLOCK)
+    turn = np.asarray(raw.read("aActualPos"))
+    turn[6] += 0.2  # the needle may turn while it is in
+    assert raw.move(turn)["bDone"]
+
+
+@pytest.mark.parametrize("axis, value", [(0, 2.0), (1, 150.0), (6, -4.0), (7, 101.0), (7, -0.5), (7, math.nan),
+                                         (1, math.inf)])
+def test_joint_limits(rig, axis, value):
+    plc, raw = rig
+    q = np.asarray(raw.read("aActualPos"))
+    q[axis] = value
+    _refused(plc, raw, q, PlcError.JOINT_LIMIT)
+
+
+@pytest.mark.parametrize("stage, delta_deg", [("top", 55.0), ("top", 25.0), ("bottom", 50.5), ("bottom", 29.9)])
+def test_delta_limits_of_both_stages(rig, stage, delta_deg):
+    plc, raw = rig
+    q = np.asarray(raw.read("aActualPos"))
+    i1, i2 = (2, 3) if stage == "top" else (4, 5)
+    q[i2] = q[i1] + math.radians(delta_deg)
+    assert re.search(f"delta_{stage}_rad", _refused(plc, raw, q, PlcError.JOINT_LIMIT))
+
+
+def test_nothing_moves_after_an_emergency_stop_until_reset_and_home(rig):
+    plc, raw = rig
+    q = np.asarray(raw.read("aActualPos"))
+    q[2:4] += 0.3
+    raw.write("bEStop", True)
+    raw.wait(lambda: raw.read("bEStopLatched"), 2.0, "e-stop latched")
+    _refused(plc, raw, q, PlcError.ESTOP_LATCHED)
+    assert raw.command(Command.HOME, mask=0xFF)["nErrorId"] == PlcError.ESTOP_LATCHED
+    assert raw.command(Command.RESET)["nErrorId"] == PlcError.RESET_REFUSED  # bEStop still TRUE
+    raw.write("bEStop", False)
+    raw.wait(lambda: raw.read("bEStopLatched"), 2.0, "still latched after bEStop fell")
+    _refused(plc, raw, q, PlcError.ESTOP_LATCHED)  # releasing the request alone does not unlatch
+    assert raw.command(Command.RESET)["bDone"]
+    assert not any(raw.read("aHomed"))
+    _refused(plc, raw, q, PlcError.NOT_HOMED)  # reset, not homed
+    assert raw.command(Command.HOME, mask=0xFF)["bDone"]
+    assert raw.move(q)["bDone"]
+
+
+def _cut(tmp_path, file, old, new):
+    """A copy of plc/ with ``old`` replaced by ``new`` in ``file``."""
+    cut = tmp_path / "plc"
+    shutil.copytree(PLC_DIR, cut)
+    path = cut / file
+    text = path.read_text()
+    assert old in text
+    path.write_text(text.replace(old, new))
+    return cut
+
+
+@pytest.mark.parametrize("plc_kind", ["st"])
+def test_the_interlock_is_the_programs_own(plc_kind, tmp_path):
+    cut = _cut(tmp_path, "F_NeedleInserted.TcPOU", "F_NeedleInserted := NOT (", "F_NeedleInserted := FALSE AND (")
+    plc = make_plc(plc_kind, VirtualRobot(rng=3), time_scale=20.0, watchdog_timeout_s=3.0, plc_dir=cut).start()
+    raw = RawAds(plc.url)
+    try:
+        assert raw.command(Command.HOME, mask=0xFF)["bDone"]
+        q = np.asarray(raw.read("aActualPos"))
+        q[7] = 5.0
+        assert raw.move(q)["bDone"]
+        q[2:4] += 0.05
+        assert raw.move(q)["bDone"]  # the disc moved with the needle 5 mm in
+        assert abs(plc.robot.read_joints()[2] - q[2]) < 1e-4 and plc.robot.read_joints()[7] > 4.9
+    finally:
+        raw.close()
+        plc.close()
+
+
+@pytest.mark.parametrize("plc_kind", ["st"])
+def test_the_limits_are_the_programs_own(plc_kind, tmp_path):
+    cut = _cut(tmp_path, "F_Within.TcPOU", "F_Within := fMin", "F_Within := TRUE OR fMin")
+    plc = make_plc(plc_kind, VirtualRobot(rng=3), time_scale=20.0, watchdog_timeout_s=3.0, plc_dir=cut).start()
+    raw = RawAds(plc.url)
+    try:
+        assert raw.command(Command.HOME, mask=0xFF)["bDone"]
+        q = np.asarray(raw.read("aActualPos"))
+        q[3] = q[2] + math.radians(52.0)
+        assert raw.move(q)["bDone"]  # Δ = 52° > 50°: nothing but the program refused it
+        assert math.degrees(plc.robot.read_joints()[3] - plc.robot.read_joints()[2]) > 51.9
+    finally:
+        raw.close()
+        plc.close()
