@@ -16,11 +16,11 @@ import pytest
 
 pytest.importorskip("pyads")
 
-from hardware.raw_ads import RawAds  # noqa: E402
-from trusbot.drivers.plc_interface import Command, PlcError  # noqa: E402
-from trusbot.sim import make_plc  # noqa: E402
-from trusbot.st.source import PLC_DIR  # noqa: E402
-from trusbot.twin.robot import VirtualRobot  # noqa: E402
+from hardware.raw_ads import RawAds
+from trusbot.drivers.plc_interface import Command, PlcError
+from trusbot.sim import make_plc
+from trusbot.st.source import PLC_DIR
+from trusbot.twin.robot import VirtualRobot
 
 
 @pytest.fixture
