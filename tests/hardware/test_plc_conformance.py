@@ -1,0 +1,146 @@
+"""The ST program of plc/ and the Python PLC answer the same ADS command scripts identically.
+
+Each script is a sequence of ADS writes as any client makes them (a command's parameters, its
+word, a new command id last; bEStop; trusbot's watchdog counter) and of fault injections. Both
+PLCs, each on a twin of the same seed, replay it; after every step the PLC's state is read once
+it settled (the command taken and ended, or the e-stop latched, or the fault latched). The
+traces must be identical: the ids, the flags (busy, done, error, moving, homed, e-stop), the
+error ids and the drive-fault word, and the encoder positions within one count (not compared
+where a stop lands mid-move: the two PLCs stop at different wall-clock instants).
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pyads")
+pytest.importorskip("blark")
+
+from hardware.raw_ads import TRACE, RawAds  # noqa: E402
+from trusbot.drivers.plc_interface import FAULT_WATCHDOG_BIT, Command, PlcError  # noqa: E402
+from trusbot.sim import make_plc  # noqa: E402
+from trusbot.twin.robot import DriveConfig, VirtualRobot  # noqa: E402
+
+HOME = DriveConfig().home_joints()
+MOVE, HOME_CMD, STOP, RESET = Command.MOVE, Command.HOME, Command.STOP, Command.RESET
+
+
+def _at(**offsets):
+    """An absolute target: the home pose with some axes moved (axis number -> offset, rad|mm)."""
+    q = HOME.copy()
+    for axis, d in offsets.items():
+        q[int(axis[1:]) - 1] += d
+    return q.tolist()
+
+
+#: Steps: ("cmd", word, target, mask) | ("write", variable, value, what to wait for) |
+#: ("inject", fault, axis or arg) ; a step ending with "~" does not compare positions.
+SCRIPTS = {
+    "moves and refusals": [
+        ("cmd", MOVE, _at(a3=0.3, a4=0.3), None),                   # not homed
+        ("cmd", HOME_CMD, None, 0x0F),                              # a mask of fewer axes
+        ("cmd", 9, None, None),                                     # not a command
+        ("cmd", HOME_CMD, None, 0xFF),
+        ("cmd", MOVE, _at(a3=0.3, a4=0.3), None),
+        ("cmd", MOVE, _at(a3=0.3, a4=0.3, a8=5.0), None),           # the needle in
+        ("cmd", MOVE, _at(a1=0.1, a3=0.3, a4=0.3, a8=5.0), None),   # probe with the needle in
+        ("cmd", MOVE, _at(a3=0.3, a4=0.3, a8=150.0), None),         # beyond the insertion limit
+        ("cmd", MOVE, _at(a3=0.3, a4=0.3), None),                   # needle out
+        ("cmd", MOVE, _at(a3=0.3, a4=0.3 + math.radians(15)), None),  # Δ top 55°
+        ("cmd", MOVE, _at(a5=-0.2, a6=-0.2 - math.radians(12)), None),  # Δ bottom 28°
+        ("cmd", STOP, None, None),
+        ("cmd", MOVE, _at(a2=20.0, a7=0.5), None),
+        ("cmd", MOVE, _at(a2=20.0, a7=math.nan), None),             # not a number
+    ],
+    "emergency stop and reset": [
+        ("cmd", HOME_CMD, None, 0xFF),
+        ("cmd", MOVE, _at(a8=8.0), None),
+        ("write", "bEStop", True, "bEStopLatched"),
+        ("cmd", MOVE, _at(a8=0.0), None),
+        ("cmd", HOME_CMD, None, 0xFF),
+        ("cmd", RESET, None, None),                                 # refused: bEStop still TRUE
+        ("write", "bEStop", False, None),
+        ("cmd", RESET, None, None),
+        ("cmd", MOVE, _at(a8=9.0), None),                           # not homed: no advance
+        ("cmd", MOVE, _at(a3=0.1, a4=0.1, a8=8.0), None),           # not homed: nothing but the needle
+        ("cmd", MOVE, _at(a8=0.0), None),                           # the needle out, before homing
+        ("cmd", HOME_CMD, None, 0xFF),
+        ("cmd", MOVE, _at(a3=0.2, a4=0.2), None),
+    ],
+    "faults": [
+        ("inject", "homing_switch", 5),
+        ("cmd", HOME_CMD, None, 0xFF),
+        ("cmd", MOVE, _at(a3=0.2, a4=0.2), None),                   # a fault is latched
+        ("cmd", RESET, None, None),
+        ("cmd", HOME_CMD, None, 0xFF),
+        ("inject", "drive_fault", 3),
+        ("cmd", MOVE, _at(a3=1.0, a4=1.0), None, "~"),             # the drive faults half-way
+        ("cmd", MOVE, _at(), None, "~"),
+        ("cmd", RESET, None, None, "~"),
+        ("cmd", HOME_CMD, None, 0xFF),
+        ("inject", "panel_stop", "1"),
+        ("cmd", MOVE, _at(a3=1.0, a4=1.0), None, "~"),             # the panel's stop half-way
+        ("cmd", MOVE, _at(a3=0.5, a4=0.5), None),                   # not a fault: moves go on
+    ],
+    "trusbot's watchdog": [
+        ("cmd", HOME_CMD, None, 0xFF),
+        ("write", "nWatchdogTrusbot", 5, "watchdog"),               # then it stands still
+        ("cmd", MOVE, _at(a3=0.2, a4=0.2), None),
+        ("cmd", RESET, None, None),
+        ("write", "nWatchdogTrusbot", 0, None),                     # left cleanly: disarmed
+        ("cmd", HOME_CMD, None, 0xFF),
+        ("cmd", MOVE, _at(a3=0.2, a4=0.2), None),
+    ],
+}
+
+
+def _replay(kind, script):
+    plc = make_plc(kind, VirtualRobot(rng=3, scenario="ideal"), time_scale=20.0, watchdog_timeout_s=0.3).start()
+    raw = RawAds(plc.url)
+    trace = []
+    try:
+        for step in script:
+            if step[0] == "inject":
+                plc.inject(step[1], **({"axis": step[2]} if isinstance(step[2], int) else {"arg": step[2]}))
+                continue
+            if step[0] == "cmd":
+                _, word, target, mask = step[:4]
+                state = raw.command(word, target=target, mask=mask)
+            else:
+                _, variable, value, until = step
+                raw.write(variable, value)
+                if until == "watchdog":
+                    raw.wait(lambda: raw.read("nDriveFault") & FAULT_WATCHDOG_BIT, 5.0, "the watchdog fault")
+                elif until is not None:
+                    raw.wait(lambda u=until: raw.read(u), 5.0, until)
+                count = raw.read("nWatchdogPlc")
+                raw.wait(lambda c=count: raw.read("nWatchdogPlc") >= c + 4, 5.0, "four PLC cycles")
+                state = raw.state()
+            trace.append((step, state, step[-1] != "~"))
+        resolution = np.asarray(raw.read("aResolution"))
+    finally:
+        raw.close()
+        plc.close()
+    return trace, resolution
+
+
+@pytest.mark.parametrize("name", SCRIPTS)
+def test_both_plcs_answer_a_script_identically(name):
+    python, resolution = _replay("python", SCRIPTS[name])
+    st, st_resolution = _replay("st", SCRIPTS[name])
+    np.testing.assert_array_equal(st_resolution, resolution)
+    for (step, a, positions), (_, b, _) in zip(python, st):
+        flags = {k: a[k] for k in TRACE if k != "aActualPos"}
+        assert {k: b[k] for k in flags} == flags, (name, step)
+        if positions:
+            off = np.abs(np.asarray(a["aActualPos"]) - np.asarray(b["aActualPos"]))
+            assert np.all(off <= resolution * (1 + 1e-9)), (name, step, off / resolution)
+
+
+def test_the_scripts_cover_every_refusal_and_fault():
+    """The scripts reach every error id a PLC program can answer here but MECHANISM (the twin's
+    true singular Δ lies beyond the Δ limits the PLC checks first)."""
+    trace = [s for name in SCRIPTS for s in _replay("st", SCRIPTS[name])[0]]
+    seen = {state["nErrorId"] for _, state, _ in trace}
+    assert seen >= set(PlcError) - {PlcError.MECHANISM}, set(PlcError) - seen
