@@ -17,10 +17,10 @@ import pytest
 pytest.importorskip("pyads")
 pytest.importorskip("blark")
 
-from hardware.raw_ads import TRACE, RawAds  # noqa: E402
-from trusbot.drivers.plc_interface import FAULT_WATCHDOG_BIT, Command, PlcError  # noqa: E402
-from trusbot.sim import make_plc  # noqa: E402
-from trusbot.twin.robot import DriveConfig, VirtualRobot  # noqa: E402
+from hardware.raw_ads import TRACE, RawAds
+from trusbot.drivers.plc_interface import FAULT_WATCHDOG_BIT, Command, PlcError
+from trusbot.sim import make_plc
+from trusbot.twin.robot import DriveConfig, VirtualRobot
 
 HOME = DriveConfig().home_joints()
 MOVE, HOME_CMD, STOP, RESET = Command.MOVE, Command.HOME, Command.STOP, Command.RESET
