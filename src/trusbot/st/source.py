@@ -87,7 +87,7 @@ def _cache_path(path: Path) -> Path | None:
     return Path(base) / "trusbot" / "plc" / f"{digest.hexdigest()}.pickle"
 
 
-_CACHE_FORMAT = 1
+_CACHE_FORMAT = 2  # bump when what is kept of a parse changes
 
 
 def parse_file(path: Path | str) -> list[Unit]:
@@ -143,8 +143,9 @@ def _parse(blark, path: Path) -> list[Unit]:
                 if not units or units[-1].body is not None:
                     raise PlcSourceError(path, "an implementation without its declaration")
                 units[-1] = Unit(path, units[-1].declaration, item)
-            else:
-                units.append(Unit(path, item))
+            else:  # a POU of a plain .st file carries its body itself
+                body = getattr(item, "body", None)
+                units.append(Unit(path, item, body if isinstance(body, blark.transform.StatementList) else None))
     return units
 
 
