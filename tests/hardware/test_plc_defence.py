@@ -96,46 +96,44 @@ def test_nothing_moves_after_an_emergency_stop_until_reset_and_home(rig):
     assert raw.move(q)["bDone"]
 
 
-def _cut(tmp_path, file, old, new):
-    """A copy of plc/ with ``old`` replaced by ``new`` in ``file``."""
-    cut = tmp_path / "plc"
-    shutil.copytree(PLC_DIR, cut)
-    path = cut / file
-    text = path.read_text()
-    assert old in text
-    path.write_text(text.replace(old, new))
-    return cut
+@pytest.fixture
+def cut(tmp_path):
+    """The ST PLC running a copy of plc/ with ``old`` replaced by ``new`` in ``file``, homed."""
+    pytest.importorskip("blark")
+    made = []
 
-
-@pytest.mark.parametrize("plc_kind", ["st"])
-def test_the_interlock_is_the_programs_own(plc_kind, tmp_path):
-    cut = _cut(tmp_path, "F_NeedleInserted.TcPOU", "F_NeedleInserted := NOT (", "F_NeedleInserted := FALSE AND (")
-    plc = make_plc(plc_kind, VirtualRobot(rng=3), time_scale=20.0, watchdog_timeout_s=3.0, plc_dir=cut).start()
-    raw = RawAds(plc.url)
-    try:
+    def make(file, old, new):
+        copy = tmp_path / "plc"
+        shutil.copytree(PLC_DIR, copy)
+        path = copy / file
+        text = path.read_text()
+        assert old in text
+        path.write_text(text.replace(old, new))
+        plc = make_plc("st", VirtualRobot(rng=3), time_scale=20.0, watchdog_timeout_s=3.0, plc_dir=copy).start()
+        raw = RawAds(plc.url)
+        made.append((plc, raw))
         assert raw.command(Command.HOME, mask=0xFF)["bDone"]
-        q = np.asarray(raw.read("aActualPos"))
-        q[7] = 5.0
-        assert raw.move(q)["bDone"]
-        q[2:4] += 0.05
-        assert raw.move(q)["bDone"]  # the disc moved with the needle 5 mm in
-        assert abs(plc.robot.read_joints()[2] - q[2]) < 1e-4 and plc.robot.read_joints()[7] > 4.9
-    finally:
+        return plc, raw
+
+    yield make
+    for plc, raw in made:
         raw.close()
         plc.close()
 
 
-@pytest.mark.parametrize("plc_kind", ["st"])
-def test_the_limits_are_the_programs_own(plc_kind, tmp_path):
-    cut = _cut(tmp_path, "F_Within.TcPOU", "F_Within := fMin", "F_Within := TRUE OR fMin")
-    plc = make_plc(plc_kind, VirtualRobot(rng=3), time_scale=20.0, watchdog_timeout_s=3.0, plc_dir=cut).start()
-    raw = RawAds(plc.url)
-    try:
-        assert raw.command(Command.HOME, mask=0xFF)["bDone"]
-        q = np.asarray(raw.read("aActualPos"))
-        q[3] = q[2] + math.radians(52.0)
-        assert raw.move(q)["bDone"]  # Δ = 52° > 50°: nothing but the program refused it
-        assert math.degrees(plc.robot.read_joints()[3] - plc.robot.read_joints()[2]) > 51.9
-    finally:
-        raw.close()
-        plc.close()
+def test_the_interlock_is_the_programs_own(cut):
+    plc, raw = cut("F_NeedleInserted.TcPOU", "F_NeedleInserted := NOT (", "F_NeedleInserted := FALSE AND (")
+    q = np.asarray(raw.read("aActualPos"))
+    q[7] = 5.0
+    assert raw.move(q)["bDone"]
+    q[2:4] += 0.05
+    assert raw.move(q)["bDone"]  # the disc moved with the needle 5 mm in
+    assert abs(plc.robot.read_joints()[2] - q[2]) < 1e-4 and plc.robot.read_joints()[7] > 4.9
+
+
+def test_the_limits_are_the_programs_own(cut):
+    plc, raw = cut("F_Within.TcPOU", "F_Within := fMin", "F_Within := TRUE OR fMin")
+    q = np.asarray(raw.read("aActualPos"))
+    q[3] = q[2] + math.radians(52.0)
+    assert raw.move(q)["bDone"]  # Δ = 52° > 50°: nothing but the program refused it
+    assert math.degrees(plc.robot.read_joints()[3] - plc.robot.read_joints()[2]) > 51.9

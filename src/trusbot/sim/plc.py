@@ -173,6 +173,10 @@ class SimulatedPlc:
         if fault == "homing_switch":
             self.robot.break_switch(axis - 1)
             return
+        self._arm(fault, axis)
+
+    def _arm(self, fault: str, axis: int) -> None:
+        """Arm this program's own fault (``drive_fault``, ``plc_watchdog_stale``) on ``axis``."""
         with self._injected_lock:
             self._pending[fault] = {"axis": axis}
 

@@ -25,7 +25,7 @@ import sys
 import time
 from pathlib import Path
 
-from ..drivers.plc_interface import AXES, VARIABLES, Command, name
+from ..drivers.plc_interface import VARIABLES, Command, name
 from ..errors import ConfigError, HardwareFault, PlcRuntimeError
 from ..st.library import StArray
 from ..st.runtime import StProgram
@@ -35,13 +35,10 @@ from ..params import JOINT_NAMES
 from ..safety import INSERTED_TOLERANCE_MM, RETRACTED_BELOW_MM
 from ..twin.robot import VirtualRobot
 from .nc_axes import ERR_HOMING_SWITCH, TwinNc
-from .injection import INJECTED_FAULTS
-from .plc import FAULTS, SimulatedPlc
+from .plc import SimulatedPlc
 
-__all__ = ["StPlc", "ST_FAULTS", "config_mismatches"]
+__all__ = ["StPlc", "config_mismatches"]
 
-#: Faults :meth:`StPlc.inject` knows: the same as the Python PLC's.
-ST_FAULTS = FAULTS
 
 _IN = [(v.symbol, "v_" + v.short.lower(), v.plc_type) for v in VARIABLES if v.writer == "trusbot"]
 _OUT = [(v.symbol, "v_" + v.short.lower(), v.plc_type) for v in VARIABLES if v.writer == "plc"]
@@ -80,25 +77,14 @@ class StPlc(SimulatedPlc):
             self._copy_out()
 
     # ------------------------------------------------------------------ fault injection
-    def inject(self, fault: str, *, axis: int = 3, refuse_s: float = 0.5, arg: str | None = None) -> None:
-        """Inject a fault (one of :data:`ST_FAULTS`), as :meth:`SimulatedPlc.inject` describes."""
-        if fault not in ST_FAULTS:
-            raise ConfigError(f"unknown fault {fault!r}: one of {', '.join(ST_FAULTS)}")
-        if fault in INJECTED_FAULTS:
-            self.injector.arm(fault, arg)
-            return
-        if not 1 <= axis <= AXES:
-            raise ConfigError(f"axis {axis} is not in 1..{AXES}")
-        if fault == "link_drop":
-            self.device.drop_links(refuse_s)
-        elif fault == "homing_switch":
-            self.robot.break_switch(axis - 1)
-        elif fault == "drive_fault":
+    def _arm(self, fault: str, axis: int) -> None:
+        """``drive_fault``: the NC axis's drive; ``plc_watchdog_stale``: the published counter stands still."""
+        if fault == "drive_fault":
             self.nc.arm_drive_fault(axis - 1)
-        else:
-            with self.table.lock:
-                self._hung = True
-                self._frozen_watchdog = int(self.gvl.v_nwatchdogplc)
+            return
+        with self.table.lock:
+            self._hung = True
+            self._frozen_watchdog = int(self.gvl.v_nwatchdogplc)
 
     def clear_faults(self) -> None:
         self.nc.disarm()
