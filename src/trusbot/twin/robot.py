@@ -306,6 +306,9 @@ class VirtualRobot:
             if self._estop:
                 raise EmergencyStopError("emergency stop is latched: reset() and home() before moving")
             self._check_fault()
+            if self._goal is not None and not self.is_moving():
+                goal, self._goal = self._goal, None  # the last move ended short: say so, once
+                self._check_arrived(goal)
             target = np.asarray(target, float).reshape(8)
             current = self.read_joints()
             if not self._homed:
@@ -391,8 +394,8 @@ class VirtualRobot:
             self._check_fault()
             goal = self._goal
         if goal is not None and not self.is_moving():
+            self._goal = None  # told once
             self._check_arrived(goal)  # a move that ended short (the panel's stop) did not arrive
-            self._goal = None
 
     def motion_end_s(self) -> float | None:
         """Simulated time at which all present motion (every homing segment) ends; None when still."""
