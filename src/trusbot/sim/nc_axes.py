@@ -125,6 +125,7 @@ class TwinNc:
     def update(self) -> None:
         """Before a PLC cycle: encoder positions, an injected fault, jobs that ended with the segment."""
         robot = self.robot
+        moving = robot.is_moving()  # before the encoders: a segment that ended has its final counts
         self.positions = robot.read_joints()
         for a in self.axes:
             a.stopping = False
@@ -142,7 +143,7 @@ class TwinNc:
                     a.job.end("error", ERR_DRIVE) if a is axis else a.job.end("aborted")
             self._segment = []
             return
-        if robot.is_moving():
+        if moving:
             return
         found = []
         for a in self._segment:

@@ -134,7 +134,10 @@ class StPlc(SimulatedPlc):
         if self.failure is not None:
             return
         started = time.perf_counter()
-        self._clock_ms = now * 1000.0
+        # the task's clock (its timers read it): a gap in which this simulator itself did not run
+        # (a loaded machine starved it) counts as one cycle, as for the Python PLC: trusbot's writes
+        # of that time waited in the device's queue, and their silence is not trusbot's
+        self._clock_ms += 1000.0 * (dt if dt <= 0.25 * self.watchdog_timeout_s else self.cycle_s)
         self._copy_in()
         self.io.v_bpanelstop = self.robot.take_panel_stop()
         self.nc.update()
