@@ -6,10 +6,10 @@ Run: ``python bench/plc.py`` (about 3 min on 2 cores). Measures
   filled), compiling it to Python, and building one :class:`~trusbot.sim.st_plc.StPlc`;
 - the computing time of one PLC cycle (5 ms task) of each PLC while the ADS driver homes the
   twin and makes 30 moves;
-- ``trusbot sim --plc python|st`` (speed 20, seed 7, scenario paper) with a fresh
+- ``trusbot sim --plc python|st`` (speed 20, seed 7, scenarios ideal and paper) with a fresh
   ``trusbot collect stage --stage top`` of the 288-pose radial protocol and
-  ``trusbot calibrate stage --method lm``: the residual and the errors found, per PLC, and the
-  twin's true errors.
+  ``trusbot calibrate stage`` (InfoPSO, the default): the residual and the errors found, per
+  PLC, and the twin's true errors.
 """
 
 from __future__ import annotations
@@ -69,13 +69,13 @@ def _cycles(kind: str) -> np.ndarray:
     return np.asarray(times)
 
 
-def _calibrate(kind: str, work: Path) -> dict:
+def _calibrate(kind: str, scenario: str, work: Path) -> dict:
     sim = subprocess.Popen([*CLI, "sim", "--plc", kind, "--ads-port", "0", "--igtl-port", "0", "--speed", "20",
-                            "--seed", "7", "--scenario", "paper", "--rate-hz", "100", "--watchdog-s", "3"],
+                            "--seed", "7", "--scenario", scenario, "--rate-hz", "100", "--watchdog-s", "3"],
                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     try:
         ads, igtl = sim.stdout.readline().strip(), sim.stdout.readline().strip()
-        out = work / f"top-{kind}.csv"
+        out = work / f"top-{kind}-{scenario}.csv"
         t = time.perf_counter()
         subprocess.run([*CLI, "collect", "stage", "--stage", "top", "--robot", ads, "--tracker", igtl,
                         "--protocol", "radial", "--out", str(out), "--settle-s", "0", "--samples", "3"],
@@ -84,7 +84,7 @@ def _calibrate(kind: str, work: Path) -> dict:
     finally:
         sim.send_signal(signal.SIGTERM)
         sim.wait(timeout=20)
-    r = subprocess.run([*CLI, "calibrate", "stage", "--stage", "top", "--method", "lm", "--json", str(out)],
+    r = subprocess.run([*CLI, "calibrate", "stage", "--stage", "top", "--json", str(out)],
                        check=True, capture_output=True, text=True, timeout=600)
     result = json.loads(r.stdout)
     result["collect_s"] = collect_s
@@ -107,19 +107,25 @@ def main() -> None:
     for kind in ("python", "st"):
         c = _cycles(kind) * 1e3
         rows.append(f"| {kind} | {len(c)} | {np.median(c):.3f} ms | {np.percentile(c, 99):.3f} ms | {c.max():.2f} ms |")
-    with tempfile.TemporaryDirectory() as work:
-        cal = {kind: _calibrate(kind, Path(work)) for kind in ("python", "st")}
-    truth = VirtualRobot(rng=7, scenario="paper")
-    truth.home()
-    true_top = truth.true_calibration.top
-    names = list(cal["python"]["parameters"])
-    table = ["| | " + " | ".join(names) + " | average error | collect |", "|---" * (len(names) + 3) + "|"]
-    for kind in ("python", "st"):
-        p = cal[kind]["parameters"]
-        table.append(f"| {kind} PLC | " + " | ".join(f"{p[k]:.5f}" for k in names)
-                     + f" | {cal[kind]['average_error_mm']:.4f} mm | {cal[kind]['collect_s']:.0f} s |")
-    table.append("| twin's truth | " + " | ".join(f"{getattr(true_top, k):.5f}" for k in names) + " | | |")
-    diff = max(abs(cal["python"]["parameters"][k] - cal["st"]["parameters"][k]) for k in names)
+    tables = []
+    for scenario in ("ideal", "paper"):
+        with tempfile.TemporaryDirectory() as work:
+            cal = {kind: _calibrate(kind, scenario, Path(work)) for kind in ("python", "st")}
+        truth = VirtualRobot(rng=7, scenario=scenario)
+        truth.home()
+        true_top = truth.true_calibration.top
+        names = list(cal["python"]["parameters"])
+        table = [f"Scenario {scenario}:", "", "| | " + " | ".join(names) + " | residual (average error) | collect |",
+                 "|---" * (len(names) + 3) + "|"]
+        for kind in ("python", "st"):
+            p = cal[kind]["parameters"]
+            table.append(f"| {kind} PLC | " + " | ".join(f"{p[k]:.5f}" for k in names)
+                         + f" | {cal[kind]['average_error_mm']:.4f} mm | {cal[kind]['collect_s']:.0f} s |")
+        table.append("| twin's truth | " + " | ".join(f"{getattr(true_top, k):.5f}" for k in names) + " | | |")
+        diff = max(abs(cal["python"]["parameters"][k] - cal["st"]["parameters"][k]) for k in names)
+        table += ["", f"Largest difference between the two PLCs' errors: {diff:.2e}; residual before "
+                  f"calibration {cal['python']['initial_error_mm']:.3f} mm."]
+        tables.append("\n".join(table))
     body = f"""
 ### Building the program
 
@@ -138,13 +144,15 @@ def main() -> None:
 
 ### `trusbot sim --plc python|st` calibrated by a fresh `collect` (top stage, radial, 288 poses)
 
-Seed 7, scenario paper, speed 20; `trusbot calibrate stage --stage top --method lm`. Errors in mm and rad.
+`trusbot sim --plc KIND --speed 20 --seed 7 --scenario SCENARIO --rate-hz 100 --watchdog-s 3`, then
+`trusbot collect stage --stage top --robot ADS --tracker IGTL --protocol radial --out top.csv --settle-s 0
+--samples 3` and `trusbot calibrate stage --stage top --json top.csv` (InfoPSO). Errors in mm and rad.
+The paper scenario's unmodeled effects leave the paper's residual (its Table 2: 1.50 mm top).
 
-{chr(10).join(table)}
+{(chr(10) * 2).join(tables)}
 
-Largest difference between the two PLCs' errors: {diff:.2e}. (The truth shown is the twin's after a
-homing in this process; each sim's homing draws its own sub-count phase of the disc switches,
-so δθ may differ by up to one count, 1.8e-5 rad.)
+(The truth shown is the twin's after a homing in this process; each sim's homing draws its own
+sub-count phase of the disc switches, so δθ may differ by up to one count, 1.8e-5 rad.)
 """
     record("ST PLC", "python bench/plc.py", body)
 

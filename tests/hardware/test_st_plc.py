@@ -8,10 +8,10 @@ import pytest
 pytest.importorskip("pyads")
 pytest.importorskip("blark")
 
-from hardware.raw_ads import RawAds  # noqa: E402
-from trusbot.drivers.plc_interface import FAULT_WATCHDOG_BIT, Command, PlcError  # noqa: E402
-from trusbot.sim.st_plc import StPlc  # noqa: E402
-from trusbot.twin.robot import VirtualRobot  # noqa: E402
+from hardware.raw_ads import RawAds
+from trusbot.drivers.plc_interface import FAULT_WATCHDOG_BIT, Command, PlcError
+from trusbot.sim.st_plc import StPlc
+from trusbot.twin.robot import VirtualRobot
 
 
 @pytest.fixture
