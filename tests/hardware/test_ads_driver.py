@@ -101,7 +101,8 @@ def test_stop_leaves_the_robot_between_start_and_target(plc_kind):
         q = r.read_joints()
         assert not r.is_moving()
         assert start[2] < q[2] < target[2]
-        time.sleep(0.05)  # real time: a stopped robot must stay put while the PLC cycles
+        c0 = slow.cycles
+        wait_until(lambda: slow.cycles >= c0 + 10, what="ten PLC cycles")  # a stopped robot stays put
         np.testing.assert_array_equal(r.read_joints(), q)
     slow.close()
 
@@ -221,9 +222,7 @@ def test_link_drop_is_a_fault_until_the_driver_reconnects_by_itself_and_reset(pl
     the driver reconnects by itself (before: reconnect() by hand), the fault stays until reset."""
     plc.inject("link_drop", refuse_s=0.3)
     with pytest.raises(DriverLinkError, match=r"link to the PLC at ads://[\d.]+:851@127.0.0.1:\d+ lost"):
-        for _ in range(100):
-            homed.read_joints()
-            time.sleep(0.01)  # pacing of the reads that must meet the dropped link (raises, not waits)
+        wait_until(lambda: homed.read_joints() is None, 10.0, "the read that meets the dropped link")
     assert "link to the PLC at" in homed.fault
     wait_until(lambda: homed.connected, timeout_s=10.0, what="the driver reconnected by itself")
     with pytest.raises(HardwareFault, match="link to the PLC at .* lost"):
@@ -295,7 +294,8 @@ def test_a_clean_close_leaves_no_watchdog_fault_a_dead_client_does(plc):
     first = AdsRobot(plc.url)
     first.home()
     first.close()  # writes 0: left cleanly
-    time.sleep(0.5)  # longer than the PLC's watchdog timeout
+    c0 = plc.cycles  # the PLC task runs longer than its watchdog timeout (cycles, not a guessed sleep)
+    wait_until(lambda: plc.cycles >= c0 + int(0.5 / plc.cycle_s), what="0.5 s of PLC cycles")
     with AdsRobot(plc.url) as second:
         assert second.fault is None and second.homed  # the next session goes on
         second.move_joints(_disc_move(second.read_joints()))
@@ -541,5 +541,50 @@ def _link_lost_during_a_move(plc, r):
     wait_until(lambda: r.connected and r.stops[-1].stop_acked is not None, 10.0, "reconnected and stopped")
     assert _stopped_short(plc, target) and "during command" in r.fault
     r.reset()
-    r.home()
-    r.move_joints(target)
+    assert not r.homed  # re-home required
+    plc.home_at_once()  # (the real-time homing is another test's)
+    r.move_joints(_disc_move(r.read_joints(), 0.05))
+
+
+def test_a_reply_slower_than_the_reply_timeout_is_retried_not_a_lost_link(plc):
+    """Before: one reply later than the 1-s ADS timeout (a loaded machine) was a lost link and
+    aborted clean collections. The stall is the server's (one reply held 1.2 s)."""
+    with AdsRobot(plc.url, watchdog_timeout_s=5.0, request_timeout_s=1.0) as r:
+        held = []
+
+        def slow_once(value):
+            if not held:
+                held.append(time.monotonic())
+                time.sleep(1.2)  # the PLC's reply is late: that is what the test is about
+            return value
+        plc.table.serve_as(name("aActualPos"), slow_once)
+        r.read_joints()
+        assert held and r.fault is None and r.connected
+
+
+def test_a_move_commanded_by_another_ads_client_is_a_fault_and_is_stopped(plc, homed):
+    """Another client (an HMI) sending a MOVE of its own: the robot is stopped and the fault latched."""
+    from trusbot.sim.injection import AdsHmi
+    target = _disc_move(homed.read_joints(), 3.0)  # 190 ms here
+    plc.table.set(name("aTargetPos"), list(target))  # as the HMI would have written it
+    port = int(plc.url.rsplit(":", 1)[1])
+    with AdsHmi("127.0.0.1", port, "127.0.0.1.1.1") as hmi:
+        cmd_id = hmi.read_udint(name("nCmdId")) + 1
+        hmi.write_udint(name("nCmdWord"), int(Command.MOVE))
+        hmi.write_udint(name("nCmdId"), cmd_id)
+    wait_until(lambda: homed.fault is not None, 3.0, "the driver saw the foreign command")
+    assert f"command {cmd_id} (MOVE) that trusbot did not send" in homed.fault
+    wait_until(lambda: not plc.robot.is_moving(), 3.0, "stopped")
+    assert abs(plc.robot.read_joints()[2] - target[2]) > 0.05
+
+
+def test_a_frozen_needle_encoder_during_homing_is_a_fault(slow):
+    plc, r = slow
+    q = r.read_joints()
+    q[7] = 20.0
+    r.move_joints(q)
+    plc.inject("encoder_frozen")
+    with pytest.raises(ReadingFault, match=r"no encoder has changed .* \(homing"):
+        r.home()  # the needle retracts first, alone: its encoder is the only one that should change
+    wait_until(lambda: not plc.robot.is_moving(), 3.0, "stopped")
+    assert not r.homed and plc.robot.read_joints()[7] > 1.0

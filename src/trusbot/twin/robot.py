@@ -42,7 +42,7 @@ from ..kinematics.assembly import needle_axis
 from ..kinematics.needle import needle_tip
 from ..kinematics.probe import probe_point
 from ..kinematics.robot import joint_limits
-from ..kinematics.stage import singularity_margin_rad, stage_fk
+from ..kinematics.stage_fk import singularity_margin_rad, stage_fk
 from ..params import JOINT_NAMES, STAGE_JOINTS, Calibration, RobotGeometry
 from ..randomness import RNGLike, seed_from
 from ..safety import check_move
@@ -306,9 +306,6 @@ class VirtualRobot:
             if self._estop:
                 raise EmergencyStopError("emergency stop is latched: reset() and home() before moving")
             self._check_fault()
-            if self._goal is not None and not self.is_moving():
-                goal, self._goal = self._goal, None  # the last move ended short: say so, once
-                self._check_arrived(goal)
             target = np.asarray(target, float).reshape(8)
             current = self.read_joints()
             if not self._homed:
