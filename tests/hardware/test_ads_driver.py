@@ -217,6 +217,7 @@ def test_plc_stops_the_axes_when_trusbots_watchdog_goes_stale(plc_kind):
         plc.close()
 
 
+@pytest.mark.parametrize("plc_kind", ["python"])  # the ADS device drops the link, below either PLC program
 def test_link_drop_is_a_fault_until_the_driver_reconnects_by_itself_and_reset(plc, homed):
     """ADS error -1 of a dropped link is a DriverLinkError (was a plain DriverError under load);
     the driver reconnects by itself (before: reconnect() by hand), the fault stays until reset."""
@@ -424,7 +425,9 @@ def test_a_late_moving_flag_does_not_end_the_move(plc, homed):
 
 
 @pytest.mark.parametrize("fault", ["encoder_nan", "encoder_inf", "encoder_negative"])
-def test_an_impossible_needle_reading_is_a_fault_and_holds_the_positioner(plc, homed, fault):
+def test_an_impossible_needle_reading_is_a_fault_and_holds_the_positioner(plc_kind, plc, homed, fault):
+    if plc_kind == "st" and fault != "encoder_nan":
+        pytest.skip("the ST PLC: encoder_nan stands for the lies the device serves to either PLC")
     """Before: a NaN or negative needle passed check_move and positioner MOVEs were sent."""
     q = homed.read_joints()
     q[7] = 30.0
@@ -455,6 +458,7 @@ def test_a_frozen_encoder_is_a_fault_and_stops_the_move(slow):
     assert _stopped_short(plc, target, axis=7)
 
 
+@pytest.mark.parametrize("plc_kind", ["python"])  # a lie served by the device, below either PLC program
 def test_a_command_never_acknowledged_is_stopped(slow):
     """Before: 'nothing assumed done' while the move ran on; now a STOP goes out first."""
     slow[1].ack_timeout_s = 0.1
@@ -471,6 +475,7 @@ def test_motion_without_an_acknowledgement_is_stopped_at_once(slow):
     assert time.monotonic() - t0 < 5.0
 
 
+@pytest.mark.parametrize("plc_kind", ["python"])  # a lie served by the device, below either PLC program
 @pytest.mark.parametrize("duration", ["nan", "huge", "negative"])
 def test_an_absurd_expected_duration_is_not_believed(slow, duration):
     """Before: a NaN or 1e12-s duration made wait() wait forever."""
@@ -478,6 +483,7 @@ def test_an_absurd_expected_duration_is_not_believed(slow, duration):
                 arg=duration)
 
 
+@pytest.mark.parametrize("plc_kind", ["python"])  # a lie served by the device, below either PLC program
 def test_done_never_times_out_on_trusbots_own_bound(plc):
     r = AdsRobot(plc.url, watchdog_timeout_s=3.0, move_margin_s=0.2)
     try:
@@ -546,6 +552,7 @@ def _link_lost_during_a_move(plc, r):
     r.move_joints(_disc_move(r.read_joints(), 0.05))
 
 
+@pytest.mark.parametrize("plc_kind", ["python"])  # the device's reply delay, below either PLC program
 def test_a_reply_slower_than_the_reply_timeout_is_retried_not_a_lost_link(plc):
     """Before: one reply later than the 1-s ADS timeout (a loaded machine) was a lost link and
     aborted clean collections. The stall is the server's (one reply held 1.2 s)."""
@@ -578,6 +585,7 @@ def test_a_move_commanded_by_another_ads_client_is_a_fault_and_is_stopped(plc, h
     assert abs(plc.robot.read_joints()[2] - target[2]) > 0.05
 
 
+@pytest.mark.parametrize("plc_kind", ["python"])  # a lie served by the device, below either PLC program
 def test_a_frozen_needle_encoder_during_homing_is_a_fault(slow):
     plc, r = slow
     q = r.read_joints()

@@ -65,6 +65,7 @@ def test_scheduled_drive_fault(sim):
             robot.move_joints(q)
 
 
+@pytest.mark.parametrize("plc_kind", ["python"])  # the server parses them before any PLC
 @pytest.mark.parametrize("text, match", [("meltdown", "FAULT one of"), ("drive_fault:9", "axis 1..8"),
                                          ("out_of_view:nose", "a tool"), ("link_drop:x", "seconds")])
 def test_bad_injections(sim, text, match):
