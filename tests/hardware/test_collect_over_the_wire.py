@@ -160,3 +160,13 @@ def test_a_plc_never_reached_is_named_with_its_port_and_the_ads_library_stays_qu
     assert "Socket()" not in r.stderr + r.stdout and "lost" not in r.stderr and "Traceback" not in r.stderr
     verbose = subprocess.run([*args, "-v"], capture_output=True, text=True, timeout=60)
     assert "Socket(): connect failed" in verbose.stderr, verbose.stderr
+
+
+def test_sim_plc_st_refuses_a_geometry_its_program_does_not_hold(tmp_path):
+    pytest.importorskip("blark")
+    cfg = tmp_path / "g.toml"
+    cfg.write_text("[top]\ndelta_min_deg = 31.0\n")
+    r = subprocess.run([*CLI, "sim", "--config", str(cfg), "--plc", "st", "--ads-port", "0", "--igtl-port", "0"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "GVL_Config does not hold this robot's numbers" in r.stderr, r.stderr
+    assert "fDeltaTopMin" in r.stderr and "Traceback" not in r.stderr and not r.stdout
