@@ -137,3 +137,34 @@ def test_the_limits_are_the_programs_own(cut):
     q[3] = q[2] + math.radians(52.0)
     assert raw.move(q)["bDone"]  # Δ = 52° > 50°: nothing but the program refused it
     assert math.degrees(plc.robot.read_joints()[3] - plc.robot.read_joints()[2]) > 51.9
+
+
+def test_homing_retracts_the_needle_first_and_alone(plc_kind):
+    """Watched on the twin's axes: while the needle is out of its home, no other axis moves."""
+    plc = make_plc(plc_kind, VirtualRobot(rng=3), time_scale=4.0, watchdog_timeout_s=3.0).start()
+    raw = RawAds(plc.url)
+    try:
+        assert raw.command(Command.HOME, mask=0xFF)["bDone"]
+        q = np.asarray(raw.read("aActualPos"))
+        q[2:4] += 0.2
+        assert raw.move(q)["bDone"]
+        q = np.asarray(raw.read("aActualPos"))  # the positioner held where its encoders are
+        q[7] = 8.0
+        assert raw.move(q)["bDone"]
+        start = plc.robot.read_joints()
+        raw.write("nAxisMask", 0xFF)
+        raw.write("nCmdWord", int(Command.HOME))
+        cmd_id = raw.read("nAckId") + 1
+        raw.write("nCmdId", cmd_id)
+        samples = []
+        while not (raw.read("nAckId") == cmd_id and not raw.read("bBusy")):
+            samples.append(plc.robot.read_joints())
+        samples = np.asarray(samples)
+        assert raw.read("bDone")
+    finally:
+        raw.close()
+        plc.close()
+    needle_in = samples[:, 7] > 1e-6
+    assert needle_in.sum() > 10 and (~needle_in).sum() > 10  # watched both phases
+    np.testing.assert_array_equal(samples[needle_in][:, :7], np.broadcast_to(start[:7], (needle_in.sum(), 7)))
+    assert np.abs(samples[-1, :7] - start[:7]).max() > 0.1  # then the others homed
