@@ -1,6 +1,8 @@
 """The ST program of plc/ and the Python PLC answer the same ADS command scripts identically.
 
-Each script is a sequence of ADS writes as any client makes them (a command's parameters, its
+Two kinds of script: the ADS writes of a driver session recorded at the device
+(:func:`recorded`), and scripts written for the test. Each is a sequence of ADS writes as any
+client makes them (a command's parameters, its
 word, a new command id last; bEStop; trusbot's watchdog counter) and of fault injections. Both
 PLCs, each on a twin of the same seed, replay it; after every step the PLC's state is read once
 it settled (the command taken and ended, or the e-stop latched, or the fault latched). The
@@ -144,3 +146,87 @@ def test_the_scripts_cover_every_refusal_and_fault():
     trace = [s for name in SCRIPTS for s in _replay("st", SCRIPTS[name])[0]]
     seen = {state["nErrorId"] for _, state, _ in trace}
     assert seen >= set(PlcError) - {PlcError.MECHANISM}, set(PlcError) - seen
+
+
+@pytest.fixture(scope="module")
+def recorded():
+    """The ADS writes of a real driver session (AdsRobot against the Python PLC), recorded at the
+    device: homing, moves, the needle in and out, a stop, an emergency stop, reset and homing
+    again. trusbot's watchdog counter is left out (the replay's PLCs have it disarmed)."""
+    from trusbot.drivers.ads import AdsRobot
+    from trusbot.sim import ads_server
+
+    writes = []
+    inner = ads_server._Handler._write
+
+    def recording(self, group, offset, value):
+        err = inner(self, group, offset, value)
+        sym = self.table.resolve(group, offset)
+        if not err and sym is not None and sym.writable and not sym.name.endswith("nWatchdogTrusbot"):
+            writes.append((sym.name, self.table.get(sym.name)))
+        return err
+
+    ads_server._Handler._write = recording
+    try:
+        plc = make_plc("python", VirtualRobot(rng=3, scenario="ideal"), time_scale=20.0, watchdog_timeout_s=3.0)
+        with plc, AdsRobot(plc.url, watchdog_timeout_s=3.0) as robot:
+            robot.home()
+            q = robot.read_joints()
+            q[2:4] += 0.3
+            robot.move_joints(q)
+            q = robot.read_joints()
+            q[7] = 6.0
+            robot.move_joints(q)
+            q = robot.read_joints()
+            q[6] += 0.4
+            robot.move_joints(q)
+            q[7] = 0.0
+            robot.move_joints(q)  # the needle out, the rest held
+            robot.stop()
+            q = robot.read_joints()
+            q[1] += 15.0
+            robot.move_joints(q)
+            robot.emergency_stop()
+            robot.reset()
+            robot.home()
+            q = robot.read_joints()
+            q[4:6] -= 0.2
+            robot.move_joints(q)
+    finally:
+        ads_server._Handler._write = inner
+    return writes
+
+
+def _replay_writes(kind, writes):
+    plc = make_plc(kind, VirtualRobot(rng=3, scenario="ideal"), time_scale=20.0, watchdog_timeout_s=3.0).start()
+    raw = RawAds(plc.url)
+    trace = []
+    try:
+        for symbol, value in writes:
+            short = symbol.split(".", 1)[1]
+            raw.write(short, value)
+            if short == "nCmdId":
+                raw.wait(lambda v=value: raw.read("nAckId") == v and not raw.read("bBusy"), 30.0, f"command {value}")
+            elif short == "bEStop" and value:
+                raw.wait(lambda: raw.read("bEStopLatched"), 5.0, "e-stop latched")
+            else:
+                continue
+            trace.append((short, value, raw.state()))
+        resolution = np.asarray(raw.read("aResolution"))
+    finally:
+        raw.close()
+        plc.close()
+    return trace, resolution
+
+
+def test_a_recorded_driver_session_replays_identically_on_both(recorded):
+    assert sum(1 for s, _ in recorded if s.endswith("nCmdId")) >= 10
+    python, resolution = _replay_writes("python", recorded)
+    st, _ = _replay_writes("st", recorded)
+    assert len(python) == len(st) >= 11
+    for (short, value, a), (_, _, b) in zip(python, st):
+        assert {k: b[k] for k in TRACE if k != "aActualPos"} == {k: a[k] for k in TRACE if k != "aActualPos"}, \
+            (short, value)
+        off = np.abs(np.asarray(a["aActualPos"]) - np.asarray(b["aActualPos"]))
+        assert np.all(off <= resolution * (1 + 1e-9)), (short, value, off / resolution)
+    assert all(s["bDone"] for _, _, s in python if not s["bError"])  # the session's commands all ran
