@@ -141,8 +141,9 @@ def test_both_plcs_answer_a_script_identically(name):
 
 
 def test_the_scripts_cover_every_refusal_and_fault():
-    """The scripts reach every error id a PLC program can answer here but MECHANISM (the twin's
-    true singular Δ lies beyond the Δ limits the PLC checks first)."""
+    """The scripts reach every error id a PLC program can answer here but MECHANISM (this twin's
+    true singular Δ lies beyond the Δ limits the PLC checks first; test_plc_defence makes a twin
+    whose does not, for both PLCs)."""
     trace = [s for name in SCRIPTS for s in _replay("st", SCRIPTS[name])[0]]
     seen = {state["nErrorId"] for _, state, _ in trace}
     assert seen >= set(PlcError) - {PlcError.MECHANISM}, set(PlcError) - seen

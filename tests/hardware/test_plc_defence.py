@@ -168,3 +168,28 @@ def test_homing_retracts_the_needle_first_and_alone(plc_kind):
     assert needle_in.sum() > 10 and (~needle_in).sum() > 10  # watched both phases
     np.testing.assert_array_equal(samples[needle_in][:, :7], np.broadcast_to(start[:7], (needle_in.sum(), 7)))
     assert np.abs(samples[-1, :7] - start[:7]).max() > 0.1  # then the others homed
+
+
+def test_a_move_beyond_the_true_singular_delta_is_refused_and_nothing_moves(plc_kind):
+    """A twin whose top d1 is 3 mm short: its singular Δ (about 47°) lies inside the 50° limit; the
+    mechanism would jam there. MECHANISM (9), nothing moved, no fault latched: the next move runs."""
+    import dataclasses
+    from trusbot.twin.truth import twin_truth
+    truth = twin_truth()
+    truth = dataclasses.replace(truth, top=dataclasses.replace(truth.top, dd1=-3.0))
+    plc = make_plc(plc_kind, VirtualRobot(truth=truth, rng=3), time_scale=20.0, watchdog_timeout_s=3.0).start()
+    raw = RawAds(plc.url)
+    try:
+        assert raw.command(Command.HOME, mask=0xFF)["bDone"]
+        q = np.asarray(raw.read("aActualPos"))
+        q[3] = q[2] + math.radians(49.5)
+        before = plc.robot.read_joints()
+        s = raw.move(q)
+        assert s["bError"] and s["nErrorId"] == PlcError.MECHANISM and s["nDriveFault"] == 0, (s, raw.text())
+        np.testing.assert_array_equal(plc.robot.read_joints(), before)
+        q = np.asarray(raw.read("aActualPos"))
+        q[2:4] += 0.1
+        assert raw.move(q)["bDone"]
+    finally:
+        raw.close()
+        plc.close()

@@ -34,7 +34,7 @@ __all__ = ["TwinNc", "NcAxisOfTwin", "ERR_HOMING_SWITCH", "ERR_DRIVE", "ERR_JAM"
 ERR_HOMING_SWITCH = 0x4A0F
 #: The drive reported a fault (the injected ``drive_fault``).
 ERR_DRIVE = 0x4650
-#: The axis could not follow its command: the mechanism jammed (beyond the stage's true singular Δ).
+#: The drives refused a segment that would jam the mechanism (beyond a stage's true singular Δ).
 ERR_JAM = 0x4550
 
 
@@ -234,9 +234,8 @@ class TwinNc:
         live = [(a, j) for a, j in motion if j.state == "busy"]
         try:
             robot.drive_to(target, max(durations))
-        except HardwareFault:  # the mechanism jams: the axes do not follow
+        except HardwareFault:  # the mechanism would jam: the drives refuse, nothing moves (no axis fault)
             for a, job in live:
-                a.error_id = ERR_JAM
                 job.end("error", ERR_JAM)
             self._segment = []
             return

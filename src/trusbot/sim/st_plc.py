@@ -34,7 +34,7 @@ from ..kinematics.robot import joint_limits
 from ..params import JOINT_NAMES
 from ..safety import INSERTED_TOLERANCE_MM, RETRACTED_BELOW_MM
 from ..twin.robot import VirtualRobot
-from .nc_axes import ERR_HOMING_SWITCH, TwinNc
+from .nc_axes import ERR_HOMING_SWITCH, ERR_JAM, TwinNc
 from .plc import SimulatedPlc
 
 __all__ = ["StPlc", "config_mismatches"]
@@ -215,6 +215,8 @@ def config_mismatches(program: StProgram, robot: VirtualRobot) -> list[str]:
     if c.v_fretractedtolerance != INSERTED_TOLERANCE_MM or c.v_fretractedbelow != RETRACTED_BELOW_MM:
         out.append(f"fRetractedTolerance, fRetractedBelow = {c.v_fretractedtolerance!r}, {c.v_fretractedbelow!r}; "
                    f"trusbot's are {INSERTED_TOLERANCE_MM!r}, {RETRACTED_BELOW_MM!r}")
+    if c.v_nncerrorjam != ERR_JAM:
+        out.append(f"nNcErrorJam = 16#{c.v_nncerrorjam:X}, the NC's is 16#{ERR_JAM:X}")
     if c.v_nncerrorhomingswitch != ERR_HOMING_SWITCH:
         out.append(f"nNcErrorHomingSwitch = 16#{c.v_nncerrorhomingswitch:X}, the NC's is 16#{ERR_HOMING_SWITCH:X}")
     return out
