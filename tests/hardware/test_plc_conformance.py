@@ -77,12 +77,12 @@ SCRIPTS = {
         ("cmd", RESET, None, None),
         ("cmd", HOME_CMD, None, 0xFF),
         ("inject", "drive_fault", 3),
-        ("cmd", MOVE, _at(a3=1.0, a4=1.0), None, "~"),             # the drive faults half-way
+        ("cmd", MOVE, _at(a3=2.5, a4=2.5), None, "~"),             # the drive faults half-way (0.16 s)
         ("cmd", MOVE, _at(), None, "~"),
         ("cmd", RESET, None, None, "~"),
         ("cmd", HOME_CMD, None, 0xFF),
         ("inject", "panel_stop", "1"),
-        ("cmd", MOVE, _at(a3=1.0, a4=1.0), None, "~"),             # the panel's stop half-way
+        ("cmd", MOVE, _at(a3=2.5, a4=2.5), None, "~"),             # the panel's stop half-way
         ("cmd", MOVE, _at(a3=0.5, a4=0.5), None),                   # not a fault: moves go on
     ],
     "trusbot's watchdog": [

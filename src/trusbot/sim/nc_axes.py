@@ -235,7 +235,7 @@ class TwinNc:
         try:
             robot.drive_to(target, max(durations))
         except HardwareFault:  # the mechanism would jam: the drives refuse, nothing moves (no axis fault)
-            for a, job in live:
+            for _, job in live:
                 job.end("error", ERR_JAM)
             self._segment = []
             return
