@@ -325,21 +325,12 @@ class _Compiler:
         """``code`` as a value of ``typ`` (wrapped integer, float, truncated string, copied array)."""
         if typ is None:
             return f"copy_value({code})"
-        if typ.kind == "int":
-            return f"wrap_integer({code}, {typ.name!r})"
         if typ.kind == "enum":
             return f"wrap_integer({code}, {self.enum_base.get(typ.name, 'INT')!r})"
-        if typ.kind == "real":
-            return f"float({code})"
-        if typ.kind == "bool":
-            return f"bool({code})"
-        if typ.kind == "time":
-            return f"int({code})"
         if typ.kind == "string":
             return f"({code})[:{typ.length}]"
-        if typ.kind == "array":
-            return f"copy_value({code})"
-        return code
+        template = _COERCE.get(typ.kind)
+        return code if template is None else template.format(code=code, name=typ.name)
 
     # ------------------------------------------------------------------ variables
     def var(self, v, pou: _Pou | None, *, lvalue: bool = False) -> tuple[str, StType | None]:
@@ -676,6 +667,9 @@ class _Compiler:
         self.block(pou.unit.body.statements if pou.unit.body is not None else [], pou, 2)
 
 
+#: How an assignment makes a value of a kind (an integer wraps to its width, an array is copied).
+_COERCE = {"int": "wrap_integer({code}, {name!r})", "real": "float({code})", "bool": "bool({code})",
+           "time": "int({code})", "array": "copy_value({code})"}
 _BINARY = {"+": "+", "-": "-", "*": "*", "**": "**", "AND": "&", "OR": "|", "XOR": "^", "=": "==", "<>": "!=",
            "<": "<", ">": ">", "<=": "<=", ">=": ">="}
 
