@@ -217,7 +217,6 @@ def test_plc_stops_the_axes_when_trusbots_watchdog_goes_stale(plc_kind):
         plc.close()
 
 
-@pytest.mark.parametrize("plc_kind", ["python"])  # the ADS device drops the link, below either PLC program
 def test_link_drop_is_a_fault_until_the_driver_reconnects_by_itself_and_reset(plc, homed):
     """ADS error -1 of a dropped link is a DriverLinkError (was a plain DriverError under load);
     the driver reconnects by itself (before: reconnect() by hand), the fault stays until reset."""
@@ -528,7 +527,7 @@ def test_a_fresh_driver_sees_a_stale_plc_watchdog_before_any_move(plc):
             r.move_joints(_disc_move(r.read_joints()))
 
 
-@pytest.mark.parametrize("plc_kind", ["python"])  # the driver's reconnection: 7 s of real time, once
+@pytest.mark.parametrize("plc_kind", ["python"])  # homes at once mid-session (the ST PLC's is a HOME command)
 def test_a_link_lost_during_a_move_is_stopped_when_it_is_back(plc_kind):
     """Before: the driver never reconnected and the move ran on to its end unwatched."""
     with make_plc(plc_kind, VirtualRobot(rng=3), time_scale=1.0, watchdog_timeout_s=10.0) as plc, \
