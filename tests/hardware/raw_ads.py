@@ -48,9 +48,10 @@ class RawAds:
     def write(self, short: str, value) -> None:
         self.conn.write_by_name(name(short), value, _type(short))
 
-    def command(self, word: int, *, target=None, mask: int | None = None, timeout_s: float = 30.0) -> dict:
+    def command(self, word: int, *, target=None, mask: int | None = None, timeout_s: float = 30.0,
+                wait_end: bool = True) -> dict:
         """Send a command as the interface says (parameters, word, then a new id last); wait until
-        the PLC took it and it ended (not busy); the PLC's state then."""
+        the PLC took it and (``wait_end``) it ended (not busy); the PLC's state then."""
         if target is not None:
             self.write("aTargetPos", [float(x) for x in target])
         if mask is not None:
@@ -58,8 +59,8 @@ class RawAds:
         self.write("nCmdWord", int(word))
         cmd_id = max(self.read("nCmdId"), self.read("nAckId")) + 1
         self.write("nCmdId", cmd_id)
-        self.wait(lambda: self.read("nAckId") == cmd_id and not self.read("bBusy"), timeout_s,
-                  f"command {cmd_id} ({word}) ended")
+        self.wait(lambda: self.read("nAckId") == cmd_id and (not wait_end or not self.read("bBusy")), timeout_s,
+                  f"command {cmd_id} ({word}) {'ended' if wait_end else 'taken'}")
         return self.state()
 
     def move(self, target, **kw) -> dict:

@@ -36,7 +36,8 @@ def _at(**offsets):
     return q.tolist()
 
 
-#: Steps: ("cmd", word, target, mask) | ("write", variable, value, what to wait for) |
+#: Steps: ("cmd" | "start", word, target, mask) (start: until taken only) | ("write", variable, value, what
+#: to wait for) |
 #: ("inject", fault, axis or arg) ; a step ending with "~" does not compare positions.
 SCRIPTS = {
     "moves and refusals": [
@@ -52,7 +53,16 @@ SCRIPTS = {
         ("cmd", MOVE, _at(a3=0.3, a4=0.3 + math.radians(15)), None),  # Δ top 55°
         ("cmd", MOVE, _at(a5=-0.2, a6=-0.2 - math.radians(12)), None),  # Δ bottom 28°
         ("cmd", STOP, None, None),
+        ("start", MOVE, _at(a3=2.5, a4=2.5), None, "~"),           # taken, running
+        ("cmd", STOP, None, None, "~"),                             # stopped where it is
         ("cmd", MOVE, _at(a2=20.0, a7=0.5), None),
+        ("start", MOVE, _at(a3=2.5, a4=2.5), None, "~"),
+        ("cmd", MOVE, _at(a3=0.2, a4=0.2), None),                   # a new MOVE takes over
+        ("start", MOVE, _at(a3=2.5, a4=2.5), None, "~"),
+        ("cmd", HOME_CMD, None, 0xFF),                              # HOME takes over a move
+        ("start", MOVE, _at(a3=2.5, a4=2.5), None, "~"),
+        ("cmd", RESET, None, None, "~"),                            # RESET stops it: not homed
+        ("cmd", HOME_CMD, None, 0xFF),
         ("cmd", MOVE, _at(a2=20.0, a7=math.nan), None),             # not a number
     ],
     "emergency stop and reset": [
@@ -106,9 +116,9 @@ def _replay(kind, script):
             if step[0] == "inject":
                 plc.inject(step[1], **({"axis": step[2]} if isinstance(step[2], int) else {"arg": step[2]}))
                 continue
-            if step[0] == "cmd":
+            if step[0] in ("cmd", "start"):
                 _, word, target, mask = step[:4]
-                state = raw.command(word, target=target, mask=mask)
+                state = raw.command(word, target=target, mask=mask, wait_end=step[0] == "cmd")
             else:
                 _, variable, value, until = step
                 raw.write(variable, value)
