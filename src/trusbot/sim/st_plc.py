@@ -59,11 +59,15 @@ class StPlc(SimulatedPlc):
     def __init__(self, robot: VirtualRobot, *, plc_dir: Path | str = PLC_DIR, **options) -> None:
         super().__init__(robot, **options)
         self._clock_ms = time.monotonic() * 1000.0
-        self.program = StProgram(lambda: self._clock_ms, plc_dir)
-        mismatch = config_mismatches(self.program, robot)
-        if mismatch:
-            raise ConfigError("the ST PLC's GVL_Config does not hold this robot's numbers (plc/GVL_Config.TcGVL): "
-                              + "; ".join(mismatch))
+        try:
+            self.program = StProgram(lambda: self._clock_ms, plc_dir)
+            mismatch = config_mismatches(self.program, robot)
+            if mismatch:
+                raise ConfigError("the ST PLC's GVL_Config does not hold this robot's numbers "
+                                  "(plc/GVL_Config.TcGVL): " + "; ".join(mismatch))
+        except Exception:
+            self.device.server.close()  # the device listened already: do not leave its port open
+            raise
         self.gvl = self.program.gvl("GVL_Trusbot")
         self.io = self.program.gvl("GVL_Io")
         self.nc = TwinNc(robot, self.table.lock)
