@@ -595,3 +595,34 @@ def test_a_frozen_needle_encoder_during_homing_is_a_fault(slow):
         r.home()  # the needle retracts first, alone: its encoder is the only one that should change
     wait_until(lambda: not plc.robot.is_moving(), 3.0, "stopped")
     assert not r.homed and plc.robot.read_joints()[7] > 1.0
+
+
+def test_an_emergency_stop_asked_while_the_link_is_down_is_obeyed_when_it_is_back(plc, homed):
+    plc.inject("link_drop", refuse_s=0.3)
+    with pytest.raises(DriverLinkError):
+        wait_until(lambda: homed.read_joints() is None, 10.0, "the read that meets the dropped link")
+    with pytest.raises(DriverLinkError):
+        homed.emergency_stop()
+    assert homed.estop_latched  # the driver's request stands
+    wait_until(lambda: plc.table.get(name("bEStopLatched")), 10.0, "the PLC latched the emergency stop")
+
+
+def test_a_stop_asked_while_the_link_is_down_is_sent_when_it_is_back(plc, homed):
+    plc.inject("link_drop", refuse_s=0.3)
+    with pytest.raises(DriverLinkError):
+        wait_until(lambda: homed.read_joints() is None, 10.0, "the read that meets the dropped link")
+    with pytest.raises(DriverLinkError):
+        homed.stop()
+    wait_until(lambda: plc.table.get(name("nCmdWord")) == Command.STOP
+               and plc.table.get(name("nAckId")) == plc.table.get(name("nCmdId")), 10.0, "the STOP taken")
+
+
+def test_an_unexpected_refusal_of_the_axes_is_an_error_not_a_dead_plc_task(plc, homed, monkeypatch):
+    """Before: an exception of the twin's axes other than the interlocks ended the PLC task's thread."""
+    def refuse(*a, **k):
+        raise MoveNotArrivedError("the last move ended short", cause="test")
+    monkeypatch.setattr(plc.robot, "move_joints", refuse)
+    with pytest.raises(HardwareFault, match="error 3 DRIVE_FAULT.*the axes refused the move"):
+        homed.move_joints(_disc_move(homed.read_joints()))
+    c0 = plc.cycles
+    wait_until(lambda: plc.cycles > c0 + 5, 3.0, "the PLC task still cycling")
