@@ -617,12 +617,13 @@ def test_a_stop_asked_while_the_link_is_down_is_sent_when_it_is_back(plc, homed)
                and plc.table.get(name("nAckId")) == plc.table.get(name("nCmdId")), 10.0, "the STOP taken")
 
 
-def test_an_unexpected_refusal_of_the_axes_is_an_error_not_a_dead_plc_task(plc, homed, monkeypatch):
-    """Before: an exception of the twin's axes other than the interlocks ended the PLC task's thread."""
+def test_an_unexpected_refusal_of_the_axes_is_an_error_not_a_dead_plc_task(plc_kind, plc, homed, monkeypatch):
+    """Before: an exception of the twin's axes other than the interlocks ended the PLC task's thread
+    (the Python PLC's through move_joints, the ST PLC's NC through drive_to)."""
     def refuse(*a, **k):
         raise MoveNotArrivedError("the last move ended short", cause="test")
-    monkeypatch.setattr(plc.robot, "move_joints", refuse)
-    with pytest.raises(HardwareFault, match="error 3 DRIVE_FAULT.*the axes refused the move"):
+    monkeypatch.setattr(plc.robot, "move_joints" if plc_kind == "python" else "drive_to", refuse)
+    with pytest.raises(HardwareFault, match="error 3 DRIVE_FAULT.*(the axes refused the move|faulted during the move)"):
         homed.move_joints(_disc_move(homed.read_joints()))
     c0 = plc.cycles
     wait_until(lambda: plc.cycles > c0 + 5, 3.0, "the PLC task still cycling")

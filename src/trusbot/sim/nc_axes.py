@@ -24,7 +24,7 @@ import threading
 
 import numpy as np
 
-from ..errors import ConfigError, HardwareFault
+from ..errors import ConfigError, HardwareFault, TrusbotError
 from ..st.tc2_mc2 import ERR_AXIS_DISABLED, ERR_AXIS_IN_ERROR, AxisSnapshot, NcJob
 from ..twin.robot import VirtualRobot
 
@@ -237,6 +237,12 @@ class TwinNc:
         except HardwareFault:  # the mechanism would jam: the drives refuse, nothing moves (no axis fault)
             for _, job in live:
                 job.end("error", ERR_JAM)
+            self._segment = []
+            return
+        except TrusbotError:  # any other refusal of the drives: a drive fault, never a dead PLC task
+            for a, job in live:
+                a.error_id = ERR_DRIVE
+                job.end("error", ERR_DRIVE)
             self._segment = []
             return
         for a, job in live:
