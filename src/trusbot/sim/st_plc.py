@@ -142,19 +142,20 @@ class StPlc(SimulatedPlc):
         # (a loaded machine starved it) counts as one cycle, as for the Python PLC: trusbot's writes
         # of that time waited in the device's queue, and their silence is not trusbot's
         self._clock_ms += 1000.0 * (dt if dt <= 0.25 * self.watchdog_timeout_s else self.cycle_s)
-        self._copy_in()
-        self.io.v_bpanelstop = self.robot.take_panel_stop()
-        self.nc.update()
-        for ref in self.program.axis_refs():
-            ref.refresh()
         try:
+            self._copy_in()
+            self.io.v_bpanelstop = self.robot.take_panel_stop()
+            self.nc.update()
+            for ref in self.program.axis_refs():
+                ref.refresh()
             self.program.cycle()
-        except PlcRuntimeError as exc:
-            self.failure = str(exc)
+            self.nc.commit()
+        except Exception as exc:  # the program's failure (PlcRuntimeError) or the runtime's: the task stops
+            self.failure = str(exc) if isinstance(exc, PlcRuntimeError) else \
+                f"the ST runtime failed: {type(exc).__name__}: {exc}"
             self.robot.stop()
-            print(f"trusbot sim: the PLC program stopped: {exc}", file=sys.stderr, flush=True)
+            print(f"trusbot sim: the PLC program stopped: {self.failure}", file=sys.stderr, flush=True)
             return
-        self.nc.commit()
         self._copy_out()
         if self._hung:
             self.table.set(name("nWatchdogPlc"), self._frozen_watchdog)
