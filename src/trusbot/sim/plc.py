@@ -173,6 +173,10 @@ class SimulatedPlc:
         if fault == "homing_switch":
             self.robot.break_switch(axis - 1)
             return
+        self._arm(fault, axis)
+
+    def _arm(self, fault: str, axis: int) -> None:
+        """Arm this program's own fault (``drive_fault``, ``plc_watchdog_stale``) on ``axis``."""
         with self._injected_lock:
             self._pending[fault] = {"axis": axis}
 
@@ -182,6 +186,11 @@ class SimulatedPlc:
             self._pending.clear()
         self.robot.repair_switches()
         self.injector.clear()
+
+    def pending_faults(self) -> set[str]:
+        """The injected faults of this PLC armed and not yet happened (``drive_fault``, ...)."""
+        with self._injected_lock:
+            return set(self._pending)
 
     def home_at_once(self) -> None:
         """Home the twin now, skipping the timed homing (a test or demo that starts homed)."""
