@@ -124,11 +124,11 @@ def _digits(text: str, what: str) -> str:
     (:func:`trusbot.io.reading.parse_number`)."""
     from ..io.reading import parse_number
     try:
-        if text != text.strip() or not text:
-            raise ValueError(text)
-        parse_number(text)
+        ok = text == text.strip() and bool(text) and parse_number(text) is not None
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
+        ok = False
+    if not ok:
+        raise argparse.ArgumentTypeError(f"{text!r} is not {what}")
     return text
 
 

@@ -28,7 +28,7 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from ..errors import DataFileError
+from ..errors import ConfigError, DataFileError
 
 __all__ = ["parse_number", "MAX_CSV_BYTES", "MAX_CSV_ROWS", "MAX_JSON_BYTES", "MAX_TOML_BYTES", "MAX_NESTING",
            "MAX_INT_DIGITS", "read_bytes", "read_text", "decode_utf8", "load_json", "parse_json",
@@ -54,15 +54,19 @@ def parse_number(text: str) -> float:
 
     Raises
     ------
-    ValueError
-        Not a number (NaN and inf are numbers here: the caller bounds them).
+    ConfigError
+        Not a number (NaN and inf are numbers here: the caller bounds them); a ValueError,
+        as ``float`` raises.
 
     >>> parse_number(" 2.5e3")
     2500.0
     """
     if "_" in text:
-        raise ValueError(f"{text!r}: '_' in a number")
-    return float(text)
+        raise ConfigError(f"{text!r}: '_' in a number")
+    try:
+        return float(text)
+    except ValueError:
+        raise ConfigError(f"{text!r} is not a number") from None
 
 
 def _size(n: int) -> str:
