@@ -97,7 +97,9 @@ def test_map_calibration_file_carries_its_covariance(ideal, tmp_path):
     s = sources_from_calibration(back)
     assert not any(a.startswith(("top", "bottom", "assembly")) for a in s.assumptions)
     assert np.allclose(s.parameter_covariance["top"], np.asarray(rt.covariance))
-    assert s.pose_sigma_mm["bottom"] == pytest.approx(rb.residual_sigma_mm)
+    # ideal data: the fit leaves the tracker's noise only, which is not the robot's pose scatter
+    assert rb.residual_sigma_mm == pytest.approx(rb.tracker_sigma_mm)
+    assert s.pose_sigma_mm["bottom"] == 0.0 and not s.model_sigma_mm
     sd = np.sqrt(np.diag(s.parameter_covariance["assembly"]))
     assert np.allclose(sd, [ra.std[n] for n in AssemblyErrors.NAMES])
 
@@ -299,3 +301,88 @@ def test_a_larger_leave_one_pose_out_sd_widens_the_needle_covariance():
     assert "leave-one-pose-out" in s.origin["needle"]
     assert sources_from_calibration(dataclasses.replace(cal, meta={"covariance": {"needle": C.tolist()}})
                                     ).origin["needle"] == "covariance"
+
+
+# ------------------------------------------------------------------ typed uncertainty, misfit
+from trusbot.uncertainty import (Assumption, CalibrationUncertainty, ModelError, Origin, Source,  # noqa: E402
+                                 Topic)
+
+
+def _stage_meta(sigma, dof, tracker=0.015, **extra):
+    return {"residual_sigma_mm": {"top": sigma, "bottom": sigma}, "residual_dof": {"top": dof, "bottom": dof},
+            "tracker_sigma_mm": {"top": tracker, "bottom": tracker}, **extra}
+
+
+def test_calibration_uncertainty_reads_the_meta_once_typed():
+    cov = np.diag(ManufacturingTolerances().stage_sd() ** 2) * 0.01
+    meta = {"covariance": {"top": cov.tolist()}, "std": {"assembly": dict.fromkeys(AssemblyErrors.NAMES, 0.1)},
+            **_stage_meta(0.02, 300.0)}
+    u = CalibrationUncertainty.from_calibration(dataclasses.replace(CAL, meta=meta))
+    assert u.parts["top"].origin is Origin.COVARIANCE and np.allclose(u.parts["top"].covariance, cov)
+    assert u.parts["assembly"].origin is Origin.STD and np.allclose(np.diag(u.parts["assembly"].covariance), 0.01)
+    assert "bottom" not in u.parts and u.residual_dof == {"top": 300.0, "bottom": 300.0}
+    with pytest.raises(ConfigError, match="residual_dof.top = -3 must be a finite number > 0"):
+        CalibrationUncertainty.from_calibration(dataclasses.replace(CAL, meta=_stage_meta(0.02, -3)))
+
+
+def test_tracker_noise_is_not_counted_again_as_pose_scatter():
+    """A fit that leaves exactly the tracker's noise adds nothing beyond the parameters' covariance
+    (it used to add σ̂ = σ_t as pose scatter at each stage end)."""
+    s = sources_from_calibration(dataclasses.replace(CAL, meta=_stage_meta(0.015, 500.0)))
+    assert s.pose_sigma_mm == {"top": 0.0, "bottom": 0.0} and not s.model_sigma_mm
+    b = tip_error_budget(_joints(), s, calibration=CAL)
+    assert np.allclose(b.contributions[Source.POSE_SCATTER], 0.0) and Source.MODEL_ERROR not in b.contributions
+
+
+def test_misfit_test_holds_its_false_alarm_rate_and_finds_a_small_excess():
+    """The χ² test against an independent simulation: residuals of tracker noise alone raise the
+    alarm in ~1 % of fits; an excess of 10 % in σ with ν = 2000 is found (a fixed 5× would miss it)."""
+    rng = np.random.default_rng(3)
+    nu = 60
+    sigma_hat = np.sqrt(np.mean(rng.normal(0.0, 0.015, (4000, nu)) ** 2, axis=1))
+    alarms = [ModelError.test("top", float(s), nu, 0.015).significant for s in sigma_hat]
+    assert 0.005 <= np.mean(alarms) <= 0.016
+    small = ModelError.test("top", 0.0165, 2000.0, 0.015)
+    assert small.significant and small.sigma_mm == pytest.approx(math.sqrt(0.0165**2 - 0.015**2))
+    assert "χ² test" in small.warning() and "model error" in small.warning()
+    assert ModelError.test("top", 0.0165, 10.0, 0.015).warning() is None  # ν = 10 cannot tell
+
+
+def test_a_misfit_enters_the_budget_as_model_error_and_names_itself():
+    s = sources_from_calibration(dataclasses.replace(CAL, meta=_stage_meta(0.3, 500.0)))
+    excess = math.sqrt(0.3**2 - 0.015**2)
+    assert s.model_sigma_mm == pytest.approx({"top": excess, "bottom": excess})
+    b = tip_error_budget(_joints(), s, calibration=CAL)
+    J = tip_jacobians(_joints(), calibration=CAL)
+    expected = excess**2 * (J.t1[:, :2] @ J.t1[:, :2].T + J.t2[:, :2] @ J.t2[:, :2].T)
+    assert np.allclose(b.contributions[Source.MODEL_ERROR], expected)
+    assert sum(a.topic is Topic.TOP and "χ² test" in a for a in b.assumptions) == 1
+    assert "model_error" in b.to_dict()["contributions_mm"]
+
+
+def test_assembly_misfit_beyond_the_stages_becomes_model_error_at_the_tip():
+    meta = _stage_meta(0.015, 500.0)
+    for key, value in (("residual_sigma_mm", 0.14), ("residual_dof", 800.0), ("tracker_sigma_mm", 0.015)):
+        meta[key]["assembly"] = value
+    s = sources_from_calibration(dataclasses.replace(CAL, meta=meta))
+    assert s.model_sigma_mm == pytest.approx({"tip": math.sqrt(0.14**2 - 0.015**2)})
+    assert any(a.topic is Topic.ASSEMBLY and "assembled robot" in a for a in s.assumptions)
+
+
+def test_replicates_split_pose_scatter_from_lack_of_fit():
+    meta = _stage_meta(0.46, 500.0, lack_of_fit={p: {"pure_error_mm": [0.08, 0.08], "lack_of_fit_mm": 0.45,
+                                                      "lack_of_fit_p": 1e-8} for p in ("top", "bottom")})
+    s = sources_from_calibration(dataclasses.replace(CAL, meta=meta))
+    assert s.pose_sigma_mm["top"] == pytest.approx(math.sqrt(0.08**2 - 0.015**2))
+    assert s.model_sigma_mm["top"] == pytest.approx(0.45)
+    assert any("beyond the repeatability" in a for a in s.assumptions)
+
+
+def test_assumptions_are_filtered_by_topic_not_by_their_words():
+    s = dataclasses.replace(sources_from_calibration(Calibration()),
+                            assumptions=(Assumption("probe: said of the top stage", Topic.TOP),
+                                         Assumption("about the probe", Topic.PROBE)))
+    b = tip_error_budget(_joints(), s)
+    assert list(b.assumptions) == ["probe: said of the top stage"]  # kept: its topic is the top stage
+    assert b.to_dict()["tip_error_mm"] == b.to_dict()["tip_error_95_mm"]
+    assert "tip_error_95_mm" not in tip_error_budget(_joints(), s, confidence=0.9).to_dict()

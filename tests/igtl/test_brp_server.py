@@ -385,13 +385,33 @@ def test_trusbot_serve_command_serves_and_stops_cleanly():
     assert "BRP robot" in proc.stderr.read()
 
 
-def test_target_reply_carries_the_predicted_tip_error(rig):
-    nav, controller, *_ = rig
+def test_one_plan_gets_one_radius_from_the_cli_the_brp_server_and_the_demo(rig, tmp_path, capsys):
+    """The same plan asked three ways (``trusbot plan``, a BRP ``TGT_``, the demo's chain) gets one
+    95 % radius. A calibration whose parameters are known to 1e-6 leaves the encoders' quantisation
+    as the budget's main term (~0.006 mm): the BRP server used to leave it out (0.000 mm)."""
+    import json
+
+    from trusbot.cli import main
+    from trusbot.io import write_calibration
+    from trusbot.params import Calibration
+    from trusbot.uncertainty import ALL_PARTS, plan_with_budget
+    nav, controller, robot, _ = rig
+    tight = Calibration(meta={"covariance": {p: (1e-12 * np.eye(len(n))).tolist() for p, n in ALL_PARTS.items()},
+                              "residual_sigma_mm": {"top": 0.015, "bottom": 0.015},
+                              "residual_dof": {"top": 200.0, "bottom": 200.0}})
+    write_calibration(tmp_path / "tight.json", tight)
+    controller.calibration = tight
+    target = np.array([6.0, 4.0, -195.0])
+    assert main(["plan", "--target", *map(str, target), "--params", str(tmp_path / "tight.json"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    cli, planned = doc["tip_error_mm"], np.array(list(doc["joints"].values()))
     calibrated(nav)
-    assert send_target(nav, np.array([6.0, 4.0, -195.0])).code == Status.OK
+    robot.move_joints(np.append(planned[:7], 0.0))  # the BRP server plans from where the robot is
+    assert send_target(nav, target).code == Status.OK
     nav.wait("REACHABLE_TARGET")
-    radius = float(nav.wait("TIP_ERROR_95_MM").string)
-    from trusbot.uncertainty import sources_from_calibration, tip_error_budget
-    expected = tip_error_budget(controller.plan.joints, sources_from_calibration(controller.calibration),
-                                geometry=controller.geometry, calibration=controller.calibration).radius_mm
-    assert radius == pytest.approx(float(expected), abs=1e-3) and radius > 0
+    brp = float(nav.wait("TIP_ERROR_95_MM").string)
+    np.testing.assert_allclose(controller.plan.joints, planned, atol=1e-9)  # the same plan
+    demo = float(plan_with_budget(target, geometry=robot.geometry, calibration=tight, current=robot.read_joints(),
+                                  joint_resolution=robot.resolution()).budget.radius_mm)
+    assert cli > 0.004  # the encoders are in
+    assert brp == pytest.approx(cli, abs=1e-3) and demo == pytest.approx(cli, rel=1e-9)

@@ -89,7 +89,7 @@ def _check_method(method: str) -> None:
 
 
 def _finish(method, fitness, kind, x, seconds, nfev, nit, scale, *, fit=None, history=(),
-            message="", success=True) -> CalibrationResult:
+            message="", success=True, tracker_sigma_mm: float | None = None) -> CalibrationResult:
     """The result object of any method: errors at zero and at ``x``, observability, warnings."""
     names = kind.NAMES
     x = np.asarray(x, float)
@@ -119,6 +119,8 @@ def _finish(method, fitness, kind, x, seconds, nfev, nit, scale, *, fit=None, hi
                              warnings=warnings, std=rep.std if rep else None,
                              correlation=rep.correlation if rep else None,
                              residual_sigma_mm=float(fit.sigma) if fit is not None else None,
+                             residual_dof=float(fit.dof) if fit is not None else None,
+                             tracker_sigma_mm=tracker_sigma_mm if fit is not None else None,
                              covariance=np.asarray(fit.cov, float).tolist() if fit is not None else None)
 
 
@@ -138,7 +140,7 @@ def _swarm_or_least_squares(method, fitness, kind, bounds, scale, options, rng, 
         fitness, scale, tracker_sigma_mm=options.tracker_sigma_mm, robust=options.robust,
         sigma_per_component=options.sigma_per_component)
     return _finish(method, fitness, kind, fit.x, fit.seconds, fit.nfev, fit.nit, scale, fit=fit,
-                   message=fit.message, success=fit.success)
+                   message=fit.message, success=fit.success, tracker_sigma_mm=options.tracker_sigma_mm)
 
 
 @lru_cache(maxsize=8)

@@ -42,6 +42,11 @@ class CalibrationResult(SolverResult):
         Of the tolerance-scaled Jacobian at the result, for the poses used.
     residual_sigma_mm : float or None
         Residual scale per axis the data show (σ̂), mm.
+    residual_dof : float or None
+        Degrees of freedom ν of σ̂ (residuals less the effective number of parameters).
+    tracker_sigma_mm : float or None
+        The tracker's σ per axis the fit assumed (the floor of σ̂), mm: the tip-error budget
+        tests σ̂ against it (χ², ν) and does not count it again as the robot's scatter.
     history : list of float
         Best fitness per iteration (PSO) or per sweep (InfoPSO).
     warnings : list of str
@@ -60,6 +65,8 @@ class CalibrationResult(SolverResult):
     covariance: list | None = None
     observability: Observability | None = None
     residual_sigma_mm: float | None = None
+    residual_dof: float | None = None
+    tracker_sigma_mm: float | None = None
     history: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
 
@@ -89,8 +96,9 @@ class CalibrationResult(SolverResult):
             out["correlation"] = self.correlation
         if self.covariance is not None:
             out["covariance"] = self.covariance
-        if self.residual_sigma_mm is not None:
-            out["residual_sigma_mm"] = self.residual_sigma_mm
+        for key in ("residual_sigma_mm", "residual_dof", "tracker_sigma_mm"):
+            if getattr(self, key) is not None:
+                out[key] = getattr(self, key)
         if self.observability is not None:
             out["observability"] = self.observability.to_dict()
         out["history"] = [float(h) for h in np.asarray(self.history, float)]

@@ -26,9 +26,12 @@ def with_result(base: Calibration, part: str, result: CalibrationResult) -> Cali
     """``base`` with one part (``"top"``, ``"bottom"``, ``"assembly"``, ``"probe"`` or ``"needle"``)
     replaced by a result.
 
-    The result's method, standard deviations, covariance and residual σ are kept in
-    ``meta["method"][part]``, ``meta["std"][part]``, ``meta["covariance"][part]`` and
-    ``meta["residual_sigma_mm"][part]``; the other parts and their meta are left as they were.
+    The result's method, standard deviations, covariance and residual σ (with its degrees of
+    freedom and the tracker's σ it was fitted with) are kept in ``meta["method"][part]``,
+    ``meta["std"][part]``, ``meta["covariance"][part]``, ``meta["residual_sigma_mm"][part]``,
+    ``meta["residual_dof"][part]`` and ``meta["tracker_sigma_mm"][part]`` (read back by
+    :class:`trusbot.uncertainty.CalibrationUncertainty`); the other parts and their meta are
+    left as they were.
 
     Raises
     ------
@@ -58,6 +61,7 @@ def with_result(base: Calibration, part: str, result: CalibrationResult) -> Cali
     # the uncertainty the per-target error budget propagates (trusbot.uncertainty)
     # (and a needle result's leave-one-pose-out sd, which the budget takes where it is larger)
     for key, value in (("covariance", result.covariance), ("residual_sigma_mm", result.residual_sigma_mm),
+                       ("residual_dof", result.residual_dof), ("tracker_sigma_mm", result.tracker_sigma_mm),
                        ("pose_jackknife_std", getattr(result, "pose_jackknife_std", None))):
         entry = dict(meta.get(key) or {})
         if value is not None:

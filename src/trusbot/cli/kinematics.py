@@ -143,7 +143,6 @@ def _cmd_ik(args: argparse.Namespace) -> int:
 def _cmd_plan(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from ..planning import plan, plan_from_image
     check_files(args, inputs={"--params": args.params})
     robot = geometry(args)
     loaded = load_params(args.params, robot)
@@ -152,9 +151,6 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     if args.sagittal is not None or args.transverse is not None:
         needed.append("probe")
     used = calibration_used(loaded, needed, "plan")
-    kwargs = dict(entry=args.entry, geometry=robot, calibration=loaded.calibration)
-    if args.direction is not None:
-        kwargs["direction"] = args.direction
     if sum(x is not None for x in (args.target, args.sagittal, args.transverse, args.image)) != 1:
         raise TrusbotError("plan needs exactly one of --target X Y Z, --sagittal U V, "
                            "--transverse A B, --image X Y Z")
@@ -163,34 +159,34 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         from ..viz.output import IMAGE_SUFFIXES
         check_outputs({"--figure": args.figure}, {"--params": args.params, "--config": args.config},
                       suffixes={"--figure": set(IMAGE_SUFFIXES)})
+    from ..twin.robot import DriveConfig
+    from ..uncertainty import ImageTarget, plan_with_budget
+    kwargs = dict(entry=args.entry, direction=args.direction, geometry=robot, calibration=loaded.calibration,
+                  joint_resolution=DriveConfig().resolution())
     registration = None
-    image_target = None
     if args.registration is not None:
         from ..calibration.registration_file import read_registration
         registration = read_registration(args.registration)
     if args.image is not None:
         if registration is None:
             raise TrusbotError("--image needs --registration REG.json (from 'trusbot register')")
-        result = plan(registration.to_base(args.image), **kwargs)
+        planned = plan_with_budget(image_mm=np.asarray(args.image, float), registration=registration, **kwargs)
     elif args.target is not None:
-        result = plan(args.target, **kwargs)
+        planned = plan_with_budget(np.asarray(args.target, float), **kwargs)
     else:
         plane: Literal["sagittal", "transverse"] = "sagittal" if args.sagittal else "transverse"
         point = args.sagittal if args.sagittal else args.transverse
-        from ..uncertainty import ImageTarget
-        image_target = ImageTarget(plane, np.asarray(point, float), math.radians(args.probe_rotation_deg),
-                                   float(args.probe_translation_mm))
-        result = plan_from_image(point, plane, image_target.probe_rotation_rad,
-                                 image_target.probe_translation_mm, **kwargs)
+        planned = plan_with_budget(image_target=ImageTarget(
+            plane, np.asarray(point, float), math.radians(args.probe_rotation_deg),
+            float(args.probe_translation_mm)), **kwargs)
+    result = planned.plan
     doc = result.to_dict()
     doc["calibration"] = used
     if args.figure is not None:
         from ..viz import PlannedInsertion, insertion_figure, save_figure
         save_figure(insertion_figure(PlannedInsertion.from_plan(result), robot,
-                                     kwargs["calibration"] if args.params else None), args.figure)
-    budget = _tip_budget(result, kwargs["calibration"], robot,
-                         registration if args.image is not None else None, image_target)
-    doc.update(budget.to_dict())
+                                     loaded.calibration if args.params else None), args.figure)
+    doc.update(planned.budget.to_dict())
     if args.json:
         print_json(doc)
     else:
@@ -208,23 +204,14 @@ def _cmd_plan(args: argparse.Namespace) -> int:
             else:
                 shown = f"{name.removesuffix('_mm'):20s}{value:10.4f} mm"
             print(f"  {shown}")
-        parts = ", ".join(f"{k} {v:.3f}" for k, v in doc["contributions_95_mm"].items())
-        print(f"tip error (95 %)  {doc['tip_error_95_mm']:.3f} mm (largest semi-axis of the 95 % "
+        parts = ", ".join(f"{k} {v:.3f}" for k, v in doc["contributions_mm"].items())
+        pct = f"{100 * doc['confidence']:g} %"
+        print(f"tip error ({pct})  {doc['tip_error_mm']:.3f} mm (largest semi-axis of the {pct} "
               f"ellipsoid; {parts} mm alone)")
         print("  includes: " + ", ".join(f"{k} ({v})" for k, v in doc["sources"].items()))
         for note in doc["assumptions"]:
             print(f"  assumed: {note}")
     return EXIT_OK
-
-
-def _tip_budget(result, cal, robot, registration, image_target=None):
-    """The 95 % tip-error budget of a plan (trusbot.uncertainty), with the twin's encoders."""
-    from ..twin.robot import DriveConfig
-    from ..uncertainty import sources_from_calibration, tip_error_budget
-    sources = sources_from_calibration(cal, registration=registration,
-                                       joint_resolution=DriveConfig().resolution())
-    return tip_error_budget(result.joints, sources, geometry=robot, calibration=cal,
-                            target_mm=result.target_mm, image_target=image_target)
 
 
 def _xyz(p) -> str:

@@ -76,8 +76,9 @@ from ..driver import RobotDriver
 from ..errors import DriverError, HardwareFault, TrusbotError, UnreachableError
 from ..kinematics.robot import robot_fk
 from ..params import Calibration, RobotGeometry
-from ..planning import Plan, plan
+from ..planning import Plan
 from ..safety import insert_holding, insertion_steps
+from ..uncertainty import plan_with_budget
 from .messages import Status, status_message, string_message, transform_message
 
 __all__ = ["Phase", "TRANSITIONS", "BRPController"]
@@ -357,7 +358,9 @@ class BRPController:
         target = (np.linalg.inv(self.image_from_base) @ target_image)[:3]
         current = self.robot.read_joints() if self.robot.homed else None
         try:
-            p = plan(target, geometry=self.geometry, calibration=self.calibration, current=current)
+            planned = plan_with_budget(target, geometry=self.geometry, calibration=self.calibration,
+                                       current=current, joint_resolution=_encoder_resolution(self.robot))
+            p = planned.plan
         except UnreachableError as exc:
             self.plan = None
             log.warning("target TGT_%s image %s mm = base %s mm refused: %s", query_id,
@@ -368,23 +371,11 @@ class BRPController:
         reach = self.image_from_base @ _needle_frame(pose.needle_tip_mm, pose.needle_axis)
         log.info("target TGT_%s image %s mm = base %s mm: planned joints %s, insertion %.3f mm",
                  query_id, _fmt(target_image[:3]), _fmt(target), _fmt(p.joints), p.joints[7])
-        radius = self._tip_error_95(p)
+        radius = float(planned.budget.radius_mm)
         log.info("target TGT_%s: predicted tip error (95 %%) %.3f mm", query_id, radius)
         return [echo, status_message("TARGET", Status.OK, "TARGET"),
                 transform_message("REACHABLE_TARGET", reach),
                 string_message("TIP_ERROR_95_MM", f"{radius:.3f}")]
-
-    def _tip_error_95(self, p: Plan) -> float:
-        """Predicted 95 % tip-error radius of a plan, mm (trusbot.uncertainty).
-
-        From the calibration's parameter covariance and residual σ (MAP files carry them;
-        otherwise the tolerances are assumed, as ``trusbot plan`` says); the ``CLB_``
-        transform carries no fiducials, so the registration's own error is not included.
-        """
-        from ..uncertainty import sources_from_calibration, tip_error_budget
-        sources = sources_from_calibration(self.calibration)
-        return float(tip_error_budget(p.joints, sources, geometry=self.geometry,
-                                      calibration=self.calibration).radius_mm)
 
     def _start_move(self):
         name = Phase.MOVE_TO_TARGET.value
@@ -531,3 +522,9 @@ class BRPController:
             self.image_from_base = None
             self.plan = None
             log.info("session ended (%s): phase UNDEFINED, registration and target cleared", reason)
+
+
+def _encoder_resolution(robot: RobotDriver) -> np.ndarray | None:
+    """One count of each joint of the drives (the ADS driver and the twin report it), else None."""
+    resolution = getattr(robot, "resolution", None)
+    return None if resolution is None else np.asarray(resolution(), float)

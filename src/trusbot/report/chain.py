@@ -10,17 +10,18 @@ vertical needle to each point of a grid). Every number is computed here.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from ..calibration.registration import register
 from ..errors import UnreachableError
 from ..params import Calibration, RobotGeometry
 from ..randomness import RNGLike, seed_from
-from ..planning import plan
 from ..twin.coverage import sagittal_target
 from ..twin.imaging import TRUSImage, collect_fiducials, fiducial_joints, move_to_plan
 from ..twin.robot import VirtualRobot
-from ..uncertainty import robot_tip_covariance, sources_from_calibration, tip_error_budget
+from ..uncertainty import Topic, plan_with_budget, robot_tip_covariance, sources_from_calibration
 
 __all__ = ["run_chain"]
 
@@ -59,6 +60,9 @@ def run_chain(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeom
     reg = register(fid.image_mm, fid.base_mm, lines=fid.lines, base_covariance_mm2=base_cov)
     sources = sources_from_calibration(calibration, joint_resolution=robot.drive.resolution(),
                                        registration=reg, fiducial_joints=fiducial_joints(fid))
+    # every plan's budget through the one call the CLI and the BRP server make
+    ask: dict[str, Any] = dict(geometry=geometry, calibration=calibration, joint_resolution=robot.resolution(),
+                               registration=reg, fiducial_joints=fiducial_joints(fid))
     true_T = image.true_base_from_image
     rows = []
     r = 18.0 * np.sqrt(rng.uniform(0, 1, n_targets))
@@ -68,11 +72,10 @@ def run_chain(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeom
         image_point = image.true_image_from_base[:3, :3] @ t_true + image.true_image_from_base[:3, 3]
         target = reg.to_base(image_point)
         try:
-            p = plan(target, geometry=geometry, calibration=calibration, current=robot.read_joints())
+            planned = plan_with_budget(image_mm=image_point, current=robot.read_joints(), **ask)
         except UnreachableError:
             continue
-        budget = tip_error_budget(p.joints, sources, geometry=geometry, calibration=calibration,
-                                  target_mm=target)
+        p, budget = planned.plan, planned.budget
         move_to_plan(robot, p.joints)
         error = robot.true_needle_tip() - t_true
         rows.append({"image_mm": image_point.tolist(), "target_mm": target.tolist(),
@@ -88,7 +91,7 @@ def run_chain(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeom
     near = np.column_stack([r * np.cos(a), r * np.sin(a), rng.uniform(-220.0, -170.0, n_plane_targets)])
     for t_near in near:
         try:
-            lesion, p, budget = sagittal_target(robot, t_near, calibration, plane_sources, geometry)
+            lesion, p, budget = sagittal_target(robot, t_near, calibration, None, geometry)
         except UnreachableError:
             continue
         move_to_plan(robot, p.joints)
@@ -114,11 +117,11 @@ def run_chain(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeom
             if np.hypot(x, y) > half:
                 continue
             try:
-                p = plan(t, geometry=geometry, calibration=calibration)
+                planned = plan_with_budget(image_mm=reg.image_from_base[:3, :3] @ t + reg.image_from_base[:3, 3],
+                                           **ask)
             except UnreachableError:
                 continue
-            radius[i, j] = float(tip_error_budget(p.joints, sources, geometry=geometry,
-                                                  calibration=calibration, target_mm=t).radius_mm)
+            radius[i, j] = float(planned.budget.radius_mm)
     inside = [row["inside_95"] for row in rows]
     plane_inside = [row["inside_95"] for row in plane_rows]
     return {
@@ -140,7 +143,7 @@ def run_chain(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeom
                        "median_radius_95_mm": float(np.nanmedian(radius)),
                        "max_radius_95_mm": float(np.nanmax(radius))},
         # the probe's covariance concerns image-plane targets, not these registered ones
-        "assumptions": [a for a in sources.assumptions if not a.startswith("probe:")],
+        "assumptions": [str(a) for a in sources.assumptions_about(excluding=(Topic.PROBE,))],
     }
 
 

@@ -7,7 +7,8 @@ protocol and its MAP calibration; fiducials (needle tip seen in the image) and
 the registration; then targets picked in the image, planned with the
 calibration and registration, driven on the twin. For each target the true tip
 is compared with where the target truly is, and with the budget
-(:func:`trusbot.uncertainty.tip_error_budget`) predicted before the move.
+(:func:`trusbot.uncertainty.plan_with_budget`, as the CLI and the BRP server ask) predicted before
+the move.
 
 A robot whose drawn lengths make a protocol pose jam at its true singular Δ is
 drawn again (counted in ``redrawn``): such a stage would be rejected at assembly.
@@ -31,10 +32,9 @@ from ..calibration.two_step import calibration_from_results
 from ..errors import HardwareFault, UnreachableError
 from ..kinematics.probe import base_to_sagittal, probe_joints_for_target
 from ..params import AssemblyErrors, Calibration, NeedleErrors, ProbeErrors, RobotGeometry, StageErrors
-from ..planning import plan, plan_from_image
 from ..randomness import RNGLike, as_generator, seed_from
-from ..uncertainty import (ImageTarget, mahalanobis2, robot_tip_covariance, sources_from_calibration,
-                           tip_error_budget)
+from ..uncertainty import (ErrorSources, ImageTarget, mahalanobis2, plan_with_budget, robot_tip_covariance,
+                           sources_from_calibration)
 from .experiments import (MARKER_MOUNTING_SD_MM, run_assembly_protocol, run_needle_protocol,
                           run_probe_protocol, run_stage_protocol)
 from .imaging import TRUSImage, collect_fiducials, fiducial_joints, move_to_plan, turn_probe
@@ -248,10 +248,10 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
                 # the lesion as the image shows it (picked exactly: its error is the registration's)
                 image_point = (np.linalg.inv(image.true_base_from_image) @ np.append(true_target, 1.0))[:3]
                 lesion = image.true_base(image_point)
-                target = reg.to_base(image_point)
-                p = plan(target, geometry=geometry, calibration=cal, current=robot.read_joints())
-                budget = tip_error_budget(p.joints, sources, geometry=geometry, calibration=cal,
-                                          target_mm=target)
+                planned = plan_with_budget(image_mm=image_point, registration=reg, geometry=geometry,
+                                           calibration=cal, current=robot.read_joints(),
+                                           joint_resolution=robot.resolution(), sources=sources)
+                p, budget = planned.plan, planned.budget
             else:
                 lesion, p, budget = sagittal_target(robot, true_target, cal, sources, geometry)
         except UnreachableError:
@@ -268,7 +268,7 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
             "redrawn": redrawn, "unreachable": unreachable}
 
 
-def sagittal_target(robot: VirtualRobot, near_mm: np.ndarray, cal: Calibration, sources,
+def sagittal_target(robot: VirtualRobot, near_mm: np.ndarray, cal: Calibration, sources: ErrorSources | None,
                     geometry: RobotGeometry = RobotGeometry()):
     """A lesion seen in the sagittal image, planned from its image point: (lesion, plan, budget).
 
@@ -280,10 +280,9 @@ def sagittal_target(robot: VirtualRobot, near_mm: np.ndarray, cal: Calibration, 
     uv = base_to_sagittal(near_mm, read[0], read[1], geometry.probe)
     picked = ImageTarget("sagittal", uv, float(read[0]), float(read[1]))
     lesion = robot.true_probe_point(picked.in_probe_frame(geometry.probe))
-    p = plan_from_image(uv, "sagittal", picked.probe_rotation_rad, picked.probe_translation_mm,
-                        geometry=geometry, calibration=cal, current=read)
-    budget = tip_error_budget(p.joints, sources, geometry=geometry, calibration=cal,
-                              target_mm=p.target_mm, image_target=picked)
+    planned = plan_with_budget(image_target=picked, geometry=geometry, calibration=cal, current=read,
+                               joint_resolution=robot.resolution(), sources=sources)
+    p, budget = planned.plan, planned.budget
     return lesion, p, budget
 
 

@@ -316,6 +316,10 @@ class VirtualRobot:
             raise InterlockError(f"the robot is not homed: call home() first ({what}; only a "
                                  "needle-only retraction is allowed before homing)")
 
+    def resolution(self) -> np.ndarray:
+        """One encoder count of each joint, shape (8,), rad or mm (as the ADS driver reports its PLC's)."""
+        return self.drive.resolution()
+
     def read_joints(self) -> np.ndarray:
         with self._lock:
             self._finish_if_done()

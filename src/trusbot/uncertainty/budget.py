@@ -65,37 +65,23 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any, Literal, Mapping
+from typing import Literal
 
 import numpy as np
 from scipy import stats
 
-from .calibration.priors import ManufacturingTolerances
-from .calibration.registration import Registration
-from .errors import ConfigError, ShapeError
-from .kinematics.assembly import stage_end_points
-from .kinematics.needle import needle_direction, needle_frame, needle_tip_jacobian
-from .kinematics.probe import probe_point_jacobian
-from .kinematics.stage import stage_jacobian_errors, stage_jacobian_joints
-from .params import AssemblyErrors, Calibration, NeedleErrors, ProbeErrors, ProbeGeometry, RobotGeometry, StageErrors
+from ..calibration.registration import Registration
+from ..errors import ConfigError, ShapeError
+from ..kinematics.assembly import stage_end_points
+from ..kinematics.needle import needle_direction, needle_frame, needle_tip_jacobian
+from ..kinematics.probe import probe_point_jacobian
+from ..kinematics.stage import stage_jacobian_errors, stage_jacobian_joints
+from ..params import Calibration, ProbeGeometry, RobotGeometry
+from ..planning import Plan, plan, plan_from_image
+from .sources import PARTS, Assumption, ErrorSources, Source, Topic, sources_from_calibration
 
-__all__ = ["TipJacobians", "tip_jacobians", "ErrorSources", "sources_from_calibration",
-           "TipErrorBudget", "tip_error_budget", "robot_tip_covariance", "ellipsoid", "mahalanobis2",
-           "ImageTarget", "PARTS", "SERIAL_PARTS", "ALL_PARTS"]
-
-#: Positioner calibration parts with a parameter covariance, and their parameter names.
-PARTS: dict[str, tuple[str, ...]] = {"top": StageErrors.NAMES, "bottom": StageErrors.NAMES,
-                                     "assembly": AssemblyErrors.NAMES}
-
-#: The serial parts (needle driver, probe manipulator) and their parameter names.
-SERIAL_PARTS: dict[str, tuple[str, ...]] = {"needle": NeedleErrors.NAMES, "probe": ProbeErrors.NAMES}
-
-#: Every part a calibration file's ``meta["covariance"]`` may hold.
-ALL_PARTS: dict[str, tuple[str, ...]] = {**PARTS, **SERIAL_PARTS}
-
-#: Contribution names of the budget, per part of the parameter covariance.
-_CONTRIBUTION = {"needle": "needle_driver", "probe": "probe_manipulator"}
-
+__all__ = ["TipJacobians", "tip_jacobians", "TipErrorBudget", "tip_error_budget", "robot_tip_covariance",
+           "ellipsoid", "mahalanobis2", "ImageTarget", "BudgetedPlan", "plan_with_budget"]
 
 @dataclass(frozen=True)
 class TipJacobians:
@@ -136,7 +122,7 @@ def _needle_line_derivative(u: np.ndarray, s: np.ndarray, phi: np.ndarray, e: np
     g = u + a n_a + b n_b, d = g/|g|: ∂d/∂u = (I − d dᵀ)(I + a ∂n_a/∂u + b ∂n_b/∂u)/|g|; the
     eccentricity e = c_a n_a + c_b n_b turns with them. At zero errors this is L (I − u uᵀ).
     """
-    from .calibration.registration import _skew
+    from ..calibration.registration import _skew
     K = np.array([[0.0, 0.0, -1.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
     m = np.stack([-u[..., 2], np.zeros_like(u[..., 0]), u[..., 0]], axis=-1)
     mn = np.linalg.norm(m, axis=-1)[..., None, None]
@@ -228,150 +214,6 @@ class ImageTarget:
         raise ConfigError(f"image plane must be 'sagittal' or 'transverse', not {self.plane!r}")
 
 
-@dataclass(frozen=True)
-class ErrorSources:
-    """What the budget knows about each error source.
-
-    Attributes
-    ----------
-    parameter_covariance : dict
-        ``{"top": (7, 7), "bottom": (7, 7), "assembly": (6, 6)}`` and, when known,
-        ``"needle": (6, 6)``, ``"probe": (9, 9)``, in the parameters' units (rad, mm, 1).
-        A part left out is not in the budget (``TipErrorBudget.sources`` says so).
-    pose_sigma_mm : dict
-        ``{"top": σ, "bottom": σ}``: pose scatter of each stage end per axis, mm.
-    joint_resolution : ndarray, shape (8,), optional
-        One encoder count of each joint (rad or mm); None leaves quantisation out.
-    registration : Registration, optional
-    assumptions : tuple of str
-        What was assumed where the inputs said nothing (printed with the budget).
-    origin : dict of str to str
-        Per part of ``parameter_covariance``, where it came from: ``"covariance"``
-        (the calibration's posterior), ``"std"`` (its standard deviations, uncorrelated),
-        ``"tolerances"`` (not calibrated: the manufacturing tolerances), ``"given"``.
-    fiducial_joints : ndarray, shape (N, 8), optional
-        The joints that put this robot's needle tip at the registration's fiducials
-        (needle-tip fiducials): the registration then shares the robot's parameter error,
-        and the budget propagates the two jointly (module notes).
-    """
-
-    parameter_covariance: dict[str, np.ndarray]
-    pose_sigma_mm: dict[str, float]
-    joint_resolution: np.ndarray | None = None
-    registration: Registration | None = None
-    assumptions: tuple[str, ...] = field(default_factory=tuple)
-    origin: dict[str, str] = field(default_factory=dict)
-    fiducial_joints: np.ndarray | None = None
-
-
-def _covariance(value: Any, names: tuple[str, ...], what: str) -> np.ndarray:
-    C = np.asarray(value, float)
-    p = len(names)
-    if C.shape != (p, p) or not np.all(np.isfinite(C)):
-        raise ConfigError(f"{what} must be a finite {p}x{p} matrix ({', '.join(names)}), "
-                          f"got shape {C.shape}")
-    if not np.allclose(C, C.T, rtol=1e-6, atol=1e-12 * max(1.0, float(np.abs(C).max()))):
-        raise ConfigError(f"{what} is not symmetric")
-    if np.linalg.eigvalsh(0.5 * (C + C.T)).min() < -1e-9 * max(1.0, float(np.abs(C).max())):
-        raise ConfigError(f"{what} is not positive semi-definite")
-    return 0.5 * (C + C.T)
-
-
-def sources_from_calibration(calibration: Calibration, *,
-                             tolerances: ManufacturingTolerances = ManufacturingTolerances(),
-                             joint_resolution: np.ndarray | None = None,
-                             registration: Registration | None = None,
-                             pose_sigma_mm: Mapping[str, float] | None = None,
-                             fiducial_joints: np.ndarray | None = None) -> ErrorSources:
-    """The error sources a calibration file documents, and what is assumed where it is silent.
-
-    Per part (``top``, ``bottom``, ``assembly``, ``needle``, ``probe``), in order of
-    preference: ``meta["covariance"][part]`` (the MAP posterior, written by
-    ``calibrate --method map``; a square matrix in the part's ``NAMES`` order);
-    ``meta["std"][part]`` (``{name: sd}``, taken as uncorrelated); otherwise the
-    manufacturing tolerances (the prior: the part was not calibrated by a method that
-    reports its uncertainty, or not at all; said in ``assumptions``). Where
-    ``meta["pose_jackknife_std"][part]`` holds a leave-one-pose-out sd larger than the model
-    sd of a parameter (the needle driver's readings of one positioner pose share its error),
-    the covariance is scaled to it, correlations kept. Pose scatter:
-    ``pose_sigma_mm``, else ``meta["residual_sigma_mm"][stage]``, else none (said in
-    ``assumptions``). ``fiducial_joints``: see :class:`ErrorSources` (default: the
-    registration's own, :attr:`Registration.fiducial_joints`).
-
-    Raises
-    ------
-    ConfigError
-        A stored covariance of the wrong shape, not symmetric or not positive
-        semi-definite; fiducial joints of the wrong shape or not one per fiducial.
-    """
-    meta = calibration.meta or {}
-
-    def section(key: str) -> dict:
-        value = meta.get(key)
-        return value if isinstance(value, dict) else {}
-    cov_meta, std_meta, sig_meta = section("covariance"), section("std"), section("residual_sigma_mm")
-    jk_meta = section("pose_jackknife_std")
-    priors = {"top": tolerances.stage_sd(), "bottom": tolerances.stage_sd(),
-              "assembly": tolerances.assembly_sd(), "needle": tolerances.needle_sd(),
-              "probe": tolerances.probe_sd()}
-    covs: dict[str, np.ndarray] = {}
-    origin: dict[str, str] = {}
-    notes: list[str] = []
-    for part, names in ALL_PARTS.items():
-        if part in cov_meta:
-            covs[part] = _covariance(cov_meta[part], names, f"calibration covariance.{part}")
-            origin[part] = "covariance"
-        elif isinstance(std_meta.get(part), dict) and all(n in std_meta[part] for n in names):
-            sd = np.array([float(std_meta[part][n]) for n in names])
-            covs[part] = _covariance(np.diag(sd**2), names, f"calibration std.{part}")
-            origin[part] = "std"
-            notes.append(f"{part}: no covariance stored, its std taken as uncorrelated")
-        else:
-            covs[part] = np.diag(priors[part] ** 2)
-            origin[part] = "tolerances"
-            calibrated = part in PARTS or bool(np.any(getattr(calibration, part).as_array()))
-            notes.append(f"{part}: no covariance in the calibration, the manufacturing tolerances "
-                         "(the prior) assumed as its parameter uncertainty"
-                         + ("" if calibrated else f" (the {part} part is not calibrated: its errors "
-                            "are taken as zero)"))
-    for part, names in ALL_PARTS.items():
-        jk = jk_meta.get(part)
-        if origin[part] != "tolerances" and isinstance(jk, dict) and all(n in jk for n in names):
-            # readings that share an unmodelled error (one positioner pose for every depth and
-            # rotation) make the model sd too small; the leave-one-pose-out sd sees it
-            sd = np.sqrt(np.diag(covs[part]))
-            widen = np.maximum(1.0, np.array([float(jk[n]) for n in names]) / np.where(sd > 0, sd, np.inf))
-            covs[part] = covs[part] * np.outer(widen, widen)
-            origin[part] += ", widened to the leave-one-pose-out sd"
-    sigmas: dict[str, float] = {}
-    for stage in ("top", "bottom"):
-        if pose_sigma_mm is not None and stage in pose_sigma_mm:
-            sigmas[stage] = float(pose_sigma_mm[stage])
-        elif isinstance(sig_meta.get(stage), (int, float)):
-            sigmas[stage] = float(sig_meta[stage])
-        else:
-            sigmas[stage] = 0.0
-            notes.append(f"{stage}: no residual σ in the calibration, pose scatter not included")
-        if not (math.isfinite(sigmas[stage]) and sigmas[stage] >= 0):
-            raise ConfigError(f"pose scatter σ of the {stage} stage = {sigmas[stage]} must be >= 0 mm")
-    if joint_resolution is None:
-        notes.append("encoder resolution not given: quantisation not included")
-    if registration is None:
-        notes.append("target given in the base frame: no registration error included")
-    fj = None
-    if fiducial_joints is None and registration is not None:
-        fiducial_joints = registration.fiducial_joints
-    if fiducial_joints is not None:
-        fj = np.asarray(fiducial_joints, float)
-        if registration is None or fj.shape != (registration.n, 8) or not np.all(np.isfinite(fj)):
-            raise ConfigError("fiducial_joints must be finite, one row of 8 joints per fiducial of the "
-                              f"registration, got shape {fj.shape}")
-    elif registration is not None:
-        notes.append("registration error taken as independent of the robot's (no fiducial joints)")
-    res = None if joint_resolution is None else np.asarray(joint_resolution, float).reshape(8)
-    return ErrorSources(covs, sigmas, res, registration, tuple(notes), origin, fj)
-
-
 def ellipsoid(cov: np.ndarray, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
     """Semi-axes (..., 3) mm, descending, and their unit directions (..., 3, 3) as columns."""
     k2 = float(stats.chi2.ppf(confidence, 3))
@@ -394,16 +236,17 @@ class TipErrorBudget:
     ----------
     covariance_mm2 : ndarray, shape (..., 3, 3)
         Total covariance of tip − target, base frame.
-    contributions : dict of str to ndarray (..., 3, 3)
+    contributions : dict of Source to ndarray (..., 3, 3)
         ``calibration`` (the positioner's parameters), ``needle_driver``,
         ``probe_manipulator`` (an image-plane target), ``encoders``, ``pose_scatter``,
-        ``registration``: those the sources include.
+        ``model_error``, ``registration`` (:class:`~trusbot.uncertainty.sources.Source`):
+        those the sources include.
     confidence : float
     semi_axes_mm : ndarray, shape (..., 3)
         Of the ``confidence`` ellipsoid, descending.
     axes : ndarray, shape (..., 3, 3)
         Their directions (columns).
-    assumptions : tuple of str
+    assumptions : tuple of Assumption
     sources : dict of str to str
         What the budget includes, per source: the origin of each part's parameter
         covariance (``covariance``, ``std``, ``tolerances``, ``given``), ``included``
@@ -411,11 +254,11 @@ class TipErrorBudget:
     """
 
     covariance_mm2: np.ndarray
-    contributions: dict[str, np.ndarray]
+    contributions: dict[Source, np.ndarray]
     confidence: float
     semi_axes_mm: np.ndarray
     axes: np.ndarray
-    assumptions: tuple[str, ...] = ()
+    assumptions: tuple[Assumption, ...] = ()
     sources: dict[str, str] = field(default_factory=dict)
 
     @property
@@ -427,22 +270,35 @@ class TipErrorBudget:
         """Whether tip − target errors (..., 3) lie inside the ellipsoid."""
         return mahalanobis2(error_mm, self.covariance_mm2) <= stats.chi2.ppf(self.confidence, 3)
 
-    def to_dict(self) -> dict:
-        """JSON form of a single budget (batch shape ())."""
+    def contribution_radii_mm(self) -> dict[str, float]:
+        """Each source's own radius at ``confidence`` (as if it were the only one), mm; a single budget."""
         k2 = float(stats.chi2.ppf(self.confidence, 3))
-        return {
-            "tip_error_95_mm" if abs(self.confidence - 0.95) < 1e-12 else "tip_error_mm":
-                float(self.radius_mm),
+        return {str(k): float(np.sqrt(k2 * max(np.linalg.eigvalsh(C).max(), 0.0)))
+                for k, C in self.contributions.items()}
+
+    def to_dict(self) -> dict:
+        """JSON form of a single budget (batch shape ()).
+
+        ``tip_error_mm`` is the radius at ``confidence`` whatever that is, and
+        ``contributions_mm`` each source's; at 0.95 (every budget trusbot prints) they are also
+        given under their names of earlier releases, ``tip_error_95_mm`` and
+        ``contributions_95_mm`` (aliases, the ``plan --json`` contract).
+        """
+        radii = self.contribution_radii_mm()
+        out = {
+            "tip_error_mm": float(self.radius_mm),
             "confidence": self.confidence,
             "tip_covariance_mm2": np.asarray(self.covariance_mm2).tolist(),
             "ellipsoid_semi_axes_mm": np.asarray(self.semi_axes_mm).tolist(),
             "ellipsoid_axes": np.asarray(self.axes).T.tolist(),
-            "contributions_95_mm": {
-                k: float(np.sqrt(k2 * max(np.linalg.eigvalsh(C).max(), 0.0)))
-                for k, C in self.contributions.items()},
-            "sources": dict(self.sources),
-            "assumptions": list(self.assumptions),
+            "contributions_mm": radii,
+            "sources": {str(k): v for k, v in self.sources.items()},
+            "assumptions": [str(a) for a in self.assumptions],
         }
+        if abs(self.confidence - 0.95) < 1e-12:
+            out["tip_error_95_mm"] = out["tip_error_mm"]
+            out["contributions_95_mm"] = dict(radii)
+        return out
 
 
 def _sandwich(J: np.ndarray, C: np.ndarray) -> np.ndarray:
@@ -453,21 +309,26 @@ def _parameter_jacobians(J: TipJacobians, parts) -> dict[str, np.ndarray]:
     return {part: (J.needle if part == "needle" else J.part(part)) for part in parts}
 
 
-def _robot_noise(J: TipJacobians, sources: ErrorSources) -> dict[str, np.ndarray]:
-    """The non-parametric robot error at joints: encoder quantisation and pose scatter."""
-    out: dict[str, np.ndarray] = {}
+def _robot_noise(J: TipJacobians, sources: ErrorSources) -> dict[Source, np.ndarray]:
+    """The non-parametric robot error at joints: encoder quantisation, pose scatter, model error."""
+    out: dict[Source, np.ndarray] = {}
     if sources.joint_resolution is not None:
         Q = np.diag(sources.joint_resolution**2 / 12.0)
-        out["encoders"] = _sandwich(J.joints, Q)
-    s_t, s_b = sources.pose_sigma_mm.get("top", 0.0), sources.pose_sigma_mm.get("bottom", 0.0)
+        out[Source.ENCODERS] = _sandwich(J.joints, Q)
     A1, A2 = J.t1[..., :, :2], J.t2[..., :, :2]
-    out["pose_scatter"] = (s_t**2 * A1 @ np.swapaxes(A1, -1, -2) + s_b**2 * A2 @ np.swapaxes(A2, -1, -2))
+    P1, P2 = A1 @ np.swapaxes(A1, -1, -2), A2 @ np.swapaxes(A2, -1, -2)
+    s_t, s_b = sources.pose_sigma_mm.get("top", 0.0), sources.pose_sigma_mm.get("bottom", 0.0)
+    out[Source.POSE_SCATTER] = s_t**2 * P1 + s_b**2 * P2
+    m = sources.model_sigma_mm
+    if m:
+        out[Source.MODEL_ERROR] = (m.get("top", 0.0) ** 2 * P1 + m.get("bottom", 0.0) ** 2 * P2
+                                   + m.get("tip", 0.0) ** 2 * np.eye(3))
     return out
 
 
 def _registration_gain(reg: Registration, target_mm: np.ndarray) -> np.ndarray:
     """L_k = J_t M⁻¹ J_kᵀ (..., N, 3, 3): how fiducial k's base-side error moves a planned target."""
-    from .calibration.registration import _skew
+    from ..calibration.registration import _skew
     F = reg.fiducials_base_mm
     c = F.mean(axis=0)
     Jk = np.concatenate([np.broadcast_to(np.eye(3), (F.shape[0], 3, 3)), -_skew(F - c)], axis=-1)
@@ -489,7 +350,7 @@ def _image_variance(reg: Registration, W: np.ndarray, parts: dict) -> float:
     """
     if reg.sigma_source == "given":
         return float(reg.image_sigma_mm) ** 2
-    from .calibration.registration import _skew
+    from ..calibration.registration import _skew
     F = reg.fiducials_base_mm
     n = F.shape[0]
     J = np.concatenate([np.broadcast_to(np.eye(3), (n, 3, 3)), -_skew(F - F.mean(axis=0))], axis=-1)
@@ -540,7 +401,7 @@ def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
     covs = sources.parameter_covariance
     robot_parts = [p for p in (*PARTS, "needle") if p in covs]
     G = _parameter_jacobians(J, robot_parts)
-    contrib: dict[str, np.ndarray] = {}
+    contrib: dict[Source, np.ndarray] = {}
     included: dict[str, str] = {}
     reg = sources.registration
     noise = _robot_noise(J, sources)
@@ -548,7 +409,7 @@ def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
     target = np.zeros(3)
     if reg is not None:
         if target_mm is None:
-            from .kinematics.robot import robot_fk
+            from ..kinematics.robot import robot_fk
             target_mm = robot_fk(joints, geometry, cal).needle_tip_mm
         target = np.asarray(target_mm, float)
         # an estimated FLE makes the error Student-like: widen to the F quantile (ν = 3N − 6)
@@ -574,39 +435,42 @@ def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
     calib = np.zeros(shape[:-1] + (3, 3))
     for part in robot_parts:
         if part == "needle":
-            contrib["needle_driver"] = _sandwich(G[part], covs[part])
+            contrib[Source.NEEDLE_DRIVER] = _sandwich(G[part], covs[part])
         else:
             calib = calib + _sandwich(G[part], covs[part])
         included[part] = sources.origin.get(part, "given")
-    contrib["calibration"] = calib
+    contrib[Source.CALIBRATION] = calib
     if image_target is not None and "probe" in covs:
         if shape[:-1] != ():
             raise ConfigError("an image-plane target budgets a single plan (joints of shape (8,))")
         m = image_target.in_probe_frame(geometry.probe)
         Jp = probe_point_jacobian(m, image_target.probe_rotation_rad, image_target.probe_translation_mm,
                                   geometry.probe, cal.probe)
-        contrib["probe_manipulator"] = _sandwich(Jp, covs["probe"])
+        contrib[Source.PROBE_MANIPULATOR] = _sandwich(Jp, covs["probe"])
         included["probe"] = sources.origin.get("probe", "given")
         if sources.joint_resolution is not None:
             # the probe's encoders: ∂point/∂α = ∂/∂dalpha, ∂point/∂s = ∂/∂ds
             res = sources.joint_resolution[:2]
             Jq = Jp[:, 7:9]
-            noise = {**noise, "encoders": noise["encoders"] + _sandwich(Jq, np.diag(res**2 / 12.0))}
+            noise = {**noise, Source.ENCODERS: noise[Source.ENCODERS] + _sandwich(Jq, np.diag(res**2 / 12.0))}
     contrib.update(noise)
     if sources.joint_resolution is not None:
         included["encoders"] = "included"
     included["pose_scatter"] = "included" if any(sources.pose_sigma_mm.values()) else "zero"
+    if Source.MODEL_ERROR in contrib:
+        included["model_error"] = ", ".join(f"{k} {v:.3g} mm" for k, v in sources.model_sigma_mm.items())
     if reg is not None:
-        contrib["registration"] = contrib_reg
+        contrib[Source.REGISTRATION] = contrib_reg
         included["registration"] = "needle-tip fiducials, jointly" if joint_fiducials else "independent"
     total = np.sum(np.stack(list(contrib.values())), axis=0)
     semi, axes = ellipsoid(total, confidence)
     if image_target is None:  # the probe's covariance concerns image-plane targets only
-        notes = tuple(a for a in sources.assumptions if not a.startswith("probe:"))
+        notes = sources.assumptions_about(excluding=(Topic.PROBE,))
     else:  # the probe's calibration maps the image point: no registration is involved
-        notes = tuple(a for a in sources.assumptions if not a.startswith("target given in the base frame"))
-        notes += (f"target picked in the {image_target.plane} image: its error is the probe "
-                  "manipulator's (calibration and encoders); the point is taken as picked exactly",)
+        notes = sources.assumptions_about(excluding=(Topic.REGISTRATION,))
+        notes += (Assumption(f"target picked in the {image_target.plane} image: its error is the probe "
+                             "manipulator's (calibration and encoders); the point is taken as picked exactly",
+                             Topic.IMAGE_TARGET),)
     return TipErrorBudget(total, contrib, confidence, semi, axes, notes, included)
 
 
@@ -620,3 +484,94 @@ def robot_tip_covariance(joints: np.ndarray, sources: ErrorSources, *,
     """
     robot_only = dataclasses.replace(sources, registration=None, fiducial_joints=None)
     return tip_error_budget(joints, robot_only, geometry=geometry, calibration=calibration).covariance_mm2
+
+
+@dataclass(frozen=True)
+class BudgetedPlan:
+    """A plan and its predicted tip error.
+
+    Attributes
+    ----------
+    plan : Plan
+        The eight joints (:func:`~trusbot.planning.plan`).
+    budget : TipErrorBudget
+        Of those joints, for the target as it was given (module notes).
+    """
+
+    plan: Plan
+    budget: TipErrorBudget
+
+
+def plan_with_budget(target_mm: np.ndarray | None = None, *, image_mm: np.ndarray | None = None,
+                     image_target: ImageTarget | None = None, registration: Registration | None = None,
+                     geometry: RobotGeometry = RobotGeometry(), calibration: Calibration | None = None,
+                     joint_resolution: np.ndarray | None, fiducial_joints: np.ndarray | None = None,
+                     entry: np.ndarray | None = None, direction: np.ndarray | None = None,
+                     current: np.ndarray | None = None, confidence: float = 0.95,
+                     sources: ErrorSources | None = None) -> BudgetedPlan:
+    """Plan a target and predict its tip error: the one way every caller (CLI, BRP, demo) asks.
+
+    Parameters
+    ----------
+    target_mm : array_like, shape (3,), mm, optional
+        A target in the base frame (no registration error: it was not picked in an image).
+    image_mm : array_like, shape (3,), mm, optional
+        Instead: a target picked in the registered 3-D image; ``registration`` maps it and its
+        TRE enters the budget.
+    image_target : ImageTarget, optional
+        Instead: a target picked in a TRUS image plane; the probe's calibration maps it.
+    registration : Registration, optional
+        Needed by ``image_mm`` (and only used with it).
+    geometry : RobotGeometry
+    calibration : Calibration, optional
+        The model planned with; its uncertainty (``CalibrationUncertainty``) gives the budget.
+    joint_resolution : ndarray, shape (8,), or None
+        One encoder count of each joint of the drives that execute the plan (rad or mm);
+        keyword-only and without a default, so that no caller leaves the encoders out by
+        omission (None leaves them out, said in ``assumptions``).
+    fiducial_joints : ndarray, shape (N, 8), optional
+        For needle-tip fiducials whose registration does not carry them.
+    entry, direction, current
+        As :func:`~trusbot.planning.plan`.
+    confidence : float
+        Of the ellipsoid (0.95).
+    sources : ErrorSources, optional
+        Instead of the calibration's own (:func:`~trusbot.uncertainty.sources.sources_from_calibration`
+        of the arguments above): for a study that switches a term off (bench/uncertainty.py's
+        ablation). Every product path (CLI, BRP, demo) leaves it None.
+
+    Returns
+    -------
+    BudgetedPlan
+
+    Raises
+    ------
+    UnreachableError
+        As :func:`~trusbot.planning.plan`.
+    ConfigError
+        Not exactly one of ``target_mm``, ``image_mm``, ``image_target``; ``image_mm``
+        without ``registration``.
+    """
+    if sum(x is not None for x in (target_mm, image_mm, image_target)) != 1:
+        raise ConfigError("plan_with_budget needs exactly one of target_mm, image_mm, image_target")
+    cal = calibration or Calibration()
+    kwargs: dict = dict(entry=entry, geometry=geometry, calibration=cal, current=current)
+    if direction is not None:
+        kwargs["direction"] = direction
+    reg = None
+    if image_mm is not None:
+        if registration is None:
+            raise ConfigError("a target picked in the 3-D image (image_mm) needs its registration")
+        reg = registration
+        p = plan(registration.to_base(np.asarray(image_mm, float)), **kwargs)
+    elif image_target is not None:
+        p = plan_from_image(image_target.point_mm, image_target.plane, image_target.probe_rotation_rad,
+                            image_target.probe_translation_mm, **kwargs)
+    else:
+        p = plan(target_mm, **kwargs)
+    if sources is None:
+        sources = sources_from_calibration(cal, joint_resolution=joint_resolution, registration=reg,
+                                           fiducial_joints=fiducial_joints if reg is not None else None)
+    budget = tip_error_budget(p.joints, sources, geometry=geometry, calibration=cal, target_mm=p.target_mm,
+                              image_target=image_target, confidence=confidence)
+    return BudgetedPlan(p, budget)
