@@ -109,3 +109,19 @@ def test_register_params_needs_joint_columns(chain, tmp_path, capsys):
     write_fiducials_csv(bare, type(data)(data.image_mm, data.base_mm, data.lines))
     assert main(["register", str(bare), "--params", str(chain / "cal.json")]) == 2
     assert "joint columns" in capsys.readouterr().err
+
+
+def test_register_takes_an_fle_per_image_axis(chain, tmp_path, capsys):
+    capsys.readouterr()
+    reg_file = tmp_path / "reg.json"
+    assert main(["register", str(chain / "fid.csv"), "--fle-mm", "0.15", "0.15", "0.6", "--out", str(reg_file)]) == 0
+    out = capsys.readouterr().out
+    assert "given (per image axis), σ along the image's x, y, z 0.150 0.150 0.600 mm" in out
+    reg = read_registration(reg_file)  # the file keeps the per-axis FLE
+    assert reg.sigma_source == "given (per image axis)" and np.allclose(reg.image_sigma_axes_mm, [0.15, 0.15, 0.6])
+    assert main(["register", str(chain / "fid.csv"), "--json"]) == 0  # default: estimated per image axis
+    assert json.loads(capsys.readouterr().out)["sigma_source"] == "estimated (per image axis)"
+    assert main(["register", str(chain / "fid.csv"), "--fle-mm", "0.1", "0.2"]) == 2
+    assert "--fle-mm takes one value" in capsys.readouterr().err
+    assert main(["register", str(chain / "fid.csv"), "--fle-mm", "0.1", "-0.2", "0.3"]) == 2
+    assert "must be one positive number" in capsys.readouterr().err

@@ -73,6 +73,7 @@ def test_sources_say_what_was_assumed():
     assert any("manufacturing tolerances" in a for a in s.assumptions)
     assert any("registration" in a for a in s.assumptions)
     assert np.allclose(np.diag(s.parameter_covariance["top"]), ManufacturingTolerances().stage_sd() ** 2)
+    assert np.allclose(np.diag(s.parameter_covariance["assembly"]), ManufacturingTolerances().assembly_sd() ** 2)
     bad = dataclasses.replace(CAL, meta={"covariance": {"top": [[1.0, 2.0], [2.0, 1.0]]}})
     with pytest.raises(ConfigError, match="7x7"):
         sources_from_calibration(bad)
@@ -386,3 +387,37 @@ def test_assumptions_are_filtered_by_topic_not_by_their_words():
     assert list(b.assumptions) == ["probe: said of the top stage"]  # kept: its topic is the top stage
     assert b.to_dict()["tip_error_mm"] == b.to_dict()["tip_error_95_mm"]
     assert "tip_error_95_mm" not in tip_error_budget(_joints(), s, confidence=0.9).to_dict()
+
+
+# ------------------------------------------------------------------ the uncalibrated budget
+from trusbot.kinematics.stage import singularity_margin_rad  # noqa: E402
+from trusbot.params import StageGeometry  # noqa: E402
+from trusbot.uncertainty import workable_stage_prior  # noqa: E402
+
+
+def test_workable_stage_prior_matches_rejection_sampling():
+    """Against an independent Monte Carlo: stages drawn from the tolerances, those whose exact
+    (nonlinear) singular Δ falls inside the Δ range rejected, the survivors' covariance."""
+    g, sd = StageGeometry(), ManufacturingTolerances().stage_sd()
+    C, p_jam = workable_stage_prior(g, sd)
+    x = np.random.default_rng(7).normal(0.0, sd, (200_000, 7))
+    ok = singularity_margin_rad(np.array([0.0, g.delta_limits_rad[1]]), g, x) > 0
+    assert p_jam == pytest.approx(1 - ok.mean(), abs=0.01)
+    assert np.allclose(np.sqrt(np.diag(C)), x[ok].std(axis=0), rtol=0.04)
+    assert np.allclose(C, np.cov(x[ok].T), atol=0.04 * np.outer(sd, sd))
+
+
+def test_uncalibrated_budget_is_honest_on_robots_drawn_from_the_tolerances():
+    """30 twin robots planned with the design model (bench/uncertainty.py --uncalibrated: 200)."""
+    from trusbot.twin.coverage import uncalibrated_study
+    r = uncalibrated_study(range(30), scenario="ideal", n_targets=4)
+    p95 = np.percentile(r.error_mm, 95)
+    assert 2.0 < np.mean(r.mahalanobis2) < 4.5
+    assert 0.5 < np.median(r.radius_95_mm) / p95 < 2.0
+
+
+def test_plan_without_calibration_says_why_its_tip_error_is_large(capsys):
+    from trusbot.cli import main
+    assert main(["plan", "--target", "5", "5", "-190"]) == 0
+    out = capsys.readouterr().out
+    assert "why: uncalibrated: the largest term is the bottom stage's manufacturing tolerances" in out

@@ -142,3 +142,52 @@ def test_anisotropic_tre_agrees_with_monte_carlo_and_reduces_to_isotropic():
     predicted = tre_covariance(targets, F, fle_covariance_mm2=Sig)
     assert np.allclose(mc, predicted, atol=0.08 * np.abs(predicted).max())
 
+
+
+# ------------------------------------------------------------------ an anisotropic image (TRUS)
+TRUS_SIGMA = np.array([0.15, 0.15, 0.6])  # σ along the image's x, y and its elevation z, mm
+
+
+def _trus_sets(n_sets, n=10, seed=11):
+    """Fiducial sets seen by an image whose z is four times worse than x, y, each turned at random."""
+    rng = np.random.default_rng(seed)
+    for _ in range(n_sets):
+        F = rng.uniform(-25, 25, (n, 3)) + [0.0, 0.0, -180.0]
+        T = _transform(rng.uniform(-np.pi, np.pi, 3), rng.normal(0, 30, 3))
+        image = transform_points(invert_transform(T), F)
+        yield image + rng.normal(0.0, 1.0, image.shape) * TRUS_SIGMA, F
+
+
+@pytest.mark.parametrize("fle", [None, TRUS_SIGMA])
+def test_outlier_test_holds_its_false_alarm_rate_under_trus_anisotropy(fle):
+    """No outlier in any set: at α = 1 % at most 2 % of the sets may raise an alarm (an
+    isotropic σ raised it in 14 % of them: the elevation axis's scatter read as outliers)."""
+    alarms = [bool(register(image, F, fle_mm=fle).outliers) for image, F in _trus_sets(150)]
+    assert np.mean(alarms) <= 0.02
+
+
+def test_image_sigma_per_axis_is_estimated_without_bias():
+    """Against the truth the sets were drawn with: the mean estimated σ² per image axis."""
+    from trusbot.calibration.registration import _axis_variances
+    v = []
+    for image, F in _trus_sets(600, seed=12):
+        T = rigid_fit(image, F)
+        v.append(_axis_variances(image, (transform_points(T, image) - F) @ T[:3, :3]))
+    np.testing.assert_allclose(np.mean(v, axis=0), TRUS_SIGMA**2, rtol=0.12)
+    reg = register(*next(_trus_sets(1)))
+    assert reg.sigma_source == "estimated (per image axis)" and reg.dof == 8
+    assert reg.fle_mm == pytest.approx(math.sqrt(np.sum(reg.image_sigma_axes_mm**2)))
+
+
+def test_a_given_anisotropic_fle_shapes_the_tre_and_names_the_outlier():
+    image, F = next(_trus_sets(1, seed=13))
+    reg = register(image, F, fle_mm=TRUS_SIGMA)
+    R = reg.base_from_image[:3, :3]
+    np.testing.assert_allclose(reg.fle_covariance_mm2[0], R @ np.diag(TRUS_SIGMA**2) @ R.T, atol=1e-12)
+    assert reg.sigma_source == "given (per image axis)" and math.isinf(reg.dof)
+    bad = image.copy()
+    bad[3] += [1.5, 0.0, 0.0]  # 10 σ along the image's x, only 2.5 σ of its z
+    assert [c.index for c in register(bad, F, fle_mm=TRUS_SIGMA).outliers] == [3]
+    assert "(0.150, 0.150, 0.600) mm along the image's x, y, z" in register(bad, F, fle_mm=TRUS_SIGMA).warning()
+    with pytest.raises(RegistrationError, match="one positive number of mm"):
+        register(image, F, fle_mm=[0.1, 0.2])

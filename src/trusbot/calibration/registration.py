@@ -35,6 +35,18 @@ fiducial's FLE covariance is it plus an isotropic image part σ_img² I, σ_img 
 as what the residuals leave over (E[SSR] ≈ (3N − 6)/(3N) Σ_k tr FLE_k), and the TRE
 follows the first-order anisotropic formula (:func:`tre_covariance`).
 
+An ultrasound image localises worse along its elevation (slice) axis than in its plane (TRUS:
+σ ≈ 0.15, 0.15, 0.6 mm), so without a robot-side model the FLE is per axis of the image frame,
+D = diag(σ_x², σ_y², σ_z²): given (``fle_mm`` of three values), or estimated from the residuals
+expressed in the image frame. With the rigid fit's residual operator R = I − J (JᵀJ)⁻¹ Jᵀ
+(3N × 3N, J_k = [I, −[p_k − p̄]ₓ]) the residual sums per axis have E[S_a] = Σ_b M_ab σ_b²,
+M_ab = Σ_{k,l} R_{(k,a),(l,b)}², solved for σ² (an isotropic σ is the special case, and
+tr M = 3N − 6). Each fiducial's leave-one-out residual e (image frame) is then judged by
+eᵀ (D + Cov δ_(−k))⁻¹ e: χ²₃ with a given D; with D estimated from the m = N − 1 others, 3 F(3, m − 3)
+(each σ² has about m − 2 degrees of freedom; one fewer allows for three variances being noisier than
+their mean): the false-alarm rate holds whatever the image's shape (TRUS-like σ = 0.15, 0.15, 0.6 mm,
+α = 1 %: 0.3–1.8 % of outlier-free sets for N = 8–24, against 14–16 % with one σ for all axes).
+
 The 3-D image frame is that of the ultrasound volume (3D Slicer's RAS); the BRP
 ``CLB_`` message carries ``image_from_base``, the inverse of ``base_from_image``.
 """
@@ -43,6 +55,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from scipy import stats
@@ -265,13 +278,17 @@ class Registration:
     image_sigma_mm : float
         The image part of the FLE per axis (σ itself without a robot-side model).
     dof : float
-        Degrees of freedom of an estimated σ (3N − 6), inf when given.
+        Degrees of freedom of an estimated σ (3N − 6; N − 2 for each σ of an estimate per image
+        axis), inf when given.
     base_covariance_mm2 : ndarray, shape (N, 3, 3) or None
         The robot-side covariance given to :func:`register`.
     fiducial_joints : ndarray, shape (N, 8) or None
         For needle-tip fiducials, the robot joints that put the tip at each: the error
         budget then propagates the robot's parameter error through the registration
         (:mod:`trusbot.uncertainty`).
+    image_sigma_axes_mm : ndarray, shape (3,) or None
+        The image's localisation σ per axis of the image frame (given or estimated, module
+        notes); None with a robot-side model (an isotropic image part, ``image_sigma_mm``).
     """
 
     base_from_image: np.ndarray
@@ -287,6 +304,7 @@ class Registration:
     dof: float = float("inf")
     base_covariance_mm2: np.ndarray | None = None
     fiducial_joints: np.ndarray | None = None
+    image_sigma_axes_mm: np.ndarray | None = None
 
     @property
     def image_from_base(self) -> np.ndarray:
@@ -332,8 +350,13 @@ class Registration:
         more = f" ({len(self.outliers) - 1} more fail too)" if len(self.outliers) > 1 else ""
         return (f"fiducial on {where} does not fit: it lies {c.loo_residual_mm:.3f} mm from where "
                 f"the other {self.n - 1} put it, beyond the {c.threshold_mm:.3f} mm that a "
-                f"localisation error of {self.sigma_mm:.3f} mm per axis allows{more}; "
+                f"localisation error of {self._sigma_words()} allows{more}; "
                 "check it, or remove it and register again")
+
+    def _sigma_words(self) -> str:
+        if self.image_sigma_axes_mm is None:
+            return f"{self.sigma_mm:.3f} mm per axis"
+        return "(" + ", ".join(f"{v:.3f}" for v in self.image_sigma_axes_mm) + ") mm along the image's x, y, z"
 
     def to_dict(self) -> dict:
         """JSON form: both transforms (4×4, mm), FRE, FLE, the checks."""
@@ -349,6 +372,8 @@ class Registration:
             "base_covariance_mm2": (None if self.base_covariance_mm2 is None
                                     else self.base_covariance_mm2.tolist()),
             "fiducial_joints": None if self.fiducial_joints is None else self.fiducial_joints.tolist(),
+            "image_sigma_axes_mm": (None if self.image_sigma_axes_mm is None
+                                    else self.image_sigma_axes_mm.tolist()),
             "n_fiducials": self.n,
             "fiducials_base_mm": self.fiducials_base_mm.tolist(),
             "fiducials_image_mm": self.fiducials_image_mm.tolist(),
@@ -359,7 +384,13 @@ class Registration:
         }
 
 
-def register(image_mm: np.ndarray, base_mm: np.ndarray, *, fle_mm: float | None = None,
+#: Fewest fiducials whose residuals estimate the image's σ per axis (N − 2 ≥ 6 dof each);
+#: fewer share one σ for all axes.
+MIN_FIDUCIALS_PER_AXIS = 8
+
+
+def register(image_mm: np.ndarray, base_mm: np.ndarray, *,
+             fle_mm: float | np.ndarray | tuple[float, float, float] | None = None,
              lines: np.ndarray | None = None, alpha: float = 0.01,
              base_covariance_mm2: np.ndarray | None = None,
              fiducial_joints: np.ndarray | None = None) -> Registration:
@@ -368,9 +399,12 @@ def register(image_mm: np.ndarray, base_mm: np.ndarray, *, fle_mm: float | None 
     Parameters
     ----------
     image_mm, base_mm : array_like, shape (N, 3), mm
-    fle_mm : float, optional
-        A-priori RMS 3-D localisation error (of the image, when ``base_covariance_mm2`` is
-        given); default: estimated from the fit.
+    fle_mm : float or array_like of 3 floats, optional
+        A-priori localisation error of the image: one value, the RMS 3-D FLE (√3 σ, isotropic);
+        three, the standard deviations σ_x, σ_y, σ_z along the image frame's axes (an
+        ultrasound volume's elevation axis is the worst). Default: estimated from the fit, per
+        image axis with :data:`MIN_FIDUCIALS_PER_AXIS` fiducials or more and no
+        ``base_covariance_mm2`` (module notes), else one σ for all axes.
     lines : array_like of int, shape (N,), optional
         File line of each fiducial, for messages.
     alpha : float
@@ -390,15 +424,26 @@ def register(image_mm: np.ndarray, base_mm: np.ndarray, *, fle_mm: float | None 
     Raises
     ------
     RegistrationError
-        As :func:`rigid_fit`; a non-positive ``fle_mm``; α outside (0, 1).
+        As :func:`rigid_fit`; an ``fle_mm`` that is not one or three positive numbers; α
+        outside (0, 1).
     """
     P, Q = _check_pairs(image_mm, base_mm)
-    if fle_mm is not None and not (math.isfinite(fle_mm) and fle_mm > 0):
-        raise RegistrationError(f"FLE {fle_mm} must be a positive number of mm")
+    axes_given = None
+    scalar_fle = None
+    if fle_mm is not None:
+        f = np.asarray(fle_mm, float)
+        if f.shape not in ((), (1,), (3,)) or not (np.all(np.isfinite(f)) and np.all(f > 0)):
+            raise RegistrationError(f"FLE {np.asarray(fle_mm).tolist()} must be one positive number of mm "
+                                    "(the RMS 3-D error) or three (σ per image axis)")
+        if f.shape == (3,):
+            axes_given = f
+        else:
+            scalar_fle = float(f.reshape(-1)[0])
     if not 0 < alpha < 1:
         raise RegistrationError(f"alpha {alpha} must lie in (0, 1)")
     n = P.shape[0]
     T = rigid_fit(P, Q)
+    R = T[:3, :3]
     res = transform_points(T, P) - Q
     ssr = float(np.sum(res * res))
     fre = math.sqrt(ssr / n)
@@ -410,13 +455,27 @@ def register(image_mm: np.ndarray, base_mm: np.ndarray, *, fle_mm: float | None 
                                     f"got {base_cov.shape}")
     robot_var = 0.0 if base_cov is None else float(np.mean(np.trace(base_cov, axis1=1, axis2=2))) / 3.0
     dof = float(3 * n - 6)
-    if fle_mm is not None:
-        image_sigma, source, dof = fle_mm / math.sqrt(3.0), "given", math.inf
+    per_axis = axes_given is not None or (scalar_fle is None and base_cov is None and n >= MIN_FIDUCIALS_PER_AXIS)
+    axes = None
+    if axes_given is not None:
+        axes, source, dof = axes_given, "given (per image axis)", math.inf
+    elif scalar_fle is not None:
+        source, dof = "given", math.inf
+    elif per_axis:
+        # three variances from 3N − 6 residual dof: N − 2 each (the budget widens by that)
+        axes, source, dof = np.sqrt(_axis_variances(P, res @ R)), "estimated (per image axis)", float(n - 2)
     else:
-        # E[SSR] ≈ (3N − 6)/(3N) Σ_k tr FLE_k: the image part is what the robot's does not explain
-        image_sigma = math.sqrt(max(ssr / max(dof, 1.0) - robot_var, 0.0))
         source = "estimated" if base_cov is None else "estimated (image part; robot part from its model)"
-    fle_cov = np.broadcast_to(image_sigma**2 * np.eye(3), (n, 3, 3)).copy()
+    if axes is not None:
+        image_sigma = math.sqrt(float(np.mean(axes**2)))
+        fle_cov = np.broadcast_to(R @ np.diag(axes**2) @ R.T, (n, 3, 3)).copy()
+    else:
+        if scalar_fle is not None:
+            image_sigma = scalar_fle / math.sqrt(3.0)
+        else:
+            # E[SSR] ≈ (3N − 6)/(3N) Σ_k tr FLE_k: the image part is what the robot's does not explain
+            image_sigma = math.sqrt(max(ssr / max(dof, 1.0) - robot_var, 0.0))
+        fle_cov = np.broadcast_to(image_sigma**2 * np.eye(3), (n, 3, 3)).copy()
     if base_cov is not None:
         fle_cov = fle_cov + base_cov
     sigma = math.sqrt(image_sigma**2 + robot_var)
@@ -426,8 +485,10 @@ def register(image_mm: np.ndarray, base_mm: np.ndarray, *, fle_mm: float | None 
         # worst-first deletion: a bad fiducial spoils the others' leave-one-out fits,
         # so each failing one is set aside before the rest are judged again
         flagged: list[int] = []
+        model = _FiducialModel(scalar_fle is not None or axes_given is not None, sigma,
+                               axes_given if axes_given is not None else (None if not per_axis else "estimate"))
         while True:
-            checks = _check_fiducials(P, Q, res, flagged, fle_mm, sigma, alpha, line_of)
+            checks = _check_fiducials(P, Q, res, flagged, model, alpha, line_of)
             failing = [c for c in checks if not c.ok and c.index not in flagged]
             if not failing or n - len(flagged) - 1 < 4:
                 break
@@ -438,10 +499,42 @@ def register(image_mm: np.ndarray, base_mm: np.ndarray, *, fle_mm: float | None 
         if joints.shape != (n, 8) or not np.all(np.isfinite(joints)):
             raise RegistrationError(f"fiducial_joints must be finite, shape ({n}, 8), got {joints.shape}")
     return Registration(T, fre, sigma, source, Q, P, res, checks, fle_cov, image_sigma, dof, base_cov,
-                        joints)
+                        joints, axes)
 
 
-def _check_fiducials(P, Q, res, flagged, fle_mm, sigma, alpha, line_of) -> tuple[FiducialCheck, ...]:
+def _axis_variances(P: np.ndarray, residuals_image: np.ndarray) -> np.ndarray:
+    """σ² per image axis (3,) from rigid-fit residuals in the image frame (module notes).
+
+    Solves M σ² = S, S_a the residuals' sum of squares along axis a and M_ab = Σ_{k,l}
+    R_{(k,a),(l,b)}² of the fit's residual operator R (image-frame geometry); a negative
+    solution (an axis the noise barely shows) is floored at 1 % of the mean.
+    """
+    n = P.shape[0]
+    J = np.concatenate([np.broadcast_to(np.eye(3), (n, 3, 3)), -_skew(P - P.mean(axis=0))], axis=-1).reshape(3 * n, 6)
+    Rop = (np.eye(3 * n) - J @ np.linalg.solve(J.T @ J, J.T)).reshape(n, 3, n, 3)
+    M = np.einsum("kalb->ab", Rop**2)
+    S = np.sum(np.asarray(residuals_image, float) ** 2, axis=0)
+    v = np.linalg.solve(M, S)
+    return np.maximum(v, 0.01 * max(float(np.mean(S)) / max(float(np.trace(M)) / 3.0, 1e-300), 1e-300))
+
+
+@dataclass(frozen=True)
+class _FiducialModel:
+    """How the fiducial checks scale a leave-one-out residual: a given or estimated FLE,
+    isotropic (``axes`` None) or per image axis (``axes`` given, or ``"estimate"``)."""
+
+    given: bool
+    sigma_mm: float
+    axes: np.ndarray | str | None
+
+
+@lru_cache(maxsize=256)
+def _critical(level: float, dof: float | None) -> float:
+    """The statistic's 1 − level quantile: χ²₃/3 (a given FLE) or F(3, dof)."""
+    return float(stats.chi2.isf(level, 3)) / 3.0 if dof is None else float(stats.f.isf(level, 3, dof))
+
+
+def _check_fiducials(P, Q, res, flagged, model: _FiducialModel, alpha, line_of) -> tuple[FiducialCheck, ...]:
     """Each fiducial against the fit of the others not ``flagged`` (module notes)."""
     n = P.shape[0]
     out = []
@@ -453,21 +546,33 @@ def _check_fiducials(P, Q, res, flagged, fle_mm, sigma, alpha, line_of) -> tuple
         dof = 3 * m - 6
         Tk = rigid_fit(P[keep], Q[keep])
         e = transform_points(Tk, P[k]) - Q[k]
-        if fle_mm is not None:
-            s2 = sigma**2
+        if model.axes is None:
+            if model.given:
+                s2 = model.sigma_mm**2
+            else:
+                rk = transform_points(Tk, P[keep]) - Q[keep]
+                s2 = float(np.sum(rk * rk)) / dof
+            D = np.full(3, s2)
+            geometry = (Q[k], Q[keep])
         else:
-            rk = transform_points(Tk, P[keep]) - Q[keep]
-            s2 = float(np.sum(rk * rk)) / dof
-        g = float(np.trace(tre_covariance(Q[k], Q[keep], 1.0))) / 3.0
-        scale2 = s2 * (1.0 + g)
-        stat = float(e @ e) / (3.0 * scale2) if scale2 > 0 else math.inf
-        if fle_mm is not None:
-            p = float(stats.chi2.sf(3.0 * stat, 3))
-            crit = float(stats.chi2.isf(alpha / n, 3)) / 3.0
+            Rk = Tk[:3, :3]
+            e_frame, geometry = e @ Rk, (P[k], P[keep])  # the image frame, where D is diagonal
+            if isinstance(model.axes, np.ndarray):
+                D = model.axes**2
+            else:
+                D = _axis_variances(P[keep], (transform_points(Tk, P[keep]) - Q[keep]) @ Rk)
+                dof = m - 3  # per axis
+        if model.axes is None:  # Cov δ_(−k) by its mean per axis g σ² (Fitzpatrick's trace)
+            scale2 = D[0] * (1.0 + float(np.trace(tre_covariance(geometry[0], geometry[1], 1.0))) / 3.0)
+            stat = float(e @ e) / (3.0 * scale2) if scale2 > 0 else math.inf
         else:
-            p = float(stats.f.sf(stat, 3, dof))
-            crit = float(stats.f.isf(alpha / n, 3, dof))
-        out.append(FiducialCheck(k, line_of(k), float(np.linalg.norm(res[k])),
-                                 float(np.linalg.norm(e)), math.sqrt(3.0 * crit * scale2), p,
+            cov = np.diag(D) + tre_covariance(geometry[0], geometry[1], fle_covariance_mm2=np.diag(D))
+            stat = float(e_frame @ np.linalg.solve(cov, e_frame)) / 3.0
+        crit = _critical(alpha / n, None if model.given else dof)
+        p = float(stats.chi2.sf(3.0 * stat, 3) if model.given else stats.f.sf(stat, 3, dof))
+        dist = float(np.linalg.norm(e))
+        # the distance along e's direction at which the statistic reaches its critical value
+        threshold = dist * math.sqrt(crit / stat) if 0 < stat < math.inf else math.sqrt(3.0 * crit * float(D[0]))
+        out.append(FiducialCheck(k, line_of(k), float(np.linalg.norm(res[k])), dist, threshold, p,
                                  p >= alpha / n))
     return tuple(out)

@@ -4,7 +4,9 @@ It lives here rather than in io/ because reading it rebuilds a :class:`Registrat
 
 ``{"schema": "trusbot/registration-1", "base_from_image": 4×4, "image_from_base": 4×4,
 "fre_mm", "fle_mm", "sigma_mm", "sigma_source", "fiducials_base_mm": N×3,
-"fiducials_image_mm": N×3, "fiducial_joints": N×8 or null, "checks": [...], ...}``, mm. ``image_from_base`` is what the
+"fiducials_image_mm": N×3, "fiducial_joints": N×8 or null, "image_sigma_axes_mm": 3 or null,
+"checks": [...], ...}``, mm (``sigma_source`` ``"given (per image axis)"``: the FLE was given as σ
+per image axis, ``image_sigma_axes_mm``). ``image_from_base`` is what the
 BRP ``CLB_`` message carries. The fiducials are kept so that the TRE can be predicted
 at any target.
 """
@@ -67,7 +69,7 @@ def registration_from_dict(data: Any, source: str = "<registration>") -> Registr
     sigma = data.get("sigma_mm")
     if isinstance(sigma, bool) or not isinstance(sigma, (int, float)) or not (math.isfinite(sigma) and sigma > 0):
         raise DataFileError(source, f"'sigma_mm' = {sigma!r} must be a positive number", column="sigma_mm")
-    given = data.get("sigma_source") == "given"
+    given = data.get("sigma_source") in ("given", "given (per image axis)")
     base_cov = None
     if data.get("base_covariance_mm2") is not None:
         base_cov = _matrix(source, data, "base_covariance_mm2", (base.shape[0], 3, 3))
@@ -75,8 +77,10 @@ def registration_from_dict(data: Any, source: str = "<registration>") -> Registr
     if data.get("fiducial_joints") is not None:
         joints = _matrix(source, data, "fiducial_joints", (base.shape[0], 8))
     image_sigma = data.get("image_sigma_mm")
-    fle: float | None = None
-    if given and base_cov is not None:
+    fle: float | np.ndarray | None = None
+    if data.get("sigma_source") == "given (per image axis)":
+        fle = _matrix(source, data, "image_sigma_axes_mm", (3,))
+    elif given and base_cov is not None:
         if isinstance(image_sigma, bool) or not isinstance(image_sigma, (int, float)):
             raise DataFileError(source, "'image_sigma_mm' must be a number", column="image_sigma_mm")
         fle = math.sqrt(3.0) * float(image_sigma)

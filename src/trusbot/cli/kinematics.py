@@ -187,6 +187,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         save_figure(insertion_figure(PlannedInsertion.from_plan(result), robot,
                                      loaded.calibration if args.params else None), args.figure)
     doc.update(planned.budget.to_dict())
+    if planned.reason is not None:
+        doc["tip_error_reason"] = planned.reason
     if args.json:
         print_json(doc)
     else:
@@ -209,6 +211,8 @@ def _cmd_plan(args: argparse.Namespace) -> int:
         print(f"tip error ({pct})  {doc['tip_error_mm']:.3f} mm (largest semi-axis of the {pct} "
               f"ellipsoid; {parts} mm alone)")
         print("  includes: " + ", ".join(f"{k} ({v})" for k, v in doc["sources"].items()))
+        if planned.reason is not None:
+            print(f"  why: {planned.reason}")
         for note in doc["assumptions"]:
             print(f"  assumed: {note}")
     return EXIT_OK

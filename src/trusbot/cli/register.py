@@ -15,9 +15,11 @@ def register(commands: argparse._SubParsersAction) -> None:
                     help="image-to-base rigid registration from fiducials (base_from_image, FRE, TRE)")
     s.add_argument("fiducials", metavar="FIDUCIALS.csv",
                    help="columns image_x_mm,image_y_mm,image_z_mm,base_x_mm,base_y_mm,base_z_mm")
-    s.add_argument("--fle-mm", type=float, default=None,
-                   help="a-priori RMS 3-D fiducial localisation error (mm; default: estimated "
-                        "from the fit)")
+    s.add_argument("--fle-mm", type=float, nargs="+", default=None, metavar="MM",
+                   help="a-priori fiducial localisation error of the image: one value, the RMS 3-D "
+                        "error; three (X Y Z), its standard deviation along each image axis (an "
+                        "ultrasound volume's elevation axis is the worst, e.g. 0.15 0.15 0.6). "
+                        "Default: estimated from the fit, per image axis with 8 fiducials or more")
     s.add_argument("--params", metavar="CAL",
                    help="the calibration the robot used: with the fiducial file's joint columns, "
                         "its modelled tip error at each fiducial shapes the FLE (default: isotropic)")
@@ -55,7 +57,11 @@ def _cmd_register(args: argparse.Namespace) -> int:
         cal = calibration(args.params)
         sources = sources_from_calibration(cal, joint_resolution=DriveConfig().resolution())
         base_cov = robot_tip_covariance(joints, sources, geometry=geometry(args), calibration=cal)
-    reg = fit(data.image_mm, data.base_mm, fle_mm=args.fle_mm, lines=data.lines,
+    if args.fle_mm is not None and len(args.fle_mm) not in (1, 3):
+        raise TrusbotError(f"--fle-mm takes one value (RMS 3-D, mm) or three (σ per image axis X Y Z, mm), "
+                           f"got {len(args.fle_mm)}")
+    fle = None if args.fle_mm is None else (args.fle_mm[0] if len(args.fle_mm) == 1 else args.fle_mm)
+    reg = fit(data.image_mm, data.base_mm, fle_mm=fle, lines=data.lines,
               base_covariance_mm2=base_cov, fiducial_joints=joints)
     if args.out:
         write_registration(args.out, reg)
@@ -66,8 +72,10 @@ def _cmd_register(args: argparse.Namespace) -> int:
         print_json(doc)
     else:
         T = reg.base_from_image
+        axes = ("" if reg.image_sigma_axes_mm is None else
+                ", σ along the image's x, y, z " + " ".join(f"{v:.3f}" for v in reg.image_sigma_axes_mm) + " mm")
         print(f"{reg.n} fiducials: FRE {reg.fre_mm:.3f} mm, FLE {reg.fle_mm:.3f} mm "
-              f"({reg.sigma_source}), predicted TRE at their centroid "
+              f"({reg.sigma_source}{axes}), predicted TRE at their centroid "
               f"{doc['predicted_tre_at_centroid_mm']:.3f} mm")
         print("base_from_image (mm):")
         for row in T:

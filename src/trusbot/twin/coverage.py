@@ -31,19 +31,20 @@ from ..calibration.registration import register
 from ..calibration.two_step import calibration_from_results
 from ..errors import HardwareFault, UnreachableError
 from ..kinematics.probe import base_to_sagittal, probe_joints_for_target
+from ..kinematics.stage import singularity_margin_rad
 from ..params import AssemblyErrors, Calibration, NeedleErrors, ProbeErrors, RobotGeometry, StageErrors
 from ..randomness import RNGLike, as_generator, seed_from
 from ..uncertainty import (ErrorSources, ImageTarget, mahalanobis2, plan_with_budget, robot_tip_covariance,
-                           sources_from_calibration)
+                           sources_from_calibration, workable_stage_prior)
 from .experiments import (MARKER_MOUNTING_SD_MM, run_assembly_protocol, run_needle_protocol,
                           run_probe_protocol, run_stage_protocol)
 from .imaging import TRUSImage, collect_fiducials, fiducial_joints, move_to_plan, turn_probe
 from ..protocols import (DEFAULT_MARKER_MM, assembly_protocol, needle_protocol, probe_protocol,
                          single_stage_protocol)
-from .robot import VirtualRobot
+from .robot import DriveConfig, VirtualRobot
 
 __all__ = ["CoverageResult", "draw_truth", "coverage_trial", "coverage_study", "calibrate_needle_on_twin",
-           "calibrate_probe_on_twin", "sagittal_target"]
+           "calibrate_probe_on_twin", "sagittal_target", "uncalibrated_trial", "uncalibrated_study"]
 
 
 @dataclass
@@ -295,4 +296,87 @@ def coverage_study(seeds, **kwargs) -> CoverageResult:
         error_mm=np.concatenate([t["error_mm"] for t in trials]),
         robot=np.concatenate([np.full(t["error_mm"].size, i) for i, t in enumerate(trials)]),
         fre_mm=[t["fre_mm"] for t in trials], tre_mm=[t["tre_mm"] for t in trials],
+        redrawn=sum(t["redrawn"] for t in trials), unreachable=sum(t["unreachable"] for t in trials))
+
+
+def uncalibrated_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int = 10,
+                       geometry: RobotGeometry = RobotGeometry(), truth: Calibration | None = None,
+                       max_redraws: int = 20, workable_prior: bool = False) -> dict:
+    """One twin robot planned with the design model (no calibration): is the budget of an
+    uncalibrated plan (the manufacturing tolerances as every part's uncertainty) honest?
+
+    ``truth`` fixes the robot (default: drawn from the tolerances, positioner and serial parts,
+    as :func:`coverage_trial` draws them); targets in the base frame (no registration). A drawn
+    robot that cannot be commissioned (a stage's true singular Δ inside its Δ range) is drawn
+    again, as the protocols of :func:`coverage_trial` find it. ``workable_prior`` gives the
+    budget the tolerances of a stage that moves through its Δ range
+    (:func:`~trusbot.uncertainty.workable_stage_prior`) instead of the plain ones (`trusbot plan`'s).
+
+    Returns
+    -------
+    dict
+        ``mahalanobis2``, ``radius_95_mm``, ``error_mm`` (arrays (k,)), ``redrawn``, ``unreachable``.
+    """
+    seed = seed_from(rng)
+    draws = np.random.default_rng([seed, 4242])
+    serial_draws = np.random.default_rng([seed, 4243])
+    nominal = Calibration()
+    targets = _targets(np.random.default_rng([seed, 4244]), n_targets)
+    sources = None
+    if workable_prior:
+        plain = sources_from_calibration(nominal, joint_resolution=DriveConfig().resolution())
+        sd = ManufacturingTolerances().stage_sd()
+        workable = {name: workable_stage_prior(geometry.stage(name), sd)[0] for name in ("top", "bottom")}
+        sources = dataclasses.replace(plain, parameter_covariance={**plain.parameter_covariance, **workable})
+    for redrawn in range(max_redraws + 1):
+        robot = VirtualRobot(geometry, truth=truth if truth is not None else draw_truth(draws, serial_rng=serial_draws),
+                             scenario=scenario, rng=seed)
+        if truth is None and not _commissionable(robot.truth, geometry):
+            continue
+        m2, radius, err = [], [], []
+        unreachable = 0
+        try:
+            robot.home()
+            for target in targets:
+                try:
+                    planned = plan_with_budget(target, geometry=geometry, calibration=nominal,
+                                               current=robot.read_joints(), joint_resolution=robot.resolution(),
+                                               sources=sources)
+                except UnreachableError:
+                    unreachable += 1
+                    continue
+                move_to_plan(robot, planned.plan.joints)
+                e = robot.true_needle_tip() - target
+                m2.append(float(mahalanobis2(e, planned.budget.covariance_mm2)))
+                radius.append(float(planned.budget.radius_mm))
+                err.append(float(np.linalg.norm(e)))
+        except HardwareFault:
+            if truth is not None:
+                raise
+            continue
+        return {"mahalanobis2": np.array(m2), "radius_95_mm": np.array(radius), "error_mm": np.array(err),
+                "redrawn": redrawn, "unreachable": unreachable}
+    raise RuntimeError(f"no workable robot in {max_redraws + 1} draws (seed {seed})")  # pragma: no cover
+
+
+def _commissionable(truth: Calibration, geometry: RobotGeometry) -> bool:
+    """Whether both stages of a robot move through their whole Δ range (true singular Δ beyond
+    it): one that jams inside it fails commissioning, as :func:`coverage_trial`'s protocols find."""
+    for name in ("top", "bottom"):
+        g = geometry.stage(name)
+        q = np.array([0.0, g.delta_limits_rad[1]])
+        if float(singularity_margin_rad(q, g, truth.stage(name))) <= 0.0:
+            return False
+    return True
+
+
+def uncalibrated_study(seeds, **kwargs) -> CoverageResult:
+    """:func:`uncalibrated_trial` over several seeds, pooled (no registration: FRE/TRE NaN)."""
+    trials = [uncalibrated_trial(int(s), **kwargs) for s in seeds]
+    return CoverageResult(
+        mahalanobis2=np.concatenate([t["mahalanobis2"] for t in trials]),
+        radius_95_mm=np.concatenate([t["radius_95_mm"] for t in trials]),
+        error_mm=np.concatenate([t["error_mm"] for t in trials]),
+        robot=np.concatenate([np.full(t["error_mm"].size, i) for i, t in enumerate(trials)]),
+        fre_mm=[math.nan] * len(trials), tre_mm=[math.nan] * len(trials),
         redrawn=sum(t["redrawn"] for t in trials), unreachable=sum(t["unreachable"] for t in trials))

@@ -76,12 +76,13 @@ from ..kinematics.assembly import stage_end_points
 from ..kinematics.needle import needle_direction, needle_frame, needle_tip_jacobian
 from ..kinematics.probe import probe_point_jacobian
 from ..kinematics.stage import stage_jacobian_errors, stage_jacobian_joints
-from ..params import Calibration, ProbeGeometry, RobotGeometry
+from ..params import Calibration, NeedleErrors, ProbeGeometry, RobotGeometry
 from ..planning import Plan, plan, plan_from_image
-from .sources import PARTS, Assumption, ErrorSources, Source, Topic, sources_from_calibration
+from .sources import PARTS, Assumption, ErrorSources, Origin, Source, Topic, sources_from_calibration
 
 __all__ = ["TipJacobians", "tip_jacobians", "TipErrorBudget", "tip_error_budget", "robot_tip_covariance",
-           "ellipsoid", "mahalanobis2", "ImageTarget", "BudgetedPlan", "plan_with_budget"]
+           "ellipsoid", "mahalanobis2", "ImageTarget", "BudgetedPlan", "plan_with_budget",
+           "largest_uncalibrated_term"]
 
 @dataclass(frozen=True)
 class TipJacobians:
@@ -338,18 +339,22 @@ def _registration_gain(reg: Registration, target_mm: np.ndarray) -> np.ndarray:
     return np.einsum("...ij,jl,kml->...kim", Jt, Minv, Jk)
 
 
-def _image_variance(reg: Registration, W: np.ndarray, parts: dict) -> float:
-    """The image's localisation variance per axis, mm², of needle-tip fiducials.
+def _image_covariance(reg: Registration, W: np.ndarray, parts: dict) -> np.ndarray:
+    """The image's localisation covariance (3, 3), base frame, mm², of needle-tip fiducials.
 
-    A given FLE is the registration's. An estimated one is what the residuals leave over
+    A given FLE is the registration's (per image axis, turned into the base frame, when it was
+    given so). An estimated one is what the residuals leave over
     once the robot's share is taken out: E[SSR] = tr(R C) with R = I − J M⁻¹ Jᵀ the rigid
     fit's residual operator (3N × 3N) and C the fiducials' joint covariance (the parameter
     errors G Σ Gᵀ, correlated between fiducials, plus each one's scatter W_k and σ² I); the
     rigid share of a shared error leaves no residual, so it must not be subtracted (the
     independent estimate of :func:`~trusbot.calibration.registration.register` does).
     """
-    if reg.sigma_source == "given":
-        return float(reg.image_sigma_mm) ** 2
+    if reg.sigma_source.startswith("given"):
+        if reg.image_sigma_axes_mm is not None:
+            R = reg.base_from_image[:3, :3]
+            return R @ np.diag(reg.image_sigma_axes_mm**2) @ R.T
+        return float(reg.image_sigma_mm) ** 2 * np.eye(3)
     from ..calibration.registration import _skew
     F = reg.fiducials_base_mm
     n = F.shape[0]
@@ -363,7 +368,7 @@ def _image_variance(reg: Registration, W: np.ndarray, parts: dict) -> float:
     for k in range(n):
         C[3 * k:3 * k + 3, 3 * k:3 * k + 3] += W[k]
     r = np.asarray(reg.residuals_mm, float).reshape(-1)
-    return max(float(r @ r - np.trace(R @ C)) / (3 * n - 6), 0.0)
+    return max(float(r @ r - np.trace(R @ C)) / (3 * n - 6), 0.0) * np.eye(3)
 
 
 def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
@@ -425,10 +430,10 @@ def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
         GF = _parameter_jacobians(JF, robot_parts)
         G = {part: G[part] - np.einsum("...kij,kjl->...il", L, GF[part]) for part in robot_parts}
         W = np.sum(np.stack(list(_robot_noise(JF, sources).values())), axis=0)
-        image_var = _image_variance(reg, W, {p: (GF[p], covs[p]) for p in robot_parts})
+        image_cov = _image_covariance(reg, W, {p: (GF[p], covs[p]) for p in robot_parts})
         # only the image's σ² was estimated from these residuals (3N − 6 dof): it alone is widened
         # to the F quantile; the robot's share W comes from its calibrations
-        fiducial_noise = W + widen * image_var * np.eye(3)
+        fiducial_noise = W + widen * image_cov
         contrib_reg = np.einsum("...kij,kjl,...kml->...im", L, fiducial_noise, L)
     elif reg is not None:
         contrib_reg = widen * reg.tre_covariance(target)
@@ -496,10 +501,14 @@ class BudgetedPlan:
         The eight joints (:func:`~trusbot.planning.plan`).
     budget : TipErrorBudget
         Of those joints, for the target as it was given (module notes).
+    reason : str or None
+        Where a part is uncalibrated, why the budget is as large as it is
+        (:func:`largest_uncalibrated_term`).
     """
 
     plan: Plan
     budget: TipErrorBudget
+    reason: str | None = None
 
 
 def plan_with_budget(target_mm: np.ndarray | None = None, *, image_mm: np.ndarray | None = None,
@@ -574,4 +583,55 @@ def plan_with_budget(target_mm: np.ndarray | None = None, *, image_mm: np.ndarra
                                            fiducial_joints=fiducial_joints if reg is not None else None)
     budget = tip_error_budget(p.joints, sources, geometry=geometry, calibration=cal, target_mm=p.target_mm,
                               image_target=image_target, confidence=confidence)
-    return BudgetedPlan(p, budget)
+    return BudgetedPlan(p, budget, largest_uncalibrated_term(p.joints, sources, geometry=geometry,
+                                                             calibration=cal, confidence=confidence))
+
+
+def largest_uncalibrated_term(joints: np.ndarray, sources: ErrorSources, *,
+                              geometry: RobotGeometry = RobotGeometry(),
+                              calibration: Calibration | None = None, confidence: float = 0.95) -> str | None:
+    """Why an uncalibrated budget is as large as it is: its largest part in words, or None.
+
+    Of the positioner and needle parts whose uncertainty is the manufacturing tolerances
+    (``origin`` ``tolerances``), the one with the largest radius alone at ``confidence``; within
+    it, the parameters by how far one standard deviation of each moves the tip along that
+    part's largest axis v, |(Gᵀ v)_i| σ_i (mm). For a stage it is its link lengths: ρ(Δ) =
+    r cos(Δ/2) − (d1 + 2 d2) √(1 − (r/d1)² sin²(Δ/2)) depends on r/d1 through a root that
+    vanishes at the singular Δ = 2 asin(d1/r) (54°, the workspace reaches 50°), so there
+    ∂ρ/∂d1 ≈ −5 and ∂ρ/∂r ≈ +3: each millimetre of link error moves the stage end by several.
+
+    Parameters
+    ----------
+    joints : array_like, shape (8,)
+        One plan's joints.
+    sources, geometry, calibration, confidence
+        As :func:`tip_error_budget`.
+    """
+    cal = calibration or Calibration()
+    J = tip_jacobians(joints, geometry, cal)
+    if J.joints.shape != (3, 8):
+        raise ShapeError("largest_uncalibrated_term explains a single plan (joints of shape (8,))")
+    k2 = float(stats.chi2.ppf(confidence, 3))
+    names = {**PARTS, "needle": NeedleErrors.NAMES}
+    best = None
+    for part in names:
+        if part not in sources.parameter_covariance or sources.origin.get(part) != Origin.TOLERANCES:
+            continue
+        G = J.needle if part == "needle" else J.part(part)
+        C = sources.parameter_covariance[part]
+        w, V = np.linalg.eigh(_sandwich(G, C))
+        radius = math.sqrt(k2 * max(w[-1], 0.0))
+        if best is None or radius > best[1]:
+            best = (part, radius, np.abs(G.T @ V[:, -1]) * np.sqrt(np.diag(C)))
+    if best is None:
+        return None
+    part, radius, moves = best
+    order = np.argsort(moves)[::-1][:3]
+    listed = ", ".join(f"δ{names[part][i].removeprefix('d')} {moves[i]:.2g} mm" for i in order)
+    what = {"top": "the top stage's", "bottom": "the bottom stage's", "assembly": "the assembly's",
+            "needle": "the needle driver's"}[part]
+    why = ("; near its singular Δ = 2 asin(d1/r) a scissor stage's end moves several mm per mm of "
+           "link-length error, so a robot built to these tolerances can miss by this much"
+           if part in ("top", "bottom") else "")
+    return (f"uncalibrated: the largest term is {what} manufacturing tolerances, {radius:.3g} mm alone "
+            f"(1 sd of each moves the tip by {listed}){why}. Calibrate it to know where this robot's tip goes")

@@ -44,12 +44,13 @@ from scipy import stats
 
 from ..calibration.registration import Registration
 from ..errors import ConfigError
-from ..params import AssemblyErrors, Calibration, NeedleErrors, ProbeErrors, StageErrors
+from ..params import AssemblyErrors, Calibration, NeedleErrors, ProbeErrors, StageErrors, StageGeometry
 from ..tolerances import ManufacturingTolerances
 
 __all__ = ["Source", "Topic", "Origin", "Assumption", "ModelError", "PartUncertainty",
            "CalibrationUncertainty", "ErrorSources", "sources_from_calibration", "PARTS",
-           "SERIAL_PARTS", "ALL_PARTS", "DEFAULT_TRACKER_SIGMA_MM", "MISFIT_ALPHA", "ASSEMBLY_LEVER"]
+           "SERIAL_PARTS", "ALL_PARTS", "DEFAULT_TRACKER_SIGMA_MM", "MISFIT_ALPHA", "ASSEMBLY_LEVER",
+           "workable_stage_prior"]
 
 #: Positioner calibration parts with a parameter covariance, and their parameter names.
 PARTS: dict[str, tuple[str, ...]] = {"top": StageErrors.NAMES, "bottom": StageErrors.NAMES,
@@ -360,6 +361,59 @@ def _covariance(value: Any, names: tuple[str, ...], what: str) -> np.ndarray:
     if np.linalg.eigvalsh(0.5 * (C + C.T)).min() < -1e-9 * max(1.0, float(np.abs(C).max())):
         raise ConfigError(f"{what} is not positive semi-definite")
     return 0.5 * (C + C.T)
+
+
+def workable_stage_prior(geometry: StageGeometry, sd: np.ndarray) -> tuple[np.ndarray, float]:
+    """The tolerance prior of one stage's errors, given that the stage moves through its Δ range.
+
+    A stage whose true singular Δ_s = 2 asin(d1*/r*) lies inside its commanded range jams (the
+    scissor cannot pass it): it fails its first protocol, is rejected at commissioning, and no
+    plan is ever asked of it. With independent tolerances that is no rare case: the margin
+    m(x) = Δ_s − (Δ_max + δθ2 − δθ1), 4.07° by design, has an sd of 3.8° (δd1 ±1.5 mm and δr ±2 mm
+    move Δ_s by 2.9° and 1.8°), so 14 % of stages drawn from the tolerances jam, and they are the
+    ones whose r/d1, the combination that moves the stage end most, is furthest off. To first
+    order (m linear in x, gradient a), the prior N(0, Σ) conditioned on m > 0 has, along Σa, the
+    variance of a standard normal truncated below at α = −m₀/√(aᵀΣa):
+
+        Σ' = Σ − (1 − v) Σ a aᵀ Σ / (aᵀ Σ a),   v = 1 + α λ − λ²,   λ = φ(α) / (1 − Φ(α)).
+
+    (Its mean moves by λ √(aᵀΣa) along Σa/(aᵀΣa), a fraction of an sd.) Not the budget's
+    default: on robots drawn from the tolerances it brings the mean Mahalanobis² of an
+    uncalibrated plan from 2.7 to 3.0, but the errors' tails are heavier than a Gaussian's
+    (ρ(Δ) is far from linear in r/d1 there), and the tighter ellipsoid covers 92–93 % instead
+    of 93.5–94.5 % (bench/RESULTS.md, "Tip-error budget of an uncalibrated plan"); a study
+    can give it (:func:`trusbot.twin.coverage.uncalibrated_trial`).
+
+    Parameters
+    ----------
+    geometry : StageGeometry
+    sd : ndarray, shape (7,)
+        The tolerances, ``StageErrors.NAMES`` order (rad, mm).
+
+    Returns
+    -------
+    covariance : ndarray, shape (7, 7)
+    jam_probability : float
+        The share of stages drawn from the tolerances that would jam, 1 − Φ(−α).
+
+    Examples
+    --------
+    >>> from trusbot.tolerances import ManufacturingTolerances
+    >>> C, p = workable_stage_prior(StageGeometry(), ManufacturingTolerances().stage_sd())
+    >>> round(p, 3), bool(C[3, 3] < 1.5**2)
+    (0.141, True)
+    """
+    r, d1 = geometry.r_mm, geometry.d1_mm
+    root = math.sqrt(1.0 - (d1 / r) ** 2)
+    m0 = 2.0 * math.asin(d1 / r) - geometry.delta_limits_rad[1]
+    a = np.array([1.0, -1.0, -2.0 * d1 / (r * r * root), 2.0 / (r * root), 0.0, 0.0, 0.0])
+    S = np.diag(np.asarray(sd, float) ** 2)
+    Sa = S @ a
+    s2 = float(a @ Sa)
+    alpha = -m0 / math.sqrt(s2)
+    lam = float(stats.norm.pdf(alpha) / stats.norm.sf(alpha))
+    v = 1.0 + alpha * lam - lam**2
+    return S - (1.0 - v) * np.outer(Sa, Sa) / s2, float(stats.norm.cdf(alpha))
 
 
 def sources_from_calibration(calibration: Calibration, *,
