@@ -26,7 +26,8 @@ from scipy import stats
 sys.path.insert(0, str(Path(__file__).parent))
 from _record import record  # noqa: E402
 
-from trusbot.twin.coverage import coverage_study  # noqa: E402
+from trusbot.twin import twin_truth  # noqa: E402
+from trusbot.twin.coverage import coverage_study, uncalibrated_study, uncalibrated_trial  # noqa: E402
 
 
 def main() -> None:
@@ -36,9 +37,15 @@ def main() -> None:
     ap.add_argument("--ablation", action="store_true",
                     help="instead: the paper scenario's registered-image study with the model's parts "
                          "switched off one by one (the budget as it was before the serial parts, then each change)")
+    ap.add_argument("--uncalibrated", action="store_true",
+                    help="instead: plans with the design model (no calibration) on robots drawn from the "
+                         "tolerances, the budget from the tolerances (issue 21 item 3)")
     args = ap.parse_args()
     if args.ablation:
         ablation(args)
+        return
+    if args.uncalibrated:
+        uncalibrated(args)
         return
     k2 = stats.chi2.ppf(0.95, 3)
     body = ("| scenario | targets picked in | robots | targets | coverage of the 95 % ellipsoid | "
@@ -94,6 +101,40 @@ def ablation(args) -> None:
                  f"{np.median(r.radius_95_mm):.3f} | {np.median(r.error_mm):.3f} | "
                  f"{time.perf_counter() - t0:.0f} |\n")
     record("Tip-error budget coverage: ablation", f"python bench/uncertainty.py --ablation --robots "
+           f"{args.robots} --targets {args.targets}", body)
+
+
+def uncalibrated(args) -> None:
+    """The budget of a plan made with the design model, on robots drawn from the tolerances."""
+    k2 = stats.chi2.ppf(0.95, 3)
+    body = ("Targets in the base frame (no registration), planned with the design model; the budget takes "
+            "every part's manufacturing tolerances (trusbot.uncertainty.plan_with_budget, as `trusbot plan` "
+            "without --params). Robots drawn from the tolerances (positioner, probe, needle driver); one whose "
+            "stage jams inside its Δ range is drawn again (it fails commissioning).\n\n"
+            "| scenario | stage prior in the budget | robots | targets | coverage of the 95 % ellipsoid | "
+            "binomial 95 % interval | mean Mahalanobis² (3 if exact) | median predicted radius mm | "
+            "95th percentile of true |error| mm | median |error| mm | radius / 95th percentile | robots redrawn |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|\n")
+    for scenario in ("ideal", "paper"):
+        for label, workable in (("independent tolerances (`trusbot plan`'s)", False),
+                                ("tolerances of a stage that moves through its Δ range (not used)", True)):
+            r = uncalibrated_study(range(10_000, 10_000 + args.robots), scenario=scenario, n_targets=args.targets,
+                                   workable_prior=workable)
+            inside = r.mahalanobis2 <= k2
+            n = inside.size
+            lo, hi = stats.beta.ppf([0.025, 0.975], inside.sum() + 0.5, n - inside.sum() + 0.5)
+            p95 = float(np.percentile(r.error_mm, 95))
+            body += (f"| {scenario} | {label} | {len(r.fre_mm)} | {n} | {r.coverage:.1%} | [{lo:.1%}, {hi:.1%}] | "
+                     f"{np.mean(r.mahalanobis2):.2f} | {np.median(r.radius_95_mm):.1f} | {p95:.1f} | "
+                     f"{np.median(r.error_mm):.1f} | {np.median(r.radius_95_mm) / p95:.2f} | {r.redrawn} |\n")
+    t = uncalibrated_trial(0, scenario="paper", truth=twin_truth(), n_targets=args.targets)
+    body += (f"\nThe default twin's robot (twin_truth: the paper's Table 5 and the assumed serial errors), the same "
+             f"targets: median predicted radius {np.median(t['radius_95_mm']):.1f} mm against a true |error| of "
+             f"{np.median(t['error_mm']):.2f} mm (median; max {np.max(t['error_mm']):.2f}). It is no typical draw: "
+             "its δr, δd1 (1.47, 0.97 and 2.19, 1.40 mm) lie along the valley where they trade against each other "
+             "in ρ(Δ) (the paper's traditional PSO slid along it to δr = 59 mm at almost the same fit), so its stage "
+             "ends are within ~1 mm of the design's although each length is a tolerance off.\n")
+    record("Tip-error budget of an uncalibrated plan", f"python bench/uncertainty.py --uncalibrated --robots "
            f"{args.robots} --targets {args.targets}", body)
 
 

@@ -208,3 +208,17 @@ def test_simulate_probe_with_truth_file_uses_its_probe_errors(tmp_path):
     r = calibrate_probe(read_probe_csv(out), "lm")
     for n in ("daxis_x", "dc_x", "dscale"):
         assert abs(getattr(r.parameters, n)) < 4 * r.std[n]
+
+
+def test_calibrate_needle_judges_the_tips_against_its_params(tmp_path, capsys):
+    """A robot far from the design (stage planes 49 mm low, disc centres 15 mm off: a plausible
+    calibration), simulated by the twin: its tips are 50 mm and more from the design's, and
+    ``calibrate needle --params`` used to refuse them (exit 2); against --params they are its own."""
+    from trusbot.params import AssemblyErrors, StageErrors
+    far = Calibration(top=StageErrors(dx=15.0), bottom=StageErrors(dx=15.0), assembly=AssemblyErrors(dz_t=-49.0, dz_b=-49.0))
+    write_calibration(tmp_path / "far.json", far)
+    assert main(["simulate", "needle", "--truth", str(tmp_path / "far.json"), "--params", str(tmp_path / "far.json"),
+                 "--scenario", "ideal", "--out", str(tmp_path / "n.csv")]) == 0
+    capsys.readouterr()
+    assert main(["calibrate", "needle", str(tmp_path / "n.csv"), "--params", str(tmp_path / "far.json"),
+                 "--method", "map", "--out", str(tmp_path / "cal.json")]) == 0, capsys.readouterr().err

@@ -168,3 +168,28 @@ def test_needle_round_trip_with_the_measured_guide_line(tmp_path):
     assert not read_needle_csv(path).has_guide
     with pytest.raises(ConfigError, match="both ins_mm and guide_mm"):
         NeedleData(data.positioner, data.needle, data.tip_mm, ins_mm=t2)
+
+
+def test_needle_tips_are_judged_against_the_calibrated_positioner(tmp_path):
+    """A robot whose stage planes sit 45 mm lower than designed (9 tolerances) and whose link
+    lengths are 1-2 tolerances off (a plausible calibration) puts its tips 49-76 mm off the
+    design: refused against the design, accepted against its own calibration (``calibrate
+    needle --params``), and a tip 60 mm off that calibration is still refused."""
+    from trusbot.params import AssemblyErrors, Calibration, StageErrors
+    from trusbot.tolerances import check_calibration
+    cal = Calibration(top=StageErrors(dr=3.0, dd1=-2.0, dx=4.0), bottom=StageErrors(dr=-3.0, dd1=2.0, dy=-4.0),
+                      assembly=AssemblyErrors(dx_b=3.0, dz_t=-45.0, dz_b=-45.0))
+    check_calibration(cal)  # a calibration file may hold it
+    data = _needle_data()
+    t1, t2 = stage_end_points(data.positioner, calibration=cal)
+    tip = t2 + needle_axis(t1, t2) * data.needle[:, 1:]
+    path = tmp_path / "far.csv"
+    write_needle_csv(path, NeedleData(data.positioner, data.needle, tip), tags=measurement_tags("needle"))
+    with pytest.raises(DataFileError, match="from where the design model puts it"):
+        read_needle_csv(path)
+    assert len(read_needle_csv(path, calibration=cal)) == len(tip)
+    moved = tip.copy()
+    moved[4, 0] += 60.0
+    write_needle_csv(path, NeedleData(data.positioner, data.needle, moved), tags=measurement_tags("needle"))
+    with pytest.raises(DataFileError, match=r"from where the calibrated positioner \(--params\) puts it"):
+        read_needle_csv(path, calibration=cal)

@@ -154,13 +154,14 @@ def _cmd_calibrate_needle(args: argparse.Namespace) -> int:
     from ..io import read_needle_csv
     check_files(args, outputs={"--out": args.out}, inputs={"CSV": args.csv, "--params": args.params})
     robot = geometry(args)
-    data = read_needle_csv(args.csv, geometry=robot)
+    loaded = load_params(args.params, robot)
+    # a robot built to its tolerances is far off the design: its tips are judged against --params
+    data = read_needle_csv(args.csv, geometry=robot, calibration=loaded.calibration if args.params else None)
     if not data.has_guide and not args.params:
         raise TrusbotError("calibrate needle needs --params CAL with the positioner's errors (stages "
                            "and assembly, from 'calibrate stage' and 'calibrate assembly'): they give "
                            "T1 and T2 for a file without the measured guide line (ins_x_mm ... guide_z_mm "
                            "columns, which 'simulate needle' writes)")
-    loaded = load_params(args.params, robot)
     result = calibrate_needle(data, loaded.calibration, args.method, geometry=robot, options=_options(args))
     if result.reference == "guide":
         reference = f"measured guide line ({result.guide_poses} poses: T2 and the guide point, needle retracted)"

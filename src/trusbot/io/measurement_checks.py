@@ -25,7 +25,7 @@ import numpy as np
 from ..errors import DataFileError
 from ..kinematics.assembly import needle_axis, stage_end_points
 from ..kinematics.stage_limits import stage_reach
-from ..params import ProbeGeometry, RobotGeometry, StageGeometry
+from ..params import Calibration, ProbeGeometry, RobotGeometry, StageGeometry
 
 __all__ = ["MEASURED_DELTA_TOLERANCE_RAD", "MEASUREMENT_MARGIN_MM", "MAX_ANGLE_RAD",
            "delta_in_degrees", "check_delta", "check_angles", "check_stage_points", "check_assembly_points",
@@ -248,24 +248,35 @@ def check_probe_points(joints: np.ndarray, marker_mm: np.ndarray, probe: ProbeGe
 
 
 def check_needle_points(positioner: np.ndarray, insertion_mm: np.ndarray, tip_mm: np.ndarray,
-                        geometry: RobotGeometry, *, source: str, lines: Sequence[int]) -> None:
-    """Refuse a needle tip farther than :data:`MEASUREMENT_MARGIN_MM` from the nominal model's.
+                        geometry: RobotGeometry, *, source: str, lines: Sequence[int],
+                        calibration: Calibration | None = None) -> None:
+    """Refuse a needle tip farther than :data:`MEASUREMENT_MARGIN_MM` from the model's.
 
-    The nominal tip is T2 + u·insertion of the design positioner (eq. 2); calibration errors
-    move it by a few mm, so a reading 50 mm away is not of this robot (or of another pose).
+    The model's tip is T2 + u·insertion (eq. 2) of the positioner of ``calibration`` (the one
+    the robot was calibrated to, ``calibrate needle --params``), else of the design: a robot
+    built to its tolerances is up to some 50 mm off the design at full insertion, a few mm off
+    its calibration, so a reading 50 mm from the calibrated tip is not of this robot (or of
+    another pose).
     """
-    t1, t2 = stage_end_points(np.asarray(positioner, float), geometry)
+    t1, t2 = stage_end_points(np.asarray(positioner, float), geometry, calibration)
     nominal = t2 + needle_axis(t1, t2) * np.asarray(insertion_mm, float)[:, None]
+    model = _model_words(calibration)
     _refuse_off(np.asarray(tip_mm, float), nominal, MEASUREMENT_MARGIN_MM, source=source, lines=lines,
-                column="tip", describe=lambda d: f"the needle tip is {d:.6g} mm from where the design model "
+                column="tip", describe=lambda d: f"the needle tip is {d:.6g} mm from where {model} "
                 "puts it at these joints")
 
 
+def _model_words(calibration: Calibration | None) -> str:
+    return "the design model" if calibration is None else "the calibrated positioner (--params)"
+
+
 def check_guide_points(positioner: np.ndarray, ins_mm: np.ndarray, guide_mm: np.ndarray,
-                       geometry: RobotGeometry, *, source: str, lines: Sequence[int]) -> None:
+                       geometry: RobotGeometry, *, source: str, lines: Sequence[int],
+                       calibration: Calibration | None = None) -> None:
     """Refuse a measured guide line (T2 = ins, guide point) that is not one of this robot's.
 
-    T2 must lie within :data:`MEASUREMENT_MARGIN_MM` of the design model's T2 at the row's
+    T2 must lie within :data:`MEASUREMENT_MARGIN_MM` of the model's T2 (``calibration``'s
+    positioner, else the design's, as :func:`check_needle_points`) at the row's
     joints; the guide point must lie below T2 (the needle advances towards −z) and
     ``geometry.needle.tip_distance_mm`` from it within :data:`GUIDE_DISTANCE_TOLERANCE_MM`.
 
@@ -274,11 +285,12 @@ def check_guide_points(positioner: np.ndarray, ins_mm: np.ndarray, guide_mm: np.
     DataFileError
         Naming the line, the column, the value and by how much it is off.
     """
-    _, t2 = stage_end_points(np.asarray(positioner, float), geometry)
+    _, t2 = stage_end_points(np.asarray(positioner, float), geometry, calibration)
     ins = np.asarray(ins_mm, float)
     guide = np.asarray(guide_mm, float)
+    model = _model_words(calibration)
     _refuse_off(ins, t2, MEASUREMENT_MARGIN_MM, source=source, lines=lines, column="ins",
-                describe=lambda d: f"the measured T2 (ins) is {d:.6g} mm from where the design model puts it "
+                describe=lambda d: f"the measured T2 (ins) is {d:.6g} mm from where {model} puts it "
                 "at these joints")
     with np.errstate(over="ignore", invalid="ignore"):
         up = ~(guide[:, 2] < ins[:, 2])

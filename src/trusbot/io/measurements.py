@@ -38,7 +38,7 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from ..errors import ConfigError, DataFileError
-from ..params import RobotGeometry, StageGeometry
+from ..params import Calibration, RobotGeometry, StageGeometry
 from .atomic import write_text_atomic
 from .measurement_checks import (MAX_ANGLE_RAD, check_angles, check_assembly_points,
                                  check_delta, check_guide_points, check_needle_points, check_probe_points,
@@ -556,18 +556,22 @@ def read_probe_csv(path: str | Path, *, min_rows: int = 4,
 
 
 def read_needle_csv(path: str | Path, *, min_rows: int = 3,
-                    geometry: RobotGeometry = RobotGeometry()) -> NeedleData:
+                    geometry: RobotGeometry = RobotGeometry(),
+                    calibration: Calibration | None = None) -> NeedleData:
     """Read a needle-driver measurement file (at least ``min_rows`` rows: six errors).
+
+    The tips (and measured guide lines) are judged against the positioner of ``calibration``
+    when given (the calibration the needle driver's is added to), else against the design.
 
     Raises
     ------
     DataFileError
         As :func:`read_table`; a tag naming another kind of file; a stage Δ in degrees or
         outside its limits; a needle joint outside its limits; a tip farther than
-        :data:`~trusbot.io.measurement_checks.MEASUREMENT_MARGIN_MM` from where the design
-        model puts it. With any of the guide columns (:data:`NEEDLE_GUIDE_COLUMNS`): a missing
-        one, a non-number or NaN, a guide line the positioner cannot hold or whose point is not
-        ``tip_distance_mm`` beyond T2
+        :data:`~trusbot.io.measurement_checks.MEASUREMENT_MARGIN_MM` from where the model
+        (``calibration``'s positioner, else the design) puts it. With any of the guide columns
+        (:data:`NEEDLE_GUIDE_COLUMNS`): a missing one, a non-number or NaN, a guide line the
+        positioner cannot hold or whose point is not ``tip_distance_mm`` beyond T2
         (:func:`~trusbot.io.measurement_checks.check_guide_points`).
     """
     path = Path(path)
@@ -593,12 +597,12 @@ def read_needle_csv(path: str | Path, *, min_rows: int = 3,
     positioner = np.column_stack([n[c] for c in NEEDLE_COLUMNS[:4]])
     needle = np.column_stack([n["needle_rotation_rad"], n["needle_insertion_mm"]])
     tip = np.column_stack([n[c] for c in NEEDLE_COLUMNS[6:9]])
-    check_needle_points(positioner, needle[:, 1], tip, g, source=t.path, lines=t.lines)
+    check_needle_points(positioner, needle[:, 1], tip, g, source=t.path, lines=t.lines, calibration=calibration)
     if not with_guide:
         return NeedleData(positioner, needle, tip, t.extra_columns(), dict(t.tags))
     ins = np.column_stack([n[c] for c in NEEDLE_GUIDE_COLUMNS[0:3]])
     guide = np.column_stack([n[c] for c in NEEDLE_GUIDE_COLUMNS[3:6]])
-    check_guide_points(positioner, ins, guide, g, source=t.path, lines=t.lines)
+    check_guide_points(positioner, ins, guide, g, source=t.path, lines=t.lines, calibration=calibration)
     return NeedleData(positioner, needle, tip, t.extra_columns(), dict(t.tags), ins, guide)
 
 
