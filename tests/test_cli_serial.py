@@ -215,7 +215,8 @@ def test_calibrate_needle_judges_the_tips_against_its_params(tmp_path, capsys):
     calibration), simulated by the twin: its tips are 50 mm and more from the design's, and
     ``calibrate needle --params`` used to refuse them (exit 2); against --params they are its own."""
     from trusbot.params import AssemblyErrors, StageErrors
-    far = Calibration(top=StageErrors(dx=15.0), bottom=StageErrors(dx=15.0), assembly=AssemblyErrors(dz_t=-49.0, dz_b=-49.0))
+    far = Calibration(top=StageErrors(dx=15.0), bottom=StageErrors(dx=15.0),
+                      assembly=AssemblyErrors(dz_t=-49.0, dz_b=-49.0))
     write_calibration(tmp_path / "far.json", far)
     assert main(["simulate", "needle", "--truth", str(tmp_path / "far.json"), "--params", str(tmp_path / "far.json"),
                  "--scenario", "ideal", "--out", str(tmp_path / "n.csv")]) == 0

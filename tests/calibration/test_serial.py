@@ -397,3 +397,19 @@ def test_on_the_guide_the_jackknife_agrees_with_the_model_sd():
     jk = pose_jackknife_std(data, None, "map", reference="guide")
     ratio = np.array([jk[n] / r.std[n] for n in NeedleErrors.NAMES])
     assert np.all((0.4 < ratio) & (ratio < 2.0)), ratio
+
+
+def test_lm_sd_include_the_held_zero_offsets():
+    """Probes drawn from the tolerances: lm holds ds and dalpha at 0, which moves dc_x, dc_y by
+    ds × the axis tilt. Their sd now carry the held ones' prior (their z-scores stay within 3.5;
+    conditional on ds = 0 one was 5.1 over these seeds)."""
+    from trusbot.twin.coverage import draw_truth
+    z, notes = [], []
+    for seed in range(8, 12):
+        truth = draw_truth(np.random.default_rng([seed, 1]), serial_rng=np.random.default_rng([seed, 2]))
+        robot = simulation_twin("probe", rng=seed, scenario="ideal", truth=truth)
+        r = calibrate_probe(run_probe_protocol(robot, probe_protocol(), marker_mm=true_marker_mm(seed)), "lm")
+        z.append(_z(r, robot.true_calibration.probe, ("dc_x", "dc_y")))
+        notes.append(r.held[0]["note"])
+    assert np.max(np.abs(z)) < 3.5, np.round(z, 2)
+    assert all("their standard deviations include its prior sd" in n for n in notes)

@@ -518,6 +518,7 @@ def _solve(method: str, make_fitness, names: tuple[str, ...], scale: np.ndarray,
         free = np.array([names.index(n) for n in before.identifiable])
         fitness = make_fitness(free, None)
         fit = fit_lm(fitness, x_scale=scale[free])
+        fit = _with_held_uncertainty(fit, everything.full_jacobian(fitness.full(fit.x)), free, prior_sd)
     else:
         free = np.arange(len(names))
         fitness = everything
@@ -528,6 +529,26 @@ def _solve(method: str, make_fitness, names: tuple[str, ...], scale: np.ndarray,
     if not np.all(np.isfinite(x_all)):
         raise TrusbotError(f"{method}: the fit is not finite; the measurements are not of this model")
     return fit, x_all, before, after
+
+
+def _with_held_uncertainty(fit: LSFit, J_all: np.ndarray, free: np.ndarray, prior_sd: np.ndarray) -> LSFit:
+    """``lm``'s covariance with the held parameters' uncertainty in it.
+
+    lm holds the parameters the data cannot see at 0 and fits the others; their covariance
+    σ̂² (J_fᵀ J_f)⁻¹ is then conditional on the held values being exactly 0. They are not (they
+    are somewhere within their tolerances), and where they trade with a fitted one (the probe's
+    ``ds`` with the axis offsets ``dc_x``, ``dc_y``) the estimate moves with them:
+    x̂_f = x_f + B x_h, B = −(J_fᵀ J_f)⁻¹ J_fᵀ J_h. So the reported covariance is
+    σ̂² (J_fᵀ J_f)⁻¹ + B diag(s_h²) Bᵀ, s_h the held parameters' prior sd (the tolerances).
+    """
+    J = np.asarray(J_all, float).reshape(-1, J_all.shape[-1])
+    held = np.setdiff1d(np.arange(J.shape[1]), free)
+    held = held[np.isfinite(prior_sd[held])]
+    if held.size == 0:
+        return fit
+    B = -np.linalg.pinv(J[:, free]) @ J[:, held]
+    cov = np.asarray(fit.cov, float) + B @ np.diag(prior_sd[held] ** 2) @ B.T
+    return dataclasses.replace(fit, cov=cov)
 
 
 def _result(part: str, method: str, fit: LSFit, fitness_all, x_all: np.ndarray, names, n_part: int,
@@ -554,7 +575,8 @@ def _result(part: str, method: str, fit: LSFit, fitness_all, x_all: np.ndarray, 
             entry["note"] = ("not identifiable: map keeps its prior (mean 0); its posterior sd "
                              f"equals the prior sd (ratio {post / float(prior_sd[k]):.6f})")
         else:
-            entry["note"] = "not identifiable: lm holds it at 0 and fits the identifiable set"
+            entry["note"] = ("not identifiable: lm holds it at 0 and fits the identifiable set; their standard "
+                             "deviations include its prior sd (what holding it at 0 costs them)")
         held.append(entry)
     warnings = []
     unseen = before.warning()
