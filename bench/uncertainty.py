@@ -50,9 +50,11 @@ def main() -> None:
     k2 = stats.chi2.ppf(0.95, 3)
     body = ("| scenario | targets picked in | robots | targets | coverage of the 95 % ellipsoid | "
             "binomial 95 % interval | per-robot coverage sd | median predicted radius mm | median |error| mm | "
-            "mean FRE mm | robots redrawn (jammed) | seconds |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n")
+            "radius / median |error| | mean FRE mm | robots redrawn (jammed) | seconds |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     verdicts = []
-    for scenario, kind in (("paper", "image"), ("paper", "sagittal"), ("ideal", "image"), ("ideal", "sagittal")):
+    for scenario, kind in (("paper", "image"), ("paper", "sagittal"), ("paper", "base"),
+                           ("ideal", "image"), ("ideal", "sagittal"), ("ideal", "base")):
         t0 = time.perf_counter()
         r = coverage_study(range(10_000, 10_000 + args.robots), scenario=scenario, n_targets=args.targets,
                            targets=kind)
@@ -62,9 +64,11 @@ def main() -> None:
         lo, hi = stats.beta.ppf([0.025, 0.975], inside.sum() + 0.5, n - inside.sum() + 0.5)
         per_robot = [inside[r.robot == i].mean() for i in np.unique(r.robot)]
         fre = r.to_dict()["mean_fre_mm"]
-        where = "registered 3-D image" if kind == "image" else "sagittal image (probe)"
+        where = {"image": "registered 3-D image", "sagittal": "sagittal image (probe)",
+                 "base": "base frame (no image)"}[kind]
         body += (f"| {scenario} | {where} | {len(r.fre_mm)} | {n} | {r.coverage:.1%} | [{lo:.1%}, {hi:.1%}] | "
                  f"{np.std(per_robot):.1%} | {np.median(r.radius_95_mm):.3f} | {np.median(r.error_mm):.3f} | "
+                 f"{np.median(r.radius_95_mm) / np.median(r.error_mm):.1f} | "
                  f"{'—' if fre is None else f'{fre:.3f}'} | {r.redrawn} | {sec:.0f} |\n")
         verdicts.append(f"{scenario}, {where}: {r.coverage:.1%} "
                         f"({'met' if 0.93 <= r.coverage <= 0.97 else 'NOT met'})")

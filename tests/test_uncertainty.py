@@ -228,7 +228,10 @@ def test_image_plane_target_adds_the_probe_covariance_and_its_encoders():
         f = [sagittal_to_base(uv, alpha, t, errors=ProbeErrors.from_array(x0 + sg * step)) for sg in (1, -1)]
         cols.append((f[0] - f[1]) / (2 * h))
     Jp = np.stack(cols, -1)
-    assert np.allclose(b.contributions["probe_manipulator"], Jp @ probe_cov @ Jp.T, rtol=1e-5, atol=1e-10)
+    first = Jp @ probe_cov @ Jp.T
+    # its largest axes are the first-order term's; the rest is second order (below)
+    assert np.allclose(np.linalg.eigvalsh(b.contributions["probe_manipulator"])[-2:], np.linalg.eigvalsh(first)[-2:],
+                       rtol=0.02)
     assert b.sources["probe"] == "given"
     assert any("sagittal image" in a for a in b.assumptions)
     no_image = tip_error_budget(p.joints, s, calibration=SERIAL)
@@ -421,3 +424,36 @@ def test_plan_without_calibration_says_why_its_tip_error_is_large(capsys):
     assert main(["plan", "--target", "5", "5", "-190"]) == 0
     out = capsys.readouterr().out
     assert "why: uncalibrated: the largest term is the bottom stage's manufacturing tolerances" in out
+
+
+def test_the_probe_term_carries_its_second_order_part():
+    """Against an independent Monte Carlo of the exact image-to-base map (kinematics.probe): a
+    probe calibrated from a marker (its axis known to 2 % of the tolerances) whose zero offsets
+    dalpha, ds the marker cannot see stay at their tolerances. The mean-square error of the picked
+    point, its thinnest axis included, where the first-order term alone gives a quarter of it."""
+    from trusbot.kinematics.probe import probe_point
+    sd = ManufacturingTolerances().probe_sd() * np.where(np.isin(np.arange(9), [7, 8]), 1.0, 0.02)
+    probe_cov = np.diag(sd**2)
+    s = ErrorSources({"top": np.zeros((7, 7)), "bottom": np.zeros((7, 7)), "assembly": np.zeros((6, 6)),
+                      "probe": probe_cov}, {"top": 0.0, "bottom": 0.0})
+    uv, alpha, t = np.array([45.0, 52.0]), 0.1, 40.0
+    target = ImageTarget("sagittal", uv, alpha, t)
+    b = tip_error_budget(plan_from_image(uv, "sagittal", alpha, t, calibration=SERIAL).joints, s,
+                         calibration=SERIAL, image_target=target)
+    C = b.contributions["probe_manipulator"]
+    m, x0 = target.in_probe_frame(), SERIAL.probe.as_array()
+    x = x0 + np.random.default_rng(5).normal(0.0, 1.0, (200_000, 9)) * sd
+    d = probe_point(m, alpha, t, errors=x) - probe_point(m, alpha, t, errors=x0)
+    mse = d.T @ d / len(d)
+    w, V = np.linalg.eigh(mse)
+    np.testing.assert_allclose(np.diag(V.T @ C @ V), w, rtol=0.05)
+    first = np.diag(V.T @ (C - b.contributions["probe_manipulator"] + _first_order_probe(target, probe_cov)) @ V)
+    assert first[0] < 0.5 * w[0]  # the first-order term alone misses half the thinnest axis's variance
+
+
+
+def _first_order_probe(target, cov):
+    from trusbot.kinematics.probe import probe_point_jacobian
+    J = probe_point_jacobian(target.in_probe_frame(), target.probe_rotation_rad, target.probe_translation_mm,
+                             errors=SERIAL.probe)
+    return J @ cov @ J.T

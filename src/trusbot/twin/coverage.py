@@ -162,7 +162,7 @@ def calibrate_probe_on_twin(robot: VirtualRobot, calibration: Calibration, marke
 def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int = 10,
                    geometry: RobotGeometry = RobotGeometry(), image_sigma_mm: float = 0.3,
                    stage_protocol=None, max_redraws: int = 20, serial_errors: bool = True,
-                   serial_calibration: bool = True, targets: Literal["image", "sagittal"] = "image",
+                   serial_calibration: bool = True, targets: Literal["image", "sagittal", "base"] = "image",
                    joint_registration: bool = True, serial_in_budget: bool = True):
     """One twin robot through the whole chain; returns per-target arrays and registration figures.
 
@@ -177,10 +177,11 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
         for ``targets="sagittal"``, the probe (:func:`calibrate_probe_on_twin`, a marker mounted
         off its nominal place by ``MARKER_MOUNTING_SD_MM``); without, they stay uncalibrated and
         the budget takes their tolerances.
-    targets : {"image", "sagittal"}
+    targets : {"image", "sagittal", "base"}
         Where the targets are picked: in the registered 3-D image (fiducials, registration),
         or in the probe's sagittal plane at probe joints that show them (the probe's
-        calibration maps them; no registration).
+        calibration maps them; no registration), or given in the base frame (the robot's own
+        error alone, as ``trusbot plan --target``).
     joint_registration : bool
         Give the budget the fiducials' joints (needle-tip fiducials share the robot's
         parameter error, :mod:`trusbot.uncertainty`); False treats the two as independent.
@@ -253,6 +254,12 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
                                            calibration=cal, current=robot.read_joints(),
                                            joint_resolution=robot.resolution(), sources=sources)
                 p, budget = planned.plan, planned.budget
+            elif targets == "base":  # given in the base frame: no image, no registration
+                lesion = true_target
+                planned = plan_with_budget(true_target, geometry=geometry, calibration=cal,
+                                           current=robot.read_joints(), joint_resolution=robot.resolution(),
+                                           sources=sources)
+                p, budget = planned.plan, planned.budget
             else:
                 lesion, p, budget = sagittal_target(robot, true_target, cal, sources, geometry)
         except UnreachableError:
@@ -289,13 +296,17 @@ def sagittal_target(robot: VirtualRobot, near_mm: np.ndarray, cal: Calibration, 
 
 def coverage_study(seeds, **kwargs) -> CoverageResult:
     """:func:`coverage_trial` over several seeds (its ``rng``, one trial each), pooled."""
-    trials = [coverage_trial(int(s), **kwargs) for s in seeds]
+    return _pooled([coverage_trial(int(s), **kwargs) for s in seeds])
+
+
+def _pooled(trials: list[dict]) -> CoverageResult:
+    """The trials' per-target arrays end to end, each target tagged with its trial."""
     return CoverageResult(
         mahalanobis2=np.concatenate([t["mahalanobis2"] for t in trials]),
         radius_95_mm=np.concatenate([t["radius_95_mm"] for t in trials]),
         error_mm=np.concatenate([t["error_mm"] for t in trials]),
         robot=np.concatenate([np.full(t["error_mm"].size, i) for i, t in enumerate(trials)]),
-        fre_mm=[t["fre_mm"] for t in trials], tre_mm=[t["tre_mm"] for t in trials],
+        fre_mm=[t.get("fre_mm", math.nan) for t in trials], tre_mm=[t.get("tre_mm", math.nan) for t in trials],
         redrawn=sum(t["redrawn"] for t in trials), unreachable=sum(t["unreachable"] for t in trials))
 
 
@@ -372,11 +383,4 @@ def _commissionable(truth: Calibration, geometry: RobotGeometry) -> bool:
 
 def uncalibrated_study(seeds, **kwargs) -> CoverageResult:
     """:func:`uncalibrated_trial` over several seeds, pooled (no registration: FRE/TRE NaN)."""
-    trials = [uncalibrated_trial(int(s), **kwargs) for s in seeds]
-    return CoverageResult(
-        mahalanobis2=np.concatenate([t["mahalanobis2"] for t in trials]),
-        radius_95_mm=np.concatenate([t["radius_95_mm"] for t in trials]),
-        error_mm=np.concatenate([t["error_mm"] for t in trials]),
-        robot=np.concatenate([np.full(t["error_mm"].size, i) for i, t in enumerate(trials)]),
-        fre_mm=[math.nan] * len(trials), tre_mm=[math.nan] * len(trials),
-        redrawn=sum(t["redrawn"] for t in trials), unreachable=sum(t["unreachable"] for t in trials))
+    return _pooled([uncalibrated_trial(int(s), **kwargs) for s in seeds])

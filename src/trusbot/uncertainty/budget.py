@@ -371,6 +371,25 @@ def _image_covariance(reg: Registration, W: np.ndarray, parts: dict) -> np.ndarr
     return max(float(r @ r - np.trace(R @ C)) / (3 * n - 6), 0.0) * np.eye(3)
 
 
+def _second_order(jacobian, x0: np.ndarray, C: np.ndarray, h: float = 1e-6) -> np.ndarray:
+    """The second-order part of a point's error covariance (3, 3), mm², for parameters x ~ N(x0, C).
+
+    With f(x0 + δ) ≈ f + J δ + ½ δᵀ H_a δ per component a: Cov[f_a, f_b] = (J C Jᵀ)_ab +
+    ½ tr(H_a C H_b C), and the mean is off by β_a = ½ tr(H_a C); the budget is zero-mean, so β βᵀ
+    is added too (the mean-square error). H by central differences of the analytic ``jacobian``
+    (x ↦ (3, p)), 2p evaluations. It matters where parameters are known only to their tolerances
+    and the lever is long: the probe's zero offsets ``dalpha`` (±0.02 rad) and ``ds`` (±1 mm), which
+    a marker cannot see, put 0.01-0.02 mm on a sagittal target's thinnest axis, five times the
+    first-order 0.004 mm there.
+    """
+    p = x0.size
+    steps = h * np.eye(p)
+    H = np.stack([(jacobian(x0 + steps[i]) - jacobian(x0 - steps[i])) / (2.0 * h) for i in range(p)], axis=-1)
+    HC = H @ C  # (3, p, p): H_a C
+    bias = 0.5 * np.einsum("ajj->a", HC)
+    return 0.5 * np.einsum("ajk,bkj->ab", HC, HC) + np.outer(bias, bias)
+
+
 def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
                      geometry: RobotGeometry = RobotGeometry(), calibration: Calibration | None = None,
                      target_mm: np.ndarray | None = None, image_target: ImageTarget | None = None,
@@ -451,7 +470,9 @@ def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
         m = image_target.in_probe_frame(geometry.probe)
         Jp = probe_point_jacobian(m, image_target.probe_rotation_rad, image_target.probe_translation_mm,
                                   geometry.probe, cal.probe)
-        contrib[Source.PROBE_MANIPULATOR] = _sandwich(Jp, covs["probe"])
+        contrib[Source.PROBE_MANIPULATOR] = _sandwich(Jp, covs["probe"]) + _second_order(
+            lambda x: probe_point_jacobian(m, image_target.probe_rotation_rad, image_target.probe_translation_mm,
+                                           geometry.probe, x), cal.probe.as_array(), covs["probe"])
         included["probe"] = sources.origin.get("probe", "given")
         if sources.joint_resolution is not None:
             # the probe's encoders: ∂point/∂α = ∂/∂dalpha, ∂point/∂s = ∂/∂ds
