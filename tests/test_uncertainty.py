@@ -393,7 +393,7 @@ def test_assumptions_are_filtered_by_topic_not_by_their_words():
 
 
 # ------------------------------------------------------------------ the uncalibrated budget
-from trusbot.kinematics.stage import singularity_margin_rad  # noqa: E402
+from trusbot.kinematics.stage_fk import singularity_margin_rad  # noqa: E402
 from trusbot.params import StageGeometry  # noqa: E402
 from trusbot.uncertainty import workable_stage_prior  # noqa: E402
 

@@ -21,10 +21,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..kinematics.stage import stage_jacobian_errors
+from ..kinematics.stage_fk import stage_jacobian_errors
 from ..paper import TABLE1
 from ..params import StageErrors, StageGeometry
-from .priors import ManufacturingTolerances
+from ..tolerances import ManufacturingTolerances
 
 __all__ = ["InformativeValues", "informative_values", "groups_by_magnitude", "collinearity_index",
            "PAPER_TABLE1"]

@@ -31,7 +31,7 @@ from ..calibration.registration import register
 from ..calibration.two_step import calibration_from_results
 from ..errors import HardwareFault, UnreachableError
 from ..kinematics.probe import base_to_sagittal, probe_joints_for_target
-from ..kinematics.stage import singularity_margin_rad
+from ..kinematics.stage_fk import singularity_margin_rad
 from ..params import AssemblyErrors, Calibration, NeedleErrors, ProbeErrors, RobotGeometry, StageErrors
 from ..randomness import RNGLike, as_generator, seed_from
 from ..uncertainty import (ErrorSources, ImageTarget, mahalanobis2, plan_with_budget, robot_tip_covariance,
