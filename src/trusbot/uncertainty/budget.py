@@ -648,7 +648,7 @@ def largest_uncalibrated_term(joints: np.ndarray, sources: ErrorSources, *,
         return None
     part, radius, moves = best
     order = np.argsort(moves)[::-1][:3]
-    listed = ", ".join(f"δ{names[part][i].removeprefix('d')} {moves[i]:.2g} mm" for i in order)
+    listed = ", ".join(f"δ{names[part][i].removeprefix('d').replace('theta', 'θ')} {moves[i]:.2g} mm" for i in order)
     what = {"top": "the top stage's", "bottom": "the bottom stage's", "assembly": "the assembly's",
             "needle": "the needle driver's"}[part]
     why = ("; near its singular Δ = 2 asin(d1/r) a scissor stage's end moves several mm per mm of "
