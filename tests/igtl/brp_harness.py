@@ -23,6 +23,7 @@ class Watched:
         self.violations = []
 
     geometry = property(lambda self: self._twin.geometry)
+    resolution = property(lambda self: self._twin.drive.resolution())
     homed = property(lambda self: self._twin.homed)
     estop_latched = property(lambda self: self._twin.estop_latched)
     fault = property(lambda self: self._twin.fault)
@@ -65,9 +66,9 @@ class Watched:
 class Rig:
     """Controller + watched twin; ``send`` a message, ``run`` simulated time."""
 
-    def __init__(self, seed=0, twin=None, calibration=None):
+    def __init__(self, seed=0, twin=None, calibration=None, driver=Watched):
         self.twin = twin or VirtualRobot(scenario="ideal", rng=seed)
-        self.driver = Watched(self.twin)
+        self.driver = driver(self.twin)
         self.controller = BRPController(self.driver, calibration=calibration)
         self.last = self.twin.read_joints()
         self.readings = [self.last]
@@ -150,3 +151,13 @@ def ready_to_target(rig, image_from_base=np.eye(4)):
     assert status(rig.cmd("CALIBRATION"), "CALIBRATION").code == Status.OK
     assert status(rig.transform("CLB", image_from_base), "CALIBRATION").code == Status.OK
     assert status(rig.cmd("TARGETING"), "TARGETING").code == Status.OK
+
+
+def moving(seed, target=(10.0, -8.0, -200.0), run_s=0.0, **rig_options):
+    """A rig whose MOVE_TO_TARGET to ``target`` (base frame, mm) has run ``run_s`` simulated s."""
+    rig = Rig(seed=seed, **rig_options)
+    ready_to_target(rig)
+    assert status(rig.target(target), "TARGET").code == Status.OK
+    assert status(rig.cmd("MOVE_TO_TARGET"), "MOVE_TO_TARGET") is None  # the status follows
+    rig.run(run_s)
+    return rig

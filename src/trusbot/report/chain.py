@@ -61,7 +61,7 @@ def run_chain(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeom
     sources = sources_from_calibration(calibration, joint_resolution=robot.drive.resolution(),
                                        registration=reg, fiducial_joints=fiducial_joints(fid))
     # every plan's budget through the one call the CLI and the BRP server make
-    ask: dict[str, Any] = dict(geometry=geometry, calibration=calibration, joint_resolution=robot.resolution(),
+    ask: dict[str, Any] = dict(geometry=geometry, calibration=calibration, joint_resolution=robot.resolution,
                                registration=reg, fiducial_joints=fiducial_joints(fid))
     true_T = image.true_base_from_image
     rows = []

@@ -252,12 +252,12 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
                 lesion = image.true_base(image_point)
                 planned = plan_with_budget(image_mm=image_point, registration=reg, geometry=geometry,
                                            calibration=cal, current=robot.read_joints(),
-                                           joint_resolution=robot.resolution(), sources=sources)
+                                           joint_resolution=robot.resolution, sources=sources)
                 p, budget = planned.plan, planned.budget
             elif targets == "base":  # given in the base frame: no image, no registration
                 lesion = true_target
                 planned = plan_with_budget(true_target, geometry=geometry, calibration=cal,
-                                           current=robot.read_joints(), joint_resolution=robot.resolution(),
+                                           current=robot.read_joints(), joint_resolution=robot.resolution,
                                            sources=sources)
                 p, budget = planned.plan, planned.budget
             else:
@@ -289,7 +289,7 @@ def sagittal_target(robot: VirtualRobot, near_mm: np.ndarray, cal: Calibration, 
     picked = ImageTarget("sagittal", uv, float(read[0]), float(read[1]))
     lesion = robot.true_probe_point(picked.in_probe_frame(geometry.probe))
     planned = plan_with_budget(image_target=picked, geometry=geometry, calibration=cal, current=read,
-                               joint_resolution=robot.resolution(), sources=sources)
+                               joint_resolution=robot.resolution, sources=sources)
     p, budget = planned.plan, planned.budget
     return lesion, p, budget
 
@@ -351,7 +351,7 @@ def uncalibrated_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: 
             for target in targets:
                 try:
                     planned = plan_with_budget(target, geometry=geometry, calibration=nominal,
-                                               current=robot.read_joints(), joint_resolution=robot.resolution(),
+                                               current=robot.read_joints(), joint_resolution=robot.resolution,
                                                sources=sources)
                 except UnreachableError:
                     unreachable += 1

@@ -18,6 +18,12 @@ Rules it keeps, beyond :func:`trusbot.safety.check_move`:
   (inside the joint limits and short of the true singular Δ).
 - A command inside the limits ends inside them: the drive stops at the nearest
   encoder count inside the limits.
+
+Fault hooks at the axis level, for any PLC program that drives these axes (the Python PLC
+of :mod:`trusbot.sim.plc`, the Structured Text one): :meth:`VirtualRobot.inject_fault` (a
+drive fault: motion stops), :meth:`VirtualRobot.break_switch` (a homing switch that never
+trips), :meth:`VirtualRobot.panel_stop` (the machine's own stop button: the axes stop and
+the panel's input :meth:`VirtualRobot.take_panel_stop` is set for the PLC to read).
 """
 
 from __future__ import annotations
@@ -29,8 +35,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..driver import AXIS_SPEEDS
 from ..errors import (ConfigError, DriverError, DriverTimeoutError, EmergencyStopError, HardwareFault,
-                      InterlockError, TrusbotError)
+                      InterlockError, MoveNotArrivedError, TrusbotError)
 from ..kinematics.assembly import needle_axis
 from ..kinematics.needle import needle_tip
 from ..kinematics.probe import probe_point
@@ -79,7 +86,7 @@ class DriveConfig:
     gear_ratio: float = 29.0
     belt_ratio: float = 3.0
     linear_mm_per_count: float = 0.001
-    velocity_limits: tuple[float, ...] = (0.5, 10.0, 0.8, 0.8, 0.8, 0.8, 3.0, 5.0)
+    velocity_limits: tuple[float, ...] = AXIS_SPEEDS
     switch: tuple[float, ...] = (_deg(-10.0), -5.0, _deg(60.0), _deg(100.0), _deg(60.0), _deg(100.0),
                                  _deg(-10.0), 0.0)
     home_offset: tuple[float, ...] = (_deg(10.0), 5.0, _deg(10.0), _deg(10.0), _deg(10.0), _deg(10.0),
@@ -168,8 +175,12 @@ class VirtualRobot:
         self._estop = False
         self._fault: str | None = None
         self._dead_switches: set[int] = set()
+        self._panel_stop = False
+        self._goal: np.ndarray | None = None  # the last commanded move's target, until stopped
         self._moves: list[_Move] = []
         self._true = self.truth  # refined by homing's sub-count phase (see home())
+        self._phase = np.zeros(7)  # that phase: θt1, θt2, θb1, θb2, probe α, probe s, needle s0
+        self._found: set[int] = set()  # joints whose switch a drive-level homing found (switch_found)
         self._approach = np.ones(4)
         self._repeat = {"top": np.zeros(2), "bottom": np.zeros(2)}
         self._q = self._power_up_pose(np.random.default_rng([seed, 2]))
@@ -204,6 +215,11 @@ class VirtualRobot:
         return self._geometry
 
     @property
+    def resolution(self) -> np.ndarray:
+        """One encoder count per joint, rad and mm, (8,) (:meth:`DriveConfig.resolution`)."""
+        return self.drive.resolution()
+
+    @property
     def time_s(self) -> float:
         """The twin's simulated time, s."""
         return self.clock.now()
@@ -236,19 +252,7 @@ class VirtualRobot:
             self._check_fault()
             self._halt()
             self._homed = False
-            phase = self.rng.uniform(0.0, self.drive.disc_rad_per_count, 4)
-            t, b = self.truth.top, self.truth.bottom
-            # the probe's and needle's switches trip within one count too (their own stream, so
-            # the positioner's draws are those of a robot without serial errors)
-            res = self.drive.resolution()
-            serial = self._serial_rng.uniform(0.0, 1.0, 3) * res[[0, 1, _NEEDLE]]
-            p, n = self.truth.probe, self.truth.needle
-            self._true = dataclasses.replace(
-                self.truth,
-                top=dataclasses.replace(t, dtheta1=t.dtheta1 + phase[0], dtheta2=t.dtheta2 + phase[1]),
-                bottom=dataclasses.replace(b, dtheta1=b.dtheta1 + phase[2], dtheta2=b.dtheta2 + phase[3]),
-                probe=dataclasses.replace(p, dalpha=p.dalpha + serial[0], ds=p.ds + serial[1]),
-                needle=dataclasses.replace(n, ds0=n.ds0 + serial[2]))
+            self._draw_homing_phase(range(8))
             q, t0 = self._q.copy(), self.time_s
             switch, home = self.drive.switch_joints(), self._quantize(self.drive.home_joints())
             for group in _HOMING_GROUPS:
@@ -278,6 +282,30 @@ class VirtualRobot:
                 if not self._homed:
                     raise DriverError("homing was stopped before it ended: the robot is not homed")
 
+    def _draw_homing_phase(self, joints) -> None:
+        """Where within one count the switches of ``joints`` trip at this homing: the truth it leaves.
+
+        The true disc switch lies δθ from its CAD angle (the error the calibration identifies)
+        and trips at a sub-count phase; so do the probe's and the needle's (their own stream, so
+        the positioner's draws are those of a robot without serial errors). All seven phases
+        are drawn; those of ``joints`` are kept.
+        """
+        phase = self.rng.uniform(0.0, self.drive.disc_rad_per_count, 4)
+        res = self.drive.resolution()
+        serial = self._serial_rng.uniform(0.0, 1.0, 3) * res[[0, 1, _NEEDLE]]
+        joints = set(joints)
+        for k, j in enumerate((*_DISCS, 0, 1, _NEEDLE)):
+            if j in joints:
+                self._phase[k] = (*phase, *serial)[k]
+        ph = self._phase
+        t, b, p, n = self.truth.top, self.truth.bottom, self.truth.probe, self.truth.needle
+        self._true = dataclasses.replace(
+            self.truth,
+            top=dataclasses.replace(t, dtheta1=t.dtheta1 + ph[0], dtheta2=t.dtheta2 + ph[1]),
+            bottom=dataclasses.replace(b, dtheta1=b.dtheta1 + ph[2], dtheta2=b.dtheta2 + ph[3]),
+            probe=dataclasses.replace(p, dalpha=p.dalpha + ph[4], ds=p.ds + ph[5]),
+            needle=dataclasses.replace(n, ds0=n.ds0 + ph[6]))
+
     def move_joints(self, target: np.ndarray, *, wait: bool = True) -> float:
         with self._lock:
             if self._estop:
@@ -293,6 +321,7 @@ class VirtualRobot:
             self._check_true_mechanism(goal)
             duration = self._duration(self._q, goal)
             self._moves.append(_Move(self._q.copy(), goal, self.time_s, duration))
+            self._goal = goal
         if wait:
             self.wait()
             self._check_arrived(goal)
@@ -306,7 +335,8 @@ class VirtualRobot:
             q = self.read_joints()
             if not np.array_equal(q, goal):
                 off = [JOINT_NAMES[i] for i in np.flatnonzero(q != goal)]
-                raise DriverError(f"the move was stopped before its target ({', '.join(off)} short of it)")
+                raise MoveNotArrivedError(f"the move was stopped before its target ({', '.join(off)} "
+                                          "short of it)", cause="stopped")
 
     def _check_unhomed_retraction(self, current: np.ndarray, target: np.ndarray) -> None:
         """Before homing only a needle-only retraction may move (a needle left in at a stop)."""
@@ -315,10 +345,6 @@ class VirtualRobot:
             what = f"{', '.join(others)} would move" if others else "the needle would advance"
             raise InterlockError(f"the robot is not homed: call home() first ({what}; only a "
                                  "needle-only retraction is allowed before homing)")
-
-    def resolution(self) -> np.ndarray:
-        """One encoder count of each joint, shape (8,), rad or mm (as the ADS driver reports its PLC's)."""
-        return self.drive.resolution()
 
     def read_joints(self) -> np.ndarray:
         with self._lock:
@@ -368,6 +394,15 @@ class VirtualRobot:
         with self._lock:
             self._finish_if_done()
             self._check_fault()
+            goal = self._goal
+        if goal is not None and not self.is_moving():
+            self._goal = None  # told once
+            self._check_arrived(goal)  # a move that ended short (the panel's stop) did not arrive
+
+    def motion_end_s(self) -> float | None:
+        """Simulated time at which all present motion (every homing segment) ends; None when still."""
+        with self._lock:
+            return self._end_time()
 
     def _end_time(self) -> float | None:
         self._finish_if_done()
@@ -380,6 +415,7 @@ class VirtualRobot:
         """Stop where the robot is now; an unfinished homing leaves it not homed."""
         with self._lock:
             self._halt()
+            self._goal = None
 
     def _halt(self) -> None:
         q = self.read_joints()
@@ -389,14 +425,18 @@ class VirtualRobot:
     def emergency_stop(self) -> None:
         with self._lock:
             self._halt()
+            self._goal = None
             self._estop = True
 
     def reset(self) -> None:
         with self._lock:
             self._halt()
+            self._goal = None
+            self._panel_stop = False
             self._estop = False
             self._fault = None
             self._homed = False
+            self._found.clear()
 
     def close(self) -> None:
         """Nothing to release: the twin lives in this process."""
@@ -425,6 +465,20 @@ class VirtualRobot:
             self._halt()
             self._fault = message
 
+    def panel_stop(self) -> None:
+        """The machine's own stop button: the axes stop where they are (an unfinished homing
+        leaves the robot not homed), and the panel's input stays set until the PLC reads it
+        (:meth:`take_panel_stop`). Not a fault: new moves are allowed."""
+        with self._lock:
+            self._halt()
+            self._panel_stop = True
+
+    def take_panel_stop(self) -> bool:
+        """Whether the panel's stop was pressed since the last call (the PLC's input, read once)."""
+        with self._lock:
+            pressed, self._panel_stop = self._panel_stop, False
+            return pressed
+
     def break_switch(self, joint: int | str) -> None:
         """Simulate a homing switch that never trips: homing then ends in a fault."""
         i = JOINT_NAMES.index(joint) if isinstance(joint, str) else int(joint)
@@ -435,6 +489,66 @@ class VirtualRobot:
     def repair_switches(self) -> None:
         """Undo :meth:`break_switch`: every homing switch trips again."""
         self._dead_switches.clear()
+
+    # ------------------------------------------------------------------ the drives (a controller's view)
+    def drive_to(self, target: np.ndarray, duration_s: float) -> np.ndarray:
+        """Drive the joints from where they are to ``target`` in ``duration_s``: the axes' drives.
+
+        What a motion controller (an NC) makes the drives do: a straight line in joint space,
+        every axis arriving together, stopping at the encoder counts :meth:`_quantize_inside`
+        gives. None of the robot's rules is checked here (joint limits, the needle interlock,
+        homing: they are the controller's); only the mechanism's own: a stage cannot pass its
+        true singular Δ.
+
+        Parameters
+        ----------
+        target : array_like, shape (8,), rad|mm
+        duration_s : float
+            Simulated seconds.
+
+        Returns
+        -------
+        numpy.ndarray, shape (8,)
+            The encoder positions the drives stop at.
+
+        Raises
+        ------
+        HardwareFault
+            A non-finite target, or a stage that would jam.
+        """
+        with self._lock:
+            target = np.asarray(target, float).reshape(8)
+            if not np.all(np.isfinite(target)):
+                raise HardwareFault(f"drive target {target.tolist()} is not finite")
+            self._halt()
+            goal = self._quantize_inside(target)
+            self._check_true_mechanism(goal)
+            self._moves.append(_Move(self._q.copy(), goal, self.time_s, max(0.0, float(duration_s))))
+            return goal
+
+    def switch_trips(self, joint: int) -> bool:
+        """Whether the homing switch of ``joint`` (0..7) trips (:meth:`break_switch` breaks one)."""
+        return int(joint) not in self._dead_switches
+
+    def switch_found(self, joints) -> None:
+        """A drive-level homing found the switches of ``joints`` (0..7) at their present position.
+
+        Draws their trip phase (the truth this homing leaves, as :meth:`home`); once all eight
+        have been found since :meth:`reset` the robot is :attr:`homed`.
+        """
+        with self._lock:
+            joints = [int(j) for j in joints]
+            self._draw_homing_phase(joints)
+            self._found.update(joints)
+            if len(self._found) == 8 and not self._homed:
+                self._homed = True
+                self._approach = np.ones(4)  # discs arrive at their switches turning forwards
+
+    def forget_home(self, joint: int) -> None:
+        """The controller forgot the home of ``joint`` (0..7): the robot is not homed."""
+        with self._lock:
+            self._found.discard(int(joint))
+            self._homed = False
 
     def _check_fault(self) -> None:
         if self._fault is not None:
