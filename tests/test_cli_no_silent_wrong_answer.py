@@ -68,9 +68,11 @@ def test_verify_with_only_the_top_stage_warns_and_says_so_in_json(tmp_path, caps
     data = tmp_path / "v.csv"
     write_assembly_csv(data, ideal.verification)
     cal = _cal(tmp_path, {"stages": {"top": ideal.truth.top.as_dict()}})
-    assert main(["verify", str(data), "--params", cal, "--json"]) == 0
+    # the top stage alone corrects the needle line worse than no calibration: said, exit 2
+    assert main(["verify", str(data), "--params", cal, "--json"]) == 2
     out = capsys.readouterr()
     assert "warning" in out.err and "has no stages.bottom, assembly" in out.err
+    assert "the calibrated model is worse than the original" in out.err
     doc = json.loads(out.out)
     assert doc["calibration"]["path"] == cal
     assert doc["calibration"]["missing_needed"] == ["stages.bottom", "assembly"]
@@ -89,14 +91,17 @@ def test_plan_names_its_calibration(tmp_path, capsys):
     assert "warning" in out.err
 
 
-def test_calibrate_assembly_warns_about_missing_stages(tmp_path, capsys, ideal):
+def test_calibrate_assembly_refuses_params_without_both_stages(tmp_path, capsys, ideal):
+    # it used to fit, write --out and exit 0, warning only afterwards
     data = tmp_path / "a.csv"
     write_assembly_csv(data, ideal.assembly)
     cal = _cal(tmp_path, {"stages": {"top": ideal.truth.top.as_dict()}})
-    assert main(["calibrate", "assembly", str(data), "--params", cal, "--method", "lm", "--json"]) == 0
+    out_file = tmp_path / "out.json"
+    assert main(["calibrate", "assembly", str(data), "--params", cal, "--method", "lm",
+                 "--out", str(out_file), "--json"]) == 2
     out = capsys.readouterr()
-    assert "has no stages.bottom" in out.err
-    assert json.loads(out.out)["inputs"]["stages_from"]["missing_needed"] == ["stages.bottom"]
+    assert "has no stages.bottom" in out.err and "Traceback" not in out.err
+    assert out.out == "" and not out_file.exists()
 
 
 # ----------------------------------------------------------------- item 9
@@ -196,9 +201,10 @@ def test_verify_after_calibrating_only_the_top_stage_warns(tmp_path, capsys, ide
     doc = json.loads(cal.read_text())
     assert list(doc["stages"]) == ["top"] and "assembly" not in doc
     capsys.readouterr()
-    assert main(["verify", str(ver), "--params", str(cal), "--json"]) == 0
+    assert main(["verify", str(ver), "--params", str(cal), "--json"]) == 2  # worse than nominal: said
     out = capsys.readouterr()
     assert "has no stages.bottom, assembly" in out.err
+    assert "worse than the original at z = -140, -200 mm" in out.err and "lacks stages.bottom, assembly" in out.err
     assert json.loads(out.out)["calibration"]["missing_needed"] == ["stages.bottom", "assembly"]
 
 

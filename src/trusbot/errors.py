@@ -17,6 +17,7 @@ __all__ = [
     "OutputFileError",
     "ConfigError",
     "ShapeError",
+    "OtherRobotError",
     "InterlockError",
     "EmergencyStopError",
     "HardwareFault",
@@ -133,6 +134,23 @@ class ConfigError(TrusbotError):
 
 class ShapeError(ConfigError):
     """An array argument has the wrong shape (joints without a last axis of 2, 4 or 8, ...)."""
+
+
+class OtherRobotError(ConfigError):
+    """A calibration made for another robot than the one in use (DESIGN.md §9).
+
+    Attributes
+    ----------
+    calibration_robot : str
+        The robot id written in the calibration file's provenance.
+    robot : str
+        The robot id in use (``--robot-id`` or ``[robot] id`` of the geometry file).
+    """
+
+    def __init__(self, message: str, *, calibration_robot: str, robot: str) -> None:
+        super().__init__(message)
+        self.calibration_robot = calibration_robot
+        self.robot = robot
 
 
 class InterlockError(TrusbotError):

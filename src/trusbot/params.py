@@ -461,7 +461,8 @@ class RobotGeometry:
         ``[probe]`` (``axis_x_mm``, ``axis_y_mm``, ``tip_z_mm``, ``sagittal_offset_mm``,
         ``transverse_offset_mm``, ``rotation_min_deg``, ``rotation_max_deg``,
         ``translation_min_mm``, ``translation_max_mm``), ``[planning]``
-        (``max_tilt_deg``, ``insertion_plane_z_mm``, ``min_singularity_margin_deg``).
+        (``max_tilt_deg``, ``insertion_plane_z_mm``, ``min_singularity_margin_deg``), and
+        ``[robot]`` ``id``, the robot's name (not geometry: :func:`trusbot.io.config_robot_id`).
         """
         from .io.reading import load_toml
         path = Path(path)
@@ -480,8 +481,10 @@ class RobotGeometry:
             "planning": {"max_tilt_deg", "insertion_plane_z_mm", "min_singularity_margin_deg"},
         }
         for section, body in data.items():
+            if section == "robot":  # [robot] id: the robot's name, read by trusbot.io.provenance
+                continue
             if section not in known:
-                raise DataFileError(source, f"unknown section [{section}]; known: {', '.join(known)}")
+                raise DataFileError(source, f"unknown section [{section}]; known: {', '.join([*known, 'robot'])}")
             if not isinstance(body, dict):
                 raise DataFileError(source, f"[{section}] must be a table")
             for key, value in body.items():

@@ -78,6 +78,14 @@ def test_demo_calibration_file_is_usable_with_params(demo, capsys):
     cal = read_calibration(out / "calibration.json")
     assert cal.assembly.dz_b == pytest.approx(-4.85, abs=0.5)
     assert main(["plan", "--target", "0", "5", "-180", "--params", str(out / "calibration.json")]) == 0
+    # its provenance names the report's own data files by their hashes (computed here)
+    import hashlib
+    prov = json.loads((out / "calibration.json").read_text())["provenance"]
+    assert [d["path"] for d in prov["data"]] == [f"data/{n}.csv" for n in
+                                                 ("top_stage", "bottom_stage", "assembly", "probe", "needle")]
+    for d in prov["data"]:
+        assert d["sha256"] == hashlib.sha256((out / d["path"]).read_bytes()).hexdigest()
+        assert d["tag"].startswith("# trusbot: kind=")
 
 
 def _numbers(r):

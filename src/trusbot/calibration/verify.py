@@ -112,10 +112,15 @@ class VerificationResult:
         return [ErrorGroup(label, self.original_each_mm[plane][sel], self.modified_each_mm[plane][sel])
                 for label, sel in selections if sel.any()]
 
+    @property
+    def worse_z_mm(self) -> list[float]:
+        """The planes (mm) where the calibrated model's mean error exceeds the original's."""
+        return [z for z, a, b in zip(self.z_mm, self.original_error_mm, self.modified_error_mm) if b > a]
+
     def to_dict(self) -> dict:
         return {"z_mm": self.z_mm, "original_error_mm": self.original_error_mm,
                 "modified_error_mm": self.modified_error_mm, "reduction": self.reduction,
-                "n_poses": int(self.measured_mm.shape[1])}
+                "n_poses": int(self.measured_mm.shape[1]), "worse_z_mm": self.worse_z_mm}
 
 
 def verify(data: AssemblyData, calibration: Calibration, geometry: RobotGeometry = RobotGeometry(),

@@ -23,7 +23,7 @@ if TYPE_CHECKING:
 __all__ = ["EXIT_OK", "EXIT_INTERNAL", "EXIT_BAD_INPUT", "EXIT_UNREACHABLE", "EXIT_INTERRUPTED",
            "Handler", "Commands", "add_command", "add_group", "geometry", "calibration",
            "print_json", "Progress", "configure_logging", "SEED_MAX", "seed", "port", "number",
-           "check_files", "load_params", "calibration_used"]
+           "check_files", "load_params", "calibration_used", "robot_id", "provenance"]
 
 EXIT_OK, EXIT_INTERNAL, EXIT_BAD_INPUT, EXIT_UNREACHABLE = 0, 1, 2, 3
 #: 128 + SIGINT, as shells report a command ended by Ctrl-C.
@@ -39,6 +39,11 @@ def _common_options() -> argparse.ArgumentParser:
     # SUPPRESS: a --config given before the command is kept unless repeated after it.
     p = argparse.ArgumentParser(add_help=False)
     p.add_argument("--config", metavar="GEOMETRY.toml", default=argparse.SUPPRESS, help=_CONFIG_HELP)
+    p.add_argument("--robot-id", metavar="NAME", default=argparse.SUPPRESS,
+                   help="the robot's name (default: [robot] id of --config): written into the "
+                   "calibrations made, checked against those used")
+    p.add_argument("--allow-other-robot", action="store_true", default=argparse.SUPPRESS,
+                   help="use a --params calibration made for another robot id")
     return p
 
 
@@ -183,9 +188,13 @@ def check_files(args: argparse.Namespace, *, outputs: Mapping[str, str | None] =
 
 
 def geometry(args: argparse.Namespace) -> RobotGeometry:
-    """The geometry of ``--config``, or the design geometry."""
+    """The geometry of ``--config``, or the design geometry (its ``[robot] id`` checked too)."""
     from ..params import RobotGeometry
-    return RobotGeometry.from_toml(args.config) if args.config is not None else RobotGeometry()
+    if args.config is None:
+        return RobotGeometry()
+    robot = RobotGeometry.from_toml(args.config)
+    robot_id(args)
+    return robot
 
 
 def calibration(path: str | None) -> Calibration:
@@ -210,10 +219,41 @@ def simulation_robot(args: argparse.Namespace, experiment: str):
                            scenario=args.scenario, **options)
 
 
-def load_params(path: str | None, robot: RobotGeometry) -> LoadedCalibration:
-    """The calibration of ``--params`` with its :class:`~trusbot.io.CalibrationSource`."""
-    from ..io import load_calibration
-    return load_calibration(path, robot)
+def robot_id(args: argparse.Namespace) -> str | None:
+    """The robot in use: ``--robot-id``, else ``[robot] id`` of ``--config``, else None (unknown)."""
+    from ..io import check_robot_id, config_robot_id
+    given = getattr(args, "robot_id", None)
+    if given is not None:
+        return check_robot_id(given)
+    return config_robot_id(getattr(args, "config", None))
+
+
+def load_params(path: str | None, robot: RobotGeometry,
+                args: argparse.Namespace | None = None) -> LoadedCalibration:
+    """The calibration of ``--params`` with its :class:`~trusbot.io.CalibrationSource`.
+
+    With ``args``, a calibration of another robot id than :func:`robot_id`'s is refused
+    (:class:`~trusbot.errors.OtherRobotError`) unless ``--allow-other-robot``.
+    """
+    from ..io import check_robot, load_calibration
+    loaded = load_calibration(path, robot)
+    if args is not None and path is not None:
+        check_robot(loaded.source.robot_id, robot_id(args), path,
+                    allow_other=getattr(args, "allow_other_robot", False))
+    return loaded
+
+
+def provenance(args: argparse.Namespace, robot: RobotGeometry, data_files: Sequence[str],
+               started_from: LoadedCalibration | None = None):
+    """The :class:`~trusbot.io.Provenance` of a calibration a command writes from ``data_files``.
+
+    ``started_from``: the ``--params`` calibration it began with (None or nominal: none).
+    """
+    from ..io import Provenance
+    parent = started_from.source if started_from is not None and not started_from.source.is_nominal else None
+    return Provenance.create(robot_id=robot_id(args), geometry=robot, data_files=tuple(data_files),
+                             started_from=None if parent is None else parent.path,
+                             parent=None if parent is None else parent.provenance)
 
 
 def calibration_used(loaded: LoadedCalibration, needed: Sequence[str], what: str) -> dict:

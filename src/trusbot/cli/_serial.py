@@ -14,6 +14,7 @@ from pathlib import Path
 
 from ..errors import TrusbotError
 from ._common import (EXIT_OK, add_command, calibration_used, check_files, geometry, load_params, number, print_json,
+                      provenance,
                       simulation_robot)
 
 __all__ = ["add_simulate_serial", "add_calibrate_serial"]
@@ -141,7 +142,7 @@ def _cmd_calibrate_probe(args: argparse.Namespace) -> int:
     check_files(args, outputs={"--out": args.out}, inputs={"CSV": args.csv, "--params": args.params})
     robot = geometry(args)
     data = read_probe_csv(args.csv, geometry=robot)
-    loaded = load_params(args.params, robot)
+    loaded = load_params(args.params, robot, args)
     marker, marker_source = _marker_from(args, data.tags)
     result = calibrate_probe(data, args.method, geometry=robot, marker_mm=marker, options=_options(args))
     inputs = {"csv": args.csv, "file_tags": data.tags, "marker_nominal_mm": list(marker),
@@ -160,7 +161,7 @@ def _cmd_calibrate_needle(args: argparse.Namespace) -> int:
                            "and assembly, from 'calibrate stage' and 'calibrate assembly'): they give "
                            "T1 and T2 for a file without the measured guide line (ins_x_mm ... guide_z_mm "
                            "columns, which 'simulate needle' writes)")
-    loaded = load_params(args.params, robot)
+    loaded = load_params(args.params, robot, args)
     result = calibrate_needle(data, loaded.calibration, args.method, geometry=robot, options=_options(args))
     if result.reference == "guide":
         reference = f"measured guide line ({result.guide_poses} poses: T2 and the guide point, needle retracted)"
@@ -175,7 +176,9 @@ def _report(args: argparse.Namespace, result, loaded, needed: list[str], inputs:
     from ..io import write_calibration
     used = calibration_used(loaded, needed, f"calibrate {result.part}")
     if args.out:
-        write_calibration(args.out, with_result(loaded.calibration, result.part, result), geometry(args))
+        robot = geometry(args)
+        write_calibration(args.out, with_result(loaded.calibration, result.part, result), robot,
+                          provenance=provenance(args, robot, [args.csv], loaded))
     doc = result.to_dict()
     doc["inputs"] = inputs
     doc["calibration"] = used

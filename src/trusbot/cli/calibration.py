@@ -10,8 +10,8 @@ import sys
 from ..errors import TrusbotError
 from ..calibration import METHODS
 from ..params import STAGE_NAMES
-from ._common import (EXIT_OK, Progress, add_command, add_group, calibration_used, check_files,
-                      geometry, load_params, print_json, seed)
+from ._common import (EXIT_BAD_INPUT, EXIT_OK, Progress, add_command, add_group, calibration_used, check_files,
+                      geometry, load_params, print_json, provenance, seed)
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -97,13 +97,13 @@ def _cmd_calibrate_stage(args: argparse.Namespace) -> int:
     progress = _progress(args)
     try:
         data = read_stage_csv(args.csv, geometry=robot.stage(args.stage), stage=args.stage)
-        base = load_params(args.params, robot).calibration
+        loaded = load_params(args.params, robot, args)
         result = calibrate_stage(data, args.method, geometry=robot.stage(args.stage),
                                  rng=args.seed, options=_options(args), progress=progress)
     finally:
         progress.close()
-    return _report(args, result, with_result(base, args.stage, result),
-                   {"csv": args.csv, "stage": args.stage, "file_tags": data.tags})
+    return _report(args, result, with_result(loaded.calibration, args.stage, result),
+                   {"csv": args.csv, "stage": args.stage, "file_tags": data.tags}, loaded)
 
 
 def _cmd_calibrate_assembly(args: argparse.Namespace) -> int:
@@ -116,7 +116,12 @@ def _cmd_calibrate_assembly(args: argparse.Namespace) -> int:
     robot = geometry(args)
     progress = _progress(args)
     try:
-        loaded = load_params(args.params, robot)
+        loaded = load_params(args.params, robot, args)
+        absent = [p for p in ("stages.top", "stages.bottom") if p not in loaded.source.present]
+        if absent:
+            raise TrusbotError(f"calibrate assembly: --params {args.params} has no {' and no '.join(absent)}; "
+                               "the assembly offsets are fitted given both stages' errors (make them "
+                               "with 'calibrate stage' for each stage, the second with --params the first)")
         used = calibration_used(loaded, ["stages.top", "stages.bottom"], "calibrate assembly")
         stages = loaded.calibration
         data = read_assembly_csv(args.csv, geometry=robot)
@@ -125,14 +130,15 @@ def _cmd_calibrate_assembly(args: argparse.Namespace) -> int:
     finally:
         progress.close()
     return _report(args, result, with_result(stages, "assembly", result),
-                   {"csv": args.csv, "stages_from": used, "file_tags": data.tags})
+                   {"csv": args.csv, "stages_from": used, "file_tags": data.tags}, loaded)
 
 
-def _report(args: argparse.Namespace, result, cal, inputs: dict) -> int:
+def _report(args: argparse.Namespace, result, cal, inputs: dict, started_from) -> int:
     from ..io import write_calibration
     from ..params import StageErrors
     if args.out:
-        write_calibration(args.out, cal, geometry(args))
+        robot = geometry(args)
+        write_calibration(args.out, cal, robot, provenance=provenance(args, robot, [args.csv], started_from))
     doc = result.to_dict()
     doc["inputs"] = inputs
     if args.json:
@@ -164,7 +170,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
                 inputs={"CSV": args.csv, "--params": args.params}, figures=("--figure",))
     robot = geometry(args)
     data = read_assembly_csv(args.csv, geometry=robot)
-    loaded = load_params(args.params, robot)
+    loaded = load_params(args.params, robot, args)
     used = calibration_used(loaded, ["stages.top", "stages.bottom", "assembly"], "verify")
     result = verify(data, loaded.calibration, robot)
     if args.figure:
@@ -180,4 +186,12 @@ def _cmd_verify(args: argparse.Namespace) -> int:
         for z, a, b, c in zip(doc["z_mm"], doc["original_error_mm"], doc["modified_error_mm"],
                               doc["reduction"]):
             print(f"{z:8.1f}{a:15.4f}{b:15.4f}{100 * c:10.1f}%")
+    if result.worse_z_mm:
+        where = ", ".join(f"{z:g}" for z in result.worse_z_mm)
+        missing = loaded.source.missing(["stages.top", "stages.bottom", "assembly"])
+        why = (f"{args.params} lacks {', '.join(missing)} (counted as zero)" if missing else
+               f"is {args.params} a calibration of the robot that measured {args.csv}?")
+        print(f"trusbot: the calibrated model is worse than the original at z = {where} mm; {why}",
+              file=sys.stderr)
+        return EXIT_BAD_INPUT
     return EXIT_OK

@@ -81,7 +81,7 @@ def _cmd_fk(args: argparse.Namespace) -> int:
                                "so rename or remove it first")
     robot = geometry(args)
     stage_geometry = robot.stage(args.stage)
-    loaded = load_params(args.params, robot)
+    loaded = load_params(args.params, robot, args)
     part = f"stages.{args.stage}"
     calibration_used(loaded, [part], "fk")
     q = np.column_stack([table.numbers["theta1_rad"], table.numbers["theta2_rad"]])
@@ -121,7 +121,7 @@ def _cmd_ik(args: argparse.Namespace) -> int:
                                "so rename or remove it first")
     robot = geometry(args)
     stage_geometry = robot.stage(args.stage)
-    loaded = load_params(args.params, robot)
+    loaded = load_params(args.params, robot, args)
     calibration_used(loaded, [f"stages.{args.stage}"], "ik")
     errors = loaded.calibration.stage(args.stage)
     p = np.column_stack([table.numbers["x_mm"], table.numbers["y_mm"]])
@@ -146,7 +146,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
     from ..planning import plan, plan_from_image
     check_files(args, inputs={"--params": args.params})
     robot = geometry(args)
-    loaded = load_params(args.params, robot)
+    loaded = load_params(args.params, robot, args)
     # the needle driver always; the probe manipulator when the target is picked in its image planes
     needed = ["stages.top", "stages.bottom", "assembly", "needle"]
     if args.sagittal is not None or args.transverse is not None:

@@ -64,7 +64,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     else:
         robot = VirtualRobot(robot_geometry, scenario=args.scenario, rng=args.seed,
                              clock=WallClock(speed=args.speed))
-    loaded = load_params(args.params, robot_geometry)
+    loaded = load_params(args.params, robot_geometry, args)
     calibration_used(loaded, ["stages.top", "stages.bottom", "assembly"], "serve (planning)")
     print(f"trusbot serve: plans with {loaded.source.describe()}", file=sys.stderr)
     if record is not None:

@@ -11,6 +11,8 @@ from .measurements import (ASSEMBLY_COLUMNS, NEEDLE_COLUMNS, PROBE_COLUMNS, STAG
                            read_needle_csv, read_probe_csv, read_stage_csv, read_table,
                            write_assembly_csv, write_needle_csv, write_probe_csv, write_stage_csv,
                            write_table)
+from .provenance import (DataRecord, Provenance, check_robot, check_robot_id, config_robot_id, data_record,
+                         geometry_sha256)
 from .protocol_file import StagePoses, read_stage_poses, stage_pose_columns
 
 __all__ = [
@@ -23,5 +25,7 @@ __all__ = [
     "PROBE_COLUMNS", "NEEDLE_COLUMNS", "ProbeData", "NeedleData", "read_probe_csv", "read_needle_csv",
     "write_probe_csv", "write_needle_csv",
     "StagePoses", "read_stage_poses", "stage_pose_columns",
+    "Provenance", "DataRecord", "data_record", "geometry_sha256", "config_robot_id", "check_robot_id",
+    "check_robot",
     "FIDUCIAL_COLUMNS", "FiducialData", "read_fiducials_csv", "write_fiducials_csv",
 ]

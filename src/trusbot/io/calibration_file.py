@@ -6,7 +6,10 @@
 :class:`~trusbot.params.NeedleErrors`, are optional: files written before them load
 unchanged, their serial parts zero). Missing parts mean zero; unknown
 parameter names, non-numbers and other schemas are refused; extra top-level keys
-(method, std, created, data hash) are kept in ``Calibration.meta``.
+(method, std, ...) are kept in ``Calibration.meta``. ``provenance``
+(:class:`~trusbot.io.provenance.Provenance`: robot id, date, trusbot's version, the
+geometry's hash, the data files' SHA-256 and tag lines, the calibrations it started from) is
+written into every file; a file without it still loads, its robot unknown.
 
 Every value is checked for physical plausibility on read and on write
 (:func:`trusbot.tolerances.check_calibration`: 10 × the manufacturing tolerance,
@@ -27,6 +30,7 @@ from ..errors import ConfigError, DataFileError
 from ..params import STAGE_NAMES, AssemblyErrors, Calibration, NeedleErrors, ProbeErrors, RobotGeometry, StageErrors
 from ..tolerances import check_calibration
 from .atomic import write_text_atomic
+from .provenance import Provenance
 from .reading import load_json
 
 __all__ = ["SCHEMA", "read_calibration", "write_calibration", "calibration_from_dict",
@@ -90,7 +94,9 @@ def _parse(data: Any, source: str, geometry: RobotGeometry
     present = tuple(part for part, (body, _) in bodies.items() if body)
     partial = {part: tuple(n for n in names if n not in body)
                for part, (body, names) in bodies.items() if body and any(n not in body for n in names)}
-    return calibration, CalibrationSource(path=source, present=present, partial=partial)
+    provenance = Provenance.from_dict(data["provenance"], source) if "provenance" in data else None
+    return calibration, CalibrationSource(path=source, present=present, partial=partial,
+                                          provenance=provenance)
 
 
 @dataclass(frozen=True)
@@ -106,6 +112,8 @@ class CalibrationSource:
         ``"assembly"``, ``"probe"``, ``"needle"``).
     partial : dict of str to tuple of str
         For a present part, the parameters it lacks (they are zero).
+    provenance : Provenance or None
+        The file's provenance; None for the nominal model and for files written before it.
 
     Examples
     --------
@@ -121,6 +129,7 @@ class CalibrationSource:
     path: str | None
     present: tuple[str, ...] = ()
     partial: dict = field(default_factory=dict)
+    provenance: Provenance | None = None
 
     PARTS: ClassVar[tuple[str, ...]] = ("stages.top", "stages.bottom", "assembly", "probe", "needle")
 
@@ -162,12 +171,18 @@ class CalibrationSource:
         return (f"{self.path} {'; '.join(items)}: {what} counts the missing values as zero "
                 "(the nominal model there)")
 
+    @property
+    def robot_id(self) -> str | None:
+        """The robot the file calibrates; None when unknown (no provenance, or no id given)."""
+        return None if self.provenance is None else self.provenance.robot_id
+
     def describe(self) -> str:
-        """One line naming the calibration, its parts and what defaulted to zero."""
+        """One line naming the calibration, its robot, its parts and what defaulted to zero."""
         if self.is_nominal:
             return "nominal model (no calibration file: all errors zero)"
         parts = ", ".join(self.present) or "no parts"
-        out = f"{self.path} ({parts}"
+        made = self.provenance.describe() if self.provenance else "unknown robot (a file without provenance)"
+        out = f"{self.path} ({made}; {parts}"
         if self.defaulted:
             out += f"; zero: {', '.join(self.defaulted)}"
         if self.partial:
@@ -177,6 +192,8 @@ class CalibrationSource:
     def to_dict(self, needed: Iterable[str] | None = None) -> dict[str, Any]:
         """JSON form; with ``needed``, also ``missing_needed`` (the parts counted as zero)."""
         doc: dict[str, Any] = {"path": self.path, "nominal": self.is_nominal,
+                               "robot_id": self.robot_id,
+                               "provenance": None if self.provenance is None else self.provenance.to_dict(),
                                "present": list(self.present),
                                "defaulted_to_zero": [] if self.is_nominal else list(self.defaulted),
                                "partial": {k: list(v) for k, v in self.partial.items()}}
@@ -247,8 +264,17 @@ def calibration_to_dict(calibration: Calibration) -> dict[str, Any]:
 
 
 def write_calibration(path: str | Path, calibration: Calibration,
-                      geometry: RobotGeometry = RobotGeometry()) -> None:
-    """Write a calibration file atomically.
+                      geometry: RobotGeometry = RobotGeometry(), *,
+                      provenance: Provenance | None = None) -> None:
+    """Write a calibration file atomically, with its provenance.
+
+    Parameters
+    ----------
+    path, calibration, geometry : the file, what it holds, the geometry the errors modify
+    provenance : Provenance, optional
+        Where it came from (:meth:`Provenance.create`). Without it the file says only what is
+        known here: now, this version, the geometry's hash and the robot id of the provenance
+        ``calibration.meta`` carries (if any); no data files, no chain.
 
     Raises
     ------
@@ -256,4 +282,10 @@ def write_calibration(path: str | Path, calibration: Calibration,
         If a value is beyond its plausibility bound: such a file would be refused on read.
     """
     check_calibration(calibration, geometry, source=f"{path} (not written)")
-    write_text_atomic(path, json.dumps(calibration_to_dict(calibration), indent=2) + "\n")
+    if provenance is None:
+        old = calibration.meta.get("provenance")
+        robot_id = old.get("robot_id") if isinstance(old, dict) else None
+        provenance = Provenance.create(robot_id=robot_id, geometry=geometry)
+    doc = calibration_to_dict(calibration)
+    doc["provenance"] = provenance.to_dict()
+    write_text_atomic(path, json.dumps(doc, indent=2) + "\n")

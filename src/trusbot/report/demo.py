@@ -28,8 +28,8 @@ from ..calibration import (METHODS, CalibrationOptions, InfoPSOOptions, PSOOptio
 from ..calibration.serial import calibrate_needle, calibrate_probe
 from ..errors import InterlockError, OutputFileError
 from ..insertion import execute_insertion
-from ..io import (measurement_tags, write_assembly_csv, write_calibration, write_needle_csv, write_probe_csv,
-                  write_stage_csv, write_text_atomic)
+from ..io import (Provenance, measurement_tags, write_assembly_csv, write_calibration, write_needle_csv,
+                  write_probe_csv, write_stage_csv, write_text_atomic)
 from ..io.atomic import move_into_place, resolve_output
 from ..io.outputs import same_file
 from ..io.json_values import json_default
@@ -321,8 +321,15 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
     t0 = time.perf_counter()
     results["serial"], calibrations = _serial(robot, calibrations, geometry, out, seed=seed,
                                               scenario=scenario, options=options)
-    write_calibration(out / "calibration.json", _with_meta(calibrations["infopso"], seed, scenario))
-    write_calibration(out / "calibration_map.json", _with_meta(calibrations["map"], seed, scenario))
+    made_from = Provenance.create(robot_id=None, geometry=geometry, data_files=tuple(
+        str(out / "data" / f"{n}.csv") for n in ("top_stage", "bottom_stage", "assembly", "probe", "needle")))
+    # the paths as the finished report folder holds them (out is the hidden build folder here)
+    made_from = dataclasses.replace(made_from, data=tuple(
+        dataclasses.replace(d, path=str(Path(d.path).relative_to(out))) for d in made_from.data))
+    write_calibration(out / "calibration.json", _with_meta(calibrations["infopso"], seed, scenario),
+                      geometry, provenance=made_from)
+    write_calibration(out / "calibration_map.json", _with_meta(calibrations["map"], seed, scenario),
+                      geometry, provenance=made_from)
     clock("probe and needle", t0)
 
     # 8. one planned insertion ------------------------------------------------------------------
