@@ -1,5 +1,6 @@
 # make demo: set up .venv if needed, run the paper's experiment on the digital twin.
-# make test: set up .venv if needed, lint (ruff, mypy), run the test suite (this is what CI runs).
+# make test: set up .venv if needed, lint (ruff, mypy), run the test suite but its `slow` studies
+#            (CI, .ci/run, runs this, then the slow ones).
 # make lint: ruff and mypy only; `make fix` applies ruff's safe fixes.
 PYTHON ?= python3
 VENV   := .venv
@@ -19,8 +20,11 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/trusbot demo --out trusbot-demo --force
 
+# -n auto: one pytest worker per core (pytest-xdist); loadfile keeps a file's tests, and its
+# module fixtures, on one worker. The `slow` studies are left out (pyproject.toml); CI runs
+# them after this (.ci/run), or: $(BIN)/python -m pytest -m slow
 test: lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --dist loadfile
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests

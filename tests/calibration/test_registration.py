@@ -48,13 +48,13 @@ def test_inverse_is_image_from_base():
     assert np.allclose(invert_transform(T) @ T, np.eye(4), atol=1e-12)
 
 
-def test_fre_and_tre_agree_with_monte_carlo():
+def _fre_and_tre_against_monte_carlo(trials: int, rtol_tre: float, rtol_moments: float) -> None:
     rng = np.random.default_rng(1)
     T = _transform([0.1, -0.2, 0.3], [5.0, -3.0, 100.0])
     F = rng.uniform(-30, 30, (8, 3))
     base = transform_points(T, F)
     targets = np.array([[0.0, 0, 0], [40, 0, 0], [0, 60, 20]])
-    sigma, trials = 0.5, 3000
+    sigma = 0.5
     sq_err, fre2, sig2 = np.zeros(3), 0.0, 0.0
     for _ in range(trials):
         reg = register(F + rng.normal(0, sigma, F.shape), base)
@@ -64,9 +64,19 @@ def test_fre_and_tre_agree_with_monte_carlo():
         sig2 += reg.sigma_mm**2
     tre_mc = np.sqrt(sq_err / trials)
     predicted = predicted_tre_mm(transform_points(T, targets), base, math.sqrt(3) * sigma)
-    assert np.allclose(tre_mc, predicted, rtol=0.06)
-    assert fre2 / trials == pytest.approx((1 - 2 / 8) * 3 * sigma**2, rel=0.05)  # E FRE² = (1 − 2/N) FLE²
-    assert sig2 / trials == pytest.approx(sigma**2, rel=0.05)  # σ̂² unbiased
+    assert np.allclose(tre_mc, predicted, rtol=rtol_tre)
+    assert fre2 / trials == pytest.approx((1 - 2 / 8) * 3 * sigma**2, rel=rtol_moments)  # E FRE² = (1 − 2/N) FLE²
+    assert sig2 / trials == pytest.approx(sigma**2, rel=rtol_moments)  # σ̂² unbiased
+
+
+def test_fre_and_tre_agree_with_a_short_monte_carlo():
+    # 300 trials: the TRE's Monte Carlo sd is about 2.5 %, the moments' about 3 %; tolerances ~4 sd
+    _fre_and_tre_against_monte_carlo(300, rtol_tre=0.10, rtol_moments=0.12)
+
+
+@pytest.mark.slow
+def test_fre_and_tre_agree_with_monte_carlo():
+    _fre_and_tre_against_monte_carlo(3000, rtol_tre=0.06, rtol_moments=0.05)
 
 
 def test_tre_covariance_trace_is_fitzpatricks_formula():
@@ -125,7 +135,7 @@ def test_invalid_fiducials_are_refused():
         register(F, F, alpha=2.0)
 
 
-def test_anisotropic_tre_agrees_with_monte_carlo_and_reduces_to_isotropic():
+def _anisotropic_tre_against_monte_carlo(trials: int, atol: float) -> None:
     rng = np.random.default_rng(8)
     F = rng.uniform(-20, 20, (10, 3))
     targets = np.array([[0.0, 0, 0], [30, -10, 25]])
@@ -134,11 +144,21 @@ def test_anisotropic_tre_agrees_with_monte_carlo_and_reduces_to_isotropic():
     Sig = np.diag([1.0, 0.8, 0.05])
     L = np.linalg.cholesky(Sig)
     errs = []
-    for _ in range(3000):
+    for _ in range(trials):
         reg = register(F, F + rng.normal(size=F.shape) @ L.T, fle_mm=1.0)
         errs.append(reg.to_base(targets) - targets)
     errs = np.array(errs)
     mc = np.einsum("tki,tkj->kij", errs, errs) / len(errs)
     predicted = tre_covariance(targets, F, fle_covariance_mm2=Sig)
-    assert np.allclose(mc, predicted, atol=0.08 * np.abs(predicted).max())
+    assert np.allclose(mc, predicted, atol=atol * np.abs(predicted).max())
+
+
+def test_anisotropic_tre_agrees_with_a_short_monte_carlo_and_reduces_to_isotropic():
+    # 300 trials: a covariance entry's Monte Carlo sd is about sqrt(2/300) = 8 % of the largest
+    _anisotropic_tre_against_monte_carlo(300, atol=0.25)
+
+
+@pytest.mark.slow
+def test_anisotropic_tre_agrees_with_monte_carlo_and_reduces_to_isotropic():
+    _anisotropic_tre_against_monte_carlo(3000, atol=0.08)
 

@@ -156,7 +156,9 @@ def test_a_non_ascii_string_command_gets_a_reply_and_no_traceback(caplog):
 
 
 def test_a_message_trickling_in_slower_than_the_minimum_rate_closes_its_link(caplog):
-    server = server_for(message_grace_s=0.3)
+    # a 1-s grace: ten times the pause below (a sleep stretches on a loaded machine), and the
+    # trickle of the whole message at 20 bytes/s takes several seconds
+    server = server_for(message_grace_s=1.0)
     try:
         data = pack(pyigtl.StringMessage("", device_name="CURRENT_STATUS"))
         s = socket.create_connection(("127.0.0.1", server.port), timeout=3)
@@ -185,7 +187,9 @@ def test_the_body_deadline_grows_with_the_body_size():
     """A 1 MiB body may take 2 s + 1 MiB / 10 kB/s; the limits are the documented constants."""
     from trusbot.igtl import messages
     assert messages.MESSAGE_GRACE_S == 2.0 and messages.MIN_BYTES_PER_S == 10_000.0
-    server = server_for(message_grace_s=0.3, min_bytes_per_s=2000.0)
+    # the deadline here: 0.3 s + 1.2 kB / 1 kB/s = 1.5 s, three times the 0.48 s the sending takes
+    # (sleeps stretch on a loaded machine: the margin keeps the verdict off the machine's load)
+    server = server_for(message_grace_s=0.3, min_bytes_per_s=1000.0)
     try:
         text = b"x" * 1200                                  # 0.48 s at 2.5 kB/s: beyond the 0.3-s grace alone
         body = struct.pack("> H H", 3, len(text)) + text

@@ -1,12 +1,14 @@
 """The predicted 95 % tip-error ellipsoid holds on twin robots (the full study: bench/uncertainty.py)."""
 
 import numpy as np
+import pytest
 from scipy import stats
 
 from trusbot.protocols import single_stage_protocol
 from trusbot.twin.coverage import coverage_study, draw_truth
 
 
+@pytest.mark.slow
 def test_the_95_percent_ellipsoid_covers_93_to_97_percent_of_true_tips():
     # 36 robots, paper scenario (unmodeled sag, backlash, repeatability), one repetition of
     # the radial protocol to keep the test short; whole chain: true probe and needle errors
@@ -41,6 +43,7 @@ def test_drawn_serial_truths_follow_the_tolerances_and_keep_the_positioner():
     assert np.array_equal(plain.assembly.as_array(), cals[7].assembly.as_array())
 
 
+@pytest.mark.slow
 def test_sagittal_image_targets_are_covered_with_the_probe_calibrated():
     # targets picked in the probe's sagittal image: the lesion where the true probe puts the
     # image point; the probe and the needle driver calibrated on the twin (MAP), no registration
