@@ -7,7 +7,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint fix bench clean
+.PHONY: demo test lint fix docs bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -32,6 +32,10 @@ lint: $(STAMP)
 
 fix: $(STAMP)
 	$(BIN)/ruff check --fix src tests
+
+# docs/cli.md (from the CLI's parser) and docs/layout.md (from src/): tests/test_docs.py fails when stale
+docs: $(STAMP)
+	$(BIN)/python -m trusbot.cli._docs
 
 # Writes bench/RESULTS.md (~15 min on 2 cores). The pose-design part of bench/methods.py
 # (--part design, ~5 min) is run by hand.

@@ -1,4 +1,4 @@
-"""The package's layers (README, Layout): no module imports from a higher layer.
+"""The package's layers (docs/layout.md): no module imports from a higher layer.
 
 Read from the source with ``ast`` (imports inside functions count too), so a lazy import cannot
 hide an upward dependency. A new top-level module or subpackage must be given a layer here.
@@ -75,7 +75,7 @@ def _sources():
 
 def test_every_unit_has_a_layer():
     units = {_unit(_module_name(p)) for p in _sources()}
-    assert units - set(RANK) == set(), "give these modules a layer in LAYERS (and the README)"
+    assert units - set(RANK) == set(), "give these modules a layer in LAYERS (and docs/layout.md: make docs)"
 
 
 def test_no_import_from_a_higher_layer():

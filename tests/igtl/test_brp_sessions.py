@@ -106,7 +106,7 @@ def test_with_allow_takeover_the_newcomer_replaces_and_motion_stops_as_on_a_lost
 
 
 def _readme_client():
-    readme = (Path(__file__).parents[2] / "README.md").read_text()
+    readme = (Path(__file__).parents[2] / "docs" / "slicer.md").read_text()
     section = readme[readme.index("A Python client"):]
     return re.search(r"```python\n(.*?)```", section, re.S).group(1)
 
