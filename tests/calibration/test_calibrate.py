@@ -35,7 +35,7 @@ def test_infopso_predicts_held_out_within_0_03_mm_and_stays_physical(ideal, held
     res = calibrate_stage(ideal.stage(stage), "infopso", rng=3)
     assert held_out_error(res, ideal.truth.stage(stage), held_out_joints) < 0.03
     assert res.physical and res.parameters.max_length_error_mm() <= 5.0
-    assert "sweeps over groups [['dtheta1', 'dtheta2'], ['dd1', 'dr'], ['dd2', 'dx', 'dy']]" in res.message
+    assert "sweeps over groups {dtheta1, dtheta2} → {dd1, dr} → {dd2, dx, dy}" in res.message  # no Python repr
 
 
 @pytest.mark.parametrize("stage", ["top", "bottom"])

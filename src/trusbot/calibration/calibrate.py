@@ -183,7 +183,8 @@ def calibrate_stage(data: StageData, method: str = "infopso", *,
     res = infopso(fitness, groups, stage_bounds(geometry), scale, options=options.infopso,
                   rng=rng, callback=(lambda r: progress(len(r.steps), cap)) if progress else None)
     names = StageErrors.NAMES
-    msg = (f"{res.nit} sweeps over groups {[[names[i] for i in g] for g in groups]}; "
+    shown = " → ".join("{" + ", ".join(names[i] for i in g) + "}" for g in groups)
+    msg = (f"{res.nit} sweeps over groups {shown}; "
            + ("converged" if res.success else "stopped at the sweep cap"))
     return _finish(method, fitness, StageErrors, res.x, res.seconds, res.nfev, res.nit, scale,
                    history=res.history, message=msg, success=res.success)

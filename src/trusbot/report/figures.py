@@ -41,6 +41,23 @@ def check_figure_path(path: str | Path, *, label: str = "--figure") -> Path:
     return check_output(path, label=label, suffixes=FIGURE_SUFFIXES)
 
 
+#: Resolution of every figure file (dots per inch): sharp on a high-density screen at full width.
+DPI = 200
+
+
+def legend_outside(fig, axes, *, ncol: int = 3):
+    """One legend for the figure, below its panels: never over the data.
+
+    The entries of every panel in ``axes``, each label once (needs ``constrained_layout``).
+    """
+    seen: dict[str, object] = {}
+    for ax in np.atleast_1d(axes):
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            seen.setdefault(label, handle)
+    return fig.legend(list(seen.values()), list(seen), loc="outside lower center", ncol=ncol, fontsize=7.5,
+                      frameon=False)
+
+
 def save(fig, path: str | Path) -> Path:
     """Save and close a figure atomically; returns the path.
 
@@ -57,7 +74,7 @@ def save(fig, path: str | Path) -> Path:
     try:
         check_figure_path(path, label="figure")
         with atomic_writer(path) as handle:
-            fig.savefig(handle, format=path.suffix[1:].lower(), dpi=110, bbox_inches="tight")
+            fig.savefig(handle, format=path.suffix[1:].lower(), dpi=DPI, bbox_inches="tight")
     finally:
         plt.close(fig)
     return path
@@ -90,7 +107,7 @@ def workspace_figure(report: WorkspaceReport, path: str | Path) -> Path:
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
         ax.set_title(title, fontsize=10)
-        ax.legend(loc="lower right", fontsize=7)
+    legend_outside(fig, axes, ncol=2)
     apex = cone_req["achieved_apex_deg_at_center"]
     shown = ("none (no vertical needle reaches the centre)" if apex is None else f"{apex:.2f}°")
     fig.suptitle(f"Insertion plane z = {circle['insertion_plane_z_mm']:.0f} mm: apex at the centre "
@@ -117,8 +134,8 @@ def informative_figure(iv: InformativeValues, path: str | Path) -> Path:
         ax.set_xlabel("θ1 (°)")
         ax.set_ylabel("informative value (mm/rad or mm/mm)")
         ax.set_title("{" + ", ".join(group) + "}", fontsize=10)
-        ax.legend(fontsize=6.5, loc="upper right")
         ax.grid(alpha=0.3)
+    legend_outside(fig, axes, ncol=4)
     fig.suptitle("Informative values of the error parameters (θ2 = θ1 + Δ, Δ ∈ (30°, 50°))")
     return save(fig, path)
 
@@ -143,9 +160,10 @@ def verification_figure(result, path: str | Path, *, bin_mm: float = 10.0) -> Pa
         ax.set_ylabel("error (mm)")
         ax.set_title(f"z = {result.z_mm[p]:.0f} mm: original {result.original_error_mm[p]:.3f} mm, "
                      f"modified {result.modified_error_mm[p]:.3f} mm", fontsize=9)
-        ax.legend([b1["boxes"][0], b2["boxes"][0]], ["original kinematics", "modified kinematics"],
-                  fontsize=8)
+        b1["boxes"][0].set_label("original kinematics")
+        b2["boxes"][0].set_label("modified kinematics")
         ax.grid(alpha=0.3, axis="y")
+    legend_outside(fig, axes, ncol=2)
     return save(fig, path)
 
 
@@ -167,8 +185,8 @@ def stage_targeting_figure(stages: dict, path: str | Path) -> Path:
         ax.set_ylabel("y (mm)")
         ax.set_title(f"{name} stage: {len(commanded)} poses, mean |measured − commanded| "
                      f"{err.mean():.3f} mm", fontsize=9)
-        ax.legend(fontsize=7, loc="upper right")
         ax.grid(alpha=0.3)
+    legend_outside(fig, axes, ncol=3)
     return save(fig, path)
 
 
@@ -191,8 +209,8 @@ def pairs_figure(top_mm: np.ndarray, bottom_mm: np.ndarray, top_of_pair: np.ndar
     ax.set_xlabel("x (mm)")
     ax.set_ylabel("z (mm, base frame)")
     ax.set_title(f"needle lines seen from the side: tilts 0–{tilt.max():.1f}°", fontsize=9)
-    ax.legend(fontsize=7, loc="center right")
     ax.grid(alpha=0.3)
+    legend_outside(fig, axes[:1], ncol=2)
     ax = axes[1]
     counts = np.bincount(top_of_pair, minlength=len(top_mm))
     for i, j in zip(top_of_pair, bottom_of_pair):
@@ -220,8 +238,8 @@ def targeting_figure(result, path: str | Path) -> Path:
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
         ax.set_title(f"z = {result.z_mm[p]:.0f} mm", fontsize=10)
-        ax.legend(fontsize=7)
         ax.grid(alpha=0.3)
+    legend_outside(fig, axes, ncol=3)
     return save(fig, path)
 
 
@@ -248,5 +266,5 @@ def methods_figure(stage_results: dict, paper_tables: dict, path: str | Path) ->
         ax.set_ylabel("identified length error (mm, symlog)")
         ax.set_title(f"{stage} stage", fontsize=10)
         ax.grid(alpha=0.3, axis="y")
-        ax.legend(fontsize=7, ncol=2)
+    legend_outside(fig, axes, ncol=4)
     return save(fig, path)

@@ -5,19 +5,27 @@ from __future__ import annotations
 import base64
 import html
 import math
+import re
 from pathlib import Path
+from statistics import median
 
 from ..calibration.priors import PHYSICAL_LENGTH_LIMIT_MM
 from ..params import NeedleDriverGeometry
 
 from .chain_html import chain_section
+from .numbers import fixed, significant
 from .serial_html import serial_section
 
 __all__ = ["render_report"]
 
+# Responsive: the page fits any width from a phone's 320 px up (tables scroll inside their own
+# box, figures take the full width, long words and code break), as tests/report checks in Chromium.
 _CSS = """
 body{font-family:system-ui,-apple-system,Segoe UI,Helvetica,Arial,sans-serif;max-width:1100px;margin:2em auto;
-padding:0 1em;color:#222;line-height:1.45}
+padding:0 1em;color:#222;line-height:1.45;overflow-wrap:break-word}
+.scroll{overflow-x:auto;max-width:100%;-webkit-overflow-scrolling:touch}
+.scroll table{margin:.4em 0}
+code{overflow-wrap:anywhere}
 h1{font-size:1.7em;margin-bottom:.2em}h2{margin-top:2em;border-bottom:1px solid #ccc;padding-bottom:.2em}
 table{border-collapse:collapse;margin:.8em 0;font-size:.88em}
 th,td{border:1px solid #ccc;padding:.25em .55em;text-align:right}
@@ -25,7 +33,7 @@ th{background:#f3f3f3}td.l,th.l{text-align:left}tr.paper td{background:#fbf7e9}t
 .bad{color:#b00020;font-weight:600}.good{color:#176b2c;font-weight:600}
 .note{background:#f5f8fc;border-left:4px solid #4a7ab5;padding:.5em .9em;margin:1em 0}
 .warn{background:#fff6f0;border-left:4px solid #d26a1e;padding:.5em .9em;margin:1em 0}
-figure{margin:1em 0}figcaption{font-size:.9em;color:#444}img{max-width:100%}
+figure{margin:1em 0}figcaption{font-size:.9em;color:#444}img{display:block;width:100%;height:auto}
 code{background:#f3f3f3;padding:0 .2em}
 """
 
@@ -37,15 +45,29 @@ _METHOD = {"infopso": "InfoPSO", "pso": "traditional PSO", "lm": "LM (least squa
 
 
 def _f(v, digits=3) -> str:
-    if isinstance(v, bool):
-        return "yes" if v else "no"
-    if isinstance(v, (int, float)):
-        if not math.isfinite(v):
-            return str(v)
-        if v != 0 and (abs(v) >= 1e5 or abs(v) < 10 ** -(digits + 1)):
-            return f"{v:.3g}"
-        return f"{v:.{digits}f}"
-    return html.escape(str(v))
+    """A number in fixed point (:func:`.numbers.fixed`); beyond 1e5 or below the last decimal,
+    in significant digits (:func:`.numbers.significant`)."""
+    if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v != 0 \
+            and (abs(v) >= 1e5 or abs(v) < 10 ** -(digits + 1)):
+        return significant(v)
+    return fixed(v, digits)
+
+
+def _scrolling_tables(text: str) -> str:
+    """Every table of the page in its own horizontally scrolling box (the page never does)."""
+    return re.sub(r"</table>", "</table></div>", re.sub(r"<table\b", "<div class='scroll'><table", text))
+
+
+def _gif_frames(path: Path) -> tuple[int, float]:
+    """Frames and playing time (s) of a GIF, read from the file (Pillow merges repeated frames)."""
+    from PIL import Image
+    with Image.open(path) as im:
+        n = getattr(im, "n_frames", 1)
+        total_ms = 0
+        for k in range(n):
+            im.seek(k)
+            total_ms += im.info.get("duration", 0)
+    return n, total_ms / 1000.0
 
 
 def _table(header, rows, classes=None) -> str:
@@ -73,8 +95,9 @@ def render_report(r: dict, out_dir: Path) -> str:
     """HTML text of the report for the results dict of :func:`trusbot.report.demo.run_demo`."""
     out_dir = Path(out_dir)
     m = r["meta"]
-    parts = [f"<!doctype html><html lang='en'><head><meta charset='utf-8'><title>trusbot demo report</title>"
-             f"<style>{_CSS}</style></head><body>",
+    parts = [f"<!doctype html><html lang='en'><head><meta charset='utf-8'>"
+             "<meta name='viewport' content='width=device-width, initial-scale=1'>"
+             f"<title>trusbot demo report</title><style>{_CSS}</style></head><body>",
              "<h1>trusbot: the paper's experiment on the digital twin</h1>",
              f"<p>Scenario <b>{html.escape(m['scenario'])}</b>, seed {m['seed']}, trusbot {m['trusbot_version']}"
              + (" (quick setting)" if m.get("quick") else "") + ". "
@@ -99,7 +122,7 @@ def render_report(r: dict, out_dir: Path) -> str:
                                if r.get("chain") else None))
     parts.append(_files(r))
     parts.append("</body></html>")
-    return "\n".join(parts)
+    return _scrolling_tables("\n".join(parts))
 
 
 def _summary(r) -> str:
@@ -129,7 +152,24 @@ def _summary(r) -> str:
             rows.append([f"{label} average error, nominal → MAP",
                          f"{_f(serial[part]['initial_error_mm'])} → {_f(serial[part]['average_error_mm'])}",
                          "— (not in the paper)"])
+    chain = r.get("chain")
+    if chain:  # the whole chain (section 10): registration, then targets driven on the twin
+        reg = chain["registration"]
+        rows.append([f"registration from {reg['n_fiducials']} needle-tip fiducials: FRE / predicted TRE "
+                     "at their centroid", f"{_f(reg['fre_mm'])} / {_f(reg['predicted_tre_at_centroid_mm'])}",
+                     "— (not in the paper)"])
+        for key, label in (("targets", "targets picked in the registered image"),
+                           ("plane_targets", "targets picked in the sagittal image")):
+            targets = chain.get(key) or []
+            if targets:
+                inside = sum(t["inside_95"] for t in targets)
+                pred = median([t["predicted_95_mm"] for t in targets])
+                actual = median([t["actual_error_mm"] for t in targets])
+                rows.append([f"whole chain, {len(targets)} {label}: median predicted 95 % tip error / median "
+                             f"true tip error (true tip inside the 95 % ellipsoid for {inside} of {len(targets)})",
+                             f"{_f(pred)} / {_f(actual)}", "— (not in the paper)"])
     return "<h2>Summary</h2>" + _table(["", "ours (mm)", "paper (mm)"], rows)
+
 
 
 def _homing(r) -> str:
@@ -250,7 +290,7 @@ def _stages(r, out_dir) -> str:
         parts.append(f"<h3>Table {num}: {stage} stage</h3>" + _table(header, rows, classes))
         parts.append(
             f"<p>Identifiability of this protocol: condition number of the Jacobian "
-            f"{_f(mp['condition_number_unscaled'], 0)} (unscaled), {_f(mp['condition_number_scaled'], 0)} "
+            f"{significant(mp['condition_number_unscaled'])} (unscaled), {significant(mp['condition_number_scaled'])} "
             f"with columns scaled by the tolerances; observability index O1 = {_f(mp['o1'], 3)}. "
             f"MAP's residual scale σ̂ = {_f(mp['residual_sigma_mm'], 3)} mm per axis.</p>")
         for method, row in t["ours"].items():
@@ -277,7 +317,7 @@ def _stages_note(r) -> str:
         lm, pso, info = ours["lm"], ours["pso"], ours["infopso"]
         text = [f"<b>{stage} stage.</b> Over this protocol's Δ ∈ [{_f(lo, 1)}°, {_f(hi, 1)}°] the data see only "
                 "ρ(Δ), so δθ2 − δθ1, δr, δd1 and δd2 trade against each other along a valley (condition number "
-                f"{_f(ours['map']['condition_number_unscaled'], 0)}). Physical lengths (|error| ≤ "
+                f"{significant(ours['map']['condition_number_unscaled'])}). Physical lengths (|error| ≤ "
                 f"{_f(PHYSICAL_LENGTH_LIMIT_MM, 0)} mm): "
                 + (", ".join(physical) or "none") + "; unphysical: " + (", ".join(unphysical) or "none") + ". "
                 "(The paper's traditional PSO returned "
@@ -445,6 +485,7 @@ def _insertion(r, out_dir) -> str:
     lock_text = (f"refused, as it must: <code>{html.escape(lock['message'])}</code>" if lock["refused"]
                  else "<span class='bad'>NOT refused</span>")
     design = ins.get("design_probe_target_mm")
+    frames, playing_s = _gif_frames(out_dir / "insertion.gif")
     return ("<h2>9. One planned insertion</h2>"
             f"<p>Target picked in the sagittal image at (u, v) = ({img['u_mm']}, {img['v_mm']}) mm with the probe at "
             f"{_f(img['probe_rotation_rad'], 4)} rad, {_f(img['probe_translation_mm'], 3)} mm (as its encoders read): "
@@ -469,8 +510,8 @@ def _insertion(r, out_dir) -> str:
                       "transverse (purple) image planes; dashed: the robot before the insertion. At the "
                       "insertion plane: the required 50-mm circle, the vertical-needle reach and the "
                       "cone of needle directions reachable through the insertion point.")
-            + _figure(out_dir, "insertion.gif", f"the insertion sequence as the twin moves "
-                      f"({ins['animation_frames']} frames of its simulated motion): the needle "
+            + _figure(out_dir, "insertion.gif", f"the insertion sequence as the twin moves ({frames} frames "
+                      f"playing {fixed(playing_s, 1)} s, read from the file): the needle "
                       "retracted, the probe and positioner aligned with the needle out, then the needle "
                       "inserted with everything else held."))
 
@@ -482,6 +523,6 @@ def _files(r) -> str:
             links.append(f"<li><a href='{html.escape(f)}'>{html.escape(f)}</a></li>")
     links.append("<li><a href='results.json'>results.json</a> — every number in this report</li>")
     t = r["timing_s"]
-    timing = ", ".join(f"{k} {v:.2f} s" for k, v in t.items())
+    timing = ", ".join(f"{k.replace('_', ' ')} {fixed(v, 2)} s" for k, v in t.items())
     return ("<h2>Files</h2><ul>" + "".join(links) + "</ul>"
             f"<p>Timing of this run: {html.escape(timing)}.</p>")

@@ -13,6 +13,8 @@ from __future__ import annotations
 import html
 import math
 
+from .numbers import fixed, significant
+
 __all__ = ["serial_section", "Z_FLAG"]
 
 #: A parameter found farther than this many posterior sd from the twin's truth is flagged.
@@ -29,11 +31,8 @@ _REFERENCE = {
 
 
 def _num(v: float, unit: str) -> str:
-    if unit == "rad":
-        return f"{v:.5f}"
-    if unit == "1":
-        return f"{v:.5f}"
-    return f"{v:.4f}"
+    # fixed point without a negative zero (report.numbers); rad and dimensionless errors to 1e-5
+    return fixed(v, 5 if unit in ("rad", "1") else 4)
 
 
 def _part(name: str, x: dict, tracker_sigma_mm: float) -> str:
@@ -60,7 +59,7 @@ def _part(name: str, x: dict, tracker_sigma_mm: float) -> str:
     ident = x["identifiability"] or {}
     fitted = ident.get("identifiable_set", {})
     cond = fitted.get("condition_number")
-    cond_text = f"{cond:.1f}" if isinstance(cond, (int, float)) and math.isfinite(cond) else "—"
+    cond_text = significant(cond) if isinstance(cond, (int, float)) and math.isfinite(cond) else "—"
     unseen = [h["parameter"] for h in x["held"]]
     out = [f"<h3>{_TITLE.get(name, html.escape(name))}</h3>",
            f"<p>{x['n_poses']} poses measuring {_MEASURED.get(name, 'the part')}; {html.escape(x['method'])} with "

@@ -48,4 +48,9 @@ def demo_summary(results: Mapping[str, Any]) -> str:
         lines.append(f"{'tip error (95 %), insertion plane':34s}"
                      f"{chain['radius_map']['median_radius_95_mm']:8.3f} mm median; true tip inside "
                      f"for {inside} of {len(chain['targets'])} image targets")
+        plane = chain.get("plane_targets") or []
+        if plane:
+            inside = sum(t["inside_95"] for t in plane)
+            lines.append(f"{'sagittal-image targets':34s}true tip inside the 95 % ellipsoid for {inside} "
+                         f"of {len(plane)}")
     return "\n".join(lines)
