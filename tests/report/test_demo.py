@@ -11,20 +11,15 @@ from trusbot.errors import OutputFileError
 from trusbot.report.demo import DEMO_STEPS, check_demo_folder, run_demo
 
 
-#: The progress(done, total) calls of the module's demo run.
-PROGRESS: list = []
-
-
 @pytest.fixture(scope="module")
-def demo(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demo")
-    results = run_demo(out, rng=3, quick=True, progress=lambda done, total: PROGRESS.append((done, total)))
-    return out, results
+def demo(quick_demo):
+    """The quick demo of tests/report/conftest.py (seed 3): its folder and results."""
+    return quick_demo.out, quick_demo.results
 
 
-def test_demo_progress_is_done_and_total_once_per_step(demo):
+def test_demo_progress_is_done_and_total_once_per_step(quick_demo):
     n = len(DEMO_STEPS)
-    assert PROGRESS == [(k, n) for k in range(n + 1)]
+    assert quick_demo.progress == [(k, n) for k in range(n + 1)]
 
 
 def test_demo_writes_every_output(demo):

@@ -15,7 +15,6 @@ import subprocess
 import pytest
 
 import trusbot.report.figures as figures
-from trusbot.report.demo import run_demo
 
 #: The figures of trusbot.report.figures (tip_error.png is chain_html's own).
 FIGURE_FILES = ("workspace.png", "informative.png", "stage_targeting.png", "calibration_methods.png",
@@ -23,24 +22,9 @@ FIGURE_FILES = ("workspace.png", "informative.png", "stage_targeting.png", "cali
 
 
 @pytest.fixture(scope="module")
-def report(tmp_path_factory):
-    """A quick demo, with every legend's and panel's extent recorded as each figure is saved."""
-    out = tmp_path_factory.mktemp("layout") / "demo"
-    overlaps: dict[str, list] = {}
-    real_save = figures.save
-
-    def recording_save(fig, path):
-        fig.canvas.draw()
-        legends = list(fig.legends) + [ax.get_legend() for ax in fig.axes if ax.get_legend()]
-        panels = [ax for ax in fig.axes if ax.get_visible()]
-        overlaps[os.path.basename(str(path))] = [
-            (ax.get_title() or ax.get_label()) for leg in legends for ax in panels
-            if leg.get_window_extent().overlaps(ax.get_window_extent())]
-        return real_save(fig, path)
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(figures, "save", recording_save)
-        results = run_demo(out, rng=5, quick=True)
-    return out, results, overlaps
+def report(quick_demo):
+    """The shared quick demo (tests/report/conftest.py): folder, results, legend overlaps."""
+    return quick_demo.out, quick_demo.results, quick_demo.legend_overlaps
 
 
 def test_legends_are_outside_every_panel(report):
@@ -98,7 +82,7 @@ def test_the_summary_has_the_whole_chain(report):
 # ---------------------------------------------------------------- the page in Chromium
 
 _PROBE = """<!doctype html><html><body style="margin:0">
-<iframe id="f" src="report.html" style="width:{width}px;height:900px;border:0"></iframe>
+<iframe id="f" src="{page}" style="width:{width}px;height:900px;border:0"></iframe>
 <pre id="layout">pending</pre>
 <script>
 document.getElementById('f').addEventListener('load', function () {{
@@ -126,12 +110,14 @@ def _chromium():
     return found
 
 
-def _layout(chromium, out, width):
-    (out / f"probe-{width}.html").write_text(_PROBE.format(width=width))
+def _layout(chromium, out, width, probe_dir):
+    """The layout of ``out``/report.html in an iframe ``width`` px wide (the probe page in ``probe_dir``)."""
+    probe = probe_dir / f"probe-{width}.html"
+    probe.write_text(_PROBE.format(width=width, page=(out / "report.html").as_uri()))
     r = subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
                         "--allow-file-access-from-files", "--window-size=1400,1000",
                         "--run-all-compositor-stages-before-draw", "--virtual-time-budget=20000",
-                        "--dump-dom", (out / f"probe-{width}.html").as_uri()],
+                        "--dump-dom", probe.as_uri()],
                        capture_output=True, text=True, timeout=120)
     m = re.search(r'<pre id="layout">(.*?)</pre>', r.stdout, re.S)
     assert m and m.group(1) != "pending", f"chromium gave no layout (exit {r.returncode}): {r.stderr[-500:]}"
@@ -139,10 +125,10 @@ def _layout(chromium, out, width):
 
 
 @pytest.mark.parametrize("width", [1280, 390])
-def test_the_page_does_not_overflow_in_chromium(report, width):
+def test_the_page_does_not_overflow_in_chromium(report, width, tmp_path):
     chromium = _chromium()
     out, _, _ = report
-    layout = _layout(chromium, out, width)
+    layout = _layout(chromium, out, width, tmp_path)
     assert layout["viewport"]
     assert layout["clientWidth"] == width
     assert layout["scrollWidth"] <= width, f"the page scrolls sideways at {width} px: {layout['wide']}"
@@ -157,5 +143,5 @@ def test_the_check_fails_on_a_page_that_overflows(report, tmp_path):
     out, _, _ = report
     (tmp_path / "report.html").write_text("<!doctype html><meta name='viewport' content='width=device-width'>"
                                           "<table><tr>" + "<td>wide-cell-content</td>" * 40 + "</tr></table>")
-    layout = _layout(chromium, tmp_path, 390)
+    layout = _layout(chromium, tmp_path, 390, tmp_path)
     assert layout["scrollWidth"] > 390 and layout["wide"]

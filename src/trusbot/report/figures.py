@@ -128,8 +128,8 @@ def informative_figure(iv: InformativeValues, path: str | Path) -> Path:
             k = iv.names.index(name)
             comp = iv.components[..., k]           # (n1, n2, 2)
             j = int(np.unravel_index(np.argmax(np.abs(comp)), comp.shape)[1])
-            for c, style in ((0, "-"), (1, "--")):
-                ax.plot(theta1, comp[:, j, c], style, lw=1.2,
+            for c, style in ((0, "-"), (1, "--")):  # one colour per parameter across the panels
+                ax.plot(theta1, comp[:, j, c], style, lw=1.2, color=f"C{k % 10}",
                         label=f"I({name})_{'xy'[c]}  (Δ = {np.degrees(iv.delta_rad[j]):.1f}°)")
         ax.set_xlabel("θ1 (°)")
         ax.set_ylabel("informative value (mm/rad or mm/mm)")
