@@ -116,6 +116,7 @@ def _layout(chromium, out, width, probe_dir):
     probe.write_text(_PROBE.format(width=width, page=(out / "report.html").as_uri()))
     r = subprocess.run([chromium, "--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars",
                         "--allow-file-access-from-files", "--window-size=1400,1000",
+                        f"--user-data-dir={probe_dir / 'chromium-profile'}", "--no-first-run",
                         "--run-all-compositor-stages-before-draw", "--virtual-time-budget=20000",
                         "--dump-dom", probe.as_uri()],
                        capture_output=True, text=True, timeout=120)
