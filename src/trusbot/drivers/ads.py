@@ -49,8 +49,6 @@ _LINK_ERRORS = {
     0x751: "hash table overflow", 0x752: "key not found in hash", 0x753: "no more symbols in cache",
     0x2748: "connection refused", 0x274C: "connection timed out", 0x274D: "connection refused",
     0x2751: "host unreachable",
-    # adslib's own -1: a request that could not be sent or answered, the socket gone (a dropped link)
-    -1: "no connection: the request could not be sent",
 }
 
 _STATUS = ("aActualPos", "nAckId", "bBusy", "bDone", "bError", "nErrorId", "sErrorText",
@@ -146,8 +144,8 @@ def _translate(exc: BaseException, what: str) -> DriverError:
     if code is not None:
         text = _LINK_ERRORS.get(code)
         if text is not None:
-            shown = f"0x{code:X}, {text}" if code >= 0 else text
-            return DriverConnectionError(f"{what}: link to the PLC lost: ADS error {code} ({shown})")
+            return DriverConnectionError(f"{what}: link to the PLC lost: ADS error {code} "
+                                         f"(0x{code:X}, {text})")
         return DriverError(f"{what}: ADS error {code} (0x{code:X}): {exc}")
     if isinstance(exc, (OSError, RuntimeError)):  # adslib's port or socket gone
         return DriverConnectionError(f"{what}: link to the PLC lost: {type(exc).__name__}: {exc}")

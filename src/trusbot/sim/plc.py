@@ -290,8 +290,8 @@ class SimulatedPlc:
 
     def _advance(self, now: float, pending: dict) -> None:
         r = self._running
-        if r is None:
-            return
+        if r is None or now <= r.started:  # a command ends a cycle after the one that started it, at
+            return                          # the earliest (on a busy machine the twin may finish it there)
         fault = pending.get("drive_fault")
         # a drive faults while its axes turn: half-way through a move that takes time
         if r.word == Command.MOVE and fault and r.expected_s > 0 and now - r.started >= 0.5 * r.expected_s:
