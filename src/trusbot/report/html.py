@@ -9,7 +9,7 @@ import re
 from pathlib import Path
 from statistics import median
 
-from ..calibration.priors import PHYSICAL_LENGTH_LIMIT_MM
+from ..tolerances import PHYSICAL_LENGTH_LIMIT_MM
 from ..params import NeedleDriverGeometry
 
 from .chain_html import chain_section
