@@ -79,3 +79,32 @@ def test_the_python_pages_examples_run(tmp_path, monkeypatch, capsys):
         exec(compile(block, "docs/python.md", "exec"), namespace)
     out = capsys.readouterr().out
     assert "robot trus-1" in out and "dd1 " in out
+
+
+def _command_lines(page: Path):
+    """The ``trusbot ...`` lines of a page's code blocks (not run: they need a robot or a server)."""
+    text = page.read_text(encoding="utf-8")
+    for block in re.findall(r"^```[a-z]*\n(.*?)^```", text, re.M | re.S):
+        for line in block.splitlines():
+            line = line.split("  #")[0].strip().removeprefix("$ ")
+            if line.startswith("trusbot "):
+                yield line
+
+
+@pytest.mark.parametrize("name", ["hardware.md", "slicer.md"])
+def test_the_pages_commands_that_need_hardware_parse(name):
+    # what cannot run here (a robot, a tracker, a server that runs until stopped) is at least a
+    # command line the parser takes: no misspelt flag, no missing argument
+    import shlex
+
+    from trusbot.cli import _parser
+    env = {"$ROBOT": "ads://127.0.0.1.1.1:851@127.0.0.1:48898", "$TRACKER": "igtl://127.0.0.1:18945"}
+    lines = list(_command_lines(ROOT / "docs" / name))
+    assert lines, f"docs/{name} has no trusbot command"
+    for line in lines:
+        for var, value in env.items():
+            line = line.replace(var, value)
+        try:
+            _parser().parse_args(shlex.split(line)[1:])
+        except SystemExit as exc:
+            pytest.fail(f"docs/{name}: `{line}` is refused by the parser (exit {exc.code})")

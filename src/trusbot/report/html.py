@@ -29,7 +29,8 @@ code{overflow-wrap:anywhere}
 h1{font-size:1.7em;margin-bottom:.2em}h2{margin-top:2em;border-bottom:1px solid #ccc;padding-bottom:.2em}
 table{border-collapse:collapse;margin:.8em 0;font-size:.88em}
 th,td{border:1px solid #ccc;padding:.25em .55em;text-align:right}
-th{background:#f3f3f3}td.l,th.l{text-align:left}td:not(.l){white-space:nowrap}tr.paper td{background:#fbf7e9}tr.truth td{background:#eef6ee}
+th{background:#f3f3f3}td.l,th.l{text-align:left}td:not(.l){white-space:nowrap}
+tr.paper td{background:#fbf7e9}tr.truth td{background:#eef6ee}
 .bad{color:#b00020;font-weight:600}.good{color:#176b2c;font-weight:600}
 .note{background:#f5f8fc;border-left:4px solid #4a7ab5;padding:.5em .9em;margin:1em 0}
 .warn{background:#fff6f0;border-left:4px solid #d26a1e;padding:.5em .9em;margin:1em 0}
