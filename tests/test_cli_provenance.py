@@ -76,10 +76,14 @@ def test_commands_say_which_robot_and_calibration_they_use(chain, capsys):
     ["fk", "--stage", "top", "--in", "joints.csv"],
     ["serve", "--port", "0"],
     ["calibrate", "assembly", "asm.csv", "--out", "other.json"],
+    ["register", "fid.csv", "--out", "other.json"],
 ])
 def test_another_robots_calibration_is_refused_naming_both(chain, capsys, monkeypatch, command):
     monkeypatch.chdir(chain)
     (chain / "joints.csv").write_text("theta1_rad,theta2_rad\n0.0,0.7\n")
+    if command[0] == "register" and not (chain / "fid.csv").exists():
+        assert main(["simulate", "fiducials", "--scenario", "ideal", "--out", "fid.csv"]) == 0
+        capsys.readouterr()
     argv = [*command, "--params", "cal.json", "--robot-id", "trus-2"]
     assert main(argv) == 2
     out = capsys.readouterr()

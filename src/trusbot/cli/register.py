@@ -7,7 +7,7 @@ import math
 import sys
 
 from ..errors import TrusbotError
-from ._common import (EXIT_OK, add_command, calibration, geometry, print_json, simulation_robot)
+from ._common import (EXIT_OK, add_command, calibration, geometry, load_params, print_json, simulation_robot)
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -52,7 +52,7 @@ def _cmd_register(args: argparse.Namespace) -> int:
                                "(probe_rotation_rad ... needle_insertion_mm) of each fiducial")
         from ..twin.robot import DriveConfig
         from ..uncertainty import robot_tip_covariance, sources_from_calibration
-        cal = calibration(args.params)
+        cal = load_params(args.params, geometry(args), args).calibration  # another robot's: refused
         sources = sources_from_calibration(cal, joint_resolution=DriveConfig().resolution())
         base_cov = robot_tip_covariance(joints, sources, geometry=geometry(args), calibration=cal)
     reg = fit(data.image_mm, data.base_mm, fle_mm=args.fle_mm, lines=data.lines,
