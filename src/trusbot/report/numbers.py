@@ -1,10 +1,10 @@
-"""How the report writes numbers: one format per kind of quantity, chosen here once.
+"""How the report writes numbers, chosen here once.
 
-A length in mm has three decimals (µm, the tracker's resolution), an angle in degrees two, in
-radians four; a condition number or another wide-ranging ratio three significant digits, as
-the library's own messages write it (``Observability.describe``: ``.3g``), so that one number
-never appears in two forms on the page. A value that rounds to zero is written ``0.000`` (never
-``-0.000``), and an exact zero as ``0``.
+Values in fixed point (:func:`fixed`) never show a negative zero (``-0.000`` is ``0.000``) and
+an exact zero is ``0`` (not ``0.0000 rad``); a condition number or another ratio spanning
+decades has three significant digits (:func:`significant`), as the library's own messages
+write it (``Observability.describe``: ``.3g``), so that one number never appears in two forms
+on the page (5993 beside 5.99e+03).
 """
 
 from __future__ import annotations
@@ -12,10 +12,7 @@ from __future__ import annotations
 import html
 import math
 
-__all__ = ["DECIMALS", "SIGNIFICANT", "fixed", "significant", "quantity"]
-
-#: Decimals per unit of a quantity written in fixed point.
-DECIMALS = {"mm": 3, "deg": 2, "rad": 4, "%": 1, "s": 2}
+__all__ = ["SIGNIFICANT", "fixed", "significant"]
 
 #: Significant digits of condition numbers and other ratios spanning decades.
 SIGNIFICANT = 3
@@ -50,13 +47,3 @@ def significant(value, digits: int = SIGNIFICANT) -> str:
     if isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value):
         return f"{value:.{digits}g}"
     return fixed(value)
-
-
-def quantity(value, unit: str) -> str:
-    """``value`` in the format of its ``unit`` (:data:`DECIMALS`), with the unit.
-
-    >>> quantity(-0.0000004, "rad"), quantity(12.3456, "deg"), quantity(0, "rad")
-    ('0.0000 rad', '12.35°', '0 rad')
-    """
-    text = fixed(value, DECIMALS[unit])
-    return f"{text}°" if unit == "deg" else f"{text} {unit}"
