@@ -230,8 +230,8 @@ def test_report_shows_the_insertion_in_3d_and_animated(demo):
     assert "data:image/gif;base64," in page and "insertion_3d.png" in page
     from PIL import Image
     with Image.open(out / "insertion.gif") as im:
-        # the hold frames at the end merge into the last one
-        assert im.n_frames == results["insertion"]["animation_frames"] - 4
+        # the hold frames at the end merge into the last one: the count is the file's
+        assert im.n_frames == results["insertion"]["animation_frames"]
     assert results["timing_s"]["insertion figures"] > 0
 
 

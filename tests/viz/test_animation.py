@@ -76,16 +76,17 @@ def test_gif_has_the_frames(tmp_path, motion, planned):
     out = tmp_path / "insertion.gif"
     n = write_animation(motion, out, GEOMETRY, target_mm=planned.target_mm, fps=10, max_frames=12,
                         hold_frames=3, dpi=50)
-    assert n == len(frame_indices(len(motion), 12)) + 3
+    drawn = len(frame_indices(len(motion), 12)) + 3
     with Image.open(out) as im:
-        # Pillow merges the identical hold frames into the last one, lengthening it
-        assert im.n_frames == n - 3
+        # Pillow merges the identical hold frames into the last one, lengthening it; the count
+        # returned (and printed by `trusbot view`) is the file's (it said 3 more)
+        assert im.n_frames == n == drawn - 3
         durations = []
         for k in range(im.n_frames):
             im.seek(k)
             durations.append(im.info["duration"])
         assert im.size == (500, 280)
-    assert sum(durations) == pytest.approx(n * 100, abs=n)
+    assert sum(durations) == pytest.approx(drawn * 100, abs=drawn)
     assert out.stat().st_size < 2_000_000
     assert [p.name for p in tmp_path.iterdir()] == ["insertion.gif"]
 

@@ -110,7 +110,8 @@ def write_animation(motion: Motion, path: str | Path, geometry: RobotGeometry = 
     Returns
     -------
     int
-        Number of frames written.
+        Number of frames in the file: for a GIF as read back from it (Pillow merges the
+        repeated last frames into one longer frame, so it has ``hold_frames`` fewer than drawn).
 
     Raises
     ------
@@ -171,4 +172,8 @@ def write_animation(motion: Motion, path: str | Path, geometry: RobotGeometry = 
                 fig.draw_artist(title)
                 writer.grab_frame()
         write_bytes_atomic(path, tmp_file.read_bytes())
+        if suffix == ".gif":
+            from PIL import Image
+            with Image.open(tmp_file) as written:
+                return int(getattr(written, "n_frames", 1))
     return len(frames)
