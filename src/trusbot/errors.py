@@ -18,12 +18,18 @@ __all__ = [
     "ConfigError",
     "ShapeError",
     "OtherRobotError",
+    "PlcSourceError",
+    "PlcRuntimeError",
     "InterlockError",
     "EmergencyStopError",
     "HardwareFault",
     "DriverError",
     "DriverTimeoutError",
     "DriverConnectionError",
+    "PlcUnreachableError",
+    "DriverLinkError",
+    "MoveNotArrivedError",
+    "ReadingFault",
     "TrackerError",
     "RegistrationError",
 ]
@@ -153,6 +159,21 @@ class OtherRobotError(ConfigError):
         self.robot = robot
 
 
+class PlcSourceError(ConfigError):
+    """A PLC source file (plc/*.TcPOU, .TcGVL, .TcDUT) does not parse, or uses what the ST
+    runtime does not implement; ``path``, ``line`` and ``column`` say where (1-based, of the file)."""
+
+    def __init__(self, path: object, reason: str, *, line: int | None = None, column: int | None = None) -> None:
+        where = f"{path}" + (f":{line}" if line is not None else "") + (f":{column}" if column is not None else "")
+        super().__init__(f"{where}: {reason}")
+        self.path, self.reason, self.line, self.column = path, reason, line, column
+
+
+class PlcRuntimeError(TrusbotError):
+    """The ST program failed while running (an array index out of its bounds, a division by
+    zero ...): the PLC task stops, as TwinCAT's does on an exception."""
+
+
 class InterlockError(TrusbotError):
     """A safety interlock refused a command (DESIGN.md §9)."""
 
@@ -174,7 +195,61 @@ class DriverTimeoutError(DriverError):
 
 
 class DriverConnectionError(DriverError):
-    """The link to the robot controller is lost or cannot be opened."""
+    """The link to the robot controller is lost or cannot be opened.
+
+    Catch this class for both; its two subclasses say which.
+    """
+
+
+class PlcUnreachableError(DriverConnectionError):
+    """The robot controller was never reached at its address (no route, nothing listening,
+    no reply to the first request): "cannot reach the PLC at ads://NETID:PORT@HOST:TCP"."""
+
+
+class DriverLinkError(DriverConnectionError):
+    """An open link to the robot controller was lost (socket closed, broken pipe, no reply,
+    ADS error -1 of a dropped connection). A link lost during a move or homing is a fault:
+    the driver stops the robot when the link is back, and it must be reset and homed again.
+    The driver reconnects by itself, with backoff."""
+
+
+class MoveNotArrivedError(DriverError):
+    """A move or homing ended without the encoders reading its target: stopped on the PLC's
+    side (its panel), by a STOP from another ADS client, by trusbot's own stop, or ended
+    neither done nor in error. Never a move that arrived.
+
+    Attributes
+    ----------
+    command_id : int
+        The PLC command id of the move.
+    cause : str
+        What ended it, in words.
+    """
+
+    def __init__(self, message: str, *, command_id: int = 0, cause: str = "") -> None:
+        super().__init__(message)
+        self.command_id = command_id
+        self.cause = cause
+
+
+class ReadingFault(HardwareFault):
+    """A reading from the robot controller that cannot be believed: a non-finite, out-of-range,
+    frozen or contradictory encoder value, a flag that contradicts the encoders (done without
+    arrival), an absurd expected duration. The driver has stopped the robot; it refuses moves
+    until reset and homed again.
+
+    Attributes
+    ----------
+    variable : str
+        The PLC variable (``aActualPos[8]``, ``fExpectedDurationS``, ``bDone`` ...).
+    value : float
+        The value read (NaN when it is not a number).
+    """
+
+    def __init__(self, message: str, *, variable: str = "", value: float = float("nan")) -> None:
+        super().__init__(message)
+        self.variable = variable
+        self.value = value
 
 
 class TrackerError(TrusbotError):

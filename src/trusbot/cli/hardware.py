@@ -8,7 +8,8 @@ import sys
 from ..errors import TrusbotError
 from ..params import STAGE_NAMES
 from ._common import (EXIT_INTERRUPTED, EXIT_OK, TRUTH_HELP, add_command, add_group, add_tracker_sigma, calibration,
-                      check_files, geometry, number, port, seed)
+                      check_files, count, geometry, number, port, seed)
+from ._files import input_file, output_file
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -18,7 +19,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     s.add_argument("--scenario", choices=("ideal", "paper"), default="paper",
                    help="unmodeled effects of the twin (default paper)")
     s.add_argument("--seed", type=seed, default=0, help="seed of the twin (default 0)")
-    s.add_argument("--truth", metavar="CAL", help=TRUTH_HELP)
+    input_file(s, "--truth", metavar="CAL", help=TRUTH_HELP)
     add_tracker_sigma(s)
     s.add_argument("--ads-port", type=port, default=48898,
                    help="AMS/TCP port on 127.0.0.1 (default 48898, TwinCAT's; 0: any free)")
@@ -28,18 +29,26 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help="simulated seconds per wall second (in (0, 1e6], default 1: real time)")
     s.add_argument("--rate-hz", type=number(0, 1000, low_open=True), default=50.0,
                    help="tracker messages per tool and second (in (0, 1000], default 50)")
+    s.add_argument("--plc", choices=("python", "st"), default="python",
+                   help="the PLC program behind ADS: python (trusbot.sim.plc, default) or st (the "
+                        "Structured Text of plc/, as it goes into TwinCAT, run on the twin's drives)")
     s.add_argument("--watchdog-s", type=number(0, 60, low_open=True), default=1.0,
                    help="the PLC stops the axes when trusbot's watchdog stands still this long (s, default 1)")
     s.add_argument("--inject", action="append", default=[], metavar="FAULT[@S][:ARG]",
-                   help="inject a fault S seconds after start: drive_fault[:AXIS] (during the next move), "
-                        "link_drop[:REFUSE_S], plc_watchdog_stale, homing_switch[:AXIS], "
-                        "out_of_view[:TOOL], invalid_reading[:TOOL], in_view[:TOOL]; repeatable")
+                   help="inject a fault S seconds after start (default at once): drive_fault[:AXIS] "
+                        "(during the next move or homing), homing_switch[:AXIS], plc_watchdog_stale, "
+                        "link_drop[:REFUSE_S], panel_stop[:N] and hmi_stop[:N] (a stop from the machine's "
+                        "panel / a second ADS client half-way through the N-th move after homing), "
+                        "done_early[:N], moving_flag_late[:MS], encoder_nan|encoder_inf|encoder_negative|"
+                        "encoder_frozen[:AXIS] (a JOINT_NAMES name or 1..8, default the needle insertion), "
+                        "ack_never, done_never[:nan|huge|negative], out_of_view[:TOOL], "
+                        "invalid_reading[:TOOL], in_view[:TOOL]; repeatable (see trusbot.sim.server)")
 
     kinds = add_group(commands, "collect", help="run a protocol on a robot and record tracker measurements "
                       "(the CSV calibrate reads); interrupt-safe, --resume continues")
     s = add_command(kinds, "stage", _cmd_collect_stage, logs=True, help="one stage's tip positions")
     s.add_argument("--stage", choices=STAGE_NAMES, required=True, help="which stage")
-    s.add_argument("--protocol", default="radial", metavar="radial|FILE",
+    input_file(s, "--protocol", default="radial", metavar="radial|FILE", names=("radial", "pairs", "verification"),
                    help="the paper's 288-pose radial protocol (default), or a pose file "
                         "(design-poses output, or x_mm,y_mm targets)")
     _collect_options(s)
@@ -53,44 +62,33 @@ def register(commands: argparse._SubParsersAction) -> None:
 def _collect_options(s: argparse.ArgumentParser) -> None:
     s.add_argument("--robot", default="twin", metavar="twin|ads://AMS_NET_ID:PORT@HOST[:TCP_PORT]",
                    help="the robot (default twin: in process)")
+    s.add_argument("--ads-timeout-s", type=number(0, 60, low_open=True, unit="s"), default=1.0,
+                   help="how long one ADS request waits for the PLC's reply (s, in (0, 60], default 1); "
+                        "a request is tried three times before the link counts as lost")
     s.add_argument("--tracker", default="twin", metavar="twin|igtl://HOST:PORT",
                    help="the tracker (default twin, with --robot twin only)")
-    s.add_argument("--out", required=True, metavar="CSV", help="measurement file to write (or --resume)")
+    output_file(s, "--out", required=True, metavar="CSV", help="measurement file to write (or --resume)")
     s.add_argument("--resume", action="store_true", help="continue an interrupted collection in --out")
     s.add_argument("--reset", action="store_true",
                    help="reset a robot that reports a fault or a latched emergency stop, then home it")
     s.add_argument("--settle-s", type=number(0, 60, unit="s"), default=0.5,
                    help="wait after each move (s, in [0, 60], default 0.5)")
-    s.add_argument("--samples", type=_count(1, 1000), default=10,
+    s.add_argument("--samples", type=count(1, 1000), default=10,
                    help="tracker readings averaged per pose (1 to 1000, default 10)")
     s.add_argument("--max-scatter-mm", type=number(0, 10, low_open=True, unit="mm"), default=0.1,
                    help="sample a pose again when a reading lies farther from the mean (mm, default 0.1)")
-    s.add_argument("--retries", type=_count(0, 100), default=3,
+    s.add_argument("--retries", type=count(0, 100), default=3,
                    help="samplings of a pose before stopping (0 to 100, default 3)")
-    s.add_argument("--params", metavar="CAL", help="calibration the targets are commanded with (default nominal)")
+    input_file(s, "--params", metavar="CAL", help="calibration the targets are commanded with (default nominal)")
     s.add_argument("--device", action="append", default=[], metavar="TOOL=NAME",
                    help="OpenIGTLink device name of a tool (top, bottom, ins, tip), e.g. "
                         "top=StylusToTracker; repeatable (defaults: TopStageToTracker, ...)")
-    s.add_argument("--registration", metavar="FILE",
+    input_file(s, "--registration", metavar="FILE",
                    help="base_from_tracker: 4x4 rigid transform (mm) of the tracker frame into the "
                         "robot's (four rows of four numbers, or JSON); default identity")
     s.add_argument("--seed", type=seed, default=0, help="seed of the in-process twin (--robot twin)")
     s.add_argument("--scenario", choices=("ideal", "paper"), default="paper",
                    help="unmodeled effects of the in-process twin (default paper)")
-
-
-def _count(low: int, high: int):
-    """argparse type of an integer in [low, high]."""
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-        if not low <= value <= high:
-            raise argparse.ArgumentTypeError(f"{text} is outside [{low}, {high}]")
-        return value
-    parse.__name__ = "count"
-    return parse
 
 
 def _collect_files(args: argparse.Namespace) -> None:
@@ -119,7 +117,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
                          rng=args.seed, clock=WallClock(args.speed))
     try:
         server = SimServer(robot, ads_port=args.ads_port, igtl_port=args.igtl_port, rate_hz=args.rate_hz,
-                           watchdog_timeout_s=args.watchdog_s)
+                           plc=args.plc, watchdog_timeout_s=args.watchdog_s)
     except OSError as exc:
         raise TrusbotError(f"cannot listen on 127.0.0.1 ({exc.strerror or exc}): another sim running? "
                            "--ads-port 0 --igtl-port 0 choose free ports") from None
@@ -130,8 +128,9 @@ def _cmd_sim(args: argparse.Namespace) -> int:
             server.schedule(inj)
         print(server.ads_url)
         print(server.igtl_url, flush=True)
+        program = "the ST program of plc/" if args.plc == "st" else "the Python PLC"
         print(f"trusbot sim: twin (scenario {args.scenario}, seed {args.seed}, speed {args.speed:g}) as a "
-              "TwinCAT PLC (docs/plc-interface.md) and its tracker as OpenIGTLink TRANSFORMs "
+              f"TwinCAT PLC (docs/plc-interface.md; {program}) and its tracker as OpenIGTLink TRANSFORMs "
               f"({', '.join(server.stream.devices.values())}); Ctrl-C to stop", file=sys.stderr)
         try:
             while not stop.wait(0.5):
@@ -154,7 +153,7 @@ def _open(args: argparse.Namespace):
     if args.robot == "twin":
         robot = open_robot("twin", geometry=geometry(args), scenario=args.scenario, rng=args.seed)
     else:
-        robot = open_robot(args.robot, geometry=geometry(args))
+        robot = open_robot(args.robot, geometry=geometry(args), request_timeout_s=args.ads_timeout_s)
     options: dict[str, object] = {}
     if args.tracker.startswith("igtl://"):
         options["devices"] = devices
