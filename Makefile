@@ -1,12 +1,13 @@
 # make demo: set up .venv if needed, run the paper's experiment on the digital twin.
-# make test: set up .venv if needed, lint (ruff, mypy), run the test suite (this is what CI runs).
+# make test: set up .venv if needed, lint (ruff, mypy), run the test suite but its `slow` studies
+#            (CI, .ci/run, runs this, then the slow ones).
 # make lint: ruff and mypy only; `make fix` applies ruff's safe fixes.
 PYTHON ?= python3
 VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test lint fix bench clean
+.PHONY: demo test lint fix docs bench clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -21,8 +22,11 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(BIN)/trusbot demo --out trusbot-demo --force
 
+# -n auto: one pytest worker per core (pytest-xdist); loadfile keeps a file's tests, and its
+# module fixtures, on one worker. The `slow` studies are left out (pyproject.toml); CI runs
+# them after this (.ci/run), or: $(BIN)/python -m pytest -m slow
 test: lint
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n auto --dist loadfile
 
 lint: $(STAMP)
 	$(BIN)/ruff check src tests
@@ -30,6 +34,10 @@ lint: $(STAMP)
 
 fix: $(STAMP)
 	$(BIN)/ruff check --fix src tests
+
+# docs/cli.md (from the CLI's parser) and docs/layout.md (from src/): tests/test_docs.py fails when stale
+docs: $(STAMP)
+	$(BIN)/python -m trusbot.cli._docs
 
 # Writes bench/RESULTS.md (~15 min on 2 cores). The pose-design part of bench/methods.py
 # (--part design, ~5 min) is run by hand.

@@ -11,20 +11,15 @@ from trusbot.errors import OutputFileError
 from trusbot.report.demo import DEMO_STEPS, check_demo_folder, run_demo
 
 
-#: The progress(done, total) calls of the module's demo run.
-PROGRESS: list = []
-
-
 @pytest.fixture(scope="module")
-def demo(tmp_path_factory):
-    out = tmp_path_factory.mktemp("demo")
-    results = run_demo(out, rng=3, quick=True, progress=lambda done, total: PROGRESS.append((done, total)))
-    return out, results
+def demo(quick_demo):
+    """The quick demo of tests/report/conftest.py (seed 3): its folder and results."""
+    return quick_demo.out, quick_demo.results
 
 
-def test_demo_progress_is_done_and_total_once_per_step(demo):
+def test_demo_progress_is_done_and_total_once_per_step(quick_demo):
     n = len(DEMO_STEPS)
-    assert PROGRESS == [(k, n) for k in range(n + 1)]
+    assert quick_demo.progress == [(k, n) for k in range(n + 1)]
 
 
 def test_demo_writes_every_output(demo):
@@ -78,6 +73,14 @@ def test_demo_calibration_file_is_usable_with_params(demo, capsys):
     cal = read_calibration(out / "calibration.json")
     assert cal.assembly.dz_b == pytest.approx(-4.85, abs=0.5)
     assert main(["plan", "--target", "0", "5", "-180", "--params", str(out / "calibration.json")]) == 0
+    # its provenance names the report's own data files by their hashes (computed here)
+    import hashlib
+    prov = json.loads((out / "calibration.json").read_text())["provenance"]
+    assert [d["path"] for d in prov["data"]] == [f"data/{n}.csv" for n in
+                                                 ("top_stage", "bottom_stage", "assembly", "probe", "needle")]
+    for d in prov["data"]:
+        assert d["sha256"] == hashlib.sha256((out / d["path"]).read_bytes()).hexdigest()
+        assert d["tag"].startswith("# trusbot: kind=")
 
 
 def _numbers(r):
@@ -227,8 +230,8 @@ def test_report_shows_the_insertion_in_3d_and_animated(demo):
     assert "data:image/gif;base64," in page and "insertion_3d.png" in page
     from PIL import Image
     with Image.open(out / "insertion.gif") as im:
-        # the hold frames at the end merge into the last one
-        assert im.n_frames == results["insertion"]["animation_frames"] - 4
+        # the hold frames at the end merge into the last one: the count is the file's
+        assert im.n_frames == results["insertion"]["animation_frames"]
     assert results["timing_s"]["insertion figures"] > 0
 
 

@@ -7,7 +7,8 @@ import math
 import sys
 
 from ..errors import TrusbotError
-from ._common import (EXIT_OK, add_command, calibration, geometry, number, print_json, simulation_robot)
+from ._common import (EXIT_OK, add_command, calibration, geometry, load_params, number, print_json,
+                      simulation_robot)
 from ._files import input_file, output_file
 
 
@@ -63,7 +64,7 @@ def _cmd_register(args: argparse.Namespace) -> int:
                                "(probe_rotation_rad ... needle_insertion_mm) of each fiducial")
         from ..twin.robot import DriveConfig
         from ..uncertainty import robot_tip_covariance, sources_from_calibration
-        cal = calibration(args.params)
+        cal = load_params(args.params, geometry(args), args).calibration  # another robot's: refused
         sources = sources_from_calibration(cal, joint_resolution=DriveConfig().resolution())
         base_cov = robot_tip_covariance(joints, sources, geometry=geometry(args), calibration=cal)
     if args.fle_mm is not None and len(args.fle_mm) not in (1, 3):
