@@ -1,9 +1,11 @@
 """The simulated PLC's task, cycled by hand: what a busy machine does to it (no threads, no sockets).
 
-On a loaded machine two cycles of the PLC task may lie seconds apart; the twin then covers a
-whole move within the cycle that started it. The command must still report its expected
-duration when acknowledged and its done flag a cycle later, as a real PLC's task does
-(test_ads_driver's home-then-move failed so under load: duration 0.0).
+On a loaded machine two cycles of the PLC task may lie seconds apart. The time since the last
+cycle belongs to the commands that ran then: a command that arrives in a starved cycle starts
+there and moves in the cycles after it, reporting its expected duration when acknowledged and
+its done flag no earlier than a cycle later, as a real PLC's task does (test_ads_driver's
+home-then-move failed so under load: duration 0.0; a drive fault injected for half-way through
+homing never struck when the starved cycle carried the whole homing out).
 """
 
 import pytest
@@ -25,11 +27,42 @@ def test_a_move_that_ends_within_its_first_cycle_reports_its_duration_and_ends_a
         t.set(name("aTargetPos"), [float(v) for v in q])
         t.set(name("nCmdWord"), int(Command.MOVE))
         t.set(name("nCmdId"), 1)
-        plc._cycle(100.0, 60.0)  # a minute since the last cycle: the twin's move ends within this one
+        plc._cycle(100.0, 60.0)  # a minute since the last cycle, before the command arrived
         assert t.get(name("nAckId")) == 1 and not t.get(name("bError"))
         assert t.get(name("fExpectedDurationS")) > 0 and t.get(name("bBusy")) and not t.get(name("bDone"))
-        plc._cycle(100.005, 0.005)
+        assert robot.is_moving()  # the minute was not spent on this move
+        now = 100.0
+        for _ in range(2000):
+            now += 0.005
+            plc._cycle(now, 0.005)
+            if t.get(name("bDone")):
+                break
         assert t.get(name("bDone")) and not t.get(name("bBusy"))
         assert t.get(name("fExpectedDurationS")) > 0  # the time it took, counted from its start
+    finally:
+        plc.close()
+
+
+def test_a_drive_fault_for_half_way_through_homing_strikes_after_a_starved_cycle():
+    """Before: the starved cycle that took the HOME command advanced the twin by its whole gap, the
+    homing ended there, and the fault injected for half-way never struck (test_a_drive_fault_during_homing
+    failed under load)."""
+    plc = SimulatedPlc(VirtualRobot(rng=4), time_scale=20.0)
+    try:
+        t = plc.table
+        plc.inject("drive_fault", axis=3)
+        t.set(name("nCmdWord"), int(Command.HOME))
+        t.set(name("nAxisMask"), 0xFF)
+        t.set(name("nCmdId"), 1)
+        plc._cycle(100.0, 60.0)
+        now = 100.0
+        for _ in range(20000):
+            now += 0.005
+            plc._cycle(now, 0.005)
+            if t.get(name("bDone")) or t.get(name("bError")):
+                break
+        assert t.get(name("bError")) and not t.get(name("bDone"))
+        assert "axis 3" in t.get(name("sErrorText")) and "homing" in t.get(name("sErrorText"))
+        assert not plc.robot.homed
     finally:
         plc.close()

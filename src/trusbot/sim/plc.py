@@ -254,15 +254,18 @@ class SimulatedPlc:
         if self.robot.take_panel_stop() and self._running is not None:
             self._finish(PlcError.STOPPED, f"command {self._ack} stopped from the machine's panel "
                          "before it ended: axes stopped")
+        # motion: a twin on the manual clock follows the wall clock through this task. The time
+        # since the last cycle belongs to the commands that ran then, so it is spent before a new
+        # command starts (a starved cycle once carried a whole homing out within its first cycle,
+        # before a fault injected for half-way could strike)
+        if self.robot.clock.manual:
+            self.robot.advance(dt * self.time_scale)
         # a new command
         cmd_id = t.get(name("nCmdId"))
         if cmd_id != self._ack:
             self._ack = cmd_id
             t.set(name("nAckId"), cmd_id)
             self._start(now)
-        # motion: a twin on the manual clock follows the wall clock through this task
-        if self.robot.clock.manual:
-            self.robot.advance(dt * self.time_scale)
         if self._running is not None:
             self._advance(now, pending)
         self._publish()
