@@ -5,9 +5,10 @@ The geometry of every target (needle line, T1 and T2, the two stage IKs, the pro
 joints, every limit) is evaluated as arrays. A target that any check refuses is then
 planned again by :func:`~trusbot.planning.plan` alone, so its refusal carries exactly the
 message of the single-target planner (the limit and by how much it is broken, DESIGN.md
-§9); the feasible rows equal what :func:`~trusbot.planning.plan` returns for them. A
-calibrated probe manipulator or needle driver fails the batch's design-model check, so such
-rows are planned (compensated) by :func:`~trusbot.planning.plan` alone. Like every
+§9); the feasible rows equal what :func:`~trusbot.planning.plan` returns for them. The
+probe joints (of a calibrated probe too) are :func:`~trusbot.kinematics.probe.probe_joints`,
+the one probe solver both planners call. A calibrated needle driver fails the batch's
+design-model check, so such rows are planned (compensated) by :func:`~trusbot.planning.plan` alone. Like every
 planner, the batch checks its joints by forward kinematics of the same model (the checks of
 :func:`~trusbot.planning.check_plan`, as arrays) before it returns them.
 """
@@ -20,7 +21,7 @@ import numpy as np
 
 from .errors import TrusbotError
 from .kinematics.assembly import line_plane_intersection
-from .kinematics.probe import sagittal_off_plane, transverse_off_plane
+from .kinematics.probe import probe_joints, sagittal_off_plane, transverse_off_plane
 from .kinematics.robot import robot_fk
 from .kinematics.stage_fk import singularity_margin_rad
 from .kinematics.stage_ik import stage_ik
@@ -139,15 +140,11 @@ def plan_many(targets, *, entries=None, directions=None, geometry: RobotGeometry
         insertion = np.sqrt(np.sum((t - t2) ** 2, axis=1))
         lo, hi = geometry.needle.insertion_limits_mm
         ok &= (insertion >= lo) & (insertion <= hi)
-        probe = geometry.probe
-        w = t[:, :2] - np.asarray(probe.axis_xy_mm)
-        ok &= np.sqrt(np.sum(w * w, axis=1)) >= 1e-9
-        rotation = np.arctan2(-w[:, 0], w[:, 1])
-        translation = probe.tip_z_mm + probe.transverse_offset_mm - t[:, 2]
-        q = np.column_stack([rotation, translation, top.joints, bottom.joints,
+        probe = probe_joints(t, geometry.probe, cal.probe, strict=False)
+        ok &= probe.reachable
+        q = np.column_stack([probe.rotation_rad, probe.translation_mm, top.joints, bottom.joints,
                              np.full(n, float(needle_rotation_rad)), insertion])
-        limits = [(0, probe.rotation_limits_rad), (1, probe.translation_limits_mm),
-                  (6, geometry.needle.rotation_limits_rad), (7, geometry.needle.insertion_limits_mm)]
+        limits = [(6, geometry.needle.rotation_limits_rad), (7, geometry.needle.insertion_limits_mm)]
         for j, (jlo, jhi) in limits:
             ok &= (q[:, j] >= jlo - 1e-12) & (q[:, j] <= jhi + 1e-12)
         for (j1, j2), (dlo, dhi) in (((2, 3), geometry.top.delta_limits_rad),

@@ -6,8 +6,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from trusbot import JointLimitError, UnreachableError
-from trusbot.errors import ShapeError
-from trusbot.kinematics.probe import (base_to_sagittal, base_to_transverse, probe_joints_for_target,
+from trusbot.errors import ShapeError, TrusbotError
+from trusbot.kinematics.probe import (PROBE_REASONS, base_to_sagittal, base_to_transverse, probe_joints,
+                                      probe_joints_for_target,
                                       sagittal_off_plane, sagittal_to_base, transverse_off_plane,
                                       transverse_to_base)
 
@@ -118,3 +119,42 @@ def test_probe_refuses_target_below_axis_and_on_axis():
     with pytest.raises(JointLimitError, match="probe_translation_mm = -55.000"):
         probe_joints_for_target([0.0, 0.0, -90.0])
     assert math.isfinite(probe_joints_for_target([0.0, 0.0, -190.0])[1])
+
+
+def test_probe_joints_for_target_takes_a_batch():
+    # it did reshape(3) and failed on (N, 3) with a bare numpy ValueError
+    targets = np.array([[12.0, 5.0, -190.0], [-8.0, 20.0, -210.0]])
+    rot, trans = probe_joints_for_target(targets)
+    assert rot.shape == trans.shape == (2,)
+    assert np.all(np.abs(sagittal_off_plane(targets, rot, trans)) < 1e-9)
+    assert np.all(np.abs(transverse_off_plane(targets, rot, trans)) < 1e-9)
+
+
+def test_probe_joints_name_every_refusal_and_strict_raises_the_first_row():
+    targets = np.array([[12.0, 5.0, -190.0], [math.nan, 0.0, -190.0], [0.0, -45.0, -190.0],
+                        [0.0, -80.0, -190.0], [0.0, 0.0, -90.0]])
+    joints = probe_joints(targets, strict=False)
+    assert joints.reason.tolist() == ["ok", "target not finite", "on the probe axis", "rotation limit",
+                                      "translation limit"]
+    assert joints.reachable.tolist() == [True, False, False, False, False]
+    assert set(PROBE_REASONS) >= set(joints.reason.tolist())
+    assert math.isnan(joints.rotation_rad[2]) and joints.translation_mm[4] == pytest.approx(-55.0)
+    with pytest.raises(TrusbotError, match=r"finite.*\(row 1\)"):
+        probe_joints(targets)
+    with pytest.raises(UnreachableError, match=r"\(row 0\).*probe axis"):
+        probe_joints(targets[2:3])
+    with pytest.raises(JointLimitError, match=r"probe_translation_mm = -55.000 mm \(row 1\)"):
+        probe_joints(targets[[0, 4]])
+    with pytest.raises(ShapeError):
+        probe_joints(np.zeros((2, 2)))
+
+
+@settings(max_examples=100, deadline=None)
+@given(x=st.floats(-80, 80), y=st.floats(-120, 80), z=st.floats(-300, -40))
+def test_one_target_scalar_twin_equals_the_batch_rows(x, y, z):
+    one = probe_joints([x, y, z], strict=False)
+    row = probe_joints(np.array([[x, y, z], [1.0, 2.0, -200.0]]), strict=False)
+    assert one.rotation_rad.shape == ()
+    assert int(one.code) == int(row.code[0])
+    np.testing.assert_allclose([one.rotation_rad, one.translation_mm],
+                               [row.rotation_rad[0], row.translation_mm[0]], rtol=0, atol=1e-12)

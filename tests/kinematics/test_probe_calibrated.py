@@ -6,9 +6,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from trusbot.kinematics import (base_to_sagittal, base_to_transverse, probe_frame, probe_joints_for_target,
-                                probe_point, probe_point_jacobian, probe_tip, sagittal_off_plane, sagittal_to_base,
-                                transverse_off_plane, transverse_to_base)
+from trusbot.kinematics import (base_to_sagittal, base_to_transverse, probe_frame, probe_joints,
+                                probe_joints_for_target, probe_point, probe_point_jacobian, probe_tip,
+                                sagittal_off_plane, sagittal_to_base, transverse_off_plane, transverse_to_base)
 from trusbot.params import ProbeErrors
 
 SD = np.array([0.005, 0.005, 0.5, 0.5, 0.005, 0.005, 0.005, 0.02, 1.0])
@@ -86,3 +86,20 @@ def test_probe_joints_put_the_target_in_both_calibrated_planes(seed):
     assert abs(float(sagittal_off_plane(target, a, s, errors=e))) < 1e-9
     assert abs(float(transverse_off_plane(target, a, s, errors=e))) < 1e-9
     assert float(base_to_sagittal(target, a, s, errors=e)[1]) > 0  # on the imaged side (v ≥ 0)
+
+
+@given(st.integers(0, 2**32 - 1))
+@settings(max_examples=15, deadline=None)
+def test_calibrated_probe_joints_of_a_batch_put_every_target_in_both_planes(seed):
+    # one Newton for all targets (each row stops at its own convergence), errors broadcast per row
+    rng = np.random.default_rng(seed)
+    e = rng.normal(0, SD, size=(6, 9))
+    targets = np.column_stack([rng.uniform(-25, 25, 6), rng.uniform(-20, 25, 6), rng.uniform(-220, -160, 6)])
+    joints = probe_joints(targets, errors=e)
+    a, s = joints.rotation_rad, joints.translation_mm
+    assert a.shape == (6,) and joints.reachable.all()
+    assert np.all(np.abs(sagittal_off_plane(targets, a, s, errors=e)) < 1e-9)
+    assert np.all(np.abs(transverse_off_plane(targets, a, s, errors=e)) < 1e-9)
+    assert np.all(base_to_sagittal(targets, a, s, errors=e)[:, 1] > 0)
+    one = probe_joints_for_target(targets[2], errors=e[2])
+    np.testing.assert_allclose(one, (a[2], s[2]), rtol=0, atol=1e-9)

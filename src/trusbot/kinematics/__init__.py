@@ -3,9 +3,9 @@
 from .assembly import (line_plane_intersection, needle_axis, needle_point, positioner_linkage,
                        stage_end_points)
 from .needle import insertion_for_target, needle_direction, needle_frame, needle_tip, needle_tip_jacobian
-from .probe import (base_to_sagittal, base_to_transverse, probe_frame, probe_joints_for_target, probe_point,
-                    probe_point_jacobian, probe_tip, sagittal_off_plane, sagittal_to_base, transverse_off_plane,
-                    transverse_to_base)
+from .probe import (base_to_sagittal, base_to_transverse, probe_frame, probe_joints, probe_joints_for_target,
+                    probe_point, probe_point_jacobian, probe_tip, sagittal_off_plane, sagittal_to_base,
+                    transverse_off_plane, transverse_to_base)
 from .robot import (RobotPose, check_joint_limits, joint_limits, joints_from_mapping,
                     joints_to_mapping, robot_fk)
 from .stage_fk import (LINKAGE_LINKS, LINKAGE_POINTS, StageReach, manipulability, rho_from_delta,
@@ -23,7 +23,7 @@ __all__ = [
     "needle_frame", "needle_direction", "needle_tip", "needle_tip_jacobian", "insertion_for_target",
     "probe_frame", "probe_point", "probe_point_jacobian",
     "probe_tip", "sagittal_to_base", "transverse_to_base", "base_to_sagittal",
-    "base_to_transverse", "sagittal_off_plane", "transverse_off_plane", "probe_joints_for_target",
+    "base_to_transverse", "sagittal_off_plane", "transverse_off_plane", "probe_joints_for_target", "probe_joints",
     "RobotPose", "robot_fk", "joints_from_mapping", "joints_to_mapping", "joint_limits",
     "check_joint_limits",
 ]

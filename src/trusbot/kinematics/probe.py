@@ -15,10 +15,11 @@ transverse_offset). Every map takes ``errors=`` (zero when omitted: the design).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import JointLimitError, ShapeError, UnreachableError
+from ..errors import JointLimitError, ShapeError, TrusbotError, UnreachableError
 from ..params import ProbeErrors, ProbeGeometry
 
 __all__ = [
@@ -34,6 +35,9 @@ __all__ = [
     "sagittal_off_plane",
     "transverse_off_plane",
     "probe_joints_for_target",
+    "probe_joints",
+    "ProbeJoints",
+    "PROBE_REASONS",
 ]
 
 
@@ -347,14 +351,172 @@ def transverse_off_plane(points_mm, rotation_rad, translation_mm,
     return _transverse_coordinates(points_mm, rotation_rad, translation_mm, probe, errors)[2]
 
 
-def probe_joints_for_target(target_mm, probe: ProbeGeometry = ProbeGeometry(),
-                            errors: ProbeErrorsLike = None) -> tuple[float, float]:
-    """Probe (rotation, translation) that put ``target_mm`` (3,) in both image planes.
+#: Why a target has no probe pose (``ProbeJoints.reason``); ``"ok"`` where it has one.
+PROBE_REASONS = ("ok", "target not finite", "on the probe axis", "no calibrated pose", "rotation limit",
+                 "translation limit")
 
-    The rotation turns the sagittal plane onto the target (v ≥ 0), the translation
-    moves the transverse plane to the target's z. With ``errors`` the design's closed
-    form starts a Newton iteration on (off-sagittal, off-transverse) = 0 of the
-    calibrated frame, to 1e-9 mm.
+
+@dataclass(frozen=True)
+class ProbeJoints:
+    """Probe joints for a batch of targets (:func:`probe_joints`), the leading shape (...) of the targets.
+
+    Attributes
+    ----------
+    rotation_rad : ndarray, shape (...), rad
+    translation_mm : ndarray, shape (...), mm
+        NaN where no pose puts the target in both image planes (a joint beyond its limit
+        keeps its value: the refusal says by how much).
+    code : ndarray of int, shape (...)
+        Index into :data:`PROBE_REASONS` per target (0 where reachable).
+    """
+
+    rotation_rad: np.ndarray
+    translation_mm: np.ndarray
+    code: np.ndarray
+
+    @property
+    def reachable(self) -> np.ndarray:
+        """Targets with a probe pose inside the joint limits, bool (...)."""
+        return self.code == 0
+
+    @property
+    def reason(self) -> np.ndarray:
+        """One of :data:`PROBE_REASONS` per target, str (...)."""
+        return np.asarray(PROBE_REASONS)[self.code]
+
+
+def probe_joints(targets_mm, probe: ProbeGeometry = ProbeGeometry(), errors: ProbeErrorsLike = None, *,
+                 strict: bool = True) -> ProbeJoints:
+    """Probe (rotation, translation) that put each target in both image planes, batch-first.
+
+    The rotation turns the sagittal plane onto the target (v ≥ 0): α = atan2(−w_x, w_y)
+    with w the target's offset from the probe axis; the translation moves the transverse
+    plane to the target's z: s = tip_z + transverse_offset − z. With ``errors`` this
+    closed form starts a Newton iteration on (off-sagittal, off-transverse) = 0 of the
+    calibrated frame (:func:`probe_frame`), all targets together, each to 1e-10 mm.
+
+    Parameters
+    ----------
+    targets_mm : array_like, shape (..., 3), mm
+        Targets in the base frame.
+    probe : ProbeGeometry
+    errors : ProbeErrors or array_like (..., 9), optional
+        Calibrated probe errors (broadcast against the targets); zero when omitted.
+    strict : bool
+        Raise for the first target (in C order) without a pose; otherwise mark it in ``code``.
+
+    Returns
+    -------
+    ProbeJoints
+        Fields of the targets' leading shape (...).
+
+    Raises
+    ------
+    ShapeError
+        If ``targets_mm`` is not (..., 3).
+    TrusbotError
+        If ``strict`` and a target is not finite.
+    UnreachableError
+        If ``strict`` and a target lies on the probe axis or no calibrated pose is found.
+    JointLimitError
+        If ``strict`` and a joint would leave its limits (rotation checked first).
+
+    Examples
+    --------
+    >>> j = probe_joints([[10.0, 0.0, -190.0], [0.0, 0.0, -190.0]], strict=False)
+    >>> j.reason.tolist(), round(float(j.translation_mm[0]), 6)
+    (['ok', 'on the probe axis'], 60.0)
+    """
+    t = np.asarray(targets_mm, dtype=float)
+    if t.ndim == 0 or t.shape[-1] != 3:
+        raise ShapeError(f"targets must have shape (..., 3) (x, y, z in mm), got {t.shape}")
+    if t.shape == (3,) and not _calibrated(errors):  # one target: its scalar twin, tested equal
+        rotation, translation, code = _probe_joints_one(float(t[0]), float(t[1]), float(t[2]), probe)
+        result = ProbeJoints(np.asarray(rotation), np.asarray(translation), np.asarray(code))
+    else:
+        result = _probe_joints_array(t, probe, errors)
+    if strict and result.code.any():
+        _raise_first(result, probe)
+    return result
+
+
+def _probe_joints_array(t: np.ndarray, probe: ProbeGeometry, errors: ProbeErrorsLike) -> ProbeJoints:
+    """:func:`probe_joints` for targets (..., 3), as arrays; codes index :data:`PROBE_REASONS`."""
+    wx, wy = t[..., 0] - probe.axis_xy_mm[0], t[..., 1] - probe.axis_xy_mm[1]
+    rotation = np.arctan2(-wx, wy)
+    translation = probe.tip_z_mm + probe.transverse_offset_mm - t[..., 2]
+    # the first failing check names the target; NaN compares False
+    code = np.where(np.isfinite(rotation) & np.isfinite(translation),
+                    np.where(wx * wx + wy * wy < 1e-18, 2, 0), 1)
+    if _calibrated(errors):
+        rotation, translation, converged = _solve_calibrated(t, rotation, translation, probe, errors)
+        code = np.where((code == 0) & ~converged, 3, code)
+    solved = code == 0
+    rotation = np.where(solved, rotation, np.nan)
+    translation = np.where(solved, translation, np.nan)
+    lo, hi = probe.rotation_limits_rad
+    code = np.where(solved & ~((rotation >= lo) & (rotation <= hi)), 4, code)
+    lo, hi = probe.translation_limits_mm
+    code = np.where((code == 0) & ~((translation >= lo) & (translation <= hi)), 5, code)
+    return ProbeJoints(rotation_rad=rotation, translation_mm=translation, code=code)
+
+
+def _probe_joints_one(x: float, y: float, z: float, probe: ProbeGeometry) -> tuple[float, float, int]:
+    """The design probe's joints of :func:`_probe_joints_array` for one target, in scalar arithmetic.
+
+    Returns (rotation, translation, code); 0-d numpy costs ~5x more than the plan's stage IK.
+    """
+    wx, wy = x - probe.axis_xy_mm[0], y - probe.axis_xy_mm[1]
+    rotation = math.atan2(-wx, wy) if math.isfinite(wx) and math.isfinite(wy) else math.nan
+    translation = probe.tip_z_mm + probe.transverse_offset_mm - z
+    if not (math.isfinite(rotation) and math.isfinite(translation)):
+        return math.nan, math.nan, 1
+    if wx * wx + wy * wy < 1e-18:
+        return math.nan, math.nan, 2
+    lo, hi = probe.rotation_limits_rad
+    if not lo <= rotation <= hi:
+        return rotation, translation, 4
+    lo, hi = probe.translation_limits_mm
+    return rotation, translation, 0 if lo <= translation <= hi else 5
+
+
+def _raise_first(result: ProbeJoints, probe: ProbeGeometry) -> None:
+    """Raise the refusal of the first target without a pose, with its numbers."""
+    index = tuple(int(i) for i in np.argwhere(result.code != 0)[0])
+    row = None if not index else int(np.ravel_multi_index(index, result.code.shape))
+    reason = PROBE_REASONS[int(result.code[index])]
+    if reason == "target not finite":
+        raise TrusbotError(f"target must be three finite numbers (x, y, z in mm){_row(row)}")
+    if reason == "on the probe axis":
+        raise UnreachableError(f"target{_row(row)} lies on the probe axis: no sagittal plane rotation "
+                               "is defined", limit="probe rotation")
+    if reason == "no calibrated pose":
+        raise UnreachableError(f"no probe pose puts the target{_row(row)} in both image planes of this probe "
+                               "calibration (Newton did not converge)", limit="probe calibration")
+    if reason == "rotation limit":
+        raise JointLimitError("probe_rotation_rad", float(result.rotation_rad[index]),
+                              *probe.rotation_limits_rad, "rad", row=row)
+    raise JointLimitError("probe_translation_mm", float(result.translation_mm[index]),
+                          *probe.translation_limits_mm, "mm", row=row)
+
+
+def _row(row: int | None) -> str:
+    return "" if row is None else f" (row {row})"
+
+
+def probe_joints_for_target(target_mm, probe: ProbeGeometry = ProbeGeometry(),
+                            errors: ProbeErrorsLike = None):
+    """Probe (rotation, translation) that put ``target_mm`` in both image planes (:func:`probe_joints`, strict).
+
+    Parameters
+    ----------
+    target_mm : array_like, shape (3,) or (..., 3), mm
+    probe : ProbeGeometry
+    errors : ProbeErrors or array_like (..., 9), optional
+
+    Returns
+    -------
+    rotation_rad, translation_mm : float, or ndarray of shape (...) for a batch
 
     Raises
     ------
@@ -363,43 +525,43 @@ def probe_joints_for_target(target_mm, probe: ProbeGeometry = ProbeGeometry(),
     UnreachableError
         If the target lies on the probe axis (no sagittal rotation is defined).
     """
-    t = np.asarray(target_mm, float).reshape(3)
-    w = t[:2] - np.asarray(probe.axis_xy_mm)
-    if np.hypot(*w) < 1e-9:
-        raise UnreachableError("target lies on the probe axis: no sagittal plane rotation is defined",
-                               limit="probe rotation")
-    rotation = float(np.arctan2(-w[0], w[1]))
-    translation = float(probe.tip_z_mm + probe.transverse_offset_mm - t[2])
-    if _calibrated(errors):
-        rotation, translation = _solve_calibrated(t, rotation, translation, probe, errors)
-    lo, hi = probe.rotation_limits_rad
-    if not lo <= rotation <= hi:
-        raise JointLimitError("probe_rotation_rad", rotation, lo, hi, "rad")
-    lo, hi = probe.translation_limits_mm
-    if not lo <= translation <= hi:
-        raise JointLimitError("probe_translation_mm", translation, lo, hi, "mm")
-    return rotation, translation
+    joints = probe_joints(target_mm, probe, errors)
+    if joints.rotation_rad.ndim == 0:
+        return float(joints.rotation_rad), float(joints.translation_mm)
+    return joints.rotation_rad, joints.translation_mm
 
 
-def _solve_calibrated(target: np.ndarray, rotation: float, translation: float, probe: ProbeGeometry,
-                      errors: ProbeErrorsLike) -> tuple[float, float]:
-    """Newton on f(α, s) = (q_x, q_z − transverse_offset), q = the target in {P}."""
+def _solve_calibrated(target: np.ndarray, rotation: np.ndarray, translation: np.ndarray, probe: ProbeGeometry,
+                      errors: ProbeErrorsLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Newton on f(α, s) = (q_x, q_z − transverse_offset), q = the target in {P}, for (...) targets.
+
+    Each target stops stepping once its |f| < 1e-10 mm; returns (rotation, translation, converged).
+    """
     e = ProbeErrors.array_from(errors)
-    step = np.array([math.inf])
+    shape = np.broadcast_shapes(target.shape[:-1], e.shape[:-1])
+    rotation = np.broadcast_to(rotation, shape).copy()
+    translation = np.broadcast_to(translation, shape).copy()
+    target = np.broadcast_to(target, shape + (3,))
+    converged = np.zeros(shape, dtype=bool)
+    active = np.all(np.isfinite(target), axis=-1)
+    t_hat = _translation_direction(e)
     for _ in range(30):
         R, o = probe_frame(rotation, translation, probe, e)
-        q = R.T @ (target - o)
-        f = np.array([q[0], q[2] - probe.transverse_offset_mm])
-        if np.max(np.abs(f)) < 1e-10:
+        q = np.einsum("...ji,...j->...i", R, target - o)
+        fx, fz = q[..., 0], q[..., 2] - probe.transverse_offset_mm
+        done = active & (np.maximum(np.abs(fx), np.abs(fz)) < 1e-10)
+        converged |= done
+        active &= ~done
+        if not np.any(active):
             break
         # dq/dα: R = A·Rz(α + dalpha), so dq/dα = −[ẑ]× q;  dq/ds = −Rᵀ t̂ (1 + dscale)
-        dq_da = np.array([q[1], -q[0], 0.0])
-        dq_ds = -R.T @ _translation_direction(e) * (1.0 + e[6])
-        J = np.array([[dq_da[0], dq_ds[0]], [dq_da[2], dq_ds[2]]])
-        step = np.linalg.solve(J, -f)
-        rotation, translation = rotation + float(step[0]), translation + float(step[1])
-    else:
-        raise UnreachableError("no probe pose puts the target in both image planes of this probe "
-                               f"calibration (Newton did not converge; last step {np.abs(step).max():.3g})",
-                               limit="probe calibration")
-    return rotation, translation
+        dq_ds = -np.einsum("...ji,...j->...i", R, np.broadcast_to(t_hat, R.shape[:-1])) * (1.0 + e[..., 6:7])
+        # J = [[∂q_x/∂α, ∂q_x/∂s], [∂q_z/∂α, ∂q_z/∂s]] = [[q_y, b], [0, d]]
+        b, d = dq_ds[..., 0], dq_ds[..., 2]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            step_s = -fz / d
+            step_a = (-fx - b * step_s) / q[..., 1]
+        rotation = np.where(active, rotation + step_a, rotation)
+        translation = np.where(active, translation + step_s, translation)
+        active &= np.isfinite(rotation) & np.isfinite(translation)
+    return rotation, translation, converged
