@@ -64,3 +64,32 @@ def test_batch_rejects_malformed_input():
         plan_many(np.zeros((1, 3)), entries=np.zeros(3), directions=np.zeros(3))
     with pytest.raises(TrusbotError, match="shape"):
         plan_many(np.zeros((2, 3)), entries=np.zeros((3, 3)))
+
+
+def test_calibrated_probe_rows_are_planned_by_the_batch_itself(monkeypatch):
+    # the batch wrote the design probe's closed form: a calibrated probe failed its FK check and every
+    # row was planned again by plan() one by one; it now solves the calibrated probe for all rows at once
+    import dataclasses
+
+    import trusbot.planning_batch as planning_batch
+    from trusbot.params import ProbeErrors
+
+    cal = dataclasses.replace(CAL, probe=ProbeErrors.from_array([0.004, -0.003, 0.6, -0.4, 0.002, -0.002,
+                                                                 0.001, 0.003, 0.5]))
+    t, _ = _targets(40, seed=3)
+    singles = []
+    for i in range(len(t)):
+        try:
+            singles.append(plan(t[i], calibration=cal))
+        except TrusbotError as exc:
+            singles.append(exc)
+    calls = []
+    monkeypatch.setattr(planning_batch, "plan", lambda *a, **k: calls.append(a) or plan(*a, **k))
+    batch = plan_many(t, calibration=cal)
+    refused = [i for i, s in enumerate(singles) if isinstance(s, TrusbotError)]
+    assert 0 < len(refused) < len(t) and len(calls) == len(refused)  # only refusals are re-planned
+    for i, single in enumerate(singles):
+        if isinstance(single, TrusbotError):
+            assert batch.refusals[i] == str(single)
+        else:
+            assert np.max(np.abs(batch.joints[i] - single.joints)) < 1e-9
