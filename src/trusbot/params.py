@@ -143,8 +143,15 @@ class _ErrorVector:
         return {n: getattr(self, n) for n in self.NAMES}
 
     def is_zero(self) -> bool:
-        """Whether every error is zero (the design: kinematics then take their plain path)."""
-        return not any(getattr(self, n) for n in self.NAMES)
+        """Whether every error is zero (the design: kinematics then take their plain path).
+
+        Kept on the (frozen) instance after the first call: one plan() asks it seven times.
+        """
+        zero = self.__dict__.get("_is_zero")
+        if zero is None:
+            zero = not any(getattr(self, n) for n in self.NAMES)
+            object.__setattr__(self, "_is_zero", zero)
+        return zero
 
     @classmethod
     def array_from(cls, errors: Any) -> np.ndarray:

@@ -38,6 +38,10 @@ __all__ = ["Plan", "plan", "plan_from_image", "check_plan", "PLAN_CHECK_TOLERANC
 #: may miss the target, the entry point, or the image planes (the IK is exact to ~1e-9 mm).
 PLAN_CHECK_TOLERANCE_MM = 1e-3
 
+#: The design model (no errors), shared: building a Calibration checks its five error sets,
+#: a fifth of an uncalibrated plan()'s time.
+_DESIGN = Calibration()
+
 #: Fixed-point steps that move the guide line for a calibrated needle driver (each one
 #: shrinks the miss by the square of the needle errors; three reach 1e-10 mm).
 _COMPENSATION_ITERATIONS = 20
@@ -145,7 +149,7 @@ def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = RobotG
     >>> round(p.depth_mm, 6), round(p.to_dict()["joints"]["needle_insertion_mm"], 6)
     (60.0, 70.0)
     """
-    cal = calibration or Calibration()
+    cal = calibration or _DESIGN
     t = _point(target, "target")
     if entry is not None and direction is not None:
         raise TrusbotError("give an entry point or a direction, not both")
@@ -245,7 +249,7 @@ def check_plan(result: Plan, geometry: RobotGeometry = RobotGeometry(), calibrat
     PlanCheckError
         Naming what is missed and by how much.
     """
-    cal = calibration or Calibration()
+    cal = calibration or _DESIGN
     pose = robot_fk(result.joints, geometry, cal)
     u = pose.needle_axis
     # the needle's own line: the guide line u for an uncalibrated driver
