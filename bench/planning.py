@@ -45,8 +45,7 @@ def main() -> None:
     eq1_one = per_call_us(lambda: eq1_as_printed(one_q, x), calls, rep)
     eq1_many = timed(lambda: eq1_as_printed(many_q, x), rep)[0] * 1e6
 
-    rows = []
-    for label, cal in (("design model", Calibration()), ("paper Table 5 calibration", Calibration.paper_table5())):
+    def measure(label: str, cal: Calibration) -> tuple:
         t, e = targets[0], entries[0]
         p = plan(t, entry=e, calibration=cal)
         whole = per_call_us(lambda: plan(t, entry=e, calibration=cal), calls, rep)
@@ -56,7 +55,9 @@ def main() -> None:
                          calls, rep)
         probe = per_call_us(lambda: probe_joints_for_target(t, geometry.probe, cal.probe), calls, rep)
         batch = timed(lambda: plan_many(targets, entries=entries, calibration=cal), max(3, rep // 2))[0] * 1e6
-        rows.append((label, whole, check, ik, probe, batch / n))
+        return label, whole, check, ik, probe, batch / n
+
+    rows = [measure("design model", Calibration()), measure("paper Table 5 calibration", Calibration.paper_table5())]
 
     body = ("Plans with an entry point (targets x, y ∈ [−15, 15] mm, z ∈ [−220, −160] mm). "
             f"Yardstick in the same run: eq. (1) as printed, numpy: {eq1_one:.1f} µs for one point, "
