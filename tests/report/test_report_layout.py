@@ -18,7 +18,7 @@ import trusbot.report.figures as figures
 
 #: The figures of trusbot.report.figures (tip_error.png is chain_html's own).
 FIGURE_FILES = ("workspace.png", "informative.png", "stage_targeting.png", "calibration_methods.png",
-                "pairs.png", "targeting.png", "verification_boxplots.png")
+                "pairs.png", "targeting.png", "verification_boxplots.png", "tip_error.png")
 
 
 @pytest.fixture(scope="module")

@@ -14,12 +14,26 @@ def chain_figure(chain: dict, path: str | Path) -> Path:
     """Left: predicted 95 % radius over the insertion plane; right: predicted against actual error."""
     import matplotlib.pyplot as plt
 
-    from .figures import save
-    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 4.2))
+    from .figures import legend_outside, save
+    fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 4.6), layout="constrained")
     m = chain["radius_map"]
     R = np.array(m["radius_95_mm"], float)
-    im = ax0.pcolormesh(m["x_mm"], m["y_mm"], R, shading="nearest", cmap="viridis")
-    fig.colorbar(im, ax=ax0, label="predicted tip error (95 %), mm")
+    # the scale starts at zero: a scale from the map's own minimum makes a few per cent look large.
+    # Filled contours over the computed points (triangulated: the disc's edge is drawn as the
+    # points' hull, not in the grid's steps); the lines say the values
+    X, Y = np.meshgrid(np.asarray(m["x_mm"], float), np.asarray(m["y_mm"], float))
+    finite = np.isfinite(R)
+    top_r = float(np.nanmax(R)) if finite.any() else 1.0
+    if finite.sum() >= 3 and np.nanmax(R) > np.nanmin(R):
+        x, y, v = X[finite], Y[finite], R[finite]
+        im = ax0.tricontourf(x, y, v, levels=np.linspace(0.0, top_r, 41), cmap="viridis", vmin=0.0, vmax=top_r)
+        lines = ax0.tricontour(x, y, v, levels=np.linspace(float(v.min()), top_r, 5), colors="white",
+                               linewidths=0.6)
+        ax0.clabel(lines, fmt="%.2f", fontsize=6)
+    else:
+        im = ax0.pcolormesh(m["x_mm"], m["y_mm"], R, shading="nearest", cmap="viridis", vmin=0.0, vmax=top_r)
+    from matplotlib.ticker import MaxNLocator
+    fig.colorbar(im, ax=ax0, label="predicted tip error (95 %), mm", ticks=MaxNLocator(6))
     ax0.set_aspect("equal")
     ax0.set_xlabel("x (mm)")
     ax0.set_ylabel("y (mm)")
@@ -45,8 +59,7 @@ def chain_figure(chain: dict, path: str | Path) -> Path:
     ax1.set_ylim(0, top)
     ax1.set_xlabel("predicted 95 % radius (mm)")
     ax1.set_ylabel("actual |tip − true target| on the twin (mm)")
-    ax1.legend(loc="upper left", fontsize=8)
-    fig.tight_layout()
+    legend_outside(fig, ax1, ncol=2)
     return save(fig, path)
 
 
