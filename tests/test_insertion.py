@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from trusbot import InterlockError, JointLimitError, RobotGeometry
-from trusbot.insertion import execute_insertion
+from trusbot.errors import HardwareFault
+from trusbot.insertion import execute_insertion, retract_needle
 from trusbot.planning import plan
 from trusbot.safety import check_move
 from trusbot.twin import VirtualRobot
@@ -99,3 +100,39 @@ def test_on_the_twin_the_tip_reaches_the_planned_target():
     seconds = execute_insertion(robot, p.joints)
     assert list(seconds) == ["retract", "align", "insert"] and seconds["insert"] > 0
     np.testing.assert_allclose(robot.read_joints(), p.joints, atol=1e-3)
+
+
+class StuckNeedle(EncoderDriver):
+    """Says a move arrived, but its needle encoder stays ``stuck_mm`` out."""
+
+    def __init__(self, q, stuck_mm: float) -> None:
+        super().__init__(q)
+        self.stuck_mm, self.stopped = stuck_mm, 0
+
+    def read_joints(self) -> np.ndarray:
+        q = self.q.copy()
+        if self.moves:
+            q[7] += self.stuck_mm
+        return q
+
+    def stop(self) -> None:
+        self.stopped += 1
+
+
+def test_retract_needle_moves_the_needle_alone_to_zero():
+    start = plan([4.0, -3.0, -190.0]).joints
+    driver = EncoderDriver(start)
+    assert retract_needle(driver) == 1.0
+    (move,) = driver.moves
+    np.testing.assert_array_equal(move[:7], start[:7])   # the rest held where it read
+    assert move[7] == 0.0 and start[7] > 10.0
+
+
+def test_retract_needle_that_does_not_arrive_stops_and_raises():
+    driver = StuckNeedle(plan([4.0, -3.0, -190.0]).joints, stuck_mm=0.002)  # two counts out
+    with pytest.raises(HardwareFault, match="encoders read 0.002 mm: it counts as inserted"):
+        retract_needle(driver)
+    assert driver.stopped == 1
+    within = StuckNeedle(plan([4.0, -3.0, -190.0]).joints, stuck_mm=-0.004)  # behind the stop: retracted
+    retract_needle(within)
+    assert within.stopped == 0

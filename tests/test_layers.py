@@ -18,7 +18,7 @@ LAYERS = (
     ("params", "driver", "__init__", "io.reading", "tolerances"),
     ("kinematics", "io"),
     ("planning", "planning_batch", "workspace", "safety", "protocols", "viz"),
-    ("insertion", "calibration", "uncertainty", "igtl", "drivers", "trackers"),
+    ("insertion", "protocol_run", "calibration", "uncertainty", "igtl", "drivers", "trackers"),
     ("twin",),
     ("sim", "report"),
     ("collect", "cli", "__main__"),

@@ -1,8 +1,13 @@
+import ast
+from pathlib import Path
+
 import numpy as np
 
+import trusbot
 from trusbot import RobotGeometry
+from trusbot.errors import ShapeError
 from trusbot.planning import plan
-from trusbot.safety import check_move, insert_holding, insertion_steps
+from trusbot.safety import check_move, insert_holding, insertion_steps, retracted
 
 
 def test_insertion_steps_are_each_allowed_by_the_interlocks():
@@ -126,3 +131,89 @@ def test_check_reading_accepts_the_limits_and_a_count_beyond():
     q = _HOME.copy()
     q[1], q[7] = g.probe.translation_limits_mm[0] - 0.001, g.needle.insertion_limits_mm[1] + 0.001
     check_reading(q, g)
+
+
+def test_retracted_takes_the_needle_out_and_keeps_the_rest():
+    q = np.arange(16.0).reshape(2, 8) + 1.0
+    out = retracted(q)
+    np.testing.assert_array_equal(out[:, :7], q[:, :7])
+    np.testing.assert_array_equal(out[:, 7], [0.0, 0.0])
+    assert q[0, 7] == 8.0                                # a copy: the input is unchanged
+    assert not needle_inserted(out).any() and needle_inserted(q).all()
+    with pytest.raises(ShapeError, match=r"\(7,\)"):
+        retracted(np.zeros(7))
+
+
+#: Subscript assignments that reach index 7 of something that is not a joint vector.
+_NOT_JOINTS = {("uncertainty.py", "Jq"): "the tip Jacobian's column of the insertion",
+               ("calibration/serial.py", "J"): "columns of a parameter Jacobian"}
+
+
+def _needle_index_names(tree: ast.Module) -> set[str]:
+    """Module-level names bound to the needle insertion's index (7 or JOINT_NAMES.index(...))."""
+    names = set()
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and len(node.targets) == 1 and isinstance(node.targets[0], ast.Name) \
+                and _is_needle_index(node.value, set()):
+            names.add(node.targets[0].id)
+    return names
+
+
+def _is_needle_index(index: ast.expr, names: set[str]) -> bool:
+    if isinstance(index, ast.Tuple) and index.elts:  # q[..., 7], q[:, 7]
+        index = index.elts[-1]
+    if isinstance(index, ast.Constant):
+        return index.value == 7 and type(index.value) is int
+    if isinstance(index, ast.Name):
+        return index.id in names
+    if isinstance(index, ast.Call) and isinstance(index.func, ast.Attribute) and index.func.attr == "index":
+        return bool(index.args) and isinstance(index.args[0], ast.Constant) and \
+            index.args[0].value == "needle_insertion_mm"
+    if isinstance(index, ast.Slice):  # q[6:8] = ..., q[5:] = ...
+        lo = index.lower.value if isinstance(index.lower, ast.Constant) else None
+        hi = 8 if index.upper is None else (index.upper.value if isinstance(index.upper, ast.Constant) else None)
+        return isinstance(lo, int) and isinstance(hi, int) and lo <= 7 < hi
+    return False
+
+
+def needle_writes(root: Path) -> list[str]:
+    """Where a module under ``root`` assigns the needle insertion, or tests it against a number
+    exactly (``q[7] != 0.0``) instead of :func:`needle_inserted`: ``path:line: code``."""
+    found = []
+    for path in sorted(root.rglob("*.py")):
+        rel = path.relative_to(root).as_posix()
+        if rel == "safety.py":
+            continue
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        names = _needle_index_names(tree)
+        for node in ast.walk(tree):
+            targets: list[ast.expr] = []
+            if isinstance(node, ast.Assign):
+                targets = list(node.targets)
+            elif isinstance(node, (ast.AugAssign, ast.AnnAssign)):
+                targets = [node.target]
+            flat = [e for t in targets for e in (t.elts if isinstance(t, ast.Tuple) else [t])]
+            bad = [t for t in flat if isinstance(t, ast.Subscript) and _is_needle_index(t.slice, names)
+                   and (rel, ast.unparse(t.value)) not in _NOT_JOINTS]
+            if isinstance(node, ast.Compare) and any(isinstance(o, (ast.Eq, ast.NotEq)) for o in node.ops):
+                bad += [s for s in (node.left, *node.comparators)
+                        if isinstance(s, ast.Subscript) and _is_needle_index(s.slice, names)
+                        and not isinstance(s.slice, ast.Slice)]
+            found += [f"{rel}:{node.lineno}: {ast.unparse(node)}" for _ in bad[:1]]
+    return found
+
+
+def test_the_needle_insertion_is_written_in_safety_only():
+    # DESIGN §9's interlock has one home: a retraction is safety.retracted (commanded by
+    # insertion.retract_needle), an insert move safety.insert_holding, the test needle_inserted
+    found = needle_writes(Path(trusbot.__file__).parent)
+    assert found == [], "write the needle insertion through trusbot.safety:\n" + "\n".join(found)
+
+
+def test_needle_writes_finds_each_form(tmp_path):
+    (tmp_path / "a.py").write_text(
+        "from trusbot.params import JOINT_NAMES\n_S = JOINT_NAMES.index('needle_insertion_mm')\n"
+        "q[7] = 0.0\nq[..., 7] = 1\nq[6], q[7] = a, b\nq[6:8] = c\nq[_S] = 2\nif q[7] != 0.0:\n    pass\n"
+        "q[2:6] = d\nq[6] = e\nx = q[7]\nif q[7] > 0:\n    pass\n", encoding="utf-8")
+    found = needle_writes(tmp_path)
+    assert [int(f.split(":")[1]) for f in found] == [3, 4, 5, 6, 7, 8]

@@ -28,11 +28,11 @@ import numpy as np
 
 from .driver import RobotDriver
 from .errors import ConfigError, DataFileError, TrackerError, TrusbotError
+from .io.atomic import write_text_atomic
 from .io.measurements import ASSEMBLY_COLUMNS, STAGE_COLUMNS, format_table, measurement_tags, read_table
-from .kinematics.stage_ik import stage_ik
 from .params import STAGE_JOINTS, STAGE_NAMES, Calibration
-from .safety import needle_inserted
 from .progress import Progress
+from .protocol_run import make_ready, visit_assembly_poses, visit_stage_poses
 from .trackers import Tracker
 from .protocols import (AssemblyProtocol, StageProtocol, assembly_protocol, read_stage_protocol,
                              single_stage_protocol, verification_protocol)
@@ -169,24 +169,9 @@ class _RowFile:
         self._fd = os.open(path, os.O_WRONLY | os.O_APPEND)
 
     def _create(self) -> None:
-        tmp = self.path.with_name(f".{self.path.name}.tmp")
-        text = format_table({h: [] for h in self.header}, self.tags)
-        with open(tmp, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, self.path)
-        self._fsync_dir()
-
-    def _fsync_dir(self) -> None:
-        try:
-            fd = os.open(self.path.parent if str(self.path.parent) else ".", os.O_RDONLY)
-        except OSError:
-            return
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
+        # the tag line and header appear whole, through a temporary file of an unpredictable name
+        # that is never a planted link (io.atomic): no input is overwritten
+        write_text_atomic(self.path, format_table({h: [] for h in self.header}, self.tags))
 
     def _check_existing(self, stage: str, protocol: str) -> int:
         from .io.reading import MAX_CSV_BYTES, read_bytes
@@ -239,29 +224,11 @@ def _settle(robot: RobotDriver, seconds: float) -> None:
 
 
 def _ready(robot: RobotDriver, *, reset: bool, resume: bool) -> np.ndarray:
-    """A homed robot with the needle retracted; faults are cleared only when asked.
-
-    A robot that reports a fault or a latched emergency stop is refused; so is one that is
-    not homed when a collection is resumed (it stopped in a fault, or someone reset it: the
-    operator re-homes it with --reset). A fresh collection homes a robot that is not homed.
-    """
-    if robot.fault is not None or robot.estop_latched:
-        if not reset:
-            raise ConfigError(f"the robot reports {robot.fault or 'a latched emergency stop'}: "
-                              "clear the cause, then run again with --reset (resets and homes)")
-        robot.reset()
-        robot.home()
-    elif not robot.homed:
-        if resume and not reset:
-            raise ConfigError("the robot is not homed: a resumed collection does not home it by itself "
-                              "(it may have stopped in a fault); check it, then run again with --reset "
-                              "(resets and homes)")
-        robot.home()
-    q = robot.read_joints()
-    if needle_inserted(q):
-        q[7] = 0.0
-        robot.move_joints(q)
-    return robot.read_joints()
+    """A homed robot with the needle retracted (:func:`~trusbot.protocol_run.make_ready`): faults
+    are cleared only when asked, and a resumed collection does not home a robot by itself (it
+    stopped in a fault, or someone reset it: the operator re-homes it with --reset)."""
+    return make_ready(robot, reset=reset, may_home=not resume,
+                      how="run again with --reset (resets and homes)")
 
 
 def _stop_on_error(robot: RobotDriver) -> None:
@@ -322,23 +289,19 @@ def collect_stage(robot: RobotDriver, tracker: Tracker, stage: str, protocol: St
     try:
         if before < n:
             q = _ready(robot, reset=reset, resume=resume and before > 0)
-        for i in range(before, n):
-            if protocol.approach_rad > 0:
-                q[idx] = commanded[i] - protocol.approach_rad
-                robot.move_joints(q)
-            q[idx] = commanded[i]
-            robot.move_joints(q)
-            means, scatter, r = _measure(robot, tracker, (stage,), options, f"{stage} pose {i}")
-            rejected += r
-            joints = robot.read_joints()[idx]
-            row = {"theta1_rad": float(joints[0]), "theta2_rad": float(joints[1]),
-                   "x_mm": float(means[stage][0]), "y_mm": float(means[stage][1]), "pose": i,
-                   "stage": stage, "protocol": protocol_tag, "samples": options.samples,
-                   "scatter_mm": round(scatter, 6)}
-            row.update({k: v[i] for k, v in labels.items()})
-            f.append(row)
-            if progress:
-                progress(i + 1, n)
+            for i in visit_stage_poses(robot, stage, commanded, q, approach_rad=protocol.approach_rad,
+                                       start=before):
+                means, scatter, r = _measure(robot, tracker, (stage,), options, f"{stage} pose {i}")
+                rejected += r
+                joints = robot.read_joints()[idx]
+                row = {"theta1_rad": float(joints[0]), "theta2_rad": float(joints[1]),
+                       "x_mm": float(means[stage][0]), "y_mm": float(means[stage][1]), "pose": i,
+                       "stage": stage, "protocol": protocol_tag, "samples": options.samples,
+                       "scatter_mm": round(scatter, 6)}
+                row.update({k: v[i] for k, v in labels.items()})
+                f.append(row)
+                if progress:
+                    progress(i + 1, n)
     except TrusbotError:
         _stop_on_error(robot)
         raise
@@ -372,8 +335,6 @@ def collect_assembly(robot: RobotDriver, tracker: Tracker, protocol: AssemblyPro
     ``command_model``; the recorded joints are the encoders', the points the averaged
     ``ins`` and ``tip`` tool readings in the base frame.
     """
-    cal = command_model or Calibration()
-    g = robot.geometry
     header = (*ASSEMBLY_COLUMNS, *TAG_COLUMNS, *protocol.labels)
     labels = {k: [str(int(v)) for v in vals] for k, vals in protocol.labels.items()}
     start = time.monotonic()
@@ -382,26 +343,20 @@ def collect_assembly(robot: RobotDriver, tracker: Tracker, protocol: AssemblyPro
     try:
         if before < n:
             q = _ready(robot, reset=reset, resume=resume and before > 0)
-        for i in range(before, n):
-            top = stage_ik(protocol.top_points[i], g.top, cal.top, branch="negative", current=q[2:4],
-                           stage_name="top stage")
-            bottom = stage_ik(protocol.bottom_points[i], g.bottom, cal.bottom, branch="negative",
-                              current=q[4:6], stage_name="bottom stage")
-            q[2:4], q[4:6] = top.joints, bottom.joints
-            robot.move_joints(q)
-            means, scatter, r = _measure(robot, tracker, ("ins", "tip"), options, f"assembly pose {i}")
-            rejected += r
-            q = robot.read_joints()
-            row: dict[str, object] = {name: float(q[2 + k]) for k, name in enumerate(ASSEMBLY_COLUMNS[:4])}
-            for k, axis in enumerate("xyz"):
-                row[f"ins_{axis}_mm"] = float(means["ins"][k])
-                row[f"tip_{axis}_mm"] = float(means["tip"][k])
-            row.update({"pose": i, "stage": "assembly", "protocol": protocol_tag,
-                        "samples": options.samples, "scatter_mm": round(scatter, 6)})
-            row.update({k: v[i] for k, v in labels.items()})
-            f.append(row)
-            if progress:
-                progress(i + 1, n)
+            for i in visit_assembly_poses(robot, protocol, q, command_model=command_model, start=before):
+                means, scatter, r = _measure(robot, tracker, ("ins", "tip"), options, f"assembly pose {i}")
+                rejected += r
+                q = robot.read_joints()
+                row: dict[str, object] = {name: float(q[2 + k]) for k, name in enumerate(ASSEMBLY_COLUMNS[:4])}
+                for k, axis in enumerate("xyz"):
+                    row[f"ins_{axis}_mm"] = float(means["ins"][k])
+                    row[f"tip_{axis}_mm"] = float(means["tip"][k])
+                row.update({"pose": i, "stage": "assembly", "protocol": protocol_tag,
+                            "samples": options.samples, "scatter_mm": round(scatter, 6)})
+                row.update({k: v[i] for k, v in labels.items()})
+                f.append(row)
+                if progress:
+                    progress(i + 1, n)
     except TrusbotError:
         _stop_on_error(robot)
         raise

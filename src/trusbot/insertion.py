@@ -3,7 +3,8 @@
 :func:`trusbot.safety.insertion_steps` says which moves (retract the needle, align probe and
 positioner with it out, insert); :func:`execute_insertion` makes them on a
 :class:`~trusbot.driver.RobotDriver`, the insert holding the joints where the alignment left
-them. The demo uses it, and so can a script driving the real robot.
+them. The demo uses it, and so can a script driving the real robot. :func:`retract_needle` is
+the one needle retraction every protocol, experiment and report commands.
 """
 
 from __future__ import annotations
@@ -13,9 +14,43 @@ from typing import Callable
 import numpy as np
 
 from .driver import RobotDriver
-from .safety import insert_holding, insertion_steps
+from .errors import HardwareFault
+from .safety import insert_holding, insertion_steps, needle_inserted, retracted
 
-__all__ = ["execute_insertion"]
+__all__ = ["execute_insertion", "retract_needle"]
+
+
+def retract_needle(driver: RobotDriver) -> float:
+    """Retract the needle to 0 mm as its own move, every other joint held where it reads.
+
+    The one command of a retraction (DESIGN.md §9: retract first, as its own step). The move
+    waits until the driver says it arrived; the encoders are then read again, and a needle that
+    still counts as inserted (:func:`~trusbot.safety.needle_inserted`) is a fault: the robot is
+    stopped first, then it is raised.
+
+    Parameters
+    ----------
+    driver : RobotDriver
+
+    Returns
+    -------
+    float
+        The move's duration, s, as the driver reports it.
+
+    Raises
+    ------
+    HardwareFault
+        The driver reported arrival but the needle reads inserted (names the reading, mm).
+    InterlockError, EmergencyStopError, DriverError
+        As the driver's :meth:`~trusbot.driver.RobotDriver.move_joints`.
+    """
+    seconds = driver.move_joints(retracted(driver.read_joints()))
+    q = driver.read_joints()
+    if needle_inserted(q):
+        driver.stop()
+        raise HardwareFault(f"the needle was retracted to 0 mm and the driver reported it arrived, "
+                            f"but the encoders read {q[7]} mm: it counts as inserted; robot stopped")
+    return seconds
 
 
 def execute_insertion(driver: RobotDriver, target: np.ndarray, *,

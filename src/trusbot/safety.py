@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import InterlockError, JointLimitError, ReadingFault
+from .errors import InterlockError, JointLimitError, ReadingFault, ShapeError
 from .kinematics.robot import check_joint_limits, joint_limits
 from .params import JOINT_NAMES, RobotGeometry
 
-__all__ = ["check_move", "check_reading", "needle_inserted", "insertion_steps", "insert_holding",
+__all__ = ["check_move", "check_reading", "needle_inserted", "retracted", "insertion_steps", "insert_holding",
            "INSERTED_TOLERANCE_MM", "RETRACTED_BELOW_MM", "READING_MARGIN"]
 
 #: Insertion at or below this counts as retracted, mm: float rounding only. One encoder count
@@ -32,6 +32,8 @@ READING_MARGIN = 0.05
 #: The discs have no limit of their own (only their difference Δ): a disc reading beyond one
 #: turn either way is not a position the stage can be in, rad.
 _DISC_READING_LIMIT_RAD = 2.0 * np.pi
+#: Index of the needle insertion in the joints (JOINT_NAMES order).
+_NEEDLE_INSERTION = JOINT_NAMES.index("needle_insertion_mm")
 
 
 def needle_inserted(q: np.ndarray) -> np.ndarray | bool:
@@ -57,9 +59,8 @@ def needle_inserted(q: np.ndarray) -> np.ndarray | bool:
     >>> needle_inserted(np.r_[np.zeros(7), -30.0])  # a negative encoder: not believed
     True
     """
-    s = np.asarray(q, float)[..., 7]
-    retracted = (s >= -RETRACTED_BELOW_MM) & (s <= INSERTED_TOLERANCE_MM)  # False for NaN
-    out = ~retracted
+    s = np.asarray(q, float)[..., _NEEDLE_INSERTION]
+    out = ~((s >= -RETRACTED_BELOW_MM) & (s <= INSERTED_TOLERANCE_MM))  # True for NaN
     return bool(out) if out.ndim == 0 else out
 
 
@@ -208,11 +209,42 @@ def insertion_steps(current: np.ndarray, target: np.ndarray) -> list[tuple[str, 
     ``retract`` the needle, ``align`` probe and positioner with it out, then ``insert``.
     Run the insert move through :func:`insert_holding`, so that it changes the needle only.
     """
-    retract = np.asarray(current, float).reshape(8).copy()
-    retract[7] = 0.0
-    align = np.asarray(target, float).reshape(8).copy()
-    align[7] = 0.0
-    return [("retract", retract), ("align", align), ("insert", np.asarray(target, float).reshape(8).copy())]
+    current = np.asarray(current, float).reshape(8)
+    target = np.asarray(target, float).reshape(8)
+    return [("retract", retracted(current)), ("align", retracted(target)), ("insert", target.copy())]
+
+
+def retracted(q: np.ndarray) -> np.ndarray:
+    """The joints ``q`` (..., 8) with the needle out: insertion 0 mm, every other joint as it is.
+
+    The one place trusbot writes a retraction (DESIGN.md §9: retract first, as its own step);
+    :func:`trusbot.insertion.retract_needle` commands it, :func:`insertion_steps` plans it.
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 8)
+        Joints in JOINT_NAMES order, rad and mm; not changed.
+
+    Returns
+    -------
+    ndarray, shape (..., 8)
+        A new array: ``q`` with an insertion of 0 mm.
+
+    Raises
+    ------
+    ShapeError
+        ``q``'s last axis is not the 8 joints.
+
+    Examples
+    --------
+    >>> float(retracted(np.r_[np.zeros(7), 42.0])[7]), needle_inserted(retracted(np.full(8, 3.0)))
+    (0.0, False)
+    """
+    out = np.array(q, float)
+    if out.shape[-1:] != (8,):
+        raise ShapeError(f"joints of shape {out.shape}: expected (..., 8) (JOINT_NAMES order)")
+    out[..., _NEEDLE_INSERTION] = 0.0
+    return out
 
 
 def insert_holding(now: np.ndarray, target: np.ndarray) -> np.ndarray:

@@ -192,3 +192,16 @@ def test_a_resumed_collection_does_not_home_a_robot_that_is_not_homed(tmp_path):
         _run(robot, TwinTracker(robot), out, resume=True)
     np.testing.assert_array_equal(robot.read_joints(), q)  # nothing moved
     assert _run(robot, TwinTracker(robot), out, resume=True, reset=True).complete
+
+
+def test_a_link_planted_at_the_temporary_name_does_not_overwrite_an_input(tmp_path):
+    # the new file used to be written through ".top.csv.tmp", opened with open(..., "w"):
+    # a link planted there was followed, and the input it pointed to overwritten
+    calibration = tmp_path / "calibration.json"
+    calibration.write_text('{"an input": 1}\n', encoding="utf-8")
+    (tmp_path / ".top.csv.tmp").symlink_to(calibration)
+    robot = VirtualRobot(rng=1)
+    res = _run(robot, TwinTracker(robot), tmp_path / "top.csv")
+    assert res.complete
+    assert calibration.read_text(encoding="utf-8") == '{"an input": 1}\n'
+    assert not (tmp_path / "top.csv").is_symlink() and len(read_stage_csv(tmp_path / "top.csv")) == 12

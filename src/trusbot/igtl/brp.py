@@ -102,7 +102,7 @@ from ..kinematics.robot import robot_fk
 from ..params import Calibration, RobotGeometry
 from ..params import JOINT_NAMES
 from ..planning import PLAN_CHECK_TOLERANCE_MM, Plan, plan
-from ..safety import check_reading, insert_holding, insertion_steps, needle_inserted
+from ..safety import check_reading, insert_holding, insertion_steps, needle_inserted, retracted
 from .messages import Status, status_message, string_message, transform_message
 
 __all__ = ["Phase", "TRANSITIONS", "BRPController", "ARRIVAL_COUNTS", "STALL_S", "FROZEN_S", "arrival_tolerance",
@@ -759,8 +759,7 @@ class BRPController:
             log.warning("RETRACT_NEEDLE refused: %s", exc)
             return [status_message(name, Status.HARDWARE_FAILURE, self.phase.value, str(exc))]
         start = q[7]
-        q[7] = 0.0
-        self._steps = [("retract", q)]
+        self._steps = [("retract", retracted(q))]
         self._begin("retract")
         log.info("RETRACT_NEEDLE started from %.3f mm", start)
         return [status_message(name, Status.OK, self.phase.value)]

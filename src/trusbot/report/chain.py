@@ -14,6 +14,7 @@ import numpy as np
 
 from ..calibration.registration import register
 from ..errors import UnreachableError
+from ..insertion import retract_needle
 from ..params import Calibration, RobotGeometry
 from ..randomness import RNGLike, seed_from
 from ..planning import plan
@@ -101,9 +102,7 @@ def run_chain(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeom
                            "inside_95": bool(budget.contains(error)),
                            "contributions_95_mm": budget.to_dict()["contributions_95_mm"],
                            "sources": budget.sources})
-    q = robot.read_joints()
-    q[7] = 0.0
-    robot.move_joints(q)
+    retract_needle(robot)
     # the radius map: a vertical needle to each point of the insertion plane
     half = 0.5 * 50.0
     xs = np.linspace(-half, half, grid_points)

@@ -27,7 +27,7 @@ from ..calibration import (METHODS, CalibrationOptions, InfoPSOOptions, PSOOptio
                            calibrate_stage, calibration_from_results, informative_values, verify, with_result)
 from ..calibration.serial import calibrate_needle, calibrate_probe
 from ..errors import InterlockError, OutputFileError
-from ..insertion import execute_insertion
+from ..insertion import execute_insertion, retract_needle
 from ..io import (measurement_tags, write_assembly_csv, write_calibration, write_needle_csv, write_probe_csv,
                   write_stage_csv, write_text_atomic)
 from ..io.atomic import move_into_place, resolve_output
@@ -41,6 +41,7 @@ from ..progress import Progress
 from ..protocols import (assembly_protocol, grid_points, needle_protocol, probe_protocol, single_stage_protocol,
                          verification_protocol)
 from ..randomness import RNGLike, seed_from
+from ..safety import retracted
 from ..twin import (VirtualRobot, run_assembly_protocol, run_needle_protocol, run_probe_protocol,
                     run_stage_protocol, true_marker_mm)
 from ..twin.imaging import turn_probe
@@ -513,9 +514,7 @@ def _insertion_pictures(out: Path, planned: tuple, calibration: Calibration,
                                  start_label="before the insertion"), out / "insertion_3d.png")
     twin = VirtualRobot(geometry, truth=calibration, scenario="ideal", rng=seed)
     twin.home()
-    retracted = np.array(start, float)
-    retracted[7] = 0.0
-    twin.move_joints(retracted)
+    twin.move_joints(retracted(start))
     twin.move_joints(start)
     motion = record_insertion(twin, plan.joints, max_frames=32)
     return insertion_animation(motion, picture, out / "insertion.gif", geometry, calibration,
@@ -563,7 +562,5 @@ def _insertion(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeo
         out["interlock"] = {"refused": False}
     except InterlockError as exc:
         out["interlock"] = {"refused": True, "message": str(exc)}
-    q = robot.read_joints()
-    q[7] = 0.0
-    robot.move_joints(q)
+    retract_needle(robot)
     return out

@@ -12,11 +12,13 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..io.measurements import AssemblyData, NeedleData, ProbeData, StageData
-from ..kinematics.stage_ik import stage_ik
+from ..insertion import retract_needle
 from ..params import STAGE_JOINTS, Calibration, RobotGeometry
 from ..progress import Progress
+from ..protocol_run import make_ready, visit_assembly_poses, visit_stage_poses
 from ..protocols import DEFAULT_MARKER_MM, AssemblyProtocol, NeedleProtocol, ProbeProtocol, StageProtocol
 from ..randomness import RNGLike, seed_from
+from ..safety import insert_holding, needle_inserted, retracted
 from .robot import VirtualRobot
 from .scenarios import Scenario
 from .tracker import OpticalTracker
@@ -94,16 +96,6 @@ def simulation_twin(experiment: str, *, rng: RNGLike = 0, geometry: RobotGeometr
 
 
 
-def _ensure_ready(robot: VirtualRobot) -> np.ndarray:
-    if not robot.homed:
-        robot.home()
-    q = robot.read_joints()
-    if q[7] != 0.0:
-        q[7] = 0.0
-        robot.move_joints(q)
-    return robot.read_joints()
-
-
 def run_stage_protocol(robot: VirtualRobot, stage: str, protocol: StageProtocol,
                        command_model: Calibration | None = None,
                        progress: Progress | None = None) -> StageData:
@@ -118,19 +110,14 @@ def run_stage_protocol(robot: VirtualRobot, stage: str, protocol: StageProtocol,
     StageData
         Joints as read back from the encoders; the protocol's labels as extra columns.
     """
-    q = _ensure_ready(robot)
+    q = make_ready(robot)
     idx = STAGE_JOINTS[stage]
     commanded = protocol.commanded_joints(robot.geometry.stage(stage),
                                           (command_model or Calibration()).stage(stage),
                                           stage_name=f"{stage} stage")
     joints = np.empty((len(protocol), 2))
     xy = np.empty((len(protocol), 2))
-    for i, pose in enumerate(commanded):
-        if protocol.approach_rad > 0:
-            q[idx] = pose - protocol.approach_rad
-            robot.move_joints(q)
-        q[idx] = pose  # θ1 in [−π, π): the discs turn back rather than wind up
-        robot.move_joints(q)
+    for i in visit_stage_poses(robot, stage, commanded, q, approach_rad=protocol.approach_rad):
         joints[i] = robot.read_joints()[idx]
         xy[i] = robot.measure_stage(stage)
         if progress:
@@ -150,21 +137,11 @@ def run_assembly_protocol(robot: VirtualRobot, protocol: AssemblyProtocol,
     ``geometry`` is the robot's own by default (``None``: it depends on ``robot``).
     ``progress(done, total)`` after each pose (:mod:`trusbot.progress`).
     """
-    geometry = robot.geometry if geometry is None else geometry
-    cal = command_model or Calibration()
-    q = _ensure_ready(robot)
+    q = make_ready(robot)
     n = len(protocol)
     joints, ins, tip = np.empty((n, 4)), np.empty((n, 3)), np.empty((n, 3))
-    for i in range(n):
-        # the ρ < 0 branch, as in the stage protocol: it keeps Δ away from the singular end
-        top = stage_ik(protocol.top_points[i], geometry.top, cal.top, branch="negative",
-                       current=q[2:4], stage_name="top stage")
-        bottom = stage_ik(protocol.bottom_points[i], geometry.bottom, cal.bottom, branch="negative",
-                          current=q[4:6], stage_name="bottom stage")
-        q[2:4], q[4:6] = top.joints, bottom.joints
-        robot.move_joints(q)
-        q = robot.read_joints()
-        joints[i] = q[2:6]
+    for i in visit_assembly_poses(robot, protocol, q, geometry=geometry, command_model=command_model):
+        joints[i] = robot.read_joints()[2:6]
         ins[i], tip[i] = robot.measure_needle()
         if progress:
             progress(i + 1, n)
@@ -207,7 +184,7 @@ def run_probe_protocol(robot: VirtualRobot, protocol: ProbeProtocol, *, marker_m
         Joints as read back from the encoders; marker readings in the base frame; the protocol's
         labels as extra columns.
     """
-    q = _ensure_ready(robot)
+    q = make_ready(robot)
     marker = np.asarray(protocol.marker_mm if marker_mm is None else marker_mm, float).reshape(3)
     n = len(protocol)
     joints, readings = np.empty((n, 2)), np.empty((n, 3))
@@ -245,7 +222,7 @@ def run_needle_protocol(robot: VirtualRobot, protocol: NeedleProtocol,
         row's pose (``ins_mm``, ``guide_mm``); ``pose``, ``depth`` and ``rotation`` indices as
         extra columns.
     """
-    q = _ensure_ready(robot)
+    q = make_ready(robot)
     poses = protocol.positioner_joints(robot.geometry, command_model)
     k, depth, rotation = protocol.rows()
     n = k.size
@@ -255,24 +232,22 @@ def run_needle_protocol(robot: VirtualRobot, protocol: NeedleProtocol,
     pose_ins = pose_guide = np.full(3, np.nan)
     for i in range(n):
         if k[i] != current:
-            if q[7] != 0.0:
-                q[7] = 0.0
-                robot.move_joints(q)
+            if needle_inserted(q):
+                q = retracted(q)
+                retract_needle(robot)
             q[2:6] = poses[k[i]]
             robot.move_joints(q)
             current = int(k[i])
             pose_ins, pose_guide = robot.measure_needle()  # needle retracted: the guide line itself
-        q[6], q[7] = rotation[i], depth[i]
-        robot.move_joints(q)
+        robot.move_joints(insert_holding(q, np.r_[np.zeros(6), rotation[i], depth[i]]))
         q = robot.read_joints()
         positioner[i], needle[i] = q[2:6], q[6:8]
         tip[i] = robot.measure_needle_tip()
         ins[i], guide[i] = pose_ins, pose_guide
         if progress:
             progress(i + 1, n)
-    if q[7] != 0.0:
-        q[7] = 0.0
-        robot.move_joints(q)
+    if needle_inserted(q):
+        retract_needle(robot)
     d = np.searchsorted(protocol.depths_mm, depth)
     r = np.searchsorted(protocol.rotations_rad, rotation)
     extra = {"pose": [str(int(v)) for v in k], "depth": [str(int(v)) for v in d],

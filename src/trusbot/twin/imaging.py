@@ -27,7 +27,8 @@ from ..kinematics.robot import robot_fk
 from ..params import JOINT_NAMES, Calibration, ProbeGeometry, RobotGeometry
 from ..randomness import RNGLike, seed_from
 from ..planning import plan
-from ..safety import insert_holding, insertion_steps
+from ..insertion import execute_insertion, retract_needle
+from ..safety import insertion_steps
 from .robot import VirtualRobot
 
 __all__ = ["TRUSImage", "nominal_base_from_image", "rotation_from_rotvec", "fiducial_targets",
@@ -135,11 +136,9 @@ def turn_probe(robot: VirtualRobot, rotation_rad: float, translation_mm: float) 
 
 
 def move_to_plan(robot: VirtualRobot, joints: np.ndarray) -> None:
-    """Run the safe insertion sequence to planned joints (retract, align, insert)."""
-    for step, q in insertion_steps(robot.read_joints(), joints):
-        if step == "insert":
-            q = insert_holding(robot.read_joints(), q)
-        robot.move_joints(q)
+    """Run the safe insertion sequence to planned joints (retract, align, insert):
+    :func:`trusbot.insertion.execute_insertion`."""
+    execute_insertion(robot, joints)
 
 
 def collect_fiducials(robot: VirtualRobot, image: TRUSImage, calibration: Calibration | None = None,
@@ -176,9 +175,7 @@ def collect_fiducials(robot: VirtualRobot, image: TRUSImage, calibration: Calibr
         joints[i] = robot.read_joints()
         image_pts[i] = image.observe(robot.true_needle_tip())
         base_pts[i] = robot_fk(joints[i], robot.geometry, cal).needle_tip_mm
-    q = robot.read_joints()
-    q[7] = 0.0
-    robot.move_joints(q)
+    retract_needle(robot)
     extra = {name: [repr(float(v)) for v in joints[:, j]] for j, name in enumerate(JOINT_NAMES)}
     return FiducialData(image_pts, base_pts, np.arange(2, len(targets) + 2), extra)
 
