@@ -1,5 +1,6 @@
 """Image-to-base registration: closed-form fit, FRE/TRE against Monte Carlo, fiducial checks."""
 
+import re
 import math
 
 import numpy as np
@@ -142,3 +143,17 @@ def test_anisotropic_tre_agrees_with_monte_carlo_and_reduces_to_isotropic():
     predicted = tre_covariance(targets, F, fle_covariance_mm2=Sig)
     assert np.allclose(mc, predicted, atol=0.08 * np.abs(predicted).max())
 
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, 1e154, -3e300])
+@pytest.mark.parametrize("frame", ["image", "base"])
+def test_a_corrupt_fiducial_is_refused_naming_its_row(bad, frame):
+    # 1e154 used to pass the finiteness check and overflow in the checks (a bare ValueError)
+    F = np.random.default_rng(3).uniform(-25, 25, (6, 3))
+    P, Q = F.copy(), F + 0.1
+    (P if frame == "image" else Q)[4, 2] = bad
+    with pytest.raises(RegistrationError, match=rf"fiducial 5 \(line 9\): its {frame} z = {re.escape(str(bad))} mm "
+                                               r"is not a finite coordinate.*1 such"):
+        register(P, Q, lines=np.arange(5, 11))
+    with pytest.raises(RegistrationError, match=rf"fiducial 5: its {frame} z"):
+        rigid_fit(P, Q)

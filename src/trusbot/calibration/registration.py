@@ -54,6 +54,9 @@ __all__ = ["RegistrationError", "FiducialCheck", "Registration", "rigid_fit", "r
 
 #: A fiducial configuration whose smallest principal spread is below this (mm) is collinear.
 _COLLINEAR_MM = 1e-6
+#: A fiducial coordinate beyond this (mm, 10 m from either frame's origin) is not a point of a
+#: prostate robot's workspace but a corrupt value, and its squares would overflow the fit.
+_FIDUCIAL_LIMIT_MM = 1e4
 
 
 def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -109,7 +112,7 @@ def rigid_fit(image_mm: np.ndarray, base_mm: np.ndarray) -> np.ndarray:
     return T
 
 
-def _check_pairs(image_mm, base_mm) -> tuple[np.ndarray, np.ndarray]:
+def _check_pairs(image_mm, base_mm, lines: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     P = np.asarray(image_mm, float)
     Q = np.asarray(base_mm, float)
     if P.ndim != 2 or P.shape[1] != 3 or P.shape != Q.shape:
@@ -118,8 +121,15 @@ def _check_pairs(image_mm, base_mm) -> tuple[np.ndarray, np.ndarray]:
     if P.shape[0] < 3:
         raise RegistrationError(f"{P.shape[0]} fiducials; a rigid registration needs at least 3 "
                                 "non-collinear ones (4 or more to check each)")
-    if not (np.all(np.isfinite(P)) and np.all(np.isfinite(Q))):
-        raise RegistrationError("fiducial coordinates must be finite numbers")
+    for name, X in (("image", P), ("base", Q)):
+        bad = ~(np.abs(X) <= _FIDUCIAL_LIMIT_MM)  # True for NaN
+        if bad.any():
+            i, k = (int(v) for v in np.argwhere(bad)[0])
+            where = f"fiducial {i + 1}" + ("" if lines is None else f" (line {int(np.asarray(lines)[i])})")
+            raise RegistrationError(
+                f"{where}: its {name} {'xyz'[k]} = {X[i, k]} mm is not a finite coordinate within "
+                f"{_FIDUCIAL_LIMIT_MM:g} mm of the origin; {int(bad.any(axis=1).sum())} such fiducials "
+                "(fiducial coordinates must be finite numbers)")
     for name, X in (("image", P), ("base", Q)):
         s = np.linalg.svd(X - X.mean(axis=0), compute_uv=False)
         if s[1] < _COLLINEAR_MM:
@@ -392,7 +402,7 @@ def register(image_mm: np.ndarray, base_mm: np.ndarray, *, fle_mm: float | None 
     RegistrationError
         As :func:`rigid_fit`; a non-positive ``fle_mm``; α outside (0, 1).
     """
-    P, Q = _check_pairs(image_mm, base_mm)
+    P, Q = _check_pairs(image_mm, base_mm, lines)
     if fle_mm is not None and not (math.isfinite(fle_mm) and fle_mm > 0):
         raise RegistrationError(f"FLE {fle_mm} must be a positive number of mm")
     if not 0 < alpha < 1:
