@@ -48,15 +48,13 @@ import numpy as np
 from scipy import stats
 
 from ..errors import ConfigError, RegistrationError
+from ..io.fiducials import MAX_FIDUCIAL_MM
 
 __all__ = ["RegistrationError", "FiducialCheck", "Registration", "rigid_fit", "register",
            "tre_covariance", "predicted_tre_mm", "transform_points", "invert_transform"]
 
 #: A fiducial configuration whose smallest principal spread is below this (mm) is collinear.
 _COLLINEAR_MM = 1e-6
-#: A fiducial coordinate beyond this (mm, 10 m from either frame's origin) is not a point of a
-#: prostate robot's workspace but a corrupt value, and its squares would overflow the fit.
-_FIDUCIAL_LIMIT_MM = 1e4
 
 
 def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
@@ -122,13 +120,13 @@ def _check_pairs(image_mm, base_mm, lines: np.ndarray | None = None) -> tuple[np
         raise RegistrationError(f"{P.shape[0]} fiducials; a rigid registration needs at least 3 "
                                 "non-collinear ones (4 or more to check each)")
     for name, X in (("image", P), ("base", Q)):
-        bad = ~(np.abs(X) <= _FIDUCIAL_LIMIT_MM)  # True for NaN
+        bad = ~(np.abs(X) <= MAX_FIDUCIAL_MM)  # True for NaN; a huge one would overflow the fit
         if bad.any():
             i, k = (int(v) for v in np.argwhere(bad)[0])
             where = f"fiducial {i + 1}" + ("" if lines is None else f" (line {int(np.asarray(lines)[i])})")
             raise RegistrationError(
                 f"{where}: its {name} {'xyz'[k]} = {X[i, k]} mm is not a finite coordinate within "
-                f"{_FIDUCIAL_LIMIT_MM:g} mm of the origin; {int(bad.any(axis=1).sum())} such fiducials "
+                f"{MAX_FIDUCIAL_MM:g} mm of the origin; {int(bad.any(axis=1).sum())} such fiducials "
                 "(fiducial coordinates must be finite numbers)")
     for name, X in (("image", P), ("base", Q)):
         s = np.linalg.svd(X - X.mean(axis=0), compute_uv=False)
