@@ -145,7 +145,7 @@ def test_retracted_takes_the_needle_out_and_keeps_the_rest():
 
 
 #: Subscript assignments that reach index 7 of something that is not a joint vector.
-_NOT_JOINTS = {("uncertainty.py", "Jq"): "the tip Jacobian's column of the insertion",
+_NOT_JOINTS = {("uncertainty/budget.py", "Jq"): "the tip Jacobian's column of the insertion",
                ("calibration/serial.py", "J"): "columns of a parameter Jacobian"}
 
 

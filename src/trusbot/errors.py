@@ -17,6 +17,9 @@ __all__ = [
     "OutputFileError",
     "ConfigError",
     "ShapeError",
+    "OtherRobotError",
+    "PlcSourceError",
+    "PlcRuntimeError",
     "InterlockError",
     "EmergencyStopError",
     "HardwareFault",
@@ -137,6 +140,38 @@ class ConfigError(TrusbotError):
 
 class ShapeError(ConfigError):
     """An array argument has the wrong shape (joints without a last axis of 2, 4 or 8, ...)."""
+
+
+class OtherRobotError(ConfigError):
+    """A calibration made for another robot than the one in use (DESIGN.md §9).
+
+    Attributes
+    ----------
+    calibration_robot : str
+        The robot id written in the calibration file's provenance.
+    robot : str
+        The robot id in use (``--robot-id`` or ``[robot] id`` of the geometry file).
+    """
+
+    def __init__(self, message: str, *, calibration_robot: str, robot: str) -> None:
+        super().__init__(message)
+        self.calibration_robot = calibration_robot
+        self.robot = robot
+
+
+class PlcSourceError(ConfigError):
+    """A PLC source file (plc/*.TcPOU, .TcGVL, .TcDUT) does not parse, or uses what the ST
+    runtime does not implement; ``path``, ``line`` and ``column`` say where (1-based, of the file)."""
+
+    def __init__(self, path: object, reason: str, *, line: int | None = None, column: int | None = None) -> None:
+        where = f"{path}" + (f":{line}" if line is not None else "") + (f":{column}" if column is not None else "")
+        super().__init__(f"{where}: {reason}")
+        self.path, self.reason, self.line, self.column = path, reason, line, column
+
+
+class PlcRuntimeError(TrusbotError):
+    """The ST program failed while running (an array index out of its bounds, a division by
+    zero ...): the PLC task stops, as TwinCAT's does on an exception."""
 
 
 class InterlockError(TrusbotError):

@@ -101,7 +101,7 @@ from ..errors import DriverError, HardwareFault, ReadingFault, TrusbotError, Unr
 from ..kinematics.robot import robot_fk
 from ..params import Calibration, RobotGeometry
 from ..params import JOINT_NAMES
-from ..planning import PLAN_CHECK_TOLERANCE_MM, Plan, plan
+from ..planning import PLAN_CHECK_TOLERANCE_MM, Plan
 from ..safety import check_reading, insert_holding, insertion_steps, needle_inserted, retracted
 from .messages import Status, status_message, string_message, transform_message
 
@@ -301,10 +301,10 @@ class BRPController:
     def warm_up(self) -> None:
         """Load what the first target needs (the tip-error budget's imports: seconds on a busy
         machine), so that no target waits for them; called by the server before it listens."""
-        from .. import uncertainty  # noqa: F401  (scipy.stats, ~0.7 s on an idle machine)
+        from ..uncertainty import plan_with_budget  # scipy.stats, ~0.7 s on an idle machine
         try:
-            p = plan(np.array([0.0, 0.0, -190.0]), geometry=self.geometry, calibration=self.calibration)
-            self._tip_error_95(p)
+            plan_with_budget(np.array([0.0, 0.0, -190.0]), geometry=self.geometry, calibration=self.calibration,
+                             joint_resolution=self.resolution)
         except TrusbotError:
             pass  # a geometry that cannot reach the nominal target: the imports are done anyway
 
@@ -674,8 +674,10 @@ class BRPController:
         target_image = np.asarray(matrix, float)[:, 3]
         target = (np.linalg.inv(frame) @ target_image)[:3]
         try:
-            p = plan(target, geometry=self.geometry, calibration=self.calibration, current=current)
-            radius = self._tip_error_95(p)
+            from ..uncertainty import plan_with_budget  # the budget the CLI and the demo ask too
+            planned = plan_with_budget(target, geometry=self.geometry, calibration=self.calibration,
+                                       current=current, joint_resolution=self.resolution)
+            p, radius = planned.plan, float(planned.budget.radius_mm)
             tolerance = tip_tolerance_mm(p.joints, self.resolution, self.geometry, self.calibration)
         except UnreachableError as exc:
             with self.lock:
@@ -701,18 +703,6 @@ class BRPController:
         return [echo, status_message("TARGET", Status.OK, "TARGET"),
                 transform_message("REACHABLE_TARGET", reach),
                 string_message("TIP_ERROR_95_MM", f"{radius:.3f}")]
-
-    def _tip_error_95(self, p: Plan) -> float:
-        """Predicted 95 % tip-error radius of a plan, mm (trusbot.uncertainty).
-
-        From the calibration's parameter covariance and residual σ (MAP files carry them;
-        otherwise the tolerances are assumed, as ``trusbot plan`` says); the ``CLB_``
-        transform carries no fiducials, so the registration's own error is not included.
-        """
-        from ..uncertainty import sources_from_calibration, tip_error_budget
-        sources = sources_from_calibration(self.calibration)
-        return float(tip_error_budget(p.joints, sources, geometry=self.geometry,
-                                      calibration=self.calibration).radius_mm)
 
     def _start_move(self):
         name = Phase.MOVE_TO_TARGET.value
@@ -947,3 +937,4 @@ class BRPController:
             self.plan = None
             self.tip_tolerance_mm = None
             log.info("session ended (%s): phase UNDEFINED, registration and target cleared", reason)
+
