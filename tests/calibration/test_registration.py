@@ -1,5 +1,6 @@
 """Image-to-base registration: closed-form fit, FRE/TRE against Monte Carlo, fiducial checks."""
 
+import re
 import math
 
 import numpy as np
@@ -211,3 +212,17 @@ def test_a_given_anisotropic_fle_shapes_the_tre_and_names_the_outlier():
     assert "(0.150, 0.150, 0.600) mm along the image's x, y, z" in register(bad, F, fle_mm=TRUS_SIGMA).warning()
     with pytest.raises(RegistrationError, match="one positive number of mm"):
         register(image, F, fle_mm=[0.1, 0.2])
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf, 1e154, -3e300])
+@pytest.mark.parametrize("frame", ["image", "base"])
+def test_a_corrupt_fiducial_is_refused_naming_its_row(bad, frame):
+    # 1e154 used to pass the finiteness check and overflow in the checks (a bare ValueError)
+    F = np.random.default_rng(3).uniform(-25, 25, (6, 3))
+    P, Q = F.copy(), F + 0.1
+    (P if frame == "image" else Q)[4, 2] = bad
+    with pytest.raises(RegistrationError, match=rf"fiducial 5 \(line 9\): its {frame} z = {re.escape(str(bad))} mm "
+                                               r"is not a finite coordinate.*1 such"):
+        register(P, Q, lines=np.arange(5, 11))
+    with pytest.raises(RegistrationError, match=rf"fiducial 5: its {frame} z"):
+        rigid_fit(P, Q)
