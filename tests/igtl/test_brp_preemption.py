@@ -14,7 +14,7 @@ import pytest
 
 pyigtl = pytest.importorskip("pyigtl")
 
-import trusbot.igtl.brp as brp  # noqa: E402
+import trusbot.uncertainty as uncertainty  # noqa: E402
 from brp_harness import Rig, moving, ready_to_target, status  # noqa: E402
 from test_brp_server import Nav, calibrated, to_image  # noqa: E402
 from trusbot.igtl import BRPController, BRPServer, Phase, Status  # noqa: E402
@@ -67,11 +67,12 @@ def test_work_read_before_a_stop_is_not_carried_out():
 
 
 class _HeldPlan:
-    """``plan`` that waits for the test's release: a target being planned, for as long as needed."""
+    """``plan_with_budget`` (what BRP plans a target with, as the CLI and the demo do) that waits
+    for the test's release: a target being planned, for as long as needed."""
 
     def __init__(self):
         self.entered, self.release = threading.Event(), threading.Event()
-        self.real = brp.plan
+        self.real = uncertainty.plan_with_budget
 
     def __call__(self, *args, **kwargs):
         self.entered.set()
@@ -83,7 +84,7 @@ class _HeldPlan:
 def test_an_urgent_command_is_acknowledged_and_obeyed_while_a_target_is_planned(monkeypatch, urgent):
     """Case 7: the first TGT_ blocked the controller 5-6 s; EMERGENCY's ACK came 4.86 s late."""
     held = _HeldPlan()
-    monkeypatch.setattr(brp, "plan", held)
+    monkeypatch.setattr(uncertainty, "plan_with_budget", held)
     robot = VirtualRobot(scenario="ideal", rng=5, clock=WallClock(speed=400.0))
     controller = BRPController(robot)
     held.release.set()  # the server's warm-up plans too
