@@ -21,7 +21,8 @@ from public_api import public_callables
 GEOMETRIES = (RobotGeometry, StageGeometry, ProbeGeometry, NeedleDriverGeometry)
 
 #: Where ``None`` means "the robot's own geometry" (a default that depends on another argument).
-DEPENDS_ON_ROBOT = {"trusbot.twin.experiments.run_assembly_protocol", "trusbot.igtl.brp.BRPController"}
+DEPENDS_ON_ROBOT = {"trusbot.twin.experiments.run_assembly_protocol", "trusbot.igtl.brp.BRPController",
+                    "trusbot.protocol_run.visit_assembly_poses"}
 
 
 def _geometry_class(annotation: str):

@@ -423,9 +423,9 @@ def probe_joints(targets_mm, probe: ProbeGeometry = ProbeGeometry(), errors: Pro
 
     Examples
     --------
-    >>> j = probe_joints([[10.0, 0.0, -190.0], [0.0, 0.0, -190.0]], strict=False)
+    >>> j = probe_joints([[10.0, 0.0, -190.0], [0.0, -45.0, -190.0]], strict=False)
     >>> j.reason.tolist(), round(float(j.translation_mm[0]), 6)
-    (['ok', 'on the probe axis'], 60.0)
+    (['ok', 'on the probe axis'], 45.0)
     """
     t = np.asarray(targets_mm, dtype=float)
     if t.ndim == 0 or t.shape[-1] != 3:
