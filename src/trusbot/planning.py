@@ -27,7 +27,8 @@ from .kinematics.needle import insertion_for_target, needle_direction
 from .kinematics.probe import (probe_joints_for_target, sagittal_off_plane, sagittal_to_base,
                                transverse_off_plane, transverse_to_base)
 from .kinematics.robot import check_joint_limits, joints_to_mapping, robot_fk
-from .kinematics.stage import singularity_margin_rad, stage_ik
+from .kinematics.compliance import compliance_of, deflected_stage_ik
+from .kinematics.stage import singularity_margin_rad
 from .params import Calibration, RobotGeometry
 
 __all__ = ["Plan", "plan", "plan_from_image", "check_plan", "PLAN_CHECK_TOLERANCE_MM"]
@@ -195,10 +196,12 @@ def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = RobotG
         aim = aim - miss
         guide = guide + (d - path)
         guide = guide / _norm(guide)
-    top = stage_ik(t1[:2] - [off.dx_t, off.dy_t], geometry.top, cal.top,
-                   current=None if cur is None else cur[2:4], stage_name="top stage")
-    bottom = stage_ik(t2[:2] - [off.dx_b, off.dy_b], geometry.bottom, cal.bottom,
-                      current=None if cur is None else cur[4:6], stage_name="bottom stage")
+    # the joints whose deflected stage ends (the load's compliance, when calibrated) reach T1, T2
+    top = deflected_stage_ik(t1[:2] - [off.dx_t, off.dy_t], geometry.top, cal.top, compliance_of(cal, "top"),
+                             current=None if cur is None else cur[2:4], stage_name="top stage")
+    bottom = deflected_stage_ik(t2[:2] - [off.dx_b, off.dy_b], geometry.bottom, cal.bottom,
+                                compliance_of(cal, "bottom"),
+                                current=None if cur is None else cur[4:6], stage_name="bottom stage")
 
     for name, sol, errors in (("top", top, cal.top), ("bottom", bottom, cal.bottom)):
         margin = float(singularity_margin_rad(sol.joints, geometry.stage(name), errors))

@@ -22,7 +22,8 @@ from .errors import TrusbotError
 from .kinematics.assembly import line_plane_intersection
 from .kinematics.probe import sagittal_off_plane, transverse_off_plane
 from .kinematics.robot import robot_fk
-from .kinematics.stage import singularity_margin_rad, stage_ik
+from .kinematics.compliance import compliance_of, deflected_stage_ik
+from .kinematics.stage import singularity_margin_rad
 from .params import Calibration, RobotGeometry
 from .planning import PLAN_CHECK_TOLERANCE_MM, plan
 
@@ -127,10 +128,12 @@ def plan_many(targets, *, entries=None, directions=None, geometry: RobotGeometry
         t1 = t + d * ((z1 - t[:, 2]) / d[:, 2])[:, None]
         t2 = t + d * ((z2 - t[:, 2]) / d[:, 2])[:, None]
         cur = None if current is None else np.broadcast_to(np.asarray(current, float), (n, 8))
-        top = stage_ik(t1[:, :2] - [off.dx_t, off.dy_t], geometry.top, cal.top, strict=False,
-                       current=None if cur is None else cur[:, 2:4])
-        bottom = stage_ik(t2[:, :2] - [off.dx_b, off.dy_b], geometry.bottom, cal.bottom, strict=False,
-                          current=None if cur is None else cur[:, 4:6])
+        top = deflected_stage_ik(t1[:, :2] - [off.dx_t, off.dy_t], geometry.top, cal.top,
+                                 compliance_of(cal, "top"), strict=False,
+                                 current=None if cur is None else cur[:, 2:4])
+        bottom = deflected_stage_ik(t2[:, :2] - [off.dx_b, off.dy_b], geometry.bottom, cal.bottom,
+                                    compliance_of(cal, "bottom"), strict=False,
+                                    current=None if cur is None else cur[:, 4:6])
         ok &= top.reachable & bottom.reachable
         for sol, name, errors in ((top, "top", cal.top), (bottom, "bottom", cal.bottom)):
             margin = singularity_margin_rad(sol.joints, geometry.stage(name), errors)

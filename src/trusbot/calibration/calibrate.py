@@ -9,6 +9,7 @@ correlations, and every method reports the observability of its poses.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -20,6 +21,9 @@ from ..io.measurements import AssemblyData, StageData
 from ..params import AssemblyErrors, Calibration, RobotGeometry, StageErrors, StageGeometry
 from ..progress import Progress
 from ..randomness import RNGLike, as_generator
+from ..kinematics.compliance import compliance_of, without_compliance
+from .compliance import (MODELS, CompliantStage, StageComplianceFitness, compliance_prior_sd, cross_validate,
+                         lack_of_fit, replicate_groups)
 from .fitness import AssemblyFitness, StageFitness, average_error_mm
 from .identifiability import covariance_report, observability
 from .infopso import InfoPSOOptions, infopso
@@ -30,7 +34,7 @@ from .priors import PHYSICAL_LENGTH_LIMIT_MM, ManufacturingTolerances
 from .pso import PSOOptions, pso
 from .result import CalibrationResult
 
-__all__ = ["METHODS", "CalibrationOptions", "calibrate_stage", "calibrate_assembly",
+__all__ = ["METHODS", "MODELS", "CalibrationOptions", "calibrate_stage", "calibrate_assembly",
            "stage_bounds", "assembly_bounds"]
 
 
@@ -72,6 +76,8 @@ class CalibrationOptions:
         then follows anisotropic scatter (:func:`~trusbot.calibration.least_squares.fit_map`).
     alpha1 : float
         Weight of the tip in eq. (8).
+    folds : int
+        K of the cross-validation of ``model="auto"``.
     """
 
     tolerances: ManufacturingTolerances = field(default_factory=ManufacturingTolerances)
@@ -81,11 +87,83 @@ class CalibrationOptions:
     robust: bool = False
     sigma_per_component: bool = False
     alpha1: float = 0.5
+    folds: int = 5
 
 
 def _check_method(method: str) -> None:
     if method not in METHODS:
         raise TrusbotError(f"unknown method '{method}'; expected one of {', '.join(METHODS)}")
+
+
+def _check_model(model: str, method: str) -> None:
+    if model not in MODELS:
+        raise TrusbotError(f"unknown model '{model}'; expected one of {', '.join(MODELS)}")
+    if model == "compliance" and method in ("pso", "infopso"):
+        raise TrusbotError(f"--model compliance is fitted by lm or map; {method} stays kinematic "
+                           "(its groups are the paper's seven errors): use --method map or lm")
+
+
+def _ls_method(method: str) -> str:
+    """The least-squares method a model comparison uses: the requested one, or map for the swarms."""
+    return method if method in ("lm", "map") else "map"
+
+
+def _least_squares(method: str, fitness, scale: np.ndarray, options: CalibrationOptions):
+    if method == "lm":
+        return fit_lm(fitness, x_scale=scale)
+    # the compliance model's weak c_asym makes 1e-12 grind (1000 Jacobians for nothing a sd sees)
+    tol = 1e-8 if isinstance(fitness, StageComplianceFitness) else 1e-12
+    return fit_map(fitness, scale, tracker_sigma_mm=options.tracker_sigma_mm, robust=options.robust,
+                   sigma_per_component=options.sigma_per_component, tol=tol)
+
+
+def _with_lack_of_fit(result: CalibrationResult, residuals: np.ndarray, groups: np.ndarray,
+                      n_params: int, **changes) -> CalibrationResult:
+    lof = lack_of_fit(residuals, groups, n_params)
+    warnings = list(result.warnings)
+    if lof is not None and lof.systematic:
+        warnings.append(f"lack of fit: {lof.describe()}")
+    return dataclasses.replace(result, lack_of_fit=lof, warnings=warnings, **changes)
+
+
+def _stage_model(data: StageData, model: str, method: str, geometry: StageGeometry,
+                 options: CalibrationOptions):
+    """(fitness, parameter kind, scale) of a stage model."""
+    if model == "compliance":
+        return (StageComplianceFitness(data, geometry), CompliantStage,
+                np.concatenate([options.tolerances.stage_sd(), compliance_prior_sd()]))
+    return StageFitness(data, geometry), StageErrors, options.tolerances.stage_sd()
+
+
+def _stage_cross_validation(data: StageData, geometry: StageGeometry, method: str,
+                            options: CalibrationOptions, groups: np.ndarray):
+    def fit_predict(model, train, test):
+        fitness, _, scale = _stage_model(data.subset(train), model, method, geometry, options)
+        x = _least_squares(method, fitness, scale, options).x
+        held, _, _ = _stage_model(data.subset(test), model, method, geometry, options)
+        return held.residuals(x)
+    return cross_validate(fit_predict, groups, k=options.folds)
+
+
+def _rows(data: AssemblyData, rows: np.ndarray) -> AssemblyData:
+    """Some rows of assembly measurements (a cross-validation fold)."""
+    return AssemblyData(data.joints[rows], data.ins_mm[rows], data.tip_mm[rows],
+                        {k: [v[i] for i in rows] for k, v in data.extra.items()}, dict(data.tags))
+
+
+def _calibrate_stage_compliance(data: StageData, method: str, geometry: StageGeometry,
+                                options: CalibrationOptions) -> CalibrationResult:
+    """The ten-parameter fit (seven errors and the compliance) by lm or map."""
+    fitness, kind, scale = _stage_model(data, "compliance", method, geometry, options)
+    fit = _least_squares(method, fitness, scale, options)
+    result = _finish(method, fitness, kind, fit.x, fit.seconds, fit.nfev, fit.nit, scale, fit=fit,
+                     message=fit.message, success=fit.success)
+    _, compliance = CompliantStage.split(fit.x)
+    warnings = list(result.warnings)
+    if abs(fit.x[9]) > 0.95:
+        warnings.append(f"c_asym = {fit.x[9]:.3f} is beyond ±0.95 (one drive without compliance): "
+                        "clipped; the data barely determine it")
+    return dataclasses.replace(result, compliance=compliance, model="compliance", warnings=warnings)
 
 
 def _finish(method, fitness, kind, x, seconds, nfev, nit, scale, *, fit=None, history=(),
@@ -151,7 +229,7 @@ def _infopso_groups(geometry: StageGeometry) -> tuple[tuple[int, ...], ...]:
 def calibrate_stage(data: StageData, method: str = "infopso", *,
                     geometry: StageGeometry = StageGeometry(), rng: RNGLike = 0,
                     options: CalibrationOptions = CalibrationOptions(),
-                    progress: Progress | None = None) -> CalibrationResult:
+                    progress: Progress | None = None, model: str = "kinematic") -> CalibrationResult:
     """Identify the seven errors of one stage (paper eq. 7).
 
     Parameters
@@ -166,12 +244,39 @@ def calibrate_stage(data: StageData, method: str = "infopso", *,
     progress : callable, optional
         ``progress(done, total)`` after each PSO iteration (of at most ``max_iter``) or
         InfoPSO step (of at most ``max_sweeps`` × groups) (:mod:`trusbot.progress`).
+    model : {"kinematic", "compliance", "auto"}
+        The paper's seven errors; those and the load's compliance
+        (:mod:`trusbot.calibration.compliance`, lm or map only: InfoPSO and PSO stay
+        kinematic); or the one that predicts held-out poses better by grouped K-fold
+        cross-validation (``options.folds``; with a swarm method the comparison and a chosen
+        compliance model use map).
 
     Returns
     -------
     CalibrationResult
+        With ``lack_of_fit`` when poses repeat, ``cross_validation`` for ``auto``.
     """
     _check_method(method)
+    _check_model(model, method)
+    replicates = replicate_groups(data.joints, data.extra)
+    cv, reason = None, ""
+    if model == "auto":
+        cv = _stage_cross_validation(data, geometry, _ls_method(method), options, replicates)
+        model, reason = cv.chosen, cv.reason
+    if model == "compliance":
+        result = _calibrate_stage_compliance(data, _ls_method(method), geometry, options)
+        if method != result.method:
+            reason += f"; {method} stays kinematic, so the compliance model was fitted by {result.method}"
+        fitness = StageComplianceFitness(data, geometry)
+        return _with_lack_of_fit(result, fitness.residuals(result.x), replicates, 10,
+                                 cross_validation=cv, model_reason=reason)
+    result = _calibrate_stage_kinematic(data, method, geometry, rng, options, progress)
+    return _with_lack_of_fit(result, StageFitness(data, geometry).residuals(result.x), replicates, 7,
+                             cross_validation=cv, model_reason=reason)
+
+
+def _calibrate_stage_kinematic(data: StageData, method: str, geometry: StageGeometry, rng: RNGLike,
+                               options: CalibrationOptions, progress: Progress | None) -> CalibrationResult:
     fitness = StageFitness(data, geometry)
     scale = options.tolerances.stage_sd()
     rng = as_generator(rng)
@@ -192,15 +297,44 @@ def calibrate_stage(data: StageData, method: str = "infopso", *,
 def calibrate_assembly(data: AssemblyData, stages: Calibration, method: str = "infopso", *,
                        geometry: RobotGeometry = RobotGeometry(), rng: RNGLike = 0,
                        options: CalibrationOptions = CalibrationOptions(),
-                       progress: Progress | None = None) -> CalibrationResult:
+                       progress: Progress | None = None, model: str = "kinematic") -> CalibrationResult:
     """Identify the six assembly offsets with the stage errors fixed (paper eq. 8).
 
     The six offsets share one informative value (1.0), so InfoPSO is a single PSO
     step here, as in the paper. The arguments are :func:`calibrate_stage`'s (``progress``
-    counts PSO iterations).
+    counts PSO iterations). ``model``: ``kinematic`` fits the offsets on the rigid stages
+    (a compliance in ``stages`` is set aside), ``compliance`` on the stages' deflected model
+    (``stages`` must hold one), ``auto`` the one that predicts held-out tips better (grouped
+    K-fold cross-validation). The result's ``model`` says which; the calibration to store it
+    in is ``stages`` for ``compliance`` and ``without_compliance(stages)`` for ``kinematic``.
     """
     _check_method(method)
-    fitness = AssemblyFitness(data, geometry, stages, alpha1=options.alpha1)
-    return _swarm_or_least_squares(method, fitness, AssemblyErrors,
-                                   assembly_bounds(), options.tolerances.assembly_sd(), options,
-                                   as_generator(rng), progress)
+    if model not in MODELS:
+        raise TrusbotError(f"unknown model '{model}'; expected one of {', '.join(MODELS)}")
+    compliant = any(compliance_of(stages, n) is not None for n in ("top", "bottom"))
+    if model != "kinematic" and not compliant:
+        raise TrusbotError(f"--model {model} needs stage calibrations with the load's compliance "
+                           "(calibrate stage --model compliance|auto); these stages are kinematic")
+    replicates = replicate_groups(data.joints, data.extra)
+    cv, reason = None, ""
+    if model == "auto":
+        ls = _ls_method(method)
+
+        def fit_predict(m, train, test):
+            base = stages if m == "compliance" else without_compliance(stages)
+            fit = _least_squares(ls, AssemblyFitness(_rows(data, train), geometry, base, alpha1=options.alpha1),
+                                 options.tolerances.assembly_sd(), options)
+            tip, _ = AssemblyFitness(_rows(data, test), geometry, base, alpha1=options.alpha1).model(fit.x)
+            return tip - _rows(data, test).tip_mm
+        cv = cross_validate(fit_predict, replicates, k=options.folds)
+        model, reason = cv.chosen, cv.reason
+    base = stages if model == "compliance" else without_compliance(stages)
+    fitness = AssemblyFitness(data, geometry, base, alpha1=options.alpha1)
+    result = _swarm_or_least_squares(method, fitness, AssemblyErrors,
+                                     assembly_bounds(), options.tolerances.assembly_sd(), options,
+                                     as_generator(rng), progress)
+    weights = np.repeat([np.sqrt(fitness.alpha1), np.sqrt(fitness.alpha2)], 3)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        residuals = fitness.residuals(result.x) / np.where(weights > 0, weights, np.inf)
+    return _with_lack_of_fit(result, residuals, replicates, 6, model=model, cross_validation=cv,
+                             model_reason=reason)

@@ -123,7 +123,7 @@ def fit_lm(fitness, *, x0: np.ndarray | None = None, x_scale: np.ndarray | None 
 
 def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
             robust: bool = False, max_rounds: int = 10,
-            sigma_per_component: bool = False) -> LSFit:
+            sigma_per_component: bool = False, tol: float = 1e-12) -> LSFit:
     """MAP estimate with Gaussian priors N(0, prior_sd²) and a data-estimated residual scale.
 
     Parameters
@@ -138,6 +138,9 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
         residual, for outliers.
     max_rounds : int
         Re-estimations of σ.
+    tol : float
+        xtol, ftol and gtol of each round's solver (10⁻¹²; the compliance model's bilinear
+        valley, where c_asym is weak, takes 10⁻⁹: far below one posterior sd).
     sigma_per_component : bool
         One residual scale per residual component (x, y of a stage; tip and T2 x, y, z of
         the assembly) instead of one for all: where the scatter is anisotropic (sag along
@@ -170,7 +173,7 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
         def wjac(z, w=w):
             return np.vstack([jac(z) / w[:, None], np.diag(1.0 / prior_sd)])
         kwargs = dict(loss="soft_l1", f_scale=3.0, method="trf") if robust else dict(method="lm")
-        sol = least_squares(wfun, x, jac=wjac, xtol=1e-12, ftol=1e-12, gtol=1e-12, **kwargs)
+        sol = least_squares(wfun, x, jac=wjac, xtol=tol, ftol=tol, gtol=tol, **kwargs)
         nfev += int(sol.nfev)
         njev += int(sol.njev or 0)
         x = sol.x

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -10,6 +11,10 @@ from ..params import AssemblyErrors, NeedleErrors, ProbeErrors, StageErrors
 from .identifiability import Observability
 from .priors import PHYSICAL_LENGTH_LIMIT_MM
 from .solver_result import SolverResult
+
+if TYPE_CHECKING:
+    from ..kinematics.compliance import StageCompliance
+    from .compliance import CrossValidation, LackOfFit
 
 __all__ = ["CalibrationResult"]
 
@@ -48,6 +53,18 @@ class CalibrationResult(SolverResult):
     success : bool
         Whether the solver stopped on its convergence test (False: at its iteration
         or sweep cap, so the result is where it stopped rather than an optimum).
+    model : str
+        ``kinematic`` (eq. 3 or 8) or ``compliance`` (a stage: eq. 3 plus the load's deflection,
+        :mod:`trusbot.kinematics.compliance`; the assembly: offsets fitted on the stages'
+        deflected model).
+    compliance : StageCompliance or None
+        A stage's identified compliance (``x`` then holds its three values after the seven errors).
+    lack_of_fit : LackOfFit or None
+        Pure error and lack of fit from repeated poses (None without replicates).
+    cross_validation : CrossValidation or None
+        ``--model auto``: the grouped K-fold comparison and the choice.
+    model_reason : str
+        Why this model, in words.
     """
 
     method: str
@@ -62,6 +79,26 @@ class CalibrationResult(SolverResult):
     residual_sigma_mm: float | None = None
     history: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
+    model: str = "kinematic"
+    compliance: StageCompliance | None = None
+    lack_of_fit: LackOfFit | None = None
+    cross_validation: CrossValidation | None = None
+    model_reason: str = ""
+
+    @property
+    def pure_error_mm(self) -> list[float] | None:
+        """Repeatability σ per residual component from the replicates, mm (None without)."""
+        return None if self.lack_of_fit is None else list(self.lack_of_fit.pure_error_mm)
+
+    @property
+    def lack_of_fit_mm(self) -> list[float] | None:
+        """Systematic rms per residual component left by the fit, mm (None without replicates)."""
+        return None if self.lack_of_fit is None else list(self.lack_of_fit.lack_of_fit_mm)
+
+    @property
+    def lack_of_fit_p(self) -> float | None:
+        """p-value of the lack-of-fit F-test (None without replicates)."""
+        return None if self.lack_of_fit is None else self.lack_of_fit.lack_of_fit_p
 
     @property
     def physical(self) -> bool:
@@ -94,4 +131,23 @@ class CalibrationResult(SolverResult):
         if self.observability is not None:
             out["observability"] = self.observability.to_dict()
         out["history"] = [float(h) for h in np.asarray(self.history, float)]
+        out["model"] = self.model
+        if self.model_reason:
+            out["model_reason"] = self.model_reason
+        if self.compliance is not None:
+            comp = self.compliance.as_dict()
+            from .compliance import NOT_IDENTIFIABLE
+            part: dict = {"parameters": comp,
+                          "load_direction_deg": self.compliance.load_direction_deg,
+                          "not_identifiable": NOT_IDENTIFIABLE}
+            if self.std is not None:
+                part["std"] = {n: self.std[n] for n in comp if n in self.std}
+            out["compliance"] = part
+        if self.cross_validation is not None:
+            out["cross_validation"] = self.cross_validation.to_dict()
+        out["pure_error_mm"] = self.pure_error_mm
+        out["lack_of_fit_mm"] = self.lack_of_fit_mm
+        out["lack_of_fit_p"] = self.lack_of_fit_p
+        if self.lack_of_fit is not None:
+            out["lack_of_fit"] = self.lack_of_fit.to_dict()
         return out

@@ -5,10 +5,14 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
+import numpy as np
+
 from ..io.measurements import AssemblyData, StageData
+from ..kinematics.compliance import COMPLIANCE_META_KEY, StageCompliance
 from ..params import AssemblyErrors, Calibration, NeedleErrors, ProbeErrors, RobotGeometry, StageErrors
 from ..randomness import RNGLike, seed_from
 from .calibrate import CalibrationOptions, calibrate_assembly, calibrate_stage
+from .compliance import CompliantStage
 from .result import CalibrationResult
 
 __all__ = ["TwoStepResult", "calibrate_two_step", "calibration_from_results", "with_result"]
@@ -57,7 +61,10 @@ def with_result(base: Calibration, part: str, result: CalibrationResult) -> Cali
         meta.pop("std", None)
     # the uncertainty the per-target error budget propagates (trusbot.uncertainty)
     # (and a needle result's leave-one-pose-out sd, which the budget takes where it is larger)
-    for key, value in (("covariance", result.covariance), ("residual_sigma_mm", result.residual_sigma_mm),
+    covariance = result.covariance
+    if covariance is not None and result.compliance is not None:  # the budget's 7 x 7 block
+        covariance = np.asarray(covariance, float)[:7, :7].tolist()
+    for key, value in (("covariance", covariance), ("residual_sigma_mm", result.residual_sigma_mm),
                        ("pose_jackknife_std", getattr(result, "pose_jackknife_std", None))):
         entry = dict(meta.get(key) or {})
         if value is not None:
@@ -68,6 +75,7 @@ def with_result(base: Calibration, part: str, result: CalibrationResult) -> Cali
             meta[key] = entry
         else:
             meta.pop(key, None)
+    _compliance_meta(meta, part, result)
     if isinstance(params, AssemblyErrors):
         return dataclasses.replace(base, assembly=params, meta=meta)
     if isinstance(params, ProbeErrors):
@@ -75,6 +83,39 @@ def with_result(base: Calibration, part: str, result: CalibrationResult) -> Cali
     if isinstance(params, NeedleErrors):
         return dataclasses.replace(base, needle=params, meta=meta)
     return dataclasses.replace(base.with_stage(part, params), meta=meta)
+
+
+def _compliance_meta(meta: dict, part: str, result: CalibrationResult) -> None:
+    """Keep a result's model, compliance (with its joint covariance) and lack of fit in ``meta``.
+
+    ``meta["compliance"][stage]`` = ``{"parameters": {cf_x, cf_y, c_asym}, "std": {...},
+    "names": [the 7 errors then the 3], "covariance": 10 x 10}`` (the kinematic and compliance
+    parameters' joint covariance, for the tip-error budget); a kinematic stage result removes
+    the stage's entry. ``meta["model"][part]`` and ``meta["lack_of_fit"][part]``
+    (``pure_error_mm``, ``lack_of_fit_mm``, ``lack_of_fit_p``, ...) likewise.
+    """
+    def put(key: str, value) -> None:
+        entry = dict(meta.get(key) or {})
+        if value is None:
+            entry.pop(part, None)
+        else:
+            entry[part] = value
+        if entry:
+            meta[key] = entry
+        else:
+            meta.pop(key, None)
+
+    if part in ("top", "bottom"):
+        comp = None
+        if result.compliance is not None:
+            comp = {"parameters": result.compliance.as_dict(), "names": list(CompliantStage.NAMES)}
+            if result.std is not None:
+                comp["std"] = {n: result.std[n] for n in StageCompliance.NAMES}
+            if result.covariance is not None:
+                comp["covariance"] = result.covariance
+        put(COMPLIANCE_META_KEY, comp)
+    put("model", result.model if part in ("top", "bottom", "assembly") else None)
+    put("lack_of_fit", None if result.lack_of_fit is None else result.lack_of_fit.to_dict())
 
 
 def calibration_from_results(top: CalibrationResult, bottom: CalibrationResult,

@@ -9,6 +9,7 @@ import sys
 
 from ..errors import TrusbotError
 from ..calibration import METHODS
+from ..calibration.compliance import MODELS, NOT_IDENTIFIABLE
 from ..params import STAGE_NAMES
 from ._common import (EXIT_OK, Progress, add_command, add_group, calibration_used, check_files,
                       geometry, load_params, print_json, seed)
@@ -53,6 +54,10 @@ def _method_options(s: argparse.ArgumentParser) -> None:
     s.add_argument("--robust", action="store_true", help="map: soft-l1 loss against outliers")
     s.add_argument("--out", metavar="CAL", help="write the calibration file")
     s.add_argument("--json", action="store_true", help="print JSON instead of a summary")
+    s.add_argument("--model", choices=MODELS, default="kinematic",
+                   help="kinematic (the paper's errors; default), compliance (also the load's "
+                        "compliance: lm or map), or auto (the one that predicts held-out poses better "
+                        "by K-fold cross-validation grouped by commanded pose)")
 
 
 def _cmd_informative(args: argparse.Namespace) -> int:
@@ -83,6 +88,13 @@ def _options(args: argparse.Namespace):
     return CalibrationOptions(robust=args.robust)
 
 
+def _check_model(args: argparse.Namespace) -> None:
+    """Refuse --model compliance with a swarm method before any work (exit 2)."""
+    if args.model == "compliance" and args.method in ("pso", "infopso"):
+        raise TrusbotError(f"--model compliance is fitted by lm or map; {args.method} stays kinematic "
+                           "(its groups are the paper's seven errors): add --method map or lm")
+
+
 def _progress(args: argparse.Namespace) -> Progress:
     return Progress(not args.json and args.method in ("pso", "infopso"), args.method)
 
@@ -92,6 +104,7 @@ def _cmd_calibrate_stage(args: argparse.Namespace) -> int:
     from ..io import read_stage_csv
     if args.stage is None:
         raise TrusbotError("calibrate stage needs --stage top|bottom")
+    _check_model(args)
     check_files(args, outputs={"--out": args.out}, inputs={"CSV": args.csv, "--params": args.params})
     robot = geometry(args)
     progress = _progress(args)
@@ -99,7 +112,8 @@ def _cmd_calibrate_stage(args: argparse.Namespace) -> int:
         data = read_stage_csv(args.csv, geometry=robot.stage(args.stage), stage=args.stage)
         base = load_params(args.params, robot).calibration
         result = calibrate_stage(data, args.method, geometry=robot.stage(args.stage),
-                                 rng=args.seed, options=_options(args), progress=progress)
+                                 rng=args.seed, options=_options(args), progress=progress,
+                                 model=args.model)
     finally:
         progress.close()
     return _report(args, result, with_result(base, args.stage, result),
@@ -112,6 +126,7 @@ def _cmd_calibrate_assembly(args: argparse.Namespace) -> int:
     if not args.params:
         raise TrusbotError("calibrate assembly needs --params CAL with the two stages' errors "
                            "(from 'calibrate stage')")
+    _check_model(args)
     check_files(args, outputs={"--out": args.out}, inputs={"CSV": args.csv, "--params": args.params})
     robot = geometry(args)
     progress = _progress(args)
@@ -121,10 +136,12 @@ def _cmd_calibrate_assembly(args: argparse.Namespace) -> int:
         stages = loaded.calibration
         data = read_assembly_csv(args.csv, geometry=robot)
         result = calibrate_assembly(data, stages, args.method, geometry=robot, rng=args.seed,
-                                    options=_options(args), progress=progress)
+                                    options=_options(args), progress=progress, model=args.model)
     finally:
         progress.close()
-    return _report(args, result, with_result(stages, "assembly", result),
+    from ..kinematics.compliance import without_compliance
+    base = stages if result.model == "compliance" else without_compliance(stages)
+    return _report(args, result, with_result(base, "assembly", result),
                    {"csv": args.csv, "stages_from": used, "file_tags": data.tags})
 
 
@@ -146,6 +163,27 @@ def _report(args: argparse.Namespace, result, cal, inputs: dict) -> int:
         unit = units.get(n, "mm")  # the assembly offsets are all mm
         sd = f" ± {doc['std'][n]:.4g} {unit}" if "std" in doc else ""
         print(f"  {n:8s}{doc['parameters'][n]:12.5f} {unit}{sd}")
+    if result.compliance is not None:
+        cunits = dict(zip(result.compliance.NAMES, result.compliance.UNITS))
+        print(f"load's compliance (load direction {result.compliance.load_direction_deg:.1f} deg):")
+        for n, v in result.compliance.as_dict().items():
+            unit = "" if cunits[n] == "1" else f" {cunits[n]}"
+            sd = f" ± {result.std[n]:.3g}{unit}" if result.std is not None else ""
+            print(f"  {n:8s}{v:12.4g}{unit}{sd}")
+        print(f"  not identifiable apart: {NOT_IDENTIFIABLE}")
+    if result.cross_validation is not None:
+        cv = result.cross_validation
+        print(f"model by {cv.k}-fold cross-validation grouped by commanded pose (held-out rms, fold sd):")
+        for m in cv.models:
+            print(f"  {m:11s}{cv.held_out_rms_mm[m]:9.4f} mm  ± {cv.spread_mm[m]:.4f} mm")
+    if result.model_reason:
+        print(f"model {result.model}: {result.model_reason}")
+    elif result.model != "kinematic":
+        print(f"model {result.model}")
+    if result.lack_of_fit is not None:
+        print(f"replicates: {result.lack_of_fit.describe()}")
+    else:
+        print("replicates: no repeated poses, so no pure error or lack-of-fit test")
     if result.observability is not None:
         print(result.observability.describe())
     for w in result.warnings:

@@ -72,6 +72,7 @@ def _cmd_fk(args: argparse.Namespace) -> int:
     from ..io import format_table, read_table
     from ..io.measurement_checks import check_angles, delta_in_degrees
     from ..kinematics import stage_fk_checked
+    from ..kinematics.compliance import compliance_of, stage_deflection
     check_files(args, inputs={"--in": args.input, "--params": args.params})
     table = read_table(args.input, ("theta1_rad", "theta2_rad"), what="joint rows",
                        max_angle_rad=None)
@@ -92,9 +93,13 @@ def _cmd_fk(args: argparse.Namespace) -> int:
                             "degrees (inside the Δ limits read as degrees, not in radians); columns "
                             "ending in _rad take radians", line=table.lines[k], column="theta2_rad")
     check_angles(table.numbers, ("theta1_rad", "theta2_rad"), source=args.input, lines=table.lines)
-    result = stage_fk_checked(q, stage_geometry, loaded.calibration.stage(args.stage), strict=False)
+    errors = loaded.calibration.stage(args.stage)
+    result = stage_fk_checked(q, stage_geometry, errors, strict=False)
+    # a calibration with the load's compliance: where the loaded stage end is
+    points = result.points + stage_deflection(q, stage_geometry, errors,
+                                              compliance_of(loaded.calibration, args.stage))
     cols: dict[str, Column] = dict(table.text)
-    cols["x_mm"], cols["y_mm"] = result.points[:, 0], result.points[:, 1]
+    cols["x_mm"], cols["y_mm"] = points[:, 0], points[:, 1]
     cols["status"] = list(result.status)
     sys.stdout.write(format_table(cols))
     print(f"trusbot: fk {args.stage} stage, calibration: {loaded.source.describe()}", file=sys.stderr)
@@ -112,7 +117,7 @@ def _cmd_ik(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ..io import format_table, read_table
-    from ..kinematics import stage_ik
+    from ..kinematics.compliance import compliance_of, deflected_stage_ik
     check_files(args, inputs={"--in": args.input, "--params": args.params})
     table = read_table(args.input, ("x_mm", "y_mm"), what="target rows")
     for name in ("theta1_rad", "theta2_rad", "status"):
@@ -125,8 +130,8 @@ def _cmd_ik(args: argparse.Namespace) -> int:
     calibration_used(loaded, [f"stages.{args.stage}"], "ik")
     errors = loaded.calibration.stage(args.stage)
     p = np.column_stack([table.numbers["x_mm"], table.numbers["y_mm"]])
-    sol = stage_ik(p, stage_geometry, errors, branch=args.branch, strict=False,
-                   stage_name=args.stage)
+    sol = deflected_stage_ik(p, stage_geometry, errors, compliance_of(loaded.calibration, args.stage),
+                             branch=args.branch, strict=False, stage_name=args.stage)
     cols: dict[str, Column] = dict(table.text)
     cols["theta1_rad"], cols["theta2_rad"] = sol.joints[:, 0], sol.joints[:, 1]
     cols["status"] = ["ok" if ok else "unreachable" for ok in sol.reachable]

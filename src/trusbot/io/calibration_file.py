@@ -50,6 +50,52 @@ def _numbers(path, section: str, body: Any, names: tuple[str, ...]) -> dict[str,
     return out
 
 
+#: Plausibility bound of |c̄ F| (cf_x, cf_y), rad/mm: 10 × the prior sd of
+#: :func:`trusbot.calibration.compliance.compliance_prior_sd` (a drive 10 × softer than the softest
+#: belt-and-gearhead train under the heaviest driver).
+COMPLIANCE_LIMIT_RAD_PER_MM = 1.0e-3
+
+
+def _compliance(path, body: Any) -> dict:
+    """Check the ``compliance`` part: ``{stage: {"parameters": {cf_x, cf_y, c_asym}, "std", "names",
+    "covariance"}}`` (files without it are kinematic calibrations)."""
+    from ..kinematics.compliance import StageCompliance
+    if not isinstance(body, dict):
+        raise DataFileError(path, "'compliance' must be an object of {stage: {...}}", column="compliance")
+    out = {}
+    for stage, part in body.items():
+        where = f"compliance.{stage}"
+        if stage not in STAGE_NAMES:
+            raise DataFileError(path, f"unknown stage '{stage}' in 'compliance'; expected top, bottom",
+                                column=where)
+        if not isinstance(part, dict) or "parameters" not in part:
+            raise DataFileError(path, f"'{where}' must be an object with 'parameters'", column=where)
+        values = _numbers(path, f"{where}.parameters", part["parameters"], StageCompliance.NAMES)
+        for name in ("cf_x", "cf_y"):
+            if abs(values.get(name, 0.0)) > COMPLIANCE_LIMIT_RAD_PER_MM:
+                raise DataFileError(path, f"'{where}.parameters.{name}' = {values[name]:g} rad/mm is beyond "
+                                    f"the plausible ±{COMPLIANCE_LIMIT_RAD_PER_MM:g} rad/mm",
+                                    column=f"{where}.parameters.{name}")
+        if not -1.0 < values.get("c_asym", 0.0) < 1.0:
+            raise DataFileError(path, f"'{where}.parameters.c_asym' = {values['c_asym']:g} must lie in (-1, 1)",
+                                column=f"{where}.parameters.c_asym")
+        entry = dict(part)
+        entry["parameters"] = values
+        cov = part.get("covariance")
+        if cov is not None:
+            names = part.get("names")
+            n = len(names) if isinstance(names, list) else -1
+            ok = (isinstance(cov, list) and len(cov) == n
+                  and all(isinstance(row, list) and len(row) == n for row in cov)
+                  and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                          for row in cov for v in row))
+            if not ok:
+                raise DataFileError(path, f"'{where}.covariance' must be a square list of finite numbers, "
+                                    "one row per name in 'names'", column=f"{where}.covariance")
+        out[stage] = entry
+    return out
+
+
 def calibration_from_dict(data: Any, source: str = "<calibration>",
                           geometry: RobotGeometry = RobotGeometry()) -> Calibration:
     """Validate a decoded calibration document and build a :class:`Calibration`.
@@ -80,6 +126,8 @@ def _parse(data: Any, source: str, geometry: RobotGeometry
     probe = ProbeErrors(**_numbers(source, "probe", data.get("probe", {}), ProbeErrors.NAMES))
     needle = NeedleErrors(**_numbers(source, "needle", data.get("needle", {}), NeedleErrors.NAMES))
     meta = {k: v for k, v in data.items() if k not in ("schema", "stages", "assembly", "probe", "needle")}
+    if "compliance" in meta:
+        meta["compliance"] = _compliance(source, meta["compliance"])
     calibration = Calibration(top=parts["top"], bottom=parts["bottom"], assembly=assembly,
                               probe=probe, needle=needle, meta=meta)
     check_calibration(calibration, geometry, source=source)

@@ -16,7 +16,8 @@ import numpy as np
 
 from ..errors import ShapeError
 from ..params import AssemblyErrors, Calibration, RobotGeometry
-from .stage import stage_fk, stage_linkage_points
+from .compliance import compliance_of, deflected_stage_fk
+from .stage import stage_linkage_points
 
 __all__ = ["stage_end_points", "positioner_linkage", "needle_axis", "needle_point",
            "line_plane_intersection"]
@@ -56,8 +57,9 @@ def stage_end_points(positioner: np.ndarray, geometry: RobotGeometry = RobotGeom
         raise ShapeError(f"positioner joints must have a last axis of 4, got shape {q.shape}")
     cal = calibration or Calibration()
     off = _assembly_array(cal.assembly if assembly is None else assembly)
-    top_xy = stage_fk(q[..., 0:2], geometry.top, cal.top)
-    bottom_xy = stage_fk(q[..., 2:4], geometry.bottom, cal.bottom)
+    # a calibration with the load's compliance gives the deflected stage ends (eq. 3 + δT)
+    top_xy = deflected_stage_fk(q[..., 0:2], geometry.top, cal.top, compliance_of(cal, "top"))
+    bottom_xy = deflected_stage_fk(q[..., 2:4], geometry.bottom, cal.bottom, compliance_of(cal, "bottom"))
     shape = np.broadcast_shapes(top_xy.shape[:-1], off.shape[:-1])
     t1 = np.empty(shape + (3,))
     t2 = np.empty(shape + (3,))

@@ -525,10 +525,15 @@ class VirtualRobot:
         errors = self._true.stage(stage)
         effects = self.scenario.stage(stage)
         idx = STAGE_JOINTS[stage]
+        geometry = self.geometry.stage(stage)
         qs = self.read_joints()[idx] + effects.lag_rad(self._approach[[_DISCS.index(i) for i in idx]])
-        p = stage_fk(qs, self.geometry.stage(stage), errors)
+        if effects.load is not None:  # the drives twist under the load (scenarios.LoadLaw)
+            qs = qs + effects.load.twist(qs, geometry, errors)
+        p = stage_fk(qs, geometry, errors)
         phys = qs + [errors.dtheta1, errors.dtheta2]
-        return p + effects.sag_offset(phys, self.geometry.stage(stage), errors) + self._repeat[stage]
+        if effects.load is not None:
+            p = p + effects.load.hinge_offset(phys, geometry, errors)
+        return p + effects.sag_offset(phys, geometry, errors) + self._repeat[stage]
 
     def true_end_points(self) -> tuple[np.ndarray, np.ndarray]:
         """True T1 and T2 in the base frame, mm (3,) each."""

@@ -41,7 +41,93 @@ import numpy as np
 from ..errors import ConfigError
 from ..params import STAGE_NAMES, StageErrors, StageGeometry
 
-__all__ = ["StageEffects", "Scenario", "SCENARIOS", "get_scenario"]
+__all__ = ["LoadLaw", "StageEffects", "Scenario", "SCENARIOS", "get_scenario"]
+
+
+@dataclass(frozen=True)
+class LoadLaw:
+    """The twin's elastic response of one stage to its load (what the stage really does).
+
+    A force of ``load_n`` newtons at the stage end, in the stage plane at ``direction_deg``
+    from +x, twists each disc's drive train (belt and gearhead) against its torsional spring.
+    The twin solves the equilibrium at the *deflected* pose, τ = J(θ + δθ)ᵀ F, δθ_i = τ_i / k_i
+    (a fixed point, not the calibration model's linearisation at the commanded pose); with
+    ``hardening_nmm`` finite the springs stiffen, δθ_i = (τ_i/k_i)/sqrt(1 + |τ_i|/τ0)
+    (a belt's tooth engagement and a preloaded gearhead). ``hinge_sag_mm`` adds the links'
+    own bending at the hinges, along the load, ∝ the scissor's extension squared (largest
+    at full extension: a shape the drive model does not have).
+
+    Attributes
+    ----------
+    load_n : float
+        Load at the stage end, N (the needle driver's weight share, 0.5–1 kg: 5–10 N).
+    direction_deg : float
+        In-plane direction of the load, degrees from +x (−90: gravity on an upright robot).
+    stiffness_nmm_per_rad : tuple of 2 float
+        Torsional stiffness of the θ1 and θ2 drive trains at the disc, N·mm/rad.
+    hardening_nmm : float
+        τ0 of the hardening springs, N·mm (inf: linear springs).
+    hinge_sag_mm : float
+        Link bending at full extension along the load, mm.
+    """
+
+    load_n: float = 0.0
+    direction_deg: float = -90.0
+    stiffness_nmm_per_rad: tuple[float, float] = (3.0e5, 3.0e5)
+    hardening_nmm: float = float("inf")
+    hinge_sag_mm: float = 0.0
+
+    def __post_init__(self) -> None:
+        k = self.stiffness_nmm_per_rad
+        if not (len(k) == 2 and all(np.isfinite(v) and v > 0 for v in k)):
+            raise ConfigError(f"LoadLaw.stiffness_nmm_per_rad = {k} needs two finite values > 0 N·mm/rad")
+        for name in ("load_n", "hinge_sag_mm"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ConfigError(f"LoadLaw.{name} = {v} must be a finite number >= 0")
+        if not self.hardening_nmm > 0:
+            raise ConfigError(f"LoadLaw.hardening_nmm = {self.hardening_nmm} must be > 0 N·mm (inf: linear)")
+
+    def force(self) -> np.ndarray:
+        """The load vector F in the stage plane, N, shape (2,)."""
+        a = np.radians(self.direction_deg)
+        return self.load_n * np.array([np.cos(a), np.sin(a)])
+
+    def twist(self, joints_cmd: np.ndarray, geometry: StageGeometry, errors: StageErrors) -> np.ndarray:
+        """The drives' twist δθ (…, 2), rad, at equilibrium for commanded joints (…, 2)."""
+        from ..kinematics.stage import stage_jacobian_joints
+        q = np.asarray(joints_cmd, float)
+        F = self.force()
+        k = np.asarray(self.stiffness_nmm_per_rad, float)
+        twist = np.zeros(q.shape)
+        for _ in range(30):  # the deflected pose's Jacobian: a contraction (|δθ| ~ 1e-3 rad)
+            tau = np.einsum("...ki,k->...i", stage_jacobian_joints(q + twist, geometry, errors), F)
+            new = tau / k
+            if np.isfinite(self.hardening_nmm):
+                new = new / np.sqrt(1.0 + np.abs(tau) / self.hardening_nmm)
+            done = np.nanmax(np.abs(new - twist), initial=0.0) < 1e-15
+            twist = new
+            if done:
+                break
+        return twist
+
+    def hinge_offset(self, joints_true: np.ndarray, geometry: StageGeometry,
+                     errors: StageErrors) -> np.ndarray:
+        """The links' bending (…, 2), mm: along F, ∝ (extension / full extension)²."""
+        if self.hinge_sag_mm == 0 or self.load_n == 0:
+            return np.zeros(np.shape(joints_true))
+        e = _extension_ratio(joints_true, geometry, errors)
+        return self.hinge_sag_mm * e[..., None] ** 2 * (self.force() / self.load_n)
+
+
+def _extension_ratio(joints_true: np.ndarray, geometry: StageGeometry, errors: StageErrors) -> np.ndarray:
+    """The scissor's extension (d1 + 2 d2)·sqrt(1 − (r/d1)² sin²(Δ/2)) over its value at the smallest Δ."""
+    q = np.asarray(joints_true, float)
+    r, d1, d2 = geometry.r_mm + errors.dr, geometry.d1_mm + errors.dd1, geometry.d2_mm + errors.dd2
+
+    def extension(delta):
+        return (d1 + 2 * d2) * np.sqrt(np.clip(1 - (r / d1 * np.sin(0.5 * delta)) ** 2, 0, None))
+    return extension(q[..., 1] - q[..., 0]) / extension(geometry.delta_limits_rad[0])
 
 
 @dataclass(frozen=True)
@@ -56,11 +142,14 @@ class StageEffects:
         Total play of each disc's drive, rad (the disc lags by half of it).
     repeatability_mm : float
         σ per axis of the random pose error of each move, mm.
+    load : LoadLaw, optional
+        The load's elastic deflection (drive trains and hinges), None for none.
     """
 
     sag_mm: float = 0.0
     backlash_rad: float = 0.0
     repeatability_mm: float = 0.0
+    load: LoadLaw | None = None
 
     def __post_init__(self) -> None:
         for name in ("sag_mm", "backlash_rad", "repeatability_mm"):
@@ -76,10 +165,7 @@ class StageEffects:
                    errors: StageErrors) -> np.ndarray:
         """Sag displacement (…, 2) at the true joint angles (θ + δθ already added)."""
         q = np.asarray(joints_true, float)
-        r, d1, d2 = geometry.r_mm + errors.dr, geometry.d1_mm + errors.dd1, geometry.d2_mm + errors.dd2
-        def extension(delta):
-            return (d1 + 2 * d2) * np.sqrt(np.clip(1 - (r / d1 * np.sin(0.5 * delta)) ** 2, 0, None))
-        e = extension(q[..., 1] - q[..., 0]) / extension(geometry.delta_limits_rad[0])
+        e = _extension_ratio(q, geometry, errors)
         out = np.zeros(q.shape)
         out[..., 1] = -self.sag_mm * e**3
         return out
@@ -107,11 +193,39 @@ SCENARIOS: dict[str, Scenario] = {
         top=StageEffects(sag_mm=0.8, backlash_rad=0.004, repeatability_mm=1.0),
         bottom=StageEffects(sag_mm=0.5, backlash_rad=0.003, repeatability_mm=0.65),
         description="load sag, backlash and pose repeatability sized to the paper's Tables 2-3"),
+    # the same table sizes, told the other way: mostly the load's compliance (the drive trains
+    # twisting under the needle driver's weight, the robot standing 20° tilted so the load acts
+    # at -70°), with a belt drive's small play and a realistic 0.1-mm pose repeatability
+    "paper-load": Scenario(
+        "paper-load",
+        top=StageEffects(backlash_rad=0.0005, repeatability_mm=0.1,
+                         load=LoadLaw(load_n=8.0, direction_deg=-70.0,
+                                      stiffness_nmm_per_rad=(1.0e5, 1.2e5))),
+        bottom=StageEffects(backlash_rad=0.0005, repeatability_mm=0.1,
+                            load=LoadLaw(load_n=7.0, direction_deg=-70.0,
+                                         stiffness_nmm_per_rad=(1.2e5, 1.4e5))),
+        description="the load's compliance (drive trains under the needle driver's weight, load at "
+                    "-70 deg), 0.1-mm repeatability: Tables 2-3's sizes from a load"),
+    # a load law of another shape than the calibration's model and paper-load's, for tests
+    # and the bench study only: hardening springs, unequal drives, the links bending (∝
+    # extension²) and the load at -105°
+    "load-other": Scenario(
+        "load-other",
+        top=StageEffects(repeatability_mm=0.1,
+                         load=LoadLaw(load_n=9.0, direction_deg=-105.0,
+                                      stiffness_nmm_per_rad=(0.8e5, 1.6e5), hardening_nmm=400.0,
+                                      hinge_sag_mm=0.25)),
+        bottom=StageEffects(repeatability_mm=0.1,
+                            load=LoadLaw(load_n=6.0, direction_deg=-105.0,
+                                         stiffness_nmm_per_rad=(1.0e5, 1.8e5), hardening_nmm=400.0,
+                                         hinge_sag_mm=0.15)),
+        description="test-only load law of another shape (hardening drive springs, link bending "
+                    "along a load at -105 deg), 0.1-mm repeatability"),
 }
 
 
 def get_scenario(name: str) -> Scenario:
-    """The scenario called ``name`` (``ideal`` or ``paper``)."""
+    """The scenario called ``name`` (a key of :data:`SCENARIOS`)."""
     try:
         return SCENARIOS[name]
     except KeyError:

@@ -1,0 +1,257 @@
+"""The stage under its load: virtual-joint elastostatics at the two disc drives.
+
+The needle driver's weight (the paper's §5: "gravity error, which is not considered in this
+paper, has more influence on the top stage, especially near the hinged circle center") is a
+force F at the stage end T, in the stage plane. Through the linkage it loads each disc's
+drive train (timing belt and gearhead) with the torque τ = J(θ)ᵀ F, J = ∂T/∂(θ1, θ2) the
+stage's joint Jacobian (:func:`~trusbot.kinematics.stage.stage_jacobian_joints`). Each drive
+twists by c_i τ_i (c_i its torsional compliance, rad/(N·mm)), and the end moves by
+
+    δT = J(θ) C J(θ)ᵀ F,     C = diag(c1, c2)
+
+(the virtual-joint method of elastostatic modelling, linear in the small twist). Only the
+products c_i·F are seen in positions — a load twice as heavy on drives twice as stiff moves
+the end exactly as much — so the model is written in them:
+
+    g = c̄ F  (rad/mm, the mean compliance c̄ = (c1 + c2)/2 times the load vector),
+    a = (c1 − c2)/(c1 + c2)  (the drives' asymmetry),
+    δT = J diag(1 + a, 1 − a) Jᵀ g.
+
+g's direction is the load's in-plane direction (−y for an upright robot; a robot standing
+tilted on a cart turns it), its length c̄|F|. Near the hinged circle's centre the scissor
+closes towards its singular Δ, ∂ρ/∂Δ grows and so does the radial compliance ((1 ± a) ρ'²
+terms): the top stage is worst there, as the paper's Fig. 19 shows.
+
+What the positions cannot see: c̄ and |F| apart (one product); and a compliance of the links
+that does not depend on the pose (a constant c_link F) is exactly the disc-centre offset
+(δx, δy) of eq. (3), so it is absorbed there and not modelled again. With g = 0 the
+asymmetry a has no effect (a bilinear model): the calibration's prior holds it then.
+
+The deflected model is evaluated at the modified kinematics (eq. 3 with the stage errors):
+``deflected_stage_fk`` = ``stage_fk`` + ``stage_deflection``. Planning inverts it by
+:func:`deflected_stage_ik`. A calibration carries a stage's compliance in
+``meta["compliance"][stage]`` (written and checked by :mod:`trusbot.io.calibration_file`);
+:func:`compliance_of` reads it (None for a kinematic calibration: the rigid model).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..params import Calibration, StageErrors, StageGeometry, _ErrorVector
+from .stage import StageIK, stage_fk, stage_ik, stage_jacobian_joints
+
+__all__ = ["StageCompliance", "compliance_of", "without_compliance", "stage_deflection", "deflected_stage_fk",
+           "deflection_jacobian", "deflected_stage_ik", "COMPLIANCE_META_KEY"]
+
+#: Where a calibration keeps its stages' compliance: ``meta["compliance"][stage]``.
+COMPLIANCE_META_KEY = "compliance"
+
+#: Fixed-point iterations of :func:`deflected_stage_ik` (each removes all but a factor
+#: |∂δT/∂T| ≲ 0.05 of the remaining miss: 8 take it far below a nanometre).
+_IK_ITERATIONS = 12
+
+
+@dataclass(frozen=True)
+class StageCompliance(_ErrorVector):
+    """The load's compliance of one stage (the module docstring's g and a).
+
+    Attributes
+    ----------
+    cf_x, cf_y : float
+        g = c̄ F: mean drive compliance times the load, x and y components, rad/mm
+        (rad of disc twist per N·mm of torque, times N).
+    c_asym : float
+        (c1 − c2)/(c1 + c2), dimensionless, in (−1, 1).
+    """
+
+    cf_x: float = 0.0
+    cf_y: float = 0.0
+    c_asym: float = 0.0
+
+    NAMES: ClassVar[tuple[str, ...]] = ("cf_x", "cf_y", "c_asym")
+    UNITS: ClassVar[tuple[str, ...]] = ("rad/mm", "rad/mm", "1")
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not -1.0 < self.c_asym < 1.0:
+            raise ConfigError(f"StageCompliance.c_asym = {self.c_asym} must lie in (-1, 1): "
+                              "a drive's compliance cannot be negative")
+
+    @property
+    def load_direction_deg(self) -> float:
+        """The load's in-plane direction, degrees from +x (−90 for gravity along −y)."""
+        return math.degrees(math.atan2(self.cf_y, self.cf_x))
+
+    @property
+    def magnitude(self) -> float:
+        """|g| = c̄ |F|, rad/mm."""
+        return math.hypot(self.cf_x, self.cf_y)
+
+
+def compliance_of(calibration: Calibration | None, stage: str) -> StageCompliance | None:
+    """The compliance of stage ``stage`` a calibration holds, or None (a kinematic calibration).
+
+    Reads ``calibration.meta["compliance"][stage]`` (``{"cf_x", "cf_y", "c_asym"}``).
+    """
+    if calibration is None:
+        return None
+    part: Any = (calibration.meta.get(COMPLIANCE_META_KEY) or {}).get(stage)
+    if not part:
+        return None
+    values = part.get("parameters", part) if isinstance(part, dict) else part
+    return StageCompliance(**{n: float(values.get(n, 0.0)) for n in StageCompliance.NAMES})
+
+
+def without_compliance(calibration: Calibration) -> Calibration:
+    """The same calibration as a rigid (kinematic) one: its compliance part removed."""
+    if COMPLIANCE_META_KEY not in calibration.meta:
+        return calibration
+    meta = {k: v for k, v in calibration.meta.items() if k != COMPLIANCE_META_KEY}
+    return dataclasses.replace(calibration, meta=meta)
+
+
+def _weights(compliance: StageCompliance | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    c = StageCompliance.array_from(compliance)
+    g = c[..., 0:2]
+    w = np.stack([1.0 + c[..., 2], 1.0 - c[..., 2]], axis=-1)
+    return g, w
+
+
+def stage_deflection(joints: np.ndarray, geometry: StageGeometry = StageGeometry(),
+                     errors: StageErrors | np.ndarray | None = None,
+                     compliance: StageCompliance | np.ndarray | None = None) -> np.ndarray:
+    """Elastic displacement δT = J diag(1 + a, 1 − a) Jᵀ g of the stage end, mm.
+
+    Parameters
+    ----------
+    joints : array_like, shape (..., 2), rad
+        Commanded (θ1, θ2).
+    geometry : StageGeometry
+    errors : StageErrors or array_like (..., 7), optional
+        The kinematic errors at which J is evaluated (eq. 3).
+    compliance : StageCompliance or array_like (..., 3), optional
+        (cf_x, cf_y, c_asym); None is rigid (zero displacement).
+
+    Returns
+    -------
+    ndarray, shape (..., 2), mm
+    """
+    q = np.asarray(joints, float)
+    if compliance is None:
+        return np.zeros(np.broadcast_shapes(q.shape, (2,)))
+    g, w = _weights(compliance)
+    J = stage_jacobian_joints(q, geometry, errors)
+    torque = np.einsum("...ki,...k->...i", J, g)  # Jᵀ g per joint
+    return np.einsum("...ki,...i->...k", J, w * torque)
+
+
+def deflected_stage_fk(joints: np.ndarray, geometry: StageGeometry = StageGeometry(),
+                       errors: StageErrors | np.ndarray | None = None,
+                       compliance: StageCompliance | np.ndarray | None = None) -> np.ndarray:
+    """Where the loaded stage end is: eq. (3) plus :func:`stage_deflection`, shape (..., 2), mm.
+
+    With ``compliance`` None this is :func:`~trusbot.kinematics.stage.stage_fk` itself.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> q = np.radians([-15.0, 15.0])
+    >>> sag = StageCompliance(cf_y=-2e-4)
+    >>> np.round(deflected_stage_fk(q, compliance=sag) - stage_fk(q), 4).tolist()
+    [0.0, -0.1218]
+    """
+    p = stage_fk(joints, geometry, errors)
+    if compliance is None:
+        return p
+    return p + stage_deflection(joints, geometry, errors, compliance)
+
+
+def deflection_jacobian(joints: np.ndarray, geometry: StageGeometry = StageGeometry(),
+                        errors: StageErrors | np.ndarray | None = None,
+                        compliance: StageCompliance | np.ndarray | None = None,
+                        *, with_errors: bool = True) -> np.ndarray:
+    """∂δT/∂(δθ1 … δy, cf_x, cf_y, c_asym), shape (..., 2, 10) (or (..., 2, 3) without errors).
+
+    The compliance columns are analytic: ∂δT/∂g = J W Jᵀ, ∂δT/∂a = J diag(1, −1) Jᵀ g.
+    The columns of the seven kinematic errors (how the deflection changes with the geometry
+    it is evaluated at, a second-order effect of about δ/ρ of the deflection) are central
+    differences of :func:`stage_deflection` (step 10⁻⁶ rad or mm; tested against the full
+    model's finite differences).
+
+    Parameters
+    ----------
+    joints, geometry, errors, compliance
+        As :func:`stage_deflection` (``compliance`` None: zero).
+    with_errors : bool
+        Include the seven kinematic columns first.
+    """
+    q = np.asarray(joints, float)
+    comp = StageCompliance.array_from(compliance)
+    g, w = _weights(comp)
+    J = stage_jacobian_joints(q, geometry, errors)
+    JW = J * w[..., None, :]
+    d_g = np.einsum("...ki,...li->...kl", JW, J)  # J W Jᵀ
+    torque = np.einsum("...ki,...k->...i", J, g)
+    d_a = np.einsum("...ki,...i->...k", J, torque * np.array([1.0, -1.0]))
+    cols = [d_g, d_a[..., None]]
+    if with_errors:
+        x = StageErrors.array_from(errors)
+        h = 1e-6
+        fd = []
+        for j in range(7):
+            step = np.zeros(7)
+            step[j] = h
+            fd.append((stage_deflection(q, geometry, x + step, comp)
+                       - stage_deflection(q, geometry, x - step, comp)) / (2 * h))
+        cols.insert(0, np.stack(fd, axis=-1))
+    return np.concatenate(cols, axis=-1)
+
+
+def deflected_stage_ik(points: np.ndarray, geometry: StageGeometry = StageGeometry(),
+                       errors: StageErrors | None = None,
+                       compliance: StageCompliance | None = None, **kwargs) -> StageIK:
+    """Joints whose *deflected* stage end (:func:`deflected_stage_fk`) is at ``points``.
+
+    The rigid IK of the points moved against the deflection there, iterated:
+    θ_{k+1} = IK(p − δT(θ_k)). The deflection changes little over a deflection's distance
+    (|∂δT/∂T| ≈ δT/ρ), so each step shrinks the miss by that factor.
+
+    Parameters
+    ----------
+    points, geometry, errors
+        As :func:`~trusbot.kinematics.stage.stage_ik`.
+    compliance : StageCompliance, optional
+        None: exactly :func:`~trusbot.kinematics.stage.stage_ik`.
+    **kwargs
+        ``branch``, ``current``, ``strict``, ``stage_name`` of :func:`stage_ik`.
+
+    Returns
+    -------
+    StageIK
+        As :func:`stage_ik`, for the compensated points; a point the rigid model reaches
+        but the compensation pushes out of reach is unreachable (raised when strict).
+    """
+    p = np.asarray(points, float)
+    sol = stage_ik(p, geometry, errors, **kwargs)
+    if compliance is None or compliance.is_zero():
+        return sol
+    loose = {**kwargs, "strict": False}
+    for _ in range(_IK_ITERATIONS):
+        with np.errstate(invalid="ignore"):
+            aim = p - stage_deflection(sol.joints, geometry, errors, compliance)
+        aim = np.where(np.isfinite(aim), aim, p)
+        nxt = stage_ik(aim, geometry, errors, **loose)
+        moved = np.nanmax(np.abs(nxt.joints - sol.joints), initial=0.0) if nxt.joints.size else 0.0
+        sol = nxt
+        if moved < 1e-13:
+            break
+    if kwargs.get("strict", True):
+        sol = stage_ik(aim, geometry, errors, **kwargs)  # raises for the first point out of reach
+    return sol
