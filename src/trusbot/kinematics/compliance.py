@@ -53,9 +53,8 @@ __all__ = ["StageCompliance", "compliance_of", "without_compliance", "stage_defl
 #: Where a calibration keeps its stages' compliance: ``meta["compliance"][stage]``.
 COMPLIANCE_META_KEY = "compliance"
 
-#: Fixed-point iterations of :func:`deflected_stage_ik` (each removes all but a factor
-#: |∂δT/∂T| ≲ 0.05 of the remaining miss: 8 take it far below a nanometre).
-_IK_ITERATIONS = 12
+#: Newton iterations of :func:`deflected_stage_ik` (quadratic: 3–4 reach 10⁻¹² mm).
+_IK_ITERATIONS = 20
 
 
 @dataclass(frozen=True)
@@ -219,9 +218,11 @@ def deflected_stage_ik(points: np.ndarray, geometry: StageGeometry = StageGeomet
                        compliance: StageCompliance | None = None, **kwargs) -> StageIK:
     """Joints whose *deflected* stage end (:func:`deflected_stage_fk`) is at ``points``.
 
-    The rigid IK of the points moved against the deflection there, iterated:
-    θ_{k+1} = IK(p − δT(θ_k)). The deflection changes little over a deflection's distance
-    (|∂δT/∂T| ≈ δT/ρ), so each step shrinks the miss by that factor.
+    Newton's method on fk(θ) + δT(θ) = p from the rigid IK's solution (its branch), with
+    the Jacobian ∂T/∂θ + ∂δT/∂θ (the deflection's part by central differences); near the
+    hinged circle's centre δT changes fast with θ and a plain fixed point θ ← IK(p − δT(θ))
+    does not converge. The result is the rigid IK of p − δT(θ*), so its ``reachable``,
+    ``branch`` and limits are :func:`~trusbot.kinematics.stage.stage_ik`'s.
 
     Parameters
     ----------
@@ -242,16 +243,24 @@ def deflected_stage_ik(points: np.ndarray, geometry: StageGeometry = StageGeomet
     sol = stage_ik(p, geometry, errors, **kwargs)
     if compliance is None or compliance.is_zero():
         return sol
-    loose = {**kwargs, "strict": False}
-    for _ in range(_IK_ITERATIONS):
-        with np.errstate(invalid="ignore"):
-            aim = p - stage_deflection(sol.joints, geometry, errors, compliance)
-        aim = np.where(np.isfinite(aim), aim, p)
-        nxt = stage_ik(aim, geometry, errors, **loose)
-        moved = np.nanmax(np.abs(nxt.joints - sol.joints), initial=0.0) if nxt.joints.size else 0.0
-        sol = nxt
-        if moved < 1e-13:
-            break
-    if kwargs.get("strict", True):
-        sol = stage_ik(aim, geometry, errors, **kwargs)  # raises for the first point out of reach
-    return sol
+    theta = np.array(sol.joints, float)
+    h = 1e-7
+    with np.errstate(invalid="ignore"):
+        for _ in range(_IK_ITERATIONS):
+            miss = deflected_stage_fk(theta, geometry, errors, compliance) - p
+            if not np.nanmax(np.abs(miss), initial=0.0) > 1e-12:
+                break
+            J = stage_jacobian_joints(theta, geometry, errors)
+            for j in range(2):
+                step = np.zeros(2)
+                step[j] = h
+                J[..., j] += (stage_deflection(theta + step, geometry, errors, compliance)
+                              - stage_deflection(theta - step, geometry, errors, compliance)) / (2 * h)
+            ok = np.isfinite(miss).all(axis=-1) & (np.abs(np.linalg.det(J)) > 1e-12)
+            delta = np.zeros_like(theta)
+            delta[ok] = np.linalg.solve(J[ok], miss[ok][..., None])[..., 0]
+            theta = theta - delta
+        aim = p - stage_deflection(theta, geometry, errors, compliance)
+    aim = np.where(np.isfinite(aim), aim, p)
+    loose = {**kwargs, "current": theta if kwargs.get("current") is None else kwargs["current"]}
+    return stage_ik(aim, geometry, errors, **loose)
