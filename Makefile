@@ -39,6 +39,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/pso_peers.py --seeds 20
 	$(BIN)/python bench/methods.py --robots 50 --part methods
 	$(BIN)/python bench/uncertainty.py --robots 150
+	$(BIN)/python bench/compliance.py --sets 200
 
 clean:
 	rm -rf $(VENV) trusbot-demo

@@ -91,6 +91,10 @@ def test_cross_validation_takes_the_richer_model_only_when_clearly_better():
     assert same.chosen == "kinematic" and "not more than the fold-to-fold noise" in same.reason
     worse = cross_validate(_fit_predict(-0.2), groups, k=5)
     assert worse.chosen == "kinematic"
+    # 1 % better in every fold (no fold-to-fold noise at all) is under the 2 % worth three parameters
+    slight = cross_validate(_fit_predict(0.01), groups, k=5)
+    assert slight.chosen == "kinematic" and slight.threshold_mm == pytest.approx(
+        0.02 * np.mean(slight.fold_rms_mm["kinematic"]))
     doc = better.to_dict()
     assert set(doc["held_out_rms_mm"]) == {"kinematic", "compliance"} and len(doc["fold_rms_mm"]["kinematic"]) == 5
 

@@ -14,7 +14,7 @@ from trusbot.kinematics.stage import stage_fk, stage_jacobian_errors
 from trusbot.params import Calibration
 from trusbot.planning import plan
 from trusbot.protocols import single_stage_protocol
-from trusbot.twin.experiments import run_stage_protocol
+from trusbot.twin.experiments import run_stage_protocol, simulation_twin
 from trusbot.twin.robot import VirtualRobot
 from trusbot.twin.scenarios import get_scenario
 
@@ -51,8 +51,12 @@ def test_auto_chooses_compliance_on_a_load_law_of_another_shape(stage):
     assert abs(direction - (-105.0)) < 15.0  # the load's direction, found (not assumed -90)
 
 
-def test_auto_keeps_kinematic_without_a_load():
-    data = _stage_data("ideal", "top", seed=3)
+@pytest.mark.parametrize("stage", ["top", "bottom"])
+def test_auto_keeps_kinematic_without_a_load(stage):
+    # `simulate stage --stage bottom --scenario ideal --seed 0`: the compliance model won by 0.8 %
+    # (1e-4 mm) with the paired test alone; a gain under 2 % is not taken (failed before)
+    data = run_stage_protocol(simulation_twin(f"stage {stage}", rng=0, scenario="ideal"), stage,
+                              single_stage_protocol())
     result = calibrate_stage(data, "map", model="auto")
     assert result.model == "kinematic" and result.compliance is None
     assert "not more than the fold-to-fold noise" in result.model_reason

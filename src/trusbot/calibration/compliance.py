@@ -320,7 +320,8 @@ class CrossValidation:
 
 def cross_validate(fit_predict: Callable[[str, np.ndarray, np.ndarray], np.ndarray],
                    groups: np.ndarray, *, k: int = 5, seed: int = 0,
-                   models: Sequence[str] = ("kinematic", "compliance")) -> CrossValidation:
+                   models: Sequence[str] = ("kinematic", "compliance"),
+                   min_gain: float = 0.02) -> CrossValidation:
     """Grouped K-fold cross-validation of two models and the choice between them.
 
     Parameters
@@ -334,6 +335,9 @@ def cross_validate(fit_predict: Callable[[str, np.ndarray, np.ndarray], np.ndarr
     seed : int
         Shuffles the poses into folds.
     models : (simpler, richer)
+    min_gain : float
+        The smallest gain, as a fraction of the simpler model's held-out rms, worth the richer
+        model's extra parameters (2 %).
 
     Returns
     -------
@@ -343,7 +347,10 @@ def cross_validate(fit_predict: Callable[[str, np.ndarray, np.ndarray], np.ndarr
     -----
     The richer model is chosen only if its held-out rms is lower in the mean over folds by
     more than t₀.₉₇₅(k − 1) standard errors of the per-fold differences (a paired one-sided
-    test at 2.5 %: better by more than the fold-to-fold noise of the comparison).
+    test at 2.5 %: better by more than the fold-to-fold noise of the comparison) and by more
+    than ``min_gain`` of the simpler model's rms. Without the floor, on data with no load
+    (the ``ideal`` twin) the richer model won by 0.8 % (10⁻⁴ mm: encoder quantisation it
+    can bend to) in 1 of 12 stage fits.
     """
     from scipy.stats import t as t_dist
 
@@ -364,7 +371,9 @@ def cross_validate(fit_predict: Callable[[str, np.ndarray, np.ndarray], np.ndarr
     d = np.array(per_fold[simple]) - np.array(per_fold[rich])
     gain = float(d.mean())
     se = float(d.std(ddof=1) / np.sqrt(k))
-    threshold = float(t_dist.ppf(0.975, k - 1) * se)
+    noise = float(t_dist.ppf(0.975, k - 1) * se)
+    floor = min_gain * float(np.mean(per_fold[simple]))
+    threshold = max(noise, floor)
     if not np.isfinite(gain):
         chosen = simple
         reason = f"the {rich} model could not be fitted on every fold: {simple} kept"
@@ -372,12 +381,14 @@ def cross_validate(fit_predict: Callable[[str, np.ndarray, np.ndarray], np.ndarr
         chosen = rich
         reason = (f"{rich}: it predicts held-out poses at {pooled[rich]:.3g} mm against {pooled[simple]:.3g} mm "
                   f"({100 * gain / np.mean(per_fold[simple]):.0f} % better per fold, {gain:.3g} mm, more "
-                  f"than the fold-to-fold noise of the difference, {threshold:.2g} mm)")
+                  f"than the fold-to-fold noise of the difference, {noise:.2g} mm, and than "
+                  f"{100 * min_gain:g} % of it)")
     else:
         chosen = simple
         reason = (f"{simple}: the {rich} model predicts held-out poses at {pooled[rich]:.3g} mm against "
                   f"{pooled[simple]:.3g} mm, a gain of {gain:.2g} mm per fold, not more than the "
-                  f"fold-to-fold noise of the difference ({threshold:.2g} mm)")
+                  f"fold-to-fold noise of the difference ({noise:.2g} mm) and {100 * min_gain:g} % "
+                  f"of it ({floor:.2g} mm)")
     return CrossValidation(models=tuple(models), fold_rms_mm=per_fold, held_out_rms_mm=pooled,
                            spread_mm=spread, chosen=chosen, reason=reason, k=k, improvement_mm=gain,
                            threshold_mm=threshold)
