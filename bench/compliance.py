@@ -84,8 +84,11 @@ def _pct(x: float) -> str:
     return f"{100 * x:.0f} %"
 
 
-def summarise(runs: dict, n: int, seconds: float) -> str:
-    lines = [f"{n} seeded data sets per scenario ({seconds / 60:.0f} min); map for every fit; mean ± sd over sets.",
+def summarise(runs: dict, sets: dict, seconds: float) -> str:
+    counts = ", ".join(f"{sc} {sets[sc]}" for sc in runs)
+    lines = [f"Seeded data sets per scenario: {counts} ({seconds / 60:.0f} min on a machine shared by eight "
+             "engineers; fewer sets than the 200 asked where the fits' time forced it); map for every fit; "
+             "mean ± sd over sets.",
              "", "### Held-out stage rms (fresh poses) and verification (mean tip error), mm", "",
              "| scenario | model | top held-out | bottom held-out | z = −140 | z = −200 |",
              "|---|---|---|---|---|---|"]
@@ -145,19 +148,27 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--sets", type=int, default=200)
     ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
+    ap.add_argument("--sets-for", nargs="*", default=[], metavar="SCENARIO=N",
+                    help="fewer (or more) sets for some scenarios, e.g. paper=30")
     args = ap.parse_args()
+    sets = {sc: args.sets for sc in args.scenarios}
+    for item in args.sets_for:
+        name, n = item.split("=")
+        sets[name] = int(n)
     t0 = time.perf_counter()
     runs = {}
     for sc in args.scenarios:
         runs[sc] = []
-        for seed in range(args.sets):
+        for seed in range(sets[sc]):
             runs[sc].append(one_set(sc, seed))
             if (seed + 1) % 10 == 0:
-                print(f"{sc}: {seed + 1}/{args.sets} sets, {time.perf_counter() - t0:.0f} s", flush=True)
-    body = summarise(runs, args.sets, time.perf_counter() - t0)
+                print(f"{sc}: {seed + 1}/{sets[sc]} sets, {time.perf_counter() - t0:.0f} s", flush=True)
+    body = summarise(runs, sets, time.perf_counter() - t0)
     cmd = f"python bench/compliance.py --sets {args.sets}"
     if list(args.scenarios) != list(SCENARIOS):
         cmd += " --scenarios " + " ".join(args.scenarios)
+    if args.sets_for:
+        cmd += " --sets-for " + " ".join(args.sets_for)
     record("Compliance model and model choice", cmd, body)
 
 

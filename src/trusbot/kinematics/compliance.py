@@ -145,8 +145,12 @@ def stage_deflection(joints: np.ndarray, geometry: StageGeometry = StageGeometry
     q = np.asarray(joints, float)
     if compliance is None:
         return np.zeros(np.broadcast_shapes(q.shape, (2,)))
+    return _deflection(stage_jacobian_joints(q, geometry, errors), compliance)
+
+
+def _deflection(J: np.ndarray, compliance: StageCompliance | np.ndarray) -> np.ndarray:
+    """J W Jᵀ g for joint Jacobians J (..., 2, 2)."""
     g, w = _weights(compliance)
-    J = stage_jacobian_joints(q, geometry, errors)
     torque = np.einsum("...ki,...k->...i", J, g)  # Jᵀ g per joint
     return np.einsum("...ki,...i->...k", J, w * torque)
 
@@ -179,10 +183,11 @@ def deflection_jacobian(joints: np.ndarray, geometry: StageGeometry = StageGeome
     """∂δT/∂(δθ1 … δy, cf_x, cf_y, c_asym), shape (..., 2, 10) (or (..., 2, 3) without errors).
 
     The compliance columns are analytic: ∂δT/∂g = J W Jᵀ, ∂δT/∂a = J diag(1, −1) Jᵀ g.
-    The columns of the seven kinematic errors (how the deflection changes with the geometry
-    it is evaluated at, a second-order effect of about δ/ρ of the deflection) are central
-    differences of :func:`stage_deflection` (step 10⁻⁶ rad or mm; tested against the full
-    model's finite differences).
+    The columns of the kinematic errors (how the deflection changes with the geometry it is
+    evaluated at, a second-order effect of about δ/ρ of the deflection) are forward
+    differences of J (step 10⁻⁶ rad or mm: relative error ~10⁻⁵ of a term ~10⁻² of the
+    deflection; tested against the full model's central differences); δx and δy do not
+    change J, so theirs are exactly zero.
 
     Parameters
     ----------
@@ -203,13 +208,13 @@ def deflection_jacobian(joints: np.ndarray, geometry: StageGeometry = StageGeome
     if with_errors:
         x = StageErrors.array_from(errors)
         h = 1e-6
-        fd = []
-        for j in range(7):
+        base = _deflection(J, comp)
+        fd = np.zeros(base.shape + (7,))
+        for j in range(5):  # δθ1, δθ2, δr, δd1, δd2; δx, δy leave J as it is
             step = np.zeros(7)
             step[j] = h
-            fd.append((stage_deflection(q, geometry, x + step, comp)
-                       - stage_deflection(q, geometry, x - step, comp)) / (2 * h))
-        cols.insert(0, np.stack(fd, axis=-1))
+            fd[..., j] = (_deflection(stage_jacobian_joints(q, geometry, x + step), comp) - base) / h
+        cols.insert(0, fd)
     return np.concatenate(cols, axis=-1)
 
 

@@ -51,13 +51,14 @@ from ..viz import (PlannedInsertion, insertion_animation, insertion_figure, reco
 from . import figures
 from .chain import run_chain
 from .chain_html import chain_figure
+from .compliance import deflection_figure, run_compliance_study
 from .html import render_report
 
 __all__ = ["run_demo", "check_demo_folder", "DEMO_STEPS", "DEMO_FILES"]
 
 DEMO_STEPS = ("homing", "workspace", "informative values", "top stage", "bottom stage",
               "assembly", "verification", "probe and needle", "insertion", "registration and tip error",
-              "report")
+              "load and compliance", "report")
 
 
 def _quick_options() -> CalibrationOptions:
@@ -69,7 +70,7 @@ def _quick_options() -> CalibrationOptions:
 DEMO_FILES = ("report.html", "results.json", "calibration.json", "calibration_map.json",
               "workspace.png", "informative.png", "stage_targeting.png", "calibration_methods.png",
               "pairs.png", "targeting.png", "verification_boxplots.png", "insertion_3d.png",
-              "insertion.gif", "tip_error.png", "data/top_stage.csv", "data/bottom_stage.csv",
+              "insertion.gif", "tip_error.png", "deflection.png", "data/top_stage.csv", "data/bottom_stage.csv",
               "data/assembly.csv", "data/verification.csv", "data/probe.csv", "data/needle.csv")
 
 
@@ -343,7 +344,15 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
     chain_figure(results["chain"], out / "tip_error.png")
     clock("registration and tip error", t0)
 
-    # 10. report ----------------------------------------------------------------------------------
+    # 10. the load: kinematic against compliance model on paper and paper-load twins (their own
+    # twins and seeds, after everything else: the numbers above are those of a demo without it)
+    say("load and compliance")
+    t0 = time.perf_counter()
+    results["compliance"] = run_compliance_study(geometry, seed=seed, stage_protocol=_stage_protocol)
+    deflection_figure(results["compliance"], out / "deflection.png")
+    clock("load and compliance", t0)
+
+    # 11. report ----------------------------------------------------------------------------------
     say("report")
     timing["total_before_report"] = time.perf_counter() - t_start
     results["timing_s"] = timing

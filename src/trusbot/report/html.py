@@ -11,6 +11,7 @@ from ..calibration.priors import PHYSICAL_LENGTH_LIMIT_MM
 from ..params import NeedleDriverGeometry
 
 from .chain_html import chain_section
+from .compliance_html import compliance_section
 from .serial_html import serial_section
 
 __all__ = ["render_report"]
@@ -97,6 +98,10 @@ def render_report(r: dict, out_dir: Path) -> str:
                                           "the insertion plane; right: predicted radius against the actual "
                                           "error on the twin, per target picked in the image")
                                if r.get("chain") else None))
+    parts.append(compliance_section(r, _figure(out_dir, "deflection.png", "the load's deflection over each "
+                                               "stage's workspace on the paper-load twin: measured (what "
+                                               "the compliance fit's rigid part leaves) and modelled")
+                                    if r.get("compliance") else None))
     parts.append(_files(r))
     parts.append("</body></html>")
     return "\n".join(parts)
