@@ -75,3 +75,21 @@ def test_assembly_auto_then_verify_and_plan_use_the_deflected_model(files, capsy
     assert main(["plan", "--target", "3", "4", "-200", "--entry", "0", "0", "-140", "--params", str(cal),
                  "--json"]) == 0
     assert "joints" in json.loads(capsys.readouterr().out)
+
+
+def test_fk_applies_the_stage_compliance(files, capsys, tmp_path):
+    import numpy as np
+
+    from trusbot.io import read_calibration
+    from trusbot.kinematics.compliance import compliance_of, deflected_stage_fk
+    joints = tmp_path / "joints.csv"
+    joints.write_text("theta1_rad,theta2_rad\n-0.3,0.4\n1.0,1.7\n")
+    capsys.readouterr()
+    assert main(["fk", "--stage", "top", "--in", str(joints), "--params", str(files / "stages.json")]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    header = lines[0].split(",")
+    got = np.array([[float(row.split(",")[header.index(c)]) for c in ("x_mm", "y_mm")] for row in lines[1:]])
+    cal = read_calibration(files / "stages.json")
+    want = deflected_stage_fk(np.array([[-0.3, 0.4], [1.0, 1.7]]), errors=cal.top,
+                              compliance=compliance_of(cal, "top"))
+    np.testing.assert_allclose(got, want, atol=1e-6)

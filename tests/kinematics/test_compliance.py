@@ -43,7 +43,8 @@ def test_jacobian_matches_finite_differences_of_the_deflected_model():
     fd = np.stack([(deflected_stage_fk(q, GEOMETRY, (x + h * e)[:7], (x + h * e)[7:])
                     - deflected_stage_fk(q, GEOMETRY, (x - h * e)[:7], (x - h * e)[7:])) / (2 * h)
                    for e, h in zip(np.eye(10), steps)], axis=-1)
-    np.testing.assert_allclose(J, fd, rtol=1e-5, atol=1e-6)
+    # the deflection's kinematic columns are forward differences (~1e-5 relative)
+    np.testing.assert_allclose(J, fd, rtol=1e-4, atol=1e-6)
 
 
 @pytest.mark.parametrize("shape", [(), (1,), (5,), (3, 1)])
@@ -100,3 +101,21 @@ def test_asymmetry_outside_its_range_is_refused():
     with pytest.raises(ConfigError, match="c_asym = 1.2 must lie in"):
         StageCompliance(c_asym=1.2)
     assert StageCompliance(cf_x=0.0, cf_y=-1.0).load_direction_deg == pytest.approx(-90.0)
+
+
+def test_the_views_draw_the_loaded_linkage_ending_at_the_deflected_t():
+    from trusbot.kinematics.assembly import positioner_linkage, stage_end_points
+    from trusbot.kinematics.compliance import drive_twist
+    cal = Calibration(top=ERRORS, meta={"compliance": {"top": {"parameters": COMP.as_dict()}}})
+    q = np.concatenate([_joints()[4], _joints()[9]])
+    t1, t2 = stage_end_points(q, calibration=cal)
+    links = positioner_linkage(q, calibration=cal)
+    np.testing.assert_allclose(links["top"]["T"], t1, atol=1e-12)
+    np.testing.assert_allclose(links["bottom"]["T"], t2, atol=1e-12)
+    rigid = positioner_linkage(q, calibration=without_compliance(cal))
+    assert np.linalg.norm(links["top"]["C"] - rigid["top"]["C"]) > 1e-3  # the scissor itself moved
+    twist = drive_twist(q[:2], GEOMETRY, ERRORS, COMP)
+    linear = stage_deflection(q[:2], GEOMETRY, ERRORS, COMP)
+    moved = stage_fk(q[:2] + twist, GEOMETRY, ERRORS) - stage_fk(q[:2], GEOMETRY, ERRORS)
+    assert np.linalg.norm(linear) > 1.0  # near the centre: a large deflection, equal to first order
+    np.testing.assert_allclose(moved, linear, atol=0.05 * np.linalg.norm(linear))

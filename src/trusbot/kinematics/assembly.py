@@ -16,7 +16,7 @@ import numpy as np
 
 from ..errors import ShapeError
 from ..params import AssemblyErrors, Calibration, RobotGeometry
-from .compliance import compliance_of, deflected_stage_fk
+from .compliance import compliance_of, deflected_stage_fk, drive_twist
 from .stage import stage_linkage_points
 
 __all__ = ["stage_end_points", "positioner_linkage", "needle_axis", "needle_point",
@@ -77,7 +77,9 @@ def positioner_linkage(positioner: np.ndarray, geometry: RobotGeometry = RobotGe
     Each stage's points from :func:`~trusbot.kinematics.stage.stage_linkage_points`
     (its modified model) are placed in the stage plane z_t or z_b and shifted by that
     stage's assembly offset (δx, δy, δz), so that ``T`` of the top stage is T1 and
-    ``T`` of the bottom stage is T2 of :func:`stage_end_points`.
+    ``T`` of the bottom stage is T2 of :func:`stage_end_points`. With the load's compliance in
+    the calibration each stage is drawn at its discs' elastic twist
+    (:func:`~trusbot.kinematics.compliance.drive_twist`).
 
     Parameters
     ----------
@@ -102,6 +104,15 @@ def positioner_linkage(positioner: np.ndarray, geometry: RobotGeometry = RobotGe
                                  ("bottom", q[..., 2:4], cal.assembly.bottom_offset())):
         z = geometry.stage_z_mm(name) + offset[2]
         pts = stage_linkage_points(joints, geometry.stage(name), cal.stage(name))
+        comp = compliance_of(cal, name)
+        if comp is not None:
+            # under the load: the linkage at the twisted joints, moved by what the linear
+            # deflection adds to them (second order: a few % of a mm-size deflection near the
+            # centre) so that T stays stage_end_points' T
+            sg, errors = geometry.stage(name), cal.stage(name)
+            pts = stage_linkage_points(joints + drive_twist(joints, sg, errors, comp), sg, errors)
+            rest = deflected_stage_fk(joints, sg, errors, comp) - pts["T"]
+            pts = {k: v + rest for k, v in pts.items()}
         out[name] = {k: np.concatenate([v + offset[:2], np.full(v.shape[:-1] + (1,), z)], axis=-1)
                      for k, v in pts.items()}
     return out

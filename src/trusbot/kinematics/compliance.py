@@ -47,7 +47,7 @@ from ..errors import ConfigError
 from ..params import Calibration, StageErrors, StageGeometry, _ErrorVector
 from .stage import StageIK, stage_fk, stage_ik, stage_jacobian_joints
 
-__all__ = ["StageCompliance", "compliance_of", "without_compliance", "stage_deflection", "deflected_stage_fk",
+__all__ = ["StageCompliance", "compliance_of", "without_compliance", "drive_twist", "stage_deflection", "deflected_stage_fk",
            "deflection_jacobian", "deflected_stage_ik", "COMPLIANCE_META_KEY"]
 
 #: Where a calibration keeps its stages' compliance: ``meta["compliance"][stage]``.
@@ -150,9 +150,25 @@ def stage_deflection(joints: np.ndarray, geometry: StageGeometry = StageGeometry
 
 def _deflection(J: np.ndarray, compliance: StageCompliance | np.ndarray) -> np.ndarray:
     """J W Jᵀ g for joint Jacobians J (..., 2, 2)."""
+    return np.einsum("...ki,...i->...k", J, _twist(J, compliance))
+
+
+def _twist(J: np.ndarray, compliance: StageCompliance | np.ndarray) -> np.ndarray:
     g, w = _weights(compliance)
-    torque = np.einsum("...ki,...k->...i", J, g)  # Jᵀ g per joint
-    return np.einsum("...ki,...i->...k", J, w * torque)
+    return w * np.einsum("...ki,...k->...i", J, g)  # W Jᵀ g: c_i τ_i / c̄ per joint
+
+
+def drive_twist(joints: np.ndarray, geometry: StageGeometry = StageGeometry(),
+                errors: StageErrors | np.ndarray | None = None,
+                compliance: StageCompliance | np.ndarray | None = None) -> np.ndarray:
+    """The discs' elastic twist δθ = W J(θ)ᵀ g under the load, shape (..., 2), rad.
+
+    :func:`stage_deflection` is J δθ; the views draw the linkage at θ + δθ.
+    """
+    q = np.asarray(joints, float)
+    if compliance is None:
+        return np.zeros(np.broadcast_shapes(q.shape, (2,)))
+    return _twist(stage_jacobian_joints(q, geometry, errors), compliance)
 
 
 def deflected_stage_fk(joints: np.ndarray, geometry: StageGeometry = StageGeometry(),
