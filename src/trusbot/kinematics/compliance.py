@@ -47,8 +47,8 @@ from ..errors import ConfigError
 from ..params import Calibration, StageErrors, StageGeometry, _ErrorVector
 from .stage import StageIK, stage_fk, stage_ik, stage_jacobian_joints
 
-__all__ = ["StageCompliance", "compliance_of", "without_compliance", "drive_twist", "stage_deflection", "deflected_stage_fk",
-           "deflection_jacobian", "deflected_stage_ik", "COMPLIANCE_META_KEY"]
+__all__ = ["StageCompliance", "compliance_of", "without_compliance", "drive_twist", "stage_deflection",
+           "deflected_stage_fk", "deflection_jacobian", "deflected_stage_ik", "COMPLIANCE_META_KEY"]
 
 #: Where a calibration keeps its stages' compliance: ``meta["compliance"][stage]``.
 COMPLIANCE_META_KEY = "compliance"
