@@ -39,7 +39,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/pso_peers.py --seeds 20
 	$(BIN)/python bench/methods.py --robots 50 --part methods
 	$(BIN)/python bench/uncertainty.py --robots 150
-	$(BIN)/python bench/compliance.py --sets 200 --sets-for paper=30 paper-load=30 load-other=30
+	$(BIN)/python bench/compliance.py --sets 100 --sets-for paper=25 paper-load=25 load-other=25
 
 clean:
 	rm -rf $(VENV) trusbot-demo
