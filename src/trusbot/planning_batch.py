@@ -23,7 +23,7 @@ from .kinematics.assembly import line_plane_intersection
 from .kinematics.probe import sagittal_off_plane, transverse_off_plane
 from .kinematics.robot import robot_fk
 from .kinematics.compliance import compliance_of, deflected_stage_ik
-from .kinematics.stage import singularity_margin_rad
+from .kinematics.stage_fk import singularity_margin_rad
 from .params import Calibration, RobotGeometry
 from .planning import PLAN_CHECK_TOLERANCE_MM, plan
 

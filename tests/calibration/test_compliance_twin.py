@@ -10,7 +10,7 @@ from trusbot.calibration import calibrate_stage, with_result
 from trusbot.errors import DataFileError
 from trusbot.io import read_calibration, write_calibration
 from trusbot.kinematics.compliance import compliance_of, deflected_stage_fk
-from trusbot.kinematics.stage import stage_fk, stage_jacobian_errors
+from trusbot.kinematics.stage_fk import stage_fk, stage_jacobian_errors
 from trusbot.params import Calibration
 from trusbot.planning import plan
 from trusbot.protocols import single_stage_protocol

@@ -4,7 +4,8 @@ import pytest
 from trusbot.errors import ConfigError, UnreachableError
 from trusbot.kinematics.compliance import (StageCompliance, compliance_of, deflected_stage_fk, deflected_stage_ik,
                                            deflection_jacobian, stage_deflection, without_compliance)
-from trusbot.kinematics.stage import stage_fk, stage_ik
+from trusbot.kinematics.stage_fk import stage_fk
+from trusbot.kinematics.stage_ik import stage_ik
 from trusbot.params import Calibration, StageErrors, StageGeometry
 from trusbot.protocols import single_stage_protocol
 from trusbot.twin.scenarios import LoadLaw

@@ -4,7 +4,7 @@ The needle driver's weight (the paper's §5: "gravity error, which is not consid
 paper, has more influence on the top stage, especially near the hinged circle center") is a
 force F at the stage end T, in the stage plane. Through the linkage it loads each disc's
 drive train (timing belt and gearhead) with the torque τ = J(θ)ᵀ F, J = ∂T/∂(θ1, θ2) the
-stage's joint Jacobian (:func:`~trusbot.kinematics.stage.stage_jacobian_joints`). Each drive
+stage's joint Jacobian (:func:`~trusbot.kinematics.stage_fk.stage_jacobian_joints`). Each drive
 twists by c_i τ_i (c_i its torsional compliance, rad/(N·mm)), and the end moves by
 
     δT = J(θ) C J(θ)ᵀ F,     C = diag(c1, c2)
@@ -45,7 +45,8 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..params import Calibration, StageErrors, StageGeometry, _ErrorVector
-from .stage import StageIK, stage_fk, stage_ik, stage_jacobian_joints
+from .stage_fk import stage_fk, stage_jacobian_joints
+from .stage_ik import StageIK, stage_ik
 
 __all__ = ["StageCompliance", "compliance_of", "without_compliance", "drive_twist", "stage_deflection",
            "deflected_stage_fk", "deflection_jacobian", "deflected_stage_ik", "COMPLIANCE_META_KEY"]
@@ -176,7 +177,7 @@ def deflected_stage_fk(joints: np.ndarray, geometry: StageGeometry = StageGeomet
                        compliance: StageCompliance | np.ndarray | None = None) -> np.ndarray:
     """Where the loaded stage end is: eq. (3) plus :func:`stage_deflection`, shape (..., 2), mm.
 
-    With ``compliance`` None this is :func:`~trusbot.kinematics.stage.stage_fk` itself.
+    With ``compliance`` None this is :func:`~trusbot.kinematics.stage_fk.stage_fk` itself.
 
     Examples
     --------
@@ -243,14 +244,14 @@ def deflected_stage_ik(points: np.ndarray, geometry: StageGeometry = StageGeomet
     the Jacobian ∂T/∂θ + ∂δT/∂θ (the deflection's part by central differences); near the
     hinged circle's centre δT changes fast with θ and a plain fixed point θ ← IK(p − δT(θ))
     does not converge. The result is the rigid IK of p − δT(θ*), so its ``reachable``,
-    ``branch`` and limits are :func:`~trusbot.kinematics.stage.stage_ik`'s.
+    ``branch`` and limits are :func:`~trusbot.kinematics.stage_ik.stage_ik`'s.
 
     Parameters
     ----------
     points, geometry, errors
-        As :func:`~trusbot.kinematics.stage.stage_ik`.
+        As :func:`~trusbot.kinematics.stage_ik.stage_ik`.
     compliance : StageCompliance, optional
-        None: exactly :func:`~trusbot.kinematics.stage.stage_ik`.
+        None: exactly :func:`~trusbot.kinematics.stage_ik.stage_ik`.
     **kwargs
         ``branch``, ``current``, ``strict``, ``stage_name`` of :func:`stage_ik`.
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from ..calibration import calibrate_assembly, calibrate_stage, verify, with_result
 from ..kinematics.compliance import compliance_of, stage_deflection, without_compliance
-from ..kinematics.stage import stage_fk
+from ..kinematics.stage_fk import stage_fk
 from ..params import Calibration, RobotGeometry, StageGeometry
 from ..protocols import StageProtocol, assembly_protocol, single_stage_protocol, verification_protocol
 from ..twin import VirtualRobot, run_assembly_protocol, run_stage_protocol

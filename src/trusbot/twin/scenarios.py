@@ -95,7 +95,7 @@ class LoadLaw:
 
     def twist(self, joints_cmd: np.ndarray, geometry: StageGeometry, errors: StageErrors) -> np.ndarray:
         """The drives' twist δθ (…, 2), rad, at equilibrium for commanded joints (…, 2)."""
-        from ..kinematics.stage import stage_jacobian_joints
+        from ..kinematics.stage_fk import stage_jacobian_joints
         q = np.asarray(joints_cmd, float)
         F = self.force()
         k = np.asarray(self.stiffness_nmm_per_rad, float)
