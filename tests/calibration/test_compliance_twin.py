@@ -140,3 +140,18 @@ def test_plan_commands_the_deflected_model_onto_the_target(compliant_calibration
     from trusbot.kinematics import robot_fk
     assert np.linalg.norm(robot_fk(compensated.joints, calibration=compliant_calibration).needle_tip_mm
                           - target) < 1e-6
+
+
+def test_paper_load_is_worst_near_the_hinged_circle_centre_as_fig_19():
+    """Fig. 19: after the kinematic calibration the top stage is off most near the centre, and more
+    than the bottom stage."""
+    left = {}
+    for stage in ("top", "bottom"):
+        data = _stage_data("paper-load", stage, seed=6)
+        fit = calibrate_stage(data, "map")
+        err = np.linalg.norm(stage_fk(data.joints, errors=fit.parameters) - data.xy_mm, axis=-1)
+        radius = np.linalg.norm(stage_fk(data.joints), axis=-1)
+        left[stage] = err.mean()
+        if stage == "top":
+            assert err[radius < 10].mean() > 1.5 * err[radius > 20].mean()
+    assert left["top"] > 1.2 * left["bottom"]

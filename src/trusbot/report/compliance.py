@@ -60,6 +60,20 @@ def _field(data, result, geometry) -> dict:
             "modelled_mm": mean(modelled).tolist()}
 
 
+#: Radius bins of Fig. 19 (distance from the hinged circle's centre), mm.
+RADIUS_BINS_MM = (0.0, 10.0, 20.0, 30.0, 40.0)
+
+
+def _by_radius(data, result, geometry) -> dict:
+    """The kinematic fit's mean point error per radius bin (Fig. 19's x axis), mm."""
+    err = np.linalg.norm(stage_fk(data.joints, geometry, result.parameters) - data.xy_mm, axis=-1)
+    radius = np.linalg.norm(stage_fk(data.joints, geometry), axis=-1)
+    bins = list(zip(RADIUS_BINS_MM[:-1], RADIUS_BINS_MM[1:]))
+    means = [float(err[(radius >= a) & (radius < b)].mean()) if np.any((radius >= a) & (radius < b)) else None
+             for a, b in bins]
+    return {"bins_mm": [list(b) for b in bins], "mean_error_mm": means}
+
+
 def run_compliance_study(geometry: RobotGeometry = RobotGeometry(), *, seed: int = 0,
                          stage_protocol: Callable[[StageGeometry], StageProtocol] | None = None) -> dict:
     """Both scenarios × the three models: stage fits, assembly fits, verification (module docstring).
@@ -72,7 +86,8 @@ def run_compliance_study(geometry: RobotGeometry = RobotGeometry(), *, seed: int
     dict
         ``{scenario: {"stages": {model: {stage: row}}, "assembly": {model: row},
         "verification": {model: {"z_mm", "modified_error_mm", "original_error_mm"}},
-        "repeatability_mm": {stage: σ}}``, and for the load scenario ``"field"`` (per stage the
+        "repeatability_mm": {stage: σ}, "by_radius": {stage: the kinematic fit's error per radius
+        bin}}``, and for the load scenario ``"field"`` (per stage the
         displacement field of :func:`deflection_figure`).
     """
     out: dict = {}
@@ -100,6 +115,7 @@ def run_compliance_study(geometry: RobotGeometry = RobotGeometry(), *, seed: int
             cal = with_result(cal if ra.model == "compliance" else without_compliance(cal), "assembly", ra)
             rows["assembly"][model] = _stage_row(ra)
             rows["verification"][model] = verify(ver_data, cal, geometry).to_dict()
+        rows["by_radius"] = {s: _by_radius(data[s], fits[("kinematic", s)], geometry.stage(s)) for s in _STAGES}
         if scenario != "paper":
             rows["field"] = {s: _field(data[s], fits[("compliance", s)], geometry.stage(s)) for s in _STAGES}
         out[scenario] = rows

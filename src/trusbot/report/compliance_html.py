@@ -82,6 +82,28 @@ def _verification_table(study: dict) -> str:
             + "".join(rows) + "</table>")
 
 
+def _radius_table(study: dict) -> str:
+    """Fig. 19's question: is the kinematic fit worst near the hinged circle's centre?"""
+    first = next(iter(study.values()))["by_radius"]["top"]["bins_mm"]
+    head = "".join(f"<th>{a:g}–{b:g} mm</th>" for a, b in first)
+    rows = []
+    for scenario, sc in study.items():
+        for s in ("top", "bottom"):
+            cells = "".join(f"<td>{_mm(v)}</td>" for v in sc["by_radius"][s]["mean_error_mm"])
+            rows.append(f"<tr><td class='l'>{html.escape(scenario)}</td><td class='l'>{s}</td>{cells}</tr>")
+    return ("<table><tr><th>scenario</th><th>stage</th>" + head + "</tr>" + "".join(rows) + "</table>")
+
+
+def _centre_ratios(study: dict) -> str:
+    """"1.0× its outermost bin's on paper and 2.6× on paper-load", from the results."""
+    items = []
+    for scenario, sc in study.items():
+        means = [v for v in sc["by_radius"]["top"]["mean_error_mm"] if v is not None]
+        if len(means) >= 2 and means[-1] > 0:
+            items.append(f"{means[0] / means[-1]:.1f}× its outermost bin's on {html.escape(scenario)}")
+    return " and ".join(items) or "not available"
+
+
 def _words(study: dict) -> str:
     items = []
     for scenario, sc in study.items():
@@ -115,6 +137,9 @@ def compliance_section(r: dict, figure_html: str | None = None) -> str:
         parts.append(_cv_table(sc))
     parts.append("<h3>Verification: mean tip error at the two planes (mm)</h3>")
     parts.append(_verification_table(study))
+    parts.append("<h3>Fig. 19's question: the kinematic fit's mean error by distance from the hinged "
+                 "circle's centre (mm)</h3>")
+    parts.append(_radius_table(study))
     parts.append("<h3>Pure error and lack of fit from the replicates</h3>")
     parts.append(_words(study))
     parts.append("<p><b>Which story do the paper's data support?</b> Both twins reproduce the paper's published "
@@ -124,7 +149,8 @@ def compliance_section(r: dict, figure_html: str | None = None) -> str:
                  "<i>paper-load</i> twin: p &lt; 1e-6) does. The paper does not publish its replicates, so from "
                  "its numbers alone the question stays open; its Fig. 19 (the top stage worse near the hinged "
                  "circle's centre, where the scissor closes and the drives' compliance matters most) and its "
-                 "own remark on gravity lean towards the load.</p>")
+                 "own remark on gravity lean towards the load. In the table above the top stage's error within "
+                 "10 mm of the centre is " + _centre_ratios(study) + ".</p>")
     if figure_html:
         parts.append(figure_html)
     return "\n".join(parts)
