@@ -382,13 +382,13 @@ def cross_validate(fit_predict: Callable[[str, np.ndarray, np.ndarray], np.ndarr
         reason = (f"{rich}: it predicts held-out poses at {pooled[rich]:.3g} mm against {pooled[simple]:.3g} mm "
                   f"({100 * gain / np.mean(per_fold[simple]):.0f} % better per fold, {gain:.3g} mm, more "
                   f"than the fold-to-fold noise of the difference, {noise:.2g} mm, and than "
-                  f"{100 * min_gain:g} % of it)")
+                  f"{100 * min_gain:g} % of the {simple} model's rms)")
     else:
         chosen = simple
         reason = (f"{simple}: the {rich} model predicts held-out poses at {pooled[rich]:.3g} mm against "
                   f"{pooled[simple]:.3g} mm, a gain of {gain:.2g} mm per fold, not more than the "
                   f"fold-to-fold noise of the difference ({noise:.2g} mm) and {100 * min_gain:g} % "
-                  f"of it ({floor:.2g} mm)")
+                  f"of the {simple} model's rms ({floor:.2g} mm)")
     return CrossValidation(models=tuple(models), fold_rms_mm=per_fold, held_out_rms_mm=pooled,
                            spread_mm=spread, chosen=chosen, reason=reason, k=k, improvement_mm=gain,
                            threshold_mm=threshold)
