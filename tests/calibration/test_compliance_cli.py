@@ -93,3 +93,14 @@ def test_fk_applies_the_stage_compliance(files, capsys, tmp_path):
     want = deflected_stage_fk(np.array([[-0.3, 0.4], [1.0, 1.7]]), errors=cal.top,
                               compliance=compliance_of(cal, "top"))
     np.testing.assert_allclose(got, want, atol=1e-6)
+
+
+def test_assembly_kinematic_on_compliant_stages_says_it_sets_the_compliance_aside(files, capsys, tmp_path):
+    out = tmp_path / "k.json"
+    capsys.readouterr()
+    assert main(["calibrate", "assembly", str(files / "asm.csv"), "--params", str(files / "stages.json"),
+                 "--method", "map", "--out", str(out)]) == 0
+    assert "the stages' compliance was set aside" in capsys.readouterr().err
+    from trusbot.io import read_calibration
+    from trusbot.kinematics.compliance import compliance_of
+    assert compliance_of(read_calibration(out), "top") is None

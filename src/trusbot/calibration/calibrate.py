@@ -336,5 +336,9 @@ def calibrate_assembly(data: AssemblyData, stages: Calibration, method: str = "i
     weights = np.repeat([np.sqrt(fitness.alpha1), np.sqrt(fitness.alpha2)], 3)
     with np.errstate(divide="ignore", invalid="ignore"):
         residuals = fitness.residuals(result.x) / np.where(weights > 0, weights, np.inf)
+    if model == "kinematic" and compliant:
+        result = dataclasses.replace(result, warnings=[*result.warnings, (
+            "the stages' compliance was set aside: the offsets were fitted on the rigid stages, so the "
+            "calibration holds no compliance; --model compliance or auto keeps it")])
     return _with_lack_of_fit(result, residuals, replicates, 6, model=model, cross_validation=cv,
                              model_reason=reason)
