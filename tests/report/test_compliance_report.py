@@ -20,7 +20,8 @@ def _scenario(after_k, after_c, ratio):
     return {"stages": stages, "assembly": {m: {"model": m} for m in ("kinematic", "compliance", "auto")},
             "verification": {m: {"modified_error_mm": [0.5, 0.8 if m == "kinematic" else 0.2]}
                              for m in ("kinematic", "compliance", "auto")},
-            "by_radius": {s: {"bins_mm": [[0, 10], [10, 20]], "mean_error_mm": [ratio, 1.0]} for s in ("top", "bottom")}}
+            "by_radius": {s: {"bins_mm": [[0, 10], [10, 20]], "mean_error_mm": [ratio, 1.0]}
+                          for s in ("top", "bottom")}}
 
 
 def test_section_shows_the_numbers_and_the_paper_beside_them():
