@@ -65,7 +65,7 @@ def test_replicate_groups_from_labels_or_equal_joints():
 
 def test_folds_keep_the_repetitions_of_a_pose_together():
     groups = np.repeat(np.arange(23), 3)
-    folds = fold_assignment(groups, k=5, seed=4)
+    folds = fold_assignment(groups, k=5, rng=4)
     for g in range(23):
         assert np.unique(folds[groups == g]).size == 1
     sizes = np.bincount(folds)

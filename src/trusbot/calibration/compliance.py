@@ -31,6 +31,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from ..errors import TrusbotError
+from ..randomness import RNGLike, as_generator
 from ..io.measurements import StageData
 from ..kinematics.compliance import StageCompliance, deflected_stage_fk, deflection_jacobian
 from ..params import StageErrors, StageGeometry
@@ -269,13 +270,14 @@ def lack_of_fit(residuals: np.ndarray, groups: np.ndarray, n_params: float) -> L
 
 
 # ---------------------------------------------------------------------------------- model choice
-def fold_assignment(groups: np.ndarray, k: int = 5, seed: int = 0) -> np.ndarray:
-    """Fold index per row (n,): whole replicate groups in one fold, groups shuffled by ``seed``."""
+def fold_assignment(groups: np.ndarray, k: int = 5, rng: RNGLike = 0) -> np.ndarray:
+    """Fold index per row (n,): whole replicate groups in one fold, groups shuffled by ``rng``
+    (a seed or a Generator, :mod:`trusbot.randomness`)."""
     g = np.asarray(groups).reshape(-1)
     uniq = np.unique(g)
     if uniq.size < k:
         raise TrusbotError(f"cross-validation needs at least {k} distinct poses, got {uniq.size}")
-    order = np.random.default_rng(seed).permutation(uniq.size)
+    order = as_generator(rng).permutation(uniq.size)
     fold_of_group = np.empty(uniq.size, int)
     fold_of_group[order] = np.arange(uniq.size) % k
     return fold_of_group[np.searchsorted(uniq, g)]
@@ -319,7 +321,7 @@ class CrossValidation:
 
 
 def cross_validate(fit_predict: Callable[[str, np.ndarray, np.ndarray], np.ndarray],
-                   groups: np.ndarray, *, k: int = 5, seed: int = 0,
+                   groups: np.ndarray, *, k: int = 5, rng: RNGLike = 0,
                    models: Sequence[str] = ("kinematic", "compliance"),
                    min_gain: float = 0.02) -> CrossValidation:
     """Grouped K-fold cross-validation of two models and the choice between them.
@@ -332,8 +334,8 @@ def cross_validate(fit_predict: Callable[[str, np.ndarray, np.ndarray], np.ndarr
         :func:`replicate_groups`: the repetitions of a pose fall in one fold.
     k : int
         Folds.
-    seed : int
-        Shuffles the poses into folds.
+    rng : int, numpy.random.Generator or None
+        Shuffles the poses into folds (:mod:`trusbot.randomness`; 0: the same folds every time).
     models : (simpler, richer)
     min_gain : float
         The smallest gain, as a fraction of the simpler model's held-out rms, worth the richer
@@ -354,7 +356,7 @@ def cross_validate(fit_predict: Callable[[str, np.ndarray, np.ndarray], np.ndarr
     """
     from scipy.stats import t as t_dist
 
-    folds = fold_assignment(groups, k, seed)
+    folds = fold_assignment(groups, k, rng)
     per_fold: dict[str, list[float]] = {m: [] for m in models}
     sq: dict[str, float] = dict.fromkeys(models, 0.0)
     rows = np.arange(folds.size)

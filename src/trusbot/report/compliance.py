@@ -22,6 +22,7 @@ from ..kinematics.compliance import compliance_of, stage_deflection, without_com
 from ..kinematics.stage_fk import stage_fk
 from ..params import Calibration, RobotGeometry, StageGeometry
 from ..protocols import StageProtocol, assembly_protocol, single_stage_protocol, verification_protocol
+from ..randomness import RNGLike, seed_from
 from ..twin import VirtualRobot, run_assembly_protocol, run_stage_protocol
 
 __all__ = ["run_compliance_study", "deflection_figure", "STUDY_SCENARIOS", "STUDY_MODELS"]
@@ -74,12 +75,14 @@ def _by_radius(data, result, geometry) -> dict:
     return {"bins_mm": [list(b) for b in bins], "mean_error_mm": means}
 
 
-def run_compliance_study(geometry: RobotGeometry = RobotGeometry(), *, seed: int = 0,
+def run_compliance_study(geometry: RobotGeometry = RobotGeometry(), *, rng: RNGLike = 0,
                          stage_protocol: Callable[[StageGeometry], StageProtocol] | None = None) -> dict:
     """Both scenarios × the three models: stage fits, assembly fits, verification (module docstring).
 
-    ``stage_protocol(stage geometry)`` gives each stage's protocol (default: the paper's 288 poses;
-    the demo passes the one it ran, fitted to the geometry's reach).
+    ``rng`` (a seed or a Generator, :mod:`trusbot.randomness`) seeds the twins (seed s + 4001 and
+    s + 4002 of ``s = seed_from(rng)``). ``stage_protocol(stage geometry)`` gives each stage's
+    protocol (default: the paper's 288 poses; the demo passes the one it ran, fitted to the
+    geometry's reach).
 
     Returns
     -------
@@ -91,6 +94,7 @@ def run_compliance_study(geometry: RobotGeometry = RobotGeometry(), *, seed: int
         displacement field of :func:`deflection_figure`).
     """
     out: dict = {}
+    seed = seed_from(rng)
     for k, scenario in enumerate(STUDY_SCENARIOS):
         robot = VirtualRobot(geometry, scenario=scenario, rng=seed + 4001 + k)
         robot.home()

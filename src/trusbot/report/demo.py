@@ -348,7 +348,7 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
     # twins and seeds, after everything else: the numbers above are those of a demo without it)
     say("load and compliance")
     t0 = time.perf_counter()
-    results["compliance"] = run_compliance_study(geometry, seed=seed, stage_protocol=_stage_protocol)
+    results["compliance"] = run_compliance_study(geometry, rng=seed, stage_protocol=_stage_protocol)
     deflection_figure(results["compliance"], out / "deflection.png")
     clock("load and compliance", t0)
 
