@@ -10,6 +10,7 @@ from ..errors import TrusbotError
 from ..twin import SCENARIOS
 from ._common import (EXIT_OK, add_command, calibration_used, check_files, geometry, load_params,
                       number, port, seed)
+from ._files import input_file, output_folder
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -18,7 +19,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     s.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1: this machine only)")
     s.add_argument("--port", type=port, default=18944, help="TCP port (default 18944; 0: any free)")
-    s.add_argument("--params", metavar="CAL", help="calibration the robot plans with")
+    input_file(s, "--params", metavar="CAL", help="calibration the robot plans with")
     s.add_argument("--robot", default="twin", metavar="twin|ads://AMS_NET_ID:PORT@HOST[:TCP_PORT]",
                    help="the robot: the twin in process (default), or the TwinCAT PLC over ADS "
                         "(trusbot sim serves one; --scenario, --seed, --speed are the twin's)")
@@ -28,9 +29,16 @@ def register(commands: argparse._SubParsersAction) -> None:
     s.add_argument("--seed", type=seed, default=0, help="seed of the twin (default 0)")
     s.add_argument("--speed", type=number(0, 1e6, low_open=True), default=10.0,
                    help="simulated seconds per second (in (0, 1e6], default 10)")
-    s.add_argument("--heartbeat-s", type=number(0, 86400, low_open=True), default=None,
-                   help="stop motion if the client is silent this long during a move (s)")
-    s.add_argument("--record", metavar="DIR",
+    s.add_argument("--heartbeat-s", type=number(0, 86400), default=10.0,
+                   help="stop motion if the navigator sends nothing this long during a move "
+                        "(s; default 10, 0: off)")
+    s.add_argument("--idle-timeout-s", type=number(0, 86400), default=30.0,
+                   help="close the link of a navigator that sends nothing this long, so that one "
+                        "silent process cannot hold the only link (s; default 30, 0: never)")
+    s.add_argument("--allow", action="append", metavar="HOST", default=None,
+                   help="serve only this navigator address (repeat for more); required with a "
+                        "--host beyond this machine")
+    output_folder(s, "--record", metavar="DIR", holds=lambda: ("joint_log.json",),
                    help="write the session's joints to DIR/joint_log.json when the server stops "
                         "(play it back with: trusbot view --log DIR/joint_log.json --out FILE.gif)")
     s.add_argument("--allow-takeover", action="store_true",
@@ -44,7 +52,9 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     except ImportError as exc:
         raise TrusbotError(f"trusbot serve needs the slicer extra ({exc.name} is missing): "
                            "pip install 'trusbot[slicer]'") from None
+    from ..igtl.server import check_listening
     from ..twin import VirtualRobot, WallClock
+    check_listening(args.host, args.allow)  # before anything is opened
     check_files(args, inputs={"--params": args.params})
     record = None
     if args.record:
@@ -71,11 +81,11 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         from ..viz.motion import JointRecorder
         robot = JointRecorder(robot)
     controller = BRPController(robot, robot_geometry, loaded.calibration)
-    if args.host not in ("127.0.0.1", "localhost", "::1"):
-        print(f"trusbot: warning: listening on {args.host}, not only on this machine",
-              file=sys.stderr)
+    if args.allow:
+        print(f"trusbot serve: navigators allowed: {', '.join(args.allow)}", file=sys.stderr)
     try:
-        server = BRPServer(controller, args.host, args.port, heartbeat_s=args.heartbeat_s,
+        server = BRPServer(controller, args.host, args.port, heartbeat_s=args.heartbeat_s or None,
+                           idle_timeout_s=args.idle_timeout_s or None, allow=args.allow,
                            allow_takeover=args.allow_takeover).start()
     except OSError as exc:
         robot.close()
