@@ -167,7 +167,7 @@ def _calibrate_stage_compliance(data: StageData, method: str, geometry: StageGeo
 
 
 def _finish(method, fitness, kind, x, seconds, nfev, nit, scale, *, fit=None, history=(),
-            message="", success=True) -> CalibrationResult:
+            message="", success=True, tracker_sigma_mm: float | None = None) -> CalibrationResult:
     """The result object of any method: errors at zero and at ``x``, observability, warnings."""
     names = kind.NAMES
     x = np.asarray(x, float)
@@ -197,6 +197,8 @@ def _finish(method, fitness, kind, x, seconds, nfev, nit, scale, *, fit=None, hi
                              warnings=warnings, std=rep.std if rep else None,
                              correlation=rep.correlation if rep else None,
                              residual_sigma_mm=float(fit.sigma) if fit is not None else None,
+                             residual_dof=float(fit.dof) if fit is not None else None,
+                             tracker_sigma_mm=tracker_sigma_mm if fit is not None else None,
                              covariance=np.asarray(fit.cov, float).tolist() if fit is not None else None)
 
 
@@ -216,7 +218,7 @@ def _swarm_or_least_squares(method, fitness, kind, bounds, scale, options, rng, 
         fitness, scale, tracker_sigma_mm=options.tracker_sigma_mm, robust=options.robust,
         sigma_per_component=options.sigma_per_component)
     return _finish(method, fitness, kind, fit.x, fit.seconds, fit.nfev, fit.nit, scale, fit=fit,
-                   message=fit.message, success=fit.success)
+                   message=fit.message, success=fit.success, tracker_sigma_mm=options.tracker_sigma_mm)
 
 
 @lru_cache(maxsize=8)
@@ -288,7 +290,8 @@ def _calibrate_stage_kinematic(data: StageData, method: str, geometry: StageGeom
     res = infopso(fitness, groups, stage_bounds(geometry), scale, options=options.infopso,
                   rng=rng, callback=(lambda r: progress(len(r.steps), cap)) if progress else None)
     names = StageErrors.NAMES
-    msg = (f"{res.nit} sweeps over groups {[[names[i] for i in g] for g in groups]}; "
+    shown = " → ".join("{" + ", ".join(names[i] for i in g) + "}" for g in groups)
+    msg = (f"{res.nit} sweeps over groups {shown}; "
            + ("converged" if res.success else "stopped at the sweep cap"))
     return _finish(method, fitness, StageErrors, res.x, res.seconds, res.nfev, res.nit, scale,
                    history=res.history, message=msg, success=res.success)
