@@ -34,7 +34,8 @@ def test_stage_auto_json_says_model_cross_validation_and_lack_of_fit(files, caps
     assert cv["held_out_rms_mm"]["compliance"] < 0.5 * cv["held_out_rms_mm"]["kinematic"]
     assert set(cv["spread_mm"]) == {"kinematic", "compliance"}
     assert set(doc["compliance"]["parameters"]) == {"cf_x", "cf_y", "c_asym"}
-    assert len(doc["pure_error_mm"]) == 2 and len(doc["lack_of_fit_mm"]) == 2
+    assert len(doc["pure_error_mm"]) == 2 and len(doc["lack_of_fit"]["lack_of_fit_mm_per_axis"]) == 2
+    assert doc["lack_of_fit_mm"] >= 0  # rms per axis: the tip-error budget's model-error term
     assert 0 <= doc["lack_of_fit_p"] <= 1
 
 
@@ -56,7 +57,9 @@ def test_compliance_with_infopso_exits_2_before_any_work(files, capsys, tmp_path
 
 def test_assembly_compliance_needs_compliant_stages(files, capsys, tmp_path):
     assert main(["calibrate", "stage", str(files / "top.csv"), "--stage", "top", "--method", "map",
-                 "--out", str(tmp_path / "k.json")]) == 0
+                 "--out", str(tmp_path / "k-top.json")]) == 0
+    assert main(["calibrate", "stage", str(files / "bottom.csv"), "--stage", "bottom", "--method", "map",
+                 "--params", str(tmp_path / "k-top.json"), "--out", str(tmp_path / "k.json")]) == 0
     capsys.readouterr()
     code = main(["calibrate", "assembly", str(files / "asm.csv"), "--params", str(tmp_path / "k.json"),
                  "--method", "map", "--model", "compliance"])

@@ -190,6 +190,11 @@ class LackOfFit:
         return float(np.sqrt(np.sum(np.square(self.pure_error_mm))))
 
     @property
+    def lack_of_fit_axis_mm(self) -> float:
+        """The systematic error's rms per axis, sqrt(mean_k lack_of_fit_mm²), mm (the budget's term)."""
+        return float(np.sqrt(np.mean(np.square(self.lack_of_fit_mm))))
+
+    @property
     def lack_of_fit_total_mm(self) -> float:
         return float(np.sqrt(np.sum(np.square(self.lack_of_fit_mm))))
 
@@ -211,7 +216,8 @@ class LackOfFit:
         return f"{head}; the rest is not significantly systematic ({ptxt}): no model can remove it"
 
     def to_dict(self) -> dict:
-        return {"pure_error_mm": list(self.pure_error_mm), "lack_of_fit_mm": list(self.lack_of_fit_mm),
+        return {"pure_error_mm": list(self.pure_error_mm), "lack_of_fit_mm": self.lack_of_fit_axis_mm,
+                "lack_of_fit_mm_per_axis": list(self.lack_of_fit_mm),
                 "lack_of_fit_p": self.lack_of_fit_p, "f_statistic": self.f_statistic,
                 "dof_pure": self.dof_pure, "dof_lack": self.dof_lack, "residual_mm": self.residual_mm,
                 "n_poses": self.n_poses, "n_rows": self.n_rows, "summary": self.describe()}

@@ -98,9 +98,10 @@ class CalibrationResult(SolverResult):
         return None if self.lack_of_fit is None else list(self.lack_of_fit.pure_error_mm)
 
     @property
-    def lack_of_fit_mm(self) -> list[float] | None:
-        """Systematic rms per residual component left by the fit, mm (None without replicates)."""
-        return None if self.lack_of_fit is None else list(self.lack_of_fit.lack_of_fit_mm)
+    def lack_of_fit_mm(self) -> float | None:
+        """Systematic error left by the fit, rms per residual component, mm (None without replicates;
+        per component in ``lack_of_fit.lack_of_fit_mm``)."""
+        return None if self.lack_of_fit is None else self.lack_of_fit.lack_of_fit_axis_mm
 
     @property
     def lack_of_fit_p(self) -> float | None:
