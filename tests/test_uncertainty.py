@@ -100,7 +100,9 @@ def test_map_calibration_file_carries_its_covariance(ideal, tmp_path):
     assert np.allclose(s.parameter_covariance["top"], np.asarray(rt.covariance))
     # ideal data: the fit leaves the tracker's noise only, which is not the robot's pose scatter
     assert rb.residual_sigma_mm == pytest.approx(rb.tracker_sigma_mm)
-    assert s.pose_sigma_mm["bottom"] == 0.0 and not s.model_sigma_mm
+    # (the replicates' pure error estimates the tracker's σ: its chance excess, ~1e-3 of a mm, is
+    # what is left as pose scatter, not the tracker's σ counted again)
+    assert s.pose_sigma_mm["bottom"] < 0.1 * rb.tracker_sigma_mm and not s.model_sigma_mm
     sd = np.sqrt(np.diag(s.parameter_covariance["assembly"]))
     assert np.allclose(sd, [ra.std[n] for n in AssemblyErrors.NAMES])
 

@@ -293,10 +293,11 @@ def test_demo_image_target_follows_the_true_probe(demo):
 def test_demo_chain_budgets_plane_targets_with_the_serial_calibrations(demo):
     out, r = demo
     c = r["chain"]
-    # every part calibrated, with covariance: what is said is the stage fits' misfit (the paper
-    # scenario's pose scatter, 45-70 x the tracker's noise), by the chi-square test
-    assert [a.split(":")[0] for a in c["assumptions"]] == ["top", "bottom"]
-    assert all("χ² test" in a for a in c["assumptions"])
+    # every part calibrated, with covariance; the stage fits' replicates show their residual is the
+    # paper scenario's pose scatter (lack of fit not significant), so it enters as pose scatter and
+    # no misfit is assumed (before the replicates reached the budget, a chi-square test of σ̂
+    # against the tracker's σ named it a misfit of top and bottom)
+    assert c["assumptions"] == []
     assert c["sources"]["sagittal_image"]["probe"] == "covariance"
     # the needle is calibrated on the measured guide line, where its model covariance is honest:
     # no leave-one-pose-out sd (calibrate_needle reports it on the positioner model only) widens it

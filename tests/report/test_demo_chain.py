@@ -23,9 +23,12 @@ def test_chain_numbers_are_computed_and_change_with_the_inputs(paper):
         assert reg["outlier_lines"] == [] and 0 < reg["fre_mm"] < 5
         assert reg["translation_error_found_mm"] < 3 * reg["predicted_tre_at_centroid_mm"] + 1.0
         assert len(doc["targets"]) == 8
-        # a positioner-only calibration: the needle driver's tolerances stand in, and it says so
-        # (and the stage fits' misfit, the paper scenario's pose scatter, by the chi-square test)
-        assert [a.split(":")[0] for a in doc["assumptions"]] == ["needle", "top", "bottom"]
+        # a positioner-only calibration: the needle driver's tolerances stand in, and it says so;
+        # the stage fits' replicates (the paper protocol repeats each pose) show their residual is
+        # the paper scenario's pose scatter, not a misfit (lack of fit not significant): no
+        # model-error assumption for them (before the replicates reached the budget, the chi-square
+        # test of σ̂ against the tracker's σ named that scatter a misfit)
+        assert [a.split(":")[0] for a in doc["assumptions"]] == ["needle"]
         for t in doc["targets"]:
             assert t["predicted_95_mm"] > 0 and t["actual_error_mm"] >= 0
         r = np.array(doc["radius_map"]["radius_95_mm"], float)

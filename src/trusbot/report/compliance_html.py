@@ -12,6 +12,7 @@ from __future__ import annotations
 import html
 
 from .. import paper
+from .numbers import fixed
 
 __all__ = ["compliance_section"]
 
@@ -19,7 +20,7 @@ _MODELS = ("kinematic", "compliance", "auto")
 
 
 def _mm(v) -> str:
-    return "–" if v is None else f"{v:.3f}"
+    return "–" if v is None else fixed(v)
 
 
 def _stage_table(sc: dict) -> str:
@@ -32,7 +33,7 @@ def _stage_table(sc: dict) -> str:
             pe = _mm(None if lof is None else sum(v * v for v in lof["pure_error_mm"]) ** 0.5)
             p = "–" if lof is None else ("&lt; 1e-6" if lof["lack_of_fit_p"] < 1e-6 else f"{lof['lack_of_fit_p']:.2g}")
             comp = r["compliance"]
-            load = "–" if comp is None else f"{comp['load_direction_deg']:.0f}°"
+            load = "–" if comp is None else f"{fixed(comp['load_direction_deg'], 0)}°"
             rows.append(f"<tr><td class='l'>{s}</td><td class='l'>{m} → {html.escape(r['model'])}</td>"
                         f"<td>{_mm(r['initial_error_mm'])}</td><td>{_mm(r['average_error_mm'])}</td>"
                         f"<td>{pe}</td><td>{p}</td><td>{load}</td></tr>")
@@ -52,16 +53,16 @@ def _cv_table(sc: dict) -> str:
         if cv is None:
             continue
         rows.append(f"<tr><td class='l'>{s}</td>"
-                    + "".join(f"<td>{cv['held_out_rms_mm'][m]:.3f} ± {cv['spread_mm'][m]:.3f}</td>"
+                    + "".join(f"<td>{fixed(cv['held_out_rms_mm'][m])} ± {fixed(cv['spread_mm'][m])}</td>"
                               for m in ("kinematic", "compliance"))
-                    + f"<td>{cv['improvement_mm']:.3f}</td><td>{cv['threshold_mm']:.3f}</td>"
+                    + f"<td>{fixed(cv['improvement_mm'])}</td><td>{fixed(cv['threshold_mm'])}</td>"
                     f"<td class='l'>{html.escape(cv['chosen'])}</td></tr>")
     cv = sc["assembly"]["auto"].get("cross_validation")
     if cv is not None:
         rows.append("<tr><td class='l'>assembly (tip)</td>"
-                    + "".join(f"<td>{cv['held_out_rms_mm'][m]:.3f} ± {cv['spread_mm'][m]:.3f}</td>"
+                    + "".join(f"<td>{fixed(cv['held_out_rms_mm'][m])} ± {fixed(cv['spread_mm'][m])}</td>"
                               for m in ("kinematic", "compliance"))
-                    + f"<td>{cv['improvement_mm']:.3f}</td><td>{cv['threshold_mm']:.3f}</td>"
+                    + f"<td>{fixed(cv['improvement_mm'])}</td><td>{fixed(cv['threshold_mm'])}</td>"
                     f"<td class='l'>{html.escape(cv['chosen'])}</td></tr>")
     return ("<table><tr><th>step</th><th>kinematic held-out rms ± fold sd (mm)</th>"
             "<th>compliance held-out rms ± fold sd (mm)</th><th>gain per fold (mm)</th>"
@@ -75,9 +76,9 @@ def _verification_table(study: dict) -> str:
         for m in _MODELS:
             v = sc["verification"][m]
             rows.append(f"<tr><td class='l'>{html.escape(scenario)}</td><td class='l'>{m}</td>"
-                        + "".join(f"<td>{e:.3f}</td>" for e in v["modified_error_mm"]) + "</tr>")
+                        + "".join(f"<td>{fixed(e)}</td>" for e in v["modified_error_mm"]) + "</tr>")
     rows.append("<tr class='paper'><td class='l'>paper</td><td class='l'>kinematic (InfoPSO)</td>"
-                + "".join(f"<td>{e:.3f}</td>" for e in p) + "</tr>")
+                + "".join(f"<td>{fixed(e)}</td>" for e in p) + "</tr>")
     return ("<table><tr><th>scenario</th><th>model</th><th>z = −140 mm</th><th>z = −200 mm</th></tr>"
             + "".join(rows) + "</table>")
 
