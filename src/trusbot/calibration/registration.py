@@ -61,6 +61,7 @@ import numpy as np
 from scipy import stats
 
 from ..errors import ConfigError, RegistrationError
+from ..io.fiducials import MAX_FIDUCIAL_MM
 
 __all__ = ["RegistrationError", "FiducialCheck", "Registration", "rigid_fit", "register",
            "tre_covariance", "predicted_tre_mm", "transform_points", "invert_transform"]
@@ -122,7 +123,7 @@ def rigid_fit(image_mm: np.ndarray, base_mm: np.ndarray) -> np.ndarray:
     return T
 
 
-def _check_pairs(image_mm, base_mm) -> tuple[np.ndarray, np.ndarray]:
+def _check_pairs(image_mm, base_mm, lines: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     P = np.asarray(image_mm, float)
     Q = np.asarray(base_mm, float)
     if P.ndim != 2 or P.shape[1] != 3 or P.shape != Q.shape:
@@ -131,8 +132,15 @@ def _check_pairs(image_mm, base_mm) -> tuple[np.ndarray, np.ndarray]:
     if P.shape[0] < 3:
         raise RegistrationError(f"{P.shape[0]} fiducials; a rigid registration needs at least 3 "
                                 "non-collinear ones (4 or more to check each)")
-    if not (np.all(np.isfinite(P)) and np.all(np.isfinite(Q))):
-        raise RegistrationError("fiducial coordinates must be finite numbers")
+    for name, X in (("image", P), ("base", Q)):
+        bad = ~(np.abs(X) <= MAX_FIDUCIAL_MM)  # True for NaN; a huge one would overflow the fit
+        if bad.any():
+            i, k = (int(v) for v in np.argwhere(bad)[0])
+            where = f"fiducial {i + 1}" + ("" if lines is None else f" (line {int(np.asarray(lines)[i])})")
+            raise RegistrationError(
+                f"{where}: its {name} {'xyz'[k]} = {X[i, k]} mm is not a finite coordinate within "
+                f"{MAX_FIDUCIAL_MM:g} mm of the origin; {int(bad.any(axis=1).sum())} such fiducials "
+                "(fiducial coordinates must be finite numbers)")
     for name, X in (("image", P), ("base", Q)):
         s = np.linalg.svd(X - X.mean(axis=0), compute_uv=False)
         if s[1] < _COLLINEAR_MM:
@@ -427,7 +435,7 @@ def register(image_mm: np.ndarray, base_mm: np.ndarray, *,
         As :func:`rigid_fit`; an ``fle_mm`` that is not one or three positive numbers; α
         outside (0, 1).
     """
-    P, Q = _check_pairs(image_mm, base_mm)
+    P, Q = _check_pairs(image_mm, base_mm, lines)
     axes_given = None
     scalar_fle = None
     if fle_mm is not None:
