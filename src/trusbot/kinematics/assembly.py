@@ -16,7 +16,8 @@ import numpy as np
 
 from ..errors import ShapeError
 from ..params import AssemblyErrors, Calibration, RobotGeometry
-from .stage_fk import stage_fk, stage_linkage_points
+from .compliance import compliance_of, deflected_stage_fk, drive_twist
+from .stage_fk import stage_linkage_points
 
 __all__ = ["stage_end_points", "positioner_linkage", "needle_axis", "needle_point",
            "line_plane_intersection"]
@@ -56,8 +57,9 @@ def stage_end_points(positioner: np.ndarray, geometry: RobotGeometry = RobotGeom
         raise ShapeError(f"positioner joints must have a last axis of 4, got shape {q.shape}")
     cal = calibration or Calibration()
     off = _assembly_array(cal.assembly if assembly is None else assembly)
-    top_xy = stage_fk(q[..., 0:2], geometry.top, cal.top)
-    bottom_xy = stage_fk(q[..., 2:4], geometry.bottom, cal.bottom)
+    # a calibration with the load's compliance gives the deflected stage ends (eq. 3 + δT)
+    top_xy = deflected_stage_fk(q[..., 0:2], geometry.top, cal.top, compliance_of(cal, "top"))
+    bottom_xy = deflected_stage_fk(q[..., 2:4], geometry.bottom, cal.bottom, compliance_of(cal, "bottom"))
     shape = np.broadcast_shapes(top_xy.shape[:-1], off.shape[:-1])
     t1 = np.empty(shape + (3,))
     t2 = np.empty(shape + (3,))
@@ -75,7 +77,9 @@ def positioner_linkage(positioner: np.ndarray, geometry: RobotGeometry = RobotGe
     Each stage's points from :func:`~trusbot.kinematics.stage_fk.stage_linkage_points`
     (its modified model) are placed in the stage plane z_t or z_b and shifted by that
     stage's assembly offset (δx, δy, δz), so that ``T`` of the top stage is T1 and
-    ``T`` of the bottom stage is T2 of :func:`stage_end_points`.
+    ``T`` of the bottom stage is T2 of :func:`stage_end_points`. With the load's compliance in
+    the calibration each stage is drawn at its discs' elastic twist
+    (:func:`~trusbot.kinematics.compliance.drive_twist`).
 
     Parameters
     ----------
@@ -100,6 +104,15 @@ def positioner_linkage(positioner: np.ndarray, geometry: RobotGeometry = RobotGe
                                  ("bottom", q[..., 2:4], cal.assembly.bottom_offset())):
         z = geometry.stage_z_mm(name) + offset[2]
         pts = stage_linkage_points(joints, geometry.stage(name), cal.stage(name))
+        comp = compliance_of(cal, name)
+        if comp is not None:
+            # under the load: the linkage at the twisted joints, moved by what the linear
+            # deflection adds to them (second order: a few % of a mm-size deflection near the
+            # centre) so that T stays stage_end_points' T
+            sg, errors = geometry.stage(name), cal.stage(name)
+            pts = stage_linkage_points(joints + drive_twist(joints, sg, errors, comp), sg, errors)
+            rest = deflected_stage_fk(joints, sg, errors, comp) - pts["T"]
+            pts = {k: v + rest for k, v in pts.items()}
         out[name] = {k: np.concatenate([v + offset[:2], np.full(v.shape[:-1] + (1,), z)], axis=-1)
                      for k, v in pts.items()}
     return out
