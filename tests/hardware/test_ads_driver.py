@@ -367,7 +367,9 @@ def slow(plc_kind):
     """A PLC at twice real time: a 1-rad disc move takes 0.6 s of wall time."""
     with make_plc(plc_kind, VirtualRobot(rng=3), time_scale=2.0, watchdog_timeout_s=3.0) as p:
         p.home_at_once()
-        r = AdsRobot(p.url, watchdog_timeout_s=3.0, frozen_s=0.15)
+        # the driver's own frozen-encoder bound (1 s): a shorter one took a stopped axis whose PLC
+        # had not yet said so (a loaded machine delays the simulated PLC's cycle) for a frozen one
+        r = AdsRobot(p.url, watchdog_timeout_s=3.0)
         yield p, r
         r.close()
 
@@ -449,6 +451,7 @@ def test_an_impossible_needle_reading_is_a_fault_and_holds_the_positioner(plc_ki
 
 def test_a_frozen_encoder_is_a_fault_and_stops_the_move(slow):
     plc, r = slow
+    r.frozen_s = 0.15  # found at once (the move takes 2 s)
     plc.inject("encoder_frozen")  # the needle's
     target = r.read_joints()
     target[7] = 20.0  # 4 s at 5 mm/s: 2 s here
@@ -587,6 +590,7 @@ def test_a_move_commanded_by_another_ads_client_is_a_fault_and_is_stopped(plc, h
 @pytest.mark.parametrize("plc_kind", ["python"])  # a lie served by the device, below either PLC program
 def test_a_frozen_needle_encoder_during_homing_is_a_fault(slow):
     plc, r = slow
+    r.frozen_s = 0.15
     q = r.read_joints()
     q[7] = 20.0
     r.move_joints(q)

@@ -63,9 +63,9 @@ def _part(name: str, x: dict, tracker_sigma_mm: float) -> str:
     unseen = [h["parameter"] for h in x["held"]]
     out = [f"<h3>{_TITLE.get(name, html.escape(name))}</h3>",
            f"<p>{x['n_poses']} poses measuring {_MEASURED.get(name, 'the part')}; {html.escape(x['method'])} with "
-           f"the manufacturing tolerances as priors. Average error {x['initial_error_mm']:.4f} mm with the "
-           f"nominal model → {x['average_error_mm']:.4f} mm calibrated; residual scale σ̂ = "
-           f"{x['residual_sigma_mm']:.4f} mm per axis (tracker {tracker_sigma_mm:.3f} mm). The identifiable "
+           f"the manufacturing tolerances as priors. Average error {fixed(x['initial_error_mm'])} mm with the "
+           f"nominal model → {fixed(x['average_error_mm'])} mm calibrated; residual scale σ̂ = "
+           f"{fixed(x['residual_sigma_mm'])} mm per axis (tracker {fixed(tracker_sigma_mm)} mm). The identifiable "
            f"set ({len(x['parameters']) - len(unseen)} of {len(x['parameters'])} errors"
            + (f", plus the marker's {len(x['nuisance'])} coordinates" if x.get("nuisance") else "")
            + f") has a tolerance-scaled condition number of {cond_text}. "
