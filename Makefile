@@ -11,7 +11,7 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,slicer,hardware,dev,fast]'
+	$(BIN)/python -m pip install --quiet -e '.[test,slicer,hardware,dev,fast,imaging]'
 	# compile the optional numba fitness kernel once into its on-disk cache (no-op without numba)
 	$(BIN)/python -c "from trusbot.calibration.stage_fitness_kernel import compiled_kernel; compiled_kernel()"
 	touch $(STAMP)
