@@ -27,6 +27,7 @@ import numpy as np
 from scipy import ndimage
 
 from ..errors import ConfigError
+from ..randomness import RNGLike, as_generator
 
 __all__ = ["BModeParameters", "NeedleEcho", "simulate_bmode"]
 
@@ -97,11 +98,15 @@ class NeedleEcho:
         a pixel apart.
     off_plane_mm : ndarray, shape (M,)
         Each point's distance off the image plane, mm.
+    length_px : ndarray, shape (M,), optional
+        The length of shaft each point stands for, pixels (default: the in-plane spacing; a
+        needle crossing the plane needs its 3-D length, or its cross-section has none).
     """
 
     rows: np.ndarray
     cols: np.ndarray
     off_plane_mm: np.ndarray
+    length_px: np.ndarray | None = None
 
 
 _FWHM_TO_SIGMA = 1.0 / (2.0 * math.sqrt(2.0 * math.log(2.0)))
@@ -121,7 +126,7 @@ def _splat(field: np.ndarray, rows: np.ndarray, cols: np.ndarray, weights: np.nd
 def simulate_bmode(shape: tuple[int, int], pixel_mm: float, *, depth0_mm: float = 0.0,
                    echogenicity: np.ndarray | None = None, needle: NeedleEcho | None = None,
                    params: BModeParameters = BModeParameters(),
-                   rng: np.random.Generator | None = None) -> np.ndarray:
+                   rng: RNGLike = 0) -> np.ndarray:
     """One B-mode frame, uint8 (rows, cols): rows are depth, columns lateral.
 
     Parameters
@@ -136,8 +141,8 @@ def simulate_bmode(shape: tuple[int, int], pixel_mm: float, *, depth0_mm: float 
         The tissue's mean echo amplitude per pixel (1: the prostate; default 1 everywhere).
     needle : NeedleEcho, optional
     params : BModeParameters
-    rng : numpy.random.Generator, optional
-        The scatterers' randomness (default a fixed seed).
+    rng : int or numpy.random.Generator
+        The scatterers' randomness (a seed, or a running Generator for a frame sequence).
 
     Returns
     -------
@@ -145,9 +150,9 @@ def simulate_bmode(shape: tuple[int, int], pixel_mm: float, *, depth0_mm: float 
     """
     if not (math.isfinite(pixel_mm) and pixel_mm > 0):
         raise ConfigError(f"pixel_mm = {pixel_mm} must be a finite number > 0")
-    rng = np.random.default_rng(0) if rng is None else rng
+    gen = as_generator(rng)
     h, w = shape
-    scat = rng.standard_normal((2, h, w), dtype=np.float32)
+    scat = gen.standard_normal((2, h, w), dtype=np.float32)
     re, im = scat[0], scat[1]
     # scatterers of unit mean power: E|z|^2 = 1 for (re + i im)/sqrt(2), the PSF normalised below
     amp = np.ones((h, w), np.float32) if echogenicity is None else np.asarray(echogenicity, np.float32)
@@ -166,8 +171,12 @@ def simulate_bmode(shape: tuple[int, int], pixel_mm: float, *, depth0_mm: float 
         re, im = re * amp, im * amp
         # the coherent echo: one complex amplitude per point (a specular wall, constant phase),
         # pixel density normalised so that its brightness does not depend on the sampling
-        step = np.hypot(np.diff(needle.rows, prepend=needle.rows[:1]), np.diff(needle.cols, prepend=needle.cols[:1]))
-        step[0] = np.median(step) if len(step) > 1 else 1.0
+        if needle.length_px is not None:
+            step = np.asarray(needle.length_px, float)
+        else:
+            step = np.hypot(np.diff(needle.rows, prepend=needle.rows[:1]),
+                            np.diff(needle.cols, prepend=needle.cols[:1]))
+            step[0] = np.median(step) if len(step) > 1 else 1.0
         strength = 10.0 ** (params.needle_db / 20.0) * elev * step * math.sqrt(params.lateral_fwhm_mm / pixel_mm)
         spacing = params.needle_diameter_mm / pixel_mm
         a = 1.0

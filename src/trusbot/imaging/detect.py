@@ -36,8 +36,10 @@ import numpy as np
 from scipy import ndimage
 
 from ..errors import ConfigError
+from ..randomness import RNGLike, as_generator
 
-__all__ = ["NeedleDetection", "detect_needle", "MIN_CNR", "MIN_LENGTH_MM"]
+__all__ = ["NeedleDetection", "detect_needle", "CrossSection", "detect_cross_section", "MIN_CNR", "MIN_LENGTH_MM",
+           "MIN_SPOT_CNR"]
 
 #: Shortest shaft that counts as a needle, mm.
 MIN_LENGTH_MM = 5.0
@@ -135,7 +137,7 @@ def _sample(img: np.ndarray, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
 
 
 def detect_needle(image, pixel_mm: float, direction: Literal["right", "left"] = "right", *,
-                  rng: int = 0) -> NeedleDetection:
+                  rng: RNGLike = 0) -> NeedleDetection:
     """Find the needle's shaft and tip in a sagittal frame.
 
     Parameters
@@ -146,8 +148,8 @@ def detect_needle(image, pixel_mm: float, direction: Literal["right", "left"] = 
         Pixel size, mm (both axes), 0.01–2.
     direction : {"right", "left"}
         The needle advances towards increasing (``right``) or decreasing column.
-    rng : int
-        Seed of the RANSAC draws (the result is deterministic for a frame).
+    rng : int or numpy.random.Generator
+        The RANSAC draws (a fixed seed by default: the result is deterministic for a frame).
 
     Returns
     -------
@@ -191,7 +193,7 @@ def detect_needle(image, pixel_mm: float, direction: Literal["right", "left"] = 
     if not weights.max() > 0:
         return _not_found("no ridge in the frame")
     pts = np.column_stack(np.unravel_index(idx, ridge.shape)).astype(float)  # (row, col)
-    gen = np.random.default_rng(rng)
+    gen = as_generator(rng)
     p = weights / weights.sum()
     n_lines = 300
     a = gen.choice(k, n_lines, p=p)
@@ -330,3 +332,54 @@ def _runs(mask: np.ndarray, max_gap: int) -> list[tuple[int, int]]:
     starts = np.concatenate([[on[0]], on[breaks + 1]])
     ends = np.concatenate([on[breaks], [on[-1]]])
     return list(zip(starts.tolist(), ends.tolist()))
+
+
+@dataclass(frozen=True)
+class CrossSection:
+    """The needle's cross-section in a transverse frame (:func:`detect_cross_section`).
+
+    Attributes
+    ----------
+    found : bool
+    centre_mm : ndarray, shape (2,) or None
+        The needle's axis at (column·S, row·S), mm: the bright top wall plus half the diameter.
+    covariance_mm2 : ndarray, shape (2, 2) or None
+    cnr : float
+        The peak's contrast over the frame's robust spread.
+    """
+
+    found: bool
+    centre_mm: np.ndarray | None
+    covariance_mm2: np.ndarray | None
+    cnr: float
+
+
+#: Smallest peak contrast (in robust sd of the filtered frame) of a needle's cross-section.
+MIN_SPOT_CNR = 6.0
+
+
+def detect_cross_section(image, pixel_mm: float, *, diameter_mm: float = 1.27) -> CrossSection:
+    """Find a needle crossing a transverse frame: the brightest compact spot standing out of the speckle.
+
+    The frame is smoothed at the needle's size, its slowly varying background (a 3-mm
+    Gaussian) removed, and the peak accepted when it stands :data:`MIN_SPOT_CNR` robust
+    standard deviations above the rest. Raises as :func:`detect_needle` on bad input.
+    """
+    img = _check(image, pixel_mm, "right")
+    S = float(pixel_mm)
+    g = ndimage.gaussian_filter(img, max(0.4 / S, 1.0))
+    g = g - ndimage.gaussian_filter(g, 3.0 / S)
+    peak = np.unravel_index(int(np.argmax(g)), g.shape)
+    sample = g[::3, ::3]
+    med = float(np.median(sample))
+    mad = float(np.median(np.abs(sample - med))) * 1.4826
+    cnr = float((g[peak] - med) / max(mad, 1e-9))
+    if cnr < MIN_SPOT_CNR:
+        return CrossSection(False, None, None, cnr)
+    r0, c0 = peak
+    win = g[max(r0 - 2, 0): r0 + 3, max(c0 - 2, 0): c0 + 3]
+    w = np.maximum(win - win.min(), 0)
+    rr, cc = np.mgrid[max(r0 - 2, 0): max(r0 - 2, 0) + win.shape[0], max(c0 - 2, 0): max(c0 - 2, 0) + win.shape[1]]
+    r, c = float((rr * w).sum() / w.sum()), float((cc * w).sum() / w.sum())
+    sd = math.hypot(0.5 * S * 4.0 / max(cnr / MIN_SPOT_CNR, 1.0), S / math.sqrt(12.0))
+    return CrossSection(True, np.array([c * S, r * S + 0.5 * diameter_mm]), np.eye(2) * sd * sd, cnr)

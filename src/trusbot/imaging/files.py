@@ -46,9 +46,7 @@ def read_png(path: str | Path) -> tuple[np.ndarray, float | None]:
         with Image.open(path) as im:
             im.load()
             text = dict(getattr(im, "text", {}) or {})
-            if im.mode not in ("L", "I;16", "I", "F"):
-                im = im.convert("L")
-            data = np.asarray(im)
+            data = np.asarray(im if im.mode in ("L", "I;16", "I", "F") else im.convert("L"))
     except FileNotFoundError:
         raise DataFileError(path, "no such file") from None
     except (UnidentifiedImageError, OSError, ValueError) as exc:

@@ -12,6 +12,7 @@ import numpy as np
 
 from ..kinematics.probe import ProbeErrorsLike
 from ..params import ProbeGeometry
+from ..randomness import RNGLike
 from .bmode import BModeParameters, NeedleEcho, simulate_bmode
 from .planes import ImagePlane, project_to_plane
 
@@ -25,7 +26,7 @@ def render_frame(plane: ImagePlane, rotation_rad: float, translation_mm: float, 
                  shaft_mm: np.ndarray | None = None, target_mm: np.ndarray | None = None,
                  probe: ProbeGeometry = ProbeGeometry(), errors: ProbeErrorsLike = None,
                  params: BModeParameters = BModeParameters(),
-                 rng: np.random.Generator | None = None) -> np.ndarray:
+                 rng: RNGLike = 0) -> np.ndarray:
     """One frame (uint8, ``plane.shape``) of the plane at probe joints (α, s).
 
     Parameters
@@ -41,19 +42,24 @@ def render_frame(plane: ImagePlane, rotation_rad: float, translation_mm: float, 
     errors : ProbeErrors or array_like (9,), optional
         The probe's errors (the twin: its true ones).
     params : BModeParameters
-    rng : numpy.random.Generator, optional
+    rng : int or numpy.random.Generator
+        The speckle's randomness.
     """
     echo = None
     if shaft_mm is not None and len(shaft_mm):
         rows, cols, off = project_to_plane(np.asarray(shaft_mm, float), plane, rotation_rad, translation_mm,
                                            probe, errors)
-        # resample to about a pixel's spacing in the image
-        seg = np.hypot(np.diff(rows), np.diff(cols))
+        # resample at half a pixel of 3-D length (in the image and off it), each point standing for that
+        # length: a shaft along the plane makes a line, one across it a spot of its length in the beam
+        seg = np.sqrt(np.diff(rows) ** 2 + np.diff(cols) ** 2 + (np.diff(off) / plane.pixel_mm) ** 2)
         s = np.concatenate([[0.0], np.cumsum(seg)])
         if s[-1] > 0:
-            grid = np.linspace(0.0, s[-1], max(int(np.ceil(s[-1])) + 1, 2))
+            grid = np.linspace(0.0, s[-1], max(int(np.ceil(2.0 * s[-1])) + 1, 2))
             rows, cols, off = (np.interp(grid, s, rows), np.interp(grid, s, cols), np.interp(grid, s, off))
-        echo = NeedleEcho(rows, cols, off)
+            length = np.full(len(grid), grid[1] - grid[0])
+        else:
+            length = np.ones(len(rows))
+        echo = NeedleEcho(rows, cols, off, length)
     amp = None
     if target_mm is not None:
         r, c, off = project_to_plane(np.asarray(target_mm, float).reshape(1, 3), plane, rotation_rad,

@@ -53,6 +53,7 @@ import numpy as np
 from ..errors import ConfigError
 from ..kinematics.needle import needle_direction, needle_frame, needle_tip
 from ..randomness import RNGLike, seed_from
+from .robot import VirtualRobot
 
 __all__ = ["CURVATURE_RANGE_PER_MM", "GLAND_SHIFT_RANGE_MM", "GLAND_LENGTH_RANGE_MM", "TissueModel",
            "arc", "transport", "bevel_direction", "path_points", "gland_shift_mm", "NeedleInTissue"]
@@ -230,8 +231,7 @@ def gland_shift_mm(in_tissue_mm, tissue: TissueModel) -> np.ndarray:
 class NeedleInTissue:
     """The twin's needle in tissue: follows the robot's needle moves and keeps the true path.
 
-    Wraps a :class:`~trusbot.twin.robot.VirtualRobot` (any object with ``read_joints``,
-    ``move_joints``, ``true_end_points`` and ``true_calibration``) as a driver: each needle
+    Wraps a :class:`~trusbot.twin.robot.VirtualRobot` as a driver: each needle
     move is recorded as a segment of constant rotation (a move that changes both the
     insertion and the rotation is taken as the rotation first); a retraction takes the tip
     back along its own path; a needle fully out starts a fresh path at the next insertion.
@@ -244,7 +244,7 @@ class NeedleInTissue:
         The target where it lies before the needle touches the gland, mm (base frame).
     """
 
-    robot: object
+    robot: VirtualRobot
     tissue: TissueModel
     target_mm: np.ndarray
     _lengths: list[float] = field(default_factory=list)
