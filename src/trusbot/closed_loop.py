@@ -16,8 +16,9 @@ made in steps of ``step_mm``; after each:
    it: the curvature needed, c = 2·δ/L² for a lateral offset δ and depth L left, is made by
    duty-cycling the bevel (a fraction (1 + c/κ̂)/2 of each step towards δ, the rest half a
    turn away, Minhas et al. 2007), every turn a needle-only move;
-4. where the offset cannot be steered out in the depth left (|c| > κ̂ with less than
-   ``reinsert_depth_mm`` to go, or the predicted miss above ``reinsert_miss_mm``), the needle
+4. where the offset cannot be steered out in the depth left (the predicted miss after
+   steering above ``reinsert_miss_mm``, judged once ``judge_after_mm`` are in tissue, with
+   ``reinsert_depth_mm``/2 still to go), or the tip arrives missing by more than that, the needle
    is taken out and re-inserted with the positioner aimed so as to cancel the offset seen:
    :func:`~trusbot.insertion.execute_insertion` makes that retraction and alignment in its
    one safe order (needle out first, always).
@@ -87,6 +88,9 @@ class ClosedLoopOptions:
         Decide on re-insertion while at least this depth is left, mm.
     max_passes : int
         Insertions allowed (the first and the re-insertions).
+    detection_floor_mm : float
+        Added in quadrature to the detector's sd per axis: what its covariance leaves out (the
+        elevation's blur of a needle slightly off the plane, the probe model's error), mm.
     judge_after_mm : float
         In-tissue length before a re-insertion is considered, and shortest detected shaft whose
         direction is taken as the heading, mm.
@@ -100,8 +104,9 @@ class ClosedLoopOptions:
     transverse_lead_mm: float = 12.0
     reinsert_miss_mm: float = 1.5
     reinsert_depth_mm: float = 25.0
-    max_passes: int = 2
+    max_passes: int = 3
     judge_after_mm: float = 20.0
+    detection_floor_mm: float = 0.3
     sagittal: ImagePlane = SAGITTAL
     transverse: ImagePlane = TRANSVERSE
 
@@ -261,6 +266,12 @@ def closed_loop_insertion(driver: RobotDriver, scanner: Frames, target_mm: np.nd
             to_target = target_seen - kf.x
             left = float(to_target @ heading)
             if left <= 1e-3:
+                # arrived: if the images say the tip misses by more than a re-insertion is worth, go again
+                miss_now = target_seen - kf.x
+                if pass_index + 1 < options.max_passes and np.linalg.norm(miss_now) > options.reinsert_miss_mm:
+                    reinsert = True
+                    aim = aim + miss_now
+                    goal = target_seen
                 break
             ds = min(options.step_mm, left)
             # steering: the curvature that brings the arc that remains onto the target
@@ -357,7 +368,7 @@ def _observe(driver, scanner: Frames, kf: _Filter, calibration: Calibration, opt
         innovation = H @ kf.x - z
         S = H @ kf.P @ H.T + det.covariance_mm2
         if float(innovation @ np.linalg.solve(S, innovation)) < 50.0:
-            kf.update(H, z, det.covariance_mm2)
+            kf.update(H, z, det.covariance_mm2 + np.eye(2) * options.detection_floor_mm ** 2)
             sag_seen = True
     cross = detect_cross_section(trans, options.transverse.pixel_mm)
     if cross.found and cross.centre_mm is not None and cross.covariance_mm2 is not None:

@@ -11,15 +11,17 @@ brighter than the speckle around it, ending at the tip — and nothing of a simu
 2. **Line (RANSAC).** Lines through pairs of the strongest ridge pixels are scored by the
    ridge strength of the pixels within 0.5 mm; the best is refined to a quadratic (a bent
    needle) by weighted least squares on the pixels near it, twice.
-3. **Tip.** The display is linearised (a log-compressed display, taken as 50 dB: the
-   half-amplitude point moves by a fifth of the PSF's width if it is 40 or 60 dB) and
-   sampled along the curve; the shaft is the run above half-way between the background
-   (a band on the shallow side, away from shadow and reverberations) and the shaft's
-   amplitude, bridging gaps under 1 mm; the tip is where that run ends in the insertion
-   direction, interpolated to a sub-pixel.
-4. **Found?** Only if the run is at least 5 mm long and its contrast-to-noise ratio
-   (mean shaft display minus mean background, over the background's spread) is at least
-   :data:`MIN_CNR`; otherwise ``found`` is false and no tip is given.
+3. **Tip.** The curve's profile (the brightest of a 2-pixel band across, smoothed over
+   1 mm along) is compared with parallel background lines 2–4 mm on the shallow side
+   (away from the shadow and the reverberations): the shaft is the longest run standing
+   2.5 sd of the background above it, bridging gaps under 1.5 mm (speckle dropouts). The tip is where the
+   linearised display (taken as a 50-dB log compression: the half-amplitude point moves
+   by a fifth of the PSF's width if it is 40 or 60 dB) falls to half-way between the
+   background and the shaft's last 3 mm, interpolated to a sub-pixel.
+4. **Found?** Only if the run is at least :data:`MIN_LENGTH_MM` long, its contrast-to-noise
+   ratio times √(length in mm) is at least :data:`MIN_SCORE`, and it bends no more than
+   steel can (radius ≥ :data:`MIN_RADIUS_MM`: a capsule is rounder); otherwise ``found`` is
+   false and no tip is given.
 
 The tip's covariance combines the edge's width along the shaft (divided by the
 contrast-to-noise ratio) and the fit's residual across it, with a pixel's quantisation
@@ -38,14 +40,20 @@ from scipy import ndimage
 from ..errors import ConfigError
 from ..randomness import RNGLike, as_generator
 
-__all__ = ["NeedleDetection", "detect_needle", "CrossSection", "detect_cross_section", "MIN_CNR", "MIN_LENGTH_MM",
+__all__ = ["NeedleDetection", "detect_needle", "CrossSection", "detect_cross_section", "MIN_SCORE", "MIN_RADIUS_MM", "MIN_LENGTH_MM",
            "MIN_SPOT_CNR"]
 
 #: Shortest shaft that counts as a needle, mm.
 MIN_LENGTH_MM = 5.0
-#: Smallest contrast-to-noise ratio of the shaft against the tissue beside it.
-MIN_CNR = 2.5
+#: Smallest score of a shaft: its contrast-to-noise ratio times the square root of its length in mm
+#: (the contrast of a line of L mm averaged over ~L speckle cells of ~1 mm).
+MIN_SCORE = 10.0
+#: Smallest radius of curvature of a needle's shaft, mm (18-G steel in tissue bends with metres; a
+#: capsule or vessel wall with tens of millimetres).
+MIN_RADIUS_MM = 150.0
 _ASSUMED_DYNAMIC_RANGE_DB = 50.0
+_RUN_SD = 2.5
+_RUN_GAP_MM = 1.5
 
 
 @dataclass(frozen=True)
@@ -230,7 +238,7 @@ def detect_needle(image, pixel_mm: float, direction: Literal["right", "left"] = 
             return _not_found("too few ridge pixels along the best line")
         tt, nn, ww = t_all[near], n_all[near], w_all[near]
         span = tt.max() - tt.min()
-        deg = 2 if span * S > 15.0 else 1
+        deg = 2 if span * S > 5.0 else 1
         fit = np.polyfit(tt, nn, deg, w=np.sqrt(ww))[::-1]
         coef = np.zeros(3)
         coef[: len(fit)] = fit
@@ -255,41 +263,53 @@ def detect_needle(image, pixel_mm: float, direction: Literal["right", "left"] = 
         return _not_found("the best line leaves the frame at once")
     g0 = ndimage.gaussian_filter(img, max(0.15 / S, 0.6))
     across = np.arange(-1.0, 1.01, 0.5)
+    smooth = max(int(round(1.0 / S / step)), 1)  # along the line: a millimetre
     prof = np.max([_sample(g0, base[:, 0] + o * nrm[0], base[:, 1] + o * nrm[1]) for o in across], axis=0)
-    prof = ndimage.uniform_filter1d(prof, max(int(round(0.3 / S / step)), 1))
-    # background: a band 2–4 mm on the shallow side (or the deep side if the line is near the top)
+    prof = ndimage.uniform_filter1d(prof, smooth)
+    # background: lines 2–4 mm on the shallow side (or the deep side if the line is near the top), smoothed
+    # along as the profile is, so that their spread is the profile's noise
     side = -1.0 if np.median(base[:, 0]) > 4.5 / S else 1.0
-    bg = np.concatenate([_sample(g0, base[:, 0] + side * o / S * nrm[0], base[:, 1] + side * o / S * nrm[1])
+    bg_lines = np.array([ndimage.uniform_filter1d(np.max([_sample(g0, base[:, 0] + (side * o / S + a) * nrm[0],
+                                                                  base[:, 1] + (side * o / S + a) * nrm[1])
+                                                          for a in across], axis=0), smooth)
                          for o in (2.0, 3.0, 4.0)])
-    scale = _ASSUMED_DYNAMIC_RANGE_DB / 20.0 * math.log(10.0)
-    lin, bg_lin = np.exp(scale * prof), np.exp(scale * bg)
-    b_level = float(np.median(bg_lin))
-    top = float(np.percentile(lin, 95))
-    half = b_level + 0.5 * (top - b_level)
-    above = lin > half
-    # the longest run above half, bridging gaps shorter than 1 mm
-    runs = _runs(above, max_gap=int(round(1.0 / S / step)))
+    bg_mean, bg_sd = float(bg_lines.mean()), max(float(bg_lines.std()), 1e-6)
+    # the shaft: the longest run standing _RUN_SD sd above the background, bridging gaps under _RUN_GAP_MM
+    on = prof > bg_mean + _RUN_SD * bg_sd
+    runs = _runs(on, max_gap=int(round(_RUN_GAP_MM / S / step)))
     if not runs:
-        return _not_found("no shaft above the background")
+        return _not_found("no line stands out of the background", 0.0, 0.0)
     i0, i1 = max(runs, key=lambda r: r[1] - r[0])
     length_mm = float((t[i1] - t[i0]) * S)
-    shaft = prof[i0:i1 + 1][above[i0:i1 + 1]]
-    bg_sd = float(np.std(bg))
-    cnr = float((shaft.mean() - np.mean(bg)) / max(bg_sd, 1e-6))
+    # the contrast against the background's own spread along one line (its pixels' scatter, smoothed as above)
+    pix_sd = max(float(np.std(bg_lines[0])), 1e-6)
+    cnr = float((prof[i0:i1 + 1].mean() - bg_mean) / pix_sd)
+    score = cnr * math.sqrt(max(length_mm, 0.0))
+    radius_mm = math.inf if abs(coef[2]) < 1e-12 else S / (2.0 * abs(coef[2]))
     if length_mm < MIN_LENGTH_MM:
         return _not_found(f"the brightest line is {length_mm:.1f} mm long (need {MIN_LENGTH_MM} mm)", cnr, length_mm)
-    if cnr < MIN_CNR:
-        return _not_found(f"the brightest line's contrast-to-noise ratio is {cnr:.2f} (need {MIN_CNR})",
-                          cnr, length_mm)
-    # the tip: the half-level crossing at the run's end in the insertion direction
-    if direction == "right":
-        j = i1
-        nxt = min(j + 1, len(t) - 1)
-        entry_t = t[i0]
-    else:
-        j = i0
-        nxt = max(j - 1, 0)
-        entry_t = t[i1]
+    if score < MIN_SCORE:
+        return _not_found(f"the brightest line's contrast-to-noise ratio {cnr:.2f} over {length_mm:.1f} mm scores "
+                          f"{score:.1f} (need {MIN_SCORE})", cnr, length_mm)
+    if radius_mm < MIN_RADIUS_MM:
+        return _not_found(f"the brightest line bends with a radius of {radius_mm:.0f} mm (a steel needle: at least "
+                          f"{MIN_RADIUS_MM:.0f} mm): a tissue boundary", cnr, length_mm)
+    # the tip: the half-amplitude crossing (display linearised) after the shaft's last 3 mm, at the run's end
+    scale = _ASSUMED_DYNAMIC_RANGE_DB / 20.0 * math.log(10.0)
+    lin = np.exp(scale * (prof - bg_mean))
+    k_dir = 1 if direction == "right" else -1
+    end = i1 if direction == "right" else i0
+    entry_t = t[i0] if direction == "right" else t[i1]
+    back = max(int(round(3.0 / S / step)), 2)
+    local = lin[max(end - back, i0): end + 1] if direction == "right" else lin[end: min(end + back, i1) + 1]
+    top = float(np.median(local))
+    half = 1.0 + 0.5 * (top - 1.0)
+    j = end
+    while 0 <= j + k_dir < len(t) and lin[j + k_dir] > half:
+        j += k_dir
+    while j - k_dir >= 0 and j - k_dir < len(t) and lin[j] <= half and (j - end) * k_dir > -back:
+        j -= k_dir
+    nxt = min(max(j + k_dir, 0), len(t) - 1)
     frac = 0.0 if nxt == j or lin[j] == lin[nxt] else float(np.clip((lin[j] - half) / (lin[j] - lin[nxt]), 0, 1))
     tip_t = t[j] + (t[nxt] - t[j]) * frac
 
@@ -302,14 +322,12 @@ def detect_needle(image, pixel_mm: float, direction: Literal["right", "left"] = 
     tangent_rc /= np.linalg.norm(tangent_rc)
     sign = 1.0 if direction == "right" else -1.0
     tangent = sign * np.array([tangent_rc[1], tangent_rc[0]])
-    # edge width (25 %→75 % of the fall) along the shaft, pixels
-    lvl = (lin - b_level) / max(top - b_level, 1e-9)
-    k_dir = 1 if direction == "right" else -1
-    jj = j
-    while 0 < jj < len(t) - 1 and lvl[jj] > 0.25:
+    # edge width (75 % → 25 % of the fall) along the shaft, pixels
+    lvl = (lin - 1.0) / max(top - 1.0, 1e-9)
+    jj = kk = j
+    while 0 < jj < len(t) - 1 and lvl[jj] > 0.25 and abs(jj - j) < 40:
         jj += k_dir
-    kk = j
-    while 0 < kk < len(t) - 1 and lvl[kk] > 0.75 and abs(kk - j) < 20:
+    while 0 < kk < len(t) - 1 and lvl[kk] < 0.75 and abs(kk - j) < 40:
         kk -= k_dir
     edge_px = abs(t[jj] - t[kk])
     q = S / math.sqrt(12.0)
@@ -318,7 +336,7 @@ def detect_needle(image, pixel_mm: float, direction: Literal["right", "left"] = 
     tn = tangent / np.linalg.norm(tangent)
     nn_ = np.array([-tn[1], tn[0]])
     cov = sd_along ** 2 * np.outer(tn, tn) + sd_across ** 2 * np.outer(nn_, nn_)
-    confidence = float(1.0 - math.exp(-((cnr / MIN_CNR) ** 2) * length_mm / (4.0 * MIN_LENGTH_MM)))
+    confidence = float(1.0 - math.exp(-((score / MIN_SCORE) ** 2)))
     return NeedleDetection(True, point(tip_t) * S, tangent, point(entry_t) * S, cov, confidence, cnr, length_mm,
                            "", coef, np.array([[origin[1], origin[0]], [along[1], along[0]], [nrm[1], nrm[0]]]))
 

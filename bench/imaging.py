@@ -1,0 +1,89 @@
+"""TRUS frames and needle detection: speed of the twin's simulator, and the detector on foreign frames.
+
+1. The twin's B-mode simulator (trusbot.imaging.bmode): frames/s of 512 × 512 with a needle.
+2. trusbot.imaging.detect_needle on frames from bench/needle_frames.py, a generator written
+   for this benchmark (point scatterers, RF pulse + Hilbert envelope, log or power-law
+   compression, a capsule, calcifications, bent needles; no code shared with the twin's).
+   Thresholds were set on the twin's frames and on the benchmark's development seed (7);
+   the figures below are from another seed (``--seed``, default 2027), never looked at
+   while tuning. Tip error = |detected − true| in mm; "found" counts a detection with the
+   tip within 2 mm; a false detection is ``found`` on a needle-free frame. Also the z² of
+   the tip errors under the detector's covariance (2 degrees of freedom: 95 % below 5.99).
+
+    python bench/imaging.py --frames 300
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _record import record  # noqa: E402
+from needle_frames import make_frame  # noqa: E402
+
+from trusbot.imaging import NeedleEcho, detect_needle, simulate_bmode  # noqa: E402
+
+
+def simulator_speed(n: int = 60) -> float:
+    rng = np.random.default_rng(0)
+    cols = np.arange(-20.0, 300.0, 0.5)
+    echo = NeedleEcho(200 + 0.1 * cols, cols, np.zeros_like(cols))
+    simulate_bmode((512, 512), 0.15, needle=echo, rng=rng)
+    t0 = time.perf_counter()
+    for _ in range(n):
+        simulate_bmode((512, 512), 0.15, needle=echo, rng=rng)
+    return n / (time.perf_counter() - t0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--seed", type=int, default=2027)
+    ap.add_argument("--no-record", action="store_true")
+    args = ap.parse_args()
+    fps = simulator_speed()
+    rng = np.random.default_rng(args.seed)
+    errors, z2, times, false = [], [], [], 0
+    for _ in range(args.frames):
+        frame, truth = make_frame(rng, needle=True, shape=(512, 512))
+        t0 = time.perf_counter()
+        d = detect_needle(frame, truth["pixel_mm"])
+        times.append(time.perf_counter() - t0)
+        if d.found:
+            e = d.tip_mm - np.array(truth["tip_mm"])
+            errors.append(float(np.hypot(*e)))
+            z2.append(float(e @ np.linalg.solve(d.covariance_mm2, e)))
+        else:
+            errors.append(np.inf)
+        free, truth0 = make_frame(rng, needle=False, shape=(512, 512))
+        t0 = time.perf_counter()
+        false += detect_needle(free, truth0["pixel_mm"]).found
+        times.append(time.perf_counter() - t0)
+    e = np.array(errors)
+    hit = e <= 2.0
+    z = np.array(z2)
+    ms = 1e3 * np.array(times)
+    n = args.frames
+    body = (f"Simulator (twin): {fps:.1f} frames/s of 512 × 512 with a needle (target ≥ 30: "
+            f"{'met' if fps >= 30 else 'NOT met'}).\n\n"
+            f"Detector on {n} frames with a needle in plane and {n} without, 512 × 512, pixel 0.1–0.25 mm, "
+            f"benchmark generator seed {args.seed}:\n\n"
+            "| figure | value | target |\n|---|---|---|\n"
+            f"| median tip error (found) | {np.median(e[hit]):.2f} mm | ≤ 0.7 mm |\n"
+            f"| found (tip within 2 mm) | {100 * hit.mean():.1f} % | ≥ 95 % |\n"
+            f"| found with the tip beyond 2 mm | {100 * (np.isfinite(e) & ~hit).mean():.1f} % | |\n"
+            f"| false detections (needle-free) | {100 * false / n:.1f} % | ≤ 2 % |\n"
+            f"| time per frame, median / 95th pct | {np.median(ms):.1f} / {np.percentile(ms, 95):.1f} ms | ≤ 30 ms |\n"
+            f"| tip z² ≤ 5.99 (covariance, 95 %) | {100 * np.mean(z[np.isfinite(z)] <= 5.99):.1f} % | 95 % |\n")
+    print(body)
+    if not args.no_record:
+        record("TRUS frames and needle detection", f"python bench/imaging.py --frames {n} --seed {args.seed}", body)
+
+
+if __name__ == "__main__":
+    main()
