@@ -39,7 +39,7 @@ def test_speckle_is_coarser_across_than_along_depth():
     img -= img.mean()
 
     def corr(a, axis, lag):
-        return np.mean(np.take(a, range(lag, a.shape[axis]), axis) * np.take(a, range(0, a.shape[axis] - lag), axis))
+        return np.mean(np.take(a, range(lag, a.shape[axis]), axis) * np.take(a, range(a.shape[axis] - lag), axis))
 
     assert corr(img, 1, 6) / corr(img, 1, 0) > corr(img, 0, 6) / corr(img, 0, 0) + 0.2
 

@@ -7,6 +7,7 @@ import sys
 
 from ..errors import TrusbotError
 from ..params import STAGE_NAMES
+from .imaging import add_sim_image_options, sim_image_stream
 from ._common import (EXIT_INTERRUPTED, EXIT_OK, TRUTH_HELP, add_command, add_group, add_tracker_sigma, calibration,
                       check_files, geometry, number, port, seed)
 
@@ -34,6 +35,7 @@ def register(commands: argparse._SubParsersAction) -> None:
                    help="inject a fault S seconds after start: drive_fault[:AXIS] (during the next move), "
                         "link_drop[:REFUSE_S], plc_watchdog_stale, homing_switch[:AXIS], "
                         "out_of_view[:TOOL], invalid_reading[:TOOL], in_view[:TOOL]; repeatable")
+    add_sim_image_options(s)
 
     kinds = add_group(commands, "collect", help="run a protocol on a robot and record tracker measurements "
                       "(the CSV calibrate reads); interrupt-safe, --resume continues")
@@ -125,11 +127,13 @@ def _cmd_sim(args: argparse.Namespace) -> int:
                            "--ads-port 0 --igtl-port 0 choose free ports") from None
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    with server:
+    with server, sim_image_stream(args, robot, server.plc.table.lock) as images:
         for inj in injections:
             server.schedule(inj)
         print(server.ads_url)
         print(server.igtl_url, flush=True)
+        if images is not None:
+            print(images.url, flush=True)
         print(f"trusbot sim: twin (scenario {args.scenario}, seed {args.seed}, speed {args.speed:g}) as a "
               "TwinCAT PLC (docs/plc-interface.md) and its tracker as OpenIGTLink TRANSFORMs "
               f"({', '.join(server.stream.devices.values())}); Ctrl-C to stop", file=sys.stderr)

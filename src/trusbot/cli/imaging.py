@@ -39,3 +39,30 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     else:
         print(f"no needle found: {result.reason}")
     return EXIT_OK
+
+
+def add_sim_image_options(s: argparse.ArgumentParser) -> None:
+    """``sim --images``: the twin's TRUS frames as an OpenIGTLink IMAGE stream (:mod:`trusbot.sim.image_stream`)."""
+    from ._common import number, port
+    s.add_argument("--images", action="store_true",
+                   help="also stream the twin's sagittal and transverse TRUS frames as OpenIGTLink IMAGE "
+                        "messages (as PLUS Server streams a probe), with the image-to-probe transform; its "
+                        "igtl://... is printed third")
+    s.add_argument("--image-port", type=port, default=18946,
+                   help="OpenIGTLink image stream port on 127.0.0.1 (default 18946; 0: any free)")
+    s.add_argument("--image-rate-hz", type=number(0, 60, low_open=True), default=10.0,
+                   help="frames per plane and second (in (0, 60], default 10)")
+
+
+def sim_image_stream(args: argparse.Namespace, robot, lock):
+    """The image stream ``sim --images`` asked for, as a context manager (None without ``--images``)."""
+    from contextlib import nullcontext
+
+    if not getattr(args, "images", False):
+        return nullcontext(None)
+    from ..sim.image_stream import ImageStream
+    try:
+        return ImageStream(robot, lock=lock, port=args.image_port, rate_hz=args.image_rate_hz)
+    except OSError as exc:
+        raise TrusbotError(f"cannot listen on 127.0.0.1:{args.image_port} ({exc.strerror or exc}): "
+                           "--image-port 0 chooses a free port") from None

@@ -40,8 +40,8 @@ from scipy import ndimage
 from ..errors import ConfigError
 from ..randomness import RNGLike, as_generator
 
-__all__ = ["NeedleDetection", "detect_needle", "CrossSection", "detect_cross_section", "MIN_SCORE", "MIN_RADIUS_MM", "MIN_LENGTH_MM",
-           "MIN_SPOT_CNR"]
+__all__ = ["NeedleDetection", "detect_needle", "CrossSection", "detect_cross_section", "MIN_SCORE",
+           "MIN_RADIUS_MM", "MIN_LENGTH_MM", "MIN_SPOT_CNR"]
 
 #: Shortest shaft that counts as a needle, mm.
 MIN_LENGTH_MM = 5.0

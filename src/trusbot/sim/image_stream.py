@@ -1,0 +1,143 @@
+"""The twin's TRUS frames as an OpenIGTLink IMAGE stream, as PLUS Server streams a real probe.
+
+:class:`ImageStream` listens on loopback; to each client it sends, ``rate_hz`` times a
+second, one IMAGE message per plane (``Image_Sagittal``, ``Image_Transverse``): the frame
+(uint8, one slice, i along its columns and j along its rows) with its ijk-to-probe
+matrix — the pixel size times the image-to-probe transform of
+:func:`~trusbot.imaging.planes.probe_from_image` — so a receiver with the probe's pose
+(the robot's calibrated model) puts it in the base frame. The frames are
+:func:`~trusbot.imaging.render.render_frame` of the twin at its true probe pose, its
+needle straight from the guide to the true tip (the sim has no tissue; the bent needle is
+:mod:`trusbot.twin.tissue`'s, used by the closed loop), without the target.
+"""
+
+from __future__ import annotations
+
+import select
+import socket
+import threading
+from contextlib import nullcontext
+
+import numpy as np
+import pyigtl
+
+from ..errors import ConfigError
+from ..igtl.messages import pack
+from ..imaging.bmode import BModeParameters
+from ..imaging.planes import SAGITTAL, TRANSVERSE, ImagePlane, probe_from_image
+from ..imaging.render import render_frame
+from ..kinematics.needle import needle_tip
+from ..twin.robot import VirtualRobot
+
+__all__ = ["ImageStream", "image_messages", "DEVICES"]
+
+#: Device name of each plane's IMAGE messages.
+DEVICES = {"sagittal": "Image_Sagittal", "transverse": "Image_Transverse"}
+
+
+def image_messages(robot: VirtualRobot, planes: tuple[ImagePlane, ...] = (SAGITTAL, TRANSVERSE), *,
+                   params: BModeParameters = BModeParameters(),
+                   rng: np.random.Generator | None = None) -> list[pyigtl.ImageMessage]:
+    """One IMAGE message per plane of the twin as it is now."""
+    q = robot.read_joints()
+    t1, t2 = robot.true_end_points()
+    shaft = None
+    if q[7] > 0:
+        start = needle_tip(t1, t2, 0.0, q[6], robot.true_calibration.needle)
+        tip = robot.true_needle_tip()
+        shaft = start + (tip - start) * np.linspace(0.0, 1.0, max(int(q[7] / 0.25), 2))[:, None]
+    out = []
+    for plane in planes:
+        frame = render_frame(plane, q[0], q[1], shaft_mm=shaft, probe=robot.geometry.probe,
+                             errors=robot.true_calibration.probe, params=params,
+                             rng=np.random.default_rng(0) if rng is None else rng)
+        ijk = probe_from_image(plane, robot.geometry.probe) @ np.diag([plane.pixel_mm, plane.pixel_mm, 1.0, 1.0])
+        out.append(pyigtl.ImageMessage(frame[None, :, :], ijk_to_world_matrix=ijk, world_coordinate_system="ras",
+                                       device_name=DEVICES[plane.name]))
+    return out
+
+
+class ImageStream:
+    """Serve a twin's TRUS frames as OpenIGTLink IMAGE messages.
+
+    Parameters
+    ----------
+    robot : VirtualRobot
+    lock : threading.Lock-like, optional
+        Held while the twin is read.
+    port : int
+        TCP port on 127.0.0.1 (0: a free one; see :attr:`port`).
+    rate_hz : float
+        Frames per plane and second, in (0, 60].
+    """
+
+    def __init__(self, robot: VirtualRobot, *, lock=None, port: int = 0, rate_hz: float = 10.0) -> None:
+        if not 0 < rate_hz <= 60:
+            raise ConfigError(f"image rate_hz = {rate_hz} must lie in (0, 60]")
+        self.robot = robot
+        self.lock = lock if lock is not None else nullcontext()
+        self.rate_hz = float(rate_hz)
+        self._rng = np.random.default_rng(1)
+        self._server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        self._server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        self._server.bind(("127.0.0.1", port))
+        self._server.listen(4)
+        self.port = self._server.getsockname()[1]
+        self._clients: list[socket.socket] = []
+        self._stop = threading.Event()
+        self._threads = [threading.Thread(target=self._accept_loop, daemon=True, name="igtl-image-accept"),
+                         threading.Thread(target=self._send_loop, daemon=True, name="igtl-image-send")]
+        self.sent = 0
+
+    @property
+    def url(self) -> str:
+        return f"igtl://127.0.0.1:{self.port}"
+
+    def start(self) -> ImageStream:
+        for t in self._threads:
+            t.start()
+        return self
+
+    def close(self) -> None:
+        self._stop.set()
+        try:
+            self._server.close()
+        except OSError:
+            pass
+        for t in self._threads:
+            t.join(timeout=2.0)
+        for c in self._clients:
+            c.close()
+
+    def __enter__(self) -> ImageStream:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def _accept_loop(self) -> None:
+        while not self._stop.is_set():
+            try:
+                ready, _, _ = select.select([self._server], [], [], 0.1)
+                if ready:
+                    sock, _ = self._server.accept()
+                    sock.settimeout(2.0)
+                    self._clients.append(sock)
+            except (OSError, ValueError):
+                return
+
+    def _send_loop(self) -> None:
+        period = 1.0 / self.rate_hz
+        while not self._stop.wait(period):
+            if not self._clients:
+                continue
+            with self.lock:
+                messages = image_messages(self.robot, rng=self._rng)
+            data = b"".join(pack(m) for m in messages)
+            for c in list(self._clients):
+                try:
+                    c.sendall(data)
+                    self.sent += 1
+                except OSError:  # the client left or stopped reading
+                    self._clients.remove(c)
+                    c.close()
