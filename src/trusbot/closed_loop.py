@@ -49,7 +49,7 @@ from .params import Calibration
 from .planning import Plan, plan
 from .safety import check_move, insert_holding
 
-__all__ = ["ClosedLoopOptions", "Frames", "LoopStep", "ClosedLoopResult", "closed_loop_insertion",
+__all__ = ["ClosedLoopOptions", "Frames", "LoopStep", "ClosedLoopResult", "closed_loop_insertion", "TipFilter",
            "DEFAULT_NPOS_SD_MM"]
 
 #: The uncertainty given to a tip reported by a navigator (BRP ``NPOS_``) without its own, mm per axis.
@@ -178,11 +178,21 @@ class ClosedLoopResult:
 _CHI2_95_3 = 7.814727903251178
 
 
-class _Filter:
-    """Kalman filter on the tip position (3,), base frame."""
+class TipFilter:
+    """Kalman filter on the needle tip's position (3,), base frame, mm.
+
+    :meth:`predict` moves it by the step the model expects, with process noise ``q_mm2`` across
+    the needle (``along``) and a tenth of it along; :meth:`update` takes a measurement ``z`` of
+    ``H x`` (H (2, 3) or (3, 3)) with covariance ``R`` (Joseph form, so P stays symmetric positive).
+    """
 
     def __init__(self, x: np.ndarray, P: np.ndarray) -> None:
         self.x, self.P = np.asarray(x, float).copy(), np.asarray(P, float).copy()
+
+    @property
+    def radius_95_mm(self) -> float:
+        """The 95 % radius (largest semi-axis of the 3-D ellipsoid) of the tip, mm."""
+        return float(math.sqrt(_CHI2_95_3 * max(np.linalg.eigvalsh(self.P).max(), 0.0)))
 
     def predict(self, dx: np.ndarray, q_mm2: float, along: np.ndarray) -> None:
         self.x = self.x + dx
@@ -195,10 +205,6 @@ class _Filter:
         self.x = self.x + K @ (z - H @ self.x)
         I_KH = np.eye(3) - K @ H
         self.P = I_KH @ self.P @ I_KH.T + K @ R @ K.T  # Joseph form: stays symmetric positive
-
-
-def _radius95(P: np.ndarray) -> float:
-    return float(math.sqrt(_CHI2_95_3 * max(np.linalg.eigvalsh(P).max(), 0.0)))
 
 
 def closed_loop_insertion(driver: RobotDriver, scanner: Frames, target_mm: np.ndarray, calibration: Calibration,
@@ -242,7 +248,7 @@ def closed_loop_insertion(driver: RobotDriver, scanner: Frames, target_mm: np.nd
         result.moves.append((name, np.asarray(q, float).copy()))
         driver.move_joints(q)
 
-    kf: _Filter | None = None
+    kf: TipFilter | None = None
     for pass_index in range(options.max_passes):
         result.passes = pass_index + 1
         p = plan(aim, geometry=geometry, calibration=calibration, current=driver.read_joints())
@@ -255,7 +261,7 @@ def closed_loop_insertion(driver: RobotDriver, scanner: Frames, target_mm: np.nd
         d = p.direction
         m1, m2 = needle_frame(d)
         entry = p.t2_mm.copy()
-        kf = _Filter(entry, P0)
+        kf = TipFilter(entry, P0)
         phi = float(driver.read_joints()[6])
         heading = d.copy()
         depth_total = p.joints[7]
@@ -324,7 +330,7 @@ def closed_loop_insertion(driver: RobotDriver, scanner: Frames, target_mm: np.nd
     assert kf is not None
     final_target = scanner.observe_target()
     result.measured_error_mm = kf.x - final_target
-    result.radius_95_mm = _radius95(kf.P)
+    result.radius_95_mm = kf.radius_95_mm
     return result
 
 
@@ -349,7 +355,7 @@ def _wrap(angle: float, limits: tuple[float, float]) -> float:
     return float(min(max(a, lo), hi))
 
 
-def _observe(driver, scanner: Frames, kf: _Filter, calibration: Calibration, options: ClosedLoopOptions,
+def _observe(driver, scanner: Frames, kf: TipFilter, calibration: Calibration, options: ClosedLoopOptions,
              pass_index: int, keep_frames: bool, goal: np.ndarray, heading: np.ndarray) -> LoopStep:
     q = driver.read_joints()
     probe = driver.geometry.probe

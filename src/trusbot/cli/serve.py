@@ -47,7 +47,8 @@ def register(commands: argparse._SubParsersAction) -> None:
 
 def _cmd_serve(args: argparse.Namespace) -> int:
     try:
-        from ..igtl import BRPController, BRPServer
+        from ..igtl import BRPServer
+        from ..igtl.needle_feedback import NeedleFeedbackController
     except ImportError as exc:
         raise TrusbotError(f"trusbot serve needs the slicer extra ({exc.name} is missing): "
                            "pip install 'trusbot[slicer]'") from None
@@ -79,7 +80,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     if record is not None:
         from ..viz.motion import JointRecorder
         robot = JointRecorder(robot)
-    controller = BRPController(robot, robot_geometry, loaded.calibration)
+    controller = NeedleFeedbackController(robot, robot_geometry, loaded.calibration)
     if args.allow:
         print(f"trusbot serve: navigators allowed: {', '.join(args.allow)}", file=sys.stderr)
     try:
