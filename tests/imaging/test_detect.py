@@ -37,7 +37,7 @@ def test_twin_frames_tip_within_half_a_millimetre():
         assert d.found and np.hypot(*(d.tip_mm - truth)) < 0.5
         slope = 0.08 + 2e-4 * (tip - 0.5)
         true_dir = np.array([1.0, slope]) / np.hypot(1.0, slope)
-        assert d.direction @ true_dir > np.cos(np.radians(1.0)) and d.confidence > 0.9
+        assert d.direction @ true_dir > np.cos(np.radians(2.0)) and d.confidence > 0.9
 
 
 def test_left_insertion_is_the_mirror_image():

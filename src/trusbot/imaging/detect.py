@@ -6,11 +6,14 @@ only what holds for any B-mode frame of a needle — a long, thin, nearly straig
 brighter than the speckle around it, ending at the tip — and nothing of a simulator:
 
 1. **Ridge filter.** The frame, scaled by its own robust range, is smoothed at the
-   needle's scale and its Hessian's most negative eigenvalue (a bright line across) less
-   the other's magnitude (blobs) is the ridge strength.
+   needle's scales (a thin wall and a bright needle's wide band) and its Hessian's most
+   negative eigenvalue (a bright line across) less the other's magnitude (blobs) is the
+   ridge strength, the larger of the two scale-normalised ones.
 2. **Line (RANSAC).** Lines through pairs of the strongest ridge pixels are scored by the
    ridge strength of the pixels within 0.5 mm; the best is refined to a quadratic (a bent
-   needle) by weighted least squares on the pixels near it, twice.
+   needle) by weighted least squares on the pixels near it, in narrowing bands; then moved up
+   to the shallowest line of the comb it may belong to (a wall's thickness and the
+   reverberations lie deeper than the shaft's first echo).
 3. **Tip.** The curve's profile (the brightest of a 2-pixel band across, smoothed over
    1 mm along) is compared with parallel background lines 2–4 mm on the shallow side
    (away from the shadow and the reverberations): the shaft is the longest run standing
@@ -182,17 +185,8 @@ def detect_needle(image, pixel_mm: float, direction: Literal["right", "left"] = 
     work = img[:h_f, :w_f].reshape(h_f // f, f, w_f // f, f).mean(axis=(1, 3)) if f > 1 else img
     S = S_full * f
     # 1. ridge strength at the needle's scale (~0.35 mm across, twice that along the columns)
-    sr = max(0.35 / S, 1.0)
-    g = ndimage.gaussian_filter(work, (sr, 2.0 * sr), truncate=2.5)
-    grr = np.zeros_like(g)
-    gcc = np.zeros_like(g)
-    grr[1:-1] = g[2:] - 2 * g[1:-1] + g[:-2]
-    gcc[:, 1:-1] = g[:, 2:] - 2 * g[:, 1:-1] + g[:, :-2]
-    gr = np.gradient(g, axis=0)
-    grc = np.gradient(gr, axis=1)
-    half_tr, det_part = 0.5 * (grr + gcc), np.sqrt((0.5 * (grr - gcc)) ** 2 + grc ** 2)
-    l1, l2 = half_tr - det_part, half_tr + det_part  # l1 <= l2
-    ridge = np.maximum(-l1 - np.abs(l2), 0.0) * (sr * sr)
+    # two scales: a thin wall (0.35 mm) and a bright needle's wide band (1 mm), scale-normalised (σ²)
+    ridge = np.maximum(_ridge(work, max(0.35 / S, 1.0)), _ridge(work, max(1.0 / S, 1.0)))
     # 2. RANSAC over the strongest pixels
     flat = ridge.ravel()
     k = min(1500, flat.size // 20)
@@ -249,9 +243,23 @@ def detect_needle(image, pixel_mm: float, direction: Literal["right", "left"] = 
     coef = coef * np.array([f, 1.0, 1.0 / f])
     tt, span = tt * f, span * f
     S = S_full
+    h, w = img.shape
+    g0 = ndimage.gaussian_filter(img, max(0.15 / S, 0.6))
+    # the shaft is the first (shallowest) echo: a wall's thickness and the reverberations lie deeper, and
+    # the line found may be one of them. Move the curve up to the shallowest offset (within 4 mm) still
+    # half-way between the tissue above and the brightest line of the comb.
+    t_in = np.linspace(tt.min(), tt.max(), 64)
+    offsets = np.arange(-4.0 / S, 0.5 / S + 1e-9, 0.5)
+    n_in = np.polyval(coef[::-1], t_in)
+    level = np.array([np.mean(_sample(g0, origin[0] + t_in * along[0] + (n_in + o) * nrm[0],
+                                      origin[1] + t_in * along[1] + (n_in + o) * nrm[1])) for o in offsets])
+    tissue, brightest = float(np.median(level[offsets <= -3.0 / S])), float(level.max())
+    first = int(np.flatnonzero(level >= tissue + 0.5 * (brightest - tissue))[0])
+    crest = first + int(np.argmax(level[first:first + int(1.0 / S / 0.5) + 1]))  # its crest, within 1 mm
+    coef = coef.copy()
+    coef[0] += offsets[crest]
     # 3. the profile along the curve, over the whole frame
     step = 0.5
-    h, w = img.shape
     corners = np.array([[0, 0], [0, w - 1], [h - 1, 0], [h - 1, w - 1]], float) - origin
     t_lo, t_hi = (corners @ along).min(), (corners @ along).max()
     t = np.arange(t_lo, t_hi, step)
@@ -261,7 +269,6 @@ def detect_needle(image, pixel_mm: float, direction: Literal["right", "left"] = 
     t, base = t[inside], base[inside]
     if len(t) < 10:
         return _not_found("the best line leaves the frame at once")
-    g0 = ndimage.gaussian_filter(img, max(0.15 / S, 0.6))
     across = np.arange(-1.0, 1.01, 0.5)
     smooth = max(int(round(1.0 / S / step)), 1)  # along the line: a millimetre
     prof = np.max([_sample(g0, base[:, 0] + o * nrm[0], base[:, 1] + o * nrm[1]) for o in across], axis=0)
@@ -339,6 +346,18 @@ def detect_needle(image, pixel_mm: float, direction: Literal["right", "left"] = 
     confidence = float(1.0 - math.exp(-((score / MIN_SCORE) ** 2)))
     return NeedleDetection(True, point(tip_t) * S, tangent, point(entry_t) * S, cov, confidence, cnr, length_mm,
                            "", coef, np.array([[origin[1], origin[0]], [along[1], along[0]], [nrm[1], nrm[0]]]))
+
+
+def _ridge(work: np.ndarray, sr: float) -> np.ndarray:
+    """Bright-line strength at scale ``sr`` pixels: −λ_min − |λ_max| of the smoothed Hessian, times sr²."""
+    g = ndimage.gaussian_filter(work, (sr, 2.0 * sr), truncate=2.5)
+    grr = np.zeros_like(g)
+    gcc = np.zeros_like(g)
+    grr[1:-1] = g[2:] - 2 * g[1:-1] + g[:-2]
+    gcc[:, 1:-1] = g[:, 2:] - 2 * g[:, 1:-1] + g[:, :-2]
+    grc = np.gradient(np.gradient(g, axis=0), axis=1)
+    half_tr, det_part = 0.5 * (grr + gcc), np.sqrt((0.5 * (grr - gcc)) ** 2 + grc ** 2)
+    return np.maximum(-(half_tr - det_part) - np.abs(half_tr + det_part), 0.0) * (sr * sr)
 
 
 def _runs(mask: np.ndarray, max_gap: int) -> list[tuple[int, int]]:
