@@ -302,3 +302,16 @@ def test_demo_chain_budgets_plane_targets_with_the_serial_calibrations(demo):
     assert all("probe_manipulator" not in t["contributions_95_mm"] for t in c["targets"])
     inside = sum(t["inside_95"] for t in c["plane_targets"])
     assert f"{inside} of {len(c['plane_targets'])}" in _text(out)
+
+
+def test_in_tissue_section_open_and_closed_loop_with_frames_and_gif(demo):
+    from PIL import Image
+    out, results = demo
+    t = results["tissue"]
+    assert len(t["targets"]) == 1 and t["targets"][0]["moves"] > 0
+    for name in ("tissue_errors.png", "tissue_frames.png", "tissue_insertion.gif"):
+        assert (out / name).stat().st_size > 0
+    with Image.open(out / "tissue_insertion.gif") as gif:
+        assert gif.n_frames == t["targets"][0]["steps"] > 1
+    report = (out / "report.html").read_text()
+    assert "In tissue" in report and "closed-loop error" in report

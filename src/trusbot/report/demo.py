@@ -57,7 +57,7 @@ __all__ = ["run_demo", "check_demo_folder", "DEMO_STEPS", "DEMO_FILES"]
 
 DEMO_STEPS = ("homing", "workspace", "informative values", "top stage", "bottom stage",
               "assembly", "verification", "probe and needle", "insertion", "registration and tip error",
-              "report")
+              "in tissue", "report")
 
 
 def _quick_options() -> CalibrationOptions:
@@ -70,7 +70,8 @@ DEMO_FILES = ("report.html", "results.json", "calibration.json", "calibration_ma
               "workspace.png", "informative.png", "stage_targeting.png", "calibration_methods.png",
               "pairs.png", "targeting.png", "verification_boxplots.png", "insertion_3d.png",
               "insertion.gif", "tip_error.png", "data/top_stage.csv", "data/bottom_stage.csv",
-              "data/assembly.csv", "data/verification.csv", "data/probe.csv", "data/needle.csv")
+              "data/assembly.csv", "data/verification.csv", "data/probe.csv", "data/needle.csv",
+              "tissue_errors.png", "tissue_frames.png", "tissue_insertion.gif")
 
 
 def check_demo_folder(out_dir: str | Path, *, force: bool = False,
@@ -343,7 +344,14 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
     chain_figure(results["chain"], out / "tip_error.png")
     clock("registration and tip error", t0)
 
-    # 10. report ----------------------------------------------------------------------------------
+    # 10. in tissue: open loop against the image-guided closed loop (trusbot.report.tissue) -----------
+    say("in tissue")
+    t0 = time.perf_counter()
+    from .tissue import run_tissue
+    results["tissue"] = run_tissue(out, rng=seed, n_targets=1 if quick else 3)
+    clock("in tissue", t0)
+
+    # 11. report ----------------------------------------------------------------------------------
     say("report")
     timing["total_before_report"] = time.perf_counter() - t_start
     results["timing_s"] = timing

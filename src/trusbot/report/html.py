@@ -12,6 +12,7 @@ from ..params import NeedleDriverGeometry
 
 from .chain_html import chain_section
 from .serial_html import serial_section
+from .tissue_html import tissue_section
 
 __all__ = ["render_report"]
 
@@ -97,6 +98,7 @@ def render_report(r: dict, out_dir: Path) -> str:
                                           "the insertion plane; right: predicted radius against the actual "
                                           "error on the twin, per target picked in the image")
                                if r.get("chain") else None))
+    parts.append(tissue_section(r, out_dir))
     parts.append(_files(r))
     parts.append("</body></html>")
     return "\n".join(parts)
