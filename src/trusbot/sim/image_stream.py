@@ -13,9 +13,6 @@ needle straight from the guide to the true tip (the sim has no tissue; the bent 
 
 from __future__ import annotations
 
-import select
-import socket
-import threading
 from contextlib import nullcontext
 
 import numpy as np
@@ -28,6 +25,7 @@ from ..imaging.planes import SAGITTAL, TRANSVERSE, ImagePlane, probe_from_image
 from ..imaging.render import render_frame
 from ..kinematics.needle import needle_tip
 from ..twin.robot import VirtualRobot
+from .loopback import LoopbackStream
 
 __all__ = ["ImageStream", "image_messages", "DEVICES"]
 
@@ -57,7 +55,7 @@ def image_messages(robot: VirtualRobot, planes: tuple[ImagePlane, ...] = (SAGITT
     return out
 
 
-class ImageStream:
+class ImageStream(LoopbackStream):
     """Serve a twin's TRUS frames as OpenIGTLink IMAGE messages.
 
     Parameters
@@ -74,70 +72,12 @@ class ImageStream:
     def __init__(self, robot: VirtualRobot, *, lock=None, port: int = 0, rate_hz: float = 10.0) -> None:
         if not 0 < rate_hz <= 60:
             raise ConfigError(f"image rate_hz = {rate_hz} must lie in (0, 60]")
+        super().__init__(port=port, rate_hz=rate_hz, name="igtl-image", send_timeout_s=2.0)
         self.robot = robot
         self.lock = lock if lock is not None else nullcontext()
-        self.rate_hz = float(rate_hz)
         self._rng = np.random.default_rng(1)
-        self._server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self._server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self._server.bind(("127.0.0.1", port))
-        self._server.listen(4)
-        self.port = self._server.getsockname()[1]
-        self._clients: list[socket.socket] = []
-        self._stop = threading.Event()
-        self._threads = [threading.Thread(target=self._accept_loop, daemon=True, name="igtl-image-accept"),
-                         threading.Thread(target=self._send_loop, daemon=True, name="igtl-image-send")]
-        self.sent = 0
 
-    @property
-    def url(self) -> str:
-        return f"igtl://127.0.0.1:{self.port}"
-
-    def start(self) -> ImageStream:
-        for t in self._threads:
-            t.start()
-        return self
-
-    def close(self) -> None:
-        self._stop.set()
-        try:
-            self._server.close()
-        except OSError:
-            pass
-        for t in self._threads:
-            t.join(timeout=2.0)
-        for c in self._clients:
-            c.close()
-
-    def __enter__(self) -> ImageStream:
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-    def _accept_loop(self) -> None:
-        while not self._stop.is_set():
-            try:
-                ready, _, _ = select.select([self._server], [], [], 0.1)
-                if ready:
-                    sock, _ = self._server.accept()
-                    sock.settimeout(2.0)
-                    self._clients.append(sock)
-            except (OSError, ValueError):
-                return
-
-    def _send_loop(self) -> None:
-        period = 1.0 / self.rate_hz
-        while not self._stop.wait(period):
-            if not self._clients:
-                continue
-            with self.lock:
-                messages = image_messages(self.robot, rng=self._rng)
-            data = b"".join(pack(m) for m in messages)
-            for c in list(self._clients):
-                try:
-                    c.sendall(data)
-                    self.sent += 1
-                except OSError:  # the client left or stopped reading
-                    self._clients.remove(c)
-                    c.close()
+    def _payload(self) -> bytes:
+        with self.lock:
+            messages = image_messages(self.robot, rng=self._rng)
+        return b"".join(pack(m) for m in messages)

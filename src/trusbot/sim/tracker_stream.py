@@ -11,9 +11,6 @@ with metadata ``<device>TransformStatus = INVALID``.
 
 from __future__ import annotations
 
-import select
-import socket
-import threading
 from contextlib import nullcontext
 
 import numpy as np
@@ -22,13 +19,14 @@ import pyigtl
 from ..errors import ConfigError
 from ..igtl.messages import pack
 from ..trackers.igtl import DEFAULT_DEVICES
+from .loopback import LoopbackStream
 from .twin_tracker import true_tool_points
 from ..twin.robot import VirtualRobot
 
 __all__ = ["TrackerStream"]
 
 
-class TrackerStream:
+class TrackerStream(LoopbackStream):
     """Serve a twin's tool markers as OpenIGTLink TRANSFORM messages.
 
     Parameters
@@ -48,47 +46,11 @@ class TrackerStream:
                  devices: dict[str, str] | None = None) -> None:
         if not 0 < rate_hz <= 1000:
             raise ConfigError(f"rate_hz = {rate_hz} must lie in (0, 1000]")
+        super().__init__(port=port, rate_hz=rate_hz, name="igtl-stream")
         self.robot = robot
         self.lock = lock if lock is not None else nullcontext()
-        self.rate_hz = float(rate_hz)
         self.devices = dict(DEFAULT_DEVICES if devices is None else devices)
         self.hidden: dict[str, bool] = {}  # role -> flag_invalid
-        self._server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-        self._server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self._server.bind(("127.0.0.1", port))
-        self._server.listen(4)
-        self.port = self._server.getsockname()[1]
-        self._clients: list[socket.socket] = []
-        self._stop = threading.Event()
-        self._threads = [threading.Thread(target=self._accept_loop, daemon=True, name="igtl-stream-accept"),
-                         threading.Thread(target=self._send_loop, daemon=True, name="igtl-stream-send")]
-        self.sent = 0
-
-    @property
-    def url(self) -> str:
-        return f"igtl://127.0.0.1:{self.port}"
-
-    def start(self) -> TrackerStream:
-        for t in self._threads:
-            t.start()
-        return self
-
-    def close(self) -> None:
-        self._stop.set()
-        try:
-            self._server.close()
-        except OSError:
-            pass
-        for t in self._threads:
-            t.join(timeout=2.0)
-        for c in self._clients:
-            c.close()
-
-    def __enter__(self) -> TrackerStream:
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
     def hide(self, tool: str, *, flag_invalid: bool = False) -> None:
         """The marker of ``tool`` goes out of view (not sent, or sent flagged invalid)."""
@@ -103,19 +65,7 @@ class TrackerStream:
         else:
             self.hidden.pop(tool, None)
 
-    def _accept_loop(self) -> None:
-        while not self._stop.is_set():
-            try:
-                ready, _, _ = select.select([self._server], [], [], 0.1)
-                if ready:
-                    sock, _ = self._server.accept()
-                    sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                    sock.settimeout(1.0)
-                    self._clients.append(sock)
-            except (OSError, ValueError):
-                return
-
-    def _frame(self) -> bytes:
+    def _payload(self) -> bytes:
         with self.lock:
             points = true_tool_points(self.robot)
             roles = [r for r in self.devices if not (r in self.hidden and not self.hidden[r])]
@@ -131,17 +81,3 @@ class TrackerStream:
                 m.metadata = {f"{self.devices[role]}TransformStatus": "INVALID"}
             out += pack(m)
         return out
-
-    def _send_loop(self) -> None:
-        period = 1.0 / self.rate_hz
-        while not self._stop.wait(period):
-            if not self._clients:
-                continue
-            data = self._frame()
-            for c in list(self._clients):
-                try:
-                    c.sendall(data)
-                    self.sent += 1
-                except OSError:  # the client left or stopped reading
-                    self._clients.remove(c)
-                    c.close()
