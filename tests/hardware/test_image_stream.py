@@ -42,3 +42,26 @@ def test_bad_rate_is_refused():
     from trusbot.errors import ConfigError
     with pytest.raises(ConfigError, match="rate"):
         ImageStream(VirtualRobot(), rate_hz=0.0)
+
+
+def test_trusbot_sim_images_prints_a_third_url_that_streams_frames():
+    import signal
+    import subprocess
+    import sys
+    pytest.importorskip("pyads")
+    p = subprocess.Popen([sys.executable, "-m", "trusbot", "sim", "--ads-port", "0", "--igtl-port", "0",
+                          "--images", "--image-port", "0", "--image-rate-hz", "5", "--scenario", "ideal"],
+                         stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        lines = [p.stdout.readline().strip() for _ in range(3)]
+        assert lines[0].startswith("ads://") and lines[1].startswith("igtl://") and lines[2].startswith("igtl://")
+        host, port = lines[2][len("igtl://"):].rsplit(":", 1)
+        with socket.create_connection((host, int(port)), timeout=30.0) as sock:
+            m = read_message(sock, max_body=2**21)
+        assert m.device_name in DEVICES.values() and np.asarray(m.image).shape[1:] == (512, 512)
+    finally:
+        p.send_signal(signal.SIGTERM)
+        try:
+            p.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            p.kill()

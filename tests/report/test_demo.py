@@ -64,7 +64,8 @@ def test_report_references_only_files_that_exist(demo):
         assert (out / ref).is_file(), ref
     figures = results_figures(out)
     assert text.count("data:image/png;base64,") == sum(f.endswith(".png") for f in figures)
-    assert text.count("data:image/gif;base64,") == sum(f.endswith(".gif") for f in figures) == 1
+    # the insertion and the closed-loop insertion in tissue
+    assert text.count("data:image/gif;base64,") == sum(f.endswith(".gif") for f in figures) == 2
 
 
 def test_report_shows_paper_disagreements(demo):
