@@ -2,16 +2,22 @@
 
 Each target gets a ``paper`` twin and a tissue drawn from twin/tissue.py's ranges (curvature
 radius 0.5–3 m, gland shift 0.5–4 mm); the same seed runs the open loop (the plan executed
-at once) and the closed loop (trusbot.closed_loop). Error = true tip − true target (the
-twin's truth), and the loop's own measured error and 95 % radius. Every move the loop made
-was passed through safety.check_move before it was sent (the count is printed).
+at once) and the closed loop (trusbot.closed_loop, frames of 512 × 512 pixels of 0.2 mm).
+Error = true tip − true target (the twin's truth), and the loop's own measured error and
+95 % radius. Every move the loop made was passed through safety.check_move before it was
+sent, and the recorded sequence is checked again here.
 
     python bench/tissue.py --targets 200
+    # or in parts (one line per target appended to a file), then the summary:
+    python bench/tissue.py --first 0 --count 100 --rows part.jsonl
+    python bench/tissue.py --first 100 --count 100 --rows part.jsonl
+    python bench/tissue.py --summarise part.jsonl
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import time
 from pathlib import Path
@@ -25,47 +31,74 @@ from trusbot.safety import check_move  # noqa: E402
 from trusbot.twin.tissue_study import tissue_trial  # noqa: E402
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--targets", type=int, default=200)
-    ap.add_argument("--no-record", action="store_true")
-    args = ap.parse_args()
-    opened, closed, measured, radius, passes, moves = [], [], [], [], [], 0
-    inside = 0
-    t0 = time.perf_counter()
-    for seed in range(args.targets):
-        o = tissue_trial(seed, closed=False)
-        c = tissue_trial(seed, closed=True)
-        r = c["result"]
-        opened.append(o["error_mm"])
-        closed.append(c["error_mm"])
-        measured.append(float(np.linalg.norm(r.measured_error_mm)))
-        radius.append(r.radius_95_mm)
-        passes.append(r.passes)
-        # re-check every recorded move against the one before it (the loop checked them as it went)
-        geometry = c["robot"].geometry
-        res = c["robot"].drive.resolution()
-        for (_, a), (_, b) in zip(r.moves, r.moves[1:]):
-            check_move(a, b, geometry, res)
-        moves += len(r.moves)
-        est_err = r.steps[-1].estimate_mm - c["needle"].true_tip()
-        inside += np.linalg.norm(est_err) <= r.radius_95_mm
-        print(f"{seed:3d} open {o['error_mm']:.2f} closed {c['error_mm']:.2f} passes {r.passes}", flush=True)
-    o, c = np.array(opened), np.array(closed)
-    n = len(o)
-    body = (f"{n} targets, {time.perf_counter() - t0:.0f} s. Tip error (true tip − true target), mm:\n\n"
+def run_target(seed: int) -> dict:
+    o = tissue_trial(seed, closed=False)
+    c = tissue_trial(seed, closed=True)
+    r = c["result"]
+    geometry = c["robot"].geometry
+    res = c["robot"].drive.resolution()
+    for (_, a), (_, b) in zip(r.moves, r.moves[1:]):
+        check_move(a, b, geometry, res)
+    est_err = r.steps[-1].estimate_mm - c["needle"].true_tip()
+    return {"seed": seed, "open_mm": o["error_mm"], "closed_mm": c["error_mm"],
+            "measured_mm": float(np.linalg.norm(r.measured_error_mm)), "radius_95_mm": r.radius_95_mm,
+            "inside_95": bool(np.linalg.norm(est_err) <= r.radius_95_mm), "passes": r.passes,
+            "moves": len(r.moves), "radius_of_curvature_m": 1e-3 / c["tissue"].curvature_per_mm,
+            "gland_shift_mm": c["tissue"].gland_shift_mm}
+
+
+def summarise(rows: list[dict], seconds: float | None, command: str, write: bool) -> None:
+    o = np.array([x["open_mm"] for x in rows])
+    c = np.array([x["closed_mm"] for x in rows])
+    n = len(rows)
+    took = "" if seconds is None else f", {seconds:.0f} s"
+    body = (f"{n} targets (seeds {min(x['seed'] for x in rows)}–{max(x['seed'] for x in rows)}){took}. "
+            "Tip error (true tip − true target), mm:\n\n"
             "| loop | median | 95th percentile | max |\n|---|---|---|---|\n"
             f"| open | {np.median(o):.2f} | {np.percentile(o, 95):.2f} | {o.max():.2f} |\n"
             f"| closed | {np.median(c):.2f} | {np.percentile(c, 95):.2f} | {c.max():.2f} |\n\n"
             f"Targets: closed median ≤ 1.0 mm: {'met' if np.median(c) <= 1.0 else 'NOT met'}; "
             f"95th percentile ≤ 2.0 mm: {'met' if np.percentile(c, 95) <= 2.0 else 'NOT met'}.  \n"
-            f"Re-inserted: {int(np.sum(np.array(passes) > 1))} of {n}. The loop's own measured error "
-            f"(its tip estimate − the target seen): median {np.median(measured):.2f} mm; its 95 % radius "
-            f"median {np.median(radius):.2f} mm, containing the true tip in {inside} of {n}.  \n"
-            f"Moves: {moves}, every one passed check_move (checked as sent and again here).")
+            f"Re-inserted: {sum(x['passes'] > 1 for x in rows)} of {n} (three insertions: "
+            f"{sum(x['passes'] > 2 for x in rows)}). The loop's own measured error (its tip estimate − the "
+            f"target seen): median {np.median([x['measured_mm'] for x in rows]):.2f} mm; its 95 % radius: "
+            f"median {np.median([x['radius_95_mm'] for x in rows]):.2f} mm, containing the true tip in "
+            f"{sum(x['inside_95'] for x in rows)} of {n}.  \n"
+            f"Moves: {sum(x['moves'] for x in rows)}, every one passed check_move (checked as sent and again "
+            "here).")
     print(body)
-    if not args.no_record:
-        record("Closed loop in tissue", f"python bench/tissue.py --targets {args.targets}", body)
+    if write:
+        record("Closed loop in tissue", command, body)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--targets", type=int, default=200)
+    ap.add_argument("--first", type=int, default=0)
+    ap.add_argument("--count", type=int, default=None)
+    ap.add_argument("--rows", metavar="FILE.jsonl", help="append one line per target; no summary")
+    ap.add_argument("--summarise", metavar="FILE.jsonl", help="summarise (and record) the rows of a file")
+    ap.add_argument("--no-record", action="store_true")
+    args = ap.parse_args()
+    if args.summarise:
+        rows = [json.loads(line) for line in Path(args.summarise).read_text().splitlines() if line.strip()]
+        rows = list({x["seed"]: x for x in rows}.values())
+        summarise(rows, None, f"python bench/tissue.py (in parts) --summarise {args.summarise}",
+                  not args.no_record)
+        return
+    count = args.targets if args.count is None else args.count
+    t0 = time.perf_counter()
+    rows = []
+    for seed in range(args.first, args.first + count):
+        row = run_target(seed)
+        rows.append(row)
+        print(f"{seed:3d} open {row['open_mm']:.2f} closed {row['closed_mm']:.2f} passes {row['passes']}",
+              flush=True)
+        if args.rows:
+            with open(args.rows, "a") as f:
+                f.write(json.dumps(row) + "\n")
+    if not args.rows:
+        summarise(rows, time.perf_counter() - t0, f"python bench/tissue.py --targets {count}", not args.no_record)
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ made in steps of ``step_mm``; after each:
    turn away, Minhas et al. 2007), every turn a needle-only move;
 4. where the offset cannot be steered out in the depth left (the predicted miss after
    steering above ``reinsert_miss_mm``, judged once ``judge_after_mm`` are in tissue, with
-   ``reinsert_depth_mm``/2 still to go), or the tip arrives missing by more than that, the needle
+   ``reinsert_depth_mm`` still to go), or the tip arrives missing by more than that, the needle
    is taken out and re-inserted with the positioner aimed so as to cancel the offset seen:
    :func:`~trusbot.insertion.execute_insertion` makes that retraction and alignment in its
    one safe order (needle out first, always).
@@ -78,8 +78,6 @@ class ClosedLoopOptions:
         κ̂, the curvature the robot assumes for its needle, 1/mm (the range's geometric mean).
     process_sd_mm : float
         Random walk of the tip per √mm inserted, mm (what the bend model misses).
-    target_sd_mm : float
-        Localisation sd of the target in the image, per axis, mm.
     transverse_lead_mm : float
         The transverse plane is put this far short of the target (along z), mm.
     reinsert_miss_mm : float
@@ -100,10 +98,9 @@ class ClosedLoopOptions:
     step_mm: float = 5.0
     curvature_per_mm: float = 1.0 / 1225.0
     process_sd_mm: float = 0.08
-    target_sd_mm: float = 0.3
     transverse_lead_mm: float = 12.0
     reinsert_miss_mm: float = 1.5
-    reinsert_depth_mm: float = 25.0
+    reinsert_depth_mm: float = 12.5
     max_passes: int = 3
     judge_after_mm: float = 20.0
     detection_floor_mm: float = 0.3
@@ -289,7 +286,7 @@ def closed_loop_insertion(driver: RobotDriver, scanner: Frames, target_mm: np.nd
                     and left < depth_total - 5.0):
                 reachable = 0.5 * options.curvature_per_mm * left * left
                 miss = float(np.linalg.norm(lateral)) - reachable
-                if miss > options.reinsert_miss_mm and left >= options.reinsert_depth_mm * 0.5:
+                if miss > options.reinsert_miss_mm and left >= options.reinsert_depth_mm:
                     reinsert = True
                     # aim so as to cancel the offset seen: the error at the tip, carried to the target
                     aim = aim + _offset_at_target(kf.x, heading, target_seen)
@@ -319,7 +316,7 @@ def closed_loop_insertion(driver: RobotDriver, scanner: Frames, target_mm: np.nd
                 heading /= np.linalg.norm(heading)
                 kf.predict(dx, options.process_sd_mm ** 2 * length, heading)
                 phi = angle
-            step = _observe(driver, scanner, kf, calibration, options, pass_index, keep_frames, goal, heading)
+            step = _observe(driver, scanner, kf, calibration, options, pass_index, keep_frames, heading)
             if step.sagittal_seen and getattr(step.detection, "length_mm", 0.0) >= options.judge_after_mm:
                 heading = _heading_from(step, heading, driver, calibration, options)
             result.steps.append(step)
@@ -356,7 +353,7 @@ def _wrap(angle: float, limits: tuple[float, float]) -> float:
 
 
 def _observe(driver, scanner: Frames, kf: TipFilter, calibration: Calibration, options: ClosedLoopOptions,
-             pass_index: int, keep_frames: bool, goal: np.ndarray, heading: np.ndarray) -> LoopStep:
+             pass_index: int, keep_frames: bool, heading: np.ndarray) -> LoopStep:
     q = driver.read_joints()
     probe = driver.geometry.probe
     sag, trans = scanner.frames()
