@@ -18,6 +18,7 @@ from ..closed_loop import ClosedLoopOptions
 from ..imaging.detect import NeedleDetection
 from ..imaging.planes import ImagePlane, project_to_plane
 from ..io.atomic import write_bytes_atomic
+from ..randomness import RNGLike, seed_from
 from ..twin.tissue import CURVATURE_RANGE_PER_MM, GLAND_LENGTH_RANGE_MM, GLAND_SHIFT_RANGE_MM
 from ..twin.tissue_study import tissue_trial
 
@@ -30,12 +31,13 @@ DEMO_OPTIONS = ClosedLoopOptions(transverse_lead_mm=25.0, sagittal=ImagePlane("s
                                  transverse=ImagePlane("transverse", 320, 320, 0.32, lateral0_mm=-51.2))
 
 
-def run_tissue(out: Path, *, rng: int = 0, n_targets: int = 4) -> dict:
+def run_tissue(out: Path, *, rng: RNGLike = 0, n_targets: int = 4) -> dict:
     """Run the targets both ways, write the figures; the results as a JSON-ready dict."""
     out = Path(out)
     rows, finals, gif_steps = [], [], None
+    base = seed_from(rng)
     for k in range(n_targets):
-        seed = 1000 * (int(rng) + 1) + k
+        seed = 1000 * (base % 1_000_000 + 1) + k
         o = tissue_trial(seed, closed=False, options=DEMO_OPTIONS)
         c = tissue_trial(seed, closed=True, keep_frames=True, options=DEMO_OPTIONS)
         r = c["result"]

@@ -24,6 +24,7 @@ from ..imaging.bmode import BModeParameters
 from ..imaging.planes import SAGITTAL, TRANSVERSE, ImagePlane, probe_from_image
 from ..imaging.render import render_frame
 from ..kinematics.needle import needle_tip
+from ..randomness import RNGLike, as_generator
 from ..twin.robot import VirtualRobot
 from .loopback import LoopbackStream
 
@@ -35,7 +36,7 @@ DEVICES = {"sagittal": "Image_Sagittal", "transverse": "Image_Transverse"}
 
 def image_messages(robot: VirtualRobot, planes: tuple[ImagePlane, ...] = (SAGITTAL, TRANSVERSE), *,
                    params: BModeParameters = BModeParameters(),
-                   rng: np.random.Generator | None = None) -> list[pyigtl.ImageMessage]:
+                   rng: RNGLike = 0) -> list[pyigtl.ImageMessage]:
     """One IMAGE message per plane of the twin as it is now."""
     q = robot.read_joints()
     t1, t2 = robot.true_end_points()
@@ -45,10 +46,11 @@ def image_messages(robot: VirtualRobot, planes: tuple[ImagePlane, ...] = (SAGITT
         tip = robot.true_needle_tip()
         shaft = start + (tip - start) * np.linspace(0.0, 1.0, max(int(q[7] / 0.25), 2))[:, None]
     out = []
+    gen = as_generator(rng)
     for plane in planes:
         frame = render_frame(plane, q[0], q[1], shaft_mm=shaft, probe=robot.geometry.probe,
                              errors=robot.true_calibration.probe, params=params,
-                             rng=np.random.default_rng(0) if rng is None else rng)
+                             rng=gen)
         ijk = probe_from_image(plane, robot.geometry.probe) @ np.diag([plane.pixel_mm, plane.pixel_mm, 1.0, 1.0])
         out.append(pyigtl.ImageMessage(frame[None, :, :], ijk_to_world_matrix=ijk, world_coordinate_system="ras",
                                        device_name=DEVICES[plane.name]))
