@@ -142,7 +142,7 @@ def arc(start_mm, tangent, bevel, curvature_per_mm, length_mm) -> tuple[np.ndarr
 
     >>> p, t = arc([0, 0, 0], [0, 0, -1.0], [1.0, 0, 0], 1 / 1000, 100.0)
     >>> p.round(4).tolist(), t.round(4).tolist()
-    [[4.9958, 0.0, -99.8334], [0.0998, 0.0, -0.995]]
+    ([4.9958, 0.0, -99.8334], [0.0998, 0.0, -0.995])
     """
     k = np.asarray(curvature_per_mm, float)
     s = np.asarray(length_mm, float)
