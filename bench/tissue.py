@@ -83,7 +83,8 @@ def main() -> None:
     if args.summarise:
         rows = [json.loads(line) for line in Path(args.summarise).read_text().splitlines() if line.strip()]
         rows = list({x["seed"]: x for x in rows}.values())
-        summarise(rows, None, f"python bench/tissue.py (in parts) --summarise {args.summarise}",
+        summarise(rows, None, "python bench/tissue.py --first 0 --count 100 --rows ROWS & python bench/tissue.py "
+                  f"--first 100 --count 100 --rows ROWS; python bench/tissue.py --summarise ROWS",
                   not args.no_record)
         return
     count = args.targets if args.count is None else args.count
