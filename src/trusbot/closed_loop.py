@@ -9,7 +9,8 @@ made in steps of ``step_mm``; after each:
    the detections are mapped to the base frame by the robot's calibrated probe model;
 2. a Kalman filter on the tip position (base frame, 3 states) predicts the step by the
    needle's bend model (the robot's assumed curvature κ̂ along the bevel) with process
-   noise per mm inserted, and updates on each detection (the sagittal one measures the two
+   noise per mm inserted, and updates on the insertion encoder (the tip's distance along the
+   planned direction) and on each detection (the sagittal one measures the two
    in-plane coordinates, the transverse one the two across the needle). Its prior is the
    plan's tip-error budget, so the robot always states how sure it is;
 3. the bevel is turned so that the arc that remains ends on the target as the image shows
@@ -45,6 +46,7 @@ from .imaging.detect import NeedleDetection, detect_cross_section, detect_needle
 from .imaging.planes import SAGITTAL, TRANSVERSE, ImagePlane, base_from_image, image_to_base
 from .insertion import execute_insertion
 from .kinematics.needle import needle_frame
+from .kinematics.robot import robot_fk
 from .params import Calibration
 from .planning import Plan, plan
 from .safety import check_move, insert_holding
@@ -89,6 +91,9 @@ class ClosedLoopOptions:
     detection_floor_mm : float
         Added in quadrature to the detector's sd per axis: what its covariance leaves out (the
         elevation's blur of a needle slightly off the plane, the probe model's error), mm.
+    encoder_sd_mm : float
+        Smallest sd of the tip's position along the planned direction as the insertion encoder and
+        the robot's model give it (the budget's along-needle sd when larger), mm.
     judge_after_mm : float
         In-tissue length before a re-insertion is considered, and shortest detected shaft whose
         direction is taken as the heading, mm.
@@ -104,6 +109,7 @@ class ClosedLoopOptions:
     max_passes: int = 3
     judge_after_mm: float = 20.0
     detection_floor_mm: float = 0.3
+    encoder_sd_mm: float = 0.3
     sagittal: ImagePlane = SAGITTAL
     transverse: ImagePlane = TRANSVERSE
 
@@ -315,6 +321,13 @@ def closed_loop_insertion(driver: RobotDriver, scanner: Frames, target_mm: np.nd
                 heading = heading + b * k * length
                 heading /= np.linalg.norm(heading)
                 kf.predict(dx, options.process_sd_mm ** 2 * length, heading)
+                # the insertion encoder: where the model puts the tip along the planned direction (a needle
+                # bending with metres' radius is shorter along its chord by under 0.01 mm), as sure as the
+                # plan's budget says along the needle; images leave this least sure (a needle leaving the
+                # plane looks shorter), so it anchors the filter along the needle
+                model_tip = robot_fk(driver.read_joints(), geometry, calibration).needle_tip_mm
+                var_along = max(float(d @ P0 @ d), options.encoder_sd_mm ** 2)  # the budget's, along the needle
+                kf.update(d[None, :], np.array([d @ model_tip]), np.array([[var_along]]))
                 phi = angle
             step = _observe(driver, scanner, kf, calibration, options, pass_index, keep_frames, heading)
             if step.sagittal_seen and getattr(step.detection, "length_mm", 0.0) >= options.judge_after_mm:
