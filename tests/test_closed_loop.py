@@ -1,6 +1,7 @@
 """The closed loop on the twin: every move safe, the needle seen, the tip brought nearer than open loop."""
 
 import numpy as np
+import pytest
 
 from trusbot.closed_loop import ClosedLoopOptions, TipFilter
 from trusbot.imaging.planes import ImagePlane
@@ -44,3 +45,15 @@ def test_tip_filter_update_matches_the_information_form():
     H = np.array([[1.0, 0, 0], [0, 0, 1.0]])
     g.update(H, z[[0, 2]], R[:2, :2])
     assert g.P[1, 1] == 1.0 and g.x[1] == 0.0  # the unseen axis keeps its prior
+
+
+
+def test_encoder_update_constrains_along_the_needle_only():
+    from trusbot.closed_loop import encoder_update
+    d = np.array([0.0, 0.6, -0.8])
+    f = TipFilter(np.zeros(3), np.eye(3) * 4.0)
+    encoder_update(f, np.array([0.0, 3.0, -4.0]), d, 0.09)  # the model's tip 5 mm along d
+    assert f.x @ d == pytest.approx(5.0 * 4.0 / 4.09)  # Kalman gain 4 / (4 + 0.09)
+    across = np.array([1.0, 0.0, 0.0])
+    assert f.x @ across == 0.0 and across @ f.P @ across == 4.0
+    assert d @ f.P @ d == pytest.approx(4.0 * 0.09 / 4.09)

@@ -52,6 +52,7 @@ from .planning import Plan, plan
 from .safety import check_move, insert_holding
 
 __all__ = ["ClosedLoopOptions", "Frames", "LoopStep", "ClosedLoopResult", "closed_loop_insertion", "TipFilter",
+           "encoder_update",
            "DEFAULT_NPOS_SD_MM"]
 
 #: The uncertainty given to a tip reported by a navigator (BRP ``NPOS_``) without its own, mm per axis.
@@ -325,9 +326,8 @@ def closed_loop_insertion(driver: RobotDriver, scanner: Frames, target_mm: np.nd
                 # bending with metres' radius is shorter along its chord by under 0.01 mm), as sure as the
                 # plan's budget says along the needle; images leave this least sure (a needle leaving the
                 # plane looks shorter), so it anchors the filter along the needle
-                model_tip = robot_fk(driver.read_joints(), geometry, calibration).needle_tip_mm
-                var_along = max(float(d @ P0 @ d), options.encoder_sd_mm ** 2)  # the budget's, along the needle
-                kf.update(d[None, :], np.array([d @ model_tip]), np.array([[var_along]]))
+                encoder_update(kf, robot_fk(driver.read_joints(), geometry, calibration).needle_tip_mm, d,
+                               max(float(d @ P0 @ d), options.encoder_sd_mm ** 2))
                 phi = angle
             step = _observe(driver, scanner, kf, calibration, options, pass_index, keep_frames, heading)
             if step.sagittal_seen and getattr(step.detection, "length_mm", 0.0) >= options.judge_after_mm:
@@ -342,6 +342,16 @@ def closed_loop_insertion(driver: RobotDriver, scanner: Frames, target_mm: np.nd
     result.measured_error_mm = kf.x - final_target
     result.radius_95_mm = kf.radius_95_mm
     return result
+
+
+def encoder_update(kf: TipFilter, model_tip_mm: np.ndarray, direction: np.ndarray, variance_mm2: float) -> None:
+    """Update ``kf`` on the insertion encoder: the tip's position along ``direction`` is the model's.
+
+    A 1-D measurement (direction · tip = direction · model tip, variance ``variance_mm2``): it
+    constrains the filter along the needle, where images are least sure, and leaves it free across.
+    """
+    d = np.asarray(direction, float)
+    kf.update(d[None, :], np.array([d @ np.asarray(model_tip_mm, float)]), np.array([[variance_mm2]]))
 
 
 def _recorded(execute, driver, joints, result: ClosedLoopResult, geometry, resolution) -> None:
