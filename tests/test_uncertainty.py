@@ -73,6 +73,7 @@ def test_sources_say_what_was_assumed():
     assert any("manufacturing tolerances" in a for a in s.assumptions)
     assert any("registration" in a for a in s.assumptions)
     assert np.allclose(np.diag(s.parameter_covariance["top"]), ManufacturingTolerances().stage_sd() ** 2)
+    assert np.allclose(np.diag(s.parameter_covariance["assembly"]), ManufacturingTolerances().assembly_sd() ** 2)
     bad = dataclasses.replace(CAL, meta={"covariance": {"top": [[1.0, 2.0], [2.0, 1.0]]}})
     with pytest.raises(ConfigError, match="7x7"):
         sources_from_calibration(bad)
@@ -97,7 +98,9 @@ def test_map_calibration_file_carries_its_covariance(ideal, tmp_path):
     s = sources_from_calibration(back)
     assert not any(a.startswith(("top", "bottom", "assembly")) for a in s.assumptions)
     assert np.allclose(s.parameter_covariance["top"], np.asarray(rt.covariance))
-    assert s.pose_sigma_mm["bottom"] == pytest.approx(rb.residual_sigma_mm)
+    # ideal data: the fit leaves the tracker's noise only, which is not the robot's pose scatter
+    assert rb.residual_sigma_mm == pytest.approx(rb.tracker_sigma_mm)
+    assert s.pose_sigma_mm["bottom"] == 0.0 and not s.model_sigma_mm
     sd = np.sqrt(np.diag(s.parameter_covariance["assembly"]))
     assert np.allclose(sd, [ra.std[n] for n in AssemblyErrors.NAMES])
 
@@ -225,7 +228,10 @@ def test_image_plane_target_adds_the_probe_covariance_and_its_encoders():
         f = [sagittal_to_base(uv, alpha, t, errors=ProbeErrors.from_array(x0 + sg * step)) for sg in (1, -1)]
         cols.append((f[0] - f[1]) / (2 * h))
     Jp = np.stack(cols, -1)
-    assert np.allclose(b.contributions["probe_manipulator"], Jp @ probe_cov @ Jp.T, rtol=1e-5, atol=1e-10)
+    first = Jp @ probe_cov @ Jp.T
+    # its largest axes are the first-order term's; the rest is second order (below)
+    assert np.allclose(np.linalg.eigvalsh(b.contributions["probe_manipulator"])[-2:], np.linalg.eigvalsh(first)[-2:],
+                       rtol=0.02)
     assert b.sources["probe"] == "given"
     assert any("sagittal image" in a for a in b.assumptions)
     no_image = tip_error_budget(p.joints, s, calibration=SERIAL)
@@ -299,3 +305,155 @@ def test_a_larger_leave_one_pose_out_sd_widens_the_needle_covariance():
     assert "leave-one-pose-out" in s.origin["needle"]
     assert sources_from_calibration(dataclasses.replace(cal, meta={"covariance": {"needle": C.tolist()}})
                                     ).origin["needle"] == "covariance"
+
+
+# ------------------------------------------------------------------ typed uncertainty, misfit
+from trusbot.uncertainty import (Assumption, CalibrationUncertainty, ModelError, Origin, Source,  # noqa: E402
+                                 Topic)
+
+
+def _stage_meta(sigma, dof, tracker=0.015, **extra):
+    return {"residual_sigma_mm": {"top": sigma, "bottom": sigma}, "residual_dof": {"top": dof, "bottom": dof},
+            "tracker_sigma_mm": {"top": tracker, "bottom": tracker}, **extra}
+
+
+def test_calibration_uncertainty_reads_the_meta_once_typed():
+    cov = np.diag(ManufacturingTolerances().stage_sd() ** 2) * 0.01
+    meta = {"covariance": {"top": cov.tolist()}, "std": {"assembly": dict.fromkeys(AssemblyErrors.NAMES, 0.1)},
+            **_stage_meta(0.02, 300.0)}
+    u = CalibrationUncertainty.from_calibration(dataclasses.replace(CAL, meta=meta))
+    assert u.parts["top"].origin is Origin.COVARIANCE and np.allclose(u.parts["top"].covariance, cov)
+    assert u.parts["assembly"].origin is Origin.STD and np.allclose(np.diag(u.parts["assembly"].covariance), 0.01)
+    assert "bottom" not in u.parts and u.residual_dof == {"top": 300.0, "bottom": 300.0}
+    with pytest.raises(ConfigError, match="residual_dof.top = -3 must be a finite number > 0"):
+        CalibrationUncertainty.from_calibration(dataclasses.replace(CAL, meta=_stage_meta(0.02, -3)))
+
+
+def test_tracker_noise_is_not_counted_again_as_pose_scatter():
+    """A fit that leaves exactly the tracker's noise adds nothing beyond the parameters' covariance
+    (it used to add σ̂ = σ_t as pose scatter at each stage end)."""
+    s = sources_from_calibration(dataclasses.replace(CAL, meta=_stage_meta(0.015, 500.0)))
+    assert s.pose_sigma_mm == {"top": 0.0, "bottom": 0.0} and not s.model_sigma_mm
+    b = tip_error_budget(_joints(), s, calibration=CAL)
+    assert np.allclose(b.contributions[Source.POSE_SCATTER], 0.0) and Source.MODEL_ERROR not in b.contributions
+
+
+def test_misfit_test_holds_its_false_alarm_rate_and_finds_a_small_excess():
+    """The χ² test against an independent simulation: residuals of tracker noise alone raise the
+    alarm in ~1 % of fits; an excess of 10 % in σ with ν = 2000 is found (a fixed 5× would miss it)."""
+    rng = np.random.default_rng(3)
+    nu = 60
+    sigma_hat = np.sqrt(np.mean(rng.normal(0.0, 0.015, (4000, nu)) ** 2, axis=1))
+    alarms = [ModelError.test("top", float(s), nu, 0.015).significant for s in sigma_hat]
+    assert 0.005 <= np.mean(alarms) <= 0.016
+    small = ModelError.test("top", 0.0165, 2000.0, 0.015)
+    assert small.significant and small.sigma_mm == pytest.approx(math.sqrt(0.0165**2 - 0.015**2))
+    assert "χ² test" in small.warning() and "model error" in small.warning()
+    assert ModelError.test("top", 0.0165, 10.0, 0.015).warning() is None  # ν = 10 cannot tell
+
+
+def test_a_misfit_enters_the_budget_as_model_error_and_names_itself():
+    s = sources_from_calibration(dataclasses.replace(CAL, meta=_stage_meta(0.3, 500.0)))
+    excess = math.sqrt(0.3**2 - 0.015**2)
+    assert s.model_sigma_mm == pytest.approx({"top": excess, "bottom": excess})
+    b = tip_error_budget(_joints(), s, calibration=CAL)
+    J = tip_jacobians(_joints(), calibration=CAL)
+    expected = excess**2 * (J.t1[:, :2] @ J.t1[:, :2].T + J.t2[:, :2] @ J.t2[:, :2].T)
+    assert np.allclose(b.contributions[Source.MODEL_ERROR], expected)
+    assert sum(a.topic is Topic.TOP and "χ² test" in a for a in b.assumptions) == 1
+    assert "model_error" in b.to_dict()["contributions_mm"]
+
+
+def test_assembly_misfit_beyond_the_stages_becomes_model_error_at_the_tip():
+    meta = _stage_meta(0.015, 500.0)
+    for key, value in (("residual_sigma_mm", 0.14), ("residual_dof", 800.0), ("tracker_sigma_mm", 0.015)):
+        meta[key]["assembly"] = value
+    s = sources_from_calibration(dataclasses.replace(CAL, meta=meta))
+    assert s.model_sigma_mm == pytest.approx({"tip": math.sqrt(0.14**2 - 0.015**2)})
+    assert any(a.topic is Topic.ASSEMBLY and "assembled robot" in a for a in s.assumptions)
+
+
+def test_replicates_split_pose_scatter_from_lack_of_fit():
+    meta = _stage_meta(0.46, 500.0, lack_of_fit={p: {"pure_error_mm": [0.08, 0.08], "lack_of_fit_mm": 0.45,
+                                                      "lack_of_fit_p": 1e-8} for p in ("top", "bottom")})
+    s = sources_from_calibration(dataclasses.replace(CAL, meta=meta))
+    assert s.pose_sigma_mm["top"] == pytest.approx(math.sqrt(0.08**2 - 0.015**2))
+    assert s.model_sigma_mm["top"] == pytest.approx(0.45)
+    assert any("beyond the repeatability" in a for a in s.assumptions)
+
+
+def test_assumptions_are_filtered_by_topic_not_by_their_words():
+    s = dataclasses.replace(sources_from_calibration(Calibration()),
+                            assumptions=(Assumption("probe: said of the top stage", Topic.TOP),
+                                         Assumption("about the probe", Topic.PROBE)))
+    b = tip_error_budget(_joints(), s)
+    assert list(b.assumptions) == ["probe: said of the top stage"]  # kept: its topic is the top stage
+    assert b.to_dict()["tip_error_mm"] == b.to_dict()["tip_error_95_mm"]
+    assert "tip_error_95_mm" not in tip_error_budget(_joints(), s, confidence=0.9).to_dict()
+
+
+# ------------------------------------------------------------------ the uncalibrated budget
+from trusbot.kinematics.stage_fk import singularity_margin_rad  # noqa: E402
+from trusbot.params import StageGeometry  # noqa: E402
+from trusbot.uncertainty import workable_stage_prior  # noqa: E402
+
+
+def test_workable_stage_prior_matches_rejection_sampling():
+    """Against an independent Monte Carlo: stages drawn from the tolerances, those whose exact
+    (nonlinear) singular Δ falls inside the Δ range rejected, the survivors' covariance."""
+    g, sd = StageGeometry(), ManufacturingTolerances().stage_sd()
+    C, p_jam = workable_stage_prior(g, sd)
+    x = np.random.default_rng(7).normal(0.0, sd, (200_000, 7))
+    ok = singularity_margin_rad(np.array([0.0, g.delta_limits_rad[1]]), g, x) > 0
+    assert p_jam == pytest.approx(1 - ok.mean(), abs=0.01)
+    assert np.allclose(np.sqrt(np.diag(C)), x[ok].std(axis=0), rtol=0.04)
+    assert np.allclose(C, np.cov(x[ok].T), atol=0.04 * np.outer(sd, sd))
+
+
+def test_uncalibrated_budget_is_honest_on_robots_drawn_from_the_tolerances():
+    """30 twin robots planned with the design model (bench/uncertainty.py --uncalibrated: 200)."""
+    from trusbot.twin.coverage import uncalibrated_study
+    r = uncalibrated_study(range(30), scenario="ideal", n_targets=4)
+    p95 = np.percentile(r.error_mm, 95)
+    assert 2.0 < np.mean(r.mahalanobis2) < 4.5
+    assert 0.5 < np.median(r.radius_95_mm) / p95 < 2.0
+
+
+def test_plan_without_calibration_says_why_its_tip_error_is_large(capsys):
+    from trusbot.cli import main
+    assert main(["plan", "--target", "5", "5", "-190"]) == 0
+    out = capsys.readouterr().out
+    assert "why: uncalibrated: the largest term is the bottom stage's manufacturing tolerances" in out
+
+
+def test_the_probe_term_carries_its_second_order_part():
+    """Against an independent Monte Carlo of the exact image-to-base map (kinematics.probe): a
+    probe calibrated from a marker (its axis known to 2 % of the tolerances) whose zero offsets
+    dalpha, ds the marker cannot see stay at their tolerances. The mean-square error of the picked
+    point, its thinnest axis included, where the first-order term alone gives a quarter of it."""
+    from trusbot.kinematics.probe import probe_point
+    sd = ManufacturingTolerances().probe_sd() * np.where(np.isin(np.arange(9), [7, 8]), 1.0, 0.02)
+    probe_cov = np.diag(sd**2)
+    s = ErrorSources({"top": np.zeros((7, 7)), "bottom": np.zeros((7, 7)), "assembly": np.zeros((6, 6)),
+                      "probe": probe_cov}, {"top": 0.0, "bottom": 0.0})
+    uv, alpha, t = np.array([45.0, 52.0]), 0.1, 40.0
+    target = ImageTarget("sagittal", uv, alpha, t)
+    b = tip_error_budget(plan_from_image(uv, "sagittal", alpha, t, calibration=SERIAL).joints, s,
+                         calibration=SERIAL, image_target=target)
+    C = b.contributions["probe_manipulator"]
+    m, x0 = target.in_probe_frame(), SERIAL.probe.as_array()
+    x = x0 + np.random.default_rng(5).normal(0.0, 1.0, (200_000, 9)) * sd
+    d = probe_point(m, alpha, t, errors=x) - probe_point(m, alpha, t, errors=x0)
+    mse = d.T @ d / len(d)
+    w, V = np.linalg.eigh(mse)
+    np.testing.assert_allclose(np.diag(V.T @ C @ V), w, rtol=0.05)
+    first = np.diag(V.T @ (C - b.contributions["probe_manipulator"] + _first_order_probe(target, probe_cov)) @ V)
+    assert first[0] < 0.5 * w[0]  # the first-order term alone misses half the thinnest axis's variance
+
+
+
+def _first_order_probe(target, cov):
+    from trusbot.kinematics.probe import probe_point_jacobian
+    J = probe_point_jacobian(target.in_probe_frame(), target.probe_rotation_rad, target.probe_translation_mm,
+                             errors=SERIAL.probe)
+    return J @ cov @ J.T

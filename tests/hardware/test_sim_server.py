@@ -1,6 +1,8 @@
 """The simulator as one object: PLC + tracker stream of one twin, faults by API and schedule."""
 
 
+import re
+
 import numpy as np
 
 import pytest
@@ -20,8 +22,8 @@ OPTIONS = CollectOptions(settle_s=0.0, samples=2, retries=1, sample_timeout_s=0.
 
 
 @pytest.fixture
-def sim():
-    with SimServer(VirtualRobot(rng=9, scenario="ideal", clock=WallClock(speed=50.0)), rate_hz=100,
+def sim(plc_kind):
+    with SimServer(VirtualRobot(rng=9, scenario="ideal", clock=WallClock(speed=50.0)), rate_hz=100, plc=plc_kind,
                    watchdog_timeout_s=3.0) as s:
         yield s
 
@@ -56,13 +58,14 @@ def test_scheduled_drive_fault(sim):
     with AdsRobot(sim.ads_url) as robot:
         robot.home()
         sim.schedule(parse_injection("drive_fault@0.05:4"))
-        wait_until(lambda: "drive_fault" in sim.plc._pending, 3.0, "the drive fault armed")  # 0.05 s from now
+        wait_until(lambda: "drive_fault" in sim.plc.pending_faults(), 3.0, "the drive fault armed")  # 0.05 s from now
         q = robot.read_joints()
         q[2:4] += 2.0  # 2.5 s of twin time: 50 ms here
         with pytest.raises(HardwareFault, match=r"axis 4 \(theta_t2_rad\)"):
             robot.move_joints(q)
 
 
+@pytest.mark.parametrize("plc_kind", ["python"])  # the server parses them before any PLC
 @pytest.mark.parametrize("text, match", [("meltdown", "FAULT one of"), ("drive_fault:9", "axis 1..8"),
                                          ("out_of_view:nose", "a tool"), ("link_drop:x", "seconds")])
 def test_bad_injections(sim, text, match):
@@ -130,3 +133,26 @@ def test_a_fresh_collection_refuses_a_plc_whose_watchdog_is_stale(sim, tmp_path)
             pytest.raises(ConfigError, match="watchdog counter stood still.*--reset"):
         collect_stage(robot, tracker, "top", protocol, tmp_path / "top.csv", protocol_tag=tag, options=OPTIONS)
     np.testing.assert_array_equal(sim.robot.read_joints(), q)
+
+
+@pytest.mark.parametrize("text, match", [("encoder_nan:needle_insertion_mm", "needle_insertion_mm = nan"),
+                                         ("encoder_negative:8", "needle_insertion_mm = -1 mm"),
+                                         ("encoder_inf@0.01", "needle_insertion_mm = inf")])
+def test_encoder_injections_through_the_server(sim, text, match):
+    with AdsRobot(sim.ads_url, watchdog_timeout_s=3.0) as robot:
+        sim.schedule(parse_injection(text))
+        wait_until(lambda: robot.fault is not None, 3.0, "the driver saw the encoder")
+        assert re.search(match, robot.fault), robot.fault
+
+
+def test_an_hmi_stop_through_the_server_ends_the_first_move_after_homing(sim):
+    from trusbot.errors import MoveNotArrivedError
+    with AdsRobot(sim.ads_url, watchdog_timeout_s=3.0) as robot:
+        sim.schedule(parse_injection("hmi_stop:2"))
+        robot.home()
+        q = robot.read_joints()
+        q[2:4] += 0.2
+        robot.move_joints(q)  # the first move after homing arrives
+        q[2:4] += 3.0  # 3.75 s of twin time: 75 ms here
+        with pytest.raises(MoveNotArrivedError, match="STOP"):
+            robot.move_joints(q)  # the second is stopped half-way

@@ -15,7 +15,7 @@ import pytest
 pyigtl = pytest.importorskip("pyigtl")
 
 import trusbot.igtl.brp as brp  # noqa: E402
-from brp_harness import Rig, ready_to_target, status  # noqa: E402
+from brp_harness import Rig, moving, ready_to_target, status  # noqa: E402
 from test_brp_server import Nav, calibrated, to_image  # noqa: E402
 from trusbot.igtl import BRPController, BRPServer, Phase, Status  # noqa: E402
 from trusbot.twin import VirtualRobot, WallClock  # noqa: E402
@@ -62,6 +62,8 @@ def test_work_read_before_a_stop_is_not_carried_out():
     assert out[1].code == Status.NOT_READY and "pre-empted" in out[1].status_string
     rig.run(2.0)
     assert not rig.twin.is_moving() and rig.controller.phase is Phase.STOP
+    asked = rig.controller.handle(pyigtl.StringMessage("", device_name="CURRENT_STATUS"), epoch=read)
+    assert [m.device_name for m in asked] == ["STOP"]  # a query read before the STOP is answered
 
 
 class _HeldPlan:
@@ -84,10 +86,10 @@ def test_an_urgent_command_is_acknowledged_and_obeyed_while_a_target_is_planned(
     monkeypatch.setattr(brp, "plan", held)
     robot = VirtualRobot(scenario="ideal", rng=5, clock=WallClock(speed=400.0))
     controller = BRPController(robot)
+    held.release.set()  # the server's warm-up plans too
     with BRPServer(controller, port=0, tick_s=0.005) as server:
         nav = Nav(server.port)
         try:
-            held.release.set()
             calibrated(nav)
             held.release.clear()
             held.entered.clear()
@@ -125,11 +127,7 @@ def test_the_server_warms_the_planner_before_it_listens(monkeypatch):
 
 def test_the_urgent_path_stops_the_robot_before_it_takes_the_lock():
     """A poll (or an ADS request) holding the controller's lock does not delay the stop."""
-    rig = Rig(seed=33)
-    ready_to_target(rig)
-    rig.target([10.0, -8.0, -200.0])
-    rig.cmd("MOVE_TO_TARGET")
-    rig.run(1.0)
+    rig = moving(seed=33, run_s=1.0)
     assert rig.twin.is_moving()
     acks, done = [], threading.Event()
     with rig.controller.lock:  # the lock is busy elsewhere

@@ -10,6 +10,7 @@ from ..errors import TrusbotError
 from ..twin import SCENARIOS
 from ._common import (EXIT_OK, add_command, calibration_used, check_files, geometry, load_params,
                       number, port, seed)
+from ._files import input_file, output_folder
 
 
 def register(commands: argparse._SubParsersAction) -> None:
@@ -18,7 +19,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     s.add_argument("--host", default="127.0.0.1",
                    help="address to listen on (default 127.0.0.1: this machine only)")
     s.add_argument("--port", type=port, default=18944, help="TCP port (default 18944; 0: any free)")
-    s.add_argument("--params", metavar="CAL", help="calibration the robot plans with")
+    input_file(s, "--params", metavar="CAL", help="calibration the robot plans with")
     s.add_argument("--robot", default="twin", metavar="twin|ads://AMS_NET_ID:PORT@HOST[:TCP_PORT]",
                    help="the robot: the twin in process (default), or the TwinCAT PLC over ADS "
                         "(trusbot sim serves one; --scenario, --seed, --speed are the twin's)")
@@ -37,7 +38,7 @@ def register(commands: argparse._SubParsersAction) -> None:
     s.add_argument("--allow", action="append", metavar="HOST", default=None,
                    help="serve only this navigator address (repeat for more); required with a "
                         "--host beyond this machine")
-    s.add_argument("--record", metavar="DIR",
+    output_folder(s, "--record", metavar="DIR", holds=lambda: ("joint_log.json",),
                    help="write the session's joints to DIR/joint_log.json when the server stops "
                         "(play it back with: trusbot view --log DIR/joint_log.json --out FILE.gif)")
     s.add_argument("--allow-takeover", action="store_true",
@@ -74,7 +75,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     else:
         robot = VirtualRobot(robot_geometry, scenario=args.scenario, rng=args.seed,
                              clock=WallClock(speed=args.speed))
-    loaded = load_params(args.params, robot_geometry)
+    loaded = load_params(args.params, robot_geometry, args)
     calibration_used(loaded, ["stages.top", "stages.bottom", "assembly"], "serve (planning)")
     print(f"trusbot serve: plans with {loaded.source.describe()}", file=sys.stderr)
     if record is not None:

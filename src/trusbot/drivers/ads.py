@@ -197,6 +197,7 @@ class _Watch:
     bound_s: float
     sent: float
     acked: bool = False
+    still_before: bool = False  # no axis moved when it was sent: motion before its ACK is its own
     last_q: np.ndarray | None = None
     last_change: np.ndarray = field(default_factory=lambda: np.zeros(AXES))
 
@@ -420,6 +421,11 @@ class AdsRobot:
     def _after_reconnect(self) -> None:
         self._reconnect_delay = 0.1
         log.warning("link to the PLC at %s is back", self.address.full_url)
+        if self._estop_requested:  # an emergency stop asked while the link was down: obeyed now
+            try:
+                self._write("bEStop", True, self._pyads.PLCTYPE_BOOL)
+            except DriverError as exc:
+                log.error("could not set bEStop after reconnecting: %s", exc)
         if self._stop_when_back:
             self._stop_when_back = False
             self._send_stop("the link came back after a loss during a move", time.monotonic())
@@ -767,6 +773,24 @@ class AdsRobot:
                     raise err
                 if s.ack_id == cmd_id:
                     break
+                outcome = self._outcome
+                if watch is not None and outcome is not None and outcome[0] == cmd_id:
+                    # the monitor thread saw this command acknowledged and ended first
+                    self._outcome = (cmd_id, outcome[1], True)
+                    if outcome[1] is not None:
+                        raise outcome[1]
+                    return s
+                if watch is None and 0 < (s.ack_id - cmd_id) % 0x100000000 < 0x80000000:
+                    break  # taken, and a later command after it (another client's, a stop of a fault)
+                w = self._watch
+                if w is not None and w.cmd_id == cmd_id and w.still_before:
+                    moved = np.abs(s.joints - w.start) > 2 * self._resolution
+                    if moved.any():
+                        k = int(np.flatnonzero(moved)[0])
+                        raise self._fail(DriverTimeoutError(
+                            f"PLC did not acknowledge command {cmd_id} ({word.name}) (nAckId = {s.ack_id}), "
+                            f"but the axes move ({JOINT_NAMES[k]} {abs(s.joints[k] - w.start[k]):.4g} from where "
+                            "it stood): a stop was sent, nothing is assumed done"))
                 if time.monotonic() > deadline:
                     err = DriverTimeoutError(
                         f"PLC did not acknowledge command {cmd_id} ({word.name}) within "
@@ -812,7 +836,8 @@ class AdsRobot:
     def home(self, *, wait: bool = True) -> None:
         """Home all axes (the PLC retracts the needle first); see :class:`~trusbot.driver.RobotDriver`."""
         s = self._check_ready("homing")
-        watch = _Watch(0, Command.HOME, s.joints.copy(), None, self.bounds.homing_s(self._geometry), 0.0)
+        watch = _Watch(0, Command.HOME, s.joints.copy(), None, self.bounds.homing_s(self._geometry), 0.0,
+                       still_before=not s.moving and self._watch is None)
         self._command(Command.HOME, mask=(1 << AXES) - 1, watch=watch)
         if not wait:
             return
@@ -830,7 +855,8 @@ class AdsRobot:
                 raise InterlockError("move refused: the robot is not homed: call home() first "
                                      "(only a needle retraction may move before)")
         check_move(s.joints, target, self._geometry, self._resolution)
-        watch = _Watch(0, Command.MOVE, s.joints.copy(), target.copy(), self.bounds.move_s(s.joints, target), 0.0)
+        watch = _Watch(0, Command.MOVE, s.joints.copy(), target.copy(), self.bounds.move_s(s.joints, target), 0.0,
+                       still_before=not s.moving and self._watch is None)
         s = self._command(Command.MOVE, target=target, watch=watch)
         if wait:
             self.wait()
@@ -901,17 +927,29 @@ class AdsRobot:
             raise err
 
     def stop(self) -> None:
-        """Controlled stop where the axes are; a move being waited for raises MoveNotArrivedError."""
+        """Controlled stop where the axes are; a move being waited for raises MoveNotArrivedError.
+
+        With the link down it raises :class:`~trusbot.errors.DriverLinkError`, and the STOP is
+        sent as soon as the link is back.
+        """
         with self._lock:
             w = self._watch
-            self._command(Command.STOP)
+            try:
+                self._command(Command.STOP)
+            except DriverLinkError:
+                self._stop_when_back = True  # the request stands: STOP as soon as the link is back
+                raise
             if w is not None and self._watch is w:
                 self._end_watch(MoveNotArrivedError(
                     f"command {w.cmd_id} ({w.word.name}) was stopped by trusbot's stop(); the position is "
                     "not assumed reached", command_id=w.cmd_id, cause="stop()"), told=True)
 
     def emergency_stop(self) -> None:
-        """Set ``bEStop`` and confirm that the PLC latched it (DriverTimeoutError if not)."""
+        """Set ``bEStop`` and confirm that the PLC latched it (DriverTimeoutError if not).
+
+        With the link down it raises :class:`~trusbot.errors.DriverLinkError`, and the
+        request stands: ``bEStop`` is set as soon as the link is back.
+        """
         self._estop_requested = True
         self._write("bEStop", True, self._pyads.PLCTYPE_BOOL)
         with self._lock:
@@ -945,7 +983,7 @@ class AdsRobot:
         with self._lock:
             if self._conn is not None:
                 try:
-                    if self._fault is None and (self._watch is not None or self.status().moving):
+                    if self._watch is not None or self.status().moving:
                         self.stop()
                     # 0: trusbot has left cleanly; the PLC holds the axes, no watchdog fault
                     self._write("nWatchdogTrusbot", 0, self._pyads.PLCTYPE_UDINT)

@@ -76,8 +76,8 @@ Rules
   so that no poll or plan delays it), then the state follows. Planning a target holds
   no lock; a target planned while a STOP came in is not kept. STOP and MANUAL stop
   motion in every phase, EMERGENCY included (there the phase stays EMERGENCY).
-- **START_UP is the operator's reset**: from any phase but EMERGENCY it clears a
-  latched emergency stop or a fault (a link that came back included) and homes.
+- **START_UP is the operator's reset**: from any phase it resets the robot (a latched
+  emergency stop, a fault, a link that came back) and homes.
 - **Time.** The controller never makes time pass; it starts moves and homing
   without waiting and polls the driver in :meth:`BRPController.tick`; its time
   bounds count the ``dt_s`` of the ticks.
@@ -101,7 +101,7 @@ from ..errors import DriverError, HardwareFault, ReadingFault, TrusbotError, Unr
 from ..kinematics.robot import robot_fk
 from ..params import Calibration, RobotGeometry
 from ..params import JOINT_NAMES
-from ..planning import PLAN_CHECK_TOLERANCE_MM, Plan, plan
+from ..planning import PLAN_CHECK_TOLERANCE_MM, Plan
 from ..safety import check_reading, insert_holding, insertion_steps, needle_inserted
 from .messages import Status, status_message, string_message, transform_message
 
@@ -149,6 +149,8 @@ class Phase(str, Enum):
 P = Phase
 #: The commands that pre-empt everything (handled before queued work, in every phase).
 URGENT = (P.STOP, P.EMERGENCY)
+#: Messages that only ask (never pre-empted: they move nothing).
+_QUERIES = ("CURRENT_POSITION", "CURRENT_STATUS")
 _ALWAYS = {P.STOP, P.EMERGENCY, P.MANUAL}
 #: Allowed workphase transitions: from → to. STOP and EMERGENCY are allowed from
 #: everywhere; after an EMERGENCY only START_UP (reset and home) leads on (RETRACT_NEEDLE,
@@ -299,10 +301,10 @@ class BRPController:
     def warm_up(self) -> None:
         """Load what the first target needs (the tip-error budget's imports: seconds on a busy
         machine), so that no target waits for them; called by the server before it listens."""
-        from .. import uncertainty  # noqa: F401  (scipy.stats, ~0.7 s on an idle machine)
+        from ..uncertainty import plan_with_budget  # scipy.stats, ~0.7 s on an idle machine
         try:
-            p = plan(np.array([0.0, 0.0, -190.0]), geometry=self.geometry, calibration=self.calibration)
-            self._tip_error_95(p)
+            plan_with_budget(np.array([0.0, 0.0, -190.0]), geometry=self.geometry, calibration=self.calibration,
+                             joint_resolution=self.resolution)
         except TrusbotError:
             pass  # a geometry that cannot reach the nominal target: the imports are done anyway
 
@@ -411,6 +413,10 @@ class BRPController:
     def _fail(self, why: str) -> list:
         """A detected fault: stop motion first, then end the sequence with 18 naming the cause."""
         stopped = self._stop_first()
+        try:  # hear the driver's own account of the move's end (it is the same fault)
+            self.robot.wait(0.0)
+        except TrusbotError as exc:
+            log.info("the driver's account: %s", exc)
         label = self._label()
         self._cancel_motion()
         self._fault_reported = True
@@ -482,7 +488,9 @@ class BRPController:
                 with self.lock:
                     # a sequence begun here belongs to the epoch the message was read in, so a
                     # STOP that came in meanwhile (its stop sent, its lock not yet taken) ends it
-                    self._read_epoch = self._epoch if epoch is None or self.urgent(message) else epoch
+                    query = message.message_type == "STRING" and message.device_name in _QUERIES
+                    fresh = epoch is None or self.urgent(message) or query  # a query moves nothing
+                    self._read_epoch = self._epoch if fresh or epoch is None else epoch
                     if self._read_epoch != self._epoch:
                         out = self.preempted(message, "STOP or EMERGENCY")
                     else:
@@ -608,10 +616,11 @@ class BRPController:
         name = Phase.START_UP.value
         self._halt("START_UP")
         try:
-            if self.robot.estop_latched or self.robot.fault is not None:
-                log.info("START_UP: emergency stop and faults reset by the operator (%s)",
-                         self.robot.fault or "emergency stop")
-                self.robot.reset()
+            # the operator's reset: a latched stop, a fault, and what a fault may hide (a frozen
+            # encoder is seen only in motion), so that homing starts from a clean controller
+            fault = self.robot.fault
+            log.info("START_UP: reset%s, then homing", f" ({fault})" if fault else "")
+            self.robot.reset()
             self.robot.home(wait=False)
         except (TrusbotError, HardwareFault) as exc:
             log.warning("START_UP refused: %s", exc)
@@ -665,8 +674,10 @@ class BRPController:
         target_image = np.asarray(matrix, float)[:, 3]
         target = (np.linalg.inv(frame) @ target_image)[:3]
         try:
-            p = plan(target, geometry=self.geometry, calibration=self.calibration, current=current)
-            radius = self._tip_error_95(p)
+            from ..uncertainty import plan_with_budget  # the budget the CLI and the demo ask too
+            planned = plan_with_budget(target, geometry=self.geometry, calibration=self.calibration,
+                                       current=current, joint_resolution=self.resolution)
+            p, radius = planned.plan, float(planned.budget.radius_mm)
             tolerance = tip_tolerance_mm(p.joints, self.resolution, self.geometry, self.calibration)
         except UnreachableError as exc:
             with self.lock:
@@ -692,18 +703,6 @@ class BRPController:
         return [echo, status_message("TARGET", Status.OK, "TARGET"),
                 transform_message("REACHABLE_TARGET", reach),
                 string_message("TIP_ERROR_95_MM", f"{radius:.3f}")]
-
-    def _tip_error_95(self, p: Plan) -> float:
-        """Predicted 95 % tip-error radius of a plan, mm (trusbot.uncertainty).
-
-        From the calibration's parameter covariance and residual σ (MAP files carry them;
-        otherwise the tolerances are assumed, as ``trusbot plan`` says); the ``CLB_``
-        transform carries no fiducials, so the registration's own error is not included.
-        """
-        from ..uncertainty import sources_from_calibration, tip_error_budget
-        sources = sources_from_calibration(self.calibration)
-        return float(tip_error_budget(p.joints, sources, geometry=self.geometry,
-                                      calibration=self.calibration).radius_mm)
 
     def _start_move(self):
         name = Phase.MOVE_TO_TARGET.value
@@ -939,3 +938,4 @@ class BRPController:
             self.plan = None
             self.tip_tolerance_mm = None
             log.info("session ended (%s): phase UNDEFINED, registration and target cleared", reason)
+

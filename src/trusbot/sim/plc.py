@@ -34,7 +34,7 @@ import numpy as np
 
 from ..drivers.plc_interface import (AXES, FAULT_WATCHDOG_BIT, INTERFACE_VERSION, VARIABLES, Command,
                                      PlcError, name)
-from ..errors import ConfigError, EmergencyStopError, HardwareFault, InterlockError, JointLimitError
+from ..errors import ConfigError, EmergencyStopError, HardwareFault, InterlockError, JointLimitError, TrusbotError
 from ..params import JOINT_NAMES
 from ..twin.robot import VirtualRobot
 from .ads_server import AdsDevice, SymbolTable
@@ -173,6 +173,10 @@ class SimulatedPlc:
         if fault == "homing_switch":
             self.robot.break_switch(axis - 1)
             return
+        self._arm(fault, axis)
+
+    def _arm(self, fault: str, axis: int) -> None:
+        """Arm this program's own fault (``drive_fault``, ``plc_watchdog_stale``) on ``axis``."""
         with self._injected_lock:
             self._pending[fault] = {"axis": axis}
 
@@ -182,6 +186,11 @@ class SimulatedPlc:
             self._pending.clear()
         self.robot.repair_switches()
         self.injector.clear()
+
+    def pending_faults(self) -> set[str]:
+        """The injected faults of this PLC armed and not yet happened (``drive_fault``, ...)."""
+        with self._injected_lock:
+            return set(self._pending)
 
     def home_at_once(self) -> None:
         """Home the twin now, skipping the timed homing (a test or demo that starts homed)."""
@@ -220,6 +229,10 @@ class SimulatedPlc:
             pending = dict(self._pending)
         if "plc_watchdog_stale" not in pending:
             self._wd_plc = (self._wd_plc + 1) & 0xFFFFFFFF
+        if dt > 0.25 * self.watchdog_timeout_s:
+            # this task itself did not run (a loaded machine starved the simulator): trusbot's
+            # writes of that time wait in the device's queue; its silence is not trusbot's
+            self._wd_changed += dt
         # trusbot's watchdog: armed by its first change, checked while armed
         wd = t.get(name("nWatchdogTrusbot"))
         if wd != self._wd_last:
@@ -241,15 +254,18 @@ class SimulatedPlc:
         if self.robot.take_panel_stop() and self._running is not None:
             self._finish(PlcError.STOPPED, f"command {self._ack} stopped from the machine's panel "
                          "before it ended: axes stopped")
+        # motion: a twin on the manual clock follows the wall clock through this task. The time
+        # since the last cycle belongs to the commands that ran then, so it is spent before a new
+        # command starts (a starved cycle once carried a whole homing out within its first cycle,
+        # before a fault injected for half-way could strike)
+        if self.robot.clock.manual:
+            self.robot.advance(dt * self.time_scale)
         # a new command
         cmd_id = t.get(name("nCmdId"))
         if cmd_id != self._ack:
             self._ack = cmd_id
             t.set(name("nAckId"), cmd_id)
             self._start(now)
-        # motion: a twin on the manual clock follows the wall clock through this task
-        if self.robot.clock.manual:
-            self.robot.advance(dt * self.time_scale)
         if self._running is not None:
             self._advance(now, pending)
         self._publish()
@@ -312,14 +328,16 @@ class SimulatedPlc:
             return self._finish(PlcError.MECHANISM, str(exc))
         except InterlockError as exc:
             return self._finish(PlcError.INTERLOCK if homed else PlcError.NOT_HOMED, str(exc))
+        except TrusbotError as exc:  # any other refusal of the axes: refused, and the task goes on
+            return self._finish(PlcError.DRIVE_FAULT, f"the axes refused the move: {exc}")
         self._running = _Running(Command.MOVE, now, self._wall_s(duration), 0.5 * self._wall_s(duration))
         t.set(name("fExpectedDurationS"), self._running.expected_s)
         t.set(name("bBusy"), True)
 
     def _advance(self, now: float, pending: dict) -> None:
         r = self._running
-        if r is None:
-            return
+        if r is None or now <= r.started:  # a command ends a cycle after the one that started it, at
+            return                          # the earliest (on a busy machine the twin may finish it there)
         fault = pending.get("drive_fault")
         # a drive faults while its axes turn: half-way through a move or a homing that takes time
         if fault and r.fault_after_s > 0 and now - r.started >= r.fault_after_s:

@@ -7,7 +7,8 @@ protocol and its MAP calibration; fiducials (needle tip seen in the image) and
 the registration; then targets picked in the image, planned with the
 calibration and registration, driven on the twin. For each target the true tip
 is compared with where the target truly is, and with the budget
-(:func:`trusbot.uncertainty.tip_error_budget`) predicted before the move.
+(:func:`trusbot.uncertainty.plan_with_budget`, as the CLI and the BRP server ask) predicted before
+the move.
 
 A robot whose drawn lengths make a protocol pose jam at its true singular Δ is
 drawn again (counted in ``redrawn``): such a stage would be rejected at assembly.
@@ -30,20 +31,20 @@ from ..calibration.registration import register
 from ..calibration.two_step import calibration_from_results
 from ..errors import HardwareFault, UnreachableError
 from ..kinematics.probe import base_to_sagittal, probe_joints_for_target
+from ..kinematics.stage_fk import singularity_margin_rad
 from ..params import AssemblyErrors, Calibration, NeedleErrors, ProbeErrors, RobotGeometry, StageErrors
-from ..planning import plan, plan_from_image
 from ..randomness import RNGLike, as_generator, seed_from
-from ..uncertainty import (ImageTarget, mahalanobis2, robot_tip_covariance, sources_from_calibration,
-                           tip_error_budget)
+from ..uncertainty import (ErrorSources, ImageTarget, mahalanobis2, plan_with_budget, robot_tip_covariance,
+                           sources_from_calibration, workable_stage_prior)
 from .experiments import (MARKER_MOUNTING_SD_MM, run_assembly_protocol, run_needle_protocol,
                           run_probe_protocol, run_stage_protocol)
 from .imaging import TRUSImage, collect_fiducials, fiducial_joints, move_to_plan, turn_probe
 from ..protocols import (DEFAULT_MARKER_MM, assembly_protocol, needle_protocol, probe_protocol,
                          single_stage_protocol)
-from .robot import VirtualRobot
+from .robot import DriveConfig, VirtualRobot
 
 __all__ = ["CoverageResult", "draw_truth", "coverage_trial", "coverage_study", "calibrate_needle_on_twin",
-           "calibrate_probe_on_twin", "sagittal_target"]
+           "calibrate_probe_on_twin", "sagittal_target", "uncalibrated_trial", "uncalibrated_study"]
 
 
 @dataclass
@@ -161,7 +162,7 @@ def calibrate_probe_on_twin(robot: VirtualRobot, calibration: Calibration, marke
 def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int = 10,
                    geometry: RobotGeometry = RobotGeometry(), image_sigma_mm: float = 0.3,
                    stage_protocol=None, max_redraws: int = 20, serial_errors: bool = True,
-                   serial_calibration: bool = True, targets: Literal["image", "sagittal"] = "image",
+                   serial_calibration: bool = True, targets: Literal["image", "sagittal", "base"] = "image",
                    joint_registration: bool = True, serial_in_budget: bool = True):
     """One twin robot through the whole chain; returns per-target arrays and registration figures.
 
@@ -176,10 +177,11 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
         for ``targets="sagittal"``, the probe (:func:`calibrate_probe_on_twin`, a marker mounted
         off its nominal place by ``MARKER_MOUNTING_SD_MM``); without, they stay uncalibrated and
         the budget takes their tolerances.
-    targets : {"image", "sagittal"}
+    targets : {"image", "sagittal", "base"}
         Where the targets are picked: in the registered 3-D image (fiducials, registration),
         or in the probe's sagittal plane at probe joints that show them (the probe's
-        calibration maps them; no registration).
+        calibration maps them; no registration), or given in the base frame (the robot's own
+        error alone, as ``trusbot plan --target``).
     joint_registration : bool
         Give the budget the fiducials' joints (needle-tip fiducials share the robot's
         parameter error, :mod:`trusbot.uncertainty`); False treats the two as independent.
@@ -248,10 +250,16 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
                 # the lesion as the image shows it (picked exactly: its error is the registration's)
                 image_point = (np.linalg.inv(image.true_base_from_image) @ np.append(true_target, 1.0))[:3]
                 lesion = image.true_base(image_point)
-                target = reg.to_base(image_point)
-                p = plan(target, geometry=geometry, calibration=cal, current=robot.read_joints())
-                budget = tip_error_budget(p.joints, sources, geometry=geometry, calibration=cal,
-                                          target_mm=target)
+                planned = plan_with_budget(image_mm=image_point, registration=reg, geometry=geometry,
+                                           calibration=cal, current=robot.read_joints(),
+                                           joint_resolution=robot.resolution, sources=sources)
+                p, budget = planned.plan, planned.budget
+            elif targets == "base":  # given in the base frame: no image, no registration
+                lesion = true_target
+                planned = plan_with_budget(true_target, geometry=geometry, calibration=cal,
+                                           current=robot.read_joints(), joint_resolution=robot.resolution,
+                                           sources=sources)
+                p, budget = planned.plan, planned.budget
             else:
                 lesion, p, budget = sagittal_target(robot, true_target, cal, sources, geometry)
         except UnreachableError:
@@ -268,7 +276,7 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
             "redrawn": redrawn, "unreachable": unreachable}
 
 
-def sagittal_target(robot: VirtualRobot, near_mm: np.ndarray, cal: Calibration, sources,
+def sagittal_target(robot: VirtualRobot, near_mm: np.ndarray, cal: Calibration, sources: ErrorSources | None,
                     geometry: RobotGeometry = RobotGeometry()):
     """A lesion seen in the sagittal image, planned from its image point: (lesion, plan, budget).
 
@@ -280,20 +288,99 @@ def sagittal_target(robot: VirtualRobot, near_mm: np.ndarray, cal: Calibration, 
     uv = base_to_sagittal(near_mm, read[0], read[1], geometry.probe)
     picked = ImageTarget("sagittal", uv, float(read[0]), float(read[1]))
     lesion = robot.true_probe_point(picked.in_probe_frame(geometry.probe))
-    p = plan_from_image(uv, "sagittal", picked.probe_rotation_rad, picked.probe_translation_mm,
-                        geometry=geometry, calibration=cal, current=read)
-    budget = tip_error_budget(p.joints, sources, geometry=geometry, calibration=cal,
-                              target_mm=p.target_mm, image_target=picked)
+    planned = plan_with_budget(image_target=picked, geometry=geometry, calibration=cal, current=read,
+                               joint_resolution=robot.resolution, sources=sources)
+    p, budget = planned.plan, planned.budget
     return lesion, p, budget
 
 
 def coverage_study(seeds, **kwargs) -> CoverageResult:
     """:func:`coverage_trial` over several seeds (its ``rng``, one trial each), pooled."""
-    trials = [coverage_trial(int(s), **kwargs) for s in seeds]
+    return _pooled([coverage_trial(int(s), **kwargs) for s in seeds])
+
+
+def _pooled(trials: list[dict]) -> CoverageResult:
+    """The trials' per-target arrays end to end, each target tagged with its trial."""
     return CoverageResult(
         mahalanobis2=np.concatenate([t["mahalanobis2"] for t in trials]),
         radius_95_mm=np.concatenate([t["radius_95_mm"] for t in trials]),
         error_mm=np.concatenate([t["error_mm"] for t in trials]),
         robot=np.concatenate([np.full(t["error_mm"].size, i) for i, t in enumerate(trials)]),
-        fre_mm=[t["fre_mm"] for t in trials], tre_mm=[t["tre_mm"] for t in trials],
+        fre_mm=[t.get("fre_mm", math.nan) for t in trials], tre_mm=[t.get("tre_mm", math.nan) for t in trials],
         redrawn=sum(t["redrawn"] for t in trials), unreachable=sum(t["unreachable"] for t in trials))
+
+
+def uncalibrated_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int = 10,
+                       geometry: RobotGeometry = RobotGeometry(), truth: Calibration | None = None,
+                       max_redraws: int = 20, workable_prior: bool = False) -> dict:
+    """One twin robot planned with the design model (no calibration): is the budget of an
+    uncalibrated plan (the manufacturing tolerances as every part's uncertainty) honest?
+
+    ``truth`` fixes the robot (default: drawn from the tolerances, positioner and serial parts,
+    as :func:`coverage_trial` draws them); targets in the base frame (no registration). A drawn
+    robot that cannot be commissioned (a stage's true singular Δ inside its Δ range) is drawn
+    again, as the protocols of :func:`coverage_trial` find it. ``workable_prior`` gives the
+    budget the tolerances of a stage that moves through its Δ range
+    (:func:`~trusbot.uncertainty.workable_stage_prior`) instead of the plain ones (`trusbot plan`'s).
+
+    Returns
+    -------
+    dict
+        ``mahalanobis2``, ``radius_95_mm``, ``error_mm`` (arrays (k,)), ``redrawn``, ``unreachable``.
+    """
+    seed = seed_from(rng)
+    draws = np.random.default_rng([seed, 4242])
+    serial_draws = np.random.default_rng([seed, 4243])
+    nominal = Calibration()
+    targets = _targets(np.random.default_rng([seed, 4244]), n_targets)
+    sources = None
+    if workable_prior:
+        plain = sources_from_calibration(nominal, joint_resolution=DriveConfig().resolution())
+        sd = ManufacturingTolerances().stage_sd()
+        workable = {name: workable_stage_prior(geometry.stage(name), sd)[0] for name in ("top", "bottom")}
+        sources = dataclasses.replace(plain, parameter_covariance={**plain.parameter_covariance, **workable})
+    for redrawn in range(max_redraws + 1):
+        robot = VirtualRobot(geometry, truth=truth if truth is not None else draw_truth(draws, serial_rng=serial_draws),
+                             scenario=scenario, rng=seed)
+        if truth is None and not _commissionable(robot.truth, geometry):
+            continue
+        m2, radius, err = [], [], []
+        unreachable = 0
+        try:
+            robot.home()
+            for target in targets:
+                try:
+                    planned = plan_with_budget(target, geometry=geometry, calibration=nominal,
+                                               current=robot.read_joints(), joint_resolution=robot.resolution,
+                                               sources=sources)
+                except UnreachableError:
+                    unreachable += 1
+                    continue
+                move_to_plan(robot, planned.plan.joints)
+                e = robot.true_needle_tip() - target
+                m2.append(float(mahalanobis2(e, planned.budget.covariance_mm2)))
+                radius.append(float(planned.budget.radius_mm))
+                err.append(float(np.linalg.norm(e)))
+        except HardwareFault:
+            if truth is not None:
+                raise
+            continue
+        return {"mahalanobis2": np.array(m2), "radius_95_mm": np.array(radius), "error_mm": np.array(err),
+                "redrawn": redrawn, "unreachable": unreachable}
+    raise RuntimeError(f"no workable robot in {max_redraws + 1} draws (seed {seed})")  # pragma: no cover
+
+
+def _commissionable(truth: Calibration, geometry: RobotGeometry) -> bool:
+    """Whether both stages of a robot move through their whole Δ range (true singular Δ beyond
+    it): one that jams inside it fails commissioning, as :func:`coverage_trial`'s protocols find."""
+    for name in ("top", "bottom"):
+        g = geometry.stage(name)
+        q = np.array([0.0, g.delta_limits_rad[1]])
+        if float(singularity_margin_rad(q, g, truth.stage(name))) <= 0.0:
+            return False
+    return True
+
+
+def uncalibrated_study(seeds, **kwargs) -> CoverageResult:
+    """:func:`uncalibrated_trial` over several seeds, pooled (no registration: FRE/TRE NaN)."""
+    return _pooled([uncalibrated_trial(int(s), **kwargs) for s in seeds])
