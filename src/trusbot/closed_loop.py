@@ -49,7 +49,7 @@ from .kinematics.needle import needle_frame
 from .kinematics.robot import robot_fk
 from .params import Calibration
 from .planning import Plan, plan
-from .safety import check_move, insert_holding
+from .safety import check_move, insert_holding, retracted
 
 __all__ = ["ClosedLoopOptions", "Frames", "LoopStep", "ClosedLoopResult", "closed_loop_insertion", "TipFilter",
            "encoder_update",
@@ -260,7 +260,7 @@ def closed_loop_insertion(driver: RobotDriver, scanner: Frames, target_mm: np.nd
         # the probe: the sagittal plane on the needle (the plan's), the transverse short of the target
         start = p.joints.copy()
         start[1] = float(np.clip(start[1] - options.transverse_lead_mm, *probe.translation_limits_mm))
-        start[7] = 0.0
+        start = retracted(start)
         _recorded(execute_insertion, driver, start, result, geometry, resolution)
         d = p.direction
         m1, m2 = needle_frame(d)
@@ -313,9 +313,9 @@ def closed_loop_insertion(driver: RobotDriver, scanner: Frames, target_mm: np.nd
                     q = driver.read_joints()
                     q[6] = angle
                     move("turn bevel", q)
-                q = driver.read_joints()
-                q[7] = min(q[7] + length, geometry.needle.insertion_limits_mm[1])
-                move("insert step", insert_holding(driver.read_joints(), q))
+                now = driver.read_joints()
+                deeper = np.concatenate([now[:7], [min(now[7] + length, geometry.needle.insertion_limits_mm[1])]])
+                move("insert step", insert_holding(now, deeper))
                 b = math.cos(angle) * m1 + math.sin(angle) * m2
                 k = options.curvature_per_mm
                 dx = heading * length + b * 0.5 * k * length * length
