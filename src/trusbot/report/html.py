@@ -16,6 +16,7 @@ from .chain_html import chain_section
 from .compliance_html import compliance_section
 from .numbers import fixed, significant
 from .serial_html import serial_section
+from .tissue_html import tissue_section
 
 __all__ = ["render_report"]
 
@@ -126,6 +127,7 @@ def render_report(r: dict, out_dir: Path) -> str:
                                                "stage's workspace on the paper-load twin: measured (what "
                                                "the compliance fit's rigid part leaves) and modelled")
                                     if r.get("compliance") else None))
+    parts.append(tissue_section(r, out_dir))
     parts.append(_files(r))
     parts.append("</body></html>")
     return _scrolling_tables("\n".join(parts))
