@@ -6,15 +6,16 @@ import argparse
 import math
 
 from ..errors import TrusbotError
-from ._common import EXIT_OK, add_command, print_json
+from ._common import EXIT_OK, add_command, number, print_json
+from ._files import input_file
 
 
 def register(commands: argparse._SubParsersAction) -> None:
     s = add_command(commands, "detect-needle", _cmd_detect,
                     help="find the needle's shaft and tip in a sagittal TRUS frame (PNG or NRRD)")
-    s.add_argument("image", metavar="IMAGE", help="a grey frame: rows depth, columns along the probe axis")
-    s.add_argument("--pixel-mm", type=float, default=None,
-                   help="pixel size (mm; default: the file's own, from a trusbot PNG or an NRRD)")
+    input_file(s, "image", metavar="IMAGE", help="a grey frame: rows depth, columns along the probe axis")
+    s.add_argument("--pixel-mm", type=number(0, 10, low_open=True), default=None,
+                   help="pixel size (mm, in (0, 10]; default: the file's own, from a trusbot PNG or an NRRD)")
     s.add_argument("--insertion-direction", choices=("right", "left"), default="right",
                    help="the needle advances towards increasing (right, default) or decreasing column")
     s.add_argument("--json", action="store_true", help="print JSON instead of a summary")
@@ -24,8 +25,6 @@ def _cmd_detect(args: argparse.Namespace) -> int:
     from ..imaging.detect import detect_needle
     from ..imaging.files import read_image
 
-    if args.pixel_mm is not None and not (math.isfinite(args.pixel_mm) and args.pixel_mm > 0):
-        raise TrusbotError(f"--pixel-mm {args.pixel_mm} must be a positive finite size in mm")
     frame, pixel = read_image(args.image, args.pixel_mm)
     result = detect_needle(frame, pixel, args.insertion_direction)
     if args.json:
