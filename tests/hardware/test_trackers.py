@@ -11,7 +11,8 @@ pytest.importorskip("pyigtl")
 from trusbot.errors import ConfigError, DataFileError, TrackerError
 from trusbot.sim.tracker_stream import TrackerStream
 from trusbot.cli._robots import open_tracker
-from trusbot.trackers.igtl import IgtlTracker, parse_igtl_url, read_registration
+from trusbot.params import STAGE_JOINTS
+from trusbot.trackers.igtl import IgtlTracker, SenderClock, parse_igtl_url, read_registration
 from trusbot.sim.twin_tracker import TwinTracker, true_tool_points
 from trusbot.twin.robot import VirtualRobot
 from trusbot.twin.tracker import OpticalTracker
@@ -53,6 +54,45 @@ def test_samples_are_fresh_not_old_messages(robot):
         start = time.monotonic()
         t.sample("top", 3)
         assert time.monotonic() - start > 2 / 50 * 0.9
+
+
+def test_a_frame_taken_before_the_call_but_read_after_it_is_not_fresh(robot):
+    """Frames reach the client 0.3 s after they were taken (a tracker's pipeline, or our reader
+    behind under load): the samples asked for right after a move are of the new pose. Before: every
+    reading *read* after the call was fresh, and all three were of the pose before the move."""
+    import threading
+    lock = threading.Lock()
+    base = np.linalg.inv(robot.tracker.tracker_from_base)
+    with TrackerStream(robot, lock=lock, rate_hz=100, latency_s=0.3) as stream, \
+            IgtlTracker(stream.url, base_from_tracker=base) as t:
+        t.sample("top", 1, timeout_s=3)  # the stream runs
+        before = true_tool_points(robot)["top"]
+        q = robot.read_joints()
+        q[list(STAGE_JOINTS["top"])] += 0.2  # both discs: the stage end turns about its centre
+        with lock:
+            robot.move_joints(q)
+        after = true_tool_points(robot)["top"]
+        assert np.linalg.norm(after - before) > 1.0  # mm
+        x = t.sample("top", 3, timeout_s=3)
+        assert np.all(np.linalg.norm(x - after, axis=1) < 0.1), (x, after, before)
+
+
+def test_the_sender_clock_removes_the_varying_delay_of_an_unsynchronised_clock():
+    """The sender's clock 1000 s ahead, delays of 1-50 ms: a message our reader was 0.2 s late to
+    counts from when it was taken (+ the smallest delay), not from when it was read."""
+    clock = SenderClock(synchronised=False, window_s=10.0)
+    rng = np.random.default_rng(0)
+    for k in range(100):
+        taken = 0.01 * k
+        clock.acquired(taken + 1000.0, taken + rng.uniform(0.001, 0.05))
+    clock.acquired(1001.0 + 0.0005, 1.0005 + 0.001)  # the smallest delay: 1 ms
+    assert clock.acquired(1001.5, 1.5 + 0.2) == pytest.approx(1.5 + 0.001, abs=1e-9)
+    assert clock.acquired(0.0, 2.0) == 2.0  # no timestamp: its arrival
+    later = clock.acquired(1013.0, 13.0 + 0.02)  # the 1-ms message left the 10-s window
+    assert later == pytest.approx(13.0 + 0.02, abs=1e-9)
+    synced = SenderClock(synchronised=True)
+    assert synced.acquired(1001.5, 1.7, wall_minus_monotonic_s=1000.0) == pytest.approx(1.5)
+    assert synced.acquired(1002.0, 1.7, wall_minus_monotonic_s=1000.0) == 1.7  # never after arrival
 
 
 @pytest.mark.parametrize("invalid, why", [(False, "no new message"), (True, "flagged invalid")])

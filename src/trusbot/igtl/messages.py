@@ -153,6 +153,9 @@ def read_message(sock: socket.socket, *, body_timeout_s: float = MESSAGE_GRACE_S
                  min_bytes_per_s: float = MIN_BYTES_PER_S, max_body: int = MAX_BODY_BYTES) -> MessageBase:
     """Read, check and parse one message from ``sock``.
 
+    The message's ``timestamp`` is the header's (the sender's clock, s since 1970: when the
+    data was generated, 0 when the sender does not say), not the time it was read.
+
     Waiting for a message has no limit; once its first byte has arrived, the
     header must follow within ``body_timeout_s`` and the body within a further
     ``body_size / min_bytes_per_s`` seconds (see :data:`MIN_BYTES_PER_S`).
@@ -172,7 +175,7 @@ def read_message(sock: socket.socket, *, body_timeout_s: float = MESSAGE_GRACE_S
     first = _recv_exact(sock, 1, deadline=None)
     deadline = time.monotonic() + body_timeout_s
     raw = first + _recv_exact(sock, HEADER_SIZE - 1, deadline=deadline, what="header bytes")
-    version, mtype, device, _, _, size, crc = _HEADER.unpack(raw)
+    version, mtype, device, stamp_s, stamp_frac, size, crc = _HEADER.unpack(raw)
     if size > max_body:
         raise FramingError(f"oversized message: a body of {size} bytes exceeds the {max_body}-byte limit")
     body = _recv_exact(sock, size, deadline=deadline + size / min_bytes_per_s, what="body bytes")
@@ -189,7 +192,8 @@ def read_message(sock: socket.socket, *, body_timeout_s: float = MESSAGE_GRACE_S
         raise MessageError(f"{header.type} '{header.device}': body of {size} bytes, expected {expected}")
     try:
         message.unpack({"header_version": version, "message_type": header.type,
-                        "device_name": header.device, "timestamp": time.time(), "body_size": size}, body)
+                        "device_name": header.device, "timestamp": stamp_s + stamp_frac / 2.0**32,
+                        "body_size": size}, body)
     except Exception as exc:  # pyigtl raises anything on bad content
         raise MessageError(f"{header.type} '{header.device}': malformed content ({exc})") from None
     if header.type == "TRANSFORM" and not np.all(np.isfinite(message.matrix)):

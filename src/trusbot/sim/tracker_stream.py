@@ -6,14 +6,19 @@ times a second, one TRANSFORM per tool (``TopStageToTracker`` ...; see
 position in the tracker frame (the twin tracker's noisy reading, ``tracker_from_base``
 applied), mm. A hidden tool (:meth:`TrackerStream.hide`, the marker out of view) is
 not sent, or, with ``flag_invalid``, sent as PLUS does for a missing tool: header v2
-with metadata ``<device>TransformStatus = INVALID``.
+with metadata ``<device>TransformStatus = INVALID``. Each message carries the time its
+frame was taken (header timestamp, s since 1970); with ``latency_s`` a frame is sent that
+long after it was taken, as a real tracker's pipeline and network delay it.
 """
 
 from __future__ import annotations
 
+import math
 import select
 import socket
 import threading
+import time
+from collections import deque
 from contextlib import nullcontext
 
 import numpy as np
@@ -42,12 +47,17 @@ class TrackerStream:
         Messages per tool and second.
     devices : dict, optional
         Device name per tool role.
+    latency_s : float
+        Delay between taking a frame and sending it, s (0: at once).
     """
 
     def __init__(self, robot: VirtualRobot, *, lock=None, port: int = 0, rate_hz: float = 50.0,
-                 devices: dict[str, str] | None = None) -> None:
+                 devices: dict[str, str] | None = None, latency_s: float = 0.0) -> None:
         if not 0 < rate_hz <= 1000:
             raise ConfigError(f"rate_hz = {rate_hz} must lie in (0, 1000]")
+        if not (math.isfinite(latency_s) and 0 <= latency_s <= 10):
+            raise ConfigError(f"latency_s = {latency_s} must lie in [0, 10] s")
+        self.latency_s = float(latency_s)
         self.robot = robot
         self.lock = lock if lock is not None else nullcontext()
         self.rate_hz = float(rate_hz)
@@ -121,11 +131,12 @@ class TrackerStream:
             roles = [r for r in self.devices if not (r in self.hidden and not self.hidden[r])]
             measured = (self.robot.tracker.measure(np.stack([points[r] for r in roles])) if roles
                         else np.empty((0, 3)))
+            taken = time.time()  # the header's timestamp: when the frame was taken
         out = b""
         for role, p in zip(roles, measured):
             T = np.eye(4)
             T[:3, 3] = p
-            m = pyigtl.TransformMessage(T, device_name=self.devices[role])
+            m = pyigtl.TransformMessage(T, timestamp=taken, device_name=self.devices[role])
             if self.hidden.get(role):
                 m.header_version = 2
                 m.metadata = {f"{self.devices[role]}TransformStatus": "INVALID"}
@@ -134,14 +145,20 @@ class TrackerStream:
 
     def _send_loop(self) -> None:
         period = 1.0 / self.rate_hz
+        queue: deque[tuple[float, bytes]] = deque()  # (when to send, frame), taken in order
         while not self._stop.wait(period):
             if not self._clients:
+                queue.clear()
                 continue
-            data = self._frame()
-            for c in list(self._clients):
-                try:
-                    c.sendall(data)
-                    self.sent += 1
-                except OSError:  # the client left or stopped reading
-                    self._clients.remove(c)
-                    c.close()
+            queue.append((time.monotonic() + self.latency_s, self._frame()))
+            while queue and queue[0][0] <= time.monotonic():
+                self._send(queue.popleft()[1])
+
+    def _send(self, data: bytes) -> None:
+        for c in list(self._clients):
+            try:
+                c.sendall(data)
+                self.sent += 1
+            except OSError:  # the client left or stopped reading
+                self._clients.remove(c)
+                c.close()

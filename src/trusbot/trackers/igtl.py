@@ -8,6 +8,15 @@ reading is the translation of the device's transform, in the tracker's frame,
 mapped into the robot's frame by ``base_from_tracker`` (a 4×4 rigid registration
 in mm, :func:`read_registration`).
 
+A reading is *fresh* when it was *acquired* after :meth:`IgtlTracker.sample` was
+called, not merely read after it: a tracker's frames reach us late (its pipeline, the
+network, our reader thread behind under load), so a frame taken while the robot was
+still moving can arrive after the move has ended. The acquisition time is the message
+header's timestamp (:class:`SenderClock`): on a stream from this machine (loopback) the
+sender's clock is ours and the timestamp is taken as it is; from another machine it is
+put on our clock by the smallest delay seen lately (``clock_synchronised=True`` when the
+two clocks are synchronised). A message without a timestamp counts from its arrival.
+
 A reading is *stale* — never returned — when no new message of the device arrives
 in time (the tool is out of view and the server stopped sending it), or when the
 message is flagged invalid (header v2 metadata ``...Status`` other than ``OK``,
@@ -16,10 +25,12 @@ as PLUS sends for a missing tool).
 
 from __future__ import annotations
 
+import math
 import re
 import socket
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -27,11 +38,62 @@ import numpy as np
 from ..errors import ConfigError, DataFileError, TrackerError
 from ..igtl.messages import FramingError, MessageError, read_message
 
-__all__ = ["IgtlTracker", "DEFAULT_DEVICES", "parse_igtl_url", "read_registration"]
+__all__ = ["IgtlTracker", "DEFAULT_DEVICES", "parse_igtl_url", "read_registration", "SenderClock",
+           "CLOCK_WINDOW_S"]
 
 #: Device names of the tool roles, PLUS-style (``<Tool>ToTracker``); ``trusbot sim`` sends these.
 DEFAULT_DEVICES = {"top": "TopStageToTracker", "bottom": "BottomStageToTracker",
                    "ins": "NeedleBaseToTracker", "tip": "NeedleTipToTracker"}
+
+
+#: How far back the smallest delay of the sender's clock is looked for, s: long enough to hold
+#: messages that were not delayed (our reader behind under load for a while), short enough
+#: that two clocks drifting apart (1e-4 s/s) move by no more than a millisecond.
+CLOCK_WINDOW_S = 10.0
+
+
+class SenderClock:
+    """When a message's data was acquired, on our monotonic clock, from its header timestamp.
+
+    ``synchronised``: the sender's clock is our wall clock (the same machine, or both
+    synchronised), and the timestamp is that time. Otherwise ``arrival − stamp`` is, for each
+    message, the offset of the two clocks plus that message's delay (≥ 0); its minimum over
+    the last ``window_s`` seconds is the offset plus the smallest delay, so ``stamp + minimum``
+    lies at or after the true acquisition, by that smallest delay: the varying part of the
+    delay (the network, our reader behind under load) is removed, a constant pipeline delay
+    cannot be told from the offset and stays. Never later than the arrival.
+
+    Parameters
+    ----------
+    synchronised : bool
+        The sender stamps with our wall clock (``time.time``).
+    window_s : float
+        Sliding window of the minimum delay, s.
+    """
+
+    def __init__(self, *, synchronised: bool, window_s: float = CLOCK_WINDOW_S) -> None:
+        self.synchronised = bool(synchronised)
+        self.window_s = float(window_s)
+        self._low: deque[tuple[float, float]] = deque()  # (arrival, offset), offsets increasing
+
+    def acquired(self, stamp_s: float, arrival_s: float, *, wall_minus_monotonic_s: float | None = None) -> float:
+        """When a message stamped ``stamp_s`` (sender, s since 1970) and read at ``arrival_s`` (our
+        ``time.monotonic``, s) was acquired, on our monotonic clock, s; its arrival when it carries
+        no timestamp (0 or not finite). ``wall_minus_monotonic_s``: ``time.time() −
+        time.monotonic()`` (default: now)."""
+        if not (math.isfinite(stamp_s) and stamp_s > 0):
+            return arrival_s
+        if self.synchronised:
+            shift = time.time() - time.monotonic() if wall_minus_monotonic_s is None else wall_minus_monotonic_s
+            return min(stamp_s - shift, arrival_s)
+        offset = arrival_s - stamp_s
+        low = self._low
+        while low and low[-1][1] >= offset:  # a smaller delay makes the larger ones before it moot
+            low.pop()
+        low.append((arrival_s, offset))
+        while low[0][0] < arrival_s - self.window_s:
+            low.popleft()
+        return min(stamp_s + low[0][1], arrival_s)
 
 
 def parse_igtl_url(url: str) -> tuple[str, int]:
@@ -96,10 +158,14 @@ class IgtlTracker:
     base_from_tracker : ndarray, shape (4, 4), optional
         Registration of the tracker frame into the robot's frame, mm (default identity).
     connect_timeout_s : float
+    clock_synchronised : bool, optional
+        The sender's timestamps are on our wall clock (default: when the stream comes from this
+        machine, a loopback address); see :class:`SenderClock`.
     """
 
     def __init__(self, url: str, *, devices: dict[str, str] | None = None,
-                 base_from_tracker: np.ndarray | None = None, connect_timeout_s: float = 3.0) -> None:
+                 base_from_tracker: np.ndarray | None = None, connect_timeout_s: float = 3.0,
+                 clock_synchronised: bool | None = None) -> None:
         self.url = url
         host, port = parse_igtl_url(url)
         self.devices = dict(DEFAULT_DEVICES if devices is None else devices)
@@ -113,6 +179,9 @@ class IgtlTracker:
         self._cond = threading.Condition()
         self._readings: dict[str, list[tuple[float, np.ndarray]]] = {r: [] for r in self.devices}
         self._invalid: dict[str, float] = {}
+        if clock_synchronised is None:
+            clock_synchronised = host == "localhost" or host.startswith("127.") or host == "::1"
+        self._clock = SenderClock(synchronised=clock_synchronised)
         self._lost: str | None = None
         self._closed = threading.Event()
         self.dropped = 0
@@ -137,13 +206,13 @@ class IgtlTracker:
             if role is None:
                 continue
             point = self._point(message)
-            now = time.monotonic()
+            acquired = self._clock.acquired(float(getattr(message, "timestamp", 0.0) or 0.0), time.monotonic())
             with self._cond:
                 if point is None:
-                    self._invalid[role] = now
+                    self._invalid[role] = acquired
                 else:
                     buf = self._readings[role]
-                    buf.append((now, point))
+                    buf.append((acquired, point))
                     del buf[:-1000]
                 self._cond.notify_all()
 
@@ -162,6 +231,14 @@ class IgtlTracker:
         return T[:3, :3] @ p + T[:3, 3]
 
     def sample(self, tool: str, n: int, *, timeout_s: float = 1.0) -> np.ndarray:
+        """``n`` readings of ``tool`` acquired after this call (see the module's notes), mm (n, 3).
+
+        Raises
+        ------
+        TrackerError
+            Fewer than ``n`` fresh readings within ``timeout_s`` (the tool out of view, or
+            flagged invalid), or the stream lost.
+        """
         if tool not in self.devices:
             raise ConfigError(f"no device name for tool {tool!r}: the tracker knows "
                               f"{', '.join(f'{r}={d}' for r, d in self.devices.items())}")
