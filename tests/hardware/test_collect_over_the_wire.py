@@ -102,9 +102,11 @@ def test_killed_collection_resumes_and_calibrates_as_in_process(sim, poses, tmp_
     assert a.average_error_mm < 0.03 and b.average_error_mm < 0.03
     assert abs(a.average_error_mm - b.average_error_mm) < 0.01
     truth = twin.true_calibration.top
-    for result in (a, b):  # both find the twin's true errors, within their standard deviations
-        for k, v in result.parameters.as_dict().items():
-            assert abs(v - getattr(truth, k)) < 4 * result.std[k] + 1e-4, (result, k)
+    for what, result in (("wire", a), ("in-process", b)):  # both find the twin's true errors, within
+        for k, v in result.parameters.as_dict().items():  # their standard deviations
+            err = v - getattr(truth, k)
+            assert abs(err) < 4 * result.std[k] + 1e-4, (f"{what} {k}: error {err:.3g}, sd {result.std[k]:.3g}, "
+                                                           f"{taken} poses before the kill", result)
     assert a.initial_error_mm > 10 * a.average_error_mm  # there were errors to find
 
 
