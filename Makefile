@@ -12,7 +12,7 @@ STAMP  := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test,slicer,hardware,plc,dev,fast]'
+	$(BIN)/python -m pip install --quiet -e '.[test,slicer,hardware,plc,dev,fast,imaging]'
 	# compile the optional numba fitness kernel once into its on-disk cache (no-op without numba)
 	$(BIN)/python -c "from trusbot.calibration.stage_fitness_kernel import compiled_kernel; compiled_kernel()"
 	# parse the PLC program once into its on-disk cache (blark's Earley parser: ~16 s for plc/)
@@ -49,6 +49,7 @@ bench: $(STAMP)
 	$(BIN)/python bench/pso_peers.py --seeds 20
 	$(BIN)/python bench/methods.py --robots 50 --part methods
 	$(BIN)/python bench/uncertainty.py --robots 150
+	$(BIN)/python bench/compliance.py --sets 100 --sets-for paper=25 paper-load=25 load-other=25
 
 clean:
 	rm -rf $(VENV) trusbot-demo

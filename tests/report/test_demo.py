@@ -59,7 +59,8 @@ def test_report_references_only_files_that_exist(demo):
         assert (out / ref).is_file(), ref
     figures = results_figures(out)
     assert text.count("data:image/png;base64,") == sum(f.endswith(".png") for f in figures)
-    assert text.count("data:image/gif;base64,") == sum(f.endswith(".gif") for f in figures) == 1
+    # the insertion and the closed-loop insertion in tissue
+    assert text.count("data:image/gif;base64,") == sum(f.endswith(".gif") for f in figures) == 2
 
 
 def test_report_shows_paper_disagreements(demo):
@@ -293,10 +294,11 @@ def test_demo_image_target_follows_the_true_probe(demo):
 def test_demo_chain_budgets_plane_targets_with_the_serial_calibrations(demo):
     out, r = demo
     c = r["chain"]
-    # every part calibrated, with covariance: what is said is the stage fits' misfit (the paper
-    # scenario's pose scatter, 45-70 x the tracker's noise), by the chi-square test
-    assert [a.split(":")[0] for a in c["assumptions"]] == ["top", "bottom"]
-    assert all("χ² test" in a for a in c["assumptions"])
+    # every part calibrated, with covariance; the stage fits' replicates show their residual is the
+    # paper scenario's pose scatter (lack of fit not significant), so it enters as pose scatter and
+    # no misfit is assumed (before the replicates reached the budget, a chi-square test of σ̂
+    # against the tracker's σ named it a misfit of top and bottom)
+    assert c["assumptions"] == []
     assert c["sources"]["sagittal_image"]["probe"] == "covariance"
     # the needle is calibrated on the measured guide line, where its model covariance is honest:
     # no leave-one-pose-out sd (calibrate_needle reports it on the positioner model only) widens it
@@ -308,3 +310,16 @@ def test_demo_chain_budgets_plane_targets_with_the_serial_calibrations(demo):
     assert all("probe_manipulator" not in t["contributions_95_mm"] for t in c["targets"])
     inside = sum(t["inside_95"] for t in c["plane_targets"])
     assert f"{inside} of {len(c['plane_targets'])}" in _text(out)
+
+
+def test_in_tissue_section_open_and_closed_loop_with_frames_and_gif(demo):
+    from PIL import Image
+    out, results = demo
+    t = results["tissue"]
+    assert len(t["targets"]) == 1 and t["targets"][0]["moves"] > 0
+    for name in ("tissue_errors.png", "tissue_frames.png", "tissue_insertion.gif"):
+        assert (out / name).stat().st_size > 0
+    with Image.open(out / "tissue_insertion.gif") as gif:
+        assert gif.n_frames == t["targets"][0]["steps"] > 1
+    report = (out / "report.html").read_text()
+    assert "In tissue" in report and "closed-loop error" in report

@@ -7,6 +7,7 @@ import sys
 
 from ..errors import TrusbotError
 from ..params import STAGE_NAMES
+from .imaging import add_sim_image_options, sim_image_stream
 from ._common import (EXIT_INTERRUPTED, EXIT_OK, TRUTH_HELP, add_command, add_group, add_tracker_sigma, calibration,
                       check_files, count, geometry, number, port, seed)
 from ._files import input_file, output_file
@@ -43,6 +44,7 @@ def register(commands: argparse._SubParsersAction) -> None:
                         "encoder_frozen[:AXIS] (a JOINT_NAMES name or 1..8, default the needle insertion), "
                         "ack_never, done_never[:nan|huge|negative], out_of_view[:TOOL], "
                         "invalid_reading[:TOOL], in_view[:TOOL]; repeatable (see trusbot.sim.server)")
+    add_sim_image_options(s)
 
     kinds = add_group(commands, "collect", help="run a protocol on a robot and record tracker measurements "
                       "(the CSV calibrate reads); interrupt-safe, --resume continues")
@@ -123,11 +125,13 @@ def _cmd_sim(args: argparse.Namespace) -> int:
                            "--ads-port 0 --igtl-port 0 choose free ports") from None
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    with server:
+    with server, sim_image_stream(args, robot, server.plc.table.lock) as images:
         for inj in injections:
             server.schedule(inj)
         print(server.ads_url)
         print(server.igtl_url, flush=True)
+        if images is not None:
+            print(images.url, flush=True)
         program = "the ST program of plc/" if args.plc == "st" else "the Python PLC"
         print(f"trusbot sim: twin (scenario {args.scenario}, seed {args.seed}, speed {args.speed:g}) as a "
               f"TwinCAT PLC (docs/plc-interface.md; {program}) and its tracker as OpenIGTLink TRANSFORMs "
