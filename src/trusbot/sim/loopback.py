@@ -7,10 +7,15 @@ a subclass gives :meth:`LoopbackStream._payload`, the bytes of one period.
 
 from __future__ import annotations
 
+import math
 import select
 import socket
 import threading
+import time
+from collections import deque
 from typing import Self
+
+from ..errors import ConfigError
 
 __all__ = ["LoopbackStream"]
 
@@ -19,10 +24,15 @@ class LoopbackStream:
     """Listen on 127.0.0.1:``port`` (0: a free one) and send :meth:`_payload` to every client each period.
 
     A client that leaves or stops reading (a send that fails or times out after ``send_timeout_s``)
-    is dropped.
+    is dropped. With ``latency_s`` > 0 each period's payload is sent that long after it was made
+    (s, in [0, 10]), as a real device's pipeline and network delay its frames.
     """
 
-    def __init__(self, *, port: int, rate_hz: float, name: str, send_timeout_s: float = 1.0) -> None:
+    def __init__(self, *, port: int, rate_hz: float, name: str, send_timeout_s: float = 1.0,
+                 latency_s: float = 0.0) -> None:
+        if not (math.isfinite(latency_s) and 0 <= latency_s <= 10):
+            raise ConfigError(f"latency_s = {latency_s} must lie in [0, 10] s")
+        self.latency_s = float(latency_s)
         self.rate_hz = float(rate_hz)
         self._send_timeout_s = send_timeout_s
         self._server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
@@ -79,14 +89,20 @@ class LoopbackStream:
 
     def _send_loop(self) -> None:
         period = 1.0 / self.rate_hz
+        queue: deque[tuple[float, bytes]] = deque()  # (when to send, payload), made in this order
         while not self._stop.wait(period):
             if not self._clients:
+                queue.clear()
                 continue
-            data = self._payload()
-            for c in list(self._clients):
-                try:
-                    c.sendall(data)
-                    self.sent += 1
-                except OSError:  # the client left or stopped reading
-                    self._clients.remove(c)
-                    c.close()
+            queue.append((time.monotonic() + self.latency_s, self._payload()))
+            while queue and queue[0][0] <= time.monotonic():
+                self._send(queue.popleft()[1])
+
+    def _send(self, data: bytes) -> None:
+        for c in list(self._clients):
+            try:
+                c.sendall(data)
+                self.sent += 1
+            except OSError:  # the client left or stopped reading
+                self._clients.remove(c)
+                c.close()
