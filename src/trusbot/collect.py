@@ -231,6 +231,15 @@ def _ready(robot: RobotDriver, *, reset: bool, resume: bool) -> np.ndarray:
                       how="run again with --reset (resets and homes)")
 
 
+def _record(f: _RowFile, row: dict, labels: dict[str, list[str]], i: int, n: int,
+            progress: Progress | None) -> None:
+    """Write pose ``i``'s row with its protocol labels, then tell ``progress``."""
+    row.update({k: v[i] for k, v in labels.items()})
+    f.append(row)
+    if progress:
+        progress(i + 1, n)
+
+
 def _stop_on_error(robot: RobotDriver) -> None:
     """A collection that ends in an error leaves nothing moving (the driver has stopped a fault)."""
     try:
@@ -298,10 +307,7 @@ def collect_stage(robot: RobotDriver, tracker: Tracker, stage: str, protocol: St
                        "x_mm": float(means[stage][0]), "y_mm": float(means[stage][1]), "pose": i,
                        "stage": stage, "protocol": protocol_tag, "samples": options.samples,
                        "scatter_mm": round(scatter, 6)}
-                row.update({k: v[i] for k, v in labels.items()})
-                f.append(row)
-                if progress:
-                    progress(i + 1, n)
+                _record(f, row, labels, i, n, progress)
     except TrusbotError:
         _stop_on_error(robot)
         raise
@@ -353,10 +359,7 @@ def collect_assembly(robot: RobotDriver, tracker: Tracker, protocol: AssemblyPro
                     row[f"tip_{axis}_mm"] = float(means["tip"][k])
                 row.update({"pose": i, "stage": "assembly", "protocol": protocol_tag,
                             "samples": options.samples, "scatter_mm": round(scatter, 6)})
-                row.update({k: v[i] for k, v in labels.items()})
-                f.append(row)
-                if progress:
-                    progress(i + 1, n)
+                _record(f, row, labels, i, n, progress)
     except TrusbotError:
         _stop_on_error(robot)
         raise
