@@ -42,6 +42,18 @@ def homed(robot):
     return robot
 
 
+@pytest.fixture
+def slow(plc_kind):
+    """A PLC at twice real time: a 1-rad disc move takes 0.6 s of wall time."""
+    with make_plc(plc_kind, VirtualRobot(rng=3), time_scale=2.0, watchdog_timeout_s=3.0) as p:
+        p.home_at_once()
+        # the driver's own frozen-encoder bound (1 s): a shorter one took a stopped axis whose PLC
+        # had not yet said so (a loaded machine delays the simulated PLC's cycle) for a frozen one
+        r = AdsRobot(p.url, watchdog_timeout_s=3.0)
+        yield p, r
+        r.close()
+
+
 def _disc_move(q, d=0.3):
     q = q.copy()
     q[2:4] += d
@@ -81,12 +93,13 @@ def test_home_then_move_is_confirmed_by_the_encoders(plc, robot):
     assert np.all(np.abs(robot.read_joints() - target) <= resolution)
 
 
-def test_move_without_wait_reports_motion_until_done(homed):
-    target = _disc_move(homed.read_joints(), 1.0)  # 1.25 s of twin time, 60 ms here
-    homed.move_joints(target, wait=False)
-    assert homed.is_moving()
-    homed.wait()
-    assert not homed.is_moving()
+def test_move_without_wait_reports_motion_until_done(slow):
+    plc, r = slow
+    target = _disc_move(r.read_joints(), 3.0)  # 1.8 s here: a loaded machine's delay is far less
+    r.move_joints(target, wait=False)
+    assert r.is_moving()
+    r.wait()
+    assert not r.is_moving()
 
 
 def test_stop_leaves_the_robot_between_start_and_target(plc_kind):
@@ -362,18 +375,6 @@ def test_a_plc_reporting_an_impossible_resolution_is_refused_on_connect(plc):
 
 
 # ---------------------------------------------------------------- issue 19: arrival measured, never assumed
-@pytest.fixture
-def slow(plc_kind):
-    """A PLC at twice real time: a 1-rad disc move takes 0.6 s of wall time."""
-    with make_plc(plc_kind, VirtualRobot(rng=3), time_scale=2.0, watchdog_timeout_s=3.0) as p:
-        p.home_at_once()
-        # the driver's own frozen-encoder bound (1 s): a shorter one took a stopped axis whose PLC
-        # had not yet said so (a loaded machine delays the simulated PLC's cycle) for a frozen one
-        r = AdsRobot(p.url, watchdog_timeout_s=3.0)
-        yield p, r
-        r.close()
-
-
 def _stopped_short(plc, target, axis=2):
     """The twin's true axes stand still, short of the target."""
     q = plc.robot.read_joints()
@@ -415,14 +416,17 @@ def test_done_without_arrival_is_a_fault_and_stops_the_axes(slow):
         r.move_joints(target)
 
 
-def test_a_late_moving_flag_does_not_end_the_move(plc, homed):
-    plc.inject("moving_flag_late", arg="300")
-    target = _disc_move(homed.read_joints(), 1.0)
-    homed.move_joints(target, wait=False)
-    assert not homed.status().moving  # the PLC's flag says still
-    assert homed.is_moving()          # the command has not ended
-    homed.wait()
-    assert np.all(np.abs(homed.read_joints() - target) <= homed.resolution)
+def test_a_late_moving_flag_does_not_end_the_move(slow):
+    # At twice real time a 3-rad move takes 1.8 s and the flag is 1 s late: a machine that delays
+    # this thread by tens of milliseconds (CI's, at 20x the move took 60 ms) still sees both.
+    plc, r = slow
+    plc.inject("moving_flag_late", arg="1000")
+    target = _disc_move(r.read_joints(), 3.0)
+    r.move_joints(target, wait=False)
+    assert not r.status().moving  # the PLC's flag says still
+    assert r.is_moving()          # the command has not ended
+    r.wait()
+    assert np.all(np.abs(r.read_joints() - target) <= r.resolution)
 
 
 @pytest.mark.parametrize("fault", ["encoder_nan", "encoder_inf", "encoder_negative"])
