@@ -116,7 +116,8 @@ def test_budget_adds_its_contributions():
     assert np.allclose(b.covariance_mm2, sum(b.contributions.values()))
     J = tip_jacobians(q, calibration=CAL)
     A2 = J.t2[:, :2]
-    assert np.allclose(b.contributions["pose_scatter"],
+    from trusbot.uncertainty.budget import _guide_second_order  # its own Monte Carlo test below
+    assert np.allclose(b.contributions["pose_scatter"] - _guide_second_order(J, 0.25 + 0.09),
                        0.25 * J.t1[:, :2] @ J.t1[:, :2].T + 0.09 * A2 @ A2.T)
     d = b.to_dict()
     assert d["tip_error_95_mm"] == pytest.approx(float(b.radius_mm))
@@ -360,8 +361,9 @@ def test_a_misfit_enters_the_budget_as_model_error_and_names_itself():
     assert s.model_sigma_mm == pytest.approx({"top": excess, "bottom": excess})
     b = tip_error_budget(_joints(), s, calibration=CAL)
     J = tip_jacobians(_joints(), calibration=CAL)
+    from trusbot.uncertainty.budget import _guide_second_order
     expected = excess**2 * (J.t1[:, :2] @ J.t1[:, :2].T + J.t2[:, :2] @ J.t2[:, :2].T)
-    assert np.allclose(b.contributions[Source.MODEL_ERROR], expected)
+    assert np.allclose(b.contributions[Source.MODEL_ERROR] - _guide_second_order(J, 2 * excess**2), expected)
     assert sum(a.topic is Topic.TOP and "χ² test" in a for a in b.assumptions) == 1
     assert "model_error" in b.to_dict()["contributions_mm"]
 
@@ -459,3 +461,93 @@ def _first_order_probe(target, cov):
     J = probe_point_jacobian(target.in_probe_frame(), target.probe_rotation_rad, target.probe_translation_mm,
                              errors=SERIAL.probe)
     return J @ cov @ J.T
+
+
+def _compliant(cal, cov_top, comp=(1.0e-5, -8.0e-5, 0.2)):
+    """``cal`` with a compliance of the top stage and its 10 x 10 covariance stored as the calibration does."""
+    from trusbot.uncertainty.sources import COMPLIANT_NAMES
+    part = {"parameters": dict(zip(("cf_x", "cf_y", "c_asym"), comp)), "names": list(COMPLIANT_NAMES),
+            "covariance": np.asarray(cov_top).tolist()}
+    meta = {**cal.meta, "compliance": {"top": part},
+            "covariance": {"top": np.asarray(cov_top)[:7, :7].tolist()}}
+    return dataclasses.replace(cal, meta=meta)
+
+
+def test_the_compliance_covariance_enters_the_budget_as_finite_differences_propagate_it():
+    sd = np.concatenate([np.full(2, 1e-3), np.full(5, 0.05), [2e-5, 2e-5, 0.05]])
+    small = np.diag(sd**2)
+    large = small.copy()
+    large[7:, 7:] *= 16.0  # the compliance 4 x less certain
+    comp = (1.0e-5, -8.0e-5, 0.2)
+    cal_small, cal_large = _compliant(CAL, small, comp), _compliant(CAL, large, comp)
+    q = plan([6.0, -4.0, -200.0], entry=[2.0, 1.0, -140.0], calibration=cal_small).joints
+    budgets = [tip_error_budget(q, sources_from_calibration(c), calibration=c) for c in (cal_small, cal_large)]
+    assert budgets[0].sources["top"].startswith("covariance, with the compliance")
+    assert float(budgets[1].radius_mm) > float(budgets[0].radius_mm)
+    # ∂tip/∂(the ten top parameters) by central differences of the deflected model's FK
+    x0 = np.concatenate([CAL.top.as_array(), comp])
+    h = np.concatenate([np.full(7, 1e-6), [1e-9, 1e-9, 1e-6]])
+    cols = []
+    for i in range(10):
+        tips = []
+        for sign in (1, -1):
+            x = x0.copy()
+            x[i] += sign * h[i]
+            c = _compliant(CAL.with_stage("top", StageErrors.from_array(x[:7])), small, tuple(x[7:]))
+            tips.append(_tip(q, c))
+        cols.append((tips[0] - tips[1]) / (2 * h[i]))
+    G = np.stack(cols, -1)
+    from trusbot.uncertainty import Source
+    added = budgets[1].contributions[Source.CALIBRATION] - budgets[0].contributions[Source.CALIBRATION]
+    np.testing.assert_allclose(added, G @ (large - small) @ G.T, rtol=1e-4, atol=1e-10)
+    # the compliance part alone moves the tip by some hundredths of a mm here
+    assert np.sqrt(np.trace(added)) > 0.01
+
+
+def test_a_compliant_stage_without_a_stored_compliance_covariance_takes_its_prior():
+    cal = _compliant(CAL, np.eye(10) * 1e-6)
+    meta = {**cal.meta, "compliance": {"top": {"parameters": cal.meta["compliance"]["top"]["parameters"]}}}
+    sources = sources_from_calibration(dataclasses.replace(cal, meta=meta))
+    assert sources.parameter_covariance["top"].shape == (10, 10)
+    assert any("compliance's covariance is not stored" in a for a in sources.assumptions)
+    with pytest.raises(ConfigError, match="do not belong together"):
+        tip_error_budget(_joints(), sources, calibration=CAL)
+
+
+def test_pose_scatter_lifts_a_vertical_needle_to_second_order_as_monte_carlo_shows():
+    # in-plane scatter of T1, T2 has no first-order effect along a vertical needle, but the tip,
+    # l beyond T2, swings on a sphere about it: the budget's z sd is the Monte Carlo's, not 0
+    q = np.zeros(8)
+    q[2:6] = np.radians([-15.0, 15.0, -15.0, 15.0])
+    q[7] = 90.0
+    s1, s2 = 1.0, 0.7
+    budget = tip_error_budget(q, ErrorSources({}, {"top": s1, "bottom": s2}))
+    t1, t2 = stage_end_points(q[2:6])
+    rng = np.random.default_rng(5)
+    n = 200_000
+    d1, d2 = np.zeros((n, 3)), np.zeros((n, 3))
+    d1[:, :2], d2[:, :2] = rng.normal(0.0, s1, (n, 2)), rng.normal(0.0, s2, (n, 2))
+    e = needle_tip(t1 + d1, t2 + d2, q[7], 0.0, NeedleErrors()) - needle_tip(t1, t2, q[7], 0.0, NeedleErrors())
+    mse = e.T @ e / n
+    np.testing.assert_allclose(np.diag(budget.covariance_mm2), np.diag(mse), rtol=0.03)
+    assert math.sqrt(mse[2, 2]) > 0.015  # what the first order (0 along z) misses
+
+
+def test_a_stage_posterior_is_budgeted_to_second_order_as_monte_carlo_shows(ideal):
+    # a MAP posterior of ideal twin data is long and thin along the valley where δr, δd1, δd2 and
+    # δθ2 − δθ1 trade off; ρ(Δ) is curved along it, so at Δ = 40° the first order gives a fifth of
+    # the tip's sd over that posterior and the second-order budget the Monte Carlo's
+    from trusbot.uncertainty.budget import _sandwich
+    r = calibrate_stage(ideal.stage("top"), "map")
+    C, x0 = np.asarray(r.covariance), r.parameters.as_array()
+    cal = Calibration().with_stage("top", r.parameters)
+    q = np.zeros(8)
+    q[2:6] = np.radians([-20.0, 20.0, -15.0, 15.0])
+    q[7] = 80.0
+    budget = tip_error_budget(q, ErrorSources({"top": C}, {}), calibration=cal)
+    xs = np.random.default_rng(1).multivariate_normal(x0, C, 3000)
+    e = np.array([_tip(q, Calibration().with_stage("top", StageErrors.from_array(v))) for v in xs]) - _tip(q, cal)
+    mc = np.sqrt(np.diag(e.T @ e / len(e)))
+    first = np.sqrt(np.diag(_sandwich(tip_jacobians(q, calibration=cal).top, C)))
+    np.testing.assert_allclose(np.sqrt(np.diag(budget.covariance_mm2)), mc, rtol=0.2)
+    assert first[0] < 0.5 * mc[0]  # the first order alone: the radial direction (x here) falls short

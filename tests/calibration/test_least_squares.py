@@ -67,3 +67,63 @@ def test_fit_map_recovers_known_errors_from_ideal_twin_data_within_3_sigma(ideal
     np.testing.assert_allclose(fit.x[5:], truth[5:], atol=0.01)
     # and the residual scale is the tracker's, not a model error
     assert fit.sigma < 0.05
+
+
+class TwoComponentToy:
+    """Residuals (N, 2): component c is w_c (A_c x − b_c), design weights w (eq. 8's √α)."""
+
+    def __init__(self, A, b, weights=(1.0, 1.0)):
+        self.A, self.b = A, b  # (N, 2, p), (N, 2)
+        self.n_params = A.shape[-1]
+        self.residual_weights = np.asarray(weights, float)
+
+    def residuals(self, x):
+        x = np.asarray(x, float)
+        return self.residual_weights * (np.einsum("nkp,...p->...nk", self.A, x) - self.b)
+
+    def jacobian(self, x):
+        return self.residual_weights[:, None] * self.A
+
+    def __call__(self, X):
+        r = self.residuals(X)
+        return np.mean(np.sum(r * r, axis=-1), axis=-1)
+
+
+def test_fit_map_floors_weighted_residuals_at_the_weighted_tracker_noise():
+    # eq. 8's weights √α scale the residuals, not the tracker's noise: with noise below the
+    # tracker's σ the scale is σ_t in the measurement's units, so the posterior is the unweighted
+    # problem's at σ_t (before: floored at σ_t in weighted units, the covariance twice too large)
+    rng = np.random.default_rng(3)
+    A = rng.normal(size=(60, 2, 3))
+    sigma_t, prior = 0.015, np.array([1.0, 2.0, 0.5])
+    b = np.einsum("nkp,p->nk", A, [0.3, -0.2, 0.1]) + rng.normal(scale=0.3 * sigma_t, size=(60, 2))
+    w = np.sqrt([0.5, 0.5])
+    fit = fit_map(TwoComponentToy(A, b, w), prior, tracker_sigma_mm=sigma_t)
+    AtA = np.einsum("nkp,nkq->pq", A, A)
+    np.testing.assert_allclose(fit.cov, np.linalg.inv(AtA / sigma_t**2 + np.diag(prior**-2.0)), rtol=1e-6)
+    assert fit.sigma == pytest.approx(sigma_t, rel=1e-9)
+
+
+def test_fit_map_covariance_per_component_matches_monte_carlo():
+    # one parameter seen only by a noisy component (1 mm), one only by an exact one (0.01 mm):
+    # one pooled scale (0.64 mm) over-states the second's variance some 300-fold (its error is
+    # then mostly the prior's shrinkage at that scale, which the sandwich keeps); the sandwich does not
+    rng = np.random.default_rng(11)
+    n, prior = 50, np.array([2.0, 2.0])
+    A = np.zeros((n, 2, 2))
+    A[:, 0, 0] = rng.uniform(0.5, 1.5, n)
+    A[:, 1, 1] = rng.uniform(0.5, 1.5, n)
+    noise = np.array([1.0, 0.01])
+    errors, covs, pooled = [], [], None
+    for _ in range(200):
+        x = rng.normal(0.0, prior)
+        b = np.einsum("nkp,p->nk", A, x) + rng.normal(size=(n, 2)) * noise
+        toy = TwoComponentToy(A, b)
+        fit = fit_map(toy, prior, tracker_sigma_mm=1e-3, covariance_per_component=True)
+        errors.append(fit.x - x)
+        covs.append(fit.cov)
+        pooled = pooled if pooled is not None else fit_map(toy, prior, tracker_sigma_mm=1e-3).cov
+    mc = np.var(np.array(errors), axis=0)
+    predicted = np.diag(np.mean(covs, axis=0))
+    np.testing.assert_allclose(predicted, mc, rtol=0.25)
+    assert pooled[1, 1] > 100 * mc[1]  # what one scale gave

@@ -202,10 +202,13 @@ def _finish(method, fitness, kind, x, seconds, nfev, nit, scale, *, fit=None, hi
                              covariance=np.asarray(fit.cov, float).tolist() if fit is not None else None)
 
 
-def _swarm_or_least_squares(method, fitness, kind, bounds, scale, options, rng, progress):
+def _swarm_or_least_squares(method, fitness, kind, bounds, scale, options, rng, progress, *,
+                            covariance_per_component: bool = False):
     """The methods every calibration step shares: one PSO over all parameters, LM, MAP.
 
     (For the assembly, ``infopso`` is that single PSO: its six offsets share one informative value.)
+    ``covariance_per_component``: MAP's covariance from each residual component's own scale
+    (:func:`~trusbot.calibration.least_squares.fit_map`).
     """
     if method in ("pso", "infopso"):
         t0 = time.perf_counter()
@@ -216,7 +219,8 @@ def _swarm_or_least_squares(method, fitness, kind, bounds, scale, options, rng, 
                        history=res.history.tolist(), message=res.message, success=res.success)
     fit = fit_lm(fitness, x_scale=scale) if method == "lm" else fit_map(
         fitness, scale, tracker_sigma_mm=options.tracker_sigma_mm, robust=options.robust,
-        sigma_per_component=options.sigma_per_component)
+        sigma_per_component=options.sigma_per_component,
+        covariance_per_component=covariance_per_component)
     return _finish(method, fitness, kind, fit.x, fit.seconds, fit.nfev, fit.nit, scale, fit=fit,
                    message=fit.message, success=fit.success, tracker_sigma_mm=options.tracker_sigma_mm)
 
@@ -333,10 +337,12 @@ def calibrate_assembly(data: AssemblyData, stages: Calibration, method: str = "i
         model, reason = cv.chosen, cv.reason
     base = stages if model == "compliance" else without_compliance(stages)
     fitness = AssemblyFitness(data, geometry, base, alpha1=options.alpha1)
+    # the tip's error along the needle is the tracker's, its in-plane error the stages' scatter
+    # through the needle's lever: one residual scale for all would spread the larger over the z offsets
     result = _swarm_or_least_squares(method, fitness, AssemblyErrors,
                                      assembly_bounds(), options.tolerances.assembly_sd(), options,
-                                     as_generator(rng), progress)
-    weights = np.repeat([np.sqrt(fitness.alpha1), np.sqrt(fitness.alpha2)], 3)
+                                     as_generator(rng), progress, covariance_per_component=True)
+    weights = fitness.residual_weights
     with np.errstate(divide="ignore", invalid="ignore"):
         residuals = fitness.residuals(result.x) / np.where(weights > 0, weights, np.inf)
     if model == "kinematic" and compliant:

@@ -157,6 +157,11 @@ class AssemblyFitness(_Fitness):
         t2 = self._t2 + x[..., 3:6]
         return t2 + needle_axis(t1, t2) * self.tip_distance_mm, t2
 
+    @property
+    def residual_weights(self) -> np.ndarray:
+        """The design weight of each residual component, (√α1,)·3 + (√α2,)·3, shape (6,)."""
+        return np.repeat([np.sqrt(self.alpha1), np.sqrt(self.alpha2)], 3)
+
     def residuals(self, x: np.ndarray) -> np.ndarray:
         """Weighted residuals sqrt(α)·(model − measured), shape (..., N, 6)."""
         tip, t2 = self.model(x)

@@ -123,7 +123,8 @@ def fit_lm(fitness, *, x0: np.ndarray | None = None, x_scale: np.ndarray | None 
 
 def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
             robust: bool = False, max_rounds: int = 10,
-            sigma_per_component: bool = False, tol: float = 1e-12) -> LSFit:
+            sigma_per_component: bool = False, tol: float = 1e-12,
+            covariance_per_component: bool = False) -> LSFit:
     """MAP estimate with Gaussian priors N(0, prior_sd²) and a data-estimated residual scale.
 
     Parameters
@@ -146,12 +147,27 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
         the assembly) instead of one for all: where the scatter is anisotropic (sag along
         y, a stage's in-plane scatter that leaves z exact) the posterior covariance then
         follows it instead of spreading the largest scatter over every direction.
+    covariance_per_component : bool
+        Fit with one residual scale but give the covariance of that estimate under each
+        component's own scale s_c (the sandwich A⁻¹ (J_wᵀ S J_w + Λ) A⁻¹, A = J_wᵀ J_w + Λ,
+        S = diag(s_c²/σ²) per row, Λ the prior precision): the point estimate is the
+        one-scale fit's, its uncertainty follows anisotropic scatter (the assembly: the tip's
+        in-plane error is the stages' scatter through the needle's lever, its error along
+        the needle the tracker's alone). Equal to the posterior when the scales are equal.
 
     Returns
     -------
     LSFit
-        ``cov`` the posterior covariance (J_wᵀ J_w)⁻¹, ``sigma`` the final σ,
-        ``dof`` = n − p_eff.
+        ``cov`` the posterior covariance (J_wᵀ J_w + Λ)⁻¹ (or the sandwich), ``sigma`` the
+        final σ, ``dof`` = n − p_eff.
+
+    Notes
+    -----
+    A fitness whose residuals carry design weights (``fitness.residual_weights``, shape (k,):
+    eq. 8's √α1, √α2 of the assembly) is fitted as it is, but its noise is the measurement's:
+    a weighted component's scale is floored at w_c σ_t (not σ_t, which would take the
+    tracker's noise as larger than it is by 1/w_c), and ``sigma``/``sigma_components`` are
+    given in the measurement's units (σ_w / w), the tracker's σ their null value.
     """
     from scipy.optimize import least_squares
 
@@ -159,9 +175,16 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
     prior_sd = np.asarray(prior_sd, float)
     prior_precision = np.diag(1.0 / prior_sd**2)
     x = np.zeros(p)
-    k = int(np.shape(fitness.residuals(x))[-1]) if sigma_per_component else 1
+    k_all = int(np.shape(fitness.residuals(x))[-1])
+    k = k_all if sigma_per_component else 1
     n_rows = fun(x).size // k
-    sigma = np.full(k, float(tracker_sigma_mm))
+    design = getattr(fitness, "residual_weights", None)
+    design = np.ones(k_all) if design is None else np.asarray(design, float).reshape(k_all)
+    # the weighted residuals' own units: a component's tracker floor is w_c σ_t
+    unit = design if sigma_per_component else np.array([np.sqrt(np.mean(design**2))])
+    unit = np.where(unit > 0, unit, 1.0)  # a component of weight 0 is all zeros: any scale
+    floor = float(tracker_sigma_mm) * unit
+    sigma = floor.copy()
     t0 = time.perf_counter()
     nfev = njev = 0
     for _ in range(max_rounds):
@@ -189,7 +212,7 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
             spread = 1.4826 * np.median(np.abs(rc), axis=0) * np.sqrt(r.size / dof)
         else:
             spread = np.sqrt(np.sum(rc * rc, axis=0) / (dof / k))
-        new_sigma = np.maximum(tracker_sigma_mm, spread)
+        new_sigma = np.maximum(floor, spread)
         converged = bool(np.all(np.abs(new_sigma - sigma) <= 1e-3 * sigma))
         sigma = new_sigma
         if converged:
@@ -199,10 +222,18 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
     w = np.tile(sigma, n_rows)
     Jw = Jd / w[:, None]
     cov = np.linalg.inv(Jw.T @ Jw + prior_precision)
+    if covariance_per_component and k == 1 and k_all > 1:
+        rc = r.reshape(-1, k_all)
+        spread_c = np.sqrt(np.sum(rc * rc, axis=0) / (dof / k_all))
+        scales = np.maximum(float(tracker_sigma_mm) * np.where(design > 0, design, 1.0), spread_c)
+        S = np.tile((scales / sigma[0]) ** 2, rc.shape[0])
+        cov = cov @ (Jw.T @ (S[:, None] * Jw) + prior_precision) @ cov
+        cov = 0.5 * (cov + cov.T)
+    real = sigma / unit  # in the measurement's units (module notes)
     return LSFit(x=x, fun=_fitness_at(fitness, x), nfev=nfev, nit=njev, success=bool(sol.success),
                  message=str(sol.message), seconds=seconds, cov=cov,
-                 sigma=float(np.sqrt(np.mean(sigma**2))), jac=Jd, dof=dof,
-                 sigma_components=sigma if sigma_per_component else None)
+                 sigma=float(np.sqrt(np.mean(real**2))), jac=Jd, dof=dof,
+                 sigma_components=real if sigma_per_component else None)
 
 
 def _fitness_at(fitness, x: np.ndarray) -> float:

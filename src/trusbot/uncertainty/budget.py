@@ -73,6 +73,7 @@ from scipy import stats
 from ..calibration.registration import Registration
 from ..errors import ConfigError, ShapeError
 from ..kinematics.assembly import stage_end_points
+from ..kinematics.compliance import compliance_of, deflection_jacobian
 from ..kinematics.needle import needle_direction, needle_frame, needle_tip_jacobian
 from ..kinematics.probe import probe_point_jacobian
 from ..kinematics.stage_fk import stage_jacobian_errors, stage_jacobian_joints
@@ -90,8 +91,10 @@ class TipJacobians:
 
     Attributes
     ----------
-    top, bottom : ndarray, shape (..., 3, 7)
-        ∂tip/∂(stage errors), mm/rad and mm/mm.
+    top, bottom : ndarray, shape (..., 3, 7) or (..., 3, 10)
+        ∂tip/∂(stage errors), mm/rad and mm/mm; for a stage the calibration gives the load's
+        compliance, ∂tip/∂(the seven errors, cf_x, cf_y, c_asym) of the deflected model
+        (:func:`~trusbot.kinematics.compliance.deflection_jacobian` added), mm/(rad/mm) and mm.
     assembly : ndarray, shape (..., 3, 6)
         ∂tip/∂(δx_t … δz_b).
     needle : ndarray, shape (..., 3, 6)
@@ -101,6 +104,10 @@ class TipJacobians:
         calibrated eccentricity).
     t1, t2 : ndarray, shape (..., 3, 3)
         ∂tip/∂T1 = −l P and ∂tip/∂T2 = I + l P.
+    guide_mm : ndarray, shape (..., 3), optional
+        d = T2 − T1 of the model, mm.
+    length_mm : ndarray, shape (...), optional
+        The needle's length l beyond T2 along the guide, mm.
     """
 
     top: np.ndarray
@@ -110,6 +117,8 @@ class TipJacobians:
     t1: np.ndarray
     t2: np.ndarray
     needle: np.ndarray
+    guide_mm: np.ndarray | None = None
+    length_mm: np.ndarray | None = None
 
     def part(self, name: str) -> np.ndarray:
         return getattr(self, name)
@@ -142,6 +151,17 @@ def _needle_line_derivative(u: np.ndarray, s: np.ndarray, phi: np.ndarray, e: np
     return length * D + ca * dNa + cb * dNb
 
 
+def _stage_errors_jacobian(joints: np.ndarray, geometry, calibration: Calibration, stage: str) -> np.ndarray:
+    """∂T/∂(stage parameters) (..., 2, 7), or (..., 2, 10) with the stage's compliance (the deflected model)."""
+    errors = calibration.stage(stage)
+    J = stage_jacobian_errors(joints, geometry, errors)
+    compliance = compliance_of(calibration, stage)
+    if compliance is None:
+        return J
+    rigid = np.concatenate([J, np.zeros(J.shape[:-1] + (3,))], axis=-1)
+    return rigid + deflection_jacobian(joints, geometry, errors, compliance)
+
+
 def tip_jacobians(joints: np.ndarray, geometry: RobotGeometry = RobotGeometry(),
                   calibration: Calibration | None = None) -> TipJacobians:
     """Analytic Jacobians of the needle tip at joints (..., 8), evaluated at a calibration.
@@ -170,8 +190,8 @@ def tip_jacobians(joints: np.ndarray, geometry: RobotGeometry = RobotGeometry(),
     else:
         MP = s[..., None, None] * P
     A1, A2 = -MP, np.eye(3) + MP
-    Jtop = A1[..., :, :2] @ stage_jacobian_errors(q[..., 2:4], geometry.top, cal.top)
-    Jbot = A2[..., :, :2] @ stage_jacobian_errors(q[..., 4:6], geometry.bottom, cal.bottom)
+    Jtop = A1[..., :, :2] @ _stage_errors_jacobian(q[..., 2:4], geometry.top, cal, "top")
+    Jbot = A2[..., :, :2] @ _stage_errors_jacobian(q[..., 4:6], geometry.bottom, cal, "bottom")
     Jq = np.zeros(q.shape[:-1] + (3, 8))
     Jq[..., 2:4] = A1[..., :, :2] @ stage_jacobian_joints(q[..., 2:4], geometry.top, cal.top)
     Jq[..., 4:6] = A2[..., :, :2] @ stage_jacobian_joints(q[..., 4:6], geometry.bottom, cal.bottom)
@@ -181,7 +201,8 @@ def tip_jacobians(joints: np.ndarray, geometry: RobotGeometry = RobotGeometry(),
         n_a, n_b = needle_frame(u)
         c, sn = np.cos(phi)[..., None], np.sin(phi)[..., None]
         Jq[..., 6] = (e[4] * (-sn * n_a - c * n_b) + e[5] * (c * n_a - sn * n_b))
-    return TipJacobians(Jtop, Jbot, np.concatenate([A1, A2], axis=-1), Jq, A1, A2, Jn)
+    return TipJacobians(Jtop, Jbot, np.concatenate([A1, A2], axis=-1), Jq, A1, A2, Jn, d,
+                        (1.0 + e[1]) * s + e[0])
 
 
 @dataclass(frozen=True)
@@ -319,12 +340,42 @@ def _robot_noise(J: TipJacobians, sources: ErrorSources) -> dict[Source, np.ndar
     A1, A2 = J.t1[..., :, :2], J.t2[..., :, :2]
     P1, P2 = A1 @ np.swapaxes(A1, -1, -2), A2 @ np.swapaxes(A2, -1, -2)
     s_t, s_b = sources.pose_sigma_mm.get("top", 0.0), sources.pose_sigma_mm.get("bottom", 0.0)
-    out[Source.POSE_SCATTER] = s_t**2 * P1 + s_b**2 * P2
     m = sources.model_sigma_mm
+    # the tip swings on a sphere about T2: in-plane scatter lifts it to second order (_guide_second_order)
+    pose2 = _guide_second_order(J, s_t**2 + s_b**2)
+    out[Source.POSE_SCATTER] = s_t**2 * P1 + s_b**2 * P2 + pose2
     if m:
+        both2 = _guide_second_order(J, s_t**2 + s_b**2 + m.get("top", 0.0) ** 2 + m.get("bottom", 0.0) ** 2)
         out[Source.MODEL_ERROR] = (m.get("top", 0.0) ** 2 * P1 + m.get("bottom", 0.0) ** 2 * P2
-                                   + m.get("tip", 0.0) ** 2 * np.eye(3))
+                                   + m.get("tip", 0.0) ** 2 * np.eye(3) + both2 - pose2)
     return out
+
+
+def _guide_second_order(J: TipJacobians, variance_mm2: float) -> np.ndarray:
+    """The tip's second-order error (..., 3, 3), mm², from isotropic in-plane scatter of T1 and T2.
+
+    tip = T2 + l u(d), d = T2 − T1, u = d/|d|: a stage end's in-plane error δ tilts the guide and
+    the tip, l beyond T2 on it, swings on a sphere about T2, so it also moves back along u by
+    l |δ⊥|²/(2|d|²), always the same way: a bias no first-order term has. With δd = δT2 − δT1 ~
+    N(0, C), C = ``variance_mm2`` (σ_top² + σ_bottom²) in the stage planes (x, y), and
+    ∂²u_a/∂d_j∂d_k = (3 u_a u_j u_k − δ_aj u_k − δ_ak u_j − δ_jk u_a)/|d|², H_a = l ∂²u_a/∂d²,
+    the term is ½ tr(H_a C H_b C) + β_a β_b with the mean β_a = ½ tr(H_a C) (as
+    :func:`_second_order`). For 1-mm scatter (the ``paper`` scenario) and l = 90 mm it is 0.02 mm
+    along a vertical needle, twice the first order's 0.01 mm there.
+    """
+    if J.guide_mm is None or J.length_mm is None or variance_mm2 <= 0:
+        return np.zeros(J.t1.shape)
+    d = J.guide_mm
+    n = np.linalg.norm(d, axis=-1)[..., None, None, None]
+    u = d / n[..., 0, 0]
+    eye = np.eye(3)
+    H = (3.0 * np.einsum("...a,...j,...k->...ajk", u, u, u) - np.einsum("aj,...k->...ajk", eye, u)
+         - np.einsum("ak,...j->...ajk", eye, u) - np.einsum("jk,...a->...ajk", eye, u)) / n**2
+    H = H * np.asarray(J.length_mm, float)[..., None, None, None]
+    C = variance_mm2 * np.diag([1.0, 1.0, 0.0])
+    HC = H @ C
+    bias = 0.5 * np.einsum("...ajj->...a", HC)
+    return 0.5 * np.einsum("...ajk,...bkj->...ab", HC, HC) + bias[..., :, None] * bias[..., None, :]
 
 
 def _registration_gain(reg: Registration, target_mm: np.ndarray) -> np.ndarray:
@@ -390,6 +441,29 @@ def _second_order(jacobian, x0: np.ndarray, C: np.ndarray, h: float = 1e-6) -> n
     return 0.5 * np.einsum("ajk,bkj->ab", HC, HC) + np.outer(bias, bias)
 
 
+def _stage_second_order(lever: np.ndarray, joints: np.ndarray, geometry, x0: np.ndarray, C: np.ndarray,
+                        h: float = 1e-6) -> np.ndarray:
+    """A stage's second-order share of the tip covariance (..., 3, 3), mm², errors x ~ N(x0, C).
+
+    :func:`_second_order` for one stage, batched over joints (..., 2): H_a = lever ∂²T/∂x²
+    (the seven errors; ``lever`` (..., 3, 2) is ∂tip/∂T in the stage plane, its own change
+    with x a product of two small errors), ∂²T/∂x² by central differences of the analytic
+    :func:`~trusbot.kinematics.stage_fk.stage_jacobian_errors`. ρ(Δ) = r cos(Δ/2) − (d1 + 2 d2) S,
+    S = √(1 − (r/d1)² sin²(Δ/2)), is curved in r/d1, and a MAP posterior is long along the
+    valley where δr, δd1, δd2 and δθ2 − δθ1 trade off (the data fix ρ over the protocol's Δ,
+    not the lengths): on three robots of the ``ideal`` scenario, at Δ = 40° the top stage's
+    first-order sd at the tip was 0.0012 mm against 0.0066 mm by Monte Carlo over its own
+    posterior, the second-order budget 0.0073 mm (test_uncertainty checks it).
+    """
+    steps = h * np.eye(7)
+    q = np.asarray(joints, float)[..., None, :]
+    dJ = (stage_jacobian_errors(q, geometry, x0 + steps) - stage_jacobian_errors(q, geometry, x0 - steps)) / (2 * h)
+    H = np.einsum("...ab,...ibj->...aij", lever, dJ)  # (..., 3, 7, 7): ∂²tip_a/∂x_i∂x_j
+    HC = H @ C
+    bias = 0.5 * np.einsum("...ajj->...a", HC)
+    return 0.5 * np.einsum("...ajk,...bkj->...ab", HC, HC) + bias[..., :, None] * bias[..., None, :]
+
+
 def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
                      geometry: RobotGeometry = RobotGeometry(), calibration: Calibration | None = None,
                      target_mm: np.ndarray | None = None, image_target: ImageTarget | None = None,
@@ -425,6 +499,11 @@ def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
     covs = sources.parameter_covariance
     robot_parts = [p for p in (*PARTS, "needle") if p in covs]
     G = _parameter_jacobians(J, robot_parts)
+    for part in robot_parts:
+        if covs[part].shape[-1] != G[part].shape[-1]:
+            raise ConfigError(f"the {part} part's covariance is {covs[part].shape[-1]} x {covs[part].shape[-1]} but "
+                              f"the calibration planned with has {G[part].shape[-1]} {part} parameters (a stage "
+                              "with the load's compliance has 10): sources and calibration do not belong together")
     contrib: dict[Source, np.ndarray] = {}
     included: dict[str, str] = {}
     reg = sources.registration
@@ -463,6 +542,11 @@ def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
         else:
             calib = calib + _sandwich(G[part], covs[part])
         included[part] = sources.origin.get(part, "given")
+    q = np.asarray(joints, float)
+    for part, lever, cols in (("top", J.t1, slice(2, 4)), ("bottom", J.t2, slice(4, 6))):
+        if part in covs:  # the stages to second order (ρ's curvature near the singular Δ)
+            calib = calib + _stage_second_order(lever[..., :, :2], q[..., cols], geometry.stage(part),
+                                                cal.stage(part).as_array(), covs[part][:7, :7])
     contrib[Source.CALIBRATION] = calib
     if image_target is not None and "probe" in covs:
         if shape[:-1] != ():

@@ -44,17 +44,21 @@ from scipy import stats
 
 from ..calibration.registration import Registration
 from ..errors import ConfigError
+from ..kinematics.compliance import COMPLIANCE_META_KEY, StageCompliance, compliance_of
 from ..params import AssemblyErrors, Calibration, NeedleErrors, ProbeErrors, StageErrors, StageGeometry
 from ..tolerances import ManufacturingTolerances
 
 __all__ = ["Source", "Topic", "Origin", "Assumption", "ModelError", "PartUncertainty",
            "CalibrationUncertainty", "ErrorSources", "sources_from_calibration", "PARTS",
-           "SERIAL_PARTS", "ALL_PARTS", "DEFAULT_TRACKER_SIGMA_MM", "MISFIT_ALPHA", "ASSEMBLY_LEVER",
+           "SERIAL_PARTS", "ALL_PARTS", "COMPLIANT_NAMES", "DEFAULT_TRACKER_SIGMA_MM", "MISFIT_ALPHA", "ASSEMBLY_LEVER",
            "workable_stage_prior"]
 
 #: Positioner calibration parts with a parameter covariance, and their parameter names.
 PARTS: dict[str, tuple[str, ...]] = {"top": StageErrors.NAMES, "bottom": StageErrors.NAMES,
                                      "assembly": AssemblyErrors.NAMES}
+
+#: A stage with the load's compliance: its seven errors, then (cf_x, cf_y, c_asym).
+COMPLIANT_NAMES: tuple[str, ...] = StageErrors.NAMES + StageCompliance.NAMES
 
 #: The serial parts (needle driver, probe manipulator) and their parameter names.
 SERIAL_PARTS: dict[str, tuple[str, ...]] = {"needle": NeedleErrors.NAMES, "probe": ProbeErrors.NAMES}
@@ -246,6 +250,10 @@ class CalibrationUncertainty:
         The tracker's σ each fit assumed, mm (absent: :data:`DEFAULT_TRACKER_SIGMA_MM`).
     lack_of_fit : dict of str to dict
         From replicated poses: ``pure_error_mm``, ``lack_of_fit_mm``, ``lack_of_fit_p``.
+    compliance_covariance : dict of str to ndarray, shape (10, 10)
+        Per stage with the load's compliance (``meta["compliance"][stage]["covariance"]``): the
+        joint covariance of its seven errors and (cf_x, cf_y, c_asym), ``COMPLIANT_NAMES`` order
+        (rad, mm, rad/mm, 1).
     """
 
     parts: dict[str, PartUncertainty] = field(default_factory=dict)
@@ -253,6 +261,7 @@ class CalibrationUncertainty:
     residual_dof: dict[str, float] = field(default_factory=dict)
     tracker_sigma_mm: dict[str, float] = field(default_factory=dict)
     lack_of_fit: dict[str, dict] = field(default_factory=dict)
+    compliance_covariance: dict[str, np.ndarray] = field(default_factory=dict)
 
     @classmethod
     def from_calibration(cls, calibration: Calibration) -> CalibrationUncertainty:
@@ -295,7 +304,17 @@ class CalibrationUncertainty:
                 numbers[key][part] = v
         lof = {part: dict(v) for part, v in section("lack_of_fit").items()
                if isinstance(v, dict) and all(k in v for k in ("pure_error_mm", "lack_of_fit_mm", "lack_of_fit_p"))}
-        return cls(parts, numbers["residual_sigma_mm"], numbers["residual_dof"], numbers["tracker_sigma_mm"], lof)
+        compliant = {}
+        for stage, entry in section(COMPLIANCE_META_KEY).items():
+            if stage in ("top", "bottom") and isinstance(entry, dict) and entry.get("covariance") is not None:
+                names = tuple(entry.get("names") or COMPLIANT_NAMES)
+                if names != COMPLIANT_NAMES:
+                    raise ConfigError(f"calibration compliance.{stage}.names must be {', '.join(COMPLIANT_NAMES)}, "
+                                      f"got {', '.join(map(str, names))}")
+                compliant[stage] = _covariance(entry["covariance"], COMPLIANT_NAMES,
+                                               f"calibration compliance.{stage}.covariance")
+        return cls(parts, numbers["residual_sigma_mm"], numbers["residual_dof"], numbers["tracker_sigma_mm"], lof,
+                   compliant)
 
     def misfit(self, part: str, explained_mm: float = 0.0) -> ModelError | None:
         """The misfit test of one positioner part's fit, or None when its σ̂ or ν is not stated."""
@@ -314,7 +333,9 @@ class ErrorSources:
     ----------
     parameter_covariance : dict
         ``{"top": (7, 7), "bottom": (7, 7), "assembly": (6, 6)}`` and, when known,
-        ``"needle": (6, 6)``, ``"probe": (9, 9)``, in the parameters' units (rad, mm, 1).
+        ``"needle": (6, 6)``, ``"probe": (9, 9)``, in the parameters' units (rad, mm, 1); a
+        stage with the load's compliance (10, 10), :data:`COMPLIANT_NAMES` (its ten parameters'
+        joint covariance, ``meta["compliance"][stage]["covariance"]``).
         A part left out is not in the budget (``TipErrorBudget.sources`` says so).
     pose_sigma_mm : dict
         ``{"top": σ, "bottom": σ}``: pose scatter of each stage end per axis, mm.
@@ -348,6 +369,18 @@ class ErrorSources:
     def assumptions_about(self, *, excluding: tuple[Topic, ...] = ()) -> tuple[Assumption, ...]:
         """The assumptions, without those about the topics ``excluding`` names."""
         return tuple(a for a in self.assumptions if getattr(a, "topic", None) not in excluding)
+
+
+def _compliance_prior_sd() -> np.ndarray:
+    from ..calibration.compliance import compliance_prior_sd
+    return compliance_prior_sd()
+
+
+def _block_diagonal(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    out = np.zeros((a.shape[0] + b.shape[0],) * 2)
+    out[:a.shape[0], :a.shape[0]] = a
+    out[a.shape[0]:, a.shape[0]:] = b
+    return out
 
 
 def _covariance(value: Any, names: tuple[str, ...], what: str) -> np.ndarray:
@@ -473,6 +506,19 @@ def sources_from_calibration(calibration: Calibration, *,
                 "(the prior) assumed as its parameter uncertainty"
                 + ("" if calibrated else f" (the {part} part is not calibrated: its errors "
                    "are taken as zero)"), topic))
+    for stage in ("top", "bottom"):
+        # a stage with the load's compliance: the deflected model's ten parameters (tip_jacobians)
+        if compliance_of(calibration, stage) is None:
+            continue
+        if stage in known.compliance_covariance:
+            covs[stage] = known.compliance_covariance[stage]
+            origin[stage] = f"{Origin.COVARIANCE}, with the compliance"
+        else:
+            covs[stage] = _block_diagonal(covs[stage], np.diag(_compliance_prior_sd() ** 2))
+            origin[stage] += ", the compliance's prior"
+            notes.append(Assumption(f"{stage}: the compliance's covariance is not stored: its prior "
+                                    "(calibration.compliance_prior_sd) assumed, independent of the errors",
+                                    Topic(stage)))
     sigmas: dict[str, float] = {}
     model: dict[str, float] = {}
     for stage in ("top", "bottom"):
