@@ -34,6 +34,8 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--robots", type=int, default=200)
     ap.add_argument("--targets", type=int, default=10)
+    ap.add_argument("--extra-robots", type=int, default=None,
+                    help="robots of the load and unmodelled-sag rows (default --robots)")
     ap.add_argument("--ablation", action="store_true",
                     help="instead: the paper scenario's registered-image study with the model's parts "
                          "switched off one by one (the budget as it was before the serial parts, then each change)")
@@ -50,14 +52,19 @@ def main() -> None:
     k2 = stats.chi2.ppf(0.95, 3)
     body = ("| scenario | targets picked in | robots | targets | coverage of the 95 % ellipsoid | "
             "binomial 95 % interval | per-robot coverage sd | median predicted radius mm | median |error| mm | "
-            "radius / median |error| | mean FRE mm | robots redrawn (jammed) | seconds |\n"
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
+            "radius / median |error| | mean M² (3 if exact) | robots whose misfit test fired | mean FRE mm | "
+            "robots redrawn (jammed) | seconds |\n"
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n")
     verdicts = []
-    for scenario, kind in (("paper", "image"), ("paper", "sagittal"), ("paper", "base"),
-                           ("ideal", "image"), ("ideal", "sagittal"), ("ideal", "base")):
+    extra = args.extra_robots or args.robots
+    for scenario, kind, model, robots in (
+            ("paper", "image", "kinematic", args.robots), ("paper", "sagittal", "kinematic", args.robots),
+            ("paper", "base", "kinematic", args.robots), ("ideal", "image", "kinematic", args.robots),
+            ("ideal", "sagittal", "kinematic", args.robots), ("ideal", "base", "kinematic", args.robots),
+            ("paper-load", "base", "kinematic", extra), ("assembled-sag", "base", "kinematic", extra)):
         t0 = time.perf_counter()
-        r = coverage_study(range(10_000, 10_000 + args.robots), scenario=scenario, n_targets=args.targets,
-                           targets=kind)
+        r = coverage_study(range(10_000, 10_000 + robots), scenario=scenario, n_targets=args.targets,
+                           targets=kind, model=model)
         sec = time.perf_counter() - t0
         inside = r.mahalanobis2 <= k2
         n = inside.size
@@ -66,15 +73,19 @@ def main() -> None:
         fre = r.to_dict()["mean_fre_mm"]
         where = {"image": "registered 3-D image", "sagittal": "sagittal image (probe)",
                  "base": "base frame (no image)"}[kind]
-        body += (f"| {scenario} | {where} | {len(r.fre_mm)} | {n} | {r.coverage:.1%} | [{lo:.1%}, {hi:.1%}] | "
+        fired = sum(bool(m) for m in r.misfit)
+        label = scenario if model == "kinematic" else f"{scenario} ({model} model)"
+        body += (f"| {label} | {where} | {len(r.fre_mm)} | {n} | {r.coverage:.1%} | [{lo:.1%}, {hi:.1%}] | "
                  f"{np.std(per_robot):.1%} | {np.median(r.radius_95_mm):.3f} | {np.median(r.error_mm):.3f} | "
-                 f"{np.median(r.radius_95_mm) / np.median(r.error_mm):.1f} | "
-                 f"{'—' if fre is None else f'{fre:.3f}'} | {r.redrawn} | {sec:.0f} |\n")
-        verdicts.append(f"{scenario}, {where}: {r.coverage:.1%} "
-                        f"({'met' if 0.93 <= r.coverage <= 0.97 else 'NOT met'})")
-    body += "\nTarget 93–97 %: " + "; ".join(verdicts) + ".\n"
+                 f"{np.median(r.radius_95_mm) / np.median(r.error_mm):.1f} | {np.mean(r.mahalanobis2):.2f} | "
+                 f"{fired} | {'—' if fre is None else f'{fre:.3f}'} | {r.redrawn} | {sec:.0f} |\n")
+        low, high = (0.90, 1.0) if scenario == "assembled-sag" else (0.93, 0.97)
+        verdicts.append(f"{label}, {where}: {r.coverage:.1%} "
+                        f"({'met' if low <= r.coverage <= high else 'NOT met'})")
+    body += ("\nTarget 93–97 % (assembled-sag, an effect of a shape the model does not have: ≥ 90 % with the "
+             "misfit test firing): " + "; ".join(verdicts) + ".\n")
     record("Tip-error budget coverage", f"python bench/uncertainty.py --robots {args.robots} "
-           f"--targets {args.targets}", body)
+           f"--targets {args.targets}" + (f" --extra-robots {extra}" if extra != args.robots else ""), body)
 
 
 #: The ablation's rows: what changes from the study as it was to the full chain.

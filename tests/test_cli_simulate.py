@@ -91,3 +91,32 @@ def test_every_tracker_sigma_flag_is_sigma_mm_with_the_same_help(capsys, argv):
     shown = " ".join(capsys.readouterr().out.split())
     assert "--sigma-mm" in shown and "tracker σ per axis (mm" in shown
     assert "--noise-mm" not in shown  # the old name is accepted but not offered
+
+
+#: A geometry with 26 mm of reach (lengths 0.81 x the design's): it still meets the insertion
+#: circle (50 mm) and depth, so every simulate must run on it (the protocols designed for the
+#: design's 34.9 mm exited 3: the radial protocol's 32 mm, the needle poses' 27 mm top-stage points)
+SMALL_REACH = """[top]
+r_mm = 54.5
+d1_mm = 24.1
+d2_mm = 36.4
+[bottom]
+r_mm = 54.5
+d1_mm = 24.1
+d2_mm = 36.4
+"""
+
+
+def test_every_simulate_runs_on_a_smaller_reach_geometry_workspace_calls_compliant(tmp_path, capsys):
+    import json
+    config = tmp_path / "small.toml"
+    config.write_text(SMALL_REACH)
+    assert main(["workspace", "--config", str(config), "--json"]) == 0
+    met = {r["name"]: r["met"] for r in json.loads(capsys.readouterr().out)["requirements"]}
+    assert met["insertion_circle"] and met["insertion_depth"]
+    runs = (["stage", "--stage", "top"], ["stage", "--stage", "bottom"], ["assembly"],
+            ["assembly", "--protocol", "verification"], ["needle"], ["probe"], ["fiducials"])
+    for k, kind in enumerate(runs):
+        out = tmp_path / f"{k}.csv"
+        assert main(["simulate", "--config", str(config), *kind, "--out", str(out)]) == 0, kind
+        assert out.exists()

@@ -30,7 +30,7 @@ from .driver import RobotDriver
 from .errors import ConfigError, DataFileError, TrackerError, TrusbotError
 from .io.atomic import write_text_atomic
 from .io.measurements import ASSEMBLY_COLUMNS, STAGE_COLUMNS, format_table, measurement_tags, read_table
-from .params import STAGE_JOINTS, STAGE_NAMES, Calibration
+from .params import STAGE_JOINTS, STAGE_NAMES, Calibration, StageGeometry
 from .progress import Progress
 from .protocol_run import make_ready, visit_assembly_poses, visit_stage_poses
 from .trackers import Tracker
@@ -128,10 +128,11 @@ def _file_tag(path: str) -> str:
     return f"{p.name}#{digest}"
 
 
-def stage_protocol_named(name: str) -> tuple[StageProtocol, str]:
-    """``radial`` (the paper's 288 poses) or a pose file; returns (protocol, its tag for the file)."""
+def stage_protocol_named(name: str, geometry: StageGeometry | None = None) -> tuple[StageProtocol, str]:
+    """``radial`` (the paper's 288 poses, kept within ``geometry``'s reach) or a pose file;
+    returns (protocol, its tag for the file)."""
     if name == "radial":
-        return single_stage_protocol(), "radial"
+        return single_stage_protocol(geometry=geometry), "radial"
     if name in ("pairs", "verification"):
         raise ConfigError(f"protocol {name!r} is an assembly protocol: use it with 'collect assembly'")
     return read_stage_protocol(name), _file_tag(name)

@@ -31,11 +31,11 @@ import numpy as np
 
 from .errors import ConfigError
 from .io.protocol_file import read_stage_poses, stage_pose_columns
-from .kinematics.stage_fk import stage_fk
+from .kinematics.stage_fk import stage_fk, stage_reach_mm
 from .kinematics.stage_ik import stage_ik
 from .params import Calibration, ProbeGeometry, RobotGeometry, StageErrors, StageGeometry
 
-__all__ = ["StageProtocol", "AssemblyProtocol", "single_stage_protocol", "assembly_protocol",
+__all__ = ["StageProtocol", "AssemblyProtocol", "single_stage_protocol", "reach_scale", "assembly_protocol",
            "verification_protocol", "grid_points", "neighbour_pairs", "read_stage_protocol",
            "stage_protocol_columns", "ProbeProtocol", "NeedleProtocol", "probe_protocol",
            "needle_protocol", "DEFAULT_MARKER_MM"]
@@ -93,13 +93,40 @@ class AssemblyProtocol:
         return self.top_points.shape[0]
 
 
+def reach_scale(geometry: RobotGeometry | StageGeometry | None) -> float:
+    """How far a protocol designed for the design geometry is shrunk to fit ``geometry``, in (0, 1].
+
+    The smaller ratio of a stage's outer reach |ρ(Δ_min)| to the design's 34.896 mm (1 for a
+    geometry that reaches as far or farther): the protocols keep their poses at the same share
+    of the reach, so a geometry with less reach that still meets the workspace's insertion
+    circle (``trusbot workspace``) runs every protocol.
+
+    Parameters
+    ----------
+    geometry : RobotGeometry, StageGeometry or None
+        None: the design (1.0).
+
+    Returns
+    -------
+    float
+    """
+    if geometry is None:
+        return 1.0
+    stages = [geometry] if isinstance(geometry, StageGeometry) else [geometry.top, geometry.bottom]
+    design = stage_reach_mm(StageGeometry())[0]
+    return min(1.0, *(stage_reach_mm(g)[0] / design for g in stages))
+
+
 def single_stage_protocol(*, traces: int = 12, points: int = 8, repetitions: int = 3,
-                          radii_mm: tuple[float, float] = (5.0, 32.0)) -> StageProtocol:
+                          radii_mm: tuple[float, float] = (5.0, 32.0),
+                          geometry: StageGeometry | None = None) -> StageProtocol:
     """The paper's single-stage protocol (§4.1, Fig. 15b): traces × points × repetitions.
 
     Traces are radial, evenly spaced in angle; each holds ``points`` targets from
     ``radii_mm[0]`` to ``radii_mm[1]`` (on the ρ < 0 branch: Δ from 44.6° to 32.0°
-    by design). Odd repetitions run every trace inwards, even ones outwards.
+    by design). Odd repetitions run every trace inwards, even ones outwards. With a
+    ``geometry`` of less reach than the design's, the outer radius is shrunk by
+    :func:`reach_scale` (the design's 32 of 34.9 mm kept as a share).
 
     Examples
     --------
@@ -111,7 +138,12 @@ def single_stage_protocol(*, traces: int = 12, points: int = 8, repetitions: int
         raise ConfigError("traces, points and repetitions must all be >= 1")
     if not 0 <= radii_mm[0] < radii_mm[1]:
         raise ConfigError(f"radii_mm = {radii_mm} must be increasing and >= 0")
-    radii = np.linspace(radii_mm[0], radii_mm[1], points)
+    outer = radii_mm[1] * reach_scale(geometry)
+    if not radii_mm[0] < outer:
+        reach = stage_reach_mm(geometry or StageGeometry())[0]
+        raise ConfigError(f"the stage reaches {reach:.3f} mm: too little for a radial "
+                          f"protocol from {radii_mm[0]} mm")
+    radii = np.linspace(radii_mm[0], outer, points)
     angles = np.arange(traces) * (2.0 * math.pi / traces)
     rows, trace_id, point_id, rep_id = [], [], [], []
     for rep in range(repetitions):
@@ -326,7 +358,9 @@ def needle_protocol(*, poses: int = 7, depths: int = 6, rotations: int = 4,
 
     Pose 0 is the vertical needle through the centre of the insertion plane; the others
     enter the insertion plane on a circle of ``entry_radius_mm``, evenly spaced in angle, each
-    tilted by ``tilt_rad`` tangentially (so the needle direction differs at every pose),
+    tilted by ``tilt_rad`` tangentially (so the needle direction differs at every pose; with
+    a ``geometry`` of less reach than the design's, the circle and tan(tilt) are shrunk by
+    :func:`reach_scale`, so the top stage's point keeps its share of the reach),
     towards a target ``target_depth_mm`` below the plane. Depths run evenly over the needle
     stroke (0 … 100 mm by design); rotations are evenly spaced over a turn, starting at −135°
     (−135°, −45°, 45°, 135°: inside the ±180° limits, 90° apart). Depths identify the zero
@@ -341,6 +375,9 @@ def needle_protocol(*, poses: int = 7, depths: int = 6, rotations: int = 4,
     if min(poses, depths, rotations) < 1:
         raise ConfigError("poses, depths and rotations must all be >= 1")
     z = geometry.insertion_plane_z_mm
+    scale = reach_scale(geometry)
+    entry_radius_mm *= scale
+    tilt_rad = math.atan(scale * math.tan(tilt_rad))
     entries, targets = [np.array([0.0, 0.0, z])], [np.array([0.0, 0.0, z - target_depth_mm])]
     for k in range(poses - 1):
         a = 2.0 * math.pi * k / (poses - 1)

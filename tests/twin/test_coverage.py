@@ -74,3 +74,52 @@ def test_an_uncalibrated_probe_is_not_silently_covered(monkeypatch):
     monkeypatch.setattr(coverage, "sources_from_calibration", without_serial)
     ignored = coverage_study(seeds, serial_calibration=False, **kw)
     assert ignored.coverage < 0.5, ignored.to_dict()
+
+
+def _assembly_sources(scenario):
+    """The assembly's MAP fit on the twin (stages taken as known) and the budget's sources from it."""
+    from trusbot.calibration import calibrate_assembly
+    from trusbot.calibration.two_step import with_result
+    from trusbot.params import Calibration
+    from trusbot.protocols import assembly_protocol
+    from trusbot.twin import VirtualRobot, run_assembly_protocol
+    from trusbot.uncertainty import sources_from_calibration
+    robot = VirtualRobot(scenario=scenario, rng=3)
+    robot.home()
+    truth = robot.true_calibration
+    stages = Calibration(top=truth.top, bottom=truth.bottom)
+    result = calibrate_assembly(run_assembly_protocol(robot, assembly_protocol()), stages, "map")
+    return sources_from_calibration(with_result(stages, "assembly", result))
+
+
+def test_an_assembled_only_sag_is_seen_by_the_misfit_test_along_the_axis_it_lies_on():
+    from trusbot.twin import VirtualRobot
+    from trusbot.uncertainty import Topic
+    # the sag is the assembled robot's: a stage alone on the bench does not show it
+    robots = [VirtualRobot(scenario=s, rng=3) for s in ("ideal", "assembled-sag")]
+    for r in robots:
+        r.home()
+    assert np.array_equal(robots[0].true_stage_point("top"), robots[1].true_stage_point("top"))
+    t_ideal, t_sag = robots[0].true_end_points()[0], robots[1].true_end_points()[0]
+    radius = np.hypot(*robots[0].true_stage_point("top"))
+    assert t_sag - t_ideal == pytest.approx([0.0, -0.9 * radius / 34.896, 0.0], abs=1e-3)
+    sag = _assembly_sources("assembled-sag")
+    assert "tip" in sag.model_sigma_mm
+    x, y, z = sag.model_tip_axes_mm
+    assert y > 0.1 and y > 3 * max(x, z)  # along −y, where it is, not spread over x and z
+    warning = [a for a in sag.assumptions if a.topic is Topic.ASSEMBLY and "χ² test" in a]
+    assert len(warning) == 1 and "x, y, z at the tip" in warning[0]
+    # no false alarm on the ideal robot
+    ideal = _assembly_sources("ideal")
+    assert "tip" not in ideal.model_sigma_mm and ideal.model_tip_axes_mm is None
+
+
+@pytest.mark.slow
+def test_an_unmodelled_assembled_sag_is_still_covered_with_its_misfit_warning():
+    # issue 23 item 7: an effect of a shape the model does not have (the assembled robot sagging
+    # ∝ the stage end's radius, ≤ 0.9 mm): the misfit test fires on every robot, the budget adds
+    # it as model error, and at least 90 % of true tips stay inside the 95 % ellipsoid
+    r = coverage_study(range(24), scenario="assembled-sag", n_targets=10, targets="base",
+                       stage_protocol=single_stage_protocol(repetitions=1))
+    assert all("tip" in m for m in r.misfit)
+    assert r.coverage >= 0.90, r.to_dict()

@@ -157,7 +157,7 @@ def _calibrate_stage_compliance(data: StageData, method: str, geometry: StageGeo
     fitness, kind, scale = _stage_model(data, "compliance", method, geometry, options)
     fit = _least_squares(method, fitness, scale, options)
     result = _finish(method, fitness, kind, fit.x, fit.seconds, fit.nfev, fit.nit, scale, fit=fit,
-                     message=fit.message, success=fit.success)
+                     message=fit.message, success=fit.success, tracker_sigma_mm=options.tracker_sigma_mm)
     _, compliance = CompliantStage.split(fit.x)
     warnings = list(result.warnings)
     if abs(fit.x[9]) > 0.95:
@@ -199,6 +199,8 @@ def _finish(method, fitness, kind, x, seconds, nfev, nit, scale, *, fit=None, hi
                              residual_sigma_mm=float(fit.sigma) if fit is not None else None,
                              residual_dof=float(fit.dof) if fit is not None else None,
                              tracker_sigma_mm=tracker_sigma_mm if fit is not None else None,
+                             residual_components_mm=(None if fit is None or fit.component_sigma_mm is None
+                                                     else [float(v) for v in fit.component_sigma_mm]),
                              covariance=np.asarray(fit.cov, float).tolist() if fit is not None else None)
 
 

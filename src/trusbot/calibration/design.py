@@ -320,7 +320,7 @@ def evaluate_poses(joints: np.ndarray, geometry: StageGeometry = StageGeometry()
     def value(poses: np.ndarray) -> float:
         return design_criterion(poses, geometry, criterion=criterion, sigma_mm=sigma_mm,
                                 joint_sigma_rad=joint_sigma_rad, tolerances=tolerances)
-    radial = stage_ik(single_stage_protocol().points, geometry, branch="negative").joints
+    radial = stage_ik(single_stage_protocol(geometry=geometry).points, geometry, branch="negative").joints
     obs = observability(stage_jacobian_errors(joints, geometry), tolerances.stage_sd(), StageErrors.NAMES)
     return PoseEvaluation(poses=int(len(joints)), criterion=criterion, value=value(joints),
                           protocol_288_value=value(radial), observability=obs)

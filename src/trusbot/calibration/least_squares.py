@@ -61,6 +61,9 @@ class LSFit(SolverResult):
         n − p (LM) or n − p_eff (MAP).
     sigma_components : ndarray, shape (k,), optional
         MAP with ``sigma_per_component``: the scale of each residual component, mm.
+    component_sigma_mm : ndarray, shape (k,), optional
+        MAP: each residual component's own rms at ``x`` (its share ν/k of the degrees of
+        freedom, not floored), in the measurement's units, mm: where a misfit lies.
     """
 
     seconds: float
@@ -69,6 +72,7 @@ class LSFit(SolverResult):
     jac: np.ndarray
     dof: float
     sigma_components: np.ndarray | None = None
+    component_sigma_mm: np.ndarray | None = None
 
 
 def _problem(fitness) -> tuple[Callable, Callable, int]:
@@ -222,6 +226,8 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
     w = np.tile(sigma, n_rows)
     Jw = Jd / w[:, None]
     cov = np.linalg.inv(Jw.T @ Jw + prior_precision)
+    rk = r.reshape(-1, k_all)
+    own = np.sqrt(np.sum(rk * rk, axis=0) / (dof / k_all)) / np.where(design > 0, design, 1.0)
     if covariance_per_component and k == 1 and k_all > 1:
         rc = r.reshape(-1, k_all)
         spread_c = np.sqrt(np.sum(rc * rc, axis=0) / (dof / k_all))
@@ -233,7 +239,7 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
     return LSFit(x=x, fun=_fitness_at(fitness, x), nfev=nfev, nit=njev, success=bool(sol.success),
                  message=str(sol.message), seconds=seconds, cov=cov,
                  sigma=float(np.sqrt(np.mean(real**2))), jac=Jd, dof=dof,
-                 sigma_components=real if sigma_per_component else None)
+                 sigma_components=real if sigma_per_component else None, component_sigma_mm=own)
 
 
 def _fitness_at(fitness, x: np.ndarray) -> float:

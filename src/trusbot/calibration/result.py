@@ -52,6 +52,9 @@ class CalibrationResult(SolverResult):
     tracker_sigma_mm : float or None
         The tracker's σ per axis the fit assumed (the floor of σ̂), mm: the tip-error budget
         tests σ̂ against it (χ², ν) and does not count it again as the robot's scatter.
+    residual_components_mm : list of float or None
+        Each residual component's own σ̂ (x, y of a stage; tip x, y, z and T2 x, y, z of the
+        assembly), mm: the budget puts a misfit along the axes it lies on.
     history : list of float
         Best fitness per iteration (PSO) or per sweep (InfoPSO).
     warnings : list of str
@@ -84,6 +87,7 @@ class CalibrationResult(SolverResult):
     residual_sigma_mm: float | None = None
     residual_dof: float | None = None
     tracker_sigma_mm: float | None = None
+    residual_components_mm: list | None = None
     history: list = field(default_factory=list)
     warnings: list = field(default_factory=list)
     model: str = "kinematic"

@@ -69,6 +69,7 @@ def with_result(base: Calibration, part: str, result: CalibrationResult) -> Cali
         covariance = np.asarray(covariance, float)[:7, :7].tolist()
     for key, value in (("covariance", covariance), ("residual_sigma_mm", result.residual_sigma_mm),
                        ("residual_dof", result.residual_dof), ("tracker_sigma_mm", result.tracker_sigma_mm),
+                       ("residual_components_mm", getattr(result, "residual_components_mm", None)),
                        ("pose_jackknife_std", getattr(result, "pose_jackknife_std", None))):
         entry = dict(meta.get(key) or {})
         if value is not None:

@@ -224,7 +224,7 @@ def _run(args: argparse.Namespace, run) -> int:
 def _cmd_collect_stage(args: argparse.Namespace) -> int:
     from ..collect import collect_stage, stage_protocol_named
     _collect_files(args)
-    protocol, tag = stage_protocol_named(args.protocol)
+    protocol, tag = stage_protocol_named(args.protocol, geometry(args).stage(args.stage))
     cal = calibration(args.params)
     return _run(args, lambda robot, tracker, options, progress: collect_stage(
         robot, tracker, args.stage, protocol, args.out, protocol_tag=tag, command_model=cal,

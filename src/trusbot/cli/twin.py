@@ -85,7 +85,8 @@ def _cmd_simulate_stage(args: argparse.Namespace) -> int:
     from ..protocols import read_stage_protocol, single_stage_protocol
     from ..twin import run_stage_protocol
     robot = simulation_robot(args, f"stage {args.stage}")
-    protocol = read_stage_protocol(args.poses) if args.poses else single_stage_protocol()
+    protocol = (read_stage_protocol(args.poses) if args.poses
+                else single_stage_protocol(geometry=robot.geometry.stage(args.stage)))
     data = run_stage_protocol(robot, args.stage, protocol)
     poses = f"poses:{Path(args.poses).name}" if args.poses else "radial"
     write_stage_csv(args.out, data, tags=measurement_tags(

@@ -98,7 +98,7 @@ def run_compliance_study(geometry: RobotGeometry = RobotGeometry(), *, rng: RNGL
     for k, scenario in enumerate(STUDY_SCENARIOS):
         robot = VirtualRobot(geometry, scenario=scenario, rng=seed + 4001 + k)
         robot.home()
-        make = stage_protocol or (lambda g: single_stage_protocol())
+        make = stage_protocol or (lambda g: single_stage_protocol(geometry=g))
         data = {s: run_stage_protocol(robot, s, make(geometry.stage(s))) for s in _STAGES}
         asm = run_assembly_protocol(robot, assembly_protocol())
         ver_data = run_assembly_protocol(robot, verification_protocol())

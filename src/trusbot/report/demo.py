@@ -34,7 +34,6 @@ from ..io.atomic import move_into_place, resolve_output
 from ..io.outputs import same_file
 from ..io.json_values import json_default
 from ..kinematics import joints_to_mapping, robot_fk, sagittal_to_base, stage_fk
-from ..kinematics.stage_fk import stage_reach_mm
 from ..params import Calibration, RobotGeometry, StageGeometry
 from ..planning import plan_from_image
 from ..progress import Progress
@@ -400,10 +399,7 @@ def _stage_row(r) -> dict:
 def _stage_protocol(geometry: StageGeometry):
     """The paper's radial protocol, its outer radius kept at the same share of the stage's reach
     as the design's 32 of 34.9 mm (so a user geometry with less reach still runs it)."""
-    design_outer = single_stage_protocol().points
-    outer = float(np.max(np.linalg.norm(design_outer, axis=-1)))
-    scale = min(1.0, stage_reach_mm(geometry)[0] / stage_reach_mm(StageGeometry())[0])
-    return single_stage_protocol(radii_mm=(5.0, outer * scale))
+    return single_stage_protocol(geometry=geometry)
 
 
 def _stage_variants(data, geometry: StageGeometry, infopso_result, seed: int,

@@ -62,6 +62,9 @@ class CoverageResult:
         Robots drawn again because a protocol pose jammed.
     unreachable : int
         Targets the plan refused (skipped).
+    misfit : list of str
+        Per trial, the parts whose misfit test entered the budget as model error (``top``,
+        ``bottom``, ``tip``), comma-separated; empty where none did.
     """
 
     mahalanobis2: np.ndarray
@@ -72,6 +75,7 @@ class CoverageResult:
     tre_mm: list = field(default_factory=list)
     redrawn: int = 0
     unreachable: int = 0
+    misfit: list = field(default_factory=list)
 
     @property
     def coverage(self) -> float:
@@ -163,7 +167,8 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
                    geometry: RobotGeometry = RobotGeometry(), image_sigma_mm: float = 0.3,
                    stage_protocol=None, max_redraws: int = 20, serial_errors: bool = True,
                    serial_calibration: bool = True, targets: Literal["image", "sagittal", "base"] = "image",
-                   joint_registration: bool = True, serial_in_budget: bool = True):
+                   joint_registration: bool = True, serial_in_budget: bool = True,
+                   model: Literal["kinematic", "compliance", "auto"] = "kinematic"):
     """One twin robot through the whole chain; returns per-target arrays and registration figures.
 
     ``rng`` seeds the robot drawn, its twin and the image (streams of one seed, :mod:`trusbot.randomness`).
@@ -188,6 +193,9 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
     serial_in_budget : bool
         False leaves the probe's and the needle's covariances out of the budget (the
         positioner-only budget of before; with ``serial_errors=False`` that study as it was).
+    model : {"kinematic", "compliance", "auto"}
+        The stages' model (``calibrate stage --model``); the assembly is fitted on the
+        stages' deflected model when a stage holds a compliance.
 
     Returns
     -------
@@ -198,7 +206,7 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
     seed = seed_from(rng)
     draws = np.random.default_rng([seed, 4242])
     serial_draws = np.random.default_rng([seed, 4243]) if serial_errors else None
-    protocol = stage_protocol or single_stage_protocol()
+    protocols = {s: stage_protocol or single_stage_protocol(geometry=geometry.stage(s)) for s in ("top", "bottom")}
     options = CalibrationOptions()
     redrawn = 0
     image = fid = None
@@ -207,12 +215,14 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
                              scenario=scenario, rng=seed)
         try:
             robot.home()
-            results = {s: calibrate_stage(run_stage_protocol(robot, s, protocol), "map",
-                                          geometry=geometry.stage(s), options=options)
+            results = {s: calibrate_stage(run_stage_protocol(robot, s, protocols[s]), "map",
+                                          geometry=geometry.stage(s), options=options, model=model)
                        for s in ("top", "bottom")}
             stages = calibration_from_results(results["top"], results["bottom"])
+            compliant = any(results[s].compliance is not None for s in ("top", "bottom"))
             asm = calibrate_assembly(run_assembly_protocol(robot, assembly_protocol()), stages, "map",
-                                     geometry=geometry, options=options)
+                                     geometry=geometry, options=options,
+                                     model="compliance" if compliant else "kinematic")
             cal = calibration_from_results(results["top"], results["bottom"], asm)
             if serial_calibration:
                 cal = calibrate_needle_on_twin(robot, cal, options)
@@ -273,7 +283,7 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
     tre = math.nan if reg is None else float(reg.predicted_tre_mm(reg.fiducials_base_mm.mean(0)))
     return {"mahalanobis2": np.array(m2), "radius_95_mm": np.array(radius), "error_mm": np.array(err),
             "fre_mm": math.nan if reg is None else reg.fre_mm, "tre_mm": tre,
-            "redrawn": redrawn, "unreachable": unreachable}
+            "redrawn": redrawn, "unreachable": unreachable, "misfit": ",".join(sorted(sources.model_sigma_mm))}
 
 
 def sagittal_target(robot: VirtualRobot, near_mm: np.ndarray, cal: Calibration, sources: ErrorSources | None,
@@ -307,7 +317,8 @@ def _pooled(trials: list[dict]) -> CoverageResult:
         error_mm=np.concatenate([t["error_mm"] for t in trials]),
         robot=np.concatenate([np.full(t["error_mm"].size, i) for i, t in enumerate(trials)]),
         fre_mm=[t.get("fre_mm", math.nan) for t in trials], tre_mm=[t.get("tre_mm", math.nan) for t in trials],
-        redrawn=sum(t["redrawn"] for t in trials), unreachable=sum(t["unreachable"] for t in trials))
+        redrawn=sum(t["redrawn"] for t in trials), unreachable=sum(t["unreachable"] for t in trials),
+        misfit=[t.get("misfit", "") for t in trials])
 
 
 def uncalibrated_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int = 10,

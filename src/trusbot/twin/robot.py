@@ -656,8 +656,10 @@ class VirtualRobot:
     def true_end_points(self) -> tuple[np.ndarray, np.ndarray]:
         """True T1 and T2 in the base frame, mm (3,) each."""
         a = self.truth.assembly
-        t1 = np.append(self.true_stage_point("top"), self.geometry.z_t_mm) + a.top_offset()
-        t2 = np.append(self.true_stage_point("bottom"), self.geometry.z_b_mm) + a.bottom_offset()
+        p1, p2 = self.true_stage_point("top"), self.true_stage_point("bottom")
+        sag = self.scenario.assembled_offset  # the assembled robot's own sag (Scenario.assembled_sag_mm)
+        t1 = np.append(p1, self.geometry.z_t_mm) + a.top_offset() + sag(p1, self.geometry.top)
+        t2 = np.append(p2, self.geometry.z_b_mm) + a.bottom_offset() + sag(p2, self.geometry.bottom)
         return t1, t2
 
     def true_needle_tip(self) -> np.ndarray:

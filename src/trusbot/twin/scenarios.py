@@ -173,17 +173,45 @@ class StageEffects:
 
 @dataclass(frozen=True)
 class Scenario:
-    """A named set of unmodeled effects for both stages."""
+    """A named set of unmodeled effects for both stages, and of the assembled robot.
+
+    Attributes
+    ----------
+    name : str
+    top, bottom : StageEffects
+    description : str
+    assembled_sag_mm : float
+        A sag of the assembled robot only (its frame and the needle guide's mount bending
+        under the driver; a stage alone on the calibration bench does not show it): each
+        stage end drops along −y by ``assembled_sag_mm · |p| / R``, p the end in its plane and
+        R the stage's reach radius (:func:`~trusbot.kinematics.stage_fk.stage_reach`), mm. A
+        shape neither the stage model (eq. 3, the compliance's J W Jᵀ g) nor the assembly's
+        constant offsets has: only a misfit test sees it.
+    """
 
     name: str
     top: StageEffects = field(default_factory=StageEffects)
     bottom: StageEffects = field(default_factory=StageEffects)
     description: str = ""
+    assembled_sag_mm: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.assembled_sag_mm) and self.assembled_sag_mm >= 0):
+            raise ConfigError(f"Scenario.assembled_sag_mm = {self.assembled_sag_mm} must be a finite number >= 0")
 
     def stage(self, name: str) -> StageEffects:
         if name not in STAGE_NAMES:
             raise ConfigError(f"unknown stage '{name}'")
         return getattr(self, name)
+
+    def assembled_offset(self, points_xy: np.ndarray, geometry: StageGeometry) -> np.ndarray:
+        """The assembled robot's sag at stage ends ``points_xy`` (..., 2), as (..., 3) mm in the base frame."""
+        from ..kinematics.stage_fk import stage_reach
+        p = np.asarray(points_xy, float)
+        out = np.zeros(p.shape[:-1] + (3,))
+        if self.assembled_sag_mm:
+            out[..., 1] = -self.assembled_sag_mm * np.linalg.norm(p, axis=-1) / stage_reach(geometry).outer_mm
+        return out
 
 
 SCENARIOS: dict[str, Scenario] = {
@@ -222,6 +250,14 @@ SCENARIOS: dict[str, Scenario] = {
         description="test-only load law of another shape (hardening drive springs, link bending "
                     "along a load at -105 deg), 0.1-mm repeatability"),
 }
+
+
+# an effect of a shape the model does not have, for tests and the budget's coverage study only:
+# the ideal robot whose assembled frame sags along -y in proportion to the stage end's radius
+SCENARIOS["assembled-sag"] = Scenario(
+    "assembled-sag", assembled_sag_mm=0.9,
+    description="test-only: the ideal robot, but assembled it sags along -y by 0.9 mm x radius / reach "
+                "(neither a stage nor the assembly model has that shape)")
 
 
 def get_scenario(name: str) -> Scenario:

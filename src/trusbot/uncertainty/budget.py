@@ -345,9 +345,11 @@ def _robot_noise(J: TipJacobians, sources: ErrorSources) -> dict[Source, np.ndar
     pose2 = _guide_second_order(J, s_t**2 + s_b**2)
     out[Source.POSE_SCATTER] = s_t**2 * P1 + s_b**2 * P2 + pose2
     if m:
+        axes = sources.model_tip_axes_mm
+        tip = np.diag(np.square(axes)) if axes is not None else m.get("tip", 0.0) ** 2 * np.eye(3)
         both2 = _guide_second_order(J, s_t**2 + s_b**2 + m.get("top", 0.0) ** 2 + m.get("bottom", 0.0) ** 2)
         out[Source.MODEL_ERROR] = (m.get("top", 0.0) ** 2 * P1 + m.get("bottom", 0.0) ** 2 * P2
-                                   + m.get("tip", 0.0) ** 2 * np.eye(3) + both2 - pose2)
+                                   + tip + both2 - pose2)
     return out
 
 

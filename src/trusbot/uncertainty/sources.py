@@ -151,6 +151,11 @@ class ModelError:
         ``"replicates"`` or ``"chi2"``.
     residual_sigma_mm, tracker_sigma_mm, dof : float
         σ̂, σ_t and ν of the test, mm, mm, 1.
+    axes_mm : tuple of 3 float, optional
+        The assembly's model error per axis of the tip (x, y, z), mm: from its fit's tip
+        residual components, each one's excess over the null; a misfit lies along the axes it
+        shows in (a sag along −y), and one σ for all would spread it over x and z, where the
+        tip is exact, and leave too little along y. ``sigma_mm`` is then their rms.
     """
 
     part: str
@@ -161,6 +166,7 @@ class ModelError:
     residual_sigma_mm: float
     tracker_sigma_mm: float
     dof: float
+    axes_mm: tuple[float, float, float] | None = None
 
     @property
     def significant(self) -> bool:
@@ -177,15 +183,18 @@ class ModelError:
             return (f"{self.part}: the calibration's model leaves a systematic error of "
                     f"{self.sigma_mm:.3g} mm per axis beyond the repeatability of {self.pose_sigma_mm:.3g} mm "
                     f"(lack-of-fit {p}): the tip-error budget adds it as model error")
+        along = ("" if self.axes_mm is None else
+                 " (x, y, z at the tip: " + ", ".join(f"{v:.3g}" for v in self.axes_mm) + " mm)")
         return (f"{self.part}: the calibration leaves σ̂ = {self.residual_sigma_mm:.3g} mm per axis, "
                 f"{ratio:.3g} × the tracker's {self.tracker_sigma_mm:.3g} mm (χ² test, ν = {self.dof:.0f}, "
                 f"{p}): {where} moves in a way its model does not describe "
                 "(repeatability or an unmodelled effect; without repeated poses the data cannot tell "
-                f"which). The tip-error budget adds {self.sigma_mm:.3g} mm per axis as model error")
+                f"which). The tip-error budget adds {self.sigma_mm:.3g} mm per axis as model error{along}")
 
     @classmethod
     def test(cls, part: str, residual_sigma_mm: float, dof: float, tracker_sigma_mm: float,
-             explained_mm: float = 0.0, lack_of_fit: Mapping[str, Any] | None = None) -> ModelError:
+             explained_mm: float = 0.0, lack_of_fit: Mapping[str, Any] | None = None,
+             tip_components_mm: np.ndarray | None = None) -> ModelError:
         """The misfit of one fit (module notes).
 
         Parameters
@@ -200,6 +209,13 @@ class ModelError:
         lack_of_fit : mapping, optional
             ``pure_error_mm`` (scalar or per axis), ``lack_of_fit_mm``, ``lack_of_fit_p``
             from replicated poses.
+        tip_components_mm : array_like, shape (3,), optional
+            The assembly fit's σ̂ of the tip's x, y, z residuals, mm: the model error is then
+            given per axis (``axes_mm``) when the test rejects.
+
+        Returns
+        -------
+        ModelError
         """
         null2 = tracker_sigma_mm**2 + explained_mm**2
         if lack_of_fit is not None:
@@ -211,8 +227,14 @@ class ModelError:
                        residual_sigma_mm, tracker_sigma_mm, dof)
         p = float(stats.chi2.sf(dof * residual_sigma_mm**2 / null2, dof)) if null2 > 0 else 0.0
         excess = math.sqrt(max(residual_sigma_mm**2 - null2, 0.0))
+        axes: tuple[float, float, float] | None = None
+        if tip_components_mm is not None and p < MISFIT_ALPHA:
+            c = np.asarray(tip_components_mm, float).reshape(3)
+            ax, ay, az = (float(v) for v in np.sqrt(np.maximum(c**2 - null2, 0.0)))
+            axes = (ax, ay, az)
+            excess = float(np.sqrt(np.mean(np.square(axes))))
         return cls(part, excess if p < MISFIT_ALPHA else 0.0, 0.0, p, "chi2", residual_sigma_mm,
-                   tracker_sigma_mm, dof)
+                   tracker_sigma_mm, dof, axes)
 
 
 @dataclass(frozen=True)
@@ -254,6 +276,8 @@ class CalibrationUncertainty:
         Per stage with the load's compliance (``meta["compliance"][stage]["covariance"]``): the
         joint covariance of its seven errors and (cf_x, cf_y, c_asym), ``COMPLIANT_NAMES`` order
         (rad, mm, rad/mm, 1).
+    residual_components_mm : dict of str to ndarray
+        Each fit's σ̂ per residual component (the assembly: tip x, y, z, T2 x, y, z), mm.
     """
 
     parts: dict[str, PartUncertainty] = field(default_factory=dict)
@@ -262,6 +286,7 @@ class CalibrationUncertainty:
     tracker_sigma_mm: dict[str, float] = field(default_factory=dict)
     lack_of_fit: dict[str, dict] = field(default_factory=dict)
     compliance_covariance: dict[str, np.ndarray] = field(default_factory=dict)
+    residual_components_mm: dict[str, np.ndarray] = field(default_factory=dict)
 
     @classmethod
     def from_calibration(cls, calibration: Calibration) -> CalibrationUncertainty:
@@ -313,16 +338,25 @@ class CalibrationUncertainty:
                                       f"got {', '.join(map(str, names))}")
                 compliant[stage] = _covariance(entry["covariance"], COMPLIANT_NAMES,
                                                f"calibration compliance.{stage}.covariance")
+        components = {}
+        for part, value in section("residual_components_mm").items():
+            c = np.asarray(value, float) if isinstance(value, list) else np.array([np.nan])
+            if c.ndim != 1 or not np.all(np.isfinite(c) & (c >= 0)):
+                raise ConfigError(f"calibration residual_components_mm.{part} must be a list of "
+                                  "finite numbers >= 0 (mm)")
+            components[part] = c
         return cls(parts, numbers["residual_sigma_mm"], numbers["residual_dof"], numbers["tracker_sigma_mm"], lof,
-                   compliant)
+                   compliant, components)
 
     def misfit(self, part: str, explained_mm: float = 0.0) -> ModelError | None:
         """The misfit test of one positioner part's fit, or None when its σ̂ or ν is not stated."""
         if part not in self.residual_sigma_mm or part not in self.residual_dof:
             return None
+        components = self.residual_components_mm.get(part)
+        tip = components[:3] if part == "assembly" and components is not None and components.size == 6 else None
         return ModelError.test(part, self.residual_sigma_mm[part], self.residual_dof[part],
                                self.tracker_sigma_mm.get(part, DEFAULT_TRACKER_SIGMA_MM), explained_mm,
-                               self.lack_of_fit.get(part))
+                               self.lack_of_fit.get(part), tip)
 
 
 @dataclass(frozen=True)
@@ -354,7 +388,11 @@ class ErrorSources:
         and the budget propagates the two jointly (module notes).
     model_sigma_mm : dict
         Model error per axis (mm): ``"top"``, ``"bottom"`` at those stage ends, ``"tip"``
-        (the assembled robot's, isotropic at the tip) (module notes).
+        (the assembled robot's at the tip: isotropic, or its rms over ``model_tip_axes_mm``)
+        (module notes).
+    model_tip_axes_mm : ndarray, shape (3,), optional
+        The assembled robot's model error per base axis at the tip, mm (where its fit's
+        residual components show it); None: ``model_sigma_mm["tip"]`` on every axis.
     """
 
     parameter_covariance: dict[str, np.ndarray]
@@ -365,6 +403,7 @@ class ErrorSources:
     origin: dict[str, str] = field(default_factory=dict)
     fiducial_joints: np.ndarray | None = None
     model_sigma_mm: dict[str, float] = field(default_factory=dict)
+    model_tip_axes_mm: np.ndarray | None = None
 
     def assumptions_about(self, *, excluding: tuple[Topic, ...] = ()) -> tuple[Assumption, ...]:
         """The assumptions, without those about the topics ``excluding`` names."""
@@ -546,8 +585,11 @@ def sources_from_calibration(calibration: Calibration, *,
             raise ConfigError(f"pose scatter σ of the {stage} stage = {sigmas[stage]} must be >= 0 mm")
     stage_excess = max(math.hypot(sigmas[s], model.get(s, 0.0)) for s in ("top", "bottom"))
     asm = known.misfit("assembly", explained_mm=ASSEMBLY_LEVER * stage_excess)
+    tip_axes = None
     if asm is not None and pose_sigma_mm is None:
         model["tip"] = math.hypot(asm.sigma_mm, asm.pose_sigma_mm)
+        if asm.axes_mm is not None:
+            tip_axes = np.hypot(np.asarray(asm.axes_mm), asm.pose_sigma_mm)
         warning = asm.warning()
         if warning:
             notes.append(Assumption(warning, Topic.ASSEMBLY))
@@ -569,4 +611,4 @@ def sources_from_calibration(calibration: Calibration, *,
                                 Topic.REGISTRATION))
     res = None if joint_resolution is None else np.asarray(joint_resolution, float).reshape(8)
     return ErrorSources(covs, sigmas, res, registration, tuple(notes), origin, fj,
-                        {k: v for k, v in model.items() if v > 0})
+                        {k: v for k, v in model.items() if v > 0}, tip_axes)
