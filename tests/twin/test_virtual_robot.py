@@ -242,3 +242,23 @@ def test_twin_refuses_a_move_beyond_its_true_singularity():
     with pytest.raises(HardwareFault, match=r"top stage would jam: Δ = 49.90° is beyond .* 49.56°"):
         robot.move_joints(q)
     np.testing.assert_array_equal(robot.read_joints(), before)
+
+
+def test_a_stage_its_load_twists_past_the_singular_delta_jams_instead_of_reading_nan():
+    # true d1 2 mm short: the singular Δ lies 0.3° beyond Δ_max, so the bare stage moves there, but
+    # under paper-load's load the drives' twist passes it (the twin's fixed point had no solution
+    # and the tracker read NaN, which reached a calibration as data): the move is refused as a jam
+    from trusbot.errors import HardwareFault
+    from trusbot.params import Calibration, StageErrors
+    truth = Calibration(top=StageErrors(dd1=-2.0))
+    for scenario, jams in (("ideal", False), ("paper-load", True)):
+        robot = VirtualRobot(truth=truth, scenario=scenario, rng=0)
+        robot.home()
+        q = robot.read_joints()
+        q[2:4] = np.radians([-25.0, 25.0])
+        if jams:
+            with pytest.raises(HardwareFault, match="twist under the load"):
+                robot.move_joints(q)
+        else:
+            robot.move_joints(q)
+            assert np.all(np.isfinite(robot.measure_stage("top")))

@@ -595,16 +595,26 @@ class VirtualRobot:
                 self._moves = []
 
     def _check_true_mechanism(self, q: np.ndarray) -> None:
-        """A real stage cannot pass its (true) singular Δ: the scissor would jam. Refuse."""
+        """A real stage cannot pass its (true) singular Δ: the scissor would jam. Refuse.
+
+        Under a load (``StageEffects.load``) the drives twist on top of the command: the twisted
+        pose must stay short of the singular Δ as well (near it the twist grows without bound).
+        """
         for name, idx in STAGE_JOINTS.items():
             errors, geometry = self._true.stage(name), self.geometry.stage(name)
-            margin = float(singularity_margin_rad(q[idx], geometry, errors))
-            if margin < 0:
-                delta = q[idx[1]] - q[idx[0]] + errors.dtheta2 - errors.dtheta1
-                singular = delta + margin
+            qs = np.asarray(q, float)[idx]
+            load = self.scenario.stage(name).load
+            with np.errstate(invalid="ignore"):
+                twisted = qs if load is None else qs + load.twist(qs, geometry, errors)
+            margins = [float(singularity_margin_rad(v, geometry, errors)) for v in (qs, twisted)]
+            if not all(math.isfinite(m) and m >= 0 for m in margins):
+                delta = qs[1] - qs[0] + errors.dtheta2 - errors.dtheta1
+                singular = delta + margins[0]
+                what = (f"Δ = {math.degrees(delta):.2f}° is beyond" if margins[0] < 0 else
+                        f"Δ = {math.degrees(delta):.2f}° and the drives' twist under the load pass")
                 raise HardwareFault(
-                    f"{name} stage would jam: Δ = {math.degrees(delta):.2f}° is beyond this mechanism's "
-                    f"singular Δ = {math.degrees(singular):.2f}° (its true lengths); move refused")
+                    f"{name} stage would jam: {what} this mechanism's singular Δ = {math.degrees(singular):.2f}° "
+                    "(its true lengths); move refused")
 
     def _quantize(self, q: np.ndarray) -> np.ndarray:
         res = self.drive.resolution()
