@@ -58,6 +58,20 @@ tilt times a 1-mm δT is 5 µm). A stage's ∂T/∂(errors) and ∂T/∂θ are
 :func:`~trusbot.kinematics.stage_fk.stage_jacobian_joints`; the assembly offsets
 enter T1 and T2 with identity. The 95 % region is the ellipsoid
 δᵀ Σ⁻¹ δ ≤ χ²₃(0.95) = 7.815; its largest semi-axis is the "tip error (95 %)".
+
+Beyond the first order, where the twin's robots showed it matters (bench/RESULTS.md,
+"Tip-error budget coverage"):
+
+- a stage's parameter error to second order (:func:`_stage_second_order`): ρ(Δ) is curved
+  along the r/d1 valley a MAP posterior lies on, and the first order gave a fifth of the
+  tip's sd over that posterior at Δ = 40° (Monte Carlo, ``test_uncertainty``);
+- the pose scatter's and model error's lift of the tip (:func:`_guide_second_order`): the
+  tip swings on a sphere about T2, so in-plane scatter moves it back along the needle,
+  l|δ⊥|²/(2|d|²), the whole error along a vertical needle;
+- a stage with the load's compliance (``meta["compliance"]``) is budgeted with its ten
+  parameters' joint covariance through the deflected model's Jacobian
+  (:func:`~trusbot.kinematics.compliance.deflection_jacobian` added to the rigid one);
+  the second-order term takes the seven kinematic ones.
 """
 
 from __future__ import annotations

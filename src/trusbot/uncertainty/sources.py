@@ -28,8 +28,14 @@ not). Then
 - the assembly's fit sees the stages' scatter as well (through the lever of the needle,
   |∂tip/∂T| ≤ 1 + l/|T2 − T1| ≈ 1.6 at the deepest target), so only its excess over
   σ_t² + that lever² × the stages' larger excess is an effect of the assembled robot that
-  neither stage shows (a sag of the whole, a bending needle guide): isotropic model error at
-  the tip.
+  neither stage shows (a sag of the whole, a bending needle guide): model error at the tip,
+  per axis where the fit's tip residual components are stored (``residual_components_mm``:
+  a sag along −y is put along y, not spread over x and z where the tip is exact), else
+  isotropic.
+
+A stage calibrated with the load's compliance carries the joint covariance of its seven
+errors and three compliance parameters (``meta["compliance"][stage]["covariance"]``, 10 × 10);
+the budget takes it whole (without it, the compliance's prior, said in ``assumptions``).
 """
 
 from __future__ import annotations
