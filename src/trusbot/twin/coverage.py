@@ -61,7 +61,8 @@ class CoverageResult:
     redrawn : int
         Robots drawn again because a protocol pose jammed.
     unreachable : int
-        Targets the plan refused (skipped).
+        Targets the plan refused, or whose move the true mechanism refused (a stage its load
+        twists past its singular Δ): skipped.
     misfit : list of str
         Per trial, the parts whose misfit test entered the budget as model error (``top``,
         ``bottom``, ``tip``), comma-separated; empty where none did.
@@ -275,7 +276,11 @@ def coverage_trial(rng: RNGLike = 0, *, scenario: str = "paper", n_targets: int 
         except UnreachableError:
             unreachable += 1
             continue
-        move_to_plan(robot, p.joints)
+        try:
+            move_to_plan(robot, p.joints)
+        except HardwareFault:  # the true stage would jam there (under its load): refused, no tip
+            unreachable += 1
+            continue
         e = robot.true_needle_tip() - lesion
         m2.append(float(mahalanobis2(e, budget.covariance_mm2)))
         radius.append(float(budget.radius_mm))
