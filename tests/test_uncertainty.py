@@ -531,23 +531,3 @@ def test_pose_scatter_lifts_a_vertical_needle_to_second_order_as_monte_carlo_sho
     mse = e.T @ e / n
     np.testing.assert_allclose(np.diag(budget.covariance_mm2), np.diag(mse), rtol=0.03)
     assert math.sqrt(mse[2, 2]) > 0.015  # what the first order (0 along z) misses
-
-
-def test_a_stage_posterior_is_budgeted_to_second_order_as_monte_carlo_shows(ideal):
-    # a MAP posterior of ideal twin data is long and thin along the valley where δr, δd1, δd2 and
-    # δθ2 − δθ1 trade off; ρ(Δ) is curved along it, so at Δ = 40° the first order gives a fifth of
-    # the tip's sd over that posterior and the second-order budget the Monte Carlo's
-    from trusbot.uncertainty.budget import _sandwich
-    r = calibrate_stage(ideal.stage("top"), "map")
-    C, x0 = np.asarray(r.covariance), r.parameters.as_array()
-    cal = Calibration().with_stage("top", r.parameters)
-    q = np.zeros(8)
-    q[2:6] = np.radians([-20.0, 20.0, -15.0, 15.0])
-    q[7] = 80.0
-    budget = tip_error_budget(q, ErrorSources({"top": C}, {}), calibration=cal)
-    xs = np.random.default_rng(1).multivariate_normal(x0, C, 3000)
-    e = np.array([_tip(q, Calibration().with_stage("top", StageErrors.from_array(v))) for v in xs]) - _tip(q, cal)
-    mc = np.sqrt(np.diag(e.T @ e / len(e)))
-    first = np.sqrt(np.diag(_sandwich(tip_jacobians(q, calibration=cal).top, C)))
-    np.testing.assert_allclose(np.sqrt(np.diag(budget.covariance_mm2)), mc, rtol=0.2)
-    assert first[0] < 0.5 * mc[0]  # the first order alone: the radial direction (x here) falls short

@@ -62,16 +62,21 @@ enter T1 and T2 with identity. The 95 % region is the ellipsoid
 Beyond the first order, where the twin's robots showed it matters (bench/RESULTS.md,
 "Tip-error budget coverage"):
 
-- a stage's parameter error to second order (:func:`_stage_second_order`): ρ(Δ) is curved
-  along the r/d1 valley a MAP posterior lies on, and the first order gave a fifth of the
-  tip's sd over that posterior at Δ = 40° (Monte Carlo, ``test_uncertainty``);
 - the pose scatter's and model error's lift of the tip (:func:`_guide_second_order`): the
   tip swings on a sphere about T2, so in-plane scatter moves it back along the needle,
   l|δ⊥|²/(2|d|²), the whole error along a vertical needle;
 - a stage with the load's compliance (``meta["compliance"]``) is budgeted with its ten
   parameters' joint covariance through the deflected model's Jacobian
-  (:func:`~trusbot.kinematics.compliance.deflection_jacobian` added to the rigid one);
-  the second-order term takes the seven kinematic ones.
+  (:func:`~trusbot.kinematics.compliance.deflection_jacobian` added to the rigid one).
+
+Not to second order: a stage's parameter error. Over its own MAP posterior (Gaussian, long
+and straight along the r/d1 valley) the tip's sd at Δ = 40° is five times the first
+order's, and a second-order term matches that Monte Carlo; but the true errors of twin
+robots do not follow the straight posterior (the data hold the stage end over the
+protocol's Δ, so the true error lies along the curved valley), and with the term the
+``ideal`` scenario's coverage rose to 97.0 % with the radius 6.8 × the median error, against
+95.2 % and the first order's radius matching the errors' sd without it (40 robots × 10
+targets in the base frame, 2026-12-20).
 """
 
 from __future__ import annotations
@@ -457,29 +462,6 @@ def _second_order(jacobian, x0: np.ndarray, C: np.ndarray, h: float = 1e-6) -> n
     return 0.5 * np.einsum("ajk,bkj->ab", HC, HC) + np.outer(bias, bias)
 
 
-def _stage_second_order(lever: np.ndarray, joints: np.ndarray, geometry, x0: np.ndarray, C: np.ndarray,
-                        h: float = 1e-6) -> np.ndarray:
-    """A stage's second-order share of the tip covariance (..., 3, 3), mm², errors x ~ N(x0, C).
-
-    :func:`_second_order` for one stage, batched over joints (..., 2): H_a = lever ∂²T/∂x²
-    (the seven errors; ``lever`` (..., 3, 2) is ∂tip/∂T in the stage plane, its own change
-    with x a product of two small errors), ∂²T/∂x² by central differences of the analytic
-    :func:`~trusbot.kinematics.stage_fk.stage_jacobian_errors`. ρ(Δ) = r cos(Δ/2) − (d1 + 2 d2) S,
-    S = √(1 − (r/d1)² sin²(Δ/2)), is curved in r/d1, and a MAP posterior is long along the
-    valley where δr, δd1, δd2 and δθ2 − δθ1 trade off (the data fix ρ over the protocol's Δ,
-    not the lengths): on three robots of the ``ideal`` scenario, at Δ = 40° the top stage's
-    first-order sd at the tip was 0.0012 mm against 0.0066 mm by Monte Carlo over its own
-    posterior, the second-order budget 0.0073 mm (test_uncertainty checks it).
-    """
-    steps = h * np.eye(7)
-    q = np.asarray(joints, float)[..., None, :]
-    dJ = (stage_jacobian_errors(q, geometry, x0 + steps) - stage_jacobian_errors(q, geometry, x0 - steps)) / (2 * h)
-    H = np.einsum("...ab,...ibj->...aij", lever, dJ)  # (..., 3, 7, 7): ∂²tip_a/∂x_i∂x_j
-    HC = H @ C
-    bias = 0.5 * np.einsum("...ajj->...a", HC)
-    return 0.5 * np.einsum("...ajk,...bkj->...ab", HC, HC) + bias[..., :, None] * bias[..., None, :]
-
-
 def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
                      geometry: RobotGeometry = RobotGeometry(), calibration: Calibration | None = None,
                      target_mm: np.ndarray | None = None, image_target: ImageTarget | None = None,
@@ -558,11 +540,6 @@ def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
         else:
             calib = calib + _sandwich(G[part], covs[part])
         included[part] = sources.origin.get(part, "given")
-    q = np.asarray(joints, float)
-    for part, lever, cols in (("top", J.t1, slice(2, 4)), ("bottom", J.t2, slice(4, 6))):
-        if part in covs:  # the stages to second order (ρ's curvature near the singular Δ)
-            calib = calib + _stage_second_order(lever[..., :, :2], q[..., cols], geometry.stage(part),
-                                                cal.stage(part).as_array(), covs[part][:7, :7])
     contrib[Source.CALIBRATION] = calib
     if image_target is not None and "probe" in covs:
         if shape[:-1] != ():
