@@ -152,12 +152,12 @@ def _callables() -> Iterator[Entry]:
 def problems(entry: Entry) -> list[str]:
     """What the numpydoc sections of one public callable lack (empty when it is documented)."""
     kind, obj, doc = entry.kind, entry.obj, entry.doc
-    if kind == "property" and not doc:
-        # numpydoc's other place for a property: the class's Attributes section
-        name = entry.qualname.rsplit(".", 1)[1]
-        if _attributes(entry.owner).get(name):
+    if kind == "property":
+        # numpydoc's place for a property: the class's Attributes section, else its own Returns
+        if _attributes(entry.owner).get(entry.qualname.rsplit(".", 1)[1]):
             return []
-        return ["no docstring and not in the class's Attributes section"]
+        if not doc:
+            return ["no docstring and not in the class's Attributes section"]
     if not doc:
         return ["no docstring"]
     try:

@@ -42,8 +42,10 @@ def stage_end_points(positioner: np.ndarray, geometry: RobotGeometry = RobotGeom
     positioner : array_like, shape (..., 4), rad
         (θt1, θt2, θb1, θb2).
     geometry : RobotGeometry
+        The two stages' geometry and their planes z_t, z_b (mm, base frame {B}).
     calibration : Calibration, optional
-        Stage and assembly errors (zero when omitted: eq. 2).
+        Stage and assembly errors (zero when omitted: eq. 2); with a load compliance in it
+        the stage ends are the deflected ones (eq. 3 plus the elastic deflection).
     assembly : AssemblyErrors or array_like (..., 6), optional
         Overrides ``calibration.assembly``; an array broadcasts, so a swarm
         ``(P, 1, 6)`` of assembly offsets is one call.
@@ -51,6 +53,9 @@ def stage_end_points(positioner: np.ndarray, geometry: RobotGeometry = RobotGeom
     Returns
     -------
     t1, t2 : ndarray, shape (..., 3), mm
+        P_T1* and P_T2* of eq. (4) in the base frame {B}; the leading shape is the
+        joints' broadcast with the assembly offsets'. The joints are not checked against
+        the limits (NaN where a stage's geometry is impossible).
     """
     q = np.asarray(positioner, dtype=float)
     if q.shape[-1:] != (4,):
@@ -86,6 +91,7 @@ def positioner_linkage(positioner: np.ndarray, geometry: RobotGeometry = RobotGe
     positioner : array_like, shape (..., 4), rad
         (θt1, θt2, θb1, θb2).
     geometry : RobotGeometry
+        The two stages' geometry and their planes z_t, z_b (mm, base frame {B}).
     calibration : Calibration, optional
         Stage and assembly errors (zero when omitted).
 
@@ -119,7 +125,18 @@ def positioner_linkage(positioner: np.ndarray, geometry: RobotGeometry = RobotGe
 
 
 def needle_axis(t1: np.ndarray, t2: np.ndarray) -> np.ndarray:
-    """Unit needle direction u = (T2 − T1)/|T2 − T1|, shape (..., 3)."""
+    """Unit needle direction u = (T2 − T1)/|T2 − T1|, shape (..., 3).
+
+    Parameters
+    ----------
+    t1, t2 : array_like, shape (..., 3), mm
+        The top and bottom stage ends (eq. 4), broadcast together.
+
+    Returns
+    -------
+    u : ndarray, shape (..., 3)
+        Unit vector from T1 towards T2 (into the patient, −z by design); NaN where T1 = T2.
+    """
     d = np.asarray(t2, float) - np.asarray(t1, float)
     return d / np.linalg.norm(d, axis=-1, keepdims=True)
 
@@ -127,6 +144,20 @@ def needle_axis(t1: np.ndarray, t2: np.ndarray) -> np.ndarray:
 def needle_point(t1: np.ndarray, t2: np.ndarray, distance_mm: np.ndarray | float) -> np.ndarray:
     """The point at ``distance_mm`` beyond T2 along the needle (eq. 2), shape (..., 3).
 
+    Parameters
+    ----------
+    t1, t2 : array_like, shape (..., 3), mm
+        The top and bottom stage ends (eq. 4).
+    distance_mm : float or array_like, shape (...), mm
+        Distance l beyond T2 along u (negative: back towards T1).
+
+    Returns
+    -------
+    point : ndarray, shape (..., 3), mm
+        P_T2 + u·l (eq. 2), the leading shapes broadcast.
+
+    Examples
+    --------
     >>> import numpy as np
     >>> needle_point(np.array([0, 0, -25.0]), np.array([0, 0, -130.0]), 70.0)
     array([   0.,    0., -200.])
@@ -141,6 +172,19 @@ def line_plane_intersection(p1: np.ndarray, p2: np.ndarray, z_mm: float) -> np.n
     Returns NaN (all three components) where the line is parallel to the plane (p1 and p2
     at the same z: also a line lying in the plane, or p1 = p2), in a batch as for a single
     line, so the two agree.
+
+    Parameters
+    ----------
+    p1, p2 : array_like, shape (..., 3), mm
+        Two points of each line (the same leading shape, or broadcastable).
+    z_mm : float
+        The plane z = z_mm, mm, in the points' frame.
+
+    Returns
+    -------
+    point : ndarray, shape (..., 3), mm
+        p1 + s (p2 − p1) with s = (z_mm − p1_z)/(p2_z − p1_z): on the infinite line, so
+        also outside the segment p1–p2; NaN where p1_z = p2_z.
     """
     p1 = np.asarray(p1, float)
     p2 = np.asarray(p2, float)

@@ -39,7 +39,14 @@ _CPUS = os.cpu_count() or 1
 
 
 def n_threads() -> int:
-    """Worker threads used for large inputs: ``TRUSBOT_THREADS`` or min(2, cpu count)."""
+    """Worker threads used for large inputs: ``TRUSBOT_THREADS`` or min(2, cpu count).
+
+    Returns
+    -------
+    int
+        ``TRUSBOT_THREADS`` when it is a whole number ≥ 1 (any size, not capped at the cpu
+        count), else min(2, cpu count); read from the environment on every call.
+    """
     env = os.environ.get("TRUSBOT_THREADS", "")
     if env.strip().isdigit() and int(env) >= 1:
         return int(env)

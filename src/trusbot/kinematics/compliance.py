@@ -86,12 +86,24 @@ class StageCompliance(_ErrorVector):
 
     @property
     def load_direction_deg(self) -> float:
-        """The load's in-plane direction, degrees from +x (−90 for gravity along −y)."""
+        """The load's in-plane direction, degrees from +x (−90 for gravity along −y).
+
+        Returns
+        -------
+        float
+            atan2(cf_y, cf_x) in degrees, in (−180, 180]; 0 when g = 0.
+        """
         return math.degrees(math.atan2(self.cf_y, self.cf_x))
 
     @property
     def magnitude(self) -> float:
-        """|g| = c̄ |F|, rad/mm."""
+        """|g| = c̄ |F|, rad/mm.
+
+        Returns
+        -------
+        float
+            hypot(cf_x, cf_y), rad/mm.
+        """
         return math.hypot(self.cf_x, self.cf_y)
 
 
@@ -99,6 +111,20 @@ def compliance_of(calibration: Calibration | None, stage: str) -> StageComplianc
     """The compliance of stage ``stage`` a calibration holds, or None (a kinematic calibration).
 
     Reads ``calibration.meta["compliance"][stage]`` (``{"cf_x", "cf_y", "c_asym"}``).
+
+    Parameters
+    ----------
+    calibration : Calibration or None
+        The calibration to read; None gives None.
+    stage : str
+        ``"top"`` or ``"bottom"`` (any other name finds nothing: None, not an error).
+
+    Returns
+    -------
+    StageCompliance or None
+        The stage's (cf_x, cf_y in rad/mm, c_asym); the values may sit directly in the
+        stage's entry or under its ``"parameters"`` key, and a missing name is 0. None when
+        the calibration has no (or an empty) entry for the stage.
     """
     if calibration is None:
         return None
@@ -110,7 +136,19 @@ def compliance_of(calibration: Calibration | None, stage: str) -> StageComplianc
 
 
 def without_compliance(calibration: Calibration) -> Calibration:
-    """The same calibration as a rigid (kinematic) one: its compliance part removed."""
+    """The same calibration as a rigid (kinematic) one: its compliance part removed.
+
+    Parameters
+    ----------
+    calibration : Calibration
+        Not modified.
+
+    Returns
+    -------
+    Calibration
+        A copy without ``meta["compliance"]`` (the same object when it has none); the stage,
+        assembly, probe and needle errors are unchanged.
+    """
     if COMPLIANCE_META_KEY not in calibration.meta:
         return calibration
     meta = {k: v for k, v in calibration.meta.items() if k != COMPLIANCE_META_KEY}
@@ -134,14 +172,17 @@ def stage_deflection(joints: np.ndarray, geometry: StageGeometry = StageGeometry
     joints : array_like, shape (..., 2), rad
         Commanded (θ1, θ2).
     geometry : StageGeometry
+        Designed r, d1, d2, mm.
     errors : StageErrors or array_like (..., 7), optional
         The kinematic errors at which J is evaluated (eq. 3).
     compliance : StageCompliance or array_like (..., 3), optional
-        (cf_x, cf_y, c_asym); None is rigid (zero displacement).
+        (cf_x, cf_y, c_asym): rad/mm, rad/mm, dimensionless; None is rigid (zero displacement).
 
     Returns
     -------
     ndarray, shape (..., 2), mm
+        δT in the stage plane, the leading shapes broadcast; NaN where the geometry is
+        impossible.
     """
     q = np.asarray(joints, float)
     if compliance is None:
@@ -165,6 +206,22 @@ def drive_twist(joints: np.ndarray, geometry: StageGeometry = StageGeometry(),
     """The discs' elastic twist δθ = W J(θ)ᵀ g under the load, shape (..., 2), rad.
 
     :func:`stage_deflection` is J δθ; the views draw the linkage at θ + δθ.
+
+    Parameters
+    ----------
+    joints : array_like, shape (..., 2), rad
+        Commanded (θ1, θ2).
+    geometry : StageGeometry
+        Designed r, d1, d2, mm.
+    errors : StageErrors or array_like (..., 7), optional
+        The kinematic errors at which J is evaluated (eq. 3).
+    compliance : StageCompliance or array_like (..., 3), optional
+        (cf_x, cf_y, c_asym); None is rigid (zero twist).
+
+    Returns
+    -------
+    ndarray, shape (..., 2), rad
+        (δθ1, δθ2) = diag(1 + a, 1 − a) Jᵀ g: each disc's twist (c_i τ_i).
     """
     q = np.asarray(joints, float)
     if compliance is None:
@@ -178,6 +235,22 @@ def deflected_stage_fk(joints: np.ndarray, geometry: StageGeometry = StageGeomet
     """Where the loaded stage end is: eq. (3) plus :func:`stage_deflection`, shape (..., 2), mm.
 
     With ``compliance`` None this is :func:`~trusbot.kinematics.stage_fk.stage_fk` itself.
+
+    Parameters
+    ----------
+    joints : array_like, shape (..., 2), rad
+        Commanded (θ1, θ2), not checked against the limits.
+    geometry : StageGeometry
+        Designed r, d1, d2, mm.
+    errors : StageErrors or array_like (..., 7), optional
+        Kinematic errors of eq. (3) (``StageErrors.NAMES`` order); zero when omitted.
+    compliance : StageCompliance or array_like (..., 3), optional
+        (cf_x, cf_y, c_asym); None is rigid.
+
+    Returns
+    -------
+    ndarray, shape (..., 2), mm
+        f*(θ) + δT(θ) in the stage frame.
 
     Examples
     --------
@@ -212,6 +285,13 @@ def deflection_jacobian(joints: np.ndarray, geometry: StageGeometry = StageGeome
         As :func:`stage_deflection` (``compliance`` None: zero).
     with_errors : bool
         Include the seven kinematic columns first.
+
+    Returns
+    -------
+    ndarray, shape (..., 2, 10) or (..., 2, 3)
+        Rows (x, y) of δT. Columns: the seven kinematic errors in ``StageErrors.NAMES``
+        order (mm/rad for δθ1, δθ2; mm/mm for δr, δd1, δd2; zero for δx, δy), then cf_x,
+        cf_y (mm per rad/mm) and c_asym (mm). Without ``with_errors`` only the last three.
     """
     q = np.asarray(joints, float)
     comp = StageCompliance.array_from(compliance)

@@ -29,6 +29,18 @@ def needle_frame(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     +x and +y. Defined for every needle the positioner can hold (tilt ≤ 25° from −z;
     only a needle along ±y would leave n_a undefined).
 
+    Parameters
+    ----------
+    u : array_like, shape (..., 3)
+        Needle axis direction (unit: the frame is orthonormal only for a unit ``u``).
+
+    Returns
+    -------
+    n_a, n_b : ndarray, shape (..., 3)
+        Unit vectors with n_a ⊥ u, n_b = n_a × u; NaN where u ∥ ±y.
+
+    Examples
+    --------
     >>> n_a, n_b = needle_frame(np.array([0.0, 0.0, -1.0]))
     >>> n_a.tolist(), (n_b + 0.0).tolist()
     ([1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
@@ -53,7 +65,21 @@ def _path(u: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndar
 
 
 def needle_direction(u: np.ndarray, errors: NeedleErrors | np.ndarray | None = None) -> np.ndarray:
-    """Unit direction d (..., 3) of the needle's path: the guide line ``u`` tilted by dtilt_a, dtilt_b."""
+    """Unit direction d (..., 3) of the needle's path: the guide line ``u`` tilted by dtilt_a, dtilt_b.
+
+    Parameters
+    ----------
+    u : array_like, shape (..., 3)
+        Unit guide direction T1→T2 (eq. 4).
+    errors : NeedleErrors or array_like (..., 6), optional
+        The needle driver's errors (``NeedleErrors.NAMES`` order); only dtilt_a, dtilt_b
+        (rad, small-angle: added along n_a, n_b) act here. Zero when omitted (d = u).
+
+    Returns
+    -------
+    d : ndarray, shape (..., 3)
+        (u + dtilt_a n_a + dtilt_b n_b)/|…|, unit.
+    """
     return _path(u, _errors(errors))[3]
 
 
@@ -73,13 +99,16 @@ def needle_tip(t1: np.ndarray, t2: np.ndarray, insertion_mm, rotation_rad,
         The stage ends (the guide line), e.g. from
         :func:`~trusbot.kinematics.assembly.stage_end_points`.
     insertion_mm, rotation_rad : array_like, shape (...)
-        ``needle_insertion_mm`` s and ``needle_rotation_rad`` φ.
+        ``needle_insertion_mm`` s (mm) and ``needle_rotation_rad`` φ (rad). Note the
+        order: insertion before rotation, the reverse of ``JOINT_NAMES``. Not checked
+        against the stroke limits.
     errors : NeedleErrors or array_like (..., 6), optional
-        Zero when omitted: then tip = T2 + u·s exactly.
+        Zero when omitted: then tip = T2 + u·s exactly (and φ plays no part).
 
     Returns
     -------
-    ndarray, shape (..., 3)
+    ndarray, shape (..., 3), mm
+        T2 + d·((1 + dscale) s + ds0) + e(φ), base frame.
 
     Examples
     --------
@@ -103,6 +132,21 @@ def needle_tip_jacobian(t1: np.ndarray, t2: np.ndarray, insertion_mm, rotation_r
     """Analytic d tip / d errors, (..., 3, 6), columns in ``NeedleErrors.NAMES`` order.
 
     Units: mm per mm (ds0, ecc_a, ecc_b), mm per unit scale (dscale), mm per rad (tilts).
+
+    Parameters
+    ----------
+    t1, t2 : array_like, shape (..., 3), mm
+        The stage ends (the guide line).
+    insertion_mm, rotation_rad : array_like, shape (...)
+        s (mm) and φ (rad), as :func:`needle_tip`.
+    errors : NeedleErrors or array_like (..., 6), optional
+        The errors the derivative is taken at; zero when omitted.
+
+    Returns
+    -------
+    jacobian : ndarray, shape (..., 3, 6)
+        Rows (x, y, z) of the tip; columns ds0, dscale, dtilt_a, dtilt_b, ecc_a, ecc_b
+        (mm/mm, mm per unit scale, mm/rad, mm/rad, mm/mm, mm/mm).
     """
     u = needle_axis(t1, t2)
     s = np.asarray(insertion_mm, float)[..., None]
@@ -134,6 +178,21 @@ def needle_tip_axis_jacobian(u: np.ndarray, insertion_mm, rotation_rad,
     The derivative with respect to u as a free vector (the frame n_a = (u × ŷ)/|u × ŷ|,
     n_b = n_a × u and d = g/|g|, g = u + dtilt_a·n_a + dtilt_b·n_b, differentiated through);
     compose with ∂u/∂p = (I − u uᵀ)/|p| for u = p/|p|. mm per unit of u.
+
+    Parameters
+    ----------
+    u : array_like, shape (..., 3)
+        Unit guide direction T1→T2 (not along ±y).
+    insertion_mm, rotation_rad : array_like, shape (...)
+        s (mm) and φ (rad), as :func:`needle_tip`.
+    errors : NeedleErrors or array_like (..., 6), optional
+        The needle driver's errors; zero when omitted (then d = u/|u| and the result is
+        s (I − u uᵀ)).
+
+    Returns
+    -------
+    jacobian : ndarray, shape (..., 3, 3), mm
+        ``jacobian[..., i, j]`` = ∂tip_i/∂u_j, with T2 held fixed.
     """
     u = np.asarray(u, float)
     e = _errors(errors)
@@ -162,9 +221,22 @@ def insertion_for_target(t1: np.ndarray, t2: np.ndarray, target_mm: np.ndarray, 
     The tip moves on the line T2 + e(φ) + d·λ; the insertion puts it at the foot of
     the target on that line: s = ((target − T2 − e(φ))·d − ds0)/(1 + dscale).
 
+    Parameters
+    ----------
+    t1, t2 : array_like, shape (..., 3), mm
+        The stage ends (the guide line), base frame.
+    target_mm : array_like, shape (..., 3), mm
+        The target, base frame.
+    rotation_rad : array_like, shape (...), rad
+        Needle rotation φ (moves the tip only through the eccentricity).
+    errors : NeedleErrors or array_like (..., 6), optional
+        The needle driver's errors; zero when omitted.
+
     Returns
     -------
     insertion_mm : ndarray, shape (...)
+        The insertion s, mm; not checked against the stroke limits (it is negative for a
+        target behind T2).
     miss_mm : ndarray, shape (..., 3)
         tip − target at that insertion (perpendicular to d): what the guide line must
         be moved by for the tip to land on the target.

@@ -96,9 +96,11 @@ def probe_frame(rotation_rad, translation_mm, probe: ProbeGeometry = ProbeGeomet
     Parameters
     ----------
     rotation_rad, translation_mm : array_like, shape (...)
-        Probe joints α and s.
+        Probe joints α (rad) and s (mm), broadcast together; not checked against the limits.
     probe : ProbeGeometry
+        Probe axis position, tip height and image offsets (mm), joint limits.
     errors : ProbeErrors or array_like (..., 9), optional
+        ``ProbeErrors.NAMES`` order (rad, mm, dimensionless as ``ProbeErrors.UNITS``).
         Zero when omitted: R = Rz(α), o = the probe tip of :func:`probe_tip`.
 
     Returns
@@ -127,9 +129,19 @@ def probe_point(points_probe_mm, rotation_rad, translation_mm, probe: ProbeGeome
     points_probe_mm : array_like, shape (..., 3)
         Coordinates in {P} (along e_a, e_v, w from the probe tip), mm.
     rotation_rad, translation_mm : array_like, shape (...)
+        Probe joints α (rad) and s (mm), broadcast against ``points_probe_mm[..., 0]``.
     probe : ProbeGeometry
+        Probe axis position, tip height and image offsets (mm), joint limits.
     errors : ProbeErrors or array_like (..., 9), optional
+        Calibrated probe errors (``ProbeErrors.NAMES`` order); zero when omitted.
 
+    Returns
+    -------
+    ndarray, shape (..., 3), mm
+        o + R·m in the base frame (R, o of :func:`probe_frame`).
+
+    Examples
+    --------
     >>> probe_point([10.0, 0.0, 40.0], np.pi / 2, 20.0).round(9).tolist()
     [0.0, -35.0, -130.0]
     """
@@ -143,6 +155,24 @@ def probe_point_jacobian(points_probe_mm, rotation_rad, translation_mm, probe: P
 
     (d point / d points_probe is R of :func:`probe_frame`.) Units: mm per rad, mm per mm,
     mm per unit scale, as the parameter.
+
+    Parameters
+    ----------
+    points_probe_mm : array_like, shape (..., 3), mm
+        Coordinates in {P}, as :func:`probe_point`.
+    rotation_rad, translation_mm : array_like, shape (...)
+        Probe joints α (rad) and s (mm).
+    probe : ProbeGeometry
+        Probe axis position, tip height and image offsets (mm), joint limits.
+    errors : ProbeErrors or array_like (..., 9), optional
+        The errors the derivative is taken at; zero when omitted.
+
+    Returns
+    -------
+    jacobian : ndarray, shape (..., 3, 9)
+        Rows (x, y, z) of the base-frame point; columns daxis_x, daxis_y, dc_x, dc_y,
+        dtrans_x, dtrans_y, dscale, dalpha, ds (mm/rad, mm/rad, mm/mm, mm/mm, mm/rad,
+        mm/rad, mm per unit scale, mm/rad, mm/mm).
     """
     e = ProbeErrors.array_from(errors)
     m = _base_point(points_probe_mm)
@@ -174,7 +204,22 @@ def probe_point_jacobian(points_probe_mm, rotation_rad, translation_mm, probe: P
 
 def probe_tip(rotation_rad, translation_mm, probe: ProbeGeometry = ProbeGeometry(),
               errors: ProbeErrorsLike = None) -> np.ndarray:
-    """Probe tip in the base frame, shape (..., 3), mm (by design the rotation only turns it)."""
+    """Probe tip in the base frame, shape (..., 3), mm (by design the rotation only turns it).
+
+    Parameters
+    ----------
+    rotation_rad, translation_mm : array_like, shape (...)
+        Probe joints α (rad) and s (mm), broadcast together.
+    probe : ProbeGeometry
+        Probe axis position, tip height and image offsets (mm), joint limits.
+    errors : ProbeErrors or array_like (..., 9), optional
+        Calibrated probe errors; zero when omitted: (axis_xy, tip_z − s), whatever α.
+
+    Returns
+    -------
+    ndarray, shape (..., 3), mm
+        The origin of {P} (:func:`probe_frame`), a new array.
+    """
     if _calibrated(errors):
         R, o = probe_frame(rotation_rad, translation_mm, probe, errors)
         return np.broadcast_to(o, R.shape[:-1]).copy()
@@ -190,7 +235,19 @@ def probe_tip(rotation_rad, translation_mm, probe: ProbeGeometry = ProbeGeometry
 
 
 def image_axes(rotation_rad) -> tuple[np.ndarray, np.ndarray]:
-    """(e_a, e_v), each shape (..., 3): the in-plane axes that turn with the probe."""
+    """(e_a, e_v), each shape (..., 3): the in-plane axes that turn with the probe.
+
+    Parameters
+    ----------
+    rotation_rad : array_like, shape (...), rad
+        Probe rotation α (of the designed probe: no calibration applies here).
+
+    Returns
+    -------
+    e_a, e_v : ndarray, shape (..., 3)
+        e_a = (cos α, sin α, 0), the sagittal plane's normal; e_v = (−sin α, cos α, 0), the
+        direction of the image's v (away from the probe axis).
+    """
     a = np.asarray(rotation_rad, float)
     if a.ndim == 0:  # one pose (planning, its check): scalar trigonometry
         c, s = math.cos(float(a)), math.sin(float(a))
@@ -226,14 +283,20 @@ def sagittal_to_base(image_mm, rotation_rad, translation_mm,
     image_mm : array_like, shape (..., 2)
         (u, v) in the sagittal image, mm.
     rotation_rad, translation_mm : array_like, shape (...)
-        Probe joints when the image was taken; broadcast against ``image_mm[..., 0]``.
+        Probe joints when the image was taken (rad, mm); broadcast against ``image_mm[..., 0]``.
     probe : ProbeGeometry
+        Probe axis position, tip height and image offsets (mm), joint limits.
+    errors : ProbeErrors or array_like (..., 9), optional
+        Calibrated probe errors (the image plane moves with {P}); zero when omitted.
 
     Returns
     -------
     ndarray, shape (..., 3)
-        Base-frame points, mm. Inverse of :func:`base_to_sagittal` on the plane.
+        Base-frame points, mm: (axis_xy, z_tip + sagittal_offset − u) + v·e_v by design.
+        Inverse of :func:`base_to_sagittal` on the plane.
 
+    Examples
+    --------
     >>> sagittal_to_base([10.0, 30.0], 0.0, 0.0)
     array([   0.,  -15., -100.])
     """
@@ -251,13 +314,17 @@ def transverse_to_base(image_mm, rotation_rad, translation_mm,
     image_mm : array_like, shape (..., 2)
         (a, b) in the transverse image, mm.
     rotation_rad, translation_mm : array_like, shape (...)
-        Probe joints when the image was taken; broadcast against ``image_mm[..., 0]``.
+        Probe joints when the image was taken (rad, mm); broadcast against ``image_mm[..., 0]``.
     probe : ProbeGeometry
+        Probe axis position, tip height and image offsets (mm), joint limits.
+    errors : ProbeErrors or array_like (..., 9), optional
+        Calibrated probe errors (the image plane moves with {P}); zero when omitted.
 
     Returns
     -------
     ndarray, shape (..., 3)
-        Base-frame points, mm. Inverse of :func:`base_to_transverse` on the plane.
+        Base-frame points, mm: (axis_xy, z_tip + transverse_offset) + a·e_a + b·e_v by
+        design. Inverse of :func:`base_to_transverse` on the plane.
     """
     pt = _image_point(image_mm)
     local = np.stack(np.broadcast_arrays(pt[..., 0], pt[..., 1], probe.transverse_offset_mm), -1)
@@ -306,14 +373,20 @@ def base_to_sagittal(points_mm, rotation_rad, translation_mm,
     Parameters
     ----------
     points_mm : array_like, shape (..., 3)
+        Base-frame points, mm.
     rotation_rad, translation_mm : array_like, shape (...)
-        Probe joints; broadcast against ``points_mm[..., 0]``.
+        Probe joints (rad, mm); broadcast against ``points_mm[..., 0]``.
     probe : ProbeGeometry
+        Probe axis position, tip height and image offsets (mm), joint limits.
+    errors : ProbeErrors or array_like (..., 9), optional
+        Calibrated probe errors; zero when omitted.
 
     Returns
     -------
     ndarray, shape (..., 2)
-        (u, v); the distance off the plane is :func:`sagittal_off_plane`.
+        (u, v), mm: u = sagittal_offset − (height above the probe tip along w), v = the
+        component along e_v (negative on the far side of the axis). The point is projected:
+        the distance off the plane is :func:`sagittal_off_plane`.
     """
     u, v, _ = _sagittal_coordinates(points_mm, rotation_rad, translation_mm, probe, errors)
     return np.stack([u, v], axis=-1)
@@ -321,7 +394,24 @@ def base_to_sagittal(points_mm, rotation_rad, translation_mm,
 
 def sagittal_off_plane(points_mm, rotation_rad, translation_mm,
                        probe: ProbeGeometry = ProbeGeometry(), errors: ProbeErrorsLike = None) -> np.ndarray:
-    """Signed distance of base-frame points (..., 3) off the sagittal plane (along e_a), (...), mm."""
+    """Signed distance of base-frame points (..., 3) off the sagittal plane (along e_a), (...), mm.
+
+    Parameters
+    ----------
+    points_mm : array_like, shape (..., 3)
+        Base-frame points, mm.
+    rotation_rad, translation_mm : array_like, shape (...)
+        Probe joints (rad, mm); broadcast against ``points_mm[..., 0]``.
+    probe : ProbeGeometry
+        Probe axis position, tip height and image offsets (mm), joint limits.
+    errors : ProbeErrors or array_like (..., 9), optional
+        Calibrated probe errors; zero when omitted.
+
+    Returns
+    -------
+    ndarray, shape (...), mm
+        (p − o)·e_a (Rᵀ(p − o) along e_a with a calibration): positive on the e_a side.
+    """
     return _sagittal_coordinates(points_mm, rotation_rad, translation_mm, probe, errors)[2]
 
 
@@ -332,14 +422,19 @@ def base_to_transverse(points_mm, rotation_rad, translation_mm,
     Parameters
     ----------
     points_mm : array_like, shape (..., 3)
+        Base-frame points, mm.
     rotation_rad, translation_mm : array_like, shape (...)
-        Probe joints; broadcast against ``points_mm[..., 0]``.
+        Probe joints (rad, mm); broadcast against ``points_mm[..., 0]``.
     probe : ProbeGeometry
+        Probe axis position, tip height and image offsets (mm), joint limits.
+    errors : ProbeErrors or array_like (..., 9), optional
+        Calibrated probe errors; zero when omitted.
 
     Returns
     -------
     ndarray, shape (..., 2)
-        (a, b); the distance off the plane is :func:`transverse_off_plane`.
+        (a, b), mm: the components along e_a and e_v from the probe axis. The point is
+        projected: the distance off the plane is :func:`transverse_off_plane`.
     """
     a, b, _ = _transverse_coordinates(points_mm, rotation_rad, translation_mm, probe, errors)
     return np.stack([a, b], axis=-1)
@@ -347,7 +442,24 @@ def base_to_transverse(points_mm, rotation_rad, translation_mm,
 
 def transverse_off_plane(points_mm, rotation_rad, translation_mm,
                          probe: ProbeGeometry = ProbeGeometry(), errors: ProbeErrorsLike = None) -> np.ndarray:
-    """Signed distance of base-frame points (..., 3) off the transverse plane (along z), (...), mm."""
+    """Signed distance of base-frame points (..., 3) off the transverse plane (along z), (...), mm.
+
+    Parameters
+    ----------
+    points_mm : array_like, shape (..., 3)
+        Base-frame points, mm.
+    rotation_rad, translation_mm : array_like, shape (...)
+        Probe joints (rad, mm); broadcast against ``points_mm[..., 0]``.
+    probe : ProbeGeometry
+        Probe axis position, tip height and image offsets (mm), joint limits.
+    errors : ProbeErrors or array_like (..., 9), optional
+        Calibrated probe errors; zero when omitted.
+
+    Returns
+    -------
+    ndarray, shape (...), mm
+        Height above the transverse plane along w (+z by design): z − (z_tip + transverse_offset).
+    """
     return _transverse_coordinates(points_mm, rotation_rad, translation_mm, probe, errors)[2]
 
 
@@ -363,8 +475,9 @@ class ProbeJoints:
     Attributes
     ----------
     rotation_rad : ndarray, shape (...), rad
+        Probe rotation α.
     translation_mm : ndarray, shape (...), mm
-        NaN where no pose puts the target in both image planes (a joint beyond its limit
+        Probe translation s. Both NaN where no pose puts the target in both image planes (a joint beyond its limit
         keeps its value: the refusal says by how much).
     code : ndarray of int, shape (...)
         Index into :data:`PROBE_REASONS` per target (0 where reachable).
@@ -376,12 +489,25 @@ class ProbeJoints:
 
     @property
     def reachable(self) -> np.ndarray:
-        """Targets with a probe pose inside the joint limits, bool (...)."""
+        """Targets with a probe pose inside the joint limits, bool (...).
+
+        Returns
+        -------
+        ndarray of bool, shape (...)
+            ``code == 0``.
+        """
         return self.code == 0
 
     @property
     def reason(self) -> np.ndarray:
-        """One of :data:`PROBE_REASONS` per target, str (...)."""
+        """One of :data:`PROBE_REASONS` per target, str (...).
+
+        Returns
+        -------
+        ndarray of str, shape (...)
+            ``"ok"``, ``"target not finite"``, ``"on the probe axis"``, ``"no calibrated pose"``,
+            ``"rotation limit"`` or ``"translation limit"`` (the first check that fails).
+        """
         return np.asarray(PROBE_REASONS)[self.code]
 
 
@@ -400,6 +526,7 @@ def probe_joints(targets_mm, probe: ProbeGeometry = ProbeGeometry(), errors: Pro
     targets_mm : array_like, shape (..., 3), mm
         Targets in the base frame.
     probe : ProbeGeometry
+        Probe axis position, tip height and image offsets (mm), joint limits.
     errors : ProbeErrors or array_like (..., 9), optional
         Calibrated probe errors (broadcast against the targets); zero when omitted.
     strict : bool
@@ -511,19 +638,30 @@ def probe_joints_for_target(target_mm, probe: ProbeGeometry = ProbeGeometry(),
     Parameters
     ----------
     target_mm : array_like, shape (3,) or (..., 3), mm
+        Target(s) in the base frame.
     probe : ProbeGeometry
+        Probe axis position, tip height and image offsets (mm), joint limits.
     errors : ProbeErrors or array_like (..., 9), optional
+        Calibrated probe errors; zero when omitted.
 
     Returns
     -------
-    rotation_rad, translation_mm : float, or ndarray of shape (...) for a batch
+    rotation_rad : float, or ndarray of shape (...) for a batch
+        Probe rotation α, rad.
+    translation_mm : float, or ndarray of shape (...) for a batch
+        Probe translation s, mm.
 
     Raises
     ------
     JointLimitError
         If either joint would leave its limits.
     UnreachableError
-        If the target lies on the probe axis (no sagittal rotation is defined).
+        If the target lies on the probe axis (no sagittal rotation is defined), or no
+        calibrated pose is found.
+    TrusbotError
+        If a target is not finite.
+    ShapeError
+        If ``target_mm`` is not (..., 3).
     """
     joints = probe_joints(target_mm, probe, errors)
     if joints.rotation_rad.ndim == 0:

@@ -39,6 +39,7 @@ class RobotPose:
     needle_rotation_rad : ndarray, shape (...)
         Bevel angle (moves no point of the axis).
     probe_tip_mm : ndarray, shape (..., 3)
+        The probe tip (the origin of the probe frame).
     sagittal_normal, transverse_normal : ndarray, shape (..., 3)
         Normals of the two image planes (e_a and the probe axis w; z by design).
     """
@@ -60,8 +61,10 @@ def robot_fk(joints: np.ndarray, geometry: RobotGeometry = RobotGeometry(),
     Parameters
     ----------
     joints : array_like, shape (..., 8)
-        In ``JOINT_NAMES`` order (rad and mm).
+        In ``JOINT_NAMES`` order (rad and mm); not checked against the limits (see
+        :func:`check_joint_limits`).
     geometry : RobotGeometry
+        Stages, their planes, the needle driver and the probe manipulator (mm, rad).
     calibration : Calibration, optional
         All its parts: stages and assembly (T1, T2), needle driver (the tip), probe
         manipulator (probe tip and image planes).
@@ -69,6 +72,7 @@ def robot_fk(joints: np.ndarray, geometry: RobotGeometry = RobotGeometry(),
     Returns
     -------
     RobotPose
+        Every field with the joints' leading shape, base frame {B}, mm (directions unit).
 
     Examples
     --------
@@ -102,7 +106,23 @@ def robot_fk(joints: np.ndarray, geometry: RobotGeometry = RobotGeometry(),
 
 
 def joints_from_mapping(values: Mapping[str, float]) -> np.ndarray:
-    """An (8,) joint vector from a {name: value} mapping with all of ``JOINT_NAMES``."""
+    """An (8,) joint vector from a {name: value} mapping with all of ``JOINT_NAMES``.
+
+    Parameters
+    ----------
+    values : mapping of str to float
+        Every name of ``JOINT_NAMES`` (rad and mm as the names say); extra keys are ignored.
+
+    Returns
+    -------
+    ndarray, shape (8,)
+        In ``JOINT_NAMES`` order; the values are not checked (see :func:`check_joint_limits`).
+
+    Raises
+    ------
+    ConfigError
+        Naming the missing joints.
+    """
     missing = [n for n in JOINT_NAMES if n not in values]
     if missing:
         raise ConfigError(f"missing joints: {', '.join(missing)}")
@@ -110,13 +130,38 @@ def joints_from_mapping(values: Mapping[str, float]) -> np.ndarray:
 
 
 def joints_to_mapping(q: np.ndarray) -> dict[str, float]:
-    """{name: value} of an (8,) joint vector."""
+    """{name: value} of an (8,) joint vector.
+
+    Parameters
+    ----------
+    q : array_like, 8 values
+        In ``JOINT_NAMES`` order (rad and mm); any shape with 8 elements is flattened.
+
+    Returns
+    -------
+    dict of str to float
+        ``JOINT_NAMES[i]: q[i]``, in that order.
+    """
     q = np.asarray(q, float).reshape(8)
     return {n: float(v) for n, v in zip(JOINT_NAMES, q)}
 
 
 def joint_limits(geometry: RobotGeometry = RobotGeometry()) -> dict[str, tuple[float, float]]:
-    """Limits of the serial joints and of each stage's Δ (keys ``delta_top_rad``, ``delta_bottom_rad``)."""
+    """Limits of the serial joints and of each stage's Δ (keys ``delta_top_rad``, ``delta_bottom_rad``).
+
+    Parameters
+    ----------
+    geometry : RobotGeometry
+        Where the limits are configured.
+
+    Returns
+    -------
+    dict of str to (float, float)
+        (low, high) for ``probe_rotation_rad``, ``probe_translation_mm``,
+        ``needle_rotation_rad``, ``needle_insertion_mm`` and the stages' Δ = θ2 − θ1,
+        ``delta_top_rad`` and ``delta_bottom_rad``, in the unit each name ends with. The
+        individual disc angles θ have no limit.
+    """
     return {
         "probe_rotation_rad": geometry.probe.rotation_limits_rad,
         "probe_translation_mm": geometry.probe.translation_limits_mm,
@@ -128,7 +173,26 @@ def joint_limits(geometry: RobotGeometry = RobotGeometry()) -> dict[str, tuple[f
 
 
 def check_joint_limits(q: np.ndarray, geometry: RobotGeometry = RobotGeometry()) -> None:
-    """Raise :class:`JointLimitError` naming the first joint of ``q`` (8,) outside its limits."""
+    """Raise :class:`JointLimitError` naming the first joint of ``q`` (8,) outside its limits.
+
+    Parameters
+    ----------
+    q : array_like, 8 values
+        Joints in ``JOINT_NAMES`` order (rad and mm).
+    geometry : RobotGeometry
+        The limits (:func:`joint_limits`), each widened by 1e-12 (rad or mm).
+
+    Returns
+    -------
+    None
+        When every joint is finite and within its limits.
+
+    Raises
+    ------
+    JointLimitError
+        For the first non-finite joint (in ``JOINT_NAMES`` order), else the first limit
+        exceeded in :func:`joint_limits`' order, with the value, the limits and the unit.
+    """
     q = np.asarray(q, float).reshape(8)
     values = joints_to_mapping(q)
     for name, value in values.items():

@@ -109,11 +109,15 @@ def rho_from_delta(delta: np.ndarray, geometry: StageGeometry = StageGeometry())
     delta : array_like, shape (...), rad
         Δ = θ2 − θ1.
     geometry : StageGeometry
+        The lengths r (hinge-circle radius), d1 (AC = BC), d2 (CD = DT), mm; the Δ limits
+        are not applied.
 
     Returns
     -------
     rho : ndarray, shape (...), mm
-        NaN beyond the singular Δ, where the scissor cannot close.
+        ρ(Δ) = r cos(Δ/2) − (d1 + 2 d2)·sqrt(1 − (r/d1)² sin²(Δ/2)); negative below the Δ
+        where ρ changes sign (46.17° by design). NaN beyond the singular Δ, where the
+        scissor cannot close (r sin(Δ/2) > d1).
 
     Examples
     --------
@@ -268,6 +272,23 @@ def stage_jacobian_joints(joints: np.ndarray, geometry: StageGeometry = StageGeo
                           errors: StageErrors | np.ndarray | None = None) -> np.ndarray:
     """∂T/∂(θ1, θ2) of the (modified) stage, shape (..., 2, 2), mm/rad.
 
+    Parameters
+    ----------
+    joints : array_like, shape (..., 2), rad
+        (θ1, θ2), the joint values (home + encoder), not checked against the limits.
+    geometry : StageGeometry
+        Designed r, d1, d2, mm.
+    errors : StageErrors or array_like (..., 7), optional
+        δθ1, δθ2, δr, δd1, δd2, δx, δy (``StageErrors.NAMES`` order), rad and mm; the
+        Jacobian of eq. (3) at these errors, of eq. (1) when omitted. Broadcast against
+        ``joints[..., 0]``.
+
+    Returns
+    -------
+    jacobian : ndarray, shape (..., 2, 2), mm/rad
+        ``jacobian[..., i, j]`` = ∂T_i/∂θ_j, rows (x, y), columns (θ1, θ2). NaN where
+        the geometry is impossible (r sin(Δ/2) > d1).
+
     Notes
     -----
     With e = (cos ψ, sin ψ) and e⊥ = (−sin ψ, cos ψ): ∂T/∂θ1 = −ρ' e + (ρ/2) e⊥,
@@ -291,6 +312,23 @@ def stage_jacobian_errors(joints: np.ndarray, geometry: StageGeometry = StageGeo
     Evaluated at ``errors`` (zero by default: then its columns are the paper's
     informative values, Appendix A). Units: mm/rad for the first two columns,
     mm/mm for the rest.
+
+    Parameters
+    ----------
+    joints : array_like, shape (..., 2), rad
+        (θ1, θ2), the joint values (home + encoder), not checked against the limits.
+    geometry : StageGeometry
+        Designed r, d1, d2, mm.
+    errors : StageErrors or array_like (..., 7), optional
+        The errors the derivative is taken at (``StageErrors.NAMES`` order), rad and mm;
+        zero when omitted.
+
+    Returns
+    -------
+    jacobian : ndarray, shape (..., 2, 7)
+        Rows (x, y) of T; columns in ``StageErrors.NAMES`` order (δθ1, δθ2, δr, δd1, δd2,
+        δx, δy): mm/rad for the first two, dimensionless (mm/mm) for the rest. The δx and
+        δy columns are the constants (1, 0) and (0, 1). NaN where the geometry is impossible.
     """
     th1, th2, r, d1, d2, _, _ = _unpack(joints, geometry, errors)
     psi = 0.5 * (th1 + th2)
@@ -316,6 +354,21 @@ def singularity_margin_rad(joints: np.ndarray, geometry: StageGeometry = StageGe
     """Distance of the (modified) Δ from the singular Δ = 2 asin(d1/r), rad, shape (...).
 
     Positive inside the workspace; the designed limit 50° keeps 4.07° of margin.
+
+    Parameters
+    ----------
+    joints : array_like, shape (..., 2), rad
+        (θ1, θ2), the joint values (home + encoder).
+    geometry : StageGeometry
+        Designed r and d1, mm (d2 plays no part).
+    errors : StageErrors or array_like (..., 7), optional
+        Errors of eq. (3): Δ* = Δ + δθ2 − δθ1, r + δr, d1 + δd1; zero when omitted.
+
+    Returns
+    -------
+    margin : ndarray, shape (...), rad
+        2 asin(d1*/r*) − Δ*: negative beyond the singular Δ. Where d1* ≥ r* the
+        singular Δ is taken as π. A 0-d array for one pose ``(2,)``.
     """
     if isinstance(joints, np.ndarray) and joints.shape == (2,) and not isinstance(errors, np.ndarray):
         # one pose (the planner's case): scalar arithmetic, a tenth of the array path's time
@@ -332,7 +385,23 @@ def singularity_margin_rad(joints: np.ndarray, geometry: StageGeometry = StageGe
 
 def manipulability(joints: np.ndarray, geometry: StageGeometry = StageGeometry(),
                    errors: StageErrors | np.ndarray | None = None) -> np.ndarray:
-    """|det ∂T/∂θ| = |ρ ρ'|, mm²/rad², shape (...): zero at the disc centre."""
+    """|det ∂T/∂θ| = |ρ ρ'|, mm²/rad², shape (...): zero at the disc centre.
+
+    Parameters
+    ----------
+    joints : array_like, shape (..., 2), rad
+        (θ1, θ2), the joint values (home + encoder).
+    geometry : StageGeometry
+        Designed r, d1, d2, mm.
+    errors : StageErrors or array_like (..., 7), optional
+        Errors of eq. (3) (``StageErrors.NAMES`` order); zero when omitted. δx, δy play no part.
+
+    Returns
+    -------
+    manipulability : ndarray, shape (...), mm²/rad²
+        |ρ(Δ*) · ∂ρ/∂Δ(Δ*)|, the absolute determinant of :func:`stage_jacobian_joints`:
+        zero where ρ = 0, unbounded towards the singular Δ, NaN beyond it.
+    """
     th1, th2, r, d1, d2, _, _ = _unpack(joints, geometry, errors)
     rho, rho_delta, *_ = _rho_derivatives(th2 - th1, r, d1, d2)
     return np.abs(rho * rho_delta)
@@ -426,6 +495,8 @@ class StageReach:
         The reachable set is the annulus inner ≤ d ≤ outer (a disc when inner = 0).
     two_solution_mm : float
         Within this distance both branches (ρ < 0 and ρ > 0) exist; 0 when only one does.
+    spans_zero : bool
+        ρ changes sign over the limits (ρ_min ≤ 0 ≤ ρ_max), so the reachable set is a disc.
     """
 
     rho_min_mm: float
@@ -448,13 +519,31 @@ class StageReach:
         return min(-self.rho_min_mm, self.rho_max_mm) if self.spans_zero else 0.0
 
     def branch_interval_mm(self, sign: float) -> tuple[float, float] | None:
-        """Distances the branch ``sign`` (−1: ρ < 0, +1: ρ > 0) reaches, or None."""
+        """Distances the branch ``sign`` (−1: ρ < 0, +1: ρ > 0) reaches, or None.
+
+        Parameters
+        ----------
+        sign : float
+            The branch: negative for ρ < 0 (ψ = angle + π), otherwise ρ > 0 (ψ = angle).
+
+        Returns
+        -------
+        interval : tuple of float (low, high), mm, or None
+            Distances from the disc centre that branch reaches, low ≥ 0; None when the
+            limits give no ρ of that sign.
+        """
         if sign < 0:
             return None if self.rho_min_mm >= 0 else (max(0.0, -self.rho_max_mm), -self.rho_min_mm)
         return None if self.rho_max_mm <= 0 else (max(0.0, self.rho_min_mm), self.rho_max_mm)
 
     def describe(self) -> str:
-        """"a disc of radius 34.896 mm" or "an annulus 17.019–34.896 mm from the disc centre"."""
+        """"a disc of radius 34.896 mm" or "an annulus 17.019–34.896 mm from the disc centre".
+
+        Returns
+        -------
+        str
+            The reachable set in words, radii in mm to 3 decimals.
+        """
         if self.inner_mm == 0.0:
             return f"a disc of radius {self.outer_mm:.3f} mm"
         return f"an annulus {self.inner_mm:.3f}–{self.outer_mm:.3f} mm from the disc centre"
@@ -467,6 +556,7 @@ def stage_reach(geometry: StageGeometry = StageGeometry(), errors: StageErrors |
     Parameters
     ----------
     geometry : StageGeometry
+        Designed r, d1, d2 (mm) and the Δ limits (rad) the reach is taken over.
     errors : StageErrors, optional
         Calibrated errors: the commanded limits then map to modified Δ* = Δ + δθ2 − δθ1
         with the modified lengths. Where the modified mechanism is singular inside the
@@ -475,6 +565,9 @@ def stage_reach(geometry: StageGeometry = StageGeometry(), errors: StageErrors |
     Returns
     -------
     StageReach
+        ρ at the two (modified) limits, mm; both NaN when the modified lengths are not
+        positive or the modified Δ interval is empty. δx, δy do not move the annulus'
+        radii (they move its centre).
 
     Examples
     --------
@@ -510,6 +603,20 @@ def stage_reach_mm(geometry: StageGeometry = StageGeometry(),
     By design the outer reach is |ρ(Δ_min)| = 34.896 mm and points within
     ρ(Δ_max) = 15.636 mm also have a ρ > 0 solution. For other limits the reachable
     set can be an annulus: :func:`stage_reach` also gives the inner radius.
+
+    Parameters
+    ----------
+    geometry : StageGeometry
+        Designed r, d1, d2 (mm) and the Δ limits (rad).
+    errors : StageErrors or array_like (7,), optional
+        Calibrated errors (``StageErrors.NAMES`` order), as for :func:`stage_reach`.
+
+    Returns
+    -------
+    outer_mm : float
+        The largest distance from the disc centre the stage reaches, mm.
+    two_solution_mm : float
+        Distance within which both branches exist, mm; 0 when only one does.
     """
     reach = stage_reach(geometry, errors if errors is None else StageErrors.from_array(_errors_array(errors)))
     return reach.outer_mm, reach.two_solution_mm

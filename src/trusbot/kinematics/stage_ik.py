@@ -56,10 +56,11 @@ class StageIK:
     joints : ndarray, shape (..., 2), rad
         (θ1, θ2), θ1 in [−π, π); NaN where unreachable.
     reachable : ndarray of bool, shape (...)
+        A solution with Δ within the limits exists (on the branch asked for).
     branch : ndarray of int, shape (...)
         −1 for the ρ < 0 solution, +1 for ρ > 0, 0 where unreachable.
     delta_rad : ndarray, shape (...)
-        The commanded Δ = θ2 − θ1 (NaN where unreachable).
+        The commanded Δ = θ2 − θ1, rad (the modified Δ* less δθ2 − δθ1; NaN where unreachable).
     """
 
     joints: np.ndarray
@@ -73,14 +74,30 @@ class StageIK:
 
     @property
     def residual_mm(self) -> np.ndarray:
-        """|f*(joints) − target| per point, mm, shape (...): the forward check; NaN where unreachable."""
+        """|f*(joints) − target| per point, mm, shape (...): the forward check; NaN where unreachable.
+
+        Returns
+        -------
+        residual : ndarray, shape (...), mm
+            Distance between eq. (3) at the solved joints (with the same errors) and the
+            target; about 1e-13 mm where reachable, NaN where not. Computed on each access.
+        """
         with np.errstate(invalid="ignore"):
             fk = stage_fk(self.joints, self.geometry, self.errors)
         return np.linalg.norm(fk - self.target_mm, axis=-1)
 
     @property
     def reason(self) -> np.ndarray:
-        """Per point one of :data:`IK_REASONS`, shape (...) (``"ok"`` where reachable)."""
+        """Per point one of :data:`IK_REASONS`, shape (...) (``"ok"`` where reachable).
+
+        Returns
+        -------
+        reason : ndarray of str, shape (...)
+            ``"ok"``, ``"target not finite"``, ``"no such branch"`` (the branch asked for
+            does not exist within the limits), ``"beyond reach"`` or ``"inside reach"``
+            (the point is nearer the disc centre than the branch, or an annulus, reaches).
+            Computed on each access, a Python loop over the unreachable points.
+        """
         return _reasons(self)
 
 
@@ -293,6 +310,7 @@ def stage_ik(points: np.ndarray, geometry: StageGeometry = StageGeometry(),
     points : array_like, shape (..., 2), mm
         Targets in the stage frame.
     geometry : StageGeometry
+        Designed r, d1, d2 (mm) and the Δ limits (rad) a solution must respect.
     errors : StageErrors or array_like (..., 7), optional
         The calibrated errors (``StageErrors.NAMES`` order), broadcast against the
         points' leading shape; the IK then inverts f* (zero: eq. 1).

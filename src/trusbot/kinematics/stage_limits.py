@@ -35,8 +35,13 @@ def stage_joint_status(joints: np.ndarray, geometry: StageGeometry = StageGeomet
     Parameters
     ----------
     joints : array_like, shape (..., 2), rad
+        (θ1, θ2), the commanded joint values (home + encoder).
     geometry : StageGeometry
+        Designed r, d1, d2 (mm) and the Δ limits (rad), which apply to the commanded
+        Δ = θ2 − θ1 (not to the modified Δ* of eq. 3).
     errors : StageErrors or array_like (7,), optional
+        Calibrated errors (``StageErrors.NAMES`` order, rad and mm): they move the
+        singular Δ (Δ* = Δ + δθ2 − δθ1 against 2 asin((d1 + δd1)/(r + δr))); zero when omitted.
 
     Returns
     -------
@@ -77,7 +82,13 @@ class StageFK:
 
     @property
     def ok(self) -> np.ndarray:
-        """Mask of the rows with status ``"ok"``, shape (...)."""
+        """Mask of the rows with status ``"ok"``, shape (...).
+
+        Returns
+        -------
+        ok : ndarray of bool, shape (...)
+            True where ``points`` holds a finite stage end.
+        """
         return self.status == "ok"
 
 
@@ -89,8 +100,12 @@ def stage_fk_checked(joints: np.ndarray, geometry: StageGeometry = StageGeometry
     Parameters
     ----------
     joints : array_like, shape (..., 2), rad
+        (θ1, θ2), the commanded joint values (home + encoder).
     geometry : StageGeometry
+        Designed r, d1, d2 (mm) and the Δ limits (rad) on the commanded Δ.
     errors : StageErrors or array_like (7,), optional
+        Calibrated errors (``StageErrors.NAMES`` order, rad and mm): the point is that of
+        eq. (3), of eq. (1) when omitted.
     strict : bool
         Raise for the first row that is not ``"ok"``; otherwise return it marked in
         ``status`` with NaN points (never a point the stage cannot take).
@@ -100,6 +115,7 @@ def stage_fk_checked(joints: np.ndarray, geometry: StageGeometry = StageGeometry
     Returns
     -------
     StageFK
+        ``points`` (..., 2) mm in the stage frame (NaN where not ``"ok"``) and ``status`` (...).
 
     Raises
     ------
