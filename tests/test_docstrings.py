@@ -85,8 +85,9 @@ def _own_init(cls) -> bool:
     init = vars(cls).get("__init__")
     if init is None or not inspect.isfunction(init):
         return False
-    # a dataclass's generated __init__ (compiled from a string) is documented by its fields
-    return not init.__code__.co_filename.startswith("<")
+    # written in the class's own file: not a dataclass's generated one (compiled from a string,
+    # documented by its fields) nor typing.Protocol's placeholder
+    return init.__code__.co_filename == inspect.getsourcefile(cls)
 
 
 def _inherited_doc(cls, attr: str) -> str | None:

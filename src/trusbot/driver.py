@@ -104,6 +104,19 @@ class MotionBounds:
     def move_s(self, start: np.ndarray, target: np.ndarray) -> float:
         """The longest a move from ``start`` to ``target`` (8,) may take, s.
 
+        Parameters
+        ----------
+        start, target : array_like, 8 values
+            Joints in ``JOINT_NAMES`` order, rad and mm (any shape of 8 elements).
+
+        Returns
+        -------
+        float
+            ``factor`` · max_k |target_k − start_k| / speed_k + ``margin_s``, s: the
+            slowest axis decides (a synchronised move).
+
+        Examples
+        --------
         >>> round(MotionBounds().move_s(np.zeros(8), np.r_[np.zeros(7), 50.0]), 6)  # 10 s at 5 mm/s
         17.0
         """
@@ -111,7 +124,19 @@ class MotionBounds:
         return self.factor * float(np.max(travel / np.asarray(self.speeds))) + self.margin_s
 
     def homing_s(self, geometry: RobotGeometry) -> float:
-        """The longest homing may take, s: the needle alone, then the other seven axes."""
+        """The longest homing may take, s: the needle alone, then the other seven axes.
+
+        Parameters
+        ----------
+        geometry : RobotGeometry
+            Its serial joints' limits give their travel (rad, mm); a disc's travel is one turn.
+
+        Returns
+        -------
+        float
+            ``factor`` · (t_needle + max of the other seven t_k) + ``margin_s``, s, with
+            t_k = 2 · travel_k / speed_k (to the switch and back).
+        """
         spans = np.array([np.ptp(geometry.probe.rotation_limits_rad), np.ptp(geometry.probe.translation_limits_mm),
                           *(2 * math.pi,) * 4, np.ptp(geometry.needle.rotation_limits_rad),
                           np.ptp(geometry.needle.insertion_limits_mm)])
@@ -121,7 +146,19 @@ class MotionBounds:
 
 @runtime_checkable
 class RobotDriver(Protocol):
-    """What trusbot needs of a robot."""
+    """What trusbot needs of a robot.
+
+    Attributes
+    ----------
+    geometry : RobotGeometry
+        The designed geometry whose joint limits the driver enforces.
+    homed : bool
+        Whether every joint has found its home since the last reset.
+    estop_latched : bool
+        Whether an emergency stop is latched (moves refused until :meth:`reset`).
+    fault : str or None
+        The present drive or link fault, in words; ``None`` when there is none.
+    """
 
     @property
     def geometry(self) -> RobotGeometry:
@@ -152,6 +189,11 @@ class RobotDriver(Protocol):
         Raises :class:`~trusbot.errors.EmergencyStopError` when latched and
         :class:`~trusbot.errors.HardwareFault` when a fault is present or (waiting)
         a switch never trips or a drive faults; the robot is then not homed.
+
+        Parameters
+        ----------
+        wait : bool
+            Return when homing has ended (True) or once it has started (False).
         """
 
     def move_joints(self, target: np.ndarray, *, wait: bool = True) -> float:
@@ -170,15 +212,43 @@ class RobotDriver(Protocol):
         Raises :class:`~trusbot.errors.JointLimitError`, :class:`~trusbot.errors.InterlockError`
         (and its subclasses) and moves nothing when a rule refuses, or when the previous
         move ended without arriving and nobody called :meth:`wait` to hear why.
+
+        Parameters
+        ----------
+        target : array_like, shape (8,)
+            Joints in ``JOINT_NAMES`` order, rad and mm, checked by
+            :func:`~trusbot.safety.check_move` before anything is sent.
+        wait : bool
+            Return when the move has arrived (True) or once it has started (False).
+
+        Returns
+        -------
+        float
+            The move's expected duration, s, as the driver's controller predicts it (the
+            PLC's ``fExpectedDurationS``, the twin's own motion law): information, never the
+            bound the driver enforces (:class:`MotionBounds`).
         """
 
     def read_joints(self) -> np.ndarray:
-        """Present joint values from the encoders, shape (8,), rad and mm."""
+        """Present joint values from the encoders, shape (8,), rad and mm.
+
+        Returns
+        -------
+        ndarray, shape (8,)
+            ``JOINT_NAMES`` order, rad and mm; checked
+            (:func:`~trusbot.safety.check_reading`) before it is returned.
+        """
 
     def is_moving(self) -> bool:
         """Whether a move or homing is under way: its command has not ended (whatever a
         late ``bMoving`` says) or an axis moves. When it turns False, :meth:`wait` says
-        whether the move arrived."""
+        whether the move arrived.
+
+        Returns
+        -------
+        bool
+            True while the command runs or an axis moves.
+        """
 
     def wait(self, timeout_s: float | None = None) -> None:
         """Block until the present (or last) move has ended; return only if it arrived.
@@ -189,6 +259,11 @@ class RobotDriver(Protocol):
         :class:`~trusbot.errors.DriverTimeoutError` (after a STOP) when it has not ended
         after ``timeout_s`` (None: the driver's own bound from the move's length and the
         axes' speeds, :class:`MotionBounds`; never a duration the controller sends).
+
+        Parameters
+        ----------
+        timeout_s : float or None
+            The longest to wait, s; None: the driver's :class:`MotionBounds`.
         """
 
     def stop(self) -> None:

@@ -89,6 +89,19 @@ class AdsAddress:
 
     ``ads://AMS_NET_ID:AMS_PORT@HOST[:TCP_PORT]``, e.g. ``ads://5.80.201.232.1.1:851@192.168.1.10``
     (TwinCAT 3's PLC runtime is AMS port 851; the AMS/TCP port defaults to 48898).
+
+    Attributes
+    ----------
+    net_id : str
+        AMS net id, six numbers 0..255 joined by dots.
+    ams_port : int
+        AMS port of the PLC runtime (TwinCAT 3: 851).
+    host : str
+        Host name or IP address of the PLC.
+    tcp_port : int
+        AMS/TCP port (48898 by default).
+    url : str
+        The address as ``ads://…``, its TCP port written only when it is not the default.
     """
 
     net_id: str
@@ -103,17 +116,39 @@ class AdsAddress:
 
     @property
     def full_url(self) -> str:
-        """The URL with its TCP port always written (what messages name)."""
+        """The URL with its TCP port always written (what messages name).
+
+        Returns
+        -------
+        str
+            ``ads://NET_ID:AMS_PORT@HOST:TCP_PORT``.
+        """
         return f"ads://{self.net_id}:{self.ams_port}@{self.host}:{self.tcp_port}"
 
     @property
     def route_ip(self) -> str:
-        """What the ADS router connects to: ``HOST`` or ``HOST:TCP_PORT``."""
+        """What the ADS router connects to: ``HOST`` or ``HOST:TCP_PORT``.
+
+        Returns
+        -------
+        str
+            ``HOST`` for the default TCP port, else ``HOST:TCP_PORT``.
+        """
         return self.host if self.tcp_port == DEFAULT_TCP_PORT else f"{self.host}:{self.tcp_port}"
 
 
 def parse_ads_url(url: str) -> AdsAddress:
     """Parse ``ads://AMS_NET_ID:AMS_PORT@HOST[:TCP_PORT]``.
+
+    Parameters
+    ----------
+    url : str
+        The robot address (surrounding white space is ignored).
+
+    Returns
+    -------
+    AdsAddress
+        Its parts; the TCP port is 48898 when the URL gives none. The host is not resolved.
 
     Raises
     ------
@@ -284,6 +319,9 @@ class AdsRobot:
         How long an axis that should move may read the same while the PLC says busy, s.
     arrival_counts : float
         How many encoder counts from its target an axis may stop and count as arrived.
+    retries : int
+        How many times a request that timed out is tried again (see ``request_timeout_s``);
+        taken as ``int(retries)``, not otherwise checked.
     reconnect_max_s : float
         Longest wait between two reconnection attempts (backoff from 0.1 s, doubling), s.
     """
@@ -407,7 +445,13 @@ class AdsRobot:
 
     @property
     def resolution(self) -> np.ndarray:
-        """One encoder count per axis, rad or mm, as the PLC reports it (``aResolution``), (8,)."""
+        """One encoder count per axis, rad or mm, as the PLC reports it (``aResolution``), (8,).
+
+        Returns
+        -------
+        ndarray, shape (8,)
+            ``JOINT_NAMES`` order, rad or mm; a copy, read from the PLC when connecting.
+        """
         return self._resolution.copy()
 
     def reconnect(self) -> None:
@@ -440,7 +484,13 @@ class AdsRobot:
 
     @property
     def connected(self) -> bool:
-        """Whether the link to the PLC is open now."""
+        """Whether the link to the PLC is open now.
+
+        Returns
+        -------
+        bool
+            True while the driver holds an open ADS connection (no request is made).
+        """
         return self._conn is not None
 
     def _io(self, what: str, fn, *args, retry: bool = True, **kwargs):
@@ -493,7 +543,19 @@ class AdsRobot:
         self._conn.write_by_name("", value, plc_type, handle=self._handles[short])
 
     def status(self) -> PlcStatus:
-        """Read the PLC's side of the interface in one ADS sum read (not checked: see :meth:`poll`)."""
+        """Read the PLC's side of the interface in one ADS sum read (not checked: see :meth:`poll`).
+
+        Returns
+        -------
+        PlcStatus
+            The raw values (joints (8,) rad and mm as the encoders read them).
+
+        Raises
+        ------
+        DriverError
+            When the PLC answers a variable with an error text (it does not implement the
+            interface); :class:`~trusbot.errors.DriverLinkError` when the link is lost.
+        """
         values = self._io("reading the PLC status", lambda: self._conn.read_list_by_name(
             [name(s) for s in _STATUS]), retry=True)
         v = {s: values[name(s)] for s in _STATUS}
@@ -509,6 +571,11 @@ class AdsRobot:
 
     def poll(self) -> PlcStatus:
         """Read the status and check it (readings, watchdog, the move under way); raise a fault.
+
+        Returns
+        -------
+        PlcStatus
+            The reading, once checked.
 
         Raises
         ------
@@ -834,7 +901,15 @@ class AdsRobot:
         return s
 
     def home(self, *, wait: bool = True) -> None:
-        """Home all axes (the PLC retracts the needle first); see :class:`~trusbot.driver.RobotDriver`."""
+        """Home all axes (the PLC retracts the needle first); see :class:`~trusbot.driver.RobotDriver`.
+
+        Parameters
+        ----------
+        wait : bool
+            Return when homing has ended, and raise :class:`~trusbot.errors.HardwareFault` if
+            the PLC then does not report every axis homed (True); or once the PLC has
+            acknowledged the HOME command (False).
+        """
         s = self._check_ready("homing")
         watch = _Watch(0, Command.HOME, s.joints.copy(), None, self.bounds.homing_s(self._geometry), 0.0,
                        still_before=not s.moving and self._watch is None)
@@ -846,6 +921,25 @@ class AdsRobot:
             raise HardwareFault("homing ended but the PLC does not report every axis homed")
 
     def move_joints(self, target: np.ndarray, *, wait: bool = True) -> float:
+        """Send a MOVE to ``target``; see :meth:`trusbot.driver.RobotDriver.move_joints`.
+
+        Before homing only a needle retraction is allowed (the other seven joints within
+        1e-12 of where they are, the insertion not deeper than now).
+
+        Parameters
+        ----------
+        target : array_like, 8 values
+            Joints in ``JOINT_NAMES`` order, rad and mm, checked by
+            :func:`~trusbot.safety.check_move` (one encoder count of tolerance).
+        wait : bool
+            Return when the move has arrived (True) or once the PLC acknowledged it (False).
+
+        Returns
+        -------
+        float
+            The PLC's ``fExpectedDurationS`` for this move, s, as it acknowledged it: for
+            information only (the driver's own bound is ``bounds.move_s``).
+        """
         target = np.asarray(target, float).reshape(AXES)
         s = self._check_ready("move")
         if not s.homed.all():
@@ -867,6 +961,11 @@ class AdsRobot:
 
         Raises :class:`~trusbot.errors.ReadingFault` (after a STOP) for a reading that
         cannot be a position of the robot.
+
+        Returns
+        -------
+        ndarray, shape (8,)
+            ``aActualPos``, ``JOINT_NAMES`` order, rad and mm.
         """
         values = self._io("reading aActualPos", lambda: self._conn.read_by_name(
             "", self._pyads.PLCTYPE_LREAL * AXES, handle=self._handles["aActualPos"]), retry=True)
@@ -880,13 +979,29 @@ class AdsRobot:
     def is_moving(self) -> bool:
         """True while the command under way has not ended (whatever ``bMoving`` says) or an axis
         moves. Faults found here are latched (:attr:`fault`) and the move's end is kept for
-        :meth:`wait`; only a lost link raises."""
+        :meth:`wait`; only a lost link raises.
+
+        Returns
+        -------
+        bool
+            True while a watched command is under way or the PLC's ``bMoving`` is set.
+        """
         with self._lock:
             s = self.status()
             self._observe(s)
             return self._watch is not None or s.moving
 
     def wait(self, timeout_s: float | None = None) -> None:
+        """Block until the watched command ends; see :meth:`trusbot.driver.RobotDriver.wait`.
+
+        Parameters
+        ----------
+        timeout_s : float or None
+            The longest to wait, s, after which a STOP is sent and
+            :class:`~trusbot.errors.DriverTimeoutError` raised. None: no deadline of its own;
+            every status check (this loop's and the monitor thread's) still ends the command
+            with a :class:`~trusbot.errors.DriverTimeoutError` at its :class:`MotionBounds` bound.
+        """
         with self._lock:
             w = self._watch
             if w is None:
@@ -1002,19 +1117,50 @@ class AdsRobot:
     # ------------------------------------------------------------------ state
     @property
     def geometry(self) -> RobotGeometry:
+        """The geometry given when the driver was made.
+
+        Returns
+        -------
+        RobotGeometry
+            Whose joint limits :func:`~trusbot.safety.check_move` enforces.
+        """
         return self._geometry
 
     @property
     def homed(self) -> bool:
+        """Whether the PLC reports every axis homed (``aHomed``), read now.
+
+        Returns
+        -------
+        bool
+            All eight ``aHomed`` flags set. A lost link raises
+            :class:`~trusbot.errors.DriverLinkError` here (one ADS read).
+        """
         return bool(self.status().homed.all())
 
     @property
     def estop_latched(self) -> bool:
+        """Whether an emergency stop is requested by this driver or latched by the PLC.
+
+        Returns
+        -------
+        bool
+            True from :meth:`emergency_stop` until :meth:`reset`, or while the PLC's
+            ``bEStopLatched`` is set (read now: a lost link raises
+            :class:`~trusbot.errors.DriverLinkError` unless this driver requested the stop).
+        """
         return self._estop_requested or self.status().estop_latched
 
     @property
     def fault(self) -> str | None:
-        """The latched fault, the PLC's drive fault, or ``None``; never raises (a lost link is a fault)."""
+        """The latched fault, the PLC's drive fault, or ``None``; never raises (a lost link is a fault).
+
+        Returns
+        -------
+        str or None
+            The latched fault's words, else what :meth:`poll` raised, else the PLC's drive
+            fault word (hexadecimal) and its error text; None when there is none.
+        """
         if self._fault is not None:
             return self._fault
         try:

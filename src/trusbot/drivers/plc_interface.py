@@ -42,6 +42,8 @@ class Variable:
         Unit of the value (``rad|mm`` for joint arrays: per axis as JOINT_NAMES).
     doc : str
         What it means.
+    symbol : str
+        The ADS symbol, ``GVL_Trusbot.<short>`` (the same as :func:`name`).
     """
 
     short: str
@@ -137,5 +139,16 @@ INTERFACE_VERSION = 1
 
 
 def name(short: str) -> str:
-    """The ADS symbol of a variable: ``GVL_Trusbot.<short>``."""
+    """The ADS symbol of a variable: ``GVL_Trusbot.<short>``.
+
+    Parameters
+    ----------
+    short : str
+        The name inside the GVL (``aTargetPos``); not checked against :data:`VARIABLES`.
+
+    Returns
+    -------
+    str
+        ``GVL_Trusbot.<short>``.
+    """
     return f"{GVL}.{short}"
