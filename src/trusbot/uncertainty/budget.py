@@ -112,6 +112,19 @@ class TipJacobians:
     needle: np.ndarray
 
     def part(self, name: str) -> np.ndarray:
+        """The Jacobian of one calibration part, by its name.
+
+        Parameters
+        ----------
+        name : str
+            ``"top"``, ``"bottom"``, ``"assembly"`` or ``"needle"`` (any field name is
+            accepted: it is read as an attribute).
+
+        Returns
+        -------
+        ndarray, shape (..., 3, k)
+            That field: k = 7, 7, 6, 6 columns in the part's ``NAMES`` order.
+        """
         return getattr(self, name)
 
 
@@ -145,6 +158,22 @@ def _needle_line_derivative(u: np.ndarray, s: np.ndarray, phi: np.ndarray, e: np
 def tip_jacobians(joints: np.ndarray, geometry: RobotGeometry = RobotGeometry(),
                   calibration: Calibration | None = None) -> TipJacobians:
     """Analytic Jacobians of the needle tip at joints (..., 8), evaluated at a calibration.
+
+    Parameters
+    ----------
+    joints : array_like, shape (..., 8)
+        ``JOINT_NAMES`` order, rad and mm; not checked against the limits.
+    geometry : RobotGeometry
+        The designed geometry (stages, planes z_t, z_b in mm).
+    calibration : Calibration, optional
+        The errors the Jacobians are evaluated at (zero when omitted). The needle driver's
+        errors enter the line derivative; the probe's play no part (the tip does not
+        depend on the probe joints).
+
+    Returns
+    -------
+    TipJacobians
+        Every field with the joints' leading shape (...), base frame, units as the field says.
 
     Examples
     --------
@@ -191,9 +220,11 @@ class ImageTarget:
     Attributes
     ----------
     plane : {"sagittal", "transverse"}
+        Which image the point was picked in.
     point_mm : ndarray, shape (2,)
         (u, v) in the sagittal image or (a, b) in the transverse one, mm.
     probe_rotation_rad, probe_translation_mm : float
+        The probe joints when the image was taken, rad and mm.
     """
 
     plane: Literal["sagittal", "transverse"]
@@ -204,6 +235,24 @@ class ImageTarget:
     def in_probe_frame(self, probe: ProbeGeometry = ProbeGeometry()) -> np.ndarray:
         """The image point in the probe's body frame {P}, (3,) mm (kinematics.probe's convention).
 
+        Parameters
+        ----------
+        probe : ProbeGeometry
+            Its ``sagittal_offset_mm`` and ``transverse_offset_mm`` place the image planes in {P}.
+
+        Returns
+        -------
+        ndarray, shape (3,), mm
+            (0, v, sagittal_offset − u) for a sagittal point, (a, b, transverse_offset) for a
+            transverse one; coordinates along e_a, e_v, w from the probe tip.
+
+        Raises
+        ------
+        ConfigError
+            If ``plane`` is neither.
+
+        Examples
+        --------
         >>> ImageTarget("sagittal", np.array([45.0, 52.0]), 0.0, 40.0).in_probe_frame().tolist()
         [0.0, 52.0, 15.0]
         """
@@ -216,7 +265,22 @@ class ImageTarget:
 
 
 def ellipsoid(cov: np.ndarray, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
-    """Semi-axes (..., 3) mm, descending, and their unit directions (..., 3, 3) as columns."""
+    """Semi-axes (..., 3) mm, descending, and their unit directions (..., 3, 3) as columns.
+
+    Parameters
+    ----------
+    cov : array_like, shape (..., 3, 3), mm²
+        Symmetric covariances (only the lower triangle is read, by ``numpy.linalg.eigh``).
+    confidence : float
+        Probability inside the ellipsoid δᵀ Σ⁻¹ δ ≤ χ²₃(confidence); not checked here.
+
+    Returns
+    -------
+    semi_axes : ndarray, shape (..., 3), mm
+        sqrt(χ²₃(confidence) · λ_i), largest first; negative eigenvalues count as 0.
+    axes : ndarray, shape (..., 3, 3)
+        Unit eigenvectors, column i for semi-axis i.
+    """
     k2 = float(stats.chi2.ppf(confidence, 3))
     w, V = np.linalg.eigh(np.asarray(cov, float))
     semi = np.sqrt(k2 * np.clip(w, 0.0, None))
@@ -224,7 +288,20 @@ def ellipsoid(cov: np.ndarray, confidence: float = 0.95) -> tuple[np.ndarray, np
 
 
 def mahalanobis2(error: np.ndarray, cov: np.ndarray) -> np.ndarray:
-    """δᵀ Σ⁻¹ δ for errors (..., 3) and covariances (..., 3, 3)."""
+    """δᵀ Σ⁻¹ δ for errors (..., 3) and covariances (..., 3, 3).
+
+    Parameters
+    ----------
+    error : array_like, shape (..., 3), mm
+        Tip − target errors δ.
+    cov : array_like, shape (..., 3, 3), mm²
+        Their covariances Σ, invertible (a singular one raises numpy's ``LinAlgError``).
+
+    Returns
+    -------
+    ndarray, shape (...)
+        The squared Mahalanobis distance, dimensionless (χ²₃-distributed if δ ~ N(0, Σ)).
+    """
     e = np.asarray(error, float)
     return np.einsum("...i,...i->...", e, np.linalg.solve(cov, e[..., None])[..., 0])
 
@@ -243,11 +320,13 @@ class TipErrorBudget:
         ``model_error``, ``registration`` (:class:`~trusbot.uncertainty.sources.Source`):
         those the sources include.
     confidence : float
+        Probability inside the ellipsoid, in (0, 1).
     semi_axes_mm : ndarray, shape (..., 3)
         Of the ``confidence`` ellipsoid, descending.
     axes : ndarray, shape (..., 3, 3)
         Their directions (columns).
     assumptions : tuple of Assumption
+        What was assumed where the inputs said nothing.
     sources : dict of str to str
         What the budget includes, per source: the origin of each part's parameter
         covariance (``covariance``, ``std``, ``tolerances``, ``given``), ``included``
@@ -264,15 +343,40 @@ class TipErrorBudget:
 
     @property
     def radius_mm(self) -> np.ndarray:
-        """Largest semi-axis of the ellipsoid: the tip error at ``confidence``, mm."""
+        """Largest semi-axis of the ellipsoid: the tip error at ``confidence``, mm.
+
+        Returns
+        -------
+        ndarray, shape (...), mm
+            ``semi_axes_mm[..., 0]``.
+        """
         return self.semi_axes_mm[..., 0]
 
     def contains(self, error_mm: np.ndarray) -> np.ndarray:
-        """Whether tip − target errors (..., 3) lie inside the ellipsoid."""
+        """Whether tip − target errors (..., 3) lie inside the ellipsoid.
+
+        Parameters
+        ----------
+        error_mm : array_like, shape (..., 3), mm
+            Tip − target, base frame; broadcast against the budget's batch shape.
+
+        Returns
+        -------
+        ndarray of bool, shape (...)
+            δᵀ Σ⁻¹ δ ≤ χ²₃(confidence) (the boundary counts as inside).
+        """
         return mahalanobis2(error_mm, self.covariance_mm2) <= stats.chi2.ppf(self.confidence, 3)
 
     def contribution_radii_mm(self) -> dict[str, float]:
-        """Each source's own radius at ``confidence`` (as if it were the only one), mm; a single budget."""
+        """Each source's own radius at ``confidence`` (as if it were the only one), mm; a single budget.
+
+        Returns
+        -------
+        dict of str to float
+            ``str(Source)``: sqrt(χ²₃(confidence) · λ_max) of that contribution, mm. For a
+            batch the largest eigenvalue is taken over the whole batch (one number per
+            source, the worst plan's), not per plan.
+        """
         k2 = float(stats.chi2.ppf(self.confidence, 3))
         return {str(k): float(np.sqrt(k2 * max(np.linalg.eigvalsh(C).max(), 0.0)))
                 for k, C in self.contributions.items()}
@@ -284,6 +388,15 @@ class TipErrorBudget:
         ``contributions_mm`` each source's; at 0.95 (every budget trusbot prints) they are also
         given under their names of earlier releases, ``tip_error_95_mm`` and
         ``contributions_95_mm`` (aliases, the ``plan --json`` contract).
+
+        Returns
+        -------
+        dict
+            ``tip_error_mm`` (mm), ``confidence``, ``tip_covariance_mm2`` (3×3 nested lists,
+            mm²), ``ellipsoid_semi_axes_mm`` (3, mm), ``ellipsoid_axes`` (3×3: row i is the
+            direction of semi-axis i), ``contributions_mm`` (source: mm), ``sources``,
+            ``assumptions`` (their texts); plus the two aliases at 0.95. A batch budget
+            raises (``float`` of an array).
         """
         radii = self.contribution_radii_mm()
         out = {
@@ -399,9 +512,12 @@ def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
     Parameters
     ----------
     joints : array_like, shape (..., 8)
-        Planned joints (a :class:`~trusbot.planning.Plan`'s ``joints``).
+        Planned joints (a :class:`~trusbot.planning.Plan`'s ``joints``), rad and mm.
     sources : ErrorSources
+        The covariances (parameters, pose scatter, model error), the encoders' resolution
+        and the registration to propagate (:func:`~trusbot.uncertainty.sources.sources_from_calibration`).
     geometry : RobotGeometry
+        The designed geometry the Jacobians are taken with.
     calibration : Calibration, optional
         The model the plan used (the Jacobians are evaluated at it).
     target_mm : array_like, shape (..., 3), optional
@@ -416,6 +532,14 @@ def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
     Returns
     -------
     TipErrorBudget
+        Covariances (..., 3, 3) mm² of tip − target, base frame, their sum and its
+        ``confidence`` ellipsoid. A part of ``sources.parameter_covariance`` left out is not in
+        it; the probe's covariance enters only with ``image_target``.
+
+    Raises
+    ------
+    ConfigError
+        If ``confidence`` is not in (0, 1), or ``image_target`` is given with a batch of joints.
     """
     if not 0 < confidence < 1:
         raise ConfigError(f"confidence {confidence} must lie in (0, 1)")
@@ -507,6 +631,23 @@ def robot_tip_covariance(joints: np.ndarray, sources: ErrorSources, *,
 
     What the needle-tip fiducials of a registration carry on their base-frame side
     (``base_covariance_mm2`` of :func:`~trusbot.calibration.registration.register`).
+
+    Parameters
+    ----------
+    joints : array_like, shape (..., 8)
+        Joints (rad and mm), e.g. those that put the tip at each fiducial.
+    sources : ErrorSources
+        Its registration and fiducial joints are ignored.
+    geometry : RobotGeometry
+        The designed geometry.
+    calibration : Calibration, optional
+        The model the Jacobians are evaluated at.
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3), mm²
+        The total of :func:`tip_error_budget` without the registration term (parameters,
+        needle driver, encoders, pose scatter, model error; no probe term).
     """
     robot_only = dataclasses.replace(sources, registration=None, fiducial_joints=None)
     return tip_error_budget(joints, robot_only, geometry=geometry, calibration=calibration).covariance_mm2
@@ -553,6 +694,7 @@ def plan_with_budget(target_mm: np.ndarray | None = None, *, image_mm: np.ndarra
     registration : Registration, optional
         Needed by ``image_mm`` (and only used with it).
     geometry : RobotGeometry
+        The designed geometry planned with.
     calibration : Calibration, optional
         The model planned with; its uncertainty (``CalibrationUncertainty``) gives the budget.
     joint_resolution : ndarray, shape (8,), or None
@@ -573,6 +715,8 @@ def plan_with_budget(target_mm: np.ndarray | None = None, *, image_mm: np.ndarra
     Returns
     -------
     BudgetedPlan
+        The plan, its :class:`TipErrorBudget` (batch shape ()) and, where a part is at its
+        tolerances, :func:`largest_uncalibrated_term`'s sentence.
 
     Raises
     ------
@@ -627,6 +771,18 @@ def largest_uncalibrated_term(joints: np.ndarray, sources: ErrorSources, *,
         One plan's joints.
     sources, geometry, calibration, confidence
         As :func:`tip_error_budget`.
+
+    Returns
+    -------
+    str or None
+        One sentence: the part, its radius alone at ``confidence`` (mm) and its three
+        parameters that move the tip most (mm per sd); None when no positioner or needle
+        part is at its tolerances. The probe is never named.
+
+    Raises
+    ------
+    ShapeError
+        If ``joints`` is not a single plan's (8,).
     """
     cal = calibration or Calibration()
     J = tip_jacobians(joints, geometry, cal)

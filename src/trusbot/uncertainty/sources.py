@@ -147,6 +147,8 @@ class ModelError:
         ``"replicates"`` or ``"chi2"``.
     residual_sigma_mm, tracker_sigma_mm, dof : float
         σ̂, σ_t and ν of the test, mm, mm, 1.
+    significant : bool
+        ``p_value < MISFIT_ALPHA``: the fit leaves more than the tracker's noise.
     """
 
     part: str
@@ -163,7 +165,15 @@ class ModelError:
         return self.p_value < MISFIT_ALPHA
 
     def warning(self) -> str | None:
-        """The misfit in words, or None when the fit leaves only the tracker's noise."""
+        """The misfit in words, or None when the fit leaves only the tracker's noise.
+
+        Returns
+        -------
+        str or None
+            One sentence naming the part, σ̂ against σ_t (or the lack of fit against the
+            repeatability), the test's p and the σ per axis the budget adds; None when not
+            :attr:`significant`.
+        """
         if not self.significant:
             return None
         where = "the assembled robot" if self.part == "assembly" else f"the {self.part} stage"
@@ -186,6 +196,8 @@ class ModelError:
 
         Parameters
         ----------
+        part : str
+            The fit's part (``top``, ``bottom``, ``assembly``), carried into the result.
         residual_sigma_mm, dof : float
             The fit's σ̂ (mm) and its degrees of freedom ν.
         tracker_sigma_mm : float
@@ -196,6 +208,16 @@ class ModelError:
         lack_of_fit : mapping, optional
             ``pure_error_mm`` (scalar or per axis), ``lack_of_fit_mm``, ``lack_of_fit_p``
             from replicated poses.
+
+        Returns
+        -------
+        ModelError
+            With replicates: ``sigma_mm`` the lack of fit (mm) when its p < :data:`MISFIT_ALPHA`,
+            else 0, and ``pose_sigma_mm`` = sqrt(max(pure² − σ_t² − explained², 0)) (pure the
+            RMS of the per-axis pure errors); basis ``"replicates"``. Without: p the χ²_ν upper
+            tail of ν σ̂²/(σ_t² + explained²) (0 when that denominator is 0), ``sigma_mm`` the
+            excess sqrt(max(σ̂² − σ_t² − explained², 0)) when p < :data:`MISFIT_ALPHA`, else
+            0, ``pose_sigma_mm`` 0; basis ``"chi2"``.
         """
         null2 = tracker_sigma_mm**2 + explained_mm**2
         if lack_of_fit is not None:
@@ -258,6 +280,19 @@ class CalibrationUncertainty:
     def from_calibration(cls, calibration: Calibration) -> CalibrationUncertainty:
         """Read and check the uncertainty keys of ``calibration.meta``.
 
+        Parameters
+        ----------
+        calibration : Calibration
+            Its ``meta`` (from a calibration file) is read; not modified.
+
+        Returns
+        -------
+        CalibrationUncertainty
+            Per part of :data:`ALL_PARTS`: the covariance if stored, else the std (when every
+            parameter has one) as a diagonal covariance, with the leave-one-pose-out sd when
+            every parameter has one. Numbers that are not numbers (or booleans) are skipped,
+            as are lack-of-fit entries missing a key.
+
         Raises
         ------
         ConfigError
@@ -298,7 +333,21 @@ class CalibrationUncertainty:
         return cls(parts, numbers["residual_sigma_mm"], numbers["residual_dof"], numbers["tracker_sigma_mm"], lof)
 
     def misfit(self, part: str, explained_mm: float = 0.0) -> ModelError | None:
-        """The misfit test of one positioner part's fit, or None when its σ̂ or ν is not stated."""
+        """The misfit test of one positioner part's fit, or None when its σ̂ or ν is not stated.
+
+        Parameters
+        ----------
+        part : str
+            ``top``, ``bottom`` or ``assembly``.
+        explained_mm : float
+            Scatter per axis carried from elsewhere, mm (see :meth:`ModelError.test`).
+
+        Returns
+        -------
+        ModelError or None
+            :meth:`ModelError.test` of the part's σ̂, ν, σ_t (default
+            :data:`DEFAULT_TRACKER_SIGMA_MM`) and lack of fit if stated.
+        """
         if part not in self.residual_sigma_mm or part not in self.residual_dof:
             return None
         return ModelError.test(part, self.residual_sigma_mm[part], self.residual_dof[part],
@@ -321,6 +370,7 @@ class ErrorSources:
     joint_resolution : ndarray, shape (8,), optional
         One encoder count of each joint (rad or mm); None leaves quantisation out.
     registration : Registration, optional
+        The image-to-base registration whose error the budget includes; None: none.
     assumptions : tuple of Assumption
         What was assumed where the inputs said nothing (printed with the budget).
     origin : dict of str to str
@@ -346,7 +396,18 @@ class ErrorSources:
     model_sigma_mm: dict[str, float] = field(default_factory=dict)
 
     def assumptions_about(self, *, excluding: tuple[Topic, ...] = ()) -> tuple[Assumption, ...]:
-        """The assumptions, without those about the topics ``excluding`` names."""
+        """The assumptions, without those about the topics ``excluding`` names.
+
+        Parameters
+        ----------
+        excluding : tuple of Topic
+            Topics to leave out (compared by identity of the enum member).
+
+        Returns
+        -------
+        tuple of Assumption
+            The rest, in their order.
+        """
         return tuple(a for a in self.assumptions if getattr(a, "topic", None) not in excluding)
 
 
@@ -387,12 +448,15 @@ def workable_stage_prior(geometry: StageGeometry, sd: np.ndarray) -> tuple[np.nd
     Parameters
     ----------
     geometry : StageGeometry
+        The designed r, d1 (mm) and the upper Δ limit (rad) that give m₀ and the gradient a.
     sd : ndarray, shape (7,)
         The tolerances, ``StageErrors.NAMES`` order (rad, mm).
 
     Returns
     -------
     covariance : ndarray, shape (7, 7)
+        Σ', ``StageErrors.NAMES`` order and units (rad², mm², rad·mm); the mean shift is
+        not applied.
     jam_probability : float
         The share of stages drawn from the tolerances that would jam, 1 − Φ(−α).
 
@@ -435,6 +499,30 @@ def sources_from_calibration(calibration: Calibration, *,
     when given (taken as the pose scatter, no misfit test), else from each fit's σ̂ against the
     tracker's σ (module notes), else none (said in ``assumptions``). ``fiducial_joints``: see
     :class:`ErrorSources` (default: the registration's own, :attr:`Registration.fiducial_joints`).
+
+    Parameters
+    ----------
+    calibration : Calibration
+        Read through :meth:`CalibrationUncertainty.from_calibration`; not modified.
+    tolerances : ManufacturingTolerances
+        The prior sd of every part not stated in the calibration (rad, mm, 1).
+    joint_resolution : array_like, 8 values, optional
+        One encoder count per joint, ``JOINT_NAMES`` order (rad or mm); None leaves the
+        quantisation out (an assumption says so).
+    registration : Registration, optional
+        The image-to-base registration whose error enters the budget.
+    pose_sigma_mm : mapping of str to float, optional
+        Pose scatter σ per axis, mm, for ``top`` and/or ``bottom``: taken as given, with no
+        misfit test for that stage, and no assembly misfit test at all.
+    fiducial_joints : array_like, shape (N, 8), optional
+        Joints at the registration's N fiducials (rad, mm); needs ``registration``.
+
+    Returns
+    -------
+    ErrorSources
+        Covariances of all five parts (:data:`ALL_PARTS`), the stages' pose scatter, the
+        model error (only the nonzero of ``top``, ``bottom``, ``tip``), the resolution (8,),
+        the registration, the fiducial joints and the assumptions made.
 
     Raises
     ------
