@@ -26,7 +26,7 @@ from collections.abc import Iterator
 import pytest
 from numpydoc.docscrape import NumpyDocString
 
-PACKAGES = ("trusbot.kinematics", "trusbot.drivers", "trusbot.uncertainty", "trusbot.planning",
+PACKAGES = ("trusbot.kinematics", "trusbot.drivers", "trusbot.uncertainty", "trusbot.planning", "trusbot.calibration",
             "trusbot.planning_batch", "trusbot.driver")
 
 

@@ -43,6 +43,17 @@ def stage_bounds(geometry: StageGeometry = StageGeometry()) -> tuple[np.ndarray,
 
     Wide on purpose — the paper's traditional PSO returned δr ≈ 59 mm, so its box
     held that — and cut so that no length becomes shorter than 40 % of its design.
+
+    Parameters
+    ----------
+    geometry : StageGeometry
+        The designed r, d1, d2 (mm) that set the lower length bounds.
+
+    Returns
+    -------
+    lower, upper : ndarray, shape (7,)
+        ``StageErrors.NAMES`` order: δθ1, δθ2 within ±0.2 rad; δr, δd1, δd2 from −0.6 × the
+        designed length to +60 mm; δx, δy within ±10 mm.
     """
     lower = np.array([-0.2, -0.2, -0.6 * geometry.r_mm, -0.6 * geometry.d1_mm,
                       -0.6 * geometry.d2_mm, -10.0, -10.0])
@@ -51,7 +62,13 @@ def stage_bounds(geometry: StageGeometry = StageGeometry()) -> tuple[np.ndarray,
 
 
 def assembly_bounds() -> tuple[np.ndarray, np.ndarray]:
-    """The PSO search box of the six assembly offsets, mm."""
+    """The PSO search box of the six assembly offsets, mm.
+
+    Returns
+    -------
+    lower, upper : ndarray, shape (6,), mm
+        ``AssemblyErrors.NAMES`` order: ±10 mm in x and y, ±20 mm in z, for both stage ends.
+    """
     b = np.array([10.0, 10.0, 20.0, 10.0, 10.0, 20.0])
     return -b, b
 
@@ -69,6 +86,7 @@ class CalibrationOptions:
     pso : PSOOptions
         Swarm of the traditional PSO.
     infopso : InfoPSOOptions
+        InfoPSO's sweeps and its per-group swarm.
     robust : bool
         MAP with a soft-ℓ1 loss.
     sigma_per_component : bool
@@ -237,12 +255,18 @@ def calibrate_stage(data: StageData, method: str = "infopso", *,
     Parameters
     ----------
     data : StageData
+        Commanded joints (M, 2) rad and tracked stage ends (M, 2) mm, stage frame; an
+        ``extra`` column naming the pose lets repeated poses give the lack of fit.
     method : {"infopso", "pso", "lm", "map"}
+        The paper's InfoPSO, its traditional PSO (all seven at once), least squares from
+        zero, or least squares with the tolerance priors (reports ``std`` and ``covariance``).
     geometry : StageGeometry
+        The designed r, d1, d2 (mm) and Δ limits the errors are relative to.
     rng : int, numpy.random.Generator or None
         The random stream of the stochastic methods (:mod:`trusbot.randomness`): the same
         seed gives the same result; ``rng=N`` is ``rng=np.random.default_rng(N)``.
     options : CalibrationOptions
+        Priors, tracker σ, the swarms' settings, the folds of ``model="auto"``.
     progress : callable, optional
         ``progress(done, total)`` after each PSO iteration (of at most ``max_iter``) or
         InfoPSO step (of at most ``max_sweeps`` × groups) (:mod:`trusbot.progress`).
@@ -256,7 +280,17 @@ def calibrate_stage(data: StageData, method: str = "infopso", *,
     Returns
     -------
     CalibrationResult
-        With ``lack_of_fit`` when poses repeat, ``cross_validation`` for ``auto``.
+        ``parameters`` (:class:`~trusbot.params.StageErrors`, rad and mm), ``initial_error_mm``
+        and ``average_error_mm`` (sqrt of eq. 7 at zero and at the fit, mm), ``seconds`` of
+        solver time, the observability of the poses; ``std``, ``correlation``,
+        ``covariance``, ``residual_sigma_mm`` for lm and map. With ``lack_of_fit`` when poses
+        repeat, ``cross_validation`` for ``auto``, ``compliance`` for the compliance model.
+
+    Raises
+    ------
+    TrusbotError
+        An unknown ``method`` or ``model``; ``model="compliance"`` with pso or infopso; a
+        fitness that is not finite at zero or at the fit.
     """
     _check_method(method)
     _check_model(model, method)
@@ -310,6 +344,40 @@ def calibrate_assembly(data: AssemblyData, stages: Calibration, method: str = "i
     (``stages`` must hold one), ``auto`` the one that predicts held-out tips better (grouped
     K-fold cross-validation). The result's ``model`` says which; the calibration to store it
     in is ``stages`` for ``compliance`` and ``without_compliance(stages)`` for ``kinematic``.
+
+    Parameters
+    ----------
+    data : AssemblyData
+        Positioner joints (N, 4) rad, tracked T2 (``ins_mm``) and tip point (``tip_mm``) (N, 3)
+        mm, base frame.
+    stages : Calibration
+        The two stages' identified errors (and compliance), held fixed; its assembly part is
+        ignored.
+    method : {"infopso", "pso", "lm", "map"}
+        As :func:`calibrate_stage` (infopso and pso are the same single PSO here).
+    geometry : RobotGeometry
+        The designed geometry: stage planes, and the tip distance l of eq. (4).
+    rng : int, numpy.random.Generator or None
+        The random stream of the swarm methods.
+    options : CalibrationOptions
+        Its ``alpha1`` weighs the tip in eq. (8); priors, tracker σ, swarm, folds.
+    progress : callable, optional
+        ``progress(done, total)`` after each PSO iteration.
+    model : {"kinematic", "compliance", "auto"}
+        See above.
+
+    Returns
+    -------
+    CalibrationResult
+        ``parameters`` (:class:`~trusbot.params.AssemblyErrors`, mm), the errors of eq. (8)
+        (sqrt, mm) at zero and at the fit, ``model``; ``lack_of_fit`` when poses repeat,
+        ``cross_validation`` for ``auto``.
+
+    Raises
+    ------
+    TrusbotError
+        An unknown ``method`` or ``model``; ``compliance`` or ``auto`` on kinematic stages;
+        stages whose model is undefined at a pose.
     """
     _check_method(method)
     if model not in MODELS:

@@ -61,7 +61,13 @@ ASYM_LIMIT = 0.95
 
 
 def compliance_prior_sd() -> np.ndarray:
-    """Prior standard deviations of (cf_x, cf_y, c_asym), shape (3,): rad/mm, rad/mm, 1."""
+    """Prior standard deviations of (cf_x, cf_y, c_asym), shape (3,): rad/mm, rad/mm, 1.
+
+    Returns
+    -------
+    ndarray, shape (3,)
+        (1e-4 rad/mm, 1e-4 rad/mm, 0.3) (module notes), a copy.
+    """
     return _PRIOR_SD.copy()
 
 
@@ -76,11 +82,36 @@ class CompliantStage:
 
     @staticmethod
     def from_array(x: np.ndarray) -> StageErrors:
+        """The kinematic part of a parameter vector.
+
+        Parameters
+        ----------
+        x : array_like, 10 values (at least 7)
+            ``NAMES`` order: the seven stage errors (rad, mm) first.
+
+        Returns
+        -------
+        StageErrors
+            Its first seven values; the compliance is dropped (see :meth:`split`).
+        """
         return StageErrors.from_array(np.asarray(x, float).reshape(-1)[:7])
 
     @staticmethod
     def split(x: np.ndarray) -> tuple[StageErrors, StageCompliance]:
-        """(kinematic errors, compliance) of a 10-vector, c_asym clipped to ±:data:`ASYM_LIMIT`."""
+        """(kinematic errors, compliance) of a 10-vector, c_asym clipped to ±:data:`ASYM_LIMIT`.
+
+        Parameters
+        ----------
+        x : array_like, 10 values
+            ``NAMES`` order: seven stage errors (rad, mm), cf_x, cf_y (rad/mm), c_asym (1).
+
+        Returns
+        -------
+        errors : StageErrors
+            The first seven.
+        compliance : StageCompliance
+            The last three, c_asym clipped to [−0.95, 0.95].
+        """
         x = np.asarray(x, float).reshape(-1)
         c = x[7:10].copy()
         c[2] = float(np.clip(c[2], -ASYM_LIMIT, ASYM_LIMIT))
@@ -93,7 +124,9 @@ class StageComplianceFitness(_Fitness):
     Parameters
     ----------
     data : StageData
+        M commanded joints (rad) and tracked stage ends (mm), stage frame.
     geometry : StageGeometry
+        The designed r, d1, d2 (mm) the errors are added to.
 
     Notes
     -----
@@ -114,7 +147,19 @@ class StageComplianceFitness(_Fitness):
         return self.joints.shape[0]
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
-        """Model minus measurement, shape (..., M, 2), for parameters ``x`` (..., 10)."""
+        """Model minus measurement, shape (..., M, 2), for parameters ``x`` (..., 10).
+
+        Parameters
+        ----------
+        x : array_like, shape (..., 10)
+            :class:`CompliantStage` order: stage errors (rad, mm), cf_x, cf_y (rad/mm), c_asym.
+
+        Returns
+        -------
+        ndarray, shape (..., M, 2), mm
+            Deflected eq. (3) minus the measurement per pose; NaN where the geometry is
+            impossible. c_asym is used as given (not clipped).
+        """
         x = np.asarray(x, float)
         if x.shape == (10,):
             with np.errstate(invalid="ignore"):
@@ -125,7 +170,18 @@ class StageComplianceFitness(_Fitness):
             return deflected_stage_fk(self.joints, self.geometry, xb[..., :7], xb[..., 7:]) - self.measured
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
-        """∂residuals/∂x, shape (M, 2, 10)."""
+        """∂residuals/∂x, shape (M, 2, 10).
+
+        Parameters
+        ----------
+        x : array_like, 10 values
+            The parameters the derivative is taken at.
+
+        Returns
+        -------
+        ndarray, shape (M, 2, 10)
+            mm/rad (δθ1, δθ2), mm/mm (lengths, offsets), mm per rad/mm (cf_x, cf_y), mm (c_asym).
+        """
         x = np.asarray(x, float).reshape(10)
         rigid = self.rigid.jacobian(x[:7])
         elastic = deflection_jacobian(self.joints, self.geometry, x[:7], x[7:])
@@ -140,6 +196,20 @@ def replicate_groups(joints: np.ndarray, extra: dict | None = None) -> np.ndarra
     Rows with the same ``trace`` and ``point`` labels (the paper's protocol; any label
     column but ``repetition``), or else with equal commanded joints (to 10⁻⁹ rad), are
     replicates of one pose.
+
+    Parameters
+    ----------
+    joints : array_like, shape (n, ...), rad
+        Commanded joints, one row per measurement (stage (n, 2), assembly (n, 4)).
+    extra : dict of str to list, optional
+        A data file's extra columns; only ``trace``, ``point``, ``pose``, ``top_point``,
+        ``bottom_point`` are read.
+
+    Returns
+    -------
+    ndarray of int, shape (n,)
+        0 … m − 1, numbered in the sorted order of the labels (or of the joints written to
+        9 decimals); rows of one group share the index.
     """
     q = np.asarray(joints, float)
     labels = {k: v for k, v in (extra or {}).items() if k in _POSE_LABELS}
@@ -166,12 +236,15 @@ class LackOfFit:
     lack_of_fit_p : float
         p-value of the classical F-test of lack of fit, F = MS_lof / MS_pe.
     f_statistic : float
+        F = MS_lof / MS_pe (inf when the pure error is zero).
     dof_pure, dof_lack : float
         Degrees of freedom of the pure error, Σ(n_g − 1)·k, and of the lack of fit, m·k − p.
     residual_mm : float
         The fit's average error (rms of the residual norm per pose), mm.
     n_poses, n_rows : int
         Distinct commanded poses m and measurements n.
+    lack_of_fit_total_mm : float
+        sqrt(Σ_k lack_of_fit_mm²), mm: the systematic error's norm (what :meth:`describe` names).
     """
 
     pure_error_mm: tuple[float, ...]
@@ -186,12 +259,24 @@ class LackOfFit:
 
     @property
     def pure_error_total_mm(self) -> float:
-        """The repeatability's share of the average error: sqrt(Σ σ_k²), mm."""
+        """The repeatability's share of the average error: sqrt(Σ σ_k²), mm.
+
+        Returns
+        -------
+        float
+            The norm of ``pure_error_mm``, mm.
+        """
         return float(np.sqrt(np.sum(np.square(self.pure_error_mm))))
 
     @property
     def lack_of_fit_axis_mm(self) -> float:
-        """The systematic error's rms per axis, sqrt(mean_k lack_of_fit_mm²), mm (the budget's term)."""
+        """The systematic error's rms per axis, sqrt(mean_k lack_of_fit_mm²), mm (the budget's term).
+
+        Returns
+        -------
+        float
+            mm; what :meth:`to_dict` writes under ``lack_of_fit_mm``.
+        """
         return float(np.sqrt(np.mean(np.square(self.lack_of_fit_mm))))
 
     @property
@@ -200,11 +285,24 @@ class LackOfFit:
 
     @property
     def systematic(self) -> bool:
-        """Whether the lack of fit is significant at 1 %."""
+        """Whether the lack of fit is significant at 1 %.
+
+        Returns
+        -------
+        bool
+            ``lack_of_fit_p < 0.01``.
+        """
         return self.lack_of_fit_p < 0.01
 
     def describe(self) -> str:
-        """The verdict in words, e.g. "0.08 mm of the 0.46 mm left is repeatability; ..."."""
+        """The verdict in words, e.g. "0.08 mm of the 0.46 mm left is repeatability; ...".
+
+        Returns
+        -------
+        str
+            The repeatability against the average error (mm), and whether the rest is
+            systematic with the F-test's p.
+        """
         pe, res = self.pure_error_total_mm, self.residual_mm
         p = self.lack_of_fit_p
         ptxt = "p < 1e-6" if p < 1e-6 else f"p = {p:.2g}"
@@ -216,6 +314,15 @@ class LackOfFit:
         return f"{head}; the rest is not significantly systematic ({ptxt}): no model can remove it"
 
     def to_dict(self) -> dict:
+        """JSON form.
+
+        Returns
+        -------
+        dict
+            The fields, with ``lack_of_fit_mm`` the per-axis rms
+            (:attr:`lack_of_fit_axis_mm`, a float, mm) and the per-component tuple under
+            ``lack_of_fit_mm_per_axis``; ``summary`` is :meth:`describe`.
+        """
         return {"pure_error_mm": list(self.pure_error_mm), "lack_of_fit_mm": self.lack_of_fit_axis_mm,
                 "lack_of_fit_mm_per_axis": list(self.lack_of_fit_mm),
                 "lack_of_fit_p": self.lack_of_fit_p, "f_statistic": self.f_statistic,
@@ -278,7 +385,28 @@ def lack_of_fit(residuals: np.ndarray, groups: np.ndarray, n_params: float) -> L
 # ---------------------------------------------------------------------------------- model choice
 def fold_assignment(groups: np.ndarray, k: int = 5, rng: RNGLike = 0) -> np.ndarray:
     """Fold index per row (n,): whole replicate groups in one fold, groups shuffled by ``rng``
-    (a seed or a Generator, :mod:`trusbot.randomness`)."""
+    (a seed or a Generator, :mod:`trusbot.randomness`).
+
+    Parameters
+    ----------
+    groups : array_like, shape (n,)
+        Replicate group per row (:func:`replicate_groups`).
+    k : int
+        Number of folds.
+    rng : int, numpy.random.Generator or None
+        Shuffles the groups (0: the same folds every time).
+
+    Returns
+    -------
+    ndarray of int, shape (n,)
+        0 … k − 1; the shuffled groups are dealt round-robin, so fold sizes in groups
+        differ by at most one.
+
+    Raises
+    ------
+    TrusbotError
+        Fewer than ``k`` distinct groups.
+    """
     g = np.asarray(groups).reshape(-1)
     uniq = np.unique(g)
     if uniq.size < k:
@@ -304,8 +432,11 @@ class CrossValidation:
     spread_mm : dict of str to float
         Fold-to-fold standard deviation per model, mm.
     chosen : str
+        The model chosen (one of ``models``).
     reason : str
+        Why, with the numbers.
     k : int
+        Folds.
     """
 
     models: tuple[str, ...]
@@ -320,6 +451,13 @@ class CrossValidation:
     extra: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
+        """JSON form.
+
+        Returns
+        -------
+        dict
+            The fields (mm where named so) and ``grouped_by``; ``extra`` is left out.
+        """
         return {"k": self.k, "grouped_by": "commanded pose", "models": list(self.models),
                 "fold_rms_mm": self.fold_rms_mm, "held_out_rms_mm": self.held_out_rms_mm,
                 "spread_mm": self.spread_mm, "improvement_mm": self.improvement_mm,
@@ -343,6 +481,7 @@ def cross_validate(fit_predict: Callable[[str, np.ndarray, np.ndarray], np.ndarr
     rng : int, numpy.random.Generator or None
         Shuffles the poses into folds (:mod:`trusbot.randomness`; 0: the same folds every time).
     models : (simpler, richer)
+        The two model names passed to ``fit_predict``.
     min_gain : float
         The smallest gain, as a fraction of the simpler model's held-out rms, worth the richer
         model's extra parameters (2 %).
@@ -350,6 +489,8 @@ def cross_validate(fit_predict: Callable[[str, np.ndarray, np.ndarray], np.ndarr
     Returns
     -------
     CrossValidation
+        Per-fold and pooled held-out rms (mm), the choice and its reason; the simpler model
+        when the richer one's gain is not finite.
 
     Notes
     -----

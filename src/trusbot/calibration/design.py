@@ -54,9 +54,19 @@ def check_noise(sigma_mm: float, joint_sigma_rad: float, *,
     Beyond them the information matrix is numerically singular or overflows. ``names``
     are how the two values are called in the message (the CLI passes its flags).
 
+    Parameters
+    ----------
+    sigma_mm : float
+        Expected residual σ per axis, mm, within [1e-4, 10].
+    joint_sigma_rad : float
+        Joint-angle noise σ, rad, within [0, 0.1].
+    names : (str, str)
+        What the message calls the two values.
+
     Raises
     ------
     ConfigError
+        Naming the value, its unit and the range it is outside (NaN is outside).
     """
     for name, value, (low, high), unit in ((names[0], sigma_mm, SIGMA_MM_RANGE, "mm"),
                                            (names[1], joint_sigma_rad, JOINT_SIGMA_RAD_RANGE, "rad")):
@@ -67,7 +77,17 @@ def check_noise(sigma_mm: float, joint_sigma_rad: float, *,
 def check_poses(joints: np.ndarray, geometry: StageGeometry = StageGeometry()) -> np.ndarray:
     """Joint poses (M, 2) rad that the stage can take: finite, Δ = θ2 − θ1 within its limits.
 
-    Returns the poses as a float array.
+    Parameters
+    ----------
+    joints : array_like, shape (M, 2), rad
+        (θ1, θ2) per pose, M ≥ 1.
+    geometry : StageGeometry
+        Its Δ limits (exact: no tolerance; the singular Δ is not checked).
+
+    Returns
+    -------
+    ndarray, shape (M, 2), rad
+        The poses as a float array.
 
     Raises
     ------
@@ -101,6 +121,20 @@ def candidate_joints(geometry: StageGeometry = StageGeometry(), *, theta_step_de
     limit: a stage within its tolerances can have its singular Δ below 50° (δd1 =
     −1.5 mm with δr = +2 mm puts it at 49.6°) and its home offsets shift the true Δ
     by up to 2·0.02 rad, so a pose at the limit may not exist on the real stage.
+
+    Parameters
+    ----------
+    geometry : StageGeometry
+        Its Δ limits bound the grid.
+    theta_step_deg, delta_step_deg : float
+        Grid steps in θ1 and in Δ, degrees.
+    margin_low_deg, margin_high_deg : float
+        Distance kept from the lower and the upper Δ limit, degrees.
+
+    Returns
+    -------
+    ndarray, shape (n, 2), rad
+        (θ1, θ1 + Δ) for every θ1 of the grid (outer) and Δ (inner); by default 72 × 35 poses.
     """
     lo, hi = (math.degrees(v) for v in geometry.delta_limits_rad)
     theta1 = np.radians(np.arange(-180.0, 180.0, theta_step_deg))
@@ -140,6 +174,29 @@ def design_criterion(joints: np.ndarray, geometry: StageGeometry = StageGeometry
 
     ``reference`` (joint poses) is the workspace the predictions are for
     (I-optimality); default a grid over the whole joint range.
+
+    Parameters
+    ----------
+    joints : array_like, shape (M, 2), rad
+        The poses (not checked: see :func:`check_poses`).
+    geometry : StageGeometry
+        The designed r, d1, d2 (mm) and Δ limits (rad); the Jacobians are taken at zero errors.
+    criterion : {"I", "D", "A"}
+        tr(W M⁻¹), log det M⁻¹ or tr M⁻¹ (module notes). Not checked: any other value
+        is computed as "I".
+    sigma_mm : float
+        Expected residual σ per axis, mm (not checked here).
+    joint_sigma_rad : float
+        Joint-angle noise σ, rad.
+    tolerances : ManufacturingTolerances
+        The prior and the parameters' scale.
+    reference : array_like, shape (r, 2), rad, optional
+        The poses predictions are for (I only).
+
+    Returns
+    -------
+    float
+        Dimensionless (tolerance-scaled units); lower is better.
     """
     scale = tolerances.stage_sd()
     A = _scaled_rows(joints, geometry, scale, sigma_mm, joint_sigma_rad)
@@ -171,6 +228,7 @@ class PoseDesign:
     points : ndarray, shape (N, 2), mm
         Where the nominal model puts them (stage frame).
     criterion : str
+        ``"I"``, ``"D"`` or ``"A"``.
     value : float
         The criterion of the design (lower is better).
     history : list of float
@@ -196,6 +254,7 @@ def design_poses(n: int, geometry: StageGeometry = StageGeometry(), *, criterion
     n : int
         Number of poses (measurements), 1 to :data:`MAX_DESIGN_POSES`.
     geometry : StageGeometry
+        The designed r, d1, d2 (mm) and Δ limits (rad); the Jacobians are taken at zero errors.
     criterion : {"I", "D", "A"}
         I-optimal (prediction, default), D- or A-optimal.
     sigma_mm : float
@@ -217,6 +276,11 @@ def design_poses(n: int, geometry: StageGeometry = StageGeometry(), *, criterion
     -------
     PoseDesign
         Poses ordered by θ1 then Δ, so the run sweeps round the disc.
+
+    Raises
+    ------
+    ConfigError
+        ``n`` out of range, an unknown criterion, noise out of range (:func:`check_noise`).
     """
     if not 1 <= n <= MAX_DESIGN_POSES:
         raise ConfigError(f"n = {n} poses is outside [1, {MAX_DESIGN_POSES}] (MAX_DESIGN_POSES)")
@@ -280,6 +344,7 @@ class PoseEvaluation:
     poses : int
         Number of poses.
     criterion : {"I", "D", "A"}
+        Which criterion ``value`` is.
     value : float
         The criterion of these poses (lower is better).
     protocol_288_value : float
@@ -295,6 +360,13 @@ class PoseEvaluation:
     observability: Observability
 
     def to_dict(self) -> dict:
+        """JSON form.
+
+        Returns
+        -------
+        dict
+            The fields, ``observability`` as its own :meth:`~Observability.to_dict`.
+        """
         return {"poses": self.poses, "criterion": self.criterion, "value": self.value,
                 "protocol_288_value": self.protocol_288_value,
                 "observability": self.observability.to_dict()}
@@ -304,6 +376,19 @@ def evaluate_poses(joints: np.ndarray, geometry: StageGeometry = StageGeometry()
                    criterion: Criterion = "I", sigma_mm: float = 0.015, joint_sigma_rad: float = 0.0,
                    tolerances: ManufacturingTolerances = ManufacturingTolerances()) -> PoseEvaluation:
     """How good a set of poses is, before any measurement: criterion and observability.
+
+    Parameters
+    ----------
+    joints : array_like, shape (M, 2), rad
+        The poses, checked by :func:`check_poses`.
+    geometry : StageGeometry
+        The designed r, d1, d2 (mm) and Δ limits (rad); the Jacobians are taken at zero errors.
+    criterion : {"I", "D", "A"}
+        As :func:`design_criterion`.
+    sigma_mm, joint_sigma_rad : float
+        Noise, mm and rad, checked by :func:`check_noise`.
+    tolerances : ManufacturingTolerances
+        The prior and the parameters' scale.
 
     Returns
     -------

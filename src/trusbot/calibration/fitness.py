@@ -24,7 +24,18 @@ __all__ = ["StageFitness", "AssemblyFitness", "average_error_mm"]
 
 
 def average_error_mm(fitness_value: float) -> float:
-    """The paper's "average error": the square root of the fitness, mm."""
+    """The paper's "average error": the square root of the fitness, mm.
+
+    Parameters
+    ----------
+    fitness_value : float
+        ε of eq. (7) or (8), mm².
+
+    Returns
+    -------
+    float
+        sqrt(ε), mm (NaN for a negative ε; ``inf`` for an undefined model's ``inf``).
+    """
     return float(np.sqrt(fitness_value))
 
 
@@ -52,7 +63,9 @@ class StageFitness(_Fitness):
     Parameters
     ----------
     data : StageData
+        M commanded joints (θ1, θ2) in rad and the tracked stage ends (x, y) in mm, stage frame.
     geometry : StageGeometry
+        The designed r, d1, d2 (mm) the errors are added to.
     """
 
     n_params = 7
@@ -80,14 +93,37 @@ class StageFitness(_Fitness):
         return super().__call__(X)
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
-        """Model minus measurement, shape (..., M, 2), for errors ``x`` (..., 7)."""
+        """Model minus measurement, shape (..., M, 2), for errors ``x`` (..., 7).
+
+        Parameters
+        ----------
+        x : array_like, shape (..., 7)
+            Stage errors, ``StageErrors.NAMES`` order (rad, mm).
+
+        Returns
+        -------
+        ndarray, shape (..., M, 2), mm
+            f*(θ_i; x) − P_i per pose (eq. 3 minus the measurement); NaN where the geometry
+            of x is impossible.
+        """
         x = np.asarray(x, float)
         if x.shape == (7,):  # one vector (least squares): angle addition on the poses' trig
             return stage_residuals(x, self.poses)
         return stage_fk(self.joints, self.geometry, x[..., None, :]) - self.measured
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
-        """∂residuals/∂x, shape (M, 2, 7) (the columns of ``stage_jacobian_errors``)."""
+        """∂residuals/∂x, shape (M, 2, 7) (the columns of ``stage_jacobian_errors``).
+
+        Parameters
+        ----------
+        x : array_like, 7 values
+            One error vector, ``StageErrors.NAMES`` order (rad, mm): the derivative is taken there.
+
+        Returns
+        -------
+        ndarray, shape (M, 2, 7)
+            mm/rad for δθ1, δθ2, mm/mm for the rest.
+        """
         return stage_residual_jacobian(np.asarray(x, float).reshape(7), self.poses)
 
 
@@ -97,7 +133,10 @@ class AssemblyFitness(_Fitness):
     Parameters
     ----------
     data : AssemblyData
+        N positioner joints (θt1, θt2, θb1, θb2) in rad, the tracked T2 (``ins_mm``) and the
+        tracked point at the tip distance (``tip_mm``), base frame, mm.
     geometry : RobotGeometry
+        The designed geometry; ``needle.tip_distance_mm`` is l of eq. (4).
     stages : Calibration
         Provides the two stages' errors (its assembly part is ignored).
     alpha1 : float
@@ -151,14 +190,37 @@ class AssemblyFitness(_Fitness):
         return np.where(np.isfinite(value), value, np.inf)
 
     def model(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Model (tip, T2) for offsets ``x`` (..., 6): each (..., N, 3)."""
+        """Model (tip, T2) for offsets ``x`` (..., 6): each (..., N, 3).
+
+        Parameters
+        ----------
+        x : array_like, shape (..., 6)
+            Assembly offsets, ``AssemblyErrors.NAMES`` order (δx_t … δz_b), mm.
+
+        Returns
+        -------
+        tip, t2 : ndarray, shape (..., N, 3), mm
+            P_Tf* and P_T2* of eq. (4) at every pose, base frame.
+        """
         x = np.asarray(x, float)[..., None, :]
         t1 = self._t1 + x[..., 0:3]
         t2 = self._t2 + x[..., 3:6]
         return t2 + needle_axis(t1, t2) * self.tip_distance_mm, t2
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
-        """Weighted residuals sqrt(α)·(model − measured), shape (..., N, 6)."""
+        """Weighted residuals sqrt(α)·(model − measured), shape (..., N, 6).
+
+        Parameters
+        ----------
+        x : array_like, shape (..., 6)
+            Assembly offsets, mm.
+
+        Returns
+        -------
+        ndarray, shape (..., N, 6), mm
+            sqrt(α1)·(tip* − tip) in columns 0–2, sqrt(α2)·(T2* − ins) in 3–5, so that the
+            mean over poses of the squared row norm is ε of eq. (8).
+        """
         tip, t2 = self.model(x)
         return np.concatenate([np.sqrt(self.alpha1) * (tip - self.data.tip_mm),
                                np.sqrt(self.alpha2) * (t2 - self.data.ins_mm)], axis=-1)
@@ -168,6 +230,17 @@ class AssemblyFitness(_Fitness):
 
         With d = T2 − T1, u = d/|d| and P = (I − u uᵀ)/|d|:
         ∂tip/∂T1 = −l P, ∂tip/∂T2 = I + l P, ∂T2/∂T2 = I.
+
+        Parameters
+        ----------
+        x : array_like, shape (6,)
+            One offset vector, mm: the derivative is taken there.
+
+        Returns
+        -------
+        ndarray, shape (N, 6, 6)
+            Rows the six weighted residual components, columns the six offsets;
+            dimensionless (mm/mm).
         """
         x = np.asarray(x, float)
         t1 = self._t1 + x[0:3]

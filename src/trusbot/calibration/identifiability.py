@@ -29,14 +29,19 @@ class Observability:
 
     Attributes
     ----------
+    names : tuple of str
+        The parameters, in the Jacobian's column order.
     singular_values : ndarray, shape (p,)
         Of the tolerance-scaled Jacobian, descending.
     condition_number : float
+        σ_1/σ_p of the scaled Jacobian (inf when σ_p = 0).
     o1 : float
         Borm & Menq's O1 index (larger is better).
     weak_combinations : list of dict
         For each singular value below ``weak_ratio`` × the largest: the value and the
         combination ``{name: weight}`` (a unit vector in scaled units).
+    condition_number_unscaled : float
+        σ_1/σ_p of the Jacobian as given (mixed units).
     """
 
     names: tuple[str, ...]
@@ -47,20 +52,46 @@ class Observability:
     condition_number_unscaled: float = float("nan")
 
     def to_dict(self) -> dict:
+        """JSON form.
+
+        Returns
+        -------
+        dict
+            ``singular_values`` (list), both condition numbers, ``o1``, ``weak_combinations``;
+            ``names`` is left out.
+        """
         return {"singular_values": self.singular_values.tolist(),
                 "condition_number": self.condition_number,
                 "condition_number_unscaled": self.condition_number_unscaled, "o1": self.o1,
                 "weak_combinations": self.weak_combinations}
 
     def describe(self, what: str = "these poses") -> str:
-        """One line: the singular values, condition numbers and O1 (what ``calibrate`` prints)."""
+        """One line: the singular values, condition numbers and O1 (what ``calibrate`` prints).
+
+        Parameters
+        ----------
+        what : str
+            What the poses are called in the line.
+
+        Returns
+        -------
+        str
+            The line, numbers to 3 significant digits.
+        """
         sv = ", ".join(f"{v:.3g}" for v in self.singular_values)
         return (f"observability of {what} (tolerance-scaled Jacobian, dimensionless): singular values "
                 f"[{sv}], condition number {self.condition_number:.3g} "
                 f"(unscaled {self.condition_number_unscaled:.3g}), O1 {self.o1:.3g}")
 
     def warning(self) -> str | None:
-        """A sentence naming the poorly identified combinations, or None."""
+        """A sentence naming the poorly identified combinations, or None.
+
+        Returns
+        -------
+        str or None
+            Each weak combination with its terms of weight ≥ 0.1 and its singular value;
+            None when there is none.
+        """
         if not self.weak_combinations:
             return None
         parts = []
@@ -73,7 +104,26 @@ class Observability:
 
 def observability(jacobian: np.ndarray, scale: np.ndarray, names: tuple[str, ...], *,
                   weak_ratio: float = 1e-3) -> Observability:
-    """Observability of the parameters from a Jacobian (n, p) and tolerances (p,)."""
+    """Observability of the parameters from a Jacobian (n, p) and tolerances (p,).
+
+    Parameters
+    ----------
+    jacobian : array_like, shape (n, p) or (..., p)
+        ∂residuals/∂parameters; leading axes are flattened into n rows (a stage's (M, 2, 7)
+        is 2M rows). Units: the residuals' per the parameters'.
+    scale : array_like, shape (p,)
+        The parameters' tolerances, in their units: the columns are multiplied by them.
+    names : tuple of str
+        The p parameter names.
+    weak_ratio : float
+        A singular value below ``weak_ratio`` × the largest is a weak combination.
+
+    Returns
+    -------
+    Observability
+        Of the scaled Jacobian; O1 divides by √n with n the number of rows (residual
+        components, not poses). Each weak combination's sign makes its largest weight positive.
+    """
     raw = np.asarray(jacobian, float).reshape(-1, len(names))
     raw_s = np.linalg.svd(raw, compute_uv=False)
     J = raw * np.asarray(scale, float)
@@ -107,11 +157,31 @@ class CovarianceReport:
     correlation: list[list[float]]
 
     def to_dict(self) -> dict:
+        """JSON form.
+
+        Returns
+        -------
+        dict
+            ``std`` (name: sd in the parameter's unit) and ``correlation`` (nested lists).
+        """
         return {"std": dict(self.std), "correlation": [list(r) for r in self.correlation]}
 
 
 def covariance_report(cov: np.ndarray, names: tuple[str, ...]) -> CovarianceReport:
     """Standard deviations and the correlation matrix of a covariance (p, p).
+
+    Parameters
+    ----------
+    cov : array_like, shape (p, p)
+        A parameter covariance, in the parameters' units squared.
+    names : tuple of str
+        The p parameter names, in its order.
+
+    Returns
+    -------
+    CovarianceReport
+        sd = sqrt(diag) (negative diagonal entries count as 0); correlations cov_ij/(sd_i sd_j),
+        0 where a sd is 0.
 
     Examples
     --------

@@ -40,6 +40,7 @@ class InfoPSOOptions:
     pso : PSOOptions
         Swarm settings of every step.
     max_sweeps : int
+        Most sweeps over the groups.
     change_tolerance : float
         A sweep "changes" a parameter if it moves by more than this fraction of the
         parameter's scale (its tolerance).
@@ -103,8 +104,9 @@ def infopso(fun: Callable[[np.ndarray], np.ndarray], groups: Sequence[Sequence[i
     bounds : (lower, upper)
         Full-dimension box, shape (D,) each.
     scale : ndarray, shape (D,)
-        Per-parameter scale for the change test (tolerances).
+        Per-parameter scale for the change test (tolerances), in the parameters' units.
     options : InfoPSOOptions
+        The sweep's rule, caps and tolerances, and every step's swarm.
     rng : int, numpy.random.Generator or None, optional
         The random stream of all steps (:mod:`trusbot.randomness`), as :func:`~trusbot.calibration.pso`'s.
     x0 : ndarray, shape (D,), optional
@@ -114,6 +116,14 @@ def infopso(fun: Callable[[np.ndarray], np.ndarray], groups: Sequence[Sequence[i
         :class:`InfoPSOResult` of the run so far (``nit`` the sweep under way, ``steps`` the
         steps done, ``history`` of the finished sweeps, ``x`` and ``fun`` as they stand,
         ``success`` False; :mod:`trusbot.progress`).
+
+    Returns
+    -------
+    InfoPSOResult
+        ``x`` (D,) in the parameters' units (a group never stepped keeps ``x0``), ``fun`` the
+        fitness there (the last step's best), ``nfev`` (the initial point counts one),
+        ``nit`` sweeps, ``success`` a stop on the change or no-gain rule, ``history``,
+        ``steps``, ``seconds``.
     """
     rng = as_generator(rng)
     lower, upper = (np.asarray(b, float) for b in bounds)

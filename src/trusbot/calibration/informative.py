@@ -40,6 +40,7 @@ class InformativeValues:
     Attributes
     ----------
     names : tuple of str
+        ``StageErrors.NAMES``, the order of the last axis of ``components``.
     theta1_rad, delta_rad : ndarray, shape (n1,), (n2,)
         Grid axes.
     components : ndarray, shape (n1, n2, 2, 7)
@@ -64,6 +65,15 @@ class InformativeValues:
     collinearity: dict
 
     def to_dict(self) -> dict:
+        """JSON form (what ``trusbot informative --json`` prints).
+
+        Returns
+        -------
+        dict
+            ``max_informative`` (Table 1: mm/rad for δθ, mm/mm for the rest), ``groups``,
+            ``tolerance_scaled_mm``, ``collinearity_index`` and the paper's ``paper_table1``;
+            the grid and its components are left out.
+        """
         return {"max_informative": self.maximum, "groups": [list(g) for g in self.groups],
                 "tolerance_scaled_mm": self.tolerance_scaled, "collinearity_index": self.collinearity,
                 "paper_table1": PAPER_TABLE1}
@@ -72,6 +82,18 @@ class InformativeValues:
 def groups_by_magnitude(values: dict[str, float]) -> list[tuple[str, ...]]:
     """Group parameters whose values share the nearest power of ten, largest first.
 
+    Parameters
+    ----------
+    values : dict of str to float
+        Value per parameter (the informative values' maxima); a value ≤ 0 goes last.
+
+    Returns
+    -------
+    list of tuple of str
+        Groups by round(log10(value)), descending; within a group by value, descending.
+
+    Examples
+    --------
     >>> groups_by_magnitude({"a": 270.0, "b": 9.1, "c": 4.9, "d": 1.6, "e": 1.0})
     [('a',), ('b', 'c'), ('d', 'e')]
     """
@@ -87,7 +109,18 @@ def groups_by_magnitude(values: dict[str, float]) -> list[tuple[str, ...]]:
 
 
 def collinearity_index(sensitivity: np.ndarray) -> np.ndarray:
-    """γ_k of the columns of ``sensitivity`` (n, p), each normalised to unit length."""
+    """γ_k of the columns of ``sensitivity`` (n, p), each normalised to unit length.
+
+    Parameters
+    ----------
+    sensitivity : array_like, shape (n, p)
+        Sensitivity columns (any units: each is normalised); a zero column gives NaN.
+
+    Returns
+    -------
+    ndarray, shape (p,)
+        γ_k = sqrt([(S̃ᵀS̃)⁺]_kk), dimensionless, ≥ 1 for independent columns of full rank.
+    """
     S = np.asarray(sensitivity, float)
     S = S / np.linalg.norm(S, axis=0)
     return np.sqrt(np.diag(np.linalg.pinv(S.T @ S)))
@@ -102,15 +135,19 @@ def informative_values(geometry: StageGeometry = StageGeometry(), *, step_deg: f
     Parameters
     ----------
     geometry : StageGeometry
+        The designed r, d1, d2 (mm) where the derivatives are taken (zero errors).
     step_deg : float
         Sampling step of θ1 and Δ; the open intervals' end points are left out.
     delta_range_deg : (float, float)
         The Δ domain (the paper's (30°, 50°)).
     tolerances : ManufacturingTolerances
+        The tolerance of each parameter, for ``tolerance_scaled``.
 
     Returns
     -------
     InformativeValues
+        On the grid θ1 ∈ (−180°, 180°), Δ in the open ``delta_range_deg``; ``maximum``
+        mm/rad for δθ1, δθ2 and mm/mm for the others.
 
     Examples
     --------

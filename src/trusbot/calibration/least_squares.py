@@ -89,6 +89,8 @@ def fit_lm(fitness, *, x0: np.ndarray | None = None, x_scale: np.ndarray | None 
     Parameters
     ----------
     fitness : StageFitness or AssemblyFitness
+        Any object with ``n_params``, ``residuals(x)`` (mm) and ``jacobian(x)`` (also
+        :class:`~trusbot.calibration.compliance.StageComplianceFitness`).
     x0 : ndarray, shape (p,), optional
         Start (default zero).
     x_scale : ndarray, shape (p,), optional
@@ -102,7 +104,9 @@ def fit_lm(fitness, *, x0: np.ndarray | None = None, x_scale: np.ndarray | None 
     Returns
     -------
     LSFit
-        ``cov`` = σ̂² (JᵀJ)⁺ with σ̂² = SSR / (n − p).
+        ``x`` (p,) in the parameters' units, ``cov`` = σ̂² (JᵀJ)⁺ with σ̂² = SSR / (n − p)
+        (n the residual components; n − p at least 1), ``sigma`` = σ̂ (mm), ``dof``,
+        ``fun`` the fitness at ``x`` (mm²), ``seconds`` of solver time.
     """
     from scipy.optimize import least_squares  # scipy costs ~0.3 s to import: only when fitting
 
@@ -129,6 +133,7 @@ def fit_map(fitness, prior_sd: np.ndarray, *, tracker_sigma_mm: float = 0.015,
     Parameters
     ----------
     fitness : StageFitness or AssemblyFitness
+        Any object with ``n_params``, ``residuals(x)`` (mm) and ``jacobian(x)``; starts at zero.
     prior_sd : ndarray, shape (p,)
         Prior standard deviations (manufacturing tolerances).
     tracker_sigma_mm : float

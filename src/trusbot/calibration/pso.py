@@ -33,7 +33,9 @@ class PSOOptions:
     Attributes
     ----------
     n_particles : int
+        Swarm size, ≥ 2.
     max_iter : int
+        Most iterations, ≥ 1.
     inertia : float
         ω of eq. (5).
     cognitive, social : float
@@ -102,8 +104,9 @@ def pso(fun: Callable[[np.ndarray], np.ndarray], bounds: tuple[np.ndarray, np.nd
     fun : callable
         ``fun(X) -> f`` with X shape (n_particles, D) and f shape (n_particles,).
     bounds : (lower, upper)
-        Arrays of shape (D,).
+        Arrays of shape (D,), upper > lower, in the parameters' units.
     options : PSOOptions
+        Swarm size, ω, c1, c2, v_max and the stopping rule (eqs. 5–6).
     rng : int, numpy.random.Generator or None, optional
         The random stream (:mod:`trusbot.randomness`): a seed, or a Generator that is
         advanced; ``rng=N`` and ``rng=np.random.default_rng(N)`` give the same result.
@@ -117,6 +120,14 @@ def pso(fun: Callable[[np.ndarray], np.ndarray], bounds: tuple[np.ndarray, np.nd
     Returns
     -------
     PSOResult
+        ``x`` (D,) the best position, ``fun`` its fitness (inf if none was finite), ``nfev`` =
+        particles × (nit + 1), ``nit``, ``success`` (stopped on ftol/patience/xtol rather than
+        ``max_iter``), ``history`` (nit + 1,).
+
+    Raises
+    ------
+    ConfigError
+        Bounds of different shapes or without upper > lower.
 
     Examples
     --------
