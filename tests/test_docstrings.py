@@ -17,6 +17,7 @@ the callable returns something. A method without a docstring of its own inherits
 from __future__ import annotations
 
 import dataclasses
+import functools
 import importlib
 import inspect
 import pkgutil
@@ -136,7 +137,7 @@ def _callables() -> Iterator[Entry]:
                 continue
             seen.add(id(obj))
             qual = f"{module.__name__}.{name}"
-            if inspect.isfunction(obj):
+            if inspect.isfunction(inspect.unwrap(obj)):  # also behind functools.lru_cache
                 yield Entry(qual, "function", obj, inspect.getdoc(obj))
             elif inspect.isclass(obj):
                 if _own_init(obj):
@@ -144,9 +145,9 @@ def _callables() -> Iterator[Entry]:
                 for attr, member in vars(obj).items():
                     if attr.startswith("_"):
                         continue
-                    if isinstance(member, property):
+                    if isinstance(member, (property, functools.cached_property)):
                         yield Entry(f"{qual}.{attr}", "property", member, _inherited_doc(obj, attr), obj)
-                    elif isinstance(member, (classmethod, staticmethod)) or inspect.isfunction(member):
+                    elif isinstance(member, (classmethod, staticmethod)) or inspect.isfunction(inspect.unwrap(member)):
                         yield Entry(f"{qual}.{attr}", "method", getattr(obj, attr), _inherited_doc(obj, attr), obj)
 
 
@@ -166,7 +167,8 @@ def problems(entry: Entry) -> list[str]:
     except Exception as exc:  # numpydoc refuses a malformed section
         return [f"numpydoc cannot parse it: {exc}"]
     found = []
-    target = obj.fget if isinstance(obj, property) else obj
+    target = obj.fget if isinstance(obj, property) else getattr(obj, "func", obj)  # cached_property
+    target = inspect.unwrap(target)
     if kind == "class":
         params = _signature_names(obj.__init__)[1:]
     elif kind == "property":
@@ -211,6 +213,7 @@ def test_the_public_api_is_found():
     assert "trusbot.kinematics.stage_fk.stage_fk" in names
     assert "trusbot.kinematics.stage_ik.StageIK.reason" in names  # a property
     assert "trusbot.drivers.ads.AdsRobot" in names  # a class with its own __init__
+    assert "trusbot.calibration.stage_fitness_kernel.compiled_kernel" in names  # behind lru_cache
     assert any(e.kind == "class" for e in CALLABLES)
     assert any(e.kind == "property" for e in CALLABLES)
     assert len(CALLABLES) > 50

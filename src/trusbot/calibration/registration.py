@@ -71,13 +71,37 @@ _COLLINEAR_MM = 1e-6
 
 
 def transform_points(T: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Apply a 4×4 rigid transform to points (..., 3), mm."""
+    """Apply a 4×4 rigid transform to points (..., 3), mm.
+
+    Parameters
+    ----------
+    T : array_like, shape (4, 4)
+        ``b_from_a``: rotation ``T[:3, :3]``, translation ``T[:3, 3]`` (mm); the last row is not read.
+    points : array_like, shape (..., 3), mm
+        Points in frame a.
+
+    Returns
+    -------
+    ndarray, shape (..., 3), mm
+        R p + t, the points in frame b.
+    """
     T = np.asarray(T, float)
     return np.asarray(points, float) @ T[:3, :3].T + T[:3, 3]
 
 
 def invert_transform(T: np.ndarray) -> np.ndarray:
-    """Inverse of a 4×4 rigid transform (Rᵀ, −Rᵀ t)."""
+    """Inverse of a 4×4 rigid transform (Rᵀ, −Rᵀ t).
+
+    Parameters
+    ----------
+    T : array_like, shape (4, 4)
+        A rigid transform (R orthonormal; not checked), translation in mm.
+
+    Returns
+    -------
+    ndarray, shape (4, 4)
+        ``a_from_b`` for ``T`` = ``b_from_a``; exact for a rotation R (uses Rᵀ, not an inverse).
+    """
     T = np.asarray(T, float)
     out = np.eye(4)
     out[:3, :3] = T[:3, :3].T
@@ -181,6 +205,16 @@ def tre_covariance(targets_base_mm: np.ndarray, fiducials_base_mm: np.ndarray,
         Instead of ``sigma_mm``: an anisotropic FLE covariance (base frame), one for all
         fiducials or one each.
 
+    Returns
+    -------
+    ndarray, shape (..., 3, 3), mm²
+        Cov δ at each target, base frame.
+
+    Raises
+    ------
+    ConfigError
+        Neither ``sigma_mm`` nor ``fle_covariance_mm2`` given.
+
     Notes
     -----
     Isotropic: Cov δ = σ²/N I + [r]ₓ σ² (Σ_k |r_k|² I − r_k r_kᵀ)⁻¹ [r]ₓᵀ, r = target −
@@ -212,6 +246,20 @@ def predicted_tre_mm(targets_base_mm: np.ndarray, fiducials_base_mm: np.ndarray,
 
     TRE²(r) ≈ FLE²/N (1 + 1/3 Σ_k d_k²/f_k²), with FLE the RMS 3-D localisation error.
 
+    Parameters
+    ----------
+    targets_base_mm : array_like, shape (..., 3), mm
+        Targets in the base frame.
+    fiducials_base_mm : array_like, shape (N, 3), mm
+        The fiducials in the base frame.
+    fle_mm : float
+        RMS 3-D fiducial localisation error, mm (σ = FLE/√3 per axis, isotropic).
+
+    Returns
+    -------
+    ndarray, shape (...), mm
+        sqrt(tr Cov δ) of :func:`tre_covariance` at each target.
+
     Examples
     --------
     >>> import numpy as np
@@ -242,6 +290,7 @@ class FiducialCheck:
     p_value : float
         Of the studentised leave-one-out residual (uncorrected for the N tests).
     ok : bool
+        Whether the fiducial passes (its p-value above the Bonferroni-corrected α).
     """
 
     index: int
@@ -253,6 +302,13 @@ class FiducialCheck:
     ok: bool
 
     def to_dict(self) -> dict:
+        """JSON form.
+
+        Returns
+        -------
+        dict
+            The seven fields, lengths in mm.
+        """
         return {"index": self.index, "line": self.line, "fit_residual_mm": self.fit_residual_mm,
                 "loo_residual_mm": self.loo_residual_mm, "threshold_mm": self.threshold_mm,
                 "p_value": self.p_value, "ok": self.ok}
@@ -272,8 +328,11 @@ class Registration:
         Fiducial localisation error per axis used for TRE: the a-priori value if one
         was given, else σ̂ = sqrt(Σ|res|² / (3N − 6)), mm.
     sigma_source : str
-        ``"estimated"`` (from the residuals) or ``"given"``.
+        ``"given"`` or ``"given (per image axis)"`` (an a-priori FLE), ``"estimated"``,
+        ``"estimated (per image axis)"`` or ``"estimated (image part; robot part from its
+        model)"`` (from the residuals).
     fiducials_base_mm, fiducials_image_mm : ndarray, shape (N, 3)
+        The fiducials as given, base and image frame, mm.
     residuals_mm : ndarray, shape (N, 3)
         Fitted minus given base-frame positions.
     checks : tuple of FiducialCheck
@@ -297,6 +356,8 @@ class Registration:
     image_sigma_axes_mm : ndarray, shape (3,) or None
         The image's localisation σ per axis of the image frame (given or estimated, module
         notes); None with a robot-side model (an isotropic image part, ``image_sigma_mm``).
+    n : int
+        Number of fiducials N.
     """
 
     base_from_image: np.ndarray
@@ -316,12 +377,24 @@ class Registration:
 
     @property
     def image_from_base(self) -> np.ndarray:
-        """The inverse transform: what the BRP ``CLB_`` message carries."""
+        """The inverse transform: what the BRP ``CLB_`` message carries.
+
+        Returns
+        -------
+        ndarray, shape (4, 4)
+            ``image_from_base`` (translation in mm), computed on each access.
+        """
         return invert_transform(self.base_from_image)
 
     @property
     def fle_mm(self) -> float:
-        """RMS 3-D fiducial localisation error √3 σ, mm."""
+        """RMS 3-D fiducial localisation error √3 σ, mm.
+
+        Returns
+        -------
+        float
+            √3 · ``sigma_mm``, mm.
+        """
         return math.sqrt(3.0) * self.sigma_mm
 
     @property
@@ -330,27 +403,75 @@ class Registration:
 
     @property
     def outliers(self) -> tuple[FiducialCheck, ...]:
-        """The fiducials that fail their check, worst first."""
+        """The fiducials that fail their check, worst first.
+
+        Returns
+        -------
+        tuple of FiducialCheck
+            Those with ``ok`` False, by ascending p-value; empty when all pass (or fewer
+            than 4 fiducials were checked).
+        """
         bad = [c for c in self.checks if not c.ok]
         return tuple(sorted(bad, key=lambda c: c.p_value))
 
     def to_base(self, image_mm: np.ndarray) -> np.ndarray:
-        """Image points (..., 3) in the base frame, mm."""
+        """Image points (..., 3) in the base frame, mm.
+
+        Parameters
+        ----------
+        image_mm : array_like, shape (..., 3), mm
+            Points in the image frame {I}.
+
+        Returns
+        -------
+        ndarray, shape (..., 3), mm
+            ``base_from_image`` applied to them.
+        """
         return transform_points(self.base_from_image, image_mm)
 
     def tre_covariance(self, targets_base_mm: np.ndarray) -> np.ndarray:
-        """Covariance (..., 3, 3) mm² of the registration error at base-frame targets."""
+        """Covariance (..., 3, 3) mm² of the registration error at base-frame targets.
+
+        Parameters
+        ----------
+        targets_base_mm : array_like, shape (..., 3), mm
+            Targets in the base frame.
+
+        Returns
+        -------
+        ndarray, shape (..., 3, 3), mm²
+            :func:`tre_covariance` with this registration's FLE (its per-fiducial
+            covariance when it has one, else σ² I), not widened for an estimated σ.
+        """
         if self.fle_covariance_mm2 is None:
             return tre_covariance(targets_base_mm, self.fiducials_base_mm, self.sigma_mm)
         return tre_covariance(targets_base_mm, self.fiducials_base_mm,
                               fle_covariance_mm2=self.fle_covariance_mm2)
 
     def predicted_tre_mm(self, targets_base_mm: np.ndarray) -> np.ndarray:
-        """Predicted RMS TRE (Fitzpatrick) at base-frame targets, shape (...), mm."""
+        """Predicted RMS TRE (Fitzpatrick) at base-frame targets, shape (...), mm.
+
+        Parameters
+        ----------
+        targets_base_mm : array_like, shape (..., 3), mm
+            Targets in the base frame.
+
+        Returns
+        -------
+        ndarray, shape (...), mm
+            sqrt(tr :meth:`tre_covariance`).
+        """
         return np.sqrt(np.trace(self.tre_covariance(targets_base_mm), axis1=-2, axis2=-1))
 
     def warning(self) -> str | None:
-        """A sentence naming the worst fiducial that does not fit, or None."""
+        """A sentence naming the worst fiducial that does not fit, or None.
+
+        Returns
+        -------
+        str or None
+            Its line (or row), its leave-one-out distance and the threshold (mm), and how
+            many more fail; None when none fails.
+        """
         if not self.outliers:
             return None
         c = self.outliers[0]
@@ -367,7 +488,15 @@ class Registration:
         return "(" + ", ".join(f"{v:.3f}" for v in self.image_sigma_axes_mm) + ") mm along the image's x, y, z"
 
     def to_dict(self) -> dict:
-        """JSON form: both transforms (4×4, mm), FRE, FLE, the checks."""
+        """JSON form: both transforms (4×4, mm), FRE, FLE, the checks.
+
+        Returns
+        -------
+        dict
+            Every field as lists (``dof`` None when infinite), ``n_fiducials``, ``fle_mm``,
+            ``image_from_base``, ``predicted_tre_at_centroid_mm`` and ``outlier_lines``
+            (file lines, or row indices without them).
+        """
         return {
             "base_from_image": self.base_from_image.tolist(),
             "image_from_base": self.image_from_base.tolist(),
@@ -407,6 +536,8 @@ def register(image_mm: np.ndarray, base_mm: np.ndarray, *,
     Parameters
     ----------
     image_mm, base_mm : array_like, shape (N, 3), mm
+        The same N ≥ 3 non-collinear fiducials in the image frame and in the base frame,
+        each coordinate finite and within ``MAX_FIDUCIAL_MM`` of the origin.
     fle_mm : float or array_like of 3 floats, optional
         A-priori localisation error of the image: one value, the RMS 3-D FLE (√3 σ, isotropic);
         three, the standard deviations σ_x, σ_y, σ_z along the image frame's axes (an
@@ -428,6 +559,8 @@ def register(image_mm: np.ndarray, base_mm: np.ndarray, *,
     Returns
     -------
     Registration
+        ``base_from_image``, FRE, the FLE model, the residuals and, with 4 fiducials or more,
+        the leave-one-out check of each.
 
     Raises
     ------

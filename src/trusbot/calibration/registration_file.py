@@ -32,7 +32,18 @@ REGISTRATION_SCHEMA = "trusbot/registration-1"
 
 
 def registration_to_dict(reg: Registration) -> dict[str, Any]:
-    """The JSON document (schema first)."""
+    """The JSON document (schema first).
+
+    Parameters
+    ----------
+    reg : Registration
+        The registration to write.
+
+    Returns
+    -------
+    dict
+        ``{"schema": "trusbot/registration-1", **reg.to_dict()}`` (lists of floats, mm).
+    """
     return {"schema": REGISTRATION_SCHEMA, **reg.to_dict()}
 
 
@@ -54,6 +65,26 @@ def registration_from_dict(data: Any, source: str = "<registration>") -> Registr
 
     The transform is refitted from the stored fiducials and must agree with the stored
     ``base_from_image`` (to 1 µm): a file edited by hand does not silently disagree with them.
+
+    Parameters
+    ----------
+    data : Any
+        The decoded JSON document.
+    source : str
+        What messages call it (the file's path).
+
+    Returns
+    -------
+    Registration
+        Refitted by :func:`~trusbot.calibration.registration.register` from the stored fiducials,
+        with the stored FLE when it was given, else estimated again (the stored checks and
+        numbers other than these are not read back; the checks are recomputed at α = 0.01).
+
+    Raises
+    ------
+    DataFileError
+        Naming the key: wrong schema, missing or malformed arrays, a ``sigma_mm`` that is not
+        a positive number, fiducials the registration refuses, a transform that disagrees.
     """
     if not isinstance(data, dict):
         raise DataFileError(source, "a registration file must hold a JSON object")
@@ -98,12 +129,31 @@ def registration_from_dict(data: Any, source: str = "<registration>") -> Registr
 
 
 def read_registration(path: str | Path) -> Registration:
-    """Read and validate a registration file (DataFileError naming the problem)."""
+    """Read and validate a registration file (DataFileError naming the problem).
+
+    Parameters
+    ----------
+    path : str or Path
+        A JSON file of schema ``trusbot/registration-1``.
+
+    Returns
+    -------
+    Registration
+        As :func:`registration_from_dict`.
+    """
     path = Path(path)
     # bounded, regular files only, UTF-8 and JSON errors with their line (as every input)
     return registration_from_dict(load_json(path, what="registration file"), str(path))
 
 
 def write_registration(path: str | Path, reg: Registration) -> None:
-    """Write a registration file atomically."""
+    """Write a registration file atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+        The file to write (replaced whole, never left half-written).
+    reg : Registration
+        What to write (:func:`registration_to_dict`, indented JSON).
+    """
     write_text_atomic(path, json.dumps(registration_to_dict(reg), indent=2) + "\n")

@@ -32,6 +32,7 @@ class CalibrationResult(SolverResult):
     method : str
         ``infopso``, ``pso``, ``lm`` or ``map``.
     parameters : StageErrors, AssemblyErrors, ProbeErrors or NeedleErrors
+        The identified errors (rad, mm, 1 as the part's ``UNITS``).
     initial_error_mm, average_error_mm : float
         sqrt of the fitness (eq. 7 or 8) at zero errors and at the result.
     seconds : float
@@ -41,6 +42,7 @@ class CalibrationResult(SolverResult):
     std : dict or None
         Per-parameter standard deviations (LS methods), same units as the parameters.
     correlation : list of list or None
+        Correlation matrix of the parameters, (p, p) (LS methods).
     covariance : list of list or None
         Covariance of the parameters (posterior for MAP), (p, p) in their units (LS methods).
     observability : Observability or None
@@ -55,6 +57,7 @@ class CalibrationResult(SolverResult):
     history : list of float
         Best fitness per iteration (PSO) or per sweep (InfoPSO).
     warnings : list of str
+        What the user should know (unphysical lengths, weak combinations, lack of fit).
     success : bool
         Whether the solver stopped on its convergence test (False: at its iteration
         or sweep cap, so the result is where it stopped rather than an optimum).
@@ -94,28 +97,65 @@ class CalibrationResult(SolverResult):
 
     @property
     def pure_error_mm(self) -> list[float] | None:
-        """Repeatability σ per residual component from the replicates, mm (None without)."""
+        """Repeatability σ per residual component from the replicates, mm (None without).
+
+        Returns
+        -------
+        list of float or None
+            ``lack_of_fit.pure_error_mm`` (x, y of a stage; tip x, y, z and T2 x, y, z of the
+            assembly), mm.
+        """
         return None if self.lack_of_fit is None else list(self.lack_of_fit.pure_error_mm)
 
     @property
     def lack_of_fit_mm(self) -> float | None:
         """Systematic error left by the fit, rms per residual component, mm (None without replicates;
-        per component in ``lack_of_fit.lack_of_fit_mm``)."""
+        per component in ``lack_of_fit.lack_of_fit_mm``).
+
+        Returns
+        -------
+        float or None
+            :attr:`LackOfFit.lack_of_fit_axis_mm`, mm.
+        """
         return None if self.lack_of_fit is None else self.lack_of_fit.lack_of_fit_axis_mm
 
     @property
     def lack_of_fit_p(self) -> float | None:
-        """p-value of the lack-of-fit F-test (None without replicates)."""
+        """p-value of the lack-of-fit F-test (None without replicates).
+
+        Returns
+        -------
+        float or None
+            In [0, 1].
+        """
         return None if self.lack_of_fit is None else self.lack_of_fit.lack_of_fit_p
 
     @property
     def physical(self) -> bool:
-        """True when no stage length error exceeds the physical limit (5 mm)."""
+        """True when no stage length error exceeds the physical limit (5 mm).
+
+        Returns
+        -------
+        bool
+            max(|δr|, |δd1|, |δd2|) ≤ ``PHYSICAL_LENGTH_LIMIT_MM`` for stage parameters; always
+            True for the other parts.
+        """
         if isinstance(self.parameters, StageErrors):
             return self.parameters.max_length_error_mm() <= PHYSICAL_LENGTH_LIMIT_MM
         return True
 
     def to_dict(self) -> dict:
+        """JSON form (what ``calibrate --json`` prints).
+
+        Returns
+        -------
+        dict
+            ``method``, ``parameters`` (name: value, rad and mm), both errors (mm), ``seconds``,
+            ``nfev``, ``nit``, ``success``, ``physical``, ``warnings``, ``message``, ``history``,
+            ``model``, the three lack-of-fit numbers (None without replicates); ``std`` with
+            ``correlation``, ``covariance``, σ̂ and ν, observability, compliance, cross-validation
+            and lack of fit when present. ``x`` and ``fun`` are not written.
+        """
         out = {
             "method": self.method,
             "parameters": self.parameters.as_dict(),

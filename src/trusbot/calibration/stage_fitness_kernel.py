@@ -52,6 +52,16 @@ class PoseTrig:
     px, py : ndarray, shape (M,)
         Measured positions, mm.
     geometry : StageGeometry
+        The designed r, d1, d2 (mm) the errors are added to.
+
+    Parameters
+    ----------
+    joints : array_like, shape (M, 2), rad
+        Commanded (θ1, θ2) per pose.
+    measured : array_like, shape (M, 2), mm
+        Measured stage ends, stage frame.
+    geometry : StageGeometry
+        The designed geometry.
     """
 
     __slots__ = ("W", "px", "py", "geometry", "last_terms")
@@ -76,7 +86,22 @@ class PoseTrig:
 
 
 def pose_trig(joints: np.ndarray, measured: np.ndarray, geometry: StageGeometry) -> PoseTrig:
-    """:class:`PoseTrig` of joints (M, 2) rad and measured points (M, 2) mm."""
+    """:class:`PoseTrig` of joints (M, 2) rad and measured points (M, 2) mm.
+
+    Parameters
+    ----------
+    joints : array_like, shape (M, 2), rad
+        Commanded (θ1, θ2) per pose.
+    measured : array_like, shape (M, 2), mm
+        Measured stage ends, stage frame.
+    geometry : StageGeometry
+        The designed r, d1, d2, mm.
+
+    Returns
+    -------
+    PoseTrig
+        cos/sin of h and ψ per pose, and the measured x, y (views of ``measured``).
+    """
     return PoseTrig(joints, measured, geometry)
 
 
@@ -88,6 +113,18 @@ def stage_fitness_numpy(X: np.ndarray, poses: PoseTrig) -> np.ndarray:
 
     Swarms of up to :data:`_NUMPY_BLOCK` particle × pose pairs (28 × 288 is 8064) are one
     block; larger ones are summed over blocks of poses, so the temporaries stay bounded.
+
+    Parameters
+    ----------
+    X : array_like, shape (P, 7)
+        Particles: stage errors in ``StageErrors.NAMES`` order (rad, mm).
+    poses : PoseTrig
+        The data set (:func:`pose_trig`).
+
+    Returns
+    -------
+    ndarray, shape (P,), mm²
+        ε = (1/M) Σ_i |f*(θ_i; x) − P_i|²; +inf where a particle's geometry is impossible.
     """
     X = np.asarray(X, float)
     n, M = X.shape[0], poses.W.shape[1]
@@ -171,6 +208,14 @@ def compiled_kernel() -> Callable | None:
 
     The first call imports numba and loads (or, the very first time, compiles and
     caches) the machine code; later calls return it at once.
+
+    Returns
+    -------
+    callable or None
+        ``kernel(X (P, 7), W (4, M), px (M,), py (M,), r, d1, d2, out (P,)) -> out``, ε of
+        eq. (7) per particle in mm² (NaN, not +inf, where undefined); None when numba is
+        missing, fails to compile, or ``TRUSBOT_NUMBA=0``. The environment is read on the
+        first call only (the result is cached).
     """
     if os.environ.get("TRUSBOT_NUMBA", "1").strip() == "0":
         return None
@@ -186,7 +231,20 @@ def compiled_kernel() -> Callable | None:
 
 
 def stage_fitness(X: np.ndarray, poses: PoseTrig) -> np.ndarray:
-    """Eq. (7) for particles X (P, 7): the compiled kernel if available, else numpy."""
+    """Eq. (7) for particles X (P, 7): the compiled kernel if available, else numpy.
+
+    Parameters
+    ----------
+    X : array_like, shape (P, 7)
+        Particles: stage errors in ``StageErrors.NAMES`` order (rad, mm).
+    poses : PoseTrig
+        The data set (:func:`pose_trig`).
+
+    Returns
+    -------
+    ndarray, shape (P,), mm²
+        As :func:`stage_fitness_numpy` (to 1e-12 relative).
+    """
     kernel = compiled_kernel()
     if kernel is None:
         return stage_fitness_numpy(X, poses)
@@ -223,7 +281,20 @@ def _pose_terms(x: np.ndarray, poses: PoseTrig):
 
 
 def stage_residuals(x: np.ndarray, poses: PoseTrig) -> np.ndarray:
-    """Model minus measurement of eq. (7) for one error vector x (7,): shape (M, 2), mm."""
+    """Model minus measurement of eq. (7) for one error vector x (7,): shape (M, 2), mm.
+
+    Parameters
+    ----------
+    x : array_like, shape (7,)
+        Stage errors, ``StageErrors.NAMES`` order (rad, mm).
+    poses : PoseTrig
+        The data set; its cache of the per-pose trigonometry for the last x is updated.
+
+    Returns
+    -------
+    ndarray, shape (M, 2), mm
+        f*(θ_i; x) − P_i; NaN where the geometry is impossible.
+    """
     x = np.asarray(x, float)
     c, s, cpsi, spsi, r, d1, L = _pose_terms(x, poses)
     ks = s * (r / d1)
@@ -245,6 +316,18 @@ def stage_residual_jacobian(x: np.ndarray, poses: PoseTrig) -> np.ndarray:
     The columns of :func:`~trusbot.kinematics.stage_fk.stage_jacobian_errors` (same
     formulas: ∂T/∂δθ1,2 = ∓ρ_Δ e + ½ρ e⊥, ∂T/∂(δr, δd1, δd2) = (ρ_r, ρ_d1, ρ_d2) e,
     ∂T/∂(δx, δy) = unit vectors), with the trigonometry by angle addition.
+
+    Parameters
+    ----------
+    x : array_like, shape (7,)
+        The stage errors the derivative is taken at, ``StageErrors.NAMES`` order.
+    poses : PoseTrig
+        The data set.
+
+    Returns
+    -------
+    ndarray, shape (M, 2, 7)
+        mm/rad for δθ1, δθ2, mm/mm for the rest.
     """
     x = np.asarray(x, float)
     c, s, cpsi, spsi, r, d1, L = _pose_terms(x, poses)

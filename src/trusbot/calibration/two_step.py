@@ -20,6 +20,18 @@ __all__ = ["TwoStepResult", "calibrate_two_step", "calibration_from_results", "w
 
 @dataclass
 class TwoStepResult:
+    """Outcome of :func:`calibrate_two_step`.
+
+    Attributes
+    ----------
+    calibration : Calibration
+        Both stages' and the assembly's errors, with their meta (:func:`calibration_from_results`).
+    top, bottom : CalibrationResult
+        The two stage steps (eq. 7).
+    assembly : CalibrationResult
+        The assembly step (eq. 8), on the two stages as identified.
+    """
+
     calibration: Calibration
     top: CalibrationResult
     bottom: CalibrationResult
@@ -36,6 +48,23 @@ def with_result(base: Calibration, part: str, result: CalibrationResult) -> Cali
     ``meta["residual_dof"][part]`` and ``meta["tracker_sigma_mm"][part]`` (read back by
     :class:`trusbot.uncertainty.CalibrationUncertainty`); the other parts and their meta are
     left as they were.
+
+    Parameters
+    ----------
+    base : Calibration
+        The calibration to start from; not modified.
+    part : str
+        ``"top"``, ``"bottom"``, ``"assembly"``, ``"probe"`` or ``"needle"`` (any other name is
+        taken as a stage's).
+    result : CalibrationResult
+        Its ``parameters`` must be of the part's kind; a compliance result's covariance is
+        stored as its 7 × 7 kinematic block under ``covariance`` and whole under
+        ``meta["compliance"]``.
+
+    Returns
+    -------
+    Calibration
+        A new calibration; a meta key whose entry was set to None is removed for ``part``.
 
     Raises
     ------
@@ -124,7 +153,20 @@ def _compliance_meta(meta: dict, part: str, result: CalibrationResult) -> None:
 
 def calibration_from_results(top: CalibrationResult, bottom: CalibrationResult,
                              assembly: CalibrationResult | None = None) -> Calibration:
-    """A :class:`Calibration` with the results' parameters and their method/std as meta."""
+    """A :class:`Calibration` with the results' parameters and their method/std as meta.
+
+    Parameters
+    ----------
+    top, bottom : CalibrationResult
+        The stage results (:class:`~trusbot.params.StageErrors`).
+    assembly : CalibrationResult, optional
+        The assembly result; its part stays zero when omitted.
+
+    Returns
+    -------
+    Calibration
+        :func:`with_result` of each on an empty calibration (probe and needle zero).
+    """
     cal = with_result(with_result(Calibration(), "top", top), "bottom", bottom)
     return cal if assembly is None else with_result(cal, "assembly", assembly)
 
@@ -137,6 +179,26 @@ def calibrate_two_step(top: StageData, bottom: StageData, assembly: AssemblyData
 
     ``rng`` (:mod:`trusbot.randomness`) gives the three steps the seeds s, s + 1 and s + 2 of
     ``s = seed_from(rng)``.
+
+    Parameters
+    ----------
+    top, bottom : StageData
+        Each stage's measurements (joints rad, stage ends mm, stage frame).
+    assembly : AssemblyData
+        The assembly's (joints rad, T2 and tip mm, base frame).
+    method : {"infopso", "pso", "lm", "map"}
+        For all three steps.
+    geometry : RobotGeometry
+        The designed geometry (``geometry.top``, ``geometry.bottom`` for the stage steps).
+    rng : int, numpy.random.Generator or None
+        Seeds the three steps as above.
+    options : CalibrationOptions
+        For all three steps (always ``model="kinematic"``).
+
+    Returns
+    -------
+    TwoStepResult
+        The combined calibration and the three step results.
     """
     s = seed_from(rng)
     rt = calibrate_stage(top, method, geometry=geometry.top, rng=s, options=options)

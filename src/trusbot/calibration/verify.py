@@ -29,7 +29,19 @@ PAPER_VERIFICATION = FIG18
 
 @dataclass(frozen=True)
 class ErrorGroup:
-    """The errors of one Fig. 19 box pair: the original and the modified model, mm."""
+    """The errors of one Fig. 19 box pair: the original and the modified model, mm.
+
+    Attributes
+    ----------
+    label : str
+        The group (a radius, or a range of radii, mm).
+    original_mm, modified_mm : ndarray, shape (n,)
+        Each pose's error of the original and the calibrated model at the plane, mm.
+    lower : bool
+        The modified model's median error is below the original's.
+    tighter : bool
+        The modified model's interquartile range is below the original's.
+    """
 
     label: str
     original_mm: np.ndarray
@@ -51,6 +63,14 @@ class ErrorGroup:
         return self._iqr(self.modified_mm) < self._iqr(self.original_mm)
 
     def to_dict(self) -> dict:
+        """JSON form.
+
+        Returns
+        -------
+        dict
+            ``label``, ``n`` and the medians and interquartile ranges of both models (mm),
+            ``lower``, ``tighter``.
+        """
         return {"label": self.label, "n": int(self.original_mm.size),
                 "original_median_mm": float(np.median(self.original_mm)),
                 "modified_median_mm": float(np.median(self.modified_mm)),
@@ -66,18 +86,22 @@ class VerificationResult:
     Attributes
     ----------
     z_mm : list of float
+        The planes z = z_mm, base frame, mm.
     original_error_mm, modified_error_mm : list of float
-        Mean distance per plane.
+        Mean distance per plane, mm.
     reduction : list of float
         (original − modified) / original per plane.
     measured_mm, original_mm, modified_mm : ndarray, shape (planes, N, 3)
         The intersections (for Fig. 18).
     original_each_mm, modified_each_mm : ndarray, shape (planes, N)
+        Each pose's distance between the model's and the measured intersection, mm.
     radius_mm : ndarray, shape (planes, N)
         Distance of the measured intersection from the z axis (for Fig. 19).
     bottom_radius_mm : ndarray, shape (N,)
         Distance of each pose's commanded bottom-stage point from the hinge-circle
         centre (nominal model): the paper groups the z = −140 mm errors by it.
+    worse_z_mm : list of float
+        The planes (mm) where the calibrated model's mean error exceeds the original's.
     """
 
     z_mm: list
@@ -99,6 +123,18 @@ class VerificationResult:
         passes close to the bottom stage) groups the poses by the commanded bottom-stage
         position's distance from the centre; the others by ``bin_mm`` bins of the
         measured point's distance.
+
+        Parameters
+        ----------
+        plane : int
+            Index into ``z_mm``.
+        bin_mm : float
+            Width of the radius bins of the planes after the first, mm.
+
+        Returns
+        -------
+        list of ErrorGroup
+            The non-empty groups, by increasing radius (first plane: radii rounded to 0.1 mm).
         """
         if plane == 0:
             key = np.round(self.bottom_radius_mm, 1)
@@ -118,6 +154,14 @@ class VerificationResult:
         return [z for z, a, b in zip(self.z_mm, self.original_error_mm, self.modified_error_mm) if b > a]
 
     def to_dict(self) -> dict:
+        """JSON form (what ``trusbot verify --json`` prints).
+
+        Returns
+        -------
+        dict
+            ``z_mm``, ``original_error_mm``, ``modified_error_mm``, ``reduction`` (lists, one per
+            plane), ``n_poses`` and ``worse_z_mm``; the per-pose arrays are left out.
+        """
         return {"z_mm": self.z_mm, "original_error_mm": self.original_error_mm,
                 "modified_error_mm": self.modified_error_mm, "reduction": self.reduction,
                 "n_poses": int(self.measured_mm.shape[1]), "worse_z_mm": self.worse_z_mm}
@@ -125,7 +169,32 @@ class VerificationResult:
 
 def verify(data: AssemblyData, calibration: Calibration, geometry: RobotGeometry = RobotGeometry(),
            planes_mm: tuple[float, ...] = (-140.0, -200.0)) -> VerificationResult:
-    """Compare the original and the calibrated model on verification measurements."""
+    """Compare the original and the calibrated model on verification measurements.
+
+    Parameters
+    ----------
+    data : AssemblyData
+        Verification poses: positioner joints (N, 4) rad, tracked insertion point and tip
+        point (N, 3) mm, base frame (the measured needle line passes through both).
+    calibration : Calibration
+        The modified model (stage and assembly errors, a compliance if it holds one); the
+        original is zero errors.
+    geometry : RobotGeometry
+        The designed geometry.
+    planes_mm : tuple of float
+        The planes z = z_mm (mm) the lines are intersected with.
+
+    Returns
+    -------
+    VerificationResult
+        Per plane the mean distance of each model's intersection from the measured one,
+        and the reduction (before − after)/before.
+
+    Raises
+    ------
+    TrusbotError
+        The calibration's model is undefined at some pose.
+    """
     measured = np.stack([line_plane_intersection(data.ins_mm, data.tip_mm, z) for z in planes_mm])
     out = {}
     for name, cal in (("original", Calibration()), ("modified", calibration)):
