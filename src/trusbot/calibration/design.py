@@ -134,7 +134,7 @@ def candidate_joints(geometry: StageGeometry = StageGeometry(), *, theta_step_de
     Returns
     -------
     ndarray, shape (n, 2), rad
-        (θ1, θ1 + Δ) for every θ1 of the grid (outer) and Δ (inner); by default 72 × 35 poses.
+        (θ1, θ1 + Δ) for every θ1 of the grid (outer) and Δ (inner); by default 72 × 34 poses.
     """
     lo, hi = (math.degrees(v) for v in geometry.delta_limits_rad)
     theta1 = np.radians(np.arange(-180.0, 180.0, theta_step_deg))

@@ -143,7 +143,7 @@ def parse_ads_url(url: str) -> AdsAddress:
     Parameters
     ----------
     url : str
-        The robot address (surrounding white space is ignored).
+        The robot address; trailing white space is ignored, a leading one refused.
 
     Returns
     -------
