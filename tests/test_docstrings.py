@@ -128,6 +128,19 @@ class Entry:
     owner: type | None = None
 
 
+def _members(cls) -> Iterator[tuple[str, object]]:
+    """The public attributes a class defines, and those it inherits from a private base of
+    trusbot's (``_Fitness``: its methods are the public class's API, documented nowhere else)."""
+    seen: set[str] = set()
+    for base in cls.__mro__:
+        if base is not cls and not (base.__name__.startswith("_") and base.__module__.startswith("trusbot.")):
+            continue
+        for attr, member in vars(base).items():
+            if not attr.startswith("_") and attr not in seen:
+                seen.add(attr)
+                yield attr, member
+
+
 def _callables() -> Iterator[Entry]:
     seen: set[int] = set()
     for module in _modules():
@@ -142,9 +155,7 @@ def _callables() -> Iterator[Entry]:
             elif inspect.isclass(obj):
                 if _own_init(obj):
                     yield Entry(qual, "class", obj, inspect.getdoc(obj))
-                for attr, member in vars(obj).items():
-                    if attr.startswith("_"):
-                        continue
+                for attr, member in _members(obj):
                     if isinstance(member, (property, functools.cached_property)):
                         yield Entry(f"{qual}.{attr}", "property", member, _inherited_doc(obj, attr), obj)
                     elif isinstance(member, (classmethod, staticmethod)) or inspect.isfunction(inspect.unwrap(member)):

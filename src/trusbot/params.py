@@ -128,24 +128,58 @@ class _ErrorVector:
         _check_finite(self)
 
     def as_array(self) -> np.ndarray:
-        """The parameters as a float array of shape (len(NAMES),), in :attr:`NAMES` order."""
+        """The parameters as a float array of shape (len(NAMES),), in :attr:`NAMES` order.
+
+        Returns
+        -------
+        ndarray, shape (len(NAMES),)
+            A new array, units as :attr:`UNITS`.
+        """
         return np.array([getattr(self, n) for n in self.NAMES], dtype=float)
 
     @classmethod
     def from_array(cls, x: np.ndarray) -> Self:
-        """Build from an array of shape (len(NAMES),) in :attr:`NAMES` order."""
+        """Build from an array of shape (len(NAMES),) in :attr:`NAMES` order.
+
+        Parameters
+        ----------
+        x : array_like, len(NAMES) values
+            In :attr:`NAMES` order and :attr:`UNITS` (any shape with that many elements).
+
+        Returns
+        -------
+        Self
+            The instance (its fields checked finite).
+
+        Raises
+        ------
+        ConfigError
+            The wrong number of values, or a value that is not finite.
+        """
         x = np.asarray(x, dtype=float).reshape(-1)
         if x.shape != (len(cls.NAMES),):
             raise ConfigError(f"{cls.__name__} needs {len(cls.NAMES)} values, got {x.shape[0]}")
         return cls(**{n: float(v) for n, v in zip(cls.NAMES, x)})
 
     def as_dict(self) -> dict[str, float]:
+        """{name: value} in :attr:`NAMES` order.
+
+        Returns
+        -------
+        dict of str to float
+            Units as :attr:`UNITS`.
+        """
         return {n: getattr(self, n) for n in self.NAMES}
 
     def is_zero(self) -> bool:
         """Whether every error is zero (the design: kinematics then take their plain path).
 
         Kept on the (frozen) instance after the first call: one plan() asks it seven times.
+
+        Returns
+        -------
+        bool
+            True when every field is exactly 0.
         """
         zero = self.__dict__.get("_is_zero")
         if zero is None:
@@ -158,6 +192,22 @@ class _ErrorVector:
         """Errors as a float array (..., len(NAMES)): from an instance, an array, or None (zeros).
 
         The array form lets a kinematics function take a whole swarm ``(P, 1, n)`` at once.
+
+        Parameters
+        ----------
+        errors : instance, array_like of shape (..., len(NAMES)), or None
+            The errors, in :attr:`NAMES` order and :attr:`UNITS`.
+
+        Returns
+        -------
+        ndarray, shape (..., len(NAMES))
+            Zeros (len(NAMES),) for None; an array is returned as a float array (not copied
+            when it already is one, and not checked finite).
+
+        Raises
+        ------
+        ConfigError
+            An array whose last axis is not len(NAMES).
         """
         if errors is None:
             return np.zeros(len(cls.NAMES))
@@ -170,7 +220,13 @@ class _ErrorVector:
         return e
 
     def units(self) -> dict[str, str]:
-        """{name: unit} ('rad', 'mm' or '1' for a dimensionless scale error)."""
+        """{name: unit} ('rad', 'mm' or '1' for a dimensionless scale error).
+
+        Returns
+        -------
+        dict of str to str
+            In :attr:`NAMES` order.
+        """
         return dict(zip(self.NAMES, self.UNITS))
 
 
