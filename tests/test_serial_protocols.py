@@ -73,7 +73,7 @@ def test_needle_rows_advance_the_needle_only_within_a_pose():
 def test_the_default_probe_grid_is_justified_by_its_identifiability():
     """What the docstring claims: 3 x 2 poses already identify the ten parameters; the default grid
     determines them better (smallest scaled singular value 0.113 -> 0.400)."""
-    from trusbot.calibration.serial import probe_identifiability
+    from trusbot.calibration.serial_identifiability import probe_identifiability
     small = probe_identifiability(probe_protocol(rotations=3, translations=2, repetitions=1).joints)
     full = probe_identifiability(probe_protocol().joints)
     assert small.identifiable == full.identifiable and len(full.identifiable) == 10

@@ -234,7 +234,7 @@ def probe_protocol(*, rotations: int = 9, translations: int = 7, repetitions: in
     marker's three coordinates; tolerance-scaled condition number 108.6); the default grid
     (condition number 140.7, no weak combination) spreads the poses over the whole joint range and
     raises the smallest scaled singular value from 0.113 to 0.400, so every standard deviation is
-    about 3.5× smaller. :func:`trusbot.calibration.serial.probe_identifiability` computes these
+    about 3.5× smaller. :func:`trusbot.calibration.serial_identifiability.probe_identifiability` computes these
     for any grid.
 
     Examples

@@ -1,4 +1,4 @@
-"""Serial calibration of the probe manipulator and the needle driver (calibration/serial.py).
+"""Serial calibration of the probe manipulator and the needle driver (calibration/serial*.py).
 
 Known errors (the twin's truth) are recovered from noisy twin data; the Jacobians the fits use
 are checked by finite differences; what marker data cannot determine is found by computation.
@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 
 from trusbot import ConfigError
-from trusbot.calibration.serial import (MARKER_NAMES, GuideNeedleFitness, NeedleFitness, ProbeFitness,
-                                        calibrate_needle, calibrate_probe, identifiability,
-                                        needle_identifiability, pose_jackknife_std, probe_identifiability)
+from trusbot.calibration.serial import calibrate_needle, calibrate_probe, pose_jackknife_std
+from trusbot.calibration.serial_fitness import MARKER_NAMES, GuideNeedleFitness, NeedleFitness, ProbeFitness
+from trusbot.calibration.serial_identifiability import (identifiability, needle_identifiability,
+                                                        probe_identifiability)
 from trusbot.calibration.calibrate import CalibrationOptions
 from trusbot.io import ProbeData
 from trusbot.kinematics.probe import probe_point

@@ -25,8 +25,8 @@ if TYPE_CHECKING:
     from .pso import PSOOptions, PSOResult, pso
     from .registration import Registration, RegistrationError, register, rigid_fit
     from .result import CalibrationResult
-    from .serial import (Identifiability, SerialCalibrationResult, calibrate_needle, calibrate_probe,
-                         needle_identifiability, probe_identifiability)
+    from .serial import SerialCalibrationResult, calibrate_needle, calibrate_probe
+    from .serial_identifiability import Identifiability, needle_identifiability, probe_identifiability
     from .two_step import TwoStepResult, calibrate_two_step, calibration_from_results, with_result
     from .verify import PAPER_VERIFICATION, VerificationResult, verify
 
@@ -63,8 +63,9 @@ __getattr__, __dir__ = lazy_names(__name__, {
     **dict.fromkeys(("ManufacturingTolerances", "PHYSICAL_LENGTH_LIMIT_MM"), "..tolerances"),
     **dict.fromkeys(("PSOOptions", "PSOResult", "pso"), ".pso"),
     "CalibrationResult": ".result",
-    **dict.fromkeys(("Identifiability", "SerialCalibrationResult", "calibrate_probe", "calibrate_needle",
-                     "probe_identifiability", "needle_identifiability"), ".serial"),
+    **dict.fromkeys(("SerialCalibrationResult", "calibrate_probe", "calibrate_needle"), ".serial"),
+    **dict.fromkeys(("Identifiability", "probe_identifiability", "needle_identifiability"),
+                    ".serial_identifiability"),
     **dict.fromkeys(("Registration", "RegistrationError", "register", "rigid_fit"), ".registration"),
     **dict.fromkeys(("TwoStepResult", "calibrate_two_step", "calibration_from_results", "with_result"),
                     ".two_step"),

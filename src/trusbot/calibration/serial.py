@@ -7,32 +7,17 @@ exponentials (a revolute and a prismatic joint), each parameter with one physica
 manufacturing tolerance, which DH parameters would not give for two coaxial joints (DH is
 singular for parallel axes). Residuals are model minus tracker reading, mm:
 
-- **probe**: r_i = probe_point(m, α_i, s_i; x) − M_i for a tracker marker fixed at m in the
-  probe frame {P} (its nominal position known, its true one to a few mm): the marker's three
-  coordinates are fitted as nuisance parameters beside the nine probe errors;
-- **needle**, on the measured guide line (files with the guide columns, the twin's protocol):
-  at each positioner pose k the tracker read T2 and the guide-line point G ``tip_distance_mm``
-  beyond it (needle retracted). The true T2_k, G_k are fitted as nuisance parameters (flat prior)
-  with their own residuals T2_k − ins_k and G_k − guide_k beside the tip's
-  r_i = needle_tip(T1_k, T2_k, s_i, φ_i; x) − tip_i (T1_k = 2·T2_k − G_k: the guide direction
-  G_k − T2_k). The needle errors are then relative to the measured guide: the positioner's pose
-  errors (sag, backlash, repeatability, which no positioner model holds) cancel, and the
-  guide's own tracker noise, common to a pose's readings, is in the covariance
-  (:class:`GuideNeedleFitness`);
-- **needle**, on the positioner model (files without them): r_i = needle_tip(T1_i, T2_i, s_i,
-  φ_i; x) − tip_i, T1 and T2 from the calibrated positioner (the stage and assembly errors of a
-  calibration file); the positioner's unmodeled pose errors are common to a pose's readings and
-  the model sd understate them (:func:`pose_jackknife_std` sees them).
+- **probe**: the marker's three coordinates in the probe frame {P} are fitted as nuisance
+  parameters beside the nine probe errors;
+- **needle**, on the measured guide line of each pose (files with the guide columns, the twin's
+  protocol) or on the positioner model (files without them).
 
-Identifiability is computed, not asserted (:func:`identifiability`): the tolerance-scaled
-Jacobian's exact null directions name the parameters the data cannot determine. For the
-probe these are ``dalpha`` (a rotation zero offset turns the marker about the axis, exactly as
-moving the marker by the same angle would) and ``ds`` (a translation zero offset moves the
-marker along the translation direction, exactly as the marker's height and the axis offset
-would). ``lm`` then fits the identifiable set only and holds the others at 0; ``map`` fits all
-with the tolerance priors, and the unidentifiable ones keep their prior (mean 0, posterior sd
-= prior sd, reported as computed). The marker's prior is flat: nothing but the data says where
-it is.
+The residuals are :mod:`.serial_fitness`'s. Identifiability is computed, not asserted
+(:mod:`.serial_identifiability`): ``lm`` then fits the identifiable set only and holds the others
+at 0; ``map`` fits all with the tolerance priors, and the unidentifiable ones keep their prior
+(mean 0, posterior sd = prior sd, reported as computed). The marker's prior is flat: nothing but
+the data says where it is. On the positioner model the leave-one-pose-out standard deviations
+(:func:`pose_jackknife_std`, :mod:`.jackknife`) see the pose errors the model sd assume away.
 
 The fitting is :func:`~trusbot.calibration.least_squares.fit_lm` and
 :func:`~trusbot.calibration.least_squares.fit_map` (the stage calibration's), on the
@@ -48,390 +33,26 @@ import numpy as np
 
 from ..errors import ConfigError, TrusbotError
 from ..io.measurements import NeedleData, ProbeData
-from ..kinematics.assembly import stage_end_points
-from ..kinematics.needle import needle_tip, needle_tip_axis_jacobian, needle_tip_jacobian
-from ..kinematics.probe import probe_frame, probe_point, probe_point_jacobian
-from ..params import Calibration, NeedleErrors, ProbeErrors, ProbeGeometry, RobotGeometry
+from ..params import Calibration, NeedleErrors, ProbeErrors, RobotGeometry
 from ..protocols import DEFAULT_MARKER_MM
 from .calibrate import CalibrationOptions
 from .fitness import average_error_mm
-from .identifiability import Observability, covariance_report, observability
+from .identifiability import covariance_report
+from .jackknife import leave_one_group_out_std, positioner_pose_groups
 from .least_squares import LSFit, fit_lm, fit_map
 from .methods import SERIAL_METHODS
 from .result import CalibrationResult
+from .serial_fitness import MARKER_NAMES, GuideNeedleFitness, NeedleFitness, ProbeFitness, guide_pose_groups
+from .serial_identifiability import Identifiability, identifiability, probe_scale
 
-__all__ = ["SERIAL_METHODS", "MARKER_NAMES", "MARKER_SD_MM", "NULL_RTOL", "UNMODELED_FACTOR", "ProbeFitness",
-           "NeedleFitness", "GuideNeedleFitness", "NEEDLE_REFERENCES", "guide_pose_groups", "Identifiability",
-           "identifiability", "probe_identifiability",
-           "needle_identifiability", "SerialCalibrationResult", "calibrate_probe", "calibrate_needle",
-           "pose_jackknife_std"]
+__all__ = ["SERIAL_METHODS", "UNMODELED_FACTOR", "NEEDLE_REFERENCES", "SerialCalibrationResult",
+           "calibrate_probe", "calibrate_needle", "pose_jackknife_std"]
 
-#: The marker's coordinates in {P}, the probe calibration's nuisance parameters (mm).
-MARKER_NAMES = ("marker_x_mm", "marker_y_mm", "marker_z_mm")
-#: How well the marker's mounting is known, mm (1 σ per axis): the scale of its columns in the
-#: identifiability analysis (MAP gives it no prior).
-MARKER_SD_MM = 5.0
 #: A fit whose residual σ exceeds this many times the tracker's σ warns that the model misses
 #: an effect (its standard deviations then understate the uncertainty).
 UNMODELED_FACTOR = 5.0
 #: What the needle calibration refers the tip to (``reference`` of :func:`calibrate_needle`).
 NEEDLE_REFERENCES = ("auto", "guide", "positioner")
-#: A singular value of the tolerance-scaled Jacobian below this fraction of the largest is a
-#: null direction (the data cannot see it at all; rounding leaves ~1e-15).
-NULL_RTOL = 1e-8
-
-
-class _SerialFitness:
-    """Residuals (N, 3) of a serial model over a batch, for the free parameters of a full vector.
-
-    ``full`` (P_all,) holds the values of the parameters that are not free; the free ones come
-    from ``x``. ``__call__`` is the mean squared residual norm (mm², as eq. 7), +inf where
-    undefined.
-    """
-
-    names: tuple[str, ...]
-
-    def __init__(self, free: np.ndarray | None, fixed: np.ndarray | None, n_all: int) -> None:
-        self.n_all = int(n_all)
-        self.free = np.arange(n_all) if free is None else np.asarray(free, int)
-        self.fixed = np.zeros(n_all) if fixed is None else np.asarray(fixed, float).reshape(n_all)
-        self.n_params = int(self.free.size)
-
-    def full(self, x: np.ndarray) -> np.ndarray:
-        """The full parameter vector(s) (..., P_all) of free values ``x`` (..., n_params)."""
-        x = np.asarray(x, float)
-        out = np.broadcast_to(self.fixed, x.shape[:-1] + self.fixed.shape).copy()
-        out[..., self.free] = x
-        return out
-
-    def full_residuals(self, X: np.ndarray) -> np.ndarray:
-        raise NotImplementedError(f"{type(self).__name__} defines no residuals")
-
-    def full_jacobian(self, X: np.ndarray) -> np.ndarray:
-        raise NotImplementedError(f"{type(self).__name__} defines no Jacobian")
-
-    def residuals(self, x: np.ndarray) -> np.ndarray:
-        """Model minus measurement, shape (..., N, 3), mm, for free parameters ``x`` (..., n_params)."""
-        return self.full_residuals(self.full(x))
-
-    def jacobian(self, x: np.ndarray) -> np.ndarray:
-        """∂residuals/∂x, shape (N, 3, n_params), analytic."""
-        return self.full_jacobian(self.full(np.asarray(x, float).reshape(self.n_params)))[..., self.free]
-
-    def __call__(self, X: np.ndarray) -> np.ndarray:
-        r = self.residuals(X)
-        value = np.mean(np.sum(r * r, axis=-1), axis=-1)
-        return np.where(np.isfinite(value), value, np.inf)
-
-
-class ProbeFitness(_SerialFitness):
-    """Residuals of the probe model: the marker's predicted minus measured position, mm.
-
-    The full parameter vector (12,) is the nine :class:`~trusbot.params.ProbeErrors` (rad, mm,
-    1) followed by the marker's offsets from its nominal position in {P} (mm, :data:`MARKER_NAMES`).
-
-    Parameters
-    ----------
-    data : ProbeData
-    probe : ProbeGeometry
-    marker_mm : (3,) array_like
-        Nominal marker position in {P}, mm.
-    free : array_like of int, optional
-        Indices (into the 12) of the parameters ``x`` holds (default all).
-    fixed : array_like, shape (12,), optional
-        Values of the other parameters (default 0).
-    """
-
-    names = ProbeErrors.NAMES + MARKER_NAMES
-
-    def __init__(self, data: ProbeData, probe: ProbeGeometry = ProbeGeometry(),
-                 marker_mm=DEFAULT_MARKER_MM, free=None, fixed=None) -> None:
-        super().__init__(free, fixed, 12)
-        self.alpha = np.asarray(data.joints[:, 0], float)
-        self.s = np.asarray(data.joints[:, 1], float)
-        self.measured = np.asarray(data.marker_mm, float)
-        self.probe = probe
-        self.marker_mm = np.asarray(marker_mm, float).reshape(3)
-
-    def __len__(self) -> int:
-        return self.alpha.size
-
-    def full_residuals(self, X: np.ndarray) -> np.ndarray:
-        X = np.asarray(X, float)[..., None, :]  # (..., 1, 12) against the N poses
-        marker = self.marker_mm + X[..., 9:12]
-        return probe_point(marker, self.alpha, self.s, probe=self.probe, errors=X[..., 0:9]) - self.measured
-
-    def full_jacobian(self, X: np.ndarray) -> np.ndarray:
-        """(N, 3, 12): the probe errors' columns (analytic) and the marker's (the rotation R)."""
-        X = np.asarray(X, float).reshape(12)
-        marker = self.marker_mm + X[9:12]
-        J = np.empty((len(self), 3, 12))
-        J[..., 0:9] = probe_point_jacobian(marker, self.alpha, self.s, probe=self.probe, errors=X[0:9])
-        J[..., 9:12] = probe_frame(self.alpha, self.s, probe=self.probe, errors=X[0:9])[0]
-        return J
-
-
-class NeedleFitness(_SerialFitness):
-    """Residuals of the needle-driver model: the tip's predicted minus measured position, mm.
-
-    T1 and T2 come from the positioner joints through ``calibration`` (its stage and assembly
-    errors), once.
-
-    Parameters
-    ----------
-    data : NeedleData
-    geometry : RobotGeometry
-    calibration : Calibration, optional
-        The calibrated positioner (nominal when omitted).
-    free, fixed : as :class:`ProbeFitness` (over the six needle errors).
-    """
-
-    names = NeedleErrors.NAMES
-
-    def __init__(self, data: NeedleData, geometry: RobotGeometry = RobotGeometry(),
-                 calibration: Calibration | None = None, free=None, fixed=None) -> None:
-        super().__init__(free, fixed, 6)
-        self.t1, self.t2 = stage_end_points(data.positioner, geometry, calibration)
-        self.rotation = np.asarray(data.needle[:, 0], float)
-        self.insertion = np.asarray(data.needle[:, 1], float)
-        self.measured = np.asarray(data.tip_mm, float)
-        with np.errstate(all="ignore"):
-            undefined = ~np.all(np.isfinite(self.t1) & np.isfinite(self.t2), axis=-1)
-        if undefined.any():
-            raise TrusbotError(
-                f"the positioner calibration is not defined at {int(undefined.sum())} of "
-                f"{undefined.size} needle poses (an impossible stage geometry): recalibrate the stages")
-
-    def __len__(self) -> int:
-        return self.rotation.size
-
-    def full_residuals(self, X: np.ndarray) -> np.ndarray:
-        X = np.asarray(X, float)[..., None, :]
-        return needle_tip(self.t1, self.t2, self.insertion, self.rotation, X) - self.measured
-
-    def full_jacobian(self, X: np.ndarray) -> np.ndarray:
-        X = np.asarray(X, float).reshape(6)
-        return np.broadcast_to(needle_tip_jacobian(self.t1, self.t2, self.insertion, self.rotation, X),
-                               (len(self), 3, 6)).copy()
-
-
-def guide_pose_groups(data: NeedleData) -> np.ndarray:
-    """Index (N,) of each row's measured guide line (rows with the same six guide values)."""
-    if data.ins_mm is None or data.guide_mm is None:
-        raise ConfigError("these needle measurements have no measured guide line (ins_*, guide_* columns)")
-    _, index = np.unique(np.column_stack([data.ins_mm, data.guide_mm]), axis=0, return_inverse=True)
-    return index.reshape(-1)
-
-
-class GuideNeedleFitness(_SerialFitness):
-    """Residuals of the needle-driver model on the measured guide line, mm.
-
-    The full parameter vector (6 + 6K,) is the six :class:`~trusbot.params.NeedleErrors`, then
-    the K guide lines' true T2 minus its reading (K × 3, pose by pose), then the guide point's
-    (K × 3). The residual rows (N + 2K, 3) are the N tips (model − reading), then the K T2 and
-    the K guide-point rows (true − reading): all tracker readings of one noise.
-    ``__call__`` is the mean squared residual norm over the tips alone (the tip's average error).
-
-    Parameters
-    ----------
-    data : NeedleData
-        With ``ins_mm`` and ``guide_mm``; a pose is a distinct set of guide values.
-    free, fixed : as :class:`ProbeFitness` (over the 6 + 6K parameters).
-    """
-
-    names = NeedleErrors.NAMES
-
-    def __init__(self, data: NeedleData, free=None, fixed=None) -> None:
-        self.pose = guide_pose_groups(data)
-        self.n_poses = int(self.pose.max()) + 1
-        super().__init__(free, fixed, 6 + 6 * self.n_poses)
-        first = np.unique(self.pose, return_index=True)[1]
-        assert data.ins_mm is not None and data.guide_mm is not None
-        self.ins = np.asarray(data.ins_mm, float)[first]      # (K, 3) readings of T2
-        self.guide = np.asarray(data.guide_mm, float)[first]  # (K, 3) readings of the guide point
-        self.rotation = np.asarray(data.needle[:, 0], float)
-        self.insertion = np.asarray(data.needle[:, 1], float)
-        self.measured = np.asarray(data.tip_mm, float)
-
-    def __len__(self) -> int:
-        return self.rotation.size
-
-    def _lines(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """True T2 and guide point per pose (..., K, 3) of full vectors X (..., 6 + 6K)."""
-        k = self.n_poses
-        t2 = self.ins + X[..., 6:6 + 3 * k].reshape(X.shape[:-1] + (k, 3))
-        g = self.guide + X[..., 6 + 3 * k:].reshape(X.shape[:-1] + (k, 3))
-        return t2, g
-
-    def full_residuals(self, X: np.ndarray) -> np.ndarray:
-        X = np.asarray(X, float)
-        t2, g = self._lines(X)
-        t2r, gr = t2[..., self.pose, :], g[..., self.pose, :]
-        tip = needle_tip(2.0 * t2r - gr, t2r, self.insertion, self.rotation, X[..., None, 0:6]) - self.measured
-        return np.concatenate([tip, t2 - self.ins, g - self.guide], axis=-2)
-
-    def full_jacobian(self, X: np.ndarray) -> np.ndarray:
-        """(N + 2K, 3, 6 + 6K), analytic: the needle errors' columns and each pose's T2 and G.
-
-        The tip depends on G only through u = (G − T2)/|G − T2|:
-        ∂tip/∂G = ∂tip/∂u · (I − u uᵀ)/|G − T2| and ∂tip/∂T2 = I − ∂tip/∂G.
-        """
-        X = np.asarray(X, float).reshape(self.n_all)
-        k, n = self.n_poses, len(self)
-        t2, g = self._lines(X)
-        t2r, gr = t2[self.pose], g[self.pose]
-        J = np.zeros((n + 2 * k, 3, self.n_all))
-        J[:n, :, 0:6] = needle_tip_jacobian(2.0 * t2r - gr, t2r, self.insertion, self.rotation, X[0:6])
-        p = gr - t2r
-        ell = np.linalg.norm(p, axis=-1)[:, None, None]
-        u = p / ell[..., 0]
-        du_dg = (np.eye(3) - u[:, :, None] * u[:, None, :]) / ell
-        d_g = needle_tip_axis_jacobian(u, self.insertion, self.rotation, X[0:6]) @ du_dg
-        rows = np.arange(n)
-        for c in range(3):
-            J[rows, :, 6 + 3 * self.pose + c] = np.eye(3)[:, c] - d_g[:, :, c]
-            J[rows, :, 6 + 3 * (k + self.pose) + c] = d_g[:, :, c]
-            J[n + np.arange(k), c, 6 + 3 * np.arange(k) + c] = 1.0
-            J[n + k + np.arange(k), c, 6 + 3 * (k + np.arange(k)) + c] = 1.0
-        return J
-
-    def __call__(self, X: np.ndarray) -> np.ndarray:
-        r = self.residuals(X)[..., :len(self), :]
-        value = np.mean(np.sum(r * r, axis=-1), axis=-1)
-        return np.where(np.isfinite(value), value, np.inf)
-
-
-@dataclass(frozen=True)
-class Identifiability:
-    """What a set of poses can determine, computed from the tolerance-scaled Jacobian.
-
-    Attributes
-    ----------
-    names : tuple of str
-        All parameters (for the probe, the nine errors and the marker's three coordinates).
-    observability : Observability
-        Of all parameters (its condition number is infinite when some are not identifiable).
-    identifiable : tuple of str
-        The set least squares fits.
-    not_identifiable : list of dict
-        For each parameter the data cannot see: ``parameter``, ``singular_value`` (of its null
-        direction, relative to the largest), ``combination`` (the null direction through it,
-        ``{name: weight}`` in tolerance-scaled units) and ``trades_with`` (the other parameters
-        of that direction, weight ≥ 0.01).
-    fitted_observability : Observability
-        Of the identifiable set alone: its condition number justifies the protocol.
-    """
-
-    names: tuple[str, ...]
-    observability: Observability
-    identifiable: tuple[str, ...]
-    not_identifiable: list
-    fitted_observability: Observability
-
-    def to_dict(self) -> dict:
-        return {"identifiable": list(self.identifiable), "not_identifiable": self.not_identifiable,
-                "all_parameters": self.observability.to_dict(),
-                "identifiable_set": self.fitted_observability.to_dict()}
-
-    def warning(self) -> str | None:
-        """A sentence naming the parameters these data cannot determine, or None."""
-        if not self.not_identifiable:
-            return None
-        parts = []
-        for item in self.not_identifiable:
-            others = ", ".join(item["trades_with"]) or "nothing else"
-            parts.append(f"{item['parameter']} (trades exactly with {others}; null singular value "
-                         f"{item['singular_value']:.2g} of the largest)")
-        return "not identifiable from these measurements: " + "; ".join(parts)
-
-
-def identifiability(jacobian: np.ndarray, scale: np.ndarray, names: tuple[str, ...],
-                    candidates: tuple[str, ...] | None = None, *, rtol: float = NULL_RTOL
-                    ) -> Identifiability:
-    """Name the parameters a Jacobian (N, k, p) cannot determine, and the set it can.
-
-    The columns are scaled by ``scale`` (tolerances, rad/mm) so that they compare. While the
-    scaled Jacobian of the remaining columns has singular values below ``rtol`` × the
-    largest, the candidate with the largest component in that null space is declared not
-    identifiable and its column removed; the null direction through it (the projection of its
-    unit vector on the null space) is reported. ``candidates`` (default all) are the parameters
-    that may be declared so (for the probe the errors, never the marker: it must be fitted).
-
-    Returns
-    -------
-    Identifiability
-    """
-    J = np.asarray(jacobian, float).reshape(-1, len(names))
-    scale = np.asarray(scale, float)
-    Js = J * scale
-    candidates = names if candidates is None else candidates
-    top = np.linalg.svd(Js, compute_uv=False)[0]
-    kept = list(range(len(names)))
-    not_identifiable = []
-    while True:
-        _, s, vt = np.linalg.svd(Js[:, kept], full_matrices=True)
-        s_full = np.zeros(len(kept))
-        s_full[:s.size] = s
-        null = vt[s_full < rtol * top]
-        if null.shape[0] == 0:
-            break
-        proj = np.linalg.norm(null, axis=0)  # each kept parameter's component in the null space
-        allowed = [j for j, k in enumerate(kept) if names[k] in candidates]
-        if not allowed:
-            break
-        j = max(allowed, key=lambda jj: proj[jj])
-        if proj[j] < 0.1:
-            break
-        direction = null.T @ null[:, j]
-        direction /= np.linalg.norm(direction)
-        direction *= np.sign(direction[j])
-        sv = float(np.linalg.norm(Js[:, kept] @ direction) / top)
-        combo = {names[k]: float(w) for k, w in zip(kept, direction)}
-        not_identifiable.append({
-            "parameter": names[kept[j]], "singular_value": sv, "combination": combo,
-            "trades_with": [n for n, w in combo.items() if n != names[kept[j]] and abs(w) >= 0.01]})
-        kept.pop(j)
-    ident = tuple(names[k] for k in kept)
-    return Identifiability(tuple(names), observability(J, scale, tuple(names)), ident, not_identifiable,
-                           observability(J[:, kept], scale[kept], ident))
-
-
-def _probe_scale(options: CalibrationOptions) -> np.ndarray:
-    return np.concatenate([options.tolerances.probe_sd(), np.full(3, MARKER_SD_MM)])
-
-
-def probe_identifiability(joints: np.ndarray, *, probe: ProbeGeometry = ProbeGeometry(),
-                          marker_mm=DEFAULT_MARKER_MM, errors: np.ndarray | None = None,
-                          options: CalibrationOptions = CalibrationOptions()) -> Identifiability:
-    """Identifiability of the probe errors and the marker from marker readings at ``joints``.
-
-    Parameters
-    ----------
-    joints : array_like, shape (M, 2)
-        (rotation rad, translation mm) of the poses (a protocol's, or a file's).
-    probe : ProbeGeometry
-    marker_mm : (3,) array_like
-        Marker position in {P}, mm.
-    errors : array_like, shape (12,), optional
-        Where to linearise (probe errors and marker offsets; default the nominal model).
-    options : CalibrationOptions
-        Its tolerances scale the columns (the marker's by :data:`MARKER_SD_MM`).
-    """
-    q = np.asarray(joints, float).reshape(-1, 2)
-    data = ProbeData(q, np.zeros((len(q), 3)))
-    fit = ProbeFitness(data, probe, marker_mm)
-    x = np.zeros(12) if errors is None else np.asarray(errors, float).reshape(12)
-    return identifiability(fit.full_jacobian(x), _probe_scale(options), ProbeFitness.names,
-                           ProbeErrors.NAMES)
-
-
-def needle_identifiability(data: NeedleData, *, geometry: RobotGeometry = RobotGeometry(),
-                           calibration: Calibration | None = None, errors: np.ndarray | None = None,
-                           options: CalibrationOptions = CalibrationOptions()) -> Identifiability:
-    """Identifiability of the six needle errors from tip readings at the poses of ``data``."""
-    fit = NeedleFitness(data, geometry, calibration)
-    x = np.zeros(6) if errors is None else np.asarray(errors, float).reshape(6)
-    return identifiability(fit.full_jacobian(x), options.tolerances.needle_sd(), NeedleFitness.names)
 
 
 @dataclass(frozen=True)
@@ -643,7 +264,7 @@ def calibrate_probe(data: ProbeData, method: str = "map", *, geometry: RobotGeom
     if not np.all(np.isfinite(marker)):
         raise ConfigError(f"marker position {marker_mm!r} must be three finite numbers in mm")
     names = ProbeFitness.names
-    scale = _probe_scale(options)
+    scale = probe_scale(options)
     prior = np.concatenate([options.tolerances.probe_sd(), np.full(3, np.inf)])
     # Where the marker is, first: the residuals are linear in it (R·m + o), so least squares of
     # the marker alone (nominal probe) finds it from any nominal guess. The identifiability
@@ -654,9 +275,8 @@ def calibrate_probe(data: ProbeData, method: str = "map", *, geometry: RobotGeom
     def make(free, fixed):
         return ProbeFitness(data, geometry.probe, marker, free, fixed)
     fit, x_all, before, after = _solve(method, make, names, scale, prior, ProbeErrors.NAMES, options)
-    prior_report = np.concatenate([options.tolerances.probe_sd(), np.full(3, MARKER_SD_MM)])
     return _result("probe", method, fit, make(None, None), x_all, names, 9, ProbeErrors, before, after,
-                   prior_report, MARKER_NAMES, marker, tracker_sigma_mm=options.tracker_sigma_mm)
+                   scale, MARKER_NAMES, marker, tracker_sigma_mm=options.tracker_sigma_mm)
 
 
 def calibrate_needle(data: NeedleData, calibration: Calibration | None = None, method: str = "map", *,
@@ -755,13 +375,6 @@ def _calibrate_needle_on_guide(data: NeedleData, method: str, options: Calibrati
     return dataclasses.replace(result, reference="guide", guide_poses=everything.n_poses)
 
 
-def _pose_groups(positioner: np.ndarray) -> np.ndarray:
-    """Index of each row's positioner pose (rows with the same four joints, to 1e-6 rad)."""
-    keys = np.round(np.asarray(positioner, float) / 1e-6).astype(np.int64)
-    _, index = np.unique(keys, axis=0, return_inverse=True)
-    return index.reshape(-1)
-
-
 def pose_jackknife_std(data: NeedleData, calibration: Calibration | None = None, method: str = "map", *,
                        geometry: RobotGeometry = RobotGeometry(),
                        options: CalibrationOptions = CalibrationOptions(),
@@ -772,7 +385,7 @@ def pose_jackknife_std(data: NeedleData, calibration: Calibration | None = None,
     one positioner pose share that pose's error of T1 and T2 (sag, backlash, repeatability the
     positioner model does not hold), so they are not independent, and the model-based ``std``
     understates the uncertainty when such errors are present. Refitting with each pose left
-    out in turn gives sd_k = sqrt((K − 1)/K · Σ (x_(i) − x̄)²) over the K poses, which sees them.
+    out in turn (:func:`~trusbot.calibration.jackknife.leave_one_group_out_std`) sees them.
     With few poses it is itself uncertain (7 poses: ±30 %). ``reference`` as
     :func:`calibrate_needle` (poses are then the measured guide lines): a check of its ``std``.
 
@@ -782,22 +395,18 @@ def pose_jackknife_std(data: NeedleData, calibration: Calibration | None = None,
         None with fewer than four poses.
     """
     on_guide = reference == "guide" or (reference == "auto" and data.has_guide)
-    groups = guide_pose_groups(data) if on_guide else _pose_groups(data.positioner)
-    k = int(groups.max()) + 1 if groups.size else 0
-    if k < 4:
-        return None
-    xs = []
-    for g in range(k):
-        sub = data.subset(groups != g)
-        if on_guide:
-            xs.append(_calibrate_needle_on_guide(sub, method, options).x)
-            continue
+    groups = guide_pose_groups(data) if on_guide else positioner_pose_groups(data.positioner)
+    sd = options.tolerances.needle_sd()
 
-        def make(free, fixed, sub=sub):
+    def refit(keep: np.ndarray) -> np.ndarray:
+        sub = data.subset(keep)
+        if on_guide:
+            return _calibrate_needle_on_guide(sub, method, options).x
+
+        def make(free, fixed):
             return NeedleFitness(sub, geometry, calibration, free, fixed)
-        sd = options.tolerances.needle_sd()
-        fit, x_all, _, _ = _solve(method, make, NeedleFitness.names, sd, sd, NeedleFitness.names, options)
-        xs.append(x_all)
-    X = np.array(xs)
-    std = np.sqrt((k - 1) / k * np.sum((X - X.mean(axis=0)) ** 2, axis=0))
+        return _solve(method, make, NeedleFitness.names, sd, sd, NeedleFitness.names, options)[1]
+    std = leave_one_group_out_std(groups, refit)
+    if std is None:
+        return None
     return {n: float(v) for n, v in zip(NeedleErrors.NAMES, std)}
