@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -7,8 +8,10 @@ import pytest
 
 from trusbot.cli import main
 from trusbot.io import read_calibration
+from trusbot.io.json_values import json_default
 from trusbot.errors import OutputFileError
-from trusbot.report.demo import DEMO_STEPS, check_demo_folder, run_demo
+from trusbot.report.demo import DEMO_STEPS, check_demo_folder, run_demo, write_demo
+from trusbot.report.experiment import DemoResult, compute_demo
 
 
 @pytest.fixture(scope="module")
@@ -100,9 +103,25 @@ def _numbers(r):
     return r
 
 
-def test_same_seed_same_numbers(demo, tmp_path):
+def test_same_seed_same_numbers_computed_apart_from_the_files(demo, tmp_path, monkeypatch):
+    # compute_demo writes nothing (here: not in the working folder) and gives a frozen DemoResult;
+    # write_demo's results.json is its to_dict with the animation's frames, timings and files
     _, first = demo
-    again = run_demo(tmp_path, rng=3, quick=True)
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    result = compute_demo(rng=3, quick=True)
+    assert list(work.iterdir()) == []
+    assert isinstance(result, DemoResult)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        result.meta = {}  # type: ignore[misc]
+    out = tmp_path / "out"
+    out.mkdir()
+    again = write_demo(result, out)
+    assert json.dumps(again, indent=2, default=json_default) + "\n" == (out / "results.json").read_text()
+    computed = json.loads(json.dumps(result.to_dict()))
+    assert set(again) == set(computed) | {"files"}
+    assert {k: v for k, v in again["insertion"].items() if k != "animation_frames"} == computed["insertion"]
     assert _numbers(json.loads(json.dumps(again))) == _numbers(json.loads(json.dumps(first)))
 
 

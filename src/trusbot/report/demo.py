@@ -1,18 +1,15 @@
-"""``trusbot demo``: the paper's whole experiment on the digital twin.
+"""``trusbot demo``: the paper's whole experiment on the digital twin, and its report's files.
 
-Homing; the workspace requirements (§2); informative values (Table 1, Fig. 12);
-single-stage data and calibration of both stages by InfoPSO, traditional PSO, LM
-and MAP (Tables 2–3); the assembly protocol and its calibration (Table 4); the
-final parameters (Table 5); verification at z = −140 and −200 mm (Figs. 18–19);
-one planned insertion from a TRUS image target, moved on the twin with the
-interlocks in force. Every number in the outputs is computed here.
+:func:`~trusbot.report.experiment.compute_demo` computes every number (a
+:class:`~trusbot.report.experiment.DemoResult`, no file written); :func:`write_demo` writes
+its files (results.json, report.html, the figures, the calibrations, the data); :func:`run_demo`
+does both, into a hidden folder first so that a failed demo leaves an earlier report as it was.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import json
-import math
 import os
 import shutil
 import tempfile
@@ -20,51 +17,27 @@ import time
 from pathlib import Path
 from typing import Mapping
 
-import numpy as np
-
 from .. import __version__, paper
-from ..calibration import (METHODS, CalibrationOptions, InfoPSOOptions, PSOOptions, calibrate_assembly,
-                           calibrate_stage, calibration_from_results, informative_values, verify, with_result)
-from ..calibration.serial import calibrate_needle, calibrate_probe
-from ..errors import InterlockError, OutputFileError
-from ..insertion import execute_insertion, retract_needle
+from ..errors import OutputFileError
 from ..io import (Provenance, measurement_tags, write_assembly_csv, write_calibration, write_needle_csv,
                   write_probe_csv, write_stage_csv, write_text_atomic)
 from ..io.atomic import move_into_place, resolve_output
 from ..io.outputs import same_file
 from ..io.json_values import json_default
-from ..kinematics import joints_to_mapping, robot_fk, sagittal_to_base, stage_fk
-from ..kinematics.stage_fk import stage_reach_mm
-from ..params import Calibration, RobotGeometry, StageGeometry
-from ..planning import plan_from_image
+from ..kinematics import stage_fk
+from ..params import Calibration, RobotGeometry
 from ..progress import Progress
-from ..protocols import (assembly_protocol, grid_points, needle_protocol, probe_protocol, single_stage_protocol,
-                         verification_protocol)
-from ..randomness import RNGLike, seed_from
-from ..safety import retracted
-from ..twin import (VirtualRobot, run_assembly_protocol, run_needle_protocol, run_probe_protocol,
-                    run_stage_protocol, true_marker_mm)
-from ..twin.imaging import turn_probe
-from ..uncertainty import ImageTarget
-from ..workspace import analyse_workspace
-from ..viz import (PlannedInsertion, insertion_animation, insertion_figure, record_insertion,
-                   save_figure)
+from ..protocols import assembly_protocol, grid_points
+from ..randomness import RNGLike
+from ..viz import PlannedInsertion, insertion_animation, insertion_figure, save_figure
 from . import figures
-from .chain import run_chain
 from .chain_html import chain_figure
-from .compliance import deflection_figure, run_compliance_study
+from .compliance import deflection_figure
+from .experiment import DEMO_STEPS, DemoResult, compute_demo
 from .html import render_report
+from .tissue import write_tissue_figures
 
-__all__ = ["run_demo", "check_demo_folder", "DEMO_STEPS", "DEMO_FILES"]
-
-DEMO_STEPS = ("homing", "workspace", "informative values", "top stage", "bottom stage",
-              "assembly", "verification", "probe and needle", "insertion", "registration and tip error",
-              "load and compliance", "in tissue", "report")
-
-
-def _quick_options() -> CalibrationOptions:
-    return CalibrationOptions(pso=PSOOptions(n_particles=20, max_iter=120, patience=20),
-                              infopso=InfoPSOOptions(max_sweeps=4))
+__all__ = ["run_demo", "write_demo", "check_demo_folder", "DEMO_STEPS", "DEMO_FILES"]
 
 
 #: The files a demo writes, relative to its folder.
@@ -126,9 +99,10 @@ def run_demo(out_dir: str | Path = "trusbot-demo", *, rng: RNGLike = 0, scenario
              progress: Progress | None = None, force: bool = False) -> dict:
     """Run the experiment and write report.html, results.json, figures, calibration.json, data/.
 
-    The files are made in a hidden folder inside ``out_dir`` and moved into place
-    (each atomically) only when all of them are done: an interrupted or failed demo
-    leaves an earlier report as it was and creates nothing.
+    :func:`~trusbot.report.experiment.compute_demo`, then :func:`write_demo`. The files are
+    made in a hidden folder inside ``out_dir`` and moved into place (each atomically) only when
+    all of them are done: an interrupted or failed demo leaves an earlier report as it was and
+    creates nothing.
 
     Parameters
     ----------
@@ -162,8 +136,8 @@ def run_demo(out_dir: str | Path = "trusbot-demo", *, rng: RNGLike = 0, scenario
     stage = Path(tempfile.mkdtemp(prefix=".trusbot-demo-", dir=final))
     done = False
     try:
-        results = _run(stage, seed=seed_from(rng), scenario=scenario, quick=quick, geometry=geometry,
-                       progress=progress)
+        result = compute_demo(rng=rng, scenario=scenario, quick=quick, geometry=geometry, progress=progress)
+        results = write_demo(result, stage, progress=progress)
         (final / "data").mkdir(exist_ok=True)
         for name in DEMO_FILES:
             move_into_place(stage / name, final / name)
@@ -175,207 +149,70 @@ def run_demo(out_dir: str | Path = "trusbot-demo", *, rng: RNGLike = 0, scenario
     return results
 
 
-def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeometry,
-         progress: Progress | None) -> dict:
-    """The experiment, writing :data:`DEMO_FILES` into ``out``."""
-    (out / "data").mkdir()
+def write_demo(result: DemoResult, out: str | Path, *, progress: Progress | None = None) -> dict:
+    """Write :data:`DEMO_FILES` of a computed demo into the empty folder ``out``.
 
-    def say(name: str) -> None:
-        if progress is not None:
-            progress(DEMO_STEPS.index(name), len(DEMO_STEPS))
-    options = _quick_options() if quick else CalibrationOptions()
-    t_start = time.perf_counter()
-    timing: dict[str, float] = {}
-    results: dict = {"meta": {"trusbot_version": __version__, "seed": seed, "scenario": scenario,
-                              "quick": quick}}
+    Parameters
+    ----------
+    result : DemoResult
+        From :func:`~trusbot.report.experiment.compute_demo`.
+    out : path
+        An existing empty folder (:func:`run_demo` gives a hidden one and moves the files
+        into place).
+    progress : callable, optional
+        ``progress(done, total)`` as the last of :data:`DEMO_STEPS` (``report``) begins, and
+        ``(total, total)`` at the end.
 
-    def clock(name, t0):
-        timing[name] = time.perf_counter() - t0
-
-    # 1. homing ------------------------------------------------------------------------
-    say("homing")
+    Returns
+    -------
+    dict
+        The contents of results.json: ``result.to_dict()`` with the insertion's animation
+        frames, this step's seconds and the ``files`` written.
+    """
+    out = Path(out)
+    if progress is not None:
+        progress(DEMO_STEPS.index("report"), len(DEMO_STEPS))
     t0 = time.perf_counter()
-    robot = VirtualRobot(geometry, scenario=scenario, rng=seed)
-    results["meta"]["tracker_sigma_mm"] = robot.tracker.sigma_mm
-    results["meta"]["repeatability_mm"] = {s: robot.scenario.stage(s).repeatability_mm for s in ("top", "bottom")}
-    robot.home()
-    res = robot.drive.disc_rad_per_count
-    found = robot.true_calibration
-    results["homing"] = {
-        "encoder_rad_per_count": res,
-        "home_joints": robot.read_joints().tolist(),
-        "home_error_counts": {
-            f"{s}.{k}": (getattr(found.stage(s), k) - getattr(robot.truth.stage(s), k)) / res
-            for s in ("top", "bottom") for k in ("dtheta1", "dtheta2")},
-        "true_home_offsets_rad": {f"{s}.{k}": getattr(robot.truth.stage(s), k)
-                                  for s in ("top", "bottom") for k in ("dtheta1", "dtheta2")},
-    }
-    clock("homing", t0)
-
-    # 2. workspace ---------------------------------------------------------------------
-    say("workspace")
-    t0 = time.perf_counter()
-    ws = analyse_workspace(geometry, grid_points=41 if quick else 101, azimuths=60 if quick else 180)
-    figures.workspace_figure(ws, out / "workspace.png")
-    results["workspace"] = ws.to_dict()
-    clock("workspace", t0)
-
-    # 3. informative values --------------------------------------------------------------
-    say("informative values")
-    t0 = time.perf_counter()
-    low, high = geometry.top.delta_limits_rad
-    limits_deg = (math.degrees(low), math.degrees(high))
-    iv = informative_values(geometry.top, delta_range_deg=limits_deg)
-    figures.informative_figure(iv, out / "informative.png")
-    k_theta = iv.names.index("dtheta1")
-    peak = np.unravel_index(np.argmax(np.abs(iv.components[..., k_theta])), iv.components.shape[:-1])
-    results["table1"] = {"ours": iv.maximum, "paper": paper.TABLE1, "groups": [list(g) for g in iv.groups],
-                         "tolerance_scaled_mm": iv.tolerance_scaled, "collinearity_index": iv.collinearity,
-                         "delta_range_deg": list(limits_deg),
-                         "dtheta_peak_delta_deg": math.degrees(iv.delta_rad[peak[1]]),
-                         "delta_singular_deg": math.degrees(geometry.top.delta_singular_rad)}
-    clock("informative", t0)
-
-    # 4. single stages -----------------------------------------------------------------------
-    stage_results, stage_objs, stage_variants, stage_data, stage_delta_deg = {}, {}, {}, {}, {}
-    for stage in ("top", "bottom"):
-        say(f"{stage} stage")
-        t0 = time.perf_counter()
-        data = run_stage_protocol(robot, stage, _stage_protocol(geometry.stage(stage)))
-        write_stage_csv(out / "data" / f"{stage}_stage.csv", data, tags=measurement_tags(
-            "stage", stage=stage, protocol="radial", source="twin", scenario=scenario, seed=str(seed)))
-        rows, objs = {}, {}
-        for k, method in enumerate(METHODS):
-            r = calibrate_stage(data, method, geometry=geometry.stage(stage), rng=seed + k,
-                                options=options)
-            objs[method] = r
-            rows[method] = _stage_row(r)
-        stage_results[stage] = rows
-        stage_objs[stage] = objs
-        stage_variants[stage] = _stage_variants(data, geometry.stage(stage), objs["infopso"], seed, options)
-        stage_data[stage] = data
-        delta = np.degrees(data.joints[:, 1] - data.joints[:, 0])
-        stage_delta_deg[stage] = [float(delta.min()), float(delta.max())]
-        clock(f"{stage} stage", t0)
-    results["tables_2_3"] = {
-        stage: {"ours": stage_results[stage], "paper": paper.STAGE_TABLES[stage],
-                "variants": stage_variants[stage], "protocol_delta_deg": stage_delta_deg[stage],
-                "truth": robot.true_calibration.stage(stage).as_dict(), "n_poses": len(stage_data[stage])}
-        for stage in ("top", "bottom")}
-    figures.methods_figure(stage_results, paper.STAGE_TABLES, out / "calibration_methods.png")
-
-    # 5. assembly ---------------------------------------------------------------------------
-    say("assembly")
-    t0 = time.perf_counter()
-    asm_data = run_assembly_protocol(robot, assembly_protocol())
-    write_assembly_csv(out / "data" / "assembly.csv", asm_data, tags=measurement_tags(
-        "assembly", protocol="pairs", source="twin", scenario=scenario, seed=str(seed)))
-    calibrations, asm_rows = {}, {}
-    for method in ("infopso", "map"):
-        stages = calibration_from_results(stage_objs["top"][method], stage_objs["bottom"][method])
-        r = calibrate_assembly(asm_data, stages, method, geometry=geometry, rng=seed + 7, options=options)
-        calibrations[method] = calibration_from_results(stage_objs["top"][method],
-                                                        stage_objs["bottom"][method], r)
-        asm_rows[method] = {**_assembly_row(r, geometry)}
-    truth_asm = robot.truth.assembly.as_dict()
-    prior_sd = options.tolerances.assembly_dict()
-    asm_rows["map"]["weakly_identified"] = _weakly_identified(asm_rows["map"], truth_asm, prior_sd)
-    paper_dz_b = paper.TABLE4["identified"]["z_b_mm"] - paper.TABLE4["designed"]["z_b_mm"]
-    results["table4"] = {"ours": asm_rows, "paper": paper.TABLE4,
-                         "truth": truth_asm, "n_pairs": len(asm_data),
-                         "designed_z_mm": {"z_t_mm": geometry.z_t_mm, "z_b_mm": geometry.z_b_mm},
-                         "alpha1": options.alpha1,
-                         "paper_dz_b_mm": paper_dz_b,
-                         "paper_initial_lower_bound_mm": math.sqrt(1.0 - options.alpha1) * abs(paper_dz_b)}
-    protocol = assembly_protocol()
-    grid = grid_points()
+    seed, scenario, geometry = result.meta["seed"], result.meta["scenario"], result.geometry
+    results = result.to_dict()
+    _write_data(result, out)
+    stages = ("top", "bottom")
+    figures.workspace_figure(result.workspace, out / "workspace.png")
+    figures.informative_figure(result.informative, out / "informative.png")
+    figures.methods_figure({s: result.tables_2_3[s]["ours"] for s in stages}, paper.STAGE_TABLES,
+                           out / "calibration_methods.png")
+    protocol, grid = assembly_protocol(), grid_points()
     figures.pairs_figure(grid, grid, protocol.labels["top_point"], protocol.labels["bottom_point"],
                          geometry.z_t_mm, geometry.z_b_mm, out / "pairs.png")
-    clock("assembly", t0)
-    results["table5"] = {"ours": {m: _table5(c, geometry) for m, c in calibrations.items()},
-                         "paper": paper.TABLE5, "truth": _table5(robot.truth, geometry)}
+    infopso = result.calibrations["infopso"]
     figures.stage_targeting_figure(
-        {stage: (stage_fk(stage_data[stage].joints, geometry.stage(stage)), stage_data[stage].xy_mm,
-                 stage_fk(stage_data[stage].joints, geometry.stage(stage), calibrations["infopso"].stage(stage)))
-         for stage in ("top", "bottom")}, out / "stage_targeting.png")
-
-    # 6. verification -------------------------------------------------------------------------
-    say("verification")
-    t0 = time.perf_counter()
-    ver_data = run_assembly_protocol(robot, verification_protocol())
-    write_assembly_csv(out / "data" / "verification.csv", ver_data, tags=measurement_tags(
-        "assembly", protocol="verification", source="twin", scenario=scenario, seed=str(seed)))
-    ver = {m: verify(ver_data, c, geometry) for m, c in calibrations.items()}
-    figures.targeting_figure(ver["infopso"], out / "targeting.png")
-    figures.verification_figure(ver["infopso"], out / "verification_boxplots.png")
-    original, modified = paper.FIG18["original_error_mm"], paper.FIG18["modified_error_mm"]
-    results["verification"] = {
-        "ours": {m: v.to_dict() for m, v in ver.items()},
-        "paper": {**paper.FIG18,
-                  "reduction_computed": [(a - b) / a for a, b in zip(original, modified)],
-                  "stated_reduction_as_computed_by_paper": (original[1] - modified[1]) / modified[1]},
-        "groups": [[g.to_dict() for g in ver["infopso"].groups(p)] for p in range(len(ver["infopso"].z_mm))],
-        "n_poses": len(ver_data)}
-    clock("verification", t0)
-
-    # 7. the serial parts: probe manipulator and needle driver, simulated and calibrated ---------
-    # (after the positioner's experiments, so that their numbers are those of a demo without them)
-    say("probe and needle")
-    t0 = time.perf_counter()
-    results["serial"], calibrations = _serial(robot, calibrations, geometry, out, seed=seed,
-                                              scenario=scenario, options=options)
+        {s: (stage_fk(result.data.stage(s).joints, geometry.stage(s)), result.data.stage(s).xy_mm,
+             stage_fk(result.data.stage(s).joints, geometry.stage(s), infopso.stage(s)))
+         for s in stages}, out / "stage_targeting.png")
+    figures.targeting_figure(result.verifications["infopso"], out / "targeting.png")
+    figures.verification_figure(result.verifications["infopso"], out / "verification_boxplots.png")
     made_from = Provenance.create(robot_id=None, geometry=geometry, data_files=tuple(
         str(out / "data" / f"{n}.csv") for n in ("top_stage", "bottom_stage", "assembly", "probe", "needle")))
-    # the paths as the finished report folder holds them (out is the hidden build folder here)
+    # the paths as the finished report folder holds them (out is the hidden build folder there)
     made_from = dataclasses.replace(made_from, data=tuple(
         dataclasses.replace(d, path=str(Path(d.path).relative_to(out))) for d in made_from.data))
-    write_calibration(out / "calibration.json", _with_meta(calibrations["infopso"], seed, scenario),
-                      geometry, provenance=made_from)
-    write_calibration(out / "calibration_map.json", _with_meta(calibrations["map"], seed, scenario),
-                      geometry, provenance=made_from)
-    clock("probe and needle", t0)
-
-    # 8. one planned insertion ------------------------------------------------------------------
-    say("insertion")
-    t0 = time.perf_counter()
-    planned: dict = {}
-    results["insertion"] = _insertion(robot, calibrations["infopso"], geometry, planned)
-    clock("insertion", t0)
-    t0 = time.perf_counter()
-    results["insertion"]["animation_frames"] = _insertion_pictures(
-        out, planned["calibrated"], calibrations["infopso"], geometry, seed)
-    clock("insertion figures", t0)
-
-    # 9. the whole chain: registration from needle-tip fiducials, the tip-error budget ------------
-    say("registration and tip error")
-    t0 = time.perf_counter()
-    results["chain"] = run_chain(robot, calibrations["map"], geometry, rng=seed)
-    chain_figure(results["chain"], out / "tip_error.png")
-    clock("registration and tip error", t0)
-
-    # 10. the load: kinematic against compliance model on paper and paper-load twins (their own
-    # twins and seeds, after everything else: the numbers above are those of a demo without it)
-    say("load and compliance")
-    t0 = time.perf_counter()
-    results["compliance"] = run_compliance_study(geometry, rng=seed, stage_protocol=_stage_protocol)
-    deflection_figure(results["compliance"], out / "deflection.png")
-    clock("load and compliance", t0)
-
-    # 11. in tissue: open loop against the image-guided closed loop (trusbot.report.tissue) -----------
-    say("in tissue")
-    t0 = time.perf_counter()
-    from .tissue import run_tissue
-    results["tissue"] = run_tissue(out, rng=seed, n_targets=1 if quick else 3)
-    clock("in tissue", t0)
-
-    # 12. report ----------------------------------------------------------------------------------
-    say("report")
-    timing["total_before_report"] = time.perf_counter() - t_start
+    for name, method in (("calibration.json", "infopso"), ("calibration_map.json", "map")):
+        write_calibration(out / name, _with_meta(result.calibrations[method], seed, scenario), geometry,
+                          provenance=made_from)
+    t1 = time.perf_counter()
+    results["insertion"] = {**results["insertion"], "animation_frames": _insertion_pictures(out, result)}
+    insertion_figures = time.perf_counter() - t1
+    chain_figure(result.chain, out / "tip_error.png")
+    deflection_figure(result.compliance, out / "deflection.png")
+    write_tissue_figures(result.tissue, out)
+    timing = dict(result.timing_s)
+    timing["insertion figures"] = insertion_figures
+    timing["figures and files"] = time.perf_counter() - t0
+    timing["total_before_report"] = timing.pop("total_computed", 0.0) + timing["figures and files"]
     results["timing_s"] = timing
-    files = {"figures": [f for f in DEMO_FILES if f.endswith((".png", ".gif"))],
-             "data": [f for f in DEMO_FILES if f.startswith("data/")],
-             "calibration": [f for f in DEMO_FILES if f.startswith("calibration")]}
-    results["files"] = files
+    results["files"] = {"figures": [f for f in DEMO_FILES if f.endswith((".png", ".gif"))],
+                        "data": [f for f in DEMO_FILES if f.startswith("data/")],
+                        "calibration": [f for f in DEMO_FILES if f.startswith("calibration")]}
     write_text_atomic(out / "results.json", json.dumps(results, indent=2, default=json_default) + "\n")
     write_text_atomic(out / "report.html", render_report(results, out))
     if progress is not None:
@@ -383,78 +220,23 @@ def _run(out: Path, *, seed: int, scenario: str, quick: bool, geometry: RobotGeo
     return results
 
 
-def _stage_row(r) -> dict:
-    row = {"parameters": r.parameters.as_dict(), "initial_error_mm": r.initial_error_mm,
-           "average_error_mm": r.average_error_mm, "physical": r.physical,
-           "max_length_error_mm": r.parameters.max_length_error_mm(), "nfev": r.nfev,
-           "seconds": r.seconds, "warnings": r.warnings, "success": r.success, "message": r.message,
-           "condition_number_scaled": r.observability.condition_number,
-           "condition_number_unscaled": r.observability.condition_number_unscaled,
-           "o1": r.observability.o1}
-    if r.std is not None:
-        row["std"] = r.std
-        row["residual_sigma_mm"] = r.residual_sigma_mm
-    return row
-
-
-def _stage_protocol(geometry: StageGeometry):
-    """The paper's radial protocol, its outer radius kept at the same share of the stage's reach
-    as the design's 32 of 34.9 mm (so a user geometry with less reach still runs it)."""
-    design_outer = single_stage_protocol().points
-    outer = float(np.max(np.linalg.norm(design_outer, axis=-1)))
-    scale = min(1.0, stage_reach_mm(geometry)[0] / stage_reach_mm(StageGeometry())[0])
-    return single_stage_protocol(radii_mm=(5.0, outer * scale))
-
-
-def _stage_variants(data, geometry: StageGeometry, infopso_result, seed: int,
-                    options: CalibrationOptions) -> dict:
-    """What the stage tables rest on: InfoPSO under the paper's own stopping rule, and the
-    traditional PSO given exactly InfoPSO's budget of fitness evaluations."""
-    paper_rule = dataclasses.replace(options, infopso=dataclasses.replace(options.infopso, rule="paper"))
-    budget = infopso_result.nfev
-    n = options.pso.n_particles
-    equal = dataclasses.replace(options, pso=dataclasses.replace(
-        options.pso, max_iter=max(1, budget // n - 1)))
-    return {
-        "infopso_paper_rule": _stage_row(calibrate_stage(data, "infopso", geometry=geometry, rng=seed,
-                                                         options=paper_rule)),
-        "pso_equal_budget": _stage_row(calibrate_stage(data, "pso", geometry=geometry, rng=seed + 1,
-                                                       options=equal)),
-        "pso_max_iter": options.pso.max_iter, "pso_particles": n, "infopso_nfev": budget,
-    }
-
-
-#: A parameter whose posterior sd exceeds this is flagged as weakly identified: its 95 %
-#: interval is then wider than ±1 mm, half the paper's 2-mm targeting requirement.
-WEAK_SD_MM = 0.5
-
-
-def _weakly_identified(row: dict, truth: dict, prior_sd: dict) -> list[dict]:
-    """Offsets the data determine to worse than :data:`WEAK_SD_MM` (posterior sd), with the truth."""
-    return [{"name": name, "found": row["parameters"][name], "truth": truth[name], "std": sd,
-             "prior_sd": prior_sd[name], "limit_sd_mm": WEAK_SD_MM}
-            for name, sd in row.get("std", {}).items() if sd > WEAK_SD_MM]
-
-
-def _assembly_row(r, geometry: RobotGeometry) -> dict:
-    p = r.parameters
-    row = {"parameters": p.as_dict(), "z_t_mm": geometry.z_t_mm + p.dz_t, "z_b_mm": geometry.z_b_mm + p.dz_b,
-           "initial_error_mm": r.initial_error_mm, "average_error_mm": r.average_error_mm,
-           "seconds": r.seconds}
-    if r.std is not None:
-        row["std"] = r.std
-    return row
-
-
-def _table5(cal: Calibration, geometry: RobotGeometry) -> dict:
-    out = {}
-    for stage, off, z in (("top", cal.assembly.top_offset(), geometry.z_t_mm),
-                          ("bottom", cal.assembly.bottom_offset(), geometry.z_b_mm)):
-        e, g = cal.stage(stage), geometry.stage(stage)
-        out[stage] = {"dtheta1": e.dtheta1, "dtheta2": e.dtheta2, "r_mm": g.r_mm + e.dr,
-                      "d1_mm": g.d1_mm + e.dd1, "d2_mm": g.d2_mm + e.dd2, "dx": e.dx + off[0],
-                      "dy": e.dy + off[1], "z_mm": z + off[2]}
-    return out
+def _write_data(result: DemoResult, out: Path) -> None:
+    """The twin's measurements as data/*.csv, tagged with where they came from."""
+    (out / "data").mkdir(exist_ok=True)
+    seed, scenario = str(result.meta["seed"]), result.meta["scenario"]
+    for stage in ("top", "bottom"):
+        write_stage_csv(out / "data" / f"{stage}_stage.csv", result.data.stage(stage), tags=measurement_tags(
+            "stage", stage=stage, protocol="radial", source="twin", scenario=scenario, seed=seed))
+    write_assembly_csv(out / "data" / "assembly.csv", result.data.assembly, tags=measurement_tags(
+        "assembly", protocol="pairs", source="twin", scenario=scenario, seed=seed))
+    write_assembly_csv(out / "data" / "verification.csv", result.data.verification, tags=measurement_tags(
+        "assembly", protocol="verification", source="twin", scenario=scenario, seed=seed))
+    marker_nominal = result.serial["probe"]["marker_nominal_mm"]
+    write_probe_csv(out / "data" / "probe.csv", result.data.probe, tags=measurement_tags(
+        "probe", protocol="grid", source="twin", scenario=scenario, seed=seed,
+        **{f"marker_{c}_mm": repr(float(v)) for c, v in zip("xyz", marker_nominal)}))
+    write_needle_csv(out / "data" / "needle.csv", result.data.needle, tags=measurement_tags(
+        "needle", protocol="poses_depths_rotations", source="twin", scenario=scenario, seed=seed))
 
 
 def _with_meta(cal: Calibration, seed: int, scenario: str) -> Calibration:
@@ -464,127 +246,15 @@ def _with_meta(cal: Calibration, seed: int, scenario: str) -> Calibration:
     return dataclasses.replace(cal, meta=meta)
 
 
-def _serial(robot: VirtualRobot, calibrations: dict[str, Calibration], geometry: RobotGeometry, out: Path, *,
-            seed: int, scenario: str, options: CalibrationOptions) -> tuple[dict, dict[str, Calibration]]:
-    """Probe and needle protocols on the twin, their MAP calibrations, added to each calibration.
-
-    The marker sits where ``trusbot simulate probe --seed SEED`` mounts it (off its nominal place;
-    the fit finds it). The needle protocol is planned with the MAP positioner calibration and
-    reads, at each pose, the guide line (T2 and the guide point) before the tip: the needle is
-    calibrated against that measured guide, so the positioner's pose errors cancel and every
-    positioner calibration gets the same needle result. (Against the positioner's model instead,
-    for data without the guide, the same data are also fitted to the twin's true positioner, to
-    show what the model costs.)
-    """
-    protocol = probe_protocol(geometry=geometry.probe)
-    marker = true_marker_mm(seed, protocol.marker_mm)
-    probe_data = run_probe_protocol(robot, protocol, marker_mm=marker)
-    write_probe_csv(out / "data" / "probe.csv", probe_data, tags=measurement_tags(
-        "probe", protocol="grid", source="twin", scenario=scenario, seed=str(seed),
-        **{f"marker_{c}_mm": repr(float(v)) for c, v in zip("xyz", protocol.marker_mm)}))
-    rp = calibrate_probe(probe_data, "map", geometry=geometry, marker_mm=protocol.marker_mm, options=options)
-    needle_data = run_needle_protocol(robot, needle_protocol(geometry=geometry), calibrations["map"])
-    # one residual scale per axis (trusbot.twin.coverage.calibrate_needle_on_twin says why)
-    needle_options = dataclasses.replace(options, sigma_per_component=True)
-    write_needle_csv(out / "data" / "needle.csv", needle_data, tags=measurement_tags(
-        "needle", protocol="poses_depths_rotations", source="twin", scenario=scenario, seed=str(seed)))
-    rn = {m: calibrate_needle(needle_data, c, "map", geometry=geometry, options=needle_options)
-          for m, c in calibrations.items()}
-    new = {m: with_result(with_result(c, "probe", rp), "needle", rn[m]) for m, c in calibrations.items()}
-    truth = robot.true_calibration  # with the homing switches' phase in the zero offsets
-    against_model = rn["map"].reference == "positioner"
-    if against_model:  # the same data against the twin's true positioner: what its model costs
-        true_positioner = Calibration(top=truth.top, bottom=truth.bottom, assembly=truth.assembly)
-        rn_true = calibrate_needle(needle_data, true_positioner, "map", geometry=geometry,
-                                   options=needle_options)
-    tol = options.tolerances
-    results = {"probe": {**_serial_row(rp, truth.probe.as_dict(), tol.probe_dict()),
-                         "marker_true_mm": marker.tolist(), "marker_nominal_mm": list(protocol.marker_mm),
-                         "n_poses": len(probe_data)},
-               "needle": {**_serial_row(rn["map"], truth.needle.as_dict(), tol.needle_dict()),
-                          "n_poses": len(needle_data), "reference": rn["map"].reference}}
-    if against_model:
-        results["needle"].update(positioner="map", infopso_positioner=rn["infopso"].parameters.as_dict(),
-                                 with_true_positioner=rn_true.parameters.as_dict())
-    return results, new
-
-
-def _serial_row(r, truth: dict, prior_sd: dict) -> dict:
-    """A serial calibration's rows for the report: found, true, sd, prior sd; residuals; identifiability."""
-    held = {h["parameter"]: h for h in r.held}
-    return {"method": r.method, "parameters": r.parameters.as_dict(), "truth": truth,
-            "std": r.std, "prior_sd": prior_sd, "held": r.held,
-            "identifiable": {n: n not in held for n in r.parameters.NAMES},
-            "units": dict(zip(r.parameters.NAMES, r.parameters.UNITS)),
-            "initial_error_mm": r.initial_error_mm, "average_error_mm": r.average_error_mm,
-            "residual_sigma_mm": r.residual_sigma_mm, "warnings": r.warnings,
-            "identifiability": r.identifiability.to_dict() if r.identifiability is not None else None,
-            "nuisance": r.nuisance, "nuisance_std": r.nuisance_std,
-            "pose_jackknife_std": getattr(r, "pose_jackknife_std", None)}
-
-
-def _insertion_pictures(out: Path, planned: tuple, calibration: Calibration,
-                        geometry: RobotGeometry, seed: int) -> int:
+def _insertion_pictures(out: Path, result: DemoResult) -> int:
     """The calibrated plan in 3D (from where the robot started) and its insertion animated.
 
-    The animation's frames are a fresh ideal twin (truth = the calibration drawn) homed,
-    brought to the same start pose, then sampled while it runs the insertion sequence;
-    the demo's own twin is left untouched, so no number of the report changes.
+    The animation's frames are :attr:`~trusbot.report.experiment.DemoResult.insertion_motion`.
     Returns the number of animation frames.
     """
-    start, plan = planned
-    picture = PlannedInsertion.from_plan(plan)
-    save_figure(insertion_figure(picture, geometry, calibration, start_joints=start,
+    calibration, geometry = result.calibrations["infopso"], result.geometry
+    picture = PlannedInsertion.from_plan(result.insertion_plan)
+    save_figure(insertion_figure(picture, geometry, calibration, start_joints=result.insertion_start,
                                  start_label="before the insertion"), out / "insertion_3d.png")
-    twin = VirtualRobot(geometry, truth=calibration, scenario="ideal", rng=seed)
-    twin.home()
-    twin.move_joints(retracted(start))
-    twin.move_joints(start)
-    motion = record_insertion(twin, plan.joints, max_frames=32)
-    return insertion_animation(motion, picture, out / "insertion.gif", geometry, calibration,
+    return insertion_animation(result.insertion_motion, picture, out / "insertion.gif", geometry, calibration,
                                max_frames=32)
-
-
-def _insertion(robot: VirtualRobot, calibration: Calibration, geometry: RobotGeometry,
-               planned: dict | None = None) -> dict:
-    """Plan from a sagittal image point and execute on the twin: align, then insert.
-
-    ``planned``, if given, receives ``{label: (start joints, Plan)}`` for each run.
-    """
-    probe_rotation, probe_translation = 0.0, 40.0
-    image_point = (45.0, 52.0)
-    entry = [2.0, 3.0, geometry.insertion_plane_z_mm]
-    # the image is taken with the probe at these joints (needle out first): the lesion is where
-    # the TRUE probe puts the image point; each plan maps it with its own model of the probe
-    read = turn_probe(robot, probe_rotation, probe_translation)
-    picked = ImageTarget("sagittal", np.asarray(image_point), float(read[0]), float(read[1]))
-    target = robot.true_probe_point(picked.in_probe_frame(geometry.probe))
-    out = {"image": {"plane": "sagittal", "u_mm": image_point[0], "v_mm": image_point[1],
-                     "probe_rotation_rad": picked.probe_rotation_rad,
-                     "probe_translation_mm": picked.probe_translation_mm},
-           "target_mm": target.tolist(), "entry_mm": entry, "runs": {},
-           "design_probe_target_mm": sagittal_to_base(image_point, picked.probe_rotation_rad,
-                                                      picked.probe_translation_mm, geometry.probe).tolist()}
-    for label, cal in (("calibrated", calibration), ("nominal", Calibration())):
-        p = plan_from_image(image_point, "sagittal", picked.probe_rotation_rad, picked.probe_translation_mm,
-                            entry=entry, geometry=geometry, calibration=cal, current=robot.read_joints())
-        if planned is not None:
-            planned[label] = (robot.read_joints(), p)
-        seconds = execute_insertion(robot, p.joints)
-        tip = robot.true_needle_tip()
-        out["runs"][label] = {"joints": joints_to_mapping(p.joints),
-                              "tilt_deg": math.degrees(p.tilt_rad), "depth_mm": p.depth_mm,
-                              "planned_tip_mm": robot_fk(p.joints, geometry, cal).needle_tip_mm.tolist(),
-                              "true_tip_mm": tip.tolist(), "planned_target_mm": p.target_mm.tolist(),
-                              "tip_error_mm": float(np.linalg.norm(tip - target)),
-                              "move_seconds": {"align": seconds["align"], "insert": seconds["insert"]}}
-    # the interlock in force: the positioner may not move while the needle is in
-    q = robot.read_joints()
-    q[2] += 0.01
-    try:
-        robot.move_joints(q)
-        out["interlock"] = {"refused": False}
-    except InterlockError as exc:
-        out["interlock"] = {"refused": True, "message": str(exc)}
-    retract_needle(robot)
-    return out

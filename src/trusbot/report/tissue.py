@@ -3,13 +3,15 @@
 A few targets, each with a tissue drawn from :mod:`trusbot.twin.tissue`'s ranges, run both
 ways on the same ``paper`` twin (:func:`~trusbot.twin.tissue_study.tissue_trial`); the
 frames are smaller than the study's (320 × 320 pixels of 0.32 mm) so that the demo stays
-quick. Writes ``tissue_errors.png`` (the tip errors both ways), ``tissue_frames.png`` (the
-last sagittal frame of each closed-loop insertion, the detected shaft and tip drawn, the
-true tip marked) and ``tissue_insertion.gif`` (one closed-loop insertion, frame by frame).
+quick (:func:`tissue_experiment`). :func:`write_tissue_figures` writes ``tissue_errors.png``
+(the tip errors both ways), ``tissue_frames.png`` (the last sagittal frame of each closed-loop
+insertion, the detected shaft and tip drawn, the true tip marked) and ``tissue_insertion.gif``
+(one closed-loop insertion, frame by frame).
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -22,18 +24,50 @@ from ..randomness import RNGLike, seed_from
 from ..twin.tissue import CURVATURE_RANGE_PER_MM, GLAND_LENGTH_RANGE_MM, GLAND_SHIFT_RANGE_MM
 from ..twin.tissue_study import tissue_trial
 
-__all__ = ["run_tissue", "TISSUE_FILES", "DEMO_OPTIONS"]
+__all__ = ["TissueResult", "tissue_experiment", "write_tissue_figures", "TISSUE_FILES", "DEMO_OPTIONS"]
 
-#: What :func:`run_tissue` writes.
+#: What :func:`write_tissue_figures` writes.
 TISSUE_FILES = ("tissue_errors.png", "tissue_frames.png", "tissue_insertion.gif")
 #: The demo's loop: the study's, with 320 × 320 frames of 0.32 mm (the same 102-mm field).
 DEMO_OPTIONS = ClosedLoopOptions(transverse_lead_mm=25.0, sagittal=ImagePlane("sagittal", 320, 320, 0.32),
                                  transverse=ImagePlane("transverse", 320, 320, 0.32, lateral0_mm=-51.2))
 
 
-def run_tissue(out: Path, *, rng: RNGLike = 0, n_targets: int = 4) -> dict:
-    """Run the targets both ways, write the figures; the results as a JSON-ready dict."""
-    out = Path(out)
+@dataclass(frozen=True)
+class TissueResult:
+    """The targets run both ways, and what their figures are drawn from.
+
+    Attributes
+    ----------
+    summary : dict
+        The results.json section: per target its tissue and both tip errors (mm), the medians
+        (mm), the tissue ranges and the frame size.
+    finals : list of tuple
+        Per target the last closed-loop step and its twin needle (the last frame, its detection and
+        the true tip: ``tissue_frames.png``).
+    gif_steps : list
+        The first target's closed-loop steps (``tissue_insertion.gif``).
+    """
+
+    summary: dict
+    finals: list = field(default_factory=list)
+    gif_steps: list = field(default_factory=list)
+
+
+def tissue_experiment(*, rng: RNGLike = 0, n_targets: int = 4) -> TissueResult:
+    """Run ``n_targets`` targets open and closed loop on the ``paper`` twin; no file is written.
+
+    Parameters
+    ----------
+    rng : int, numpy.random.Generator or None
+        One seed; target k's tissue and twin are seeded ``1000 (seed mod 10⁶ + 1) + k``.
+    n_targets : int
+        Targets, each run both ways.
+
+    Returns
+    -------
+    TissueResult
+    """
     rows, finals, gif_steps = [], [], None
     base = seed_from(rng)
     for k in range(n_targets):
@@ -51,17 +85,24 @@ def run_tissue(out: Path, *, rng: RNGLike = 0, n_targets: int = 4) -> dict:
         finals.append((r.steps[-1], c["needle"]))
         if gif_steps is None:
             gif_steps = r.steps
-    _errors_figure(rows, out / "tissue_errors.png")
-    _frames_figure(finals, out / "tissue_frames.png")
-    _gif(gif_steps or [], out / "tissue_insertion.gif")
     o_err = np.array([x["open_error_mm"] for x in rows])
     c_err = np.array([x["closed_error_mm"] for x in rows])
-    return {"targets": rows, "open_median_mm": float(np.median(o_err)), "closed_median_mm": float(np.median(c_err)),
-            "ranges": {"radius_of_curvature_m": [1e-3 / CURVATURE_RANGE_PER_MM[1], 1e-3 / CURVATURE_RANGE_PER_MM[0]],
-                       "gland_shift_mm": list(GLAND_SHIFT_RANGE_MM), "gland_length_mm": list(GLAND_LENGTH_RANGE_MM)},
-            "frame": {"rows": DEMO_OPTIONS.sagittal.rows, "cols": DEMO_OPTIONS.sagittal.cols,
-                      "pixel_mm": DEMO_OPTIONS.sagittal.pixel_mm},
-            "files": list(TISSUE_FILES)}
+    summary = {
+        "targets": rows, "open_median_mm": float(np.median(o_err)), "closed_median_mm": float(np.median(c_err)),
+        "ranges": {"radius_of_curvature_m": [1e-3 / CURVATURE_RANGE_PER_MM[1], 1e-3 / CURVATURE_RANGE_PER_MM[0]],
+                   "gland_shift_mm": list(GLAND_SHIFT_RANGE_MM), "gland_length_mm": list(GLAND_LENGTH_RANGE_MM)},
+        "frame": {"rows": DEMO_OPTIONS.sagittal.rows, "cols": DEMO_OPTIONS.sagittal.cols,
+                  "pixel_mm": DEMO_OPTIONS.sagittal.pixel_mm},
+        "files": list(TISSUE_FILES)}
+    return TissueResult(summary, finals, list(gif_steps or []))
+
+
+def write_tissue_figures(result: TissueResult, out: Path) -> None:
+    """Write :data:`TISSUE_FILES` of ``result`` into the folder ``out`` (each atomically)."""
+    out = Path(out)
+    _errors_figure(result.summary["targets"], out / "tissue_errors.png")
+    _frames_figure(result.finals, out / "tissue_frames.png")
+    _gif(result.gif_steps, out / "tissue_insertion.gif")
 
 
 def _errors_figure(rows: list[dict], path: Path) -> None:

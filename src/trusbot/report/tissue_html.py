@@ -20,7 +20,7 @@ def _embed(out_dir: Path, name: str, caption: str) -> str:
 
 
 def tissue_section(r: dict, out_dir: Path) -> str:
-    """HTML of the section for ``r["tissue"]`` (:func:`trusbot.report.tissue.run_tissue`); "" without it."""
+    """HTML of the section for ``r["tissue"]`` (:func:`trusbot.report.tissue.tissue_experiment`); "" without it."""
     t = r.get("tissue")
     if not t:
         return ""

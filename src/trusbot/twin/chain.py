@@ -1,4 +1,4 @@
-"""The demo's whole-chain step: registration from needle-tip fiducials and the tip-error budget.
+"""The whole chain on the twin: registration from needle-tip fiducials and the tip-error budget.
 
 On the demo's twin, with its MAP calibration (the one that carries a covariance):
 needle-tip fiducials seen in the twin's TRUS image (which has a true registration
@@ -19,9 +19,9 @@ from ..errors import UnreachableError
 from ..insertion import retract_needle
 from ..params import Calibration, RobotGeometry
 from ..randomness import RNGLike, seed_from
-from ..twin.coverage import sagittal_target
-from ..twin.imaging import TRUSImage, collect_fiducials, fiducial_joints, move_to_plan
-from ..twin.robot import VirtualRobot
+from .coverage import sagittal_target
+from .imaging import TRUSImage, collect_fiducials, fiducial_joints, move_to_plan
+from .robot import VirtualRobot
 from ..uncertainty import Topic, plan_with_budget, robot_tip_covariance, sources_from_calibration
 
 __all__ = ["run_chain"]

@@ -1,11 +1,11 @@
-"""The demo's whole-chain step: registration, predicted against actual tip error, radius map."""
+"""The whole chain on the twin (twin/chain.py): registration, predicted against actual tip error, radius map."""
 
 import numpy as np
 
 from trusbot.calibration import calibrate_assembly, calibrate_stage
 from trusbot.calibration.two_step import calibration_from_results
 from trusbot.params import RobotGeometry
-from trusbot.report.chain import run_chain
+from trusbot.twin.chain import run_chain
 
 
 def _map_calibration(data):
