@@ -29,7 +29,8 @@ import numpy as np
 from .driver import RobotDriver
 from .errors import ConfigError, DataFileError, TrackerError, TrusbotError
 from .io.atomic import write_text_atomic
-from .io.measurements import ASSEMBLY_COLUMNS, STAGE_COLUMNS, format_table, measurement_tags, read_table
+from .io.measurements import ASSEMBLY_COLUMNS, STAGE_COLUMNS, measurement_tags
+from .io.table import format_table, read_table
 from .params import STAGE_JOINTS, STAGE_NAMES, Calibration
 from .progress import Progress
 from .protocol_run import make_ready, visit_assembly_poses, visit_stage_poses

@@ -6,7 +6,8 @@ import pytest
 from trusbot.collect import (CollectError, CollectOptions, assembly_protocol_named, collect_assembly,
                              collect_stage, stage_protocol_named)
 from trusbot.errors import ConfigError, DataFileError, TrackerError
-from trusbot.io.measurements import read_assembly_csv, read_stage_csv, read_table
+from trusbot.io.measurements import read_assembly_csv, read_stage_csv
+from trusbot.io.table import read_table
 from trusbot.sim.twin_tracker import TwinTracker
 from trusbot.protocols import AssemblyProtocol, single_stage_protocol
 from trusbot.twin.robot import VirtualRobot

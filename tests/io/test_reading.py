@@ -11,7 +11,7 @@ import pytest
 
 from trusbot.errors import DataFileError
 from trusbot.io import read_calibration, read_stage_csv
-from trusbot.io import measurements
+from trusbot.io import table
 from trusbot.io.reading import (MAX_CSV_BYTES, MAX_INT_DIGITS, MAX_NESTING, load_json, load_toml,
                                 read_bytes)
 from trusbot.params import RobotGeometry
@@ -68,7 +68,7 @@ def test_file_growing_past_the_bound_while_read(tmp_path, monkeypatch):
 
 
 def test_too_many_rows(tmp_path, monkeypatch):
-    monkeypatch.setattr(measurements, "MAX_CSV_ROWS", 5)
+    monkeypatch.setattr(table, "MAX_CSV_ROWS", 5)
     path = tmp_path / "s.csv"
     path.write_text(HEADER + ROWS)
     with pytest.raises(DataFileError, match=r"line 7: more than 5 rows"):

@@ -8,7 +8,7 @@ import pytest
 from trusbot import ConfigError, DataFileError
 from trusbot.io import (NeedleData, ProbeData, StageData, measurement_tags, read_needle_csv, read_probe_csv,
                         read_stage_csv, write_needle_csv, write_probe_csv, write_stage_csv)
-from trusbot.io.measurements import format_table
+from trusbot.io.table import format_table
 from trusbot.kinematics.assembly import needle_axis, stage_end_points
 from trusbot.protocols import needle_protocol, probe_protocol
 

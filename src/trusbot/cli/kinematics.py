@@ -8,7 +8,7 @@ import sys
 from typing import Literal
 
 from ..errors import TrusbotError
-from ..io.measurements import Column
+from ..io.table import Column
 from ..params import STAGE_NAMES
 from ._common import (EXIT_OK, EXIT_UNREACHABLE, add_command, calibration_used, coordinate,
                       geometry, load_params, number, print_json, stage_of)

@@ -6,14 +6,13 @@ from .calibration_file import (SCHEMA, CalibrationSource, LoadedCalibration, cal
                                write_calibration)
 from .fiducials import FIDUCIAL_COLUMNS, FiducialData, read_fiducials_csv, write_fiducials_csv
 from .measurements import (ASSEMBLY_COLUMNS, NEEDLE_COLUMNS, PROBE_COLUMNS, STAGE_COLUMNS, AssemblyData,
-                           Column, NeedleData, ProbeData, StageData, Table, TAG_PREFIX, check_stage_tag,
-                           format_table, measurement_tags, parse_table, read_assembly_csv,
-                           read_needle_csv, read_probe_csv, read_stage_csv, read_table,
-                           write_assembly_csv, write_needle_csv, write_probe_csv, write_stage_csv,
-                           write_table)
+                           NeedleData, ProbeData, StageData, check_stage_tag, measurement_tags,
+                           read_assembly_csv, read_needle_csv, read_probe_csv, read_stage_csv,
+                           write_assembly_csv, write_needle_csv, write_probe_csv, write_stage_csv)
 from .provenance import (DataRecord, Provenance, check_robot, check_robot_id, config_robot_id, data_record,
                          geometry_sha256)
 from .protocol_file import StagePoses, read_stage_poses, stage_pose_columns
+from .table import TAG_PREFIX, Column, Table, format_table, parse_table, read_table, write_table
 
 __all__ = [
     "write_text_atomic", "write_bytes_atomic", "SCHEMA", "read_calibration", "write_calibration",

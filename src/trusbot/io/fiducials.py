@@ -18,7 +18,7 @@ import numpy as np
 
 from ..errors import DataFileError
 from ..params import JOINT_NAMES
-from .measurements import Column, parse_table, write_table
+from .table import Column, parse_table, write_table
 from .reading import MAX_CSV_BYTES, read_text
 
 __all__ = ["FIDUCIAL_COLUMNS", "MAX_FIDUCIAL_MM", "FiducialData", "read_fiducials_csv", "write_fiducials_csv"]

@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataFileError
-from .measurements import Column, read_table
+from .table import Column, read_table
 
 __all__ = ["StagePoses", "read_stage_poses", "stage_pose_columns"]
 

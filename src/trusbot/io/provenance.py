@@ -25,7 +25,7 @@ from typing import Any
 
 from ..errors import ConfigError, DataFileError, OtherRobotError
 from ..params import RobotGeometry
-from .measurements import TAG_PREFIX
+from .table import TAG_PREFIX
 from .reading import MAX_CSV_BYTES, MAX_JSON_BYTES, load_toml, read_bytes
 
 __all__ = ["Provenance", "DataRecord", "geometry_sha256", "data_record", "config_robot_id",
