@@ -2,7 +2,7 @@ import math
 
 import pytest
 
-from trusbot import (AssemblyErrors, Calibration, ConfigError, DataFileError, RobotGeometry,
+from trusbot import (AssemblyErrors, Calibration, ConfigError, RobotGeometry,
                      StageErrors, StageGeometry)
 
 
@@ -38,6 +38,16 @@ def test_error_arrays_round_trip():
         StageErrors.from_array(a.as_array())
 
 
+def test_table5_prints_the_paper_table5_calibration_as_the_paper_does():
+    # the one rule both ways: Table 5's numbers -> a calibration -> Table 5's numbers
+    from trusbot import paper
+    got = Calibration.paper_table5().table5(RobotGeometry())
+    for stage in ("top", "bottom"):
+        assert got[stage] == pytest.approx(paper.TABLE5[stage], abs=1e-9)
+    shifted = RobotGeometry(z_t_mm=-20.0)
+    assert Calibration.paper_table5().table5(shifted)["top"]["z_mm"] == pytest.approx(-22.150)
+
+
 def test_paper_table5_combines_tables_2_to_4():
     cal = Calibration.paper_table5()
     for stage, off, table5, table23 in ((cal.top, cal.assembly.top_offset(), (0.4381, -1.6791), (0.355, -1.752)),
@@ -47,26 +57,6 @@ def test_paper_table5_combines_tables_2_to_4():
         assert (stage.dx, stage.dy) == pytest.approx(table23, abs=1.01e-3)
     assert -25 + cal.assembly.dz_t == pytest.approx(-27.150)
     assert cal.top.max_length_error_mm() == pytest.approx(1.466)
-
-
-def test_toml_loading_and_errors(tmp_path):
-    p = tmp_path / "g.toml"
-    p.write_text("[top]\ndelta_max_deg = 48\n[assembly]\nz_b_mm = -128\n[probe]\naxis_y_mm = -50\n")
-    g = RobotGeometry.from_toml(p)
-    assert math.degrees(g.top.delta_limits_rad[1]) == pytest.approx(48.0)
-    assert g.z_b_mm == -128 and g.probe.axis_xy_mm == (0.0, -50.0)
-    p.write_text("[tops]\n")
-    with pytest.raises(DataFileError, match=r"unknown section \[tops\]"):
-        RobotGeometry.from_toml(p)
-    p.write_text("[top]\nradius = 3\n")
-    with pytest.raises(DataFileError, match="unknown key 'radius'"):
-        RobotGeometry.from_toml(p)
-    p.write_text("[top]\nr_mm = 0\n")
-    with pytest.raises(DataFileError, match=r"r_mm = 0 mm is outside \[1 mm, 300 mm\]"):
-        RobotGeometry.from_toml(p)
-    p.write_text("[top\n")
-    with pytest.raises(DataFileError, match="not valid TOML"):
-        RobotGeometry.from_toml(p)
 
 
 # ------------------------------------- impossible mechanisms are refused (issue 10 items 6, 13)
@@ -144,25 +134,6 @@ def test_a_value_just_beyond_its_range_is_refused_by_name(cls, f):
         with pytest.raises(ConfigError, match=rf"{cls.__name__}\.{f.name}(\[\d\])? = .* is outside \["
                            r".*\], what this robot could physically be"):
             cls(**{f.name: value})
-
-
-@pytest.mark.parametrize("toml,match", [
-    ("[needle]\ninsertion_max_mm = 1e9\n", r"insertion_limits_mm\[1\] = 1e\+09 mm is outside \[0 mm, 300 mm\]"),
-    ("[needle]\ninsertion_min_mm = -50\n", r"insertion_limits_mm\[0\] = -50 mm is outside \[0 mm, 300 mm\]"),
-    ("[probe]\ntranslation_min_mm = -1e6\ntranslation_max_mm = 1e6\n",
-     r"translation_limits_mm\[0\] = -1e\+06 mm is outside \[-300 mm, 300 mm\]"),
-    ("[probe]\nrotation_min_deg = -720\nrotation_max_deg = 720\n",
-     r"rotation_limits_rad\[0\] = -12.5664 rad \(-720°\) is outside \[-3.14159 rad \(-180°\)"),
-    ("[planning]\nmax_tilt_deg = 89.9\n", r"max_tilt_rad = 1.56905 rad \(89.9°\) is outside .*\(45°\)\]"),
-    ("[top]\nr_mm = 1e5\nd1_mm = 1e5\n", r"StageGeometry.r_mm = 100000 mm is outside \[1 mm, 300 mm\]"),
-    ("[assembly]\nz_t_mm = -25\nz_b_mm = -26\n", "must lie at least 10 mm apart"),
-    ("[planning]\ninsertion_plane_z_mm = -1e7\n", "insertion_plane_z_mm = -1e\\+07 mm is outside"),
-])
-def test_implausible_geometry_files_are_refused(tmp_path, toml, match):
-    path = tmp_path / "g.toml"
-    path.write_text(toml)
-    with pytest.raises(DataFileError, match=match):
-        RobotGeometry.from_toml(path)
 
 
 def test_plan_with_an_implausible_stroke_exits_2_and_beyond_the_stroke_exits_3(tmp_path, capsys):

@@ -40,8 +40,8 @@ def test_point_outside_vertical_reach_has_no_tilt():
 
 # ------------------------------------------ any valid geometry (issue 10 item 13)
 def _annulus_geometry():
-    from trusbot.params import RobotGeometry
-    return RobotGeometry.from_mapping({"top": {"delta_max_deg": 40.0}, "bottom": {"delta_max_deg": 40.0}})
+    from trusbot.io.geometry_file import geometry_from_mapping
+    return geometry_from_mapping({"top": {"delta_max_deg": 40.0}, "bottom": {"delta_max_deg": 40.0}})
 
 
 def test_an_annulus_does_not_meet_the_insertion_circle():

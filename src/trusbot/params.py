@@ -25,13 +25,12 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field, fields
-from pathlib import Path
 from typing import Any, ClassVar, Self
 
 import numpy as np
 
 from . import paper
-from .errors import ConfigError, DataFileError
+from .errors import ConfigError
 
 __all__ = [
     "StageGeometry",
@@ -394,12 +393,11 @@ class Calibration:
     def paper_table5(cls) -> Calibration:
         """The errors the paper identified (Tables 2–5): the twin's default truth.
 
-        Read from :mod:`trusbot.paper`, the one home of the published numbers. Stage
-        errors are the InfoPSO rows of Tables 2 and 3; assembly offsets are Table 4
-        (δx, δy) and z* − z of Table 5 (δz_t = −27.150 + 25, δz_b = −134.850 + 130).
-        Table 5 prints the stage δx, δy plus Table 4's offsets to four decimals; the
-        stage δx, δy here are Table 5's minus Table 4's (0.3541, −1.7521, 0.4255,
-        0.1295), which agree with Tables 2 and 3 to their printed 0.001.
+        Read from :mod:`trusbot.paper`, the one home of the published numbers; the inverse of
+        :meth:`table5` at the design geometry. Stage errors are the InfoPSO rows of Tables 2
+        and 3; assembly offsets are Table 4 (δx, δy) and z* − z of Table 5. Table 5 prints the
+        stage δx, δy plus Table 4's offsets to four decimals; the stage δx, δy here are Table
+        5's minus Table 4's, which agree with Tables 2 and 3 to their printed 0.001.
         """
         designed, identified = paper.TABLE4["designed"], paper.TABLE4["identified"]
 
@@ -419,6 +417,31 @@ class Calibration:
                                     round(identified["z_b_mm"] - designed["z_b_mm"], 3)),
             meta={"source": "paper Tables 2-5"},
         )
+
+    def table5(self, geometry: RobotGeometry) -> dict[str, dict[str, float]]:
+        """The final parameters per stage as the paper's Table 5 prints them.
+
+        Parameters
+        ----------
+        geometry : RobotGeometry
+            The designed robot the errors are of.
+
+        Returns
+        -------
+        dict
+            Per stage (``top``, ``bottom``): ``dtheta1``, ``dtheta2`` (rad), ``r_mm``,
+            ``d1_mm``, ``d2_mm`` (designed length plus its error), ``dx``, ``dy`` (mm, the
+            stage's offset plus the assembly's, as Table 5 adds them) and ``z_mm`` (the stage's
+            plane, designed z plus δz). :meth:`paper_table5` is its inverse.
+        """
+        out = {}
+        for stage, off, z in (("top", self.assembly.top_offset(), geometry.z_t_mm),
+                              ("bottom", self.assembly.bottom_offset(), geometry.z_b_mm)):
+            e, g = self.stage(stage), geometry.stage(stage)
+            out[stage] = {"dtheta1": e.dtheta1, "dtheta2": e.dtheta2, "r_mm": g.r_mm + e.dr,
+                          "d1_mm": g.d1_mm + e.dd1, "d2_mm": g.d2_mm + e.dd2, "dx": e.dx + off[0],
+                          "dy": e.dy + off[1], "z_mm": z + off[2]}
+        return out
 
 
 @dataclass(frozen=True)
@@ -527,87 +550,3 @@ class RobotGeometry:
 
     def stage_z_mm(self, name: str) -> float:
         return self.z_t_mm if name == "top" else self.z_b_mm
-
-    @classmethod
-    def from_toml(cls, path: str | Path) -> RobotGeometry:
-        """Load a geometry from a TOML file; missing keys keep their defaults.
-
-        Sections ``[top]``, ``[bottom]`` (``r_mm``, ``d1_mm``, ``d2_mm``,
-        ``delta_min_deg``, ``delta_max_deg``), ``[assembly]`` (``z_t_mm``, ``z_b_mm``),
-        ``[needle]`` (``insertion_min_mm``, ``insertion_max_mm``, ``tip_distance_mm``),
-        ``[probe]`` (``axis_x_mm``, ``axis_y_mm``, ``tip_z_mm``, ``sagittal_offset_mm``,
-        ``transverse_offset_mm``, ``rotation_min_deg``, ``rotation_max_deg``,
-        ``translation_min_mm``, ``translation_max_mm``), ``[planning]``
-        (``max_tilt_deg``, ``insertion_plane_z_mm``, ``min_singularity_margin_deg``), and
-        ``[robot]`` ``id``, the robot's name (not geometry: :func:`trusbot.io.config_robot_id`).
-        """
-        from .io.reading import load_toml
-        path = Path(path)
-        return cls.from_mapping(load_toml(path, what="geometry file"), source=str(path))
-
-    @classmethod
-    def from_mapping(cls, data: dict[str, Any], source: str = "<geometry>") -> RobotGeometry:
-        known = {
-            "top": {"r_mm", "d1_mm", "d2_mm", "delta_min_deg", "delta_max_deg"},
-            "bottom": {"r_mm", "d1_mm", "d2_mm", "delta_min_deg", "delta_max_deg"},
-            "assembly": {"z_t_mm", "z_b_mm"},
-            "needle": {"insertion_min_mm", "insertion_max_mm", "tip_distance_mm"},
-            "probe": {"axis_x_mm", "axis_y_mm", "tip_z_mm", "sagittal_offset_mm",
-                      "transverse_offset_mm", "rotation_min_deg", "rotation_max_deg",
-                      "translation_min_mm", "translation_max_mm"},
-            "planning": {"max_tilt_deg", "insertion_plane_z_mm", "min_singularity_margin_deg"},
-        }
-        for section, body in data.items():
-            if section == "robot":  # [robot] id: the robot's name, read by trusbot.io.provenance
-                continue
-            if section not in known:
-                raise DataFileError(source, f"unknown section [{section}]; known: {', '.join([*known, 'robot'])}")
-            if not isinstance(body, dict):
-                raise DataFileError(source, f"[{section}] must be a table")
-            for key, value in body.items():
-                if key not in known[section]:
-                    raise DataFileError(source, f"unknown key '{key}' in [{section}]; "
-                                        f"known: {', '.join(sorted(known[section]))}")
-                if isinstance(value, bool) or not isinstance(value, (int, float)):
-                    raise DataFileError(source, f"[{section}] {key} = {value!r} is not a number")
-
-        def get(section: str, key: str, default: float) -> float:
-            return float(data.get(section, {}).get(key, default))
-
-        def stage(name: str) -> StageGeometry:
-            d = StageGeometry()
-            lo, hi = (math.degrees(v) for v in d.delta_limits_rad)
-            return StageGeometry(
-                r_mm=get(name, "r_mm", d.r_mm), d1_mm=get(name, "d1_mm", d.d1_mm),
-                d2_mm=get(name, "d2_mm", d.d2_mm),
-                delta_limits_rad=(math.radians(get(name, "delta_min_deg", lo)),
-                                  math.radians(get(name, "delta_max_deg", hi))))
-
-        n, p, g = NeedleDriverGeometry(), ProbeGeometry(), cls()
-        try:
-            return cls(
-                top=stage("top"), bottom=stage("bottom"),
-                z_t_mm=get("assembly", "z_t_mm", g.z_t_mm),
-                z_b_mm=get("assembly", "z_b_mm", g.z_b_mm),
-                needle=NeedleDriverGeometry(
-                    insertion_limits_mm=(get("needle", "insertion_min_mm", n.insertion_limits_mm[0]),
-                                         get("needle", "insertion_max_mm", n.insertion_limits_mm[1])),
-                    tip_distance_mm=get("needle", "tip_distance_mm", n.tip_distance_mm)),
-                probe=ProbeGeometry(
-                    axis_xy_mm=(get("probe", "axis_x_mm", p.axis_xy_mm[0]),
-                                get("probe", "axis_y_mm", p.axis_xy_mm[1])),
-                    tip_z_mm=get("probe", "tip_z_mm", p.tip_z_mm),
-                    sagittal_offset_mm=get("probe", "sagittal_offset_mm", p.sagittal_offset_mm),
-                    transverse_offset_mm=get("probe", "transverse_offset_mm", p.transverse_offset_mm),
-                    rotation_limits_rad=(
-                        math.radians(get("probe", "rotation_min_deg", math.degrees(p.rotation_limits_rad[0]))),
-                        math.radians(get("probe", "rotation_max_deg", math.degrees(p.rotation_limits_rad[1])))),
-                    translation_limits_mm=(get("probe", "translation_min_mm", p.translation_limits_mm[0]),
-                                           get("probe", "translation_max_mm", p.translation_limits_mm[1]))),
-                max_tilt_rad=math.radians(get("planning", "max_tilt_deg", math.degrees(g.max_tilt_rad))),
-                insertion_plane_z_mm=get("planning", "insertion_plane_z_mm", g.insertion_plane_z_mm),
-                min_singularity_margin_rad=math.radians(get(
-                    "planning", "min_singularity_margin_deg", math.degrees(g.min_singularity_margin_rad))),
-            )
-        except ConfigError as exc:
-            raise DataFileError(source, str(exc)) from None

@@ -14,7 +14,7 @@ from trusbot.io import read_calibration, read_stage_csv
 from trusbot.io import table
 from trusbot.io.reading import (MAX_CSV_BYTES, MAX_INT_DIGITS, MAX_NESTING, load_json, load_toml,
                                 read_bytes)
-from trusbot.params import RobotGeometry
+from trusbot.io.geometry_file import read_geometry
 
 HEADER = "theta1_rad,theta2_rad,x_mm,y_mm\n"
 ROWS = "".join(f"{0.1 * i},{0.1 * i + 0.7},{i}.5,-{i}\n" for i in range(8))
@@ -85,7 +85,7 @@ def test_field_over_the_csv_limit_names_its_line(tmp_path):
 @pytest.mark.parametrize("reader,text,name", [
     (read_stage_csv, HEADER + ROWS + "0.1,0.8,1,2,café\n", "s.csv"),
     (read_calibration, '{"schema": "trusbot/calibration-1",\n "note": "café"}', "c.json"),
-    (RobotGeometry.from_toml, "# geometry\n[top]\nr_mm = 18.0  # café\n", "g.toml"),
+    (read_geometry, "# geometry\n[top]\nr_mm = 18.0  # café\n", "g.toml"),
 ])
 def test_latin1_files_name_line_and_column(tmp_path, reader, text, name):
     path = tmp_path / name
@@ -125,7 +125,7 @@ def test_400_digit_integer_in_toml(tmp_path):
     path = tmp_path / "g.toml"
     path.write_text("[top]\nr_mm = " + "1" * 400 + "\n")
     with pytest.raises(DataFileError, match=r"top.r_mm is an integer of 400 digits"):
-        RobotGeometry.from_toml(path)
+        read_geometry(path)
 
 
 def test_deep_json(tmp_path):
@@ -143,7 +143,7 @@ def test_deep_toml(tmp_path):
     path = tmp_path / "g.toml"
     path.write_text("x = " + "[" * 100_000 + "]" * 100_000 + "\n")
     with pytest.raises(DataFileError, match="nested deeper than"):
-        RobotGeometry.from_toml(path)
+        read_geometry(path)
 
 
 def test_repeated_json_key_is_refused(tmp_path):
@@ -159,4 +159,4 @@ def test_invalid_json_and_toml_give_line_and_column(tmp_path):
         read_calibration(tmp_path / "c.json")
     (tmp_path / "g.toml").write_text("[top]\nr_mm = = 3\n")
     with pytest.raises(DataFileError, match=r"g.toml, line 2: not valid TOML: .*\(at column 8\)"):
-        RobotGeometry.from_toml(tmp_path / "g.toml")
+        read_geometry(tmp_path / "g.toml")

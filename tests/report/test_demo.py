@@ -173,8 +173,8 @@ def test_interrupted_demo_creates_nothing_and_keeps_an_old_report(tmp_path):
 @pytest.fixture(scope="module")
 def other_demo(tmp_path_factory):
     """The demo on another geometry (smaller Δ range, lower top stage) and the ideal scenario."""
-    from trusbot.params import RobotGeometry
-    geometry = RobotGeometry.from_mapping({"top": {"delta_min_deg": 32.0}, "assembly": {"z_t_mm": -30.0}})
+    from trusbot.io.geometry_file import geometry_from_mapping
+    geometry = geometry_from_mapping({"top": {"delta_min_deg": 32.0}, "assembly": {"z_t_mm": -30.0}})
     out = tmp_path_factory.mktemp("other")
     return out, run_demo(out, rng=4, quick=True, scenario="ideal", geometry=geometry), geometry
 

@@ -248,10 +248,11 @@ def stage_of(args: argparse.Namespace, path: str) -> str:
 
 def geometry(args: argparse.Namespace) -> RobotGeometry:
     """The geometry of ``--config``, or the design geometry (its ``[robot] id`` checked too)."""
+    from ..io.geometry_file import read_geometry
     from ..params import RobotGeometry
     if args.config is None:
         return RobotGeometry()
-    robot = RobotGeometry.from_toml(args.config)
+    robot = read_geometry(args.config)
     robot_id(args)
     return robot
 

@@ -5,6 +5,7 @@ from .calibration_file import (SCHEMA, CalibrationSource, LoadedCalibration, cal
                                calibration_to_dict, load_calibration, read_calibration,
                                write_calibration)
 from .fiducials import FIDUCIAL_COLUMNS, FiducialData, read_fiducials_csv, write_fiducials_csv
+from .geometry_file import read_geometry
 from .measurements import (ASSEMBLY_COLUMNS, NEEDLE_COLUMNS, PROBE_COLUMNS, STAGE_COLUMNS, AssemblyData,
                            NeedleData, ProbeData, StageData, check_stage_tag, measurement_tags,
                            read_assembly_csv, read_needle_csv, read_probe_csv, read_stage_csv,
@@ -27,4 +28,5 @@ __all__ = [
     "Provenance", "DataRecord", "data_record", "geometry_sha256", "config_robot_id", "check_robot_id",
     "check_robot",
     "FIDUCIAL_COLUMNS", "FiducialData", "read_fiducials_csv", "write_fiducials_csv",
+    "read_geometry",
 ]

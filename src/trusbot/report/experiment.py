@@ -269,8 +269,8 @@ def compute_demo(*, rng: RNGLike = 0, scenario: str = "paper", quick: bool = Fal
               "paper_dz_b_mm": paper_dz_b,
               "paper_initial_lower_bound_mm": math.sqrt(1.0 - options.alpha1) * abs(paper_dz_b)}
     clock("assembly", t0)
-    table5 = {"ours": {m: _table5(c, geometry) for m, c in calibrations.items()},
-              "paper": paper.TABLE5, "truth": _table5(robot.truth, geometry)}
+    table5 = {"ours": {m: c.table5(geometry) for m, c in calibrations.items()},
+              "paper": paper.TABLE5, "truth": robot.truth.table5(geometry)}
 
     # 6. verification -------------------------------------------------------------------------
     say("verification")
@@ -396,17 +396,6 @@ def _assembly_row(r, geometry: RobotGeometry) -> dict:
     if r.std is not None:
         row["std"] = r.std
     return row
-
-
-def _table5(cal: Calibration, geometry: RobotGeometry) -> dict:
-    out = {}
-    for stage, off, z in (("top", cal.assembly.top_offset(), geometry.z_t_mm),
-                          ("bottom", cal.assembly.bottom_offset(), geometry.z_b_mm)):
-        e, g = cal.stage(stage), geometry.stage(stage)
-        out[stage] = {"dtheta1": e.dtheta1, "dtheta2": e.dtheta2, "r_mm": g.r_mm + e.dr,
-                      "d1_mm": g.d1_mm + e.dd1, "d2_mm": g.d2_mm + e.dd2, "dx": e.dx + off[0],
-                      "dy": e.dy + off[1], "z_mm": z + off[2]}
-    return out
 
 
 def _serial(robot: VirtualRobot, calibrations: dict[str, Calibration], geometry: RobotGeometry, *,
