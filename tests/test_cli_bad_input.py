@@ -168,7 +168,7 @@ def test_demo_force_flag_is_offered(files, tmp_path, capsys):
 ])
 def test_registration_file_mistakes_are_data_file_errors(tmp_path, text, match):
     from trusbot.errors import DataFileError
-    from trusbot.trackers.igtl import read_registration
+    from trusbot.trackers.registration import read_registration
     path = tmp_path / "reg.txt"
     path.write_bytes(text.encode("latin-1"))
     with pytest.raises(DataFileError, match=match):

@@ -8,7 +8,7 @@ from trusbot.collect import (CollectError, CollectOptions, assembly_protocol_nam
 from trusbot.errors import ConfigError, DataFileError, TrackerError
 from trusbot.io.measurements import read_assembly_csv, read_stage_csv
 from trusbot.io.table import read_table
-from trusbot.sim.twin_tracker import TwinTracker
+from trusbot.trackers.twin import TwinTracker
 from trusbot.protocols import AssemblyProtocol, single_stage_protocol
 from trusbot.twin.robot import VirtualRobot
 

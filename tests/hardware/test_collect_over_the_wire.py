@@ -18,7 +18,7 @@ from trusbot.drivers.ads import AdsRobot
 from trusbot.drivers.plc_interface import FAULT_WATCHDOG_BIT
 from trusbot.collect import CollectOptions, collect_stage, stage_protocol_named
 from trusbot.io.measurements import read_stage_csv
-from trusbot.sim.twin_tracker import TwinTracker
+from trusbot.trackers.twin import TwinTracker
 from trusbot.twin.robot import VirtualRobot
 from waiting import wait_until
 

@@ -12,10 +12,11 @@ from trusbot.errors import ConfigError, DataFileError, TrackerError
 from trusbot.sim.tracker_stream import TrackerStream
 from trusbot.cli._robots import open_tracker
 from trusbot.params import STAGE_JOINTS
-from trusbot.trackers.igtl import IgtlTracker, SenderClock, parse_igtl_url, read_registration
-from trusbot.sim.twin_tracker import TwinTracker, true_tool_points
+from trusbot.trackers.igtl import IgtlTracker, SenderClock, parse_igtl_url
+from trusbot.trackers.registration import read_registration
+from trusbot.trackers.twin import TwinTracker, true_tool_points
 from trusbot.twin.robot import VirtualRobot
-from trusbot.twin.tracker import OpticalTracker
+from trusbot.trackers.optical import OpticalTracker
 
 
 def _rigid(seed=0):

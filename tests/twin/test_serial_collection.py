@@ -6,7 +6,7 @@ import pytest
 from trusbot.protocols import DEFAULT_MARKER_MM, needle_protocol, probe_protocol
 from trusbot.twin import (MARKER_MOUNTING_SD_MM, VirtualRobot, run_needle_protocol, run_probe_protocol,
                           simulation_twin, true_marker_mm)
-from trusbot.twin.tracker import OpticalTracker
+from trusbot.trackers.optical import OpticalTracker
 
 
 def test_the_marker_is_mounted_a_few_mm_off_its_nominal_place_per_seed():

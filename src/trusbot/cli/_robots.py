@@ -29,7 +29,7 @@ def open_tracker(url: str, *, robot=None, **options):
         if not isinstance(robot, VirtualRobot):
             raise ConfigError("--tracker twin measures the in-process twin only: use --robot twin, "
                               "or an igtl:// tracker stream (trusbot sim serves one) with an ads:// robot")
-        from ..sim.twin_tracker import TwinTracker
+        from ..trackers.twin import TwinTracker
         return TwinTracker(robot)
     if url.startswith("igtl://"):
         from ..trackers.igtl import IgtlTracker

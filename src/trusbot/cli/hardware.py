@@ -147,7 +147,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 def _open(args: argparse.Namespace):
     """The robot and the tracker of a collect command."""
     from ._robots import open_robot, open_tracker
-    from ..trackers.igtl import DEFAULT_DEVICES, read_registration
+    from ..trackers.igtl import DEFAULT_DEVICES
+    from ..trackers.registration import read_registration
     devices = dict(DEFAULT_DEVICES)
     for item in args.device:
         tool, sep, name = item.partition("=")

@@ -22,7 +22,7 @@ from pyigtl.messages import CRC64, MessageBase, message_type_to_class_constructo
 
 __all__ = ["Status", "StatusMessage", "MessageError", "FramingError", "read_message",
            "pack", "HEADER_SIZE", "MAX_BODY_BYTES", "MESSAGE_GRACE_S", "MIN_BYTES_PER_S",
-           "string_message", "transform_message",
+           "string_message", "transform_message", "reading_is_valid",
            "status_message"]
 
 HEADER_SIZE = 58
@@ -212,8 +212,25 @@ def string_message(device: str, text: str) -> pyigtl.StringMessage:
     return pyigtl.StringMessage(safe, device_name=device)
 
 
-def transform_message(device: str, matrix: np.ndarray) -> pyigtl.TransformMessage:
-    return pyigtl.TransformMessage(np.asarray(matrix, dtype=float), device_name=device)
+def transform_message(device: str, matrix: np.ndarray, *, timestamp: float | None = None,
+                      valid: bool = True) -> pyigtl.TransformMessage:
+    """A TRANSFORM of a 4×4 ``matrix`` (mm), stamped ``timestamp`` (s since 1970) when given.
+
+    ``valid=False`` marks it as PLUS Server marks a tool out of view: header version 2 with the
+    metadata ``<device>TransformStatus = INVALID`` (:func:`reading_is_valid` reads it back).
+    """
+    extra = {} if timestamp is None else {"timestamp": timestamp}
+    message = pyigtl.TransformMessage(np.asarray(matrix, dtype=float), device_name=device, **extra)
+    if not valid:
+        message.header_version = 2
+        message.metadata = {f"{device}TransformStatus": "INVALID"}
+    return message
+
+
+def reading_is_valid(message: MessageBase) -> bool:
+    """False when the message's metadata flags its data invalid (a ``...Status`` other than ``OK``)."""
+    meta = getattr(message, "metadata", {}) or {}
+    return not any(k.endswith("Status") and str(v).upper() != "OK" for k, v in meta.items())
 
 
 def status_message(device: str, code: int, error_name: str = "", text: str = "") -> StatusMessage:

@@ -17,13 +17,12 @@ import time
 from contextlib import nullcontext
 
 import numpy as np
-import pyigtl
 
 from ..errors import ConfigError
-from ..igtl.messages import pack
+from ..igtl.messages import pack, transform_message
 from ..trackers.igtl import DEFAULT_DEVICES
+from ..trackers.twin import true_tool_points
 from .loopback import LoopbackStream
-from .twin_tracker import true_tool_points
 from ..twin.robot import VirtualRobot
 
 __all__ = ["TrackerStream"]
@@ -81,9 +80,5 @@ class TrackerStream(LoopbackStream):
         for role, p in zip(roles, measured):
             T = np.eye(4)
             T[:3, 3] = p
-            m = pyigtl.TransformMessage(T, timestamp=taken, device_name=self.devices[role])
-            if self.hidden.get(role):
-                m.header_version = 2
-                m.metadata = {f"{self.devices[role]}TransformStatus": "INVALID"}
-            out += pack(m)
+            out += pack(transform_message(self.devices[role], T, timestamp=taken, valid=not self.hidden.get(role)))
         return out

@@ -1,6 +1,6 @@
-"""Tracker sources for data collection: an OpenIGTLink stream (as PLUS Server sends it,
-:mod:`trusbot.trackers.igtl`); the twin's tracker in process is
-:class:`trusbot.sim.twin_tracker.TwinTracker`.
+"""Trackers: an OpenIGTLink stream (as PLUS Server sends it, :mod:`.igtl`), the twin's tracker in
+process (:mod:`.twin`) and the optical tracker model it reads through (:mod:`.optical`); a
+tracker's registration file (:mod:`.registration`).
 
 A tracker gives readings of *tools* by role:
 

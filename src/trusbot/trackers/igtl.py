@@ -6,7 +6,7 @@ size and CRC-64 checked), and keeps the readings of the devices it was told
 about: one device name per tool role (``top`` → ``TopStageToTracker`` ...). A
 reading is the translation of the device's transform, in the tracker's frame,
 mapped into the robot's frame by ``base_from_tracker`` (a 4×4 rigid registration
-in mm, :func:`read_registration`).
+in mm, :func:`trusbot.trackers.registration.read_registration`).
 
 A reading is *fresh* when it was *acquired* after :meth:`IgtlTracker.sample` was
 called, not merely read after it: a tracker's frames reach us late (its pipeline, the
@@ -31,15 +31,13 @@ import socket
 import threading
 import time
 from collections import deque
-from pathlib import Path
 
 import numpy as np
 
-from ..errors import ConfigError, DataFileError, TrackerError
-from ..igtl.messages import FramingError, MessageError, read_message
+from ..errors import ConfigError, TrackerError
+from ..igtl.messages import FramingError, MessageError, read_message, reading_is_valid
 
-__all__ = ["IgtlTracker", "DEFAULT_DEVICES", "parse_igtl_url", "read_registration", "SenderClock",
-           "CLOCK_WINDOW_S"]
+__all__ = ["IgtlTracker", "DEFAULT_DEVICES", "parse_igtl_url", "SenderClock", "CLOCK_WINDOW_S"]
 
 #: Device names of the tool roles, PLUS-style (``<Tool>ToTracker``); ``trusbot sim`` sends these.
 DEFAULT_DEVICES = {"top": "TopStageToTracker", "bottom": "BottomStageToTracker",
@@ -106,44 +104,6 @@ def parse_igtl_url(url: str) -> tuple[str, int]:
     if m is None or not 1 <= int(m.group(2)) <= 65535:
         raise ConfigError(f"tracker address {url!r} is not igtl://HOST:PORT (PLUS Server: port 18944)")
     return m.group(1), int(m.group(2))
-
-
-def read_registration(path: str | Path) -> np.ndarray:
-    """A 4×4 rigid ``base_from_tracker`` (mm): four rows of four numbers, or a JSON 4×4 list.
-
-    Raises
-    ------
-    DataFileError
-        Unreadable, not 4×4, non-finite, not rigid (rotation not orthonormal within 1e-6,
-        or a last row other than 0 0 0 1).
-    """
-    from ..io.reading import MAX_JSON_BYTES, parse_json, read_text
-    path = Path(path)
-    text = read_text(path, max_bytes=MAX_JSON_BYTES, what="registration file")
-    try:
-        if text.lstrip().startswith(("[", "{")):
-            data = parse_json(text, path)
-            if isinstance(data, dict):
-                data = data.get("base_from_tracker")
-            T = np.asarray(data, float)
-        else:
-            T = np.asarray([[float(x) for x in re.split(r"[,\s]+", line.strip())]
-                            for line in text.splitlines() if line.strip() and not line.lstrip().startswith("#")])
-    except DataFileError:
-        raise
-    except (ValueError, TypeError):
-        raise DataFileError(path, "the registration must be a 4x4 matrix of numbers (mm)") from None
-    if T.shape != (4, 4):
-        raise DataFileError(path, f"the registration must be 4x4, this one is {'x'.join(map(str, T.shape))}")
-    if not np.all(np.isfinite(T)):
-        raise DataFileError(path, "the registration has non-finite values")
-    if not np.allclose(T[3], [0, 0, 0, 1]):
-        raise DataFileError(path, f"the registration's last row is {T[3].tolist()}, not [0, 0, 0, 1]")
-    err = float(np.max(np.abs(T[:3, :3] @ T[:3, :3].T - np.eye(3))))
-    if err > 1e-6 or np.linalg.det(T[:3, :3]) < 0:
-        raise DataFileError(path, f"the registration is not rigid (R Rᵀ deviates from I by {err:.2e}, "
-                            "or det R < 0)")
-    return T
 
 
 class IgtlTracker:
@@ -218,8 +178,7 @@ class IgtlTracker:
 
     def _point(self, message) -> np.ndarray | None:
         """The tool's position in the robot frame, or None if the message says it is invalid."""
-        meta = getattr(message, "metadata", {}) or {}
-        if any(k.endswith("Status") and str(v).upper() != "OK" for k, v in meta.items()):
+        if not reading_is_valid(message):
             return None
         if message.message_type == "TRANSFORM":
             p = np.asarray(message.matrix, float)[:3, 3]

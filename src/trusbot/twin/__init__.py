@@ -20,7 +20,7 @@ if TYPE_CHECKING:
                               simulation_twin, true_marker_mm)
     from .robot import DriveConfig, HardwareFault, VirtualRobot
     from .scenarios import SCENARIOS, Scenario, StageEffects, get_scenario
-    from .tracker import OpticalTracker
+    from ..trackers.optical import OpticalTracker
     from .truth import SERIAL_NEEDLE_TRUTH, SERIAL_PROBE_TRUTH, twin_truth
 
 __all__ = [
@@ -44,6 +44,6 @@ __getattr__, __dir__ = lazy_names(__name__, {
                      "MARKER_MOUNTING_SD_MM"), ".experiments"),
     **dict.fromkeys(("DriveConfig", "HardwareFault", "VirtualRobot"), ".robot"),
     **dict.fromkeys(("SCENARIOS", "Scenario", "StageEffects", "get_scenario"), ".scenarios"),
-    "OpticalTracker": ".tracker",
+    "OpticalTracker": "..trackers.optical",
     **dict.fromkeys(("twin_truth", "SERIAL_PROBE_TRUTH", "SERIAL_NEEDLE_TRUTH"), ".truth"),
 })

@@ -21,7 +21,7 @@ from ..randomness import RNGLike, seed_from
 from ..safety import insert_holding, needle_inserted, retracted
 from .robot import VirtualRobot
 from .scenarios import Scenario
-from .tracker import OpticalTracker
+from ..trackers.optical import OpticalTracker
 
 __all__ = ["run_stage_protocol", "run_assembly_protocol", "SIMULATIONS", "TwinSeeds", "seeds_for",
            "simulation_twin", "run_probe_protocol", "run_needle_protocol", "MARKER_MOUNTING_SD_MM",

@@ -2,7 +2,7 @@
 
 It is commanded in joint values (what a controller sends), moves by its true
 model (the truth's errors plus the scenario's unmodeled effects), and is measured
-by an :class:`~trusbot.twin.tracker.OpticalTracker`. It implements
+by an :class:`~trusbot.trackers.optical.OpticalTracker`. It implements
 :class:`trusbot.driver.RobotDriver`, so a hardware driver can take its place.
 
 Time is the twin's own (:mod:`trusbot.twin.clock`): a manual clock that tests and
@@ -48,7 +48,7 @@ from ..randomness import RNGLike, seed_from
 from ..safety import check_move
 from .clock import Clock, SimulatedClock
 from .scenarios import Scenario, get_scenario
-from .tracker import OpticalTracker
+from ..trackers.optical import OpticalTracker
 from .truth import twin_truth
 
 __all__ = ["DriveConfig", "VirtualRobot", "HardwareFault"]

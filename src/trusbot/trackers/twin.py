@@ -1,18 +1,44 @@
 """The twin's tracker in process, as a :class:`~trusbot.trackers.Tracker`: readings of the
-twin's true marker positions (``--tracker twin``)."""
+twin's true marker positions (``--tracker twin``).
+
+The twin (:class:`~trusbot.twin.robot.VirtualRobot`) is seen through :class:`MarkedRobot`,
+what a simulated robot must tell of its markers' true places and its tracker.
+"""
 
 from __future__ import annotations
+
+from typing import Protocol
 
 import numpy as np
 
 from ..errors import ConfigError, TrackerError
 from ..kinematics.assembly import needle_axis
-from ..twin.robot import VirtualRobot
+from ..params import RobotGeometry
+from .optical import OpticalTracker
 
-__all__ = ["TwinTracker", "true_tool_points"]
+__all__ = ["MarkedRobot", "TwinTracker", "true_tool_points"]
 
 
-def true_tool_points(robot: VirtualRobot) -> dict[str, np.ndarray]:
+class MarkedRobot(Protocol):
+    """A simulated robot whose markers' true places are known (the twin)."""
+
+    tracker: OpticalTracker
+
+    @property
+    def geometry(self) -> RobotGeometry:
+        """The designed robot."""
+        ...
+
+    def true_end_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """The true T1 and T2, base frame, mm (3,) each."""
+        ...
+
+    def true_stage_point(self, stage: str) -> np.ndarray:
+        """The true end point of stage ``stage`` in its frame, mm (2,)."""
+        ...
+
+
+def true_tool_points(robot: MarkedRobot) -> dict[str, np.ndarray]:
     """Where the four tool markers really are (see :mod:`trusbot.trackers`), mm (3,) each."""
     t1, t2 = robot.true_end_points()
     tip = t2 + needle_axis(t1, t2) * robot.geometry.needle.tip_distance_mm
@@ -21,13 +47,13 @@ def true_tool_points(robot: VirtualRobot) -> dict[str, np.ndarray]:
 
 
 class TwinTracker:
-    """Readings of the twin's markers by its :class:`~trusbot.twin.tracker.OpticalTracker`.
+    """Readings of the twin's markers by its :class:`~trusbot.trackers.optical.OpticalTracker`.
 
     Each sample is an independent reading (the tracker's noise), expressed in the
     tool's frame through the tracker's known registration.
     """
 
-    def __init__(self, robot: VirtualRobot) -> None:
+    def __init__(self, robot: MarkedRobot) -> None:
         self.robot = robot
         self.hidden: set[str] = set()
 
