@@ -15,7 +15,7 @@ import trusbot
 #: its own) may import units of its own layer or of lower ones.
 LAYERS = (
     ("errors", "paper", "_lazy", "randomness", "progress"),
-    ("params", "driver", "__init__", "tolerances"),
+    ("params", "driver", "drivers.robot_driver", "__init__", "tolerances"),
     ("kinematics", "io"),
     ("planning", "planning_batch", "workspace", "safety", "protocols", "viz", "imaging"),
     ("insertion", "protocol_run", "closed_loop", "calibration", "uncertainty", "igtl", "drivers", "trackers",

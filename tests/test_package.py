@@ -60,3 +60,12 @@ def test_the_version_is_written_once():
     import importlib.metadata
     assert importlib.metadata.version("trusbot") == trusbot.__version__
     assert importlib.metadata.metadata("trusbot")["License-Expression"] == "MIT"
+
+
+def test_trusbot_driver_is_a_deprecated_alias_of_drivers_robot_driver():
+    from trusbot.drivers import robot_driver
+    sys.modules.pop("trusbot.driver", None)
+    with pytest.warns(DeprecationWarning, match="trusbot.drivers.robot_driver"):
+        alias = importlib.import_module("trusbot.driver")
+    assert alias.__all__ == robot_driver.__all__
+    assert all(getattr(alias, name) is getattr(robot_driver, name) for name in robot_driver.__all__)

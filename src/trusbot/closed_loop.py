@@ -40,7 +40,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from .driver import RobotDriver
+from .drivers.robot_driver import RobotDriver
 from .errors import ConfigError
 from .imaging.detect import NeedleDetection, detect_cross_section, detect_needle
 from .imaging.planes import SAGITTAL, TRANSVERSE, ImagePlane, base_from_image, image_to_base

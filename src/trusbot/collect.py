@@ -1,7 +1,7 @@
 """Calibration data collection on a robot: drive a protocol, record tracker measurements.
 
 :func:`collect_stage` and :func:`collect_assembly` run a protocol on any
-:class:`~trusbot.driver.RobotDriver` measured by any :class:`~trusbot.trackers.Tracker`,
+:class:`~trusbot.drivers.robot_driver.RobotDriver` measured by any :class:`~trusbot.trackers.Tracker`,
 and write the CSV that ``calibrate`` (and ``verify``) read. Per pose: move (with the
 protocol's unidirectional approach), settle, take N tracker samples, average them;
 a pose whose reading is missing (tool out of view) or whose samples scatter beyond
@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .driver import RobotDriver
+from .drivers.robot_driver import RobotDriver
 from .errors import ConfigError, DataFileError, TrackerError, TrusbotError
 from .io.atomic import write_text_atomic
 from .io.measurements import ASSEMBLY_COLUMNS, STAGE_COLUMNS, measurement_tags

@@ -2,7 +2,7 @@
 
 :func:`trusbot.safety.insertion_steps` says which moves (retract the needle, align probe and
 positioner with it out, insert); :func:`execute_insertion` makes them on a
-:class:`~trusbot.driver.RobotDriver`, the insert holding the joints where the alignment left
+:class:`~trusbot.drivers.robot_driver.RobotDriver`, the insert holding the joints where the alignment left
 them. The demo uses it, and so can a script driving the real robot. :func:`retract_needle` is
 the one needle retraction every protocol, experiment and report commands.
 """
@@ -13,7 +13,7 @@ from typing import Callable
 
 import numpy as np
 
-from .driver import RobotDriver
+from .drivers.robot_driver import RobotDriver
 from .errors import HardwareFault
 from .safety import insert_holding, insertion_steps, needle_inserted, retracted
 
@@ -42,7 +42,7 @@ def retract_needle(driver: RobotDriver) -> float:
     HardwareFault
         The driver reported arrival but the needle reads inserted (names the reading, mm).
     InterlockError, EmergencyStopError, DriverError
-        As the driver's :meth:`~trusbot.driver.RobotDriver.move_joints`.
+        As the driver's :meth:`~trusbot.drivers.robot_driver.RobotDriver.move_joints`.
     """
     seconds = driver.move_joints(retracted(driver.read_joints()))
     q = driver.read_joints()
@@ -77,7 +77,7 @@ def execute_insertion(driver: RobotDriver, target: np.ndarray, *,
     Raises
     ------
     JointLimitError, InterlockError, HardwareFault, EmergencyStopError
-        As the driver's :meth:`~trusbot.driver.RobotDriver.move_joints`.
+        As the driver's :meth:`~trusbot.drivers.robot_driver.RobotDriver.move_joints`.
     """
     seconds: dict[str, float] = {}
     for name, q in insertion_steps(driver.read_joints(), target):

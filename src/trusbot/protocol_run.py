@@ -1,7 +1,7 @@
 """Running a measurement protocol on any robot driver: the one ready step and the one way to a pose.
 
 :mod:`trusbot.protocols` says which poses an experiment visits; this module moves a
-:class:`~trusbot.driver.RobotDriver` to them. The twin's experiments
+:class:`~trusbot.drivers.robot_driver.RobotDriver` to them. The twin's experiments
 (:mod:`trusbot.twin.experiments`) and the collection on a real robot (:mod:`trusbot.collect`)
 both call it, each measuring with its own tracker at the poses it yields: the twin is a driver
 and a tracker like any other.
@@ -17,7 +17,7 @@ from typing import Iterator
 
 import numpy as np
 
-from .driver import RobotDriver
+from .drivers.robot_driver import RobotDriver
 from .errors import ConfigError
 from .insertion import retract_needle
 from .kinematics.stage_ik import stage_ik

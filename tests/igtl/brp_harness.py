@@ -1,6 +1,6 @@
 """A BRP controller over the twin on its manual clock, watched for the safety invariants.
 
-The controller sees only :class:`Watched`, a :class:`~trusbot.driver.RobotDriver`
+The controller sees only :class:`Watched`, a :class:`~trusbot.drivers.robot_driver.RobotDriver`
 that is not the twin (no ``advance``, no twin attribute), so a test through it also
 shows that BRP depends on the driver interface alone.
 """

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from trusbot import Calibration, EmergencyStopError, InterlockError, JointLimitError
-from trusbot.driver import RobotDriver
+from trusbot.drivers.robot_driver import RobotDriver
 from trusbot.kinematics import stage_end_points, stage_fk, needle_point
 from trusbot.twin import (DriveConfig, HardwareFault, OpticalTracker, VirtualRobot,
                           assembly_protocol, run_assembly_protocol, run_stage_protocol,

@@ -99,7 +99,7 @@ Layers, from the bottom; a module imports only from its own layer or lower ones
 (`tests/test_layers.py` reads every import and fails on an upward one):
 
 1. `errors`, `paper`, `_lazy`, `randomness`, `progress`
-2. `params`, `tolerances`, `driver` (the interface every robot implements)
+2. `params`, `tolerances`, `drivers/robot_driver.py` (the interface every robot implements)
 3. `kinematics/`, `io/`
 4. `planning`, `planning_batch`, `workspace`, `safety`, `protocols`, `viz/`
 5. `insertion`, `protocol_run`, `calibration/`, `uncertainty`, `igtl/`, `drivers/`, `trackers/`

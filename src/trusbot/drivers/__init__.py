@@ -1,4 +1,5 @@
-"""Robot drivers: the TwinCAT ADS driver and the PLC interface it speaks.
+"""Robot drivers: the interface every robot implements (:mod:`.robot_driver`), the TwinCAT ADS
+driver and the PLC interface it speaks.
 
 :mod:`trusbot.drivers.ads` needs the ``hardware`` extra (pyads) and is imported on use.
 """

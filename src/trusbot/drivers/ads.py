@@ -11,7 +11,7 @@ this driver is trusbot's side of it. What it guarantees (DESIGN.md §9):
   axis homed, the needle out). A stop on the PLC's side (the panel), a STOP from a
   second ADS client (an HMI), a command that ended neither done nor in error, ``bDone``
   with the encoders elsewhere, no acknowledgement, or no end within trusbot's own bound
-  (:class:`~trusbot.driver.MotionBounds`: the move's length at the axes' speeds, never
+  (:class:`~trusbot.drivers.robot_driver.MotionBounds`: the move's length at the axes' speeds, never
   ``fExpectedDurationS``) each raise an error that names the cause;
 - **readings are checked before they are believed**: every status read goes through
   :func:`trusbot.safety.check_reading` (NaN, inf, beyond the limits), an axis that should
@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from ..driver import MotionBounds
+from .robot_driver import MotionBounds
 from ..errors import (ConfigError, DriverError, DriverLinkError, DriverTimeoutError,
                       EmergencyStopError, HardwareFault, InterlockError, MoveNotArrivedError,
                       PlcUnreachableError, ReadingFault, TrusbotError)
@@ -258,7 +258,7 @@ def _quiet_adslib(quiet: bool) -> None:
 
 
 class AdsRobot:
-    """A :class:`~trusbot.driver.RobotDriver` for the robot's TwinCAT PLC over ADS.
+    """A :class:`~trusbot.drivers.robot_driver.RobotDriver` for the robot's TwinCAT PLC over ADS.
 
     Parameters
     ----------
@@ -834,7 +834,7 @@ class AdsRobot:
         return s
 
     def home(self, *, wait: bool = True) -> None:
-        """Home all axes (the PLC retracts the needle first); see :class:`~trusbot.driver.RobotDriver`."""
+        """Home all axes (the PLC retracts the needle first); see :class:`~trusbot.drivers.robot_driver.RobotDriver`."""
         s = self._check_ready("homing")
         watch = _Watch(0, Command.HOME, s.joints.copy(), None, self.bounds.homing_s(self._geometry), 0.0,
                        still_before=not s.moving and self._watch is None)

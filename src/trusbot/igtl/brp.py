@@ -53,7 +53,7 @@ Rules
   present RETRACT_NEEDLE is refused (18): send EMERGENCY, then RETRACT_NEEDLE.
 - **Arrival is measured, never assumed.** A step (retract, align, insert) is done only
   when the robot no longer moves, the driver confirms the move ended
-  (:meth:`~trusbot.driver.RobotDriver.wait` with no time left) and every encoder reads
+  (:meth:`~trusbot.drivers.robot_driver.RobotDriver.wait` with no time left) and every encoder reads
   its command within :data:`ARRIVAL_COUNTS` counts of its own resolution; only then
   does the next step start. MOVE_TO_TARGET says 1 only when, besides, the tip by
   forward kinematics of the encoders lies within the plan's tolerance of the target
@@ -84,7 +84,7 @@ Rules
 - **Log.** Phases, targets, moves and session changes are logged at INFO and every
   refusal at WARNING (logger ``trusbot.igtl``), so a session can be reconstructed.
 
-The controller depends on :class:`trusbot.driver.RobotDriver` only.
+The controller depends on :class:`trusbot.drivers.robot_driver.RobotDriver` only.
 """
 
 from __future__ import annotations
@@ -96,7 +96,7 @@ from enum import Enum
 
 import numpy as np
 
-from ..driver import MotionBounds, RobotDriver
+from ..drivers.robot_driver import MotionBounds, RobotDriver
 from ..errors import DriverError, HardwareFault, ReadingFault, TrusbotError, UnreachableError
 from ..kinematics.robot import robot_fk
 from ..params import Calibration, RobotGeometry
@@ -124,7 +124,7 @@ STALL_S = 0.5
 FROZEN_S = 1.0
 #: Longest duration a driver may announce for one step, s; beyond it (or NaN, or < 0) the
 #: number is not believed: a fault. (The step's time bound is trusbot's own,
-#: :class:`~trusbot.driver.MotionBounds`, never the announced duration.)
+#: :class:`~trusbot.drivers.robot_driver.MotionBounds`, never the announced duration.)
 MAX_STEP_S = 600.0
 #: Resolution assumed for a driver that does not say its own (rad, mm): exact reading only.
 _NO_RESOLUTION = np.full(8, 1e-9)

@@ -3,7 +3,7 @@
 It is commanded in joint values (what a controller sends), moves by its true
 model (the truth's errors plus the scenario's unmodeled effects), and is measured
 by an :class:`~trusbot.trackers.optical.OpticalTracker`. It implements
-:class:`trusbot.driver.RobotDriver`, so a hardware driver can take its place.
+:class:`trusbot.drivers.robot_driver.RobotDriver`, so a hardware driver can take its place.
 
 Time is the twin's own (:mod:`trusbot.twin.clock`): a manual clock that tests and
 experiments advance, or the wall clock × a speed for ``serve``.
@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..driver import AXIS_SPEEDS
+from ..drivers.robot_driver import AXIS_SPEEDS
 from ..errors import (ConfigError, DriverError, DriverTimeoutError, EmergencyStopError, HardwareFault,
                       InterlockError, MoveNotArrivedError, TrusbotError)
 from ..kinematics.assembly import needle_axis
