@@ -21,10 +21,9 @@ if TYPE_CHECKING:
     from .informative import (PAPER_TABLE1, InformativeValues, collinearity_index, groups_by_magnitude,
                               informative_values)
     from .least_squares import LSFit, fit_lm, fit_map
-    from .methods import METHODS
     from .pso import PSOOptions, PSOResult, pso
     from .registration import Registration, RegistrationError, register, rigid_fit
-    from .result import CalibrationResult
+    from .result import METHODS, CalibrationResult
     from .serial import SerialCalibrationResult, calibrate_needle, calibrate_probe
     from .serial_identifiability import Identifiability, needle_identifiability, probe_identifiability
     from .two_step import TwoStepResult, calibrate_two_step, calibration_from_results, with_result
@@ -48,7 +47,6 @@ __all__ = [
 ]
 
 __getattr__, __dir__ = lazy_names(__name__, {
-    "METHODS": ".methods",
     **dict.fromkeys(("CalibrationOptions", "calibrate_stage", "calibrate_assembly", "stage_bounds",
                      "assembly_bounds"), ".calibrate"),
     **dict.fromkeys(("PoseDesign", "PoseEvaluation", "candidate_joints", "design_criterion", "design_poses",
@@ -62,7 +60,7 @@ __getattr__, __dir__ = lazy_names(__name__, {
                      "collinearity_index", "PAPER_TABLE1"), ".informative"),
     **dict.fromkeys(("ManufacturingTolerances", "PHYSICAL_LENGTH_LIMIT_MM"), "..tolerances"),
     **dict.fromkeys(("PSOOptions", "PSOResult", "pso"), ".pso"),
-    "CalibrationResult": ".result",
+    **dict.fromkeys(("METHODS", "CalibrationResult"), ".result"),
     **dict.fromkeys(("SerialCalibrationResult", "calibrate_probe", "calibrate_needle"), ".serial"),
     **dict.fromkeys(("Identifiability", "probe_identifiability", "needle_identifiability"),
                     ".serial_identifiability"),

@@ -29,12 +29,11 @@ from .identifiability import covariance_report, observability
 from .infopso import InfoPSOOptions, infopso
 from .informative import groups_by_magnitude, informative_values
 from .least_squares import fit_lm, fit_map
-from .methods import METHODS
 from ..tolerances import PHYSICAL_LENGTH_LIMIT_MM, ManufacturingTolerances
 from .pso import PSOOptions, pso
-from .result import CalibrationResult
+from .result import METHODS, CalibrationResult
 
-__all__ = ["METHODS", "MODELS", "CalibrationOptions", "calibrate_stage", "calibrate_assembly",
+__all__ = ["MODELS", "CalibrationOptions", "calibrate_stage", "calibrate_assembly",
            "stage_bounds", "assembly_bounds"]
 
 

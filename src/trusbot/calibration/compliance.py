@@ -1,6 +1,6 @@
 """The load's compliance identified with the kinematic errors, model choice, lack of fit.
 
-Three ideas of issue 23 that belong together (DESIGN.md §11):
+Three ideas that belong together (DESIGN.md §11):
 
 - :class:`StageComplianceFitness`: the residuals of the deflected stage model
   (:func:`~trusbot.kinematics.compliance.deflected_stage_fk`, eq. 3 plus the drives'

@@ -1,4 +1,8 @@
-"""The result of a calibration, whatever the method."""
+"""The result of a calibration, whatever the method, and the methods by name.
+
+A light module (no solver is imported): the CLI's choices come from :data:`METHODS` and
+:data:`SERIAL_METHODS`.
+"""
 
 from __future__ import annotations
 
@@ -16,7 +20,15 @@ if TYPE_CHECKING:
     from ..kinematics.compliance import StageCompliance
     from .compliance import CrossValidation, LackOfFit
 
-__all__ = ["CalibrationResult"]
+__all__ = ["CalibrationResult", "METHODS", "SERIAL_METHODS"]
+
+#: The paper's InfoPSO and traditional PSO, Levenberg–Marquardt, and MAP with the
+#: manufacturing-tolerance prior: the stage and assembly calibrations' ``method``.
+METHODS: tuple[str, ...] = ("infopso", "pso", "lm", "map")
+
+#: The methods of the serial parts (probe manipulator, needle driver): least squares of the
+#: identifiable parameters, and MAP with the tolerance priors (:mod:`.serial`).
+SERIAL_METHODS: tuple[str, ...] = ("lm", "map")
 
 
 @dataclass(frozen=True)

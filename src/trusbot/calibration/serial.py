@@ -40,8 +40,7 @@ from .fitness import average_error_mm
 from .identifiability import covariance_report
 from .jackknife import leave_one_group_out_std, positioner_pose_groups
 from .least_squares import LSFit, fit_lm, fit_map
-from .methods import SERIAL_METHODS
-from .result import CalibrationResult
+from .result import SERIAL_METHODS, CalibrationResult
 from .serial_fitness import MARKER_NAMES, GuideNeedleFitness, NeedleFitness, ProbeFitness, guide_pose_groups
 from .serial_identifiability import Identifiability, identifiability, probe_scale
 

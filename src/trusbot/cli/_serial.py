@@ -49,7 +49,7 @@ def add_simulate_serial(kinds: argparse._SubParsersAction, twin_options) -> None
 
 def add_calibrate_serial(kinds: argparse._SubParsersAction) -> None:
     """``calibrate probe`` and ``calibrate needle``."""
-    from ..calibration.methods import SERIAL_METHODS
+    from ..calibration.result import SERIAL_METHODS
     s = add_command(kinds, "probe", _cmd_calibrate_probe, logs=True,
                     help="the probe manipulator's nine errors from marker readings (simulate probe)")
     input_file(s, "csv", metavar="CSV", help="probe measurements")

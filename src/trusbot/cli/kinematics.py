@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-from typing import Literal
 
 from ..errors import TrusbotError
 from ..io.table import Column
@@ -157,75 +156,73 @@ def _cmd_ik(args: argparse.Namespace) -> int:
 
 
 def _cmd_plan(args: argparse.Namespace) -> int:
-    import numpy as np
+    from ..twin.robot import DriveConfig
+    from ..uncertainty.plan_request import calibration_parts, plan_document, plan_request
 
     robot = geometry(args)
     loaded = load_params(args.params, robot, args)
-    # the needle driver always; the probe manipulator when the target is picked in its image planes
-    needed = ["stages.top", "stages.bottom", "assembly", "needle"]
-    if args.sagittal is not None or args.transverse is not None:
-        needed.append("probe")
-    used = calibration_used(loaded, needed, "plan")
-    if sum(x is not None for x in (args.target, args.sagittal, args.transverse, args.image)) != 1:
-        raise TrusbotError("plan needs exactly one of --target X Y Z, --sagittal U V, "
-                           "--transverse A B, --image X Y Z")
-    from ..twin.robot import DriveConfig
-    from ..uncertainty import ImageTarget, plan_with_budget
-    kwargs = dict(entry=args.entry, direction=args.direction, geometry=robot, calibration=loaded.calibration,
-                  joint_resolution=DriveConfig().resolution())
-    registration = None
-    if args.registration is not None:
-        from ..calibration.registration_file import read_registration
-        registration = read_registration(args.registration)
-    if args.image is not None:
-        if registration is None:
-            raise TrusbotError("--image needs --registration REG.json (from 'trusbot register')")
-        planned = plan_with_budget(image_mm=np.asarray(args.image, float), registration=registration, **kwargs)
-    elif args.target is not None:
-        planned = plan_with_budget(np.asarray(args.target, float), **kwargs)
-    else:
-        plane: Literal["sagittal", "transverse"] = "sagittal" if args.sagittal else "transverse"
-        point = args.sagittal if args.sagittal else args.transverse
-        planned = plan_with_budget(image_target=ImageTarget(
-            plane, np.asarray(point, float), math.radians(args.probe_rotation_deg),
-            float(args.probe_translation_mm)), **kwargs)
-    result = planned.plan
-    doc = result.to_dict()
-    doc["calibration"] = used
+    in_plane = args.sagittal is not None or args.transverse is not None
+    used = calibration_used(loaded, calibration_parts(in_image_plane=in_plane), "plan")
+    _check_one_target(args)
+    planned = plan_request(
+        target_mm=args.target, image_mm=args.image, sagittal_mm=args.sagittal, transverse_mm=args.transverse,
+        probe_rotation_rad=math.radians(args.probe_rotation_deg), probe_translation_mm=float(args.probe_translation_mm),
+        registration=_registration(args.registration), geometry=robot, calibration=loaded.calibration,
+        joint_resolution=DriveConfig().resolution(), entry=args.entry, direction=args.direction)
     if args.figure is not None:
         from ..viz import PlannedInsertion, insertion_figure, save_figure
-        save_figure(insertion_figure(PlannedInsertion.from_plan(result), robot,
+        save_figure(insertion_figure(PlannedInsertion.from_plan(planned.plan), robot,
                                      loaded.calibration if args.params else None), args.figure)
-    doc.update(planned.budget.to_dict())
-    if planned.reason is not None:
-        doc["tip_error_reason"] = planned.reason
+    doc = plan_document(planned, calibration=used)
     if args.json:
         print_json(doc)
     else:
-        print(f"target            {_xyz(doc['target_mm'])} mm")
-        print(f"insertion point   {_xyz(doc['insertion_point_mm'])} mm "
-              f"(z = {robot.insertion_plane_z_mm:g})")
-        print(f"tilt              {doc['tilt_deg']:.3f} deg   depth {doc['depth_mm']:.3f} mm")
-        print(f"calibration       {loaded.source.describe()}")
-        for note in result.notes:
-            print(f"note              {note}")
-        for name, value in doc["joints"].items():
-            # the name without its unit suffix: the unit printed is the value's
-            if name.endswith("_rad"):
-                shown = f"{name.removesuffix('_rad'):20s}{math.degrees(value):10.4f} deg"
-            else:
-                shown = f"{name.removesuffix('_mm'):20s}{value:10.4f} mm"
-            print(f"  {shown}")
-        parts = ", ".join(f"{k} {v:.3f}" for k, v in doc["contributions_mm"].items())
-        pct = f"{100 * doc['confidence']:g} %"
-        print(f"tip error ({pct})  {doc['tip_error_mm']:.3f} mm (largest semi-axis of the {pct} "
-              f"ellipsoid; {parts} mm alone)")
-        print("  includes: " + ", ".join(f"{k} ({v})" for k, v in doc["sources"].items()))
-        if planned.reason is not None:
-            print(f"  why: {planned.reason}")
-        for note in doc["assumptions"]:
-            print(f"  assumed: {note}")
+        _print_plan(doc, planned, robot, loaded.source.describe())
     return EXIT_OK
+
+
+def _check_one_target(args: argparse.Namespace) -> None:
+    """Refuse, naming the flags, anything but one target (``--image`` with its registration)."""
+    if sum(x is not None for x in (args.target, args.sagittal, args.transverse, args.image)) != 1:
+        raise TrusbotError("plan needs exactly one of --target X Y Z, --sagittal U V, "
+                           "--transverse A B, --image X Y Z")
+    if args.image is not None and args.registration is None:
+        raise TrusbotError("--image needs --registration REG.json (from 'trusbot register')")
+
+
+def _registration(path: str | None):
+    """The registration file at ``path`` (``trusbot register``), or None."""
+    if path is None:
+        return None
+    from ..calibration.registration_file import read_registration
+    return read_registration(path)
+
+
+def _print_plan(doc: dict, planned, robot, calibration: str) -> None:
+    """The plan as a table on stdout: target, insertion point, joints, tip error and its sources."""
+    print(f"target            {_xyz(doc['target_mm'])} mm")
+    print(f"insertion point   {_xyz(doc['insertion_point_mm'])} mm "
+          f"(z = {robot.insertion_plane_z_mm:g})")
+    print(f"tilt              {doc['tilt_deg']:.3f} deg   depth {doc['depth_mm']:.3f} mm")
+    print(f"calibration       {calibration}")
+    for note in planned.plan.notes:
+        print(f"note              {note}")
+    for name, value in doc["joints"].items():
+        # the name without its unit suffix: the unit printed is the value's
+        if name.endswith("_rad"):
+            shown = f"{name.removesuffix('_rad'):20s}{math.degrees(value):10.4f} deg"
+        else:
+            shown = f"{name.removesuffix('_mm'):20s}{value:10.4f} mm"
+        print(f"  {shown}")
+    parts = ", ".join(f"{k} {v:.3f}" for k, v in doc["contributions_mm"].items())
+    pct = f"{100 * doc['confidence']:g} %"
+    print(f"tip error ({pct})  {doc['tip_error_mm']:.3f} mm (largest semi-axis of the {pct} "
+          f"ellipsoid; {parts} mm alone)")
+    print("  includes: " + ", ".join(f"{k} ({v})" for k, v in doc["sources"].items()))
+    if planned.reason is not None:
+        print(f"  why: {planned.reason}")
+    for note in doc["assumptions"]:
+        print(f"  assumed: {note}")
 
 
 def _xyz(p) -> str:
