@@ -22,7 +22,7 @@ from pyigtl.messages import CRC64, MessageBase, message_type_to_class_constructo
 
 __all__ = ["Status", "StatusMessage", "MessageError", "FramingError", "read_message",
            "pack", "HEADER_SIZE", "MAX_BODY_BYTES", "MESSAGE_GRACE_S", "MIN_BYTES_PER_S",
-           "string_message", "transform_message", "reading_is_valid",
+           "string_message", "transform_message", "image_message", "reading_is_valid",
            "status_message"]
 
 HEADER_SIZE = 58
@@ -225,6 +225,13 @@ def transform_message(device: str, matrix: np.ndarray, *, timestamp: float | Non
         message.header_version = 2
         message.metadata = {f"{device}TransformStatus": "INVALID"}
     return message
+
+
+def image_message(device: str, frame: np.ndarray, ijk_to_world: np.ndarray) -> pyigtl.ImageMessage:
+    """An IMAGE of one slice: ``frame`` (rows, cols) uint8, i along its columns and j along its
+    rows, with its 4×4 ijk-to-world matrix (mm per pixel in its columns; world RAS)."""
+    return pyigtl.ImageMessage(np.asarray(frame)[None, :, :], ijk_to_world_matrix=np.asarray(ijk_to_world, float),
+                               world_coordinate_system="ras", device_name=device)
 
 
 def reading_is_valid(message: MessageBase) -> bool:

@@ -14,12 +14,12 @@ needle straight from the guide to the true tip (the sim has no tissue; the bent 
 from __future__ import annotations
 
 from contextlib import nullcontext
+from typing import TYPE_CHECKING
 
 import numpy as np
-import pyigtl
 
 from ..errors import ConfigError
-from ..igtl.messages import pack
+from ..igtl.messages import image_message, pack
 from ..imaging.bmode import BModeParameters
 from ..imaging.planes import SAGITTAL, TRANSVERSE, ImagePlane, probe_from_image
 from ..imaging.render import render_frame
@@ -27,6 +27,9 @@ from ..kinematics.needle import needle_tip
 from ..randomness import RNGLike, as_generator
 from ..twin.robot import VirtualRobot
 from .loopback import LoopbackStream
+
+if TYPE_CHECKING:
+    import pyigtl
 
 __all__ = ["ImageStream", "image_messages", "DEVICES"]
 
@@ -52,8 +55,7 @@ def image_messages(robot: VirtualRobot, planes: tuple[ImagePlane, ...] = (SAGITT
                              errors=robot.true_calibration.probe, params=params,
                              rng=gen)
         ijk = probe_from_image(plane, robot.geometry.probe) @ np.diag([plane.pixel_mm, plane.pixel_mm, 1.0, 1.0])
-        out.append(pyigtl.ImageMessage(frame[None, :, :], ijk_to_world_matrix=ijk, world_coordinate_system="ras",
-                                       device_name=DEVICES[plane.name]))
+        out.append(image_message(DEVICES[plane.name], frame, ijk))
     return out
 
 
