@@ -27,15 +27,17 @@ from collections.abc import Iterator
 import pytest
 from numpydoc.docscrape import NumpyDocString
 
-PACKAGES = ("trusbot.kinematics", "trusbot.drivers", "trusbot.uncertainty", "trusbot.planning", "trusbot.calibration",
-            "trusbot.planning_batch", "trusbot.driver")
+#: ``trusbot.driver`` is a deprecated alias of ``trusbot.drivers.robot_driver`` (it warns on import):
+#: the interface is checked where it lives.
+PACKAGES = ("trusbot.kinematics", "trusbot.drivers", "trusbot.uncertainty", "trusbot.calibration",
+            "trusbot.planning", "trusbot.planning_batch")
 
 
 def _modules(roots=PACKAGES) -> Iterator[types.ModuleType]:
     for root in roots:
         try:
             package = importlib.import_module(root)
-        except ModuleNotFoundError as exc:  # a module that a split removed (trusbot.driver)
+        except ModuleNotFoundError as exc:  # a module that a split removed (planning_batch, say)
             if exc.name != root:
                 raise
             continue
@@ -224,6 +226,7 @@ def test_the_public_api_is_found():
     assert "trusbot.kinematics.stage_fk.stage_fk" in names
     assert "trusbot.kinematics.stage_ik.StageIK.reason" in names  # a property
     assert "trusbot.drivers.ads.AdsRobot" in names  # a class with its own __init__
+    assert "trusbot.drivers.robot_driver.RobotDriver.move_joints" in names  # the interface
     assert "trusbot.calibration.stage_fitness_kernel.compiled_kernel" in names  # behind lru_cache
     assert any(e.kind == "class" for e in CALLABLES)
     assert any(e.kind == "property" for e in CALLABLES)

@@ -11,7 +11,7 @@ this driver is trusbot's side of it. What it guarantees (DESIGN.md §9):
   axis homed, the needle out). A stop on the PLC's side (the panel), a STOP from a
   second ADS client (an HMI), a command that ended neither done nor in error, ``bDone``
   with the encoders elsewhere, no acknowledgement, or no end within trusbot's own bound
-  (:class:`~trusbot.driver.MotionBounds`: the move's length at the axes' speeds, never
+  (:class:`~trusbot.drivers.robot_driver.MotionBounds`: the move's length at the axes' speeds, never
   ``fExpectedDurationS``) each raise an error that names the cause;
 - **readings are checked before they are believed**: every status read goes through
   :func:`trusbot.safety.check_reading` (NaN, inf, beyond the limits), an axis that should
@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from ..driver import MotionBounds
+from .robot_driver import MotionBounds
 from ..errors import (ConfigError, DriverError, DriverLinkError, DriverTimeoutError,
                       EmergencyStopError, HardwareFault, InterlockError, MoveNotArrivedError,
                       PlcUnreachableError, ReadingFault, TrusbotError)
@@ -293,7 +293,7 @@ def _quiet_adslib(quiet: bool) -> None:
 
 
 class AdsRobot:
-    """A :class:`~trusbot.driver.RobotDriver` for the robot's TwinCAT PLC over ADS.
+    """A :class:`~trusbot.drivers.robot_driver.RobotDriver` for the robot's TwinCAT PLC over ADS.
 
     Parameters
     ----------
@@ -901,7 +901,7 @@ class AdsRobot:
         return s
 
     def home(self, *, wait: bool = True) -> None:
-        """Home all axes (the PLC retracts the needle first); see :class:`~trusbot.driver.RobotDriver`.
+        """Home all axes (the PLC retracts the needle first); see :class:`~trusbot.drivers.robot_driver.RobotDriver`.
 
         Parameters
         ----------
@@ -921,7 +921,7 @@ class AdsRobot:
             raise HardwareFault("homing ended but the PLC does not report every axis homed")
 
     def move_joints(self, target: np.ndarray, *, wait: bool = True) -> float:
-        """Send a MOVE to ``target``; see :meth:`trusbot.driver.RobotDriver.move_joints`.
+        """Send a MOVE to ``target``; see :meth:`trusbot.drivers.robot_driver.RobotDriver.move_joints`.
 
         Before homing only a needle retraction is allowed (the other seven joints within
         1e-12 of where they are, the insertion not deeper than now).
@@ -992,7 +992,7 @@ class AdsRobot:
             return self._watch is not None or s.moving
 
     def wait(self, timeout_s: float | None = None) -> None:
-        """Block until the watched command ends; see :meth:`trusbot.driver.RobotDriver.wait`.
+        """Block until the watched command ends; see :meth:`trusbot.drivers.robot_driver.RobotDriver.wait`.
 
         Parameters
         ----------
