@@ -62,7 +62,8 @@ class Plan:
     tilt_rad : float
         Angle between the needle and −z.
     depth_mm : float
-        Distance from the insertion point to the target.
+        Distance from the insertion point to the target, mm; negative when the target lies
+        above the insertion plane.
     notes : tuple of str
         Every change made to the request, explained (e.g. the probe moved from the
         joints an image was taken at).
@@ -79,7 +80,15 @@ class Plan:
     notes: tuple[str, ...] = ()
 
     def to_dict(self) -> dict:
-        """JSON-ready form (DESIGN.md §8 ``plan --json``)."""
+        """JSON-ready form (DESIGN.md §8 ``plan --json``).
+
+        Returns
+        -------
+        dict
+            ``joints`` (name: value, rad and mm), ``target_mm``, ``insertion_point_mm``,
+            ``t1_mm``, ``t2_mm``, ``direction`` (lists of 3), ``tilt_deg`` (degrees),
+            ``depth_mm``, ``notes``.
+        """
         return {
             "joints": joints_to_mapping(self.joints),
             "target_mm": self.target_mm.tolist(),
@@ -120,6 +129,8 @@ def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = RobotG
     direction : array_like, shape (3,), optional
         Needle direction into the patient; default −z. Not with ``entry``.
     geometry : RobotGeometry
+        The designed geometry: stages and planes, needle stroke, probe, ``max_tilt_rad``,
+        ``insertion_plane_z_mm``, ``min_singularity_margin_rad``.
     calibration : Calibration, optional
         Identified errors; planning then inverts the modified model, and keeps each
         stage at least ``geometry.min_singularity_margin_rad`` from the singular Δ those
@@ -132,6 +143,7 @@ def plan(target, *, entry=None, direction=None, geometry: RobotGeometry = RobotG
     Returns
     -------
     Plan
+        Eight joints (rad and mm) checked by :func:`check_plan` before they are returned.
 
     Raises
     ------
@@ -246,6 +258,19 @@ def check_plan(result: Plan, geometry: RobotGeometry = RobotGeometry(), calibrat
     the needle's own line through the entry point (when given), and the target in
     both TRUS image planes, each within ``tolerance_mm``. Every planner calls this before it returns.
 
+    Parameters
+    ----------
+    result : Plan
+        The plan to check (its joints, target, T2 and the T1 on its line).
+    geometry : RobotGeometry
+        The geometry it was planned with.
+    calibration : Calibration, optional
+        The model it was planned with (the design when omitted).
+    entry : array_like, shape (3,), mm, optional
+        The entry point the needle line must pass through.
+    tolerance_mm : float
+        The largest miss allowed for each check, mm.
+
     Raises
     ------
     PlanCheckError
@@ -294,10 +319,23 @@ def plan_from_image(point_mm, plane: Literal["sagittal", "transverse"], probe_ro
     point_mm : (float, float)
         (u, v) in the sagittal image or (a, b) in the transverse image, mm.
     plane : {"sagittal", "transverse"}
+        Which image the point was picked in.
     probe_rotation_rad, probe_translation_mm : float
-        Probe joints when the image was taken.
+        Probe joints when the image was taken, rad and mm.
     **kwargs
         Passed to :func:`plan` (entry, direction, geometry, calibration, current).
+
+    Returns
+    -------
+    Plan
+        :func:`plan` of the point mapped to the base frame (by the calibrated probe when the
+        calibration has one); ``notes`` says where the plan moves the probe from the joints
+        the image was taken at.
+
+    Raises
+    ------
+    TrusbotError
+        An image point that is not two finite numbers, or an unknown plane; and as :func:`plan`.
     """
     geometry = kwargs.get("geometry", RobotGeometry())
     pt = np.asarray(point_mm, float).reshape(-1)

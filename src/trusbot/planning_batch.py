@@ -78,6 +78,7 @@ def plan_many(targets, *, entries=None, directions=None, geometry: RobotGeometry
     Parameters
     ----------
     targets : array_like, shape (N, 3), mm
+        Targets in the base frame.
     entries : array_like, shape (N, 3) or (3,), mm, optional
         Points the needle must pass through. Not with ``directions``.
     directions : array_like, shape (N, 3) or (3,), optional
