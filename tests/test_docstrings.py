@@ -3,8 +3,11 @@
 The packages of issue 22 item 7: kinematics, planning, calibration, uncertainty and the drivers.
 The public API of a module is its ``__all__`` if it has one, otherwise its names that do not start
 with ``_``; only what the module itself defines counts (a re-export is checked where it lives). A
-class contributes its public methods, class and static methods and properties, and its
-constructor when it writes its own ``__init__`` (numpydoc documents that in the class docstring).
+class contributes its public methods, class and static methods and properties (also those it
+inherits from a private base such as ``_Fitness``, which are its API), and its constructor when it
+writes its own ``__init__`` (numpydoc documents that in the class docstring). A property is
+documented either in its class's ``Attributes`` section (numpydoc's place for it) or by a
+docstring of its own with a ``Returns`` section.
 
 A docstring is parsed by numpydoc's own parser (:mod:`numpydoc.docscrape`). It fails when it has
 no ``Parameters`` section although the callable takes arguments, when a documented parameter is
