@@ -40,11 +40,19 @@ def run_target(seed: int) -> dict:
     for (_, a), (_, b) in zip(r.moves, r.moves[1:]):
         check_move(a, b, geometry, res)
     est_err = r.steps[-1].estimate_mm - c["needle"].true_tip()
+    # the measured error (filtered tip − filtered target) against the truth, in its own covariance
+    err_err = r.measured_error_mm - c["error_vec_mm"]
     return {"seed": seed, "open_mm": o["error_mm"], "closed_mm": c["error_mm"],
+            "closed_vec_mm": np.asarray(c["error_vec_mm"]).round(4).tolist(),
             "measured_mm": float(np.linalg.norm(r.measured_error_mm)), "radius_95_mm": r.radius_95_mm,
-            "inside_95": bool(np.linalg.norm(est_err) <= r.radius_95_mm), "passes": r.passes,
-            "moves": len(r.moves), "radius_of_curvature_m": 1e-3 / c["tissue"].curvature_per_mm,
-            "gland_shift_mm": c["tissue"].gland_shift_mm}
+            "inside_95": bool(np.linalg.norm(est_err) <= r.radius_95_mm),
+            "tip_m2": float(est_err @ np.linalg.solve(r.tip_covariance_mm2, est_err)),
+            "error_m2": float(err_err @ np.linalg.solve(r.measured_covariance_mm2, err_err)),
+            "passes": r.passes, "moves": len(r.moves), "radius_of_curvature_m": 1e-3 / c["tissue"].curvature_per_mm,
+            "curvature_per_mm": c["tissue"].curvature_per_mm, "curvature_est_per_mm": r.curvature_per_mm,
+            "curvature_sd_per_mm": r.curvature_sd_per_mm, "gland_shift_mm": c["tissue"].gland_shift_mm,
+            "sagittal_missed": r.sagittal_missed, "transverse_missed": r.transverse_missed, "rejected": r.rejected,
+            "sagittal_frames": len(r.steps), "reinsertions": r.reinsertions}
 
 
 def summarise(rows: list[dict], seconds: float | None, command: str, write: bool) -> None:

@@ -15,10 +15,10 @@ import trusbot
 #: its own) may import units of its own layer or of lower ones.
 LAYERS = (
     ("errors", "paper", "_lazy", "randomness", "progress"),
-    ("params", "driver", "__init__", "io.reading", "tolerances"),
+    ("params", "driver", "__init__", "io.reading", "tolerances", "tissue_ranges"),
     ("kinematics", "io"),
     ("planning", "planning_batch", "workspace", "safety", "protocols", "viz", "imaging"),
-    ("insertion", "protocol_run", "closed_loop", "calibration", "uncertainty", "igtl", "drivers", "trackers",
+    ("insertion", "protocol_run", "closed_loop", "tip_filter", "calibration", "uncertainty", "igtl", "drivers", "trackers",
      "st"),
     ("twin",),
     ("sim", "report"),

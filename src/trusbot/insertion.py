@@ -76,8 +76,11 @@ def execute_insertion(driver: RobotDriver, target: np.ndarray, *,
 
     Raises
     ------
-    JointLimitError, InterlockError, HardwareFault, EmergencyStopError
+    JointLimitError, InterlockError, EmergencyStopError
         As the driver's :meth:`~trusbot.driver.RobotDriver.move_joints`.
+    HardwareFault
+        As the driver's, or the retraction reported done with the needle still reading inserted
+        (:func:`retract_needle`: the robot is stopped, nothing after it is attempted).
     """
     seconds: dict[str, float] = {}
     for name, q in insertion_steps(driver.read_joints(), target):
@@ -85,5 +88,6 @@ def execute_insertion(driver: RobotDriver, target: np.ndarray, *,
             q = insert_holding(driver.read_joints(), q)
         if on_step is not None:
             on_step(name, q)
-        seconds[name] = driver.move_joints(q)
+        # the needle comes out through the one retraction, which checks that it is out before the align
+        seconds[name] = retract_needle(driver) if name == "retract" else driver.move_joints(q)
     return seconds

@@ -99,10 +99,11 @@ Layers, from the bottom; a module imports only from its own layer or lower ones
 (`tests/test_layers.py` reads every import and fails on an upward one):
 
 1. `errors`, `paper`, `_lazy`, `randomness`, `progress`
-2. `params`, `tolerances`, `driver` (the interface every robot implements), `io/reading.py`
+2. `params`, `tolerances`, `tissue_ranges`, `driver` (the interface every robot implements), `io/reading.py`
 3. `kinematics/`, `io/`
 4. `planning`, `planning_batch`, `workspace`, `safety`, `protocols`, `viz/`
-5. `insertion`, `protocol_run`, `calibration/`, `uncertainty`, `igtl/`, `drivers/`, `trackers/`
+5. `insertion`, `protocol_run`, `closed_loop`, `tip_filter`, `calibration/`, `uncertainty`, `igtl/`,
+   `drivers/`, `trackers/`
 6. `twin/` (a driver: the simulated robot and tracker)
 7. `sim/` (the twin behind ADS and OpenIGTLink), `report/`
 8. `collect`, `cli/`

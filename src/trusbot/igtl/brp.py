@@ -103,6 +103,7 @@ from ..params import Calibration, RobotGeometry
 from ..params import JOINT_NAMES
 from ..planning import PLAN_CHECK_TOLERANCE_MM, Plan
 from ..safety import check_reading, insert_holding, insertion_steps, needle_inserted, retracted
+from .controller_parts import ControllerFault, format_vector, needle_pose
 from .messages import Status, status_message, string_message, transform_message
 
 __all__ = ["Phase", "TRANSITIONS", "BRPController", "ARRIVAL_COUNTS", "STALL_S", "FROZEN_S", "arrival_tolerance",
@@ -128,10 +129,6 @@ FROZEN_S = 1.0
 MAX_STEP_S = 600.0
 #: Resolution assumed for a driver that does not say its own (rad, mm): exact reading only.
 _NO_RESOLUTION = np.full(8, 1e-9)
-
-
-def _fmt(v) -> str:
-    return "(" + ", ".join(f"{x:.3f}" for x in np.asarray(v, float).reshape(-1)) + ")"
 
 
 class Phase(str, Enum):
@@ -177,16 +174,6 @@ def _is_rigid(T: np.ndarray) -> bool:
     R = T[:3, :3]
     return (np.allclose(R.T @ R, np.eye(3), atol=1e-3) and abs(np.linalg.det(R) - 1) < 1e-3
             and np.allclose(T[3], [0, 0, 0, 1], atol=1e-6))
-
-
-def _needle_frame(tip: np.ndarray, axis: np.ndarray) -> np.ndarray:
-    """A pose whose z column is the needle axis (into the patient) and origin the tip."""
-    z = axis / np.linalg.norm(axis)
-    x = np.array([1.0, 0.0, 0.0]) - z[0] * z
-    x /= np.linalg.norm(x)
-    T = np.eye(4)
-    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, np.cross(z, x), z, tip
-    return T
 
 
 def driver_resolution(robot) -> np.ndarray:
@@ -252,10 +239,6 @@ class _Step:
     still_s: float = 0.0
 
 
-class _Fault(Exception):
-    """A fault the controller itself detected (a reading, an arrival, a time bound)."""
-
-
 class BRPController:
     """Workphase logic over a robot driver; thread-safe, socket-free.
 
@@ -318,7 +301,7 @@ class BRPController:
         try:
             check_reading(q, self.geometry)
         except ReadingFault as exc:
-            raise _Fault(str(exc)) from None
+            raise ControllerFault(str(exc)) from None
         return q
 
     def current_pose_image(self) -> np.ndarray | None:
@@ -327,10 +310,10 @@ class BRPController:
             return None
         try:
             q = self._read()
-        except _Fault:
+        except ControllerFault:
             return None
         pose = robot_fk(q, self.geometry, self.calibration)
-        T = self._frame() @ _needle_frame(pose.needle_tip_mm, pose.needle_axis)
+        T = self._frame() @ needle_pose(pose.needle_tip_mm, pose.needle_axis)
         return T if np.all(np.isfinite(T)) else None
 
     def _position_messages(self) -> list:
@@ -495,7 +478,7 @@ class BRPController:
                         out = self.preempted(message, "STOP or EMERGENCY")
                     else:
                         out = self._handle(message, stopped)
-        except (TrusbotError, _Fault) as exc:  # the driver did not confirm: say so, never raise
+        except (TrusbotError, ControllerFault) as exc:  # the driver did not confirm: say so, never raise
             with self.lock:
                 log.error("driver error while handling %s '%s': %s", message.message_type,
                           message.device_name, exc)
@@ -644,7 +627,7 @@ class BRPController:
         self.image_from_base = np.asarray(matrix, float)
         self.plan = None
         log.info("registration CLB_%s: image_from_base translation %s mm", query_id,
-                 _fmt(self.image_from_base[:3, 3]))
+                 format_vector(self.image_from_base[:3, 3]))
         return [echo, status_message("CALIBRATION", Status.OK, "CALIBRATION")]
 
     def _target(self, query_id: str, matrix: np.ndarray, read_epoch: int | None = None) -> list:
@@ -684,7 +667,7 @@ class BRPController:
                 if self._epoch == epoch:
                     self.plan = None
             log.warning("target TGT_%s image %s mm = base %s mm refused: %s", query_id,
-                        _fmt(target_image[:3]), _fmt(target), exc)
+                        format_vector(target_image[:3]), format_vector(target), exc)
             return [echo, status_message("TARGET", Status.CONFIG_ERROR, "TARGET", str(exc))]
         with self.lock:
             if (self._epoch != epoch or self.phase is not phase or self._motion is not None
@@ -695,9 +678,9 @@ class BRPController:
                                              "phase or registration): send the target again")]
             self.plan, self.tip_tolerance_mm = p, tolerance
         pose = robot_fk(p.joints, self.geometry, self.calibration)
-        reach = frame @ _needle_frame(pose.needle_tip_mm, pose.needle_axis)
+        reach = frame @ needle_pose(pose.needle_tip_mm, pose.needle_axis)
         log.info("target TGT_%s image %s mm = base %s mm: planned joints %s, insertion %.3f mm",
-                 query_id, _fmt(target_image[:3]), _fmt(target), _fmt(p.joints), p.joints[7])
+                 query_id, format_vector(target_image[:3]), format_vector(target), format_vector(p.joints), p.joints[7])
         log.info("target TGT_%s: predicted tip error (95 %%) %.3f mm; arrival tolerance of the tip "
                  "%.4f mm", query_id, radius, tolerance)
         return [echo, status_message("TARGET", Status.OK, "TARGET"),
@@ -721,13 +704,13 @@ class BRPController:
             return status_message(name, reason[0], name, reason[1])
         try:
             q = self._read()
-        except _Fault as exc:
+        except ControllerFault as exc:
             self._stop_first()
             log.warning("MOVE_TO_TARGET refused: %s", exc)
             return status_message(name, Status.HARDWARE_FAILURE, name, str(exc))
         self._steps = insertion_steps(q, p.joints)
         self._begin("move")
-        log.info("MOVE_TO_TARGET started: retract, align, insert to %s", _fmt(p.joints))
+        log.info("MOVE_TO_TARGET started: retract, align, insert to %s", format_vector(p.joints))
         return None  # the OK status follows when the target is reached
 
     def _retract(self) -> list:
@@ -744,7 +727,7 @@ class BRPController:
             self.robot.reset()
         try:
             q = self._read()
-        except _Fault as exc:
+        except ControllerFault as exc:
             self._stop_first()
             log.warning("RETRACT_NEEDLE refused: %s", exc)
             return [status_message(name, Status.HARDWARE_FAILURE, self.phase.value, str(exc))]
@@ -761,7 +744,7 @@ class BRPController:
             self._clock_s += max(0.0, float(dt_s)) if np.isfinite(dt_s) else 0.0
             try:
                 out = self._tick(dt_s)
-            except _Fault as exc:
+            except ControllerFault as exc:
                 out = self._fail(str(exc))
             except TrusbotError as exc:
                 log.error("driver error while polling: %s", exc)
@@ -804,7 +787,7 @@ class BRPController:
         if done == "move":
             self._check_tip(q)
         self._motion = None
-        log.info("%s done at joints %s", done, _fmt(q))
+        log.info("%s done at joints %s", done, format_vector(q))
         if done == "retract":
             out.append(status_message("RETRACT_NEEDLE", Status.OK, self.phase.value))
         else:
@@ -826,7 +809,7 @@ class BRPController:
         out: list = []
         if self.robot.is_moving():
             if self._clock_s > self._deadline_s:
-                raise _Fault(f"homing did not end within {self.bounds.homing_s(self.geometry):.0f} s "
+                raise ControllerFault(f"homing did not end within {self.bounds.homing_s(self.geometry):.0f} s "
                              "(trusbot's bound at the axes' speeds)")
             self._broadcast_position(dt_s, out)
             return out
@@ -849,23 +832,23 @@ class BRPController:
         try:
             duration = float(self.robot.move_joints(q, wait=False))
         except HardwareFault as exc:
-            raise _Fault(f"step {label} refused by the robot: {exc}") from None
+            raise ControllerFault(f"step {label} refused by the robot: {exc}") from None
         except TrusbotError as exc:
-            raise _Fault(f"step {label} refused by the robot: {exc}") from None
+            raise ControllerFault(f"step {label} refused by the robot: {exc}") from None
         if not 0.0 <= duration <= MAX_STEP_S:  # NaN fails too
-            raise _Fault(f"step {label}: the robot announced a duration of {duration} s "
+            raise ControllerFault(f"step {label}: the robot announced a duration of {duration} s "
                          f"(not in [0, {MAX_STEP_S:.0f}] s): not believed")
         self._step = _Step(label, np.asarray(q, float).copy(), self._clock_s + self.bounds.move_s(now, q))
-        log.info("%s step %s: joints %s (%.2f s)", self._label(), label, _fmt(q), duration)
+        log.info("%s step %s: joints %s (%.2f s)", self._label(), label, format_vector(q), duration)
 
     def _watch_step(self, dt_s: float, out: list) -> bool:
-        """Whether the running step has arrived (measured); raise :class:`_Fault` if it cannot."""
+        """Whether the running step has arrived (measured); raise :class:`ControllerFault` if it cannot."""
         step = self._step
         assert step is not None
         q = self._read()
         if self._clock_s > step.deadline_s:
             off = _off(q, step.target, self.tolerance, range(8))
-            raise _Fault(f"step {step.label} did not arrive within its time bound "
+            raise ControllerFault(f"step {step.label} did not arrive within its time bound "
                          f"(trusbot's, at the axes' speeds)"
                          f"{': ' + '; '.join(off) if off else ''}")
         still = step.last is not None and np.array_equal(q, step.last)
@@ -873,7 +856,7 @@ class BRPController:
         step.last = q
         if self.robot.is_moving():
             if step.still_s >= FROZEN_S:
-                raise _Fault(f"step {step.label}: every encoder unchanged for {step.still_s:.2f} s while "
+                raise ControllerFault(f"step {step.label}: every encoder unchanged for {step.still_s:.2f} s while "
                              "the robot says it moves (frozen encoders or a stuck flag)")
             self._broadcast_position(dt_s, out)
             return False
@@ -881,13 +864,13 @@ class BRPController:
         try:  # the move has ended: the driver says whether it arrived (done for its command)
             self.robot.wait(0.0)
         except TrusbotError as exc:
-            raise _Fault(f"step {step.label} did not arrive: {exc}") from None
+            raise ControllerFault(f"step {step.label} did not arrive: {exc}") from None
         if not off:
             log.info("%s step %s arrived", self._label(), step.label)
             self._step = None
             return True
         if step.still_s >= STALL_S:
-            raise _Fault(f"step {step.label} stopped short of its target, the robot not moving for "
+            raise ControllerFault(f"step {step.label} stopped short of its target, the robot not moving for "
                          f"{step.still_s:.2f} s: {'; '.join(off)}")
         return False
 
@@ -895,12 +878,12 @@ class BRPController:
         """MOVE_TO_TARGET's last check: the tip by FK of the encoders is at the plan's target."""
         p = self.plan
         if p is None:
-            raise _Fault("the plan was cleared during the move")
+            raise ControllerFault("the plan was cleared during the move")
         tip = robot_fk(q, self.geometry, self.calibration).needle_tip_mm
         miss = float(np.linalg.norm(tip - p.target_mm))
         tolerance = self.tip_tolerance_mm if self.tip_tolerance_mm is not None else PLAN_CHECK_TOLERANCE_MM
         if not miss <= tolerance:
-            raise _Fault(f"the tip by the encoders is {miss:.4f} mm from the target (tolerance "
+            raise ControllerFault(f"the tip by the encoders is {miss:.4f} mm from the target (tolerance "
                          f"{tolerance:.4f} mm)")
 
     # ------------------------------------------------------------------ the link

@@ -43,7 +43,8 @@ from ..errors import TrusbotError, UnreachableError
 from ..kinematics.robot import robot_fk
 from ..planning import Plan, plan
 from ..safety import needle_inserted
-from .brp import BRPController, Phase, _fmt, _Fault, _needle_frame
+from .brp import BRPController, Phase
+from .controller_parts import ControllerFault, format_vector, needle_pose
 from .messages import Status, status_message, string_message, transform_message
 
 __all__ = ["NeedleFeedbackController", "MAX_DEVIATION_MM", "NPOS_PROCESS_SD_MM"]
@@ -73,7 +74,7 @@ class NeedleFeedbackController(BRPController):
                     return self.preempted(message, "STOP or EMERGENCY")
                 try:
                     return self._needle_position(message.device_name[5:], np.asarray(message.matrix, float))
-                except (TrusbotError, _Fault) as exc:
+                except (TrusbotError, ControllerFault) as exc:
                     log.warning("NPOS_%s not used: %s", message.device_name[5:], exc)
                     return [transform_message(f"ACK_{message.device_name[5:]}", message.matrix),
                             status_message("NEEDLE_POSITION", Status.NOT_READY, self.phase.value, str(exc))]
@@ -139,8 +140,9 @@ class NeedleFeedbackController(BRPController):
             self._tip_plan = corrected
         radius = self._tip.radius_95_mm
         log.info("NPOS_%s image %s mm = base %s mm (model tip %s, %.2f mm off): estimate %s, 95 %% %.2f mm; "
-                 "aim moved by %.2f mm%s", query_id, _fmt(matrix[:3, 3]), _fmt(tip_base), _fmt(model_tip), off,
-                 _fmt(estimate), radius, float(np.linalg.norm(miss)), "" if applied else " (not applied: moving)")
+                 "aim moved by %.2f mm%s", query_id, format_vector(matrix[:3, 3]), format_vector(tip_base),
+                 format_vector(model_tip), off, format_vector(estimate), radius, float(np.linalg.norm(miss)),
+                 "" if applied else " (not applied: moving)")
         words = (f"tip {float(np.linalg.norm(self._tip.x)):.2f} mm off the model, 95 % radius {radius:.2f} mm; "
                  f"aim moved by {float(np.linalg.norm(miss)):.2f} mm: "
                  + ("the plan is corrected (MOVE_TO_TARGET retracts the needle first, then re-inserts)"
@@ -148,8 +150,8 @@ class NeedleFeedbackController(BRPController):
         pose_c = robot_fk(corrected.joints, self.geometry, self.calibration)
         frame = self.image_from_base
         return [echo, status_message("NEEDLE_POSITION", Status.OK, "NEEDLE_POSITION", words),
-                transform_message("REACHABLE_TARGET", frame @ _needle_frame(pose_c.needle_tip_mm, pose_c.needle_axis)),
-                transform_message("NEEDLE_TIP", frame @ _needle_frame(estimate, axis)),
+                transform_message("REACHABLE_TARGET", frame @ needle_pose(pose_c.needle_tip_mm, pose_c.needle_axis)),
+                transform_message("NEEDLE_TIP", frame @ needle_pose(estimate, axis)),
                 string_message("NEEDLE_TIP_95_MM", f"{radius:.3f}")]
 
     def _prior(self, q: np.ndarray) -> np.ndarray:

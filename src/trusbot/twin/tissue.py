@@ -28,7 +28,7 @@ designs for prostate biopsy and focal therapy", 2016), 0.9 mm mean (0.3–1.3 mm
 20–60 mm. A deflection δ after a length L in tissue is δ ≈ κ L²/2, so 1–2 mm over
 40–60 mm is a radius 1/κ of about 0.4–1.8 m. :data:`CURVATURE_RANGE_PER_MM` takes
 radii 0.5–3 m (κ from 1/3000 to 1/500 per mm): **our estimate from those figures**,
-not a fit.
+not a fit (kept in :mod:`trusbot.tissue_ranges`, which the closed loop's priors read too).
 
 **Gland motion.** The needle drags the gland along its path as it goes in; we model the
 target's displacement along the entry direction as A·(1 − exp(−s/λ)) for an in-tissue
@@ -53,17 +53,11 @@ import numpy as np
 from ..errors import ConfigError
 from ..kinematics.needle import needle_direction, needle_frame, needle_tip
 from ..randomness import RNGLike, seed_from
+from ..tissue_ranges import CURVATURE_RANGE_PER_MM, GLAND_LENGTH_RANGE_MM, GLAND_SHIFT_RANGE_MM
 from .robot import VirtualRobot
 
 __all__ = ["CURVATURE_RANGE_PER_MM", "GLAND_SHIFT_RANGE_MM", "GLAND_LENGTH_RANGE_MM", "TissueModel",
            "arc", "transport", "bevel_direction", "path_points", "gland_shift_mm", "NeedleInTissue"]
-
-#: Curvature κ of an 18-G bevel needle in prostate-like tissue, 1/mm (radius 0.5–3 m; see the module).
-CURVATURE_RANGE_PER_MM = (1.0 / 3000.0, 1.0 / 500.0)
-#: Displacement A of the gland along the needle, mm (our estimate; see the module).
-GLAND_SHIFT_RANGE_MM = (0.5, 4.0)
-#: In-tissue length λ over which the gland's displacement builds up, mm (our estimate).
-GLAND_LENGTH_RANGE_MM = (15.0, 30.0)
 
 
 @dataclass(frozen=True)

@@ -7,27 +7,31 @@ error. :func:`tissue_trial` runs one target both ways on the same robot and tiss
 
 The robot here plans with its true parameter errors (``paper`` scenario: its unmodeled sag,
 backlash and repeatability remain), so what is studied is the tissue's share and what the
-images recover; the positioner's calibration residual is the coverage study's subject.
+images recover; the positioner's calibration residual is the coverage study's subject. The
+loop's prior is :func:`study_budget`: that repeatability, drawn anew at each positioner move
+(:func:`redrawn_covariance`), and the sag and backlash, which persist.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
-from ..closed_loop import ClosedLoopOptions, ClosedLoopResult, closed_loop_insertion
+from ..closed_loop import ClosedLoopOptions, ClosedLoopResult, LoopStep, closed_loop_insertion
 from ..imaging.bmode import BModeParameters
 from ..imaging.planes import ImagePlane
 from ..imaging.render import render_frame
 from ..insertion import execute_insertion
 from ..planning import plan
 from ..randomness import RNGLike, as_generator, seed_from
-from ..uncertainty import sources_from_calibration, tip_error_budget
+from ..planning import Plan
+from ..uncertainty import ErrorSources, Source, TipErrorBudget, tip_error_budget
 from .robot import VirtualRobot
 from .tissue import NeedleInTissue, TissueModel
 
-__all__ = ["TissueScanner", "tissue_trial", "STUDY_OPTIONS", "draw_target"]
+__all__ = ["TissueScanner", "tissue_trial", "STUDY_OPTIONS", "draw_target", "study_budget", "redrawn_covariance"]
 
 #: The loop's planes for the study: 512 × 512 pixels of 0.2 mm (a 102-mm sagittal field).
 STUDY_OPTIONS = ClosedLoopOptions(transverse_lead_mm=25.0, sagittal=ImagePlane("sagittal", pixel_mm=0.2),
@@ -66,8 +70,32 @@ def draw_target(rng: RNGLike) -> np.ndarray:
     return np.array([r * np.cos(a), r * np.sin(a), g.uniform(-205.0, -180.0)])
 
 
+def study_budget(robot: VirtualRobot, p: Plan) -> TipErrorBudget:
+    """The tip-error budget of a plan on the study's robot, the closed loop's prior.
+
+    The robot plans with its exact parameters, so none of their uncertainty enters; what its
+    scenario leaves is what the paper's Tables 2–3 report of the real robot: each stage end's
+    pose repeatability (the budget's pose scatter, drawn anew at every positioner move) and its
+    load sag and backlash (a model error that persists from one insertion to the next, taken at
+    the sag's full size).
+    """
+    sc = robot.scenario
+    sources = ErrorSources({}, {"top": sc.top.repeatability_mm, "bottom": sc.bottom.repeatability_mm},
+                           joint_resolution=robot.drive.resolution(),
+                           model_sigma_mm={"top": sc.top.sag_mm, "bottom": sc.bottom.sag_mm})
+    return tip_error_budget(p.joints, sources, geometry=robot.geometry, calibration=robot.truth,
+                            target_mm=p.target_mm)
+
+
+def redrawn_covariance(budget: TipErrorBudget) -> np.ndarray:
+    """The part of a budget that each positioner move draws anew: its pose scatter and encoders, mm² (3, 3)."""
+    return sum((np.asarray(budget.contributions[k], float) for k in (Source.POSE_SCATTER, Source.ENCODERS)
+                if k in budget.contributions), np.zeros((3, 3)))
+
+
 def tissue_trial(rng: RNGLike = 0, *, tissue: TissueModel | None = None, closed: bool = True,
-                 keep_frames: bool = False, options: ClosedLoopOptions = STUDY_OPTIONS) -> dict:
+                 keep_frames: bool = False, options: ClosedLoopOptions = STUDY_OPTIONS,
+                 on_step: Callable[[LoopStep, NeedleInTissue], None] | None = None) -> dict:
     """One target, open loop or closed loop, on a ``paper`` twin with a drawn tissue.
 
     Returns
@@ -88,11 +116,11 @@ def tissue_trial(rng: RNGLike = 0, *, tissue: TissueModel | None = None, closed:
     if closed:
         scanner = TissueScanner(needle, options, rng=np.random.default_rng([seed, 2425]))
         p = plan(target, geometry=robot.geometry, calibration=cal, current=robot.read_joints())
-        sources = sources_from_calibration(cal, joint_resolution=robot.drive.resolution())
-        prior = tip_error_budget(p.joints, sources, geometry=robot.geometry, calibration=cal,
-                                 target_mm=target).covariance_mm2
-        result = closed_loop_insertion(needle, scanner, target, cal, prior, options=options,
-                                       resolution=robot.drive.resolution(), keep_frames=keep_frames)
+        budget = study_budget(robot, p)
+        result = closed_loop_insertion(needle, scanner, target, cal, budget.covariance_mm2,
+                                       redrawn_covariance_mm2=redrawn_covariance(budget), options=options,
+                                       resolution=robot.drive.resolution(), keep_frames=keep_frames,
+                                       on_step=None if on_step is None else (lambda step: on_step(step, needle)))
     else:
         p = plan(target, geometry=robot.geometry, calibration=cal, current=robot.read_joints())
         execute_insertion(needle, p.joints)
