@@ -47,6 +47,8 @@ def run_target(seed: int) -> dict:
             "measured_mm": float(np.linalg.norm(r.measured_error_mm)), "radius_95_mm": r.radius_95_mm,
             "inside_95": bool(np.linalg.norm(est_err) <= r.radius_95_mm),
             "tip_m2": float(est_err @ np.linalg.solve(r.tip_covariance_mm2, est_err)),
+            "tip_error_vec_mm": est_err.round(4).tolist(),
+            "tip_sd_mm": np.sqrt(np.diag(r.tip_covariance_mm2)).round(4).tolist(),
             "error_m2": float(err_err @ np.linalg.solve(r.measured_covariance_mm2, err_err)),
             "passes": r.passes, "moves": len(r.moves), "radius_of_curvature_m": 1e-3 / c["tissue"].curvature_per_mm,
             "curvature_per_mm": c["tissue"].curvature_per_mm, "curvature_est_per_mm": r.curvature_per_mm,
@@ -60,18 +62,38 @@ def summarise(rows: list[dict], seconds: float | None, command: str, write: bool
     c = np.array([x["closed_mm"] for x in rows])
     n = len(rows)
     took = "" if seconds is None else f", {seconds:.0f} s"
+    passes = np.bincount([x["passes"] for x in rows], minlength=4)
+    tail = sorted((x for x in rows if x["closed_mm"] > 2.0), key=lambda x: -x["closed_mm"])
+    frames = sum(x["sagittal_frames"] for x in rows)
+    k_in = sum(abs(x["curvature_est_per_mm"] - x["curvature_per_mm"]) <= 1.96 * x["curvature_sd_per_mm"] for x in rows)
+    why = {"predicted": 0, "arrived": 0, "sagittal": 0}
+    for x in rows:
+        for text in x["reinsertions"]:
+            why["predicted" if "predicted" in text else "arrived" if "arrived" in text else "sagittal"] += 1
     body = (f"{n} targets (seeds {min(x['seed'] for x in rows)}–{max(x['seed'] for x in rows)}){took}. "
             "Tip error (true tip − true target), mm:\n\n"
             "| loop | median | 95th percentile | max |\n|---|---|---|---|\n"
             f"| open | {np.median(o):.2f} | {np.percentile(o, 95):.2f} | {o.max():.2f} |\n"
             f"| closed | {np.median(c):.2f} | {np.percentile(c, 95):.2f} | {c.max():.2f} |\n\n"
             f"Targets: closed median ≤ 1.0 mm: {'met' if np.median(c) <= 1.0 else 'NOT met'}; "
-            f"95th percentile ≤ 2.0 mm: {'met' if np.percentile(c, 95) <= 2.0 else 'NOT met'}.  \n"
-            f"Re-inserted: {sum(x['passes'] > 1 for x in rows)} of {n} (three insertions: "
-            f"{sum(x['passes'] > 2 for x in rows)}). The loop's own measured error (its tip estimate − the "
-            f"target seen): median {np.median([x['measured_mm'] for x in rows]):.2f} mm; its 95 % radius: "
-            f"median {np.median([x['radius_95_mm'] for x in rows]):.2f} mm, containing the true tip in "
-            f"{sum(x['inside_95'] for x in rows)} of {n}.  \n"
+            f"95th percentile ≤ 2.0 mm: {'met' if np.percentile(c, 95) <= 2.0 else 'NOT met'}. "
+            f"Beyond 2 mm: {len(tail)} of {n}"
+            + (" (" + ", ".join(f"seed {x['seed']} {x['closed_mm']:.2f} mm after {x['passes']}" for x in tail[:8])
+               + ")" if tail else "") + ".  \n"
+            f"Insertions per target: one {passes[1]}, two {passes[2]}, three {passes[3]}; re-insertions "
+            f"{sum(why.values())}: {why['predicted']} on a predicted final miss beyond the goal, {why['arrived']} on "
+            f"arrival, {why['sagittal']} because the sagittal plane never saw the needle (out of the "
+            "beam).  \n"
+            f"The filter: its 95 % radius (the sphere holding 95 % of its tip estimate) contains the true tip in "
+            f"{sum(x['inside_95'] for x in rows)} of {n}, its 95 % ellipsoid in {sum(x['tip_m2'] <= 7.815 for x in rows)}; "
+            f"the measured error (its tip − its target) lies within the 95 % ellipsoid of its covariance of the true "
+            f"error in {sum(x['error_m2'] <= 7.815 for x in rows)}; radius median "
+            f"{np.median([x['radius_95_mm'] for x in rows]):.2f} mm. Its κ's 95 % interval holds the tissue's in "
+            f"{k_in} of {n}.  \n"
+            f"Detections that failed (said, counted, not used): sagittal frames with no needle found "
+            f"{sum(x['sagittal_missed'] for x in rows)} of {frames}, transverse crossings not found "
+            f"{sum(x['transverse_missed'] for x in rows)}, detections beyond the 99.9 % gate "
+            f"{sum(x['rejected'] for x in rows)}.  \n"
             f"Moves: {sum(x['moves'] for x in rows)}, every one passed check_move (checked as sent and again "
             "here).")
     print(body)
@@ -92,7 +114,7 @@ def main() -> None:
         rows = [json.loads(line) for line in Path(args.summarise).read_text().splitlines() if line.strip()]
         rows = list({x["seed"]: x for x in rows}.values())
         summarise(rows, None, "python bench/tissue.py --first 0 --count 100 --rows ROWS & python bench/tissue.py "
-                  f"--first 100 --count 100 --rows ROWS; python bench/tissue.py --summarise ROWS",
+                  "--first 100 --count 100 --rows ROWS; python bench/tissue.py --summarise ROWS",
                   not args.no_record)
         return
     count = args.targets if args.count is None else args.count

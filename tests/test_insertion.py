@@ -136,3 +136,12 @@ def test_retract_needle_that_does_not_arrive_stops_and_raises():
     within = StuckNeedle(plan([4.0, -3.0, -190.0]).joints, stuck_mm=-0.004)  # behind the stop: retracted
     retract_needle(within)
     assert within.stopped == 0
+
+
+def test_the_sequence_retracts_through_retract_needle_and_never_aligns_a_needle_still_in():
+    # before, execute_insertion moved the needle out without reading it back: a stuck needle went on to the align
+    driver = StuckNeedle(plan([4.0, -3.0, -190.0]).joints, stuck_mm=0.5)
+    target = plan([-6.0, 5.0, -185.0]).joints
+    with pytest.raises(HardwareFault, match="counts as inserted; robot stopped"):
+        execute_insertion(driver, target)
+    assert len(driver.moves) == 1 and driver.moves[0][7] == 0.0 and driver.stopped == 1  # no align commanded

@@ -149,13 +149,13 @@ class ClosedLoopOptions:
 
     step_mm: float = 5.0
     process_sd_mm: float = 0.02
-    heading_sd_rad: float = 0.012
+    heading_sd_rad: float = 0.011
     curvature_range_per_mm: tuple[float, float] = CURVATURE_RANGE_PER_MM
     gland_shift_range_mm: tuple[float, float] = GLAND_SHIFT_RANGE_MM
     gland_length_range_mm: tuple[float, float] = GLAND_LENGTH_RANGE_MM
     target_sd_mm: float = 0.3
     transverse_lead_mm: float = 12.0
-    goal_mm: float = 2.0
+    goal_mm: float = 1.5
     reinsert_depth_mm: float = 10.0
     informed_sd_mm: float = 0.6
     encoder_sd_mm: float = 0.2
