@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -57,7 +58,16 @@ def run_target(seed: int) -> dict:
             "sagittal_frames": len(r.steps), "reinsertions": r.reinsertions}
 
 
-def summarise(rows: list[dict], seconds: float | None, command: str, write: bool) -> None:
+def load_words(path: str | None) -> str:
+    """The machine's 1-minute load average over the run, from a file of "epoch load" lines (or "")."""
+    if not path:
+        return ""
+    loads = np.array([float(line.split()[1]) for line in Path(path).read_text().splitlines() if line.strip()])
+    return (f"Load (1-minute average, sampled every 30 s over the run, {len(loads)} samples): median "
+            f"{np.median(loads):.1f}, {loads.min():.1f}–{loads.max():.1f} on {os.cpu_count()} cores.  \n")
+
+
+def summarise(rows: list[dict], seconds: float | None, command: str, write: bool, load: str = "") -> None:
     o = np.array([x["open_mm"] for x in rows])
     c = np.array([x["closed_mm"] for x in rows])
     n = len(rows)
@@ -70,7 +80,7 @@ def summarise(rows: list[dict], seconds: float | None, command: str, write: bool
     for x in rows:
         for text in x["reinsertions"]:
             why["predicted" if "predicted" in text else "arrived" if "arrived" in text else "sagittal"] += 1
-    body = (f"{n} targets (seeds {min(x['seed'] for x in rows)}–{max(x['seed'] for x in rows)}){took}. "
+    body = (load + f"{n} targets (seeds {min(x['seed'] for x in rows)}–{max(x['seed'] for x in rows)}){took}. "
             "Tip error (true tip − true target), mm:\n\n"
             "| loop | median | 95th percentile | max |\n|---|---|---|---|\n"
             f"| open | {np.median(o):.2f} | {np.percentile(o, 95):.2f} | {o.max():.2f} |\n"
@@ -85,7 +95,8 @@ def summarise(rows: list[dict], seconds: float | None, command: str, write: bool
             f"arrival, {why['sagittal']} because the sagittal plane never saw the needle (out of the "
             "beam).  \n"
             f"The filter: its 95 % radius (the sphere holding 95 % of its tip estimate) contains the true tip in "
-            f"{sum(x['inside_95'] for x in rows)} of {n}, its 95 % ellipsoid in {sum(x['tip_m2'] <= 7.815 for x in rows)}; "
+            f"{sum(x['inside_95'] for x in rows)} of {n}, its 95 % ellipsoid in "
+            f"{sum(x['tip_m2'] <= 7.815 for x in rows)}; "
             f"the measured error (its tip − its target) lies within the 95 % ellipsoid of its covariance of the true "
             f"error in {sum(x['error_m2'] <= 7.815 for x in rows)}; radius median "
             f"{np.median([x['radius_95_mm'] for x in rows]):.2f} mm. Its κ's 95 % interval holds the tissue's in "
@@ -109,13 +120,14 @@ def main() -> None:
     ap.add_argument("--rows", metavar="FILE.jsonl", help="append one line per target; no summary")
     ap.add_argument("--summarise", metavar="FILE.jsonl", help="summarise (and record) the rows of a file")
     ap.add_argument("--no-record", action="store_true")
+    ap.add_argument("--load-log", metavar="FILE", help="lines of 'epoch load' sampled during the run, for the summary")
     args = ap.parse_args()
     if args.summarise:
         rows = [json.loads(line) for line in Path(args.summarise).read_text().splitlines() if line.strip()]
         rows = list({x["seed"]: x for x in rows}.values())
         summarise(rows, None, "python bench/tissue.py --first 0 --count 100 --rows ROWS & python bench/tissue.py "
                   "--first 100 --count 100 --rows ROWS; python bench/tissue.py --summarise ROWS",
-                  not args.no_record)
+                  not args.no_record, load_words(args.load_log))
         return
     count = args.targets if args.count is None else args.count
     t0 = time.perf_counter()

@@ -124,7 +124,7 @@ def test_a_reinsertion_aims_by_the_persistent_offset_only(monkeypatch):
     for name in ("all redrawn", "all persists"):
         aims, seen = [], []
 
-        def recorded(aim, **kw):
+        def recorded(aim, aims=aims, **kw):
             aims.append(np.array(aim, float))
             if len(aims) == 2:
                 raise _SecondPlan  # the re-insertion's plan is all this test needs

@@ -546,6 +546,19 @@ def _say(result: ClosedLoopResult, missed: list[str], pass_index: int, q: np.nda
     log.warning("closed loop: %s", text)
 
 
+def _gated_update(kf: TipFilter, H: np.ndarray, z: np.ndarray, R: np.ndarray, result: ClosedLoopResult,
+                  missed: list[str], pass_index: int, q: np.ndarray, what: str) -> bool:
+    """Update ``kf`` on a detection within the 99.9 % gate of its prediction; say and count one beyond it."""
+    m2 = kf.innovation_m2(H, z, R)
+    if m2 <= _GATE_2:
+        kf.update(H, z, R)
+        return True
+    result.rejected += 1
+    _say(result, missed, pass_index, q, f"{what} lies {math.sqrt(m2):.1f} sd from the prediction (beyond the "
+                                        "99.9 % gate): not used")
+    return False
+
+
 def _observe(driver, scanner: Frames, kf: TipFilter, tf: TipFilter, calibration: Calibration,
              options: ClosedLoopOptions, pass_index: int, keep_frames: bool, crossed: bool, surface_z: float,
              result: ClosedLoopResult) -> LoopStep:
@@ -568,14 +581,7 @@ def _observe(driver, scanner: Frames, kf: TipFilter, tf: TipFilter, calibration:
         H = np.zeros((2, 7))
         H[:, :3] = Himg
         R = np.asarray(det.covariance_mm2, float) + floor
-        m2 = kf.innovation_m2(H, z, R)
-        if m2 <= _GATE_2:
-            kf.update(H, z, R)
-            sag_seen = True
-        else:
-            result.rejected += 1
-            _say(result, missed, pass_index, q, f"the sagittal tip lies {math.sqrt(m2):.1f} sd from the prediction "
-                                                "(beyond the 99.9 % gate): not used")
+        sag_seen = _gated_update(kf, H, z, R, result, missed, pass_index, q, "the sagittal tip")
         if sag_seen and det.direction is not None and det.length_mm >= options.direction_after_mm:
             # the shaft's direction at the tip: the in-plane part of the heading
             Hd = np.zeros((2, 7))
@@ -603,15 +609,7 @@ def _observe(driver, scanner: Frames, kf: TipFilter, tf: TipFilter, calibration:
             bend = 0.5 * options.curvature_range_per_mm[1] * past * past
             R = (np.asarray(cross.covariance_mm2, float) + floor + np.eye(2) * bend * bend / 3.0
                  + np.diag([0.0, (0.5 * options.needle_diameter_mm) ** 2]))
-            z = E @ c
-            m2 = kf.innovation_m2(H, z, R)
-            if m2 <= _GATE_2:
-                kf.update(H, z, R)
-                trans_seen = True
-            else:
-                result.rejected += 1
-                _say(result, missed, pass_index, q, f"the transverse crossing lies {math.sqrt(m2):.1f} sd from the "
-                                                    "prediction (beyond the 99.9 % gate): not used")
+            trans_seen = _gated_update(kf, H, E @ c, R, result, missed, pass_index, q, "the transverse crossing")
         else:
             result.transverse_missed += 1
             _say(result, missed, pass_index, q, "no needle found in the transverse frame, the tip past its plane")

@@ -317,6 +317,9 @@ def test_in_tissue_section_open_and_closed_loop_with_frames_and_gif(demo):
     out, results = demo
     t = results["tissue"]
     assert len(t["targets"]) == 1 and t["targets"][0]["moves"] > 0
+    # a failed detection is said in the JSON and the report, never dropped in silence
+    x = t["targets"][0]
+    assert len(x["misses"]) == x["sagittal_missed"] + x["transverse_missed"] + x["rejected"]
     for name in ("tissue_errors.png", "tissue_frames.png", "tissue_insertion.gif"):
         assert (out / name).stat().st_size > 0
     with Image.open(out / "tissue_insertion.gif") as gif:

@@ -44,10 +44,7 @@ def run_tissue(out: Path, *, rng: RNGLike = 0, n_targets: int = 4) -> dict:
         t = c["tissue"]
         rows.append({"seed": seed, "radius_of_curvature_m": 1e-3 / t.curvature_per_mm,
                      "gland_shift_mm": t.gland_shift_mm, "open_error_mm": o["error_mm"],
-                     "closed_error_mm": c["error_mm"], "measured_error_mm": float(np.linalg.norm(r.measured_error_mm)),
-                     "radius_95_mm": r.radius_95_mm, "passes": r.passes, "moves": len(r.moves),
-                     "steps_seen_sagittal": sum(s.sagittal_seen for s in r.steps),
-                     "steps_seen_transverse": sum(s.transverse_seen for s in r.steps), "steps": len(r.steps)})
+                     "closed_error_mm": c["error_mm"], **r.to_dict()})
         finals.append((r.steps[-1], c["needle"]))
         if gif_steps is None:
             gif_steps = r.steps
