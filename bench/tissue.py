@@ -4,14 +4,16 @@ Each target gets a ``paper`` twin and a tissue drawn from twin/tissue.py's range
 radius 0.5–3 m, gland shift 0.5–4 mm); the same seed runs the open loop (the plan executed
 at once) and the closed loop (trusbot.closed_loop, frames of 512 × 512 pixels of 0.2 mm).
 Error = true tip − true target (the twin's truth), and the loop's own measured error and
-95 % radius. Every move the loop made was passed through safety.check_move before it was
-sent, and the recorded sequence is checked again here.
+95 % radius, and whether its estimate holds the truth (the sphere of its 95 % radius, its 95 %
+ellipsoid; its κ interval), the detections that failed and why each re-insertion was made.
+Every move the loop made was passed through safety.check_move before it was sent, and the
+recorded sequence is checked again here.
 
     python bench/tissue.py --targets 200
     # or in parts (one line per target appended to a file), then the summary:
     python bench/tissue.py --first 0 --count 100 --rows part.jsonl
     python bench/tissue.py --first 100 --count 100 --rows part.jsonl
-    python bench/tissue.py --summarise part.jsonl
+    python bench/tissue.py --summarise part.jsonl [--load-log LOAD.txt]
 """
 
 from __future__ import annotations

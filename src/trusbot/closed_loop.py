@@ -29,10 +29,13 @@ made in steps of ``step_mm``; after each:
    away, Minhas et al. 2007) with the filter's κ̂; every turn is a needle-only move.
 4. **Re-insert** where steering cannot make it: once the filter knows the tip across both
    directions (its lateral sd under ``informed_sd_mm``) and while ``reinsert_depth_mm`` are
-   left, the final error is predicted — the offset the steering cannot remove with a curvature
-   at the lower end of the filter's 90 % interval, plus the 95 % bound of the lateral
-   uncertainty carried to the target — and beyond ``goal_mm`` the needle is taken out and
-   re-inserted; on arrival too, if the estimated miss exceeds ``goal_mm``.
+   left, the final miss is predicted — the offset the steering cannot remove with a curvature
+   at the lower end of the filter's 90 % interval (said with its 95 % bound, the lateral
+   uncertainty carried to the target added) — and beyond ``goal_mm`` the needle is taken out
+   and re-inserted; on arrival too, if the estimated miss exceeds ``goal_mm``; and when the
+   sagittal plane has not seen the needle in ``lost_after_mm`` of tissue (it runs out of the
+   beam) once the transverse plane has shown where it is. A fresh insertion is a new draw of
+   the positioner's repeatability: re-inserting pays where the miss it leaves is likely larger.
 
 **Re-aiming.** The tip's prior splits into what every positioner move draws anew
 (``redrawn_covariance_mm2``: the budget's pose scatter) and what persists (the rest). Each
@@ -122,8 +125,7 @@ class ClosedLoopOptions:
     transverse_lead_mm : float
         The transverse plane is put this far short of the target (along z), mm.
     goal_mm : float
-        The tip error the loop aims to stay within (the predicted 95 % bound beyond which it
-        re-inserts), mm.
+        The tip error the loop aims to stay within: a predicted final miss beyond it is re-inserted, mm.
     reinsert_depth_mm : float
         Decide on re-insertion while at least this depth is left, mm.
     informed_sd_mm : float
