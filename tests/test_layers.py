@@ -15,7 +15,7 @@ import trusbot
 #: its own) may import units of its own layer or of lower ones.
 LAYERS = (
     ("errors", "paper", "_lazy", "randomness", "progress"),
-    ("params", "driver", "__init__", "io.reading", "tolerances", "tissue_ranges"),
+    ("params", "driver", "drivers.robot_driver", "__init__", "tolerances", "tissue_ranges"),
     ("kinematics", "io"),
     ("planning", "planning_batch", "workspace", "safety", "protocols", "viz", "imaging"),
     ("insertion", "protocol_run", "closed_loop", "tip_filter", "calibration", "uncertainty", "igtl", "drivers",
