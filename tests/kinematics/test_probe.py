@@ -156,5 +156,6 @@ def test_one_target_scalar_twin_equals_the_batch_rows(x, y, z):
     row = probe_joints(np.array([[x, y, z], [1.0, 2.0, -200.0]]), strict=False)
     assert one.rotation_rad.shape == ()
     assert int(one.code) == int(row.code[0])
-    np.testing.assert_allclose([one.rotation_rad, one.translation_mm],
-                               [row.rotation_rad[0], row.translation_mm[0]], rtol=0, atol=1e-12)
+    # bit-equal (numpy's arctan2 in both): the planner's one target equals its row of a batch
+    np.testing.assert_array_equal([one.rotation_rad, one.translation_mm],
+                                  [row.rotation_rad[0], row.translation_mm[0]])

@@ -35,8 +35,9 @@ def test_one_point_ik_equals_the_array_ik(errors, branch, with_current):
         assert bool(one.reachable) == bool(arr.reachable[0])
         assert int(one.branch) == int(arr.branch[0])
         if one.reachable:
-            assert np.max(np.abs(one.joints - arr.joints[0])) < 1e-12
-            assert abs(float(one.delta_rad) - float(arr.delta_rad[0])) < 1e-12
+            # bit-equal, not close: the planner's one target must equal its row of a batch exactly
+            assert np.array_equal(one.joints, arr.joints[0])
+            assert float(one.delta_rad) == float(arr.delta_rad[0])
             assert np.max(np.abs(stage_fk(one.joints, errors=errors) - p)) < 1e-11
         else:
             assert np.all(np.isnan(one.joints)) and np.isnan(one.delta_rad)
@@ -46,7 +47,7 @@ def test_one_point_ik_at_the_disc_centre_keeps_current_psi():
     cur = np.radians([100.0, 140.0])
     sol = stage_ik(np.zeros(2), current=cur, branch="positive")
     arr = stage_ik(np.zeros((1, 2)), current=cur[None], branch="positive")
-    assert np.max(np.abs(sol.joints - arr.joints[0])) < 1e-12
+    assert np.array_equal(sol.joints, arr.joints[0])
 
 
 def test_one_point_refusal_has_the_same_message_as_the_array_path():
@@ -62,8 +63,8 @@ def test_one_point_refusal_has_the_same_message_as_the_array_path():
 def test_one_pose_singularity_margin_equals_the_array_form():
     q = np.radians([12.0, 55.0])
     for errors in (None, TRUE_TOP, ODD):
-        assert float(singularity_margin_rad(q, errors=errors)) == pytest.approx(
-            float(singularity_margin_rad(q[None], errors=errors)[0]), abs=1e-15)
+        assert float(singularity_margin_rad(q, errors=errors)) == float(singularity_margin_rad(q[None],
+                                                                                             errors=errors)[0])
 
 
 @pytest.mark.parametrize("errors", [None, TRUE_TOP, ODD, StageErrors(dr=30.0)])

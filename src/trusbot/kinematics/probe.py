@@ -467,7 +467,8 @@ def _probe_joints_one(x: float, y: float, z: float, probe: ProbeGeometry) -> tup
     Returns (rotation, translation, code); 0-d numpy costs ~5x more than the plan's stage IK.
     """
     wx, wy = x - probe.axis_xy_mm[0], y - probe.axis_xy_mm[1]
-    rotation = math.atan2(-wx, wy) if math.isfinite(wx) and math.isfinite(wy) else math.nan
+    # numpy's arctan2, not libm's: bit-equal to the array path
+    rotation = float(np.arctan2(-wx, wy)) if math.isfinite(wx) and math.isfinite(wy) else math.nan
     translation = probe.tip_z_mm + probe.transverse_offset_mm - z
     if not (math.isfinite(rotation) and math.isfinite(translation)):
         return math.nan, math.nan, 1

@@ -321,7 +321,8 @@ def singularity_margin_rad(joints: np.ndarray, geometry: StageGeometry = StageGe
         # one pose (the planner's case): scalar arithmetic, a tenth of the array path's time
         x = _errors_array(errors)
         r, d1 = geometry.r_mm + float(x[2]), geometry.d1_mm + float(x[3])
-        delta_singular = 2.0 * math.asin(min(1.0, max(-1.0, d1 / r))) if r != 0 else math.nan
+        # numpy's arcsin (not libm's): bit-equal to the array path below
+        delta_singular = 2.0 * float(np.arcsin(min(1.0, max(-1.0, d1 / r)))) if r != 0 else math.nan
         th1, th2 = float(joints[0]) + float(x[0]), float(joints[1]) + float(x[1])
         return np.asarray(delta_singular - (th2 - th1))
     th1, th2, r, d1, _, _, _ = _unpack(joints, geometry, errors)

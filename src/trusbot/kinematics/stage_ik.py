@@ -15,8 +15,10 @@ is reachable, and if not why (:data:`IK_REASONS`), and gives the forward check's
 residual, like Robotics Toolbox's ``IKSolution``.
 
 The formula is written once, for arrays (:func:`_solve_branch`); one point with one
-error set (the planner's case) runs the same steps in scalar ``math`` (a tenth of
-the array path's time), property-tested equal to the array path to 1e-12.
+error set (the planner's case) runs the same steps in Python floats (a tenth of
+the array path's time): the same operations in the same order, and numpy's own
+``arccos``/``arctan2`` (its vectorised loops differ from libm's ``math`` in the last
+bit for a few % of inputs), so the two are bit-equal (property-tested).
 """
 
 from __future__ import annotations
@@ -205,7 +207,8 @@ def _wrap(angle):
 
 
 def _wrap_scalar(angle: float) -> float:
-    return angle - 2.0 * math.pi * math.floor((angle + math.pi) / (2.0 * math.pi))
+    """:func:`_wrap` of a float (Python's float ``%`` is numpy's ``mod``)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _point_branch(qx: float, qy: float, sign: float, k: tuple[float, ...], geometry: StageGeometry,
@@ -233,19 +236,19 @@ def _point_branch(qx: float, qy: float, sign: float, k: tuple[float, ...], geome
         fp = r - L * k2 * c / S
         if fp != 0.0:
             c -= (r * c - L * S - rho) / fp
-    h = math.acos(min(1.0, max(-1.0, c)))
+    h = float(np.arccos(min(1.0, max(-1.0, c))))
     psi_offset = math.pi if sign < 0 else 0.0
     if centre_psi is not None and dist2 < _CENTRE_MM**2:
         direction = centre_psi - psi_offset
     else:
-        direction = math.atan2(qy, qx)
+        direction = float(np.arctan2(qy, qx))
     psi = direction + psi_offset
     th1 = psi - h - dth1
     th2 = psi + h - dth2
     delta = th2 - th1
     if not lo - DELTA_TOLERANCE_RAD <= delta <= hi + DELTA_TOLERANCE_RAD:
         return math.nan, math.nan, math.nan, False
-    shift = _wrap_scalar(th1) - th1
+    shift = math.floor((th1 + math.pi) / (2.0 * math.pi)) * -(2.0 * math.pi)
     return th1 + shift, th2 + shift, delta, True
 
 
