@@ -195,11 +195,10 @@ def test_plan_compensates_a_calibrated_needle_and_probe(kwargs):
     assert np.linalg.norm(robot_fk(plain.joints, calibration=cal).needle_tip_mm - target) > 0.3
 
 
-def test_plan_many_plans_calibrated_serial_rows_like_plan():
-    from trusbot.planning_batch import plan_many
+def test_a_batch_plans_calibrated_serial_rows_like_one_target():
     cal = _serial_calibration()
     targets = np.array([[6.0, 3.0, -200.0], [-10.0, 8.0, -185.0], [0.0, 0.0, -100.0]])
-    batch = plan_many(targets, calibration=cal)
-    assert batch.feasible.tolist() == [True, True, False]
-    for i in range(2):
-        assert np.allclose(batch.joints[i], plan(targets[i], calibration=cal).joints, atol=1e-12)
+    batch = plan(targets, calibration=cal, needle_rotation_rad=0.8)
+    assert batch.reachable.tolist() == [True, True, False]
+    for i in range(2):  # the compensation runs per target: bit-equal to the one-target plan
+        assert np.array_equal(batch.joints[i], plan(targets[i], calibration=cal, needle_rotation_rad=0.8).joints)

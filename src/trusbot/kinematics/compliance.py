@@ -267,10 +267,14 @@ def deflected_stage_ik(points: np.ndarray, geometry: StageGeometry = StageGeomet
         return sol
     theta = np.array(sol.joints, float)
     h = 1e-7
+    # each point steps until its own miss is below 1e-12 mm: a point's joints do not depend on
+    # the batch it is solved in (the planner's one target equals its row of a batch, bit for bit)
+    active = np.ones(theta.shape[:-1], dtype=bool)
     with np.errstate(invalid="ignore"):
         for _ in range(_IK_ITERATIONS):
             miss = deflected_stage_fk(theta, geometry, errors, compliance) - p
-            if not np.nanmax(np.abs(miss), initial=0.0) > 1e-12:
+            active = active & (np.max(np.abs(miss), axis=-1) > 1e-12)  # NaN rows stop too
+            if not active.any():
                 break
             J = stage_jacobian_joints(theta, geometry, errors)
             for j in range(2):
@@ -278,7 +282,7 @@ def deflected_stage_ik(points: np.ndarray, geometry: StageGeometry = StageGeomet
                 step[j] = h
                 J[..., j] += (stage_deflection(theta + step, geometry, errors, compliance)
                               - stage_deflection(theta - step, geometry, errors, compliance)) / (2 * h)
-            ok = np.isfinite(miss).all(axis=-1) & (np.abs(np.linalg.det(J)) > 1e-12)
+            ok = active & np.isfinite(miss).all(axis=-1) & (np.abs(np.linalg.det(J)) > 1e-12)
             delta = np.zeros_like(theta)
             delta[ok] = np.linalg.solve(J[ok], miss[ok][..., None])[..., 0]
             theta = theta - delta

@@ -20,7 +20,7 @@ from .needle import needle_tip
 from .probe import image_axes, probe_frame, probe_tip
 
 __all__ = ["RobotPose", "robot_fk", "joints_from_mapping", "joints_to_mapping",
-           "check_joint_limits", "joint_limits"]
+           "check_joint_limits", "joint_limit_codes", "joint_limits"]
 
 
 @dataclass(frozen=True)
@@ -127,17 +127,95 @@ def joint_limits(geometry: RobotGeometry = RobotGeometry()) -> dict[str, tuple[f
     }
 
 
+#: Joints with limits of their own, in :func:`joint_limits` order (then the two stages' Δ).
+_LIMITED_JOINTS = (0, 1, 6, 7)
+
+
+def _limit_bounds(geometry: RobotGeometry) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+    """The six limits of :func:`joint_limits` widened by their 1e-12 tolerance: (low (6,), high (6,), names).
+
+    Kept on the (frozen) geometry after the first call.
+    """
+    cached = geometry.__dict__.get("_limit_bounds")
+    if cached is None:
+        limits = joint_limits(geometry)
+        cached = (np.array([lo - 1e-12 for lo, _ in limits.values()]),
+                  np.array([hi + 1e-12 for _, hi in limits.values()]), tuple(limits))
+        object.__setattr__(geometry, "_limit_bounds", cached)
+    return cached
+
+
+def joint_limit_codes(q: np.ndarray, geometry: RobotGeometry = RobotGeometry()) -> np.ndarray:
+    """Which limit each joint vector breaks first, batch-first: 0 for none.
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 8)
+        Joints in ``JOINT_NAMES`` order (rad and mm).
+    geometry : RobotGeometry
+
+    Returns
+    -------
+    ndarray of int, shape (...)
+        0 where every joint is finite and within its limits (1e-12 tolerance); 1 + j for
+        the first non-finite joint j (``JOINT_NAMES`` order); 9 + i for the first of the
+        six limits of :func:`joint_limits` broken (in its order), finite joints first.
+    """
+    q = np.asarray(q, float)
+    if q.shape[-1:] != (8,):
+        raise ShapeError(f"robot joints must have a last axis of 8 ({', '.join(JOINT_NAMES)}), "
+                         f"got shape {q.shape}")
+    low, high, _ = _limit_bounds(geometry)
+    if q.shape == (8,):  # one pose (the planner's, the safety check's): its float twin, tested equal
+        return np.asarray(_limit_code_one(q.tolist(), low.tolist(), high.tolist()))
+    values = np.concatenate([q[..., _LIMITED_JOINTS], q[..., 3:4] - q[..., 2:3], q[..., 5:6] - q[..., 4:5]],
+                            axis=-1)
+    bad = np.concatenate([~np.isfinite(q), ~((values >= low) & (values <= high))], axis=-1)
+    return np.where(bad.any(axis=-1), bad.argmax(axis=-1) + 1, 0)
+
+
+def _limit_code_one(q: list[float], low: list[float], high: list[float]) -> int:
+    """:func:`joint_limit_codes` of one joint vector in Python floats."""
+    for j, v in enumerate(q):
+        if not math.isfinite(v):
+            return 1 + j
+    values = [q[0], q[1], q[6], q[7], q[3] - q[2], q[5] - q[4]]
+    for i, v in enumerate(values):
+        if not low[i] <= v <= high[i]:
+            return 9 + i
+    return 0
+
+
 def check_joint_limits(q: np.ndarray, geometry: RobotGeometry = RobotGeometry()) -> None:
-    """Raise :class:`JointLimitError` naming the first joint of ``q`` (8,) outside its limits."""
-    q = np.asarray(q, float).reshape(8)
-    values = joints_to_mapping(q)
-    for name, value in values.items():
-        if not math.isfinite(value):
-            raise JointLimitError(name, value, -math.inf, math.inf,
-                                  "rad" if name.endswith("_rad") else "mm")
-    values["delta_top_rad"] = q[3] - q[2]
-    values["delta_bottom_rad"] = q[5] - q[4]
-    for name, (lo, hi) in joint_limits(geometry).items():
-        v = values[name]
-        if not lo - 1e-12 <= v <= hi + 1e-12:
-            raise JointLimitError(name, v, lo, hi, "rad" if name.endswith("_rad") else "mm")
+    """Raise :class:`JointLimitError` naming the first joint outside its limits.
+
+    Parameters
+    ----------
+    q : array_like, shape (8,) or (..., 8)
+        Joints in ``JOINT_NAMES`` order; a batch is checked row by row in C order (the
+        error then names the flat row).
+    geometry : RobotGeometry
+
+    Raises
+    ------
+    JointLimitError
+        A non-finite joint (limits ±inf), else the first limit of :func:`joint_limits` broken.
+    """
+    q = np.asarray(q, float)
+    codes = joint_limit_codes(q, geometry)
+    if not codes.any():
+        return
+    flat = int(np.argmax(codes.reshape(-1) != 0))
+    row = None if codes.ndim == 0 else flat
+    values = q.reshape(-1, 8)[flat]
+    code = int(codes.reshape(-1)[flat])
+    if code <= 8:
+        name = JOINT_NAMES[code - 1]
+        raise JointLimitError(name, float(values[code - 1]), -math.inf, math.inf,
+                              "rad" if name.endswith("_rad") else "mm", row=row)
+    name = _limit_bounds(geometry)[2][code - 9]
+    lo, hi = joint_limits(geometry)[name]
+    index = code - 9
+    v = float(values[_LIMITED_JOINTS[index]]) if index < 4 else \
+        float(values[3] - values[2]) if index == 4 else float(values[5] - values[4])
+    raise JointLimitError(name, v, lo, hi, "rad" if name.endswith("_rad") else "mm", row=row)
