@@ -21,11 +21,11 @@ numpy's transcendental functions in both, so one target's plan is bit-equal to i
 row of a batch (property-tested). The kinematics it calls (stage IK, probe joints,
 singularity margin, joint limits) have one-pose paths bit-equal to their arrays.
 
-The forward-kinematics check of DESIGN.md §9 is the IKs' own residuals: the stage
-ends by forward kinematics of the IKs' joints (:func:`~trusbot.kinematics.assembly.
-stage_end_points`), the tip and the needle line from them, the target in the image
-planes of the probe joints — the terms of :func:`~trusbot.kinematics.robot.robot_fk`,
-composed without its overhead (tested equal to it to 1e-9 on perturbed joints).
+The forward-kinematics check of DESIGN.md §9 is the IKs' own residuals: each stage
+end by its forward kinematics at the IK's joints placed by eq. (4), the tip and the
+needle line from them, the target in the image planes of the probe joints — the
+terms of :func:`~trusbot.kinematics.robot.robot_fk`, composed without its overhead
+(tested equal to it to 1e-9 on perturbed joints).
 """
 
 from __future__ import annotations
@@ -39,13 +39,14 @@ import numpy as np
 
 from .errors import (PlanCheckError, ShapeError, SingularityError, TrusbotError,
                      UnreachableError)
-from .kinematics.assembly import line_plane_intersection, needle_axis, stage_end_points
-from .kinematics.compliance import compliance_of, deflected_stage_ik
+from .kinematics.assembly import line_plane_intersection, needle_axis
+from .kinematics.compliance import compliance_of, deflected_stage_fk, deflected_stage_ik
 from .kinematics.needle import insertion_for_target, needle_direction, needle_tip
 from .kinematics.probe import (probe_joints, sagittal_off_plane, sagittal_to_base, transverse_off_plane,
                                transverse_to_base)
 from .kinematics.robot import check_joint_limits, joint_limit_codes, joints_to_mapping
-from .kinematics.stage_fk import singularity_margin_rad
+from .kinematics.stage_fk import singularity_margin_rad, stage_fk
+from .kinematics.stage_ik import stage_ik
 from .params import Calibration, NeedleErrors, ProbeErrors, RobotGeometry
 
 __all__ = ["Plan", "plan", "plan_from_image", "check_plan", "plan_misses", "PLAN_CHECK_TOLERANCE_MM",
@@ -232,8 +233,12 @@ class _Floats:
         return np.array(xyz)
 
     @staticmethod
-    def column(a: np.ndarray, j: int):
-        return a[j].item()
+    def columns(a: np.ndarray) -> tuple:
+        return tuple(a.tolist())
+
+    @staticmethod
+    def mark(code, ok, reason: int):
+        return reason if code == _OK and not ok else code
 
 
 class _Arrays:
@@ -256,8 +261,12 @@ class _Arrays:
         return np.stack(np.broadcast_arrays(*xyz), axis=-1)
 
     @staticmethod
-    def column(a: np.ndarray, j: int):
-        return a[..., j]
+    def columns(a: np.ndarray) -> tuple:
+        return tuple(a[..., j] for j in range(a.shape[-1]))
+
+    @staticmethod
+    def mark(code, ok, reason: int):
+        return np.where((code == _OK) & ~np.asarray(ok, dtype=bool), reason, code)
 
 
 def _norm(ops, x, y, z):
@@ -287,6 +296,9 @@ class _Setup:
     needle: NeedleErrors | None   # None: the design driver (tip = T2 + u·s)
     probe_errors: ProbeErrors | None
     compliance: tuple             # (top, bottom) StageCompliance or None
+    #: per stage (top, bottom): (name, StageGeometry, StageErrors, StageCompliance or None,
+    #: (δx, δy) offset, plane z, its joints' slice of the eight)
+    stages: tuple = ()
 
 
 def _setup(geometry: RobotGeometry, cal: Calibration) -> _Setup:
@@ -300,13 +312,13 @@ def _setup(geometry: RobotGeometry, cal: Calibration) -> _Setup:
                    needle=None if cal.needle.is_zero() else cal.needle,
                    probe_errors=None if cal.probe.is_zero() else cal.probe,
                    compliance=(compliance_of(cal, "top"), compliance_of(cal, "bottom")))
+    setup = dataclasses.replace(setup, stages=tuple(
+        (name, geometry.stage(name), cal.stage(name), comp, offset, z, joints)
+        for name, comp, offset, z, joints in (("top", setup.compliance[0], setup.top_offset, setup.z1, slice(2, 4)),
+                                              ("bottom", setup.compliance[1], setup.bottom_offset, setup.z2,
+                                               slice(4, 6)))))
     object.__setattr__(cal, "_plan_setup", setup)
     return setup
-
-
-def _mark(ops, code, ok, reason: int):
-    """The first refusal: ``reason`` where ``ok`` fails and nothing refused the target yet."""
-    return ops.where((code == _OK) & ops.not_(ok), reason, code)
 
 
 # ------------------------------------------------------------------ the planner
@@ -319,27 +331,27 @@ def _solve(ops, t, entry, direction, current, s: _Setup, rotation: float) -> dic
     it returns as soon as a check refuses it.
     """
     g = s.geometry
-    tx, ty, tz = ops.column(t, 0), ops.column(t, 1), ops.column(t, 2)
+    tx, ty, tz = ops.columns(t)
     out: dict = {"t": (tx, ty, tz)}
-    code = _mark(ops, _OK, ops.isfinite(tx) & ops.isfinite(ty) & ops.isfinite(tz), _INVALID)
+    code = ops.mark(_OK, ops.isfinite(tx) & ops.isfinite(ty) & ops.isfinite(tz), _INVALID)
     if entry is not None:
-        ex, ey, ez = ops.column(entry, 0), ops.column(entry, 1), ops.column(entry, 2)
+        ex, ey, ez = ops.columns(entry)
         dx, dy, dz = tx - ex, ty - ey, tz - ez
         n = _norm(ops, dx, dy, dz)
         ok = ops.isfinite(ex) & ops.isfinite(ey) & ops.isfinite(ez) & (dz < 0) & (n >= 1e-9)
     elif direction is not None:
-        dx, dy, dz = ops.column(direction, 0), ops.column(direction, 1), ops.column(direction, 2)
+        dx, dy, dz = ops.columns(direction)
         n = _norm(ops, dx, dy, dz)
         ok = ops.isfinite(dx) & ops.isfinite(dy) & ops.isfinite(dz) & (dz < 0)
     else:
         dx, dy, dz, n, ok = 0.0, 0.0, -1.0, 1.0, True
-    code = out["code"] = _mark(ops, code, ok, _INVALID)
+    code = out["code"] = ops.mark(code, ok, _INVALID)
     if not ops.any(code == _OK):
         return out
     ux, uy, uz = ops.div(dx, n), ops.div(dy, n), ops.div(dz, n)
     tilt = ops.arccos(ops.clip(-uz, -1.0, 1.0))
-    code = _mark(ops, code, tilt <= s.max_tilt, _TILT)
-    code = out["code"] = _mark(ops, code, tz < s.z2, _BEYOND)
+    code = ops.mark(code, tilt <= s.max_tilt, _TILT)
+    code = out["code"] = ops.mark(code, tz < s.z2, _BEYOND)
     out.update(u=(ux, uy, uz), tilt=tilt)
     if not ops.any(code == _OK):
         return out
@@ -354,30 +366,29 @@ def _solve(ops, t, entry, direction, current, s: _Setup, rotation: float) -> dic
     out.update(t1=t1, t2=t2, insertion=insertion)
 
     # the joints whose deflected stage ends (the load's compliance, when calibrated) reach T1, T2
-    cal = s.calibration
-    stages = []
-    for name, end, (ox, oy), comp, joints in (("top", t1, s.top_offset, s.compliance[0], slice(2, 4)),
-                                              ("bottom", t2, s.bottom_offset, s.compliance[1], slice(4, 6))):
+    stages, margins = [], []
+    for (_, sg, errors, comp, (ox, oy), _, joints), end in zip(s.stages, (t1, t2)):
         aim = ops.vector(end[0] - ox, end[1] - oy)
-        sol = deflected_stage_ik(aim, g.stage(name), cal.stage(name), comp, strict=False,
-                                 current=None if current is None else current[..., joints],
-                                 stage_name=f"{name} stage")
+        near = None if current is None else current[..., joints]
+        if comp is None:  # deflected_stage_ik without a compliance is stage_ik: called directly
+            sol = stage_ik(aim, sg, errors, strict=False, current=near)
+        else:
+            sol = deflected_stage_ik(aim, sg, errors, comp, strict=False, current=near)
         stages.append((aim, sol))
+        margins.append(_value(ops, singularity_margin_rad(sol.joints, sg, errors)))
     (top_aim, top), (bottom_aim, bottom) = stages
-    code = _mark(ops, code, _value(ops, top.reachable), _TOP)
-    code = _mark(ops, code, _value(ops, bottom.reachable), _BOTTOM)
-    margins = [_value(ops, singularity_margin_rad(sol.joints, g.stage(name), cal.stage(name)))
-               for name, (_, sol) in zip(("top", "bottom"), stages)]
+    code = ops.mark(code, _value(ops, top.reachable), _TOP)
+    code = ops.mark(code, _value(ops, bottom.reachable), _BOTTOM)
     for margin in margins:
-        code = _mark(ops, code, margin >= g.min_singularity_margin_rad, _SINGULAR)
+        code = ops.mark(code, margin >= g.min_singularity_margin_rad, _SINGULAR)
     lo, hi = s.stroke
-    code = out["code"] = _mark(ops, code, (insertion >= lo) & (insertion <= hi), _DEPTH)
+    code = out["code"] = ops.mark(code, (insertion >= lo) & (insertion <= hi), _DEPTH)
     out.update(aims=(top_aim, bottom_aim), stages=(top, bottom), margins=margins)
     if not ops.any(code == _OK):
         return out
 
     probe = probe_joints(t, g.probe, s.probe_errors, strict=False)
-    code = _mark(ops, code, _value(ops, probe.code) == 0, _PROBE)
+    code = ops.mark(code, _value(ops, probe.code) == 0, _PROBE)
     rot, trans = _value(ops, probe.rotation_rad), _value(ops, probe.translation_mm)
     if ops.batch:
         n = t.shape[0]
@@ -385,7 +396,7 @@ def _solve(ops, t, entry, direction, current, s: _Setup, rotation: float) -> dic
                              np.full(n, rotation), np.broadcast_to(insertion, (n,))])
     else:
         q = np.array([rot, trans, *top.joints.tolist(), *bottom.joints.tolist(), rotation, insertion])
-    code = out["code"] = _mark(ops, code, _value(ops, joint_limit_codes(q, g)) == 0, _LIMIT)
+    code = out["code"] = ops.mark(code, _value(ops, joint_limit_codes(q, g)) == 0, _LIMIT)
     out.update(q=q)
     if not ops.any(code == _OK):
         return out
@@ -394,7 +405,7 @@ def _solve(ops, t, entry, direction, current, s: _Setup, rotation: float) -> dic
     ok = True
     for miss in misses:
         ok = ok & (miss <= PLAN_CHECK_TOLERANCE_MM)  # NaN fails too
-    code = out["code"] = _mark(ops, code, ok, _FK)
+    code = out["code"] = ops.mark(code, ok, _FK)
     out.update(misses=misses)
 
     # where the needle itself (the line through the target along d) crosses the skin
@@ -402,7 +413,7 @@ def _solve(ops, t, entry, direction, current, s: _Setup, rotation: float) -> dic
         ins = line_plane_intersection(ops.vector(*t1), ops.vector(*t2), g.insertion_plane_z_mm)
     else:
         ins = line_plane_intersection(t, t - ops.vector(ux, uy, uz), g.insertion_plane_z_mm)
-    ix, iy, iz = ops.column(ins, 0), ops.column(ins, 1), ops.column(ins, 2)
+    ix, iy, iz = ops.columns(ins)
     out.update(ins=(ix, iy, iz),
                depth=_norm(ops, tx - ix, ty - iy, tz - iz) * ops.where(tz < iz, 1.0, -1.0))
     return out
@@ -441,8 +452,7 @@ def _compensate(ops, t: np.ndarray, d: np.ndarray, s: _Setup, rotation: float) -
             aim = np.where(keep, aim - miss, aim)
             new_guide = guide + (d - path)
             guide = np.where(keep, new_guide / np.sqrt(np.sum(new_guide * new_guide, axis=-1))[..., None], guide)
-    return (tuple(ops.column(t1, j) for j in range(3)), tuple(ops.column(t2, j) for j in range(3)),
-            _value(ops, insertion))
+    return ops.columns(t1), ops.columns(t2), _value(ops, insertion)
 
 
 def _misses(ops, q: np.ndarray, cols: dict, entry, s: _Setup) -> list:
@@ -453,9 +463,14 @@ def _misses(ops, q: np.ndarray, cols: dict, entry, s: _Setup) -> list:
     """
     g = s.geometry
     t, t1, t2 = cols["t"], cols["t1"], cols["t2"]
-    e1, e2 = stage_end_points(q[..., 2:6], g, s.calibration)
-    f1 = tuple(ops.column(e1, j) for j in range(3))
-    f2 = tuple(ops.column(e2, j) for j in range(3))
+    # eq. (4): each stage end by its (deflected) FK at the joints, in its plane, plus its offset
+    ends = []
+    for _, sg, errors, comp, (ox, oy), z, joints in s.stages:
+        xy = (stage_fk(q[..., joints], sg, errors) if comp is None else
+              deflected_stage_fk(q[..., joints], sg, errors, comp))
+        x, y = (xy[..., 0], xy[..., 1]) if ops.batch else xy.tolist()
+        ends.append((x + ox, y + oy, z))
+    f1, f2 = ends
     wx, wy, wz = f2[0] - f1[0], f2[1] - f1[1], f2[2] - f1[2]
     length = _norm(ops, wx, wy, wz)
     u = (ops.div(wx, length), ops.div(wy, length), ops.div(wz, length))
@@ -463,10 +478,9 @@ def _misses(ops, q: np.ndarray, cols: dict, entry, s: _Setup) -> list:
     if s.needle is None:
         tip, path = (f2[0] + u[0] * insertion, f2[1] + u[1] * insertion, f2[2] + u[2] * insertion), u
     else:
-        tip_v = needle_tip(e1, e2, q[..., 7], q[..., 6], s.needle)
+        tip_v = needle_tip(ops.vector(*f1), ops.vector(*f2), q[..., 7], q[..., 6], s.needle)
         path_v = needle_direction(ops.vector(*u), s.needle)
-        tip = tuple(ops.column(tip_v, j) for j in range(3))
-        path = tuple(ops.column(path_v, j) for j in range(3))
+        tip, path = ops.columns(tip_v), ops.columns(path_v)
     rot, trans = (q[..., 0], q[..., 1]) if ops.batch else (q[0].item(), q[1].item())
     if s.probe_errors is None:
         # the design probe (DESIGN §3): e_a = (cos α, sin α, 0) through the axis; the tip at tip_z − s
@@ -481,7 +495,7 @@ def _misses(ops, q: np.ndarray, cols: dict, entry, s: _Setup) -> list:
     misses = [_norm(ops, tip[0] - t[0], tip[1] - t[1], tip[2] - t[2]), _off_line(ops, t1, f2, u),
               _norm(ops, f2[0] - t2[0], f2[1] - t2[1], f2[2] - t2[2]), abs(off_sagittal), abs(off_transverse)]
     if entry is not None:
-        e = (ops.column(entry, 0), ops.column(entry, 1), ops.column(entry, 2))
+        e = ops.columns(entry)
         misses.append(_off_line(ops, e, tip, path))
     return misses
 
@@ -662,8 +676,9 @@ def plan(targets, *, entry=None, direction=None, geometry: RobotGeometry = Robot
     if cur is not None and (cur.ndim == 0 or cur.shape[-1] != 8):
         raise ShapeError(f"current joints must have shape (8,) or (..., 8), got shape {cur.shape}")
     try:
-        shape = np.broadcast_shapes(t.shape[:-1], () if extra is None else extra.shape[:-1],
-                                    () if cur is None else cur.shape[:-1])
+        shape = () if t.ndim == 1 and (extra is None or extra.ndim == 1) and (cur is None or cur.ndim == 1) else \
+            np.broadcast_shapes(t.shape[:-1], () if extra is None else extra.shape[:-1],
+                                () if cur is None else cur.shape[:-1])
     except ValueError:
         raise ShapeError(f"targets {t.shape}, {'entry' if entry is not None else 'direction'} "
                          f"{None if extra is None else extra.shape} and current "

@@ -131,16 +131,18 @@ def joint_limits(geometry: RobotGeometry = RobotGeometry()) -> dict[str, tuple[f
 _LIMITED_JOINTS = (0, 1, 6, 7)
 
 
-def _limit_bounds(geometry: RobotGeometry) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
-    """The six limits of :func:`joint_limits` widened by their 1e-12 tolerance: (low (6,), high (6,), names).
+def _limit_bounds(geometry: RobotGeometry) -> tuple:
+    """The six limits of :func:`joint_limits` widened by their 1e-12 tolerance: (low (6,), high (6,),
+    names, low and high as lists).
 
     Kept on the (frozen) geometry after the first call.
     """
     cached = geometry.__dict__.get("_limit_bounds")
     if cached is None:
         limits = joint_limits(geometry)
-        cached = (np.array([lo - 1e-12 for lo, _ in limits.values()]),
-                  np.array([hi + 1e-12 for _, hi in limits.values()]), tuple(limits))
+        low = [lo - 1e-12 for lo, _ in limits.values()]
+        high = [hi + 1e-12 for _, hi in limits.values()]
+        cached = (np.array(low), np.array(high), tuple(limits), low, high)
         object.__setattr__(geometry, "_limit_bounds", cached)
     return cached
 
@@ -165,9 +167,9 @@ def joint_limit_codes(q: np.ndarray, geometry: RobotGeometry = RobotGeometry()) 
     if q.shape[-1:] != (8,):
         raise ShapeError(f"robot joints must have a last axis of 8 ({', '.join(JOINT_NAMES)}), "
                          f"got shape {q.shape}")
-    low, high, _ = _limit_bounds(geometry)
+    low, high, _, low_list, high_list = _limit_bounds(geometry)
     if q.shape == (8,):  # one pose (the planner's, the safety check's): its float twin, tested equal
-        return np.asarray(_limit_code_one(q.tolist(), low.tolist(), high.tolist()))
+        return np.asarray(_limit_code_one(q.tolist(), low_list, high_list))
     values = np.concatenate([q[..., _LIMITED_JOINTS], q[..., 3:4] - q[..., 2:3], q[..., 5:6] - q[..., 4:5]],
                             axis=-1)
     bad = np.concatenate([~np.isfinite(q), ~((values >= low) & (values <= high))], axis=-1)

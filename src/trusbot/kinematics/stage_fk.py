@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 
@@ -60,11 +59,19 @@ __all__ = [
 DELTA_TOLERANCE_RAD = 1e-12
 
 
-@lru_cache(maxsize=64)
+_NO_ERRORS = np.zeros(7)
+_NO_ERRORS.flags.writeable = False
+
+
 def _errors_of(errors: StageErrors | None) -> np.ndarray:
-    """The 7-vector of a (frozen, hashable) StageErrors, read-only, built once per value."""
-    x = np.zeros(7) if errors is None else errors.as_array()
-    x.flags.writeable = False
+    """The 7-vector of a (frozen) StageErrors, read-only, kept on the instance after the first call."""
+    if errors is None:
+        return _NO_ERRORS
+    x = errors.__dict__.get("_as_array")
+    if x is None:
+        x = errors.as_array()
+        x.flags.writeable = False
+        object.__setattr__(errors, "_as_array", x)
     return x
 
 
@@ -320,15 +327,28 @@ def singularity_margin_rad(joints: np.ndarray, geometry: StageGeometry = StageGe
     if isinstance(joints, np.ndarray) and joints.shape == (2,) and not isinstance(errors, np.ndarray):
         # one pose (the planner's case): scalar arithmetic, a tenth of the array path's time
         x = _errors_array(errors)
-        r, d1 = geometry.r_mm + float(x[2]), geometry.d1_mm + float(x[3])
-        # numpy's arcsin (not libm's): bit-equal to the array path below
-        delta_singular = 2.0 * float(np.arcsin(min(1.0, max(-1.0, d1 / r)))) if r != 0 else math.nan
-        th1, th2 = float(joints[0]) + float(x[0]), float(joints[1]) + float(x[1])
-        return np.asarray(delta_singular - (th2 - th1))
+        th1, th2 = joints.tolist()
+        return np.asarray(_singular_delta(errors, geometry) - ((th2 + float(x[1])) - (th1 + float(x[0]))))
     th1, th2, r, d1, _, _, _ = _unpack(joints, geometry, errors)
     with np.errstate(invalid="ignore"):
         delta_singular = 2.0 * np.arcsin(np.clip(d1 / r, -1.0, 1.0))
     return delta_singular - (th2 - th1)
+
+
+def _singular_delta(errors: StageErrors | None, geometry: StageGeometry) -> float:
+    """The modified singular Δ* = 2 asin(d1/r) of one error set, rad, kept on the instance.
+
+    numpy's arcsin (not libm's): bit-equal to :func:`singularity_margin_rad`'s array path.
+    """
+    cached = None if errors is None else errors.__dict__.get("_singular_delta")
+    if cached is not None and cached[0] is geometry:
+        return cached[1]
+    x = _errors_of(errors)
+    r, d1 = geometry.r_mm + float(x[2]), geometry.d1_mm + float(x[3])
+    value = 2.0 * float(np.arcsin(min(1.0, max(-1.0, d1 / r)))) if r != 0 else math.nan
+    if errors is not None:
+        object.__setattr__(errors, "_singular_delta", (geometry, value))
+    return value
 
 
 def manipulability(joints: np.ndarray, geometry: StageGeometry = StageGeometry(),

@@ -103,9 +103,20 @@ def _constants(x: np.ndarray, geometry: StageGeometry) -> tuple:
 
 
 @lru_cache(maxsize=64)
-def _point_constants(errors: StageErrors | None, geometry: StageGeometry) -> tuple[float, ...]:
-    """:func:`_constants` of one (hashable) error set as Python floats, built once per value."""
+def _constants_of(errors: StageErrors | None, geometry: StageGeometry) -> tuple[float, ...]:
     return tuple(float(v) for v in _constants(_errors_of(errors), geometry))
+
+
+def _point_constants(errors: StageErrors | None, geometry: StageGeometry) -> tuple[float, ...]:
+    """:func:`_constants` of one (frozen) error set as Python floats, kept on the instance with
+    its geometry (hashing the two dataclasses for a cache look-up costs a third of the IK)."""
+    if errors is None:
+        return _constants_of(None, geometry)
+    cached = errors.__dict__.get("_ik_constants")
+    if cached is None or cached[0] is not geometry:
+        cached = (geometry, _constants_of(errors, geometry))
+        object.__setattr__(errors, "_ik_constants", cached)
+    return cached[1]
 
 
 def _solve_branch(p: np.ndarray, k: tuple, sign: float, geometry: StageGeometry,
