@@ -34,7 +34,6 @@ from trusbot.calibration import stage_fitness_kernel as sfk
 from trusbot.kinematics import chunks, stage_fk, stage_ik
 from trusbot.kinematics.stage_fk import _fk_reference, _fk_tan_half_kernel
 from trusbot.planning import check_plan, plan
-from trusbot.planning_batch import plan_many
 from trusbot.twin import VirtualRobot, run_stage_protocol, single_stage_protocol
 
 GEO = StageGeometry()
@@ -229,7 +228,7 @@ def main() -> None:
             check_plan(p0, calibration=cal, entry=entries[0])
     check_best, _ = timed(check_loop, 3)
     check_us = check_best / k * 1e6
-    batch_best, _ = timed(lambda: plan_many(targets, entries=entries, calibration=cal), rep)
+    batch_best, _ = timed(lambda: plan(targets, entry=entries, calibration=cal), rep)
     plan_us, batch_us = plan_best / k * 1e6, batch_best / k * 1e6
 
     # ---------------------------------------------------------------- start-up
@@ -294,8 +293,8 @@ def main() -> None:
     lines.append(body)
     lines.append("### Planning\n\n| what | µs a target |\n|---|---|\n"
                  f"| `plan()` one target with entry point (scalar path), loop over {k} | {plan_us:.1f} |\n"
-                 f"| of which `check_plan()`, its forward-kinematics check (DESIGN §9) | {check_us:.1f} |\n"
-                 f"| `plan_many()` batch of {k} targets with entry points | {batch_us:.1f} |\n")
+                 f"| `check_plan()` of one plan (the array form of plan()'s FK check, DESIGN §9) | {check_us:.1f} |\n"
+                 f"| `plan()` batch of {k} targets with entry points | {batch_us:.1f} |\n")
     body = "### Start-up (subprocess wall time)\n\n| command | best s | median s |\n|---|---|---|\n"
     for name, (b, med) in startup.items():
         body += f"| {name} | {b:.3f} | {med:.3f} |\n"
@@ -327,7 +326,7 @@ def main() -> None:
         ("InfoPSO, 288 poses, median", "≤ 0.1 s", f"{ipso_med:.3f} s", ipso_med <= 0.1),
         ("InfoPSO ÷ eq. (1) on 10⁶ points", "≤ 1.0×", f"{ipso_med / base_best:.2f}×", ipso_med / base_best <= 1.0),
         ("plan(), one target", "≤ 50 µs",
-         f"{plan_us:.1f} µs ({plan_us - check_us:.1f} µs without its check_plan)", plan_us <= 50),
+         f"{plan_us:.1f} µs (wall clock; bench/planning.py gives its CPU time)", plan_us <= 50),
         ("`informative` / `calibrate` start-up (`--help`)", "≤ 0.2 s",
          f"{help_s:.3f} s (numpy's import alone: {numpy_s:.3f} s)", help_s <= 0.2),
         ("memory, FK/IK/fitness on 10⁷ points", "a few × input", f"≤ {max(mem.values()) / in_mb:.1f}×",
