@@ -42,11 +42,11 @@ from .errors import (PlanCheckError, ShapeError, SingularityError, TrusbotError,
 from .kinematics.assembly import line_plane_intersection, needle_axis
 from .kinematics.compliance import compliance_of, deflected_stage_fk, deflected_stage_ik
 from .kinematics.needle import insertion_for_target, needle_direction, needle_tip
-from .kinematics.probe import (probe_joints, sagittal_off_plane, sagittal_to_base, transverse_off_plane,
-                               transverse_to_base)
+from .kinematics.probe import (_probe_joints_one, probe_joints, sagittal_off_plane, sagittal_to_base,
+                               transverse_off_plane, transverse_to_base)
 from .kinematics.robot import check_joint_limits, joint_limit_codes, joints_to_mapping
-from .kinematics.stage_fk import singularity_margin_rad, stage_fk
-from .kinematics.stage_ik import stage_ik
+from .kinematics.stage_fk import _errors_of, _fk_floats, _margin_floats, singularity_margin_rad, stage_fk
+from .kinematics.stage_ik import _ik_floats, stage_ik
 from .params import Calibration, NeedleErrors, ProbeErrors, RobotGeometry
 
 __all__ = ["Plan", "plan", "plan_from_image", "check_plan", "plan_misses", "PLAN_CHECK_TOLERANCE_MM",
@@ -240,6 +240,34 @@ class _Floats:
     def mark(code, ok, reason: int):
         return reason if code == _OK and not ok else code
 
+    @staticmethod
+    def stage_ik(x: float, y: float, sg, errors, comp, current) -> tuple:
+        """(θ1, θ2, reachable, Δ) of one stage end: stage_ik's own one-point path."""
+        if comp is None:
+            near = None if current is None else tuple(current.tolist())
+            th1, th2, ok, _, delta = _ik_floats(x, y, errors, sg, "auto", near)
+            return th1, th2, ok, delta
+        sol = deflected_stage_ik(np.array([x, y]), sg, errors, comp, strict=False, current=current)
+        return (*sol.joints.tolist(), bool(sol.reachable), float(sol.delta_rad))
+
+    @staticmethod
+    def margin(sol: tuple, sg, errors) -> float:
+        return _margin_floats(sol[0], sol[1], errors, sg)
+
+    @staticmethod
+    def probe_joints(t: np.ndarray, probe, errors) -> tuple:
+        """(rotation, translation, code) of one target: probe_joints' own one-target path."""
+        if errors is None:
+            return _probe_joints_one(*t.tolist(), probe)
+        j = probe_joints(t, probe, errors, strict=False)
+        return float(j.rotation_rad), float(j.translation_mm), int(j.code)
+
+    @staticmethod
+    def stage_fk(joints: np.ndarray, sg, errors, comp) -> tuple:
+        if comp is None:
+            return _fk_floats(*joints.tolist(), _errors_of(errors), sg)
+        return tuple(deflected_stage_fk(joints, sg, errors, comp).tolist())
+
 
 class _Arrays:
     """The column arithmetic of a batch: numpy arrays (n,)."""
@@ -267,6 +295,30 @@ class _Arrays:
     @staticmethod
     def mark(code, ok, reason: int):
         return np.where((code == _OK) & ~np.asarray(ok, dtype=bool), reason, code)
+
+    @staticmethod
+    def stage_ik(x, y, sg, errors, comp, current) -> tuple:
+        """(θ1, θ2, reachable, Δ) columns of the stage ends (x, y)."""
+        aim = np.stack(np.broadcast_arrays(x, y), axis=-1)
+        if comp is None:
+            sol = stage_ik(aim, sg, errors, strict=False, current=current)
+        else:
+            sol = deflected_stage_ik(aim, sg, errors, comp, strict=False, current=current)
+        return sol.joints[:, 0], sol.joints[:, 1], sol.reachable, sol.delta_rad
+
+    @staticmethod
+    def margin(sol: tuple, sg, errors):
+        return singularity_margin_rad(np.stack(sol[:2], axis=-1), sg, errors)
+
+    @staticmethod
+    def probe_joints(t: np.ndarray, probe, errors) -> tuple:
+        j = probe_joints(t, probe, errors, strict=False)
+        return j.rotation_rad, j.translation_mm, j.code
+
+    @staticmethod
+    def stage_fk(joints: np.ndarray, sg, errors, comp) -> tuple:
+        xy = stage_fk(joints, sg, errors) if comp is None else deflected_stage_fk(joints, sg, errors, comp)
+        return xy[..., 0], xy[..., 1]
 
 
 def _norm(ops, x, y, z):
@@ -368,34 +420,31 @@ def _solve(ops, t, entry, direction, current, s: _Setup, rotation: float) -> dic
     # the joints whose deflected stage ends (the load's compliance, when calibrated) reach T1, T2
     stages, margins = [], []
     for (_, sg, errors, comp, (ox, oy), _, joints), end in zip(s.stages, (t1, t2)):
-        aim = ops.vector(end[0] - ox, end[1] - oy)
         near = None if current is None else current[..., joints]
-        if comp is None:  # deflected_stage_ik without a compliance is stage_ik: called directly
-            sol = stage_ik(aim, sg, errors, strict=False, current=near)
-        else:
-            sol = deflected_stage_ik(aim, sg, errors, comp, strict=False, current=near)
-        stages.append((aim, sol))
-        margins.append(_value(ops, singularity_margin_rad(sol.joints, sg, errors)))
-    (top_aim, top), (bottom_aim, bottom) = stages
-    code = ops.mark(code, _value(ops, top.reachable), _TOP)
-    code = ops.mark(code, _value(ops, bottom.reachable), _BOTTOM)
+        sol = ops.stage_ik(end[0] - ox, end[1] - oy, sg, errors, comp, near)
+        stages.append(sol)
+        margins.append(ops.margin(sol, sg, errors))
+    top, bottom = stages
+    code = ops.mark(code, top[2], _TOP)
+    code = ops.mark(code, bottom[2], _BOTTOM)
     for margin in margins:
         code = ops.mark(code, margin >= g.min_singularity_margin_rad, _SINGULAR)
     lo, hi = s.stroke
     code = out["code"] = ops.mark(code, (insertion >= lo) & (insertion <= hi), _DEPTH)
-    out.update(aims=(top_aim, bottom_aim), stages=(top, bottom), margins=margins)
+    out.update(aims=((t1[0] - s.top_offset[0], t1[1] - s.top_offset[1]),
+                     (t2[0] - s.bottom_offset[0], t2[1] - s.bottom_offset[1])),
+               deltas=(top[3], bottom[3]), margins=margins)
     if not ops.any(code == _OK):
         return out
 
-    probe = probe_joints(t, g.probe, s.probe_errors, strict=False)
-    code = ops.mark(code, _value(ops, probe.code) == 0, _PROBE)
-    rot, trans = _value(ops, probe.rotation_rad), _value(ops, probe.translation_mm)
+    rot, trans, probe_code = ops.probe_joints(t, g.probe, s.probe_errors)
+    code = ops.mark(code, probe_code == 0, _PROBE)
     if ops.batch:
         n = t.shape[0]
-        q = np.column_stack([np.broadcast_to(rot, (n,)), np.broadcast_to(trans, (n,)), top.joints, bottom.joints,
-                             np.full(n, rotation), np.broadcast_to(insertion, (n,))])
+        q = np.column_stack([np.broadcast_to(v, (n,)) for v in (rot, trans, *top[:2], *bottom[:2], rotation,
+                                                                 insertion)])
     else:
-        q = np.array([rot, trans, *top.joints.tolist(), *bottom.joints.tolist(), rotation, insertion])
+        q = np.array([rot, trans, top[0], top[1], bottom[0], bottom[1], rotation, insertion])
     code = out["code"] = ops.mark(code, _value(ops, joint_limit_codes(q, g)) == 0, _LIMIT)
     out.update(q=q)
     if not ops.any(code == _OK):
@@ -466,9 +515,7 @@ def _misses(ops, q: np.ndarray, cols: dict, entry, s: _Setup) -> list:
     # eq. (4): each stage end by its (deflected) FK at the joints, in its plane, plus its offset
     ends = []
     for _, sg, errors, comp, (ox, oy), z, joints in s.stages:
-        xy = (stage_fk(q[..., joints], sg, errors) if comp is None else
-              deflected_stage_fk(q[..., joints], sg, errors, comp))
-        x, y = (xy[..., 0], xy[..., 1]) if ops.batch else xy.tolist()
+        x, y = ops.stage_fk(q[..., joints], sg, errors, comp)
         ends.append((x + ox, y + oy, z))
     f1, f2 = ends
     wx, wy, wz = f2[0] - f1[0], f2[1] - f1[1], f2[2] - f1[2]
@@ -545,10 +592,10 @@ def _refusal(code: int, row: dict, s: _Setup, current, needle_rotation_rad: floa
     if code == _SINGULAR:
         margins = [float(m) for m in row["margins"]]
         i = 0 if not margins[0] >= g.min_singularity_margin_rad else 1
-        name, sol = ("top", "bottom")[i], row["stages"][i]
+        name, delta = ("top", "bottom")[i], row["deltas"][i]
         need = g.min_singularity_margin_rad
         return SingularityError(
-            f"{name} stage pose Δ = {math.degrees(float(sol)):.2f}° is {math.degrees(margins[i]):.2f}° "
+            f"{name} stage pose Δ = {math.degrees(float(delta)):.2f}° is {math.degrees(margins[i]):.2f}° "
             "from this calibration's singular Δ; at least "
             f"{math.degrees(need):.1f}° is required: short by {math.degrees(need - margins[i]):.2f}°",
             limit="singularity", value=math.degrees(margins[i]), allowed=math.degrees(need))
@@ -591,8 +638,6 @@ def _row(cols: dict, i: int) -> dict:
             return [pick(x) for x in v]
         if isinstance(v, np.ndarray) and v.ndim >= 1:
             return v[i]
-        if hasattr(v, "delta_rad"):  # a StageIK: its commanded Δ
-            return v.delta_rad[i]
         return v
     return {k: pick(v) for k, v in cols.items()}
 
@@ -714,8 +759,6 @@ def _one_plan(cols: dict, t: np.ndarray, s: _Setup, cur, rotation: float, entry,
             row["entry"] = _xyz(np.asarray(entry, float))
         if direction is not None:
             row["direction"] = _xyz(np.asarray(direction, float))
-        if "stages" in row:
-            row["stages"] = [float(sol.delta_rad) for sol in row["stages"]]
         error = _refusal(code, row, s, cur, rotation)
         nan3 = np.full(3, np.nan)
         return Plan(joints=np.full(8, np.nan), target_mm=t, t1_mm=nan3, t2_mm=nan3.copy(),

@@ -183,6 +183,11 @@ def stage_fk(joints: np.ndarray, geometry: StageGeometry = StageGeometry(),
 
 def _fk_point(theta1: float, theta2: float, x: np.ndarray, geometry: StageGeometry) -> np.ndarray:
     """Eq. (3) for one pose in scalar arithmetic (the planner's and the twin's case), shape (2,)."""
+    return np.array(_fk_floats(theta1, theta2, x, geometry))
+
+
+def _fk_floats(theta1: float, theta2: float, x: np.ndarray, geometry: StageGeometry) -> tuple[float, float]:
+    """Eq. (3) for one pose in Python floats: (x, y), mm."""
     r = geometry.r_mm + float(x[2])
     d1 = geometry.d1_mm + float(x[3])
     L = d1 + 2.0 * (geometry.d2_mm + float(x[4]))
@@ -191,7 +196,7 @@ def _fk_point(theta1: float, theta2: float, x: np.ndarray, geometry: StageGeomet
     ks = r * math.sin(h) / d1
     S2 = 1.0 - ks * ks
     rho = r * math.cos(h) - L * math.sqrt(S2) if S2 >= 0.0 else math.nan
-    return np.array([rho * math.cos(psi) + float(x[5]), rho * math.sin(psi) + float(x[6])])
+    return rho * math.cos(psi) + float(x[5]), rho * math.sin(psi) + float(x[6])
 
 
 def _fk_reference(joints, geometry: StageGeometry = StageGeometry(), errors=None) -> np.ndarray:
@@ -326,13 +331,18 @@ def singularity_margin_rad(joints: np.ndarray, geometry: StageGeometry = StageGe
     """
     if isinstance(joints, np.ndarray) and joints.shape == (2,) and not isinstance(errors, np.ndarray):
         # one pose (the planner's case): scalar arithmetic, a tenth of the array path's time
-        x = _errors_array(errors)
         th1, th2 = joints.tolist()
-        return np.asarray(_singular_delta(errors, geometry) - ((th2 + float(x[1])) - (th1 + float(x[0]))))
+        return np.asarray(_margin_floats(th1, th2, errors, geometry))
     th1, th2, r, d1, _, _, _ = _unpack(joints, geometry, errors)
     with np.errstate(invalid="ignore"):
         delta_singular = 2.0 * np.arcsin(np.clip(d1 / r, -1.0, 1.0))
     return delta_singular - (th2 - th1)
+
+
+def _margin_floats(theta1: float, theta2: float, errors: StageErrors | None, geometry: StageGeometry) -> float:
+    """:func:`singularity_margin_rad` of one pose in Python floats, rad."""
+    x = _errors_of(errors)
+    return _singular_delta(errors, geometry) - ((theta2 + float(x[1])) - (theta1 + float(x[0])))
 
 
 def _singular_delta(errors: StageErrors | None, geometry: StageGeometry) -> float:

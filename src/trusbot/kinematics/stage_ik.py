@@ -263,17 +263,17 @@ def _point_branch(qx: float, qy: float, sign: float, k: tuple[float, ...], geome
     return th1 + shift, th2 + shift, delta, True
 
 
-def _ik_point(p: np.ndarray, errors: StageErrors | None, geometry: StageGeometry, branch: str,
-              current) -> tuple[np.ndarray, bool, int, float]:
-    """One point with one error set: joints (2,), ok, branch sign used, Δ."""
+def _ik_floats(px: float, py: float, errors: StageErrors | None, geometry: StageGeometry, branch: str,
+               current: tuple[float, float] | None) -> tuple[float, float, bool, int, float]:
+    """One point (px, py) with one error set, in Python floats: θ1, θ2, ok, branch sign used, Δ.
+
+    What :func:`stage_ik` runs for one point (and the planner for one target).
+    """
     k = _point_constants(errors, geometry)
-    qx, qy = float(p[0]) - k[8], float(p[1]) - k[9]
+    qx, qy = px - k[8], py - k[9]
     centre = None
     if current is not None:
-        cur = np.asarray(current, float).reshape(-1)
-        if cur.shape != (2,):
-            raise ShapeError(f"current joints for one point must have shape (2,), got {np.shape(current)}")
-        c1, c2 = float(cur[0]), float(cur[1])
+        c1, c2 = current
         centre = 0.5 * (c1 + c2 + k[0] + k[1])
     if branch == "positive":
         sol, sign = _point_branch(qx, qy, 1.0, k, geometry, centre), 1
@@ -293,6 +293,19 @@ def _ik_point(p: np.ndarray, errors: StageErrors | None, geometry: StageGeometry
                     < max(abs(_wrap_scalar(neg[0] - c1)), abs(_wrap_scalar(neg[1] - c2))))
             sol, sign = (pos, 1) if use_pos else (neg, -1)
     th1, th2, delta, ok = sol
+    return th1, th2, ok, sign, delta
+
+
+def _ik_point(p: np.ndarray, errors: StageErrors | None, geometry: StageGeometry, branch: str,
+              current) -> tuple[np.ndarray, bool, int, float]:
+    """One point with one error set: joints (2,), ok, branch sign used, Δ."""
+    near = None
+    if current is not None:
+        cur = np.asarray(current, float).reshape(-1)
+        if cur.shape != (2,):
+            raise ShapeError(f"current joints for one point must have shape (2,), got {np.shape(current)}")
+        near = (float(cur[0]), float(cur[1]))
+    th1, th2, ok, sign, delta = _ik_floats(float(p[0]), float(p[1]), errors, geometry, branch, near)
     return np.array([th1, th2]), ok, sign, delta
 
 
