@@ -258,14 +258,16 @@ class _Floats:
     def probe_joints(t: np.ndarray, probe, errors) -> tuple:
         """(rotation, translation, code) of one target: probe_joints' own one-target path."""
         if errors is None:
-            return _probe_joints_one(*t.tolist(), probe)
+            x, y, z = t.tolist()
+            return _probe_joints_one(x, y, z, probe)
         j = probe_joints(t, probe, errors, strict=False)
         return float(j.rotation_rad), float(j.translation_mm), int(j.code)
 
     @staticmethod
     def stage_fk(joints: np.ndarray, sg, errors, comp) -> tuple:
         if comp is None:
-            return _fk_floats(*joints.tolist(), _errors_of(errors), sg)
+            th1, th2 = joints.tolist()
+            return _fk_floats(th1, th2, _errors_of(errors), sg)
         return tuple(deflected_stage_fk(joints, sg, errors, comp).tolist())
 
 
