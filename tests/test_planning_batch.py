@@ -273,3 +273,10 @@ def test_plan_many_is_a_deprecated_alias():
     assert np.array_equal(old.joints, new.joints, equal_nan=True)
     with pytest.raises(ShapeError, match=r"\(N, 3\)"), pytest.warns(DeprecationWarning):
         plan_many(np.zeros(3))
+
+
+def test_a_plan_keeps_its_own_copy_of_the_targets():
+    one, many = np.array([5.0, 3.0, -200.0]), np.array([[5.0, 3.0, -200.0], [1.0, 1.0, -190.0]])
+    p, b = plan(one), plan(many)
+    one[0] = many[0, 0] = 99.0  # no output is a view of an input
+    assert p.target_mm[0] == 5.0 and b.target_mm[0, 0] == 5.0

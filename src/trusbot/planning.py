@@ -763,12 +763,12 @@ def _one_plan(cols: dict, t: np.ndarray, s: _Setup, cur, rotation: float, entry,
             row["direction"] = _xyz(np.asarray(direction, float))
         error = _refusal(code, row, s, cur, rotation)
         nan3 = np.full(3, np.nan)
-        return Plan(joints=np.full(8, np.nan), target_mm=t, t1_mm=nan3, t2_mm=nan3.copy(),
+        return Plan(joints=np.full(8, np.nan), target_mm=t.copy(), t1_mm=nan3, t2_mm=nan3.copy(),
                     insertion_point_mm=nan3.copy(), direction=nan3.copy(), tilt_rad=math.nan, depth_mm=math.nan,
                     status=PLAN_STATUS[code], reason=str(error), errors={0: error})
-    return Plan(joints=cols["q"], target_mm=t, t1_mm=np.array(cols["t1"]), t2_mm=np.array(cols["t2"]),
-                insertion_point_mm=np.array(cols["ins"]), direction=np.array(cols["u"]), tilt_rad=cols["tilt"],
-                depth_mm=cols["depth"])
+    t1, t2, ins, u = np.array([cols["t1"], cols["t2"], cols["ins"], cols["u"]])  # one array: four rows
+    return Plan(joints=cols["q"], target_mm=t.copy(), t1_mm=t1, t2_mm=t2, insertion_point_mm=ins, direction=u,
+                tilt_rad=cols["tilt"], depth_mm=cols["depth"])
 
 
 def _batch_plan(cols: dict, t: np.ndarray, shape: tuple, s: _Setup, cur, rotation: float, entry, direction,
@@ -800,7 +800,7 @@ def _batch_plan(cols: dict, t: np.ndarray, shape: tuple, s: _Setup, cur, rotatio
             row["direction"] = _xyz(extra[i])
         errors[int(i)] = error = _refusal(int(code[i]), row, s, None if cur is None else cur[i], rotation)
         reason[i] = str(error)
-    return Plan(joints=q.reshape(shape + (8,)), target_mm=t.reshape(shape + (3,)),
+    return Plan(joints=q.reshape(shape + (8,)), target_mm=np.array(t).reshape(shape + (3,)),
                 t1_mm=field_of("t1", 3).reshape(shape + (3,)), t2_mm=field_of("t2", 3).reshape(shape + (3,)),
                 insertion_point_mm=field_of("ins", 3).reshape(shape + (3,)),
                 direction=field_of("u", 3).reshape(shape + (3,)), tilt_rad=field_of("tilt", 0).reshape(shape),

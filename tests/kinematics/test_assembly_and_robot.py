@@ -114,3 +114,25 @@ def test_joint_limit_message_names_each_unit_once():
                                   math.radians(50.0), "rad"))
     assert message == "delta_top_rad = 50.206° is outside its limits [30.000°, 50.000°] by 0.206°"
     assert "(deg)" not in message
+
+
+def test_joint_limit_codes_of_one_pose_equal_the_batch_and_the_refusal_names_the_row():
+    from trusbot.kinematics.robot import joint_limit_codes
+    rng = np.random.default_rng(5)
+    q = np.zeros((400, 8))
+    q[:, 0], q[:, 1] = rng.uniform(-2.0, 2.0, 400), rng.uniform(-10.0, 110.0, 400)
+    q[:, 2] = rng.uniform(-1.0, 1.0, 400)
+    q[:, 3] = q[:, 2] + np.radians(rng.uniform(25.0, 55.0, 400))
+    q[:, 4] = rng.uniform(-1.0, 1.0, 400)
+    q[:, 5] = q[:, 4] + np.radians(rng.uniform(25.0, 55.0, 400))
+    q[:, 6], q[:, 7] = rng.uniform(-4.0, 4.0, 400), rng.uniform(-10.0, 110.0, 400)
+    q[rng.integers(0, 400, 30), rng.integers(0, 8, 30)] = np.nan
+    codes = joint_limit_codes(q)
+    assert 0 < np.count_nonzero(codes == 0) < 400 and set(np.unique(codes)) > {0, 1, 9, 13}
+    assert [int(joint_limit_codes(row)) for row in q] == codes.tolist()
+    for i in np.flatnonzero(codes)[:20]:
+        with pytest.raises(JointLimitError) as one:
+            check_joint_limits(q[i])
+        with pytest.raises(JointLimitError) as batch:
+            check_joint_limits(q[i:i + 1])
+        assert str(batch.value) == str(one.value).replace(" is outside", " (row 0) is outside")
