@@ -65,6 +65,13 @@ def main() -> None:
         return (label, whole, ik, probe, tuple(v / n for v in many), float(np.mean(batch.reachable)))
 
     rows = [measure("design model", Calibration()), measure("paper Table 5 calibration", Calibration.paper_table5())]
+    # a batch where many targets are refused: each refusal carries its message with the numbers
+    wide = np.column_stack([rng.uniform(-45, 45, n), rng.uniform(-45, 45, n), rng.uniform(-320, -60, n)])
+    wide_entries = np.column_stack([rng.uniform(0.3, 1.0, n)[:, None] * wide[:, :2], rng.uniform(-160, -100, n)])
+    cal5 = Calibration.paper_table5()
+    wide_plan = plan(wide, entry=wide_entries, calibration=cal5)
+    wide_time = per_call_us(lambda: plan(wide, entry=wide_entries, calibration=cal5), 1, max(3, rep // 2))
+    refused = 1.0 - float(np.mean(wide_plan.reachable))
 
     body = (f"Load average at the start: {load:.1f} on {os.cpu_count()} cores. Each cell is wall clock / "
             "CPU time of this process (best of the repeats); the targets are judged by the CPU time, the "
@@ -80,6 +87,10 @@ def main() -> None:
         body += (f"| {label} | {whole[0]:.1f} / {whole[1]:.1f} | {whole[1] / eq1_one[1]:.1f} | "
                  f"{ik[0]:.1f} / {ik[1]:.1f} (×2) | {probe[0]:.1f} / {probe[1]:.1f} | "
                  f"{batch[0]:.2f} / {batch[1]:.2f} | {batch[1] / (eq1_many[1] / n):.0f} | {reachable:.1%} |\n")
+    body += (f"\nA batch of {n} wider targets (x, y ∈ [−45, 45] mm, z ∈ [−320, −60] mm, entries 0.3–1.0 × "
+             f"their x, y at z ∈ [−160, −100] mm), Table 5 calibration: {refused:.1%} refused, each with its "
+             f"reason; {wide_time[0] / n:.2f} / {wide_time[1] / n:.2f} µs a target (the message of a refusal "
+             "is made for its row alone).\n")
     worst_one, worst_batch = max(r[1][1] for r in rows), max(r[4][1] for r in rows)
     body += (f"\nTargets, by CPU time: plan() one target ≤ 50 µs: {worst_one:.1f} µs, "
              f"{'met' if worst_one <= 50 else '**NOT met**'}; ≤ 2 µs a target in a batch of 10⁴: "

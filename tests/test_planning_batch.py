@@ -53,7 +53,7 @@ def _assert_row_is_single(batch: Plan, i, single, cal=None):
             assert row.reason.split(" by ")[0] == str(single).split(" by ")[0]
         else:
             assert row.reason == str(single)
-        assert type(row.errors[0]) is type(single)
+        assert type(row.refusals[0]) is type(single)
         assert np.all(np.isnan(row.joints))
         return
     assert row.reachable and row.status == "ok" and row.reason == ""
@@ -121,7 +121,7 @@ def test_the_batch_has_the_targets_shape_and_equals_a_loop(shape):
 def test_one_target_is_the_batch_of_shape_empty():
     p = plan([5.0, 3.0, -200.0])
     assert p.shape == () and p.joints.shape == (8,) and isinstance(p.tilt_rad, float)
-    assert p.reachable is True and p.status == "ok" and p.reason == "" and not p.errors
+    assert p.reachable is True and p.status == "ok" and p.reason == "" and not p.refusals
     with pytest.raises(TypeError, match="no len"):
         len(p)
 
@@ -157,14 +157,14 @@ def test_every_check_refuses_a_batch_row_with_its_reason_and_never_raises():
         with pytest.raises(TrusbotError) as info:
             plan(target, **kwargs)
         assert batch.reason[0] == str(info.value)
-        assert type(batch.errors[0]) is type(info.value)
+        assert type(batch.refusals[0]) is type(info.value)
         if status not in ("singularity", "forward-kinematics check"):  # those calibrations refuse every target
             assert batch.status[1] == "ok" and batch.reason[1] == ""
         with pytest.raises(type(info.value), match="^" + re.escape(str(info.value)) + "$"):
             plan(targets[:1], **{**kwargs, **({"entry": [kwargs["entry"]]} if "entry" in kwargs else {})},
                  strict=True)
     target, kwargs = cases["singularity"]
-    assert isinstance(plan(target, strict=False, **kwargs).errors[0], SingularityError)
+    assert isinstance(plan(target, strict=False, **kwargs).refusals[0], SingularityError)
     assert set(cases) | {"ok", "bottom stage reach", "joint limit"} == set(PLAN_STATUS)
 
 

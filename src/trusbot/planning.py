@@ -107,6 +107,9 @@ class Plan:
     notes : tuple of str
         Every change made to the request, explained (e.g. the probe moved from the
         joints an image was taken at).
+    refusals : dict of int to TrusbotError
+        The exception of each refused target, by flat index: what ``plan(..., strict=True)``
+        raises (:meth:`raise_if_refused`), with its numbers (``limit``, ``value``, ``allowed``).
     """
 
     joints: np.ndarray
@@ -121,7 +124,7 @@ class Plan:
     reason: Any = ""
     notes: tuple[str, ...] = ()
     #: The exception of each refused target, by flat index (what ``plan(..., strict=True)`` raises).
-    errors: dict = field(default_factory=dict, repr=False, compare=False)
+    refusals: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -143,17 +146,17 @@ class Plan:
         if not self.shape:
             raise TypeError("a plan of one target cannot be indexed")
         flat = np.arange(math.prod(self.shape)).reshape(self.shape)[index]
-        errors = {i: self.errors[int(f)] for i, f in enumerate(np.ravel(flat)) if int(f) in self.errors}
+        refusals = {i: self.refusals[int(f)] for i, f in enumerate(np.ravel(flat)) if int(f) in self.refusals}
         return Plan(joints=self.joints[index], target_mm=self.target_mm[index], t1_mm=self.t1_mm[index],
                     t2_mm=self.t2_mm[index], insertion_point_mm=self.insertion_point_mm[index],
                     direction=self.direction[index], tilt_rad=_item(self.tilt_rad[index]),
                     depth_mm=_item(self.depth_mm[index]), status=_item(self.status[index]),
-                    reason=_item(self.reason[index]), notes=self.notes, errors=errors)
+                    reason=_item(self.reason[index]), notes=self.notes, refusals=refusals)
 
     def raise_if_refused(self) -> None:
         """Raise the refusal of the first refused target (C order), as :func:`plan` does with ``strict``."""
-        if self.errors:
-            raise self.errors[min(self.errors)]
+        if self.refusals:
+            raise self.refusals[min(self.refusals)]
 
     def to_dict(self) -> dict:
         """JSON-ready form of one plan (DESIGN.md §8 ``plan --json``); a refused one adds status and reason."""
@@ -736,8 +739,8 @@ def plan(targets, *, entry=None, direction=None, geometry: RobotGeometry = Robot
         cols = _solve(_Floats, t, extra if entry is not None else None, extra if direction is not None else None,
                       cur, s, rotation)
         result = _one_plan(cols, t, s, cur, rotation, entry, direction)
-        if (strict is None or strict) and result.errors:
-            raise result.errors[0]
+        if (strict is None or strict) and result.refusals:
+            raise result.refusals[0]
         return result
     n = math.prod(shape)
     flat_t = np.broadcast_to(t, shape + (3,)).reshape(n, 3)
@@ -765,7 +768,7 @@ def _one_plan(cols: dict, t: np.ndarray, s: _Setup, cur, rotation: float, entry,
         nan3 = np.full(3, np.nan)
         return Plan(joints=np.full(8, np.nan), target_mm=t.copy(), t1_mm=nan3, t2_mm=nan3.copy(),
                     insertion_point_mm=nan3.copy(), direction=nan3.copy(), tilt_rad=math.nan, depth_mm=math.nan,
-                    status=PLAN_STATUS[code], reason=str(error), errors={0: error})
+                    status=PLAN_STATUS[code], reason=str(error), refusals={0: error})
     t1, t2, ins, u = np.array([cols["t1"], cols["t2"], cols["ins"], cols["u"]])  # one array: four rows
     return Plan(joints=cols["q"], target_mm=t.copy(), t1_mm=t1, t2_mm=t2, insertion_point_mm=ins, direction=u,
                 tilt_rad=cols["tilt"], depth_mm=cols["depth"])
@@ -791,21 +794,21 @@ def _batch_plan(cols: dict, t: np.ndarray, shape: tuple, s: _Setup, cur, rotatio
     q[~ok] = np.nan
     status = np.asarray(PLAN_STATUS, dtype=object)[code]
     reason = np.full(n, "", dtype=object)
-    errors: dict[int, TrusbotError] = {}
+    refusals: dict[int, TrusbotError] = {}
     for i in np.flatnonzero(~ok):
         row = _row(cols, int(i))
         if entry is not None:
             row["entry"] = _xyz(extra[i])
         if direction is not None:
             row["direction"] = _xyz(extra[i])
-        errors[int(i)] = error = _refusal(int(code[i]), row, s, None if cur is None else cur[i], rotation)
+        refusals[int(i)] = error = _refusal(int(code[i]), row, s, None if cur is None else cur[i], rotation)
         reason[i] = str(error)
     return Plan(joints=q.reshape(shape + (8,)), target_mm=np.array(t).reshape(shape + (3,)),
                 t1_mm=field_of("t1", 3).reshape(shape + (3,)), t2_mm=field_of("t2", 3).reshape(shape + (3,)),
                 insertion_point_mm=field_of("ins", 3).reshape(shape + (3,)),
                 direction=field_of("u", 3).reshape(shape + (3,)), tilt_rad=field_of("tilt", 0).reshape(shape),
                 depth_mm=field_of("depth", 0).reshape(shape), status=status.reshape(shape),
-                reason=reason.reshape(shape), errors=errors)
+                reason=reason.reshape(shape), refusals=refusals)
 
 
 # ------------------------------------------------------------------ checking a given plan
