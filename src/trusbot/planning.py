@@ -44,7 +44,8 @@ from .kinematics.compliance import compliance_of, deflected_stage_fk, deflected_
 from .kinematics.needle import insertion_for_target, needle_direction, needle_tip
 from .kinematics.probe import (_probe_joints_one, probe_joints, sagittal_off_plane, sagittal_to_base,
                                transverse_off_plane, transverse_to_base)
-from .kinematics.robot import check_joint_limits, joint_limit_codes, joints_to_mapping
+from .kinematics.robot import (_limit_bounds, _limit_code_one, check_joint_limits, joint_limit_codes,
+                               joints_to_mapping)
 from .kinematics.stage_fk import _errors_of, _fk_floats, _margin_floats, singularity_margin_rad, stage_fk
 from .kinematics.stage_ik import _ik_floats, stage_ik
 from .params import Calibration, NeedleErrors, ProbeErrors, RobotGeometry
@@ -258,6 +259,12 @@ class _Floats:
         return _margin_floats(sol[0], sol[1], errors, sg)
 
     @staticmethod
+    def limit_code(q: np.ndarray, geometry: RobotGeometry) -> int:
+        """joint_limit_codes' own one-pose path."""
+        bounds = _limit_bounds(geometry)
+        return _limit_code_one(q.tolist(), bounds[3], bounds[4])
+
+    @staticmethod
     def probe_joints(t: np.ndarray, probe, errors) -> tuple:
         """(rotation, translation, code) of one target: probe_joints' own one-target path."""
         if errors is None:
@@ -314,6 +321,10 @@ class _Arrays:
     @staticmethod
     def margin(sol: tuple, sg, errors):
         return singularity_margin_rad(np.stack(sol[:2], axis=-1), sg, errors)
+
+    @staticmethod
+    def limit_code(q: np.ndarray, geometry: RobotGeometry) -> np.ndarray:
+        return joint_limit_codes(q, geometry)
 
     @staticmethod
     def probe_joints(t: np.ndarray, probe, errors) -> tuple:
@@ -450,7 +461,7 @@ def _solve(ops, t, entry, direction, current, s: _Setup, rotation: float) -> dic
                                                                  insertion)])
     else:
         q = np.array([rot, trans, top[0], top[1], bottom[0], bottom[1], rotation, insertion])
-    code = out["code"] = ops.mark(code, _value(ops, joint_limit_codes(q, g)) == 0, _LIMIT)
+    code = out["code"] = ops.mark(code, ops.limit_code(q, g) == 0, _LIMIT)
     out.update(q=q)
     if not ops.any(code == _OK):
         return out
@@ -634,17 +645,30 @@ def _refusal(code: int, row: dict, s: _Setup, current, needle_rotation_rad: floa
     return UnreachableError(f"target {t} refused by the {PLAN_STATUS[code]} check", limit=PLAN_STATUS[code])
 
 
-def _row(cols: dict, i: int) -> dict:
-    """Row ``i`` of a batch's columns (what :func:`_refusal` reads)."""
-    def pick(v):
-        if isinstance(v, tuple):
-            return tuple(pick(x) for x in v)
-        if isinstance(v, list):
-            return [pick(x) for x in v]
-        if isinstance(v, np.ndarray) and v.ndim >= 1:
-            return v[i]
-        return v
-    return {k: pick(v) for k, v in cols.items()}
+def _pick(value, i: int):
+    """Row ``i`` of one of :func:`_solve`'s columns (a tuple or list of them, an array, a constant)."""
+    if isinstance(value, tuple):
+        return tuple(_pick(x, i) for x in value)
+    if isinstance(value, list):
+        return [_pick(x, i) for x in value]
+    if isinstance(value, np.ndarray) and value.ndim >= 1:
+        return value[i]
+    return value
+
+
+class _Row(dict):
+    """Row ``i`` of a batch's columns (what :func:`_refusal` reads), each column picked when first read."""
+
+    def __init__(self, cols: dict, i: int) -> None:
+        super().__init__()
+        self.cols, self.i = cols, i
+
+    def __missing__(self, key):
+        value = self[key] = _pick(self.cols[key], self.i)
+        return value
+
+    def get(self, key, default=None):
+        return self[key] if key in self or key in self.cols else default
 
 
 # ------------------------------------------------------------------ the public planner
@@ -654,6 +678,7 @@ def _points(value, name: str) -> np.ndarray:
     except (TypeError, ValueError):
         raise TrusbotError(f"{name} must be numbers (x, y, z in mm), got {value!r}") from None
     if a.ndim == 0 or a.shape[-1] != 3:
+        name = name + "s" if name == "target" and a.ndim > 1 else name
         raise ShapeError(f"{name} must have shape (3,) or (..., 3) (x, y, z in mm), got shape {a.shape}")
     return a
 
@@ -716,7 +741,7 @@ def plan(targets, *, entry=None, direction=None, geometry: RobotGeometry = Robot
     """
     if entry is not None and direction is not None:
         raise TrusbotError("give an entry point or a direction, not both")
-    t = _points(targets, "targets" if np.ndim(targets) > 1 else "target")
+    t = _points(targets, "target")
     extra = None
     if entry is not None:
         extra = _points(entry, "entry")
@@ -796,7 +821,7 @@ def _batch_plan(cols: dict, t: np.ndarray, shape: tuple, s: _Setup, cur, rotatio
     reason = np.full(n, "", dtype=object)
     refusals: dict[int, TrusbotError] = {}
     for i in np.flatnonzero(~ok):
-        row = _row(cols, int(i))
+        row = _Row(cols, int(i))
         if entry is not None:
             row["entry"] = _xyz(extra[i])
         if direction is not None:
