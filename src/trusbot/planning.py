@@ -39,7 +39,7 @@ import numpy as np
 
 from .errors import (PlanCheckError, ShapeError, SingularityError, TrusbotError,
                      UnreachableError)
-from .kinematics.assembly import line_plane_intersection, needle_axis
+from .kinematics.assembly import _line_plane_floats, line_plane_intersection, needle_axis
 from .kinematics.compliance import compliance_of, deflected_stage_fk, deflected_stage_ik
 from .kinematics.needle import insertion_for_target, needle_direction, needle_tip
 from .kinematics.probe import (_probe_joints_one, probe_joints, sagittal_off_plane, sagittal_to_base,
@@ -259,6 +259,11 @@ class _Floats:
         return _margin_floats(sol[0], sol[1], errors, sg)
 
     @staticmethod
+    def line_plane(p1: tuple, p2: tuple, z_mm: float) -> tuple:
+        """line_plane_intersection's own one-line path."""
+        return _line_plane_floats(p1, p2, z_mm)
+
+    @staticmethod
     def limit_code(q: np.ndarray, geometry: RobotGeometry) -> int:
         """joint_limit_codes' own one-pose path."""
         bounds = _limit_bounds(geometry)
@@ -321,6 +326,12 @@ class _Arrays:
     @staticmethod
     def margin(sol: tuple, sg, errors):
         return singularity_margin_rad(np.stack(sol[:2], axis=-1), sg, errors)
+
+    @staticmethod
+    def line_plane(p1: tuple, p2: tuple, z_mm: float) -> tuple:
+        ins = line_plane_intersection(np.stack(np.broadcast_arrays(*p1), -1), np.stack(np.broadcast_arrays(*p2), -1),
+                                      z_mm)
+        return ins[..., 0], ins[..., 1], ins[..., 2]
 
     @staticmethod
     def limit_code(q: np.ndarray, geometry: RobotGeometry) -> np.ndarray:
@@ -475,10 +486,9 @@ def _solve(ops, t, entry, direction, current, s: _Setup, rotation: float) -> dic
 
     # where the needle itself (the line through the target along d) crosses the skin
     if s.needle is None:
-        ins = line_plane_intersection(ops.vector(*t1), ops.vector(*t2), g.insertion_plane_z_mm)
+        ix, iy, iz = ops.line_plane(t1, t2, g.insertion_plane_z_mm)
     else:
-        ins = line_plane_intersection(t, t - ops.vector(ux, uy, uz), g.insertion_plane_z_mm)
-    ix, iy, iz = ops.columns(ins)
+        ix, iy, iz = ops.line_plane((tx, ty, tz), (tx - ux, ty - uy, tz - uz), g.insertion_plane_z_mm)
     out.update(ins=(ix, iy, iz),
                depth=_norm(ops, tx - ix, ty - iy, tz - iz) * ops.where(tz < iz, 1.0, -1.0))
     return out

@@ -135,6 +135,14 @@ def needle_point(t1: np.ndarray, t2: np.ndarray, distance_mm: np.ndarray | float
     return np.asarray(t2, float) + u * np.asarray(distance_mm, float)[..., None]
 
 
+def _line_plane_floats(p1: tuple, p2: tuple, z_mm: float) -> tuple[float, float, float]:
+    """:func:`line_plane_intersection` of one line given as two (x, y, z) float tuples (the batch's
+    operations, in the same order)."""
+    dz = p2[2] - p1[2]
+    s = (z_mm - p1[2]) / dz if dz != 0.0 else math.nan
+    return p1[0] + s * (p2[0] - p1[0]), p1[1] + s * (p2[1] - p1[1]), p1[2] + s * (p2[2] - p1[2])
+
+
 def line_plane_intersection(p1: np.ndarray, p2: np.ndarray, z_mm: float) -> np.ndarray:
     """Where the line through p1 and p2 (shape (..., 3)) crosses the plane z = z_mm.
 
@@ -145,9 +153,7 @@ def line_plane_intersection(p1: np.ndarray, p2: np.ndarray, z_mm: float) -> np.n
     p1 = np.asarray(p1, float)
     p2 = np.asarray(p2, float)
     if p1.shape == p2.shape == (3,):  # one line: scalar arithmetic (planning a single target)
-        dz1 = float(p2[2]) - float(p1[2])
-        s1 = (z_mm - float(p1[2])) / dz1 if dz1 != 0.0 else math.nan
-        return p1 + s1 * (p2 - p1)
+        return np.array(_line_plane_floats(tuple(p1.tolist()), tuple(p2.tolist()), z_mm))
     dz = p2[..., 2] - p1[..., 2]
     with np.errstate(invalid="ignore", divide="ignore"):
         s = np.where(dz != 0.0, (z_mm - p1[..., 2]) / dz, np.nan)
