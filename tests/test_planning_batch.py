@@ -102,7 +102,7 @@ def test_property_each_row_of_a_batch_is_its_one_target_plan_exactly(rows, cal, 
         _assert_row_is_single(batch, i, single, cal)
         if not isinstance(single, TrusbotError):  # plan -> FK round trip
             pose = robot_fk(single.joints, calibration=calibration)
-            assert np.linalg.norm(pose.needle_tip_mm - t[i]) < 1e-6 if cal == "serial" else 1e-9
+            assert np.linalg.norm(pose.needle_tip_mm - t[i]) < (1e-6 if cal == "serial" else 1e-9)
 
 
 @pytest.mark.parametrize("shape", [(), (1,), (5,), (3, 1, 2)])

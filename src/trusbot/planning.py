@@ -21,6 +21,11 @@ numpy's transcendental functions in both, so one target's plan is bit-equal to i
 row of a batch (property-tested). The kinematics it calls (stage IK, probe joints,
 singularity margin, joint limits) have one-pose paths bit-equal to their arrays.
 
+A refused target gets NaN joints, its ``status`` and a ``reason`` with the numbers. One
+target raises that refusal instead, by default (``strict``): every single-target caller
+relies on it (the CLI's exit code 3, the BRP server's refusal, the demo, the closed loop);
+a batch never raises for a row.
+
 The forward-kinematics check of DESIGN.md §9 is the IKs' own residuals: each stage
 end by its forward kinematics at the IK's joints placed by eq. (4), the tip and the
 needle line from them, the target in the image planes of the probe joints — the
@@ -186,10 +191,12 @@ def _item(value):
 
 # ------------------------------------------------------------------ arithmetic on columns
 class _Floats:
-    """The column arithmetic of one target, on Python floats.
+    """The column arithmetic of one target, on Python floats, and the kinematics' one-pose paths.
 
     numpy's ``arccos``/``cos``/``sin`` (not libm's ``math``): they are what the arrays use,
-    so a target's plan is bit-equal to its row of a batch.
+    so a target's plan is bit-equal to its row of a batch. The kinematics are called through
+    the float forms their own one-pose paths run (no result objects), :class:`_Arrays` through
+    their public array functions.
     """
 
     batch = False
@@ -223,10 +230,6 @@ class _Floats:
         return x if lo <= x <= hi else (lo if x < lo else hi if x > hi else math.nan)
 
     isfinite = staticmethod(math.isfinite)
-
-    @staticmethod
-    def not_(c) -> bool:
-        return not c
 
     @staticmethod
     def any(c) -> bool:
@@ -298,7 +301,6 @@ class _Arrays:
     sin = staticmethod(np.sin)
     clip = staticmethod(np.clip)
     isfinite = staticmethod(np.isfinite)
-    not_ = staticmethod(np.logical_not)
     any = staticmethod(np.any)
 
     @staticmethod
