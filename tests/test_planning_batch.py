@@ -90,15 +90,20 @@ def test_batch_rows_equal_single_plans(mode, cal):
 @settings(max_examples=60, deadline=None)
 @given(rows=st.lists(st.tuples(st.floats(-40, 40), st.floats(-40, 40), st.floats(-300, -100),
                                st.floats(0.0, 1.2), st.floats(-170, -90)), min_size=1, max_size=6),
-       cal=st.sampled_from(sorted(CALIBRATIONS)), use_entry=st.booleans())
-def test_property_each_row_of_a_batch_is_its_one_target_plan_exactly(rows, cal, use_entry):
+       cal=st.sampled_from(sorted(CALIBRATIONS)), mode=st.sampled_from(["vertical", "entry", "direction"]),
+       with_current=st.booleans())
+def test_property_each_row_of_a_batch_is_its_one_target_plan_exactly(rows, cal, mode, with_current):
     a = np.array(rows)
     t = a[:, :3]
     e = np.column_stack([a[:, 3:4] * t[:, :2], a[:, 4]])
     calibration = CALIBRATIONS[cal]
-    batch = plan(t, entry=e if use_entry else None, calibration=calibration)
+    extra = {"vertical": lambda x: {}, "entry": lambda x: {"entry": x},
+             "direction": lambda x: {"direction": x}}[mode]
+    current = plan([1.0, -2.0, -190.0]).joints if with_current else None
+    batch = plan(t, calibration=calibration, current=current, **extra(e if mode == "entry" else t - e))
     for i in range(len(t)):
-        single = _single(t[i], entry=e[i] if use_entry else None, calibration=calibration)
+        single = _single(t[i], calibration=calibration, current=current,
+                         **extra(e[i] if mode == "entry" else (t - e)[i]))
         _assert_row_is_single(batch, i, single, cal)
         if not isinstance(single, TrusbotError):  # plan -> FK round trip
             pose = robot_fk(single.joints, calibration=calibration)
