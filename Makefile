@@ -44,6 +44,7 @@ docs: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[bench,fast]'
 	$(BIN)/python bench/kinematics.py
+	$(BIN)/python bench/planning.py
 	$(BIN)/python bench/calibration.py
 	$(BIN)/python bench/demo.py
 	$(BIN)/python bench/pso_peers.py --seeds 20

@@ -285,3 +285,15 @@ def test_a_plan_keeps_its_own_copy_of_the_targets():
     p, b = plan(one), plan(many)
     one[0] = many[0, 0] = 99.0  # no output is a view of an input
     assert p.target_mm[0] == 5.0 and b.target_mm[0, 0] == 5.0
+
+
+def test_the_misses_of_one_plan_equal_its_row_of_a_batch():
+    t, e = np.array([[5.0, 3.0, -200.0], [2.0, -3.0, -190.0]]), np.array([[4.0, 2.0, -140.0], [1.0, -2.0, -140.0]])
+    for cal in (None, SERIAL):
+        b = plan(t, entry=e, calibration=cal)
+        q = b.joints + 0.01  # every miss large
+        moved = dataclasses.replace(b, joints=q)
+        for i in range(2):
+            one = plan_misses(dataclasses.replace(b[i], joints=q[i]), calibration=cal, entry=e[i])
+            np.testing.assert_allclose(one, plan_misses(moved, calibration=cal, entry=e)[i], rtol=0, atol=1e-12)
+            assert one.shape == (len(PLAN_CHECKS),) and np.all(one[:3] > 1e-3)

@@ -876,10 +876,16 @@ def plan_misses(result: Plan, geometry: RobotGeometry = RobotGeometry(), calibra
     def flat(a, w: int) -> np.ndarray:
         return np.broadcast_to(np.asarray(a, float), shape + (w,)).reshape(-1, w)
 
+    e = None if entry is None else np.asarray(entry, float)
+    if shape == () and (e is None or e.shape == (3,)):  # one plan: the float columns plan() checks it with
+        cols = {k: tuple(np.asarray(getattr(result, name), float).tolist())
+                for k, name in (("t", "target_mm"), ("t1", "t1_mm"), ("t2", "t2_mm"))}
+        with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+            return np.array(_misses(_Floats, q, cols, e, s))
     cols = {"t": tuple(flat(result.target_mm, 3).T), "t1": tuple(flat(result.t1_mm, 3).T),
             "t2": tuple(flat(result.t2_mm, 3).T)}
     with np.errstate(invalid="ignore", divide="ignore"):
-        misses = _misses(_Arrays, q.reshape(-1, 8), cols, None if entry is None else flat(entry, 3), s)
+        misses = _misses(_Arrays, q.reshape(-1, 8), cols, None if e is None else flat(e, 3), s)
     return np.stack(misses, axis=-1).reshape(shape + (len(misses),))
 
 
