@@ -2,8 +2,8 @@
 
 It is commanded in joint values (what a controller sends), moves by its true
 model (the truth's errors plus the scenario's unmodeled effects), and is measured
-by an :class:`~trusbot.twin.tracker.OpticalTracker`. It implements
-:class:`trusbot.driver.RobotDriver`, so a hardware driver can take its place.
+by an :class:`~trusbot.trackers.optical.OpticalTracker`. It implements
+:class:`trusbot.drivers.robot_driver.RobotDriver`, so a hardware driver can take its place.
 
 Time is the twin's own (:mod:`trusbot.twin.clock`): a manual clock that tests and
 experiments advance, or the wall clock × a speed for ``serve``.
@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..driver import AXIS_SPEEDS
+from ..drivers.robot_driver import AXIS_SPEEDS
 from ..errors import (ConfigError, DriverError, DriverTimeoutError, EmergencyStopError, HardwareFault,
                       InterlockError, MoveNotArrivedError, TrusbotError)
 from ..kinematics.assembly import needle_axis
@@ -48,7 +48,7 @@ from ..randomness import RNGLike, seed_from
 from ..safety import check_move
 from .clock import Clock, SimulatedClock
 from .scenarios import Scenario, get_scenario
-from .tracker import OpticalTracker
+from ..trackers.optical import OpticalTracker
 from .truth import twin_truth
 
 __all__ = ["DriveConfig", "VirtualRobot", "HardwareFault"]
