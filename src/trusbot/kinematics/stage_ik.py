@@ -15,8 +15,10 @@ is reachable, and if not why (:data:`IK_REASONS`), and gives the forward check's
 residual, like Robotics Toolbox's ``IKSolution``.
 
 The formula is written once, for arrays (:func:`_solve_branch`); one point with one
-error set (the planner's case) runs the same steps in scalar ``math`` (a tenth of
-the array path's time), property-tested equal to the array path to 1e-12.
+error set (the planner's case) runs the same steps in Python floats (a tenth of
+the array path's time): the same operations in the same order, and numpy's own
+``arccos``/``arctan2`` (its vectorised loops differ from libm's ``math`` in the last
+bit for a few % of inputs), so the two are bit-equal (property-tested).
 """
 
 from __future__ import annotations
@@ -101,9 +103,20 @@ def _constants(x: np.ndarray, geometry: StageGeometry) -> tuple:
 
 
 @lru_cache(maxsize=64)
-def _point_constants(errors: StageErrors | None, geometry: StageGeometry) -> tuple[float, ...]:
-    """:func:`_constants` of one (hashable) error set as Python floats, built once per value."""
+def _constants_of(errors: StageErrors | None, geometry: StageGeometry) -> tuple[float, ...]:
     return tuple(float(v) for v in _constants(_errors_of(errors), geometry))
+
+
+def _point_constants(errors: StageErrors | None, geometry: StageGeometry) -> tuple[float, ...]:
+    """:func:`_constants` of one (frozen) error set as Python floats, kept on the instance with
+    its geometry (hashing the two dataclasses for a cache look-up costs a third of the IK)."""
+    if errors is None:
+        return _constants_of(None, geometry)
+    cached = errors.__dict__.get("_ik_constants")
+    if cached is None or cached[0] is not geometry:
+        cached = (geometry, _constants_of(errors, geometry))
+        object.__setattr__(errors, "_ik_constants", cached)
+    return cached[1]
 
 
 def _solve_branch(p: np.ndarray, k: tuple, sign: float, geometry: StageGeometry,
@@ -205,7 +218,8 @@ def _wrap(angle):
 
 
 def _wrap_scalar(angle: float) -> float:
-    return angle - 2.0 * math.pi * math.floor((angle + math.pi) / (2.0 * math.pi))
+    """:func:`_wrap` of a float (Python's float ``%`` is numpy's ``mod``)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _point_branch(qx: float, qy: float, sign: float, k: tuple[float, ...], geometry: StageGeometry,
@@ -233,33 +247,33 @@ def _point_branch(qx: float, qy: float, sign: float, k: tuple[float, ...], geome
         fp = r - L * k2 * c / S
         if fp != 0.0:
             c -= (r * c - L * S - rho) / fp
-    h = math.acos(min(1.0, max(-1.0, c)))
+    h = float(np.arccos(min(1.0, max(-1.0, c))))
     psi_offset = math.pi if sign < 0 else 0.0
     if centre_psi is not None and dist2 < _CENTRE_MM**2:
         direction = centre_psi - psi_offset
     else:
-        direction = math.atan2(qy, qx)
+        direction = float(np.arctan2(qy, qx))
     psi = direction + psi_offset
     th1 = psi - h - dth1
     th2 = psi + h - dth2
     delta = th2 - th1
     if not lo - DELTA_TOLERANCE_RAD <= delta <= hi + DELTA_TOLERANCE_RAD:
         return math.nan, math.nan, math.nan, False
-    shift = _wrap_scalar(th1) - th1
+    shift = math.floor((th1 + math.pi) / (2.0 * math.pi)) * -(2.0 * math.pi)
     return th1 + shift, th2 + shift, delta, True
 
 
-def _ik_point(p: np.ndarray, errors: StageErrors | None, geometry: StageGeometry, branch: str,
-              current) -> tuple[np.ndarray, bool, int, float]:
-    """One point with one error set: joints (2,), ok, branch sign used, Δ."""
+def _ik_floats(px: float, py: float, errors: StageErrors | None, geometry: StageGeometry, branch: str,
+               current: tuple[float, float] | None) -> tuple[float, float, bool, int, float]:
+    """One point (px, py) with one error set, in Python floats: θ1, θ2, ok, branch sign used, Δ.
+
+    What :func:`stage_ik` runs for one point (and the planner for one target).
+    """
     k = _point_constants(errors, geometry)
-    qx, qy = float(p[0]) - k[8], float(p[1]) - k[9]
+    qx, qy = px - k[8], py - k[9]
     centre = None
     if current is not None:
-        cur = np.asarray(current, float).reshape(-1)
-        if cur.shape != (2,):
-            raise ShapeError(f"current joints for one point must have shape (2,), got {np.shape(current)}")
-        c1, c2 = float(cur[0]), float(cur[1])
+        c1, c2 = current
         centre = 0.5 * (c1 + c2 + k[0] + k[1])
     if branch == "positive":
         sol, sign = _point_branch(qx, qy, 1.0, k, geometry, centre), 1
@@ -279,6 +293,19 @@ def _ik_point(p: np.ndarray, errors: StageErrors | None, geometry: StageGeometry
                     < max(abs(_wrap_scalar(neg[0] - c1)), abs(_wrap_scalar(neg[1] - c2))))
             sol, sign = (pos, 1) if use_pos else (neg, -1)
     th1, th2, delta, ok = sol
+    return th1, th2, ok, sign, delta
+
+
+def _ik_point(p: np.ndarray, errors: StageErrors | None, geometry: StageGeometry, branch: str,
+              current) -> tuple[np.ndarray, bool, int, float]:
+    """One point with one error set: joints (2,), ok, branch sign used, Δ."""
+    near = None
+    if current is not None:
+        cur = np.asarray(current, float).reshape(-1)
+        if cur.shape != (2,):
+            raise ShapeError(f"current joints for one point must have shape (2,), got {np.shape(current)}")
+        near = (float(cur[0]), float(cur[1]))
+    th1, th2, ok, sign, delta = _ik_floats(float(p[0]), float(p[1]), errors, geometry, branch, near)
     return np.array([th1, th2]), ok, sign, delta
 
 
