@@ -15,11 +15,11 @@ import trusbot
 #: its own) may import units of its own layer or of lower ones.
 LAYERS = (
     ("errors", "paper", "_lazy", "randomness", "progress"),
-    ("params", "driver", "drivers.robot_driver", "__init__", "tolerances"),
+    ("params", "driver", "drivers.robot_driver", "__init__", "tolerances", "tissue_ranges"),
     ("kinematics", "io"),
     ("planning", "planning_batch", "workspace", "safety", "protocols", "viz", "imaging"),
-    ("insertion", "protocol_run", "closed_loop", "calibration", "uncertainty", "igtl", "drivers", "trackers",
-     "st"),
+    ("insertion", "protocol_run", "closed_loop", "tip_filter", "calibration", "uncertainty", "igtl", "drivers",
+     "trackers", "st"),
     ("twin",),
     ("sim", "report"),
     ("collect", "cli", "__main__"),

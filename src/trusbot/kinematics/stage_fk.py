@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from functools import lru_cache
 
 import numpy as np
 
@@ -60,11 +59,19 @@ __all__ = [
 DELTA_TOLERANCE_RAD = 1e-12
 
 
-@lru_cache(maxsize=64)
+_NO_ERRORS = np.zeros(7)
+_NO_ERRORS.flags.writeable = False
+
+
 def _errors_of(errors: StageErrors | None) -> np.ndarray:
-    """The 7-vector of a (frozen, hashable) StageErrors, read-only, built once per value."""
-    x = np.zeros(7) if errors is None else errors.as_array()
-    x.flags.writeable = False
+    """The 7-vector of a (frozen) StageErrors, read-only, kept on the instance after the first call."""
+    if errors is None:
+        return _NO_ERRORS
+    x = errors.__dict__.get("_as_array")
+    if x is None:
+        x = errors.as_array()
+        x.flags.writeable = False
+        object.__setattr__(errors, "_as_array", x)
     return x
 
 
@@ -180,6 +187,11 @@ def stage_fk(joints: np.ndarray, geometry: StageGeometry = StageGeometry(),
 
 def _fk_point(theta1: float, theta2: float, x: np.ndarray, geometry: StageGeometry) -> np.ndarray:
     """Eq. (3) for one pose in scalar arithmetic (the planner's and the twin's case), shape (2,)."""
+    return np.array(_fk_floats(theta1, theta2, x, geometry))
+
+
+def _fk_floats(theta1: float, theta2: float, x: np.ndarray, geometry: StageGeometry) -> tuple[float, float]:
+    """Eq. (3) for one pose in Python floats: (x, y), mm."""
     r = geometry.r_mm + float(x[2])
     d1 = geometry.d1_mm + float(x[3])
     L = d1 + 2.0 * (geometry.d2_mm + float(x[4]))
@@ -188,7 +200,7 @@ def _fk_point(theta1: float, theta2: float, x: np.ndarray, geometry: StageGeomet
     ks = r * math.sin(h) / d1
     S2 = 1.0 - ks * ks
     rho = r * math.cos(h) - L * math.sqrt(S2) if S2 >= 0.0 else math.nan
-    return np.array([rho * math.cos(psi) + float(x[5]), rho * math.sin(psi) + float(x[6])])
+    return rho * math.cos(psi) + float(x[5]), rho * math.sin(psi) + float(x[6])
 
 
 def _fk_reference(joints, geometry: StageGeometry = StageGeometry(), errors=None) -> np.ndarray:
@@ -372,15 +384,34 @@ def singularity_margin_rad(joints: np.ndarray, geometry: StageGeometry = StageGe
     """
     if isinstance(joints, np.ndarray) and joints.shape == (2,) and not isinstance(errors, np.ndarray):
         # one pose (the planner's case): scalar arithmetic, a tenth of the array path's time
-        x = _errors_array(errors)
-        r, d1 = geometry.r_mm + float(x[2]), geometry.d1_mm + float(x[3])
-        delta_singular = 2.0 * math.asin(min(1.0, max(-1.0, d1 / r))) if r != 0 else math.nan
-        th1, th2 = float(joints[0]) + float(x[0]), float(joints[1]) + float(x[1])
-        return np.asarray(delta_singular - (th2 - th1))
+        th1, th2 = joints.tolist()
+        return np.asarray(_margin_floats(th1, th2, errors, geometry))
     th1, th2, r, d1, _, _, _ = _unpack(joints, geometry, errors)
     with np.errstate(invalid="ignore"):
         delta_singular = 2.0 * np.arcsin(np.clip(d1 / r, -1.0, 1.0))
     return delta_singular - (th2 - th1)
+
+
+def _margin_floats(theta1: float, theta2: float, errors: StageErrors | None, geometry: StageGeometry) -> float:
+    """:func:`singularity_margin_rad` of one pose in Python floats, rad."""
+    x = _errors_of(errors)
+    return _singular_delta(errors, geometry) - ((theta2 + float(x[1])) - (theta1 + float(x[0])))
+
+
+def _singular_delta(errors: StageErrors | None, geometry: StageGeometry) -> float:
+    """The modified singular Δ* = 2 asin(d1/r) of one error set, rad, kept on the instance.
+
+    numpy's arcsin (not libm's): bit-equal to :func:`singularity_margin_rad`'s array path.
+    """
+    cached = None if errors is None else errors.__dict__.get("_singular_delta")
+    if cached is not None and cached[0] is geometry:
+        return cached[1]
+    x = _errors_of(errors)
+    r, d1 = geometry.r_mm + float(x[2]), geometry.d1_mm + float(x[3])
+    value = 2.0 * float(np.arcsin(min(1.0, max(-1.0, d1 / r)))) if r != 0 else math.nan
+    if errors is not None:
+        object.__setattr__(errors, "_singular_delta", (geometry, value))
+    return value
 
 
 def manipulability(joints: np.ndarray, geometry: StageGeometry = StageGeometry(),
