@@ -1,3 +1,4 @@
+import dataclasses
 import json
 import re
 from pathlib import Path
@@ -7,8 +8,10 @@ import pytest
 
 from trusbot.cli import main
 from trusbot.io import read_calibration
+from trusbot.io.json_values import json_default
 from trusbot.errors import OutputFileError
-from trusbot.report.demo import DEMO_STEPS, check_demo_folder, run_demo
+from trusbot.report.demo import DEMO_STEPS, check_demo_folder, run_demo, write_demo
+from trusbot.report.experiment import DemoResult, compute_demo
 
 
 @pytest.fixture(scope="module")
@@ -100,9 +103,25 @@ def _numbers(r):
     return r
 
 
-def test_same_seed_same_numbers(demo, tmp_path):
+def test_same_seed_same_numbers_computed_apart_from_the_files(demo, tmp_path, monkeypatch):
+    # compute_demo writes nothing (here: not in the working folder) and gives a frozen DemoResult;
+    # write_demo's results.json is its to_dict with the animation's frames, timings and files
     _, first = demo
-    again = run_demo(tmp_path, rng=3, quick=True)
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    result = compute_demo(rng=3, quick=True)
+    assert list(work.iterdir()) == []
+    assert isinstance(result, DemoResult)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        result.meta = {}  # type: ignore[misc]
+    out = tmp_path / "out"
+    out.mkdir()
+    again = write_demo(result, out)
+    assert json.dumps(again, indent=2, default=json_default) + "\n" == (out / "results.json").read_text()
+    computed = json.loads(json.dumps(result.to_dict()))
+    assert set(again) == set(computed) | {"files"}
+    assert {k: v for k, v in again["insertion"].items() if k != "animation_frames"} == computed["insertion"]
     assert _numbers(json.loads(json.dumps(again))) == _numbers(json.loads(json.dumps(first)))
 
 
@@ -154,8 +173,8 @@ def test_interrupted_demo_creates_nothing_and_keeps_an_old_report(tmp_path):
 @pytest.fixture(scope="module")
 def other_demo(tmp_path_factory):
     """The demo on another geometry (smaller Δ range, lower top stage) and the ideal scenario."""
-    from trusbot.params import RobotGeometry
-    geometry = RobotGeometry.from_mapping({"top": {"delta_min_deg": 32.0}, "assembly": {"z_t_mm": -30.0}})
+    from trusbot.io.geometry_file import geometry_from_mapping
+    geometry = geometry_from_mapping({"top": {"delta_min_deg": 32.0}, "assembly": {"z_t_mm": -30.0}})
     out = tmp_path_factory.mktemp("other")
     return out, run_demo(out, rng=4, quick=True, scenario="ideal", geometry=geometry), geometry
 
@@ -317,6 +336,9 @@ def test_in_tissue_section_open_and_closed_loop_with_frames_and_gif(demo):
     out, results = demo
     t = results["tissue"]
     assert len(t["targets"]) == 1 and t["targets"][0]["moves"] > 0
+    # a failed detection is said in the JSON and the report, never dropped in silence
+    x = t["targets"][0]
+    assert len(x["misses"]) == x["sagittal_missed"] + x["transverse_missed"] + x["rejected"]
     for name in ("tissue_errors.png", "tissue_frames.png", "tissue_insertion.gif"):
         assert (out / name).stat().st_size > 0
     with Image.open(out / "tissue_insertion.gif") as gif:
