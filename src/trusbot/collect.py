@@ -129,7 +129,7 @@ def _file_tag(path: str) -> str:
     return f"{p.name}#{digest}"
 
 
-def stage_protocol_named(name: str, geometry: StageGeometry | None = None) -> tuple[StageProtocol, str]:
+def stage_protocol_named(name: str, geometry: StageGeometry = StageGeometry()) -> tuple[StageProtocol, str]:
     """``radial`` (the paper's 288 poses, kept within ``geometry``'s reach) or a pose file;
     returns (protocol, its tag for the file)."""
     if name == "radial":

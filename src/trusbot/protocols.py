@@ -119,7 +119,7 @@ def reach_scale(geometry: RobotGeometry | StageGeometry | None) -> float:
 
 def single_stage_protocol(*, traces: int = 12, points: int = 8, repetitions: int = 3,
                           radii_mm: tuple[float, float] = (5.0, 32.0),
-                          geometry: StageGeometry | None = None) -> StageProtocol:
+                          geometry: StageGeometry = StageGeometry()) -> StageProtocol:
     """The paper's single-stage protocol (§4.1, Fig. 15b): traces × points × repetitions.
 
     Traces are radial, evenly spaced in angle; each holds ``points`` targets from
@@ -140,7 +140,7 @@ def single_stage_protocol(*, traces: int = 12, points: int = 8, repetitions: int
         raise ConfigError(f"radii_mm = {radii_mm} must be increasing and >= 0")
     outer = radii_mm[1] * reach_scale(geometry)
     if not radii_mm[0] < outer:
-        reach = stage_reach_mm(geometry or StageGeometry())[0]
+        reach = stage_reach_mm(geometry)[0]
         raise ConfigError(f"the stage reaches {reach:.3f} mm: too little for a radial "
                           f"protocol from {radii_mm[0]} mm")
     radii = np.linspace(radii_mm[0], outer, points)

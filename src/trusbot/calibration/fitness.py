@@ -209,7 +209,13 @@ class AssemblyFitness(_Fitness):
 
     @property
     def residual_weights(self) -> np.ndarray:
-        """The design weight of each residual component, (√α1,)·3 + (√α2,)·3, shape (6,)."""
+        """The design weight of each residual component (eq. 8's √α1 on the tip, √α2 on T2).
+
+        Returns
+        -------
+        ndarray, shape (6,)
+            (√α1,)·3 + (√α2,)·3, dimensionless: the factors :meth:`residuals` applies.
+        """
         return np.repeat([np.sqrt(self.alpha1), np.sqrt(self.alpha2)], 3)
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
