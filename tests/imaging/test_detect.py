@@ -119,3 +119,42 @@ def test_cli_bad_input_exits_2_without_traceback(tmp_path, capsys):
         assert main(["detect-needle", *argv]) == 2, argv
         err = capsys.readouterr().err
         assert "Traceback" not in err and "error" in err
+
+
+def _third_generator():
+    from ._other_frames import other_frame
+    return other_frame
+
+
+def test_a_bright_capsule_rim_alone_is_no_needle():
+    # a rim 12 dB over tissue, flat over its top (a radius of 36 mm): the old detector took seeds 50 and 54
+    other_frame = _third_generator()
+    for seed in (50, 54):
+        frame, _ = other_frame(np.random.default_rng(seed), needle=False, arc=(200, 420, 260, 12))
+        d = detect_needle(frame, 0.14)
+        assert not d.found and d.reason, seed
+
+
+def test_a_bright_rim_beside_the_shaft_leaves_the_tip_in_place():
+    # the old detector put the tip 3.4-3.8 mm off along the shaft in two of these four frames
+    other_frame = _third_generator()
+    errors = []
+    for seed in range(4):
+        frame, tip = other_frame(np.random.default_rng(seed), arc=(200, 420, 260, 12), needle_db=18)
+        d = detect_needle(frame, 0.14)
+        errors.append(np.hypot(*(d.tip_mm - tip)) if d.found else np.inf)
+    assert sum(e < 1.0 for e in errors) >= 3, errors
+
+
+def test_the_tip_covariance_covers_the_errors_on_a_third_generator():
+    other_frame = _third_generator()
+    z2 = []
+    cases = [{}, {"angle_deg": -20, "entry": (10, 300), "length_mm": 40, "gain_db_per_mm": 0.6},
+             {"needle_db": 12, "density": 0.3}]
+    for seed in range(6):
+        frame, tip = other_frame(np.random.default_rng(100 + seed), **cases[seed % 3])
+        d = detect_needle(frame, 0.14)
+        assert d.found, seed
+        e = d.tip_mm - tip
+        z2.append(float(e @ np.linalg.solve(d.covariance_mm2, e)))
+    assert sum(z <= 5.99 for z in z2) >= 5, z2
