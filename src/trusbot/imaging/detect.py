@@ -266,14 +266,14 @@ def _hough_lines(z: np.ndarray) -> list[tuple[float, float, int, int, float]]:
     if len(rr) > 3000:
         keep = np.argpartition(v, -3000)[-3000:]
         rr, cc, v = rr[keep], cc[keep], v[keep]
-    rr = rr + 1.0
+    rows_c = rr + 1.0
     d_theta = 1.5 / wc  # a line drifts 1.5 coarse pixels across the frame between two angles
     max_a = math.radians(MAX_ANGLE_DEG)
     theta = np.arange(-max_a, max_a + 0.5 * d_theta, d_theta)
     sin, cos = np.sin(theta), np.cos(theta)
     rho0 = -wc * math.sin(max_a) - 1.0
     n_r = int(math.ceil(hc + 2 * wc * math.sin(max_a))) + 3
-    ir = np.rint(rr[None, :] * cos[:, None] - cc[None, :] * sin[:, None] - rho0).astype(np.int64)
+    ir = np.rint(rows_c[None, :] * cos[:, None] - cc[None, :] * sin[:, None] - rho0).astype(np.int64)
     ia = np.broadcast_to(np.arange(len(theta))[:, None], ir.shape)
     acc = np.bincount((ia * n_r + ir).ravel(), np.broadcast_to(v, ir.shape).ravel(), len(theta) * n_r)
     acc = acc.reshape(len(theta), n_r)
