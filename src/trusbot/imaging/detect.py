@@ -75,7 +75,7 @@ COARSE_MM = 0.5
 CREST_Z = 2.5
 _Z_CAP = 6.0  # a crest votes, and a coarse run gains, at most this z
 _KAPPA = 1.5  # the coarse run's cost per sample (the max of three speckle z is ~0.85 on average)
-_N_PEAKS = 5
+_N_PEAKS = 15
 _ASSUMED_DYNAMIC_RANGE_DB = 50.0
 _EDGE_CELLS = 0.4  # sd of the tip's half-level place from the unknown compression, in speckle cells
 _ECHO_CELLS = 0.5  # sd of the first echo's crest about the wall's surface, in axial speckle cells
@@ -234,16 +234,17 @@ def _speckle_units(coarse: np.ndarray, pixel: float) -> np.ndarray:
     above = (cs[i - k1 + 1] - cs[i - k2]) / (k2 - k1 + 1)
     above = ndimage.uniform_filter1d(above, 3, axis=1, mode="nearest")
     r = coarse - above
-    dev = np.abs(r - np.median(r, axis=1, keepdims=True))
-    s_row = 1.4826 * np.median(dev, axis=1)
+    sub = r[:, ::2]  # the robust spread per depth, on every other column
+    s_row = 1.4826 * np.median(np.abs(sub - np.median(sub, axis=1, keepdims=True)), axis=1)
     s_row = ndimage.uniform_filter1d(s_row, max(int(round(5.0 / pixel)), 1), mode="nearest")
     s_glob = max(float(np.median(s_row)), 1e-6)
     z = r / np.maximum(s_row, 0.2 * s_glob)[:, None]
     # averaged over 2 mm along the columns (a shaft within MAX_ANGLE_DEG of them is long; a speckle cell
     # is not) and put back in units of its own spread at each depth
     zs = ndimage.uniform_filter1d(z, max(int(round(2.0 / pixel)), 1), axis=1, mode="nearest")
-    dev = np.abs(zs - np.median(zs, axis=1, keepdims=True))
-    s_row = ndimage.uniform_filter1d(1.4826 * np.median(dev, axis=1), max(int(round(5.0 / pixel)), 1), mode="nearest")
+    sub = zs[:, ::2]
+    s_row = ndimage.uniform_filter1d(1.4826 * np.median(np.abs(sub - np.median(sub, axis=1, keepdims=True)), axis=1),
+                                     max(int(round(5.0 / pixel)), 1), mode="nearest")
     return zs / np.maximum(s_row, 0.2 * max(float(np.median(s_row)), 1e-6))[:, None]
 
 
@@ -258,13 +259,14 @@ def _hough_lines(z: np.ndarray) -> list[tuple[float, float, int, int, float]]:
     # a crest votes if it stands CREST_Z above the tissue above it, or is one of its column's two highest
     # (a shaft in bright haze or saturation stands out of its column, not always by CREST_Z)
     zc = np.where(crest, inner, -np.inf)
-    top2 = np.partition(zc, -2, axis=0)[-2]
+    zc[np.argmax(zc, axis=0), np.arange(wc)] = np.inf  # the highest of each column...
+    top2 = np.max(np.where(np.isinf(zc) & (zc > 0), -np.inf, zc), axis=0)  # ... and its second
     rr, cc = np.nonzero(crest & ((inner > CREST_Z) | ((inner >= top2[None, :]) & (inner > 1.0))))
     if len(rr) < 5:
         return []
     v = np.minimum(inner[rr, cc], _Z_CAP)
-    if len(rr) > 3000:
-        keep = np.argpartition(v, -3000)[-3000:]
+    if len(rr) > 2000:
+        keep = np.argpartition(v, -2000)[-2000:]
         rr, cc, v = rr[keep], cc[keep], v[keep]
     rows_c = rr + 1.0
     d_theta = 1.5 / wc  # a line drifts 1.5 coarse pixels across the frame between two angles
@@ -360,69 +362,75 @@ def _detect_right(img: np.ndarray, S: float) -> NeedleDetection:
     in_seg = (t >= t_seg[0] - 1e-9) & (t <= t_seg[1] + 1e-9)
     if in_seg.sum() < 5:
         in_seg = np.ones_like(in_seg)
-    # the crest: a quadratic in narrowing bands
+    # 3–4 twice: the second pass fits the curve on the run found by the first, grown by 5 mm at both ends
+    # (a bent or broken shaft's coarse segment may be only part of it)
     coef = np.zeros(3)
-    tt = t[in_seg]
-    med = float(np.nanmedian(strip))
-    for band in (2.0, 1.2, 0.7):
+    a, b = 0, len(t) - 1
+    for pass_ in range(2):
+        if pass_:
+            grow = 5.0 / S
+            in_seg = (t >= t[a] - grow) & (t <= t[b] + grow)
+        # the crest: a quadratic in narrowing bands
+        med = float(np.nanmedian(strip))
+        for band in (2.0, 1.2, 0.7):
+            centre = np.polyval(coef[::-1], t) / step + n0
+            lane = np.abs(np.arange(len(n))[None, :] - centre[:, None]) <= band / S / step
+            masked = np.where(lane & np.isfinite(strip), strip, -np.inf)
+            j = np.argmax(masked, axis=1)
+            v = masked[np.arange(len(t)), j]
+            use = in_seg & np.isfinite(v) & (v > med)
+            if use.sum() < 5:
+                return _not_found("too few crest samples along the best line")
+            tt, nn, ww = t[use], n[j[use]], (v[use] - med) ** 2
+            coef, cov_coef = _fit_curve(tt, nn, ww, 2 if (tt.max() - tt.min()) * S > 5.0 else 1)
+        coef_bend = coef
+        if abs(coef[2]) < 2.0 * math.sqrt(max(cov_coef[2, 2], 0.0)):  # no significant bend: a straight shaft
+            coef, cov_coef = _fit_curve(tt, nn, ww, 1)
+        # the shaft is the first (shallowest) echo: move the curve up to the shallowest offset (within 4 mm)
+        # half-way between the tissue above and the brightest line of the comb, then to that echo's crest
+        offsets = np.arange(-4.0 / S, 0.5 / S + 1e-9, 0.5 * step)
+        cen = np.polyval(coef[::-1], tt) / step + n0
+        t_idx = np.flatnonzero(use)
+        level = _nanmean(np.array([_strip_at(strip, t_idx, cen + o / step) for o in offsets]), axis=1)
+        if not np.isfinite(level).any():
+            return _not_found("the best line has no samples")
+        above = level[(offsets <= -3.0 / S) & np.isfinite(level)]
+        tissue = float(np.median(above)) if len(above) else float(np.nanmin(level))
+        level = np.where(np.isfinite(level), level, -np.inf)
+        brightest = float(level.max())
+        first = int(np.flatnonzero(level >= tissue + 0.5 * (brightest - tissue))[0])
+        crest = first + int(np.argmax(level[first: first + int(1.0 / S / (0.5 * step)) + 1]))
+        coef[0] += offsets[crest]
+        # 4. profile and background along the curve
         centre = np.polyval(coef[::-1], t) / step + n0
-        lane = np.abs(np.arange(len(n))[None, :] - centre[:, None]) <= band / S / step
-        masked = np.where(lane & np.isfinite(strip), strip, -np.inf)
-        j = np.argmax(masked, axis=1)
-        v = masked[np.arange(len(t)), j]
-        use = in_seg & np.isfinite(v) & (v > med)
-        if use.sum() < 5:
-            return _not_found("too few crest samples along the best line")
-        tt, nn, ww = t[use], n[j[use]], (v[use] - med) ** 2
-        coef, cov_coef = _fit_curve(tt, nn, ww, 2 if (tt.max() - tt.min()) * S > 5.0 else 1)
-    coef_bend = coef
-    if abs(coef[2]) < 2.0 * math.sqrt(max(cov_coef[2, 2], 0.0)):  # no significant bend: a straight shaft
-        coef, cov_coef = _fit_curve(tt, nn, ww, 1)
-    # the shaft is the first (shallowest) echo: move the curve up to the shallowest offset (within 4 mm)
-    # half-way between the tissue above and the brightest line of the comb, then to that echo's crest
-    offsets = np.arange(-4.0 / S, 0.5 / S + 1e-9, 0.5 * step)
-    cen = np.polyval(coef[::-1], tt) / step + n0
-    t_idx = np.flatnonzero(use)
-    level = _nanmean(np.array([_strip_at(strip, t_idx, cen + o / step) for o in offsets]), axis=1)
-    if not np.isfinite(level).any():
-        return _not_found("the best line has no samples")
-    above = level[(offsets <= -3.0 / S) & np.isfinite(level)]
-    tissue = float(np.median(above)) if len(above) else float(np.nanmin(level))
-    level = np.where(np.isfinite(level), level, -np.inf)
-    brightest = float(level.max())
-    first = int(np.flatnonzero(level >= tissue + 0.5 * (brightest - tissue))[0])
-    crest = first + int(np.argmax(level[first: first + int(1.0 / S / (0.5 * step)) + 1]))
-    coef[0] += offsets[crest]
-    # 4. profile and background along the curve
-    centre = np.polyval(coef[::-1], t) / step + n0
-    all_t = np.arange(len(t))
-    prof = _band_max(strip, all_t, centre, step)
-    side = _SHALLOW_MM if np.mean(np.isfinite(_band_max(strip, all_t, centre - _SHALLOW_MM[-1] / S / step, step))) \
-        > 0.5 else _DEEP_MM
-    bg = np.array([_band_max(strip, all_t, centre - o / S / step, step) for o in side])
-    cell = max(int(round(5.0 / S / step)), 3)
-    m_bg = _nan_smooth(_nanmean(bg, axis=0), cell)
-    noise = bg - m_bg[None, :]
-    s_bg = np.sqrt(_nan_smooth(_nanmean(noise ** 2, axis=0), 2 * cell))
-    s_floor = 0.3 * float(np.nanmedian(s_bg)) if np.isfinite(s_bg).any() else np.nan
-    if not s_floor > 0:
-        return _not_found("no tissue beside the best line to compare it with")
-    s_bg = np.maximum(np.where(np.isfinite(s_bg), s_bg, s_floor / 0.3), s_floor)
-    zp = (prof - m_bg) / s_bg
-    ok = np.isfinite(zp)
-    if ok.sum() < 10:
-        return _not_found("the best line has too few samples beside tissue")
-    # the profile's own correlation time, on the background lines (all sampled as the profile is)
-    zn = noise / s_bg[None, :]
-    good = np.all(np.isfinite(zn), axis=0)
-    tau = integrated_correlation(zn[:, good], int(round(3.0 / S / step))) if good.sum() > 20 else 1.0
-    # the change-points: the run maximising Σ (μ z − μ²/2), μ re-estimated on it
-    zq = np.where(ok, zp, 0.0)
-    seg = in_seg & ok
-    mu = max(float(np.median(zq[seg])) if seg.any() else 2.0, 1.0)
-    for _ in range(4):
-        a, b, _ = max_sum_run(mu * np.minimum(zq, 2.0 * mu) - 0.5 * mu * mu)
-        mu = max(float(np.mean(np.minimum(zq[a: b + 1], 2.0 * mu))), 0.5)
+        all_t = np.arange(len(t))
+        prof = _band_max(strip, all_t, centre, step)
+        side = _SHALLOW_MM if np.mean(np.isfinite(_band_max(strip, all_t, centre - _SHALLOW_MM[-1] / S / step, step))) \
+            > 0.5 else _DEEP_MM
+        bg = np.array([_band_max(strip, all_t, centre - o / S / step, step) for o in side])
+        cell = max(int(round(5.0 / S / step)), 3)
+        m_bg = _nan_smooth(_nanmean(bg, axis=0), cell)
+        noise = bg - m_bg[None, :]
+        s_bg = np.sqrt(_nan_smooth(_nanmean(noise ** 2, axis=0), 2 * cell))
+        s_floor = 0.3 * float(np.nanmedian(s_bg)) if np.isfinite(s_bg).any() else np.nan
+        if not s_floor > 0:
+            return _not_found("no tissue beside the best line to compare it with")
+        s_bg = np.maximum(np.where(np.isfinite(s_bg), s_bg, s_floor / 0.3), s_floor)
+        zp = (prof - m_bg) / s_bg
+        ok = np.isfinite(zp)
+        if ok.sum() < 10:
+            return _not_found("the best line has too few samples beside tissue")
+        # the profile's own correlation time, on the background lines (all sampled as the profile is)
+        zn = noise / s_bg[None, :]
+        good = np.all(np.isfinite(zn), axis=0)
+        tau = integrated_correlation(zn[:, good], int(round(3.0 / S / step))) if good.sum() > 20 else 1.0
+        # the change-points: the run maximising Σ (μ z − μ²/2), μ re-estimated on it
+        zq = np.where(ok, zp, 0.0)
+        seg = in_seg & ok
+        mu = max(float(np.median(zq[seg])) if seg.any() else 2.0, 1.0)
+        for _ in range(4):
+            a, b, _ = max_sum_run(mu * np.minimum(zq, 2.0 * mu) - 0.5 * mu * mu)
+            mu = max(float(np.mean(np.minimum(zq[a: b + 1], 2.0 * mu))), 0.5)
     length_mm = float((t[b] - t[a]) * S)
     cnr = float(np.mean(zq[a: b + 1]))
     score = cnr * math.sqrt((b - a + 1) / tau)
