@@ -4,8 +4,9 @@
 2. trusbot.imaging.detect_needle on frames from bench/needle_frames.py, a generator written
    for this benchmark (point scatterers, RF pulse + Hilbert envelope, log or power-law
    compression, a capsule, calcifications, bent needles; no code shared with the twin's).
-   Thresholds were set on the twin's frames and on the benchmark's development seed (7);
-   the figures below are from another seed (``--seed``, default 2027), never looked at
+   Thresholds were set on the twin's frames, on the benchmark's development seeds (7 and 8)
+   and on a third generator of the tests (tests/imaging/_other_frames.py); the figures below
+   are from another seed (``--seed``, default 2027), never looked at
    while tuning. Tip error = |detected − true| in mm; "found" counts a detection with the
    tip within 2 mm; a false detection is ``found`` on a needle-free frame. Also the z² of
    the tip errors under the detector's covariance (2 degrees of freedom: 95 % below 5.99).

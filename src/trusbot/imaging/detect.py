@@ -8,12 +8,14 @@ measures everything else (the speckle's level, spread and cell size) on the fram
 so that another gain, compression, speckle or point-spread function changes no threshold:
 
 1. **Speckle units (coarse).** The frame, binned to pixels of about :data:`COARSE_MM`, less
-   its local mean (a 4-mm Gaussian) and divided by its local robust spread, is ``z``: 0 and
-   1 in any speckle, whatever the gain or the depth.
-2. **Line (Hough).** The crests of ``z`` (a pixel above its neighbours in depth and above
-   :data:`CREST_Z`) vote, weighted by their ``z`` (capped, so that a calcification cannot
-   outvote a shaft), for straight lines within :data:`MAX_ANGLE_DEG` of the probe axis;
-   each of the best peaks is scored by its best run along the line (the largest sum of
+   the mean of the tissue 1–3 mm above each pixel, over the speckle's robust spread at its
+   depth, averaged over 2 mm along the columns and put in units of its own spread again, is
+   ``z``: 0 and 1 in any speckle, whatever the gain or the depth (:func:`_speckle_units`).
+2. **Line (Hough).** The crests of ``z`` (a pixel above its neighbours in depth, and above
+   :data:`CREST_Z` or one of its column's two highest, as a shaft in bright haze is) vote,
+   weighted by their ``z`` (capped, so that a calcification cannot outvote a shaft), for
+   straight lines within :data:`MAX_ANGLE_DEG` of the probe axis; each of the
+   :data:`_N_PEAKS` best peaks is scored by its best run along the line (the largest sum of
    ``min(z, cap) − κ``, a segment detector) and the best run wins.
 3. **Curve (full resolution).** A strip of the frame along that line is sampled at full
    resolution; the shaft's crest in it is fitted with a quadratic n(t) (a bent needle) in
@@ -23,7 +25,8 @@ so that another gain, compression, speckle or point-spread function changes no t
    background lines 2–3.5 mm on the shallow side (its local mean and spread along the
    line); the shaft is the run maximising the log-likelihood ratio Σ (μ z − μ²/2) of
    "shaft of contrast μ" against "tissue" (:mod:`.changepoint`), μ re-estimated on the
-   run. The tip is then placed, within a millimetre of that change-point, where the
+   run, and steps 3–4 are done again on that run grown by 5 mm at both ends. The tip is
+   then placed, within a millimetre of that change-point, where the
    linearised display (a 50-dB log compression is assumed: the half-amplitude point moves
    by a fifth of the speckle cell if it is 40 or 60 dB) falls half-way between the tissue
    and the shaft's last 3 mm.
@@ -33,13 +36,15 @@ so that another gain, compression, speckle or point-spread function changes no t
    :data:`MIN_RADIUS_MM`: a capsule is rounder); otherwise ``found`` is false and no tip
    is given.
 
-The tip's covariance is measured, not assumed: along the shaft the change-point's own
-spread (√26 τ / μ² samples, τ the profile's correlation time measured on the background
-lines), the compression's effect on the half-level (a fifth of the speckle cell) and a
-pixel's quantisation; across it the fit's prediction variance at the tip (a sandwich
-estimate on the crest residuals, inflated by their correlation), the first echo's place
-in the axial pulse (a quarter of the axial speckle cell) and a pixel's quantisation.
-bench/imaging.py checks it (the z² of the benchmark's tip errors).
+The tip's covariance is measured on the frame: along the shaft the change-point's own
+spread (√26 τ / μ² samples, μ the contrast of the shaft's last 3 mm, τ the profile's
+correlation time measured on the background lines), :data:`_EDGE_CELLS` of the speckle cell
+for the half-level's place under an unknown compression (log 40–65 dB or a power law), and a
+pixel's quantisation; across it the quadratic's prediction variance at the tip (a sandwich
+estimate on the crest residuals, inflated by their correlation), :data:`_ECHO_CELLS` of the
+axial speckle cell for the first echo's crest about the wall's surface, and a pixel's
+quantisation. The two cell fractions were set on development frames (the benchmark's seeds 7
+and 8) so that 95 % of their z² fall under 5.99; bench/imaging.py checks it on another seed.
 """
 
 from __future__ import annotations
