@@ -20,6 +20,7 @@ import argparse
 import os
 import sys
 import time
+from collections import Counter
 from pathlib import Path
 
 import numpy as np
@@ -43,6 +44,25 @@ def simulator_speed(n: int = 60) -> tuple[float, float]:
     return n / (time.perf_counter() - t0), n / (time.process_time() - c0)
 
 
+def clipped_fraction(frame: np.ndarray, truth: dict, n: int = 60) -> float:
+    """Fraction of the true shaft along which the display is at its ceiling within 1 mm above and below it."""
+    S = truth["pixel_mm"]
+    entry, tip = np.array(truth["entry_mm"]) / S, np.array(truth["tip_mm"]) / S
+    ceiling = np.percentile(frame[::4, ::4], 99.9) - 1
+    half = max(int(1.0 / S), 1)
+    pts = entry[None, :] + np.linspace(0.0, 1.0, n)[:, None] * (tip - entry)[None, :]
+    return float(np.mean([np.all(frame[max(int(r) - half, 0): int(r) + half + 1, int(c)] >= ceiling) for c, r in pts]))
+
+
+def miss_class(d, error: float, clipped: float) -> str:
+    """Why a needle frame was missed: the display clipped around the shaft, a tip > 2 mm off, or the reason."""
+    if clipped > 0.5:
+        return "display clipped within 1 mm around the shaft over most of it"
+    if d.found:
+        return f"found with the tip {'beyond' if error > 2 else 'within'} 2 mm"
+    return "not found: " + d.reason.split(" (")[0].split(",")[0].split(" is ")[0].split(" bends")[0]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--frames", type=int, default=300)
@@ -52,7 +72,7 @@ def main() -> None:
     fps, fps_cpu = simulator_speed()
     load = os.getloadavg()[0]
     rng = np.random.default_rng(args.seed)
-    errors, z2, times, cpu, false = [], [], [], [], 0
+    errors, z2, times, cpu, false, misses = [], [], [], [], 0, Counter()
     for _ in range(args.frames):
         frame, truth = make_frame(rng, needle=True, shape=(512, 512))
         t0, c0 = time.perf_counter(), time.process_time()
@@ -65,6 +85,8 @@ def main() -> None:
             z2.append(float(e @ np.linalg.solve(d.covariance_mm2, e)))
         else:
             errors.append(np.inf)
+        if errors[-1] > 2.0:
+            misses[miss_class(d, errors[-1], clipped_fraction(frame, truth))] += 1
         free, truth0 = make_frame(rng, needle=False, shape=(512, 512))
         t0, c0 = time.perf_counter(), time.process_time()
         false += detect_needle(free, truth0["pixel_mm"]).found
@@ -89,7 +111,10 @@ def main() -> None:
             f"| CPU time per frame, median / 95th pct | {np.median(ms_cpu):.1f} / {np.percentile(ms_cpu, 95):.1f} ms "
             "| ≤ 30 ms |\n"
             f"| wall time per frame, median / 95th pct | {np.median(ms):.1f} / {np.percentile(ms, 95):.1f} ms | |\n"
-            f"| tip z² ≤ 5.99 (covariance, 95 %) | {100 * np.mean(z[np.isfinite(z)] <= 5.99):.1f} % | 95 % |\n")
+            f"| tip z² ≤ 5.99 (covariance, 95 %) | {100 * np.mean(z[np.isfinite(z)] <= 5.99):.1f} % | 95 % |\n"
+            f"\nThe {sum(misses.values())} missed needle frames (not found, or the tip beyond 2 mm):\n\n"
+            "| why | frames |\n|---|---|\n"
+            + "".join(f"| {k} | {v} |\n" for k, v in misses.most_common()))
     print(body)
     if not args.no_record:
         record("TRUS frames and needle detection", f"python bench/imaging.py --frames {n} --seed {args.seed}", body)

@@ -12,7 +12,8 @@ with a bright, curved capsule, calcifications with shadows. The needle: a circul
 
     frame, truth = make_frame(rng, needle=True)
 
-``truth["tip_mm"]`` is (column·S, row·S) of the tip, ``truth["pixel_mm"]`` the pixel size.
+``truth["tip_mm"]`` and ``truth["entry_mm"]`` are (column·S, row·S) of the tip and of the
+visible shaft's start, ``truth["pixel_mm"]`` the pixel size.
 """
 
 from __future__ import annotations
@@ -95,6 +96,7 @@ def make_frame(rng: np.random.Generator, *, needle: bool = True, shape: tuple[in
         np.minimum.at(depth_of, np.round(nc).astype(int), nr)
         shade *= np.where(rows > depth_of[None, :] + thick + 2, rng.uniform(0.2, 0.8), 1.0)
         truth["tip_mm"] = (float(nc[-1] * S), float(nr[-1] * S))
+        truth["entry_mm"] = (float(nc[0] * S), float(nr[0] * S))
         truth["radius_mm"] = float(radius_mm)
     field *= shade
     rf = signal.fftconvolve(field, _pulse(S, rng), mode="same")
