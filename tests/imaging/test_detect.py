@@ -46,6 +46,12 @@ def test_left_insertion_is_the_mirror_image():
     assert d.found
     assert np.hypot(d.tip_mm[0] - (511 * S - truth[0]), d.tip_mm[1] - truth[1]) < 0.5
     assert d.direction[0] < -0.98
+    # the same frame read the other way: the mirror image of its detection, covariance included
+    r = detect_needle(frame, S)
+    flip = np.array([-1.0, 1.0])
+    assert np.allclose(d.tip_mm, [511 * S - r.tip_mm[0], r.tip_mm[1]]) and np.allclose(d.direction, r.direction * flip)
+    assert np.allclose(d.covariance_mm2, r.covariance_mm2 * np.outer(flip, flip))
+    assert np.allclose(d.curve_points_mm(S, 5), (r.curve_points_mm(S, 5) * flip + [511 * S, 0.0]))
 
 
 def test_independent_generator_frames_are_found_and_needle_free_ones_are_not():
