@@ -60,7 +60,11 @@ def miss_class(d, error: float, clipped: float) -> str:
         return "display clipped within 1 mm around the shaft over most of it"
     if d.found:
         return f"found with the tip {'beyond' if error > 2 else 'within'} 2 mm"
-    return "not found: " + d.reason.split(" (")[0].split(",")[0].split(" is ")[0].split(" bends")[0]
+    for key, why in (("mm long", "the best line's run is under 5 mm"), ("scores", "its detection statistic is under 20"),
+                     ("bends", "it bends more than steel (a capsule?)")):
+        if key in d.reason:
+            return "not found: " + why
+    return "not found: " + d.reason.split(" (")[0]
 
 
 def main() -> None:
