@@ -66,6 +66,7 @@ class SerialCalibrationResult(CalibrationResult):
     Attributes
     ----------
     part : {"probe", "needle"}
+        Which serial part.
     fitted : tuple of str
         The parameters estimated (``lm``: the identifiable set; ``map``: all).
     identifiability : Identifiability or None
@@ -77,6 +78,7 @@ class SerialCalibrationResult(CalibrationResult):
     nuisance : dict of str to float
         The marker's fitted position in {P}, mm (probe only).
     nuisance_std : dict of str to float or None
+        Their standard deviations, mm.
     pose_jackknife_std : dict of str to float or None
         Needle on the positioner model: leave-one-pose-out standard deviations
         (:func:`pose_jackknife_std`), which see errors common to the readings of a positioner
@@ -99,6 +101,15 @@ class SerialCalibrationResult(CalibrationResult):
     guide_poses: int | None = None
 
     def to_dict(self) -> dict:
+        """JSON form: :meth:`CalibrationResult.to_dict` and the serial fields.
+
+        Returns
+        -------
+        dict
+            Adds ``part``, ``fitted``, ``held``, and where present ``identifiability``,
+            ``nuisance`` (mm) with ``nuisance_std``, ``pose_jackknife_std``, ``reference``,
+            ``guide_poses``.
+        """
         out = super().to_dict()
         out["part"] = self.part
         out["fitted"] = list(self.fitted)
@@ -248,6 +259,8 @@ def calibrate_probe(data: ProbeData, method: str = "map", *, geometry: RobotGeom
     marker_mm : (3,) array_like
         Nominal marker position in {P}, mm (where it was meant to be mounted; only a start).
     options : CalibrationOptions
+        ``tolerances.probe_sd()`` are MAP's prior and the identifiability scale;
+        ``tracker_sigma_mm``, ``robust``, ``sigma_per_component`` as for the stages.
 
     Returns
     -------
@@ -257,6 +270,13 @@ def calibrate_probe(data: ProbeData, method: str = "map", *, geometry: RobotGeom
         ``parameters`` a :class:`~trusbot.params.ProbeErrors`; ``nuisance`` the marker's fitted
         position in {P}; ``held`` the unidentifiable zero offsets (``dalpha``, ``ds`` for marker
         data, found by :func:`identifiability`).
+
+    Raises
+    ------
+    ConfigError
+        An unknown method, or a marker position that is not three finite numbers.
+    TrusbotError
+        A fit that is not finite.
     """
     _check_method(method)
     marker = np.asarray(marker_mm, float).reshape(3)
@@ -293,7 +313,10 @@ def calibrate_needle(data: NeedleData, calibration: Calibration | None = None, m
         The calibrated positioner (stage and assembly errors) that gives T1 and T2 on the
         positioner-model reference; not used on the measured guide line.
     method : {"lm", "map"}
+        ``lm``: least squares of the identifiable set (the others held at 0); ``map``: all
+        six with the tolerance priors.
     geometry : RobotGeometry
+        The designed geometry of the positioner model (not used on the measured guide line).
     options : CalibrationOptions
         ``tolerances.needle_sd()`` are MAP's prior and the identifiability scale.
     reference : {"auto", "guide", "positioner"}
@@ -307,6 +330,13 @@ def calibrate_needle(data: NeedleData, calibration: Calibration | None = None, m
         ``parameters`` a :class:`~trusbot.params.NeedleErrors`; ``reference`` says which was
         used. On the positioner model also ``pose_jackknife_std``; on the measured guide line
         none: the pose errors it sees cancel there, and the guide's own noise is in ``std``.
+
+    Raises
+    ------
+    ConfigError
+        An unknown method or reference; ``reference="guide"`` on data without guide columns.
+    TrusbotError
+        A fit that is not finite, or a positioner calibration undefined at a pose.
     """
     _check_method(method)
     if reference not in NEEDLE_REFERENCES:
@@ -388,10 +418,25 @@ def pose_jackknife_std(data: NeedleData, calibration: Calibration | None = None,
     With few poses it is itself uncertain (7 poses: ±30 %). ``reference`` as
     :func:`calibrate_needle` (poses are then the measured guide lines): a check of its ``std``.
 
+    Parameters
+    ----------
+    data : NeedleData
+        As :func:`calibrate_needle`; poses are rows with the same positioner joints (to 1e-6 rad).
+    calibration : Calibration, optional
+        The calibrated positioner (positioner reference).
+    method : {"lm", "map"}
+        The method of every refit (not checked here).
+    geometry : RobotGeometry
+        The designed geometry of the positioner model.
+    options : CalibrationOptions
+        As :func:`calibrate_needle`.
+    reference : {"auto", "guide", "positioner"}
+        As :func:`calibrate_needle` (any other value is taken as ``"positioner"``).
+
     Returns
     -------
     dict of str to float, or None
-        None with fewer than four poses.
+        sd per needle error (``NeedleErrors.NAMES``, its units); None with fewer than four poses.
     """
     on_guide = reference == "guide" or (reference == "auto" and data.has_guide)
     groups = guide_pose_groups(data) if on_guide else positioner_pose_groups(data.positioner)

@@ -61,24 +61,82 @@ class _SerialFitness:
         self.n_params = int(self.free.size)
 
     def full(self, x: np.ndarray) -> np.ndarray:
-        """The full parameter vector(s) (..., P_all) of free values ``x`` (..., n_params)."""
+        """The full parameter vector(s) (..., P_all) of free values ``x`` (..., n_params).
+
+        Parameters
+        ----------
+        x : array_like, shape (..., n_params)
+            The free parameters, in ``free``'s order and the parameters' units.
+
+        Returns
+        -------
+        ndarray, shape (..., P_all)
+            ``fixed`` with the free entries replaced by ``x`` (a new array).
+        """
         x = np.asarray(x, float)
         out = np.broadcast_to(self.fixed, x.shape[:-1] + self.fixed.shape).copy()
         out[..., self.free] = x
         return out
 
     def full_residuals(self, X: np.ndarray) -> np.ndarray:
+        """Model minus measurement for full parameter vectors.
+
+        Parameters
+        ----------
+        X : array_like, shape (..., P_all)
+            Every parameter, free or not, in ``names`` order (then the nuisance parameters).
+
+        Returns
+        -------
+        ndarray, shape (..., rows, 3), mm
+            One row per reading (the subclass says which rows).
+        """
         raise NotImplementedError(f"{type(self).__name__} defines no residuals")
 
     def full_jacobian(self, X: np.ndarray) -> np.ndarray:
+        """∂full_residuals/∂X at one full parameter vector.
+
+        Parameters
+        ----------
+        X : array_like, P_all values
+            Where the derivative is taken.
+
+        Returns
+        -------
+        ndarray, shape (rows, 3, P_all)
+            mm per the parameter's unit.
+        """
         raise NotImplementedError(f"{type(self).__name__} defines no Jacobian")
 
     def residuals(self, x: np.ndarray) -> np.ndarray:
-        """Model minus measurement, shape (..., N, 3), mm, for free parameters ``x`` (..., n_params)."""
+        """Model minus measurement, shape (..., N, 3), mm, for free parameters ``x`` (..., n_params).
+
+        Parameters
+        ----------
+        x : array_like, shape (..., n_params)
+            The free parameters (the others at ``fixed``).
+
+        Returns
+        -------
+        ndarray, shape (..., rows, 3), mm
+            :meth:`full_residuals` of :meth:`full` (x); rows = N readings (N + 2K for
+            :class:`GuideNeedleFitness`).
+        """
         return self.full_residuals(self.full(x))
 
     def jacobian(self, x: np.ndarray) -> np.ndarray:
-        """∂residuals/∂x, shape (N, 3, n_params), analytic."""
+        """∂residuals/∂x, shape (N, 3, n_params), analytic.
+
+        Parameters
+        ----------
+        x : array_like, n_params values
+            The free parameters where the derivative is taken.
+
+        Returns
+        -------
+        ndarray, shape (rows, 3, n_params)
+            The free columns of :meth:`full_jacobian`, mm per the parameter's unit.
+        """
         return self.full_jacobian(self.full(np.asarray(x, float).reshape(self.n_params)))[..., self.free]
 
     def __call__(self, X: np.ndarray) -> np.ndarray:
@@ -96,7 +154,9 @@ class ProbeFitness(_SerialFitness):
     Parameters
     ----------
     data : ProbeData
+        N probe joints (α rad, s mm) and the tracked marker positions (N, 3) mm, base frame.
     probe : ProbeGeometry
+        The designed probe manipulator (mm, rad).
     marker_mm : (3,) array_like
         Nominal marker position in {P}, mm.
     free : array_like of int, optional
@@ -120,12 +180,36 @@ class ProbeFitness(_SerialFitness):
         return self.alpha.size
 
     def full_residuals(self, X: np.ndarray) -> np.ndarray:
+        """The marker's model minus measured position.
+
+        Parameters
+        ----------
+        X : array_like, shape (..., 12)
+            Nine probe errors (rad, mm, 1), then the marker's offset from ``marker_mm`` (mm).
+
+        Returns
+        -------
+        ndarray, shape (..., N, 3), mm
+            probe_point(marker_mm + offset, α_i, s_i; errors) − M_i, base frame.
+        """
         X = np.asarray(X, float)[..., None, :]  # (..., 1, 12) against the N poses
         marker = self.marker_mm + X[..., 9:12]
         return probe_point(marker, self.alpha, self.s, probe=self.probe, errors=X[..., 0:9]) - self.measured
 
     def full_jacobian(self, X: np.ndarray) -> np.ndarray:
-        """(N, 3, 12): the probe errors' columns (analytic) and the marker's (the rotation R)."""
+        """(N, 3, 12): the probe errors' columns (analytic) and the marker's (the rotation R).
+
+        Parameters
+        ----------
+        X : array_like, 12 values
+            Where the derivative is taken.
+
+        Returns
+        -------
+        ndarray, shape (N, 3, 12)
+            mm/rad, mm/mm, mm per unit scale (``ProbeErrors.UNITS``), then dimensionless (mm/mm)
+            for the marker.
+        """
         X = np.asarray(X, float).reshape(12)
         marker = self.marker_mm + X[9:12]
         J = np.empty((len(self), 3, 12))
@@ -143,10 +227,18 @@ class NeedleFitness(_SerialFitness):
     Parameters
     ----------
     data : NeedleData
+        N positioner joints (rad), needle joints (φ rad, s mm) and tracked tips (N, 3) mm.
     geometry : RobotGeometry
+        The designed geometry the positioner model uses.
     calibration : Calibration, optional
         The calibrated positioner (nominal when omitted).
     free, fixed : as :class:`ProbeFitness` (over the six needle errors).
+        Indices of the free parameters among the six, and the values of the others.
+
+    Raises
+    ------
+    TrusbotError
+        The positioner calibration is undefined at a pose.
     """
 
     names = NeedleErrors.NAMES
@@ -169,17 +261,58 @@ class NeedleFitness(_SerialFitness):
         return self.rotation.size
 
     def full_residuals(self, X: np.ndarray) -> np.ndarray:
+        """The tip's model minus measured position.
+
+        Parameters
+        ----------
+        X : array_like, shape (..., 6)
+            Needle errors, ``NeedleErrors.NAMES`` order (mm, 1, rad, rad, mm, mm).
+
+        Returns
+        -------
+        ndarray, shape (..., N, 3), mm
+            needle_tip(T1_i, T2_i, s_i, φ_i; X) − tip_i, base frame.
+        """
         X = np.asarray(X, float)[..., None, :]
         return needle_tip(self.t1, self.t2, self.insertion, self.rotation, X) - self.measured
 
     def full_jacobian(self, X: np.ndarray) -> np.ndarray:
+        """∂full_residuals/∂X, analytic (:func:`~trusbot.kinematics.needle.needle_tip_jacobian`).
+
+        Parameters
+        ----------
+        X : array_like, 6 values
+            Where the derivative is taken.
+
+        Returns
+        -------
+        ndarray, shape (N, 3, 6)
+            mm/mm, mm per unit scale, mm/rad, mm/rad, mm/mm, mm/mm.
+        """
         X = np.asarray(X, float).reshape(6)
         return np.broadcast_to(needle_tip_jacobian(self.t1, self.t2, self.insertion, self.rotation, X),
                                (len(self), 3, 6)).copy()
 
 
 def guide_pose_groups(data: NeedleData) -> np.ndarray:
-    """Index (N,) of each row's measured guide line (rows with the same six guide values)."""
+    """Index (N,) of each row's measured guide line (rows with the same six guide values).
+
+    Parameters
+    ----------
+    data : NeedleData
+        With the guide columns ``ins_mm`` and ``guide_mm`` (N, 3), mm.
+
+    Returns
+    -------
+    ndarray of int, shape (N,)
+        0 … K − 1, numbered in the sorted order of the (ins, guide) values (exactly equal
+        values: no tolerance).
+
+    Raises
+    ------
+    ConfigError
+        The data have no guide columns.
+    """
     if data.ins_mm is None or data.guide_mm is None:
         raise ConfigError("these needle measurements have no measured guide line (ins_*, guide_* columns)")
     _, index = np.unique(np.column_stack([data.ins_mm, data.guide_mm]), axis=0, return_inverse=True)
@@ -200,6 +333,7 @@ class GuideNeedleFitness(_SerialFitness):
     data : NeedleData
         With ``ins_mm`` and ``guide_mm``; a pose is a distinct set of guide values.
     free, fixed : as :class:`ProbeFitness` (over the 6 + 6K parameters).
+        Indices of the free parameters, and the values of the others.
     """
 
     names = NeedleErrors.NAMES
@@ -227,6 +361,19 @@ class GuideNeedleFitness(_SerialFitness):
         return t2, g
 
     def full_residuals(self, X: np.ndarray) -> np.ndarray:
+        """The tips' model minus readings, then the guide lines' true minus read T2 and G.
+
+        Parameters
+        ----------
+        X : array_like, shape (..., 6 + 6K)
+            Needle errors, then K × 3 offsets of the true T2 and K × 3 of the true G from
+            their readings (mm).
+
+        Returns
+        -------
+        ndarray, shape (..., N + 2K, 3), mm
+            Tips (T1 = 2 T2 − G), then T2 − ins, then G − guide, base frame.
+        """
         X = np.asarray(X, float)
         t2, g = self._lines(X)
         t2r, gr = t2[..., self.pose, :], g[..., self.pose, :]
@@ -238,6 +385,16 @@ class GuideNeedleFitness(_SerialFitness):
 
         The tip depends on G only through u = (G − T2)/|G − T2|:
         ∂tip/∂G = ∂tip/∂u · (I − u uᵀ)/|G − T2| and ∂tip/∂T2 = I − ∂tip/∂G.
+
+        Parameters
+        ----------
+        X : array_like, 6 + 6K values
+            Where the derivative is taken.
+
+        Returns
+        -------
+        ndarray, shape (N + 2K, 3, 6 + 6K)
+            mm per the parameter's unit (dimensionless for the T2 and G columns).
         """
         X = np.asarray(X, float).reshape(self.n_all)
         k, n = self.n_poses, len(self)

@@ -66,12 +66,27 @@ class Identifiability:
     fitted_observability: Observability
 
     def to_dict(self) -> dict:
+        """JSON form.
+
+        Returns
+        -------
+        dict
+            ``identifiable`` (names), ``not_identifiable`` (as the attribute), and the two
+            observabilities as ``all_parameters`` and ``identifiable_set``.
+        """
         return {"identifiable": list(self.identifiable), "not_identifiable": self.not_identifiable,
                 "all_parameters": self.observability.to_dict(),
                 "identifiable_set": self.fitted_observability.to_dict()}
 
     def warning(self) -> str | None:
-        """A sentence naming the parameters these data cannot determine, or None."""
+        """A sentence naming the parameters these data cannot determine, or None.
+
+        Returns
+        -------
+        str or None
+            Each parameter not identifiable, what it trades with and its null singular value
+            (relative to the largest); None when every candidate is identifiable.
+        """
         if not self.not_identifiable:
             return None
         parts = []
@@ -94,9 +109,24 @@ def identifiability(jacobian: np.ndarray, scale: np.ndarray, names: tuple[str, .
     unit vector on the null space) is reported. ``candidates`` (default all) are the parameters
     that may be declared so (for the probe the errors, never the marker: it must be fitted).
 
+    Parameters
+    ----------
+    jacobian : array_like, shape (N, k, p) or (n, p)
+        ∂residuals/∂parameters (leading axes flattened into rows), mm per the parameter's unit.
+    scale : array_like, shape (p,)
+        The parameters' tolerances, in their units.
+    names : tuple of str
+        The p parameter names, in the Jacobian's column order.
+    candidates : tuple of str, optional
+        The parameters that may be declared not identifiable (default all).
+    rtol : float
+        A singular value below ``rtol`` × the largest is a null direction.
+
     Returns
     -------
     Identifiability
+        Parameters are removed one at a time (the one with the largest null-space component,
+        at least 0.1) until no null direction is left or none of the rest may be removed.
     """
     J = np.asarray(jacobian, float).reshape(-1, len(names))
     scale = np.asarray(scale, float)
@@ -160,12 +190,19 @@ def probe_identifiability(joints: np.ndarray, *, probe: ProbeGeometry = ProbeGeo
     joints : array_like, shape (M, 2)
         (rotation rad, translation mm) of the poses (a protocol's, or a file's).
     probe : ProbeGeometry
+        The designed probe manipulator (mm, rad).
     marker_mm : (3,) array_like
         Marker position in {P}, mm.
     errors : array_like, shape (12,), optional
         Where to linearise (probe errors and marker offsets; default the nominal model).
     options : CalibrationOptions
         Its tolerances scale the columns (the marker's by :data:`MARKER_SD_MM`).
+
+    Returns
+    -------
+    Identifiability
+        Over the 12 parameters (``ProbeFitness.names``); only the nine probe errors may be
+        declared not identifiable (``dalpha`` and ``ds`` at the nominal model).
     """
     q = np.asarray(joints, float).reshape(-1, 2)
     data = ProbeData(q, np.zeros((len(q), 3)))
@@ -178,7 +215,27 @@ def probe_identifiability(joints: np.ndarray, *, probe: ProbeGeometry = ProbeGeo
 def needle_identifiability(data: NeedleData, *, geometry: RobotGeometry = RobotGeometry(),
                            calibration: Calibration | None = None, errors: np.ndarray | None = None,
                            options: CalibrationOptions = CalibrationOptions()) -> Identifiability:
-    """Identifiability of the six needle errors from tip readings at the poses of ``data``."""
+    """Identifiability of the six needle errors from tip readings at the poses of ``data``.
+
+    Parameters
+    ----------
+    data : NeedleData
+        The poses (positioner and needle joints); the readings themselves are not used.
+    geometry : RobotGeometry
+        The designed geometry of the positioner model.
+    calibration : Calibration, optional
+        The calibrated positioner (nominal when omitted).
+    errors : array_like, shape (6,), optional
+        Needle errors where to linearise (default zero).
+    options : CalibrationOptions
+        Its ``tolerances.needle_sd()`` scale the columns.
+
+    Returns
+    -------
+    Identifiability
+        Over the six ``NeedleErrors.NAMES`` (the positioner-model Jacobian, whether or not
+        ``data`` has guide columns).
+    """
     fit = NeedleFitness(data, geometry, calibration)
     x = np.zeros(6) if errors is None else np.asarray(errors, float).reshape(6)
     return identifiability(fit.full_jacobian(x), options.tolerances.needle_sd(), NeedleFitness.names)

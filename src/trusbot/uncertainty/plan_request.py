@@ -62,6 +62,7 @@ def plan_request(*, target_mm: np.ndarray | None = None, image_mm: np.ndarray | 
     registration : Registration, optional
         The image-to-base registration of ``image_mm``; its TRE enters the budget.
     geometry : RobotGeometry
+        The designed geometry planned with (mm, rad).
     calibration : Calibration, optional
         The model planned with (nominal when omitted); its uncertainty gives the budget.
     joint_resolution : ndarray, shape (8,), or None
@@ -73,6 +74,8 @@ def plan_request(*, target_mm: np.ndarray | None = None, image_mm: np.ndarray | 
     Returns
     -------
     BudgetedPlan
+        The plan (eight joints, rad and mm) and its tip-error budget (mm), as
+        :func:`~trusbot.uncertainty.budget.plan_with_budget` gives them.
 
     Raises
     ------
@@ -105,6 +108,7 @@ def plan_document(planned: BudgetedPlan, **extra) -> dict:
     Parameters
     ----------
     planned : BudgetedPlan
+        What :func:`plan_request` returned.
     **extra
         Fields put after the plan's own (the CLI's ``calibration``).
 
