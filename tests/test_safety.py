@@ -146,7 +146,8 @@ def test_retracted_takes_the_needle_out_and_keeps_the_rest():
 
 #: Subscript assignments that reach index 7 of something that is not a joint vector.
 _NOT_JOINTS = {("uncertainty/budget.py", "Jq"): "the tip Jacobian's column of the insertion",
-               ("calibration/serial_fitness.py", "J"): "columns of a parameter Jacobian"}
+               ("calibration/serial_fitness.py", "J"): "columns of a parameter Jacobian",
+               ("imaging/detect.py", "acc"): "a Hough accumulator's columns (a cumulative sum)"}
 
 
 def _needle_index_names(tree: ast.Module) -> set[str]:
