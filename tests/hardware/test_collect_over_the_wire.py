@@ -147,9 +147,12 @@ def test_sim_with_a_missing_truth_file_is_bad_input(tmp_path):
     assert r.returncode == 2 and "none.json" in r.stderr and "Traceback" not in r.stderr
 
 
-def test_a_plc_never_reached_is_named_with_its_port_and_the_ads_library_stays_quiet(tmp_path):
+def test_a_plc_never_reached_is_named_with_its_port_and_the_ads_library_speaks_through_our_logger(tmp_path):
     """Before: four 'Socket(): connect failed' lines of the ADS library on stderr, then 'link to the
-    PLC lost' for a PLC never reached. The library speaks only with -v."""
+    PLC lost' for a PLC never reached; then (silenced) the library's raw lines with -v, in none of
+    our log's handlers. Now stderr holds our one message; the library's lines go to the
+    trusbot.ads.library logger: on stderr with -v, in --log-file always."""
+    import re
     import socket
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -157,11 +160,16 @@ def test_a_plc_never_reached_is_named_with_its_port_and_the_ads_library_stays_qu
     url = f"ads://127.0.0.1.1.1:851@127.0.0.1:{port}"
     args = [*CLI, "collect", "stage", "--stage", "top", "--robot", url, "--tracker", "igtl://127.0.0.1:1",
             "--out", str(tmp_path / "o.csv")]
-    r = subprocess.run(args, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and f"cannot reach the PLC at {url}" in r.stderr, r.stderr
-    assert "Socket()" not in r.stderr + r.stdout and "lost" not in r.stderr and "Traceback" not in r.stderr
+    r = subprocess.run([*args, "--log-file", str(tmp_path / "log.txt")], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and not r.stdout, r
+    assert r.stderr.splitlines() == [f"trusbot: error: cannot reach the PLC at {url}: ADS error 6 (0x6, target port "
+                                     "not found)"], r.stderr  # our message alone; not "lost": never reached
+    logged = (tmp_path / "log.txt").read_text()
+    assert re.search(r"INFO trusbot\.ads\.library: Warning: Socket\(\): connect failed", logged), logged
     verbose = subprocess.run([*args, "-v"], capture_output=True, text=True, timeout=60)
-    assert "Socket(): connect failed" in verbose.stderr, verbose.stderr
+    assert re.search(r"INFO trusbot\.ads\.library: Warning: Socket\(\): connect failed", verbose.stderr), verbose.stderr
+    assert not re.search(r"^\S+\+0000 Warning", verbose.stderr, re.M), verbose.stderr  # none raw
+    assert verbose.stderr.rstrip().endswith(f"cannot reach the PLC at {url}: ADS error 6 (0x6, target port not found)")
 
 
 def test_sim_plc_st_refuses_a_geometry_its_program_does_not_hold(tmp_path):

@@ -96,6 +96,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         if previous_sigterm is not None:
             signal.signal(signal.SIGTERM, previous_sigterm)
+        if handlers:
+            from ..drivers.adslib_log import sync_library_log
+            sync_library_log()  # the ADS library's last lines reach these handlers first
         for h in handlers:
             logging.getLogger().removeHandler(h)
             h.close()

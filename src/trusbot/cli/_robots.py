@@ -18,6 +18,8 @@ def open_robot(url: str, **options):
         return VirtualRobot(**options)
     if url.startswith("ads://"):
         from ..drivers.ads import AdsRobot
+        from ..drivers.adslib_log import route_library_log
+        route_library_log()  # the ADS library's lines into our logger, never raw on stderr
         return AdsRobot(url, **options)
     raise ConfigError(f"robot {url!r}: expected 'twin' or ads://AMS_NET_ID:AMS_PORT@HOST[:TCP_PORT]")
 

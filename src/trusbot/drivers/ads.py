@@ -30,9 +30,11 @@ this driver is trusbot's side of it. What it guarantees (DESIGN.md §9):
   the PLC at ads://NETID:PORT@HOST:TCP_PORT");
 - requests are retried on an ADS reply timeout (all are idempotent); the reply timeout
   is a parameter (``request_timeout_s``, default 1 s, ``retries`` 2);
-- the ADS library's own log lines (``Socket(): connect failed`` ...) are silenced unless
-  the ``trusbot.ads`` logger is enabled at INFO (``-v``): the driver logs each ADS
-  failure it meets there, with its code.
+- the ADS library's own log lines (``Socket(): connect failed`` ...) never reach standard
+  error by themselves: the command line routes them into the ``trusbot.ads.library`` logger
+  (:mod:`trusbot.drivers.adslib_log`, shown with ``-v``); elsewhere they are silenced unless
+  the ``trusbot.ads`` logger is enabled at INFO. The driver logs each ADS failure it meets
+  there too, with its code.
 
 Requires the ``hardware`` extra (``pip install 'trusbot[hardware]'``, pyads).
 """
@@ -56,6 +58,7 @@ from ..errors import (ConfigError, DriverError, DriverLinkError, DriverTimeoutEr
                       PlcUnreachableError, ReadingFault, TrusbotError)
 from ..params import JOINT_NAMES, RobotGeometry
 from ..safety import INSERTED_TOLERANCE_MM, check_move, check_reading, needle_inserted
+from .adslib_log import library_log_level, sync_library_log
 from .plc_interface import AXES, INTERFACE_VERSION, Command, PlcError, name
 
 __all__ = ["AdsAddress", "AdsRobot", "PlcStatus", "StopRecord", "parse_ads_url"]
@@ -245,18 +248,6 @@ def _plc_error(command: str, status: PlcStatus) -> Exception:
     return InterlockError(msg)
 
 
-def _quiet_adslib(quiet: bool) -> None:
-    """Silence the ADS library's own log lines on stderr (``Socket(): connect failed`` ...)."""
-    try:
-        import ctypes
-
-        from pyads import pyads_ex
-        level = ctypes.c_size_t.in_dll(pyads_ex._adsDLL, "_ZN6Logger8logLevelE")
-        level.value = 4 if quiet else 1  # adslib: 0 verbose .. 3 error; 4: none
-    except (ImportError, AttributeError, ValueError, OSError):  # another adslib build: leave it
-        pass
-
-
 class AdsRobot:
     """A :class:`~trusbot.driver.RobotDriver` for the robot's TwinCAT PLC over ADS.
 
@@ -303,7 +294,7 @@ class AdsRobot:
                              ("reconnect_max_s", reconnect_max_s)):
             if not (math.isfinite(value) and value > 0):
                 raise ConfigError(f"{label} = {value} must be a finite number > 0")
-        _quiet_adslib(not log.isEnabledFor(logging.INFO))
+        library_log_level(log)
         self._pyads = pyads
         self.address = address if isinstance(address, AdsAddress) else parse_ads_url(address)
         self._geometry = geometry
@@ -366,6 +357,7 @@ class AdsRobot:
                     conn.close()
                 except Exception:
                     pass
+                sync_library_log(0.5)  # the ADS library's lines about it first, then ours
                 log.info("connecting to %s failed: %s", url, exc)
                 if first or not _is_link_failure(exc):
                     err = _translate(exc, f"cannot reach the PLC at {url}", url)
