@@ -107,7 +107,7 @@ def test_stop_leaves_the_robot_between_start_and_target(plc_kind):
     slow.home_at_once()  # saves the real-time homing (the ST PLC's is a HOME command: before the driver)
     with AdsRobot(slow.url) as r:
         start = r.read_joints()
-        target = _disc_move(start, 0.5)
+        target = _disc_move(start, 2.0)  # 2.5 s: a loaded machine's delay before the stop is far less
         r.move_joints(target, wait=False)
         wait_until(lambda: r.read_joints()[2] > start[2] + 0.05, what="motion started")
         r.stop()
@@ -216,7 +216,8 @@ def test_plc_stops_the_axes_when_trusbots_watchdog_goes_stale(plc_kind):
         plc.home_at_once()
         conn.write_by_name(name("nWatchdogTrusbot"), 7, pyads.PLCTYPE_UDINT)
         q = plc.robot.read_joints()
-        conn.write_by_name(name("aTargetPos"), list(_disc_move(q, 3.0)), pyads.PLCTYPE_LREAL * 8)
+        # 7.5 s of motion: the PLC's watchdog (0.3 s) must end it, even on a machine that starves the PLC
+        conn.write_by_name(name("aTargetPos"), list(_disc_move(q, 6.0)), pyads.PLCTYPE_LREAL * 8)
         conn.write_by_name(name("nCmdWord"), 1, pyads.PLCTYPE_UDINT)
         taken = conn.read_by_name(name("nAckId"), pyads.PLCTYPE_UDINT)  # the ST PLC homed by a command
         conn.write_by_name(name("nCmdId"), taken + 1, pyads.PLCTYPE_UDINT)
@@ -224,7 +225,7 @@ def test_plc_stops_the_axes_when_trusbots_watchdog_goes_stale(plc_kind):
                    what="watchdog fault latched")
         assert not conn.read_by_name(name("bMoving"), pyads.PLCTYPE_BOOL)
         assert conn.read_by_name(name("nErrorId"), pyads.PLCTYPE_UDINT) == 7
-        assert plc.robot.read_joints()[2] < q[2] + 3.0 - 0.1
+        assert plc.robot.read_joints()[2] < q[2] + 6.0 - 0.1
     finally:
         conn.close()
         plc.close()
@@ -293,8 +294,9 @@ def test_a_plc_task_that_does_not_acknowledge_times_out(plc_kind):
         plc.device.close()
 
 
-def test_a_move_not_reported_done_in_time_is_a_timeout_and_is_stopped(plc, homed):
-    target = _disc_move(homed.read_joints(), 2.0)  # 2.5 s of twin time: 125 ms here
+def test_a_move_not_reported_done_in_time_is_a_timeout_and_is_stopped(slow):
+    plc, homed = slow
+    target = _disc_move(homed.read_joints(), 2.0)  # 1.25 s here (at 20x: 125 ms, which a loaded machine let end)
     homed.move_joints(target, wait=False)
     with pytest.raises(DriverTimeoutError, match=r"did not report command \d+ done within 0.01 s; a stop was sent"):
         homed.wait(timeout_s=0.01)
@@ -383,10 +385,11 @@ def _stopped_short(plc, target, axis=2):
 
 
 def _move_under(slow, fault, exc, match, arg=None):
-    """Inject ``fault``, move a disc pair by 1 rad: the move raises ``exc`` and the axes stop short."""
+    """Inject ``fault``, move a disc pair by 2 rad (1.25 s here, half-way at 0.6 s: a loaded machine's
+    delay in the injection or the driver's stop is far less): the move raises ``exc`` and the axes stop short."""
     plc, r = slow
     plc.inject(fault, arg=arg)
-    target = _disc_move(r.read_joints(), 1.0)
+    target = _disc_move(r.read_joints(), 2.0)
     with pytest.raises(exc, match=match):
         r.move_joints(target)
     assert _stopped_short(plc, target)
@@ -516,7 +519,7 @@ def test_a_stale_plc_watchdog_stops_the_move(slow):
     """Before: the driver raised but sent no STOP; the move ran on."""
     plc, r = slow
     r.watchdog_timeout_s = 0.2
-    target = _disc_move(r.read_joints(), 1.5)
+    target = _disc_move(r.read_joints(), 3.0)  # 1.9 s here: the stale watchdog is seen after 0.2 s
     r.move_joints(target, wait=False)
     plc.inject("plc_watchdog_stale")
     with pytest.raises(HardwareFault, match="watchdog counter has not changed"):
@@ -544,9 +547,10 @@ def test_a_link_lost_during_a_move_is_stopped_when_it_is_back(plc_kind):
 
 
 def _link_lost_during_a_move(plc, r):
-    target = _disc_move(r.read_joints(), 3.0)  # 3.75 s
+    start = r.read_joints()
+    target = _disc_move(start, 5.0)  # 6.25 s: the link's loss, its return and the stop take far less
     r.move_joints(target, wait=False)
-    wait_until(lambda: plc.robot.read_joints()[2] > target[2] - 2.9, 3.0, "moving")
+    wait_until(lambda: plc.robot.read_joints()[2] > start[2] + 0.1, 3.0, "moving")
     plc.inject("link_drop", refuse_s=0.2)
     with pytest.raises(DriverLinkError, match=r"during command \d+ \(MOVE\)"):
         r.wait()
@@ -575,10 +579,13 @@ def test_a_reply_slower_than_the_reply_timeout_is_retried_not_a_lost_link(plc):
         assert held and r.fault is None and r.connected
 
 
-def test_a_move_commanded_by_another_ads_client_is_a_fault_and_is_stopped(plc, homed):
-    """Another client (an HMI) sending a MOVE of its own: the robot is stopped and the fault latched."""
+def test_a_move_commanded_by_another_ads_client_is_a_fault_and_is_stopped(slow):
+    """Another client (an HMI) sending a MOVE of its own: the robot is stopped and the fault latched.
+    On the twice-real-time PLC: at 20x the move took 190 ms, and a loaded machine let it end before
+    the driver's monitor saw the foreign command (failed under load, -n 2 beside CPU hogs)."""
     from trusbot.sim.injection import AdsHmi
-    target = _disc_move(homed.read_joints(), 3.0)  # 190 ms here
+    plc, homed = slow
+    target = _disc_move(homed.read_joints(), 3.0)  # 1.9 s here
     plc.table.set(name("aTargetPos"), list(target))  # as the HMI would have written it
     port = int(plc.url.rsplit(":", 1)[1])
     with AdsHmi("127.0.0.1", port, "127.0.0.1.1.1") as hmi:

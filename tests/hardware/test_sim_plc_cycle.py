@@ -66,3 +66,42 @@ def test_a_drive_fault_for_half_way_through_homing_strikes_after_a_starved_cycle
         assert not plc.robot.homed
     finally:
         plc.close()
+
+
+@pytest.mark.parametrize("kind", ["python", "st"])
+def test_a_drive_fault_for_half_way_through_a_move_strikes_half_way_after_a_starved_cycle(kind):
+    """Before: a cycle starved for longer than the move (at 20x a 1-rad move takes 62 ms of wall
+    time) advanced the twin past its end, and the fault armed for half-way struck a robot already
+    at its target (test_drive_fault_during_a_move failed so under load). Now the twin's time stops
+    at the strike point: the axes halt half-way whatever the gap between cycles."""
+    if kind == "st":
+        pytest.importorskip("blark")
+    from trusbot.sim import make_plc
+    plc = make_plc(kind, VirtualRobot(rng=3), time_scale=20.0)  # not started: its cycles are called here
+    try:
+        robot, t = plc.robot, plc.table
+        t.set(name("nAxisMask"), 0xFF)
+        t.set(name("nCmdWord"), int(Command.HOME))  # homed by the program itself (the ST PLC's NC)
+        t.set(name("nCmdId"), t.get(name("nAckId")) + 1)
+        now = 100.0
+        for _ in range(20000):
+            now += 0.005
+            plc._cycle(now, 0.005)
+            if t.get(name("bDone")):
+                break
+        assert robot.homed and not t.get(name("bError")), t.get(name("sErrorText"))
+        start = robot.read_joints()
+        target = start.copy()
+        target[2:4] += 1.0
+        plc.inject("drive_fault", axis=3)
+        t.set(name("aTargetPos"), [float(v) for v in target])
+        t.set(name("nCmdWord"), int(Command.MOVE))
+        t.set(name("nCmdId"), t.get(name("nAckId")) + 1)
+        for dt in (0.005, 0.005, 60.0, 0.005, 0.005):  # the move starts, then a minute without a cycle
+            now += dt
+            plc._cycle(now, dt)
+        assert t.get(name("bError")) and "axis 3" in t.get(name("sErrorText")), t.get(name("sErrorText"))
+        q = robot.read_joints()
+        assert not robot.is_moving() and abs(q[2] - start[2] - 0.5) < 0.05, q[2] - start[2]  # half-way
+    finally:
+        plc.close()

@@ -117,6 +117,13 @@ class TwinNc:
     def drive_fault_armed(self) -> bool:
         return self._armed_fault is not None
 
+    def strike_s(self) -> float | None:
+        """The twin's time at which the armed drive fault strikes the running segment (None: none)."""
+        with self.lock:
+            if self._armed_fault is None or not self._segment or self._segment_s <= 0:
+                return None
+            return self._segment_t0 + 0.5 * self._segment_s
+
     def disarm(self) -> None:
         with self.lock:
             self._armed_fault = None
@@ -132,7 +139,7 @@ class TwinNc:
         if not self._segment:
             return
         if (self._armed_fault is not None and self._segment_s > 0
-                and robot.time_s - self._segment_t0 >= 0.5 * self._segment_s):
+                and robot.time_s - self._segment_t0 >= 0.5 * self._segment_s - 1e-9):
             axis = self.axes[self._armed_fault]
             self._armed_fault = None
             robot.stop()

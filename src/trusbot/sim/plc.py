@@ -62,6 +62,7 @@ class _Running:
     started: float  # wall clock
     expected_s: float
     fault_after_s: float = 0.0  # wall seconds after which an armed drive fault strikes (half-way)
+    fault_at_s: float | None = None  # the same point in the twin's time (its manual clock), s
 
 
 class SimulatedPlc:
@@ -259,7 +260,7 @@ class SimulatedPlc:
         # command starts (a starved cycle once carried a whole homing out within its first cycle,
         # before a fault injected for half-way could strike)
         if self.robot.clock.manual:
-            self.robot.advance(dt * self.time_scale)
+            self._advance_twin(dt)
         # a new command
         cmd_id = t.get(name("nCmdId"))
         if cmd_id != self._ack:
@@ -269,6 +270,23 @@ class SimulatedPlc:
         if self._running is not None:
             self._advance(now, pending)
         self._publish()
+
+    def _advance_twin(self, dt: float) -> None:
+        """Let the twin on the manual clock follow ``dt`` wall seconds, but not past the point an
+        armed fault strikes at (:meth:`_strike_s`): a starved cycle (a loaded machine) carried
+        a whole move, and the drive fault armed for its half-way point, out in one step."""
+        step = dt * self.time_scale
+        strike = self._strike_s()
+        if strike is not None:
+            step = min(step, max(0.0, strike - self.robot.time_s))
+        self.robot.advance(step)
+
+    def _strike_s(self) -> float | None:
+        """The twin's time at which an armed drive fault strikes the running command (None: none)."""
+        r = self._running
+        with self._injected_lock:
+            armed = "drive_fault" in self._pending
+        return r.fault_at_s if armed and r is not None and r.fault_after_s > 0 else None
 
     def _wall_s(self, twin_s: float) -> float:
         """Wall-clock seconds of ``twin_s`` simulated seconds."""
@@ -313,7 +331,8 @@ class SimulatedPlc:
             self.robot.home(wait=False)
             end = self.robot.motion_end_s()
             homing_s = self._wall_s(end - self.robot.time_s) if end is not None else 0.0
-            self._running = _Running(Command.HOME, now, 0.0, 0.5 * homing_s)
+            self._running = _Running(Command.HOME, now, 0.0, 0.5 * homing_s,
+                                     None if end is None else 0.5 * (self.robot.time_s + end))
             t.set(name("bBusy"), True)
             return
         target = np.asarray(t.get(name("aTargetPos")), float)
@@ -330,7 +349,8 @@ class SimulatedPlc:
             return self._finish(PlcError.INTERLOCK if homed else PlcError.NOT_HOMED, str(exc))
         except TrusbotError as exc:  # any other refusal of the axes: refused, and the task goes on
             return self._finish(PlcError.DRIVE_FAULT, f"the axes refused the move: {exc}")
-        self._running = _Running(Command.MOVE, now, self._wall_s(duration), 0.5 * self._wall_s(duration))
+        self._running = _Running(Command.MOVE, now, self._wall_s(duration), 0.5 * self._wall_s(duration),
+                                 self.robot.time_s + 0.5 * duration)
         t.set(name("fExpectedDurationS"), self._running.expected_s)
         t.set(name("bBusy"), True)
 
@@ -340,7 +360,9 @@ class SimulatedPlc:
             return                          # the earliest (on a busy machine the twin may finish it there)
         fault = pending.get("drive_fault")
         # a drive faults while its axes turn: half-way through a move or a homing that takes time
-        if fault and r.fault_after_s > 0 and now - r.started >= r.fault_after_s:
+        at = r.fault_at_s if self.robot.clock.manual else None
+        if fault and r.fault_after_s > 0 and (now - r.started >= r.fault_after_s
+                                              or at is not None and self.robot.time_s >= at - 1e-9):
             axis = fault["axis"]
             with self._injected_lock:
                 self._pending.pop("drive_fault", None)

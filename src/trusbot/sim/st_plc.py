@@ -132,9 +132,12 @@ class StPlc(SimulatedPlc):
             self.time_scale = scale
 
     # ------------------------------------------------------------------ the PLC task
+    def _strike_s(self) -> float | None:
+        return self.nc.strike_s()
+
     def _cycle(self, now: float, dt: float) -> None:
         if self.robot.clock.manual:
-            self.robot.advance(dt * self.time_scale)
+            self._advance_twin(dt)
         if self.failure is not None:
             return
         started = time.perf_counter()
