@@ -184,12 +184,14 @@ def test_after_a_link_drop_serve_keeps_answering_and_start_up_recovers(rig):
     nav, sim = rig
     _targeting(nav)
     assert _target(nav, [15.0, -12.0, -210.0])[0].code == Status.OK
-    nav.n += 1
+    sim.robot.clock.speed = 2.0  # 3 s of positioner motion (at 50x 0.13 s, which a loaded machine could
+    nav.n += 1                   # let end before the link dropped)
     nav.client.get_latest_messages()
     assert nav.client.send_message(pyigtl.StringMessage("MOVE_TO_TARGET", device_name=f"CMD_{nav.n}"), wait=True)
     nav.wait(f"ACK_{nav.n}")
     sim.inject("link_drop", "1.5")
     status = nav.wait("MOVE_TO_TARGET", timeout=20)
+    sim.robot.clock.speed = 50.0
     assert status.code == Status.HARDWARE_FAILURE and "link" in status.status_string, status.status_string
     nav.client.send_message(pyigtl.StringMessage("", device_name="CURRENT_STATUS"), wait=True)
     assert nav.wait("MOVE_TO_TARGET").code == Status.HARDWARE_FAILURE  # answered, with the fault

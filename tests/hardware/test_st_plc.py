@@ -29,7 +29,7 @@ def test_a_move_the_nc_ends_short_is_stopped_not_done(rig):
     for ever: the command stayed busy until trusbot's own bound ran out."""
     plc, raw = rig
     q = np.asarray(raw.read("aActualPos"))
-    q[2:4] += 1.0  # 1.25 s of twin time, 0.6 s here
+    q[2:4] += 3.0  # 3.75 s of twin time, 1.9 s here: the halt comes long before the end
     raw.write("aTargetPos", q.tolist())
     raw.write("nCmdWord", int(Command.MOVE))
     cmd_id = raw.read("nAckId") + 1

@@ -5,7 +5,9 @@ import logging
 import socket
 import subprocess
 import sys
+import time
 
+import numpy as np
 import pytest
 
 pyigtl = pytest.importorskip("pyigtl")
@@ -35,17 +37,31 @@ def test_a_silent_navigator_loses_the_link_after_the_idle_timeout(caplog):
     assert "idle timeout" in caplog.text
 
 
+def _talk(server, idle_s):
+    """Talk for twice ``idle_s``, a message every ~idle_s / 6; the longest gap between two sends, s."""
+    nav = Nav(server.port)
+    try:
+        sent = []
+        while not sent or sent[-1] - sent[0] < 2 * idle_s:
+            sent.append(time.monotonic())
+            nav.query("CURRENT_STATUS")
+            assert nav.wait("UNDEFINED").code == Status.OK, "the link was dropped while talking"
+            nav.client.wait_for_message("never", idle_s / 6)
+        assert server.connected
+        return max(np.diff(sent))
+    finally:
+        nav.close()
+
+
 def test_a_navigator_that_talks_keeps_its_link():
-    with BRPServer(_controller(), port=0, tick_s=0.005, idle_timeout_s=0.6) as server:
-        nav = Nav(server.port)
-        try:
-            for _ in range(5):  # twice the idle timeout, a message every 0.25 s
-                nav.query("CURRENT_STATUS")
-                assert nav.wait("UNDEFINED").code == Status.OK
-                nav.client.wait_for_message("never", 0.25)
-            assert server.connected
-        finally:
-            nav.close()
+    """Its link outlives the idle timeout. A try in which this process itself stalled for half the
+    idle timeout between two sends (a loaded machine) proves nothing: it is tried again."""
+    idle = 0.6
+    for _ in range(5):
+        with BRPServer(_controller(), port=0, tick_s=0.005, idle_timeout_s=idle) as server:
+            if _talk(server, idle) < idle / 2:
+                return
+    pytest.fail("this process never talked without stalling for half the idle timeout in five tries")
 
 
 def test_heartbeat_and_idle_timeout_are_on_by_default():
@@ -65,7 +81,7 @@ def test_the_allow_list_refuses_other_addresses():
         s.close()
         assert not server.connected
     with BRPServer(_controller(), port=0, allow=["127.0.0.1"]) as server:
-        assert served(server.port)
+        assert wait_until(lambda: served(server.port), 10.0, "the allowed navigator served")  # 1 s a try
 
 
 @pytest.mark.parametrize("host", ["0.0.0.0", "::", "192.168.1.10"])

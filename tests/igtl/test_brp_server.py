@@ -170,7 +170,7 @@ def test_scenario_target_out_of_range(rig):
 def _start_slow_move(nav, controller):
     calibrated(nav)
     assert send_target(nav, [15.0, -12.0, -210.0]).code == Status.OK
-    controller.robot.clock.speed = 2.0
+    controller.robot.clock.speed = 1.0  # 6.5 s of positioner motion: each test stops it long before
     nav.n += 1
     nav.send(pyigtl.StringMessage("MOVE_TO_TARGET", device_name=f"CMD_{nav.n}"))
     nav.wait(f"ACK_{nav.n}")

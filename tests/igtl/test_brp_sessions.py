@@ -84,7 +84,7 @@ def test_with_allow_takeover_the_newcomer_replaces_and_motion_stops_as_on_a_lost
         calibrated(nav)
         assert send_target(nav, [15.0, -12.0, -210.0]).code == Status.OK
         planned = controller.plan.joints
-        robot.clock.speed = 2.0
+        robot.clock.speed = 1.0  # 6.5 s of motion: the takeover stops it long before
         nav.send(pyigtl.StringMessage("MOVE_TO_TARGET", device_name="CMD_99"))
         assert wait_until(robot.is_moving)
         server.allow_takeover = True
@@ -187,9 +187,10 @@ def test_the_body_deadline_grows_with_the_body_size():
     """A 1 MiB body may take 2 s + 1 MiB / 10 kB/s; the limits are the documented constants."""
     from trusbot.igtl import messages
     assert messages.MESSAGE_GRACE_S == 2.0 and messages.MIN_BYTES_PER_S == 10_000.0
-    # the deadline here: 0.3 s + 1.2 kB / 1 kB/s = 1.5 s, three times the 0.48 s the sending takes
-    # (sleeps stretch on a loaded machine: the margin keeps the verdict off the machine's load)
-    server = server_for(message_grace_s=0.3, min_bytes_per_s=1000.0)
+    # the deadline here: 0.3 s + 1.2 kB / 500 B/s = 2.7 s, over five times the 0.48 s the sending
+    # takes (sleeps stretch on a loaded machine: the margin keeps the verdict off the machine's load;
+    # at 1 kB/s it was 1.5 s); the sending outlasts the 0.3-s grace alone, however loaded the machine
+    server = server_for(message_grace_s=0.3, min_bytes_per_s=500.0)
     try:
         text = b"x" * 1200                                  # 0.48 s at 2.5 kB/s: beyond the 0.3-s grace alone
         body = struct.pack("> H H", 3, len(text)) + text
@@ -206,11 +207,15 @@ def test_the_body_deadline_grows_with_the_body_size():
 
 def test_a_failing_motion_tick_stops_the_robot(caplog):
     """A bug in the controller's tick leaves nobody watching the motion: the server stops it."""
-    server = server_for(speed=1.0)
+    server = server_for()
     robot = server.controller.robot
     try:
-        robot.home(wait=False)                     # wall clock at speed 1: several seconds of homing
-        assert robot.is_moving()
+        robot.home()                               # at 400x
+        robot.clock.speed = 1.0
+        q = robot.read_joints()
+        q[2:4] += 3.0
+        robot.move_joints(q, wait=False)           # wall clock at speed 1: 3.75 s of motion (homing
+        assert robot.is_moving()                   # at speed 1 took 1 s: a loaded machine could end it)
 
         def broken(dt):
             raise RuntimeError("bug")

@@ -155,26 +155,28 @@ def test_commands_at_the_delta_limits_end_inside_them():
 
 def test_wall_clock_moves_take_wall_time_and_wait_blocks_until_done():
     from trusbot.twin import WallClock
-    robot = robot_at(7, clock=WallClock(speed=50.0))
+    clock = WallClock(speed=50.0)
+    robot = robot_at(7, clock=clock)
     robot.home()
     assert robot.homed
+    clock.speed = 5.0
     q = robot.read_joints()
-    q[2] += 0.4
-    q[3] += 0.4
+    q[2] += 2.0
+    q[3] += 2.0
     t0 = time.monotonic()
-    duration = robot.move_joints(q, wait=False)
-    assert robot.is_moving()
+    duration = robot.move_joints(q, wait=False)  # 0.5 s of wall time (at 50x and 0.4 rad: 10 ms, which
+    assert robot.is_moving()                     # a loaded machine could let end before this line)
     robot.wait()
     elapsed = time.monotonic() - t0
     assert not robot.is_moving()
-    assert elapsed >= duration / 50.0 * 0.9
+    assert elapsed >= duration / 5.0 * 0.9
     np.testing.assert_allclose(robot.read_joints()[2:4], q[2:4], atol=robot.drive.disc_rad_per_count)
 
 
 def test_wall_clock_wait_times_out_and_cannot_be_advanced():
     from trusbot.twin import WallClock
-    robot = robot_at(8, clock=WallClock(speed=1.0))
-    robot.home(wait=False)
+    robot = robot_at(8, clock=WallClock(speed=0.1))
+    robot.home(wait=False)  # 10 s of wall time: it cannot end before the 0.05-s wait, however loaded
     with pytest.raises(DriverTimeoutError, match="did not end within 0.050 s"):
         robot.wait(timeout_s=0.05)
     robot.stop()
@@ -198,10 +200,12 @@ def test_a_waited_move_stopped_from_another_thread_raises_instead_of_returning(i
 
     from trusbot import errors
     from trusbot.twin import WallClock
-    robot = robot_at(9, clock=WallClock(speed=5.0))
+    clock = WallClock(speed=50.0)
+    robot = robot_at(9, clock=clock)
     robot.home()
+    clock.speed = 1.0
     q = robot.read_joints()
-    q[1] += 20.0                                   # 0.4 s of wall time at 10 mm/s × 5
+    q[1] += 20.0                                   # 2 s of wall time at 10 mm/s: the 0.1-s timer stops it
     timer = threading.Timer(0.1, getattr(robot, interrupt))
     timer.start()
     with pytest.raises(getattr(errors, error), match="before its target"):
@@ -215,7 +219,7 @@ def test_waited_homing_stopped_from_another_thread_raises():
 
     from trusbot.errors import DriverError
     from trusbot.twin import WallClock
-    robot = robot_at(10, clock=WallClock(speed=1.0))
+    robot = robot_at(10, clock=WallClock(speed=0.2))  # 5 s of homing: the 0.1-s timer stops it
     timer = threading.Timer(0.1, robot.stop)
     timer.start()
     with pytest.raises(DriverError, match="homing was stopped"):
