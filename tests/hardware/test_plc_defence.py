@@ -10,6 +10,7 @@ its limit test cut (F_Within always TRUE) drives a Δ beyond its limit: the twin
 import math
 import re
 import shutil
+import time
 
 import numpy as np
 import pytest
@@ -17,7 +18,7 @@ import pytest
 pytest.importorskip("pyads")
 
 from hardware.raw_ads import RawAds
-from trusbot.drivers.plc_interface import Command, PlcError
+from trusbot.drivers.plc_interface import Command, PlcError, name
 from trusbot.sim import make_plc
 from trusbot.st.source import PLC_DIR
 from trusbot.twin.robot import VirtualRobot
@@ -156,9 +157,12 @@ def test_homing_retracts_the_needle_first_and_alone(plc_kind):
         raw.write("nCmdWord", int(Command.HOME))
         cmd_id = raw.read("nAckId") + 1
         raw.write("nCmdId", cmd_id)
-        samples = []
-        while not (raw.read("nAckId") == cmd_id and not raw.read("bBusy")):
+        samples, t = [], plc.table
+        # watched in process, not over ADS: two ADS reads per sample gave too few samples of the
+        # 0.4-s needle phase on a loaded machine
+        while not (t.get(name("nAckId")) == cmd_id and not t.get(name("bBusy"))):
             samples.append(plc.robot.read_joints())
+            time.sleep(0.001)
         samples = np.asarray(samples)
         assert raw.read("bDone")
     finally:

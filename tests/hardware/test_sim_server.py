@@ -153,6 +153,8 @@ def test_an_hmi_stop_through_the_server_ends_the_first_move_after_homing(sim):
         q = robot.read_joints()
         q[2:4] += 0.2
         robot.move_joints(q)  # the first move after homing arrives
-        q[2:4] += 3.0  # 3.75 s of twin time: 75 ms here
+        sim.robot.clock.speed = 5.0
+        q[2:4] += 3.0  # 3.75 s of twin time, 0.75 s here (at 50x 75 ms: a loaded machine let it end
+                       # before the HMI's STOP, written from its own thread and connection, came)
         with pytest.raises(MoveNotArrivedError, match="STOP"):
             robot.move_joints(q)  # the second is stopped half-way
