@@ -305,16 +305,20 @@ def test_a_move_not_reported_done_in_time_is_a_timeout_and_is_stopped(slow):
 
 
 def test_a_clean_close_leaves_no_watchdog_fault_a_dead_client_does(plc):
-    plc.watchdog_timeout_s = 0.3
+    """The PLC's watchdog is 0.3 s only while no session should be counting: during a session a
+    loaded machine delayed the driver's 0.1-s counting past 0.3 s (failed so on the ST PLC)."""
     first = AdsRobot(plc.url)
     first.home()
     first.close()  # writes 0: left cleanly
+    plc.watchdog_timeout_s = 0.3  # a PLC still armed would fault within the 0.5 s below
     c0 = plc.cycles  # the PLC task runs longer than its watchdog timeout (cycles, not a guessed sleep)
     wait_until(lambda: plc.cycles >= c0 + int(0.5 / plc.cycle_s), what="0.5 s of PLC cycles")
+    plc.watchdog_timeout_s = 3.0
     with AdsRobot(plc.url) as second:
         assert second.fault is None and second.homed  # the next session goes on
         second.move_joints(_disc_move(second.read_joints()))
         wait_until(lambda: plc.table.get(name("nWatchdogTrusbot")) > 1, what="the second session counting")
+        plc.watchdog_timeout_s = 0.3
         second._closing.set()  # the watchdog thread ends: as if the process died
         wait_until(lambda: second.fault is not None, what="the PLC's watchdog fault")
         assert "watchdog" in second.fault
