@@ -64,7 +64,7 @@ def rig(plc_kind):
     port = None
     try:
         while port is None:
-            line = lines.get(timeout=20)
+            line = lines.get(timeout=90)  # a bound: at load 15 serve took over 20 s to start
             m = re.search(r"on 127\.0\.0\.1:(\d+)", line)
             port = int(m.group(1)) if m else None
         nav = Nav(port)

@@ -387,7 +387,8 @@ def test_trusbot_serve_command_serves_and_stops_cleanly():
     proc = subprocess.Popen([sys.executable, "-m", "trusbot", "serve", "--port", str(port), "--speed", "100"],
                             stderr=subprocess.PIPE, text=True)
     try:
-        wait_until(lambda: _accepts(port), 20.0, "the server listening")
+        # a bound, not a duration: at load 15 the start (imports, the planner warmed) took over 20 s
+        wait_until(lambda: _accepts(port), 90.0, "the server listening")
         nav = Nav(port)
         assert nav.cmd("START_UP", timeout=10).code == Status.OK
         nav.close()
