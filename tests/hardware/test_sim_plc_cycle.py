@@ -17,6 +17,17 @@ from trusbot.sim.plc import SimulatedPlc
 from trusbot.twin.robot import VirtualRobot
 
 
+def _cycles(plc, now, until, limit=20000):
+    """Cycle ``plc`` every 5 ms from ``now`` until ``until()`` holds (at most ``limit`` cycles);
+    the time reached."""
+    for _ in range(limit):
+        now += 0.005
+        plc._cycle(now, 0.005)
+        if until():
+            break
+    return now
+
+
 def test_a_move_that_ends_within_its_first_cycle_reports_its_duration_and_ends_a_cycle_later():
     plc = SimulatedPlc(VirtualRobot(rng=3), time_scale=20.0)  # not started: its cycles are called here
     try:
@@ -31,12 +42,7 @@ def test_a_move_that_ends_within_its_first_cycle_reports_its_duration_and_ends_a
         assert t.get(name("nAckId")) == 1 and not t.get(name("bError"))
         assert t.get(name("fExpectedDurationS")) > 0 and t.get(name("bBusy")) and not t.get(name("bDone"))
         assert robot.is_moving()  # the minute was not spent on this move
-        now = 100.0
-        for _ in range(2000):
-            now += 0.005
-            plc._cycle(now, 0.005)
-            if t.get(name("bDone")):
-                break
+        _cycles(plc, 100.0, lambda: t.get(name("bDone")), 2000)
         assert t.get(name("bDone")) and not t.get(name("bBusy"))
         assert t.get(name("fExpectedDurationS")) > 0  # the time it took, counted from its start
     finally:
@@ -55,12 +61,7 @@ def test_a_drive_fault_for_half_way_through_homing_strikes_after_a_starved_cycle
         t.set(name("nAxisMask"), 0xFF)
         t.set(name("nCmdId"), 1)
         plc._cycle(100.0, 60.0)
-        now = 100.0
-        for _ in range(20000):
-            now += 0.005
-            plc._cycle(now, 0.005)
-            if t.get(name("bDone")) or t.get(name("bError")):
-                break
+        _cycles(plc, 100.0, lambda: t.get(name("bDone")) or t.get(name("bError")))
         assert t.get(name("bError")) and not t.get(name("bDone"))
         assert "axis 3" in t.get(name("sErrorText")) and "homing" in t.get(name("sErrorText"))
         assert not plc.robot.homed
@@ -83,12 +84,7 @@ def test_a_drive_fault_for_half_way_through_a_move_strikes_half_way_after_a_star
         t.set(name("nAxisMask"), 0xFF)
         t.set(name("nCmdWord"), int(Command.HOME))  # homed by the program itself (the ST PLC's NC)
         t.set(name("nCmdId"), t.get(name("nAckId")) + 1)
-        now = 100.0
-        for _ in range(20000):
-            now += 0.005
-            plc._cycle(now, 0.005)
-            if t.get(name("bDone")):
-                break
+        now = _cycles(plc, 100.0, lambda: t.get(name("bDone")))
         assert robot.homed and not t.get(name("bError")), t.get(name("sErrorText"))
         start = robot.read_joints()
         target = start.copy()
