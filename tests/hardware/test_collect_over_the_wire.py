@@ -154,19 +154,19 @@ def test_a_plc_never_reached_is_named_with_its_port_and_the_ads_library_speaks_t
     trusbot.ads.library logger: on stderr with -v, in --log-file always."""
     import re
     import socket
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]  # nothing listens here once closed
-    url = f"ads://127.0.0.1.1.1:851@127.0.0.1:{port}"
-    args = [*CLI, "collect", "stage", "--stage", "top", "--robot", url, "--tracker", "igtl://127.0.0.1:1",
-            "--out", str(tmp_path / "o.csv")]
-    r = subprocess.run([*args, "--log-file", str(tmp_path / "log.txt")], capture_output=True, text=True, timeout=60)
+    with socket.socket() as s:  # held bound, never listening: connections are refused, and no other
+        s.bind(("127.0.0.1", 0))  # test's server can take the port meanwhile (released, it could)
+        url = f"ads://127.0.0.1.1.1:851@127.0.0.1:{s.getsockname()[1]}"
+        args = [*CLI, "collect", "stage", "--stage", "top", "--robot", url, "--tracker", "igtl://127.0.0.1:1",
+                "--out", str(tmp_path / "o.csv")]
+        r = subprocess.run([*args, "--log-file", str(tmp_path / "log.txt")], capture_output=True, text=True,
+                           timeout=60)
+        verbose = subprocess.run([*args, "-v"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and not r.stdout, r
     assert r.stderr.splitlines() == [f"trusbot: error: cannot reach the PLC at {url}: ADS error 6 (0x6, target port "
                                      "not found)"], r.stderr  # our message alone; not "lost": never reached
     logged = (tmp_path / "log.txt").read_text()
     assert re.search(r"INFO trusbot\.ads\.library: Warning: Socket\(\): connect failed", logged), logged
-    verbose = subprocess.run([*args, "-v"], capture_output=True, text=True, timeout=60)
     assert re.search(r"INFO trusbot\.ads\.library: Warning: Socket\(\): connect failed", verbose.stderr), verbose.stderr
     assert not re.search(r"^\S+\+0000 Warning", verbose.stderr, re.M), verbose.stderr  # none raw
     assert verbose.stderr.rstrip().endswith(f"cannot reach the PLC at {url}: ADS error 6 (0x6, target port not found)")

@@ -368,34 +368,34 @@ def test_serve_cli_refuses_bad_options(capsys):
     assert "speed" in capsys.readouterr().err
 
 
-def _accepts(port) -> bool:
-    try:
-        socket.create_connection(("127.0.0.1", port), timeout=0.5).close()
-    except OSError:
-        return False
-    return True
-
-
 def test_trusbot_serve_command_serves_and_stops_cleanly():
+    """``serve --port 0`` listens on a free port it names (before: a port found free here, then
+    released for serve to take, was taken by another test's server meanwhile on a loaded machine;
+    this navigator then spoke to that server and got 13 for START_UP)."""
+    import queue
+    import re
     import signal
     import subprocess
     import sys
+    import threading
 
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        port = probe.getsockname()[1]
-    proc = subprocess.Popen([sys.executable, "-m", "trusbot", "serve", "--port", str(port), "--speed", "100"],
+    proc = subprocess.Popen([sys.executable, "-m", "trusbot", "serve", "--port", "0", "--speed", "100"],
                             stderr=subprocess.PIPE, text=True)
+    lines: queue.Queue = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(line) for line in proc.stderr], daemon=True).start()
+    said = []
     try:
-        # a bound, not a duration: at load 15 the start (imports, the planner warmed) took over 20 s
-        wait_until(lambda: _accepts(port), 90.0, "the server listening")
+        port = None
+        while port is None:
+            said.append(lines.get(timeout=90))  # a bound: at load 15 the start took over 20 s
+            m = re.search(r"BRP robot .* on 127\.0\.0\.1:(\d+)", said[-1])
+            port = int(m.group(1)) if m else None
         nav = Nav(port)
         assert nav.cmd("START_UP", timeout=10).code == Status.OK
         nav.close()
     finally:
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(timeout=10) == 0
-    assert "BRP robot" in proc.stderr.read()
 
 
 def test_one_plan_gets_one_radius_from_the_cli_the_brp_server_and_the_demo(rig, tmp_path, capsys):
