@@ -5,15 +5,15 @@ from .calibration_file import (SCHEMA, CalibrationSource, LoadedCalibration, cal
                                calibration_to_dict, load_calibration, read_calibration,
                                write_calibration)
 from .fiducials import FIDUCIAL_COLUMNS, FiducialData, read_fiducials_csv, write_fiducials_csv
+from .geometry_file import read_geometry
 from .measurements import (ASSEMBLY_COLUMNS, NEEDLE_COLUMNS, PROBE_COLUMNS, STAGE_COLUMNS, AssemblyData,
-                           Column, NeedleData, ProbeData, StageData, Table, TAG_PREFIX, check_stage_tag,
-                           format_table, measurement_tags, parse_table, read_assembly_csv,
-                           read_needle_csv, read_probe_csv, read_stage_csv, read_table,
-                           write_assembly_csv, write_needle_csv, write_probe_csv, write_stage_csv,
-                           write_table)
+                           NeedleData, ProbeData, StageData, check_stage_tag, measurement_tags,
+                           read_assembly_csv, read_needle_csv, read_probe_csv, read_stage_csv,
+                           write_assembly_csv, write_needle_csv, write_probe_csv, write_stage_csv)
 from .provenance import (DataRecord, Provenance, check_robot, check_robot_id, config_robot_id, data_record,
                          geometry_sha256)
 from .protocol_file import StagePoses, read_stage_poses, stage_pose_columns
+from .table import TAG_PREFIX, Column, Table, format_table, parse_table, read_table, write_table
 
 __all__ = [
     "write_text_atomic", "write_bytes_atomic", "SCHEMA", "read_calibration", "write_calibration",
@@ -28,4 +28,5 @@ __all__ = [
     "Provenance", "DataRecord", "data_record", "geometry_sha256", "config_robot_id", "check_robot_id",
     "check_robot",
     "FIDUCIAL_COLUMNS", "FiducialData", "read_fiducials_csv", "write_fiducials_csv",
+    "read_geometry",
 ]
