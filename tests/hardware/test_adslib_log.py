@@ -44,6 +44,21 @@ def test_library_lines_go_to_the_logger_and_other_output_passes_unchanged():
     assert not r.stdout
 
 
+def test_lines_of_python_and_of_the_library_are_never_split_by_each_other():
+    """Before: Python's stderr wrote print's text and its newline apart, and a library line the
+    reader logged meanwhile landed between them (seen under load)."""
+    r = _run("""
+        for i in range(300):
+            os.write(2, b"2026-12-19T23:03:12+0000 Warning: line %d of the library\\n" % i)
+            print("line", i, "of Python", file=sys.stderr)
+        sync_library_log()
+    """)
+    lines = r.stderr.splitlines()
+    assert sorted(lines) == sorted([f"line {i} of Python" for i in range(300)]
+                                   + [f"LOG trusbot.ads.library INFO Warning: line {i} of the library"
+                                      for i in range(300)]), r.stderr
+
+
 def test_what_c_code_writes_just_before_exit_is_not_lost():
     r = _run("""
         os.write(2, b"last words of a C library\\n")

@@ -93,10 +93,11 @@ class _Routing:
         old.flush()
         self.real_fd = os.dup(2)
         read_fd, write_fd = os.pipe()
-        self.python_stderr = io.TextIOWrapper(io.FileIO(self.real_fd, "w", closefd=False),
+        # buffered to the line, as Python's own stderr: a line written in pieces (print's text,
+        # then its newline) leaves in one write, not split by another thread's line
+        self.python_stderr = io.TextIOWrapper(io.BufferedWriter(io.FileIO(self.real_fd, "w", closefd=False)),
                                               encoding=getattr(old, "encoding", None) or "utf-8",
-                                              errors="backslashreplace", line_buffering=True,
-                                              write_through=True)
+                                              errors="backslashreplace", line_buffering=True)
         os.dup2(write_fd, 2)
         os.close(write_fd)
         sys.stderr = self.python_stderr
