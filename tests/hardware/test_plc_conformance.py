@@ -39,6 +39,11 @@ def _at(**offsets):
 #: Steps: ("cmd" | "start", word, target, mask) (start: until taken only) | ("write", variable, value, what
 #: to wait for) |
 #: ("inject", fault, axis or arg) ; a step ending with "~" does not compare positions.
+#: A disc move (rad) still running when the next step comes, whatever the machine's load: 1.6 s at
+#: 20x (2.5 rad took 0.16 s, and a loaded machine read a "start" step's state after its end; an
+#: injected panel stop, from its own thread, came after the end)
+LONG = 25.0
+
 SCRIPTS = {
     "moves and refusals": [
         ("cmd", MOVE, _at(a3=0.3, a4=0.3), None),                   # not homed
@@ -53,14 +58,14 @@ SCRIPTS = {
         ("cmd", MOVE, _at(a3=0.3, a4=0.3 + math.radians(15)), None),  # Δ top 55°
         ("cmd", MOVE, _at(a5=-0.2, a6=-0.2 - math.radians(12)), None),  # Δ bottom 28°
         ("cmd", STOP, None, None),
-        ("start", MOVE, _at(a3=2.5, a4=2.5), None, "~"),           # taken, running
+        ("start", MOVE, _at(a3=LONG, a4=LONG), None, "~"),         # taken, running
         ("cmd", STOP, None, None, "~"),                             # stopped where it is
         ("cmd", MOVE, _at(a2=20.0, a7=0.5), None),
-        ("start", MOVE, _at(a3=2.5, a4=2.5), None, "~"),
+        ("start", MOVE, _at(a3=LONG, a4=LONG), None, "~"),
         ("cmd", MOVE, _at(a3=0.2, a4=0.2), None),                   # a new MOVE takes over
-        ("start", MOVE, _at(a3=2.5, a4=2.5), None, "~"),
+        ("start", MOVE, _at(a3=LONG, a4=LONG), None, "~"),
         ("cmd", HOME_CMD, None, 0xFF),                              # HOME takes over a move
-        ("start", MOVE, _at(a3=2.5, a4=2.5), None, "~"),
+        ("start", MOVE, _at(a3=LONG, a4=LONG), None, "~"),
         ("cmd", RESET, None, None, "~"),                            # RESET stops it: not homed
         ("cmd", HOME_CMD, None, 0xFF),
         ("cmd", MOVE, _at(a2=20.0, a7=math.nan), None),             # not a number
@@ -92,7 +97,7 @@ SCRIPTS = {
         ("cmd", RESET, None, None, "~"),
         ("cmd", HOME_CMD, None, 0xFF),
         ("inject", "panel_stop", "1"),
-        ("cmd", MOVE, _at(a3=2.5, a4=2.5), None, "~"),             # the panel's stop half-way
+        ("cmd", MOVE, _at(a3=LONG, a4=LONG), None, "~"),           # the panel's stop half-way (0.8 s)
         ("cmd", MOVE, _at(a3=0.5, a4=0.5), None),                   # not a fault: moves go on
     ],
     "trusbot's watchdog": [
