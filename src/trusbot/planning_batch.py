@@ -26,6 +26,7 @@ def plan_many(targets, *, entries=None, directions=None, **kwargs) -> Plan:
     Parameters
     ----------
     targets : array_like, shape (N, 3), mm
+        Targets in the base frame.
     entries, directions : array_like, shape (N, 3) or (3,), optional
         :func:`~trusbot.planning.plan`'s ``entry`` and ``direction``.
     **kwargs

@@ -43,6 +43,8 @@ def plan(targets, *, entry=None, direction=None, geometry: RobotGeometry = Robot
     direction : array_like, shape (3,) or (..., 3), optional
         Needle directions into the patient; default −z. Not with ``entry``.
     geometry : RobotGeometry
+        The designed geometry: stages and planes, needle stroke, probe, ``max_tilt_rad``,
+        ``insertion_plane_z_mm``, ``min_singularity_margin_rad``.
     calibration : Calibration, optional
         Identified errors; planning then inverts the modified model, and keeps each
         stage at least ``geometry.min_singularity_margin_rad`` from the singular Δ those
@@ -192,7 +194,9 @@ def plan_misses(result: Plan, geometry: RobotGeometry = RobotGeometry(), calibra
     result : Plan
         Of any shape (...); its ``joints``, ``target_mm``, ``t1_mm``, ``t2_mm`` are checked.
     geometry : RobotGeometry
+        The geometry it was planned with.
     calibration : Calibration, optional
+        The model it was planned with (the design when omitted).
     entry : array_like, shape (3,) or (..., 3), mm, optional
         A point the needle's own line must pass through.
 
@@ -237,9 +241,13 @@ def check_plan(result: Plan, geometry: RobotGeometry = RobotGeometry(), calibrat
     result : Plan
         Of any shape; every reachable target is checked.
     geometry : RobotGeometry
+        The geometry it was planned with.
     calibration : Calibration, optional
+        The model it was planned with (the design when omitted).
     entry : array_like, shape (3,) or (..., 3), mm, optional
+        A point the needle's own line must pass through.
     tolerance_mm : float
+        The largest miss allowed for each check, mm.
 
     Raises
     ------
@@ -275,8 +283,9 @@ def plan_from_image(point_mm, plane: Literal["sagittal", "transverse"], probe_ro
     point_mm : (float, float)
         (u, v) in the sagittal image or (a, b) in the transverse image, mm.
     plane : {"sagittal", "transverse"}
+        Which image the point was picked in.
     probe_rotation_rad, probe_translation_mm : float
-        Probe joints when the image was taken.
+        Probe joints when the image was taken, rad and mm.
     **kwargs
         Passed to :func:`plan` (entry, direction, geometry, calibration, current).
 

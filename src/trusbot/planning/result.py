@@ -42,7 +42,8 @@ class Plan:
     tilt_rad : float or ndarray, shape (...)
         Angle between the needle and −z; NaN where refused.
     depth_mm : float or ndarray, shape (...)
-        Distance from the insertion point to the target; NaN where refused.
+        Distance from the insertion point to the target, mm, negative when the target lies
+        above the insertion plane; NaN where refused.
     status : str or ndarray of str, shape (...)
         ``"ok"``, or the check that refused the target (:data:`PLAN_STATUS`).
     reason : str or ndarray of str (object), shape (...)
@@ -72,12 +73,24 @@ class Plan:
 
     @property
     def shape(self) -> tuple[int, ...]:
-        """The targets' leading shape (() for one target)."""
+        """The targets' leading shape (() for one target).
+
+        Returns
+        -------
+        tuple of int
+            ``joints.shape[:-1]``.
+        """
         return self.joints.shape[:-1]
 
     @property
     def reachable(self) -> Any:
-        """Whether each target is planned, bool or ndarray of bool (...)."""
+        """Whether each target is planned, bool or ndarray of bool (...).
+
+        Returns
+        -------
+        bool or ndarray of bool, shape (...)
+            ``status == "ok"``.
+        """
         return self.status == "ok"
 
     def __len__(self) -> int:
@@ -103,7 +116,20 @@ class Plan:
             raise self.refusals[min(self.refusals)]
 
     def to_dict(self) -> dict:
-        """JSON-ready form of one plan (DESIGN.md §8 ``plan --json``); a refused one adds status and reason."""
+        """JSON-ready form of one plan (DESIGN.md §8 ``plan --json``); a refused one adds status and reason.
+
+        Returns
+        -------
+        dict
+            ``joints`` (name: value, rad and mm), ``target_mm``, ``insertion_point_mm``,
+            ``t1_mm``, ``t2_mm``, ``direction`` (lists of 3), ``tilt_deg`` (degrees),
+            ``depth_mm``, ``notes``; ``status`` and ``reason`` when refused.
+
+        Raises
+        ------
+        TrusbotError
+            For a batch (shape other than ()): index it first.
+        """
         if self.shape:
             raise TrusbotError(f"to_dict() is for one plan; this batch has shape {self.shape}: index it")
         doc = {

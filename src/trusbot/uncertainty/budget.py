@@ -58,6 +58,25 @@ tilt times a 1-mm δT is 5 µm). A stage's ∂T/∂(errors) and ∂T/∂θ are
 :func:`~trusbot.kinematics.stage_fk.stage_jacobian_joints`; the assembly offsets
 enter T1 and T2 with identity. The 95 % region is the ellipsoid
 δᵀ Σ⁻¹ δ ≤ χ²₃(0.95) = 7.815; its largest semi-axis is the "tip error (95 %)".
+
+Beyond the first order, where the twin's robots showed it matters (bench/RESULTS.md,
+"Tip-error budget coverage"):
+
+- the pose scatter's and model error's lift of the tip (:func:`_guide_second_order`): the
+  tip swings on a sphere about T2, so in-plane scatter moves it back along the needle,
+  l|δ⊥|²/(2|d|²), the whole error along a vertical needle;
+- a stage with the load's compliance (``meta["compliance"]``) is budgeted with its ten
+  parameters' joint covariance through the deflected model's Jacobian
+  (:func:`~trusbot.kinematics.compliance.deflection_jacobian` added to the rigid one).
+
+Not to second order: a stage's parameter error. Over its own MAP posterior (Gaussian, long
+and straight along the r/d1 valley) the tip's sd at Δ = 40° is five times the first
+order's, and a second-order term matches that Monte Carlo; but the true errors of twin
+robots do not follow the straight posterior (the data hold the stage end over the
+protocol's Δ, so the true error lies along the curved valley), and with the term the
+``ideal`` scenario's coverage rose to 97.0 % with the radius 6.8 × the median error, against
+95.2 % and the first order's radius matching the errors' sd without it (40 robots × 10
+targets in the base frame, 2026-12-20).
 """
 
 from __future__ import annotations
@@ -73,6 +92,7 @@ from scipy import stats
 from ..calibration.registration import Registration
 from ..errors import ConfigError, ShapeError
 from ..kinematics.assembly import stage_end_points
+from ..kinematics.compliance import compliance_of, deflection_jacobian
 from ..kinematics.needle import needle_direction, needle_frame, needle_tip_jacobian
 from ..kinematics.probe import probe_point_jacobian
 from ..kinematics.stage_fk import stage_jacobian_errors, stage_jacobian_joints
@@ -90,8 +110,10 @@ class TipJacobians:
 
     Attributes
     ----------
-    top, bottom : ndarray, shape (..., 3, 7)
-        ∂tip/∂(stage errors), mm/rad and mm/mm.
+    top, bottom : ndarray, shape (..., 3, 7) or (..., 3, 10)
+        ∂tip/∂(stage errors), mm/rad and mm/mm; for a stage the calibration gives the load's
+        compliance, ∂tip/∂(the seven errors, cf_x, cf_y, c_asym) of the deflected model
+        (:func:`~trusbot.kinematics.compliance.deflection_jacobian` added), mm/(rad/mm) and mm.
     assembly : ndarray, shape (..., 3, 6)
         ∂tip/∂(δx_t … δz_b).
     needle : ndarray, shape (..., 3, 6)
@@ -101,6 +123,10 @@ class TipJacobians:
         calibrated eccentricity).
     t1, t2 : ndarray, shape (..., 3, 3)
         ∂tip/∂T1 = −l P and ∂tip/∂T2 = I + l P.
+    guide_mm : ndarray, shape (..., 3), optional
+        d = T2 − T1 of the model, mm.
+    length_mm : ndarray, shape (...), optional
+        The needle's length l beyond T2 along the guide, mm.
     """
 
     top: np.ndarray
@@ -110,8 +136,23 @@ class TipJacobians:
     t1: np.ndarray
     t2: np.ndarray
     needle: np.ndarray
+    guide_mm: np.ndarray | None = None
+    length_mm: np.ndarray | None = None
 
     def part(self, name: str) -> np.ndarray:
+        """The Jacobian of one calibration part, by its name.
+
+        Parameters
+        ----------
+        name : str
+            ``"top"``, ``"bottom"``, ``"assembly"`` or ``"needle"`` (any field name is
+            accepted: it is read as an attribute).
+
+        Returns
+        -------
+        ndarray, shape (..., 3, k)
+            That field: k = 7, 7, 6, 6 columns in the part's ``NAMES`` order.
+        """
         return getattr(self, name)
 
 
@@ -142,9 +183,36 @@ def _needle_line_derivative(u: np.ndarray, s: np.ndarray, phi: np.ndarray, e: np
     return length * D + ca * dNa + cb * dNb
 
 
+def _stage_errors_jacobian(joints: np.ndarray, geometry, calibration: Calibration, stage: str) -> np.ndarray:
+    """∂T/∂(stage parameters) (..., 2, 7), or (..., 2, 10) with the stage's compliance (the deflected model)."""
+    errors = calibration.stage(stage)
+    J = stage_jacobian_errors(joints, geometry, errors)
+    compliance = compliance_of(calibration, stage)
+    if compliance is None:
+        return J
+    rigid = np.concatenate([J, np.zeros(J.shape[:-1] + (3,))], axis=-1)
+    return rigid + deflection_jacobian(joints, geometry, errors, compliance)
+
+
 def tip_jacobians(joints: np.ndarray, geometry: RobotGeometry = RobotGeometry(),
                   calibration: Calibration | None = None) -> TipJacobians:
     """Analytic Jacobians of the needle tip at joints (..., 8), evaluated at a calibration.
+
+    Parameters
+    ----------
+    joints : array_like, shape (..., 8)
+        ``JOINT_NAMES`` order, rad and mm; not checked against the limits.
+    geometry : RobotGeometry
+        The designed geometry (stages, planes z_t, z_b in mm).
+    calibration : Calibration, optional
+        The errors the Jacobians are evaluated at (zero when omitted). The needle driver's
+        errors enter the line derivative; the probe's play no part (the tip does not
+        depend on the probe joints).
+
+    Returns
+    -------
+    TipJacobians
+        Every field with the joints' leading shape (...), base frame, units as the field says.
 
     Examples
     --------
@@ -170,8 +238,8 @@ def tip_jacobians(joints: np.ndarray, geometry: RobotGeometry = RobotGeometry(),
     else:
         MP = s[..., None, None] * P
     A1, A2 = -MP, np.eye(3) + MP
-    Jtop = A1[..., :, :2] @ stage_jacobian_errors(q[..., 2:4], geometry.top, cal.top)
-    Jbot = A2[..., :, :2] @ stage_jacobian_errors(q[..., 4:6], geometry.bottom, cal.bottom)
+    Jtop = A1[..., :, :2] @ _stage_errors_jacobian(q[..., 2:4], geometry.top, cal, "top")
+    Jbot = A2[..., :, :2] @ _stage_errors_jacobian(q[..., 4:6], geometry.bottom, cal, "bottom")
     Jq = np.zeros(q.shape[:-1] + (3, 8))
     Jq[..., 2:4] = A1[..., :, :2] @ stage_jacobian_joints(q[..., 2:4], geometry.top, cal.top)
     Jq[..., 4:6] = A2[..., :, :2] @ stage_jacobian_joints(q[..., 4:6], geometry.bottom, cal.bottom)
@@ -181,7 +249,8 @@ def tip_jacobians(joints: np.ndarray, geometry: RobotGeometry = RobotGeometry(),
         n_a, n_b = needle_frame(u)
         c, sn = np.cos(phi)[..., None], np.sin(phi)[..., None]
         Jq[..., 6] = (e[4] * (-sn * n_a - c * n_b) + e[5] * (c * n_a - sn * n_b))
-    return TipJacobians(Jtop, Jbot, np.concatenate([A1, A2], axis=-1), Jq, A1, A2, Jn)
+    return TipJacobians(Jtop, Jbot, np.concatenate([A1, A2], axis=-1), Jq, A1, A2, Jn, d,
+                        (1.0 + e[1]) * s + e[0])
 
 
 @dataclass(frozen=True)
@@ -191,9 +260,11 @@ class ImageTarget:
     Attributes
     ----------
     plane : {"sagittal", "transverse"}
+        Which image the point was picked in.
     point_mm : ndarray, shape (2,)
         (u, v) in the sagittal image or (a, b) in the transverse one, mm.
     probe_rotation_rad, probe_translation_mm : float
+        The probe joints when the image was taken, rad and mm.
     """
 
     plane: Literal["sagittal", "transverse"]
@@ -204,6 +275,24 @@ class ImageTarget:
     def in_probe_frame(self, probe: ProbeGeometry = ProbeGeometry()) -> np.ndarray:
         """The image point in the probe's body frame {P}, (3,) mm (kinematics.probe's convention).
 
+        Parameters
+        ----------
+        probe : ProbeGeometry
+            Its ``sagittal_offset_mm`` and ``transverse_offset_mm`` place the image planes in {P}.
+
+        Returns
+        -------
+        ndarray, shape (3,), mm
+            (0, v, sagittal_offset − u) for a sagittal point, (a, b, transverse_offset) for a
+            transverse one; coordinates along e_a, e_v, w from the probe tip.
+
+        Raises
+        ------
+        ConfigError
+            If ``plane`` is neither.
+
+        Examples
+        --------
         >>> ImageTarget("sagittal", np.array([45.0, 52.0]), 0.0, 40.0).in_probe_frame().tolist()
         [0.0, 52.0, 15.0]
         """
@@ -216,7 +305,22 @@ class ImageTarget:
 
 
 def ellipsoid(cov: np.ndarray, confidence: float = 0.95) -> tuple[np.ndarray, np.ndarray]:
-    """Semi-axes (..., 3) mm, descending, and their unit directions (..., 3, 3) as columns."""
+    """Semi-axes (..., 3) mm, descending, and their unit directions (..., 3, 3) as columns.
+
+    Parameters
+    ----------
+    cov : array_like, shape (..., 3, 3), mm²
+        Symmetric covariances (only the lower triangle is read, by ``numpy.linalg.eigh``).
+    confidence : float
+        Probability inside the ellipsoid δᵀ Σ⁻¹ δ ≤ χ²₃(confidence); not checked here.
+
+    Returns
+    -------
+    semi_axes : ndarray, shape (..., 3), mm
+        sqrt(χ²₃(confidence) · λ_i), largest first; negative eigenvalues count as 0.
+    axes : ndarray, shape (..., 3, 3)
+        Unit eigenvectors, column i for semi-axis i.
+    """
     k2 = float(stats.chi2.ppf(confidence, 3))
     w, V = np.linalg.eigh(np.asarray(cov, float))
     semi = np.sqrt(k2 * np.clip(w, 0.0, None))
@@ -224,7 +328,20 @@ def ellipsoid(cov: np.ndarray, confidence: float = 0.95) -> tuple[np.ndarray, np
 
 
 def mahalanobis2(error: np.ndarray, cov: np.ndarray) -> np.ndarray:
-    """δᵀ Σ⁻¹ δ for errors (..., 3) and covariances (..., 3, 3)."""
+    """δᵀ Σ⁻¹ δ for errors (..., 3) and covariances (..., 3, 3).
+
+    Parameters
+    ----------
+    error : array_like, shape (..., 3), mm
+        Tip − target errors δ.
+    cov : array_like, shape (..., 3, 3), mm²
+        Their covariances Σ, invertible (a singular one raises numpy's ``LinAlgError``).
+
+    Returns
+    -------
+    ndarray, shape (...)
+        The squared Mahalanobis distance, dimensionless (χ²₃-distributed if δ ~ N(0, Σ)).
+    """
     e = np.asarray(error, float)
     return np.einsum("...i,...i->...", e, np.linalg.solve(cov, e[..., None])[..., 0])
 
@@ -243,11 +360,13 @@ class TipErrorBudget:
         ``model_error``, ``registration`` (:class:`~trusbot.uncertainty.sources.Source`):
         those the sources include.
     confidence : float
+        Probability inside the ellipsoid, in (0, 1).
     semi_axes_mm : ndarray, shape (..., 3)
         Of the ``confidence`` ellipsoid, descending.
     axes : ndarray, shape (..., 3, 3)
         Their directions (columns).
     assumptions : tuple of Assumption
+        What was assumed where the inputs said nothing.
     sources : dict of str to str
         What the budget includes, per source: the origin of each part's parameter
         covariance (``covariance``, ``std``, ``tolerances``, ``given``), ``included``
@@ -264,15 +383,40 @@ class TipErrorBudget:
 
     @property
     def radius_mm(self) -> np.ndarray:
-        """Largest semi-axis of the ellipsoid: the tip error at ``confidence``, mm."""
+        """Largest semi-axis of the ellipsoid: the tip error at ``confidence``, mm.
+
+        Returns
+        -------
+        ndarray, shape (...), mm
+            ``semi_axes_mm[..., 0]``.
+        """
         return self.semi_axes_mm[..., 0]
 
     def contains(self, error_mm: np.ndarray) -> np.ndarray:
-        """Whether tip − target errors (..., 3) lie inside the ellipsoid."""
+        """Whether tip − target errors (..., 3) lie inside the ellipsoid.
+
+        Parameters
+        ----------
+        error_mm : array_like, shape (..., 3), mm
+            Tip − target, base frame; broadcast against the budget's batch shape.
+
+        Returns
+        -------
+        ndarray of bool, shape (...)
+            δᵀ Σ⁻¹ δ ≤ χ²₃(confidence) (the boundary counts as inside).
+        """
         return mahalanobis2(error_mm, self.covariance_mm2) <= stats.chi2.ppf(self.confidence, 3)
 
     def contribution_radii_mm(self) -> dict[str, float]:
-        """Each source's own radius at ``confidence`` (as if it were the only one), mm; a single budget."""
+        """Each source's own radius at ``confidence`` (as if it were the only one), mm; a single budget.
+
+        Returns
+        -------
+        dict of str to float
+            ``str(Source)``: sqrt(χ²₃(confidence) · λ_max) of that contribution, mm. For a
+            batch the largest eigenvalue is taken over the whole batch (one number per
+            source, the worst plan's), not per plan.
+        """
         k2 = float(stats.chi2.ppf(self.confidence, 3))
         return {str(k): float(np.sqrt(k2 * max(np.linalg.eigvalsh(C).max(), 0.0)))
                 for k, C in self.contributions.items()}
@@ -284,6 +428,15 @@ class TipErrorBudget:
         ``contributions_mm`` each source's; at 0.95 (every budget trusbot prints) they are also
         given under their names of earlier releases, ``tip_error_95_mm`` and
         ``contributions_95_mm`` (aliases, the ``plan --json`` contract).
+
+        Returns
+        -------
+        dict
+            ``tip_error_mm`` (mm), ``confidence``, ``tip_covariance_mm2`` (3×3 nested lists,
+            mm²), ``ellipsoid_semi_axes_mm`` (3, mm), ``ellipsoid_axes`` (3×3: row i is the
+            direction of semi-axis i), ``contributions_mm`` (source: mm), ``sources``,
+            ``assumptions`` (their texts); plus the two aliases at 0.95. A batch budget
+            raises (``float`` of an array).
         """
         radii = self.contribution_radii_mm()
         out = {
@@ -319,12 +472,44 @@ def _robot_noise(J: TipJacobians, sources: ErrorSources) -> dict[Source, np.ndar
     A1, A2 = J.t1[..., :, :2], J.t2[..., :, :2]
     P1, P2 = A1 @ np.swapaxes(A1, -1, -2), A2 @ np.swapaxes(A2, -1, -2)
     s_t, s_b = sources.pose_sigma_mm.get("top", 0.0), sources.pose_sigma_mm.get("bottom", 0.0)
-    out[Source.POSE_SCATTER] = s_t**2 * P1 + s_b**2 * P2
     m = sources.model_sigma_mm
+    # the tip swings on a sphere about T2: in-plane scatter lifts it to second order (_guide_second_order)
+    pose2 = _guide_second_order(J, s_t**2 + s_b**2)
+    out[Source.POSE_SCATTER] = s_t**2 * P1 + s_b**2 * P2 + pose2
     if m:
+        axes = sources.model_tip_axes_mm
+        tip = np.diag(np.square(axes)) if axes is not None else m.get("tip", 0.0) ** 2 * np.eye(3)
+        both2 = _guide_second_order(J, s_t**2 + s_b**2 + m.get("top", 0.0) ** 2 + m.get("bottom", 0.0) ** 2)
         out[Source.MODEL_ERROR] = (m.get("top", 0.0) ** 2 * P1 + m.get("bottom", 0.0) ** 2 * P2
-                                   + m.get("tip", 0.0) ** 2 * np.eye(3))
+                                   + tip + both2 - pose2)
     return out
+
+
+def _guide_second_order(J: TipJacobians, variance_mm2: float) -> np.ndarray:
+    """The tip's second-order error (..., 3, 3), mm², from isotropic in-plane scatter of T1 and T2.
+
+    tip = T2 + l u(d), d = T2 − T1, u = d/|d|: a stage end's in-plane error δ tilts the guide and
+    the tip, l beyond T2 on it, swings on a sphere about T2, so it also moves back along u by
+    l |δ⊥|²/(2|d|²), always the same way: a bias no first-order term has. With δd = δT2 − δT1 ~
+    N(0, C), C = ``variance_mm2`` (σ_top² + σ_bottom²) in the stage planes (x, y), and
+    ∂²u_a/∂d_j∂d_k = (3 u_a u_j u_k − δ_aj u_k − δ_ak u_j − δ_jk u_a)/|d|², H_a = l ∂²u_a/∂d²,
+    the term is ½ tr(H_a C H_b C) + β_a β_b with the mean β_a = ½ tr(H_a C) (as
+    :func:`_second_order`). For 1-mm scatter (the ``paper`` scenario) and l = 90 mm it is 0.02 mm
+    along a vertical needle, twice the first order's 0.01 mm there.
+    """
+    if J.guide_mm is None or J.length_mm is None or variance_mm2 <= 0:
+        return np.zeros(J.t1.shape)
+    d = J.guide_mm
+    n = np.linalg.norm(d, axis=-1)[..., None, None, None]
+    u = d / n[..., 0, 0]
+    eye = np.eye(3)
+    H = (3.0 * np.einsum("...a,...j,...k->...ajk", u, u, u) - np.einsum("aj,...k->...ajk", eye, u)
+         - np.einsum("ak,...j->...ajk", eye, u) - np.einsum("jk,...a->...ajk", eye, u)) / n**2
+    H = H * np.asarray(J.length_mm, float)[..., None, None, None]
+    C = variance_mm2 * np.diag([1.0, 1.0, 0.0])
+    HC = H @ C
+    bias = 0.5 * np.einsum("...ajj->...a", HC)
+    return 0.5 * np.einsum("...ajk,...bkj->...ab", HC, HC) + bias[..., :, None] * bias[..., None, :]
 
 
 def _registration_gain(reg: Registration, target_mm: np.ndarray) -> np.ndarray:
@@ -399,9 +584,12 @@ def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
     Parameters
     ----------
     joints : array_like, shape (..., 8)
-        Planned joints (a :class:`~trusbot.planning.Plan`'s ``joints``).
+        Planned joints (a :class:`~trusbot.planning.Plan`'s ``joints``), rad and mm.
     sources : ErrorSources
+        The covariances (parameters, pose scatter, model error), the encoders' resolution
+        and the registration to propagate (:func:`~trusbot.uncertainty.sources.sources_from_calibration`).
     geometry : RobotGeometry
+        The designed geometry the Jacobians are taken with.
     calibration : Calibration, optional
         The model the plan used (the Jacobians are evaluated at it).
     target_mm : array_like, shape (..., 3), optional
@@ -416,6 +604,14 @@ def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
     Returns
     -------
     TipErrorBudget
+        Covariances (..., 3, 3) mm² of tip − target, base frame, their sum and its
+        ``confidence`` ellipsoid. A part of ``sources.parameter_covariance`` left out is not in
+        it; the probe's covariance enters only with ``image_target``.
+
+    Raises
+    ------
+    ConfigError
+        If ``confidence`` is not in (0, 1), or ``image_target`` is given with a batch of joints.
     """
     if not 0 < confidence < 1:
         raise ConfigError(f"confidence {confidence} must lie in (0, 1)")
@@ -425,6 +621,11 @@ def tip_error_budget(joints: np.ndarray, sources: ErrorSources, *,
     covs = sources.parameter_covariance
     robot_parts = [p for p in (*PARTS, "needle") if p in covs]
     G = _parameter_jacobians(J, robot_parts)
+    for part in robot_parts:
+        if covs[part].shape[-1] != G[part].shape[-1]:
+            raise ConfigError(f"the {part} part's covariance is {covs[part].shape[-1]} x {covs[part].shape[-1]} but "
+                              f"the calibration planned with has {G[part].shape[-1]} {part} parameters (a stage "
+                              "with the load's compliance has 10): sources and calibration do not belong together")
     contrib: dict[Source, np.ndarray] = {}
     included: dict[str, str] = {}
     reg = sources.registration
@@ -507,6 +708,23 @@ def robot_tip_covariance(joints: np.ndarray, sources: ErrorSources, *,
 
     What the needle-tip fiducials of a registration carry on their base-frame side
     (``base_covariance_mm2`` of :func:`~trusbot.calibration.registration.register`).
+
+    Parameters
+    ----------
+    joints : array_like, shape (..., 8)
+        Joints (rad and mm), e.g. those that put the tip at each fiducial.
+    sources : ErrorSources
+        Its registration and fiducial joints are ignored.
+    geometry : RobotGeometry
+        The designed geometry.
+    calibration : Calibration, optional
+        The model the Jacobians are evaluated at.
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3), mm²
+        The total of :func:`tip_error_budget` without the registration term (parameters,
+        needle driver, encoders, pose scatter, model error; no probe term).
     """
     robot_only = dataclasses.replace(sources, registration=None, fiducial_joints=None)
     return tip_error_budget(joints, robot_only, geometry=geometry, calibration=calibration).covariance_mm2
@@ -553,6 +771,7 @@ def plan_with_budget(target_mm: np.ndarray | None = None, *, image_mm: np.ndarra
     registration : Registration, optional
         Needed by ``image_mm`` (and only used with it).
     geometry : RobotGeometry
+        The designed geometry planned with.
     calibration : Calibration, optional
         The model planned with; its uncertainty (``CalibrationUncertainty``) gives the budget.
     joint_resolution : ndarray, shape (8,), or None
@@ -573,6 +792,8 @@ def plan_with_budget(target_mm: np.ndarray | None = None, *, image_mm: np.ndarra
     Returns
     -------
     BudgetedPlan
+        The plan, its :class:`TipErrorBudget` (batch shape ()) and, where a part is at its
+        tolerances, :func:`largest_uncalibrated_term`'s sentence.
 
     Raises
     ------
@@ -627,6 +848,18 @@ def largest_uncalibrated_term(joints: np.ndarray, sources: ErrorSources, *,
         One plan's joints.
     sources, geometry, calibration, confidence
         As :func:`tip_error_budget`.
+
+    Returns
+    -------
+    str or None
+        One sentence: the part, its radius alone at ``confidence`` (mm) and its three
+        parameters that move the tip most (mm per sd); None when no positioner or needle
+        part is at its tolerances. The probe is never named.
+
+    Raises
+    ------
+    ShapeError
+        If ``joints`` is not a single plan's (8,).
     """
     cal = calibration or Calibration()
     J = tip_jacobians(joints, geometry, cal)

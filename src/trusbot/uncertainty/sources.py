@@ -28,8 +28,14 @@ not). Then
 - the assembly's fit sees the stages' scatter as well (through the lever of the needle,
   |∂tip/∂T| ≤ 1 + l/|T2 − T1| ≈ 1.6 at the deepest target), so only its excess over
   σ_t² + that lever² × the stages' larger excess is an effect of the assembled robot that
-  neither stage shows (a sag of the whole, a bending needle guide): isotropic model error at
-  the tip.
+  neither stage shows (a sag of the whole, a bending needle guide): model error at the tip,
+  per axis where the fit's tip residual components are stored (``residual_components_mm``:
+  a sag along −y is put along y, not spread over x and z where the tip is exact), else
+  isotropic.
+
+A stage calibrated with the load's compliance carries the joint covariance of its seven
+errors and three compliance parameters (``meta["compliance"][stage]["covariance"]``, 10 × 10);
+the budget takes it whole (without it, the compliance's prior, said in ``assumptions``).
 """
 
 from __future__ import annotations
@@ -44,17 +50,21 @@ from scipy import stats
 
 from ..calibration.registration import Registration
 from ..errors import ConfigError
+from ..kinematics.compliance import COMPLIANCE_META_KEY, StageCompliance, compliance_of
 from ..params import AssemblyErrors, Calibration, NeedleErrors, ProbeErrors, StageErrors, StageGeometry
 from ..tolerances import ManufacturingTolerances
 
 __all__ = ["Source", "Topic", "Origin", "Assumption", "ModelError", "PartUncertainty",
            "CalibrationUncertainty", "ErrorSources", "sources_from_calibration", "PARTS",
-           "SERIAL_PARTS", "ALL_PARTS", "DEFAULT_TRACKER_SIGMA_MM", "MISFIT_ALPHA", "ASSEMBLY_LEVER",
+           "SERIAL_PARTS", "ALL_PARTS", "COMPLIANT_NAMES", "DEFAULT_TRACKER_SIGMA_MM", "MISFIT_ALPHA", "ASSEMBLY_LEVER",
            "workable_stage_prior"]
 
 #: Positioner calibration parts with a parameter covariance, and their parameter names.
 PARTS: dict[str, tuple[str, ...]] = {"top": StageErrors.NAMES, "bottom": StageErrors.NAMES,
                                      "assembly": AssemblyErrors.NAMES}
+
+#: A stage with the load's compliance: its seven errors, then (cf_x, cf_y, c_asym).
+COMPLIANT_NAMES: tuple[str, ...] = StageErrors.NAMES + StageCompliance.NAMES
 
 #: The serial parts (needle driver, probe manipulator) and their parameter names.
 SERIAL_PARTS: dict[str, tuple[str, ...]] = {"needle": NeedleErrors.NAMES, "probe": ProbeErrors.NAMES}
@@ -147,6 +157,13 @@ class ModelError:
         ``"replicates"`` or ``"chi2"``.
     residual_sigma_mm, tracker_sigma_mm, dof : float
         σ̂, σ_t and ν of the test, mm, mm, 1.
+    significant : bool
+        ``p_value < MISFIT_ALPHA``: the fit leaves more than the tracker's noise.
+    axes_mm : tuple of 3 float, optional
+        The assembly's model error per axis of the tip (x, y, z), mm: from its fit's tip
+        residual components, each one's excess over the null; a misfit lies along the axes it
+        shows in (a sag along −y), and one σ for all would spread it over x and z, where the
+        tip is exact, and leave too little along y. ``sigma_mm`` is then their rms.
     """
 
     part: str
@@ -157,13 +174,22 @@ class ModelError:
     residual_sigma_mm: float
     tracker_sigma_mm: float
     dof: float
+    axes_mm: tuple[float, float, float] | None = None
 
     @property
     def significant(self) -> bool:
         return self.p_value < MISFIT_ALPHA
 
     def warning(self) -> str | None:
-        """The misfit in words, or None when the fit leaves only the tracker's noise."""
+        """The misfit in words, or None when the fit leaves only the tracker's noise.
+
+        Returns
+        -------
+        str or None
+            One sentence naming the part, σ̂ against σ_t (or the lack of fit against the
+            repeatability), the test's p and the σ per axis the budget adds; None when not
+            :attr:`significant`.
+        """
         if not self.significant:
             return None
         where = "the assembled robot" if self.part == "assembly" else f"the {self.part} stage"
@@ -173,19 +199,24 @@ class ModelError:
             return (f"{self.part}: the calibration's model leaves a systematic error of "
                     f"{self.sigma_mm:.3g} mm per axis beyond the repeatability of {self.pose_sigma_mm:.3g} mm "
                     f"(lack-of-fit {p}): the tip-error budget adds it as model error")
+        along = ("" if self.axes_mm is None else
+                 " (x, y, z at the tip: " + ", ".join(f"{v:.3g}" for v in self.axes_mm) + " mm)")
         return (f"{self.part}: the calibration leaves σ̂ = {self.residual_sigma_mm:.3g} mm per axis, "
                 f"{ratio:.3g} × the tracker's {self.tracker_sigma_mm:.3g} mm (χ² test, ν = {self.dof:.0f}, "
                 f"{p}): {where} moves in a way its model does not describe "
                 "(repeatability or an unmodelled effect; without repeated poses the data cannot tell "
-                f"which). The tip-error budget adds {self.sigma_mm:.3g} mm per axis as model error")
+                f"which). The tip-error budget adds {self.sigma_mm:.3g} mm per axis as model error{along}")
 
     @classmethod
     def test(cls, part: str, residual_sigma_mm: float, dof: float, tracker_sigma_mm: float,
-             explained_mm: float = 0.0, lack_of_fit: Mapping[str, Any] | None = None) -> ModelError:
+             explained_mm: float = 0.0, lack_of_fit: Mapping[str, Any] | None = None,
+             tip_components_mm: np.ndarray | None = None) -> ModelError:
         """The misfit of one fit (module notes).
 
         Parameters
         ----------
+        part : str
+            The fit's part (``top``, ``bottom``, ``assembly``), carried into the result.
         residual_sigma_mm, dof : float
             The fit's σ̂ (mm) and its degrees of freedom ν.
         tracker_sigma_mm : float
@@ -196,6 +227,21 @@ class ModelError:
         lack_of_fit : mapping, optional
             ``pure_error_mm`` (scalar or per axis), ``lack_of_fit_mm``, ``lack_of_fit_p``
             from replicated poses.
+        tip_components_mm : array_like, shape (3,), optional
+            The assembly fit's σ̂ of the tip's x, y, z residuals, mm: the model error is then
+            given per axis (``axes_mm``) when the test rejects.
+
+        Returns
+        -------
+        ModelError
+            With replicates: ``sigma_mm`` the lack of fit (mm) when its p < :data:`MISFIT_ALPHA`,
+            else 0, and ``pose_sigma_mm`` = sqrt(max(pure² − σ_t² − explained², 0)) (pure the
+            RMS of the per-axis pure errors); basis ``"replicates"``. Without: p the χ²_ν upper
+            tail of ν σ̂²/(σ_t² + explained²) (0 when that denominator is 0), ``sigma_mm`` the
+            excess sqrt(max(σ̂² − σ_t² − explained², 0)) when p < :data:`MISFIT_ALPHA`, else
+            0, ``pose_sigma_mm`` 0; basis ``"chi2"``.
+            Without replicates and with ``tip_components_mm``: ``axes_mm`` the excess per tip axis
+            when p < :data:`MISFIT_ALPHA` (``sigma_mm`` their rms).
         """
         null2 = tracker_sigma_mm**2 + explained_mm**2
         if lack_of_fit is not None:
@@ -207,8 +253,14 @@ class ModelError:
                        residual_sigma_mm, tracker_sigma_mm, dof)
         p = float(stats.chi2.sf(dof * residual_sigma_mm**2 / null2, dof)) if null2 > 0 else 0.0
         excess = math.sqrt(max(residual_sigma_mm**2 - null2, 0.0))
+        axes: tuple[float, float, float] | None = None
+        if tip_components_mm is not None and p < MISFIT_ALPHA:
+            c = np.asarray(tip_components_mm, float).reshape(3)
+            ax, ay, az = (float(v) for v in np.sqrt(np.maximum(c**2 - null2, 0.0)))
+            axes = (ax, ay, az)
+            excess = float(np.sqrt(np.mean(np.square(axes))))
         return cls(part, excess if p < MISFIT_ALPHA else 0.0, 0.0, p, "chi2", residual_sigma_mm,
-                   tracker_sigma_mm, dof)
+                   tracker_sigma_mm, dof, axes)
 
 
 @dataclass(frozen=True)
@@ -246,6 +298,12 @@ class CalibrationUncertainty:
         The tracker's σ each fit assumed, mm (absent: :data:`DEFAULT_TRACKER_SIGMA_MM`).
     lack_of_fit : dict of str to dict
         From replicated poses: ``pure_error_mm``, ``lack_of_fit_mm``, ``lack_of_fit_p``.
+    compliance_covariance : dict of str to ndarray, shape (10, 10)
+        Per stage with the load's compliance (``meta["compliance"][stage]["covariance"]``): the
+        joint covariance of its seven errors and (cf_x, cf_y, c_asym), ``COMPLIANT_NAMES`` order
+        (rad, mm, rad/mm, 1).
+    residual_components_mm : dict of str to ndarray
+        Each fit's σ̂ per residual component (the assembly: tip x, y, z, T2 x, y, z), mm.
     """
 
     parts: dict[str, PartUncertainty] = field(default_factory=dict)
@@ -253,10 +311,25 @@ class CalibrationUncertainty:
     residual_dof: dict[str, float] = field(default_factory=dict)
     tracker_sigma_mm: dict[str, float] = field(default_factory=dict)
     lack_of_fit: dict[str, dict] = field(default_factory=dict)
+    compliance_covariance: dict[str, np.ndarray] = field(default_factory=dict)
+    residual_components_mm: dict[str, np.ndarray] = field(default_factory=dict)
 
     @classmethod
     def from_calibration(cls, calibration: Calibration) -> CalibrationUncertainty:
         """Read and check the uncertainty keys of ``calibration.meta``.
+
+        Parameters
+        ----------
+        calibration : Calibration
+            Its ``meta`` (from a calibration file) is read; not modified.
+
+        Returns
+        -------
+        CalibrationUncertainty
+            Per part of :data:`ALL_PARTS`: the covariance if stored, else the std (when every
+            parameter has one) as a diagonal covariance, with the leave-one-pose-out sd when
+            every parameter has one. Numbers that are not numbers (or booleans) are skipped,
+            as are lack-of-fit entries missing a key.
 
         Raises
         ------
@@ -295,15 +368,48 @@ class CalibrationUncertainty:
                 numbers[key][part] = v
         lof = {part: dict(v) for part, v in section("lack_of_fit").items()
                if isinstance(v, dict) and all(k in v for k in ("pure_error_mm", "lack_of_fit_mm", "lack_of_fit_p"))}
-        return cls(parts, numbers["residual_sigma_mm"], numbers["residual_dof"], numbers["tracker_sigma_mm"], lof)
+        compliant = {}
+        for stage, entry in section(COMPLIANCE_META_KEY).items():
+            if stage in ("top", "bottom") and isinstance(entry, dict) and entry.get("covariance") is not None:
+                names = tuple(entry.get("names") or COMPLIANT_NAMES)
+                if names != COMPLIANT_NAMES:
+                    raise ConfigError(f"calibration compliance.{stage}.names must be {', '.join(COMPLIANT_NAMES)}, "
+                                      f"got {', '.join(map(str, names))}")
+                compliant[stage] = _covariance(entry["covariance"], COMPLIANT_NAMES,
+                                               f"calibration compliance.{stage}.covariance")
+        components = {}
+        for part, value in section("residual_components_mm").items():
+            c = np.asarray(value, float) if isinstance(value, list) else np.array([np.nan])
+            if c.ndim != 1 or not np.all(np.isfinite(c) & (c >= 0)):
+                raise ConfigError(f"calibration residual_components_mm.{part} must be a list of "
+                                  "finite numbers >= 0 (mm)")
+            components[part] = c
+        return cls(parts, numbers["residual_sigma_mm"], numbers["residual_dof"], numbers["tracker_sigma_mm"], lof,
+                   compliant, components)
 
     def misfit(self, part: str, explained_mm: float = 0.0) -> ModelError | None:
-        """The misfit test of one positioner part's fit, or None when its σ̂ or ν is not stated."""
+        """The misfit test of one positioner part's fit, or None when its σ̂ or ν is not stated.
+
+        Parameters
+        ----------
+        part : str
+            ``top``, ``bottom`` or ``assembly``.
+        explained_mm : float
+            Scatter per axis carried from elsewhere, mm (see :meth:`ModelError.test`).
+
+        Returns
+        -------
+        ModelError or None
+            :meth:`ModelError.test` of the part's σ̂, ν, σ_t (default
+            :data:`DEFAULT_TRACKER_SIGMA_MM`) and lack of fit if stated.
+        """
         if part not in self.residual_sigma_mm or part not in self.residual_dof:
             return None
+        components = self.residual_components_mm.get(part)
+        tip = components[:3] if part == "assembly" and components is not None and components.size == 6 else None
         return ModelError.test(part, self.residual_sigma_mm[part], self.residual_dof[part],
                                self.tracker_sigma_mm.get(part, DEFAULT_TRACKER_SIGMA_MM), explained_mm,
-                               self.lack_of_fit.get(part))
+                               self.lack_of_fit.get(part), tip)
 
 
 @dataclass(frozen=True)
@@ -314,13 +420,16 @@ class ErrorSources:
     ----------
     parameter_covariance : dict
         ``{"top": (7, 7), "bottom": (7, 7), "assembly": (6, 6)}`` and, when known,
-        ``"needle": (6, 6)``, ``"probe": (9, 9)``, in the parameters' units (rad, mm, 1).
+        ``"needle": (6, 6)``, ``"probe": (9, 9)``, in the parameters' units (rad, mm, 1); a
+        stage with the load's compliance (10, 10), :data:`COMPLIANT_NAMES` (its ten parameters'
+        joint covariance, ``meta["compliance"][stage]["covariance"]``).
         A part left out is not in the budget (``TipErrorBudget.sources`` says so).
     pose_sigma_mm : dict
         ``{"top": σ, "bottom": σ}``: pose scatter of each stage end per axis, mm.
     joint_resolution : ndarray, shape (8,), optional
         One encoder count of each joint (rad or mm); None leaves quantisation out.
     registration : Registration, optional
+        The image-to-base registration whose error the budget includes; None: none.
     assumptions : tuple of Assumption
         What was assumed where the inputs said nothing (printed with the budget).
     origin : dict of str to str
@@ -333,7 +442,11 @@ class ErrorSources:
         and the budget propagates the two jointly (module notes).
     model_sigma_mm : dict
         Model error per axis (mm): ``"top"``, ``"bottom"`` at those stage ends, ``"tip"``
-        (the assembled robot's, isotropic at the tip) (module notes).
+        (the assembled robot's at the tip: isotropic, or its rms over ``model_tip_axes_mm``)
+        (module notes).
+    model_tip_axes_mm : ndarray, shape (3,), optional
+        The assembled robot's model error per base axis at the tip, mm (where its fit's
+        residual components show it); None: ``model_sigma_mm["tip"]`` on every axis.
     """
 
     parameter_covariance: dict[str, np.ndarray]
@@ -344,10 +457,34 @@ class ErrorSources:
     origin: dict[str, str] = field(default_factory=dict)
     fiducial_joints: np.ndarray | None = None
     model_sigma_mm: dict[str, float] = field(default_factory=dict)
+    model_tip_axes_mm: np.ndarray | None = None
 
     def assumptions_about(self, *, excluding: tuple[Topic, ...] = ()) -> tuple[Assumption, ...]:
-        """The assumptions, without those about the topics ``excluding`` names."""
+        """The assumptions, without those about the topics ``excluding`` names.
+
+        Parameters
+        ----------
+        excluding : tuple of Topic
+            Topics to leave out (compared by identity of the enum member).
+
+        Returns
+        -------
+        tuple of Assumption
+            The rest, in their order.
+        """
         return tuple(a for a in self.assumptions if getattr(a, "topic", None) not in excluding)
+
+
+def _compliance_prior_sd() -> np.ndarray:
+    from ..calibration.compliance import compliance_prior_sd
+    return compliance_prior_sd()
+
+
+def _block_diagonal(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    out = np.zeros((a.shape[0] + b.shape[0],) * 2)
+    out[:a.shape[0], :a.shape[0]] = a
+    out[a.shape[0]:, a.shape[0]:] = b
+    return out
 
 
 def _covariance(value: Any, names: tuple[str, ...], what: str) -> np.ndarray:
@@ -387,12 +524,15 @@ def workable_stage_prior(geometry: StageGeometry, sd: np.ndarray) -> tuple[np.nd
     Parameters
     ----------
     geometry : StageGeometry
+        The designed r, d1 (mm) and the upper Δ limit (rad) that give m₀ and the gradient a.
     sd : ndarray, shape (7,)
         The tolerances, ``StageErrors.NAMES`` order (rad, mm).
 
     Returns
     -------
     covariance : ndarray, shape (7, 7)
+        Σ', ``StageErrors.NAMES`` order and units (rad², mm², rad·mm); the mean shift is
+        not applied.
     jam_probability : float
         The share of stages drawn from the tolerances that would jam, 1 − Φ(−α).
 
@@ -436,6 +576,30 @@ def sources_from_calibration(calibration: Calibration, *,
     tracker's σ (module notes), else none (said in ``assumptions``). ``fiducial_joints``: see
     :class:`ErrorSources` (default: the registration's own, :attr:`Registration.fiducial_joints`).
 
+    Parameters
+    ----------
+    calibration : Calibration
+        Read through :meth:`CalibrationUncertainty.from_calibration`; not modified.
+    tolerances : ManufacturingTolerances
+        The prior sd of every part not stated in the calibration (rad, mm, 1).
+    joint_resolution : array_like, 8 values, optional
+        One encoder count per joint, ``JOINT_NAMES`` order (rad or mm); None leaves the
+        quantisation out (an assumption says so).
+    registration : Registration, optional
+        The image-to-base registration whose error enters the budget.
+    pose_sigma_mm : mapping of str to float, optional
+        Pose scatter σ per axis, mm, for ``top`` and/or ``bottom``: taken as given, with no
+        misfit test for that stage, and no assembly misfit test at all.
+    fiducial_joints : array_like, shape (N, 8), optional
+        Joints at the registration's N fiducials (rad, mm); needs ``registration``.
+
+    Returns
+    -------
+    ErrorSources
+        Covariances of all five parts (:data:`ALL_PARTS`), the stages' pose scatter, the
+        model error (only the nonzero of ``top``, ``bottom``, ``tip``), the resolution (8,),
+        the registration, the fiducial joints and the assumptions made.
+
     Raises
     ------
     ConfigError
@@ -473,6 +637,19 @@ def sources_from_calibration(calibration: Calibration, *,
                 "(the prior) assumed as its parameter uncertainty"
                 + ("" if calibrated else f" (the {part} part is not calibrated: its errors "
                    "are taken as zero)"), topic))
+    for stage in ("top", "bottom"):
+        # a stage with the load's compliance: the deflected model's ten parameters (tip_jacobians)
+        if compliance_of(calibration, stage) is None:
+            continue
+        if stage in known.compliance_covariance:
+            covs[stage] = known.compliance_covariance[stage]
+            origin[stage] = f"{Origin.COVARIANCE}, with the compliance"
+        else:
+            covs[stage] = _block_diagonal(covs[stage], np.diag(_compliance_prior_sd() ** 2))
+            origin[stage] += ", the compliance's prior"
+            notes.append(Assumption(f"{stage}: the compliance's covariance is not stored: its prior "
+                                    "(calibration.compliance_prior_sd) assumed, independent of the errors",
+                                    Topic(stage)))
     sigmas: dict[str, float] = {}
     model: dict[str, float] = {}
     for stage in ("top", "bottom"):
@@ -500,8 +677,11 @@ def sources_from_calibration(calibration: Calibration, *,
             raise ConfigError(f"pose scatter σ of the {stage} stage = {sigmas[stage]} must be >= 0 mm")
     stage_excess = max(math.hypot(sigmas[s], model.get(s, 0.0)) for s in ("top", "bottom"))
     asm = known.misfit("assembly", explained_mm=ASSEMBLY_LEVER * stage_excess)
+    tip_axes = None
     if asm is not None and pose_sigma_mm is None:
         model["tip"] = math.hypot(asm.sigma_mm, asm.pose_sigma_mm)
+        if asm.axes_mm is not None:
+            tip_axes = np.hypot(np.asarray(asm.axes_mm), asm.pose_sigma_mm)
         warning = asm.warning()
         if warning:
             notes.append(Assumption(warning, Topic.ASSEMBLY))
@@ -523,4 +703,4 @@ def sources_from_calibration(calibration: Calibration, *,
                                 Topic.REGISTRATION))
     res = None if joint_resolution is None else np.asarray(joint_resolution, float).reshape(8)
     return ErrorSources(covs, sigmas, res, registration, tuple(notes), origin, fj,
-                        {k: v for k, v in model.items() if v > 0})
+                        {k: v for k, v in model.items() if v > 0}, tip_axes)
