@@ -50,6 +50,17 @@ _routing: _Routing | None = None
 def parse_library_line(line: str) -> tuple[int, str] | None:
     """The logging level and text of one AdsLib log line; None for any other line.
 
+    Parameters
+    ----------
+    line : str
+        One line as written to standard error (its newline may follow).
+
+    Returns
+    -------
+    tuple of (int, str) or None
+        The :mod:`logging` level (INFO for the library's Warning and Error, DEBUG for Info and
+        Verbose) and the text with its category, without the library's time stamp.
+
     >>> parse_library_line("2026-12-19T23:03:12+0000 Warning: Socket(): connect failed")
     (20, 'Warning: Socket(): connect failed')
     >>> parse_library_line("a line of someone else") is None
@@ -74,13 +85,29 @@ def _set_library_threshold(value: int) -> bool:
 
 
 def library_log_routed() -> bool:
-    """Whether this process routes the library's lines into :data:`LIBRARY_LOGGER`."""
+    """Whether this process routes the library's lines into :data:`LIBRARY_LOGGER`.
+
+    Returns
+    -------
+    bool
+        True once :func:`route_library_log` has set the routing up.
+    """
     return _routing is not None
 
 
 def library_log_level(driver_log: logging.Logger) -> None:
     """Let the library speak when its lines are routed (or ``driver_log`` is enabled at INFO,
-    where they go to standard error as the library writes them); silence it otherwise."""
+    where they go to standard error as the library writes them); silence it otherwise.
+
+    Parameters
+    ----------
+    driver_log : logging.Logger
+        The driver's logger (``trusbot.ads``).
+
+    Returns
+    -------
+    None
+    """
     speak = library_log_routed() or driver_log.isEnabledFor(logging.INFO)
     _set_library_threshold(_LIB_INFO if speak else _LIB_NONE)
 
