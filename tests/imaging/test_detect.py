@@ -46,6 +46,12 @@ def test_left_insertion_is_the_mirror_image():
     assert d.found
     assert np.hypot(d.tip_mm[0] - (511 * S - truth[0]), d.tip_mm[1] - truth[1]) < 0.5
     assert d.direction[0] < -0.98
+    # the same frame read the other way: the mirror image of its detection, covariance included
+    r = detect_needle(frame, S)
+    flip = np.array([-1.0, 1.0])
+    assert np.allclose(d.tip_mm, [511 * S - r.tip_mm[0], r.tip_mm[1]]) and np.allclose(d.direction, r.direction * flip)
+    assert np.allclose(d.covariance_mm2, r.covariance_mm2 * np.outer(flip, flip))
+    assert np.allclose(d.curve_points_mm(S, 5), (r.curve_points_mm(S, 5) * flip + [511 * S, 0.0]))
 
 
 def test_independent_generator_frames_are_found_and_needle_free_ones_are_not():
@@ -119,3 +125,42 @@ def test_cli_bad_input_exits_2_without_traceback(tmp_path, capsys):
         assert main(["detect-needle", *argv]) == 2, argv
         err = capsys.readouterr().err
         assert "Traceback" not in err and "error" in err
+
+
+def _third_generator():
+    from ._other_frames import other_frame
+    return other_frame
+
+
+def test_a_bright_capsule_rim_alone_is_no_needle():
+    # a rim 12 dB over tissue, flat over its top (a radius of 36 mm): the old detector took seeds 50 and 54
+    other_frame = _third_generator()
+    for seed in (50, 54):
+        frame, _ = other_frame(np.random.default_rng(seed), needle=False, arc=(200, 420, 260, 12))
+        d = detect_needle(frame, 0.14)
+        assert not d.found and d.reason, seed
+
+
+def test_a_bright_rim_beside_the_shaft_leaves_the_tip_in_place():
+    # the old detector put the tip 3.4-3.8 mm off along the shaft in two of these four frames
+    other_frame = _third_generator()
+    errors = []
+    for seed in range(4):
+        frame, tip = other_frame(np.random.default_rng(seed), arc=(200, 420, 260, 12), needle_db=18)
+        d = detect_needle(frame, 0.14)
+        errors.append(np.hypot(*(d.tip_mm - tip)) if d.found else np.inf)
+    assert sum(e < 1.0 for e in errors) >= 3, errors
+
+
+def test_the_tip_covariance_covers_the_errors_on_a_third_generator():
+    other_frame = _third_generator()
+    z2 = []
+    cases = [{}, {"angle_deg": -20, "entry": (10, 300), "length_mm": 40, "gain_db_per_mm": 0.6},
+             {"needle_db": 12, "density": 0.3}]
+    for seed in range(6):
+        frame, tip = other_frame(np.random.default_rng(100 + seed), **cases[seed % 3])
+        d = detect_needle(frame, 0.14)
+        assert d.found, seed
+        e = d.tip_mm - tip
+        z2.append(float(e @ np.linalg.solve(d.covariance_mm2, e)))
+    assert sum(z <= 5.99 for z in z2) >= 5, z2
