@@ -147,3 +147,13 @@ def test_plan_with_an_implausible_stroke_exits_2_and_beyond_the_stroke_exits_3(t
     assert main(["plan", "--target", "0", "0", "-2000", "--config", str(longest)]) == 3
     err = capsys.readouterr().err
     assert "needle insertion of 1870.000 mm beyond T2; the stroke is [0.0, 300.0] mm" in err
+
+
+@pytest.mark.parametrize("name", ["tpo", "Top", "assembly", ""])
+def test_stage_names_are_refused_unless_top_or_bottom(name):
+    g = RobotGeometry()
+    assert (g.stage_z_mm("top"), g.stage_z_mm("bottom")) == (g.z_t_mm, g.z_b_mm)
+    for ask in (g.stage_z_mm, g.stage, Calibration().stage,
+                lambda n: Calibration().with_stage(n, StageErrors())):
+        with pytest.raises(ConfigError, match=rf"unknown stage '{name}': expected one of top, bottom"):
+            ask(name)

@@ -531,3 +531,33 @@ def test_pose_scatter_lifts_a_vertical_needle_to_second_order_as_monte_carlo_sho
     mse = e.T @ e / n
     np.testing.assert_allclose(np.diag(budget.covariance_mm2), np.diag(mse), rtol=0.03)
     assert math.sqrt(mse[2, 2]) > 0.015  # what the first order (0 along z) misses
+
+
+def test_a_batch_budget_gives_one_radius_per_plan_per_source_and_its_json():
+    q1 = _joints()
+    q2 = plan([-10.0, 8.0, -190.0], entry=[-4.0, 5.0, -140.0], calibration=CAL).joints
+    s = ErrorSources({"top": np.eye(7) * 1e-4, "bottom": np.eye(7) * 1e-4, "assembly": np.eye(6) * 0.01},
+                     {"top": 0.5, "bottom": 0.3}, joint_resolution=np.full(8, 1e-4))
+    batch = tip_error_budget(np.stack([q1, q2]), s, calibration=CAL)
+    singles = [tip_error_budget(q, s, calibration=CAL) for q in (q1, q2)]
+    radii = batch.contribution_radii_mm()
+    d = batch.to_dict()
+    for i, single in enumerate(singles):
+        one = single.contribution_radii_mm()
+        assert set(radii) == set(one)
+        for k in one:
+            assert np.shape(radii[k]) == (2,)
+            assert radii[k][i] == pytest.approx(one[k], rel=1e-12)
+            assert d["contributions_mm"][k][i] == pytest.approx(one[k], rel=1e-12)
+        di = single.to_dict()
+        assert d["tip_error_mm"][i] == pytest.approx(di["tip_error_mm"], rel=1e-12)
+        np.testing.assert_allclose(d["ellipsoid_axes"][i], di["ellipsoid_axes"], rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(d["tip_covariance_mm2"][i], di["tip_covariance_mm2"], rtol=1e-12)
+    assert radii["calibration"][0] != pytest.approx(radii["calibration"][1])  # two plans, two numbers
+
+
+def test_tip_jacobians_refuse_an_unknown_part_name():
+    J = tip_jacobians(_joints(), calibration=CAL)
+    assert np.array_equal(J.part("top"), J.top)
+    with pytest.raises(ConfigError, match="unknown part 'probe': expected one of top, bottom, assembly, needle"):
+        J.part("probe")

@@ -32,11 +32,39 @@ __all__ = [
     "ReadingFault",
     "TrackerError",
     "RegistrationError",
+    "check_choice",
 ]
 
 
 class TrusbotError(ValueError):
     """Base class of all errors a user of trusbot can cause."""
+
+
+def check_choice(what: str, name: object, choices: tuple[str, ...] | list[str]) -> str:
+    """``name`` if it is one of ``choices``; the one home of the "unknown name" refusal.
+
+    Parameters
+    ----------
+    what : str
+        What the name names (``"stage"``, ``"method"``, ``"part"`` ...), used in the message.
+    name : object
+        The name given.
+    choices : sequence of str
+        The names accepted.
+
+    Returns
+    -------
+    str
+        ``name``, unchanged.
+
+    Raises
+    ------
+    ConfigError
+        If ``name`` is not one of ``choices``; the message names it and the choices.
+    """
+    if not isinstance(name, str) or name not in choices:
+        raise ConfigError(f"unknown {what} {name!r}: expected one of {', '.join(choices)}")
+    return name
 
 
 class UnreachableError(TrusbotError):

@@ -30,7 +30,7 @@ from typing import Any, ClassVar, Self
 import numpy as np
 
 from . import paper
-from .errors import ConfigError
+from .errors import ConfigError, check_choice
 
 __all__ = [
     "StageGeometry",
@@ -434,8 +434,7 @@ class Calibration:
 
     def stage(self, name: str) -> StageErrors:
         """Errors of stage ``"top"`` or ``"bottom"``."""
-        if name not in STAGE_NAMES:
-            raise ConfigError(f"unknown stage '{name}': expected one of {', '.join(STAGE_NAMES)}")
+        check_choice("stage", name, STAGE_NAMES)
         return getattr(self, name)
 
     def with_stage(self, name: str, errors: StageErrors) -> Calibration:
@@ -600,9 +599,9 @@ class RobotGeometry:
 
     def stage(self, name: str) -> StageGeometry:
         """Geometry of stage ``"top"`` or ``"bottom"``."""
-        if name not in STAGE_NAMES:
-            raise ConfigError(f"unknown stage '{name}': expected one of {', '.join(STAGE_NAMES)}")
+        check_choice("stage", name, STAGE_NAMES)
         return getattr(self, name)
 
     def stage_z_mm(self, name: str) -> float:
-        return self.z_t_mm if name == "top" else self.z_b_mm
+        """Height of stage ``"top"`` or ``"bottom"``'s plane in the base frame, mm."""
+        return self.z_t_mm if check_choice("stage", name, STAGE_NAMES) == "top" else self.z_b_mm

@@ -75,9 +75,17 @@ def test_assembly_step_recovers_offsets(ideal):
         assert res.average_error_mm < 0.05 < res.initial_error_mm
 
 
-def test_unknown_method_is_refused(ideal):
-    with pytest.raises(TrusbotError, match="unknown method 'ga'"):
-        calibrate_stage(ideal.top, "ga")
+def test_unknown_method_is_refused_by_one_config_error_everywhere(ideal):
+    from trusbot.calibration import calibrate_probe
+    from trusbot.errors import ConfigError
+    stages = calibration_from_results(calibrate_stage(ideal.top, "map"), calibrate_stage(ideal.bottom, "map"))
+    for call in (lambda: calibrate_stage(ideal.top, "ga"), lambda: calibrate_assembly(ideal.assembly, stages, "ga")):
+        with pytest.raises(ConfigError, match="unknown method 'ga': expected one of infopso, pso, lm, map"):
+            call()
+    with pytest.raises(ConfigError, match="unknown model 'ga': expected one of"):
+        calibrate_stage(ideal.top, "map", model="ga")
+    with pytest.raises(ConfigError, match="unknown method for a serial part 'ga': expected one of lm, map"):
+        calibrate_probe(None, "ga")  # refused before the data is read
 
 
 def test_robust_map_resists_tracker_outliers():

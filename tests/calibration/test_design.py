@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from trusbot import StageGeometry
+from trusbot import ConfigError, StageGeometry
 from trusbot.calibration import calibrate_stage
 from trusbot.calibration.design import candidate_joints, design_criterion, design_poses
 from trusbot.cli import main
@@ -101,3 +101,12 @@ def test_design_library_refuses_impossible_poses_and_unbounded_work():
         design_poses(MAX_DESIGN_POSES + 1)
     with pytest.raises(ConfigError, match=r"joint_sigma_rad = 1e\+308 rad"):
         design_poses(8, joint_sigma_rad=1e308)
+
+
+def test_design_criterion_refuses_an_unknown_criterion_as_design_poses_does():
+    joints = candidate_joints(StageGeometry())[:10]
+    with pytest.raises(ConfigError) as by_poses:
+        design_poses(5, criterion="E")
+    with pytest.raises(ConfigError) as by_criterion:
+        design_criterion(joints, criterion="E")
+    assert str(by_criterion.value) == str(by_poses.value) == "criterion must be 'I', 'D' or 'A', not 'E'"

@@ -244,7 +244,7 @@ def test_a_wrong_positioner_calibration_shows_in_the_needle_fit(needle_run):
 
 def test_unknown_method_and_bad_marker_are_refused(probe_run):
     _, _, _, data = probe_run
-    with pytest.raises(ConfigError, match="unknown method 'pso' for a serial part"):
+    with pytest.raises(ConfigError, match="unknown method for a serial part 'pso'"):
         calibrate_probe(data, "pso")
     with pytest.raises(ConfigError, match="three finite numbers"):
         calibrate_probe(data, "lm", marker_mm=(np.nan, 0.0, 40.0))

@@ -1,6 +1,7 @@
 """The paper's two calibration steps: both stages, then the assembly with the stages fixed."""
 
 import numpy as np
+import pytest
 
 from trusbot.calibration import CalibrationOptions, calibrate_two_step
 
@@ -25,3 +26,15 @@ def test_two_step_keeps_each_parts_method_and_spread_in_the_calibration(ideal):
     meta = res.calibration.meta
     assert meta["method"] == {"top": "map", "bottom": "map", "assembly": "map"}
     assert set(meta["std"]) == {"top", "bottom", "assembly"}
+
+
+def test_with_result_refuses_an_unknown_part_name(ideal):
+    from trusbot.calibration import calibrate_stage
+    from trusbot.calibration.two_step import with_result
+    from trusbot.errors import ConfigError
+    from trusbot.params import Calibration
+    result = calibrate_stage(ideal.top, "map")
+    base = Calibration()
+    assert with_result(base, "top", result).top == result.parameters
+    with pytest.raises(ConfigError, match="unknown part 'tpo': expected one of top, bottom, assembly, probe, needle"):
+        with_result(base, "tpo", result)

@@ -7,7 +7,7 @@ import pytest
 
 from trusbot.errors import JointLimitError, SingularityError, UnreachableError
 from trusbot.kinematics import stage_fk, stage_ik, stage_reach_mm
-from trusbot.kinematics.stage_fk import stage_reach
+from trusbot.kinematics.stage_fk import singularity_margin_rad, stage_reach
 from trusbot.kinematics.stage_limits import stage_fk_checked, stage_joint_status
 from trusbot.params import StageErrors, StageGeometry
 
@@ -89,3 +89,18 @@ def test_huge_target_gives_a_short_message():
     with pytest.raises(UnreachableError) as exc:
         stage_ik(np.array([1e300, 0.0]))
     assert "1e+300 mm from the disc centre" in str(exc.value) and len(str(exc.value)) < 300
+
+
+def test_strict_fk_with_a_batch_of_error_sets_names_the_singular_row():
+    # one joint pose, three error sets: dd1 = -4 mm makes Δ = 48° singular (row 1 only)
+    errors = np.zeros((3, 7))
+    errors[1, StageErrors.NAMES.index("dd1")] = -4.0
+    q = np.array([0.0, math.radians(48.0)])
+    assert stage_joint_status(q, errors=errors).tolist() == ["ok", "singular", "ok"]
+    with pytest.raises(SingularityError, match=r"row 1\)") as exc:
+        stage_fk_checked(q, errors=errors)
+    with pytest.raises(SingularityError, match=r"row 1\)"):  # one pose per error set
+        stage_fk_checked(np.broadcast_to(q, (3, 2)), errors=errors)
+    # the margin is that of the failing row's own errors
+    assert exc.value.value == pytest.approx(math.degrees(float(
+        singularity_margin_rad(q, errors=StageErrors(dd1=-4.0)))))

@@ -16,7 +16,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from ..errors import TrusbotError
+from ..errors import TrusbotError, check_choice
 from ..io.measurements import AssemblyData, StageData
 from ..params import AssemblyErrors, Calibration, RobotGeometry, StageErrors, StageGeometry
 from ..progress import Progress
@@ -31,7 +31,7 @@ from .informative import groups_by_magnitude, informative_values
 from .least_squares import fit_lm, fit_map
 from ..tolerances import PHYSICAL_LENGTH_LIMIT_MM, ManufacturingTolerances
 from .pso import PSOOptions, pso
-from .result import METHODS, CalibrationResult
+from .result import CalibrationResult, check_method
 
 __all__ = ["MODELS", "CalibrationOptions", "calibrate_stage", "calibrate_assembly",
            "stage_bounds", "assembly_bounds"]
@@ -107,14 +107,8 @@ class CalibrationOptions:
     folds: int = 5
 
 
-def _check_method(method: str) -> None:
-    if method not in METHODS:
-        raise TrusbotError(f"unknown method '{method}'; expected one of {', '.join(METHODS)}")
-
-
 def _check_model(model: str, method: str) -> None:
-    if model not in MODELS:
-        raise TrusbotError(f"unknown model '{model}'; expected one of {', '.join(MODELS)}")
+    check_choice("model", model, MODELS)
     if model == "compliance" and method in ("pso", "infopso"):
         raise TrusbotError(f"--model compliance is fitted by lm or map; {method} stays kinematic "
                            "(its groups are the paper's seven errors): use --method map or lm")
@@ -293,11 +287,13 @@ def calibrate_stage(data: StageData, method: str = "infopso", *,
 
     Raises
     ------
+    ConfigError
+        An unknown ``method`` or ``model`` (:func:`~trusbot.calibration.result.check_method`).
     TrusbotError
-        An unknown ``method`` or ``model``; ``model="compliance"`` with pso or infopso; a
+        ``model="compliance"`` with pso or infopso; a
         fitness that is not finite at zero or at the fit.
     """
-    _check_method(method)
+    check_method(method)
     _check_model(model, method)
     replicates = replicate_groups(data.joints, data.extra)
     cv, reason = None, ""
@@ -380,13 +376,14 @@ def calibrate_assembly(data: AssemblyData, stages: Calibration, method: str = "i
 
     Raises
     ------
+    ConfigError
+        An unknown ``method`` or ``model``.
     TrusbotError
-        An unknown ``method`` or ``model``; ``compliance`` or ``auto`` on kinematic stages;
+        ``compliance`` or ``auto`` on kinematic stages;
         stages whose model is undefined at a pose.
     """
-    _check_method(method)
-    if model not in MODELS:
-        raise TrusbotError(f"unknown model '{model}'; expected one of {', '.join(MODELS)}")
+    check_method(method)
+    check_choice("model", model, MODELS)
     compliant = any(compliance_of(stages, n) is not None for n in ("top", "bottom"))
     if model != "kinematic" and not compliant:
         raise TrusbotError(f"--model {model} needs stage calibrations with the load's compliance "

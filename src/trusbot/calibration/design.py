@@ -160,6 +160,15 @@ def _scaled_rows(joints: np.ndarray, geometry: StageGeometry, scale: np.ndarray,
     return np.linalg.solve(np.linalg.cholesky(cov), A)
 
 
+_CRITERIA: tuple[str, ...] = ("I", "D", "A")
+
+
+def _check_criterion(criterion: str) -> None:
+    """Refuse a criterion other than I, D or A (the one check of this module)."""
+    if criterion not in _CRITERIA:
+        raise ConfigError(f"criterion must be 'I', 'D' or 'A', not {criterion!r}")
+
+
 def _criterion(Minv: np.ndarray, W: np.ndarray, criterion: Criterion) -> float:
     if criterion == "D":
         return float(np.linalg.slogdet(Minv)[1])  # log det M⁻¹ = −log det M
@@ -182,8 +191,7 @@ def design_criterion(joints: np.ndarray, geometry: StageGeometry = StageGeometry
     geometry : StageGeometry
         The designed r, d1, d2 (mm) and Δ limits (rad); the Jacobians are taken at zero errors.
     criterion : {"I", "D", "A"}
-        tr(W M⁻¹), log det M⁻¹ or tr M⁻¹ (module notes). Not checked: any other value
-        is computed as "I".
+        tr(W M⁻¹), log det M⁻¹ or tr M⁻¹ (module notes).
     sigma_mm : float
         Expected residual σ per axis, mm (not checked here).
     joint_sigma_rad : float
@@ -197,7 +205,13 @@ def design_criterion(joints: np.ndarray, geometry: StageGeometry = StageGeometry
     -------
     float
         Dimensionless (tolerance-scaled units); lower is better.
+
+    Raises
+    ------
+    ConfigError
+        An unknown criterion (the same refusal as :func:`design_poses`).
     """
+    _check_criterion(criterion)
     scale = tolerances.stage_sd()
     A = _scaled_rows(joints, geometry, scale, sigma_mm, joint_sigma_rad)
     M = np.eye(7) + np.einsum("nij,nik->jk", A, A)
@@ -284,8 +298,7 @@ def design_poses(n: int, geometry: StageGeometry = StageGeometry(), *, criterion
     """
     if not 1 <= n <= MAX_DESIGN_POSES:
         raise ConfigError(f"n = {n} poses is outside [1, {MAX_DESIGN_POSES}] (MAX_DESIGN_POSES)")
-    if criterion not in ("I", "D", "A"):
-        raise ConfigError(f"criterion must be 'I', 'D' or 'A', not {criterion!r}")
+    _check_criterion(criterion)
     check_noise(sigma_mm, joint_sigma_rad)
     scale = tolerances.stage_sd()
     joints = candidate_joints(geometry) if candidates is None else np.asarray(candidates, float)

@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from ..errors import check_choice
 from ..params import AssemblyErrors, NeedleErrors, ProbeErrors, StageErrors
 from .identifiability import Observability
 from ..tolerances import PHYSICAL_LENGTH_LIMIT_MM
@@ -20,7 +21,7 @@ if TYPE_CHECKING:
     from ..kinematics.compliance import StageCompliance
     from .compliance import CrossValidation, LackOfFit
 
-__all__ = ["CalibrationResult", "METHODS", "SERIAL_METHODS"]
+__all__ = ["CalibrationResult", "METHODS", "SERIAL_METHODS", "check_method"]
 
 #: The paper's InfoPSO and traditional PSO, Levenberg–Marquardt, and MAP with the
 #: manufacturing-tolerance prior: the stage and assembly calibrations' ``method``.
@@ -29,6 +30,32 @@ METHODS: tuple[str, ...] = ("infopso", "pso", "lm", "map")
 #: The methods of the serial parts (probe manipulator, needle driver): least squares of the
 #: identifiable parameters, and MAP with the tolerance priors (:mod:`.serial`).
 SERIAL_METHODS: tuple[str, ...] = ("lm", "map")
+
+
+def check_method(method: str, *, serial: bool = False) -> str:
+    """``method`` if it names a calibration method; the one check of every ``calibrate_*``.
+
+    Parameters
+    ----------
+    method : str
+        The method asked for.
+    serial : bool
+        Check against :data:`SERIAL_METHODS` (probe manipulator, needle driver) instead of
+        :data:`METHODS` (stages, assembly).
+
+    Returns
+    -------
+    str
+        ``method``, unchanged.
+
+    Raises
+    ------
+    ConfigError
+        An unknown method; the message names it and the choices.
+    """
+    if serial:
+        return check_choice("method for a serial part", method, SERIAL_METHODS)
+    return check_choice("method", method, METHODS)
 
 
 @dataclass(frozen=True)

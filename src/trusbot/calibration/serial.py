@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import ConfigError, TrusbotError
+from ..errors import ConfigError, TrusbotError, check_choice
 from ..io.measurements import NeedleData, ProbeData
 from ..params import Calibration, NeedleErrors, ProbeErrors, RobotGeometry
 from ..protocols import DEFAULT_MARKER_MM
@@ -40,7 +40,7 @@ from .fitness import average_error_mm
 from .identifiability import covariance_report
 from .jackknife import leave_one_group_out_std, positioner_pose_groups
 from .least_squares import LSFit, fit_lm, fit_map
-from .result import SERIAL_METHODS, CalibrationResult
+from .result import SERIAL_METHODS, CalibrationResult, check_method
 from .serial_fitness import MARKER_NAMES, GuideNeedleFitness, NeedleFitness, ProbeFitness, guide_pose_groups
 from .serial_identifiability import Identifiability, identifiability, probe_scale
 
@@ -127,12 +127,6 @@ class SerialCalibrationResult(CalibrationResult):
         if self.guide_poses is not None:
             out["guide_poses"] = self.guide_poses
         return out
-
-
-def _check_method(method: str) -> None:
-    if method not in SERIAL_METHODS:
-        raise ConfigError(f"unknown method '{method}' for a serial part; expected one of "
-                          f"{', '.join(SERIAL_METHODS)}")
 
 
 def _solve(method: str, make_fitness, names: tuple[str, ...], scale: np.ndarray,
@@ -278,7 +272,7 @@ def calibrate_probe(data: ProbeData, method: str = "map", *, geometry: RobotGeom
     TrusbotError
         A fit that is not finite.
     """
-    _check_method(method)
+    check_method(method, serial=True)
     marker = np.asarray(marker_mm, float).reshape(3)
     if not np.all(np.isfinite(marker)):
         raise ConfigError(f"marker position {marker_mm!r} must be three finite numbers in mm")
@@ -338,9 +332,8 @@ def calibrate_needle(data: NeedleData, calibration: Calibration | None = None, m
     TrusbotError
         A fit that is not finite, or a positioner calibration undefined at a pose.
     """
-    _check_method(method)
-    if reference not in NEEDLE_REFERENCES:
-        raise ConfigError(f"unknown needle reference '{reference}'; expected one of {', '.join(NEEDLE_REFERENCES)}")
+    check_method(method, serial=True)
+    check_choice("needle reference", reference, NEEDLE_REFERENCES)
     if reference == "guide" or (reference == "auto" and data.has_guide):
         return _calibrate_needle_on_guide(data, method, options)
     names = NeedleFitness.names

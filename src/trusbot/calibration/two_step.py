@@ -7,9 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import check_choice
 from ..io.measurements import AssemblyData, StageData
 from ..kinematics.compliance import COMPLIANCE_META_KEY, StageCompliance
-from ..params import AssemblyErrors, Calibration, NeedleErrors, ProbeErrors, RobotGeometry, StageErrors
+from ..params import STAGE_NAMES, AssemblyErrors, Calibration, NeedleErrors, ProbeErrors, RobotGeometry, StageErrors
 from ..randomness import RNGLike, seed_from
 from .calibrate import CalibrationOptions, calibrate_assembly, calibrate_stage
 from .compliance import CompliantStage
@@ -54,8 +55,7 @@ def with_result(base: Calibration, part: str, result: CalibrationResult) -> Cali
     base : Calibration
         The calibration to start from; not modified.
     part : str
-        ``"top"``, ``"bottom"``, ``"assembly"``, ``"probe"`` or ``"needle"`` (any other name is
-        taken as a stage's).
+        ``"top"``, ``"bottom"``, ``"assembly"``, ``"probe"`` or ``"needle"``.
     result : CalibrationResult
         Its ``parameters`` must be of the part's kind; a compliance result's covariance is
         stored as its 7 × 7 kinematic block under ``covariance`` and whole under
@@ -68,14 +68,17 @@ def with_result(base: Calibration, part: str, result: CalibrationResult) -> Cali
 
     Raises
     ------
+    ConfigError
+        An unknown part name (the message names it and the choices).
     TypeError
         If ``result`` does not hold the kind of errors ``part`` names (a stage result given
         for ``"assembly"`` or the reverse), which would otherwise be stored in the wrong place.
     """
     params = result.parameters
-    kinds = {"assembly": (AssemblyErrors, "calibrate_assembly"), "probe": (ProbeErrors, "calibrate_probe"),
+    kinds = {**dict.fromkeys(STAGE_NAMES, (StageErrors, "calibrate_stage")),
+             "assembly": (AssemblyErrors, "calibrate_assembly"), "probe": (ProbeErrors, "calibrate_probe"),
              "needle": (NeedleErrors, "calibrate_needle")}
-    kind, maker = kinds.get(part, (StageErrors, "calibrate_stage"))
+    kind, maker = kinds[check_choice("part", part, tuple(kinds))]
     if not isinstance(params, kind):
         raise TypeError(f"with_result(part={part!r}) needs a {maker} result, "
                         f"got {type(params).__name__}")

@@ -39,14 +39,14 @@ def stage_joint_status(joints: np.ndarray, geometry: StageGeometry = StageGeomet
     geometry : StageGeometry
         Designed r, d1, d2 (mm) and the Δ limits (rad), which apply to the commanded
         Δ = θ2 − θ1 (not to the modified Δ* of eq. 3).
-    errors : StageErrors or array_like (7,), optional
-        Calibrated errors (``StageErrors.NAMES`` order, rad and mm): they move the
-        singular Δ (Δ* = Δ + δθ2 − δθ1 against 2 asin((d1 + δd1)/(r + δr))); zero when omitted.
+    errors : StageErrors or array_like, shape (7,) or (..., 7), optional
+        Calibrated errors (``StageErrors.NAMES`` order, rad and mm), one set or a batch
+        broadcast against ``joints``: they move the singular Δ (Δ* = Δ + δθ2 − δθ1 against 2 asin((d1 + δd1)/(r + δr))); zero when omitted.
 
     Returns
     -------
     status : ndarray of str, shape (...)
-        ``"ok"``; ``"delta_below_limit"`` / ``"delta_above_limit"`` when Δ = θ2 − θ1 is
+        The broadcast batch shape of ``joints`` and ``errors``. ``"ok"``; ``"delta_below_limit"`` / ``"delta_above_limit"`` when Δ = θ2 − θ1 is
         outside ``geometry.delta_limits_rad``; ``"singular"`` when Δ is inside the limits
         but at or beyond the singular Δ of the (calibrated) mechanism, or a joint is not
         finite.
@@ -57,8 +57,10 @@ def stage_joint_status(joints: np.ndarray, geometry: StageGeometry = StageGeomet
     with np.errstate(invalid="ignore"):
         margin = singularity_margin_rad(q, geometry, errors)
         finite = np.all(np.isfinite(stage_fk(q, geometry, errors)), axis=-1)
-    status = np.full(delta.shape, "ok", dtype="<U17")
-    status[~(margin > 0) | ~finite] = "singular"
+    shape = np.broadcast_shapes(delta.shape, np.shape(margin), finite.shape)  # a batch of error sets
+    delta = np.broadcast_to(delta, shape)
+    status = np.full(shape, "ok", dtype="<U17")
+    status[np.broadcast_to(~(margin > 0) | ~finite, shape)] = "singular"
     status[delta < lo - DELTA_TOLERANCE_RAD] = "delta_below_limit"
     status[delta > hi + DELTA_TOLERANCE_RAD] = "delta_above_limit"
     status[~np.isfinite(delta)] = "singular"
@@ -103,9 +105,9 @@ def stage_fk_checked(joints: np.ndarray, geometry: StageGeometry = StageGeometry
         (θ1, θ2), the commanded joint values (home + encoder).
     geometry : StageGeometry
         Designed r, d1, d2 (mm) and the Δ limits (rad) on the commanded Δ.
-    errors : StageErrors or array_like (7,), optional
-        Calibrated errors (``StageErrors.NAMES`` order, rad and mm): the point is that of
-        eq. (3), of eq. (1) when omitted.
+    errors : StageErrors or array_like, shape (7,) or (..., 7), optional
+        Calibrated errors (``StageErrors.NAMES`` order, rad and mm), one set or a batch
+        broadcast against ``joints``: the point is that of eq. (3), of eq. (1) when omitted.
     strict : bool
         Raise for the first row that is not ``"ok"``; otherwise return it marked in
         ``status`` with NaN points (never a point the stage cannot take).
@@ -123,7 +125,8 @@ def stage_fk_checked(joints: np.ndarray, geometry: StageGeometry = StageGeometry
         If ``strict`` and a Δ is outside the limits (the message names the row, Δ,
         the limits and the excess).
     SingularityError
-        If ``strict`` and a Δ is at or beyond the singular Δ of the (calibrated) mechanism.
+        If ``strict`` and a Δ is at or beyond the singular Δ of the (calibrated) mechanism
+        (the message names the flat row of the broadcast batch).
 
     Examples
     --------
@@ -136,7 +139,10 @@ def stage_fk_checked(joints: np.ndarray, geometry: StageGeometry = StageGeometry
     ok = status == "ok"
     if strict and not np.all(ok):
         flat = int(np.argmin(ok.reshape(-1)))
-        row = q.reshape(-1, 2)[flat]
+        row = np.broadcast_to(q, status.shape + (2,)).reshape(-1, 2)[flat]
+        if errors is not None and not isinstance(errors, StageErrors) and np.ndim(errors) > 1:
+            # a batch of error sets: the margin of the failing row's own set
+            errors = np.broadcast_to(np.asarray(errors, float), status.shape + (7,)).reshape(-1, 7)[flat]
         what, delta = str(status.reshape(-1)[flat]), float(row[1] - row[0])
         lo, hi = geometry.delta_limits_rad
         if what != "singular":

@@ -38,7 +38,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import ConfigError
+from ..errors import ConfigError, check_choice
 from ..params import STAGE_NAMES, StageErrors, StageGeometry
 
 __all__ = ["LoadLaw", "StageEffects", "Scenario", "SCENARIOS", "get_scenario"]
@@ -200,8 +200,7 @@ class Scenario:
             raise ConfigError(f"Scenario.assembled_sag_mm = {self.assembled_sag_mm} must be a finite number >= 0")
 
     def stage(self, name: str) -> StageEffects:
-        if name not in STAGE_NAMES:
-            raise ConfigError(f"unknown stage '{name}'")
+        check_choice("stage", name, STAGE_NAMES)
         return getattr(self, name)
 
     def assembled_offset(self, points_xy: np.ndarray, geometry: StageGeometry) -> np.ndarray:

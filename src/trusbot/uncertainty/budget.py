@@ -90,7 +90,7 @@ import numpy as np
 from scipy import stats
 
 from ..calibration.registration import Registration
-from ..errors import ConfigError, ShapeError
+from ..errors import ConfigError, ShapeError, check_choice
 from ..kinematics.assembly import stage_end_points
 from ..kinematics.compliance import compliance_of, deflection_jacobian
 from ..kinematics.needle import needle_direction, needle_frame, needle_tip_jacobian
@@ -145,15 +145,19 @@ class TipJacobians:
         Parameters
         ----------
         name : str
-            ``"top"``, ``"bottom"``, ``"assembly"`` or ``"needle"`` (any field name is
-            accepted: it is read as an attribute).
+            ``"top"``, ``"bottom"``, ``"assembly"`` or ``"needle"``.
 
         Returns
         -------
         ndarray, shape (..., 3, k)
             That field: k = 7, 7, 6, 6 columns in the part's ``NAMES`` order.
+
+        Raises
+        ------
+        ConfigError
+            Any other name (the message names it and the choices).
         """
-        return getattr(self, name)
+        return getattr(self, check_choice("part", name, ("top", "bottom", "assembly", "needle")))
 
 
 def _needle_line_derivative(u: np.ndarray, s: np.ndarray, phi: np.ndarray, e: np.ndarray) -> np.ndarray:
@@ -407,22 +411,25 @@ class TipErrorBudget:
         """
         return mahalanobis2(error_mm, self.covariance_mm2) <= stats.chi2.ppf(self.confidence, 3)
 
-    def contribution_radii_mm(self) -> dict[str, float]:
-        """Each source's own radius at ``confidence`` (as if it were the only one), mm; a single budget.
+    def contribution_radii_mm(self) -> dict[str, float | np.ndarray]:
+        """Each source's own radius at ``confidence`` (as if it were the only one), mm, per plan.
 
         Returns
         -------
-        dict of str to float
-            ``str(Source)``: sqrt(χ²₃(confidence) · λ_max) of that contribution, mm. For a
-            batch the largest eigenvalue is taken over the whole batch (one number per
-            source, the worst plan's), not per plan.
+        dict of str to float or ndarray, shape (...)
+            ``str(Source)``: sqrt(χ²₃(confidence) · λ_max) of that contribution, mm: a float
+            for a single budget, one value per plan (the budget's batch shape) for a batch.
         """
         k2 = float(stats.chi2.ppf(self.confidence, 3))
-        return {str(k): float(np.sqrt(k2 * max(np.linalg.eigvalsh(C).max(), 0.0)))
-                for k, C in self.contributions.items()}
+        shape = np.shape(self.radius_mm)
+        out: dict[str, float | np.ndarray] = {}
+        for k, C in self.contributions.items():
+            r = np.broadcast_to(np.sqrt(k2 * np.maximum(np.linalg.eigvalsh(C)[..., -1], 0.0)), shape)
+            out[str(k)] = float(r) if r.ndim == 0 else r.copy()
+        return out
 
     def to_dict(self) -> dict:
-        """JSON form of a single budget (batch shape ()).
+        """JSON form of the budget; a batch gives nested lists (one entry per plan).
 
         ``tip_error_mm`` is the radius at ``confidence`` whatever that is, and
         ``contributions_mm`` each source's; at 0.95 (every budget trusbot prints) they are also
@@ -432,19 +439,19 @@ class TipErrorBudget:
         Returns
         -------
         dict
-            ``tip_error_mm`` (mm), ``confidence``, ``tip_covariance_mm2`` (3×3 nested lists,
-            mm²), ``ellipsoid_semi_axes_mm`` (3, mm), ``ellipsoid_axes`` (3×3: row i is the
-            direction of semi-axis i), ``contributions_mm`` (source: mm), ``sources``,
-            ``assumptions`` (their texts); plus the two aliases at 0.95. A batch budget
-            raises (``float`` of an array).
+            ``tip_error_mm`` (mm; a list of shape (...) for a batch), ``confidence``,
+            ``tip_covariance_mm2`` ((..., 3, 3) nested lists, mm²), ``ellipsoid_semi_axes_mm``
+            ((..., 3), mm), ``ellipsoid_axes`` ((..., 3, 3): row i is the direction of
+            semi-axis i), ``contributions_mm`` (source: mm, a list per plan for a batch),
+            ``sources``, ``assumptions`` (their texts); plus the two aliases at 0.95.
         """
-        radii = self.contribution_radii_mm()
+        radii = {k: np.asarray(v).tolist() for k, v in self.contribution_radii_mm().items()}
         out = {
-            "tip_error_mm": float(self.radius_mm),
+            "tip_error_mm": np.asarray(self.radius_mm, float).tolist(),
             "confidence": self.confidence,
             "tip_covariance_mm2": np.asarray(self.covariance_mm2).tolist(),
             "ellipsoid_semi_axes_mm": np.asarray(self.semi_axes_mm).tolist(),
-            "ellipsoid_axes": np.asarray(self.axes).T.tolist(),
+            "ellipsoid_axes": np.swapaxes(np.asarray(self.axes), -1, -2).tolist(),
             "contributions_mm": radii,
             "sources": {str(k): v for k, v in self.sources.items()},
             "assumptions": [str(a) for a in self.assumptions],
