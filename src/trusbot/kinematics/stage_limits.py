@@ -41,12 +41,14 @@ def stage_joint_status(joints: np.ndarray, geometry: StageGeometry = StageGeomet
         Δ = θ2 − θ1 (not to the modified Δ* of eq. 3).
     errors : StageErrors or array_like, shape (7,) or (..., 7), optional
         Calibrated errors (``StageErrors.NAMES`` order, rad and mm), one set or a batch
-        broadcast against ``joints``: they move the singular Δ (Δ* = Δ + δθ2 − δθ1 against 2 asin((d1 + δd1)/(r + δr))); zero when omitted.
+        broadcast against ``joints``: they move the singular Δ (Δ* = Δ + δθ2 − δθ1
+        against 2 asin((d1 + δd1)/(r + δr))); zero when omitted.
 
     Returns
     -------
     status : ndarray of str, shape (...)
-        The broadcast batch shape of ``joints`` and ``errors``. ``"ok"``; ``"delta_below_limit"`` / ``"delta_above_limit"`` when Δ = θ2 − θ1 is
+        The broadcast batch shape of ``joints`` and ``errors``. ``"ok"``;
+        ``"delta_below_limit"`` / ``"delta_above_limit"`` when Δ = θ2 − θ1 is
         outside ``geometry.delta_limits_rad``; ``"singular"`` when Δ is inside the limits
         but at or beyond the singular Δ of the (calibrated) mechanism, or a joint is not
         finite.
