@@ -90,6 +90,15 @@ def test_plan_refuses_bad_input(kwargs, match):
         plan(kwargs.pop("target"), **kwargs)
 
 
+@pytest.mark.parametrize("targets", [[5.0, 3.0, -200.0], [[5.0, 3.0, -200.0], [0.0, 0.0, -180.0]]])
+def test_plan_refuses_non_finite_current_joints(targets):
+    # an encoder reading of NaN must not silently pick an IK branch (it chose the far one)
+    current = np.zeros(8)
+    current[2] = float("nan")
+    with pytest.raises(TrusbotError, match="current joints must be finite"):
+        plan(targets, current=current)
+
+
 def test_plan_from_sagittal_image_point_reaches_that_point():
     rot, trans = math.radians(5.0), 40.0
     p = plan_from_image([50.0, 45.0], "sagittal", rot, trans, calibration=CAL)

@@ -75,8 +75,8 @@ def plan(targets, *, entry=None, direction=None, geometry: RobotGeometry = Robot
         fail the forward-kinematics check (:class:`~trusbot.errors.PlanCheckError`).
     TrusbotError
         (When strict.) A non-finite target, entry or direction, an entry point not above
-        the target or a direction not into the patient. Always: malformed shapes, or both
-        ``entry`` and ``direction``.
+        the target or a direction not into the patient. Always: malformed shapes, non-finite
+        ``current`` joints, or both ``entry`` and ``direction``.
 
     Examples
     --------
@@ -98,6 +98,10 @@ def plan(targets, *, entry=None, direction=None, geometry: RobotGeometry = Robot
     cur = None if current is None else np.asarray(current, dtype=float)
     if cur is not None and (cur.ndim == 0 or cur.shape[-1] != 8):
         raise ShapeError(f"current joints must have shape (8,) or (..., 8), got shape {cur.shape}")
+    if cur is not None and not np.all(np.isfinite(cur)):
+        bad = np.argwhere(~np.isfinite(cur))[0]
+        raise TrusbotError(f"current joints must be finite numbers (rad and mm); element {tuple(bad.tolist())} "
+                           f"is {cur[tuple(bad)]}")
     try:
         shape = () if t.ndim == 1 and (extra is None or extra.ndim == 1) and (cur is None or cur.ndim == 1) else \
             np.broadcast_shapes(t.shape[:-1], () if extra is None else extra.shape[:-1],
