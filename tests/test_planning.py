@@ -99,6 +99,16 @@ def test_plan_refuses_non_finite_current_joints(targets):
         plan(targets, current=current)
 
 
+@pytest.mark.parametrize("rotation,translation,match", [
+    (float("nan"), 0.0, "probe_rotation_rad"), (0.0, float("inf"), "probe_translation_mm"),
+    ([0.0, 0.1], 0.0, "probe_rotation_rad")])
+def test_plan_from_image_refuses_bad_probe_joints(rotation, translation, match):
+    # the probe joints the image was taken at are a reading: checked, and named, before use
+    # (were: the target blamed for their NaN, a TypeError for an array)
+    with pytest.raises(TrusbotError, match=match):
+        plan_from_image((10.0, 5.0), "sagittal", rotation, translation)
+
+
 def test_plan_from_sagittal_image_point_reaches_that_point():
     rot, trans = math.radians(5.0), 40.0
     p = plan_from_image([50.0, 45.0], "sagittal", rot, trans, calibration=CAL)

@@ -278,6 +278,17 @@ def _probe_errors(kwargs: dict):
     return None if calibration is None else calibration.probe
 
 
+def _finite_scalar(value, name: str, unit: str) -> float:
+    """``value`` as a finite float, or a TrusbotError naming it."""
+    try:
+        a = np.asarray(value, dtype=float) if np.ndim(value) == 0 else None
+    except (TypeError, ValueError):
+        a = None
+    if a is None or not np.isfinite(a):
+        raise TrusbotError(f"{name} must be one finite number in {unit}, got {value!r}")
+    return float(a)
+
+
 def plan_from_image(point_mm, plane: Literal["sagittal", "transverse"], probe_rotation_rad: float,
                     probe_translation_mm: float, **kwargs) -> Plan:
     """Plan from a TRUS image point taken at the given probe joints.
@@ -302,6 +313,8 @@ def plan_from_image(point_mm, plane: Literal["sagittal", "transverse"], probe_ro
     pt = np.asarray(point_mm, float).reshape(-1)
     if pt.shape != (2,) or not np.all(np.isfinite(pt)):
         raise TrusbotError(f"image point must be two finite numbers in mm, got {point_mm!r}")
+    probe_rotation_rad = _finite_scalar(probe_rotation_rad, "probe_rotation_rad", "rad")
+    probe_translation_mm = _finite_scalar(probe_translation_mm, "probe_translation_mm", "mm")
     if plane == "sagittal":
         target = sagittal_to_base(pt, probe_rotation_rad, probe_translation_mm, geometry.probe,
                                   errors=_probe_errors(kwargs))
