@@ -297,3 +297,16 @@ def test_the_misses_of_one_plan_equal_its_row_of_a_batch():
             one = plan_misses(dataclasses.replace(b[i], joints=q[i]), calibration=cal, entry=e[i])
             np.testing.assert_allclose(one, plan_misses(moved, calibration=cal, entry=e)[i], rtol=0, atol=1e-12)
             assert one.shape == (len(PLAN_CHECKS),) and np.all(one[:3] > 1e-3)
+
+
+@pytest.mark.parametrize("entry,error,match", [
+    ([[0.0, 0.0, -100.0]] * 3, ShapeError, "do not broadcast"),
+    ([0.0, 0.0], ShapeError, r"shape \(3,\) or \(\.\.\., 3\)"),
+    ([0.0, float("nan"), -100.0], TrusbotError, "entry must be three finite numbers")])
+def test_check_plan_checks_the_entry_before_using_it(entry, error, match):
+    # was: a numpy ValueError (traceback) for a shape that does not broadcast with the plan,
+    # and for a NaN entry a PlanCheckError blaming the joints ("misses the entry point by nan")
+    p = plan([[5.0, 3.0, -200.0], [0.0, 0.0, -200.0]])
+    with pytest.raises(error, match=match) as caught:
+        check_plan(p, entry=entry)
+    assert not isinstance(caught.value, PlanCheckError)

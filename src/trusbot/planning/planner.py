@@ -202,7 +202,8 @@ def plan_misses(result: Plan, geometry: RobotGeometry = RobotGeometry(), calibra
     calibration : Calibration, optional
         The model it was planned with (the design when omitted).
     entry : array_like, shape (3,) or (..., 3), mm, optional
-        A point the needle's own line must pass through.
+        A point the needle's own line must pass through; its leading shape broadcasts to
+        the plan's.
 
     Returns
     -------
@@ -218,7 +219,17 @@ def plan_misses(result: Plan, geometry: RobotGeometry = RobotGeometry(), calibra
     def flat(a, w: int) -> np.ndarray:
         return np.broadcast_to(np.asarray(a, float), shape + (w,)).reshape(-1, w)
 
-    e = None if entry is None else np.asarray(entry, float)
+    e = None if entry is None else _points(entry, "entry")
+    if e is not None:
+        if not np.all(np.isfinite(e)):
+            raise TrusbotError(f"entry must be three finite numbers (x, y, z in mm), got {e.tolist()}")
+        try:
+            fits = np.broadcast_shapes(shape, e.shape[:-1]) == shape
+        except ValueError:
+            fits = False
+        if not fits:
+            raise ShapeError(f"entry {e.shape} and the plan's shape {shape} do not broadcast together "
+                             "(the entry's leading shape must broadcast to the plan's)")
     if shape == () and (e is None or e.shape == (3,)):  # one plan: the float columns plan() checks it with
         cols = {k: tuple(np.asarray(getattr(result, name), float).tolist())
                 for k, name in (("t", "target_mm"), ("t1", "t1_mm"), ("t2", "t2_mm"))}
