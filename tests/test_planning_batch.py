@@ -310,3 +310,10 @@ def test_check_plan_checks_the_entry_before_using_it(entry, error, match):
     with pytest.raises(error, match=match) as caught:
         check_plan(p, entry=entry)
     assert not isinstance(caught.value, PlanCheckError)
+
+
+def test_plan_many_refuses_non_numbers_with_a_clear_message():
+    # was: numpy's "could not convert string to float" ValueError (a traceback at the CLI)
+    from trusbot.planning_batch import plan_many
+    with pytest.warns(DeprecationWarning), pytest.raises(TrusbotError, match="targets must be numbers"):
+        plan_many([["a", "b", "c"]])

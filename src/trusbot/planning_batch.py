@@ -11,7 +11,7 @@ import warnings
 
 import numpy as np
 
-from .errors import ShapeError
+from .errors import ShapeError, TrusbotError
 from .planning import Plan, plan
 
 __all__ = ["PlanBatch", "plan_many"]
@@ -39,7 +39,10 @@ def plan_many(targets, *, entries=None, directions=None, **kwargs) -> Plan:
     """
     warnings.warn("plan_many() is deprecated: plan() takes targets of shape (..., 3)", DeprecationWarning,
                   stacklevel=2)
-    t = np.asarray(targets, dtype=float)
+    try:
+        t = np.asarray(targets, dtype=float)
+    except (TypeError, ValueError):
+        raise TrusbotError(f"targets must be numbers (x, y, z in mm), got {targets!r}") from None
     if t.ndim != 2 or t.shape[1] != 3:
         raise ShapeError(f"targets must have shape (N, 3) (x, y, z in mm), got {np.shape(targets)}")
     return plan(t, entry=entries, direction=directions, strict=False, **kwargs)
