@@ -8,7 +8,6 @@ its refusals are made of.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
@@ -50,16 +49,13 @@ class _Setup:
     calibration: Calibration
     z1: float                     # the stage planes with their assembly offsets, mm
     z2: float
-    top_offset: tuple[float, float]
-    bottom_offset: tuple[float, float]
     max_tilt: float               # rad, with its 1e-12 tolerance
     stroke: tuple[float, float]   # needle insertion limits, mm
     needle: NeedleErrors | None   # None: the design driver (tip = T2 + u·s)
     probe_errors: ProbeErrors | None
-    compliance: tuple             # (top, bottom) StageCompliance or None
     #: per stage (top, bottom): (name, StageGeometry, StageErrors, StageCompliance or None,
     #: (δx, δy) offset, plane z, its joints' slice of the eight)
-    stages: tuple = ()
+    stages: tuple
 
 
 def _setup(geometry: RobotGeometry, cal: Calibration) -> _Setup:
@@ -67,17 +63,13 @@ def _setup(geometry: RobotGeometry, cal: Calibration) -> _Setup:
     if cached is not None and cached.geometry is geometry:
         return cached
     off = cal.assembly
-    setup = _Setup(geometry=geometry, calibration=cal, z1=geometry.z_t_mm + off.dz_t, z2=geometry.z_b_mm + off.dz_b,
-                   top_offset=(off.dx_t, off.dy_t), bottom_offset=(off.dx_b, off.dy_b),
-                   max_tilt=geometry.max_tilt_rad + 1e-12, stroke=geometry.needle.insertion_limits_mm,
-                   needle=None if cal.needle.is_zero() else cal.needle,
-                   probe_errors=None if cal.probe.is_zero() else cal.probe,
-                   compliance=(compliance_of(cal, "top"), compliance_of(cal, "bottom")))
-    setup = dataclasses.replace(setup, stages=tuple(
-        (name, geometry.stage(name), cal.stage(name), comp, offset, z, joints)
-        for name, comp, offset, z, joints in (("top", setup.compliance[0], setup.top_offset, setup.z1, slice(2, 4)),
-                                              ("bottom", setup.compliance[1], setup.bottom_offset, setup.z2,
-                                               slice(4, 6)))))
+    z1, z2 = geometry.z_t_mm + off.dz_t, geometry.z_b_mm + off.dz_b
+    stages = tuple((name, geometry.stage(name), cal.stage(name), compliance_of(cal, name), offset, z, joints)
+                   for name, offset, z, joints in (("top", (off.dx_t, off.dy_t), z1, slice(2, 4)),
+                                                   ("bottom", (off.dx_b, off.dy_b), z2, slice(4, 6))))
+    setup = _Setup(geometry=geometry, calibration=cal, z1=z1, z2=z2, max_tilt=geometry.max_tilt_rad + 1e-12,
+                   stroke=geometry.needle.insertion_limits_mm, needle=None if cal.needle.is_zero() else cal.needle,
+                   probe_errors=None if cal.probe.is_zero() else cal.probe, stages=stages)
     object.__setattr__(cal, "_plan_setup", setup)
     return setup
 
@@ -127,10 +119,11 @@ def _solve(ops, t, entry, direction, current, s: _Setup, rotation: float) -> dic
     out.update(t1=t1, t2=t2, insertion=insertion)
 
     # the joints whose deflected stage ends (the load's compliance, when calibrated) reach T1, T2
-    stages, margins = [], []
+    stages, margins, aims = [], [], []
     for (_, sg, errors, comp, (ox, oy), _, joints), end in zip(s.stages, (t1, t2)):
         near = None if current is None else current[..., joints]
-        sol = ops.stage_ik(end[0] - ox, end[1] - oy, sg, errors, comp, near)
+        aims.append((end[0] - ox, end[1] - oy))
+        sol = ops.stage_ik(*aims[-1], sg, errors, comp, near)
         stages.append(sol)
         margins.append(ops.margin(sol, sg, errors))
     top, bottom = stages
@@ -140,9 +133,7 @@ def _solve(ops, t, entry, direction, current, s: _Setup, rotation: float) -> dic
         code = ops.mark(code, margin >= g.min_singularity_margin_rad, _SINGULAR)
     lo, hi = s.stroke
     code = out["code"] = ops.mark(code, (insertion >= lo) & (insertion <= hi), _DEPTH)
-    out.update(aims=((t1[0] - s.top_offset[0], t1[1] - s.top_offset[1]),
-                     (t2[0] - s.bottom_offset[0], t2[1] - s.bottom_offset[1])),
-               deltas=(top[3], bottom[3]), margins=margins)
+    out.update(aims=tuple(aims), deltas=(top[3], bottom[3]), margins=margins)
     if not ops.any(code == _OK):
         return out
 

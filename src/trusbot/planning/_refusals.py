@@ -46,12 +46,11 @@ def _refusal(code: int, row: dict, s: _Setup, current, needle_rotation_rad: floa
             f"by {t[2] - s.z2:.3f} mm: the needle can only reach below it",
             limit="target beyond bottom stage", value=t[2], allowed=s.z2)
     if code in (_TOP, _BOTTOM):
-        name = "top" if code == _TOP else "bottom"
-        aim = np.asarray(row["aims"][0 if code == _TOP else 1], float)
-        joints = slice(2, 4) if code == _TOP else slice(4, 6)
+        name, sg, errors, comp, _, _, joints = s.stages[code - _TOP]
+        aim = np.asarray(row["aims"][code - _TOP], float)
         try:  # the stage IK's own refusal, with its reach and by how much it is missed
-            deflected_stage_ik(aim, g.stage(name), s.calibration.stage(name), s.compliance[code - _TOP],
-                               current=None if current is None else current[joints], stage_name=f"{name} stage")
+            deflected_stage_ik(aim, sg, errors, comp, current=None if current is None else current[joints],
+                               stage_name=f"{name} stage")
         except UnreachableError as exc:
             return exc
         return UnreachableError(f"{name} stage target {aim.tolist()} mm is out of reach", limit=f"{name} stage reach")
