@@ -83,15 +83,23 @@ def _refusal(code: int, row: dict, s: _Setup, current, needle_rotation_rad: floa
         except TrusbotError as exc:
             return exc
     if code == _FK:
-        for what, miss in zip(PLAN_CHECKS, row["misses"]):
-            miss = float(miss)
-            if not miss <= PLAN_CHECK_TOLERANCE_MM:
-                return PlanCheckError(
-                    f"plan refused by its forward-kinematics check: {what} by {miss:.6g} mm "
-                    f"(tolerance {PLAN_CHECK_TOLERANCE_MM:g} mm) with the same model; the calibration or "
-                    "geometry is inconsistent", limit="forward-kinematics check", value=miss,
-                    allowed=PLAN_CHECK_TOLERANCE_MM)
+        error = _fk_refusal(row["misses"], PLAN_CHECK_TOLERANCE_MM)
+        if error is not None:
+            return error
     return UnreachableError(f"target {t} refused by the {PLAN_STATUS[code]} check", limit=PLAN_STATUS[code])
+
+
+def _fk_refusal(misses, tolerance_mm: float) -> PlanCheckError | None:
+    """The refusal of the first of a plan's forward-kinematics misses (:data:`PLAN_CHECKS` order, mm)
+    above ``tolerance_mm`` (NaN fails too), or None."""
+    for what, miss in zip(PLAN_CHECKS, misses):
+        miss = float(miss)
+        if not miss <= tolerance_mm:
+            return PlanCheckError(
+                f"plan refused by its forward-kinematics check: {what} by {miss:.6g} mm "
+                f"(tolerance {tolerance_mm:g} mm) with the same model; the calibration or "
+                "geometry is inconsistent", limit="forward-kinematics check", value=miss, allowed=tolerance_mm)
+    return None
 
 
 def _pick(value, i: int):

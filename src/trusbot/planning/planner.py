@@ -8,12 +8,12 @@ from typing import Literal
 
 import numpy as np
 
-from ..errors import PlanCheckError, ShapeError, TrusbotError
+from ..errors import ShapeError, TrusbotError
 from ..kinematics.probe import sagittal_to_base, transverse_to_base
 from ..params import Calibration, RobotGeometry
-from ._checks import _DESIGN, PLAN_CHECK_TOLERANCE_MM, PLAN_CHECKS, _misses, _setup, _solve, _Setup
+from ._checks import _DESIGN, PLAN_CHECK_TOLERANCE_MM, _misses, _setup, _solve, _Setup
 from ._columns import _Arrays, _Floats
-from ._refusals import _refusal, _Row, _xyz
+from ._refusals import _fk_refusal, _refusal, _Row, _xyz
 from .result import _OK, PLAN_STATUS, Plan
 
 __all__ = ["plan", "plan_from_image", "check_plan", "plan_misses"]
@@ -273,15 +273,9 @@ def check_plan(result: Plan, geometry: RobotGeometry = RobotGeometry(), calibrat
     reachable = np.asarray(result.reachable)
     flat = misses.reshape(-1, misses.shape[-1])
     for i, row in enumerate(flat):
-        if not reachable.reshape(-1)[i]:
-            continue
-        for what, miss in zip(PLAN_CHECKS, row):
-            if not miss <= tolerance_mm:  # NaN fails too
-                raise PlanCheckError(
-                    f"plan refused by its forward-kinematics check: {what} by {miss:.6g} mm "
-                    f"(tolerance {tolerance_mm:g} mm) with the same model; the calibration or "
-                    "geometry is inconsistent", limit="forward-kinematics check", value=float(miss),
-                    allowed=tolerance_mm)
+        error = _fk_refusal(row, tolerance_mm) if reachable.reshape(-1)[i] else None
+        if error is not None:
+            raise error
 
 
 def _probe_errors(kwargs: dict):
