@@ -84,3 +84,19 @@ def test_a_new_session_forgets_the_tracked_tip(rig):
     _npos(rig, tip + [1.0, 0.0, 0.0])
     rig.controller.end_session("test")
     assert rig.controller._tip is None and rig.controller.plan is None
+
+
+def test_an_encoder_reading_not_believed_while_npos_is_handled_stops_motion_first(rig, monkeypatch):
+    # a fault the NPOS_ path detects (NaN encoders) is a detected fault: motion stops, then it is said
+    _inserted(rig, np.array([0.0, 0.0, -195.0]))
+    assert status(rig.target(np.array([4.0, 2.0, -195.0]), E), "TARGET").code == Status.OK
+    rig.cmd("MOVE_TO_TARGET")
+    rig.run(1.0)
+    assert rig.twin.is_moving()
+    monkeypatch.setattr(rig.controller.robot, "read_joints", lambda: np.full(8, np.nan))
+    out, _ = _npos(rig, np.zeros(3))
+    monkeypatch.undo()
+    assert not rig.twin.is_moving()
+    assert rig.controller._motion is None
+    st = status(out, "NEEDLE_POSITION")
+    assert st.code == Status.HARDWARE_FAILURE and "stopped" in st.status_string

@@ -74,7 +74,14 @@ class NeedleFeedbackController(BRPController):
                     return self.preempted(message, "STOP or EMERGENCY")
                 try:
                     return self._needle_position(message.device_name[5:], np.asarray(message.matrix, float))
-                except (TrusbotError, ControllerFault) as exc:
+                except ControllerFault as exc:  # a detected fault (a reading not believed): motion stops first
+                    ended = self._fail(str(exc)) if self._motion is not None else []
+                    stopped = "motion stopped" if ended else self._stop_first()
+                    log.warning("NPOS_%s not used: %s; %s", message.device_name[5:], exc, stopped)
+                    return [transform_message(f"ACK_{message.device_name[5:]}", message.matrix), *ended,
+                            status_message("NEEDLE_POSITION", Status.HARDWARE_FAILURE, self.phase.value,
+                                           f"{exc}; {stopped}")]
+                except TrusbotError as exc:
                     log.warning("NPOS_%s not used: %s", message.device_name[5:], exc)
                     return [transform_message(f"ACK_{message.device_name[5:]}", message.matrix),
                             status_message("NEEDLE_POSITION", Status.NOT_READY, self.phase.value, str(exc))]
