@@ -100,3 +100,16 @@ def test_an_encoder_reading_not_believed_while_npos_is_handled_stops_motion_firs
     assert rig.controller._motion is None
     st = status(out, "NEEDLE_POSITION")
     assert st.code == Status.HARDWARE_FAILURE and "stopped" in st.status_string
+
+
+def test_a_corrected_plan_carries_its_own_arrival_tolerance_of_the_tip(rig):
+    # MOVE_TO_TARGET's last check (the tip by the encoders at the plan's target) must use the
+    # tolerance of the plan it moves to, not the one of the plan the correction replaced
+    from trusbot.igtl.brp import tip_tolerance_mm
+    _inserted(rig, np.array([3.0, -2.0, -190.0]))
+    tip = robot_fk(rig.twin.read_joints(), rig.twin.geometry).needle_tip_mm
+    out, _ = _npos(rig, tip + np.array([6.0, -4.0, 0.0]))
+    c = rig.controller
+    assert "corrected" in status(out, "NEEDLE_POSITION").status_string
+    expected = tip_tolerance_mm(c.plan.joints, c.resolution, c.geometry, c.calibration)
+    assert c.tip_tolerance_mm == pytest.approx(expected, rel=1e-9)

@@ -43,7 +43,7 @@ from ..errors import TrusbotError, UnreachableError
 from ..kinematics.robot import robot_fk
 from ..planning import Plan, plan
 from ..safety import needle_inserted
-from .brp import BRPController, Phase
+from .brp import BRPController, Phase, tip_tolerance_mm
 from .controller_parts import ControllerFault, format_vector, needle_pose
 from .messages import Status, status_message, string_message, transform_message
 
@@ -142,8 +142,10 @@ class NeedleFeedbackController(BRPController):
         except UnreachableError as exc:
             return self._refuse(echo, query_id, Status.CONFIG_ERROR, f"the corrected plan is unreachable: {exc}")
         applied = self._motion is None
-        if applied:
+        if applied:  # the plan and its arrival tolerance of the tip go together (as TGT_ sets them)
             self.plan = corrected
+            self.tip_tolerance_mm = tip_tolerance_mm(corrected.joints, self.resolution, self.geometry,
+                                                     self.calibration)
             self._tip_plan = corrected
         radius = self._tip.radius_95_mm
         log.info("NPOS_%s image %s mm = base %s mm (model tip %s, %.2f mm off): estimate %s, 95 %% %.2f mm; "
