@@ -28,3 +28,20 @@ def test_a_stamped_transform_arrives_with_its_time_and_validity(valid):
     np.testing.assert_array_equal(np.asarray(got.matrix)[:3, 3], T[:3, 3])
     assert reading_is_valid(got) is valid
     assert got.header_version == (1 if valid else 2)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_a_position_with_non_finite_values_is_refused_as_a_transform_is(bad):
+    # a tracker may send POSITION instead of TRANSFORM (trackers/igtl.py reads both): a NaN or
+    # inf coordinate is not a reading to believe, so the framing refuses it like a TRANSFORM's
+    import pyigtl
+
+    from trusbot.igtl.messages import MessageError
+
+    message = pyigtl.PositionMessage(positions=[[1.0, bad, 3.0]], quaternions=[[0.0, 0.0, 0.0, 1.0]],
+                                     device_name="NeedleTipToTracker")
+    with pytest.raises(MessageError, match="non-finite"):
+        _through_the_wire(message)
+    ok = _through_the_wire(pyigtl.PositionMessage(positions=[[1.0, 2.0, 3.0]], quaternions=[[0.0, 0.0, 0.0, 1.0]],
+                                               device_name="NeedleTipToTracker"))
+    np.testing.assert_array_equal(np.asarray(ok.positions, float).reshape(-1)[:3], [1.0, 2.0, 3.0])

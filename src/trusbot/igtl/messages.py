@@ -149,6 +149,10 @@ def _text(raw: bytes, what: str) -> str:
 _FIXED_CONTENT = {"TRANSFORM": 48}
 
 
+#: The numeric fields of the message types read as readings, checked finite by :func:`read_message`.
+_NUMBERS = {"TRANSFORM": ("matrix",), "POSITION": ("positions", "quaternions")}
+
+
 def read_message(sock: socket.socket, *, body_timeout_s: float = MESSAGE_GRACE_S,
                  min_bytes_per_s: float = MIN_BYTES_PER_S, max_body: int = MAX_BODY_BYTES) -> MessageBase:
     """Read, check and parse one message from ``sock``.
@@ -196,8 +200,9 @@ def read_message(sock: socket.socket, *, body_timeout_s: float = MESSAGE_GRACE_S
                         "body_size": size}, body)
     except Exception as exc:  # pyigtl raises anything on bad content
         raise MessageError(f"{header.type} '{header.device}': malformed content ({exc})") from None
-    if header.type == "TRANSFORM" and not np.all(np.isfinite(message.matrix)):
-        raise MessageError(f"TRANSFORM '{header.device}': non-finite values")
+    for field in _NUMBERS.get(header.type, ()):  # a reading's numbers: NaN or inf is no reading
+        if not np.all(np.isfinite(np.asarray(getattr(message, field), float))):
+            raise MessageError(f"{header.type} '{header.device}': non-finite values ({field})")
     return message
 
 
