@@ -174,3 +174,23 @@ def test_twin_tracker_in_process(robot):
 def test_twin_tracker_needs_the_in_process_twin():
     with pytest.raises(ConfigError, match="in-process twin only"):
         open_tracker("twin", robot=object())
+
+
+@pytest.mark.parametrize("bad", ["scaled", "mirrored", "nan", "shape"])
+def test_a_registration_given_in_code_is_checked_as_the_file_is(bad):
+    # base_from_tracker maps every reading: a non-rigid or non-finite one is refused before use
+    import socket
+
+    T = np.eye(4)
+    if bad == "scaled":
+        T[:3, :3] *= 1.01
+    elif bad == "mirrored":
+        T[0, 0] = -1.0
+    elif bad == "nan":
+        T[1, 3] = np.nan
+    else:
+        T = np.eye(3)
+    with socket.create_server(("127.0.0.1", 0)) as server:
+        url = f"igtl://127.0.0.1:{server.getsockname()[1]}"
+        with pytest.raises(ConfigError, match="base_from_tracker"):
+            IgtlTracker(url, base_from_tracker=T).close()

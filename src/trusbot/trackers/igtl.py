@@ -36,6 +36,7 @@ import numpy as np
 
 from ..errors import ConfigError, TrackerError
 from ..igtl.messages import FramingError, MessageError, read_message, reading_is_valid
+from .registration import rigid_problem
 
 __all__ = ["IgtlTracker", "DEFAULT_DEVICES", "parse_igtl_url", "SenderClock", "CLOCK_WINDOW_S"]
 
@@ -131,6 +132,9 @@ class IgtlTracker:
         self.devices = dict(DEFAULT_DEVICES if devices is None else devices)
         self._roles = {d: r for r, d in self.devices.items()}
         self.base_from_tracker = np.eye(4) if base_from_tracker is None else np.asarray(base_from_tracker, float)
+        problem = rigid_problem(self.base_from_tracker, "the tracker's registration base_from_tracker")
+        if problem is not None:  # it maps every reading: checked before the stream is opened
+            raise ConfigError(problem)
         try:
             self._sock = socket.create_connection((host, port), timeout=connect_timeout_s)
         except OSError as exc:

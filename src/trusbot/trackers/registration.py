@@ -15,7 +15,7 @@ import numpy as np
 from ..errors import DataFileError
 from ..io.reading import MAX_JSON_BYTES, parse_json, read_text
 
-__all__ = ["read_registration"]
+__all__ = ["read_registration", "rigid_problem"]
 
 
 def read_registration(path: str | Path) -> np.ndarray:
@@ -42,14 +42,35 @@ def read_registration(path: str | Path) -> np.ndarray:
         raise
     except (ValueError, TypeError):
         raise DataFileError(path, "the registration must be a 4x4 matrix of numbers (mm)") from None
+    problem = rigid_problem(T)
+    if problem is not None:
+        raise DataFileError(path, problem)
+    return T
+
+
+def rigid_problem(T: np.ndarray, name: str = "the registration") -> str | None:
+    """Why ``T`` (called ``name``) is not a 4×4 rigid transform (mm), in words; None if it is.
+
+    Parameters
+    ----------
+    T : ndarray
+        The transform to check: 4×4, finite, last row 0 0 0 1, rotation orthonormal within 1e-6
+        with det R > 0.
+    name : str
+        What ``T`` is, for the words.
+
+    Returns
+    -------
+    str or None
+    """
+    T = np.asarray(T, float)
     if T.shape != (4, 4):
-        raise DataFileError(path, f"the registration must be 4x4, this one is {'x'.join(map(str, T.shape))}")
+        return f"{name} must be 4x4, this one is {'x'.join(map(str, T.shape))}"
     if not np.all(np.isfinite(T)):
-        raise DataFileError(path, "the registration has non-finite values")
+        return f"{name} has non-finite values"
     if not np.allclose(T[3], [0, 0, 0, 1]):
-        raise DataFileError(path, f"the registration's last row is {T[3].tolist()}, not [0, 0, 0, 1]")
+        return f"{name}'s last row is {T[3].tolist()}, not [0, 0, 0, 1]"
     err = float(np.max(np.abs(T[:3, :3] @ T[:3, :3].T - np.eye(3))))
     if err > 1e-6 or np.linalg.det(T[:3, :3]) < 0:
-        raise DataFileError(path, f"the registration is not rigid (R Rᵀ deviates from I by {err:.2e}, "
-                            "or det R < 0)")
-    return T
+        return f"{name} is not rigid (R Rᵀ deviates from I by {err:.2e}, or det R < 0)"
+    return None
