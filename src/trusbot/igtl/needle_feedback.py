@@ -43,7 +43,7 @@ from ..errors import TrusbotError, UnreachableError
 from ..kinematics.robot import robot_fk
 from ..planning import Plan, plan
 from ..safety import needle_inserted
-from .brp import BRPController, Phase
+from .brp import BRPController, Phase, tip_tolerance_mm
 from .controller_parts import ControllerFault, format_vector, needle_pose
 from .messages import Status, status_message, string_message, transform_message
 
@@ -74,7 +74,14 @@ class NeedleFeedbackController(BRPController):
                     return self.preempted(message, "STOP or EMERGENCY")
                 try:
                     return self._needle_position(message.device_name[5:], np.asarray(message.matrix, float))
-                except (TrusbotError, ControllerFault) as exc:
+                except ControllerFault as exc:  # a detected fault (a reading not believed): motion stops first
+                    ended = self._fail(str(exc)) if self._motion is not None else []
+                    stopped = "motion stopped" if ended else self._stop_first()
+                    log.warning("NPOS_%s not used: %s; %s", message.device_name[5:], exc, stopped)
+                    return [transform_message(f"ACK_{message.device_name[5:]}", message.matrix), *ended,
+                            status_message("NEEDLE_POSITION", Status.HARDWARE_FAILURE, self.phase.value,
+                                           f"{exc}; {stopped}")]
+                except TrusbotError as exc:
                     log.warning("NPOS_%s not used: %s", message.device_name[5:], exc)
                     return [transform_message(f"ACK_{message.device_name[5:]}", message.matrix),
                             status_message("NEEDLE_POSITION", Status.NOT_READY, self.phase.value, str(exc))]
@@ -135,8 +142,10 @@ class NeedleFeedbackController(BRPController):
         except UnreachableError as exc:
             return self._refuse(echo, query_id, Status.CONFIG_ERROR, f"the corrected plan is unreachable: {exc}")
         applied = self._motion is None
-        if applied:
+        if applied:  # the plan and its arrival tolerance of the tip go together (as TGT_ sets them)
             self.plan = corrected
+            self.tip_tolerance_mm = tip_tolerance_mm(corrected.joints, self.resolution, self.geometry,
+                                                     self.calibration)
             self._tip_plan = corrected
         radius = self._tip.radius_95_mm
         log.info("NPOS_%s image %s mm = base %s mm (model tip %s, %.2f mm off): estimate %s, 95 %% %.2f mm; "
