@@ -706,8 +706,12 @@ class AdsRobot:
         if not s.done:
             err = MoveNotArrivedError(
                 f"command {w.cmd_id} ({w.word.name}) ended neither done nor in error (bBusy, bDone and "
-                f"bError FALSE) with the encoders at {_fmt(q)}: stopped on the PLC's side; the position "
-                "is not assumed reached", command_id=w.cmd_id, cause="ended not done")
+                f"bError FALSE) with the encoders at {_fmt(q)}: "
+                + ("but bMoving says the axes still moved: a stop was sent" if s.moving
+                   else "stopped on the PLC's side")
+                + "; the position is not assumed reached", command_id=w.cmd_id, cause="ended not done")
+            if s.moving:  # an end that is no stop of the axes: stop them first
+                self._send_stop(str(err), time.monotonic())
             self._end_watch(err)
             return err
         if w.target is None:
