@@ -546,6 +546,21 @@ def test_a_command_that_ends_not_done_while_the_axes_move_is_stopped(slow):
     assert r.stops and "neither done nor in error" in r.stops[-1].reason
 
 
+def test_a_command_that_ends_in_a_fault_while_the_axes_move_is_stopped(slow):
+    """bError with a drive fault while bMoving says the axes go on: the error ends no motion.
+    Before: the driver raised the HardwareFault and sent no STOP; the move ran on to its target."""
+    plc, r = slow
+    target = _disc_move(r.read_joints(), 3.0)  # 1.9 s here
+    r.move_joints(target, wait=False)
+    wait_until(lambda: plc.robot.is_moving(), 3.0, "the axes move")
+    plc.table.serve_as(name("nErrorId"), lambda true: 3)  # DRIVE_FAULT
+    plc.table.serve_as(name("bError"), lambda true: True)
+    with pytest.raises(HardwareFault, match="error 3 DRIVE_FAULT"):
+        r.wait()
+    assert _stopped_short(plc, target)
+    assert r.stops and "DRIVE_FAULT" in r.stops[-1].reason
+
+
 def test_a_fresh_driver_sees_a_stale_plc_watchdog_before_any_move(plc):
     """Before: a new process saw no fault for a second and moved (collect --resume took 9-10 poses)."""
     plc.home_at_once()

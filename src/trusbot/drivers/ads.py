@@ -670,6 +670,8 @@ class AdsRobot:
                     variable="fExpectedDurationS", value=s.expected_s))
         if s.error:
             err = _plc_error(f"command {w.cmd_id} ({w.word.name})", s)
+            if s.moving:  # the command ended in error but the axes go on: stop them first
+                self._send_stop(str(err), time.monotonic())
             self._end_watch(err)
             return err
         if not s.busy:
