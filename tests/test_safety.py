@@ -218,3 +218,18 @@ def test_needle_writes_finds_each_form(tmp_path):
         "q[2:6] = d\nq[6] = e\nx = q[7]\nif q[7] > 0:\n    pass\n", encoding="utf-8")
     found = needle_writes(tmp_path)
     assert [int(f.split(":")[1]) for f in found] == [3, 4, 5, 6, 7, 8]
+
+
+from trusbot.safety import check_unhomed_move  # noqa: E402
+
+
+def test_check_unhomed_move_allows_a_needle_only_retraction_alone():
+    q = np.array([0.1, 5.0, 1.2, 1.9, 1.2, 1.9, 0.3, 20.0])
+    check_unhomed_move(q, retracted(q))                 # out: allowed
+    check_unhomed_move(q, q)                            # nothing moves: allowed
+    with pytest.raises(InterlockError, match="the needle would advance"):
+        check_unhomed_move(q, q + np.r_[np.zeros(7), 1e-9])
+    moved = q.copy()
+    moved[[1, 6]] += 0.5
+    with pytest.raises(InterlockError, match=r"probe_translation_mm, needle_rotation_rad would move"):
+        check_unhomed_move(q, retracted(moved))

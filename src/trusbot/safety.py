@@ -14,7 +14,8 @@ from .errors import InterlockError, JointLimitError, ReadingFault, ShapeError
 from .kinematics.robot import check_joint_limits, joint_limits
 from .params import JOINT_NAMES, RobotGeometry
 
-__all__ = ["check_move", "check_reading", "needle_inserted", "retracted", "insertion_steps", "insert_holding",
+__all__ = ["check_move", "check_unhomed_move", "check_reading", "needle_inserted", "retracted", "insertion_steps",
+           "insert_holding",
            "INSERTED_TOLERANCE_MM", "RETRACTED_BELOW_MM", "READING_MARGIN"]
 
 #: Insertion at or below this counts as retracted, mm: float rounding only. One encoder count
@@ -201,6 +202,33 @@ def _check_limits_holding(q: np.ndarray, held: np.ndarray, resolution: np.ndarra
         v = values[name]
         if not lo - slack - 1e-12 <= v <= hi + slack + 1e-12:
             raise JointLimitError(name, v, lo, hi, "rad" if name.endswith("_rad") else "mm")
+
+
+def check_unhomed_move(current: np.ndarray, target: np.ndarray) -> None:
+    """Refuse a move of a robot that is not homed unless it is a needle-only retraction.
+
+    Before homing (a needle left in at an emergency stop) the needle may only come out: every
+    other joint within 1e-12 of where it reads, the insertion not deeper than now (1e-12 mm).
+    Every driver calls this one rule before :func:`check_move`.
+
+    Parameters
+    ----------
+    current, target : array_like, 8 values
+        Joints read and commanded, JOINT_NAMES order, rad and mm.
+
+    Raises
+    ------
+    InterlockError
+        Naming the joints that would move, or that the needle would advance.
+    """
+    current = np.asarray(current, float).reshape(8)
+    target = np.asarray(target, float).reshape(8)
+    others = [JOINT_NAMES[i] for i in range(8) if i != _NEEDLE_INSERTION and not abs(target[i] - current[i]) <= 1e-12]
+    advance = not target[_NEEDLE_INSERTION] <= current[_NEEDLE_INSERTION] + 1e-12
+    if others or advance:
+        what = f"{', '.join(others)} would move" if others else "the needle would advance"
+        raise InterlockError(f"the robot is not homed: call home() first ({what}; only a "
+                             "needle-only retraction is allowed before homing)")
 
 
 def insertion_steps(current: np.ndarray, target: np.ndarray) -> list[tuple[str, np.ndarray]]:

@@ -135,6 +135,15 @@ def test_not_homed_refused(robot):
         robot.move_joints(_disc_move(robot.read_joints()))
 
 
+def test_an_unhomed_refusal_names_what_would_move_as_the_twins_does(robot):
+    """One rule (safety.check_unhomed_move) for every driver. Before: the ADS driver's own copy
+    said only 'only a needle retraction may move before', not which joints would move."""
+    with pytest.raises(InterlockError, match=r"not homed.*theta_t1_rad, theta_t2_rad would move"):
+        robot.move_joints(_disc_move(robot.read_joints()))
+    with pytest.raises(InterlockError, match=r"not homed.*theta_t1_rad, theta_t2_rad would move"):
+        VirtualRobot(rng=3).move_joints(_disc_move(VirtualRobot(rng=3).read_joints()))
+
+
 def test_positioner_refused_while_the_needle_is_inserted(homed):
     q = homed.read_joints()
     q[7] = 5.0

@@ -57,7 +57,7 @@ from ..errors import (ConfigError, DriverError, DriverLinkError, DriverTimeoutEr
                       EmergencyStopError, HardwareFault, InterlockError, MoveNotArrivedError,
                       PlcUnreachableError, ReadingFault, TrusbotError)
 from ..params import JOINT_NAMES, RobotGeometry
-from ..safety import INSERTED_TOLERANCE_MM, check_move, check_reading, needle_inserted
+from ..safety import check_move, check_reading, check_unhomed_move, needle_inserted
 from .adslib_log import library_log_level, sync_library_log
 from .plc_interface import AXES, INTERFACE_VERSION, Command, PlcError, name
 
@@ -941,11 +941,7 @@ class AdsRobot:
         target = np.asarray(target, float).reshape(AXES)
         s = self._check_ready("move")
         if not s.homed.all():
-            retraction = (np.all(np.abs(target[:7] - s.joints[:7]) <= 1e-12)
-                          and target[7] <= max(s.joints[7], INSERTED_TOLERANCE_MM))
-            if not retraction:
-                raise InterlockError("move refused: the robot is not homed: call home() first "
-                                     "(only a needle retraction may move before)")
+            check_unhomed_move(s.joints, target)
         check_move(s.joints, target, self._geometry, self._resolution)
         watch = _Watch(0, Command.MOVE, s.joints.copy(), target.copy(), self.bounds.move_s(s.joints, target), 0.0,
                        still_before=not s.moving and self._watch is None)

@@ -37,7 +37,7 @@ import numpy as np
 
 from ..drivers.robot_driver import AXIS_SPEEDS
 from ..errors import (ConfigError, DriverError, DriverTimeoutError, EmergencyStopError, HardwareFault,
-                      InterlockError, MoveNotArrivedError, TrusbotError)
+                      MoveNotArrivedError, TrusbotError)
 from ..kinematics.assembly import needle_axis
 from ..kinematics.needle import needle_tip
 from ..kinematics.probe import probe_point
@@ -45,7 +45,7 @@ from ..kinematics.robot import joint_limits
 from ..kinematics.stage_fk import singularity_margin_rad, stage_fk
 from ..params import JOINT_NAMES, STAGE_JOINTS, Calibration, RobotGeometry
 from ..randomness import RNGLike, seed_from
-from ..safety import check_move
+from ..safety import check_move, check_unhomed_move
 from .clock import Clock, SimulatedClock
 from .scenarios import Scenario, get_scenario
 from ..trackers.optical import OpticalTracker
@@ -314,7 +314,7 @@ class VirtualRobot:
             target = np.asarray(target, float).reshape(8)
             current = self.read_joints()
             if not self._homed:
-                self._check_unhomed_retraction(current, target)
+                check_unhomed_move(current, target)
             check_move(current, target, self.geometry, self.drive.resolution())
             self._halt()  # a new command takes over from where the robot is now
             goal = self._quantize_inside(target)
@@ -337,14 +337,6 @@ class VirtualRobot:
                 off = [JOINT_NAMES[i] for i in np.flatnonzero(q != goal)]
                 raise MoveNotArrivedError(f"the move was stopped before its target ({', '.join(off)} "
                                           "short of it)", cause="stopped")
-
-    def _check_unhomed_retraction(self, current: np.ndarray, target: np.ndarray) -> None:
-        """Before homing only a needle-only retraction may move (a needle left in at a stop)."""
-        others = [JOINT_NAMES[i] for i in range(8) if i != _NEEDLE and abs(target[i] - current[i]) > 1e-12]
-        if others or target[_NEEDLE] > current[_NEEDLE] + 1e-12:
-            what = f"{', '.join(others)} would move" if others else "the needle would advance"
-            raise InterlockError(f"the robot is not homed: call home() first ({what}; only a "
-                                 "needle-only retraction is allowed before homing)")
 
     def read_joints(self) -> np.ndarray:
         with self._lock:
