@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from trusbot import InterlockError, JointLimitError, RobotGeometry
-from trusbot.errors import HardwareFault
+from trusbot.errors import DriverLinkError, HardwareFault
 from trusbot.insertion import execute_insertion, retract_needle
 from trusbot.planning import plan
 from trusbot.safety import check_move
@@ -145,3 +145,19 @@ def test_the_sequence_retracts_through_retract_needle_and_never_aligns_a_needle_
     with pytest.raises(HardwareFault, match="counts as inserted; robot stopped"):
         execute_insertion(driver, target)
     assert len(driver.moves) == 1 and driver.moves[0][7] == 0.0 and driver.stopped == 1  # no align commanded
+
+
+class StuckNeedleLinkLost(StuckNeedle):
+    """As StuckNeedle, and its STOP cannot be sent (the link is lost)."""
+
+    def stop(self) -> None:
+        super().stop()
+        raise DriverLinkError("link to the PLC lost")
+
+
+def test_a_needle_still_in_is_explained_even_when_the_stop_fails():
+    # before, the stop's DriverLinkError replaced the fault: nobody heard that the needle was still in
+    driver = StuckNeedleLinkLost(plan([4.0, -3.0, -190.0]).joints, stuck_mm=0.5)
+    with pytest.raises(HardwareFault, match=r"counts as inserted; the stop failed: link to the PLC lost") as info:
+        retract_needle(driver)
+    assert driver.stopped == 1 and isinstance(info.value.__cause__, DriverLinkError)

@@ -14,7 +14,7 @@ from typing import Callable
 import numpy as np
 
 from .drivers.robot_driver import RobotDriver
-from .errors import HardwareFault
+from .errors import HardwareFault, TrusbotError
 from .safety import insert_holding, insertion_steps, needle_inserted, retracted
 
 __all__ = ["execute_insertion", "retract_needle"]
@@ -47,10 +47,18 @@ def retract_needle(driver: RobotDriver) -> float:
     seconds = driver.move_joints(retracted(driver.read_joints()))
     q = driver.read_joints()
     if needle_inserted(q):
-        driver.stop()
-        raise HardwareFault(f"the needle was retracted to 0 mm and the driver reported it arrived, "
-                            f"but the encoders read {q[7]} mm: it counts as inserted; robot stopped")
+        try:
+            driver.stop()
+        except TrusbotError as exc:  # the stop could not be sent: the fault is still what to explain
+            raise HardwareFault(f"{_still_in(q)}; the stop failed: {exc}") from exc
+        raise HardwareFault(f"{_still_in(q)}; robot stopped")
     return seconds
+
+
+def _still_in(q: np.ndarray) -> str:
+    """Why a retraction reported arrived is a fault: the needle reads inserted."""
+    return (f"the needle was retracted to 0 mm and the driver reported it arrived, but the encoders read "
+            f"{q[7]} mm: it counts as inserted")
 
 
 def execute_insertion(driver: RobotDriver, target: np.ndarray, *,
