@@ -135,6 +135,15 @@ def test_not_homed_refused(robot):
         robot.move_joints(_disc_move(robot.read_joints()))
 
 
+def test_an_unhomed_refusal_names_what_would_move_as_the_twins_does(robot):
+    """One rule (safety.check_unhomed_move) for every driver. Before: the ADS driver's own copy
+    said only 'only a needle retraction may move before', not which joints would move."""
+    with pytest.raises(InterlockError, match=r"not homed.*theta_t1_rad, theta_t2_rad would move"):
+        robot.move_joints(_disc_move(robot.read_joints()))
+    with pytest.raises(InterlockError, match=r"not homed.*theta_t1_rad, theta_t2_rad would move"):
+        VirtualRobot(rng=3).move_joints(_disc_move(VirtualRobot(rng=3).read_joints()))
+
+
 def test_positioner_refused_while_the_needle_is_inserted(homed):
     q = homed.read_joints()
     q[7] = 5.0
@@ -529,6 +538,36 @@ def test_a_stale_plc_watchdog_stops_the_move(slow):
     with pytest.raises(HardwareFault, match="watchdog counter has not changed"):
         r.wait()
     assert _stopped_short(plc, target)
+
+
+def test_a_command_that_ends_not_done_while_the_axes_move_is_stopped(slow):
+    """bBusy FALSE, neither done nor in error, while bMoving says the axes go on: the command's end
+    is no stop of the axes. Before: the driver raised MoveNotArrivedError and sent no STOP; the
+    move ran on to its target."""
+    plc, r = slow
+    target = _disc_move(r.read_joints(), 3.0)  # 1.9 s here
+    r.move_joints(target, wait=False)
+    wait_until(lambda: plc.robot.is_moving(), 3.0, "the axes move")
+    plc.table.serve_as(name("bBusy"), lambda true: False)  # the command ends, not done, no error
+    with pytest.raises(MoveNotArrivedError, match="ended neither done nor in error.*still moved.*stop was sent"):
+        r.wait()
+    assert _stopped_short(plc, target)
+    assert r.stops and "neither done nor in error" in r.stops[-1].reason
+
+
+def test_a_command_that_ends_in_a_fault_while_the_axes_move_is_stopped(slow):
+    """bError with a drive fault while bMoving says the axes go on: the error ends no motion.
+    Before: the driver raised the HardwareFault and sent no STOP; the move ran on to its target."""
+    plc, r = slow
+    target = _disc_move(r.read_joints(), 3.0)  # 1.9 s here
+    r.move_joints(target, wait=False)
+    wait_until(lambda: plc.robot.is_moving(), 3.0, "the axes move")
+    plc.table.serve_as(name("nErrorId"), lambda true: 3)  # DRIVE_FAULT
+    plc.table.serve_as(name("bError"), lambda true: True)
+    with pytest.raises(HardwareFault, match="error 3 DRIVE_FAULT"):
+        r.wait()
+    assert _stopped_short(plc, target)
+    assert r.stops and "DRIVE_FAULT" in r.stops[-1].reason
 
 
 def test_a_fresh_driver_sees_a_stale_plc_watchdog_before_any_move(plc):
