@@ -346,13 +346,13 @@ class CalibrationUncertainty:
         parts: dict[str, PartUncertainty] = {}
         for part, names in ALL_PARTS.items():
             jk = jk_meta.get(part)
-            jk_sd = (np.array([float(jk[n]) for n in names])
+            jk_sd = (_sds(jk, names, f"calibration pose_jackknife_std.{part}")
                      if isinstance(jk, dict) and all(n in jk for n in names) else None)
             if part in cov_meta:
                 parts[part] = PartUncertainty(_covariance(cov_meta[part], names, f"calibration covariance.{part}"),
                                               Origin.COVARIANCE, jk_sd)
             elif isinstance(std_meta.get(part), dict) and all(n in std_meta[part] for n in names):
-                sd = np.array([float(std_meta[part][n]) for n in names])
+                sd = _sds(std_meta[part], names, f"calibration std.{part}")
                 parts[part] = PartUncertainty(_covariance(np.diag(sd**2), names, f"calibration std.{part}"),
                                               Origin.STD, jk_sd)
         numbers: dict[str, dict[str, float]] = {}
@@ -487,9 +487,22 @@ def _block_diagonal(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return out
 
 
+def _sds(body: dict, names: tuple[str, ...], what: str) -> np.ndarray:
+    """The standard deviations ``body[name]`` (file values), each a finite number >= 0, else ConfigError."""
+    values = [body[n] for n in names]
+    bad = [f"{n} = {v!r}" for n, v in zip(names, values)
+           if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0)]
+    if bad:
+        raise ConfigError(f"{what} must hold finite numbers >= 0, got {', '.join(bad)}")
+    return np.array(values, float)
+
+
 def _covariance(value: Any, names: tuple[str, ...], what: str) -> np.ndarray:
-    C = np.asarray(value, float)
     p = len(names)
+    try:
+        C = np.asarray(value, float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{what} must be a finite {p}x{p} matrix ({', '.join(names)}) of numbers") from None
     if C.shape != (p, p) or not np.all(np.isfinite(C)):
         raise ConfigError(f"{what} must be a finite {p}x{p} matrix ({', '.join(names)}), "
                           f"got shape {C.shape}")
