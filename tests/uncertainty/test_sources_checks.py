@@ -23,11 +23,11 @@ COV = (np.eye(len(NAMES)) * 1e-6).tolist()
     pytest.param({"covariance": {"top": COV},
                   "pose_jackknife_std": {"top": {n: float("nan") for n in NAMES}}}, id="jackknife-nan"),
     pytest.param({"covariance": {"top": COV},
-                  "pose_jackknife_std": {"top": {n: -1.0 for n in NAMES}}}, id="jackknife-negative"),
+                  "pose_jackknife_std": {"top": dict.fromkeys(NAMES, -1.0)}}, id="jackknife-negative"),
     pytest.param({"covariance": {"top": COV},
-                  "pose_jackknife_std": {"top": {n: "abc" for n in NAMES}}}, id="jackknife-string"),
-    pytest.param({"std": {"top": {n: -0.1 for n in NAMES}}}, id="std-negative"),
-    pytest.param({"std": {"top": {n: "abc" for n in NAMES}}}, id="std-string"),
+                  "pose_jackknife_std": {"top": dict.fromkeys(NAMES, "abc")}}, id="jackknife-string"),
+    pytest.param({"std": {"top": dict.fromkeys(NAMES, -0.1)}}, id="std-negative"),
+    pytest.param({"std": {"top": dict.fromkeys(NAMES, "abc")}}, id="std-string"),
     pytest.param({"covariance": {"top": "abc"}}, id="covariance-string"),
     pytest.param({"covariance": {"top": [[1.0], [1.0, 2.0]]}}, id="covariance-ragged"),
 ])
@@ -37,8 +37,8 @@ def test_bad_uncertainty_values_refused(meta):
 
 
 def test_valid_values_still_load():
-    meta = {"covariance": {"top": COV}, "pose_jackknife_std": {"top": {n: 2e-3 for n in NAMES}},
-            "std": {"bottom": {n: 0.0 for n in NAMES}}}
+    meta = {"covariance": {"top": COV}, "pose_jackknife_std": {"top": dict.fromkeys(NAMES, 0.002)},
+            "std": {"bottom": dict.fromkeys(NAMES, 0.0)}}
     u = CalibrationUncertainty.from_calibration(Calibration(meta=meta))
     assert np.allclose(u.parts["top"].jackknife_sd, 2e-3)
     assert np.allclose(u.parts["bottom"].covariance, 0.0)
