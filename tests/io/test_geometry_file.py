@@ -55,3 +55,18 @@ def test_every_key_reaches_the_geometry(tmp_path):
         for key in sorted(keys):
             g = geometry_from_mapping({section: {key: values[key]}}, source="g.toml")
             assert g != base, f"[{section}] {key} was not read"
+
+
+@pytest.mark.parametrize("toml", ['[robot]\nid = "my robot"\n', '[robot]\nname = "trus-1"\n', 'robot = 3\n'])
+def test_bad_robot_section_refused_on_every_read(tmp_path, toml):
+    """``[robot]`` is part of the file: refused by read_geometry itself, so also when --robot-id
+    is given (the CLI then never asked config_robot_id, and a wrong [robot] passed)."""
+    import argparse
+
+    from trusbot.cli._common import geometry
+    p = tmp_path / "g.toml"
+    p.write_text(toml)
+    with pytest.raises(DataFileError, match="robot"):
+        read_geometry(p)
+    with pytest.raises(DataFileError, match="robot"):
+        geometry(argparse.Namespace(config=str(p), robot_id="trus-1"))

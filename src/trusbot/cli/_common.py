@@ -247,14 +247,12 @@ def stage_of(args: argparse.Namespace, path: str) -> str:
 
 
 def geometry(args: argparse.Namespace) -> RobotGeometry:
-    """The geometry of ``--config``, or the design geometry (its ``[robot] id`` checked too)."""
+    """The geometry of ``--config`` (its ``[robot]`` checked by the one read), or the design geometry."""
     from ..io.geometry_file import read_geometry
     from ..params import RobotGeometry
     if args.config is None:
         return RobotGeometry()
-    robot = read_geometry(args.config)
-    robot_id(args)
-    return robot
+    return read_geometry(args.config)
 
 
 def calibration(path: str | None) -> Calibration:

@@ -20,6 +20,7 @@ from typing import Any
 
 from ..errors import ConfigError, DataFileError
 from ..params import NeedleDriverGeometry, ProbeGeometry, RobotGeometry, StageGeometry
+from .provenance import robot_id_from_mapping
 from .reading import load_toml
 
 __all__ = ["GEOMETRY_KEYS", "read_geometry", "geometry_from_mapping"]
@@ -65,12 +66,17 @@ def geometry_from_mapping(data: dict[str, Any], source: str = "<geometry>") -> R
     Raises
     ------
     DataFileError
-        An unknown section or key, a value that is not a number, or a geometry refused by the
+        An unknown section or key, a value that is not a number, a ``[robot]`` refused by
+        :func:`~trusbot.io.provenance.robot_id_from_mapping`, or a geometry refused by the
         dataclasses (its :class:`~trusbot.errors.ConfigError` message, naming ``source``).
     """
     known = GEOMETRY_KEYS
+    try:  # [robot] id: the robot's name, not geometry, but checked on every read of the file
+        robot_id_from_mapping(data, source)
+    except ConfigError as exc:
+        raise DataFileError(source, str(exc), column="robot") from None
     for section, body in data.items():
-        if section == "robot":  # [robot] id: the robot's name, read by trusbot.io.provenance
+        if section == "robot":
             continue
         if section not in known:
             raise DataFileError(source, f"unknown section [{section}]; known: {', '.join([*known, 'robot'])}")

@@ -28,7 +28,7 @@ from ..params import RobotGeometry
 from .table import TAG_PREFIX
 from .reading import MAX_CSV_BYTES, MAX_JSON_BYTES, load_toml, read_bytes
 
-__all__ = ["Provenance", "DataRecord", "geometry_sha256", "data_record", "config_robot_id",
+__all__ = ["Provenance", "DataRecord", "geometry_sha256", "data_record", "config_robot_id", "robot_id_from_mapping",
            "check_robot_id", "check_robot"]
 
 #: What a robot id may be: 1–64 letters, digits, ``.``, ``_`` or ``-``.
@@ -55,12 +55,21 @@ def config_robot_id(path: str | Path | None) -> str | None:
     """The ``[robot] id`` of a geometry TOML file, None without a file or without the key."""
     if path is None:
         return None
-    section = load_toml(path, what="geometry file").get("robot", {})
+    return robot_id_from_mapping(load_toml(path, what="geometry file"), source=str(path))
+
+
+def robot_id_from_mapping(data: dict[str, Any], source: str = "<geometry>") -> str | None:
+    """The ``[robot] id`` of a geometry file's contents ``data``, None without the key.
+
+    A :class:`~trusbot.errors.DataFileError` if ``[robot]`` is not a table of only ``id``, a
+    :class:`~trusbot.errors.ConfigError` if the id is not one (:func:`check_robot_id`).
+    """
+    section = data.get("robot", {})
     if not isinstance(section, dict) or set(section) - {"id"}:
-        raise DataFileError(path, "[robot] must be a table with only 'id' (the robot's name)",
+        raise DataFileError(source, "[robot] must be a table with only 'id' (the robot's name)",
                             column="robot")
     value = section.get("id")
-    return None if value is None else check_robot_id(value, source=f"{path}: [robot] id")
+    return None if value is None else check_robot_id(value, source=f"{source}: [robot] id")
 
 
 def geometry_sha256(geometry: RobotGeometry) -> str:
