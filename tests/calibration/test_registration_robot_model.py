@@ -112,3 +112,25 @@ def test_an_estimated_fle_widens_the_registration_term_to_the_f_quantile():
     b = tip_error_budget(q, ErrorSources(zero.parameter_covariance, zero.pose_sigma_mm, registration=given),
                          calibration=cal, target_mm=t)
     assert np.allclose(b.contributions["registration"], given.tre_covariance(t))
+
+
+@pytest.mark.parametrize("bad", [
+    pytest.param(-0.5 * np.eye(3), id="negative-definite"),
+    pytest.param(np.array([[0.5, 0.4, 0.0], [-0.4, 0.5, 0.0], [0.0, 0.0, 0.5]]), id="not-symmetric"),
+])
+def test_robot_covariance_not_symmetric_psd_refused(tmp_path, bad):
+    """A robot covariance that is no covariance (from a hand-edited registration file) is refused,
+    in register() and so on reading the file, not added into the FLE covariance."""
+    rng = np.random.default_rng(3)
+    F = _fiducials(rng)
+    cov = np.broadcast_to(bad, (12, 3, 3)).copy()
+    image, base = F + rng.normal(0, 0.3, F.shape), F + rng.normal(0, 0.7, F.shape)
+    with pytest.raises(RegistrationError, match="symmetric positive semi-definite"):
+        register(image, base, base_covariance_mm2=cov)
+    reg = register(image, base, base_covariance_mm2=np.broadcast_to(0.5 * np.eye(3), (12, 3, 3)))
+    write_registration(tmp_path / "r.json", reg)
+    doc = json.loads((tmp_path / "r.json").read_text())
+    doc["base_covariance_mm2"] = cov.tolist()
+    (tmp_path / "r.json").write_text(json.dumps(doc))
+    with pytest.raises((DataFileError, RegistrationError), match="symmetric positive semi-definite"):
+        read_registration(tmp_path / "r.json")

@@ -594,6 +594,14 @@ def register(image_mm: np.ndarray, base_mm: np.ndarray, *,
         if base_cov.shape != (n, 3, 3) or not np.all(np.isfinite(base_cov)):
             raise RegistrationError(f"base_covariance_mm2 must be finite, shape ({n}, 3, 3), "
                                     f"got {base_cov.shape}")
+        scale = max(1.0, float(np.abs(base_cov).max()))
+        asym = np.abs(base_cov - base_cov.swapaxes(1, 2)).max(axis=(1, 2)) > 1e-9 * scale
+        low = np.linalg.eigvalsh(0.5 * (base_cov + base_cov.swapaxes(1, 2)))[:, 0] < -1e-9 * scale
+        if np.any(asym | low):
+            k = int(np.flatnonzero(asym | low)[0])
+            raise RegistrationError(f"base_covariance_mm2[{k}] is not symmetric positive semi-definite "
+                                    f"(eigenvalues {np.linalg.eigvals(base_cov[k]).real.round(6).tolist()} mm², "
+                                    f"asymmetry {np.abs(base_cov[k] - base_cov[k].T).max():.3g} mm²)")
     robot_var = 0.0 if base_cov is None else float(np.mean(np.trace(base_cov, axis1=1, axis2=2))) / 3.0
     dof = float(3 * n - 6)
     per_axis = axes_given is not None or (scalar_fle is None and base_cov is None and n >= MIN_FIDUCIALS_PER_AXIS)
