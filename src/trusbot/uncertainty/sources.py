@@ -47,6 +47,7 @@ from typing import Any, Mapping
 
 import numpy as np
 from scipy import stats
+from scipy.linalg import block_diag
 
 from ..calibration.registration import Registration
 from ..errors import ConfigError
@@ -480,13 +481,6 @@ def _compliance_prior_sd() -> np.ndarray:
     return compliance_prior_sd()
 
 
-def _block_diagonal(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    out = np.zeros((a.shape[0] + b.shape[0],) * 2)
-    out[:a.shape[0], :a.shape[0]] = a
-    out[a.shape[0]:, a.shape[0]:] = b
-    return out
-
-
 def _sds(body: dict, names: tuple[str, ...], what: str) -> np.ndarray:
     """The standard deviations ``body[name]`` (file values), each a finite number >= 0, else ConfigError."""
     values = [body[n] for n in names]
@@ -658,7 +652,7 @@ def sources_from_calibration(calibration: Calibration, *,
             covs[stage] = known.compliance_covariance[stage]
             origin[stage] = f"{Origin.COVARIANCE}, with the compliance"
         else:
-            covs[stage] = _block_diagonal(covs[stage], np.diag(_compliance_prior_sd() ** 2))
+            covs[stage] = block_diag(covs[stage], np.diag(_compliance_prior_sd() ** 2))
             origin[stage] += ", the compliance's prior"
             notes.append(Assumption(f"{stage}: the compliance's covariance is not stored: its prior "
                                     "(calibration.compliance_prior_sd) assumed, independent of the errors",
