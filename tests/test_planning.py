@@ -90,6 +90,25 @@ def test_plan_refuses_bad_input(kwargs, match):
         plan(kwargs.pop("target"), **kwargs)
 
 
+@pytest.mark.parametrize("targets", [[5.0, 3.0, -200.0], [[5.0, 3.0, -200.0], [0.0, 0.0, -180.0]]])
+def test_plan_refuses_non_finite_current_joints(targets):
+    # an encoder reading of NaN must not silently pick an IK branch (it chose the far one)
+    current = np.zeros(8)
+    current[2] = float("nan")
+    with pytest.raises(TrusbotError, match="current joints must be finite"):
+        plan(targets, current=current)
+
+
+@pytest.mark.parametrize("rotation,translation,match", [
+    (float("nan"), 0.0, "probe_rotation_rad"), (0.0, float("inf"), "probe_translation_mm"),
+    ([0.0, 0.1], 0.0, "probe_rotation_rad")])
+def test_plan_from_image_refuses_bad_probe_joints(rotation, translation, match):
+    # the probe joints the image was taken at are a reading: checked, and named, before use
+    # (were: the target blamed for their NaN, a TypeError for an array)
+    with pytest.raises(TrusbotError, match=match):
+        plan_from_image((10.0, 5.0), "sagittal", rotation, translation)
+
+
 def test_plan_from_sagittal_image_point_reaches_that_point():
     rot, trans = math.radians(5.0), 40.0
     p = plan_from_image([50.0, 45.0], "sagittal", rot, trans, calibration=CAL)

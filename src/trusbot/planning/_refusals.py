@@ -46,12 +46,11 @@ def _refusal(code: int, row: dict, s: _Setup, current, needle_rotation_rad: floa
             f"by {t[2] - s.z2:.3f} mm: the needle can only reach below it",
             limit="target beyond bottom stage", value=t[2], allowed=s.z2)
     if code in (_TOP, _BOTTOM):
-        name = "top" if code == _TOP else "bottom"
-        aim = np.asarray(row["aims"][0 if code == _TOP else 1], float)
-        joints = slice(2, 4) if code == _TOP else slice(4, 6)
+        name, sg, errors, comp, _, _, joints = s.stages[code - _TOP]
+        aim = np.asarray(row["aims"][code - _TOP], float)
         try:  # the stage IK's own refusal, with its reach and by how much it is missed
-            deflected_stage_ik(aim, g.stage(name), s.calibration.stage(name), s.compliance[code - _TOP],
-                               current=None if current is None else current[joints], stage_name=f"{name} stage")
+            deflected_stage_ik(aim, sg, errors, comp, current=None if current is None else current[joints],
+                               stage_name=f"{name} stage")
         except UnreachableError as exc:
             return exc
         return UnreachableError(f"{name} stage target {aim.tolist()} mm is out of reach", limit=f"{name} stage reach")
@@ -84,15 +83,23 @@ def _refusal(code: int, row: dict, s: _Setup, current, needle_rotation_rad: floa
         except TrusbotError as exc:
             return exc
     if code == _FK:
-        for what, miss in zip(PLAN_CHECKS, row["misses"]):
-            miss = float(miss)
-            if not miss <= PLAN_CHECK_TOLERANCE_MM:
-                return PlanCheckError(
-                    f"plan refused by its forward-kinematics check: {what} by {miss:.6g} mm "
-                    f"(tolerance {PLAN_CHECK_TOLERANCE_MM:g} mm) with the same model; the calibration or "
-                    "geometry is inconsistent", limit="forward-kinematics check", value=miss,
-                    allowed=PLAN_CHECK_TOLERANCE_MM)
+        error = _fk_refusal(row["misses"], PLAN_CHECK_TOLERANCE_MM)
+        if error is not None:
+            return error
     return UnreachableError(f"target {t} refused by the {PLAN_STATUS[code]} check", limit=PLAN_STATUS[code])
+
+
+def _fk_refusal(misses, tolerance_mm: float) -> PlanCheckError | None:
+    """The refusal of the first of a plan's forward-kinematics misses (:data:`PLAN_CHECKS` order, mm)
+    above ``tolerance_mm`` (NaN fails too), or None."""
+    for what, miss in zip(PLAN_CHECKS, misses):
+        miss = float(miss)
+        if not miss <= tolerance_mm:
+            return PlanCheckError(
+                f"plan refused by its forward-kinematics check: {what} by {miss:.6g} mm "
+                f"(tolerance {tolerance_mm:g} mm) with the same model; the calibration or "
+                "geometry is inconsistent", limit="forward-kinematics check", value=miss, allowed=tolerance_mm)
+    return None
 
 
 def _pick(value, i: int):

@@ -8,12 +8,12 @@ from typing import Literal
 
 import numpy as np
 
-from ..errors import PlanCheckError, ShapeError, TrusbotError
+from ..errors import ShapeError, TrusbotError
 from ..kinematics.probe import sagittal_to_base, transverse_to_base
 from ..params import Calibration, RobotGeometry
-from ._checks import _DESIGN, PLAN_CHECK_TOLERANCE_MM, PLAN_CHECKS, _misses, _setup, _solve, _Setup
+from ._checks import _DESIGN, PLAN_CHECK_TOLERANCE_MM, _misses, _setup, _solve, _Setup
 from ._columns import _Arrays, _Floats
-from ._refusals import _refusal, _Row, _xyz
+from ._refusals import _fk_refusal, _refusal, _Row, _xyz
 from .result import _OK, PLAN_STATUS, Plan
 
 __all__ = ["plan", "plan_from_image", "check_plan", "plan_misses"]
@@ -75,8 +75,8 @@ def plan(targets, *, entry=None, direction=None, geometry: RobotGeometry = Robot
         fail the forward-kinematics check (:class:`~trusbot.errors.PlanCheckError`).
     TrusbotError
         (When strict.) A non-finite target, entry or direction, an entry point not above
-        the target or a direction not into the patient. Always: malformed shapes, or both
-        ``entry`` and ``direction``.
+        the target or a direction not into the patient. Always: malformed shapes, non-finite
+        ``current`` joints, or both ``entry`` and ``direction``.
 
     Examples
     --------
@@ -98,6 +98,10 @@ def plan(targets, *, entry=None, direction=None, geometry: RobotGeometry = Robot
     cur = None if current is None else np.asarray(current, dtype=float)
     if cur is not None and (cur.ndim == 0 or cur.shape[-1] != 8):
         raise ShapeError(f"current joints must have shape (8,) or (..., 8), got shape {cur.shape}")
+    if cur is not None and not np.all(np.isfinite(cur)):
+        bad = np.argwhere(~np.isfinite(cur))[0]
+        raise TrusbotError(f"current joints must be finite numbers (rad and mm); element {tuple(bad.tolist())} "
+                           f"is {cur[tuple(bad)]}")
     try:
         shape = () if t.ndim == 1 and (extra is None or extra.ndim == 1) and (cur is None or cur.ndim == 1) else \
             np.broadcast_shapes(t.shape[:-1], () if extra is None else extra.shape[:-1],
@@ -198,7 +202,8 @@ def plan_misses(result: Plan, geometry: RobotGeometry = RobotGeometry(), calibra
     calibration : Calibration, optional
         The model it was planned with (the design when omitted).
     entry : array_like, shape (3,) or (..., 3), mm, optional
-        A point the needle's own line must pass through.
+        A point the needle's own line must pass through; its leading shape broadcasts to
+        the plan's.
 
     Returns
     -------
@@ -214,7 +219,17 @@ def plan_misses(result: Plan, geometry: RobotGeometry = RobotGeometry(), calibra
     def flat(a, w: int) -> np.ndarray:
         return np.broadcast_to(np.asarray(a, float), shape + (w,)).reshape(-1, w)
 
-    e = None if entry is None else np.asarray(entry, float)
+    e = None if entry is None else _points(entry, "entry")
+    if e is not None:
+        if not np.all(np.isfinite(e)):
+            raise TrusbotError(f"entry must be three finite numbers (x, y, z in mm), got {e.tolist()}")
+        try:
+            fits = np.broadcast_shapes(shape, e.shape[:-1]) == shape
+        except ValueError:
+            fits = False
+        if not fits:
+            raise ShapeError(f"entry {e.shape} and the plan's shape {shape} do not broadcast together "
+                             "(the entry's leading shape must broadcast to the plan's)")
     if shape == () and (e is None or e.shape == (3,)):  # one plan: the float columns plan() checks it with
         cols = {k: tuple(np.asarray(getattr(result, name), float).tolist())
                 for k, name in (("t", "target_mm"), ("t1", "t1_mm"), ("t2", "t2_mm"))}
@@ -258,20 +273,25 @@ def check_plan(result: Plan, geometry: RobotGeometry = RobotGeometry(), calibrat
     reachable = np.asarray(result.reachable)
     flat = misses.reshape(-1, misses.shape[-1])
     for i, row in enumerate(flat):
-        if not reachable.reshape(-1)[i]:
-            continue
-        for what, miss in zip(PLAN_CHECKS, row):
-            if not miss <= tolerance_mm:  # NaN fails too
-                raise PlanCheckError(
-                    f"plan refused by its forward-kinematics check: {what} by {miss:.6g} mm "
-                    f"(tolerance {tolerance_mm:g} mm) with the same model; the calibration or "
-                    "geometry is inconsistent", limit="forward-kinematics check", value=float(miss),
-                    allowed=tolerance_mm)
+        error = _fk_refusal(row, tolerance_mm) if reachable.reshape(-1)[i] else None
+        if error is not None:
+            raise error
 
 
 def _probe_errors(kwargs: dict):
     calibration = kwargs.get("calibration")
     return None if calibration is None else calibration.probe
+
+
+def _finite_scalar(value, name: str, unit: str) -> float:
+    """``value`` as a finite float, or a TrusbotError naming it."""
+    try:
+        a = np.asarray(value, dtype=float) if np.ndim(value) == 0 else None
+    except (TypeError, ValueError):
+        a = None
+    if a is None or not np.isfinite(a):
+        raise TrusbotError(f"{name} must be one finite number in {unit}, got {value!r}")
+    return float(a)
 
 
 def plan_from_image(point_mm, plane: Literal["sagittal", "transverse"], probe_rotation_rad: float,
@@ -298,6 +318,8 @@ def plan_from_image(point_mm, plane: Literal["sagittal", "transverse"], probe_ro
     pt = np.asarray(point_mm, float).reshape(-1)
     if pt.shape != (2,) or not np.all(np.isfinite(pt)):
         raise TrusbotError(f"image point must be two finite numbers in mm, got {point_mm!r}")
+    probe_rotation_rad = _finite_scalar(probe_rotation_rad, "probe_rotation_rad", "rad")
+    probe_translation_mm = _finite_scalar(probe_translation_mm, "probe_translation_mm", "mm")
     if plane == "sagittal":
         target = sagittal_to_base(pt, probe_rotation_rad, probe_translation_mm, geometry.probe,
                                   errors=_probe_errors(kwargs))
