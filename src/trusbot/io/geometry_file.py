@@ -74,7 +74,7 @@ def geometry_from_mapping(data: dict[str, Any], source: str = "<geometry>") -> R
     try:  # [robot] id: the robot's name, not geometry, but checked on every read of the file
         robot_id_from_mapping(data, source)
     except ConfigError as exc:
-        raise DataFileError(source, str(exc), column="robot") from None
+        raise DataFileError(source, str(exc).removeprefix(f"{source}: "), column="robot") from None
     for section, body in data.items():
         if section == "robot":
             continue
