@@ -47,6 +47,7 @@ from typing import Any, Mapping
 
 import numpy as np
 from scipy import stats
+from scipy.linalg import block_diag
 
 from ..calibration.registration import Registration
 from ..errors import ConfigError
@@ -346,13 +347,13 @@ class CalibrationUncertainty:
         parts: dict[str, PartUncertainty] = {}
         for part, names in ALL_PARTS.items():
             jk = jk_meta.get(part)
-            jk_sd = (np.array([float(jk[n]) for n in names])
+            jk_sd = (_sds(jk, names, f"calibration pose_jackknife_std.{part}")
                      if isinstance(jk, dict) and all(n in jk for n in names) else None)
             if part in cov_meta:
                 parts[part] = PartUncertainty(_covariance(cov_meta[part], names, f"calibration covariance.{part}"),
                                               Origin.COVARIANCE, jk_sd)
             elif isinstance(std_meta.get(part), dict) and all(n in std_meta[part] for n in names):
-                sd = np.array([float(std_meta[part][n]) for n in names])
+                sd = _sds(std_meta[part], names, f"calibration std.{part}")
                 parts[part] = PartUncertainty(_covariance(np.diag(sd**2), names, f"calibration std.{part}"),
                                               Origin.STD, jk_sd)
         numbers: dict[str, dict[str, float]] = {}
@@ -480,16 +481,22 @@ def _compliance_prior_sd() -> np.ndarray:
     return compliance_prior_sd()
 
 
-def _block_diagonal(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    out = np.zeros((a.shape[0] + b.shape[0],) * 2)
-    out[:a.shape[0], :a.shape[0]] = a
-    out[a.shape[0]:, a.shape[0]:] = b
-    return out
+def _sds(body: dict, names: tuple[str, ...], what: str) -> np.ndarray:
+    """The standard deviations ``body[name]`` (file values), each a finite number >= 0, else ConfigError."""
+    values = [body[n] for n in names]
+    bad = [f"{n} = {v!r}" for n, v in zip(names, values)
+           if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v >= 0)]
+    if bad:
+        raise ConfigError(f"{what} must hold finite numbers >= 0, got {', '.join(bad)}")
+    return np.array(values, float)
 
 
 def _covariance(value: Any, names: tuple[str, ...], what: str) -> np.ndarray:
-    C = np.asarray(value, float)
     p = len(names)
+    try:
+        C = np.asarray(value, float)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{what} must be a finite {p}x{p} matrix ({', '.join(names)}) of numbers") from None
     if C.shape != (p, p) or not np.all(np.isfinite(C)):
         raise ConfigError(f"{what} must be a finite {p}x{p} matrix ({', '.join(names)}), "
                           f"got shape {C.shape}")
@@ -645,7 +652,7 @@ def sources_from_calibration(calibration: Calibration, *,
             covs[stage] = known.compliance_covariance[stage]
             origin[stage] = f"{Origin.COVARIANCE}, with the compliance"
         else:
-            covs[stage] = _block_diagonal(covs[stage], np.diag(_compliance_prior_sd() ** 2))
+            covs[stage] = block_diag(covs[stage], np.diag(_compliance_prior_sd() ** 2))
             origin[stage] += ", the compliance's prior"
             notes.append(Assumption(f"{stage}: the compliance's covariance is not stored: its prior "
                                     "(calibration.compliance_prior_sd) assumed, independent of the errors",
